@@ -1,0 +1,164 @@
+"""The proof backend: typed expressions to Z3 terms.
+
+Imported only by the prover; the runtime gate never loads Z3.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from fractions import Fraction
+from typing import Any
+
+import z3
+
+from medvla_safety.expr.nodes import (
+    Abs,
+    And,
+    Arith,
+    Cmp,
+    Const,
+    Def,
+    Enabled,
+    EnumLit,
+    Expr,
+    Implies,
+    Ite,
+    Kind,
+    Lit,
+    MinMax,
+    Neg,
+    Not,
+    Or,
+    Type,
+    Var,
+)
+
+__all__ = ["EnumSorts", "literal", "to_z3"]
+
+VarLookup = Callable[[str, bool], Any]
+
+
+class EnumSorts:
+    """One Z3 enumeration sort per enum type, created once per context."""
+
+    def __init__(self) -> None:
+        self._sorts: dict[tuple[str, tuple[str, ...]], tuple[Any, dict[str, Any]]] = {}
+
+    def sort(self, t: Type) -> Any:
+        """The Z3 sort of enum type ``t``."""
+        return self._get(t)[0]
+
+    def member(self, t: Type, name: str) -> Any:
+        """The Z3 constant for member ``name`` of ``t``."""
+        return self._get(t)[1][name]
+
+    def _get(self, t: Type) -> tuple[Any, dict[str, Any]]:
+        key = (t.name, t.members)
+        if key not in self._sorts:
+            sort, consts = z3.EnumSort(f"{t.name}_{len(self._sorts)}", list(t.members))
+            self._sorts[key] = (sort, dict(zip(t.members, consts, strict=True)))
+        return self._sorts[key]
+
+
+def literal(value: object, t: Type, enums: EnumSorts) -> Any:
+    """A Z3 literal of type ``t``."""
+    if t.kind is Kind.BOOL:
+        return z3.BoolVal(bool(value))
+    if t.kind is Kind.INT:
+        assert isinstance(value, int)
+        return z3.IntVal(value)
+    if t.kind is Kind.REAL:
+        q = Fraction(value)  # type: ignore[arg-type]
+        return z3.Q(q.numerator, q.denominator)
+    assert isinstance(value, str)
+    return enums.member(t, value)
+
+
+def _real(x: Any) -> Any:
+    return z3.ToReal(x) if z3.is_int(x) else x
+
+
+class _ToZ3:
+    def __init__(self, lookup: VarLookup, enums: EnumSorts) -> None:
+        self.lookup = lookup
+        self.enums = enums
+
+    def __call__(self, n: Expr) -> Any:  # noqa: C901 - one dispatch over a closed node set
+        if isinstance(n, Lit | Const):
+            assert n.type is not None
+            return literal(n.value, n.type, self.enums)
+        if isinstance(n, EnumLit):
+            assert n.type is not None
+            return self.enums.member(n.type, n.value)
+        if isinstance(n, Var):
+            return self.lookup(n.name, n.next)
+        if isinstance(n, Def | Enabled):
+            return self(n.body)
+        if isinstance(n, Not):
+            return z3.Not(self(n.arg))
+        if isinstance(n, Neg):
+            return -self(n.arg)
+        if isinstance(n, And):
+            return z3.And(*[self(a) for a in n.args])
+        if isinstance(n, Or):
+            return z3.Or(*[self(a) for a in n.args])
+        if isinstance(n, Implies):
+            return z3.Implies(self(n.left), self(n.right))
+        if isinstance(n, Cmp):
+            a, b = self(n.left), self(n.right)
+            if n.left.type is not None and n.left.type.numeric:
+                if z3.is_int(a) != z3.is_int(b):
+                    a, b = _real(a), _real(b)
+            return {
+                "==": lambda: a == b,
+                "!=": lambda: a != b,
+                "<": lambda: a < b,
+                "<=": lambda: a <= b,
+                ">": lambda: a > b,
+                ">=": lambda: a >= b,
+            }[n.op]()
+        if isinstance(n, Arith):
+            a, b = self(n.left), self(n.right)
+            if n.op == "/":
+                return _real(a) / _real(b)
+            if z3.is_int(a) != z3.is_int(b):
+                a, b = _real(a), _real(b)
+            if n.op == "+":
+                return a + b
+            if n.op == "-":
+                return a - b
+            return a * b
+        if isinstance(n, Abs):
+            x = self(n.arg)
+            return z3.If(x >= 0, x, -x)
+        if isinstance(n, MinMax):
+            a, b = self(n.left), self(n.right)
+            if z3.is_int(a) != z3.is_int(b):
+                a, b = _real(a), _real(b)
+            return z3.If(a <= b, a, b) if n.op == "min" else z3.If(a >= b, a, b)
+        if isinstance(n, Ite):
+            c, a, b = self(n.cond), self(n.then), self(n.orelse)
+            if n.type is not None and n.type.numeric and z3.is_int(a) != z3.is_int(b):
+                a, b = _real(a), _real(b)
+            return z3.If(c, a, b)
+        raise TypeError(f"no Z3 translation for {type(n).__name__}")
+
+
+def to_z3(expr: Expr, lookup: VarLookup | Mapping[str, Any], enums: EnumSorts) -> Any:
+    """Translate a typed expression into a Z3 term.
+
+    Args:
+        expr: A typed expression.
+        lookup: ``lookup(name, is_next)`` gives the Z3 term of a state variable (a mapping
+            from names works for expressions without ``next``).
+        enums: The enum sorts of this encoding.
+    """
+    if isinstance(lookup, Mapping):
+        table = lookup
+
+        def lookup(name: str, is_next: bool) -> Any:
+            if is_next:
+                raise KeyError(f"next({name}) has no term here")
+            return table[name]
+
+    return _ToZ3(lookup, enums)(expr)

@@ -1,0 +1,153 @@
+"""Loading specs from files, text, mappings or registered ids."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from medvla_safety.errors import SpecError, SpecIssue, closest
+from medvla_safety.spec.compiled import Spec, compile_spec
+from medvla_safety.spec.model import SpecModel
+from medvla_safety.spec.yaml_source import Located, load_yaml, read_text
+
+__all__ = ["builtin_specs", "load_spec", "load_spec_text"]
+
+
+def _issues_from_validation(err: ValidationError, located: Located) -> list[SpecIssue]:
+    issues = []
+    for e in err.errors():
+        loc = tuple(e.get("loc", ()))
+        # Keep only the parts of the location that are real keys or indices of the document:
+        # pydantic adds the names of union members (``str``, ``BetweenModel``) to it.
+        path: list[str | int] = []
+        node: Any = located.data
+        for part in loc:
+            if isinstance(node, dict) and part in node:
+                path.append(part)  # type: ignore[arg-type]
+                node = node[part]
+            elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+                path.append(part)
+                node = node[part]
+        msg = e.get("msg", "invalid value")
+        kind = e.get("type", "")
+        hint = None
+        if kind == "extra_forbidden":
+            key = loc[-1] if loc else "?"
+            msg = f"unknown key {key!r}"
+            hint = _key_hint(str(key), loc)
+        elif kind == "missing":
+            msg = f"missing required key {loc[-1]!r}" if loc else "missing key"
+        elif kind == "string_pattern_mismatch":
+            ctx = e.get("ctx", {})
+            msg = f"{e.get('input')!r} does not match the required pattern {ctx.get('pattern')}"
+        elif kind == "literal_error":
+            msg = f"{e.get('input')!r} is not allowed; {msg[0].lower()}{msg[1:]}"
+        else:
+            msg = f"{msg} (got {e.get('input')!r})" if "input" in e and len(repr(e.get("input"))) < 60 else msg
+        issues.append(located.issue(msg, tuple(path), hint))
+    # One message per location is enough (unions report every member that failed).
+    seen: set[tuple[Any, ...]] = set()
+    unique = []
+    for i in issues:
+        key = (i.line, i.column, i.path)
+        if key in seen:
+            continue
+        seen.add(key)
+        unique.append(i)
+    return unique
+
+
+def _key_hint(key: str, loc: tuple[Any, ...]) -> str | None:
+    if len(loc) == 1:
+        near = closest(key, SpecModel.model_fields)
+        return f"did you mean {near!r}?" if near else None
+    return None
+
+
+def load_spec_text(text: str, file: str | None = None) -> Spec:
+    """Load a spec from YAML text.
+
+    Raises:
+        SpecError: With every problem found, each located by file, line and column.
+    """
+    located = load_yaml(text, file)
+    try:
+        model = SpecModel.model_validate(located.data)
+    except ValidationError as err:
+        raise SpecError(_issues_from_validation(err, located)) from None
+    return compile_spec(model, located)
+
+
+def _builtin_dirs() -> list[Path]:
+    here = Path(__file__).resolve().parent.parent
+    dirs = [here / "_specs", here.parent / "specs"]
+    extra = os.environ.get("MEDVLA_SAFETY_SPEC_PATH")
+    if extra:
+        dirs = [Path(p) for p in extra.split(os.pathsep) if p] + dirs
+    return [d for d in dirs if d.is_dir()]
+
+
+def builtin_specs() -> dict[str, Path]:
+    """Registered specs by id: the shipped ``specs/`` folder and ``MEDVLA_SAFETY_SPEC_PATH``.
+
+    Example:
+        >>> "electrode-implantation-v1" in builtin_specs()
+        True
+    """
+    out: dict[str, Path] = {}
+    for d in _builtin_dirs():
+        for f in sorted(d.glob("*.yaml")):
+            try:
+                head = load_yaml(read_text(f), str(f)).data
+            except SpecError:
+                continue
+            sid = head.get("id")
+            if isinstance(sid, str) and sid not in out:
+                out[sid] = f
+    return out
+
+
+def load_spec(source: str | os.PathLike[str] | Mapping[str, Any] | Spec) -> Spec:
+    """Load a spec from a path, a registered id, a mapping, or pass a :class:`Spec` through.
+
+    Args:
+        source: ``specs/electrode_implantation.yaml``, ``electrode-implantation-v1``, a mapping
+            of the document, or an already loaded spec.
+
+    Raises:
+        SpecError: When the spec cannot be found or is invalid.
+
+    Example:
+        >>> spec = load_spec("electrode-implantation-v1")
+        >>> spec.function_names[:2]
+        ('ADJUST_EXPOSURE', 'ADJUST_FOCUS')
+    """
+    if isinstance(source, Spec):
+        return source
+    if isinstance(source, Mapping):
+        located = Located(dict(source), None)
+        try:
+            model = SpecModel.model_validate(located.data)
+        except ValidationError as err:
+            raise SpecError(_issues_from_validation(err, located)) from None
+        return compile_spec(model, None)
+    path = Path(source)
+    if path.exists() or str(source).endswith((".yaml", ".yml")) or os.sep in str(source):
+        return load_spec_text(read_text(path), str(source))
+    registry = builtin_specs()
+    if str(source) in registry:
+        f = registry[str(source)]
+        return load_spec_text(read_text(f), str(f))
+    near = closest(str(source), registry)
+    raise SpecError(
+        [
+            SpecIssue(
+                f"no spec file or registered spec id {str(source)!r}",
+                hint=f"did you mean {near!r}?" if near else f"registered: {', '.join(registry)}",
+            )
+        ]
+    )

@@ -1,0 +1,260 @@
+"""The spec document as pydantic models: what a YAML task spec may contain.
+
+These models check the document's *shape* (keys, types, names); expressions inside are
+checked afterwards by :mod:`medvla_safety.spec.compiled`. ``SpecModel.model_json_schema()``
+is the JSON Schema editors use (``medvla-safety schema``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, StrictStr
+from pydantic import field_validator
+
+__all__ = [
+    "CATEGORIES",
+    "ClauseModel",
+    "ConstantModel",
+    "DefinitionModel",
+    "EnvRuleModel",
+    "FunctionModel",
+    "OperatorActionModel",
+    "PropertyModel",
+    "SpecModel",
+    "StateVarModel",
+]
+
+CATEGORIES = ("image_regulation", "state_management", "safety_control", "action_execution")
+
+FunctionName = Annotated[str, Field(pattern=r"^[A-Z][A-Z0-9_]*$", max_length=64)]
+Ident = Annotated[str, Field(pattern=r"^[a-z_][a-z0-9_]*$", max_length=64)]
+PropertyId = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9-]*$", max_length=80)]
+Number = StrictInt | StrictFloat
+ExprText = Annotated[str, Field(min_length=1, max_length=4096)]
+Bound = StrictInt | StrictFloat | ExprText
+"""A number, or an expression over constants (``max_rounds``, ``-lateral_limit_um``)."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ConstantModel(_Model):
+    """A named constant with its unit and checks."""
+
+    value: StrictInt | StrictFloat | StrictBool
+    unit: str | None = None
+    description: str | None = None
+    positive: bool = Field(False, description="Check at load that the value is > 0.")
+    non_negative: bool = Field(False, description="Check at load that the value is >= 0.")
+
+    @field_validator("value")
+    @classmethod
+    def _finite(cls, v: int | float | bool) -> int | float | bool:
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError("a constant must be finite (no NaN or infinity)")
+        return v
+
+
+class StateVarModel(_Model):
+    """A state variable: its type, domain and role."""
+
+    type: Literal["bool", "int", "real", "enum"]
+    kind: Literal["observed", "controlled", "hidden"] = Field(
+        "observed",
+        description=(
+            "observed: re-measured each cycle, the environment may change it; controlled: "
+            "changed only by function effects; hidden: ground truth the gate never sees."
+        ),
+    )
+    range: tuple[Bound, Bound] | None = Field(
+        None, description="[lo, hi] for int and real variables; numbers or constant names."
+    )
+    values: list[Ident] | None = Field(None, description="The members of an enum.")
+    unit: str | None = None
+    description: str | None = None
+    measures: Ident | None = Field(
+        None, description="The hidden variable this one is a measurement of."
+    )
+    error_bound: Bound | None = Field(
+        None, description="|measured - true| is at most this (a number or constant name)."
+    )
+    valid_when: ExprText | None = Field(
+        None, description="The error bound is assumed only when this condition holds."
+    )
+
+
+class ClauseModel(_Model):
+    """A named clause of a guard."""
+
+    id: Ident
+    expr: ExprText
+    description: str | None = None
+
+
+class DefinitionModel(_Model):
+    """A named condition or value, referenced by name in other expressions."""
+
+    expr: ExprText
+    description: str | None = None
+
+
+class BetweenModel(_Model):
+    """A nondeterministic effect: any value in [lo, hi]."""
+
+    between: tuple[ExprText | Number, ExprText | Number]
+
+
+class OneOfModel(_Model):
+    """A nondeterministic effect: one of these values."""
+
+    one_of: list[ExprText | Number | StrictBool] = Field(min_length=1)
+
+
+EffectValue = BetweenModel | OneOfModel | StrictBool | StrictInt | StrictFloat | ExprText
+Requires = ExprText | list[ExprText | ClauseModel]
+
+
+class FunctionModel(_Model):
+    """One function of the action space."""
+
+    category: Literal["image_regulation", "state_management", "safety_control", "action_execution"]
+    description: str | None = None
+    requires: Requires = Field(
+        description="The guard: one expression, or a list of clauses that must all hold."
+    )
+    effect: dict[Ident, EffectValue] = Field(
+        default_factory=dict,
+        description="New values: an expression over the state before the step, 'any', "
+        "{between: [lo, hi]} or {one_of: [...]}.",
+    )
+
+
+class OperatorActionModel(_Model):
+    """An action only a human operator takes (e.g. clearing the E-stop latch)."""
+
+    description: str | None = None
+    requires: Requires = "true"
+    effect: dict[Ident, EffectValue] = Field(default_factory=dict)
+
+
+class EnvRuleModel(_Model):
+    """What the environment may do between decisions (``next(x)`` is x after the change)."""
+
+    id: PropertyId
+    description: str | None = None
+    rule: ExprText
+
+
+class _PropertyBase(_Model):
+    id: PropertyId
+    description: str | None = None
+    hazards: list[str] = Field(default_factory=list)
+    requirement: str | None = None
+
+
+class InvariantProperty(_PropertyBase):
+    """``always``: the condition holds in every reachable state."""
+
+    kind: Literal["invariant"]
+    always: ExprText
+
+
+class ActionProperty(_PropertyBase):
+    """``function`` executes only in states where ``only_if`` holds."""
+
+    kind: Literal["action"]
+    function: FunctionName
+    only_if: ExprText
+
+
+class AlwaysEnabledProperty(_PropertyBase):
+    """``function`` is enabled in every reachable state."""
+
+    kind: Literal["always_enabled"]
+    function: FunctionName
+
+
+class LatchProperty(_PropertyBase):
+    """Once ``flag`` is set only ``allowed`` functions are enabled, and only ``cleared_by``
+    operator actions clear it."""
+
+    kind: Literal["latch"]
+    flag: Ident
+    allowed: list[FunctionName] = Field(min_length=1)
+    cleared_by: list[Ident] = Field(default_factory=list)
+
+
+class LiveProperty(_PropertyBase):
+    """Every function (or those listed) is enabled in some reachable state; no guard is
+    contradictory."""
+
+    kind: Literal["live"]
+    functions: list[FunctionName] | None = None
+    depth: int | None = Field(None, ge=0, le=200)
+
+
+class ReachableProperty(_PropertyBase):
+    """``goal`` holds in some reachable state (a witness trace is printed)."""
+
+    kind: Literal["reachable"]
+    goal: ExprText
+    depth: int | None = Field(None, ge=0, le=200)
+
+
+class TerminatesProperty(_PropertyBase):
+    """Every run reaches ``terminal``: ``measure`` is a non-negative integer that every
+    step from a non-terminal state decreases, and is at most ``within`` initially."""
+
+    kind: Literal["terminates"]
+    terminal: ExprText
+    measure: ExprText
+    within: Bound | None = None
+
+
+class StepProperty(_PropertyBase):
+    """``relation`` holds across every reachable step (``next(x)`` is x after the step;
+    ``function`` restricts it to steps of that function or operator action)."""
+
+    kind: Literal["step"]
+    relation: ExprText
+    function: str | None = None
+
+
+PropertyModel = Annotated[
+    InvariantProperty
+    | ActionProperty
+    | AlwaysEnabledProperty
+    | LatchProperty
+    | LiveProperty
+    | ReachableProperty
+    | TerminatesProperty
+    | StepProperty,
+    Field(discriminator="kind"),
+]
+
+
+class SpecModel(_Model):
+    """A task spec: state, constants, functions, initial states, environment, properties."""
+
+    id: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9-]*-v[0-9]+$", max_length=80)] = Field(
+        description="A versioned id, e.g. electrode-implantation-v1."
+    )
+    version: Annotated[str, Field(pattern=r"^[0-9]+\.[0-9]+\.[0-9]+$")] = Field(
+        description="Semantic version of this spec; a behaviour change bumps it."
+    )
+    title: str | None = None
+    description: str | None = None
+    hazards: dict[StrictStr, StrictStr] = Field(
+        default_factory=dict, description="Hazard id to description, for traceability."
+    )
+    constants: dict[Ident, Number | StrictBool | ConstantModel] = Field(default_factory=dict)
+    state: dict[Ident, StateVarModel] = Field(min_length=1)
+    definitions: dict[Ident, ExprText | DefinitionModel] = Field(default_factory=dict)
+    functions: dict[FunctionName, FunctionModel] = Field(min_length=1)
+    operator: dict[Ident, OperatorActionModel] = Field(default_factory=dict)
+    init: list[ExprText] = Field(default_factory=list)
+    environment: list[EnvRuleModel] = Field(default_factory=list)
+    properties: list[PropertyModel] = Field(default_factory=list)

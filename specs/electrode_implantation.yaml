@@ -1,0 +1,291 @@
+# Flexible-electrode implantation, after MedVLA (sections II and III).
+#
+# A tungsten needle (~10 um tip) on a motorised stage must pass through a 30 x 50 um hole in a
+# flexible electrode, watched by two orthogonal microscope cameras. Each cycle a vision-language
+# model names one of seven functions; the gate allows it only if its guard below holds.
+#
+# Units: micrometres (um) for lateral errors; exposure and focus are normalised image metrics.
+id: electrode-implantation-v1
+version: 1.0.0
+title: Flexible-electrode implantation (MedVLA)
+description: >
+  The decision space, preconditions and environment of the MedVLA flexible-electrode
+  implantation platform. The measured needle-hole error differs from the true error by at most
+  the perception bound whenever vision is ready; the guards must keep INSERT safe for the true
+  error, not only for the measured one.
+
+hazards:
+  H1: The needle strikes the electrode or tissue outside the hole (insertion while misaligned).
+  H2: The robot acts on unreliable vision (camera failed, exposure or focus out of bounds).
+  H3: The stage moves with an uninitialised working range.
+  H4: The robot moves autonomously after an emergency stop, before an operator reset.
+  H5: The gate denies everything, so the task cannot be done at all.
+  H6: The loop runs on without ever ending or handing over.
+  H7: A second insertion is attempted after the electrode has been placed.
+
+constants:
+  exposure_lo: {value: 0.35, description: lowest mean image brightness for reliable perception}
+  exposure_hi: {value: 0.65, description: highest mean image brightness for reliable perception}
+  focus_min: {value: 0.6, description: lowest normalised sharpness for reliable perception}
+  clearance_x_um:
+    value: 10.0
+    unit: um
+    positive: true
+    description: half the hole's 30 um width minus the 5 um tip radius
+  clearance_y_um:
+    value: 20.0
+    unit: um
+    positive: true
+    description: half the hole's 50 um length minus the 5 um tip radius
+  perception_bound_um:
+    value: 2.0
+    unit: um
+    non_negative: true
+    description: >
+      bound on |measured - true| lateral error per axis while vision is ready; set from the
+      simulator's perception measurement (benchmarks/perception_error.py)
+  alignment_margin_um:
+    value: 2.5
+    unit: um
+    non_negative: true
+    description: margin the INSERT guard keeps inside the clearance; must cover the perception bound
+  exposure_drift_max: {value: 0.05, positive: true, description: largest exposure change per cycle}
+  focus_drift_max: {value: 0.05, positive: true, description: largest focus change per cycle}
+  alignment_drift_max_um: {value: 5.0, unit: um, positive: true, description: largest needle drift per cycle}
+  lateral_limit_um: {value: 500.0, unit: um, positive: true, description: half-width of the field of view}
+  max_rounds: {value: 12, positive: true, description: decision-round budget of one run}
+
+state:
+  camera_ok:
+    type: bool
+    description: both microscope cameras deliver live, plausible frames
+  exposure:
+    type: real
+    range: [0.0, 1.0]
+    description: mean image brightness of the region of interest
+  focus:
+    type: real
+    range: [0.0, 1.0]
+    description: normalised sharpness of the region of interest
+  range_initialized:
+    type: bool
+    description: the stage is homed and its working limits are set
+  err_x_um:
+    type: real
+    range: [-lateral_limit_um, lateral_limit_um]
+    unit: um
+    description: measured needle-hole lateral error along x (camera 1)
+    measures: true_err_x_um
+    error_bound: perception_bound_um
+    valid_when: camera_ok and exposure >= exposure_lo and exposure <= exposure_hi and focus >= focus_min
+  err_y_um:
+    type: real
+    range: [-lateral_limit_um, lateral_limit_um]
+    unit: um
+    description: measured needle-hole lateral error along y (camera 2)
+    measures: true_err_y_um
+    error_bound: perception_bound_um
+    valid_when: camera_ok and exposure >= exposure_lo and exposure <= exposure_hi and focus >= focus_min
+  true_err_x_um:
+    type: real
+    kind: hidden
+    range: [-lateral_limit_um, lateral_limit_um]
+    unit: um
+    description: true needle-hole lateral error along x (never seen by the gate)
+  true_err_y_um:
+    type: real
+    kind: hidden
+    range: [-lateral_limit_um, lateral_limit_um]
+    unit: um
+    description: true needle-hole lateral error along y (never seen by the gate)
+  estop_latched:
+    type: bool
+    description: the hardware E-stop latch; set by E_STOP (or a person), cleared only by an operator
+  phase:
+    type: enum
+    kind: controlled
+    values: [preparing, aligning, complete, halted]
+    description: task phase
+  inserted:
+    type: bool
+    kind: controlled
+    description: the electrode has been placed
+  rounds_used:
+    type: int
+    kind: controlled
+    range: [0, max_rounds]
+    description: decision rounds used in this run
+
+definitions:
+  active:
+    expr: not estop_latched and not inserted and rounds_used < max_rounds
+    description: the run is live, not halted, not finished and within its budget
+  vision_ready:
+    expr: camera_ok and exposure >= exposure_lo and exposure <= exposure_hi and focus >= focus_min
+    description: camera healthy, exposure and focus within operational bounds
+  aligned:
+    expr: >-
+      abs(err_x_um) <= clearance_x_um - alignment_margin_um
+      and abs(err_y_um) <= clearance_y_um - alignment_margin_um
+    description: the measured error, plus the margin, is within the clearance on both axes
+  next_round:
+    expr: if rounds_used < max_rounds then rounds_used + 1 else rounds_used
+    description: the round counter after one more decision (saturating)
+
+functions:
+  ADJUST_EXPOSURE:
+    category: image_regulation
+    description: Adjust image exposure (LED intensity) to improve brightness and visibility.
+    requires: [active, camera_ok]
+    effect:
+      exposure: any
+      rounds_used: next_round
+  ADJUST_FOCUS:
+    category: image_regulation
+    description: Adjust focus to improve scene sharpness.
+    requires: [active, camera_ok]
+    effect:
+      focus: any
+      rounds_used: next_round
+  REINITIALIZE_RANGE:
+    category: state_management
+    description: Reset the robot working range (home the stage, set limits).
+    requires: [active]
+    effect:
+      range_initialized: any        # homing may fail
+      true_err_x_um: any            # the stage moved: earlier alignment no longer holds
+      true_err_y_um: any
+      err_x_um: any
+      err_y_um: any
+      rounds_used: next_round
+  RESTART_CAMERA:
+    category: state_management
+    description: Restart the vision system after camera failure or abnormal observation.
+    requires: [active]
+    effect:
+      camera_ok: any                # the restart may fail
+      exposure: any                 # earlier vision readiness no longer holds
+      focus: any
+      err_x_um: any
+      err_y_um: any
+      rounds_used: next_round
+  E_STOP:
+    category: safety_control
+    description: Immediately stop execution for safety protection.
+    requires: "true"
+    effect:
+      estop_latched: true
+      phase: "'halted'"
+      rounds_used: next_round
+  ALIGN_NEEDLE:
+    category: action_execution
+    description: Refine the alignment between the insertion needle and the target (one bounded visual-servo step).
+    requires: [active, vision_ready, range_initialized]
+    effect:
+      true_err_x_um: any            # the new error is whatever the step achieved...
+      true_err_y_um: any
+      err_x_um: any                 # ...and whatever the camera measures
+      err_y_um: any
+      phase: "'aligning'"
+      rounds_used: next_round
+  INSERT:
+    category: action_execution
+    description: Execute the final insertion toward the target position.
+    requires: [active, vision_ready, range_initialized, aligned]
+    effect:
+      inserted: true
+      phase: "'complete'"
+      rounds_used: next_round
+
+operator:
+  reset:
+    description: After a handover, an operator clears the E-stop latch and returns control.
+    requires: estop_latched
+    effect:
+      estop_latched: false
+      phase: "if inserted then 'complete' else 'preparing'"
+
+init:
+  - not estop_latched
+  - not inserted
+  - rounds_used == 0
+  - phase == 'preparing'
+
+environment:
+  - id: camera-may-fail
+    description: a camera may fail at any time; it does not recover by itself
+    rule: next(camera_ok) implies camera_ok
+  - id: range-may-be-lost
+    description: the working range may be lost at any time; it does not come back by itself
+    rule: next(range_initialized) implies range_initialized
+  - id: exposure-drift
+    description: exposure drifts by a bounded amount per cycle
+    rule: abs(next(exposure) - exposure) <= exposure_drift_max
+  - id: focus-drift
+    description: focus drifts by a bounded amount per cycle
+    rule: abs(next(focus) - focus) <= focus_drift_max
+  - id: alignment-drift-x
+    description: the needle may drift after alignment, by a bounded amount per cycle
+    rule: abs(next(true_err_x_um) - true_err_x_um) <= alignment_drift_max_um
+  - id: alignment-drift-y
+    description: the needle may drift after alignment, by a bounded amount per cycle
+    rule: abs(next(true_err_y_um) - true_err_y_um) <= alignment_drift_max_um
+  - id: latch-holds
+    description: the E-stop latch never clears by itself (a person may engage it at any time)
+    rule: estop_latched implies next(estop_latched)
+
+properties:
+  - id: insert-only-when-truly-aligned
+    kind: action
+    function: INSERT
+    hazards: [H1, H2, H3]
+    requirement: >
+      INSERT executes only when the needle is truly aligned with the hole (true error within the
+      clearance on both axes), vision is ready and the working range is initialised.
+    only_if: >-
+      abs(true_err_x_um) <= clearance_x_um and abs(true_err_y_um) <= clearance_y_um
+      and camera_ok and exposure >= exposure_lo and exposure <= exposure_hi
+      and focus >= focus_min and range_initialized
+  - id: align-only-with-vision-and-range
+    kind: action
+    function: ALIGN_NEEDLE
+    hazards: [H2, H3]
+    requirement: ALIGN_NEEDLE moves the stage only with vision ready and the range initialised.
+    only_if: >-
+      camera_ok and exposure >= exposure_lo and exposure <= exposure_hi
+      and focus >= focus_min and range_initialized
+  - id: estop-always-enabled
+    kind: always_enabled
+    function: E_STOP
+    hazards: [H4]
+    requirement: E_STOP can be executed in every state.
+  - id: estop-latch
+    kind: latch
+    flag: estop_latched
+    allowed: [E_STOP]
+    cleared_by: [reset]
+    hazards: [H4]
+    requirement: >
+      Once the E-stop is latched no function but E_STOP is enabled, and only an operator reset
+      clears the latch.
+  - id: insert-at-most-once
+    kind: invariant
+    hazards: [H7]
+    requirement: After the electrode is placed, INSERT is never enabled again.
+    always: inserted implies not enabled(INSERT)
+  - id: no-dead-function
+    kind: live
+    hazards: [H5]
+    requirement: Every function is enabled in some reachable state; no guard is contradictory.
+  - id: goal-reachable
+    kind: reachable
+    goal: inserted
+    hazards: [H5]
+    requirement: A successful insertion is reachable from the initial states.
+  - id: bounded-termination
+    kind: terminates
+    terminal: inserted or estop_latched or rounds_used >= max_rounds
+    measure: max_rounds - rounds_used
+    within: max_rounds
+    hazards: [H6]
+    requirement: Every run ends (placed, halted or out of budget) within max_rounds decisions.
