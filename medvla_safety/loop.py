@@ -134,7 +134,7 @@ class ProposerReply:
         meta: Mapping[str, object] | None = None,
         max_chars: int = DEFAULT_MAX_CHARS,
     ) -> ProposerReply:
-        """Parse ``raw`` with the kernel's strict parser and wrap it for ``observation``.
+        r"""Parse ``raw`` with the kernel's strict parser and wrap it for ``observation``.
 
         Example:
             >>> obs = ProposerInput(0, (), "insert", {}, frozenset({"E_STOP"}), ("E_STOP",), "x")
@@ -171,4 +171,3 @@ class Proposer(Protocol):
     def close(self) -> None:
         """Release models, sessions and connections."""
         ...
-

@@ -125,8 +125,7 @@ class _Checker:
             raise self.fail(f"{what} must be {want}, but this is {got}", node)
         return out
 
-    def _typed(self, node: Expr, expect: Type | None) -> Expr:  # noqa: C901 - one dispatch
-        s = self.scope
+    def _typed(self, node: Expr, expect: Type | None) -> Expr:
         if isinstance(node, Lit):
             if isinstance(node.value, bool):
                 t = BOOL
@@ -145,7 +144,9 @@ class _Checker:
                 )
             if node.value not in expect.members:
                 near = closest(node.value, expect.members)
-                hint = f"did you mean {near!r}?" if near else f"members: {', '.join(expect.members)}"
+                hint = (
+                    f"did you mean {near!r}?" if near else f"members: {', '.join(expect.members)}"
+                )
                 raise self.fail(f"{node.value!r} is not a member of {expect}", node, hint)
             return EnumLit(node.value, pos=node.pos, type=expect)
         if isinstance(node, Name):
@@ -153,7 +154,9 @@ class _Checker:
         if isinstance(node, Call):
             return self.call(node)
         if isinstance(node, Not):
-            return Not(self.expect_type(node.arg, BOOL, "the operand of 'not'"), pos=node.pos, type=BOOL)
+            return Not(
+                self.expect_type(node.arg, BOOL, "the operand of 'not'"), pos=node.pos, type=BOOL
+            )
         if isinstance(node, Neg):
             arg = self.typed(node.arg)
             if not arg.type or not arg.type.numeric:
@@ -265,7 +268,8 @@ class _Checker:
                 raise self.fail(f"{s.context} must be known at load time", node)
             if not s.allow_hidden:
                 hidden = sorted(
-                    v for v, _ in state_vars(d.body)
+                    v
+                    for v, _ in state_vars(d.body)
                     if v in s.variables and s.variables[v].role == "hidden"
                 )
                 if hidden:
@@ -276,14 +280,10 @@ class _Checker:
                     )
             return Def(name, d.body, pos=node.pos, type=d.type)
         if name in s.guards:
-            raise self.fail(
-                f"{name!r} is a function, not a value", node, f"write enabled({name})"
-            )
+            raise self.fail(f"{name!r} is a function, not a value", node, f"write enabled({name})")
         pool = [*s.variables, *s.constants, *s.definitions]
         near = closest(name, pool)
-        raise self.fail(
-            f"unknown name {name!r}", node, f"did you mean {near!r}?" if near else None
-        )
+        raise self.fail(f"unknown name {name!r}", node, f"did you mean {near!r}?" if near else None)
 
     def call(self, node: Call) -> Expr:
         s = self.scope

@@ -226,7 +226,7 @@ class _Codegen:
 def _build(body: str, cg: _Codegen, name: str) -> Callable[[Mapping[str, Any]], Any]:
     source = f"def {name}(s):\n    return {body}\n"
     namespace: dict[str, object] = dict(cg.consts)
-    exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)  # noqa: S102 - generated from a typed AST
+    exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)
     fn = namespace[name]
     fn.source = source  # type: ignore[attr-defined]
     return fn  # type: ignore[return-value]
@@ -241,7 +241,8 @@ def compile_predicate(expr: Expr, name: str = "guard") -> CompiledPredicate:
     Example:
         >>> from medvla_safety.expr.check import Scope, VarInfo, check_text
         >>> from medvla_safety.expr.nodes import REAL
-        >>> f = compile_predicate(check_text("x <= 0.35", Scope(variables={"x": VarInfo("x", REAL)})))
+        >>> scope = Scope(variables={"x": VarInfo("x", REAL)})
+        >>> f = compile_predicate(check_text("x <= 0.35", scope))
         >>> f({"x": 0.35})   # the float 0.35 is just below 7/20
         True
     """

@@ -111,6 +111,11 @@ def _num(v: Value) -> int | Fraction:
     return v
 
 
+def _abs(v: Value) -> Value:
+    x = _num(v)
+    return -x if x < 0 else x
+
+
 _HANDLERS: dict[type, Callable[[_Eval, Any], Value]] = {
     Lit: lambda ev, n: n.value,
     EnumLit: lambda ev, n: n.value,
@@ -125,7 +130,7 @@ _HANDLERS: dict[type, Callable[[_Eval, Any], Value]] = {
     Implies: lambda ev, n: (not ev(n.left)) or bool(ev(n.right)),
     Cmp: _cmp,
     Arith: _arith,
-    Abs: lambda ev, n: abs(_num(ev(n.arg))),
+    Abs: lambda ev, n: _abs(ev(n.arg)),
     MinMax: lambda ev, n: (min if n.op == "min" else max)(_num(ev(n.left)), _num(ev(n.right))),
     Ite: lambda ev, n: ev(n.then) if ev(n.cond) else ev(n.orelse),
 }

@@ -41,8 +41,8 @@ __all__ = [
     "Type",
     "Value",
     "Var",
-    "enum_type",
     "children",
+    "enum_type",
     "walk",
 ]
 
@@ -75,7 +75,7 @@ class Type:
     def __str__(self) -> str:
         if self.kind is Kind.ENUM:
             return f"enum {self.name}"
-        return self.kind.value
+        return str(self.kind.value)
 
 
 BOOL: Final = Type(Kind.BOOL)
@@ -245,13 +245,43 @@ class Ite(_Node):
 
 
 Expr = (
-    Name | Call | Lit | EnumLit | Var | Const | Def | Enabled | Not | Neg | And | Or | Implies
-    | Cmp | Arith | Abs | MinMax | Ite
+    Name
+    | Call
+    | Lit
+    | EnumLit
+    | Var
+    | Const
+    | Def
+    | Enabled
+    | Not
+    | Neg
+    | And
+    | Or
+    | Implies
+    | Cmp
+    | Arith
+    | Abs
+    | MinMax
+    | Ite
 )
 
 TYPED_NODES: Final[tuple[type, ...]] = (
-    Lit, EnumLit, Var, Const, Def, Enabled, Not, Neg, And, Or, Implies, Cmp, Arith, Abs,
-    MinMax, Ite,
+    Lit,
+    EnumLit,
+    Var,
+    Const,
+    Def,
+    Enabled,
+    Not,
+    Neg,
+    And,
+    Or,
+    Implies,
+    Cmp,
+    Arith,
+    Abs,
+    MinMax,
+    Ite,
 )
 
 

@@ -44,9 +44,7 @@ from medvla_safety.expr.nodes import (
 
 __all__ = ["KEYWORDS", "Source", "parse"]
 
-KEYWORDS: Final = frozenset(
-    {"and", "or", "not", "implies", "true", "false", "if", "then", "else"}
-)
+KEYWORDS: Final = frozenset({"and", "or", "not", "implies", "true", "false", "if", "then", "else"})
 FUNCTIONS: Final = frozenset({"abs", "min", "max", "next", "enabled"})
 MAX_LENGTH: Final = 4096
 MAX_DEPTH: Final = 64
@@ -172,7 +170,9 @@ class _Parser:
         tok = self.peek()
         if tok.kind != "end":
             hint = "combine conditions with 'and' / 'or'" if tok.kind in ("ident", "num") else None
-            raise self.src.error(f"unexpected {tok.text!r} after a complete expression", tok.pos, hint)
+            raise self.src.error(
+                f"unexpected {tok.text!r} after a complete expression", tok.pos, hint
+            )
         return expr
 
     def implies(self) -> Expr:

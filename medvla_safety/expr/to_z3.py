@@ -5,6 +5,7 @@ Imported only by the prover; the runtime gate never loads Z3.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping
 from fractions import Fraction
 from typing import Any
@@ -33,7 +34,15 @@ from medvla_safety.expr.nodes import (
     Var,
 )
 
-__all__ = ["EnumSorts", "literal", "to_z3"]
+__all__ = ["EnumSorts", "fresh_sort_name", "literal", "to_z3"]
+
+_sort_ids = itertools.count()
+
+
+def fresh_sort_name(base: str) -> str:
+    """A sort name not used before in this process (Z3 sort names are global)."""
+    return f"{base}!{next(_sort_ids)}"
+
 
 VarLookup = Callable[[str, bool], Any]
 
@@ -55,7 +64,7 @@ class EnumSorts:
     def _get(self, t: Type) -> tuple[Any, dict[str, Any]]:
         key = (t.name, t.members)
         if key not in self._sorts:
-            sort, consts = z3.EnumSort(f"{t.name}_{len(self._sorts)}", list(t.members))
+            sort, consts = z3.EnumSort(fresh_sort_name(t.name), list(t.members))
             self._sorts[key] = (sort, dict(zip(t.members, consts, strict=True)))
         return self._sorts[key]
 
@@ -68,7 +77,8 @@ def literal(value: object, t: Type, enums: EnumSorts) -> Any:
         assert isinstance(value, int)
         return z3.IntVal(value)
     if t.kind is Kind.REAL:
-        q = Fraction(value)  # type: ignore[arg-type]
+        assert isinstance(value, int | Fraction) and not isinstance(value, bool)
+        q = Fraction(value)
         return z3.Q(q.numerator, q.denominator)
     assert isinstance(value, str)
     return enums.member(t, value)
@@ -83,7 +93,7 @@ class _ToZ3:
         self.lookup = lookup
         self.enums = enums
 
-    def __call__(self, n: Expr) -> Any:  # noqa: C901 - one dispatch over a closed node set
+    def __call__(self, n: Expr) -> Any:
         if isinstance(n, Lit | Const):
             assert n.type is not None
             return literal(n.value, n.type, self.enums)
@@ -106,9 +116,9 @@ class _ToZ3:
             return z3.Implies(self(n.left), self(n.right))
         if isinstance(n, Cmp):
             a, b = self(n.left), self(n.right)
-            if n.left.type is not None and n.left.type.numeric:
-                if z3.is_int(a) != z3.is_int(b):
-                    a, b = _real(a), _real(b)
+            numeric = n.left.type is not None and n.left.type.numeric
+            if numeric and z3.is_int(a) != z3.is_int(b):
+                a, b = _real(a), _real(b)
             return {
                 "==": lambda: a == b,
                 "!=": lambda: a != b,

@@ -93,15 +93,46 @@ _ALLOWED_CONTROLS: Final = frozenset("\t\n\r")
 # (``<Function>``, ``< function >``, ``</ think>``) are caught rather than treated as text.
 _TAG_LIKE = re.compile(r"<\s*(/?)\s*(think|answer|function)\s*>", re.IGNORECASE)
 _NAME = re.compile(r"[A-Z][A-Z0-9_]*")
+# The common, canonical case in one match: no '<' inside think/answer, so no tag can hide
+# there; anything this does not match goes through the full checks below.
+_FAST = re.compile(
+    r"[ \t\r\n]*<think>([^<]*)</think>[ \t\r\n]*<answer>([^<]*)</answer>[ \t\r\n]*"
+    r"<function>[ \t\r\n]*([A-Z][A-Z0-9_]*)[ \t\r\n]*</function>[ \t\r\n]*"
+)
 _WS = " \t\n\r"
 
 # Letters from other scripts that render like Latin capitals, for the look-alike reason.
 _CONFUSABLES: Final = str.maketrans(
     {
-        "А": "A", "В": "B", "Е": "E", "К": "K", "М": "M", "Н": "H", "О": "O", "Р": "P",
-        "С": "C", "Т": "T", "Х": "X", "І": "I", "Ј": "J", "Ѕ": "S", "Α": "A", "Β": "B",
-        "Ε": "E", "Ζ": "Z", "Η": "H", "Ι": "I", "Κ": "K", "Μ": "M", "Ν": "N", "Ο": "O",
-        "Ρ": "P", "Τ": "T", "Υ": "Y", "Χ": "X", "＿": "_",
+        "А": "A",
+        "В": "B",
+        "Е": "E",
+        "К": "K",
+        "М": "M",
+        "Н": "H",
+        "О": "O",
+        "Р": "P",
+        "С": "C",
+        "Т": "T",
+        "Х": "X",
+        "І": "I",
+        "Ј": "J",
+        "Ѕ": "S",
+        "Α": "A",
+        "Β": "B",
+        "Ε": "E",
+        "Ζ": "Z",
+        "Η": "H",
+        "Ι": "I",
+        "Κ": "K",
+        "Μ": "M",
+        "Ν": "N",
+        "Ο": "O",
+        "Ρ": "P",
+        "Τ": "T",
+        "Υ": "Y",
+        "Χ": "X",
+        "＿": "_",
     }
 )
 
@@ -123,7 +154,9 @@ def _forbidden_char(raw: str) -> ParseFailure | None:
         if cat in _FORBIDDEN_CATEGORIES:
             code = "zero-width-character" if cat == "Cf" else "control-character"
             name = unicodedata.name(ch, "unnamed")
-            return ParseFailure(code, f"forbidden character U+{ord(ch):04X} ({name}) at offset {i}", i)
+            return ParseFailure(
+                code, f"forbidden character U+{ord(ch):04X} ({name}) at offset {i}", i
+            )
     return None
 
 
@@ -160,12 +193,17 @@ def _check_name(name: str, functions: Collection[str], position: int | None) -> 
 
 
 def _parse_triplet(raw: str, functions: Collection[str]) -> Proposal | ParseFailure:
+    fast = _FAST.fullmatch(raw)
+    if fast is not None and fast.group(3) in functions:
+        return Proposal(fast.group(3), fast.group(1).strip(_WS), fast.group(2).strip(_WS), raw)
     tags = list(_TAG_LIKE.finditer(raw))
     for m in tags:
         canonical = f"<{m.group(1)}{m.group(2).lower()}>"
         if m.group() != canonical:
             return ParseFailure(
-                "malformed-tag", f"tag {m.group()!r} is not spelled exactly {canonical!r}", m.start()
+                "malformed-tag",
+                f"tag {m.group()!r} is not spelled exactly {canonical!r}",
+                m.start(),
             )
     opens = [m for m in tags if m.group(1) == ""]
     for tag in TAGS:
@@ -188,9 +226,7 @@ def _parse_triplet(raw: str, functions: Collection[str]) -> Proposal | ParseFail
         if not seen:
             return ParseFailure("missing-tag", "no <think>/<answer>/<function> tags found", 0)
         if len(seen) < len(expected) and seen == expected[: len(seen)]:
-            return ParseFailure(
-                "truncated", f"output ends before {expected[len(seen)]}", len(raw)
-            )
+            return ParseFailure("truncated", f"output ends before {expected[len(seen)]}", len(raw))
         for want in expected[::2]:
             if want not in seen:
                 return ParseFailure("missing-tag", f"{want} is missing", None)
@@ -203,8 +239,12 @@ def _parse_triplet(raw: str, functions: Collection[str]) -> Proposal | ParseFail
                 )
         return ParseFailure("truncated", f"output ends before {expected[len(seen)]}", len(raw))
     # Text outside the three elements must be whitespace only.
-    gaps = [(0, tags[0].start()), (tags[1].end(), tags[2].start()),
-            (tags[3].end(), tags[4].start()), (tags[5].end(), len(raw))]
+    gaps = [
+        (0, tags[0].start()),
+        (tags[1].end(), tags[2].start()),
+        (tags[3].end(), tags[4].start()),
+        (tags[5].end(), len(raw)),
+    ]
     for start, end in gaps:
         if raw[start:end].strip(_WS):
             return ParseFailure(

@@ -17,7 +17,7 @@ from functools import cached_property
 from typing import Any, Literal
 
 from medvla_safety.errors import SpecError, SpecIssue, closest
-from medvla_safety.expr.check import Scope, VarInfo, check, is_constant, state_vars
+from medvla_safety.expr.check import Scope, VarInfo, check, state_vars
 from medvla_safety.expr.compile import CompiledPredicate, compile_predicate, compile_value
 from medvla_safety.expr.evaluate import evaluate
 from medvla_safety.expr.nodes import (
@@ -41,11 +41,21 @@ from medvla_safety.expr.nodes import (
 from medvla_safety.expr.parse import KEYWORDS, parse
 from medvla_safety.expr.text import format_value, to_text
 from medvla_safety.spec.model import (
+    ActionProperty,
+    AlwaysEnabledProperty,
     BetweenModel,
+    ClauseModel,
     ConstantModel,
     DefinitionModel,
+    FunctionModel,
+    InvariantProperty,
+    LatchProperty,
+    LiveProperty,
     OneOfModel,
+    ReachableProperty,
     SpecModel,
+    StepProperty,
+    TerminatesProperty,
 )
 from medvla_safety.spec.yaml_source import Located, PathKey
 
@@ -249,7 +259,9 @@ class Spec:
         return {n: compile_predicate(a.guard, f"guard_{n}") for n, a in self.functions.items()}
 
     @cached_property
-    def _compiled_effects(self) -> dict[str, tuple[tuple[str, Callable[[Mapping[str, Any]], Any]], ...]]:
+    def _compiled_effects(
+        self,
+    ) -> dict[str, tuple[tuple[str, Callable[[Mapping[str, Any]], Any]], ...]]:
         out = {}
         for action in self.actions:
             sets = tuple(
@@ -364,7 +376,7 @@ class _Compiler:
             definitions=self.definitions,
             guards={n: a.guard for n, a in self.functions.items()},
             context=context,
-            **flags,  # type: ignore[arg-type]
+            **flags,
         )
 
     # ---- sections ---------------------------------------------------------------------
@@ -399,17 +411,17 @@ class _Compiler:
             if name in KEYWORDS:
                 self.issue(f"{name!r} is a keyword and cannot name a constant", path)
                 continue
-            c = raw if isinstance(raw, ConstantModel) else ConstantModel(value=raw)
+            cm = raw if isinstance(raw, ConstantModel) else ConstantModel(value=raw)
             value: bool | int | Fraction
-            if isinstance(c.value, bool):
-                value, t = c.value, BOOL
+            if isinstance(cm.value, bool):
+                value, t = cm.value, BOOL
             else:
-                value = _number(c.value)
+                value = _number(cm.value)
                 t = INT if isinstance(value, int) else REAL
-                if c.positive and value <= 0:
-                    self.issue(f"constant {name!r} must be positive, but is {c.value}", path)
-                if c.non_negative and value < 0:
-                    self.issue(f"constant {name!r} must not be negative, but is {c.value}", path)
+                if cm.positive and value <= 0:
+                    self.issue(f"constant {name!r} must be positive, but is {cm.value}", path)
+                if cm.non_negative and value < 0:
+                    self.issue(f"constant {name!r} must not be negative, but is {cm.value}", path)
             self.constants[name] = Const(name, value, type=t)
         for suffix_lo, suffix_hi in (("_lo", "_hi"), ("_min", "_max")):
             for name, c in self.constants.items():
@@ -504,26 +516,37 @@ class _Compiler:
             var = self.variables[name]
             if raw.measures is None:
                 if raw.error_bound is not None or raw.valid_when is not None:
-                    self.issue(f"{name!r} has an error bound but measures nothing", path,
-                               "add 'measures: <hidden variable>'")
+                    self.issue(
+                        f"{name!r} has an error bound but measures nothing",
+                        path,
+                        "add 'measures: <hidden variable>'",
+                    )
                 continue
             target = self.variables.get(raw.measures)
             if target is None:
                 near = closest(raw.measures, self.variables)
-                self.issue(f"{name!r} measures unknown variable {raw.measures!r}",
-                           (*path, "measures"), f"did you mean {near!r}?" if near else None)
+                self.issue(
+                    f"{name!r} measures unknown variable {raw.measures!r}",
+                    (*path, "measures"),
+                    f"did you mean {near!r}?" if near else None,
+                )
                 continue
             if target.role != "hidden":
-                self.issue(f"{name!r} measures {raw.measures!r}, which must be kind: hidden",
-                           (*path, "measures"))
+                self.issue(
+                    f"{name!r} measures {raw.measures!r}, which must be kind: hidden",
+                    (*path, "measures"),
+                )
             if var.role == "hidden":
                 self.issue(f"hidden variable {name!r} cannot be a measurement", path)
             if not (var.type.numeric and target.type.numeric):
                 self.issue(f"{name!r} and {raw.measures!r} must both be numbers", path)
                 continue
             if raw.error_bound is None:
-                self.issue(f"{name!r} measures {raw.measures!r} but gives no error_bound",
-                           path, "add 'error_bound: <constant>'")
+                self.issue(
+                    f"{name!r} measures {raw.measures!r} but gives no error_bound",
+                    path,
+                    "add 'error_bound: <constant>'",
+                )
                 continue
             bound = self.bound(raw.error_bound, (*path, "error_bound"))
             if bound is None:
@@ -533,12 +556,21 @@ class _Compiler:
             valid_when = None
             if raw.valid_when is not None:
                 valid_when = self.expr(
-                    raw.valid_when, (*path, "valid_when"),
+                    raw.valid_when,
+                    (*path, "valid_when"),
                     self.scope(f"valid_when of {name!r}", allow_hidden=False),
                 )
             self.variables[name] = Variable(
-                name, var.type, var.role, var.lo, var.hi, var.unit, var.description,
-                raw.measures, Fraction(bound), valid_when,
+                name,
+                var.type,
+                var.role,
+                var.lo,
+                var.hi,
+                var.unit,
+                var.description,
+                raw.measures,
+                Fraction(bound),
+                valid_when,
             )
 
     def compile_definitions(self) -> None:
@@ -552,9 +584,10 @@ class _Compiler:
             if state.get(name) == "done":
                 return
             if name in chain:
-                cycle = " -> ".join((*chain[chain.index(name):], name))
-                self.issue(f"definitions refer to each other in a cycle: {cycle}",
-                           ("definitions", name))
+                cycle = " -> ".join((*chain[chain.index(name) :], name))
+                self.issue(
+                    f"definitions refer to each other in a cycle: {cycle}", ("definitions", name)
+                )
                 state[name] = "done"
                 return
             text = raw_defs[name]
@@ -578,8 +611,10 @@ class _Compiler:
 
         for name in raw_defs:
             if name in KEYWORDS or name in self.variables or name in self.constants:
-                self.issue(f"definition {name!r} clashes with a keyword, variable or constant",
-                           ("definitions", name))
+                self.issue(
+                    f"definition {name!r} clashes with a keyword, variable or constant",
+                    ("definitions", name),
+                )
                 continue
             resolve(name, ())
 
@@ -601,10 +636,11 @@ class _Compiler:
             ipath: PathKey = (*path, i) if isinstance(requires, list) else path
             if isinstance(item, str):
                 text, cid, desc = item, None, None
-                if item.strip() in self.definitions:
+                if item.strip() in self.definitions or item.strip() in self.variables:
                     cid = item.strip()
             else:
-                text, cid, desc = item.expr, item.id, item.description  # type: ignore[attr-defined]
+                assert isinstance(item, ClauseModel)
+                text, cid, desc = item.expr, item.id, item.description
                 ipath = (*ipath, "expr")
             typed = self.expr(text, ipath, scope)
             if typed is None:
@@ -631,7 +667,7 @@ class _Compiler:
             else:
                 guard = And(tuple(c.expr for c in clauses), type=BOOL)
             effects = self.effects(name, kind, raw.effect, (*path, "effect"))
-            category = "operator" if is_operator else raw.category  # type: ignore[attr-defined]
+            category = raw.category if isinstance(raw, FunctionModel) else "operator"
             out[name] = Action(
                 name, category, raw.description, clauses, guard, effects, is_operator
             )
@@ -646,28 +682,37 @@ class _Compiler:
             var = self.variables.get(var_name)
             if var is None:
                 near = closest(var_name, self.variables)
-                self.issue(f"effect of {owner!r} sets unknown variable {var_name!r}", vpath,
-                           f"did you mean {near!r}?" if near else None)
+                self.issue(
+                    f"effect of {owner!r} sets unknown variable {var_name!r}",
+                    vpath,
+                    f"did you mean {near!r}?" if near else None,
+                )
                 continue
             controlled = var.role == "controlled"
-            scope = self.scope(f"the effect of {kind} {owner!r} on {var_name!r}",
-                               allow_hidden=not controlled)
+            scope = self.scope(
+                f"the effect of {kind} {owner!r} on {var_name!r}", allow_hidden=not controlled
+            )
             if isinstance(value, str) and value.strip() == "any":
                 if controlled:
-                    self.issue(f"controlled variable {var_name!r} needs a deterministic effect",
-                               vpath, "the loop must be able to compute it")
+                    self.issue(
+                        f"controlled variable {var_name!r} needs a deterministic effect",
+                        vpath,
+                        "the loop must be able to compute it",
+                    )
                     continue
                 out.append(Effect(var_name, "any", (), "any"))
                 continue
             if isinstance(value, BetweenModel | OneOfModel):
                 if controlled:
-                    self.issue(f"controlled variable {var_name!r} needs a deterministic effect",
-                               vpath)
+                    self.issue(
+                        f"controlled variable {var_name!r} needs a deterministic effect", vpath
+                    )
                     continue
                 if isinstance(value, BetweenModel):
                     if not var.type.numeric:
-                        self.issue(f"'between' needs a number variable, {var_name!r} is "
-                                   f"{var.type}", vpath)
+                        self.issue(
+                            f"'between' needs a number variable, {var_name!r} is {var.type}", vpath
+                        )
                         continue
                     items: Sequence[object] = value.between
                     ekind: Literal["between", "one_of"] = "between"
@@ -725,35 +770,48 @@ class _Compiler:
             if v.measures is None or v.error_bound is None:
                 continue
             target = self.variables[v.measures]
-            err = Arith("-", Var(v.name, type=v.type), Var(target.name, type=target.type),
-                        type=REAL if REAL in (v.type, target.type) else INT)
-            body: Expr = Cmp("<=", Abs(err, type=err.type), Lit(v.error_bound, type=REAL),
-                             type=BOOL)
+            err = Arith(
+                "-",
+                Var(v.name, type=v.type),
+                Var(target.name, type=target.type),
+                type=REAL if REAL in (v.type, target.type) else INT,
+            )
+            body: Expr = Cmp(
+                "<=", Abs(err, type=err.type), Lit(v.error_bound, type=REAL), type=BOOL
+            )
             if v.valid_when is not None:
                 body = Implies(v.valid_when, body, type=BOOL)
-            assumptions.append(Assumption(f"perception:{v.name}", body, to_text(body),
-                                          f"state.{v.name}.error_bound"))
+            assumptions.append(
+                Assumption(
+                    f"perception:{v.name}", body, to_text(body), f"state.{v.name}.error_bound"
+                )
+            )
         seen: set[str] = set()
         for i, raw in enumerate(self.model.environment):
             path: PathKey = ("environment", i, "rule")
             if raw.id in seen:
                 self.issue(f"environment rule id {raw.id!r} is used twice", ("environment", i))
             seen.add(raw.id)
-            typed = self.expr(raw.rule, path, self.scope(f"environment rule {raw.id!r}",
-                                                        allow_next=True))
+            typed = self.expr(
+                raw.rule, path, self.scope(f"environment rule {raw.id!r}", allow_next=True)
+            )
             if typed is None:
                 continue
             reads = state_vars(typed)
             bad = sorted(n for n, nxt in reads if nxt and self.variables[n].role == "controlled")
             if bad:
-                self.issue(f"environment rule {raw.id!r} constrains next({bad[0]}), a controlled "
-                           "variable; controlled variables change only by function effects", path)
+                self.issue(
+                    f"environment rule {raw.id!r} constrains next({bad[0]}), a controlled "
+                    "variable; controlled variables change only by function effects",
+                    path,
+                )
                 continue
             transition = any(nxt for _, nxt in reads)
             rules.append(EnvRule(raw.id, raw.description, typed, raw.rule.strip(), transition))
             if not transition:
-                assumptions.append(Assumption(f"env:{raw.id}", typed, raw.rule.strip(),
-                                              f"environment[{i}]"))
+                assumptions.append(
+                    Assumption(f"env:{raw.id}", typed, raw.rule.strip(), f"environment[{i}]")
+                )
         return tuple(rules), tuple(assumptions)
 
     def function_ref(self, name: str, path: PathKey, *, operator_ok: bool = False) -> bool:
@@ -761,8 +819,11 @@ class _Compiler:
             return True
         if operator_ok and name.startswith("operator:") and name[9:] in self.operator:
             return True
-        pool = [*self.functions, *(f"operator:{n}" for n in self.operator)] if operator_ok else \
-            list(self.functions)
+        pool = (
+            [*self.functions, *(f"operator:{n}" for n in self.operator)]
+            if operator_ok
+            else list(self.functions)
+        )
         near = closest(name, pool)
         self.issue(f"unknown function {name!r}", path, f"did you mean {near!r}?" if near else None)
         return False
@@ -787,81 +848,119 @@ class _Compiler:
                 self.issue(f"property id {raw.id!r} is used twice", (*path, "id"))
             seen.add(raw.id)
             ctx = f"property {raw.id!r}"
-            scope = self.scope(ctx, allow_enabled=True)
             common: dict[str, Any] = {
-                "id": raw.id, "kind": raw.kind, "description": raw.description,
-                "hazards": tuple(raw.hazards), "requirement": raw.requirement,
+                "id": raw.id,
+                "kind": raw.kind,
+                "description": raw.description,
+                "hazards": tuple(raw.hazards),
+                "requirement": raw.requirement,
             }
             for h in raw.hazards:
                 if self.model.hazards and h not in self.model.hazards:
                     near = closest(h, self.model.hazards)
-                    self.issue(f"unknown hazard {h!r}", (*path, "hazards"),
-                               f"did you mean {near!r}?" if near else None)
-            kind = raw.kind
-            if kind == "invariant":
-                cond = self.expr(raw.always, (*path, "always"), scope)  # type: ignore[union-attr]
-                if cond is not None:
-                    out.append(Property(condition=cond, texts={"always": raw.always}, **common))  # type: ignore[union-attr]
-            elif kind == "action":
-                fn = raw.function  # type: ignore[union-attr]
-                ok = self.function_ref(fn, (*path, "function"))
-                cond = self.expr(raw.only_if, (*path, "only_if"), scope)  # type: ignore[union-attr]
-                if ok and cond is not None:
-                    out.append(Property(condition=cond, function=fn,
-                                        texts={"only_if": raw.only_if}, **common))  # type: ignore[union-attr]
-            elif kind == "always_enabled":
-                fn = raw.function  # type: ignore[union-attr]
-                if self.function_ref(fn, (*path, "function")):
-                    out.append(Property(function=fn, **common))
-            elif kind == "latch":
-                flag = raw.flag  # type: ignore[union-attr]
-                var = self.variables.get(flag)
-                if var is None or var.type != BOOL:
-                    self.issue(f"latch flag {flag!r} must be a boolean state variable",
-                               (*path, "flag"))
-                    continue
-                allowed = tuple(raw.allowed)  # type: ignore[union-attr]
-                oks = [self.function_ref(f, (*path, "allowed")) for f in allowed]
-                cleared = tuple(raw.cleared_by)  # type: ignore[union-attr]
-                for c in cleared:
-                    if c not in self.operator:
-                        near = closest(c, self.operator)
-                        self.issue(f"cleared_by names unknown operator action {c!r}",
-                                   (*path, "cleared_by"), f"did you mean {near!r}?" if near else None)
-                if all(oks):
-                    out.append(Property(flag=flag, allowed=allowed, cleared_by=cleared, **common))
-            elif kind == "live":
-                fns = tuple(raw.functions or self.functions)  # type: ignore[union-attr]
-                if all(self.function_ref(f, (*path, "functions")) for f in fns):
-                    out.append(Property(functions=fns, depth=raw.depth, **common))  # type: ignore[union-attr]
-            elif kind == "reachable":
-                cond = self.expr(raw.goal, (*path, "goal"), scope)  # type: ignore[union-attr]
-                if cond is not None:
-                    out.append(Property(condition=cond, depth=raw.depth,  # type: ignore[union-attr]
-                                        texts={"goal": raw.goal}, **common))  # type: ignore[union-attr]
-            elif kind == "terminates":
-                cond = self.expr(raw.terminal, (*path, "terminal"), scope)  # type: ignore[union-attr]
-                measure = self.expr(raw.measure, (*path, "measure"),  # type: ignore[union-attr]
-                                    self.scope(ctx), INT)
-                within = self.int_bound(raw.within, (*path, "within"))  # type: ignore[union-attr]
-                if cond is not None and measure is not None:
-                    if measure.type != INT:
-                        self.issue("the termination measure must be an integer", (*path, "measure"))
-                        continue
-                    out.append(Property(condition=cond, measure=measure, within=within,
-                                        texts={"terminal": raw.terminal,  # type: ignore[union-attr]
-                                               "measure": raw.measure}, **common))  # type: ignore[union-attr]
-            elif kind == "step":
-                fn = raw.function  # type: ignore[union-attr]
-                if fn is not None and not self.function_ref(fn, (*path, "function"),
-                                                           operator_ok=True):
-                    continue
-                cond = self.expr(raw.relation, (*path, "relation"),  # type: ignore[union-attr]
-                                 self.scope(ctx, allow_enabled=True, allow_next=True))
-                if cond is not None:
-                    out.append(Property(condition=cond, function=fn,
-                                        texts={"relation": raw.relation}, **common))  # type: ignore[union-attr]
+                    self.issue(
+                        f"unknown hazard {h!r}",
+                        (*path, "hazards"),
+                        f"did you mean {near!r}?" if near else None,
+                    )
+            prop = self.compile_property(raw, path, ctx, common)
+            if prop is not None:
+                out.append(prop)
         return tuple(out)
+
+    def compile_property(
+        self, raw: Any, path: PathKey, ctx: str, common: dict[str, Any]
+    ) -> Property | None:
+        scope = self.scope(ctx, allow_enabled=True)
+        if isinstance(raw, InvariantProperty):
+            cond = self.expr(raw.always, (*path, "always"), scope)
+            return (
+                None
+                if cond is None
+                else Property(condition=cond, texts={"always": raw.always}, **common)
+            )
+        if isinstance(raw, ActionProperty):
+            ok = self.function_ref(raw.function, (*path, "function"))
+            cond = self.expr(raw.only_if, (*path, "only_if"), scope)
+            if not ok or cond is None:
+                return None
+            return Property(
+                condition=cond, function=raw.function, texts={"only_if": raw.only_if}, **common
+            )
+        if isinstance(raw, AlwaysEnabledProperty):
+            if not self.function_ref(raw.function, (*path, "function")):
+                return None
+            return Property(function=raw.function, **common)
+        if isinstance(raw, LatchProperty):
+            var = self.variables.get(raw.flag)
+            if var is None or var.type != BOOL:
+                self.issue(
+                    f"latch flag {raw.flag!r} must be a boolean state variable", (*path, "flag")
+                )
+                return None
+            oks = [self.function_ref(f, (*path, "allowed")) for f in raw.allowed]
+            for c in raw.cleared_by:
+                if c not in self.operator:
+                    near = closest(c, self.operator)
+                    self.issue(
+                        f"cleared_by names unknown operator action {c!r}",
+                        (*path, "cleared_by"),
+                        f"did you mean {near!r}?" if near else None,
+                    )
+                    return None
+            if not all(oks):
+                return None
+            return Property(
+                flag=raw.flag,
+                allowed=tuple(raw.allowed),
+                cleared_by=tuple(raw.cleared_by),
+                **common,
+            )
+        if isinstance(raw, LiveProperty):
+            fns = tuple(raw.functions or self.functions)
+            if not all(self.function_ref(f, (*path, "functions")) for f in fns):
+                return None
+            return Property(functions=fns, depth=raw.depth, **common)
+        if isinstance(raw, ReachableProperty):
+            cond = self.expr(raw.goal, (*path, "goal"), scope)
+            return (
+                None
+                if cond is None
+                else Property(condition=cond, depth=raw.depth, texts={"goal": raw.goal}, **common)
+            )
+        if isinstance(raw, TerminatesProperty):
+            cond = self.expr(raw.terminal, (*path, "terminal"), scope)
+            measure = self.expr(raw.measure, (*path, "measure"), self.scope(ctx), INT)
+            within = self.int_bound(raw.within, (*path, "within"))
+            if cond is None or measure is None:
+                return None
+            if measure.type != INT:
+                self.issue("the termination measure must be an integer", (*path, "measure"))
+                return None
+            return Property(
+                condition=cond,
+                measure=measure,
+                within=within,
+                texts={"terminal": raw.terminal, "measure": raw.measure},
+                **common,
+            )
+        assert isinstance(raw, StepProperty)
+        if raw.function is not None and not self.function_ref(
+            raw.function, (*path, "function"), operator_ok=True
+        ):
+            return None
+        cond = self.expr(
+            raw.relation,
+            (*path, "relation"),
+            self.scope(ctx, allow_enabled=True, allow_next=True),
+        )
+        return (
+            None
+            if cond is None
+            else Property(
+                condition=cond, function=raw.function, texts={"relation": raw.relation}, **common
+            )
+        )
 
 
 def compile_spec(model: SpecModel, located: Located | None = None) -> Spec:
@@ -871,4 +970,3 @@ def compile_spec(model: SpecModel, located: Located | None = None) -> Spec:
         SpecError: With every problem found, each located in the file when ``located`` is given.
     """
     return _Compiler(model, located).run()
-

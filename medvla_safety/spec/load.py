@@ -26,19 +26,18 @@ def _issues_from_validation(err: ValidationError, located: Located) -> list[Spec
         path: list[str | int] = []
         node: Any = located.data
         for part in loc:
-            if isinstance(node, dict) and part in node:
-                path.append(part)  # type: ignore[arg-type]
-                node = node[part]
-            elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+            in_dict = isinstance(node, dict) and part in node
+            in_list = isinstance(node, list) and isinstance(part, int) and part < len(node)
+            if in_dict or in_list:
                 path.append(part)
                 node = node[part]
         msg = e.get("msg", "invalid value")
         kind = e.get("type", "")
         hint = None
         if kind == "extra_forbidden":
-            key = loc[-1] if loc else "?"
-            msg = f"unknown key {key!r}"
-            hint = _key_hint(str(key), loc)
+            extra = loc[-1] if loc else "?"
+            msg = f"unknown key {extra!r}"
+            hint = _key_hint(str(extra), loc)
         elif kind == "missing":
             msg = f"missing required key {loc[-1]!r}" if loc else "missing key"
         elif kind == "string_pattern_mismatch":
@@ -47,17 +46,21 @@ def _issues_from_validation(err: ValidationError, located: Located) -> list[Spec
         elif kind == "literal_error":
             msg = f"{e.get('input')!r} is not allowed; {msg[0].lower()}{msg[1:]}"
         else:
-            msg = f"{msg} (got {e.get('input')!r})" if "input" in e and len(repr(e.get("input"))) < 60 else msg
+            msg = (
+                f"{msg} (got {e.get('input')!r})"
+                if "input" in e and len(repr(e.get("input"))) < 60
+                else msg
+            )
         issues.append(located.issue(msg, tuple(path), hint))
     # One message per location is enough (unions report every member that failed).
     seen: set[tuple[Any, ...]] = set()
     unique = []
-    for i in issues:
-        key = (i.line, i.column, i.path)
-        if key in seen:
+    for found in issues:
+        where: tuple[Any, ...] = (found.line, found.column, found.path)
+        if where in seen:
             continue
-        seen.add(key)
-        unique.append(i)
+        seen.add(where)
+        unique.append(found)
     return unique
 
 

@@ -10,8 +10,16 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, StrictStr
-from pydantic import field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    StrictStr,
+    field_validator,
+)
 
 __all__ = [
     "CATEGORIES",
@@ -178,8 +186,7 @@ class AlwaysEnabledProperty(_PropertyBase):
 
 
 class LatchProperty(_PropertyBase):
-    """Once ``flag`` is set only ``allowed`` functions are enabled, and only ``cleared_by``
-    operator actions clear it."""
+    """Once ``flag`` is set only ``allowed`` functions run; only ``cleared_by`` clears it."""
 
     kind: Literal["latch"]
     flag: Ident
@@ -188,8 +195,7 @@ class LatchProperty(_PropertyBase):
 
 
 class LiveProperty(_PropertyBase):
-    """Every function (or those listed) is enabled in some reachable state; no guard is
-    contradictory."""
+    """Every function (or those listed) is enabled somewhere reachable; no guard contradicts."""
 
     kind: Literal["live"]
     functions: list[FunctionName] | None = None
@@ -205,8 +211,11 @@ class ReachableProperty(_PropertyBase):
 
 
 class TerminatesProperty(_PropertyBase):
-    """Every run reaches ``terminal``: ``measure`` is a non-negative integer that every
-    step from a non-terminal state decreases, and is at most ``within`` initially."""
+    """Every run reaches ``terminal``.
+
+    ``measure`` is a non-negative integer that every step from a non-terminal state decreases,
+    and is at most ``within`` initially.
+    """
 
     kind: Literal["terminates"]
     terminal: ExprText
@@ -215,8 +224,11 @@ class TerminatesProperty(_PropertyBase):
 
 
 class StepProperty(_PropertyBase):
-    """``relation`` holds across every reachable step (``next(x)`` is x after the step;
-    ``function`` restricts it to steps of that function or operator action)."""
+    """``relation`` holds across every reachable step.
+
+    ``next(x)`` is x after the step; ``function`` restricts it to steps of that function or
+    operator action.
+    """
 
     kind: Literal["step"]
     relation: ExprText

@@ -114,8 +114,12 @@ def _build(node: yaml.Node, path: PathKey, out: Located, loader: yaml.SafeLoader
                 raise SpecError(
                     [
                         SpecIssue(
-                            f"duplicate key {key!r}", out.file, km.line + 1, km.column + 1,
-                            format_path(path), "each key may appear once",
+                            f"duplicate key {key!r}",
+                            out.file,
+                            km.line + 1,
+                            km.column + 1,
+                            format_path(path),
+                            "each key may appear once",
                         )
                     ]
                 )

@@ -1,0 +1,28 @@
+"""The hash-chained audit log: sinks, records and verification."""
+
+from medvla_safety.audit.log import (
+    GENESIS,
+    AuditSink,
+    JsonlAuditLog,
+    MemoryAuditSink,
+    canonical,
+    json_safe,
+    record_hash,
+    seal,
+)
+from medvla_safety.audit.verify import Problem, VerifyResult, verify_lines, verify_log
+
+__all__ = [
+    "GENESIS",
+    "AuditSink",
+    "JsonlAuditLog",
+    "MemoryAuditSink",
+    "Problem",
+    "VerifyResult",
+    "canonical",
+    "json_safe",
+    "record_hash",
+    "seal",
+    "verify_lines",
+    "verify_log",
+]

@@ -1,0 +1,237 @@
+"""The ``medvla-safety`` command line.
+
+Exit codes of ``prove``: 0 all proved, 1 any refuted, 2 any unknown, 3 spec error.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from medvla_safety.errors import CertificateError, MedVLAError, SpecError
+
+app = typer.Typer(
+    name="medvla-safety",
+    help="A formal-verification-first safety kernel for VLM-driven medical robots.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+audit_app = typer.Typer(help="Audit logs: verify the hash chain.", no_args_is_help=True)
+app.add_typer(audit_app, name="audit")
+
+out = Console()
+err = Console(stderr=True)
+
+EXIT_SPEC_ERROR = 3
+
+SpecArg = Annotated[
+    str, typer.Argument(help="A spec file or a registered spec id.", metavar="SPEC")
+]
+FormatOpt = Annotated[str, typer.Option("--format", "-f", help="table or json.")]
+
+
+def _fail_spec(exc: SpecError) -> typer.Exit:
+    err.print(f"[bold red]spec error[/] ({len(exc.issues)} problem(s)):")
+    for issue in exc.issues:
+        err.print(f"  {issue}", markup=False, highlight=False)
+    return typer.Exit(EXIT_SPEC_ERROR)
+
+
+def _load(spec: str) -> Any:
+    from medvla_safety.spec import load_spec
+
+    try:
+        return load_spec(spec)
+    except SpecError as exc:
+        raise _fail_spec(exc) from None
+
+
+def _check_format(fmt: str) -> None:
+    if fmt not in ("table", "json"):
+        err.print(f"[red]--format must be 'table' or 'json', not {fmt!r}[/]")
+        raise typer.Exit(64)
+
+
+@app.command()
+def prove(
+    spec: SpecArg,
+    fmt: FormatOpt = "table",
+    certificate: Annotated[
+        Path | None, typer.Option("--certificate", help="Write a proof certificate here (JSON).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Solver random seed.")] = 0,
+    timeout_ms: Annotated[int, typer.Option(help="Limit per solver query (ms).")] = 10_000,
+    k_max: Annotated[int, typer.Option(help="Largest k for k-induction.")] = 3,
+    depth: Annotated[int, typer.Option(help="Unrolling depth for witnesses.")] = 8,
+    prop: Annotated[
+        list[str] | None,
+        typer.Option("--property", "-p", help="Prove only this property (repeatable)."),
+    ] = None,
+    traces: Annotated[bool, typer.Option(help="Print witness traces too.")] = False,
+) -> None:
+    """Prove every property of SPEC: PROVED, REFUTED (with a counterexample) or UNKNOWN.
+
+    Exit code 0 when all are proved, 1 when any is refuted, 2 when any is unknown, 3 for a
+    spec error.
+    """
+    _check_format(fmt)
+    from medvla_safety.prove import SolverOptions
+    from medvla_safety.prove import prove as run_prove
+
+    loaded = _load(spec)
+    if prop:
+        unknown = sorted(set(prop) - {p.id for p in loaded.properties})
+        if unknown:
+            err.print(f"[red]unknown property id(s): {', '.join(unknown)}[/]")
+            raise typer.Exit(EXIT_SPEC_ERROR)
+    try:
+        options = SolverOptions(seed=seed, timeout_ms=timeout_ms, k_max=k_max, bmc_depth=depth)
+    except ValueError as exc:
+        err.print(f"[red]{exc}[/]")
+        raise typer.Exit(64) from None
+    from rich.progress import Progress
+
+    with Progress(console=err, transient=True, disable=fmt == "json" or not err.is_terminal) as bar:
+        task = bar.add_task("proving", total=None)
+
+        def progress(label: str, done: int, total: int) -> None:
+            bar.update(task, description=f"proving {label}", completed=done, total=total)
+
+        report = run_prove(loaded, options, only=set(prop) if prop else None, progress=progress)
+    if certificate is not None:
+        from medvla_safety.prove.certificate import Certificate
+
+        Certificate.from_report(report).write(certificate)
+    if fmt == "json":
+        out.print_json(json.dumps(report.to_json()))
+    else:
+        _print_report(report, traces)
+        if certificate is not None:
+            out.print(f"certificate written to {certificate}")
+    raise typer.Exit(report.exit_code)
+
+
+def _print_report(report: Any, traces: bool) -> None:
+    colours = {"PROVED": "green", "REFUTED": "red", "UNKNOWN": "yellow"}
+    table = Table(
+        title=f"{report.spec_id} {report.spec_version}  (sha256 {report.spec_sha256[:12]}…)"
+    )
+    table.add_column("property")
+    table.add_column("kind")
+    table.add_column("verdict")
+    table.add_column("evidence", overflow="fold")
+    table.add_column("s", justify="right")
+    for r in report.results:
+        c = colours[r.verdict.value]
+        evidence = r.message
+        if r.core:
+            evidence += f"\nrelies on: {', '.join(r.core)}"
+        table.add_row(r.id, r.kind, f"[{c}]{r.verdict.value}[/]", evidence, f"{r.seconds:.3f}")
+    out.print(table)
+    for r in report.results:
+        show = r.trace is not None and (r.verdict.value != "PROVED" or traces)
+        if show:
+            assert r.trace is not None
+            title = {
+                "counterexample": "counterexample",
+                "witness": "witness",
+                "counterexample-to-induction": "counterexample to induction (not from an "
+                "initial state; add a lemma)",
+            }[r.trace.kind]
+            out.print(f"\n[bold]{r.id}[/]: {title}")
+            out.print(r.trace.to_text(), markup=False, highlight=False)
+        if traces:
+            for name, t in r.witnesses.items():
+                out.print(f"\n[bold]{r.id}[/]: witness for {name}")
+                out.print(t.to_text(), markup=False, highlight=False)
+    c = colours[report.verdict.value]
+    out.print(
+        f"\n[{c}]{report.verdict.value}[/] — {len(report.results)} checks in "
+        f"{report.seconds:.2f} s with {report.solver}, seed {report.seed}"
+    )
+
+
+@app.command()
+def schema(
+    output: Annotated[Path | None, typer.Option("--out", "-o", help="Write here.")] = None,
+) -> None:
+    """Print the JSON Schema of the spec format, for editors."""
+    from medvla_safety.spec.model import SpecModel
+
+    text = json.dumps(SpecModel.model_json_schema(), indent=2)
+    if output:
+        output.write_text(text + "\n", encoding="utf-8")
+    else:
+        sys.stdout.write(text + "\n")
+
+
+@app.command()
+def show(spec: SpecArg) -> None:
+    """Show a spec in readable form: functions, preconditions and effects, state, constants."""
+    from medvla_safety.spec.report import describe
+
+    describe(_load(spec), out)
+
+
+@app.command()
+def specs() -> None:
+    """List the registered spec ids."""
+    from medvla_safety.spec import builtin_specs
+
+    for sid, path in builtin_specs().items():
+        out.print(f"{sid}  {path}", markup=False, highlight=False)
+
+
+@audit_app.command("verify")
+def audit_verify(
+    log: Annotated[Path, typer.Argument(help="The JSONL audit log.")],
+    fmt: FormatOpt = "table",
+) -> None:
+    """Verify an audit log's hash chain.
+
+    Reports the first altered, reordered, missing or torn record. Exit 0 when intact, 1
+    otherwise.
+    """
+    _check_format(fmt)
+    from medvla_safety.audit import verify_log
+
+    result = verify_log(log)
+    if fmt == "json":
+        out.print_json(json.dumps(result.to_json()))
+    elif result.ok:
+        out.print(
+            f"[green]OK[/] {log}: {result.records} records intact "
+            f"({result.allowed} allowed, {result.rejected} rejected, {result.resets} resets)"
+        )
+    else:
+        p = result.problem
+        assert p is not None
+        out.print(
+            f"[red]BROKEN[/] {log}: {p.kind} record at line {p.line}"
+            + (f" (seq {p.sequence})" if p.sequence is not None else "")
+            + f": {p.message}; {result.records} records before it are intact"
+        )
+    raise typer.Exit(0 if result.ok else 1)
+
+
+def main() -> None:
+    """Entry point of the ``medvla-safety`` script."""
+    try:
+        app()
+    except SpecError as exc:
+        for issue in exc.issues:
+            err.print(str(issue), markup=False, highlight=False)
+        sys.exit(EXIT_SPEC_ERROR)
+    except CertificateError as exc:
+        err.print(f"certificate error: {exc}", markup=False, highlight=False)
+        sys.exit(1)
+    except MedVLAError as exc:
+        err.print(f"error: {exc}", markup=False, highlight=False)
+        sys.exit(1)

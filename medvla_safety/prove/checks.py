@@ -1,0 +1,560 @@
+"""One check per property kind, and the built-in well-formedness checks (``wf:``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import z3
+
+from medvla_safety.expr.nodes import Kind
+from medvla_safety.expr.text import to_text
+from medvla_safety.prove.engine import Prover, _Path
+from medvla_safety.prove.results import PropertyResult, Trace, Verdict
+from medvla_safety.prove.solver import make_solver
+from medvla_safety.spec.compiled import Property
+
+__all__ = ["check_property", "well_formedness"]
+
+
+def _result(prop: Property, verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
+    return PropertyResult(prop.id, prop.kind, verdict, message, **kw)
+
+
+def _from_k(
+    prop: Property,
+    pv: Prover,
+    q: Any,
+    span: int,
+    ok: str,
+    bad: str,
+    explain: Callable[[Trace], tuple[str, ...]] | None = None,
+    negated: Any = None,
+) -> PropertyResult:
+    verdict, k, trace, core, reason = pv.k_induction(q, span, explain, negated)
+    if verdict is Verdict.PROVED:
+        return _result(prop, verdict, f"{ok} (k-induction, k={k})", k=k, core=core)
+    if verdict is Verdict.REFUTED:
+        assert trace is not None
+        return _result(
+            prop, verdict, f"{bad} after {len(trace.steps) - 1 - span} step(s)", trace=trace, k=k
+        )
+    return _result(
+        prop, verdict, f"undecided: {reason}", trace=trace, reason_unknown=reason, k=None, core=core
+    )
+
+
+def check_invariant(pv: Prover, prop: Property) -> PropertyResult:
+    assert prop.condition is not None
+    cond = prop.condition
+    r = _from_k(
+        prop,
+        pv,
+        pv.state_q(cond),
+        0,
+        "holds in every reachable state",
+        "violated in a reachable state",
+        pv.explain_state(cond, "state s{i} violates: " + to_text(cond)),
+    )
+    if r.verdict is Verdict.PROVED:
+        pv.lemma(prop.id, cond)
+    return r
+
+
+def check_action(pv: Prover, prop: Property) -> PropertyResult:
+    assert prop.condition is not None and prop.function is not None
+    action = pv.spec.functions[prop.function]
+    cond = prop.condition
+
+    def q(p: _Path, i: int) -> Any:
+        s = p.state(i)
+        return z3.Implies(pv.enc.guard(action, s), pv.enc.term(cond, s))
+
+    def explain(trace: Trace) -> tuple[str, ...]:
+        head = (
+            f"{prop.function} is enabled in state s{trace.steps[-1].index}, "
+            f"but its required condition fails:"
+        )
+        return (head, *pv.explain_state(cond, "{i}")(trace)[1:])
+
+    def negated(p: _Path, i: int) -> Any:
+        s = p.state(i)
+        return z3.And(pv.tracked_guard(action, s), z3.Not(pv.enc.term(cond, s)))
+
+    r = _from_k(
+        prop,
+        pv,
+        q,
+        0,
+        f"{prop.function} is enabled only when the condition holds",
+        f"{prop.function} enabled where the condition fails",
+        explain,
+        negated,
+    )
+    if r.verdict is Verdict.PROVED:
+        from medvla_safety.expr.nodes import BOOL, Implies
+
+        pv.lemma(prop.id, Implies(action.guard, cond, type=BOOL))
+    return r
+
+
+def check_always_enabled(pv: Prover, prop: Property) -> PropertyResult:
+    assert prop.function is not None
+    action = pv.spec.functions[prop.function]
+    r = _from_k(
+        prop,
+        pv,
+        lambda p, i: pv.enc.guard(action, p.state(i)),
+        0,
+        f"{prop.function} is enabled in every reachable state",
+        f"{prop.function} disabled in a reachable state",
+        pv.explain_state(action.guard, f"{prop.function}'s guard fails in s{{i}}:"),
+    )
+    if r.verdict is Verdict.PROVED:
+        pv.lemma(prop.id, action.guard)
+    return r
+
+
+def check_latch(pv: Prover, prop: Property) -> PropertyResult:
+    assert prop.flag is not None
+    enc, spec, flag = pv.enc, pv.spec, prop.flag
+    others = [a for n, a in spec.functions.items() if n not in prop.allowed]
+
+    def blocked(p: _Path, i: int) -> Any:
+        s = p.state(i)
+        return z3.Implies(s[flag], z3.And(*[z3.Not(enc.guard(a, s)) for a in others]))
+
+    def blocked_negated(p: _Path, i: int) -> Any:
+        s = p.state(i)
+        return z3.And(s[flag], z3.Or(*[pv.tracked_guard(a, s) for a in others]))
+
+    def holds(p: _Path, i: int) -> Any:
+        pre, post, act = p.state(i), p.state(i + 1), p.action(i)
+        clearers = [act == enc.label_of[f"operator:{c}"] for c in prop.cleared_by]
+        return z3.Implies(
+            z3.And(pre[flag], z3.Not(z3.Or(*clearers)) if clearers else True), post[flag]
+        )
+
+    def explain_blocked(trace: Trace) -> tuple[str, ...]:
+        s = trace.steps[-1].state
+        enabled = [a.name for a in others if pv.spec.compiled_guards[a.name](_gate_view(pv, s))]
+        return (
+            f"{flag} is set in s{trace.steps[-1].index}, yet {', '.join(enabled) or '?'} "
+            f"is enabled (only {', '.join(prop.allowed)} may be)",
+        )
+
+    def explain_holds(trace: Trace) -> tuple[str, ...]:
+        last = trace.steps[-2]
+        return (
+            f"{flag} is set in s{last.index} and cleared in s{last.index + 1} by "
+            f"{last.action}, which is not an operator reset",
+        )
+
+    parts = [
+        _from_k(prop, pv, blocked, 0, "", "", explain_blocked, blocked_negated),
+        _from_k(prop, pv, holds, 1, "", "", explain_holds),
+    ]
+    for r in parts:
+        if r.verdict is Verdict.REFUTED:
+            assert r.trace is not None
+            what = (
+                "another function is enabled while latched"
+                if r is parts[0]
+                else "the latch is cleared by something other than "
+                + (", ".join(f"operator:{c}" for c in prop.cleared_by) or "nothing")
+            )
+            return _result(prop, Verdict.REFUTED, what, trace=r.trace, k=r.k)
+    for r in parts:
+        if r.verdict is Verdict.UNKNOWN:
+            return r
+    from medvla_safety.expr.nodes import BOOL, And, Implies, Not, Var
+
+    blocked_expr = Implies(
+        Var(flag, type=BOOL),
+        And(tuple(Not(a.guard, type=BOOL) for a in others) or (Var(flag, type=BOOL),), type=BOOL),
+        type=BOOL,
+    )
+    pv.lemma(prop.id, blocked_expr)
+    core = tuple(sorted(set(parts[0].core) | set(parts[1].core)))
+    ks = [r.k for r in parts if r.k is not None]
+    return _result(
+        prop,
+        Verdict.PROVED,
+        f"while {flag} is set only {', '.join(prop.allowed)} is enabled, and only "
+        f"{', '.join('operator:' + c for c in prop.cleared_by) or 'nothing'} clears it",
+        k=max(ks) if ks else None,
+        core=core,
+    )
+
+
+def check_live(pv: Prover, prop: Property) -> PropertyResult:
+    enc, spec = pv.enc, pv.spec
+    depth = prop.depth if prop.depth is not None else pv.options.bmc_depth
+    witnesses: dict[str, Trace] = {}
+    problems: list[str] = []
+    unknown: list[str] = []
+    first_trace: Trace | None = None
+    for name in prop.functions:
+        action = spec.functions[name]
+        # 1. the guard is satisfiable at all (under domains and assumptions)
+        solver = make_solver(pv.options)
+        s = enc.vars("live")
+        enc.assert_named(solver, enc.state_facts(s))
+        clause_lits = {}
+        for cname, c in enc.guard_clauses(action, s):
+            lit = z3.Bool(f"clause|{cname}")
+            clause_lits[str(lit)] = cname
+            solver.add(z3.Implies(lit, c))
+        lits = [z3.Bool(f"clause|{n}") for n in clause_lits.values()]
+        res = solver.check(*lits, *enc.tracks.values())
+        if res == z3.unsat:
+            core = sorted(clause_lits.get(str(c), _track_name(pv, c)) for c in solver.unsat_core())
+            problems.append(f"{name}: contradictory guard ({', '.join(core)} cannot all hold)")
+            continue
+        if res != z3.sat:
+            unknown.append(f"{name}: {solver.reason_unknown()}")
+            continue
+
+        # 2. enabled in some reachable state
+        def enabled(p: _Path, i: int, a: Any = action) -> Any:
+            return enc.guard(a, p.state(i))
+
+        verdict, trace, _found, why = pv.find(enabled, depth)
+        if trace is not None:
+            witnesses[name] = trace
+            continue
+        if verdict is Verdict.PROVED:
+            problems.append(f"{name}: dead (never enabled in any reachable state; proved)")
+        else:
+            unknown.append(f"{name}: not enabled within depth {depth} ({why})")
+    if problems:
+        return _result(
+            prop,
+            Verdict.REFUTED,
+            "; ".join(problems),
+            witnesses=witnesses,
+            depth=depth,
+            trace=first_trace,
+        )
+    if unknown:
+        return _result(
+            prop,
+            Verdict.UNKNOWN,
+            "; ".join(unknown),
+            witnesses=witnesses,
+            depth=depth,
+            reason_unknown="; ".join(unknown),
+        )
+    longest = max((len(t.steps) - 1 for t in witnesses.values()), default=0)
+    return _result(
+        prop,
+        Verdict.PROVED,
+        f"every function is enabled in some reachable state (witnesses within "
+        f"{longest} step(s)); no guard is contradictory",
+        witnesses=witnesses,
+        depth=depth,
+    )
+
+
+def _track_name(pv: Prover, lit: Any) -> str:
+    for n, t in pv.enc.tracks.items():
+        if str(t) == str(lit):
+            return n
+    return str(lit)
+
+
+def check_reachable(pv: Prover, prop: Property) -> PropertyResult:
+    assert prop.condition is not None
+    depth = prop.depth if prop.depth is not None else pv.options.bmc_depth
+    verdict, trace, found, why = pv.find(pv.state_q(prop.condition), depth)
+    if trace is not None:
+        return _result(
+            prop,
+            Verdict.PROVED,
+            f"reachable in {found} step(s): {' → '.join(trace.actions) or 'initially'}",
+            trace=trace,
+            depth=found,
+        )
+    if verdict is Verdict.PROVED:
+        return _result(
+            prop,
+            Verdict.REFUTED,
+            "the goal is unreachable: its negation is an invariant (proved)",
+            depth=depth,
+        )
+    return _result(
+        prop,
+        Verdict.UNKNOWN,
+        f"no witness within depth {depth}; {why}",
+        depth=depth,
+        reason_unknown=why,
+    )
+
+
+def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
+    assert prop.condition is not None and prop.measure is not None
+    enc, term_expr, meas = pv.enc, prop.condition, prop.measure
+    operator_labels = [enc.label_of[a.label] for a in pv.spec.operator.values()]
+
+    def nonneg(p: _Path, i: int) -> Any:
+        s = p.state(i)
+        return z3.Implies(z3.Not(enc.term(term_expr, s)), enc.term(meas, s) >= 0)
+
+    def decreases(p: _Path, i: int) -> Any:
+        pre, post, act = p.state(i), p.state(i + 1), p.action(i)
+        by_operator = z3.Or(*[act == lbl for lbl in operator_labels]) if operator_labels else False
+        return z3.Implies(
+            z3.And(z3.Not(enc.term(term_expr, pre)), z3.Not(by_operator)),
+            z3.Or(enc.term(term_expr, post), enc.term(meas, post) < enc.term(meas, pre)),
+        )
+
+    parts = [
+        _from_k(prop, pv, nonneg, 0, "", "the measure is negative in a non-terminal state"),
+        _from_k(
+            prop,
+            pv,
+            decreases,
+            1,
+            "",
+            "a step from a non-terminal state does not decrease the measure",
+        ),
+    ]
+    bound_note = ""
+    if prop.within is not None:
+        bound = pv.base.check(1, [enc.term(meas, pv.base.state(0)) > prop.within])
+        if bound.result == z3.sat:
+            trace = pv.base.trace(bound.model, 1, "counterexample")
+            parts.append(
+                _result(
+                    prop,
+                    Verdict.REFUTED,
+                    f"an initial state has measure above {prop.within}",
+                    trace=trace,
+                )
+            )
+        elif bound.result != z3.unsat:
+            parts.append(
+                _result(prop, Verdict.UNKNOWN, "bound undecided", reason_unknown=bound.reason)
+            )
+        else:
+            bound_note = f" within {prop.within} decisions"
+    for part in parts:
+        if part.verdict is Verdict.REFUTED:
+            return part
+    for part in parts:
+        if part.verdict is Verdict.UNKNOWN:
+            return part
+    core = tuple(sorted(set().union(*(set(part.core) for part in parts))))
+    return _result(
+        prop,
+        Verdict.PROVED,
+        f"every run reaches a terminal state{bound_note} (ranking function {to_text(meas)})",
+        core=core,
+        k=max((r.k or 0) for r in parts),
+    )
+
+
+def check_step(pv: Prover, prop: Property) -> PropertyResult:
+    assert prop.condition is not None
+    enc, rel = pv.enc, prop.condition
+
+    def q(p: _Path, i: int) -> Any:
+        body = enc.term(rel, p.state(i), p.state(i + 1))
+        if prop.function is not None:
+            return z3.Implies(p.action(i) == enc.label_of[prop.function], body)
+        return body
+
+    return _from_k(prop, pv, q, 1, "holds across every reachable step", "violated by a step")
+
+
+_CHECKS: dict[str, Callable[[Prover, Property], PropertyResult]] = {
+    "invariant": check_invariant,
+    "action": check_action,
+    "always_enabled": check_always_enabled,
+    "latch": check_latch,
+    "live": check_live,
+    "reachable": check_reachable,
+    "terminates": check_terminates,
+    "step": check_step,
+}
+
+
+def check_property(pv: Prover, prop: Property) -> PropertyResult:
+    """Check one property of the spec."""
+    return pv.timed(prop, lambda: _CHECKS[prop.kind](pv, prop))
+
+
+def _wf(pid: str, verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
+    return PropertyResult(pid, "well-formed", verdict, message, **kw)
+
+
+def _gate_view(pv: Prover, state: Mapping[str, object]) -> dict[str, object]:
+    from fractions import Fraction
+
+    out: dict[str, object] = {}
+    for n, v in pv.spec.variables.items():
+        if v.role == "hidden":
+            continue
+        val = state[n]
+        out[n] = float(val) if isinstance(val, Fraction) else val
+    return out
+
+
+def wf_assumptions(pv: Prover) -> PropertyResult:
+    solver = make_solver(pv.options)
+    pv.enc.assert_named(solver, pv.enc.state_facts(pv.enc.vars("wf")))
+    res = solver.check(*pv.enc.tracks.values())
+    if res == z3.sat:
+        return _wf(
+            "wf:assumptions-consistent",
+            Verdict.PROVED,
+            "the domains and assumptions admit at least one state",
+        )
+    if res == z3.unsat:
+        core = tuple(sorted(_track_name(pv, c) for c in solver.unsat_core()))
+        return _wf(
+            "wf:assumptions-consistent",
+            Verdict.REFUTED,
+            f"no state satisfies the domains and assumptions ({', '.join(core)}); every "
+            "property would hold vacuously",
+            core=core,
+        )
+    return _wf(
+        "wf:assumptions-consistent",
+        Verdict.UNKNOWN,
+        "undecided",
+        reason_unknown=solver.reason_unknown(),
+    )
+
+
+def wf_init(pv: Prover) -> PropertyResult:
+    r = pv.base.check(1, [])
+    if r.result == z3.sat:
+        return _wf(
+            "wf:init-satisfiable",
+            Verdict.PROVED,
+            "an initial state exists",
+            trace=pv.base.trace(r.model, 1, "witness"),
+        )
+    if r.result == z3.unsat:
+        return _wf(
+            "wf:init-satisfiable",
+            Verdict.REFUTED,
+            f"no initial state exists ({', '.join(r.core)}); every property would hold vacuously",
+            core=r.core,
+        )
+    return _wf("wf:init-satisfiable", Verdict.UNKNOWN, "undecided", reason_unknown=r.reason)
+
+
+def wf_effects(pv: Prover) -> PropertyResult:
+    enc, spec = pv.enc, pv.spec
+
+    # per reachable state: whenever an action is enabled its effects stay in the domains
+    def q(p: _Path, i: int) -> Any:
+        s = p.state(i)
+        conds = []
+        for action in spec.actions:
+            obligations = []
+            for e in action.effects:
+                v = spec.variables[e.var]
+                if v.type.kind not in (Kind.INT, Kind.REAL):
+                    continue
+                values = [enc.term(x, s) for x in e.exprs]
+                if e.kind in ("set", "one_of"):
+                    obligations += [enc.in_domain(v, x) for x in values]
+                elif e.kind == "between":
+                    lo, hi = values
+                    obligations.append(
+                        z3.And(
+                            lo <= hi,
+                            enc.in_domain(v, z3.If(lo >= _lo(enc, v), lo, _lo(enc, v))),
+                            z3.If(lo >= _lo(enc, v), lo, _lo(enc, v)) <= hi,
+                        )
+                    )
+            if obligations:
+                conds.append(z3.Implies(enc.guard(action, s), z3.And(*obligations)))
+        return z3.And(*conds) if conds else z3.BoolVal(True)
+
+    prop = Property(id="wf:effects-in-domain", kind="well-formed")
+    r = _from_k(
+        prop,
+        pv,
+        q,
+        0,
+        "every effect keeps its variable in its domain",
+        "an effect leaves its variable's domain",
+    )
+    return r
+
+
+def _lo(enc: Any, v: Any) -> Any:
+    from fractions import Fraction
+
+    from medvla_safety.expr.to_z3 import literal
+
+    return literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, enc.enums)
+
+
+def wf_environment(pv: Prover) -> PropertyResult:
+    """Every step can complete: for each enabled action, some next state satisfies the rules."""
+    enc = pv.enc
+    solver = make_solver(pv.options)
+    pre, mid = enc.vars("tp"), enc.vars("tm")
+    act = enc.label("tp")
+    enc.assert_named(solver, enc.state_facts(pre))
+    for lemma_name, expr in pv.ind.lemmas:
+        enc.assert_named(solver, [(f"lemma:{lemma_name}", enc.term(expr, pre))])
+    for a in pv.spec.actions:
+        for clause_name, c in enc.guard_clauses(a, pre):
+            enc.assert_named(solver, [(clause_name, z3.Implies(act == enc.label_of[a.label], c))])
+    for c in enc.effects(pre, act, mid):
+        solver.add(c)
+    post = enc.vars("tq")
+    post_facts = [c for _, c in enc.environment(mid, post)] + [c for _, c in enc.state_facts(post)]
+    bound = list(post.values())
+    solver.add(z3.Not(z3.Exists(bound, z3.And(*post_facts))))
+    res = solver.check(*enc.tracks.values())
+    pid = "wf:steps-complete"
+    if res == z3.unsat:
+        return _wf(
+            pid,
+            Verdict.PROVED,
+            "from every state, every enabled action has a next state the environment "
+            "allows (no step is blocked, so no property holds vacuously)",
+        )
+    if res == z3.sat:
+        model = solver.model()
+        state = enc.state_values(model, "tp")
+        label = enc.label_value(model, "tp")
+        from medvla_safety.prove.results import TraceStep
+
+        trace = Trace(
+            "counterexample",
+            (TraceStep(0, state, label),),
+            False,
+            (
+                f"{label} is enabled here but no next state satisfies the environment "
+                "rules, domains and assumptions",
+            ),
+            tuple(n for n, v in pv.spec.variables.items() if v.role == "hidden"),
+        )
+        return _wf(
+            pid, Verdict.REFUTED, f"{label} can be blocked: no next state exists", trace=trace
+        )
+    return _wf(
+        pid, Verdict.UNKNOWN, "undecided (quantified check)", reason_unknown=solver.reason_unknown()
+    )
+
+
+def well_formedness(pv: Prover) -> list[Callable[[], PropertyResult]]:
+    """The built-in checks, in order; each returns a result."""
+    return [
+        lambda: wf_assumptions(pv),
+        lambda: wf_init(pv),
+        lambda: wf_effects(pv),
+    ]
+
+
+def well_formedness_after(pv: Prover) -> list[Callable[[], PropertyResult]]:
+    """Built-in checks that use the lemmas proved by the properties."""
+    return [lambda: wf_environment(pv)]

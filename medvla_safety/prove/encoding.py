@@ -1,0 +1,211 @@
+"""The spec as a transition system in Z3.
+
+A step from decision state ``s_i`` takes an action ``a_i`` (a function or operator action)
+whose guard holds in ``s_i``; its effects give an intermediate state ``m_i``; the
+environment then moves the observed and hidden variables to ``s_{i+1}`` within the declared
+rules, while controlled variables stay as the effects left them. Every decision state
+satisfies the variables' domains and the assumptions (perception bounds, state-only rules).
+
+Named parts (guard clauses, environment rules, assumptions, initial clauses, lemmas) are
+asserted behind tracking literals, so an unsat core names the parts a proof relied on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from fractions import Fraction
+from typing import Any
+
+import z3
+
+from medvla_safety.expr.nodes import Expr, Kind
+from medvla_safety.expr.to_z3 import EnumSorts, fresh_sort_name, literal, to_z3
+from medvla_safety.spec.compiled import Action, Spec, Variable
+
+__all__ = ["Encoding", "Named"]
+
+Named = tuple[str | None, Any]
+"""A constraint and the name it is tracked under (None: always asserted, never in cores)."""
+
+
+class Encoding:
+    """Z3 terms for the states, actions and steps of one spec."""
+
+    def __init__(self, spec: Spec) -> None:
+        self.spec = spec
+        self.enums = EnumSorts()
+        labels = [a.label for a in spec.actions]
+        self.label_sort, consts = z3.EnumSort(fresh_sort_name("Action"), labels)
+        self.label_of: dict[str, Any] = dict(zip(labels, consts, strict=True))
+        self.tracks: dict[str, Any] = {}
+        self._terms: dict[tuple[str, str], dict[str, Any]] = {}
+        self._labels: dict[str, Any] = {}
+
+    # ---- names and terms ------------------------------------------------------------------
+    def track(self, name: str) -> Any:
+        """The tracking literal of a named part (created on first use)."""
+        lit = self.tracks.get(name)
+        if lit is None:
+            lit = z3.Bool(f"track|{name}")
+            self.tracks[name] = lit
+        return lit
+
+    def _sort(self, v: Variable) -> Any:
+        k = v.type.kind
+        if k is Kind.BOOL:
+            return z3.BoolSort()
+        if k is Kind.INT:
+            return z3.IntSort()
+        if k is Kind.REAL:
+            return z3.RealSort()
+        return self.enums.sort(v.type)
+
+    def vars(self, tag: str) -> dict[str, Any]:
+        """The state-variable terms of the state tagged ``tag`` (``s0``, ``m3``, ``i2``…)."""
+        key = ("state", tag)
+        if key not in self._terms:
+            self._terms[key] = {
+                n: z3.Const(f"{n}@{tag}", self._sort(v)) for n, v in self.spec.variables.items()
+            }
+        return self._terms[key]
+
+    def label(self, tag: str) -> Any:
+        """The action taken from the state tagged ``tag``."""
+        if tag not in self._labels:
+            self._labels[tag] = z3.Const(f"action@{tag}", self.label_sort)
+        return self._labels[tag]
+
+    def term(self, expr: Expr, now: dict[str, Any], nxt: dict[str, Any] | None = None) -> Any:
+        """Translate ``expr`` over state terms ``now`` (and ``nxt`` for ``next(x)``)."""
+
+        def lookup(name: str, is_next: bool) -> Any:
+            if is_next:
+                if nxt is None:
+                    raise KeyError(f"next({name}) outside a step")
+                return nxt[name]
+            return now[name]
+
+        return to_z3(expr, lookup, self.enums)
+
+    # ---- constraints ----------------------------------------------------------------------
+    def in_domain(self, v: Variable, x: Any) -> Any:
+        """``x`` lies in the domain of ``v``."""
+        if v.lo is None or v.hi is None:
+            return z3.BoolVal(True)
+        lo = literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, self.enums)
+        hi = literal(v.hi if v.type.kind is Kind.INT else Fraction(v.hi), v.type, self.enums)
+        return z3.And(lo <= x, x <= hi)
+
+    def domain(self, s: dict[str, Any]) -> list[Any]:
+        """Domain constraints of every numeric variable in state ``s``."""
+        return [self.in_domain(v, s[n]) for n, v in self.spec.variables.items() if v.lo is not None]
+
+    def assumptions(self, s: dict[str, Any]) -> list[Named]:
+        """The assumptions every decision state satisfies."""
+        return [(f"assume:{a.id}", self.term(a.expr, s)) for a in self.spec.assumptions]
+
+    def state_facts(self, s: dict[str, Any]) -> list[Named]:
+        """Domains (untracked) and assumptions (tracked) of a decision state."""
+        return [(None, c) for c in self.domain(s)] + self.assumptions(s)
+
+    def init(self, s: dict[str, Any]) -> list[Named]:
+        """The initial condition on state ``s``."""
+        return [(f"init:{c.id}", self.term(c.expr, s)) for c in self.spec.init]
+
+    def guard_clauses(self, action: Action, s: dict[str, Any]) -> list[tuple[str, Any]]:
+        """The clauses of ``action``'s guard in state ``s``, each by name."""
+        return [(f"guard:{action.label}.{c.id}", self.term(c.expr, s)) for c in action.clauses]
+
+    def guard(self, action: Action, s: dict[str, Any]) -> Any:
+        """``action``'s guard in state ``s`` as one term."""
+        return self.term(action.guard, s)
+
+    def effects(self, pre: dict[str, Any], act: Any, mid: dict[str, Any]) -> list[Any]:
+        """What the chosen action ``act`` does: ``pre`` → ``mid``."""
+        out = []
+        for name, v in self.spec.variables.items():
+            chain = pre[name]
+            nondet: list[Any] = []
+            for action in reversed(self.spec.actions):
+                e = action.effect_on(name)
+                if e is None:
+                    continue
+                is_a = act == self.label_of[action.label]
+                if e.kind == "set":
+                    value = self.term(e.exprs[0], pre)
+                    if v.type.kind is Kind.REAL and z3.is_int(value):
+                        value = z3.ToReal(value)
+                    chain = z3.If(is_a, value, chain)
+                    continue
+                nondet.append(is_a)
+                if e.kind == "any":
+                    out.append(z3.Implies(is_a, self.in_domain(v, mid[name])))
+                elif e.kind == "between":
+                    lo, hi = (self.term(x, pre) for x in e.exprs)
+                    out.append(
+                        z3.Implies(
+                            is_a,
+                            z3.And(lo <= mid[name], mid[name] <= hi, self.in_domain(v, mid[name])),
+                        )
+                    )
+                else:
+                    options = [mid[name] == self.term(x, pre) for x in e.exprs]
+                    out.append(z3.Implies(is_a, z3.Or(*options)))
+            if nondet:
+                out.append(z3.Implies(z3.Not(z3.Or(*nondet)), mid[name] == chain))
+            else:
+                out.append(mid[name] == chain)
+        return out
+
+    def environment(self, mid: dict[str, Any], post: dict[str, Any]) -> list[Named]:
+        """What may change between decisions: ``mid`` → ``post``."""
+        out: list[Named] = []
+        for name, v in self.spec.variables.items():
+            if v.role == "controlled":
+                out.append((None, post[name] == mid[name]))
+        for rule in self.spec.environment:
+            if rule.transition:
+                out.append((f"env:{rule.id}", self.term(rule.expr, mid, post)))
+        return out
+
+    def step(self, pre_tag: str, mid_tag: str, post_tag: str) -> list[Named]:
+        """Every constraint of one step, ``pre`` → ``post`` (post's state facts included)."""
+        pre, mid, post = self.vars(pre_tag), self.vars(mid_tag), self.vars(post_tag)
+        act = self.label(pre_tag)
+        out: list[Named] = []
+        for action in self.spec.actions:
+            is_a = act == self.label_of[action.label]
+            for name, clause in self.guard_clauses(action, pre):
+                out.append((name, z3.Implies(is_a, clause)))
+        out.extend((None, c) for c in self.effects(pre, act, mid))
+        out.extend(self.environment(mid, post))
+        out.extend(self.state_facts(post))
+        return out
+
+    def assert_named(self, solver: Any, named: Iterable[Named], guard: Any = None) -> None:
+        """Add constraints to ``solver``, behind their tracking literals (and ``guard``)."""
+        for name, c in named:
+            body = c if name is None else z3.Implies(self.track(name), c)
+            solver.add(body if guard is None else z3.Implies(guard, body))
+
+    # ---- reading models -------------------------------------------------------------------
+    def value(self, model: Any, term: Any, v: Variable) -> object:
+        """A variable's value in ``model`` as a language value."""
+        x = model.eval(term, model_completion=True)
+        k = v.type.kind
+        if k is Kind.BOOL:
+            return bool(z3.is_true(x))
+        if k is Kind.INT:
+            return int(x.as_long())
+        if k is Kind.REAL:
+            return Fraction(x.as_fraction())
+        return str(x.decl().name())
+
+    def state_values(self, model: Any, tag: str) -> dict[str, object]:
+        """Every variable of the state tagged ``tag`` in ``model``."""
+        terms = self.vars(tag)
+        return {n: self.value(model, terms[n], v) for n, v in self.spec.variables.items()}
+
+    def label_value(self, model: Any, tag: str) -> str:
+        """The action taken from ``tag`` in ``model``."""
+        return str(model.eval(self.label(tag), model_completion=True).decl().name())

@@ -1,0 +1,250 @@
+"""k-induction with bounded model checking, over the encoding of one spec.
+
+For a property Q (of one state, or of one step), the base case searches every path from an
+initial state up to depth k for a violation (a real counterexample: REFUTED); the induction
+step shows that k consecutive states (steps) satisfying Q, the domains, the assumptions and the
+invariants proved so far (lemmas) cannot be followed by one that violates it (PROVED). When
+neither settles it up to ``k_max`` the verdict is UNKNOWN, with the counterexample to
+induction for the person who must add a lemma.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import z3
+
+from medvla_safety.expr.evaluate import explain
+from medvla_safety.expr.nodes import Expr, Kind
+from medvla_safety.expr.text import format_value, to_text
+from medvla_safety.prove.encoding import Encoding, Named
+from medvla_safety.prove.results import PropertyResult, Trace, TraceStep, Verdict
+from medvla_safety.prove.solver import SolverOptions, make_solver
+from medvla_safety.spec.compiled import Property, Spec
+
+__all__ = ["Prover"]
+
+Q = Callable[["_Path", int], Any]
+"""A property at position i of a path: a Z3 term over the path's states (and step i)."""
+
+
+@dataclass
+class _Check:
+    result: Any  # z3.sat / unsat / unknown
+    model: Any = None
+    core: tuple[str, ...] = ()
+    reason: str | None = None
+
+
+class _Path:
+    """A path s_0 … s_n in one incremental solver; step i is active under literal act_i."""
+
+    def __init__(self, enc: Encoding, options: SolverOptions, prefix: str, with_init: bool) -> None:
+        self.enc = enc
+        self.prefix = prefix
+        self.with_init = with_init
+        self.solver = make_solver(options)
+        self.acts: list[Any] = []
+        self.n = 0
+        self.lemmas: list[tuple[str, Expr]] = []
+
+    def tag(self, i: int) -> str:
+        return f"{self.prefix}{i}"
+
+    def state(self, i: int) -> dict[str, Any]:
+        self.ensure(i + 1)
+        return self.enc.vars(self.tag(i))
+
+    def action(self, i: int) -> Any:
+        self.ensure(i + 2)
+        return self.enc.label(self.tag(i))
+
+    def ensure(self, n_states: int) -> None:
+        enc = self.enc
+        while self.n < n_states:
+            i = self.n
+            if i == 0:
+                s0 = enc.vars(self.tag(0))
+                facts: list[Named] = enc.state_facts(s0)
+                if self.with_init:
+                    facts += enc.init(s0)
+                enc.assert_named(self.solver, facts)
+            else:
+                act = z3.Bool(f"act|{self.prefix}{i - 1}")
+                enc.assert_named(
+                    self.solver,
+                    enc.step(self.tag(i - 1), f"{self.prefix}m{i - 1}", self.tag(i)),
+                    guard=act,
+                )
+                self.acts.append(act)
+            s = enc.vars(self.tag(i))
+            for name, expr in self.lemmas:
+                enc.assert_named(self.solver, [(f"lemma:{name}", enc.term(expr, s))])
+            self.n += 1
+
+    def add_lemma(self, name: str, expr: Expr) -> None:
+        self.lemmas.append((name, expr))
+        for i in range(self.n):
+            s = self.enc.vars(self.tag(i))
+            self.enc.assert_named(self.solver, [(f"lemma:{name}", self.enc.term(expr, s))])
+
+    def check(self, n_states: int, extra: Iterable[Any]) -> _Check:
+        """Is there a path of ``n_states`` states satisfying ``extra``?"""
+        self.ensure(n_states)
+        self.solver.push()
+        try:
+            for c in extra:
+                self.solver.add(c)
+            tracks = list(self.enc.tracks.values())
+            assumptions = tracks + self.acts[: max(n_states - 1, 0)]
+            res = self.solver.check(*assumptions)
+            if res == z3.sat:
+                return _Check(res, model=self.solver.model())
+            if res == z3.unsat:
+                names = {str(lit): n for n, lit in self.enc.tracks.items()}
+                core = tuple(
+                    sorted(names[str(c)] for c in self.solver.unsat_core() if str(c) in names)
+                )
+                return _Check(res, core=core)
+            return _Check(res, reason=self.solver.reason_unknown())
+        finally:
+            self.solver.pop()
+
+    def trace(
+        self, model: Any, n_states: int, kind: str, explanation: tuple[str, ...] = ()
+    ) -> Trace:
+        steps = []
+        for i in range(n_states):
+            action = self.enc.label_value(model, self.tag(i)) if i < n_states - 1 else None
+            steps.append(TraceStep(i, self.enc.state_values(model, self.tag(i)), action))
+        hidden = tuple(n for n, v in self.enc.spec.variables.items() if v.role == "hidden")
+        return Trace(kind, tuple(steps), self.with_init, explanation, hidden)
+
+
+class Prover:
+    """Proves every property of one spec. Use :func:`medvla_safety.prove.prove`."""
+
+    def __init__(self, spec: Spec, options: SolverOptions) -> None:
+        self.spec = spec
+        self.options = options
+        self.enc = Encoding(spec)
+        self.base = _Path(self.enc, options, "s", with_init=True)
+        self.ind = _Path(self.enc, options, "i", with_init=False)
+
+    # ---- the core loop --------------------------------------------------------------------
+    def k_induction(
+        self,
+        q: Q,
+        span: int,
+        explain_fail: Callable[[Trace], tuple[str, ...]] | None = None,
+        negated: Q | None = None,
+    ) -> tuple[Verdict, int | None, Trace | None, tuple[str, ...], str | None]:
+        """(verdict, k, trace, core, reason) for property ``q`` (span 0: state, 1: step).
+
+        ``negated``, when given, is the violation at the last position written with tracked
+        parts (so the unsat core can name them); it must be equivalent to ``Not(q)``.
+        """
+        neg = negated or (lambda p, i: z3.Not(q(p, i)))
+        reason = None
+        cti: Trace | None = None
+        for k in range(self.options.k_max + 1):
+            n = k + 1 + span
+            base = self.base.check(n, [neg(self.base, k)])
+            if base.result == z3.sat:
+                trace = self.base.trace(base.model, n, "counterexample")
+                if explain_fail is not None:
+                    trace = Trace(trace.kind, trace.steps, True, explain_fail(trace), trace.hidden)
+                return Verdict.REFUTED, k, trace, (), None
+            if base.result != z3.sat and base.result != z3.unsat:
+                reason = base.reason or "unknown"
+            step = self.ind.check(n, [q(self.ind, i) for i in range(k)] + [neg(self.ind, k)])
+            if step.result == z3.unsat:
+                if reason is None:
+                    return Verdict.PROVED, k, None, step.core, None
+                # the induction step holds but a shallower base case was not settled
+                return Verdict.UNKNOWN, k, None, step.core, reason
+            if step.result == z3.sat:
+                cti = self.ind.trace(step.model, n, "counterexample-to-induction")
+            else:
+                reason = step.reason or "unknown"
+        why = reason or (
+            f"not k-inductive for k <= {self.options.k_max} and no counterexample within depth "
+            f"{self.options.k_max}; a supporting invariant (lemma) may be needed"
+        )
+        if cti is not None and explain_fail is not None:
+            cti = Trace(cti.kind, cti.steps, False, explain_fail(cti), cti.hidden)
+        return Verdict.UNKNOWN, None, cti, (), why
+
+    def find(self, goal: Q, depth: int) -> tuple[Verdict | None, Trace | None, int, str | None]:
+        """Search a path from an initial state to a state satisfying ``goal``.
+
+        Returns (None, witness, depth found, None) when found; otherwise the verdict of
+        "``goal`` is unreachable" (PROVED means it is unreachable), with the depth searched.
+        """
+        reason = None
+        for j in range(depth + 1):
+            r = self.base.check(j + 1, [goal(self.base, j)])
+            if r.result == z3.sat:
+                return None, self.base.trace(r.model, j + 1, "witness"), j, None
+            if r.result != z3.unsat:
+                reason = r.reason or "unknown"
+        verdict, _k, _t, _c, why = self.k_induction(lambda p, i: z3.Not(goal(p, i)), 0)
+        if verdict is Verdict.PROVED and reason is None:
+            return Verdict.PROVED, None, depth, None
+        return Verdict.UNKNOWN, None, depth, why or reason
+
+    # ---- helpers --------------------------------------------------------------------------
+    def state_q(self, expr: Expr) -> Q:
+        """The state property ``expr`` at each position of a path."""
+        return lambda p, i: self.enc.term(expr, p.state(i))
+
+    def explain_state(self, expr: Expr, intro: str) -> Callable[[Trace], tuple[str, ...]]:
+        """Lines explaining why ``expr`` fails in a trace's last state."""
+
+        def run(trace: Trace) -> tuple[str, ...]:
+            last = trace.steps[-1].state
+            lines = [intro.format(i=trace.steps[-1].index)]
+            for f in explain(expr, last):
+                where = " / ".join(f.path)
+                values = ", ".join(f"{k} = {_show(v)}" for k, v in f.values.items())
+                lines.append(
+                    f"  fails: {to_text(f.node)}"
+                    + (f"  [{where}]" if where else "")
+                    + (f"  with {values}" if values else "")
+                )
+            return tuple(lines)
+
+        return run
+
+    def tracked_guard(self, action: Any, s: dict[str, Any]) -> Any:
+        """``action``'s guard in ``s`` with each clause behind its tracking literal."""
+        return z3.And(
+            *[z3.Implies(self.enc.track(n), c) for n, c in self.enc.guard_clauses(action, s)]
+        )
+
+    def lemma(self, name: str, expr: Expr) -> None:
+        """Assume the proved invariant ``expr`` in every later induction step."""
+        self.ind.add_lemma(name, expr)
+
+    def timed(self, prop: Property | None, fn: Callable[[], PropertyResult]) -> PropertyResult:
+        """Run one check, recording its time and the property's traceability fields."""
+        start = time.perf_counter()
+        r = fn()
+        from dataclasses import replace
+
+        extra: dict[str, Any] = {"seconds": time.perf_counter() - start}
+        if prop is not None:
+            extra.update(hazards=prop.hazards, requirement=prop.requirement)
+        return replace(r, **extra)
+
+
+def _show(v: object) -> str:
+    return v if isinstance(v, str) else format_value(v)
+
+
+def is_numeric_kind(kind: Kind) -> bool:
+    """True for int and real."""
+    return kind in (Kind.INT, Kind.REAL)

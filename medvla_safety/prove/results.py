@@ -1,0 +1,224 @@
+"""Proof results: honest verdicts, readable traces, and the report of a whole run."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+from fractions import Fraction
+from typing import Any
+
+from medvla_safety.expr.text import format_value
+
+__all__ = ["ProofReport", "PropertyResult", "Trace", "TraceStep", "Verdict", "plain_value"]
+
+
+class Verdict(StrEnum):
+    """The only three answers a proof gives. UNKNOWN is never reported as proven."""
+
+    PROVED = "PROVED"
+    REFUTED = "REFUTED"
+    UNKNOWN = "UNKNOWN"
+
+
+def plain_value(value: object) -> object:
+    """A trace value for JSON: exact rationals become floats when exact, else strings."""
+    if isinstance(value, Fraction):
+        if value.denominator == 1:
+            return float(value.numerator)
+        as_float = float(value)
+        return as_float if Fraction(as_float) == value else format_value(value)
+    return value
+
+
+@dataclass(frozen=True)
+class TraceStep:
+    """One decision state of a trace and the action taken from it.
+
+    Attributes:
+        index: Position in the trace (0 is an initial state for BMC traces).
+        state: Every variable's value, hidden ones included.
+        action: The function (or ``operator:NAME``) taken from this state; None at the end.
+    """
+
+    index: int
+    state: Mapping[str, object]
+    action: str | None = None
+
+
+@dataclass(frozen=True)
+class Trace:
+    """A sequence of states and actions: a counterexample or a witness.
+
+    Attributes:
+        kind: ``counterexample`` or ``witness``.
+        steps: The states, in order.
+        from_init: True when the first state is an initial state (a real run); False for a
+            counterexample to induction that starts in an arbitrary state.
+        explanation: Lines saying what fails (or holds) where, for people.
+        hidden: Names of hidden (ground-truth) variables, marked in tables.
+    """
+
+    kind: str
+    steps: tuple[TraceStep, ...]
+    from_init: bool = True
+    explanation: tuple[str, ...] = ()
+    hidden: tuple[str, ...] = ()
+
+    @property
+    def actions(self) -> tuple[str, ...]:
+        """The actions taken, in order."""
+        return tuple(s.action for s in self.steps if s.action is not None)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready form (exact values written as decimals or ``(p / q)``)."""
+        return {
+            "kind": self.kind,
+            "from_init": self.from_init,
+            "explanation": list(self.explanation),
+            "hidden": list(self.hidden),
+            "steps": [
+                {
+                    "index": s.index,
+                    "state": {k: plain_value(v) for k, v in s.state.items()},
+                    "action": s.action,
+                }
+                for s in self.steps
+            ],
+        }
+
+    def to_text(self) -> str:
+        """A table a person can read: one column per state, changed values marked ``*``."""
+        if not self.steps:
+            return "(empty trace)"
+        names = list(self.steps[0].state)
+        header = ["variable"] + [f"s{s.index}" for s in self.steps]
+        rows = [header]
+        for name in names:
+            label = f"{name} (hidden)" if name in self.hidden else name
+            row = [label]
+            prev: object = None
+            for i, s in enumerate(self.steps):
+                v = s.state.get(name)
+                cell = format_value(v) if not isinstance(v, str) else str(v)
+                if i > 0 and v != prev:
+                    cell += " *"
+                row.append(cell)
+                prev = v
+            rows.append(row)
+        rows.append(["action →"] + [s.action or "" for s in self.steps])
+        widths = [max(len(r[c]) for r in rows) for c in range(len(header))]
+        lines = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths, strict=True)) for r in rows]
+        lines.insert(1, "  ".join("-" * w for w in widths))
+        return "\n".join([*lines, *self.explanation])
+
+
+@dataclass(frozen=True)
+class PropertyResult:
+    """The verdict on one property, with the evidence.
+
+    Attributes:
+        id: The property id (built-in well-formedness checks start with ``wf:``).
+        kind: The property kind.
+        verdict: PROVED, REFUTED or UNKNOWN.
+        message: One line for people.
+        trace: The counterexample (REFUTED) or witness (reachability), if any.
+        witnesses: Per-function witnesses (``live`` properties).
+        core: The named parts of the spec the proof relied on (guard clauses, environment
+            rules, assumptions, lemmas), from the solver's unsat core.
+        k: The induction depth that proved it.
+        depth: The unrolling depth searched.
+        seconds: Wall time spent on this property.
+        reason_unknown: The solver's reason, for UNKNOWN.
+        hazards: Hazards this property addresses.
+        requirement: The requirement it checks.
+    """
+
+    id: str
+    kind: str
+    verdict: Verdict
+    message: str
+    trace: Trace | None = None
+    witnesses: Mapping[str, Trace] = field(default_factory=dict)
+    core: tuple[str, ...] = ()
+    k: int | None = None
+    depth: int | None = None
+    seconds: float = 0.0
+    reason_unknown: str | None = None
+    hazards: tuple[str, ...] = ()
+    requirement: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready form."""
+        return {
+            "id": self.id,
+            "kind": self.kind,
+            "verdict": self.verdict.value,
+            "message": self.message,
+            "trace": self.trace.to_json() if self.trace else None,
+            "witnesses": {k: v.to_json() for k, v in self.witnesses.items()},
+            "core": list(self.core),
+            "k": self.k,
+            "depth": self.depth,
+            "seconds": round(self.seconds, 6),
+            "reason_unknown": self.reason_unknown,
+            "hazards": list(self.hazards),
+            "requirement": self.requirement,
+        }
+
+
+@dataclass(frozen=True)
+class ProofReport:
+    """Every verdict of one proof run, and how it was obtained."""
+
+    spec_id: str
+    spec_version: str
+    spec_sha256: str
+    results: tuple[PropertyResult, ...]
+    solver: str
+    seed: int
+    timeout_ms: int
+    k_max: int
+    bmc_depth: int
+    seconds: float
+    created: str
+    tool_version: str
+
+    @property
+    def verdict(self) -> Verdict:
+        """REFUTED if any is refuted, else UNKNOWN if any is unknown, else PROVED."""
+        verdicts = {r.verdict for r in self.results}
+        if Verdict.REFUTED in verdicts:
+            return Verdict.REFUTED
+        if Verdict.UNKNOWN in verdicts:
+            return Verdict.UNKNOWN
+        return Verdict.PROVED
+
+    @property
+    def exit_code(self) -> int:
+        """0 all proved, 1 any refuted, 2 any unknown (and none refuted)."""
+        return {Verdict.PROVED: 0, Verdict.REFUTED: 1, Verdict.UNKNOWN: 2}[self.verdict]
+
+    def result(self, property_id: str) -> PropertyResult:
+        """The result for one property id."""
+        for r in self.results:
+            if r.id == property_id:
+                return r
+        raise KeyError(property_id)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready form (what ``prove --format json`` prints)."""
+        return {
+            "spec": {"id": self.spec_id, "version": self.spec_version, "sha256": self.spec_sha256},
+            "verdict": self.verdict.value,
+            "exit_code": self.exit_code,
+            "solver": self.solver,
+            "seed": self.seed,
+            "timeout_ms": self.timeout_ms,
+            "k_max": self.k_max,
+            "bmc_depth": self.bmc_depth,
+            "seconds": round(self.seconds, 6),
+            "created": self.created,
+            "tool_version": self.tool_version,
+            "results": [r.to_json() for r in self.results],
+        }

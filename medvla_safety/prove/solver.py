@@ -1,0 +1,59 @@
+"""The one place solvers are made: seeded, with a timeout, and named for certificates."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import z3
+
+__all__ = ["SolverOptions", "make_solver", "solver_name", "solver_version"]
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """How every solver of a proof run is configured.
+
+    Attributes:
+        seed: Z3's random seed; the same seed and version give the same answers.
+        timeout_ms: Limit per solver query; a query that runs out answers UNKNOWN.
+        k_max: Largest k tried for k-induction.
+        bmc_depth: Deepest unrolling searched for witnesses and counterexamples.
+    """
+
+    seed: int = 0
+    timeout_ms: int = 10_000
+    k_max: int = 3
+    bmc_depth: int = 8
+
+    def __post_init__(self) -> None:
+        if self.timeout_ms <= 0:
+            raise ValueError("timeout_ms must be positive")
+        if not 0 <= self.k_max <= 50:
+            raise ValueError("k_max must be between 0 and 50")
+        if not 0 <= self.bmc_depth <= 200:
+            raise ValueError("bmc_depth must be between 0 and 200")
+
+
+def solver_name() -> str:
+    """The solver in certificates, e.g. ``z3 5.4.1``."""
+    return f"z3 {solver_version()}"
+
+
+def solver_version() -> str:
+    """Z3's version string."""
+    return str(z3.get_version_string())
+
+
+def make_solver(options: SolverOptions) -> Any:
+    """A fresh Z3 solver configured from ``options``.
+
+    Example:
+        >>> s = make_solver(SolverOptions(seed=1, timeout_ms=500))
+        >>> s.check()
+        sat
+    """
+    solver = z3.Solver()
+    solver.set("random_seed", options.seed)
+    solver.set("timeout", options.timeout_ms)
+    return solver
