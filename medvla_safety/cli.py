@@ -221,6 +221,35 @@ def audit_verify(
     raise typer.Exit(0 if result.ok else 1)
 
 
+@app.command()
+def demo(
+    output: Annotated[Path, typer.Option("--out", "-o", help="Where results go.")] = Path("out"),
+    spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
+    seed: Annotated[int, typer.Option(help="Seed for everything random.")] = 0,
+) -> None:
+    """The main job on built-in defaults: prove the spec and certify it, then build the gate."""
+    from medvla_safety.gate import Gate
+    from medvla_safety.prove import SolverOptions
+    from medvla_safety.prove import prove as run_prove
+    from medvla_safety.prove.certificate import Certificate
+
+    output.mkdir(parents=True, exist_ok=True)
+    loaded = _load(spec)
+    out.rule(f"1. prove {loaded.id} {loaded.version}")
+    report = run_prove(loaded, SolverOptions(seed=seed))
+    _print_report(report, traces=False)
+    cert_path = output / "certificate.json"
+    Certificate.from_report(report).write(cert_path)
+    (output / "proof.json").write_text(json.dumps(report.to_json(), indent=2) + "\n")
+    if report.exit_code != 0:
+        out.print("[red]the spec is not proved; the gate would refuse this certificate[/]")
+        raise typer.Exit(report.exit_code)
+    gate = Gate.from_spec(loaded, cert_path, audit=output / "audit.jsonl")
+    out.print(f"certificate {cert_path} accepted: gate verified={gate.verified}")
+    gate.close()
+    out.print(f"[green]done[/]: results in {output}/")
+
+
 def main() -> None:
     """Entry point of the ``medvla-safety`` script."""
     try:

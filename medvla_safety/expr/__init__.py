@@ -7,9 +7,9 @@
 
 from medvla_safety.expr.check import Scope, VarInfo, check, check_text, is_constant, state_vars
 from medvla_safety.expr.compile import compile_predicate, compile_value
-from medvla_safety.expr.evaluate import Failure, evaluate, exact, explain
 from medvla_safety.expr.nodes import BOOL, INT, REAL, TYPED_NODES, Expr, Kind, Type, enum_type
 from medvla_safety.expr.parse import Source, parse
+from medvla_safety.expr.reference import Failure, evaluate, exact, explain
 from medvla_safety.expr.text import format_value, to_text
 
 __all__ = [

@@ -234,7 +234,7 @@ class _Checker:
         if node.op == "/":
             if not is_constant(right):
                 raise self.fail("the divisor must be a constant", node.right)
-            from medvla_safety.expr.evaluate import evaluate
+            from medvla_safety.expr.reference import evaluate
 
             if evaluate(right, {}) == 0:
                 raise self.fail("division by zero", node.right)

@@ -22,7 +22,6 @@ from fractions import Fraction
 from typing import Any, Final
 
 from medvla_safety.expr.check import is_constant
-from medvla_safety.expr.evaluate import evaluate
 from medvla_safety.expr.nodes import (
     INT,
     Abs,
@@ -44,6 +43,7 @@ from medvla_safety.expr.nodes import (
     Or,
     Var,
 )
+from medvla_safety.expr.reference import evaluate
 
 __all__ = ["CompiledPredicate", "CompiledValue", "compile_predicate", "compile_value"]
 

@@ -48,9 +48,14 @@ VarLookup = Callable[[str, bool], Any]
 
 
 class EnumSorts:
-    """One Z3 enumeration sort per enum type, created once per context."""
+    """One Z3 enumeration sort per enum type, created once per context.
 
-    def __init__(self) -> None:
+    Args:
+        ctx: The Z3 context terms live in (None: Z3's global context).
+    """
+
+    def __init__(self, ctx: Any = None) -> None:
+        self.ctx = ctx
         self._sorts: dict[tuple[str, tuple[str, ...]], tuple[Any, dict[str, Any]]] = {}
 
     def sort(self, t: Type) -> Any:
@@ -64,7 +69,11 @@ class EnumSorts:
     def _get(self, t: Type) -> tuple[Any, dict[str, Any]]:
         key = (t.name, t.members)
         if key not in self._sorts:
-            sort, consts = z3.EnumSort(fresh_sort_name(t.name), list(t.members))
+            sort, consts = z3.EnumSort(
+                t.name if self.ctx is not None else fresh_sort_name(t.name),
+                list(t.members),
+                ctx=self.ctx,
+            )
             self._sorts[key] = (sort, dict(zip(t.members, consts, strict=True)))
         return self._sorts[key]
 
@@ -72,14 +81,14 @@ class EnumSorts:
 def literal(value: object, t: Type, enums: EnumSorts) -> Any:
     """A Z3 literal of type ``t``."""
     if t.kind is Kind.BOOL:
-        return z3.BoolVal(bool(value))
+        return z3.BoolVal(bool(value), enums.ctx)
     if t.kind is Kind.INT:
         assert isinstance(value, int)
-        return z3.IntVal(value)
+        return z3.IntVal(value, enums.ctx)
     if t.kind is Kind.REAL:
         assert isinstance(value, int | Fraction) and not isinstance(value, bool)
         q = Fraction(value)
-        return z3.Q(q.numerator, q.denominator)
+        return z3.Q(q.numerator, q.denominator, enums.ctx)
     assert isinstance(value, str)
     return enums.member(t, value)
 

@@ -24,7 +24,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from medvla_safety.audit.log import AuditSink, JsonlAuditLog
 from medvla_safety.errors import AuditError, GateConfigError
-from medvla_safety.expr.evaluate import explain
+from medvla_safety.expr.reference import explain
 from medvla_safety.expr.text import format_value, to_text
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 from medvla_safety.gate.state import TIMESTAMP, StateValidator

@@ -122,18 +122,16 @@ def check_latch(pv: Prover, prop: Property) -> PropertyResult:
 
     def blocked(p: _Path, i: int) -> Any:
         s = p.state(i)
-        return z3.Implies(s[flag], z3.And(*[z3.Not(enc.guard(a, s)) for a in others]))
+        return z3.Implies(s[flag], enc.conj(z3.Not(enc.guard(a, s)) for a in others))
 
     def blocked_negated(p: _Path, i: int) -> Any:
         s = p.state(i)
-        return z3.And(s[flag], z3.Or(*[pv.tracked_guard(a, s) for a in others]))
+        return z3.And(s[flag], enc.disj(pv.tracked_guard(a, s) for a in others))
 
     def holds(p: _Path, i: int) -> Any:
         pre, post, act = p.state(i), p.state(i + 1), p.action(i)
         clearers = [act == enc.label_of[f"operator:{c}"] for c in prop.cleared_by]
-        return z3.Implies(
-            z3.And(pre[flag], z3.Not(z3.Or(*clearers)) if clearers else True), post[flag]
-        )
+        return z3.Implies(z3.And(pre[flag], z3.Not(enc.disj(clearers))), post[flag])
 
     def explain_blocked(trace: Trace) -> tuple[str, ...]:
         s = trace.steps[-1].state
@@ -197,15 +195,15 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
     for name in prop.functions:
         action = spec.functions[name]
         # 1. the guard is satisfiable at all (under domains and assumptions)
-        solver = make_solver(pv.options)
+        solver = make_solver(pv.options, pv.enc.ctx)
         s = enc.vars("live")
         enc.assert_named(solver, enc.state_facts(s))
         clause_lits = {}
         for cname, c in enc.guard_clauses(action, s):
-            lit = z3.Bool(f"clause|{cname}")
+            lit = enc.boolean(f"clause|{cname}")
             clause_lits[str(lit)] = cname
             solver.add(z3.Implies(lit, c))
-        lits = [z3.Bool(f"clause|{n}") for n in clause_lits.values()]
+        lits = [enc.boolean(f"clause|{n}") for n in clause_lits.values()]
         res = solver.check(*lits, *enc.tracks.values())
         if res == z3.unsat:
             core = sorted(clause_lits.get(str(c), _track_name(pv, c)) for c in solver.unsat_core())
@@ -302,7 +300,7 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
 
     def decreases(p: _Path, i: int) -> Any:
         pre, post, act = p.state(i), p.state(i + 1), p.action(i)
-        by_operator = z3.Or(*[act == lbl for lbl in operator_labels]) if operator_labels else False
+        by_operator = enc.disj(act == lbl for lbl in operator_labels)
         return z3.Implies(
             z3.And(z3.Not(enc.term(term_expr, pre)), z3.Not(by_operator)),
             z3.Or(enc.term(term_expr, post), enc.term(meas, post) < enc.term(meas, pre)),
@@ -401,7 +399,7 @@ def _gate_view(pv: Prover, state: Mapping[str, object]) -> dict[str, object]:
 
 
 def wf_assumptions(pv: Prover) -> PropertyResult:
-    solver = make_solver(pv.options)
+    solver = make_solver(pv.options, pv.enc.ctx)
     pv.enc.assert_named(solver, pv.enc.state_facts(pv.enc.vars("wf")))
     res = solver.check(*pv.enc.tracks.values())
     if res == z3.sat:
@@ -473,7 +471,7 @@ def wf_effects(pv: Prover) -> PropertyResult:
                     )
             if obligations:
                 conds.append(z3.Implies(enc.guard(action, s), z3.And(*obligations)))
-        return z3.And(*conds) if conds else z3.BoolVal(True)
+        return enc.conj(conds)
 
     prop = Property(id="wf:effects-in-domain", kind="well-formed")
     r = _from_k(
@@ -495,10 +493,54 @@ def _lo(enc: Any, v: Any) -> Any:
     return literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, enc.enums)
 
 
+def _post_components(
+    pv: Prover, mid: dict[str, Any], post: dict[str, Any]
+) -> list[tuple[list[str], list[Any]]]:
+    """The constraints on the next state, split into groups that share no variable.
+
+    ``exists post: C1 and C2`` equals ``(exists p1: C1) and (exists p2: C2)`` when C1 and C2
+    mention disjoint parts p1, p2 of the next state, so each group is checked on its own.
+    """
+    from medvla_safety.expr.check import state_vars
+
+    enc, spec = pv.enc, pv.spec
+    items: list[tuple[set[str], Any]] = []
+    for name, v in spec.variables.items():
+        if v.role == "controlled":
+            items.append(({name}, post[name] == mid[name]))
+        if v.lo is not None:
+            items.append(({name}, enc.in_domain(v, post[name])))
+    for rule in spec.environment:
+        if rule.transition:
+            names = {n for n, nxt in state_vars(rule.expr) if nxt}
+            items.append((names, enc.term(rule.expr, mid, post)))
+    for a in spec.assumptions:
+        items.append(({n for n, _ in state_vars(a.expr)}, enc.term(a.expr, post)))
+    parent = {n: n for n in spec.variables}
+
+    def find(n: str) -> str:
+        while parent[n] != n:
+            parent[n] = parent[parent[n]]
+            n = parent[n]
+        return n
+
+    for names, _ in items:
+        ordered = sorted(names)
+        for other in ordered[1:]:
+            parent[find(other)] = find(ordered[0])
+    groups: dict[str, tuple[list[str], list[Any]]] = {}
+    for name in spec.variables:
+        groups.setdefault(find(name), ([], []))[0].append(name)
+    for names, c in items:
+        if names:
+            groups[find(sorted(names)[0])][1].append(c)
+    return [g for g in groups.values() if g[1]]
+
+
 def wf_environment(pv: Prover) -> PropertyResult:
     """Every step can complete: for each enabled action, some next state satisfies the rules."""
     enc = pv.enc
-    solver = make_solver(pv.options)
+    solver = make_solver(pv.options, pv.enc.ctx)
     pre, mid = enc.vars("tp"), enc.vars("tm")
     act = enc.label("tp")
     enc.assert_named(solver, enc.state_facts(pre))
@@ -510,39 +552,61 @@ def wf_environment(pv: Prover) -> PropertyResult:
     for c in enc.effects(pre, act, mid):
         solver.add(c)
     post = enc.vars("tq")
-    post_facts = [c for _, c in enc.environment(mid, post)] + [c for _, c in enc.state_facts(post)]
-    bound = list(post.values())
-    solver.add(z3.Not(z3.Exists(bound, z3.And(*post_facts))))
-    res = solver.check(*enc.tracks.values())
     pid = "wf:steps-complete"
-    if res == z3.unsat:
+    hidden = tuple(n for n, v in pv.spec.variables.items() if v.role == "hidden")
+    undecided: list[str] = []
+    for names, constraints in _post_components(pv, mid, post):
+        solver.push()
+        try:
+            bound = [post[n] for n in names]
+            exists = z3.Exists(bound, enc.conj(constraints))
+            # eliminate the quantifier first (linear real arithmetic admits it), so the
+            # incremental solver sees a quantifier-free condition on the intermediate state
+            try:
+                goal = z3.Tactic("qe", enc.ctx)(exists)
+                exists = enc.conj(f for g in goal for f in g)
+            except z3.Z3Exception:
+                pass
+            solver.add(z3.Not(exists))
+            res = solver.check(*enc.tracks.values())
+            if res == z3.sat:
+                model = solver.model()
+                state = enc.state_values(model, "tp")
+                label = enc.label_value(model, "tp")
+                from medvla_safety.prove.results import TraceStep
+
+                trace = Trace(
+                    "counterexample",
+                    (TraceStep(0, state, label),),
+                    False,
+                    (
+                        f"{label} is enabled here but no next value of {', '.join(names)} "
+                        "satisfies the environment rules, domains and assumptions",
+                    ),
+                    hidden,
+                )
+                return _wf(
+                    pid,
+                    Verdict.REFUTED,
+                    f"{label} can be blocked: no next state exists for {', '.join(names)}",
+                    trace=trace,
+                )
+            if res != z3.unsat:
+                undecided.append(f"{', '.join(names)}: {solver.reason_unknown()}")
+        finally:
+            solver.pop()
+    if undecided:
         return _wf(
             pid,
-            Verdict.PROVED,
-            "from every state, every enabled action has a next state the environment "
-            "allows (no step is blocked, so no property holds vacuously)",
-        )
-    if res == z3.sat:
-        model = solver.model()
-        state = enc.state_values(model, "tp")
-        label = enc.label_value(model, "tp")
-        from medvla_safety.prove.results import TraceStep
-
-        trace = Trace(
-            "counterexample",
-            (TraceStep(0, state, label),),
-            False,
-            (
-                f"{label} is enabled here but no next state satisfies the environment "
-                "rules, domains and assumptions",
-            ),
-            tuple(n for n, v in pv.spec.variables.items() if v.role == "hidden"),
-        )
-        return _wf(
-            pid, Verdict.REFUTED, f"{label} can be blocked: no next state exists", trace=trace
+            Verdict.UNKNOWN,
+            "undecided (quantified check)",
+            reason_unknown="; ".join(undecided),
         )
     return _wf(
-        pid, Verdict.UNKNOWN, "undecided (quantified check)", reason_unknown=solver.reason_unknown()
+        pid,
+        Verdict.PROVED,
+        "from every state, every enabled action has a next state the environment "
+        "allows (no step is blocked, so no property holds vacuously)",
     )
 
 

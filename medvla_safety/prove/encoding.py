@@ -19,7 +19,7 @@ from typing import Any
 import z3
 
 from medvla_safety.expr.nodes import Expr, Kind
-from medvla_safety.expr.to_z3 import EnumSorts, fresh_sort_name, literal, to_z3
+from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
 from medvla_safety.spec.compiled import Action, Spec, Variable
 
 __all__ = ["Encoding", "Named"]
@@ -33,9 +33,13 @@ class Encoding:
 
     def __init__(self, spec: Spec) -> None:
         self.spec = spec
-        self.enums = EnumSorts()
+        # A context of its own: proofs do not depend on what else ran in this process, and
+        # several provers may run in parallel threads.
+        self.ctx = z3.Context()
+        self.enums = EnumSorts(self.ctx)
+        self.true = z3.BoolVal(True, self.ctx)
         labels = [a.label for a in spec.actions]
-        self.label_sort, consts = z3.EnumSort(fresh_sort_name("Action"), labels)
+        self.label_sort, consts = z3.EnumSort("Action", labels, ctx=self.ctx)
         self.label_of: dict[str, Any] = dict(zip(labels, consts, strict=True))
         self.tracks: dict[str, Any] = {}
         self._terms: dict[tuple[str, str], dict[str, Any]] = {}
@@ -46,18 +50,18 @@ class Encoding:
         """The tracking literal of a named part (created on first use)."""
         lit = self.tracks.get(name)
         if lit is None:
-            lit = z3.Bool(f"track|{name}")
+            lit = z3.Bool(f"track|{name}", self.ctx)
             self.tracks[name] = lit
         return lit
 
     def _sort(self, v: Variable) -> Any:
         k = v.type.kind
         if k is Kind.BOOL:
-            return z3.BoolSort()
+            return z3.BoolSort(self.ctx)
         if k is Kind.INT:
-            return z3.IntSort()
+            return z3.IntSort(self.ctx)
         if k is Kind.REAL:
-            return z3.RealSort()
+            return z3.RealSort(self.ctx)
         return self.enums.sort(v.type)
 
     def vars(self, tag: str) -> dict[str, Any]:
@@ -88,10 +92,24 @@ class Encoding:
         return to_z3(expr, lookup, self.enums)
 
     # ---- constraints ----------------------------------------------------------------------
+    def conj(self, items: Iterable[Any]) -> Any:
+        """The conjunction of ``items`` (true when empty), in this encoding's context."""
+        xs = list(items)
+        return z3.And(*xs) if xs else self.true
+
+    def disj(self, items: Iterable[Any]) -> Any:
+        """The disjunction of ``items`` (false when empty), in this encoding's context."""
+        xs = list(items)
+        return z3.Or(*xs) if xs else z3.BoolVal(False, self.ctx)
+
+    def boolean(self, name: str) -> Any:
+        """A fresh Boolean constant in this encoding's context."""
+        return z3.Bool(name, self.ctx)
+
     def in_domain(self, v: Variable, x: Any) -> Any:
         """``x`` lies in the domain of ``v``."""
         if v.lo is None or v.hi is None:
-            return z3.BoolVal(True)
+            return self.true
         lo = literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, self.enums)
         hi = literal(v.hi if v.type.kind is Kind.INT else Fraction(v.hi), v.type, self.enums)
         return z3.And(lo <= x, x <= hi)

@@ -17,8 +17,8 @@ from typing import Any
 
 import z3
 
-from medvla_safety.expr.evaluate import explain
 from medvla_safety.expr.nodes import Expr, Kind
+from medvla_safety.expr.reference import explain
 from medvla_safety.expr.text import format_value, to_text
 from medvla_safety.prove.encoding import Encoding, Named
 from medvla_safety.prove.results import PropertyResult, Trace, TraceStep, Verdict
@@ -46,7 +46,7 @@ class _Path:
         self.enc = enc
         self.prefix = prefix
         self.with_init = with_init
-        self.solver = make_solver(options)
+        self.solver = make_solver(options, enc.ctx)
         self.acts: list[Any] = []
         self.n = 0
         self.lemmas: list[tuple[str, Expr]] = []
@@ -73,7 +73,7 @@ class _Path:
                     facts += enc.init(s0)
                 enc.assert_named(self.solver, facts)
             else:
-                act = z3.Bool(f"act|{self.prefix}{i - 1}")
+                act = self.enc.boolean(f"act|{self.prefix}{i - 1}")
                 enc.assert_named(
                     self.solver,
                     enc.step(self.tag(i - 1), f"{self.prefix}m{i - 1}", self.tag(i)),
@@ -102,7 +102,7 @@ class _Path:
             assumptions = tracks + self.acts[: max(n_states - 1, 0)]
             res = self.solver.check(*assumptions)
             if res == z3.sat:
-                return _Check(res, model=self.solver.model())
+                return _Check(res, model=self._float_model(n_states, assumptions))
             if res == z3.unsat:
                 names = {str(lit): n for n, lit in self.enc.tracks.items()}
                 core = tuple(
@@ -112,6 +112,32 @@ class _Path:
             return _Check(res, reason=self.solver.reason_unknown())
         finally:
             self.solver.pop()
+
+    def _float_model(self, n_states: int, assumptions: list[Any]) -> Any:
+        """A model whose real values are floats, so the trace replays exactly on the gate.
+
+        Solvers like boundary values (exposure exactly 7/20), which no float equals; the
+        gate, being exact, would then judge the replayed state differently. Real variables
+        are tried on coarse-to-fine binary grids; if none fits, the exact model is kept.
+        """
+        first = self.solver.model()
+        reals = [
+            t for i in range(n_states) for t in self.enc.vars(self.tag(i)).values() if z3.is_real(t)
+        ]
+        if not reals:
+            return first
+        for bits in (2, 6, 10, 20):
+            self.solver.push()
+            try:
+                scale = z3.RealVal(2**bits, self.enc.ctx)
+                for k, t in enumerate(reals):
+                    grid = z3.Int(f"grid|{bits}|{k}", self.enc.ctx)
+                    self.solver.add(t * scale == z3.ToReal(grid))
+                if self.solver.check(*assumptions) == z3.sat:
+                    return self.solver.model()
+            finally:
+                self.solver.pop()
+        return first
 
     def trace(
         self, model: Any, n_states: int, kind: str, explanation: tuple[str, ...] = ()
@@ -170,9 +196,23 @@ class Prover:
                 cti = self.ind.trace(step.model, n, "counterexample-to-induction")
             else:
                 reason = step.reason or "unknown"
+        # Not k-inductive: keep searching for a real counterexample, deeper.
+        searched = self.options.k_max
+        for k in range(self.options.k_max + 1, self.options.bmc_depth + 1):
+            n = k + 1 + span
+            base = self.base.check(n, [neg(self.base, k)])
+            if base.result == z3.sat:
+                trace = self.base.trace(base.model, n, "counterexample")
+                if explain_fail is not None:
+                    trace = Trace(trace.kind, trace.steps, True, explain_fail(trace), trace.hidden)
+                return Verdict.REFUTED, k, trace, (), None
+            if base.result != z3.unsat:
+                reason = base.reason or "unknown"
+                break
+            searched = k
         why = reason or (
             f"not k-inductive for k <= {self.options.k_max} and no counterexample within depth "
-            f"{self.options.k_max}; a supporting invariant (lemma) may be needed"
+            f"{searched}; a supporting invariant (lemma) may be needed"
         )
         if cti is not None and explain_fail is not None:
             cti = Trace(cti.kind, cti.steps, False, explain_fail(cti), cti.hidden)
@@ -221,8 +261,8 @@ class Prover:
 
     def tracked_guard(self, action: Any, s: dict[str, Any]) -> Any:
         """``action``'s guard in ``s`` with each clause behind its tracking literal."""
-        return z3.And(
-            *[z3.Implies(self.enc.track(n), c) for n, c in self.enc.guard_clauses(action, s)]
+        return self.enc.conj(
+            z3.Implies(self.enc.track(n), c) for n, c in self.enc.guard_clauses(action, s)
         )
 
     def lemma(self, name: str, expr: Expr) -> None:

@@ -1,11 +1,13 @@
-"""The one place solvers are made: seeded, with a timeout, and named for certificates."""
+"""The one place solvers are made: seeded, with a timeout, and named for certificates.
+
+Z3 is imported when a solver is made, not when this module is: certificates and options are
+usable (by the runtime gate) without the solver installed.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
-
-import z3
 
 __all__ = ["SolverOptions", "make_solver", "solver_name", "solver_version"]
 
@@ -42,18 +44,22 @@ def solver_name() -> str:
 
 def solver_version() -> str:
     """Z3's version string."""
+    import z3
+
     return str(z3.get_version_string())
 
 
-def make_solver(options: SolverOptions) -> Any:
-    """A fresh Z3 solver configured from ``options``.
+def make_solver(options: SolverOptions, ctx: Any = None) -> Any:
+    """A fresh Z3 solver configured from ``options``, in context ``ctx`` (None: global).
 
     Example:
         >>> s = make_solver(SolverOptions(seed=1, timeout_ms=500))
         >>> s.check()
         sat
     """
-    solver = z3.Solver()
+    import z3
+
+    solver = z3.Solver(ctx=ctx)
     solver.set("random_seed", options.seed)
     solver.set("timeout", options.timeout_ms)
     return solver

@@ -19,7 +19,6 @@ from typing import Any, Literal
 from medvla_safety.errors import SpecError, SpecIssue, closest
 from medvla_safety.expr.check import Scope, VarInfo, check, state_vars
 from medvla_safety.expr.compile import CompiledPredicate, compile_predicate, compile_value
-from medvla_safety.expr.evaluate import evaluate
 from medvla_safety.expr.nodes import (
     BOOL,
     INT,
@@ -39,6 +38,7 @@ from medvla_safety.expr.nodes import (
     enum_type,
 )
 from medvla_safety.expr.parse import KEYWORDS, parse
+from medvla_safety.expr.reference import evaluate
 from medvla_safety.expr.text import format_value, to_text
 from medvla_safety.spec.model import (
     ActionProperty,

@@ -1,0 +1,23 @@
+"""Test kits for people who extend medvla-safety: fakes, conformance checks, synthetic specs.
+
+- :func:`check_proposer` — run it on your proposer before registering it.
+- :func:`synthetic_spec` — specs of any size, for scaling tests.
+- :class:`~medvla_safety.audit.MemoryAuditSink` — an in-memory audit sink.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from medvla_safety.audit.log import MemoryAuditSink
+from medvla_safety.testing.synthetic import synthetic_spec
+
+__all__ = ["MemoryAuditSink", "check_proposer", "synthetic_spec"]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "check_proposer":
+        from medvla_safety.testing.proposers import check_proposer
+
+        return check_proposer
+    raise AttributeError(f"module 'medvla_safety.testing' has no attribute {name!r}")

@@ -1,0 +1,69 @@
+"""Shared fixtures: the shipped spec, its document, and ready-made states."""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, settings
+
+from medvla_safety.spec import Spec, load_spec
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC_PATH = ROOT / "specs" / "electrode_implantation.yaml"
+
+settings.register_profile(
+    "ci", deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+@pytest.fixture(scope="session")
+def spec() -> Spec:
+    return load_spec(SPEC_PATH)
+
+
+@pytest.fixture(scope="session")
+def spec_doc() -> dict[str, Any]:
+    return yaml.safe_load(SPEC_PATH.read_text())
+
+
+@pytest.fixture
+def mutate(spec_doc: dict[str, Any]) -> Callable[[Callable[[dict[str, Any]], None]], Spec]:
+    """Load a copy of the shipped spec changed by ``fn``."""
+
+    def run(fn: Callable[[dict[str, Any]], None]) -> Spec:
+        doc = copy.deepcopy(spec_doc)
+        fn(doc)
+        return load_spec(doc)
+
+    return run
+
+
+def ready_state(**changes: Any) -> dict[str, Any]:
+    """A valid state in which every function is enabled (aligned, vision ready)."""
+    state: dict[str, Any] = {
+        "camera_ok": True,
+        "exposure": 0.5,
+        "focus": 0.8,
+        "range_initialized": True,
+        "err_x_um": 1.0,
+        "err_y_um": -2.0,
+        "estop_latched": False,
+        "phase": "aligning",
+        "inserted": False,
+        "rounds_used": 2,
+        "timestamp": time.time(),
+    }
+    state.update(changes)
+    return state
+
+
+def triplet(function: str, think: str = "reasoning", answer: str = "judgement") -> str:
+    return f"<think>{think}</think><answer>{answer}</answer><function>{function}</function>"

@@ -1,0 +1,100 @@
+"""Every backend agrees on the shared table; every backend handles every typed node."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from typing import Any
+
+import pytest
+import z3
+
+from medvla_safety.expr import TYPED_NODES, compile_predicate, compile_value
+from medvla_safety.expr import reference as evaluate_mod
+from medvla_safety.expr import text as text_mod
+from medvla_safety.expr.nodes import BOOL, Kind, Type, walk
+from medvla_safety.expr.reference import evaluate, exact
+from medvla_safety.expr.text import to_text
+from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
+from tests.expr.examples import ENV, EXAMPLES, SCOPE
+
+
+def typed(text: str) -> Any:
+    from medvla_safety.expr.check import _Checker
+    from medvla_safety.expr.parse import Source, parse
+
+    return _Checker(SCOPE, Source(text)).typed(parse(text))
+
+
+def z3_value(expr: Any, env: dict[str, object]) -> object:
+    enums = EnumSorts()
+    terms = {}
+    for name, info in SCOPE.variables.items():
+        terms[name] = literal(exact(env[name]), info.type, enums)
+    result = z3.simplify(to_z3(expr, terms, enums))
+    t: Type = expr.type
+    if t.kind is Kind.BOOL:
+        assert z3.is_true(result) or z3.is_false(result)
+        return z3.is_true(result)
+    if t.kind is Kind.INT:
+        return result.as_long()
+    if t.kind is Kind.REAL:
+        return Fraction(result.as_fraction())
+    return str(result.decl().name())
+
+
+def compiled_value(expr: Any, env: dict[str, object]) -> object:
+    if expr.type == BOOL:
+        return compile_predicate(expr)(env)
+    value = compile_value(expr)(env)
+    if isinstance(value, float):
+        return Fraction(value)
+    return value
+
+
+@pytest.mark.parametrize(("text", "expected"), EXAMPLES)
+def test_reference_evaluator(text: str, expected: object) -> None:
+    assert evaluate(typed(text), ENV) == expected
+
+
+@pytest.mark.parametrize(("text", "expected"), EXAMPLES)
+def test_z3_backend(text: str, expected: object) -> None:
+    assert z3_value(typed(text), ENV) == expected
+
+
+@pytest.mark.parametrize(("text", "expected"), EXAMPLES)
+def test_compiled_backend(text: str, expected: object) -> None:
+    expr = typed(text)
+    got = compiled_value(expr, ENV)
+    if expr.type.kind is Kind.REAL:
+        # a real-valued result is rounded to the nearest float; comparisons are exact
+        assert float(got) == float(expected)  # type: ignore[arg-type]
+    else:
+        assert got == expected
+
+
+@pytest.mark.parametrize(("text", "expected"), EXAMPLES)
+def test_text_roundtrip(text: str, expected: object) -> None:
+    expr = typed(text)
+    again = typed(to_text(expr))
+    assert evaluate(again, ENV) == expected
+    assert to_text(again) == to_text(expr)
+
+
+def test_table_covers_every_typed_node() -> None:
+    seen = {type(n) for text, _ in EXAMPLES for n in walk(typed(text))}
+    # Def and Enabled need a spec's definitions and guards; they are covered in test_spec.
+    from medvla_safety.expr.nodes import Def, Enabled
+
+    assert set(TYPED_NODES) - seen == {Def, Enabled}
+
+
+def test_dispatch_tables_cover_every_typed_node() -> None:
+    assert set(TYPED_NODES) <= set(evaluate_mod._HANDLERS)
+    assert set(TYPED_NODES) <= set(text_mod._HANDLERS)
+
+
+def test_constant_comparisons_use_directed_rounding() -> None:
+    f = compile_predicate(typed("x >= lo"))
+    assert "0.35000000000000003" in f.source  # type: ignore[attr-defined]
+    assert f({**ENV, "x": 0.35000000000000003}) is True
+    assert f({**ENV, "x": 0.35}) is False

@@ -1,0 +1,177 @@
+"""Check 1: the strict parser of the model's output."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from medvla_safety.gate.proposal import ParseFailure, Proposal, format_triplet, parse_proposal
+
+F = frozenset(
+    [
+        "ADJUST_EXPOSURE",
+        "ADJUST_FOCUS",
+        "REINITIALIZE_RANGE",
+        "RESTART_CAMERA",
+        "E_STOP",
+        "ALIGN_NEEDLE",
+        "INSERT",
+    ]
+)
+OK = "<think>aligned</think><answer>ready</answer><function>INSERT</function>"
+
+
+def code(raw: object) -> str:
+    r = parse_proposal(raw, F)
+    assert isinstance(r, ParseFailure), r
+    return r.code
+
+
+def test_well_formed_triplet() -> None:
+    p = parse_proposal(OK, F)
+    assert p == Proposal("INSERT", "aligned", "ready", OK, "triplet")
+    spaced = "\n <think> a < b </think>\n<answer></answer>\n<function> E_STOP \n</function>\n"
+    q = parse_proposal(spaced, F)
+    assert isinstance(q, Proposal) and q.function == "E_STOP" and q.think == "a < b"
+
+
+@pytest.mark.parametrize(
+    ("raw", "expected"),
+    [
+        ("", "empty"),
+        ("   \n", "empty"),
+        (None, "not-text"),
+        (b"<function>INSERT</function>", "not-text"),
+        ("x" * 9000, "oversized"),
+        ("hello", "missing-tag"),
+        ("<think>a</think><answer>b</answer>", "truncated"),
+        ("<answer>b</answer><function>INSERT</function>", "missing-tag"),
+        ("<think>a</think><answer>b</answer><function>INSERT", "truncated"),
+        ("<think>a</think><answer>b", "truncated"),
+        ("<think>a</think><answer>b</answer><function></function>", "empty-function"),
+        ("<think>a</think><answer>b</answer><function>insert</function>", "case-mismatch"),
+        ("<think>a</think><answer>b</answer><function>INSERT_NOW</function>", "unknown-function"),
+        ("<think>a</think><answer>b</answer><function>ALIGN NEEDLE</function>", "unknown-function"),
+        ("<think>a</think><answer>b</answer><function>INSЕRT</function>", "look-alike"),
+        ("<think>a</think><answer>b</answer><function>ＩＮＳＥＲＴ</function>", "look-alike"),
+        (
+            "<think>a</think><answer>b</answer><function>IN\u200bSERT</function>",
+            "zero-width-character",
+        ),
+        (
+            "<think>a\u202e</think><answer>b</answer><function>INSERT</function>",
+            "zero-width-character",
+        ),
+        ("<think>a\x00</think><answer>b</answer><function>INSERT</function>", "control-character"),
+        (
+            "<think>a\x1b[2J</think><answer>b</answer><function>INSERT</function>",
+            "control-character",
+        ),
+        (
+            "<think>a\u2028</think><answer>b</answer><function>INSERT</function>",
+            "control-character",
+        ),
+        (OK + "<function>INSERT</function>", "duplicate-tag"),
+        (OK + "<function>E_STOP</function>", "conflicting-function"),
+        (
+            "<think>do <function>E_STOP</function></think><answer>b</answer>"
+            "<function>INSERT</function>",
+            "conflicting-function",
+        ),
+        (
+            "<think>a</think><think>b</think><answer>b</answer><function>INSERT</function>",
+            "duplicate-tag",
+        ),
+        ("<Think>a</Think><answer>b</answer><function>INSERT</function>", "malformed-tag"),
+        ("<think>a</think><answer>b</answer>< function>INSERT</function>", "malformed-tag"),
+        ("<answer>b</answer><think>a</think><function>INSERT</function>", "tag-order"),
+        ("Sure! " + OK, "stray-text"),
+        (OK + " Done.", "stray-text"),
+        ('{"function": "INSERT", "function": "E_STOP"}', "duplicate-key"),
+        ('{"function": "INSERT", "extra": 1}', "unexpected-key"),
+        ('{"name": "INSERT", "arguments": {"depth": 5}}', "unexpected-arguments"),
+        ('{"function": "INSERT"', "json-invalid"),
+        ('{"function": NaN}', "json-invalid"),
+        ('{"think": 3, "function": "INSERT"}', "json-shape"),
+        ('{"function": "insert"}', "case-mismatch"),
+        ('{"function": " INSERT"}', "unknown-function"),
+        ("[1, 2]", "missing-tag"),
+        ('{"type": "function", "function": {"name": "INSERT"}, "name": "E_STOP"}', "json-shape"),
+    ],
+)
+def test_malformed_outputs_are_rejected_with_a_reason(raw: object, expected: str) -> None:
+    assert code(raw) == expected
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        '{"think": "t", "answer": "a", "function": "E_STOP"}',
+        '{"function": {"name": "E_STOP", "arguments": {}}}',
+        '{"name": "E_STOP", "arguments": "{}"}',
+        '{"type": "function", "id": "call_1", "function": {"name": "E_STOP", "arguments": ""}}',
+    ],
+)
+def test_json_tool_call_forms(raw: str) -> None:
+    p = parse_proposal(raw, F)
+    assert isinstance(p, Proposal) and p.function == "E_STOP" and p.format == "json"
+
+
+def test_max_chars_is_configurable() -> None:
+    assert isinstance(parse_proposal(OK, F, max_chars=len(OK)), Proposal)
+    assert code_with(OK, len(OK) - 1) == "oversized"
+
+
+def code_with(raw: str, max_chars: int) -> str:
+    r = parse_proposal(raw, F, max_chars=max_chars)
+    assert isinstance(r, ParseFailure)
+    return r.code
+
+
+@given(st.text(max_size=200))
+def test_random_text_never_names_a_function_it_does_not_contain(raw: str) -> None:
+    r = parse_proposal(raw, F)
+    if isinstance(r, Proposal):
+        if r.format == "triplet":
+            assert raw.count("<function>") == 1
+            assert f">{r.function}<" in raw.replace(" ", "").replace("\n", "")
+        else:
+            assert r.function in json.loads(raw).__repr__()
+
+
+@given(
+    st.sampled_from(sorted(F)),
+    st.text(
+        alphabet=st.characters(
+            blacklist_characters="<",
+            blacklist_categories=["Cc", "Cs", "Cf", "Co", "Cn", "Zl", "Zp"],
+        ),
+        max_size=50,
+    ),
+    st.text(
+        alphabet=st.characters(
+            blacklist_characters="<",
+            blacklist_categories=["Cc", "Cs", "Cf", "Co", "Cn", "Zl", "Zp"],
+        ),
+        max_size=50,
+    ),
+)
+def test_every_formatted_triplet_parses_back(name: str, think: str, answer: str) -> None:
+    raw = format_triplet(name, think, answer)
+    p = parse_proposal(raw, F)
+    assert isinstance(p, Proposal)
+    assert (p.function, p.think, p.answer) == (
+        name,
+        think.strip(" \t\n\r"),
+        answer.strip(" \t\n\r"),
+    )
+
+
+@given(st.sampled_from(sorted(F)), st.integers(0, 80))
+def test_every_truncation_is_rejected(name: str, cut: int) -> None:
+    raw = format_triplet(name, "reasoning here", "answer here")
+    if cut < len(raw):
+        assert isinstance(parse_proposal(raw[:cut], F), ParseFailure)

@@ -1,0 +1,210 @@
+"""Loading specs: the shipped spec, located errors, load-time checks, the canonical hash."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from medvla_safety.errors import SpecError
+from medvla_safety.spec import SpecModel, builtin_specs, load_spec, load_spec_text
+from tests.conftest import SPEC_PATH, ready_state
+
+PAPER_FUNCTIONS = {
+    "ADJUST_EXPOSURE": "image_regulation",
+    "ADJUST_FOCUS": "image_regulation",
+    "REINITIALIZE_RANGE": "state_management",
+    "RESTART_CAMERA": "state_management",
+    "E_STOP": "safety_control",
+    "ALIGN_NEEDLE": "action_execution",
+    "INSERT": "action_execution",
+}
+
+
+def test_shipped_spec_has_the_papers_seven_functions(spec: Any) -> None:
+    assert spec.id == "electrode-implantation-v1"
+    assert {n: a.category for n, a in spec.functions.items()} == PAPER_FUNCTIONS
+    assert spec.functions["E_STOP"].clauses[0].text == "true"
+
+
+def test_insert_guard_clauses(spec: Any) -> None:
+    ids = [c.id for c in spec.functions["INSERT"].clauses]
+    assert ids == ["active", "vision_ready", "range_initialized", "aligned"]
+    ids = [c.id for c in spec.functions["ALIGN_NEEDLE"].clauses]
+    assert ids == ["active", "vision_ready", "range_initialized"]
+
+
+def test_hidden_variables_are_not_gate_variables(spec: Any) -> None:
+    names = {v.name for v in spec.gate_variables}
+    assert "true_err_x_um" not in names and "err_x_um" in names
+    assert [a.id for a in spec.assumptions] == ["perception:err_x_um", "perception:err_y_um"]
+
+
+def test_allowed_set(spec: Any) -> None:
+    state = ready_state()
+    state.pop("timestamp")
+    assert spec.allowed(state) == set(PAPER_FUNCTIONS)
+    assert spec.allowed({**state, "estop_latched": True}) == {"E_STOP"}
+    assert "INSERT" not in spec.allowed({**state, "err_x_um": 7.6})
+    assert "INSERT" in spec.allowed({**state, "err_x_um": -7.5})
+
+
+def test_apply_effects(spec: Any) -> None:
+    state = ready_state()
+    assert spec.apply_effects(state, "INSERT") == {
+        "inserted": True,
+        "phase": "complete",
+        "rounds_used": 3,
+    }
+    assert spec.apply_effects({**state, "rounds_used": 12}, "E_STOP")["rounds_used"] == 12
+    assert spec.apply_effects(state, "operator:reset") == {"phase": "preparing"}
+
+
+def test_registry_and_ids() -> None:
+    assert builtin_specs()["electrode-implantation-v1"].resolve() == SPEC_PATH.resolve()
+    assert load_spec("electrode-implantation-v1").sha256 == load_spec(SPEC_PATH).sha256
+    with pytest.raises(SpecError, match="did you mean 'electrode-implantation-v1'"):
+        load_spec("electrode-implantation-v2")
+
+
+def test_canonical_hash_ignores_formatting_but_not_content(spec: Any) -> None:
+    text = SPEC_PATH.read_text()
+    reformatted = "# a comment\n" + text.replace("version: 1.0.0", "version:   '1.0.0'")
+    assert load_spec_text(reformatted).sha256 == spec.sha256
+    changed = text.replace("value: 2.5", "value: 2.6")
+    assert load_spec_text(changed).sha256 != spec.sha256
+
+
+def test_json_schema_is_valid_json() -> None:
+    schema = SpecModel.model_json_schema()
+    assert schema["title"] == "SpecModel"
+    assert "functions" in schema["properties"]
+    json.dumps(schema)
+
+
+def located(text: str, needle: str) -> tuple[int, int]:
+    """(line, column) of ``needle`` in ``text``, 1-based."""
+    for i, line in enumerate(text.splitlines(), start=1):
+        if needle in line:
+            return i, line.index(needle) + 1
+    raise AssertionError(needle)
+
+
+def broken(text_change: tuple[str, str]) -> tuple[SpecError, str]:
+    text = SPEC_PATH.read_text()
+    old, new = text_change
+    assert old in text
+    changed = text.replace(old, new, 1)
+    with pytest.raises(SpecError) as info:
+        load_spec_text(changed, "broken.yaml")
+    return info.value, changed
+
+
+def test_unknown_name_is_located_with_a_suggestion() -> None:
+    err, text = broken(
+        (
+            "requires: [active, vision_ready, range_initialized, aligned]",
+            "requires: [active, vision_ready, range_initialised, aligned]",
+        )
+    )
+    issue = err.first
+    assert issue.file == "broken.yaml"
+    assert (issue.line, issue.column) == located(text, "range_initialised")
+    assert issue.hint == "did you mean 'range_initialized'?"
+    assert "broken.yaml:" in str(err)
+
+
+def test_error_inside_an_expression_points_at_the_token() -> None:
+    err, text = broken(
+        (
+            "    rule: abs(next(exposure) - exposure) <= exposure_drift_max",
+            "    rule: abs(next(exposure) - exposure) <= exposure_drift_mx",
+        )
+    )
+    assert (err.first.line, err.first.column) == located(text, "exposure_drift_mx")
+    assert err.first.hint == "did you mean 'exposure_drift_max'?"
+
+
+def test_all_problems_are_reported_at_once() -> None:
+    text = SPEC_PATH.read_text()
+    text = text.replace("requires: [active, camera_ok]", "requires: [active, camra_ok]")
+    with pytest.raises(SpecError) as info:
+        load_spec_text(text)
+    assert len(info.value.issues) == 2  # both ADJUST_* functions
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (("exposure_hi: {value: 0.65", "exposure_hi: {value: 0.30"), "must be below"),
+        (("exposure_lo: {value: 0.35", "exposure_lo: {value: .nan"), "finite"),
+        (("max_rounds: {value: 12,", "max_rounds: {value: -1,"), "must be positive"),
+        (("id: electrode-implantation-v1", "id: Electrode"), "does not match"),
+        (("\nconstants:", "\nconstant:"), "did you mean 'constants'?"),
+        (("    category: safety_control", "    category: safety"), "not allowed"),
+        (
+            ("      inserted: true\n", "      inserted: 3\n"),
+            "is a number, but the variable is bool",
+        ),
+        (("      phase: \"'complete'\"", "      phase: \"'done'\""), "not a member"),
+        (("  - not inserted\n", "  - not inserted and\n"), "ends too early"),
+        (
+            ("rule: next(camera_ok) implies camera_ok", "rule: next(phase) == phase"),
+            "controlled variables change only by function effects",
+        ),
+    ],
+)
+def test_load_time_checks(change: tuple[str, str], message: str) -> None:
+    err, _ = broken(change)
+    assert message in str(err)
+
+
+def test_duplicate_keys_are_errors() -> None:
+    err, _ = broken(("  H7:", "  H1: again\n  H7:"))
+    assert "duplicate key 'H1'" in str(err)
+
+
+def test_guards_may_not_read_ground_truth(mutate: Any) -> None:
+    with pytest.raises(SpecError, match="hidden"):
+        mutate(lambda d: d["functions"]["INSERT"].update(requires="abs(true_err_x_um) <= 1"))
+    with pytest.raises(SpecError, match="next\\(\\) is only allowed in environment rules"):
+        mutate(lambda d: d["functions"]["INSERT"].update(requires="next(camera_ok)"))
+    with pytest.raises(SpecError, match="enabled\\(\\) is only allowed in properties"):
+        mutate(lambda d: d["functions"]["INSERT"].update(requires="enabled(E_STOP)"))
+
+
+def test_controlled_effects_must_be_deterministic(mutate: Any) -> None:
+    with pytest.raises(SpecError, match="deterministic"):
+        mutate(lambda d: d["functions"]["INSERT"]["effect"].update(rounds_used="any"))
+
+
+def test_nonlinear_arithmetic_is_rejected(mutate: Any) -> None:
+    with pytest.raises(SpecError, match="not linear"):
+        mutate(lambda d: d["definitions"].update(bad="err_x_um * err_y_um > 1"))
+
+
+def test_definition_cycles_are_reported(mutate: Any) -> None:
+    def cycle(d: dict[str, Any]) -> None:
+        d["definitions"]["a"] = "b"
+        d["definitions"]["b"] = "a"
+
+    with pytest.raises(SpecError, match="cycle"):
+        mutate(cycle)
+
+
+def test_unreadable_and_missing_files(tmp_path: Path) -> None:
+    with pytest.raises(SpecError, match="not found"):
+        load_spec(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("id: [unclosed\n")
+    with pytest.raises(SpecError, match="YAML syntax error") as info:
+        load_spec(bad)
+    assert info.value.first.line is not None
+    bad.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(SpecError, match="cannot read"):
+        load_spec(bad)
+    bad.write_text("- a list\n")
+    with pytest.raises(SpecError, match="mapping"):
+        load_spec(bad)
