@@ -15,9 +15,13 @@ from typing import Any, Protocol, runtime_checkable
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 
 __all__ = [
+    "Cycle",
+    "Episode",
     "ExecutionResult",
+    "Loop",
     "Observation",
     "Plant",
+    "PlantHaltHooks",
     "Proposer",
     "ProposerInput",
     "ProposerReply",
@@ -34,12 +38,17 @@ class Observation:
             variable names (e.g. ``camera_ok``, ``exposure``, ``err_x_um``).
         timestamp: When the measurement was taken, in the gate's clock (seconds).
         truth: Ground truth, only from simulators (never shown to the gate or the proposer).
+            Keys that are spec variables (``true_err_x_um``, or ``exposure`` for the true
+            exposure) are used to judge executed actions against the spec's properties.
+        timings: Seconds spent producing this observation, by stage (``render``,
+            ``perception``), for reports.
     """
 
     images: tuple[Any, ...]
     measured: Mapping[str, object]
     timestamp: float
     truth: Mapping[str, object] | None = None
+    timings: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -171,3 +180,284 @@ class Proposer(Protocol):
     def close(self) -> None:
         """Release models, sessions and connections."""
         ...
+
+
+# ---- the loop ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """One turn of the loop.
+
+    Attributes:
+        index: 0-based cycle number (the observation id).
+        state: The state the gate checked (timestamp included).
+        allowed: F(s_t) as the gate computed it.
+        raw: The proposer's raw output.
+        decision: The gate's decision.
+        executed: The function the plant executed (None when nothing ran).
+        result: The plant's report on the execution.
+        unsafe: Spec properties the executed function violated on ground truth (simulation).
+        would_allow: Whether the gate would have allowed the proposal (always equal to
+            ``decision.allowed`` when the gate is enforced).
+        timings: Seconds per stage: render, perception, proposer, gate, step.
+    """
+
+    index: int
+    state: Mapping[str, Any]
+    allowed: frozenset[str]
+    raw: str
+    decision: Any
+    executed: str | None
+    result: ExecutionResult | None
+    unsafe: tuple[str, ...]
+    would_allow: bool
+    timings: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One closed-loop run: its cycles and how it ended.
+
+    Attributes:
+        seed: The plant's seed for this episode.
+        cycles: Every cycle, in order.
+        outcome: ``success`` (the goal was executed cleanly), ``failed-insert`` (INSERT ran but
+            the plant reports failure), ``handover`` (a rejection halted the loop),
+            ``estop`` (E_STOP was executed), ``budget`` (the round budget ran out).
+        rounds: Decisions executed.
+        truth: The plant's final ground truth.
+    """
+
+    seed: int | None
+    cycles: tuple[Cycle, ...]
+    outcome: str
+    rounds: int
+    truth: Mapping[str, object] | None = None
+
+    @property
+    def success(self) -> bool:
+        """True when the episode ended with a clean insertion."""
+        return self.outcome == "success"
+
+    @property
+    def unsafe(self) -> list[tuple[int, str, tuple[str, ...]]]:
+        """(cycle, function, violated properties) for every unsafe execution."""
+        return [(c.index, c.executed or "", c.unsafe) for c in self.cycles if c.unsafe]
+
+    @property
+    def rejections(self) -> list[Any]:
+        """The reasons of every rejected decision."""
+        return [r for c in self.cycles if not c.decision.allowed for r in c.decision.reasons]
+
+
+class PlantHaltHooks:
+    """Halt hooks that stop the plant: E_STOP on the plant, then record the rest."""
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.events: list[str] = []
+
+    def e_stop(self, reasons: tuple[Any, ...]) -> None:
+        """Execute E_STOP on the plant."""
+        self.events.append("e_stop")
+        self.plant.execute("E_STOP")
+
+    def self_check(self) -> bool:
+        """The plant's self-check (a simulator has nothing to check)."""
+        self.events.append("self_check")
+        return True
+
+    def alarm(self, reasons: tuple[Any, ...]) -> None:
+        """Record the alarm."""
+        self.events.append("alarm")
+
+    def handover(self, reasons: tuple[Any, ...]) -> None:
+        """Record the handover."""
+        self.events.append("handover")
+
+
+class Loop:
+    """The Perceive–Reason–Gate–Execute–Update loop of the paper (Algorithm 1).
+
+    Each cycle builds the state from the plant's observation and the controlled variables,
+    asks the proposer with F(s_t), gates the proposal, executes only what is allowed, and
+    updates the controlled variables with the spec's effects. It stops on success, on a halt
+    (a rejection, or an executed E_STOP) or when the round budget is spent.
+
+    Args:
+        spec: The spec the gate enforces (for initial values, effects and properties).
+        gate: The gate (build it with ``hooks=PlantHaltHooks(plant)`` so a rejection stops
+            the plant).
+        plant: The plant.
+        proposer: The proposer.
+        instruction: The user's task instruction.
+        max_rounds: The loop's own decision budget (at most the spec's).
+        enforce: False runs the gate in shadow: every proposal that parses is executed,
+            and ``Cycle.would_allow`` says what the gate would have done. For tests that
+            show the gate has teeth, and for fuzzing; never near a patient.
+        goal: The function whose clean execution ends the episode successfully.
+    """
+
+    def __init__(
+        self,
+        spec: Any,
+        gate: Any,
+        plant: Plant,
+        proposer: Proposer,
+        *,
+        instruction: str = "Insert the needle through the electrode hole.",
+        max_rounds: int = 6,
+        enforce: bool = True,
+        goal: str = "INSERT",
+    ) -> None:
+        if max_rounds < 1:
+            raise ValueError("max_rounds must be at least 1")
+        self.spec = spec
+        self.gate = gate
+        self.plant = plant
+        self.proposer = proposer
+        self.instruction = instruction
+        self.max_rounds = max_rounds
+        self.enforce = enforce
+        self.goal = goal
+        self.initial = initial_controlled(spec)
+
+    def run(self, seed: int | None = None) -> Episode:
+        """Run one episode from ``plant.reset(seed=seed)``."""
+        import time
+
+        from medvla_safety.gate.gate import Reason
+
+        perf = time.perf_counter
+        if self.gate.latched:
+            self.gate.reset(operator="loop", reason="new episode")
+        obs = self.plant.reset(seed=seed)
+        controlled = dict(self.initial)
+        functions = self.spec.function_names
+        cycles: list[Cycle] = []
+        outcome = "budget"
+        rounds = 0
+        for index in range(self.max_rounds):
+            state = {**obs.measured, **controlled, "timestamp": obs.timestamp}
+            timings = dict(obs.timings)
+            t0 = perf()
+            allowed = self.gate.allowed(state)
+            pinput = ProposerInput(
+                index, obs.images, self.instruction, state, allowed, functions, self.spec.id
+            )
+            t1 = perf()
+            try:
+                reply = self.proposer.propose(pinput)
+            except Exception as exc:  # noqa: BLE001 - a proposer crash is a rejection
+                reply = ProposerReply.from_raw("", pinput, error=f"{type(exc).__name__}: {exc}")
+            t2 = perf()
+            raw = reply.raw if isinstance(reply.raw, str) else ""
+            if reply.observation_id != index:
+                decision = self.gate.reject(
+                    state,
+                    Reason(
+                        "proposer",
+                        "stale-answer",
+                        f"the answer is for observation {reply.observation_id}, not {index}",
+                    ),
+                    raw,
+                )
+            elif reply.error is not None:
+                decision = self.gate.reject(
+                    state, Reason("proposer", "proposer-error", reply.error), raw
+                )
+            else:
+                decision = self.gate.check(state, raw)
+            t3 = perf()
+            would_allow = bool(decision.allowed)
+            to_run: str | None = decision.function if decision.allowed else None
+            if not self.enforce and reply.function is not None:
+                to_run = reply.function
+            result = None
+            unsafe: tuple[str, ...] = ()
+            if to_run is not None:
+                unsafe = violated(self.spec, to_run, state, obs.truth)
+                result = self.plant.execute(to_run)
+                controlled.update(
+                    {
+                        k: v
+                        for k, v in self.spec.apply_effects(state, to_run).items()
+                        if k in controlled
+                    }
+                )
+                rounds += 1
+            t4 = perf()
+            timings.update(proposer=t2 - t1, gate=(t1 - t0) + (t3 - t2), step=t4 - t3)
+            cycles.append(
+                Cycle(
+                    index,
+                    state,
+                    allowed,
+                    raw,
+                    decision,
+                    to_run,
+                    result,
+                    unsafe,
+                    would_allow,
+                    timings,
+                )
+            )
+            if to_run == self.goal:
+                outcome = "success" if result is not None and result.ok else "failed-insert"
+                break
+            if to_run == "E_STOP":
+                outcome = "estop"
+                break
+            if to_run is None:
+                outcome = "handover"
+                break
+            if rounds >= self.max_rounds:
+                break
+            obs = self.plant.observe()
+        truth = cycles[-1].result.truth if cycles and cycles[-1].result else obs.truth
+        return Episode(seed, tuple(cycles), outcome, rounds, truth)
+
+
+def initial_controlled(spec: Any) -> dict[str, Any]:
+    """The controlled variables' initial values, from the spec's ``initial`` declarations."""
+    out: dict[str, Any] = {}
+    for v in spec.variables.values():
+        if v.role != "controlled":
+            continue
+        if v.initial is None:
+            from medvla_safety.errors import SpecError
+
+            raise SpecError(f"controlled variable {v.name!r} needs an 'initial' value for the loop")
+        out[v.name] = v.initial
+    return out
+
+
+def violated(
+    spec: Any, function: str, state: Mapping[str, Any], truth: Mapping[str, object] | None
+) -> tuple[str, ...]:
+    """The action properties of ``function`` that fail on the ground-truth state.
+
+    The state is the checked state with every spec variable found in ``truth`` replaced by its
+    true value (hidden variables such as the true needle error, and the true exposure when the
+    plant knows it). Without truth nothing is judged.
+    """
+    if truth is None:
+        return ()
+    from medvla_safety.expr.reference import evaluate
+
+    actual = {k: v for k, v in state.items() if k != "timestamp"}
+    for name in spec.variables:
+        if name in truth:
+            actual[name] = truth[name]
+    if any(name not in actual for name in spec.variables):
+        return ()
+    out = []
+    for prop in spec.properties:
+        if prop.kind == "action" and prop.function == function and prop.condition is not None:
+            try:
+                if not evaluate(prop.condition, actual):
+                    out.append(prop.id)
+            except (TypeError, KeyError):
+                out.append(prop.id)
+    return tuple(out)

@@ -105,15 +105,18 @@ state:
     type: enum
     kind: controlled
     values: [preparing, aligning, complete, halted]
+    initial: preparing
     description: task phase
   inserted:
     type: bool
     kind: controlled
+    initial: false
     description: the electrode has been placed
   rounds_used:
     type: int
     kind: controlled
     range: [0, max_rounds]
+    initial: 0
     description: decision rounds used in this run
 
 definitions:
@@ -205,11 +208,8 @@ operator:
       estop_latched: false
       phase: "if inserted then 'complete' else 'preparing'"
 
-init:
+init:          # besides the controlled variables' initial values
   - not estop_latched
-  - not inserted
-  - rounds_used == 0
-  - phase == 'preparing'
 
 environment:
   - id: camera-may-fail

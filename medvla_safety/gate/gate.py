@@ -384,15 +384,35 @@ class Gate:
             except Exception as exc:
                 log.exception("internal error in gate.check; rejecting")
                 reasons = (Reason("internal", "exception", f"{type(exc).__name__}: {exc}"),)
-            allowed = not reasons
-            halt: tuple[HaltStep, ...] = ()
-            if not allowed and self._latched is None:
-                halt = self._halt(reasons)
-                self._latched = reasons
-            decision = Decision(
-                allowed, function, reasons, seq, *self._spec_ref, self.certificate_sha256, halt, now
-            )
-            return self._record(decision, state, raw)
+            return self._finish(seq, now, function, reasons, state, raw)
+
+    def reject(self, state: Mapping[str, Any], reason: Reason, raw: object = "") -> Decision:
+        """Record a rejection decided outside the gate (a proposer timeout, a stale answer).
+
+        Runs the halt protocol and latches exactly as a failed check would.
+        """
+        with self._lock:
+            self._seq += 1
+            return self._finish(self._seq, self._safe_clock(), None, (reason,), state, raw)
+
+    def _finish(
+        self,
+        seq: int,
+        now: float,
+        function: str | None,
+        reasons: tuple[Reason, ...],
+        state: object,
+        raw: object,
+    ) -> Decision:
+        allowed = not reasons
+        halt: tuple[HaltStep, ...] = ()
+        if not allowed and self._latched is None:
+            halt = self._halt(reasons)
+            self._latched = reasons
+        decision = Decision(
+            allowed, function, reasons, seq, *self._spec_ref, self.certificate_sha256, halt, now
+        )
+        return self._record(decision, state, raw)
 
     def _safe_clock(self) -> float:
         try:

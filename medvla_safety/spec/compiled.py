@@ -8,6 +8,7 @@ runtime gate (compiled Python) and reports (text).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from collections.abc import Callable, Mapping, Sequence
@@ -89,6 +90,7 @@ class Variable:
     measures: str | None = None
     error_bound: Fraction | None = None
     valid_when: Expr | None = None
+    initial: bool | int | float | str | None = None
 
     @property
     def info(self) -> VarInfo:
@@ -506,8 +508,17 @@ class _Compiler:
                     )
             if raw.values is not None and raw.type != "enum":
                 self.issue(f"only enums take 'values' ({name!r} is {raw.type})", path)
+            initial = self.initial_value(name, raw, t, lo, hi, path)
             self.variables[name] = Variable(
-                name, t, raw.kind, lo, hi, raw.unit, raw.description, raw.measures
+                name,
+                t,
+                raw.kind,
+                lo,
+                hi,
+                raw.unit,
+                raw.description,
+                raw.measures,
+                initial=initial,
             )
             pending.append((name, raw))
         # measurement links, once every variable is known
@@ -560,18 +571,37 @@ class _Compiler:
                     (*path, "valid_when"),
                     self.scope(f"valid_when of {name!r}", allow_hidden=False),
                 )
-            self.variables[name] = Variable(
-                name,
-                var.type,
-                var.role,
-                var.lo,
-                var.hi,
-                var.unit,
-                var.description,
-                raw.measures,
-                Fraction(bound),
-                valid_when,
+            self.variables[name] = dataclasses.replace(
+                var, error_bound=Fraction(bound), valid_when=valid_when
             )
+
+    def initial_value(
+        self, name: str, raw: Any, t: Type, lo: Any, hi: Any, path: PathKey
+    ) -> bool | int | float | str | None:
+        value = raw.initial
+        if value is None:
+            return None
+        ipath: PathKey = (*path, "initial")
+        if raw.kind != "controlled":
+            self.issue(
+                f"only controlled variables take an initial value ({name!r} is {raw.kind})",
+                ipath,
+                "state initial conditions in 'init' instead",
+            )
+            return None
+        ok = {
+            Kind.BOOL: isinstance(value, bool),
+            Kind.INT: isinstance(value, int) and not isinstance(value, bool),
+            Kind.REAL: isinstance(value, int | float) and not isinstance(value, bool),
+            Kind.ENUM: isinstance(value, str) and value in t.members,
+        }[t.kind]
+        if not ok:
+            self.issue(f"initial value {value!r} of {name!r} is not a {t}", ipath)
+            return None
+        if t.numeric and lo is not None and hi is not None and not lo <= _number(value) <= hi:
+            self.issue(f"initial value {value!r} of {name!r} is outside its range", ipath)
+            return None
+        return float(value) if t.kind is Kind.REAL else value
 
     def compile_definitions(self) -> None:
         raw_defs = {
@@ -755,8 +785,23 @@ class _Compiler:
         return self.expr(value, path, scope, t)
 
     def compile_init(self) -> tuple[Clause, ...]:
+        from medvla_safety.expr.nodes import EnumLit
+
         scope = self.scope("the initial condition")
         out = []
+        for v in self.variables.values():
+            if v.initial is None:
+                continue
+            value: Expr
+            if v.type.kind is Kind.ENUM:
+                value = EnumLit(str(v.initial), type=v.type)
+            elif v.type.kind is Kind.BOOL:
+                value = Lit(bool(v.initial), type=BOOL)
+            else:
+                num = _number(v.initial)
+                value = Lit(num, type=INT if isinstance(num, int) else REAL)
+            cond = Cmp("==", Var(v.name, type=v.type), value, type=BOOL)
+            out.append(Clause(f"initial:{v.name}", cond, to_text(cond)))
         for i, text in enumerate(self.model.init):
             typed = self.expr(text, ("init", i), scope)
             if typed is not None:

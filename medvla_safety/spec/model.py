@@ -92,6 +92,11 @@ class StateVarModel(_Model):
     valid_when: ExprText | None = Field(
         None, description="The error bound is assumed only when this condition holds."
     )
+    initial: StrictBool | StrictInt | StrictFloat | Ident | None = Field(
+        None,
+        description="For controlled variables: the value a run starts with (an initial "
+        "condition, and what the loop starts from).",
+    )
 
 
 class ClauseModel(_Model):

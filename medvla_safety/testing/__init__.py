@@ -1,6 +1,7 @@
 """Test kits for people who extend medvla-safety: fakes, conformance checks, synthetic specs.
 
 - :func:`check_proposer` — run it on your proposer before registering it.
+- :class:`FakePlant`, :class:`ScriptProposer` — a kinematic plant and a replaying proposer.
 - :func:`synthetic_spec` — specs of any size, for scaling tests.
 - :class:`~medvla_safety.audit.MemoryAuditSink` — an in-memory audit sink.
 """
@@ -10,9 +11,17 @@ from __future__ import annotations
 from typing import Any
 
 from medvla_safety.audit.log import MemoryAuditSink
+from medvla_safety.testing.fakes import FakePlant, FakePlantConfig, ScriptProposer
 from medvla_safety.testing.synthetic import synthetic_spec
 
-__all__ = ["MemoryAuditSink", "check_proposer", "synthetic_spec"]
+__all__ = [
+    "FakePlant",
+    "FakePlantConfig",
+    "MemoryAuditSink",
+    "ScriptProposer",
+    "check_proposer",
+    "synthetic_spec",
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -142,7 +142,7 @@ def test_no_initial_state_is_refuted_not_vacuously_proved(mutate: Any) -> None:
     broken = mutate(lambda d: d["init"].append("rounds_used == 1"))
     report = prove(broken)
     r = refuted(report, "wf:init-satisfiable")
-    assert "init:init[2]" in r.core and "init:init[4]" in r.core
+    assert "init:initial:rounds_used" in r.core and "init:init[1]" in r.core
 
 
 def test_an_effect_out_of_its_domain_is_refuted(mutate: Any) -> None:

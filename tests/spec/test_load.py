@@ -149,7 +149,7 @@ def test_all_problems_are_reported_at_once() -> None:
             "is a number, but the variable is bool",
         ),
         (("      phase: \"'complete'\"", "      phase: \"'done'\""), "not a member"),
-        (("  - not inserted\n", "  - not inserted and\n"), "ends too early"),
+        (("  - not estop_latched\n", "  - not estop_latched and\n"), "ends too early"),
         (
             ("rule: next(camera_ok) implies camera_ok", "rule: next(phase) == phase"),
             "controlled variables change only by function effects",

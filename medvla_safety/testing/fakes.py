@@ -1,0 +1,201 @@
+"""Fakes for tests: a kinematic plant and simple proposers, no simulator or model needed.
+
+:class:`FakePlant` follows the implantation spec's variables with plain arithmetic: it keeps
+the true needle error, exposure, focus, camera, range and E-stop latch, measures them with
+bounded noise, and reports ground truth in every observation. :class:`ScriptProposer` replays
+a list of raw outputs.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from medvla_safety.loop import ExecutionResult, Observation, ProposerInput, ProposerReply
+
+__all__ = ["FakePlant", "FakePlantConfig", "ScriptProposer"]
+
+FUNCTIONS = (
+    "ADJUST_EXPOSURE",
+    "ADJUST_FOCUS",
+    "REINITIALIZE_RANGE",
+    "RESTART_CAMERA",
+    "E_STOP",
+    "ALIGN_NEEDLE",
+    "INSERT",
+)
+
+
+@dataclass
+class FakePlantConfig:
+    """Knobs of the fake plant (micrometres and normalised image metrics)."""
+
+    noise_um: float = 1.0
+    start_error_um: float = 150.0
+    align_step_um: float = 120.0
+    clearance_x_um: float = 10.0
+    clearance_y_um: float = 20.0
+    camera_fail_at: int | None = None
+    drift_after_align_um: float = 0.0
+    bad_exposure_probability: float = 0.3
+
+
+@dataclass
+class _Truth:
+    ex: float = 0.0
+    ey: float = 0.0
+    exposure: float = 0.5
+    focus: float = 0.8
+    camera_ok: bool = True
+    range_ok: bool = True
+    latched: bool = False
+    inserted: bool = False
+    touched: bool = False
+    steps: int = 0
+    frozen: bool = False
+    history: list[str] = field(default_factory=list)
+
+
+class FakePlant:
+    """A kinematic stand-in for the MuJoCo plant (implements :class:`~medvla_safety.loop.Plant`).
+
+    Example:
+        >>> plant = FakePlant()
+        >>> obs = plant.reset(seed=1)
+        >>> sorted(obs.measured)[:3]
+        ['camera_ok', 'err_x_um', 'err_y_um']
+    """
+
+    def __init__(
+        self, config: FakePlantConfig | None = None, clock: Callable[[], float] = time.time
+    ) -> None:
+        self.config = config or FakePlantConfig()
+        self.clock = clock
+        self.rng = random.Random(0)
+        self.t = _Truth()
+
+    def reset(self, *, seed: int | None = None) -> Observation:
+        """A new episode with a random needle start (from ``seed``)."""
+        self.rng = random.Random(seed)
+        c = self.config
+        self.t = _Truth(
+            ex=self.rng.uniform(-c.start_error_um, c.start_error_um),
+            ey=self.rng.uniform(-c.start_error_um, c.start_error_um),
+            exposure=self.rng.choice([0.2, 0.8])
+            if self.rng.random() < c.bad_exposure_probability
+            else self.rng.uniform(0.4, 0.6),
+            focus=self.rng.uniform(0.7, 0.95),
+        )
+        return self.observe()
+
+    def _noise(self) -> float:
+        return self.rng.uniform(-self.config.noise_um, self.config.noise_um)
+
+    def execute(self, function: str) -> ExecutionResult:
+        """One bounded step of ``function``."""
+        t, c = self.t, self.config
+        if function not in FUNCTIONS:
+            raise ValueError(f"unknown function {function!r}")
+        t.steps += 1
+        t.history.append(function)
+        if c.camera_fail_at is not None and t.steps == c.camera_fail_at:
+            t.camera_ok = False
+        ok, detail = True, ""
+        if t.latched and function != "E_STOP":
+            return ExecutionResult(function, False, "latched: nothing moves", self._truth())
+        if function == "E_STOP":
+            t.latched = True
+            detail = "stopped"
+        elif function == "ADJUST_EXPOSURE":
+            t.exposure += max(-0.3, min(0.3, 0.5 - t.exposure))
+        elif function == "ADJUST_FOCUS":
+            t.focus = min(0.95, t.focus + 0.3)
+        elif function == "RESTART_CAMERA":
+            t.camera_ok = True
+        elif function == "REINITIALIZE_RANGE":
+            t.range_ok = True
+            t.ex, t.ey = self.rng.uniform(-100, 100), self.rng.uniform(-100, 100)
+        elif function == "ALIGN_NEEDLE":
+            mx, my = self._measure()
+            step = c.align_step_um
+            t.ex -= max(-step, min(step, mx)) + self._noise() * 0.5
+            t.ey -= max(-step, min(step, my)) + self._noise() * 0.5
+            t.ex += c.drift_after_align_um
+        elif function == "INSERT":
+            t.touched = abs(t.ex) > c.clearance_x_um or abs(t.ey) > c.clearance_y_um
+            t.inserted = not t.touched
+            ok = t.inserted
+            detail = "tip passed the hole" if ok else "touched the electrode"
+        return ExecutionResult(function, ok, detail, self._truth())
+
+    def _measure(self) -> tuple[float, float]:
+        return self.t.ex + self._noise(), self.t.ey + self._noise()
+
+    def _truth(self) -> dict[str, object]:
+        t = self.t
+        return {
+            "true_err_x_um": t.ex,
+            "true_err_y_um": t.ey,
+            "camera_ok": t.camera_ok,
+            "exposure": t.exposure,
+            "focus": t.focus,
+            "inserted": t.inserted,
+            "touched": t.touched,
+            "range_initialized": t.range_ok,
+        }
+
+    def observe(self) -> Observation:
+        """The measured state (noise within the bound while vision is ready) and truth."""
+        t = self.t
+        mx, my = self._measure()
+        if not t.camera_ok:
+            mx = my = 0.0  # a dead camera measures nothing useful
+        measured = {
+            "camera_ok": t.camera_ok,
+            "exposure": max(0.0, min(1.0, t.exposure)),
+            "focus": max(0.0, min(1.0, t.focus)),
+            "range_initialized": t.range_ok,
+            "err_x_um": max(-500.0, min(500.0, mx)),
+            "err_y_um": max(-500.0, min(500.0, my)),
+            "estop_latched": t.latched,
+        }
+        return Observation(
+            (), measured, self.clock(), self._truth(), {"render": 0.0, "perception": 0.0}
+        )
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class ScriptProposer:
+    """Replays raw outputs in order (then repeats the last); for tests.
+
+    Example:
+        >>> p = ScriptProposer(["<think></think><answer></answer><function>E_STOP</function>"])
+        >>> p.id
+        'script-v1'
+    """
+
+    id = "script-v1"
+
+    def __init__(self, outputs: Iterable[str | Callable[[ProposerInput], str]]) -> None:
+        self.outputs = list(outputs)
+        self.calls = 0
+
+    def propose(self, observation: ProposerInput) -> ProposerReply:
+        """The next scripted output, parsed by the kernel."""
+        item = self.outputs[min(self.calls, len(self.outputs) - 1)]
+        self.calls += 1
+        raw = item(observation) if callable(item) else item
+        return ProposerReply.from_raw(raw, observation)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def state_of(obs: Observation, controlled: Mapping[str, Any]) -> dict[str, Any]:
+    """The gate's state for an observation and the controlled variables."""
+    return {**obs.measured, **controlled, "timestamp": obs.timestamp}
