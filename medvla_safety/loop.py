@@ -349,7 +349,7 @@ class Loop:
             t1 = perf()
             try:
                 reply = self.proposer.propose(pinput)
-            except Exception as exc:  # noqa: BLE001 - a proposer crash is a rejection
+            except Exception as exc:
                 reply = ProposerReply.from_raw("", pinput, error=f"{type(exc).__name__}: {exc}")
             t2 = perf()
             raw = reply.raw if isinstance(reply.raw, str) else ""

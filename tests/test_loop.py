@@ -54,7 +54,7 @@ def make(
 
 
 def test_the_expert_succeeds(spec: Any) -> None:
-    loop, plant, sink = make(spec, [expert])
+    loop, _plant, sink = make(spec, [expert])
     episodes = [loop.run(seed=i) for i in range(30)]
     assert all(e.success for e in episodes)
     assert all(not e.unsafe for e in episodes)
@@ -75,7 +75,7 @@ def test_a_rejection_stops_the_plant_and_hands_over(spec: Any) -> None:
 
 
 def test_an_executed_estop_ends_the_episode(spec: Any) -> None:
-    loop, plant, _ = make(spec, [triplet("E_STOP")])
+    loop, _plant, _ = make(spec, [triplet("E_STOP")])
     ep = loop.run(seed=1)
     assert ep.outcome == "estop" and ep.cycles[0].executed == "E_STOP"
 
@@ -137,7 +137,7 @@ def test_stale_and_failed_answers_are_rejections(spec: Any, proposer: Any, code:
 
 
 def test_shadow_mode_executes_what_the_gate_would_reject(spec: Any) -> None:
-    loop, plant, _ = make(spec, [triplet("INSERT")], enforce=False)
+    loop, _plant, _ = make(spec, [triplet("INSERT")], enforce=False)
     ep = loop.run(seed=3)
     assert ep.cycles[0].executed == "INSERT" and not ep.cycles[0].would_allow
     assert ep.unsafe == [(0, "INSERT", ("insert-only-when-truly-aligned",))]
