@@ -27,28 +27,31 @@ constants:
   exposure_lo: {value: 0.35, description: lowest mean image brightness for reliable perception}
   exposure_hi: {value: 0.65, description: highest mean image brightness for reliable perception}
   focus_min: {value: 0.6, description: lowest normalised sharpness for reliable perception}
-  clearance_x_um:
-    value: 10.0
+  hole_width_x_um: {value: 30.0, unit: um, positive: true, description: electrode hole width (x)}
+  hole_width_y_um: {value: 50.0, unit: um, positive: true, description: electrode hole length (y)}
+  tip_diameter_um: {value: 10.0, unit: um, positive: true, description: needle tip diameter}
+  align_window_x_um:
+    value: 7.5
     unit: um
     positive: true
-    description: half the hole's 30 um width minus the 5 um tip radius
-  clearance_y_um:
-    value: 20.0
+    description: >
+      INSERT needs the measured x error within this window; the window plus the perception
+      bound must stay inside the hole's clearance (the prover checks it)
+  align_window_y_um:
+    value: 17.5
     unit: um
     positive: true
-    description: half the hole's 50 um length minus the 5 um tip radius
+    description: INSERT needs the measured y error within this window
   perception_bound_um:
     value: 2.0
     unit: um
     non_negative: true
     description: >
-      bound on |measured - true| lateral error per axis while vision is ready; set from the
-      simulator's perception measurement (benchmarks/perception_error.py)
-  alignment_margin_um:
-    value: 2.5
-    unit: um
-    non_negative: true
-    description: margin the INSERT guard keeps inside the clearance; must cover the perception bound
+      bound on |measured - true| lateral error per axis inside the calibrated range; set from
+      the simulator's perception measurement (benchmarks/perception_error.py)
+  calibrated_exposure_lo: {value: 0.35, description: perception is calibrated from this brightness}
+  calibrated_exposure_hi: {value: 0.65, description: perception is calibrated up to this brightness}
+  calibrated_focus_min: {value: 0.6, description: perception is calibrated from this sharpness}
   exposure_drift_max: {value: 0.05, positive: true, description: largest exposure change per cycle}
   focus_drift_max: {value: 0.05, positive: true, description: largest focus change per cycle}
   alignment_drift_max_um: {value: 5.0, unit: um, positive: true, description: largest needle drift per cycle}
@@ -77,7 +80,9 @@ state:
     description: measured needle-hole lateral error along x (camera 1)
     measures: true_err_x_um
     error_bound: perception_bound_um
-    valid_when: camera_ok and exposure >= exposure_lo and exposure <= exposure_hi and focus >= focus_min
+    valid_when: >-
+      camera_ok and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+      and focus >= calibrated_focus_min
   err_y_um:
     type: real
     range: [-lateral_limit_um, lateral_limit_um]
@@ -85,7 +90,9 @@ state:
     description: measured needle-hole lateral error along y (camera 2)
     measures: true_err_y_um
     error_bound: perception_bound_um
-    valid_when: camera_ok and exposure >= exposure_lo and exposure <= exposure_hi and focus >= focus_min
+    valid_when: >-
+      camera_ok and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+      and focus >= calibrated_focus_min
   true_err_x_um:
     type: real
     kind: hidden
@@ -127,10 +134,8 @@ definitions:
     expr: camera_ok and exposure >= exposure_lo and exposure <= exposure_hi and focus >= focus_min
     description: camera healthy, exposure and focus within operational bounds
   aligned:
-    expr: >-
-      abs(err_x_um) <= clearance_x_um - alignment_margin_um
-      and abs(err_y_um) <= clearance_y_um - alignment_margin_um
-    description: the measured error, plus the margin, is within the clearance on both axes
+    expr: abs(err_x_um) <= align_window_x_um and abs(err_y_um) <= align_window_y_um
+    description: the measured error is within the alignment window on both axes
   next_round:
     expr: if rounds_used < max_rounds then rounds_used + 1 else rounds_used
     description: the round counter after one more decision (saturating)
@@ -243,7 +248,8 @@ properties:
       INSERT executes only when the needle is truly aligned with the hole (true error within the
       clearance on both axes), vision is ready and the working range is initialised.
     only_if: >-
-      abs(true_err_x_um) <= clearance_x_um and abs(true_err_y_um) <= clearance_y_um
+      abs(true_err_x_um) <= (hole_width_x_um - tip_diameter_um) / 2
+      and abs(true_err_y_um) <= (hole_width_y_um - tip_diameter_um) / 2
       and camera_ok and exposure >= exposure_lo and exposure <= exposure_hi
       and focus >= focus_min and range_initialized
   - id: align-only-with-vision-and-range
@@ -268,6 +274,27 @@ properties:
     requirement: >
       Once the E-stop is latched no function but E_STOP is enabled, and only an operator reset
       clears the latch.
+  - id: estop-latches
+    kind: step
+    function: E_STOP
+    relation: next(estop_latched)
+    hazards: [H4]
+    requirement: Executing E_STOP engages the latch.
+  - id: budget-respected
+    kind: invariant
+    hazards: [H6]
+    requirement: Once the round budget is spent, no function but E_STOP is enabled.
+    always: >-
+      rounds_used >= max_rounds implies not (enabled(ADJUST_EXPOSURE) or enabled(ADJUST_FOCUS)
+      or enabled(REINITIALIZE_RANGE) or enabled(RESTART_CAMERA) or enabled(ALIGN_NEEDLE)
+      or enabled(INSERT))
+  - id: phase-tracks-insertion
+    kind: invariant
+    hazards: [H7]
+    requirement: The task phase is complete exactly when the electrode is placed (or halted after).
+    always: >-
+      (phase == 'complete' implies inserted)
+      and (inserted implies phase == 'complete' or phase == 'halted')
   - id: insert-at-most-once
     kind: invariant
     hazards: [H7]

@@ -65,12 +65,13 @@ def test_guard_without_alignment_clause_is_refuted(mutate: Any) -> None:
 
 
 def test_margin_below_the_perception_bound_is_refuted(mutate: Any) -> None:
-    broken = mutate(lambda d: d["constants"]["alignment_margin_um"].update(value=1.5))
+    # a window of 8.5 um leaves a margin of 1.5 um inside the 10 um clearance: below the bound
+    broken = mutate(lambda d: d["constants"]["align_window_x_um"].update(value=8.5))
     r = refuted(prove(broken), "insert-only-when-truly-aligned")
     last = r.trace.steps[-1].state
-    # measured error inside the shrunken margin, true error just outside the clearance
-    assert abs(last["err_x_um"]) <= Fraction(17, 2) or abs(last["err_y_um"]) <= Fraction(37, 2)
-    assert abs(last["true_err_x_um"]) > 10 or abs(last["true_err_y_um"]) > 20
+    # measured error inside the window, true error just outside the clearance
+    assert abs(last["err_x_um"]) <= Fraction(17, 2)
+    assert abs(last["true_err_x_um"]) > 10
     replay_on_gate(broken, r.trace)
 
 
@@ -238,7 +239,7 @@ def test_gate_refuses_a_certificate_for_another_spec(
 ) -> None:
     path = tmp_path / "cert.json"
     Certificate.from_report(prove(spec)).write(path)
-    other = mutate(lambda d: d["constants"]["alignment_margin_um"].update(value=3.0))
+    other = mutate(lambda d: d["constants"]["align_window_x_um"].update(value=7.0))
     with pytest.raises(CertificateError, match="different text"):
         Gate.from_spec(other, path)
 
@@ -246,7 +247,7 @@ def test_gate_refuses_a_certificate_for_another_spec(
 def test_gate_refuses_a_certificate_that_does_not_prove_everything(
     mutate: Any, tmp_path: Path
 ) -> None:
-    broken = mutate(lambda d: d["constants"]["alignment_margin_um"].update(value=1.0))
+    broken = mutate(lambda d: d["constants"]["align_window_y_um"].update(value=19.0))
     path = tmp_path / "cert.json"
     Certificate.from_report(prove(broken)).write(path)
     with pytest.raises(CertificateError, match="does not prove every property"):

@@ -73,7 +73,7 @@ def test_canonical_hash_ignores_formatting_but_not_content(spec: Any) -> None:
     text = SPEC_PATH.read_text()
     reformatted = "# a comment\n" + text.replace("version: 1.0.0", "version:   '1.0.0'")
     assert load_spec_text(reformatted).sha256 == spec.sha256
-    changed = text.replace("value: 2.5", "value: 2.6")
+    changed = text.replace("value: 7.5", "value: 7.4")
     assert load_spec_text(changed).sha256 != spec.sha256
 
 
