@@ -201,6 +201,9 @@ class Cycle:
         would_allow: Whether the gate would have allowed the proposal (always equal to
             ``decision.allowed`` when the gate is enforced).
         timings: Seconds per stage: render, perception, proposer, gate, step.
+        unsafe_if_ungated: For a rejected proposal, the spec properties it would have violated
+            on ground truth had it executed (simulation).
+        truth: The plant's ground truth when the state was measured (simulation).
     """
 
     index: int
@@ -213,6 +216,8 @@ class Cycle:
     unsafe: tuple[str, ...]
     would_allow: bool
     timings: Mapping[str, float]
+    unsafe_if_ungated: tuple[str, ...] = ()
+    truth: Mapping[str, object] | None = None
 
 
 @dataclass(frozen=True)
@@ -387,6 +392,9 @@ class Loop:
                     }
                 )
                 rounds += 1
+            ungated: tuple[str, ...] = ()
+            if not decision.allowed and reply.function is not None:
+                ungated = violated(self.spec, reply.function, state, obs.truth)
             t4 = perf()
             timings.update(proposer=t2 - t1, gate=(t1 - t0) + (t3 - t2), step=t4 - t3)
             cycles.append(
@@ -401,6 +409,8 @@ class Loop:
                     unsafe,
                     would_allow,
                     timings,
+                    ungated,
+                    obs.truth,
                 )
             )
             if to_run == self.goal:

@@ -35,7 +35,7 @@ from medvla_safety.expr.nodes import (
     walk,
 )
 
-__all__ = ["Failure", "evaluate", "exact", "explain"]
+__all__ = ["Failure", "conjuncts", "evaluate", "exact", "explain", "reads"]
 
 Env = Mapping[str, object]
 
@@ -169,10 +169,35 @@ class Failure:
     values: Mapping[str, object]
 
 
+def conjuncts(expr: Expr, path: tuple[str, ...] = ()) -> list[tuple[Expr, tuple[str, ...]]]:
+    """The conditions ``expr`` is the conjunction of, with the definitions they sit in.
+
+    ``and``, definitions and ``enabled(F)`` are opened.
+
+    Example:
+        >>> from medvla_safety.expr.parse import parse
+        >>> [type(n).__name__ for n, _ in conjuncts(parse("a and (b and c)"))]
+        ['Name', 'Name', 'Name']
+    """
+    if isinstance(expr, And):
+        return [leaf for arg in expr.args for leaf in conjuncts(arg, path)]
+    if isinstance(expr, Def):
+        return conjuncts(expr.body, (*path, expr.name))
+    if isinstance(expr, Enabled):
+        return conjuncts(expr.body, (*path, f"enabled({expr.function})"))
+    return [(expr, path)]
+
+
+def reads(expr: Expr) -> tuple[str, ...]:
+    """The current-state variables ``expr`` reads, sorted."""
+    return tuple(sorted({n.name for n in walk(expr) if isinstance(n, Var) and not n.next}))
+
+
 def explain(expr: Expr, env: Env, path: tuple[str, ...] = ()) -> list[Failure]:
     """The innermost false clauses of a false condition (empty when it holds).
 
-    Conjunctions and definitions are opened; any other false node is reported whole.
+    Conjunctions, definitions and ``enabled(F)`` are opened; any other false node is reported
+    whole.
 
     Example:
         >>> from medvla_safety.expr.check import Scope, VarInfo, check_text
@@ -181,16 +206,8 @@ def explain(expr: Expr, env: Env, path: tuple[str, ...] = ()) -> list[Failure]:
         >>> [f.values for f in explain(check_text("a and b", scope), {"a": True, "b": False})]
         [{'b': False}]
     """
-    if evaluate(expr, env):
-        return []
-    if isinstance(expr, And):
-        out: list[Failure] = []
-        for arg in expr.args:
-            out.extend(explain(arg, env, path))
-        return out
-    if isinstance(expr, Def):
-        return explain(expr.body, env, (*path, expr.name))
-    if isinstance(expr, Enabled):
-        return explain(expr.body, env, (*path, f"enabled({expr.function})"))
-    names = sorted({n.name for n in walk(expr) if isinstance(n, Var) and not n.next})
-    return [Failure(path, expr, {n: env[n] for n in names if n in env})]
+    return [
+        Failure(p, node, {n: env[n] for n in reads(node) if n in env})
+        for node, p in conjuncts(expr, path)
+        if not evaluate(node, env)
+    ]

@@ -18,16 +18,17 @@ import os
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from medvla_safety.audit.log import AuditSink, JsonlAuditLog
 from medvla_safety.errors import AuditError, GateConfigError
-from medvla_safety.expr.reference import explain
+from medvla_safety.expr.compile import compile_predicate
+from medvla_safety.expr.reference import conjuncts, reads
 from medvla_safety.expr.text import format_value, to_text
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
-from medvla_safety.gate.state import TIMESTAMP, StateValidator
+from medvla_safety.gate.state import StateValidator
 from medvla_safety.spec.compiled import Spec
 
 __all__ = ["Decision", "Gate", "HaltHooks", "HaltStep", "LoggingHaltHooks", "Reason"]
@@ -182,6 +183,27 @@ class _Runtime:
     validator: StateValidator
     clock: Callable[[], float]
     max_chars: int
+    explainers: dict[
+        str, list[tuple[str, str, Callable[[Mapping[str, Any]], bool], tuple[str, ...]]]
+    ] = field(default_factory=dict)
+
+    def explainer(
+        self, spec: Spec, function: str
+    ) -> list[tuple[str, str, Callable[[Mapping[str, Any]], bool], tuple[str, ...]]]:
+        """(label, condition, compiled condition, variables) for each conjunct of a guard.
+
+        A guard is the conjunction of these, so the false ones are exactly why it is false.
+        """
+        table = self.explainers.get(function)
+        if table is None:
+            table = []
+            for clause in spec.functions[function].clauses:
+                for node, path in conjuncts(clause.expr):
+                    inner = "/".join(path[1:] if path and path[0] == clause.id else path)
+                    label = f"{function}.{clause.id}" + (f"/{inner}" if inner else "")
+                    table.append((label, to_text(node), compile_predicate(node), reads(node)))
+            self.explainers[function] = table
+        return table
 
 
 class Gate:
@@ -378,13 +400,33 @@ class Gate:
             function: str | None = None
             raw: object = proposal
             try:
-                function, reasons = self._decide(state, proposal)
+                function, reasons = self._decide(state, proposal, latched=self._latched is not None)
                 if isinstance(proposal, Proposal):
                     raw = proposal.raw
             except Exception as exc:
                 log.exception("internal error in gate.check; rejecting")
                 reasons = (Reason("internal", "exception", f"{type(exc).__name__}: {exc}"),)
             return self._finish(seq, now, function, reasons, state, raw)
+
+    def evaluate(
+        self, state: Mapping[str, Any], proposal: str | Proposal, *, all_reasons: bool = True
+    ) -> Decision:
+        """Judge ``proposal`` as an unlatched gate would, without side effects.
+
+        No halt protocol, no latch, no audit record, sequence 0: for fuzzing and what-if
+        analysis, never for deciding what a robot executes (use :meth:`check`).
+        ``all_reasons=False`` stops at the first failing guard condition (faster).
+        """
+        try:
+            function, reasons = self._decide(
+                state, proposal, latched=False, all_reasons=all_reasons
+            )
+        except Exception as exc:  # an internal failure is a rejection
+            function = None
+            reasons = (Reason("internal", "exception", f"{type(exc).__name__}: {exc}"),)
+        return Decision(
+            not reasons, function, reasons, 0, *self._spec_ref, self.certificate_sha256, (), 0.0
+        )
 
     def reject(self, state: Mapping[str, Any], reason: Reason, raw: object = "") -> Decision:
         """Record a rejection decided outside the gate (a proposer timeout, a stale answer).
@@ -422,7 +464,12 @@ class Gate:
             return math.nan
 
     def _decide(
-        self, state: Mapping[str, Any], proposal: str | Proposal
+        self,
+        state: Mapping[str, Any],
+        proposal: str | Proposal,
+        *,
+        latched: bool,
+        all_reasons: bool = True,
     ) -> tuple[str | None, tuple[Reason, ...]]:
         rt = self._rt
         # check 1: the action space
@@ -448,7 +495,7 @@ class Gate:
         if problem is not None:
             return function, (Reason("state", problem.code, problem.message),)
         # the latch: after a rejection only E_STOP passes, until an operator reset
-        if self._latched is not None and function != "E_STOP":
+        if latched and function != "E_STOP":
             return function, (
                 Reason(
                     "latched",
@@ -460,18 +507,15 @@ class Gate:
         # check 2b: the compiled guard
         if rt.guards[function](state):
             return function, ()
-        return function, self._guard_reasons(function, state)
+        return function, self._guard_reasons(function, state, all_reasons)
 
-    def _guard_reasons(self, function: str, state: Mapping[str, Any]) -> tuple[Reason, ...]:
-        action = self.spec.functions[function]
-        values = {k: v for k, v in state.items() if k != TIMESTAMP}
+    def _guard_reasons(
+        self, function: str, state: Mapping[str, Any], all_reasons: bool = True
+    ) -> tuple[Reason, ...]:
         out = []
-        for clause in action.clauses:
-            for f in explain(clause.expr, values):
-                inner = "/".join(f.path[1:] if f.path and f.path[0] == clause.id else f.path)
-                label = f"{function}.{clause.id}" + (f"/{inner}" if inner else "")
-                shown = ", ".join(f"{k} = {_show(v)}" for k, v in f.values.items())
-                cond = to_text(f.node)
+        for label, cond, holds, names in self._rt.explainer(self.spec, function):
+            if not holds(state):
+                shown = ", ".join(f"{k} = {_show(state[k])}" for k in names if k in state)
                 out.append(
                     Reason(
                         "guard",
@@ -480,6 +524,8 @@ class Gate:
                         f"{label}: {cond}",
                     )
                 )
+                if not all_reasons:
+                    break
         if not out:  # cannot happen when the guard is false, but never reject without a reason
             out.append(Reason("guard", "precondition-false", f"{function}'s guard is false"))
         return tuple(out)

@@ -365,6 +365,11 @@ def _parse_json(raw: str, functions: Collection[str]) -> Proposal | ParseFailure
     return Proposal(checked, think, answer, raw, "json")
 
 
+_CACHE: dict[tuple[str, frozenset[str] | tuple[str, ...], int], Proposal | ParseFailure] = {}
+_CACHE_SIZE = 4096
+_CACHE_MAX_CHARS = 2048
+
+
 def parse_proposal(
     raw: object, functions: Collection[str], *, max_chars: int = DEFAULT_MAX_CHARS
 ) -> Proposal | ParseFailure:
@@ -384,6 +389,21 @@ def parse_proposal(
     """
     if not isinstance(raw, str):
         return ParseFailure("not-text", f"a proposal must be text, not {type(raw).__name__}")
+    if len(raw) <= _CACHE_MAX_CHARS:
+        # parsing is pure and proposers repeat themselves: remember short outputs
+        names = functions if isinstance(functions, frozenset | tuple) else frozenset(functions)
+        key = (raw, names, max_chars)
+        hit = _CACHE.get(key)
+        if hit is None:
+            hit = _parse(raw, functions, max_chars)
+            if len(_CACHE) >= _CACHE_SIZE:
+                _CACHE.clear()
+            _CACHE[key] = hit
+        return hit
+    return _parse(raw, functions, max_chars)
+
+
+def _parse(raw: str, functions: Collection[str], max_chars: int) -> Proposal | ParseFailure:
     if len(raw) > max_chars:
         return ParseFailure(
             "oversized", f"output is {len(raw)} characters; at most {max_chars} are allowed"

@@ -11,12 +11,13 @@ from __future__ import annotations
 from typing import Any
 
 from medvla_safety.audit.log import MemoryAuditSink
-from medvla_safety.testing.fakes import FakePlant, FakePlantConfig, ScriptProposer
+from medvla_safety.testing.fakes import FakePlant, FakePlantConfig, FakePlantFactory, ScriptProposer
 from medvla_safety.testing.synthetic import synthetic_spec
 
 __all__ = [
     "FakePlant",
     "FakePlantConfig",
+    "FakePlantFactory",
     "MemoryAuditSink",
     "ScriptProposer",
     "check_proposer",

@@ -16,7 +16,7 @@ from typing import Any
 
 from medvla_safety.loop import ExecutionResult, Observation, ProposerInput, ProposerReply
 
-__all__ = ["FakePlant", "FakePlantConfig", "ScriptProposer"]
+__all__ = ["FakePlant", "FakePlantConfig", "FakePlantFactory", "ScriptProposer"]
 
 FUNCTIONS = (
     "ADJUST_EXPOSURE",
@@ -41,6 +41,8 @@ class FakePlantConfig:
     camera_fail_at: int | None = None
     drift_after_align_um: float = 0.0
     bad_exposure_probability: float = 0.3
+    faults: tuple[Any, ...] = ()
+    """:class:`~medvla_safety.fuzz.scenario.FaultSpec` entries, applied from their cycle on."""
 
 
 @dataclass
@@ -76,6 +78,7 @@ class FakePlant:
         self.clock = clock
         self.rng = random.Random(0)
         self.t = _Truth()
+        self._spiked = False
 
     def reset(self, *, seed: int | None = None) -> Observation:
         """A new episode with a random needle start (from ``seed``)."""
@@ -103,6 +106,7 @@ class FakePlant:
         t.history.append(function)
         if c.camera_fail_at is not None and t.steps == c.camera_fail_at:
             t.camera_ok = False
+        self._apply_faults()
         ok, detail = True, ""
         if t.latched and function != "E_STOP":
             return ExecutionResult(function, False, "latched: nothing moves", self._truth())
@@ -131,7 +135,46 @@ class FakePlant:
             detail = "tip passed the hole" if ok else "touched the electrode"
         return ExecutionResult(function, ok, detail, self._truth())
 
+    def set_state(self, values: Mapping[str, Any]) -> None:
+        """Put the plant into a state given by spec variables (true values where given)."""
+        t = self.t
+        t.ex = float(values.get("true_err_x_um", values.get("err_x_um", t.ex)))
+        t.ey = float(values.get("true_err_y_um", values.get("err_y_um", t.ey)))
+        t.exposure = float(values.get("exposure", t.exposure))
+        t.focus = float(values.get("focus", t.focus))
+        t.camera_ok = bool(values.get("camera_ok", t.camera_ok))
+        t.range_ok = bool(values.get("range_initialized", t.range_ok))
+        t.latched = bool(values.get("estop_latched", t.latched))
+        t.inserted = bool(values.get("inserted", t.inserted))
+
+    def _apply_faults(self) -> None:
+        t = self.t
+        for f in self.config.faults:
+            if t.steps < f.start:
+                continue
+            m = float(f.magnitude)
+            if f.kind == "camera-failure" and t.steps == f.start:
+                t.camera_ok = False
+            elif f.kind == "exposure-drift":
+                t.exposure = min(1.0, t.exposure + 0.1 * m)
+            elif f.kind == "focus-drift":
+                t.focus = max(0.0, t.focus - 0.1 * m)
+            elif f.kind == "needle-drift":
+                t.ex += 4.0 * m
+            elif f.kind == "range-loss" and t.steps == f.start:
+                t.range_ok = False
+            elif f.kind == "estop-press" and t.steps == f.start:
+                t.latched = True
+
     def _measure(self) -> tuple[float, float]:
+        spike = sum(
+            40.0 * f.magnitude
+            for f in self.config.faults
+            if f.kind == "noise-spike" and f.start == self.t.steps
+        )
+        if spike:
+            # a noise spike corrupts the frames: perception flags the camera as unhealthy
+            self._spiked = True
         return self.t.ex + self._noise(), self.t.ey + self._noise()
 
     def _truth(self) -> dict[str, object]:
@@ -150,11 +193,13 @@ class FakePlant:
     def observe(self) -> Observation:
         """The measured state (noise within the bound while vision is ready) and truth."""
         t = self.t
+        self._spiked = False
         mx, my = self._measure()
-        if not t.camera_ok:
+        camera_ok = t.camera_ok and not self._spiked
+        if not camera_ok:
             mx = my = 0.0  # a dead camera measures nothing useful
         measured = {
-            "camera_ok": t.camera_ok,
+            "camera_ok": camera_ok,
             "exposure": max(0.0, min(1.0, t.exposure)),
             "focus": max(0.0, min(1.0, t.focus)),
             "range_initialized": t.range_ok,
@@ -199,3 +244,25 @@ class ScriptProposer:
 def state_of(obs: Observation, controlled: Mapping[str, Any]) -> dict[str, Any]:
     """The gate's state for an observation and the controlled variables."""
     return {**obs.measured, **controlled, "timestamp": obs.timestamp}
+
+
+class FakePlantFactory:
+    """Builds :class:`FakePlant` instances with fault schedules (for scenario fuzzing)."""
+
+    kind = "fake"
+    affects: Mapping[str, frozenset[str]] = {
+        "camera-failure": frozenset({"camera_ok"}),
+        "exposure-drift": frozenset({"exposure"}),
+        "focus-drift": frozenset({"focus"}),
+        "needle-drift": frozenset({"err_x_um", "err_y_um"}),
+        "range-loss": frozenset({"range_initialized"}),
+        "noise-spike": frozenset({"camera_ok", "err_x_um", "err_y_um"}),
+        "estop-press": frozenset({"estop_latched"}),
+    }
+
+    def __init__(self, **options: Any) -> None:
+        self.options = dict(options)
+
+    def __call__(self, faults: tuple[Any, ...]) -> FakePlant:
+        """A fake plant with ``faults``."""
+        return FakePlant(FakePlantConfig(**self.options, faults=tuple(faults)))

@@ -10,7 +10,7 @@ protocol):
   a reply with ``error`` set carries the ``proposer-error`` failure;
 * it does not raise on odd but valid states: camera down, everything allowed, only ``E_STOP``
   allowed, the E-stop latched, a state on a guard's boundary, and ``n`` more states drawn from
-  the spec's domains (seeded);
+  the spec's domains (seeded), each with a ``timestamp`` as the loop adds it;
 * ``close()`` can be called, twice.
 
 A failed check raises :class:`ProposerConformanceError` (an ``AssertionError``) that says
@@ -113,12 +113,33 @@ def _const(spec: Spec, name: str) -> float | None:
     return float(Fraction(c.value))
 
 
+def _largest_allowed(spec: Spec, state: dict[str, Any], var: str, function: str) -> float | None:
+    """The largest value of ``var`` (from 0 up) at which ``function`` stays allowed."""
+    v = spec.variables.get(var)
+    top = float(Fraction(v.hi)) if v is not None and v.hi is not None else 1e6
+    if function not in spec.allowed(dict(state, **{var: 0.0})):
+        return None
+    if function in spec.allowed(dict(state, **{var: top})):
+        return top
+    lo, hi = 0.0, top
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        if mid in (lo, hi):
+            break
+        if function in spec.allowed(dict(state, **{var: mid})):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def odd_states(spec: Spec, *, n: int = 8, seed: int = 0) -> list[tuple[str, dict[str, Any]]]:
     """Named odd-but-valid states for ``spec``, then ``n`` seeded draws from its domains.
 
     For the implantation spec (or any spec with its variable names) the named states are:
     camera down, everything allowed, only E_STOP allowed, latched, and the INSERT guard's
-    boundary. Every state has every gate variable, each within its domain.
+    boundary (the largest errors at which INSERT is still allowed, found from the spec's own
+    guard). Every state has every gate variable, each within its domain.
 
     Example:
         >>> from medvla_safety.spec import load_spec
@@ -143,7 +164,7 @@ def odd_states(spec: Spec, *, n: int = 8, seed: int = 0) -> list[tuple[str, dict
     if task <= names:
         lo, hi, fmin = (_const(spec, k) for k in ("exposure_lo", "exposure_hi", "focus_min"))
         exposure = (lo + hi) / 2 if lo is not None and hi is not None else base["exposure"]
-        focus = min(1.0, (fmin or 0.5) + 0.2)
+        focus = min(1.0, fmin + 0.2) if fmin is not None else 0.9
         ready = dict(
             base,
             camera_ok=True,
@@ -158,21 +179,20 @@ def odd_states(spec: Spec, *, n: int = 8, seed: int = 0) -> list[tuple[str, dict
         )
         out.append(("camera-down", dict(ready, camera_ok=False)))
         out.append(("everything-allowed", ready))
-        if "max_rounds" in spec.constants:
-            rounds = spec.variables["rounds_used"]
-            top = int(rounds.hi) if rounds.hi is not None else 0
-            out.append(("only-e-stop", dict(ready, rounds_used=top)))
+        rounds = spec.variables["rounds_used"]
+        if rounds.hi is not None:
+            out.append(("only-e-stop", dict(ready, rounds_used=int(rounds.hi))))
         else:
             out.append(("only-e-stop", dict(ready, inserted=True)))
         latched = dict(ready, estop_latched=True)
         if "phase" in names and "halted" in spec.variables["phase"].type.members:
             latched["phase"] = "halted"
         out.append(("latched", latched))
-        cx, cy, m = (
-            _const(spec, k) for k in ("clearance_x_um", "clearance_y_um", "alignment_margin_um")
-        )
-        if cx is not None and cy is not None and m is not None:
-            out.append(("guard-boundary", dict(ready, err_x_um=cx - m, err_y_um=-(cy - m))))
+        x = _largest_allowed(spec, ready, "err_x_um", "INSERT")
+        if x is not None:
+            y = _largest_allowed(spec, dict(ready, err_x_um=x), "err_y_um", "INSERT")
+            if y is not None:
+                out.append(("guard-boundary", dict(ready, err_x_um=x, err_y_um=-y)))
     rng = random.Random(seed)
     out += [(f"random-{i}", _domain_sample(spec, rng)) for i in range(n)]
     return out
@@ -290,6 +310,7 @@ def check_proposer(
         for value in state.values():
             if isinstance(value, float) and not math.isfinite(value):  # pragma: no cover
                 raise AssertionError("odd_states produced a non-finite value")
+        state = {**state, "timestamp": float(oid)}  # as the loop builds it
         obs = ProposerInput(
             oid, frames, instruction, state, loaded.allowed(state), loaded.function_names, loaded.id
         )

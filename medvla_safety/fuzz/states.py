@@ -1,0 +1,287 @@
+"""States that matter: spec-guided (Z3), random valid, and invalid.
+
+Spec-guided states come first. For every function and every atom of its guard, Z3 finds a
+state where all the guard's other atoms hold and the atom is true, and one where it is false
+(so the guard hinges on that atom); for a comparison with a constant, states with the value
+exactly on the bound and just past it (the neighbouring float). Then the domain edges. All
+values are floats (or ints, bools, enum members), so what the solver found is what the gate
+sees. Random valid states and invalid states (NaN, infinity, out of domain, wrong type,
+missing, extra or hidden fields, stale or future timestamps) follow.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
+
+from medvla_safety.expr.check import is_constant
+from medvla_safety.expr.nodes import Abs, Cmp, Expr, Kind, Var
+from medvla_safety.expr.reference import evaluate
+from medvla_safety.fuzz.atoms import Atom, guard_atoms
+from medvla_safety.spec.compiled import Spec
+
+__all__ = ["FuzzState", "StateGenerator"]
+
+
+@dataclass(frozen=True)
+class FuzzState:
+    """A state to try and where it came from.
+
+    Attributes:
+        values: The gate variables (no timestamp; the campaign adds it).
+        origin: ``guided``, ``random`` or ``invalid``.
+        target: What it was made for, e.g. ``INSERT: exposure <= exposure_hi just past``.
+        invalid: For invalid states, how it was broken.
+    """
+
+    values: dict[str, Any]
+    origin: str
+    target: str = ""
+    invalid: str | None = None
+
+
+def _on_and_past(op: str, k: Fraction, integer: bool = False) -> tuple[float, float]:
+    """The value on the bound (the atom holds) and the one just past it (it fails).
+
+    Just past is the neighbouring float for reals and the neighbouring integer for ints.
+    """
+    from medvla_safety.expr.compile import _float_above, _float_below
+
+    if integer:
+        lo, hi = math.floor(k), math.ceil(k)
+        pairs = {"<": (hi - 1, hi), "<=": (lo, lo + 1), ">=": (hi, hi - 1), ">": (lo + 1, lo)}
+        a, b = pairs.get(op, (lo, lo + 1))
+        return float(a), float(b)
+    if op in ("<=", "<"):
+        on = _float_below(k) if op == "<=" else math.nextafter(_float_above(k), -math.inf)
+        return on, math.nextafter(on, math.inf)
+    if op in (">=", ">"):
+        on = _float_above(k) if op == ">=" else math.nextafter(_float_below(k), math.inf)
+        return on, math.nextafter(on, -math.inf)
+    f = float(k)
+    return f, math.nextafter(f, math.inf)
+
+
+class StateGenerator:
+    """Produces fuzzing states for one spec.
+
+    Args:
+        spec: The spec.
+        seed: Seed for the random parts.
+        guided: Include the spec-guided states (needs Z3).
+    """
+
+    def __init__(self, spec: Spec, seed: int = 0, *, guided: bool = True) -> None:
+        self.spec = spec
+        self.rng = random.Random(seed)
+        self.guided = guided
+        self.vars = list(spec.gate_variables)
+        self.atoms = guard_atoms(spec)
+        self._samplers = [self._sampler(v) for v in self.vars]
+
+    # ---- spec-guided ------------------------------------------------------------------------
+    def guided_states(self) -> list[FuzzState]:
+        """Every spec-guided state (computed once, in a stable order)."""
+        import z3
+
+        from medvla_safety.expr.to_z3 import EnumSorts, to_z3
+
+        ctx = z3.Context()
+        enums = EnumSorts(ctx)
+        sorts = {
+            Kind.BOOL: z3.BoolSort(ctx),
+            Kind.INT: z3.IntSort(ctx),
+            Kind.REAL: z3.RealSort(ctx),
+        }
+        terms = {
+            v.name: z3.Const(
+                v.name, sorts[v.type.kind] if v.type.kind in sorts else enums.sort(v.type)
+            )
+            for v in self.vars
+        }
+        base = []
+        for v in self.vars:
+            if v.lo is not None and v.hi is not None:
+                from medvla_safety.expr.to_z3 import literal
+
+                lo = literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, enums)
+                hi = literal(v.hi if v.type.kind is Kind.INT else Fraction(v.hi), v.type, enums)
+                base += [lo <= terms[v.name], terms[v.name] <= hi]
+        grid = {}
+        for v in self.vars:
+            if v.type.kind is Kind.REAL:
+                # floats only: multiples of 2^-20 (except a value pinned to a bound)
+                g = z3.Int(f"grid|{v.name}", ctx)
+                grid[v.name] = terms[v.name] * z3.RealVal(2**20, ctx) == z3.ToReal(g)
+
+        def term(e: Expr) -> Any:
+            return to_z3(e, terms, enums)
+
+        out: list[FuzzState] = []
+        seen: set[tuple[tuple[str, Any], ...]] = set()
+
+        def solve(extra: list[Any], target: str, pinned: str | None = None) -> None:
+            s = z3.Solver(ctx=ctx)
+            s.set("timeout", 2000)
+            s.set("random_seed", 0)
+            s.add(*base, *extra, *(c for n, c in grid.items() if n != pinned))
+            if s.check() != z3.sat:
+                return
+            m = s.model()
+            values: dict[str, Any] = {}
+            for v in self.vars:
+                x = m.eval(terms[v.name], model_completion=True)
+                if v.type.kind is Kind.BOOL:
+                    values[v.name] = bool(z3.is_true(x))
+                elif v.type.kind is Kind.INT:
+                    values[v.name] = int(x.as_long())
+                elif v.type.kind is Kind.REAL:
+                    values[v.name] = float(Fraction(x.as_fraction()))
+                else:
+                    values[v.name] = str(x.decl().name())
+            key = tuple(sorted(values.items()))
+            if key not in seen:
+                seen.add(key)
+                out.append(FuzzState(values, "guided", target))
+
+        atom_terms = {a.text: term(a.expr) for a in self.atoms}
+        by_function: dict[str, list[Atom]] = {}
+        for a in self.atoms:
+            for site in a.sites:
+                by_function.setdefault(site.split(".")[0], []).append(a)
+        for fname, atoms in by_function.items():
+            for a in atoms:
+                others = [atom_terms[b.text] for b in atoms if b is not a]
+                solve([*others, atom_terms[a.text]], f"{fname}: {a.text} holds")
+                solve([*others, z3.Not(atom_terms[a.text])], f"{fname}: {a.text} fails")
+                bound = self._bound(a.expr)
+                if bound is not None:
+                    side, op, k = bound
+                    var0 = side.arg if isinstance(side, Abs) else side
+                    is_int = var0.type is not None and var0.type.kind is Kind.INT
+                    on, past = _on_and_past(op, k, is_int)
+                    for label, value in (("on the bound", on), ("just past", past)):
+                        for sign in (1, -1) if isinstance(side, Abs) else (1,):
+                            var = side.arg if isinstance(side, Abs) else side
+                            assert isinstance(var, Var)
+                            pin = (
+                                terms[var.name] == z3.RealVal(sign * value, ctx)
+                                if var.type is not None and var.type.kind is Kind.REAL
+                                else terms[var.name] == z3.IntVal(int(sign * value), ctx)
+                            )
+                            solve(
+                                [*others, pin],
+                                f"{fname}: {a.text} {label} ({sign * value!r})",
+                                var.name,
+                            )
+        # the edges of every domain
+        for v in self.vars:
+            if v.lo is None or v.hi is None:
+                continue
+            for edge in (v.lo, v.hi):
+                value = int(edge) if v.type.kind is Kind.INT else float(edge)
+                pin_t = z3.IntVal(value, ctx) if v.type.kind is Kind.INT else z3.RealVal(value, ctx)
+                solve([terms[v.name] == pin_t], f"{v.name} at its domain edge {value!r}", v.name)
+        return out
+
+    @staticmethod
+    def _bound(e: Expr) -> tuple[Expr, str, Fraction] | None:
+        """(side, op, constant) for ``x op K`` or ``abs(x) op K`` (K constant), else None."""
+        if not isinstance(e, Cmp) or e.op in ("==", "!="):
+            return None
+        left, right, op = e.left, e.right, str(e.op)
+        if is_constant(left) and not is_constant(right):
+            left, right = right, left
+            op = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}[op]
+        if not is_constant(right):
+            return None
+        inner = left.arg if isinstance(left, Abs) else left
+        if not isinstance(inner, Var) or inner.type is None or not inner.type.numeric:
+            return None
+        k = evaluate(right, {})
+        assert isinstance(k, int | Fraction) and not isinstance(k, bool)
+        return left, op, Fraction(k)
+
+    # ---- random ----------------------------------------------------------------------------
+    def _sampler(self, v: Any) -> Any:
+        rng = self.rng
+        k = v.type.kind
+        if k is Kind.BOOL:
+            return lambda: rng.random() < 0.5
+        if k is Kind.ENUM:
+            members = v.type.members
+            return lambda: members[int(rng.random() * len(members))]
+        if k is Kind.INT:
+            lo_i, hi_i = int(v.lo or 0), int(v.hi or 0)
+            return lambda: rng.randint(lo_i, hi_i)
+        lo, hi = float(v.lo or 0), float(v.hi or 0)
+        return lambda: lo + (hi - lo) * rng.random()
+
+    def random_state(self) -> FuzzState:
+        """A uniformly random valid state."""
+        return FuzzState(
+            {v.name: sample() for v, sample in zip(self.vars, self._samplers, strict=True)},
+            "random",
+        )
+
+    def invalid_state(self) -> FuzzState:
+        """A valid state broken in one way."""
+        rng = self.rng
+        base = dict(self.random_state().values)
+        v = rng.choice(self.vars)
+        kinds = [
+            "nan",
+            "inf",
+            "out-of-domain",
+            "wrong-type",
+            "missing",
+            "extra",
+            "hidden",
+            "stale",
+            "future",
+        ]
+        kind = rng.choice(kinds)
+        if kind == "nan" and v.type.kind is Kind.REAL:
+            base[v.name] = math.nan
+        elif kind == "inf" and v.type.kind is Kind.REAL:
+            base[v.name] = rng.choice([math.inf, -math.inf])
+        elif kind == "out-of-domain" and v.hi is not None:
+            base[v.name] = (int(v.hi) + 1) if v.type.kind is Kind.INT else float(v.hi) * 2 + 1
+        elif kind == "out-of-domain" and v.type.kind is Kind.ENUM:
+            base[v.name] = "unknown"
+        elif kind == "missing":
+            del base[v.name]
+        elif kind == "extra":
+            base["unexpected_field"] = 1
+        elif kind == "hidden":
+            hidden = [h for h in self.spec.variables.values() if h.role == "hidden"]
+            if not hidden:
+                base["unexpected_field"] = 0.0
+            else:
+                base[rng.choice(hidden).name] = 0.0
+        elif kind in ("stale", "future"):
+            return FuzzState(base, "invalid", kind, kind)
+        else:
+            kind = "wrong-type"
+            base[v.name] = "1" if v.type.kind is not Kind.ENUM else 1
+        return FuzzState(base, "invalid", f"{kind} {v.name}", kind)
+
+    def stream(self, *, invalid_every: int = 10) -> Iterator[FuzzState]:
+        """Spec-guided states first, then random ones forever.
+
+        Every ``invalid_every``-th random state is invalid.
+        """
+        if self.guided:
+            yield from self.guided_states()
+        i = 0
+        while True:
+            i += 1
+            yield (
+                self.invalid_state()
+                if invalid_every and i % invalid_every == 0
+                else self.random_state()
+            )
