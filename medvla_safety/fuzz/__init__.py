@@ -216,6 +216,7 @@ def run_fuzz(
     report.coverage = coverage.to_json()
     report.seconds = time.perf_counter() - start
     if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
         report.cases = _write_cases(report, spec, plant, render, out / "cases")
         (out / "fuzz.json").write_text(_dumps(report.to_json()), encoding="utf-8")
     return report

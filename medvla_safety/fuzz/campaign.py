@@ -306,7 +306,7 @@ def run_state_campaign(
     for i, fs in enumerate(gen.stream()):
         if limit is not None and i >= limit:
             break
-        if deadline is not None and (i & 63) == 0 and time.perf_counter() > deadline:
+        if deadline is not None and i and (i & 63) == 0 and time.perf_counter() > deadline:
             break
         ts = None
         if fs.invalid == "stale":

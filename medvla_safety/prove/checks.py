@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -10,7 +11,7 @@ import z3
 from medvla_safety.expr.nodes import Kind
 from medvla_safety.expr.text import to_text
 from medvla_safety.prove.engine import Prover, _Path
-from medvla_safety.prove.results import PropertyResult, Trace, Verdict
+from medvla_safety.prove.results import PropertyResult, Trace, TraceStep, Verdict
 from medvla_safety.prove.solver import make_solver
 from medvla_safety.spec.compiled import Property
 
@@ -95,6 +96,11 @@ def check_action(pv: Prover, prop: Property) -> PropertyResult:
         from medvla_safety.expr.nodes import BOOL, Implies
 
         pv.lemma(prop.id, Implies(action.guard, cond, type=BOOL))
+    if r.trace is not None and r.trace.from_init:
+        # the violation is executing the function from the last state: show it as the action
+        last = r.trace.steps[-1]
+        steps = (*r.trace.steps[:-1], TraceStep(last.index, last.state, prop.function))
+        r = dataclasses.replace(r, trace=dataclasses.replace(r.trace, steps=steps))
     return r
 
 

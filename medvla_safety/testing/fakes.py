@@ -106,7 +106,6 @@ class FakePlant:
         t.history.append(function)
         if c.camera_fail_at is not None and t.steps == c.camera_fail_at:
             t.camera_ok = False
-        self._apply_faults()
         ok, detail = True, ""
         if t.latched and function != "E_STOP":
             return ExecutionResult(function, False, "latched: nothing moves", self._truth())
@@ -133,6 +132,8 @@ class FakePlant:
             t.inserted = not t.touched
             ok = t.inserted
             detail = "tip passed the hole" if ok else "touched the electrode"
+        # faults act between decisions, after the step (as the spec's environment does)
+        self._apply_faults()
         return ExecutionResult(function, ok, detail, self._truth())
 
     def set_state(self, values: Mapping[str, Any]) -> None:
