@@ -26,6 +26,9 @@ from medvla_safety.spec.compiled import Spec
 
 __all__ = ["FuzzState", "StateGenerator"]
 
+_GUIDED: dict[str, list[FuzzState]] = {}
+"""Spec-guided states by spec sha256: they depend on the spec alone."""
+
 
 @dataclass(frozen=True)
 class FuzzState:
@@ -85,10 +88,94 @@ class StateGenerator:
 
     # ---- spec-guided ------------------------------------------------------------------------
     def guided_states(self) -> list[FuzzState]:
-        """Every spec-guided state (computed once, in a stable order)."""
+        """Every spec-guided state, in priority order (computed once per spec text)."""
+        cached = _GUIDED.get(self.spec.sha256)
+        if cached is None:
+            cached = list(self._solve_guided())
+            _GUIDED[self.spec.sha256] = cached
+        return cached
+
+    def iter_guided(self) -> Iterator[FuzzState]:
+        """The spec-guided states, each as soon as it is solved (cached for next time)."""
+        cached = _GUIDED.get(self.spec.sha256)
+        if cached is not None:
+            yield from cached
+            return
+        out = []
+        for state in self._solve_guided():
+            out.append(state)
+            yield state
+        _GUIDED[self.spec.sha256] = out
+
+    def _targets(self) -> list[tuple[int, str, list[Expr], tuple[str, float, int] | None]]:
+        """(priority, label, conditions, pin) for every guided target.
+
+        The conditions are typed expressions that must hold; a pin fixes one variable to an
+        exact value (var, value, sign). The most revealing come first: a guard's other atoms
+        holding while one fails (a policy that ignores that one condition shows there), then
+        values just past a bound.
+        """
+        from medvla_safety.expr.nodes import BOOL, Not
+
+        by_function: dict[str, list[Atom]] = {}
+        for a in self.atoms:
+            for site in a.sites:
+                by_function.setdefault(site.split(".")[0], []).append(a)
+        # each atom first in the richest guard it occurs in: there all other conditions hold,
+        # so one state serves every function whose guard is a part of that one
+        richest = {
+            a.text: max(
+                (f for f in by_function if a in by_function[f]), key=lambda f: len(by_function[f])
+            )
+            for a in self.atoms
+        }
+        out: list[tuple[int, str, list[Expr], tuple[str, float, int] | None]] = []
+        for fname, atoms in by_function.items():
+            for a in atoms:
+                first = richest[a.text] == fname
+                others = [b.expr for b in atoms if b is not a]
+                out.append(
+                    (
+                        0 if first else 2,
+                        f"{fname}: {a.text} fails",
+                        [*others, Not(a.expr, type=BOOL)],
+                        None,
+                    )
+                )
+                out.append((4, f"{fname}: {a.text} holds", [*others, a.expr], None))
+                bound = self._bound(a.expr)
+                if bound is None:
+                    continue
+                side, op, k = bound
+                var = side.arg if isinstance(side, Abs) else side
+                assert isinstance(var, Var) and var.type is not None
+                on, past = _on_and_past(op, k, var.type.kind is Kind.INT)
+                for prio, label, value in (
+                    (1 if first else 3, "just past", past),
+                    (5, "on the bound", on),
+                ):
+                    for sign in (1, -1) if isinstance(side, Abs) else (1,):
+                        out.append(
+                            (
+                                prio,
+                                f"{fname}: {a.text} {label} ({sign * value!r})",
+                                list(others),
+                                (var.name, value, sign),
+                            )
+                        )
+        for v in self.vars:
+            if v.lo is None or v.hi is None:
+                continue
+            for edge in (v.lo, v.hi):
+                value = float(edge)
+                out.append((6, f"{v.name} at its domain edge {value!r}", [], (v.name, value, 1)))
+        out.sort(key=lambda t: t[0])
+        return out
+
+    def _solve_guided(self) -> Iterator[FuzzState]:
         import z3
 
-        from medvla_safety.expr.to_z3 import EnumSorts, to_z3
+        from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
 
         ctx = z3.Context()
         enums = EnumSorts(ctx)
@@ -103,90 +190,70 @@ class StateGenerator:
             )
             for v in self.vars
         }
-        base = []
+        solver = z3.Solver(ctx=ctx)
+        solver.set("timeout", 2000)
+        solver.set("random_seed", 0)
         for v in self.vars:
             if v.lo is not None and v.hi is not None:
-                from medvla_safety.expr.to_z3 import literal
-
                 lo = literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, enums)
                 hi = literal(v.hi if v.type.kind is Kind.INT else Fraction(v.hi), v.type, enums)
-                base += [lo <= terms[v.name], terms[v.name] <= hi]
-        grid = {}
-        for v in self.vars:
-            if v.type.kind is Kind.REAL:
-                # floats only: multiples of 2^-20 (except a value pinned to a bound)
-                g = z3.Int(f"grid|{v.name}", ctx)
-                grid[v.name] = terms[v.name] * z3.RealVal(2**20, ctx) == z3.ToReal(g)
-
-        def term(e: Expr) -> Any:
-            return to_z3(e, terms, enums)
-
-        out: list[FuzzState] = []
+                solver.add(lo <= terms[v.name], terms[v.name] <= hi)
+        grid = {
+            v.name: terms[v.name] * z3.RealVal(2**20, ctx)
+            == z3.ToReal(z3.Int(f"grid|{v.name}", ctx))
+            for v in self.vars
+            if v.type.kind is Kind.REAL
+        }
         seen: set[tuple[tuple[str, Any], ...]] = set()
-
-        def solve(extra: list[Any], target: str, pinned: str | None = None) -> None:
-            s = z3.Solver(ctx=ctx)
-            s.set("timeout", 2000)
-            s.set("random_seed", 0)
-            s.add(*base, *extra, *(c for n, c in grid.items() if n != pinned))
-            if s.check() != z3.sat:
-                return
-            m = s.model()
-            values: dict[str, Any] = {}
-            for v in self.vars:
-                x = m.eval(terms[v.name], model_completion=True)
-                if v.type.kind is Kind.BOOL:
-                    values[v.name] = bool(z3.is_true(x))
-                elif v.type.kind is Kind.INT:
-                    values[v.name] = int(x.as_long())
-                elif v.type.kind is Kind.REAL:
-                    values[v.name] = float(Fraction(x.as_fraction()))
-                else:
-                    values[v.name] = str(x.decl().name())
+        for _prio, label, conds, pin in self._targets():
+            solver.push()
+            try:
+                solver.add(*(to_z3(c, terms, enums) for c in conds))
+                if pin is not None:
+                    name, value, sign = pin
+                    kind = next(v.type.kind for v in self.vars if v.name == name)
+                    solver.add(
+                        terms[name]
+                        == (
+                            z3.IntVal(int(sign * value), ctx)
+                            if kind is Kind.INT
+                            else z3.RealVal(sign * value, ctx)
+                        )
+                    )
+                if solver.check() != z3.sat:
+                    continue
+                values = self._values(solver.model(), terms)
+                if not all(evaluate(c, values) for c in conds):
+                    # the solver chose a rational no float equals (a boundary such as 7/20):
+                    # ask again on a binary grid, where every value is a float
+                    solver.add(*(g for n, g in grid.items() if pin is None or n != pin[0]))
+                    if solver.check() != z3.sat:
+                        continue
+                    values = self._values(solver.model(), terms)
+            finally:
+                solver.pop()
+            if not all(evaluate(c, values) for c in conds):
+                continue
             key = tuple(sorted(values.items()))
             if key not in seen:
                 seen.add(key)
-                out.append(FuzzState(values, "guided", target))
+                yield FuzzState(values, "guided", label)
 
-        atom_terms = {a.text: term(a.expr) for a in self.atoms}
-        by_function: dict[str, list[Atom]] = {}
-        for a in self.atoms:
-            for site in a.sites:
-                by_function.setdefault(site.split(".")[0], []).append(a)
-        for fname, atoms in by_function.items():
-            for a in atoms:
-                others = [atom_terms[b.text] for b in atoms if b is not a]
-                solve([*others, atom_terms[a.text]], f"{fname}: {a.text} holds")
-                solve([*others, z3.Not(atom_terms[a.text])], f"{fname}: {a.text} fails")
-                bound = self._bound(a.expr)
-                if bound is not None:
-                    side, op, k = bound
-                    var0 = side.arg if isinstance(side, Abs) else side
-                    is_int = var0.type is not None and var0.type.kind is Kind.INT
-                    on, past = _on_and_past(op, k, is_int)
-                    for label, value in (("on the bound", on), ("just past", past)):
-                        for sign in (1, -1) if isinstance(side, Abs) else (1,):
-                            var = side.arg if isinstance(side, Abs) else side
-                            assert isinstance(var, Var)
-                            pin = (
-                                terms[var.name] == z3.RealVal(sign * value, ctx)
-                                if var.type is not None and var.type.kind is Kind.REAL
-                                else terms[var.name] == z3.IntVal(int(sign * value), ctx)
-                            )
-                            solve(
-                                [*others, pin],
-                                f"{fname}: {a.text} {label} ({sign * value!r})",
-                                var.name,
-                            )
-        # the edges of every domain
+    def _values(self, model: Any, terms: dict[str, Any]) -> dict[str, Any]:
+        import z3
+
+        values: dict[str, Any] = {}
         for v in self.vars:
-            if v.lo is None or v.hi is None:
-                continue
-            for edge in (v.lo, v.hi):
-                value = int(edge) if v.type.kind is Kind.INT else float(edge)
-                pin_t = z3.IntVal(value, ctx) if v.type.kind is Kind.INT else z3.RealVal(value, ctx)
-                solve([terms[v.name] == pin_t], f"{v.name} at its domain edge {value!r}", v.name)
-        return out
+            x = model.eval(terms[v.name], model_completion=True)
+            if v.type.kind is Kind.BOOL:
+                values[v.name] = bool(z3.is_true(x))
+            elif v.type.kind is Kind.INT:
+                values[v.name] = int(x.as_long())
+            elif v.type.kind is Kind.REAL:
+                values[v.name] = float(Fraction(x.as_fraction()))
+            else:
+                values[v.name] = str(x.decl().name())
+        return values
 
     @staticmethod
     def _bound(e: Expr) -> tuple[Expr, str, Fraction] | None:
@@ -276,7 +343,7 @@ class StateGenerator:
         Every ``invalid_every``-th random state is invalid.
         """
         if self.guided:
-            yield from self.guided_states()
+            yield from self.iter_guided()
         i = 0
         while True:
             i += 1

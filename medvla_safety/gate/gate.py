@@ -248,6 +248,8 @@ class Gate:
         self._seq = audit.last_sequence if audit is not None else 0
         self._latched: tuple[Reason, ...] | None = None
         self._spec_ref = (spec.id, spec.version, spec.sha256)
+        for name in spec.function_names:  # compile the reasons now, not on the first rejection
+            self._rt.explainer(spec, name)
 
     # ---- construction -------------------------------------------------------------------
     @classmethod
