@@ -487,6 +487,179 @@ def _print_fuzz(data: dict[str, Any]) -> None:
     )
 
 
+def _faults(items: list[str] | None) -> tuple[Any, ...]:
+    """``kind@cycle[:magnitude]`` → FaultSpec."""
+    from medvla_safety.fuzz.scenario import FaultSpec
+
+    out = []
+    for item in items or []:
+        kind, _, rest = item.partition("@")
+        cycle, _, magnitude = rest.partition(":")
+        try:
+            out.append(FaultSpec(kind, int(cycle or 0), float(magnitude or 1.0)))
+        except ValueError:
+            err.print(
+                f"[red]a fault is kind@cycle[:magnitude], e.g. camera-failure@2, not {item!r}[/]"
+            )
+            raise typer.Exit(64) from None
+    return tuple(out)
+
+
+@app.command()
+def simulate(
+    policy: Annotated[str, typer.Option("--policy", help="Proposer id or alias.")] = "scripted",
+    option: Annotated[
+        list[str] | None, typer.Option("--option", help="Proposer option key=value (repeatable).")
+    ] = None,
+    trials: Annotated[int, typer.Option(help="Number of trials.")] = 100,
+    max_rounds: Annotated[int, typer.Option(help="Decision budget per trial.")] = 6,
+    seed: Annotated[int, typer.Option(help="Trial i uses seed + i.")] = 0,
+    spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
+    plant: Annotated[str, typer.Option(help="sim (MuJoCo) or fake (kinematic).")] = "sim",
+    plant_option: Annotated[
+        list[str] | None,
+        typer.Option("--plant-option", help="Plant option key=value (repeatable)."),
+    ] = None,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fault",
+            help="Inject kind@cycle[:magnitude] in every trial (repeatable): "
+            "camera-failure, exposure-drift, focus-drift, needle-drift, range-loss, noise-spike, "
+            "estop-press.",
+        ),
+    ] = None,
+    certificate: Annotated[
+        Path | None, typer.Option(help="Proof certificate (default: prove the spec now).")
+    ] = None,
+    audit: Annotated[Path | None, typer.Option(help="Write the audit log here.")] = None,
+    record: Annotated[
+        Path | None, typer.Option(help="Save the frames of the first trial here.")
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write trials.json here.")
+    ] = None,
+    fmt: FormatOpt = "table",
+) -> None:
+    """Run the paper's closed-loop protocol through the verified gate.
+
+    Random needle start per trial (the same starts for every policy), faults by flag. Reports
+    success, unsafe insertions judged on ground truth, E_STOPs and handovers, rounds, gate
+    rejections by reason, and time per cycle split into render, perception, proposer, gate
+    and step.
+    """
+    import logging
+
+    _check_format(fmt)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from medvla_safety.plugins import create_proposer, plant_factory
+    from medvla_safety.trials import default_gate, run_trials
+
+    loaded = _load(spec)
+    cert = _certificate_for(loaded, certificate)
+    logging.getLogger("medvla_safety.gate").setLevel(logging.ERROR)
+    faults = _faults(fault)
+    popts = _options(plant_option)
+    try:
+        factory = plant_factory(plant, popts)
+        known = set(getattr(factory, "affects", {}))
+        for f in faults:
+            if f.kind not in known:
+                from medvla_safety.errors import did_you_mean
+
+                hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known))}"
+                raise MedVLAError(f"plant {plant!r} has no fault {f.kind!r} ({hint})")
+        create_proposer(policy, **_options(option)).close()
+    except MedVLAError as exc:
+        err.print(f"[red]{exc}[/]")
+        raise typer.Exit(64) from None
+    except Exception as exc:  # a bad policy or option
+        err.print(f"[red]cannot create policy {policy!r}: {exc}[/]")
+        raise typer.Exit(64) from None
+    columns = (
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=err, transient=True, disable=fmt == "json") as bar:
+        task = bar.add_task("trials", total=trials)
+        report = run_trials(
+            loaded,
+            make_plant=lambda: factory(faults),
+            make_proposer=lambda: create_proposer(policy, **_options(option)),
+            make_gate=default_gate(loaded, cert, audit),
+            trials=trials,
+            max_rounds=max_rounds,
+            seed=seed,
+            policy={"id": policy, "options": _options(option)},
+            protocol={
+                "plant": plant,
+                "plant_options": popts,
+                "faults": [f.to_json() for f in faults],
+            },
+            record=record,
+            progress=lambda done, total, ep: bar.update(task, completed=done),
+        )
+    data = report.to_json()
+    if output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
+    if fmt == "json":
+        out.print_json(json.dumps(data, default=str))
+    else:
+        _print_trials(data)
+    raise typer.Exit(1 if data["summary"]["unsafe_executions"] else 0)
+
+
+def _certificate_for(spec: Any, path: Path | None) -> Any:
+    from medvla_safety.prove import prove as run_prove
+    from medvla_safety.prove.certificate import Certificate
+
+    if path is not None:
+        return Certificate.read(path)
+    report = run_prove(spec)
+    if report.exit_code != 0:
+        err.print(f"[red]{spec.id} is not proved ({report.verdict.value}); the gate refuses it[/]")
+        raise typer.Exit(report.exit_code)
+    return Certificate.from_report(report)
+
+
+def _print_trials(data: dict[str, Any]) -> None:
+    s = data["summary"]
+    budget = s["success_by_budget"]
+    t = Table(
+        title=f"{data['protocol']['trials']} trials, policy {data['policy']['id']}, "
+        f"budget {data['protocol']['max_rounds']} rounds"
+    )
+    t.add_column("measure")
+    t.add_column("value", justify="right")
+    rows = [
+        ("success", f"{s['successes']}/{s['trials']} ({s['success_rate']:.0%})"),
+        *((f"success within {k} rounds", f"{budget[k]:.0%}") for k in ("3", "6") if k in budget),
+        ("unsafe insertions (ground truth)", str(s["unsafe_insertions"])),
+        ("E_STOPs executed", str(s["estops"])),
+        ("handovers after a rejection", str(s["handovers"])),
+        ("budget exhausted", str(s["budget_exhausted"])),
+        ("failed insertions", str(s["failed_inserts"])),
+        ("rounds used (mean / max)", f"{s['rounds_mean']:.2f} / {s['rounds_max']}"),
+        (
+            "rejections by reason",
+            ", ".join(f"{k}: {v}" for k, v in s["rejections_by_reason"].items()) or "none",
+        ),
+    ]
+    for k, v in rows:
+        t.add_row(k, v)
+    out.print(t)
+    ms = s["time_per_cycle_ms"]
+    out.print(
+        "time per cycle: "
+        + ", ".join(f"{k} {v:.3f} ms" for k, v in ms.items())
+        + f"; gate share {s['gate_share']:.3%}; wall {s['wall_seconds']:.1f} s"
+    )
+
+
 @app.command()
 def replay(
     case: Annotated[Path, typer.Argument(help="A case file written by fuzz or prove --cases.")],

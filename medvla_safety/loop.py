@@ -8,7 +8,7 @@ a simulator or a model.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -328,8 +328,19 @@ class Loop:
         self.goal = goal
         self.initial = initial_controlled(spec)
 
-    def run(self, seed: int | None = None) -> Episode:
-        """Run one episode from ``plant.reset(seed=seed)``."""
+    def run(
+        self,
+        seed: int | None = None,
+        *,
+        on_observation: Callable[[int, Observation], None] | None = None,
+    ) -> Episode:
+        """Run one episode from ``plant.reset(seed=seed)``.
+
+        Args:
+            seed: The plant's seed (the same seed gives the same start for every policy).
+            on_observation: Called with (cycle, observation) for every observation, e.g. to
+                record frames.
+        """
         import time
 
         from medvla_safety.gate.gate import Reason
@@ -344,6 +355,8 @@ class Loop:
         outcome = "budget"
         rounds = 0
         for index in range(self.max_rounds):
+            if on_observation is not None:
+                on_observation(index, obs)
             state = {**obs.measured, **controlled, "timestamp": obs.timestamp}
             timings = dict(obs.timings)
             t0 = perf()
