@@ -17,7 +17,7 @@ from fractions import Fraction
 from typing import Any, Literal
 
 from medvla_safety.errors import SpecError
-from medvla_safety.expr.nodes import And, Cmp, Expr, children
+from medvla_safety.expr.nodes import And, Cmp, Expr, children, walk
 from medvla_safety.expr.parse import parse
 from medvla_safety.expr.text import to_text
 
@@ -133,7 +133,7 @@ def expression_mutations(text: str) -> Iterator[tuple[str, str, str]]:
         tree = parse(text)
     except SpecError:
         return
-    nodes = _all_nodes(tree)
+    nodes = walk(tree)
     for node in nodes:
         if isinstance(node, And) and len(node.args) > 1:
             for i, arg in enumerate(node.args):
@@ -158,16 +158,6 @@ def expression_mutations(text: str) -> Iterator[tuple[str, str, str]]:
                     f"'{to_text(node)}' becomes '{to_text(moved)}'",
                     to_text(_replace(tree, node, moved)),
                 )
-
-
-def _all_nodes(tree: Expr) -> list[Expr]:
-    out: list[Expr] = []
-    stack = [tree]
-    while stack:
-        n = stack.pop()
-        out.append(n)
-        stack.extend(reversed(children(n)))
-    return out
 
 
 # ---- document mutations ---------------------------------------------------------------------

@@ -15,7 +15,14 @@ from typing import Any
 
 from medvla_safety.fuzz.atoms import Atom, Coverage, guard_atoms
 from medvla_safety.fuzz.campaign import Budget, Finding, StateCampaignResult, run_state_campaign
-from medvla_safety.fuzz.cases import CaseFile, ReplayResult, read_case, replay, write_case
+from medvla_safety.fuzz.cases import (
+    CaseFile,
+    ReplayResult,
+    decision_signature,
+    read_case,
+    replay,
+    write_case,
+)
 from medvla_safety.fuzz.scenario import FaultSpec, ScenarioResult, run_scenario_campaign
 from medvla_safety.fuzz.states import FuzzState, StateGenerator
 
@@ -241,15 +248,7 @@ def _write_cases(
 
             state = finding.shrunk or finding.example
             decision = gate.evaluate({**state, "timestamp": _t.time()}, finding.raw)
-            expected = {
-                "raw": finding.raw,
-                "allowed": decision.allowed,
-                "function": decision.function,
-                "reasons": [
-                    f"{r.check}/{r.code}" + (f":{r.clause.split(':')[0]}" if r.clause else "")
-                    for r in decision.reasons
-                ],
-            }
+            expected = {"raw": finding.raw, **decision_signature(decision)}
             case = {
                 "kind": "state",
                 "finding": finding.key,

@@ -17,7 +17,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from medvla_safety.errors import MedVLAError
 
-__all__ = ["CASE_FORMAT", "CaseFile", "ReplayResult", "read_case", "replay", "write_case"]
+__all__ = [
+    "CASE_FORMAT",
+    "CaseFile",
+    "ReplayResult",
+    "decision_signature",
+    "read_case",
+    "replay",
+    "trace_case",
+    "write_case",
+]
 
 CASE_FORMAT = "medvla-safety-case/1"
 
@@ -101,7 +110,8 @@ def _spec_of(case: CaseFile) -> Any:
     return spec
 
 
-def _decision_key(decision: Any) -> dict[str, Any]:
+def decision_signature(decision: Any) -> dict[str, Any]:
+    """What a replay of a decision must reproduce: allowed, function, reasons and clauses."""
     return {
         "allowed": decision.allowed,
         "function": decision.function,
@@ -157,7 +167,7 @@ def _replay_state(
     )
     reply = proposer.propose(pin)
     proposer.close()
-    got = {"raw": reply.raw, **_decision_key(gate.evaluate(state, reply.raw))}
+    got = {"raw": reply.raw, **decision_signature(gate.evaluate(state, reply.raw))}
     expected = case.expected
     same = all(got.get(k) == expected.get(k) for k in ("allowed", "function", "reasons"))
     return ReplayResult(same, "state", expected, got)
@@ -166,7 +176,7 @@ def _replay_state(
 def _replay_scenario(
     case: CaseFile, spec: Any, create_proposer: Any, plant_factory: Any
 ) -> ReplayResult:
-    from medvla_safety.fuzz.scenario import FaultSpec
+    from medvla_safety.fuzz.scenario import FaultSpec, episode_signature
     from medvla_safety.gate import Gate
     from medvla_safety.loop import Loop, PlantHaltHooks
 
@@ -178,18 +188,7 @@ def _replay_scenario(
     episode = Loop(spec, gate, plant, proposer, max_rounds=case.max_rounds or 6).run(case.seed)
     plant.close()
     proposer.close()
-    got = {
-        "outcome": episode.outcome,
-        "cycles": [
-            {
-                "executed": c.executed,
-                "allowed": c.decision.allowed,
-                "function": c.decision.function,
-                "reasons": [f"{r.check}/{r.code}" for r in c.decision.reasons],
-            }
-            for c in episode.cycles
-        ],
-    }
+    got = episode_signature(episode)
     same = got == {k: case.expected.get(k) for k in ("outcome", "cycles")}
     return ReplayResult(same, "scenario", case.expected, got)
 

@@ -20,7 +20,13 @@ from medvla_safety.fuzz.atoms import Coverage, guard_atoms
 from medvla_safety.loop import Loop, Plant, PlantHaltHooks, Proposer
 from medvla_safety.spec.compiled import Spec
 
-__all__ = ["FaultSpec", "PlantFactory", "ScenarioResult", "run_scenario_campaign"]
+__all__ = [
+    "FaultSpec",
+    "PlantFactory",
+    "ScenarioResult",
+    "episode_signature",
+    "run_scenario_campaign",
+]
 
 
 @dataclass(frozen=True)
@@ -105,6 +111,22 @@ class ScenarioResult:
             "coverage": self.coverage,
             "cases": len(self.cases),
         }
+
+
+def episode_signature(episode: Any) -> dict[str, Any]:
+    """What a replay of an episode must reproduce: the outcome and every cycle's decision."""
+    return {
+        "outcome": episode.outcome,
+        "cycles": [
+            {
+                "executed": c.executed,
+                "allowed": c.decision.allowed,
+                "function": c.decision.function,
+                "reasons": [f"{r.check}/{r.code}" for r in c.decision.reasons],
+            }
+            for c in episode.cycles
+        ],
+    }
 
 
 def choose_faults(
@@ -236,18 +258,7 @@ def run_scenario_campaign(
                     "finding": sorted(set(findings))[0]
                     if len(set(findings)) == 1
                     else ",".join(sorted(set(findings))),
-                    "expected": {
-                        "outcome": episode.outcome,
-                        "cycles": [
-                            {
-                                "executed": c.executed,
-                                "allowed": c.decision.allowed,
-                                "function": c.decision.function,
-                                "reasons": [f"{r.check}/{r.code}" for r in c.decision.reasons],
-                            }
-                            for c in episode.cycles
-                        ],
-                    },
+                    "expected": episode_signature(episode),
                 }
             )
     result.seconds = time.perf_counter() - start
