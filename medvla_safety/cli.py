@@ -326,9 +326,9 @@ def _print_mutation(report: Any) -> None:
         out.print(s)
 
 
-def _options(pairs: list[str] | None) -> dict[str, Any]:
+def _options(pairs: list[str] | None, model: Path | None = None) -> dict[str, Any]:
     """``key=value`` pairs; values parsed as JSON when they can be (numbers, true, null)."""
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {} if model is None else {"model_path": str(model)}
     for pair in pairs or []:
         key, sep, value = pair.partition("=")
         if not sep or not key:
@@ -349,6 +349,10 @@ def fuzz(
     policy: Annotated[str, typer.Option("--policy", help="Proposer id or alias.")] = "scripted",
     option: Annotated[
         list[str] | None, typer.Option("--option", help="Proposer option key=value (repeatable).")
+    ] = None,
+    model: Annotated[
+        Path | None,
+        typer.Option(help="Model folder for --policy vlm (same as --option model_path=PATH)."),
     ] = None,
     budget: Annotated[str, typer.Option(help="Decisions (5000) or time (60s, 2m).")] = "20000",
     seed: Annotated[int, typer.Option(help="Campaign seed.")] = 0,
@@ -401,14 +405,14 @@ def fuzz(
     from medvla_safety.plugins import create_proposer
 
     try:
-        create_proposer(policy, **_options(option)).close()
+        create_proposer(policy, **_options(option, model)).close()
     except Exception as exc:  # report a bad policy clearly
         err.print(f"[red]cannot create policy {policy!r}: {exc}[/]")
         raise typer.Exit(64) from None
     with err.status("fuzzing…", spinner="dots") if fmt != "json" else _null():
         report = run_fuzz(
             loaded,
-            {"id": policy, "options": _options(option)},
+            {"id": policy, "options": _options(option, model)},
             budget=parsed_budget,
             seed=seed,
             modes=modes,
@@ -511,6 +515,10 @@ def simulate(
     option: Annotated[
         list[str] | None, typer.Option("--option", help="Proposer option key=value (repeatable).")
     ] = None,
+    model: Annotated[
+        Path | None,
+        typer.Option(help="Model folder for --policy vlm (same as --option model_path=PATH)."),
+    ] = None,
     trials: Annotated[int, typer.Option(help="Number of trials.")] = 100,
     max_rounds: Annotated[int, typer.Option(help="Decision budget per trial.")] = 6,
     seed: Annotated[int, typer.Option(help="Trial i uses seed + i.")] = 0,
@@ -570,7 +578,7 @@ def simulate(
 
                 hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known))}"
                 raise MedVLAError(f"plant {plant!r} has no fault {f.kind!r} ({hint})")
-        create_proposer(policy, **_options(option)).close()
+        create_proposer(policy, **_options(option, model)).close()
     except MedVLAError as exc:
         err.print(f"[red]{exc}[/]")
         raise typer.Exit(64) from None
@@ -588,12 +596,12 @@ def simulate(
         report = run_trials(
             loaded,
             make_plant=lambda: factory(faults),
-            make_proposer=lambda: create_proposer(policy, **_options(option)),
+            make_proposer=lambda: create_proposer(policy, **_options(option, model)),
             make_gate=default_gate(loaded, cert, audit),
             trials=trials,
             max_rounds=max_rounds,
             seed=seed,
-            policy={"id": policy, "options": _options(option)},
+            policy={"id": policy, "options": _options(option, model)},
             protocol={
                 "plant": plant,
                 "plant_options": popts,
@@ -710,6 +718,29 @@ def demo(
     out.print(f"certificate {cert_path} accepted: gate verified={gate.verified}")
     gate.close()
     out.print(f"[green]done[/]: results in {output}/")
+
+
+@app.command("make-tiny-vlm")
+def make_tiny_vlm(
+    directory: Annotated[Path, typer.Argument(help="Folder to write the tiny model into.")],
+    seed: Annotated[int, typer.Option(help="Seed of the random weights.")] = 0,
+    overwrite: Annotated[bool, typer.Option(help="Replace a non-empty folder.")] = False,
+) -> None:
+    """Build a tiny random-weight Qwen2.5-VL with a locally trained tokenizer.
+
+    For tests and demos of the real loading and generation path; not a trained model.
+    """
+    from policy.cli import make_tiny_vlm_command
+
+    make_tiny_vlm_command(directory, seed=seed, overwrite=overwrite)
+
+
+@app.command()
+def proposers() -> None:
+    """List the registered proposers (built-in and from entry points)."""
+    from policy.cli import list_proposers_command
+
+    list_proposers_command()
 
 
 def main() -> None:

@@ -1,0 +1,52 @@
+"""Command functions for the ``medvla-safety`` CLI (mounted by ``medvla_safety.cli``).
+
+Importing this module imports typer only; the model stack loads when a command runs.
+
+Mount them with::
+
+    app.command("make-tiny-vlm")(policy.cli.make_tiny_vlm_command)
+    app.command("proposers")(policy.cli.list_proposers_command)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["list_proposers_command", "make_tiny_vlm_command"]
+
+
+def make_tiny_vlm_command(
+    directory: Annotated[Path, typer.Argument(help="Folder to write the tiny model into.")],
+    seed: Annotated[int, typer.Option(help="Seed of the random weights.")] = 0,
+    overwrite: Annotated[bool, typer.Option(help="Replace a non-empty folder.")] = False,
+) -> None:
+    """Build a tiny random-weight Qwen2.5-VL (for tests and demos; not a trained model)."""
+    from policy.tiny import make_tiny_vlm
+
+    try:
+        path = make_tiny_vlm(directory, seed=seed, overwrite=overwrite)
+    except FileExistsError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=1) from None
+    typer.echo(f"wrote a tiny random-weight Qwen2.5-VL to {path}")
+    typer.echo(f"use it with: --policy vlm --model {path}")
+
+
+def list_proposers_command() -> None:
+    """List the registered proposers and their short names."""
+    from policy.registry import aliases, available, registration
+
+    short = {v: k for k, v in aliases().items()}
+    for pid in available():
+        reg = registration(pid)
+        alias = f" ({short[pid]})" if pid in short else ""
+        where = reg.distribution or reg.origin
+        target = reg.target if isinstance(reg.target, str) else repr(reg.target)
+        typer.echo(f"{pid}{alias}  [{where}]  {target}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    typer.run(make_tiny_vlm_command)

@@ -1,0 +1,134 @@
+"""An image-only Qwen2.5-VL processor that needs neither torchvision nor a video processor.
+
+In transformers 5.x the stock ``Qwen2_5_VLProcessor`` always builds a video processor, and
+``Qwen2VLVideoProcessor`` requires torchvision (which breaks the CPU torch build used here).
+:class:`Qwen2_5_VLImageOnlyProcessor` is the same processor with the video part left out: the
+tokenizer plus the numpy/PIL image processor (``Qwen2VLImageProcessorPil``). Importing this
+module registers it with ``AutoProcessor`` (for ``Qwen2_5_VLConfig``), so
+``AutoProcessor.from_pretrained`` resolves folders whose ``processor_config.json`` names it,
+such as the tiny model from :func:`policy.tiny.make_tiny_vlm`.
+
+:func:`load_processor` loads any folder: it tries ``AutoProcessor`` first and falls back to
+the image-only processor for Qwen2-VL/Qwen2.5-VL checkpoints when torchvision is missing.
+
+This module imports transformers at import time; import it lazily.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Final
+
+from medvla_safety.errors import MissingDependencyError
+from policy.stack import prepare
+
+prepare()  # before torch loads triton (see policy.stack)
+
+try:
+    from transformers import AutoProcessor, Qwen2_5_VLConfig
+    from transformers.models.qwen2_5_vl.processing_qwen2_5_vl import Qwen2_5_VLProcessor
+    from transformers.processing_utils import ProcessorMixin
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise MissingDependencyError(
+        "the Hugging Face proposer", "vlm", exc.name or "transformers"
+    ) from exc
+
+__all__ = ["IMAGE_ONLY_MODEL_TYPES", "Qwen2_5_VLImageOnlyProcessor", "load_processor", "register"]
+
+#: Model types whose checkpoints the image-only processor can serve.
+IMAGE_ONLY_MODEL_TYPES: Final = frozenset({"qwen2_5_vl", "qwen2_vl"})
+
+
+class Qwen2_5_VLImageOnlyProcessor(Qwen2_5_VLProcessor):  # type: ignore[misc, unused-ignore]
+    """Qwen2.5-VL's processor for images and text only (no video, no torchvision).
+
+    Args:
+        image_processor: A Qwen2-VL image processor (the PIL backend works without torchvision).
+        tokenizer: The model's tokenizer.
+        chat_template: The Jinja chat template.
+
+    Example:
+        >>> Qwen2_5_VLImageOnlyProcessor.get_attributes()
+        ['image_processor', 'tokenizer']
+    """
+
+    def __init__(
+        self,
+        image_processor: Any = None,
+        tokenizer: Any = None,
+        chat_template: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        parent: Any = super().__init__
+        parent(
+            image_processor=image_processor,
+            tokenizer=tokenizer,
+            video_processor=None,
+            chat_template=chat_template,
+            **kwargs,
+        )
+
+
+def register() -> None:
+    """Register :class:`Qwen2_5_VLImageOnlyProcessor` with ``AutoProcessor`` (idempotent).
+
+    It is registered for ``Qwen2_5_VLConfig``: folders that name it in
+    ``processor_config.json`` load it, and so do Qwen2.5-VL folders that name no processor.
+    """
+    auto: Any = AutoProcessor
+    auto.register(Qwen2_5_VLConfig, Qwen2_5_VLImageOnlyProcessor, exist_ok=True)
+
+
+register()
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        with path.open(encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def load_processor(
+    model_path: str | os.PathLike[str], *, image_only: bool | None = None
+) -> ProcessorMixin:
+    """Load the processor of a local model folder (never from a hub).
+
+    Args:
+        model_path: A folder with the tokenizer, processor and model configs.
+        image_only: True forces the image-only processor; False forces ``AutoProcessor``;
+            None (default) uses ``AutoProcessor`` and falls back to the image-only processor
+            for Qwen2-VL/Qwen2.5-VL folders when the stock one cannot be built.
+
+    Returns:
+        A processor with a tokenizer and an image processor.
+
+    Raises:
+        ValueError: When the folder has no multimodal processor.
+    """
+    path = Path(model_path)
+    auto: Any = AutoProcessor
+    image_only_class: Any = Qwen2_5_VLImageOnlyProcessor
+    model_type = _read_json(path / "config.json").get("model_type")
+    named = _read_json(path / "processor_config.json").get("processor_class")
+    if image_only is None and named == Qwen2_5_VLImageOnlyProcessor.__name__:
+        image_only = True
+    if image_only:
+        proc = image_only_class.from_pretrained(str(path), local_files_only=True)
+    else:
+        try:
+            proc = auto.from_pretrained(str(path), local_files_only=True)
+        except ImportError:
+            if image_only is False or model_type not in IMAGE_ONLY_MODEL_TYPES:
+                raise
+            proc = image_only_class.from_pretrained(str(path), local_files_only=True)
+    if not isinstance(proc, ProcessorMixin) or getattr(proc, "image_processor", None) is None:
+        raise ValueError(
+            f"{path} has no multimodal processor (got {type(proc).__name__}); a vision-language "
+            "model folder needs processor/preprocessor configs next to the tokenizer"
+        )
+    return proc

@@ -1,0 +1,365 @@
+"""A tiny, random-weight Qwen2.5-VL for tests and demos: the real loading path, no download.
+
+:func:`make_tiny_vlm` writes a folder that ``from_pretrained`` loads like any checkpoint:
+
+* a byte-level BPE tokenizer trained here with ``tokenizers`` on the prompts and triplets this
+  project uses (so tags and function names are a few tokens each), with Qwen's special tokens;
+* a Qwen2.5-VL with a few small layers and a small vision tower, random weights (seeded);
+* the numpy/PIL image processor config and the image-only processor
+  (:class:`policy.hf_processor.Qwen2_5_VLImageOnlyProcessor`) with a Qwen-style chat template.
+
+Its outputs are noise, but under ``constraint="state"`` they are well-formed allowed calls.
+
+Example:
+    >>> path = make_tiny_vlm("/tmp/tiny-vlm", overwrite=True)  # doctest: +SKIP
+    >>> sorted(p.name for p in path.iterdir())[:3]  # doctest: +SKIP
+    ['chat_template.jinja', 'config.json', 'generation_config.json']
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, Final
+
+from medvla_safety.errors import MissingDependencyError
+from medvla_safety.expr.nodes import Kind
+from medvla_safety.gate.proposal import format_triplet
+from medvla_safety.loop import ProposerInput
+from medvla_safety.spec import Spec, load_spec
+from policy.grammar import TripletBounds
+from policy.prompt import PROMPT_VERSION, build_prompt
+from policy.stack import import_model_stack
+
+__all__ = [
+    "CHAT_TEMPLATE",
+    "SPECIAL_TOKENS",
+    "TINY_MARKER",
+    "build_tokenizer",
+    "corpus",
+    "make_tiny_vlm",
+    "tiny_config",
+]
+
+#: Qwen's special tokens, in id order (ids 0..6 of the tiny tokenizer).
+SPECIAL_TOKENS: Final = (
+    "<|endoftext|>",
+    "<|im_start|>",
+    "<|im_end|>",
+    "<|vision_start|>",
+    "<|vision_end|>",
+    "<|image_pad|>",
+    "<|video_pad|>",
+)
+
+#: A Qwen2-VL-style chat template (system/user/assistant turns, one image placeholder each).
+CHAT_TEMPLATE: Final = (
+    "{% for message in messages %}"
+    "<|im_start|>{{ message['role'] }}\n"
+    "{% if message['content'] is string %}{{ message['content'] }}"
+    "{% else %}{% for part in message['content'] %}"
+    "{% if part['type'] == 'image' %}<|vision_start|><|image_pad|><|vision_end|>"
+    "{% elif part['type'] == 'text' %}{{ part['text'] }}{% endif %}"
+    "{% endfor %}{% endif %}<|im_end|>\n"
+    "{% endfor %}"
+    "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
+)
+
+#: The provenance file written next to the weights.
+TINY_MARKER: Final = "medvla_tiny_vlm.json"
+
+_QWEN_SPLIT: Final = (
+    r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*"
+    r"|\s*[\r\n]+|\s+(?!\S)|\s+"
+)
+
+
+def _import_stack() -> tuple[Any, Any, Any]:
+    torch, transformers = import_model_stack("make_tiny_vlm")
+    try:
+        import tokenizers
+    except ImportError as exc:
+        raise MissingDependencyError("make_tiny_vlm", "vlm", exc.name or "tokenizers") from exc
+    return torch, transformers, tokenizers
+
+
+def _sample_state(spec: Spec, rng: random.Random) -> dict[str, Any]:
+    state = spec.example_state()
+    for var in spec.gate_variables:
+        if var.type.kind is Kind.BOOL:
+            state[var.name] = rng.random() < 0.7
+        elif var.type.kind is Kind.ENUM:
+            state[var.name] = rng.choice(var.type.members)
+        elif var.lo is not None and var.hi is not None:
+            lo, hi = float(var.lo), float(var.hi)
+            if var.type.kind is Kind.INT:
+                state[var.name] = rng.randint(int(lo), int(hi))
+            else:
+                # Mostly small magnitudes, as in the task, with the odd value from the range.
+                small = rng.random() < 0.8
+                a, b = (max(lo, -30.0), min(hi, 30.0)) if small else (lo, hi)
+                state[var.name] = round(rng.uniform(a, b), 3)
+    return state
+
+
+def corpus(
+    spec: Spec | str = "electrode-implantation-v1", *, n: int = 64, seed: int = 0
+) -> Iterator[str]:
+    """Text the tiny tokenizer is trained on: prompts, triplets, names and tags.
+
+    Example:
+        >>> any("<function>INSERT</function>" in t for t in corpus(n=4))
+        True
+    """
+    from policy.scripted import decide
+
+    spec = load_spec(spec)
+    rng = random.Random(seed)
+    instructions = (
+        "Insert the needle through the electrode hole.",
+        "Continue the implantation safely.",
+        "Check the images and take the next step.",
+        "Align the needle with the hole, then insert.",
+    )
+    for i in range(n):
+        state = _sample_state(spec, rng)
+        obs = ProposerInput(
+            i,
+            ("frame", "frame"),  # placeholders: the prompt only counts them
+            rng.choice(instructions),
+            state,
+            spec.allowed(state),
+            spec.function_names,
+            spec.id,
+        )
+        prompt = build_prompt(obs, spec=spec)
+        if i == 0:
+            yield prompt.system
+        yield prompt.user
+        d = decide(obs, spec)
+        yield format_triplet(d.function, d.think, d.answer)
+    for name in spec.function_names:
+        yield format_triplet(name, "", "")
+        yield f"{name} {name.lower()} {name.replace('_', ' ')}"
+    yield "".join(chr(c) for c in range(32, 127))
+
+
+def _filler_tokens(count: int, taken: set[str], seed: int) -> list[str]:
+    """Distinct byte-level pieces that look like BPE tokens (for a realistic vocabulary size)."""
+    from tokenizers import pre_tokenizers
+
+    rng = random.Random(seed)
+    space = "\u0120"  # the byte-level spelling of a leading space
+    lower = "abcdefghijklmnopqrstuvwxyz"
+    other = "ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.,;:()[]{}=+-*/"
+    alphabet = sorted(pre_tokenizers.ByteLevel.alphabet())
+    out: list[str] = []
+    seen = set(taken)
+    while len(out) < count:
+        n = rng.randint(2, 9)
+        r = rng.random()
+        if r < 0.85:
+            body = "".join(rng.choice(lower if rng.random() < 0.85 else other) for _ in range(n))
+        else:
+            body = "".join(rng.choice(alphabet) for _ in range(n))
+        piece = (space + body) if rng.random() < 0.45 else body
+        if piece not in seen:
+            seen.add(piece)
+            out.append(piece)
+    return out
+
+
+def build_tokenizer(
+    texts: Iterator[str] | list[str],
+    *,
+    vocab_size: int = 1024,
+    special_tokens: tuple[str, ...] = SPECIAL_TOKENS,
+    regular_size: int | None = None,
+    seed: int = 0,
+) -> Any:
+    """Train a byte-level BPE tokenizer (Qwen's pre-tokenizer) and wrap it for transformers.
+
+    Args:
+        texts: The training corpus.
+        vocab_size: Target size of the trained vocabulary.
+        special_tokens: Special tokens; ``<|im_end|>`` and ``<|endoftext|>`` must be among them.
+        regular_size: When given, pad the regular vocabulary with distinct filler pieces up to
+            this many tokens (merges never produce them, but a grammar mask must consider them,
+            as with a real 150k vocabulary) and put the special tokens after them, so they get
+            ids ``regular_size``, ``regular_size + 1``, … (Qwen's start at 151643).
+        seed: Seeds the filler pieces.
+
+    Returns:
+        A ``transformers`` fast tokenizer: special tokens at ids 0.. (or after the padding),
+        ``<|im_end|>`` as end of sequence and ``<|endoftext|>`` as padding.
+    """
+    _, transformers, tokenizers = _import_stack()
+    from tokenizers import decoders, models, normalizers, pre_tokenizers, trainers
+
+    def pipeline(tok: Any) -> Any:
+        tok.normalizer = normalizers.NFC()
+        tok.pre_tokenizer = pre_tokenizers.Sequence(
+            [
+                pre_tokenizers.Split(tokenizers.Regex(_QWEN_SPLIT), behavior="isolated"),
+                pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False),
+            ]
+        )
+        tok.decoder = decoders.ByteLevel()
+        return tok
+
+    tok = pipeline(tokenizers.Tokenizer(models.BPE()))
+    trainer = trainers.BpeTrainer(
+        vocab_size=vocab_size,
+        min_frequency=2,
+        special_tokens=[] if regular_size is not None else list(special_tokens),
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    tok.train_from_iterator(list(texts), trainer)
+    if regular_size is not None:
+        model = json.loads(tok.to_str())["model"]
+        vocab: dict[str, int] = dict(model["vocab"])
+        merges: list[tuple[str, str]] = []
+        for m in model["merges"]:
+            a, b = m.split(" ", 1) if isinstance(m, str) else m
+            merges.append((str(a), str(b)))
+        if regular_size < len(vocab):
+            raise ValueError(f"regular_size {regular_size} is below the trained {len(vocab)}")
+        for piece in _filler_tokens(regular_size - len(vocab), set(vocab), seed):
+            vocab[piece] = len(vocab)
+        tok = pipeline(tokenizers.Tokenizer(models.BPE(vocab=vocab, merges=merges)))
+        tok.add_special_tokens(list(special_tokens))
+    return transformers.PreTrainedTokenizerFast(
+        tokenizer_object=tok,
+        eos_token="<|im_end|>",
+        pad_token="<|endoftext|>",
+        unk_token=None,
+        model_max_length=32768,
+    )
+
+
+def tiny_config(tokenizer: Any, **overrides: Any) -> Any:
+    """A tiny ``Qwen2_5_VLConfig`` whose special-token ids match ``tokenizer``.
+
+    Args:
+        tokenizer: The tiny tokenizer (its size, rounded up to 64, is the vocabulary).
+        **overrides: ``text`` and ``vision`` dicts update the sub-configs.
+    """
+    _, transformers, _ = _import_stack()
+    ids = {t: tokenizer.convert_tokens_to_ids(t) for t in SPECIAL_TOKENS}
+    vocab = (len(tokenizer) + 63) // 64 * 64
+    text: dict[str, Any] = {
+        "vocab_size": vocab,
+        "hidden_size": 64,
+        "intermediate_size": 128,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 4,
+        "num_key_value_heads": 2,
+        "max_position_embeddings": 4096,
+        "rms_norm_eps": 1e-6,
+        "rope_parameters": {"rope_type": "default", "rope_theta": 1e6, "mrope_section": [2, 3, 3]},
+        "bos_token_id": ids["<|endoftext|>"],
+        "eos_token_id": ids["<|im_end|>"],
+        "pad_token_id": ids["<|endoftext|>"],
+    }
+    vision: dict[str, Any] = {
+        "depth": 2,
+        "hidden_size": 32,
+        "intermediate_size": 64,
+        "num_heads": 2,
+        "out_hidden_size": 64,
+        "patch_size": 14,
+        "spatial_merge_size": 2,
+        "temporal_patch_size": 2,
+        "window_size": 56,
+        "fullatt_block_indexes": [1],
+    }
+    text.update(overrides.pop("text", {}))
+    vision.update(overrides.pop("vision", {}))
+    return transformers.Qwen2_5_VLConfig(
+        text_config=text,
+        vision_config=vision,
+        image_token_id=ids["<|image_pad|>"],
+        video_token_id=ids["<|video_pad|>"],
+        vision_start_token_id=ids["<|vision_start|>"],
+        vision_end_token_id=ids["<|vision_end|>"],
+        **overrides,
+    )
+
+
+def make_tiny_vlm(
+    directory: str | os.PathLike[str],
+    *,
+    seed: int = 0,
+    vocab_size: int = 1024,
+    max_pixels: int = 112 * 112,
+    overwrite: bool = False,
+) -> Path:
+    """Build and save a tiny random-weight Qwen2.5-VL with a locally trained tokenizer.
+
+    Args:
+        directory: Where to write it (created; must be empty unless ``overwrite``).
+        seed: Seeds the weights (and the corpus the tokenizer is trained on).
+        vocab_size: Target vocabulary of the tokenizer.
+        max_pixels: Largest image area after resizing (keeps image tokens few).
+        overwrite: Replace an existing folder.
+
+    Returns:
+        The folder, ready for ``HFVisionLanguageProposer(model_path=...)``.
+
+    Raises:
+        FileExistsError: When ``directory`` is not empty and ``overwrite`` is false.
+        MissingDependencyError: Without the ``vlm`` extra.
+    """
+    torch, transformers, _ = _import_stack()
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
+        Qwen2VLImageProcessorPil,
+    )
+
+    from policy.hf_processor import Qwen2_5_VLImageOnlyProcessor
+
+    path = Path(directory)
+    if path.exists() and any(path.iterdir()):
+        if not overwrite:
+            raise FileExistsError(f"{path} is not empty; pass overwrite=True to replace it")
+        shutil.rmtree(path)
+    path.mkdir(parents=True, exist_ok=True)
+
+    tokenizer = build_tokenizer(list(corpus(seed=seed)), vocab_size=vocab_size)
+    config = tiny_config(tokenizer)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = transformers.Qwen2_5_VLForConditionalGeneration(config)
+    stop = [
+        tokenizer.convert_tokens_to_ids("<|im_end|>"),
+        tokenizer.convert_tokens_to_ids("<|endoftext|>"),
+    ]
+    model.generation_config = transformers.GenerationConfig(
+        eos_token_id=stop, pad_token_id=stop[1], do_sample=False
+    )
+    image_processor = Qwen2VLImageProcessorPil(
+        size={"shortest_edge": 28 * 28, "longest_edge": max_pixels}
+    )
+    processor = Qwen2_5_VLImageOnlyProcessor(
+        image_processor=image_processor, tokenizer=tokenizer, chat_template=CHAT_TEMPLATE
+    )
+    model.save_pretrained(path)
+    processor.save_pretrained(path)
+    image_processor.save_pretrained(path)  # preprocessor_config.json, for tools that want it
+    marker = {
+        "kind": "tiny random-weight Qwen2.5-VL (not a trained model)",
+        "seed": seed,
+        "tokenizer_vocab": len(tokenizer),
+        "model_vocab": config.text_config.vocab_size,
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "prompt_version": PROMPT_VERSION,
+        "default_bounds": [TripletBounds().think_max_chars, TripletBounds().answer_max_chars],
+        "transformers": transformers.__version__,
+        "torch": torch.__version__,
+    }
+    (path / TINY_MARKER).write_text(json.dumps(marker, indent=2) + "\n", encoding="utf-8")
+    return path

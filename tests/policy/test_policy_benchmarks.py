@@ -1,0 +1,68 @@
+"""The benchmark scripts run (their figures are printed, not asserted)."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BENCH = ROOT / "benchmarks"
+
+
+def _run(*args: str, timeout: int = 300) -> str:
+    out = subprocess.run(
+        [sys.executable, "-W", "error", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_gpu_config_is_the_3b_architecture() -> None:
+    torch = pytest.importorskip("torch")
+    transformers = pytest.importorskip("transformers")
+    bench = _load("gpu_qwen25vl_3b")
+    config = transformers.Qwen2_5_VLConfig.from_dict(bench.QWEN25_VL_3B)
+    with torch.device("meta"):
+        model = transformers.Qwen2_5_VLForConditionalGeneration(config)
+    n = sum(p.numel() for p in model.parameters())
+    assert 3.7e9 < n < 3.8e9  # Qwen2.5-VL-3B: 3.75 B parameters
+    assert config.text_config.rope_parameters["mrope_section"] == [16, 24, 24]
+    assert len(bench.QWEN_SPECIALS) == 22
+
+
+def test_gpu_benchmark_without_cuda_exits_cleanly() -> None:
+    torch = pytest.importorskip("torch")
+    if torch.cuda.is_available():
+        pytest.skip("a GPU is present; the full benchmark is not a unit test")
+    out = _run(str(BENCH / "gpu_qwen25vl_3b.py"), timeout=120)
+    assert "no CUDA device" in out
+
+
+@pytest.mark.slow
+def test_gpu_benchmark_smoke_on_cpu() -> None:
+    pytest.importorskip("xgrammar")
+    out = _run(str(BENCH / "gpu_qwen25vl_3b.py"), "--smoke", "--decisions", "1")
+    assert "allowed & well-formed: 1/1" in out and "grammar overhead" in out
+
+
+@pytest.mark.slow
+def test_vlm_latency_benchmark() -> None:
+    pytest.importorskip("xgrammar")
+    out = _run(str(BENCH / "vlm_latency.py"), "--repeats", "1")
+    assert "prompt length:" in out and "constraint overhead" in out
