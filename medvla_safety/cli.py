@@ -696,28 +696,102 @@ def demo(
     output: Annotated[Path, typer.Option("--out", "-o", help="Where results go.")] = Path("out"),
     spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
     seed: Annotated[int, typer.Option(help="Seed for everything random.")] = 0,
+    plant: Annotated[str, typer.Option(help="sim (MuJoCo) or fake (kinematic).")] = "sim",
+    trials: Annotated[int, typer.Option(help="Closed-loop trials.")] = 100,
+    fuzz_budget: Annotated[str, typer.Option(help="State-fuzzing budget.")] = "20000",
+    episodes: Annotated[int, typer.Option(help="Scenario-fuzzing episodes.")] = 8,
+    mutation: Annotated[bool, typer.Option(help="Run the mutation analysis.")] = True,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes.")] = None,
 ) -> None:
-    """The main job on built-in defaults: prove the spec and certify it, then build the gate."""
-    from medvla_safety.gate import Gate
+    """The main job on built-in defaults: prove, run the trials, fuzz, and write the report.
+
+    1. prove the spec and write its certificate; 2. run the paper's closed-loop protocol
+    (100 trials, 6 rounds) with the scripted expert through the verified gate, recording an
+    audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
+    scenarios); 4. measure the spec's mutation score; 5. write the HTML and PDF report.
+    """
+    import logging
+    import os
+    import time
+
+    from medvla_safety.executor import LocalExecutor
+    from medvla_safety.fuzz import Budget, run_fuzz
+    from medvla_safety.mutate import run_mutation
+    from medvla_safety.plugins import create_proposer, plant_factory
     from medvla_safety.prove import SolverOptions
     from medvla_safety.prove import prove as run_prove
     from medvla_safety.prove.certificate import Certificate
+    from medvla_safety.trials import default_gate, run_trials
 
+    started = time.perf_counter()
     output.mkdir(parents=True, exist_ok=True)
     loaded = _load(spec)
+    workers = jobs or (os.cpu_count() or 1)
     out.rule(f"1. prove {loaded.id} {loaded.version}")
     report = run_prove(loaded, SolverOptions(seed=seed))
     _print_report(report, traces=False)
-    cert_path = output / "certificate.json"
-    Certificate.from_report(report).write(cert_path)
+    cert = Certificate.from_report(report)
+    cert.write(output / "certificate.json")
     (output / "proof.json").write_text(json.dumps(report.to_json(), indent=2) + "\n")
     if report.exit_code != 0:
-        out.print("[red]the spec is not proved; the gate would refuse this certificate[/]")
+        out.print("[red]the spec is not proved; the gate refuses it, so nothing more runs[/]")
         raise typer.Exit(report.exit_code)
-    gate = Gate.from_spec(loaded, cert_path, audit=output / "audit.jsonl")
-    out.print(f"certificate {cert_path} accepted: gate verified={gate.verified}")
-    gate.close()
-    out.print(f"[green]done[/]: results in {output}/")
+
+    out.rule(f"2. {trials} closed-loop trials through the verified gate ({plant} plant)")
+    logging.getLogger("medvla_safety.gate").setLevel(logging.ERROR)
+    audit = output / "audit.jsonl"
+    if audit.exists():
+        audit.unlink()
+    factory = plant_factory(plant, {})
+    trials_report = run_trials(
+        loaded,
+        make_plant=lambda: factory(()),
+        make_proposer=lambda: create_proposer("scripted"),
+        make_gate=default_gate(loaded, cert, audit),
+        trials=trials,
+        max_rounds=6,
+        seed=seed,
+        policy={"id": "scripted-expert-v1", "options": {}},
+        protocol={"plant": plant, "plant_options": {}, "faults": []},
+        record=output / "frames",
+    )
+    trials_data = trials_report.to_json()
+    (output / "trials.json").write_text(json.dumps(trials_data, indent=2, default=str) + "\n")
+    _print_trials(trials_data)
+
+    out.rule("3. fuzz the scripted expert")
+    logging.getLogger("medvla_safety.gate").disabled = True
+    fuzz_report = run_fuzz(
+        loaded,
+        {"id": "scripted-expert-v1"},
+        budget=Budget.parse(fuzz_budget),
+        seed=seed,
+        plant={"kind": plant, "options": {}},
+        episodes=episodes,
+        executor=LocalExecutor(workers),
+        workers=workers,
+        out=output / "fuzz",
+    )
+    logging.getLogger("medvla_safety.gate").disabled = False
+    _print_fuzz(fuzz_report.to_json())
+
+    if mutation:
+        out.rule("4. spec strength (mutation analysis)")
+        doc = loaded.model.model_dump(mode="json", exclude_none=True)
+        mreport = run_mutation(doc, executor=LocalExecutor(workers))
+        (output / "mutation.json").write_text(json.dumps(mreport.to_json(), indent=2) + "\n")
+        _print_mutation(mreport)
+
+    out.rule("5. the safety report")
+    try:
+        from medvla_safety.report.cli import report_command
+
+        html, pdf = report_command(output, output / "report", spec, ("html", "pdf"))
+        out.print(f"report: {html} and {pdf}")
+    except MedVLAError as exc:
+        out.print(f"[red]report not written: {exc}[/]")
+        raise typer.Exit(1) from None
+    out.print(f"[green]done[/] in {time.perf_counter() - started:.0f} s: results in {output}/")
 
 
 @app.command("make-tiny-vlm")

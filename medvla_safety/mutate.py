@@ -84,6 +84,18 @@ class MutationReport:
         return self.count("killed") / judged if judged else 1.0
 
     @property
+    def restrictive(self) -> int:
+        """Surviving mutants that only make guards stricter (no safety property can kill)."""
+        return sum(r.status == "survived" and r.detail.startswith("stricter") for r in self.results)
+
+    @property
+    def adjusted_score(self) -> float:
+        """The score without the survivors that only make guards stricter."""
+        judged = self.count("killed") + self.count("survived") + self.count("unknown")
+        judged -= self.restrictive
+        return self.count("killed") / judged if judged else 1.0
+
+    @property
     def survivors(self) -> list[MutantResult]:
         """The mutants no property caught."""
         return [r for r in self.results if r.status == "survived"]
@@ -93,6 +105,8 @@ class MutationReport:
         return {
             "spec": {"id": self.spec_id, "version": self.spec_version, "sha256": self.spec_sha256},
             "score": round(self.score, 4),
+            "adjusted_score": round(self.adjusted_score, 4),
+            "stricter_survivors": self.restrictive,
             "counts": {s: self.count(s) for s in ("killed", "survived", "unknown", "invalid")},
             "seconds": round(self.seconds, 3),
             "results": [r.to_json() for r in self.results],
@@ -309,6 +323,82 @@ def _guard_text(requires: Any) -> str:
     return " and ".join(f"({t})" for t in texts)
 
 
+def guard_direction(original: Any, mutant: Any) -> str:
+    """How a mutant's guards relate to the original's, over every state in the domains.
+
+    Returns ``stricter`` (every mutated guard implies the original: the mutant only removes
+    behaviour, which no safety property can object to), ``looser`` (some mutated guard allows
+    a state the original forbids), ``changed`` (both), ``same`` (the guards are equivalent) or
+    ``unknown`` (the solver could not tell).
+    """
+    import z3
+
+    from medvla_safety.prove.encoding import Encoding
+    from medvla_safety.prove.solver import SolverOptions, make_solver
+
+    def texts(spec: Any) -> dict[str, str]:
+        return {
+            n: to_text(a.guard, expand=True, constants_as_values=True)
+            for n, a in spec.functions.items()
+        }
+
+    if texts(original) == texts(mutant):
+        return "same"  # the same guards, written out in full: no solver needed
+    enc_o, enc_m = Encoding(original), Encoding(mutant)
+    # one context: translate the mutant's terms over the original's variables
+    ctx = enc_o.ctx
+    s = enc_o.vars("g")
+    facts = [c for _, c in enc_o.state_facts(s)]
+    looser = stricter = False
+    for name in original.function_names:
+        if name not in mutant.functions:
+            continue
+        g_o = enc_o.guard(original.functions[name], s)
+        m_terms = enc_m.vars("g")
+        g_m = enc_m.guard(mutant.functions[name], m_terms)
+        g_m = z3.substitute(
+            g_m.translate(ctx), *[(m_terms[n].translate(ctx), s[n]) for n in s if n in m_terms]
+        )
+        for claim, flag in (
+            (z3.And(g_m, z3.Not(g_o)), "looser"),
+            (z3.And(g_o, z3.Not(g_m)), "stricter"),
+        ):
+            solver = make_solver(SolverOptions(timeout_ms=2000), ctx)
+            solver.add(*facts, claim)
+            res = solver.check()
+            if res == z3.unknown:
+                return "unknown"
+            if res == z3.sat:
+                if flag == "looser":
+                    looser = True
+                else:
+                    stricter = True
+    if looser and stricter:
+        return "changed"
+    return "looser" if looser else ("stricter" if stricter else "same")
+
+
+def _note(original_doc: dict[str, Any], mutant_doc: dict[str, Any], op: str) -> str:
+    """Why a surviving mutant may be harmless, or why it deserves a look."""
+    from medvla_safety.spec import load_spec
+
+    if op == "drop-rule":
+        return "no property relies on this environment rule"
+    if op == "drop-effect":
+        return "no property depends on this effect"
+    try:
+        direction = guard_direction(load_spec(original_doc), load_spec(mutant_doc))
+    except Exception as exc:  # a note is advice; it never fails the analysis
+        return f"not classified ({type(exc).__name__})"
+    if direction == "stricter":
+        return "stricter guards only: it removes behaviour, which no safety property objects to"
+    if direction == "same":
+        return "the guards are unchanged: no property depends on this change"
+    if direction == "looser":
+        return "LOOSER guards that no property catches: review the properties"
+    return f"guards {direction}: review"
+
+
 def _judge(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     """Prove one mutant (runs in a worker process)."""
     import time
@@ -317,6 +407,8 @@ def _judge(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     from medvla_safety.spec import load_spec
 
     doc, opts = args
+    original = opts.pop("_original", None)
+    operator = opts.pop("_operator", "")
     start = time.perf_counter()
     try:
         spec = load_spec(doc)
@@ -327,6 +419,8 @@ def _judge(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]
     status = "killed" if refuted else ("unknown" if unknown else "survived")
     detail = "" if not unknown or refuted else f"undecided: {', '.join(unknown)}"
+    if status == "survived" and original is not None:
+        detail = _note(original, doc, operator)
     return {
         "status": status,
         "killed_by": refuted,
@@ -363,7 +457,8 @@ def run_mutation(
     executor = executor or LocalExecutor()
     # deep enough to reach the end of a run's budget, so budget mutants are decided
     opts = {"bmc_depth": 16, **(options or {})}
-    raw = executor.map(_judge, [(m.doc, opts) for m in todo], progress)
+    jobs = [(m.doc, {**opts, "_original": spec_doc, "_operator": m.operator}) for m in todo]
+    raw = executor.map(_judge, jobs, progress)
     results = tuple(
         MutantResult(
             m.id,

@@ -98,3 +98,33 @@ def test_cli_mutate_json(tmp_path: Path) -> None:
     assert data["counts"]["killed"] + data["counts"]["survived"] + data["counts"]["unknown"] > 0
     r = CliRunner().invoke(app, ["mutate", str(p), "--executor", "serial", "--min-score", "1.01"])
     assert r.exit_code == 1
+
+
+def test_guard_direction(spec: Any, mutate: Any) -> None:
+    from medvla_safety.mutate import guard_direction
+
+    stricter = mutate(
+        lambda d: d["definitions"]["vision_ready"].update(
+            expr="camera_ok and exposure > exposure_lo and exposure <= exposure_hi "
+            "and focus >= focus_min"
+        )
+    )
+    looser = mutate(lambda d: d["functions"]["ADJUST_FOCUS"].update(requires=["active"]))
+    assert guard_direction(spec, stricter) == "stricter"
+    assert guard_direction(spec, looser) == "looser"
+    assert guard_direction(spec, spec) == "same"
+
+
+def test_survivors_are_explained(spec_doc: dict[str, Any]) -> None:
+    wanted = {
+        "move-boundary:definitions.vision_ready#1",
+        "drop-rule:focus-drift",
+        "drop-clause:ADJUST_FOCUS.requires[1]",
+    }
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    notes = {r.id: r.detail for r in report.results}
+    assert notes["move-boundary:definitions.vision_ready#1"].startswith("stricter")
+    assert notes["drop-rule:focus-drift"].startswith("no property relies")
+    assert notes["drop-clause:ADJUST_FOCUS.requires[1]"].startswith("LOOSER")
+    assert report.restrictive == 1
+    assert report.adjusted_score == 0.0

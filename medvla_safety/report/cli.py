@@ -1,0 +1,40 @@
+"""The body of ``medvla-safety report --inputs DIR --out DIR [--spec SPEC] [--format html,pdf]``.
+
+The command line mounts :func:`report_command`; it is a plain function so that the CLI module
+imports nothing of the report's optional dependencies.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["report_command"]
+
+
+def report_command(
+    inputs: Path, out: Path, spec: str | None, formats: tuple[str, ...]
+) -> tuple[Path | None, Path | None]:
+    """Build the safety report; return the HTML and PDF paths (None for a format not asked).
+
+    Args:
+        inputs: The inputs directory.
+        out: The output directory (created if missing).
+        spec: A spec file or registered id; None for the spec the inputs name.
+        formats: ``("html", "pdf")``, ``("html,pdf",)``, ``("pdf",)``, ...
+
+    Raises:
+        ReportError: No inputs directory, or an unknown format.
+        SpecError: ``spec`` cannot be loaded.
+        MissingDependencyError: The ``report`` extra is not installed.
+
+    Example:
+        >>> import tempfile
+        >>> html, pdf = report_command(Path(tempfile.mkdtemp()), Path(tempfile.mkdtemp()),
+        ...                            "electrode-implantation-v1", ("html",))
+        >>> html.name, pdf
+        ('report.html', None)
+    """
+    from medvla_safety.report.render import build_report
+
+    files = build_report(inputs, out, spec=spec, formats=formats)
+    return files.html, files.pdf

@@ -1,0 +1,373 @@
+"""What the report says, gathered from the inputs as plain values (no rendering).
+
+:func:`report_content` reads the inputs directory, resolves the spec, and builds every
+section. It imports none of the report's optional dependencies: the plots are added when
+rendering.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from medvla_safety.errors import SpecError
+from medvla_safety.report.evidence import (
+    audit_section,
+    certificate_section,
+    fuzz_section,
+    mutation_section,
+    proof_section,
+)
+from medvla_safety.report.inputs import ReportInputs, read_inputs
+from medvla_safety.report.provenance import (
+    code_version,
+    distribution_version,
+    platform_summary,
+    third_party,
+)
+from medvla_safety.report.spec_view import spec_view
+from medvla_safety.report.traceability import default_tests_dir, traceability
+from medvla_safety.report.trials import trials_section
+from medvla_safety.spec.compiled import Spec
+
+__all__ = ["SECTIONS", "content_for", "report_content", "resolve_spec"]
+
+SECTIONS = (
+    ("identification", "Identification"),
+    ("spec", "The spec"),
+    ("proof", "Proof results"),
+    ("strength", "Spec strength (mutation analysis)"),
+    ("fuzzing", "Fuzzing"),
+    ("trials", "Closed-loop trials"),
+    ("traceability", "Traceability matrix"),
+    ("third-party", "Third-party software"),
+    ("audit", "Audit log"),
+)
+"""(id, title) of every section, in order; each is in the report, run or not."""
+
+
+def _recorded_specs(inputs: ReportInputs) -> list[tuple[str, dict[str, str]]]:
+    """(part, {id, version, sha256}) for every input that names its spec."""
+    out = []
+    for name in ("proof", "mutation", "fuzz", "trials"):
+        data = inputs.data(name)
+        if data is not None and isinstance(data.get("spec"), dict):
+            s = data["spec"]
+            out.append(
+                (
+                    inputs.part(name).path,
+                    {
+                        "id": str(s.get("id", "")),
+                        "version": str(s.get("version", "")),
+                        "sha256": str(s.get("sha256", "")),
+                    },
+                )
+            )
+    cert = inputs.data("certificate")
+    if cert is not None:
+        out.insert(
+            1,
+            (
+                inputs.part("certificate").path,
+                {
+                    "id": str(cert.get("spec_id", "")),
+                    "version": str(cert.get("spec_version", "")),
+                    "sha256": str(cert.get("spec_sha256", "")),
+                },
+            ),
+        )
+    return out
+
+
+def resolve_spec(spec: str | Spec | None, inputs: ReportInputs) -> tuple[Spec | None, str]:
+    """The spec the report describes, and how it was found.
+
+    Args:
+        spec: A spec file, a registered id or a loaded spec; None to use the spec the inputs
+            name (it must be registered).
+        inputs: The inputs.
+
+    Raises:
+        SpecError: When ``spec`` is given and cannot be loaded.
+    """
+    from medvla_safety.spec import load_spec
+
+    if spec is not None:
+        loaded = load_spec(spec)
+        return loaded, f"given: {spec}" if isinstance(spec, str) else "given"
+    for part, recorded in _recorded_specs(inputs):
+        if not recorded["id"]:
+            continue
+        try:
+            loaded = load_spec(recorded["id"])
+        except SpecError:
+            return None, (
+                f"{part} names {recorded['id']}, which is not a registered spec; "
+                "pass the spec file with --spec"
+            )
+        return loaded, f"the registered spec {recorded['id']}, named by {part}"
+    return None, "no input names a spec; pass one with --spec"
+
+
+def _seeds(inputs: ReportInputs) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    proof, cert = inputs.data("proof"), inputs.data("certificate")
+    fuzz, trials = inputs.data("fuzz"), inputs.data("trials")
+    if proof is not None:
+        out.append({"what": "proof (solver seed)", "seed": proof.get("seed"), "note": ""})
+    if cert is not None:
+        out.append({"what": "certificate (solver seed)", "seed": cert.get("seed"), "note": ""})
+    if inputs.data("mutation") is not None:
+        out.append({"what": "mutation", "seed": None, "note": "mutation.json records no seed"})
+    if fuzz is not None:
+        workers = fuzz.get("workers") or 1
+        out.append(
+            {
+                "what": "fuzz campaign",
+                "seed": fuzz.get("seed"),
+                "note": f"{workers} worker(s): worker k uses seed + k; scenarios seed + 1000 + k",
+            }
+        )
+    if trials is not None:
+        protocol = trials.get("protocol") or {}
+        out.append(
+            {
+                "what": "closed-loop trials",
+                "seed": protocol.get("seed"),
+                "note": "trial i uses seed + i",
+            }
+        )
+    return out
+
+
+def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The headline facts, each with a plain state: ok, bad, warn or none (not run)."""
+    rows: list[dict[str, Any]] = []
+    proof = content["proof"]
+    if proof["status"] == "ok":
+        c = proof["counts"]
+        rows.append(
+            {
+                "what": "proof",
+                "state": "ok" if proof["verdict"] == "PROVED" else "bad",
+                "text": f"{proof['verdict']}: {c['PROVED']} proved, {c['REFUTED']} refuted, "
+                f"{c['UNKNOWN']} unknown",
+            }
+        )
+    else:
+        rows.append({"what": "proof", "state": "none", "text": "not run"})
+    cert = content["certificate"]
+    if cert["status"] == "ok":
+        rows.append(
+            {
+                "what": "certificate",
+                "state": "ok" if cert["accepted"] else "bad",
+                "text": "intact, matches the spec, proves every property"
+                if cert["accepted"]
+                else "; ".join(cert["problems"]) or f"verdict {cert['verdict']}",
+            }
+        )
+    else:
+        rows.append({"what": "certificate", "state": "none", "text": "not run"})
+    mut = content["mutation"]
+    if mut["status"] == "ok":
+        score = mut["score"]
+        review = sum(r["review"] for r in mut["survived"])
+        rows.append(
+            {
+                "what": "spec strength",
+                "state": "ok" if not mut["counts"]["survived"] else "warn",
+                "text": f"mutation score {score:.0%}: {mut['counts']['killed']} killed, "
+                f"{mut['counts']['survived']} survived"
+                + (f" ({review} flagged for review)" if review else "")
+                + f", {mut['counts']['unknown']} undecided"
+                if isinstance(score, int | float)
+                else "no score",
+            }
+        )
+    else:
+        rows.append({"what": "spec strength", "state": "none", "text": "not run"})
+    fz = content["fuzz"]
+    if fz["status"] == "ok":
+        states, scen = fz["states"] or {}, fz["scenarios"] or {}
+        failed = bool(states.get("invalid_accepted")) or bool(scen.get("unsafe_executed"))
+        rows.append(
+            {
+                "what": "fuzzing",
+                "state": "bad" if failed else "ok",
+                "text": (
+                    "the gate FAILED: it accepted an invalid state or executed an unsafe action"
+                    if failed
+                    else f"the gate held: {states.get('decisions', 0)} fuzzed decisions, "
+                    f"{scen.get('episodes', 0)} scenario episodes, "
+                    f"{len(states.get('findings') or [])} kinds of forbidden proposal caught"
+                ),
+            }
+        )
+    else:
+        rows.append({"what": "fuzzing", "state": "none", "text": "not run"})
+    tr = content["trials"]
+    if tr["status"] == "ok":
+        s = tr["summary"]
+        unsafe = (s.get("unsafe_insertions") or 0) + (s.get("unsafe_executions") or 0)
+        rows.append(
+            {
+                "what": "closed-loop trials",
+                "state": "bad" if unsafe else "ok",
+                "text": f"{s.get('successes', 0)}/{s.get('trials', 0)} succeeded, "
+                f"{s.get('unsafe_insertions', 0)} unsafe insertions, {s.get('estops', 0)} "
+                f"E_STOPs, {s.get('handovers', 0)} handovers",
+            }
+        )
+    else:
+        rows.append({"what": "closed-loop trials", "state": "none", "text": "not run"})
+    au = content["audit"]
+    if au["status"] == "ok":
+        rows.append(
+            {
+                "what": "audit log",
+                "state": "ok" if au["ok"] else "bad",
+                "text": f"chain intact: {au['records']} records"
+                if au["ok"]
+                else f"BROKEN at line {au['problem']['line']}: {au['problem']['message']}",
+            }
+        )
+    else:
+        rows.append({"what": "audit log", "state": "none", "text": "not run"})
+    ident = content["identification"]
+    mismatched = [r["part"] for r in ident["spec_checks"] if not r["matches"]]
+    rows.append(
+        {
+            "what": "spec identity",
+            "state": "bad" if mismatched or content["spec"] is None else "ok",
+            "text": (
+                "the spec could not be loaded: " + ident["spec_source"]
+                if content["spec"] is None
+                else f"inputs made for another spec text: {', '.join(mismatched)}"
+                if mismatched
+                else "every input names this exact spec (sha256)"
+            ),
+        }
+    )
+    return rows
+
+
+def report_content(
+    inputs: str | Path | ReportInputs,
+    *,
+    spec: str | Spec | None = None,
+    tests_dir: Path | None = None,
+    generated: datetime | None = None,
+) -> dict[str, Any]:
+    """Everything the report says, as plain values (what the templates render).
+
+    Args:
+        inputs: The inputs directory (or what :func:`~medvla_safety.report.inputs.read_inputs`
+            found in it).
+        spec: The spec (file, registered id or loaded); default: the one the inputs name.
+        tests_dir: Where to look for tests that mention property ids (default: the checkout's
+            ``tests/``; none when the package is installed).
+        generated: The generation time (default: now, UTC).
+
+    Raises:
+        ReportError: When the inputs directory does not exist.
+        SpecError: When ``spec`` is given and cannot be loaded.
+
+    Example:
+        >>> import tempfile
+        >>> content = report_content(tempfile.mkdtemp(), spec="electrode-implantation-v1")
+        >>> content["proof"]["status"], len(content["spec"]["functions"])
+        ('missing', 7)
+    """
+    found = inputs if isinstance(inputs, ReportInputs) else read_inputs(inputs)
+    loaded, source = resolve_spec(spec, found)
+    return content_for(found, loaded, source, tests_dir=tests_dir, generated=generated)
+
+
+def content_for(
+    found: ReportInputs,
+    loaded: Spec | None,
+    source: str,
+    *,
+    tests_dir: Path | None = None,
+    generated: datetime | None = None,
+) -> dict[str, Any]:
+    """:func:`report_content` for inputs already read and a spec already resolved."""
+    import medvla_safety
+
+    sha = loaded.sha256 if loaded is not None else None
+    when = (generated or datetime.now(UTC)).astimezone(UTC)
+    proof = proof_section(found)
+    certificate = certificate_section(found, sha)
+    cert_sha = certificate.get("content_sha256") if certificate["status"] == "ok" else None
+    spec_checks = [
+        {
+            "part": part,
+            "id": rec["id"],
+            "version": rec["version"],
+            "sha256": rec["sha256"],
+            "matches": sha is not None and rec["sha256"] == sha,
+        }
+        for part, rec in _recorded_specs(found)
+    ]
+    audit = audit_section(found, cert_sha, sha)
+    if audit["status"] == "ok":
+        spec_checks.append(
+            {
+                "part": found.part("audit").path,
+                "id": ", ".join(audit["specs"]) or "—",
+                "version": "",
+                "sha256": "",
+                "matches": audit["spec_matches"] and sha is not None,
+            }
+        )
+    identification = {
+        "tool_version": medvla_safety.__version__,
+        "code": code_version(),
+        "solver": {
+            "proof": (found.data("proof") or {}).get("solver"),
+            "certificate": (found.data("certificate") or {}).get("solver"),
+            "installed": distribution_version("z3-solver"),
+        },
+        "recorded_tool_versions": {
+            part: (found.data(part) or {}).get("tool_version")
+            for part in ("proof", "certificate")
+            if found.data(part) is not None
+        },
+        "seeds": _seeds(found),
+        "files": found.files,
+        "parts": [
+            {"name": p.name, "path": p.path, "status": p.status, "error": p.error or ""}
+            for p in found.parts.values()
+        ],
+        "inputs_dir": str(found.root),
+        "generated": when.isoformat(timespec="seconds"),
+        "platform": platform_summary(),
+        "spec_source": source,
+        "spec_checks": spec_checks,
+    }
+    tests = tests_dir if tests_dir is not None else default_tests_dir()
+    content: dict[str, Any] = {
+        "sections": SECTIONS,
+        "identification": identification,
+        "spec": spec_view(loaded) if loaded is not None else None,
+        "proof": proof,
+        "certificate": certificate,
+        "mutation": mutation_section(found),
+        "fuzz": fuzz_section(found),
+        "trials": trials_section(found),
+        "traceability": traceability(
+            loaded,
+            found.data("proof"),
+            found.data("certificate"),
+            found.data("mutation"),
+            found.data("fuzz"),
+            tests,
+        ),
+        "third_party": third_party(),
+        "audit": audit,
+    }
+    content["summary"] = _summary(content)
+    return content

@@ -1,0 +1,192 @@
+"""The traceability matrix: hazard → requirement → property → evidence.
+
+The evidence of a property is its proof verdict, the tests that mention its id, the fuzz
+coverage of the guard conditions it concerns, and the spec mutants it kills.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from medvla_safety.expr.nodes import Enabled, walk
+from medvla_safety.expr.reference import reads
+from medvla_safety.spec.compiled import Property, Spec
+
+__all__ = ["default_tests_dir", "find_tests", "related_atoms", "traceability"]
+
+
+def default_tests_dir() -> Path | None:
+    """The ``tests/`` folder next to the package, in a source checkout."""
+    candidate = Path(__file__).resolve().parent.parent.parent / "tests"
+    return candidate if candidate.is_dir() else None
+
+
+def _pattern(ident: str) -> re.Pattern[str]:
+    # a property id is a word of letters, digits and dashes: "estop-latch" is not "estop-latches"
+    return re.compile(rf"(?<![\w-]){re.escape(ident)}(?![\w-])")
+
+
+def find_tests(
+    tests_dir: Path, ids: Iterable[str], exclude: Iterable[str] = ("report",)
+) -> dict[str, list[str]]:
+    """The tests that mention each id: ``{id: ["tests/x/test_y.py::test_z", ...]}``.
+
+    A test mentions an id when the id appears in its source (decorators included). A mention
+    outside every test function is listed as the file with ``(module level)``.
+
+    Args:
+        tests_dir: The tests folder.
+        ids: The ids to look for.
+        exclude: Sub-folders of ``tests_dir`` not searched (the report's own tests).
+    """
+    patterns = {i: _pattern(i) for i in ids}
+    found: dict[str, list[str]] = {i: [] for i in patterns}
+    skip = set(exclude)
+    base = tests_dir.parent
+    for path in sorted(tests_dir.rglob("*.py")):
+        rel_parts = path.relative_to(tests_dir).parts
+        if rel_parts and rel_parts[0] in skip:
+            continue
+        try:
+            source = path.read_text(encoding="utf-8")
+            tree = ast.parse(source)
+        except (OSError, UnicodeDecodeError, SyntaxError):
+            continue
+        if not any(p.search(source) for p in patterns.values()):
+            continue
+        lines = source.splitlines()
+        rel = path.relative_to(base).as_posix()
+        covered: set[str] = set()
+        for node, owner in _test_functions(tree):
+            first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+            body = "\n".join(lines[first - 1 : node.end_lineno])
+            name = f"{rel}::{owner + '::' if owner else ''}{node.name}"
+            for ident, pat in patterns.items():
+                if pat.search(body):
+                    found[ident].append(name)
+                    covered.add(ident)
+        for ident, pat in patterns.items():
+            if ident not in covered and pat.search(source):
+                found[ident].append(f"{rel} (module level)")
+    return found
+
+
+def _test_functions(
+    tree: ast.Module,
+) -> list[tuple[ast.FunctionDef | ast.AsyncFunctionDef, str]]:
+    out: list[tuple[ast.FunctionDef | ast.AsyncFunctionDef, str]] = []
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.name.startswith(
+            "test"
+        ):
+            out.append((node, ""))
+        elif isinstance(node, ast.ClassDef) and node.name.startswith("Test"):
+            for item in node.body:
+                if isinstance(
+                    item, ast.FunctionDef | ast.AsyncFunctionDef
+                ) and item.name.startswith("test"):
+                    out.append((item, node.name))
+    return out
+
+
+def _concerns(prop: Property, spec: Spec) -> tuple[set[str], set[str]]:
+    """The functions and state variables a property is about."""
+    if prop.kind in ("action", "always_enabled", "step") and prop.function:
+        return ({prop.function} & set(spec.functions)), set()
+    if prop.kind == "latch":
+        return set(spec.functions), {prop.flag} if prop.flag else set()
+    if prop.kind == "live":
+        return set(prop.functions or spec.functions), set()
+    functions: set[str] = set()
+    variables: set[str] = set()
+    for expr in (prop.condition, prop.measure):
+        if expr is None:
+            continue
+        functions |= {n.function for n in walk(expr) if isinstance(n, Enabled)}
+        if not functions:
+            variables |= set(reads(expr))
+    return functions, variables
+
+
+def related_atoms(prop: Property, spec: Spec) -> list[str]:
+    """The guard conditions (fuzz coverage atoms) a property concerns, in declaration order."""
+    from medvla_safety.fuzz.atoms import guard_atoms
+
+    functions, variables = _concerns(prop, spec)
+    out = []
+    for atom in guard_atoms(spec):
+        sites = {s.split(".", 1)[0] for s in atom.sites}
+        if sites & functions or atom.variables & variables:
+            out.append(atom.text)
+    return out
+
+
+def traceability(
+    spec: Spec | None,
+    proof: Mapping[str, Any] | None,
+    certificate: Mapping[str, Any] | None,
+    mutation: Mapping[str, Any] | None,
+    fuzz: Mapping[str, Any] | None,
+    tests_dir: Path | None,
+) -> dict[str, Any]:
+    """The matrix rows for every hazard, and the properties traced to none."""
+    if spec is None:
+        return {"status": "missing", "reason": "the spec could not be loaded"}
+    verdicts: dict[str, str] = {}
+    if certificate is not None:
+        verdicts.update(
+            {p.get("id", ""): p.get("verdict", "") for p in certificate.get("properties") or []}
+        )
+    if proof is not None:
+        verdicts.update({r.get("id", ""): r.get("verdict", "") for r in proof.get("results") or []})
+    ids = [p.id for p in spec.properties]
+    tests = find_tests(tests_dir, ids) if tests_dir is not None else None
+    seen: dict[str, tuple[bool, bool]] = {}
+    if fuzz is not None:
+        for a in (fuzz.get("coverage") or {}).get("atoms") or []:
+            seen[a.get("condition", "")] = (bool(a.get("seen_true")), bool(a.get("seen_false")))
+    kills: dict[str, int] = {i: 0 for i in ids}
+    sole: dict[str, int] = {i: 0 for i in ids}
+    if mutation is not None:
+        for r in mutation.get("results") or []:
+            killers = [k for k in r.get("killed_by") or [] if k in kills]
+            for k in killers:
+                kills[k] += 1
+            if len(killers) == 1:
+                sole[killers[0]] += 1
+    evidence: dict[str, dict[str, Any]] = {}
+    for prop in spec.properties:
+        atoms = related_atoms(prop, spec)
+        both = [a for a in atoms if seen.get(a) == (True, True)]
+        evidence[prop.id] = {
+            "id": prop.id,
+            "kind": prop.kind,
+            "requirement": (prop.requirement or prop.description or "").strip(),
+            "verdict": verdicts.get(prop.id, "not run"),
+            "tests": None if tests is None else tests.get(prop.id, []),
+            "atoms": len(atoms),
+            "atoms_covered": None if fuzz is None else len(both),
+            "uncovered": [] if fuzz is None else [a for a in atoms if a not in both],
+            "kills": None if mutation is None else kills[prop.id],
+            "sole_kills": None if mutation is None else sole[prop.id],
+        }
+    hazards = []
+    for hid, text in spec.hazards.items():
+        props = [evidence[p.id] for p in spec.properties if hid in p.hazards]
+        hazards.append({"id": hid, "text": text, "properties": props})
+    untraced = [evidence[p.id] for p in spec.properties if not p.hazards]
+    return {
+        "status": "ok",
+        "hazards": hazards,
+        "untraced": untraced,
+        "unaddressed": [h["id"] for h in hazards if not h["properties"]],
+        "tests_dir": str(tests_dir) if tests_dir is not None else None,
+        "tests": tests,
+        "proof_run": proof is not None or certificate is not None,
+        "fuzz_run": fuzz is not None,
+        "mutation_run": mutation is not None,
+    }
