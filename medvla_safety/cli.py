@@ -794,6 +794,37 @@ def demo(
     out.print(f"[green]done[/] in {time.perf_counter() - started:.0f} s: results in {output}/")
 
 
+@app.command()
+def report(
+    inputs: Annotated[
+        Path,
+        typer.Option(
+            "--inputs",
+            help="Folder with proof.json, trials.json, "
+            "mutation.json, fuzz/, audit.jsonl (what demo writes).",
+        ),
+    ] = Path("out"),
+    output: Annotated[Path, typer.Option("--out", "-o", help="Where the report goes.")] = Path(
+        "out/report"
+    ),
+    spec: Annotated[
+        str | None, typer.Option(help="Spec file or id (default: the one the inputs name).")
+    ] = None,
+    fmt: Annotated[str, typer.Option("--format", help="html, pdf or html,pdf.")] = "html,pdf",
+) -> None:
+    """Write the safety report (HTML and PDF) an auditor reads, from a folder of evidence.
+
+    Every section is present; a part of the evidence that is missing says so plainly, with
+    the command that makes it.
+    """
+    from medvla_safety.report.cli import report_command
+
+    html, pdf = report_command(inputs, output, spec, (fmt,))
+    for path in (html, pdf):
+        if path is not None:
+            out.print(f"wrote {path}", markup=False)
+
+
 @app.command("make-tiny-vlm")
 def make_tiny_vlm(
     directory: Annotated[Path, typer.Argument(help="Folder to write the tiny model into.")],

@@ -331,8 +331,7 @@ def guard_direction(original: Any, mutant: Any) -> str:
     a state the original forbids), ``changed`` (both), ``same`` (the guards are equivalent) or
     ``unknown`` (the solver could not tell).
     """
-    import z3
-
+    from medvla_safety._z3 import z3
     from medvla_safety.prove.encoding import Encoding
     from medvla_safety.prove.solver import SolverOptions, make_solver
 

@@ -10,8 +10,7 @@ from collections.abc import Callable, Mapping
 from fractions import Fraction
 from typing import Any
 
-import z3
-
+from medvla_safety._z3 import z3
 from medvla_safety.expr.nodes import (
     Abs,
     And,

@@ -173,8 +173,7 @@ class StateGenerator:
         return out
 
     def _solve_guided(self) -> Iterator[FuzzState]:
-        import z3
-
+        from medvla_safety._z3 import z3
         from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
 
         ctx = z3.Context()
@@ -240,7 +239,7 @@ class StateGenerator:
                 yield FuzzState(values, "guided", label)
 
     def _values(self, model: Any, terms: dict[str, Any]) -> dict[str, Any]:
-        import z3
+        from medvla_safety._z3 import z3
 
         values: dict[str, Any] = {}
         for v in self.vars:

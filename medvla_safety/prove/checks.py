@@ -6,8 +6,7 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any
 
-import z3
-
+from medvla_safety._z3 import z3
 from medvla_safety.expr.nodes import Kind
 from medvla_safety.expr.text import to_text
 from medvla_safety.prove.engine import Prover, _Path

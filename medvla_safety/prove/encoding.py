@@ -16,8 +16,7 @@ from collections.abc import Iterable
 from fractions import Fraction
 from typing import Any
 
-import z3
-
+from medvla_safety._z3 import z3
 from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
 from medvla_safety.spec.compiled import Action, Spec, Variable

@@ -15,8 +15,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-import z3
-
+from medvla_safety._z3 import z3
 from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.reference import explain
 from medvla_safety.expr.text import format_value, to_text

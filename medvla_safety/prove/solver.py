@@ -44,7 +44,7 @@ def solver_name() -> str:
 
 def solver_version() -> str:
     """Z3's version string."""
-    import z3
+    from medvla_safety._z3 import z3
 
     return str(z3.get_version_string())
 
@@ -57,7 +57,7 @@ def make_solver(options: SolverOptions, ctx: Any = None) -> Any:
         >>> s.check()
         sat
     """
-    import z3
+    from medvla_safety._z3 import z3
 
     solver = z3.Solver(ctx=ctx)
     solver.set("random_seed", options.seed)

@@ -412,8 +412,12 @@ def audit_section(
     certificates: Counter[str] = Counter()
     spec_hashes: Counter[str] = Counter()
     operators: list[str] = []
+    # the tables cover the same records as the verified counts: those before the first problem
+    last = result.problem.line - 1 if result.problem is not None else None
     with path.open("rb") as fh:
-        for raw in fh:
+        for lineno, raw in enumerate(fh, start=1):
+            if last is not None and lineno > last:
+                break
             try:
                 rec = json.loads(raw)
             except ValueError:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -155,11 +156,13 @@ def _read_json(root: Path, name: str) -> Part:
     return Part(name, relative, "ok", data=data, command=command)
 
 
-def read_inputs(root: str | Path) -> ReportInputs:
+def read_inputs(root: str | Path, exclude: Iterable[str | Path] = ()) -> ReportInputs:
     """Read and hash an inputs directory.
 
     Args:
         root: The directory.
+        exclude: Folders inside it that are not inputs (e.g. the report's own output folder
+            when it lies inside the inputs directory).
 
     Raises:
         ReportError: When ``root`` is not a directory.
@@ -173,8 +176,11 @@ def read_inputs(root: str | Path) -> ReportInputs:
     root = Path(root)
     if not root.is_dir():
         raise ReportError(f"the inputs directory {root} does not exist or is not a directory")
+    skip = [Path(e).resolve() for e in exclude]
     files = []
     for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        if any(path.resolve().is_relative_to(e) for e in skip):
+            continue
         try:
             files.append(
                 InputFile(path.relative_to(root).as_posix(), path.stat().st_size, sha256_file(path))

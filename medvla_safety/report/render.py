@@ -224,7 +224,7 @@ def build_report(
         ('report.html', None)
     """
     wanted = parse_formats(formats)
-    found = read_inputs(inputs)
+    found = read_inputs(inputs, exclude=[out])  # an output folder inside the inputs is no input
     loaded, source = resolve_spec(spec, found)
     content = content_for(found, loaded, source, tests_dir=tests_dir, generated=generated)
     html = render_html(content, loaded)

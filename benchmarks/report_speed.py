@@ -1,0 +1,96 @@
+"""How long the safety report takes: gathering the content, the HTML, and the PDF.
+
+    python benchmarks/report_speed.py [INPUTS_DIR]
+
+Without INPUTS_DIR it makes one in a temporary folder with the real commands (prove, the
+certificate, fuzz and simulate on the kinematic fake plant, and a small audit log; no mutation
+analysis, which takes ~45 s: pass a folder that has mutation.json to include it).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
+
+from typer.testing import CliRunner
+
+from medvla_safety.cli import app
+from medvla_safety.report import report_content
+from medvla_safety.report.render import render_html, write_pdf
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC = str(ROOT / "specs" / "electrode_implantation.yaml")
+T = TypeVar("T")
+
+
+def invoke(*args: str) -> str:
+    result = CliRunner().invoke(app, list(args))
+    if result.exit_code != 0:
+        raise SystemExit(f"{' '.join(args)} failed: {result.output}")
+    return result.stdout
+
+
+def make_inputs(root: Path) -> None:
+    from medvla_safety.gate import Gate
+
+    (root / "proof.json").write_text(invoke("prove", SPEC, "--format", "json"))
+    cert = root / "certificate.json"
+    invoke("prove", SPEC, "--certificate", str(cert))
+    invoke(
+        *("fuzz", "--spec", SPEC, "--policy", "random", "--plant", "fake", "--budget", "2000"),
+        *("--episodes", "4", "--executor", "serial", "--jobs", "1", "--out", str(root / "fuzz")),
+        *("--format", "json"),
+    )
+    invoke(
+        *("simulate", "--spec", SPEC, "--plant", "fake", "--trials", "100"),
+        *("--certificate", str(cert), "--out", str(root / "trials.json"), "--format", "json"),
+    )
+    gate = Gate.from_spec(SPEC, cert, audit=root / "audit.jsonl")
+    state = {**gate.spec.example_state(), "timestamp": time.time()}
+    for _ in range(200):
+        state["timestamp"] = time.time()
+        gate.check(state, "<think>t</think><answer>a</answer><function>E_STOP</function>")
+    gate.close()
+
+
+def timed(fn: Callable[[], T], repeat: int = 3) -> tuple[float, T]:
+    """The median time of ``repeat`` calls, and the last call's value."""
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        value = fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), value
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        inputs = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tmp) / "inputs"
+        if len(sys.argv) <= 1:
+            inputs.mkdir()
+            start = time.perf_counter()
+            make_inputs(inputs)
+            print(f"inputs made in {time.perf_counter() - start:.1f} s: {inputs}")
+        t_content, _ = timed(lambda: report_content(inputs))
+        t_html, html = timed(lambda: render_html(report_content(inputs)))
+        pdf = Path(tmp) / "report.pdf"
+        t_pdf, pages = timed(lambda: write_pdf(html, pdf))
+        figures = {
+            "content (read, hash, verify, summarise)": f"{t_content:.2f} s",
+            "HTML (content + plots + templates)": f"{t_html:.2f} s",
+            "PDF (WeasyPrint, from the HTML)": f"{t_pdf:.2f} s",
+            "pages": pages,
+            "HTML size": f"{len(html) / 1024:.0f} KiB",
+            "PDF size": f"{pdf.stat().st_size / 1024:.0f} KiB",
+        }
+        print(json.dumps(figures, indent=2))
+
+
+if __name__ == "__main__":
+    main()
