@@ -30,8 +30,14 @@ def spec() -> Spec:
 
 
 @pytest.fixture(scope="session")
-def spec_doc() -> dict[str, Any]:
+def _spec_doc_original() -> dict[str, Any]:
     return yaml.safe_load(SPEC_PATH.read_text())
+
+
+@pytest.fixture
+def spec_doc(_spec_doc_original: dict[str, Any]) -> dict[str, Any]:
+    """The shipped spec's document: a fresh copy per test, so tests may change it."""
+    return copy.deepcopy(_spec_doc_original)
 
 
 @pytest.fixture
