@@ -6,6 +6,7 @@ executor and get the results back in input order, with a progress callback per r
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -62,7 +63,12 @@ class LocalExecutor:
         if self.jobs == 1 or len(items) <= 1:
             return SerialExecutor().map(fn, items, progress)
         results: list[Any] = [None] * len(items)
-        with ProcessPoolExecutor(max_workers=min(self.jobs, len(items))) as pool:
+        # spawn, not fork: a forked child inherits OpenGL contexts, solver threads and locks
+        # of the parent (a parent that has rendered hangs its forked workers)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(
+            max_workers=min(self.jobs, len(items)), mp_context=context
+        ) as pool:
             futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
             for done, fut in enumerate(as_completed(futures), start=1):
                 results[futures[fut]] = fut.result()
