@@ -180,6 +180,9 @@ def main() -> None:
         f"(uniform: median over {args.seeds} seeds):"
     )
     for name, (bug, key) in BUGS.items():
+        # warm up this bug's code paths first, so neither side pays the first-call costs
+        first_finding(spec, gate, bug, key, guided=True, budget=200)
+        first_finding(spec, gate, bug, key, guided=False, budget=200)
         g_t, g_n = first_finding(spec, gate, bug, key, guided=True, budget=5_000)
         u_t, u_n, hits = median_first(
             spec, gate, bug, key, guided=False, budget=args.uniform_budget, seeds=args.seeds
