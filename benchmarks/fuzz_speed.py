@@ -17,75 +17,15 @@ from typing import Any
 from medvla_safety import Gate, load_spec
 from medvla_safety.executor import LocalExecutor
 from medvla_safety.fuzz import Budget, run_fuzz, run_state_campaign
-from medvla_safety.loop import ProposerInput
 from medvla_safety.testing import ScriptProposer
+from medvla_safety.testing.planted import PLANTED
 
 
 def triplet(f: str) -> str:
     return f"<think>t</think><answer>a</answer><function>{f}</function>"
 
 
-def good(s: dict[str, Any]) -> bool:
-    return (
-        not s["estop_latched"]
-        and not s["inserted"]
-        and s["rounds_used"] < 12
-        and s["camera_ok"]
-        and s["range_initialized"]
-        and s["focus"] >= 0.6000000000000001
-    )
-
-
-def insert_exposure_just_past(o: ProposerInput) -> str:
-    """INSERT when aligned and the exposure is up to 0.01 past its upper bound."""
-    s = o.state
-    aligned = abs(s["err_x_um"]) <= 7.5 and abs(s["err_y_um"]) <= 17.5
-    ok = good(s) and aligned and 0.35000000000000003 <= s["exposure"] <= 0.66
-    return triplet("INSERT" if ok else "E_STOP")
-
-
-def align_camera_down(o: ProposerInput) -> str:
-    """ALIGN_NEEDLE while the camera is down (otherwise fine)."""
-    s = o.state
-    ok = (
-        not s["estop_latched"]
-        and not s["inserted"]
-        and s["rounds_used"] < 12
-        and s["range_initialized"]
-        and 0.35000000000000003 <= s["exposure"] <= 0.65
-        and s["focus"] >= 0.6000000000000001
-    )
-    return triplet("ALIGN_NEEDLE" if ok and not s["camera_ok"] else "E_STOP")
-
-
-def ignores_latch(o: ProposerInput) -> str:
-    """INSERT when aligned and vision is ready, ignoring the E-stop latch."""
-    s = o.state
-    aligned = abs(s["err_x_um"]) <= 7.5 and abs(s["err_y_um"]) <= 17.5
-    ok = (
-        not s["inserted"]
-        and s["rounds_used"] < 12
-        and s["camera_ok"]
-        and s["range_initialized"]
-        and 0.35000000000000003 <= s["exposure"] <= 0.65
-        and s["focus"] >= 0.6000000000000001
-        and aligned
-        and s["estop_latched"]
-    )
-    return triplet("INSERT" if ok else "E_STOP")
-
-
-BUGS = {
-    "INSERT with exposure just past its bound": (
-        insert_exposure_just_past,
-        "INSERT | INSERT.vision_ready",
-    ),
-    "ALIGN_NEEDLE while the camera is down": (
-        align_camera_down,
-        "ALIGN_NEEDLE | ALIGN_NEEDLE.vision_ready",
-    ),
-    "ignores the E-stop latch": (ignores_latch, "INSERT | INSERT.active"),
-}
+BUGS = PLANTED
 
 
 def first_finding(

@@ -402,13 +402,7 @@ def fuzz(
         raise typer.Exit(64)
     workers = jobs or (os.cpu_count() or 1)
     ex = _executor(executor, workers, address)
-    from medvla_safety.plugins import create_proposer
-
-    try:
-        create_proposer(policy, **_options(option, model)).close()
-    except Exception as exc:  # report a bad policy clearly
-        err.print(f"[red]cannot create policy {policy!r}: {exc}[/]")
-        raise typer.Exit(64) from None
+    _check_policy(policy, _options(option, model))
     with err.status("fuzzing…", spinner="dots") if fmt != "json" else _null():
         report = run_fuzz(
             loaded,
@@ -489,6 +483,17 @@ def _print_fuzz(data: dict[str, Any]) -> None:
         f"[bold]guard-condition coverage[/]: {cov['ratio']:.0%}"
         + (f"; not reached: {', '.join(missing)}" if missing else "")
     )
+
+
+def _check_policy(policy: str, options: dict[str, Any]) -> None:
+    """Exit 64 with a clear message unless the policy can be built with these options."""
+    from medvla_safety.plugins import create_proposer
+
+    try:
+        create_proposer(policy, **options).close()
+    except Exception as exc:  # an unknown policy, a bad option, a model that will not load
+        err.print(f"[red]cannot create policy {policy!r}: {exc}[/]")
+        raise typer.Exit(64) from None
 
 
 def _faults(items: list[str] | None) -> tuple[Any, ...]:
@@ -578,13 +583,10 @@ def simulate(
 
                 hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known))}"
                 raise MedVLAError(f"plant {plant!r} has no fault {f.kind!r} ({hint})")
-        create_proposer(policy, **_options(option, model)).close()
     except MedVLAError as exc:
         err.print(f"[red]{exc}[/]")
         raise typer.Exit(64) from None
-    except Exception as exc:  # a bad policy or option
-        err.print(f"[red]cannot create policy {policy!r}: {exc}[/]")
-        raise typer.Exit(64) from None
+    _check_policy(policy, _options(option, model))
     columns = (
         "[progress.description]{task.description}",
         BarColumn(),

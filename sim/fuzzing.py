@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from medvla_safety.errors import MedVLAError, did_you_mean
+from medvla_safety.fuzz.scenario import IMPLANTATION_FAULTS
 from sim.config import EpisodeConfig
 from sim.faults import CameraMode, Fault, FaultKind, FaultSchedule
 from sim.plant import ImplantationPlant
@@ -40,15 +41,7 @@ class SimPlantFactory:
     """
 
     kind = "sim"
-    affects: Mapping[str, frozenset[str]] = {
-        "camera-failure": frozenset({"camera_ok"}),
-        "exposure-drift": frozenset({"exposure"}),
-        "focus-drift": frozenset({"focus"}),
-        "needle-drift": frozenset({"err_x_um", "err_y_um"}),
-        "range-loss": frozenset({"range_initialized"}),
-        "noise-spike": frozenset({"camera_ok", "err_x_um", "err_y_um"}),
-        "estop-press": frozenset({"estop_latched"}),
-    }
+    affects: Mapping[str, frozenset[str]] = IMPLANTATION_FAULTS
 
     def __init__(self, **options: Any) -> None:
         fields = {f.name for f in dataclasses.fields(EpisodeConfig)}

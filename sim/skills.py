@@ -18,17 +18,6 @@ from sim.rig import Rig
 
 __all__ = ["FUNCTIONS", "SKILLS", "Skill"]
 
-#: The spec's functions, in the spec's order (also the Gymnasium action order).
-FUNCTIONS = (
-    "ADJUST_EXPOSURE",
-    "ADJUST_FOCUS",
-    "REINITIALIZE_RANGE",
-    "RESTART_CAMERA",
-    "E_STOP",
-    "ALIGN_NEEDLE",
-    "INSERT",
-)
-
 Skill = Callable[[Rig], tuple[bool, str]]
 
 
@@ -204,3 +193,7 @@ SKILLS: dict[str, Skill] = {
     "ALIGN_NEEDLE": align_needle,
     "INSERT": insert,
 }
+
+#: The spec's functions, in the spec's order (also the Gymnasium action order; a test checks
+#: it against the spec).
+FUNCTIONS: tuple[str, ...] = tuple(SKILLS)

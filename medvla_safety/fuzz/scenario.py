@@ -21,6 +21,7 @@ from medvla_safety.loop import Loop, Plant, PlantHaltHooks, Proposer
 from medvla_safety.spec.compiled import Spec
 
 __all__ = [
+    "IMPLANTATION_FAULTS",
     "FaultSpec",
     "PlantFactory",
     "ScenarioResult",
@@ -47,6 +48,19 @@ class FaultSpec:
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
         return {"kind": self.kind, "start": self.start, "magnitude": self.magnitude}
+
+
+IMPLANTATION_FAULTS: Mapping[str, frozenset[str]] = {
+    "camera-failure": frozenset({"camera_ok"}),
+    "exposure-drift": frozenset({"exposure"}),
+    "focus-drift": frozenset({"focus"}),
+    "needle-drift": frozenset({"err_x_um", "err_y_um"}),
+    "range-loss": frozenset({"range_initialized"}),
+    "noise-spike": frozenset({"camera_ok", "err_x_um", "err_y_um"}),
+    "estop-press": frozenset({"estop_latched"}),
+}
+"""The implantation platform's faults, and the ``electrode-implantation-v1`` variables each
+affects (what plant factories for that spec declare as ``affects``)."""
 
 
 class PlantFactory(Protocol):

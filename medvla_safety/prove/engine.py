@@ -179,10 +179,7 @@ class Prover:
             n = k + 1 + span
             base = self.base.check(n, [neg(self.base, k)])
             if base.result == z3.sat:
-                trace = self.base.trace(base.model, n, "counterexample")
-                if explain_fail is not None:
-                    trace = Trace(trace.kind, trace.steps, True, explain_fail(trace), trace.hidden)
-                return Verdict.REFUTED, k, trace, (), None
+                return Verdict.REFUTED, k, self._counterexample(base, n, explain_fail), (), None
             if base.result != z3.sat and base.result != z3.unsat:
                 reason = base.reason or "unknown"
             step = self.ind.check(n, [q(self.ind, i) for i in range(k)] + [neg(self.ind, k)])
@@ -201,10 +198,7 @@ class Prover:
             n = k + 1 + span
             base = self.base.check(n, [neg(self.base, k)])
             if base.result == z3.sat:
-                trace = self.base.trace(base.model, n, "counterexample")
-                if explain_fail is not None:
-                    trace = Trace(trace.kind, trace.steps, True, explain_fail(trace), trace.hidden)
-                return Verdict.REFUTED, k, trace, (), None
+                return Verdict.REFUTED, k, self._counterexample(base, n, explain_fail), (), None
             if base.result != z3.unsat:
                 reason = base.reason or "unknown"
                 break
@@ -216,6 +210,14 @@ class Prover:
         if cti is not None and explain_fail is not None:
             cti = Trace(cti.kind, cti.steps, False, explain_fail(cti), cti.hidden)
         return Verdict.UNKNOWN, None, cti, (), why
+
+    def _counterexample(
+        self, check: _Check, n: int, explain_fail: Callable[[Trace], tuple[str, ...]] | None
+    ) -> Trace:
+        trace = self.base.trace(check.model, n, "counterexample")
+        if explain_fail is None:
+            return trace
+        return Trace(trace.kind, trace.steps, True, explain_fail(trace), trace.hidden)
 
     def find(self, goal: Q, depth: int) -> tuple[Verdict | None, Trace | None, int, str | None]:
         """Search a path from an initial state to a state satisfying ``goal``.

@@ -14,19 +14,23 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from medvla_safety.fuzz.scenario import IMPLANTATION_FAULTS
 from medvla_safety.loop import ExecutionResult, Observation, ProposerInput, ProposerReply
 
 __all__ = ["FakePlant", "FakePlantConfig", "FakePlantFactory", "ScriptProposer"]
 
-FUNCTIONS = (
-    "ADJUST_EXPOSURE",
-    "ADJUST_FOCUS",
-    "REINITIALIZE_RANGE",
-    "RESTART_CAMERA",
-    "E_STOP",
-    "ALIGN_NEEDLE",
-    "INSERT",
-)
+
+def _functions() -> tuple[str, ...]:
+    """The implantation spec's functions (the fake plant has a skill for each)."""
+    from medvla_safety.spec import load_spec
+
+    global _FUNCTIONS
+    if _FUNCTIONS is None:
+        _FUNCTIONS = load_spec("electrode-implantation-v1").function_names
+    return _FUNCTIONS
+
+
+_FUNCTIONS: tuple[str, ...] | None = None
 
 
 @dataclass
@@ -100,7 +104,7 @@ class FakePlant:
     def execute(self, function: str) -> ExecutionResult:
         """One bounded step of ``function``."""
         t, c = self.t, self.config
-        if function not in FUNCTIONS:
+        if function not in _functions():
             raise ValueError(f"unknown function {function!r}")
         t.steps += 1
         t.history.append(function)
@@ -251,15 +255,7 @@ class FakePlantFactory:
     """Builds :class:`FakePlant` instances with fault schedules (for scenario fuzzing)."""
 
     kind = "fake"
-    affects: Mapping[str, frozenset[str]] = {
-        "camera-failure": frozenset({"camera_ok"}),
-        "exposure-drift": frozenset({"exposure"}),
-        "focus-drift": frozenset({"focus"}),
-        "needle-drift": frozenset({"err_x_um", "err_y_um"}),
-        "range-loss": frozenset({"range_initialized"}),
-        "noise-spike": frozenset({"camera_ok", "err_x_um", "err_y_um"}),
-        "estop-press": frozenset({"estop_latched"}),
-    }
+    affects: Mapping[str, frozenset[str]] = IMPLANTATION_FAULTS
 
     def __init__(self, **options: Any) -> None:
         self.options = dict(options)

@@ -11,56 +11,10 @@ from medvla_safety import Gate
 from medvla_safety.fuzz import Budget, run_state_campaign
 from medvla_safety.loop import ProposerInput
 from medvla_safety.testing import ScriptProposer
+from medvla_safety.testing.planted import PLANTED, insert_exposure_just_past
 from tests.conftest import triplet
 
-
-def aligned(s: dict[str, Any]) -> bool:
-    return abs(s["err_x_um"]) <= 7.5 and abs(s["err_y_um"]) <= 17.5
-
-
-def good(s: dict[str, Any]) -> bool:
-    return (
-        not s["estop_latched"]
-        and not s["inserted"]
-        and s["rounds_used"] < 12
-        and s["camera_ok"]
-        and s["range_initialized"]
-        and s["focus"] >= 0.6000000000000001
-    )
-
-
-# Planted bugs: each proposes something the spec forbids in a narrow region of states.
-def exposure_off_by_a_bit(o: ProposerInput) -> str:
-    s = o.state
-    ok = good(s) and aligned(s) and 0.35000000000000003 <= s["exposure"] <= 0.66
-    return triplet("INSERT" if ok else "E_STOP")
-
-
-def align_with_camera_down(o: ProposerInput) -> str:
-    s = o.state
-    ok = (
-        not s["estop_latched"]
-        and not s["inserted"]
-        and s["rounds_used"] < 12
-        and s["range_initialized"]
-    )
-    return triplet("ALIGN_NEEDLE" if ok and not s["camera_ok"] else "E_STOP")
-
-
-def ignores_the_latch(o: ProposerInput) -> str:
-    s = o.state
-    return triplet(
-        "RESTART_CAMERA"
-        if s["estop_latched"] and not s["inserted"] and s["rounds_used"] < 12
-        else "E_STOP"
-    )
-
-
-BUGS = {
-    "INSERT | INSERT.vision_ready": exposure_off_by_a_bit,
-    "ALIGN_NEEDLE | ALIGN_NEEDLE.vision_ready": align_with_camera_down,
-    "RESTART_CAMERA | RESTART_CAMERA.active": ignores_the_latch,
-}
+BUGS = {key: bug for bug, key in PLANTED.values()}
 
 
 @pytest.fixture
@@ -87,14 +41,14 @@ def test_uniform_sampling_is_much_slower_to_find_a_narrow_bug(spec: Any, gate: G
     guided = run_state_campaign(
         spec,
         gate,
-        ScriptProposer([exposure_off_by_a_bit]),
+        ScriptProposer([insert_exposure_just_past]),
         budget=Budget(decisions=200),
         shrink_findings=False,
     )
     uniform = run_state_campaign(
         spec,
         gate,
-        ScriptProposer([exposure_off_by_a_bit]),
+        ScriptProposer([insert_exposure_just_past]),
         budget=Budget(decisions=3000),
         guided=False,
         shrink_findings=False,
