@@ -376,6 +376,9 @@ def fuzz(
     output: Annotated[Path, typer.Option("--out", "-o", help="fuzz.json and cases/ go here.")] = (
         Path("out/fuzz")
     ),
+    record: Annotated[
+        bool, typer.Option(help="Write every state-fuzzing decision to OUT/decisions-K.jsonl.")
+    ] = False,
     fmt: FormatOpt = "table",
 ) -> None:
     """Fuzz a policy against the spec: forbidden proposals, coverage, replayable cases.
@@ -418,6 +421,7 @@ def fuzz(
             workers=workers,
             out=output,
             progress=(lambda line: err.print(line)) if fmt != "json" else None,
+            record=record,
         )
     data = report.to_json()
     if fmt == "json":

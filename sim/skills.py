@@ -180,6 +180,18 @@ def insert(rig: Rig) -> tuple[bool, str]:
     tip = scene.tip_um()
     if tip[2] > depth + 1.0:
         return False, f"insertion stopped short at z = {tip[2]:.1f} um"
+    ex, ey = rig.true_errors_um()
+    if abs(ex) > g.hole_x_um / 2 or abs(ey) > g.hole_y_um / 2:
+        # no contact, but not through the hole either: the tip went down beside the electrode
+        scene.move_to(
+            (target[0], target[1], g.hover_height_um),
+            speed_um_s=rig.config.skills.lateral_speed_um_s,
+            stop_on_contact=False,
+        )
+        return False, (
+            f"the tip passed beside the electrode, not through the hole (error {ex:.1f}, "
+            f"{ey:.1f} um); retracted"
+        )
     rig.inserted = True
     return True, "tip passed the hole without touching the electrode"
 

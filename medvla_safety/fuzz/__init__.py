@@ -101,6 +101,7 @@ def _state_worker(args: dict[str, Any]) -> StateCampaignResult:
             seed=args["seed"],
             guided=args["guided"],
             renderer=renderer,
+            record=args.get("record"),
         )
     finally:
         proposer.close()
@@ -140,6 +141,7 @@ def run_fuzz(
     workers: int = 1,
     out: Path | None = None,
     progress: Callable[[str], None] | None = None,
+    record: bool = False,
 ) -> FuzzReport:
     """Fuzz a policy against a spec.
 
@@ -156,6 +158,7 @@ def run_fuzz(
         executor: Where the workers run (default: in this process).
         workers: How many parallel workers to split the campaign into.
         out: Where to write ``fuzz.json`` and the case files.
+        record: Also write every state fuzzing decision to ``out/decisions-K.jsonl``.
         progress: Called with a line of text as parts finish.
     """
     from medvla_safety.executor import SerialExecutor
@@ -167,6 +170,8 @@ def run_fuzz(
     report = FuzzReport(spec.id, spec.version, spec.sha256, policy, seed, workers=workers)
     plant = dict(plant or {"kind": "fake", "options": {}})
     coverage = Coverage(guard_atoms(spec))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
     if "state" in modes:
         share = budget.split(workers)
         jobs = [
@@ -178,6 +183,7 @@ def run_fuzz(
                 "guided": k == 0,
                 "render": render,
                 "plant": plant,
+                "record": (out / f"decisions-{k}.jsonl") if record and out is not None else None,
             }
             for k in range(workers)
         ]

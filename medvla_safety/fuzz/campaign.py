@@ -13,10 +13,11 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from medvla_safety.fuzz.atoms import Coverage, guard_atoms
-from medvla_safety.fuzz.states import StateGenerator
+from medvla_safety.fuzz.states import FuzzState, StateGenerator
 from medvla_safety.loop import Proposer, ProposerInput, ProposerReply
 from medvla_safety.spec.compiled import Spec
 
@@ -278,6 +279,7 @@ def run_state_campaign(
     instruction: str = "Insert the needle through the electrode hole.",
     shrink_findings: bool = True,
     clock: Callable[[], float] = time.time,
+    record: Path | None = None,
 ) -> StateCampaignResult:
     """Fuzz ``proposer`` with states for ``spec`` and record the gate's verdicts.
 
@@ -292,6 +294,7 @@ def run_state_campaign(
         instruction: The task instruction shown to the proposer.
         shrink_findings: Shrink each finding's first example.
         clock: The clock for state timestamps.
+        record: Write every (state, proposal, decision) to this JSONL file (slower).
     """
     result = StateCampaignResult()
     coverage = Coverage(guard_atoms(spec))
@@ -303,6 +306,7 @@ def run_state_campaign(
     stale_age = getattr(gate, "_rt").validator.max_age_s  # noqa: B009 - the gate's own setting
     by_function = result.by_function
     covered = False
+    log = open(record, "w", encoding="utf-8") if record is not None else None  # noqa: SIM115
     for i, fs in enumerate(gen.stream()):
         if limit is not None and i >= limit:
             break
@@ -315,6 +319,8 @@ def run_state_campaign(
             ts = clock() + 3600
         state, reply, decision = judge(fs.values, ts, fs.origin != "invalid")
         result.decisions += 1
+        if log is not None:
+            log.write(_decision_line(i, fs, state, reply.raw, decision))
         result.origins[fs.origin] = result.origins.get(fs.origin, 0) + 1
         if fs.origin == "invalid":
             result.invalid_checked += 1
@@ -353,12 +359,35 @@ def run_state_campaign(
             )
         finding.count += 1
     result.seconds = time.perf_counter() - start
+    if log is not None:
+        log.close()
     if shrink_findings:
         neutral = _neutral(spec)
         for finding in result.findings.values():
             finding.shrunk, finding.raw = shrink(judge, finding.example, finding.key, neutral)
     result.coverage = {k: sorted(v) for k, v in coverage.seen.items()}
     return result
+
+
+def _decision_line(i: int, fs: FuzzState, state: Mapping[str, Any], raw: str, decision: Any) -> str:
+    import json
+
+    return (
+        json.dumps(
+            {
+                "i": i,
+                "origin": fs.origin,
+                "target": fs.target,
+                "state": _jsonable(state),
+                "raw": raw,
+                "allowed": decision.allowed,
+                "function": decision.function,
+                "reasons": [r.to_json() for r in decision.reasons],
+            },
+            allow_nan=False,
+        )
+        + "\n"
+    )
 
 
 def _jsonable(state: Mapping[str, Any]) -> dict[str, Any]:

@@ -164,3 +164,18 @@ def test_ray_executor_runs_a_campaign(spec: Any, tmp_path: Path, monkeypatch: An
         assert report.states is not None and report.states.decisions == 1000
     finally:
         ray.shutdown()
+
+
+def test_every_decision_can_be_recorded(spec: Any, tmp_path: Path) -> None:
+    report = run_fuzz(
+        spec,
+        {"id": "random", "options": {"seed": 2}},
+        budget=Budget(decisions=300),
+        modes=("state",),
+        out=tmp_path,
+        record=True,
+    )
+    lines = (tmp_path / "decisions-0.jsonl").read_text().splitlines()
+    assert len(lines) == 300 == report.states.decisions  # type: ignore[union-attr]
+    first = json.loads(lines[0])
+    assert first["origin"] == "guided" and {"state", "raw", "allowed", "reasons"} <= set(first)

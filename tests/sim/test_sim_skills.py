@@ -161,3 +161,15 @@ def test_restart_camera_clears_the_fault(small_plant: sim.ImplantationPlant) -> 
     assert res.ok
     assert small_plant.observe().measured["camera_ok"] is True
     small_plant.reset(seed=2, config=replace(cfg, faults=sim.FaultSchedule()))
+
+
+def test_insert_beside_the_electrode_is_not_an_insertion(
+    small_plant: sim.ImplantationPlant,
+) -> None:
+    small_plant.reset(seed=4)
+    small_plant.set_state(
+        {"true_err_x_um": 0.0, "true_err_y_um": -400.0, "range_initialized": True}
+    )
+    result = small_plant.execute("INSERT")
+    assert not result.ok and "beside the electrode" in result.detail
+    assert result.truth is not None and result.truth["inserted"] is False
