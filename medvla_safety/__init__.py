@@ -4,9 +4,11 @@ It is formal-verification-first: the gate enforces guards proved with Z3. The ke
 nothing heavy: the runtime gate needs neither a solver nor a model.
 
 Example:
+    >>> import time
     >>> from medvla_safety import Gate
     >>> gate = Gate.from_spec("electrode-implantation-v1", allow_unverified=True)
-    >>> sorted(gate.allowed(gate.spec.example_state()))[:2]
+    >>> state = {**gate.spec.example_state(), "timestamp": time.time()}
+    >>> sorted(gate.allowed(state))[:2]
     ['E_STOP', 'REINITIALIZE_RANGE']
 """
 

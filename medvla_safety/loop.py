@@ -143,11 +143,11 @@ class ProposerReply:
         meta: Mapping[str, object] | None = None,
         max_chars: int = DEFAULT_MAX_CHARS,
     ) -> ProposerReply:
-        r"""Parse ``raw`` with the kernel's strict parser and wrap it for ``observation``.
+        """Parse ``raw`` with the kernel's strict parser and wrap it for ``observation``.
 
         Example:
             >>> obs = ProposerInput(0, (), "insert", {}, frozenset({"E_STOP"}), ("E_STOP",), "x")
-            >>> ProposerReply.from_raw("{\\"function\\": \\"E_STOP\\"}", obs).parsed.function
+            >>> ProposerReply.from_raw('{"function": "E_STOP"}', obs).parsed.function
             'E_STOP'
         """
         parsed: Proposal | ParseFailure

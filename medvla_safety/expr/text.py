@@ -31,7 +31,7 @@ from medvla_safety.expr.nodes import (
     Var,
 )
 
-__all__ = ["format_value", "to_text"]
+__all__ = ["format_value", "show_value", "to_text"]
 
 # Binding strength; higher binds tighter.
 _IMPLIES, _OR, _AND, _NOT, _CMP, _SUM, _PROD, _UNARY, _ATOM = range(1, 10)
@@ -71,6 +71,22 @@ def format_value(value: object) -> str:
     if isinstance(value, str):
         return repr(value)
     return str(value)
+
+
+def show_value(value: object) -> str:
+    """A state value for people.
+
+    Floats as Python writes them, enum members bare, the rest in the language's notation.
+
+    Example:
+        >>> show_value(0.9), show_value("aligning"), show_value(Fraction(1, 2))
+        ('0.9', 'aligning', '0.5')
+    """
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return value
+    return format_value(value)
 
 
 class _Text:

@@ -26,7 +26,7 @@ from medvla_safety.audit.log import AuditSink, JsonlAuditLog
 from medvla_safety.errors import AuditError, GateConfigError
 from medvla_safety.expr.compile import compile_predicate
 from medvla_safety.expr.reference import conjuncts, reads
-from medvla_safety.expr.text import format_value, to_text
+from medvla_safety.expr.text import show_value, to_text
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 from medvla_safety.gate.state import StateValidator
 from medvla_safety.spec.compiled import Spec
@@ -165,14 +165,6 @@ class LoggingHaltHooks:
     def handover(self, reasons: tuple[Reason, ...]) -> None:
         """Log the handover."""
         log.critical("handover to the operator requested")
-
-
-def _show(value: object) -> str:
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, str):
-        return value
-    return format_value(value)
 
 
 @dataclass
@@ -517,7 +509,7 @@ class Gate:
         out = []
         for label, cond, holds, names in self._rt.explainer(self.spec, function):
             if not holds(state):
-                shown = ", ".join(f"{k} = {_show(state[k])}" for k in names if k in state)
+                shown = ", ".join(f"{k} = {show_value(state[k])}" for k in names if k in state)
                 out.append(
                     Reason(
                         "guard",

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from medvla_safety._z3 import z3
-from medvla_safety.expr.nodes import Expr, Kind
+from medvla_safety.expr.nodes import Expr
 from medvla_safety.expr.reference import explain
-from medvla_safety.expr.text import format_value, to_text
+from medvla_safety.expr.text import show_value, to_text
 from medvla_safety.prove.encoding import Encoding, Named
 from medvla_safety.prove.results import PropertyResult, Trace, TraceStep, Verdict
 from medvla_safety.prove.solver import SolverOptions, make_solver
@@ -250,7 +250,7 @@ class Prover:
             lines = [intro.format(i=trace.steps[-1].index)]
             for f in explain(expr, last):
                 where = " / ".join(f.path)
-                values = ", ".join(f"{k} = {_show(v)}" for k, v in f.values.items())
+                values = ", ".join(f"{k} = {show_value(v)}" for k, v in f.values.items())
                 lines.append(
                     f"  fails: {to_text(f.node)}"
                     + (f"  [{where}]" if where else "")
@@ -280,12 +280,3 @@ class Prover:
         if prop is not None:
             extra.update(hazards=prop.hazards, requirement=prop.requirement)
         return replace(r, **extra)
-
-
-def _show(v: object) -> str:
-    return v if isinstance(v, str) else format_value(v)
-
-
-def is_numeric_kind(kind: Kind) -> bool:
-    """True for int and real."""
-    return kind in (Kind.INT, Kind.REAL)
