@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.table import Table
 
 from medvla_safety.errors import CertificateError, MedVLAError, SpecError
+from medvla_safety.gate.gate import quiet_gate_log
 
 app = typer.Typer(
     name="medvla-safety",
@@ -386,13 +387,11 @@ def fuzz(
     Exit 1 only if the gate itself failed (it accepted an invalid state, or an unsafe action
     executed through it); forbidden proposals are the policy's findings, not errors.
     """
-    import logging
     import os
 
     _check_format(fmt)
     from medvla_safety.fuzz import Budget, run_fuzz
 
-    logging.getLogger("medvla_safety.gate").disabled = True
     loaded = _load(spec)
     try:
         parsed_budget = Budget.parse(budget)
@@ -406,7 +405,7 @@ def fuzz(
     workers = jobs or (os.cpu_count() or 1)
     ex = _executor(executor, workers, address)
     _check_policy(policy, _options(option, model))
-    with err.status("fuzzing…", spinner="dots") if fmt != "json" else _null():
+    with quiet_gate_log(), err.status("fuzzing…", spinner="dots") if fmt != "json" else _null():
         report = run_fuzz(
             loaded,
             {"id": policy, "options": _options(option, model)},
@@ -565,8 +564,6 @@ def simulate(
     rejections by reason, and time per cycle split into render, perception, proposer, gate
     and step.
     """
-    import logging
-
     _check_format(fmt)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
@@ -575,7 +572,6 @@ def simulate(
 
     loaded = _load(spec)
     cert = _certificate_for(loaded, certificate)
-    logging.getLogger("medvla_safety.gate").setLevel(logging.ERROR)
     faults = _faults(fault)
     popts = _options(plant_option)
     try:
@@ -716,7 +712,6 @@ def demo(
     audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
     scenarios); 4. measure the spec's mutation score; 5. write the HTML and PDF report.
     """
-    import logging
     import os
     import time
 
@@ -744,7 +739,6 @@ def demo(
         raise typer.Exit(report.exit_code)
 
     out.rule(f"2. {trials} closed-loop trials through the verified gate ({plant} plant)")
-    logging.getLogger("medvla_safety.gate").setLevel(logging.ERROR)
     audit = output / "audit.jsonl"
     if audit.exists():
         audit.unlink()
@@ -766,19 +760,18 @@ def demo(
     _print_trials(trials_data)
 
     out.rule("3. fuzz the scripted expert")
-    logging.getLogger("medvla_safety.gate").disabled = True
-    fuzz_report = run_fuzz(
-        loaded,
-        {"id": "scripted-expert-v1"},
-        budget=Budget.parse(fuzz_budget),
-        seed=seed,
-        plant={"kind": plant, "options": {}},
-        episodes=episodes,
-        executor=LocalExecutor(workers),
-        workers=workers,
-        out=output / "fuzz",
-    )
-    logging.getLogger("medvla_safety.gate").disabled = False
+    with quiet_gate_log():
+        fuzz_report = run_fuzz(
+            loaded,
+            {"id": "scripted-expert-v1"},
+            budget=Budget.parse(fuzz_budget),
+            seed=seed,
+            plant={"kind": plant, "options": {}},
+            episodes=episodes,
+            executor=LocalExecutor(workers),
+            workers=workers,
+            out=output / "fuzz",
+        )
     _print_fuzz(fuzz_report.to_json())
 
     if mutation:

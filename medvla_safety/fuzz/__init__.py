@@ -6,7 +6,6 @@ results and writes a case file for every finding.
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ from medvla_safety.fuzz.cases import (
 )
 from medvla_safety.fuzz.scenario import FaultSpec, ScenarioResult, run_scenario_campaign
 from medvla_safety.fuzz.states import FuzzState, StateGenerator
+from medvla_safety.gate.gate import quiet_gate_log
 
 __all__ = [
     "Atom",
@@ -85,9 +85,9 @@ def _state_worker(args: dict[str, Any]) -> StateCampaignResult:
     from medvla_safety.plugins import create_proposer, plant_factory
     from medvla_safety.spec import load_spec
 
-    logging.getLogger("medvla_safety.gate").disabled = True
     spec = load_spec(args["spec"])
-    gate = Gate.from_spec(spec, allow_unverified=True)
+    with quiet_gate_log():
+        gate = Gate.from_spec(spec, allow_unverified=True)
     proposer = create_proposer(args["policy"]["id"], **args["policy"].get("options", {}))
     renderer = None
     if args.get("render") and args.get("plant"):
@@ -111,19 +111,19 @@ def _scenario_worker(args: dict[str, Any]) -> ScenarioResult:
     from medvla_safety.plugins import plant_factory, proposer_factory
     from medvla_safety.spec import load_spec
 
-    logging.getLogger("medvla_safety.gate").disabled = True
     spec = load_spec(args["spec"])
     policy = args["policy"]
-    return run_scenario_campaign(
-        spec,
-        proposer_factory(policy["id"], policy.get("options")),
-        plant_factory(args["plant"]["kind"], args["plant"].get("options")),
-        episodes=args.get("episodes"),
-        seconds=args.get("seconds"),
-        seed=args["seed"],
-        max_rounds=args["max_rounds"],
-        policy=policy,
-    )
+    with quiet_gate_log():
+        return run_scenario_campaign(
+            spec,
+            proposer_factory(policy["id"], policy.get("options")),
+            plant_factory(args["plant"]["kind"], args["plant"].get("options")),
+            episodes=args.get("episodes"),
+            seconds=args.get("seconds"),
+            seed=args["seed"],
+            max_rounds=args["max_rounds"],
+            policy=policy,
+        )
 
 
 def run_fuzz(

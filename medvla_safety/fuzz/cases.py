@@ -7,7 +7,6 @@ replayed step by step on a plant).
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -125,20 +124,18 @@ def decision_signature(decision: Any) -> dict[str, Any]:
 def replay(case: CaseFile | str | Path) -> ReplayResult:
     """Run a case again and compare with what was recorded."""
     from medvla_safety.gate import Gate
+    from medvla_safety.gate.gate import quiet_gate_log
     from medvla_safety.plugins import create_proposer, plant_factory
 
     if not isinstance(case, CaseFile):
         case = read_case(case)
     spec = _spec_of(case)
-    logging.getLogger("medvla_safety.gate").disabled = True
-    try:
+    with quiet_gate_log():
         if case.kind == "state":
             return _replay_state(case, spec, Gate, create_proposer, plant_factory)
         if case.kind == "scenario":
             return _replay_scenario(case, spec, create_proposer, plant_factory)
         return _replay_trace(case, spec, Gate, plant_factory)
-    finally:
-        logging.getLogger("medvla_safety.gate").disabled = False
 
 
 def _replay_state(

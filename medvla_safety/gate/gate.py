@@ -12,12 +12,13 @@ The gate evaluates compiled guards and needs no solver at run time.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -31,7 +32,15 @@ from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposa
 from medvla_safety.gate.state import StateValidator
 from medvla_safety.spec.compiled import Spec
 
-__all__ = ["Decision", "Gate", "HaltHooks", "HaltStep", "LoggingHaltHooks", "Reason"]
+__all__ = [
+    "Decision",
+    "Gate",
+    "HaltHooks",
+    "HaltStep",
+    "LoggingHaltHooks",
+    "Reason",
+    "quiet_gate_log",
+]
 
 log = logging.getLogger("medvla_safety.gate")
 
@@ -144,6 +153,22 @@ class HaltHooks(Protocol):
     def handover(self, reasons: tuple[Reason, ...]) -> None:
         """Hand control to the human operator."""
         ...
+
+
+@contextlib.contextmanager
+def quiet_gate_log() -> Iterator[None]:
+    """Silence the gate's log inside campaigns that build many throwaway gates.
+
+    Fuzzing and replays build unverified gates by the hundred, each warning loudly; inside
+    this block the ``medvla_safety.gate`` logger is off, and afterwards it is as it was.
+    """
+    logger = logging.getLogger("medvla_safety.gate")
+    before = logger.disabled
+    logger.disabled = True
+    try:
+        yield
+    finally:
+        logger.disabled = before
 
 
 class LoggingHaltHooks:
