@@ -235,6 +235,14 @@ def audit_verify(
 
 
 ExecutorOpt = Annotated[str, typer.Option("--executor", help="serial, local or ray.")]
+PolicyOpt = Annotated[str, typer.Option("--policy", help="Proposer id or alias.")]
+OptionsOpt = Annotated[
+    list[str] | None, typer.Option("--option", help="Proposer option key=value (repeatable).")
+]
+ModelOpt = Annotated[
+    Path | None,
+    typer.Option(help="Model folder for --policy vlm (same as --option model_path=PATH)."),
+]
 
 
 def _executor(kind: str, jobs: int | None, address: str | None) -> Any:
@@ -347,14 +355,9 @@ def fuzz(
     spec: Annotated[str, typer.Option("--spec", help="Spec file or id.")] = (
         "electrode-implantation-v1"
     ),
-    policy: Annotated[str, typer.Option("--policy", help="Proposer id or alias.")] = "scripted",
-    option: Annotated[
-        list[str] | None, typer.Option("--option", help="Proposer option key=value (repeatable).")
-    ] = None,
-    model: Annotated[
-        Path | None,
-        typer.Option(help="Model folder for --policy vlm (same as --option model_path=PATH)."),
-    ] = None,
+    policy: PolicyOpt = "scripted",
+    option: OptionsOpt = None,
+    model: ModelOpt = None,
     budget: Annotated[str, typer.Option(help="Decisions (5000) or time (60s, 2m).")] = "20000",
     seed: Annotated[int, typer.Option(help="Campaign seed.")] = 0,
     mode: Annotated[str, typer.Option(help="state, scenario, or state,scenario.")] = (
@@ -519,14 +522,9 @@ def _faults(items: list[str] | None) -> tuple[Any, ...]:
 
 @app.command()
 def simulate(
-    policy: Annotated[str, typer.Option("--policy", help="Proposer id or alias.")] = "scripted",
-    option: Annotated[
-        list[str] | None, typer.Option("--option", help="Proposer option key=value (repeatable).")
-    ] = None,
-    model: Annotated[
-        Path | None,
-        typer.Option(help="Model folder for --policy vlm (same as --option model_path=PATH)."),
-    ] = None,
+    policy: PolicyOpt = "scripted",
+    option: OptionsOpt = None,
+    model: ModelOpt = None,
     trials: Annotated[int, typer.Option(help="Number of trials.")] = 100,
     max_rounds: Annotated[int, typer.Option(help="Decision budget per trial.")] = 6,
     seed: Annotated[int, typer.Option(help="Trial i uses seed + i.")] = 0,
