@@ -250,10 +250,8 @@ def _write_cases(
     if report.states is not None:
         gate = Gate.from_spec(spec, allow_unverified=True)
         for i, finding in enumerate(sorted(report.states.findings.values(), key=lambda f: f.key)):
-            import time as _t
-
             state = finding.shrunk or finding.example
-            decision = gate.evaluate({**state, "timestamp": _t.time()}, finding.raw)
+            decision = gate.evaluate({**state, "timestamp": time.time()}, finding.raw)
             expected = {"raw": finding.raw, **decision_signature(decision)}
             case = {
                 "kind": "state",

@@ -218,10 +218,6 @@ class _Judge:
         return state, reply, decision
 
 
-def _neutral(spec: Spec) -> dict[str, Any]:
-    return {k: v for k, v in spec.example_state().items()}
-
-
 def shrink(
     judge: _Judge,
     values: dict[str, Any],
@@ -362,7 +358,7 @@ def run_state_campaign(
     if log is not None:
         log.close()
     if shrink_findings:
-        neutral = _neutral(spec)
+        neutral = spec.example_state()
         for finding in result.findings.values():
             finding.shrunk, finding.raw = shrink(judge, finding.example, finding.key, neutral)
     result.coverage = {k: sorted(v) for k, v in coverage.seen.items()}

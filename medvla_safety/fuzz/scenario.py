@@ -269,9 +269,7 @@ def run_scenario_campaign(
             result.cases.append(
                 {
                     **case,
-                    "finding": sorted(set(findings))[0]
-                    if len(set(findings)) == 1
-                    else ",".join(sorted(set(findings))),
+                    "finding": ",".join(sorted(set(findings))),
                     "expected": episode_signature(episode),
                 }
             )

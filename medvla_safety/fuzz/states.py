@@ -24,7 +24,20 @@ from medvla_safety.expr.reference import evaluate
 from medvla_safety.fuzz.atoms import Atom, guard_atoms
 from medvla_safety.spec.compiled import Spec
 
-__all__ = ["FuzzState", "StateGenerator"]
+__all__ = ["INVALID_KINDS", "FuzzState", "StateGenerator"]
+
+INVALID_KINDS = (
+    "nan",
+    "inf",
+    "out-of-domain",
+    "wrong-type",
+    "missing",
+    "extra",
+    "hidden",
+    "stale",
+    "future",
+)
+"""The ways :meth:`StateGenerator.invalid_state` breaks a valid state."""
 
 _GUIDED: dict[str, list[FuzzState]] = {}
 """Spec-guided states by spec sha256: they depend on the spec alone."""
@@ -299,18 +312,7 @@ class StateGenerator:
         rng = self.rng
         base = dict(self.random_state().values)
         v = rng.choice(self.vars)
-        kinds = [
-            "nan",
-            "inf",
-            "out-of-domain",
-            "wrong-type",
-            "missing",
-            "extra",
-            "hidden",
-            "stale",
-            "future",
-        ]
-        kind = rng.choice(kinds)
+        kind = rng.choice(INVALID_KINDS)
         if kind == "nan" and v.type.kind is Kind.REAL:
             base[v.name] = math.nan
         elif kind == "inf" and v.type.kind is Kind.REAL:

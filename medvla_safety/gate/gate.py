@@ -44,6 +44,9 @@ __all__ = [
 
 log = logging.getLogger("medvla_safety.gate")
 
+HALT_FUNCTION = "E_STOP"
+"""The only function a latched gate lets through (the halt protocol's own stop)."""
+
 DEFAULT_MAX_STATE_AGE_S = 5.0
 DEFAULT_MAX_FUTURE_S = 0.5
 
@@ -394,7 +397,7 @@ class Gate:
                 return frozenset()
             out = frozenset(n for n, g in self._rt.guards.items() if g(state))
             if self._latched is not None:
-                out = out & {"E_STOP"}
+                out = out & {HALT_FUNCTION}
             return out
         except Exception:
             log.exception("gate.allowed failed; allowing nothing")
@@ -514,7 +517,7 @@ class Gate:
         if problem is not None:
             return function, (Reason("state", problem.code, problem.message),)
         # the latch: after a rejection only E_STOP passes, until an operator reset
-        if latched and function != "E_STOP":
+        if latched and function != HALT_FUNCTION:
             return function, (
                 Reason(
                     "latched",

@@ -8,6 +8,7 @@ from typing import Any
 
 from medvla_safety import Gate
 from medvla_safety.fuzz import Coverage, StateGenerator, guard_atoms
+from medvla_safety.fuzz.states import INVALID_KINDS
 
 
 def test_guard_atoms_of_the_shipped_spec(spec: Any) -> None:
@@ -56,17 +57,7 @@ def test_random_states_are_valid_and_invalid_ones_are_not(spec: Any) -> None:
             else (time.time() + 3600 if s.invalid == "future" else time.time())
         )
         assert gate.validate({**s.values, "timestamp": ts}) is not None, s
-    assert {
-        "nan",
-        "inf",
-        "out-of-domain",
-        "wrong-type",
-        "missing",
-        "extra",
-        "hidden",
-        "stale",
-        "future",
-    } <= kinds
+    assert set(INVALID_KINDS) <= kinds
 
 
 def test_stream_starts_with_guided_states(spec: Any) -> None:
