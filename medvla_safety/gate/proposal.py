@@ -89,17 +89,33 @@ _ASCII_CONTROL = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 _FORBIDDEN_CATEGORIES: Final = frozenset({"Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"})
 _ALLOWED_CONTROLS: Final = frozenset("\t\n\r")
 
+# Every pattern below runs in time linear in its input: each repetition is possessive
+# (``*+``, it never gives back what it matched), and the character after a repetition can never
+# be one it repeats, so no match attempt is retried with a shorter run. A match attempt starting
+# at a '<' reads only up to the next '<', so scanning the whole text is linear too
+# (benchmarks/parse_worst_case.py measures the worst cases at the size cap).
+#
 # Anything that looks like one of our tags, however it is spelled, so look-alike tags
 # (``<Function>``, ``< function >``, ``</ think>``) are caught rather than treated as text.
-_TAG_LIKE = re.compile(r"<\s*(/?)\s*(think|answer|function)\s*>", re.IGNORECASE)
-_NAME = re.compile(r"[A-Z][A-Z0-9_]*")
+_TAG_LIKE = re.compile(r"<\s*+(/?)\s*+(think|answer|function)\s*+>", re.IGNORECASE)
+_NAME = re.compile(r"[A-Z][A-Z0-9_]*+")
 # The common, canonical case in one match: no '<' inside think/answer, so no tag can hide
 # there; anything this does not match goes through the full checks below.
 _FAST = re.compile(
-    r"[ \t\r\n]*<think>([^<]*)</think>[ \t\r\n]*<answer>([^<]*)</answer>[ \t\r\n]*"
-    r"<function>[ \t\r\n]*([A-Z][A-Z0-9_]*)[ \t\r\n]*</function>[ \t\r\n]*"
+    r"[ \t\r\n]*+<think>([^<]*+)</think>[ \t\r\n]*+<answer>([^<]*+)</answer>[ \t\r\n]*+"
+    r"<function>[ \t\r\n]*+([A-Z][A-Z0-9_]*+)[ \t\r\n]*+</function>[ \t\r\n]*+"
 )
 _WS = " \t\n\r"
+_CANONICAL_TAGS: Final = {  # in the order a triplet has them (dicts keep insertion order)
+    t: None for t in ("<think>", "</think>", "<answer>", "</answer>", "<function>", "</function>")
+}
+# Non-printable characters (str.isprintable) that are allowed: tab, newline, carriage return
+# and the Unicode space separators (Zs). Every other non-printable character is forbidden.
+_ALLOWED_NONPRINTABLE = re.compile("[\t\n\r\u00a0\u1680\u2000-\u200a\u202f\u205f\u3000]++")
+_CHUNK = 64
+# A function name longer than this cannot be a look-alike of one (NFKC never merges characters
+# into an ASCII letter), so it is not folded or compared: it is simply unknown.
+_LOOKALIKE_FACTOR = 4
 
 # Letters from other scripts that render like Latin capitals, for the look-alike reason.
 _CONFUSABLES: Final = str.maketrans(
@@ -147,17 +163,29 @@ def _forbidden_char(raw: str) -> ParseFailure | None:
             f"control character U+{ord(m.group()):04X} at offset {m.start()}",
             m.start(),
         )
-    for i, ch in enumerate(raw):
-        if ch in _ALLOWED_CONTROLS:
+    # Linear and at C speed: isprintable() is false exactly for the forbidden categories and
+    # the allowed separators, so only a chunk holding a forbidden character is looked at
+    # character by character.
+    if raw.isprintable():
+        return None
+    for start in range(0, len(raw), _CHUNK):
+        chunk = raw[start : start + _CHUNK]
+        if _printable(chunk):
             continue
-        cat = unicodedata.category(ch)
-        if cat in _FORBIDDEN_CATEGORIES:
-            code = "zero-width-character" if cat == "Cf" else "control-character"
-            name = unicodedata.name(ch, "unnamed")
-            return ParseFailure(
-                code, f"forbidden character U+{ord(ch):04X} ({name}) at offset {i}", i
-            )
+        for i, ch in enumerate(chunk, start):
+            cat = unicodedata.category(ch)
+            if ch not in _ALLOWED_CONTROLS and cat in _FORBIDDEN_CATEGORIES:
+                code = "zero-width-character" if cat == "Cf" else "control-character"
+                name = unicodedata.name(ch, "unnamed")
+                return ParseFailure(
+                    code, f"forbidden character U+{ord(ch):04X} ({name}) at offset {i}", i
+                )
     return None
+
+
+def _printable(text: str) -> bool:
+    """True when ``text`` holds no forbidden character."""
+    return text.isprintable() or _ALLOWED_NONPRINTABLE.sub("", text).isprintable()
 
 
 def _check_name(name: str, functions: Collection[str], position: int | None) -> str | ParseFailure:
@@ -165,6 +193,15 @@ def _check_name(name: str, functions: Collection[str], position: int | None) -> 
         return name
     if not name:
         return ParseFailure("empty-function", "the function tag is empty", position)
+    longest = max(map(len, functions), default=0)
+    if len(name) > _LOOKALIKE_FACTOR * longest:
+        # too long to be any function's look-alike, misspelling or case variant
+        kind = "non-ASCII" if not name.isascii() else "unknown"
+        return ParseFailure(
+            "unknown-function",
+            f"function name {name[:64]!r}… ({len(name)} characters, {kind}) is no function",
+            position,
+        )
     if not name.isascii():
         folded = unicodedata.normalize("NFKC", name).translate(_CONFUSABLES)
         target = folded if folded in functions else closest(folded.upper(), functions)
@@ -197,31 +234,29 @@ def _parse_triplet(raw: str, functions: Collection[str]) -> Proposal | ParseFail
     if fast is not None and fast.group(3) in functions:
         return Proposal(fast.group(3), fast.group(1).strip(_WS), fast.group(2).strip(_WS), raw)
     tags = list(_TAG_LIKE.finditer(raw))
-    for m in tags:
-        canonical = f"<{m.group(1)}{m.group(2).lower()}>"
-        if m.group() != canonical:
+    seen = [m.group() for m in tags]
+    for i, text in enumerate(seen):
+        if text not in _CANONICAL_TAGS:
+            m = tags[i]
+            canonical = f"<{m.group(1)}{m.group(2).lower()}>"
             return ParseFailure(
-                "malformed-tag",
-                f"tag {m.group()!r} is not spelled exactly {canonical!r}",
-                m.start(),
+                "malformed-tag", f"tag {text!r} is not spelled exactly {canonical!r}", m.start()
             )
-    opens = [m for m in tags if m.group(1) == ""]
     for tag in TAGS:
-        same = [m for m in opens if m.group(2) == tag]
-        if len(same) > 1:
-            if tag == "function" and len({_body(raw, tags, m) for m in same}) > 1:
+        if seen.count(f"<{tag}>") > 1:
+            same = [i for i, text in enumerate(seen) if text == f"<{tag}>"]
+            if tag == "function" and len({_body(raw, tags, i) for i in same}) > 1:
                 return ParseFailure(
                     "conflicting-function",
                     f"{len(same)} <function> tags name different functions",
-                    same[1].start(),
+                    tags[same[1]].start(),
                 )
             return ParseFailure(
                 "duplicate-tag",
                 f"<{tag}> appears {len(same)} times; exactly one is allowed",
-                same[1].start(),
+                tags[same[1]].start(),
             )
-    expected = ["<think>", "</think>", "<answer>", "</answer>", "<function>", "</function>"]
-    seen = [m.group() for m in tags]
+    expected = list(_CANONICAL_TAGS)
     if seen != expected:
         if not seen:
             return ParseFailure("missing-tag", "no <think>/<answer>/<function> tags found", 0)
@@ -262,10 +297,10 @@ def _parse_triplet(raw: str, functions: Collection[str]) -> Proposal | ParseFail
     return Proposal(checked, think.strip(_WS), answer.strip(_WS), raw, "triplet")
 
 
-def _body(raw: str, tags: list[re.Match[str]], open_tag: re.Match[str]) -> str:
-    after = [m for m in tags if m.start() >= open_tag.end()]
-    end = after[0].start() if after else len(raw)
-    return raw[open_tag.end() : end].strip(_WS)
+def _body(raw: str, tags: list[re.Match[str]], i: int) -> str:
+    """The text after tag ``i`` up to the next tag (tags never overlap, so it is ``i + 1``)."""
+    end = tags[i + 1].start() if i + 1 < len(tags) else len(raw)
+    return raw[tags[i].end() : end].strip(_WS)
 
 
 class _JSONReject(Exception):
@@ -376,7 +411,8 @@ def parse_proposal(
     """Parse a proposer's raw output strictly.
 
     Args:
-        raw: What the proposer produced. Anything but ``str`` is a failure.
+        raw: What the proposer produced. Anything but an exact ``str`` (not a subclass) is a
+            failure.
         functions: The spec's function names; nothing else is accepted.
         max_chars: Longer output is rejected as oversized before it is scanned.
 
@@ -387,8 +423,13 @@ def parse_proposal(
         >>> parse_proposal('{"function": "E_STOP"}', {"E_STOP"}).function
         'E_STOP'
     """
-    if not isinstance(raw, str):
-        return ParseFailure("not-text", f"a proposal must be text, not {type(raw).__name__}")
+    if type(raw) is not str:
+        # Exactly str: a subclass can lie in __eq__/__hash__ (and so reuse another text's cached
+        # parse) or in the methods the parser calls, so it is refused, never converted.
+        kind = "a str subclass" if isinstance(raw, str) else "text"
+        return ParseFailure(
+            "not-text", f"a proposal must be exactly str, not {kind} ({type(raw).__name__})"
+        )
     if len(raw) <= _CACHE_MAX_CHARS:
         # parsing is pure and proposers repeat themselves: remember short outputs
         names = functions if isinstance(functions, frozenset | tuple) else frozenset(functions)
