@@ -1,21 +1,29 @@
 """The append-only, hash-chained audit log.
 
-Each record is one JSON line holding the hash of the record before it (``prev``) and its own
-hash (``hash``, sha256 of the canonical JSON of the record without ``hash``). A record is
-written and flushed (optionally fsynced) before the decision it describes is returned, so
-nothing executes unrecorded.
+Each record is one JSON line, in exactly its canonical form, holding the hash of the record
+before it (``prev``) and its own hash (``hash``, sha256 of the canonical JSON of the record
+without ``hash`` and ``mac``). With a key, each record also carries ``mac``, an HMAC-SHA256 of
+its hash, and closing the log writes a signed checkpoint, so that a re-hashed forgery or a
+truncated log is detected by whoever holds the key. A record is written whole, with one
+``os.write`` on an ``O_APPEND`` descriptor (optionally fsynced), before the decision it
+describes is returned, so nothing executes unrecorded; a failed write is truncated away and
+never surfaces later.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
+import hmac
 import json
 import math
 import os
 import threading
+import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import IO, Any, Protocol, runtime_checkable
+from typing import Any, Final, Protocol, runtime_checkable
 
 from medvla_safety.errors import AuditError
 
@@ -26,7 +34,10 @@ __all__ = [
     "MemoryAuditSink",
     "canonical",
     "json_safe",
+    "parse_record",
+    "read_key",
     "record_hash",
+    "record_mac",
     "seal",
 ]
 
@@ -60,17 +71,100 @@ def canonical(record: Mapping[str, Any]) -> str:
 
 
 def record_hash(record: Mapping[str, Any]) -> str:
-    """sha256 of the canonical record without its ``hash`` field."""
-    body = {k: v for k, v in record.items() if k != "hash"}
+    """sha256 of the canonical record without its ``hash`` and ``mac`` fields."""
+    body = {k: v for k, v in record.items() if k not in ("hash", "mac")}
     return hashlib.sha256(canonical(body).encode("ascii")).hexdigest()
 
 
-def seal(record: Mapping[str, Any], prev: str) -> dict[str, Any]:
-    """``record`` chained after ``prev``: with ``prev`` and ``hash`` set."""
+_MAC_CONTEXT: Final = b"medvla-safety audit record v1\0"
+MIN_KEY_BYTES: Final = 16
+
+
+def record_mac(key: bytes, record_hash_hex: str) -> str:
+    """The HMAC-SHA256 (hex) under ``key`` of a record's hash.
+
+    The hash covers the record and, through ``prev``, every record before it, so the MAC of
+    the last record signs the whole log up to it.
+    """
+    return hmac.new(key, _MAC_CONTEXT + record_hash_hex.encode("ascii"), "sha256").hexdigest()
+
+
+def seal(record: Mapping[str, Any], prev: str, key: bytes | None = None) -> dict[str, Any]:
+    """``record`` chained after ``prev``: ``prev`` and ``hash`` set, and ``mac`` with a key."""
     out = dict(json_safe(record))
+    out.pop("mac", None)
     out["prev"] = prev
     out["hash"] = record_hash(out)
+    if key is not None:
+        out["mac"] = record_mac(key, out["hash"])
     return out
+
+
+def _check_key(key: object) -> bytes | None:
+    if key is None:
+        return None
+    if not isinstance(key, bytes) or len(key) < MIN_KEY_BYTES:
+        raise AuditError(f"an audit key must be bytes, at least {MIN_KEY_BYTES} of them")
+    return key
+
+
+def read_key(path: str | os.PathLike[str]) -> bytes:
+    """Read an audit key from a file: its bytes, less one trailing newline.
+
+    Raises:
+        AuditError: The file cannot be read or holds fewer than 16 bytes.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise AuditError(f"cannot read the audit key {path}: {exc}") from None
+    key = data[:-1] if data.endswith(b"\n") else data
+    checked = _check_key(key)
+    assert checked is not None
+    return checked
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate key {k!r}")
+        out[k] = v
+    return out
+
+
+def _no_constant(token: str) -> Any:
+    raise ValueError(f"{token} is not JSON")
+
+
+def parse_record(line: bytes) -> dict[str, Any] | str:
+    """The record a log line (without its newline) holds, or why it is not one.
+
+    A line is a record only when it is exactly the canonical form of a JSON object holding
+    ``prev`` and ``hash``: duplicate keys, other escapes or spacing, NaN are refused.
+
+    Example:
+        >>> parse_record(b'{"hash":"h","prev":"p"}')
+        {'hash': 'h', 'prev': 'p'}
+        >>> parse_record(b'{"prev":"p", "hash":"h"}')
+        'not in canonical form (sorted keys, no spaces, ASCII escapes)'
+    """
+    try:
+        rec = json.loads(line, object_pairs_hook=_unique_keys, parse_constant=_no_constant)
+    except RecursionError:
+        return "not valid JSON (nested too deeply)"
+    except ValueError as exc:
+        msg = str(exc)
+        return msg if msg.startswith("duplicate key") else "not valid JSON"
+    if not isinstance(rec, dict) or "hash" not in rec or "prev" not in rec:
+        return "not an audit record (no hash/prev)"
+    try:
+        again = canonical(rec).encode("ascii")
+    except ValueError:
+        again = b""
+    if again != line:
+        return "not in canonical form (sorted keys, no spaces, ASCII escapes)"
+    return rec
 
 
 @runtime_checkable
@@ -127,14 +221,28 @@ class MemoryAuditSink:
 
 
 class JsonlAuditLog:
-    """An append-only JSONL audit log on disk.
+    """An append-only JSONL audit log on disk, with exactly one writer.
 
-    Opening an existing log continues its chain after checking that its last record is whole
-    and intact; a torn or altered tail is refused (run ``medvla-safety audit verify``).
+    Opening an existing log continues its chain after checking that its last record is whole,
+    canonical and intact (however long it is); a torn or altered tail is refused (run
+    ``medvla-safety audit verify``). The log is locked (``fcntl.flock``) while open: a second
+    writer, in this process or another, is refused.
+
+    Each record is written with one ``os.write``; if the write fails or is short, or the fsync
+    fails, the file is truncated back to the last whole record and the log refuses to write
+    until it is healthy again: the next ``append`` first checks that the file still ends at
+    that record, then writes an ``unrecorded`` record naming the sequence numbers that were
+    lost (so the chain and the sequence have no silent gap), then the new record.
 
     Args:
         path: The log file (created with its folder if missing).
         fsync: Also ``fsync`` after each record (slower; survives power loss).
+        key: Sign the log (at least 16 bytes, e.g. from :func:`read_key`): an HMAC on every
+            record and a signed checkpoint when the log is closed.
+
+    Raises:
+        AuditError: The log cannot be opened, is locked by another writer, or its tail is torn,
+            altered or signed with another key.
 
     Example:
         >>> import tempfile, pathlib
@@ -145,80 +253,217 @@ class JsonlAuditLog:
         >>> log.close()
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, fsync: bool = False) -> None:
+    _fd: int = -1
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        fsync: bool = False,
+        key: bytes | None = None,
+    ) -> None:
         self.path = Path(path)
         self.fsync = fsync
+        self._key = _check_key(key)
         self._lock = threading.Lock()
         self._prev = GENESIS
         self._last_seq = 0
+        self._size = 0  # bytes of whole records: where the file must end
+        self._broken: str | None = None  # why writing is refused, after a failed write
+        self._lost: list[int] = []  # sequence numbers of records that failed to be written
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            if self.path.exists() and self.path.stat().st_size > 0:
-                self._resume()
-            self._fh: IO[str] | None = open(self.path, "a", encoding="ascii", newline="\n")  # noqa: SIM115
+            flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC
+            fd = os.open(self.path, flags, 0o644)
         except OSError as exc:
             raise AuditError(f"cannot open audit log {self.path}: {exc}") from None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise AuditError(
+                    f"audit log {self.path} is already open for writing (another gate or "
+                    "process holds its lock); a log has exactly one writer: close the other "
+                    "or use another path"
+                ) from None
+            self._size = os.fstat(fd).st_size
+            if self._size > 0:
+                self._resume()
+        except OSError as exc:
+            os.close(fd)
+            raise AuditError(f"cannot open audit log {self.path}: {exc}") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        self._fd = fd
 
     def _resume(self) -> None:
-        with open(self.path, "rb") as fh:
-            fh.seek(0, os.SEEK_END)
-            size = fh.tell()
-            fh.seek(max(0, size - (1 << 20)))
-            tail = fh.read()
-        if not tail.endswith(b"\n"):
+        last_line = _last_line(self.path, self._size)
+        last = parse_record(last_line)
+        if isinstance(last, str):
             raise AuditError(
-                f"audit log {self.path} ends with a torn record (no final newline); "
-                "run 'medvla-safety audit verify' before appending"
+                f"audit log {self.path} ends with an unreadable record ({last}); "
+                "run 'medvla-safety audit verify'"
             )
-        last_line = tail.rstrip(b"\n").rsplit(b"\n", 1)[-1]
-        try:
-            last = json.loads(last_line)
-        except ValueError:
-            raise AuditError(f"audit log {self.path} ends with an unreadable record") from None
-        if not isinstance(last, dict) or record_hash(last) != last.get("hash"):
+        if record_hash(last) != last.get("hash"):
             raise AuditError(f"the last record of audit log {self.path} was altered")
+        if self._key is not None and last.get("mac") != record_mac(self._key, last["hash"]):
+            raise AuditError(
+                f"the last record of audit log {self.path} is not signed with this key "
+                "(written without a key, with another key, or forged)"
+            )
+        if self._key is None and "mac" in last:
+            raise AuditError(f"audit log {self.path} is signed: open it with its key")
         self._prev = str(last["hash"])
-        self._last_seq = int(last.get("seq", 0))
+        seq = last.get("seq", last.get("last_seq", 0))
+        self._last_seq = seq if isinstance(seq, int) and not isinstance(seq, bool) else 0
 
     @property
     def last_sequence(self) -> int:
         """The sequence number of the last record (0 for a new log)."""
         return self._last_seq
 
+    @property
+    def head(self) -> str:
+        """The hash of the last record: keep it elsewhere to check with ``audit verify --head``."""
+        return self._prev
+
+    @property
+    def healthy(self) -> bool:
+        """False after a failed write, until a later write finds the file whole again."""
+        return self._broken is None
+
     def append(self, record: Mapping[str, Any]) -> str:
-        """Chain, write and flush ``record`` (and fsync when asked); return its hash.
+        """Chain and write ``record`` whole (fsynced when asked); return its hash.
 
         Raises:
-            AuditError: When the record cannot be written; nothing may execute then.
+            AuditError: When the record cannot be written (nothing of it stays in the file),
+                or the log is closed or still unhealthy after an earlier failure; nothing may
+                execute then.
         """
         with self._lock:
-            if self._fh is None:
+            if self._fd < 0:
                 raise AuditError(f"audit log {self.path} is closed")
-            sealed = seal(record, self._prev)
-            line = canonical(sealed) + "\n"
+            seq = record.get("seq")
             try:
-                self._fh.write(line)
-                self._fh.flush()
-                if self.fsync:
-                    os.fsync(self._fh.fileno())
-            except (OSError, ValueError) as exc:
-                raise AuditError(f"cannot write audit log {self.path}: {exc}") from None
-            self._prev = str(sealed["hash"])
-            self._last_seq = int(sealed.get("seq", self._last_seq))
+                if self._broken is not None:
+                    self._heal()
+                self._write(record)
+            except AuditError:
+                if isinstance(seq, int) and not isinstance(seq, bool):
+                    self._lost.append(seq)
+                raise
             return self._prev
 
+    def _write(self, record: Mapping[str, Any]) -> None:
+        """Write one sealed record whole, or leave the file as it was and raise."""
+        sealed = seal(record, self._prev, self._key)
+        data = (canonical(sealed) + "\n").encode("ascii")
+        try:
+            n = os.write(self._fd, data)
+            if n != len(data):
+                raise OSError(f"short write: {n} of {len(data)} bytes (disk full?)")
+            if self.fsync:
+                os.fsync(self._fd)
+        except OSError as exc:
+            self._broken = f"{type(exc).__name__}: {exc}"
+            self._truncate_back()
+            raise AuditError(
+                f"cannot write audit log {self.path}: {exc}; the record was not written and "
+                "the log refuses to write until it is healthy"
+            ) from None
+        self._size += len(data)
+        self._prev = str(sealed["hash"])
+        seq = sealed.get("seq")
+        if isinstance(seq, int) and not isinstance(seq, bool):
+            self._last_seq = seq
+
+    def _truncate_back(self) -> None:
+        with contextlib.suppress(OSError):  # if it fails, _heal tries again before any write
+            os.ftruncate(self._fd, self._size)
+
+    def _heal(self) -> None:
+        """Make sure the file ends at the last whole record; record what was lost."""
+        try:
+            size = os.fstat(self._fd).st_size
+            if size > self._size:
+                os.ftruncate(self._fd, self._size)
+            elif size < self._size:
+                raise AuditError(
+                    f"audit log {self.path} was truncated under its writer "
+                    f"({size} bytes, {self._size} expected); run 'medvla-safety audit verify'"
+                )
+        except OSError as exc:
+            raise AuditError(
+                f"audit log {self.path} is unhealthy after a failed write ({self._broken}) "
+                f"and cannot be repaired: {exc}"
+            ) from None
+        if self._lost:
+            self._write(
+                {
+                    "v": 1,
+                    "kind": "unrecorded",
+                    "from": self._lost[0],
+                    "seq": self._lost[-1],
+                    "time": time.time(),
+                    "error": self._broken,
+                }
+            )
+            self._lost = []
+        self._broken = None
+
     def close(self) -> None:
-        """Flush and close the file (idempotent)."""
+        """Write the signed closing checkpoint (with a key), release the lock and close.
+
+        Idempotent.
+        """
         with self._lock:
-            if self._fh is not None:
-                try:
-                    self._fh.flush()
-                finally:
-                    self._fh.close()
-                    self._fh = None
+            if self._fd < 0:
+                return
+            try:
+                if self._key is not None and self._broken is None:
+                    checkpoint = {"v": 1, "kind": "checkpoint", "event": "close"}
+                    checkpoint |= {"last_seq": self._last_seq, "time": time.time()}
+                    self._write(checkpoint)
+            finally:
+                fd, self._fd = self._fd, -1
+                os.close(fd)  # releases the lock too
+
+    def __del__(self) -> None:
+        # release the descriptor and its lock if the log was never closed (no checkpoint)
+        if self._fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = -1
 
     def __enter__(self) -> JsonlAuditLog:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _last_line(path: Path, size: int, block: int = 1 << 16) -> bytes:
+    """The last line of a file of ``size`` bytes, without its newline, read backwards."""
+    with open(path, "rb") as fh:
+        fh.seek(size - 1)
+        if fh.read(1) != b"\n":
+            raise AuditError(
+                f"audit log {path} ends with a torn record (no final newline); "
+                "run 'medvla-safety audit verify' before appending"
+            )
+        end = pos = size - 1
+        pieces: list[bytes] = []
+        while pos > 0:
+            start = max(0, pos - block)
+            fh.seek(start)
+            chunk = fh.read(pos - start)
+            nl = chunk.rfind(b"\n")
+            if nl >= 0:
+                pieces.append(chunk[nl + 1 :])
+                break
+            pieces.append(chunk)
+            pos = start
+        line = b"".join(reversed(pieces))
+        assert len(line) <= end
+        return line

@@ -1,18 +1,34 @@
-"""Verifying an audit log: the first altered, reordered, missing or torn record."""
+"""Verifying an audit log: the first altered, reordered, missing, torn or forged record.
+
+Every line must be exactly the canonical form of its record. With the log's key, every record
+must carry its HMAC and the log must end with the signed checkpoint its writer wrote on
+closing, so a re-hashed forgery and a truncation are found; ``head`` (a hash kept elsewhere,
+e.g. :attr:`~medvla_safety.audit.JsonlAuditLog.head`) must be the hash of one of its records.
+"""
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from medvla_safety.audit.log import GENESIS, record_hash
+from medvla_safety.audit.log import GENESIS, parse_record, record_hash, record_mac
 
 __all__ = ["Problem", "VerifyResult", "verify_lines", "verify_log"]
 
-ProblemKind = Literal["torn", "malformed", "altered", "reordered", "missing", "unreadable"]
+ProblemKind = Literal[
+    "torn",
+    "malformed",
+    "noncanonical",
+    "altered",
+    "forged",
+    "reordered",
+    "missing",
+    "truncated",
+    "head",
+    "unreadable",
+]
 
 
 @dataclass(frozen=True)
@@ -20,9 +36,12 @@ class Problem:
     """The first problem found in a log.
 
     Attributes:
-        kind: ``torn`` (a partial last line), ``malformed`` (not a record), ``altered`` (its
-            hash does not match its content), ``reordered``, ``missing`` (a gap in the chain),
-            or ``unreadable`` (the file cannot be read).
+        kind: ``torn`` (a partial last line), ``malformed`` (not a record),
+            ``noncanonical`` (a record, but not written exactly in its canonical form: duplicate
+            keys, other escapes, spacing), ``altered`` (its hash does not match its content),
+            ``forged`` (with a key: its MAC is missing or wrong), ``reordered``, ``missing`` (a
+            gap in the chain), ``truncated`` (with a key: no closing checkpoint at the end),
+            ``head`` (the expected head is not in the log), or ``unreadable``.
         line: 1-based line number.
         sequence: The record's sequence number, when it has one.
         message: What was found, for people.
@@ -65,8 +84,16 @@ class VerifyResult:
         }
 
 
-def verify_lines(lines: list[bytes]) -> VerifyResult:
-    """Verify a log given as raw lines (each without its newline; the last may be torn)."""
+def verify_lines(
+    lines: list[bytes], *, key: bytes | None = None, head: str | None = None
+) -> VerifyResult:
+    """Verify a log given as raw lines (each with its newline; the last may be torn).
+
+    Args:
+        lines: The log's lines.
+        key: The log's key: check every record's MAC and the closing checkpoint.
+        head: A record hash kept outside the log: it must be in the log.
+    """
     prev, expect_seq = GENESIS, None
     kinds: Counter[str] = Counter()
     allowed = rejected = resets = 0
@@ -74,6 +101,8 @@ def verify_lines(lines: list[bytes]) -> VerifyResult:
     first_time = last_time = None
     count = 0
     by_hash: dict[str, int] = {}
+    last: dict[str, Any] | None = None
+    seq: int | None = None
 
     def fail(kind: ProblemKind, line: int, seq: int | None, msg: str) -> VerifyResult:
         return VerifyResult(
@@ -91,20 +120,24 @@ def verify_lines(lines: list[bytes]) -> VerifyResult:
 
     for i, raw in enumerate(lines, start=1):
         torn = i == len(lines) and not raw.endswith(b"\n")
-        text = raw.rstrip(b"\n")
+        text = raw[:-1] if raw.endswith(b"\n") else raw
         if not text.strip():
             return fail("malformed", i, None, "empty line")
-        try:
-            rec = json.loads(text)
-        except ValueError:
+        parsed = parse_record(text)
+        if isinstance(parsed, str):
             if torn:
                 return fail("torn", i, None, "the last record is incomplete (torn write)")
-            return fail("malformed", i, None, "not valid JSON")
-        if not isinstance(rec, dict) or "hash" not in rec or "prev" not in rec:
-            return fail("malformed", i, None, "not an audit record (no hash/prev)")
-        seq = rec.get("seq") if isinstance(rec.get("seq"), int) else None
+            kind_of: ProblemKind = "noncanonical" if "canonical" in parsed else "malformed"
+            if parsed.startswith("duplicate key"):
+                kind_of = "noncanonical"
+            return fail(kind_of, i, None, parsed)
+        rec = last = parsed
+        seq = rec.get("seq") if _is_int(rec.get("seq")) else None
         if record_hash(rec) != rec["hash"]:
             return fail("altered", i, seq, "the record's content does not match its hash")
+        if key is not None and rec.get("mac") != record_mac(key, str(rec["hash"])):
+            what = "has no MAC" if "mac" not in rec else "has a MAC that does not match"
+            return fail("forged", i, seq, f"the record {what} under this key")
         if torn:
             return fail("torn", i, seq, "the last record has no final newline (torn write)")
         if rec["prev"] != prev:
@@ -134,14 +167,17 @@ def verify_lines(lines: list[bytes]) -> VerifyResult:
                     "is not chained to it",
                 )
             return fail("missing", i, seq, "the chain is broken: the previous record is missing")
-        if expect_seq is not None and seq is not None and seq != expect_seq:
-            kind: ProblemKind = "reordered" if seq < expect_seq else "missing"
-            return fail(kind, i, seq, f"sequence {seq} where {expect_seq} was expected")
+        kind_name = str(rec.get("kind", "?"))
+        # an "unrecorded" record stands for the records from "from" to "seq" that failed
+        first = rec.get("from") if kind_name == "unrecorded" and _is_int(rec.get("from")) else seq
+        if expect_seq is not None and first is not None and first != expect_seq:
+            kind: ProblemKind = "reordered" if first < expect_seq else "missing"
+            return fail(kind, i, seq, f"sequence {first} where {expect_seq} was expected")
         by_hash[rec["hash"]] = i
         prev = rec["hash"]
-        expect_seq = seq + 1 if seq is not None else None
+        if seq is not None:  # a record without a sequence (a checkpoint) keeps the count going
+            expect_seq = seq + 1
         count += 1
-        kind_name = str(rec.get("kind", "?"))
         kinds[kind_name] += 1
         if kind_name == "decision":
             if rec.get("decision", {}).get("allowed") is True:
@@ -159,6 +195,22 @@ def verify_lines(lines: list[bytes]) -> VerifyResult:
             label = f"{spec.get('id')} {spec.get('version')} {str(spec.get('sha256'))[:12]}"
             if label not in specs:
                 specs.append(label)
+    if key is not None and (last is None or not _closing_checkpoint(last)):
+        return fail(
+            "truncated",
+            len(lines),
+            seq,
+            "the log does not end with its writer's signed closing checkpoint: it was "
+            "truncated after this line, or its writer stopped without closing (a crash)",
+        )
+    if head is not None and head not in by_hash:
+        return fail(
+            "head",
+            len(lines),
+            None,
+            f"no record has the expected head hash {head[:16]}…: the log was truncated "
+            "before it, or rewritten",
+        )
     return VerifyResult(
         True,
         count,
@@ -173,8 +225,18 @@ def verify_lines(lines: list[bytes]) -> VerifyResult:
     )
 
 
-def verify_log(path: str | Path) -> VerifyResult:
-    """Verify the audit log at ``path``.
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _closing_checkpoint(rec: dict[str, Any]) -> bool:
+    return rec.get("kind") == "checkpoint" and rec.get("event") == "close"
+
+
+def verify_log(
+    path: str | Path, *, key: bytes | None = None, head: str | None = None
+) -> VerifyResult:
+    """Verify the audit log at ``path`` (with its key and an expected head, when given).
 
     Example:
         >>> import tempfile, pathlib
@@ -189,7 +251,6 @@ def verify_log(path: str | Path) -> VerifyResult:
         data = Path(path).read_bytes()
     except OSError as exc:
         return VerifyResult(False, 0, Problem("unreadable", 0, None, f"cannot read: {exc}"))
-    if not data:
-        return VerifyResult(True, 0)
-    lines = data.splitlines(keepends=True)
-    return verify_lines(lines)
+    lines = data.split(b"\n")
+    lines = [line + b"\n" for line in lines[:-1]] + ([lines[-1]] if lines[-1] else [])
+    return verify_lines(lines, key=key, head=head)

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.audit import GENESIS, JsonlAuditLog, record_hash, verify_log
+from medvla_safety.audit import GENESIS, JsonlAuditLog, canonical, record_hash, verify_log
 from medvla_safety.errors import AuditError
 from tests.conftest import ready_state, triplet
 
@@ -59,7 +59,7 @@ def test_an_altered_and_rehashed_record_is_found(tmp_path: Path) -> None:
     records = [json.loads(x) for x in p.read_text().splitlines()]
     records[1]["decision"]["allowed"] = False
     records[1]["hash"] = record_hash(records[1])
-    rewrite(p, [json.dumps(r) for r in records])
+    rewrite(p, [canonical(r) for r in records])
     r = verify_log(p)
     assert r.problem is not None and (r.problem.kind, r.problem.line) == ("altered", 2)
 
