@@ -206,16 +206,22 @@ def specs() -> None:
 def audit_verify(
     log: Annotated[Path, typer.Argument(help="The JSONL audit log.")],
     fmt: FormatOpt = "table",
+    head: Annotated[
+        str | None, typer.Option(help="A record hash kept outside the log; it must be in it.")
+    ] = None,
+    key_file: Annotated[
+        Path | None, typer.Option(help="The log's key: check its MACs and closing checkpoint.")
+    ] = None,
 ) -> None:
     """Verify an audit log's hash chain.
 
-    Reports the first altered, reordered, missing or torn record. Exit 0 when intact, 1
-    otherwise.
+    Reports the first altered, non-canonical, forged, reordered, missing, truncated or torn
+    record. Exit 0 when intact, 1 otherwise.
     """
     _check_format(fmt)
-    from medvla_safety.audit import verify_log
+    from medvla_safety.audit import read_key, verify_log
 
-    result = verify_log(log)
+    result = verify_log(log, key=None if key_file is None else read_key(key_file), head=head)
     if fmt == "json":
         out.print_json(json.dumps(result.to_json()))
     elif result.ok:

@@ -7,7 +7,10 @@ from medvla_safety.audit.log import (
     MemoryAuditSink,
     canonical,
     json_safe,
+    parse_record,
+    read_key,
     record_hash,
+    record_mac,
     seal,
 )
 from medvla_safety.audit.verify import Problem, VerifyResult, verify_lines, verify_log
@@ -21,7 +24,10 @@ __all__ = [
     "VerifyResult",
     "canonical",
     "json_safe",
+    "parse_record",
+    "read_key",
     "record_hash",
+    "record_mac",
     "seal",
     "verify_lines",
     "verify_log",

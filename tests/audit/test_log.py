@@ -135,3 +135,139 @@ def test_an_altered_last_record_is_refused_on_open(tmp_path: Path) -> None:
     rewrite(p, lines)
     with pytest.raises(AuditError, match="altered"):
         JsonlAuditLog(p)
+
+
+def test_a_log_whose_last_record_is_huge_reopens(tmp_path: Path) -> None:
+    p = tmp_path / "a.jsonl"
+    with JsonlAuditLog(p) as log:
+        log.append({"seq": 1, "kind": "note"})
+        log.append({"seq": 2, "kind": "note", "blob": "x" * (3 << 20)})  # 3 MiB record
+    with JsonlAuditLog(p) as log:
+        assert log.last_sequence == 2
+        log.append({"seq": 3, "kind": "note"})
+    assert verify_log(p).ok and verify_log(p).records == 3
+
+
+def test_one_writer_per_log(tmp_path: Path, spec: Any) -> None:
+    p = tmp_path / "a.jsonl"
+    first = Gate.from_spec(spec, allow_unverified=True, audit=p)
+    with pytest.raises(AuditError, match="already open for writing"):
+        Gate.from_spec(spec, allow_unverified=True, audit=p)
+    with pytest.raises(AuditError, match="one writer"):
+        JsonlAuditLog(p)
+    first.check(ready_state(), triplet("E_STOP"))
+    first.close()
+    with JsonlAuditLog(p) as again:  # closing releases the lock
+        assert again.last_sequence == 1
+
+
+def test_another_process_is_refused(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    p = tmp_path / "a.jsonl"
+    code = "import sys; from medvla_safety.audit import JsonlAuditLog; JsonlAuditLog(sys.argv[1])"
+    with JsonlAuditLog(p):
+        r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True)
+        assert r.returncode != 0 and "already open for writing" in r.stderr
+    r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        (lambda line: line.replace('"kind":', '"kind":"x","kind":', 1), "duplicate key"),
+        (lambda line: line.replace('"note"', '"\\u006eote"'), "canonical"),
+        (lambda line: line.replace(",", ", ", 1), "canonical"),
+        (lambda line: line + " ", "canonical"),
+        (
+            lambda line: "{" + ",".join(sorted(line[1:-1].split(","), reverse=True)) + "}",
+            "canonical",
+        ),
+    ],
+    ids=["duplicate-key", "escape", "space", "trailing-space", "key-order"],
+)
+def test_only_canonical_lines_verify(tmp_path: Path, change: Any, why: str) -> None:
+    p = tmp_path / "a.jsonl"
+    with JsonlAuditLog(p) as log:
+        for i in (1, 2, 3):
+            log.append({"seq": i, "kind": "note"})
+    lines = p.read_text().splitlines()
+    lines[1] = change(lines[1])
+    rewrite(p, lines)
+    r = verify_log(p)
+    assert r.problem is not None and (r.problem.kind, r.problem.line) == ("noncanonical", 2)
+    assert why in r.problem.message and r.records == 1
+
+
+KEY = b"k" * 32
+
+
+def signed_log(path: Path, n: int = 4) -> str:
+    with JsonlAuditLog(path, key=KEY) as log:
+        for i in range(1, n + 1):
+            log.append({"seq": i, "kind": "decision", "decision": {"allowed": True}})
+        head = log.head
+    return head
+
+
+def test_a_signed_log_verifies_with_its_key(tmp_path: Path) -> None:
+    p = tmp_path / "a.jsonl"
+    signed_log(p)
+    assert verify_log(p, key=KEY).ok and verify_log(p).ok
+    r = verify_log(p, key=b"x" * 32)
+    assert r.problem is not None and (r.problem.kind, r.problem.line) == ("forged", 1)
+    with pytest.raises(AuditError, match="not signed with this key"):
+        JsonlAuditLog(p, key=b"x" * 32)
+    with pytest.raises(AuditError, match="open it with its key"):
+        JsonlAuditLog(p)
+    with JsonlAuditLog(p, key=KEY) as log:  # resumes after the checkpoint
+        assert log.last_sequence == 4
+        log.append({"seq": 5, "kind": "note"})
+    assert verify_log(p, key=KEY).ok
+
+
+def test_a_rehashed_forgery_is_found_with_the_key(tmp_path: Path) -> None:
+    p = tmp_path / "a.jsonl"
+    signed_log(p)
+    records = [json.loads(x) for x in p.read_text().splitlines()]
+    records[1]["decision"]["allowed"] = False  # forge, and re-hash the whole chain after it
+    prev = records[0]["hash"]
+    for rec in records[1:]:
+        rec["prev"] = prev
+        rec["hash"] = prev = record_hash(rec)
+    rewrite(p, [canonical(r) for r in records])
+    assert verify_log(p).ok  # without the key a full re-hash is undetectable
+    r = verify_log(p, key=KEY)
+    assert r.problem is not None and (r.problem.kind, r.problem.line) == ("forged", 2)
+
+
+def test_truncation_is_found_with_the_key_or_the_head(tmp_path: Path) -> None:
+    p = tmp_path / "a.jsonl"
+    head = signed_log(p)
+    assert verify_log(p, key=KEY, head=head).ok
+    lines = p.read_text().splitlines()
+    rewrite(p, lines[:-2])  # the last decision and the closing checkpoint are gone
+    assert verify_log(p).ok
+    r = verify_log(p, key=KEY)
+    assert r.problem is not None and r.problem.kind == "truncated"
+    r = verify_log(p, head=head)
+    assert r.problem is not None and r.problem.kind == "head"
+
+
+def test_the_cli_checks_the_key_and_the_head(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from medvla_safety.cli import app
+
+    p, key = tmp_path / "a.jsonl", tmp_path / "key"
+    key.write_bytes(KEY + b"\n")
+    head = signed_log(p)
+    runner = CliRunner()
+    args = ["audit", "verify", str(p), "--key-file", str(key), "--head", head]
+    assert runner.invoke(app, args).exit_code == 0
+    assert runner.invoke(app, [*args[:-1], "0" * 64]).exit_code == 1
+    rewrite(p, p.read_text().splitlines()[:-1])
+    r = runner.invoke(app, args[:5])
+    assert r.exit_code == 1 and "truncated" in r.output

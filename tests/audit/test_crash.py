@@ -1,0 +1,197 @@
+"""Crash consistency of the audit log, in the spirit of SQLite's crash tests.
+
+A writer process is killed (SIGKILL) at random points, with and without fsync; writes fail by
+injection (``os.write`` raising, writing short, ENOSPC after a partial write; ``os.fsync``
+failing); the disk fills up (a real file-size limit, so the kernel itself writes short). Each
+time the log verifies up to its last whole record, and every decision a caller saw returned is
+in it with its verdict; a decision that could not be recorded is a rejection and never
+surfaces later.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import random
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from medvla_safety.audit import JsonlAuditLog, verify_log
+from medvla_safety.errors import AuditError
+from tests.audit.workload import READY, assert_log_holds, make_gate, run, whole_records
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def writer(path: Path, fsync: bool, seed: int, n: int, *extra: str) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "tests.audit.workload", str(path), "1" if fsync else "0"]
+    return subprocess.Popen(
+        [*cmd, str(seed), str(n), *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def drain(proc: subprocess.Popen[bytes], into: list[dict[str, Any]]) -> threading.Thread:
+    """Read the writer's events as they come, so it never blocks on a full pipe."""
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.endswith(b"\n"):
+                into.append(json.loads(line))
+        proc.stdout.close()
+
+    t = threading.Thread(target=read, daemon=True)
+    t.start()
+    return t
+
+
+@pytest.mark.parametrize("fsync", [False, True], ids=["flush", "fsync"])
+def test_sigkill_at_random_points(tmp_path: Path, fsync: bool) -> None:
+    rng = random.Random(14 + fsync)
+    path = tmp_path / "audit.jsonl"
+    for generation in range(3):  # each writer resumes the log the one before was killed on
+        events: list[dict[str, Any]] = []
+        proc = writer(path, fsync, generation, 1_000_000)
+        reader = drain(proc, events)
+        deadline = time.monotonic() + 10
+        while len(events) < 2 and time.monotonic() < deadline:  # ready, and a first decision
+            time.sleep(0.002)
+        assert len(events) >= 2 and events[0]["kind"] == "ready", "the writer did not start"
+        time.sleep(rng.uniform(0.005, 0.08))
+        proc.kill()
+        proc.wait()
+        reader.join(5)
+        seen = [e for e in events if e["kind"] in ("decision", "reset")]
+        records = assert_log_holds(path, seen)
+        if verify_log(path).ok:
+            with JsonlAuditLog(path) as log:  # an intact log reopens where it stopped
+                assert log.last_sequence == max(r["seq"] for r in records if "seq" in r)
+        else:  # a torn last record: refused on reopening, the rest intact; cut it to go on
+            with pytest.raises(AuditError, match="torn"):
+                JsonlAuditLog(path)
+            data = path.read_bytes()
+            path.write_bytes(data[: data.rindex(b"\n") + 1])
+    assert verify_log(path).ok
+
+
+class Faults:
+    """An ``os.write``/``os.fsync`` that fail at random on the log's descriptor."""
+
+    def __init__(self, log: JsonlAuditLog, seed: int, rate: float = 0.15) -> None:
+        self.log, self.rng, self.rate = log, random.Random(seed), rate
+        self.real_write, self.real_fsync = os.write, os.fsync
+        self.injected: dict[str, int] = {"raise": 0, "short": 0, "enospc": 0, "fsync": 0}
+
+    def write(self, fd: int, data: bytes) -> int:
+        if fd != self.log._fd or self.rng.random() > self.rate:
+            return self.real_write(fd, data)
+        how = self.rng.choice(["raise", "short", "enospc"])
+        self.injected[how] += 1
+        if how == "raise":
+            raise OSError(errno.EIO, "injected I/O error")
+        cut = self.rng.randrange(1, len(data))
+        self.real_write(fd, data[:cut])
+        if how == "short":
+            return cut
+        raise OSError(errno.ENOSPC, "No space left on device (injected, after a partial write)")
+
+    def fsync(self, fd: int) -> None:
+        if fd == self.log._fd and self.rng.random() < self.rate / 3:
+            self.injected["fsync"] += 1
+            raise OSError(errno.EIO, "injected fsync failure")
+        self.real_fsync(fd)
+
+
+@pytest.mark.parametrize(("seed", "fsync"), [(1, True), (2, False), (3, False)])
+def test_injected_write_failures(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, seed: int, fsync: bool
+) -> None:
+    path = tmp_path / "audit.jsonl"
+    log = JsonlAuditLog(path, fsync=fsync)
+    gate = make_gate(log)
+    faults = Faults(log, seed)
+    seen: list[dict[str, Any]] = []
+    with monkeypatch.context() as m:
+        m.setattr(os, "write", faults.write)
+        m.setattr(os, "fsync", faults.fsync)
+        run(gate, 300, seed, seen.append)
+    gate.close()
+    assert all(n > 0 for how, n in faults.injected.items() if fsync or how != "fsync")
+    failed = [e for e in seen if e.get("audit_failed")]
+    assert failed, "no decision met a failed write"
+    records = assert_log_holds(path, seen)
+    assert verify_log(path).ok
+    assert any(r["kind"] == "unrecorded" for r in records)
+    with JsonlAuditLog(path) as again:  # and it reopens
+        assert again.last_sequence == records[-1]["seq"]
+
+
+def test_a_failed_write_latches_the_gate_until_the_log_is_healthy(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "audit.jsonl"
+    log = JsonlAuditLog(path)
+    gate = make_gate(log)
+    assert gate.check(READY, "<think></think><answer></answer><function>INSERT</function>").allowed
+    size = path.stat().st_size
+    real = os.write
+
+    def full(fd: int, data: bytes) -> int:
+        if fd == log._fd:
+            real(fd, data[:7])  # a partial record reaches the file, then the disk is full
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd, data)
+
+    insert = "<think></think><answer></answer><function>INSERT</function>"
+    with monkeypatch.context() as m:
+        m.setattr(os, "write", full)
+        d = gate.check(READY, insert)
+        assert not d.allowed and d.reasons[-1].check == "audit" and gate.latched
+        assert path.stat().st_size == size and not log.healthy  # nothing of it stays
+        assert not gate.check(READY, insert).allowed
+        with pytest.raises(AuditError):
+            gate.reset(operator="op", reason="disk still full")
+        assert gate.latched
+    # the disk has room again: the next record heals the log; the latch holds until a reset
+    later = gate.check(READY, insert)
+    assert not later.allowed and later.reasons[0].code == "awaiting-reset"
+    assert log.healthy
+    gate.reset(operator="op", reason="disk replaced")
+    assert gate.check(READY, insert).allowed
+    gate.close()
+    records = whole_records(path)
+    assert verify_log(path).ok
+    lost = [r for r in records if r["kind"] == "unrecorded"]
+    assert len(lost) == 1 and (lost[0]["from"], lost[0]["seq"]) == (2, 4)
+    assert "No space left" in lost[0]["error"]
+    assert [r["decision"]["allowed"] for r in records if r["kind"] == "decision"] == [
+        True,
+        False,
+        True,
+    ]
+
+
+def test_a_full_disk(tmp_path: Path) -> None:
+    # a real limit on the file's size: the kernel writes short, then refuses (EFBIG)
+    path = tmp_path / "audit.jsonl"
+    events: list[dict[str, Any]] = []
+    proc = writer(path, False, 7, 400, "30000")
+    reader = drain(proc, events)
+    assert proc.wait(30) == 0
+    reader.join(5)
+    assert events[-1]["kind"] == "done"
+    seen = [e for e in events if e["kind"] in ("decision", "reset")]
+    assert any(e.get("audit_failed") for e in seen), "the limit was never reached"
+    assert path.stat().st_size <= 30000
+    assert_log_holds(path, seen)
+    assert verify_log(path).ok  # no torn record: every short write was cut back
