@@ -15,19 +15,10 @@ import statistics
 import time
 from collections.abc import Callable
 
+from medvla_safety import load_spec
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, parse_proposal
 
-FUNCTIONS = frozenset(
-    [
-        "ADJUST_EXPOSURE",
-        "ADJUST_FOCUS",
-        "REINITIALIZE_RANGE",
-        "RESTART_CAMERA",
-        "E_STOP",
-        "ALIGN_NEEDLE",
-        "INSERT",
-    ]
-)
+FUNCTIONS = frozenset(load_spec("electrode-implantation-v1").function_names)
 CAP = DEFAULT_MAX_CHARS
 
 

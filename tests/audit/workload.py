@@ -18,22 +18,11 @@ from medvla_safety import Gate
 from medvla_safety.audit import JsonlAuditLog, verify_log
 from medvla_safety.errors import AuditError
 from medvla_safety.gate import Reason
+from tests.conftest import ready_state
 
 SPEC = Path(__file__).resolve().parents[2] / "specs" / "electrode_implantation.yaml"
 NOW = 1000.0
-READY: dict[str, Any] = {
-    "camera_ok": True,
-    "exposure": 0.5,
-    "focus": 0.8,
-    "range_initialized": True,
-    "err_x_um": 1.0,
-    "err_y_um": -2.0,
-    "estop_latched": False,
-    "phase": "aligning",
-    "inserted": False,
-    "rounds_used": 2,
-    "timestamp": NOW,
-}
+READY: dict[str, Any] = ready_state(timestamp=NOW)
 FUNCTIONS = ("INSERT", "ALIGN_NEEDLE", "E_STOP", "ADJUST_FOCUS", "NOT_A_FUNCTION")
 
 
