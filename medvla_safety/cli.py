@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from medvla_safety.certify.cli import certify_command
 from medvla_safety.errors import CertificateError, MedVLAError, SpecError
 from medvla_safety.gate.gate import quiet_gate_log
 
@@ -26,6 +27,7 @@ app = typer.Typer(
 )
 audit_app = typer.Typer(help="Audit logs: verify the hash chain.", no_args_is_help=True)
 app.add_typer(audit_app, name="audit")
+app.command("certify")(certify_command)
 
 out = Console()
 err = Console(stderr=True)

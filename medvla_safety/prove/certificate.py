@@ -21,9 +21,29 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from medvla_safety.errors import CertificateError
 from medvla_safety.prove.results import ProofReport, Verdict
 
-__all__ = ["CERTIFICATE_FORMAT", "Certificate", "CertifiedProperty", "check_certificate"]
+__all__ = [
+    "CERTIFICATE_FORMAT",
+    "Certificate",
+    "CertifiedPart",
+    "CertifiedProperty",
+    "check_certificate",
+]
 
 CERTIFICATE_FORMAT = "medvla-safety-certificate/1"
+
+
+class CertifiedPart(BaseModel):
+    """How one part of a verdict was proved: what ``medvla-safety certify`` re-checks."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    method: str
+    k: int | None = None
+    depth: int | None = None
+    core: list[str] = Field(default_factory=list)
+    simple_path: bool = False
+    invariant: str | None = None
 
 
 class CertifiedProperty(BaseModel):
@@ -37,6 +57,7 @@ class CertifiedProperty(BaseModel):
     k: int | None = None
     seconds: float = 0.0
     core: list[str] = Field(default_factory=list)
+    parts: list[CertifiedPart] = Field(default_factory=list)
 
 
 class Certificate(BaseModel):
@@ -76,6 +97,18 @@ class Certificate(BaseModel):
                     k=r.k,
                     seconds=round(r.seconds, 6),
                     core=list(r.core),
+                    parts=[
+                        CertifiedPart(
+                            name=h.name,
+                            method=h.method,
+                            k=h.k,
+                            depth=h.depth,
+                            core=list(h.core),
+                            simple_path=h.simple_path,
+                            invariant=h.invariant,
+                        )
+                        for h in r.parts
+                    ],
                 )
                 for r in report.results
             ],
@@ -93,6 +126,9 @@ class Certificate(BaseModel):
     def computed_hash(self) -> str:
         """sha256 of the canonical content, excluding ``content_sha256``."""
         body = self.model_dump(mode="json", exclude={"content_sha256"})
+        for prop in body["properties"]:
+            if not prop["parts"]:  # certificates written before proof parts keep their hash
+                del prop["parts"]
         text = json.dumps(body, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 

@@ -10,7 +10,7 @@ from medvla_safety._z3 import z3
 from medvla_safety.expr.nodes import Kind
 from medvla_safety.expr.text import to_text
 from medvla_safety.prove.engine import Prover, _Path
-from medvla_safety.prove.results import PropertyResult, Trace, TraceStep, Verdict
+from medvla_safety.prove.results import ProofPart, PropertyResult, Trace, TraceStep, Verdict
 from medvla_safety.prove.solver import make_solver
 from medvla_safety.spec.compiled import Property
 
@@ -30,10 +30,12 @@ def _from_k(
     bad: str,
     explain: Callable[[Trace], tuple[str, ...]] | None = None,
     negated: Any = None,
+    part: str = "main",
 ) -> PropertyResult:
     verdict, k, trace, core, reason = pv.k_induction(q, span, explain, negated)
     if verdict is Verdict.PROVED:
-        return _result(prop, verdict, f"{ok} (k-induction, k={k})", k=k, core=core)
+        hint = ProofPart(part, "k-induction", k=k, core=core)
+        return _result(prop, verdict, f"{ok} (k-induction, k={k})", k=k, core=core, parts=(hint,))
     if verdict is Verdict.REFUTED:
         assert trace is not None
         return _result(
@@ -154,8 +156,8 @@ def check_latch(pv: Prover, prop: Property) -> PropertyResult:
         )
 
     parts = [
-        _from_k(prop, pv, blocked, 0, "", "", explain_blocked, blocked_negated),
-        _from_k(prop, pv, holds, 1, "", "", explain_holds),
+        _from_k(prop, pv, blocked, 0, "", "", explain_blocked, blocked_negated, "blocked"),
+        _from_k(prop, pv, holds, 1, "", "", explain_holds, part="holds"),
     ]
     for r in parts:
         if r.verdict is Verdict.REFUTED:
@@ -187,6 +189,7 @@ def check_latch(pv: Prover, prop: Property) -> PropertyResult:
         f"{', '.join('operator:' + c for c in prop.cleared_by) or 'nothing'} clears it",
         k=max(ks) if ks else None,
         core=core,
+        parts=tuple(h for r in parts for h in r.parts),
     )
 
 
@@ -194,6 +197,7 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
     enc, spec = pv.enc, pv.spec
     depth = prop.depth if prop.depth is not None else pv.options.bmc_depth
     witnesses: dict[str, Trace] = {}
+    hints: list[ProofPart] = []
     problems: list[str] = []
     unknown: list[str] = []
     first_trace: Trace | None = None
@@ -217,14 +221,16 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
         if res != z3.sat:
             unknown.append(f"{name}: {solver.reason_unknown()}")
             continue
+        hints.append(ProofPart(f"satisfiable:{name}", "sat"))
 
         # 2. enabled in some reachable state
         def enabled(p: _Path, i: int, a: Any = action) -> Any:
             return enc.guard(a, p.state(i))
 
-        verdict, trace, _found, why = pv.find(enabled, depth)
+        verdict, trace, found, why = pv.find(enabled, depth)
         if trace is not None:
             witnesses[name] = trace
+            hints.append(ProofPart(f"witness:{name}", "witness", depth=found))
             continue
         if verdict is Verdict.PROVED:
             problems.append(f"{name}: dead (never enabled in any reachable state; proved)")
@@ -256,6 +262,7 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
         f"{longest} step(s)); no guard is contradictory",
         witnesses=witnesses,
         depth=depth,
+        parts=tuple(hints),
     )
 
 
@@ -277,6 +284,7 @@ def check_reachable(pv: Prover, prop: Property) -> PropertyResult:
             f"reachable in {found} step(s): {' → '.join(trace.actions) or 'initially'}",
             trace=trace,
             depth=found,
+            parts=(ProofPart("witness", "witness", depth=found),),
         )
     if verdict is Verdict.PROVED:
         return _result(
@@ -312,7 +320,15 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
         )
 
     parts = [
-        _from_k(prop, pv, nonneg, 0, "", "the measure is negative in a non-terminal state"),
+        _from_k(
+            prop,
+            pv,
+            nonneg,
+            0,
+            "",
+            "the measure is negative in a non-terminal state",
+            part="nonneg",
+        ),
         _from_k(
             prop,
             pv,
@@ -320,6 +336,7 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
             1,
             "",
             "a step from a non-terminal state does not decrease the measure",
+            part="decreases",
         ),
     ]
     bound_note = ""
@@ -341,6 +358,11 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
             )
         else:
             bound_note = f" within {prop.within} decisions"
+            parts.append(
+                _result(
+                    prop, Verdict.PROVED, "", parts=(ProofPart("bound", "init", core=bound.core),)
+                )
+            )
     for part in parts:
         if part.verdict is Verdict.REFUTED:
             return part
@@ -354,6 +376,7 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
         f"every run reaches a terminal state{bound_note} (ranking function {to_text(meas)})",
         core=core,
         k=max((r.k or 0) for r in parts),
+        parts=tuple(h for r in parts for h in r.parts),
     )
 
 
@@ -412,6 +435,7 @@ def wf_assumptions(pv: Prover) -> PropertyResult:
             "wf:assumptions-consistent",
             Verdict.PROVED,
             "the domains and assumptions admit at least one state",
+            parts=(ProofPart("main", "sat"),),
         )
     if res == z3.unsat:
         core = tuple(sorted(_track_name(pv, c) for c in solver.unsat_core()))
@@ -438,6 +462,7 @@ def wf_init(pv: Prover) -> PropertyResult:
             Verdict.PROVED,
             "an initial state exists",
             trace=pv.base.trace(r.model, 1, "witness"),
+            parts=(ProofPart("main", "witness", depth=0),),
         )
     if r.result == z3.unsat:
         return _wf(
@@ -607,11 +632,13 @@ def wf_environment(pv: Prover) -> PropertyResult:
             "undecided (quantified check)",
             reason_unknown="; ".join(undecided),
         )
+    lemmas = tuple(sorted(f"lemma:{name}" for name, _ in pv.ind.lemmas))
     return _wf(
         pid,
         Verdict.PROVED,
         "from every state, every enabled action has a next state the environment "
         "allows (no step is blocked, so no property holds vacuously)",
+        parts=(ProofPart("main", "steps-complete", core=lemmas),),
     )
 
 

@@ -10,7 +10,15 @@ from typing import Any
 
 from medvla_safety.expr.text import format_value
 
-__all__ = ["ProofReport", "PropertyResult", "Trace", "TraceStep", "Verdict", "plain_value"]
+__all__ = [
+    "ProofPart",
+    "ProofReport",
+    "PropertyResult",
+    "Trace",
+    "TraceStep",
+    "Verdict",
+    "plain_value",
+]
 
 
 class Verdict(StrEnum):
@@ -114,6 +122,34 @@ class Trace:
 
 
 @dataclass(frozen=True)
+class ProofPart:
+    """How one part of a PROVED verdict was obtained: the hint an independent checker needs.
+
+    Attributes:
+        name: The part (``main``; ``blocked``/``holds`` of a latch; ``nonneg``/``decreases``/
+            ``bound`` of a termination proof; ``satisfiable:F``/``witness:F`` of ``live``).
+        method: ``k-induction``, ``invariant`` (an inductive invariant found by the
+            prover, in ``invariant``), ``witness`` (a path of ``depth`` steps from an initial
+            state), ``sat`` (a state exists) or ``steps-complete``.
+        k: The induction depth (``k-induction``).
+        depth: The witness depth (``witness``).
+        core: The named parts of the spec the proof relied on (lemmas included).
+        simple_path: The induction step assumed the k+1 states pairwise distinct.
+        invariant: For ``invariant``: an SMT-LIB 2 Boolean term over the state variables
+            (written ``|x|``) that holds initially, is preserved by every step and implies
+            the property.
+    """
+
+    name: str
+    method: str
+    k: int | None = None
+    depth: int | None = None
+    core: tuple[str, ...] = ()
+    simple_path: bool = False
+    invariant: str | None = None
+
+
+@dataclass(frozen=True)
 class PropertyResult:
     """The verdict on one property, with the evidence.
 
@@ -132,6 +168,9 @@ class PropertyResult:
         reason_unknown: The solver's reason, for UNKNOWN.
         hazards: Hazards this property addresses.
         requirement: The requirement it checks.
+        parts: For PROVED results, how each part was proved (the certify step's hints).
+        rational_only: For REFUTED results, the counterexample needs values no float has
+            (it exists over the rationals only; the runtime gate, fed floats, never meets it).
     """
 
     id: str
@@ -147,6 +186,13 @@ class PropertyResult:
     reason_unknown: str | None = None
     hazards: tuple[str, ...] = ()
     requirement: str | None = None
+    parts: tuple[ProofPart, ...] = ()
+    rational_only: bool = False
+
+    @property
+    def assumptions(self) -> tuple[str, ...]:
+        """The assumptions (``assume:…``) and environment rules (``env:…``) the proof used."""
+        return tuple(c for c in self.core if c.startswith(("assume:", "env:")))
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
@@ -164,6 +210,7 @@ class PropertyResult:
             "reason_unknown": self.reason_unknown,
             "hazards": list(self.hazards),
             "requirement": self.requirement,
+            "rational_only": self.rational_only,
         }
 
 

@@ -1,0 +1,452 @@
+"""The proof obligations of a certificate, as SMT-LIB 2 scripts, from the checker's own reading.
+
+For every PROVED verdict the certificate says how each part was proved (k-induction at some
+k with an unsat core, an inductive invariant, a witness of some depth). The checker reads the
+property's meaning from the spec itself (docs/prover.md, "Property kinds") and writes the
+obligations that together imply it:
+
+- **k-induction** at k: the *base* — no path of 0…k steps from an initial state violates
+  the property — and the *step* — k consecutive states (steps) that satisfy it, the lemmas
+  named in the core and only the spec parts named in the core, cannot be followed by a
+  violation. Lemmas must be PROVED properties whose own proofs do not depend on this one.
+- **invariant** I: *initiation* (initial states satisfy I), *consecution* (a step from a
+  state satisfying I and the core's lemmas ends in one satisfying I) and the *property*
+  obligation (I implies the property).
+- **witness** at depth d: a path of d steps from an initial state reaching the goal exists.
+- **sat**: a state exists (``wf:assumptions-consistent``, satisfiable guards).
+
+Every ``unsat`` obligation that holds rules out a counterexample; every ``sat`` one exhibits
+a witness.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Collection
+from dataclasses import dataclass
+from typing import Literal
+
+from medvla_safety.certify.smtlib import Script, Writer, conj, disj
+from medvla_safety.expr.nodes import Kind
+from medvla_safety.prove.certificate import Certificate, CertifiedPart, CertifiedProperty
+from medvla_safety.spec.compiled import Property, Spec
+
+__all__ = ["Obligation", "Plan", "plan"]
+
+Expect = Literal["sat", "unsat"]
+
+
+@dataclass(frozen=True)
+class Obligation:
+    """One SMT-LIB query and the answer that discharges it."""
+
+    property_id: str
+    part: str
+    role: str
+    expect: Expect
+    script: str
+
+    @property
+    def id(self) -> str:
+        """``property/part/role``."""
+        return f"{self.property_id}/{self.part}/{self.role}"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The obligations of a certificate, and the PROVED parts that could not be written out."""
+
+    obligations: tuple[Obligation, ...]
+    untrusted: tuple[str, ...]
+
+
+# A property part at position i of a path: (span, Q(script, i), negation(script, i, core)).
+Q = Callable[[Script, int], str]
+Neg = Callable[[Script, int, Collection[str]], str]
+
+
+@dataclass(frozen=True)
+class _Meaning:
+    span: int
+    q: Q
+    neg: Neg
+
+
+def _at(lemma: Callable[[str], str]) -> Q:
+    return lambda sc, i: lemma(sc.tag(i))
+
+
+def _not(q: Q) -> Neg:
+    return lambda sc, i, core: f"(not {q(sc, i)})"
+
+
+class _Reader:
+    """What each property kind means, read from the spec."""
+
+    def __init__(self, spec: Spec) -> None:
+        self.spec = spec
+        self.w = Writer(spec)
+
+    def lemma(self, prop: Property) -> Callable[[str], str] | None:
+        """The state invariant a PROVED property contributes (None: not a state property)."""
+        w, fns = self.w, self.spec.functions
+        if prop.kind == "invariant" and prop.condition is not None:
+            cond = prop.condition
+            return lambda t: w.term(cond, t)
+        if prop.kind == "action" and prop.function and prop.condition is not None:
+            act, cond = fns[prop.function], prop.condition
+            return lambda t: f"(=> {w.guard(act, t)} {w.term(cond, t)})"
+        if prop.kind == "always_enabled" and prop.function:
+            act = fns[prop.function]
+            return lambda t: w.guard(act, t)
+        if prop.kind == "latch" and prop.flag:
+            others = [a for n, a in fns.items() if n not in prop.allowed]
+            flag = prop.flag
+            return lambda t: (
+                f"(=> {w.var(t, flag)} {conj([f'(not {w.guard(a, t)})' for a in others])})"
+            )
+        return None
+
+    def meaning(self, prop: Property, part: str) -> _Meaning | None:
+        """The k-induction form of one part of a property."""
+        w, fns = self.w, self.spec.functions
+        kind = prop.kind
+        lemma = self.lemma(prop)
+        state_kind = kind in ("invariant", "always_enabled") or (kind, part) == ("latch", "blocked")
+        if state_kind and lemma is not None:
+            q = _at(lemma)
+            if kind == "latch":
+                flag = prop.flag or ""
+                others = [a for n, a in fns.items() if n not in prop.allowed]
+
+                def neg(sc: Script, i: int, core: Collection[str]) -> str:
+                    t = sc.tag(i)
+                    return f"(and {w.var(t, flag)} {disj([w.guard(a, t, core) for a in others])})"
+
+                return _Meaning(0, q, neg)
+            return _Meaning(0, q, _not(q))
+        if kind == "action" and part == "main" and lemma is not None:
+            act, cond = fns[prop.function or ""], prop.condition
+            assert cond is not None
+            return _Meaning(
+                0,
+                _at(lemma),
+                lambda sc, i, core: (
+                    f"(and {w.guard(act, sc.tag(i), core)} (not {w.term(cond, sc.tag(i))}))"
+                ),
+            )
+        if kind == "latch" and part == "holds":
+            flag, clearers = prop.flag or "", [f"operator:{c}" for c in prop.cleared_by]
+
+            def holds(sc: Script, i: int) -> str:
+                pre, post = sc.tag(i), sc.tag(i + 1)
+                cleared = disj([w.taken(pre, c) for c in clearers])
+                return f"(=> (and {w.var(pre, flag)} (not {cleared})) {w.var(post, flag)})"
+
+            return _Meaning(1, holds, _not(holds))
+        if kind == "step" and part == "main":
+            rel = prop.condition
+            assert rel is not None
+
+            def step(sc: Script, i: int) -> str:
+                body = w.term(rel, sc.tag(i), sc.tag(i + 1))
+                if prop.function is None:
+                    return body
+                return f"(=> {w.taken(sc.tag(i), prop.function)} {body})"
+
+            return _Meaning(1, step, _not(step))
+        if kind == "terminates" and part in ("nonneg", "decreases"):
+            terminal, measure = prop.condition, prop.measure
+            assert terminal is not None and measure is not None
+            if part == "nonneg":
+
+                def positive(sc: Script, i: int) -> str:
+                    t = sc.tag(i)
+                    return f"(=> (not {w.term(terminal, t)}) (>= {w.term(measure, t)} 0))"
+
+                return _Meaning(0, positive, _not(positive))
+            operators = [a.label for a in self.spec.operator.values()]
+
+            def decreases(sc: Script, i: int) -> str:
+                pre, post = sc.tag(i), sc.tag(i + 1)
+                by_operator = disj([w.taken(pre, lbl) for lbl in operators])
+                return (
+                    f"(=> (and (not {w.term(terminal, pre)}) (not {by_operator})) "
+                    f"(or {w.term(terminal, post)} "
+                    f"(< {w.term(measure, post)} {w.term(measure, pre)})))"
+                )
+
+            return _Meaning(1, decreases, _not(decreases))
+        if kind == "well-formed" and prop.id == "wf:effects-in-domain":
+            return _Meaning(0, self._effects_in_domain, _not(self._effects_in_domain))
+        return None
+
+    def _effects_in_domain(self, sc: Script, i: int) -> str:
+        w, t = self.w, sc.tag(i)
+        conds = []
+        for action in self.spec.actions:
+            obligations = []
+            for e in action.effects:
+                v = self.spec.variables[e.var]
+                if v.type.kind not in (Kind.INT, Kind.REAL) or v.lo is None or v.hi is None:
+                    continue
+                values = [w.term(x, t) for x in e.exprs]
+                if e.kind in ("set", "one_of"):
+                    obligations += [w.in_domain(v, x) or "true" for x in values]
+                elif e.kind == "between":
+                    lo, hi = values
+                    dlo, dhi = w.literal(v.lo, v.type), w.literal(v.hi, v.type)
+                    obligations.append(
+                        f"(and (<= {lo} {hi}) (<= (ite (>= {lo} {dlo}) {lo} {dlo}) "
+                        f"(ite (<= {hi} {dhi}) {hi} {dhi})))"
+                    )
+            if obligations:
+                conds.append(f"(=> {w.guard(action, t)} {conj(obligations)})")
+        return conj(conds)
+
+
+class _Planner:
+    def __init__(self, spec: Spec, cert: Certificate) -> None:
+        self.spec = spec
+        self.cert = cert
+        self.reader = _Reader(spec)
+        self.w = self.reader.w
+        self.props: dict[str, Property] = {p.id: p for p in spec.properties}
+        for wf in ("wf:assumptions-consistent", "wf:init-satisfiable", "wf:effects-in-domain"):
+            self.props[wf] = Property(id=wf, kind="well-formed")
+        self.props["wf:steps-complete"] = Property(id="wf:steps-complete", kind="well-formed")
+        self.certified = {p.id: p for p in cert.properties}
+        self.out: list[Obligation] = []
+        self.untrusted: list[str] = []
+
+    # ---- lemmas ---------------------------------------------------------------------------
+    def lemma_deps(self, pid: str) -> set[str]:
+        cp = self.certified.get(pid)
+        if cp is None:
+            return set()
+        return {c[len("lemma:") :] for h in cp.parts for c in h.core if c.startswith("lemma:")}
+
+    def lemma_problem(self, pid: str, core: Collection[str]) -> str | None:
+        """Why the lemmas in ``core`` may not be used by ``pid`` (None: they may)."""
+        for c in core:
+            if not c.startswith("lemma:"):
+                continue
+            name = c[len("lemma:") :]
+            lp = self.certified.get(name)
+            prop = self.props.get(name)
+            if lp is None or lp.verdict != "PROVED" or prop is None:
+                return f"lemma {name!r} is not a PROVED property of this spec"
+            if self.reader.lemma(prop) is None:
+                return f"lemma {name!r} is not a state property"
+            seen, todo = set(), [name]
+            while todo:
+                cur = todo.pop()
+                if cur == pid:
+                    return f"lemma {name!r} depends on {pid!r} (circular proof)"
+                if cur in seen:
+                    continue
+                seen.add(cur)
+                todo.extend(self.lemma_deps(cur))
+        return None
+
+    def assert_lemmas(self, sc: Script, core: Collection[str], n: int) -> None:
+        for c in sorted(core):
+            if c.startswith("lemma:"):
+                lemma = self.reader.lemma(self.props[c[len("lemma:") :]])
+                assert lemma is not None
+                sc.each(n, lemma)
+
+    # ---- obligations ----------------------------------------------------------------------
+    def add(self, pid: str, part: str, role: str, expect: Expect, sc: Script) -> None:
+        self.out.append(Obligation(pid, part, role, expect, sc.text()))
+
+    def distinct(self, sc: Script, n: int) -> None:
+        """Simple-path constraints: the n states are pairwise different."""
+        names = list(self.spec.variables)
+        for i in range(n):
+            for j in range(i + 1, n):
+                same = conj(
+                    [f"(= {self.w.var(sc.tag(i), x)} {self.w.var(sc.tag(j), x)})" for x in names]
+                )
+                sc.add(f"(not {same})")
+
+    def k_induction(self, pid: str, h: CertifiedPart, m: _Meaning) -> None:
+        k = h.k if h.k is not None else -1
+        if k < 0:
+            self.untrusted.append(f"{pid}/{h.name}: k-induction without k")
+            return
+        for j in range(k + 1):
+            sc = Script(self.w)
+            sc.states(j + 1 + m.span, init=True)
+            sc.add(f"(not {m.q(sc, j)})")
+            self.add(pid, h.name, f"base {j}", "unsat", sc)
+        sc = Script(self.w, keep=set(h.core))
+        n = k + 1 + m.span
+        sc.states(n, init=False)
+        self.assert_lemmas(sc, h.core, n)
+        if h.simple_path:
+            self.distinct(sc, n)
+        for i in range(k):
+            sc.add(m.q(sc, i))
+        sc.add(m.neg(sc, k, h.core))
+        self.add(pid, h.name, f"step k={k}", "unsat", sc)
+
+    def invariant(self, pid: str, h: CertifiedPart, m: _Meaning) -> None:
+        if h.invariant is None or m.span != 0:
+            self.untrusted.append(f"{pid}/{h.name}: an invariant proof without an invariant")
+            return
+        names = [(n, self.w.sort(v.type)) for n, v in self.spec.variables.items()]
+        params = " ".join(f"(|{n}| {s})" for n, s in names)
+        define = f"(define-fun |Inv| ({params}) Bool {h.invariant})"
+
+        def inv(sc: Script, i: int) -> str:
+            args = " ".join(self.w.var(sc.tag(i), n) for n, _ in names)
+            return f"(|Inv| {args})"
+
+        sc = Script(self.w)
+        sc.lines.append(define)
+        sc.states(1, init=True)
+        sc.add(f"(not {inv(sc, 0)})")
+        self.add(pid, h.name, "initiation", "unsat", sc)
+        sc = Script(self.w, keep=set(h.core))
+        sc.lines.append(define)
+        sc.states(2, init=False)
+        self.assert_lemmas(sc, h.core, 2)
+        sc.add(inv(sc, 0))
+        sc.add(f"(not {inv(sc, 1)})")
+        self.add(pid, h.name, "consecution", "unsat", sc)
+        sc = Script(self.w, keep=set(h.core))
+        sc.lines.append(define)
+        sc.states(1, init=False)
+        self.assert_lemmas(sc, h.core, 1)
+        sc.add(inv(sc, 0))
+        sc.add(m.neg(sc, 0, h.core))
+        self.add(pid, h.name, "property", "unsat", sc)
+
+    def witness(self, pid: str, h: CertifiedPart, goal: Callable[[str], str]) -> None:
+        if h.depth is None:
+            self.untrusted.append(f"{pid}/{h.name}: a witness without a depth")
+            return
+        sc = Script(self.w)
+        sc.states(h.depth + 1, init=True)
+        sc.add(goal(sc.tag(h.depth)))
+        self.add(pid, h.name, f"witness depth {h.depth}", "sat", sc)
+
+    def part(self, prop: Property, h: CertifiedPart) -> None:
+        pid = prop.id
+        problem = self.lemma_problem(pid, h.core)
+        if problem is not None:
+            self.untrusted.append(f"{pid}/{h.name}: {problem}")
+            return
+        w = self.w
+        if h.method in ("k-induction", "invariant"):
+            m = self.reader.meaning(prop, h.name)
+            if m is None:
+                self.untrusted.append(f"{pid}/{h.name}: no {h.method} reading of this part")
+            elif h.method == "k-induction":
+                self.k_induction(pid, h, m)
+            else:
+                self.invariant(pid, h, m)
+            return
+        if h.method == "witness":
+            if prop.kind == "live" and h.name.startswith("witness:"):
+                act = self.spec.functions.get(h.name[len("witness:") :])
+                if act is not None and act.name in prop.functions:
+                    self.witness(pid, h, functools.partial(w.guard, act))
+                    return
+            if prop.kind == "reachable" and prop.condition is not None:
+                goal = prop.condition
+                self.witness(pid, h, lambda t: w.term(goal, t))
+                return
+            if pid == "wf:init-satisfiable":
+                self.witness(pid, h, lambda t: "true")
+                return
+        if h.method == "sat":
+            sc = Script(w)
+            sc.states(1, init=False)
+            if prop.kind == "live" and h.name.startswith("satisfiable:"):
+                act = self.spec.functions.get(h.name[len("satisfiable:") :])
+                if act is not None and act.name in prop.functions:
+                    sc.add(w.guard(act, sc.tag(0)))
+                    self.add(pid, h.name, "satisfiable", "sat", sc)
+                    return
+            if pid == "wf:assumptions-consistent":
+                self.add(pid, h.name, "a state exists", "sat", sc)
+                return
+        if h.method == "init" and prop.kind == "terminates" and prop.within is not None:
+            assert prop.measure is not None
+            sc = Script(w)
+            sc.states(1, init=True)
+            sc.add(f"(> {w.term(prop.measure, sc.tag(0))} {prop.within})")
+            self.add(pid, h.name, "initial measure", "unsat", sc)
+            return
+        if h.method == "steps-complete" and pid == "wf:steps-complete":
+            self.steps_complete(pid, h)
+            return
+        self.untrusted.append(f"{pid}/{h.name}: no reading of method {h.method!r}")
+
+    def steps_complete(self, pid: str, h: CertifiedPart) -> None:
+        """From every state, every enabled action has a next state the environment allows."""
+        w = self.w
+        sc = Script(w)
+        sc.lines += w.declare("s0", with_action=True) + w.declare("m0", with_action=False)
+        sc.assert_named(w.state_facts("s0"))
+        self.assert_lemmas(sc, h.core, 1)
+        sc.assert_named(w.guards("s0"))
+        sc.assert_named(w.effects("s0", "m0"))
+        post = [(w.var("s1", n), w.sort(v.type)) for n, v in self.spec.variables.items()]
+        body = conj([t for _, t in (*w.environment("m0", "s1"), *w.state_facts("s1"))])
+        bound = " ".join(f"({x} {s})" for x, s in post)
+        sc.add(f"(not (exists ({bound}) {body}))")
+        self.add(pid, h.name, "no blocked step", "unsat", sc)
+
+    def run(self) -> Plan:
+        for cp in self.cert.properties:
+            if cp.verdict != "PROVED":
+                continue
+            prop = self.props.get(cp.id)
+            if prop is None:
+                self.untrusted.append(f"{cp.id}: not a property of this spec")
+                continue
+            self.property(prop, cp)
+        return Plan(tuple(self.out), tuple(self.untrusted))
+
+    def property(self, prop: Property, cp: CertifiedProperty) -> None:
+        if not cp.parts:
+            self.untrusted.append(f"{cp.id}: the certificate says PROVED but not how")
+            return
+        expected = _expected_parts(prop, self.spec)
+        names = [h.name for h in cp.parts]
+        if expected is not None and sorted(names) != sorted(expected):
+            self.untrusted.append(
+                f"{cp.id}: parts {sorted(names)} do not cover the property ({sorted(expected)})"
+            )
+            return
+        for h in cp.parts:
+            self.part(prop, h)
+
+
+def _expected_parts(prop: Property, spec: Spec) -> list[str] | None:
+    """The parts whose proofs together prove the property (None: one part, ``main``)."""
+    if prop.kind == "latch":
+        return ["blocked", "holds"]
+    if prop.kind == "terminates":
+        return ["nonneg", "decreases"] + (["bound"] if prop.within is not None else [])
+    if prop.kind == "live":
+        return [f"{p}:{f}" for f in prop.functions for p in ("satisfiable", "witness")]
+    if prop.kind == "reachable":
+        return ["witness"]
+    return ["main"]
+
+
+def plan(spec: Spec, cert: Certificate) -> Plan:
+    """Every obligation of ``cert``'s PROVED verdicts about ``spec``.
+
+    Args:
+        spec: The spec the certificate is for (its hash is checked by the caller).
+        cert: The certificate.
+
+    Returns:
+        The obligations, and the PROVED parts the checker could not write out (untrusted).
+    """
+    return _Planner(spec, cert).run()
