@@ -155,14 +155,14 @@ class _Reader:
                 return f"(=> {w.taken(sc.tag(i), prop.function)} {body})"
 
             return _Meaning(1, step, _not(step))
-        if kind == "terminates" and part in ("nonneg", "decreases"):
+        if kind == "terminates" and part in ("positive", "decreases"):
             terminal, measure = prop.condition, prop.measure
             assert terminal is not None and measure is not None
-            if part == "nonneg":
+            if part == "positive":
 
                 def positive(sc: Script, i: int) -> str:
                     t = sc.tag(i)
-                    return f"(=> (not {w.term(terminal, t)}) (>= {w.term(measure, t)} 0))"
+                    return f"(=> (not {w.term(terminal, t)}) (>= {w.term(measure, t)} 1))"
 
                 return _Meaning(0, positive, _not(positive))
             operators = [a.label for a in self.spec.operator.values()]
@@ -431,7 +431,7 @@ def _expected_parts(prop: Property, spec: Spec) -> list[str] | None:
     if prop.kind == "latch":
         return ["blocked", "holds"]
     if prop.kind == "terminates":
-        return ["nonneg", "decreases"] + (["bound"] if prop.within is not None else [])
+        return ["positive", "decreases"] + (["bound"] if prop.within is not None else [])
     if prop.kind == "live":
         return [f"{p}:{f}" for f in prop.functions for p in ("satisfiable", "witness")]
     if prop.kind == "reachable":

@@ -307,9 +307,12 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
     enc, term_expr, meas = pv.enc, prop.condition, prop.measure
     operator_labels = [enc.label_of[a.label] for a in pv.spec.operator.values()]
 
-    def nonneg(p: _Path, i: int) -> Any:
+    # The measure is at least 1 in every non-terminal state: with it at most N initially and
+    # falling by at least 1 each decision, no non-terminal state is left after N decisions
+    # (>= 0 would allow one with measure 0, a decision too late).
+    def positive(p: _Path, i: int) -> Any:
         s = p.state(i)
-        return z3.Implies(z3.Not(enc.term(term_expr, s)), enc.term(meas, s) >= 0)
+        return z3.Implies(z3.Not(enc.term(term_expr, s)), enc.term(meas, s) >= 1)
 
     def decreases(p: _Path, i: int) -> Any:
         pre, post, act = p.state(i), p.state(i + 1), p.action(i)
@@ -323,11 +326,11 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
         _from_k(
             prop,
             pv,
-            nonneg,
+            positive,
             0,
             "",
-            "the measure is negative in a non-terminal state",
-            part="nonneg",
+            "the measure is below 1 in a non-terminal state",
+            part="positive",
         ),
         _from_k(
             prop,

@@ -126,7 +126,7 @@ class ProofPart:
     """How one part of a PROVED verdict was obtained: the hint an independent checker needs.
 
     Attributes:
-        name: The part (``main``; ``blocked``/``holds`` of a latch; ``nonneg``/``decreases``/
+        name: The part (``main``; ``blocked``/``holds`` of a latch; ``positive``/``decreases``/
             ``bound`` of a termination proof; ``satisfiable:F``/``witness:F`` of ``live``).
         method: ``k-induction``, ``invariant`` (an inductive invariant found by the
             prover, in ``invariant``), ``witness`` (a path of ``depth`` steps from an initial
