@@ -582,8 +582,7 @@ def wf_environment(pv: Prover) -> PropertyResult:
     for a in pv.spec.actions:
         for clause_name, c in enc.guard_clauses(a, pre):
             enc.assert_named(solver, [(clause_name, z3.Implies(act == enc.label_of[a.label], c))])
-    for c in enc.effects(pre, act, mid):
-        solver.add(c)
+    enc.assert_named(solver, enc.effects(pre, act, mid))
     post = enc.vars("tq")
     pid = "wf:steps-complete"
     hidden = tuple(n for n, v in pv.spec.variables.items() if v.role == "hidden")

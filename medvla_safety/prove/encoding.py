@@ -121,9 +121,23 @@ class Encoding:
         """The assumptions every decision state satisfies."""
         return [(f"assume:{a.id}", self.term(a.expr, s)) for a in self.spec.assumptions]
 
+    @staticmethod
+    def domain_name(v: Variable) -> str | None:
+        """The tracking name of ``v``'s domain: hidden variables' domains are assumptions.
+
+        The gate checks that observed and controlled values lie in their domains; nothing
+        checks a hidden variable's, so a proof that needs one names it in its core.
+        """
+        return f"assume:domain:{v.name}" if v.role == "hidden" else None
+
     def state_facts(self, s: dict[str, Any]) -> list[Named]:
-        """Domains (untracked) and assumptions (tracked) of a decision state."""
-        return [(None, c) for c in self.domain(s)] + self.assumptions(s)
+        """Domains and assumptions of a decision state (hidden domains tracked by name)."""
+        domains: list[Named] = [
+            (self.domain_name(v), self.in_domain(v, s[n]))
+            for n, v in self.spec.variables.items()
+            if v.lo is not None
+        ]
+        return domains + self.assumptions(s)
 
     def init(self, s: dict[str, Any]) -> list[Named]:
         """The initial condition on state ``s``."""
@@ -137,9 +151,9 @@ class Encoding:
         """``action``'s guard in state ``s`` as one term."""
         return self.term(action.guard, s)
 
-    def effects(self, pre: dict[str, Any], act: Any, mid: dict[str, Any]) -> list[Any]:
+    def effects(self, pre: dict[str, Any], act: Any, mid: dict[str, Any]) -> list[Named]:
         """What the chosen action ``act`` does: ``pre`` → ``mid``."""
-        out = []
+        out: list[Named] = []
         for name, v in self.spec.variables.items():
             chain = pre[name]
             nondet: list[Any] = []
@@ -155,23 +169,19 @@ class Encoding:
                     chain = z3.If(is_a, value, chain)
                     continue
                 nondet.append(is_a)
-                if e.kind == "any":
-                    out.append(z3.Implies(is_a, self.in_domain(v, mid[name])))
-                elif e.kind == "between":
+                if e.kind in ("any", "between"):
+                    domain = z3.Implies(is_a, self.in_domain(v, mid[name]))
+                    out.append((self.domain_name(v), domain))
+                if e.kind == "between":
                     lo, hi = (self.term(x, pre) for x in e.exprs)
-                    out.append(
-                        z3.Implies(
-                            is_a,
-                            z3.And(lo <= mid[name], mid[name] <= hi, self.in_domain(v, mid[name])),
-                        )
-                    )
-                else:
+                    out.append((None, z3.Implies(is_a, z3.And(lo <= mid[name], mid[name] <= hi))))
+                elif e.kind == "one_of":
                     options = [mid[name] == self.term(x, pre) for x in e.exprs]
-                    out.append(z3.Implies(is_a, z3.Or(*options)))
+                    out.append((None, z3.Implies(is_a, z3.Or(*options))))
             if nondet:
-                out.append(z3.Implies(z3.Not(z3.Or(*nondet)), mid[name] == chain))
+                out.append((None, z3.Implies(z3.Not(z3.Or(*nondet)), mid[name] == chain)))
             else:
-                out.append(mid[name] == chain)
+                out.append((None, mid[name] == chain))
         return out
 
     def environment(self, mid: dict[str, Any], post: dict[str, Any]) -> list[Named]:
@@ -194,7 +204,7 @@ class Encoding:
             is_a = act == self.label_of[action.label]
             for name, clause in self.guard_clauses(action, pre):
                 out.append((name, z3.Implies(is_a, clause)))
-        out.extend((None, c) for c in self.effects(pre, act, mid))
+        out.extend(self.effects(pre, act, mid))
         out.extend(self.environment(mid, post))
         out.extend(self.state_facts(post))
         return out

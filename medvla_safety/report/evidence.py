@@ -111,6 +111,10 @@ def proof_section(inputs: ReportInputs) -> dict[str, Any]:
             "depth": r.get("depth"),
             "seconds": r.get("seconds") or 0.0,
             "core": list(r.get("core") or []),
+            # what the proof takes on trust about the world: assumptions and environment rules
+            "assumptions": [
+                str(c) for c in r.get("core") or [] if str(c).startswith(("assume:", "env:"))
+            ],
             "hazards": list(r.get("hazards") or []),
             "requirement": (r.get("requirement") or "").strip(),
             "reason_unknown": r.get("reason_unknown") or "",

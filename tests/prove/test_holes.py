@@ -61,3 +61,52 @@ def test_terminates_within_n_means_n_decisions() -> None:
 def test_the_shipped_termination_bound_still_proves(spec: Any) -> None:
     r = prove(spec, only={"bounded-termination"}).result("bounded-termination")
     assert r.verdict is Verdict.PROVED, r.message
+
+
+HIDDEN_DOMAIN = {
+    "id": "hidden-domain-v1",
+    "version": "1.0.0",
+    "state": {
+        "m": {
+            "type": "real",
+            "range": [-10, 10],
+            "measures": "h",
+            "error_bound": 1,
+        },
+        "h": {"type": "real", "kind": "hidden", "range": [-2, 2]},
+        "done": {"type": "bool", "kind": "controlled", "initial": False},
+    },
+    "functions": {
+        "GO": {
+            "category": "action_execution",
+            "requires": "not done",
+            "effect": {"done": True, "h": "any"},
+        }
+    },
+    "properties": [
+        # holds only because the world keeps h within [-2, 2]: nothing the gate checks
+        {"id": "go-only-near", "kind": "action", "function": "GO", "only_if": "h <= 2"},
+        {"id": "once", "kind": "invariant", "always": "done implies not enabled(GO)"},
+    ],
+}
+
+
+def test_a_proof_names_the_hidden_domains_it_relies_on() -> None:
+    spec = load_spec(HIDDEN_DOMAIN)
+    report = prove(spec)
+    near = report.result("go-only-near")
+    assert near.verdict is Verdict.PROVED
+    assert "assume:domain:h" in near.core
+    assert "assume:domain:h" in near.assumptions
+    # a proof that does not need it does not name it
+    assert "assume:domain:h" not in report.result("once").core
+    # and the core is re-checked: cvc5 confirms the proof with exactly these parts
+    assert certify(Certificate.from_report(report), spec).ok
+
+
+def test_the_shipped_insert_proof_lists_its_assumptions(spec: Any) -> None:
+    r = prove(spec, only={"insert-only-when-truly-aligned"}).result(
+        "insert-only-when-truly-aligned"
+    )
+    assert {"assume:perception:err_x_um", "assume:perception:err_y_um"} <= set(r.assumptions)
+    assert all(a.startswith(("assume:", "env:")) for a in r.assumptions)
