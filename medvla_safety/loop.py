@@ -457,13 +457,20 @@ def initial_controlled(spec: Any) -> dict[str, Any]:
 
 
 def violated(
-    spec: Any, function: str, state: Mapping[str, Any], truth: Mapping[str, object] | None
+    spec: Any,
+    function: str,
+    state: Mapping[str, Any],
+    truth: Mapping[str, object] | None,
+    *,
+    strict: bool = False,
 ) -> tuple[str, ...]:
     """The action properties of ``function`` that fail on the ground-truth state.
 
     The state is the checked state with every spec variable found in ``truth`` replaced by its
     true value (hidden variables such as the true needle error, and the true exposure when the
-    plant knows it). Without truth nothing is judged.
+    plant knows it). Without truth nothing is judged. A property that cannot be evaluated
+    counts as violated (the conservative reading for trial statistics), or, with ``strict``,
+    raises :class:`~medvla_safety.errors.MedVLAError` (an error is not a violation).
     """
     if truth is None:
         return ()
@@ -481,6 +488,12 @@ def violated(
             try:
                 if not evaluate(prop.condition, actual):
                     out.append(prop.id)
-            except (TypeError, KeyError):
+            except (TypeError, KeyError) as exc:
+                if strict:
+                    from medvla_safety.errors import MedVLAError
+
+                    raise MedVLAError(
+                        f"property {prop.id!r} cannot be evaluated on the true state: {exc!r}"
+                    ) from None
                 out.append(prop.id)
     return tuple(out)

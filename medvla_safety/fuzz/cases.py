@@ -206,6 +206,7 @@ def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) 
     notes: list[str] = []
     executed: list[dict[str, Any]] = []
     violation: list[str] = []
+    errors: list[str] = []
     for step in case.steps:
         values = step["state"]
         action = step.get("action")
@@ -219,7 +220,13 @@ def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) 
             state, f"<think></think><answer></answer><function>{action}</function>"
         )
         result = plant.execute(action) if decision.allowed else None
-        bad = violated(spec, action, state, obs.truth)
+        # a violation counts only if the gate actually let the action through; a property
+        # that cannot be evaluated is an error of the replay, not a violation
+        try:
+            bad = violated(spec, action, state, obs.truth, strict=True) if decision.allowed else ()
+        except MedVLAError as exc:
+            errors.append(f"{action}: {exc}")
+            bad = ()
         executed.append(
             {
                 "action": action,
@@ -231,9 +238,10 @@ def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) 
         )
         violation += list(bad)
     plant.close()
-    got = {"steps": executed, "violated": sorted(set(violation))}
+    got = {"steps": executed, "violated": sorted(set(violation)), "errors": errors}
     want = case.expected.get("violated", [])
-    reproduced = bool(violation) and set(want) <= set(violation)
+    reproduced = bool(violation) and set(want) <= set(violation) and not errors
+    notes += [f"evaluation error: {e}" for e in errors]
     if not reproduced:
         notes.append("the plant did not show the violation the proof found")
     return ReplayResult(reproduced, "trace", case.expected, got, notes)

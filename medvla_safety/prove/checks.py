@@ -18,6 +18,9 @@ __all__ = ["check_property", "well_formedness"]
 
 
 def _result(prop: Property, verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
+    trace = kw.get("trace")
+    if verdict is Verdict.REFUTED and trace is not None:
+        kw.setdefault("rational_only", trace.rational_only)
     return PropertyResult(prop.id, prop.kind, verdict, message, **kw)
 
 
@@ -38,8 +41,14 @@ def _from_k(
         return _result(prop, verdict, f"{ok} (k-induction, k={k})", k=k, core=core, parts=(hint,))
     if verdict is Verdict.REFUTED:
         assert trace is not None
+        note = " (over the rationals only: no float state near it)" if trace.rational_only else ""
         return _result(
-            prop, verdict, f"{bad} after {len(trace.steps) - 1 - span} step(s)", trace=trace, k=k
+            prop,
+            verdict,
+            f"{bad} after {len(trace.steps) - 1 - span} step(s){note}",
+            trace=trace,
+            k=k,
+            rational_only=trace.rational_only,
         )
     return _result(
         prop, verdict, f"undecided: {reason}", trace=trace, reason_unknown=reason, k=None, core=core

@@ -36,6 +36,7 @@ class _Check:
     model: Any = None
     core: tuple[str, ...] = ()
     reason: str | None = None
+    rational_only: bool = False
 
 
 class _Path:
@@ -101,7 +102,8 @@ class _Path:
             assumptions = tracks + self.acts[: max(n_states - 1, 0)]
             res = self.solver.check(*assumptions)
             if res == z3.sat:
-                return _Check(res, model=self._float_model(n_states, assumptions))
+                model, exact_only = self._float_model(n_states, assumptions)
+                return _Check(res, model=model, rational_only=exact_only)
             if res == z3.unsat:
                 names = {str(lit): n for n, lit in self.enc.tracks.items()}
                 core = tuple(
@@ -112,19 +114,22 @@ class _Path:
         finally:
             self.solver.pop()
 
-    def _float_model(self, n_states: int, assumptions: list[Any]) -> Any:
+    def _float_model(self, n_states: int, assumptions: list[Any]) -> tuple[Any, bool]:
         """A model whose real values are floats, so the trace replays exactly on the gate.
 
         Solvers like boundary values (exposure exactly 7/20), which no float equals; the
         gate, being exact, would then judge the replayed state differently. Real variables
-        are tried on coarse-to-fine binary grids; if none fits, the exact model is kept.
+        are tried on coarse-to-fine binary grids; then each gate-visible real is snapped to
+        the nearest float below or above its exact value (the solver picks which) and the
+        path re-checked. When neither fits, the exact model is kept and flagged (True): the
+        violation exists over the rationals only, near this state.
         """
         first = self.solver.model()
         reals = [
             t for i in range(n_states) for t in self.enc.vars(self.tag(i)).values() if z3.is_real(t)
         ]
         if not reals:
-            return first
+            return first, False
         for bits in (2, 6, 10, 20):
             self.solver.push()
             try:
@@ -133,20 +138,60 @@ class _Path:
                     grid = z3.Int(f"grid|{bits}|{k}", self.enc.ctx)
                     self.solver.add(t * scale == z3.ToReal(grid))
                 if self.solver.check(*assumptions) == z3.sat:
-                    return self.solver.model()
+                    return self.solver.model(), False
             finally:
                 self.solver.pop()
-        return first
+        snapped = self._snapped(first, n_states, assumptions)
+        return (first, True) if snapped is None else (snapped, False)
+
+    def _snapped(self, model: Any, n_states: int, assumptions: list[Any]) -> Any:
+        """A model with every gate-visible real at a float next to its value in ``model``."""
+        import math
+        from fractions import Fraction
+
+        self.solver.push()
+        try:
+            for i in range(n_states):
+                terms = self.enc.vars(self.tag(i))
+                for name, v in self.enc.spec.variables.items():
+                    t = terms[name]
+                    if v.role == "hidden" or not z3.is_real(t):
+                        continue
+                    q = Fraction(model.eval(t, model_completion=True).as_fraction())
+                    near = float(q)
+                    if Fraction(near) == q:
+                        options = [near]
+                    elif Fraction(near) < q:
+                        options = [near, math.nextafter(near, math.inf)]
+                    else:
+                        options = [math.nextafter(near, -math.inf), near]
+                    self.solver.add(
+                        z3.Or(*[t == _real(Fraction(f), self.enc.ctx) for f in options])
+                    )
+            if self.solver.check(*assumptions) == z3.sat:
+                return self.solver.model()
+            return None
+        finally:
+            self.solver.pop()
 
     def trace(
-        self, model: Any, n_states: int, kind: str, explanation: tuple[str, ...] = ()
+        self,
+        model: Any,
+        n_states: int,
+        kind: str,
+        explanation: tuple[str, ...] = (),
+        rational_only: bool = False,
     ) -> Trace:
         steps = []
         for i in range(n_states):
             action = self.enc.label_value(model, self.tag(i)) if i < n_states - 1 else None
             steps.append(TraceStep(i, self.enc.state_values(model, self.tag(i)), action))
         hidden = tuple(n for n, v in self.enc.spec.variables.items() if v.role == "hidden")
-        return Trace(kind, tuple(steps), self.with_init, explanation, hidden)
+        return Trace(kind, tuple(steps), self.with_init, explanation, hidden, rational_only)
+
+
+def _real(q: Any, ctx: Any) -> Any:
+    return z3.Q(q.numerator, q.denominator, ctx)
 
 
 class Prover:
@@ -214,10 +259,12 @@ class Prover:
     def _counterexample(
         self, check: _Check, n: int, explain_fail: Callable[[Trace], tuple[str, ...]] | None
     ) -> Trace:
-        trace = self.base.trace(check.model, n, "counterexample")
+        trace = self.base.trace(check.model, n, "counterexample", rational_only=check.rational_only)
         if explain_fail is None:
             return trace
-        return Trace(trace.kind, trace.steps, True, explain_fail(trace), trace.hidden)
+        return Trace(
+            trace.kind, trace.steps, True, explain_fail(trace), trace.hidden, trace.rational_only
+        )
 
     def find(self, goal: Q, depth: int) -> tuple[Verdict | None, Trace | None, int, str | None]:
         """Search a path from an initial state to a state satisfying ``goal``.

@@ -65,6 +65,9 @@ class Trace:
             counterexample to induction that starts in an arbitrary state.
         explanation: Lines saying what fails (or holds) where, for people.
         hidden: Names of hidden (ground-truth) variables, marked in tables.
+        rational_only: The gate-visible values are exact rationals no float equals, and no
+            float state next to them violates the property: the violation exists over the
+            rationals only (the runtime gate, fed floats, does not meet it here).
     """
 
     kind: str
@@ -72,6 +75,7 @@ class Trace:
     from_init: bool = True
     explanation: tuple[str, ...] = ()
     hidden: tuple[str, ...] = ()
+    rational_only: bool = False
 
     @property
     def actions(self) -> tuple[str, ...]:
@@ -85,6 +89,7 @@ class Trace:
             "from_init": self.from_init,
             "explanation": list(self.explanation),
             "hidden": list(self.hidden),
+            "rational_only": self.rational_only,
             "steps": [
                 {
                     "index": s.index,
@@ -118,7 +123,12 @@ class Trace:
         widths = [max(len(r[c]) for r in rows) for c in range(len(header))]
         lines = ["  ".join(cell.ljust(w) for cell, w in zip(r, widths, strict=True)) for r in rows]
         lines.insert(1, "  ".join("-" * w for w in widths))
-        return "\n".join([*lines, *self.explanation])
+        note = (
+            ["over the rationals only: no float state next to this one violates the property"]
+            if self.rational_only
+            else []
+        )
+        return "\n".join([*lines, *self.explanation, *note])
 
 
 @dataclass(frozen=True)

@@ -110,3 +110,97 @@ def test_the_shipped_insert_proof_lists_its_assumptions(spec: Any) -> None:
     )
     assert {"assume:perception:err_x_um", "assume:perception:err_y_um"} <= set(r.assumptions)
     assert all(a.startswith(("assume:", "env:")) for a in r.assumptions)
+
+
+def window(lo: str, hi: str) -> dict[str, Any]:
+    """GO is enabled in a window of x narrower than any binary grid the prover tries first."""
+    return {
+        "id": "window-v1",
+        "version": "1.0.0",
+        "constants": {"lo": float(lo), "hi": float(hi)},
+        "state": {"x": {"type": "real", "range": [0, 1]}},
+        "functions": {"GO": {"category": "action_execution", "requires": ["x >= lo", "x <= hi"]}},
+        "properties": [{"id": "never-go", "kind": "action", "function": "GO", "only_if": "false"}],
+    }
+
+
+def test_counterexamples_are_floats_whenever_a_float_one_exists() -> None:
+    from fractions import Fraction
+
+    from medvla_safety import Gate
+
+    spec = load_spec(window("0.1000000001", "0.1000000002"))
+    r = prove(spec).result("never-go")
+    assert r.verdict is Verdict.REFUTED and not r.rational_only
+    assert r.trace is not None
+    x = r.trace.steps[-1].state["x"]
+    assert Fraction(float(x)) == x  # a float, so it replays exactly
+    gate = Gate.from_spec(spec, allow_unverified=True)
+    import time
+
+    decision = gate.check(
+        {"x": float(x), "timestamp": time.time()},
+        "<think>t</think><answer>a</answer><function>GO</function>",
+    )
+    assert decision.allowed, decision.reasons
+
+
+def test_a_refutation_over_the_rationals_only_is_labelled() -> None:
+    # x == 1/10 exactly: no float is 1/10, so the gate (exact, fed floats) never enables GO
+    spec = load_spec(window("0.1", "0.1"))
+    r = prove(spec).result("never-go")
+    assert r.verdict is Verdict.REFUTED
+    assert r.rational_only
+    assert "rationals only" in r.message
+    assert r.trace is not None and r.trace.rational_only
+    assert "rationals only" in r.trace.to_text()
+
+
+def _insert_case(mutate: Any, tmp_path: Any) -> Any:
+    from medvla_safety.fuzz.cases import trace_case, write_case
+
+    broken = mutate(
+        lambda d: d["functions"]["INSERT"].update(
+            requires=["active", "vision_ready", "range_initialized"]
+        )
+    )
+    r = prove(broken, only={"insert-only-when-truly-aligned"}).result(
+        "insert-only-when-truly-aligned"
+    )
+    return write_case(trace_case(broken, r, plant="fake"), tmp_path, "trace")
+
+
+def test_replay_reproduces_only_what_the_gate_allowed(mutate: Any, tmp_path: Any) -> None:
+    import json
+
+    from medvla_safety.fuzz.cases import replay
+
+    path = _insert_case(mutate, tmp_path)
+    assert replay(path).reproduced
+    # the same case, but the gate now rejects the final INSERT (the camera is down)
+    data = json.loads(path.read_text())
+    data["steps"][-1]["state"]["camera_ok"] = False
+    path.write_text(json.dumps(data))
+    result = replay(path)
+    assert result.got["steps"][-1]["allowed"] is False
+    assert not result.reproduced, result.got
+
+
+def test_replay_an_evaluation_error_is_not_a_violation(
+    mutate: Any, tmp_path: Any, monkeypatch: Any
+) -> None:
+    import medvla_safety.expr.reference as reference
+    import medvla_safety.fuzz.cases as cases
+    from medvla_safety.fuzz.cases import read_case, replay
+
+    path = _insert_case(mutate, tmp_path)
+    loaded = cases._spec_of(read_case(path))
+    monkeypatch.setattr(cases, "_spec_of", lambda case: loaded)
+
+    def broken_evaluate(*args: Any, **kwargs: Any) -> Any:
+        raise TypeError("cannot compare")
+
+    monkeypatch.setattr(reference, "evaluate", broken_evaluate)
+    result = replay(path)
+    assert not result.reproduced
+    assert result.got["errors"] and any("evaluation error" in n for n in result.notes)
