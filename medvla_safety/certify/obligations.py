@@ -292,7 +292,7 @@ class _Planner:
         self.add(pid, h.name, f"step k={k}", "unsat", sc)
 
     def invariant(self, pid: str, h: CertifiedPart, m: _Meaning) -> None:
-        if h.invariant is None or m.span != 0:
+        if h.invariant is None:
             self.untrusted.append(f"{pid}/{h.name}: an invariant proof without an invariant")
             return
         names = [(n, self.w.sort(v.type)) for n, v in self.spec.variables.items()]
@@ -317,8 +317,8 @@ class _Planner:
         self.add(pid, h.name, "consecution", "unsat", sc)
         sc = Script(self.w, keep=set(h.core))
         sc.lines.append(define)
-        sc.states(1, init=False)
-        self.assert_lemmas(sc, h.core, 1)
+        sc.states(1 + m.span, init=False)  # a step property: I and one step imply it
+        self.assert_lemmas(sc, h.core, 1 + m.span)
         sc.add(inv(sc, 0))
         sc.add(m.neg(sc, 0, h.core))
         self.add(pid, h.name, "property", "unsat", sc)

@@ -36,8 +36,14 @@ def _from_k(
     part: str = "main",
 ) -> PropertyResult:
     verdict, k, trace, core, reason = pv.k_induction(q, span, explain, negated)
+    if verdict is Verdict.PROVED and pv.last_invariant is not None:
+        text, core = pv.last_invariant
+        hint = ProofPart(part, "invariant", core=core, invariant=text)
+        return _result(
+            prop, verdict, f"{ok} (inductive invariant found by Spacer)", core=core, parts=(hint,)
+        )
     if verdict is Verdict.PROVED:
-        hint = ProofPart(part, "k-induction", k=k, core=core)
+        hint = ProofPart(part, "k-induction", k=k, core=core, simple_path=True)
         return _result(prop, verdict, f"{ok} (k-induction, k={k})", k=k, core=core, parts=(hint,))
     if verdict is Verdict.REFUTED:
         assert trace is not None

@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from medvla_safety._z3 import z3
 from medvla_safety.expr.nodes import Expr
@@ -84,6 +84,11 @@ class _Path:
             for name, expr in self.lemmas:
                 enc.assert_named(self.solver, [(f"lemma:{name}", enc.term(expr, s))])
             self.n += 1
+
+    def distinct(self, i: int, j: int) -> Any:
+        """States i and j of this path differ in some variable."""
+        a, b = self.state(i), self.state(j)
+        return self.enc.disj(a[n] != b[n] for n in self.enc.spec.variables)
 
     def add_lemma(self, name: str, expr: Expr) -> None:
         self.lemmas.append((name, expr))
@@ -194,6 +199,21 @@ def _real(q: Any, ctx: Any) -> Any:
     return z3.Q(q.numerator, q.denominator, ctx)
 
 
+class _View:
+    """Fixed states and one action, seen through the path interface of a property ``Q``."""
+
+    def __init__(self, states: list[dict[str, Any]], action: Any) -> None:
+        self.states = states
+        self.act = action
+
+    def state(self, i: int) -> dict[str, Any]:
+        return self.states[i]
+
+    def action(self, i: int) -> Any:
+        assert i == 0
+        return self.act
+
+
 class Prover:
     """Proves every property of one spec. Use :func:`medvla_safety.prove.prove`."""
 
@@ -203,6 +223,8 @@ class Prover:
         self.enc = Encoding(spec)
         self.base = _Path(self.enc, options, "s", with_init=True)
         self.ind = _Path(self.enc, options, "i", with_init=False)
+        # (SMT-LIB text or None, core) of the invariant Spacer found for the last property
+        self.last_invariant: tuple[str | None, tuple[str, ...]] | None = None
 
     # ---- the core loop --------------------------------------------------------------------
     def k_induction(
@@ -220,6 +242,7 @@ class Prover:
         neg = negated or (lambda p, i: z3.Not(q(p, i)))
         reason = None
         cti: Trace | None = None
+        self.last_invariant = None
         for k in range(self.options.k_max + 1):
             n = k + 1 + span
             base = self.base.check(n, [neg(self.base, k)])
@@ -227,7 +250,13 @@ class Prover:
                 return Verdict.REFUTED, k, self._counterexample(base, n, explain_fail), (), None
             if base.result != z3.sat and base.result != z3.unsat:
                 reason = base.reason or "unknown"
-            step = self.ind.check(n, [q(self.ind, i) for i in range(k)] + [neg(self.ind, k)])
+            # simple paths: the k+1 states of the induction step are pairwise distinct (a
+            # shortest violating path never repeats a state), which makes k-induction
+            # complete for finite-state specs
+            distinct = [self.ind.distinct(i, j) for j in range(n) for i in range(j)]
+            step = self.ind.check(
+                n, [q(self.ind, i) for i in range(k)] + [neg(self.ind, k), *distinct]
+            )
             if step.result == z3.unsat:
                 if reason is None:
                     return Verdict.PROVED, k, None, step.core, None
@@ -237,7 +266,22 @@ class Prover:
                 cti = self.ind.trace(step.model, n, "counterexample-to-induction")
             else:
                 reason = step.reason or "unknown"
-        # Not k-inductive: keep searching for a real counterexample, deeper.
+        # Not k-inductive: let Spacer look for an inductive invariant that implies it.
+        if reason is None and self.options.spacer:
+            from medvla_safety.prove.spacer import find_invariant
+
+            found = find_invariant(
+                self.enc,
+                self.ind.lemmas,
+                lambda pre, post, act: z3.Not(q(cast(_Path, _View([pre, post], act)), 0)),
+                span,
+                self.options.timeout_ms,
+            )
+            if found is not None:
+                text, core, _note = found
+                self.last_invariant = (text, core)
+                return Verdict.PROVED, None, None, core, None
+        # Keep searching for a real counterexample, deeper.
         searched = self.options.k_max
         for k in range(self.options.k_max + 1, self.options.bmc_depth + 1):
             n = k + 1 + span

@@ -21,12 +21,14 @@ class SolverOptions:
         timeout_ms: Limit per solver query; a query that runs out answers UNKNOWN.
         k_max: Largest k tried for k-induction.
         bmc_depth: Deepest unrolling searched for witnesses and counterexamples.
+        spacer: When k-induction fails, let Z3's Spacer search for an inductive invariant.
     """
 
     seed: int = 0
     timeout_ms: int = 10_000
     k_max: int = 3
     bmc_depth: int = 8
+    spacer: bool = True
 
     def __post_init__(self) -> None:
         if self.timeout_ms <= 0:

@@ -204,3 +204,89 @@ def test_replay_an_evaluation_error_is_not_a_violation(
     result = replay(path)
     assert not result.reproduced
     assert result.got["errors"] and any("evaluation error" in n for n in result.notes)
+
+
+def twins(with_lemma: bool) -> dict[str, Any]:
+    """x and y count up together; 'at-50' holds because x == y, which is no k-inductive fact."""
+    props: list[dict[str, Any]] = [
+        {"id": "at-50", "kind": "invariant", "always": "x == 50 implies y == 50"}
+    ]
+    if with_lemma:
+        props.insert(0, {"id": "same", "kind": "invariant", "always": "x == y"})
+    return {
+        "id": "twins-v1",
+        "version": "1.0.0",
+        "state": {
+            "x": {"type": "int", "kind": "controlled", "range": [0, 100], "initial": 0},
+            "y": {"type": "int", "kind": "controlled", "range": [0, 100], "initial": 0},
+        },
+        "functions": {
+            "STEP": {
+                "category": "action_execution",
+                "requires": ["x < 100", "y < 100"],
+                "effect": {"x": "x + 1", "y": "y + 1"},
+            }
+        },
+        "properties": props,
+    }
+
+
+def test_a_spec_that_needed_a_lemma_proves_without_it() -> None:
+    from medvla_safety.prove import SolverOptions
+
+    with_lemma = prove(load_spec(twins(True)))
+    assert with_lemma.result("at-50").verdict is Verdict.PROVED
+    assert "lemma:same" in with_lemma.result("at-50").core
+    spec = load_spec(twins(False))
+    alone = prove(spec)
+    r = alone.result("at-50")
+    assert r.verdict is Verdict.PROVED, r.message
+    assert r.parts[0].method == "invariant" and r.parts[0].invariant
+    # the invariant Spacer found is re-checked by cvc5 (initiation, consecution, property)
+    result = certify(Certificate.from_report(alone), spec)
+    assert result.ok, [(a.obligation.id, a.answer) for a in result.failed] + list(result.untrusted)
+    roles = {a.obligation.role for a in result.answers if a.obligation.property_id == "at-50"}
+    assert roles == {"initiation", "consecution", "property"}
+    # k-induction alone still cannot: honest UNKNOWN, never PROVED
+    no_spacer = prove(spec, SolverOptions(spacer=False)).result("at-50")
+    assert no_spacer.verdict is Verdict.UNKNOWN
+
+
+def test_a_forged_invariant_is_caught() -> None:
+    spec = load_spec(twins(False))
+    cert = Certificate.from_report(prove(spec))
+    props = [
+        p.model_copy(
+            update={"parts": [p.parts[0].model_copy(update={"invariant": "(<= |x| 100)"})]}
+        )
+        if p.id == "at-50"
+        else p
+        for p in cert.properties
+    ]
+    forged = cert.model_copy(update={"properties": props})
+    result = certify(forged.model_copy(update={"content_sha256": forged.computed_hash()}), spec)
+    assert [a.obligation.id for a in result.failed] == ["at-50/main/property"]
+
+
+def test_simple_path_induction_proves_what_plain_induction_cannot() -> None:
+    from medvla_safety.prove import SolverOptions
+
+    # c stays 0 for ever; the unreachable c = 1 may stay 1 or go to the bad c = 2, so plain
+    # k-induction has the counterexample 1, 1, …, 1, 2 at every k; a simple path cannot repeat 1
+    doc = {
+        "id": "loop-v1",
+        "version": "1.0.0",
+        "state": {"c": {"type": "int", "kind": "controlled", "range": [0, 2], "initial": 0}},
+        "functions": {
+            "IDLE": {"category": "action_execution", "requires": "c == 0"},
+            "STAY": {"category": "action_execution", "requires": "c == 1"},
+            "GO": {"category": "action_execution", "requires": "c == 1", "effect": {"c": 2}},
+        },
+        "properties": [{"id": "never-2", "kind": "invariant", "always": "c != 2"}],
+    }
+    spec = load_spec(doc)
+    report = prove(spec, SolverOptions(k_max=2, spacer=False))
+    r = report.result("never-2")
+    assert r.verdict is Verdict.PROVED and r.k == 2, r.message
+    assert r.parts[0].simple_path
+    assert certify(Certificate.from_report(report), spec).ok

@@ -194,7 +194,8 @@ TWO_STEP = {
 
 def test_unknown_is_reported_honestly_when_induction_is_too_shallow() -> None:
     spec = load_spec(TWO_STEP)
-    shallow = prove(spec, SolverOptions(k_max=1))
+    # k-induction alone (Spacer, which finds the invariant itself, is tested in test_holes)
+    shallow = prove(spec, SolverOptions(k_max=1, spacer=False))
     r = shallow.result("never-a")
     assert r.verdict is Verdict.UNKNOWN
     assert shallow.exit_code == 2
