@@ -56,14 +56,11 @@ class Unprintable(ValueError):
 
 
 def _number(q: Fraction, is_int: bool) -> str:
+    from medvla_safety.certify.smtlib import real_literal
+
     if is_int:
         return f"(- {-q.numerator})" if q < 0 else str(q.numerator)
-    body = (
-        f"{abs(q.numerator)}.0"
-        if q.denominator == 1
-        else (f"(/ {abs(q.numerator)}.0 {q.denominator}.0)")
-    )
-    return f"(- {body})" if q < 0 else body
+    return real_literal(q)
 
 
 def to_smtlib(e: Any, names: list[str]) -> str:

@@ -168,26 +168,10 @@ def test_a_forged_verdict_on_a_broken_spec_is_caught(
 
 
 def test_k_induction_beyond_k1_is_rechecked() -> None:
-    spec = load_spec(
-        {
-            "id": "two-step-v1",
-            "version": "1.0.0",
-            "state": {
-                "a": {"type": "bool", "kind": "controlled"},
-                "b": {"type": "bool", "kind": "controlled"},
-            },
-            "functions": {
-                "STEP": {
-                    "category": "action_execution",
-                    "requires": "true",
-                    "effect": {"a": "b", "b": False},
-                }
-            },
-            "init": ["not a", "not b"],
-            "properties": [{"id": "never-a", "kind": "invariant", "always": "not a"}],
-        }
-    )
-    cert = Certificate.from_report(prove(spec, SolverOptions(k_max=2)))
+    from tests.prove.test_prove import TWO_STEP
+
+    spec = load_spec(TWO_STEP)
+    cert = Certificate.from_report(prove(spec, SolverOptions(k_max=2, spacer=False)))
     result = certify(cert, spec)
     assert result.ok
     assert "never-a/main/step k=2" in {a.obligation.id for a in result.answers}

@@ -207,9 +207,9 @@ def test_replay_an_evaluation_error_is_not_a_violation(
 
 
 def twins(with_lemma: bool) -> dict[str, Any]:
-    """x and y count up together; 'at-50' holds because x == y, which is no k-inductive fact."""
+    """x and y count up together; 'at-5' holds because x == y, and is not 3-inductive."""
     props: list[dict[str, Any]] = [
-        {"id": "at-50", "kind": "invariant", "always": "x == 50 implies y == 50"}
+        {"id": "at-5", "kind": "invariant", "always": "x == 5 implies y == 5"}
     ]
     if with_lemma:
         props.insert(0, {"id": "same", "kind": "invariant", "always": "x == y"})
@@ -217,13 +217,13 @@ def twins(with_lemma: bool) -> dict[str, Any]:
         "id": "twins-v1",
         "version": "1.0.0",
         "state": {
-            "x": {"type": "int", "kind": "controlled", "range": [0, 100], "initial": 0},
-            "y": {"type": "int", "kind": "controlled", "range": [0, 100], "initial": 0},
+            "x": {"type": "int", "kind": "controlled", "range": [0, 10], "initial": 0},
+            "y": {"type": "int", "kind": "controlled", "range": [0, 10], "initial": 0},
         },
         "functions": {
             "STEP": {
                 "category": "action_execution",
-                "requires": ["x < 100", "y < 100"],
+                "requires": ["x < 10", "y < 10"],
                 "effect": {"x": "x + 1", "y": "y + 1"},
             }
         },
@@ -235,20 +235,20 @@ def test_a_spec_that_needed_a_lemma_proves_without_it() -> None:
     from medvla_safety.prove import SolverOptions
 
     with_lemma = prove(load_spec(twins(True)))
-    assert with_lemma.result("at-50").verdict is Verdict.PROVED
-    assert "lemma:same" in with_lemma.result("at-50").core
+    assert with_lemma.result("at-5").verdict is Verdict.PROVED
+    assert "lemma:same" in with_lemma.result("at-5").core
     spec = load_spec(twins(False))
     alone = prove(spec)
-    r = alone.result("at-50")
+    r = alone.result("at-5")
     assert r.verdict is Verdict.PROVED, r.message
     assert r.parts[0].method == "invariant" and r.parts[0].invariant
     # the invariant Spacer found is re-checked by cvc5 (initiation, consecution, property)
     result = certify(Certificate.from_report(alone), spec)
     assert result.ok, [(a.obligation.id, a.answer) for a in result.failed] + list(result.untrusted)
-    roles = {a.obligation.role for a in result.answers if a.obligation.property_id == "at-50"}
+    roles = {a.obligation.role for a in result.answers if a.obligation.property_id == "at-5"}
     assert roles == {"initiation", "consecution", "property"}
     # k-induction alone still cannot: honest UNKNOWN, never PROVED
-    no_spacer = prove(spec, SolverOptions(spacer=False)).result("at-50")
+    no_spacer = prove(spec, SolverOptions(spacer=False)).result("at-5")
     assert no_spacer.verdict is Verdict.UNKNOWN
 
 
@@ -256,16 +256,14 @@ def test_a_forged_invariant_is_caught() -> None:
     spec = load_spec(twins(False))
     cert = Certificate.from_report(prove(spec))
     props = [
-        p.model_copy(
-            update={"parts": [p.parts[0].model_copy(update={"invariant": "(<= |x| 100)"})]}
-        )
-        if p.id == "at-50"
+        p.model_copy(update={"parts": [p.parts[0].model_copy(update={"invariant": "(<= |x| 10)"})]})
+        if p.id == "at-5"
         else p
         for p in cert.properties
     ]
     forged = cert.model_copy(update={"properties": props})
     result = certify(forged.model_copy(update={"content_sha256": forged.computed_hash()}), spec)
-    assert [a.obligation.id for a in result.failed] == ["at-50/main/property"]
+    assert [a.obligation.id for a in result.failed] == ["at-5/main/property"]
 
 
 def test_simple_path_induction_proves_what_plain_induction_cannot() -> None:
