@@ -25,6 +25,13 @@ def certify_command(
         Path | None, typer.Option(help="Also write every obligation as an .smt2 file here.")
     ] = None,
     timeout_ms: Annotated[int, typer.Option(help="Limit per obligation (ms).")] = 10_000,
+    key_file: Annotated[
+        Path | None,
+        typer.Option(help="The user's key (audit key format): the certificate must be signed."),
+    ] = None,
+    sign: Annotated[
+        bool, typer.Option(help="Sign the certificate with --key-file once it re-checks.")
+    ] = False,
 ) -> None:
     """Re-check every PROVED verdict of CERT with a second solver (cvc5).
 
@@ -32,13 +39,18 @@ def certify_command(
     of the prover's encoding. Exit 0 when every obligation is re-checked and none is trusted;
     1 otherwise; 3 for a spec error.
     """
+    from medvla_safety.audit import read_key
     from medvla_safety.certify import certify
     from medvla_safety.errors import SpecError
     from medvla_safety.prove.certificate import Certificate
     from medvla_safety.spec import load_spec
 
     out, err = Console(), Console(stderr=True)
-    certificate = Certificate.read(cert)
+    if sign and key_file is None:
+        err.print("--sign needs --key-file")
+        raise typer.Exit(64)
+    key = None if key_file is None else read_key(key_file)
+    certificate = Certificate.read(cert, key=None if sign else key)
     try:
         loaded = load_spec(spec or certificate.spec_id)
     except SpecError as exc:
@@ -68,4 +80,7 @@ def certify_command(
         err.print(f"NOT PROVED {verdict}", markup=False, highlight=False)
     colour = "green" if result.ok else "red"
     out.print(f"[{colour}]{result.summary()}[/] in {result.seconds:.2f} s ({result.solver})")
+    if sign and result.ok and key is not None:
+        certificate.sign(key).write(cert)
+        out.print(f"signed {cert} with the key in {key_file}")
     raise typer.Exit(0 if result.ok else 1)

@@ -5,24 +5,30 @@ the solver and its version, the seed, the options and the time. The gate refuses
 from a spec whose certificate does not match it or does not prove every property.
 
 The certificate carries a sha256 of its own canonical content, which catches corruption and
-careless edits; it is not a signature (anyone can recompute it), so keep certificates where
-the spec is kept, under review.
+careless edits; it is not a signature (anyone can recompute it). A certificate can also be
+signed: an HMAC-SHA256 of that content under a key the user holds (the audit log's key
+format, at least 16 bytes; ``medvla-safety certify --sign`` signs only what cvc5 re-checked),
+so a forgery that edits a verdict and recomputes the hash is refused by whoever checks with
+the key.
 """
 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import json
 from pathlib import Path
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from medvla_safety.audit.log import MIN_KEY_BYTES
 from medvla_safety.errors import CertificateError
 from medvla_safety.prove.results import ProofReport, Verdict
 
 __all__ = [
     "CERTIFICATE_FORMAT",
+    "WELL_FORMEDNESS_CHECKS",
     "Certificate",
     "CertifiedPart",
     "CertifiedProperty",
@@ -30,6 +36,15 @@ __all__ = [
 ]
 
 CERTIFICATE_FORMAT = "medvla-safety-certificate/1"
+_MAC_CONTEXT = b"medvla-safety-certificate/1 signature\n"
+
+WELL_FORMEDNESS_CHECKS = (
+    "wf:assumptions-consistent",
+    "wf:init-satisfiable",
+    "wf:effects-in-domain",
+    "wf:steps-complete",
+)
+"""The built-in checks every certificate must prove: without them a property may be vacuous."""
 
 
 class CertifiedPart(BaseModel):
@@ -80,6 +95,9 @@ class Certificate(BaseModel):
     created: str
     tool_version: str
     content_sha256: str = Field("", description="sha256 of this certificate without this field")
+    signature: str = Field(
+        "", description="HMAC-SHA256 of the content under the user's key (empty: unsigned)"
+    )
 
     @classmethod
     def from_report(cls, report: ProofReport) -> Certificate:
@@ -125,23 +143,47 @@ class Certificate(BaseModel):
 
     def computed_hash(self) -> str:
         """sha256 of the canonical content, excluding ``content_sha256``."""
-        body = self.model_dump(mode="json", exclude={"content_sha256"})
+        body = self.model_dump(mode="json", exclude={"content_sha256", "signature"})
         for prop in body["properties"]:
             if not prop["parts"]:  # certificates written before proof parts keep their hash
                 del prop["parts"]
         text = json.dumps(body, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
+    def _mac(self, key: bytes) -> str:
+        if not isinstance(key, bytes) or len(key) < MIN_KEY_BYTES:
+            raise CertificateError(f"a signing key must be bytes, at least {MIN_KEY_BYTES} of them")
+        return hmac.new(key, _MAC_CONTEXT + self.computed_hash().encode(), "sha256").hexdigest()
+
+    def sign(self, key: bytes) -> Certificate:
+        """This certificate signed with ``key`` (e.g. from :func:`medvla_safety.audit.read_key`)."""
+        return self.model_copy(update={"signature": self._mac(key)})
+
+    def check_signature(self, key: bytes) -> None:
+        """Raise :class:`CertificateError` unless this certificate is signed with ``key``."""
+        if not self.signature:
+            raise CertificateError("certificate is not signed, and a signing key was given")
+        if not hmac.compare_digest(self.signature, self._mac(key)):
+            raise CertificateError(
+                "certificate signature does not match: it was changed after signing, or "
+                "signed with another key"
+            )
+
     def write(self, path: str | Path) -> None:
         """Write the certificate as JSON."""
         Path(path).write_text(self.model_dump_json(indent=2) + "\n", encoding="utf-8")
 
     @classmethod
-    def read(cls, path: str | Path) -> Certificate:
+    def read(cls, path: str | Path, key: bytes | None = None) -> Certificate:
         """Read and validate a certificate file.
 
+        Args:
+            path: The file.
+            key: When given, the certificate must be signed with this key.
+
         Raises:
-            CertificateError: When it is missing, not JSON, malformed or altered.
+            CertificateError: When it is missing, not JSON, malformed, altered, or (with a
+                key) unsigned or signed otherwise.
         """
         p = Path(path)
         try:
@@ -161,6 +203,8 @@ class Certificate(BaseModel):
                 f"certificate {p} was altered: its content hash does not match "
                 f"(recorded {cert.content_sha256[:12]}…, computed {cert.computed_hash()[:12]}…)"
             )
+        if key is not None:
+            cert.check_signature(key)
         return cert
 
 
@@ -174,7 +218,8 @@ def check_certificate(
         spec_id: The spec's id.
         spec_version: The spec's version.
         spec_sha256: The spec's canonical hash.
-        property_ids: The ids the spec declares; each must be PROVED in the certificate.
+        property_ids: The ids the spec declares; each must be PROVED in the certificate, and
+            so must every built-in well-formedness check (:data:`WELL_FORMEDNESS_CHECKS`).
     """
     if cert.spec_id != spec_id or cert.spec_version != spec_version:
         raise CertificateError(
@@ -186,7 +231,8 @@ def check_certificate(
             f"{cert.spec_sha256[:12]}… vs the spec's {spec_sha256[:12]}…); prove the spec again"
         )
     verdicts = {p.id: p.verdict for p in cert.properties}
-    missing = [pid for pid in property_ids if pid not in verdicts]
+    required = [*property_ids, *(w for w in WELL_FORMEDNESS_CHECKS if w not in property_ids)]
+    missing = [pid for pid in required if pid not in verdicts]
     if missing:
         raise CertificateError(f"certificate does not cover properties {missing}")
     failed = {pid: v for pid, v in verdicts.items() if v != Verdict.PROVED.value}
