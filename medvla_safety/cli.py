@@ -73,6 +73,9 @@ def prove(
     timeout_ms: Annotated[int, typer.Option(help="Limit per solver query (ms).")] = 10_000,
     k_max: Annotated[int, typer.Option(help="Largest k for k-induction.")] = 3,
     depth: Annotated[int, typer.Option(help="Unrolling depth for witnesses.")] = 8,
+    spacer: Annotated[
+        bool, typer.Option(help="Search inductive invariants (Spacer) when k-induction fails.")
+    ] = True,
     prop: Annotated[
         list[str] | None,
         typer.Option("--property", "-p", help="Prove only this property (repeatable)."),
@@ -100,7 +103,9 @@ def prove(
             err.print(f"[red]unknown property id(s): {', '.join(unknown)}[/]")
             raise typer.Exit(EXIT_SPEC_ERROR)
     try:
-        options = SolverOptions(seed=seed, timeout_ms=timeout_ms, k_max=k_max, bmc_depth=depth)
+        options = SolverOptions(
+            seed=seed, timeout_ms=timeout_ms, k_max=k_max, bmc_depth=depth, spacer=spacer
+        )
     except ValueError as exc:
         err.print(f"[red]{exc}[/]")
         raise typer.Exit(64) from None

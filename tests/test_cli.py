@@ -50,7 +50,7 @@ def test_prove_unknown_exits_2(tmp_path: Path) -> None:
     from tests.prove.test_prove import TWO_STEP
 
     p = write_spec(tmp_path, TWO_STEP)
-    r = runner.invoke(app, ["prove", str(p), "--k-max", "1"])
+    r = runner.invoke(app, ["prove", str(p), "--k-max", "1", "--no-spacer"])
     assert r.exit_code == 2, r.output
     assert "UNKNOWN" in r.output
 
