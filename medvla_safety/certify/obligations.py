@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from medvla_safety.certify.smtlib import Script, Writer, conj, disj
+from medvla_safety.expr.check import state_vars
 from medvla_safety.expr.nodes import Kind
 from medvla_safety.prove.certificate import Certificate, CertifiedPart, CertifiedProperty
 from medvla_safety.spec.compiled import Property, Spec
@@ -386,19 +387,57 @@ class _Planner:
         self.untrusted.append(f"{pid}/{h.name}: no reading of method {h.method!r}")
 
     def steps_complete(self, pid: str, h: CertifiedPart) -> None:
-        """From every state, every enabled action has a next state the environment allows."""
+        """From every state, every enabled action has a next state the environment allows.
+
+        ``exists s1: C1 and C2`` is ``(exists p1: C1) and (exists p2: C2)`` when C1 and C2
+        read disjoint parts p1, p2 of the next state, so each independent group of next-state
+        variables is one obligation (smaller quantifiers for cvc5).
+        """
         w = self.w
-        sc = Script(w)
-        sc.lines += w.declare("s0", with_action=True) + w.declare("m0", with_action=False)
-        sc.assert_named(w.state_facts("s0"))
-        self.assert_lemmas(sc, h.core, 1)
-        sc.assert_named(w.guards("s0"))
-        sc.assert_named(w.effects("s0", "m0"))
-        post = [(w.var("s1", n), w.sort(v.type)) for n, v in self.spec.variables.items()]
-        body = conj([t for _, t in (*w.environment("m0", "s1"), *w.state_facts("s1"))])
-        bound = " ".join(f"({x} {s})" for x, s in post)
-        sc.add(f"(not (exists ({bound}) {body}))")
-        self.add(pid, h.name, "no blocked step", "unsat", sc)
+        post: list[tuple[set[str], str]] = []
+        for n, v in self.spec.variables.items():
+            if v.role == "controlled":
+                post.append(({n}, f"(= {w.var('s1', n)} {w.var('m0', n)})"))
+            d = w.in_domain(v, w.var("s1", n))
+            if d is not None:
+                post.append(({n}, d))
+        for rule in self.spec.environment:
+            if rule.transition:
+                reads = {n for n, nxt in state_vars(rule.expr) if nxt}
+                post.append((reads, w.term(rule.expr, "m0", "s1")))
+        for a in self.spec.assumptions:
+            post.append(({n for n, _ in state_vars(a.expr)}, w.term(a.expr, "s1")))
+        group = {n: n for n in self.spec.variables}
+
+        def root(n: str) -> str:
+            while group[n] != n:
+                n = group[n]
+            return n
+
+        for names, _ in post:
+            first, *rest = sorted(names) or [""]
+            for other in rest:
+                group[root(other)] = root(first)
+        groups: dict[str, tuple[list[str], list[str]]] = {}
+        for n in self.spec.variables:
+            groups.setdefault(root(n), ([], []))[0].append(n)
+        for names, text in post:
+            if names:
+                groups[root(sorted(names)[0])][1].append(text)
+        for members, constraints in groups.values():
+            if not constraints:
+                continue
+            sc = Script(w)
+            sc.lines += w.declare("s0", with_action=True) + w.declare("m0", with_action=False)
+            sc.assert_named(w.state_facts("s0"))
+            self.assert_lemmas(sc, h.core, 1)
+            sc.assert_named(w.guards("s0"))
+            sc.assert_named(w.effects("s0", "m0"))
+            bound = " ".join(
+                f"({w.var('s1', n)} {w.sort(self.spec.variables[n].type)})" for n in members
+            )
+            sc.add(f"(not (exists ({bound}) {conj(constraints)}))")
+            self.add(pid, h.name, f"no blocked step: {', '.join(members)}", "unsat", sc)
 
     def run(self) -> Plan:
         for cp in self.cert.properties:

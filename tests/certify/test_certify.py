@@ -51,7 +51,8 @@ def test_every_proof_of_the_shipped_spec_is_rechecked(
     covered = {a.obligation.property_id for a in result.answers}
     assert covered == {p.id for p in shipped_cert.properties}
     roles = {a.obligation.role for a in result.answers}
-    assert {"base 0", "step k=0", "step k=1", "satisfiable", "no blocked step"} <= roles
+    assert {"base 0", "step k=0", "step k=1", "satisfiable"} <= roles
+    assert any(r.startswith("no blocked step: ") for r in roles)
     # the step obligations are checked against the proof's core only
     step = next(
         a.obligation
