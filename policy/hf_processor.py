@@ -2,8 +2,10 @@
 
 In transformers 5.x the stock ``Qwen2_5_VLProcessor`` always builds a video processor, and
 ``Qwen2VLVideoProcessor`` requires torchvision (which breaks the CPU torch build used here).
-:class:`Qwen2_5_VLImageOnlyProcessor` is the same processor with the video part left out: the
-tokenizer plus the numpy/PIL image processor (``Qwen2VLImageProcessorPil``). Importing this
+:class:`Qwen2_5_VLImageOnlyProcessor` (defined in the self-contained
+:mod:`policy.processing_image_only`, which model folders ship as their processing code) is the
+same processor with the video part left out: the tokenizer plus the numpy/PIL image processor
+(``Qwen2VLImageProcessorPil``). Importing this
 module registers it with ``AutoProcessor`` (for ``Qwen2_5_VLConfig``), so
 ``AutoProcessor.from_pretrained`` resolves folders whose ``processor_config.json`` names it,
 such as the tiny model from :func:`policy.tiny.make_tiny_vlm`.
@@ -28,8 +30,9 @@ prepare()  # before torch loads triton (see policy.stack)
 
 try:
     from transformers import AutoProcessor, Qwen2_5_VLConfig
-    from transformers.models.qwen2_5_vl.processing_qwen2_5_vl import Qwen2_5_VLProcessor
     from transformers.processing_utils import ProcessorMixin
+
+    from policy.processing_image_only import Qwen2_5_VLImageOnlyProcessor
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise MissingDependencyError(
         "the Hugging Face proposer", "vlm", exc.name or "transformers"
@@ -39,36 +42,6 @@ __all__ = ["IMAGE_ONLY_MODEL_TYPES", "Qwen2_5_VLImageOnlyProcessor", "load_proce
 
 #: Model types whose checkpoints the image-only processor can serve.
 IMAGE_ONLY_MODEL_TYPES: Final = frozenset({"qwen2_5_vl", "qwen2_vl"})
-
-
-class Qwen2_5_VLImageOnlyProcessor(Qwen2_5_VLProcessor):  # type: ignore[misc, unused-ignore]
-    """Qwen2.5-VL's processor for images and text only (no video, no torchvision).
-
-    Args:
-        image_processor: A Qwen2-VL image processor (the PIL backend works without torchvision).
-        tokenizer: The model's tokenizer.
-        chat_template: The Jinja chat template.
-
-    Example:
-        >>> Qwen2_5_VLImageOnlyProcessor.get_attributes()
-        ['image_processor', 'tokenizer']
-    """
-
-    def __init__(
-        self,
-        image_processor: Any = None,
-        tokenizer: Any = None,
-        chat_template: str | None = None,
-        **kwargs: Any,
-    ) -> None:
-        parent: Any = super().__init__
-        parent(
-            image_processor=image_processor,
-            tokenizer=tokenizer,
-            video_processor=None,
-            chat_template=chat_template,
-            **kwargs,
-        )
 
 
 def register() -> None:

@@ -10,7 +10,17 @@ these ways of asking for the decision (``mode``):
 * ``"json-schema"``: structured output, ``response_format`` with the same schema;
 * ``"text"``: the plain triplet;
 * ``"auto"`` (default): ``tool-enum``, then ``json-schema``, then ``text``, moving on when the
-  server says it does not support a feature (HTTP 400/422/501), and remembering what worked.
+  server says it does not support a feature (HTTP 400/422 naming tools, tool choice, response
+  format or structured output, or 501), and remembering what worked. A 400/422 that is about
+  the request itself (a wrong model name, an over-long prompt, any 4xx in ``text`` mode, which
+  asks for no feature) fails that decision with the server's own text and is not remembered.
+
+Servers that split the reasoning out (vLLM's and SGLang's reasoning parsers, ``transformers
+serve`` for Qwen-family models: ``<think>…</think>`` moved to ``message.reasoning_content`` or
+``message.reasoning``) get the triplet rebuilt from the two fields; a tool call the server parsed
+out of a text or json-schema answer is read as the answer. On the first decision with images the
+proposer asks once more without them (one token): a server that reports the same prompt tokens
+both ways is serving the model text-only, and every decision fails closed.
 
 The admitted names follow ``constraint`` as in :mod:`policy.grammar`: F(s_t) for ``state``,
 every function for ``syntax`` and ``off``. The server may still answer anything; the kernel
@@ -32,6 +42,8 @@ from __future__ import annotations
 
 import collections
 import json
+import math
+import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -51,7 +63,7 @@ from policy.prompt import (
     spec_for,
 )
 
-__all__ = ["MODES", "TOOL_NAME", "OpenAICompatibleProposer"]
+__all__ = ["MODES", "REASONING_FIELDS", "TOOL_NAME", "OpenAICompatibleProposer"]
 
 Mode = Literal["auto", "tools", "tool-enum", "json-schema", "text"]
 
@@ -60,7 +72,18 @@ MODES: Final[tuple[str, ...]] = ("tool-enum", "json-schema", "text", "tools")
 _AUTO_ORDER: Final = ("tool-enum", "json-schema", "text")
 #: The single tool of ``tool-enum`` mode.
 TOOL_NAME: Final = "propose_function"
-_UNSUPPORTED_STATUS: Final = frozenset({400, 422, 501})
+_FEATURE_STATUS: Final = frozenset({400, 422})
+#: What a 400/422 says when it is about a feature of the request mode, not the request itself.
+_FEATURE_WORDS: Final = re.compile(
+    r"tool|function[ _]?call|response[ _]format|json[ _]?schema|structured|guided|grammar"
+    r"|unexpected field|not supported|unsupported|not implemented",
+    re.IGNORECASE,
+)
+#: The message fields servers put their reason in (vLLM/OpenAI ``message``, FastAPI
+#: ``detail``, ``transformers serve``'s 503 ``error``).
+_MESSAGE_KEYS: Final = ("message", "error", "detail", "msg")
+#: Where servers put the reasoning they split out of the content.
+REASONING_FIELDS: Final = ("reasoning_content", "reasoning")
 _RETRY_STATUS: Final = frozenset({408, 409, 429, 500, 502, 503, 504})
 
 
@@ -70,6 +93,15 @@ class _Unsupported(Exception):
 
 class _Failed(Exception):
     """No usable answer (timeout, retries exhausted, server error)."""
+
+
+def _is_feature_error(status: int, message: str, mode: str) -> bool:
+    """Whether a refusal is about the request mode's feature (move on) or the request itself."""
+    if status == 501:
+        return True
+    if status not in _FEATURE_STATUS or mode == "text":  # text mode asks for no feature
+        return False
+    return _FEATURE_WORDS.search(message) is not None
 
 
 def _import_openai() -> Any:
@@ -113,8 +145,11 @@ class OpenAICompatibleProposer:
         seed: Sent to servers that support seeded sampling (None to omit).
         think_max_chars: Bound on the reasoning (prompt and schema).
         answer_max_chars: Bound on the judgement (prompt and schema).
-        max_clock_skew_s: When set, an answer whose ``created`` time is older than the request
-            by more than this is stale.
+        max_clock_skew_s: When set, an answer whose ``created`` time (whole seconds) is older
+            than the second the request was sent in by more than this is stale.
+        check_images: On the first decision with images, ask once more without them (one
+            token) and fail closed if the server reports the same prompt tokens both ways
+            (it is serving the model text-only and drops the images).
         extra_body: Extra JSON fields for server-specific options.
         spec: Spec used for the prompt's descriptions (default: the observation's spec).
         client: An ``openai.OpenAI`` client to use as is.
@@ -146,6 +181,7 @@ class OpenAICompatibleProposer:
         think_max_chars: int = TripletBounds.think_max_chars,
         answer_max_chars: int = TripletBounds.answer_max_chars,
         max_clock_skew_s: float | None = None,
+        check_images: bool = True,
         extra_body: Mapping[str, Any] | None = None,
         spec: Spec | str | None = None,
         client: Any = None,
@@ -168,6 +204,8 @@ class OpenAICompatibleProposer:
             raise ProposerOptionError(self.id, "timeout_s", "must be positive")
         if max_retries < 0:
             raise ProposerOptionError(self.id, "max_retries", "must not be negative")
+        if max_clock_skew_s is not None and not max_clock_skew_s >= 0:
+            raise ProposerOptionError(self.id, "max_clock_skew_s", "must be 0 or more (seconds)")
         if sum(x is not None for x in (client, http_client, transport)) > 1:
             raise ProposerOptionError(
                 self.id, "client", "pass one of client, http_client, transport"
@@ -182,6 +220,9 @@ class OpenAICompatibleProposer:
         self._max_tokens = max_tokens
         self._seed = seed
         self._skew = max_clock_skew_s
+        #: None until checked; then whether the server reads the images it is sent.
+        self.images_read: bool | None = None if check_images else True
+        self._image_check: dict[str, object] = {}
         self._extra_body = dict(extra_body or {})
         self._spec = load_spec(spec) if spec is not None else None
         self._sleep, self._clock, self._wall = sleep, clock, wall_clock
@@ -263,7 +304,7 @@ class OpenAICompatibleProposer:
             req["extra_body"] = dict(self._extra_body)
         return req
 
-    def _call(self, req: dict[str, Any], deadline: float) -> tuple[Any, int]:
+    def _call(self, req: dict[str, Any], deadline: float, mode: str) -> tuple[Any, int]:
         openai = self._openai
         last = "no attempt was made"
         attempts = 0
@@ -277,8 +318,9 @@ class OpenAICompatibleProposer:
                 return client.chat.completions.create(**req), attempts
             except openai.APIStatusError as exc:
                 status = int(exc.status_code)
-                last = f"HTTP {status}: {_status_message(exc)}"
-                if status in _UNSUPPORTED_STATUS:
+                message = _status_message(exc)
+                last = f"HTTP {status}: {message}"
+                if _is_feature_error(status, message, mode):
                     raise _Unsupported(last) from exc
                 if status not in _RETRY_STATUS:
                     raise _Failed(f"server refused the request ({last})") from exc
@@ -310,38 +352,52 @@ class OpenAICompatibleProposer:
         calls = list(message.tool_calls or [])
         if content and calls:
             meta["content"] = content[:2000]
-        if mode in ("tools", "tool-enum") and calls:
-            dumped = [_dump_call(c) for c in calls]
-            if len(calls) != 1:
-                raw = json.dumps(dumped, ensure_ascii=False)
-                return (
-                    raw,
-                    f"the server returned {len(calls)} tool calls; exactly one is required",
-                    meta,
-                )
-            call = dumped[0]
-            fn = call.get("function")
-            name, args = (
-                (fn.get("name"), fn.get("arguments")) if isinstance(fn, dict) else (None, None)
-            )
-            if mode == "tool-enum":
-                if name != TOOL_NAME:
-                    raw = json.dumps(call, ensure_ascii=False)
-                    return raw, f"the server called tool {name!r}, not {TOOL_NAME!r}", meta
-                if isinstance(args, str):
-                    return args, None, meta
-                return json.dumps(args, ensure_ascii=False), None, meta
+        tool_mode = mode in ("tools", "tool-enum")
+        if calls and (tool_mode or not content.strip()):
+            if not tool_mode:  # the server parsed a call out of a text or json-schema answer
+                meta["tool_call_in_mode"] = mode
+            return self._from_calls(mode, [_dump_call(c) for c in calls], meta)
+        if tool_mode:
+            meta["fell_back_to_content"] = True
+        reasoning = _reasoning(message)
+        if reasoning is not None:
+            meta["reasoning_chars"] = len(reasoning)
+            if mode != "json-schema" and "<think>" not in content:
+                # The server moved <think>…</think> out of the content: put the triplet back
+                # together as the model wrote it (the kernel parser judges the result).
+                meta["reasoning_split"] = True
+                return f"<think>{reasoning}</think>{content}", None, meta
+        return content, None, meta
+
+    @staticmethod
+    def _from_calls(
+        mode: str, dumped: list[dict[str, Any]], meta: dict[str, object]
+    ) -> tuple[str, str | None, dict[str, object]]:
+        if len(dumped) != 1:
+            raw = json.dumps(dumped, ensure_ascii=False)
             return (
-                json.dumps(
-                    {"type": "function", "function": {"name": name, "arguments": args}},
-                    ensure_ascii=False,
-                ),
-                None,
+                raw,
+                f"the server returned {len(dumped)} tool calls; exactly one is required",
                 meta,
             )
-        if mode in ("tools", "tool-enum"):
-            meta["fell_back_to_content"] = True
-        return content, None, meta
+        call = dumped[0]
+        fn = call.get("function")
+        name, args = (fn.get("name"), fn.get("arguments")) if isinstance(fn, dict) else (None, None)
+        if mode == "tool-enum" and name != TOOL_NAME:
+            raw = json.dumps(call, ensure_ascii=False)
+            return raw, f"the server called tool {name!r}, not {TOOL_NAME!r}", meta
+        if name == TOOL_NAME and mode != "tools":
+            if isinstance(args, str):
+                return args, None, meta
+            return json.dumps(args, ensure_ascii=False), None, meta
+        return (
+            json.dumps(
+                {"type": "function", "function": {"name": name, "arguments": args}},
+                ensure_ascii=False,
+            ),
+            None,
+            meta,
+        )
 
     def _stale(self, observation: ProposerInput, response: Any, sent_wall: float) -> str | None:
         with self._lock:
@@ -357,12 +413,47 @@ class OpenAICompatibleProposer:
                 self._seen.append(rid)
         created = getattr(response, "created", None)
         skew = self._skew
-        if skew is not None and isinstance(created, int | float) and created < sent_wall - skew:
+        # ``created`` is whole seconds (servers write int(time.time())): compare it with the
+        # send time rounded down, or an answer made in the same second looks up to 1 s old.
+        sent = math.floor(sent_wall)
+        if skew is not None and isinstance(created, int | float) and created < sent - skew:
             return (
-                f"stale answer: created at {created:.0f}, {sent_wall - created:.0f} s "
-                "before the request"
+                f"stale answer: created at {created:.0f}, {sent - created:.0f} s before the request"
             )
         return None
+
+    def _check_images(
+        self, req: dict[str, Any], mode: str, with_images: object, deadline: float
+    ) -> str | None:
+        """Ask again without the images (one token) and compare the prompt tokens.
+
+        Returns the error when the server dropped them. Undecided (no usage reported, the
+        probe failed) leaves :attr:`images_read` unset, so a later decision checks again.
+        """
+        if not isinstance(with_images, int) or isinstance(with_images, bool):
+            self._image_check = {"skipped": "the server reports no prompt tokens"}
+            return None
+        probe = dict(req, messages=_without_images(req["messages"]), max_tokens=1)
+        try:
+            response, _ = self._call(probe, deadline, mode)
+            without = response.usage.prompt_tokens
+        except Exception as exc:  # _Failed, _Unsupported, a malformed answer
+            self._image_check = {"skipped": f"the probe without images failed: {exc}"[:300]}
+            return None
+        if not isinstance(without, int) or isinstance(without, bool):
+            self._image_check = {"skipped": "the probe reported no prompt tokens"}
+            return None
+        self._image_check = {"with_images": with_images, "without_images": without}
+        self.images_read = with_images > without
+        return None if self.images_read else self._blind_error()
+
+    def _blind_error(self) -> str:
+        c = self._image_check
+        return (
+            f"the server ignores the images: {c.get('with_images')} prompt tokens with them, "
+            f"{c.get('without_images')} without (it serves {self.model!r} as a text-only model; "
+            "load it with its processor, e.g. transformers serve --trust-remote-code)"
+        )
 
     # ---- protocol ------------------------------------------------------------------
     def propose(self, observation: ProposerInput) -> ProposerReply:
@@ -398,6 +489,10 @@ class OpenAICompatibleProposer:
         except FrameError as exc:
             return ProposerReply.from_raw("", observation, error=f"bad frame: {exc}", meta=meta)
         meta["prompt_sha256"] = prompt.sha256
+        meta["images_sent"] = len(urls)
+        if urls and self.images_read is False:
+            meta["image_check"] = dict(self._image_check)
+            return ProposerReply.from_raw("", observation, error=self._blind_error(), meta=meta)
         messages = openai_messages(prompt, urls)
         spec = spec_for(observation, spec)
         modes = [self.active_mode] if self.active_mode else list(_AUTO_ORDER)
@@ -406,8 +501,9 @@ class OpenAICompatibleProposer:
         for mode in modes:
             assert mode is not None
             sent_wall = self._wall()
+            req = self._request(mode, messages, names, spec)
             try:
-                response, n = self._call(self._request(mode, messages, names, spec), deadline)
+                response, n = self._call(req, deadline, mode)
             except _Unsupported as exc:
                 notes.append(f"{mode}: {exc}")
                 attempts += 1
@@ -436,6 +532,13 @@ class OpenAICompatibleProposer:
                 meta["unsupported"] = notes
             if self.mode == "auto":
                 self.active_mode = mode
+            if urls and self.images_read is None:
+                blind = self._check_images(req, mode, meta.get("prompt_tokens"), deadline)
+                meta["image_check"] = dict(self._image_check)
+                elapsed = self._clock() - t0
+                meta["latency_s"] = elapsed
+                if blind is not None:
+                    return ProposerReply.from_raw("", observation, error=blind, meta=meta)
             if elapsed > self._timeout_s:
                 return ProposerReply.from_raw(
                     "",
@@ -483,13 +586,64 @@ def _http_module(openai: Any) -> Any:
 
 
 def _status_message(exc: Any) -> str:
-    body = getattr(exc, "body", None)  # the SDK unwraps {"error": {...}} already
+    """The server's own reason for an error status, whatever shape its body has."""
+    text = _reason(getattr(exc, "body", None))  # the SDK unwraps {"error": {...}} already
+    if not text:
+        response = getattr(exc, "response", None)
+        try:
+            raw = response.text if response is not None else ""
+        except Exception:  # a streamed or closed response
+            raw = ""
+        text = raw.strip() if isinstance(raw, str) else ""
+    if not text:
+        text = str(getattr(exc, "message", exc))
+    return " ".join(text.split())[:300]
+
+
+def _reason(body: object, depth: int = 0) -> str:
+    """A message found in an error body.
+
+    A string, or the first message field of a mapping (nested ``{"error": {"message": ...}}``,
+    FastAPI's ``{"detail": [{"msg": ...}]}``).
+    """
+    if depth > 3:
+        return ""
+    if isinstance(body, str):
+        return body.strip()
     if isinstance(body, Mapping):
-        for key in ("message", "error", "detail"):
-            value = body.get(key)
-            if isinstance(value, str) and value:
-                return value[:300]
-    return str(getattr(exc, "message", exc))[:300]
+        for key in _MESSAGE_KEYS:
+            found = _reason(body.get(key), depth + 1)
+            if found:
+                loc = body.get("loc")
+                if isinstance(loc, list) and loc:
+                    return ".".join(str(x) for x in loc) + ": " + found
+                return found
+        return ""
+    if isinstance(body, list) and body:
+        parts = [_reason(item, depth + 1) or json.dumps(item, default=str) for item in body[:3]]
+        return "; ".join(p for p in parts if p)
+    return ""
+
+
+def _without_images(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The same messages with the image parts left out."""
+    out = []
+    for m in messages:
+        content = m.get("content")
+        if isinstance(content, list):
+            m = dict(m, content=[c for c in content if c.get("type") != "image_url"])
+        out.append(m)
+    return out
+
+
+def _reasoning(message: Any) -> str | None:
+    """The reasoning a server split out of the content (an extra field of the message)."""
+    extra = getattr(message, "model_extra", None) or {}
+    for field in REASONING_FIELDS:
+        value = extra.get(field, getattr(message, field, None))
+        if isinstance(value, str) and value.strip():
+            return value
+    return None
 
 
 def _dump_call(call: Any) -> dict[str, Any]:

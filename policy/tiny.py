@@ -6,7 +6,10 @@
   project uses (so tags and function names are a few tokens each), with Qwen's special tokens;
 * a Qwen2.5-VL with a few small layers and a small vision tower, random weights (seeded);
 * the numpy/PIL image processor config and the image-only processor
-  (:class:`policy.hf_processor.Qwen2_5_VLImageOnlyProcessor`) with a Qwen-style chat template.
+  (:class:`policy.hf_processor.Qwen2_5_VLImageOnlyProcessor`) with a Qwen-style chat template
+  that renders tools, the processor's source shipped beside them as the folder's own code
+  (``auto_map``), so a standard server (``transformers serve --trust-remote-code``) loads the
+  folder as a vision-language model.
 
 Its outputs are noise, but under ``constraint="state"`` they are well-formed allowed calls.
 
@@ -56,15 +59,44 @@ SPECIAL_TOKENS: Final = (
     "<|video_pad|>",
 )
 
-#: A Qwen2-VL-style chat template (system/user/assistant turns, one image placeholder each).
+#: A Qwen2.5-VL-style chat template: system/user/assistant/tool turns, one placeholder per
+#: image, and tools as Qwen renders them (a ``# Tools`` system section with the signatures in
+#: ``<tools>``, calls in ``<tool_call>``), so a server that passes tools to the template (as
+#: ``transformers serve`` does) shows them to the model and its Qwen parser reads the calls.
 CHAT_TEMPLATE: Final = (
-    "{% for message in messages %}"
-    "<|im_start|>{{ message['role'] }}\n"
-    "{% if message['content'] is string %}{{ message['content'] }}"
-    "{% else %}{% for part in message['content'] %}"
+    "{% macro render(content) %}"
+    "{% if content is string %}{{ content }}"
+    "{% elif content %}{% for part in content %}"
     "{% if part['type'] == 'image' %}<|vision_start|><|image_pad|><|vision_end|>"
     "{% elif part['type'] == 'text' %}{{ part['text'] }}{% endif %}"
-    "{% endfor %}{% endif %}<|im_end|>\n"
+    "{% endfor %}{% endif %}"
+    "{% endmacro %}"
+    "{% if tools %}"
+    "<|im_start|>system\n"
+    "{% if messages[0]['role'] == 'system' %}{{ render(messages[0]['content']) }}\n\n{% endif %}"
+    "# Tools\n\nYou may call one or more functions to assist with the user query.\n\n"
+    "You are provided with function signatures within <tools></tools> XML tags:\n<tools>"
+    "{% for tool in tools %}{{ '\\n' }}"
+    "{{ (tool['function'] if 'function' in tool else tool) | tojson }}"
+    "{% endfor %}"
+    "{{ '\\n' }}</tools>\n\nFor each function call, return a json object with function name and "
+    "arguments within <tool_call></tool_call> XML tags:\n<tool_call>\n"
+    '{"name": <function-name>, "arguments": <args-json-object>}\n</tool_call><|im_end|>\n'
+    "{% endif %}"
+    "{% for message in messages %}"
+    "{% if message['role'] == 'system' and tools and loop.first %}"
+    "{% elif message['role'] == 'tool' %}"
+    "<|im_start|>user\n<tool_response>\n{{ render(message['content']) }}\n</tool_response>"
+    "<|im_end|>\n"
+    "{% else %}"
+    "<|im_start|>{{ message['role'] }}\n{{ render(message['content']) }}"
+    "{% for call in message.get('tool_calls') or [] %}"
+    "{% set fn = call['function'] if 'function' in call else call %}"
+    '{{ "\\n" }}<tool_call>\n{"name": {{ fn["name"] | tojson }}, "arguments": '
+    "{{ fn['arguments'] | tojson }}}\n</tool_call>"
+    "{% endfor %}"
+    "<|im_end|>\n"
+    "{% endif %}"
     "{% endfor %}"
     "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
 )
@@ -291,6 +323,22 @@ def tiny_config(tokenizer: Any, **overrides: Any) -> Any:
     )
 
 
+def _ship_processing_code(path: Path, source: str, processor_class: type) -> None:
+    """Ship the processor as the folder's own code (``auto_map``).
+
+    The standard way a folder tells a loader that knows nothing of this project
+    (``AutoProcessor`` with ``trust_remote_code``, as ``transformers serve
+    --trust-remote-code`` loads it) which processor it needs; without it such a loader falls
+    back to the bare tokenizer and drops the images.
+    """
+    module = Path(source).stem
+    shutil.copyfile(source, path / f"{module}.py")
+    config_file = path / "processor_config.json"
+    config = json.loads(config_file.read_text(encoding="utf-8"))
+    config["auto_map"] = {"AutoProcessor": f"{module}.{processor_class.__name__}"}
+    config_file.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+
+
 def make_tiny_vlm(
     directory: str | os.PathLike[str],
     *,
@@ -320,6 +368,7 @@ def make_tiny_vlm(
         Qwen2VLImageProcessorPil,
     )
 
+    from policy import processing_image_only
     from policy.hf_processor import Qwen2_5_VLImageOnlyProcessor
 
     path = Path(directory)
@@ -350,6 +399,7 @@ def make_tiny_vlm(
     model.save_pretrained(path)
     processor.save_pretrained(path)
     image_processor.save_pretrained(path)  # preprocessor_config.json, for tools that want it
+    _ship_processing_code(path, processing_image_only.__file__, Qwen2_5_VLImageOnlyProcessor)
     marker = {
         "kind": "tiny random-weight Qwen2.5-VL (not a trained model)",
         "seed": seed,

@@ -26,6 +26,7 @@ def _echo_transport():
         tool = body["tools"][0]["function"]
         name = tool["parameters"]["properties"]["function"]["enum"][0]
         args = json.dumps({"think": "echo", "answer": "echo", "function": name})
+        prompt_tokens = len(request.content) // 4  # images count, as with a real VLM
         return httpx2.Response(
             200,
             json={
@@ -50,7 +51,11 @@ def _echo_transport():
                         },
                     }
                 ],
-                "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2},
+                "usage": {
+                    "prompt_tokens": prompt_tokens,
+                    "completion_tokens": 1,
+                    "total_tokens": prompt_tokens + 1,
+                },
             },
         )
 

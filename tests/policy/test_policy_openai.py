@@ -136,10 +136,61 @@ def test_auto_down_to_text(server, make_obs, states) -> None:
 
 
 def test_no_supported_mode(server, make_obs, states) -> None:
-    p = make(server.queue("vllm_error_400", "vllm_error_400", "vllm_error_400"))
+    not_implemented = (501, {"error": {"message": "chat completions are not implemented"}})
+    p = make(server.queue("vllm_error_400", "llamacpp_error_400", not_implemented))
     r = p.propose(make_obs(states["camera-down"]))
     assert r.error and "supports none of the request modes" in r.error
-    assert r.function is None
+    assert "text: HTTP 501: chat completions are not implemented" in r.error
+    assert r.function is None and p.active_mode is None
+
+
+def test_text_mode_refusal_is_about_the_request(server, make_obs, states) -> None:
+    """Text mode asks for no feature: its 400 is the request's fault, with the server's words."""
+    bad = (400, {"object": "error", "message": "temperature must be non-negative", "code": 400})
+    p = make(server.queue("vllm_error_400", "llamacpp_error_400", bad))
+    r = p.propose(make_obs(states["camera-down"]))
+    assert r.error == "server refused the request (HTTP 400: temperature must be non-negative)"
+    assert len(r.meta["unsupported"]) == 2 and p.active_mode is None
+
+
+def test_wrong_model_name_is_not_an_unsupported_mode(server, make_obs, states) -> None:
+    p = make(server.queue("tfserve_wrong_model"))
+    r = p.propose(make_obs(states["camera-down"]))
+    assert r.error == (
+        "server refused the request (HTTP 400: Server is pinned to '/tmp/oa_tiny'; "
+        "requested 'Qwen/Qwen2.5-VL-3B-Instruct'.)"
+    )
+    assert len(server.requests) == 1 and p.active_mode is None
+
+
+def test_over_long_prompt_fails_one_decision_and_is_not_remembered(
+    server, make_obs, states
+) -> None:
+    """The tools make the prompt longer than --max-model-len: that decision fails closed with
+    the server's reason, and the next one asks with tools again."""
+    p = make(server.queue("tfserve_prompt_too_long", "vllm_tool_enum"))
+    r1 = p.propose(make_obs(states["camera-down"], oid=1))
+    assert r1.error is not None and "The prompt has 1695 tokens" in r1.error
+    assert r1.error.startswith("server refused the request (HTTP 400:")
+    assert p.active_mode is None and len(server.requests) == 1
+    r2 = p.propose(make_obs(states["camera-down"], oid=2))
+    assert r2.error is None and r2.meta["mode"] == "tool-enum" and "unsupported" not in r2.meta
+    assert "tools" in server.requests[1]
+
+
+def test_feature_422_moves_on(server, make_obs, states) -> None:
+    unexpected = (422, {"detail": "Unexpected fields in the request: {'response_format'}"})
+    validation = (
+        422,
+        {"detail": [{"type": "missing", "loc": ["body", "tools", 0], "msg": "Field required"}]},
+    )
+    p = make(server.queue(validation, unexpected, "vllm_text"))
+    r = p.propose(make_obs(states["camera-down"]))
+    assert r.function == "RESTART_CAMERA" and r.meta["mode"] == "text"
+    assert r.meta["unsupported"] == [
+        "tool-enum: HTTP 422: body.tools.0: Field required",
+        "json-schema: HTTP 422: Unexpected fields in the request: {'response_format'}",
+    ]
 
 
 def test_timeout_retries_then_fails_closed(server, clock, make_obs, states) -> None:
@@ -175,6 +226,19 @@ def test_retries_are_bounded_by_the_deadline(server, clock, make_obs, states) ->
     r = p.propose(make_obs(states["aligned"]))
     assert r.error is not None and "timed out" in r.error
     assert len(server.requests) <= 3
+
+
+def test_the_servers_own_error_text_is_kept(server, make_obs, states) -> None:
+    """transformers serve answers 503 {"error": "<text>"} when its model's process died."""
+    server.queue(*["tfserve_engine_dead_503"] * 3)
+    r = make(server, max_retries=2).propose(make_obs(states["aligned"]))
+    assert r.error == (
+        "no answer after 3 attempt(s); last error: HTTP 503: "
+        "The model's process crashed (exit code -9)."
+    )
+    server.queue((503, "<html><body>upstream down</body></html>"))
+    r = make(server, max_retries=0).propose(make_obs(states["aligned"], oid=1))
+    assert r.error is not None and r.error.endswith("HTTP 503: <html><body>upstream down</body></html>")
 
 
 def test_client_errors_are_not_retried(server, make_obs, states) -> None:
@@ -294,6 +358,23 @@ def test_old_created_timestamp_is_stale(server, make_obs, states, recorded) -> N
     assert r.error is not None and r.error.startswith("stale answer: created at")
 
 
+def test_fresh_answers_are_not_stale_with_a_sub_second_skew(server, make_obs, states, recorded):
+    """``created`` is whole seconds: an answer made within the second of the request is fresh
+    at max_clock_skew_s=0, one made the second before is not."""
+    body = recorded("tfserve_text")["body"]
+    created = body["created"]
+    for i, frac in enumerate([0.0, 0.1, 0.5, 0.9, 0.999]):
+        fresh = dict(body, id=f"fresh-{i}")
+        p = make(server.queue((200, fresh)), max_clock_skew_s=0.0, check_images=False)
+        p._wall = lambda frac=frac: created + frac
+        r = p.propose(make_obs(states["camera-down"]))
+        assert r.error is None, (frac, r.error)
+    p = make(server.queue((200, dict(body, id="old"))), max_clock_skew_s=0.5)
+    p._wall = lambda: created + 1.2
+    r = p.propose(make_obs(states["camera-down"]))
+    assert r.error == f"stale answer: created at {created}, 1 s before the request"
+
+
 def test_empty_allowed_set_and_bad_frames(server, make_obs, states) -> None:
     import numpy as np
 
@@ -315,6 +396,8 @@ def test_options_are_checked(server) -> None:
         OpenAICompatibleProposer(model="m", mode="grammar")  # type: ignore[arg-type]
     with pytest.raises(ProposerOptionError, match="timeout_s"):
         OpenAICompatibleProposer(model="m", timeout_s=0)
+    with pytest.raises(ProposerOptionError, match="max_clock_skew_s"):
+        OpenAICompatibleProposer(model="m", max_clock_skew_s=-1)
     with (
         httpx2.Client(transport=server.transport) as http,
         pytest.raises(ProposerOptionError, match="one of client"),
@@ -356,3 +439,99 @@ def test_missing_frame_sends_one_image(server, make_obs, states, frames) -> None
     parts = server.requests[0]["messages"][1]["content"]
     assert [c["type"] for c in parts] == ["image_url", "text"]
     assert "camera 1: no frame" in parts[1]["text"]
+
+
+@pytest.mark.parametrize("fixture", ["tfserve_reasoning_split", "vllm_reasoning_split"])
+def test_triplet_is_rebuilt_from_split_reasoning(server, make_obs, states, fixture) -> None:
+    r = make(server.queue(fixture), mode="text").propose(make_obs(states["camera-down"]))
+    assert r.error is None and isinstance(r.parsed, Proposal), r.parsed
+    assert r.function == "RESTART_CAMERA"
+    assert r.parsed.think == "The camera flag is false and both frames are black."
+    assert r.raw.startswith("<think>The camera flag is false")
+    assert r.meta["reasoning_split"] is True
+
+
+def test_split_reasoning_is_not_added_twice_or_to_json(server, make_obs, states, recorded):
+    body = recorded("vllm_text")["body"]
+    both = json.loads(json.dumps(body))
+    both["choices"][0]["message"]["reasoning_content"] = "The model's thoughts, again."
+    r = make(server.queue((200, both)), mode="text").propose(make_obs(states["camera-down"]))
+    assert r.raw == body["choices"][0]["message"]["content"] and "reasoning_split" not in r.meta
+    js = json.loads(json.dumps(recorded("sglang_json_schema")["body"]))
+    js["choices"][0]["message"]["reasoning_content"] = "Thinking outside the JSON."
+    r = make(server.queue((200, js)), mode="json-schema").propose(
+        make_obs(states["camera-down"], oid=1)
+    )
+    assert r.parsed.format == "json" and r.function == "RESTART_CAMERA"
+    assert r.meta["reasoning_chars"] == len("Thinking outside the JSON.")
+    assert "reasoning_split" not in r.meta
+
+
+def test_split_reasoning_without_the_triplet_is_still_rejected(server, make_obs, states, recorded):
+    body = json.loads(json.dumps(recorded("tfserve_reasoning_split")["body"]))
+    body["choices"][0]["message"]["content"] = "RESTART_CAMERA"
+    r = make(server.queue((200, body)), mode="text").propose(make_obs(states["camera-down"]))
+    assert isinstance(r.parsed, ParseFailure) and r.function is None
+
+
+def test_tool_call_parsed_in_text_mode_is_the_answer(server, make_obs, states) -> None:
+    r = make(server.queue("tfserve_tool_call_in_text"), mode="text").propose(
+        make_obs(states["camera-down"])
+    )
+    assert r.error is None and r.function == "RESTART_CAMERA", (r.raw, r.parsed)
+    assert r.meta["tool_call_in_mode"] == "text"
+
+
+def test_propose_function_call_in_json_schema_mode_is_the_answer(server, make_obs, states):
+    r = make(server.queue("vllm_tool_enum"), mode="json-schema").propose(
+        make_obs(states["camera-down"])
+    )
+    assert r.error is None and r.parsed.format == "json" and r.function == "RESTART_CAMERA"
+    assert r.meta["tool_call_in_mode"] == "json-schema"
+
+
+def test_server_dropping_the_images_fails_closed(server, make_obs, states, frames) -> None:
+    """A VLM folder served text-only (transformers serve without the processor) reports the
+    same prompt tokens with and without the images: every decision with images fails."""
+    p = make(server.queue("tfserve_images_dropped", "tfserve_images_dropped_no_images"))
+    r = p.propose(make_obs(states["camera-down"], oid=1, images=frames))
+    assert r.error is not None and r.error.startswith(
+        "the server ignores the images: 1217 prompt tokens with them, 1217 without"
+    )
+    assert r.function is None and p.images_read is False
+    probe = server.requests[1]
+    assert probe["max_tokens"] == 1
+    assert [c["type"] for c in probe["messages"][1]["content"]] == ["text"]
+    assert probe["messages"][1]["content"][0] == server.requests[0]["messages"][1]["content"][2]
+    again = p.propose(make_obs(states["camera-down"], oid=2, images=frames))
+    assert again.error == r.error and len(server.requests) == 2
+    server.queue("vllm_text")
+    blind_ok = p.propose(make_obs(states["camera-down"], oid=3))
+    assert blind_ok.error is None and blind_ok.meta["images_sent"] == 0
+
+
+def test_server_reading_the_images_is_checked_once(server, make_obs, states, frames) -> None:
+    p = make(
+        server.queue("tfserve_text", "tfserve_text_no_images", "vllm_text"), mode="text"
+    )
+    r = p.propose(make_obs(states["camera-down"], oid=1, images=frames))
+    assert r.error is None and p.images_read is True
+    assert r.meta["image_check"] == {"with_images": 1233, "without_images": 1217}
+    r = p.propose(make_obs(states["camera-down"], oid=2, images=frames))
+    assert r.error is None and "image_check" not in r.meta and len(server.requests) == 3
+
+
+def test_image_check_undecided_does_not_block(server, make_obs, states, frames, recorded):
+    body = json.loads(json.dumps(recorded("vllm_text")["body"]))
+    del body["usage"]
+    p = make(server.queue((200, body)), mode="text")
+    r = p.propose(make_obs(states["camera-down"], oid=1, images=frames))
+    assert r.error is None and p.images_read is None and len(server.requests) == 1
+    assert r.meta["image_check"] == {"skipped": "the server reports no prompt tokens"}
+    server.queue("llamacpp_text", (400, {"detail": "boom"}))
+    r = p.propose(make_obs(states["camera-down"], oid=2, images=frames))
+    assert r.error is None and p.images_read is None
+    assert str(r.meta["image_check"]["skipped"]).startswith("the probe without images failed")
+    p = make(server.queue("vllm_text"), mode="text", check_images=False)
+    r = p.propose(make_obs(states["camera-down"], oid=3, images=frames))
+    assert r.error is None and "image_check" not in r.meta
