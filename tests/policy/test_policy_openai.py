@@ -238,7 +238,8 @@ def test_the_servers_own_error_text_is_kept(server, make_obs, states) -> None:
     )
     server.queue((503, "<html><body>upstream down</body></html>"))
     r = make(server, max_retries=0).propose(make_obs(states["aligned"], oid=1))
-    assert r.error is not None and r.error.endswith("HTTP 503: <html><body>upstream down</body></html>")
+    assert r.error is not None
+    assert r.error.endswith("HTTP 503: <html><body>upstream down</body></html>")
 
 
 def test_client_errors_are_not_retried(server, make_obs, states) -> None:
@@ -511,9 +512,7 @@ def test_server_dropping_the_images_fails_closed(server, make_obs, states, frame
 
 
 def test_server_reading_the_images_is_checked_once(server, make_obs, states, frames) -> None:
-    p = make(
-        server.queue("tfserve_text", "tfserve_text_no_images", "vllm_text"), mode="text"
-    )
+    p = make(server.queue("tfserve_text", "tfserve_text_no_images", "vllm_text"), mode="text")
     r = p.propose(make_obs(states["camera-down"], oid=1, images=frames))
     assert r.error is None and p.images_read is True
     assert r.meta["image_check"] == {"with_images": 1233, "without_images": 1217}
