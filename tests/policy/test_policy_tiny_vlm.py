@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -52,6 +53,36 @@ def test_folder_loads_with_the_stock_from_pretrained(tiny_vlm) -> None:
     assert type(model).__name__ == "Qwen2_5_VLForConditionalGeneration"
     marker = json.loads((tiny_vlm / "medvla_tiny_vlm.json").read_text())
     assert marker["parameters"] < 1_000_000
+
+
+def test_folder_ships_its_processor_and_a_template_that_renders_tools(tiny_vlm) -> None:
+    """What a standard server needs: the processor as the folder's own code (auto_map, loaded
+    with trust_remote_code; tests/policy/test_policy_serve.py serves it) and tools in the
+    chat template (as transformers serve passes them)."""
+    from transformers import AutoProcessor
+
+    import policy.processing_image_only as source
+
+    cfg = json.loads((tiny_vlm / "processor_config.json").read_text())
+    assert cfg["auto_map"] == {
+        "AutoProcessor": "processing_image_only.Qwen2_5_VLImageOnlyProcessor"
+    }
+    shipped = (tiny_vlm / "processing_image_only.py").read_text()
+    assert shipped == Path(source.__file__).read_text(encoding="utf-8")
+    proc = AutoProcessor.from_pretrained(str(tiny_vlm), local_files_only=True)
+    tools = [{"type": "function", "function": {"name": "propose_function", "parameters": {}}}]
+    messages = [
+        {"role": "system", "content": "sys"},
+        {"role": "user", "content": [{"type": "image"}, {"type": "text", "text": "go"}]},
+    ]
+    text = proc.apply_chat_template(messages, tools=tools, add_generation_prompt=True)
+    assert '<tools>\n{"name": "propose_function", "parameters": {}}\n</tools>' in text
+    assert text.startswith("<|im_start|>system\nsys\n\n# Tools")
+    assert text.count("<|im_start|>system") == 1
+    assert "<|vision_start|><|image_pad|><|vision_end|>go<|im_end|>" in text
+    assert text.endswith("<|im_start|>assistant\n")
+    plain = proc.apply_chat_template(messages, add_generation_prompt=True)
+    assert "<tools>" not in plain and plain.startswith("<|im_start|>system\nsys<|im_end|>")
 
 
 def test_tokenizer_spells_tags_and_names_in_few_tokens(tiny_vlm, spec) -> None:
