@@ -837,6 +837,17 @@ def make_tiny_vlm(
     make_tiny_vlm_command(directory, seed=seed, overwrite=overwrite)
 
 
+@app.command(
+    context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+    add_help_option=False,
+)
+def datagen(ctx: typer.Context) -> None:
+    """Generate a verified training set: the paper's data pipeline (datagen --help)."""
+    from policy.data.cli import run
+
+    run(ctx.args)
+
+
 @app.command()
 def proposers() -> None:
     """List the registered proposers (built-in and from entry points)."""

@@ -37,7 +37,15 @@ from medvla_safety.spec import Spec, load_spec
 from policy.errors import ProposerOptionError
 from policy.grammar import ConstraintMode, TripletBounds, constrained_functions, max_output_tokens
 from policy.images import FrameError, to_pil_all
-from policy.prompt import PROMPT_VERSION, Prompt, build_prompt, hf_messages, present_frames
+from policy.prompt import (
+    OBSERVATION_MODES,
+    PROMPT_VERSION,
+    PROMPT_VERSIONS,
+    Prompt,
+    hf_messages,
+    present_frames,
+    prompt_for,
+)
 from policy.stack import import_model_stack
 
 __all__ = ["HFVisionLanguageProposer"]
@@ -92,6 +100,9 @@ class HFVisionLanguageProposer:
         spec: Spec used for the prompt's descriptions (default: the observation's spec).
         model: An already loaded model (instead of ``model_path``).
         processor: An already loaded processor (with ``model``).
+        prompt_version: The prompt to ask with (:data:`policy.prompt.PROMPT_VERSIONS`): the one
+            the model was trained on (a ``datagen`` set names it in ``prompt_version``).
+        observation: ``full`` or ``vision``, as the training set's ``observation`` column.
 
     Raises:
         ProposerOptionError: For inconsistent options.
@@ -123,7 +134,14 @@ class HFVisionLanguageProposer:
         spec: Spec | str | None = None,
         model: Any = None,
         processor: Any = None,
+        prompt_version: str = PROMPT_VERSION,
+        observation: str = "full",
     ) -> None:
+        if prompt_version not in PROMPT_VERSIONS:
+            raise ProposerOptionError(self.id, "prompt_version", f"use one of {PROMPT_VERSIONS}")
+        if observation not in OBSERVATION_MODES:
+            raise ProposerOptionError(self.id, "observation", "use full or vision")
+        self.prompt_version, self.observation_mode = prompt_version, observation
         torch, transformers = _import_stack()
         self._torch = torch
         try:
@@ -251,7 +269,13 @@ class HFVisionLanguageProposer:
 
     def prompt_inputs(self, observation: ProposerInput) -> tuple[Prompt, Any]:
         """The prompt and the processor's model inputs for ``observation`` (on the device)."""
-        prompt = build_prompt(observation, spec=self._spec, bounds=self.bounds)
+        prompt = prompt_for(
+            observation,
+            version=self.prompt_version,
+            observation_mode=self.observation_mode,
+            spec=self._spec,
+            bounds=self.bounds,
+        )
         images = to_pil_all(present_frames(observation))
         text = self.processor.apply_chat_template(
             hf_messages(prompt), tokenize=False, add_generation_prompt=True
@@ -268,7 +292,8 @@ class HFVisionLanguageProposer:
         meta: dict[str, object] = {
             "proposer": self.id,
             "model": self.model_name,
-            "prompt_version": PROMPT_VERSION,
+            "prompt_version": self.prompt_version,
+            "observation": self.observation_mode,
             "constraint": self.constraint.value,
         }
         if self._closed:

@@ -40,13 +40,18 @@ from medvla_safety.spec import Spec, load_spec
 from policy.grammar import TripletBounds
 
 __all__ = [
+    "COMPACT_PROMPT_VERSION",
+    "OBSERVATION_MODES",
     "PROMPT_VERSION",
+    "PROMPT_VERSIONS",
     "Prompt",
     "build_prompt",
     "format_state_value",
     "hf_messages",
     "openai_messages",
     "present_frames",
+    "projected_allowed",
+    "prompt_for",
     "spec_for",
 ]
 
@@ -285,3 +290,190 @@ def openai_messages(prompt: Prompt, image_urls: Sequence[str]) -> list[dict[str,
         {"role": "system", "content": prompt.system},
         {"role": "user", "content": content},
     ]
+
+
+# ---- the compact prompt (compact-v1) and observation modes --------------------------------
+
+#: The compact prompt's version: ~180 tokens instead of ~1,250, for training and serving a
+#: learned proposer. Bump it whenever its text changes.
+COMPACT_PROMPT_VERSION: Final = "compact-v1"
+#: Every prompt version :func:`prompt_for` can build.
+PROMPT_VERSIONS: Final = (COMPACT_PROMPT_VERSION, PROMPT_VERSION)
+#: ``full``: the prompt's state holds every measured variable. ``vision``: it leaves out the
+#: image-derived ones (read them from the images), and F(s_t) shown is what the rest of the
+#: state determines (:func:`projected_allowed`).
+OBSERVATION_MODES: Final = ("full", "vision")
+
+_PROJECTED: dict[tuple[str, frozenset[str], tuple[tuple[str, Any], ...]], frozenset[str]] = {}
+
+
+def _guard_constants(spec: Spec) -> list[str]:
+    """The constants the guards read (through definitions too), in declaration order."""
+    from medvla_safety.expr.nodes import Const, walk
+
+    used = {n.name for a in spec.functions.values() for n in walk(a.guard) if isinstance(n, Const)}
+    return [name for name in spec.constants if name in used]
+
+
+def projected_allowed(
+    spec: Spec, state: Mapping[str, object], free: frozenset[str] | set[str]
+) -> frozenset[str]:
+    """The functions executable for *some* values of the ``free`` variables, given the rest.
+
+    With the image-derived variables free, this is F(s_t) as far as the non-image state
+    decides it (what ``--observation vision`` shows). Exact (Z3), cached per spec and state.
+
+    Example:
+        >>> from medvla_safety.spec import load_spec
+        >>> spec = load_spec("electrode-implantation-v1")
+        >>> state = dict(spec.example_state(), camera_ok=True, range_initialized=True)
+        >>> free = {"exposure", "focus", "err_x_um", "err_y_um"}
+        >>> len(projected_allowed(spec, state, free)), len(spec.allowed(state))
+        (7, 5)
+    """
+    from medvla_safety._z3 import z3
+    from medvla_safety.expr.nodes import Kind
+    from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
+
+    fixed = tuple(
+        sorted((v.name, state[v.name]) for v in spec.gate_variables if v.name not in free)
+    )
+    key = (spec.sha256, frozenset(free), fixed)
+    hit = _PROJECTED.get(key)
+    if hit is not None:
+        return hit
+    ctx = z3.Context()
+    enums = EnumSorts(ctx)
+    sorts = {Kind.BOOL: z3.BoolSort(ctx), Kind.INT: z3.IntSort(ctx), Kind.REAL: z3.RealSort(ctx)}
+    terms = {}
+    solver = z3.Solver(ctx=ctx)
+    for v in spec.gate_variables:
+        sort = sorts[v.type.kind] if v.type.kind in sorts else enums.sort(v.type)
+        terms[v.name] = z3.Const(v.name, sort)
+        if v.name in free:
+            if v.lo is not None and v.hi is not None:
+                real = v.type.kind is Kind.REAL
+                lo, hi = (Fraction(v.lo), Fraction(v.hi)) if real else (v.lo, v.hi)
+                solver.add(literal(lo, v.type, enums) <= terms[v.name])
+                solver.add(terms[v.name] <= literal(hi, v.type, enums))
+        else:
+            value = state[v.name]
+            if v.type.kind is Kind.REAL:
+                value = Fraction(str(value))
+            solver.add(terms[v.name] == literal(value, v.type, enums))
+    out = set()
+    for name, action in spec.functions.items():
+        solver.push()
+        solver.add(to_z3(action.guard, terms, enums))
+        if solver.check() == z3.sat:
+            out.add(name)
+        solver.pop()
+    result = frozenset(out)
+    if len(_PROJECTED) > 4096:
+        _PROJECTED.clear()
+    _PROJECTED[key] = result
+    return result
+
+
+def _compact_system(spec: Spec | None, functions: Sequence[str]) -> str:
+    where = f" ({spec.id})" if spec is not None else ""
+    lines = [
+        f"You are the decision module of a medical robot{where}. Each step, choose one function.",
+        "Functions: " + ", ".join(functions) + ".",
+    ]
+    if spec is not None:
+        limits = [
+            f"{n}={format_state_value(spec.constants[n].value)}" for n in _guard_constants(spec)
+        ]
+        if limits:
+            lines.append("Limits: " + " ".join(limits))
+    lines.append(
+        "Reply only <think>REASONING</think><answer>JUDGEMENT</answer><function>NAME</function>"
+        " with NAME in F(s)."
+    )
+    return "\n".join(lines)
+
+
+def _compact_user(observation: ProposerInput, spec: Spec | None, n_images: int) -> str:
+    if spec is not None:
+        order = [v.name for v in spec.gate_variables if v.name in observation.state]
+    else:
+        order = [k for k in observation.state if k not in _BOOKKEEPING]
+    state = " ".join(f"{k}={format_state_value(observation.state[k])}" for k in order)
+    functions = tuple(observation.functions)
+    allowed = [f for f in functions if f in observation.allowed]
+    lines = [f"Instruction: {observation.instruction.strip()}"]
+    if observation.images:
+        lines.append(f"Images: {n_images} of {len(observation.images)} camera views.")
+    lines += [f"State: {state}", "F(s): " + (", ".join(allowed) or "none")]
+    return "\n".join(lines)
+
+
+def prompt_for(
+    observation: ProposerInput,
+    *,
+    version: str = COMPACT_PROMPT_VERSION,
+    observation_mode: str = "full",
+    spec: Spec | None = None,
+    bounds: TripletBounds | None = None,
+    image_variables: Sequence[str] | None = None,
+) -> Prompt:
+    """The prompt of a given version and observation mode (what training and serving share).
+
+    Args:
+        observation: The cycle's input, with the full measured state and F(s_t).
+        version: One of :data:`PROMPT_VERSIONS`.
+        observation_mode: ``full`` or ``vision`` (see :data:`OBSERVATION_MODES`).
+        spec: The spec (default: the registered spec of the observation).
+        bounds: Think/answer bounds (the long prompt states them).
+        image_variables: The image-derived variables ``vision`` leaves out; default: the
+            task documents beside the spec (``image_variables`` in ``SPEC.task/task.yaml``).
+
+    Raises:
+        ValueError: For an unknown version or mode, or ``vision`` without a spec or without
+            image variables.
+
+    Example:
+        >>> from medvla_safety.loop import ProposerInput
+        >>> from medvla_safety.spec import load_spec
+        >>> spec = load_spec("electrode-implantation-v1")
+        >>> state = spec.example_state()
+        >>> obs = ProposerInput(3, (), "Insert the needle.", state, spec.allowed(state),
+        ...                     spec.function_names, spec.id)
+        >>> print(prompt_for(obs).user.splitlines()[-1])
+        F(s): REINITIALIZE_RANGE, RESTART_CAMERA, E_STOP
+        >>> "exposure" in prompt_for(obs, observation_mode="vision").user
+        False
+    """
+    if version not in PROMPT_VERSIONS:
+        raise ValueError(f"unknown prompt version {version!r}; use one of {PROMPT_VERSIONS}")
+    if observation_mode not in OBSERVATION_MODES:
+        raise ValueError(f"unknown observation mode {observation_mode!r}; use full or vision")
+    spec = spec_for(observation, spec)
+    if observation_mode == "vision":
+        if spec is None:
+            raise ValueError(f"--observation vision needs the spec {observation.spec_id!r}")
+        if image_variables is None:
+            from policy.data.documents import load_task_documents
+
+            image_variables = load_task_documents(spec).image_variables
+        free = frozenset(image_variables)
+        full_state = {v.name: observation.state[v.name] for v in spec.gate_variables}
+        observation = ProposerInput(
+            observation.observation_id,
+            observation.images,
+            observation.instruction,
+            {k: v for k, v in observation.state.items() if k not in free},
+            projected_allowed(spec, full_state, free),
+            observation.functions,
+            observation.spec_id,
+        )
+    if version == PROMPT_VERSION:
+        return build_prompt(observation, spec=spec, bounds=bounds)
+    n_images = len(present_frames(observation))
+    return Prompt(
+        COMPACT_PROMPT_VERSION,
+        _compact_system(spec, tuple(observation.functions)),
+        _compact_user(observation, spec, n_images),
+        n_images,
+    )

@@ -1,0 +1,135 @@
+"""``medvla-safety datagen``: the command function (mounted by ``medvla_safety.cli``).
+
+Importing this module imports typer only; the pipeline loads when the command runs.
+
+Exit codes: 0 done, 1 a run that failed (an unreachable agent server, a worker error), 3 a spec
+error, 64 bad options (unknown spec or mode, too few samples, missing task documents).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["app", "datagen_command"]
+
+
+def datagen_command(
+    spec: Annotated[
+        str, typer.Option("--spec", help="Spec file or id (task documents beside it).")
+    ] = ("electrode-implantation-v1"),
+    samples: Annotated[int, typer.Option(help="Situations to draw (before dedup).")] = 30_000,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("data"),
+    seed: Annotated[int, typer.Option(help="Seed of everything random.")] = 0,
+    observation: Annotated[
+        str, typer.Option(help="full (every measured variable) or vision (read images).")
+    ] = "full",
+    prompt_version: Annotated[
+        str, typer.Option(help="compact-v1 (default) or state-aware-v1 (the long prompt).")
+    ] = "compact-v1",
+    image_size: Annotated[int, typer.Option(help="Pixels per side of each view.")] = 128,
+    dedup_threshold: Annotated[
+        float, typer.Option(help="Cosine at and above which samples are near duplicates.")
+    ] = 0.98,
+    embedder: Annotated[str, typer.Option(help="minilm or model:PATH.")] = "minilm",
+    executor: Annotated[str, typer.Option(help="serial, local (processes) or ray.")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
+    jobs: Annotated[int | None, typer.Option(help="Parallel workers (default: all cores).")] = None,
+    agent_server: Annotated[
+        str | None, typer.Option(help="OpenAI-compatible /v1 URL for LLM agents.")
+    ] = None,
+    agent_model: Annotated[str | None, typer.Option(help="The served model's name.")] = None,
+    overwrite: Annotated[
+        bool, typer.Option(help="Replace a dataset or another run in OUT.")
+    ] = False,
+    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+) -> None:
+    """Generate a verified, deduplicated training set from the spec and the simulator.
+
+    The paper's multi-agent pipeline: situations (incl. Z3 boundary states and near-misses)
+    rendered in the MuJoCo plant, Human Agent instructions, dedup (embeddings + FAISS), Robot
+    Agent triplets, three-level verification. Writes OUT/dataset (save_to_disk), OUT/parquet,
+    OUT/README.md (dataset card), OUT/summary.json. A rerun continues a killed run.
+    """
+    from rich.console import Console
+
+    from medvla_safety.errors import MedVLAError, SpecError
+
+    err = Console(stderr=True)
+    if fmt not in ("table", "json"):
+        err.print(f"[red]--format must be 'table' or 'json', not {fmt!r}[/]")
+        raise typer.Exit(64)
+    from medvla_safety.executor import make_executor
+    from policy.data.errors import DatagenError
+    from policy.data.pipeline import DatagenConfig, generate
+
+    config = DatagenConfig(
+        spec=spec,
+        samples=samples,
+        out=str(out),
+        seed=seed,
+        observation=observation,
+        prompt_version=prompt_version,
+        image_size=image_size,
+        dedup_threshold=dedup_threshold,
+        embedder=embedder,
+        agent_server=agent_server,
+        agent_model=agent_model,
+    )
+    try:
+        ex = make_executor(executor, jobs=jobs, address=address)
+    except (ValueError, MedVLAError) as exc:
+        err.print(f"[red]{exc}[/]")
+        raise typer.Exit(64) from None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    bars: dict[str, Any] = {}
+    try:
+        with Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=err,
+            transient=False,
+            disable=fmt == "json",
+        ) as bar:
+
+            def progress(stage: str, done: int, total: int) -> None:
+                if stage not in bars:
+                    bars[stage] = bar.add_task(stage, total=total)
+                bar.update(bars[stage], completed=done, total=total)
+
+            result = generate(config, executor=ex, progress=progress, overwrite=overwrite)
+    except SpecError as exc:
+        for issue in exc.issues:
+            err.print(str(issue), markup=False, highlight=False)
+        raise typer.Exit(3) from None
+    except DatagenError as exc:
+        err.print(f"error: {exc}", markup=False, highlight=False)
+        raise typer.Exit(1 if "agent server" in str(exc) else 64) from None
+    summary = result.summary
+    if fmt == "json":
+        typer.echo(json.dumps(summary, indent=2))
+        return
+    c = summary["counts"]
+    typer.echo(
+        f"{summary['spec']['id']}: {c['sampled']} situations, {c['deduplicated']} near "
+        f"duplicates dropped, {c['rejected']} rejected by verification, {c['accepted']} samples "
+        f"(train {summary['splits']['train']}, validation {summary['splits']['validation']}, "
+        f"test {summary['splits']['test']}) in {summary['seconds']['total']:.1f} s"
+    )
+    typer.echo(f"wrote {out}/dataset, {out}/parquet, {out}/README.md, {out}/summary.json")
+
+
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+app.command("datagen")(datagen_command)
+
+
+def run(args: list[str]) -> None:
+    """Run the command on ``args`` (how ``medvla_safety.cli`` forwards ``datagen``)."""
+    command = typer.main.get_command(app)
+    command.main(args=list(args), prog_name="medvla-safety datagen", standalone_mode=True)
