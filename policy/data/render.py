@@ -41,7 +41,7 @@ def encode_png(frame: Any) -> bytes:
     Example:
         >>> import numpy as np
         >>> encode_png(np.zeros((4, 4, 3), np.uint8))[:4]
-        b'\\x89PNG'
+        b'\x89PNG'
     """
     from PIL import Image
 

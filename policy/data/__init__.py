@@ -1,0 +1,34 @@
+"""Training data from the spec and the simulator: the paper's multi-agent pipeline (II-C).
+
+``medvla-safety datagen`` runs :func:`generate`; each stage sits behind a small protocol so a
+user can swap it (:class:`Stages`):
+
+1. situations (:mod:`policy.data.situations`) rendered in the MuJoCo plant
+   (:mod:`policy.data.render`);
+2. the Human Agent (:mod:`policy.data.human`);
+3. dedup with embeddings and FAISS (:mod:`policy.data.dedup`);
+4. the Robot Agent (:mod:`policy.data.robot`);
+5. the Verification Agent (:mod:`policy.data.verify`);
+6. the dataset, its card and summary (:mod:`policy.data.dataset`).
+
+The task documents the agents read sit beside the spec (:mod:`policy.data.documents`). The
+dataset's columns are documented in docs/data.md. Importing this package imports none of
+datasets, faiss, torch or mujoco.
+"""
+
+from __future__ import annotations
+
+from policy.data.documents import TaskDocuments, load_task_documents
+from policy.data.errors import DatagenError
+from policy.data.pipeline import DATASET_VERSION, DatagenConfig, DatagenResult, Stages, generate
+
+__all__ = [
+    "DATASET_VERSION",
+    "DatagenConfig",
+    "DatagenError",
+    "DatagenResult",
+    "Stages",
+    "TaskDocuments",
+    "generate",
+    "load_task_documents",
+]
