@@ -139,8 +139,8 @@ def _check_config(cfg: DatagenConfig) -> None:
         raise DatagenError(
             f"the splits must be three non-negative shares summing to 1: {cfg.splits}"
         )
-    if not 16 <= cfg.image_size <= 1024:
-        raise DatagenError(f"--image-size must be 16 to 1024 pixels, not {cfg.image_size}")
+    if not 64 <= cfg.image_size <= 2048:
+        raise DatagenError(f"--image-size must be 64 to 2048 pixels (the plant renders that range), not {cfg.image_size}")
     if cfg.shard_size < 1:
         raise DatagenError("the shard size must be positive")
     try:
@@ -354,21 +354,27 @@ def _map(
 
 
 def _split(rows: Sequence[Mapping[str, Any]], shares: Sequence[float], seed: int) -> dict[int, str]:
-    """Stratified by label: each label's samples shuffled and cut by the shares."""
-    names = ("train", "validation", "test")
+    """Stratified by label, exact in total.
+
+    Each label's samples are shuffled and ranked from 0 to 1; all samples are then ordered by
+    rank and cut by the shares (train the lowest ranks, test the highest), so every split holds
+    about its share of every label, and the totals are the shares of the whole set.
+    """
     by_label: dict[str, list[int]] = {}
     for r in rows:
         by_label.setdefault(r["label"], []).append(int(r["index"]))
-    out: dict[int, str] = {}
+    ranked: list[tuple[float, str, int]] = []
     for label in sorted(by_label):
         ids = sorted(by_label[label])
         random.Random(f"split/{seed}/{label}").shuffle(ids)
-        n = len(ids)
-        n_val = round(n * shares[1])
-        n_test = round(n * shares[2])
-        n_train = n - n_val - n_test
-        for k, i in enumerate(ids):
-            out[i] = names[0] if k < n_train else names[1] if k < n_train + n_val else names[2]
+        ranked += [((k + 0.5) / len(ids), label, i) for k, i in enumerate(ids)]
+    ranked.sort()
+    n = len(ranked)
+    n_test, n_val = round(n * shares[2]), round(n * shares[1])
+    n_train = n - n_val - n_test
+    out: dict[int, str] = {}
+    for pos, (_rank, _label, i) in enumerate(ranked):
+        out[i] = "train" if pos < n_train else "validation" if pos < n_train + n_val else "test"
     return out
 
 
@@ -504,6 +510,7 @@ def generate(
                 "images": str(work / "render" / f"shard-{k:05d}.pkl"),
             }
         )
+    resumed_robot = done
     _map(executor, _robot_shard, jobs, "robot+verify", done, len(shards), progress)
     targets: dict[int, dict[str, Any]] = {}
     for k in range(len(shards)):
@@ -538,7 +545,7 @@ def generate(
             Counter(x.split(" (")[0] for r in rejected for x in r["reasons"])
         ),
         "accepted": len(accepted),
-        "resumed_shards": resumed,
+        "resumed_shards": {"situations": resumed, "robot+verify": resumed_robot},
     }
     summary = write_outputs(
         stage_dir,

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Protocol
 
-from medvla_safety.gate.proposal import format_triplet
+from medvla_safety.gate.proposal import Proposal, format_triplet
 from medvla_safety.loop import ProposerInput
 from medvla_safety.spec import Spec
 from policy.data.errors import DatagenError
@@ -275,6 +275,10 @@ class LLMRobotAgent:
             raise DatagenError(
                 f"the Robot Agent's server {self.server.base_url} failed: {reply.error}"
             )
+        parsed = reply.parsed
+        if isinstance(parsed, Proposal):
+            # a tool call or structured output: the dataset's target is the triplet
+            return format_triplet(parsed.function, parsed.think, parsed.answer)
         return str(reply.raw)
 
     def close(self) -> None:

@@ -101,7 +101,7 @@ def _matches_quoted(quoted: str, value: float) -> bool:
     # the prompt's own formatting of the value is always right; else within half a unit
     if format_state_value(value) == quoted:
         return True
-    return abs(float(d) - float(value)) <= 0.5 * 10.0**-places + 1e-9
+    return abs(d - Decimal(repr(float(value)))) < Decimal(5) * Decimal(10) ** -(places + 1)
 
 
 class VerificationAgent:

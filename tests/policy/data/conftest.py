@@ -1,0 +1,38 @@
+"""Shared fixtures of the data-pipeline tests: one MiniLM embedder, one small generated set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+pytest.importorskip("datasets")
+pytest.importorskip("faiss")
+pytest.importorskip("mujoco")
+
+SMALL = {"samples": 28, "shard_size": 8, "image_size": 64}
+
+
+@pytest.fixture(scope="session")
+def embedder() -> Any:
+    import torch
+
+    torch.set_num_threads(1)
+    from policy.data.dedup import MiniLMEmbedder
+
+    return MiniLMEmbedder()
+
+
+def make(out: Path, embedder: Any, stages: Any = None, **overrides: Any) -> Any:
+    from policy.data import DatagenConfig, Stages, generate
+
+    config = DatagenConfig(
+        **{"spec": "electrode-implantation-v1", "out": str(out), **SMALL, **overrides}
+    )
+    return generate(config, stages=stages or Stages(embedder=embedder))
+
+
+@pytest.fixture(scope="session")
+def small_set(tmp_path_factory: pytest.TempPathFactory, embedder: Any) -> Any:
+    return make(tmp_path_factory.mktemp("datagen") / "out", embedder)

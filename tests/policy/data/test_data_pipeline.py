@@ -1,0 +1,128 @@
+"""The pipeline end to end: labels, the saved set, determinism, resuming, the card."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from medvla_safety.gate import Gate
+from medvla_safety.gate.gate import quiet_gate_log
+from medvla_safety.spec import load_spec
+from tests.policy.data.conftest import make
+
+SPLITS = ("train", "validation", "test")
+
+
+def rows(out: Path) -> list[dict[str, Any]]:
+    import datasets
+
+    dd = datasets.load_from_disk(str(out / "dataset"))
+    return [r for s in SPLITS for r in dd[s]]
+
+
+def test_every_sample_is_allowed_by_the_gate_and_is_the_experts_choice(small_set: Any) -> None:
+    spec = load_spec("electrode-implantation-v1")
+    with quiet_gate_log():
+        gate = Gate.from_spec(spec, allow_unverified=True)
+    samples = rows(small_set.out)
+    assert len(samples) == small_set.summary["counts"]["accepted"] > 20
+    for r in samples:
+        state = json.loads(r["state"])
+        assert r["function"] == r["label"]
+        assert r["function"] in r["allowed"] == sorted(spec.allowed(state), key=spec.function_names.index)
+        decision = gate.check({**state, "timestamp": time.time()}, r["target"])
+        assert decision.allowed, decision.reasons
+        assert r["target"] == f"<think>{r['think']}</think><answer>{r['answer']}</answer><function>{r['function']}</function>"
+        assert r["verify_hard"] and r["verify_constraint"] and r["verify_semantic"]
+    # every function is the right answer somewhere, every kind of situation occurs
+    assert {r["label"] for r in samples} == set(spec.function_names)
+    assert {"fault", "near-miss", "nominal", "boundary"} <= {r["situation_kind"] for r in samples}
+
+
+def test_the_saved_set_loads_and_its_images_decode(small_set: Any) -> None:
+    import datasets
+    import pyarrow.parquet as pq
+
+    dd = datasets.load_from_disk(str(small_set.out / "dataset"))
+    assert set(dd) == set(SPLITS)
+    row = dd["train"][0]
+    assert len(row["images"]) == 2
+    assert all(img.size == (64, 64) for img in row["images"])
+    assert row["prompt_version"] == "compact-v1" and row["observation"] == "full"
+    assert row["spec_sha256"] == load_spec("electrode-implantation-v1").sha256
+    for split in SPLITS:
+        table = pq.read_table(small_set.out / "parquet" / f"{split}.parquet")
+        assert table.num_rows == len(dd[split])
+    assert not (small_set.out / ".datagen-work").exists()
+    assert not (small_set.out / ".datagen-stage").exists()
+
+
+def test_the_card_and_summary_report_every_stage(small_set: Any) -> None:
+    summary = json.loads((small_set.out / "summary.json").read_text())
+    c = summary["counts"]
+    assert c["sampled"] == 28
+    assert c["sampled"] - c["deduplicated"] == c["retained"] == c["accepted"] + c["rejected"]
+    assert sum(summary["splits"].values()) == c["accepted"]
+    card = (small_set.out / "README.md").read_text()
+    for heading in ("Samples per function and split", "Per-stage counts", "Prompt length", "Example rows"):
+        assert f"## {heading}" in card
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", card)
+    assert len(images) >= 4
+    for image in images:
+        assert (small_set.out / image).is_file()
+
+
+def test_the_same_seed_gives_the_same_dataset(small_set: Any, tmp_path: Path, embedder: Any) -> None:
+    again = make(tmp_path / "again", embedder)
+    a, b = rows(small_set.out), rows(again.out)
+    key = lambda r: [v if k != "images" else [i.tobytes() for i in v] for k, v in r.items()]  # noqa: E731
+    assert [key(r) for r in a] == [key(r) for r in b]
+    other = make(tmp_path / "other", embedder, seed=1)
+    assert [r["state"] for r in rows(other.out)] != [r["state"] for r in a]
+
+
+class Boom(Exception):
+    pass
+
+
+def test_a_killed_run_resumes_and_writes_nothing_twice(
+    small_set: Any, tmp_path: Path, embedder: Any
+) -> None:
+    from policy.data import Stages
+    from policy.data.robot import OfflineRobotAgent
+
+    spec = load_spec("electrode-implantation-v1")
+
+    class DiesOnShardTwo(OfflineRobotAgent):
+        def respond(self, item: Any, rng: Any) -> str:
+            if item.observation.observation_id >= 16:
+                raise Boom("killed")
+            return super().respond(item, rng)
+
+    out = tmp_path / "resumed"
+    with pytest.raises(Boom):
+        make(out, embedder, stages=Stages(embedder=embedder, robot=lambda: DiesOnShardTwo(spec)))
+    assert not (out / "summary.json").exists() and not (out / "dataset").exists()
+    done = sorted(p.name for p in (out / ".datagen-work" / "robot").iterdir())
+    assert done == ["shard-00000.json", "shard-00001.json"]
+    result = make(out, embedder)
+    # the finished shards were kept, not made again
+    assert result.summary["counts"]["resumed_shards"] == {"situations": 4, "robot+verify": 2}
+    # and the finished run is the same as one that never stopped
+    assert [r["target"] for r in rows(out)] == [r["target"] for r in rows(small_set.out)]
+
+
+def test_vision_mode_leaves_the_image_metrics_out_of_the_prompt(tmp_path: Path, embedder: Any) -> None:
+    result = make(tmp_path / "vision", embedder, observation="vision", samples=14)
+    for r in rows(result.out):
+        state_line = next(ln for ln in r["user"].splitlines() if ln.startswith("State:"))
+        for var in ("exposure", "focus", "err_x_um", "err_y_um"):
+            assert f"{var}=" not in state_line
+            assert f"{var} =" not in r["think"]  # the numbers are read from the images
+        assert set(r["allowed"]) <= set(r["prompt_allowed"])
+        assert r["observation"] == "vision"
