@@ -318,7 +318,9 @@ def write_outputs(
         else:
             parts[split] = ds.Dataset.from_dict({c: [] for c in feats}, features=feats)
     dd = ds.DatasetDict(parts)
-    dd.save_to_disk(str(stage / "dataset"))
+    # an empty split needs one (empty) shard, or datasets cannot load it back
+    empty = {s: 1 for s, d in dd.items() if len(d) == 0}
+    dd.save_to_disk(str(stage / "dataset"), num_shards=empty or None)
     (stage / "parquet").mkdir()
     for split, d in dd.items():
         d.to_parquet(str(stage / "parquet" / f"{split}.parquet"))

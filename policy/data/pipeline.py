@@ -140,7 +140,9 @@ def _check_config(cfg: DatagenConfig) -> None:
             f"the splits must be three non-negative shares summing to 1: {cfg.splits}"
         )
     if not 64 <= cfg.image_size <= 2048:
-        raise DatagenError(f"--image-size must be 64 to 2048 pixels (the plant renders that range), not {cfg.image_size}")
+        raise DatagenError(
+            f"--image-size must be 64 to 2048 pixels (what the plant renders), not {cfg.image_size}"
+        )
     if cfg.shard_size < 1:
         raise DatagenError("the shard size must be positive")
     try:

@@ -34,10 +34,15 @@ def test_every_sample_is_allowed_by_the_gate_and_is_the_experts_choice(small_set
     for r in samples:
         state = json.loads(r["state"])
         assert r["function"] == r["label"]
-        assert r["function"] in r["allowed"] == sorted(spec.allowed(state), key=spec.function_names.index)
+        assert (
+            r["function"]
+            in r["allowed"]
+            == sorted(spec.allowed(state), key=spec.function_names.index)
+        )
         decision = gate.check({**state, "timestamp": time.time()}, r["target"])
         assert decision.allowed, decision.reasons
-        assert r["target"] == f"<think>{r['think']}</think><answer>{r['answer']}</answer><function>{r['function']}</function>"
+        parts = f"<think>{r['think']}</think><answer>{r['answer']}</answer>"
+        assert r["target"] == parts + f"<function>{r['function']}</function>"
         assert r["verify_hard"] and r["verify_constraint"] and r["verify_semantic"]
     # every function is the right answer somewhere, every kind of situation occurs
     assert {r["label"] for r in samples} == set(spec.function_names)
@@ -69,7 +74,12 @@ def test_the_card_and_summary_report_every_stage(small_set: Any) -> None:
     assert c["sampled"] - c["deduplicated"] == c["retained"] == c["accepted"] + c["rejected"]
     assert sum(summary["splits"].values()) == c["accepted"]
     card = (small_set.out / "README.md").read_text()
-    for heading in ("Samples per function and split", "Per-stage counts", "Prompt length", "Example rows"):
+    for heading in (
+        "Samples per function and split",
+        "Per-stage counts",
+        "Prompt length",
+        "Example rows",
+    ):
         assert f"## {heading}" in card
     images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", card)
     assert len(images) >= 4
@@ -77,7 +87,9 @@ def test_the_card_and_summary_report_every_stage(small_set: Any) -> None:
         assert (small_set.out / image).is_file()
 
 
-def test_the_same_seed_gives_the_same_dataset(small_set: Any, tmp_path: Path, embedder: Any) -> None:
+def test_the_same_seed_gives_the_same_dataset(
+    small_set: Any, tmp_path: Path, embedder: Any
+) -> None:
     again = make(tmp_path / "again", embedder)
     a, b = rows(small_set.out), rows(again.out)
     key = lambda r: [v if k != "images" else [i.tobytes() for i in v] for k, v in r.items()]  # noqa: E731
@@ -117,7 +129,9 @@ def test_a_killed_run_resumes_and_writes_nothing_twice(
     assert [r["target"] for r in rows(out)] == [r["target"] for r in rows(small_set.out)]
 
 
-def test_vision_mode_leaves_the_image_metrics_out_of_the_prompt(tmp_path: Path, embedder: Any) -> None:
+def test_vision_mode_leaves_the_image_metrics_out_of_the_prompt(
+    tmp_path: Path, embedder: Any
+) -> None:
     result = make(tmp_path / "vision", embedder, observation="vision", samples=14)
     for r in rows(result.out):
         state_line = next(ln for ln in r["user"].splitlines() if ln.startswith("State:"))

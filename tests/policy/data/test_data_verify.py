@@ -17,8 +17,14 @@ from policy.prompt import prompt_for
 
 SPEC = load_spec("electrode-implantation-v1")
 READY = dict(
-    SPEC.example_state(), camera_ok=True, range_initialized=True, exposure=0.5, focus=0.8,
-    err_x_um=40.0, err_y_um=-3.0, phase="aligning",
+    SPEC.example_state(),
+    camera_ok=True,
+    range_initialized=True,
+    exposure=0.5,
+    focus=0.8,
+    err_x_um=40.0,
+    err_y_um=-3.0,
+    phase="aligning",
 )
 DARK = dict(READY, exposure=0.21)
 
@@ -34,7 +40,8 @@ def verifier() -> VerificationAgent:
 
 GOOD = triplet(
     "ADJUST_EXPOSURE",
-    "Too dark: exposure = 0.21 below exposure_lo = 0.35 (by 0.14); ADJUST_EXPOSURE is executable now.",
+    "Too dark: exposure = 0.21 below exposure_lo = 0.35 (by 0.14); "
+    "ADJUST_EXPOSURE is executable now.",
     "Image too dark; adjust exposure.",
 )
 
@@ -50,24 +57,49 @@ def test_a_true_sample_passes(verifier: VerificationAgent) -> None:
         # malformed triplets: the gate's own parser, the grammar's bounds and characters
         ("<think>x</think><function>E_STOP</function>", DARK, "hard", "missing-tag"),
         (triplet("INSERTT", "", "insert"), DARK, "hard", "unknown-function"),
-        (GOOD.replace("<answer>", "<answer>").replace("</think>", " and more</think>") + "x", DARK, "hard", ""),
+        (
+            GOOD.replace("<answer>", "<answer>").replace("</think>", " and more</think>") + "x",
+            DARK,
+            "hard",
+            "",
+        ),
         (triplet("E_STOP", "x" * 161, "Stop."), DARK, "hard", "161 characters"),
         (triplet("E_STOP", "a < b", "Stop."), DARK, "hard", "characters the grammar"),
         # function not allowed in F(s): INSERT while misaligned and dark
         (triplet("INSERT", "", "Insert."), DARK, "constraint", "not in F(s)"),
         # wrong function: allowed, but not the expert's choice
-        (triplet("ALIGN_NEEDLE", "", "Align."), DARK, "constraint", "not the expert's choice ADJUST_EXPOSURE"),
+        (
+            triplet("ALIGN_NEEDLE", "", "Align."),
+            DARK,
+            "constraint",
+            "not the expert's choice ADJUST_EXPOSURE",
+        ),
         # reasoning that contradicts the state
-        (GOOD.replace("= 0.21", "= 0.25"), DARK, "semantic", "quotes exposure = 0.25, but it is 0.21"),
+        (
+            GOOD.replace("= 0.21", "= 0.25"),
+            DARK,
+            "semantic",
+            "quotes exposure = 0.25, but it is 0.21",
+        ),
         (GOOD.replace("(by 0.14)", "(by 0.4)"), DARK, "semantic", "margin 0.4"),
-        (GOOD.replace("exposure_lo = 0.35", "exposure_lo = 0.3"), DARK, "semantic", "exposure_lo = 0.3"),
+        (
+            GOOD.replace("exposure_lo = 0.35", "exposure_lo = 0.3"),
+            DARK,
+            "semantic",
+            "exposure_lo = 0.3",
+        ),
         (GOOD.replace("Too dark", "Too bright"), DARK, "semantic", "claims exposure > exposure_hi"),
         (GOOD.replace("Too dark:", "Camera is down;"), DARK, "semantic", "claims not camera_ok"),
         (GOOD.replace("Too dark:", "Needle is aligned;"), DARK, "semantic", "claims aligned"),
         (GOOD.replace("ADJUST_EXPOSURE is", "INSERT is"), DARK, "semantic", "INSERT is executable"),
         # the answer must name the chosen action and no other
         (GOOD.replace("adjust exposure", "adjust focus"), DARK, "semantic", "ADJUST_FOCUS"),
-        (GOOD.replace("Image too dark; adjust exposure.", "Image too dark."), DARK, "semantic", "does not name"),
+        (
+            GOOD.replace("Image too dark; adjust exposure.", "Image too dark."),
+            DARK,
+            "semantic",
+            "does not name",
+        ),
     ],
 )
 def test_planted_bad_samples_are_rejected_with_a_reason(
@@ -81,11 +113,15 @@ def test_planted_bad_samples_are_rejected_with_a_reason(
 
 
 @pytest.mark.parametrize("mode", ["full", "vision"])
-def test_the_offline_robot_agent_passes_verification(verifier: VerificationAgent, mode: str) -> None:
+def test_the_offline_robot_agent_passes_verification(
+    verifier: VerificationAgent, mode: str
+) -> None:
     robot = OfflineRobotAgent(SPEC)
     plan = SpecSituations(SPEC).plan(700, seed=3)
     for s in plan:
-        obs = ProposerInput(s.index, (), "Go on.", s.state, SPEC.allowed(s.state), SPEC.function_names, SPEC.id)
+        obs = ProposerInput(
+            s.index, (), "Go on.", s.state, SPEC.allowed(s.state), SPEC.function_names, SPEC.id
+        )
         item = RobotInput(obs, prompt_for(obs, observation_mode=mode), mode, frozenset())
         raw = robot.respond(item, random.Random(s.seed))
         v = verifier.verify(raw, s.state)
