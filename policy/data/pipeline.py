@@ -18,7 +18,7 @@ import shutil
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -443,6 +443,8 @@ def generate(
     size = config.shard_size
     shards = [plan[i : i + size] for i in range(0, len(plan), size)]
     cfg_dict = asdict(config)
+    # what workers get: the factories, never the embedder or the planner (they stay here)
+    shipped = replace(stages, embedder=None, situations=None)
     jobs, done = [], 0
     for k, shard in enumerate(shards):
         meta, imgs = work / "render" / f"shard-{k:05d}.json", work / "render" / f"shard-{k:05d}.pkl"
@@ -452,7 +454,7 @@ def generate(
         jobs.append(
             {
                 "config": cfg_dict,
-                "stages": stages,
+                "stages": shipped,
                 "spec_file": spec.file,
                 "shard": k,
                 "shard_seed": random.Random(f"render/{config.seed}/{k}").getrandbits(32),
@@ -504,7 +506,7 @@ def generate(
         jobs.append(
             {
                 "config": cfg_dict,
-                "stages": stages,
+                "stages": shipped,
                 "spec_file": spec.file,
                 "shard": k,
                 "rows": kept_by_shard.get(k, []),

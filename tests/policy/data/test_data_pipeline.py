@@ -140,3 +140,27 @@ def test_vision_mode_leaves_the_image_metrics_out_of_the_prompt(
             assert f"{var} =" not in r["think"]  # the numbers are read from the images
         assert set(r["allowed"]) <= set(r["prompt_allowed"])
         assert r["observation"] == "vision"
+
+
+@pytest.mark.slow
+def test_the_ray_executor_makes_the_same_set(small_set: Any, tmp_path: Path, embedder: Any) -> None:
+    pytest.importorskip("ray")
+    from medvla_safety.executor import RayExecutor
+    from policy.data import DatagenConfig, Stages, generate
+
+    import ray
+
+    try:
+        config = DatagenConfig(
+            spec="electrode-implantation-v1",
+            out=str(tmp_path / "ray"),
+            samples=28,
+            shard_size=8,
+            image_size=64,
+        )
+        result = generate(
+            config, executor=RayExecutor(num_cpus=2), stages=Stages(embedder=embedder)
+        )
+    finally:
+        ray.shutdown()
+    assert [r["target"] for r in rows(result.out)] == [r["target"] for r in rows(small_set.out)]

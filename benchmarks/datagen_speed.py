@@ -1,0 +1,115 @@
+"""Data generation: 30,000 samples with the offline agents, dedup of 30,000, the dedup curve.
+
+Run: MUJOCO_GL=egl python benchmarks/datagen_speed.py [--samples 3000] [--dedup 30000] [--jobs 2]
+
+Targets (issue 8): 30,000 samples on 2 cores in <= 15 minutes (measured on --samples and
+extrapolated linearly when smaller, as printed); dedup of 30,000 samples in <= 60 s; the share
+dedup removes at the chosen threshold, from the measured curve. Baselines measured in the same
+run: the whole pipeline in one process (serial) against --jobs worker processes; FAISS range
+search against an all-pairs numpy similarity matrix.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import tempfile
+import time
+from pathlib import Path
+
+THRESHOLDS = (0.9, 0.95, 0.97, 0.98, 0.99, 0.995, 0.999)
+
+
+def run(samples: int, executor: str, jobs: int, out: Path, embedder: object) -> float:
+    from medvla_safety.executor import make_executor
+    from policy.data import DatagenConfig, Stages, generate
+
+    cfg = DatagenConfig(spec="electrode-implantation-v1", samples=samples, out=str(out))
+    t = time.perf_counter()
+    result = generate(
+        cfg,
+        executor=make_executor(executor, jobs=jobs),
+        stages=Stages(embedder=embedder),
+        overwrite=True,
+    )
+    seconds = time.perf_counter() - t
+    s = result.summary["seconds"]
+    print(
+        f"  {executor:6s} jobs={jobs}: {samples} samples in {seconds:.1f} s "
+        f"({samples / seconds:.1f}/s; stages {s})"
+    )
+    return seconds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=3000)
+    ap.add_argument("--serial-samples", type=int, default=600)
+    ap.add_argument("--dedup", type=int, default=30000)
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args()
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(max(1, args.jobs))
+    from medvla_safety.spec import load_spec
+    from policy.data.dedup import MiniLMEmbedder, dedup, pair_embeddings
+    from policy.data.documents import load_task_documents
+    from policy.data.human import OfflineHumanAgent
+    from policy.data.situations import SpecSituations
+
+    print(f"machine: {os.cpu_count()} cores, torch threads {torch.get_num_threads()}")
+    embedder = MiniLMEmbedder()
+    spec = load_spec("electrode-implantation-v1")
+
+    print("== generation (offline agents, 128 px views)")
+    with tempfile.TemporaryDirectory() as tmp:
+        serial = run(args.serial_samples, "serial", 1, Path(tmp) / "serial", embedder)
+        local = run(args.samples, "local", args.jobs, Path(tmp) / "local", embedder)
+    per_serial = serial / args.serial_samples
+    per_local = local / args.samples
+    projected = per_local * 30000
+    print(
+        f"  speed-up of {args.jobs} processes over one: {per_serial / per_local:.2f}x; "
+        f"30,000 samples projected from {args.samples}: {projected / 60:.1f} min "
+        f"(target <= 15 min: {'met' if projected <= 900 else 'NOT met'})"
+    )
+
+    print(f"== dedup of {args.dedup} samples (MiniLM + state features, FAISS)")
+    plan = SpecSituations(spec).plan(args.dedup, seed=0)
+    human = OfflineHumanAgent(load_task_documents(spec))
+    texts = [human.instruct(s, random.Random(f"human/{s.seed}")) for s in plan]
+    states = [s.state for s in plan]
+    labels = [s.label for s in plan]
+    t = time.perf_counter()
+    vectors = pair_embeddings(embedder, spec, texts, states)
+    t_embed = time.perf_counter() - t
+    t = time.perf_counter()
+    kept, _ = dedup(vectors, labels, 0.98)
+    t_search = time.perf_counter() - t
+    total = t_embed + t_search
+    print(
+        f"  {len(set(texts))} distinct instructions; embed {t_embed:.1f} s, "
+        f"search {t_search:.1f} s, "
+        f"total {total:.1f} s (target <= 60 s: {'met' if total <= 60 else 'NOT met'})"
+    )
+    t = time.perf_counter()
+    for lab in sorted(set(labels)):  # baseline: all-pairs similarity in numpy, per label
+        rows = [i for i, x in enumerate(labels) if x == lab]
+        sub = vectors[rows]
+        _ = (sub @ sub.T) >= 0.98
+    t_numpy = time.perf_counter() - t
+    print(
+        f"  baseline all-pairs numpy: {t_numpy:.1f} s; "
+        f"FAISS range search {t_numpy / t_search:.1f}x faster"
+    )
+    print("  share removed by threshold:")
+    for thr in THRESHOLDS:
+        kept, _ = dedup(vectors, labels, thr)
+        print(f"    {thr:6.3f}: {1 - len(kept) / len(plan):6.1%} removed")
+    _ = np
+
+
+if __name__ == "__main__":
+    main()
