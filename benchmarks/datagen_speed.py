@@ -21,7 +21,7 @@ from pathlib import Path
 THRESHOLDS = (0.9, 0.95, 0.97, 0.98, 0.99, 0.995, 0.999)
 
 
-def run(samples: int, executor: str, jobs: int, out: Path, embedder: object) -> float:
+def run(samples: int, executor: str, jobs: int, out: Path, embedder: object) -> dict[str, float]:
     from medvla_safety.executor import make_executor
     from policy.data import DatagenConfig, Stages, generate
 
@@ -39,7 +39,7 @@ def run(samples: int, executor: str, jobs: int, out: Path, embedder: object) -> 
         f"  {executor:6s} jobs={jobs}: {samples} samples in {seconds:.1f} s "
         f"({samples / seconds:.1f}/s; stages {s})"
     )
-    return seconds
+    return {**s, "wall": seconds}
 
 
 def main() -> None:
@@ -54,7 +54,7 @@ def main() -> None:
 
     torch.set_num_threads(max(1, args.jobs))
     from medvla_safety.spec import load_spec
-    from policy.data.dedup import MiniLMEmbedder, dedup, pair_embeddings
+    from policy.data.dedup import DEFAULT_THRESHOLD, MiniLMEmbedder, dedup, pair_embeddings
     from policy.data.documents import load_task_documents
     from policy.data.human import OfflineHumanAgent
     from policy.data.situations import SpecSituations
@@ -67,9 +67,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         serial = run(args.serial_samples, "serial", 1, Path(tmp) / "serial", embedder)
         local = run(args.samples, "local", args.jobs, Path(tmp) / "local", embedder)
-    per_serial = serial / args.serial_samples
-    per_local = local / args.samples
+    per_serial = serial["wall"] / args.serial_samples
+    per_local = local["wall"] / args.samples
     projected = per_local * 30000
+    linear = sum(local[k] for k in ("situations", "robot+verify", "write")) / args.samples
     print(
         f"  speed-up of {args.jobs} processes over one: {per_serial / per_local:.2f}x; "
         f"30,000 samples projected from {args.samples}: {projected / 60:.1f} min "
@@ -86,7 +87,7 @@ def main() -> None:
     vectors = pair_embeddings(embedder, spec, texts, states)
     t_embed = time.perf_counter() - t
     t = time.perf_counter()
-    kept, _ = dedup(vectors, labels, 0.98)
+    kept, _ = dedup(vectors, labels, DEFAULT_THRESHOLD)
     t_search = time.perf_counter() - t
     total = t_embed + t_search
     print(
@@ -98,11 +99,17 @@ def main() -> None:
     for lab in sorted(set(labels)):  # baseline: all-pairs similarity in numpy, per label
         rows = [i for i, x in enumerate(labels) if x == lab]
         sub = vectors[rows]
-        _ = (sub @ sub.T) >= 0.98
+        _ = (sub @ sub.T) >= DEFAULT_THRESHOLD
     t_numpy = time.perf_counter() - t
     print(
         f"  baseline all-pairs numpy: {t_numpy:.1f} s; "
         f"FAISS range search {t_numpy / t_search:.1f}x faster"
+    )
+    by_stage = linear * 30000 + total + local["plan"]
+    print(
+        f"  30,000 samples projected by stage (the linear stages from --samples, dedup as "
+        f"measured here at {args.dedup}): {by_stage / 60:.1f} min "
+        f"(target <= 15 min: {'met' if by_stage <= 900 else 'NOT met'})"
     )
     print("  share removed by threshold:")
     for thr in THRESHOLDS:

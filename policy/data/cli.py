@@ -33,7 +33,7 @@ def datagen_command(
     image_size: Annotated[int, typer.Option(help="Pixels per side of each view.")] = 128,
     dedup_threshold: Annotated[
         float, typer.Option(help="Cosine at and above which samples are near duplicates.")
-    ] = 0.98,
+    ] = 0.999,
     embedder: Annotated[str, typer.Option(help="minilm or model:PATH.")] = "minilm",
     executor: Annotated[str, typer.Option(help="serial, local (processes) or ray.")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,

@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 #: The default threshold, chosen from the curve measured by benchmarks/datagen_speed.py.
-DEFAULT_THRESHOLD = 0.98
+DEFAULT_THRESHOLD = 0.999
 
 
 class Embedder(Protocol):

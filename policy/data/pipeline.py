@@ -25,6 +25,7 @@ from typing import Any
 from medvla_safety.loop import ProposerInput
 from medvla_safety.spec import Spec, load_spec
 from policy.data.documents import TaskDocuments, load_task_documents
+from policy.data.dedup import DEFAULT_THRESHOLD
 from policy.data.errors import DatagenError
 from policy.data.situations import Situation, SpecSituations
 from policy.grammar import TripletBounds
@@ -68,7 +69,7 @@ class DatagenConfig:
     observation: str = "full"
     prompt_version: str = COMPACT_PROMPT_VERSION
     image_size: int = 128
-    dedup_threshold: float = 0.98
+    dedup_threshold: float = DEFAULT_THRESHOLD
     embedder: str = "minilm"
     state_weight: float = 0.5
     splits: tuple[float, float, float] = (0.8, 0.1, 0.1)

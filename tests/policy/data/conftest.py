@@ -11,6 +11,19 @@ pytest.importorskip("datasets")
 pytest.importorskip("faiss")
 pytest.importorskip("mujoco")
 
+#: A live state with usable views and the needle 40 um off on x (the expert aligns).
+MISALIGNED = {
+    "camera_ok": True,
+    "exposure": 0.5,
+    "focus": 0.8,
+    "range_initialized": True,
+    "err_x_um": 40.0,
+    "err_y_um": -3.0,
+    "estop_latched": False,
+    "phase": "aligning",
+    "inserted": False,
+    "rounds_used": 0,
+}
 SMALL = {"samples": 28, "shard_size": 8, "image_size": 64}
 
 

@@ -8,17 +8,10 @@ from typing import Any
 
 from medvla_safety.spec import load_spec
 from policy.data.dedup import dedup, pair_embeddings
+from tests.policy.data.conftest import MISALIGNED
 
 SPEC = load_spec("electrode-implantation-v1")
-BASE = dict(
-    SPEC.example_state(),
-    camera_ok=True,
-    range_initialized=True,
-    exposure=0.5,
-    focus=0.8,
-    err_x_um=40.0,
-    err_y_um=-3.0,
-)
+BASE = MISALIGNED
 
 
 def test_exact_and_near_duplicates_go_distinct_samples_stay(embedder: Any) -> None:

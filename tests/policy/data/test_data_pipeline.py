@@ -145,10 +145,10 @@ def test_vision_mode_leaves_the_image_metrics_out_of_the_prompt(
 @pytest.mark.slow
 def test_the_ray_executor_makes_the_same_set(small_set: Any, tmp_path: Path, embedder: Any) -> None:
     pytest.importorskip("ray")
+    import ray
+
     from medvla_safety.executor import RayExecutor
     from policy.data import DatagenConfig, Stages, generate
-
-    import ray
 
     try:
         config = DatagenConfig(

@@ -14,18 +14,10 @@ from policy.data.robot import OfflineRobotAgent, RobotInput
 from policy.data.situations import SpecSituations
 from policy.data.verify import VerificationAgent
 from policy.prompt import prompt_for
+from tests.policy.data.conftest import MISALIGNED
 
 SPEC = load_spec("electrode-implantation-v1")
-READY = dict(
-    SPEC.example_state(),
-    camera_ok=True,
-    range_initialized=True,
-    exposure=0.5,
-    focus=0.8,
-    err_x_um=40.0,
-    err_y_um=-3.0,
-    phase="aligning",
-)
+READY = MISALIGNED
 DARK = dict(READY, exposure=0.21)
 
 
