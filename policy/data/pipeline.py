@@ -24,8 +24,8 @@ from typing import Any
 
 from medvla_safety.loop import ProposerInput
 from medvla_safety.spec import Spec, load_spec
-from policy.data.documents import TaskDocuments, load_task_documents
 from policy.data.dedup import DEFAULT_THRESHOLD
+from policy.data.documents import TaskDocuments, load_task_documents
 from policy.data.errors import DatagenError
 from policy.data.situations import Situation, SpecSituations
 from policy.grammar import TripletBounds
