@@ -6,7 +6,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
@@ -113,13 +113,18 @@ def test_several_failing_clauses_are_all_reported(gate: Gate) -> None:
         ({"phase": 1}, "out-of-domain"),
         ({"true_err_x_um": 0.0}, "hidden-field"),
         ({"extra": 1}, "extra-field"),
-        ({"timestamp": time.time() - 60}, "stale"),
-        ({"timestamp": time.time() + 60}, "future"),
+        # Clock-relative changes are computed when the test runs, not at collection.
+        (lambda: {"timestamp": time.time() - 60}, "stale"),
+        (lambda: {"timestamp": time.time() + 60}, "future"),
         ({"timestamp": math.nan}, "not-finite"),
         ({"timestamp": "now"}, "wrong-type"),
     ],
 )
-def test_invalid_states_are_rejections(gate: Gate, change: dict[str, Any], code: str) -> None:
+def test_invalid_states_are_rejections(
+    gate: Gate, change: dict[str, Any] | Callable[[], dict[str, Any]], code: str
+) -> None:
+    if callable(change):
+        change = change()
     d = gate.check(ready_state(**change), triplet("E_STOP"))
     assert not d.allowed
     assert (d.reasons[0].check, d.reasons[0].code) == ("state", code)
