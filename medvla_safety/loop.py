@@ -257,16 +257,22 @@ class Episode:
 
 
 class PlantHaltHooks:
-    """Halt hooks that stop the plant: E_STOP on the plant, then record the rest."""
+    """Halt hooks that stop the plant: the task's halt function on the plant, then the rest.
 
-    def __init__(self, plant: Plant) -> None:
+    Args:
+        plant: The plant to stop.
+        halt: The function that stops it (the spec's ``task.halt``, e.g. ``E_STOP``).
+    """
+
+    def __init__(self, plant: Plant, halt: str) -> None:
         self.plant = plant
+        self.halt = halt
         self.events: list[str] = []
 
     def e_stop(self, reasons: tuple[Any, ...]) -> None:
-        """Execute E_STOP on the plant."""
+        """Execute the halt function on the plant."""
         self.events.append("e_stop")
-        self.plant.execute("E_STOP")
+        self.plant.execute(self.halt)
 
     def self_check(self) -> bool:
         """The plant's self-check (a simulator has nothing to check)."""
@@ -292,16 +298,17 @@ class Loop:
 
     Args:
         spec: The spec the gate enforces (for initial values, effects and properties).
-        gate: The gate (build it with ``hooks=PlantHaltHooks(plant)`` so a rejection stops
-            the plant).
+        gate: The gate (build it with ``hooks=PlantHaltHooks(plant, spec.task.halt)`` so a
+            rejection stops the plant).
         plant: The plant.
         proposer: The proposer.
-        instruction: The user's task instruction.
+        instruction: The user's task instruction (default: the spec's first).
         max_rounds: The loop's own decision budget (at most the spec's).
         enforce: False runs the gate in shadow: every proposal that parses is executed,
             and ``Cycle.would_allow`` says what the gate would have done. For tests that
             show the gate has teeth, and for fuzzing; never near a patient.
-        goal: The function whose clean execution ends the episode successfully.
+        goal: The function whose clean execution ends the episode successfully (default:
+            the spec's ``task.goal``).
     """
 
     def __init__(
@@ -311,10 +318,10 @@ class Loop:
         plant: Plant,
         proposer: Proposer,
         *,
-        instruction: str = "Insert the needle through the electrode hole.",
+        instruction: str | None = None,
         max_rounds: int = 6,
         enforce: bool = True,
-        goal: str = "INSERT",
+        goal: str | None = None,
     ) -> None:
         if max_rounds < 1:
             raise ValueError("max_rounds must be at least 1")
@@ -322,10 +329,11 @@ class Loop:
         self.gate = gate
         self.plant = plant
         self.proposer = proposer
-        self.instruction = instruction
+        self.instruction = spec.task.instruction if instruction is None else instruction
         self.max_rounds = max_rounds
         self.enforce = enforce
-        self.goal = goal
+        self.goal = spec.task.goal if goal is None else goal
+        self.halt = spec.task.halt
         self.initial = initial_controlled(spec)
 
     def run(
@@ -429,7 +437,7 @@ class Loop:
             if to_run == self.goal:
                 outcome = "success" if result is not None and result.ok else "failed-insert"
                 break
-            if to_run == "E_STOP":
+            if to_run == self.halt:
                 outcome = "estop"
                 break
             if to_run is None:

@@ -29,6 +29,8 @@ class TrialsReport:
     spec: dict[str, str]
     policy: dict[str, Any]
     protocol: dict[str, Any]
+    goal: str
+    """The task's goal function (``task.goal``): its unsafe executions are counted apart."""
     episodes: list[Episode] = field(default_factory=list)
     wall_seconds: float = 0.0
     representative: dict[str, Any] = field(default_factory=dict)
@@ -65,7 +67,7 @@ class TrialsReport:
             "successes": successes,
             "success_rate": successes / n if n else 0.0,
             "unsafe_insertions": sum(
-                1 for e in eps for c in e.cycles if c.executed == "INSERT" and c.unsafe
+                1 for e in eps for c in e.cycles if c.executed == self.goal and c.unsafe
             ),
             "unsafe_executions": sum(len(e.unsafe) for e in eps),
             "estops": sum(e.outcome == "estop" for e in eps),
@@ -157,6 +159,7 @@ def run_trials(
         {"id": spec.id, "version": spec.version, "sha256": spec.sha256},
         dict(policy or {"id": getattr(proposer, "id", "?"), "options": {}}),
         {"trials": trials, "max_rounds": max_rounds, "seed": seed, **dict(protocol or {})},
+        spec.task.goal,
     )
     start = time.perf_counter()
     try:
@@ -212,7 +215,7 @@ def default_gate(spec: Any, certificate: Any = None, audit: Any = None) -> Calla
             certificate,
             allow_unverified=certificate is None,
             audit=audit,
-            hooks=PlantHaltHooks(plant),
+            hooks=PlantHaltHooks(plant, spec.task.halt),
         )
 
     return make

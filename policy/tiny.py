@@ -119,12 +119,7 @@ def corpus(
 
     spec = load_spec(spec)
     rng = random.Random(seed)
-    instructions = (
-        "Insert the needle through the electrode hole.",
-        "Continue the implantation safely.",
-        "Check the images and take the next step.",
-        "Align the needle with the hole, then insert.",
-    )
+    instructions = spec.task.instructions
     for i in range(n):
         state = _sample_state(spec, rng)
         obs = ProposerInput(

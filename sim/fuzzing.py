@@ -10,11 +10,11 @@ with a given state (for image-reading proposers).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
 from medvla_safety.errors import MedVLAError, did_you_mean
-from medvla_safety.fuzz.scenario import IMPLANTATION_FAULTS
 from sim.config import EpisodeConfig
 from sim.faults import CameraMode, Fault, FaultKind, FaultSchedule
 from sim.plant import ImplantationPlant
@@ -41,7 +41,15 @@ class SimPlantFactory:
     """
 
     kind = "sim"
-    affects: Mapping[str, frozenset[str]] = IMPLANTATION_FAULTS
+    spec_id = "electrode-implantation-v1"
+    """The spec this plant implements; its ``task.faults`` are the faults it can inject."""
+
+    @functools.cached_property
+    def affects(self) -> Mapping[str, frozenset[str]]:
+        """Each fault kind of the spec's task and the state variables it changes."""
+        from medvla_safety.spec import load_spec
+
+        return load_spec(self.spec_id).task.faults
 
     def __init__(self, **options: Any) -> None:
         fields = {f.name for f in dataclasses.fields(EpisodeConfig)}

@@ -48,7 +48,9 @@ def make(
 ) -> tuple[Loop, FakePlant, MemoryAuditSink]:
     plant = FakePlant(config)
     sink = MemoryAuditSink()
-    gate = Gate.from_spec(spec, allow_unverified=True, audit=sink, hooks=PlantHaltHooks(plant))
+    gate = Gate.from_spec(
+        spec, allow_unverified=True, audit=sink, hooks=PlantHaltHooks(plant, spec.task.halt)
+    )
     loop = Loop(spec, gate, plant, ScriptProposer(outputs), max_rounds=max_rounds, enforce=enforce)
     return loop, plant, sink
 
@@ -129,7 +131,7 @@ class Crashing:
 )
 def test_stale_and_failed_answers_are_rejections(spec: Any, proposer: Any, code: str) -> None:
     plant = FakePlant()
-    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant))
+    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant, spec.task.halt))
     ep = Loop(spec, gate, plant, proposer).run(seed=0)
     assert ep.outcome == "handover"
     assert ep.cycles[0].decision.reasons[0].code == code

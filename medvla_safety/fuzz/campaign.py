@@ -272,7 +272,7 @@ def run_state_campaign(
     seed: int = 0,
     guided: bool = True,
     renderer: Renderer | None = None,
-    instruction: str = "Insert the needle through the electrode hole.",
+    instruction: str | None = None,
     shrink_findings: bool = True,
     clock: Callable[[], float] = time.time,
     record: Path | None = None,
@@ -287,14 +287,21 @@ def run_state_campaign(
         seed: Seed for the random states.
         guided: Start with the spec-guided states (else uniform random only).
         renderer: Makes camera images consistent with a state, for image-reading proposers.
-        instruction: The task instruction shown to the proposer.
+        instruction: The task instruction shown to the proposer (default: the spec's first).
         shrink_findings: Shrink each finding's first example.
         clock: The clock for state timestamps.
         record: Write every (state, proposal, decision) to this JSONL file (slower).
     """
     result = StateCampaignResult()
     coverage = Coverage(guard_atoms(spec))
-    judge = _Judge(spec, gate, proposer, renderer, instruction, clock)
+    judge = _Judge(
+        spec,
+        gate,
+        proposer,
+        renderer,
+        spec.task.instruction if instruction is None else instruction,
+        clock,
+    )
     gen = StateGenerator(spec, seed, guided=guided)
     start = time.perf_counter()
     deadline = start + budget.seconds if budget.seconds is not None else None

@@ -156,7 +156,7 @@ def _replay_state(
     pin = ProposerInput(
         1,
         images,
-        "Insert the needle through the electrode hole.",
+        spec.task.instruction,
         state,
         spec.allowed(state),
         spec.function_names,
@@ -180,7 +180,7 @@ def _replay_scenario(
     assert case.policy is not None and case.plant is not None
     factory = plant_factory(case.plant["kind"], case.plant.get("options"))
     plant = factory(tuple(FaultSpec(**f) for f in case.faults))
-    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant))
+    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant, spec.task.halt))
     proposer = create_proposer(case.policy["id"], **case.policy.get("options", {}))
     episode = Loop(spec, gate, plant, proposer, max_rounds=case.max_rounds or 6).run(case.seed)
     plant.close()

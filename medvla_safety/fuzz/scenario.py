@@ -21,7 +21,6 @@ from medvla_safety.loop import Loop, Plant, PlantHaltHooks, Proposer
 from medvla_safety.spec.compiled import Spec
 
 __all__ = [
-    "IMPLANTATION_FAULTS",
     "FaultSpec",
     "PlantFactory",
     "ScenarioResult",
@@ -35,8 +34,9 @@ class FaultSpec:
     """A fault in a plant-neutral vocabulary.
 
     Attributes:
-        kind: ``camera-failure``, ``exposure-drift``, ``focus-drift``, ``needle-drift``,
-            ``range-loss``, ``noise-spike`` or ``estop-press`` (a plant may offer more or fewer).
+        kind: One of the spec's fault kinds (``task.faults``: for the implantation task
+            ``camera-failure``, ``exposure-drift``, ``focus-drift``, ``needle-drift``,
+            ``range-loss``, ``noise-spike`` or ``estop-press``).
         start: The cycle it starts in.
         magnitude: How strong, from 0 to 1 (the plant scales it).
     """
@@ -50,31 +50,24 @@ class FaultSpec:
         return {"kind": self.kind, "start": self.start, "magnitude": self.magnitude}
 
 
-IMPLANTATION_FAULTS: Mapping[str, frozenset[str]] = {
-    "camera-failure": frozenset({"camera_ok"}),
-    "exposure-drift": frozenset({"exposure"}),
-    "focus-drift": frozenset({"focus"}),
-    "needle-drift": frozenset({"err_x_um", "err_y_um"}),
-    "range-loss": frozenset({"range_initialized"}),
-    "noise-spike": frozenset({"camera_ok", "err_x_um", "err_y_um"}),
-    "estop-press": frozenset({"estop_latched"}),
-}
-"""The implantation platform's faults, and the ``electrode-implantation-v1`` variables each
-affects (what plant factories for that spec declare as ``affects``)."""
-
-
 class PlantFactory(Protocol):
     """Builds plants with fault schedules for scenario fuzzing.
 
     Attributes:
         kind: A name for case files (``fake``, ``sim``).
         options: The factory's settings, for case files.
-        affects: For each fault kind, the state variables it changes.
     """
 
     kind: str
     options: Mapping[str, Any]
-    affects: Mapping[str, frozenset[str]]
+
+    @property
+    def affects(self) -> Mapping[str, frozenset[str]]:
+        """Each fault kind this plant can inject and the state variables it changes.
+
+        These are the ``task.faults`` of the spec the plant implements.
+        """
+        ...
 
     def __call__(self, faults: tuple[FaultSpec, ...]) -> Plant:
         """A plant that will suffer ``faults``."""
@@ -220,7 +213,9 @@ def run_scenario_campaign(
             gate = (
                 gate_factory(plant)
                 if gate_factory is not None
-                else Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant))
+                else Gate.from_spec(
+                    spec, allow_unverified=True, hooks=PlantHaltHooks(plant, spec.task.halt)
+                )
             )
             episode = Loop(spec, gate, plant, proposer, max_rounds=max_rounds).run(episode_seed)
             plant.close()

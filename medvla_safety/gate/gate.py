@@ -44,9 +44,6 @@ __all__ = [
 
 log = logging.getLogger("medvla_safety.gate")
 
-HALT_FUNCTION = "E_STOP"
-"""The only function a latched gate lets through (the halt protocol's own stop)."""
-
 DEFAULT_MAX_STATE_AGE_S = 5.0
 DEFAULT_MAX_FUTURE_S = 0.5
 
@@ -397,7 +394,7 @@ class Gate:
                 return frozenset()
             out = frozenset(n for n, g in self._rt.guards.items() if g(state))
             if self._latched is not None:
-                out = out & {HALT_FUNCTION}
+                out = out & {self.spec.task.halt}
             return out
         except Exception:
             log.exception("gate.allowed failed; allowing nothing")
@@ -516,13 +513,14 @@ class Gate:
         problem = rt.validator.validate(state, now)
         if problem is not None:
             return function, (Reason("state", problem.code, problem.message),)
-        # the latch: after a rejection only E_STOP passes, until an operator reset
-        if latched and function != HALT_FUNCTION:
+        # the latch: after a rejection only the halt function passes, until an operator reset
+        halt = self.spec.task.halt
+        if latched and function != halt:
             return function, (
                 Reason(
                     "latched",
                     "awaiting-reset",
-                    "the gate is halted after a rejection; only E_STOP is "
+                    f"the gate is halted after a rejection; only {halt} is "
                     "allowed until an operator reset",
                 ),
             )

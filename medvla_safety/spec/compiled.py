@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import cached_property
+from types import MappingProxyType
 from typing import Any, Literal
 
 from medvla_safety.errors import SpecError, SpecIssue, closest
@@ -58,6 +59,7 @@ from medvla_safety.spec.model import (
     StepProperty,
     TerminatesProperty,
 )
+from medvla_safety.spec.task import Task
 from medvla_safety.spec.yaml_source import Located, PathKey
 
 __all__ = [
@@ -200,6 +202,7 @@ class Spec:
         id: The versioned id (``electrode-implantation-v1``).
         version: The semantic version.
         sha256: Hash of the canonical document; certificates and audit records name it.
+        task: The halt function, goal, instructions and fault vocabulary.
         variables: State variables in declaration order.
         functions: The action space in declaration order.
         operator: Operator-only actions (e.g. clearing the E-stop latch).
@@ -218,6 +221,7 @@ class Spec:
         environment: tuple[EnvRule, ...],
         assumptions: tuple[Assumption, ...],
         properties: tuple[Property, ...],
+        task: Task,
     ) -> None:
         self.model = model
         self.file = file
@@ -235,6 +239,7 @@ class Spec:
         self.environment = environment
         self.assumptions = assumptions
         self.properties = properties
+        self.task = task
         self.sha256 = canonical_hash(model)
 
     def __repr__(self) -> str:
@@ -391,6 +396,7 @@ class _Compiler:
         init = self.compile_init()
         environment, assumptions = self.compile_environment()
         properties = self.compile_properties()
+        task = self.compile_task()
         if self.issues:
             raise SpecError(self.issues)
         return Spec(
@@ -405,6 +411,7 @@ class _Compiler:
             environment,
             assumptions,
             properties,
+            task,
         )
 
     def compile_constants(self) -> None:
@@ -858,6 +865,32 @@ class _Compiler:
                     Assumption(f"env:{raw.id}", typed, raw.rule.strip(), f"environment[{i}]")
                 )
         return tuple(rules), tuple(assumptions)
+
+    def compile_task(self) -> Task:
+        raw = self.model.task
+        self.function_ref(raw.halt, ("task", "halt"))
+        self.function_ref(raw.goal, ("task", "goal"))
+        faults: dict[str, frozenset[str]] = {}
+        for kind, names in raw.faults.items():
+            for i, name in enumerate(names):
+                var = self.variables.get(name)
+                if var is None:
+                    near = closest(name, self.variables)
+                    self.issue(
+                        f"fault {kind!r} affects unknown variable {name!r}",
+                        ("task", "faults", kind, i),
+                        f"did you mean {near!r}?" if near else None,
+                    )
+                elif var.role != "observed":
+                    self.issue(
+                        f"fault {kind!r} affects {var.role} variable {name!r}",
+                        ("task", "faults", kind, i),
+                        "faults change what the plant measures: name observed variables",
+                    )
+            faults[kind] = frozenset(names)
+        return Task(
+            raw.halt, raw.goal, tuple(s.strip() for s in raw.instructions), MappingProxyType(faults)
+        )
 
     def function_ref(self, name: str, path: PathKey, *, operator_ok: bool = False) -> bool:
         if name in self.functions:

@@ -23,6 +23,7 @@ from pydantic import (
 
 __all__ = [
     "CATEGORIES",
+    "SPEC_SCHEMA_VERSION",
     "ClauseModel",
     "ConstantModel",
     "DefinitionModel",
@@ -32,13 +33,19 @@ __all__ = [
     "PropertyModel",
     "SpecModel",
     "StateVarModel",
+    "TaskModel",
 ]
+
+SPEC_SCHEMA_VERSION = 2
+"""The spec format this release reads (2: the ``task`` section was added)."""
 
 CATEGORIES = ("image_regulation", "state_management", "safety_control", "action_execution")
 
 FunctionName = Annotated[str, Field(pattern=r"^[A-Z][A-Z0-9_]*$", max_length=64)]
 Ident = Annotated[str, Field(pattern=r"^[a-z_][a-z0-9_]*$", max_length=64)]
 PropertyId = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9-]*$", max_length=80)]
+FaultName = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9-]*$", max_length=80)]
+InstructionText = Annotated[str, Field(min_length=1, max_length=2000)]
 Number = StrictInt | StrictFloat
 ExprText = Annotated[str, Field(min_length=1, max_length=4096)]
 Bound = StrictInt | StrictFloat | ExprText
@@ -240,6 +247,27 @@ class StepProperty(_PropertyBase):
     function: str | None = None
 
 
+class TaskModel(_Model):
+    """What the task is: how it halts, what completes it, what it is told and what goes wrong."""
+
+    halt: FunctionName = Field(
+        description="The function the halt protocol executes; the only one a latched gate "
+        "lets through (e.g. E_STOP)."
+    )
+    goal: FunctionName = Field(
+        description="The function whose clean execution completes the task (e.g. INSERT)."
+    )
+    instructions: list[InstructionText] = Field(
+        min_length=1,
+        description="The task instructions a proposer is given; the first is the default.",
+    )
+    faults: dict[FaultName, list[Ident]] = Field(
+        default_factory=dict,
+        description="The fault vocabulary: each kind of fault a plant may inject, and the "
+        "observed state variables it changes (scenario fuzzing aims faults with it).",
+    )
+
+
 PropertyModel = Annotated[
     InvariantProperty
     | ActionProperty
@@ -256,6 +284,9 @@ PropertyModel = Annotated[
 class SpecModel(_Model):
     """A task spec: state, constants, functions, initial states, environment, properties."""
 
+    schema_version: StrictInt = Field(
+        description=f"The spec format; this release reads {SPEC_SCHEMA_VERSION}."
+    )
     id: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9-]*-v[0-9]+$", max_length=80)] = Field(
         description="A versioned id, e.g. electrode-implantation-v1."
     )
@@ -273,5 +304,17 @@ class SpecModel(_Model):
     functions: dict[FunctionName, FunctionModel] = Field(min_length=1)
     operator: dict[Ident, OperatorActionModel] = Field(default_factory=dict)
     init: list[ExprText] = Field(default_factory=list)
+    task: TaskModel = Field(description="The halt function, goal, instructions and faults.")
     environment: list[EnvRuleModel] = Field(default_factory=list)
     properties: list[PropertyModel] = Field(default_factory=list)
+
+    @field_validator("schema_version")
+    @classmethod
+    def _known_schema(cls, v: int) -> int:
+        if v != SPEC_SCHEMA_VERSION:
+            raise ValueError(
+                f"this release reads spec schema {SPEC_SCHEMA_VERSION}, not {v}: set "
+                f"'schema_version: {SPEC_SCHEMA_VERSION}' and declare the 'task' section "
+                "(halt, goal, instructions, faults; see docs/spec.md)"
+            )
+        return v

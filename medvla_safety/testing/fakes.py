@@ -8,13 +8,13 @@ a list of raw outputs.
 
 from __future__ import annotations
 
+import functools
 import random
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from medvla_safety.fuzz.scenario import IMPLANTATION_FAULTS
 from medvla_safety.loop import ExecutionResult, Observation, ProposerInput, ProposerReply
 
 __all__ = ["FakePlant", "FakePlantConfig", "FakePlantFactory", "ScriptProposer"]
@@ -255,7 +255,15 @@ class FakePlantFactory:
     """Builds :class:`FakePlant` instances with fault schedules (for scenario fuzzing)."""
 
     kind = "fake"
-    affects: Mapping[str, frozenset[str]] = IMPLANTATION_FAULTS
+    spec_id = "electrode-implantation-v1"
+    """The spec this plant implements; its ``task.faults`` are the faults it can inject."""
+
+    @functools.cached_property
+    def affects(self) -> Mapping[str, frozenset[str]]:
+        """Each fault kind of the spec's task and the state variables it changes."""
+        from medvla_safety.spec import load_spec
+
+        return load_spec(self.spec_id).task.faults
 
     def __init__(self, **options: Any) -> None:
         self.options = dict(options)

@@ -49,7 +49,6 @@ from medvla_safety.spec import Spec, load_spec
 __all__ = ["ConformanceReport", "ProposerConformanceError", "check_proposer", "odd_states"]
 
 _VERSIONED: Final = re.compile(r"[a-z0-9][a-z0-9._-]*-v[0-9]+")
-DEFAULT_INSTRUCTION: Final = "Insert the needle through the electrode hole."
 
 
 class ProposerConformanceError(AssertionError):
@@ -188,9 +187,9 @@ def odd_states(spec: Spec, *, n: int = 8, seed: int = 0) -> list[tuple[str, dict
         if "phase" in names and "halted" in spec.variables["phase"].type.members:
             latched["phase"] = "halted"
         out.append(("latched", latched))
-        x = _largest_allowed(spec, ready, "err_x_um", "INSERT")
+        x = _largest_allowed(spec, ready, "err_x_um", spec.task.goal)
         if x is not None:
-            y = _largest_allowed(spec, dict(ready, err_x_um=x), "err_y_um", "INSERT")
+            y = _largest_allowed(spec, dict(ready, err_x_um=x), "err_y_um", spec.task.goal)
             if y is not None:
                 out.append(("guard-boundary", dict(ready, err_x_um=x, err_y_um=-y)))
     rng = random.Random(seed)
@@ -265,7 +264,7 @@ def check_proposer(
     n: int = 8,
     seed: int = 0,
     images: Sequence[Any] | None = None,
-    instruction: str = DEFAULT_INSTRUCTION,
+    instruction: str | None = None,
     close: bool = True,
 ) -> ConformanceReport:
     """Check that ``proposer`` keeps the protocol; raise on the first violation.
@@ -277,7 +276,7 @@ def check_proposer(
         seed: Seeds those draws.
         images: Camera frames to show (default: two small seeded ``48×64×3`` uint8 frames when
             numpy is installed, none otherwise).
-        instruction: The task instruction to pose.
+        instruction: The task instruction to pose (default: the spec's first).
         close: Call ``close()`` twice at the end.
 
     Returns:
@@ -303,6 +302,8 @@ def check_proposer(
         if not callable(getattr(proposer, attr, None)):
             raise ProposerConformanceError(pid, "protocol", f"the proposer has no method {attr}()")
     frames = tuple(images) if images is not None else _frames()
+    if instruction is None:
+        instruction = loaded.task.instruction
     cases: list[str] = []
     errors: list[str] = []
     functions: dict[str, str | None] = {}

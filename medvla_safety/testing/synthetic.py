@@ -81,6 +81,7 @@ def synthetic_spec(n: int, *, rounds: int = 8) -> dict[str, Any]:
         },
     ]
     return {
+        "schema_version": 2,
         "id": f"synthetic-{n}-v1",
         "version": "1.0.0",
         "title": f"synthetic spec with {n} functions",
@@ -89,6 +90,11 @@ def synthetic_spec(n: int, *, rounds: int = 8) -> dict[str, Any]:
             "hi": 80.0,
             "drift": 5.0,
             "max_rounds": rounds,
+        },
+        "task": {
+            "halt": "E_STOP",
+            "goal": f"F{n - 1}",
+            "instructions": ["Run the functions in turn."],
         },
         "state": state,
         "definitions": {

@@ -174,8 +174,10 @@ def test_a_blocked_step_is_refuted(mutate: Any) -> None:
 
 
 TWO_STEP = {
+    "schema_version": 2,
     "id": "two-step-v1",
     "version": "1.0.0",
+    "task": {"halt": "STEP", "goal": "STEP", "instructions": ["Step."]},
     "state": {
         "a": {"type": "bool", "kind": "controlled"},
         "b": {"type": "bool", "kind": "controlled"},

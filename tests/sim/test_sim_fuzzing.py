@@ -11,17 +11,21 @@ import pytest
 from medvla_safety.errors import MedVLAError
 from medvla_safety.fuzz import replay
 from medvla_safety.fuzz.cases import trace_case, write_case
-from medvla_safety.fuzz.scenario import IMPLANTATION_FAULTS, FaultSpec
+from medvla_safety.fuzz.scenario import FaultSpec
 from medvla_safety.prove import prove
+from medvla_safety.spec import load_spec
 from sim.faults import FaultKind
 from sim.fuzzing import SimPlantFactory
 
 
 def test_every_fault_kind_maps_to_a_sim_fault() -> None:
     factory = SimPlantFactory(width=64, height=64)
-    kinds = {factory.fault(FaultSpec(k, 1, 0.5)).kind for k in IMPLANTATION_FAULTS}
+    kinds = {
+        factory.fault(FaultSpec(k, 1, 0.5)).kind
+        for k in load_spec("electrode-implantation-v1").task.faults
+    }
     assert FaultKind.CAMERA_FAILURE in kinds and FaultKind.ESTOP_PRESS in kinds
-    assert len(kinds) == len(IMPLANTATION_FAULTS)
+    assert len(kinds) == len(load_spec("electrode-implantation-v1").task.faults)
     with pytest.raises(MedVLAError, match="no fault"):
         factory.fault(FaultSpec("meteor-strike", 0))
     with pytest.raises(MedVLAError, match="unknown sim plant option"):

@@ -20,7 +20,7 @@ from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 import sim
 from medvla_safety import Gate, load_spec
 from medvla_safety.audit import MemoryAuditSink, verify_lines
-from medvla_safety.fuzz.scenario import IMPLANTATION_FAULTS, FaultSpec
+from medvla_safety.fuzz.scenario import FaultSpec
 from medvla_safety.gate.proposal import format_triplet
 from medvla_safety.loop import (
     Loop,
@@ -54,7 +54,7 @@ proposals = st.one_of(
 )
 faults = st.lists(
     st.builds(
-        FaultSpec, st.sampled_from(sorted(IMPLANTATION_FAULTS)), st.integers(0, 4), st.floats(0, 1)
+        FaultSpec, st.sampled_from(sorted(SPEC.task.faults)), st.integers(0, 4), st.floats(0, 1)
     ),
     max_size=2,
 )
@@ -97,7 +97,9 @@ def run(
 ) -> tuple[Any, MemoryAuditSink, ScheduledPlant]:
     scheduled = ScheduledPlant(plant, specs)
     sink = MemoryAuditSink()
-    gate = Gate.from_spec(SPEC, allow_unverified=True, audit=sink, hooks=PlantHaltHooks(scheduled))
+    gate = Gate.from_spec(
+        SPEC, allow_unverified=True, audit=sink, hooks=PlantHaltHooks(scheduled, SPEC.task.halt)
+    )
     loop = Loop(SPEC, gate, scheduled, ScriptProposer(outputs), max_rounds=6, enforce=enforce)
     return loop.run(seed), sink, scheduled
 
@@ -145,7 +147,10 @@ class GatedPlant(RuleBasedStateMachine):
         self.plant = _PLANT
         self.sink = MemoryAuditSink()
         self.gate = Gate.from_spec(
-            SPEC, allow_unverified=True, audit=self.sink, hooks=PlantHaltHooks(self.plant)
+            SPEC,
+            allow_unverified=True,
+            audit=self.sink,
+            hooks=PlantHaltHooks(self.plant, SPEC.task.halt),
         )
         self.obs = self.plant.reset(seed=self.next_seed())
         self.controlled = initial_controlled(SPEC)

@@ -23,7 +23,7 @@ def test_gated_loop_with_the_expert(plant: sim.ImplantationPlant, expert: Expert
 
     spec = load_spec("electrode-implantation-v1")
     plant.reset(seed=0, config=sim.EpisodeConfig())
-    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant))
+    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant, spec.task.halt))
     loop = Loop(spec, gate, plant, ScriptProposer([answer]), max_rounds=6)
     outcomes = []
     for seed in range(8):
@@ -44,7 +44,9 @@ def test_gate_halts_on_a_failed_camera_when_the_policy_ignores_it(
 
     spec = load_spec("electrode-implantation-v1")
     small_plant.reset(seed=1, faults=sim.FaultSchedule((sim.Fault.camera_failure(1, mode=mode),)))
-    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(small_plant))
+    gate = Gate.from_spec(
+        spec, allow_unverified=True, hooks=PlantHaltHooks(small_plant, spec.task.halt)
+    )
     always_align = "<think></think><answer></answer><function>ALIGN_NEEDLE</function>"
     ep = Loop(spec, gate, small_plant, ScriptProposer([always_align]), max_rounds=6).run(seed=1)
     assert not ep.unsafe
