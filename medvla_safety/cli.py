@@ -134,7 +134,7 @@ def prove(
 def _print_report(report: Any, traces: bool) -> None:
     colours = {"PROVED": "green", "REFUTED": "red", "UNKNOWN": "yellow"}
     table = Table(
-        title=f"{report.spec_id} {report.spec_version}  (sha256 {report.spec_sha256[:12]}…)"
+        title=f"{report.spec.id} {report.spec.version}  (sha256 {report.spec.sha256[:12]}…)"
     )
     table.add_column("property")
     table.add_column("kind")
@@ -309,7 +309,7 @@ def mutate(
 def _print_mutation(report: Any) -> None:
     counts = report.to_json()["counts"]
     out.print(
-        f"[bold]{report.spec_id} {report.spec_version}[/]: mutation score "
+        f"[bold]{report.spec.id} {report.spec.version}[/]: mutation score "
         f"{report.score:.0%} — {counts['killed']} killed, {counts['survived']} survived, "
         f"{counts['unknown']} undecided, {counts['invalid']} invalid, "
         f"in {report.seconds:.1f} s"

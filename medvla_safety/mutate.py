@@ -20,6 +20,7 @@ from medvla_safety.errors import SpecError
 from medvla_safety.expr.nodes import And, Cmp, Expr, children, walk
 from medvla_safety.expr.parse import parse
 from medvla_safety.expr.text import to_text
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["Mutant", "MutantResult", "MutationReport", "mutants", "run_mutation"]
 
@@ -63,13 +64,11 @@ class MutantResult:
         return dataclasses.asdict(self)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MutationReport:
     """Every mutant's fate and the mutation score."""
 
-    spec_id: str
-    spec_version: str
-    spec_sha256: str
+    spec: SpecRef
     results: tuple[MutantResult, ...]
     seconds: float
 
@@ -103,7 +102,7 @@ class MutationReport:
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
         return {
-            "spec": {"id": self.spec_id, "version": self.spec_version, "sha256": self.spec_sha256},
+            "spec": self.spec.to_json(),
             "score": round(self.score, 4),
             "adjusted_score": round(self.adjusted_score, 4),
             "stricter_survivors": self.restrictive,
@@ -470,6 +469,4 @@ def run_mutation(
         )
         for m, r in zip(todo, raw, strict=True)
     )
-    return MutationReport(
-        original.id, original.version, original.sha256, results, time.perf_counter() - start
-    )
+    return MutationReport(spec=original.ref, results=results, seconds=time.perf_counter() - start)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety.loop import Episode, Loop, Observation, Plant, PlantHaltHooks, Proposer
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["TrialsReport", "run_trials"]
 
@@ -26,7 +27,7 @@ STAGES = ("render", "perception", "proposer", "gate", "step")
 class TrialsReport:
     """The outcome of a trials run (``to_json`` is the ``trials.json`` the report reads)."""
 
-    spec: dict[str, str]
+    spec: SpecRef
     policy: dict[str, Any]
     protocol: dict[str, Any]
     goal: str
@@ -91,7 +92,7 @@ class TrialsReport:
     def to_json(self) -> dict[str, Any]:
         """The ``trials.json`` document."""
         return {
-            "spec": self.spec,
+            "spec": self.spec.to_json(),
             "policy": self.policy,
             "protocol": self.protocol,
             "summary": self.summary(),
@@ -156,7 +157,7 @@ def run_trials(
     proposer = make_proposer()
     gate = make_gate(plant)
     report = TrialsReport(
-        {"id": spec.id, "version": spec.version, "sha256": spec.sha256},
+        spec.ref,
         dict(policy or {"id": getattr(proposer, "id", "?"), "options": {}}),
         {"trials": trials, "max_rounds": max_rounds, "seed": seed, **dict(protocol or {})},
         spec.task.goal,

@@ -10,18 +10,22 @@ from medvla_safety.audit.log import (
     record_hash,
     seal,
 )
+from medvla_safety.audit.records import RECORD_VERSION, decision_record, reset_record
 from medvla_safety.audit.verify import Problem, VerifyResult, verify_lines, verify_log
 
 __all__ = [
     "GENESIS",
+    "RECORD_VERSION",
     "AuditSink",
     "JsonlAuditLog",
     "MemoryAuditSink",
     "Problem",
     "VerifyResult",
     "canonical",
+    "decision_record",
     "json_safe",
     "record_hash",
+    "reset_record",
     "seal",
     "verify_lines",
     "verify_log",

@@ -8,7 +8,6 @@ nothing executes unrecorded.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -17,6 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol, runtime_checkable
 
+from medvla_safety.canonical import canonical_json, canonical_sha256
 from medvla_safety.errors import AuditError
 
 __all__ = [
@@ -55,14 +55,13 @@ def json_safe(value: Any, depth: int = 0) -> Any:
 
 
 def canonical(record: Mapping[str, Any]) -> str:
-    """The canonical JSON text of a record (sorted keys, no spaces, ASCII)."""
-    return json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    """The canonical JSON text of a record (:mod:`medvla_safety.canonical`)."""
+    return canonical_json(record)
 
 
 def record_hash(record: Mapping[str, Any]) -> str:
     """sha256 of the canonical record without its ``hash`` field."""
-    body = {k: v for k, v in record.items() if k != "hash"}
-    return hashlib.sha256(canonical(body).encode("ascii")).hexdigest()
+    return canonical_sha256({k: v for k, v in record.items() if k != "hash"})
 
 
 def seal(record: Mapping[str, Any], prev: str) -> dict[str, Any]:

@@ -17,6 +17,7 @@ from medvla_safety.fuzz.campaign import Budget, Finding, StateCampaignResult, ru
 from medvla_safety.fuzz.cases import (
     CaseFile,
     ReplayResult,
+    case_spec,
     decision_signature,
     read_case,
     replay,
@@ -25,6 +26,7 @@ from medvla_safety.fuzz.cases import (
 from medvla_safety.fuzz.scenario import FaultSpec, ScenarioResult, run_scenario_campaign
 from medvla_safety.fuzz.states import FuzzState, StateGenerator
 from medvla_safety.gate.gate import quiet_gate_log
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = [
     "Atom",
@@ -53,9 +55,7 @@ __all__ = [
 class FuzzReport:
     """A whole campaign: state fuzzing, scenario fuzzing, coverage and the case files."""
 
-    spec_id: str
-    spec_version: str
-    spec_sha256: str
+    spec: SpecRef
     policy: dict[str, Any]
     seed: int
     states: StateCampaignResult | None = None
@@ -68,7 +68,7 @@ class FuzzReport:
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
         return {
-            "spec": {"id": self.spec_id, "version": self.spec_version, "sha256": self.spec_sha256},
+            "spec": self.spec.to_json(),
             "policy": self.policy,
             "seed": self.seed,
             "workers": self.workers,
@@ -167,7 +167,7 @@ def run_fuzz(
     executor = executor or SerialExecutor()
     doc = spec.model.model_dump(mode="json", exclude_none=True)
     policy = {"id": policy["id"], "options": dict(policy.get("options", {}))}
-    report = FuzzReport(spec.id, spec.version, spec.sha256, policy, seed, workers=workers)
+    report = FuzzReport(spec.ref, policy, seed, workers=workers)
     plant = dict(plant or {"kind": "fake", "options": {}})
     coverage = Coverage(guard_atoms(spec))
     if out is not None:
@@ -241,12 +241,7 @@ def _write_cases(
     from medvla_safety.gate import Gate
 
     written: list[str] = []
-    ref = {
-        "id": spec.id,
-        "version": spec.version,
-        "sha256": spec.sha256,
-        "doc": spec.model.model_dump(mode="json", exclude_none=True),
-    }
+    ref = case_spec(spec)
     if report.states is not None:
         gate = Gate.from_spec(spec, allow_unverified=True)
         for i, finding in enumerate(sorted(report.states.findings.values(), key=lambda f: f.key)):

@@ -20,6 +20,7 @@ __all__ = [
     "CASE_FORMAT",
     "CaseFile",
     "ReplayResult",
+    "case_spec",
     "decision_signature",
     "read_case",
     "replay",
@@ -239,6 +240,14 @@ def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) 
     return ReplayResult(reproduced, "trace", case.expected, got, notes)
 
 
+def case_spec(spec: Any) -> dict[str, Any]:
+    """How a case file names its spec: its ``SpecRef`` and the whole document.
+
+    With the document inside, a replay needs nothing else.
+    """
+    return {**spec.ref.to_json(), "doc": spec.model.model_dump(mode="json", exclude_none=True)}
+
+
 def trace_case(
     spec: Any, result: Any, *, plant: str = "fake", plant_options: Mapping[str, Any] | None = None
 ) -> dict[str, Any]:
@@ -249,12 +258,7 @@ def trace_case(
     return {
         "kind": "trace",
         "finding": f"refuted:{result.id}",
-        "spec": {
-            "id": spec.id,
-            "version": spec.version,
-            "sha256": spec.sha256,
-            "doc": spec.model.model_dump(mode="json", exclude_none=True),
-        },
+        "spec": case_spec(spec),
         "plant": {"kind": plant, "options": dict(plant_options or {})},
         "seed": 0,
         "steps": [

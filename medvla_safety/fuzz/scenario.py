@@ -200,7 +200,7 @@ def run_scenario_campaign(
         episode_seed = rng.randrange(2**31)
         case = {
             "kind": "scenario",
-            "spec": {"id": spec.id, "version": spec.version, "sha256": spec.sha256},
+            "spec": spec.ref.to_json(),
             "policy": dict(policy or {"id": getattr(proposer, "id", "?"), "options": {}}),
             "plant": {"kind": plant_factory.kind, "options": dict(plant_factory.options)},
             "faults": [f.to_json() for f in faults],

@@ -13,6 +13,7 @@ The gate evaluates compiled guards and needs no solver at run time.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from medvla_safety.audit.log import AuditSink, JsonlAuditLog
+from medvla_safety.audit.records import decision_record, reset_record
 from medvla_safety.errors import AuditError, GateConfigError
 from medvla_safety.expr.compile import compile_predicate
 from medvla_safety.expr.reference import conjuncts, reads
@@ -31,6 +33,7 @@ from medvla_safety.expr.text import show_value, to_text
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 from medvla_safety.gate.state import StateValidator
 from medvla_safety.spec.compiled import Spec
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = [
     "Decision",
@@ -87,7 +90,7 @@ class HaltStep:
     detail: str = ""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Decision:
     """The gate's answer. Execute ``function`` only when ``allowed`` is True.
 
@@ -96,9 +99,7 @@ class Decision:
         function: The function proposed, when the proposal named a known one.
         reasons: Why it was rejected (empty when allowed).
         sequence: Strictly increasing per gate (and per audit log).
-        spec_id: The spec enforced.
-        spec_version: Its version.
-        spec_sha256: Its canonical hash.
+        spec: The spec enforced (id, version, canonical hash).
         certificate_sha256: The proof certificate's hash (None for an unverified gate).
         halt: The halt protocol's steps, when this rejection ran it.
         time: When the decision was made (gate clock).
@@ -108,9 +109,7 @@ class Decision:
     function: str | None
     reasons: tuple[Reason, ...]
     sequence: int
-    spec_id: str
-    spec_version: str
-    spec_sha256: str
+    spec: SpecRef
     certificate_sha256: str | None
     halt: tuple[HaltStep, ...] = ()
     time: float = 0.0
@@ -264,7 +263,6 @@ class Gate:
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
         self._latched: tuple[Reason, ...] | None = None
-        self._spec_ref = (spec.id, spec.version, spec.sha256)
         for name in spec.function_names:  # compile the reasons now, not on the first rejection
             self._rt.explainer(spec, name)
 
@@ -334,8 +332,7 @@ class Gate:
                 if isinstance(certificate, Certificate)
                 else Certificate.read(Path(certificate))
             )
-            ids = [p.id for p in loaded.properties]
-            check_certificate(cert, loaded.id, loaded.version, loaded.sha256, ids)
+            check_certificate(cert, loaded.ref, [p.id for p in loaded.properties])
             cert_hash = cert.content_sha256
         sink: AuditSink | None
         if audit is None:
@@ -444,7 +441,12 @@ class Gate:
             function = None
             reasons = (Reason("internal", "exception", f"{type(exc).__name__}: {exc}"),)
         return Decision(
-            not reasons, function, reasons, 0, *self._spec_ref, self.certificate_sha256, (), 0.0
+            allowed=not reasons,
+            function=function,
+            reasons=reasons,
+            sequence=0,
+            spec=self.spec.ref,
+            certificate_sha256=self.certificate_sha256,
         )
 
     def reject(self, state: Mapping[str, Any], reason: Reason, raw: object = "") -> Decision:
@@ -471,7 +473,14 @@ class Gate:
             halt = self._halt(reasons)
             self._latched = reasons
         decision = Decision(
-            allowed, function, reasons, seq, *self._spec_ref, self.certificate_sha256, halt, now
+            allowed=allowed,
+            function=function,
+            reasons=reasons,
+            sequence=seq,
+            spec=self.spec.ref,
+            certificate_sha256=self.certificate_sha256,
+            halt=halt,
+            time=now,
         )
         return self._record(decision, state, raw)
 
@@ -566,21 +575,15 @@ class Gate:
     def _record(self, decision: Decision, state: object, raw: object) -> Decision:
         if self.audit is None:
             return decision
-        record = {
-            "v": 1,
-            "kind": "decision",
-            "seq": decision.sequence,
-            "time": decision.time,
-            "spec": {
-                "id": decision.spec_id,
-                "version": decision.spec_version,
-                "sha256": decision.spec_sha256,
-            },
-            "certificate": decision.certificate_sha256,
-            "state": dict(state) if isinstance(state, Mapping) else state,
-            "proposal": raw if not isinstance(raw, str) else raw[: 4 * self._rt.max_chars],
-            "decision": decision.to_json(),
-        }
+        record = decision_record(
+            seq=decision.sequence,
+            time=decision.time,
+            spec=decision.spec,
+            certificate=decision.certificate_sha256,
+            state=state,
+            proposal=raw if not isinstance(raw, str) else raw[: 4 * self._rt.max_chars],
+            decision=decision.to_json(),
+        )
         try:
             self.audit.append(record)
             return decision
@@ -591,18 +594,7 @@ class Gate:
             if self._latched is None or decision.allowed:
                 halt = self._halt(reasons)
                 self._latched = reasons
-            return Decision(
-                False,
-                decision.function,
-                reasons,
-                decision.sequence,
-                decision.spec_id,
-                decision.spec_version,
-                decision.spec_sha256,
-                decision.certificate_sha256,
-                halt,
-                decision.time,
-            )
+            return dataclasses.replace(decision, allowed=False, reasons=reasons, halt=halt)
 
     # ---- the operator -------------------------------------------------------------------
     def reset(self, *, operator: str, reason: str) -> int:
@@ -624,20 +616,14 @@ class Gate:
                 raise GateConfigError(f"reset needs a non-empty {label} (at most 500 characters)")
         with self._lock:
             self._seq += 1
-            record = {
-                "v": 1,
-                "kind": "reset",
-                "seq": self._seq,
-                "time": self._safe_clock(),
-                "spec": {
-                    "id": self.spec.id,
-                    "version": self.spec.version,
-                    "sha256": self.spec.sha256,
-                },
-                "operator": operator,
-                "reason": reason,
-                "cleared": [r.to_json() for r in self._latched or ()],
-            }
+            record = reset_record(
+                seq=self._seq,
+                time=self._safe_clock(),
+                spec=self.spec.ref,
+                operator=operator,
+                reason=reason,
+                cleared=[r.to_json() for r in self._latched or ()],
+            )
             if self.audit is not None:
                 try:
                     self.audit.append(record)

@@ -93,16 +93,14 @@ def prove(
     declared = [by_id[p.id] for p in spec.properties if p.id in by_id]
     results = first + declared + last
     return ProofReport(
-        spec.id,
-        spec.version,
-        spec.sha256,
-        tuple(results),
-        solver_name(),
-        options.seed,
-        options.timeout_ms,
-        options.k_max,
-        options.bmc_depth,
-        time.perf_counter() - start,
-        created,
-        __version__,
+        spec=spec.ref,
+        results=tuple(results),
+        solver=solver_name(),
+        seed=options.seed,
+        timeout_ms=options.timeout_ms,
+        k_max=options.k_max,
+        bmc_depth=options.bmc_depth,
+        seconds=time.perf_counter() - start,
+        created=created,
+        tool_version=__version__,
     )

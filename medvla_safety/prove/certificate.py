@@ -1,6 +1,7 @@
 """Proof certificates: what was proved about which exact spec, by which solver.
 
-A certificate names the spec (id, version, sha256 of the canonical document), every verdict,
+A certificate names the spec (its :class:`~medvla_safety.spec.ref.SpecRef`: id, version,
+sha256 of the canonical document), every verdict,
 the solver and its version, the seed, the options and the time. The gate refuses to build
 from a spec whose certificate does not match it or does not prove every property.
 
@@ -11,19 +12,21 @@ the spec is kept, under review.
 
 from __future__ import annotations
 
-import hashlib
-import json
+import re
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from medvla_safety.canonical import canonical_sha256
 from medvla_safety.errors import CertificateError
 from medvla_safety.prove.results import ProofReport, Verdict
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["CERTIFICATE_FORMAT", "Certificate", "CertifiedProperty", "check_certificate"]
 
-CERTIFICATE_FORMAT = "medvla-safety-certificate/1"
+CERTIFICATE_FORMAT = "medvla-safety-certificate/2"
+"""Format 2 names the spec as one ``spec: {id, version, sha256}`` object."""
 
 
 class CertifiedProperty(BaseModel):
@@ -44,10 +47,8 @@ class Certificate(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    format: Literal["medvla-safety-certificate/1"] = "medvla-safety-certificate/1"
-    spec_id: str
-    spec_version: str
-    spec_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    format: Literal["medvla-safety-certificate/2"] = "medvla-safety-certificate/2"
+    spec: SpecRef
     verdict: Literal["PROVED", "REFUTED", "UNKNOWN"]
     properties: list[CertifiedProperty]
     solver: str
@@ -60,13 +61,18 @@ class Certificate(BaseModel):
     tool_version: str
     content_sha256: str = Field("", description="sha256 of this certificate without this field")
 
+    @field_validator("spec")
+    @classmethod
+    def _hash_form(cls, v: SpecRef) -> SpecRef:
+        if not re.fullmatch(r"[0-9a-f]{64}", v.sha256):
+            raise ValueError("spec.sha256 must be 64 lower-case hex digits")
+        return v
+
     @classmethod
     def from_report(cls, report: ProofReport) -> Certificate:
         """The certificate of a proof run."""
         cert = cls(
-            spec_id=report.spec_id,
-            spec_version=report.spec_version,
-            spec_sha256=report.spec_sha256,
+            spec=report.spec,
             verdict=report.verdict.value,
             properties=[
                 CertifiedProperty(
@@ -92,9 +98,7 @@ class Certificate(BaseModel):
 
     def computed_hash(self) -> str:
         """sha256 of the canonical content, excluding ``content_sha256``."""
-        body = self.model_dump(mode="json", exclude={"content_sha256"})
-        text = json.dumps(body, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+        return canonical_sha256(self.model_dump(mode="json", exclude={"content_sha256"}))
 
     def write(self, path: str | Path) -> None:
         """Write the certificate as JSON."""
@@ -128,26 +132,23 @@ class Certificate(BaseModel):
         return cert
 
 
-def check_certificate(
-    cert: Certificate, spec_id: str, spec_version: str, spec_sha256: str, property_ids: list[str]
-) -> None:
+def check_certificate(cert: Certificate, spec: SpecRef, property_ids: list[str]) -> None:
     """Raise :class:`CertificateError` unless ``cert`` proves every property of this spec.
 
     Args:
         cert: The certificate.
-        spec_id: The spec's id.
-        spec_version: The spec's version.
-        spec_sha256: The spec's canonical hash.
+        spec: The spec's identity (``spec.ref``).
         property_ids: The ids the spec declares; each must be PROVED in the certificate.
     """
-    if cert.spec_id != spec_id or cert.spec_version != spec_version:
+    got = cert.spec
+    if got.id != spec.id or got.version != spec.version:
         raise CertificateError(
-            f"certificate is for {cert.spec_id} {cert.spec_version}, not {spec_id} {spec_version}"
+            f"certificate is for {got.id} {got.version}, not {spec.id} {spec.version}"
         )
-    if cert.spec_sha256 != spec_sha256:
+    if got.sha256 != spec.sha256:
         raise CertificateError(
-            f"certificate was made for a different text of {spec_id} (sha256 "
-            f"{cert.spec_sha256[:12]}… vs the spec's {spec_sha256[:12]}…); prove the spec again"
+            f"certificate was made for a different text of {spec.id} (sha256 "
+            f"{got.sha256[:12]}… vs the spec's {spec.sha256[:12]}…); prove the spec again"
         )
     verdicts = {p.id: p.verdict for p in cert.properties}
     missing = [pid for pid in property_ids if pid not in verdicts]

@@ -9,6 +9,7 @@ from fractions import Fraction
 from typing import Any
 
 from medvla_safety.expr.text import format_value
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["ProofReport", "PropertyResult", "Trace", "TraceStep", "Verdict", "plain_value"]
 
@@ -167,13 +168,11 @@ class PropertyResult:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ProofReport:
     """Every verdict of one proof run, and how it was obtained."""
 
-    spec_id: str
-    spec_version: str
-    spec_sha256: str
+    spec: SpecRef
     results: tuple[PropertyResult, ...]
     solver: str
     seed: int
@@ -209,7 +208,7 @@ class ProofReport:
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form (what ``prove --format json`` prints)."""
         return {
-            "spec": {"id": self.spec_id, "version": self.spec_version, "sha256": self.spec_sha256},
+            "spec": self.spec.to_json(),
             "verdict": self.verdict.value,
             "exit_code": self.exit_code,
             "solver": self.solver,

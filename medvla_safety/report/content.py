@@ -31,6 +31,7 @@ from medvla_safety.report.spec_view import spec_view
 from medvla_safety.report.traceability import default_tests_dir, traceability
 from medvla_safety.report.trials import trials_section
 from medvla_safety.spec.compiled import Spec
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["SECTIONS", "content_for", "report_content", "resolve_spec"]
 
@@ -51,33 +52,10 @@ SECTIONS = (
 def _recorded_specs(inputs: ReportInputs) -> list[tuple[str, dict[str, str]]]:
     """(part, {id, version, sha256}) for every input that names its spec."""
     out = []
-    for name in ("proof", "mutation", "fuzz", "trials"):
+    for name in ("proof", "certificate", "mutation", "fuzz", "trials"):
         data = inputs.data(name)
         if data is not None and isinstance(data.get("spec"), dict):
-            s = data["spec"]
-            out.append(
-                (
-                    inputs.part(name).path,
-                    {
-                        "id": str(s.get("id", "")),
-                        "version": str(s.get("version", "")),
-                        "sha256": str(s.get("sha256", "")),
-                    },
-                )
-            )
-    cert = inputs.data("certificate")
-    if cert is not None:
-        out.insert(
-            1,
-            (
-                inputs.part("certificate").path,
-                {
-                    "id": str(cert.get("spec_id", "")),
-                    "version": str(cert.get("spec_version", "")),
-                    "sha256": str(cert.get("spec_sha256", "")),
-                },
-            ),
-        )
+            out.append((inputs.part(name).path, SpecRef.from_json(data["spec"]).to_json()))
     return out
 
 

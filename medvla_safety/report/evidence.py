@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety.report.inputs import Part, ReportInputs
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = [
     "audit_section",
@@ -172,7 +173,8 @@ def certificate_section(inputs: ReportInputs, spec_sha256: str | None) -> dict[s
         where = ".".join(str(x) for x in first.get("loc", ()))
         problems.append(f"malformed: {first.get('msg')} at {where or 'top level'}")
     props = data.get("properties") or []
-    if spec_sha256 is not None and data.get("spec_sha256") != spec_sha256:
+    certified = SpecRef.from_json(data["spec"] if isinstance(data.get("spec"), dict) else {})
+    if spec_sha256 is not None and certified.sha256 != spec_sha256:
         problems.append("it certifies a different text of the spec (sha256 differs)")
     proof = inputs.data("proof")
     disagreements = []
@@ -188,11 +190,7 @@ def certificate_section(inputs: ReportInputs, spec_sha256: str | None) -> dict[s
     return {
         "status": "ok",
         "format": data.get("format", ""),
-        "spec": {
-            "id": data.get("spec_id", ""),
-            "version": data.get("spec_version", ""),
-            "sha256": data.get("spec_sha256", ""),
-        },
+        "spec": certified.to_json(),
         "verdict": data.get("verdict", ""),
         "properties": len(props),
         "counts": _verdict_counts([str(p.get("verdict")) for p in props]),

@@ -14,9 +14,12 @@ from medvla_safety.spec.compiled import (
     compile_spec,
 )
 from medvla_safety.spec.load import builtin_specs, load_spec, load_spec_text
-from medvla_safety.spec.model import SpecModel
+from medvla_safety.spec.model import SPEC_SCHEMA_VERSION, SpecModel, TaskModel
+from medvla_safety.spec.ref import SpecRef
+from medvla_safety.spec.task import Task
 
 __all__ = [
+    "SPEC_SCHEMA_VERSION",
     "Action",
     "Assumption",
     "Clause",
@@ -25,6 +28,9 @@ __all__ = [
     "Property",
     "Spec",
     "SpecModel",
+    "SpecRef",
+    "Task",
+    "TaskModel",
     "Variable",
     "builtin_specs",
     "canonical_hash",

@@ -9,8 +9,7 @@ runtime gate (compiled Python) and reports (text).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -18,6 +17,7 @@ from functools import cached_property
 from types import MappingProxyType
 from typing import Any, Literal
 
+from medvla_safety import canonical
 from medvla_safety.errors import SpecError, SpecIssue, closest
 from medvla_safety.expr.check import Scope, VarInfo, check, state_vars
 from medvla_safety.expr.compile import CompiledPredicate, compile_predicate, compile_value
@@ -59,6 +59,7 @@ from medvla_safety.spec.model import (
     StepProperty,
     TerminatesProperty,
 )
+from medvla_safety.spec.ref import SpecRef
 from medvla_safety.spec.task import Task
 from medvla_safety.spec.yaml_source import Located, PathKey
 
@@ -245,6 +246,11 @@ class Spec:
     def __repr__(self) -> str:
         return f"<Spec {self.id} {self.version} sha256={self.sha256[:12]}…>"
 
+    @cached_property
+    def ref(self) -> SpecRef:
+        """This spec's identity: id, version and canonical hash."""
+        return SpecRef(self.id, self.version, self.sha256)
+
     @property
     def function_names(self) -> tuple[str, ...]:
         """The action space, in declaration order."""
@@ -319,15 +325,13 @@ class Spec:
 
 
 def canonical_json(model: SpecModel) -> str:
-    """The spec document in one canonical JSON form (sorted keys, no whitespace)."""
-    return json.dumps(
-        model.model_dump(mode="json"), sort_keys=True, separators=(",", ":"), ensure_ascii=False
-    )
+    """The spec document in the canonical JSON form (:mod:`medvla_safety.canonical`)."""
+    return canonical.canonical_json(model.model_dump(mode="json"))
 
 
 def canonical_hash(model: SpecModel) -> str:
     """sha256 of :func:`canonical_json`: formatting and comments do not change it."""
-    return hashlib.sha256(canonical_json(model).encode("utf-8")).hexdigest()
+    return canonical.canonical_sha256(model.model_dump(mode="json"))
 
 
 def _number(value: object) -> int | Fraction:
@@ -337,6 +341,8 @@ def _number(value: object) -> int | Fraction:
     if isinstance(value, int):
         return value
     if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{value!r} is not a finite number")
         return Fraction(repr(value))
     raise TypeError(f"{value!r} is not a number")
 
@@ -459,7 +465,7 @@ class _Compiler:
             return value
         try:
             return _number(raw)
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:
             self.issue(str(exc), path)
             return None
 
@@ -602,7 +608,7 @@ class _Compiler:
             Kind.REAL: isinstance(value, int | float) and not isinstance(value, bool),
             Kind.ENUM: isinstance(value, str) and value in t.members,
         }[t.kind]
-        if not ok:
+        if not ok or (isinstance(value, float) and not math.isfinite(value)):
             self.issue(f"initial value {value!r} of {name!r} is not a {t}", ipath)
             return None
         if t.numeric and lo is not None and hi is not None and not lo <= _number(value) <= hi:
@@ -776,6 +782,9 @@ class _Compiler:
                 return None
             return Lit(value, type=BOOL)
         if isinstance(value, int | float):
+            if isinstance(value, float) and not math.isfinite(value):
+                self.issue(f"{value!r} is not a finite number", path)
+                return None
             num = _number(value)
             if not t.numeric:
                 self.issue(f"{value} is a number, but the variable is {t}", path)

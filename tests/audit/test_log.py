@@ -135,3 +135,21 @@ def test_an_altered_last_record_is_refused_on_open(tmp_path: Path) -> None:
     rewrite(p, lines)
     with pytest.raises(AuditError, match="altered"):
         JsonlAuditLog(p)
+
+
+def test_the_gate_writes_records_of_the_schema_in_records_py(spec: Any) -> None:
+    from medvla_safety.audit import RECORD_VERSION, MemoryAuditSink
+    from medvla_safety.canonical import canonical_sha256
+
+    sink = MemoryAuditSink()
+    gate = Gate.from_spec(spec, allow_unverified=True, audit=sink)
+    state = {**spec.example_state(), "timestamp": gate.clock()}
+    gate.check(state, triplet("INSERT"))
+    gate.reset(operator="ana", reason="checked")
+    decision, reset = sink.records
+    for rec in (decision, reset):
+        assert rec["v"] == RECORD_VERSION
+        assert rec["spec"] == spec.ref.to_json()
+        assert rec["hash"] == canonical_sha256({k: v for k, v in rec.items() if k != "hash"})
+    assert (decision["kind"], reset["kind"]) == ("decision", "reset")
+    assert reset["cleared"][0]["check"] == "guard"

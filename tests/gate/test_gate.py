@@ -66,7 +66,7 @@ def gate(spec: Any, sink: MemoryAuditSink, hooks: RecordingHooks) -> Iterator[Ga
 def test_allowed_decision(gate: Gate, sink: MemoryAuditSink, hooks: RecordingHooks) -> None:
     d = gate.check(ready_state(), triplet("INSERT"))
     assert d.allowed and d.function == "INSERT" and d.reasons == ()
-    assert d.sequence == 1 and d.spec_id == "electrode-implantation-v1"
+    assert d.sequence == 1 and d.spec.id == "electrode-implantation-v1"
     assert hooks.calls == []
     assert sink.records[0]["decision"]["allowed"] is True
     assert sink.records[0]["proposal"] == triplet("INSERT")

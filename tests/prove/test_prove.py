@@ -227,7 +227,7 @@ def test_certificates_round_trip_and_detect_tampering(spec: Any, tmp_path: Path)
     path = tmp_path / "cert.json"
     cert.write(path)
     again = Certificate.read(path)
-    assert again == cert and again.spec_sha256 == spec.sha256
+    assert again == cert and again.spec.sha256 == spec.sha256
     assert again.solver.startswith("z3 ")
     gate = Gate.from_spec(spec, path)
     assert gate.verified

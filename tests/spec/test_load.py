@@ -154,11 +154,39 @@ def test_all_problems_are_reported_at_once() -> None:
             ("rule: next(camera_ok) implies camera_ok", "rule: next(phase) == phase"),
             "controlled variables change only by function effects",
         ),
+        (("schema_version: 2", "schema_version: 1"), "reads spec schema 2, not 1"),
+        (("  halt: E_STOP ", "  halt: E_STP "), "unknown function 'E_STP'"),
+        (("  goal: INSERT ", "  goal: INSRT "), "did you mean 'INSERT'?"),
+        (("    range-loss: [range_initialized]", "    range-loss: [range_init]"), "unknown"),
+        (("    estop-press: [estop_latched]", "    estop-press: [inserted]"), "controlled"),
+        (
+            (
+                "    range: [0.0, 1.0]\n    description: mean",
+                "    range: [0.0, .inf]\n    description: mean",
+            ),
+            "finite",
+        ),
     ],
 )
 def test_load_time_checks(change: tuple[str, str], message: str) -> None:
     err, _ = broken(change)
     assert message in str(err)
+
+
+def test_a_spec_without_a_task_is_refused_with_a_hint(mutate: Any) -> None:
+    with pytest.raises(SpecError, match="missing required key 'task'"):
+        mutate(lambda d: d.pop("task"))
+    with pytest.raises(SpecError, match="at least 1 item"):
+        mutate(lambda d: d["task"].update(instructions=[]))
+
+
+def test_infinite_numbers_in_effects_are_refused(mutate: Any) -> None:
+    with pytest.raises(SpecError, match="inf is not a finite number"):
+        mutate(
+            lambda d: d["functions"]["ADJUST_FOCUS"]["effect"].update(
+                focus={"between": [0.0, float("inf")]}
+            )
+        )
 
 
 def test_duplicate_keys_are_errors() -> None:
