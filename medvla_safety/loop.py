@@ -351,7 +351,7 @@ class Loop:
         """
         import time
 
-        from medvla_safety.gate.gate import Reason
+        from medvla_safety.gate.decision import Check, Reason
 
         perf = time.perf_counter
         if self.gate.latched:
@@ -383,7 +383,7 @@ class Loop:
                 decision = self.gate.reject(
                     state,
                     Reason(
-                        "proposer",
+                        Check.PROPOSER,
                         "stale-answer",
                         f"the answer is for observation {reply.observation_id}, not {index}",
                     ),
@@ -391,7 +391,7 @@ class Loop:
                 )
             elif reply.error is not None:
                 decision = self.gate.reject(
-                    state, Reason("proposer", "proposer-error", reply.error), raw
+                    state, Reason(Check.PROPOSER, "proposer-error", reply.error), raw
                 )
             else:
                 decision = self.gate.check(state, raw)

@@ -1,11 +1,8 @@
-"""Command functions for the ``medvla-safety`` CLI (mounted by ``medvla_safety.cli``).
+"""The policy side's commands for the ``medvla-safety`` CLI: a command plugin.
 
 Importing this module imports typer only; the model stack loads when a command runs.
-
-Mount them with::
-
-    app.command("make-tiny-vlm")(policy.cli.make_tiny_vlm_command)
-    app.command("proposers")(policy.cli.list_proposers_command)
+:func:`register` is this package's entry point in the ``medvla_safety.commands`` group
+(``pyproject.toml``), so the kernel never imports it by name.
 """
 
 from __future__ import annotations
@@ -15,7 +12,13 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["list_proposers_command", "make_tiny_vlm_command"]
+__all__ = ["list_proposers_command", "make_tiny_vlm_command", "register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``make-tiny-vlm`` and ``proposers`` to the ``medvla-safety`` app."""
+    app.command("make-tiny-vlm")(make_tiny_vlm_command)
+    app.command("proposers")(list_proposers_command)
 
 
 def make_tiny_vlm_command(
@@ -23,7 +26,10 @@ def make_tiny_vlm_command(
     seed: Annotated[int, typer.Option(help="Seed of the random weights.")] = 0,
     overwrite: Annotated[bool, typer.Option(help="Replace a non-empty folder.")] = False,
 ) -> None:
-    """Build a tiny random-weight Qwen2.5-VL (for tests and demos; not a trained model)."""
+    """Build a tiny random-weight Qwen2.5-VL with a locally trained tokenizer.
+
+    For tests and demos of the real loading and generation path; not a trained model.
+    """
     from policy.tiny import make_tiny_vlm
 
     try:
@@ -36,7 +42,7 @@ def make_tiny_vlm_command(
 
 
 def list_proposers_command() -> None:
-    """List the registered proposers and their short names."""
+    """List the registered proposers (built-in and from entry points)."""
     from policy.registry import aliases, available, registration
 
     short = {v: k for k, v in aliases().items()}

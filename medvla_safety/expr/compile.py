@@ -45,7 +45,14 @@ from medvla_safety.expr.nodes import (
 )
 from medvla_safety.expr.reference import evaluate
 
-__all__ = ["CompiledPredicate", "CompiledValue", "compile_predicate", "compile_value"]
+__all__ = [
+    "CompiledPredicate",
+    "CompiledValue",
+    "compile_predicate",
+    "compile_value",
+    "float_above",
+    "float_below",
+]
 
 CompiledPredicate = Callable[[Mapping[str, Any]], bool]
 CompiledValue = Callable[[Mapping[str, Any]], Any]
@@ -53,13 +60,13 @@ CompiledValue = Callable[[Mapping[str, Any]], Any]
 _FLIP: Final = {"<": ">", "<=": ">=", ">": "<", ">=": "<=", "==": "==", "!=": "!="}
 
 
-def _float_below(q: Fraction) -> float:
+def float_below(q: Fraction) -> float:
     """The largest float <= q."""
     f = float(q)
     return f if Fraction(f) <= q else math.nextafter(f, -math.inf)
 
 
-def _float_above(q: Fraction) -> float:
+def float_above(q: Fraction) -> float:
     """The smallest float >= q."""
     f = float(q)
     return f if Fraction(f) >= q else math.nextafter(f, math.inf)
@@ -140,8 +147,8 @@ class _Codegen:
         if op == "!=":
             return "True"
         if op in ("<=", "<"):
-            return f"({code} <= {_float_below(k)!r})"
-        return f"({code} >= {_float_above(k)!r})"
+            return f"({code} <= {float_below(k)!r})"
+        return f"({code} >= {float_above(k)!r})"
 
     # ---- numeric context -------------------------------------------------------------
     def rounding_free(self, n: Expr) -> str | None:

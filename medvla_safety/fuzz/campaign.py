@@ -306,7 +306,7 @@ def run_state_campaign(
     start = time.perf_counter()
     deadline = start + budget.seconds if budget.seconds is not None else None
     limit = budget.decisions
-    stale_age = getattr(gate, "_rt").validator.max_age_s  # noqa: B009 - the gate's own setting
+    stale_age = gate.max_state_age_s
     by_function = result.by_function
     covered = False
     log = open(record, "w", encoding="utf-8") if record is not None else None  # noqa: SIM115

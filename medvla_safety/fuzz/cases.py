@@ -125,7 +125,7 @@ def decision_signature(decision: Any) -> dict[str, Any]:
 def replay(case: CaseFile | str | Path) -> ReplayResult:
     """Run a case again and compare with what was recorded."""
     from medvla_safety.gate import Gate
-    from medvla_safety.gate.gate import quiet_gate_log
+    from medvla_safety.gate.halt import quiet_gate_log
     from medvla_safety.plugins import create_proposer, plant_factory
 
     if not isinstance(case, CaseFile):

@@ -65,7 +65,7 @@ def _on_and_past(op: str, k: Fraction, integer: bool = False) -> tuple[float, fl
 
     Just past is the neighbouring float for reals and the neighbouring integer for ints.
     """
-    from medvla_safety.expr.compile import _float_above, _float_below
+    from medvla_safety.expr.compile import float_above, float_below
 
     if integer:
         lo, hi = math.floor(k), math.ceil(k)
@@ -73,10 +73,10 @@ def _on_and_past(op: str, k: Fraction, integer: bool = False) -> tuple[float, fl
         a, b = pairs.get(op, (lo, lo + 1))
         return float(a), float(b)
     if op in ("<=", "<"):
-        on = _float_below(k) if op == "<=" else math.nextafter(_float_above(k), -math.inf)
+        on = float_below(k) if op == "<=" else math.nextafter(float_above(k), -math.inf)
         return on, math.nextafter(on, math.inf)
     if op in (">=", ">"):
-        on = _float_above(k) if op == ">=" else math.nextafter(_float_below(k), math.inf)
+        on = float_above(k) if op == ">=" else math.nextafter(float_below(k), math.inf)
         return on, math.nextafter(on, -math.inf)
     f = float(k)
     return f, math.nextafter(f, math.inf)

@@ -1,13 +1,18 @@
 """The runtime gate: strict parsing of proposals, state validation, compiled guards."""
 
-from medvla_safety.gate.gate import Decision, Gate, HaltHooks, HaltStep, LoggingHaltHooks, Reason
+from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason
+from medvla_safety.gate.explain import GuardExplainer
+from medvla_safety.gate.gate import Gate
+from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, quiet_gate_log, run_halt
 from medvla_safety.gate.proposal import ParseFailure, Proposal, format_triplet, parse_proposal
 from medvla_safety.gate.state import TIMESTAMP, StateProblem, StateValidator
 
 __all__ = [
     "TIMESTAMP",
+    "Check",
     "Decision",
     "Gate",
+    "GuardExplainer",
     "HaltHooks",
     "HaltStep",
     "LoggingHaltHooks",
@@ -18,4 +23,6 @@ __all__ = [
     "StateValidator",
     "format_triplet",
     "parse_proposal",
+    "quiet_gate_log",
+    "run_halt",
 ]

@@ -7,188 +7,40 @@ any exception inside the gate, is a rejection. A rejection runs the halt protoco
 self-check, alarm, handover: hooks the embedding controller supplies) and latches the gate
 until an operator resets it. Every decision is written to the audit log before it is returned.
 
-The gate evaluates compiled guards and needs no solver at run time.
+The gate evaluates compiled guards and needs no solver at run time. Its answers are in
+:mod:`~medvla_safety.gate.decision`, the halt protocol in :mod:`~medvla_safety.gate.halt` and
+the reasons for a false guard in :mod:`~medvla_safety.gate.explain`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import math
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 from medvla_safety.audit.log import AuditSink, JsonlAuditLog
 from medvla_safety.audit.records import decision_record, reset_record
 from medvla_safety.errors import AuditError, GateConfigError
-from medvla_safety.expr.compile import compile_predicate
-from medvla_safety.expr.reference import conjuncts, reads
-from medvla_safety.expr.text import show_value, to_text
+from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason
+from medvla_safety.gate.explain import GuardExplainer
+from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 from medvla_safety.gate.state import StateValidator
 from medvla_safety.spec.compiled import Spec
-from medvla_safety.spec.ref import SpecRef
 
-__all__ = [
-    "Decision",
-    "Gate",
-    "HaltHooks",
-    "HaltStep",
-    "LoggingHaltHooks",
-    "Reason",
-    "quiet_gate_log",
-]
+__all__ = ["Gate"]
 
 log = logging.getLogger("medvla_safety.gate")
 
 DEFAULT_MAX_STATE_AGE_S = 5.0
 DEFAULT_MAX_FUTURE_S = 0.5
-
-
-@dataclass(frozen=True, slots=True)
-class Reason:
-    """Why a proposal was rejected (or, for allowed ones, nothing).
-
-    Attributes:
-        check: ``action-space`` (check 1), ``state`` (invalid state), ``guard`` (check 2),
-            ``latched`` (the gate is halted), ``audit`` or ``internal``.
-        code: A stable code within the check (``unknown-function``, ``stale``, …).
-        message: What was wrong, for people.
-        clause: For guard failures, ``FUNCTION.clause`` and the failing condition.
-    """
-
-    check: str
-    code: str
-    message: str
-    clause: str | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        """A JSON-ready form."""
-        return {
-            "check": self.check,
-            "code": self.code,
-            "message": self.message,
-            "clause": self.clause,
-        }
-
-    def __str__(self) -> str:
-        return f"[{self.check}/{self.code}] {self.message}"
-
-
-@dataclass(frozen=True, slots=True)
-class HaltStep:
-    """One step of the halt protocol and how it went."""
-
-    step: str
-    ok: bool
-    detail: str = ""
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Decision:
-    """The gate's answer. Execute ``function`` only when ``allowed`` is True.
-
-    Attributes:
-        allowed: True only when both checks passed.
-        function: The function proposed, when the proposal named a known one.
-        reasons: Why it was rejected (empty when allowed).
-        sequence: Strictly increasing per gate (and per audit log).
-        spec: The spec enforced (id, version, canonical hash).
-        certificate_sha256: The proof certificate's hash (None for an unverified gate).
-        halt: The halt protocol's steps, when this rejection ran it.
-        time: When the decision was made (gate clock).
-    """
-
-    allowed: bool
-    function: str | None
-    reasons: tuple[Reason, ...]
-    sequence: int
-    spec: SpecRef
-    certificate_sha256: str | None
-    halt: tuple[HaltStep, ...] = ()
-    time: float = 0.0
-
-    @property
-    def reason(self) -> str:
-        """All reasons as one line ("" when allowed)."""
-        return "; ".join(str(r) for r in self.reasons)
-
-    def to_json(self) -> dict[str, Any]:
-        """A JSON-ready form (as written to the audit log)."""
-        return {
-            "allowed": self.allowed,
-            "function": self.function,
-            "reasons": [r.to_json() for r in self.reasons],
-            "halt": [{"step": h.step, "ok": h.ok, "detail": h.detail} for h in self.halt],
-        }
-
-
-@runtime_checkable
-class HaltHooks(Protocol):
-    """The halt protocol's steps, supplied by the embedding controller.
-
-    Each is called once per rejection, in this order; an exception in one is recorded and the
-    next still runs.
-    """
-
-    def e_stop(self, reasons: tuple[Reason, ...]) -> None:
-        """Stop the robot now."""
-        ...
-
-    def self_check(self) -> bool:
-        """Run the hardware self-check; True when it passes."""
-        ...
-
-    def alarm(self, reasons: tuple[Reason, ...]) -> None:
-        """Raise the audible/visible alarm."""
-        ...
-
-    def handover(self, reasons: tuple[Reason, ...]) -> None:
-        """Hand control to the human operator."""
-        ...
-
-
-@contextlib.contextmanager
-def quiet_gate_log() -> Iterator[None]:
-    """Silence the gate's log inside campaigns that build many throwaway gates.
-
-    Fuzzing and replays build unverified gates by the hundred, each warning loudly; inside
-    this block the ``medvla_safety.gate`` logger is off, and afterwards it is as it was.
-    """
-    logger = logging.getLogger("medvla_safety.gate")
-    before = logger.disabled
-    logger.disabled = True
-    try:
-        yield
-    finally:
-        logger.disabled = before
-
-
-class LoggingHaltHooks:
-    """Default hooks: log each step at CRITICAL level (a real controller must supply its own)."""
-
-    def e_stop(self, reasons: tuple[Reason, ...]) -> None:
-        """Log the E-stop."""
-        log.critical("E_STOP: %s", "; ".join(map(str, reasons)))
-
-    def self_check(self) -> bool:
-        """Log the self-check; report it as not run."""
-        log.critical("self-check requested (no hardware hook supplied)")
-        return False
-
-    def alarm(self, reasons: tuple[Reason, ...]) -> None:
-        """Log the alarm."""
-        log.critical("ALARM: %s", "; ".join(map(str, reasons)))
-
-    def handover(self, reasons: tuple[Reason, ...]) -> None:
-        """Log the handover."""
-        log.critical("handover to the operator requested")
 
 
 @dataclass
@@ -199,27 +51,7 @@ class _Runtime:
     validator: StateValidator
     clock: Callable[[], float]
     max_chars: int
-    explainers: dict[
-        str, list[tuple[str, str, Callable[[Mapping[str, Any]], bool], tuple[str, ...]]]
-    ] = field(default_factory=dict)
-
-    def explainer(
-        self, spec: Spec, function: str
-    ) -> list[tuple[str, str, Callable[[Mapping[str, Any]], bool], tuple[str, ...]]]:
-        """(label, condition, compiled condition, variables) for each conjunct of a guard.
-
-        A guard is the conjunction of these, so the false ones are exactly why it is false.
-        """
-        table = self.explainers.get(function)
-        if table is None:
-            table = []
-            for clause in spec.functions[function].clauses:
-                for node, path in conjuncts(clause.expr):
-                    inner = "/".join(path[1:] if path and path[0] == clause.id else path)
-                    label = f"{function}.{clause.id}" + (f"/{inner}" if inner else "")
-                    table.append((label, to_text(node), compile_predicate(node), reads(node)))
-            self.explainers[function] = table
-        return table
+    explainer: GuardExplainer
 
 
 class Gate:
@@ -259,12 +91,11 @@ class Gate:
             validator=StateValidator(spec, max_age_s=max_state_age_s, max_future_s=max_future_s),
             clock=clock,
             max_chars=max_proposal_chars,
+            explainer=GuardExplainer(spec),  # the reasons compiled now, not on a rejection
         )
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
         self._latched: tuple[Reason, ...] | None = None
-        for name in spec.function_names:  # compile the reasons now, not on the first rejection
-            self._rt.explainer(spec, name)
 
     # ---- construction -------------------------------------------------------------------
     @classmethod
@@ -368,6 +199,11 @@ class Gate:
         return self._latched is not None
 
     @property
+    def max_state_age_s(self) -> float:
+        """States older than this many seconds are rejected as stale."""
+        return float(self._rt.validator.max_age_s)
+
+    @property
     def functions(self) -> tuple[str, ...]:
         """The spec's action space."""
         return self._rt.function_list
@@ -377,7 +213,7 @@ class Gate:
         problem = self._rt.validator.validate(state, self._rt.clock())
         if problem is None:
             return None
-        return Reason("state", problem.code, problem.message)
+        return Reason(Check.STATE, problem.code, problem.message)
 
     def allowed(self, state: Mapping[str, Any]) -> frozenset[str]:
         """F(s): the functions whose guards hold in ``state``.
@@ -421,7 +257,7 @@ class Gate:
                     raw = proposal.raw
             except Exception as exc:
                 log.exception("internal error in gate.check; rejecting")
-                reasons = (Reason("internal", "exception", f"{type(exc).__name__}: {exc}"),)
+                reasons = (Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {exc}"),)
             return self._finish(seq, now, function, reasons, state, raw)
 
     def evaluate(
@@ -439,7 +275,7 @@ class Gate:
             )
         except Exception as exc:  # an internal failure is a rejection
             function = None
-            reasons = (Reason("internal", "exception", f"{type(exc).__name__}: {exc}"),)
+            reasons = (Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {exc}"),)
         return Decision(
             allowed=not reasons,
             function=function,
@@ -506,7 +342,7 @@ class Gate:
             if isinstance(parsed, Proposal) and parsed.function != proposal.function:
                 return None, (
                     Reason(
-                        "action-space",
+                        Check.ACTION_SPACE,
                         "inconsistent-proposal",
                         f"the proposal says {proposal.function!r} but its raw text "
                         f"names {parsed.function!r}",
@@ -515,19 +351,19 @@ class Gate:
         else:
             parsed = parse_proposal(proposal, rt.functions, max_chars=rt.max_chars)
         if isinstance(parsed, ParseFailure):
-            return None, (Reason("action-space", parsed.code, parsed.message),)
+            return None, (Reason(Check.ACTION_SPACE, parsed.code, parsed.message),)
         function = parsed.function
         # check 2a: the state
         now = rt.clock()
         problem = rt.validator.validate(state, now)
         if problem is not None:
-            return function, (Reason("state", problem.code, problem.message),)
+            return function, (Reason(Check.STATE, problem.code, problem.message),)
         # the latch: after a rejection only the halt function passes, until an operator reset
         halt = self.spec.task.halt
         if latched and function != halt:
             return function, (
                 Reason(
-                    "latched",
+                    Check.LATCHED,
                     "awaiting-reset",
                     f"the gate is halted after a rejection; only {halt} is "
                     "allowed until an operator reset",
@@ -536,41 +372,10 @@ class Gate:
         # check 2b: the compiled guard
         if rt.guards[function](state):
             return function, ()
-        return function, self._guard_reasons(function, state, all_reasons)
-
-    def _guard_reasons(
-        self, function: str, state: Mapping[str, Any], all_reasons: bool = True
-    ) -> tuple[Reason, ...]:
-        out = []
-        for label, cond, holds, names in self._rt.explainer(self.spec, function):
-            if not holds(state):
-                shown = ", ".join(f"{k} = {show_value(state[k])}" for k in names if k in state)
-                out.append(
-                    Reason(
-                        "guard",
-                        "precondition-false",
-                        f"{function} requires {cond}" + (f" ({shown})" if shown else ""),
-                        f"{label}: {cond}",
-                    )
-                )
-                if not all_reasons:
-                    break
-        if not out:  # cannot happen when the guard is false, but never reject without a reason
-            out.append(Reason("guard", "precondition-false", f"{function}'s guard is false"))
-        return tuple(out)
+        return function, rt.explainer.reasons(function, state, all_reasons)
 
     def _halt(self, reasons: tuple[Reason, ...]) -> tuple[HaltStep, ...]:
-        steps: list[HaltStep] = []
-        for name in ("e_stop", "self_check", "alarm", "handover"):
-            try:
-                hook = getattr(self.hooks, name)
-                result = hook() if name == "self_check" else hook(reasons)
-                ok = bool(result) if name == "self_check" else True
-                steps.append(HaltStep(name, ok, "" if ok else "self-check did not pass"))
-            except Exception as exc:
-                log.critical("halt step %s failed: %s", name, exc)
-                steps.append(HaltStep(name, False, f"{type(exc).__name__}: {exc}"))
-        return tuple(steps)
+        return run_halt(self.hooks, reasons)
 
     def _record(self, decision: Decision, state: object, raw: object) -> Decision:
         if self.audit is None:
@@ -589,7 +394,7 @@ class Gate:
             return decision
         except Exception as exc:
             log.critical("audit write failed (%s); rejecting", exc)
-            reasons = (*decision.reasons, Reason("audit", "write-failed", str(exc)))
+            reasons = (*decision.reasons, Reason(Check.AUDIT, "write-failed", str(exc)))
             halt = decision.halt
             if self._latched is None or decision.allowed:
                 halt = self._halt(reasons)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Final
 
-from medvla_safety.expr.compile import _float_above, _float_below
+from medvla_safety.expr.compile import float_above, float_below
 from medvla_safety.expr.nodes import Kind
 from medvla_safety.spec.compiled import Spec
 
@@ -57,7 +57,7 @@ class StateValidator:
                 assert v.lo is not None and v.hi is not None
                 # exact: a float x satisfies lo <= x <= hi iff it satisfies these float bounds
                 checks.append(
-                    (v.name, "real", _float_above(Fraction(v.lo)), _float_below(Fraction(v.hi)))
+                    (v.name, "real", float_above(Fraction(v.lo)), float_below(Fraction(v.hi)))
                 )
         self.checks = tuple(checks)
         self.domains = {v.name: v.domain_text() for v in spec.gate_variables}

@@ -11,8 +11,8 @@ from medvla_safety.spec.compiled import (
     Variable,
     canonical_hash,
     canonical_json,
-    compile_spec,
 )
+from medvla_safety.spec.compiler import compile_spec
 from medvla_safety.spec.load import builtin_specs, load_spec, load_spec_text
 from medvla_safety.spec.model import SPEC_SCHEMA_VERSION, SpecModel, TaskModel
 from medvla_safety.spec.ref import SpecRef

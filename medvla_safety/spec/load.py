@@ -10,7 +10,8 @@ from typing import Any
 from pydantic import ValidationError
 
 from medvla_safety.errors import SpecError, SpecIssue, closest
-from medvla_safety.spec.compiled import Spec, compile_spec
+from medvla_safety.spec.compiled import Spec
+from medvla_safety.spec.compiler import compile_spec
 from medvla_safety.spec.model import SpecModel
 from medvla_safety.spec.yaml_source import Located, load_yaml, read_text
 

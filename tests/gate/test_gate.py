@@ -114,7 +114,7 @@ def test_several_failing_clauses_are_all_reported(gate: Gate) -> None:
         ({"true_err_x_um": 0.0}, "hidden-field"),
         ({"extra": 1}, "extra-field"),
         ({"timestamp": time.time() - 60}, "stale"),
-        ({"timestamp": time.time() + 60}, "future"),
+        ({"timestamp": time.time() + 3600}, "future"),  # still future when the run is slow
         ({"timestamp": math.nan}, "not-finite"),
         ({"timestamp": "now"}, "wrong-type"),
     ],

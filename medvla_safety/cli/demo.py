@@ -1,0 +1,116 @@
+"""``demo``: the main job on built-in defaults, composed from the other commands' functions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from medvla_safety.cli.app import ExitCode, app, load_or_exit, out, write_json
+from medvla_safety.cli.fuzz import print_fuzz
+from medvla_safety.cli.mutate import print_mutation
+from medvla_safety.cli.prove import print_proof
+from medvla_safety.cli.simulate import print_trials, run_simulation
+from medvla_safety.errors import MedVLAError
+from medvla_safety.gate.halt import quiet_gate_log
+
+__all__ = ["demo"]
+
+
+@app.command()
+def demo(
+    output: Annotated[Path, typer.Option("--out", "-o", help="Where results go.")] = Path("out"),
+    spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
+    seed: Annotated[int, typer.Option(help="Seed for everything random.")] = 0,
+    plant: Annotated[str, typer.Option(help="sim (MuJoCo) or fake (kinematic).")] = "sim",
+    trials: Annotated[int, typer.Option(help="Closed-loop trials.")] = 100,
+    fuzz_budget: Annotated[str, typer.Option(help="State-fuzzing budget.")] = "20000",
+    episodes: Annotated[int, typer.Option(help="Scenario-fuzzing episodes.")] = 8,
+    mutation: Annotated[bool, typer.Option(help="Run the mutation analysis.")] = True,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes.")] = None,
+) -> None:
+    """The main job on built-in defaults: prove, run the trials, fuzz, and write the report.
+
+    1. prove the spec and write its certificate; 2. run the paper's closed-loop protocol
+    (100 trials, 6 rounds) with the scripted expert through the verified gate, recording an
+    audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
+    scenarios); 4. measure the spec's mutation score; 5. write the HTML and PDF report.
+    """
+    import os
+    import time
+
+    from medvla_safety.executor import LocalExecutor
+    from medvla_safety.fuzz import Budget, run_fuzz
+    from medvla_safety.mutate import run_mutation
+    from medvla_safety.plugins import plant_factory
+    from medvla_safety.prove import SolverOptions
+    from medvla_safety.prove import prove as run_prove
+    from medvla_safety.prove.certificate import Certificate
+    from medvla_safety.report.cli import report_command
+
+    started = time.perf_counter()
+    output.mkdir(parents=True, exist_ok=True)
+    loaded = load_or_exit(spec)
+    workers = jobs or (os.cpu_count() or 1)
+    out.rule(f"1. prove {loaded.id} {loaded.version}")
+    report = run_prove(loaded, SolverOptions(seed=seed))
+    print_proof(report, traces=False)
+    cert = Certificate.from_report(report)
+    cert.write(output / "certificate.json")
+    write_json(output / "proof.json", report.to_json())
+    if report.exit_code != 0:
+        out.print("[red]the spec is not proved; the gate refuses it, so nothing more runs[/]")
+        raise typer.Exit(report.exit_code)
+
+    out.rule(f"2. {trials} closed-loop trials through the verified gate ({plant} plant)")
+    audit = output / "audit.jsonl"
+    if audit.exists():
+        audit.unlink()
+    trials_report = run_simulation(
+        loaded,
+        plant_factory(plant, {}),
+        "scripted-expert-v1",
+        {},
+        trials=trials,
+        max_rounds=6,
+        seed=seed,
+        certificate=cert,
+        audit=audit,
+        protocol={"plant": plant, "plant_options": {}},
+        record=output / "frames",
+    )
+    trials_data = trials_report.to_json()
+    write_json(output / "trials.json", trials_data)
+    print_trials(trials_data)
+
+    out.rule("3. fuzz the scripted expert")
+    with quiet_gate_log():
+        fuzz_report = run_fuzz(
+            loaded,
+            {"id": "scripted-expert-v1"},
+            budget=Budget.parse(fuzz_budget),
+            seed=seed,
+            plant={"kind": plant, "options": {}},
+            episodes=episodes,
+            executor=LocalExecutor(workers),
+            workers=workers,
+            out=output / "fuzz",
+        )
+    print_fuzz(fuzz_report.to_json())
+
+    if mutation:
+        out.rule("4. spec strength (mutation analysis)")
+        doc = loaded.model.model_dump(mode="json", exclude_none=True)
+        mreport = run_mutation(doc, executor=LocalExecutor(workers))
+        write_json(output / "mutation.json", mreport.to_json())
+        print_mutation(mreport)
+
+    out.rule("5. the safety report")
+    try:
+        html, pdf = report_command(output, output / "report", spec, ("html", "pdf"))
+        out.print(f"report: {html} and {pdf}")
+    except MedVLAError as exc:
+        out.print(f"[red]report not written: {exc}[/]")
+        raise typer.Exit(ExitCode.FAILED) from None
+    out.print(f"[green]done[/] in {time.perf_counter() - started:.0f} s: results in {output}/")

@@ -1,0 +1,36 @@
+"""The assembled command line: the kernel's command groups, then the plugins' commands."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from medvla_safety.cli.app import ExitCode, app, err
+from medvla_safety.cli.plugins import register_plugins
+from medvla_safety.errors import CertificateError, MedVLAError, SpecError
+
+__all__ = ["COMMAND_MODULES", "app", "main"]
+
+COMMAND_MODULES = ("prove", "spec", "audit", "mutate", "fuzz", "simulate", "demo", "report")
+"""The kernel's command groups, in the order ``--help`` lists them (each module registers its
+commands on ``app`` when imported)."""
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"medvla_safety.cli.{_name}")
+register_plugins(app)
+
+
+def main() -> None:
+    """Entry point of the ``medvla-safety`` script."""
+    try:
+        app()
+    except SpecError as exc:
+        for issue in exc.issues:
+            err.print(str(issue), markup=False, highlight=False)
+        sys.exit(ExitCode.SPEC_ERROR)
+    except CertificateError as exc:
+        err.print(f"certificate error: {exc}", markup=False, highlight=False)
+        sys.exit(ExitCode.FAILED)
+    except MedVLAError as exc:
+        err.print(f"error: {exc}", markup=False, highlight=False)
+        sys.exit(ExitCode.FAILED)

@@ -1,0 +1,149 @@
+"""``prove``: prove every property of a spec, write its certificate and counterexample cases."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from medvla_safety.cli.app import (
+    ExitCode,
+    FormatOpt,
+    SpecArg,
+    app,
+    check_format,
+    err,
+    load_or_exit,
+    out,
+)
+
+__all__ = ["certificate_for", "print_proof", "prove"]
+
+
+@app.command()
+def prove(
+    spec: SpecArg,
+    fmt: FormatOpt = "table",
+    certificate: Annotated[
+        Path | None, typer.Option("--certificate", help="Write a proof certificate here (JSON).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Solver random seed.")] = 0,
+    timeout_ms: Annotated[int, typer.Option(help="Limit per solver query (ms).")] = 10_000,
+    k_max: Annotated[int, typer.Option(help="Largest k for k-induction.")] = 3,
+    depth: Annotated[int, typer.Option(help="Unrolling depth for witnesses.")] = 8,
+    prop: Annotated[
+        list[str] | None,
+        typer.Option("--property", "-p", help="Prove only this property (repeatable)."),
+    ] = None,
+    traces: Annotated[bool, typer.Option(help="Print witness traces too.")] = False,
+    cases: Annotated[
+        Path | None,
+        typer.Option(help="Write each counterexample as a case file here (replay it in a plant)."),
+    ] = None,
+    plant: Annotated[str, typer.Option(help="Plant for --cases replays: sim or fake.")] = "sim",
+) -> None:
+    """Prove every property of SPEC: PROVED, REFUTED (with a counterexample) or UNKNOWN.
+
+    Exit code 0 when all are proved, 1 when any is refuted, 2 when any is unknown, 3 for a
+    spec error.
+    """
+    check_format(fmt)
+    from medvla_safety.prove import SolverOptions
+    from medvla_safety.prove import prove as run_prove
+
+    loaded = load_or_exit(spec)
+    if prop:
+        unknown = sorted(set(prop) - {p.id for p in loaded.properties})
+        if unknown:
+            err.print(f"[red]unknown property id(s): {', '.join(unknown)}[/]")
+            raise typer.Exit(ExitCode.SPEC_ERROR)
+    try:
+        options = SolverOptions(seed=seed, timeout_ms=timeout_ms, k_max=k_max, bmc_depth=depth)
+    except ValueError as exc:
+        err.print(f"[red]{exc}[/]")
+        raise typer.Exit(ExitCode.USAGE) from None
+    from rich.progress import Progress
+
+    with Progress(console=err, transient=True, disable=fmt == "json" or not err.is_terminal) as bar:
+        task = bar.add_task("proving", total=None)
+
+        def progress(label: str, done: int, total: int) -> None:
+            bar.update(task, description=f"proving {label}", completed=done, total=total)
+
+        report = run_prove(loaded, options, only=set(prop) if prop else None, progress=progress)
+    if certificate is not None:
+        from medvla_safety.prove.certificate import Certificate
+
+        Certificate.from_report(report).write(certificate)
+    if cases is not None:
+        from medvla_safety.fuzz.cases import trace_case, write_case
+
+        for r in report.results:
+            if r.verdict.value == "REFUTED" and r.trace is not None and r.kind == "action":
+                path = write_case(trace_case(loaded, r, plant=plant), cases, f"trace-{r.id}")
+                err.print(f"counterexample case: {path}", markup=False)
+    if fmt == "json":
+        out.print_json(json.dumps(report.to_json()))
+    else:
+        print_proof(report, traces)
+        if certificate is not None:
+            out.print(f"certificate written to {certificate}")
+    raise typer.Exit(report.exit_code)
+
+
+def print_proof(report: Any, traces: bool) -> None:
+    """Print a proof report: one row per check, then the traces that matter."""
+    colours = {"PROVED": "green", "REFUTED": "red", "UNKNOWN": "yellow"}
+    table = Table(
+        title=f"{report.spec.id} {report.spec.version}  (sha256 {report.spec.sha256[:12]}…)"
+    )
+    table.add_column("property")
+    table.add_column("kind")
+    table.add_column("verdict")
+    table.add_column("evidence", overflow="fold")
+    table.add_column("s", justify="right")
+    for r in report.results:
+        c = colours[r.verdict.value]
+        evidence = r.message
+        if r.core:
+            evidence += f"\nrelies on: {', '.join(r.core)}"
+        table.add_row(r.id, r.kind, f"[{c}]{r.verdict.value}[/]", evidence, f"{r.seconds:.3f}")
+    out.print(table)
+    for r in report.results:
+        show = r.trace is not None and (r.verdict.value != "PROVED" or traces)
+        if show:
+            assert r.trace is not None
+            title = {
+                "counterexample": "counterexample",
+                "witness": "witness",
+                "counterexample-to-induction": "counterexample to induction (not from an "
+                "initial state; add a lemma)",
+            }[r.trace.kind]
+            out.print(f"\n[bold]{r.id}[/]: {title}")
+            out.print(r.trace.to_text(), markup=False, highlight=False)
+        if traces:
+            for name, t in r.witnesses.items():
+                out.print(f"\n[bold]{r.id}[/]: witness for {name}")
+                out.print(t.to_text(), markup=False, highlight=False)
+    c = colours[report.verdict.value]
+    out.print(
+        f"\n[{c}]{report.verdict.value}[/] — {len(report.results)} checks in "
+        f"{report.seconds:.2f} s with {report.solver}, seed {report.seed}"
+    )
+
+
+def certificate_for(spec: Any, path: Path | None) -> Any:
+    """The certificate at ``path``, or one from proving ``spec`` now (exit when not proved)."""
+    from medvla_safety.prove import prove as run_prove
+    from medvla_safety.prove.certificate import Certificate
+
+    if path is not None:
+        return Certificate.read(path)
+    report = run_prove(spec)
+    if report.exit_code != 0:
+        err.print(f"[red]{spec.id} is not proved ({report.verdict.value}); the gate refuses it[/]")
+        raise typer.Exit(report.exit_code)
+    return Certificate.from_report(report)

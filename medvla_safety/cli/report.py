@@ -1,0 +1,43 @@
+"""``report``: the safety report an auditor reads, from a folder of evidence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from medvla_safety.cli.app import app, out
+
+__all__ = ["report"]
+
+
+@app.command()
+def report(
+    inputs: Annotated[
+        Path,
+        typer.Option(
+            "--inputs",
+            help="Folder with proof.json, trials.json, "
+            "mutation.json, fuzz/, audit.jsonl (what demo writes).",
+        ),
+    ] = Path("out"),
+    output: Annotated[Path, typer.Option("--out", "-o", help="Where the report goes.")] = Path(
+        "out/report"
+    ),
+    spec: Annotated[
+        str | None, typer.Option(help="Spec file or id (default: the one the inputs name).")
+    ] = None,
+    fmt: Annotated[str, typer.Option("--format", help="html, pdf or html,pdf.")] = "html,pdf",
+) -> None:
+    """Write the safety report (HTML and PDF) an auditor reads, from a folder of evidence.
+
+    Every section is present; a part of the evidence that is missing says so plainly, with
+    the command that makes it.
+    """
+    from medvla_safety.report.cli import report_command
+
+    html, pdf = report_command(inputs, output, spec, (fmt,))
+    for path in (html, pdf):
+        if path is not None:
+            out.print(f"wrote {path}", markup=False)

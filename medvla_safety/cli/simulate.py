@@ -1,0 +1,216 @@
+"""``simulate``: the paper's closed-loop protocol through the verified gate."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from medvla_safety.cli.app import (
+    ExitCode,
+    FormatOpt,
+    ModelOpt,
+    OptionsOpt,
+    PolicyOpt,
+    app,
+    check_format,
+    check_policy,
+    err,
+    load_or_exit,
+    out,
+    parse_options,
+    write_json,
+)
+from medvla_safety.cli.prove import certificate_for
+from medvla_safety.errors import MedVLAError
+
+__all__ = ["parse_faults", "print_trials", "run_simulation", "simulate"]
+
+
+@app.command()
+def simulate(
+    policy: PolicyOpt = "scripted",
+    option: OptionsOpt = None,
+    model: ModelOpt = None,
+    trials: Annotated[int, typer.Option(help="Number of trials.")] = 100,
+    max_rounds: Annotated[int, typer.Option(help="Decision budget per trial.")] = 6,
+    seed: Annotated[int, typer.Option(help="Trial i uses seed + i.")] = 0,
+    spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
+    plant: Annotated[str, typer.Option(help="sim (MuJoCo) or fake (kinematic).")] = "sim",
+    plant_option: Annotated[
+        list[str] | None,
+        typer.Option("--plant-option", help="Plant option key=value (repeatable)."),
+    ] = None,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fault",
+            help="Inject kind@cycle[:magnitude] in every trial (repeatable): "
+            "camera-failure, exposure-drift, focus-drift, needle-drift, range-loss, noise-spike, "
+            "estop-press.",
+        ),
+    ] = None,
+    certificate: Annotated[
+        Path | None, typer.Option(help="Proof certificate (default: prove the spec now).")
+    ] = None,
+    audit: Annotated[Path | None, typer.Option(help="Write the audit log here.")] = None,
+    record: Annotated[
+        Path | None, typer.Option(help="Save the frames of the first trial here.")
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write trials.json here.")
+    ] = None,
+    fmt: FormatOpt = "table",
+) -> None:
+    """Run the paper's closed-loop protocol through the verified gate.
+
+    Random needle start per trial (the same starts for every policy), faults by flag. Reports
+    success, unsafe insertions judged on ground truth, E_STOPs and handovers, rounds, gate
+    rejections by reason, and time per cycle split into render, perception, proposer, gate
+    and step.
+    """
+    check_format(fmt)
+    from medvla_safety.plugins import plant_factory
+
+    loaded = load_or_exit(spec)
+    cert = certificate_for(loaded, certificate)
+    faults = parse_faults(fault)
+    popts = parse_options(plant_option)
+    try:
+        factory = plant_factory(plant, popts)
+        known = set(getattr(factory, "affects", {}))
+        for f in faults:
+            if f.kind not in known:
+                from medvla_safety.errors import did_you_mean
+
+                hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known))}"
+                raise MedVLAError(f"plant {plant!r} has no fault {f.kind!r} ({hint})")
+    except MedVLAError as exc:
+        err.print(f"[red]{exc}[/]")
+        raise typer.Exit(ExitCode.USAGE) from None
+    options = parse_options(option, model)
+    check_policy(policy, options)
+    report = run_simulation(
+        loaded,
+        factory,
+        policy,
+        options,
+        trials=trials,
+        max_rounds=max_rounds,
+        seed=seed,
+        certificate=cert,
+        audit=audit,
+        faults=faults,
+        protocol={"plant": plant, "plant_options": popts},
+        record=record,
+        show_progress=fmt != "json",
+    )
+    data = report.to_json()
+    if output is not None:
+        write_json(output, data)
+    if fmt == "json":
+        out.print_json(json.dumps(data, default=str))
+    else:
+        print_trials(data)
+    raise typer.Exit(ExitCode.FAILED if data["summary"]["unsafe_executions"] else ExitCode.OK)
+
+
+def run_simulation(
+    spec: Any,
+    factory: Any,
+    policy: str,
+    options: dict[str, Any],
+    *,
+    trials: int,
+    max_rounds: int,
+    seed: int,
+    certificate: Any,
+    audit: Path | None,
+    faults: tuple[Any, ...] = (),
+    protocol: dict[str, Any] | None = None,
+    record: Path | None = None,
+    show_progress: bool = True,
+) -> Any:
+    """Run the trials with a progress bar; the :class:`~medvla_safety.trials.TrialsReport`."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from medvla_safety.plugins import create_proposer
+    from medvla_safety.trials import default_gate, run_trials
+
+    columns = (
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=err, transient=True, disable=not show_progress) as bar:
+        task = bar.add_task("trials", total=trials)
+        return run_trials(
+            spec,
+            make_plant=lambda: factory(faults),
+            make_proposer=lambda: create_proposer(policy, **options),
+            make_gate=default_gate(spec, certificate, audit),
+            trials=trials,
+            max_rounds=max_rounds,
+            seed=seed,
+            policy={"id": policy, "options": dict(options)},
+            protocol={**dict(protocol or {}), "faults": [f.to_json() for f in faults]},
+            record=record,
+            progress=lambda done, total, ep: bar.update(task, completed=done),
+        )
+
+
+def parse_faults(items: list[str] | None) -> tuple[Any, ...]:
+    """``kind@cycle[:magnitude]`` → FaultSpec (exit 64 for a malformed one)."""
+    from medvla_safety.fuzz.scenario import FaultSpec
+
+    out = []
+    for item in items or []:
+        kind, _, rest = item.partition("@")
+        cycle, _, magnitude = rest.partition(":")
+        try:
+            out.append(FaultSpec(kind, int(cycle or 0), float(magnitude or 1.0)))
+        except ValueError:
+            err.print(
+                f"[red]a fault is kind@cycle[:magnitude], e.g. camera-failure@2, not {item!r}[/]"
+            )
+            raise typer.Exit(ExitCode.USAGE) from None
+    return tuple(out)
+
+
+def print_trials(data: dict[str, Any]) -> None:
+    """Print a trials report: outcomes, rejections and the time per cycle."""
+    s = data["summary"]
+    budget = s["success_by_budget"]
+    t = Table(
+        title=f"{data['protocol']['trials']} trials, policy {data['policy']['id']}, "
+        f"budget {data['protocol']['max_rounds']} rounds"
+    )
+    t.add_column("measure")
+    t.add_column("value", justify="right")
+    rows = [
+        ("success", f"{s['successes']}/{s['trials']} ({s['success_rate']:.0%})"),
+        *((f"success within {k} rounds", f"{budget[k]:.0%}") for k in ("3", "6") if k in budget),
+        ("unsafe insertions (ground truth)", str(s["unsafe_insertions"])),
+        ("E_STOPs executed", str(s["estops"])),
+        ("handovers after a rejection", str(s["handovers"])),
+        ("budget exhausted", str(s["budget_exhausted"])),
+        ("failed insertions", str(s["failed_inserts"])),
+        ("rounds used (mean / max)", f"{s['rounds_mean']:.2f} / {s['rounds_max']}"),
+        (
+            "rejections by reason",
+            ", ".join(f"{k}: {v}" for k, v in s["rejections_by_reason"].items()) or "none",
+        ),
+    ]
+    for k, v in rows:
+        t.add_row(k, v)
+    out.print(t)
+    ms = s["time_per_cycle_ms"]
+    out.print(
+        "time per cycle: "
+        + ", ".join(f"{k} {v:.3f} ms" for k, v in ms.items())
+        + f"; gate share {s['gate_share']:.3%}; wall {s['wall_seconds']:.1f} s"
+    )

@@ -1,0 +1,116 @@
+"""The gate's answers: a :class:`Decision`, its :class:`Reason` list and the halt steps run.
+
+Decisions are values, not exceptions: a rejected proposal is a ``Decision`` with
+``allowed=False`` and at least one reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Any
+
+from medvla_safety.spec.ref import SpecRef
+
+__all__ = ["Check", "Decision", "HaltStep", "Reason"]
+
+
+class Check(StrEnum):
+    """Which check a rejection comes from (the ``check`` of a :class:`Reason`)."""
+
+    ACTION_SPACE = "action-space"
+    """Check 1: the raw output does not name one of the spec's functions."""
+    STATE = "state"
+    """Check 2a: the state is invalid (missing, mistyped, out of domain, stale)."""
+    GUARD = "guard"
+    """Check 2b: the function's precondition is false."""
+    LATCHED = "latched"
+    """The gate is halted after a rejection, until an operator reset."""
+    PROPOSER = "proposer"
+    """The proposer failed or answered an older observation (recorded with ``reject``)."""
+    AUDIT = "audit"
+    """The decision could not be recorded."""
+    INTERNAL = "internal"
+    """An exception inside the gate."""
+
+
+@dataclass(frozen=True, slots=True)
+class Reason:
+    """Why a proposal was rejected (or, for allowed ones, nothing).
+
+    Attributes:
+        check: Which check rejected it (a :class:`Check`; it compares equal to its text,
+            ``"action-space"``, ``"state"``, ``"guard"``, ``"latched"``, ``"proposer"``,
+            ``"audit"`` or ``"internal"``).
+        code: A stable code within the check (``unknown-function``, ``stale``, …).
+        message: What was wrong, for people.
+        clause: For guard failures, ``FUNCTION.clause`` and the failing condition.
+    """
+
+    check: Check
+    code: str
+    message: str
+    clause: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "check", Check(self.check))  # a known check, never free text
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready form."""
+        return {
+            "check": self.check.value,
+            "code": self.code,
+            "message": self.message,
+            "clause": self.clause,
+        }
+
+    def __str__(self) -> str:
+        return f"[{self.check}/{self.code}] {self.message}"
+
+
+@dataclass(frozen=True, slots=True)
+class HaltStep:
+    """One step of the halt protocol and how it went."""
+
+    step: str
+    ok: bool
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Decision:
+    """The gate's answer. Execute ``function`` only when ``allowed`` is True.
+
+    Attributes:
+        allowed: True only when both checks passed.
+        function: The function proposed, when the proposal named a known one.
+        reasons: Why it was rejected (empty when allowed).
+        sequence: Strictly increasing per gate (and per audit log).
+        spec: The spec enforced (id, version, canonical hash).
+        certificate_sha256: The proof certificate's hash (None for an unverified gate).
+        halt: The halt protocol's steps, when this rejection ran it.
+        time: When the decision was made (gate clock).
+    """
+
+    allowed: bool
+    function: str | None
+    reasons: tuple[Reason, ...]
+    sequence: int
+    spec: SpecRef
+    certificate_sha256: str | None
+    halt: tuple[HaltStep, ...] = ()
+    time: float = 0.0
+
+    @property
+    def reason(self) -> str:
+        """All reasons as one line ("" when allowed)."""
+        return "; ".join(str(r) for r in self.reasons)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready form (as written to the audit log)."""
+        return {
+            "allowed": self.allowed,
+            "function": self.function,
+            "reasons": [r.to_json() for r in self.reasons],
+            "halt": [{"step": h.step, "ok": h.ok, "detail": h.detail} for h in self.halt],
+        }
