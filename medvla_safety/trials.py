@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety.loop import Episode, Loop, Observation, Plant, PlantHaltHooks, Proposer
+from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["TrialsReport", "run_trials"]
 
@@ -26,9 +27,11 @@ STAGES = ("render", "perception", "proposer", "gate", "step")
 class TrialsReport:
     """The outcome of a trials run (``to_json`` is the ``trials.json`` the report reads)."""
 
-    spec: dict[str, str]
+    spec: SpecRef
     policy: dict[str, Any]
     protocol: dict[str, Any]
+    goal: str
+    """The task's goal function (``task.goal``): its unsafe executions are counted apart."""
     episodes: list[Episode] = field(default_factory=list)
     wall_seconds: float = 0.0
     representative: dict[str, Any] = field(default_factory=dict)
@@ -65,7 +68,7 @@ class TrialsReport:
             "successes": successes,
             "success_rate": successes / n if n else 0.0,
             "unsafe_insertions": sum(
-                1 for e in eps for c in e.cycles if c.executed == "INSERT" and c.unsafe
+                1 for e in eps for c in e.cycles if c.executed == self.goal and c.unsafe
             ),
             "unsafe_executions": sum(len(e.unsafe) for e in eps),
             "estops": sum(e.outcome == "estop" for e in eps),
@@ -89,7 +92,7 @@ class TrialsReport:
     def to_json(self) -> dict[str, Any]:
         """The ``trials.json`` document."""
         return {
-            "spec": self.spec,
+            "spec": self.spec.to_json(),
             "policy": self.policy,
             "protocol": self.protocol,
             "summary": self.summary(),
@@ -154,9 +157,10 @@ def run_trials(
     proposer = make_proposer()
     gate = make_gate(plant)
     report = TrialsReport(
-        {"id": spec.id, "version": spec.version, "sha256": spec.sha256},
+        spec.ref,
         dict(policy or {"id": getattr(proposer, "id", "?"), "options": {}}),
         {"trials": trials, "max_rounds": max_rounds, "seed": seed, **dict(protocol or {})},
+        spec.task.goal,
     )
     start = time.perf_counter()
     try:
@@ -212,7 +216,7 @@ def default_gate(spec: Any, certificate: Any = None, audit: Any = None) -> Calla
             certificate,
             allow_unverified=certificate is None,
             audit=audit,
-            hooks=PlantHaltHooks(plant),
+            hooks=PlantHaltHooks(plant, spec.task.halt),
         )
 
     return make

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import hmac
 import json
 import math
@@ -25,6 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Final, Protocol, runtime_checkable
 
+from medvla_safety.canonical import canonical_json, canonical_sha256
 from medvla_safety.errors import AuditError
 
 __all__ = [
@@ -66,14 +66,13 @@ def json_safe(value: Any, depth: int = 0) -> Any:
 
 
 def canonical(record: Mapping[str, Any]) -> str:
-    """The canonical JSON text of a record (sorted keys, no spaces, ASCII)."""
-    return json.dumps(record, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    """The canonical JSON text of a record (:mod:`medvla_safety.canonical`)."""
+    return canonical_json(record)
 
 
 def record_hash(record: Mapping[str, Any]) -> str:
     """sha256 of the canonical record without its ``hash`` and ``mac`` fields."""
-    body = {k: v for k, v in record.items() if k not in ("hash", "mac")}
-    return hashlib.sha256(canonical(body).encode("ascii")).hexdigest()
+    return canonical_sha256({k: v for k, v in record.items() if k not in ("hash", "mac")})
 
 
 _MAC_CONTEXT: Final = b"medvla-safety audit record v1\0"

@@ -120,7 +120,7 @@ class VerificationAgent:
         bounds: TripletBounds | None = None,
     ) -> None:
         from medvla_safety.gate import Gate
-        from medvla_safety.gate.gate import quiet_gate_log
+        from medvla_safety.gate import quiet_gate_log
 
         self.spec = spec
         self.docs = documents or load_task_documents(spec)

@@ -271,3 +271,21 @@ def test_the_cli_checks_the_key_and_the_head(tmp_path: Path) -> None:
     rewrite(p, p.read_text().splitlines()[:-1])
     r = runner.invoke(app, args[:5])
     assert r.exit_code == 1 and "truncated" in r.output
+
+
+def test_the_gate_writes_records_of_the_schema_in_records_py(spec: Any) -> None:
+    from medvla_safety.audit import RECORD_VERSION, MemoryAuditSink
+    from medvla_safety.canonical import canonical_sha256
+
+    sink = MemoryAuditSink()
+    gate = Gate.from_spec(spec, allow_unverified=True, audit=sink)
+    state = {**spec.example_state(), "timestamp": gate.clock()}
+    gate.check(state, triplet("INSERT"))
+    gate.reset(operator="ana", reason="checked")
+    decision, reset = sink.records
+    for rec in (decision, reset):
+        assert rec["v"] == RECORD_VERSION
+        assert rec["spec"] == spec.ref.to_json()
+        assert rec["hash"] == canonical_sha256({k: v for k, v in rec.items() if k != "hash"})
+    assert (decision["kind"], reset["kind"]) == ("decision", "reset")
+    assert reset["cleared"][0]["check"] == "guard"

@@ -45,7 +45,7 @@ class QuietHooks:
 
 def make_gate(log: JsonlAuditLog) -> Gate:
     """A gate on ``log`` with a fixed clock and quiet hooks."""
-    from medvla_safety.gate.gate import quiet_gate_log
+    from medvla_safety.gate import quiet_gate_log
 
     with quiet_gate_log():
         return Gate.from_spec(

@@ -10,8 +10,7 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.gate import Gate
-from medvla_safety.gate.gate import quiet_gate_log
+from medvla_safety.gate import Gate, quiet_gate_log
 from medvla_safety.spec import load_spec
 from tests.policy.data.conftest import make
 
