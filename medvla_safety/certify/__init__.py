@@ -91,10 +91,11 @@ def certify(
     start = time.perf_counter()
     if not isinstance(cert, Certificate):
         cert = Certificate.read(cert)
-    if (cert.spec_id, cert.spec_version, cert.spec_sha256) != (spec.id, spec.version, spec.sha256):
+    got, want = cert.spec, spec.ref
+    if (got.id, got.version, got.sha256) != (want.id, want.version, want.sha256):
         raise CertificateError(
-            f"certificate is for {cert.spec_id} {cert.spec_version} (sha256 "
-            f"{cert.spec_sha256[:12]}…), not {spec.id} {spec.version} ({spec.sha256[:12]}…)"
+            f"certificate is for {got.id} {got.version} (sha256 {got.sha256[:12]}…), "
+            f"not {want.id} {want.version} ({want.sha256[:12]}…)"
         )
     p = plan(spec, cert)
     answers = []

@@ -10,8 +10,6 @@ from rich.console import Console
 
 __all__ = ["certify_command"]
 
-EXIT_SPEC_ERROR = 3
-
 
 def certify_command(
     cert: Annotated[Path, typer.Argument(help="A certificate from prove --certificate.")],
@@ -41,6 +39,7 @@ def certify_command(
     """
     from medvla_safety.audit import read_key
     from medvla_safety.certify import certify
+    from medvla_safety.cli.app import ExitCode
     from medvla_safety.errors import SpecError
     from medvla_safety.prove.certificate import Certificate
     from medvla_safety.spec import load_spec
@@ -48,15 +47,15 @@ def certify_command(
     out, err = Console(), Console(stderr=True)
     if sign and key_file is None:
         err.print("--sign needs --key-file")
-        raise typer.Exit(64)
+        raise typer.Exit(ExitCode.USAGE)
     key = None if key_file is None else read_key(key_file)
     certificate = Certificate.read(cert, key=None if sign else key)
     try:
-        loaded = load_spec(spec or certificate.spec_id)
+        loaded = load_spec(spec or certificate.spec.id)
     except SpecError as exc:
         for issue in exc.issues:
             err.print(str(issue), markup=False, highlight=False)
-        raise typer.Exit(EXIT_SPEC_ERROR) from None
+        raise typer.Exit(ExitCode.SPEC_ERROR) from None
     result = certify(certificate, loaded, timeout_ms=timeout_ms)
     if smt2 is not None:
         smt2.mkdir(parents=True, exist_ok=True)
@@ -83,4 +82,4 @@ def certify_command(
     if sign and result.ok and key is not None:
         certificate.sign(key).write(cert)
         out.print(f"signed {cert} with the key in {key_file}")
-    raise typer.Exit(0 if result.ok else 1)
+    raise typer.Exit(ExitCode.OK if result.ok else ExitCode.FAILED)

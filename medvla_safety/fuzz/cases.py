@@ -20,6 +20,7 @@ __all__ = [
     "CASE_FORMAT",
     "CaseFile",
     "ReplayResult",
+    "case_spec",
     "decision_signature",
     "read_case",
     "replay",
@@ -124,7 +125,7 @@ def decision_signature(decision: Any) -> dict[str, Any]:
 def replay(case: CaseFile | str | Path) -> ReplayResult:
     """Run a case again and compare with what was recorded."""
     from medvla_safety.gate import Gate
-    from medvla_safety.gate.gate import quiet_gate_log
+    from medvla_safety.gate.halt import quiet_gate_log
     from medvla_safety.plugins import create_proposer, plant_factory
 
     if not isinstance(case, CaseFile):
@@ -156,7 +157,7 @@ def _replay_state(
     pin = ProposerInput(
         1,
         images,
-        "Insert the needle through the electrode hole.",
+        spec.task.instruction,
         state,
         spec.allowed(state),
         spec.function_names,
@@ -180,7 +181,7 @@ def _replay_scenario(
     assert case.policy is not None and case.plant is not None
     factory = plant_factory(case.plant["kind"], case.plant.get("options"))
     plant = factory(tuple(FaultSpec(**f) for f in case.faults))
-    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant))
+    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant, spec.task.halt))
     proposer = create_proposer(case.policy["id"], **case.policy.get("options", {}))
     episode = Loop(spec, gate, plant, proposer, max_rounds=case.max_rounds or 6).run(case.seed)
     plant.close()
@@ -247,6 +248,14 @@ def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) 
     return ReplayResult(reproduced, "trace", case.expected, got, notes)
 
 
+def case_spec(spec: Any) -> dict[str, Any]:
+    """How a case file names its spec: its ``SpecRef`` and the whole document.
+
+    With the document inside, a replay needs nothing else.
+    """
+    return {**spec.ref.to_json(), "doc": spec.model.model_dump(mode="json", exclude_none=True)}
+
+
 def trace_case(
     spec: Any, result: Any, *, plant: str = "fake", plant_options: Mapping[str, Any] | None = None
 ) -> dict[str, Any]:
@@ -257,12 +266,7 @@ def trace_case(
     return {
         "kind": "trace",
         "finding": f"refuted:{result.id}",
-        "spec": {
-            "id": spec.id,
-            "version": spec.version,
-            "sha256": spec.sha256,
-            "doc": spec.model.model_dump(mode="json", exclude_none=True),
-        },
+        "spec": case_spec(spec),
         "plant": {"kind": plant, "options": dict(plant_options or {})},
         "seed": 0,
         "steps": [

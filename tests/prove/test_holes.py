@@ -14,7 +14,9 @@ def counter(within: int, measure: str = "3 - x") -> dict[str, Any]:
     """x counts 0, 1, 2, 3; the run ends when x reaches 3, after exactly three decisions."""
     return {
         "id": "counter-v1",
+        "schema_version": 2,
         "version": "1.0.0",
+        "task": {"halt": "STEP", "goal": "STEP", "instructions": ["Go."]},
         "state": {"x": {"type": "int", "kind": "controlled", "range": [0, 3], "initial": 0}},
         "functions": {
             "STEP": {"category": "action_execution", "requires": "x < 3", "effect": {"x": "x + 1"}}
@@ -65,7 +67,9 @@ def test_the_shipped_termination_bound_still_proves(spec: Any) -> None:
 
 HIDDEN_DOMAIN = {
     "id": "hidden-domain-v1",
+    "schema_version": 2,
     "version": "1.0.0",
+    "task": {"halt": "GO", "goal": "GO", "instructions": ["Go."]},
     "state": {
         "m": {
             "type": "real",
@@ -116,7 +120,9 @@ def window(lo: str, hi: str) -> dict[str, Any]:
     """GO is enabled in a window of x narrower than any binary grid the prover tries first."""
     return {
         "id": "window-v1",
+        "schema_version": 2,
         "version": "1.0.0",
+        "task": {"halt": "GO", "goal": "GO", "instructions": ["Go."]},
         "constants": {"lo": float(lo), "hi": float(hi)},
         "state": {"x": {"type": "real", "range": [0, 1]}},
         "functions": {"GO": {"category": "action_execution", "requires": ["x >= lo", "x <= hi"]}},
@@ -215,7 +221,9 @@ def twins(with_lemma: bool) -> dict[str, Any]:
         props.insert(0, {"id": "same", "kind": "invariant", "always": "x == y"})
     return {
         "id": "twins-v1",
+        "schema_version": 2,
         "version": "1.0.0",
+        "task": {"halt": "STEP", "goal": "STEP", "instructions": ["Go."]},
         "state": {
             "x": {"type": "int", "kind": "controlled", "range": [0, 10], "initial": 0},
             "y": {"type": "int", "kind": "controlled", "range": [0, 10], "initial": 0},
@@ -273,7 +281,9 @@ def test_simple_path_induction_proves_what_plain_induction_cannot() -> None:
     # k-induction has the counterexample 1, 1, …, 1, 2 at every k; a simple path cannot repeat 1
     doc = {
         "id": "loop-v1",
+        "schema_version": 2,
         "version": "1.0.0",
+        "task": {"halt": "GO", "goal": "GO", "instructions": ["Go."]},
         "state": {"c": {"type": "int", "kind": "controlled", "range": [0, 2], "initial": 0}},
         "functions": {
             "IDLE": {"category": "action_execution", "requires": "c == 0"},
