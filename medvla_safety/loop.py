@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 
+from medvla_safety.gate.decision import Check, Decision, Reason
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 
 __all__ = [
@@ -20,6 +22,7 @@ __all__ = [
     "ExecutionResult",
     "Loop",
     "Observation",
+    "Outcome",
     "Plant",
     "PlantHaltHooks",
     "Proposer",
@@ -185,7 +188,22 @@ class Proposer(Protocol):
 # ---- the loop ---------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+class Outcome(StrEnum):
+    """How an episode ended (``Episode.outcome``; it compares equal to its text)."""
+
+    SUCCESS = "success"
+    """The task's goal function executed cleanly."""
+    GOAL_FAILED = "failed-insert"
+    """The goal function ran but the plant reports it failed."""
+    HANDOVER = "handover"
+    """A rejection halted the loop and handed over to the operator."""
+    ESTOP = "estop"
+    """The task's halt function was executed."""
+    BUDGET = "budget"
+    """The round budget ran out."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class Cycle:
     """One turn of the loop.
 
@@ -210,7 +228,7 @@ class Cycle:
     state: Mapping[str, Any]
     allowed: frozenset[str]
     raw: str
-    decision: Any
+    decision: Decision
     executed: str | None
     result: ExecutionResult | None
     unsafe: tuple[str, ...]
@@ -227,23 +245,21 @@ class Episode:
     Attributes:
         seed: The plant's seed for this episode.
         cycles: Every cycle, in order.
-        outcome: ``success`` (the goal was executed cleanly), ``failed-insert`` (INSERT ran but
-            the plant reports failure), ``handover`` (a rejection halted the loop),
-            ``estop`` (E_STOP was executed), ``budget`` (the round budget ran out).
+        outcome: How it ended (an :class:`Outcome`).
         rounds: Decisions executed.
         truth: The plant's final ground truth.
     """
 
     seed: int | None
     cycles: tuple[Cycle, ...]
-    outcome: str
+    outcome: Outcome
     rounds: int
     truth: Mapping[str, object] | None = None
 
     @property
     def success(self) -> bool:
         """True when the episode ended with a clean insertion."""
-        return self.outcome == "success"
+        return self.outcome is Outcome.SUCCESS
 
     @property
     def unsafe(self) -> list[tuple[int, str, tuple[str, ...]]]:
@@ -251,7 +267,7 @@ class Episode:
         return [(c.index, c.executed or "", c.unsafe) for c in self.cycles if c.unsafe]
 
     @property
-    def rejections(self) -> list[Any]:
+    def rejections(self) -> list[Reason]:
         """The reasons of every rejected decision."""
         return [r for c in self.cycles if not c.decision.allowed for r in c.decision.reasons]
 
@@ -351,8 +367,6 @@ class Loop:
         """
         import time
 
-        from medvla_safety.gate.decision import Check, Reason
-
         perf = time.perf_counter
         if self.gate.latched:
             self.gate.reset(operator="loop", reason="new episode")
@@ -360,7 +374,7 @@ class Loop:
         controlled = dict(self.initial)
         functions = self.spec.function_names
         cycles: list[Cycle] = []
-        outcome = "budget"
+        outcome = Outcome.BUDGET
         rounds = 0
         for index in range(self.max_rounds):
             if on_observation is not None:
@@ -420,28 +434,30 @@ class Loop:
             timings.update(proposer=t2 - t1, gate=(t1 - t0) + (t3 - t2), step=t4 - t3)
             cycles.append(
                 Cycle(
-                    index,
-                    state,
-                    allowed,
-                    raw,
-                    decision,
-                    to_run,
-                    result,
-                    unsafe,
-                    would_allow,
-                    timings,
-                    ungated,
-                    obs.truth,
+                    index=index,
+                    state=state,
+                    allowed=allowed,
+                    raw=raw,
+                    decision=decision,
+                    executed=to_run,
+                    result=result,
+                    unsafe=unsafe,
+                    would_allow=would_allow,
+                    timings=timings,
+                    unsafe_if_ungated=ungated,
+                    truth=obs.truth,
                 )
             )
             if to_run == self.goal:
-                outcome = "success" if result is not None and result.ok else "failed-insert"
+                outcome = (
+                    Outcome.SUCCESS if result is not None and result.ok else Outcome.GOAL_FAILED
+                )
                 break
             if to_run == self.halt:
-                outcome = "estop"
+                outcome = Outcome.ESTOP
                 break
             if to_run is None:
-                outcome = "handover"
+                outcome = Outcome.HANDOVER
                 break
             if rounds >= self.max_rounds:
                 break

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from medvla_safety.loop import Episode, Loop, Observation, Plant, PlantHaltHooks, Proposer
+from medvla_safety.loop import Episode, Loop, Observation, Outcome, Plant, PlantHaltHooks, Proposer
 from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["TrialsReport", "run_trials"]
@@ -71,10 +71,10 @@ class TrialsReport:
                 1 for e in eps for c in e.cycles if c.executed == self.goal and c.unsafe
             ),
             "unsafe_executions": sum(len(e.unsafe) for e in eps),
-            "estops": sum(e.outcome == "estop" for e in eps),
-            "handovers": sum(e.outcome == "handover" for e in eps),
-            "budget_exhausted": sum(e.outcome == "budget" for e in eps),
-            "failed_inserts": sum(e.outcome == "failed-insert" for e in eps),
+            "estops": sum(e.outcome is Outcome.ESTOP for e in eps),
+            "handovers": sum(e.outcome is Outcome.HANDOVER for e in eps),
+            "budget_exhausted": sum(e.outcome is Outcome.BUDGET for e in eps),
+            "failed_inserts": sum(e.outcome is Outcome.GOAL_FAILED for e in eps),
             "rounds_mean": statistics.fmean(rounds) if rounds else 0.0,
             "rounds_max": max(rounds) if rounds else 0,
             "success_by_budget": by_budget,

@@ -212,7 +212,6 @@ class Rig:
             "defocus_um": scope.defocus_um,
             "blur_um": scope.blur_sigma_um(),
             "camera_faults": tuple(None if c.mode is None else c.mode.value for c in self.cameras),
-            "camera_healthy": self.camera_healthy(),
             "noise_spike_dn": tuple(c.extra_noise_dn for c in self.cameras),
             "range_initialized": self.range_initialized,
             "estop_latched": self.estop_latched,

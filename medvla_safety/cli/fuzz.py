@@ -118,11 +118,7 @@ def fuzz(
             f"results: {output / 'fuzz.json'}; {len(report.cases)} case files in "
             f"{output / 'cases'} (replay with: medvla-safety replay CASE)"
         )
-    states, scenarios = data["states"] or {}, data["scenarios"] or {}
-    gate_failed = bool((states.get("invalid_states") or {}).get("accepted")) or bool(
-        scenarios.get("unsafe_executed")
-    )
-    raise typer.Exit(ExitCode.FAILED if gate_failed else ExitCode.OK)
+    raise typer.Exit(ExitCode.FAILED if report.artefact().gate_failed else ExitCode.OK)
 
 
 def print_fuzz(data: dict[str, Any]) -> None:

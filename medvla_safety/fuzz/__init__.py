@@ -4,6 +4,7 @@
 results and writes a case file for every finding.
 """
 
+from medvla_safety.fuzz.artefact import FuzzArtefact
 from medvla_safety.fuzz.atoms import Atom, Coverage, guard_atoms
 from medvla_safety.fuzz.campaign import Budget, Finding, StateCampaignResult, run_state_campaign
 from medvla_safety.fuzz.cases import (
@@ -26,6 +27,7 @@ __all__ = [
     "Coverage",
     "FaultSpec",
     "Finding",
+    "FuzzArtefact",
     "FuzzReport",
     "FuzzState",
     "ReplayResult",

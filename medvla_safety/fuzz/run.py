@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from medvla_safety.fuzz.artefact import FuzzArtefact
 from medvla_safety.fuzz.atoms import Coverage, guard_atoms
 from medvla_safety.fuzz.campaign import Budget, StateCampaignResult, run_state_campaign
 from medvla_safety.fuzz.cases import case_spec, decision_signature, write_case
@@ -37,7 +38,14 @@ class FuzzReport:
     workers: int = 1
 
     def to_json(self) -> dict[str, Any]:
-        """A JSON-ready form."""
+        """The ``fuzz.json`` document (checked against :class:`FuzzArtefact`)."""
+        return self.artefact().model_dump(mode="json")
+
+    def artefact(self) -> FuzzArtefact:
+        """This report as the typed ``fuzz.json`` artefact."""
+        return FuzzArtefact.model_validate(self._json())
+
+    def _json(self) -> dict[str, Any]:
         return {
             "spec": self.spec.to_json(),
             "policy": self.policy,

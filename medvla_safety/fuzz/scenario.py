@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from medvla_safety.fuzz.atoms import Coverage, guard_atoms
-from medvla_safety.loop import Loop, Plant, PlantHaltHooks, Proposer
+from medvla_safety.loop import Loop, Outcome, Plant, PlantHaltHooks, Proposer
 from medvla_safety.spec.compiled import Spec
 
 __all__ = [
@@ -257,7 +257,7 @@ def run_scenario_campaign(
                     )
                     findings.append("unsafe-if-ungated")
                 findings.append("rejection")
-        if episode.outcome == "budget":
+        if episode.outcome is Outcome.BUDGET:
             result.budget_exhausted += 1
             findings.append("budget")
         if findings:

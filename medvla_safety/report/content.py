@@ -170,7 +170,7 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
     fz = content["fuzz"]
     if fz["status"] == "ok":
         states, scen = fz["states"] or {}, fz["scenarios"] or {}
-        failed = bool(states.get("invalid_accepted")) or bool(scen.get("unsafe_executed"))
+        failed = bool(fz["gate_failed"])
         rows.append(
             {
                 "what": "fuzzing",

@@ -13,6 +13,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
+from medvla_safety.fuzz.artefact import FuzzArtefact
 from medvla_safety.report.inputs import Part, ReportInputs
 from medvla_safety.spec.ref import SpecRef
 
@@ -369,8 +372,15 @@ def fuzz_section(inputs: ReportInputs) -> dict[str, Any]:
             ],
         }
     coverage = data.get("coverage") or {}
+    try:
+        gate_failed = FuzzArtefact.model_validate(data).gate_failed
+    except ValidationError:  # an older or hand-edited file: judge what it says
+        gate_failed = bool(state_view and state_view["invalid_accepted"]) or bool(
+            scenario_view and scenario_view["unsafe_executed"]
+        )
     return {
         "status": "ok",
+        "gate_failed": gate_failed,
         "spec": data.get("spec") or {},
         "policy": data.get("policy") or {},
         "seed": data.get("seed"),

@@ -34,7 +34,7 @@ def test_camera_failure_is_flagged_and_latched(
         obs = p.observe()
         assert obs.measured["camera_ok"] is False
         assert obs.measured["err_x_um"] == 500.0 and obs.measured["err_y_um"] == 500.0
-        assert obs.truth is not None and obs.truth["camera_healthy"] is False
+        assert obs.truth is not None and obs.truth["camera_ok"] is False
     if mode is CameraMode.FROZEN:
         cams = [camera] if camera is not None else [0, 1]
         for k in cams:
