@@ -7,7 +7,10 @@ from medvla_safety.audit.log import (
     MemoryAuditSink,
     canonical,
     json_safe,
+    parse_record,
+    read_key,
     record_hash,
+    record_mac,
     seal,
 )
 from medvla_safety.audit.records import RECORD_VERSION, decision_record, reset_record
@@ -24,7 +27,10 @@ __all__ = [
     "canonical",
     "decision_record",
     "json_safe",
+    "parse_record",
+    "read_key",
     "record_hash",
+    "record_mac",
     "reset_record",
     "seal",
     "verify_lines",
