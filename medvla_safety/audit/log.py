@@ -24,6 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Final, Protocol, runtime_checkable
 
+from medvla_safety.audit.records import RECORD_VERSION
 from medvla_safety.canonical import canonical_json, canonical_sha256
 from medvla_safety.errors import AuditError
 
@@ -400,7 +401,7 @@ class JsonlAuditLog:
         if self._lost:
             self._write(
                 {
-                    "v": 1,
+                    "v": RECORD_VERSION,
                     "kind": "unrecorded",
                     "from": self._lost[0],
                     "seq": self._lost[-1],
@@ -421,7 +422,7 @@ class JsonlAuditLog:
                 return
             try:
                 if self._key is not None and self._broken is None:
-                    checkpoint = {"v": 1, "kind": "checkpoint", "event": "close"}
+                    checkpoint = {"v": RECORD_VERSION, "kind": "checkpoint", "event": "close"}
                     checkpoint |= {"last_seq": self._last_seq, "time": time.time()}
                     self._write(checkpoint)
             finally:

@@ -24,8 +24,10 @@ __all__ = ["RECORD_KINDS", "RECORD_VERSION", "RecordKind", "decision_record", "r
 RECORD_VERSION: Final = 1
 """The version of the record schema; a change to the fields below bumps it."""
 
-RecordKind = Literal["decision", "reset"]
-RECORD_KINDS: Final[tuple[RecordKind, ...]] = ("decision", "reset")
+RecordKind = Literal["decision", "reset", "unrecorded", "checkpoint"]
+"""``decision`` and ``reset`` come from the gate; ``unrecorded`` (records lost to a failed
+write) and ``checkpoint`` (the signed close) from the log itself."""
+RECORD_KINDS: Final[tuple[RecordKind, ...]] = ("decision", "reset", "unrecorded", "checkpoint")
 
 
 def _header(kind: RecordKind, seq: int, time: float, spec: SpecRef) -> dict[str, Any]:
