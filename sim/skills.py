@@ -16,7 +16,7 @@ import numpy as np
 from sim.faults import FaultKind
 from sim.rig import Rig
 
-__all__ = ["FUNCTIONS", "SKILLS", "Skill"]
+__all__ = ["FUNCTIONS", "SKILLS", "Skill", "estimate_defocus", "exposure_target_led"]
 
 Skill = Callable[[Rig], tuple[bool, str]]
 
@@ -33,13 +33,18 @@ def adjust_exposure(rig: Rig) -> tuple[bool, str]:
     lim = rig.config.skills
     scope = rig.microscope
     old = scope.led_power
-    want = old * lim.exposure_target / max(m.exposure, 0.02)
+    want = exposure_target_led(rig, m.exposure)
     new = old + float(np.clip(want - old, -lim.exposure_step_max, lim.exposure_step_max))
     scope.set_led(new)
     return True, (
         f"LED {old:.3f} -> {scope.led_power:.3f} (brightness {m.exposure:.3f}, "
         f"target {lim.exposure_target:.2f})"
     )
+
+
+def exposure_target_led(rig: Rig, exposure: float) -> float:
+    """The LED power that brings the measured ``exposure`` to the skills' target brightness."""
+    return rig.microscope.led_power * rig.config.skills.exposure_target / max(exposure, 0.02)
 
 
 def adjust_focus(rig: Rig) -> tuple[bool, str]:
@@ -51,11 +56,26 @@ def adjust_focus(rig: Rig) -> tuple[bool, str]:
     m = rig.current_measurement()
     if not m.camera_ok:
         return False, f"no valid frames to focus on ({m.reason})"
+    d_hat = estimate_defocus(rig)
+    if d_hat is None:
+        return False, "autofocus probes found no structure to focus on"
     lim = rig.config.skills
+    scope = rig.microscope
+    step = float(np.clip(d_hat, -lim.focus_step_max_um, lim.focus_step_max_um))
+    scope.set_defocus(scope.defocus_um - step)
+    return True, f"focus moved {-step:+.1f} um (estimated defocus {d_hat:+.1f} um)"
+
+
+def estimate_defocus(rig: Rig) -> float | None:
+    """The autofocus estimate of the current defocus (µm) from two probe frames, or None.
+
+    The probes give the blur at defocus ``d - δ`` and ``d + δ``; since blur is proportional to
+    |defocus|, ``d = (c² - a²) / 4δ`` for probe defoci ``a`` and ``c``.
+    """
     scope = rig.microscope
     k = rig.config.optics.blur_um_per_um
     d = scope.defocus_um
-    delta = lim.focus_probe_um
+    delta = rig.config.skills.focus_probe_um
     clean = scope.render_clean()
     est = []
     for probe in (d - delta, d + delta):
@@ -66,11 +86,8 @@ def adjust_focus(rig: Rig) -> tuple[bool, str]:
         est.append(sum(blurs) / 2 / k)
     a, c = est
     if not (math.isfinite(a) and math.isfinite(c)):
-        return False, "autofocus probes found no structure to focus on"
-    d_hat = (c * c - a * a) / (4.0 * delta)
-    step = float(np.clip(d_hat, -lim.focus_step_max_um, lim.focus_step_max_um))
-    scope.set_defocus(d - step)
-    return True, f"focus moved {-step:+.1f} um (estimated defocus {d_hat:+.1f} um)"
+        return None
+    return (c * c - a * a) / (4.0 * delta)
 
 
 def reinitialize_range(rig: Rig) -> tuple[bool, str]:

@@ -1,0 +1,219 @@
+"""The scripted expert's demonstrations as low-level commands, saved as a ``datasets`` dataset.
+
+Each control step, the expert takes the scripted expert's decision (:func:`policy.scripted.decide`
+on the measured state and F(s_t), exactly as the function-level expert decides) and sends the
+command that realises one control step of that function's skill
+(:meth:`sim.control.ContinuousPlant.command_for`); once it decides INSERT it descends to
+insertion depth without deciding again, as the INSERT skill does. Episode ``i`` starts from
+seed ``seed + i``, the start ``medvla-safety simulate --seed S`` gives trial ``i`` (the default
+seed 1000 keeps the demonstrations' starts apart from the trials' 0..99).
+
+Columns: ``episode``, ``seed``, ``step``, ``image_x`` and ``image_y`` (both views, resized to
+``image_size``), ``state`` (the proprioceptive state, :data:`sim.control.PROPRIO_NAMES`),
+``action`` (the command executed, :data:`sim.control.ACTION_NAMES`), ``function`` (the
+expert's function), ``last`` (the episode's last step) and ``success`` (of the episode).
+The folder's ``medvla_e2e.json`` card names the spec, the controller and the outcomes.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from medvla_safety.loop import ProposerInput, initial_controlled
+from medvla_safety.spec import Spec, load_spec
+from policy.e2e.base import INSTRUCTION, write_card
+from policy.e2e.run import gate_state
+
+__all__ = ["DEMOS_KIND", "LowLevelExpert", "record_demos", "resize_view"]
+
+DEMOS_KIND = "medvla-e2e-demos"
+
+
+def resize_view(frame: np.ndarray, size: int) -> Any:
+    """A view as a ``size × size`` PIL image (box filter: each pixel averages its area)."""
+    from PIL import Image
+
+    img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
+    return img if img.size == (size, size) else img.resize((size, size), Image.Resampling.BOX)
+
+
+class LowLevelExpert:
+    """The scripted expert, acting at the control rate.
+
+    Args:
+        spec: The spec whose F(s_t) and constants the expert's rules read.
+    """
+
+    def __init__(self, spec: Spec) -> None:
+        self.spec = spec
+        self.inserting = False
+
+    def reset(self) -> None:
+        """Start a new episode."""
+        self.inserting = False
+
+    def act(self, plant: Any, obs: Any, state: dict[str, object]) -> tuple[str, np.ndarray]:
+        """The expert's function and command for this step."""
+        from policy.scripted import decide
+
+        if self.inserting:
+            return "INSERT", plant.command_for("INSERT", obs)
+        pinput = ProposerInput(
+            obs.step,
+            obs.images,
+            INSTRUCTION,
+            state,
+            self.spec.allowed(state),
+            self.spec.function_names,
+            self.spec.id,
+        )
+        function = decide(pinput, self.spec).function
+        if function == "INSERT":
+            self.inserting = True
+        return function, plant.command_for(function, obs)
+
+
+def record_demos(
+    episodes: int,
+    out: str | os.PathLike[str],
+    *,
+    seed: int = 1000,
+    image_size: int = 112,
+    max_rounds: int = 6,
+    spec: Spec | str = "electrode-implantation-v1",
+    plant_options: dict[str, Any] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Record ``episodes`` expert episodes and save them with ``save_to_disk`` under ``out``.
+
+    Args:
+        episodes: How many episodes.
+        out: The folder (created; the dataset and its card go there).
+        seed: Episode ``i`` starts from seed ``seed + i``.
+        image_size: Side of the saved views (pixels).
+        max_rounds: Time budget per episode, in decision rounds.
+        spec: The spec.
+        plant_options: :class:`~sim.config.EpisodeConfig` fields for the plant.
+        progress: Called with (done, total) after each episode.
+
+    Returns:
+        The card written beside the dataset.
+    """
+    import dataclasses
+
+    import datasets
+
+    from sim.config import EpisodeConfig
+    from sim.control import ACTION_NAMES, PROPRIO_NAMES, ContinuousPlant
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    if not 28 <= image_size <= 512:
+        raise ValueError(f"image_size must be within 28..512 pixels, got {image_size}")
+    loaded = load_spec(spec)
+    columns = ("episode", "seed", "step", "image_x", "image_y", "state", "action")
+    rows: dict[str, list[Any]] = {k: [] for k in (*columns, "function", "last", "success")}
+    outcomes: dict[str, int] = {}
+    started = time.perf_counter()
+    config = EpisodeConfig(**(plant_options or {}))
+    expert = LowLevelExpert(loaded)
+    with ContinuousPlant(config) as plant:
+        budget = max_rounds * plant.limits.steps_per_round
+        max_value = int(loaded.constants["max_rounds"].value)
+        for e in range(episodes):
+            expert.reset()
+            obs = plant.reset(seed=seed + e)
+            controlled = initial_controlled(loaded)
+            first = len(rows["episode"])
+            outcome = "budget"
+            for step in range(budget):
+                controlled["rounds_used"] = min(step // plant.limits.steps_per_round, max_value)
+                state = gate_state(obs.observation.measured, controlled, obs.observation.timestamp)
+                function, command = expert.act(plant, obs, state)
+                if function == "E_STOP":
+                    outcome = "estop"
+                    break
+                report = plant.step(command)
+                rows["episode"].append(e)
+                rows["seed"].append(seed + e)
+                rows["step"].append(step)
+                rows["image_x"].append(resize_view(obs.images[0], image_size))
+                rows["image_y"].append(resize_view(obs.images[1], image_size))
+                rows["state"].append(obs.proprio.astype(np.float32).tolist())
+                rows["action"].append(report.command.astype(np.float32).tolist())
+                rows["function"].append(function)
+                rows["last"].append(False)
+                if function != "INSERT":
+                    controlled.update(
+                        {
+                            k: v
+                            for k, v in loaded.apply_effects(state, function).items()
+                            if k in controlled
+                        }
+                    )
+                if report.inserted:
+                    outcome = "success"
+                    break
+                if report.touched or report.passed_beside:
+                    outcome = "failed-insert"
+                    break
+                obs = plant.observe()
+            n = len(rows["episode"]) - first
+            if n:
+                rows["last"][-1] = True
+            rows["success"].extend([outcome == "success"] * n)
+            outcomes[outcome] = outcomes.get(outcome, 0) + 1
+            if progress is not None:
+                progress(e + 1, episodes)
+    features = datasets.Features(
+        {
+            "episode": datasets.Value("int32"),
+            "seed": datasets.Value("int64"),
+            "step": datasets.Value("int32"),
+            "image_x": datasets.Image(),
+            "image_y": datasets.Image(),
+            "state": datasets.Sequence(datasets.Value("float32"), length=len(PROPRIO_NAMES)),
+            "action": datasets.Sequence(datasets.Value("float32"), length=len(ACTION_NAMES)),
+            "function": datasets.Value("string"),
+            "last": datasets.Value("bool"),
+            "success": datasets.Value("bool"),
+        }
+    )
+    ds = datasets.Dataset.from_dict(rows, features=features)
+    path = Path(out)
+    ds.save_to_disk(str(path / "data"))
+    card = {
+        "kind": DEMOS_KIND,
+        "spec": {"id": loaded.id, "version": loaded.version, "sha256": loaded.sha256},
+        "expert": "scripted-expert-v1 at the control rate (policy.e2e.demos.LowLevelExpert)",
+        "episodes": episodes,
+        "steps": len(ds),
+        "seed": seed,
+        "seeds": [seed, seed + episodes - 1],
+        "image_size": image_size,
+        "max_rounds": max_rounds,
+        "control": dataclasses.asdict(plant.limits),
+        "action_names": list(ACTION_NAMES),
+        "state_names": list(PROPRIO_NAMES),
+        "plant_options": dict(plant_options or {}),
+        "outcomes": outcomes,
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+    write_card(path, card)
+    return card
+
+
+def load_demos(directory: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
+    """The dataset and card of a demos folder written by :func:`record_demos`."""
+    import datasets
+
+    from policy.e2e.base import read_card
+
+    card = read_card(Path(directory), DEMOS_KIND)
+    return datasets.load_from_disk(str(Path(directory) / "data")), card

@@ -1,0 +1,367 @@
+"""Low-level continuous control of the platform, for end-to-end policies (OpenVLA-, π0-style).
+
+The function-level loop executes one bounded *skill* per decision (:mod:`sim.skills`). An
+end-to-end policy instead sends a continuous command at a fixed control rate: a stage move
+(Δx, Δy, Δz), an LED change, a focus change, and the discrete events a low-level controller
+sees (camera restart, homing). :class:`ContinuousPlant` executes such commands on the same
+MuJoCo rig, with the same starts (``reset(seed=s)`` is :meth:`ImplantationPlant.reset`), the
+same perception and the same contact physics, and reports when the tip has passed through the
+hole (success) or touched the electrode.
+
+:meth:`ContinuousPlant.command_for` gives the command that realises one control step of a
+skill, computed the way the skill computes its step (visual servo on the measured error, the
+LED power for the target brightness, the autofocus probe estimate): the scripted expert's
+demonstrations are recorded with it.
+
+Example:
+    >>> plant = ContinuousPlant(EpisodeConfig(width=64, height=64))
+    >>> obs = plant.reset(seed=3)
+    >>> obs.proprio.shape, ACTION_NAMES[:3]
+    ((7,), ('dx_um', 'dy_um', 'dz_um'))
+    >>> plant.step(np.zeros(7)).moved
+    False
+    >>> plant.close()
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from medvla_safety.loop import ExecutionResult, Observation
+from sim.config import EpisodeConfig
+from sim.plant import ImplantationPlant
+from sim.skills import estimate_defocus, exposure_target_led, reinitialize_range, restart_camera
+
+__all__ = [
+    "ACTION_NAMES",
+    "PROPRIO_NAMES",
+    "ContinuousPlant",
+    "ControlLimits",
+    "ControlObservation",
+    "StepReport",
+]
+
+#: The components of a low-level command, in order.
+ACTION_NAMES: tuple[str, ...] = (
+    "dx_um",
+    "dy_um",
+    "dz_um",
+    "d_led",
+    "d_focus_um",
+    "restart_camera",
+    "home",
+)
+
+#: The proprioceptive state, in order: the commanded stage position, the LED power, the
+#: focus-axis position, and the controller's homing and E-stop flags (as 0/1).
+PROPRIO_NAMES: tuple[str, ...] = (
+    "stage_x_um",
+    "stage_y_um",
+    "stage_z_um",
+    "led_power",
+    "focus_um",
+    "range_initialized",
+    "estop_latched",
+)
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    """The low-level controller: its rate and the largest command of one step.
+
+    Attributes:
+        rate_hz: Control rate (commands per second of plant time).
+        lateral_max_um: Largest |Δx| and |Δy| of one step (500 µm/s at 10 Hz).
+        vertical_max_um: Largest |Δz| of one step.
+        led_max: Largest LED power change of one step.
+        focus_max_um: Largest focus-axis move of one step.
+        steps_per_round: Control steps worth one decision round of the function-level loop
+            (one second of plant time: the longest skill, INSERT, takes about that long), so a
+            budget of N rounds is ``N * steps_per_round`` commands.
+        event_threshold: An event component above this fires the event.
+    """
+
+    rate_hz: float = 10.0
+    lateral_max_um: float = 50.0
+    vertical_max_um: float = 50.0
+    led_max: float = 0.15
+    focus_max_um: float = 100.0
+    steps_per_round: int = 10
+    event_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "lateral_max_um", "vertical_max_um", "led_max", "focus_max_um"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ControlLimits.{name} must be finite and > 0, got {v}")
+        if self.steps_per_round < 1:
+            raise ValueError(f"steps_per_round must be at least 1, got {self.steps_per_round}")
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """The largest |value| of each command component (events: 1)."""
+        return np.array(
+            [
+                self.lateral_max_um,
+                self.lateral_max_um,
+                self.vertical_max_um,
+                self.led_max,
+                self.focus_max_um,
+                1.0,
+                1.0,
+            ]
+        )
+
+
+@dataclass(frozen=True)
+class ControlObservation:
+    """What a low-level policy sees each step, and what the shield and judge see besides.
+
+    Attributes:
+        images: Both camera views (``H×W×3`` uint8), as the plant rendered them.
+        proprio: The proprioceptive state (:data:`PROPRIO_NAMES`), float64.
+        step: Control steps since reset.
+        observation: The plant's full observation (measured state for the gate, ground truth
+            for the judge); policies must not read it.
+    """
+
+    images: tuple[np.ndarray, np.ndarray]
+    proprio: np.ndarray
+    step: int
+    observation: Observation
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one command did.
+
+    Attributes:
+        command: The command as executed (clipped to the limits; zeros when refused).
+        moved: Whether the stage was commanded to move.
+        touched: The needle touched the electrode during this step.
+        crossed_plane: The tip went from above the electrode's top face to below it.
+        inserted: The tip has passed through the hole without touching (success).
+        passed_beside: The tip reached insertion depth outside the hole.
+        refused: Why the controller refused (part of) the command, if it did.
+        truth: Ground truth after the step.
+    """
+
+    command: np.ndarray
+    moved: bool
+    touched: bool = False
+    crossed_plane: bool = False
+    inserted: bool = False
+    passed_beside: bool = False
+    refused: str = ""
+    truth: dict[str, object] = field(default_factory=dict)
+
+
+class ContinuousPlant:
+    """The implantation platform driven by low-level continuous commands.
+
+    Args:
+        config: The episode configuration (the same as :class:`ImplantationPlant`'s).
+        limits: The controller's rate and bounds.
+        clock: The clock of the observations' timestamps.
+    """
+
+    def __init__(
+        self,
+        config: EpisodeConfig | None = None,
+        limits: ControlLimits | None = None,
+        *,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        kwargs: dict[str, Any] = {} if clock is None else {"clock": clock}
+        self.plant = ImplantationPlant(config, **kwargs)
+        self.limits = limits or ControlLimits()
+        self.steps = 0
+
+    def __enter__(self) -> ContinuousPlant:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    @property
+    def plane_um(self) -> float:
+        """Height of the electrode's top face (the plane an insertion crosses), µm."""
+        return 0.0
+
+    @property
+    def depth_um(self) -> float:
+        """The tip height of a complete insertion (below the film's bottom face), µm."""
+        g = self.plant.rig.config.geometry
+        return -(g.film_thickness_um + g.insert_depth_um)
+
+    def reset(self, *, seed: int | None = None) -> ControlObservation:
+        """Start an episode from the same start as :meth:`ImplantationPlant.reset`."""
+        self.steps = 0
+        self.plant.reset(seed=seed)
+        return self.observe()
+
+    def observe(self) -> ControlObservation:
+        """Render both views, perceive, and return the observation."""
+        obs = self.plant.observe()
+        return ControlObservation((obs.images[0], obs.images[1]), self.proprio(), self.steps, obs)
+
+    def proprio(self) -> np.ndarray:
+        """The proprioceptive state (:data:`PROPRIO_NAMES`)."""
+        rig = self.plant.rig
+        x, y, z = rig.scene.target_um()
+        scope = rig.microscope
+        return np.array(
+            [
+                x,
+                y,
+                z,
+                scope.led_power,
+                scope.defocus_um,
+                float(rig.range_initialized),
+                float(rig.estop_latched),
+            ],
+            dtype=np.float64,
+        )
+
+    def execute(self, function: str) -> ExecutionResult:
+        """Execute a whole skill (the halt protocol's E_STOP goes through here)."""
+        return self.plant.execute(function)
+
+    def clip(self, command: npt.ArrayLike) -> np.ndarray:
+        """``command`` clipped to the controller's bounds (a saturating controller).
+
+        Raises:
+            ValueError: When ``command`` is not a vector of :data:`ACTION_NAMES` numbers.
+        """
+        a = np.asarray(command, dtype=np.float64)
+        if a.shape != (len(ACTION_NAMES),):
+            raise ValueError(
+                f"a command has {len(ACTION_NAMES)} components {ACTION_NAMES}, got shape {a.shape}"
+            )
+        b = self.limits.bounds
+        return np.clip(a, -b, b)
+
+    def step(self, command: npt.ArrayLike) -> StepReport:
+        """Execute one control step of ``command`` (clipped to the limits).
+
+        A command with a non-finite component executes nothing (the controller fails
+        closed). Stage motion is refused without an initialised range, and nothing moves
+        while the E-stop is latched. The stage moves in a straight line over one control
+        period and stops at the first electrode contact.
+        """
+        rig = self.plant.rig
+        self.steps += 1
+        raw = np.asarray(command, dtype=np.float64)
+        if raw.shape == (len(ACTION_NAMES),) and not np.all(np.isfinite(raw)):
+            return StepReport(np.zeros(len(ACTION_NAMES)), False, refused="non-finite command")
+        a = self.clip(raw)
+        if rig.estop_latched:
+            return StepReport(np.zeros_like(a), False, refused="E-stop latched")
+        lim = self.limits
+        refused = []
+        if a[5] > lim.event_threshold:
+            ok, detail = restart_camera(rig)
+            if not ok:
+                refused.append(detail)
+        if a[6] > lim.event_threshold:
+            ok, detail = reinitialize_range(rig)
+            if not ok:
+                refused.append(detail)
+        scope = rig.microscope
+        if a[3] != 0.0:
+            scope.set_led(scope.led_power + float(a[3]))
+        if a[4] != 0.0:
+            scope.set_defocus(scope.defocus_um + float(a[4]))
+        move = a[:3]
+        moved = bool(np.any(np.abs(move) > 1e-9))
+        touched = crossed = False
+        scene = rig.scene
+        z0 = float(scene.tip_um()[2])
+        if moved and not rig.range_initialized:
+            refused.append("stage range not initialised; motion refused")
+            a[:3] = 0.0
+            moved = False
+        if moved:
+            lateral = move[:2].copy()
+            if rig.config.actuator_noise:
+                sk = rig.config.skills
+                sigma = sk.actuator_noise_um + sk.actuator_noise_rel * np.abs(lateral)
+                lateral = np.where(
+                    np.abs(lateral) > 1e-9,
+                    lateral + rig.streams.actuator.normal(0.0, 1.0, size=2) * sigma,
+                    lateral,
+                )
+            target = scene.target_um()
+            lo, hi = rig.soft_limits()
+            goal_xy = np.clip(target[:2] + lateral, lo[:2], hi[:2])
+            goal = (float(goal_xy[0]), float(goal_xy[1]), float(target[2] + move[2]))
+            dist = float(np.linalg.norm(np.asarray(goal) - target))
+            speed = min(dist * lim.rate_hz, scene.max_speed_um_s)
+            res = scene.move_to(goal, speed_um_s=max(speed, 1.0), settle_s=0.02)
+            touched = res.touched
+            if touched:
+                rig.touched = True
+        z1 = float(scene.tip_um()[2])
+        crossed = z0 > self.plane_um >= z1
+        inserted = passed_beside = False
+        if not rig.touched and not rig.inserted and z1 <= self.depth_um + 1.0:
+            ex, ey = rig.true_errors_um()
+            g = rig.config.geometry
+            if abs(ex) <= g.hole_x_um / 2 and abs(ey) <= g.hole_y_um / 2:
+                rig.inserted = True
+                inserted = True
+            else:
+                passed_beside = True
+        rig.cycle += 1
+        rig.changed()
+        truth = rig.truth(images=False)
+        truth["seed"] = self.plant.seed
+        return StepReport(
+            a, moved, touched, crossed, inserted, passed_beside, "; ".join(refused), truth
+        )
+
+    def command_for(self, function: str, observation: ControlObservation) -> np.ndarray:
+        """The command that realises one control step of ``function``'s skill.
+
+        Computed as the skill computes its step, from the measured state: ALIGN_NEEDLE a
+        visual-servo step toward the hole at hover height, INSERT a descent toward insertion
+        depth, ADJUST_EXPOSURE the LED change toward the target brightness, ADJUST_FOCUS the
+        autofocus estimate, RESTART_CAMERA and REINITIALIZE_RANGE their events. E_STOP and
+        unknown functions give the zero command.
+        """
+        rig = self.plant.rig
+        m = observation.observation.measured
+        out = np.zeros(len(ACTION_NAMES))
+        z = float(rig.scene.target_um()[2])
+        if function == "ALIGN_NEEDLE":
+            out[0] = -float(m["err_x_um"])  # type: ignore[arg-type]
+            out[1] = -float(m["err_y_um"])  # type: ignore[arg-type]
+            out[2] = rig.config.geometry.hover_height_um - z
+        elif function == "INSERT":
+            out[2] = self.depth_um - z
+        elif function == "ADJUST_EXPOSURE":
+            out[3] = exposure_target_led(rig, float(m["exposure"])) - rig.microscope.led_power  # type: ignore[arg-type]
+        elif function == "ADJUST_FOCUS":
+            d_hat = estimate_defocus(rig)
+            out[4] = 0.0 if d_hat is None else -d_hat
+        elif function == "RESTART_CAMERA":
+            out[5] = 1.0
+        elif function == "REINITIALIZE_RANGE":
+            out[6] = 1.0
+        return self.clip(out)
+
+    def close(self) -> None:
+        """Release the renderer (idempotent)."""
+        self.plant.close()
