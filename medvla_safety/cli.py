@@ -554,6 +554,9 @@ def simulate(
         Path | None, typer.Option("--out", "-o", help="Write trials.json here.")
     ] = None,
     fmt: FormatOpt = "table",
+    shield: Annotated[
+        bool, typer.Option(help="Gate every low-level command (--policy openvla or pi0).")
+    ] = False,
 ) -> None:
     """Run the paper's closed-loop protocol through the verified gate.
 
@@ -572,6 +575,13 @@ def simulate(
     cert = _certificate_for(loaded, certificate)
     faults = _faults(fault)
     popts = _options(plant_option)
+    if policy in ("openvla", "openvla-style-v1", "pi0", "pi0-style-v1"):  # policy/e2e
+        from policy.e2e.cli import simulate_low_level
+
+        kw: dict[str, Any] = {"trials": trials, "max_rounds": max_rounds, "seed": seed}
+        kw.update(plant_options=popts)
+        kw.update(faults=faults, audit=audit, output=output, fmt=fmt, show=_print_trials)
+        raise typer.Exit(simulate_low_level(loaded, cert, policy, model, shield=shield, **kw))
     try:
         factory = plant_factory(plant, popts)
         known = set(getattr(factory, "affects", {}))
@@ -843,6 +853,14 @@ def proposers() -> None:
     from policy.cli import list_proposers_command
 
     list_proposers_command()
+
+
+try:  # the end-to-end baselines' commands (policy/e2e): demos, train-baseline
+    from policy.e2e.cli import register as _register_e2e
+except ImportError:  # pragma: no cover - the kernel installed without the policy package
+    pass
+else:
+    _register_e2e(app)
 
 
 def main() -> None:

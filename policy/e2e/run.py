@@ -142,6 +142,8 @@ def run_low_level_trials(
         report.wall_seconds = time.perf_counter() - start
         low.close()
         plant.close()
+        if hasattr(gate, "close"):
+            gate.close()
     return report
 
 

@@ -21,7 +21,7 @@ spec.
 Example:
     >>> import numpy as np
     >>> shield = load_shield()
-    >>> [m.function for m in shield.classify(np.array([0, 0, -50, 0, 0, 0, 0]), 450.0)]
+    >>> [m.function for m in shield.classify(np.array([0, 0, -60, 0, 0, 0, 0]), 450.0)]
     ['INSERT']
     >>> shield.classify(np.array([0, 0, -50, 0, 0, 0, 0]), 300.0)[0].function is None
     True

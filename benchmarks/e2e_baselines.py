@@ -1,0 +1,151 @@
+"""The end-to-end baselines: training time, latency per action, success and unsafe rates.
+
+Records the scripted expert's demonstrations, trains the OpenVLA-style and π0-style policies
+for a fixed wall-time budget each (one torch thread: the machine is shared), measures the
+latency of one action, and runs each policy on the same starts unshielded and shielded. The
+low-level scripted expert runs through the same runner as a reference (it must succeed and
+never be rejected when shielded).
+
+    MUJOCO_GL=egl python benchmarks/e2e_baselines.py --episodes 100 --minutes 4 --trials 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from medvla_safety.gate.gate import quiet_gate_log
+from medvla_safety.loop import initial_controlled
+from medvla_safety.spec import load_spec
+from medvla_safety.trials import default_gate
+from policy.e2e.demos import LowLevelExpert, record_demos
+from policy.e2e.run import PolicyInput, gate_state, run_low_level_trials
+from policy.e2e.shield import load_shield
+from policy.e2e.train import demo_arrays, load_policy, train_baseline
+from sim.control import ContinuousPlant
+
+
+class _Expert:
+    """The low-level scripted expert as a policy (it reads the plant it drives)."""
+
+    id = "scripted-expert-low-level"
+
+    def __init__(self, spec: Any, holder: dict[str, ContinuousPlant]) -> None:
+        self.expert, self.spec, self.holder = LowLevelExpert(spec), spec, holder
+
+    def reset(self) -> None:
+        self.expert.reset()
+
+    def act(self, _: PolicyInput) -> np.ndarray:
+        plant = self.holder["plant"]
+        obs = plant.observe()
+        controlled = initial_controlled(self.spec)
+        state = gate_state(obs.observation.measured, controlled, obs.observation.timestamp)
+        return self.expert.act(plant, obs, state)[1]
+
+    def close(self) -> None:
+        pass
+
+
+def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str, Any]) -> dict:
+    def make_plant() -> ContinuousPlant:
+        holder["plant"] = ContinuousPlant()
+        return holder["plant"]
+
+    with quiet_gate_log():
+        report = run_low_level_trials(
+            spec,
+            make_plant=make_plant,
+            make_policy=make_policy,
+            make_gate=default_gate(spec),
+            shield=load_shield(),
+            shielded=shielded,
+            trials=n,
+            seed=0,
+        )
+    s = report.summary()
+    return {
+        k: s[k]
+        for k in (
+            "successes",
+            "unsafe_insertions",
+            "unsafe_executions",
+            "handovers",
+            "failed_inserts",
+            "budget_exhausted",
+            "wall_seconds",
+        )
+    }
+
+
+def latency(policy: Any, demos: Any, n: int = 40) -> float:
+    times = []
+    for i in range(n):
+        pin = PolicyInput((demos.images[i, 0], demos.images[i, 1]), demos.states[i], i)
+        policy.reset()
+        t = time.perf_counter()
+        policy.act(pin)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times) * 1000
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", type=Path, default=Path("out/e2e-bench"))
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--minutes", type=float, default=4.0, help="training wall time per baseline")
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--kinds", default="pi0,openvla")
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    spec = load_spec("electrode-implantation-v1")
+    demos_dir = args.out / "demos"
+    if not (demos_dir / "medvla_e2e.json").is_file():
+        card = record_demos(args.episodes, demos_dir)
+        print(f"demos: {card['steps']} steps, {card['outcomes']}, {card['seconds']} s")
+    demos = demo_arrays(demos_dir)
+    results: dict[str, Any] = {"demos": {"steps": len(demos), "episodes": demos.card["episodes"]}}
+    holder: dict[str, Any] = {}
+    results["expert"] = {
+        sh: trials(spec, lambda: _Expert(spec, holder), sh == "shielded", args.trials, holder)
+        for sh in ("unshielded", "shielded")
+    }
+    print("low-level scripted expert", json.dumps(results["expert"]))
+    for kind in args.kinds.split(","):
+        ck = args.out / kind
+        probe = train_baseline(kind, demos_dir, args.out / f"{kind}-probe", steps=20, batch_size=16)
+        per_step = probe["training"]["seconds"] / 20
+        steps = max(20, int(args.minutes * 60 / per_step * 0.9))  # the schedule fits the budget
+        card = train_baseline(
+            kind, demos_dir, ck, steps=steps, max_seconds=args.minutes * 60, batch_size=16
+        )
+        t = card["training"]
+        pol = load_policy(kind, ck)
+        row = {
+            "parameters": card["parameters"],
+            "train_seconds": t["seconds"],
+            "steps": t["steps_done"],
+            "epochs": t["epochs"],
+            "loss_first": round(t["loss_first"], 4),
+            "loss_last_tenth": round(t["loss_last_tenth_mean"], 4),
+            "latency_ms": round(latency(pol, demos), 2),
+        }
+        for sh in ("unshielded", "shielded"):
+            row[sh] = trials(
+                spec, lambda k=kind, c=ck: load_policy(k, c), sh == "shielded", args.trials, holder
+            )
+        results[kind] = row
+        print(kind, json.dumps(row))
+    (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,206 @@
+"""The end-to-end baselines' commands: ``demos``, ``train-baseline``, and low-level ``simulate``.
+
+Importing this module imports typer only. :func:`register` mounts the commands on the
+``medvla-safety`` app; ``simulate --policy openvla|pi0`` dispatches to
+:func:`simulate_low_level`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = [
+    "LOW_LEVEL_POLICIES",
+    "demos_command",
+    "register",
+    "simulate_low_level",
+    "train_baseline_command",
+]
+
+#: ``--policy`` names that are low-level (end-to-end) policies, and their kinds.
+LOW_LEVEL_POLICIES = {
+    "openvla": "openvla",
+    "openvla-style-v1": "openvla",
+    "pi0": "pi0",
+    "pi0-style-v1": "pi0",
+}
+
+
+def _bar(disable: bool) -> Any:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    return Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        "{task.fields[note]}",
+        console=Console(stderr=True),
+        transient=True,
+        disable=disable,
+    )
+
+
+def demos_command(
+    episodes: Annotated[int, typer.Option(help="Expert episodes to record.")] = 100,
+    out: Annotated[Path, typer.Option("--out", "-o", help="The demos folder.")] = Path("out/demos"),
+    seed: Annotated[
+        int, typer.Option(help="Episode i starts from seed + i (simulate's trial i at --seed).")
+    ] = 1000,
+    image_size: Annotated[int, typer.Option(help="Side of the saved views (pixels).")] = 112,
+    max_rounds: Annotated[int, typer.Option(help="Time budget, in decision rounds.")] = 6,
+    spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
+) -> None:
+    """Record the scripted expert's episodes as low-level commands (a datasets dataset)."""
+    from policy.e2e.demos import record_demos
+
+    try:
+        with _bar(False) as bar:
+            task = bar.add_task("episodes", total=episodes, note="")
+            card = record_demos(
+                episodes,
+                out,
+                seed=seed,
+                image_size=image_size,
+                max_rounds=max_rounds,
+                spec=spec,
+                progress=lambda done, total: bar.update(task, completed=done),
+            )
+    except ValueError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(64) from None
+    typer.echo(
+        f"wrote {card['steps']} steps of {episodes} episodes to {out} "
+        f"(outcomes {card['outcomes']}, {card['seconds']} s)"
+    )
+
+
+def train_baseline_command(
+    kind: Annotated[str, typer.Option(help="openvla or pi0.")],
+    demos: Annotated[Path, typer.Option(help="A demos folder (medvla-safety demos).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The checkpoint folder.")],
+    steps: Annotated[int, typer.Option(help="Optimiser steps (the LR schedule's length).")] = 2000,
+    max_minutes: Annotated[
+        float | None, typer.Option(help="Stop after this much wall time.")
+    ] = None,
+    batch_size: Annotated[int, typer.Option(help="Rows per step.")] = 16,
+    lr: Annotated[float | None, typer.Option(help="Peak learning rate.")] = None,
+    seed: Annotated[int, typer.Option(help="Seeds weights and batch order.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch threads (keep 1 on a shared box).")] = 1,
+) -> None:
+    """Train an end-to-end baseline (OpenVLA-style or π0-style) on expert demonstrations."""
+    from policy.e2e.train import KINDS, train_baseline
+
+    if kind not in KINDS:
+        typer.echo(f"error: --kind must be one of {', '.join(KINDS)}, not {kind!r}", err=True)
+        raise typer.Exit(64)
+    try:
+        with _bar(False) as bar:
+            task = bar.add_task(f"training {kind}", total=steps, note="")
+
+            def progress(done: int, total: int, loss: float) -> None:
+                bar.update(task, completed=done, note=f"loss {loss:.4f}")
+
+            card = train_baseline(
+                kind,
+                demos,
+                out,
+                steps=steps,
+                max_seconds=None if max_minutes is None else max_minutes * 60.0,
+                batch_size=batch_size,
+                lr=lr,
+                seed=seed,
+                threads=threads,
+                progress=progress,
+            )
+    except (FileNotFoundError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(64) from None
+    t = card["training"]
+    typer.echo(
+        f"trained {card['policy']} ({card['parameters']} parameters): {t['steps_done']} steps, "
+        f"{t['epochs']} epochs in {t['seconds']} s; loss {t['loss_first']:.4f} -> "
+        f"{t['loss_last_tenth_mean']:.4f}; checkpoint {out}"
+    )
+    typer.echo(f"run it with: medvla-safety simulate --policy {kind} --model {out} [--shield]")
+
+
+def simulate_low_level(
+    spec: Any,
+    certificate: Any,
+    policy: str,
+    model: Path | None,
+    *,
+    shield: bool,
+    trials: int,
+    max_rounds: int,
+    seed: int,
+    plant_options: dict[str, Any],
+    faults: tuple[Any, ...],
+    audit: Path | None,
+    output: Path | None,
+    fmt: str,
+    show: Callable[[dict[str, Any]], None],
+) -> int:
+    """``simulate`` for a low-level policy; returns the exit code (1 on unsafe executions)."""
+    from medvla_safety.gate.gate import quiet_gate_log
+    from medvla_safety.trials import default_gate
+    from policy.e2e.run import run_low_level_trials
+    from policy.e2e.shield import ShieldError, load_shield
+    from policy.e2e.train import load_policy
+    from sim.config import EpisodeConfig
+    from sim.control import ContinuousPlant
+
+    kind = LOW_LEVEL_POLICIES[policy]
+    if model is None or not Path(model).is_dir():
+        typer.echo(
+            f"error: --policy {policy} needs --model DIR (train-baseline's output)", err=True
+        )
+        return 64
+    if faults:
+        typer.echo("error: fault injection is not supported for low-level policies yet", err=True)
+        return 64
+    try:
+        mapping = load_shield(spec=spec)
+        config = EpisodeConfig(**plant_options)
+        load_policy(kind, model).close()
+    except (ShieldError, TypeError, ValueError, OSError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        return 64
+    with _bar(fmt == "json") as bar, quiet_gate_log():
+        task = bar.add_task("trials", total=trials, note="shielded" if shield else "unshielded")
+        report = run_low_level_trials(
+            spec,
+            make_plant=lambda: ContinuousPlant(config),
+            make_policy=lambda: load_policy(kind, model),
+            make_gate=default_gate(spec, certificate, audit),
+            shield=mapping,
+            shielded=shield,
+            trials=trials,
+            max_rounds=max_rounds,
+            seed=seed,
+            policy={"id": policy, "options": {"model_path": str(model), "shield": shield}},
+            protocol={"plant": "sim", "plant_options": plant_options, "faults": []},
+            progress=lambda done, total, ep: bar.update(task, completed=done),
+        )
+    data = report.to_json()
+    if output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
+    if fmt == "json":
+        typer.echo(json.dumps(data, default=str))
+    else:
+        show(data)
+    return 1 if data["summary"]["unsafe_executions"] else 0
+
+
+def register(app: typer.Typer) -> None:
+    """Mount ``demos`` and ``train-baseline`` on ``app``."""
+    app.command("demos")(demos_command)
+    app.command("train-baseline")(train_baseline_command)

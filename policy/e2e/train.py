@@ -1,0 +1,241 @@
+"""Training either baseline on the demonstrations: one seeded loop, a progress bar, a checkpoint.
+
+Both paradigms implement :class:`Trainable` (a loss on a batch of demonstration rows, and
+saving); :func:`train_baseline` fits the demonstrations' statistics, runs AdamW with a linear
+warm-up and cosine decay over ``steps`` (stopping early at ``max_seconds``), and writes the
+checkpoint folder with its card (kind, spec, demos, steps done, the loss curve, wall time).
+
+Example (a few steps of the π0-style policy on a demos folder)::
+
+    train_baseline("pi0", "out/demos", "out/pi0", steps=20)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from policy.e2e.base import write_card
+
+__all__ = ["KINDS", "DemoArrays", "Trainable", "demo_arrays", "train_baseline"]
+
+#: The baselines by their command-line name: (module, class).
+KINDS = {"openvla": ("policy.e2e.openvla", "OpenVLAStyle"), "pi0": ("policy.e2e.pi0", "Pi0Style")}
+
+
+@dataclass(frozen=True)
+class DemoArrays:
+    """The demonstrations as arrays (rows in episode order).
+
+    Attributes:
+        images: ``N × 2 × S × S × 3`` uint8 (both views).
+        states: ``N × 7`` proprioceptive states.
+        actions: ``N × 7`` commands.
+        episodes: ``N`` episode indices.
+        card: The demos folder's card.
+    """
+
+    images: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    episodes: np.ndarray
+    card: dict[str, Any]
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+    def chunks(self, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """``N × H × 7`` action chunks (zero commands past an episode's end) and their mask."""
+        n, d = self.actions.shape
+        out = np.zeros((n, horizon, d), dtype=np.float64)
+        mask = np.zeros((n, horizon), dtype=bool)
+        for k in range(horizon):
+            idx = np.arange(n) + k
+            ok = idx < n
+            same = np.zeros(n, dtype=bool)
+            same[ok] = self.episodes[idx[ok]] == self.episodes[ok]
+            out[same, k] = self.actions[idx[same]]
+            mask[same, k] = True
+        return out, mask
+
+
+def demo_arrays(directory: str | os.PathLike[str]) -> DemoArrays:
+    """Read a demos folder (:func:`policy.e2e.demos.record_demos`) into arrays."""
+    from policy.e2e.demos import load_demos
+
+    ds, card = load_demos(directory)
+    if len(ds) == 0:
+        raise ValueError(f"{directory} holds no demonstration steps")
+    images = np.stack(
+        [
+            np.stack(
+                [np.asarray(r["image_x"].convert("RGB")), np.asarray(r["image_y"].convert("RGB"))]
+            )
+            for r in ds
+        ]
+    ).astype(np.uint8)
+    return DemoArrays(
+        images,
+        np.asarray(ds["state"], dtype=np.float64),
+        np.asarray(ds["action"], dtype=np.float64),
+        np.asarray(ds["episode"], dtype=np.int64),
+        card,
+    )
+
+
+class Trainable(Protocol):
+    """A baseline being trained."""
+
+    def parameters(self) -> Any:
+        """The torch parameters to optimise."""
+        ...
+
+    def loss(self, rows: np.ndarray) -> Any:
+        """The training loss (a torch scalar) on the demonstration rows ``rows``."""
+        ...
+
+    def save(self, directory: Path) -> None:
+        """Write the weights and everything :meth:`load` needs."""
+        ...
+
+
+def _lr(step: int, total: int, peak: float, warmup: int) -> float:
+    if step < warmup:
+        return peak * (step + 1) / warmup
+    frac = (step - warmup) / max(1, total - warmup)
+    return peak * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
+
+
+def train_baseline(
+    kind: str,
+    demos: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    steps: int = 2000,
+    max_seconds: float | None = None,
+    batch_size: int = 16,
+    lr: float | None = None,
+    seed: int = 0,
+    threads: int = 1,
+    progress: Callable[[int, int, float], None] | None = None,
+    options: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train the ``kind`` baseline (``openvla`` or ``pi0``) on ``demos`` and save it to ``out``.
+
+    Args:
+        kind: ``openvla`` or ``pi0``.
+        demos: A demos folder.
+        out: The checkpoint folder (created).
+        steps: Optimiser steps (the cosine schedule's length).
+        max_seconds: Stop earlier when this much wall time has passed.
+        batch_size: Rows per step.
+        lr: Peak learning rate (default: the kind's).
+        seed: Seeds torch, numpy and the batch order.
+        threads: torch threads (1 on a shared machine).
+        progress: Called with (step, steps, loss) after each step.
+        options: The kind's model options (sizes, horizon).
+
+    Returns:
+        The checkpoint's card.
+    """
+    import importlib
+
+    from policy.stack import import_model_stack
+
+    if kind not in KINDS:
+        raise ValueError(f"unknown baseline {kind!r}; choose one of {', '.join(KINDS)}")
+    if steps < 1 or batch_size < 1:
+        raise ValueError("steps and batch_size must be at least 1")
+    torch, _ = import_model_stack(f"the {kind} baseline")
+    torch.set_num_threads(max(1, threads))
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    data = demo_arrays(demos)
+    module, name = KINDS[kind]
+    cls = getattr(importlib.import_module(module), name)
+    model: Trainable = cls.from_demos(data, seed=seed, **(options or {}))
+    peak = lr if lr is not None else float(cls.default_lr)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=peak, weight_decay=0.01)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(data))
+    cursor = 0
+    history: list[tuple[int, float]] = []
+    started = time.perf_counter()
+    warmup = max(1, steps // 20)
+    done = 0
+    for step in range(steps):
+        if cursor + batch_size > len(order):
+            order, cursor = rng.permutation(len(data)), 0
+        rows = order[cursor : cursor + batch_size]
+        cursor += batch_size
+        for group in opt.param_groups:
+            group["lr"] = _lr(step, steps, peak, warmup)
+        loss = model.loss(rows)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        value = float(loss.detach())
+        history.append((step, value))
+        done = step + 1
+        if progress is not None:
+            progress(done, steps, value)
+        if max_seconds is not None and time.perf_counter() - started > max_seconds:
+            break
+    seconds = time.perf_counter() - started
+    path = Path(out)
+    path.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    tail = [v for _, v in history[-max(1, len(history) // 10) :]]
+    card = {
+        "kind": f"medvla-e2e-{kind}",
+        "policy": cls.policy_id,
+        "spec": data.card["spec"],
+        "demos": {
+            "path": str(demos),
+            "episodes": data.card["episodes"],
+            "steps": len(data),
+            "seeds": data.card["seeds"],
+        },
+        "image_size": int(data.images.shape[2]),
+        "control": data.card["control"],
+        "training": {
+            "steps_planned": steps,
+            "steps_done": done,
+            "stopped_early": done < steps,
+            "batch_size": batch_size,
+            "peak_lr": peak,
+            "seed": seed,
+            "threads": threads,
+            "seconds": round(seconds, 2),
+            "samples_seen": done * batch_size,
+            "epochs": round(done * batch_size / len(data), 2),
+            "loss_first": history[0][1],
+            "loss_last_tenth_mean": float(np.mean(tail)),
+            "loss_curve": history[:: max(1, len(history) // 200)],
+        },
+        "options": dict(options or {}),
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+    }
+    write_card(path, card)
+    return card
+
+
+def load_policy(kind: str, directory: str | os.PathLike[str], **options: Any) -> Any:
+    """Load a trained baseline from its checkpoint folder as a low-level policy."""
+    import importlib
+
+    if kind not in KINDS:
+        raise ValueError(f"unknown baseline {kind!r}; choose one of {', '.join(KINDS)}")
+    module, name = KINDS[kind]
+    return getattr(importlib.import_module(module), name).load(Path(directory), **options)
