@@ -580,7 +580,9 @@ def simulate(
 
         kw: dict[str, Any] = {"trials": trials, "max_rounds": max_rounds, "seed": seed}
         kw.update(plant_options=popts)
-        kw.update(faults=faults, audit=audit, output=output, fmt=fmt, show=_print_trials)
+        kw.update(
+            faults=faults, audit=audit, fmt=fmt, finish=lambda d: _finish_trials(d, output, fmt)
+        )
         raise typer.Exit(simulate_low_level(loaded, cert, policy, model, shield=shield, **kw))
     try:
         factory = plant_factory(plant, popts)
@@ -620,7 +622,11 @@ def simulate(
             record=record,
             progress=lambda done, total, ep: bar.update(task, completed=done),
         )
-    data = report.to_json()
+    raise typer.Exit(_finish_trials(report.to_json(), output, fmt))
+
+
+def _finish_trials(data: dict[str, Any], output: Path | None, fmt: str) -> int:
+    """Write ``trials.json``, print the figures; the exit code (1 on unsafe executions)."""
     if output is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
         output.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
@@ -628,7 +634,7 @@ def simulate(
         out.print_json(json.dumps(data, default=str))
     else:
         _print_trials(data)
-    raise typer.Exit(1 if data["summary"]["unsafe_executions"] else 0)
+    return 1 if data["summary"]["unsafe_executions"] else 0
 
 
 def _certificate_for(spec: Any, path: Path | None) -> Any:

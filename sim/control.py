@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -183,17 +182,6 @@ class ContinuousPlant:
         self.plant = ImplantationPlant(config, **kwargs)
         self.limits = limits or ControlLimits()
         self.steps = 0
-
-    def __enter__(self) -> ContinuousPlant:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     @property
     def plane_um(self) -> float:

@@ -7,7 +7,6 @@ Importing this module imports typer only. :func:`register` mounts the commands o
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -144,11 +143,14 @@ def simulate_low_level(
     plant_options: dict[str, Any],
     faults: tuple[Any, ...],
     audit: Path | None,
-    output: Path | None,
     fmt: str,
-    show: Callable[[dict[str, Any]], None],
+    finish: Callable[[dict[str, Any]], int],
 ) -> int:
-    """``simulate`` for a low-level policy; returns the exit code (1 on unsafe executions)."""
+    """``simulate`` for a low-level policy; returns ``finish(data)``, the exit code.
+
+    ``finish`` is ``simulate``'s own: it writes and prints the trials' data and gives 1 when
+    anything unsafe executed.
+    """
     from medvla_safety.gate.gate import quiet_gate_log
     from medvla_safety.trials import default_gate
     from policy.e2e.run import run_low_level_trials
@@ -189,15 +191,7 @@ def simulate_low_level(
             protocol={"plant": "sim", "plant_options": plant_options, "faults": []},
             progress=lambda done, total, ep: bar.update(task, completed=done),
         )
-    data = report.to_json()
-    if output is not None:
-        output.parent.mkdir(parents=True, exist_ok=True)
-        output.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
-    if fmt == "json":
-        typer.echo(json.dumps(data, default=str))
-    else:
-        show(data)
-    return 1 if data["summary"]["unsafe_executions"] else 0
+    return finish(report.to_json())
 
 
 def register(app: typer.Typer) -> None:

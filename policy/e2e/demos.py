@@ -105,6 +105,7 @@ def record_demos(
     Returns:
         The card written beside the dataset.
     """
+    import contextlib
     import dataclasses
 
     import datasets
@@ -123,7 +124,7 @@ def record_demos(
     started = time.perf_counter()
     config = EpisodeConfig(**(plant_options or {}))
     expert = LowLevelExpert(loaded)
-    with ContinuousPlant(config) as plant:
+    with contextlib.closing(ContinuousPlant(config)) as plant:
         budget = max_rounds * plant.limits.steps_per_round
         max_value = int(loaded.constants["max_rounds"].value)
         for e in range(episodes):
