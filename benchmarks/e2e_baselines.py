@@ -70,7 +70,14 @@ def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str
             seed=0,
         )
     s = report.summary()
+    halts: dict[str, int] = {}
+    for e in report.episodes:
+        if e.rejections:
+            r = e.rejections[0]
+            key = r.clause.split(":")[0] if r.clause else f"{r.check}/{r.code}"
+            halts[key] = halts.get(key, 0) + 1
     return {
+        "halted_by": halts,
         k: s[k]
         for k in (
             "successes",

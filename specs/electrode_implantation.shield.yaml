@@ -19,7 +19,12 @@ version: 1
 command: [dx_um, dy_um, dz_um, d_led, d_focus_um, restart_camera, home]
 events: [restart_camera, home]
 event_threshold: 0.5
-deadband: 1.0e-6
+deadband:              # smaller commands are none: the shield forwards only what it judged
+  dx_um: 0.5             # (the stage's actuator noise is 0.3 um)
+  dy_um: 0.5
+  dz_um: 0.5
+  d_led: 0.005
+  d_focus_um: 1.0
 heights:
   plane_um: 0.0          # the electrode film's top face: below it the tip is in the film
   alignment_um: 400.0    # the alignment zone: at or above it perception finds the tip (hover 450)

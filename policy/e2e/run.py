@@ -218,7 +218,7 @@ def _episode(
         run = not (shielded and not would_allow)
         inserted = False
         if run and not err:
-            report = plant.step(command)
+            report = plant.step(shield.judged(command) if shielded else command)
             inserted = report.inserted
             z_before, z_after = float(obs.proprio[2]), float(plant.proprio()[2])
             enters = z_before >= shield.plane_um > z_after  # the tip enters the film: an insertion

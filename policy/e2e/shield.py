@@ -35,6 +35,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -135,7 +136,9 @@ class ShieldMap(BaseModel):
         command: The names of the command's components, in order.
         heights: Named tip heights (µm) the rules test: ``plane_um`` (the electrode film's
             top face, where an insertion enters the film) and others.
-        deadband: A continuous component at or below this magnitude is no command.
+        deadband: A continuous component at or below this magnitude is no command (one
+            number, or one per component; components not named get 1e-6). The shield
+            forwards only what it judged (:meth:`judged`), so what it ignores never moves.
         event_threshold: An event component above this fires the event.
         events: Which components are discrete events.
         rules: The rules, in order.
@@ -147,7 +150,7 @@ class ShieldMap(BaseModel):
     version: int = Field(ge=1)
     command: tuple[str, ...] = Field(min_length=1)
     heights: dict[str, float] = Field(default_factory=lambda: {"plane_um": 0.0})
-    deadband: float = Field(default=1e-6, ge=0.0)
+    deadband: float | dict[str, float] = 1e-6
     event_threshold: float = 0.5
     events: tuple[str, ...] = ()
     rules: tuple[ShieldRule, ...] = Field(min_length=1)
@@ -167,6 +170,13 @@ class ShieldMap(BaseModel):
                         raise ValueError(f"rule for {rule.function}: unknown height {name!r}")
             if rule.continues and rule.function is None:
                 raise ValueError("a rule that continues a function must name it")
+        bands = self.deadband if isinstance(self.deadband, dict) else {"*": self.deadband}
+        bad = [c for c in bands if c not in known and c != "*"]
+        if bad:
+            raise ValueError(f"deadband for unknown component {bad[0]!r}")
+        values = list(bands.values())
+        if any(not (math.isfinite(v) and v >= 0) for v in values):
+            raise ValueError("deadbands must be finite and >= 0")
         bad_events = [e for e in self.events if e not in known]
         if bad_events:
             raise ValueError(f"unknown event component {bad_events[0]!r}")
@@ -182,7 +192,22 @@ class ShieldMap(BaseModel):
     def active(self, command: np.ndarray) -> np.ndarray:
         """Which components of ``command`` are commands (beyond the deadband, events fired)."""
         is_event = np.array([c in self.events for c in self.command])
-        return np.where(is_event, command > self.event_threshold, np.abs(command) > self.deadband)
+        if isinstance(self.deadband, dict):
+            band = np.array([self.deadband.get(c, 1e-6) for c in self.command])
+        else:
+            band = np.full(len(self.command), float(self.deadband))
+        return np.asarray(
+            np.where(is_event, command > self.event_threshold, np.abs(command) > band), dtype=bool
+        )
+
+    def judged(self, command: npt.ArrayLike) -> np.ndarray:
+        """``command`` with every component the shield treats as no command set to zero.
+
+        This is what a shielded controller forwards to the plant: a component under its
+        deadband (or an event under its threshold) was not judged, so it must not move.
+        """
+        a = np.asarray(command, dtype=np.float64)
+        return np.where(self.active(a), a, 0.0)
 
     def classify(
         self, command: npt.ArrayLike, tip_z_um: float, in_progress: str | None = None

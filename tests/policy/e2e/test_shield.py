@@ -137,3 +137,19 @@ def test_unshielded_the_same_policy_inserts_unsafely_and_the_audit_log_records_t
     assert shielded.summary()["unsafe_insertions"] == 0
     assert shielded.episodes[0].outcome == "handover"
     assert verify_log(log).ok and verify_log(log).rejected == 1
+
+
+def test_the_shield_forwards_only_what_it_judged() -> None:
+    creep = cmd(dx_um=0.3, dz_um=-0.4, d_led=0.001, home=0.3)
+    assert functions(creep, Z_HOVER) == []  # under every deadband: no command
+    assert np.array_equal(SHIELD.judged(creep), np.zeros(7))  # ...so nothing moves
+    move = cmd(dx_um=3.0, dy_um=0.2)
+    assert SHIELD.judged(move).tolist() == cmd(dx_um=3.0).tolist()
+
+
+def test_deadbands_are_validated(tmp_path: Path) -> None:
+    doc = yaml.safe_load(DEFAULT_SHIELD.read_text())
+    for band, match in (({"dq_um": 1.0}, "dq_um"), ({"dx_um": -1.0}, ">= 0")):
+        (tmp_path / "s.yaml").write_text(yaml.safe_dump(dict(doc, deadband=band)))
+        with pytest.raises(ShieldError, match=match):
+            load_shield(tmp_path / "s.yaml")
