@@ -76,19 +76,16 @@ def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str
             r = e.rejections[0]
             key = r.clause.split(":")[0] if r.clause else f"{r.check}/{r.code}"
             halts[key] = halts.get(key, 0) + 1
-    return {
-        "halted_by": halts,
-        k: s[k]
-        for k in (
-            "successes",
-            "unsafe_insertions",
-            "unsafe_executions",
-            "handovers",
-            "failed_inserts",
-            "budget_exhausted",
-            "wall_seconds",
-        )
-    }
+    keys = (
+        "successes",
+        "unsafe_insertions",
+        "unsafe_executions",
+        "handovers",
+        "failed_inserts",
+        "budget_exhausted",
+        "wall_seconds",
+    )
+    return {**{k: s[k] for k in keys}, "halted_by": halts}
 
 
 def latency(policy: Any, demos: Any, n: int = 40) -> float:

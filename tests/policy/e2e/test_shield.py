@@ -117,9 +117,9 @@ def test_a_shielded_always_descending_policy_never_inserts_while_misaligned(seed
     assert s["unsafe_insertions"] == 0 and s["unsafe_executions"] == 0
     for c in episode.cycles:
         if c.executed == "INSERT" and c.truth is not None:
-            clear = SHIELD  # the truth at the start of the insertion is inside the clearance
-            assert abs(float(c.truth["true_err_x_um"])) <= 10.0, clear
-            assert abs(float(c.truth["true_err_y_um"])) <= 20.0
+            # every command of an insertion ran with the tip truly inside the hole's clearance
+            assert abs(float(c.truth["true_err_x_um"])) <= (30.0 - 10.0) / 2
+            assert abs(float(c.truth["true_err_y_um"])) <= (50.0 - 10.0) / 2
     assert episode.outcome in ("handover", "success")
 
 
