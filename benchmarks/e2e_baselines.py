@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from medvla_safety.gate.gate import quiet_gate_log
+from medvla_safety.gate import quiet_gate_log
 from medvla_safety.loop import initial_controlled
 from medvla_safety.spec import load_spec
 from medvla_safety.trials import default_gate

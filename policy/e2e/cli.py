@@ -151,7 +151,7 @@ def simulate_low_level(
     ``finish`` is ``simulate``'s own: it writes and prints the trials' data and gives 1 when
     anything unsafe executed.
     """
-    from medvla_safety.gate.gate import quiet_gate_log
+    from medvla_safety.gate import quiet_gate_log
     from medvla_safety.trials import default_gate
     from policy.e2e.run import run_low_level_trials
     from policy.e2e.shield import ShieldError, load_shield

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from medvla_safety.gate.gate import Reason
+from medvla_safety.gate import Check, Reason
 from medvla_safety.gate.proposal import format_triplet
 from medvla_safety.loop import Cycle, Episode, ExecutionResult, initial_controlled, violated
 from medvla_safety.trials import TrialsReport
@@ -116,7 +116,7 @@ def run_low_level_trials(
     per_round = plant.limits.steps_per_round
     budget = max_rounds * per_round
     report = TrialsReport(
-        {"id": spec.id, "version": spec.version, "sha256": spec.sha256},
+        spec.ref,
         dict(policy or {"id": low.id, "options": {}}),
         {
             "trials": trials,
@@ -130,6 +130,7 @@ def run_low_level_trials(
             "step_budget": budget,
             **dict(protocol or {}),
         },
+        spec.task.goal,
     )
     start = time.perf_counter()
     try:
@@ -193,7 +194,9 @@ def _episode(
         for m in matches:
             raw = _raw(m, command)
             if m.function is None:
-                reason = Reason("shield", "unmapped-command", m.reason)
+                # a command that amounts to no function the spec allows is outside its
+                # action space (check 1), as an unknown function name is
+                reason = Reason(Check.ACTION_SPACE, "unmapped-command", f"shield: {m.reason}")
                 d: Any = (
                     gate.reject(state, reason, raw) if shielded else _Passed(False, None, (reason,))
                 )

@@ -82,7 +82,7 @@ class AlwaysDescend:
 
 
 def run(seeds: list[int], shielded: bool, audit: Path | None = None):  # type: ignore[no-untyped-def]
-    from medvla_safety.gate.gate import quiet_gate_log
+    from medvla_safety.gate import quiet_gate_log
     from medvla_safety.spec import load_spec
     from medvla_safety.trials import default_gate
     from policy.e2e.run import run_low_level_trials
