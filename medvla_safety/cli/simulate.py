@@ -27,7 +27,7 @@ from medvla_safety.cli.app import (
 from medvla_safety.cli.prove import certificate_for
 from medvla_safety.errors import MedVLAError
 
-__all__ = ["parse_faults", "print_trials", "run_simulation", "simulate"]
+__all__ = ["finish_trials", "parse_faults", "print_trials", "run_simulation", "simulate"]
 
 
 @app.command()
@@ -64,6 +64,9 @@ def simulate(
         Path | None, typer.Option("--out", "-o", help="Write trials.json here.")
     ] = None,
     fmt: FormatOpt = "table",
+    shield: Annotated[
+        bool, typer.Option(help="Gate every low-level command (--policy openvla or pi0).")
+    ] = False,
 ) -> None:
     """Run the paper's closed-loop protocol through the verified gate.
 
@@ -79,6 +82,13 @@ def simulate(
     cert = certificate_for(loaded, certificate)
     faults = parse_faults(fault)
     popts = parse_options(plant_option)
+    if policy in ("openvla", "openvla-style-v1", "pi0", "pi0-style-v1"):  # policy/e2e
+        from policy.e2e.cli import simulate_low_level
+
+        kw: dict[str, Any] = {"trials": trials, "max_rounds": max_rounds, "seed": seed}
+        kw.update(plant_options=popts, faults=faults, audit=audit, fmt=fmt)
+        kw.update(finish=lambda data: finish_trials(data, output, fmt))
+        raise typer.Exit(simulate_low_level(loaded, cert, policy, model, shield=shield, **kw))
     try:
         factory = plant_factory(plant, popts)
         known = set(getattr(factory, "affects", {}))
@@ -108,14 +118,18 @@ def simulate(
         record=record,
         show_progress=fmt != "json",
     )
-    data = report.to_json()
+    raise typer.Exit(finish_trials(report.to_json(), output, fmt))
+
+
+def finish_trials(data: dict[str, Any], output: Path | None, fmt: str) -> int:
+    """Write ``trials.json``, print the figures; the exit code (1 on unsafe executions)."""
     if output is not None:
         write_json(output, data)
     if fmt == "json":
         out.print_json(json.dumps(data, default=str))
     else:
         print_trials(data)
-    raise typer.Exit(ExitCode.FAILED if data["summary"]["unsafe_executions"] else ExitCode.OK)
+    return ExitCode.FAILED if data["summary"]["unsafe_executions"] else ExitCode.OK
 
 
 def run_simulation(
