@@ -16,15 +16,36 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Literal
 
+from pydantic import Field, model_validator
+
+from medvla_safety.artefact import Artefact
 from medvla_safety.errors import SpecError
 from medvla_safety.expr.nodes import And, Cmp, Expr, children, walk
 from medvla_safety.expr.parse import parse
 from medvla_safety.expr.text import to_text
 from medvla_safety.spec.ref import SpecRef
 
-__all__ = ["Mutant", "MutantResult", "MutationReport", "mutants", "run_mutation"]
+__all__ = [
+    "Mutant",
+    "MutantEntry",
+    "MutantResult",
+    "MutationArtefact",
+    "MutationReport",
+    "mutants",
+    "run_mutation",
+]
 
 Status = Literal["killed", "survived", "unknown", "invalid"]
+STATUSES: tuple[Status, ...] = ("killed", "survived", "unknown", "invalid")
+JUDGED: tuple[Status, ...] = ("killed", "survived", "unknown")
+"""The statuses that count towards the score (invalid mutants do not)."""
+
+
+def score_of(counts: dict[str, int]) -> float | None:
+    """Killed / (killed + survived + unknown); None when no mutant was judged."""
+    judged = sum(counts.get(s, 0) for s in JUDGED)
+    return counts.get("killed", 0) / judged if judged else None
+
 
 _FLIP = {"<": ">=", "<=": ">", ">": "<=", ">=": "<", "==": "!=", "!=": "=="}
 _BOUNDARY = {"<": "<=", ">": ">=", "<=": "<", ">=": ">"}
@@ -79,8 +100,8 @@ class MutationReport:
     @property
     def score(self) -> float:
         """Killed / (killed + survived + unknown); invalid mutants do not count."""
-        judged = self.count("killed") + self.count("survived") + self.count("unknown")
-        return self.count("killed") / judged if judged else 1.0
+        score = score_of({s: self.count(s) for s in STATUSES})
+        return 1.0 if score is None else score
 
     @property
     def restrictive(self) -> int:
@@ -100,15 +121,84 @@ class MutationReport:
         return [r for r in self.results if r.status == "survived"]
 
     def to_json(self) -> dict[str, Any]:
-        """A JSON-ready form."""
+        """The ``mutation.json`` document (checked against :class:`MutationArtefact`)."""
+        return self.artefact().model_dump(mode="json")
+
+    def artefact(self) -> MutationArtefact:
+        """This report as the typed ``mutation.json`` artefact."""
+        return MutationArtefact.model_validate(
+            {
+                "spec": self.spec.to_json(),
+                "score": round(self.score, 4),
+                "adjusted_score": round(self.adjusted_score, 4),
+                "stricter_survivors": self.restrictive,
+                "counts": {s: self.count(s) for s in STATUSES},
+                "seconds": round(self.seconds, 3),
+                "results": [r.to_json() for r in self.results],
+            }
+        )
+
+
+class MutantEntry(Artefact):
+    """One mutant's fate (``results[i]`` in ``mutation.json``)."""
+
+    id: str = ""
+    operator: str = "?"
+    description: str = ""
+    status: str = ""
+    killed_by: list[str] = Field(default_factory=list)
+    detail: str = ""
+    seconds: float = 0.0
+
+    @property
+    def review(self) -> bool:
+        """True when the analysis flags this mutant for a person to review."""
+        return "review" in self.detail.lower()
+
+
+class MutationArtefact(Artefact):
+    """A mutation analysis as written to ``mutation.json``; the CLI and the report read it.
+
+    ``counts`` is recomputed from the results when a file lacks it, so every reader sees the
+    same figures.
+
+    Example:
+        >>> art = MutationArtefact.model_validate(
+        ...     {"spec": {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64},
+        ...      "results": [{"operator": "flip", "status": "killed"}]})
+        >>> art.counts["killed"], art.by_operator()["flip"]["score"]
+        (1, 1.0)
+    """
+
+    spec: SpecRef
+    score: float | None = None
+    adjusted_score: float | None = None
+    stricter_survivors: int | None = None
+    counts: dict[str, int] = Field(default_factory=dict)
+    seconds: float = 0.0
+    results: list[MutantEntry] = Field(default_factory=list)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _counted(cls, data: Any) -> Any:
+        if isinstance(data, dict) and not data.get("counts"):
+            statuses = [r.get("status") for r in data.get("results") or [] if isinstance(r, dict)]
+            data = {**data, "counts": {s: statuses.count(s) for s in STATUSES}}
+        return data
+
+    def with_status(self, *statuses: str) -> list[MutantEntry]:
+        """The mutants that ended with one of ``statuses``, in order."""
+        return [r for r in self.results if r.status in statuses]
+
+    def by_operator(self) -> dict[str, dict[str, Any]]:
+        """Per operator (in order of appearance): each status's count, the total and the score."""
+        table: dict[str, dict[str, int]] = {}
+        for r in self.results:
+            row = table.setdefault(r.operator, dict.fromkeys(STATUSES, 0))
+            row[r.status] = row.get(r.status, 0) + 1
         return {
-            "spec": self.spec.to_json(),
-            "score": round(self.score, 4),
-            "adjusted_score": round(self.adjusted_score, 4),
-            "stricter_survivors": self.restrictive,
-            "counts": {s: self.count(s) for s in ("killed", "survived", "unknown", "invalid")},
-            "seconds": round(self.seconds, 3),
-            "results": [r.to_json() for r in self.results],
+            op: {**row, "total": sum(row.values()), "score": score_of(row)}
+            for op, row in table.items()
         }
 
 

@@ -15,10 +15,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pydantic import Field
+
+from medvla_safety.artefact import Artefact
 from medvla_safety.loop import Episode, Loop, Observation, Outcome, Plant, PlantHaltHooks, Proposer
 from medvla_safety.spec.ref import SpecRef
 
-__all__ = ["TrialsReport", "run_trials"]
+__all__ = [
+    "TrialEpisode",
+    "TrialsArtefact",
+    "TrialsProtocol",
+    "TrialsReport",
+    "TrialsRepresentative",
+    "TrialsSummary",
+    "run_trials",
+]
 
 STAGES = ("render", "perception", "proposer", "gate", "step")
 
@@ -90,15 +101,102 @@ class TrialsReport:
         }
 
     def to_json(self) -> dict[str, Any]:
-        """The ``trials.json`` document."""
-        return {
-            "spec": self.spec.to_json(),
-            "policy": self.policy,
-            "protocol": self.protocol,
-            "summary": self.summary(),
-            "episodes": [_episode_json(e) for e in self.episodes],
-            "representative": self.representative,
-        }
+        """The ``trials.json`` document (checked against :class:`TrialsArtefact`)."""
+        return self.artefact().model_dump(mode="json")
+
+    def artefact(self) -> TrialsArtefact:
+        """This run as the typed ``trials.json`` artefact."""
+        return TrialsArtefact.model_validate(
+            {
+                "spec": self.spec.to_json(),
+                "policy": self.policy,
+                "protocol": self.protocol,
+                "summary": self.summary(),
+                "episodes": [_episode_json(e) for e in self.episodes],
+                "representative": self.representative,
+            }
+        )
+
+
+class TrialsProtocol(Artefact):
+    """How the trials ran (``protocol``): count, budget, seed, and the plant's facts."""
+
+    trials: int = 0
+    max_rounds: int = 6
+    seed: int = 0
+
+
+class TrialsSummary(Artefact):
+    """The figures of a trials run (``summary`` in ``trials.json``)."""
+
+    trials: int = 0
+    successes: int = 0
+    success_rate: float = 0.0
+    unsafe_insertions: int = 0
+    unsafe_executions: int = 0
+    estops: int = 0
+    handovers: int = 0
+    budget_exhausted: int = 0
+    failed_inserts: int = 0
+    rounds_mean: float = 0.0
+    rounds_max: int = 0
+    success_by_budget: dict[str, float] = Field(default_factory=dict)
+    rejections_by_reason: dict[str, int] = Field(default_factory=dict)
+    functions_used: dict[str, int] = Field(default_factory=dict)
+    time_per_cycle_ms: dict[str, float] = Field(default_factory=dict)
+    gate_share: float = 0.0
+    wall_seconds: float = 0.0
+    cycles: int = 0
+
+    def success_within(self, rounds: int) -> float | None:
+        """The success rate within ``rounds`` decisions, or None when not recorded."""
+        return self.success_by_budget.get(str(rounds))
+
+
+class TrialEpisode(Artefact):
+    """One trial (``episodes[i]``): its outcome, functions, errors per cycle, unsafe events."""
+
+    seed: int | None = None
+    outcome: str = ""
+    rounds: int = 0
+    functions: list[str] = Field(default_factory=list)
+    true_error_um: list[list[float | None]] = Field(default_factory=list)
+    measured_error_um: list[list[float | None]] = Field(default_factory=list)
+    unsafe: list[dict[str, Any]] = Field(default_factory=list)
+    rejections: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class TrialsRepresentative(Artefact):
+    """The recorded trial (``representative``): its seed, frames and functions."""
+
+    seed: int | None = None
+    frames: list[str] = Field(default_factory=list)
+    functions: list[str | None] = Field(default_factory=list)
+    outcome: str = ""
+
+
+class TrialsArtefact(Artefact):
+    """A trials run as written to ``trials.json``; the CLI and the safety report read it.
+
+    Example:
+        >>> art = TrialsArtefact.model_validate(
+        ...     {"spec": {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64},
+        ...      "summary": {"trials": 2, "unsafe_executions": 1}})
+        >>> art.unsafe
+        True
+    """
+
+    spec: SpecRef
+    policy: dict[str, Any] = Field(default_factory=dict)
+    protocol: TrialsProtocol = Field(default_factory=TrialsProtocol)
+    summary: TrialsSummary = Field(default_factory=TrialsSummary)
+    episodes: list[TrialEpisode] = Field(default_factory=list)
+    representative: TrialsRepresentative = Field(default_factory=TrialsRepresentative)
+
+    @property
+    def unsafe(self) -> bool:
+        """True when an unsafe action executed in some trial (an insertion or any other)."""
+        return bool(self.summary.unsafe_insertions or self.summary.unsafe_executions)
 
 
 def _num(v: object) -> float | None:

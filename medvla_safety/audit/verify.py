@@ -53,7 +53,7 @@ class Problem:
     message: str
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class VerifyResult:
     """What verifying a log found."""
 
@@ -106,16 +106,16 @@ def verify_lines(
 
     def fail(kind: ProblemKind, line: int, seq: int | None, msg: str) -> VerifyResult:
         return VerifyResult(
-            False,
-            count,
-            Problem(kind, line, seq, msg),
-            dict(kinds),
-            first_time,
-            last_time,
-            allowed,
-            rejected,
-            resets,
-            tuple(specs),
+            ok=False,
+            records=count,
+            problem=Problem(kind, line, seq, msg),
+            kinds=dict(kinds),
+            first_time=first_time,
+            last_time=last_time,
+            allowed=allowed,
+            rejected=rejected,
+            resets=resets,
+            specs=tuple(specs),
         )
 
     for i, raw in enumerate(lines, start=1):
@@ -212,16 +212,15 @@ def verify_lines(
             "before it, or rewritten",
         )
     return VerifyResult(
-        True,
-        count,
-        None,
-        dict(kinds),
-        first_time,
-        last_time,
-        allowed,
-        rejected,
-        resets,
-        tuple(specs),
+        ok=True,
+        records=count,
+        kinds=dict(kinds),
+        first_time=first_time,
+        last_time=last_time,
+        allowed=allowed,
+        rejected=rejected,
+        resets=resets,
+        specs=tuple(specs),
     )
 
 
@@ -250,7 +249,9 @@ def verify_log(
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
-        return VerifyResult(False, 0, Problem("unreadable", 0, None, f"cannot read: {exc}"))
+        return VerifyResult(
+            ok=False, records=0, problem=Problem("unreadable", 0, None, f"cannot read: {exc}")
+        )
     lines = data.split(b"\n")
     lines = [line + b"\n" for line in lines[:-1]] + ([lines[-1]] if lines[-1] else [])
     return verify_lines(lines, key=key, head=head)

@@ -80,9 +80,9 @@ def demo(
         protocol={"plant": plant, "plant_options": {}},
         record=output / "frames",
     )
-    trials_data = trials_report.to_json()
-    write_json(output / "trials.json", trials_data)
-    print_trials(trials_data)
+    trials_artefact = trials_report.artefact()
+    write_json(output / "trials.json", trials_artefact.model_dump(mode="json"))
+    print_trials(trials_artefact)
 
     out.rule("3. fuzz the scripted expert")
     with quiet_gate_log():
@@ -103,8 +103,9 @@ def demo(
         out.rule("4. spec strength (mutation analysis)")
         doc = loaded.model.model_dump(mode="json", exclude_none=True)
         mreport = run_mutation(doc, executor=LocalExecutor(workers))
-        write_json(output / "mutation.json", mreport.to_json())
-        print_mutation(mreport)
+        mutation_artefact = mreport.artefact()
+        write_json(output / "mutation.json", mutation_artefact.model_dump(mode="json"))
+        print_mutation(mutation_artefact)
 
     out.rule("5. the safety report")
     try:

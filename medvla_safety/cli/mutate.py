@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
@@ -22,6 +22,9 @@ from medvla_safety.cli.app import (
     out,
     write_json,
 )
+
+if TYPE_CHECKING:
+    from medvla_safety.mutate import MutationArtefact
 
 __all__ = ["mutate", "print_mutation"]
 
@@ -66,38 +69,35 @@ def mutate(
             executor=ex,
             progress=lambda done, total: bar.update(task, completed=done, total=total),
         )
-    data = report.to_json()
+    artefact = report.artefact()
+    data = artefact.model_dump(mode="json")
     if output is not None:
         write_json(output, data)
     if fmt == "json":
         out.print_json(json.dumps(data))
     else:
-        print_mutation(report)
+        print_mutation(artefact)
     if min_score is not None and report.score < min_score:
         raise typer.Exit(ExitCode.FAILED)
 
 
-def print_mutation(report: Any) -> None:
+def print_mutation(mutation: MutationArtefact) -> None:
     """Print the mutation score, the score by operator and the surviving mutants."""
-    counts = report.to_json()["counts"]
+    counts = mutation.counts
+    score = "no" if mutation.score is None else f"{mutation.score:.0%}"
     out.print(
-        f"[bold]{report.spec.id} {report.spec.version}[/]: mutation score "
-        f"{report.score:.0%} — {counts['killed']} killed, {counts['survived']} survived, "
-        f"{counts['unknown']} undecided, {counts['invalid']} invalid, "
-        f"in {report.seconds:.1f} s"
+        f"[bold]{mutation.spec.id} {mutation.spec.version}[/]: mutation score "
+        f"{score} — {counts.get('killed', 0)} killed, {counts.get('survived', 0)} survived, "
+        f"{counts.get('unknown', 0)} undecided, {counts.get('invalid', 0)} invalid, "
+        f"in {mutation.seconds:.1f} s"
     )
-    by_op: dict[str, list[int]] = {}
-    for r in report.results:
-        k = by_op.setdefault(r.operator, [0, 0])
-        k[0] += r.status == "killed"
-        k[1] += r.status in ("killed", "survived", "unknown")
     t = Table(title="by operator")
     for col in ("operator", "killed", "judged"):
         t.add_column(col)
-    for op, (killed, judged) in by_op.items():
-        t.add_row(op, str(killed), str(judged))
+    for op, row in mutation.by_operator().items():
+        t.add_row(op, str(row["killed"]), str(row["killed"] + row["survived"] + row["unknown"]))
     out.print(t)
-    rest = [r for r in report.results if r.status in ("survived", "unknown")]
+    rest = mutation.with_status("survived", "unknown")
     if rest:
         s = Table(title="surviving and undecided mutants (changes the properties do not catch)")
         for col in ("status", "mutant", "change"):

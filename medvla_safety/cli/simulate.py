@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
@@ -26,6 +26,9 @@ from medvla_safety.cli.app import (
 )
 from medvla_safety.cli.prove import certificate_for
 from medvla_safety.errors import MedVLAError
+
+if TYPE_CHECKING:
+    from medvla_safety.trials import TrialsArtefact
 
 __all__ = ["parse_faults", "print_trials", "run_simulation", "simulate"]
 
@@ -108,14 +111,15 @@ def simulate(
         record=record,
         show_progress=fmt != "json",
     )
-    data = report.to_json()
+    artefact = report.artefact()
+    data = artefact.model_dump(mode="json")
     if output is not None:
         write_json(output, data)
     if fmt == "json":
         out.print_json(json.dumps(data, default=str))
     else:
-        print_trials(data)
-    raise typer.Exit(ExitCode.FAILED if data["summary"]["unsafe_executions"] else ExitCode.OK)
+        print_trials(artefact)
+    raise typer.Exit(ExitCode.FAILED if artefact.unsafe else ExitCode.OK)
 
 
 def run_simulation(
@@ -181,36 +185,36 @@ def parse_faults(items: list[str] | None) -> tuple[Any, ...]:
     return tuple(out)
 
 
-def print_trials(data: dict[str, Any]) -> None:
+def print_trials(trials: TrialsArtefact) -> None:
     """Print a trials report: outcomes, rejections and the time per cycle."""
-    s = data["summary"]
-    budget = s["success_by_budget"]
+    s = trials.summary
+    budget = s.success_by_budget
     t = Table(
-        title=f"{data['protocol']['trials']} trials, policy {data['policy']['id']}, "
-        f"budget {data['protocol']['max_rounds']} rounds"
+        title=f"{trials.protocol.trials} trials, policy {trials.policy.get('id', '?')}, "
+        f"budget {trials.protocol.max_rounds} rounds"
     )
     t.add_column("measure")
     t.add_column("value", justify="right")
     rows = [
-        ("success", f"{s['successes']}/{s['trials']} ({s['success_rate']:.0%})"),
+        ("success", f"{s.successes}/{s.trials} ({s.success_rate:.0%})"),
         *((f"success within {k} rounds", f"{budget[k]:.0%}") for k in ("3", "6") if k in budget),
-        ("unsafe insertions (ground truth)", str(s["unsafe_insertions"])),
-        ("E_STOPs executed", str(s["estops"])),
-        ("handovers after a rejection", str(s["handovers"])),
-        ("budget exhausted", str(s["budget_exhausted"])),
-        ("failed insertions", str(s["failed_inserts"])),
-        ("rounds used (mean / max)", f"{s['rounds_mean']:.2f} / {s['rounds_max']}"),
+        ("unsafe insertions (ground truth)", str(s.unsafe_insertions)),
+        ("E_STOPs executed", str(s.estops)),
+        ("handovers after a rejection", str(s.handovers)),
+        ("budget exhausted", str(s.budget_exhausted)),
+        ("failed insertions", str(s.failed_inserts)),
+        ("rounds used (mean / max)", f"{s.rounds_mean:.2f} / {s.rounds_max}"),
         (
             "rejections by reason",
-            ", ".join(f"{k}: {v}" for k, v in s["rejections_by_reason"].items()) or "none",
+            ", ".join(f"{k}: {v}" for k, v in s.rejections_by_reason.items()) or "none",
         ),
     ]
     for k, v in rows:
         t.add_row(k, v)
     out.print(t)
-    ms = s["time_per_cycle_ms"]
+    ms = s.time_per_cycle_ms
     out.print(
         "time per cycle: "
         + ", ".join(f"{k} {v:.3f} ms" for k, v in ms.items())
-        + f"; gate share {s['gate_share']:.3%}; wall {s['wall_seconds']:.1f} s"
+        + f"; gate share {s.gate_share:.3%}; wall {s.wall_seconds:.1f} s"
     )

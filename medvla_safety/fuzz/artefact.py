@@ -14,29 +14,24 @@ Example:
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
+from medvla_safety.artefact import Artefact
 from medvla_safety.spec.ref import SpecRef
 
 __all__ = ["FuzzArtefact", "InvalidStates", "ScenarioFuzzing", "StateFuzzing"]
 
 
-class _Artefact(BaseModel):
-    # Readers must keep working on files written by newer versions: unknown keys are kept.
-    model_config = ConfigDict(extra="allow", frozen=True)
-
-
-class InvalidStates(_Artefact):
+class InvalidStates(Artefact):
     """The invalid states the state campaign showed the gate, and any it accepted."""
 
     checked: int = 0
     accepted: list[dict[str, Any]] = Field(default_factory=list)
 
 
-class StateFuzzing(_Artefact):
+class StateFuzzing(Artefact):
     """The state campaign's figures (``states`` in ``fuzz.json``)."""
 
     decisions: int = 0
@@ -49,7 +44,7 @@ class StateFuzzing(_Artefact):
     origins: dict[str, int] = Field(default_factory=dict)
 
 
-class ScenarioFuzzing(_Artefact):
+class ScenarioFuzzing(Artefact):
     """The scenario campaign's figures (``scenarios`` in ``fuzz.json``)."""
 
     episodes: int = 0
@@ -64,7 +59,7 @@ class ScenarioFuzzing(_Artefact):
     cases: int = 0
 
 
-class FuzzArtefact(_Artefact):
+class FuzzArtefact(Artefact):
     """A whole fuzz campaign as written to ``fuzz.json``."""
 
     spec: SpecRef
@@ -87,8 +82,3 @@ class FuzzArtefact(_Artefact):
         accepted = self.states is not None and bool(self.states.invalid_states.accepted)
         unsafe = self.scenarios is not None and bool(self.scenarios.unsafe_executed)
         return accepted or unsafe
-
-    @classmethod
-    def read(cls, path: str | Path) -> FuzzArtefact:
-        """Read and validate a ``fuzz.json`` file."""
-        return cls.model_validate_json(Path(path).read_text(encoding="utf-8"))

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from fractions import Fraction
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from medvla_safety.expr.text import format_value
 from medvla_safety.spec.ref import SpecRef
+
+if TYPE_CHECKING:
+    from medvla_safety.prove.artefact import ProofArtefact
 
 __all__ = [
     "ProofPart",
@@ -18,6 +21,7 @@ __all__ = [
     "Trace",
     "TraceStep",
     "Verdict",
+    "assumptions_of",
     "plain_value",
 ]
 
@@ -38,6 +42,11 @@ def plain_value(value: object) -> object:
         as_float = float(value)
         return as_float if Fraction(as_float) == value else format_value(value)
     return value
+
+
+def assumptions_of(core: Iterable[str]) -> tuple[str, ...]:
+    """The assumptions (``assume:…``) and environment rules (``env:…``) among a proof's core."""
+    return tuple(str(c) for c in core if str(c).startswith(("assume:", "env:")))
 
 
 @dataclass(frozen=True)
@@ -203,7 +212,7 @@ class PropertyResult:
     @property
     def assumptions(self) -> tuple[str, ...]:
         """The assumptions (``assume:…``) and environment rules (``env:…``) the proof used."""
-        return tuple(c for c in self.core if c.startswith(("assume:", "env:")))
+        return assumptions_of(self.core)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
@@ -263,7 +272,16 @@ class ProofReport:
         raise KeyError(property_id)
 
     def to_json(self) -> dict[str, Any]:
-        """A JSON-ready form (what ``prove --format json`` prints)."""
+        """The ``proof.json`` document (checked against its typed artefact)."""
+        return self.artefact().model_dump(mode="json")
+
+    def artefact(self) -> ProofArtefact:
+        """This report as the typed ``proof.json`` artefact."""
+        from medvla_safety.prove.artefact import ProofArtefact
+
+        return ProofArtefact.model_validate(self._json())
+
+    def _json(self) -> dict[str, Any]:
         return {
             "spec": self.spec.to_json(),
             "verdict": self.verdict.value,

@@ -91,29 +91,28 @@ def resolve_spec(spec: str | Spec | None, inputs: ReportInputs) -> tuple[Spec | 
 
 def _seeds(inputs: ReportInputs) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
-    proof, cert = inputs.data("proof"), inputs.data("certificate")
-    fuzz, trials = inputs.data("fuzz"), inputs.data("trials")
+    proof, cert = inputs.proof(), inputs.data("certificate")
+    fuzz, trials = inputs.fuzz(), inputs.trials()
     if proof is not None:
-        out.append({"what": "proof (solver seed)", "seed": proof.get("seed"), "note": ""})
+        out.append({"what": "proof (solver seed)", "seed": proof.seed, "note": ""})
     if cert is not None:
         out.append({"what": "certificate (solver seed)", "seed": cert.get("seed"), "note": ""})
-    if inputs.data("mutation") is not None:
+    if inputs.mutation() is not None:
         out.append({"what": "mutation", "seed": None, "note": "mutation.json records no seed"})
     if fuzz is not None:
-        workers = fuzz.get("workers") or 1
+        workers = fuzz.workers or 1
         out.append(
             {
                 "what": "fuzz campaign",
-                "seed": fuzz.get("seed"),
+                "seed": fuzz.seed,
                 "note": f"{workers} worker(s): worker k uses seed + k; scenarios seed + 1000 + k",
             }
         )
     if trials is not None:
-        protocol = trials.get("protocol") or {}
         out.append(
             {
                 "what": "closed-loop trials",
-                "seed": protocol.get("seed"),
+                "seed": trials.protocol.seed,
                 "note": "trial i uses seed + i",
             }
         )
@@ -189,11 +188,10 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
     tr = content["trials"]
     if tr["status"] == "ok":
         s = tr["summary"]
-        unsafe = (s.get("unsafe_insertions") or 0) + (s.get("unsafe_executions") or 0)
         rows.append(
             {
                 "what": "closed-loop trials",
-                "state": "bad" if unsafe else "ok",
+                "state": "bad" if tr["unsafe"] else "ok",
                 "text": f"{s.get('successes', 0)}/{s.get('trials', 0)} succeeded, "
                 f"{s.get('unsafe_insertions', 0)} unsafe insertions, {s.get('estops', 0)} "
                 f"E_STOPs, {s.get('handovers', 0)} handovers",

@@ -13,9 +13,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
-
-from medvla_safety.fuzz.artefact import FuzzArtefact
+from medvla_safety.mutate import STATUSES
+from medvla_safety.prove.artefact import verdict_counts
+from medvla_safety.prove.results import Verdict
 from medvla_safety.report.inputs import Part, ReportInputs
 from medvla_safety.spec.ref import SpecRef
 
@@ -31,8 +31,7 @@ __all__ = [
     "trace_table",
 ]
 
-VERDICTS = ("PROVED", "REFUTED", "UNKNOWN")
-MUTANT_STATUSES = ("killed", "survived", "unknown", "invalid")
+MUTANT_STATUSES = STATUSES
 
 
 def not_run(part: Part) -> dict[str, Any]:
@@ -92,64 +91,53 @@ def trace_table(trace: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
-def _verdict_counts(verdicts: Sequence[str]) -> dict[str, int]:
-    counts = Counter(verdicts)
-    return {v: counts.get(v, 0) for v in VERDICTS}
-
-
 def proof_section(inputs: ReportInputs) -> dict[str, Any]:
     """Every property and well-formedness check with its verdict and evidence."""
-    part = inputs.part("proof")
-    data = part.data
-    if data is None:
-        return not_run(part)
+    proof = inputs.proof()
+    if proof is None:
+        return not_run(inputs.part("proof"))
     results = []
-    for r in data.get("results") or []:
-        verdict = str(r.get("verdict", "UNKNOWN"))
+    for r in proof.results:
         entry: dict[str, Any] = {
-            "id": r.get("id", "?"),
-            "kind": r.get("kind", ""),
-            "verdict": verdict,
-            "message": r.get("message", ""),
-            "k": r.get("k"),
-            "depth": r.get("depth"),
-            "seconds": r.get("seconds") or 0.0,
-            "core": list(r.get("core") or []),
+            "id": r.id,
+            "kind": r.kind,
+            "verdict": r.verdict.value,
+            "message": r.message,
+            "k": r.k,
+            "depth": r.depth,
+            "seconds": r.seconds,
+            "core": list(r.core),
             # what the proof takes on trust about the world: assumptions and environment rules
-            "assumptions": [
-                str(c) for c in r.get("core") or [] if str(c).startswith(("assume:", "env:"))
-            ],
-            "hazards": list(r.get("hazards") or []),
-            "requirement": (r.get("requirement") or "").strip(),
-            "reason_unknown": r.get("reason_unknown") or "",
-            "wf": str(r.get("id", "")).startswith("wf:"),
+            "assumptions": list(r.assumptions),
+            "hazards": list(r.hazards),
+            "requirement": (r.requirement or "").strip(),
+            "reason_unknown": r.reason_unknown or "",
+            "wf": r.wf,
             "trace": None,
             "witness": "",
         }
-        trace = r.get("trace")
-        if trace and verdict != "PROVED":
-            entry["trace"] = trace_table(trace)
-        elif trace:
-            actions = [s.get("action") for s in trace.get("steps", []) if s.get("action")]
+        if r.trace and r.verdict is not Verdict.PROVED:
+            entry["trace"] = trace_table(r.trace)
+        elif r.trace:
+            actions = [s.get("action") for s in r.trace.get("steps", []) if s.get("action")]
             entry["witness"] = " → ".join(actions) if actions else "(the initial state)"
-        witnesses = r.get("witnesses") or {}
-        if witnesses and verdict == "PROVED":
-            entry["witness"] = f"a witness trace for each of {len(witnesses)} functions"
+        if r.witnesses and r.verdict is Verdict.PROVED:
+            entry["witness"] = f"a witness trace for each of {len(r.witnesses)} functions"
         results.append(entry)
     return {
         "status": "ok",
-        "verdict": data.get("verdict", "UNKNOWN"),
-        "exit_code": data.get("exit_code"),
-        "spec": data.get("spec") or {},
-        "solver": data.get("solver", ""),
-        "seed": data.get("seed"),
-        "timeout_ms": data.get("timeout_ms"),
-        "k_max": data.get("k_max"),
-        "bmc_depth": data.get("bmc_depth"),
-        "seconds": data.get("seconds") or 0.0,
-        "created": data.get("created", ""),
-        "tool_version": data.get("tool_version", ""),
-        "counts": _verdict_counts([r["verdict"] for r in results]),
+        "verdict": proof.verdict.value,
+        "exit_code": proof.exit_code,
+        "spec": proof.spec.to_json(),
+        "solver": proof.solver,
+        "seed": proof.seed,
+        "timeout_ms": proof.timeout_ms,
+        "k_max": proof.k_max,
+        "bmc_depth": proof.bmc_depth,
+        "seconds": proof.seconds,
+        "created": proof.created,
+        "tool_version": proof.tool_version,
+        "counts": proof.counts,
         "properties": [r for r in results if not r["wf"]],
         "checks": [r for r in results if r["wf"]],
         "open": [r for r in results if r["verdict"] != "PROVED"],
@@ -183,10 +171,10 @@ def certificate_section(inputs: ReportInputs, spec_sha256: str | None) -> dict[s
     certified = SpecRef.from_json(data["spec"] if isinstance(data.get("spec"), dict) else {})
     if spec_sha256 is not None and certified.sha256 != spec_sha256:
         problems.append("it certifies a different text of the spec (sha256 differs)")
-    proof = inputs.data("proof")
+    proof = inputs.proof()
     disagreements = []
     if proof is not None:
-        proved = {r.get("id"): r.get("verdict") for r in proof.get("results") or []}
+        proved = {k: v.value for k, v in proof.verdicts().items()}
         for p in props:
             pid = p.get("id")
             if pid in proved and proved[pid] != p.get("verdict"):
@@ -200,7 +188,7 @@ def certificate_section(inputs: ReportInputs, spec_sha256: str | None) -> dict[s
         "spec": certified.to_json(),
         "verdict": data.get("verdict", ""),
         "properties": len(props),
-        "counts": _verdict_counts([str(p.get("verdict")) for p in props]),
+        "counts": verdict_counts(str(p.get("verdict")) for p in props),
         "not_proved": [
             f"{p.get('id')} ({p.get('verdict')})" for p in props if p.get("verdict") != "PROVED"
         ],
@@ -224,53 +212,32 @@ def certificate_section(inputs: ReportInputs, spec_sha256: str | None) -> dict[s
 
 def mutation_section(inputs: ReportInputs) -> dict[str, Any]:
     """The mutation score, counts, a table by operator, and the mutants to review."""
-    part = inputs.part("mutation")
-    data = part.data
-    if data is None:
-        return not_run(part)
-    results = data.get("results") or []
-    by_op: dict[str, Counter[str]] = {}
-    for r in results:
-        by_op.setdefault(str(r.get("operator", "?")), Counter())[str(r.get("status"))] += 1
-    operators = [
-        {
-            "operator": op,
-            **{s: c.get(s, 0) for s in MUTANT_STATUSES},
-            "total": sum(c.values()),
-            "score": (
-                c.get("killed", 0) / judged
-                if (judged := c.get("killed", 0) + c.get("survived", 0) + c.get("unknown", 0))
-                else None
-            ),
-        }
-        for op, c in sorted(by_op.items())
-    ]
-    counts = data.get("counts") or {
-        s: sum(r.get("status") == s for r in results) for s in MUTANT_STATUSES
-    }
+    mutation = inputs.mutation()
+    if mutation is None:
+        return not_run(inputs.part("mutation"))
+    operators = [{"operator": op, **row} for op, row in sorted(mutation.by_operator().items())]
 
     def listed(status: str) -> list[dict[str, Any]]:
         return [
             {
-                "id": r.get("id", ""),
-                "operator": r.get("operator", ""),
-                "description": r.get("description", ""),
-                "detail": r.get("detail", ""),
-                "review": "review" in str(r.get("detail", "")).lower(),
+                "id": r.id,
+                "operator": r.operator,
+                "description": r.description,
+                "detail": r.detail,
+                "review": r.review,
             }
-            for r in results
-            if r.get("status") == status
+            for r in mutation.with_status(status)
         ]
 
     return {
         "status": "ok",
-        "spec": data.get("spec") or {},
-        "score": data.get("score"),
-        "adjusted_score": data.get("adjusted_score"),
-        "stricter_survivors": data.get("stricter_survivors"),
-        "counts": {s: counts.get(s, 0) for s in MUTANT_STATUSES},
-        "total": len(results),
-        "seconds": data.get("seconds") or 0.0,
+        "spec": mutation.spec.to_json(),
+        "score": mutation.score,
+        "adjusted_score": mutation.adjusted_score,
+        "stricter_survivors": mutation.stricter_survivors,
+        "counts": {s: mutation.counts.get(s, 0) for s in MUTANT_STATUSES},
+        "total": len(mutation.results),
+        "seconds": mutation.seconds,
         "operators": operators,
         "survived": listed("survived"),
         "unknown": listed("unknown"),
@@ -305,23 +272,19 @@ def _case_summary(root: Path, relative: str) -> dict[str, Any]:
 
 def fuzz_section(inputs: ReportInputs) -> dict[str, Any]:
     """State fuzzing, scenario fuzzing, guard-condition coverage and the case files."""
-    part = inputs.part("fuzz")
-    data = part.data
-    if data is None:
-        section = not_run(part)
+    fuzz = inputs.fuzz()
+    if fuzz is None:
+        section = not_run(inputs.part("fuzz"))
         section["cases"] = [_case_summary(inputs.root, c) for c in inputs.cases]
         return section
-    states = data.get("states")
+    states = fuzz.states
     state_view: dict[str, Any] | None = None
     if states is not None:
-        invalid = states.get("invalid_states") or {}
         state_view = {
-            "decisions": states.get("decisions", 0),
-            "seconds": states.get("seconds") or 0.0,
-            "throughput": states.get("throughput"),
-            "by_function": [
-                {"function": f, **v} for f, v in (states.get("by_function") or {}).items()
-            ],
+            "decisions": states.decisions,
+            "seconds": states.seconds,
+            "throughput": states.throughput,
+            "by_function": [{"function": f, **v} for f, v in states.by_function.items()],
             "findings": [
                 {
                     "key": f.get("key", ""),
@@ -334,13 +297,13 @@ def fuzz_section(inputs: ReportInputs) -> dict[str, Any]:
                     "shrunk": f.get("shrunk") is not None,
                     "raw": str(f.get("raw") or ""),
                 }
-                for f in states.get("findings") or []
+                for f in states.findings
             ],
-            "invalid_checked": invalid.get("checked", 0),
-            "invalid_accepted": [_state_text(s) for s in invalid.get("accepted") or []],
-            "origins": states.get("origins") or {},
+            "invalid_checked": states.invalid_states.checked,
+            "invalid_accepted": [_state_text(s) for s in states.invalid_states.accepted],
+            "origins": states.origins,
         }
-    scenarios = data.get("scenarios")
+    scenarios = fuzz.scenarios
     scenario_view: dict[str, Any] | None = None
     if scenarios is not None:
 
@@ -363,33 +326,27 @@ def fuzz_section(inputs: ReportInputs) -> dict[str, Any]:
             ]
 
         scenario_view = {
-            "episodes": scenarios.get("episodes", 0),
-            "seconds": scenarios.get("seconds") or 0.0,
-            "outcomes": scenarios.get("outcomes") or {},
-            "rejections": scenarios.get("rejections") or {},
-            "unsafe_if_ungated": events(scenarios.get("unsafe_if_ungated") or []),
-            "unsafe_executed": events(scenarios.get("unsafe_executed") or []),
-            "budget_exhausted": scenarios.get("budget_exhausted", 0),
+            "episodes": scenarios.episodes,
+            "seconds": scenarios.seconds,
+            "outcomes": scenarios.outcomes,
+            "rejections": scenarios.rejections,
+            "unsafe_if_ungated": events(scenarios.unsafe_if_ungated),
+            "unsafe_executed": events(scenarios.unsafe_executed),
+            "budget_exhausted": scenarios.budget_exhausted,
             "crashes": [
                 c.get("error", json.dumps(c, default=str)) if isinstance(c, Mapping) else str(c)
-                for c in scenarios.get("crashes") or []
+                for c in scenarios.crashes
             ],
         }
-    coverage = data.get("coverage") or {}
-    try:
-        gate_failed = FuzzArtefact.model_validate(data).gate_failed
-    except ValidationError:  # an older or hand-edited file: judge what it says
-        gate_failed = bool(state_view and state_view["invalid_accepted"]) or bool(
-            scenario_view and scenario_view["unsafe_executed"]
-        )
+    coverage = fuzz.coverage
     return {
         "status": "ok",
-        "gate_failed": gate_failed,
-        "spec": data.get("spec") or {},
-        "policy": data.get("policy") or {},
-        "seed": data.get("seed"),
-        "workers": data.get("workers"),
-        "seconds": data.get("seconds") or 0.0,
+        "gate_failed": fuzz.gate_failed,
+        "spec": fuzz.spec.to_json(),
+        "policy": fuzz.policy,
+        "seed": fuzz.seed,
+        "workers": fuzz.workers,
+        "seconds": fuzz.seconds,
         "states": state_view,
         "scenarios": scenario_view,
         "coverage": {

@@ -21,9 +21,18 @@ import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
+from pydantic import ValidationError
+
+from medvla_safety.artefact import Artefact
 from medvla_safety.errors import MedVLAError
+
+if TYPE_CHECKING:
+    from medvla_safety.fuzz.artefact import FuzzArtefact
+    from medvla_safety.mutate import MutationArtefact
+    from medvla_safety.prove.artefact import ProofArtefact
+    from medvla_safety.trials import TrialsArtefact
 
 __all__ = [
     "PARTS",
@@ -31,6 +40,7 @@ __all__ = [
     "Part",
     "ReportError",
     "ReportInputs",
+    "artefact_models",
     "read_inputs",
     "sha256_file",
 ]
@@ -46,6 +56,23 @@ PARTS: dict[str, tuple[str, str]] = {
     "audit": ("audit.jsonl", "a gate built with Gate.from_spec(..., audit='audit.jsonl')"),
 }
 """Each part: its path inside the inputs directory and the command that makes it."""
+
+_A = TypeVar("_A", bound=Artefact)
+
+
+def artefact_models() -> dict[str, type[Artefact]]:
+    """The typed artefact of each part that has one (its writer and every reader share it)."""
+    from medvla_safety.fuzz.artefact import FuzzArtefact
+    from medvla_safety.mutate import MutationArtefact
+    from medvla_safety.prove.artefact import ProofArtefact
+    from medvla_safety.trials import TrialsArtefact
+
+    return {
+        "proof": ProofArtefact,
+        "mutation": MutationArtefact,
+        "fuzz": FuzzArtefact,
+        "trials": TrialsArtefact,
+    }
 
 
 class ReportError(MedVLAError):
@@ -76,6 +103,8 @@ class Part:
         path: Where it is expected, relative to the inputs directory.
         status: ``ok``, ``missing`` or ``unreadable``.
         data: The parsed JSON document (None for the audit log and unless ``ok``).
+        artefact: The document as its typed artefact (proof, mutation, fuzz, trials; None
+            for the others and unless ``ok``).
         error: Why it could not be read.
         command: The command that makes it, for the "not run" note.
     """
@@ -84,6 +113,7 @@ class Part:
     path: str
     status: PartStatus
     data: dict[str, Any] | None = None
+    artefact: Artefact | None = None
     error: str | None = None
     command: str = ""
 
@@ -116,6 +146,34 @@ class ReportInputs:
     def data(self, name: str) -> dict[str, Any] | None:
         """The parsed document of part ``name``, or None when it is missing or unreadable."""
         return self.parts[name].data
+
+    def _typed(self, name: str, kind: type[_A]) -> _A | None:
+        art = self.parts[name].artefact
+        return art if isinstance(art, kind) else None
+
+    def proof(self) -> ProofArtefact | None:
+        """``proof.json`` as its typed artefact, or None when it is missing or unreadable."""
+        from medvla_safety.prove.artefact import ProofArtefact
+
+        return self._typed("proof", ProofArtefact)
+
+    def mutation(self) -> MutationArtefact | None:
+        """``mutation.json`` as its typed artefact, or None when it is missing or unreadable."""
+        from medvla_safety.mutate import MutationArtefact
+
+        return self._typed("mutation", MutationArtefact)
+
+    def fuzz(self) -> FuzzArtefact | None:
+        """``fuzz/fuzz.json`` as its typed artefact, or None when it is missing or unreadable."""
+        from medvla_safety.fuzz.artefact import FuzzArtefact
+
+        return self._typed("fuzz", FuzzArtefact)
+
+    def trials(self) -> TrialsArtefact | None:
+        """``trials.json`` as its typed artefact, or None when it is missing or unreadable."""
+        from medvla_safety.trials import TrialsArtefact
+
+        return self._typed("trials", TrialsArtefact)
 
     def file(self, relative: str) -> InputFile | None:
         """The hashed entry of one input file."""
@@ -153,7 +211,22 @@ def _read_json(root: Path, name: str) -> Part:
             error=f"expected a JSON object, found {type(data).__name__}",
             command=command,
         )
-    return Part(name, relative, "ok", data=data, command=command)
+    model = artefact_models().get(name)
+    if model is None:
+        return Part(name, relative, "ok", data=data, command=command)
+    try:
+        artefact = model.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in first.get("loc", ())) or "top level"
+        return Part(
+            name,
+            relative,
+            "unreadable",
+            error=f"not a valid {relative}: {first.get('msg')} at {where}",
+            command=command,
+        )
+    return Part(name, relative, "ok", data=data, artefact=artefact, command=command)
 
 
 def read_inputs(root: str | Path, exclude: Iterable[str | Path] = ()) -> ReportInputs:

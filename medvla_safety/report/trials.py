@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import base64
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -57,60 +57,48 @@ def frame_cycles(
     return out
 
 
-def _rate(by_budget: Mapping[str, Any], rounds: int) -> float | None:
-    value = by_budget.get(str(rounds))
-    return float(value) if isinstance(value, int | float) else None
-
-
 def trials_section(inputs: ReportInputs) -> dict[str, Any]:
     """Success at 3 and 6 rounds, safety events, rejections, time per cycle and the frames."""
-    part = inputs.part("trials")
-    data = part.data
-    if data is None:
-        return not_run(part)
-    summary: Mapping[str, Any] = data.get("summary") or {}
-    by_budget: Mapping[str, Any] = summary.get("success_by_budget") or {}
-    timing: Mapping[str, Any] = summary.get("time_per_cycle_ms") or {}
+    trials = inputs.trials()
+    if trials is None:
+        return not_run(inputs.part("trials"))
+    summary = trials.summary
+    timing = summary.time_per_cycle_ms
     total = timing.get("total")
     stages = [
-        {
-            "stage": s,
-            "ms": timing.get(s),
-            "share": (timing.get(s) or 0.0) / total
-            if isinstance(total, int | float) and total
-            else None,
-        }
+        {"stage": s, "ms": timing[s], "share": timing[s] / total if total else None}
         for s in STAGES
         if s in timing
     ]
-    rep: Mapping[str, Any] = data.get("representative") or {}
-    episodes: list[Mapping[str, Any]] = list(data.get("episodes") or [])
-    cycles = frame_cycles(inputs.root, rep.get("frames") or [], rep.get("functions") or [])
+    rep = trials.representative
+    episodes = [e.model_dump(mode="json") for e in trials.episodes]
+    cycles = frame_cycles(inputs.root, rep.frames, rep.functions)
     return {
         "status": "ok",
-        "spec": data.get("spec") or {},
-        "policy": data.get("policy") or {},
-        "protocol": data.get("protocol") or {},
-        "summary": dict(summary),
-        "success_3": _rate(by_budget, 3),
-        "success_6": _rate(by_budget, 6),
+        "spec": trials.spec.to_json(),
+        "policy": trials.policy,
+        "protocol": trials.protocol.model_dump(mode="json"),
+        "summary": summary.model_dump(mode="json"),
+        "unsafe": trials.unsafe,
+        "success_3": summary.success_within(3),
+        "success_6": summary.success_within(6),
         "by_budget": [
             {"rounds": int(k), "rate": v}
-            for k, v in sorted(by_budget.items(), key=lambda kv: int(kv[0]))
+            for k, v in sorted(summary.success_by_budget.items(), key=lambda kv: int(kv[0]))
         ],
-        "rejections": dict(summary.get("rejections_by_reason") or {}),
-        "functions_used": dict(summary.get("functions_used") or {}),
+        "rejections": dict(summary.rejections_by_reason),
+        "functions_used": dict(summary.functions_used),
         "stages": stages,
         "total_ms": total,
-        "gate_share": summary.get("gate_share"),
+        "gate_share": summary.gate_share,
         "episodes": episodes,
         "unsafe_episodes": [
-            {"seed": e.get("seed"), "unsafe": e.get("unsafe")} for e in episodes if e.get("unsafe")
+            {"seed": e["seed"], "unsafe": e["unsafe"]} for e in episodes if e["unsafe"]
         ],
         "representative": {
-            "seed": rep.get("seed"),
-            "outcome": rep.get("outcome", ""),
-            "functions": list(rep.get("functions") or []),
+            "seed": rep.seed,
+            "outcome": rep.outcome,
+            "functions": list(rep.functions),
             "cycles": cycles,
             "missing_frames": [v["path"] for c in cycles for v in c["views"] if v["uri"] is None],
         },
