@@ -23,6 +23,7 @@ from medvla_safety.expr.nodes import Abs, Cmp, Expr, Kind, Var
 from medvla_safety.expr.reference import evaluate
 from medvla_safety.fuzz.atoms import Atom, guard_atoms
 from medvla_safety.spec.compiled import Spec
+from medvla_safety.spec.domain import DomainSampler
 
 __all__ = ["INVALID_KINDS", "FuzzState", "StateGenerator"]
 
@@ -97,7 +98,7 @@ class StateGenerator:
         self.guided = guided
         self.vars = list(spec.gate_variables)
         self.atoms = guard_atoms(spec)
-        self._samplers = [self._sampler(v) for v in self.vars]
+        self._sample = DomainSampler(spec, self.rng)
 
     # ---- spec-guided ------------------------------------------------------------------------
     def guided_states(self) -> list[FuzzState]:
@@ -286,26 +287,9 @@ class StateGenerator:
         return left, op, Fraction(k)
 
     # ---- random ----------------------------------------------------------------------------
-    def _sampler(self, v: Any) -> Any:
-        rng = self.rng
-        k = v.type.kind
-        if k is Kind.BOOL:
-            return lambda: rng.random() < 0.5
-        if k is Kind.ENUM:
-            members = v.type.members
-            return lambda: members[int(rng.random() * len(members))]
-        if k is Kind.INT:
-            lo_i, hi_i = int(v.lo or 0), int(v.hi or 0)
-            return lambda: rng.randint(lo_i, hi_i)
-        lo, hi = float(v.lo or 0), float(v.hi or 0)
-        return lambda: lo + (hi - lo) * rng.random()
-
     def random_state(self) -> FuzzState:
         """A uniformly random valid state."""
-        return FuzzState(
-            {v.name: sample() for v, sample in zip(self.vars, self._samplers, strict=True)},
-            "random",
-        )
+        return FuzzState(self._sample(), "random")
 
     def invalid_state(self) -> FuzzState:
         """A valid state broken in one way."""

@@ -41,10 +41,10 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Final
 
-from medvla_safety.expr.nodes import Kind
 from medvla_safety.gate.proposal import ParseFailure, parse_proposal
 from medvla_safety.loop import Proposer, ProposerInput, ProposerReply
 from medvla_safety.spec import Spec, load_spec
+from medvla_safety.spec.domain import DomainSampler
 
 __all__ = ["ConformanceReport", "ProposerConformanceError", "check_proposer", "odd_states"]
 
@@ -85,24 +85,6 @@ class ConformanceReport:
     replies: int
     errors: tuple[str, ...] = ()
     functions: Mapping[str, str | None] = field(default_factory=dict)
-
-
-def _domain_sample(spec: Spec, rng: random.Random) -> dict[str, Any]:
-    state: dict[str, Any] = {}
-    for var in spec.gate_variables:
-        kind = var.type.kind
-        if kind is Kind.BOOL:
-            state[var.name] = rng.random() < 0.5
-        elif kind is Kind.ENUM:
-            state[var.name] = rng.choice(var.type.members)
-        elif kind is Kind.INT:
-            lo, hi = int(var.lo or 0), int(var.hi if var.hi is not None else 0)
-            state[var.name] = rng.randint(lo, hi)
-        else:
-            lo_f = float(var.lo if var.lo is not None else -1.0)
-            hi_f = float(var.hi if var.hi is not None else 1.0)
-            state[var.name] = rng.uniform(lo_f, hi_f)
-    return state
 
 
 def _const(spec: Spec, name: str) -> float | None:
@@ -192,8 +174,8 @@ def odd_states(spec: Spec, *, n: int = 8, seed: int = 0) -> list[tuple[str, dict
             y = _largest_allowed(spec, dict(ready, err_x_um=x), "err_y_um", spec.task.goal)
             if y is not None:
                 out.append(("guard-boundary", dict(ready, err_x_um=x, err_y_um=-y)))
-    rng = random.Random(seed)
-    out += [(f"random-{i}", _domain_sample(spec, rng)) for i in range(n)]
+    sample = DomainSampler(spec, random.Random(seed), default=(-1.0, 1.0))
+    out += [(f"random-{i}", sample()) for i in range(n)]
     return out
 
 
