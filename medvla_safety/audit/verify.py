@@ -104,11 +104,11 @@ def verify_lines(
     last: dict[str, Any] | None = None
     seq: int | None = None
 
-    def fail(kind: ProblemKind, line: int, seq: int | None, msg: str) -> VerifyResult:
+    def result(problem: Problem | None) -> VerifyResult:
         return VerifyResult(
-            ok=False,
+            ok=problem is None,
             records=count,
-            problem=Problem(kind, line, seq, msg),
+            problem=problem,
             kinds=dict(kinds),
             first_time=first_time,
             last_time=last_time,
@@ -117,6 +117,9 @@ def verify_lines(
             resets=resets,
             specs=tuple(specs),
         )
+
+    def fail(kind: ProblemKind, line: int, seq: int | None, msg: str) -> VerifyResult:
+        return result(Problem(kind, line, seq, msg))
 
     for i, raw in enumerate(lines, start=1):
         torn = i == len(lines) and not raw.endswith(b"\n")
@@ -211,17 +214,7 @@ def verify_lines(
             f"no record has the expected head hash {head[:16]}…: the log was truncated "
             "before it, or rewritten",
         )
-    return VerifyResult(
-        ok=True,
-        records=count,
-        kinds=dict(kinds),
-        first_time=first_time,
-        last_time=last_time,
-        allowed=allowed,
-        rejected=rejected,
-        resets=resets,
-        specs=tuple(specs),
-    )
+    return result(None)
 
 
 def _is_int(value: object) -> bool:
