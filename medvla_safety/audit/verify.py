@@ -53,7 +53,7 @@ class Problem:
     message: str
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class VerifyResult:
     """What verifying a log found."""
 
@@ -104,19 +104,22 @@ def verify_lines(
     last: dict[str, Any] | None = None
     seq: int | None = None
 
-    def fail(kind: ProblemKind, line: int, seq: int | None, msg: str) -> VerifyResult:
+    def result(problem: Problem | None) -> VerifyResult:
         return VerifyResult(
-            False,
-            count,
-            Problem(kind, line, seq, msg),
-            dict(kinds),
-            first_time,
-            last_time,
-            allowed,
-            rejected,
-            resets,
-            tuple(specs),
+            ok=problem is None,
+            records=count,
+            problem=problem,
+            kinds=dict(kinds),
+            first_time=first_time,
+            last_time=last_time,
+            allowed=allowed,
+            rejected=rejected,
+            resets=resets,
+            specs=tuple(specs),
         )
+
+    def fail(kind: ProblemKind, line: int, seq: int | None, msg: str) -> VerifyResult:
+        return result(Problem(kind, line, seq, msg))
 
     for i, raw in enumerate(lines, start=1):
         torn = i == len(lines) and not raw.endswith(b"\n")
@@ -211,18 +214,7 @@ def verify_lines(
             f"no record has the expected head hash {head[:16]}…: the log was truncated "
             "before it, or rewritten",
         )
-    return VerifyResult(
-        True,
-        count,
-        None,
-        dict(kinds),
-        first_time,
-        last_time,
-        allowed,
-        rejected,
-        resets,
-        tuple(specs),
-    )
+    return result(None)
 
 
 def _is_int(value: object) -> bool:
@@ -250,7 +242,9 @@ def verify_log(
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
-        return VerifyResult(False, 0, Problem("unreadable", 0, None, f"cannot read: {exc}"))
+        return VerifyResult(
+            ok=False, records=0, problem=Problem("unreadable", 0, None, f"cannot read: {exc}")
+        )
     lines = data.split(b"\n")
     lines = [line + b"\n" for line in lines[:-1]] + ([lines[-1]] if lines[-1] else [])
     return verify_lines(lines, key=key, head=head)

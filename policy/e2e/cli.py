@@ -9,9 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+
+if TYPE_CHECKING:
+    from medvla_safety.trials import TrialsArtefact
 
 __all__ = [
     "LOW_LEVEL_POLICIES",
@@ -144,11 +147,11 @@ def simulate_low_level(
     faults: tuple[Any, ...],
     audit: Path | None,
     fmt: str,
-    finish: Callable[[dict[str, Any]], int],
+    finish: Callable[[TrialsArtefact], int],
 ) -> int:
-    """``simulate`` for a low-level policy; returns ``finish(data)``, the exit code.
+    """``simulate`` for a low-level policy; returns ``finish(artefact)``, the exit code.
 
-    ``finish`` is ``simulate``'s own: it writes and prints the trials' data and gives 1 when
+    ``finish`` is ``simulate``'s own: it writes and prints the trials' artefact and gives 1 when
     anything unsafe executed.
     """
     from medvla_safety.gate import quiet_gate_log
@@ -191,7 +194,7 @@ def simulate_low_level(
             protocol={"plant": "sim", "plant_options": plant_options, "faults": []},
             progress=lambda done, total, ep: bar.update(task, completed=done),
         )
-    return finish(report.to_json())
+    return finish(report.artefact())
 
 
 def register(app: typer.Typer) -> None:
