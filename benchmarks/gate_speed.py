@@ -98,7 +98,7 @@ def main() -> None:
         "range_initialized": True,
         "err_x_um": 1.0,
         "err_y_um": -2.0,
-        "rounds_used": 2,
+        "rounds_used": 0,  # the initial value: the gate owns the controlled variables
     }
     compiled = spec.compiled_guards["INSERT"]
     assert compiled(state) and hand_written(state)
@@ -119,10 +119,31 @@ def main() -> None:
         return now
 
     timed = {**state, "timestamp": now}
+    align = TRIPLET.replace("INSERT", "ALIGN_NEEDLE")
     gate = Gate.from_spec(spec, allow_unverified=True, clock=fixed_clock)
-    assert gate.check(timed, TRIPLET).allowed
     m = max(20_000, n // 10)
-    t_gate = median_single(lambda: gate.check(timed, TRIPLET), m)
+
+    def steady(g: Gate, count: int) -> float:
+        """Median of INSERT checks, each after an untimed ALIGN_NEEDLE in a fresh run.
+
+        The gate owns the controlled variables (INSERT passes once per run) and monitors the
+        transition rules between consecutive decisions, so each timed check is a second
+        decision, with the gate's own controlled values and the monitor running.
+        """
+        out = []
+        clock = time.perf_counter_ns
+        for _ in range(count):
+            g._runtime.restart()  # what restart() does, without its audit record and log line
+            g._latched = None
+            assert g.check(timed, align).allowed
+            second = {**timed, **g._runtime.values}
+            t0 = clock()
+            d = g.check(second, TRIPLET)
+            out.append(clock() - t0)
+            assert d.allowed
+        return statistics.median(out) / 1000
+
+    t_gate = steady(gate, m)
     print("\ngate.check (parse, validate, guard, decision), median of single calls:")
     print(f"  without audit           {t_gate:8.2f} us   (target <= 10)")
     with tempfile.TemporaryDirectory() as tmp:
@@ -130,7 +151,7 @@ def main() -> None:
             log = JsonlAuditLog(Path(tmp) / f"audit-{fsync}.jsonl", fsync=fsync)
             g = Gate.from_spec(spec, allow_unverified=True, clock=fixed_clock, audit=log)
             count = m if not fsync else 2_000
-            t = median_single(lambda g=g: g.check(timed, TRIPLET), count)
+            t = steady(g, count)
             label = "with audit, fsync     " if fsync else "with audit, flushed   "
             print(f"  {label}  {t:8.2f} us")
             g.close()

@@ -354,8 +354,9 @@ class Loop:
         from medvla_safety.gate.decision import Check, Reason
 
         perf = time.perf_counter
-        if self.gate.latched:
-            self.gate.reset(operator="loop", reason="new episode")
+        if self.gate.latched or not getattr(self.gate, "at_start", True):
+            # a new run: the gate's controlled variables back at the spec's initial values
+            self.gate.restart(operator="loop", reason="new episode")
         obs = self.plant.reset(seed=seed)
         controlled = dict(self.initial)
         functions = self.spec.function_names

@@ -62,9 +62,9 @@ def ready_state(**changes: Any) -> dict[str, Any]:
         "err_x_um": 1.0,
         "err_y_um": -2.0,
         "estop_latched": False,
-        "phase": "aligning",
-        "inserted": False,
-        "rounds_used": 2,
+        "phase": "preparing",  # the controlled variables at their initial values: a gate's
+        "inserted": False,  # first state (pass ``**gate.controlled`` for later ones)
+        "rounds_used": 0,
         "timestamp": time.time(),
     }
     state.update(changes)

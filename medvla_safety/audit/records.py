@@ -14,18 +14,110 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any, Final, Literal
 
 from medvla_safety.spec.ref import SpecRef
 
-__all__ = ["RECORD_KINDS", "RECORD_VERSION", "RecordKind", "decision_record", "reset_record"]
+__all__ = [
+    "MAX_ITEMS",
+    "MAX_TEXT",
+    "RECORD_KINDS",
+    "RECORD_VERSION",
+    "RecordKind",
+    "decision_record",
+    "render",
+    "reset_record",
+]
 
 RECORD_VERSION: Final = 1
 """The version of the record schema; a change to the fields below bumps it."""
 
 RecordKind = Literal["decision", "reset"]
 RECORD_KINDS: Final[tuple[RecordKind, ...]] = ("decision", "reset")
+
+
+MAX_TEXT: Final = 4096
+"""A recorded text (a state value, a repr) longer than this is stored truncated, with its hash."""
+MAX_ITEMS: Final = 64
+"""A recorded container keeps at most this many items (the rest are counted, not stored)."""
+_MAX_DEPTH: Final = 6
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest()
+
+
+def _clip(text: str, limit: int) -> str | dict[str, Any]:
+    if len(text) <= limit:
+        return text
+    return {"$truncated": text[:limit], "$length": len(text), "$sha256": _digest(text)}
+
+
+def _safe_repr(value: object, limit: int) -> dict[str, Any]:
+    try:
+        name = type(value).__name__
+    except Exception:  # pragma: no cover - type() of anything has a name
+        name = "?"
+    try:
+        text = repr(value)
+        if type(text) is not str:
+            raise TypeError("__repr__ returned a non-string")
+    except BaseException as exc:  # never let a lying object stop the record
+        if not isinstance(exc, Exception):
+            raise
+        return {"$unprintable": type(exc).__name__, "$type": name}
+    return {"$repr": _clip(text, limit), "$type": name}
+
+
+def render(value: object, limit: int = MAX_TEXT, depth: int = 0) -> Any:
+    """A JSON-ready, bounded rendering of ``value`` that never raises for what it is given.
+
+    Exact ``bool``/``int``/``float``/``str``/``None`` are kept (non-finite floats tagged, texts
+    over ``limit`` characters stored truncated with the full text's sha256 and length); plain
+    ``dict``/``list``/``tuple`` are rendered item by item, at most :data:`MAX_ITEMS` of them;
+    anything else (subclasses included, whose methods could lie or raise) is stored as its
+    ``repr`` and type, or as ``$unprintable`` when its ``repr`` raises.
+
+    Example:
+        >>> render({"x": float("nan"), "y": "a" * 5}, limit=3)["y"]["$length"]
+        5
+    """
+    t = type(value)
+    if value is None or t is bool or t is int:
+        if t is int and abs(value) > 10**60:  # type: ignore[arg-type]
+            return _safe_repr(value, limit)
+        return value
+    if t is float:
+        return value if math.isfinite(value) else {"$float": repr(value)}  # type: ignore[arg-type]
+    if t is str:
+        return _clip(value, limit)  # type: ignore[arg-type]
+    if depth >= _MAX_DEPTH:
+        return {"$type": t.__name__, "$depth": depth}
+    if t is dict:
+        items = list(value.items())  # type: ignore[attr-defined]
+        out: dict[str, Any] = {}
+        for k, v in items[:MAX_ITEMS]:
+            key = k if type(k) is str and len(k) <= 200 else _key(k)
+            out[key] = render(v, limit, depth + 1)
+        if len(items) > MAX_ITEMS:
+            out["$more"] = len(items) - MAX_ITEMS
+        return out
+    if t is list or t is tuple:
+        seq = list(value)  # type: ignore[call-overload]
+        rendered = [render(v, limit, depth + 1) for v in seq[:MAX_ITEMS]]
+        if len(seq) > MAX_ITEMS:
+            rendered.append({"$more": len(seq) - MAX_ITEMS})
+        return rendered
+    return _safe_repr(value, limit)
+
+
+def _key(key: object) -> str:
+    shown = _safe_repr(key, 200)
+    text = shown.get("$repr", shown.get("$unprintable", "?"))
+    return f"$key:{text if isinstance(text, str) else text['$truncated']}"
 
 
 def _header(kind: RecordKind, seq: int, time: float, spec: SpecRef) -> dict[str, Any]:
@@ -41,8 +133,13 @@ def decision_record(
     state: object,
     proposal: object,
     decision: Mapping[str, Any],
+    max_text: int = MAX_TEXT,
 ) -> dict[str, Any]:
     """The record of one gate decision, written before the decision is returned.
+
+    The state and the proposal are stored through :func:`render`: bounded (an over-long value
+    is stored truncated, with the full value's sha256) and safe (a value whose ``repr``
+    raises is recorded as unprintable), so every decision can be recorded.
 
     Args:
         seq: The decision's sequence number.
@@ -52,12 +149,13 @@ def decision_record(
         state: The state checked, as given.
         proposal: The proposal's raw text (or what was passed instead).
         decision: The decision's JSON form (``Decision.to_json()``).
+        max_text: The proposal's text is kept whole up to this many characters.
     """
     return {
         **_header("decision", seq, time, spec),
         "certificate": certificate,
-        "state": dict(state) if isinstance(state, Mapping) else state,
-        "proposal": proposal,
+        "state": render(state),
+        "proposal": render(proposal, max(max_text, MAX_TEXT)),
         "decision": dict(decision),
     }
 
@@ -70,11 +168,22 @@ def reset_record(
     operator: str,
     reason: str,
     cleared: Sequence[Mapping[str, Any]],
+    restart: bool = False,
+    controlled: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The record of an operator reset: who cleared the latch, why, and which reasons."""
-    return {
+    """The record of an operator reset: who cleared the latch, why, and which reasons.
+
+    ``restart`` marks a new run (the controlled variables back at their initial values);
+    ``controlled`` holds the gate's controlled variables after the reset, when given.
+    """
+    out = {
         **_header("reset", seq, time, spec),
         "operator": operator,
         "reason": reason,
         "cleared": [dict(r) for r in cleared],
     }
+    if restart:
+        out["restart"] = True
+    if controlled is not None:
+        out["controlled"] = render(dict(controlled))
+    return out

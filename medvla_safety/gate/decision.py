@@ -24,6 +24,8 @@ class Check(StrEnum):
     """Check 2a: the state is invalid (missing, mistyped, out of domain, stale)."""
     GUARD = "guard"
     """Check 2b: the function's precondition is false."""
+    ASSUMPTION = "assumption"
+    """The state breaks an environment rule or assumption of the spec the gate monitors."""
     LATCHED = "latched"
     """The gate is halted after a rejection, until an operator reset."""
     PROPOSER = "proposer"
@@ -90,6 +92,8 @@ class Decision:
         certificate_sha256: The proof certificate's hash (None for an unverified gate).
         halt: The halt protocol's steps, when this rejection ran it.
         time: When the decision was made (gate clock).
+        notes: For an allowed halt function in a state the gate could not accept: what was
+            wrong with the state (the halt protocol ran too).
     """
 
     allowed: bool
@@ -100,6 +104,7 @@ class Decision:
     certificate_sha256: str | None
     halt: tuple[HaltStep, ...] = ()
     time: float = 0.0
+    notes: tuple[Reason, ...] = ()
 
     @property
     def reason(self) -> str:
@@ -108,9 +113,12 @@ class Decision:
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form (as written to the audit log)."""
-        return {
+        out: dict[str, Any] = {
             "allowed": self.allowed,
             "function": self.function,
             "reasons": [r.to_json() for r in self.reasons],
             "halt": [{"step": h.step, "ok": h.ok, "detail": h.detail} for h in self.halt],
         }
+        if self.notes:
+            out["notes"] = [r.to_json() for r in self.notes]
+        return out

@@ -28,9 +28,11 @@ from typing import Any
 from medvla_safety.audit.log import AuditSink, JsonlAuditLog
 from medvla_safety.audit.records import decision_record, reset_record
 from medvla_safety.errors import AuditError, GateConfigError
+from medvla_safety.expr.nodes import Expr, Lit
 from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason
 from medvla_safety.gate.explain import GuardExplainer
 from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
+from medvla_safety.gate.monitor import Controlled, Monitor
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 from medvla_safety.gate.state import StateValidator
 from medvla_safety.spec.compiled import Spec
@@ -52,6 +54,32 @@ class _Runtime:
     clock: Callable[[], float]
     max_chars: int
     explainer: GuardExplainer
+    monitor: Monitor
+    halt_always: bool
+
+
+@dataclass(frozen=True, slots=True)
+class _Verdict:
+    """What the checks found: the function, the reasons, the state to record, the valid copy."""
+
+    function: str | None
+    reasons: tuple[Reason, ...]
+    state: object
+    valid: dict[str, Any] | None
+    notes: tuple[Reason, ...] = ()
+
+
+def _text(value: object) -> str:
+    """``str(value)``, or a note that it cannot be printed; never raises."""
+    try:
+        return str(value)[:2000]
+    except Exception:
+        return f"<unprintable {type(value).__name__}>"
+
+
+def _always_true(guard: Expr) -> bool:
+    """True when ``guard`` is the literal ``true`` (it holds in every state, read or not)."""
+    return isinstance(guard, Lit) and guard.value is True
 
 
 class Gate:
@@ -92,7 +120,14 @@ class Gate:
             clock=clock,
             max_chars=max_proposal_chars,
             explainer=GuardExplainer(spec),  # the reasons compiled now, not on a rejection
+            monitor=Monitor(spec),
+            halt_always=_always_true(spec.functions[spec.task.halt].guard),
         )
+        self._runtime = Controlled(spec)
+        resets = [a.label for a in spec.operator.values() if a.name == "reset"]
+        self._reset_label: str | None = resets[0] if resets else None
+        self._fresh = True
+        self._last_clock = -math.inf
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
         self._latched: tuple[Reason, ...] | None = None
@@ -107,6 +142,7 @@ class Gate:
         allow_unverified: bool = False,
         audit: AuditSink | str | os.PathLike[str] | None = None,
         fsync: bool = False,
+        audit_key: bytes | None = None,
         hooks: HaltHooks | None = None,
         clock: Callable[[], float] = time.time,
         max_state_age_s: float = DEFAULT_MAX_STATE_AGE_S,
@@ -125,6 +161,8 @@ class Gate:
             audit: An :class:`~medvla_safety.audit.AuditSink` or a path for a JSONL log.
                 None means decisions are not audited (logged as a warning).
             fsync: With a path for ``audit``: fsync after every record.
+            audit_key: With a path for ``audit``: the key that signs the log (at least 16
+                bytes, e.g. from :func:`~medvla_safety.audit.read_key`).
             hooks: The halt protocol's hooks (default: log only).
             clock: The clock states' timestamps are compared with.
             max_state_age_s: Older states are rejected as stale.
@@ -165,17 +203,23 @@ class Gate:
             )
             check_certificate(cert, loaded.ref, [p.id for p in loaded.properties])
             cert_hash = cert.content_sha256
+        for name, value in (("max_state_age_s", max_state_age_s), ("max_future_s", max_future_s)):
+            if type(value) not in (int, float) or not math.isfinite(value) or value < 0:
+                raise GateConfigError(f"{name} must be a finite, non-negative number")
+            if name == "max_state_age_s" and value == 0:
+                raise GateConfigError("max_state_age_s must be greater than 0")
+        if type(max_proposal_chars) is not int or max_proposal_chars <= 0:
+            raise GateConfigError("max_proposal_chars must be a positive int")
         sink: AuditSink | None
         if audit is None:
             log.warning("gate for %s has no audit log: decisions are not recorded", loaded.id)
             sink = None
         elif isinstance(audit, str | os.PathLike):
-            sink = JsonlAuditLog(audit, fsync=fsync)
+            sink = JsonlAuditLog(audit, fsync=fsync, key=audit_key)
+        elif audit_key is not None:
+            raise GateConfigError("audit_key needs a path for audit (a sink holds its own key)")
         else:
             sink = audit
-        for name, value in (("max_state_age_s", max_state_age_s), ("max_future_s", max_future_s)):
-            if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-                raise GateConfigError(f"{name} must be a finite, non-negative number")
         return cls(
             loaded,
             certificate_sha256=cert_hash,
@@ -209,8 +253,16 @@ class Gate:
         return self._rt.function_list
 
     def validate(self, state: object) -> Reason | None:
-        """None when ``state`` is valid now, else why not."""
-        problem = self._rt.validator.validate(state, self._rt.clock())
+        """None when ``state`` is valid now (fields, types, domains, age), else why not.
+
+        The controlled variables are not compared with the gate's run here (see :meth:`check`).
+        """
+        now, clock_problem = self._read_clock(advance=False)
+        snap, problem = self._rt.validator.snapshot(state)
+        if problem is None and snap is not None:
+            if clock_problem is not None:
+                return clock_problem
+            problem = self._rt.validator.check(snap, now)
         if problem is None:
             return None
         return Reason(Check.STATE, problem.code, problem.message)
@@ -223,9 +275,13 @@ class Gate:
         latch permits (E_STOP) for a latched gate.
         """
         try:
-            if self.validate(state) is not None:
+            now, clock_problem = self._read_clock(advance=False)
+            snap, problem = self._rt.validator.snapshot(state)
+            if problem is not None or snap is None or clock_problem is not None:
                 return frozenset()
-            out = frozenset(n for n, g in self._rt.guards.items() if g(state))
+            if self._rt.validator.check(snap, now) is not None:
+                return frozenset()
+            out = frozenset(n for n, g in self._rt.guards.items() if g(snap))
             if self._latched is not None:
                 out = out & {self.spec.task.halt}
             return out
@@ -237,6 +293,10 @@ class Gate:
     def check(self, state: Mapping[str, Any], proposal: str | Proposal) -> Decision:
         """Decide whether ``proposal`` may execute in ``state``.
 
+        ``state`` is read once, into a plain copy of exact values; everything after reads only
+        the copy. Its controlled variables must agree with the gate's own (the gate applies the
+        effects of what it allowed), and the spec's monitored assumptions must hold.
+
         Args:
             state: Every observed and controlled variable of the spec, plus ``timestamp``.
             proposal: The model's raw output, or a :class:`Proposal` (its raw text is parsed
@@ -247,42 +307,57 @@ class Gate:
         """
         with self._lock:
             self._seq += 1
+            self._fresh = False
             seq = self._seq
-            now = self._safe_clock()
-            function: str | None = None
-            raw: object = proposal
+            now, clock_problem = self._read_clock(advance=True)
+            raw: object = proposal.raw if isinstance(proposal, Proposal) else proposal
             try:
-                function, reasons = self._decide(state, proposal, latched=self._latched is not None)
-                if isinstance(proposal, Proposal):
-                    raw = proposal.raw
+                verdict = self._decide(
+                    state,
+                    proposal,
+                    now,
+                    clock_problem,
+                    latched=self._latched is not None,
+                    live=True,
+                )
             except Exception as exc:
                 log.exception("internal error in gate.check; rejecting")
-                reasons = (Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {exc}"),)
-            return self._finish(seq, now, function, reasons, state, raw)
+                reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {_text(exc)}")
+                verdict = _Verdict(None, (reason,), None, None)
+            return self._finish(seq, now, verdict, raw)
 
     def evaluate(
         self, state: Mapping[str, Any], proposal: str | Proposal, *, all_reasons: bool = True
     ) -> Decision:
         """Judge ``proposal`` as an unlatched gate would, without side effects.
 
-        No halt protocol, no latch, no audit record, sequence 0: for fuzzing and what-if
-        analysis, never for deciding what a robot executes (use :meth:`check`).
+        No halt protocol, no latch, no audit record, sequence 0, and the state's controlled
+        variables taken as given (no run is tracked, no assumption monitored): for fuzzing and
+        what-if analysis, never for deciding what a robot executes (use :meth:`check`).
         ``all_reasons=False`` stops at the first failing guard condition (faster).
         """
+        now, clock_problem = self._read_clock(advance=False)
         try:
-            function, reasons = self._decide(
-                state, proposal, latched=False, all_reasons=all_reasons
+            verdict = self._decide(
+                state,
+                proposal,
+                now,
+                clock_problem,
+                latched=False,
+                live=False,
+                all_reasons=all_reasons,
             )
         except Exception as exc:  # an internal failure is a rejection
-            function = None
-            reasons = (Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {exc}"),)
+            reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {_text(exc)}")
+            verdict = _Verdict(None, (reason,), None, None)
         return Decision(
-            allowed=not reasons,
-            function=function,
-            reasons=reasons,
+            allowed=not verdict.reasons,
+            function=verdict.function,
+            reasons=verdict.reasons,
             sequence=0,
             spec=self.spec.ref,
             certificate_sha256=self.certificate_sha256,
+            notes=verdict.notes,
         )
 
     def reject(self, state: Mapping[str, Any], reason: Reason, raw: object = "") -> Decision:
@@ -292,118 +367,192 @@ class Gate:
         """
         with self._lock:
             self._seq += 1
-            return self._finish(self._seq, self._safe_clock(), None, (reason,), state, raw)
+            self._fresh = False
+            now, clock_problem = self._read_clock(advance=True)
+            snap: dict[str, Any] | None = None
+            valid: dict[str, Any] | None = None
+            try:
+                snap, problem = self._rt.validator.snapshot(state)
+                if (
+                    snap is not None
+                    and problem is None
+                    and clock_problem is None
+                    and self._rt.validator.check(snap, now) is None
+                ):
+                    valid = snap
+            except Exception:  # the rejection stands; the state is recorded as unreadable
+                snap = None
+            verdict = _Verdict(None, (reason,), snap if snap is not None else state, valid)
+            return self._finish(self._seq, now, verdict, raw)
 
-    def _finish(
-        self,
-        seq: int,
-        now: float,
-        function: str | None,
-        reasons: tuple[Reason, ...],
-        state: object,
-        raw: object,
-    ) -> Decision:
-        allowed = not reasons
+    def _finish(self, seq: int, now: float, verdict: _Verdict, raw: object) -> Decision:
+        reasons = verdict.reasons
         halt: tuple[HaltStep, ...] = ()
-        if not allowed and self._latched is None:
-            halt = self._halt(reasons)
-            self._latched = reasons
+        interrupted: list[BaseException] = []
+        halt_fn = self.spec.task.halt
+        if self._latched is None and (reasons or verdict.notes):
+            # the latch is set before any hook runs: an interrupted hook cannot leave it clear
+            self._latched = reasons or verdict.notes
+            halt = run_halt(self.hooks, self._latched, interrupted)
         decision = Decision(
-            allowed=allowed,
-            function=function,
+            allowed=not reasons,
+            function=verdict.function,
             reasons=reasons,
             sequence=seq,
             spec=self.spec.ref,
             certificate_sha256=self.certificate_sha256,
             halt=halt,
             time=now,
+            notes=verdict.notes,
         )
-        return self._record(decision, state, raw)
+        decision = self._record(decision, verdict.state, raw, interrupted)
+        # the gate's run follows what was executed: the allowed function, else the halt
+        # function when the halt protocol ran, else nothing (the environment moved alone)
+        if decision.allowed:
+            assert decision.function is not None
+            if decision.function == halt_fn and self._latched is None:
+                self._latched = (Reason(Check.LATCHED, "halted", f"{halt_fn} was executed"),)
+            self._runtime.execute(decision.function, verdict.valid)
+        elif decision.halt:
+            self._runtime.execute(halt_fn, verdict.valid)
+        else:
+            self._runtime.stutter(verdict.valid)
+        if interrupted:
+            raise interrupted[0]
+        return decision
 
-    def _safe_clock(self) -> float:
+    def _read_clock(self, *, advance: bool) -> tuple[float, Reason | None]:
         try:
-            t = float(self._rt.clock())
-            return t if math.isfinite(t) else math.nan
-        except Exception:
-            return math.nan
+            t = self._rt.clock()
+            if type(t) is int:
+                t = float(t)
+        except Exception as exc:
+            return math.nan, Reason(Check.STATE, "bad-clock", f"the clock failed: {_text(exc)}")
+        if type(t) is not float or not math.isfinite(t):
+            shown = _text(t) if type(t) is float else type(t).__name__
+            return math.nan, Reason(
+                Check.STATE, "bad-clock", f"the clock read {shown}, not a finite float"
+            )
+        if t < self._last_clock:
+            return t, Reason(
+                Check.STATE,
+                "clock-backwards",
+                f"the clock went backwards ({t!r} after {self._last_clock!r})",
+            )
+        if advance:
+            self._last_clock = t
+        return t, None
 
     def _decide(
         self,
         state: Mapping[str, Any],
         proposal: str | Proposal,
+        now: float,
+        clock_problem: Reason | None,
         *,
         latched: bool,
+        live: bool,
         all_reasons: bool = True,
-    ) -> tuple[str | None, tuple[Reason, ...]]:
+    ) -> _Verdict:
         rt = self._rt
+        # the state, read once: everything below reads only the copy
+        snap, shape = rt.validator.snapshot(state)
+        problem: Reason | None = None
+        if shape is not None:
+            problem = Reason(Check.STATE, shape.code, shape.message)
+        elif clock_problem is not None:
+            problem = clock_problem
+        else:
+            assert snap is not None
+            found = rt.validator.check(snap, now)
+            if found is not None:
+                problem = Reason(Check.STATE, found.code, found.message)
+        recorded: object = snap if snap is not None else state
+        valid = snap if problem is None else None
         # check 1: the action space
         if isinstance(proposal, Proposal):
             parsed = parse_proposal(proposal.raw, rt.functions, max_chars=rt.max_chars)
             if isinstance(parsed, Proposal) and parsed.function != proposal.function:
-                return None, (
-                    Reason(
-                        Check.ACTION_SPACE,
-                        "inconsistent-proposal",
-                        f"the proposal says {proposal.function!r} but its raw text "
-                        f"names {parsed.function!r}",
-                    ),
+                reason = Reason(
+                    Check.ACTION_SPACE,
+                    "inconsistent-proposal",
+                    f"the proposal says {proposal.function!r} but its raw text "
+                    f"names {parsed.function!r}",
                 )
+                return _Verdict(None, (reason,), recorded, valid)
         else:
             parsed = parse_proposal(proposal, rt.functions, max_chars=rt.max_chars)
         if isinstance(parsed, ParseFailure):
-            return None, (Reason(Check.ACTION_SPACE, parsed.code, parsed.message),)
+            reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
+            return _Verdict(None, (reason,), recorded, valid)
         function = parsed.function
-        # check 2a: the state
-        now = rt.clock()
-        problem = rt.validator.validate(state, now)
-        if problem is not None:
-            return function, (Reason(Check.STATE, problem.code, problem.message),)
-        # the latch: after a rejection only the halt function passes, until an operator reset
         halt = self.spec.task.halt
-        if latched and function != halt:
-            return function, (
-                Reason(
-                    Check.LATCHED,
-                    "awaiting-reset",
-                    f"the gate is halted after a rejection; only {halt} is "
-                    "allowed until an operator reset",
-                ),
+        if live and problem is None and not (latched and function != halt):
+            # the run: the gate's own controlled variables, and the monitored assumptions
+            assert snap is not None
+            problem = self._runtime.compare(snap) or rt.monitor.check(
+                snap, self._runtime.mid, self._runtime.skip
             )
+            if problem is not None:
+                valid = None
+        # check 2a: the state (the halt function, when its guard is `true`, always passes)
+        if problem is not None:
+            if function == halt and rt.halt_always:
+                return _Verdict(function, (), recorded, None, (problem,))
+            return _Verdict(function, (problem,), recorded, None)
+        assert snap is not None
+        # the latch: after a rejection only the halt function passes, until an operator reset
+        if latched and function != halt:
+            reason = Reason(
+                Check.LATCHED,
+                "awaiting-reset",
+                f"the gate is halted after a rejection; only {halt} is "
+                "allowed until an operator reset",
+            )
+            return _Verdict(function, (reason,), snap, snap)
         # check 2b: the compiled guard
-        if rt.guards[function](state):
-            return function, ()
-        return function, rt.explainer.reasons(function, state, all_reasons)
+        if rt.guards[function](snap):
+            return _Verdict(function, (), snap, snap)
+        return _Verdict(function, rt.explainer.reasons(function, snap, all_reasons), snap, snap)
 
-    def _halt(self, reasons: tuple[Reason, ...]) -> tuple[HaltStep, ...]:
-        return run_halt(self.hooks, reasons)
-
-    def _record(self, decision: Decision, state: object, raw: object) -> Decision:
+    def _record(
+        self,
+        decision: Decision,
+        state: object,
+        raw: object,
+        interrupted: list[BaseException],
+    ) -> Decision:
         if self.audit is None:
             return decision
-        record = decision_record(
-            seq=decision.sequence,
-            time=decision.time,
-            spec=decision.spec,
-            certificate=decision.certificate_sha256,
-            state=state,
-            proposal=raw if not isinstance(raw, str) else raw[: 4 * self._rt.max_chars],
-            decision=decision.to_json(),
-        )
         try:
+            record = decision_record(
+                seq=decision.sequence,
+                time=decision.time,
+                spec=decision.spec,
+                certificate=decision.certificate_sha256,
+                state=state,
+                proposal=raw,
+                decision=decision.to_json(),
+                max_text=4 * self._rt.max_chars,
+            )
             self.audit.append(record)
             return decision
         except Exception as exc:
             log.critical("audit write failed (%s); rejecting", exc)
-            reasons = (*decision.reasons, Reason(Check.AUDIT, "write-failed", str(exc)))
+            reasons = (*decision.reasons, Reason(Check.AUDIT, "write-failed", _text(exc)))
             halt = decision.halt
             if self._latched is None or decision.allowed:
-                halt = self._halt(reasons)
                 self._latched = reasons
+                halt = run_halt(self.hooks, reasons, interrupted)
             return dataclasses.replace(decision, allowed=False, reasons=reasons, halt=halt)
 
     # ---- the operator -------------------------------------------------------------------
     def reset(self, *, operator: str, reason: str) -> int:
         """Clear the latch after a handover; recorded in the audit log.
+
+        The spec's operator ``reset`` action (when it has one) is applied to the gate's
+        controlled variables, and the next state is not judged against a transition rule (the
+        environment moved while the operator worked).
 
         Args:
             operator: Who resets (a non-empty name or id).
@@ -416,27 +565,66 @@ class Gate:
             GateConfigError: For an empty operator or reason.
             AuditError: When the reset cannot be recorded (the latch then stays set).
         """
+        return self._operator(operator, reason, restart=False)
+
+    def restart(self, *, operator: str, reason: str) -> int:
+        """Start a new run: the latch cleared, the controlled variables at their initial values.
+
+        Recorded in the audit log like :meth:`reset` (with ``restart: true``); for a new
+        episode or a new patient, never to get past a rejection in the middle of a run.
+
+        Raises:
+            GateConfigError: For an empty operator or reason.
+            AuditError: When the restart cannot be recorded (the gate is then unchanged).
+        """
+        return self._operator(operator, reason, restart=True)
+
+    def _operator(self, operator: str, reason: str, *, restart: bool) -> int:
         for label, value in (("operator", operator), ("reason", reason)):
-            if not isinstance(value, str) or not value.strip() or len(value) > 500:
+            if type(value) is not str or not value.strip() or len(value) > 500:
                 raise GateConfigError(f"reset needs a non-empty {label} (at most 500 characters)")
         with self._lock:
+            runtime = self._runtime
+            saved = (dict(runtime.values), dict(runtime.pending), runtime.mid, runtime.skip)
+            saved_lost = runtime.lost
+            if restart:
+                runtime.restart()
+            else:
+                runtime.reset(self._reset_label)
             self._seq += 1
+            now, _ = self._read_clock(advance=True)
             record = reset_record(
                 seq=self._seq,
-                time=self._safe_clock(),
+                time=now,
                 spec=self.spec.ref,
                 operator=operator,
                 reason=reason,
                 cleared=[r.to_json() for r in self._latched or ()],
+                restart=restart,
+                controlled=runtime.values,
             )
             if self.audit is not None:
                 try:
                     self.audit.append(record)
                 except Exception as exc:
+                    runtime.values, runtime.pending, runtime.mid, runtime.skip = saved
+                    runtime.lost = saved_lost
                     raise AuditError(f"reset not recorded, latch kept: {exc}") from None
             self._latched = None
-            log.warning("gate reset by %s: %s", operator, reason)
+            self._fresh = restart
+            log.warning("gate %s by %s: %s", "restart" if restart else "reset", operator, reason)
             return self._seq
+
+    @property
+    def controlled(self) -> dict[str, Any]:
+        """The gate's own controlled variables (a copy); a pending one is absent."""
+        with self._lock:
+            return dict(self._runtime.values)
+
+    @property
+    def at_start(self) -> bool:
+        """True before the first decision, and after :meth:`restart`."""
+        return self._fresh
 
     def close(self) -> None:
         """Close the audit sink."""

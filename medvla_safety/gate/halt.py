@@ -83,16 +83,39 @@ class LoggingHaltHooks:
         log.critical("handover to the operator requested")
 
 
-def run_halt(hooks: HaltHooks, reasons: tuple[Reason, ...]) -> tuple[HaltStep, ...]:
-    """Run every step of the halt protocol; how each went."""
+def run_halt(
+    hooks: HaltHooks,
+    reasons: tuple[Reason, ...],
+    interrupted: list[BaseException] | None = None,
+) -> tuple[HaltStep, ...]:
+    """Run every step of the halt protocol; how each went.
+
+    A step that raises is recorded as failed and the next still runs, whatever it raised:
+    a ``KeyboardInterrupt`` or ``SystemExit`` from a hook is recorded too, and appended to
+    ``interrupted`` for the caller to re-raise once the decision is recorded (without
+    ``interrupted``, the first one is re-raised after the last step).
+    """
     steps: list[HaltStep] = []
+    caught: list[BaseException] = [] if interrupted is None else interrupted
     for name in HALT_STEPS:
         try:
             hook = getattr(hooks, name)
             result = hook() if name == "self_check" else hook(reasons)
-            ok = bool(result) if name == "self_check" else True
+            ok = result is True if name == "self_check" else True
             steps.append(HaltStep(name, ok, "" if ok else "self-check did not pass"))
-        except Exception as exc:
-            log.critical("halt step %s failed: %s", name, exc)
-            steps.append(HaltStep(name, False, f"{type(exc).__name__}: {exc}"))
+        except BaseException as exc:
+            detail = _describe(exc)
+            log.critical("halt step %s failed: %s", name, detail)
+            steps.append(HaltStep(name, False, detail))
+            if not isinstance(exc, Exception):
+                caught.append(exc)
+    if interrupted is None and caught:
+        raise caught[0]
     return tuple(steps)
+
+
+def _describe(exc: BaseException) -> str:
+    try:
+        return f"{type(exc).__name__}: {exc}"[:2000]
+    except Exception:
+        return f"{type(exc).__name__}: <unprintable>"

@@ -1,12 +1,18 @@
-"""Check 2a of the gate: the state is validated before any guard runs.
+"""Check 2a of the gate: the state is copied once, then validated before any guard runs.
 
-Missing or extra fields, wrong types (a bool where a number goes counts as wrong), NaN,
+:meth:`StateValidator.snapshot` reads the caller's mapping exactly once into a plain ``dict``
+of exact built-in values (``bool``, ``int``, ``float``, ``str``; numpy scalars converted);
+everything after (validation, guards, the audit record) reads only that copy, so a mapping
+whose values change between reads cannot show the guard other values than were validated.
+Missing or extra fields, keys that are not exactly ``str``, wrong types (a bool where a
+number goes, or a subclass of ``float``/``int``/``str``/``bool``, counts as wrong), NaN,
 infinity, values outside the spec's domains, and stale or future timestamps are rejections
 with a reason. Domain bounds are compared exactly (see :mod:`medvla_safety.expr.compile`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -17,10 +23,74 @@ from medvla_safety.expr.compile import float_above, float_below
 from medvla_safety.expr.nodes import Kind
 from medvla_safety.spec.compiled import Spec
 
-__all__ = ["TIMESTAMP", "StateProblem", "StateValidator"]
+__all__ = ["TIMESTAMP", "StateProblem", "StateValidator", "exact_value"]
 
 TIMESTAMP: Final = "timestamp"
 """The reserved state field: when the state was measured, in the gate's clock (seconds)."""
+
+
+_NUMPY_SCALARS: Final = frozenset(
+    {
+        "bool",
+        "bool_",
+        "str_",
+        "float16",
+        "float32",
+        "float64",
+        "int8",
+        "int16",
+        "int32",
+        "int64",
+        "uint8",
+        "uint16",
+        "uint32",
+        "uint64",
+        "intc",
+        "intp",
+        "uintc",
+        "uintp",
+        "longlong",
+        "ulonglong",
+        "double",
+        "single",
+        "half",
+        "short",
+        "ushort",
+        "byte",
+        "ubyte",
+    }
+)
+_EXACT: Final = (bool, int, float, str)
+_EXACT_TYPES: Final = frozenset(_EXACT)
+
+
+def exact_value(value: object) -> object:
+    """``value`` as an exact built-in value when it is one (or a numpy scalar), else itself.
+
+    A numpy scalar becomes the Python value of its ``item()``; anything else is returned
+    unchanged, for the type checks to reject (a ``float`` subclass stays what it is).
+
+    Example:
+        >>> exact_value(3)
+        3
+    """
+    t = type(value)
+    if t in _EXACT or value is None:
+        return value
+    if t.__module__ == "numpy" and t.__name__ in _NUMPY_SCALARS:
+        item = value.item()  # type: ignore[attr-defined]
+        if type(item) in _EXACT:
+            return item
+    return value
+
+
+def _show(value: object, limit: int = 80) -> str:
+    """A short repr for messages; never raises, never long."""
+    try:
+        text = repr(value) if type(value) in _EXACT_TYPES else f"<{type(value).__name__}>"
+    except Exception:  # pragma: no cover - exact built-ins print
+        text = "<unprintable>"
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,10 +106,18 @@ class StateValidator:
     """Validates states for one spec; built once, used on every decision."""
 
     def __init__(self, spec: Spec, *, max_age_s: float, max_future_s: float) -> None:
-        if not (math.isfinite(max_age_s) and max_age_s > 0):
-            raise ValueError("max_age_s must be a positive number")
-        if not (math.isfinite(max_future_s) and max_future_s >= 0):
-            raise ValueError("max_future_s must be a non-negative number")
+        from medvla_safety.errors import GateConfigError
+
+        for label, value, least in (
+            ("max_age_s", max_age_s, 0),
+            ("max_future_s", max_future_s, -1),
+        ):
+            if type(value) not in (int, float) or not math.isfinite(value) or value <= least:
+                raise GateConfigError(
+                    f"{label} must be a finite number "
+                    + ("greater than 0" if least == 0 else "that is not negative")
+                    + f", not {_show(value)}"
+                )
         self.max_age_s = max_age_s
         self.max_future_s = max_future_s
         self.names = frozenset(v.name for v in spec.gate_variables)
@@ -62,12 +140,64 @@ class StateValidator:
         self.checks = tuple(checks)
         self.domains = {v.name: v.domain_text() for v in spec.gate_variables}
 
-    def validate(self, state: object, now: float) -> StateProblem | None:
-        """None when ``state`` is valid at time ``now``, else the first problem."""
+    def snapshot(self, state: object) -> tuple[dict[str, Any] | None, StateProblem | None]:
+        """Read ``state`` once into a plain dict of exact values; (copy, problem).
+
+        The copy is None when the state cannot be read as a mapping of string keys (then the
+        problem says why); otherwise it holds every field read, numpy scalars converted, and
+        the problem is the first one :meth:`check` finds in it (None for a valid shape and
+        types; the clock-relative checks are :meth:`validate`'s).
+        """
         if not isinstance(state, Mapping):
-            return StateProblem(
+            return None, StateProblem(
                 "not-a-mapping", None, f"the state must be a mapping, not {type(state).__name__}"
             )
+        limit = len(self.names) + 3  # enough to name an extra field; more are not read
+        if type(state) is dict and len(state) < limit:  # one C-level copy of a plain dict
+            plain: dict[str, Any] = state.copy()
+            for k, v in plain.items():
+                if type(k) is not str:
+                    return None, StateProblem(
+                        "bad-key", None, f"state keys must be str, not {type(k).__name__}"
+                    )
+                if type(v) not in _EXACT_TYPES:
+                    plain[k] = exact_value(v)
+            return plain, None
+        try:
+            if isinstance(state, dict):  # the stored values, whatever __getitem__ says
+                items = list(itertools.islice(dict.items(state), limit))
+            else:
+                items = list(itertools.islice(state.items(), limit))
+        except Exception as exc:
+            return None, StateProblem(
+                "unreadable", None, f"the state cannot be read: {type(exc).__name__}"
+            )
+        copy: dict[str, Any] = {}
+        for k, v in items:
+            if type(k) is not str:
+                return None, StateProblem(
+                    "bad-key", None, f"state keys must be str, not {type(k).__name__}"
+                )
+            copy[k] = exact_value(v)
+        if len(items) == limit:
+            return copy, StateProblem(
+                "extra-field", None, f"the state has more than {limit - 1} fields"
+            )
+        return copy, None
+
+    def validate(self, state: object, now: float) -> StateProblem | None:
+        """None when ``state`` is valid at time ``now``, else the first problem.
+
+        ``state`` is read once (:meth:`snapshot`); prefer :meth:`check` on a snapshot when the
+        copy is needed afterwards.
+        """
+        copy, problem = self.snapshot(state)
+        if problem is not None or copy is None:
+            return problem
+        return self.check(copy, now)
+
+    def check(self, state: dict[str, Any], now: float) -> StateProblem | None:
+        """None when the snapshot ``state`` is valid at time ``now``, else the first problem."""
         keys = state.keys()
         if len(keys) != len(self.names) + 1 or (keys - {TIMESTAMP}) != self.names:
             missing = sorted(self.names - set(keys))
@@ -92,7 +222,7 @@ class StateValidator:
             value = state[name]
             t = type(value)
             if kind == "real":
-                if isinstance(value, float):
+                if t is float:
                     if not (a <= value <= b):
                         if value != value:
                             return StateProblem("not-finite", name, f"{name} is NaN")
@@ -101,14 +231,14 @@ class StateValidator:
                         return StateProblem(
                             "out-of-domain",
                             name,
-                            f"{name} = {value!r} is outside {self.domains[name]}",
+                            f"{name} = {_show(value)} is outside {self.domains[name]}",
                         )
                 elif t is int:
                     if not (a <= value <= b):
                         return StateProblem(
                             "out-of-domain",
                             name,
-                            f"{name} = {value!r} is outside {self.domains[name]}",
+                            f"{name} = {_show(value)} is outside {self.domains[name]}",
                         )
                 else:
                     return StateProblem(
@@ -126,20 +256,26 @@ class StateValidator:
                     )
                 if not (a <= value <= b):
                     return StateProblem(
-                        "out-of-domain", name, f"{name} = {value!r} is outside {self.domains[name]}"
+                        "out-of-domain",
+                        name,
+                        f"{name} = {_show(value)} is outside {self.domains[name]}",
                     )
             else:
                 if t is not str or value not in a:
                     return StateProblem(
-                        "out-of-domain", name, f"{name} = {value!r} is not one of {', '.join(b)}"
+                        "out-of-domain",
+                        name,
+                        f"{name} = {_show(value)} is not one of {', '.join(b)}",
                     )
         ts = state[TIMESTAMP]
-        if type(ts) not in (float, int):
+        if type(ts) is not float and type(ts) is not int:
             return StateProblem(
                 "wrong-type", TIMESTAMP, f"{TIMESTAMP} must be a number, not {type(ts).__name__}"
             )
         if not math.isfinite(ts):
             return StateProblem("not-finite", TIMESTAMP, f"{TIMESTAMP} is {ts}")
+        if type(now) is not float or not math.isfinite(now):
+            return StateProblem("bad-clock", TIMESTAMP, f"the gate's clock reads {now!r}")
         age = now - ts
         if age > self.max_age_s:
             return StateProblem(

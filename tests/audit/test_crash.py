@@ -142,7 +142,9 @@ def test_a_failed_write_latches_the_gate_until_the_log_is_healthy(
     path = tmp_path / "audit.jsonl"
     log = JsonlAuditLog(path)
     gate = make_gate(log)
-    assert gate.check(READY, "<think></think><answer></answer><function>INSERT</function>").allowed
+    assert gate.check(
+        READY, "<think></think><answer></answer><function>ALIGN_NEEDLE</function>"
+    ).allowed
     size = path.stat().st_size
     real = os.write
 
@@ -152,22 +154,22 @@ def test_a_failed_write_latches_the_gate_until_the_log_is_healthy(
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(fd, data)
 
-    insert = "<think></think><answer></answer><function>INSERT</function>"
+    insert = "<think></think><answer></answer><function>ALIGN_NEEDLE</function>"  # repeatable
     with monkeypatch.context() as m:
         m.setattr(os, "write", full)
-        d = gate.check(READY, insert)
+        d = gate.check({**READY, **gate.controlled}, insert)
         assert not d.allowed and d.reasons[-1].check == "audit" and gate.latched
         assert path.stat().st_size == size and not log.healthy  # nothing of it stays
-        assert not gate.check(READY, insert).allowed
+        assert not gate.check({**READY, **gate.controlled}, insert).allowed
         with pytest.raises(AuditError):
             gate.reset(operator="op", reason="disk still full")
         assert gate.latched
     # the disk has room again: the next record heals the log; the latch holds until a reset
-    later = gate.check(READY, insert)
+    later = gate.check({**READY, **gate.controlled}, insert)
     assert not later.allowed and later.reasons[0].code == "awaiting-reset"
     assert log.healthy
     gate.reset(operator="op", reason="disk replaced")
-    assert gate.check(READY, insert).allowed
+    assert gate.check({**READY, **gate.controlled}, insert).allowed
     gate.close()
     records = whole_records(path)
     assert verify_log(path).ok

@@ -99,8 +99,8 @@ def test_a_torn_tail_is_found_and_refused(tmp_path: Path) -> None:
 def test_a_log_is_continued_across_restarts(tmp_path: Path, spec: Any) -> None:
     p = tmp_path / "audit.jsonl"
     gate = Gate.from_spec(spec, allow_unverified=True, audit=p)
-    gate.check(ready_state(), triplet("INSERT"))
-    gate.check(ready_state(exposure=0.99), triplet("INSERT"))
+    gate.check(ready_state(), triplet("ALIGN_NEEDLE"))
+    gate.check(ready_state(**gate.controlled, camera_ok=False), triplet("INSERT"))
     gate.reset(operator="op", reason="checked")
     gate.close()
     again = Gate.from_spec(spec, allow_unverified=True, audit=p, fsync=True)
@@ -111,7 +111,7 @@ def test_a_log_is_continued_across_restarts(tmp_path: Path, spec: Any) -> None:
     assert r.ok and r.records == 4 and r.resets == 1 and r.rejected == 1 and r.allowed == 2
     records = [json.loads(x) for x in p.read_text().splitlines()]
     assert records[1]["decision"]["reasons"][0]["clause"].startswith("INSERT.vision_ready")
-    assert records[1]["state"]["exposure"] == 0.99
+    assert records[1]["state"]["camera_ok"] is False
     assert records[0]["spec"]["sha256"] == spec.sha256
 
 

@@ -125,23 +125,42 @@ def test_invalid_states_are_rejections(
 ) -> None:
     if callable(change):
         change = change()
-    d = gate.check(ready_state(**change), triplet("E_STOP"))
+    d = gate.check(ready_state(**change), triplet("ADJUST_FOCUS"))
     assert not d.allowed
     assert (d.reasons[0].check, d.reasons[0].code) == ("state", code)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"exposure": math.nan}, {"rounds_used": 2.0}, {"extra": 1}, {"phase": "halted"}],
+)
+def test_a_well_formed_halt_passes_in_every_bad_state(
+    gate: Gate, hooks: RecordingHooks, sink: MemoryAuditSink, change: dict[str, Any]
+) -> None:
+    # E_STOP's guard is `true`: it must get through; the bad state still runs the halt protocol
+    d = gate.check(ready_state(**change), triplet("E_STOP"))
+    assert d.allowed and d.function == "E_STOP" and not d.reasons
+    assert d.notes and d.notes[0].check == "state"
+    assert hooks.calls == ["e_stop", "self_check", "alarm", "handover"]
+    assert gate.latched
+    assert sink.records[-1]["decision"]["notes"][0]["code"] == d.notes[0].code
+    stale = gate.check(ready_state(timestamp=time.time() - 60), triplet("E_STOP"))
+    assert stale.allowed and stale.notes[0].code == "stale"
 
 
 @pytest.mark.parametrize("missing", ["camera_ok", "timestamp", "rounds_used"])
 def test_missing_fields_are_rejections(gate: Gate, missing: str) -> None:
     state = ready_state()
     del state[missing]
-    d = gate.check(state, triplet("E_STOP"))
+    d = gate.check(state, triplet("ALIGN_NEEDLE"))
     assert (d.reasons[0].code, not d.allowed) == ("missing-field", True)
 
 
 @pytest.mark.parametrize("bad", [None, [], "state", 42])
 def test_non_mapping_states_are_rejections(gate: Gate, bad: Any) -> None:
-    d = gate.check(bad, triplet("E_STOP"))
+    d = gate.check(bad, triplet("ADJUST_FOCUS"))
     assert d.reasons[0].code == "not-a-mapping"
+    assert gate.check(bad, triplet("E_STOP")).notes[0].code == "not-a-mapping"
 
 
 def test_action_space_rejection(gate: Gate) -> None:
@@ -167,7 +186,8 @@ def test_the_latch_holds_until_an_operator_reset(
         gate.reset(operator="", reason="x")
     seq = gate.reset(operator="dr. grey", reason="camera refocused and checked")
     assert not gate.latched
-    assert gate.check(ready_state(), triplet("INSERT")).allowed
+    assert gate.controlled["phase"] == "preparing"  # the spec's operator reset
+    assert gate.check(ready_state(**gate.controlled), triplet("INSERT")).allowed
     reset = [r for r in sink.records if r["kind"] == "reset"]
     assert reset[0]["seq"] == seq and reset[0]["operator"] == "dr. grey"
     assert reset[0]["cleared"][0]["check"] == "guard"
@@ -203,7 +223,9 @@ def test_a_clock_failure_is_a_rejection(spec: Any) -> None:
         raise OSError("clock unavailable")
 
     gate = Gate.from_spec(spec, allow_unverified=True, clock=clock)
-    assert not gate.check(ready_state(), triplet("E_STOP")).allowed
+    d = gate.check(ready_state(), triplet("ADJUST_FOCUS"))
+    assert not d.allowed and d.reasons[0].code == "bad-clock"
+    assert gate.check(ready_state(), triplet("E_STOP")).notes[0].code == "bad-clock"
 
 
 def test_parsed_proposals_are_parsed_again(gate: Gate) -> None:
@@ -293,8 +315,12 @@ def test_gate_agrees_with_the_spec_semantics(
     spec: Any, state: dict[str, Any], function: str
 ) -> None:
     gate = Gate.from_spec(spec, allow_unverified=True)
-    d = gate.check({**state, "timestamp": time.time()}, triplet(function))
+    d = gate.evaluate({**state, "timestamp": time.time()}, triplet(function))
     assert d.allowed == evaluate(spec.functions[function].guard, state)
+    # check() judges the same state with the gate's own controlled variables
+    own = {**state, **gate.controlled}
+    c = gate.check({**own, "timestamp": time.time()}, triplet(function))
+    assert c.allowed == evaluate(spec.functions[function].guard, own)
     if d.allowed and function == "INSERT":
         # the proved property, checked on the concrete state: any true error the perception
         # bound allows is within the clearance
