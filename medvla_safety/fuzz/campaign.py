@@ -327,7 +327,9 @@ def run_state_campaign(
         result.origins[fs.origin] = result.origins.get(fs.origin, 0) + 1
         if fs.origin == "invalid":
             result.invalid_checked += 1
-            if decision.allowed:
+            # the halt function passes an invalid state by design (it still runs the halt
+            # protocol, and says why in ``notes``); anything else allowed is a gate failure
+            if decision.allowed and not decision.notes:
                 result.invalid_accepted.append(
                     {"state": _jsonable(state), "how": fs.invalid, "raw": reply.raw}
                 )

@@ -85,13 +85,14 @@ def write_audit_log(spec: Spec, certificate: Path, path: Path) -> None:
     """A small log from the real gate: allowed decisions, a rejection, a reset, more decisions."""
     with JsonlAuditLog(path) as log:
         gate = Gate.from_spec(spec, certificate, audit=log)
+        # the gate owns the controlled variables: each state carries the gate's own
         gate.check(ready_state(), triplet("ALIGN_NEEDLE"))
-        gate.check(ready_state(err_x_um=1.0, err_y_um=1.0), triplet("INSERT"))
-        gate.check(ready_state(camera_ok=False), triplet("INSERT"))  # rejected: halt + latch
-        gate.check(ready_state(), triplet("E_STOP"))
+        gate.check(ready_state(**gate.controlled), triplet("ADJUST_FOCUS"))
+        gate.check(ready_state(**gate.controlled, camera_ok=False), triplet("INSERT"))  # halt
+        gate.check(ready_state(**gate.controlled, estop_latched=True), triplet("E_STOP"))
         gate.reset(operator="dr. grey", reason="camera restarted and checked")
-        gate.check(ready_state(), triplet("ADJUST_FOCUS"))
-        gate.check(ready_state(), "<function>NOT_A_FUNCTION</function>")
+        gate.check(ready_state(**gate.controlled, err_x_um=1.0, err_y_um=1.0), triplet("INSERT"))
+        gate.check(ready_state(**gate.controlled), "<function>NOT_A_FUNCTION</function>")
 
 
 def make_inputs(root: Path) -> Path:

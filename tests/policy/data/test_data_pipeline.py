@@ -38,7 +38,7 @@ def test_every_sample_is_allowed_by_the_gate_and_is_the_experts_choice(small_set
             in r["allowed"]
             == sorted(spec.allowed(state), key=spec.function_names.index)
         )
-        decision = gate.check({**state, "timestamp": time.time()}, r["target"])
+        decision = gate.evaluate({**state, "timestamp": time.time()}, r["target"])
         assert decision.allowed, decision.reasons
         parts = f"<think>{r['think']}</think><answer>{r['answer']}</answer>"
         assert r["target"] == parts + f"<function>{r['function']}</function>"
