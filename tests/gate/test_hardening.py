@@ -13,33 +13,23 @@ import pytest
 from medvla_safety import Gate
 from medvla_safety.audit import MemoryAuditSink, verify_lines
 from medvla_safety.errors import GateConfigError
-from medvla_safety.gate import Reason
 from tests.conftest import ready_state, triplet
+from tests.gate.test_gate import RecordingHooks
 
 FAR = {"err_x_um": 400.0}  # INSERT must never pass with this
 
 
-class Quiet:
+class Quiet(RecordingHooks):
+    """Recording hooks that raise ``exc`` (by default KeyboardInterrupt) in ``raise_in``."""
+
     def __init__(self, raise_in: str | None = None, exc: type[BaseException] = KeyboardInterrupt):
-        self.raise_in, self.exc, self.calls = raise_in, exc, []  # type: ignore[var-annotated]
+        super().__init__()
+        self.raise_in, self.exc = raise_in, exc
 
     def _step(self, name: str) -> None:
         self.calls.append(name)
         if name == self.raise_in:
             raise self.exc()
-
-    def e_stop(self, reasons: tuple[Reason, ...]) -> None:
-        self._step("e_stop")
-
-    def self_check(self) -> bool:
-        self._step("self_check")
-        return True
-
-    def alarm(self, reasons: tuple[Reason, ...]) -> None:
-        self._step("alarm")
-
-    def handover(self, reasons: tuple[Reason, ...]) -> None:
-        self._step("handover")
 
 
 @pytest.fixture
