@@ -17,6 +17,7 @@ Constants are folded at compile time. The generated source is kept on the functi
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable, Mapping
 from fractions import Fraction
 from typing import Any, Final
@@ -60,16 +61,32 @@ CompiledValue = Callable[[Mapping[str, Any]], Any]
 _FLIP: Final = {"<": ">", "<=": ">=", ">": "<", ">=": "<=", "==": "==", "!=": "!="}
 
 
+_MAX_FLOAT: Final = Fraction(sys.float_info.max)
+
+
 def float_below(q: Fraction) -> float:
-    """The largest float <= q."""
+    """The largest float <= q (``-inf`` below the most negative float)."""
+    if q > _MAX_FLOAT:
+        return sys.float_info.max
+    if q < -_MAX_FLOAT:
+        return -math.inf
     f = float(q)
     return f if Fraction(f) <= q else math.nextafter(f, -math.inf)
 
 
 def float_above(q: Fraction) -> float:
-    """The smallest float >= q."""
+    """The smallest float >= q (``inf`` above the largest float)."""
+    if q < -_MAX_FLOAT:
+        return -sys.float_info.max
+    if q > _MAX_FLOAT:
+        return math.inf
     f = float(q)
     return f if Fraction(f) >= q else math.nextafter(f, math.inf)
+
+
+def _is_float(q: int | Fraction) -> bool:
+    """True when some float equals ``q`` exactly."""
+    return -_MAX_FLOAT <= q <= _MAX_FLOAT and Fraction(float(q)) == q
 
 
 class _Codegen:
@@ -139,9 +156,21 @@ class _Codegen:
             if op in ("<=", ">"):
                 return f"({code} {op} {math.floor(k)})"
             return f"({code} {op} {math.ceil(k)})"
-        exact_float = Fraction(float(k)) == k
-        if exact_float:
+        if _is_float(k):
+            # Python compares an int with a float exactly, so this holds for ints too
             return f"({code} {op} {float(k)!r})"
+        # A real side is a float or, when the state gives a real variable as an int, an int:
+        # the rounded float bound is exact only for floats (an int such as 2**54 + 1 may lie
+        # between it and k), so ints are compared against the integer bound instead.
+        v = f"_v{self.counter}"
+        self.counter += 1
+        as_float = self.against_float(v, op, k)
+        as_int = self.against_constant(v, True, op, k)
+        return f"({as_float} if type({v} := {code}) is float else {as_int})"
+
+    @staticmethod
+    def against_float(code: str, op: str, k: Fraction) -> str:
+        """``code op k`` for a float ``code`` and a ``k`` that no float equals."""
         if op == "==":
             return "False"
         if op == "!=":
@@ -160,7 +189,7 @@ class _Codegen:
             assert not isinstance(v, bool)
             if isinstance(v, int):
                 return repr(v)
-            if Fraction(float(v)) == v:
+            if _is_float(v):
                 return repr(float(v))
             return None
         if isinstance(n, Def):

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from fractions import Fraction
 from typing import Final
 
 from medvla_safety.errors import SpecError, SpecIssue
@@ -41,6 +40,7 @@ from medvla_safety.expr.nodes import (
     Not,
     Or,
 )
+from medvla_safety.expr.numeral import NumeralError, exact_numeral
 
 __all__ = ["KEYWORDS", "Source", "parse"]
 
@@ -253,9 +253,10 @@ class _Parser:
         tok = self.peek()
         if tok.kind == "num":
             self.take()
-            if re.fullmatch(r"\d+", tok.text):
-                return Lit(int(tok.text), pos=tok.pos)
-            return Lit(Fraction(tok.text), pos=tok.pos)
+            try:
+                return Lit(exact_numeral(tok.text), pos=tok.pos)
+            except NumeralError as exc:
+                raise self.src.error(str(exc), tok.pos) from None
         if tok.kind == "str":
             self.take()
             return EnumLit(tok.text[1:-1], pos=tok.pos)

@@ -192,6 +192,7 @@ class Spec:
         assumptions: tuple[Assumption, ...],
         properties: tuple[Property, ...],
         task: Task,
+        numerals: Mapping[tuple[str | int, ...], Fraction] | None = None,
     ) -> None:
         self.model = model
         self.file = file
@@ -210,7 +211,8 @@ class Spec:
         self.assumptions = assumptions
         self.properties = properties
         self.task = task
-        self.sha256 = canonical_hash(model)
+        self.numerals = dict(numerals or {})
+        self.sha256 = canonical_hash(model, self.numerals)
 
     def __repr__(self) -> str:
         return f"<Spec {self.id} {self.version} sha256={self.sha256[:12]}…>"
@@ -293,11 +295,36 @@ class Spec:
         return out
 
 
-def canonical_json(model: SpecModel) -> str:
-    """The spec document in the canonical JSON form (:mod:`medvla_safety.canonical`)."""
-    return canonical.canonical_json(model.model_dump(mode="json"))
+def _canonical_doc(
+    model: SpecModel, numerals: Mapping[tuple[str | int, ...], Fraction] | None
+) -> dict[str, Any]:
+    doc = model.model_dump(mode="json")
+    if numerals:
+        # The dump holds the float nearest each numeral; the exact ones the file wrote join it
+        # under a key no valid document has, so specs that differ only there hash apart.
+        doc["$exact_numerals"] = {
+            _path_text(p): str(v) for p, v in sorted(numerals.items(), key=str)
+        }
+    return doc
 
 
-def canonical_hash(model: SpecModel) -> str:
+def _path_text(path: tuple[str | int, ...]) -> str:
+    return "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in path)
+
+
+def canonical_json(
+    model: SpecModel, numerals: Mapping[tuple[str | int, ...], Fraction] | None = None
+) -> str:
+    """The spec document in the canonical JSON form (:mod:`medvla_safety.canonical`).
+
+    ``numerals`` are the exact values of numerals no float equals (the loader's
+    ``Located.numerals``); they are part of the form, since the dump holds only floats.
+    """
+    return canonical.canonical_json(_canonical_doc(model, numerals))
+
+
+def canonical_hash(
+    model: SpecModel, numerals: Mapping[tuple[str | int, ...], Fraction] | None = None
+) -> str:
     """sha256 of :func:`canonical_json`: formatting and comments do not change it."""
-    return canonical.canonical_sha256(model.model_dump(mode="json"))
+    return canonical.canonical_sha256(_canonical_doc(model, numerals))

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+import re
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -95,24 +96,53 @@ def _builtin_dirs() -> list[Path]:
     return [d for d in dirs if d.is_dir()]
 
 
+_ID_LINE = re.compile(r"^id:[ \t]*(['\"]?)([A-Za-z0-9._-]{1,80})\1[ \t]*(?:#.*)?\r?$", re.M)
+_HEAD_BYTES = 64 * 1024
+
+
+def _declared_id(path: Path) -> str | None:
+    """The top-level ``id:`` line of a spec file, read from its head without parsing it."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(_HEAD_BYTES).decode("utf-8", "replace")
+    except OSError:
+        return None
+    found = _ID_LINE.search(head)
+    return found.group(2) if found else None
+
+
+def _registered() -> Iterator[tuple[str, Path]]:
+    for d in _builtin_dirs():
+        for f in sorted(d.glob("*.yaml")):
+            sid = _declared_id(f)
+            if sid is not None:
+                yield sid, f
+
+
 def builtin_specs() -> dict[str, Path]:
     """Registered specs by id: the shipped ``specs/`` folder and ``MEDVLA_SAFETY_SPEC_PATH``.
+
+    No file is parsed: each id is read from the file's top-level ``id:`` line (in its first
+    64 KiB), and only the spec asked for by id is loaded (and must declare that id).
 
     Example:
         >>> "electrode-implantation-v1" in builtin_specs()
         True
     """
     out: dict[str, Path] = {}
-    for d in _builtin_dirs():
-        for f in sorted(d.glob("*.yaml")):
-            try:
-                head = load_yaml(read_text(f), str(f)).data
-            except SpecError:
-                continue
-            sid = head.get("id")
-            if isinstance(sid, str) and sid not in out:
-                out[sid] = f
+    for sid, f in _registered():
+        out.setdefault(sid, f)
     return out
+
+
+def _load_registered(sid: str) -> Spec | None:
+    for declared, f in _registered():
+        if declared == sid:
+            spec = load_spec_text(read_text(f), str(f))
+            if spec.id != sid:  # pragma: no cover - the id line is the document's id key
+                raise SpecError([SpecIssue(f"{f} declares id {spec.id!r}, not {sid!r}", str(f))])
+            return spec
+    return None
 
 
 def load_spec(source: str | os.PathLike[str] | Mapping[str, Any] | Spec) -> Spec:
@@ -142,10 +172,10 @@ def load_spec(source: str | os.PathLike[str] | Mapping[str, Any] | Spec) -> Spec
     path = Path(source)
     if path.exists() or str(source).endswith((".yaml", ".yml")) or os.sep in str(source):
         return load_spec_text(read_text(path), str(source))
+    found = _load_registered(str(source))
+    if found is not None:
+        return found
     registry = builtin_specs()
-    if str(source) in registry:
-        f = registry[str(source)]
-        return load_spec_text(read_text(f), str(f))
     near = closest(str(source), registry)
     raise SpecError(
         [

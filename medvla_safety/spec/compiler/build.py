@@ -51,6 +51,7 @@ def build(ctx: CompileContext) -> Spec:
         assumptions,
         properties,
         task,
+        ctx.located.numerals if ctx.located else None,
     )
 
 

@@ -18,8 +18,10 @@ from medvla_safety.expr.nodes import (
     Lit,
     Type,
 )
+from medvla_safety.expr.numeral import NumeralError, check_magnitude
 from medvla_safety.expr.parse import parse
 from medvla_safety.expr.reference import evaluate
+from medvla_safety.expr.text import format_value
 from medvla_safety.spec.compiled import (
     Action,
     Variable,
@@ -33,14 +35,22 @@ __all__ = ["CompileContext", "exact_number"]
 
 
 def exact_number(value: object) -> int | Fraction:
-    """A YAML number as an exact value: 0.35 means 7/20, not the float nearest it."""
+    """A number of the document as an exact value: 0.35 means 7/20, not the float nearest it.
+
+    This reads a Python number (a mapping source); numerals of a YAML file are read from
+    their source text by the loader (:meth:`CompileContext.number`).
+
+    Raises:
+        TypeError: For a boolean or a non-number.
+        NumeralError: For infinity, NaN or a magnitude beyond the largest float.
+    """
     if isinstance(value, bool):
         raise TypeError("a boolean is not a number")
     if isinstance(value, int):
-        return value
+        return check_magnitude(value, str(value))
     if isinstance(value, float):
         if not math.isfinite(value):
-            raise ValueError(f"{value!r} is not a finite number")
+            raise NumeralError(f"{value!r} is not a finite number")
         return Fraction(repr(value))
     raise TypeError(f"{value!r} is not a number")
 
@@ -98,6 +108,16 @@ class CompileContext:
             **flags,
         )
 
+    def number(self, value: object, path: PathKey) -> int | Fraction:
+        """The exact value of the number at ``path``.
+
+        As written in the file when it came from one (``8.00000000000000000001`` is not 8),
+        else :func:`exact_number` of ``value``.
+        """
+        if self.located is not None and path in self.located.numerals:
+            return self.located.numerals[path]
+        return exact_number(value)
+
     def bound(self, raw: object, path: PathKey) -> int | Fraction | None:
         """A range bound: a number or an expression over constants, as an exact value."""
         if isinstance(raw, str):
@@ -107,9 +127,13 @@ class CompileContext:
                 return None
             value = evaluate(typed, {})
             assert isinstance(value, int | Fraction) and not isinstance(value, bool)
-            return value
+            try:
+                return check_magnitude(value, raw)
+            except NumeralError as exc:
+                self.issue(str(exc), path)
+                return None
         try:
-            return exact_number(raw)
+            return self.number(raw, path)
         except (TypeError, ValueError) as exc:
             self.issue(str(exc), path)
             return None
@@ -149,15 +173,18 @@ class CompileContext:
                 return None
             return Lit(value, type=BOOL)
         if isinstance(value, int | float):
-            if isinstance(value, float) and not math.isfinite(value):
-                self.issue(f"{value!r} is not a finite number", path)
+            try:
+                num = self.number(value, path)
+            except ValueError as exc:
+                self.issue(str(exc), path)
                 return None
-            num = exact_number(value)
             if not t.numeric:
-                self.issue(f"{value} is a number, but the variable is {t}", path)
+                self.issue(f"{format_value(num)} is a number, but the variable is {t}", path)
                 return None
             if t == INT and not isinstance(num, int):
-                self.issue(f"{value} is not a whole number, but the variable is int", path)
+                self.issue(
+                    f"{format_value(num)} is not a whole number, but the variable is int", path
+                )
                 return None
             return Lit(num, type=INT if isinstance(num, int) else REAL)
         assert isinstance(value, str)

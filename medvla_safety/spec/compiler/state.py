@@ -53,17 +53,25 @@ def compile_constants(ctx: CompileContext) -> None:
         if name in KEYWORDS:
             ctx.issue(f"{name!r} is a keyword and cannot name a constant", path)
             continue
-        cm = raw if isinstance(raw, ConstantModel) else ConstantModel(value=raw)
+        # a bare number is not wrapped in a ConstantModel: its validator would raise
+        cm = raw if isinstance(raw, ConstantModel) else None
+        written = cm.value if cm is not None else raw
         value: bool | int | Fraction
-        if isinstance(cm.value, bool):
-            value, t = cm.value, BOOL
+        if isinstance(written, bool):
+            value, t = written, BOOL
         else:
-            value = exact_number(cm.value)
+            vpath = (*path, "value") if cm is not None else path
+            try:
+                value = ctx.number(written, vpath)
+            except ValueError as exc:
+                ctx.issue(f"constant {name!r}: {exc}", vpath)
+                continue
             t = INT if isinstance(value, int) else REAL
-            if cm.positive and value <= 0:
-                ctx.issue(f"constant {name!r} must be positive, but is {cm.value}", path)
-            if cm.non_negative and value < 0:
-                ctx.issue(f"constant {name!r} must not be negative, but is {cm.value}", path)
+            shown = format_value(value)
+            if cm is not None and cm.positive and value <= 0:
+                ctx.issue(f"constant {name!r} must be positive, but is {shown}", path)
+            if cm is not None and cm.non_negative and value < 0:
+                ctx.issue(f"constant {name!r} must not be negative, but is {shown}", path)
         ctx.constants[name] = Const(name, value, type=t)
     for suffix_lo, suffix_hi in (("_lo", "_hi"), ("_min", "_max")):
         for name, c in ctx.constants.items():
@@ -109,6 +117,14 @@ def compile_variables(ctx: CompileContext) -> None:
                 ctx.issue(f"enum {name!r} takes no range", path)
         else:
             t = INT if raw.type == "int" else REAL
+            if t == REAL and raw.kind == "controlled":
+                ctx.issue(
+                    f"controlled variable {name!r} cannot be real",
+                    (*path, "type"),
+                    "the proof computes a controlled variable's effects exactly and the gate "
+                    "would in floats (0.1 + 0.2 != 0.3); use an int in a finer unit, or an "
+                    "observed variable",
+                )
             if raw.range is None:
                 ctx.issue(
                     f"{raw.type} variable {name!r} needs a range [lo, hi]",
