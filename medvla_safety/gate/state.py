@@ -61,6 +61,11 @@ class StateValidator:
                 )
         self.checks = tuple(checks)
         self.domains = {v.name: v.domain_text() for v in spec.gate_variables}
+        # an int given for a real is compared with the exact bounds (the float ones are exact
+        # for floats only: an int such as 2**54 + 1 may lie between them and the true bound)
+        self.real_bounds = {
+            v.name: (v.lo, v.hi) for v in spec.gate_variables if v.type.kind is Kind.REAL
+        }
 
     def validate(self, state: object, now: float) -> StateProblem | None:
         """None when ``state`` is valid at time ``now``, else the first problem."""
@@ -104,7 +109,8 @@ class StateValidator:
                             f"{name} = {value!r} is outside {self.domains[name]}",
                         )
                 elif t is int:
-                    if not (a <= value <= b):
+                    lo, hi = self.real_bounds[name]
+                    if not (lo <= value <= hi):
                         return StateProblem(
                             "out-of-domain",
                             name,

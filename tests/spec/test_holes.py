@@ -259,7 +259,7 @@ HUGE_INTS = {
     "schema_version": 2,
     "version": "1.0.0",
     "task": {"halt": "STOP", "goal": "GO", "instructions": ["Go."]},
-    "state": {"x": {"type": "real", "range": [0, 2**60]}},
+    "state": {"x": {"type": "real", "range": [0, f"{BIG} + 2.5"]}},
     "functions": {
         "STOP": {"category": "safety_control", "requires": "true"},
         "GO": {"category": "action_execution", "requires": f"not (x <= {BIG})"},
@@ -279,8 +279,10 @@ def test_ints_beyond_2_53_are_judged_exactly_at_the_gate() -> None:
     # x = 2**54 + 1 is not above itself: GO must be refused (through floats it was allowed)
     assert not allowed(BIG, "GO")
     assert allowed(BIG + 1, "GO")
+    # and the domain [0, 2**54 + 3.5] is judged exactly too: 2**54 + 3 is in, + 4 is out
+    assert allowed(BIG + 2, "GO") and not allowed(BIG + 3, "GO")
     assert allowed(BIG, "AT") and not allowed(BIG, "OFF")
     assert not allowed(BIG - 1, "AT") and allowed(BIG - 1, "OFF")
     # floats keep their exact meaning: the float 2**54 is below BIG, 2**54 + 4 above it
-    assert not allowed(float(2**54), "GO") and allowed(float(2**54 + 4), "GO")
+    assert not allowed(float(2**54), "GO") and not allowed(float(2**54 + 4), "GO")
     assert not allowed(float(2**54), "AT")
