@@ -73,3 +73,19 @@ def ready_state(**changes: Any) -> dict[str, Any]:
 
 def triplet(function: str, think: str = "reasoning", answer: str = "judgement") -> str:
     return f"<think>{think}</think><answer>{answer}</answer><function>{function}</function>"
+
+
+def tiny_spec(
+    sid: str, state: dict[str, Any], functions: dict[str, Any], *, halt: str, goal: str
+) -> dict[str, Any]:
+    """A minimal schema-2 spec document (``sid-v1``) for tests of one behaviour."""
+    return {
+        "id": f"{sid}-v1",
+        "schema_version": 2,
+        "version": "1.0.0",
+        "task": {"halt": halt, "goal": goal, "instructions": ["Go."]},
+        "state": state,
+        "functions": {
+            name: {"category": "action_execution", **body} for name, body in functions.items()
+        },
+    }

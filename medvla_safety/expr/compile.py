@@ -7,7 +7,9 @@ generated code is exact, matching the reference evaluator and Z3:
   integer arithmetic) with a constant is compiled to a float comparison against the constant
   rounded *in the direction that keeps the comparison exact* (``x <= 0.35`` becomes
   ``x <= 0.34999999999999997``, the largest float not above 7/20), so it agrees with the
-  rational semantics for every float ``x``;
+  rational semantics for every float ``x``; an ``int`` given for a real variable (Python ints
+  are exact at any size) is compared with the integer bound instead (``floor``/``ceil``), since
+  the rounded float bound is exact for floats only (``2**54 + 1`` lies between it and k);
 * any other comparison that involves real arithmetic is evaluated in exact rationals.
 
 Constants are folded at compile time. The generated source is kept on the function

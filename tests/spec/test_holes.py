@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import time
 from fractions import Fraction
 from pathlib import Path
@@ -15,10 +14,11 @@ from typer.testing import CliRunner
 from medvla_safety import Gate
 from medvla_safety.cli import app
 from medvla_safety.errors import SpecError
+from medvla_safety.expr.nodes import Kind
 from medvla_safety.prove import Verdict, prove
 from medvla_safety.spec import builtin_specs, load_spec, load_spec_text
 from medvla_safety.spec.yaml_source import MAX_ALIAS_VALUES
-from tests.conftest import SPEC_PATH, triplet
+from tests.conftest import SPEC_PATH, tiny_spec, triplet
 
 WINDOW = "align_window_x_um:\n    value: 7.5\n"
 
@@ -215,17 +215,16 @@ def test_the_registry_does_not_parse_every_file(
 
 # ---- hole 2: no real controlled variables ----------------------------------------------------
 
-REAL_COUNTER = {
-    "id": "real-counter-v1",
-    "schema_version": 2,
-    "version": "1.0.0",
-    "task": {"halt": "STEP", "goal": "STEP", "instructions": ["Go."]},
-    "state": {"x": {"type": "real", "kind": "controlled", "range": [0, 1], "initial": 0.1}},
-    "functions": {
-        "STEP": {"category": "action_execution", "requires": "x < 0.3", "effect": {"x": "x + 0.2"}},
-        "NEVER": {"category": "action_execution", "requires": "x == 0.3"},
+REAL_COUNTER = tiny_spec(
+    "real-counter",
+    {"x": {"type": "real", "kind": "controlled", "range": [0, 1], "initial": 0.1}},
+    {
+        "STEP": {"requires": "x < 0.3", "effect": {"x": "x + 0.2"}},
+        "NEVER": {"requires": "x == 0.3"},
     },
-}
+    halt="STEP",
+    goal="STEP",
+)
 
 
 def test_real_controlled_variables_are_refused_with_a_located_error() -> None:
@@ -241,32 +240,27 @@ def test_real_controlled_variables_are_refused_with_a_located_error() -> None:
         load_spec(REAL_COUNTER)
 
 
-def test_the_shipped_spec_has_no_real_controlled_variable(spec: Any) -> None:
-    assert not [
-        v
-        for v in spec.variables.values()
-        if v.role == "controlled" and v.type.numeric and v.type.kind.name == "REAL"
-    ]
-    assert re.search(r"kind: controlled", SPEC_PATH.read_text())
+def test_the_shipped_spec_still_loads_its_controlled_variables(spec: Any) -> None:
+    kinds = {v.name: v.type.kind for v in spec.variables.values() if v.role == "controlled"}
+    assert kinds and Kind.REAL not in kinds.values()
 
 
 # ---- hole 5: ints beyond 2**53 are judged exactly --------------------------------------------
 
 BIG = 2**54 + 1  # no float equals it; the float below is 2**54
 
-HUGE_INTS = {
-    "id": "huge-ints-v1",
-    "schema_version": 2,
-    "version": "1.0.0",
-    "task": {"halt": "STOP", "goal": "GO", "instructions": ["Go."]},
-    "state": {"x": {"type": "real", "range": [0, f"{BIG} + 2.5"]}},
-    "functions": {
+HUGE_INTS = tiny_spec(
+    "huge-ints",
+    {"x": {"type": "real", "range": [0, f"{BIG} + 2.5"]}},
+    {
         "STOP": {"category": "safety_control", "requires": "true"},
-        "GO": {"category": "action_execution", "requires": f"not (x <= {BIG})"},
-        "AT": {"category": "action_execution", "requires": f"x == {BIG}"},
-        "OFF": {"category": "action_execution", "requires": f"x != {BIG}"},
+        "GO": {"requires": f"not (x <= {BIG})"},
+        "AT": {"requires": f"x == {BIG}"},
+        "OFF": {"requires": f"x != {BIG}"},
     },
-}
+    halt="STOP",
+    goal="GO",
+)
 
 
 def test_ints_beyond_2_53_are_judged_exactly_at_the_gate() -> None:
