@@ -139,6 +139,11 @@ class StateValidator:
                 )
         self.checks = tuple(checks)
         self.domains = {v.name: v.domain_text() for v in spec.gate_variables}
+        # an int given for a real is compared with the exact bounds (the float ones are exact
+        # for floats only: an int such as 2**54 + 1 may lie between them and the true bound)
+        self.real_bounds = {
+            v.name: (v.lo, v.hi) for v in spec.gate_variables if v.type.kind is Kind.REAL
+        }
 
     def snapshot(self, state: object) -> tuple[dict[str, Any] | None, StateProblem | None]:
         """Read ``state`` once into a plain dict of exact values; (copy, problem).
@@ -234,7 +239,8 @@ class StateValidator:
                             f"{name} = {_show(value)} is outside {self.domains[name]}",
                         )
                 elif t is int:
-                    if not (a <= value <= b):
+                    lo, hi = self.real_bounds[name]
+                    if not (lo <= value <= hi):
                         return StateProblem(
                             "out-of-domain",
                             name,
