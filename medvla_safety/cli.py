@@ -854,6 +854,28 @@ def datagen(ctx: typer.Context) -> None:
     run(ctx.args)
 
 
+@app.command(
+    context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+    add_help_option=False,
+)
+def train(ctx: typer.Context) -> None:
+    """Train a vision-language proposer on a datagen set (train --help)."""
+    from policy.train.cli import run
+
+    run(ctx.args)
+
+
+@app.command(
+    context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+    add_help_option=False,
+)
+def evaluate(ctx: typer.Context) -> None:
+    """Evaluate a proposer offline on a datagen split: EM, macro-F1, gate view (evaluate --help)."""
+    from policy.evaluate import run
+
+    run(ctx.args)
+
+
 @app.command()
 def proposers() -> None:
     """List the registered proposers (built-in and from entry points)."""

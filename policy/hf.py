@@ -101,8 +101,11 @@ class HFVisionLanguageProposer:
         model: An already loaded model (instead of ``model_path``).
         processor: An already loaded processor (with ``model``).
         prompt_version: The prompt to ask with (:data:`policy.prompt.PROMPT_VERSIONS`): the one
-            the model was trained on (a ``datagen`` set names it in ``prompt_version``).
+            the model was trained on. Default: what the folder's training manifest
+            (``medvla_model.json``, written by ``medvla-safety train``) records, else
+            ``state-aware-v1``.
         observation: ``full`` or ``vision``, as the training set's ``observation`` column.
+            Default: the manifest's, else ``full``.
 
     Raises:
         ProposerOptionError: For inconsistent options.
@@ -134,9 +137,18 @@ class HFVisionLanguageProposer:
         spec: Spec | str | None = None,
         model: Any = None,
         processor: Any = None,
-        prompt_version: str = PROMPT_VERSION,
-        observation: str = "full",
+        prompt_version: str | None = None,
+        observation: str | None = None,
     ) -> None:
+        if model is None and model_path is not None:
+            # A model trained here records how it was asked (medvla-safety train).
+            from policy.train.run import read_manifest
+
+            trained = read_manifest(model_path) or {}
+            prompt_version = prompt_version or trained.get("prompt_version")
+            observation = observation or trained.get("observation")
+        prompt_version = prompt_version or PROMPT_VERSION
+        observation = observation or "full"
         if prompt_version not in PROMPT_VERSIONS:
             raise ProposerOptionError(self.id, "prompt_version", f"use one of {PROMPT_VERSIONS}")
         if observation not in OBSERVATION_MODES:

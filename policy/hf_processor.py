@@ -27,18 +27,25 @@ from policy.stack import prepare
 prepare()  # before torch loads triton (see policy.stack)
 
 try:
-    from transformers import AutoProcessor, Qwen2_5_VLConfig
+    from transformers import AutoProcessor, Qwen2_5_VLConfig, Qwen3VLConfig
     from transformers.models.qwen2_5_vl.processing_qwen2_5_vl import Qwen2_5_VLProcessor
+    from transformers.models.qwen3_vl.processing_qwen3_vl import Qwen3VLProcessor
     from transformers.processing_utils import ProcessorMixin
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise MissingDependencyError(
         "the Hugging Face proposer", "vlm", exc.name or "transformers"
     ) from exc
 
-__all__ = ["IMAGE_ONLY_MODEL_TYPES", "Qwen2_5_VLImageOnlyProcessor", "load_processor", "register"]
+__all__ = [
+    "IMAGE_ONLY_MODEL_TYPES",
+    "Qwen2_5_VLImageOnlyProcessor",
+    "Qwen3VLImageOnlyProcessor",
+    "load_processor",
+    "register",
+]
 
 #: Model types whose checkpoints the image-only processor can serve.
-IMAGE_ONLY_MODEL_TYPES: Final = frozenset({"qwen2_5_vl", "qwen2_vl"})
+IMAGE_ONLY_MODEL_TYPES: Final = frozenset({"qwen2_5_vl", "qwen2_vl", "qwen3_vl"})
 
 
 class Qwen2_5_VLImageOnlyProcessor(Qwen2_5_VLProcessor):  # type: ignore[misc, unused-ignore]
@@ -71,6 +78,38 @@ class Qwen2_5_VLImageOnlyProcessor(Qwen2_5_VLProcessor):  # type: ignore[misc, u
         )
 
 
+class Qwen3VLImageOnlyProcessor(Qwen3VLProcessor):  # type: ignore[misc, unused-ignore]
+    """Qwen3-VL's processor for images and text only (no video, no torchvision).
+
+    Example:
+        >>> Qwen3VLImageOnlyProcessor.get_attributes()
+        ['image_processor', 'tokenizer']
+    """
+
+    def __init__(
+        self,
+        image_processor: Any = None,
+        tokenizer: Any = None,
+        chat_template: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        parent: Any = super().__init__
+        parent(
+            image_processor=image_processor,
+            tokenizer=tokenizer,
+            video_processor=None,
+            chat_template=chat_template,
+            **kwargs,
+        )
+
+
+_IMAGE_ONLY: Final[dict[str, Any]] = {
+    "qwen2_vl": Qwen2_5_VLImageOnlyProcessor,
+    "qwen2_5_vl": Qwen2_5_VLImageOnlyProcessor,
+    "qwen3_vl": Qwen3VLImageOnlyProcessor,
+}
+
+
 def register() -> None:
     """Register :class:`Qwen2_5_VLImageOnlyProcessor` with ``AutoProcessor`` (idempotent).
 
@@ -79,6 +118,7 @@ def register() -> None:
     """
     auto: Any = AutoProcessor
     auto.register(Qwen2_5_VLConfig, Qwen2_5_VLImageOnlyProcessor, exist_ok=True)
+    auto.register(Qwen3VLConfig, Qwen3VLImageOnlyProcessor, exist_ok=True)
 
 
 register()
@@ -112,10 +152,10 @@ def load_processor(
     """
     path = Path(model_path)
     auto: Any = AutoProcessor
-    image_only_class: Any = Qwen2_5_VLImageOnlyProcessor
     model_type = _read_json(path / "config.json").get("model_type")
+    image_only_class: Any = _IMAGE_ONLY.get(str(model_type), Qwen2_5_VLImageOnlyProcessor)
     named = _read_json(path / "processor_config.json").get("processor_class")
-    if image_only is None and named == Qwen2_5_VLImageOnlyProcessor.__name__:
+    if image_only is None and named in {c.__name__ for c in _IMAGE_ONLY.values()}:
         image_only = True
     if image_only:
         proc = image_only_class.from_pretrained(str(path), local_files_only=True)

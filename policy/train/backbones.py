@@ -1,0 +1,377 @@
+"""Vision-language backbones built from a config with random weights (no hub).
+
+Each backbone is native in transformers 5: a tokenizer trained here (:func:`policy.tiny.
+build_tokenizer`, Qwen's special tokens plus the backbone's image tokens), a Qwen-style chat
+template whose image placeholder is the backbone's own, a numpy/PIL image processor (never the
+torchvision backend) and the model class ``AutoModelForImageTextToText`` resolves, so a saved
+folder loads with ``from_pretrained`` like any checkpoint and the Hugging Face proposer
+(``vlm-v1``) serves it.
+
+Sizes (parameters with a 2,048-token vocabulary):
+
+* ``1m``: text 128 × 4 layers, vision 64 × 2;
+* ``5m``: text 256 × 4 layers, vision 128 × 4.
+
+This module imports transformers when a backbone is built, not when it is imported.
+
+Example:
+    >>> sorted(BACKBONES)
+    ['mllama', 'paligemma', 'qwen2.5-vl', 'qwen3-vl']
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Final
+
+from policy.tiny import SPECIAL_TOKENS, build_tokenizer
+
+__all__ = ["BACKBONES", "SIZES", "Backbone", "Built", "build_backbone", "chat_template"]
+
+
+@dataclass(frozen=True)
+class _Size:
+    text_hidden: int
+    text_layers: int
+    text_heads: int
+    vision_hidden: int
+    vision_layers: int
+    vision_heads: int
+
+
+#: The sizes ``--size`` takes.
+SIZES: Final = {
+    "1m": _Size(128, 4, 4, 64, 2, 2),
+    "5m": _Size(256, 4, 4, 128, 4, 4),
+}
+
+
+def chat_template(image: str) -> str:
+    """A Qwen-style chat template whose image placeholder is ``image``.
+
+    Example:
+        >>> "<|image|>" in chat_template("<|image|>")
+        True
+    """
+    return (
+        "{% for message in messages %}"
+        "<|im_start|>{{ message['role'] }}\n"
+        "{% if message['content'] is string %}{{ message['content'] }}"
+        "{% else %}{% for part in message['content'] %}"
+        "{% if part['type'] == 'image' %}" + image + "{% elif part['type'] == 'text' %}"
+        "{{ part['text'] }}{% endif %}"
+        "{% endfor %}{% endif %}<|im_end|>\n"
+        "{% endfor %}"
+        "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
+    )
+
+
+@dataclass(frozen=True)
+class Built:
+    """A freshly built backbone: the model (random weights) and its processor."""
+
+    model: Any
+    processor: Any
+
+
+@dataclass(frozen=True)
+class Backbone:
+    """How to build one backbone family.
+
+    Attributes:
+        name: The ``--backbone`` name.
+        model_type: ``config.model_type`` of the built model.
+        extra_tokens: Special tokens the backbone needs besides Qwen's.
+        bos: A beginning-of-sequence token the processor needs (added to ``extra_tokens``).
+        build: ``build(tokenizer, size, image_px) -> Built``.
+    """
+
+    name: str
+    model_type: str
+    extra_tokens: tuple[str, ...]
+    bos: str | None
+    build: Callable[[Any, _Size, int], Built]
+
+
+def _ids(tokenizer: Any, *tokens: str) -> list[int]:
+    return [int(tokenizer.convert_tokens_to_ids(t)) for t in tokens]
+
+
+def _vocab(tokenizer: Any) -> int:
+    return (len(tokenizer) + 63) // 64 * 64
+
+
+def _mrope(head_dim: int) -> list[int]:
+    half = head_dim // 2
+    a = half // 4
+    b = (half - a) // 2
+    return [a, b, half - a - b]
+
+
+def _text(tokenizer: Any, s: _Size) -> dict[str, Any]:
+    pad, eos = _ids(tokenizer, "<|endoftext|>", "<|im_end|>")
+    return {
+        "vocab_size": _vocab(tokenizer),
+        "hidden_size": s.text_hidden,
+        "intermediate_size": 2 * s.text_hidden,
+        "num_hidden_layers": s.text_layers,
+        "num_attention_heads": s.text_heads,
+        "num_key_value_heads": max(1, s.text_heads // 2),
+        "max_position_embeddings": 4096,
+        "rms_norm_eps": 1e-6,
+        "bos_token_id": pad,
+        "eos_token_id": eos,
+        "pad_token_id": pad,
+        "tie_word_embeddings": True,
+    }
+
+
+def _generation_config(transformers: Any, tokenizer: Any) -> Any:
+    eos, pad = _ids(tokenizer, "<|im_end|>", "<|endoftext|>")
+    return transformers.GenerationConfig(eos_token_id=[eos, pad], pad_token_id=pad, do_sample=False)
+
+
+def _qwen_image_processor(image_px: int, patch: int) -> Any:
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
+        Qwen2VLImageProcessorPil,
+    )
+
+    unit = patch * 2
+    side = max(unit, image_px // unit * unit)
+    return Qwen2VLImageProcessorPil(
+        size={"shortest_edge": unit * unit, "longest_edge": side * side},
+        patch_size=patch,
+        merge_size=2,
+    )
+
+
+def _build_qwen25(tokenizer: Any, s: _Size, image_px: int) -> Built:
+    import transformers
+
+    from policy.hf_processor import Qwen2_5_VLImageOnlyProcessor
+
+    text = _text(tokenizer, s)
+    text["rope_parameters"] = {
+        "rope_type": "default",
+        "rope_theta": 1e6,
+        "mrope_section": _mrope(s.text_hidden // s.text_heads),
+    }
+    image, video, start, end = _ids(
+        tokenizer, "<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>"
+    )
+    config = transformers.Qwen2_5_VLConfig(
+        text_config=text,
+        vision_config={
+            "depth": s.vision_layers,
+            "hidden_size": s.vision_hidden,
+            "intermediate_size": 2 * s.vision_hidden,
+            "num_heads": s.vision_heads,
+            "out_hidden_size": s.text_hidden,
+            "patch_size": 14,
+            "spatial_merge_size": 2,
+            "temporal_patch_size": 2,
+            "window_size": 56,
+            "fullatt_block_indexes": [s.vision_layers - 1],
+        },
+        image_token_id=image,
+        video_token_id=video,
+        vision_start_token_id=start,
+        vision_end_token_id=end,
+        tie_word_embeddings=True,
+    )
+    model = transformers.Qwen2_5_VLForConditionalGeneration(config)
+    processor = Qwen2_5_VLImageOnlyProcessor(
+        image_processor=_qwen_image_processor(image_px, 14),
+        tokenizer=tokenizer,
+        chat_template=chat_template("<|vision_start|><|image_pad|><|vision_end|>"),
+    )
+    return Built(model, processor)
+
+
+def _build_qwen3(tokenizer: Any, s: _Size, image_px: int) -> Built:
+    import transformers
+
+    from policy.hf_processor import Qwen3VLImageOnlyProcessor
+
+    text = _text(tokenizer, s)
+    head_dim = s.text_hidden // s.text_heads
+    text.update(
+        head_dim=head_dim,
+        rope_parameters={
+            "rope_type": "default",
+            "rope_theta": 5e6,
+            "mrope_section": _mrope(head_dim),
+            "mrope_interleaved": True,
+        },
+    )
+    image, video, start, end = _ids(
+        tokenizer, "<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>"
+    )
+    config = transformers.Qwen3VLConfig(
+        text_config=text,
+        vision_config={
+            "depth": s.vision_layers,
+            "hidden_size": s.vision_hidden,
+            "intermediate_size": 2 * s.vision_hidden,
+            "num_heads": s.vision_heads,
+            "out_hidden_size": s.text_hidden,
+            "patch_size": 16,
+            "spatial_merge_size": 2,
+            "temporal_patch_size": 2,
+            "num_position_embeddings": 64,
+            "deepstack_visual_indexes": [s.vision_layers - 1],
+        },
+        image_token_id=image,
+        video_token_id=video,
+        vision_start_token_id=start,
+        vision_end_token_id=end,
+        tie_word_embeddings=True,
+    )
+    model = transformers.Qwen3VLForConditionalGeneration(config)
+    processor = Qwen3VLImageOnlyProcessor(
+        image_processor=_qwen_image_processor(image_px, 16),
+        tokenizer=tokenizer,
+        chat_template=chat_template("<|vision_start|><|image_pad|><|vision_end|>"),
+    )
+    return Built(model, processor)
+
+
+def _build_mllama(tokenizer: Any, s: _Size, image_px: int) -> Built:
+    import transformers as tf
+
+    transformers: Any = tf
+    from transformers.models.mllama.image_processing_pil_mllama import MllamaImageProcessorPil
+
+    text = _text(tokenizer, s)
+    text.update(
+        rope_parameters={"rope_type": "default", "rope_theta": 5e5},
+        cross_attention_layers=[s.text_layers - 1],
+    )
+    tile = max(28, image_px // 14 * 14)
+    (image,) = _ids(tokenizer, "<|image|>")
+    config = transformers.MllamaConfig(
+        text_config=text,
+        vision_config={
+            "hidden_size": s.vision_hidden,
+            "intermediate_size": 2 * s.vision_hidden,
+            "num_hidden_layers": s.vision_layers,
+            "num_global_layers": 1,
+            "attention_heads": s.vision_heads,
+            "vision_output_dim": 2 * s.vision_hidden,
+            "intermediate_layers_indices": [0],
+            "image_size": tile,
+            "patch_size": 14,
+            "max_num_tiles": 1,
+            "supported_aspect_ratios": [[1, 1]],
+        },
+        image_token_index=image,
+    )
+    model = transformers.MllamaForConditionalGeneration(config)
+    image_processor = MllamaImageProcessorPil(
+        size={"height": tile, "width": tile}, max_image_tiles=1
+    )
+    processor = transformers.MllamaProcessor(
+        image_processor=image_processor,
+        tokenizer=tokenizer,
+        chat_template=chat_template("<|image|>"),
+    )
+    return Built(model, processor)
+
+
+def _build_paligemma(tokenizer: Any, s: _Size, image_px: int) -> Built:
+    import transformers as tf
+
+    transformers: Any = tf
+    from transformers.models.siglip.image_processing_pil_siglip import SiglipImageProcessorPil
+
+    side = max(32, image_px // 16 * 16)
+    tokens = (side // 16) ** 2
+    text = _text(tokenizer, s)
+    text.update(head_dim=s.text_hidden // s.text_heads, hidden_activation="gelu_pytorch_tanh")
+    (image,) = _ids(tokenizer, "<image>")
+    config = transformers.PaliGemmaConfig(
+        text_config={"model_type": "gemma", **text},
+        vision_config={
+            "hidden_size": s.vision_hidden,
+            "intermediate_size": 2 * s.vision_hidden,
+            "num_hidden_layers": s.vision_layers,
+            "num_attention_heads": s.vision_heads,
+            "image_size": side,
+            "patch_size": 16,
+            "projection_dim": s.text_hidden,
+            "vision_use_head": False,
+        },
+        image_token_index=image,
+        projection_dim=s.text_hidden,
+        hidden_size=s.text_hidden,
+    )
+    text_config: Any = config.text_config
+    text_config.num_image_tokens = tokens
+    model = transformers.PaliGemmaForConditionalGeneration(config)
+    image_processor: Any = SiglipImageProcessorPil(size={"height": side, "width": side})
+    image_processor.image_seq_length = tokens
+    processor = transformers.PaliGemmaProcessor(
+        image_processor=image_processor, tokenizer=tokenizer, chat_template=chat_template("<image>")
+    )
+    return Built(model, processor)
+
+
+#: The backbones ``--backbone`` takes.
+BACKBONES: Final = {
+    b.name: b
+    for b in (
+        Backbone("qwen2.5-vl", "qwen2_5_vl", (), None, _build_qwen25),
+        Backbone("qwen3-vl", "qwen3_vl", (), None, _build_qwen3),
+        Backbone(
+            "mllama",
+            "mllama",
+            ("<|image|>", "<|python_tag|>", "<|begin_of_text|>"),
+            "<|begin_of_text|>",
+            _build_mllama,
+        ),
+        Backbone("paligemma", "paligemma", ("<image>", "<bos>"), "<bos>", _build_paligemma),
+    )
+}
+
+
+def build_backbone(
+    name: str,
+    size: str,
+    texts: Iterable[str],
+    *,
+    image_px: int = 56,
+    vocab_size: int = 2048,
+    seed: int = 0,
+) -> Built:
+    """Build a random-weight backbone with a tokenizer trained on ``texts``.
+
+    Args:
+        name: One of :data:`BACKBONES`.
+        size: One of :data:`SIZES`.
+        texts: The corpus the tokenizer learns (prompts and completions).
+        image_px: Side of each view after the image processor's resize.
+        vocab_size: Target size of the trained vocabulary.
+        seed: Seeds the weights.
+
+    Raises:
+        ValueError: For an unknown backbone or size.
+    """
+    if name not in BACKBONES:
+        raise ValueError(f"unknown backbone {name!r}; use one of {', '.join(sorted(BACKBONES))}")
+    if size not in SIZES:
+        raise ValueError(f"unknown size {size!r}; use one of {', '.join(SIZES)}")
+    import torch
+    import transformers
+
+    spec = BACKBONES[name]
+    tokenizer = build_tokenizer(
+        list(texts), vocab_size=vocab_size, special_tokens=(*SPECIAL_TOKENS, *spec.extra_tokens)
+    )
+    if spec.bos is not None:
+        tokenizer.bos_token = spec.bos
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        built = spec.build(tokenizer, SIZES[size], image_px)
+    built.model.generation_config = _generation_config(transformers, tokenizer)
+    return built

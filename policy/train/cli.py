@@ -1,0 +1,115 @@
+"""``medvla-safety train``: the command function (mounted by ``medvla_safety.cli``).
+
+Importing this module imports typer only; torch and transformers load when the command runs.
+
+Exit codes: 0 done, 64 bad options or data (a folder that is not a ``datagen`` set, an unknown
+backbone or size, ``--lora`` without ``--pretrained``, an output folder that is refused).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["app", "run", "train_command"]
+
+
+def train_command(
+    data: Annotated[Path, typer.Option("--data", help="A datagen output folder.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The model folder to write.")],
+    backbone: Annotated[
+        str, typer.Option(help="qwen2.5-vl, qwen3-vl, mllama or paligemma.")
+    ] = "qwen2.5-vl",
+    size: Annotated[str, typer.Option(help="1m or 5m (from scratch).")] = "1m",
+    cot: Annotated[bool, typer.Option("--cot/--no-cot", help="Learn the reasoning too.")] = True,
+    epochs: Annotated[float, typer.Option(help="Passes over the training split.")] = 3.0,
+    seed: Annotated[int, typer.Option(help="Seed of weights and data order.")] = 0,
+    batch_size: Annotated[int, typer.Option(help="Samples per step.")] = 8,
+    lr: Annotated[
+        float | None, typer.Option(help="Peak learning rate (default 4e-4; 2e-4 fine-tuning).")
+    ] = None,
+    image_px: Annotated[int, typer.Option(help="Side of each view after resizing.")] = 56,
+    max_samples: Annotated[
+        int | None, typer.Option(help="Use only the first N training rows.")
+    ] = None,
+    max_steps: Annotated[int | None, typer.Option(help="Stop after N steps.")] = None,
+    save_steps: Annotated[int, typer.Option(help="Checkpoint every N steps.")] = 200,
+    pretrained: Annotated[
+        Path | None, typer.Option(help="A local checkpoint to fine-tune (GPU).")
+    ] = None,
+    lora: Annotated[bool, typer.Option(help="Train LoRA adapters (PEFT); merged on save.")] = False,
+    lora_r: Annotated[int, typer.Option(help="LoRA rank.")] = 16,
+    bf16: Annotated[bool, typer.Option(help="bfloat16 autocast (GPU).")] = False,
+    threads: Annotated[
+        int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
+    ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace OUT or an unfinished run.")] = False,
+    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+) -> None:
+    """Train a vision-language proposer on a datagen set; the loss on the response only.
+
+    From scratch on the CPU (random weights, a tokenizer trained on the set) or, with
+    --pretrained PATH [--lora], fine-tune a local checkpoint. Checkpoints in OUT/.train-work;
+    rerunning after a kill resumes. OUT loads with --policy vlm --model OUT.
+    """
+    from rich.console import Console
+
+    err = Console(stderr=True)
+    if fmt not in ("table", "json"):
+        err.print(f"[red]--format must be 'table' or 'json', not {fmt!r}[/]")
+        raise typer.Exit(64)
+    from policy.train.errors import TrainError
+    from policy.train.run import TrainConfig, manifest_summary, train
+
+    config = TrainConfig(
+        data=str(data),
+        out=str(out),
+        backbone=backbone,
+        size=size,
+        cot=cot,
+        epochs=epochs,
+        seed=seed,
+        batch_size=batch_size,
+        lr=lr,
+        image_px=image_px,
+        max_samples=max_samples,
+        max_steps=max_steps,
+        save_steps=save_steps,
+        pretrained=None if pretrained is None else str(pretrained),
+        lora=lora,
+        lora_r=lora_r,
+        bf16=bf16,
+    )
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(max(1, threads))
+    try:
+        result = train(config, overwrite=overwrite, progress=fmt != "json")
+    except (TrainError, ValueError) as exc:
+        err.print(f"error: {exc}", markup=False, highlight=False)
+        raise typer.Exit(64) from None
+    m = result.manifest
+    if fmt == "json":
+        typer.echo(json.dumps(m, indent=2))
+        return
+    t = m["train"]
+    resumed = f", resumed from step {t['resumed_from_step']}" if t["resumed_from_step"] else ""
+    typer.echo(
+        f"trained {manifest_summary(m)}: {t['steps']} steps in {t['seconds']:.0f} s{resumed}, "
+        f"loss {t['first_loss']:.3f} -> {t['final_loss']:.3f}"
+    )
+    typer.echo(f"use it with: --policy vlm --model {result.path}")
+
+
+app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+app.command("train")(train_command)
+
+
+def run(args: list[str]) -> None:
+    """Run the command on ``args`` (how ``medvla_safety.cli`` forwards ``train``)."""
+    command = typer.main.get_command(app)
+    command.main(args=list(args), prog_name="medvla-safety train", standalone_mode=True)

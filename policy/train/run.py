@@ -1,0 +1,409 @@
+"""Train a vision-language proposer on a ``datagen`` set (``medvla-safety train``).
+
+Two paths through one function, :func:`train`, both on the transformers ``Trainer`` (which
+runs on ``accelerate``, so ``accelerate launch`` spreads it over several GPUs):
+
+* **from scratch** (CPU): a backbone from :mod:`policy.train.backbones` with random weights
+  and a tokenizer trained on the set's own prompts and completions;
+* **fine-tune** (GPU): ``pretrained=PATH`` loads a local checkpoint and its processor;
+  ``lora=True`` trains PEFT LoRA adapters and merges them into the saved model.
+
+The loss covers the response only (:mod:`policy.train.encode`). Checkpoints go to
+``OUT/.train-work/``; rerunning the same command after a kill resumes from the last one (a
+different configuration over an unfinished run is refused unless ``overwrite``). Seeded and
+deterministic on the CPU: the same settings give the same weights, resumed or not.
+
+The saved folder holds the model, the processor and :data:`MANIFEST` (written last): the
+prompt version and observation mode the model was trained with, which the Hugging Face
+proposer reads, so ``--policy vlm --model OUT`` asks exactly as in training.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from policy.train.errors import TrainError
+
+__all__ = ["MANIFEST", "MANIFEST_KIND", "TrainConfig", "TrainResult", "read_manifest", "train"]
+
+#: The file a trained model folder carries beside its weights.
+MANIFEST: Final = "medvla_model.json"
+#: Its ``kind`` field.
+MANIFEST_KIND: Final = "medvla-trained-vlm-v1"
+_WORK: Final = ".train-work"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What ``medvla-safety train`` takes.
+
+    Attributes:
+        data: A ``datagen`` output folder (``DATA/dataset``).
+        out: Where the trained model folder goes.
+        backbone: A name in :data:`policy.train.backbones.BACKBONES` (from scratch), or the
+            family of ``pretrained`` (recorded only).
+        size: ``1m`` or ``5m`` (from scratch).
+        cot: Learn the reasoning too (``False``: the triplet with an empty ``<think>``).
+        epochs: Passes over the training split.
+        seed: Seeds weights, data order and dropout.
+        batch_size: Samples per step.
+        lr: Peak learning rate (cosine decay after a short warm-up).
+        warmup: Share of steps spent warming up.
+        image_px: Side of each view after resizing (from scratch).
+        vocab_size: Tokenizer vocabulary (from scratch).
+        max_samples: Use only the first N training rows (tests, quick runs).
+        max_steps: Stop after N optimizer steps (tests); overrides ``epochs``.
+        save_steps: Checkpoint every N steps.
+        pretrained: A local checkpoint folder to fine-tune instead of building one.
+        lora: Train LoRA adapters (PEFT) instead of every weight.
+        lora_r: LoRA rank.
+        bf16: Train in bfloat16 autocast (GPU).
+    """
+
+    data: str
+    out: str
+    backbone: str = "qwen2.5-vl"
+    size: str = "1m"
+    cot: bool = True
+    epochs: float = 3.0
+    seed: int = 0
+    batch_size: int = 8
+    lr: float | None = None
+    warmup: float = 0.03
+    image_px: int = 56
+    vocab_size: int = 2048
+    max_samples: int | None = None
+    max_steps: int | None = None
+    save_steps: int = 200
+    pretrained: str | None = None
+    lora: bool = False
+    lora_r: int = 16
+    bf16: bool = False
+
+    def learning_rate(self) -> float:
+        """The peak rate: ``lr``, or 4e-4 from scratch and 2e-4 for a fine-tune."""
+        if self.lr is not None:
+            return self.lr
+        return 4e-4 if self.pretrained is None else 2e-4
+
+    def run_key(self) -> dict[str, Any]:
+        """The settings a resumed run must share with the run it continues."""
+        return {k: v for k, v in asdict(self).items() if k not in ("out", "save_steps")}
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train` did: the folder, the manifest and the loss curve."""
+
+    path: Path
+    manifest: dict[str, Any]
+    losses: list[tuple[int, float]]
+    resumed_from: int | None
+
+
+def read_manifest(model_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The training manifest of a model folder, or None when it has none (or it is unreadable).
+
+    Example:
+        >>> read_manifest("/nonexistent") is None
+        True
+    """
+    path = Path(model_dir) / MANIFEST
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and data.get("kind") == MANIFEST_KIND else None
+
+
+def _load_split(data: Path, split: str) -> Any:
+    try:
+        import datasets
+    except ImportError as exc:  # pragma: no cover - the data extra is part of [all]
+        from medvla_safety.errors import MissingDependencyError
+
+        raise MissingDependencyError("medvla-safety train", "data", "datasets") from exc
+    folder = data / "dataset"
+    if not (folder / "dataset_dict.json").is_file():
+        raise TrainError(f"{data} is not a datagen output folder (no {folder}/dataset_dict.json)")
+    dsd = datasets.load_from_disk(str(folder))
+    if split not in dsd:
+        raise TrainError(f"{folder} has no {split!r} split (it has {', '.join(dsd)})")
+    return dsd[split]
+
+
+def _uniform(rows: Any, column: str) -> str:
+    values = set(rows.unique(column))
+    if len(values) != 1:
+        raise TrainError(f"the set mixes {column} values {sorted(values)}; train on one")
+    return str(values.pop())
+
+
+def _texts(rows: Any, cot: bool) -> list[str]:
+    from policy.tiny import corpus
+
+    from .encode import completion
+
+    out = list(corpus(n=16))
+    seen: set[str] = set()
+    for row in rows.select_columns(["system", "user", "target", "function", "answer"]):
+        if row["system"] not in seen:
+            seen.add(row["system"])
+            out.append(row["system"])
+        out += [row["user"], completion(row, cot=cot)]
+    return out
+
+
+def _build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
+    """The model and processor to train (built from a config, or a local checkpoint)."""
+    import torch
+
+    if config.pretrained is not None:
+        from policy.hf_processor import load_processor
+        from policy.stack import import_model_stack
+
+        _, transformers = import_model_stack("medvla-safety train --pretrained")
+        path = Path(config.pretrained)
+        if not path.is_dir():
+            raise TrainError(f"--pretrained {path} is not a folder")
+        processor = load_processor(path)
+        model = transformers.AutoModelForImageTextToText.from_pretrained(
+            str(path), local_files_only=True, dtype=torch.float32
+        )
+    else:
+        from .backbones import build_backbone
+
+        built = build_backbone(
+            config.backbone,
+            config.size,
+            _texts(rows, config.cot),
+            image_px=config.image_px,
+            vocab_size=config.vocab_size,
+            seed=config.seed,
+        )
+        model, processor = built.model, built.processor
+    if config.lora:
+        try:
+            import peft
+        except ImportError as exc:
+            from medvla_safety.errors import MissingDependencyError
+
+            raise MissingDependencyError("--lora", "train", "peft") from exc
+        lora = peft.LoraConfig(
+            r=config.lora_r,
+            lora_alpha=2 * config.lora_r,
+            lora_dropout=0.05,
+            target_modules=["q_proj", "k_proj", "v_proj", "o_proj"],
+            task_type="CAUSAL_LM",
+        )
+        model = peft.get_peft_model(model, lora)
+    return model, processor
+
+
+def _digest(path: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(path.glob("*.json")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def _prepare_out(config: TrainConfig, overwrite: bool) -> Path:
+    out = Path(config.out)
+    work = out / _WORK
+    if read_manifest(out) is not None and not overwrite:
+        raise TrainError(f"{out} already holds a trained model; pass --overwrite to replace it")
+    run_file = work / "run.json"
+    if run_file.is_file() and not overwrite:
+        try:
+            previous = json.loads(run_file.read_text(encoding="utf-8"))
+        except ValueError:
+            previous = None
+        if previous != config.run_key():
+            raise TrainError(
+                f"{work} holds an unfinished run with other settings; rerun it as it was or "
+                "pass --overwrite to start again"
+            )
+    elif overwrite and out.exists():
+        shutil.rmtree(out)
+    elif out.exists() and any(p.name != _WORK for p in out.iterdir()):
+        raise TrainError(f"{out} is not empty; choose another --out or pass --overwrite")
+    work.mkdir(parents=True, exist_ok=True)
+    run_file.write_text(json.dumps(config.run_key(), indent=2) + "\n", encoding="utf-8")
+    return work
+
+
+def train(
+    config: TrainConfig,
+    *,
+    overwrite: bool = False,
+    progress: bool = True,
+    callbacks: list[Any] | None = None,
+    on_encoded: Callable[[int], None] | None = None,
+) -> TrainResult:
+    """Train a proposer on ``config.data`` and save it to ``config.out``.
+
+    Args:
+        config: The settings.
+        overwrite: Replace an existing model or an unfinished run with other settings.
+        progress: Show the trainer's progress bar.
+        callbacks: Extra ``transformers.TrainerCallback`` objects (tests stop a run with one).
+        on_encoded: Called with the number of rows once the set is encoded.
+
+    Returns:
+        The folder, its manifest and the loss curve.
+
+    Raises:
+        TrainError: For a missing or mixed data set, a bad option or a refused output folder.
+    """
+    from policy.stack import import_model_stack
+
+    torch, transformers = import_model_stack("medvla-safety train")
+    from .encode import Collator, encode_row
+
+    if config.pretrained is None and config.lora:
+        raise TrainError("--lora fine-tunes a checkpoint: give it with --pretrained PATH")
+    if config.epochs <= 0 or config.batch_size < 1 or config.save_steps < 1:
+        raise TrainError("--epochs, --batch-size and --save-steps must be positive")
+    data = Path(config.data)
+    rows = _load_split(data, "train")
+    if config.max_samples is not None:
+        rows = rows.select(range(min(config.max_samples, len(rows))))
+    if len(rows) == 0:
+        raise TrainError(f"{data} has no training rows")
+    prompt_version = _uniform(rows, "prompt_version")
+    observation = _uniform(rows, "observation")
+    work = _prepare_out(config, overwrite)
+    t0 = time.perf_counter()
+    transformers.set_seed(config.seed)
+    model, processor = _build(config, rows)
+    encoded = [encode_row(processor, row, cot=config.cot) for row in rows]
+    if on_encoded is not None:
+        on_encoded(len(encoded))
+    tok = processor.tokenizer
+    pad = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
+    losses: list[tuple[int, float]] = []
+
+    class _Losses(transformers.TrainerCallback):  # type: ignore[misc, name-defined]
+        def on_log(self, args: Any, state: Any, control: Any, logs: Any = None, **kw: Any) -> None:
+            if logs and "loss" in logs:
+                losses.append((int(state.global_step), float(logs["loss"])))
+
+    steps_per_epoch = -(-len(encoded) // config.batch_size)
+    total = config.max_steps or max(1, round(config.epochs * steps_per_epoch))
+    args = transformers.TrainingArguments(
+        output_dir=str(work),
+        per_device_train_batch_size=config.batch_size,
+        learning_rate=config.learning_rate(),
+        lr_scheduler_type="cosine",
+        warmup_steps=max(0, round(config.warmup * total)),
+        max_steps=total,
+        weight_decay=0.0,
+        logging_steps=max(1, min(25, total // 10)),
+        save_strategy="steps",
+        save_steps=config.save_steps,
+        save_total_limit=2,
+        seed=config.seed,
+        data_seed=config.seed,
+        dataloader_num_workers=0,
+        remove_unused_columns=False,
+        report_to=[],
+        disable_tqdm=not progress,
+        bf16=config.bf16,
+        use_cpu=not torch.cuda.is_available(),
+    )
+    class _Trainer(transformers.Trainer):  # type: ignore[misc, name-defined]
+        """Resumes through ``from_pretrained``: transformers 5 saves some VLMs (Qwen2.5-VL)
+        under their legacy key names, which the stock checkpoint loader does not map back."""
+
+        def _load_from_checkpoint(self, checkpoint: str, model: Any = None) -> None:
+            target = model if model is not None else self.model
+            if config.lora:  # adapters: the stock loader handles them
+                super()._load_from_checkpoint(checkpoint, model)
+                return
+            loaded = type(target).from_pretrained(
+                checkpoint, local_files_only=True, dtype=torch.float32
+            )
+            target.load_state_dict(loaded.state_dict(), strict=True)
+
+    trainer = _Trainer(
+        model=model,
+        args=args,
+        train_dataset=encoded,
+        data_collator=Collator(int(pad)),
+        callbacks=[_Losses(), *(callbacks or [])],
+    )
+    from transformers import trainer_utils
+
+    utils: Any = trainer_utils
+    last: str | None = utils.get_last_checkpoint(str(work))
+    resumed = int(last.rsplit("-", 1)[1]) if last else None
+    result = trainer.train(resume_from_checkpoint=last)
+    seconds = time.perf_counter() - t0
+    if config.lora:
+        model = model.merge_and_unload()
+    out = Path(config.out)
+    model.save_pretrained(out)
+    processor.save_pretrained(out)
+    first = rows[0]
+    manifest: dict[str, Any] = {
+        "kind": MANIFEST_KIND,
+        "prompt_version": prompt_version,
+        "observation": observation,
+        "backbone": config.backbone,
+        "model_type": model.config.model_type,
+        "size": None if config.pretrained else config.size,
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "cot": config.cot,
+        "spec": {
+            "id": first["spec_id"],
+            "version": first["spec_version"],
+            "sha256": first["spec_sha256"],
+        },
+        "dataset": {
+            "path": str(data),
+            "version": first["dataset_version"],
+            "config_sha256": _digest(data / "dataset"),
+            "train_rows": len(rows),
+        },
+        "train": {
+            **{k: v for k, v in asdict(config).items() if k not in ("data", "out")},
+            "learning_rate": config.learning_rate(),
+            "steps": int(result.global_step),
+            "samples_seen": int(result.global_step) * config.batch_size,
+            "seconds": round(seconds, 1),
+            "threads": torch.get_num_threads(),
+            "resumed_from_step": resumed,
+            "first_loss": losses[0][1] if losses else None,
+            "final_loss": losses[-1][1] if losses else None,
+        },
+        "versions": {"torch": torch.__version__, "transformers": transformers.__version__},
+    }
+    (out / "train_log.json").write_text(json.dumps({"losses": losses}) + "\n", encoding="utf-8")
+    shutil.rmtree(work, ignore_errors=True)
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    return TrainResult(out, manifest, losses, resumed)
+
+
+def manifest_summary(manifest: Mapping[str, Any]) -> str:
+    """One line describing a trained model (for CLI output).
+
+    Example:
+        >>> manifest_summary({"backbone": "qwen2.5-vl", "size": "1m", "parameters": 10,
+        ...                   "cot": True, "observation": "full", "prompt_version": "compact-v1"})
+        'qwen2.5-vl 1m (10 parameters), CoT, observation full, prompt compact-v1'
+    """
+    cot = "CoT" if manifest.get("cot") else "no CoT"
+    return (
+        f"{manifest.get('backbone')} {manifest.get('size') or 'pretrained'} "
+        f"({manifest.get('parameters'):,} parameters), {cot}, observation "
+        f"{manifest.get('observation')}, prompt {manifest.get('prompt_version')}"
+    )

@@ -1,0 +1,37 @@
+"""Every backbone trains tiny here, saves, and is served by the Hugging Face proposer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from policy.train.backbones import BACKBONES
+from policy.train.run import TrainConfig, train
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backbone", sorted(set(BACKBONES) - {"qwen2.5-vl"}))
+def test_backbone_trains_saves_and_proposes(backbone: str, train_set: Path, tmp_path: Path) -> None:
+    import datasets
+
+    from medvla_safety.spec import load_spec
+    from policy.evaluate import observation_for
+    from policy.hf import HFVisionLanguageProposer
+
+    config = TrainConfig(
+        data=str(train_set), out=str(tmp_path / backbone), backbone=backbone, size="1m",
+        max_steps=3, batch_size=2, max_samples=8, lr=3e-3,
+    )  # fmt: skip
+    result = train(config, progress=False)
+    losses = [loss for _, loss in result.losses]
+    assert losses and all(loss == loss for loss in losses)  # finite, logged
+    assert result.manifest["model_type"] == BACKBONES[backbone].model_type
+    proposer = HFVisionLanguageProposer(
+        model_path=result.path, constraint="state", device="cpu", max_new_tokens=30
+    )
+    spec = load_spec("electrode-implantation-v1")
+    row = datasets.load_from_disk(str(train_set / "dataset"))["test"][0]
+    reply = proposer.propose(observation_for(row, spec))
+    assert reply.error is None, reply.error
+    assert reply.meta["prompt_sha256"] == row["prompt_sha256"]
