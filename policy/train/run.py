@@ -320,9 +320,13 @@ def train(
         bf16=config.bf16,
         use_cpu=not torch.cuda.is_available(),
     )
+
     class _Trainer(transformers.Trainer):  # type: ignore[misc, name-defined]
-        """Resumes through ``from_pretrained``: transformers 5 saves some VLMs (Qwen2.5-VL)
-        under their legacy key names, which the stock checkpoint loader does not map back."""
+        """Resumes through ``from_pretrained`` (the stock loader misses renamed keys).
+
+        transformers 5 saves some VLMs (Qwen2.5-VL) under their legacy key names, which the
+        stock checkpoint loader does not map back.
+        """
 
         def _load_from_checkpoint(self, checkpoint: str, model: Any = None) -> None:
             target = model if model is not None else self.model
