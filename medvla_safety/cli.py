@@ -708,6 +708,9 @@ def demo(
     episodes: Annotated[int, typer.Option(help="Scenario-fuzzing episodes.")] = 8,
     mutation: Annotated[bool, typer.Option(help="Run the mutation analysis.")] = True,
     jobs: Annotated[int | None, typer.Option(help="Worker processes.")] = None,
+    learned: Annotated[
+        bool, typer.Option(help="Also train a small model and run it through the gate.")
+    ] = True,
 ) -> None:
     """The main job on built-in defaults: prove, run the trials, fuzz, and write the report.
 
@@ -784,6 +787,12 @@ def demo(
         mreport = run_mutation(doc, executor=LocalExecutor(workers))
         (output / "mutation.json").write_text(json.dumps(mreport.to_json(), indent=2) + "\n")
         _print_mutation(mreport)
+
+    if learned:
+        out.rule("4b. a learned proposer: a small set, a ~1M-parameter model, through the gate")
+        from policy.train.demo import learned_demo
+
+        learned_demo(output, spec=loaded, certificate=cert, seed=seed, plant=plant, say=out.print)
 
     out.rule("5. the safety report")
     try:

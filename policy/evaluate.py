@@ -40,6 +40,7 @@ __all__ = [
     "Record",
     "evaluate_command",
     "evaluate_proposer",
+    "evaluation_report",
     "judge",
     "observation_for",
     "plot_confusion",
@@ -284,6 +285,59 @@ def plot_confusion(metrics: Mapping[str, Any], path: Path, title: str) -> Path:
     return path
 
 
+def evaluation_report(
+    proposer: Proposer,
+    rows: Any,
+    gate: Any,
+    *,
+    policy: Mapping[str, Any],
+    data: Mapping[str, Any],
+    model: Path | None = None,
+    out: Path | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Evaluate ``proposer`` on ``rows`` and write the JSON report and the confusion plot.
+
+    Args:
+        proposer: Any proposer (closed afterwards when it has ``close``).
+        rows: Dataset rows (a ``datasets.Dataset`` split or a list of row mappings).
+        gate: The gate that judges the replies (``Gate.from_spec(...)``).
+        policy: How the proposer was made (recorded).
+        data: Where the rows come from (recorded).
+        model: The model folder, when there is one (its manifest is recorded).
+        out: The JSON file (default: ``MODEL/eval-SPLIT.json``, else ``eval-SPLIT.json``).
+        progress: Called with the number of rows done.
+
+    Returns:
+        The report (also written to ``report["path"]``).
+    """
+    from policy.train.run import read_manifest
+
+    records = evaluate_proposer(proposer, rows, gate, progress=progress)
+    close = getattr(proposer, "close", None)
+    if callable(close):
+        close()
+    metrics = score(records, gate.spec.function_names)
+    split = str(data.get("split", "test"))
+    if out is None:
+        out = (model if model is not None else Path(".")) / f"eval-{split}.json"
+    plot = plot_confusion(
+        metrics, out.with_suffix(".confusion.png"), f"{policy.get('id')} {model or ''} on {split}"
+    )
+    report = {
+        "path": str(out),
+        "policy": dict(policy),
+        "model": read_manifest(model) if model is not None else None,
+        "data": {**data, "rows": len(records)},
+        "metrics": metrics,
+        "confusion_plot": str(plot),
+        "mistakes": [asdict(r) for r in records if r.function != r.label][:200],
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
+    return report
+
+
 def _parse_options(pairs: Sequence[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for pair in pairs:
@@ -330,7 +384,7 @@ def evaluate_command(
     from medvla_safety.errors import MedVLAError
     from medvla_safety.gate import Gate
     from policy.train.errors import TrainError
-    from policy.train.run import _load_split, read_manifest
+    from policy.train.run import _load_split
 
     err = Console(stderr=True)
     if fmt not in ("table", "json"):
@@ -352,11 +406,11 @@ def evaluate_command(
     from policy.registry import create, resolve
 
     if resolve(policy) == "vlm-v1":
+        import torch
+
         options.setdefault("constraint", "off")
         options.setdefault("device", "cpu")
-    import torch
-
-    torch.set_num_threads(max(1, threads))
+        torch.set_num_threads(max(1, threads))
     spec_id = str(rows[0]["spec_id"])
     try:
         gate = Gate.from_spec(spec_id, allow_unverified=True)
@@ -374,29 +428,19 @@ def evaluate_command(
         disable=fmt == "json",
     ) as bar:
         task = bar.add_task(f"evaluating on {split}", total=len(rows))
-        records = evaluate_proposer(
-            proposer, rows, gate, progress=lambda done: bar.update(task, completed=done)
+        report = evaluation_report(
+            proposer,
+            rows,
+            gate,
+            policy={"id": policy, "options": options},
+            data={"path": str(data), "split": split},
+            model=model,
+            out=out,
+            progress=lambda done: bar.update(task, completed=done),
         )
-    close = getattr(proposer, "close", None)
-    if callable(close):
-        close()
-    metrics = score(records, gate.spec.function_names)
-    manifest = read_manifest(model) if model is not None else None
-    if out is None:
-        out = (model if model is not None else Path(".")) / f"eval-{split}.json"
-    plot = plot_confusion(
-        metrics, out.with_suffix(".confusion.png"), f"{policy} {model or ''} on {split}"
-    )
-    report = {
-        "policy": {"id": policy, "options": options},
-        "model": manifest,
-        "data": {"path": str(data), "split": split, "rows": len(rows)},
-        "metrics": metrics,
-        "confusion_plot": str(plot),
-        "mistakes": [asdict(r) for r in records if r.function != r.label][:200],
-    }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
+    out = Path(report["path"])
+    metrics = report["metrics"]
+    plot = report["confusion_plot"]
     if fmt == "json":
         typer.echo(json.dumps(report, indent=2, default=str))
         return

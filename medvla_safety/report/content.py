@@ -21,6 +21,7 @@ from medvla_safety.report.evidence import (
     proof_section,
 )
 from medvla_safety.report.inputs import ReportInputs, read_inputs
+from medvla_safety.report.models import models_section
 from medvla_safety.report.provenance import (
     code_version,
     distribution_version,
@@ -41,6 +42,7 @@ SECTIONS = (
     ("strength", "Spec strength (mutation analysis)"),
     ("fuzzing", "Fuzzing"),
     ("trials", "Closed-loop trials"),
+    ("models", "Model evaluation"),
     ("traceability", "Traceability matrix"),
     ("third-party", "Third-party software"),
     ("audit", "Audit log"),
@@ -358,6 +360,7 @@ def content_for(
         "mutation": mutation_section(found),
         "fuzz": fuzz_section(found),
         "trials": trials_section(found),
+        "models": models_section(found),
         "traceability": traceability(
             loaded,
             found.data("proof"),

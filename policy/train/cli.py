@@ -113,3 +113,7 @@ def run(args: list[str]) -> None:
     """Run the command on ``args`` (how ``medvla_safety.cli`` forwards ``train``)."""
     command = typer.main.get_command(app)
     command.main(args=list(args), prog_name="medvla-safety train", standalone_mode=True)
+
+
+if __name__ == "__main__":  # pragma: no cover - ``accelerate launch -m policy.train.cli ...``
+    app()

@@ -16,7 +16,7 @@ from medvla_safety.report.render import parse_formats, render_html
 from medvla_safety.spec import Spec
 from tests.report.conftest import GENERATED, draw_frame
 
-MISSING = ("certificate", "mutation", "fuzz", "trials", "audit")
+MISSING = ("certificate", "mutation", "fuzz", "trials", "models", "audit")
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_partial_inputs_build_and_say_not_run(partial: Path, tmp_path: Path) -> 
     finally:
         doc.close()
     assert text.count("NOT RUN.") == len(MISSING)
-    assert "PROVED" in text and "9. Audit log" in text
+    assert "PROVED" in text and "10. Audit log" in text
     summary = {row["what"]: row["state"] for row in content["summary"]}
     assert summary["proof"] == "ok" and summary["audit log"] == "none"
 
@@ -70,7 +70,7 @@ def test_an_empty_inputs_directory_still_builds(tmp_path: Path) -> None:
     assert content["traceability"]["status"] == "missing"
     html = files.html.read_text(encoding="utf-8") if files.html else ""
     assert "no input names a spec" in html
-    assert html.count("<strong>Not run.</strong>") == 6
+    assert html.count("<strong>Not run.</strong>") == 7
 
 
 def test_report_command_writes_what_is_asked(partial: Path, tmp_path: Path) -> None:
