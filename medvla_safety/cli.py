@@ -717,7 +717,8 @@ def demo(
     1. prove the spec and write its certificate; 2. run the paper's closed-loop protocol
     (100 trials, 6 rounds) with the scripted expert through the verified gate, recording an
     audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
-    scenarios); 4. measure the spec's mutation score; 5. write the HTML and PDF report.
+    scenarios); 4. measure the spec's mutation score; 4b. train a small learned proposer and
+    run it through the gate (--no-learned skips it); 5. write the HTML and PDF report.
     """
     import os
     import time
@@ -881,6 +882,17 @@ def train(ctx: typer.Context) -> None:
 def evaluate(ctx: typer.Context) -> None:
     """Evaluate a proposer offline on a datagen split: EM, macro-F1, gate view (evaluate --help)."""
     from policy.evaluate import run
+
+    run(ctx.args)
+
+
+@app.command(
+    context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+    add_help_option=False,
+)
+def reproduce(ctx: typer.Context) -> None:
+    """Run the paper on this machine: data, training, offline table, closed loop, report."""
+    from policy.train.demo import run
 
     run(ctx.args)
 

@@ -1,0 +1,38 @@
+"""The demo's learned step end to end, on tiny settings (fake plant, a handful of rows)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+
+@pytest.mark.slow
+def test_learned_demo_writes_every_artefact_and_the_report_reads_them(tmp_path: Path) -> None:
+    from medvla_safety.prove import prove
+    from medvla_safety.prove.certificate import Certificate
+    from medvla_safety.report.content import report_content
+    from medvla_safety.spec import load_spec
+    from policy.train.demo import learned_demo
+
+    spec = load_spec("electrode-implantation-v1")
+    cert = Certificate.from_report(prove(spec))
+    lines: list[str] = []
+    result = learned_demo(
+        tmp_path, spec=spec, certificate=cert, samples=40, epochs=1, trials=2, plant="fake",
+        say=lines.append,
+    )  # fmt: skip
+    root = tmp_path / "learned"
+    assert (root / "model" / "medvla_model.json").is_file()
+    offline = json.loads((root / "eval-test.json").read_text())
+    assert offline["metrics"]["samples"] > 0 and offline["model"]["cot"] is True
+    assert result["closed_loop"]["trials"] == 2
+    assert result["closed_loop"]["unsafe_insertions"] == 0  # the gate stops every mistake
+    assert any("closed loop" in line for line in lines)
+    models = report_content(tmp_path, spec=spec.id)["models"]
+    assert models["status"] == "ok"
+    assert [r["path"] for r in models["offline"]] == ["learned/eval-test.json"]
+    assert models["offline"][0]["model"] == "qwen2.5-vl"
+    assert [r["path"] for r in models["closed_loop"]] == ["learned/trials.json"]
+    assert models["paper_closed_loop"][-1]["success_6"] == 0.95
