@@ -44,7 +44,7 @@ __all__ = [
     "judge",
     "observation_for",
     "plot_confusion",
-    "run",
+    "register",
     "score",
 ]
 
@@ -468,11 +468,6 @@ def evaluate_command(
     console.print(f"wrote {out} and {plot}")
 
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-app.command("evaluate")(evaluate_command)
-
-
-def run(args: list[str]) -> None:
-    """Run the command on ``args`` (how ``medvla_safety.cli`` forwards ``evaluate``)."""
-    command = typer.main.get_command(app)
-    command.main(args=list(args), prog_name="medvla-safety evaluate", standalone_mode=True)
+def register(app: typer.Typer) -> None:
+    """Add ``evaluate`` to the ``medvla-safety`` app (a ``medvla_safety.commands`` plugin)."""
+    app.command("evaluate")(evaluate_command)

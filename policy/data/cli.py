@@ -1,4 +1,4 @@
-"""``medvla-safety datagen``: the command function (mounted by ``medvla_safety.cli``).
+"""``medvla-safety datagen``: the command, a ``medvla_safety.commands`` plugin.
 
 Importing this module imports typer only; the pipeline loads when the command runs.
 
@@ -14,7 +14,9 @@ from typing import Annotated, Any
 
 import typer
 
-__all__ = ["app", "datagen_command"]
+from medvla_safety.cli.app import ExitCode
+
+__all__ = ["datagen_command", "register"]
 
 
 def datagen_command(
@@ -61,7 +63,7 @@ def datagen_command(
     err = Console(stderr=True)
     if fmt not in ("table", "json"):
         err.print(f"[red]--format must be 'table' or 'json', not {fmt!r}[/]")
-        raise typer.Exit(64)
+        raise typer.Exit(ExitCode.USAGE)
     from medvla_safety.executor import make_executor
     from policy.data.errors import DatagenError
     from policy.data.pipeline import DatagenConfig, generate
@@ -83,7 +85,7 @@ def datagen_command(
         ex = make_executor(executor, jobs=jobs, address=address)
     except (ValueError, MedVLAError) as exc:
         err.print(f"[red]{exc}[/]")
-        raise typer.Exit(64) from None
+        raise typer.Exit(ExitCode.USAGE) from None
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     bars: dict[str, Any] = {}
@@ -107,10 +109,12 @@ def datagen_command(
     except SpecError as exc:
         for issue in exc.issues:
             err.print(str(issue), markup=False, highlight=False)
-        raise typer.Exit(3) from None
+        raise typer.Exit(ExitCode.SPEC_ERROR) from None
     except DatagenError as exc:
         err.print(f"error: {exc}", markup=False, highlight=False)
-        raise typer.Exit(1 if "agent server" in str(exc) else 64) from None
+        raise typer.Exit(
+            ExitCode.FAILED if "agent server" in str(exc) else ExitCode.USAGE
+        ) from None
     summary = result.summary
     if fmt == "json":
         typer.echo(json.dumps(summary, indent=2))
@@ -125,11 +129,6 @@ def datagen_command(
     typer.echo(f"wrote {out}/dataset, {out}/parquet, {out}/README.md, {out}/summary.json")
 
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-app.command("datagen")(datagen_command)
-
-
-def run(args: list[str]) -> None:
-    """Run the command on ``args`` (how ``medvla_safety.cli`` forwards ``datagen``)."""
-    command = typer.main.get_command(app)
-    command.main(args=list(args), prog_name="medvla-safety datagen", standalone_mode=True)
+def register(app: typer.Typer) -> None:
+    """Add ``datagen`` to the ``medvla-safety`` app (a ``medvla_safety.commands`` plugin)."""
+    app.command("datagen")(datagen_command)

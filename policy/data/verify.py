@@ -119,8 +119,7 @@ class VerificationAgent:
         documents: TaskDocuments | None = None,
         bounds: TripletBounds | None = None,
     ) -> None:
-        from medvla_safety.gate import Gate
-        from medvla_safety.gate.gate import quiet_gate_log
+        from medvla_safety.gate import Gate, quiet_gate_log
 
         self.spec = spec
         self.docs = documents or load_task_documents(spec)

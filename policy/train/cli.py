@@ -1,4 +1,4 @@
-"""``medvla-safety train``: the command function (mounted by ``medvla_safety.cli``).
+"""``medvla-safety train``: the command function (a ``medvla_safety.commands`` plugin).
 
 Importing this module imports typer only; torch and transformers load when the command runs.
 
@@ -14,7 +14,7 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["app", "run", "train_command"]
+__all__ = ["register", "train_command"]
 
 
 def train_command(
@@ -105,15 +105,10 @@ def train_command(
     typer.echo(f"use it with: --policy vlm --model {result.path}")
 
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-app.command("train")(train_command)
-
-
-def run(args: list[str]) -> None:
-    """Run the command on ``args`` (how ``medvla_safety.cli`` forwards ``train``)."""
-    command = typer.main.get_command(app)
-    command.main(args=list(args), prog_name="medvla-safety train", standalone_mode=True)
+def register(app: typer.Typer) -> None:
+    """Add ``train`` to the ``medvla-safety`` app (a ``medvla_safety.commands`` plugin)."""
+    app.command("train")(train_command)
 
 
 if __name__ == "__main__":  # pragma: no cover - ``accelerate launch -m policy.train.cli ...``
-    app()
+    typer.run(train_command)

@@ -23,7 +23,7 @@ from typing import Annotated, Any
 
 import typer
 
-__all__ = ["closed_loop", "evaluate_model", "learned_demo", "make_data", "reproduce", "run"]
+__all__ = ["closed_loop", "evaluate_model", "learned_demo", "make_data", "register", "reproduce"]
 
 
 def make_data(out: Path, spec: Any, *, samples: int, seed: int, jobs: int = 2) -> Path:
@@ -260,11 +260,6 @@ def reproduce_command(
     reproduce(out, samples=samples, epochs=epochs, size=size, trials=trials, seed=seed)
 
 
-app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-app.command("reproduce")(reproduce_command)
-
-
-def run(args: list[str]) -> None:
-    """Run the command on ``args`` (how ``medvla_safety.cli`` forwards ``reproduce``)."""
-    command = typer.main.get_command(app)
-    command.main(args=list(args), prog_name="medvla-safety reproduce", standalone_mode=True)
+def register(app: typer.Typer) -> None:
+    """Add ``reproduce`` to the ``medvla-safety`` app (a ``medvla_safety.commands`` plugin)."""
+    app.command("reproduce")(reproduce_command)

@@ -174,8 +174,10 @@ def test_a_blocked_step_is_refuted(mutate: Any) -> None:
 
 
 TWO_STEP = {
+    "schema_version": 2,
     "id": "two-step-v1",
     "version": "1.0.0",
+    "task": {"halt": "STEP", "goal": "STEP", "instructions": ["Step."]},
     "state": {
         "a": {"type": "bool", "kind": "controlled"},
         "b": {"type": "bool", "kind": "controlled"},
@@ -225,7 +227,7 @@ def test_certificates_round_trip_and_detect_tampering(spec: Any, tmp_path: Path)
     path = tmp_path / "cert.json"
     cert.write(path)
     again = Certificate.read(path)
-    assert again == cert and again.spec_sha256 == spec.sha256
+    assert again == cert and again.spec.sha256 == spec.sha256
     assert again.solver.startswith("z3 ")
     gate = Gate.from_spec(spec, path)
     assert gate.verified
