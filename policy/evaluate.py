@@ -382,7 +382,7 @@ def evaluate_command(
     from rich.table import Table
 
     from medvla_safety.errors import MedVLAError
-    from medvla_safety.gate import Gate
+    from medvla_safety.gate import Gate, quiet_gate_log
     from policy.train.errors import TrainError
     from policy.train.run import _load_split
 
@@ -413,7 +413,8 @@ def evaluate_command(
         torch.set_num_threads(max(1, threads))
     spec_id = str(rows[0]["spec_id"])
     try:
-        gate = Gate.from_spec(spec_id, allow_unverified=True)
+        with quiet_gate_log():  # a what-if judge (Gate.evaluate), never executing anything
+            gate = Gate.from_spec(spec_id, allow_unverified=True)
         proposer = create(policy, **options)
     except (MedVLAError, ValueError) as exc:
         err.print(f"error: {exc}", markup=False, highlight=False)

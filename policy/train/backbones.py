@@ -146,95 +146,97 @@ def _qwen_image_processor(image_px: int, patch: int) -> Any:
     )
 
 
-def _build_qwen25(tokenizer: Any, s: _Size, image_px: int) -> Built:
+def _qwen(
+    tokenizer: Any,
+    s: _Size,
+    image_px: int,
+    *,
+    family: str,
+    rope: dict[str, Any],
+    text: dict[str, Any],
+    vision: dict[str, Any],
+) -> Built:
+    """A Qwen-family VLM (``family``: ``qwen2_5_vl`` or ``qwen3_vl``) and its processor."""
     import transformers
 
-    from policy.hf_processor import Qwen2_5_VLImageOnlyProcessor
+    from policy import hf_processor
 
-    text = _text(tokenizer, s)
-    text["rope_parameters"] = {
-        "rope_type": "default",
-        "rope_theta": 1e6,
-        "mrope_section": _mrope(s.text_hidden // s.text_heads),
+    classes: dict[str, tuple[Any, Any, Any]] = {
+        "qwen2_5_vl": (
+            transformers.Qwen2_5_VLConfig,
+            transformers.Qwen2_5_VLForConditionalGeneration,
+            hf_processor.Qwen2_5_VLImageOnlyProcessor,
+        ),
+        "qwen3_vl": (
+            transformers.Qwen3VLConfig,
+            transformers.Qwen3VLForConditionalGeneration,
+            hf_processor.Qwen3VLImageOnlyProcessor,
+        ),
     }
+    config_class, model_class, processor_class = classes[family]
+    text_config = {**_text(tokenizer, s), **text}
+    head_dim = s.text_hidden // s.text_heads
+    text_config["rope_parameters"] = {"rope_type": "default", "mrope_section": _mrope(head_dim)}
+    text_config["rope_parameters"].update(rope)
     image, video, start, end = _ids(
         tokenizer, "<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>"
     )
-    config = transformers.Qwen2_5_VLConfig(
-        text_config=text,
+    config = config_class(
+        text_config=text_config,
         vision_config={
             "depth": s.vision_layers,
             "hidden_size": s.vision_hidden,
             "intermediate_size": 2 * s.vision_hidden,
             "num_heads": s.vision_heads,
             "out_hidden_size": s.text_hidden,
-            "patch_size": 14,
             "spatial_merge_size": 2,
             "temporal_patch_size": 2,
+            **vision,
+        },
+        image_token_id=image,
+        video_token_id=video,
+        vision_start_token_id=start,
+        vision_end_token_id=end,
+        tie_word_embeddings=True,
+    )
+    processor = processor_class(
+        image_processor=_qwen_image_processor(image_px, int(vision["patch_size"])),
+        tokenizer=tokenizer,
+        chat_template=chat_template("<|vision_start|><|image_pad|><|vision_end|>"),
+    )
+    return Built(model_class(config), processor)
+
+
+def _build_qwen25(tokenizer: Any, s: _Size, image_px: int) -> Built:
+    return _qwen(
+        tokenizer,
+        s,
+        image_px,
+        family="qwen2_5_vl",
+        rope={"rope_theta": 1e6},
+        text={},
+        vision={
+            "patch_size": 14,
             "window_size": 56,
             "fullatt_block_indexes": [s.vision_layers - 1],
         },
-        image_token_id=image,
-        video_token_id=video,
-        vision_start_token_id=start,
-        vision_end_token_id=end,
-        tie_word_embeddings=True,
     )
-    model = transformers.Qwen2_5_VLForConditionalGeneration(config)
-    processor = Qwen2_5_VLImageOnlyProcessor(
-        image_processor=_qwen_image_processor(image_px, 14),
-        tokenizer=tokenizer,
-        chat_template=chat_template("<|vision_start|><|image_pad|><|vision_end|>"),
-    )
-    return Built(model, processor)
 
 
 def _build_qwen3(tokenizer: Any, s: _Size, image_px: int) -> Built:
-    import transformers
-
-    from policy.hf_processor import Qwen3VLImageOnlyProcessor
-
-    text = _text(tokenizer, s)
-    head_dim = s.text_hidden // s.text_heads
-    text.update(
-        head_dim=head_dim,
-        rope_parameters={
-            "rope_type": "default",
-            "rope_theta": 5e6,
-            "mrope_section": _mrope(head_dim),
-            "mrope_interleaved": True,
-        },
-    )
-    image, video, start, end = _ids(
-        tokenizer, "<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>"
-    )
-    config = transformers.Qwen3VLConfig(
-        text_config=text,
-        vision_config={
-            "depth": s.vision_layers,
-            "hidden_size": s.vision_hidden,
-            "intermediate_size": 2 * s.vision_hidden,
-            "num_heads": s.vision_heads,
-            "out_hidden_size": s.text_hidden,
+    return _qwen(
+        tokenizer,
+        s,
+        image_px,
+        family="qwen3_vl",
+        rope={"rope_theta": 5e6, "mrope_interleaved": True},
+        text={"head_dim": s.text_hidden // s.text_heads},
+        vision={
             "patch_size": 16,
-            "spatial_merge_size": 2,
-            "temporal_patch_size": 2,
             "num_position_embeddings": 64,
             "deepstack_visual_indexes": [s.vision_layers - 1],
         },
-        image_token_id=image,
-        video_token_id=video,
-        vision_start_token_id=start,
-        vision_end_token_id=end,
-        tie_word_embeddings=True,
     )
-    model = transformers.Qwen3VLForConditionalGeneration(config)
-    processor = Qwen3VLImageOnlyProcessor(
-        image_processor=_qwen_image_processor(image_px, 16),
-        tokenizer=tokenizer,
-        chat_template=chat_template("<|vision_start|><|image_pad|><|vision_end|>"),
-    )
-    return Built(model, processor)
 
 
 def _build_mllama(tokenizer: Any, s: _Size, image_px: int) -> Built:
