@@ -59,9 +59,21 @@ class Qwen3VLImageOnlyProcessor(Qwen3VLProcessor):  # type: ignore[misc, unused-
         ['image_processor', 'tokenizer']
     """
 
-    def __init__(self, image_processor: Any = None, tokenizer: Any = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        image_processor: Any = None,
+        tokenizer: Any = None,
+        chat_template: str | None = None,
+        **kwargs: Any,
+    ) -> None:
         parent: Any = super().__init__
-        parent(image_processor=image_processor, tokenizer=tokenizer, video_processor=None, **kwargs)
+        parent(
+            image_processor=image_processor,
+            tokenizer=tokenizer,
+            video_processor=None,
+            chat_template=chat_template,  # Qwen3VLProcessor drops anything passed in kwargs
+            **kwargs,
+        )
 
 
 _IMAGE_ONLY: Final[dict[str, Any]] = {
