@@ -338,19 +338,6 @@ def evaluation_report(
     return report
 
 
-def _parse_options(pairs: Sequence[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise ValueError(f"options are key=value, not {pair!r}")
-        try:
-            out[key] = json.loads(value)
-        except ValueError:
-            out[key] = value
-    return out
-
-
 def evaluate_command(
     data: Annotated[Path, typer.Option("--data", help="A datagen output folder.")],
     model: Annotated[
@@ -381,23 +368,20 @@ def evaluate_command(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from rich.table import Table
 
+    from medvla_safety.cli.app import check_format, parse_options
     from medvla_safety.errors import MedVLAError
     from medvla_safety.gate import Gate, quiet_gate_log
     from policy.train.errors import TrainError
     from policy.train.run import _load_split
 
     err = Console(stderr=True)
-    if fmt not in ("table", "json"):
-        err.print(f"[red]--format must be 'table' or 'json', not {fmt!r}[/]")
-        raise typer.Exit(64)
+    check_format(fmt)
+    options = parse_options(option, model)
     try:
-        options = _parse_options(option or [])
         rows = _load_split(data, split)
-    except (ValueError, TrainError) as exc:
+    except TrainError as exc:
         err.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(64) from None
-    if model is not None:
-        options["model_path"] = str(model)
     if limit is not None:
         rows = rows.select(range(min(max(0, limit), len(rows))))
     if len(rows) == 0:

@@ -33,7 +33,7 @@ try:
     from transformers.models.qwen3_vl.processing_qwen3_vl import Qwen3VLProcessor
     from transformers.processing_utils import ProcessorMixin
 
-    from policy.processing_image_only import Qwen2_5_VLImageOnlyProcessor
+    from policy.processing_image_only import ImageOnly, Qwen2_5_VLImageOnlyProcessor
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise MissingDependencyError(
         "the Hugging Face proposer", "vlm", exc.name or "transformers"
@@ -51,29 +51,13 @@ __all__ = [
 IMAGE_ONLY_MODEL_TYPES: Final = frozenset({"qwen2_5_vl", "qwen2_vl", "qwen3_vl"})
 
 
-class Qwen3VLImageOnlyProcessor(Qwen3VLProcessor):  # type: ignore[misc, unused-ignore]
+class Qwen3VLImageOnlyProcessor(ImageOnly, Qwen3VLProcessor):  # type: ignore[misc, unused-ignore]
     """Qwen3-VL's processor for images and text only (no video, no torchvision).
 
     Example:
         >>> Qwen3VLImageOnlyProcessor.get_attributes()
         ['image_processor', 'tokenizer']
     """
-
-    def __init__(
-        self,
-        image_processor: Any = None,
-        tokenizer: Any = None,
-        chat_template: str | None = None,
-        **kwargs: Any,
-    ) -> None:
-        parent: Any = super().__init__
-        parent(
-            image_processor=image_processor,
-            tokenizer=tokenizer,
-            video_processor=None,
-            chat_template=chat_template,  # Qwen3VLProcessor drops anything passed in kwargs
-            **kwargs,
-        )
 
 
 _IMAGE_ONLY: Final[dict[str, Any]] = {

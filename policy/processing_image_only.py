@@ -25,20 +25,13 @@ else:
 
 from transformers.models.qwen2_5_vl.processing_qwen2_5_vl import Qwen2_5_VLProcessor
 
-__all__ = ["Qwen2_5_VLImageOnlyProcessor"]
+__all__ = ["ImageOnly", "Qwen2_5_VLImageOnlyProcessor"]
 
 
-class Qwen2_5_VLImageOnlyProcessor(Qwen2_5_VLProcessor):  # type: ignore[misc, unused-ignore]
-    """Qwen2.5-VL's processor for images and text only (no video, no torchvision).
+class ImageOnly:
+    """Mixin for a processor class that declares a video processor: build it without one.
 
-    Args:
-        image_processor: A Qwen2-VL image processor (the PIL backend works without torchvision).
-        tokenizer: The model's tokenizer.
-        chat_template: The Jinja chat template.
-
-    Example:
-        >>> Qwen2_5_VLImageOnlyProcessor.get_attributes()
-        ['image_processor', 'tokenizer']
+    Put it before the stock processor class (``class X(ImageOnly, StockProcessor)``).
     """
 
     def __init__(
@@ -56,3 +49,17 @@ class Qwen2_5_VLImageOnlyProcessor(Qwen2_5_VLProcessor):  # type: ignore[misc, u
             chat_template=chat_template,
             **kwargs,
         )
+
+
+class Qwen2_5_VLImageOnlyProcessor(ImageOnly, Qwen2_5_VLProcessor):  # type: ignore[misc, unused-ignore]
+    """Qwen2.5-VL's processor for images and text only (no video, no torchvision).
+
+    Args:
+        image_processor: A Qwen2-VL image processor (the PIL backend works without torchvision).
+        tokenizer: The model's tokenizer.
+        chat_template: The Jinja chat template.
+
+    Example:
+        >>> Qwen2_5_VLImageOnlyProcessor.get_attributes()
+        ['image_processor', 'tokenizer']
+    """

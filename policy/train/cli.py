@@ -57,10 +57,10 @@ def train_command(
     """
     from rich.console import Console
 
+    from medvla_safety.cli.app import check_format
+
     err = Console(stderr=True)
-    if fmt not in ("table", "json"):
-        err.print(f"[red]--format must be 'table' or 'json', not {fmt!r}[/]")
-        raise typer.Exit(64)
+    check_format(fmt)
     from policy.train.errors import TrainError
     from policy.train.run import TrainConfig, manifest_summary, train
 

@@ -117,8 +117,8 @@ def learned_demo(
     spec: Any,
     certificate: Any,
     seed: int = 0,
-    samples: int = 600,
-    epochs: float = 3.0,
+    samples: int = 800,
+    epochs: float = 6.0,
     trials: int = 10,
     plant: str = "sim",
     say: Callable[[str], None] = print,
@@ -140,12 +140,14 @@ def learned_demo(
         The offline metrics and the closed-loop summary.
     """
     from medvla_safety.gate import Gate
+    from policy.stack import prepare
 
+    prepare()  # the demo rendered with Mesa before: keep triton out of torch (policy.stack)
     root = out / "learned"
     say(f"generating {samples} samples")
     data = make_data(root / "data", spec, samples=samples, seed=seed)
     say("training a ~1M-parameter Qwen2.5-VL with chain-of-thought")
-    model = _train(data, root / "model", say, epochs=epochs, lr=5e-4, seed=seed)
+    model = _train(data, root / "model", say, epochs=epochs, lr=1e-3, seed=seed)
     gate = Gate.from_spec(spec, certificate)
     offline = evaluate_model(model, data, gate, root / "eval-test.json")
     _say_offline(say, offline["metrics"])
@@ -192,6 +194,7 @@ def reproduce(
     from medvla_safety.prove.certificate import Certificate
     from medvla_safety.report.cli import report_command
     from medvla_safety.spec import load_spec
+    from policy.stack import prepare
 
     t0 = time.perf_counter()
     times: dict[str, float] = {}
@@ -212,6 +215,7 @@ def reproduce(
     )
     _say_closed(say, figures["scripted"])
     times["scripted"] = time.perf_counter() - t0 - sum(times.values())
+    prepare()  # the trials rendered with Mesa: keep triton out of torch (policy.stack)
     say(f"3. datagen, {samples} samples")
     data = make_data(out / "data", spec, samples=samples, seed=seed)
     times["datagen"] = time.perf_counter() - t0 - sum(times.values())

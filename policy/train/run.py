@@ -345,6 +345,8 @@ def train(
         data_collator=Collator(int(pad)),
         callbacks=[_Losses(), *(callbacks or [])],
     )
+    if not progress:  # no bar, and no loss lines on stdout either (the caller reports)
+        trainer.remove_callback(transformers.PrinterCallback)
     from transformers import trainer_utils
 
     utils: Any = trainer_utils
