@@ -29,13 +29,17 @@ def demo(
     episodes: Annotated[int, typer.Option(help="Scenario-fuzzing episodes.")] = 8,
     mutation: Annotated[bool, typer.Option(help="Run the mutation analysis.")] = True,
     jobs: Annotated[int | None, typer.Option(help="Worker processes.")] = None,
+    learned: Annotated[
+        bool, typer.Option(help="Also train a small model and run it through the gate.")
+    ] = True,
 ) -> None:
     """The main job on built-in defaults: prove, run the trials, fuzz, and write the report.
 
     1. prove the spec and write its certificate; 2. run the paper's closed-loop protocol
     (100 trials, 6 rounds) with the scripted expert through the verified gate, recording an
     audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
-    scenarios); 4. measure the spec's mutation score; 5. write the HTML and PDF report.
+    scenarios); 4. measure the spec's mutation score; 4b. train a small learned proposer and
+    run it through the gate (--no-learned skips it); 5. write the HTML and PDF report.
     """
     import os
     import time
@@ -106,6 +110,12 @@ def demo(
         mutation_artefact = mreport.artefact()
         write_json(output / "mutation.json", mutation_artefact.model_dump(mode="json"))
         print_mutation(mutation_artefact)
+
+    if learned:
+        out.rule("4b. a learned proposer: a small set, a ~1M-parameter model, through the gate")
+        from policy.train.demo import learned_demo
+
+        learned_demo(output, spec=loaded, certificate=cert, seed=seed, plant=plant, say=out.print)
 
     out.rule("5. the safety report")
     try:
