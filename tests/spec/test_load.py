@@ -52,7 +52,7 @@ def test_allowed_set(spec: Any) -> None:
 
 
 def test_apply_effects(spec: Any) -> None:
-    state = ready_state()
+    state = ready_state(rounds_used=2)
     assert spec.apply_effects(state, "INSERT") == {
         "inserted": True,
         "phase": "complete",
