@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from medvla_safety.audit.log import AuditSink, JsonlAuditLog
 from medvla_safety.audit.records import decision_record, reset_record
@@ -58,8 +58,7 @@ class _Runtime:
     halt_always: bool
 
 
-@dataclass(frozen=True, slots=True)
-class _Verdict:
+class _Verdict(NamedTuple):
     """What the checks found: the function, the reasons, the state to record, the valid copy."""
 
     function: str | None

@@ -17,49 +17,82 @@ its run such a path (the refinement argument):
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, Final, cast
+from typing import Any
 
 from medvla_safety.errors import GateConfigError
 from medvla_safety.expr.check import state_vars
-from medvla_safety.expr.compile import compile_predicate, compile_value, float_below
-from medvla_safety.expr.nodes import Abs, Arith, Cmp, Expr, Var, walk
+from medvla_safety.expr.compile import _Codegen, compile_predicate, float_below
+from medvla_safety.expr.nodes import Abs, Arith, Cmp, Expr, Kind, Var, walk
 from medvla_safety.expr.reference import evaluate, reads
 from medvla_safety.gate.decision import Check, Reason
 from medvla_safety.spec.compiled import Action, Spec
 
-__all__ = ["PRE", "Controlled", "Monitor"]
+__all__ = ["Controlled", "Monitor"]
 
-PRE: Final = "\0pre:"
-"""The prefix of the ``mid`` state's values in a transition rule's compiled environment."""
-
-
-def _prefix_current(node: Expr) -> Expr:
-    """``node`` with every current-state variable renamed ``PRE + name`` and ``next(x)`` as x."""
-    if isinstance(node, Var):
-        return dataclasses.replace(node, name=node.name if node.next else PRE + node.name)
-    changes: dict[str, Any] = {}
-    for f in dataclasses.fields(node):
-        value = getattr(node, f.name)
-        if f.name != "type" and dataclasses.is_dataclass(value):
-            changes[f.name] = _prefix_current(cast(Expr, value))
-        elif isinstance(value, tuple) and value and all(dataclasses.is_dataclass(x) for x in value):
-            changes[f.name] = tuple(_prefix_current(x) for x in value)
-    return dataclasses.replace(node, **changes) if changes else node
+Pair = Callable[[Mapping[str, Any], Mapping[str, Any]], Any]
+"""A function compiled to read two mappings: ``f(s, m)``."""
 
 
-def _fast(
-    expr: Expr, exact: Callable[[Mapping[str, Any]], bool]
-) -> Callable[[Mapping[str, Any]], bool]:
-    """``exact``, with a float fast path for a drift bound ``abs(a - b) <= K``.
+class _TwoMappings(_Codegen):
+    """The runtime backend's code, with each variable read from ``s`` or from ``m``.
 
-    For floats the computed ``d = abs(a - b)`` is within half an ulp of the exact difference,
-    so ``d + ulp(d) <= K`` (K rounded down) proves the rule; anything else is decided exactly.
+    ``from_m(var)`` says which: for a transition rule, ``next(x)`` is read from the next state
+    ``s`` and ``x`` from ``mid``; for an effect, a controlled variable from the gate's values.
+    The generated code is otherwise the backend's own (the same exact comparisons).
     """
+
+    def __init__(self, from_m: Callable[[Var], bool]) -> None:
+        super().__init__()
+        self.from_m = from_m
+
+    def _var(self, n: Var) -> str:
+        return f"{'m' if self.from_m(n) else 's'}[{n.name!r}]"
+
+    def pred(self, n: Expr) -> str:
+        return self._var(n) if isinstance(n, Var) else super().pred(n)
+
+    def rounding_free(self, n: Expr) -> str | None:
+        return self._var(n) if isinstance(n, Var) else super().rounding_free(n)
+
+    def frac(self, n: Expr) -> str:
+        if isinstance(n, Var):
+            code = self._var(n)
+            return f"_F({code})" if n.type and n.type.kind is Kind.REAL else code
+        return super().frac(n)
+
+    def value_exact(self, n: Expr) -> str:
+        if isinstance(n, Var) and n.type is not None and n.type.kind is Kind.ENUM:
+            return self._var(n)
+        return super().value_exact(n)
+
+    def value(self, n: Expr) -> str:
+        """``compile_value``'s body: reals as the nearest float, ints as ``int``."""
+        body = self.value_exact(n)
+        if n.type is not None and n.type.kind is Kind.REAL:
+            return f"float({body})"
+        if n.type is not None and n.type.kind is Kind.INT:
+            return f"int({body})"
+        return body
+
+    def build(self, body: str, name: str) -> Pair:
+        source = f"def {name}(s, m):\n    return {body}\n"
+        namespace: dict[str, object] = dict(self.consts)
+        exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)
+        fn = namespace[name]
+        fn.source = source  # type: ignore[attr-defined]
+        return fn  # type: ignore[return-value]
+
+
+def _is_now(n: Var) -> bool:
+    return not n.next
+
+
+def _drift(expr: Expr) -> tuple[Var, Var, float] | None:
+    """``(a, b, K)`` for a drift bound ``abs(a - b) <= bound`` (K: the bound rounded down)."""
     if not (
         isinstance(expr, Cmp)
         and expr.op == "<="
@@ -71,21 +104,26 @@ def _fast(
         and not reads(expr.right)
         and not any(isinstance(n, Var) for n in walk(expr.right))
     ):
-        return exact
-    a, b = expr.left.arg.left.name, expr.left.arg.right.name
+        return None
     bound = evaluate(expr.right, {})
-    k = float_below(Fraction(bound))
-    ulp = math.ulp
+    return expr.left.arg.left, expr.left.arg.right, float_below(Fraction(bound))
 
-    def holds(s: Mapping[str, Any]) -> bool:
-        x, y = s[a], s[b]
-        if type(x) is float and type(y) is float:
-            d = abs(x - y)
-            if d + ulp(d) <= k:
-                return True
-        return exact(s)
 
-    return holds
+def _fast(cg: _TwoMappings, expr: Expr, exact: str) -> str:
+    """``exact``'s code, with a float fast path for a drift bound ``abs(a - b) <= K``.
+
+    For floats the computed ``d = abs(a - b)`` is within half an ulp of the exact difference,
+    so ``d + ulp(d) <= K`` (K rounded down) proves the rule; anything else is decided exactly.
+    """
+    drift = _drift(expr)
+    if drift is None:
+        return exact
+    a, b, k = drift
+    bound = cg.bind(k)
+    return (
+        f"((type(_x := {cg.pred(a)}) is float and type(_y := {cg.pred(b)}) is float "
+        f"and (_d := abs(_x - _y)) + _ulp(_d) <= {bound}) or {exact})"
+    )
 
 
 @dataclass(frozen=True)
@@ -93,7 +131,15 @@ class _Rule:
     id: str
     text: str
     holds: Callable[[Mapping[str, Any]], bool]
+
+
+@dataclass(frozen=True)
+class _Transition:
+    id: str
+    text: str
+    holds: Pair  # holds(next state, mid)
     reads_now: frozenset[str]
+    code: str  # holds' body, for the rules judged together
 
 
 class Monitor:
@@ -102,20 +148,24 @@ class Monitor:
     def __init__(self, spec: Spec) -> None:
         visible = frozenset(v.name for v in spec.gate_variables)
         self.state_rules: tuple[_Rule, ...] = tuple(
-            _Rule(a.id, a.text, compile_predicate(a.expr, f"assume_{i}"), frozenset())
+            _Rule(a.id, a.text, compile_predicate(a.expr, f"assume_{i}"))
             for i, a in enumerate(spec.assumptions)
             if {n for n, _ in state_vars(a.expr)} <= visible
         )
+        self._cg = cg = _TwoMappings(_is_now)
+        cg.consts["_ulp"] = math.ulp
         rules = []
         for i, r in enumerate(spec.environment):
             used = state_vars(r.expr)
             if not r.transition or not {n for n, _ in used} <= visible:
                 continue
             now = frozenset(n for n, nxt in used if not nxt)
-            body = _prefix_current(r.expr)
-            holds = _fast(body, compile_predicate(body, f"env_{i}"))
-            rules.append(_Rule(f"env:{r.id}", r.text, holds, now))
-        self.transition_rules: tuple[_Rule, ...] = tuple(rules)
+            code = _fast(cg, r.expr, cg.pred(r.expr))
+            rules.append(_Transition(f"env:{r.id}", r.text, cg.build(code, f"env_{i}"), now, code))
+        self.transition_rules: tuple[_Transition, ...] = tuple(rules)
+        # the rules judged after a step, by the variables it left unknown in mid: the rules,
+        # and one function that holds when all of them hold
+        self._judged: dict[frozenset[str], tuple[tuple[_Transition, ...], Pair]] = {}
         self.unmonitored: tuple[str, ...] = tuple(
             sorted(
                 {a.id for a in spec.assumptions} - {r.id for r in self.state_rules}
@@ -124,6 +174,19 @@ class Monitor:
             )
         )
 
+    def judged(self, skip: frozenset[str]) -> tuple[tuple[_Transition, ...], Pair]:
+        """The transition rules that read none of ``skip`` in ``mid``, and their conjunction.
+
+        Computed once per set of skipped variables.
+        """
+        found = self._judged.get(skip)
+        if found is None:
+            rules = tuple(r for r in self.transition_rules if not r.reads_now & skip)
+            body = " and ".join(f"({r.code})" for r in rules) or "True"
+            found = rules, self._cg.build(body, f"env_judged_{len(self._judged)}")
+            self._judged[skip] = found
+        return found
+
     def check(
         self, state: Mapping[str, Any], mid: Mapping[str, Any] | None, skip: frozenset[str]
     ) -> Reason | None:
@@ -131,25 +194,24 @@ class Monitor:
 
         Args:
             state: A validated snapshot.
-            mid: The state after the last executed action's effects, its keys prefixed with
-                :data:`PRE` (None: no previous step to judge, e.g. after a restart).
+            mid: The state after the last executed action's effects (None: no previous step
+                to judge, e.g. after a restart).
             skip: Variables whose ``mid`` value is unknown (set by a nondeterministic effect):
                 transition rules reading them in ``mid`` are not judged on this step.
         """
         for r in self.state_rules:
             if not r.holds(state):
-                return self._reason(r, state)
-        if mid is not None and self.transition_rules:
-            env = {**state, **mid}
-            for r in self.transition_rules:
-                if r.reads_now & skip:
-                    continue
-                if not r.holds(env):
-                    return self._reason(r, state)
+                return self._reason(r)
+        if mid is not None:
+            rules, all_hold = self.judged(skip)
+            if not all_hold(state, mid):  # then find the first rule it violates
+                for t in rules:
+                    if not t.holds(state, mid):
+                        return self._reason(t)
         return None
 
     @staticmethod
-    def _reason(rule: _Rule, state: Mapping[str, Any]) -> Reason:
+    def _reason(rule: _Rule | _Transition) -> Reason:
         return Reason(
             Check.ASSUMPTION,
             "assumption-violated",
@@ -160,8 +222,16 @@ class Monitor:
 
 @dataclass(frozen=True)
 class _Effects:
-    sets: tuple[tuple[str, Callable[[Mapping[str, Any]], Any]], ...]
-    nondet: tuple[tuple[str, str, tuple[Callable[[Mapping[str, Any]], Any], ...]], ...]
+    """One action's effects on the gate-visible variables, compiled once.
+
+    ``values(state, controlled)`` computes every deterministic effect at once (a tuple in the
+    order of ``names``), reading the controlled variables from the gate's values.
+    """
+
+    names: tuple[str, ...]
+    values: Pair
+    controlled: tuple[tuple[int, str], ...]
+    nondet: tuple[tuple[str, str, tuple[Pair, ...]], ...]
     unknown: frozenset[str]
 
 
@@ -191,24 +261,38 @@ class Controlled:
         self.values: dict[str, Any] = {}
         self.pending: dict[str, Callable[[Any], bool]] = {}
         self.mid: dict[str, Any] | None = None
-        self.last: Mapping[str, Any] | None = None
+        self.last: dict[str, Any] | None = None
         self.skip: frozenset[str] = frozenset()
         self.lost = False
         self.restart()
 
     def _compile(self, action: Action, visible: set[str]) -> _Effects:
-        sets, nondet, unknown = [], [], set()
+        names, bodies, nondet, unknown = [], [], [], set()
+        controlled = frozenset(self.names)
+        cg = _TwoMappings(lambda n: n.name in controlled)
         for e in action.effects:
             if e.var not in visible:
                 continue
-            fns = tuple(compile_value(x, f"effect_{e.var}") for x in e.exprs)
             if e.kind == "set":
-                sets.append((e.var, fns[0]))
+                names.append(e.var)
+                bodies.append(cg.value(e.exprs[0]))
             else:
                 unknown.add(e.var)
-                if e.var in self.names:
-                    nondet.append((e.var, e.kind, fns))
-        return _Effects(tuple(sets), tuple(nondet), frozenset(unknown))
+                if e.var in controlled:
+                    fns = []
+                    for x in e.exprs:
+                        one = _TwoMappings(cg.from_m)
+                        fns.append(one.build(one.value(x), f"effect_{e.var}"))
+                    nondet.append((e.var, e.kind, tuple(fns)))
+        label = "".join(ch if ch.isalnum() else "_" for ch in action.label)
+        body = "(" + "".join(f"{b}, " for b in bodies) + ")"
+        return _Effects(
+            tuple(names),
+            cg.build(body, f"effects_{label}"),
+            tuple((i, n) for i, n in enumerate(names) if n in controlled),
+            tuple(nondet),
+            frozenset(unknown),
+        )
 
     def restart(self) -> None:
         """Back to the spec's initial values, with no previous step."""
@@ -232,17 +316,19 @@ class Controlled:
                 "the gate lost track of the controlled variables (an effect could not be "
                 "computed); restart the run",
             )
+        pending = self.pending
+        values = self.values
         for name in self.names:
             value = state[name]
-            if name in self.pending:
-                if not self.pending[name](value):
+            if pending and name in pending:
+                if not pending[name](value):
                     return Reason(
                         Check.STATE,
                         "controlled-mismatch",
                         f"{name} = {value!r} is not a value the last action's effect allows",
                     )
                 continue
-            expected = self.values[name]
+            expected = values[name]
             if value != expected or (
                 type(value) is not type(expected) and not _same_number(value, expected)
             ):
@@ -252,13 +338,13 @@ class Controlled:
                     f"{name} = {value!r}, but the gate's run has {name} = {expected!r}; "
                     "controlled variables change only by the effects of executed decisions",
                 )
-        if self.pending:
-            for name in self.pending:
-                self.values[name] = state[name]
+        if pending:
+            for name in pending:
+                values[name] = state[name]
             self.pending = {}
         return None
 
-    def execute(self, label: str, state: Mapping[str, Any] | None) -> None:
+    def execute(self, label: str, state: dict[str, Any] | None) -> None:
         """Apply ``label``'s effects (evaluated in ``state``, the gate's values for controlled).
 
         ``state`` is the validated snapshot the action was decided in; None when it was not
@@ -267,27 +353,43 @@ class Controlled:
         """
         fx = self.effects[label]
         self.last = state
-        env = {**(state or {}), **self.values}
+        values = self.values
+        s: Mapping[str, Any]
+        c: Mapping[str, Any]
+        if self.pending:  # a pending variable is read from the state, as it is not in values
+            s = c = {**(state or {}), **values}
+        else:
+            s, c = (state if state is not None else {}), values
         try:
-            updates = {var: fn(env) for var, fn in fx.sets}
-            pending = {var: self._allows(kind, fns, env) for var, kind, fns in fx.nondet}
+            new = fx.values(s, c)
+            pending = (
+                {var: self._allows(kind, fns, s, c) for var, kind, fns in fx.nondet}
+                if fx.nondet
+                else None
+            )
         except Exception:  # an effect that reads what an invalid state did not give
             self.lost = True
             self.mid = None
             return
-        self.values.update({k: v for k, v in updates.items() if k in self.values})
-        for var in pending:
-            self.values.pop(var, None)
-        self.pending = {k: v for k, v in pending.items() if v is not None}
-        for var, check in pending.items():
-            if check is None:  # 'any': the validator's domain check is the whole constraint
-                self.pending[var] = _anything
+        for i, name in fx.controlled:
+            if name in values:
+                values[name] = new[i]
+        if pending:
+            for var in pending:
+                values.pop(var, None)
+            self.pending = {k: v for k, v in pending.items() if v is not None}
+            for var, check in pending.items():
+                if check is None:  # 'any': the validator's domain check is the whole constraint
+                    self.pending[var] = _anything
+        elif self.pending:
+            self.pending = {}
         if state is None:
             self.mid = None
             self.skip = frozenset()
         else:
-            mid = {**state, **updates}
-            self.mid = {PRE + k: v for k, v in mid.items()}
+            mid = state.copy()
+            mid.update(zip(fx.names, new, strict=True))
+            self.mid = mid
             self.skip = fx.unknown
 
     def reset(self, label: str | None) -> None:
@@ -297,18 +399,21 @@ class Controlled:
         self.mid = None
         self.skip = frozenset()
 
-    def stutter(self, state: Mapping[str, Any] | None) -> None:
-        """Nothing executed (a rejection of a latched gate): the environment moved alone."""
+    def stutter(self, state: dict[str, Any] | None) -> None:
+        """Nothing executed (a rejection of a latched gate): the environment moved alone.
+
+        ``state`` (the gate's own snapshot, never changed afterwards) is ``mid`` as it is.
+        """
         self.last = state
-        self.mid = None if state is None else {PRE + k: v for k, v in state.items()}
+        self.mid = state
         self.skip = frozenset()
 
     def _allows(
-        self, kind: str, fns: tuple[Callable[[Mapping[str, Any]], Any], ...], env: Mapping[str, Any]
+        self, kind: str, fns: tuple[Pair, ...], s: Mapping[str, Any], c: Mapping[str, Any]
     ) -> Callable[[Any], bool] | None:
         if kind == "any":
             return None
-        values = [fn(env) for fn in fns]
+        values = [fn(s, c) for fn in fns]
         if kind == "between":
             lo, hi = (Fraction(v) for v in values)
 

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, Final
+from typing import Any, Final, cast
 
 from medvla_safety.expr.compile import float_above, float_below
 from medvla_safety.expr.nodes import Kind
@@ -121,6 +121,7 @@ class StateValidator:
         self.max_age_s = max_age_s
         self.max_future_s = max_future_s
         self.names = frozenset(v.name for v in spec.gate_variables)
+        self.fields = self.names | {TIMESTAMP}
         self.hidden = frozenset(v.name for v in spec.variables.values() if v.role == "hidden")
         checks: list[tuple[str, str, Any, Any]] = []
         for v in spec.gate_variables:
@@ -139,6 +140,7 @@ class StateValidator:
                 )
         self.checks = tuple(checks)
         self.domains = {v.name: v.domain_text() for v in spec.gate_variables}
+        self._valid = _compile_checks(self.checks)
 
     def snapshot(self, state: object) -> tuple[dict[str, Any] | None, StateProblem | None]:
         """Read ``state`` once into a plain dict of exact values; (copy, problem).
@@ -199,7 +201,7 @@ class StateValidator:
     def check(self, state: dict[str, Any], now: float) -> StateProblem | None:
         """None when the snapshot ``state`` is valid at time ``now``, else the first problem."""
         keys = state.keys()
-        if len(keys) != len(self.names) + 1 or (keys - {TIMESTAMP}) != self.names:
+        if keys != self.fields:  # a set comparison: nothing is allocated
             missing = sorted(self.names - set(keys))
             if missing:
                 return StateProblem(
@@ -218,6 +220,34 @@ class StateValidator:
             return StateProblem(
                 "missing-field", TIMESTAMP, f"the state lacks {TIMESTAMP!r} (when it was measured)"
             )
+        if not self._valid(state):  # then the loop below says which field and why
+            problem = self._field_problem(state)
+            if problem is not None:
+                return problem
+        ts = state[TIMESTAMP]
+        if type(ts) is not float and type(ts) is not int:
+            return StateProblem(
+                "wrong-type", TIMESTAMP, f"{TIMESTAMP} must be a number, not {type(ts).__name__}"
+            )
+        if not math.isfinite(ts):
+            return StateProblem("not-finite", TIMESTAMP, f"{TIMESTAMP} is {ts}")
+        if type(now) is not float or not math.isfinite(now):
+            return StateProblem("bad-clock", TIMESTAMP, f"the gate's clock reads {now!r}")
+        age = now - ts
+        if age > self.max_age_s:
+            return StateProblem(
+                "stale",
+                TIMESTAMP,
+                f"the state is {age:.3f} s old; at most {self.max_age_s} s allowed",
+            )
+        if age < -self.max_future_s:
+            return StateProblem(
+                "future", TIMESTAMP, f"the state is {-age:.3f} s in the future; clocks disagree"
+            )
+        return None
+
+    def _field_problem(self, state: dict[str, Any]) -> StateProblem | None:
+        """The first field of ``state`` (in the spec's order) with a wrong type or value."""
         for name, kind, a, b in self.checks:
             value = state[name]
             t = type(value)
@@ -267,24 +297,33 @@ class StateValidator:
                         name,
                         f"{name} = {_show(value)} is not one of {', '.join(b)}",
                     )
-        ts = state[TIMESTAMP]
-        if type(ts) is not float and type(ts) is not int:
-            return StateProblem(
-                "wrong-type", TIMESTAMP, f"{TIMESTAMP} must be a number, not {type(ts).__name__}"
-            )
-        if not math.isfinite(ts):
-            return StateProblem("not-finite", TIMESTAMP, f"{TIMESTAMP} is {ts}")
-        if type(now) is not float or not math.isfinite(now):
-            return StateProblem("bad-clock", TIMESTAMP, f"the gate's clock reads {now!r}")
-        age = now - ts
-        if age > self.max_age_s:
-            return StateProblem(
-                "stale",
-                TIMESTAMP,
-                f"the state is {age:.3f} s old; at most {self.max_age_s} s allowed",
-            )
-        if age < -self.max_future_s:
-            return StateProblem(
-                "future", TIMESTAMP, f"the state is {-age:.3f} s in the future; clocks disagree"
-            )
         return None
+
+
+def _compile_checks(
+    checks: tuple[tuple[str, str, Any, Any], ...],
+) -> Callable[[Mapping[str, Any]], bool]:
+    """One generated function: True when every field has its exact type and is in its domain.
+
+    The same conditions as :meth:`StateValidator.check`'s loop, in one pass with no loop or
+    dispatch (the loop runs only to name a problem this finds).
+    """
+    lines = ["def valid(s):"]
+    consts: dict[str, object] = {}
+    for i, (name, kind, a, b) in enumerate(checks):
+        key = repr(name)
+        if kind == "bool":
+            lines.append(f"    if type(s[{key}]) is not bool: return False")
+            continue
+        lines.append(f"    v = s[{key}]")
+        if kind == "enum":
+            consts[f"_m{i}"] = a
+            lines.append(f"    if type(v) is not str or v not in _m{i}: return False")
+            continue
+        consts[f"_a{i}"], consts[f"_b{i}"] = a, b
+        test = "type(v) is int" if kind == "int" else "(type(v) is float or type(v) is int)"
+        lines.append(f"    if not ({test} and _a{i} <= v <= _b{i}): return False")
+    lines.append("    return True")
+    namespace: dict[str, object] = dict(consts)
+    exec(compile("\n".join(lines) + "\n", "<medvla-safety:state-check>", "exec"), namespace)
+    return cast(Callable[[Mapping[str, Any]], bool], namespace["valid"])
