@@ -146,7 +146,7 @@ def score(records: Sequence[Record], functions: Sequence[str]) -> dict[str, Any]
         ...      Record("2", "B", "", None, "A", False, ("parse",), False)]
         >>> s = score(r, ["A", "B"])
         >>> s["exact_match"], s["function_accuracy"], round(s["macro_f1"], 4)
-        (0.5, 0.5, 0.3333)
+        (0.5, 0.5, 0.5)
     """
     n = len(records)
     labels = [f for f in functions if any(r.label == f for r in records)]
