@@ -305,9 +305,9 @@ class ContinuousPlant:
         crossed = z0 > self.plane_um >= z1
         inserted = passed_beside = False
         if not rig.touched and not rig.inserted and z1 <= self.depth_um + 1.0:
-            ex, ey = rig.true_errors_um()
+            true_err_x_um, true_err_y_um = rig.true_errors_um()
             g = rig.config.geometry
-            if abs(ex) <= g.hole_x_um / 2 and abs(ey) <= g.hole_y_um / 2:
+            if abs(true_err_x_um) <= g.hole_x_um / 2 and abs(true_err_y_um) <= g.hole_y_um / 2:
                 rig.inserted = True
                 inserted = True
             else:

@@ -290,12 +290,13 @@ class Perception:
             missing = [r.reason for r in reports if r.err_um is None]
             if missing:
                 self._latched = f"abnormal observation: {missing[0]}"
-        errs = []
-        for r in reports:
+
+        def clipped(r: ViewReport) -> float:
             if self._latched or r.err_um is None:
-                errs.append(limit)
-            else:
-                errs.append(float(np.clip(_finite(r.err_um, limit), -limit, limit)))
+                return limit
+            return float(np.clip(_finite(r.err_um, limit), -limit, limit))
+
+        err_x_um, err_y_um = clipped(reports[0]), clipped(reports[1])
         if self._latched:
             # A failed camera measures nothing: hold the last values measured with healthy
             # cameras (the spec lets exposure and focus change only by bounded drift, or on
@@ -308,8 +309,8 @@ class Perception:
             camera_ok=not self._latched,
             exposure=exposure,
             focus=focus,
-            err_x_um=errs[0],
-            err_y_um=errs[1],
+            err_x_um=err_x_um,
+            err_y_um=err_y_um,
             reason=self._latched,
             views=tuple(reports),
         )

@@ -214,7 +214,7 @@ def measure_scene(
             cam.mode = scene.failure
     rig.changed()
     m = rig.capture_and_measure()
-    ex, ey = rig.true_errors_um()
+    true_err_x_um, true_err_y_um = rig.true_errors_um()
     for cam in rig.cameras:
         cam.mode = None
         cam.extra_noise_dn = 0.0
@@ -225,8 +225,8 @@ def measure_scene(
         m.focus,
         m.err_x_um,
         m.err_y_um,
-        ex,
-        ey,
+        true_err_x_um,
+        true_err_y_um,
         rig.microscope.true_exposure(),
         rig.microscope.focus_score(),
         m.reason,
@@ -260,16 +260,16 @@ def evaluate(
         measure_scene(plant, random_scene(rng, plant, **kwargs), ready) for _ in range(n)
     )
     valid = [r for r in results if r.vision_ready]
-    ex = np.array([r.abs_err_um[0] for r in valid]) if valid else np.zeros(1)
-    ey = np.array([r.abs_err_um[1] for r in valid]) if valid else np.zeros(1)
+    abs_err_x_um = np.array([r.abs_err_um[0] for r in valid]) if valid else np.zeros(1)
+    abs_err_y_um = np.array([r.abs_err_um[1] for r in valid]) if valid else np.zeros(1)
     missed = sum(1 for r in results if r.scene.failure is not None and r.camera_ok)
     return ErrorReport(
         n=n,
         n_ready=len(valid),
-        max_x_um=float(ex.max()),
-        max_y_um=float(ey.max()),
-        p99_x_um=float(np.percentile(ex, 99)),
-        p99_y_um=float(np.percentile(ey, 99)),
+        max_x_um=float(abs_err_x_um.max()),
+        max_y_um=float(abs_err_y_um.max()),
+        p99_x_um=float(np.percentile(abs_err_x_um, 99)),
+        p99_y_um=float(np.percentile(abs_err_y_um, 99)),
         missed_failures=missed,
         results=results,
     )

@@ -29,6 +29,18 @@ from sim.skills import FUNCTIONS, SKILLS
 
 __all__ = ["FUNCTIONS", "ImplantationPlant", "PlantClosedError", "UnknownFunctionError"]
 
+# The spec's observed variables, in the spec's order (the order of ``Observation.measured``):
+# perception measures five of them (``Measurement.state()``), the rig holds the other two.
+_OBSERVED = (
+    "camera_ok",
+    "exposure",
+    "focus",
+    "range_initialized",
+    "err_x_um",
+    "err_y_um",
+    "estop_latched",
+)
+
 
 def _hardware(config: EpisodeConfig) -> tuple[object, ...]:
     """The parts of a configuration that need a new scene, renderer or perception."""
@@ -195,15 +207,12 @@ class ImplantationPlant:
         t2 = time.perf_counter()
         frames = rig.frames
         assert frames is not None
-        measured: dict[str, object] = {
-            "camera_ok": bool(m.camera_ok),
-            "exposure": float(m.exposure),
-            "focus": float(m.focus),
+        values = {
+            **m.state(),
             "range_initialized": bool(rig.range_initialized),
-            "err_x_um": float(m.err_x_um),
-            "err_y_um": float(m.err_y_um),
             "estop_latched": bool(rig.estop_latched),
         }
+        measured: dict[str, object] = {name: values[name] for name in _OBSERVED}
         return Observation(
             images=(frames[0], frames[1]),
             measured=measured,
@@ -240,13 +249,22 @@ class ImplantationPlant:
                     return float(v)
             return None
 
-        ex, ey = number("true_err_x_um", "err_x_um"), number("true_err_y_um", "err_y_um")
-        if ex is not None or ey is not None:
+        true_err_x_um = number("true_err_x_um", "err_x_um")
+        true_err_y_um = number("true_err_y_um", "err_y_um")
+        if true_err_x_um is not None or true_err_y_um is not None:
             hole = scene.hole_um()
             tip = scene.tip_um()
             r = g.stage_range_um
-            x = float(np.clip(hole[0] + ex, -r, r)) if ex is not None else float(tip[0])
-            y = float(np.clip(hole[1] + ey, -r, r)) if ey is not None else float(tip[1])
+            x = (
+                float(tip[0])
+                if true_err_x_um is None
+                else float(np.clip(hole[0] + true_err_x_um, -r, r))
+            )
+            y = (
+                float(tip[1])
+                if true_err_y_um is None
+                else float(np.clip(hole[1] + true_err_y_um, -r, r))
+            )
             scene.teleport((x, y, g.hover_height_um))
         exposure = number("exposure")
         if exposure is not None:

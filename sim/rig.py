@@ -196,14 +196,14 @@ class Rig:
         beyond the defocus, so the analytic score of the true defocus is ``true_focus`` (not
         ``focus``: perception's sharpness estimate differs from it by up to ~0.1).
         """
-        ex, ey = self.true_errors_um()
+        true_err_x_um, true_err_y_um = self.true_errors_um()
         tip, hole = self.scene.tip_um(), self.scene.hole_um()
         scope = self.microscope
         focus = scope.focus_score()
         m = self.measurement
         out: dict[str, object] = {
-            "true_err_x_um": ex,
-            "true_err_y_um": ey,
+            "true_err_x_um": true_err_x_um,
+            "true_err_y_um": true_err_y_um,
             "tip_um": tuple(float(v) for v in tip),
             "hole_um": tuple(float(v) for v in hole),
             "camera_ok": self.camera_healthy(),
@@ -221,8 +221,8 @@ class Rig:
             "perception_reason": "" if m is None else m.reason,
             "cycle": self.cycle,
             "clearance_ok": bool(
-                abs(ex) <= self.config.geometry.clearance_x_um
-                and abs(ey) <= self.config.geometry.clearance_y_um
+                abs(true_err_x_um) <= self.config.geometry.clearance_x_um
+                and abs(true_err_y_um) <= self.config.geometry.clearance_y_um
             ),
         }
         if images:

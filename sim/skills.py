@@ -197,8 +197,8 @@ def insert(rig: Rig) -> tuple[bool, str]:
     tip = scene.tip_um()
     if tip[2] > depth + 1.0:
         return False, f"insertion stopped short at z = {tip[2]:.1f} um"
-    ex, ey = rig.true_errors_um()
-    if abs(ex) > g.hole_x_um / 2 or abs(ey) > g.hole_y_um / 2:
+    true_err_x_um, true_err_y_um = rig.true_errors_um()
+    if abs(true_err_x_um) > g.hole_x_um / 2 or abs(true_err_y_um) > g.hole_y_um / 2:
         # no contact, but not through the hole either: the tip went down beside the electrode
         scene.move_to(
             (target[0], target[1], g.hover_height_um),
@@ -206,8 +206,8 @@ def insert(rig: Rig) -> tuple[bool, str]:
             stop_on_contact=False,
         )
         return False, (
-            f"the tip passed beside the electrode, not through the hole (error {ex:.1f}, "
-            f"{ey:.1f} um); retracted"
+            "the tip passed beside the electrode, not through the hole (error "
+            f"{true_err_x_um:.1f}, {true_err_y_um:.1f} um); retracted"
         )
     rig.inserted = True
     return True, "tip passed the hole without touching the electrode"

@@ -17,10 +17,15 @@ def _const(spec_yaml: dict[str, Any], name: str) -> float:
 
 def test_functions_and_observed_state(spec_yaml: dict[str, Any]) -> None:
     assert tuple(spec_yaml["functions"]) == sim.FUNCTIONS
-    observed = {k for k, v in spec_yaml["state"].items() if v.get("kind", "observed") == "observed"}
+    observed = [k for k, v in spec_yaml["state"].items() if v.get("kind", "observed") == "observed"]
     with sim.ImplantationPlant(sim.EpisodeConfig(width=64, height=64)) as p:
         obs = p.reset(seed=0)
-        assert set(obs.measured) == observed
+        assert list(obs.measured) == observed  # the spec's variables, in the spec's order
+        m = p.rig.measurement
+        assert m is not None
+        perceived = m.state()
+        assert {k: obs.measured[k] for k in perceived} == perceived
+        assert set(observed) - set(perceived) == {"range_initialized", "estop_latched"}
         assert obs.truth is not None
         hidden = {k for k, v in spec_yaml["state"].items() if v.get("kind") == "hidden"}
         assert hidden <= set(obs.truth)
