@@ -30,10 +30,10 @@ from pathlib import Path
 from typing import Any, Final
 
 from medvla_safety.errors import MissingDependencyError
-from medvla_safety.expr.nodes import Kind
 from medvla_safety.gate.proposal import format_triplet
 from medvla_safety.loop import ProposerInput
 from medvla_safety.spec import Spec, load_spec
+from medvla_safety.spec.domain import DomainSampler
 from policy.grammar import TripletBounds
 from policy.prompt import PROMPT_VERSION, build_prompt
 from policy.stack import import_model_stack
@@ -119,25 +119,6 @@ def _import_stack() -> tuple[Any, Any, Any]:
     return torch, transformers, tokenizers
 
 
-def _sample_state(spec: Spec, rng: random.Random) -> dict[str, Any]:
-    state = spec.example_state()
-    for var in spec.gate_variables:
-        if var.type.kind is Kind.BOOL:
-            state[var.name] = rng.random() < 0.7
-        elif var.type.kind is Kind.ENUM:
-            state[var.name] = rng.choice(var.type.members)
-        elif var.lo is not None and var.hi is not None:
-            lo, hi = float(var.lo), float(var.hi)
-            if var.type.kind is Kind.INT:
-                state[var.name] = rng.randint(int(lo), int(hi))
-            else:
-                # Mostly small magnitudes, as in the task, with the odd value from the range.
-                small = rng.random() < 0.8
-                a, b = (max(lo, -30.0), min(hi, 30.0)) if small else (lo, hi)
-                state[var.name] = round(rng.uniform(a, b), 3)
-    return state
-
-
 def corpus(
     spec: Spec | str = "electrode-implantation-v1", *, n: int = 64, seed: int = 0
 ) -> Iterator[str]:
@@ -151,9 +132,11 @@ def corpus(
 
     spec = load_spec(spec)
     rng = random.Random(seed)
+    # Mostly small magnitudes, as in the task, with the odd value from the range.
+    sample = DomainSampler(spec, rng, p_true=0.7, small=30.0, p_small=0.8, digits=3)
     instructions = spec.task.instructions
     for i in range(n):
-        state = _sample_state(spec, rng)
+        state = {**spec.example_state(), **sample()}
         obs = ProposerInput(
             i,
             ("frame", "frame"),  # placeholders: the prompt only counts them

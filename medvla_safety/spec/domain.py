@@ -6,6 +6,11 @@ Each gate variable gets a draw compiled once: a bool is ``random() < p_true``, a
 as ``default``. The draws are made in the order of ``spec.gate_variables``, so a seed gives the
 same states wherever it is used.
 
+Two options shape reals for text corpora (both off by default, and then draw nothing extra):
+``small`` first draws ``random() < p_small`` and, if so, narrows the range to
+``[-small, small]`` (where that meets the domain), so most values are small as in the
+task; ``digits`` rounds to that many decimals (kept inside the bounds).
+
 Example:
     >>> import random
     >>> from medvla_safety.spec import load_spec
@@ -35,6 +40,10 @@ class DomainSampler:
         rng: The random source (shared with the caller, so its draws interleave with them).
         p_true: The probability of ``True`` for a bool.
         default: The (lo, hi) of a number whose bound the spec leaves open.
+        small: If given, a real is drawn from ``[-small, small]`` (within its domain)
+            with probability ``p_small``, else from its whole domain.
+        p_small: The probability of the small range (with ``small``).
+        digits: If given, reals are rounded to this many decimals.
     """
 
     def __init__(
@@ -44,9 +53,15 @@ class DomainSampler:
         *,
         p_true: float = 0.5,
         default: tuple[float, float] = (0.0, 0.0),
+        small: float | None = None,
+        p_small: float = 0.8,
+        digits: int | None = None,
     ) -> None:
         self.rng = rng
         self.variables = list(spec.gate_variables)
+        self._small = small
+        self._p_small = p_small
+        self._digits = digits
         self._draws = [(v.name, self._draw(v, p_true, default)) for v in self.variables]
 
     def _draw(self, v: Any, p_true: float, default: tuple[float, float]) -> Callable[[], Any]:
@@ -63,7 +78,24 @@ class DomainSampler:
             lo_i, hi_i = int(lo), int(hi)
             return lambda: rng.randint(lo_i, hi_i)
         lo_f, hi_f = float(lo), float(hi)
-        return lambda: lo_f + (hi_f - lo_f) * rng.random()
+        if self._small is None and self._digits is None:
+            return lambda: lo_f + (hi_f - lo_f) * rng.random()
+        return self._shaped_real(lo_f, hi_f)
+
+    def _shaped_real(self, lo: float, hi: float) -> Callable[[], float]:
+        rng, p_small, digits = self.rng, self._p_small, self._digits
+        near = (lo, hi)
+        if self._small is not None:
+            near = (max(lo, -self._small), min(hi, self._small))
+            if near[0] > near[1]:  # the domain lies beyond the small range
+                near = (lo, hi)
+
+        def draw() -> float:
+            a, b = near if self._small is not None and rng.random() < p_small else (lo, hi)
+            x = a + (b - a) * rng.random()
+            return x if digits is None else min(max(round(x, digits), lo), hi)
+
+        return draw
 
     def __call__(self) -> dict[str, Any]:
         """One state: a value for every gate variable."""
