@@ -365,10 +365,9 @@ def evaluate_command(
     --policy openai --option base_url=URL --option model=NAME for zero-shot rows.
     """
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from rich.table import Table
 
-    from medvla_safety.cli.app import check_format, parse_options
+    from medvla_safety.cli.app import check_format, parse_options, progress_bar
     from medvla_safety.errors import MedVLAError
     from medvla_safety.gate import Gate, quiet_gate_log
     from policy.train.errors import TrainError
@@ -403,15 +402,7 @@ def evaluate_command(
     except (MedVLAError, ValueError) as exc:
         err.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(64) from None
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=err,
-        transient=True,
-        disable=fmt == "json",
-    ) as bar:
+    with progress_bar(disable=fmt == "json") as bar:
         task = bar.add_task(f"evaluating on {split}", total=len(rows))
         report = evaluation_report(
             proposer,

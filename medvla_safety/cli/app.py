@@ -35,6 +35,7 @@ __all__ = [
     "make_executor_or_exit",
     "out",
     "parse_options",
+    "progress_bar",
     "write_json",
 ]
 
@@ -141,6 +142,25 @@ def check_policy(policy: str, options: dict[str, Any]) -> None:
     except Exception as exc:  # an unknown policy, a bad option, a model that will not load
         err.print(f"[red]cannot create policy {policy!r}: {exc}[/]")
         raise typer.Exit(ExitCode.USAGE) from None
+
+
+def progress_bar(*extra: Any, disable: bool, transient: bool = True) -> Any:
+    """The CLI's progress bar on stderr: description, bar, done/total, elapsed (then ``extra``).
+
+    Every long command uses it, so they all look alike; ``disable`` for ``--format json``.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    return Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        *extra,
+        console=err,
+        transient=transient,
+        disable=disable,
+    )
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -16,10 +16,10 @@ from medvla_safety.cli.app import (
     SpecArg,
     app,
     check_format,
-    err,
     load_or_exit,
     make_executor_or_exit,
     out,
+    progress_bar,
     write_json,
 )
 
@@ -47,22 +47,13 @@ def mutate(
     properties would not catch, listed for review.
     """
     check_format(fmt)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from medvla_safety.mutate import run_mutation
 
     loaded = load_or_exit(spec)
     doc = loaded.model.model_dump(mode="json", exclude_none=True)
     ex = make_executor_or_exit(executor, jobs, address)
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=err,
-        transient=True,
-        disable=fmt == "json",
-    ) as bar:
+    with progress_bar(disable=fmt == "json") as bar:
         task = bar.add_task("proving mutants", total=None)
         report = run_mutation(
             doc,

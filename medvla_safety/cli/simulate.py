@@ -22,6 +22,7 @@ from medvla_safety.cli.app import (
     load_or_exit,
     out,
     parse_options,
+    progress_bar,
     write_json,
 )
 from medvla_safety.cli.prove import certificate_for
@@ -153,18 +154,10 @@ def run_simulation(
     show_progress: bool = True,
 ) -> Any:
     """Run the trials with a progress bar; the :class:`~medvla_safety.trials.TrialsReport`."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from medvla_safety.plugins import create_proposer
     from medvla_safety.trials import default_gate, run_trials
 
-    columns = (
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    )
-    with Progress(*columns, console=err, transient=True, disable=not show_progress) as bar:
+    with progress_bar(disable=not show_progress) as bar:
         task = bar.add_task("trials", total=trials)
         return run_trials(
             spec,

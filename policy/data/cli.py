@@ -14,7 +14,7 @@ from typing import Annotated, Any
 
 import typer
 
-from medvla_safety.cli.app import ExitCode
+from medvla_safety.cli.app import ExitCode, progress_bar
 
 __all__ = ["datagen_command", "register"]
 
@@ -86,19 +86,9 @@ def datagen_command(
     except (ValueError, MedVLAError) as exc:
         err.print(f"[red]{exc}[/]")
         raise typer.Exit(ExitCode.USAGE) from None
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     bars: dict[str, Any] = {}
     try:
-        with Progress(
-            "[progress.description]{task.description}",
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            console=err,
-            transient=False,
-            disable=fmt == "json",
-        ) as bar:
+        with progress_bar(disable=fmt == "json", transient=False) as bar:
 
             def progress(stage: str, done: int, total: int) -> None:
                 if stage not in bars:

@@ -34,19 +34,9 @@ LOW_LEVEL_POLICIES = {
 
 
 def _bar(disable: bool) -> Any:
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from medvla_safety.cli.app import progress_bar
 
-    return Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        "{task.fields[note]}",
-        console=Console(stderr=True),
-        transient=True,
-        disable=disable,
-    )
+    return progress_bar("{task.fields[note]}", disable=disable)
 
 
 def demos_command(
