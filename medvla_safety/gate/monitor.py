@@ -354,35 +354,27 @@ class Controlled:
         fx = self.effects[label]
         self.last = state
         values = self.values
-        s: Mapping[str, Any]
-        c: Mapping[str, Any]
-        if self.pending:  # a pending variable is read from the state, as it is not in values
-            s = c = {**(state or {}), **values}
-        else:
-            s, c = (state if state is not None else {}), values
+        # controlled variables are read from the gate's values only: a pending one is not
+        # there, so an effect that reads it cannot be computed (the run is lost), as is one
+        # that reads an observed variable of an invalid state
+        s = state if state is not None else {}
         try:
-            new = fx.values(s, c)
-            pending = (
-                {var: self._allows(kind, fns, s, c) for var, kind, fns in fx.nondet}
-                if fx.nondet
-                else None
-            )
-        except Exception:  # an effect that reads what an invalid state did not give
+            new = fx.values(s, values)
+            pending = {
+                var: self._allows(kind, fns, s, values) or _anything for var, kind, fns in fx.nondet
+            }
+        except Exception:
             self.lost = True
             self.mid = None
             return
         for i, name in fx.controlled:
-            if name in values:
-                values[name] = new[i]
-        if pending:
-            for var in pending:
-                values.pop(var, None)
-            self.pending = {k: v for k, v in pending.items() if v is not None}
-            for var, check in pending.items():
-                if check is None:  # 'any': the validator's domain check is the whole constraint
-                    self.pending[var] = _anything
-        elif self.pending:
-            self.pending = {}
+            values[name] = new[i]
+        # a variable still pending (its next value not yet seen, e.g. after a halt in an
+        # invalid state) stays pending unless this action set it
+        kept = {k: v for k, v in self.pending.items() if k not in values and k not in pending}
+        for var in pending:
+            values.pop(var, None)
+        self.pending = kept | pending
         if state is None:
             self.mid = None
             self.skip = frozenset()
@@ -411,6 +403,7 @@ class Controlled:
     def _allows(
         self, kind: str, fns: tuple[Pair, ...], s: Mapping[str, Any], c: Mapping[str, Any]
     ) -> Callable[[Any], bool] | None:
+        """What the next value may be; None for ``any`` (the validator's domain check is all)."""
         if kind == "any":
             return None
         values = [fn(s, c) for fn in fns]
