@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
+from medvla_safety.audit import MemoryAuditSink
 from medvla_safety.errors import GateConfigError
 from tests.conftest import ready_state, triplet
 
@@ -92,3 +93,41 @@ def test_a_tool_call_with_an_extra_key_in_function_is_rejected(spec: Any) -> Non
     raw = json.dumps({"type": "function", "function": {"name": "INSERT", "target": "x"}})
     d = _gate(spec).check(ready_state(timestamp=NOW), raw)
     assert not d.allowed and d.function is None
+
+
+class _FailingSink(MemoryAuditSink):
+    def append(self, record: Any) -> str:
+        raise OSError("the disk is gone")
+
+
+def test_an_unrecorded_decision_is_a_write_failed_rejection_that_halts(spec: Any) -> None:
+    """Gate._record: the ``write-failed`` code, and the halt protocol it runs."""
+    from tests.gate.test_gate import RecordingHooks
+
+    hooks = RecordingHooks()
+    gate = _gate(spec, audit=_FailingSink(), hooks=hooks)
+    d = gate.check(ready_state(timestamp=NOW), triplet("INSERT"))
+    assert not d.allowed and d.function == "INSERT"
+    assert [(r.check, r.code) for r in d.reasons] == [("audit", "write-failed")]
+    assert "the disk is gone" in d.reasons[0].message
+    assert gate.latched and [s.step for s in d.halt] == [
+        "e_stop",
+        "self_check",
+        "alarm",
+        "handover",
+    ]
+    assert hooks.calls == ["e_stop", "self_check", "alarm", "handover"]
+    assert gate.controlled["phase"] == "halted"  # the halt function was executed, not INSERT
+
+
+def test_evaluate_gives_the_reasons_of_check_without_side_effects(spec: Any) -> None:
+    """Gate.evaluate: its reasons (mutated to None) and its sequence number."""
+    sink = MemoryAuditSink()
+    gate = _gate(spec, audit=sink)
+    state = ready_state(timestamp=NOW, err_x_um=400.0)
+    e = gate.evaluate(state, triplet("INSERT"))
+    assert not e.allowed and e.sequence == 0 and e.reasons
+    assert e.reasons[0].check == "guard" and "err_x_um" in e.reasons[0].message
+    assert not gate.latched and sink.records == []
+    d = gate.check(state, triplet("INSERT"))
+    assert d.reasons == e.reasons and d.sequence == 1
