@@ -3,17 +3,21 @@
 Each record is one JSON line, in exactly its canonical form, holding the hash of the record
 before it (``prev``) and its own hash (``hash``, sha256 of the canonical JSON of the record
 without ``hash`` and ``mac``). With a key, each record also carries ``mac``, an HMAC-SHA256 of
-its hash, and closing the log writes a signed checkpoint, so that a re-hashed forgery or a
-truncated log is detected by whoever holds the key. A record is written whole, with one
+its hash, and the log writes signed checkpoints (on closing, and every N records or T seconds
+when asked), so that a re-hashed forgery or a truncated log is detected by whoever holds the
+key. A record is written whole, with one
 ``os.write`` on an ``O_APPEND`` descriptor (optionally fsynced), before the decision it
 describes is returned, so nothing executes unrecorded; a failed write is truncated away and
-never surfaces later.
+never surfaces later. A torn last record (a crash during a write) is never cut off silently:
+the log refuses to open, and :func:`repair_log` (``medvla-safety audit repair``) cuts it and
+records the cut in the chain.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import hmac
 import json
 import math
@@ -21,6 +25,7 @@ import os
 import threading
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, Protocol, runtime_checkable
 
@@ -33,12 +38,14 @@ __all__ = [
     "AuditSink",
     "JsonlAuditLog",
     "MemoryAuditSink",
+    "Repair",
     "canonical",
     "json_safe",
     "parse_record",
     "read_key",
     "record_hash",
     "record_mac",
+    "repair_log",
     "seal",
 ]
 
@@ -106,6 +113,22 @@ def _check_key(key: object) -> bytes | None:
     if not isinstance(key, bytes) or len(key) < MIN_KEY_BYTES:
         raise AuditError(f"an audit key must be bytes, at least {MIN_KEY_BYTES} of them")
     return key
+
+
+def _check_checkpoints(
+    key: bytes | None, every: object, interval: object
+) -> tuple[int | None, float | None]:
+    if (every is not None or interval is not None) and key is None:
+        raise AuditError("periodic checkpoints are signed: they need the log's key")
+    if every is not None and (type(every) is not int or every <= 0):
+        raise AuditError("checkpoint_every must be a positive int")
+    if interval is None:
+        return every, None
+    if not isinstance(interval, int | float) or type(interval) is bool:
+        raise AuditError("checkpoint_interval_s must be a number of seconds")
+    if not math.isfinite(interval) or interval <= 0:
+        raise AuditError("checkpoint_interval_s must be a finite number of seconds > 0")
+    return every, float(interval)
 
 
 def read_key(path: str | os.PathLike[str]) -> bytes:
@@ -239,10 +262,17 @@ class JsonlAuditLog:
         fsync: Also ``fsync`` after each record (slower; survives power loss).
         key: Sign the log (at least 16 bytes, e.g. from :func:`read_key`): an HMAC on every
             record and a signed checkpoint when the log is closed.
+        checkpoint_every: With a key: also write a signed checkpoint on opening and after every
+            this many records, so a crash leaves at most that many records after the last
+            checkpoint.
+        checkpoint_interval_s: With a key: also write one after the first record written at
+            least this many seconds after the last checkpoint (checked when a record is
+            written; call :meth:`checkpoint` to sign an idle log).
 
     Raises:
-        AuditError: The log cannot be opened, is locked by another writer, or its tail is torn,
-            altered or signed with another key.
+        AuditError: The log cannot be opened, is locked by another writer, its tail is torn
+            (run :func:`repair_log`), altered or signed with another key, or the checkpoint
+            settings are bad (not positive, or without a key).
 
     Example:
         >>> import tempfile, pathlib
@@ -261,10 +291,17 @@ class JsonlAuditLog:
         *,
         fsync: bool = False,
         key: bytes | None = None,
+        checkpoint_every: int | None = None,
+        checkpoint_interval_s: float | None = None,
     ) -> None:
         self.path = Path(path)
         self.fsync = fsync
         self._key = _check_key(key)
+        self._every, self._interval = _check_checkpoints(
+            self._key, checkpoint_every, checkpoint_interval_s
+        )
+        self._since = 0  # records written since the last checkpoint (or since opening)
+        self._checkpoint_at = time.monotonic()
         self._lock = threading.Lock()
         self._prev = GENESIS
         self._last_seq = 0
@@ -296,6 +333,13 @@ class JsonlAuditLog:
             os.close(fd)
             raise
         self._fd = fd
+        if self._every is not None or self._interval is not None:
+            try:  # a periodic writer signs where it starts, so its window starts here too
+                self._checkpoint("open")
+            except AuditError:
+                self._fd = -1
+                os.close(fd)
+                raise
 
     def _resume(self) -> None:
         last_line = _last_line(self.path, self._size)
@@ -353,7 +397,49 @@ class JsonlAuditLog:
                 if isinstance(seq, int) and not isinstance(seq, bool):
                     self._lost.append(seq)
                 raise
-            return self._prev
+            written = self._prev
+            self._since += 1
+            if self._due():
+                # the record is written (and returned); a failed checkpoint leaves the log
+                # unhealthy, so the next append heals it first or refuses
+                with contextlib.suppress(AuditError):
+                    self._checkpoint("periodic")
+            return written
+
+    def _due(self) -> bool:
+        if self._every is not None and self._since >= self._every:
+            return True
+        return (
+            self._interval is not None
+            and self._since > 0
+            and time.monotonic() - self._checkpoint_at >= self._interval
+        )
+
+    def _checkpoint(self, event: str) -> None:
+        record: dict[str, Any] = {"v": RECORD_VERSION, "kind": "checkpoint", "event": event}
+        record |= {"last_seq": self._last_seq, "time": time.time()}
+        if self._every is not None:
+            record["every"] = self._every
+        if self._interval is not None:
+            record["interval_s"] = self._interval
+        self._write(record)
+        self._since = 0
+        self._checkpoint_at = time.monotonic()
+
+    def checkpoint(self) -> None:
+        """Write a signed checkpoint now (a keyed log only; e.g. from a timer when idle).
+
+        Raises:
+            AuditError: The log has no key, is closed, or the checkpoint cannot be written.
+        """
+        with self._lock:
+            if self._key is None:
+                raise AuditError("only a signed log (with a key) has checkpoints")
+            if self._fd < 0:
+                raise AuditError(f"audit log {self.path} is closed")
+            if self._broken is not None:
+                self._heal()
+            self._checkpoint("periodic")
 
     def _write(self, record: Mapping[str, Any]) -> None:
         """Write one sealed record whole, or leave the file as it was and raise."""
@@ -422,9 +508,7 @@ class JsonlAuditLog:
                 return
             try:
                 if self._key is not None and self._broken is None:
-                    checkpoint = {"v": RECORD_VERSION, "kind": "checkpoint", "event": "close"}
-                    checkpoint |= {"last_seq": self._last_seq, "time": time.time()}
-                    self._write(checkpoint)
+                    self._checkpoint("close")
             finally:
                 fd, self._fd = self._fd, -1
                 os.close(fd)  # releases the lock too
@@ -449,8 +533,9 @@ def _last_line(path: Path, size: int, block: int = 1 << 16) -> bytes:
         fh.seek(size - 1)
         if fh.read(1) != b"\n":
             raise AuditError(
-                f"audit log {path} ends with a torn record (no final newline); "
-                "run 'medvla-safety audit verify' before appending"
+                f"audit log {path} ends with a torn record (an incomplete last line, as a "
+                f"crash during a write leaves): run 'medvla-safety audit repair {path}' to cut "
+                "it off (the cut is recorded in the log), then open it again"
             )
         end = pos = size - 1
         pieces: list[bytes] = []
@@ -467,3 +552,106 @@ def _last_line(path: Path, size: int, block: int = 1 << 16) -> bytes:
         line = b"".join(reversed(pieces))
         assert len(line) <= end
         return line
+
+
+@dataclass(frozen=True)
+class Repair:
+    """What :func:`repair_log` cut off a log's end, and the record that says so.
+
+    Attributes:
+        at: The byte offset the torn record started at (the log's size after the cut).
+        cut_bytes: How many bytes were cut.
+        cut_sha256: The sha256 (hex) of the bytes cut.
+        record: The ``repair`` record written in their place (chained and, with a key, signed).
+    """
+
+    at: int
+    cut_bytes: int
+    cut_sha256: str
+    record: dict[str, Any]
+
+
+def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Repair | None:
+    """Cut a torn last record off a log and record the cut in its chain.
+
+    A crash during a write can leave an incomplete last line. Everything before it must
+    verify (with ``key`` for a signed log); then the torn bytes are replaced by a ``repair``
+    record naming their offset, length and sha256, chained after the last whole record and
+    signed with ``key``, so the log opens again and nothing is cut without a trace. The
+    record is written over the torn bytes before the file is shortened: a crash during the
+    repair leaves the record and a shorter torn tail, which a second repair cuts.
+
+    Args:
+        path: The log.
+        key: The log's key (required for a signed log).
+
+    Returns:
+        What was cut, or None when the log has no torn tail (it is left as it is).
+
+    Raises:
+        AuditError: The log cannot be read or locked (a writer has it open), or it has a
+            problem other than a torn tail (nothing is changed then: inspect it with
+            ``medvla-safety audit verify``).
+    """
+    from medvla_safety.audit.verify import verify_lines
+
+    path = Path(path)
+    checked = _check_key(key)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CLOEXEC)
+    except OSError as exc:
+        raise AuditError(f"cannot open audit log {path}: {exc}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise AuditError(
+                f"audit log {path} is open for writing: close its writer first"
+            ) from None
+        with open(path, "rb") as fh:
+            data = fh.read()
+        if not data or data.endswith(b"\n"):
+            return None
+        at = data.rfind(b"\n") + 1
+        whole = [line + b"\n" for line in data[:at].split(b"\n")[:-1]]
+        found = verify_lines([*whole, data[at:]], key=checked)
+        problem = found.problem
+        if problem is None or problem.kind != "torn" or problem.line != len(whole) + 1:
+            what = "no problem" if problem is None else f"{problem.kind} at line {problem.line}"
+            raise AuditError(
+                f"audit log {path} is not only torn at its end ({what}): nothing was cut; "
+                "inspect it with 'medvla-safety audit verify'"
+            )
+        prev, last_seq = GENESIS, 0
+        if whole:
+            last = parse_record(whole[-1][:-1])
+            assert isinstance(last, dict)
+            if checked is None and "mac" in last:
+                raise AuditError(f"audit log {path} is signed: repair it with its key")
+            prev = str(last["hash"])
+            seq = last.get("seq", last.get("last_seq", 0))
+            last_seq = seq if type(seq) is int else 0
+        torn = data[at:]
+        record = seal(
+            {
+                "v": RECORD_VERSION,
+                "kind": "repair",
+                "time": time.time(),
+                "at": at,
+                "cut_bytes": len(torn),
+                "cut_sha256": hashlib.sha256(torn).hexdigest(),
+                "last_seq": last_seq,
+            },
+            prev,
+            checked,
+        )
+        line = (canonical(record) + "\n").encode("ascii")
+        if os.pwrite(fd, line, at) != len(line):
+            raise AuditError(f"cannot write the repair record to {path} (disk full?)")
+        os.ftruncate(fd, at + len(line))
+        os.fsync(fd)
+        return Repair(at, len(torn), record["cut_sha256"], record)
+    except OSError as exc:
+        raise AuditError(f"cannot repair audit log {path}: {exc}") from None
+    finally:
+        os.close(fd)

@@ -35,10 +35,18 @@ __all__ = [
 RECORD_VERSION: Final = 1
 """The version of the record schema; a change to the fields below bumps it."""
 
-RecordKind = Literal["decision", "reset", "unrecorded", "checkpoint"]
+RecordKind = Literal["decision", "reset", "unrecorded", "checkpoint", "repair"]
 """``decision`` and ``reset`` come from the gate; ``unrecorded`` (records lost to a failed
-write) and ``checkpoint`` (the signed close) from the log itself."""
-RECORD_KINDS: Final[tuple[RecordKind, ...]] = ("decision", "reset", "unrecorded", "checkpoint")
+write) and ``checkpoint`` (signed: on close, and periodic) from the log itself; ``repair`` (a
+torn last record cut off, naming its bytes' offset, length and sha256) from
+:func:`~medvla_safety.audit.log.repair_log`."""
+RECORD_KINDS: Final[tuple[RecordKind, ...]] = (
+    "decision",
+    "reset",
+    "unrecorded",
+    "checkpoint",
+    "repair",
+)
 
 
 MAX_TEXT: Final = 4096

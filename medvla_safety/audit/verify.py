@@ -66,6 +66,8 @@ class VerifyResult:
     allowed: int = 0
     rejected: int = 0
     resets: int = 0
+    repairs: int = 0
+    last_checkpoint: int | None = None
     specs: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
@@ -78,6 +80,8 @@ class VerifyResult:
             "allowed": self.allowed,
             "rejected": self.rejected,
             "resets": self.resets,
+            "repairs": self.repairs,
+            "last_checkpoint": self.last_checkpoint,
             "specs": list(self.specs),
             "first_time": self.first_time,
             "last_time": self.last_time,
@@ -97,6 +101,7 @@ def verify_lines(
     prev, expect_seq = GENESIS, None
     kinds: Counter[str] = Counter()
     allowed = rejected = resets = 0
+    checkpoint: int | None = None  # the line of the last checkpoint
     specs: list[str] = []
     first_time = last_time = None
     count = 0
@@ -115,6 +120,8 @@ def verify_lines(
             allowed=allowed,
             rejected=rejected,
             resets=resets,
+            repairs=kinds["repair"],
+            last_checkpoint=checkpoint,
             specs=tuple(specs),
         )
 
@@ -189,6 +196,8 @@ def verify_lines(
                 rejected += 1
         elif kind_name == "reset":
             resets += 1
+        elif kind_name == "checkpoint":
+            checkpoint = i
         t = rec.get("time")
         if isinstance(t, int | float):
             first_time = t if first_time is None else first_time
@@ -199,12 +208,19 @@ def verify_lines(
             if label not in specs:
                 specs.append(label)
     if key is not None and (last is None or not _closing_checkpoint(last)):
+        covered = (
+            "no signed checkpoint"
+            if checkpoint is None
+            else f"the last signed checkpoint is line {checkpoint}, "
+            f"{count - checkpoint} records after it"
+        )
         return fail(
             "truncated",
             len(lines),
             seq,
             "the log does not end with its writer's signed closing checkpoint: it was "
-            "truncated after this line, or its writer stopped without closing (a crash)",
+            "truncated after this line, or its writer stopped without closing (a crash); "
+            f"{covered}",
         )
     if head is not None and head not in by_hash:
         return fail(

@@ -1,4 +1,4 @@
-"""``audit verify``: check an audit log's hash chain."""
+"""``audit verify`` checks an audit log's hash chain; ``audit repair`` cuts a torn last record."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ import typer
 
 from medvla_safety.cli.app import ExitCode, FormatOpt, app, check_format, out
 
-__all__ = ["audit_app", "audit_verify"]
+__all__ = ["audit_app", "audit_repair", "audit_verify"]
 
-audit_app = typer.Typer(help="Audit logs: verify the hash chain.", no_args_is_help=True)
+audit_app = typer.Typer(
+    help="Audit logs: verify the hash chain, repair a torn end.", no_args_is_help=True
+)
 app.add_typer(audit_app, name="audit")
 
 
@@ -41,7 +43,9 @@ def audit_verify(
     elif result.ok:
         out.print(
             f"[green]OK[/] {log}: {result.records} records intact "
-            f"({result.allowed} allowed, {result.rejected} rejected, {result.resets} resets)"
+            f"({result.allowed} allowed, {result.rejected} rejected, {result.resets} resets"
+            + (f", {result.repairs} repairs of a torn end" if result.repairs else "")
+            + ")"
         )
     else:
         p = result.problem
@@ -52,3 +56,45 @@ def audit_verify(
             + f": {p.message}; {result.records} records before it are intact"
         )
     raise typer.Exit(ExitCode.OK if result.ok else ExitCode.FAILED)
+
+
+@audit_app.command("repair")
+def audit_repair(
+    log: Annotated[Path, typer.Argument(help="The JSONL audit log.")],
+    fmt: FormatOpt = "table",
+    key_file: Annotated[
+        Path | None, typer.Option(help="The log's key (required for a signed log).")
+    ] = None,
+) -> None:
+    """Cut a torn last record (a crash during a write) off a log, recording the cut.
+
+    Everything before the torn record must verify; the torn bytes are replaced by a chained
+    (and, with a key, signed) ``repair`` record naming their offset, length and sha256. A log
+    with any other problem is left as it is. Exit 0 when repaired or nothing was torn, 1
+    otherwise.
+    """
+    check_format(fmt)
+    from medvla_safety.audit import read_key, repair_log
+    from medvla_safety.errors import AuditError
+
+    try:
+        done = repair_log(log, key=None if key_file is None else read_key(key_file))
+    except AuditError as exc:
+        if fmt == "json":
+            out.print_json(json.dumps({"repaired": False, "error": str(exc)}))
+        else:
+            out.print(f"[red]NOT REPAIRED[/] {exc}")
+        raise typer.Exit(ExitCode.FAILED) from None
+    if fmt == "json":
+        body: dict[str, object] = {"repaired": done is not None}
+        if done is not None:
+            body |= {"at": done.at, "cut_bytes": done.cut_bytes, "cut_sha256": done.cut_sha256}
+        out.print_json(json.dumps(body))
+    elif done is None:
+        out.print(f"[green]OK[/] {log}: no torn record, nothing to repair")
+    else:
+        out.print(
+            f"[yellow]REPAIRED[/] {log}: cut {done.cut_bytes} bytes at offset {done.at} "
+            f"(sha256 {done.cut_sha256}); a repair record names them"
+        )
+    raise typer.Exit(ExitCode.OK)

@@ -1,6 +1,8 @@
 """Crash consistency of the audit log, in the spirit of SQLite's crash tests.
 
-A writer process is killed (SIGKILL) at random points, with and without fsync; writes fail by
+A writer process is killed (SIGKILL) at random points, with and without fsync, and signed with
+periodic checkpoints; the torn record a kill may leave is repaired (cut, and the cut recorded in
+the chain) before the next writer resumes; writes fail by
 injection (``os.write`` raising, writing short, ENOSPC after a partial write; ``os.fsync``
 failing); the disk fills up (a real file-size limit, so the kernel itself writes short). Each
 time the log verifies up to its last whole record, and every decision a caller saw returned is
@@ -11,6 +13,7 @@ surfaces later.
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import os
 import random
@@ -23,9 +26,9 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.audit import JsonlAuditLog, verify_log
+from medvla_safety.audit import JsonlAuditLog, repair_log, verify_log
 from medvla_safety.errors import AuditError
-from tests.audit.workload import READY, assert_log_holds, make_gate, run, whole_records
+from tests.audit.workload import KEY, READY, assert_log_holds, make_gate, run, whole_records
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -55,13 +58,17 @@ def drain(proc: subprocess.Popen[bytes], into: list[dict[str, Any]]) -> threadin
     return t
 
 
-@pytest.mark.parametrize("fsync", [False, True], ids=["flush", "fsync"])
-def test_sigkill_at_random_points(tmp_path: Path, fsync: bool) -> None:
-    rng = random.Random(14 + fsync)
+@pytest.mark.parametrize(
+    ("fsync", "every"), [(False, 0), (True, 0), (False, 5)], ids=["flush", "fsync", "signed"]
+)
+def test_sigkill_at_random_points(tmp_path: Path, fsync: bool, every: int) -> None:
+    rng = random.Random(14 + fsync + every)
     path = tmp_path / "audit.jsonl"
-    for generation in range(3):  # each writer resumes the log the one before was killed on
+    key = KEY if every else None
+    torn = 0
+    for generation in range(4):  # each writer resumes the log the one before was killed on
         events: list[dict[str, Any]] = []
-        proc = writer(path, fsync, generation, 1_000_000)
+        proc = writer(path, fsync, generation, 1_000_000, "0", str(every))
         reader = drain(proc, events)
         deadline = time.monotonic() + 10
         while len(events) < 2 and time.monotonic() < deadline:  # ready, and a first decision
@@ -72,16 +79,37 @@ def test_sigkill_at_random_points(tmp_path: Path, fsync: bool) -> None:
         proc.wait()
         reader.join(5)
         seen = [e for e in events if e["kind"] in ("decision", "reset")]
-        records = assert_log_holds(path, seen)
-        if verify_log(path).ok:
-            with JsonlAuditLog(path) as log:  # an intact log reopens where it stopped
-                assert log.last_sequence == max(r["seq"] for r in records if "seq" in r)
-        else:  # a torn last record: refused on reopening, the rest intact; cut it to go on
-            with pytest.raises(AuditError, match="torn"):
-                JsonlAuditLog(path)
-            data = path.read_bytes()
-            path.write_bytes(data[: data.rindex(b"\n") + 1])
-    assert verify_log(path).ok
+        if generation % 2:  # a crash inside a write (power lost): part of a record reached disk
+            line = path.read_bytes().splitlines(keepends=True)[-1]
+            with path.open("ab") as fh:
+                fh.write(line[: rng.randrange(1, len(line) - 1)])
+        records = assert_log_holds(path, seen, key)
+        result = verify_log(path, key=key)
+        if every:  # a crash leaves at most `every` records after the last signed checkpoint
+            assert not result.ok and result.last_checkpoint is not None
+            assert result.records - result.last_checkpoint <= every
+        last_seq = max(r.get("seq", r.get("last_seq", 0)) for r in records)
+        if result.problem is None or result.problem.kind != "torn":
+            with JsonlAuditLog(path, key=key) as log:  # an intact log reopens where it stopped
+                assert log.last_sequence == last_seq
+            continue
+        # a torn last record: refused on reopening, the rest intact; repaired to go on
+        torn += 1
+        with pytest.raises(AuditError, match=r"torn.*audit repair"):
+            JsonlAuditLog(path, key=key)
+        data = path.read_bytes()
+        cut = data[data.rindex(b"\n") + 1 :]
+        done = repair_log(path, key=key)
+        assert done is not None and done.cut_bytes == len(cut) > 0
+        assert done.cut_sha256 == hashlib.sha256(cut).hexdigest()
+        last = whole_records(path)[-1]
+        assert last["kind"] == "repair" and last["cut_sha256"] == done.cut_sha256
+        assert last["prev"] == records[-1]["hash"] and last["last_seq"] == last_seq
+        assert verify_log(path, key=key).repairs == torn
+        with JsonlAuditLog(path, key=key) as log:
+            assert log.last_sequence == last_seq
+    final = verify_log(path, key=key)
+    assert final.ok and final.repairs == torn >= 2
 
 
 class Faults:

@@ -1,6 +1,8 @@
 """A seeded stream of decisions and resets through a gate with a JSONL log, for crash tests.
 
-Run as a writer process (``python -m tests.audit.workload LOG FSYNC SEED N [FSIZE]``) it prints
+Run as a writer process (``python -m tests.audit.workload LOG FSYNC SEED N [FSIZE [EVERY]]``:
+FSIZE a file-size limit, 0 for none; EVERY signs the log with :data:`KEY` and checkpoints it
+every that many records) it prints
 one JSON line per decision *after* the gate returned it, so a test that kills the process knows
 exactly which decisions a caller saw. :func:`assert_log_holds` checks a log against them.
 """
@@ -24,6 +26,7 @@ SPEC = Path(__file__).resolve().parents[2] / "specs" / "electrode_implantation.y
 NOW = 1000.0
 READY: dict[str, Any] = ready_state(timestamp=NOW)
 FUNCTIONS = ("INSERT", "ALIGN_NEEDLE", "E_STOP", "ADJUST_FOCUS", "NOT_A_FUNCTION")
+KEY = b"crash-test-key-0123456789abcdef"
 
 
 class QuietHooks:
@@ -83,19 +86,26 @@ def whole_records(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in data.split(b"\n")[:-1]]
 
 
-def assert_log_holds(path: Path, seen: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def assert_log_holds(
+    path: Path, seen: list[dict[str, Any]], key: bytes | None = None
+) -> list[dict[str, Any]]:
     """The log verifies up to its last whole record and holds every decision a caller saw.
 
     A decision the gate rejected because it could not be recorded is not in the log as a
     decision (it never surfaces later); its sequence number is covered by an ``unrecorded``
-    record when the log later healed. Returns the whole records.
+    record when the log later healed. With ``key``, a log that ends without its closing
+    checkpoint (a crash) is reported as truncated, naming its last checkpoint. Returns the
+    whole records.
     """
-    result = verify_log(path)
+    result = verify_log(path, key=key)
     records = whole_records(path)
     if not result.ok:
         assert result.problem is not None
-        assert result.problem.kind == "torn", result.problem
-        assert result.problem.line == len(records) + 1
+        if result.problem.kind == "truncated":
+            assert key is not None and result.records == len(records)
+        else:
+            assert result.problem.kind == "torn", result.problem
+            assert result.problem.line == len(records) + 1
     assert result.records == len(records)
     by_seq: dict[int, dict[str, Any]] = {}
     for rec in records:
@@ -124,14 +134,18 @@ def assert_log_holds(path: Path, seen: list[dict[str, Any]]) -> list[dict[str, A
 def main(argv: list[str]) -> None:
     """The writer process: open the log, run, print each decision once it is returned."""
     path, fsync, seed, n = Path(argv[0]), argv[1] == "1", int(argv[2]), int(argv[3])
-    if len(argv) > 4:  # a full disk: the file may not grow past this many bytes
+    if len(argv) > 4 and int(argv[4]):  # a full disk: the file may not grow past this size
         import resource
         import signal
 
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         limit = int(argv[4])
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-    gate = make_gate(JsonlAuditLog(path, fsync=fsync))
+    every = int(argv[5]) if len(argv) > 5 else 0
+    log = JsonlAuditLog(
+        path, fsync=fsync, key=KEY if every else None, checkpoint_every=every or None
+    )
+    gate = make_gate(log)
 
     def emit(event: dict[str, Any]) -> None:
         sys.stdout.write(json.dumps(event) + "\n")
