@@ -60,4 +60,14 @@ EXAMPLES: list[tuple[str, object]] = [
     ("x - y", Fraction(0.35) + Fraction(5, 2)),
     ("if ok then 'complete' else phase", "complete"),
     ("n * 2 >= 8 and 2 * n <= 8", True),
+    # an int against a bound no int equals: == and != are decided, the others round the bound
+    ("n == 4.5", False),
+    ("n != 4.5", True),
+    ("n <= 4.5", True),
+    ("n > 4.5", False),
+    ("n >= 3.5", True),
+    ("n < 3.5", False),
+    # a real against a bound no float equals (7/20): rounded outward, never across it
+    ("x < lo", True),
+    ("x > lo", False),
 ]
