@@ -140,17 +140,22 @@ def test_a_crash_during_the_repair_leaves_the_record_and_a_shorter_tear(
 
 
 # ---- the command line ---------------------------------------------------------------------
+def flat(text: str) -> str:
+    """The console's output without its line wrapping."""
+    return " ".join(text.split())
+
+
 def test_the_cli_reports_a_tear_and_repairs_it(tmp_path: Path) -> None:
     runner = CliRunner()
     p = tmp_path / "a.jsonl"
     write_log(p)
     tear(p)
     r = runner.invoke(app, ["audit", "verify", str(p)])
-    assert r.exit_code == 1 and "torn record at line 6" in r.output
+    assert r.exit_code == 1 and "torn record at line 6" in flat(r.output)
     r = runner.invoke(app, ["audit", "repair", str(p)])
-    assert r.exit_code == 0 and "REPAIRED" in r.output and "cut 30 bytes" in r.output
+    assert r.exit_code == 0 and "REPAIRED" in r.output and "cut 30 bytes" in flat(r.output)
     r = runner.invoke(app, ["audit", "verify", str(p)])
-    assert r.exit_code == 0 and "1 repairs" in r.output
+    assert r.exit_code == 0 and "1 repairs" in flat(r.output)
     r = runner.invoke(app, ["audit", "repair", str(p), "--format", "json"])
     assert r.exit_code == 0 and json.loads(r.output) == {"repaired": False}
 
