@@ -310,19 +310,10 @@ class JsonlAuditLog:
         self._lost: list[int] = []  # sequence numbers of records that failed to be written
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC
-            fd = os.open(self.path, flags, 0o644)
         except OSError as exc:
             raise AuditError(f"cannot open audit log {self.path}: {exc}") from None
+        fd = _open_locked(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
         try:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                raise AuditError(
-                    f"audit log {self.path} is already open for writing (another gate or "
-                    "process holds its lock); a log has exactly one writer: close the other "
-                    "or use another path"
-                ) from None
             self._size = os.fstat(fd).st_size
             if self._size > 0:
                 self._resume()
@@ -527,6 +518,26 @@ class JsonlAuditLog:
         self.close()
 
 
+def _open_locked(path: Path, flags: int) -> int:
+    """A descriptor of ``path`` holding its exclusive writer lock (``fcntl.flock``)."""
+    try:
+        fd = os.open(path, flags | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        raise AuditError(f"cannot open audit log {path}: {exc}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise AuditError(
+            f"audit log {path} is already open for writing (another gate or process holds "
+            "its lock); a log has exactly one writer: close the other or use another path"
+        ) from None
+    except OSError as exc:
+        os.close(fd)
+        raise AuditError(f"cannot open audit log {path}: {exc}") from None
+    return fd
+
+
 def _last_line(path: Path, size: int, block: int = 1 << 16) -> bytes:
     """The last line of a file of ``size`` bytes, without its newline, read backwards."""
     with open(path, "rb") as fh:
@@ -597,17 +608,8 @@ def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Rep
 
     path = Path(path)
     checked = _check_key(key)
+    fd = _open_locked(path, os.O_RDWR)  # not O_APPEND: the repair writes over the torn bytes
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CLOEXEC)
-    except OSError as exc:
-        raise AuditError(f"cannot open audit log {path}: {exc}") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise AuditError(
-                f"audit log {path} is open for writing: close its writer first"
-            ) from None
         with open(path, "rb") as fh:
             data = fh.read()
         if not data or data.endswith(b"\n"):

@@ -17,17 +17,20 @@ audit_app = typer.Typer(
 )
 app.add_typer(audit_app, name="audit")
 
+LogArg = Annotated[Path, typer.Argument(help="The JSONL audit log.")]
+KeyFileOpt = Annotated[
+    Path | None, typer.Option(help="The log's key: check its MACs (required for a signed log).")
+]
+
 
 @audit_app.command("verify")
 def audit_verify(
-    log: Annotated[Path, typer.Argument(help="The JSONL audit log.")],
+    log: LogArg,
     fmt: FormatOpt = "table",
     head: Annotated[
         str | None, typer.Option(help="A record hash kept outside the log; it must be in it.")
     ] = None,
-    key_file: Annotated[
-        Path | None, typer.Option(help="The log's key: check its MACs and closing checkpoint.")
-    ] = None,
+    key_file: KeyFileOpt = None,
 ) -> None:
     """Verify an audit log's hash chain.
 
@@ -59,13 +62,7 @@ def audit_verify(
 
 
 @audit_app.command("repair")
-def audit_repair(
-    log: Annotated[Path, typer.Argument(help="The JSONL audit log.")],
-    fmt: FormatOpt = "table",
-    key_file: Annotated[
-        Path | None, typer.Option(help="The log's key (required for a signed log).")
-    ] = None,
-) -> None:
+def audit_repair(log: LogArg, fmt: FormatOpt = "table", key_file: KeyFileOpt = None) -> None:
     """Cut a torn last record (a crash during a write) off a log, recording the cut.
 
     Everything before the torn record must verify; the torn bytes are replaced by a chained
