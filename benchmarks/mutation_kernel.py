@@ -151,11 +151,12 @@ def mutant_sources(work: Path) -> dict[str, str]:
 
 def count(chosen: list[str], status: dict[str, str]) -> dict[str, Any]:
     """Counts of the chosen mutants' verdicts, the score and its 95% Wilson interval."""
-    counts = {"killed": 0, "survived": 0, "timeout": 0, "no_tests": 0, "skipped": 0, "other": 0}
+    counts = {"killed": 0, "survived": 0, "timeout": 0, "no_tests": 0, "skipped": 0}
+    counts |= {"not_checked": 0, "other": 0}  # not checked: a run cut short
     for name in chosen:
         verdict = status.get(name, "missing").replace(" ", "_")
         counts[verdict if verdict in counts else "other"] += 1
-    tested = len(chosen) - counts["no_tests"] - counts["skipped"]
+    tested = len(chosen) - counts["no_tests"] - counts["skipped"] - counts["not_checked"]
     killed = counts["killed"] + counts["timeout"]  # a mutant that hangs the tests is caught
     lo, hi = wilson(killed, tested)
     return {
@@ -211,6 +212,11 @@ def main() -> int:
         "--after", metavar="REF", help="measure git REF, not the working tree (a frozen copy)"
     )
     ap.add_argument("--json", type=Path, default=None, help="write counts and survivors here")
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="only count what an earlier run (same --work, options) left, e.g. one cut short",
+    )
     ap.add_argument("--show-survivors", action="store_true")
     args = ap.parse_args()
     pkg = args.package
@@ -224,8 +230,9 @@ def main() -> int:
         trees = {"before": work / "before", **trees}
     gen_s: dict[str, float] = {}
     for label, tree in trees.items():
-        prepare(tree, mutate, tests, refs[label])
-        gen_s[label] = generate(tree)
+        if not args.report_only:
+            prepare(tree, mutate, tests, refs[label])
+            gen_s[label] = generate(tree)
     names = sorted(statuses(trees["after"]))
     population = len(names)
     if args.before:  # only the mutants that are exactly the same in both trees
@@ -256,9 +263,12 @@ def main() -> int:
         "runs": {},
     }
     for label, tree in trees.items():
-        status, wall = run_sample(tree, chosen if args.sample else [], args.max_children)
+        if args.report_only:
+            status, wall = statuses(tree), 0.0
+        else:
+            status, wall = run_sample(tree, chosen if args.sample else [], args.max_children)
         result = count(chosen, status)
-        result["wall_s"] = wall + gen_s[label]
+        result["wall_s"] = wall + gen_s.get(label, 0.0)
         report["runs"][label] = result
         show(label, result)
     survivors = report["runs"]["after"]["survivors"]
