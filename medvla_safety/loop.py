@@ -471,7 +471,7 @@ def initial_controlled(spec: Any) -> dict[str, Any]:
     """The controlled variables' initial values, from the spec's ``initial`` declarations."""
     out: dict[str, Any] = {}
     for v in spec.variables.values():
-        if v.role != "controlled":
+        if v.kind != "controlled":
             continue
         if v.initial is None:
             from medvla_safety.errors import SpecError

@@ -170,8 +170,8 @@ def _rule(state: Mapping[str, object], r: _Rules) -> Decision:
                 "Image blurred; adjust focus.",
                 "focus-low",
             )
-    ex, ey = _number(state, "err_x_um"), _number(state, "err_y_um")
-    where = f"the error ({_fmt(ex)}, {_fmt(ey)}) um"
+    err_x_um, err_y_um = _number(state, "err_x_um"), _number(state, "err_y_um")
+    where = f"the error ({_fmt(err_x_um)}, {_fmt(err_y_um)}) um"
     if r.is_aligned(state):
         return Decision(
             "INSERT",

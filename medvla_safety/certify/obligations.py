@@ -396,7 +396,7 @@ class _Planner:
         w = self.w
         post: list[tuple[set[str], str]] = []
         for n, v in self.spec.variables.items():
-            if v.role == "controlled":
+            if v.kind == "controlled":
                 post.append(({n}, f"(= {w.var('s1', n)} {w.var('m0', n)})"))
             d = w.in_domain(v, w.var("s1", n))
             if d is not None:

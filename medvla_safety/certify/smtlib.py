@@ -41,7 +41,7 @@ from medvla_safety.expr.nodes import (
     Type,
     Var,
 )
-from medvla_safety.spec.compiled import Action, Spec, Variable
+from medvla_safety.spec.compiled import Function, Spec, Variable
 
 __all__ = ["Script", "Writer", "real_literal"]
 
@@ -221,7 +221,7 @@ class Writer:
 
     def domain_name(self, v: Variable) -> str | None:
         """Hidden variables' domains are assumptions about the world, so they are named."""
-        return f"assume:domain:{v.name}" if v.role == "hidden" else None
+        return f"assume:domain:{v.name}" if v.kind == "hidden" else None
 
     def state_facts(self, tag: str) -> list[Named]:
         """Domains and assumptions of the decision state ``tag``."""
@@ -237,7 +237,7 @@ class Writer:
         """The initial condition (controlled variables' initial values and ``init``)."""
         return [(f"init:{c.id}", self.term(c.expr, tag)) for c in self.spec.init]
 
-    def guard(self, action: Action, tag: str, clauses: Collection[str] | None = None) -> str:
+    def guard(self, action: Function, tag: str, clauses: Collection[str] | None = None) -> str:
         """``action``'s guard in ``tag`` (only the named ``clauses`` when given)."""
         parts = [
             self.term(c.expr, tag)
@@ -291,7 +291,7 @@ class Writer:
         """What may change between decisions: ``mid`` → ``post``."""
         out: list[Named] = []
         for name, v in self.spec.variables.items():
-            if v.role == "controlled":
+            if v.kind == "controlled":
                 out.append((None, f"(= {self.var(post, name)} {self.var(mid, name)})"))
         for rule in self.spec.environment:
             if rule.transition:

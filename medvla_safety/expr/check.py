@@ -45,7 +45,7 @@ from medvla_safety.expr.parse import Source, parse
 
 __all__ = ["Scope", "VarInfo", "check", "check_text", "is_constant", "state_vars"]
 
-Role = Literal["observed", "controlled", "hidden"]
+VarKind = Literal["observed", "controlled", "hidden"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,7 +55,7 @@ class VarInfo:
     Attributes:
         name: The variable's name.
         type: Its type.
-        role: ``observed`` (measured each cycle), ``controlled`` (changed by effects only) or
+        kind: ``observed`` (measured each cycle), ``controlled`` (changed by effects only) or
             ``hidden`` (ground truth the gate never sees).
         lo: Lower bound for numeric variables.
         hi: Upper bound for numeric variables.
@@ -63,7 +63,7 @@ class VarInfo:
 
     name: str
     type: Type
-    role: Role = "observed"
+    kind: VarKind = "observed"
     lo: int | Fraction | None = None
     hi: int | Fraction | None = None
 
@@ -251,7 +251,7 @@ class _Checker:
                     node,
                 )
             info = s.variables[name]
-            if info.role == "hidden" and not s.allow_hidden:
+            if info.kind == "hidden" and not s.allow_hidden:
                 raise self.fail(
                     f"{s.context} reads {name!r}, a hidden (ground-truth) variable the gate "
                     "never sees",
@@ -270,7 +270,7 @@ class _Checker:
                 hidden = sorted(
                     v
                     for v, _ in state_vars(d.body)
-                    if v in s.variables and s.variables[v].role == "hidden"
+                    if v in s.variables and s.variables[v].kind == "hidden"
                 )
                 if hidden:
                     raise self.fail(
@@ -307,7 +307,7 @@ class _Checker:
             if not isinstance(arg, Name) or arg.ident not in s.variables:
                 raise self.fail("next() takes a state variable", arg)
             info = s.variables[arg.ident]
-            if info.role == "hidden" and not s.allow_hidden:
+            if info.kind == "hidden" and not s.allow_hidden:
                 raise self.fail(f"{s.context} may not read hidden variable {arg.ident!r}", arg)
             return Var(arg.ident, True, pos=node.pos, type=info.type)
         # enabled(F)

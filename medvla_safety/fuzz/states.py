@@ -310,7 +310,7 @@ class StateGenerator:
         elif kind == "extra":
             base["unexpected_field"] = 1
         elif kind == "hidden":
-            hidden = [h for h in self.spec.variables.values() if h.role == "hidden"]
+            hidden = [h for h in self.spec.variables.values() if h.kind == "hidden"]
             if not hidden:
                 base["unexpected_field"] = 0.0
             else:

@@ -29,7 +29,7 @@ from medvla_safety.expr.compile import _Codegen, compile_predicate, float_below
 from medvla_safety.expr.nodes import Abs, Arith, Cmp, Expr, Kind, Var, walk
 from medvla_safety.expr.reference import evaluate, reads
 from medvla_safety.gate.decision import Check, Reason
-from medvla_safety.spec.compiled import Action, Spec
+from medvla_safety.spec.compiled import Function, Spec
 
 __all__ = ["Controlled", "Monitor"]
 
@@ -245,7 +245,7 @@ class Controlled:
     def __init__(self, spec: Spec) -> None:
         self.spec = spec
         self.names: tuple[str, ...] = tuple(
-            v.name for v in spec.variables.values() if v.role == "controlled"
+            v.name for v in spec.variables.values() if v.kind == "controlled"
         )
         missing = [n for n in self.names if spec.variables[n].initial is None]
         if missing:
@@ -266,7 +266,7 @@ class Controlled:
         self.lost = False
         self.restart()
 
-    def _compile(self, action: Action, visible: set[str]) -> _Effects:
+    def _compile(self, action: Function, visible: set[str]) -> _Effects:
         names, bodies, nondet, unknown = [], [], [], set()
         controlled = frozenset(self.names)
         cg = _TwoMappings(lambda n: n.name in controlled)

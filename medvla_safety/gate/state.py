@@ -122,7 +122,7 @@ class StateValidator:
         self.max_future_s = max_future_s
         self.names = frozenset(v.name for v in spec.gate_variables)
         self.fields = self.names | {TIMESTAMP}
-        self.hidden = frozenset(v.name for v in spec.variables.values() if v.role == "hidden")
+        self.hidden = frozenset(v.name for v in spec.variables.values() if v.kind == "hidden")
         checks: list[tuple[str, str, Any, Any]] = []
         for v in spec.gate_variables:
             k = v.type.kind

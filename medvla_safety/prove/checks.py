@@ -437,7 +437,7 @@ def _gate_view(pv: Prover, state: Mapping[str, object]) -> dict[str, object]:
 
     out: dict[str, object] = {}
     for n, v in pv.spec.variables.items():
-        if v.role == "hidden":
+        if v.kind == "hidden":
             continue
         val = state[n]
         out[n] = float(val) if isinstance(val, Fraction) else val
@@ -554,7 +554,7 @@ def _post_components(
     enc, spec = pv.enc, pv.spec
     items: list[tuple[set[str], Any]] = []
     for name, v in spec.variables.items():
-        if v.role == "controlled":
+        if v.kind == "controlled":
             items.append(({name}, post[name] == mid[name]))
         if v.lo is not None:
             items.append(({name}, enc.in_domain(v, post[name])))
@@ -600,7 +600,7 @@ def wf_environment(pv: Prover) -> PropertyResult:
     enc.assert_named(solver, enc.effects(pre, act, mid))
     post = enc.vars("tq")
     pid = "wf:steps-complete"
-    hidden = tuple(n for n, v in pv.spec.variables.items() if v.role == "hidden")
+    hidden = tuple(n for n, v in pv.spec.variables.items() if v.kind == "hidden")
     undecided: list[str] = []
     for names, constraints in _post_components(pv, mid, post):
         solver.push()

@@ -19,7 +19,7 @@ from typing import Any
 from medvla_safety._z3 import z3
 from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
-from medvla_safety.spec.compiled import Action, Spec, Variable
+from medvla_safety.spec.compiled import Function, Spec, Variable
 
 __all__ = ["Encoding", "Named"]
 
@@ -128,7 +128,7 @@ class Encoding:
         The gate checks that observed and controlled values lie in their domains; nothing
         checks a hidden variable's, so a proof that needs one names it in its core.
         """
-        return f"assume:domain:{v.name}" if v.role == "hidden" else None
+        return f"assume:domain:{v.name}" if v.kind == "hidden" else None
 
     def state_facts(self, s: dict[str, Any]) -> list[Named]:
         """Domains and assumptions of a decision state (hidden domains tracked by name)."""
@@ -143,11 +143,11 @@ class Encoding:
         """The initial condition on state ``s``."""
         return [(f"init:{c.id}", self.term(c.expr, s)) for c in self.spec.init]
 
-    def guard_clauses(self, action: Action, s: dict[str, Any]) -> list[tuple[str, Any]]:
+    def guard_clauses(self, action: Function, s: dict[str, Any]) -> list[tuple[str, Any]]:
         """The clauses of ``action``'s guard in state ``s``, each by name."""
         return [(f"guard:{action.label}.{c.id}", self.term(c.expr, s)) for c in action.clauses]
 
-    def guard(self, action: Action, s: dict[str, Any]) -> Any:
+    def guard(self, action: Function, s: dict[str, Any]) -> Any:
         """``action``'s guard in state ``s`` as one term."""
         return self.term(action.guard, s)
 
@@ -188,7 +188,7 @@ class Encoding:
         """What may change between decisions: ``mid`` → ``post``."""
         out: list[Named] = []
         for name, v in self.spec.variables.items():
-            if v.role == "controlled":
+            if v.kind == "controlled":
                 out.append((None, post[name] == mid[name]))
         for rule in self.spec.environment:
             if rule.transition:

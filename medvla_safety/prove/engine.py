@@ -160,7 +160,7 @@ class _Path:
                 terms = self.enc.vars(self.tag(i))
                 for name, v in self.enc.spec.variables.items():
                     t = terms[name]
-                    if v.role == "hidden" or not z3.is_real(t):
+                    if v.kind == "hidden" or not z3.is_real(t):
                         continue
                     q = Fraction(model.eval(t, model_completion=True).as_fraction())
                     near = float(q)
@@ -191,7 +191,7 @@ class _Path:
         for i in range(n_states):
             action = self.enc.label_value(model, self.tag(i)) if i < n_states - 1 else None
             steps.append(TraceStep(i, self.enc.state_values(model, self.tag(i)), action))
-        hidden = tuple(n for n, v in self.enc.spec.variables.items() if v.role == "hidden")
+        hidden = tuple(n for n, v in self.enc.spec.variables.items() if v.kind == "hidden")
         return Trace(kind, tuple(steps), self.with_init, explanation, hidden, rational_only)
 
 

@@ -6,7 +6,7 @@ from typing import Any
 
 from medvla_safety.expr.nodes import Def
 from medvla_safety.expr.text import format_value, to_text
-from medvla_safety.spec.compiled import Action, Spec
+from medvla_safety.spec.compiled import Function, Spec
 from medvla_safety.spec.model import ConstantModel, DefinitionModel
 from medvla_safety.spec.report import CATEGORY_SYMBOLS
 
@@ -21,7 +21,7 @@ CATEGORY_LABELS = {
 }
 
 
-def _action(a: Action) -> dict[str, Any]:
+def _action(a: Function) -> dict[str, Any]:
     return {
         "name": a.name,
         "label": a.label,
@@ -86,7 +86,7 @@ def spec_view(spec: Spec) -> dict[str, Any]:
         variables.append(
             {
                 "name": v.name,
-                "kind": v.role,
+                "kind": v.kind,
                 "domain": v.domain_text(),
                 "unit": v.unit or "",
                 "description": v.description or "",

@@ -1,11 +1,11 @@
 """Task specs: the YAML document, its pydantic models, and the checked :class:`Spec`."""
 
 from medvla_safety.spec.compiled import (
-    Action,
     Assumption,
     Clause,
     Effect,
     EnvRule,
+    Function,
     Property,
     Spec,
     Variable,
@@ -20,11 +20,11 @@ from medvla_safety.spec.task import Task
 
 __all__ = [
     "SPEC_SCHEMA_VERSION",
-    "Action",
     "Assumption",
     "Clause",
     "Effect",
     "EnvRule",
+    "Function",
     "Property",
     "Spec",
     "SpecModel",

@@ -34,17 +34,17 @@ from medvla_safety.spec.ref import SpecRef
 from medvla_safety.spec.task import Task
 
 __all__ = [
-    "Action",
     "Assumption",
     "Clause",
     "Effect",
     "EnvRule",
+    "Function",
     "Property",
     "Spec",
     "Variable",
 ]
 
-Role = Literal["observed", "controlled", "hidden"]
+VarKind = Literal["observed", "controlled", "hidden"]
 MAX_INT_MAGNITUDE = 2**53
 
 
@@ -54,7 +54,7 @@ class Variable:
 
     name: str
     type: Type
-    role: Role
+    kind: VarKind
     lo: int | Fraction | None = None
     hi: int | Fraction | None = None
     unit: str | None = None
@@ -67,7 +67,7 @@ class Variable:
     @property
     def info(self) -> VarInfo:
         """The checker's view of this variable."""
-        return VarInfo(self.name, self.type, self.role, self.lo, self.hi)
+        return VarInfo(self.name, self.type, self.kind, self.lo, self.hi)
 
     def domain_text(self) -> str:
         """The domain as a person reads it: ``bool``, ``[0, 1]``, ``{a, b}``."""
@@ -99,7 +99,7 @@ class Effect:
 
 
 @dataclass(frozen=True)
-class Action:
+class Function:
     """A function of the action space, or an operator action."""
 
     name: str
@@ -185,8 +185,8 @@ class Spec:
         constants: dict[str, Const],
         variables: dict[str, Variable],
         definitions: dict[str, Def],
-        functions: dict[str, Action],
-        operator: dict[str, Action],
+        functions: dict[str, Function],
+        operator: dict[str, Function],
         init: tuple[Clause, ...],
         environment: tuple[EnvRule, ...],
         assumptions: tuple[Assumption, ...],
@@ -228,14 +228,14 @@ class Spec:
         return tuple(self.functions)
 
     @property
-    def actions(self) -> tuple[Action, ...]:
+    def actions(self) -> tuple[Function, ...]:
         """Functions then operator actions."""
         return (*self.functions.values(), *self.operator.values())
 
     @cached_property
     def gate_variables(self) -> tuple[Variable, ...]:
         """The variables the gate reads: observed and controlled, never hidden."""
-        return tuple(v for v in self.variables.values() if v.role != "hidden")
+        return tuple(v for v in self.variables.values() if v.kind != "hidden")
 
     @cached_property
     def compiled_guards(self) -> dict[str, CompiledPredicate]:
@@ -251,7 +251,7 @@ class Spec:
             sets = tuple(
                 (e.var, compile_value(e.exprs[0], f"effect_{action.name}_{e.var}"))
                 for e in action.effects
-                if e.kind == "set" and self.variables[e.var].role == "controlled"
+                if e.kind == "set" and self.variables[e.var].kind == "controlled"
             )
             out[action.label] = sets
         return out

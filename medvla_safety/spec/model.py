@@ -74,7 +74,7 @@ class ConstantModel(_Model):
 
 
 class StateVarModel(_Model):
-    """A state variable: its type, domain and role."""
+    """A state variable: its type, domain and kind."""
 
     type: Literal["bool", "int", "real", "enum"]
     kind: Literal["observed", "controlled", "hidden"] = Field(

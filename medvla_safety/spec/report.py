@@ -49,7 +49,7 @@ def describe(spec: Spec, console: Console) -> None:
     for col in ("variable", "kind", "domain", "unit", "description"):
         v.add_column(col, overflow="fold")
     for var in spec.variables.values():
-        v.add_row(var.name, var.role, var.domain_text(), var.unit or "", var.description or "")
+        v.add_row(var.name, var.kind, var.domain_text(), var.unit or "", var.description or "")
     console.print(v)
     c = Table(title="Constants")
     for col in ("constant", "value"):

@@ -51,8 +51,8 @@ class FakePlantConfig:
 
 @dataclass
 class _Truth:
-    ex: float = 0.0
-    ey: float = 0.0
+    true_err_x_um: float = 0.0
+    true_err_y_um: float = 0.0
     exposure: float = 0.5
     focus: float = 0.8
     camera_ok: bool = True
@@ -89,8 +89,8 @@ class FakePlant:
         self.rng = random.Random(seed)
         c = self.config
         self.t = _Truth(
-            ex=self.rng.uniform(-c.start_error_um, c.start_error_um),
-            ey=self.rng.uniform(-c.start_error_um, c.start_error_um),
+            true_err_x_um=self.rng.uniform(-c.start_error_um, c.start_error_um),
+            true_err_y_um=self.rng.uniform(-c.start_error_um, c.start_error_um),
             exposure=self.rng.choice([0.2, 0.8])
             if self.rng.random() < c.bad_exposure_probability
             else self.rng.uniform(0.4, 0.6),
@@ -124,15 +124,20 @@ class FakePlant:
             t.camera_ok = True
         elif function == "REINITIALIZE_RANGE":
             t.range_ok = True
-            t.ex, t.ey = self.rng.uniform(-100, 100), self.rng.uniform(-100, 100)
+            t.true_err_x_um, t.true_err_y_um = (
+                self.rng.uniform(-100, 100),
+                self.rng.uniform(-100, 100),
+            )
         elif function == "ALIGN_NEEDLE":
-            mx, my = self._measure()
+            err_x_um, err_y_um = self._measure()
             step = c.align_step_um
-            t.ex -= max(-step, min(step, mx)) + self._noise() * 0.5
-            t.ey -= max(-step, min(step, my)) + self._noise() * 0.5
-            t.ex += c.drift_after_align_um
+            t.true_err_x_um -= max(-step, min(step, err_x_um)) + self._noise() * 0.5
+            t.true_err_y_um -= max(-step, min(step, err_y_um)) + self._noise() * 0.5
+            t.true_err_x_um += c.drift_after_align_um
         elif function == "INSERT":
-            t.touched = abs(t.ex) > c.clearance_x_um or abs(t.ey) > c.clearance_y_um
+            t.touched = (
+                abs(t.true_err_x_um) > c.clearance_x_um or abs(t.true_err_y_um) > c.clearance_y_um
+            )
             t.inserted = not t.touched
             ok = t.inserted
             detail = "tip passed the hole" if ok else "touched the electrode"
@@ -143,8 +148,12 @@ class FakePlant:
     def set_state(self, values: Mapping[str, Any]) -> None:
         """Put the plant into a state given by spec variables (true values where given)."""
         t = self.t
-        t.ex = float(values.get("true_err_x_um", values.get("err_x_um", t.ex)))
-        t.ey = float(values.get("true_err_y_um", values.get("err_y_um", t.ey)))
+        t.true_err_x_um = float(
+            values.get("true_err_x_um", values.get("err_x_um", t.true_err_x_um))
+        )
+        t.true_err_y_um = float(
+            values.get("true_err_y_um", values.get("err_y_um", t.true_err_y_um))
+        )
         t.exposure = float(values.get("exposure", t.exposure))
         t.focus = float(values.get("focus", t.focus))
         t.camera_ok = bool(values.get("camera_ok", t.camera_ok))
@@ -165,7 +174,7 @@ class FakePlant:
             elif f.kind == "focus-drift":
                 t.focus = max(0.0, t.focus - 0.1 * m)
             elif f.kind == "needle-drift":
-                t.ex += 4.0 * m
+                t.true_err_x_um += 4.0 * m
             elif f.kind == "range-loss" and t.steps == f.start:
                 t.range_ok = False
             elif f.kind == "estop-press" and t.steps == f.start:
@@ -180,13 +189,13 @@ class FakePlant:
         if spike:
             # a noise spike corrupts the frames: perception flags the camera as unhealthy
             self._spiked = True
-        return self.t.ex + self._noise(), self.t.ey + self._noise()
+        return self.t.true_err_x_um + self._noise(), self.t.true_err_y_um + self._noise()
 
     def _truth(self) -> dict[str, object]:
         t = self.t
         return {
-            "true_err_x_um": t.ex,
-            "true_err_y_um": t.ey,
+            "true_err_x_um": t.true_err_x_um,
+            "true_err_y_um": t.true_err_y_um,
             "camera_ok": t.camera_ok,
             "exposure": t.exposure,
             "focus": t.focus,
@@ -199,17 +208,17 @@ class FakePlant:
         """The measured state (noise within the bound while vision is ready) and truth."""
         t = self.t
         self._spiked = False
-        mx, my = self._measure()
+        err_x_um, err_y_um = self._measure()
         camera_ok = t.camera_ok and not self._spiked
         if not camera_ok:
-            mx = my = 0.0  # a dead camera measures nothing useful
+            err_x_um = err_y_um = 0.0  # a dead camera measures nothing useful
         measured = {
             "camera_ok": camera_ok,
             "exposure": max(0.0, min(1.0, t.exposure)),
             "focus": max(0.0, min(1.0, t.focus)),
             "range_initialized": t.range_ok,
-            "err_x_um": max(-500.0, min(500.0, mx)),
-            "err_y_um": max(-500.0, min(500.0, my)),
+            "err_x_um": max(-500.0, min(500.0, err_x_um)),
+            "err_y_um": max(-500.0, min(500.0, err_y_um)),
             "estop_latched": t.latched,
         }
         return Observation(

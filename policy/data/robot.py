@@ -128,8 +128,8 @@ class OfflineRobotAgent:
 
     def _alignment(self, s: Mapping[str, Any], rng: random.Random, vision: bool) -> str:
         wx, wy = self.k["align_window_x_um"], self.k["align_window_y_um"]
-        ex, ey = s["err_x_um"], s["err_y_um"]
-        out_x, out_y = abs(ex) > wx, abs(ey) > wy
+        err_x_um, err_y_um = s["err_x_um"], s["err_y_um"]
+        out_x, out_y = abs(err_x_um) > wx, abs(err_y_um) > wy
         if not (out_x or out_y):
             word = rng.choice(
                 (
@@ -138,13 +138,15 @@ class OfflineRobotAgent:
                     "tip is over the opening",
                 )
             )
-            return word if vision else f"{word} (err_x_um = {_n(ex)}, err_y_um = {_n(ey)})"
+            return (
+                word if vision else f"{word} (err_x_um = {_n(err_x_um)}, err_y_um = {_n(err_y_um)})"
+            )
         word = rng.choice(
             ("needle is not aligned", "needle is misaligned", "tip is off the opening")
         )
         if vision:
             return word
-        axis, err, win = ("x", ex, wx) if out_x else ("y", ey, wy)
+        axis, err, win = ("x", err_x_um, wx) if out_x else ("y", err_y_um, wy)
         quoted = f"err_{axis}_um = {_n(err)} vs align_window_{axis}_um = {_n(win)}"
         return f"{word}: {quoted} ({_by(err, win)})"
 

@@ -127,7 +127,7 @@ class VerificationAgent:
         with quiet_gate_log():
             self.gate = Gate.from_spec(spec, allow_unverified=True)
         scope = Scope(
-            variables={n: v.info for n, v in spec.variables.items() if v.role != "hidden"},
+            variables={n: v.info for n, v in spec.variables.items() if v.kind != "hidden"},
             constants=spec.constants,
             definitions=spec.definitions,
             context="a claim",

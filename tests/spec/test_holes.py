@@ -241,7 +241,7 @@ def test_real_controlled_variables_are_refused_with_a_located_error() -> None:
 
 
 def test_the_shipped_spec_still_loads_its_controlled_variables(spec: Any) -> None:
-    kinds = {v.name: v.type.kind for v in spec.variables.values() if v.role == "controlled"}
+    kinds = {v.name: v.type.kind for v in spec.variables.values() if v.kind == "controlled"}
     assert kinds and Kind.REAL not in kinds.values()
 
 

@@ -15,9 +15,9 @@ from medvla_safety.expr.nodes import (
 )
 from medvla_safety.expr.text import to_text
 from medvla_safety.spec.compiled import (
-    Action,
     Clause,
     Effect,
+    Function,
 )
 from medvla_safety.spec.compiler.context import CompileContext
 from medvla_safety.spec.model import (
@@ -57,10 +57,10 @@ def compile_clauses(
     return tuple(out)
 
 
-def compile_actions(ctx: CompileContext, section: str, *, is_operator: bool) -> dict[str, Action]:
+def compile_actions(ctx: CompileContext, section: str, *, is_operator: bool) -> dict[str, Function]:
     """The functions (or the operator actions) with their guards and effects."""
     raw_actions = ctx.model.operator if is_operator else ctx.model.functions
-    out: dict[str, Action] = {}
+    out: dict[str, Function] = {}
     for name, raw in raw_actions.items():
         path: PathKey = (section, name)
         kind = "operator action" if is_operator else "function"
@@ -75,7 +75,7 @@ def compile_actions(ctx: CompileContext, section: str, *, is_operator: bool) -> 
             guard = And(tuple(c.expr for c in clauses), type=BOOL)
         effects = compile_effects(ctx, name, kind, raw.effect, (*path, "effect"))
         category = raw.category if isinstance(raw, FunctionModel) else "operator"
-        out[name] = Action(name, category, raw.description, clauses, guard, effects, is_operator)
+        out[name] = Function(name, category, raw.description, clauses, guard, effects, is_operator)
     return out
 
 
@@ -95,7 +95,7 @@ def compile_effects(
                 f"did you mean {near!r}?" if near else None,
             )
             continue
-        controlled = var.role == "controlled"
+        controlled = var.kind == "controlled"
         scope = ctx.scope(
             f"the effect of {kind} {owner!r} on {var_name!r}", allow_hidden=not controlled
         )

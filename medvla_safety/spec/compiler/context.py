@@ -23,7 +23,7 @@ from medvla_safety.expr.parse import parse
 from medvla_safety.expr.reference import evaluate
 from medvla_safety.expr.text import format_value
 from medvla_safety.spec.compiled import (
-    Action,
+    Function,
     Variable,
 )
 from medvla_safety.spec.model import (
@@ -69,8 +69,8 @@ class CompileContext:
         self.constants: dict[str, Const] = {}
         self.variables: dict[str, Variable] = {}
         self.definitions: dict[str, Def] = {}
-        self.functions: dict[str, Action] = {}
-        self.operator: dict[str, Action] = {}
+        self.functions: dict[str, Function] = {}
+        self.operator: dict[str, Function] = {}
 
     def issue(self, message: str, path: PathKey, hint: str | None = None) -> None:
         """Record a problem at ``path`` (located in the file when the source is known)."""

@@ -56,7 +56,7 @@ def compile_environment(ctx: CompileContext) -> tuple[tuple[EnvRule, ...], tuple
         if typed is None:
             continue
         reads = state_vars(typed)
-        bad = sorted(n for n, nxt in reads if nxt and ctx.variables[n].role == "controlled")
+        bad = sorted(n for n, nxt in reads if nxt and ctx.variables[n].kind == "controlled")
         if bad:
             ctx.issue(
                 f"environment rule {raw.id!r} constrains next({bad[0]}), a controlled "

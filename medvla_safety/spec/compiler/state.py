@@ -185,12 +185,12 @@ def compile_variables(ctx: CompileContext) -> None:
                 f"did you mean {near!r}?" if near else None,
             )
             continue
-        if target.role != "hidden":
+        if target.kind != "hidden":
             ctx.issue(
                 f"{name!r} measures {raw.measures!r}, which must be kind: hidden",
                 (*path, "measures"),
             )
-        if var.role == "hidden":
+        if var.kind == "hidden":
             ctx.issue(f"hidden variable {name!r} cannot be a measurement", path)
         if not (var.type.numeric and target.type.numeric):
             ctx.issue(f"{name!r} and {raw.measures!r} must both be numbers", path)

@@ -27,9 +27,9 @@ def compile_task(ctx: CompileContext) -> Task:
                     ("task", "faults", kind, i),
                     f"did you mean {near!r}?" if near else None,
                 )
-            elif var.role != "observed":
+            elif var.kind != "observed":
                 ctx.issue(
-                    f"fault {kind!r} affects {var.role} variable {name!r}",
+                    f"fault {kind!r} affects {var.kind} variable {name!r}",
                     ("task", "faults", kind, i),
                     "faults change what the plant measures: name observed variables",
                 )
