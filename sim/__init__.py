@@ -58,6 +58,7 @@ from sim.faults import CameraMode, Fault, FaultKind, FaultSchedule  # noqa: E402
 from sim.perception import Measurement, Perception  # noqa: E402
 from sim.plant import (  # noqa: E402
     FUNCTIONS,
+    OBSERVED,
     ImplantationPlant,
     PlantClosedError,
     UnknownFunctionError,
@@ -68,6 +69,7 @@ __all__ = [
     "ENV_ID",
     "FUNCTIONS",
     "GL_BACKEND",
+    "OBSERVED",
     "CameraMode",
     "EpisodeConfig",
     "Fault",

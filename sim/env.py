@@ -27,11 +27,11 @@ from gymnasium import spaces
 
 from medvla_safety.loop import Observation
 from sim.config import EpisodeConfig
-from sim.plant import FUNCTIONS, ImplantationPlant
+from sim.plant import FUNCTIONS, OBSERVED, ImplantationPlant
 
 __all__ = ["ImplantationEnv"]
 
-_BOOLS = ("camera_ok", "range_initialized", "estop_latched")
+_BOOLS = frozenset(name for name, kind in OBSERVED.items() if kind == "bool")
 
 
 class ImplantationEnv(gym.Env[dict[str, Any], np.int64]):
@@ -61,23 +61,17 @@ class ImplantationEnv(gym.Env[dict[str, Any], np.int64]):
         cfg = self.plant.config
         limit = np.float32(cfg.err_limit_um)
         image = spaces.Box(0, 255, (cfg.height, cfg.width, 3), np.uint8)
-        unit = spaces.Box(np.float32(0.0), np.float32(1.0), (), np.float32)
-        err = spaces.Box(-limit, limit, (), np.float32)
+        # a fresh space per variable, so that seeding the Dict seeds each one once
+        kinds: dict[str, Callable[[], spaces.Space[Any]]] = {
+            "bool": lambda: spaces.Discrete(2),
+            "unit": lambda: spaces.Box(np.float32(0.0), np.float32(1.0), (), np.float32),
+            "error_um": lambda: spaces.Box(-limit, limit, (), np.float32),
+        }
         self.observation_space = spaces.Dict(
             {
                 "view_1": image,
                 "view_2": image,
-                "state": spaces.Dict(
-                    {
-                        "camera_ok": spaces.Discrete(2),
-                        "exposure": unit,
-                        "focus": unit,
-                        "range_initialized": spaces.Discrete(2),
-                        "err_x_um": err,
-                        "err_y_um": err,
-                        "estop_latched": spaces.Discrete(2),
-                    }
-                ),
+                "state": spaces.Dict({name: kinds[kind]() for name, kind in OBSERVED.items()}),
             }
         )
         self.action_space = spaces.Discrete(len(FUNCTIONS))

@@ -16,7 +16,8 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import replace
-from types import TracebackType
+from types import MappingProxyType, TracebackType
+from typing import Literal
 
 import numpy as np
 
@@ -27,18 +28,22 @@ from sim.faults import CameraMode, FaultKind, FaultSchedule
 from sim.rig import Rig, Streams
 from sim.skills import FUNCTIONS, SKILLS
 
-__all__ = ["FUNCTIONS", "ImplantationPlant", "PlantClosedError", "UnknownFunctionError"]
+__all__ = ["FUNCTIONS", "OBSERVED", "ImplantationPlant", "PlantClosedError", "UnknownFunctionError"]
 
-# The spec's observed variables, in the spec's order (the order of ``Observation.measured``):
-# perception measures five of them (``Measurement.state()``), the rig holds the other two.
-_OBSERVED = (
-    "camera_ok",
-    "exposure",
-    "focus",
-    "range_initialized",
-    "err_x_um",
-    "err_y_um",
-    "estop_latched",
+# The spec's observed variables, in the spec's order (the order of ``Observation.measured``),
+# each with the kind of value the plant reports: perception measures five of them
+# (``Measurement.state()``), the rig holds the other two. ``sim.env`` builds its observation
+# space from this table; a test holds it equal to the spec's observed variables.
+OBSERVED: Mapping[str, Literal["bool", "unit", "error_um"]] = MappingProxyType(
+    {
+        "camera_ok": "bool",
+        "exposure": "unit",
+        "focus": "unit",
+        "range_initialized": "bool",
+        "err_x_um": "error_um",
+        "err_y_um": "error_um",
+        "estop_latched": "bool",
+    }
 )
 
 
@@ -212,7 +217,7 @@ class ImplantationPlant:
             "range_initialized": bool(rig.range_initialized),
             "estop_latched": bool(rig.estop_latched),
         }
-        measured: dict[str, object] = {name: values[name] for name in _OBSERVED}
+        measured: dict[str, object] = {name: values[name] for name in OBSERVED}
         return Observation(
             images=(frames[0], frames[1]),
             measured=measured,

@@ -49,6 +49,15 @@ def test_spaces_follow_the_spec(spec_yaml: dict[str, Any]) -> None:
         env.close()
 
 
+def test_observed_table_is_the_specs_in_order(spec_yaml: dict[str, Any]) -> None:
+    # ``sim.OBSERVED`` is the one list of the plant's measured names: the order of
+    # ``Observation.measured`` and of the environment's state space.
+    observed = [k for k, v in spec_yaml["state"].items() if v.get("kind", "observed") == "observed"]
+    assert list(sim.OBSERVED) == observed
+    bools = {k for k in observed if spec_yaml["state"][k]["type"] == "bool"}
+    assert {k for k, kind in sim.OBSERVED.items() if kind == "bool"} == bools
+
+
 def test_episode_rewards_and_info() -> None:
     env = ImplantationEnv(CFG, render_mode="rgb_array")
     try:
