@@ -9,9 +9,9 @@ analysis, which takes ~45 s: pass a folder that has mutation.json to include it)
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -70,9 +70,14 @@ def timed(fn: Callable[[], T], repeat: int = 3) -> tuple[float, T]:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "inputs", nargs="?", type=Path, help="a report inputs folder (default: made here)"
+    )
+    args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        inputs = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tmp) / "inputs"
-        if len(sys.argv) <= 1:
+        inputs = args.inputs if args.inputs is not None else Path(tmp) / "inputs"
+        if args.inputs is None:
             inputs.mkdir()
             start = time.perf_counter()
             make_inputs(inputs)
