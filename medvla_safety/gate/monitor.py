@@ -369,12 +369,13 @@ class Controlled:
             return
         for i, name in fx.controlled:
             values[name] = new[i]
-        # a variable still pending (its next value not yet seen, e.g. after a halt in an
-        # invalid state) stays pending unless this action set it
-        kept = {k: v for k, v in self.pending.items() if k not in values and k not in pending}
-        for var in pending:
-            values.pop(var, None)
-        self.pending = kept | pending
+        if self.pending or pending:
+            # a variable still pending (its next value not yet seen, e.g. after a halt in an
+            # invalid state) stays pending unless this action set it
+            kept = {k: v for k, v in self.pending.items() if k not in values}
+            for var in pending:
+                values.pop(var, None)
+            self.pending = kept | pending
         if state is None:
             self.mid = None
             self.skip = frozenset()
