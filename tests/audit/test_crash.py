@@ -58,6 +58,7 @@ def drain(proc: subprocess.Popen[bytes], into: list[dict[str, Any]]) -> threadin
     return t
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("fsync", "every"), [(False, 0), (True, 0), (False, 5)], ids=["flush", "fsync", "signed"]
 )
