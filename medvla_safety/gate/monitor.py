@@ -360,9 +360,14 @@ class Controlled:
         s = state if state is not None else {}
         try:
             new = fx.values(s, values)
-            pending = {
-                var: self._allows(kind, fns, s, values) or _anything for var, kind, fns in fx.nondet
-            }
+            pending = (
+                {
+                    var: self._allows(kind, fns, s, values) or _anything
+                    for var, kind, fns in fx.nondet
+                }
+                if fx.nondet
+                else {}
+            )
         except Exception:
             self.lost = True
             self.mid = None

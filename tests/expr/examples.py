@@ -70,4 +70,7 @@ EXAMPLES: list[tuple[str, object]] = [
     # a real against a bound no float equals (7/20): rounded outward, never across it
     ("x < lo", True),
     ("x > lo", False),
+    # int arithmetic stays int in every backend (z3 too: no conversion to reals)
+    ("n + k", 7),
+    ("n * k - 1", 11),
 ]

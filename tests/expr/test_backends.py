@@ -98,3 +98,22 @@ def test_constant_comparisons_use_directed_rounding() -> None:
     assert "0.35000000000000003" in f.source  # type: ignore[attr-defined]
     assert f({**ENV, "x": 0.35000000000000003}) is True
     assert f({**ENV, "x": 0.35}) is False
+
+
+@pytest.mark.parametrize("name", ["env:exposure-drift", "9lives", "", "a b"])
+def test_any_name_gives_a_compilable_function(name: str) -> None:
+    """compile._identifier: a rule id or a label is made a Python identifier."""
+    f = compile_predicate(typed("x <= lo"), name)
+    assert f(ENV) is True and f.__name__.isidentifier()  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(("text", "expected"), EXAMPLES)
+def test_z3_terms_keep_the_expression_type(text: str, expected: object) -> None:
+    """to_z3: an int expression is an Int term, a real one a Real term (ints are converted to
+    reals only where the two sides differ, e.g. the branches of an ``if``)."""
+    expr = typed(text)
+    enums = EnumSorts()
+    terms = {n: literal(exact(ENV[n]), i.type, enums) for n, i in SCOPE.variables.items()}
+    sort = to_z3(expr, terms, enums).sort()
+    want = {Kind.INT: z3.IntSort(), Kind.REAL: z3.RealSort(), Kind.BOOL: z3.BoolSort()}
+    assert sort == want.get(expr.type.kind, sort)
