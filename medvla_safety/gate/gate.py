@@ -492,8 +492,6 @@ class Gate:
             problem = self._runtime.compare(snap) or rt.monitor.check(
                 snap, self._runtime.mid, self._runtime.skip
             )
-            if problem is not None:
-                valid = None
         # check 2a: the state (the halt function, when its guard is `true`, always passes)
         if problem is not None:
             if function == halt and rt.halt_always:

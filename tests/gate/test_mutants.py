@@ -131,3 +131,76 @@ def test_evaluate_gives_the_reasons_of_check_without_side_effects(spec: Any) -> 
     assert not gate.latched and sink.records == []
     d = gate.check(state, triplet("INSERT"))
     assert d.reasons == e.reasons and d.sequence == 1
+
+
+def test_evaluate_can_stop_at_the_first_false_condition(spec: Any) -> None:
+    """GuardExplainer.reasons: ``all_reasons=False`` stops at the first (``break``)."""
+    state = ready_state(timestamp=NOW, camera_ok=False, err_x_um=400.0)
+    every = _gate(spec).evaluate(state, triplet("INSERT"))
+    first = _gate(spec).evaluate(state, triplet("INSERT"), all_reasons=False)
+    assert [r.clause for r in every.reasons] == [
+        "INSERT.vision_ready: camera_ok",
+        "INSERT.aligned: abs(err_x_um) <= align_window_x_um",
+    ]
+    assert [r.clause for r in first.reasons] == ["INSERT.vision_ready: camera_ok"]
+
+
+def test_a_max_age_under_a_second_is_valid(spec: Any) -> None:
+    """StateValidator: the least max_state_age_s is any number above 0 (not above 1)."""
+    gate = _gate(spec, max_state_age_s=0.5)
+    assert gate.check(ready_state(timestamp=NOW - 0.4), triplet("INSERT")).allowed
+    d = _gate(spec, max_state_age_s=0.5).check(ready_state(timestamp=NOW - 0.6), triplet("INSERT"))
+    assert [r.code for r in d.reasons] == ["stale"]
+
+
+def test_restart_marks_the_start_of_a_run_and_reset_does_not(spec: Any) -> None:
+    """Gate._operator: ``at_start`` after restart (True) and reset (False)."""
+    gate = _gate(spec)
+    assert gate.at_start is True
+    gate.check(ready_state(timestamp=NOW), triplet("E_STOP"))
+    assert gate.at_start is False
+    gate.reset(operator="op", reason="checked")
+    assert gate.at_start is False
+    gate.restart(operator="op", reason="next patient")
+    assert gate.at_start is True
+
+
+def test_an_interrupt_in_a_hook_after_a_failed_write_still_halts_the_run(spec: Any) -> None:
+    """Gate._record: the interrupted hooks are collected, so E_STOP's effects are applied
+    (and the gate latched) before the interrupt propagates."""
+    from tests.gate.test_hardening import Quiet
+
+    gate = _gate(spec, audit=_FailingSink(), hooks=Quiet(raise_in="alarm"))
+    with pytest.raises(KeyboardInterrupt):
+        gate.check(ready_state(timestamp=NOW), triplet("INSERT"))
+    assert gate.latched and gate.controlled["phase"] == "halted"
+
+
+def test_the_default_hooks_log_every_step(spec: Any, caplog: pytest.LogCaptureFixture) -> None:
+    """LoggingHaltHooks: each step logs (and none fails, but the self-check is not run)."""
+    d = Gate.from_spec(spec, allow_unverified=True, clock=lambda: NOW).check(
+        ready_state(timestamp=NOW, err_x_um=400.0), triplet("INSERT")
+    )
+    assert [(s.step, s.ok) for s in d.halt] == [
+        ("e_stop", True),
+        ("self_check", False),
+        ("alarm", True),
+        ("handover", True),
+    ]
+    assert any("ALARM: [guard/precondition-false]" in r.getMessage() for r in caplog.records)
+
+
+@pytest.mark.parametrize(
+    ("raw", "code"),
+    [
+        ('{"function": 5}', "json-shape"),
+        ('{"function": ["INSERT"]}', "json-shape"),
+        ('{"think": "t", "answer": "a", "function": "INSERT", "extra": 1}', "unexpected-key"),
+        ("<think>a</think>junk<answer>b</answer><function>INSERT</function>", "stray-text"),
+        ("<think>a</think><answer>b</answer>junk<function>INSERT</function>", "stray-text"),
+    ],
+)
+def test_each_malformed_output_has_its_code_at_the_gate(spec: Any, raw: str, code: str) -> None:
+    """proposal._parse_json / _parse_triplet: the reason codes, and every gap between tags."""
+    d = _gate(spec).check(ready_state(timestamp=NOW), raw)
+    assert not d.allowed and [(r.check, r.code) for r in d.reasons] == [("action-space", code)]

@@ -236,3 +236,54 @@ def test_after_a_guard_rejection_the_next_state_is_judged_after_e_stop(spec: Spe
     assert second() == ()
     assert second(exposure=0.9) == ("env:exposure-drift",)
     assert second(estop_latched=False) == ("env:latch-holds",)
+
+
+def test_a_latched_rejection_judges_the_next_state_after_the_state_it_saw(spec: Spec) -> None:
+    """Gate._finish: a rejection that executes nothing leaves the state it saw as ``mid``."""
+
+    def last(second: float, third: float) -> tuple[str, ...]:
+        gate = _gate(spec)
+        assert not gate.check(ready_state(timestamp=NOW, err_x_um=400.0), triplet("INSERT")).allowed
+        later = {**gate.controlled, "estop_latched": True}
+        d = gate.check(
+            ready_state(**later, exposure=second, timestamp=NOW), triplet("ADJUST_FOCUS")
+        )
+        assert [r.code for r in d.reasons] == ["awaiting-reset"] and d.halt == ()
+        d = gate.check(ready_state(**later, exposure=third, timestamp=NOW), triplet("E_STOP"))
+        assert d.allowed
+        return tuple(str(r.clause).split(": ")[0] for r in d.notes)
+
+    assert last(0.5, 0.9) == ("env:exposure-drift",)  # judged against the rejected state
+    assert last(0.9, 0.9) == ()  # not against the state before it (0.5)
+
+
+def test_a_rule_is_skipped_only_when_what_it_reads_now_is_unknown() -> None:
+    """Monitor: a transition rule reading ``y`` now and ``x`` next is not judged after an
+    action that leaves ``y`` unknown, and is judged after one that does not."""
+    doc = tiny_spec(
+        "skip",
+        {
+            "x": {"type": "real", "range": [0.0, 1.0]},
+            "y": {"type": "real", "range": [0.0, 1.0]},
+            "stopped": {"type": "bool", "kind": "controlled", "initial": False},
+        },
+        {
+            "SET_Y": {"requires": "not stopped", "effect": {"y": "any"}},
+            "MOVE": {"requires": "not stopped"},
+            "STOP": {"requires": "true"},
+        },
+        halt="STOP",
+        goal="MOVE",
+    )
+    doc["environment"] = [{"id": "below", "description": "x stays below y", "rule": "next(x) <= y"}]
+    spec = load_spec(doc)
+
+    def second(first: str) -> list[str]:
+        gate = _gate(spec)
+        st = {"x": 0.5, "y": 0.6, "stopped": False, "timestamp": NOW}
+        assert gate.check(st, triplet(first)).allowed
+        d = gate.check({**st, "x": 0.8, "y": 0.9}, triplet("MOVE"))
+        return [r.code for r in d.reasons]
+
+    assert second("SET_Y") == []  # y in mid is unknown: the rule is not judged
+    assert second("MOVE") == ["assumption-violated"]  # 0.8 > 0.6
