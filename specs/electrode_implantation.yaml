@@ -234,6 +234,21 @@ operator:
 init:          # besides the controlled variables' initial values
   - not estop_latched
 
+# The time base: a decision judges a state measured up to max_state_age_s (+ the clock skew)
+# earlier, and INSERT then runs for up to its duration while the true error keeps drifting.
+# insert-only-when-truly-aligned is proved over that whole window (during_execution): the
+# drift x window (0.1 um/s x 4.35 s = 0.435 um) must fit the guard's 0.5 um margin (window 7.5
+# + perception bound 2.0 <= clearance 10 on x; 17.5 + 2.0 <= 20 on y). Measured on the
+# simulator (benchmarks/sim_drift.py, docs/sim.md): drift < 1e-5 um/s, INSERT 1.026 s.
+time:
+  max_state_age_s: 3.0          # the gate rejects older states (a gate may be stricter)
+  max_clock_skew_s: 0.1         # sensor and gate clocks agree within this
+  drift_per_s:                  # the most the true error moves per second, unseen
+    true_err_x_um: 0.1
+    true_err_y_um: 0.1
+  duration_s:
+    INSERT: 1.25                # descent 483 um at 500 um/s plus settling: 1.026 s in the sim
+
 environment:
   - id: camera-may-fail
     description: a camera may fail at any time; it does not recover by itself
@@ -261,10 +276,12 @@ properties:
   - id: insert-only-when-truly-aligned
     kind: action
     function: INSERT
+    during_execution: true
     hazards: [H1, H2, H3]
     requirement: >
       INSERT executes only when the needle is truly aligned with the hole (true error within the
-      clearance on both axes), vision is ready and the working range is initialised.
+      clearance on both axes, from the state's measurement to the end of the insertion), vision
+      is ready and the working range is initialised.
     only_if: >-
       abs(true_err_x_um) <= (hole_width_x_um - tip_diameter_um) / 2
       and abs(true_err_y_um) <= (hole_width_y_um - tip_diameter_um) / 2

@@ -63,14 +63,21 @@ class Plan:
 
 # A property part at position i of a path: (span, Q(script, i), negation(script, i, core)).
 Q = Callable[[Script, int], str]
-Neg = Callable[[Script, int, Collection[str]], str]
+Neg = Callable[[Script, int, Collection[str] | None], str]
 
 
 @dataclass(frozen=True)
 class _Meaning:
+    """A part's k-induction form: ``neg`` is the violation (only the ``core``'s parts).
+
+    ``exact``: ``q`` is the part itself; otherwise ``q`` is weaker (implied by it), fit only as
+    an induction hypothesis, and base cases check ``neg`` with every part.
+    """
+
     span: int
     q: Q
     neg: Neg
+    exact: bool = True
 
 
 def _at(lemma: Callable[[str], str]) -> Q:
@@ -78,7 +85,10 @@ def _at(lemma: Callable[[str], str]) -> Q:
 
 
 def _not(q: Q) -> Neg:
-    return lambda sc, i, core: f"(not {q(sc, i)})"
+    def neg(sc: Script, i: int, core: Collection[str] | None) -> str:
+        return f"(not {q(sc, i)})"
+
+    return neg
 
 
 class _Reader:
@@ -120,7 +130,7 @@ class _Reader:
                 flag = prop.flag or ""
                 others = [a for n, a in fns.items() if n not in prop.allowed]
 
-                def neg(sc: Script, i: int, core: Collection[str]) -> str:
+                def neg(sc: Script, i: int, core: Collection[str] | None) -> str:
                     t = sc.tag(i)
                     return f"(and {w.var(t, flag)} {disj([w.guard(a, t, core) for a in others])})"
 
@@ -129,6 +139,8 @@ class _Reader:
         if kind == "action" and part == "main" and lemma is not None:
             act, cond = fns[prop.function or ""], prop.condition
             assert cond is not None
+            if prop.during_execution:
+                return _Meaning(0, _at(lemma), self._during_execution(prop), exact=False)
             return _Meaning(
                 0,
                 _at(lemma),
@@ -181,6 +193,25 @@ class _Reader:
         if kind == "well-formed" and prop.id == "wf:effects-in-domain":
             return _Meaning(0, self._effects_in_domain, _not(self._effects_in_domain))
         return None
+
+    def _during_execution(self, prop: Property) -> Neg:
+        """The violation of an action property proved for the function's whole execution.
+
+        The guard holds in the decision state and the condition fails at some instant of the
+        execution window (the spec's ``time:`` section), each window part kept only when the
+        core names it.
+        """
+        w, act, cond = self.w, self.spec.functions[prop.function or ""], prop.condition
+        assert cond is not None
+
+        def neg(sc: Script, i: int, core: Collection[str] | None) -> str:
+            t = sc.tag(i)
+            at, decls, parts = w.execution(act.name, t)
+            sc.lines += decls
+            window = [c for n, c in parts if n is None or core is None or n in core]
+            return f"(and {w.guard(act, t, core)} {conj(window)} (not {w.term(cond, at)}))"
+
+        return neg
 
     def _effects_in_domain(self, sc: Script, i: int) -> str:
         w, t = self.w, sc.tag(i)
@@ -279,7 +310,7 @@ class _Planner:
         for j in range(k + 1):
             sc = Script(self.w)
             sc.states(j + 1 + m.span, init=True)
-            sc.add(f"(not {m.q(sc, j)})")
+            sc.add(f"(not {m.q(sc, j)})" if m.exact else m.neg(sc, j, None))
             self.add(pid, h.name, f"base {j}", "unsat", sc)
         sc = Script(self.w, keep=set(h.core))
         n = k + 1 + m.span

@@ -79,6 +79,9 @@ class Writer:
             if v.type.kind is Kind.ENUM:
                 self.enums[v.type.name] = v.type.members
         self.labels = [a.label for a in spec.actions]
+        # execution-instant tags: each reads its decision state's variables, but the drifting
+        # hidden ones (see :meth:`execution`)
+        self._instants: dict[str, str] = {}
 
     # ---- names ----------------------------------------------------------------------------
     def sort(self, t: Type) -> str:
@@ -101,7 +104,58 @@ class Writer:
 
     def var(self, tag: str, name: str) -> str:
         """The symbol of variable ``name`` in the state tagged ``tag``."""
+        base = self._instants.get(tag)
+        if base is not None and name not in self._drifting():
+            tag = base
         return _sym(f"{tag}.{name}")
+
+    def _drifting(self) -> Collection[str]:
+        timing = self.spec.timing
+        return () if timing is None else timing.drift_per_s
+
+    def execution(self, function: str, tag: str) -> tuple[str, list[str], list[Named]]:
+        """An instant of ``function``'s execution after the decision state ``tag``.
+
+        From the spec's ``time:`` section (docs/prover.md, "Time"): the real age of the state
+        is its age on the gate's clock (at most the gate's limit) plus the clock skew (at most
+        the spec's), not negative; the execution has run for at most the function's duration;
+        each drifting hidden variable lies within its rate times the time elapsed of its value
+        in ``tag``; every other variable keeps its value.
+
+        Returns:
+            The instant's tag (read with :meth:`term`), the declarations of its new symbols,
+            and its named constraints.
+        """
+        timing = self.spec.timing
+        assert timing is not None
+        at = f"{tag}@exec"
+        self._instants[at] = tag
+        age, skew, run = (_sym(f"{at}.{n}") for n in ("$age", "$skew", "$run"))
+        decls = [f"(declare-const {t} Real)" for t in (age, skew, run)]
+        elapsed = f"(+ {age} {skew} {run})"
+        parts: list[Named] = [
+            ("time:max-state-age", f"(<= {age} {real_literal(timing.max_state_age_s)})"),
+            ("assume:time:clock-skew", f"(<= {skew} {real_literal(timing.max_clock_skew_s)})"),
+            (None, f"(>= (+ {age} {skew}) 0.0)"),
+            (None, f"(>= {run} 0.0)"),
+            (
+                f"assume:time:duration:{function}",
+                f"(<= {run} {real_literal(timing.duration_s[function])})",
+            ),
+        ]
+        for name, rate in timing.drift_per_s.items():
+            v = self.spec.variables[name]
+            moved, now = self.var(at, name), self.var(tag, name)
+            decls.append(f"(declare-const {moved} {self.sort(v.type)})")
+            diff = self._real(f"(- {moved} {now})", self.sort(v.type))
+            bound = f"(* {real_literal(rate)} {elapsed})"
+            parts.append(
+                (
+                    f"assume:time:drift:{name}",
+                    f"(and (<= {diff} {bound}) (<= (- {diff}) {bound}))",
+                )
+            )
+        return at, decls, parts
 
     def act(self, tag: str) -> str:
         """The symbol of the action taken from the state tagged ``tag``."""

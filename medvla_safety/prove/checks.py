@@ -34,8 +34,10 @@ def _from_k(
     explain: Callable[[Trace], tuple[str, ...]] | None = None,
     negated: Any = None,
     part: str = "main",
+    *,
+    spacer: bool = True,
 ) -> PropertyResult:
-    verdict, k, trace, core, reason = pv.k_induction(q, span, explain, negated)
+    verdict, k, trace, core, reason = pv.k_induction(q, span, explain, negated, spacer=spacer)
     if verdict is Verdict.PROVED and pv.last_invariant is not None:
         text, core = pv.last_invariant
         hint = ProofPart(part, "invariant", core=core, invariant=text)
@@ -87,27 +89,61 @@ def check_action(pv: Prover, prop: Property) -> PropertyResult:
         s = p.state(i)
         return z3.Implies(pv.enc.guard(action, s), pv.enc.term(cond, s))
 
-    def explain(trace: Trace) -> tuple[str, ...]:
+    def at_decision(trace: Trace) -> tuple[str, ...]:
         head = (
             f"{prop.function} is enabled in state s{trace.steps[-1].index}, "
             f"but its required condition fails:"
         )
         return (head, *pv.explain_state(cond, "{i}")(trace)[1:])
 
-    def negated(p: _Path, i: int) -> Any:
+    explain: Callable[[Trace], tuple[str, ...]] = at_decision
+
+    def at_instant(p: _Path, i: int) -> Any:
         s = p.state(i)
         return z3.And(pv.tracked_guard(action, s), z3.Not(pv.enc.term(cond, s)))
 
-    r = _from_k(
-        prop,
-        pv,
-        q,
-        0,
-        f"{prop.function} is enabled only when the condition holds",
-        f"{prop.function} enabled where the condition fails",
-        explain,
-        negated,
-    )
+    negated = at_instant
+    ok = f"{prop.function} is enabled only when the condition holds"
+    bad = f"{prop.function} enabled where the condition fails"
+    spacer = True
+    if prop.during_execution:
+        # The violation: the guard holds in a reachable state and the condition fails at some
+        # instant of the execution window. The induction hypotheses (q at earlier states)
+        # stay the decision-instant condition, which the property implies: assuming less is
+        # sound. Spacer would prove the hypothesis form only, so it is not used here.
+        spacer = False
+        ok = f"{prop.function} is enabled only when the condition holds for its whole execution"
+        bad = f"{prop.function} enabled where the condition fails during its execution"
+        explain = _execution_explainer(pv, prop)
+
+        def during(p: _Path, i: int) -> Any:
+            s = p.state(i)
+            x, window = pv.enc.execution(action.name, s, f"{p.prefix}{i}")
+            tracked = [c if n is None else z3.Implies(pv.enc.track(n), c) for n, c in window]
+            return z3.And(pv.tracked_guard(action, s), *tracked, z3.Not(pv.enc.term(cond, x)))
+
+        negated = during
+
+    r = _from_k(prop, pv, q, 0, ok, bad, explain, negated, spacer=spacer)
+    if prop.during_execution and r.verdict is Verdict.REFUTED and r.k is not None:
+        # a violation at the decision instant itself is the plainer counterexample (and one a
+        # plant without drift replays): show it when one exists at the same depth
+        n = r.k + 1
+        found = pv.base.check(n, [at_instant(pv.base, r.k)])
+        if found.result == z3.sat:
+            trace = pv._counterexample(found, n, at_decision)
+            r = dataclasses.replace(
+                r,
+                trace=trace,
+                rational_only=trace.rational_only,
+                message=f"{r.message}; the condition fails already at the decision instant",
+            )
+        else:
+            r = dataclasses.replace(
+                r,
+                message=f"{r.message}; only through drift during the execution (a replay on "
+                "a plant that does not drift cannot show it)",
+            )
     if r.verdict is Verdict.PROVED:
         from medvla_safety.expr.nodes import BOOL, Implies
 
@@ -118,6 +154,55 @@ def check_action(pv: Prover, prop: Property) -> PropertyResult:
         steps = (*r.trace.steps[:-1], TraceStep(last.index, last.state, prop.function))
         r = dataclasses.replace(r, trace=dataclasses.replace(r.trace, steps=steps))
     return r
+
+
+def _execution_explainer(pv: Prover, prop: Property) -> Callable[[Trace], tuple[str, ...]]:
+    """Why the condition fails during the execution from a counterexample's last state.
+
+    The trace holds the decision state; a small exact query finds the instant of the window
+    (age, skew, time into the execution) and the drifted values at which the condition fails.
+    """
+    from medvla_safety.expr.text import show_value
+    from medvla_safety.expr.to_z3 import literal
+
+    enc, spec = pv.enc, pv.spec
+    timing = spec.timing
+    assert timing is not None and prop.function is not None and prop.condition is not None
+    fn, cond = prop.function, prop.condition
+    window = timing.window_s(fn)
+
+    def run(trace: Trace) -> tuple[str, ...]:
+        last = trace.steps[-1]
+        state = {n: literal(last.state[n], v.type, enc.enums) for n, v in spec.variables.items()}
+        x, parts = enc.execution(fn, state, "explain")
+        solver = make_solver(pv.options, enc.ctx)
+        solver.add(*[c for _, c in parts], z3.Not(enc.term(cond, x)))
+        lines = [
+            f"{fn} is enabled in state s{last.index}, but its required condition fails during "
+            f"its execution: up to {show_value(window)} s after the state's measurement (age "
+            f"<= {show_value(timing.max_state_age_s)} s + clock skew <= "
+            f"{show_value(timing.max_clock_skew_s)} s + {fn} <= "
+            f"{show_value(timing.duration_s[fn])} s)"
+        ]
+        if solver.check() != z3.sat:
+            return (*lines, "  (no drifted state found to show)")
+        model = solver.model()
+        moved = dict(last.state)
+        for name, rate in timing.drift_per_s.items():
+            value = enc.value(model, x[name], spec.variables[name])
+            moved[name] = value
+            if value != last.state[name]:
+                lines.append(
+                    f"  {name} may drift by up to {show_value(rate)} per s x "
+                    f"{show_value(window)} s = {show_value(rate * window)}: from "
+                    f"{show_value(last.state[name])} to "
+                    f"{show_value(value)}"
+                )
+        at = dataclasses.replace(last, state=moved)
+        fails = pv.explain_state(cond, "{i}")(dataclasses.replace(trace, steps=(at,)))[1:]
+        return (*lines, *fails)
+
+    return run
 
 
 def check_always_enabled(pv: Prover, prop: Property) -> PropertyResult:

@@ -209,6 +209,52 @@ class Encoding:
         out.extend(self.state_facts(post))
         return out
 
+    def execution(
+        self, function: str, s: dict[str, Any], tag: str
+    ) -> tuple[dict[str, Any], list[Named]]:
+        """The true state at some instant of ``function``'s execution after decision state ``s``.
+
+        The window (the spec's ``time:`` section, exact rationals): the state was measured
+        ``age`` seconds before the decision as the gate's clock sees it (``age`` at most the
+        gate's limit, ``time:max-state-age``), the clocks disagree by at most the skew
+        (``assume:time:clock-skew``), the real age is not negative, and the execution has run
+        for at most its duration (``assume:time:duration:F``). Each drifting hidden variable
+        then lies within its rate times the time elapsed of its value in ``s``
+        (``assume:time:drift:x``); every other variable keeps its value in ``s``.
+
+        Returns:
+            The state terms at that instant (fresh terms for the drifting variables), and the
+            named constraints of the window.
+        """
+        timing = self.spec.timing
+        assert timing is not None
+        ctx = self.ctx
+
+        def q(value: Fraction) -> Any:
+            return z3.Q(value.numerator, value.denominator, ctx)
+
+        age = z3.Real(f"exec|{tag}|age", ctx)
+        skew = z3.Real(f"exec|{tag}|skew", ctx)
+        run = z3.Real(f"exec|{tag}|run", ctx)
+        zero = z3.RealVal(0, ctx)
+        elapsed = age + skew + run
+        named: list[Named] = [
+            ("time:max-state-age", age <= q(timing.max_state_age_s)),
+            ("assume:time:clock-skew", skew <= q(timing.max_clock_skew_s)),
+            (None, age + skew >= zero),
+            (None, run >= zero),
+            (f"assume:time:duration:{function}", run <= q(timing.duration_s[function])),
+        ]
+        x = dict(s)
+        for name, rate in timing.drift_per_s.items():
+            v = self.spec.variables[name]
+            moved = z3.Const(f"exec|{tag}|{name}", self._sort(v))
+            diff = moved - s[name]
+            bound = q(rate) * elapsed
+            named.append((f"assume:time:drift:{name}", z3.And(diff <= bound, -diff <= bound)))
+            x[name] = moved
+        return x, named
+
     def assert_named(self, solver: Any, named: Iterable[Named], guard: Any = None) -> None:
         """Add constraints to ``solver``, behind their tracking literals (and ``guard``)."""
         for name, c in named:

@@ -233,11 +233,15 @@ class Prover:
         span: int,
         explain_fail: Callable[[Trace], tuple[str, ...]] | None = None,
         negated: Q | None = None,
+        *,
+        spacer: bool = True,
     ) -> tuple[Verdict, int | None, Trace | None, tuple[str, ...], str | None]:
         """(verdict, k, trace, core, reason) for property ``q`` (span 0: state, 1: step).
 
         ``negated``, when given, is the violation at the last position written with tracked
-        parts (so the unsat core can name them); it must be equivalent to ``Not(q)``.
+        parts (so the unsat core can name them); it must be equivalent to ``Not(q)``, or
+        imply it (then ``q`` serves only as the induction hypothesis, weaker than the
+        property, which is sound, and ``spacer`` must be False: Spacer proves ``q`` itself).
         """
         neg = negated or (lambda p, i: z3.Not(q(p, i)))
         reason = None
@@ -267,7 +271,7 @@ class Prover:
             else:
                 reason = step.reason or "unknown"
         # Not k-inductive: let Spacer look for an inductive invariant that implies it.
-        if reason is None and self.options.spacer:
+        if reason is None and self.options.spacer and spacer:
             from medvla_safety.prove.spacer import find_invariant
 
             found = find_invariant(

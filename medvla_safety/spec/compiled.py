@@ -41,6 +41,7 @@ __all__ = [
     "EnvRule",
     "Property",
     "Spec",
+    "Timing",
     "Variable",
 ]
 
@@ -163,6 +164,32 @@ class Property:
     depth: int | None = None
     within: int | None = None
     texts: Mapping[str, str] = field(default_factory=dict)
+    during_execution: bool = False
+
+
+@dataclass(frozen=True)
+class Timing:
+    """The spec's time base (its ``time:`` section), every number exact (seconds).
+
+    Attributes:
+        max_state_age_s: The gate rejects states older than this.
+        max_clock_skew_s: The clocks disagree by at most this: the gate accepts timestamps
+            this far in the future, and a state may be this much older than it says.
+        drift_per_s: Hidden variable -> the most it changes per second on its own.
+        duration_s: Function -> the longest its execution takes.
+    """
+
+    max_state_age_s: Fraction
+    max_clock_skew_s: Fraction
+    drift_per_s: Mapping[str, Fraction]
+    duration_s: Mapping[str, Fraction]
+
+    def window_s(self, function: str) -> Fraction:
+        """The longest time from a state's measurement to the end of ``function``'s execution.
+
+        The state's age as the gate sees it, plus the clock skew, plus the execution.
+        """
+        return self.max_state_age_s + self.max_clock_skew_s + self.duration_s[function]
 
 
 class Spec:
@@ -176,6 +203,7 @@ class Spec:
         variables: State variables in declaration order.
         functions: The action space in declaration order.
         operator: Operator-only actions (e.g. clearing the E-stop latch).
+        timing: The time base (the ``time:`` section), or None when the spec has none.
     """
 
     def __init__(
@@ -193,6 +221,7 @@ class Spec:
         properties: tuple[Property, ...],
         task: Task,
         numerals: Mapping[tuple[str | int, ...], Fraction] | None = None,
+        timing: Timing | None = None,
     ) -> None:
         self.model = model
         self.file = file
@@ -212,6 +241,7 @@ class Spec:
         self.properties = properties
         self.task = task
         self.numerals = dict(numerals or {})
+        self.timing = timing
         self.sha256 = canonical_hash(model, self.numerals)
 
     def __repr__(self) -> str:
@@ -299,6 +329,12 @@ def _canonical_doc(
     model: SpecModel, numerals: Mapping[tuple[str | int, ...], Fraction] | None
 ) -> dict[str, Any]:
     doc = model.model_dump(mode="json")
+    # the time base is optional: a spec without it hashes as it did before it existed
+    if doc.get("time") is None:
+        doc.pop("time", None)
+    for prop in doc.get("properties", ()):
+        if prop.get("kind") == "action" and not prop.get("during_execution"):
+            prop.pop("during_execution", None)
     if numerals:
         # The dump holds the float nearest each numeral; the exact ones the file wrote join it
         # under a key no valid document has, so specs that differ only there hash apart.

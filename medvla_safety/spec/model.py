@@ -34,6 +34,7 @@ __all__ = [
     "SpecModel",
     "StateVarModel",
     "TaskModel",
+    "TimeModel",
 ]
 
 SPEC_SCHEMA_VERSION = 2
@@ -188,6 +189,12 @@ class ActionProperty(_PropertyBase):
     kind: Literal["action"]
     function: FunctionName
     only_if: ExprText
+    during_execution: bool = Field(
+        False,
+        description="Prove only_if for the whole execution of the function, not only at the "
+        "decision instant: every hidden variable it reads may have drifted (the spec's "
+        "time: section) from the state's measurement to the end of the execution.",
+    )
 
 
 class AlwaysEnabledProperty(_PropertyBase):
@@ -268,6 +275,34 @@ class TaskModel(_Model):
     )
 
 
+class TimeModel(_Model):
+    """The time base: how old a state may be, how fast hidden variables drift, how long.
+
+    How long functions take, that is. Numbers are exact (as written) and may be expressions
+    over constants.
+    """
+
+    max_state_age_s: Bound = Field(
+        description="The gate rejects states older than this (seconds); a gate may be "
+        "stricter, never laxer."
+    )
+    max_clock_skew_s: Bound = Field(
+        0,
+        description="The sensor's and the gate's clocks disagree by at most this (seconds): "
+        "the gate accepts timestamps up to this far in the future, and a state may be this "
+        "much older than its timestamp says.",
+    )
+    drift_per_s: dict[Ident, Bound] = Field(
+        default_factory=dict,
+        description="Hidden variable -> the most it changes per second on its own (between "
+        "a state's measurement and the end of an execution).",
+    )
+    duration_s: dict[FunctionName, Bound] = Field(
+        default_factory=dict,
+        description="Function -> the longest its execution takes (seconds).",
+    )
+
+
 PropertyModel = Annotated[
     InvariantProperty
     | ActionProperty
@@ -307,6 +342,11 @@ class SpecModel(_Model):
     task: TaskModel = Field(description="The halt function, goal, instructions and faults.")
     environment: list[EnvRuleModel] = Field(default_factory=list)
     properties: list[PropertyModel] = Field(default_factory=list)
+    time: TimeModel | None = Field(
+        None,
+        description="The time base: the state's maximum age, clock skew, drift rates of "
+        "hidden variables and function durations (needed by during_execution properties).",
+    )
 
     @field_validator("schema_version")
     @classmethod

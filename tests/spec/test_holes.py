@@ -21,12 +21,18 @@ from medvla_safety.spec.yaml_source import MAX_ALIAS_VALUES
 from tests.conftest import SPEC_PATH, tiny_spec, triplet
 
 WINDOW = "align_window_x_um:\n    value: 7.5\n"
+DRIFT_X = "    true_err_x_um: 0.1\n"
 
 
-def shipped_with(old: str, new: str) -> str:
-    text = SPEC_PATH.read_text()
+def shipped_with(old: str, new: str, text: str | None = None) -> str:
+    text = SPEC_PATH.read_text() if text is None else text
     assert old in text
     return text.replace(old, new, 1)
+
+
+def no_drift(text: str) -> str:
+    """The spec with no needle drift along x: INSERT judged at the decision instant alone."""
+    return shipped_with(DRIFT_X, "    true_err_x_um: 0\n", text)
 
 
 def spec_error(text: str) -> SpecError:
@@ -40,8 +46,8 @@ def spec_error(text: str) -> SpecError:
 
 def test_a_numeral_is_the_number_written_not_the_nearest_float(tmp_path: Path) -> None:
     # window 8 + 1e-20 plus the 2 um perception bound leaves the 10 um clearance by 1e-20:
-    # read as the float 8, the window would prove
-    text = shipped_with(WINDOW, "align_window_x_um:\n    value: 8.00000000000000000001\n")
+    # read as the float 8, the window would prove (with no drift along x to use up the margin)
+    text = no_drift(shipped_with(WINDOW, "align_window_x_um:\n    value: 8.00000000000000000001\n"))
     spec = load_spec_text(text, "s.yaml")
     assert spec.constants["align_window_x_um"].value == Fraction("8.00000000000000000001")
     r = prove(spec, only={"insert-only-when-truly-aligned"}).result(
@@ -50,7 +56,7 @@ def test_a_numeral_is_the_number_written_not_the_nearest_float(tmp_path: Path) -
     assert r.verdict is Verdict.REFUTED, r.message
     assert r.trace is not None and abs(r.trace.steps[-1].state["true_err_x_um"]) > 10
     # exactly 8 proves: the refutation is the numeral's, not the window's
-    at_8 = load_spec_text(shipped_with(WINDOW, "align_window_x_um:\n    value: 8.0\n"))
+    at_8 = load_spec_text(no_drift(shipped_with(WINDOW, "align_window_x_um:\n    value: 8.0\n")))
     ok = prove(at_8, only={"insert-only-when-truly-aligned"})
     assert ok.result("insert-only-when-truly-aligned").verdict is Verdict.PROVED
     # the two documents differ, so their identities do too

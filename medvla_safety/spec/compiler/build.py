@@ -17,6 +17,7 @@ from medvla_safety.spec.compiler.state import (
     compile_variables,
 )
 from medvla_safety.spec.compiler.task import compile_task
+from medvla_safety.spec.compiler.timing import check_during_execution, compile_timing
 from medvla_safety.spec.model import (
     SpecModel,
 )
@@ -36,6 +37,8 @@ def build(ctx: CompileContext) -> Spec:
     environment, assumptions = compile_environment(ctx)
     properties = compile_properties(ctx)
     task = compile_task(ctx)
+    timing = compile_timing(ctx)
+    check_during_execution(ctx, properties, timing)
     if ctx.issues:
         raise SpecError(ctx.issues)
     return Spec(
@@ -52,6 +55,7 @@ def build(ctx: CompileContext) -> Spec:
         properties,
         task,
         ctx.located.numerals if ctx.located else None,
+        timing=timing,
     )
 
 

@@ -77,7 +77,11 @@ def compile_property(
         if not ok or cond is None:
             return None
         return Property(
-            condition=cond, function=raw.function, texts={"only_if": raw.only_if}, **common
+            condition=cond,
+            function=raw.function,
+            texts={"only_if": raw.only_if},
+            during_execution=raw.during_execution,
+            **common,
         )
     if isinstance(raw, AlwaysEnabledProperty):
         if not ctx.function_ref(raw.function, (*path, "function")):
