@@ -45,7 +45,7 @@ def main() -> int:
     from medvla_safety.spec import load_spec
 
     spec = load_spec(args.spec)
-    timing = getattr(spec, "timing", None)
+    timing = spec.timing
     samples: list[tuple[float, float, float]] = []  # (physics time, true err x, true err y)
     rig_ref: list[Any] = []
     real_step = mujoco.mj_step

@@ -140,15 +140,36 @@ def print_proof(report: Any, traces: bool) -> None:
     )
 
 
-def certificate_for(spec: Any, path: Path | None) -> Any:
-    """The certificate at ``path``, or one from proving ``spec`` now (exit when not proved)."""
-    from medvla_safety.prove import prove as run_prove
-    from medvla_safety.prove.certificate import Certificate
+def certificate_for(
+    spec: Any, path: Path | None, *, key_file: Path | None = None, reprove: bool = False
+) -> Any:
+    """The certificate at ``path``, or one from proving ``spec`` now (exit when not proved).
 
+    With ``key_file`` the certificate must be signed with that key; with ``reprove`` the spec
+    is proved now even when a certificate is given (and both must prove it). A refused
+    certificate exits with ``ExitCode.FAILED`` and says why.
+    """
+    from medvla_safety.audit import read_key
+    from medvla_safety.cli.app import ExitCode
+    from medvla_safety.errors import CertificateError
+    from medvla_safety.prove import prove as run_prove
+    from medvla_safety.prove.certificate import Certificate, check_certificate
+
+    if key_file is not None and path is None:
+        err.print("--certificate-key needs --certificate (the file whose signature it checks)")
+        raise typer.Exit(ExitCode.USAGE)
+    cert = None
     if path is not None:
-        return Certificate.read(path)
+        try:
+            cert = Certificate.read(path, key=None if key_file is None else read_key(key_file))
+            check_certificate(cert, spec.ref, [p.id for p in spec.properties])
+        except CertificateError as exc:
+            err.print(f"certificate refused: {exc}", markup=False, highlight=False)
+            raise typer.Exit(ExitCode.FAILED) from None
+        if not reprove:
+            return cert
     report = run_prove(spec)
     if report.exit_code != 0:
         err.print(f"[red]{spec.id} is not proved ({report.verdict.value}); the gate refuses it[/]")
         raise typer.Exit(report.exit_code)
-    return Certificate.from_report(report)
+    return cert if cert is not None else Certificate.from_report(report)

@@ -60,6 +60,13 @@ def simulate(
     certificate: Annotated[
         Path | None, typer.Option(help="Proof certificate (default: prove the spec now).")
     ] = None,
+    certificate_key: Annotated[
+        Path | None,
+        typer.Option(help="The user's key (audit key format): the certificate must be signed."),
+    ] = None,
+    reprove: Annotated[
+        bool, typer.Option(help="Prove the spec now even with --certificate (trust no file).")
+    ] = False,
     audit: Annotated[Path | None, typer.Option(help="Write the audit log here.")] = None,
     record: Annotated[
         Path | None, typer.Option(help="Save the frames of the first trial here.")
@@ -83,7 +90,7 @@ def simulate(
     from medvla_safety.plugins import plant_factory
 
     loaded = load_or_exit(spec)
-    cert = certificate_for(loaded, certificate)
+    cert = certificate_for(loaded, certificate, key_file=certificate_key, reprove=reprove)
     faults = parse_faults(fault)
     popts = parse_options(plant_option)
     if policy in ("openvla", "openvla-style-v1", "pi0", "pi0-style-v1"):  # policy/e2e

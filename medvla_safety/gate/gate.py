@@ -76,6 +76,63 @@ def _text(value: object) -> str:
         return f"<unprintable {type(value).__name__}>"
 
 
+def _time_limits(spec: Spec, max_age: object, max_future: object) -> tuple[float, float]:
+    """The gate's staleness and future limits: the spec's (its time base), or stricter.
+
+    A state older than the spec's ``max_state_age_s`` is outside what the proof covers, and a
+    timestamp further ahead than its ``max_clock_skew_s`` shows clocks disagreeing by more than
+    it assumes; so a laxer limit is refused. The spec's exact values are rounded down to the
+    float the gate compares with.
+    """
+    from fractions import Fraction
+
+    from medvla_safety.expr.compile import float_below
+
+    timing = spec.timing
+    out: list[float] = []
+    for name, value, key, fallback in (
+        ("max_state_age_s", max_age, "max_state_age_s", DEFAULT_MAX_STATE_AGE_S),
+        ("max_future_s", max_future, "max_clock_skew_s", DEFAULT_MAX_FUTURE_S),
+    ):
+        bound: Fraction | None = None if timing is None else getattr(timing, key)
+        if value is None:
+            out.append(fallback if bound is None else float_below(bound))
+            continue
+        if type(value) not in (int, float):
+            raise GateConfigError(f"{name} must be a finite, non-negative number")
+        assert isinstance(value, int | float)
+        if not math.isfinite(value) or value < 0:
+            raise GateConfigError(f"{name} must be a finite, non-negative number")
+        if name == "max_state_age_s" and value == 0:
+            raise GateConfigError("max_state_age_s must be greater than 0")
+        if bound is not None and Fraction(value) > bound:
+            raise GateConfigError(
+                f"{name} = {value!r} is laxer than the spec's time.{key} = {float(bound)!r}: "
+                f"the proof covers only that (a gate may be stricter, never laxer)"
+            )
+        out.append(float(value))
+    return out[0], out[1]
+
+
+def _reprove(spec: Spec) -> str:
+    """Prove ``spec`` now; the content hash of the certificate made, or CertificateError."""
+    from medvla_safety.errors import CertificateError
+    from medvla_safety.prove import prove
+    from medvla_safety.prove.certificate import Certificate, check_certificate
+
+    report = prove(spec)
+    bad = [r for r in report.results if r.verdict.value != "PROVED"]
+    if bad:
+        listing = "; ".join(f"{r.id}: {r.verdict.value} ({r.message})" for r in bad)
+        raise CertificateError(
+            f"re-proving {spec.id} {spec.version} at start-up: not every property is PROVED, "
+            f"so the gate refuses to start: {listing}"
+        )
+    cert = Certificate.from_report(report)
+    check_certificate(cert, spec.ref, [p.id for p in spec.properties])
+    return cert.content_sha256
+
+
 def _always_true(guard: Expr) -> bool:
     """True when ``guard`` is the literal ``true`` (it holds in every state, read or not)."""
     return isinstance(guard, Lit) and guard.value is True
@@ -144,9 +201,11 @@ class Gate:
         audit_key: bytes | None = None,
         hooks: HaltHooks | None = None,
         clock: Callable[[], float] = time.time,
-        max_state_age_s: float = DEFAULT_MAX_STATE_AGE_S,
-        max_future_s: float = DEFAULT_MAX_FUTURE_S,
+        max_state_age_s: float | None = None,
+        max_future_s: float | None = None,
         max_proposal_chars: int = DEFAULT_MAX_CHARS,
+        reprove: bool = False,
+        certificate_key: bytes | None = None,
     ) -> Gate:
         """Build a gate for ``spec``, refusing when the certificate does not prove it.
 
@@ -157,6 +216,13 @@ class Gate:
                 ``medvla-safety prove SPEC --certificate FILE``.
             allow_unverified: Development opt-out: build without a certificate. Logged loudly;
                 every decision records that the gate was unverified.
+            reprove: Prove the spec again now (Z3; about a second for the shipped spec) and
+                refuse to start unless every property and built-in check is PROVED: for users
+                who trust no file. Without a certificate, the gate records the hash of the
+                certificate this proof makes; with one, both must prove the spec.
+            certificate_key: The user's signing key (at least 16 bytes, e.g. from
+                :func:`~medvla_safety.audit.read_key`): the certificate must be signed with it
+                (``medvla-safety certify CERT --sign``); an unsigned or forged one is refused.
             audit: An :class:`~medvla_safety.audit.AuditSink` or a path for a JSONL log.
                 None means decisions are not audited (logged as a warning).
             fsync: With a path for ``audit``: fsync after every record.
@@ -164,49 +230,59 @@ class Gate:
                 bytes, e.g. from :func:`~medvla_safety.audit.read_key`).
             hooks: The halt protocol's hooks (default: log only).
             clock: The clock states' timestamps are compared with.
-            max_state_age_s: Older states are rejected as stale.
-            max_future_s: States timestamped further ahead than this are rejected.
+            max_state_age_s: Older states are rejected as stale. Default: the spec's
+                ``time.max_state_age_s`` (what the proof assumes), or 5 s for a spec without
+                a time section; a value above the spec's is refused.
+            max_future_s: States timestamped further ahead than this are rejected. Default:
+                the spec's ``time.max_clock_skew_s``, or 0.5 s without a time section; a value
+                above the spec's is refused.
             max_proposal_chars: Longer proposals are rejected as oversized.
 
         Raises:
             SpecError: The spec is invalid.
-            CertificateError: The certificate is missing, altered, for another spec, or does
-                not prove every property.
-            GateConfigError: No certificate and no opt-out, or bad settings.
+            CertificateError: The certificate is missing, altered, for another spec, does
+                not prove every property, or is not signed with ``certificate_key``; or, with
+                ``reprove``, the spec does not prove now.
+            GateConfigError: No certificate and no opt-out, or bad settings (a staleness or
+                future limit laxer than the spec's time section).
         """
         from medvla_safety.spec.load import load_spec
 
         loaded = load_spec(spec)
+        max_state_age_s, max_future_s = _time_limits(loaded, max_state_age_s, max_future_s)
+        if certificate_key is not None and certificate is None:
+            raise GateConfigError(
+                "certificate_key needs a certificate to verify (pass certificate=FILE)"
+            )
         cert_hash: str | None = None
+        if reprove:
+            cert_hash = _reprove(loaded)
         if certificate is None:
-            if not allow_unverified:
+            if cert_hash is None and not allow_unverified:
                 raise GateConfigError(
                     f"no proof certificate for {loaded.id}: run 'medvla-safety prove SPEC "
                     "--certificate FILE' and pass certificate=FILE, or pass "
                     "allow_unverified=True for development only"
                 )
-            log.critical(
-                "UNVERIFIED GATE: %s %s (sha256 %s) is enforced without a proof certificate; "
-                "do not use this near a patient",
-                loaded.id,
-                loaded.version,
-                loaded.sha256[:12],
-            )
+            if cert_hash is None:
+                log.critical(
+                    "UNVERIFIED GATE: %s %s (sha256 %s) is enforced without a proof "
+                    "certificate; do not use this near a patient",
+                    loaded.id,
+                    loaded.version,
+                    loaded.sha256[:12],
+                )
         else:
             from medvla_safety.prove.certificate import Certificate, check_certificate
 
-            cert = (
-                certificate
-                if isinstance(certificate, Certificate)
-                else Certificate.read(Path(certificate))
-            )
+            if isinstance(certificate, Certificate):
+                cert = certificate
+                if certificate_key is not None:
+                    cert.check_signature(certificate_key)
+            else:
+                cert = Certificate.read(Path(certificate), key=certificate_key)
             check_certificate(cert, loaded.ref, [p.id for p in loaded.properties])
             cert_hash = cert.content_sha256
-        for name, value in (("max_state_age_s", max_state_age_s), ("max_future_s", max_future_s)):
-            if type(value) not in (int, float) or not math.isfinite(value) or value < 0:
-                raise GateConfigError(f"{name} must be a finite, non-negative number")
-            if name == "max_state_age_s" and value == 0:
-                raise GateConfigError("max_state_age_s must be greater than 0")
         if type(max_proposal_chars) is not int or max_proposal_chars <= 0:
             raise GateConfigError("max_proposal_chars must be a positive int")
         sink: AuditSink | None

@@ -239,13 +239,19 @@ class StateValidator:
         if type(now) is not float or not math.isfinite(now):
             return StateProblem("bad-clock", TIMESTAMP, f"the gate's clock reads {now!r}")
         age = now - ts
-        if age > self.max_age_s:
+        # The float difference is the exact one correctly rounded, so it can equal a limit
+        # that the exact age passes (never cross it): only then is the exact age computed.
+        if age >= self.max_age_s and (
+            age > self.max_age_s or Fraction(now) - Fraction(ts) > Fraction(self.max_age_s)
+        ):
             return StateProblem(
                 "stale",
                 TIMESTAMP,
                 f"the state is {age:.3f} s old; at most {self.max_age_s} s allowed",
             )
-        if age < -self.max_future_s:
+        if age <= -self.max_future_s and (
+            age < -self.max_future_s or Fraction(now) - Fraction(ts) < -Fraction(self.max_future_s)
+        ):
             return StateProblem(
                 "future", TIMESTAMP, f"the state is {-age:.3f} s in the future; clocks disagree"
             )

@@ -24,10 +24,10 @@ def _gate(spec: Any, **kwargs: Any) -> Gate:
 
 def test_a_state_exactly_max_age_old_passes_and_older_is_stale(spec: Any) -> None:
     """state.check: ``age > max_age_s`` mutated to ``>=``."""
-    d = _gate(spec, max_state_age_s=5.0).check(ready_state(timestamp=NOW - 5.0), triplet("INSERT"))
+    d = _gate(spec, max_state_age_s=2.0).check(ready_state(timestamp=NOW - 2.0), triplet("INSERT"))
     assert d.allowed and d.function == "INSERT"
-    d = _gate(spec, max_state_age_s=5.0).check(
-        ready_state(timestamp=NOW - 5.001), triplet("INSERT")
+    d = _gate(spec, max_state_age_s=2.0).check(
+        ready_state(timestamp=NOW - 2.001), triplet("INSERT")
     )
     assert not d.allowed and [r.code for r in d.reasons] == ["stale"]
 
