@@ -24,7 +24,6 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -38,80 +37,36 @@ def main() -> int:
     ap.add_argument("--spec", type=Path, default=ROOT / "specs" / "electrode_implantation.yaml")
     args = ap.parse_args()
 
-    import mujoco
-    import numpy as np
-
     import sim
     from medvla_safety.spec import load_spec
+    from sim.drift_eval import measure_drift
 
-    spec = load_spec(args.spec)
-    timing = spec.timing
-    samples: list[tuple[float, float, float]] = []  # (physics time, true err x, true err y)
-    rig_ref: list[Any] = []
-    real_step = mujoco.mj_step
-
-    def sampling_step(m: Any, d: Any, nstep: int = 1) -> None:
-        real_step(m, d, nstep=nstep)
-        if rig_ref:
-            ex, ey = rig_ref[0].true_errors_um()
-            samples.append((float(d.time), ex, ey))
-
-    mujoco.mj_step = sampling_step  # type: ignore[assignment]
-    worst = np.zeros(2)
-    worst_rate = np.zeros(2)
-    durations: list[float] = []
-    inserted = 0
+    timing = load_spec(args.spec).timing
     start = time.perf_counter()
     with sim.ImplantationPlant(sim.EpisodeConfig()) as plant:
-        for i in range(args.episodes):
-            plant.reset(seed=args.seed + i)
-            plant.set_state(
-                {"exposure": 0.5, "focus": 0.95, "camera_ok": True, "range_initialized": True}
-            )
-            for _ in range(3):
-                plant.execute("ALIGN_NEEDLE")
-            plant.observe()
-            rig = plant.rig
-            rig_ref[:] = [rig]
-            data = rig.scene.data
-            t0 = float(data.time)
-            e0 = np.array(rig.true_errors_um())
-            samples.clear()
-            rig.scene.move_to(rig.scene.target_um(), settle_s=args.hold, stop_on_contact=False)
-            t_insert = float(data.time)
-            result = plant.execute("INSERT")
-            durations.append(float(data.time) - t_insert)
-            inserted += bool(result.ok)
-            rig_ref.clear()
-            for t, ex, ey in samples:
-                moved = np.abs(np.array([ex, ey]) - e0)
-                worst = np.maximum(worst, moved)
-                if t - t0 >= 0.01:
-                    worst_rate = np.maximum(worst_rate, moved / (t - t0))
-    mujoco.mj_step = real_step  # type: ignore[assignment]
+        seeds = range(args.seed, args.seed + args.episodes)
+        rep = measure_drift(plant, seeds, args.hold)
     wall = time.perf_counter() - start
-
     print(
-        f"{args.episodes} episodes ({inserted} insertions through the hole), hold {args.hold} s "
-        f"then INSERT; {wall:.1f} s wall"
+        f"{rep.episodes} episodes ({rep.inserted} insertions through the hole), hold "
+        f"{rep.hold_s} s then INSERT; {wall:.1f} s wall"
     )
-    print(f"largest |true(t) - true(t0)|: x {worst[0]:.3g} um, y {worst[1]:.3g} um")
-    print(
-        f"largest drift rate (t - t0 >= 10 ms): x {worst_rate[0]:.3g} um/s, "
-        f"y {worst_rate[1]:.3g} um/s"
-    )
-    print(f"INSERT physics duration: max {max(durations):.3f} s, min {min(durations):.3f} s")
+    mx, my = rep.max_moved_um
+    rx, ry = rep.max_rate_um_s
+    print(f"largest |true(t) - true(t0)|: x {mx:.3g} um, y {my:.3g} um")
+    print(f"largest drift rate (t - t0 >= 10 ms): x {rx:.3g} um/s, y {ry:.3g} um/s")
+    print(f"INSERT physics duration: max {rep.insert_s[0]:.3f} s, min {rep.insert_s[1]:.3f} s")
     if timing is None:
         print("the spec has no time: section")
         return 1
     ok = True
-    for axis, name in enumerate(("true_err_x_um", "true_err_y_um")):
+    for measured, name in zip(rep.max_rate_um_s, ("true_err_x_um", "true_err_y_um"), strict=True):
         rate = timing.drift_per_s.get(name)
-        holds = rate is not None and worst_rate[axis] <= rate
+        holds = rate is not None and measured <= rate
         ok &= holds
         print(f"spec drift_per_s.{name} = {rate}: {'holds' if holds else 'DOES NOT HOLD'}")
     dur = timing.duration_s.get("INSERT")
-    holds = dur is not None and max(durations) <= dur
+    holds = dur is not None and rep.insert_s[0] <= dur
     ok &= holds
     print(f"spec duration_s.INSERT = {dur}: {'holds' if holds else 'DOES NOT HOLD'}")
     return 0 if ok else 1
