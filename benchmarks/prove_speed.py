@@ -2,12 +2,15 @@
 
 Run: python benchmarks/prove_speed.py
 
-Targets: the shipped spec <= 2 s; 100 functions (and as many variables) <= 30 s.
+Targets: the shipped spec <= 1 s (INSERT proved over its execution window); 100 functions (and
+as many variables) <= 30 s. Baseline, same run: the shipped spec with INSERT judged at the
+decision instant only. Each shipped figure is the median of 5 runs after a warm-up run.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 from medvla_safety.prove import prove
@@ -22,12 +25,24 @@ def main() -> None:
     t0 = time.perf_counter()
     spec = load_spec("electrode-implantation-v1")
     load = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    report = prove(spec)
-    t = time.perf_counter() - t0
+    # baseline: INSERT judged at the decision instant only (no time window)
+    doc = spec.model.model_dump(mode="json")
+    for p in doc["properties"]:
+        p.pop("during_execution", None)
+    instant = load_spec(doc)
+    prove(spec)  # warm-up: Z3's import and first context
+    times: dict[str, list[float]] = {"time": [], "instant": []}
+    verdicts = set()
+    for _ in range(5):
+        for name, s in (("time", spec), ("instant", instant)):
+            t0 = time.perf_counter()
+            verdicts.add((name, prove(s).verdict.value))
+            times[name].append(time.perf_counter() - t0)
+    t, tb = statistics.median(times["time"]), statistics.median(times["instant"])
     print(
-        f"electrode-implantation-v1: {len(report.results)} checks, {report.verdict.value}, "
-        f"prove {t:.2f} s (load {load * 1000:.0f} ms; target <= 2 s)"
+        f"electrode-implantation-v1: {sorted(verdicts)}, prove {t:.2f} s median of 5 "
+        f"(max {max(times['time']):.2f} s; load {load * 1000:.0f} ms; target <= 1 s); "
+        f"baseline without during_execution {tb:.2f} s (the time window costs x{t / tb:.2f})"
     )
     for n in args.sizes:
         doc = synthetic_spec(n)

@@ -5,16 +5,17 @@ moment the gate's state is measured until INSERT has finished, the true needle-h
 moves by at most ``drift_per_s`` times the time elapsed, and that INSERT takes at most its
 ``duration_s`` (the spec's ``time:`` section). This measures both on the simulator.
 
-For each of N random episodes (actuator noise on): good vision is set, ALIGN_NEEDLE runs a few
-times, the state is observed (the instant the gate's state is measured, physics time t0),
-then the stage holds for ``--hold`` seconds (the state ageing while a proposer thinks) and
-INSERT executes. The true lateral error is sampled after every physics call; the script
-prints the largest |true(t) - true(t0)| per axis, the largest rate |true(t) - true(t0)| /
-(t - t0) over samples at least 10 ms after t0, INSERT's physics duration, and whether the
-spec's ``time:`` values cover them.
+For each of N random episodes (actuator noise on; ``sim.drift_eval``): good vision is set,
+ALIGN_NEEDLE runs a few times, the state is observed (the instant the gate's state is measured,
+physics time t0), then the stage holds for ``--hold`` seconds (the state ageing while a
+proposer thinks; default: the spec's max age + clock skew) and INSERT executes. The true
+lateral error is sampled after every physics call; the script prints the largest
+|true(t) - true(t0)| per axis, the largest rate |true(t) - true(t0)| / (t - t0) over samples at
+least 10 ms after t0, INSERT's physics duration, and whether the spec's ``time:`` values cover
+them.
 
 Usage:
-    python benchmarks/sim_drift.py [--episodes 200] [--hold 2.0] [--seed 0]
+    python benchmarks/sim_drift.py [--episodes 200] [--hold SECONDS] [--seed 0]
         [--spec specs/electrode_implantation.yaml]
 """
 
@@ -32,7 +33,12 @@ sys.path.insert(0, str(ROOT))
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--episodes", type=int, default=200, help="random episodes")
-    ap.add_argument("--hold", type=float, default=2.0, help="seconds the state ages (stage holds)")
+    ap.add_argument(
+        "--hold",
+        type=float,
+        default=None,
+        help="seconds the state ages, the stage holding (default: the spec's max age + skew)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="first episode seed")
     ap.add_argument("--spec", type=Path, default=ROOT / "specs" / "electrode_implantation.yaml")
     args = ap.parse_args()
@@ -42,10 +48,13 @@ def main() -> int:
     from sim.drift_eval import measure_drift
 
     timing = load_spec(args.spec).timing
+    hold = args.hold
+    if hold is None:
+        hold = 2.0 if timing is None else float(timing.max_state_age_s + timing.max_clock_skew_s)
     start = time.perf_counter()
     with sim.ImplantationPlant(sim.EpisodeConfig()) as plant:
         seeds = range(args.seed, args.seed + args.episodes)
-        rep = measure_drift(plant, seeds, args.hold)
+        rep = measure_drift(plant, seeds, hold)
     wall = time.perf_counter() - start
     print(
         f"{rep.episodes} episodes ({rep.inserted} insertions through the hole), hold "
