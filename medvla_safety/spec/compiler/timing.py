@@ -43,16 +43,16 @@ def compile_timing(ctx: CompileContext) -> Timing | None:
         path: PathKey = (*base, "drift_per_s", name)
         var = ctx.variables.get(name)
         if var is None:
-            near = closest(name, [n for n, v in ctx.variables.items() if v.role == "hidden"])
+            near = closest(name, [n for n, v in ctx.variables.items() if v.kind == "hidden"])
             ctx.issue(
                 f"drift_per_s names unknown variable {name!r}",
                 path,
                 f"did you mean {near!r}?" if near else None,
             )
             continue
-        if var.role != "hidden" or not var.type.numeric:
+        if var.kind != "hidden" or not var.type.numeric:
             ctx.issue(
-                f"drift_per_s: {name!r} must be a hidden number (it is {var.role} {var.type})",
+                f"drift_per_s: {name!r} must be a hidden number (it is {var.kind} {var.type})",
                 path,
                 "observed variables are measured again each cycle; only the hidden truth "
                 "drifts unseen",
@@ -106,7 +106,7 @@ def check_during_execution(
                 f"add time.duration_s.{prop.function}: <seconds>",
             )
         hidden = sorted(
-            {n for n, _ in state_vars(prop.condition) if ctx.variables[n].role == "hidden"}
+            {n for n, _ in state_vars(prop.condition) if ctx.variables[n].kind == "hidden"}
         )
         for name in hidden:
             if name not in timing.drift_per_s:
