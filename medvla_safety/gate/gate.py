@@ -163,6 +163,8 @@ class Gate:
     ) -> None:
         if max_proposal_chars <= 0:
             raise GateConfigError("max_proposal_chars must be positive")
+        # a gate built directly is held to the spec's time base too
+        max_state_age_s, max_future_s = _time_limits(spec, max_state_age_s, max_future_s)
         self.spec = spec
         self.certificate_sha256 = certificate_sha256
         self.audit = audit

@@ -59,6 +59,20 @@ def test_a_laxer_limit_than_the_specs_is_refused(spec: Spec, kwargs: Any, what: 
         _gate(spec, **kwargs)
 
 
+def test_a_gate_built_directly_is_held_to_the_spec_too(spec: Spec) -> None:
+    with pytest.raises(GateConfigError, match="laxer than the spec's time.max_state_age_s"):
+        Gate(
+            spec,
+            certificate_sha256=None,
+            audit=None,
+            hooks=None,
+            clock=lambda: NOW,
+            max_state_age_s=5.0,
+            max_future_s=0.0,
+            max_proposal_chars=100,
+        )
+
+
 def test_a_stricter_limit_is_allowed(spec: Spec) -> None:
     gate = _gate(spec, max_state_age_s=1.0, max_future_s=0)
     assert gate.max_state_age_s == 1.0
