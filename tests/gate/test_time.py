@@ -60,7 +60,7 @@ def test_a_laxer_limit_than_the_specs_is_refused(spec: Spec, kwargs: Any, what: 
 
 
 def test_a_gate_built_directly_is_held_to_the_spec_too(spec: Spec) -> None:
-    with pytest.raises(GateConfigError, match="laxer than the spec's time.max_state_age_s"):
+    with pytest.raises(GateConfigError, match=r"laxer than the spec's time\.max_state_age_s"):
         Gate(
             spec,
             certificate_sha256=None,
