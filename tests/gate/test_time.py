@@ -19,7 +19,7 @@ from medvla_safety.errors import CertificateError, GateConfigError
 from medvla_safety.prove import prove
 from medvla_safety.prove.certificate import Certificate
 from medvla_safety.spec import Spec, load_spec
-from tests.conftest import ready_state, triplet
+from tests.conftest import SPEC_PATH, ready_state, triplet
 
 NOW = 1000.0
 KEY = b"a user's key, 32 bytes long ....."
@@ -191,3 +191,13 @@ def test_the_cli_refuses_a_forged_certificate_at_start_up(
     certificate.sign(KEY).write(path)
     ok = CliRunner().invoke(app, [*args, "--certificate-key", str(key_file), "-f", "json"])
     assert ok.exit_code == 0, ok.output
+
+
+def test_the_cli_reprove_refuses_a_spec_that_drifts_too_far(tmp_path: Path) -> None:
+    spec_file = tmp_path / "s.yaml"
+    text = SPEC_PATH.read_text()
+    spec_file.write_text(text.replace("    true_err_x_um: 0.1\n", "    true_err_x_um: 0.2\n", 1))
+    args = ["simulate", "--plant", "fake", "--trials", "1", "--spec", str(spec_file)]
+    refused = CliRunner().invoke(app, [*args, "--reprove"])
+    assert refused.exit_code == 1, refused.output
+    assert "is not proved (REFUTED); the gate refuses it" in refused.output
