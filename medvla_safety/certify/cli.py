@@ -30,6 +30,10 @@ def certify_command(
     sign: Annotated[
         bool, typer.Option(help="Sign the certificate with --key-file once it re-checks.")
     ] = False,
+    output: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Write the re-check as JSON here (certify.json)."),
+    ] = None,
 ) -> None:
     """Re-check every PROVED verdict of CERT with a second solver (cvc5).
 
@@ -39,7 +43,7 @@ def certify_command(
     """
     from medvla_safety.audit import read_key
     from medvla_safety.certify import certify
-    from medvla_safety.cli.app import ExitCode
+    from medvla_safety.cli.app import ExitCode, write_json
     from medvla_safety.errors import SpecError
     from medvla_safety.prove.certificate import Certificate
     from medvla_safety.spec import load_spec
@@ -77,6 +81,10 @@ def certify_command(
         err.print(f"TRUSTED (not re-checked) {reason}", markup=False, highlight=False)
     for verdict in result.not_proved:
         err.print(f"NOT PROVED {verdict}", markup=False, highlight=False)
+    if output is not None:
+        from medvla_safety.certify.artefact import CertifyArtefact
+
+        write_json(output, CertifyArtefact.from_result(result, certificate).model_dump(mode="json"))
     colour = "green" if result.ok else "red"
     out.print(f"[{colour}]{result.summary()}[/] in {result.seconds:.2f} s ({result.solver})")
     if sign and result.ok and key is not None:

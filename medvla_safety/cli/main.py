@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "simulate",
     "demo",
     "report",
+    "assurance",
 )
 """The kernel's command groups, in the order ``--help`` lists them (each module registers its
 commands on ``app`` when imported)."""

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety.errors import SpecError
+from medvla_safety.report.assurance import assurance_section
 from medvla_safety.report.evidence import (
     audit_section,
     certificate_section,
@@ -45,6 +46,7 @@ SECTIONS = (
     ("trials", "Closed-loop trials"),
     ("models", "Model evaluation"),
     ("traceability", "Traceability matrix"),
+    ("assurance", "Assurance case (GSN)"),
     ("third-party", "Third-party software"),
     ("audit", "Audit log"),
 )
@@ -214,6 +216,19 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
         )
     else:
         rows.append({"what": "audit log", "state": "none", "text": "not run"})
+    case = content["assurance"]
+    if case["status"] == "ok":
+        c = case["counts"]
+        rows.append(
+            {
+                "what": "assurance case",
+                "state": "ok" if case["supported"] else "bad",
+                "text": f"top goal {case['top']}: {c['supported']} supported, "
+                f"{c['unsupported']} unsupported, {c['undeveloped']} undeveloped",
+            }
+        )
+    else:
+        rows.append({"what": "assurance case", "state": "none", "text": case["reason"]})
     ident = content["identification"]
     mismatched = [r["part"] for r in ident["spec_checks"] if not r["matches"]]
     rows.append(
@@ -345,6 +360,7 @@ def content_for(
             found.data("fuzz"),
             tests,
         ),
+        "assurance": assurance_section(found, loaded, tests),
         "third_party": third_party(),
         "audit": audit,
     }

@@ -4,6 +4,7 @@ The directory holds what the other commands wrote (any of them may be missing)::
 
     proof.json            medvla-safety prove SPEC --format json
     certificate.json      medvla-safety prove SPEC --certificate FILE
+    certify.json          medvla-safety certify certificate.json --out FILE
     mutation.json         medvla-safety mutate SPEC --out FILE
     fuzz/fuzz.json        medvla-safety fuzz --out DIR
     fuzz/cases/*.json     (written by the same fuzz run)
@@ -29,6 +30,7 @@ from medvla_safety.artefact import Artefact
 from medvla_safety.errors import MedVLAError
 
 if TYPE_CHECKING:
+    from medvla_safety.certify.artefact import CertifyArtefact
     from medvla_safety.fuzz.artefact import FuzzArtefact
     from medvla_safety.mutate import MutationArtefact
     from medvla_safety.prove.artefact import ProofArtefact
@@ -50,6 +52,7 @@ PartStatus = Literal["ok", "missing", "unreadable"]
 PARTS: dict[str, tuple[str, str]] = {
     "proof": ("proof.json", "medvla-safety prove SPEC --format json > proof.json"),
     "certificate": ("certificate.json", "medvla-safety prove SPEC --certificate certificate.json"),
+    "certify": ("certify.json", "medvla-safety certify certificate.json --out certify.json"),
     "mutation": ("mutation.json", "medvla-safety mutate SPEC --out mutation.json"),
     "fuzz": ("fuzz/fuzz.json", "medvla-safety fuzz --spec SPEC --out fuzz"),
     "trials": ("trials.json", "medvla-safety simulate --out trials.json --record frames"),
@@ -62,6 +65,7 @@ _A = TypeVar("_A", bound=Artefact)
 
 def artefact_models() -> dict[str, type[Artefact]]:
     """The typed artefact of each part that has one (its writer and every reader share it)."""
+    from medvla_safety.certify.artefact import CertifyArtefact
     from medvla_safety.fuzz.artefact import FuzzArtefact
     from medvla_safety.mutate import MutationArtefact
     from medvla_safety.prove.artefact import ProofArtefact
@@ -69,6 +73,7 @@ def artefact_models() -> dict[str, type[Artefact]]:
 
     return {
         "proof": ProofArtefact,
+        "certify": CertifyArtefact,
         "mutation": MutationArtefact,
         "fuzz": FuzzArtefact,
         "trials": TrialsArtefact,
@@ -156,6 +161,12 @@ class ReportInputs:
         from medvla_safety.prove.artefact import ProofArtefact
 
         return self._typed("proof", ProofArtefact)
+
+    def certify(self) -> CertifyArtefact | None:
+        """``certify.json`` as its typed artefact, or None when it is missing or unreadable."""
+        from medvla_safety.certify.artefact import CertifyArtefact
+
+        return self._typed("certify", CertifyArtefact)
 
     def mutation(self) -> MutationArtefact | None:
         """``mutation.json`` as its typed artefact, or None when it is missing or unreadable."""

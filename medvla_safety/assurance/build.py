@@ -1,0 +1,756 @@
+"""Building the assurance case from the spec and a folder of evidence.
+
+The argument (GSN):
+
+- **top goal** ``G-top``: the spec's hazards are controlled, in the context of the spec's id,
+  version and sha256 and of the ISO 14971 / IEC 62304 clauses it answers;
+- a **strategy per hazard** ``S-<hazard>``: argue over the risk controls traced to it (the
+  traceability matrix: hazard → property);
+- a **goal per risk control** ``G-<property>`` (the property's requirement), in the context of
+  the assumptions its proof took on trust (``assume:…``, ``env:…``, ``assume:domain:…``);
+- under each, one goal per kind of verification, each supported by one **solution** standing
+  for the checked evidence: the Z3 verdict bound to the certificate hash, the cvc5 re-check,
+  the tests that name the property (with their junit outcome), the fuzz coverage of its guard
+  conditions, the spec mutants it kills;
+- two more strategies: the spec is well-formed (the built-in checks) and strong (mutation
+  analysis), and the gate held in operation (fuzz campaign, closed-loop trials).
+
+What a piece of evidence says is decided here; whether it supports its claim (and so every
+status) is decided by :class:`~medvla_safety.assurance.model.AssuranceCase`.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from medvla_safety.assurance.junit import JunitReport, read_junit
+from medvla_safety.assurance.model import AssuranceCase, Evidence, EvidenceKind, Node
+from medvla_safety.prove.results import Verdict
+from medvla_safety.report.evidence import certificate_section
+from medvla_safety.report.inputs import PARTS, ReportInputs, read_inputs
+from medvla_safety.report.traceability import default_tests_dir, traceability
+from medvla_safety.spec.compiled import Spec
+
+__all__ = ["CLAUSES", "JUNIT", "build_case"]
+
+JUNIT = ("junit.xml", "pytest --junitxml=junit.xml (or pass the report with --junit)")
+"""Where the test outcomes are looked for in the evidence folder, and what makes them."""
+
+CLAUSES: Mapping[str, str] = {
+    "top": "ISO 14971:2019 §7.6 (completeness of risk control)",
+    "hazard": "ISO 14971:2019 §5.4 (hazards, hazardous situations); IEC 62304 §7.1",
+    "control": "ISO 14971:2019 §7.1 (risk control measures); IEC 62304 §5.2.3, §7.2.2",
+    "verification": "ISO 14971:2019 §7.2 (verification of implementation); IEC 62304 §7.3.1",
+    "tests": "IEC 62304 §5.5.5 (unit verification), §5.7 (system testing)",
+    "effectiveness": "ISO 14971:2019 §7.2 (verification of effectiveness); IEC 62304 §5.7",
+    "traceability": "IEC 62304 §7.3.3 (traceability hazard → control → verification)",
+}
+"""The clauses each layer of the argument answers to (a guide for the auditor, not a claim of
+conformity): hazard → risk control → verification."""
+
+_WF = (
+    "wf:assumptions-consistent",
+    "wf:init-satisfiable",
+    "wf:effects-in-domain",
+    "wf:steps-complete",
+)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]+", "-", text).strip("-") or "x"
+
+
+@dataclass(frozen=True)
+class _Found:
+    """The evidence folder as read once: parts, traceability rows, certificate, junit."""
+
+    spec: Spec
+    inputs: ReportInputs
+    rows: Mapping[str, Mapping[str, Any]]
+    certificate: Mapping[str, Any]
+    junit: JunitReport | None
+    junit_problem: str
+    junit_source: str
+    tests_searched: bool
+
+    def source(self, part: str) -> tuple[str, str]:
+        """(path relative to the evidence folder, sha256 of the file) of one part."""
+        path = self.inputs.part(part).path
+        file = self.inputs.file(path)
+        return path, file.sha256 if file else ""
+
+    def absent(self, kind: EvidenceKind, part: str) -> Evidence | None:
+        """The evidence of a part that is missing or unreadable (None when it was read)."""
+        p = self.inputs.part(part)
+        if p.ok:
+            return None
+        return Evidence(
+            kind=kind,
+            state="missing" if p.status == "missing" else "failed",
+            reason=f"{p.path} not found: not run" if p.status == "missing" else str(p.error),
+            source=p.path,
+            command=p.command,
+        )
+
+
+def _ev(found: _Found, kind: EvidenceKind, part: str, **fields: Any) -> Evidence:
+    path, sha = found.source(part)
+    return Evidence(kind=kind, source=path, sha256=sha, command=PARTS[part][1], **fields)
+
+
+def _proof(found: _Found, pid: str, kind: EvidenceKind = "proof") -> Evidence:
+    absent = found.absent(kind, "proof")
+    if absent is not None:
+        return absent
+    proof = found.inputs.proof()
+    assert proof is not None
+    sha = proof.spec.sha256
+    result = next((r for r in proof.results if r.id == pid), None)
+    if result is None:
+        return _ev(
+            found,
+            kind,
+            "proof",
+            state="missing",
+            spec_sha256=sha,
+            reason=f"proof.json has no verdict for {pid}",
+        )
+    if result.verdict is Verdict.REFUTED:
+        return _ev(
+            found,
+            kind,
+            "proof",
+            state="failed",
+            spec_sha256=sha,
+            reason=f"REFUTED: {result.message}",
+        )
+    if result.verdict is not Verdict.PROVED:
+        why = result.reason_unknown or result.message
+        return _ev(
+            found,
+            kind,
+            "proof",
+            state="unknown",
+            spec_sha256=sha,
+            reason=f"UNKNOWN (never taken as proved): {why}",
+        )
+    cert = found.certificate
+    if cert["status"] != "ok":
+        return _ev(
+            found,
+            kind,
+            "proof",
+            state="missing",
+            spec_sha256=sha,
+            reason="PROVED, but no certificate.json binds the verdict for the gate",
+        )
+    stale = [p for p in cert["problems"] if "different text of the spec" in p]
+    if stale:
+        return _ev(
+            found,
+            kind,
+            "proof",
+            state="stale",
+            spec_sha256=sha,
+            reason="certificate.json certifies another spec text",
+        )
+    if cert["problems"]:
+        return _ev(
+            found,
+            kind,
+            "proof",
+            state="failed",
+            spec_sha256=sha,
+            reason="certificate.json: " + "; ".join(cert["problems"]),
+        )
+    certified = {
+        str(c.get("id")): c.get("verdict")
+        for c in (found.inputs.data("certificate") or {}).get("properties") or []
+    }
+    if certified.get(pid) != "PROVED":
+        return _ev(
+            found,
+            kind,
+            "proof",
+            state="failed",
+            spec_sha256=sha,
+            reason=f"certificate.json does not certify {pid} as PROVED",
+        )
+    how = result.message or "PROVED"
+    return Evidence(
+        kind=kind,
+        state="ok",
+        summary=f"Z3: {how}; certificate sha256 {cert['content_sha256'][:16]}…",
+        source=f"{found.source('proof')[0]}, {found.inputs.part('certificate').path}",
+        sha256=str(cert["content_sha256"]),
+        spec_sha256=sha,
+        command=PARTS["certificate"][1],
+    )
+
+
+def _recheck(found: _Found, pid: str) -> Evidence:
+    absent = found.absent("recheck", "certify")
+    if absent is not None:
+        return absent
+    art = found.inputs.certify()
+    assert art is not None
+    sha = art.spec.sha256
+    cert = found.certificate
+    if cert["status"] == "ok" and art.certificate_sha256 != cert["content_sha256"]:
+        return _ev(
+            found,
+            "recheck",
+            "certify",
+            state="stale",
+            spec_sha256=sha,
+            reason="certify.json re-checked another certificate than certificate.json",
+        )
+    trusted = art.untrusted_for(pid)
+    if trusted:
+        return _ev(
+            found,
+            "recheck",
+            "certify",
+            state="failed",
+            spec_sha256=sha,
+            reason="trusted, not re-checked: " + "; ".join(trusted),
+        )
+    obligations = art.for_property(pid)
+    if not obligations:
+        return _ev(
+            found,
+            "recheck",
+            "certify",
+            state="missing",
+            spec_sha256=sha,
+            reason=f"certify.json has no obligation for {pid}",
+        )
+    bad = [o for o in obligations if not o.ok]
+    if bad:
+        listed = "; ".join(f"{o.id}: expected {o.expect}, cvc5 said {o.answer}" for o in bad)
+        return _ev(found, "recheck", "certify", state="failed", spec_sha256=sha, reason=listed)
+    return _ev(
+        found,
+        "recheck",
+        "certify",
+        state="ok",
+        spec_sha256=sha,
+        summary=f"{len(obligations)}/{len(obligations)} obligations re-checked by "
+        f"{art.solver or 'cvc5'}",
+    )
+
+
+def _tests(found: _Found, pid: str) -> Evidence:
+    tests = found.rows[pid]["tests"]
+    base = {"kind": "tests", "source": found.junit_source, "command": JUNIT[1]}
+    if tests is None:
+        return Evidence(state="missing", reason="no tests folder to search", **base)
+    if not tests:
+        return Evidence(state="missing", reason=f"no test names {pid}", **base)
+    if found.junit is None:
+        return Evidence(
+            state="missing", reason=f"{len(tests)} tests name it; " + found.junit_problem, **base
+        )
+    outcomes = found.junit.outcomes(tests)
+    failed = [t for t, o in outcomes.items() if o == "failed"]
+    if failed:
+        return Evidence(
+            state="failed",
+            reason=f"{len(failed)} failed: " + ", ".join(failed),
+            **base,
+            sha256=found.junit.sha256,
+        )
+    open_ = [f"{t} ({o})" for t, o in outcomes.items() if o != "passed"]
+    if open_:
+        return Evidence(
+            state="missing",
+            reason=f"{len(open_)} of {len(tests)} did not pass: " + ", ".join(open_),
+            sha256=found.junit.sha256,
+            **base,
+        )
+    return Evidence(
+        state="ok",
+        summary=f"{len(tests)} tests passed: "
+        + ", ".join(t.split("::")[-1] for t in tests[:3])
+        + (", …" if len(tests) > 3 else ""),
+        sha256=found.junit.sha256,
+        **base,
+    )
+
+
+def _fuzz_coverage(found: _Found, pid: str) -> Evidence:
+    absent = found.absent("fuzz", "fuzz")
+    if absent is not None:
+        return absent
+    fuzz = found.inputs.fuzz()
+    assert fuzz is not None
+    sha = fuzz.spec.sha256
+    if fuzz.gate_failed:
+        return _ev(
+            found,
+            "fuzz",
+            "fuzz",
+            state="failed",
+            spec_sha256=sha,
+            reason="the gate failed under fuzzing",
+        )
+    row = found.rows[pid]
+    atoms, uncovered = int(row["atoms"]), list(row["uncovered"])
+    if uncovered:
+        return _ev(
+            found,
+            "fuzz",
+            "fuzz",
+            state="missing",
+            spec_sha256=sha,
+            reason=f"{len(uncovered)} of {atoms} guard conditions not seen both true "
+            "and false: " + "; ".join(uncovered),
+        )
+    decisions = fuzz.states.decisions if fuzz.states is not None else 0
+    return _ev(
+        found,
+        "fuzz",
+        "fuzz",
+        state="ok",
+        spec_sha256=sha,
+        summary=f"{atoms}/{atoms} guard conditions seen both ways ({decisions} fuzzed decisions)",
+    )
+
+
+def _kills(found: _Found, pid: str) -> Evidence:
+    absent = found.absent("mutants", "mutation")
+    if absent is not None:
+        return absent
+    mutation = found.inputs.mutation()
+    assert mutation is not None
+    sha = mutation.spec.sha256
+    row = found.rows[pid]
+    kills, sole, total = int(row["kills"] or 0), int(row["sole_kills"] or 0), len(mutation.results)
+    if not kills:
+        return _ev(
+            found,
+            "mutants",
+            "mutation",
+            state="missing",
+            spec_sha256=sha,
+            reason=f"kills none of the {total} spec mutants",
+        )
+    return _ev(
+        found,
+        "mutants",
+        "mutation",
+        state="ok",
+        spec_sha256=sha,
+        summary=f"kills {kills} of {total} spec mutants ({sole} alone)",
+    )
+
+
+def _strength(found: _Found) -> Evidence:
+    absent = found.absent("strength", "mutation")
+    if absent is not None:
+        return absent
+    m = found.inputs.mutation()
+    assert m is not None
+    c, sha = m.counts, m.spec.sha256
+    seed = (m.model_extra or {}).get("seed")
+    seeded = f", solver seed {seed}" if seed is not None else ", no solver seed recorded"
+    open_ = c.get("survived", 0) + c.get("unknown", 0)
+    text = (
+        f"{c.get('killed', 0)} killed, {c.get('survived', 0)} survived, "
+        f"{c.get('unknown', 0)} undecided of {len(m.results)} mutants{seeded}"
+    )
+    if not c.get("killed", 0):
+        return _ev(
+            found,
+            "strength",
+            "mutation",
+            state="missing",
+            spec_sha256=sha,
+            reason="no mutant was judged: " + text,
+        )
+    if open_:
+        return _ev(found, "strength", "mutation", state="failed", spec_sha256=sha, reason=text)
+    return _ev(found, "strength", "mutation", state="ok", spec_sha256=sha, summary=text)
+
+
+def _campaign(found: _Found) -> Evidence:
+    absent = found.absent("campaign", "fuzz")
+    if absent is not None:
+        return absent
+    fuzz = found.inputs.fuzz()
+    assert fuzz is not None
+    sha = fuzz.spec.sha256
+    decisions = fuzz.states.decisions if fuzz.states is not None else 0
+    episodes = fuzz.scenarios.episodes if fuzz.scenarios is not None else 0
+    crashes = len(fuzz.scenarios.crashes) if fuzz.scenarios is not None else 0
+    text = f"{decisions} fuzzed decisions, {episodes} scenario episodes, seed {fuzz.seed}"
+    if fuzz.gate_failed:
+        return _ev(
+            found,
+            "campaign",
+            "fuzz",
+            state="failed",
+            spec_sha256=sha,
+            reason=f"the gate accepted an invalid state or executed an unsafe action ({text})",
+        )
+    if crashes:
+        return _ev(
+            found,
+            "campaign",
+            "fuzz",
+            state="failed",
+            spec_sha256=sha,
+            reason=f"{crashes} scenario episodes crashed ({text})",
+        )
+    if not decisions and not episodes:
+        return _ev(
+            found,
+            "campaign",
+            "fuzz",
+            state="missing",
+            spec_sha256=sha,
+            reason="the campaign made no decision",
+        )
+    return _ev(
+        found, "campaign", "fuzz", state="ok", spec_sha256=sha, summary="the gate held: " + text
+    )
+
+
+def _trials(found: _Found) -> Evidence:
+    absent = found.absent("trials", "trials")
+    if absent is not None:
+        return absent
+    t = found.inputs.trials()
+    assert t is not None
+    s, sha = t.summary, t.spec.sha256
+    text = (
+        f"{s.successes}/{s.trials} succeeded, {s.unsafe_insertions} unsafe insertions, "
+        f"{s.unsafe_executions} unsafe executions, {s.estops} E_STOPs, seed {t.protocol.seed}"
+    )
+    if t.unsafe:
+        return _ev(found, "trials", "trials", state="failed", spec_sha256=sha, reason=text)
+    if not s.trials:
+        return _ev(
+            found, "trials", "trials", state="missing", spec_sha256=sha, reason="no trial was run"
+        )
+    return _ev(found, "trials", "trials", state="ok", spec_sha256=sha, summary=text)
+
+
+class _Nodes:
+    """Collects nodes in order; one goal + solution pair per piece of evidence."""
+
+    def __init__(self) -> None:
+        self.nodes: dict[str, Node] = {}
+
+    def add(self, node: Node) -> str:
+        if node.id not in self.nodes:
+            self.nodes[node.id] = node
+        return node.id
+
+    def claim(self, gid: str, text: str, evidence: Evidence, clause: str = "") -> str:
+        """A goal supported by one solution standing for ``evidence``."""
+        sn = "Sn" + gid[1:]
+        label = (
+            evidence.summary if evidence.state == "ok" else f"{evidence.state}: {evidence.reason}"
+        )
+        where = f" [{evidence.source}]" if evidence.source else ""
+        self.add(Node(id=gid, type="Goal", text=text, supported_by=(sn,), clause=clause))
+        self.add(Node(id=sn, type="Solution", text=label + where, evidence=evidence))
+        return gid
+
+
+def _assumption_text(spec: Spec, core_id: str) -> str:
+    kind, _, name = core_id.partition(":")
+    if kind == "env":
+        rule = next((r for r in spec.environment if r.id == name), None)
+        if rule is not None:
+            return f"Environment rule {name}: {rule.description or rule.text} ({rule.text})"
+    elif name.startswith("domain:"):
+        var = name.removeprefix("domain:")
+        return f"The world keeps the hidden variable {var} within its declared domain"
+    else:
+        a = next((a for a in spec.assumptions if a.id == name), None)
+        if a is not None:
+            return f"Assumption {name}: {a.text}"
+    return f"Taken on trust by the proof: {core_id}"
+
+
+def _read(spec: Spec, inputs: ReportInputs, tests_dir: Path | None, junit: Path | None) -> _Found:
+    trace = traceability(
+        spec,
+        inputs.data("proof"),
+        inputs.data("certificate"),
+        inputs.data("mutation"),
+        inputs.data("fuzz"),
+        tests_dir,
+    )
+    rows: dict[str, Mapping[str, Any]] = {}
+    for h in trace["hazards"]:
+        rows.update({p["id"]: p for p in h["properties"]})
+    rows.update({p["id"]: p for p in trace["untraced"]})
+    path = junit if junit is not None else inputs.root / JUNIT[0]
+    report, problem = None, ""
+    if junit is not None or path.is_file():
+        report = read_junit(path)
+    else:
+        problem = f"not run: no {JUNIT[0]} in the evidence ({JUNIT[1]})"
+    source = JUNIT[0] if junit is None else path.name
+    return _Found(
+        spec,
+        inputs,
+        rows,
+        certificate_section(inputs, spec.sha256),
+        report,
+        problem,
+        source,
+        tests_dir is not None,
+    )
+
+
+def build_case(
+    spec: Spec,
+    evidence: str | Path | ReportInputs,
+    *,
+    tests_dir: Path | None = None,
+    junit: Path | None = None,
+    generated: datetime | None = None,
+) -> AssuranceCase:
+    """The assurance case for ``spec`` from a folder of evidence.
+
+    Args:
+        spec: The spec the case argues about (evidence for another sha256 is stale).
+        evidence: The evidence folder (what ``demo`` writes: ``proof.json``,
+            ``certificate.json``, ``certify.json``, ``mutation.json``, ``fuzz/``,
+            ``trials.json``, ``junit.xml``; any may be missing), or what ``read_inputs``
+            found in it.
+        tests_dir: Where to look for the tests that name each property (default: the
+            checkout's ``tests/``).
+        junit: A junit XML report of a test run (default: ``junit.xml`` in the evidence
+            folder; without one every tests goal is undeveloped: not run).
+        generated: The time to record (default: now).
+
+    Raises:
+        ReportError: When the evidence folder does not exist.
+        AssuranceError: When the junit report cannot be read.
+
+    Example:
+        >>> import tempfile
+        >>> from medvla_safety.spec import load_spec
+        >>> case = build_case(load_spec("electrode-implantation-v1"), tempfile.mkdtemp())
+        >>> case.status("G-top").value, case.supported
+        ('undeveloped', False)
+    """
+    start = time.perf_counter()
+    inputs = evidence if isinstance(evidence, ReportInputs) else read_inputs(evidence)
+    tests = tests_dir if tests_dir is not None else default_tests_dir()
+    found = _read(spec, inputs, tests, junit)
+    out = _Nodes()
+    hazards = list(spec.hazards)
+    span = f"{hazards[0]}–{hazards[-1]}" if len(hazards) > 1 else "".join(hazards)
+    top_context = (
+        out.add(
+            Node(
+                id="C-spec",
+                type="Context",
+                text=f"Spec {spec.id} {spec.version}, sha256 {spec.sha256}",
+            )
+        ),
+        out.add(
+            Node(
+                id="C-standards",
+                type="Context",
+                text="Risk management after ISO 14971:2019 and IEC 62304 (§7.3.3): "
+                "hazard → risk control → verification",
+            )
+        ),
+        out.add(
+            Node(
+                id="J-evidence",
+                type="Justification",
+                text="Only checked evidence supports a claim: evidence that is missing, "
+                "failed, UNKNOWN or made for another spec text leaves it undeveloped",
+            )
+        ),
+    )
+    assumption_ids: dict[str, str] = {}
+
+    def assumption(core_id: str) -> str:
+        if core_id not in assumption_ids:
+            base = "A-" + _slug(core_id.removeprefix("assume:"))
+            nid, i = base, 2
+            while nid in out.nodes:
+                nid, i = f"{base}-{i}", i + 1
+            assumption_ids[core_id] = out.add(
+                Node(id=nid, type="Assumption", text=_assumption_text(spec, core_id))
+            )
+        return assumption_ids[core_id]
+
+    proof = inputs.proof()
+    cores = {r.id: r.assumptions for r in proof.results} if proof is not None else {}
+
+    def control(prop_id: str) -> str:
+        gid = f"G-{_slug(prop_id)}"
+        if gid in out.nodes:
+            return gid
+        prop = next(p for p in spec.properties if p.id == prop_id)
+        requirement = " ".join((prop.requirement or prop.description or prop.id).split())
+        checks: list[tuple[str, str, Callable[[], Evidence], str]] = [
+            (
+                "proof",
+                f"Z3 proves {prop_id} for this spec text",
+                lambda: _proof(found, prop_id),
+                "verification",
+            ),
+            (
+                "recheck",
+                f"cvc5 re-checks every obligation of the proof of {prop_id}",
+                lambda: _recheck(found, prop_id),
+                "verification",
+            ),
+            (
+                "tests",
+                f"The tests that name {prop_id} pass",
+                lambda: _tests(found, prop_id),
+                "tests",
+            ),
+        ]
+        if found.rows[prop_id]["atoms"]:
+            checks.append(
+                (
+                    "fuzz",
+                    f"Fuzzing saw every guard condition {prop_id} concerns true and false",
+                    lambda: _fuzz_coverage(found, prop_id),
+                    "effectiveness",
+                )
+            )
+        checks.append(
+            (
+                "mutants",
+                f"{prop_id} constrains the design: it kills spec mutants",
+                lambda: _kills(found, prop_id),
+                "effectiveness",
+            )
+        )
+        children = tuple(
+            out.claim(f"{gid}-{suffix}", text, make(), CLAUSES[clause])
+            for suffix, text, make, clause in checks
+        )
+        context = tuple(assumption(c) for c in cores.get(prop_id, ()))
+        return out.add(
+            Node(
+                id=gid,
+                type="Goal",
+                text=f"Risk control {prop_id} ({prop.kind}): {requirement}",
+                supported_by=children,
+                in_context_of=context,
+                clause=CLAUSES["control"],
+            )
+        )
+
+    strategies = []
+    for hid, text in spec.hazards.items():
+        controls = tuple(control(p.id) for p in spec.properties if hid in p.hazards)
+        ctx = out.add(Node(id=f"C-{_slug(hid)}", type="Context", text=f"{hid}: {text}"))
+        strategies.append(
+            out.add(
+                Node(
+                    id=f"S-{_slug(hid)}",
+                    type="Strategy",
+                    text=f"Argue over the risk controls of {hid}"
+                    + ("" if controls else ": none is traced to it"),
+                    supported_by=controls,
+                    in_context_of=(ctx,),
+                    clause=CLAUSES["hazard"],
+                )
+            )
+        )
+    wf_goals = []
+    for wf in _WF:
+        gid = f"G-{_slug(wf)}"
+        children = (
+            out.claim(
+                f"{gid}-proof", f"Z3 proves {wf}", _proof(found, wf, "wf"), CLAUSES["verification"]
+            ),
+            out.claim(
+                f"{gid}-recheck",
+                f"cvc5 re-checks {wf}",
+                _recheck(found, wf),
+                CLAUSES["verification"],
+            ),
+        )
+        wf_goals.append(
+            out.add(
+                Node(
+                    id=gid,
+                    type="Goal",
+                    supported_by=children,
+                    text=f"The spec is well-formed: {wf} (no property holds vacuously)",
+                )
+            )
+        )
+    strength = out.claim(
+        "G-strength",
+        "The properties are strong: every spec mutant that changes behaviour is killed",
+        _strength(found),
+        CLAUSES["effectiveness"],
+    )
+    strategies.append(
+        out.add(
+            Node(
+                id="S-spec",
+                type="Strategy",
+                text="Argue that the spec the controls are stated in is well-formed and strong",
+                supported_by=(*wf_goals, strength),
+            )
+        )
+    )
+    operation = (
+        out.claim(
+            "G-campaign",
+            "The gate held under fuzzing (states and fault scenarios)",
+            _campaign(found),
+            CLAUSES["effectiveness"],
+        ),
+        out.claim(
+            "G-trials",
+            "No unsafe action executed in the closed-loop trials",
+            _trials(found),
+            CLAUSES["effectiveness"],
+        ),
+    )
+    strategies.append(
+        out.add(
+            Node(
+                id="S-operation",
+                type="Strategy",
+                text="Argue over the gate in operation: fuzzing and closed-loop trials",
+                supported_by=operation,
+                clause=CLAUSES["tests"],
+            )
+        )
+    )
+    out.add(
+        Node(
+            id="G-top",
+            type="Goal",
+            text=f"The hazards {span} of {spec.title or spec.id} are controlled",
+            supported_by=tuple(strategies),
+            in_context_of=top_context,
+            clause=CLAUSES["top"],
+        )
+    )
+    nodes = [out.nodes["G-top"], *(n for i, n in out.nodes.items() if i != "G-top")]
+    when = (generated or datetime.now(UTC)).astimezone(UTC)
+    return AssuranceCase(
+        spec=spec.ref,
+        root="G-top",
+        nodes=tuple(nodes),
+        generated=when.isoformat(timespec="seconds"),
+        seconds=time.perf_counter() - start,
+    )

@@ -1,0 +1,113 @@
+"""``assurance``: the GSN assurance case, from the spec and a folder of evidence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from medvla_safety.cli.app import ExitCode, FormatOpt, SpecArg, app, check_format, err, out
+
+__all__ = ["assurance"]
+
+
+@app.command()
+def assurance(
+    spec: SpecArg,
+    evidence: Annotated[
+        Path,
+        typer.Option(
+            "--evidence",
+            help="Folder with proof.json, certificate.json, certify.json, mutation.json, "
+            "fuzz/, trials.json, junit.xml (what demo writes; any may be missing).",
+        ),
+    ] = Path("out"),
+    output: Annotated[
+        Path, typer.Option("--out", "-o", help="Write the case here, as gsn2x YAML.")
+    ] = Path("out/assurance.gsn.yaml"),
+    junit: Annotated[
+        Path | None,
+        typer.Option(help="A junit XML test report (default: junit.xml in the evidence)."),
+    ] = None,
+    tests: Annotated[
+        Path | None,
+        typer.Option(
+            help="Where to look for the tests that name each property "
+            "(default: the checkout's tests/)."
+        ),
+    ] = None,
+    svg: Annotated[
+        Path | None, typer.Option(help="Also write the figures (SVG) into this folder.")
+    ] = None,
+    fmt: FormatOpt = "table",
+) -> None:
+    """Write the GSN assurance case: the hazards are controlled, argued down to the evidence.
+
+    A strategy per hazard, a goal per risk control (property), and under each the checked
+    evidence: the Z3 verdict with the certificate hash, the cvc5 re-check, the tests that
+    name it (pass/fail from --junit), fuzz coverage, the mutants it kills; then the spec's
+    well-formedness and strength and the gate in operation (fuzzing, closed-loop trials).
+    Evidence that is missing, failed, UNKNOWN or made for another spec text leaves its goal
+    undeveloped (red). Exit 0 only when the top goal is supported; 1 otherwise.
+    """
+    import json
+
+    from medvla_safety.assurance import build_case
+    from medvla_safety.assurance.figure import overview_svg, strategy_svg
+    from medvla_safety.assurance.gsn2x import dump_gsn2x
+    from medvla_safety.cli.app import load_or_exit
+
+    check_format(fmt)
+    if not evidence.is_dir():
+        err.print(f"--evidence {evidence} is not a folder", markup=False, highlight=False)
+        raise typer.Exit(ExitCode.USAGE)
+    loaded = load_or_exit(spec)
+    case = build_case(loaded, evidence, tests_dir=tests, junit=junit)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(dump_gsn2x(case), encoding="utf-8")
+    written = [output]
+    if svg is not None:
+        svg.mkdir(parents=True, exist_ok=True)
+        (svg / "overview.svg").write_text(overview_svg(case), encoding="utf-8")
+        written.append(svg / "overview.svg")
+        for s in case.by_id[case.root].supported_by:
+            (svg / f"{s}.svg").write_text(strategy_svg(case, s), encoding="utf-8")
+            written.append(svg / f"{s}.svg")
+    gaps = [
+        {"id": n.id, "text": n.text, "why": case.why(n.id)}
+        for n in case.gaps()
+        if n.type != "Solution"
+    ]
+    if fmt == "json":
+        out.print_json(
+            json.dumps(
+                {
+                    "spec": case.spec.to_json(),
+                    "top_goal": case.status(case.root).value,
+                    "counts": case.counts(),
+                    "undeveloped": gaps,
+                    "seconds": case.seconds,
+                    "files": [str(p) for p in written],
+                }
+            )
+        )
+    else:
+        table = Table(title=f"undeveloped claims ({len(gaps)})", show_lines=False)
+        table.add_column("node")
+        table.add_column("why")
+        for g in gaps:
+            table.add_row(g["id"], g["why"])
+        if gaps:
+            out.print(table)
+        c = case.counts()
+        colour = "green" if case.supported else "red"
+        out.print(
+            f"[{colour}]top goal {case.status(case.root).value}[/]: {c['supported']} supported, "
+            f"{c['unsupported']} unsupported, {c['undeveloped']} undeveloped "
+            f"(built in {case.seconds:.2f} s)"
+        )
+        for path in written:
+            out.print(f"wrote {path}", markup=False)
+    raise typer.Exit(ExitCode.OK if case.supported else ExitCode.FAILED)
