@@ -30,7 +30,13 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety.assurance.junit import JunitReport, read_junit
-from medvla_safety.assurance.model import AssuranceCase, Evidence, EvidenceKind, Node
+from medvla_safety.assurance.model import (
+    AssuranceCase,
+    Evidence,
+    EvidenceKind,
+    EvidenceState,
+    Node,
+)
 from medvla_safety.prove.results import Verdict
 from medvla_safety.report.evidence import certificate_section
 from medvla_safety.report.inputs import PARTS, ReportInputs, read_inputs
@@ -150,25 +156,10 @@ def _proof(found: _Found, pid: str, kind: EvidenceKind = "proof") -> Evidence:
             spec_sha256=sha,
             reason="PROVED, but no certificate.json binds the verdict for the gate",
         )
-    stale = [p for p in cert["problems"] if "different text of the spec" in p]
-    if stale:
-        return _ev(
-            found,
-            kind,
-            "proof",
-            state="stale",
-            spec_sha256=sha,
-            reason="certificate.json certifies another spec text",
-        )
-    if cert["problems"]:
-        return _ev(
-            found,
-            kind,
-            "proof",
-            state="failed",
-            spec_sha256=sha,
-            reason="certificate.json: " + "; ".join(cert["problems"]),
-        )
+    problem = _certificate_problem(cert, pid)
+    if problem is not None:
+        state, why = problem
+        return _ev(found, kind, "proof", state=state, spec_sha256=sha, reason=why)
     certified = {
         str(c.get("id")): c.get("verdict")
         for c in (found.inputs.data("certificate") or {}).get("properties") or []
@@ -194,6 +185,24 @@ def _proof(found: _Found, pid: str, kind: EvidenceKind = "proof") -> Evidence:
     )
 
 
+_DIFFERS = "its verdicts differ from proof.json"
+
+
+def _certificate_problem(cert: Mapping[str, Any], pid: str) -> tuple[EvidenceState, str] | None:
+    """Why ``certificate.json`` does not vouch for ``pid`` (None when it does, or is absent)."""
+    if cert["status"] != "ok":
+        return None
+    if any("different text of the spec" in p for p in cert["problems"]):
+        return "stale", "certificate.json certifies another spec text"
+    other = [p for p in cert["problems"] if p != _DIFFERS]
+    if other:
+        return "failed", "certificate.json: " + "; ".join(other)
+    differs = [d for d in cert["disagreements"] if d.startswith(f"{pid}:")]
+    if differs:
+        return "failed", "certificate.json and proof.json disagree: " + "; ".join(differs)
+    return None
+
+
 def _recheck(found: _Found, pid: str) -> Evidence:
     absent = found.absent("recheck", "certify")
     if absent is not None:
@@ -211,6 +220,10 @@ def _recheck(found: _Found, pid: str) -> Evidence:
             spec_sha256=sha,
             reason="certify.json re-checked another certificate than certificate.json",
         )
+    problem = _certificate_problem(cert, pid)
+    if problem is not None:
+        state, why = problem
+        return _ev(found, "recheck", "certify", state=state, spec_sha256=sha, reason=why)
     trusted = art.untrusted_for(pid)
     if trusted:
         return _ev(

@@ -15,6 +15,10 @@ from medvla_safety.spec.compiled import Spec
 
 __all__ = ["assurance_section"]
 
+_CHECKS = ("proof", "recheck", "wf", "tests", "campaign", "trials")
+"""Evidence kinds that are checks: one failed, UNKNOWN or stale turns the summary red (missing
+evidence, fuzz coverage gaps and spec-strength shortfalls make it a warning)."""
+
 
 def assurance_section(
     found: ReportInputs, spec: Spec | None, tests_dir: Path | None
@@ -55,6 +59,15 @@ def assurance_section(
             )
         return rows
 
+    failed = sorted(
+        {
+            n.evidence.kind
+            for n in case.nodes
+            if n.evidence is not None
+            and n.evidence.kind in _CHECKS
+            and case.evidence_state(n.evidence) in ("failed", "unknown", "stale")
+        }
+    )
     root = case.by_id[case.root]
     strategies = []
     for sid in root.supported_by:
@@ -82,6 +95,7 @@ def assurance_section(
         "status": "ok",
         "top": case.status(case.root).value,
         "supported": case.supported,
+        "failed": failed,
         "top_text": root.text,
         "counts": case.counts(),
         "strategies": strategies,

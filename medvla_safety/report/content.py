@@ -30,7 +30,7 @@ from medvla_safety.report.provenance import (
     third_party,
 )
 from medvla_safety.report.spec_view import spec_view
-from medvla_safety.report.traceability import default_tests_dir, traceability
+from medvla_safety.report.traceability import default_tests_dir, project_path, traceability
 from medvla_safety.report.trials import trials_section
 from medvla_safety.spec.compiled import Spec
 from medvla_safety.spec.ref import SpecRef
@@ -222,9 +222,10 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
         rows.append(
             {
                 "what": "assurance case",
-                "state": "ok" if case["supported"] else "bad",
+                "state": "ok" if case["supported"] else "bad" if case["failed"] else "warn",
                 "text": f"top goal {case['top']}: {c['supported']} supported, "
-                f"{c['unsupported']} unsupported, {c['undeveloped']} undeveloped",
+                f"{c['unsupported']} unsupported, {c['undeveloped']} undeveloped"
+                + (f" (failed: {', '.join(case['failed'])})" if case["failed"] else ""),
             }
         )
     else:
@@ -335,7 +336,7 @@ def content_for(
             {"name": p.name, "path": p.path, "status": p.status, "error": p.error or ""}
             for p in found.parts.values()
         ],
-        "inputs_dir": str(found.root),
+        "inputs_dir": project_path(found.root),
         "generated": when.isoformat(timespec="seconds"),
         "platform": platform_summary(),
         "spec_source": source,

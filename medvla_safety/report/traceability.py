@@ -16,13 +16,34 @@ from medvla_safety.expr.nodes import Enabled, walk
 from medvla_safety.expr.reference import reads
 from medvla_safety.spec.compiled import Property, Spec
 
-__all__ = ["default_tests_dir", "find_tests", "related_atoms", "traceability"]
+__all__ = ["default_tests_dir", "find_tests", "project_path", "related_atoms", "traceability"]
+
+_PROJECT = Path(__file__).resolve().parent.parent.parent
 
 
 def default_tests_dir() -> Path | None:
     """The ``tests/`` folder next to the package, in a source checkout."""
-    candidate = Path(__file__).resolve().parent.parent.parent / "tests"
+    candidate = _PROJECT / "tests"
     return candidate if candidate.is_dir() else None
+
+
+def project_path(path: str | Path, project: Path | None = None) -> str:
+    """A path as a report prints it: never an absolute path of the machine it ran on.
+
+    Relative to the project (the checkout the package lives in), else to the working folder;
+    a path outside both is named by its last part only.
+
+    Example:
+        >>> project_path(Path(__file__).resolve().parent)
+        'medvla_safety/report'
+        >>> project_path("/somewhere/else/evidence")
+        'evidence (outside the project)'
+    """
+    p = Path(path).resolve()
+    for base in (project or _PROJECT, Path.cwd().resolve()):
+        if p.is_relative_to(base):
+            return p.relative_to(base).as_posix() or "."
+    return f"{p.name} (outside the project)"
 
 
 def _pattern(ident: str) -> re.Pattern[str]:
@@ -31,7 +52,7 @@ def _pattern(ident: str) -> re.Pattern[str]:
 
 
 def find_tests(
-    tests_dir: Path, ids: Iterable[str], exclude: Iterable[str] = ("report",)
+    tests_dir: Path, ids: Iterable[str], exclude: Iterable[str] = ("report", "assurance")
 ) -> dict[str, list[str]]:
     """The tests that mention each id: ``{id: ["tests/x/test_y.py::test_z", ...]}``.
 
@@ -41,7 +62,8 @@ def find_tests(
     Args:
         tests_dir: The tests folder.
         ids: The ids to look for.
-        exclude: Sub-folders of ``tests_dir`` not searched (the report's own tests).
+        exclude: Sub-folders of ``tests_dir`` not searched (the report's and the assurance
+            case's own tests, which name every property to test the matrix itself).
     """
     patterns = {i: _pattern(i) for i in ids}
     found: dict[str, list[str]] = {i: [] for i in patterns}
@@ -184,7 +206,7 @@ def traceability(
         "hazards": hazards,
         "untraced": untraced,
         "unaddressed": [h["id"] for h in hazards if not h["properties"]],
-        "tests_dir": str(tests_dir) if tests_dir is not None else None,
+        "tests_dir": project_path(tests_dir) if tests_dir is not None else None,
         "tests": tests,
         "proof_run": proof is not None or certificate is not None,
         "fuzz_run": fuzz is not None,

@@ -135,7 +135,8 @@ def test_html_shows_category_symbols_verdicts_and_plots(html: str) -> None:
     assert html.count('class="badge verdict-PROVED"') >= 15
     for plot in ("plot-success", "plot-alignment", "plot-functions"):
         assert f'id="{plot}"' in html
-    assert html.count("data:image/svg+xml;base64,") == 3
+    figures = 1 + html.count('class="assurance-strategy"')  # the GSN overview and strategies
+    assert html.count("data:image/svg+xml;base64,") == 3 + figures
 
 
 def test_html_embeds_the_representative_frames(html: str, complete_inputs: Path) -> None:

@@ -57,7 +57,7 @@ def test_partial_inputs_build_and_say_not_run(partial: Path, tmp_path: Path) -> 
     finally:
         doc.close()
     assert text.count("NOT RUN.") == len(MISSING)
-    assert "PROVED" in text and "10. Audit log" in text
+    assert "PROVED" in text and "11. Audit log" in text
     summary = {row["what"]: row["state"] for row in content["summary"]}
     assert summary["proof"] == "ok" and summary["audit log"] == "none"
 
