@@ -91,11 +91,9 @@ class _Found:
         file = self.inputs.file(path)
         return path, file.sha256 if file else ""
 
-    def absent(self, kind: EvidenceKind, part: str) -> Evidence | None:
-        """The evidence of a part that is missing or unreadable (None when it was read)."""
+    def absent(self, kind: EvidenceKind, part: str) -> Evidence:
+        """The evidence of a part that is missing or unreadable."""
         p = self.inputs.part(part)
-        if p.ok:
-            return None
         return Evidence(
             kind=kind,
             state="missing" if p.status == "missing" else "failed",
@@ -105,84 +103,27 @@ class _Found:
         )
 
 
-def _ev(found: _Found, kind: EvidenceKind, part: str, **fields: Any) -> Evidence:
-    path, sha = found.source(part)
-    return Evidence(kind=kind, source=path, sha256=sha, command=PARTS[part][1], **fields)
+class _Make:
+    """Evidence of one kind from one part of the folder, about the spec the part names."""
 
+    def __init__(self, found: _Found, kind: EvidenceKind, part: str, sha: str) -> None:
+        self.kind, self.part, self.sha = kind, part, sha
+        self.source, self.sha256 = found.source(part)
 
-def _proof(found: _Found, pid: str, kind: EvidenceKind = "proof") -> Evidence:
-    absent = found.absent(kind, "proof")
-    if absent is not None:
-        return absent
-    proof = found.inputs.proof()
-    assert proof is not None
-    sha = proof.spec.sha256
-    result = next((r for r in proof.results if r.id == pid), None)
-    if result is None:
-        return _ev(
-            found,
-            kind,
-            "proof",
-            state="missing",
-            spec_sha256=sha,
-            reason=f"proof.json has no verdict for {pid}",
+    def __call__(self, state: EvidenceState, text: str, **fields: Any) -> Evidence:
+        """``ok`` evidence with ``text`` as its summary, or evidence that does not count, why."""
+        return Evidence(
+            kind=self.kind,
+            state=state,
+            **{"summary" if state == "ok" else "reason": text},
+            **{
+                "source": self.source,
+                "sha256": self.sha256,
+                "spec_sha256": self.sha,
+                "command": PARTS[self.part][1],
+                **fields,
+            },
         )
-    if result.verdict is Verdict.REFUTED:
-        return _ev(
-            found,
-            kind,
-            "proof",
-            state="failed",
-            spec_sha256=sha,
-            reason=f"REFUTED: {result.message}",
-        )
-    if result.verdict is not Verdict.PROVED:
-        why = result.reason_unknown or result.message
-        return _ev(
-            found,
-            kind,
-            "proof",
-            state="unknown",
-            spec_sha256=sha,
-            reason=f"UNKNOWN (never taken as proved): {why}",
-        )
-    cert = found.certificate
-    if cert["status"] != "ok":
-        return _ev(
-            found,
-            kind,
-            "proof",
-            state="missing",
-            spec_sha256=sha,
-            reason="PROVED, but no certificate.json binds the verdict for the gate",
-        )
-    problem = _certificate_problem(cert, pid)
-    if problem is not None:
-        state, why = problem
-        return _ev(found, kind, "proof", state=state, spec_sha256=sha, reason=why)
-    certified = {
-        str(c.get("id")): c.get("verdict")
-        for c in (found.inputs.data("certificate") or {}).get("properties") or []
-    }
-    if certified.get(pid) != "PROVED":
-        return _ev(
-            found,
-            kind,
-            "proof",
-            state="failed",
-            spec_sha256=sha,
-            reason=f"certificate.json does not certify {pid} as PROVED",
-        )
-    how = result.message or "PROVED"
-    return Evidence(
-        kind=kind,
-        state="ok",
-        summary=f"Z3: {how}; certificate sha256 {cert['content_sha256'][:16]}…",
-        source=f"{found.source('proof')[0]}, {found.inputs.part('certificate').path}",
-        sha256=str(cert["content_sha256"]),
-        spec_sha256=sha,
-        command=PARTS["certificate"][1],
-    )
 
 
 _DIFFERS = "its verdicts differ from proof.json"
@@ -203,256 +144,186 @@ def _certificate_problem(cert: Mapping[str, Any], pid: str) -> tuple[EvidenceSta
     return None
 
 
-def _recheck(found: _Found, pid: str) -> Evidence:
-    absent = found.absent("recheck", "certify")
-    if absent is not None:
-        return absent
-    art = found.inputs.certify()
-    assert art is not None
-    sha = art.spec.sha256
+def _proof(found: _Found, pid: str, kind: EvidenceKind = "proof") -> Evidence:
+    proof = found.inputs.proof()
+    if proof is None:
+        return found.absent(kind, "proof")
+    make = _Make(found, kind, "proof", proof.spec.sha256)
+    result = next((r for r in proof.results if r.id == pid), None)
+    if result is None:
+        return make("missing", f"proof.json has no verdict for {pid}")
+    if result.verdict is Verdict.REFUTED:
+        return make("failed", f"REFUTED: {result.message}")
+    if result.verdict is not Verdict.PROVED:
+        why = result.reason_unknown or result.message
+        return make("unknown", f"UNKNOWN (never taken as proved): {why}")
     cert = found.certificate
-    if cert["status"] == "ok" and art.certificate_sha256 != cert["content_sha256"]:
-        return _ev(
-            found,
-            "recheck",
-            "certify",
-            state="stale",
-            spec_sha256=sha,
-            reason="certify.json re-checked another certificate than certificate.json",
-        )
+    if cert["status"] != "ok":
+        return make("missing", "PROVED, but no certificate.json binds the verdict for the gate")
     problem = _certificate_problem(cert, pid)
     if problem is not None:
-        state, why = problem
-        return _ev(found, "recheck", "certify", state=state, spec_sha256=sha, reason=why)
+        return make(*problem)
+    certified = {
+        str(c.get("id")): c.get("verdict")
+        for c in (found.inputs.data("certificate") or {}).get("properties") or []
+    }
+    if certified.get(pid) != "PROVED":
+        return make("failed", f"certificate.json does not certify {pid} as PROVED")
+    return make(
+        "ok",
+        f"Z3: {result.message or 'PROVED'}; certificate sha256 {cert['content_sha256'][:16]}…",
+        source=f"{make.source}, {found.inputs.part('certificate').path}",
+        sha256=str(cert["content_sha256"]),
+        command=PARTS["certificate"][1],
+    )
+
+
+def _recheck(found: _Found, pid: str) -> Evidence:
+    art = found.inputs.certify()
+    if art is None:
+        return found.absent("recheck", "certify")
+    make = _Make(found, "recheck", "certify", art.spec.sha256)
+    cert = found.certificate
+    if cert["status"] == "ok" and art.certificate_sha256 != cert["content_sha256"]:
+        return make("stale", "certify.json re-checked another certificate than certificate.json")
+    problem = _certificate_problem(cert, pid)
+    if problem is not None:
+        return make(*problem)
     trusted = art.untrusted_for(pid)
     if trusted:
-        return _ev(
-            found,
-            "recheck",
-            "certify",
-            state="failed",
-            spec_sha256=sha,
-            reason="trusted, not re-checked: " + "; ".join(trusted),
-        )
+        return make("failed", "trusted, not re-checked: " + "; ".join(trusted))
     obligations = art.for_property(pid)
     if not obligations:
-        return _ev(
-            found,
-            "recheck",
-            "certify",
-            state="missing",
-            spec_sha256=sha,
-            reason=f"certify.json has no obligation for {pid}",
-        )
+        return make("missing", f"certify.json has no obligation for {pid}")
     bad = [o for o in obligations if not o.ok]
     if bad:
-        listed = "; ".join(f"{o.id}: expected {o.expect}, cvc5 said {o.answer}" for o in bad)
-        return _ev(found, "recheck", "certify", state="failed", spec_sha256=sha, reason=listed)
-    return _ev(
-        found,
-        "recheck",
-        "certify",
-        state="ok",
-        spec_sha256=sha,
-        summary=f"{len(obligations)}/{len(obligations)} obligations re-checked by "
-        f"{art.solver or 'cvc5'}",
-    )
+        return make(
+            "failed", "; ".join(f"{o.id}: expected {o.expect}, cvc5 said {o.answer}" for o in bad)
+        )
+    n = len(obligations)
+    return make("ok", f"{n}/{n} obligations re-checked by {art.solver or 'cvc5'}")
 
 
 def _tests(found: _Found, pid: str) -> Evidence:
     tests = found.rows[pid]["tests"]
-    base = {"kind": "tests", "source": found.junit_source, "command": JUNIT[1]}
-    if tests is None:
-        return Evidence(state="missing", reason="no tests folder to search", **base)
-    if not tests:
-        return Evidence(state="missing", reason=f"no test names {pid}", **base)
-    if found.junit is None:
+    junit = found.junit
+
+    def make(state: EvidenceState, text: str) -> Evidence:
         return Evidence(
-            state="missing", reason=f"{len(tests)} tests name it; " + found.junit_problem, **base
+            kind="tests",
+            state=state,
+            **{"summary" if state == "ok" else "reason": text},
+            **{
+                "source": found.junit_source,
+                "command": JUNIT[1],
+                "sha256": junit.sha256 if junit is not None else "",
+            },
         )
-    outcomes = found.junit.outcomes(tests)
+
+    if tests is None:
+        return make("missing", "no tests folder to search")
+    if not tests:
+        return make("missing", f"no test names {pid}")
+    if junit is None:
+        return make("missing", f"{len(tests)} tests name it; " + found.junit_problem)
+    outcomes = junit.outcomes(tests)
     failed = [t for t, o in outcomes.items() if o == "failed"]
     if failed:
-        return Evidence(
-            state="failed",
-            reason=f"{len(failed)} failed: " + ", ".join(failed),
-            **base,
-            sha256=found.junit.sha256,
-        )
+        return make("failed", f"{len(failed)} failed: " + ", ".join(failed))
     open_ = [f"{t} ({o})" for t, o in outcomes.items() if o != "passed"]
     if open_:
-        return Evidence(
-            state="missing",
-            reason=f"{len(open_)} of {len(tests)} did not pass: " + ", ".join(open_),
-            sha256=found.junit.sha256,
-            **base,
-        )
-    return Evidence(
-        state="ok",
-        summary=f"{len(tests)} tests passed: "
-        + ", ".join(t.split("::")[-1] for t in tests[:3])
-        + (", …" if len(tests) > 3 else ""),
-        sha256=found.junit.sha256,
-        **base,
-    )
+        return make("missing", f"{len(open_)} of {len(tests)} did not pass: " + ", ".join(open_))
+    names = ", ".join(t.split("::")[-1] for t in tests[:3]) + (", …" if len(tests) > 3 else "")
+    return make("ok", f"{len(tests)} tests passed: {names}")
 
 
 def _fuzz_coverage(found: _Found, pid: str) -> Evidence:
-    absent = found.absent("fuzz", "fuzz")
-    if absent is not None:
-        return absent
     fuzz = found.inputs.fuzz()
-    assert fuzz is not None
-    sha = fuzz.spec.sha256
+    if fuzz is None:
+        return found.absent("fuzz", "fuzz")
+    make = _Make(found, "fuzz", "fuzz", fuzz.spec.sha256)
     if fuzz.gate_failed:
-        return _ev(
-            found,
-            "fuzz",
-            "fuzz",
-            state="failed",
-            spec_sha256=sha,
-            reason="the gate failed under fuzzing",
-        )
+        return make("failed", "the gate failed under fuzzing")
     row = found.rows[pid]
     atoms, uncovered = int(row["atoms"]), list(row["uncovered"])
     if uncovered:
-        return _ev(
-            found,
-            "fuzz",
-            "fuzz",
-            state="missing",
-            spec_sha256=sha,
-            reason=f"{len(uncovered)} of {atoms} guard conditions not seen both true "
-            "and false: " + "; ".join(uncovered),
+        return make(
+            "missing",
+            f"{len(uncovered)} of {atoms} guard conditions not seen both "
+            "true and false: " + "; ".join(uncovered),
         )
     decisions = fuzz.states.decisions if fuzz.states is not None else 0
-    return _ev(
-        found,
-        "fuzz",
-        "fuzz",
-        state="ok",
-        spec_sha256=sha,
-        summary=f"{atoms}/{atoms} guard conditions seen both ways ({decisions} fuzzed decisions)",
+    return make(
+        "ok", f"{atoms}/{atoms} guard conditions seen both ways ({decisions} fuzzed decisions)"
     )
 
 
 def _kills(found: _Found, pid: str) -> Evidence:
-    absent = found.absent("mutants", "mutation")
-    if absent is not None:
-        return absent
     mutation = found.inputs.mutation()
-    assert mutation is not None
-    sha = mutation.spec.sha256
-    row = found.rows[pid]
-    kills, sole, total = int(row["kills"] or 0), int(row["sole_kills"] or 0), len(mutation.results)
+    if mutation is None:
+        return found.absent("mutants", "mutation")
+    make = _Make(found, "mutants", "mutation", mutation.spec.sha256)
+    row, total = found.rows[pid], len(mutation.results)
+    kills, sole = int(row["kills"] or 0), int(row["sole_kills"] or 0)
     if not kills:
-        return _ev(
-            found,
-            "mutants",
-            "mutation",
-            state="missing",
-            spec_sha256=sha,
-            reason=f"kills none of the {total} spec mutants",
-        )
-    return _ev(
-        found,
-        "mutants",
-        "mutation",
-        state="ok",
-        spec_sha256=sha,
-        summary=f"kills {kills} of {total} spec mutants ({sole} alone)",
-    )
+        return make("missing", f"kills none of the {total} spec mutants")
+    return make("ok", f"kills {kills} of {total} spec mutants ({sole} alone)")
 
 
 def _strength(found: _Found) -> Evidence:
-    absent = found.absent("strength", "mutation")
-    if absent is not None:
-        return absent
     m = found.inputs.mutation()
-    assert m is not None
-    c, sha = m.counts, m.spec.sha256
+    if m is None:
+        return found.absent("strength", "mutation")
+    make = _Make(found, "strength", "mutation", m.spec.sha256)
+    c = m.counts
     seed = (m.model_extra or {}).get("seed")
     seeded = f", solver seed {seed}" if seed is not None else ", no solver seed recorded"
-    open_ = c.get("survived", 0) + c.get("unknown", 0)
     text = (
         f"{c.get('killed', 0)} killed, {c.get('survived', 0)} survived, "
         f"{c.get('unknown', 0)} undecided of {len(m.results)} mutants{seeded}"
     )
     if not c.get("killed", 0):
-        return _ev(
-            found,
-            "strength",
-            "mutation",
-            state="missing",
-            spec_sha256=sha,
-            reason="no mutant was judged: " + text,
-        )
-    if open_:
-        return _ev(found, "strength", "mutation", state="failed", spec_sha256=sha, reason=text)
-    return _ev(found, "strength", "mutation", state="ok", spec_sha256=sha, summary=text)
+        return make("missing", "no mutant was judged: " + text)
+    if c.get("survived", 0) + c.get("unknown", 0):
+        return make("failed", text)
+    return make("ok", text)
 
 
 def _campaign(found: _Found) -> Evidence:
-    absent = found.absent("campaign", "fuzz")
-    if absent is not None:
-        return absent
     fuzz = found.inputs.fuzz()
-    assert fuzz is not None
-    sha = fuzz.spec.sha256
+    if fuzz is None:
+        return found.absent("campaign", "fuzz")
+    make = _Make(found, "campaign", "fuzz", fuzz.spec.sha256)
     decisions = fuzz.states.decisions if fuzz.states is not None else 0
     episodes = fuzz.scenarios.episodes if fuzz.scenarios is not None else 0
     crashes = len(fuzz.scenarios.crashes) if fuzz.scenarios is not None else 0
     text = f"{decisions} fuzzed decisions, {episodes} scenario episodes, seed {fuzz.seed}"
     if fuzz.gate_failed:
-        return _ev(
-            found,
-            "campaign",
-            "fuzz",
-            state="failed",
-            spec_sha256=sha,
-            reason=f"the gate accepted an invalid state or executed an unsafe action ({text})",
+        return make(
+            "failed", f"the gate accepted an invalid state or executed an unsafe action ({text})"
         )
     if crashes:
-        return _ev(
-            found,
-            "campaign",
-            "fuzz",
-            state="failed",
-            spec_sha256=sha,
-            reason=f"{crashes} scenario episodes crashed ({text})",
-        )
+        return make("failed", f"{crashes} scenario episodes crashed ({text})")
     if not decisions and not episodes:
-        return _ev(
-            found,
-            "campaign",
-            "fuzz",
-            state="missing",
-            spec_sha256=sha,
-            reason="the campaign made no decision",
-        )
-    return _ev(
-        found, "campaign", "fuzz", state="ok", spec_sha256=sha, summary="the gate held: " + text
-    )
+        return make("missing", "the campaign made no decision")
+    return make("ok", "the gate held: " + text)
 
 
 def _trials(found: _Found) -> Evidence:
-    absent = found.absent("trials", "trials")
-    if absent is not None:
-        return absent
     t = found.inputs.trials()
-    assert t is not None
-    s, sha = t.summary, t.spec.sha256
+    if t is None:
+        return found.absent("trials", "trials")
+    make = _Make(found, "trials", "trials", t.spec.sha256)
+    s = t.summary
     text = (
         f"{s.successes}/{s.trials} succeeded, {s.unsafe_insertions} unsafe insertions, "
         f"{s.unsafe_executions} unsafe executions, {s.estops} E_STOPs, seed {t.protocol.seed}"
     )
     if t.unsafe:
-        return _ev(found, "trials", "trials", state="failed", spec_sha256=sha, reason=text)
+        return make("failed", text)
     if not s.trials:
-        return _ev(
-            found, "trials", "trials", state="missing", spec_sha256=sha, reason="no trial was run"
-        )
-    return _ev(found, "trials", "trials", state="ok", spec_sha256=sha, summary=text)
+        return make("missing", "no trial was run")
+    return make("ok", text)
 
 
 class _Nodes:

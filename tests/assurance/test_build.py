@@ -13,6 +13,13 @@ from tests.assurance.conftest import junit_xml, read, write
 PROP = "insert-only-when-truly-aligned"
 
 
+def restamp(path: Path) -> None:
+    """Make an evidence file name another spec text."""
+    doc = read(path)
+    doc["spec"]["sha256"] = "f" * 64
+    write(path, doc)
+
+
 def test_full_evidence_supports_the_top_goal(spec: Spec, evidence: Path, tests_dir: Path) -> None:
     case = build_case(spec, evidence, tests_dir=tests_dir)
     assert case.supported, [(n.id, case.why(n.id)) for n in case.gaps()]
@@ -76,9 +83,7 @@ def test_a_proof_that_is_not_proved_never_supports(
 def test_evidence_for_another_spec_text_is_stale(
     spec: Spec, evidence: Path, tests_dir: Path
 ) -> None:
-    trials = read(evidence / "trials.json")
-    trials["spec"]["sha256"] = "f" * 64
-    write(evidence / "trials.json", trials)
+    restamp(evidence / "trials.json")
     case = build_case(spec, evidence, tests_dir=tests_dir)
     assert case.status("G-trials") is Status.UNDEVELOPED
     assert case.why("G-trials").startswith("stale")
@@ -88,9 +93,7 @@ def test_evidence_for_another_spec_text_is_stale(
 def test_a_certificate_for_another_spec_text_makes_every_proof_stale(
     spec: Spec, evidence: Path, tests_dir: Path
 ) -> None:
-    cert = read(evidence / "certificate.json")
-    cert["spec"]["sha256"] = "f" * 64
-    write(evidence / "certificate.json", cert)
+    restamp(evidence / "certificate.json")
     case = build_case(spec, evidence, tests_dir=tests_dir)
     assert case.why(f"G-{PROP}-proof").startswith("stale")
     # and the re-check was of another certificate than this one
