@@ -45,7 +45,7 @@ from medvla_safety.spec.compiled import Spec
 
 __all__ = ["CLAUSES", "JUNIT", "build_case"]
 
-JUNIT = ("junit.xml", "pytest --junitxml=junit.xml (or pass the report with --junit)")
+JUNIT = ("junit.xml", "pytest --junitxml=junit.xml, or pass a report with --junit")
 """Where the test outcomes are looked for in the evidence folder, and what makes them."""
 
 CLAUSES: Mapping[str, str] = {
@@ -225,7 +225,8 @@ def _tests(found: _Found, pid: str) -> Evidence:
     if not tests:
         return make("missing", f"no test names {pid}")
     if junit is None:
-        return make("missing", f"{len(tests)} tests name it; " + found.junit_problem)
+        named = "1 test names it" if len(tests) == 1 else f"{len(tests)} tests name it"
+        return make("missing", f"{named}; " + found.junit_problem)
     outcomes = junit.outcomes(tests)
     failed = [t for t, o in outcomes.items() if o == "failed"]
     if failed:
@@ -234,7 +235,7 @@ def _tests(found: _Found, pid: str) -> Evidence:
     if open_:
         return make("missing", f"{len(open_)} of {len(tests)} did not pass: " + ", ".join(open_))
     names = ", ".join(t.split("::")[-1] for t in tests[:3]) + (", …" if len(tests) > 3 else "")
-    return make("ok", f"{len(tests)} tests passed: {names}")
+    return make("ok", f"{len(tests)} passed: {names}")
 
 
 def _fuzz_coverage(found: _Found, pid: str) -> Evidence:

@@ -39,7 +39,8 @@ def demo(
     (100 trials, 6 rounds) with the scripted expert through the verified gate, recording an
     audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
     scenarios); 4. measure the spec's mutation score; 4b. train a small learned proposer and
-    run it through the gate (--no-learned skips it); 5. write the HTML and PDF report.
+    run it through the gate (--no-learned skips it); 5. write the GSN assurance case and the
+    HTML and PDF report.
     """
     import os
     import time
@@ -66,6 +67,18 @@ def demo(
     if report.exit_code != 0:
         out.print("[red]the spec is not proved; the gate refuses it, so nothing more runs[/]")
         raise typer.Exit(report.exit_code)
+    try:  # the second solver's re-check, for the assurance case (needs the certify extra)
+        from medvla_safety.certify import certify
+        from medvla_safety.certify.artefact import CertifyArtefact
+
+        recheck = certify(cert, loaded)
+        write_json(
+            output / "certify.json",
+            CertifyArtefact.from_result(recheck, cert).model_dump(mode="json"),
+        )
+        out.print(recheck.summary(), markup=False)
+    except MedVLAError as exc:
+        out.print(f"no cvc5 re-check: {exc}", markup=False)
 
     out.rule(f"2. {trials} closed-loop trials through the verified gate ({plant} plant)")
     audit = output / "audit.jsonl"
@@ -117,7 +130,15 @@ def demo(
 
         learned_demo(output, spec=loaded, certificate=cert, seed=seed, plant=plant, say=out.print)
 
-    out.rule("5. the safety report")
+    out.rule("5. the assurance case and the safety report")
+    from medvla_safety.assurance import build_case
+    from medvla_safety.assurance.gsn2x import dump_gsn2x
+
+    case = build_case(loaded, output)
+    (output / "assurance.gsn.yaml").write_text(dump_gsn2x(case), encoding="utf-8")
+    out.print(
+        f"assurance case: top goal {case.status(case.root).value} ({output}/assurance.gsn.yaml)"
+    )
     try:
         html, pdf = report_command(output, output / "report", spec, ("html", "pdf"))
         out.print(f"report: {html} and {pdf}")
