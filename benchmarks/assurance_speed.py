@@ -67,13 +67,26 @@ def main() -> None:
         make_evidence(folder)
     found = read_inputs(folder)
     tests = default_tests_dir()
-    t_base = median(
-        lambda: traceability(spec, found.data("proof"), found.data("certificate"),
-                             found.data("mutation"), found.data("fuzz"), tests),
-        args.repeat,
-    )  # fmt: skip
+    base: list[float] = []
+    built: list[float] = []
+    build_case(spec, found)  # warm: the tests' sources are read and parsed once by the OS cache
+    for _ in range(args.repeat):  # interleaved, so load on a shared machine hits both alike
+        base.append(
+            median(
+                lambda: traceability(
+                    spec,
+                    found.data("proof"),
+                    found.data("certificate"),
+                    found.data("mutation"),
+                    found.data("fuzz"),
+                    tests,
+                ),
+                1,
+            )
+        )
+        built.append(median(lambda: build_case(spec, found), 1))
+    t_base, t_case = statistics.median(base), statistics.median(built)
     t_read = median(lambda: read_inputs(folder), args.repeat)
-    t_case = median(lambda: build_case(spec, found), args.repeat)
     case = build_case(spec, found)
     t_yaml = median(lambda: dump_gsn2x(case), args.repeat)
     strategies = case.by_id[case.root].supported_by
