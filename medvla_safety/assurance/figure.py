@@ -70,6 +70,14 @@ class _Canvas:
                 f'font-size="{font:.1f}" text-anchor="middle"{weight}>{escape(line)}</text>'
             )
 
+    def text_left(self, x: float, top: float, lines: list[str], font: float) -> None:
+        """Left-aligned small text (what a solution stands for, beside its circle)."""
+        for i, line in enumerate(lines):
+            self.parts.append(
+                f'<text x="{x:.1f}" y="{top + (i + 1) * font * 1.2 - 2:.1f}" '
+                f'font-size="{font:.1f}" fill="#333">{escape(line)}</text>'
+            )
+
     def edge(self, x1: float, y1: float, x2: float, y2: float, context: bool = False) -> None:
         marker = "ctx" if context else "sup"
         self.parts.append(
@@ -237,7 +245,7 @@ def strategy_svg(case: AssuranceCase, strategy_id: str) -> str:
     c = _Canvas()
     s = case.by_id[strategy_id]
     goals = list(case.children(strategy_id))
-    col, gap = 200.0, 14.0
+    col, gap = 290.0, 14.0
     width = max(len(goals), 1) * (col + gap)
     sw = min(360.0, width - 10)
     sx = (width - sw) / 2
@@ -280,9 +288,11 @@ def strategy_svg(case: AssuranceCase, strategy_id: str) -> str:
             for sn in case.children(ev_goal.id):
                 if case.status(sn.id) is Status.SUPPORTED:
                     c.edge(x + 16 + bw, y + 16, x + 16 + bw + 14, y + 16)
-                    c.node(
-                        sn, Status.SUPPORTED.value, x + 16 + bw + 14, y, 36, 32, "Sn", "", font=8
-                    )
+                    sx = x + 16 + bw + 14
+                    c.node(sn, Status.SUPPORTED.value, sx, y, 36, 32, "Sn", "", font=8)
+                    assert sn.evidence is not None
+                    lines = _wrap(sn.evidence.summary, col - (sx - x) - 44, 7.0, 3)
+                    c.text_left(sx + 40, y + 16 - len(lines) * 4.2, lines, 7.0)
             y += bh + (26 if body else 12)
     return c.svg(f"Assurance case: {strategy_id}")
 
