@@ -29,9 +29,12 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from medvla_safety.assurance.junit import JunitReport, read_junit
 from medvla_safety.assurance.model import (
     AssuranceCase,
+    AssuranceError,
     Evidence,
     EvidenceKind,
     EvidenceState,
@@ -334,8 +337,11 @@ class _Nodes:
         self.nodes: dict[str, Node] = {}
 
     def add(self, node: Node) -> str:
-        if node.id not in self.nodes:
-            self.nodes[node.id] = node
+        if node.id in self.nodes:  # two names (hazards, properties) that make one node id
+            raise AssuranceError(
+                f"the case is no well-formed argument: two elements would be {node.id}"
+            )
+        self.nodes[node.id] = node
         return node.id
 
     def claim(self, gid: str, text: str, evidence: Evidence, clause: str = "") -> str:
@@ -437,7 +443,7 @@ def build_case(
     found = _read(spec, inputs, tests, junit)
     out = _Nodes()
     hazards = list(spec.hazards)
-    span = f"{hazards[0]}–{hazards[-1]}" if len(hazards) > 1 else "".join(hazards)
+    span = f"{hazards[0]}–{hazards[-1]}" if len(hazards) > 1 else "".join(hazards) or "(none)"
     top_context = (
         out.add(
             Node(
@@ -555,6 +561,17 @@ def build_case(
                 )
             )
         )
+    if not hazards:  # nothing to argue over is not an argument: fail closed
+        strategies.append(
+            out.add(
+                Node(
+                    id="S-hazards",
+                    type="Strategy",
+                    text="Argue over the identified hazards: the spec identifies none",
+                    clause=CLAUSES["hazard"],
+                )
+            )
+        )
     wf_goals = []
     for wf in _WF:
         gid = f"G-{_slug(wf)}"
@@ -632,10 +649,14 @@ def build_case(
     )
     nodes = [out.nodes["G-top"], *(n for i, n in out.nodes.items() if i != "G-top")]
     when = (generated or datetime.now(UTC)).astimezone(UTC)
-    return AssuranceCase(
-        spec=spec.ref,
-        root="G-top",
-        nodes=tuple(nodes),
-        generated=when.isoformat(timespec="seconds"),
-        seconds=time.perf_counter() - start,
-    )
+    try:
+        return AssuranceCase(
+            spec=spec.ref,
+            root="G-top",
+            nodes=tuple(nodes),
+            generated=when.isoformat(timespec="seconds"),
+            seconds=time.perf_counter() - start,
+        )
+    except ValidationError as exc:  # e.g. two hazard ids that make the same node id
+        first = exc.errors()[0]
+        raise AssuranceError(f"the case is no well-formed argument: {first.get('msg')}") from None

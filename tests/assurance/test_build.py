@@ -181,3 +181,27 @@ def test_a_hazard_without_a_risk_control_is_an_undeveloped_strategy(
     assert case.status("S-H8") is Status.UNDEVELOPED
     assert "none is traced" in case.by_id["S-H8"].text
     assert case.by_id["G-top"].text.startswith("The hazards H1–H8")
+
+
+def test_a_spec_that_names_no_hazard_is_no_supported_case(
+    spec_doc: dict[str, object], tmp_path: Path
+) -> None:
+    from medvla_safety.spec import load_spec
+
+    spec_doc.pop("hazards")
+    case = build_case(load_spec(spec_doc), tmp_path, tests_dir=tmp_path)
+    assert case.status("S-hazards") is Status.UNDEVELOPED
+    assert "(none)" in case.by_id["G-top"].text and not case.supported
+
+
+def test_hazard_ids_that_make_one_node_id_are_an_error(
+    spec_doc: dict[str, object], tmp_path: Path
+) -> None:
+    from medvla_safety.spec import load_spec
+
+    hazards = spec_doc["hazards"]
+    assert isinstance(hazards, dict)
+    hazards["H 1"] = "the same node id as H-1"
+    hazards["H-1"] = "a second"
+    with pytest.raises(AssuranceError, match="no well-formed argument"):
+        build_case(load_spec(spec_doc), tmp_path, tests_dir=tmp_path)
