@@ -435,7 +435,7 @@ def build_case(
         >>> from medvla_safety.spec import load_spec
         >>> case = build_case(load_spec("electrode-implantation-v1"), tempfile.mkdtemp())
         >>> case.status("G-top").value, case.supported
-        ('undeveloped', False)
+        ('unsupported', False)
     """
     start = time.perf_counter()
     inputs = evidence if isinstance(evidence, ReportInputs) else read_inputs(evidence)
