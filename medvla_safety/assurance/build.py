@@ -86,7 +86,6 @@ class _Found:
     junit: JunitReport | None
     junit_problem: str
     junit_source: str
-    tests_searched: bool
 
     def source(self, part: str) -> tuple[str, str]:
         """(path relative to the evidence folder, sha256 of the file) of one part."""
@@ -400,7 +399,6 @@ def _read(spec: Spec, inputs: ReportInputs, tests_dir: Path | None, junit: Path 
         report,
         problem,
         source,
-        tests_dir is not None,
     )
 
 

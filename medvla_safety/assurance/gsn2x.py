@@ -22,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from medvla_safety.assurance.model import AssuranceCase, Status, _type_of
+from medvla_safety.assurance.model import AssuranceCase, AssuranceError, Status, gsn_type
 
 __all__ = ["GSN2X_VERSION", "check_gsn2x", "dump_gsn2x", "to_gsn2x"]
 
@@ -89,14 +89,22 @@ def to_gsn2x(case: AssuranceCase) -> dict[str, Any]:
 
 
 def dump_gsn2x(case: AssuranceCase) -> str:
-    """The case as gsn2x YAML text."""
+    """The case as gsn2x YAML text, checked as gsn2x would check it first.
+
+    Raises:
+        AssuranceError: When the document would not pass gsn2x's checks (never written).
+    """
+    doc = to_gsn2x(case)
+    problems = check_gsn2x(doc)
+    if problems:
+        raise AssuranceError("the gsn2x document would be refused: " + "; ".join(problems))
     header = (
         f"# Assurance case (GSN) for {case.spec.id} {case.spec.version}, "
         f"sha256 {case.spec.sha256}\n"
         f"# The YAML format of gsn2x {GSN2X_VERSION}: gsn2x -l status -l evidence FILE\n"
     )
     return header + yaml.safe_dump(
-        to_gsn2x(case), sort_keys=False, allow_unicode=True, width=100, default_flow_style=False
+        doc, sort_keys=False, allow_unicode=True, width=100, default_flow_style=False
     )
 
 
@@ -122,7 +130,7 @@ def check_gsn2x(doc: Mapping[str, Any]) -> list[str]:
     """
     problems: list[str] = []
     nodes = {k: v for k, v in doc.items() if k != "module"}
-    types: dict[str, str | None] = {k: _type_of(k) for k in nodes}
+    types: dict[str, str | None] = {k: gsn_type(k) for k in nodes}
     supported: dict[str, list[str]] = {}
     context: dict[str, list[str]] = {}
     for eid, entry in nodes.items():

@@ -48,6 +48,7 @@ __all__ = [
     "Node",
     "NodeType",
     "Status",
+    "gsn_type",
 ]
 
 EvidenceState = Literal["ok", "missing", "failed", "unknown", "stale"]
@@ -142,7 +143,7 @@ class Node(BaseModel):
     @model_validator(mode="after")
     def _shape(self) -> Node:
         prefix = PREFIXES[self.type]
-        if not self.id.startswith(prefix) or _type_of(self.id) != self.type:
+        if not self.id.startswith(prefix) or gsn_type(self.id) != self.type:
             raise ValueError(f"{self.id}: a {self.type} id must start with {prefix!r}")
         if self.type not in _CLAIMS and (self.supported_by or self.in_context_of):
             raise ValueError(f"{self.id}: a {self.type} has no supportedBy or inContextOf")
@@ -156,7 +157,7 @@ class Node(BaseModel):
         return self
 
 
-def _type_of(node_id: str) -> str | None:
+def gsn_type(node_id: str) -> str | None:
     """The type gsn2x (4.3) reads from an id's prefix (Sn before S, CG/CSn are counter nodes)."""
     if node_id.startswith(("CG", "CSn")):
         return None
