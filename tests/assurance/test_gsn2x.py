@@ -118,3 +118,20 @@ def test_an_unreachable_element_is_found() -> None:
     problems = check_gsn2x(doc)
     assert any("C04" in p for p in problems)
     assert any(p.startswith("C08") and "G5" in p and "G6" in p for p in problems)
+
+
+def test_a_document_gsn2x_would_refuse_is_never_written() -> None:
+    from medvla_safety.assurance import AssuranceCase, AssuranceError, Evidence, Node
+    from medvla_safety.spec.ref import SpecRef
+
+    ok = Evidence(kind="proof", state="ok", summary="PROVED")
+    case = AssuranceCase(
+        spec=SpecRef(id="x-v1", version="1", sha256="a" * 64),
+        root="G1",
+        nodes=(
+            Node(id="G1", type="Goal", text="   ", supported_by=("Sn1",)),
+            Node(id="Sn1", type="Solution", text="proof", evidence=ok),
+        ),
+    )
+    with pytest.raises(AssuranceError, match="G1: no text"):
+        dump_gsn2x(case)
