@@ -258,12 +258,14 @@ def strategy_svg(case: AssuranceCase, strategy_id: str) -> str:
     for i, g in enumerate(goals):
         x = i * (col + gap) + 5
         c.edge(sx + sw / 2, 60, x + col / 2, top)
-        c.node(g, case.status(g.id).value, x, top, col, 84, g.id, g.text, font=9)
-        y = top + 84 + 12
+        undeveloped = case.status(g.id) is Status.UNDEVELOPED
+        text = f"{g.text}. {_label(case, g, 160)}" if undeveloped else g.text
+        gh = c.node(g, case.status(g.id).value, x, top, col, 84, g.id, text, font=9, grow=True)
+        y = top + gh + (26 if undeveloped else 12)
         if g.in_context_of:
             a = case.by_id[g.in_context_of[0]]
             many = len(g.in_context_of) > 1
-            c.line([(x + col - 40, top + 84), (x + col - 40, y)], arrow=True, context=True)
+            c.line([(x + col - 40, top + gh), (x + col - 40, y)], arrow=True, context=True)
             c.node(
                 a,
                 "context",
@@ -280,7 +282,13 @@ def strategy_svg(case: AssuranceCase, strategy_id: str) -> str:
         bus = x + 8
         for ev_goal in case.children(g.id):
             status = case.status(ev_goal.id).value
-            c.line([(bus, top + 84), (bus, y + 16), (x + 16, y + 16)], arrow=True)
+            if ev_goal.type == "Solution":  # the goal rests on a solution directly
+                if status == Status.SUPPORTED.value:
+                    c.line([(bus, top + gh), (bus, y + 16), (x + 16, y + 16)], arrow=True)
+                    _solution(c, ev_goal, x + 16, y, x + col)
+                    y += 44
+                continue
+            c.line([(bus, top + gh), (bus, y + 16), (x + 16, y + 16)], arrow=True)
             label = ev_goal.id.removeprefix(g.id + "-")
             body = "" if status == Status.SUPPORTED.value else _label(case, ev_goal)
             bw = 118.0
@@ -288,13 +296,17 @@ def strategy_svg(case: AssuranceCase, strategy_id: str) -> str:
             for sn in case.children(ev_goal.id):
                 if case.status(sn.id) is Status.SUPPORTED:
                     c.edge(x + 16 + bw, y + 16, x + 16 + bw + 14, y + 16)
-                    sx = x + 16 + bw + 14
-                    c.node(sn, Status.SUPPORTED.value, sx, y, 36, 32, "Sn", "", font=8)
-                    assert sn.evidence is not None
-                    lines = _wrap(sn.evidence.summary, col - (sx - x) - 44, 7.0, 3)
-                    c.text_left(sx + 40, y + 16 - len(lines) * 4.2, lines, 7.0)
+                    _solution(c, sn, x + 16 + bw + 14, y, x + col)
             y += bh + (26 if body else 12)
     return c.svg(f"Assurance case: {strategy_id}")
+
+
+def _solution(c: _Canvas, sn: Node, x: float, y: float, right: float) -> None:
+    """A supported solution: its circle, and what it stands for beside it."""
+    assert sn.evidence is not None
+    c.node(sn, Status.SUPPORTED.value, x, y, 36, 32, "Sn", "", font=8)
+    lines = _wrap(sn.evidence.summary, right - x - 44, 7.0, 3)
+    c.text_left(x + 40, y + 16 - len(lines) * 4.2, lines, 7.0)
 
 
 def data_uri(svg: str) -> str:
