@@ -55,3 +55,17 @@ def test_every_strategy_draws_all_its_goals_and_evidence(
     assert not re.search(r'class="[^"]*undeveloped', svg)
     uri = data_uri(svg)
     assert base64.b64decode(uri.split(",", 1)[1]).decode() == svg
+
+
+def test_every_edge_from_a_strategy_starts_at_the_strategy(
+    spec: Spec, evidence: Path, tests_dir: Path
+) -> None:
+    case = build_case(spec, evidence, tests_dir=tests_dir)
+    for sid in ("S-H4", "S-spec", "S-operation"):
+        root = ET.fromstring(strategy_svg(case, sid))
+        starts = {line.get("x1") for line in root.iter(f"{NS}line") if line.get("y1") == "60.0"}
+        assert len(starts) == 1, (sid, starts)  # one point: the strategy's bottom centre
+    (evidence / "mutation.json").unlink()
+    case = build_case(spec, evidence, tests_dir=tests_dir)
+    drawn = groups(strategy_svg(case, "S-spec"))
+    assert "not found" in "".join(drawn["G-strength"].itertext())  # why, in its box
