@@ -68,4 +68,4 @@ def test_every_edge_from_a_strategy_starts_at_the_strategy(
     (evidence / "mutation.json").unlink()
     case = build_case(spec, evidence, tests_dir=tests_dir)
     drawn = groups(strategy_svg(case, "S-spec"))
-    assert "not found" in "".join(drawn["G-strength"].itertext())  # why, in its box
+    assert "mutation.json" in "".join(drawn["G-strength"].itertext())  # why, in its box
