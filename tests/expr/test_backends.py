@@ -117,3 +117,21 @@ def test_z3_terms_keep_the_expression_type(text: str, expected: object) -> None:
     sort = to_z3(expr, terms, enums).sort()
     want = {Kind.INT: z3.IntSort(), Kind.REAL: z3.RealSort(), Kind.BOOL: z3.BoolSort()}
     assert sort == want.get(expr.type.kind, sort)
+
+
+def test_a_quoted_name_with_no_enum_to_belong_to_is_a_spec_error() -> None:
+    """check._typed: an enum member typed with nothing expected is an error, not a crash."""
+    from medvla_safety.errors import SpecError
+
+    for text in ("'aligning'", "if ok then 'x' else 'y'"):
+        with pytest.raises(SpecError, match="nothing here says which enum"):
+            typed(text)
+
+
+def test_an_expression_that_is_not_text_is_a_spec_error() -> None:
+    """parse.parse: a number where an expression belongs is a clear error."""
+    from medvla_safety.errors import SpecError
+    from medvla_safety.expr.parse import parse
+
+    with pytest.raises(SpecError, match="an expression must be text, not int"):
+        parse(5)  # type: ignore[arg-type]
