@@ -198,9 +198,33 @@ def test_the_default_hooks_log_every_step(spec: Any, caplog: pytest.LogCaptureFi
         ('{"think": "t", "answer": "a", "function": "INSERT", "extra": 1}', "unexpected-key"),
         ("<think>a</think>junk<answer>b</answer><function>INSERT</function>", "stray-text"),
         ("<think>a</think><answer>b</answer>junk<function>INSERT</function>", "stray-text"),
+        ("<think>a</think><answer>b</answer><function></function>", "empty-function"),
     ],
 )
 def test_each_malformed_output_has_its_code_at_the_gate(spec: Any, raw: str, code: str) -> None:
     """proposal._parse_json / _parse_triplet: the reason codes, and every gap between tags."""
     d = _gate(spec).check(ready_state(timestamp=NOW), raw)
     assert not d.allowed and [(r.check, r.code) for r in d.reasons] == [("action-space", code)]
+
+
+def test_an_exception_inside_the_gate_is_an_internal_rejection(
+    spec: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Gate.check: the ``exception`` code of check ``internal``, and the halt it runs."""
+    gate = _gate(spec)
+
+    def broken(state: Any) -> bool:
+        raise ZeroDivisionError("a guard that fails")
+
+    monkeypatch.setitem(gate._rt.guards, "INSERT", broken)
+    d = gate.check(ready_state(timestamp=NOW), triplet("INSERT"))
+    assert not d.allowed and [(r.check, r.code) for r in d.reasons] == [("internal", "exception")]
+    assert "ZeroDivisionError: a guard that fails" in d.reasons[0].message
+    assert d.halt and gate.latched
+
+
+def test_an_int_for_a_real_is_judged_against_the_exact_bounds(spec: Any) -> None:
+    """StateValidator.real_bounds: an int given for a real variable."""
+    assert _gate(spec).check(ready_state(timestamp=NOW, err_x_um=1), triplet("INSERT")).allowed
+    d = _gate(spec).check(ready_state(timestamp=NOW, err_x_um=501), triplet("INSERT"))
+    assert [r.code for r in d.reasons] == ["out-of-domain"] and "err_x_um" in d.reasons[0].message
