@@ -597,7 +597,8 @@ def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Rep
         key: The log's key (required for a signed log).
 
     Returns:
-        What was cut, or None when the log has no torn tail (it is left as it is).
+        What was cut, or None when the log is intact, or only lacks the closing checkpoint
+        of a crashed signed writer (it is left as it is).
 
     Raises:
         AuditError: The log cannot be read or locked (a writer has it open), or it has a
@@ -612,17 +613,17 @@ def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Rep
     try:
         with open(path, "rb") as fh:
             data = fh.read()
-        if not data or data.endswith(b"\n"):
-            return None
         at = data.rfind(b"\n") + 1
         whole = [line + b"\n" for line in data[:at].split(b"\n")[:-1]]
-        found = verify_lines([*whole, data[at:]], key=checked)
-        problem = found.problem
+        torn = data[at:]
+        problem = verify_lines([*whole, torn] if torn else whole, key=checked).problem
+        if not torn and (problem is None or problem.kind == "truncated"):
+            return None  # nothing torn (a crashed signed log has no closing checkpoint)
         if problem is None or problem.kind != "torn" or problem.line != len(whole) + 1:
             what = "no problem" if problem is None else f"{problem.kind} at line {problem.line}"
             raise AuditError(
-                f"audit log {path} is not only torn at its end ({what}): nothing was cut; "
-                "inspect it with 'medvla-safety audit verify'"
+                f"audit log {path} has a problem other than a torn last record ({what}): "
+                "nothing was cut; inspect it with 'medvla-safety audit verify'"
             )
         prev, last_seq = GENESIS, 0
         if whole:
@@ -633,7 +634,6 @@ def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Rep
             prev = str(last["hash"])
             seq = last.get("seq", last.get("last_seq", 0))
             last_seq = seq if type(seq) is int else 0
-        torn = data[at:]
         record = seal(
             {
                 "v": RECORD_VERSION,

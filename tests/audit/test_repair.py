@@ -86,9 +86,15 @@ def test_repair_refuses_a_log_with_another_problem(tmp_path: Path) -> None:
     p.write_bytes(b"".join(lines))
     tear(p)
     data = p.read_bytes()
-    with pytest.raises(AuditError, match=r"not only torn.*altered at line 2"):
+    with pytest.raises(AuditError, match=r"other than a torn last record.*altered at line 2"):
         repair_log(p)
     assert p.read_bytes() == data  # nothing was cut
+    q = tmp_path / "b.jsonl"
+    write_log(q)
+    with q.open("ab") as fh:
+        fh.write(b"not a record\n")  # a whole last line, but not a record: not a crash's
+    with pytest.raises(AuditError, match="malformed at line 6"):
+        repair_log(q)
 
 
 def test_repair_refuses_while_a_writer_has_the_log(tmp_path: Path) -> None:
@@ -109,6 +115,11 @@ def test_a_signed_log_is_repaired_only_with_its_key(tmp_path: Path) -> None:
         repair_log(p)
     with pytest.raises(AuditError, match="forged at line 1"):
         repair_log(p, key=b"x" * 32)
+    whole = p.read_bytes()
+    crashed = tmp_path / "crashed.jsonl"  # a signed writer that crashed between records
+    crashed.write_bytes(whole[: whole.rindex(b"\n", 0, len(whole) - 31) + 1])
+    assert verify_log(crashed, key=KEY).problem.kind == "truncated"  # type: ignore[union-attr]
+    assert repair_log(crashed, key=KEY) is None
     done = repair_log(p, key=KEY)
     assert done is not None and "mac" in done.record
     # the repaired log is signed up to the repair; its next writer closes it
