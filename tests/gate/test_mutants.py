@@ -199,6 +199,7 @@ def test_the_default_hooks_log_every_step(spec: Any, caplog: pytest.LogCaptureFi
         ("<think>a</think>junk<answer>b</answer><function>INSERT</function>", "stray-text"),
         ("<think>a</think><answer>b</answer>junk<function>INSERT</function>", "stray-text"),
         ("<think>a</think><answer>b</answer><function></function>", "empty-function"),
+        ("<Think>a</Think><answer>b</answer><function>INSERT</function>", "malformed-tag"),
     ],
 )
 def test_each_malformed_output_has_its_code_at_the_gate(spec: Any, raw: str, code: str) -> None:
@@ -228,3 +229,24 @@ def test_an_int_for_a_real_is_judged_against_the_exact_bounds(spec: Any) -> None
     assert _gate(spec).check(ready_state(timestamp=NOW, err_x_um=1), triplet("INSERT")).allowed
     d = _gate(spec).check(ready_state(timestamp=NOW, err_x_um=501), triplet("INSERT"))
     assert [r.code for r in d.reasons] == ["out-of-domain"] and "err_x_um" in d.reasons[0].message
+
+
+def test_a_mapping_with_too_many_items_is_an_extra_field_rejection(spec: Any) -> None:
+    """StateValidator.snapshot: a mapping (not a dict) is read at most fields + 3 items far."""
+    from collections.abc import Iterator, Mapping
+
+    class Huge(Mapping[str, Any]):
+        def __init__(self) -> None:
+            self.base = {**ready_state(timestamp=NOW), **{f"x{i}": 0 for i in range(1000)}}
+
+        def __getitem__(self, key: str) -> Any:
+            return self.base[key]
+
+        def __iter__(self) -> Iterator[str]:
+            return iter(self.base)
+
+        def __len__(self) -> int:
+            return len(self.base)
+
+    d = _gate(spec).check(Huge(), triplet("INSERT"))
+    assert not d.allowed and [(r.check, r.code) for r in d.reasons] == [("state", "extra-field")]
