@@ -29,7 +29,8 @@ from policy.stack import prepare
 prepare()  # before torch loads triton (see policy.stack)
 
 try:
-    from transformers import AutoProcessor, Qwen2_5_VLConfig, Qwen3VLConfig
+    from transformers import AutoProcessor, InternVLConfig, Qwen2_5_VLConfig, Qwen3VLConfig
+    from transformers.models.internvl.processing_internvl import InternVLProcessor
     from transformers.models.qwen3_vl.processing_qwen3_vl import Qwen3VLProcessor
     from transformers.processing_utils import ProcessorMixin
 
@@ -41,6 +42,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 __all__ = [
     "IMAGE_ONLY_MODEL_TYPES",
+    "InternVLImageOnlyProcessor",
     "Qwen2_5_VLImageOnlyProcessor",
     "Qwen3VLImageOnlyProcessor",
     "load_processor",
@@ -48,7 +50,7 @@ __all__ = [
 ]
 
 #: Model types whose checkpoints the image-only processor can serve.
-IMAGE_ONLY_MODEL_TYPES: Final = frozenset({"qwen2_5_vl", "qwen2_vl", "qwen3_vl"})
+IMAGE_ONLY_MODEL_TYPES: Final = frozenset({"internvl", "qwen2_5_vl", "qwen2_vl", "qwen3_vl"})
 
 
 class Qwen3VLImageOnlyProcessor(ImageOnly, Qwen3VLProcessor):  # type: ignore[misc, unused-ignore]
@@ -60,7 +62,43 @@ class Qwen3VLImageOnlyProcessor(ImageOnly, Qwen3VLProcessor):  # type: ignore[mi
     """
 
 
+class InternVLImageOnlyProcessor(ImageOnly, InternVLProcessor):  # type: ignore[misc, unused-ignore]
+    """InternVL's processor for images and text only (no video, no torchvision).
+
+    Its tokenizer must name InternVL's image tokens (``start_image_token``,
+    ``end_image_token``, ``context_image_token``, ``video_token``).
+
+    Args:
+        image_processor: ``GotOcr2ImageProcessorPil`` (the numpy/PIL backend).
+        tokenizer: The model's tokenizer.
+        image_seq_length: Context tokens per tile (saved with the processor).
+        chat_template: The Jinja chat template.
+
+    Example:
+        >>> InternVLImageOnlyProcessor.get_attributes()
+        ['image_processor', 'tokenizer']
+    """
+
+    def __init__(
+        self,
+        image_processor: Any = None,
+        tokenizer: Any = None,
+        image_seq_length: int = 256,
+        chat_template: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        # named here so that save_pretrained records it (it saves the __init__ arguments)
+        super().__init__(
+            image_processor=image_processor,
+            tokenizer=tokenizer,
+            image_seq_length=image_seq_length,
+            chat_template=chat_template,
+            **kwargs,
+        )
+
+
 _IMAGE_ONLY: Final[dict[str, Any]] = {
+    "internvl": InternVLImageOnlyProcessor,
     "qwen2_vl": Qwen2_5_VLImageOnlyProcessor,
     "qwen2_5_vl": Qwen2_5_VLImageOnlyProcessor,
     "qwen3_vl": Qwen3VLImageOnlyProcessor,
@@ -68,14 +106,16 @@ _IMAGE_ONLY: Final[dict[str, Any]] = {
 
 
 def register() -> None:
-    """Register :class:`Qwen2_5_VLImageOnlyProcessor` with ``AutoProcessor`` (idempotent).
+    """Register the image-only processors with ``AutoProcessor`` (idempotent).
 
-    It is registered for ``Qwen2_5_VLConfig``: folders that name it in
-    ``processor_config.json`` load it, and so do Qwen2.5-VL folders that name no processor.
+    Each is registered for its config (``Qwen2_5_VLConfig``, ``Qwen3VLConfig``,
+    ``InternVLConfig``): folders that name it in ``processor_config.json`` load it, and so
+    do folders of those families that name no processor.
     """
     auto: Any = AutoProcessor
     auto.register(Qwen2_5_VLConfig, Qwen2_5_VLImageOnlyProcessor, exist_ok=True)
     auto.register(Qwen3VLConfig, Qwen3VLImageOnlyProcessor, exist_ok=True)
+    auto.register(InternVLConfig, InternVLImageOnlyProcessor, exist_ok=True)
 
 
 register()

@@ -25,7 +25,7 @@ import json
 import os
 import random
 import shutil
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, Final
 
@@ -190,6 +190,7 @@ def build_tokenizer(
     special_tokens: tuple[str, ...] = SPECIAL_TOKENS,
     regular_size: int | None = None,
     seed: int = 0,
+    named_tokens: Mapping[str, str] | None = None,
 ) -> Any:
     """Train a byte-level BPE tokenizer (Qwen's pre-tokenizer) and wrap it for transformers.
 
@@ -202,6 +203,9 @@ def build_tokenizer(
             as with a real 150k vocabulary) and put the special tokens after them, so they get
             ids ``regular_size``, ``regular_size + 1``, … (Qwen's start at 151643).
         seed: Seeds the filler pieces.
+        named_tokens: Model-specific named special tokens (``{"start_image_token": "<img>"}``):
+            each becomes a tokenizer attribute (and ``…_id``) that survives ``save_pretrained``,
+            as InternVL's processor needs. Each must be among ``special_tokens``.
 
     Returns:
         A ``transformers`` fast tokenizer: special tokens at ids 0.. (or after the padding),
@@ -249,6 +253,7 @@ def build_tokenizer(
         pad_token="<|endoftext|>",
         unk_token=None,
         model_max_length=32768,
+        extra_special_tokens=dict(named_tokens) if named_tokens else None,
     )
 
 

@@ -16,7 +16,7 @@ This module imports transformers when a backbone is built, not when it is import
 
 Example:
     >>> sorted(BACKBONES)
-    ['mllama', 'paligemma', 'qwen2.5-vl', 'qwen3-vl']
+    ['idefics3', 'internvl', 'mllama', 'paligemma', 'qwen2.5-vl', 'qwen3-vl']
 """
 
 from __future__ import annotations
@@ -85,6 +85,8 @@ class Backbone:
         extra_tokens: Special tokens the backbone needs besides Qwen's.
         bos: A beginning-of-sequence token the processor needs (added to ``extra_tokens``).
         build: ``build(tokenizer, size, image_px) -> Built``.
+        named_tokens: Named special tokens the processor reads off the tokenizer
+            (``(attribute, token)``; each token must be in ``extra_tokens``).
     """
 
     name: str
@@ -92,6 +94,7 @@ class Backbone:
     extra_tokens: tuple[str, ...]
     bos: str | None
     build: Callable[[Any, _Size, int], Built]
+    named_tokens: tuple[tuple[str, str], ...] = ()
 
 
 def _ids(tokenizer: Any, *tokens: str) -> list[int]:
@@ -319,6 +322,108 @@ def _build_paligemma(tokenizer: Any, s: _Size, image_px: int) -> Built:
     return Built(model, processor)
 
 
+def _square_side(image_px: int, unit: int, tokens_side: int) -> int:
+    """The view side: a multiple of ``unit`` near ``image_px`` with an even patch grid."""
+    side = max(unit * tokens_side, image_px // (unit * tokens_side) * unit * tokens_side)
+    return side
+
+
+def _build_internvl(tokenizer: Any, s: _Size, image_px: int) -> Built:
+    """InternVL (InternViT + Qwen2 text, pixel-shuffle projector), one tile per view."""
+    import transformers as tf
+
+    transformers: Any = tf
+    from transformers.models.got_ocr2.image_processing_pil_got_ocr2 import (
+        GotOcr2ImageProcessorPil,
+    )
+
+    from policy.hf_processor import InternVLImageOnlyProcessor
+
+    patch = 14
+    side = _square_side(image_px, patch, 2)  # the 0.5 pixel shuffle needs an even grid
+    tokens = (side // patch) ** 2 // 4
+    (image,) = _ids(tokenizer, "<IMG_CONTEXT>")
+    text = _text(tokenizer, s)
+    text.update(model_type="qwen2", rope_parameters={"rope_type": "default", "rope_theta": 1e6})
+    config = transformers.InternVLConfig(
+        text_config=text,
+        vision_config={
+            "hidden_size": s.vision_hidden,
+            "intermediate_size": 2 * s.vision_hidden,
+            "num_hidden_layers": s.vision_layers,
+            "num_attention_heads": s.vision_heads,
+            "image_size": side,
+            "patch_size": patch,
+        },
+        image_token_id=image,
+        image_seq_length=tokens,
+        downsample_ratio=0.5,
+        tie_word_embeddings=True,
+    )
+    model = transformers.InternVLForConditionalGeneration(config)
+    image_processor = GotOcr2ImageProcessorPil(
+        size={"height": side, "width": side}, crop_to_patches=False, max_patches=1
+    )
+    processor = InternVLImageOnlyProcessor(
+        image_processor=image_processor,
+        tokenizer=tokenizer,
+        image_seq_length=tokens,
+        chat_template=chat_template("<IMG_CONTEXT>"),
+    )
+    return Built(model, processor)
+
+
+def _build_idefics3(tokenizer: Any, s: _Size, image_px: int) -> Built:
+    """Idefics3 (SmolVLM's architecture: SigLIP-style vision + Llama text), no image splitting."""
+    import transformers as tf
+
+    transformers: Any = tf
+    from transformers.models.idefics3.image_processing_pil_idefics3 import (
+        Idefics3ImageProcessorPil,
+    )
+
+    patch, scale = 14, 2
+    side = _square_side(image_px, patch, scale)
+    tokens = (side // patch) ** 2 // scale**2
+    (image,) = _ids(tokenizer, "<image>")
+    text = _text(tokenizer, s)
+    text.update(model_type="llama", rope_parameters={"rope_type": "default", "rope_theta": 1e5})
+    config = transformers.Idefics3Config(
+        text_config=text,
+        vision_config={
+            "hidden_size": s.vision_hidden,
+            "intermediate_size": 2 * s.vision_hidden,
+            "num_hidden_layers": s.vision_layers,
+            "num_attention_heads": s.vision_heads,
+            "image_size": side,
+            "patch_size": patch,
+        },
+        image_token_id=image,
+        scale_factor=scale,
+        tie_word_embeddings=True,
+    )
+    model = transformers.Idefics3ForConditionalGeneration(config)
+    image_processor = Idefics3ImageProcessorPil(
+        size={"longest_edge": side},
+        max_image_size={"longest_edge": side},
+        do_image_splitting=False,
+    )
+    processor = transformers.Idefics3Processor(
+        image_processor=image_processor,
+        tokenizer=tokenizer,
+        image_seq_len=tokens,
+        chat_template=chat_template("<image>"),
+    )
+    return Built(model, processor)
+
+
+_INTERNVL_TOKENS: Final = (
+    ("start_image_token", "<img>"),
+    ("end_image_token", "</img>"),
+    ("context_image_token", "<IMG_CONTEXT>"),
+    ("video_token", "<video>"),
+)
+
 #: The backbones ``--backbone`` takes.
 BACKBONES: Final = {
     b.name: b
@@ -333,6 +438,21 @@ BACKBONES: Final = {
             _build_mllama,
         ),
         Backbone("paligemma", "paligemma", ("<image>", "<bos>"), "<bos>", _build_paligemma),
+        Backbone(
+            "internvl",
+            "internvl",
+            tuple(t for _, t in _INTERNVL_TOKENS),
+            None,
+            _build_internvl,
+            _INTERNVL_TOKENS,
+        ),
+        Backbone(
+            "idefics3",
+            "idefics3",
+            ("<fake_token_around_image>", "<image>", "<global-img>", "<end_of_utterance>"),
+            None,
+            _build_idefics3,
+        ),
     )
 }
 
@@ -368,7 +488,10 @@ def build_backbone(
 
     spec = BACKBONES[name]
     tokenizer = build_tokenizer(
-        list(texts), vocab_size=vocab_size, special_tokens=(*SPECIAL_TOKENS, *spec.extra_tokens)
+        list(texts),
+        vocab_size=vocab_size,
+        special_tokens=(*SPECIAL_TOKENS, *spec.extra_tokens),
+        named_tokens=dict(spec.named_tokens),
     )
     if spec.bos is not None:
         tokenizer.bos_token = spec.bos

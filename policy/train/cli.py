@@ -21,7 +21,7 @@ def train_command(
     data: Annotated[Path, typer.Option("--data", help="A datagen output folder.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The model folder to write.")],
     backbone: Annotated[
-        str, typer.Option(help="qwen2.5-vl, qwen3-vl, mllama or paligemma.")
+        str, typer.Option(help="qwen2.5-vl, qwen3-vl, mllama, paligemma, internvl or idefics3.")
     ] = "qwen2.5-vl",
     size: Annotated[str, typer.Option(help="1m or 5m (from scratch).")] = "1m",
     cot: Annotated[bool, typer.Option("--cot/--no-cot", help="Learn the reasoning too.")] = True,

@@ -1,4 +1,5 @@
-"""Every backbone trains tiny here, saves, and is served by the Hugging Face proposer."""
+"""Every backbone trains tiny here, saves, is served by the Hugging Face proposer, and its
+proposal goes through the gate."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from policy.train.run import TrainConfig, train
 def test_backbone_trains_saves_and_proposes(backbone: str, train_set: Path, tmp_path: Path) -> None:
     import datasets
 
+    from medvla_safety.gate import Gate, quiet_gate_log
     from medvla_safety.spec import load_spec
-    from policy.evaluate import observation_for
+    from policy.evaluate import judge, observation_for
     from policy.hf import HFVisionLanguageProposer
 
     config = TrainConfig(
@@ -27,11 +29,18 @@ def test_backbone_trains_saves_and_proposes(backbone: str, train_set: Path, tmp_
     losses = [loss for _, loss in result.losses]
     assert losses and all(loss == loss for loss in losses)  # finite, logged
     assert result.manifest["model_type"] == BACKBONES[backbone].model_type
-    proposer = HFVisionLanguageProposer(
-        model_path=result.path, constraint="state", device="cpu", max_new_tokens=30
-    )
+    # the default budget lets the grammar finish the triplet
+    proposer = HFVisionLanguageProposer(model_path=result.path, constraint="state", device="cpu")
     spec = load_spec("electrode-implantation-v1")
     row = datasets.load_from_disk(str(train_set / "dataset"))["test"][0]
-    reply = proposer.propose(observation_for(row, spec))
+    obs = observation_for(row, spec)
+    reply = proposer.propose(obs)
     assert reply.error is None, reply.error
     assert reply.meta["prompt_sha256"] == row["prompt_sha256"]
+    assert reply.meta["prompt_tokens"] > 8 + 2 * 4  # the text and both views' image tokens
+    with quiet_gate_log():
+        gate = Gate.from_spec(spec, allow_unverified=True)
+    record = judge(str(row["id"]), str(row["label"]), reply.raw, obs.state, obs.allowed, gate)
+    # constrained to F(s): a well-formed triplet the gate lets execute in the row's state
+    assert record.function in obs.allowed, reply.raw
+    assert record.gate_allowed, record.gate_reasons
