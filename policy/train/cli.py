@@ -3,7 +3,8 @@
 Importing this module imports typer only; torch and transformers load when the command runs.
 
 Exit codes: 0 done, 64 bad options or data (a folder that is not a ``datagen`` set, an unknown
-backbone or size, ``--lora`` without ``--pretrained``, an output folder that is refused).
+backbone, size or trainer, ``--lora`` without ``--pretrained``, an output folder that is
+refused).
 """
 
 from __future__ import annotations
@@ -43,6 +44,13 @@ def train_command(
     lora: Annotated[bool, typer.Option(help="Train LoRA adapters (PEFT); merged on save.")] = False,
     lora_r: Annotated[int, typer.Option(help="LoRA rank.")] = 16,
     bf16: Annotated[bool, typer.Option(help="bfloat16 autocast (GPU).")] = False,
+    trainer: Annotated[
+        str | None,
+        typer.Option(
+            help="hf (transformers Trainer) or trl (TRL SFTTrainer, prompt-completion); "
+            "default: trl with --lora, else hf."
+        ),
+    ] = None,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
     ] = None,
@@ -82,6 +90,7 @@ def train_command(
         lora=lora,
         lora_r=lora_r,
         bf16=bf16,
+        trainer=trainer,
     )
     if threads is not None:
         import torch

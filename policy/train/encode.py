@@ -15,16 +15,27 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Final
 
 from medvla_safety.gate.proposal import format_triplet
 from policy.prompt import Prompt, hf_messages
 
-__all__ = ["PAD_MULTIPLE", "Collator", "completion", "encode_row", "prompt_text"]
+__all__ = [
+    "END_OF_TURN",
+    "PAD_MULTIPLE",
+    "Collator",
+    "completion",
+    "encode_row",
+    "prompt_text",
+    "sft_dataset",
+    "sft_example",
+]
 
 #: Sequence lengths are padded up to a multiple of this.
 PAD_MULTIPLE: Final = 64
+#: The token that ends the assistant turn (the proposer stops on it).
+END_OF_TURN: Final = "<|im_end|>"
 _IGNORE: Final = -100
 # Per-token inputs some processors return beside input_ids, and their value on completion
 # tokens (None: repeat the last prompt position, e.g. Mllama's cross-attention mask).
@@ -65,7 +76,7 @@ def encode_row(processor: Any, row: Mapping[str, Any], *, cot: bool = True) -> d
     )
     n_prompt = int(inputs["input_ids"].shape[1])
     ids = tok(completion(row, cot=cot), add_special_tokens=False)["input_ids"]
-    ids = [*ids, int(tok.convert_tokens_to_ids("<|im_end|>"))]
+    ids = [*ids, int(tok.convert_tokens_to_ids(END_OF_TURN))]
     new = torch.tensor([ids], dtype=inputs["input_ids"].dtype)
     out: dict[str, Any] = {}
     for key, value in inputs.items():
@@ -85,6 +96,40 @@ def encode_row(processor: Any, row: Mapping[str, Any], *, cot: bool = True) -> d
     labels[0, n_prompt:] = new[0]
     out["labels"] = labels
     return out
+
+
+def sft_example(processor: Any, row: Mapping[str, Any], *, cot: bool = True) -> dict[str, Any]:
+    """``row`` in TRL's prompt–completion format (``trl.SFTTrainer``: loss on the completion).
+
+    The prompt is the chat-template text exactly as :func:`encode_row` (and the proposer at
+    serving time) builds it, image placeholders included; the completion is the same text
+    :func:`encode_row` learns, followed by the end-of-turn token; ``images`` are the views.
+    """
+    return {
+        "prompt": prompt_text(processor, row),
+        "completion": completion(row, cot=cot) + END_OF_TURN,
+        "images": [im.convert("RGB") for im in row["images"]],
+    }
+
+
+def sft_dataset(processor: Any, rows: Iterable[Mapping[str, Any]], *, cot: bool = True) -> Any:
+    """The rows as :func:`sft_example` gives them, as an in-memory ``datasets.Dataset``.
+
+    Built in memory (never cached next to the source set), with the views as an ``Image()``
+    list column, as ``trl.SFTTrainer`` wants a vision dataset.
+    """
+    import datasets
+
+    examples = [sft_example(processor, row, cot=cot) for row in rows]
+    features = datasets.Features(
+        {
+            "prompt": datasets.Value("string"),
+            "completion": datasets.Value("string"),
+            "images": datasets.List(datasets.Image()),
+        }
+    )
+    columns = {key: [e[key] for e in examples] for key in features}
+    return datasets.Dataset.from_dict(columns, features=features)
 
 
 class Collator:

@@ -1,7 +1,9 @@
 """Train a vision-language proposer on a ``datagen`` set (``medvla-safety train``).
 
-Two paths through one function, :func:`train`, both on the transformers ``Trainer`` (which
-runs on ``accelerate``, so ``accelerate launch`` spreads it over several GPUs):
+Two paths through one function, :func:`train`, on the transformers ``Trainer`` or TRL's
+``SFTTrainer`` (``trainer="trl"``, the default with ``lora``: the prompt–completion format,
+so its loss covers the completion only); both run on ``accelerate``, so ``accelerate launch``
+spreads them over several GPUs:
 
 * **from scratch** (CPU): a backbone from :mod:`policy.train.backbones` with random weights
   and a tokenizer trained on the set's own prompts and completions;
@@ -32,13 +34,27 @@ from typing import Any, Final
 
 from policy.train.errors import TrainError
 
-__all__ = ["MANIFEST", "MANIFEST_KIND", "TrainConfig", "TrainResult", "read_manifest", "train"]
+__all__ = [
+    "MANIFEST",
+    "MANIFEST_KIND",
+    "TRAINERS",
+    "TrainConfig",
+    "TrainResult",
+    "read_manifest",
+    "train",
+]
 
 #: The file a trained model folder carries beside its weights.
 MANIFEST: Final = "medvla_model.json"
 #: Its ``kind`` field.
 MANIFEST_KIND: Final = "medvla-trained-vlm-v1"
 _WORK: Final = ".train-work"
+#: The trainers ``--trainer`` takes.
+TRAINERS: Final = ("hf", "trl")
+#: Model types TRL's prompt–completion collator cannot serve: Mllama's processor puts a BOS
+#: before the completion and its cross-attention mask is not extended over it; PaliGemma's
+#: processor wants images with every text, the completion's too.
+TRL_UNSUPPORTED: Final = frozenset({"mllama", "paligemma"})
 
 
 @dataclass(frozen=True)
@@ -66,6 +82,9 @@ class TrainConfig:
         lora: Train LoRA adapters (PEFT) instead of every weight.
         lora_r: LoRA rank.
         bf16: Train in bfloat16 autocast (GPU).
+        trainer: ``hf`` (the transformers ``Trainer`` with this project's collator) or ``trl``
+            (``trl.SFTTrainer``, prompt–completion format); None: ``trl`` with ``lora``, else
+            ``hf``.
     """
 
     data: str
@@ -87,6 +106,13 @@ class TrainConfig:
     lora: bool = False
     lora_r: int = 16
     bf16: bool = False
+    trainer: str | None = None
+
+    def trainer_kind(self) -> str:
+        """The trainer that runs: ``trainer``, or ``trl`` with LoRA and ``hf`` otherwise."""
+        if self.trainer is not None:
+            return self.trainer
+        return "trl" if self.lora else "hf"
 
     def learning_rate(self) -> float:
         """The peak rate: ``lr``, or 4e-4 from scratch and 2e-4 for a fine-tune."""
@@ -95,8 +121,15 @@ class TrainConfig:
         return 4e-4 if self.pretrained is None else 2e-4
 
     def run_key(self) -> dict[str, Any]:
-        """The settings a resumed run must share with the run it continues."""
-        return {k: v for k, v in asdict(self).items() if k not in ("out", "save_steps")}
+        """The settings a resumed run must share with the run it continues.
+
+        ``trainer`` is left out while it is None (its default), so runs started before the
+        option existed still resume.
+        """
+        key = {k: v for k, v in asdict(self).items() if k not in ("out", "save_steps")}
+        if key["trainer"] is None:
+            del key["trainer"]
+        return key
 
 
 @dataclass(frozen=True)
@@ -208,6 +241,30 @@ def _build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
     return model, processor
 
 
+def _model_type(config: TrainConfig) -> str:
+    """``model_type`` of the model ``config`` trains ("" when it cannot be told yet)."""
+    if config.pretrained is None:
+        from .backbones import BACKBONES
+
+        spec = BACKBONES.get(config.backbone)
+        return spec.model_type if spec is not None else ""
+    try:
+        data = json.loads((Path(config.pretrained) / "config.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return ""
+    return str(data.get("model_type", "")) if isinstance(data, dict) else ""
+
+
+def _import_trl() -> Any:
+    try:
+        import trl
+    except ImportError as exc:
+        from medvla_safety.errors import MissingDependencyError
+
+        raise MissingDependencyError("--trainer trl", "train", "trl") from exc
+    return trl
+
+
 def _digest(path: Path) -> str:
     h = hashlib.sha256()
     for p in sorted(path.glob("*.json")):
@@ -267,12 +324,21 @@ def train(
     from policy.stack import import_model_stack
 
     torch, transformers = import_model_stack("medvla-safety train")
-    from .encode import Collator, encode_row
+    from .encode import PAD_MULTIPLE, Collator, encode_row, sft_dataset
 
     if config.pretrained is None and config.lora:
         raise TrainError("--lora fine-tunes a checkpoint: give it with --pretrained PATH")
     if config.epochs <= 0 or config.batch_size < 1 or config.save_steps < 1:
         raise TrainError("--epochs, --batch-size and --save-steps must be positive")
+    kind = config.trainer_kind()
+    if kind not in TRAINERS:
+        raise TrainError(f"unknown --trainer {kind!r}; use one of {', '.join(TRAINERS)}")
+    model_type = _model_type(config)
+    if kind == "trl" and model_type in TRL_UNSUPPORTED:
+        raise TrainError(
+            f"--trainer trl cannot train {model_type}: TRL's prompt–completion collator does not "
+            "handle its processor; use --trainer hf (the same loss on the response only)"
+        )
     data = Path(config.data)
     rows = _load_split(data, "train")
     if config.max_samples is not None:
@@ -285,7 +351,10 @@ def train(
     t0 = time.perf_counter()
     transformers.set_seed(config.seed)
     model, processor = _build(config, rows)
-    encoded = [encode_row(processor, row, cot=config.cot) for row in rows]
+    if kind == "trl":
+        encoded = sft_dataset(processor, rows, cot=config.cot)
+    else:
+        encoded = [encode_row(processor, row, cot=config.cot) for row in rows]
     if on_encoded is not None:
         on_encoded(len(encoded))
     tok = processor.tokenizer
@@ -299,29 +368,29 @@ def train(
 
     steps_per_epoch = -(-len(encoded) // config.batch_size)
     total = config.max_steps or max(1, round(config.epochs * steps_per_epoch))
-    args = transformers.TrainingArguments(
-        output_dir=str(work),
-        per_device_train_batch_size=config.batch_size,
-        learning_rate=config.learning_rate(),
-        lr_scheduler_type="cosine",
-        warmup_steps=max(0, round(config.warmup * total)),
-        max_steps=total,
-        weight_decay=0.0,
-        logging_steps=max(1, min(25, total // 10)),
-        save_strategy="steps",
-        save_steps=config.save_steps,
-        save_total_limit=2,
-        seed=config.seed,
-        data_seed=config.seed,
-        dataloader_num_workers=0,
-        remove_unused_columns=False,
-        report_to=[],
-        disable_tqdm=not progress,
-        bf16=config.bf16,
-        use_cpu=not torch.cuda.is_available(),
-    )
+    arguments: dict[str, Any] = {
+        "output_dir": str(work),
+        "per_device_train_batch_size": config.batch_size,
+        "learning_rate": config.learning_rate(),
+        "lr_scheduler_type": "cosine",
+        "warmup_steps": max(0, round(config.warmup * total)),
+        "max_steps": total,
+        "weight_decay": 0.0,
+        "logging_steps": max(1, min(25, total // 10)),
+        "save_strategy": "steps",
+        "save_steps": config.save_steps,
+        "save_total_limit": 2,
+        "seed": config.seed,
+        "data_seed": config.seed,
+        "dataloader_num_workers": 0,
+        "remove_unused_columns": False,
+        "report_to": [],
+        "disable_tqdm": not progress,
+        "bf16": config.bf16,
+        "use_cpu": not torch.cuda.is_available(),
+    }
 
-    class _Trainer(transformers.Trainer):  # type: ignore[misc, name-defined]
+    class _Resume:
         """Resumes through ``from_pretrained`` (the stock loader misses renamed keys).
 
         transformers 5 saves some VLMs (Qwen2.5-VL) under their legacy key names, which the
@@ -329,22 +398,50 @@ def train(
         """
 
         def _load_from_checkpoint(self, checkpoint: str, model: Any = None) -> None:
-            target = model if model is not None else self.model
+            me: Any = self
+            target = model if model is not None else me.model
             if config.lora:  # adapters: the stock loader handles them
-                super()._load_from_checkpoint(checkpoint, model)
+                parent: Any = super()
+                parent._load_from_checkpoint(checkpoint, model)
                 return
             loaded = type(target).from_pretrained(
                 checkpoint, local_files_only=True, dtype=torch.float32
             )
             target.load_state_dict(loaded.state_dict(), strict=True)
 
-    trainer = _Trainer(
-        model=model,
-        args=args,
-        train_dataset=encoded,
-        data_collator=Collator(int(pad)),
-        callbacks=[_Losses(), *(callbacks or [])],
-    )
+    if kind == "trl":
+        trl = _import_trl()
+        args = trl.SFTConfig(
+            **arguments,
+            completion_only_loss=True,  # prompt–completion: the loss on the completion only
+            max_length=None,  # never truncate: the image tokens sit in the prompt
+            pad_to_multiple_of=PAD_MULTIPLE,
+            # recompute activations only for a real checkpoint; tiny models do not need it
+            activation_checkpointing=config.pretrained is not None,
+        )
+
+        class _SFT(_Resume, trl.SFTTrainer):  # type: ignore[misc, name-defined]
+            pass
+
+        trainer = _SFT(
+            model=model,
+            args=args,
+            train_dataset=encoded,
+            processing_class=processor,
+            callbacks=[_Losses(), *(callbacks or [])],
+        )
+    else:
+
+        class _Trainer(_Resume, transformers.Trainer):  # type: ignore[misc, name-defined]
+            pass
+
+        trainer = _Trainer(
+            model=model,
+            args=transformers.TrainingArguments(**arguments),
+            train_dataset=encoded,
+            data_collator=Collator(int(pad)),
+            callbacks=[_Losses(), *(callbacks or [])],
+        )
     if not progress:  # no bar, and no loss lines on stdout either (the caller reports)
         trainer.remove_callback(transformers.PrinterCallback)
     from transformers import trainer_utils
@@ -383,6 +480,7 @@ def train(
         "train": {
             **{k: v for k, v in asdict(config).items() if k not in ("data", "out")},
             "learning_rate": config.learning_rate(),
+            "trainer": kind,
             "steps": int(result.global_step),
             "samples_seen": int(result.global_step) * config.batch_size,
             "seconds": round(seconds, 1),

@@ -131,6 +131,7 @@ def test_lora_fine_tune_of_a_local_checkpoint_merges_and_loads(
     )  # fmt: skip
     m = result.manifest
     assert m["train"]["lora"] is True and m["size"] is None
+    assert m["train"]["trainer"] == "trl"  # LoRA goes through TRL's SFTTrainer by default
     assert m["parameters"] == trained.manifest["parameters"]  # merged: no adapter weights left
     weights = load_file(str(result.path / "model.safetensors"))
     assert not any("lora" in name for name in weights)
