@@ -51,6 +51,9 @@ from policy.stack import import_model_stack
 __all__ = ["HFVisionLanguageProposer"]
 
 _DTYPES = ("auto", "float32", "bfloat16", "float16")
+_SPECULATIVE = ("auto", "ngram", "off")
+_DRAFT_SEED_TRIPLETS = 256  # scripted-expert replies that seed the n-gram drafter
+_DRAFT_MAX_KEYS = 200_000  # the drafter stops learning beyond this many contexts
 
 
 def _import_stack() -> tuple[Any, Any]:
@@ -106,6 +109,13 @@ class HFVisionLanguageProposer:
             ``state-aware-v1``.
         observation: ``full`` or ``vision``, as the training set's ``observation`` column.
             Default: the manifest's, else ``full``.
+        speculative: ``auto`` (default), ``ngram`` or ``off``. ``ngram`` decodes greedily with
+            n-gram drafts that the model verifies (:mod:`policy.speculative`): the same tokens
+            as ``generate``, in a fraction of the forwards. It needs greedy unconstrained
+            decoding (``constraint=off``, no sampling, no ``min_new_tokens``, no repetition
+            penalty) and a model type in :data:`policy.speculative.SPECULATIVE_MODEL_TYPES`;
+            ``auto`` uses it wherever those hold, ``off`` never.
+        draft_tokens: Guesses per forward with ``speculative``.
 
     Raises:
         ProposerOptionError: For inconsistent options.
@@ -139,6 +149,8 @@ class HFVisionLanguageProposer:
         processor: Any = None,
         prompt_version: str | None = None,
         observation: str | None = None,
+        speculative: str = "auto",
+        draft_tokens: int = 8,
     ) -> None:
         if model is None and model_path is not None:
             # A model trained here records how it was asked (medvla-safety train).
@@ -165,6 +177,12 @@ class HFVisionLanguageProposer:
             raise ProposerOptionError(self.id, "max_new_tokens", "must be at least 1")
         if min_new_tokens < 0:
             raise ProposerOptionError(self.id, "min_new_tokens", "must not be negative")
+        if speculative not in _SPECULATIVE:
+            raise ProposerOptionError(
+                self.id, "speculative", f"use one of {', '.join(_SPECULATIVE)}"
+            )
+        if draft_tokens < 1:
+            raise ProposerOptionError(self.id, "draft_tokens", "must be at least 1")
         if dtype not in _DTYPES:
             raise ProposerOptionError(self.id, "dtype", f"use one of {', '.join(_DTYPES)}")
         if do_sample and not temperature > 0:
@@ -246,7 +264,62 @@ class HFVisionLanguageProposer:
             max_time_s=max_time_s,
             seed=seed,
         )
+        self._drafter: Any = None
+        self._drafter_seeded: str | None = None
+        if speculative != "off":
+            from policy.speculative import SPECULATIVE_MODEL_TYPES, NgramDrafter
+
+            blockers = [
+                why
+                for why, bad in (
+                    ("constraint must be off", self.constraint is not ConstraintMode.OFF),
+                    ("decoding must be greedy", do_sample),
+                    ("min_new_tokens must be 0", min_new_tokens > 0),
+                    ("repetition_penalty must be 1", repetition_penalty != 1.0),
+                    (
+                        f"model type {model.config.model_type!r} is not supported",
+                        model.config.model_type not in SPECULATIVE_MODEL_TYPES,
+                    ),
+                )
+                if bad
+            ]
+            if speculative == "ngram" and blockers:
+                raise ProposerOptionError(self.id, "speculative", "; ".join(blockers))
+            if not blockers:
+                self._drafter = NgramDrafter(k=draft_tokens)
+        self.speculative = self._drafter is not None
         self._closed = False
+
+    def _seed_drafter(self, observation: ProposerInput) -> None:
+        """Seed the drafter with the spec's scripted-expert triplets (once per spec)."""
+        spec_id = self._spec.id if self._spec is not None else observation.spec_id
+        if self._drafter_seeded == spec_id:
+            return
+        from policy.tiny import corpus
+
+        tok = self.processor.tokenizer
+        for text in corpus(self._spec or spec_id, n=_DRAFT_SEED_TRIPLETS):
+            if text.startswith("<think>"):
+                ids = tok(text, add_special_tokens=False)["input_ids"]
+                self._drafter.learn([*ids, self._stop_ids[0]])
+        self._drafter_seeded = spec_id
+
+    def _decode_speculative(self, inputs: Any, max_new: int) -> Any:
+        from policy.speculative import greedy_speculative
+
+        d = self.decoding
+        deadline = None if d.max_time_s is None else time.perf_counter() + d.max_time_s
+        result = greedy_speculative(
+            self.model,
+            inputs,
+            max_new_tokens=max_new,
+            stop_ids=self._stop_ids,
+            drafter=self._drafter,
+            deadline=deadline,
+        )
+        if len(self._drafter) < _DRAFT_MAX_KEYS:
+            self._drafter.learn(result.tokens)  # its own replies predict its next ones best
+        return result
 
     @property
     def grammar_cache(self) -> Any:
@@ -345,15 +418,28 @@ class HFVisionLanguageProposer:
                 kwargs["logits_processor"] = LogitsProcessorList([processor])
             devices = [self.device] if self.device.type == "cuda" else []
             t1 = time.perf_counter()
-            with torch.inference_mode(), torch.random.fork_rng(devices=devices):
-                torch.manual_seed(_seed_for(self.decoding.seed, observation.observation_id))
-                out = self.model.generate(**inputs, **kwargs)
+            if self._drafter is not None:
+                self._seed_drafter(observation)
+                t1 = time.perf_counter()
+                decoded = self._decode_speculative(inputs, max_new)
+                new = decoded.tokens
+                meta.update(
+                    decoder="speculative",
+                    forwards=decoded.forwards,
+                    draft_accepted=decoded.accepted,
+                    draft_offered=decoded.drafted,
+                )
+            else:
+                with torch.inference_mode(), torch.random.fork_rng(devices=devices):
+                    torch.manual_seed(_seed_for(self.decoding.seed, observation.observation_id))
+                    out = self.model.generate(**inputs, **kwargs)
+                new = [int(t) for t in out[0, n_prompt:].tolist()]
+                meta["decoder"] = "generate"
             gen_s = time.perf_counter() - t1
         except Exception as exc:  # model misbehaviour is an outcome, not a crash
             err = f"generation failed: {type(exc).__name__}: {exc}"
             meta["latency_s"] = time.perf_counter() - t0
             return ProposerReply.from_raw("", observation, error=err, meta=meta)
-        new = [int(t) for t in out[0, n_prompt:].tolist()]
         stopped = bool(new) and new[-1] in self._stop_ids
         while new and new[-1] in (*self._stop_ids, self._pad_id):
             new.pop()
