@@ -150,7 +150,7 @@ class HFVisionLanguageProposer:
         prompt_version: str | None = None,
         observation: str | None = None,
         speculative: str = "auto",
-        draft_tokens: int = 8,
+        draft_tokens: int = 12,
     ) -> None:
         if model is None and model_path is not None:
             # A model trained here records how it was asked (medvla-safety train).

@@ -48,7 +48,7 @@ class NgramDrafter:
         k: Guesses per call.
     """
 
-    def __init__(self, *, n: int = 4, k: int = 8) -> None:
+    def __init__(self, *, n: int = 4, k: int = 12) -> None:
         if n < 1 or k < 1:
             raise ValueError("n and k must be at least 1")
         self.n, self.k = n, k
