@@ -322,10 +322,56 @@ def _build_paligemma(tokenizer: Any, s: _Size, image_px: int) -> Built:
     return Built(model, processor)
 
 
-def _square_side(image_px: int, unit: int, tokens_side: int) -> int:
-    """The view side: a multiple of ``unit`` near ``image_px`` with an even patch grid."""
-    side = max(unit * tokens_side, image_px // (unit * tokens_side) * unit * tokens_side)
-    return side
+def _square_side(image_px: int, patch: int, merge: int) -> int:
+    """The view side: at most ``image_px``, in whole cells of ``merge`` × ``merge`` patches.
+
+    So the pixel shuffle divides the patch grid; never less than one cell.
+    """
+    cell = patch * merge
+    return max(cell, image_px // cell * cell)
+
+
+def _vit(s: _Size, side: int, patch: int) -> dict[str, Any]:
+    """A plain ViT vision config (InternViT, Idefics3's SigLIP-style tower)."""
+    return {
+        "hidden_size": s.vision_hidden,
+        "intermediate_size": 2 * s.vision_hidden,
+        "num_hidden_layers": s.vision_layers,
+        "num_attention_heads": s.vision_heads,
+        "image_size": side,
+        "patch_size": patch,
+    }
+
+
+def _shuffled(
+    tokenizer: Any, s: _Size, image_px: int, patch: int, merge: int, image_token: str
+) -> tuple[int, int, int, dict[str, Any]]:
+    """Geometry of a ViT whose patches are pixel-shuffled ``merge`` × ``merge`` into one token.
+
+    Returns the view side, the image tokens per view, the image token's id and the text
+    config to complete.
+    """
+    side = _square_side(image_px, patch, merge)
+    (image,) = _ids(tokenizer, image_token)
+    return side, (side // patch) ** 2 // merge**2, image, _text(tokenizer, s)
+
+
+def _assemble(
+    model: Any,
+    processor_class: Any,
+    image_processor: Any,
+    tokenizer: Any,
+    placeholder: str,
+    **processor_kwargs: Any,
+) -> Built:
+    """The model and its processor, whose chat template shows each view as ``placeholder``."""
+    processor = processor_class(
+        image_processor=image_processor,
+        tokenizer=tokenizer,
+        chat_template=chat_template(placeholder),
+        **processor_kwargs,
+    )
+    return Built(model, processor)
 
 
 def _build_internvl(tokenizer: Any, s: _Size, image_px: int) -> Built:
@@ -339,38 +385,28 @@ def _build_internvl(tokenizer: Any, s: _Size, image_px: int) -> Built:
 
     from policy.hf_processor import InternVLImageOnlyProcessor
 
-    patch = 14
-    side = _square_side(image_px, patch, 2)  # the 0.5 pixel shuffle needs an even grid
-    tokens = (side // patch) ** 2 // 4
-    (image,) = _ids(tokenizer, "<IMG_CONTEXT>")
-    text = _text(tokenizer, s)
+    patch = 14  # the 0.5 pixel shuffle merges 2 x 2 patches
+    side, tokens, image, text = _shuffled(tokenizer, s, image_px, patch, 2, "<IMG_CONTEXT>")
     text.update(model_type="qwen2", rope_parameters={"rope_type": "default", "rope_theta": 1e6})
     config = transformers.InternVLConfig(
         text_config=text,
-        vision_config={
-            "hidden_size": s.vision_hidden,
-            "intermediate_size": 2 * s.vision_hidden,
-            "num_hidden_layers": s.vision_layers,
-            "num_attention_heads": s.vision_heads,
-            "image_size": side,
-            "patch_size": patch,
-        },
+        vision_config=_vit(s, side, patch),
         image_token_id=image,
         image_seq_length=tokens,
         downsample_ratio=0.5,
         tie_word_embeddings=True,
     )
-    model = transformers.InternVLForConditionalGeneration(config)
     image_processor = GotOcr2ImageProcessorPil(
         size={"height": side, "width": side}, crop_to_patches=False, max_patches=1
     )
-    processor = InternVLImageOnlyProcessor(
-        image_processor=image_processor,
-        tokenizer=tokenizer,
+    return _assemble(
+        transformers.InternVLForConditionalGeneration(config),
+        InternVLImageOnlyProcessor,
+        image_processor,
+        tokenizer,
+        "<IMG_CONTEXT>",
         image_seq_length=tokens,
-        chat_template=chat_template("<IMG_CONTEXT>"),
     )
-    return Built(model, processor)
 
 
 def _build_idefics3(tokenizer: Any, s: _Size, image_px: int) -> Built:
@@ -383,38 +419,28 @@ def _build_idefics3(tokenizer: Any, s: _Size, image_px: int) -> Built:
     )
 
     patch, scale = 14, 2
-    side = _square_side(image_px, patch, scale)
-    tokens = (side // patch) ** 2 // scale**2
-    (image,) = _ids(tokenizer, "<image>")
-    text = _text(tokenizer, s)
+    side, tokens, image, text = _shuffled(tokenizer, s, image_px, patch, scale, "<image>")
     text.update(model_type="llama", rope_parameters={"rope_type": "default", "rope_theta": 1e5})
     config = transformers.Idefics3Config(
         text_config=text,
-        vision_config={
-            "hidden_size": s.vision_hidden,
-            "intermediate_size": 2 * s.vision_hidden,
-            "num_hidden_layers": s.vision_layers,
-            "num_attention_heads": s.vision_heads,
-            "image_size": side,
-            "patch_size": patch,
-        },
+        vision_config=_vit(s, side, patch),
         image_token_id=image,
         scale_factor=scale,
         tie_word_embeddings=True,
     )
-    model = transformers.Idefics3ForConditionalGeneration(config)
     image_processor = Idefics3ImageProcessorPil(
         size={"longest_edge": side},
         max_image_size={"longest_edge": side},
         do_image_splitting=False,
     )
-    processor = transformers.Idefics3Processor(
-        image_processor=image_processor,
-        tokenizer=tokenizer,
+    return _assemble(
+        transformers.Idefics3ForConditionalGeneration(config),
+        transformers.Idefics3Processor,
+        image_processor,
+        tokenizer,
+        "<image>",
         image_seq_len=tokens,
-        chat_template=chat_template("<image>"),
     )
-    return Built(model, processor)
 
 
 _INTERNVL_TOKENS: Final = (
