@@ -72,6 +72,18 @@ def test_speculative_decoding_gives_generates_tokens(backbone: str, train_set: P
         # the cache holds exactly the prompt and the kept tokens (rejected guesses cut off)
         assert got.cached == len(prompt) + len(want) - 1
     assert got.accepted < got.drafted  # the last drafter's wrong guesses were offered
+    # a stop token inside the kept guesses ends the reply there, as in generate; and budgets
+    for stop_at, budget in ((5, n), (None, 1), (None, 2)):
+        stop = [want[stop_at]] if stop_at is not None else stops
+        with torch.inference_mode():
+            ref = model.generate(
+                **inputs, max_new_tokens=budget, do_sample=False, eos_token_id=stop
+            )
+        ref_tokens = ref[0, len(prompt) :].tolist()
+        got = greedy_speculative(
+            model, inputs, max_new_tokens=budget, stop_ids=stop, drafter=perfect
+        )
+        assert got.tokens == ref_tokens, (stop_at, budget)
     fast = greedy_speculative(model, inputs, max_new_tokens=n, stop_ids=stops, drafter=perfect)
     assert fast.forwards <= 1 + -(-n // 7)  # every guess kept: 7 tokens per forward
     assert fast.accepted == fast.drafted
