@@ -291,18 +291,29 @@ class HFVisionLanguageProposer:
         self._closed = False
 
     def _seed_drafter(self, observation: ProposerInput) -> None:
-        """Seed the drafter with the spec's scripted-expert triplets (once per spec)."""
+        """Seed the drafter with the spec's scripted-expert triplets (once per spec, ~0.2 s).
+
+        A spec the registry cannot load (or a task the scripted expert does not know) seeds
+        nothing: the drafter then learns from the model's own replies only.
+        """
         spec_id = self._spec.id if self._spec is not None else observation.spec_id
         if self._drafter_seeded == spec_id:
             return
+        self._drafter_seeded = spec_id
         from policy.tiny import corpus
 
         tok = self.processor.tokenizer
-        for text in corpus(self._spec or spec_id, n=_DRAFT_SEED_TRIPLETS):
-            if text.startswith("<think>"):
-                ids = tok(text, add_special_tokens=False)["input_ids"]
-                self._drafter.learn([*ids, self._stop_ids[0]])
-        self._drafter_seeded = spec_id
+        try:
+            texts = [
+                t
+                for t in corpus(self._spec or spec_id, n=_DRAFT_SEED_TRIPLETS)
+                if t[:7] == "<think>"
+            ]
+        except Exception:  # drafts only change the speed, never the reply
+            return
+        for text in texts:
+            ids = tok(text, add_special_tokens=False)["input_ids"]
+            self._drafter.learn([*ids, self._stop_ids[0]])
 
     def _decode_speculative(self, inputs: Any, max_new: int) -> Any:
         from policy.speculative import greedy_speculative

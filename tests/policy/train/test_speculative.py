@@ -93,6 +93,8 @@ def test_speculative_decoding_gives_generates_tokens(backbone: str, train_set: P
 def test_the_proposer_decodes_speculatively_with_the_same_replies(
     train_set: Path, tmp_path: Path
 ) -> None:
+    import dataclasses
+
     import datasets
 
     from medvla_safety.spec import load_spec
@@ -118,6 +120,10 @@ def test_the_proposer_decodes_speculatively_with_the_same_replies(
         assert a.meta["decoder"] == "speculative" and b.meta["decoder"] == "generate"
         assert a.meta["new_tokens"] == b.meta["new_tokens"]
         assert a.meta["forwards"] <= a.meta["new_tokens"]
+    # a spec the registry does not know seeds no drafts: still the same reply, no error
+    odd = dataclasses.replace(observation_for(rows[0], spec), spec_id="no-such-spec-v9")
+    a, b = fast.propose(odd), slow.propose(odd)
+    assert a.error is None and a.raw == b.raw and a.meta["decoder"] == "speculative"
     # where it cannot serve: refused when asked for, generate under auto
     with pytest.raises(ProposerOptionError, match="constraint must be off"):
         HFVisionLanguageProposer(model_path=result.path, constraint="state", speculative="ngram")
