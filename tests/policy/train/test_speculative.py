@@ -131,3 +131,27 @@ def test_the_proposer_decodes_speculatively_with_the_same_replies(
         HFVisionLanguageProposer(model_path=result.path, constraint="off", speculative="yes")
     auto = HFVisionLanguageProposer(model_path=result.path, constraint="state", device="cpu")
     assert not auto.speculative
+
+
+@pytest.mark.slow
+def test_the_latency_benchmark_runs_and_finds_the_replies_identical(
+    train_set: Path, tmp_path: Path
+) -> None:
+    import subprocess
+    import sys
+
+    from policy.train.run import TrainConfig, train
+
+    root = Path(__file__).resolve().parents[3]
+    result = train(
+        TrainConfig(data=str(train_set), out=str(tmp_path / "m"), max_steps=4, batch_size=4),
+        progress=False,
+    )
+    out = subprocess.run(
+        [sys.executable, "-W", "error", str(root / "benchmarks" / "learned_latency.py"),
+         "--model", str(result.path), "--data", str(train_set), "--rows", "3"],
+        cwd=root, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr  # exit 1 when a reply differs
+    assert "identical replies: 3/3" in out.stdout
+    assert "speculative (new)" in out.stdout and "generate (old)" in out.stdout
