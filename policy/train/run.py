@@ -241,6 +241,14 @@ def _build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
     return model, processor
 
 
+def _rank() -> int:
+    """This process's rank under ``accelerate launch`` / ``torchrun`` (0 when alone)."""
+    try:
+        return int(os.environ.get("RANK", "0"))
+    except ValueError:
+        return 0
+
+
 def _model_type(config: TrainConfig) -> str:
     """``model_type`` of the model ``config`` trains ("" when it cannot be told yet)."""
     if config.pretrained is None:
@@ -347,7 +355,11 @@ def train(
         raise TrainError(f"{data} has no training rows")
     prompt_version = _uniform(rows, "prompt_version")
     observation = _uniform(rows, "observation")
-    work = _prepare_out(config, overwrite)
+    if _rank() == 0:
+        work = _prepare_out(config, overwrite)
+    else:  # another process of `accelerate launch`: rank 0 checks and prepares OUT
+        work = Path(config.out) / _WORK
+        work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     transformers.set_seed(config.seed)
     model, processor = _build(config, rows)
@@ -454,8 +466,10 @@ def train(
     if config.lora:
         model = model.merge_and_unload()
     out = Path(config.out)
-    model.save_pretrained(out)
-    processor.save_pretrained(out)
+    main = bool(trainer.is_world_process_zero())  # several processes: one writes OUT
+    if main:
+        model.save_pretrained(out)
+        processor.save_pretrained(out)
     first = rows[0]
     manifest: dict[str, Any] = {
         "kind": MANIFEST_KIND,
@@ -482,7 +496,10 @@ def train(
             "learning_rate": config.learning_rate(),
             "trainer": kind,
             "steps": int(result.global_step),
-            "samples_seen": int(result.global_step) * config.batch_size,
+            "samples_seen": int(result.global_step)
+            * config.batch_size
+            * int(trainer.args.world_size),
+            "processes": int(trainer.args.world_size),
             "seconds": round(seconds, 1),
             "threads": torch.get_num_threads(),
             "resumed_from_step": resumed,
@@ -491,9 +508,11 @@ def train(
         },
         "versions": {"torch": torch.__version__, "transformers": transformers.__version__},
     }
-    (out / "train_log.json").write_text(json.dumps({"losses": losses}) + "\n", encoding="utf-8")
-    shutil.rmtree(work, ignore_errors=True)
-    (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    if main:
+        log = json.dumps({"losses": losses}) + "\n"
+        (out / "train_log.json").write_text(log, encoding="utf-8")
+        shutil.rmtree(work, ignore_errors=True)
+        (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     return TrainResult(out, manifest, losses, resumed)
 
 
