@@ -114,7 +114,7 @@ class HFVisionLanguageProposer:
             as ``generate``, in a fraction of the forwards. It needs greedy unconstrained
             decoding (``constraint=off``, no sampling, no ``min_new_tokens``, no repetition
             penalty) and a model type in :data:`policy.speculative.SPECULATIVE_MODEL_TYPES`;
-            ``auto`` uses it wherever those hold, ``off`` never.
+            ``auto`` uses it wherever those hold in float32 (the CPU default), ``off`` never.
         draft_tokens: Guesses per forward with ``speculative``.
 
     Raises:
@@ -285,6 +285,10 @@ class HFVisionLanguageProposer:
             ]
             if speculative == "ngram" and blockers:
                 raise ProposerOptionError(self.id, "speculative", "; ".join(blockers))
+            if speculative == "auto" and self.dtype != torch.float32:
+                # half precision: a forward over several tokens rounds differently from one
+                # token at a time, so greedy ties may break otherwise; only when asked for
+                blockers.append("auto uses it in float32 only")
             if not blockers:
                 self._drafter = NgramDrafter(k=draft_tokens)
         self.speculative = self._drafter is not None

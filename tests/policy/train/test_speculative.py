@@ -131,6 +131,10 @@ def test_the_proposer_decodes_speculatively_with_the_same_replies(
         HFVisionLanguageProposer(model_path=result.path, constraint="off", speculative="yes")
     auto = HFVisionLanguageProposer(model_path=result.path, constraint="state", device="cpu")
     assert not auto.speculative
+    half = HFVisionLanguageProposer(
+        model_path=result.path, constraint="off", device="cpu", dtype="bfloat16"
+    )
+    assert not half.speculative  # auto: float32 only; "ngram" would still turn it on
 
 
 @pytest.mark.slow
