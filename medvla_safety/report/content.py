@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety.errors import SpecError
+from medvla_safety.report.assurance import assurance_section
 from medvla_safety.report.evidence import (
     audit_section,
     certificate_section,
@@ -29,7 +30,7 @@ from medvla_safety.report.provenance import (
     third_party,
 )
 from medvla_safety.report.spec_view import spec_view
-from medvla_safety.report.traceability import default_tests_dir, traceability
+from medvla_safety.report.traceability import default_tests_dir, project_path, traceability
 from medvla_safety.report.trials import trials_section
 from medvla_safety.spec.compiled import Spec
 from medvla_safety.spec.ref import SpecRef
@@ -45,6 +46,7 @@ SECTIONS = (
     ("trials", "Closed-loop trials"),
     ("models", "Model evaluation"),
     ("traceability", "Traceability matrix"),
+    ("assurance", "Assurance case (GSN)"),
     ("third-party", "Third-party software"),
     ("audit", "Audit log"),
 )
@@ -214,6 +216,20 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
         )
     else:
         rows.append({"what": "audit log", "state": "none", "text": "not run"})
+    case = content["assurance"]
+    if case["status"] == "ok":
+        c = case["counts"]
+        rows.append(
+            {
+                "what": "assurance case",
+                "state": "ok" if case["supported"] else "bad" if case["failed"] else "warn",
+                "text": f"top goal {case['top']}: {c['supported']} supported, "
+                f"{c['unsupported']} unsupported, {c['undeveloped']} undeveloped"
+                + (f" (failed: {', '.join(case['failed'])})" if case["failed"] else ""),
+            }
+        )
+    else:
+        rows.append({"what": "assurance case", "state": "none", "text": case["reason"]})
     ident = content["identification"]
     mismatched = [r["part"] for r in ident["spec_checks"] if not r["matches"]]
     rows.append(
@@ -320,7 +336,7 @@ def content_for(
             {"name": p.name, "path": p.path, "status": p.status, "error": p.error or ""}
             for p in found.parts.values()
         ],
-        "inputs_dir": str(found.root),
+        "inputs_dir": project_path(found.root),
         "generated": when.isoformat(timespec="seconds"),
         "platform": platform_summary(),
         "spec_source": source,
@@ -345,6 +361,7 @@ def content_for(
             found.data("fuzz"),
             tests,
         ),
+        "assurance": assurance_section(found, loaded, tests),
         "third_party": third_party(),
         "audit": audit,
     }
