@@ -105,7 +105,9 @@ def demo(
 
     if mutation:
         out.rule("4. spec strength (mutation analysis)")
-        doc = loaded.model.model_dump(mode="json", exclude_none=True)
+        from medvla_safety.spec.document import spec_document
+
+        doc = spec_document(loaded)
         mreport = run_mutation(doc, executor=LocalExecutor(workers))
         mutation_artefact = mreport.artefact()
         write_json(output / "mutation.json", mutation_artefact.model_dump(mode="json"))

@@ -253,7 +253,9 @@ def case_spec(spec: Any) -> dict[str, Any]:
 
     With the document inside, a replay needs nothing else.
     """
-    return {**spec.ref.to_json(), "doc": spec.model.model_dump(mode="json", exclude_none=True)}
+    from medvla_safety.spec.document import spec_document
+
+    return {**spec.ref.to_json(), "doc": spec_document(spec)}
 
 
 def trace_case(

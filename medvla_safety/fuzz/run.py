@@ -141,10 +141,11 @@ def run_fuzz(
         progress: Called with a line of text as parts finish.
     """
     from medvla_safety.executor import SerialExecutor
+    from medvla_safety.spec.document import spec_document
 
     start = time.perf_counter()
     executor = executor or SerialExecutor()
-    doc = spec.model.model_dump(mode="json", exclude_none=True)
+    doc = spec_document(spec)
     policy = {"id": policy["id"], "options": dict(policy.get("options", {}))}
     report = FuzzReport(spec.ref, policy, seed, workers=workers)
     plant = dict(plant or {"kind": "fake", "options": {}})
@@ -153,7 +154,7 @@ def run_fuzz(
         out.mkdir(parents=True, exist_ok=True)
     if "state" in modes:
         share = budget.split(workers)
-        jobs = [
+        jobs: list[dict[str, Any]] = [
             {
                 "spec": doc,
                 "policy": policy,

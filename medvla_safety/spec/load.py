@@ -150,7 +150,8 @@ def load_spec(source: str | os.PathLike[str] | Mapping[str, Any] | Spec) -> Spec
 
     Args:
         source: ``specs/electrode_implantation.yaml``, ``electrode-implantation-v1``, a mapping
-            of the document, or an already loaded spec.
+            of the document (with its exact numerals when it is a
+            :func:`~medvla_safety.spec.document.spec_document`), or an already loaded spec.
 
     Raises:
         SpecError: When the spec cannot be found or is invalid.
@@ -163,12 +164,16 @@ def load_spec(source: str | os.PathLike[str] | Mapping[str, Any] | Spec) -> Spec
     if isinstance(source, Spec):
         return source
     if isinstance(source, Mapping):
-        located = Located(dict(source), None)
+        from medvla_safety.spec.document import split_document
+
+        data, numerals = split_document(source)
+        located = Located(data, None, numerals=numerals)
         try:
             model = SpecModel.model_validate(located.data)
         except ValidationError as err:
             raise SpecError(_issues_from_validation(err, located)) from None
-        return compile_spec(model, None)
+        # the exact numerals (a spec_document's) reach the compiler through the Located
+        return compile_spec(model, located if numerals else None)
     path = Path(source)
     if path.exists() or str(source).endswith((".yaml", ".yml")) or os.sep in str(source):
         return load_spec_text(read_text(path), str(source))
