@@ -381,10 +381,47 @@ class _Planner:
             sc.add(f"(> {w.term(prop.measure, sc.tag(0))} {prop.within})")
             self.add(pid, h.name, "initial measure", "unsat", sc)
             return
+        if h.method == "recovery" and prop.kind == "recovery":
+            self.recovery(prop, h)
+            return
         if h.method == "steps-complete" and pid == "wf:steps-complete":
             self.steps_complete(pid, h)
             return
         self.untrusted.append(f"{pid}/{h.name}: no reading of method {h.method!r}")
+
+    def recovery(self, prop: Property, h: CertifiedPart) -> None:
+        """No state satisfying ``when`` (and the core's lemmas) lacks a run restoring readiness.
+
+        The run is k steps of the function (``within``), each a whole step of the model with
+        the environment and the nondeterministic effects under the quantifier: ``exists``
+        states and actions of a run that takes the function at each step and ends where
+        ``restores`` holds.
+        """
+        w, k = self.w, prop.within or 1
+        assert prop.function is not None and prop.condition and prop.restores is not None
+        if h.depth != k:
+            self.untrusted.append(f"{prop.id}/{h.name}: depth {h.depth} is not within={k}")
+            return
+        sc = Script(w)
+        sc.lines += w.declare("s0", with_action=False)
+        sc.assert_named(w.state_facts("s0"))
+        self.assert_lemmas(sc, h.core, 1)
+        sc.add(w.term(prop.condition, "s0"))
+        bound: list[str] = []
+        steps: list[str] = []
+        options = [w.term(prop.restores, "s0")]
+        for i in range(k):
+            pre, mid, post = f"s{i}", f"m{i}", f"s{i + 1}"
+            bound.append(f"({w.act(pre)} |Action|)")
+            for tag in (mid, post):
+                bound += [
+                    f"({w.var(tag, n)} {w.sort(v.type)})" for n, v in self.spec.variables.items()
+                ]
+            steps.append(w.taken(pre, prop.function))
+            steps += [text for _, text in w.step(pre, mid, post)]
+            options.append(conj([*steps, w.term(prop.restores, post)]))
+        sc.add(f"(not (exists ({' '.join(bound)}) {disj(options)}))")
+        self.add(prop.id, h.name, f"recovery within {k}", "unsat", sc)
 
     def steps_complete(self, pid: str, h: CertifiedPart) -> None:
         """From every state, every enabled action has a next state the environment allows.

@@ -7,14 +7,14 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from medvla_safety._z3 import z3
-from medvla_safety.expr.nodes import Kind
+from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.text import to_text
 from medvla_safety.prove.engine import Prover, _Path
 from medvla_safety.prove.results import ProofPart, PropertyResult, Trace, TraceStep, Verdict
 from medvla_safety.prove.solver import make_solver
-from medvla_safety.spec.compiled import Property
+from medvla_safety.spec.compiled import Property, Spec
 
-__all__ = ["check_property", "well_formedness"]
+__all__ = ["check_property", "eliminate", "lemma_of", "well_formedness"]
 
 
 def _result(prop: Property, verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
@@ -59,6 +59,24 @@ def _from_k(
     return _result(
         prop, verdict, f"undecided: {reason}", trace=trace, reason_unknown=reason, k=None, core=core
     )
+
+
+def lemma_of(spec: Spec, prop: Property) -> Expr | None:
+    """The state invariant a PROVED property contributes as a lemma (None: not a state one)."""
+    from medvla_safety.expr.nodes import BOOL, And, Implies, Not, Var
+
+    if prop.kind == "invariant":
+        return prop.condition
+    if prop.kind == "always_enabled" and prop.function is not None:
+        return spec.functions[prop.function].guard
+    if prop.kind == "action" and prop.function is not None and prop.condition is not None:
+        return Implies(spec.functions[prop.function].guard, prop.condition, type=BOOL)
+    if prop.kind == "latch" and prop.flag is not None:
+        flag = Var(prop.flag, type=BOOL)
+        others = [a for n, a in spec.functions.items() if n not in prop.allowed]
+        blocked = tuple(Not(a.guard, type=BOOL) for a in others) or (flag,)
+        return Implies(flag, And(blocked, type=BOOL), type=BOOL)
+    return None
 
 
 def check_invariant(pv: Prover, prop: Property) -> PropertyResult:
@@ -108,10 +126,9 @@ def check_action(pv: Prover, prop: Property) -> PropertyResult:
         explain,
         negated,
     )
-    if r.verdict is Verdict.PROVED:
-        from medvla_safety.expr.nodes import BOOL, Implies
-
-        pv.lemma(prop.id, Implies(action.guard, cond, type=BOOL))
+    lemma = lemma_of(pv.spec, prop)
+    if r.verdict is Verdict.PROVED and lemma is not None:
+        pv.lemma(prop.id, lemma)
     if r.trace is not None and r.trace.from_init:
         # the violation is executing the function from the last state: show it as the action
         last = r.trace.steps[-1]
@@ -187,13 +204,8 @@ def check_latch(pv: Prover, prop: Property) -> PropertyResult:
     for r in parts:
         if r.verdict is Verdict.UNKNOWN:
             return r
-    from medvla_safety.expr.nodes import BOOL, And, Implies, Not, Var
-
-    blocked_expr = Implies(
-        Var(flag, type=BOOL),
-        And(tuple(Not(a.guard, type=BOOL) for a in others) or (Var(flag, type=BOOL),), type=BOOL),
-        type=BOOL,
-    )
+    blocked_expr = lemma_of(spec, prop)
+    assert blocked_expr is not None
     pv.lemma(prop.id, blocked_expr)
     core = tuple(sorted(set(parts[0].core) | set(parts[1].core)))
     ks = [r.k for r in parts if r.k is not None]
@@ -411,6 +423,148 @@ def check_step(pv: Prover, prop: Property) -> PropertyResult:
     return _from_k(prop, pv, q, 1, "holds across every reachable step", "violated by a step")
 
 
+def _recovery_runs(pv: Prover, prop: Property, tag: str) -> tuple[Any, list[Any]]:
+    """``exists run: R(s_j)`` for runs of j <= k steps of the function from state ``tag``0.
+
+    Returns the body (a disjunction over j, over the states ``tag``1… and intermediate
+    states ``tag``m0…) and the terms bound by the quantifier.
+    """
+    assert prop.function is not None and prop.restores is not None and prop.within is not None
+    enc = pv.enc
+    action = pv.spec.functions[prop.function]
+    goal, k = prop.restores, prop.within
+    bound: list[Any] = []
+    steps: list[Any] = []
+    options = [enc.term(goal, enc.vars(f"{tag}0"))]
+    for i in range(k):
+        pre, mid, post = enc.vars(f"{tag}{i}"), enc.vars(f"{tag}m{i}"), enc.vars(f"{tag}{i + 1}")
+        free, body = enc.successor(action, pre, mid, post)
+        bound += [*free, *post.values()]
+        steps += [enc.guard(action, pre), body]
+        options.append(z3.And(*steps, enc.term(goal, post)))
+    return z3.Or(*options), bound
+
+
+def eliminate(
+    enc: Any,
+    formula: Any,
+    timeout_ms: int,
+    order: tuple[str, ...] = ("qe2", "qe", "qe_rec"),
+) -> Any:
+    """``formula`` with its quantifiers eliminated (Z3's ``qe2``, ``qe``, ``qe_rec``, in ``order``).
+
+    Each procedure is fast on some formulas and stalls on others, so each is tried briefly
+    (250 ms), then with a third of ``timeout_ms``. When none finishes the quantified formula
+    is returned: a solver given it may answer unknown, which is reported as UNKNOWN, never as
+    a verdict.
+    """
+    for budget in sorted({min(250, timeout_ms), max(1, timeout_ms // 3)}):
+        for tactic in order:
+            try:
+                pipeline = z3.Then(z3.Tactic("simplify", enc.ctx), z3.Tactic(tactic, enc.ctx))
+                goal = z3.TryFor(pipeline, budget)(formula)
+            except z3.Z3Exception:
+                continue
+            return enc.conj(f for g in goal for f in g)
+    return formula
+
+
+def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
+    """From every state satisfying ``when``, the function can restore ``restores`` in k steps.
+
+    ``exists s0: facts(s0), lemmas(s0), when(s0), not (exists run of <= k steps of the
+    function from s0 ending in restores)`` is unsatisfiable: PROVED. The inner quantifier is
+    eliminated first (linear real arithmetic admits it); a model is a degraded state from
+    which the function can never restore readiness in time: REFUTED, with a trace of one
+    such attempt.
+    """
+    assert prop.condition is not None and prop.function is not None
+    enc, k = pv.enc, prop.within or 1
+    s0 = enc.vars("rc0")
+    body, bound = _recovery_runs(pv, prop, "rc")
+    can = eliminate(enc, z3.Exists(bound, body), pv.options.timeout_ms)
+    solver = make_solver(pv.options, enc.ctx)
+    enc.assert_named(solver, enc.state_facts(s0))
+    for name, expr in pv.ind.lemmas:
+        enc.assert_named(solver, [(f"lemma:{name}", enc.term(expr, s0))])
+    when = enc.term(prop.condition, s0)
+    solver.add(when)
+    if solver.check(*enc.tracks.values()) == z3.unsat:
+        return _result(
+            prop,
+            Verdict.REFUTED,
+            f"vacuous: no state satisfies 'when' ({prop.texts.get('when', '')})",
+        )
+    solver.add(z3.Not(can))
+    res = solver.check(*enc.tracks.values())
+    what = f"{prop.function} restores '{prop.texts.get('restores', '')}'"
+    if res == z3.unsat:
+        core = tuple(sorted(_track_name(pv, c) for c in solver.unsat_core()))
+        return _result(
+            prop,
+            Verdict.PROVED,
+            f"from every state where '{prop.texts.get('when', '')}', {what} within {k} step(s)",
+            core=core,
+            depth=k,
+            parts=(ProofPart("main", "recovery", depth=k, core=core),),
+        )
+    if res != z3.sat:
+        why = solver.reason_unknown()
+        return _result(prop, Verdict.UNKNOWN, f"undecided: {why}", reason_unknown=why)
+    state = enc.state_values(solver.model(), "rc0")
+    return _result(
+        prop,
+        Verdict.REFUTED,
+        f"from a state where '{prop.texts.get('when', '')}', no run of at most {k} "
+        f"{prop.function} step(s) restores readiness",
+        trace=_recovery_attempt(pv, prop, state),
+    )
+
+
+def _recovery_attempt(pv: Prover, prop: Property, state: Mapping[str, object]) -> Trace:
+    """The degraded state, and (when the function is enabled) one run of it that fails."""
+    from medvla_safety.expr.to_z3 import literal
+
+    assert prop.function is not None and prop.restores is not None
+    enc, spec, k = pv.enc, pv.spec, prop.within or 1
+    hidden = tuple(n for n, v in spec.variables.items() if v.role == "hidden")
+    s0 = enc.vars("ra0")
+    fix = [s0[n] == literal(state[n], v.type, enc.enums) for n, v in spec.variables.items()]
+    action = spec.functions[prop.function]
+    label = enc.label_of[action.label]
+    steps = [TraceStep(0, state, None)]
+    solver = make_solver(pv.options, enc.ctx)
+    solver.add(*fix)
+    for i in range(k):
+        pre, mid, post = enc.vars(f"ra{i}"), enc.vars(f"ram{i}"), enc.vars(f"ra{i + 1}")
+        solver.add(enc.guard(action, pre))
+        solver.add(*[c for _, c in enc.effects(pre, label, mid)])
+        solver.add(*[c for _, c in enc.environment(mid, post)])
+        solver.add(*[c for _, c in enc.state_facts(post)])
+        if solver.check() != z3.sat:
+            break
+        model = solver.model()
+        steps = [
+            TraceStep(j, enc.state_values(model, f"ra{j}"), prop.function if j <= i else None)
+            for j in range(i + 2)
+        ]
+    ran = len(steps) - 1
+    lines = [
+        f"s0 satisfies 'when' ({prop.texts.get('when', '')}); every run of at most {k} "
+        f"{prop.function} step(s) from it ends where "
+        f"'{prop.texts.get('restores', '')}' fails",
+    ]
+    if ran == 0:
+        lines.append(
+            f"{prop.function} is not enabled in s0"
+            if not pv.spec.compiled_guards[prop.function](_gate_view(pv, state))
+            else f"{prop.function} has no next state the environment allows from s0"
+        )
+    else:
+        lines.append(f"one such run: {' → '.join([prop.function] * ran)} (s0 … s{ran})")
+    return Trace("counterexample", tuple(steps), False, tuple(lines), hidden)
+
+
 _CHECKS: dict[str, Callable[[Prover, Property], PropertyResult]] = {
     "invariant": check_invariant,
     "action": check_action,
@@ -420,6 +574,7 @@ _CHECKS: dict[str, Callable[[Prover, Property], PropertyResult]] = {
     "reachable": check_reachable,
     "terminates": check_terminates,
     "step": check_step,
+    "recovery": check_recovery,
 }
 
 

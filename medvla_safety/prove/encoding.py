@@ -28,18 +28,35 @@ Named = tuple[str | None, Any]
 
 
 class Encoding:
-    """Z3 terms for the states, actions and steps of one spec."""
+    """Z3 terms for the states, actions and steps of one spec.
 
-    def __init__(self, spec: Spec) -> None:
+    Args:
+        spec: The spec to encode.
+        like: Share this encoding's context, enum sorts and action labels, so terms of two
+            specs with the same variables and actions can be compared (mutation analysis'
+            equivalence checks); the same names then denote the same terms.
+    """
+
+    def __init__(self, spec: Spec, *, like: Encoding | None = None) -> None:
         self.spec = spec
-        # A context of its own: proofs do not depend on what else ran in this process, and
-        # several provers may run in parallel threads.
-        self.ctx = z3.Context()
-        self.enums = EnumSorts(self.ctx)
-        self.true = z3.BoolVal(True, self.ctx)
         labels = [a.label for a in spec.actions]
-        self.label_sort, consts = z3.EnumSort("Action", labels, ctx=self.ctx)
-        self.label_of: dict[str, Any] = dict(zip(labels, consts, strict=True))
+        self.ctx: Any
+        self.enums: EnumSorts
+        self.label_sort: Any
+        self.label_of: dict[str, Any]
+        if like is not None:
+            if [a.label for a in like.spec.actions] != labels:
+                raise ValueError("a shared encoding needs the same actions")
+            self.ctx, self.enums = like.ctx, like.enums
+            self.label_sort, self.label_of = like.label_sort, like.label_of
+        else:
+            # A context of its own: proofs do not depend on what else ran in this process,
+            # and several provers may run in parallel threads.
+            self.ctx = z3.Context()
+            self.enums = EnumSorts(self.ctx)
+            self.label_sort, consts = z3.EnumSort("Action", labels, ctx=self.ctx)
+            self.label_of = dict(zip(labels, consts, strict=True))
+        self.true = z3.BoolVal(True, self.ctx)
         self.tracks: dict[str, Any] = {}
         self._terms: dict[tuple[str, str], dict[str, Any]] = {}
         self._labels: dict[str, Any] = {}
@@ -208,6 +225,35 @@ class Encoding:
         out.extend(self.environment(mid, post))
         out.extend(self.state_facts(post))
         return out
+
+    def successor(
+        self, action: Action, pre: dict[str, Any], mid: dict[str, Any], post: dict[str, Any]
+    ) -> tuple[list[Any], Any]:
+        """``action``'s step ``pre`` → ``post`` (guard aside), with ``mid`` solved where known.
+
+        Returns the intermediate terms its nondeterministic effects choose (to be bound by
+        an ``exists``) and the constraint: the effects, the environment and ``post``'s state
+        facts, every intermediate value the action determines substituted.
+        """
+        label = self.label_of[action.label]
+        body = self.conj(
+            [c for _, c in self.effects(pre, label, mid)]
+            + [c for _, c in self.environment(mid, post)]
+            + [c for _, c in self.state_facts(post)]
+        )
+        free, known = [], []
+        for name, v in self.spec.variables.items():
+            e = action.effect_on(name)
+            if e is None:
+                known.append((mid[name], pre[name]))
+            elif e.kind == "set":
+                value = self.term(e.exprs[0], pre)
+                if v.type.kind is Kind.REAL and z3.is_int(value):
+                    value = z3.ToReal(value)
+                known.append((mid[name], value))
+            else:
+                free.append(mid[name])
+        return free, z3.substitute(body, *known) if known else body
 
     def assert_named(self, solver: Any, named: Iterable[Named], guard: Any = None) -> None:
         """Add constraints to ``solver``, behind their tracking literals (and ``guard``)."""

@@ -28,6 +28,7 @@ def prove(
     *,
     only: set[str] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    first_refutation: bool = False,
 ) -> ProofReport:
     """Prove every property of ``spec`` (and the built-in well-formedness checks).
 
@@ -36,6 +37,8 @@ def prove(
         options: Seed, timeout, k-induction and unrolling depths.
         only: Prove just these property ids (well-formedness checks always run).
         progress: Called as ``progress(property_id, done, total)`` before each check.
+        first_refutation: Stop at the first REFUTED check (mutation analysis: one refutation
+            kills a mutant); the report then holds the checks run so far.
 
     Returns:
         A :class:`ProofReport`; its ``exit_code`` is 0 (all proved), 1 (any refuted) or
@@ -60,6 +63,7 @@ def prove(
         "terminates": 2,
         "live": 3,
         "reachable": 3,
+        "recovery": 3,
     }
     props.sort(key=lambda p: order.get(p.kind, 9))
     pre = well_formedness(pv)
@@ -76,11 +80,23 @@ def prove(
         done += 1
         return result if result.seconds else replace(result, seconds=time.perf_counter() - t0)
 
-    first = [run("well-formedness", c) for c in pre]
+    first: list[PropertyResult] = []
     by_id: dict[str, PropertyResult] = {}
+    last: list[PropertyResult] = []
+
+    def refuted() -> bool:
+        done_now = [*first, *by_id.values(), *last]
+        return first_refutation and any(r.verdict.value == "REFUTED" for r in done_now)
+
+    for c in pre:
+        if not refuted():
+            first.append(run("well-formedness", c))
     for p in props:
-        by_id[p.id] = run(p.id, functools.partial(check_property, pv, p))
-    last = [run("well-formedness", c) for c in post]
+        if not refuted():
+            by_id[p.id] = run(p.id, functools.partial(check_property, pv, p))
+    for c in post:
+        if not refuted():
+            last.append(run("well-formedness", c))
     declared = [by_id[p.id] for p in spec.properties if p.id in by_id]
     results = first + declared + last
     return ProofReport(

@@ -163,6 +163,8 @@ class Property:
     depth: int | None = None
     within: int | None = None
     texts: Mapping[str, str] = field(default_factory=dict)
+    restores: Expr | None = None
+    """``recovery``: the readiness the function restores (``condition`` holds ``when``)."""
 
 
 class Spec:

@@ -247,6 +247,23 @@ class StepProperty(_PropertyBase):
     function: str | None = None
 
 
+class RecoveryProperty(_PropertyBase):
+    """From every state satisfying ``when``, ``function`` can restore ``restores``.
+
+    Some run of at most ``within`` steps, each taking ``function``, ends in a state where
+    ``restores`` holds (the environment and the function's nondeterministic effects chosen
+    favourably: the function *can* restore readiness, since a restart may fail). Checked by
+    bounded model checking from the set of states satisfying ``when``, the domains and the
+    assumptions.
+    """
+
+    kind: Literal["recovery"]
+    when: ExprText = Field(description="The degraded states (camera down, range lost, ...).")
+    function: FunctionName = Field(description="The function that restores readiness.")
+    restores: ExprText = Field(description="Readiness: what must hold again.")
+    within: int = Field(1, ge=1, le=8, description="The most steps the recovery may take.")
+
+
 class TaskModel(_Model):
     """What the task is: how it halts, what completes it, what it is told and what goes wrong."""
 
@@ -276,7 +293,8 @@ PropertyModel = Annotated[
     | LiveProperty
     | ReachableProperty
     | TerminatesProperty
-    | StepProperty,
+    | StepProperty
+    | RecoveryProperty,
     Field(discriminator="kind"),
 ]
 

@@ -51,7 +51,7 @@ def test_every_proof_of_the_shipped_spec_is_rechecked(
     covered = {a.obligation.property_id for a in result.answers}
     assert covered == {p.id for p in shipped_cert.properties}
     roles = {a.obligation.role for a in result.answers}
-    assert {"base 0", "step k=0", "step k=1", "satisfiable"} <= roles
+    assert {"base 0", "step k=0", "step k=1", "satisfiable", "recovery within 1"} <= roles
     assert any(r.startswith("no blocked step: ") for r in roles)
     # the step obligations are checked against the proof's core only
     step = next(
@@ -144,6 +144,10 @@ BROKEN: dict[str, tuple[str, Callable[[dict[str, Any]], None]]] = {
     "blocked-step": (
         "wf:steps-complete",
         lambda d: d["environment"].append({"id": "camera-must-recover", "rule": "next(camera_ok)"}),
+    ),
+    "camera-never-restarts": (
+        "camera-recovers",
+        lambda d: d["functions"]["RESTART_CAMERA"]["effect"].pop("camera_ok"),
     ),
 }
 
@@ -291,3 +295,13 @@ def test_the_checkers_effects_agree_with_the_gates(spec: Spec, data: Any) -> Non
     controlled = [c for c in expected if any(f".{n}|" in c.split()[1] for n in after)]
     query = f"(and {w.taken('s0', action)} {effects} (not (and true {' '.join(controlled)})))"
     assert _checker_reads(spec, state, query) == "unsat", (action, state, after)
+
+
+def test_a_recovery_proof_of_another_depth_is_not_trusted(
+    spec: Spec, shipped_cert: Certificate
+) -> None:
+    prop = next(p for p in shipped_cert.properties if p.id == "camera-recovers")
+    parts = [h.model_copy(update={"depth": 3}) for h in prop.parts]
+    result = certify(with_property(shipped_cert, "camera-recovers", parts=parts), spec)
+    assert not result.ok
+    assert any("camera-recovers/main: depth 3 is not within=1" in u for u in result.untrusted)

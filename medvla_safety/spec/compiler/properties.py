@@ -20,6 +20,7 @@ from medvla_safety.spec.model import (
     LatchProperty,
     LiveProperty,
     ReachableProperty,
+    RecoveryProperty,
     StepProperty,
     TerminatesProperty,
 )
@@ -132,6 +133,20 @@ def compile_property(
             measure=measure,
             within=within,
             texts={"terminal": raw.terminal, "measure": raw.measure},
+            **common,
+        )
+    if isinstance(raw, RecoveryProperty):
+        ok = ctx.function_ref(raw.function, (*path, "function"))
+        cond = ctx.expr(raw.when, (*path, "when"), ctx.scope(where))
+        goal = ctx.expr(raw.restores, (*path, "restores"), ctx.scope(where))
+        if not ok or cond is None or goal is None:
+            return None
+        return Property(
+            condition=cond,
+            restores=goal,
+            function=raw.function,
+            within=raw.within,
+            texts={"when": raw.when, "restores": raw.restores},
             **common,
         )
     assert isinstance(raw, StepProperty)
