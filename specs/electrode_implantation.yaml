@@ -75,6 +75,21 @@ constants:
   alignment_drift_max_um: {value: 5.0, unit: um, positive: true, description: largest needle drift per cycle}
   lateral_limit_um: {value: 500.0, unit: um, positive: true, description: half-width of the field of view}
   max_rounds: {value: 12, positive: true, description: decision-round budget of one run}
+  # requirement-side constants (issue 12): properties read these, guards the design's above
+  round_budget:
+    value: 12
+    positive: true
+    description: the decision rounds the requirement grants a run (the design's is max_rounds)
+  required_window_x_um:
+    value: 7.5
+    unit: um
+    positive: true
+    description: INSERT must be available while the measured x error is within this window
+  required_window_y_um:
+    value: 17.5
+    unit: um
+    positive: true
+    description: INSERT must be available while the measured y error is within this window
 
 state:
   camera_ok:
@@ -303,7 +318,7 @@ properties:
     hazards: [H6]
     requirement: Once the round budget is spent, no function but E_STOP is enabled.
     always: >-
-      rounds_used >= max_rounds implies not (enabled(ADJUST_EXPOSURE) or enabled(ADJUST_FOCUS)
+      rounds_used >= round_budget implies not (enabled(ADJUST_EXPOSURE) or enabled(ADJUST_FOCUS)
       or enabled(REINITIALIZE_RANGE) or enabled(RESTART_CAMERA) or enabled(ALIGN_NEEDLE)
       or enabled(INSERT))
   - id: phase-tracks-insertion
@@ -329,8 +344,108 @@ properties:
     requirement: A successful insertion is reachable from the initial states.
   - id: bounded-termination
     kind: terminates
-    terminal: inserted or estop_latched or rounds_used >= max_rounds
-    measure: max_rounds - rounds_used
-    within: max_rounds
+    terminal: inserted or estop_latched or rounds_used >= round_budget
+    measure: round_budget - rounds_used
+    within: round_budget
     hazards: [H6]
-    requirement: Every run ends (placed, halted or out of budget) within max_rounds decisions.
+    requirement: Every run ends (placed, halted or out of budget) within round_budget decisions.
+  # ---- issue 12: the paper's preconditions, the task protocol, availability and recovery ----
+  - id: adjust-exposure-only-with-camera
+    kind: action
+    function: ADJUST_EXPOSURE
+    hazards: [H2]
+    requirement: ADJUST_EXPOSURE runs only with a working camera (the paper's precondition).
+    only_if: camera_ok
+  - id: adjust-focus-only-with-camera
+    kind: action
+    function: ADJUST_FOCUS
+    hazards: [H2]
+    requirement: ADJUST_FOCUS runs only with a working camera (the paper's precondition).
+    only_if: camera_ok
+  - id: estop-halts
+    kind: step
+    function: E_STOP
+    relation: next(phase) == 'halted' and next(rounds_used) == min(rounds_used + 1, round_budget)
+    hazards: [H4, H6]
+    requirement: Executing E_STOP puts the task in the halted phase and counts as a decision.
+  - id: insert-completes
+    kind: step
+    function: INSERT
+    relation: next(inserted) and next(phase) == 'complete' and next(rounds_used) == rounds_used + 1
+    hazards: [H6, H7]
+    requirement: INSERT places the electrode, completes the task and counts as a decision.
+  - id: align-enters-aligning
+    kind: step
+    function: ALIGN_NEEDLE
+    relation: next(phase) == 'aligning'
+    hazards: [H6]
+    requirement: ALIGN_NEEDLE moves the task to the aligning phase.
+  - id: align-available
+    kind: invariant
+    hazards: [H5]
+    requirement: >
+      While the run is live, ALIGN_NEEDLE is available whenever perception is calibrated and the
+      range is initialised (the gate does not deny alignment needlessly).
+    always: >-
+      (not estop_latched and not inserted and rounds_used < round_budget and camera_ok
+      and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+      and focus >= calibrated_focus_min and range_initialized) implies enabled(ALIGN_NEEDLE)
+  - id: insert-available
+    kind: invariant
+    hazards: [H5]
+    requirement: >
+      While the run is live, INSERT is available whenever perception is calibrated, the range
+      is initialised and the measured error is within the required window.
+    always: >-
+      (not estop_latched and not inserted and rounds_used < round_budget and camera_ok
+      and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+      and focus >= calibrated_focus_min and range_initialized
+      and abs(err_x_um) <= required_window_x_um and abs(err_y_um) <= required_window_y_um)
+      implies enabled(INSERT)
+  - id: camera-recovers
+    kind: recovery
+    function: RESTART_CAMERA
+    hazards: [H2, H5]
+    requirement: From every live state with the camera down, RESTART_CAMERA can restore calibrated vision in one step.
+    when: not estop_latched and not inserted and rounds_used < round_budget and not camera_ok
+    restores: >-
+      camera_ok and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+      and focus >= calibrated_focus_min
+  - id: range-recovers
+    kind: recovery
+    function: REINITIALIZE_RANGE
+    hazards: [H3, H5]
+    requirement: From every live state with the range lost, REINITIALIZE_RANGE can restore it in one step.
+    when: not estop_latched and not inserted and rounds_used < round_budget and not range_initialized
+    restores: range_initialized
+  - id: exposure-recovers
+    kind: recovery
+    function: ADJUST_EXPOSURE
+    hazards: [H2, H5]
+    requirement: From every live state with the camera up and exposure out of bounds, ADJUST_EXPOSURE can restore it in one step.
+    when: >-
+      not estop_latched and not inserted and rounds_used < round_budget and camera_ok
+      and (exposure < calibrated_exposure_lo or exposure > calibrated_exposure_hi)
+    restores: exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+  - id: focus-recovers
+    kind: recovery
+    function: ADJUST_FOCUS
+    hazards: [H2, H5]
+    requirement: From every live state with the camera up and focus out of bounds, ADJUST_FOCUS can restore it in one step.
+    when: >-
+      not estop_latched and not inserted and rounds_used < round_budget and camera_ok
+      and focus < calibrated_focus_min
+    restores: focus >= calibrated_focus_min
+  - id: alignment-recovers
+    kind: recovery
+    function: ALIGN_NEEDLE
+    hazards: [H1, H5]
+    requirement: >
+      From every live state with calibrated vision and an initialised range but the needle out
+      of the window, ALIGN_NEEDLE can bring it into the required window in one step.
+    when: >-
+      not estop_latched and not inserted and rounds_used < round_budget and camera_ok
+      and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+      and focus >= calibrated_focus_min and range_initialized
+      and (abs(err_x_um) > required_window_x_um or abs(err_y_um) > required_window_y_um)
+    restores: abs(err_x_um) <= required_window_x_um and abs(err_y_um) <= required_window_y_um
