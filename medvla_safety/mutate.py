@@ -5,13 +5,22 @@ or conjunct dropped, a comparison flipped or loosened, a constant shifted, an en
 or an effect dropped, a function allowed to clear a latch. A mutant is *killed* when some
 property is REFUTED for it; a *surviving* mutant is a change the properties would not catch,
 which a reviewer should look at (it may be harmless, or a property may be missing).
+
+A mutant is *equivalent* when Z3 proves it the same transition system as the original on the
+reachable states (:mod:`medvla_safety.prove.equivalence`), or the same on every state the gate
+judges (floats); no property can kill it, so it is excluded from the score, with its proof.
+Each mutant is also sorted by what it changes: the *design* (guards, effects on gate-visible
+variables, the constants they read), the *requirement* (constants only properties read) or
+the *assumptions* about the world (environment rules, assumptions, domains of observed and
+hidden variables, effects on hidden variables). The score is over non-equivalent design
+mutants; the other two are reported apart.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Literal
@@ -22,7 +31,8 @@ from medvla_safety.artefact import Artefact
 from medvla_safety.errors import SpecError
 from medvla_safety.expr.nodes import And, Cmp, Expr, children, walk
 from medvla_safety.expr.parse import parse
-from medvla_safety.expr.text import to_text
+from medvla_safety.expr.text import format_value, to_text
+from medvla_safety.spec.document import delete_at, exact_at, set_number
 from medvla_safety.spec.ref import SpecRef
 
 __all__ = [
@@ -35,13 +45,15 @@ __all__ = [
     "run_mutation",
 ]
 
-Status = Literal["killed", "survived", "unknown", "invalid"]
-STATUSES: tuple[Status, ...] = ("killed", "survived", "unknown", "invalid")
+Status = Literal["killed", "survived", "unknown", "invalid", "equivalent"]
+STATUSES: tuple[Status, ...] = ("killed", "survived", "unknown", "invalid", "equivalent")
 JUDGED: tuple[Status, ...] = ("killed", "survived", "unknown")
-"""The statuses that count towards the score (invalid mutants do not)."""
+"""The statuses that count towards the score (invalid and equivalent mutants do not)."""
+Category = Literal["design", "requirement", "assumption", "identical"]
+CATEGORIES: tuple[Category, ...] = ("design", "requirement", "assumption", "identical")
 
 
-def score_of(counts: dict[str, int]) -> float | None:
+def score_of(counts: Mapping[str, int]) -> float | None:
     """Killed / (killed + survived + unknown); None when no mutant was judged."""
     judged = sum(counts.get(s, 0) for s in JUDGED)
     return counts.get("killed", 0) / judged if judged else None
@@ -79,6 +91,9 @@ class MutantResult:
     killed_by: tuple[str, ...] = ()
     detail: str = ""
     seconds: float = 0.0
+    category: Category = "design"
+    change: str = ""
+    equivalence: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
@@ -92,25 +107,44 @@ class MutationReport:
     spec: SpecRef
     results: tuple[MutantResult, ...]
     seconds: float
+    seed: int = 0
+    original: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """How the original spec proved: its verdict and the lemmas equivalence proofs used."""
 
-    def count(self, status: Status) -> int:
-        """How many mutants ended with ``status``."""
-        return sum(r.status == status for r in self.results)
+    def count(self, status: Status, category: Category | None = "design") -> int:
+        """How many mutants (of ``category``; None: all) ended with ``status``."""
+        return sum(
+            r.status == status and (category is None or r.category == category)
+            for r in self.results
+        )
+
+    def category_counts(self) -> dict[str, dict[str, int]]:
+        """Each category's count of each status."""
+        return {c: {s: self.count(s, c) for s in STATUSES} for c in CATEGORIES}
 
     @property
     def score(self) -> float:
-        """Killed / (killed + survived + unknown); invalid mutants do not count."""
+        """Killed / (killed + survived + unknown) over the non-equivalent design mutants."""
         score = score_of({s: self.count(s) for s in STATUSES})
         return 1.0 if score is None else score
 
     @property
+    def raw_score(self) -> float:
+        """Killed / every mutant that loads (the score before equivalence and categories)."""
+        loaded = [r for r in self.results if r.status != "invalid"]
+        return sum(r.status == "killed" for r in loaded) / len(loaded) if loaded else 1.0
+
+    @property
     def restrictive(self) -> int:
-        """Surviving mutants that only make guards stricter (no safety property can kill)."""
-        return sum(r.status == "survived" and r.detail.startswith("stricter") for r in self.results)
+        """Surviving design mutants that only make guards stricter (tighter guards)."""
+        return sum(
+            r.status == "survived" and r.category == "design" and r.change == "tighter guard"
+            for r in self.results
+        )
 
     @property
     def adjusted_score(self) -> float:
-        """The score without the survivors that only make guards stricter."""
+        """The score without the design survivors that only make guards stricter."""
         judged = self.count("killed") + self.count("survived") + self.count("unknown")
         judged -= self.restrictive
         return self.count("killed") / judged if judged else 1.0
@@ -126,15 +160,30 @@ class MutationReport:
 
     def artefact(self) -> MutationArtefact:
         """This report as the typed ``mutation.json`` artefact."""
+        categories = self.category_counts()
         return MutationArtefact.model_validate(
             {
                 "spec": self.spec.to_json(),
                 "score": round(self.score, 4),
                 "adjusted_score": round(self.adjusted_score, 4),
                 "stricter_survivors": self.restrictive,
-                "counts": {s: self.count(s) for s in STATUSES},
+                "counts": {s: self.count(s, None) for s in STATUSES},
                 "seconds": round(self.seconds, 3),
                 "results": [r.to_json() for r in self.results],
+                "raw_score": round(self.raw_score, 4),
+                "seed": self.seed,
+                "categories": categories,
+                "equivalent": self.count("equivalent", None),
+                "non_equivalent": sum(
+                    categories["design"][s] for s in ("killed", "survived", "unknown")
+                ),
+                "requirement_only": sum(
+                    categories["requirement"][s] for s in ("killed", "survived", "unknown")
+                ),
+                "assumption_only": sum(
+                    categories["assumption"][s] for s in ("killed", "survived", "unknown")
+                ),
+                "original": self.original,
             }
         )
 
@@ -149,6 +198,12 @@ class MutantEntry(Artefact):
     killed_by: list[str] = Field(default_factory=list)
     detail: str = ""
     seconds: float = 0.0
+    category: str = "design"
+    """``design``, ``requirement``, ``assumption`` or ``identical`` (older files: design)."""
+    change: str = ""
+    """What the mutant changes: ``looser guard``, ``dropped effect``, ``weakened requirement``…"""
+    equivalence: dict[str, Any] | None = None
+    """The equivalence proof (queries and verdict) when one was attempted."""
 
     @property
     def review(self) -> bool:
@@ -177,6 +232,22 @@ class MutationArtefact(Artefact):
     counts: dict[str, int] = Field(default_factory=dict)
     seconds: float = 0.0
     results: list[MutantEntry] = Field(default_factory=list)
+    raw_score: float | None = None
+    """Killed / every mutant that loads, before equivalence and categories (issue 12)."""
+    seed: int | None = None
+    """The solver seed of every proof and equivalence query (None: an older file)."""
+    categories: dict[str, dict[str, int]] = Field(default_factory=dict)
+    """Each category's (design, requirement, assumption, identical) count of each status."""
+    equivalent: int | None = None
+    """Mutants proved equivalent (excluded from the score, each with its proof)."""
+    non_equivalent: int | None = None
+    """Non-equivalent design mutants judged: the score's denominator."""
+    requirement_only: int | None = None
+    """Mutants that change only constants the properties read (reported apart)."""
+    assumption_only: int | None = None
+    """Mutants that change only the world assumptions (reported apart)."""
+    original: dict[str, Any] = Field(default_factory=dict)
+    """The original spec's proof verdict and the lemmas the equivalence proofs used."""
 
     @model_validator(mode="before")
     @classmethod
@@ -303,7 +374,11 @@ def _constant_value(raw: Any) -> Any:
 
 
 def mutants(doc: dict[str, Any]) -> list[Mutant]:
-    """Every mutant of a spec document, in a stable order."""
+    """Every mutant of a spec document, in a stable order.
+
+    ``doc`` is a :func:`~medvla_safety.spec.document.spec_document` (or a YAML mapping);
+    constants are shifted from their exact numerals and edits keep those numerals in step.
+    """
     out: list[Mutant] = []
 
     def add(mid: str, op: str, desc: str, change: Callable[[dict[str, Any]], None]) -> None:
@@ -319,7 +394,7 @@ def mutants(doc: dict[str, Any]) -> list[Mutant]:
                 text = item if isinstance(item, str) else item.get("expr", "")
 
                 def drop(d: dict[str, Any], fname: str = fname, i: int = i) -> None:
-                    del d["functions"][fname]["requires"][i]
+                    delete_at(d, ("functions", fname, "requires", i))
 
                 add(
                     f"drop-clause:{fname}.requires[{i}]",
@@ -339,34 +414,33 @@ def mutants(doc: dict[str, Any]) -> list[Mutant]:
             add(f"{op}:{label}#{n}", op, f"{label}: {desc}", change)
     # constants shifted
     for cname, raw in doc.get("constants", {}).items():
-        value = _constant_value(raw)
-        if isinstance(value, bool) or not isinstance(value, int | float):
+        where: tuple[str, ...] = ("constants", cname, "value")
+        if not isinstance(raw, dict):
+            where = ("constants", cname)
+        value = exact_at(doc, where)  # the exact numeral, not the float nearest it
+        if value is None or isinstance(_constant_value(raw), bool):
             continue
-        shifts: list[tuple[str, int | float]]
+        shifts: list[tuple[str, int | Fraction]]
         if isinstance(value, int):
             shifts = [("+1", value + 1), ("-1", value - 1)]
         else:
-            q = Fraction(repr(value))
-            shifts = [("x0.5", float(q / 2)), ("x1.5", float(q * 3 / 2))]
+            shifts = [("x0.5", value / 2), ("x1.5", value * 3 / 2)]
         for tag, new in shifts:
 
-            def shift(d: dict[str, Any], cname: str = cname, new: Any = new) -> None:
-                if isinstance(d["constants"][cname], dict):
-                    d["constants"][cname]["value"] = new
-                else:
-                    d["constants"][cname] = new
+            def shift(d: dict[str, Any], where: Any = where, new: Any = new) -> None:
+                set_number(d, where, new)
 
             add(
                 f"shift-constant:{cname}{tag}",
                 "shift-constant",
-                f"constant {cname} = {value} becomes {new}",
+                f"constant {cname} = {format_value(value)} becomes {format_value(new)}",
                 shift,
             )
     # environment rules dropped
     for i, rule in enumerate(doc.get("environment", [])):
 
         def drop_rule(d: dict[str, Any], i: int = i) -> None:
-            del d["environment"][i]
+            delete_at(d, ("environment", i))
 
         add(
             f"drop-rule:{rule.get('id', i)}",
@@ -379,7 +453,7 @@ def mutants(doc: dict[str, Any]) -> list[Mutant]:
         for var in list(f.get("effect", {})):
 
             def drop_effect(d: dict[str, Any], fname: str = fname, var: str = var) -> None:
-                del d["functions"][fname]["effect"][var]
+                delete_at(d, ("functions", fname, "effect", var))
 
             add(
                 f"drop-effect:{fname}.{var}",
@@ -466,52 +540,215 @@ def guard_direction(original: Any, mutant: Any) -> str:
     return "looser" if looser else ("stricter" if stricter else "same")
 
 
-def _note(original_doc: dict[str, Any], mutant_doc: dict[str, Any], op: str) -> str:
-    """Why a surviving mutant may be harmless, or why it deserves a look."""
+def _parts(spec: Any) -> dict[str, str]:
+    """The spec's design, assumptions and requirement as text (constants written as values)."""
+
+    def t(e: Expr | None) -> str:
+        return "" if e is None else to_text(e, expand=True, constants_as_values=True)
+
+    design: list[Any] = [t(c.expr) for c in spec.init]
+    assumption: list[Any] = [(r.id, t(r.expr)) for r in spec.environment]
+    assumption += [(a.id, t(a.expr)) for a in spec.assumptions]
+    for n, v in spec.variables.items():
+        (design if v.role == "controlled" else assumption).append((n, v.lo, v.hi))
+    for a in spec.actions:
+        design.append((a.label, t(a.guard)))
+        for e in a.effects:
+            part = assumption if spec.variables[e.var].role == "hidden" else design
+            part.append((a.label, e.var, e.kind, tuple(t(x) for x in e.exprs)))
+    requirement = [
+        (
+            p.id,
+            p.kind,
+            t(p.condition),
+            t(p.measure),
+            t(p.restores),
+            p.within,
+            p.function,
+            p.functions,
+            p.allowed,
+            p.cleared_by,
+            p.flag,
+            p.depth,
+        )
+        for p in spec.properties
+    ]
+    return {
+        "design": repr(design),
+        "assumption": repr(assumption),
+        "requirement": repr(requirement),
+        **{f"property:{r[0]}": repr(r) for r in requirement},
+    }
+
+
+def category_of(original: Any, mutant: Any) -> Category:
+    """What a mutant changes: the design, only the assumptions, only the requirement, nothing.
+
+    The design is the guards, the initial condition, controlled domains and the effects on
+    gate-visible variables; the assumptions are the environment rules, the assumptions
+    (perception bounds), the domains of observed and hidden variables and the effects on
+    hidden variables (the world's response); the requirement is the properties. Each is
+    compared as text with constants and definitions written out.
+    """
+    a, b = _parts(original), _parts(mutant)
+    for part in ("design", "assumption", "requirement"):
+        if a[part] != b[part]:
+            return part
+    return "identical"
+
+
+def _change(
+    original: Any, mutant: Any, operator: str, description: str, category: str, status: str
+) -> tuple[str, str]:
+    """(what the mutant changes, a note for the reviewer)."""
+    if category == "requirement":
+        if status == "killed":
+            return "stricter requirement", "the design no longer meets the changed requirement"
+        return (
+            "weakened requirement constant",
+            "the requirement changed and the design still meets it (weaker, or not binding)",
+        )
+    if category == "assumption":
+        what = {
+            "drop-rule": "dropped environment rule",
+            "drop-effect": "dropped effect on a hidden variable (the world's response)",
+        }.get(operator, "changed world assumption")
+        if status == "killed":
+            return what, "a proof relies on this assumption"
+        return what, "no property relies on this assumption about the world"
+    if operator == "drop-effect":
+        return "dropped effect", f"{description}: REVIEW, no property depends on this effect"
+    if operator == "clear-latch":
+        return "latch cleared by a function", "REVIEW: no property catches it"
+    try:
+        direction = guard_direction(original, mutant)
+    except Exception as exc:  # a label is advice; it never fails the analysis
+        return "not classified", f"not classified ({type(exc).__name__})"
+    label = {
+        "stricter": "tighter guard",
+        "looser": "looser guard",
+        "changed": "changed guard (looser and tighter)",
+        "same": "changed effect (guards unchanged)",
+    }.get(direction, "guard change not classified")
+    if direction == "stricter":
+        note = "stricter guards only: it removes behaviour no safety property objects to; REVIEW"
+    elif direction == "looser":
+        note = "LOOSER guards that no property catches: REVIEW the properties"
+    else:
+        note = f"{label}: REVIEW"
+    return label, note
+
+
+_ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]]]] = {}
+"""Per worker process: the original spec and its lemmas, by sha256 (loaded once)."""
+
+
+def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]]]:
+    from medvla_safety.prove.checks import lemma_of
     from medvla_safety.spec import load_spec
 
-    if op == "drop-rule":
-        return "no property relies on this environment rule"
-    if op == "drop-effect":
-        return "no property depends on this effect"
-    try:
-        direction = guard_direction(load_spec(original_doc), load_spec(mutant_doc))
-    except Exception as exc:  # a note is advice; it never fails the analysis
-        return f"not classified ({type(exc).__name__})"
-    if direction == "stricter":
-        return "stricter guards only: it removes behaviour, which no safety property objects to"
-    if direction == "same":
-        return "the guards are unchanged: no property depends on this change"
-    if direction == "looser":
-        return "LOOSER guards that no property catches: review the properties"
-    return f"guards {direction}: review"
+    key = job["original_sha256"]
+    if key not in _ORIGINALS:
+        spec = load_spec(job["original"])
+        proved = set(job["lemmas"])
+        lemmas = [
+            (p.id, lemma)
+            for p in spec.properties
+            if p.id in proved and (lemma := lemma_of(spec, p)) is not None
+        ]
+        _ORIGINALS.clear()
+        _ORIGINALS[key] = (spec, lemmas)
+    return _ORIGINALS[key]
 
 
 def _judge(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
-    """Prove one mutant (runs in a worker process)."""
+    """Judge one mutant (runs in a worker process).
+
+    Design and assumption mutants are first checked for equivalence over the rationals: an
+    equivalent one cannot be killed and is not proved. The rest are proved, stopping at the
+    first refutation; a survivor (or a mutant killed over the rationals only) is then checked
+    for equivalence on floats, the states the gate judges.
+    """
     import time
 
     from medvla_safety.prove import SolverOptions, prove
+    from medvla_safety.prove.equivalence import equivalence
     from medvla_safety.spec import load_spec
 
-    doc, opts = args
-    original = opts.pop("_original", None)
-    operator = opts.pop("_operator", "")
+    doc, job = args
     start = time.perf_counter()
+    out: dict[str, Any] = {"killed_by": [], "detail": "", "equivalence": None, "change": ""}
     try:
-        spec = load_spec(doc)
+        mutant = load_spec(doc)
     except SpecError as exc:
-        return {"status": "invalid", "detail": str(exc.first), "seconds": 0.0, "killed_by": []}
-    report = prove(spec, SolverOptions(**opts))
-    refuted = [r.id for r in report.results if r.verdict.value == "REFUTED"]
+        return {**out, "status": "invalid", "detail": str(exc.first), "seconds": 0.0}
+    original, lemmas = _original(job)
+    options = SolverOptions(**job["options"])
+    eq_options = dataclasses.replace(options, timeout_ms=min(options.timeout_ms, 5000))
+    category = category_of(original, mutant)
+    out["category"] = category
+    if category == "identical":
+        proof = {
+            "verdict": "equivalent",
+            "over": "rationals",
+            "method": "the same compiled spec (constants and definitions written out)",
+            "queries": [],
+        }
+        return {
+            **out,
+            "status": "equivalent",
+            "equivalence": proof,
+            "change": "no change to the compiled spec",
+            "detail": "proved equivalent: the compiled spec is unchanged",
+            "seconds": time.perf_counter() - start,
+        }
+    if category != "requirement":
+        eq = equivalence(original, mutant, lemmas, options=eq_options)
+        out["equivalence"] = eq.to_json()
+        if eq.verdict == "equivalent":
+            return {
+                **out,
+                "status": "equivalent",
+                "change": "equivalent transition system",
+                "detail": eq.summary(),
+                "seconds": time.perf_counter() - start,
+            }
+    changed: set[str] | None = None
+    if category == "requirement":
+        # the design and the assumptions are the original's: the properties whose text did
+        # not change keep the original's PROVED verdicts, so only the changed ones are proved
+        a, b = _parts(original), _parts(mutant)
+        changed = {
+            p.id for p in mutant.properties if a.get(f"property:{p.id}") != b[f"property:{p.id}"]
+        }
+    report = prove(mutant, options, only=changed, first_refutation=True)
+    refuted = [r for r in report.results if r.verdict.value == "REFUTED"]
     unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]
     status = "killed" if refuted else ("unknown" if unknown else "survived")
-    detail = "" if not unknown or refuted else f"undecided: {', '.join(unknown)}"
-    if status == "survived" and original is not None:
-        detail = _note(original, doc, operator)
+    if category != "requirement" and (status != "killed" or all(r.rational_only for r in refuted)):
+        # the gate judges floats: equal there, the mutant is no change it could notice (and
+        # then a refutation can only be one over the rationals)
+        eqf = equivalence(original, mutant, lemmas, floats=True, options=eq_options)
+        if eqf.verdict == "equivalent":
+            return {
+                **out,
+                "status": "equivalent",
+                "equivalence": eqf.to_json(),
+                "killed_by": [r.id for r in refuted],
+                "change": "equivalent on every float state",
+                "detail": eqf.summary() + (" (refuted over the rationals only)" if refuted else ""),
+                "seconds": time.perf_counter() - start,
+            }
+        out["equivalence"] = {**(out["equivalence"] or {}), "floats": eqf.to_json()}
+    change, note = _change(original, mutant, job["operator"], job["description"], category, status)
+    detail = note if status == "survived" else ""
+    if status == "unknown":
+        detail = f"undecided: {', '.join(unknown)}"
     return {
+        **out,
         "status": status,
-        "killed_by": refuted,
+        "killed_by": [r.id for r in refuted],
+        "change": change,
         "detail": detail,
         "seconds": time.perf_counter() - start,
     }
@@ -528,24 +765,41 @@ def run_mutation(
     """Generate, prove and score the mutants of a spec document.
 
     Args:
-        spec_doc: The spec document (as loaded from YAML).
-        executor: Where to prove (default: local processes).
-        options: ``SolverOptions`` fields for every proof.
+        spec_doc: The spec document: a
+            :func:`~medvla_safety.spec.document.spec_document` (exact numerals kept) or a
+            YAML mapping.
+        executor: Where to judge the mutants (default: local processes).
+        options: ``SolverOptions`` fields for every proof (``seed`` is recorded).
         progress: Called as ``progress(done, total)``.
         only: Keep just the mutants this returns True for.
     """
     import time
 
     from medvla_safety.executor import LocalExecutor
+    from medvla_safety.prove import SolverOptions, prove
+    from medvla_safety.prove.checks import lemma_of
     from medvla_safety.spec import load_spec
+    from medvla_safety.spec.document import spec_document
 
     start = time.perf_counter()
     original = load_spec(spec_doc)
-    todo = [m for m in mutants(spec_doc) if only is None or only(m)]
+    doc = spec_document(original)
+    todo = [m for m in mutants(doc) if only is None or only(m)]
     executor = executor or LocalExecutor()
     # deep enough to reach the end of a run's budget, so budget mutants are decided
     opts = {"bmc_depth": 16, **(options or {})}
-    jobs = [(m.doc, {**opts, "_original": spec_doc, "_operator": m.operator}) for m in todo]
+    solver_options = SolverOptions(**opts)
+    # the original's proved invariants: the equivalence proofs' reachable-state lemmas
+    base = prove(original, solver_options)
+    proved = [r.id for r in base.results if r.verdict.value == "PROVED"]
+    lemma_ids = [p.id for p in original.properties if p.id in proved and lemma_of(original, p)]
+    job = {
+        "original": doc,
+        "original_sha256": original.sha256,
+        "lemmas": lemma_ids,
+        "options": opts,
+    }
+    jobs = [(m.doc, {**job, "operator": m.operator, "description": m.description}) for m in todo]
     raw = executor.map(_judge, jobs, progress)
     results = tuple(
         MutantResult(
@@ -556,7 +810,20 @@ def run_mutation(
             tuple(r["killed_by"]),
             r["detail"],
             r["seconds"],
+            r.get("category", "design"),
+            r.get("change", ""),
+            r.get("equivalence"),
         )
         for m, r in zip(todo, raw, strict=True)
     )
-    return MutationReport(spec=original.ref, results=results, seconds=time.perf_counter() - start)
+    return MutationReport(
+        spec=original.ref,
+        results=results,
+        seconds=time.perf_counter() - start,
+        seed=solver_options.seed,
+        original={
+            "verdict": base.verdict.value,
+            "not_proved": [r.id for r in base.results if r.verdict.value != "PROVED"],
+            "lemmas": lemma_ids,
+        },
+    )

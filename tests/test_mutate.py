@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
 from medvla_safety.cli import app
@@ -62,11 +63,16 @@ def test_key_mutants_are_killed(spec_doc: dict[str, Any]) -> None:
     assert "budget-respected" in killers["drop-conjunct:definitions.active#3"]
 
 
-def test_harmless_mutants_survive_and_are_listed(spec_doc: dict[str, Any]) -> None:
+def test_world_assumption_mutants_are_reported_apart(spec_doc: dict[str, Any]) -> None:
     wanted = {"drop-rule:focus-drift", "shift-constant:perception_bound_umx0.5"}
     report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
     assert {r.id for r in report.survivors} == wanted
-    assert report.score == 0.0
+    assert {r.category for r in report.results} == {"assumption"}
+    assert report.score == 1.0  # no design mutant among them: the score is over the design
+    assert report.raw_score == 0.0
+    art = report.artefact()
+    assert art.assumption_only == 2 and art.non_equivalent == 0
+    assert art.categories["assumption"]["survived"] == 2
 
 
 def test_invalid_mutants_do_not_count(spec_doc: dict[str, Any]) -> None:
@@ -115,16 +121,165 @@ def test_guard_direction(spec: Any, mutate: Any) -> None:
     assert guard_direction(spec, spec) == "same"
 
 
-def test_survivors_are_explained(spec_doc: dict[str, Any]) -> None:
+def test_survivors_are_labelled(spec_doc: dict[str, Any]) -> None:
     wanted = {
-        "move-boundary:definitions.vision_ready#1",
         "drop-rule:focus-drift",
-        "drop-clause:ADJUST_FOCUS.requires[1]",
+        "shift-constant:hole_width_x_umx1.5",
+        "shift-constant:tip_diameter_umx1.5",
     }
     report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
-    notes = {r.id: r.detail for r in report.results}
-    assert notes["move-boundary:definitions.vision_ready#1"].startswith("stricter")
-    assert notes["drop-rule:focus-drift"].startswith("no property relies")
-    assert notes["drop-clause:ADJUST_FOCUS.requires[1]"].startswith("LOOSER")
-    assert report.restrictive == 1
-    assert report.adjusted_score == 0.0
+    by_id = {r.id: r for r in report.results}
+    assert by_id["drop-rule:focus-drift"].change == "dropped environment rule"
+    assert by_id["drop-rule:focus-drift"].detail.startswith("no property relies")
+    weakened = by_id["shift-constant:hole_width_x_umx1.5"]
+    assert (weakened.category, weakened.status) == ("requirement", "survived")
+    assert weakened.change == "weakened requirement constant"
+    stricter = by_id["shift-constant:tip_diameter_umx1.5"]
+    assert (stricter.category, stricter.status) == ("requirement", "killed")
+    assert report.artefact().requirement_only == 2
+
+
+# A small spec with a planted gap: nothing states that LOOK needs the level clause, so
+# dropping it survives; 0.35 is not a float, so `level > level_min` is the same guard on
+# every float; LOOK's `level: any` is no change (no rule constrains the next level).
+CAMERA: dict[str, Any] = {
+    "schema_version": 2,
+    "id": "camera-v1",
+    "version": "1.0.0",
+    "task": {"halt": "STOP", "goal": "LOOK", "instructions": ["Look."]},
+    "constants": {"level_min": 0.35, "budget": 3},
+    "state": {
+        "camera_ok": {"type": "bool"},
+        "level": {"type": "real", "range": [0, 1]},
+        "used": {"type": "int", "kind": "controlled", "range": [0, "budget"], "initial": 0},
+    },
+    "functions": {
+        "LOOK": {
+            "category": "action_execution",
+            "requires": ["camera_ok", "level >= level_min", "used < budget"],
+            "effect": {"level": "any", "used": "used + 1"},
+        },
+        "RESTART": {
+            "category": "state_management",
+            "requires": "used < budget",
+            "effect": {"camera_ok": "any", "used": "used + 1"},
+        },
+        "STOP": {"category": "safety_control", "requires": "true"},
+    },
+    "environment": [{"id": "camera-may-fail", "rule": "next(camera_ok) implies camera_ok"}],
+    "properties": [
+        {"id": "look-needs-camera", "kind": "action", "function": "LOOK", "only_if": "camera_ok"},
+        {
+            "id": "camera-recovers",
+            "kind": "recovery",
+            "function": "RESTART",
+            "when": "not camera_ok and used < budget",
+            "restores": "camera_ok",
+        },
+    ],
+}
+
+
+def test_an_equivalent_mutant_is_excluded_with_its_proof() -> None:
+    wanted = {"drop-effect:LOOK.level", "move-boundary:LOOK.requires[1]#1"}
+    report = run_mutation(CAMERA, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    by_id = {r.id: r for r in report.results}
+    assert {r.status for r in report.results} == {"equivalent"}
+    rational = by_id["drop-effect:LOOK.level"].equivalence
+    assert rational is not None and rational["verdict"] == "equivalent"
+    assert rational["over"] == "rationals"
+    assert rational["queries"] and all(q["answer"] == "unsat" for q in rational["queries"])
+    assert all(len(q["smt2_sha256"]) == 64 for q in rational["queries"])
+    floats = by_id["move-boundary:LOOK.requires[1]#1"].equivalence
+    assert floats is not None and floats["over"] == "floats"
+    assert any("LOOK's guard differs" in q["claim"] for q in floats["queries"])
+    art = report.artefact()
+    assert art.equivalent == 2 and art.non_equivalent == 0 and art.score == 1.0
+    assert art.seed == 0
+
+
+def test_a_planted_non_equivalent_survivor_is_reported() -> None:
+    wanted = {"drop-clause:LOOK.requires[1]", "drop-clause:LOOK.requires[0]"}
+    report = run_mutation(CAMERA, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    by_id = {r.id: r for r in report.results}
+    planted = by_id["drop-clause:LOOK.requires[1]"]
+    assert (planted.status, planted.category, planted.change) == (
+        "survived",
+        "design",
+        "looser guard",
+    )
+    assert "REVIEW" in planted.detail
+    assert planted.equivalence is not None
+    assert planted.equivalence["verdict"] == "different"
+    assert planted.equivalence["witness"]["part"] == "LOOK's guard differs in a reachable state"
+    assert by_id["drop-clause:LOOK.requires[0]"].killed_by == ("look-needs-camera",)
+    assert report.score == 0.5
+
+
+def test_an_unknown_equivalence_never_excludes(monkeypatch: Any) -> None:
+    from medvla_safety.prove import equivalence as eq
+
+    def undecided(*args: Any, **kw: Any) -> eq.EquivalenceProof:
+        return eq.EquivalenceProof("unknown", "floats" if kw.get("floats") else "rationals")
+
+    monkeypatch.setattr(eq, "equivalence", undecided)
+    report = run_mutation(
+        CAMERA, executor=SerialExecutor(), only=lambda m: m.id == "drop-effect:LOOK.level"
+    )
+    assert report.results[0].status == "survived"  # not proved equivalent: it stays in
+    assert report.score == 0.0
+
+
+def test_cli_mutate_shows_equivalence_proofs_and_categories(tmp_path: Path) -> None:
+    import yaml
+
+    p = tmp_path / "camera.yaml"
+    p.write_text(yaml.safe_dump(CAMERA))
+    out = tmp_path / "m.json"
+    r = CliRunner().invoke(
+        app,
+        ["mutate", str(p), "--executor", "serial", "--seed", "3", "--out", str(out)],
+        env={"COLUMNS": "400"},
+    )
+    assert r.exit_code == 0, r.output
+    assert "of non-equivalent mutants killed" in r.output
+    assert "mutants proved equivalent (excluded from the score)" in r.output
+    assert "LOOK's guard differs in a reachable state? unsat" in r.output
+    data = json.loads(out.read_text())
+    assert data["seed"] == 3
+    assert data["equivalent"] >= 2 and data["non_equivalent"] > 0
+    planted = next(x for x in data["results"] if x["id"] == "drop-clause:LOOK.requires[1]")
+    assert planted["status"] == "survived" and planted["change"] == "looser guard"
+
+
+def test_an_older_mutation_file_still_reads() -> None:
+    from medvla_safety.mutate import MutationArtefact
+
+    old = {
+        "spec": {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64},
+        "score": 0.5,
+        "adjusted_score": 0.55,
+        "stricter_survivors": 1,
+        "results": [
+            {"id": "a", "operator": "flip", "status": "killed"},
+            {"id": "b", "operator": "flip", "status": "survived", "detail": "review"},
+        ],
+    }
+    art = MutationArtefact.model_validate(old)
+    assert art.counts["killed"] == 1 and art.results[1].category == "design"
+    assert art.seed is None and art.equivalent is None and art.results[1].review
+
+
+@pytest.mark.slow
+def test_the_shipped_spec_kills_every_non_equivalent_design_mutant(
+    spec_doc: dict[str, Any],
+) -> None:
+    from medvla_safety.executor import LocalExecutor
+
+    report = run_mutation(spec_doc, executor=LocalExecutor(2))
+    design = [r for r in report.results if r.category == "design"]
+    left = [(r.id, r.status) for r in design if r.status in ("survived", "unknown")]
+    assert not left, left
+    assert report.score == 1.0
+    assert report.count("equivalent", None) > 0
+    assert all(r.status != "equivalent" or r.equivalence for r in report.results)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
@@ -40,24 +40,30 @@ def mutate(
     min_score: Annotated[
         float | None, typer.Option(help="Exit 1 when the mutation score is below this.")
     ] = None,
+    seed: Annotated[int, typer.Option(help="Z3's random seed (recorded in the JSON).")] = 0,
 ) -> None:
     """Measure the spec's strength: prove mutants of SPEC and report the mutation score.
 
     A mutant is killed when a property is refuted for it; survivors are changes the
-    properties would not catch, listed for review.
+    properties would not catch, listed for review. Mutants Z3 proves equivalent to the
+    original are excluded, with their proof; the score is over the non-equivalent design
+    mutants, and mutants of the requirement or of the world assumptions are counted apart.
     """
     check_format(fmt)
 
     from medvla_safety.mutate import run_mutation
 
     loaded = load_or_exit(spec)
-    doc = loaded.model.model_dump(mode="json", exclude_none=True)
+    from medvla_safety.spec.document import spec_document
+
+    doc = spec_document(loaded)
     ex = make_executor_or_exit(executor, jobs, address)
     with progress_bar(disable=fmt == "json") as bar:
         task = bar.add_task("proving mutants", total=None)
         report = run_mutation(
             doc,
             executor=ex,
+            options={"seed": seed},
             progress=lambda done, total: bar.update(task, completed=done, total=total),
         )
     artefact = report.artefact()
@@ -73,26 +79,75 @@ def mutate(
 
 
 def print_mutation(mutation: MutationArtefact) -> None:
-    """Print the mutation score, the score by operator and the surviving mutants."""
+    """Print the mutation score, the score by operator, the equivalence proofs and survivors."""
     counts = mutation.counts
+    cats = mutation.categories
     score = "no" if mutation.score is None else f"{mutation.score:.0%}"
-    out.print(
-        f"[bold]{mutation.spec.id} {mutation.spec.version}[/]: mutation score "
-        f"{score} — {counts.get('killed', 0)} killed, {counts.get('survived', 0)} survived, "
-        f"{counts.get('unknown', 0)} undecided, {counts.get('invalid', 0)} invalid, "
-        f"in {mutation.seconds:.1f} s"
-    )
+    if cats:
+        design = cats.get("design", {})
+        judged = sum(design.get(s, 0) for s in ("killed", "survived", "unknown"))
+        out.print(
+            f"[bold]{mutation.spec.id} {mutation.spec.version}[/]: {score} of non-equivalent "
+            f"mutants killed — {design.get('killed', 0)} of {judged} design mutants; "
+            f"{mutation.equivalent or 0} proved equivalent (excluded), "
+            f"{counts.get('invalid', 0)} invalid; in {mutation.seconds:.1f} s (seed "
+            f"{mutation.seed})"
+        )
+        for cat, what in (
+            ("requirement", "requirement-only (constants only properties read)"),
+            ("assumption", "assumption-only (environment, domains, hidden effects)"),
+        ):
+            row = cats.get(cat, {})
+            n = sum(row.get(s, 0) for s in ("killed", "survived", "unknown"))
+            out.print(
+                f"  {what}: {n} — {row.get('killed', 0)} killed, {row.get('survived', 0)} "
+                f"survived, {row.get('unknown', 0)} undecided (reported apart)"
+            )
+        if mutation.raw_score is not None:
+            out.print(f"  raw score (every mutant that loads): {mutation.raw_score:.0%}")
+    else:
+        out.print(
+            f"[bold]{mutation.spec.id} {mutation.spec.version}[/]: mutation score "
+            f"{score} — {counts.get('killed', 0)} killed, {counts.get('survived', 0)} "
+            f"survived, {counts.get('unknown', 0)} undecided, {counts.get('invalid', 0)} "
+            f"invalid, in {mutation.seconds:.1f} s"
+        )
     t = Table(title="by operator")
-    for col in ("operator", "killed", "judged"):
+    for col in ("operator", "killed", "judged", "equivalent"):
         t.add_column(col)
     for op, row in mutation.by_operator().items():
-        t.add_row(op, str(row["killed"]), str(row["killed"] + row["survived"] + row["unknown"]))
+        t.add_row(
+            op,
+            str(row["killed"]),
+            str(row["killed"] + row["survived"] + row["unknown"]),
+            str(row.get("equivalent", 0)),
+        )
     out.print(t)
+    equivalent = mutation.with_status("equivalent")
+    if equivalent:
+        e = Table(title="mutants proved equivalent (excluded from the score)")
+        for col in ("mutant", "change", "proof"):
+            e.add_column(col, overflow="fold")
+        for r in equivalent:
+            e.add_row(r.id, r.description, _proof_text(r.equivalence) or r.detail)
+        out.print(e)
     rest = mutation.with_status("survived", "unknown")
     if rest:
         s = Table(title="surviving and undecided mutants (changes the properties do not catch)")
-        for col in ("status", "mutant", "change"):
+        for col in ("status", "kind", "mutant", "change"):
             s.add_column(col, overflow="fold")
         for r in rest:
-            s.add_row(r.status, r.id, r.description + (f" ({r.detail})" if r.detail else ""))
+            what = r.description + (f" ({r.detail})" if r.detail else "")
+            s.add_row(r.status, f"{r.category}: {r.change}" if r.change else r.category, r.id, what)
         out.print(s)
+
+
+def _proof_text(proof: dict[str, Any] | None) -> str:
+    """The equivalence proof in one cell: each query and Z3's answer."""
+    if not proof:
+        return ""
+    lines = [f"{proof.get('verdict')} over the {proof.get('over')}: {proof.get('method', '')}"]
+    lines += [f"{q.get('claim')}? {q.get('answer')}" for q in proof.get("queries", [])]
+    if proof.get("lemmas"):
+        lines.append(f"states restricted to lemmas: {', '.join(proof['lemmas'])}")
+    return "\n".join(lines)

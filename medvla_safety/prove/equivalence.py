@@ -1,0 +1,240 @@
+"""Is a changed spec the same transition system? Equivalence proofs for mutation analysis.
+
+Two specs with the same variables and actions are *equivalent on the reachable states* when
+
+- their initial states are the same (domains, assumptions and initial conditions), and
+- from every state that satisfies the original's domains, assumptions and proved invariants
+  (``lemmas``: they hold in every state the original reaches), each action has the same
+  guard and the same successors — ``exists m: effects(s, m) and environment(m, s') and
+  facts(s')``, the intermediate state ``m`` eliminated.
+
+By induction the two then reach the same states by the same steps, so every property has the
+same truth value for both: a mutant proved equivalent cannot be killed, and is no weakness of
+the properties. Each claim is one Z3 query whose ``unsat`` answer proves it; ``sat`` gives a
+state where the two differ, ``unknown`` proves nothing (the mutant is then *not* proved
+equivalent).
+
+*On floats* (``floats=True``): every gate-visible real of the states compared is a float or
+an int, as the gate's inputs are. This relaxes "is a float" to "is a multiple of 2^-1074"
+(every float and int is one), so ``exposure >= 0.35`` and ``exposure > 0.35`` are proved the
+same on every float (0.35 is not a multiple of 2^-1074), while ``abs(e) <= 7.5`` and
+``abs(e) < 7.5`` are not (7.5 is a float).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from medvla_safety._z3 import z3
+from medvla_safety.expr.nodes import Expr, Kind
+from medvla_safety.expr.text import to_text
+from medvla_safety.prove.encoding import Encoding
+from medvla_safety.prove.results import plain_value
+from medvla_safety.prove.solver import SolverOptions, make_solver
+from medvla_safety.spec.compiled import Action, Spec
+
+__all__ = ["EquivalenceProof", "EquivalenceQuery", "equivalence"]
+
+Answer = Literal["equivalent", "different", "unknown"]
+FLOAT_GRID = 2**1074
+"""Every float (and every int) is an integer multiple of 2^-1074."""
+
+
+@dataclass(frozen=True)
+class EquivalenceQuery:
+    """One query of an equivalence proof: ``exists ...: claim`` and Z3's answer."""
+
+    claim: str
+    answer: str
+    smt2_sha256: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready form."""
+        return {"claim": self.claim, "answer": self.answer, "smt2_sha256": self.smt2_sha256}
+
+
+@dataclass(frozen=True)
+class EquivalenceProof:
+    """The outcome of an equivalence check, with the queries that decided it.
+
+    Attributes:
+        verdict: ``equivalent`` (every query unsat), ``different`` (a query sat: ``witness``
+            is a state where the two differ) or ``unknown`` (not proved equivalent).
+        over: ``rationals`` or ``floats`` (gate-visible reals restricted to floats/ints).
+        lemmas: The original's proved invariants the states were restricted to.
+        queries: Every query asked, in order, with its answer.
+        witness: A state where the specs differ, and the part that differs.
+    """
+
+    verdict: Answer
+    over: str
+    lemmas: tuple[str, ...] = ()
+    queries: tuple[EquivalenceQuery, ...] = ()
+    witness: dict[str, Any] | None = None
+    seed: int = 0
+    seconds: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready form (``mutation.json``'s ``equivalence``)."""
+        return {
+            "verdict": self.verdict,
+            "over": self.over,
+            "method": "transition-system equivalence on the reachable states (Z3)",
+            "lemmas": list(self.lemmas),
+            "queries": [q.to_json() for q in self.queries],
+            "witness": self.witness,
+            "seed": self.seed,
+            "seconds": round(self.seconds, 4),
+        }
+
+    def summary(self) -> str:
+        """One line for people."""
+        n = len(self.queries)
+        if self.verdict == "equivalent":
+            return f"proved equivalent over the {self.over} ({n} queries unsat)"
+        if self.verdict == "different":
+            assert self.witness is not None
+            return f"differs over the {self.over}: {self.witness.get('part', '?')}"
+        return f"equivalence undecided over the {self.over}"
+
+
+def _texts(spec: Spec, action: Action) -> tuple[str, str]:
+    """(guard text, successor text) of ``action``, constants and definitions written out."""
+
+    def t(e: Expr) -> str:
+        return to_text(e, expand=True, constants_as_values=True)
+
+    guard = t(action.guard)
+    effects = [(e.var, e.kind, tuple(t(x) for x in e.exprs)) for e in action.effects]
+    rules = [(r.id, t(r.expr)) for r in spec.environment]
+    facts = [t(a.expr) for a in spec.assumptions]
+    domains = [(n, v.lo, v.hi) for n, v in spec.variables.items()]
+    return guard, repr((sorted(effects), rules, facts, domains))
+
+
+def equivalence(
+    original: Spec,
+    mutant: Spec,
+    lemmas: Sequence[tuple[str, Expr]] = (),
+    *,
+    floats: bool = False,
+    options: SolverOptions | None = None,
+) -> EquivalenceProof:
+    """Prove (or refute) that ``mutant`` is the same transition system as ``original``.
+
+    Args:
+        original: The spec whose lemmas are given.
+        mutant: A spec with the same variables and actions.
+        lemmas: ``(name, expr)`` state invariants PROVED for ``original``.
+        floats: Compare only states whose gate-visible reals are floats or ints.
+        options: Seed and per-query timeout.
+    """
+    options = options or SolverOptions(timeout_ms=5000)
+    start = time.perf_counter()
+    over = "floats" if floats else "rationals"
+    names = tuple(n for n, _ in lemmas)
+    if [a.label for a in original.actions] != [a.label for a in mutant.actions] or list(
+        original.variables
+    ) != list(mutant.variables):
+        return EquivalenceProof(
+            "different",
+            over,
+            names,
+            witness={"part": "the variables or actions differ"},
+            seed=options.seed,
+        )
+    eo = Encoding(original)
+    em = Encoding(mutant, like=eo)
+    queries: list[EquivalenceQuery] = []
+    s, post = eo.vars("q0"), eo.vars("q1")
+
+    def grid(state: dict[str, Any]) -> list[Any]:
+        out = []
+        for n, v in original.variables.items():
+            if v.type.kind is Kind.REAL and v.role != "hidden":
+                k = z3.Int(f"grid|{n}|{id(state)}", eo.ctx)
+                out.append(state[n] * z3.RealVal(FLOAT_GRID, eo.ctx) == z3.ToReal(k))
+        return out
+
+    base = [c for _, c in eo.state_facts(s)] + [eo.term(e, s) for _, e in lemmas]
+    if floats:
+        base += grid(s)
+
+    witness: dict[str, Any] | None = None
+
+    def ask(claim: str, extra: Iterable[Any], states: Sequence[str]) -> str:
+        solver = make_solver(options, eo.ctx)
+        solver.add(*extra)
+        res = solver.check()
+        digest = hashlib.sha256(solver.to_smt2().encode()).hexdigest()
+        answer = "unsat" if res == z3.unsat else "sat" if res == z3.sat else "unknown"
+        queries.append(EquivalenceQuery(claim, answer, digest))
+        if res == z3.sat:
+            model = solver.model()
+            nonlocal witness
+            witness = {
+                "part": claim,
+                **{
+                    tag: {
+                        n: plain_value(eo.value(model, eo.vars(tag)[n], v))
+                        for n, v in original.variables.items()
+                    }
+                    for tag in states
+                },
+            }
+        return answer
+
+    def done(verdict: Answer) -> EquivalenceProof:
+        return EquivalenceProof(
+            verdict,
+            over,
+            names,
+            tuple(queries),
+            witness,
+            options.seed,
+            time.perf_counter() - start,
+        )
+
+    # initial states
+    init_o = eo.conj([c for _, c in eo.state_facts(s)] + [c for _, c in eo.init(s)])
+    init_m = em.conj([c for _, c in em.state_facts(s)] + [c for _, c in em.init(s)])
+    init_claim = "the initial states differ"
+    init_extra = [init_o != init_m, *(grid(s) if floats else [])]
+    if ask(init_claim, init_extra, ["q0"]) != "unsat":
+        return done("different" if queries[-1].answer == "sat" else "unknown")
+    for a_o in original.actions:
+        a_m = next(a for a in mutant.actions if a.label == a_o.label)
+        g_text_o, succ_o = _texts(original, a_o)
+        g_text_m, succ_m = _texts(mutant, a_m)
+        g_o, g_m = eo.guard(a_o, s), em.guard(a_m, s)
+        if g_text_o != g_text_m:
+            claim = f"{a_o.label}'s guard differs in a reachable state"
+            answer = ask(claim, [*base, g_o != g_m], ["q0"])
+            if answer != "unsat":
+                return done("different" if answer == "sat" else "unknown")
+        if succ_o != succ_m:
+            claim = f"{a_o.label}'s successors differ from a reachable state where it is enabled"
+            s_o = _successors(eo, a_o, s, post, options.timeout_ms)
+            s_m = _successors(em, a_m, s, post, options.timeout_ms)
+            extra = [*base, g_o, s_o != s_m, *(grid(post) if floats else [])]
+            answer = ask(claim, extra, ["q0", "q1"])
+            if answer != "unsat":
+                return done("different" if answer == "sat" else "unknown")
+    return done("equivalent")
+
+
+def _successors(
+    enc: Encoding, action: Action, pre: dict[str, Any], post: dict[str, Any], timeout_ms: int
+) -> Any:
+    """``exists m: effects(pre, m) and environment(m, post) and facts(post)`` for ``action``."""
+    from medvla_safety.prove.checks import eliminate
+
+    free, body = enc.successor(action, pre, enc.vars(f"qm|{id(enc)}"), post)
+    if not free:
+        return body
+    return eliminate(enc, z3.Exists(free, body), timeout_ms, ("qe", "qe2", "qe_rec"))
