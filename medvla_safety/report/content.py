@@ -99,8 +99,10 @@ def _seeds(inputs: ReportInputs) -> list[dict[str, Any]]:
         out.append({"what": "proof (solver seed)", "seed": proof.seed, "note": ""})
     if cert is not None:
         out.append({"what": "certificate (solver seed)", "seed": cert.get("seed"), "note": ""})
-    if inputs.mutation() is not None:
-        out.append({"what": "mutation", "seed": None, "note": "mutation.json records no seed"})
+    mutation = inputs.mutation()
+    if mutation is not None:
+        note = "" if mutation.seed is not None else "mutation.json records no seed"
+        out.append({"what": "mutation (solver seed)", "seed": mutation.seed, "note": note})
     if fuzz is not None:
         workers = fuzz.workers or 1
         out.append(
@@ -154,18 +156,29 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
     if mut["status"] == "ok":
         score = mut["score"]
         review = sum(r["review"] for r in mut["survived"])
-        rows.append(
-            {
-                "what": "spec strength",
-                "state": "ok" if not mut["counts"]["survived"] else "warn",
-                "text": f"mutation score {score:.0%}: {mut['counts']['killed']} killed, "
+        design = (mut.get("categories") or {}).get("design")
+        if design is not None and isinstance(score, int | float):
+            judged = sum(design.get(s, 0) for s in ("killed", "survived", "unknown"))
+            text = (
+                f"mutation score {score:.0%} of non-equivalent mutants: "
+                f"{design.get('killed', 0)} of {judged} design mutants killed"
+                + (f" ({review} flagged for review)" if review else "")
+                + f", {len(mut.get('equivalent') or [])} proved equivalent (excluded)"
+                f", {mut.get('requirement_only') or 0} requirement-only and "
+                f"{mut.get('assumption_only') or 0} assumption-only apart"
+            )
+            ok = not design.get("survived") and not design.get("unknown")
+        else:
+            text = (
+                f"mutation score {score:.0%}: {mut['counts']['killed']} killed, "
                 f"{mut['counts']['survived']} survived"
                 + (f" ({review} flagged for review)" if review else "")
                 + f", {mut['counts']['unknown']} undecided"
                 if isinstance(score, int | float)
-                else "no score",
-            }
-        )
+                else "no score"
+            )
+            ok = not mut["counts"]["survived"]
+        rows.append({"what": "spec strength", "state": "ok" if ok else "warn", "text": text})
     else:
         rows.append({"what": "spec strength", "state": "none", "text": "not run"})
     fz = content["fuzz"]

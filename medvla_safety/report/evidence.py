@@ -225,6 +225,9 @@ def mutation_section(inputs: ReportInputs) -> dict[str, Any]:
                 "description": r.description,
                 "detail": r.detail,
                 "review": r.review,
+                "category": r.category,
+                "change": r.change,
+                "proof": _equivalence_lines(r.equivalence),
             }
             for r in mutation.with_status(status)
         ]
@@ -242,7 +245,26 @@ def mutation_section(inputs: ReportInputs) -> dict[str, Any]:
         "survived": listed("survived"),
         "unknown": listed("unknown"),
         "invalid": listed("invalid"),
+        "equivalent": listed("equivalent"),
+        "raw_score": mutation.raw_score,
+        "seed": mutation.seed,
+        "categories": mutation.categories,
+        "non_equivalent": mutation.non_equivalent,
+        "requirement_only": mutation.requirement_only,
+        "assumption_only": mutation.assumption_only,
     }
+
+
+def _equivalence_lines(proof: Mapping[str, Any] | None) -> list[str]:
+    """An equivalence proof as lines: the verdict, then each query and Z3's answer."""
+    if not proof:
+        return []
+    head = f"{proof.get('verdict', '?')} over the {proof.get('over', '?')}"
+    lines = [head + (f" ({proof['method']})" if proof.get("method") else "")]
+    lines += [f"{q.get('claim', '?')}? {q.get('answer', '?')}" for q in proof.get("queries", [])]
+    if proof.get("lemmas"):
+        lines.append("states: the original's invariants " + ", ".join(proof["lemmas"]))
+    return lines
 
 
 def _state_text(state: Mapping[str, Any] | None) -> str:

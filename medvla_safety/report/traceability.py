@@ -95,7 +95,7 @@ def _test_functions(
 
 def _concerns(prop: Property, spec: Spec) -> tuple[set[str], set[str]]:
     """The functions and state variables a property is about."""
-    if prop.kind in ("action", "always_enabled", "step") and prop.function:
+    if prop.kind in ("action", "always_enabled", "step", "recovery") and prop.function:
         return ({prop.function} & set(spec.functions)), set()
     if prop.kind == "latch":
         return set(spec.functions), {prop.flag} if prop.flag else set()
