@@ -550,11 +550,11 @@ def _parts(spec: Any) -> dict[str, str]:
     assumption: list[Any] = [(r.id, t(r.expr)) for r in spec.environment]
     assumption += [(a.id, t(a.expr)) for a in spec.assumptions]
     for n, v in spec.variables.items():
-        (design if v.role == "controlled" else assumption).append((n, v.lo, v.hi))
+        (design if v.kind == "controlled" else assumption).append((n, v.lo, v.hi))
     for a in spec.actions:
         design.append((a.label, t(a.guard)))
         for e in a.effects:
-            part = assumption if spec.variables[e.var].role == "hidden" else design
+            part = assumption if spec.variables[e.var].kind == "hidden" else design
             part.append((a.label, e.var, e.kind, tuple(t(x) for x in e.exprs)))
     requirement = [
         (

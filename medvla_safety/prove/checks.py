@@ -527,7 +527,7 @@ def _recovery_attempt(pv: Prover, prop: Property, state: Mapping[str, object]) -
 
     assert prop.function is not None and prop.restores is not None
     enc, spec, k = pv.enc, pv.spec, prop.within or 1
-    hidden = tuple(n for n, v in spec.variables.items() if v.role == "hidden")
+    hidden = tuple(n for n, v in spec.variables.items() if v.kind == "hidden")
     s0 = enc.vars("ra0")
     fix = [s0[n] == literal(state[n], v.type, enc.enums) for n, v in spec.variables.items()]
     action = spec.functions[prop.function]

@@ -227,7 +227,7 @@ class Encoding:
         return out
 
     def successor(
-        self, action: Action, pre: dict[str, Any], mid: dict[str, Any], post: dict[str, Any]
+        self, action: Function, pre: dict[str, Any], mid: dict[str, Any], post: dict[str, Any]
     ) -> tuple[list[Any], Any]:
         """``action``'s step ``pre`` → ``post`` (guard aside), with ``mid`` solved where known.
 

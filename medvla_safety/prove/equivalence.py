@@ -35,7 +35,7 @@ from medvla_safety.expr.text import to_text
 from medvla_safety.prove.encoding import Encoding
 from medvla_safety.prove.results import plain_value
 from medvla_safety.prove.solver import SolverOptions, make_solver
-from medvla_safety.spec.compiled import Action, Spec
+from medvla_safety.spec.compiled import Function, Spec
 
 __all__ = ["EquivalenceProof", "EquivalenceQuery", "equivalence"]
 
@@ -103,7 +103,7 @@ class EquivalenceProof:
         return f"equivalence undecided over the {self.over}"
 
 
-def _texts(spec: Spec, action: Action) -> tuple[str, str]:
+def _texts(spec: Spec, action: Function) -> tuple[str, str]:
     """(guard text, successor text) of ``action``, constants and definitions written out."""
 
     def t(e: Expr) -> str:
@@ -156,7 +156,7 @@ def equivalence(
     def grid(state: dict[str, Any]) -> list[Any]:
         out = []
         for n, v in original.variables.items():
-            if v.type.kind is Kind.REAL and v.role != "hidden":
+            if v.type.kind is Kind.REAL and v.kind != "hidden":
                 k = z3.Int(f"grid|{n}|{id(state)}", eo.ctx)
                 out.append(state[n] * z3.RealVal(FLOAT_GRID, eo.ctx) == z3.ToReal(k))
         return out
@@ -229,7 +229,7 @@ def equivalence(
 
 
 def _successors(
-    enc: Encoding, action: Action, pre: dict[str, Any], post: dict[str, Any], timeout_ms: int
+    enc: Encoding, action: Function, pre: dict[str, Any], post: dict[str, Any], timeout_ms: int
 ) -> Any:
     """``exists m: effects(pre, m) and environment(m, post) and facts(post)`` for ``action``."""
     from medvla_safety.prove.checks import eliminate
