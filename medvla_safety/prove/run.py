@@ -80,24 +80,44 @@ def prove(
         done += 1
         return result if result.seconds else replace(result, seconds=time.perf_counter() - t0)
 
-    first: list[PropertyResult] = []
-    by_id: dict[str, PropertyResult] = {}
-    last: list[PropertyResult] = []
+    # (bucket, key, label, check) in proof order; results by (bucket, key)
+    checks: list[tuple[str, str, str, Callable[[], PropertyResult]]] = [
+        *(("first", str(i), "well-formedness", c) for i, c in enumerate(pre)),
+        *(("prop", p.id, p.id, functools.partial(check_property, pv, p)) for p in props),
+    ]
+    done_checks: dict[tuple[str, str], PropertyResult] = {}
 
     def refuted() -> bool:
-        done_now = [*first, *by_id.values(), *last]
-        return first_refutation and any(r.verdict.value == "REFUTED" for r in done_now)
+        return first_refutation and any(r.verdict.value == "REFUTED" for r in done_checks.values())
 
-    for c in pre:
+    deferred = []
+    if first_refutation:
+        # a shallow pass first (no Spacer, no search beyond k_max): PROVED and REFUTED
+        # there are final, so a mutant with a shallow counterexample is killed without the
+        # deep searches a property before it may need; the undecided rest follow in full
+        pv.options = replace(options, spacer=False, bmc_depth=min(options.bmc_depth, options.k_max))
+    for bucket, key, label, check in checks:
+        if refuted():
+            break
+        r = run(label, check)
+        if first_refutation and r.verdict.value == "UNKNOWN":
+            deferred.append((bucket, key, label, check))
+        else:
+            done_checks[bucket, key] = r
+    pv.options = options
+    for bucket, key, label, check in deferred:
         if not refuted():
-            first.append(run("well-formedness", c))
-    for p in props:
+            done_checks[bucket, key] = run(label, check)
+    for i, c in enumerate(post):
         if not refuted():
-            by_id[p.id] = run(p.id, functools.partial(check_property, pv, p))
-    for c in post:
-        if not refuted():
-            last.append(run("well-formedness", c))
-    declared = [by_id[p.id] for p in spec.properties if p.id in by_id]
+            done_checks["last", str(i)] = run("well-formedness", c)
+    first = [
+        done_checks["first", str(i)] for i in range(len(pre)) if ("first", str(i)) in done_checks
+    ]
+    declared = [done_checks["prop", p.id] for p in spec.properties if ("prop", p.id) in done_checks]
+    last = [
+        done_checks["last", str(i)] for i in range(len(post)) if ("last", str(i)) in done_checks
+    ]
     results = first + declared + last
     return ProofReport(
         spec=spec.ref,
