@@ -442,10 +442,14 @@ properties:
     hazards: [H1, H5]
     requirement: >
       From every live state with calibrated vision and an initialised range but the needle out
-      of the window, ALIGN_NEEDLE can bring it into the required window in one step.
+      of the window, ALIGN_NEEDLE can bring it into the required window in one step, seen by
+      calibrated perception (so the measured error is within the perception bound of the true).
     when: >-
       not estop_latched and not inserted and rounds_used < round_budget and camera_ok
       and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
       and focus >= calibrated_focus_min and range_initialized
       and (abs(err_x_um) > required_window_x_um or abs(err_y_um) > required_window_y_um)
-    restores: abs(err_x_um) <= required_window_x_um and abs(err_y_um) <= required_window_y_um
+    restores: >-
+      abs(err_x_um) <= required_window_x_um and abs(err_y_um) <= required_window_y_um
+      and camera_ok and exposure >= calibrated_exposure_lo and exposure <= calibrated_exposure_hi
+      and focus >= calibrated_focus_min
