@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
+import json
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
@@ -640,14 +642,14 @@ def _change(
 
 
 _ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]]]] = {}
-"""Per worker process: the original spec and its lemmas, by sha256 (loaded once)."""
+"""Per worker process: the original spec and its lemmas, by its document's hash (loaded once)."""
 
 
 def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]]]:
     from medvla_safety.prove.checks import lemma_of
     from medvla_safety.spec import load_spec
 
-    key = job["original_sha256"]
+    key = job["original_key"]
     if key not in _ORIGINALS:
         spec = load_spec(job["original"])
         proved = set(job["lemmas"])
@@ -795,7 +797,9 @@ def run_mutation(
     lemma_ids = [p.id for p in original.properties if p.id in proved and lemma_of(original, p)]
     job = {
         "original": doc,
-        "original_sha256": original.sha256,
+        # the cache key of the workers' copy: the document as written (the canonical sha256
+        # ignores the order of variables and functions, which the encodings compared share)
+        "original_key": hashlib.sha256(json.dumps(doc).encode()).hexdigest(),
         "lemmas": lemma_ids,
         "options": opts,
     }

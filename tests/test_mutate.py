@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 from typing import Any
@@ -142,42 +143,27 @@ def test_survivors_are_labelled(spec_doc: dict[str, Any]) -> None:
 # A small spec with a planted gap: nothing states that LOOK needs the level clause, so
 # dropping it survives; 0.35 is not a float, so `level > level_min` is the same guard on
 # every float; LOOK's `level: any` is no change (no rule constrains the next level).
-CAMERA: dict[str, Any] = {
-    "schema_version": 2,
-    "id": "camera-v1",
-    "version": "1.0.0",
-    "task": {"halt": "STOP", "goal": "LOOK", "instructions": ["Look."]},
-    "constants": {"level_min": 0.35, "budget": 3},
-    "state": {
-        "camera_ok": {"type": "bool"},
-        "level": {"type": "real", "range": [0, 1]},
-        "used": {"type": "int", "kind": "controlled", "range": [0, "budget"], "initial": 0},
-    },
-    "functions": {
-        "LOOK": {
-            "category": "action_execution",
-            "requires": ["camera_ok", "level >= level_min", "used < budget"],
-            "effect": {"level": "any", "used": "used + 1"},
-        },
-        "RESTART": {
-            "category": "state_management",
-            "requires": "used < budget",
-            "effect": {"camera_ok": "any", "used": "used + 1"},
-        },
-        "STOP": {"category": "safety_control", "requires": "true"},
-    },
-    "environment": [{"id": "camera-may-fail", "rule": "next(camera_ok) implies camera_ok"}],
-    "properties": [
+def _camera_with_level() -> dict[str, Any]:
+    """The recovery tests' camera spec, with a budget constant, a level and LOOK's guard on it."""
+    from tests.prove.test_recovery import CAMERA as BASE
+
+    doc = copy.deepcopy(BASE)
+    doc["constants"] = {"level_min": 0.35, "budget": 3}
+    doc["state"]["level"] = {"type": "real", "range": [0, 1]}
+    doc["state"]["used"]["range"] = [0, "budget"]
+    doc["functions"]["LOOK"].update(
+        requires=["camera_ok", "level >= level_min", "used < budget"],
+        effect={"level": "any", "used": "used + 1"},
+    )
+    doc["functions"]["RESTART"]["requires"] = "used < budget"
+    doc["properties"] = [
         {"id": "look-needs-camera", "kind": "action", "function": "LOOK", "only_if": "camera_ok"},
-        {
-            "id": "camera-recovers",
-            "kind": "recovery",
-            "function": "RESTART",
-            "when": "not camera_ok and used < budget",
-            "restores": "camera_ok",
-        },
-    ],
-}
+        {**doc["properties"][0], "when": "not camera_ok and used < budget"},
+    ]
+    return doc
+
+
+CAMERA = _camera_with_level()
 
 
 def test_an_equivalent_mutant_is_excluded_with_its_proof() -> None:
