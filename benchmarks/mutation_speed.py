@@ -5,7 +5,8 @@ Run: python benchmarks/mutation_speed.py [--jobs 2] [--skip-serial]
 Target (issue 12): every mutant of the shipped spec (~116) judged in <= 10 s on 2 cores. The
 mutants are independent, so they run in ``LocalExecutor`` worker processes (the fuzzer's
 executor); the serial run in the same process is the baseline, measured in the same run.
-Both runs must give the same verdict for every mutant (the seed is fixed).
+Both runs must give the same verdict for every mutant (the seed is fixed). The machine is
+shared: wall times grow with its load, so the CPU time the workers spent is printed too.
 """
 
 from __future__ import annotations
@@ -26,8 +27,10 @@ def run(executor: object, label: str, doc: dict[str, object]) -> tuple[float, Mu
     report = run_mutation(doc, executor=executor)  # type: ignore[arg-type]
     seconds = time.perf_counter() - start
     art = report.artefact()
+    cpu = art.cpu_seconds or 0.0
     print(
-        f"{label:>22}: {seconds:6.1f} s for {len(report.results)} mutants — score "
+        f"{label:>22}: {seconds:6.1f} s wall, {cpu:5.1f} s CPU in the workers, for "
+        f"{len(report.results)} mutants — score "
         f"{report.score:.0%} of {art.non_equivalent} non-equivalent design mutants, "
         f"{art.equivalent} equivalent, {art.requirement_only} requirement-only, "
         f"{art.assumption_only} assumption-only, {art.counts.get('invalid', 0)} invalid"
@@ -48,6 +51,11 @@ def main() -> None:
         return
     serial, rs = run(SerialExecutor(), "serial (baseline)", doc)
     print(f"speed-up: {serial / parallel:.2f}x (target: <= 10 s with 2 workers)")
+    cpu = rs.artefact().cpu_seconds or 0.0
+    print(
+        f"CPU per mutant (serial): {cpu / max(1, len(rs.results)) * 1000:.0f} ms; on {args.jobs} "
+        f"idle cores the judging alone would take ~{cpu / args.jobs:.1f} s"
+    )
     same = all(
         (a.id, a.status) == (b.id, b.status) for a, b in zip(rp.results, rs.results, strict=True)
     )

@@ -96,6 +96,7 @@ class MutantResult:
     category: Category = "design"
     change: str = ""
     equivalence: dict[str, Any] | None = None
+    cpu_seconds: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
@@ -186,6 +187,7 @@ class MutationReport:
                     categories["assumption"][s] for s in ("killed", "survived", "unknown")
                 ),
                 "original": self.original,
+                "cpu_seconds": round(sum(r.cpu_seconds for r in self.results), 3),
             }
         )
 
@@ -206,6 +208,8 @@ class MutantEntry(Artefact):
     """What the mutant changes: ``looser guard``, ``dropped effect``, ``weakened requirement``…"""
     equivalence: dict[str, Any] | None = None
     """The equivalence proof (queries and verdict) when one was attempted."""
+    cpu_seconds: float = 0.0
+    """CPU time the worker spent on this mutant (``seconds`` is wall time, which load inflates)."""
 
     @property
     def review(self) -> bool:
@@ -250,6 +254,8 @@ class MutationArtefact(Artefact):
     """Mutants that change only the world assumptions (reported apart)."""
     original: dict[str, Any] = Field(default_factory=dict)
     """The original spec's proof verdict and the lemmas the equivalence proofs used."""
+    cpu_seconds: float | None = None
+    """CPU time of all the workers' judging (the original's proof in the parent aside)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -664,6 +670,15 @@ def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]]]:
 
 
 def _judge(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
+    """Judge one mutant in a worker process, with the CPU time it took."""
+    import time
+
+    cpu = time.process_time()
+    out = _judge_one(args)
+    return {**out, "cpu_seconds": time.process_time() - cpu}
+
+
+def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     """Judge one mutant (runs in a worker process).
 
     Design and assumption mutants are first checked for equivalence over the rationals: an
@@ -817,6 +832,7 @@ def run_mutation(
             r.get("category", "design"),
             r.get("change", ""),
             r.get("equivalence"),
+            r.get("cpu_seconds", 0.0),
         )
         for m, r in zip(todo, raw, strict=True)
     )
