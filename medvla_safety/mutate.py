@@ -628,6 +628,11 @@ def _change(
         return "dropped effect", f"{description}: REVIEW, no property depends on this effect"
     if operator == "clear-latch":
         return "latch cleared by a function", "REVIEW: no property catches it"
+    if status == "killed":
+        # a killed mutant needs no review: its guard direction is not worth the queries
+        return {"drop-clause": "looser guard", "drop-conjunct": "changed guard"}.get(
+            operator, "changed guard or constant"
+        ), ""
     try:
         direction = guard_direction(original, mutant)
     except Exception as exc:  # a label is advice; it never fails the analysis

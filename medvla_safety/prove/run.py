@@ -85,6 +85,10 @@ def prove(
         *(("first", str(i), "well-formedness", c) for i, c in enumerate(pre)),
         *(("prop", p.id, p.id, functools.partial(check_property, pv, p)) for p in props),
     ]
+    if first_refutation:
+        # wf:effects-in-domain (an induction of its own) after the properties: a mutant is
+        # usually killed by a property first; the report lists results in the usual order
+        checks = [*checks[:2], *checks[len(pre) :], *checks[2 : len(pre)]]
     done_checks: dict[tuple[str, str], PropertyResult] = {}
 
     def refuted() -> bool:
