@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import pytest
 from typer.testing import CliRunner
 
 from medvla_safety.cli import app
@@ -254,18 +253,3 @@ def test_an_older_mutation_file_still_reads() -> None:
     art = MutationArtefact.model_validate(old)
     assert art.counts["killed"] == 1 and art.results[1].category == "design"
     assert art.seed is None and art.equivalent is None and art.results[1].review
-
-
-@pytest.mark.slow
-def test_the_shipped_spec_kills_every_non_equivalent_design_mutant(
-    spec_doc: dict[str, Any],
-) -> None:
-    from medvla_safety.executor import LocalExecutor
-
-    report = run_mutation(spec_doc, executor=LocalExecutor(2))
-    design = [r for r in report.results if r.category == "design"]
-    left = [(r.id, r.status) for r in design if r.status in ("survived", "unknown")]
-    assert not left, left
-    assert report.score == 1.0
-    assert report.count("equivalent", None) > 0
-    assert all(r.status != "equivalent" or r.equivalence for r in report.results)

@@ -112,7 +112,11 @@ def test_third_party_lists_the_dependencies_with_versions_and_licences() -> None
 
 @pytest.mark.slow
 def test_a_report_from_the_full_mutation_analysis(complete_inputs: Path, tmp_path: Path) -> None:
-    """The whole ``mutate`` command (110 mutants, ~45 s on 2 cores) feeds the report."""
+    """The whole ``mutate`` command (116 mutants, ~30 s on 2 cores) feeds the report.
+
+    It is also issue 12's check at the public surface: the shipped spec kills every
+    non-equivalent design mutant, and each mutant proved equivalent carries its proof.
+    """
     import shutil
 
     root = tmp_path / "in"
@@ -122,13 +126,25 @@ def test_a_report_from_the_full_mutation_analysis(complete_inputs: Path, tmp_pat
         ["mutate", str(SPEC_PATH), "--executor", "serial", "--out", str(root / "mutation.json")],
     )
     assert result.exit_code == 0, result.output
+    assert "100% of non-equivalent mutants killed" in " ".join(result.output.split())
     data = json.loads((root / "mutation.json").read_text())
+    design = [r for r in data["results"] if r["category"] == "design"]
+    assert not [r["id"] for r in design if r["status"] in ("survived", "unknown")]
+    assert data["score"] == 1.0 and data["non_equivalent"] == len(
+        [r for r in design if r["status"] == "killed"]
+    )
+    equivalent = [r for r in data["results"] if r["status"] == "equivalent"]
+    assert equivalent and all(r["equivalence"]["verdict"] == "equivalent" for r in equivalent)
+    assert data["requirement_only"] > 0 and data["assumption_only"] > 0
     files = build_report(root, tmp_path / "out", formats=["html"])
     section = files.content["mutation"]
+    assert len(section["equivalent"]) == len(equivalent)
+    assert section["non_equivalent"] == data["non_equivalent"]
     assert section["counts"] == data["counts"] and section["total"] == len(data["results"])
     assert len(section["survived"]) == data["counts"]["survived"]
     assert sum(o["total"] for o in section["operators"]) == len(data["results"])
     html = files.html.read_text(encoding="utf-8") if files.html else ""
     for r in data["results"]:
-        if r["status"] == "survived":
+        if r["status"] in ("survived", "equivalent"):
             assert r["id"] in html
+    assert "requirement-only" in html and "assumption-only" in html
