@@ -724,10 +724,14 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
             "detail": "proved equivalent: the compiled spec is unchanged",
             "seconds": time.perf_counter() - start,
         }
+    # a change to a definition the properties read too changes the requirement as well:
+    # the same transition system then does not settle the verdicts, so it is proved
+    parts_o, parts_m = _parts(original), _parts(mutant)
+    same_requirement = parts_o["requirement"] == parts_m["requirement"]
     if category != "requirement":
         eq = equivalence(original, mutant, lemmas, options=eq_options)
         out["equivalence"] = eq.to_json()
-        if eq.verdict == "equivalent":
+        if eq.verdict == "equivalent" and same_requirement:
             return {
                 **out,
                 "status": "equivalent",
@@ -739,15 +743,27 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     if category == "requirement":
         # the design and the assumptions are the original's: the properties whose text did
         # not change keep the original's PROVED verdicts, so only the changed ones are proved
-        a, b = _parts(original), _parts(mutant)
         changed = {
-            p.id for p in mutant.properties if a.get(f"property:{p.id}") != b[f"property:{p.id}"]
+            p.id
+            for p in mutant.properties
+            if parts_o.get(f"property:{p.id}") != parts_m[f"property:{p.id}"]
         }
     report = prove(mutant, options, only=changed, first_refutation=True)
     refuted = [r for r in report.results if r.verdict.value == "REFUTED"]
     unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]
     status = "killed" if refuted else ("unknown" if unknown else "survived")
-    if category != "requirement" and (status != "killed" or all(r.rational_only for r in refuted)):
+    if out["equivalence"] is not None and out["equivalence"]["verdict"] == "equivalent":
+        if status != "killed":  # the same transition system, and the changed properties hold
+            return {
+                **out,
+                "status": "equivalent",
+                "change": "equivalent transition system (its properties changed and hold)",
+                "detail": "proved equivalent over the rationals; the changed properties hold",
+                "seconds": time.perf_counter() - start,
+            }
+    elif category != "requirement" and (
+        status != "killed" or all(r.rational_only for r in refuted)
+    ):
         # the gate judges floats: equal there, the mutant is no change it could notice (and
         # then a refutation can only be one over the rationals)
         eqf = equivalence(original, mutant, lemmas, floats=True, options=eq_options)
