@@ -652,12 +652,15 @@ def _change(
     return label, note
 
 
-_ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]]]] = {}
+_ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]], Any]] = {}
 """Per worker process: the original spec and its lemmas, by its document's hash (loaded once)."""
 
 
-def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]]]:
+def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any]:
+    """The original spec, its lemmas and an equivalence checker for it (built once)."""
+    from medvla_safety.prove import SolverOptions
     from medvla_safety.prove.checks import lemma_of
+    from medvla_safety.prove.equivalence import EquivalenceChecker
     from medvla_safety.spec import load_spec
 
     key = job["original_key"]
@@ -669,8 +672,10 @@ def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]]]:
             for p in spec.properties
             if p.id in proved and (lemma := lemma_of(spec, p)) is not None
         ]
+        options = SolverOptions(**job["options"])
+        options = dataclasses.replace(options, timeout_ms=min(options.timeout_ms, 5000))
         _ORIGINALS.clear()
-        _ORIGINALS[key] = (spec, lemmas)
+        _ORIGINALS[key] = (spec, lemmas, EquivalenceChecker(spec, lemmas, options))
     return _ORIGINALS[key]
 
 
@@ -694,7 +699,6 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     import time
 
     from medvla_safety.prove import SolverOptions, prove
-    from medvla_safety.prove.equivalence import equivalence
     from medvla_safety.spec import load_spec
 
     doc, job = args
@@ -704,9 +708,8 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         mutant = load_spec(doc)
     except SpecError as exc:
         return {**out, "status": "invalid", "detail": str(exc.first), "seconds": 0.0}
-    original, lemmas = _original(job)
+    original, _lemmas, checker = _original(job)
     options = SolverOptions(**job["options"])
-    eq_options = dataclasses.replace(options, timeout_ms=min(options.timeout_ms, 5000))
     category = category_of(original, mutant)
     out["category"] = category
     if category == "identical":
@@ -729,7 +732,7 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     parts_o, parts_m = _parts(original), _parts(mutant)
     same_requirement = parts_o["requirement"] == parts_m["requirement"]
     if category != "requirement":
-        eq = equivalence(original, mutant, lemmas, options=eq_options)
+        eq = checker.check(mutant)
         out["equivalence"] = eq.to_json()
         if eq.verdict == "equivalent" and same_requirement:
             return {
@@ -766,7 +769,7 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     ):
         # the gate judges floats: equal there, the mutant is no change it could notice (and
         # then a refutation can only be one over the rationals)
-        eqf = equivalence(original, mutant, lemmas, floats=True, options=eq_options)
+        eqf = checker.check(mutant, floats=True)
         if eqf.verdict == "equivalent":
             return {
                 **out,

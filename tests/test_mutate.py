@@ -204,10 +204,10 @@ def test_a_planted_non_equivalent_survivor_is_reported() -> None:
 def test_an_unknown_equivalence_never_excludes(monkeypatch: Any) -> None:
     from medvla_safety.prove import equivalence as eq
 
-    def undecided(*args: Any, **kw: Any) -> eq.EquivalenceProof:
-        return eq.EquivalenceProof("unknown", "floats" if kw.get("floats") else "rationals")
+    def undecided(self: Any, mutant: Any, *, floats: bool = False) -> eq.EquivalenceProof:
+        return eq.EquivalenceProof("unknown", "floats" if floats else "rationals")
 
-    monkeypatch.setattr(eq, "equivalence", undecided)
+    monkeypatch.setattr(eq.EquivalenceChecker, "check", undecided)
     report = run_mutation(
         CAMERA, executor=SerialExecutor(), only=lambda m: m.id == "drop-effect:LOOK.level"
     )

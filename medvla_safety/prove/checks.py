@@ -473,16 +473,16 @@ def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
     """From every state satisfying ``when``, the function can restore ``restores`` in k steps.
 
     ``exists s0: facts(s0), lemmas(s0), when(s0), not (exists run of <= k steps of the
-    function from s0 ending in restores)`` is unsatisfiable: PROVED. The inner quantifier is
-    eliminated first (linear real arithmetic admits it); a model is a degraded state from
-    which the function can never restore readiness in time: REFUTED, with a trace of one
-    such attempt.
+    function from s0 ending in restores)`` is unsatisfiable: PROVED. Z3 gets the quantified
+    query first (briefly: it is usually quick); when that is undecided the inner quantifier
+    is eliminated (linear real arithmetic admits it) and the query asked again. A model is a
+    degraded state from which the function can never restore readiness in time: REFUTED,
+    with a trace of one such attempt.
     """
     assert prop.condition is not None and prop.function is not None
     enc, k = pv.enc, prop.within or 1
     s0 = enc.vars("rc0")
     body, bound = _recovery_runs(pv, prop, "rc")
-    can = eliminate(enc, z3.Exists(bound, body), pv.options.timeout_ms)
     solver = make_solver(pv.options, enc.ctx)
     enc.assert_named(solver, enc.state_facts(s0))
     for name, expr in pv.ind.lemmas:
@@ -495,8 +495,16 @@ def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
             Verdict.REFUTED,
             f"vacuous: no state satisfies 'when' ({prop.texts.get('when', '')})",
         )
+    can = z3.Exists(bound, body)
+    solver.push()
+    solver.set("timeout", min(pv.options.timeout_ms, 1000))
     solver.add(z3.Not(can))
     res = solver.check(*enc.tracks.values())
+    solver.set("timeout", pv.options.timeout_ms)
+    if res != z3.sat and res != z3.unsat:
+        solver.pop()
+        solver.add(z3.Not(eliminate(enc, can, pv.options.timeout_ms)))
+        res = solver.check(*enc.tracks.values())
     what = f"{prop.function} restores '{prop.texts.get('restores', '')}'"
     if res == z3.unsat:
         core = tuple(sorted(_track_name(pv, c) for c in solver.unsat_core()))

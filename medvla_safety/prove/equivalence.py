@@ -37,7 +37,7 @@ from medvla_safety.prove.results import plain_value
 from medvla_safety.prove.solver import SolverOptions, make_solver
 from medvla_safety.spec.compiled import Function, Spec
 
-__all__ = ["EquivalenceProof", "EquivalenceQuery", "equivalence"]
+__all__ = ["EquivalenceChecker", "EquivalenceProof", "EquivalenceQuery", "equivalence"]
 
 Answer = Literal["equivalent", "different", "unknown"]
 FLOAT_GRID = 2**1074
@@ -134,98 +134,142 @@ def equivalence(
         floats: Compare only states whose gate-visible reals are floats or ints.
         options: Seed and per-query timeout.
     """
-    options = options or SolverOptions(timeout_ms=5000)
-    start = time.perf_counter()
-    over = "floats" if floats else "rationals"
-    names = tuple(n for n, _ in lemmas)
-    if [a.label for a in original.actions] != [a.label for a in mutant.actions] or list(
-        original.variables
-    ) != list(mutant.variables):
-        return EquivalenceProof(
-            "different",
-            over,
-            names,
-            witness={"part": "the variables or actions differ"},
-            seed=options.seed,
+    return EquivalenceChecker(original, lemmas, options).check(mutant, floats=floats)
+
+
+class EquivalenceChecker:
+    """Equivalence checks of many specs against one original (its terms built once).
+
+    Args:
+        original: The spec whose lemmas are given.
+        lemmas: ``(name, expr)`` state invariants PROVED for ``original``.
+        options: Seed and per-query timeout.
+    """
+
+    def __init__(
+        self,
+        original: Spec,
+        lemmas: Sequence[tuple[str, Expr]] = (),
+        options: SolverOptions | None = None,
+    ) -> None:
+        self.original = original
+        self.options = options or SolverOptions(timeout_ms=5000)
+        self.names = tuple(n for n, _ in lemmas)
+        self.eo = eo = Encoding(original)
+        self.s, self.post = eo.vars("q0"), eo.vars("q1")
+        self.base = [c for _, c in eo.state_facts(self.s)] + [eo.term(e, self.s) for _, e in lemmas]
+        self.init_o = eo.conj(
+            [c for _, c in eo.state_facts(self.s)] + [c for _, c in eo.init(self.s)]
         )
-    eo = Encoding(original)
-    em = Encoding(mutant, like=eo)
-    queries: list[EquivalenceQuery] = []
-    s, post = eo.vars("q0"), eo.vars("q1")
+        self.texts = {a.label: _texts(original, a) for a in original.actions}
+        self.guards = {a.label: eo.guard(a, self.s) for a in original.actions}
+        self._successors: dict[str, Any] = {}
+        self._grids: dict[str, list[Any]] = {}
 
-    def grid(state: dict[str, Any]) -> list[Any]:
-        out = []
-        for n, v in original.variables.items():
-            if v.type.kind is Kind.REAL and v.kind != "hidden":
-                k = z3.Int(f"grid|{n}|{id(state)}", eo.ctx)
-                out.append(state[n] * z3.RealVal(FLOAT_GRID, eo.ctx) == z3.ToReal(k))
-        return out
+    def grid(self, tag: str) -> list[Any]:
+        """Every gate-visible real of the state ``tag`` is a multiple of 2^-1074."""
+        if tag not in self._grids:
+            state, out = self.eo.vars(tag), []
+            for n, v in self.original.variables.items():
+                if v.type.kind is Kind.REAL and v.kind != "hidden":
+                    k = z3.Int(f"grid|{n}|{tag}", self.eo.ctx)
+                    out.append(state[n] * z3.RealVal(FLOAT_GRID, self.eo.ctx) == z3.ToReal(k))
+            self._grids[tag] = out
+        return self._grids[tag]
 
-    base = [c for _, c in eo.state_facts(s)] + [eo.term(e, s) for _, e in lemmas]
-    if floats:
-        base += grid(s)
+    def successors(self, action: Function) -> Any:
+        """The original's successor relation of ``action`` (built once)."""
+        if action.label not in self._successors:
+            self._successors[action.label] = _successors(
+                self.eo, action, self.s, self.post, self.options.timeout_ms
+            )
+        return self._successors[action.label]
 
-    witness: dict[str, Any] | None = None
+    def check(self, mutant: Spec, *, floats: bool = False) -> EquivalenceProof:
+        """Prove (or refute) that ``mutant`` is the same transition system as the original."""
+        original, options, eo, s, post = (
+            self.original,
+            self.options,
+            self.eo,
+            self.s,
+            self.post,
+        )
+        start = time.perf_counter()
+        over = "floats" if floats else "rationals"
+        if [a.label for a in original.actions] != [a.label for a in mutant.actions] or list(
+            original.variables
+        ) != list(mutant.variables):
+            return EquivalenceProof(
+                "different",
+                over,
+                self.names,
+                witness={"part": "the variables or actions differ"},
+                seed=options.seed,
+            )
+        em = Encoding(mutant, like=eo)
+        queries: list[EquivalenceQuery] = []
+        base = [*self.base, *(self.grid("q0") if floats else [])]
+        witness: dict[str, Any] | None = None
 
-    def ask(claim: str, extra: Iterable[Any], states: Sequence[str]) -> str:
-        solver = make_solver(options, eo.ctx)
-        solver.add(*extra)
-        res = solver.check()
-        digest = hashlib.sha256(solver.to_smt2().encode()).hexdigest()
-        answer = "unsat" if res == z3.unsat else "sat" if res == z3.sat else "unknown"
-        queries.append(EquivalenceQuery(claim, answer, digest))
-        if res == z3.sat:
-            model = solver.model()
+        def ask(claim: str, extra: Iterable[Any], states: Sequence[str]) -> str:
             nonlocal witness
-            witness = {
-                "part": claim,
-                **{
-                    tag: {
-                        n: plain_value(eo.value(model, eo.vars(tag)[n], v))
-                        for n, v in original.variables.items()
-                    }
-                    for tag in states
-                },
-            }
-        return answer
+            solver = make_solver(options, eo.ctx)
+            solver.add(*extra)
+            res = solver.check()
+            digest = hashlib.sha256(solver.to_smt2().encode()).hexdigest()
+            answer = "unsat" if res == z3.unsat else "sat" if res == z3.sat else "unknown"
+            queries.append(EquivalenceQuery(claim, answer, digest))
+            if res == z3.sat:
+                model = solver.model()
+                witness = {
+                    "part": claim,
+                    **{
+                        tag: {
+                            n: plain_value(eo.value(model, eo.vars(tag)[n], v))
+                            for n, v in original.variables.items()
+                        }
+                        for tag in states
+                    },
+                }
+            return answer
 
-    def done(verdict: Answer) -> EquivalenceProof:
-        return EquivalenceProof(
-            verdict,
-            over,
-            names,
-            tuple(queries),
-            witness,
-            options.seed,
-            time.perf_counter() - start,
-        )
+        def done(verdict: Answer) -> EquivalenceProof:
+            return EquivalenceProof(
+                verdict,
+                over,
+                self.names,
+                tuple(queries),
+                witness,
+                options.seed,
+                time.perf_counter() - start,
+            )
 
-    # initial states
-    init_o = eo.conj([c for _, c in eo.state_facts(s)] + [c for _, c in eo.init(s)])
-    init_m = em.conj([c for _, c in em.state_facts(s)] + [c for _, c in em.init(s)])
-    init_claim = "the initial states differ"
-    init_extra = [init_o != init_m, *(grid(s) if floats else [])]
-    if ask(init_claim, init_extra, ["q0"]) != "unsat":
-        return done("different" if queries[-1].answer == "sat" else "unknown")
-    for a_o in original.actions:
-        a_m = next(a for a in mutant.actions if a.label == a_o.label)
-        g_text_o, succ_o = _texts(original, a_o)
-        g_text_m, succ_m = _texts(mutant, a_m)
-        g_o, g_m = eo.guard(a_o, s), em.guard(a_m, s)
-        if g_text_o != g_text_m:
-            claim = f"{a_o.label}'s guard differs in a reachable state"
-            answer = ask(claim, [*base, g_o != g_m], ["q0"])
-            if answer != "unsat":
-                return done("different" if answer == "sat" else "unknown")
-        if succ_o != succ_m:
-            claim = f"{a_o.label}'s successors differ from a reachable state where it is enabled"
-            s_o = _successors(eo, a_o, s, post, options.timeout_ms)
-            s_m = _successors(em, a_m, s, post, options.timeout_ms)
-            extra = [*base, g_o, s_o != s_m, *(grid(post) if floats else [])]
-            answer = ask(claim, extra, ["q0", "q1"])
-            if answer != "unsat":
-                return done("different" if answer == "sat" else "unknown")
-    return done("equivalent")
+        # initial states
+        init_m = em.conj([c for _, c in em.state_facts(s)] + [c for _, c in em.init(s)])
+        init_extra = [self.init_o != init_m, *(self.grid("q0") if floats else [])]
+        if ask("the initial states differ", init_extra, ["q0"]) != "unsat":
+            return done("different" if queries[-1].answer == "sat" else "unknown")
+        for a_o in original.actions:
+            a_m = next(a for a in mutant.actions if a.label == a_o.label)
+            g_text_o, succ_o = self.texts[a_o.label]
+            g_text_m, succ_m = _texts(mutant, a_m)
+            g_o = self.guards[a_o.label]
+            if g_text_o != g_text_m:
+                claim = f"{a_o.label}'s guard differs in a reachable state"
+                answer = ask(claim, [*base, g_o != em.guard(a_m, s)], ["q0"])
+                if answer != "unsat":
+                    return done("different" if answer == "sat" else "unknown")
+            if succ_o != succ_m:
+                claim = (
+                    f"{a_o.label}'s successors differ from a reachable state where it is enabled"
+                )
+                s_o = self.successors(a_o)
+                s_m = _successors(em, a_m, s, post, options.timeout_ms)
+                extra = [*base, g_o, s_o != s_m, *(self.grid("q1") if floats else [])]
+                answer = ask(claim, extra, ["q0", "q1"])
+                if answer != "unsat":
+                    return done("different" if answer == "sat" else "unknown")
+        return done("equivalent")
 
 
 def _successors(
