@@ -295,7 +295,7 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
 
 def _track_name(pv: Prover, lit: Any) -> str:
     for n, t in pv.enc.tracks.items():
-        if str(t) == str(lit):
+        if t.get_id() == lit.get_id():
             return n
     return str(lit)
 

@@ -110,9 +110,12 @@ class _Path:
                 model, exact_only = self._float_model(n_states, assumptions)
                 return _Check(res, model=model, rational_only=exact_only)
             if res == z3.unsat:
-                names = {str(lit): n for n, lit in self.enc.tracks.items()}
+                # by AST id: printing every literal (str) costs more than the check itself
+                names = {lit.get_id(): n for n, lit in self.enc.tracks.items()}
                 core = tuple(
-                    sorted(names[str(c)] for c in self.solver.unsat_core() if str(c) in names)
+                    sorted(
+                        names[c.get_id()] for c in self.solver.unsat_core() if c.get_id() in names
+                    )
                 )
                 return _Check(res, core=core)
             return _Check(res, reason=self.solver.reason_unknown())
