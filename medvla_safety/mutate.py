@@ -652,6 +652,9 @@ def _change(
     return label, note
 
 
+EXISTENTIAL = ("live", "reachable", "recovery")
+"""Property kinds that can fail when behaviour is removed (they need some run to exist)."""
+
 _ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]], Any]] = {}
 """Per worker process: the original spec and its lemmas, by its document's hash (loaded once)."""
 
@@ -708,7 +711,7 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         mutant = load_spec(doc)
     except SpecError as exc:
         return {**out, "status": "invalid", "detail": str(exc.first), "seconds": 0.0}
-    original, _lemmas, checker = _original(job)
+    original, lemmas, checker = _original(job)
     options = SolverOptions(**job["options"])
     category = category_of(original, mutant)
     out["category"] = category
@@ -751,7 +754,18 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
             for p in mutant.properties
             if parts_o.get(f"property:{p.id}") != parts_m[f"property:{p.id}"]
         }
-    report = prove(mutant, options, only=changed, first_refutation=True)
+    seeded: list[tuple[str, Expr]] = []
+    if category == "assumption":
+        # a mutant that only removes behaviour (tighter assumptions, a world that does less)
+        # keeps every property about all reachable states or steps — its guards are the
+        # original's — so only the existential ones (witnesses, recovery) are proved, from
+        # the original's invariants, which hold in every state it reaches
+        inc = checker.check(mutant, included=True)
+        out["equivalence"] = {**(out["equivalence"] or {}), "included": inc.to_json()}
+        if inc.verdict == "equivalent":
+            changed = {p.id for p in mutant.properties if p.kind in EXISTENTIAL}
+            seeded = lemmas
+    report = prove(mutant, options, only=changed, first_refutation=True, lemmas=seeded)
     refuted = [r for r in report.results if r.verdict.value == "REFUTED"]
     unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]
     status = "killed" if refuted else ("unknown" if unknown else "survived")

@@ -253,3 +253,22 @@ def test_an_older_mutation_file_still_reads() -> None:
     art = MutationArtefact.model_validate(old)
     assert art.counts["killed"] == 1 and art.results[1].category == "design"
     assert art.seed is None and art.equivalent is None and art.results[1].review
+
+
+def test_a_mutant_that_only_removes_behaviour_is_still_killed_by_what_it_removes(
+    spec_doc: dict[str, Any],
+) -> None:
+    # calibrating perception down to 0.175 makes the perception bound hold in more states:
+    # fewer behaviours, so only the existential properties are proved — and recovery of
+    # the alignment, which needs a run to exist, fails
+    wanted = {"shift-constant:calibrated_exposure_lox0.5", "shift-constant:exposure_drift_maxx0.5"}
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    by_id = {r.id: r for r in report.results}
+    for r in by_id.values():
+        assert r.category == "assumption"
+        assert r.equivalence is not None
+        assert r.equivalence["included"]["verdict"] == "equivalent"
+        assert r.equivalence["included"]["relation"] == "included"
+    killed = by_id["shift-constant:calibrated_exposure_lox0.5"]
+    assert killed.status == "killed" and killed.killed_by == ("alignment-recovers",)
+    assert by_id["shift-constant:exposure_drift_maxx0.5"].status == "survived"

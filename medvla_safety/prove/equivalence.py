@@ -90,6 +90,7 @@ class EquivalenceProof:
             "witness": self.witness,
             "seed": self.seed,
             "seconds": round(self.seconds, 4),
+            "relation": self.extra.get("relation", "equal"),
         }
 
     def summary(self) -> str:
@@ -185,8 +186,16 @@ class EquivalenceChecker:
             )
         return self._successors[action.label]
 
-    def check(self, mutant: Spec, *, floats: bool = False) -> EquivalenceProof:
-        """Prove (or refute) that ``mutant`` is the same transition system as the original."""
+    def check(
+        self, mutant: Spec, *, floats: bool = False, included: bool = False
+    ) -> EquivalenceProof:
+        """Prove (or refute) that ``mutant`` is the same transition system as the original.
+
+        With ``included``, prove only that every behaviour of ``mutant`` is one of the
+        original's (its initial states, enabled actions and successors are the original's,
+        from every state it reaches): then every property that speaks of all reachable
+        states or steps, and reads no guard the mutant changed, holds for it too.
+        """
         original, options, eo, s, post = (
             self.original,
             self.options,
@@ -242,30 +251,49 @@ class EquivalenceChecker:
                 witness,
                 options.seed,
                 time.perf_counter() - start,
+                {"relation": "included"} if included else {},
             )
 
         # initial states
+        def differ(o: Any, m: Any) -> Any:
+            return z3.And(m, z3.Not(o)) if included else o != m
+
         init_m = em.conj([c for _, c in em.state_facts(s)] + [c for _, c in em.init(s)])
-        init_extra = [self.init_o != init_m, *(self.grid("q0") if floats else [])]
-        if ask("the initial states differ", init_extra, ["q0"]) != "unsat":
+        init_extra = [differ(self.init_o, init_m), *(self.grid("q0") if floats else [])]
+        init_claim = (
+            "the mutant has an initial state the original has not"
+            if included
+            else "the initial states differ"
+        )
+        if ask(init_claim, init_extra, ["q0"]) != "unsat":
             return done("different" if queries[-1].answer == "sat" else "unknown")
         for a_o in original.actions:
             a_m = next(a for a in mutant.actions if a.label == a_o.label)
             g_text_o, succ_o = self.texts[a_o.label]
             g_text_m, succ_m = _texts(mutant, a_m)
             g_o = self.guards[a_o.label]
+            g_m = em.guard(a_m, s)
             if g_text_o != g_text_m:
                 claim = f"{a_o.label}'s guard differs in a reachable state"
-                answer = ask(claim, [*base, g_o != em.guard(a_m, s)], ["q0"])
+                if included:
+                    claim = f"{a_o.label}'s guard allows a reachable state the original's does not"
+                answer = ask(claim, [*base, differ(g_o, g_m)], ["q0"])
                 if answer != "unsat":
                     return done("different" if answer == "sat" else "unknown")
             if succ_o != succ_m:
                 claim = (
                     f"{a_o.label}'s successors differ from a reachable state where it is enabled"
                 )
+                if included:
+                    claim = f"{a_o.label} has a successor the original's has not"
                 s_o = self.successors(a_o)
                 s_m = _successors(em, a_m, s, post, options.timeout_ms)
-                extra = [*base, g_o, s_o != s_m, *(self.grid("q1") if floats else [])]
+                extra = [
+                    *base,
+                    g_m if included else g_o,
+                    differ(s_o, s_m),
+                    *(self.grid("q1") if floats else []),
+                ]
                 answer = ask(claim, extra, ["q0", "q1"])
                 if answer != "unsat":
                     return done("different" if answer == "sat" else "unknown")

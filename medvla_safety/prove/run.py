@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 
+from medvla_safety.expr.nodes import Expr
 from medvla_safety.prove.results import ProofReport, PropertyResult
 from medvla_safety.prove.solver import SolverOptions, solver_name
 from medvla_safety.spec.compiled import Spec
@@ -29,6 +30,7 @@ def prove(
     only: set[str] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     first_refutation: bool = False,
+    lemmas: Sequence[tuple[str, Expr]] = (),
 ) -> ProofReport:
     """Prove every property of ``spec`` (and the built-in well-formedness checks).
 
@@ -39,6 +41,9 @@ def prove(
         progress: Called as ``progress(property_id, done, total)`` before each check.
         first_refutation: Stop at the first REFUTED check (mutation analysis: one refutation
             kills a mutant); the report then holds the checks run so far.
+        lemmas: ``(name, expr)`` state invariants known to hold in every reachable state
+            (mutation analysis: the original's, for a mutant proved to have no behaviour the
+            original has not), assumed from the start as if proved first.
 
     Returns:
         A :class:`ProofReport`; its ``exit_code`` is 0 (all proved), 1 (any refuted) or
@@ -52,6 +57,8 @@ def prove(
     start = time.perf_counter()
     created = datetime.now(UTC).isoformat(timespec="seconds")
     pv = Prover(spec, options)
+    for name, expr in lemmas:
+        pv.lemma(name, expr)
     props = [p for p in spec.properties if only is None or p.id in only]
     # state properties first, so they serve as lemmas for the rest
     order = {
