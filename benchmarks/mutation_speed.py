@@ -2,6 +2,10 @@
 
 Run: python benchmarks/mutation_speed.py [--jobs 2] [--skip-serial]
 
+Three runs: worker processes stopping at each mutant's first refutation (``mutate
+--first-killer``), worker processes listing every shallow killer (the default, which the
+traceability matrix and the assurance case count per property), and the default serially.
+
 Target (issue 12): every mutant of the shipped spec (~116) judged in <= 10 s on 2 cores. The
 mutants are independent, so they run in ``LocalExecutor`` worker processes (the fuzzer's
 executor); the serial run in the same process is the baseline, measured in the same run.
@@ -22,9 +26,11 @@ from medvla_safety.spec import load_spec
 from medvla_safety.spec.document import spec_document
 
 
-def run(executor: object, label: str, doc: dict[str, object]) -> tuple[float, MutationReport]:
+def run(
+    executor: object, label: str, doc: dict[str, object], killers: str = "all"
+) -> tuple[float, MutationReport]:
     start = time.perf_counter()
-    report = run_mutation(doc, executor=executor)  # type: ignore[arg-type]
+    report = run_mutation(doc, executor=executor, killers=killers)  # type: ignore[arg-type]
     seconds = time.perf_counter() - start
     art = report.artefact()
     cpu = art.cpu_seconds or 0.0
@@ -46,10 +52,11 @@ def main() -> None:
     logging.disable(logging.CRITICAL)
     doc = spec_document(load_spec("electrode-implantation-v1"))
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
-    parallel, rp = run(LocalExecutor(args.jobs), f"{args.jobs} worker processes", doc)
+    run(LocalExecutor(args.jobs), f"{args.jobs} workers, first killer", doc, "first")
+    parallel, rp = run(LocalExecutor(args.jobs), f"{args.jobs} workers, all killers", doc)
     if args.skip_serial:
         return
-    serial, rs = run(SerialExecutor(), "serial (baseline)", doc)
+    serial, rs = run(SerialExecutor(), "serial, all killers (baseline)", doc)
     print(f"speed-up: {serial / parallel:.2f}x (target: <= 10 s with 2 workers)")
     cpu = rs.artefact().cpu_seconds or 0.0
     print(

@@ -113,6 +113,8 @@ class MutationReport:
     seed: int = 0
     original: dict[str, Any] = dataclasses.field(default_factory=dict)
     """How the original spec proved: its verdict and the lemmas equivalence proofs used."""
+    killers: str = "all"
+    """``all``: ``killed_by`` lists every property a shallow search refutes; ``first``: one."""
 
     def count(self, status: Status, category: Category | None = "design") -> int:
         """How many mutants (of ``category``; None: all) ended with ``status``."""
@@ -188,6 +190,7 @@ class MutationReport:
                 ),
                 "original": self.original,
                 "cpu_seconds": round(sum(r.cpu_seconds for r in self.results), 3),
+                "killers": self.killers,
             }
         )
 
@@ -256,6 +259,9 @@ class MutationArtefact(Artefact):
     """The original spec's proof verdict and the lemmas the equivalence proofs used."""
     cpu_seconds: float | None = None
     """CPU time of all the workers' judging (the original's proof in the parent aside)."""
+    killers: str | None = None
+    """``all`` (each killed mutant lists every property a shallow search refutes), ``first``
+    (only the first: per-property kills are not counted) or None (an older file: all)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -765,7 +771,14 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         if inc.verdict == "equivalent":
             changed = {p.id for p in mutant.properties if p.kind in EXISTENTIAL}
             seeded = lemmas
-    report = prove(mutant, options, only=changed, first_refutation=True, lemmas=seeded)
+    report = prove(
+        mutant,
+        options,
+        only=changed,
+        first_refutation=job.get("killers") == "first",
+        until_refuted=job.get("killers") != "first",
+        lemmas=seeded,
+    )
     refuted = [r for r in report.results if r.verdict.value == "REFUTED"]
     unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]
     status = "killed" if refuted else ("unknown" if unknown else "survived")
@@ -816,6 +829,7 @@ def run_mutation(
     options: dict[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
     only: Callable[[Mutant], bool] | None = None,
+    killers: Literal["all", "first"] = "all",
 ) -> MutationReport:
     """Generate, prove and score the mutants of a spec document.
 
@@ -827,6 +841,11 @@ def run_mutation(
         options: ``SolverOptions`` fields for every proof (``seed`` is recorded).
         progress: Called as ``progress(done, total)``.
         only: Keep just the mutants this returns True for.
+        killers: ``all`` (every property a shallow search refutes is listed in
+            ``killed_by``, so each property's kills count: the traceability matrix and the
+            assurance case read them) or ``first`` (stop at the first refutation: faster,
+            but ``killed_by`` then names one property, and per-property kills are not
+            counted).
     """
     import time
 
@@ -855,6 +874,7 @@ def run_mutation(
         "original_key": hashlib.sha256(json.dumps(doc).encode()).hexdigest(),
         "lemmas": lemma_ids,
         "options": opts,
+        "killers": killers,
     }
     jobs = [(m.doc, {**job, "operator": m.operator, "description": m.description}) for m in todo]
     raw = executor.map(_judge, jobs, progress)
@@ -879,6 +899,7 @@ def run_mutation(
         results=results,
         seconds=time.perf_counter() - start,
         seed=solver_options.seed,
+        killers=killers,
         original={
             "verdict": base.verdict.value,
             "not_proved": [r.id for r in base.results if r.verdict.value != "PROVED"],

@@ -267,6 +267,8 @@ def _kills(found: _Found, pid: str) -> Evidence:
         return found.absent("mutants", "mutation")
     make = _Make(found, "mutants", "mutation", mutation.spec.sha256)
     row, total = found.rows[pid], len(mutation.results)
+    if row["kills"] is None:  # mutate --first-killer: one killer per mutant was recorded
+        return make("missing", "per-property kills not counted (mutate --first-killer)")
     kills, sole = int(row["kills"] or 0), int(row["sole_kills"] or 0)
     if not kills:
         return make("missing", f"kills none of the {total} spec mutants")
@@ -279,12 +281,25 @@ def _strength(found: _Found) -> Evidence:
         return found.absent("strength", "mutation")
     make = _Make(found, "strength", "mutation", m.spec.sha256)
     c = m.counts
-    seed = (m.model_extra or {}).get("seed")
+    seed = m.seed
     seeded = f", solver seed {seed}" if seed is not None else ", no solver seed recorded"
-    text = (
-        f"{c.get('killed', 0)} killed, {c.get('survived', 0)} survived, "
-        f"{c.get('unknown', 0)} undecided of {len(m.results)} mutants{seeded}"
-    )
+    design = m.categories.get("design")
+    if design is not None:
+        # issue 12: the score is over the non-equivalent design mutants; mutants proved
+        # equivalent are excluded with their proofs, requirement/assumption ones apart
+        text = (
+            f"{design.get('killed', 0)} of "
+            f"{sum(design.get(s, 0) for s in ('killed', 'survived', 'unknown'))} "
+            f"non-equivalent design mutants killed, {m.equivalent or 0} proved equivalent, "
+            f"{m.requirement_only or 0} requirement-only and {m.assumption_only or 0} "
+            f"assumption-only apart, of {len(m.results)} mutants{seeded}"
+        )
+        c = design
+    else:
+        text = (
+            f"{c.get('killed', 0)} killed, {c.get('survived', 0)} survived, "
+            f"{c.get('unknown', 0)} undecided of {len(m.results)} mutants{seeded}"
+        )
     if not c.get("killed", 0):
         return make("missing", "no mutant was judged: " + text)
     if c.get("survived", 0) + c.get("unknown", 0):

@@ -41,6 +41,14 @@ def mutate(
         float | None, typer.Option(help="Exit 1 when the mutation score is below this.")
     ] = None,
     seed: Annotated[int, typer.Option(help="Z3's random seed (recorded in the JSON).")] = 0,
+    first_killer: Annotated[
+        bool,
+        typer.Option(
+            "--first-killer",
+            help="Stop at each mutant's first refutation (faster; per-property kills are then "
+            "not counted in reports).",
+        ),
+    ] = False,
 ) -> None:
     """Measure the spec's strength: prove mutants of SPEC and report the mutation score.
 
@@ -64,6 +72,7 @@ def mutate(
             doc,
             executor=ex,
             options={"seed": seed},
+            killers="first" if first_killer else "all",
             progress=lambda done, total: bar.update(task, completed=done, total=total),
         )
     artefact = report.artefact()

@@ -497,7 +497,7 @@ def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
         )
     can = z3.Exists(bound, body)
     solver.push()
-    solver.set("timeout", min(pv.options.timeout_ms, 1000))
+    solver.set("timeout", min(pv.options.timeout_ms, 200))
     solver.add(z3.Not(can))
     res = solver.check(*enc.tracks.values())
     solver.set("timeout", pv.options.timeout_ms)

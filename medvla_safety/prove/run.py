@@ -31,6 +31,7 @@ def prove(
     progress: Callable[[str, int, int], None] | None = None,
     first_refutation: bool = False,
     lemmas: Sequence[tuple[str, Expr]] = (),
+    until_refuted: bool = False,
 ) -> ProofReport:
     """Prove every property of ``spec`` (and the built-in well-formedness checks).
 
@@ -41,6 +42,10 @@ def prove(
         progress: Called as ``progress(property_id, done, total)`` before each check.
         first_refutation: Stop at the first REFUTED check (mutation analysis: one refutation
             kills a mutant); the report then holds the checks run so far.
+        until_refuted: Mutation analysis' complete mode: a shallow pass over every check
+            (after the first refutation, the rest at k = 0 and depth 1 only, to find the
+            other shallow killers cheaply), then the deep searches only while nothing is
+            refuted (a mutant is killed once; its shallow killers all count).
         lemmas: ``(name, expr)`` state invariants known to hold in every reachable state
             (mutation analysis: the original's, for a mutant proved to have no behaviour the
             original has not), assumed from the start as if proved first.
@@ -92,35 +97,47 @@ def prove(
         *(("first", str(i), "well-formedness", c) for i, c in enumerate(pre)),
         *(("prop", p.id, p.id, functools.partial(check_property, pv, p)) for p in props),
     ]
+    two_pass = first_refutation or until_refuted
     if first_refutation:
         # wf:effects-in-domain (an induction of its own) after the properties: a mutant is
         # usually killed by a property first; the report lists results in the usual order
         checks = [*checks[:2], *checks[len(pre) :], *checks[2 : len(pre)]]
     done_checks: dict[tuple[str, str], PropertyResult] = {}
 
+    def any_refuted() -> bool:
+        return any(r.verdict.value == "REFUTED" for r in done_checks.values())
+
     def refuted() -> bool:
-        return first_refutation and any(r.verdict.value == "REFUTED" for r in done_checks.values())
+        return first_refutation and any_refuted()
 
     deferred = []
-    if first_refutation:
+    if two_pass:
         # a shallow pass first (no Spacer, no search beyond k_max): PROVED and REFUTED
         # there are final, so a mutant with a shallow counterexample is killed without the
         # deep searches a property before it may need; the undecided rest follow in full
-        pv.options = replace(options, spacer=False, bmc_depth=min(options.bmc_depth, options.k_max))
+        shallow_k = min(options.k_max, 1)
+        pv.options = replace(
+            options, spacer=False, k_max=shallow_k, bmc_depth=min(options.bmc_depth, shallow_k)
+        )
     for bucket, key, label, check in checks:
         if refuted():
             break
+        if until_refuted and any_refuted():
+            # killed already: the rest only looks for more shallow killers, cheaply
+            pv.options = replace(options, spacer=False, k_max=0, bmc_depth=1)
         r = run(label, check)
-        if first_refutation and r.verdict.value == "UNKNOWN":
+        if two_pass and r.verdict.value == "UNKNOWN":
             deferred.append((bucket, key, label, check))
         else:
             done_checks[bucket, key] = r
     pv.options = options
     for bucket, key, label, check in deferred:
+        if until_refuted and any_refuted():
+            break
         if not refuted():
             done_checks[bucket, key] = run(label, check)
     for i, c in enumerate(post):
-        if not refuted():
+        if not refuted() and not (until_refuted and any_refuted()):
             done_checks["last", str(i)] = run("well-formedness", c)
     first = [
         done_checks["first", str(i)] for i in range(len(pre)) if ("first", str(i)) in done_checks

@@ -173,6 +173,9 @@ def traceability(
             seen[a.get("condition", "")] = (bool(a.get("seen_true")), bool(a.get("seen_false")))
     kills: dict[str, int] = {i: 0 for i in ids}
     sole: dict[str, int] = {i: 0 for i in ids}
+    # a run that stopped at each mutant's first refutation names one killer: kills per
+    # property are then not counted (None), never shown as none
+    counted = mutation is not None and mutation.get("killers") != "first"
     if mutation is not None:
         for r in mutation.get("results") or []:
             killers = [k for k in r.get("killed_by") or [] if k in kills]
@@ -193,8 +196,8 @@ def traceability(
             "atoms": len(atoms),
             "atoms_covered": None if fuzz is None else len(both),
             "uncovered": [] if fuzz is None else [a for a in atoms if a not in both],
-            "kills": None if mutation is None else kills[prop.id],
-            "sole_kills": None if mutation is None else sole[prop.id],
+            "kills": kills[prop.id] if counted else None,
+            "sole_kills": sole[prop.id] if counted else None,
         }
     hazards = []
     for hid, text in spec.hazards.items():

@@ -205,3 +205,48 @@ def test_hazard_ids_that_make_one_node_id_are_an_error(
     hazards["H-1"] = "a second"
     with pytest.raises(AssuranceError, match="no well-formed argument"):
         build_case(load_spec(spec_doc), tmp_path, tests_dir=tmp_path)
+
+
+# ---- issue 12a: the mutation score over non-equivalent design mutants -------------------
+
+
+def test_strength_is_argued_over_the_non_equivalent_design_mutants(
+    spec: Spec, evidence: Path, tests_dir: Path
+) -> None:
+    mutation = read(evidence / "mutation.json")
+    for r in mutation["results"]:
+        r["category"] = "design"
+    mutation["results"] += [
+        {"id": "m-eq", "operator": "drop-effect", "status": "equivalent", "category": "design"},
+        {
+            "id": "m-req",
+            "operator": "shift-constant",
+            "status": "survived",
+            "category": "requirement",
+        },
+        {"id": "m-env", "operator": "drop-rule", "status": "survived", "category": "assumption"},
+    ]
+    killed = sum(r["status"] == "killed" for r in mutation["results"])
+    mutation.update(
+        categories={
+            "design": {"killed": killed, "survived": 0, "unknown": 0, "equivalent": 1},
+            "requirement": {"survived": 1},
+            "assumption": {"survived": 1},
+        },
+        equivalent=1,
+        requirement_only=1,
+        assumption_only=1,
+    )
+    write(evidence / "mutation.json", mutation)
+    case = build_case(spec, evidence, tests_dir=tests_dir)
+    assert case.status("G-strength") is Status.SUPPORTED, case.why("G-strength")
+    (strength,) = [
+        n.evidence for n in case.by_id.values() if n.evidence and n.evidence.kind == "strength"
+    ]
+    assert f"{killed} of {killed} non-equivalent design mutants killed" in strength.summary
+    assert "1 proved equivalent" in strength.summary and "solver seed 11" in strength.summary
+    # a run that kept only each mutant's first killer does not count kills per property
+    mutation["killers"] = "first"
+    write(evidence / "mutation.json", mutation)
+    case = build_case(spec, evidence, tests_dir=tests_dir)
+    assert "not counted" in case.why(f"G-{PROP}-mutants")
