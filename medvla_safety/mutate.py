@@ -31,7 +31,7 @@ from pydantic import Field, model_validator
 
 from medvla_safety.artefact import Artefact
 from medvla_safety.errors import SpecError
-from medvla_safety.expr.nodes import And, Cmp, Expr, children, walk
+from medvla_safety.expr.nodes import And, Cmp, Expr, Kind, children, walk
 from medvla_safety.expr.parse import parse
 from medvla_safety.expr.text import format_value, to_text
 from medvla_safety.spec.document import delete_at, exact_at, set_number
@@ -792,7 +792,7 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
                 "seconds": time.perf_counter() - start,
             }
     elif category != "requirement" and (
-        status != "killed" or all(r.rational_only for r in refuted)
+        status != "killed" or _witness_off_floats(original, out["equivalence"])
     ):
         # the gate judges floats: equal there, the mutant is no change it could notice (and
         # then a refutation can only be one over the rationals)
@@ -820,6 +820,23 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         "detail": detail,
         "seconds": time.perf_counter() - start,
     }
+
+
+def _witness_off_floats(spec: Any, proof: Mapping[str, Any] | None) -> bool:
+    """True when the state where the mutant differs has a gate-visible real no float equals.
+
+    Then the difference may exist over the rationals only, so the mutant is checked on
+    floats too (a refutation at such a point — a boundary no float lies on — is no change the
+    gate could notice). A witness of floats is a float state where the two differ.
+    """
+    witness = (proof or {}).get("witness") or {}
+    reals = [
+        n for n, v in spec.variables.items() if v.kind != "hidden" and v.type.kind is Kind.REAL
+    ]
+    for state in witness.values():
+        if isinstance(state, Mapping) and any(isinstance(state.get(n), str) for n in reals):
+            return True
+    return False
 
 
 def run_mutation(
