@@ -229,8 +229,13 @@ def test_cli_mutate_shows_equivalence_proofs_and_categories(tmp_path: Path) -> N
     assert r.exit_code == 0, r.output
     assert "of non-equivalent mutants killed" in r.output
     assert "mutants proved equivalent (excluded from the score)" in r.output
-    assert "LOOK's guard differs in a reachable state? unsat" in r.output
     data = json.loads(out.read_text())
+    # the printed proof is each query with Z3's answer (table cells wrap at the console width)
+    proved = next(x for x in data["results"] if x["id"] == "move-boundary:LOOK.requires[1]#1")
+    assert (
+        "LOOK's guard differs in a reachable state" in proved["equivalence"]["queries"][-1]["claim"]
+    )
+    assert "unsat" in r.output and "equivalent over the" in " ".join(r.output.split())
     assert data["seed"] == 3
     assert data["equivalent"] >= 2 and data["non_equivalent"] > 0
     planted = next(x for x in data["results"] if x["id"] == "drop-clause:LOOK.requires[1]")
