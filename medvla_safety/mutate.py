@@ -563,6 +563,7 @@ def _parts(spec: Any) -> dict[str, str]:
     design: list[Any] = [t(c.expr) for c in spec.init]
     assumption: list[Any] = [(r.id, t(r.expr)) for r in spec.environment]
     assumption += [(a.id, t(a.expr)) for a in spec.assumptions]
+    assumption.append(("time", getattr(spec, "timing", None)))
     for n, v in spec.variables.items():
         (design if v.kind == "controlled" else assumption).append((n, v.lo, v.hi))
     for a in spec.actions:
@@ -584,6 +585,7 @@ def _parts(spec: Any) -> dict[str, str]:
             p.cleared_by,
             p.flag,
             p.depth,
+            getattr(p, "during_execution", False),
         )
         for p in spec.properties
     ]
