@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 
+from medvla_safety.expr.nodes import Expr
 from medvla_safety.prove.results import ProofReport, PropertyResult
 from medvla_safety.prove.solver import SolverOptions, solver_name
 from medvla_safety.spec.compiled import Spec
@@ -28,6 +29,9 @@ def prove(
     *,
     only: set[str] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    first_refutation: bool = False,
+    lemmas: Sequence[tuple[str, Expr]] = (),
+    until_refuted: bool = False,
 ) -> ProofReport:
     """Prove every property of ``spec`` (and the built-in well-formedness checks).
 
@@ -36,6 +40,15 @@ def prove(
         options: Seed, timeout, k-induction and unrolling depths.
         only: Prove just these property ids (well-formedness checks always run).
         progress: Called as ``progress(property_id, done, total)`` before each check.
+        first_refutation: Stop at the first REFUTED check (mutation analysis: one refutation
+            kills a mutant); the report then holds the checks run so far.
+        until_refuted: Mutation analysis' complete mode: a shallow pass over every check
+            (after the first refutation, the rest at k = 0 and depth 1 only, to find the
+            other shallow killers cheaply), then the deep searches only while nothing is
+            refuted (a mutant is killed once; its shallow killers all count).
+        lemmas: ``(name, expr)`` state invariants known to hold in every reachable state
+            (mutation analysis: the original's, for a mutant proved to have no behaviour the
+            original has not), assumed from the start as if proved first.
 
     Returns:
         A :class:`ProofReport`; its ``exit_code`` is 0 (all proved), 1 (any refuted) or
@@ -49,6 +62,8 @@ def prove(
     start = time.perf_counter()
     created = datetime.now(UTC).isoformat(timespec="seconds")
     pv = Prover(spec, options)
+    for name, expr in lemmas:
+        pv.lemma(name, expr)
     props = [p for p in spec.properties if only is None or p.id in only]
     # state properties first, so they serve as lemmas for the rest
     order = {
@@ -60,6 +75,7 @@ def prove(
         "terminates": 2,
         "live": 3,
         "reachable": 3,
+        "recovery": 3,
     }
     props.sort(key=lambda p: order.get(p.kind, 9))
     pre = well_formedness(pv)
@@ -76,12 +92,60 @@ def prove(
         done += 1
         return result if result.seconds else replace(result, seconds=time.perf_counter() - t0)
 
-    first = [run("well-formedness", c) for c in pre]
-    by_id: dict[str, PropertyResult] = {}
-    for p in props:
-        by_id[p.id] = run(p.id, functools.partial(check_property, pv, p))
-    last = [run("well-formedness", c) for c in post]
-    declared = [by_id[p.id] for p in spec.properties if p.id in by_id]
+    # (bucket, key, label, check) in proof order; results by (bucket, key)
+    checks: list[tuple[str, str, str, Callable[[], PropertyResult]]] = [
+        *(("first", str(i), "well-formedness", c) for i, c in enumerate(pre)),
+        *(("prop", p.id, p.id, functools.partial(check_property, pv, p)) for p in props),
+    ]
+    two_pass = first_refutation or until_refuted
+    if first_refutation:
+        # wf:effects-in-domain (an induction of its own) after the properties: a mutant is
+        # usually killed by a property first; the report lists results in the usual order
+        checks = [*checks[:2], *checks[len(pre) :], *checks[2 : len(pre)]]
+    done_checks: dict[tuple[str, str], PropertyResult] = {}
+
+    def any_refuted() -> bool:
+        return any(r.verdict.value == "REFUTED" for r in done_checks.values())
+
+    def refuted() -> bool:
+        return first_refutation and any_refuted()
+
+    deferred = []
+    if two_pass:
+        # a shallow pass first (no Spacer, no search beyond k_max): PROVED and REFUTED
+        # there are final, so a mutant with a shallow counterexample is killed without the
+        # deep searches a property before it may need; the undecided rest follow in full
+        shallow_k = min(options.k_max, 1)
+        pv.options = replace(
+            options, spacer=False, k_max=shallow_k, bmc_depth=min(options.bmc_depth, shallow_k)
+        )
+    for bucket, key, label, check in checks:
+        if refuted():
+            break
+        if until_refuted and any_refuted():
+            # killed already: the rest only looks for more shallow killers, cheaply
+            pv.options = replace(options, spacer=False, k_max=0, bmc_depth=1)
+        r = run(label, check)
+        if two_pass and r.verdict.value == "UNKNOWN":
+            deferred.append((bucket, key, label, check))
+        else:
+            done_checks[bucket, key] = r
+    pv.options = options
+    for bucket, key, label, check in deferred:
+        if until_refuted and any_refuted():
+            break
+        if not refuted():
+            done_checks[bucket, key] = run(label, check)
+    for i, c in enumerate(post):
+        if not refuted() and not (until_refuted and any_refuted()):
+            done_checks["last", str(i)] = run("well-formedness", c)
+    first = [
+        done_checks["first", str(i)] for i in range(len(pre)) if ("first", str(i)) in done_checks
+    ]
+    declared = [done_checks["prop", p.id] for p in spec.properties if ("prop", p.id) in done_checks]
+    last = [
+        done_checks["last", str(i)] for i in range(len(post)) if ("last", str(i)) in done_checks
+    ]
     results = first + declared + last
     return ProofReport(
         spec=spec.ref,
