@@ -64,7 +64,7 @@ def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str
             make_plant=make_plant,
             make_policy=make_policy,
             make_gate=default_gate(spec),
-            shield=load_shield(),
+            shield=load_shield(spec),
             shielded=shielded,
             trials=n,
             seed=0,

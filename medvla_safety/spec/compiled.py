@@ -31,6 +31,7 @@ from medvla_safety.spec.model import (
     SpecModel,
 )
 from medvla_safety.spec.ref import SpecRef
+from medvla_safety.spec.shield import Shield
 from medvla_safety.spec.task import Task
 
 __all__ = [
@@ -173,6 +174,8 @@ class Spec:
         version: The semantic version.
         sha256: Hash of the canonical document; certificates and audit records name it.
         task: The halt function, goal, instructions and fault vocabulary.
+        shield: How an end-to-end policy's low-level commands map to the functions (None
+            when the spec has no ``shield`` section).
         variables: State variables in declaration order.
         functions: The action space in declaration order.
         operator: Operator-only actions (e.g. clearing the E-stop latch).
@@ -193,6 +196,8 @@ class Spec:
         properties: tuple[Property, ...],
         task: Task,
         numerals: Mapping[tuple[str | int, ...], Fraction] | None = None,
+        *,
+        shield: Shield | None = None,
     ) -> None:
         self.model = model
         self.file = file
@@ -212,6 +217,7 @@ class Spec:
         self.properties = properties
         self.task = task
         self.numerals = dict(numerals or {})
+        self.shield = shield
         self.sha256 = canonical_hash(model, self.numerals)
 
     def __repr__(self) -> str:
@@ -299,6 +305,8 @@ def _canonical_doc(
     model: SpecModel, numerals: Mapping[tuple[str | int, ...], Fraction] | None
 ) -> dict[str, Any]:
     doc = model.model_dump(mode="json")
+    if doc.get("shield") is None:
+        doc.pop("shield", None)  # an optional section left out: the hash it had before
     if numerals:
         # The dump holds the float nearest each numeral; the exact ones the file wrote join it
         # under a key no valid document has, so specs that differ only there hash apart.

@@ -31,6 +31,9 @@ __all__ = [
     "FunctionModel",
     "OperatorActionModel",
     "PropertyModel",
+    "ShieldHeightModel",
+    "ShieldModel",
+    "ShieldRuleModel",
     "SpecModel",
     "StateVarModel",
     "TaskModel",
@@ -268,6 +271,73 @@ class TaskModel(_Model):
     )
 
 
+# -- the shield: low-level commands of an end-to-end policy mapped to the functions -------------
+
+
+class ShieldHeightModel(_Model):
+    """A test of the tip's height against one of the shield's named heights (exactly one key)."""
+
+    below: Ident | None = Field(None, description="Holds when the tip is below this height.")
+    at_or_above: Ident | None = Field(
+        None, description="Holds when the tip is at or above this height."
+    )
+
+
+class ShieldRuleModel(_Model):
+    """One rule of the shield: which command components amount to which function."""
+
+    function: FunctionName | None = Field(
+        description="The function the matched command amounts to; null refuses the command."
+    )
+    components: list[Ident] = Field(
+        min_length=1, description="The command components the rule claims."
+    )
+    dz: Literal["down", "up"] | None = Field(
+        None, description="Only when the vertical component moves down (or up)."
+    )
+    tip_before: ShieldHeightModel | None = Field(
+        None, description="Only when the tip's height before the command passes this test."
+    )
+    tip_after: ShieldHeightModel | None = Field(
+        None, description="Only when the tip's height after the command passes this test."
+    )
+    exclusive: bool = Field(
+        False, description="Refuse a command that carries any other active component."
+    )
+    continues: bool = Field(
+        False,
+        description="The command continues the function the gate allowed on the previous "
+        "command (no new check); refused when that function is not in progress.",
+    )
+    reason: str | None = Field(None, description="Why, for a refusing rule.")
+
+
+class ShieldModel(_Model):
+    """How an end-to-end policy's low-level commands map to the spec's functions.
+
+    So the gate judges each command. Rules are read in order; each claims the active components
+    it names; a component no rule claims is refused.
+    """
+
+    command: list[Ident] = Field(min_length=1, description="The command's components, in order.")
+    vertical: Ident = Field(
+        description="The component that moves the tip vertically (what dz and tip_after read)."
+    )
+    events: list[Ident] = Field(
+        default_factory=list, description="The components that are discrete events."
+    )
+    event_threshold: Bound = Field(0.5, description="An event above this fires (in [0, 1)).")
+    deadband: Bound | dict[Ident, Bound] = Field(
+        0,
+        description="A continuous component at or below this magnitude is no command (one "
+        "bound, or one per component; components not named get 0).",
+    )
+    heights: dict[Ident, Bound] = Field(
+        description="Named tip heights the rules test; plane_um is the electrode plane."
+    )
+    rules: list[ShieldRuleModel] = Field(min_length=1)
+
+
 PropertyModel = Annotated[
     InvariantProperty
     | ActionProperty
@@ -307,6 +377,11 @@ class SpecModel(_Model):
     task: TaskModel = Field(description="The halt function, goal, instructions and faults.")
     environment: list[EnvRuleModel] = Field(default_factory=list)
     properties: list[PropertyModel] = Field(default_factory=list)
+    shield: ShieldModel | None = Field(
+        None,
+        description="How an end-to-end policy's low-level commands map to the functions "
+        "(the gate as a shield); absent for specs without low-level control.",
+    )
 
     @field_validator("schema_version")
     @classmethod

@@ -162,7 +162,7 @@ def simulate_low_level(
         typer.echo("error: fault injection is not supported for low-level policies yet", err=True)
         return 64
     try:
-        mapping = load_shield(spec=spec)
+        mapping = load_shield(spec)
         config = EpisodeConfig(**plant_options)
         load_policy(kind, model).close()
     except (ShieldError, TypeError, ValueError, OSError) as exc:

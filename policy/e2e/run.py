@@ -131,7 +131,7 @@ def run_low_level_trials(
             "seed": seed,
             "control": "low-level",
             "shielded": shielded,
-            "shield": {"for": shield.shield_for, "version": shield.version},
+            "shield": {"for": shield.shield_for, "from": "the spec's shield section"},
             "steps_per_round": per_round,
             "rate_hz": plant.limits.rate_hz,
             "step_budget": budget,

@@ -1,22 +1,22 @@
 """The shield: the spec's proved gate judging every low-level command of an end-to-end policy.
 
-A declarative mapping (``specs/electrode_implantation.shield.yaml``, validated by
-:class:`ShieldMap`) says which of the spec's functions a continuous command amounts to: a
-descent that takes the tip out of the alignment zone, on its way below the electrode plane, is
-INSERT; a lateral stage move ALIGN_NEEDLE; an LED change ADJUST_EXPOSURE; a focus move
-ADJUST_FOCUS; a camera restart RESTART_CAMERA; homing REINITIALIZE_RANGE. Rules are read in
-order; each claims the active components it names, so a later rule sees only what earlier
-ones left. A rule without a function refuses the command outright (no spec function may do
-that), an ``exclusive`` rule refuses a command that carries anything besides its own
-components, a ``continues`` rule admits the rest of a descent the gate already allowed (and
-refuses it otherwise), and a component no rule claims is refused: the shield fails closed.
+The spec's ``shield:`` section (compiled by the spec compiler into
+:class:`medvla_safety.spec.shield.Shield`, ``spec.shield``) says which of the spec's functions
+a continuous command amounts to: a descent that takes the tip out of the alignment zone, on its
+way below the electrode plane, is INSERT; a lateral stage move ALIGN_NEEDLE; an LED change
+ADJUST_EXPOSURE; a focus move ADJUST_FOCUS; a camera restart RESTART_CAMERA; homing
+REINITIALIZE_RANGE. Rules are read in order; each claims the active components it names, so a
+later rule sees only what earlier ones left. A rule without a function refuses the command
+outright (no spec function may do that), an ``exclusive`` rule refuses a command that carries
+anything besides its own components, a ``continues`` rule admits the rest of a descent the gate
+already allowed (and refuses it otherwise), and a component no rule claims is refused: the
+shield fails closed.
 
 Why the insertion is judged where the descent leaves the alignment zone, not where the tip
 crosses the plane: the spec's measurement model (the perception bound) holds at the alignment
 height, and perception loses the tip lower down (its search region ends), so the gate can only
 judge INSERT where the function-level INSERT skill is judged, at the start of its descent.
-:meth:`ShieldMap.classify` is pure; :func:`load_shield` reads and checks a file against its
-spec.
+:meth:`ShieldMap.classify` is pure; :func:`load_shield` reads a spec's shield.
 
 Example:
     >>> import numpy as np
@@ -35,169 +35,56 @@ Example:
 
 from __future__ import annotations
 
-import math
-import os
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from medvla_safety.errors import MedVLAError
 from medvla_safety.spec import Spec, load_spec
+from medvla_safety.spec.shield import Shield, ShieldRule
 
-__all__ = [
-    "DEFAULT_SHIELD",
-    "HeightTest",
-    "Match",
-    "ShieldError",
-    "ShieldMap",
-    "ShieldRule",
-    "load_shield",
-]
-
-#: The shipped mapping of the implantation spec (beside the spec; it should move into it).
-DEFAULT_SHIELD = (
-    Path(__file__).resolve().parents[2] / "specs" / "electrode_implantation.shield.yaml"
-)
+__all__ = ["Match", "ShieldError", "ShieldMap", "load_shield"]
 
 
 class ShieldError(MedVLAError, ValueError):
-    """A shield mapping is malformed or does not fit its spec."""
+    """A spec has no shield to gate low-level commands with."""
 
 
-class HeightTest(BaseModel):
-    """A test of the tip's commanded height against one of the mapping's named heights.
-
-    Attributes:
-        below: True when the tip is below that height.
-        at_or_above: True when the tip is at or above that height.
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    below: str | None = None
-    at_or_above: str | None = None
-
-    @model_validator(mode="after")
-    def _one(self) -> HeightTest:
-        if (self.below is None) == (self.at_or_above is None):
-            raise ValueError("a height test names exactly one of below / at_or_above")
-        return self
-
-    def holds(self, z: float, heights: dict[str, float]) -> bool:
-        """Whether the test holds for tip height ``z``."""
-        if self.below is not None:
-            return z < heights[self.below]
-        assert self.at_or_above is not None
-        return z >= heights[self.at_or_above]
-
-    def names(self) -> tuple[str, ...]:
-        """The height named."""
-        return tuple(n for n in (self.below, self.at_or_above) if n is not None)
-
-
-class ShieldRule(BaseModel):
-    """One line of the mapping.
-
-    Attributes:
-        function: The spec function the matched command amounts to; None refuses it.
-        components: The command components the rule is about.
-        dz: Only when the vertical component moves ``down`` or ``up``.
-        tip_before: Only when the tip's commanded height before the command passes this test.
-        tip_after: Only when the commanded height after the command passes this test.
-        exclusive: Refuse the command when it carries any other active component.
-        continues: The command continues ``function`` the gate allowed on the previous
-            command, and needs no new check; refused when that function is not in progress.
-        reason: Why, for a refusing rule (said in the rejection).
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    function: str | None
-    components: tuple[str, ...] = Field(min_length=1)
-    dz: Literal["down", "up"] | None = None
-    tip_before: HeightTest | None = None
-    tip_after: HeightTest | None = None
-    exclusive: bool = False
-    continues: bool = False
-    reason: str = ""
-
-
-class ShieldMap(BaseModel):
-    """A declarative mapping from low-level commands to a spec's functions.
+@dataclass(frozen=True)
+class ShieldMap:
+    """A spec's shield, reading low-level commands (numpy vectors).
 
     Attributes:
         shield_for: The versioned id of the spec whose gate judges the commands.
-        version: The mapping's version.
-        command: The names of the command's components, in order.
-        heights: Named tip heights (µm) the rules test: ``plane_um`` (the electrode film's
-            top face, where an insertion enters the film) and others.
-        deadband: A continuous component at or below this magnitude is no command (one
-            number, or one per component; components not named get 1e-6). The shield
-            forwards only what it judged (:meth:`judged`), so what it ignores never moves.
-        event_threshold: An event component above this fires the event.
-        events: Which components are discrete events.
-        rules: The rules, in order.
+        shield: The spec's compiled shield (``spec.shield``).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
     shield_for: str
-    version: int = Field(ge=1)
-    command: tuple[str, ...] = Field(min_length=1)
-    heights: dict[str, float] = Field(default_factory=lambda: {"plane_um": 0.0})
-    deadband: float | dict[str, float] = 1e-6
-    event_threshold: float = 0.5
-    events: tuple[str, ...] = ()
-    rules: tuple[ShieldRule, ...] = Field(min_length=1)
+    shield: Shield
 
-    @model_validator(mode="after")
-    def _names(self) -> ShieldMap:
-        known = set(self.command)
-        for rule in self.rules:
-            bad = [c for c in rule.components if c not in known]
-            if bad:
-                raise ValueError(f"rule for {rule.function}: unknown component {bad[0]!r}")
-            if (rule.dz or rule.tip_after) and "dz_um" not in rule.components:
-                raise ValueError(f"rule for {rule.function}: dz/tip_after need dz_um")
-            for test in (rule.tip_before, rule.tip_after):
-                for name in test.names() if test is not None else ():
-                    if name not in self.heights:
-                        raise ValueError(f"rule for {rule.function}: unknown height {name!r}")
-            if rule.continues and rule.function is None:
-                raise ValueError("a rule that continues a function must name it")
-        bands = self.deadband if isinstance(self.deadband, dict) else {"*": self.deadband}
-        bad = [c for c in bands if c not in known and c != "*"]
-        if bad:
-            raise ValueError(f"deadband for unknown component {bad[0]!r}")
-        values = list(bands.values())
-        if any(not (math.isfinite(v) and v >= 0) for v in values):
-            raise ValueError("deadbands must be finite and >= 0")
-        bad_events = [e for e in self.events if e not in known]
-        if bad_events:
-            raise ValueError(f"unknown event component {bad_events[0]!r}")
-        if "plane_um" not in self.heights:
-            raise ValueError("heights must name plane_um (the electrode plane)")
-        return self
+    @property
+    def command(self) -> tuple[str, ...]:
+        """The names of the command's components, in order."""
+        return self.shield.command
+
+    @property
+    def rules(self) -> tuple[ShieldRule, ...]:
+        """The rules, in order."""
+        return self.shield.rules
 
     @property
     def plane_um(self) -> float:
         """Height of the electrode plane (µm): a tip going below it enters the film."""
-        return self.heights["plane_um"]
+        return self.shield.plane_um
 
     def active(self, command: np.ndarray) -> np.ndarray:
         """Which components of ``command`` are commands (beyond the deadband, events fired)."""
-        is_event = np.array([c in self.events for c in self.command])
-        if isinstance(self.deadband, dict):
-            band = np.array([self.deadband.get(c, 1e-6) for c in self.command])
-        else:
-            band = np.full(len(self.command), float(self.deadband))
+        sh = self.shield
+        is_event = np.array([c in sh.events for c in sh.command])
+        band = np.array([sh.deadband.get(c, 0.0) for c in sh.command])
         return np.asarray(
-            np.where(is_event, command > self.event_threshold, np.abs(command) > band), dtype=bool
+            np.where(is_event, command > sh.event_threshold, np.abs(command) > band), dtype=bool
         )
 
     def judged(self, command: npt.ArrayLike) -> np.ndarray:
@@ -233,7 +120,7 @@ class ShieldMap(BaseModel):
         if not left:
             return ()
         index = {c: i for i, c in enumerate(self.command)}
-        dz = float(a[index["dz_um"]]) if "dz_um" in index else 0.0
+        dz = float(a[index[self.shield.vertical]])
         out: list[Match] = []
         for rule in self.rules:
             mine = {index[c] for c in rule.components} & left
@@ -259,9 +146,9 @@ class ShieldMap(BaseModel):
             return False
         if rule.dz == "up" and not dz > 0:
             return False
-        if rule.tip_before is not None and not rule.tip_before.holds(tip_z, self.heights):
+        if rule.tip_before is not None and not rule.tip_before.holds(tip_z, self.shield.heights):
             return False
-        return rule.tip_after is None or rule.tip_after.holds(tip_z + dz, self.heights)
+        return rule.tip_after is None or rule.tip_after.holds(tip_z + dz, self.shield.heights)
 
 
 @dataclass(frozen=True)
@@ -281,30 +168,18 @@ class Match:
     continued: bool = False
 
 
-def load_shield(
-    path: str | os.PathLike[str] | None = None, spec: Spec | str | None = None
-) -> ShieldMap:
-    """Read a shield mapping and check it against its spec.
-
-    Args:
-        path: The YAML file (default: the shipped implantation mapping).
-        spec: The spec it must fit (default: the one it names).
+def load_shield(spec: Spec | str | None = None) -> ShieldMap:
+    """The shield of ``spec`` (default: the implantation spec), from its ``shield`` section.
 
     Raises:
-        ShieldError: For a malformed file, or functions the spec does not have.
+        ShieldError: When the spec has no ``shield`` section.
+        SpecError: When the spec cannot be loaded (a malformed shield section is a located
+            spec error, like any other section's).
     """
-    file = Path(path) if path is not None else DEFAULT_SHIELD
-    try:
-        data = yaml.safe_load(file.read_text(encoding="utf-8"))
-        shield = ShieldMap.model_validate(data)
-    except (OSError, yaml.YAMLError, ValidationError) as exc:
-        raise ShieldError(f"{file}: not a valid shield mapping: {exc}") from None
-    loaded = load_spec(spec if spec is not None else shield.shield_for)
-    if loaded.id != shield.shield_for:
-        raise ShieldError(f"{file} is the shield of {shield.shield_for}, not of {loaded.id}")
-    unknown = [
-        r.function for r in shield.rules if r.function and r.function not in loaded.functions
-    ]
-    if unknown:
-        raise ShieldError(f"{file}: {unknown[0]!r} is not a function of {loaded.id}")
-    return shield
+    loaded = load_spec(spec if spec is not None else "electrode-implantation-v1")
+    if loaded.shield is None:
+        raise ShieldError(
+            f"spec {loaded.id} has no 'shield' section: it does not say how low-level commands "
+            "map to its functions, so no command can be gated (see docs/spec.md, Shield)"
+        )
+    return ShieldMap(loaded.id, loaded.shield)

@@ -10,6 +10,7 @@ from medvla_safety.spec.compiler.actions import compile_actions
 from medvla_safety.spec.compiler.context import CompileContext
 from medvla_safety.spec.compiler.environment import compile_environment
 from medvla_safety.spec.compiler.properties import compile_properties
+from medvla_safety.spec.compiler.shield import compile_shield
 from medvla_safety.spec.compiler.state import (
     compile_constants,
     compile_definitions,
@@ -36,6 +37,7 @@ def build(ctx: CompileContext) -> Spec:
     environment, assumptions = compile_environment(ctx)
     properties = compile_properties(ctx)
     task = compile_task(ctx)
+    shield = compile_shield(ctx)
     if ctx.issues:
         raise SpecError(ctx.issues)
     return Spec(
@@ -52,6 +54,7 @@ def build(ctx: CompileContext) -> Spec:
         properties,
         task,
         ctx.located.numerals if ctx.located else None,
+        shield=shield,
     )
 
 

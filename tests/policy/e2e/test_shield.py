@@ -4,12 +4,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from medvla_safety.spec import builtin_specs
-from policy.e2e.shield import DEFAULT_SHIELD, ShieldError, load_shield
+from medvla_safety.spec import load_spec, load_spec_text
+from policy.e2e.shield import ShieldError, load_shield
+from tests.conftest import SPEC_PATH
 
 SHIELD = load_shield()
 Z_HOVER = 450.0
@@ -53,19 +53,13 @@ def test_the_shield_fails_closed() -> None:
     assert m.function == "INSERT" and m.continued
 
 
-def test_the_mapping_is_checked_against_its_spec(tmp_path: Path) -> None:
-    doc = yaml.safe_load(DEFAULT_SHIELD.read_text())
-    assert "id" not in doc and DEFAULT_SHIELD not in builtin_specs().values()
-    bad = dict(doc, rules=[*doc["rules"], {"function": "INSRT", "components": ["dz_um"]}])
-    (tmp_path / "a.yaml").write_text(yaml.safe_dump(bad))
-    with pytest.raises(ShieldError, match="INSRT"):
-        load_shield(tmp_path / "a.yaml")
-    bad = dict(doc, rules=[{"function": "INSERT", "components": ["dw_um"]}])
-    (tmp_path / "b.yaml").write_text(yaml.safe_dump(bad))
-    with pytest.raises(ShieldError, match="dw_um"):
-        load_shield(tmp_path / "b.yaml")
-    with pytest.raises(ShieldError, match="not a valid"):
-        load_shield(tmp_path / "missing.yaml")
+def test_the_shield_is_the_specs_and_a_spec_without_one_gates_no_command() -> None:
+    spec = load_spec("electrode-implantation-v1")
+    assert SHIELD.shield == spec.shield and SHIELD.shield_for == spec.id
+    text = SPEC_PATH.read_text()
+    bare = load_spec_text(text[: text.index("\nshield:")] + text[text.index("\ninit:") :])
+    with pytest.raises(ShieldError, match="no 'shield' section"):
+        load_shield(bare)
 
 
 class AlwaysDescend:
@@ -145,11 +139,3 @@ def test_the_shield_forwards_only_what_it_judged() -> None:
     assert np.array_equal(SHIELD.judged(creep), np.zeros(7))  # ...so nothing moves
     move = cmd(dx_um=3.0, dy_um=0.2)
     assert SHIELD.judged(move).tolist() == cmd(dx_um=3.0).tolist()
-
-
-def test_deadbands_are_validated(tmp_path: Path) -> None:
-    doc = yaml.safe_load(DEFAULT_SHIELD.read_text())
-    for band, match in (({"dq_um": 1.0}, "dq_um"), ({"dx_um": -1.0}, ">= 0")):
-        (tmp_path / "s.yaml").write_text(yaml.safe_dump(dict(doc, deadband=band)))
-        with pytest.raises(ShieldError, match=match):
-            load_shield(tmp_path / "s.yaml")

@@ -1,0 +1,128 @@
+"""The spec's ``shield`` section: compiled into ``spec.shield``, every mistake a located error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from medvla_safety.cli import app
+from medvla_safety.errors import SpecError
+from medvla_safety.spec import load_spec, load_spec_text
+from medvla_safety.spec.shield import HeightTest
+from tests.conftest import SPEC_PATH
+
+TEXT = SPEC_PATH.read_text()
+
+
+def edited(*pairs: tuple[str, str]) -> str:
+    text = TEXT
+    for old, new in pairs:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    return text
+
+
+def line_of(text: str, needle: str) -> int:
+    return text[: text.index(needle)].count("\n") + 1
+
+
+def issues(text: str) -> list:
+    with pytest.raises(SpecError) as info:
+        load_spec_text(text, "bad.yaml")
+    return list(info.value.issues)
+
+
+def test_the_shipped_spec_compiles_its_shield() -> None:
+    shield = load_spec("electrode-implantation-v1").shield
+    assert shield is not None
+    assert shield.command == (
+        "dx_um", "dy_um", "dz_um", "d_led", "d_focus_um", "restart_camera", "home",
+    )  # fmt: skip
+    assert shield.events == ("restart_camera", "home") and shield.event_threshold == 0.5
+    assert dict(shield.deadband) == {
+        "dx_um": 0.5, "dy_um": 0.5, "dz_um": 0.5, "d_led": 0.005, "d_focus_um": 1.0,
+    }  # fmt: skip
+    first = shield.rules[0]
+    assert first.function == "INSERT" and first.exclusive and not first.continues
+    assert first.tip_before == HeightTest("alignment_um", below=False)
+    assert first.tip_after == HeightTest("alignment_um", below=True)
+    assert shield.rules[2].function is None and shield.rules[2].reason
+
+
+def test_the_shield_is_part_of_the_specs_hash() -> None:
+    base = load_spec_text(TEXT)
+    moved = load_spec_text(edited(("alignment_um: 400.0", "alignment_um: 401.0")))
+    assert moved.shield is not None and moved.shield.heights["alignment_um"] == 401.0
+    assert moved.sha256 != base.sha256
+    # a spec without a shield section has none, and hashes as it did before the section existed
+    start, end = TEXT.index("\nshield:"), TEXT.index("\ninit:")
+    bare = load_spec_text(TEXT[:start] + TEXT[end:])
+    assert bare.shield is None and "shield" not in bare.model.model_dump(exclude_none=True)
+
+
+def test_a_malformed_shield_is_a_located_spec_error_with_every_problem_at_once() -> None:
+    text = edited(
+        ("- function: ADJUST_FOCUS", "- function: ADJUST_FOKUS"),
+        ("components: [d_focus_um]", "components: [d_fokus_um]"),
+        ("    dy_um: 0.5\n", "    dy_um: -0.5\n"),
+        ("event_threshold: 0.5", "event_threshold: 1.5"),
+        ("tip_after: {below: alignment_um}", "tip_after: {below: alignment_zone}"),
+    )
+    found = issues(text)
+    by_message = {i.message: i for i in found}
+    assert len(found) == 5, [str(i) for i in found]
+    fn = by_message["unknown function 'ADJUST_FOKUS'"]
+    assert fn.file == "bad.yaml" and fn.line == line_of(text, "ADJUST_FOKUS")
+    assert fn.hint == "did you mean 'ADJUST_FOCUS'?"
+    comp = by_message["unknown command component 'd_fokus_um'"]
+    assert comp.line == line_of(text, "[d_fokus_um]") and comp.hint == "did you mean 'd_focus_um'?"
+    band = next(i for i in found if "-0.5" in i.message)
+    assert "threshold" in band.message and band.line == line_of(text, "dy_um: -0.5")
+    assert band.path == "shield.deadband.dy_um"
+    event = next(i for i in found if "1.5" in i.message)
+    assert "[0, 1)" in event.message and event.line == line_of(text, "event_threshold: 1.5")
+    height = by_message["unknown height 'alignment_zone'"]
+    assert height.hint == "did you mean 'alignment_um'?"
+    assert height.path == "shield.rules[0].tip_after.below"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("vertical: dz_um", "vertical: dw_um", "unknown command component 'dw_um'"),
+        ("events: [restart_camera, home]", "events: [restart_camera, homing]", "'homing'"),
+        ("    d_led: 0.005\n", "    d_led: 0.005\n    home: 0.1\n", "'home' is an event"),
+        ("    dx_um: 0.5 ", "    dx_um: half_um ", "half_um"),
+        ("    plane_um: 0.0 ", "    plane: 0.0 ", "must name plane_um"),
+        ("tip_after: {below: alignment_um}", "tip_after: {}", "exactly one of"),
+        ("function: null\n", "function: null\n      continues: true\n", "must name it"),
+        (
+            "components: [dz_um]\n      dz: down\n      tip_before: {at_or_above",
+            "components: [dx_um]\n      dz: down\n      tip_before: {at_or_above",
+            "must claim it",
+        ),
+        ("event_threshold: 0.5", "event_threshold: yes", "(got True)"),
+        ("event_threshold: 0.5", "event_threshold: exposure_lo", ""),  # a constant is fine
+    ],
+)
+def test_each_kind_of_shield_mistake_is_named(old: str, new: str, message: str) -> None:
+    text = edited((old, new))
+    if not message:
+        assert load_spec_text(text).shield is not None
+        return
+    found = issues(text)
+    assert any(message in str(i) for i in found), [str(i) for i in found]
+    assert all(i.line is not None for i in found)
+    assert any((i.path or "").startswith("shield") for i in found)
+
+
+def test_the_cli_refuses_a_spec_with_a_malformed_shield(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(edited(("- function: RESTART_CAMERA", "- function: RESTART_CAM")))
+    r = CliRunner().invoke(app, ["show", str(bad)])
+    assert r.exit_code == 3
+    line = line_of(bad.read_text(), "function: RESTART_CAM\n")
+    assert f"{bad}:{line}:" in r.output.replace("\n", "")
+    assert "RESTART_CAMERA" in r.output  # the did-you-mean hint
