@@ -85,6 +85,13 @@ def train_baseline_command(
     lr: Annotated[float | None, typer.Option(help="Peak learning rate.")] = None,
     seed: Annotated[int, typer.Option(help="Seeds weights and batch order.")] = 0,
     threads: Annotated[int, typer.Option(help="torch threads (keep 1 on a shared box).")] = 1,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            help="Continue the run checkpointed in --out (stopped by --max-minutes) on the same "
+            "schedule; --max-minutes then bounds this chunk."
+        ),
+    ] = False,
 ) -> None:
     """Train an end-to-end baseline (OpenVLA-style or π0-style) on expert demonstrations."""
     from policy.e2e.train import KINDS, train_baseline
@@ -110,6 +117,7 @@ def train_baseline_command(
                 seed=seed,
                 threads=threads,
                 progress=progress,
+                resume=resume,
             )
     except (FileNotFoundError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
@@ -120,6 +128,8 @@ def train_baseline_command(
         f"{t['epochs']} epochs in {t['seconds']} s; loss {t['loss_first']:.4f} -> "
         f"{t['loss_last_tenth_mean']:.4f}; checkpoint {out}"
     )
+    if t["stopped_early"]:
+        typer.echo("stopped early: continue with the same arguments and --resume")
     typer.echo(f"run it with: medvla-safety simulate --policy {kind} --model {out} [--shield]")
 
 

@@ -146,6 +146,11 @@ class OpenVLAStyle:
         meta = {"bins": self.bins.to_json(), "image_size": self.image_size}
         (directory / "openvla.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
 
+    def restore(self, directory: Path) -> None:
+        """Take the weights of a checkpoint written by :meth:`save` (to resume training)."""
+        saved = transformers.Qwen2_5_VLForConditionalGeneration.from_pretrained(directory)
+        self.model.load_state_dict(saved.state_dict())
+
     @classmethod
     def load(cls, directory: Path) -> OpenVLAStyle:
         """Load a checkpoint written by :meth:`save`."""

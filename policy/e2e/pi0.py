@@ -205,6 +205,10 @@ class Pi0Style:
         }
         (directory / "pi0.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
 
+    def restore(self, directory: Path) -> None:
+        """Take the weights of a checkpoint written by :meth:`save` (to resume training)."""
+        self.net.load_state_dict(torch.load(directory / "model.pt", weights_only=True))
+
     @classmethod
     def load(
         cls, directory: Path, *, replan: int = 5, flow_steps: int = 10, seed: int = 0

@@ -106,6 +106,14 @@ class Trainable(Protocol):
         """Write the weights and everything :meth:`load` needs."""
         ...
 
+    def restore(self, directory: Path) -> None:
+        """Take the weights :meth:`save` wrote (to resume training)."""
+        ...
+
+
+#: The trainer's state beside a checkpoint (optimizer, batch order, RNG), for ``resume``.
+TRAINER_STATE = "trainer.pt"
+
 
 def _lr(step: int, total: int, peak: float, warmup: int) -> float:
     if step < warmup:
@@ -127,6 +135,7 @@ def train_baseline(
     threads: int = 1,
     progress: Callable[[int, int, float], None] | None = None,
     options: dict[str, Any] | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Train the ``kind`` baseline (``openvla`` or ``pi0``) on ``demos`` and save it to ``out``.
 
@@ -142,9 +151,17 @@ def train_baseline(
         threads: torch threads (1 on a shared machine).
         progress: Called with (step, steps, loss) after each step.
         options: The kind's model options (sizes, horizon).
+        resume: Continue the run whose checkpoint is in ``out`` (stopped by ``max_seconds``)
+            on the same schedule: weights, optimizer, batch order and RNG state are restored,
+            and this call's ``max_seconds`` bounds this chunk alone. The run's kind, demos,
+            steps, batch size, learning rate, seed and options must be the checkpoint's.
 
     Returns:
         The checkpoint's card.
+
+    Raises:
+        ValueError: For an unknown kind, bad sizes, or a checkpoint that cannot be resumed
+            with these arguments.
     """
     import importlib
 
@@ -170,10 +187,25 @@ def train_baseline(
     order = rng.permutation(len(data))
     cursor = 0
     history: list[tuple[int, float]] = []
+    path = Path(out)
+    run = {"kind": kind, "demos": str(demos), "steps": steps, "batch_size": batch_size}
+    run.update(peak_lr=peak, seed=seed, options=dict(options or {}))
+    first, earlier, chunks = 0, 0.0, 1
+    if resume:
+        state, previous = _resume_state(path, run)
+        history = [(int(a), float(b)) for a, b in state["history"]]
+        earlier, chunks = float(previous["training"]["seconds"]), previous["training"]["chunks"] + 1
+        model.restore(path)
+        opt.load_state_dict(state["optimizer"])
+        order = state["order"].numpy()
+        cursor = int(state["cursor"])
+        first = int(state["step"])
+        torch.set_rng_state(state["torch_rng"])
+        rng.bit_generator.state = state["numpy_rng"]
     started = time.perf_counter()
     warmup = max(1, steps // 20)
-    done = 0
-    for step in range(steps):
+    done = first
+    for step in range(first, steps):
         if cursor + batch_size > len(order):
             order, cursor = rng.permutation(len(data)), 0
         rows = order[cursor : cursor + batch_size]
@@ -192,10 +224,21 @@ def train_baseline(
             progress(done, steps, value)
         if max_seconds is not None and time.perf_counter() - started > max_seconds:
             break
-    seconds = time.perf_counter() - started
-    path = Path(out)
+    seconds = time.perf_counter() - started + earlier
     path.mkdir(parents=True, exist_ok=True)
     model.save(path)
+    torch.save(
+        {
+            "optimizer": opt.state_dict(),
+            "order": torch.as_tensor(order),
+            "cursor": cursor,
+            "step": done,
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": rng.bit_generator.state,
+            "history": history,
+        },
+        path / TRAINER_STATE,
+    )
     tail = [v for _, v in history[-max(1, len(history) // 10) :]]
     card = {
         "kind": f"medvla-e2e-{kind}",
@@ -223,12 +266,36 @@ def train_baseline(
             "loss_first": history[0][1],
             "loss_last_tenth_mean": float(np.mean(tail)),
             "loss_curve": history[:: max(1, len(history) // 200)],
+            "chunks": chunks,
         },
+        "run": run,
         "options": dict(options or {}),
         "parameters": int(sum(p.numel() for p in model.parameters())),
     }
     write_card(path, card)
     return card
+
+
+def _resume_state(path: Path, run: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+    """The trainer state and the card of the run checkpointed in ``path``."""
+    import torch
+
+    from policy.e2e.base import CARD, read_card
+
+    if not (path / CARD).is_file() or not (path / TRAINER_STATE).is_file():
+        raise ValueError(f"{path} holds no resumable checkpoint (no {CARD} and {TRAINER_STATE})")
+    card = read_card(path, f"medvla-e2e-{run['kind']}")
+    saved = card.get("run") or {}
+    differ = sorted(k for k in run if saved.get(k) != run[k])
+    if differ:
+        raise ValueError(
+            f"cannot resume {path}: {', '.join(differ)} differ from the checkpoint's "
+            f"({', '.join(f'{k}={saved.get(k)!r}' for k in differ)})"
+        )
+    t = card["training"]
+    if not t["stopped_early"]:
+        raise ValueError(f"{path} finished its {t['steps_planned']} steps: nothing to resume")
+    return torch.load(path / TRAINER_STATE, weights_only=True), card
 
 
 def load_policy(kind: str, directory: str | os.PathLike[str], **options: Any) -> Any:
