@@ -119,11 +119,26 @@ class TrialsReport:
 
 
 class TrialsProtocol(Artefact):
-    """How the trials ran (``protocol``): count, budget, seed, and the plant's facts."""
+    """How the trials ran (``protocol``): count, budget, seed, and the plant's facts.
+
+    Attributes:
+        control: ``function-level`` (one spec function per decision) or ``low-level`` (an
+            end-to-end policy's continuous commands, ``policy.e2e``).
+        shielded: For low-level control: whether every command was gated (None otherwise).
+        faults: The faults injected in every trial (``{kind, start, magnitude}``).
+    """
 
     trials: int = 0
     max_rounds: int = 6
     seed: int = 0
+    control: str = "function-level"
+    shielded: bool | None = None
+    faults: list[dict[str, Any]] = Field(default_factory=list)
+
+    @property
+    def starts(self) -> str:
+        """The seeds of the trials' starts, ``first–last`` (the same for every policy)."""
+        return f"{self.seed}–{self.seed + self.trials - 1}" if self.trials else "—"
 
 
 class TrialsSummary(Artefact):

@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from medvla_safety.report.inputs import ReportInputs
+
+if TYPE_CHECKING:
+    from medvla_safety.trials import TrialsArtefact
 
 __all__ = ["PAPER_CLOSED_LOOP", "PAPER_OFFLINE", "models_section"]
 
@@ -43,11 +46,11 @@ PAPER_OFFLINE: Final = (
      (100.00, 96.71, 100.00, 72.57, 100.00, 100.00, 81.67)),
 )  # fmt: skip
 
-#: The paper's closed loop on the real robot (100 trials): (policy, success at 3, at 6 rounds).
+#: The paper's closed loop on the real robot (100 trials): (policy, level, success at 3, at 6).
 PAPER_CLOSED_LOOP: Final = (
-    ("OpenVLA-7B (end to end)", None, 0.08),
-    ("π0-3.3B (end to end)", None, 0.15),
-    ("Qwen2.5-VL-3B fine-tuned, CoT, gated", 0.73, 0.95),
+    ("OpenVLA-7B", "end to end", None, 0.08),
+    ("π0-3.3B", "end to end", None, 0.15),
+    ("Qwen2.5-VL-3B fine-tuned, CoT, gated", "function level", 0.73, 0.95),
 )
 
 
@@ -57,6 +60,18 @@ def _json(inputs: ReportInputs, relative: str) -> dict[str, Any] | None:
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) else None
+
+
+def _trials(inputs: ReportInputs, relative: str) -> TrialsArtefact | None:
+    """A closed-loop run as its typed artefact (the top ``trials.json`` is already read)."""
+    from medvla_safety.trials import TrialsArtefact
+
+    if relative == inputs.part("trials").path:
+        return inputs.trials()
+    try:
+        return TrialsArtefact.read(inputs.root / relative)
+    except (OSError, ValueError):
+        return None
 
 
 def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
@@ -86,27 +101,45 @@ def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
     }
 
 
-def _closed_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
-    summary = doc.get("summary")
-    if not isinstance(summary, dict):
-        return None
-    by_budget: Mapping[str, Any] = summary.get("success_by_budget") or {}
-    policy: Mapping[str, Any] = doc.get("policy") or {}
-    options: Mapping[str, Any] = policy.get("options") or {}
-    timing: Mapping[str, Any] = summary.get("time_per_cycle_ms") or {}
+def _baseline(policy_id: str) -> str | None:
+    """The paradigm of an end-to-end policy id, as the paper names it."""
+    if "openvla" in policy_id:
+        return "OpenVLA-style"
+    if "pi0" in policy_id:
+        return "π0-style"
+    return None
+
+
+def _closed_row(path: str, trials: TrialsArtefact) -> dict[str, Any]:
+    summary, protocol = trials.summary, trials.protocol
+    options: Mapping[str, Any] = trials.policy.get("options") or {}
+    policy = str(trials.policy.get("id") or "?")
+    low = protocol.control == "low-level"
     return {
         "path": path,
-        "policy": str(policy.get("id") or "?"),
+        "policy": policy,
+        "level": "end to end" if low else "function level",
+        "paradigm": (_baseline(policy) or policy) if low else None,
+        "shielded": protocol.shielded if low else None,
+        "faults": [f"{f.get('kind')}@{f.get('start')}" for f in protocol.faults],
         "model": options.get("model_path"),
         "constraint": options.get("constraint"),
-        "trials": summary.get("trials"),
-        "success_3": by_budget.get("3"),
-        "success_6": by_budget.get("6"),
-        "unsafe_insertions": summary.get("unsafe_insertions"),
-        "rejections": sum((summary.get("rejections_by_reason") or {}).values()),
-        "rounds_mean": summary.get("rounds_mean"),
-        "proposer_ms": timing.get("proposer"),
+        "trials": summary.trials,
+        "starts": protocol.starts,
+        "success_3": summary.success_within(3),
+        "success_6": summary.success_within(6),
+        "unsafe_insertions": summary.unsafe_insertions,
+        "halts": summary.handovers + summary.estops,
+        "rejections": sum(summary.rejections_by_reason.values()),
+        "rounds_mean": summary.rounds_mean,
+        "proposer_ms": summary.time_per_cycle_ms.get("proposer"),
     }
+
+
+def _order(row: Mapping[str, Any]) -> tuple[Any, ...]:
+    """Function-level rows first; then each end-to-end paradigm, unshielded before shielded."""
+    low = row["level"] == "end to end"
+    return (low, bool(row["faults"]), row["paradigm"] or "", bool(row["shielded"]), row["path"])
 
 
 def models_section(inputs: ReportInputs) -> dict[str, Any]:
@@ -118,7 +151,8 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
         >>> models_section(read_inputs(tempfile.mkdtemp()))["status"]
         'missing'
     """
-    offline, closed = [], []
+    offline: list[dict[str, Any]] = []
+    closed: list[dict[str, Any]] = []
     for f in inputs.files:
         name = f.path.rsplit("/", 1)[-1]
         if name.startswith("eval-") and name.endswith(".json"):
@@ -127,10 +161,10 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
             if row is not None:
                 offline.append(row)
         elif name.startswith("trials") and name.endswith(".json"):
-            doc = _json(inputs, f.path)
-            crow = _closed_row(f.path, doc) if doc is not None else None
-            if crow is not None:
-                closed.append(crow)
+            trials = _trials(inputs, f.path)
+            if trials is not None:
+                closed.append(_closed_row(f.path, trials))
+    closed.sort(key=_order)
     paper_offline = [
         {
             "type": t,
@@ -143,13 +177,18 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
         }
         for t, m, s, c, em, f1, acc in PAPER_OFFLINE
     ]
-    paper_closed = [{"policy": p, "success_3": a, "success_6": b} for p, a, b in PAPER_CLOSED_LOOP]
+    paper_closed = [
+        {"policy": p, "level": level, "success_3": a, "success_6": b}
+        for p, level, a, b in PAPER_CLOSED_LOOP
+    ]
     return {
         "status": "ok" if offline or closed else "missing",
         "path": "eval-*.json, **/trials*.json",
         "error": "",
         "command": "medvla-safety evaluate --model DIR --data DIR --out eval-test.json "
-        "(and simulate --policy vlm --model DIR --out learned/trials.json)",
+        "(and simulate --policy vlm --model DIR --out learned/trials.json; the end-to-end "
+        "baselines: simulate --policy openvla|pi0 --model DIR [--shield] "
+        "--out baselines/trials-pi0-shielded.json)",
         "functions": list(_FUNCTIONS),
         "offline": offline,
         "closed_loop": closed,

@@ -287,7 +287,9 @@ class ShieldRuleModel(_Model):
     """One rule of the shield: which command components amount to which function."""
 
     function: FunctionName | None = Field(
-        description="The function the matched command amounts to; null refuses the command."
+        None,
+        description="The function the matched command amounts to; null (or absent) refuses "
+        "the command.",
     )
     components: list[Ident] = Field(
         min_length=1, description="The command components the rule claims."

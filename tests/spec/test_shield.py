@@ -53,6 +53,9 @@ def test_the_shipped_spec_compiles_its_shield() -> None:
 
 def test_the_shield_is_part_of_the_specs_hash() -> None:
     base = load_spec_text(TEXT)
+    # fuzz cases and mutants carry the document without its nulls: the same spec, the same hash
+    again = load_spec(base.model.model_dump(mode="json", exclude_none=True))
+    assert again.sha256 == base.sha256 and again.shield == base.shield
     moved = load_spec_text(edited(("alignment_um: 400.0", "alignment_um: 401.0")))
     assert moved.shield is not None and moved.shield.heights["alignment_um"] == 401.0
     assert moved.sha256 != base.sha256
