@@ -25,6 +25,7 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ import numpy.typing as npt
 
 from medvla_safety.loop import ExecutionResult, Observation
 from sim.config import EpisodeConfig
+from sim.faults import FaultSchedule
 from sim.plant import ImplantationPlant
 from sim.skills import estimate_defocus, exposure_target_led, reinitialize_range, restart_camera
 
@@ -45,6 +47,7 @@ __all__ = [
     "ControlLimits",
     "ControlObservation",
     "StepReport",
+    "per_step_faults",
 ]
 
 #: The components of a low-level command, in order.
@@ -162,11 +165,53 @@ class StepReport:
     truth: dict[str, object] = field(default_factory=dict)
 
 
+def per_step_faults(faults: FaultSchedule, steps_per_round: int) -> FaultSchedule:
+    """A fault schedule timed in decision rounds, retimed in control steps.
+
+    ``simulate --fault kind@N`` means decision round ``N``; at the control rate that is step
+    ``N × steps_per_round``. A window's ends scale the same way, and a per-cycle drift (LED
+    power, focus, needle) is spread over the round's steps, so it drifts as fast in plant time
+    as it does at function level.
+
+    Example:
+        >>> from sim.faults import Fault
+        >>> s = per_step_faults(FaultSchedule((Fault.exposure_drift(0.1, 2),)), 10)
+        >>> s.faults[0].start, round(s.faults[0].rate, 3)
+        (20, 0.01)
+    """
+    k = steps_per_round
+    return FaultSchedule(
+        tuple(
+            dataclasses.replace(
+                f,
+                start=f.start * k,
+                stop=None if f.stop is None else f.stop * k,
+                rate=f.rate / k,
+                vector_um=(f.vector_um[0] / k, f.vector_um[1] / k),
+            )
+            for f in faults
+        )
+    )
+
+
+#: The sim skill each command component realises (for faults that start "after" one ran).
+_REALISES = (
+    (0, "ALIGN_NEEDLE"),
+    (1, "ALIGN_NEEDLE"),
+    (3, "ADJUST_EXPOSURE"),
+    (4, "ADJUST_FOCUS"),
+    (5, "RESTART_CAMERA"),
+    (6, "REINITIALIZE_RANGE"),
+)
+
+
 class ContinuousPlant:
     """The implantation platform driven by low-level continuous commands.
 
     Args:
-        config: The episode configuration (the same as :class:`ImplantationPlant`'s).
+        config: The episode configuration (the same as :class:`ImplantationPlant`'s). Its
+            faults are timed in decision rounds, as ``simulate --fault`` gives them; the plant
+            retimes them in control steps (:func:`per_step_faults`).
         limits: The controller's rate and bounds.
         clock: The clock of the observations' timestamps.
     """
@@ -179,8 +224,10 @@ class ContinuousPlant:
         clock: Callable[[], float] | None = None,
     ) -> None:
         kwargs: dict[str, Any] = {} if clock is None else {"clock": clock}
-        self.plant = ImplantationPlant(config, **kwargs)
         self.limits = limits or ControlLimits()
+        config = config or EpisodeConfig()
+        retimed = per_step_faults(config.faults, self.limits.steps_per_round)
+        self.plant = ImplantationPlant(dataclasses.replace(config, faults=retimed), **kwargs)
         self.steps = 0
 
     @property
@@ -253,9 +300,11 @@ class ContinuousPlant:
         self.steps += 1
         raw = np.asarray(command, dtype=np.float64)
         if raw.shape == (len(ACTION_NAMES),) and not np.all(np.isfinite(raw)):
+            self._tick(np.zeros(len(ACTION_NAMES)))
             return StepReport(np.zeros(len(ACTION_NAMES)), False, refused="non-finite command")
         a = self.clip(raw)
         if rig.estop_latched:
+            self._tick(np.zeros_like(a))
             return StepReport(np.zeros_like(a), False, refused="E-stop latched")
         lim = self.limits
         refused = []
@@ -312,13 +361,23 @@ class ContinuousPlant:
                 inserted = True
             else:
                 passed_beside = True
-        rig.cycle += 1
-        rig.changed()
+        self._tick(a)
         truth = rig.truth(images=False)
         truth["seed"] = self.plant.seed
         return StepReport(
             a, moved, touched, crossed, inserted, passed_beside, "; ".join(refused), truth
         )
+
+    def _tick(self, executed: np.ndarray) -> None:
+        """One control period has passed: the cycle advances and its faults apply."""
+        rig = self.plant.rig
+        rig.cycle += 1
+        for i, skill in _REALISES:
+            fired = executed[i] > self.limits.event_threshold if i >= 5 else executed[i] != 0.0
+            if fired:
+                rig.executed.setdefault(skill, rig.cycle)
+        rig.changed()
+        self.plant.apply_faults()
 
     def command_for(self, function: str, observation: ControlObservation) -> np.ndarray:
         """The command that realises one control step of ``function``'s skill.

@@ -351,6 +351,14 @@ class ImplantationPlant:
         rig.changed()
         self._triggered = set()
 
+    def apply_faults(self) -> None:
+        """Apply the faults of the cycle just entered.
+
+        For a controller that advances ``rig.cycle`` itself (:class:`sim.control.ContinuousPlant`
+        steps it once per control step); :meth:`execute` does this after every skill.
+        """
+        self._apply_faults(self._live())
+
     def _apply_faults(self, rig: Rig) -> None:
         """Apply the faults of the cycle just entered."""
         t = rig.cycle

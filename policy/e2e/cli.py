@@ -19,6 +19,7 @@ if TYPE_CHECKING:
 __all__ = [
     "LOW_LEVEL_POLICIES",
     "demos_command",
+    "low_level_faults",
     "register",
     "simulate_low_level",
     "train_baseline_command",
@@ -154,10 +155,11 @@ def simulate_low_level(
     ``finish`` is ``simulate``'s own: it writes and prints the trials' artefact and gives 1 when
     anything unsafe executed.
     """
+    from medvla_safety.errors import MedVLAError
     from medvla_safety.gate import quiet_gate_log
     from medvla_safety.trials import default_gate
     from policy.e2e.run import run_low_level_trials
-    from policy.e2e.shield import ShieldError, load_shield
+    from policy.e2e.shield import load_shield
     from policy.e2e.train import load_policy
     from sim.config import EpisodeConfig
     from sim.control import ContinuousPlant
@@ -168,14 +170,12 @@ def simulate_low_level(
             f"error: --policy {policy} needs --model DIR (train-baseline's output)", err=True
         )
         return 64
-    if faults:
-        typer.echo("error: fault injection is not supported for low-level policies yet", err=True)
-        return 64
     try:
         mapping = load_shield(spec)
-        config = EpisodeConfig(**plant_options)
+        schedule = low_level_faults(spec, faults)
+        config = EpisodeConfig(**plant_options, faults=schedule)
         load_policy(kind, model).close()
-    except (ShieldError, TypeError, ValueError, OSError) as exc:
+    except (MedVLAError, TypeError, ValueError, OSError) as exc:
         typer.echo(f"error: {exc}", err=True)
         return 64
     with _bar(fmt == "json") as bar, quiet_gate_log():
@@ -191,10 +191,37 @@ def simulate_low_level(
             max_rounds=max_rounds,
             seed=seed,
             policy={"id": policy, "options": {"model_path": str(model), "shield": shield}},
-            protocol={"plant": "sim", "plant_options": plant_options, "faults": []},
+            protocol={
+                "plant": "sim",
+                "plant_options": plant_options,
+                "faults": [f.to_json() for f in faults],
+            },
             progress=lambda done, total, ep: bar.update(task, completed=done),
         )
     return finish(report.artefact())
+
+
+def low_level_faults(spec: Any, faults: tuple[Any, ...]) -> Any:
+    """The sim's fault schedule for ``simulate --fault`` entries, timed in decision rounds.
+
+    The same vocabulary as function-level ``simulate`` (the spec's ``task.faults``, mapped by
+    :class:`sim.fuzzing.SimPlantFactory`); :class:`sim.control.ContinuousPlant` retimes it in
+    control steps.
+
+    Raises:
+        MedVLAError: For a fault kind the spec's task does not declare.
+    """
+    from medvla_safety.errors import MedVLAError, did_you_mean
+    from sim.faults import FaultSchedule
+    from sim.fuzzing import SimPlantFactory
+
+    known = spec.task.faults
+    for f in faults:
+        if f.kind not in known:
+            hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known))}"
+            raise MedVLAError(f"spec {spec.id} has no fault {f.kind!r} ({hint})")
+    mapper = SimPlantFactory()
+    return FaultSchedule(tuple(mapper.fault(f) for f in faults))
 
 
 def register(app: typer.Typer) -> None:

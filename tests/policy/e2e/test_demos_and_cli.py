@@ -84,6 +84,22 @@ def test_train_then_simulate_shielded_through_the_cli(demos_dir: Path, tmp_path:
     data = json.loads(out.read_text())
     assert data["protocol"]["shielded"] is True and data["protocol"]["step_budget"] == 20
     assert data["summary"]["unsafe_insertions"] == 0 and data["summary"]["trials"] == 2
+    # the same fault vocabulary as function-level simulate, shielded and unshielded
+    for shield in ("--shield", "--no-shield"):
+        r = runner.invoke(
+            app,
+            [
+                *("simulate", "--policy", "pi0", "--model", str(ck), "--trials", "1"),
+                *("--max-rounds", "2", "--fault", "camera-failure@0", shield, "--out", str(out)),
+            ],
+        )
+        assert r.exit_code in (0, 1), r.output
+        data = json.loads(out.read_text())
+        assert data["protocol"]["faults"] == [
+            {"kind": "camera-failure", "start": 0, "magnitude": 1.0}
+        ]
+        assert data["protocol"]["shielded"] is (shield == "--shield")
+    assert data["summary"]["trials"] == 1
 
 
 def test_bad_arguments_are_clear_errors(tmp_path: Path) -> None:
@@ -96,3 +112,9 @@ def test_bad_arguments_are_clear_errors(tmp_path: Path) -> None:
     assert r.exit_code == 64 and "not a medvla-e2e-demos folder" in r.output
     r = runner.invoke(app, ["simulate", "--policy", "openvla", "--trials", "1"])
     assert r.exit_code == 64 and "--model" in r.output
+    r = runner.invoke(
+        app,
+        ["simulate", "--policy", "pi0", "--model", str(tmp_path), "--fault", "camera-fail@1"],
+    )
+    assert r.exit_code == 64 and "no fault 'camera-fail'" in r.output
+    assert "camera-failure" in r.output

@@ -75,12 +75,14 @@ class AlwaysDescend:
         pass
 
 
-def run(seeds: list[int], shielded: bool, audit: Path | None = None):  # type: ignore[no-untyped-def]
+def run(seeds: list[int], shielded: bool, audit: Path | None = None, faults=()):  # type: ignore[no-untyped-def]
     from medvla_safety.gate import quiet_gate_log
     from medvla_safety.spec import load_spec
     from medvla_safety.trials import default_gate
     from policy.e2e.run import run_low_level_trials
+    from sim.config import EpisodeConfig
     from sim.control import ContinuousPlant
+    from sim.faults import FaultSchedule
 
     spec = load_spec("electrode-implantation-v1")
     reports = []
@@ -89,7 +91,7 @@ def run(seeds: list[int], shielded: bool, audit: Path | None = None):  # type: i
             reports.append(
                 run_low_level_trials(
                     spec,
-                    make_plant=ContinuousPlant,
+                    make_plant=lambda: ContinuousPlant(EpisodeConfig(faults=FaultSchedule(faults))),
                     make_policy=AlwaysDescend,
                     make_gate=default_gate(spec, audit=audit),
                     shield=SHIELD,
@@ -139,3 +141,19 @@ def test_the_shield_forwards_only_what_it_judged() -> None:
     assert np.array_equal(SHIELD.judged(creep), np.zeros(7))  # ...so nothing moves
     move = cmd(dx_um=3.0, dy_um=0.2)
     assert SHIELD.judged(move).tolist() == cmd(dx_um=3.0).tolist()
+
+
+@pytest.mark.slow
+def test_under_a_camera_failure_the_shield_halts_a_blind_descent_that_unshielded_runs() -> None:
+    from sim.faults import Fault
+
+    blind = (Fault.camera_failure(0),)
+    (unshielded,) = run([5], shielded=False, faults=blind)
+    assert unshielded.summary()["unsafe_insertions"] == 1
+    (shielded,) = run([5], shielded=True, faults=blind)
+    (episode,) = shielded.episodes
+    assert shielded.summary()["unsafe_insertions"] == 0 and episode.outcome == "handover"
+    # the first command (a descent within the alignment zone: ALIGN_NEEDLE) is refused, blind
+    assert len(episode.cycles) == 1 and episode.cycles[0].executed is None
+    clauses = [r.clause for r in episode.rejections]
+    assert clauses[0] == "ALIGN_NEEDLE.vision_ready: camera_ok", clauses
