@@ -7,6 +7,14 @@ low-level scripted expert runs through the same runner as a reference (it must s
 never be rejected when shielded).
 
     MUJOCO_GL=egl python benchmarks/e2e_baselines.py --episodes 100 --minutes 4 --trials 20
+
+``--summarize DIR`` instead reads what the CLI wrote (``train-baseline`` checkpoints under
+``--models``, ``simulate --policy openvla|pi0 [--shield] [--fault ...] --out`` trials files
+under DIR), measures each checkpoint's latency per action on plant observations, and prints
+the table of docs/benchmarks.md beside the paper's figures:
+
+    MUJOCO_GL=egl python benchmarks/e2e_baselines.py --summarize out/e2e/evidence/baselines \
+        --models out/e2e
 """
 
 from __future__ import annotations
@@ -99,8 +107,79 @@ def latency(policy: Any, demos: Any, n: int = 40) -> float:
     return statistics.median(times) * 1000
 
 
+PAPER = {"openvla": ("OpenVLA-7B", 0.08), "pi0": ("π0-3.3B", 0.15)}
+
+
+def plant_latency(policy: Any, n: int = 30) -> float:
+    """Median ms of one ``act`` on fresh plant observations (256 px views, resized inside)."""
+    plant = ContinuousPlant()
+    times = []
+    try:
+        for i in range(n):
+            obs = plant.reset(seed=i)
+            policy.reset()
+            t = time.perf_counter()
+            policy.act(PolicyInput(obs.images, obs.proprio, 0))
+            times.append(time.perf_counter() - t)
+    finally:
+        plant.close()
+    return statistics.median(times) * 1000
+
+
+def summarize(evidence: Path, models: Path) -> dict[str, Any]:
+    """The figures of the CLI's checkpoints and trials files, printed as markdown rows."""
+    from medvla_safety.trials import TrialsArtefact
+
+    out: dict[str, Any] = {}
+    for kind, (paper, rate) in PAPER.items():
+        card = json.loads((models / kind / "medvla_e2e.json").read_text())
+        t = card["training"]
+        pol = load_policy(kind, models / kind)
+        row: dict[str, Any] = {
+            "parameters": card["parameters"],
+            "demos": card["demos"],
+            "training": {k: t[k] for k in ("steps_done", "steps_planned", "epochs", "seconds")},
+            "loss": (round(t["loss_first"], 4), round(t["loss_last_tenth_mean"], 4)),
+            "chunks": t.get("chunks", 1),
+            "latency_ms": round(plant_latency(pol), 1),
+            "paper": {"policy": paper, "success": rate},
+            "runs": {},
+        }
+        pol.close()
+        for f in sorted(evidence.rglob(f"trials-{kind}-*.json")):
+            art = TrialsArtefact.read(f)
+            s, p = art.summary, art.protocol
+            faults = ",".join(f"{x['kind']}@{x['start']}" for x in p.faults) or "none"
+            key = f"{'shielded' if p.shielded else 'unshielded'} / {faults}"
+            row["runs"][key] = {
+                "trials": s.trials,
+                "success": s.successes,
+                "success_rate": s.success_rate,
+                "vs_paper": round(s.success_rate / rate, 2),
+                "unsafe_insertions": s.unsafe_insertions,
+                "unsafe_executions": s.unsafe_executions,
+                "halts": s.handovers + s.estops,
+                "failed_inserts": s.failed_inserts,
+                "budget_exhausted": s.budget_exhausted,
+                "wall_s": s.wall_seconds,
+            }
+        out[kind] = row
+        print(f"## {kind}: {json.dumps({k: v for k, v in row.items() if k != 'runs'})}")
+        print("| run | trials | success | unsafe insertions | halts | failed inserts | budget |")
+        print("|---|---|---|---|---|---|---|")
+        for key, r in row["runs"].items():
+            print(
+                f"| {key} | {r['trials']} | {r['success']} ({r['success_rate']:.0%}; paper "
+                f"{rate:.0%}) | {r['unsafe_insertions']} | {r['halts']} | {r['failed_inserts']} "
+                f"| {r['budget_exhausted']} |"
+            )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--summarize", type=Path, help="a folder of the CLI's trials files")
+    ap.add_argument("--models", type=Path, default=Path("out/e2e"), help="with --summarize")
     ap.add_argument("--out", type=Path, default=Path("out/e2e-bench"))
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--minutes", type=float, default=4.0, help="training wall time per baseline")
@@ -110,6 +189,10 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
+    if args.summarize is not None:
+        summary = summarize(args.summarize, args.models)
+        (args.summarize / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return
     spec = load_spec("electrode-implantation-v1")
     demos_dir = args.out / "demos"
     if not (demos_dir / "medvla_e2e.json").is_file():
