@@ -159,10 +159,10 @@ def simulate_low_level(
     from medvla_safety.gate import quiet_gate_log
     from medvla_safety.trials import default_gate
     from policy.e2e.run import run_low_level_trials
-    from policy.e2e.shield import load_shield
+    from policy.e2e.shield import ShieldError, load_shield
     from policy.e2e.train import load_policy
     from sim.config import EpisodeConfig
-    from sim.control import ContinuousPlant
+    from sim.control import ACTION_NAMES, ContinuousPlant
 
     kind = LOW_LEVEL_POLICIES[policy]
     if model is None or not Path(model).is_dir():
@@ -172,6 +172,12 @@ def simulate_low_level(
         return 64
     try:
         mapping = load_shield(spec)
+        if mapping.command != ACTION_NAMES:
+            raise ShieldError(
+                f"spec {spec.id}'s shield reads commands {list(mapping.command)}, but the "
+                f"low-level plant's commands are {list(ACTION_NAMES)}: no command could be "
+                "judged as what it does"
+            )
         schedule = low_level_faults(spec, faults)
         config = EpisodeConfig(**plant_options, faults=schedule)
         load_policy(kind, model).close()

@@ -118,3 +118,14 @@ def test_bad_arguments_are_clear_errors(tmp_path: Path) -> None:
     )
     assert r.exit_code == 64 and "no fault 'camera-fail'" in r.output
     assert "camera-failure" in r.output
+    # a shield that reads the commands in another order than the plant sends them fails closed
+    spec = Path(__file__).resolve().parents[3] / "specs" / "electrode_implantation.yaml"
+    text = spec.read_text().replace(
+        "command: [dx_um, dy_um, dz_um,", "command: [dy_um, dx_um, dz_um,"
+    )
+    swapped = tmp_path / "swapped.yaml"
+    swapped.write_text(text)
+    r = runner.invoke(
+        app, ["simulate", "--policy", "pi0", "--model", str(tmp_path), "--spec", str(swapped)]
+    )
+    assert r.exit_code == 64 and "low-level plant's commands" in r.output
