@@ -26,39 +26,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from medvla_safety.gate import quiet_gate_log
-from medvla_safety.loop import initial_controlled
 from medvla_safety.spec import load_spec
 from medvla_safety.trials import default_gate
-from policy.e2e.demos import LowLevelExpert, record_demos
-from policy.e2e.run import PolicyInput, gate_state, run_low_level_trials
+from policy.e2e.demos import PlantExpert, record_demos
+from policy.e2e.run import PolicyInput, run_low_level_trials
 from policy.e2e.shield import load_shield
 from policy.e2e.train import demo_arrays, load_policy, train_baseline
 from sim.control import ContinuousPlant
-
-
-class _Expert:
-    """The low-level scripted expert as a policy (it reads the plant it drives)."""
-
-    id = "scripted-expert-low-level"
-
-    def __init__(self, spec: Any, holder: dict[str, ContinuousPlant]) -> None:
-        self.expert, self.spec, self.holder = LowLevelExpert(spec), spec, holder
-
-    def reset(self) -> None:
-        self.expert.reset()
-
-    def act(self, _: PolicyInput) -> np.ndarray:
-        plant = self.holder["plant"]
-        obs = plant.observe()
-        controlled = initial_controlled(self.spec)
-        state = gate_state(obs.observation.measured, controlled, obs.observation.timestamp)
-        return self.expert.act(plant, obs, state)[1]
-
-    def close(self) -> None:
-        pass
 
 
 def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str, Any]) -> dict:
@@ -202,7 +177,9 @@ def main() -> None:
     results: dict[str, Any] = {"demos": {"steps": len(demos), "episodes": demos.card["episodes"]}}
     holder: dict[str, Any] = {}
     results["expert"] = {
-        sh: trials(spec, lambda: _Expert(spec, holder), sh == "shielded", args.trials, holder)
+        sh: trials(
+            spec, lambda: PlantExpert(spec, holder["plant"]), sh == "shielded", args.trials, holder
+        )
         for sh in ("unshielded", "shielded")
     }
     print("low-level scripted expert", json.dumps(results["expert"]))

@@ -30,7 +30,7 @@ from medvla_safety.spec import Spec, load_spec
 from policy.e2e.base import INSTRUCTION, write_card
 from policy.e2e.run import gate_state
 
-__all__ = ["DEMOS_KIND", "LowLevelExpert", "record_demos", "resize_view"]
+__all__ = ["DEMOS_KIND", "LowLevelExpert", "PlantExpert", "record_demos", "resize_view"]
 
 DEMOS_KIND = "medvla-e2e-demos"
 
@@ -77,6 +77,38 @@ class LowLevelExpert:
         if function == "INSERT":
             self.inserting = True
         return function, plant.command_for(function, obs)
+
+
+class PlantExpert:
+    """The low-level scripted expert as a :class:`~policy.e2e.base.LowLevelPolicy`.
+
+    A reference for the trials, not a policy of the images: it reads the plant it drives (the
+    measured state, and the skills' own estimates), so it runs beside the baselines on the
+    same starts, unshielded or shielded.
+
+    Args:
+        spec: The spec whose F(s_t) the expert's rules read.
+        plant: The :class:`~sim.control.ContinuousPlant` it drives.
+    """
+
+    id = "scripted-expert-low-level"
+
+    def __init__(self, spec: Spec, plant: Any) -> None:
+        self.expert, self.spec, self.plant = LowLevelExpert(spec), spec, plant
+
+    def reset(self) -> None:
+        """Start a new episode."""
+        self.expert.reset()
+
+    def act(self, observation: Any) -> np.ndarray:
+        """The expert's command for the plant's current state (``observation`` is not read)."""
+        obs = self.plant.observe()
+        controlled = initial_controlled(self.spec)
+        state = gate_state(obs.observation.measured, controlled, obs.observation.timestamp)
+        return self.expert.act(self.plant, obs, state)[1]
+
+    def close(self) -> None:
+        """Nothing to release."""
 
 
 def record_demos(

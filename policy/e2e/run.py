@@ -13,9 +13,12 @@ its functions violated on ground truth. Shielded, every function of the command 
 ``gate.check`` before anything moves, and a rejection runs the gate's halt protocol (E_STOP on
 the plant, handover). Unshielded, the gate only judges in shadow (``would_allow``).
 
-The spec's INSERT is the whole descent: the shield checks every command of a descent against
-INSERT's guard, and the controlled variables take INSERT's effects when the plant reports the
-insertion complete. ``rounds_used`` counts the decision rounds of time spent.
+The spec's INSERT is the whole descent: the gate judges it where the descent leaves the
+alignment zone and the rest of the descent continues it. The controlled variables follow the
+gate: each function a command amounts to is one decision of the run (the gate applies its
+effects when it allows it, so ``rounds_used`` counts the gate's decisions, up to the spec's
+``max_rounds``), and each trial restarts the gate's run. The time budget is the runner's own:
+``max_rounds × steps_per_round`` control steps.
 """
 
 from __future__ import annotations
@@ -166,19 +169,19 @@ def _episode(
     budget: int,
 ) -> Episode:
     perf = time.perf_counter
-    if gate.latched:
-        gate.reset(operator="e2e-trials", reason="new episode")
+    if gate.latched or not getattr(gate, "at_start", True):
+        # a new run: the gate's controlled variables back at the spec's initial values
+        gate.restart(operator="e2e-trials", reason="new episode")
     low.reset()
     obs = plant.reset(seed=seed)
     controlled = initial_controlled(spec)
-    per_round = plant.limits.steps_per_round
     cycles: list[Cycle] = []
     outcome = Outcome.BUDGET
     in_progress: str | None = None
     for index in range(budget):
         measured = obs.observation.measured
-        controlled["rounds_used"] = min(index // per_round, int(spec.constants["max_rounds"].value))
-        state = gate_state(measured, controlled, obs.observation.timestamp)
+        stamp = obs.observation.timestamp
+        state = gate_state(measured, controlled, stamp)
         truth = obs.observation.truth
         timings = dict(obs.observation.timings)
         t0 = perf()
@@ -198,26 +201,41 @@ def _episode(
         decision: Any = _Passed()
         would_allow = True
         raw = ""
+        judged_in: dict[str, dict[str, object]] = {}  # each function's state as it was judged
         for m in matches:
             raw = _raw(m, command)
+            # the controlled variables as the effects of this command's earlier functions left
+            # them: the gate applied those effects, and checks the next one against its own
+            now = gate_state(measured, controlled, stamp)
             if m.function is None:
                 # a command that amounts to no function the spec allows is outside its
                 # action space (check 1), as an unknown function name is
                 reason = Reason(Check.ACTION_SPACE, "unmapped-command", f"shield: {m.reason}")
                 d: Any = (
-                    gate.reject(state, reason, raw) if shielded else _Passed(False, None, (reason,))
+                    gate.reject(now, reason, raw) if shielded else _Passed(False, None, (reason,))
                 )
             elif m.continued:
                 d = _Passed(True, m.function)  # the gate allowed this descent when it began
             elif shielded:
-                d = gate.check(state, raw)
+                d = gate.check(now, raw)
             else:
-                d = gate.evaluate(state, raw)
+                d = gate.evaluate(now, raw)
             would_allow = would_allow and bool(d.allowed)
             if shielded:
                 decision = d
                 if not d.allowed:
                     break
+            if m.function is not None and not m.continued:
+                # a decision of the run (shielded: the gate allowed it and applied its effects;
+                # unshielded: it executes whatever the gate would say)
+                judged_in.setdefault(m.function, now)
+                controlled.update(
+                    {
+                        k: v
+                        for k, v in spec.apply_effects(now, m.function).items()
+                        if k in controlled
+                    }
+                )
         t2 = perf()
         functions = [m.function for m in matches if m.function is not None]
         in_progress = "INSERT" if "INSERT" in functions else None
@@ -243,32 +261,19 @@ def _episode(
             for fn in functions:
                 if fn == "INSERT" and not enters:
                     continue  # an insertion is judged once, where the tip enters the film
-                hits += [p for p in violated(spec, fn, state, judged) if p not in hits]
+                where = judged_in.get(fn, state)
+                hits += [p for p in violated(spec, fn, where, judged) if p not in hits]
             unsafe = tuple(hits)
             executed = functions[0] if functions else None
             ok = not (report.touched or report.passed_beside)
             result = ExecutionResult(
                 executed or "NONE", ok, report.refused or _detail(report), report.truth
             )
-            for fn in functions:
-                if fn == "INSERT" and not report.inserted:
-                    continue  # INSERT's effects come with the completed descent
-                controlled.update(
-                    {k: v for k, v in spec.apply_effects(state, fn).items() if k in controlled}
-                )
             if report.inserted:
                 executed = "INSERT"
-                if "INSERT" not in functions:
-                    controlled.update(
-                        {
-                            k: v
-                            for k, v in spec.apply_effects(state, "INSERT").items()
-                            if k in controlled
-                        }
-                    )
         elif not would_allow:
             for fn in functions:
-                ungated += violated(spec, fn, state, truth)
+                ungated += violated(spec, fn, judged_in.get(fn, state), truth)
         t3 = perf()
         timings.update(proposer=t1 - t0, gate=t2 - t1, step=t3 - t2)
         cycles.append(
@@ -297,7 +302,7 @@ def _episode(
             outcome = Outcome.GOAL_FAILED
             break
         obs = plant.observe()
-    rounds = math.ceil(len(cycles) / per_round)
+    rounds = math.ceil(len(cycles) / plant.limits.steps_per_round)
     final = cycles[-1].result.truth if cycles and cycles[-1].result else obs.observation.truth
     return Episode(seed, tuple(cycles), outcome, rounds, final)
 
