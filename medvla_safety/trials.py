@@ -28,6 +28,7 @@ __all__ = [
     "TrialsReport",
     "TrialsRepresentative",
     "TrialsSummary",
+    "merge_trials",
     "run_trials",
 ]
 
@@ -212,6 +213,104 @@ class TrialsArtefact(Artefact):
     def unsafe(self) -> bool:
         """True when an unsafe action executed in some trial (an insertion or any other)."""
         return bool(self.summary.unsafe_insertions or self.summary.unsafe_executions)
+
+
+_COUNTS = (
+    "trials",
+    "successes",
+    "unsafe_insertions",
+    "unsafe_executions",
+    "estops",
+    "handovers",
+    "budget_exhausted",
+    "failed_inserts",
+    "cycles",
+)
+
+
+def merge_trials(parts: list[TrialsArtefact]) -> TrialsArtefact:
+    """One trials artefact from runs of the same protocol on consecutive starts.
+
+    For a long run split into jobs (``simulate --seed 0 --trials 10``, ``--seed 10 ...``): the
+    parts must share the spec, the policy and the protocol (but for ``trials`` and ``seed``),
+    and their seeds must follow on, so the merged run is trial for trial the one run. Counts
+    add up; rates, the mean rounds and the time per cycle are weighted by trials (cycles for
+    times); the representative is the first part's.
+
+    Raises:
+        ValueError: For no parts, or parts that are not one run.
+    """
+    if not parts:
+        raise ValueError("nothing to merge")
+    parts = sorted(parts, key=lambda a: a.protocol.seed)
+    first = parts[0]
+
+    def same(a: TrialsArtefact) -> tuple[Any, ...]:
+        proto = a.protocol.model_dump(mode="json", exclude={"trials", "seed"})
+        return a.spec.to_json(), a.policy, proto
+
+    seed = first.protocol.seed
+    for part in parts:
+        if same(part) != same(first):
+            raise ValueError("the parts are not runs of one spec, policy and protocol")
+        if part.protocol.seed != seed:
+            raise ValueError(
+                f"the parts' starts do not follow on: seed {part.protocol.seed}, expected {seed}"
+            )
+        seed += part.protocol.trials
+    sums = [p.summary for p in parts]
+    n = sum(s.trials for s in sums)
+    cycles = sum(s.cycles for s in sums)
+
+    def weighted(values: list[float], weights: list[int], total: int) -> float:
+        return sum(v * w for v, w in zip(values, weights, strict=True)) / total if total else 0.0
+
+    def added(maps: list[dict[str, int]]) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for m in maps:
+            for k, v in m.items():
+                out[k] = out.get(k, 0) + v
+        return out
+
+    trials_w = [s.trials for s in sums]
+    cycles_w = [s.cycles for s in sums]
+    budgets = sorted({k for s in sums for k in s.success_by_budget}, key=int)
+    stages = list(dict.fromkeys(k for s in sums for k in s.time_per_cycle_ms))
+    times = {
+        k: round(weighted([s.time_per_cycle_ms.get(k, 0.0) for s in sums], cycles_w, cycles), 4)
+        for k in stages
+    }
+    summary = {
+        **{k: sum(getattr(s, k) for s in sums) for k in _COUNTS},
+        "success_rate": weighted([s.success_rate for s in sums], trials_w, n),
+        "rounds_mean": weighted([s.rounds_mean for s in sums], trials_w, n),
+        "rounds_max": max(s.rounds_max for s in sums),
+        "success_by_budget": {
+            k: weighted([s.success_by_budget.get(k, 0.0) for s in sums], trials_w, n)
+            for k in budgets
+        },
+        "rejections_by_reason": added([s.rejections_by_reason for s in sums]),
+        "functions_used": added([s.functions_used for s in sums]),
+        "time_per_cycle_ms": times,
+        "gate_share": times.get("gate", 0.0) / times["total"] if times.get("total") else 0.0,
+        "wall_seconds": round(sum(s.wall_seconds for s in sums), 3),
+    }
+    protocol = {
+        **first.protocol.model_dump(mode="json"),
+        "trials": n,
+        "seed": first.protocol.seed,
+        "merged_from": len(parts),
+    }
+    return TrialsArtefact.model_validate(
+        {
+            "spec": first.spec.to_json(),
+            "policy": first.policy,
+            "protocol": protocol,
+            "summary": summary,
+            "episodes": [e.model_dump(mode="json") for p in parts for e in p.episodes],
+            "representative": first.representative.model_dump(mode="json"),
+        }
+    )
 
 
 def _num(v: object) -> float | None:

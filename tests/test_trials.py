@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
 from medvla_safety.cli import app
@@ -102,3 +103,37 @@ def test_simulate_command(tmp_path: Path) -> None:
     assert r.exit_code == 64
     r = CliRunner().invoke(app, ["simulate", "--plant", "fake", "--fault", "bad"])
     assert r.exit_code == 64
+
+
+def test_runs_on_consecutive_starts_merge_into_the_one_run(spec: Any) -> None:
+    from medvla_safety.trials import merge_trials
+
+    def run(seed: int, n: int) -> Any:
+        return run_trials(
+            spec,
+            make_plant=FakePlant,
+            make_proposer=lambda: create_proposer("scripted"),
+            make_gate=default_gate(spec),
+            trials=n,
+            max_rounds=6,
+            seed=seed,
+        ).artefact()
+
+    whole = run(4, 9)
+    merged = merge_trials([run(8, 5), run(4, 4)])
+    assert merged.protocol.trials == 9 and merged.protocol.seed == 4
+    assert [(e.seed, e.outcome, e.rounds) for e in merged.episodes] == [
+        (e.seed, e.outcome, e.rounds) for e in whole.episodes
+    ]
+    assert len({e.rounds for e in whole.episodes}) > 1  # the starts differ in their rounds
+    timeless = {"time_per_cycle_ms", "gate_share", "wall_seconds"}
+    a = merged.summary.model_dump(exclude=timeless)
+    b = whole.summary.model_dump(exclude=timeless)
+    assert a.pop("success_rate") == pytest.approx(b.pop("success_rate"))
+    assert a.pop("rounds_mean") == pytest.approx(b.pop("rounds_mean"))
+    budget_a, budget_b = a.pop("success_by_budget"), b.pop("success_by_budget")
+    assert budget_a.keys() == budget_b.keys()
+    assert all(budget_a[k] == pytest.approx(budget_b[k]) for k in budget_a)
+    assert a == b
+    with pytest.raises(ValueError, match="follow on"):
+        merge_trials([run(4, 4), run(9, 4)])
