@@ -31,6 +31,7 @@ from medvla_safety.spec.model import (
     SpecModel,
 )
 from medvla_safety.spec.ref import SpecRef
+from medvla_safety.spec.shield import Shield
 from medvla_safety.spec.task import Task
 
 __all__ = [
@@ -202,6 +203,8 @@ class Spec:
         version: The semantic version.
         sha256: Hash of the canonical document; certificates and audit records name it.
         task: The halt function, goal, instructions and fault vocabulary.
+        shield: How an end-to-end policy's low-level commands map to the functions (None
+            when the spec has no ``shield`` section).
         variables: State variables in declaration order.
         functions: The action space in declaration order.
         operator: Operator-only actions (e.g. clearing the E-stop latch).
@@ -224,6 +227,8 @@ class Spec:
         task: Task,
         numerals: Mapping[tuple[str | int, ...], Fraction] | None = None,
         timing: Timing | None = None,
+        *,
+        shield: Shield | None = None,
     ) -> None:
         self.model = model
         self.file = file
@@ -243,6 +248,7 @@ class Spec:
         self.properties = properties
         self.task = task
         self.numerals = dict(numerals or {})
+        self.shield = shield
         self.timing = timing
         self.sha256 = canonical_hash(model, self.numerals)
 
@@ -331,6 +337,8 @@ def _canonical_doc(
     model: SpecModel, numerals: Mapping[tuple[str | int, ...], Fraction] | None
 ) -> dict[str, Any]:
     doc = model.model_dump(mode="json")
+    if doc.get("shield") is None:
+        doc.pop("shield", None)  # an optional section left out: the hash it had before
     # the time base is optional: a spec without it hashes as it did before it existed
     if doc.get("time") is None:
         doc.pop("time", None)

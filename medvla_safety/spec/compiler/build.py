@@ -10,6 +10,7 @@ from medvla_safety.spec.compiler.actions import compile_actions
 from medvla_safety.spec.compiler.context import CompileContext
 from medvla_safety.spec.compiler.environment import compile_environment
 from medvla_safety.spec.compiler.properties import compile_properties
+from medvla_safety.spec.compiler.shield import compile_shield
 from medvla_safety.spec.compiler.state import (
     compile_constants,
     compile_definitions,
@@ -39,6 +40,7 @@ def build(ctx: CompileContext) -> Spec:
     task = compile_task(ctx)
     timing = compile_timing(ctx)
     check_during_execution(ctx, properties, timing)
+    shield = compile_shield(ctx)
     if ctx.issues:
         raise SpecError(ctx.issues)
     return Spec(
@@ -56,6 +58,7 @@ def build(ctx: CompileContext) -> Spec:
         task,
         ctx.located.numerals if ctx.located else None,
         timing=timing,
+        shield=shield,
     )
 
 
