@@ -21,6 +21,36 @@ CATEGORY_LABELS = {
 }
 
 
+def _timing(spec: Spec) -> list[dict[str, str]]:
+    """The ``time:`` section as rows (what, value): empty when the spec has none."""
+    t = spec.timing
+    if t is None:
+        return []
+    rows = [
+        {
+            "what": "the oldest state the gate accepts",
+            "value": f"{format_value(t.max_state_age_s)} s",
+        },
+        {
+            "what": "clock skew (timestamps accepted this far ahead)",
+            "value": f"{format_value(t.max_clock_skew_s)} s",
+        },
+    ]
+    rows += [
+        {"what": f"drift of {name} on its own", "value": f"≤ {format_value(rate)} per s"}
+        for name, rate in t.drift_per_s.items()
+    ]
+    rows += [
+        {
+            "what": f"execution of {name} (from measurement to its end: "
+            f"{format_value(t.window_s(name))} s)",
+            "value": f"≤ {format_value(d)} s",
+        }
+        for name, d in t.duration_s.items()
+    ]
+    return rows
+
+
 def _action(a: Function) -> dict[str, Any]:
     return {
         "name": a.name,
@@ -123,6 +153,7 @@ def spec_view(spec: Spec) -> dict[str, Any]:
             for r in spec.environment
         ],
         "assumptions": [{"id": a.id, "text": a.text, "origin": a.origin} for a in spec.assumptions],
+        "timing": _timing(spec),
         "properties": [
             {
                 "id": p.id,

@@ -185,3 +185,16 @@ def test_content_agrees_with_the_inputs(built: ReportFiles, complete_inputs: Pat
     assert {row["state"] for row in c["summary"]} <= {"ok", "warn"}
     seeds = {s["what"] for s in c["identification"]["seeds"]}
     assert {"proof (solver seed)", "fuzz campaign", "closed-loop trials"} <= seeds
+
+
+def test_html_states_the_time_base_the_execution_proofs_use(html: str, spec: Spec) -> None:
+    # the spec's time: section (issue 11, hole 8) is part of what a reader must see: the
+    # staleness limit, the clock skew, each drift rate and each execution's duration
+    assert spec.timing is not None
+    section = squash(html.split('id="spec-time"', 1)[1].split("<h3", 1)[0])
+    assert squash("the oldest state the gate accepts") in section
+    assert squash(f"{spec.timing.max_state_age_s} s") in section
+    for name in spec.timing.drift_per_s:
+        assert squash(f"drift of {name} on its own") in section
+    for name in spec.timing.duration_s:
+        assert squash(f"execution of {name}") in section
