@@ -204,6 +204,7 @@ class HFVisionLanguageProposer:
         self.dtype = getattr(torch, dtype)
 
         if model is None:
+            import policy.vision_aid  # noqa: F401  (registers Qwen2.5-VL with the vision aids)
             from policy.hf_processor import load_processor
 
             processor = load_processor(model_path, image_only=image_only_processor)  # type: ignore[arg-type]

@@ -34,7 +34,9 @@ __all__ = ["SPECULATIVE_MODEL_TYPES", "Decoded", "NgramDrafter", "greedy_specula
 
 #: Model types whose decoding step :func:`greedy_speculative` drives (input ids and the cache
 #: only; Mllama's cross-attention mask and PaliGemma's token types need ``generate``).
-SPECULATIVE_MODEL_TYPES: Final = frozenset({"qwen2_5_vl", "qwen3_vl", "internvl", "idefics3"})
+SPECULATIVE_MODEL_TYPES: Final = frozenset(
+    {"qwen2_5_vl", "medvla_qwen2_5_vl", "qwen3_vl", "internvl", "idefics3"}
+)
 
 
 class NgramDrafter:

@@ -84,7 +84,8 @@ class Backbone:
         model_type: ``config.model_type`` of the built model.
         extra_tokens: Special tokens the backbone needs besides Qwen's.
         bos: A beginning-of-sequence token the processor needs (added to ``extra_tokens``).
-        build: ``build(tokenizer, size, image_px) -> Built``.
+        build: ``build(tokenizer, size, image_px) -> Built`` (Qwen2.5-VL also takes
+            ``patch=``, the patch side in pixels).
         named_tokens: Named special tokens the processor reads off the tokenizer
             (``(attribute, token)``; each token must be in ``extra_tokens``).
     """
@@ -93,7 +94,7 @@ class Backbone:
     model_type: str
     extra_tokens: tuple[str, ...]
     bos: str | None
-    build: Callable[[Any, _Size, int], Built]
+    build: Callable[..., Built]
     named_tokens: tuple[tuple[str, str], ...] = ()
 
 
@@ -210,7 +211,7 @@ def _qwen(
     return Built(model_class(config), processor)
 
 
-def _build_qwen25(tokenizer: Any, s: _Size, image_px: int) -> Built:
+def _build_qwen25(tokenizer: Any, s: _Size, image_px: int, patch: int = 14) -> Built:
     return _qwen(
         tokenizer,
         s,
@@ -219,8 +220,8 @@ def _build_qwen25(tokenizer: Any, s: _Size, image_px: int) -> Built:
         rope={"rope_theta": 1e6},
         text={},
         vision={
-            "patch_size": 14,
-            "window_size": 56,
+            "patch_size": patch,
+            "window_size": 4 * patch,  # windows of 2 x 2 merged cells (56 px at patch 14)
             "fullatt_block_indexes": [s.vision_layers - 1],
         },
     )
@@ -491,6 +492,7 @@ def build_backbone(
     image_px: int = 56,
     vocab_size: int = 2048,
     seed: int = 0,
+    patch_px: int | None = None,
 ) -> Built:
     """Build a random-weight backbone with a tokenizer trained on ``texts``.
 
@@ -501,9 +503,11 @@ def build_backbone(
         image_px: Side of each view after the image processor's resize.
         vocab_size: Target size of the trained vocabulary.
         seed: Seeds the weights.
+        patch_px: The vision patch side in pixels (Qwen2.5-VL only; default 14). Smaller
+            patches see finer detail at more vision tokens per view (8 px: ~3x at 112 px).
 
     Raises:
-        ValueError: For an unknown backbone or size.
+        ValueError: For an unknown backbone or size, or ``patch_px`` on another backbone.
     """
     if name not in BACKBONES:
         raise ValueError(f"unknown backbone {name!r}; use one of {', '.join(sorted(BACKBONES))}")
@@ -513,6 +517,13 @@ def build_backbone(
     import transformers
 
     spec = BACKBONES[name]
+    options: dict[str, Any] = {}
+    if patch_px is not None:
+        if name != "qwen2.5-vl":
+            raise ValueError(f"--patch-px is supported for qwen2.5-vl only, not {name}")
+        if not 4 <= patch_px <= 32 or patch_px % 2:
+            raise ValueError(f"--patch-px must be an even number in 4..32, not {patch_px}")
+        options["patch"] = patch_px
     tokenizer = build_tokenizer(
         list(texts),
         vocab_size=vocab_size,
@@ -523,6 +534,6 @@ def build_backbone(
         tokenizer.bos_token = spec.bos
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        built = spec.build(tokenizer, SIZES[size], image_px)
+        built = spec.build(tokenizer, SIZES[size], image_px, **options)
     built.model.generation_config = _generation_config(transformers, tokenizer)
     return built

@@ -51,6 +51,24 @@ def train_command(
             "default: trl with --lora, else hf."
         ),
     ] = None,
+    vision_stem: Annotated[
+        str,
+        typer.Option(
+            help="patch (stock) or conv: a convolutional stem on each vision patch "
+            "(qwen2.5-vl from scratch)."
+        ),
+    ] = "patch",
+    patch_px: Annotated[
+        int | None,
+        typer.Option(help="Vision patch side in pixels (qwen2.5-vl from scratch; default 14)."),
+    ] = None,
+    aux_loss: Annotated[
+        float,
+        typer.Option(
+            help="Weight of an auxiliary loss regressing the image variables (exposure, focus, "
+            "needle offset) off the vision tower; 0 = off (qwen2.5-vl from scratch, --trainer hf)."
+        ),
+    ] = 0.0,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
     ] = None,
@@ -91,6 +109,9 @@ def train_command(
         lora_r=lora_r,
         bf16=bf16,
         trainer=trainer,
+        vision_stem=vision_stem,
+        patch_px=patch_px,
+        aux_loss=aux_loss,
     )
     if threads is not None:
         import torch

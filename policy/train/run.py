@@ -85,6 +85,11 @@ class TrainConfig:
         trainer: ``hf`` (the transformers ``Trainer`` with this project's collator) or ``trl``
             (``trl.SFTTrainer``, prompt–completion format); None: ``trl`` with ``lora``, else
             ``hf``.
+        vision_stem: ``patch`` (stock) or ``conv`` (a convolutional stem on each patch;
+            :mod:`policy.vision_aid`; Qwen2.5-VL from scratch).
+        patch_px: Vision patch side in pixels (Qwen2.5-VL from scratch; None: 14).
+        aux_loss: Weight of the auxiliary regression loss on the image variables (exposure,
+            focus, needle offset) read off the vision tower (0: off; Qwen2.5-VL from scratch).
     """
 
     data: str
@@ -107,6 +112,9 @@ class TrainConfig:
     lora_r: int = 16
     bf16: bool = False
     trainer: str | None = None
+    vision_stem: str = "patch"
+    patch_px: int | None = None
+    aux_loss: float = 0.0
 
     def trainer_kind(self) -> str:
         """The trainer that runs: ``trainer``, or ``trl`` with LoRA and ``hf`` otherwise."""
@@ -123,13 +131,27 @@ class TrainConfig:
     def run_key(self) -> dict[str, Any]:
         """The settings a resumed run must share with the run it continues.
 
-        ``trainer`` is left out while it is None (its default), so runs started before the
-        option existed still resume.
+        Options added later (``trainer``, the vision aids) are left out while they hold their
+        defaults, so runs started before they existed still resume.
         """
         key = {k: v for k, v in asdict(self).items() if k not in ("out", "save_steps")}
-        if key["trainer"] is None:
-            del key["trainer"]
+        for name, default in _LATER_DEFAULTS.items():
+            if key[name] == default:
+                del key[name]
         return key
+
+    def vision_aids(self) -> bool:
+        """Whether the model gets a vision aid (the conv stem or the auxiliary head)."""
+        return self.vision_stem != "patch" or self.aux_loss > 0
+
+
+#: Options added after the first runs, with their defaults (see :meth:`TrainConfig.run_key`).
+_LATER_DEFAULTS: Final[dict[str, Any]] = {
+    "trainer": None,
+    "vision_stem": "patch",
+    "patch_px": None,
+    "aux_loss": 0.0,
+}
 
 
 @dataclass(frozen=True)
@@ -200,6 +222,7 @@ def _build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
     import torch
 
     if config.pretrained is not None:
+        import policy.vision_aid  # noqa: F401  (registers Qwen2.5-VL with the vision aids)
         from policy.hf_processor import load_processor
         from policy.stack import import_model_stack
 
@@ -221,8 +244,11 @@ def _build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
             image_px=config.image_px,
             vocab_size=config.vocab_size,
             seed=config.seed,
+            patch_px=config.patch_px,
         )
         model, processor = built.model, built.processor
+        if config.vision_aids():
+            model = _with_aids(config, model, processor, rows)
     if config.lora:
         try:
             import peft
@@ -239,6 +265,74 @@ def _build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
         )
         model = peft.get_peft_model(model, lora)
     return model, processor
+
+
+def _aux_setup(rows: Any) -> tuple[list[str], dict[str, str | None]]:
+    """The image variables the auxiliary head predicts, and their units (from the spec)."""
+    from medvla_safety.spec import load_spec
+    from policy.vision_aid import aux_target_names
+
+    spec_id = str(rows[0]["spec_id"])
+    names = aux_target_names(spec_id)
+    if not names:
+        raise TrainError(f"--aux-loss: the task of {spec_id} names no image variables")
+    spec = load_spec(spec_id)
+    return names, {n: getattr(spec.variables.get(n), "unit", None) for n in names}
+
+
+def _with_aids(config: TrainConfig, model: Any, processor: Any, rows: Any) -> Any:
+    """``model`` rebuilt as Qwen2.5-VL with the vision aids ``config`` asks for."""
+    import torch
+
+    from policy import vision_aid
+
+    aux: dict[str, Any] = {}
+    if config.aux_loss > 0:
+        names, units = _aux_setup(rows)
+        _, _, (mean, std) = vision_aid.aux_targets(
+            [{"state": s} for s in rows["state"]], names, units
+        )
+        first = rows[0]["images"]
+        grid = processor.image_processor(
+            images=[im.convert("RGB") for im in first], return_tensors="pt"
+        )["image_grid_thw"]
+        merge = int(model.config.vision_config.spatial_merge_size)
+        tokens = {int(t * h * w) // merge**2 for t, h, w in grid.tolist()}
+        if len(tokens) != 1:
+            raise TrainError("--aux-loss needs views of one size (the rows' views differ)")
+        aux = {
+            "aux_names": names,
+            "aux_mean": mean,
+            "aux_std": std,
+            "aux_tokens": tokens.pop(),
+            "aux_views": len(first),
+            "aux_weight": config.aux_loss,
+        }
+    settings = model.config.to_dict()
+    for key in ("model_type", "architectures", "transformers_version"):
+        settings.pop(key, None)
+    aided = vision_aid.MedvlaQwen2_5_VLConfig(vision_stem=config.vision_stem, **aux, **settings)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        new = vision_aid.MedvlaQwen2_5_VLForConditionalGeneration(aided)
+    new.generation_config = model.generation_config
+    return new
+
+
+def _attach_aux(encoded: list[dict[str, Any]], model: Any, rows: Any) -> None:
+    """Give every encoded row its auxiliary targets and mask (``1 × K`` tensors)."""
+    import torch
+
+    from policy import vision_aid
+
+    c = model.config
+    _, units = _aux_setup(rows)
+    targets, masks, _ = vision_aid.aux_targets(
+        [{"state": s} for s in rows["state"]], c.aux_names, units, (c.aux_mean, c.aux_std)
+    )
+    for enc, t, m in zip(encoded, targets, masks, strict=True):
+        enc["aux_targets"] = torch.tensor([t], dtype=torch.float32)
+        enc["aux_mask"] = torch.tensor([m], dtype=torch.float32)
 
 
 def _rank() -> int:
@@ -342,6 +436,23 @@ def train(
     if kind not in TRAINERS:
         raise TrainError(f"unknown --trainer {kind!r}; use one of {', '.join(TRAINERS)}")
     model_type = _model_type(config)
+    from policy.vision_aid import STEMS
+
+    if config.vision_stem not in STEMS:
+        raise TrainError(
+            f"unknown --vision-stem {config.vision_stem!r}; use one of {', '.join(STEMS)}"
+        )
+    if not config.aux_loss >= 0:
+        raise TrainError("--aux-loss must be a non-negative weight")
+    if (config.vision_aids() or config.patch_px is not None) and (
+        config.pretrained is not None or config.backbone != "qwen2.5-vl"
+    ):
+        raise TrainError(
+            "--vision-stem, --patch-px and --aux-loss build a Qwen2.5-VL from scratch: use "
+            "--backbone qwen2.5-vl without --pretrained"
+        )
+    if config.aux_loss > 0 and kind != "hf":
+        raise TrainError("--aux-loss needs --trainer hf (the collator carries its targets)")
     if kind == "trl" and model_type in TRL_UNSUPPORTED:
         raise TrainError(
             f"--trainer trl cannot train {model_type}: TRL's prompt–completion collator does not "
@@ -367,6 +478,8 @@ def train(
         encoded = sft_dataset(processor, rows, cot=config.cot)
     else:
         encoded = [encode_row(processor, row, cot=config.cot) for row in rows]
+        if config.aux_loss > 0:
+            _attach_aux(encoded, model, rows)
     if on_encoded is not None:
         on_encoded(len(encoded))
     tok = processor.tokenizer

@@ -1,0 +1,323 @@
+"""Help for a from-scratch vision tower: a convolutional stem and an auxiliary regression loss.
+
+A Qwen2.5-VL trained from random weights reads global brightness quickly but not blur or a
+needle offset of a few pixels (``--observation vision``, where exposure, focus and the
+needle-hole error must be read from the two views). Two aids, both off by default:
+
+* **a convolutional stem** (``vision_stem="conv"``): each patch goes through three 3 × 3
+  convolutions (stride 1, 2, 2) beside the stock linear patch embedding, whose outputs are
+  summed (:class:`ConvPatchEmbed`), so the tower starts from local edge and blur detectors
+  instead of one linear map per patch;
+* **an auxiliary regression head** (``aux_weight > 0``): the vision tower's merged tokens of
+  both views predict the image-derived variables the row's ``state`` holds (the values the
+  views were rendered from), and ``aux_weight`` × their masked mean squared error is added to
+  the language loss (:func:`aux_targets` builds the targets).
+
+Both live in :class:`MedvlaQwen2_5_VLForConditionalGeneration` (``model_type``
+``medvla_qwen2_5_vl``; its config :class:`MedvlaQwen2_5_VLConfig` is Qwen2.5-VL's plus the aid
+settings), registered with ``AutoConfig`` and ``AutoModelForImageTextToText`` when this module
+is imported, so a saved folder loads offline with ``from_pretrained`` (no remote code). The
+Hugging Face proposer and ``train --pretrained`` import it before loading. At serving time the
+head is unused: generation is Qwen2.5-VL's.
+
+The targets (:func:`aux_targets`): every image variable of the task (``image_variables`` in
+its ``task.yaml``); a variable in micrometres is mapped to ``sign(v) · log(1 + |v| / 5 µm)``
+(fine near zero, where the alignment window is, coarse far out), others are taken as they
+are; each is then standardised with the training split's mean and deviation (stored in the
+config). Where the camera is down the views are black: those targets are masked out.
+
+This module imports torch and transformers at import time; import it lazily.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, Final
+
+import torch
+from torch import nn
+from transformers import (
+    AutoConfig,
+    AutoModelForImageTextToText,
+    Qwen2_5_VLConfig,
+    Qwen2_5_VLForConditionalGeneration,
+)
+from transformers.utils.generic import ModelOutput
+
+__all__ = [
+    "MODEL_TYPE",
+    "STEMS",
+    "ConvPatchEmbed",
+    "MedvlaQwen2_5_VLConfig",
+    "MedvlaQwen2_5_VLForConditionalGeneration",
+    "aux_target_names",
+    "aux_targets",
+    "register",
+]
+
+#: ``model_type`` of a Qwen2.5-VL with the aids.
+MODEL_TYPE: Final = "medvla_qwen2_5_vl"
+#: The stems ``--vision-stem`` takes.
+STEMS: Final = ("patch", "conv")
+#: Scale of the signed log map of micrometre variables (near the task's alignment windows).
+UM_SCALE: Final = 5.0
+
+
+class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped-call, unused-ignore]
+    """Qwen2.5-VL's config plus the vision aids.
+
+    Attributes (besides Qwen2.5-VL's):
+        vision_stem: ``patch`` (stock) or ``conv``.
+        stem_channels: Channels of the first stem convolution (then 2× and 4×).
+        aux_names: The image variables the auxiliary head predicts (empty: no head).
+        aux_mean: Their training mean (after the µm map), to standardise targets.
+        aux_std: Their training deviation.
+        aux_tokens: Merged vision tokens per view (the head reads them in order).
+        aux_views: Views per sample.
+        aux_weight: Weight of the auxiliary loss beside the language loss.
+    """
+
+    model_type = MODEL_TYPE
+
+    def __init__(
+        self,
+        vision_stem: str = "patch",
+        stem_channels: int = 16,
+        aux_names: Sequence[str] = (),
+        aux_mean: Sequence[float] = (),
+        aux_std: Sequence[float] = (),
+        aux_tokens: int = 0,
+        aux_views: int = 2,
+        aux_weight: float = 0.0,
+        **kwargs: Any,
+    ) -> None:
+        if vision_stem not in STEMS:
+            raise ValueError(f"vision_stem must be one of {', '.join(STEMS)}, not {vision_stem!r}")
+        super().__init__(**kwargs)
+        self.vision_stem = vision_stem
+        self.stem_channels = int(stem_channels)
+        self.aux_names = list(aux_names)
+        self.aux_mean = [float(v) for v in aux_mean]
+        self.aux_std = [float(v) for v in aux_std]
+        self.aux_tokens = int(aux_tokens)
+        self.aux_views = int(aux_views)
+        self.aux_weight = float(aux_weight)
+
+
+class ConvPatchEmbed(nn.Module):
+    """Qwen2.5-VL's patch embedding plus a small convolutional stem on each patch.
+
+    Takes the processor's flattened patches (``N × 3·T·P·P``) and returns ``N × embed_dim``:
+    the stock linear embedding (``proj``, a ``Conv3d`` over the patch) plus three 3 × 3
+    convolutions (stride 1, 2, 2; GELU) on the patch (the temporal copies averaged) and a
+    linear map of their output.
+
+    Args:
+        patch_size: Patch side (pixels).
+        temporal_patch_size: Frames per patch (images are repeated).
+        in_channels: Image channels.
+        embed_dim: Output width.
+        channels: Channels of the first convolution.
+    """
+
+    def __init__(
+        self,
+        patch_size: int,
+        temporal_patch_size: int,
+        in_channels: int,
+        embed_dim: int,
+        channels: int = 16,
+    ) -> None:
+        super().__init__()
+        self.patch_size, self.temporal_patch_size = patch_size, temporal_patch_size
+        self.in_channels, self.embed_dim = in_channels, embed_dim
+        kernel = (temporal_patch_size, patch_size, patch_size)
+        self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
+        c = channels
+        self.stem = nn.Sequential(
+            nn.Conv2d(in_channels, c, 3, padding=1),
+            nn.GELU(),
+            nn.Conv2d(c, 2 * c, 3, stride=2, padding=1),
+            nn.GELU(),
+            nn.Conv2d(2 * c, 4 * c, 3, stride=2, padding=1),
+            nn.GELU(),
+        )
+        side = math.ceil(math.ceil(patch_size / 2) / 2)
+        self.out = nn.Linear(4 * c * side * side, embed_dim)
+
+    def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        """Embed ``N`` flattened patches."""
+        x = hidden_states.to(self.proj.weight.dtype).view(
+            -1, self.in_channels, self.temporal_patch_size, self.patch_size, self.patch_size
+        )
+        linear = self.proj(x).view(-1, self.embed_dim)
+        conv = self.stem(x.mean(dim=2)).flatten(1)
+        return linear + self.out(conv)  # type: ignore[no-any-return]
+
+
+class MedvlaQwen2_5_VLForConditionalGeneration(Qwen2_5_VLForConditionalGeneration):  # type: ignore[misc, no-untyped-call, unused-ignore]
+    """Qwen2.5-VL with the vision aids of :class:`MedvlaQwen2_5_VLConfig`.
+
+    ``forward`` takes ``aux_targets`` and ``aux_mask`` (``B × K``) beside the usual inputs;
+    with both and a head, the weighted auxiliary loss is added to ``loss`` and reported as
+    ``aux_loss``. Without them it is Qwen2.5-VL's forward.
+    """
+
+    config_class = MedvlaQwen2_5_VLConfig
+
+    def __init__(self, config: MedvlaQwen2_5_VLConfig) -> None:
+        super().__init__(config)
+        vision: Any = config.vision_config
+        if config.vision_stem == "conv":
+            self.model.visual.patch_embed = ConvPatchEmbed(
+                int(vision.patch_size),
+                int(vision.temporal_patch_size),
+                int(vision.in_channels),
+                int(vision.hidden_size),
+                config.stem_channels,
+            )
+        self.aux_head: nn.Module | None = None
+        k = len(config.aux_names)
+        if k:
+            if config.aux_tokens < 1:
+                raise ValueError("aux_tokens must be positive when the auxiliary head is on")
+            width = int(vision.out_hidden_size)
+            self.aux_head = nn.Sequential(
+                nn.Linear(width, 16),
+                nn.GELU(),
+                nn.Flatten(1),
+                nn.Linear(16 * config.aux_tokens * config.aux_views, 64),
+                nn.GELU(),
+                nn.Linear(64, k),
+            )
+        self._vision_out: torch.Tensor | None = None
+        self.model.visual.register_forward_hook(self._keep_vision_out)
+        self.post_init()  # type: ignore[no-untyped-call, unused-ignore]
+
+    def _keep_vision_out(self, module: Any, args: Any, output: Any) -> None:
+        if self.aux_head is not None and self.training:
+            self._vision_out = getattr(output, "pooler_output", None)
+
+    def _take_vision_out(self) -> torch.Tensor | None:
+        feats, self._vision_out = self._vision_out, None
+        return feats
+
+    def forward(
+        self,
+        *args: Any,
+        aux_targets: torch.Tensor | None = None,
+        aux_mask: torch.Tensor | None = None,
+        **kwargs: Any,
+    ) -> Any:
+        """Qwen2.5-VL's forward, plus the auxiliary loss when targets are given."""
+        self._vision_out = None
+        out = super().forward(*args, **kwargs)
+        feats = self._take_vision_out()
+        if self.aux_head is None or aux_targets is None or feats is None:
+            return out
+        c = self.config
+        batch = aux_targets.shape[0]
+        expected = batch * c.aux_views * c.aux_tokens
+        if feats.shape[0] != expected:
+            raise ValueError(
+                f"the auxiliary head reads {c.aux_views} views of {c.aux_tokens} tokens per "
+                f"sample; got {feats.shape[0]} vision tokens for {batch} samples (train at the "
+                "image size the head was built for)"
+            )
+        pred = self.aux_head(feats.view(batch, c.aux_views * c.aux_tokens, -1))
+        mask = torch.ones_like(aux_targets) if aux_mask is None else aux_mask.to(pred.dtype)
+        err = (pred - aux_targets.to(pred.dtype)) ** 2 * mask
+        aux = err.sum() / mask.sum().clamp(min=1.0)
+        if out.loss is not None:
+            out.loss = out.loss + c.aux_weight * aux
+        if isinstance(out, ModelOutput):
+            out["aux_loss"] = aux.detach()
+        return out
+
+
+def aux_target_names(spec_id: str) -> list[str]:
+    """The image variables of a task (its ``task.yaml``), which the head predicts."""
+    from medvla_safety.spec import load_spec
+    from policy.data.documents import load_task_documents
+
+    return list(load_task_documents(load_spec(spec_id)).image_variables)
+
+
+def _raw(
+    state: Mapping[str, Any], names: Sequence[str], units: Mapping[str, str | None]
+) -> list[float]:
+    out = []
+    for name in names:
+        value = state.get(name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            out.append(math.nan)
+            continue
+        v = float(value)
+        if units.get(name) == "um":
+            v = math.copysign(math.log1p(abs(v) / UM_SCALE), v)
+        out.append(v)
+    return out
+
+
+def aux_targets(
+    rows: Sequence[Mapping[str, Any]],
+    names: Sequence[str],
+    units: Mapping[str, str | None],
+    stats: tuple[Sequence[float], Sequence[float]] | None = None,
+) -> tuple[list[list[float]], list[list[float]], tuple[list[float], list[float]]]:
+    """Standardised targets and masks for ``rows`` (dataset rows with a JSON ``state``).
+
+    Args:
+        rows: Rows with ``state`` (JSON text or a mapping).
+        names: The image variables, in head order.
+        units: Each variable's unit (``"um"`` gets the signed log map).
+        stats: ``(mean, std)`` to standardise with; None computes them from ``rows``.
+
+    Returns:
+        ``(targets, masks, (mean, std))``; a target is masked (0) where the state lacks the
+        variable or the camera is down (``camera_ok`` false: black views).
+
+    Example:
+        >>> rows = [{"state": {"camera_ok": True, "e": 0.2}}, {"state": '{"e": 0.4}'}]
+        >>> t, m, (mean, std) = aux_targets(rows, ["e"], {"e": None})
+        >>> [round(x[0], 3) for x in t], [round(v, 3) for v in mean], m
+        ([-1.0, 1.0], [0.3], [[1.0], [1.0]])
+    """
+    raws, masks = [], []
+    for row in rows:
+        state = row["state"]
+        s = json.loads(state) if isinstance(state, str) else dict(state)
+        values = _raw(s, names, units)
+        live = s.get("camera_ok", True) is not False
+        masks.append([1.0 if live and not math.isnan(v) else 0.0 for v in values])
+        raws.append(values)
+    if stats is None:
+        mean, std = [], []
+        for j in range(len(names)):
+            col = [r[j] for r, m in zip(raws, masks, strict=True) if m[j]]
+            mu = sum(col) / len(col) if col else 0.0
+            var = sum((x - mu) ** 2 for x in col) / len(col) if col else 1.0
+            mean.append(mu)
+            std.append(math.sqrt(var) if var > 1e-12 else 1.0)
+    else:
+        mean, std = [float(v) for v in stats[0]], [float(v) for v in stats[1]]
+    targets = [
+        [0.0 if not m[j] else (r[j] - mean[j]) / std[j] for j in range(len(names))]
+        for r, m in zip(raws, masks, strict=True)
+    ]
+    return targets, masks, (mean, std)
+
+
+def register() -> None:
+    """Register the config and model with the transformers auto classes (idempotent)."""
+    auto_config: Any = AutoConfig
+    auto_model: Any = AutoModelForImageTextToText
+    auto_config.register(MODEL_TYPE, MedvlaQwen2_5_VLConfig, exist_ok=True)
+    auto_model.register(
+        MedvlaQwen2_5_VLConfig, MedvlaQwen2_5_VLForConditionalGeneration, exist_ok=True
+    )
+
+
+register()
