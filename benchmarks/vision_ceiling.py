@@ -3,12 +3,13 @@
 In vision mode a model reads exposure, focus and the needle-hole error off the two views. A
 reader whose estimate of each lies within ``±δ`` of the truth can only be sure of a row's label
 when the expert's choice is the same for every state in that box. This script counts, for a
-split, the share of rows whose label is constant over the box (the corners and the centre of
-it, by the spec-driven expert and the spec's F(s)), for the offset precision given in pixels
-of a view of ``--px`` pixels (the views show a 1.0 mm field) and fixed precisions of exposure
-and focus. A row outside that share is not always missed: a reader with unbiased noise gets it right
-by chance, so the script also simulates one (Gaussian noise of ``σ`` on each image variable,
-``--draws`` draws per row) and reports its expected exact match. Neither is a model.
+split, the share of rows whose label is constant over the box (17 points along each offset
+axis, 3 along exposure and focus; the spec-driven expert with the spec's F(s)), for the offset
+precision given in pixels of a view of ``--px`` pixels (the views show a 1.0 mm field) and
+fixed precisions of exposure and focus. A row outside that share is not always missed: a
+reader with unbiased noise gets it right by chance, so the script also simulates one
+(Gaussian noise of ``σ`` on each image variable, ``--draws`` draws per row) and reports its
+expected exact match. Neither is a model. About 2 minutes for 587 rows on one core.
 
     python benchmarks/vision_ceiling.py --data /tmp/vision/d128 --split test --px 112
 """
@@ -21,6 +22,9 @@ import json
 from typing import Any
 
 FIELD_UM = 1000.0  # the microscope's field of view (sim/__init__.py)
+#: Points of the box checked along each offset axis (finer than the window, so no threshold
+#: crossing between two of them is missed at the precisions below).
+_GRID = tuple(i / 8 for i in range(-8, 9))
 
 
 def _label(spec: Any, state: dict[str, Any]) -> str:
@@ -41,7 +45,9 @@ def decidable_share(
         state = json.loads(row["state"])
         label = row["label"]
         same = True
-        for signs in itertools.product((-1, 0, 1), repeat=len(deltas)):
+        for signs in itertools.product(
+            *(_GRID if d_um and name.endswith("_um") else (-1, 0, 1) for name in deltas)
+        ):
             s = dict(state)
             for (name, d), sign in zip(deltas.items(), signs, strict=True):
                 if isinstance(s.get(name), int | float) and not isinstance(s.get(name), bool):
