@@ -49,6 +49,7 @@ from transformers.utils.generic import ModelOutput
 __all__ = [
     "MODEL_TYPE",
     "STEMS",
+    "AuxHead",
     "ConvPatchEmbed",
     "MedvlaQwen2_5_VLConfig",
     "MedvlaQwen2_5_VLForConditionalGeneration",
@@ -157,6 +158,36 @@ class ConvPatchEmbed(nn.Module):
         return linear + self.out(conv)  # type: ignore[no-any-return]
 
 
+class AuxHead(nn.Module):
+    """Regresses ``k`` image variables from the merged vision tokens of each sample's views.
+
+    Each token is mapped to 16 features (GELU); the head reads them in order (where things
+    are: the needle offset) and pooled over each view's tokens, the maximum and the mean
+    (how sharp or bright the view is wherever its edges lie), through a 64-wide hidden layer.
+
+    Args:
+        width: Width of a merged vision token.
+        tokens: Tokens per view.
+        views: Views per sample.
+        k: Outputs.
+    """
+
+    def __init__(self, width: int, tokens: int, views: int, k: int) -> None:
+        super().__init__()
+        self.tokens, self.views = tokens, views
+        self.token = nn.Sequential(nn.Linear(width, 16), nn.GELU())
+        self.mix = nn.Sequential(
+            nn.Linear(16 * tokens * views + 2 * 16 * views, 64), nn.GELU(), nn.Linear(64, k)
+        )
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        """``B × (views·tokens) × width`` → ``B × k``."""
+        h = self.token(feats)
+        per_view = h.view(h.shape[0], self.views, self.tokens, -1)
+        pooled = torch.cat([per_view.amax(dim=2), per_view.mean(dim=2)], dim=-1).flatten(1)
+        return self.mix(torch.cat([h.flatten(1), pooled], dim=1))  # type: ignore[no-any-return]
+
+
 class MedvlaQwen2_5_VLForConditionalGeneration(Qwen2_5_VLForConditionalGeneration):  # type: ignore[misc, no-untyped-call, unused-ignore]
     """Qwen2.5-VL with the vision aids of :class:`MedvlaQwen2_5_VLConfig`.
 
@@ -183,14 +214,8 @@ class MedvlaQwen2_5_VLForConditionalGeneration(Qwen2_5_VLForConditionalGeneratio
         if k:
             if config.aux_tokens < 1:
                 raise ValueError("aux_tokens must be positive when the auxiliary head is on")
-            width = int(vision.out_hidden_size)
-            self.aux_head = nn.Sequential(
-                nn.Linear(width, 16),
-                nn.GELU(),
-                nn.Flatten(1),
-                nn.Linear(16 * config.aux_tokens * config.aux_views, 64),
-                nn.GELU(),
-                nn.Linear(64, k),
+            self.aux_head = AuxHead(
+                int(vision.out_hidden_size), config.aux_tokens, config.aux_views, k
             )
         self._vision_out: torch.Tensor | None = None
         self.model.visual.register_forward_hook(self._keep_vision_out)

@@ -216,3 +216,22 @@ def test_a_saved_aided_model_loads_in_a_fresh_process_and_proposes(
         "error": None,
         "raw": True,
     }
+
+
+def test_the_aux_head_reads_each_view_in_order_and_pooled() -> None:
+    import torch
+
+    from policy.vision_aid import AuxHead
+
+    torch.manual_seed(0)
+    head = AuxHead(width=8, tokens=4, views=2, k=3)
+    feats = torch.randn(5, 8, 8)
+    assert head(feats).shape == (5, 3)
+    # position matters (the needle offset): swapping two tokens of a view changes the output
+    swapped = feats.clone()
+    swapped[:, [0, 1]] = feats[:, [1, 0]]
+    assert not torch.allclose(head(feats), head(swapped))
+    # the pooled part sees each view on its own: one view's maximum moves the output
+    louder = feats.clone()
+    louder[:, 5] += 10.0
+    assert not torch.allclose(head(feats), head(louder))
