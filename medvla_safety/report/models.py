@@ -18,7 +18,7 @@ from medvla_safety.report.inputs import ReportInputs
 if TYPE_CHECKING:
     from medvla_safety.trials import TrialsArtefact
 
-__all__ = ["PAPER_CLOSED_LOOP", "PAPER_OFFLINE", "models_section"]
+__all__ = ["BACKBONE_NAMES", "PAPER_CLOSED_LOOP", "PAPER_OFFLINE", "models_section"]
 
 _FUNCTIONS: Final = (
     "ADJUST_EXPOSURE",
@@ -45,6 +45,19 @@ PAPER_OFFLINE: Final = (
     ("fine-tuned", "Qwen2.5-VL", "3B", True, 95.00, 0.9604,
      (100.00, 96.71, 100.00, 72.57, 100.00, 100.00, 81.67)),
 )  # fmt: skip
+
+#: The backbones ``train --backbone`` names, in the paper's order: (name shown, the paper's
+#: model of that family in :data:`PAPER_OFFLINE`, or None where the paper has none).
+BACKBONE_NAMES: Final = {
+    "qwen2.5-vl": ("Qwen2.5-VL", "Qwen2.5-VL"),
+    "qwen3-vl": ("Qwen3-VL", "Qwen3-VL"),
+    "internvl": ("InternVL", "InternVL2"),
+    "mllama": ("Llama 3.2 Vision (Mllama)", "Llama-3.2-11B"),
+    "idefics3": ("Idefics3 (SmolVLM)", None),
+    "paligemma": ("PaliGemma", None),
+}
+
+_OBSERVATIONS: Final = ("full", "vision")
 
 #: The paper's closed loop on the real robot (100 trials): (policy, level, success at 3, at 6).
 PAPER_CLOSED_LOOP: Final = (
@@ -74,6 +87,49 @@ def _trials(inputs: ReportInputs, relative: str) -> TrialsArtefact | None:
         return None
 
 
+def paper_counterpart(backbone: str | None, cot: bool | None) -> dict[str, Any] | None:
+    """The paper's Table II row of the same backbone family, to set beside a row of ours.
+
+    The fine-tuned row with the same CoT setting if the paper has one, else the family's
+    row with that setting, else the family's first row (the paper's Qwen3-VL is zero-shot
+    without CoT only); the label says which. None where the paper has no such backbone.
+
+    Example:
+        >>> paper_counterpart("internvl", True)["label"]
+        'InternVL2 2B, CoT, cross-backbone'
+        >>> paper_counterpart("idefics3", True) is None
+        True
+    """
+    family = BACKBONE_NAMES.get(backbone or "", (None, None))[1]
+    rows = [r for r in PAPER_OFFLINE if family is not None and r[1] == family]
+    same = [r for r in rows if r[3] == bool(cot)]
+    tuned = [r for r in same if r[0] != "zero-shot"]
+    candidates = tuned or same or rows
+    if not candidates:
+        return None
+    kind, model, scale, c, em, f1, _ = candidates[0]
+    return {
+        "label": f"{model} {scale}, {'CoT' if c else 'no CoT'}, {kind}",
+        "em": em / 100,
+        "macro_f1": f1,
+    }
+
+
+def _offline_order(row: Mapping[str, Any]) -> tuple[Any, ...]:
+    """Backbones in the paper's order, CoT before without, ``full`` before ``vision``."""
+    names = list(BACKBONE_NAMES)
+    backbone, observation = row["backbone"], row["observation"]
+    return (
+        row["type"] != "trained here",
+        names.index(backbone) if backbone in names else len(names),
+        str(row["model"]),
+        row["cot"] is not True,
+        _OBSERVATIONS.index(observation) if observation in _OBSERVATIONS else 2,
+        str(row["scale"]),
+        row["path"],
+    )
+
+
 def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
     metrics = doc.get("metrics")
     if not isinstance(metrics, dict) or "exact_match" not in metrics:
@@ -81,10 +137,16 @@ def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
     model: Mapping[str, Any] = doc.get("model") or {}
     policy: Mapping[str, Any] = doc.get("policy") or {}
     per = metrics.get("per_function") or {}
+    backbone = model.get("backbone")
     return {
         "path": path,
         "type": "trained here" if model else "zero-shot",
-        "model": model.get("backbone") or policy.get("id") or "?",
+        "backbone": backbone,
+        "model": BACKBONE_NAMES.get(str(backbone), (None,))[0]
+        or backbone
+        or policy.get("id")
+        or "?",
+        "paper": paper_counterpart(backbone, model.get("cot")) if model else None,
         "scale": model.get("size") or ("pretrained" if model else "—"),
         "parameters": model.get("parameters"),
         "cot": model.get("cot"),
@@ -145,6 +207,11 @@ def _order(row: Mapping[str, Any]) -> tuple[Any, ...]:
 def models_section(inputs: ReportInputs) -> dict[str, Any]:
     """Offline rows (every ``eval-*.json``) and closed-loop rows, with the paper's figures.
 
+    An evaluation file at any depth of the inputs counts (``evaluate`` writes
+    ``MODEL/eval-SPLIT.json``; copy each model's, e.g. to ``models/NAME/eval-test.json``).
+    Each is its own row, ordered by backbone (the paper's order), CoT, then observation
+    mode, with the paper's figures for the same backbone family beside it.
+
     Example:
         >>> import tempfile
         >>> from medvla_safety.report.inputs import read_inputs
@@ -164,6 +231,7 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
             trials = _trials(inputs, f.path)
             if trials is not None:
                 closed.append(_closed_row(f.path, trials))
+    offline.sort(key=_offline_order)
     closed.sort(key=_order)
     paper_offline = [
         {

@@ -85,3 +85,87 @@ def test_the_baselines_stand_beside_the_function_level_rows(tmp_path: Path) -> N
     for text in ("OpenVLA-style", "π0-style", "unshielded", "shielded", "camera-failure@2"):
         assert text in table, text
     assert table.count('class="baseline"') == 5 and "paper: OpenVLA-7B" in table
+
+
+def eval_doc(
+    backbone: str | None, *, cot: bool = True, observation: str = "full", em: float = 0.9
+) -> dict[str, Any]:
+    """What ``evaluate`` writes, reduced to what the section reads."""
+    model = (
+        {
+            "backbone": backbone,
+            "size": "1m",
+            "parameters": 1_000_000,
+            "cot": cot,
+            "observation": observation,
+        }
+        if backbone
+        else None
+    )
+    per = {"INSERT": {"accuracy": em, "support": 10}, "E_STOP": {"accuracy": 1.0, "support": 3}}
+    return {
+        "policy": {"id": "vlm" if backbone else "openai", "options": {}},
+        "model": model,
+        "metrics": {"samples": 13, "exact_match": em, "macro_f1": em - 0.01, "per_function": per},
+    }
+
+
+def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) -> None:
+    placed = {
+        "models/idefics3-1m/eval-test.json": eval_doc("idefics3", em=0.91),
+        "models/q25-1m-nocot/eval-test.json": eval_doc("qwen2.5-vl", cot=False, em=0.92),
+        "eval-test.json": eval_doc("qwen2.5-vl", em=0.93),
+        "models/q25-1m-vision/eval-test.json": eval_doc("qwen2.5-vl", observation="vision", em=0.8),
+        "models/internvl-1m/eval-test.json": eval_doc("internvl", em=0.94),
+        "qwen3/eval-test.json": eval_doc("qwen3-vl", em=0.95),
+        "zero-shot/eval-openai.json": eval_doc(None, em=0.3),
+        "models/broken/eval-test.json": {"metrics": "none"},
+    }
+    for relative, doc in placed.items():
+        write(tmp_path, relative, doc)
+
+    rows = report_content(tmp_path, spec=SPEC.id)["models"]["offline"]
+    got = [(r["model"], r["cot"], r["observation"], r["em"]) for r in rows]
+    assert got == [
+        ("Qwen2.5-VL", True, "full", 0.93),
+        ("Qwen2.5-VL", True, "vision", 0.8),
+        ("Qwen2.5-VL", False, "full", 0.92),
+        ("Qwen3-VL", True, "full", 0.95),
+        ("InternVL", True, "full", 0.94),
+        ("Idefics3 (SmolVLM)", True, "full", 0.91),
+        ("openai", None, None, 0.3),
+    ]  # the broken file is no row
+    paper = [r["paper"] and (r["paper"]["label"], r["paper"]["em"]) for r in rows]
+    assert paper == [
+        ("Qwen2.5-VL 3B, CoT, fine-tuned", 0.95),
+        ("Qwen2.5-VL 3B, CoT, fine-tuned", 0.95),
+        ("Qwen2.5-VL 3B, no CoT, fine-tuned", 0.853),
+        ("Qwen3-VL 30B-A3B, no CoT, zero-shot", 0.654),
+        ("InternVL2 2B, CoT, cross-backbone", 0.94),
+        None,
+        None,
+    ]
+    assert rows[0]["per_function"] == {"E_STOP": 1.0, "INSERT": 0.93}
+
+    html = render_html(report_content(tmp_path, spec=SPEC.id), SPEC)
+    table = html[html.index('id="models-offline"') :]
+    table = table[: table.index("</table>")]
+    body = [row for row in table.split("<tr")[2:] if 'class="paper"' not in row]
+    assert len(body) == 7
+    for row, name in zip(
+        body,
+        (
+            "Qwen2.5-VL",
+            "Qwen2.5-VL",
+            "Qwen2.5-VL",
+            "Qwen3-VL",
+            "InternVL",
+            "Idefics3 (SmolVLM)",
+            "openai",
+        ),
+        strict=True,
+    ):
+        assert f"<td>{name}</td>" in row
+    assert "InternVL2 2B, CoT, cross-backbone" in body[4] and "94.0%" in body[4]
+    assert "<td>—</td>" in body[5]  # no paper row for Idefics3
+    assert table.count('class="paper"') == 6
