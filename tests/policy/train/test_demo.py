@@ -33,6 +33,8 @@ def test_learned_demo_writes_every_artefact_and_the_report_reads_them(tmp_path: 
     models = report_content(tmp_path, spec=spec.id)["models"]
     assert models["status"] == "ok"
     assert [r["path"] for r in models["offline"]] == ["learned/eval-test.json"]
-    assert models["offline"][0]["model"] == "qwen2.5-vl"
+    row = models["offline"][0]
+    assert (row["backbone"], row["model"]) == ("qwen2.5-vl", "Qwen2.5-VL")
+    assert row["paper"]["label"] == "Qwen2.5-VL 3B, CoT, fine-tuned"
     assert [r["path"] for r in models["closed_loop"]] == ["learned/trials.json"]
     assert models["paper_closed_loop"][-1]["success_6"] == 0.95
