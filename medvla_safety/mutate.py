@@ -780,6 +780,7 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         first_refutation=job.get("killers") == "first",
         until_refuted=job.get("killers") != "first",
         lemmas=seeded,
+        float_models=False,  # the verdicts decide a mutant's fate; its traces are not kept
     )
     refuted = [r for r in report.results if r.verdict.value == "REFUTED"]
     unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]

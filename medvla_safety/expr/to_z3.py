@@ -56,6 +56,8 @@ class EnumSorts:
     def __init__(self, ctx: Any = None) -> None:
         self.ctx = ctx
         self._sorts: dict[tuple[str, tuple[str, ...]], tuple[Any, dict[str, Any]]] = {}
+        # numerals made once: Z3 shares equal terms anyway, and a rational costs a simplify
+        self.literals: dict[tuple[Kind, object], Any] = {}
 
     def sort(self, t: Type) -> Any:
         """The Z3 sort of enum type ``t``."""
@@ -79,6 +81,16 @@ class EnumSorts:
 
 def literal(value: object, t: Type, enums: EnumSorts) -> Any:
     """A Z3 literal of type ``t``."""
+    if t.kind is Kind.INT or t.kind is Kind.REAL:
+        key = (t.kind, value)
+        made = enums.literals.get(key)
+        if made is None:
+            made = enums.literals[key] = _literal(value, t, enums)
+        return made
+    return _literal(value, t, enums)
+
+
+def _literal(value: object, t: Type, enums: EnumSorts) -> Any:
     if t.kind is Kind.BOOL:
         return z3.BoolVal(bool(value), enums.ctx)
     if t.kind is Kind.INT:
@@ -97,9 +109,11 @@ def _real(x: Any) -> Any:
 
 
 class _ToZ3:
-    def __init__(self, lookup: VarLookup, enums: EnumSorts) -> None:
+    def __init__(self, lookup: VarLookup, enums: EnumSorts, memo: dict[int, Any] | None) -> None:
         self.lookup = lookup
         self.enums = enums
+        # definition bodies shared by many guards, by identity: (body, term)
+        self.memo = memo
 
     def __call__(self, n: Expr) -> Any:
         if isinstance(n, Lit | Const):
@@ -111,7 +125,12 @@ class _ToZ3:
         if isinstance(n, Var):
             return self.lookup(n.name, n.next)
         if isinstance(n, Def | Enabled):
-            return self(n.body)
+            if self.memo is None:
+                return self(n.body)
+            hit = self.memo.get(id(n.body))
+            if hit is None or hit[0] is not n.body:
+                hit = self.memo[id(n.body)] = (n.body, self(n.body))
+            return hit[1]
         if isinstance(n, Not):
             return z3.Not(self(n.arg))
         if isinstance(n, Neg):
@@ -162,7 +181,12 @@ class _ToZ3:
         raise TypeError(f"no Z3 translation for {type(n).__name__}")
 
 
-def to_z3(expr: Expr, lookup: VarLookup | Mapping[str, Any], enums: EnumSorts) -> Any:
+def to_z3(
+    expr: Expr,
+    lookup: VarLookup | Mapping[str, Any],
+    enums: EnumSorts,
+    memo: dict[int, Any] | None = None,
+) -> Any:
     """Translate a typed expression into a Z3 term.
 
     Args:
@@ -170,6 +194,8 @@ def to_z3(expr: Expr, lookup: VarLookup | Mapping[str, Any], enums: EnumSorts) -
         lookup: ``lookup(name, is_next)`` gives the Z3 term of a state variable (a mapping
             from names works for expressions without ``next``).
         enums: The enum sorts of this encoding.
+        memo: Terms of definition bodies already translated over the same ``lookup``
+            (filled in; None: none kept).
     """
     if isinstance(lookup, Mapping):
         table = lookup
@@ -179,4 +205,4 @@ def to_z3(expr: Expr, lookup: VarLookup | Mapping[str, Any], enums: EnumSorts) -
                 raise KeyError(f"next({name}) has no term here")
             return table[name]
 
-    return _ToZ3(lookup, enums)(expr)
+    return _ToZ3(lookup, enums, memo)(expr)

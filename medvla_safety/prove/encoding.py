@@ -12,7 +12,7 @@ asserted behind tracking literals, so an unsat core names the parts a proof reli
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from fractions import Fraction
 from typing import Any
 
@@ -60,6 +60,11 @@ class Encoding:
         self.tracks: dict[str, Any] = {}
         self._terms: dict[tuple[str, str], dict[str, Any]] = {}
         self._labels: dict[str, Any] = {}
+        # translations already made, by the identity of the expression and the state terms
+        # (each entry keeps its keys alive, so an id is never reused while it is cached)
+        self._translated: dict[tuple[int, int, int], tuple[Any, ...]] = {}
+        self._memos: dict[tuple[int, int], tuple[Any, Any, dict[int, Any]]] = {}
+        self._made: dict[tuple[Any, ...], tuple[tuple[Any, ...], Any]] = {}
 
     # ---- names and terms ------------------------------------------------------------------
     def track(self, name: str) -> Any:
@@ -96,7 +101,20 @@ class Encoding:
         return self._labels[tag]
 
     def term(self, expr: Expr, now: dict[str, Any], nxt: dict[str, Any] | None = None) -> Any:
-        """Translate ``expr`` over state terms ``now`` (and ``nxt`` for ``next(x)``)."""
+        """Translate ``expr`` over state terms ``now`` (and ``nxt`` for ``next(x)``).
+
+        A translation is made once per expression and state-term mappings (by identity; the
+        mappings are not changed after use); Z3 shares equal terms, so the cached term is the
+        one a second translation would give.
+        """
+        key = (id(expr), id(now), id(nxt))
+        hit = self._translated.get(key)
+        if hit is not None and hit[0] is expr and hit[1] is now and hit[2] is nxt:
+            return hit[3]
+        states = (id(now), id(nxt))
+        memo = self._memos.get(states)
+        if memo is None or memo[0] is not now or memo[1] is not nxt:
+            memo = self._memos[states] = (now, nxt, {})
 
         def lookup(name: str, is_next: bool) -> Any:
             if is_next:
@@ -105,7 +123,17 @@ class Encoding:
                 return nxt[name]
             return now[name]
 
-        return to_z3(expr, lookup, self.enums)
+        term = to_z3(expr, lookup, self.enums, memo[2])
+        self._translated[key] = (expr, now, nxt, term)
+        return term
+
+    def _once(self, what: str, args: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        """``make()`` for these arguments, made once (by their identity, kept alive)."""
+        key = (what, *map(id, args))
+        hit = self._made.get(key)
+        if hit is None or any(a is not b for a, b in zip(hit[0], args, strict=True)):
+            hit = self._made[key] = (args, make())
+        return hit[1]
 
     # ---- constraints ----------------------------------------------------------------------
     def conj(self, items: Iterable[Any]) -> Any:
@@ -149,6 +177,9 @@ class Encoding:
 
     def state_facts(self, s: dict[str, Any]) -> list[Named]:
         """Domains and assumptions of a decision state (hidden domains tracked by name)."""
+        return list(self._once("facts", (s,), lambda: self._state_facts(s)))
+
+    def _state_facts(self, s: dict[str, Any]) -> list[Named]:
         domains: list[Named] = [
             (self.domain_name(v), self.in_domain(v, s[n]))
             for n, v in self.spec.variables.items()
@@ -170,6 +201,9 @@ class Encoding:
 
     def effects(self, pre: dict[str, Any], act: Any, mid: dict[str, Any]) -> list[Named]:
         """What the chosen action ``act`` does: ``pre`` → ``mid``."""
+        return list(self._once("effects", (pre, act, mid), lambda: self._effects(pre, act, mid)))
+
+    def _effects(self, pre: dict[str, Any], act: Any, mid: dict[str, Any]) -> list[Named]:
         out: list[Named] = []
         for name, v in self.spec.variables.items():
             chain = pre[name]
@@ -203,6 +237,9 @@ class Encoding:
 
     def environment(self, mid: dict[str, Any], post: dict[str, Any]) -> list[Named]:
         """What may change between decisions: ``mid`` → ``post``."""
+        return list(self._once("environment", (mid, post), lambda: self._environment(mid, post)))
+
+    def _environment(self, mid: dict[str, Any], post: dict[str, Any]) -> list[Named]:
         out: list[Named] = []
         for name, v in self.spec.variables.items():
             if v.kind == "controlled":

@@ -50,6 +50,9 @@ class _Path:
         self.acts: list[Any] = []
         self.n = 0
         self.lemmas: list[tuple[str, Expr]] = []
+        # look for a model of floats for each sat answer (traces that replay on the gate)
+        self.float_models = True
+        self._distinct: dict[tuple[int, int], Any] = {}
 
     def tag(self, i: int) -> str:
         return f"{self.prefix}{i}"
@@ -87,8 +90,10 @@ class _Path:
 
     def distinct(self, i: int, j: int) -> Any:
         """States i and j of this path differ in some variable."""
-        a, b = self.state(i), self.state(j)
-        return self.enc.disj(a[n] != b[n] for n in self.enc.spec.variables)
+        if (i, j) not in self._distinct:
+            a, b = self.state(i), self.state(j)
+            self._distinct[i, j] = self.enc.disj(a[n] != b[n] for n in self.enc.spec.variables)
+        return self._distinct[i, j]
 
     def add_lemma(self, name: str, expr: Expr) -> None:
         self.lemmas.append((name, expr))
@@ -107,6 +112,8 @@ class _Path:
             assumptions = tracks + self.acts[: max(n_states - 1, 0)]
             res = self.solver.check(*assumptions)
             if res == z3.sat:
+                if not self.float_models:
+                    return _Check(res, model=self.solver.model())
                 model, exact_only = self._float_model(n_states, assumptions)
                 return _Check(res, model=model, rational_only=exact_only)
             if res == z3.unsat:
@@ -218,14 +225,20 @@ class _View:
 
 
 class Prover:
-    """Proves every property of one spec. Use :func:`medvla_safety.prove.prove`."""
+    """Proves every property of one spec. Use :func:`medvla_safety.prove.prove`.
 
-    def __init__(self, spec: Spec, options: SolverOptions) -> None:
+    With ``float_models=False`` a sat answer keeps the solver's exact model: verdicts are the
+    same, but a trace's values need not be floats and ``rational_only`` is not determined
+    (mutation analysis reads verdicts only).
+    """
+
+    def __init__(self, spec: Spec, options: SolverOptions, *, float_models: bool = True) -> None:
         self.spec = spec
         self.options = options
         self.enc = Encoding(spec)
         self.base = _Path(self.enc, options, "s", with_init=True)
         self.ind = _Path(self.enc, options, "i", with_init=False)
+        self.base.float_models = self.ind.float_models = float_models
         # (SMT-LIB text or None, core) of the invariant Spacer found for the last property
         self.last_invariant: tuple[str | None, tuple[str, ...]] | None = None
 

@@ -32,6 +32,7 @@ def prove(
     first_refutation: bool = False,
     lemmas: Sequence[tuple[str, Expr]] = (),
     until_refuted: bool = False,
+    float_models: bool = True,
 ) -> ProofReport:
     """Prove every property of ``spec`` (and the built-in well-formedness checks).
 
@@ -49,6 +50,11 @@ def prove(
         lemmas: ``(name, expr)`` state invariants known to hold in every reachable state
             (mutation analysis: the original's, for a mutant proved to have no behaviour the
             original has not), assumed from the start as if proved first.
+        float_models: Look for a counterexample of floats, one that replays on the gate,
+            for each REFUTED check (and a float model for each witness). False (mutation
+            analysis, which reads the verdicts only) keeps the solver's first model: the
+            same verdicts, but traces whose values may be no floats, and ``rational_only``
+            left False.
 
     Returns:
         A :class:`ProofReport`; its ``exit_code`` is 0 (all proved), 1 (any refuted) or
@@ -61,7 +67,7 @@ def prove(
     options = options or SolverOptions()
     start = time.perf_counter()
     created = datetime.now(UTC).isoformat(timespec="seconds")
-    pv = Prover(spec, options)
+    pv = Prover(spec, options, float_models=float_models)
     for name, expr in lemmas:
         pv.lemma(name, expr)
     props = [p for p in spec.properties if only is None or p.id in only]
