@@ -11,6 +11,7 @@ from fractions import Fraction
 from typing import Any
 
 from medvla_safety._z3 import z3
+from medvla_safety.expr import z3_terms
 from medvla_safety.expr.nodes import (
     Abs,
     And,
@@ -132,15 +133,15 @@ class _ToZ3:
                 hit = self.memo[id(n.body)] = (n.body, self(n.body))
             return hit[1]
         if isinstance(n, Not):
-            return z3.Not(self(n.arg))
+            return z3_terms.negate(self(n.arg))
         if isinstance(n, Neg):
             return -self(n.arg)
         if isinstance(n, And):
-            return z3.And(*[self(a) for a in n.args])
+            return z3_terms.conj([self(a) for a in n.args], self.enums.ctx)
         if isinstance(n, Or):
-            return z3.Or(*[self(a) for a in n.args])
+            return z3_terms.disj([self(a) for a in n.args], self.enums.ctx)
         if isinstance(n, Implies):
-            return z3.Implies(self(n.left), self(n.right))
+            return z3_terms.implies(self(n.left), self(n.right))
         if isinstance(n, Cmp):
             a, b = self(n.left), self(n.right)
             numeric = n.left.type is not None and n.left.type.numeric

@@ -7,6 +7,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from medvla_safety._z3 import z3
+from medvla_safety.expr import z3_terms
 from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.text import to_text
 from medvla_safety.prove.engine import Prover, _Path
@@ -325,7 +326,7 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
             clause_lits[str(lit)] = cname
             solver.add(z3.Implies(lit, c))
         lits = [enc.boolean(f"clause|{n}") for n in clause_lits.values()]
-        res = solver.check(*lits, *enc.tracks.values())
+        res = z3_terms.check(solver, [*lits, *enc.tracks.values()])
         if res == z3.unsat:
             core = sorted(clause_lits.get(str(c), _track_name(pv, c)) for c in solver.unsat_core())
             problems.append(f"{name}: contradictory guard ({', '.join(core)} cannot all hold)")
@@ -574,7 +575,7 @@ def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
         enc.assert_named(solver, [(f"lemma:{name}", enc.term(expr, s0))])
     when = enc.term(prop.condition, s0)
     solver.add(when)
-    if solver.check(*enc.tracks.values()) == z3.unsat:
+    if z3_terms.check(solver, list(enc.tracks.values())) == z3.unsat:
         return _result(
             prop,
             Verdict.REFUTED,
@@ -584,12 +585,12 @@ def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
     solver.push()
     solver.set("timeout", min(pv.options.timeout_ms, 200))
     solver.add(z3.Not(can))
-    res = solver.check(*enc.tracks.values())
+    res = z3_terms.check(solver, list(enc.tracks.values()))
     solver.set("timeout", pv.options.timeout_ms)
     if res != z3.sat and res != z3.unsat:
         solver.pop()
         solver.add(z3.Not(eliminate(enc, can, pv.options.timeout_ms)))
-        res = solver.check(*enc.tracks.values())
+        res = z3_terms.check(solver, list(enc.tracks.values()))
     what = f"{prop.function} restores '{prop.texts.get('restores', '')}'"
     if res == z3.unsat:
         core = tuple(sorted(_track_name(pv, c) for c in solver.unsat_core()))
@@ -695,7 +696,7 @@ def _gate_view(pv: Prover, state: Mapping[str, object]) -> dict[str, object]:
 def wf_assumptions(pv: Prover) -> PropertyResult:
     solver = make_solver(pv.options, pv.enc.ctx)
     pv.enc.assert_named(solver, pv.enc.state_facts(pv.enc.vars("wf")))
-    res = solver.check(*pv.enc.tracks.values())
+    res = z3_terms.check(solver, list(pv.enc.tracks.values()))
     if res == z3.sat:
         return _wf(
             "wf:assumptions-consistent",
@@ -863,7 +864,7 @@ def wf_environment(pv: Prover) -> PropertyResult:
             except z3.Z3Exception:
                 pass
             solver.add(z3.Not(exists))
-            res = solver.check(*enc.tracks.values())
+            res = z3_terms.check(solver, list(enc.tracks.values()))
             if res == z3.sat:
                 model = solver.model()
                 state = enc.state_values(model, "tp")

@@ -17,6 +17,7 @@ from fractions import Fraction
 from typing import Any
 
 from medvla_safety._z3 import z3
+from medvla_safety.expr import z3_terms
 from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
 from medvla_safety.spec.compiled import Function, Spec, Variable
@@ -139,12 +140,12 @@ class Encoding:
     def conj(self, items: Iterable[Any]) -> Any:
         """The conjunction of ``items`` (true when empty), in this encoding's context."""
         xs = list(items)
-        return z3.And(*xs) if xs else self.true
+        return z3_terms.conj(xs, self.ctx) if xs else self.true
 
     def disj(self, items: Iterable[Any]) -> Any:
         """The disjunction of ``items`` (false when empty), in this encoding's context."""
         xs = list(items)
-        return z3.Or(*xs) if xs else z3.BoolVal(False, self.ctx)
+        return z3_terms.disj(xs, self.ctx) if xs else z3.BoolVal(False, self.ctx)
 
     def boolean(self, name: str) -> Any:
         """A fresh Boolean constant in this encoding's context."""
@@ -156,7 +157,7 @@ class Encoding:
             return self.true
         lo = literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, self.enums)
         hi = literal(v.hi if v.type.kind is Kind.INT else Fraction(v.hi), v.type, self.enums)
-        return z3.And(lo <= x, x <= hi)
+        return z3_terms.conj([lo <= x, x <= hi], self.ctx)
 
     def domain(self, s: dict[str, Any]) -> list[Any]:
         """Domain constraints of every numeric variable in state ``s``."""
@@ -221,16 +222,18 @@ class Encoding:
                     continue
                 nondet.append(is_a)
                 if e.kind in ("any", "between"):
-                    domain = z3.Implies(is_a, self.in_domain(v, mid[name]))
+                    domain = z3_terms.implies(is_a, self.in_domain(v, mid[name]))
                     out.append((self.domain_name(v), domain))
                 if e.kind == "between":
                     lo, hi = (self.term(x, pre) for x in e.exprs)
-                    out.append((None, z3.Implies(is_a, z3.And(lo <= mid[name], mid[name] <= hi))))
+                    between = z3_terms.conj([lo <= mid[name], mid[name] <= hi], self.ctx)
+                    out.append((None, z3_terms.implies(is_a, between)))
                 elif e.kind == "one_of":
                     options = [mid[name] == self.term(x, pre) for x in e.exprs]
-                    out.append((None, z3.Implies(is_a, z3.Or(*options))))
+                    out.append((None, z3_terms.implies(is_a, z3_terms.disj(options, self.ctx))))
             if nondet:
-                out.append((None, z3.Implies(z3.Not(z3.Or(*nondet)), mid[name] == chain)))
+                unset = z3_terms.negate(z3_terms.disj(nondet, self.ctx))
+                out.append((None, z3_terms.implies(unset, mid[name] == chain)))
             else:
                 out.append((None, mid[name] == chain))
         return out
@@ -257,7 +260,7 @@ class Encoding:
         for action in self.spec.actions:
             is_a = act == self.label_of[action.label]
             for name, clause in self.guard_clauses(action, pre):
-                out.append((name, z3.Implies(is_a, clause)))
+                out.append((name, z3_terms.implies(is_a, clause)))
         out.extend(self.effects(pre, act, mid))
         out.extend(self.environment(mid, post))
         out.extend(self.state_facts(post))
@@ -341,8 +344,8 @@ class Encoding:
     def assert_named(self, solver: Any, named: Iterable[Named], guard: Any = None) -> None:
         """Add constraints to ``solver``, behind their tracking literals (and ``guard``)."""
         for name, c in named:
-            body = c if name is None else z3.Implies(self.track(name), c)
-            solver.add(body if guard is None else z3.Implies(guard, body))
+            body = c if name is None else z3_terms.implies(self.track(name), c)
+            z3_terms.add(solver, body if guard is None else z3_terms.implies(guard, body))
 
     # ---- reading models -------------------------------------------------------------------
     def value(self, model: Any, term: Any, v: Variable) -> object:

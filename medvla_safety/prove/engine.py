@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 from medvla_safety._z3 import z3
+from medvla_safety.expr import z3_terms
 from medvla_safety.expr.nodes import Expr
 from medvla_safety.expr.reference import explain
 from medvla_safety.expr.text import show_value, to_text
@@ -110,7 +111,7 @@ class _Path:
                 self.solver.add(c)
             tracks = list(self.enc.tracks.values())
             assumptions = tracks + self.acts[: max(n_states - 1, 0)]
-            res = self.solver.check(*assumptions)
+            res = z3_terms.check(self.solver, assumptions)
             if res == z3.sat:
                 if not self.float_models:
                     return _Check(res, model=self.solver.model())
