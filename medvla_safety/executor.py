@@ -6,6 +6,7 @@ executor and get the results back in input order, with a progress callback per r
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
@@ -55,26 +56,57 @@ class LocalExecutor:
 
     def __init__(self, jobs: int | None = None) -> None:
         self.jobs = max(1, jobs or os.cpu_count() or 1)
+        self._pool: ProcessPoolExecutor | None = None
+
+    def start(self, preload: Sequence[str] = ()) -> None:
+        """Start the worker processes now, each importing the modules ``preload`` names.
+
+        Their start-up (a fresh interpreter and its imports) then overlaps the caller's own
+        work before :meth:`map`; the next :meth:`map` runs on them and stops them after.
+        """
+        if self.jobs == 1 or self._pool is not None:
+            return
+        self._pool = self._new_pool(self.jobs)
+        # a process is spawned per task while none is idle: one task each starts them all
+        for _ in range(self.jobs):
+            self._pool.submit(_preload, tuple(preload))
+
+    def close(self) -> None:
+        """Stop workers :meth:`start` started that no :meth:`map` has used (a no-op otherwise)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+
+    @staticmethod
+    def _new_pool(workers: int) -> ProcessPoolExecutor:
+        # spawn, not fork: a forked child inherits OpenGL contexts, solver threads and locks
+        # of the parent (a parent that has rendered hangs its forked workers)
+        context = multiprocessing.get_context("spawn")
+        return ProcessPoolExecutor(max_workers=workers, mp_context=context)
 
     def map(
         self, fn: Callable[[Any], Any], items: Sequence[Any], progress: Progress | None = None
     ) -> list[Any]:
         """Run ``fn`` over ``items`` in ``jobs`` processes."""
+        started, self._pool = self._pool, None
         if self.jobs == 1 or len(items) <= 1:
+            if started is not None:
+                started.shutdown(cancel_futures=True)
             return SerialExecutor().map(fn, items, progress)
         results: list[Any] = [None] * len(items)
-        # spawn, not fork: a forked child inherits OpenGL contexts, solver threads and locks
-        # of the parent (a parent that has rendered hangs its forked workers)
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(
-            max_workers=min(self.jobs, len(items)), mp_context=context
-        ) as pool:
+        with started or self._new_pool(min(self.jobs, len(items))) as pool:
             futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
             for done, fut in enumerate(as_completed(futures), start=1):
                 results[futures[fut]] = fut.result()
                 if progress:
                     progress(done, len(items))
         return results
+
+
+def _preload(modules: tuple[str, ...]) -> None:
+    """Import ``modules`` in a worker process (its start-up work, done before the first task)."""
+    for name in modules:
+        importlib.import_module(name)
 
 
 class RayExecutor:

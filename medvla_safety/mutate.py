@@ -690,6 +690,16 @@ def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any]
     return _ORIGINALS[key]
 
 
+_WORKER_MODULES = (
+    "medvla_safety.mutate",
+    "medvla_safety.prove",
+    "medvla_safety.prove.checks",
+    "medvla_safety.prove.equivalence",
+    "medvla_safety.spec",
+)
+"""What a worker judging mutants imports: loaded while the parent proves the original."""
+
+
 def _judge(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     """Judge one mutant in a worker process, with the CPU time it took."""
     import time
@@ -870,16 +880,39 @@ def run_mutation(
     import time
 
     from medvla_safety.executor import LocalExecutor
-    from medvla_safety.prove import SolverOptions, prove
-    from medvla_safety.prove.checks import lemma_of
     from medvla_safety.spec import load_spec
-    from medvla_safety.spec.document import spec_document
 
     start = time.perf_counter()
     original = load_spec(spec_doc)
+    executor = executor or LocalExecutor()
+    if isinstance(executor, LocalExecutor):
+        # the workers start (and import the prover) while this process proves the original
+        executor.start(_WORKER_MODULES)
+    try:
+        return _run_mutation(original, executor, options, progress, only, killers, start)
+    finally:
+        if isinstance(executor, LocalExecutor):
+            executor.close()  # workers no map used (this raised first)
+
+
+def _run_mutation(
+    original: Any,
+    executor: Any,
+    options: dict[str, Any] | None,
+    progress: Callable[[int, int], None] | None,
+    only: Callable[[Mutant], bool] | None,
+    killers: Literal["all", "first"],
+    start: float,
+) -> MutationReport:
+    """:func:`run_mutation` once the spec has loaded and the executor is chosen."""
+    import time
+
+    from medvla_safety.prove import SolverOptions, prove
+    from medvla_safety.prove.checks import lemma_of
+    from medvla_safety.spec.document import spec_document
+
     doc = spec_document(original)
     todo = [m for m in mutants(doc) if only is None or only(m)]
-    executor = executor or LocalExecutor()
     # deep enough to reach the end of a run's budget, so budget mutants are decided
     opts = {"bmc_depth": 16, **(options or {})}
     solver_options = SolverOptions(**opts)
