@@ -1,72 +1,171 @@
-"""Spec strength: the shipped spec's mutation analysis, serial and in worker processes.
+"""Spec strength: the shipped spec's mutation analysis, old against new, in the same run.
 
-Run: python benchmarks/mutation_speed.py [--jobs 2] [--skip-serial]
+Run: python benchmarks/mutation_speed.py [--jobs 2] [--rounds 3] [--before main] [--serial]
 
-Three runs: worker processes stopping at each mutant's first refutation (``mutate
---first-killer``), worker processes listing every shallow killer (the default, which the
-traceability matrix and the assurance case count per property), and the default serially.
+Each round times ``run_mutation`` on ``electrode-implantation-v1`` in fresh processes, the
+code of git ``--before`` (default ``main``, exported to a scratch folder) and this tree's,
+one after the other (alternately, so both see the same load), in two modes:
+``--first-killer`` (stop at each mutant's first refutation) and the default (list every
+shallow killer, which the traceability matrix and the assurance case count per property).
+``--serial`` adds the default mode in one process (the baseline before worker processes).
 
-Target (issue 12): every mutant of the shipped spec (~116) judged in <= 10 s on 2 cores. The
-mutants are independent, so they run in ``LocalExecutor`` worker processes (the fuzzer's
-executor); the serial run in the same process is the baseline, measured in the same run.
-Both runs must give the same verdict for every mutant (the seed is fixed). The machine is
-shared: wall times grow with its load, so the CPU time the workers spent is printed too.
+Target (issue 12): every mutant (~116) judged in <= 10 s on 2 cores. The check: every
+mutant's verdict (killed / survived / equivalent / unknown / invalid) and category (design /
+requirement / assumption) must be the same in both trees, and in the default mode its set
+of killing properties too (the first-killer mode names one killer, whichever is refuted
+first). The machine is shared: wall times grow with its load, so the CPU time the workers
+spent and the load average are printed with each figure. Exits 1 when results differ.
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
+import io
+import json
 import os
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
-from medvla_safety.executor import LocalExecutor, SerialExecutor
-from medvla_safety.mutate import MutationReport, run_mutation
-from medvla_safety.spec import load_spec
-from medvla_safety.spec.document import spec_document
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def run(
-    executor: object, label: str, doc: dict[str, object], killers: str = "all"
-) -> tuple[float, MutationReport]:
-    start = time.perf_counter()
-    report = run_mutation(doc, executor=executor, killers=killers)  # type: ignore[arg-type]
-    seconds = time.perf_counter() - start
+def measure(mode: str, jobs: int, out: str) -> None:
+    """Time one mutation run of the shipped spec here; write the figures and results."""
+    import logging
+
+    from medvla_safety.executor import LocalExecutor, SerialExecutor
+    from medvla_safety.mutate import run_mutation
+    from medvla_safety.spec import load_spec
+    from medvla_safety.spec.document import spec_document
+
+    logging.disable(logging.CRITICAL)
+    doc = spec_document(load_spec("electrode-implantation-v1"))
+    executor = SerialExecutor() if jobs == 1 else LocalExecutor(jobs)
+    load = os.getloadavg()[0]
+    cpu0, start = time.process_time(), time.perf_counter()
+    report = run_mutation(doc, executor=executor, killers=mode)  # type: ignore[arg-type]
+    wall = time.perf_counter() - start
+    parent_cpu = time.process_time() - cpu0
     art = report.artefact()
-    cpu = art.cpu_seconds or 0.0
-    print(
-        f"{label:>22}: {seconds:6.1f} s wall, {cpu:5.1f} s CPU in the workers, for "
-        f"{len(report.results)} mutants — score "
-        f"{report.score:.0%} of {art.non_equivalent} non-equivalent design mutants, "
-        f"{art.equivalent} equivalent, {art.requirement_only} requirement-only, "
-        f"{art.assumption_only} assumption-only, {art.counts.get('invalid', 0)} invalid"
+    Path(out).write_text(
+        json.dumps(
+            {
+                "wall": wall,
+                "workers_cpu": art.cpu_seconds or 0.0,
+                "parent_cpu": parent_cpu,
+                "load": load,
+                "seed": art.seed,
+                "score": report.score,
+                "non_equivalent": art.non_equivalent,
+                "equivalent": art.equivalent,
+                "results": [
+                    {
+                        "id": r.id,
+                        "status": r.status,
+                        "category": r.category,
+                        "killed_by": sorted(r.killed_by),
+                    }
+                    for r in report.results
+                ],
+            }
+        ),
+        "utf-8",
     )
-    return seconds, report
+
+
+def export(ref: str, into: Path) -> Path:
+    """git ``ref``'s package and specs in ``into`` (importable with PYTHONPATH)."""
+    archive = subprocess.run(
+        ["git", "archive", "--format=tar", ref, "medvla_safety", "specs"],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    ).stdout
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(into, filter="data")
+    return into
+
+
+def run_in(tree: Path, mode: str, jobs: int, scratch: Path) -> dict[str, Any]:
+    """One measurement in a fresh interpreter that imports the package from ``tree``."""
+    out = scratch / f"{tree.name}-{mode}-{jobs}.json"
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    cmd = [sys.executable, __file__, "--measure", mode, "--jobs", str(jobs), "--out", str(out)]
+    subprocess.run(cmd, cwd=tree, env=env, check=True)
+    data: dict[str, Any] = json.loads(out.read_text("utf-8"))
+    return data
+
+
+def differences(old: dict[str, Any], new: dict[str, Any], killers: bool) -> list[str]:
+    """Mutants whose verdict, category (or, with ``killers``, killing properties) differ."""
+    a = {r["id"]: r for r in old["results"]}
+    b = {r["id"]: r for r in new["results"]}
+    out = [f"{i}: only in one run" for i in sorted(set(a) ^ set(b))]
+    fields = ("status", "category", "killed_by") if killers else ("status", "category")
+    for i in sorted(set(a) & set(b)):
+        x, y = (tuple(r[f] for f in fields) for r in (a[i], b[i]))
+        if x != y:
+            out.append(f"{i}: {x} before, {y} now")
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
-    ap.add_argument("--skip-serial", action="store_true", help="only the parallel run")
+    ap.add_argument("--rounds", type=int, default=3, help="alternate old/new this many times")
+    ap.add_argument("--before", default="main", help="git ref of the old code (default main)")
+    ap.add_argument("--serial", action="store_true", help="also the default mode serially")
+    ap.add_argument("--measure", help=argparse.SUPPRESS)
+    ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    logging.disable(logging.CRITICAL)
-    doc = spec_document(load_spec("electrode-implantation-v1"))
-    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}")
-    run(LocalExecutor(args.jobs), f"{args.jobs} workers, first killer", doc, "first")
-    parallel, rp = run(LocalExecutor(args.jobs), f"{args.jobs} workers, all killers", doc)
-    if args.skip_serial:
+    if args.measure:
+        measure(args.measure, args.jobs, args.out)
         return
-    serial, rs = run(SerialExecutor(), "serial, all killers (baseline)", doc)
-    print(f"speed-up: {serial / parallel:.2f}x (target: <= 10 s with 2 workers)")
-    cpu = rs.artefact().cpu_seconds or 0.0
-    print(
-        f"CPU per mutant (serial): {cpu / max(1, len(rs.results)) * 1000:.0f} ms; on {args.jobs} "
-        f"idle cores the judging alone would take ~{cpu / args.jobs:.1f} s"
-    )
-    same = all(
-        (a.id, a.status) == (b.id, b.status) for a, b in zip(rp.results, rs.results, strict=True)
-    )
-    print(f"same verdicts serial and parallel: {same}")
+    modes = [("first", args.jobs), ("all", args.jobs)] + ([("all", 1)] if args.serial else [])
+    print(f"machine: {os.cpu_count()} cores; old = {args.before}, new = this tree")
+    ok = True
+    with tempfile.TemporaryDirectory() as tmp:
+        scratch = Path(tmp)
+        old_tree = export(args.before, scratch / "before")
+        walls: dict[tuple[str, int, str], list[float]] = {}
+        for rnd in range(1, args.rounds + 1):
+            for mode, jobs in modes:
+                label = f"{'first killer' if mode == 'first' else 'all killers'}, " + (
+                    f"{jobs} workers" if jobs > 1 else "serial"
+                )
+                old = run_in(old_tree, mode, jobs, scratch)
+                new = run_in(ROOT, mode, jobs, scratch)
+                for tag, r in (("old", old), ("new", new)):
+                    walls.setdefault((mode, jobs, tag), []).append(r["wall"])
+                diff = differences(old, new, killers=mode == "all")
+                ok = ok and not diff
+                print(
+                    f"round {rnd}, {label:>21}: old {old['wall']:5.1f} s wall "
+                    f"({old['workers_cpu']:5.1f} s CPU in workers, load {old['load']:.1f}) | "
+                    f"new {new['wall']:5.1f} s wall ({new['workers_cpu']:5.1f} s CPU, load "
+                    f"{new['load']:.1f}) | {old['wall'] / new['wall']:.2f}x | "
+                    f"{len(new['results'])} mutants, score {new['score']:.0%} of "
+                    f"{new['non_equivalent']}, {new['equivalent']} equivalent, seed "
+                    f"{new['seed']} | results {'identical' if not diff else 'DIFFER'}"
+                )
+                for line in diff:
+                    print(f"    {line}")
+        print("medians:")
+        for mode, jobs in modes:
+            old_m = statistics.median(walls[mode, jobs, "old"])
+            new_m = statistics.median(walls[mode, jobs, "new"])
+            print(
+                f"  {mode:>5} killers, {jobs} worker(s): old {old_m:.1f} s, new {new_m:.1f} s "
+                f"({old_m / new_m:.2f}x; target <= 10 s with 2 workers)"
+            )
+    print(f"same results old and new (verdicts; killing sets in the default mode): {ok}")
+    sys.exit(0 if ok else 1)
 
 
 if __name__ == "__main__":

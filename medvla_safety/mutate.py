@@ -606,7 +606,11 @@ def category_of(original: Any, mutant: Any) -> Category:
     hidden variables (the world's response); the requirement is the properties. Each is
     compared as text with constants and definitions written out.
     """
-    a, b = _parts(original), _parts(mutant)
+    return _category(_parts(original), _parts(mutant))
+
+
+def _category(a: Mapping[str, str], b: Mapping[str, str]) -> Category:
+    """:func:`category_of` from the two specs' :func:`_parts`."""
     for part in ("design", "assumption", "requirement"):
         if a[part] != b[part]:
             return part
@@ -663,12 +667,12 @@ def _change(
 EXISTENTIAL = ("live", "reachable", "recovery")
 """Property kinds that can fail when behaviour is removed (they need some run to exist)."""
 
-_ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]], Any]] = {}
+_ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]], Any, dict[str, str]]] = {}
 """Per worker process: the original spec and its lemmas, by its document's hash (loaded once)."""
 
 
-def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any]:
-    """The original spec, its lemmas and an equivalence checker for it (built once)."""
+def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any, dict[str, str]]:
+    """The original spec, its lemmas, an equivalence checker and its parts (built once)."""
     from medvla_safety.prove import SolverOptions
     from medvla_safety.prove.checks import lemma_of
     from medvla_safety.prove.equivalence import EquivalenceChecker
@@ -686,7 +690,8 @@ def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any]
         options = SolverOptions(**job["options"])
         options = dataclasses.replace(options, timeout_ms=min(options.timeout_ms, 5000))
         _ORIGINALS.clear()
-        _ORIGINALS[key] = (spec, lemmas, EquivalenceChecker(spec, lemmas, options))
+        checker = EquivalenceChecker(spec, lemmas, options)
+        _ORIGINALS[key] = (spec, lemmas, checker, _parts(spec))
     return _ORIGINALS[key]
 
 
@@ -729,9 +734,10 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         mutant = load_spec(doc)
     except SpecError as exc:
         return {**out, "status": "invalid", "detail": str(exc.first), "seconds": 0.0}
-    original, lemmas, checker = _original(job)
+    original, lemmas, checker, parts_o = _original(job)
     options = SolverOptions(**job["options"])
-    category = category_of(original, mutant)
+    parts_m = _parts(mutant)
+    category = _category(parts_o, parts_m)
     out["category"] = category
     if category == "identical":
         proof = {
@@ -750,7 +756,6 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         }
     # a change to a definition the properties read too changes the requirement as well:
     # the same transition system then does not settle the verdicts, so it is proved
-    parts_o, parts_m = _parts(original), _parts(mutant)
     same_requirement = parts_o["requirement"] == parts_m["requirement"]
     if category != "requirement":
         eq = checker.check(mutant)

@@ -314,12 +314,14 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
     problems: list[str] = []
     unknown: list[str] = []
     first_trace: Trace | None = None
+    # one solver holds the domains and assumptions; each guard is asked in a scope of its own
+    solver = make_solver(pv.options, pv.enc.ctx)
+    s = enc.vars("live")
+    enc.assert_named(solver, enc.state_facts(s))
     for name in prop.functions:
         action = spec.functions[name]
         # 1. the guard is satisfiable at all (under domains and assumptions)
-        solver = make_solver(pv.options, pv.enc.ctx)
-        s = enc.vars("live")
-        enc.assert_named(solver, enc.state_facts(s))
+        solver.push()
         clause_lits = {}
         for cname, c in enc.guard_clauses(action, s):
             lit = enc.boolean(f"clause|{cname}")
@@ -327,12 +329,16 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
             solver.add(z3.Implies(lit, c))
         lits = [enc.boolean(f"clause|{n}") for n in clause_lits.values()]
         res = z3_terms.check(solver, [*lits, *enc.tracks.values()])
+        core = []
         if res == z3.unsat:
             core = sorted(clause_lits.get(str(c), _track_name(pv, c)) for c in solver.unsat_core())
+        why_not = solver.reason_unknown() if res != z3.sat and res != z3.unsat else ""
+        solver.pop()
+        if res == z3.unsat:
             problems.append(f"{name}: contradictory guard ({', '.join(core)} cannot all hold)")
             continue
         if res != z3.sat:
-            unknown.append(f"{name}: {solver.reason_unknown()}")
+            unknown.append(f"{name}: {why_not}")
             continue
         hints.append(ProofPart(f"satisfiable:{name}", "sat"))
 
@@ -566,13 +572,42 @@ def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
     with a trace of one such attempt.
     """
     assert prop.condition is not None and prop.function is not None
-    enc, k = pv.enc, prop.within or 1
+    enc = pv.enc
     s0 = enc.vars("rc0")
     body, bound = _recovery_runs(pv, prop, "rc")
-    solver = make_solver(pv.options, enc.ctx)
-    enc.assert_named(solver, enc.state_facts(s0))
-    for name, expr in pv.ind.lemmas:
+    solver = _recovery_solver(pv, s0)
+    scopes = solver.num_scopes()
+    solver.push()  # this property's scopes: all popped, whatever the answer
+    try:
+        return _recovery_verdict(pv, prop, solver, s0, body, bound)
+    finally:
+        solver.pop(solver.num_scopes() - scopes)
+
+
+def _recovery_solver(pv: Prover, s0: dict[str, Any]) -> Any:
+    """The solver every recovery check of ``pv`` shares: facts and lemmas of ``s0``.
+
+    Lemmas only grow during a proof run; those proved since the last recovery check are
+    added first, so each check sees exactly the facts and the lemmas proved so far.
+    """
+    enc = pv.enc
+    if pv.recovery_solver is None:
+        solver = make_solver(pv.options, enc.ctx)
+        enc.assert_named(solver, enc.state_facts(s0))
+        pv.recovery_solver = (solver, 0)
+    solver, known = pv.recovery_solver
+    for name, expr in pv.ind.lemmas[known:]:
         enc.assert_named(solver, [(f"lemma:{name}", enc.term(expr, s0))])
+    pv.recovery_solver = (solver, len(pv.ind.lemmas))
+    return solver
+
+
+def _recovery_verdict(
+    pv: Prover, prop: Property, solver: Any, s0: dict[str, Any], body: Any, bound: list[Any]
+) -> PropertyResult:
+    """The recovery query of ``prop`` in ``solver`` (facts and lemmas already asserted)."""
+    assert prop.condition is not None and prop.function is not None
+    enc, k = pv.enc, prop.within or 1
     when = enc.term(prop.condition, s0)
     solver.add(when)
     if z3_terms.check(solver, list(enc.tracks.values())) == z3.unsat:

@@ -240,6 +240,8 @@ class Prover:
         self.base = _Path(self.enc, options, "s", with_init=True)
         self.ind = _Path(self.enc, options, "i", with_init=False)
         self.base.float_models = self.ind.float_models = float_models
+        # the recovery checks' solver (facts and lemmas) and how many lemmas it holds
+        self.recovery_solver: tuple[Any, int] | None = None
         # (SMT-LIB text or None, core) of the invariant Spacer found for the last property
         self.last_invariant: tuple[str | None, tuple[str, ...]] | None = None
 

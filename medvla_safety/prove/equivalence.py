@@ -104,17 +104,26 @@ class EquivalenceProof:
         return f"equivalence undecided over the {self.over}"
 
 
-def _texts(spec: Spec, action: Function) -> tuple[str, str]:
-    """(guard text, successor text) of ``action``, constants and definitions written out."""
+def _t(e: Expr) -> str:
+    return to_text(e, expand=True, constants_as_values=True)
 
-    def t(e: Expr) -> str:
-        return to_text(e, expand=True, constants_as_values=True)
 
-    guard = t(action.guard)
-    effects = [(e.var, e.kind, tuple(t(x) for x in e.exprs)) for e in action.effects]
-    rules = [(r.id, t(r.expr)) for r in spec.environment]
-    facts = [t(a.expr) for a in spec.assumptions]
+def _world(spec: Spec) -> tuple[Any, ...]:
+    """What every action's successors share: the rules, assumptions and domains, as text."""
+    rules = [(r.id, _t(r.expr)) for r in spec.environment]
+    facts = [_t(a.expr) for a in spec.assumptions]
     domains = [(n, v.lo, v.hi) for n, v in spec.variables.items()]
+    return rules, facts, domains
+
+
+def _texts(spec: Spec, action: Function, world: tuple[Any, ...] | None = None) -> tuple[str, str]:
+    """(guard text, successor text) of ``action``, constants and definitions written out.
+
+    ``world`` is :func:`_world` of ``spec`` when the caller has it already.
+    """
+    rules, facts, domains = world if world is not None else _world(spec)
+    guard = _t(action.guard)
+    effects = [(e.var, e.kind, tuple(_t(x) for x in e.exprs)) for e in action.effects]
     return guard, repr((sorted(effects), rules, facts, domains))
 
 
@@ -162,10 +171,12 @@ class EquivalenceChecker:
         self.init_o = eo.conj(
             [c for _, c in eo.state_facts(self.s)] + [c for _, c in eo.init(self.s)]
         )
-        self.texts = {a.label: _texts(original, a) for a in original.actions}
+        world = _world(original)
+        self.texts = {a.label: _texts(original, a, world) for a in original.actions}
         self.guards = {a.label: eo.guard(a, self.s) for a in original.actions}
         self._successors: dict[str, Any] = {}
         self._grids: dict[str, list[Any]] = {}
+        self._last: tuple[Spec, Encoding, tuple[Any, ...]] | None = None
 
     def grid(self, tag: str) -> list[Any]:
         """Every gate-visible real of the state ``tag`` is a multiple of 2^-1074."""
@@ -215,7 +226,10 @@ class EquivalenceChecker:
                 witness={"part": "the variables or actions differ"},
                 seed=options.seed,
             )
-        em = Encoding(mutant, like=eo)
+        if self._last is None or self._last[0] is not mutant:
+            # the checks of one mutant (over the rationals, on floats, inclusion) share it
+            self._last = (mutant, Encoding(mutant, like=eo), _world(mutant))
+        em, world = self._last[1], self._last[2]
         queries: list[EquivalenceQuery] = []
         base = [*self.base, *(self.grid("q0") if floats else [])]
         witness: dict[str, Any] | None = None
@@ -270,7 +284,7 @@ class EquivalenceChecker:
         for a_o in original.actions:
             a_m = next(a for a in mutant.actions if a.label == a_o.label)
             g_text_o, succ_o = self.texts[a_o.label]
-            g_text_m, succ_m = _texts(mutant, a_m)
+            g_text_m, succ_m = _texts(mutant, a_m, world)
             g_o = self.guards[a_o.label]
             g_m = em.guard(a_m, s)
             if g_text_o != g_text_m:
