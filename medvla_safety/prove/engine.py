@@ -264,7 +264,7 @@ class Prover:
         """
         neg = negated or (lambda p, i: z3.Not(q(p, i)))
         reason = None
-        cti: Trace | None = None
+        cti_model: tuple[Any, int] | None = None
         self.last_invariant = None
         for k in range(self.options.k_max + 1):
             n = k + 1 + span
@@ -286,7 +286,8 @@ class Prover:
                 # the induction step holds but a shallower base case was not settled
                 return Verdict.UNKNOWN, k, None, step.core, reason
             if step.result == z3.sat:
-                cti = self.ind.trace(step.model, n, "counterexample-to-induction")
+                # read only if the verdict ends UNKNOWN (a model outlives the solver's scope)
+                cti_model = (step.model, n)
             else:
                 reason = step.reason or "unknown"
         # Not k-inductive: let Spacer look for an inductive invariant that implies it.
@@ -319,6 +320,9 @@ class Prover:
             f"not k-inductive for k <= {self.options.k_max} and no counterexample within depth "
             f"{searched}; a supporting invariant (lemma) may be needed"
         )
+        cti = None
+        if cti_model is not None:
+            cti = self.ind.trace(*cti_model, "counterexample-to-induction")
         if cti is not None and explain_fail is not None:
             cti = Trace(cti.kind, cti.steps, False, explain_fail(cti), cti.hidden)
         return Verdict.UNKNOWN, None, cti, (), why
