@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import pytest
 from typer.testing import CliRunner
 
 from medvla_safety.cli import app
@@ -277,3 +278,25 @@ def test_a_mutant_that_only_removes_behaviour_is_still_killed_by_what_it_removes
     killed = by_id["shift-constant:calibrated_exposure_lox0.5"]
     assert killed.status == "killed" and killed.killed_by == ("alignment-recovers",)
     assert by_id["shift-constant:exposure_drift_maxx0.5"].status == "survived"
+
+
+@pytest.mark.slow
+def test_worker_processes_judge_as_the_serial_run_does(spec_doc: dict[str, Any]) -> None:
+    """Started ahead, the workers give every mutant the verdict and killers a serial run does."""
+    from medvla_safety.executor import LocalExecutor
+
+    wanted = {
+        "drop-clause:INSERT.requires[3]",  # design, killed
+        "drop-effect:REINITIALIZE_RANGE.err_x_um",  # equivalent
+        "shift-constant:exposure_drift_maxx1.5",  # assumption, survives
+        "shift-constant:hole_width_x_umx0.5",  # requirement
+        "clear-latch:RESTART_CAMERA.estop_latched",  # design, killed
+    }
+
+    def fates(report: Any) -> list[tuple[str, str, str, tuple[str, ...]]]:
+        return [(r.id, r.status, r.category, r.killed_by) for r in report.results]
+
+    serial = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    local = run_mutation(spec_doc, executor=LocalExecutor(2), only=lambda m: m.id in wanted)
+    assert fates(local) == fates(serial)
+    assert {r.status for r in serial.results} >= {"killed", "equivalent", "survived"}

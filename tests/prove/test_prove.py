@@ -255,3 +255,20 @@ def test_gate_refuses_a_certificate_that_does_not_prove_everything(
     Certificate.from_report(prove(broken)).write(path)
     with pytest.raises(CertificateError, match="does not prove every property"):
         Gate.from_spec(broken, path)
+
+
+def test_verdicts_do_not_depend_on_the_float_model_search(spec_doc: dict[str, Any]) -> None:
+    """``float_models=False`` (mutation analysis) keeps the solver's model: same verdicts."""
+    from medvla_safety.mutate import mutants
+
+    mutant = next(m for m in mutants(spec_doc) if m.id == "drop-clause:INSERT.requires[3]")
+    spec = load_spec(mutant.doc)
+    options = SolverOptions(bmc_depth=16)
+    exact = prove(spec, options)
+    plain = prove(spec, options, float_models=False)
+    assert [(r.id, r.verdict) for r in plain.results] == [(r.id, r.verdict) for r in exact.results]
+    refuted = [r for r in plain.results if r.verdict is Verdict.REFUTED]
+    assert "insert-only-when-truly-aligned" in {r.id for r in refuted}
+    # a refutation still comes with its counterexample, only not snapped to floats
+    insert = next(r for r in refuted if r.id == "insert-only-when-truly-aligned")
+    assert insert.trace is not None and insert.trace.from_init
