@@ -83,6 +83,19 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def git_export(ref: str, paths: list[str], into: Path) -> Path:
+    """The files under ``paths`` as git ``ref`` has them, written into ``into``."""
+    archive = subprocess.run(
+        ["git", "archive", "--format=tar", ref, *paths],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    ).stdout
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(into, filter="data")
+    return into
+
+
 def prepare(work: Path, mutate: list[str], tests: list[str], ref: str | None) -> None:
     """A scratch copy (of the working tree, or of git ``ref``) set up for mutmut."""
     work.mkdir(parents=True, exist_ok=True)
@@ -92,14 +105,7 @@ def prepare(work: Path, mutate: list[str], tests: list[str], ref: str | None) ->
             shutil.copytree(ROOT / folder, work / folder, dirs_exist_ok=True, ignore=ignore)
         pyproject = (ROOT / "pyproject.toml").read_text("utf-8")
     else:
-        archive = subprocess.run(
-            ["git", "archive", "--format=tar", ref, *COPIED, "pyproject.toml"],
-            cwd=ROOT,
-            check=True,
-            capture_output=True,
-        ).stdout
-        with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
-            tar.extractall(work, filter="data")
+        git_export(ref, [*COPIED, "pyproject.toml"], work)
         pyproject = (work / "pyproject.toml").read_text("utf-8")
     # The parser memoises short outputs in a module-level dict; mutmut forks each mutant from
     # the process that ran the tests, so a warm cache would hide a mutated parser. Clear it

@@ -20,19 +20,17 @@ spent and the load average are printed with each figure. Exits 1 when results di
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import statistics
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parent.parent
+from mutation_kernel import ROOT, git_export  # the benchmarks' own folder is on sys.path
 
 
 def measure(mode: str, jobs: int, out: str) -> None:
@@ -79,19 +77,6 @@ def measure(mode: str, jobs: int, out: str) -> None:
     )
 
 
-def export(ref: str, into: Path) -> Path:
-    """git ``ref``'s package and specs in ``into`` (importable with PYTHONPATH)."""
-    archive = subprocess.run(
-        ["git", "archive", "--format=tar", ref, "medvla_safety", "specs"],
-        cwd=ROOT,
-        check=True,
-        capture_output=True,
-    ).stdout
-    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
-        tar.extractall(into, filter="data")
-    return into
-
-
 def run_in(tree: Path, mode: str, jobs: int, scratch: Path) -> dict[str, Any]:
     """One measurement in a fresh interpreter that imports the package from ``tree``."""
     out = scratch / f"{tree.name}-{mode}-{jobs}.json"
@@ -132,7 +117,7 @@ def main() -> None:
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
         scratch = Path(tmp)
-        old_tree = export(args.before, scratch / "before")
+        old_tree = git_export(args.before, ["medvla_safety", "specs"], scratch / "before")
         walls: dict[tuple[str, int, str], list[float]] = {}
         for rnd in range(1, args.rounds + 1):
             for mode, jobs in modes:

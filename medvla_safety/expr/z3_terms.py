@@ -32,22 +32,21 @@ def _plain(args: Sequence[Any], ctx: Any) -> bool:
 
 def conj(args: Sequence[Any], ctx: Any) -> Any:
     """``z3.And(*args)`` (true when empty) in context ``ctx``."""
-    if not args:
-        return z3.BoolVal(True, ctx)
-    if not _plain(args, ctx):
-        return z3.And(*args)
-    arr = (_Ast * len(args))(*[a.as_ast() for a in args])
-    return _Bool(_core.Z3_mk_and(ctx.ref(), len(args), arr), ctx)
+    return _nary(_core.Z3_mk_and, z3.And, True, args, ctx)
 
 
 def disj(args: Sequence[Any], ctx: Any) -> Any:
     """``z3.Or(*args)`` (false when empty) in context ``ctx``."""
+    return _nary(_core.Z3_mk_or, z3.Or, False, args, ctx)
+
+
+def _nary(mk: Any, api: Any, empty: bool, args: Sequence[Any], ctx: Any) -> Any:
     if not args:
-        return z3.BoolVal(False, ctx)
+        return z3.BoolVal(empty, ctx)
     if not _plain(args, ctx):
-        return z3.Or(*args)
+        return api(*args)
     arr = (_Ast * len(args))(*[a.as_ast() for a in args])
-    return _Bool(_core.Z3_mk_or(ctx.ref(), len(args), arr), ctx)
+    return _Bool(mk(ctx.ref(), len(args), arr), ctx)
 
 
 def implies(a: Any, b: Any) -> Any:
