@@ -83,6 +83,11 @@ class EnumSorts:
 def literal(value: object, t: Type, enums: EnumSorts) -> Any:
     """A Z3 literal of type ``t``."""
     if t.kind is Kind.INT or t.kind is Kind.REAL:
+        # checked before the cache: a float equal to a cached rational must not pass
+        if t.kind is Kind.INT:
+            assert isinstance(value, int)
+        else:
+            assert isinstance(value, int | Fraction) and not isinstance(value, bool)
         key = (t.kind, value)
         made = enums.literals.get(key)
         if made is None:
