@@ -606,7 +606,11 @@ def category_of(original: Any, mutant: Any) -> Category:
     hidden variables (the world's response); the requirement is the properties. Each is
     compared as text with constants and definitions written out.
     """
-    a, b = _parts(original), _parts(mutant)
+    return _category(_parts(original), _parts(mutant))
+
+
+def _category(a: Mapping[str, str], b: Mapping[str, str]) -> Category:
+    """:func:`category_of` from the two specs' :func:`_parts`."""
     for part in ("design", "assumption", "requirement"):
         if a[part] != b[part]:
             return part
@@ -663,12 +667,12 @@ def _change(
 EXISTENTIAL = ("live", "reachable", "recovery")
 """Property kinds that can fail when behaviour is removed (they need some run to exist)."""
 
-_ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]], Any]] = {}
+_ORIGINALS: dict[str, tuple[Any, list[tuple[str, Expr]], Any, dict[str, str]]] = {}
 """Per worker process: the original spec and its lemmas, by its document's hash (loaded once)."""
 
 
-def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any]:
-    """The original spec, its lemmas and an equivalence checker for it (built once)."""
+def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any, dict[str, str]]:
+    """The original spec, its lemmas, an equivalence checker and its parts (built once)."""
     from medvla_safety.prove import SolverOptions
     from medvla_safety.prove.checks import lemma_of
     from medvla_safety.prove.equivalence import EquivalenceChecker
@@ -686,8 +690,19 @@ def _original(job: Mapping[str, Any]) -> tuple[Any, list[tuple[str, Expr]], Any]
         options = SolverOptions(**job["options"])
         options = dataclasses.replace(options, timeout_ms=min(options.timeout_ms, 5000))
         _ORIGINALS.clear()
-        _ORIGINALS[key] = (spec, lemmas, EquivalenceChecker(spec, lemmas, options))
+        checker = EquivalenceChecker(spec, lemmas, options)
+        _ORIGINALS[key] = (spec, lemmas, checker, _parts(spec))
     return _ORIGINALS[key]
+
+
+_WORKER_MODULES = (
+    "medvla_safety.mutate",
+    "medvla_safety.prove",
+    "medvla_safety.prove.checks",
+    "medvla_safety.prove.equivalence",
+    "medvla_safety.spec",
+)
+"""What a worker judging mutants imports: loaded while the parent proves the original."""
 
 
 def _judge(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
@@ -719,9 +734,10 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         mutant = load_spec(doc)
     except SpecError as exc:
         return {**out, "status": "invalid", "detail": str(exc.first), "seconds": 0.0}
-    original, lemmas, checker = _original(job)
+    original, lemmas, checker, parts_o = _original(job)
     options = SolverOptions(**job["options"])
-    category = category_of(original, mutant)
+    parts_m = _parts(mutant)
+    category = _category(parts_o, parts_m)
     out["category"] = category
     if category == "identical":
         proof = {
@@ -740,7 +756,6 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         }
     # a change to a definition the properties read too changes the requirement as well:
     # the same transition system then does not settle the verdicts, so it is proved
-    parts_o, parts_m = _parts(original), _parts(mutant)
     same_requirement = parts_o["requirement"] == parts_m["requirement"]
     if category != "requirement":
         eq = checker.check(mutant)
@@ -780,6 +795,7 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         first_refutation=job.get("killers") == "first",
         until_refuted=job.get("killers") != "first",
         lemmas=seeded,
+        float_models=False,  # the verdicts decide a mutant's fate; its traces are not kept
     )
     refuted = [r for r in report.results if r.verdict.value == "REFUTED"]
     unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]
@@ -869,16 +885,39 @@ def run_mutation(
     import time
 
     from medvla_safety.executor import LocalExecutor
-    from medvla_safety.prove import SolverOptions, prove
-    from medvla_safety.prove.checks import lemma_of
     from medvla_safety.spec import load_spec
-    from medvla_safety.spec.document import spec_document
 
     start = time.perf_counter()
     original = load_spec(spec_doc)
+    executor = executor or LocalExecutor()
+    if isinstance(executor, LocalExecutor):
+        # the workers start (and import the prover) while this process proves the original
+        executor.start(_WORKER_MODULES)
+    try:
+        return _run_mutation(original, executor, options, progress, only, killers, start)
+    finally:
+        if isinstance(executor, LocalExecutor):
+            executor.close()  # workers no map used (this raised first)
+
+
+def _run_mutation(
+    original: Any,
+    executor: Any,
+    options: dict[str, Any] | None,
+    progress: Callable[[int, int], None] | None,
+    only: Callable[[Mutant], bool] | None,
+    killers: Literal["all", "first"],
+    start: float,
+) -> MutationReport:
+    """:func:`run_mutation` once the spec has loaded and the executor is chosen."""
+    import time
+
+    from medvla_safety.prove import SolverOptions, prove
+    from medvla_safety.prove.checks import lemma_of
+    from medvla_safety.spec.document import spec_document
+
     doc = spec_document(original)
     todo = [m for m in mutants(doc) if only is None or only(m)]
-    executor = executor or LocalExecutor()
     # deep enough to reach the end of a run's budget, so budget mutants are decided
     opts = {"bmc_depth": 16, **(options or {})}
     solver_options = SolverOptions(**opts)

@@ -11,6 +11,7 @@ from fractions import Fraction
 from typing import Any
 
 from medvla_safety._z3 import z3
+from medvla_safety.expr import z3_terms
 from medvla_safety.expr.nodes import (
     Abs,
     And,
@@ -56,6 +57,8 @@ class EnumSorts:
     def __init__(self, ctx: Any = None) -> None:
         self.ctx = ctx
         self._sorts: dict[tuple[str, tuple[str, ...]], tuple[Any, dict[str, Any]]] = {}
+        # numerals made once: Z3 shares equal terms anyway, and a rational costs a simplify
+        self.literals: dict[tuple[Kind, object], Any] = {}
 
     def sort(self, t: Type) -> Any:
         """The Z3 sort of enum type ``t``."""
@@ -79,6 +82,21 @@ class EnumSorts:
 
 def literal(value: object, t: Type, enums: EnumSorts) -> Any:
     """A Z3 literal of type ``t``."""
+    if t.kind is Kind.INT or t.kind is Kind.REAL:
+        # checked before the cache: a float equal to a cached rational must not pass
+        if t.kind is Kind.INT:
+            assert isinstance(value, int)
+        else:
+            assert isinstance(value, int | Fraction) and not isinstance(value, bool)
+        key = (t.kind, value)
+        made = enums.literals.get(key)
+        if made is None:
+            made = enums.literals[key] = _literal(value, t, enums)
+        return made
+    return _literal(value, t, enums)
+
+
+def _literal(value: object, t: Type, enums: EnumSorts) -> Any:
     if t.kind is Kind.BOOL:
         return z3.BoolVal(bool(value), enums.ctx)
     if t.kind is Kind.INT:
@@ -97,9 +115,11 @@ def _real(x: Any) -> Any:
 
 
 class _ToZ3:
-    def __init__(self, lookup: VarLookup, enums: EnumSorts) -> None:
+    def __init__(self, lookup: VarLookup, enums: EnumSorts, memo: dict[int, Any] | None) -> None:
         self.lookup = lookup
         self.enums = enums
+        # definition bodies shared by many guards, by identity: (body, term)
+        self.memo = memo
 
     def __call__(self, n: Expr) -> Any:
         if isinstance(n, Lit | Const):
@@ -111,17 +131,22 @@ class _ToZ3:
         if isinstance(n, Var):
             return self.lookup(n.name, n.next)
         if isinstance(n, Def | Enabled):
-            return self(n.body)
+            if self.memo is None:
+                return self(n.body)
+            hit = self.memo.get(id(n.body))
+            if hit is None or hit[0] is not n.body:
+                hit = self.memo[id(n.body)] = (n.body, self(n.body))
+            return hit[1]
         if isinstance(n, Not):
-            return z3.Not(self(n.arg))
+            return z3_terms.negate(self(n.arg))
         if isinstance(n, Neg):
             return -self(n.arg)
         if isinstance(n, And):
-            return z3.And(*[self(a) for a in n.args])
+            return z3_terms.conj([self(a) for a in n.args], self.enums.ctx)
         if isinstance(n, Or):
-            return z3.Or(*[self(a) for a in n.args])
+            return z3_terms.disj([self(a) for a in n.args], self.enums.ctx)
         if isinstance(n, Implies):
-            return z3.Implies(self(n.left), self(n.right))
+            return z3_terms.implies(self(n.left), self(n.right))
         if isinstance(n, Cmp):
             a, b = self(n.left), self(n.right)
             numeric = n.left.type is not None and n.left.type.numeric
@@ -162,7 +187,12 @@ class _ToZ3:
         raise TypeError(f"no Z3 translation for {type(n).__name__}")
 
 
-def to_z3(expr: Expr, lookup: VarLookup | Mapping[str, Any], enums: EnumSorts) -> Any:
+def to_z3(
+    expr: Expr,
+    lookup: VarLookup | Mapping[str, Any],
+    enums: EnumSorts,
+    memo: dict[int, Any] | None = None,
+) -> Any:
     """Translate a typed expression into a Z3 term.
 
     Args:
@@ -170,6 +200,8 @@ def to_z3(expr: Expr, lookup: VarLookup | Mapping[str, Any], enums: EnumSorts) -
         lookup: ``lookup(name, is_next)`` gives the Z3 term of a state variable (a mapping
             from names works for expressions without ``next``).
         enums: The enum sorts of this encoding.
+        memo: Terms of definition bodies already translated over the same ``lookup``
+            (filled in; None: none kept).
     """
     if isinstance(lookup, Mapping):
         table = lookup
@@ -179,4 +211,4 @@ def to_z3(expr: Expr, lookup: VarLookup | Mapping[str, Any], enums: EnumSorts) -
                 raise KeyError(f"next({name}) has no term here")
             return table[name]
 
-    return _ToZ3(lookup, enums)(expr)
+    return _ToZ3(lookup, enums, memo)(expr)

@@ -12,11 +12,12 @@ asserted behind tracking literals, so an unsat core names the parts a proof reli
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from fractions import Fraction
 from typing import Any
 
 from medvla_safety._z3 import z3
+from medvla_safety.expr import z3_terms
 from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
 from medvla_safety.spec.compiled import Function, Spec, Variable
@@ -60,6 +61,11 @@ class Encoding:
         self.tracks: dict[str, Any] = {}
         self._terms: dict[tuple[str, str], dict[str, Any]] = {}
         self._labels: dict[str, Any] = {}
+        # translations already made, by the identity of the expression and the state terms
+        # (each entry keeps its keys alive, so an id is never reused while it is cached)
+        self._translated: dict[tuple[int, int, int], tuple[Any, ...]] = {}
+        self._memos: dict[tuple[int, int], tuple[Any, Any, dict[int, Any]]] = {}
+        self._made: dict[tuple[Any, ...], tuple[tuple[Any, ...], Any]] = {}
 
     # ---- names and terms ------------------------------------------------------------------
     def track(self, name: str) -> Any:
@@ -96,7 +102,20 @@ class Encoding:
         return self._labels[tag]
 
     def term(self, expr: Expr, now: dict[str, Any], nxt: dict[str, Any] | None = None) -> Any:
-        """Translate ``expr`` over state terms ``now`` (and ``nxt`` for ``next(x)``)."""
+        """Translate ``expr`` over state terms ``now`` (and ``nxt`` for ``next(x)``).
+
+        A translation is made once per expression and state-term mappings (by identity; the
+        mappings are not changed after use); Z3 shares equal terms, so the cached term is the
+        one a second translation would give.
+        """
+        key = (id(expr), id(now), id(nxt))
+        hit = self._translated.get(key)
+        if hit is not None and hit[0] is expr and hit[1] is now and hit[2] is nxt:
+            return hit[3]
+        states = (id(now), id(nxt))
+        memo = self._memos.get(states)
+        if memo is None or memo[0] is not now or memo[1] is not nxt:
+            memo = self._memos[states] = (now, nxt, {})
 
         def lookup(name: str, is_next: bool) -> Any:
             if is_next:
@@ -105,18 +124,28 @@ class Encoding:
                 return nxt[name]
             return now[name]
 
-        return to_z3(expr, lookup, self.enums)
+        term = to_z3(expr, lookup, self.enums, memo[2])
+        self._translated[key] = (expr, now, nxt, term)
+        return term
+
+    def _once(self, what: str, args: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        """``make()`` for these arguments, made once (by their identity, kept alive)."""
+        key = (what, *map(id, args))
+        hit = self._made.get(key)
+        if hit is None or any(a is not b for a, b in zip(hit[0], args, strict=True)):
+            hit = self._made[key] = (args, make())
+        return hit[1]
 
     # ---- constraints ----------------------------------------------------------------------
     def conj(self, items: Iterable[Any]) -> Any:
         """The conjunction of ``items`` (true when empty), in this encoding's context."""
         xs = list(items)
-        return z3.And(*xs) if xs else self.true
+        return z3_terms.conj(xs, self.ctx) if xs else self.true
 
     def disj(self, items: Iterable[Any]) -> Any:
         """The disjunction of ``items`` (false when empty), in this encoding's context."""
         xs = list(items)
-        return z3.Or(*xs) if xs else z3.BoolVal(False, self.ctx)
+        return z3_terms.disj(xs, self.ctx) if xs else z3.BoolVal(False, self.ctx)
 
     def boolean(self, name: str) -> Any:
         """A fresh Boolean constant in this encoding's context."""
@@ -128,7 +157,7 @@ class Encoding:
             return self.true
         lo = literal(v.lo if v.type.kind is Kind.INT else Fraction(v.lo), v.type, self.enums)
         hi = literal(v.hi if v.type.kind is Kind.INT else Fraction(v.hi), v.type, self.enums)
-        return z3.And(lo <= x, x <= hi)
+        return z3_terms.conj([lo <= x, x <= hi], self.ctx)
 
     def domain(self, s: dict[str, Any]) -> list[Any]:
         """Domain constraints of every numeric variable in state ``s``."""
@@ -149,6 +178,9 @@ class Encoding:
 
     def state_facts(self, s: dict[str, Any]) -> list[Named]:
         """Domains and assumptions of a decision state (hidden domains tracked by name)."""
+        return list(self._once("facts", (s,), lambda: self._state_facts(s)))
+
+    def _state_facts(self, s: dict[str, Any]) -> list[Named]:
         domains: list[Named] = [
             (self.domain_name(v), self.in_domain(v, s[n]))
             for n, v in self.spec.variables.items()
@@ -170,6 +202,9 @@ class Encoding:
 
     def effects(self, pre: dict[str, Any], act: Any, mid: dict[str, Any]) -> list[Named]:
         """What the chosen action ``act`` does: ``pre`` → ``mid``."""
+        return list(self._once("effects", (pre, act, mid), lambda: self._effects(pre, act, mid)))
+
+    def _effects(self, pre: dict[str, Any], act: Any, mid: dict[str, Any]) -> list[Named]:
         out: list[Named] = []
         for name, v in self.spec.variables.items():
             chain = pre[name]
@@ -187,22 +222,27 @@ class Encoding:
                     continue
                 nondet.append(is_a)
                 if e.kind in ("any", "between"):
-                    domain = z3.Implies(is_a, self.in_domain(v, mid[name]))
+                    domain = z3_terms.implies(is_a, self.in_domain(v, mid[name]))
                     out.append((self.domain_name(v), domain))
                 if e.kind == "between":
                     lo, hi = (self.term(x, pre) for x in e.exprs)
-                    out.append((None, z3.Implies(is_a, z3.And(lo <= mid[name], mid[name] <= hi))))
+                    between = z3_terms.conj([lo <= mid[name], mid[name] <= hi], self.ctx)
+                    out.append((None, z3_terms.implies(is_a, between)))
                 elif e.kind == "one_of":
                     options = [mid[name] == self.term(x, pre) for x in e.exprs]
-                    out.append((None, z3.Implies(is_a, z3.Or(*options))))
+                    out.append((None, z3_terms.implies(is_a, z3_terms.disj(options, self.ctx))))
             if nondet:
-                out.append((None, z3.Implies(z3.Not(z3.Or(*nondet)), mid[name] == chain)))
+                unset = z3_terms.negate(z3_terms.disj(nondet, self.ctx))
+                out.append((None, z3_terms.implies(unset, mid[name] == chain)))
             else:
                 out.append((None, mid[name] == chain))
         return out
 
     def environment(self, mid: dict[str, Any], post: dict[str, Any]) -> list[Named]:
         """What may change between decisions: ``mid`` → ``post``."""
+        return list(self._once("environment", (mid, post), lambda: self._environment(mid, post)))
+
+    def _environment(self, mid: dict[str, Any], post: dict[str, Any]) -> list[Named]:
         out: list[Named] = []
         for name, v in self.spec.variables.items():
             if v.kind == "controlled":
@@ -220,7 +260,7 @@ class Encoding:
         for action in self.spec.actions:
             is_a = act == self.label_of[action.label]
             for name, clause in self.guard_clauses(action, pre):
-                out.append((name, z3.Implies(is_a, clause)))
+                out.append((name, z3_terms.implies(is_a, clause)))
         out.extend(self.effects(pre, act, mid))
         out.extend(self.environment(mid, post))
         out.extend(self.state_facts(post))
@@ -304,8 +344,8 @@ class Encoding:
     def assert_named(self, solver: Any, named: Iterable[Named], guard: Any = None) -> None:
         """Add constraints to ``solver``, behind their tracking literals (and ``guard``)."""
         for name, c in named:
-            body = c if name is None else z3.Implies(self.track(name), c)
-            solver.add(body if guard is None else z3.Implies(guard, body))
+            body = c if name is None else z3_terms.implies(self.track(name), c)
+            z3_terms.add(solver, body if guard is None else z3_terms.implies(guard, body))
 
     # ---- reading models -------------------------------------------------------------------
     def value(self, model: Any, term: Any, v: Variable) -> object:

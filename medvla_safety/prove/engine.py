@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 from medvla_safety._z3 import z3
+from medvla_safety.expr import z3_terms
 from medvla_safety.expr.nodes import Expr
 from medvla_safety.expr.reference import explain
 from medvla_safety.expr.text import show_value, to_text
@@ -50,6 +51,9 @@ class _Path:
         self.acts: list[Any] = []
         self.n = 0
         self.lemmas: list[tuple[str, Expr]] = []
+        # look for a model of floats for each sat answer (traces that replay on the gate)
+        self.float_models = True
+        self._distinct: dict[tuple[int, int], Any] = {}
 
     def tag(self, i: int) -> str:
         return f"{self.prefix}{i}"
@@ -87,8 +91,10 @@ class _Path:
 
     def distinct(self, i: int, j: int) -> Any:
         """States i and j of this path differ in some variable."""
-        a, b = self.state(i), self.state(j)
-        return self.enc.disj(a[n] != b[n] for n in self.enc.spec.variables)
+        if (i, j) not in self._distinct:
+            a, b = self.state(i), self.state(j)
+            self._distinct[i, j] = self.enc.disj(a[n] != b[n] for n in self.enc.spec.variables)
+        return self._distinct[i, j]
 
     def add_lemma(self, name: str, expr: Expr) -> None:
         self.lemmas.append((name, expr))
@@ -105,8 +111,10 @@ class _Path:
                 self.solver.add(c)
             tracks = list(self.enc.tracks.values())
             assumptions = tracks + self.acts[: max(n_states - 1, 0)]
-            res = self.solver.check(*assumptions)
+            res = z3_terms.check(self.solver, assumptions)
             if res == z3.sat:
+                if not self.float_models:
+                    return _Check(res, model=self.solver.model())
                 model, exact_only = self._float_model(n_states, assumptions)
                 return _Check(res, model=model, rational_only=exact_only)
             if res == z3.unsat:
@@ -218,14 +226,22 @@ class _View:
 
 
 class Prover:
-    """Proves every property of one spec. Use :func:`medvla_safety.prove.prove`."""
+    """Proves every property of one spec. Use :func:`medvla_safety.prove.prove`.
 
-    def __init__(self, spec: Spec, options: SolverOptions) -> None:
+    With ``float_models=False`` a sat answer keeps the solver's exact model: verdicts are the
+    same, but a trace's values need not be floats and ``rational_only`` is not determined
+    (mutation analysis reads verdicts only).
+    """
+
+    def __init__(self, spec: Spec, options: SolverOptions, *, float_models: bool = True) -> None:
         self.spec = spec
         self.options = options
         self.enc = Encoding(spec)
         self.base = _Path(self.enc, options, "s", with_init=True)
         self.ind = _Path(self.enc, options, "i", with_init=False)
+        self.base.float_models = self.ind.float_models = float_models
+        # the recovery checks' solver (facts and lemmas) and how many lemmas it holds
+        self.recovery_solver: tuple[Any, int] | None = None
         # (SMT-LIB text or None, core) of the invariant Spacer found for the last property
         self.last_invariant: tuple[str | None, tuple[str, ...]] | None = None
 
@@ -248,7 +264,7 @@ class Prover:
         """
         neg = negated or (lambda p, i: z3.Not(q(p, i)))
         reason = None
-        cti: Trace | None = None
+        cti_model: tuple[Any, int] | None = None
         self.last_invariant = None
         for k in range(self.options.k_max + 1):
             n = k + 1 + span
@@ -270,7 +286,8 @@ class Prover:
                 # the induction step holds but a shallower base case was not settled
                 return Verdict.UNKNOWN, k, None, step.core, reason
             if step.result == z3.sat:
-                cti = self.ind.trace(step.model, n, "counterexample-to-induction")
+                # read only if the verdict ends UNKNOWN (a model outlives the solver's scope)
+                cti_model = (step.model, n)
             else:
                 reason = step.reason or "unknown"
         # Not k-inductive: let Spacer look for an inductive invariant that implies it.
@@ -303,6 +320,9 @@ class Prover:
             f"not k-inductive for k <= {self.options.k_max} and no counterexample within depth "
             f"{searched}; a supporting invariant (lemma) may be needed"
         )
+        cti = None
+        if cti_model is not None:
+            cti = self.ind.trace(*cti_model, "counterexample-to-induction")
         if cti is not None and explain_fail is not None:
             cti = Trace(cti.kind, cti.steps, False, explain_fail(cti), cti.hidden)
         return Verdict.UNKNOWN, None, cti, (), why
