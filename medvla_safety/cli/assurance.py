@@ -42,6 +42,14 @@ def assurance(
         Path | None, typer.Option(help="Also write the figures (SVG) into this folder.")
     ] = None,
     fmt: FormatOpt = "table",
+    list_tests: Annotated[
+        bool,
+        typer.Option(
+            "--list-tests",
+            help="Only print the pytest arguments that run the tests naming a property "
+            "(for pytest --junitxml; what make demo runs), one per line, and exit.",
+        ),
+    ] = False,
 ) -> None:
     """Write the GSN assurance case: the hazards are controlled, argued down to the evidence.
 
@@ -60,6 +68,9 @@ def assurance(
     from medvla_safety.cli.app import load_or_exit
 
     check_format(fmt)
+    if list_tests:
+        _list_tests(spec, tests)
+        return
     if not evidence.is_dir():
         err.print(f"--evidence {evidence} is not a folder", markup=False, highlight=False)
         raise typer.Exit(ExitCode.USAGE)
@@ -111,3 +122,25 @@ def assurance(
         for path in written:
             out.print(f"wrote {path}", markup=False)
     raise typer.Exit(ExitCode.OK if case.supported else ExitCode.FAILED)
+
+
+def _list_tests(spec: str, tests: Path | None) -> None:
+    """Print the pytest arguments of the tests that name a property of ``spec``."""
+    from medvla_safety.cli.app import load_or_exit
+    from medvla_safety.report.traceability import default_tests_dir, find_tests, pytest_selection
+
+    folder = tests if tests is not None else default_tests_dir()
+    if folder is None or not folder.is_dir():
+        err.print(
+            f"no tests folder {'at ' + str(tests) if tests else 'beside the package'} "
+            "(pass --tests DIR)",
+            markup=False,
+            highlight=False,
+        )
+        raise typer.Exit(ExitCode.USAGE)
+    loaded = load_or_exit(spec)
+    selection = pytest_selection(find_tests(folder, [p.id for p in loaded.properties]))
+    if not selection:
+        err.print(f"no test in {folder} names a property of {loaded.id}", markup=False)
+        raise typer.Exit(ExitCode.FAILED)
+    print("\n".join(selection))  # plain lines for the shell, never wrapped

@@ -16,7 +16,14 @@ from medvla_safety.expr.nodes import Enabled, walk
 from medvla_safety.expr.reference import reads
 from medvla_safety.spec.compiled import Property, Spec
 
-__all__ = ["default_tests_dir", "find_tests", "project_path", "related_atoms", "traceability"]
+__all__ = [
+    "default_tests_dir",
+    "find_tests",
+    "project_path",
+    "pytest_selection",
+    "related_atoms",
+    "traceability",
+]
 
 _PROJECT = Path(__file__).resolve().parent.parent.parent
 
@@ -95,6 +102,24 @@ def find_tests(
             if ident not in covered and pat.search(source):
                 found[ident].append(f"{rel} (module level)")
     return found
+
+
+def pytest_selection(found: Mapping[str, Iterable[str]]) -> list[str]:
+    """The pytest arguments that run exactly the tests :func:`find_tests` found.
+
+    A test is its node id (``tests/x/test_y.py::TestC::test_z``, every parameter); a mention
+    at module level is the whole file (the assurance case counts every test in it). A node
+    id inside a file that runs whole is left out, so nothing runs twice.
+
+    Example:
+        >>> pytest_selection({"p": ["tests/a.py::test_x", "tests/b.py (module level)"],
+        ...                   "q": ["tests/b.py::test_y", "tests/a.py::test_x"]})
+        ['tests/a.py::test_x', 'tests/b.py']
+    """
+    tests = {t for names in found.values() for t in names}
+    whole = {t.removesuffix(" (module level)") for t in tests if t.endswith(" (module level)")}
+    nodes = {t for t in tests if not t.endswith(" (module level)")}
+    return sorted(whole | {t for t in nodes if t.split("::", 1)[0] not in whole})
 
 
 def _test_functions(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -9,10 +11,34 @@ import pytest
 import yaml
 
 from medvla_safety.assurance import build_case
-from medvla_safety.assurance.gsn2x import check_gsn2x, dump_gsn2x, to_gsn2x
+from medvla_safety.assurance.gsn2x import (
+    RENDER_OPTIONS,
+    check_gsn2x,
+    check_gsn2x_text,
+    dump_gsn2x,
+    to_gsn2x,
+)
 from medvla_safety.spec import Spec
 
 PROP = "insert-only-when-truly-aligned"
+
+GSN2X = shutil.which("gsn2x")
+needs_gsn2x = pytest.mark.skipif(
+    GSN2X is None,
+    reason="the real gsn2x is not on PATH (cargo install gsn2x --version 4.3.2 --locked); "
+    "check_gsn2x re-implements its checks",
+)
+
+
+def run_gsn2x(path: Path) -> subprocess.CompletedProcess[str]:
+    """``gsn2x -c -l status -l evidence FILE``: its checks only, no figure written."""
+    assert GSN2X is not None
+    version = subprocess.run([GSN2X, "--version"], capture_output=True, text=True, timeout=30)
+    if "4.3.2" not in version.stdout:
+        pytest.skip(f"gsn2x on PATH is {version.stdout.strip()!r}, not 4.3.2")
+    return subprocess.run(
+        [GSN2X, "-c", *RENDER_OPTIONS, str(path)], capture_output=True, text=True, timeout=60
+    )
 
 
 def nodes(doc: dict[str, Any]) -> dict[str, Any]:
@@ -98,7 +124,13 @@ def good() -> dict[str, Any]:
         (lambda d: d["S1"].update(supportedBy=["G2", "G2", "G3"]), "V05"),
         (lambda d: d["G2"].update(supportedBy=["G2"]), "V06"),
         (lambda d: d.update(G9={"text": "another top", "undeveloped": True}), "C01"),
-        (lambda d: d["G2"].update(supportedBy="Sn1"), "C11"),
+        (lambda d: d["G2"].update(supportedBy="Sn1,Sn2"), "C11"),
+        (lambda d: d["G2"].update(supportedBy=[1]), "Failed to parse"),
+        (lambda d: d["G3"].update(undeveloped="yes"), "Failed to parse"),
+        (lambda d: d["G3"].update(classes="red"), "Failed to parse"),
+        (lambda d: d["G3"].update(rankIncrement=-1), "Failed to parse"),
+        (lambda d: d.update(G4="just text"), "Failed to parse"),
+        (lambda d: d.update(module={"brief": "no name"}), "module information"),
         (lambda d: d["G2"].update(name="x"), "module information"),
         (lambda d: d["G2"].update(text=""), "no text"),
     ],
@@ -109,6 +141,50 @@ def test_the_checker_finds_what_gsn2x_would_refuse(change: Any, code: str) -> No
     change(doc)
     problems = check_gsn2x(doc)
     assert any(code in p for p in problems), problems
+
+
+def test_one_id_is_read_as_a_list_of_one_as_gsn2x_does() -> None:
+    doc = good()
+    doc["G2"]["supportedBy"] = "Sn1"
+    assert check_gsn2x(doc) == []
+
+
+def text_of(doc: dict[str, Any]) -> str:
+    return yaml.safe_dump(doc, sort_keys=False)
+
+
+@pytest.mark.parametrize(
+    ("text", "found"),
+    [
+        ("G1:\n  text: a\n  undeveloped: true\nG1:\n  text: b\n", "duplicate key"),
+        (
+            "G1:\n  text: a\n  supportedBy: [G2]\nG2:\n   text: b\n   undeveloped: true\n",
+            "uniform indentation",
+        ),
+        ("- G1\n", "not a mapping"),
+        ("G1: {text: [unclosed\n", "Failed to parse YAML"),
+    ],
+)
+def test_the_text_is_read_as_gsn2x_reads_it(text: str, found: str) -> None:
+    """gsn2x's reader (serde-saphyr) refuses duplicate keys and non-uniform indentation."""
+    assert any(found in p for p in check_gsn2x_text(text, layers=())), check_gsn2x_text(text)
+
+
+def test_the_layers_it_is_rendered_with_are_used_and_not_reserved() -> None:
+    doc = good()
+    assert check_gsn2x_text(text_of(doc), layers=()) == []
+    unused = check_gsn2x_text(text_of(doc))
+    assert any("Layer status is not used" in p for p in unused)
+    doc["G2"]["status"] = doc["G2"]["evidence"] = "ok"
+    assert check_gsn2x_text(text_of(doc)) == []
+    assert any("reserved" in p for p in check_gsn2x_text(text_of(doc), layers=("classes",)))
+    assert RENDER_OPTIONS == ("-l", "status", "-l", "evidence")
+
+
+def test_the_written_text_has_no_anchors(spec: Spec, evidence: Path, tests_dir: Path) -> None:
+    text = dump_gsn2x(build_case(spec, evidence, tests_dir=tests_dir))
+    assert check_gsn2x_text(text) == []
+    assert "&id" not in text and "*id" not in text
 
 
 def test_an_unreachable_element_is_found() -> None:
@@ -135,3 +211,44 @@ def test_a_document_gsn2x_would_refuse_is_never_written() -> None:
     )
     with pytest.raises(AssuranceError, match="G1: no text"):
         dump_gsn2x(case)
+
+
+@needs_gsn2x
+@pytest.mark.parametrize("spoil", [None, "junit.xml"])
+def test_the_real_gsn2x_accepts_the_case(
+    spec: Spec, evidence: Path, tests_dir: Path, tmp_path: Path, spoil: str | None
+) -> None:
+    if spoil:
+        (evidence / spoil).unlink()
+    path = tmp_path / "assurance.gsn.yaml"
+    path.write_text(dump_gsn2x(build_case(spec, evidence, tests_dir=tests_dir)), "utf-8")
+    done = run_gsn2x(path)
+    assert done.returncode == 0, done.stderr
+    assert "Error" not in done.stderr and "Warning" not in done.stderr, done.stderr
+
+
+@needs_gsn2x
+@pytest.mark.parametrize(
+    ("change", "code"),
+    [
+        (lambda d: d["G2"].update(supportedBy=["G1"]), "C04"),
+        (lambda d: d["G2"].update(supportedBy=["Sn9"]), "C03"),
+        (lambda d: d.update(X1={"text": "x"}), "V01"),
+        (lambda d: d["G3"].pop("undeveloped"), "V02"),
+        (lambda d: d["G3"].update(supportedBy=["Sn1"]), "V03"),
+        (lambda d: d["G2"].update(supportedBy=["C1"]), "V04"),
+        (lambda d: d["S1"].update(supportedBy=["G2", "G2", "G3"]), "V05"),
+        (lambda d: d["G2"].update(supportedBy=["G2"]), "V06"),
+        (lambda d: d.update(G9={"text": "another top", "undeveloped": True}), "C01"),
+    ],
+)
+def test_the_real_gsn2x_reports_what_the_checker_reports(
+    tmp_path: Path, change: Any, code: str
+) -> None:
+    """The re-implemented checks and gsn2x 4.3.2 agree on each planted error."""
+    doc = good()
+    change(doc)
+    assert any(code in p for p in check_gsn2x(doc))
+    path = tmp_path / "planted.gsn.yaml"
+    path.write_text(text_of(doc), "utf-8")
+    assert f"({code})" in run_gsn2x(path).stderr
