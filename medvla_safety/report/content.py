@@ -78,7 +78,10 @@ def resolve_spec(spec: str | Spec | None, inputs: ReportInputs) -> tuple[Spec | 
 
     if spec is not None:
         loaded = load_spec(spec)
-        return loaded, f"given: {spec}" if isinstance(spec, str) else "given"
+        if not isinstance(spec, str):
+            return loaded, "given"
+        # a file is named relative to the project, never by a path of the machine
+        return loaded, f"given: {project_path(spec) if Path(spec).exists() else spec}"
     for part, recorded in _recorded_specs(inputs):
         if not recorded["id"]:
             continue

@@ -6,6 +6,7 @@ from typing import Any
 
 from medvla_safety.expr.nodes import Def
 from medvla_safety.expr.text import format_value, to_text
+from medvla_safety.report.traceability import project_path
 from medvla_safety.spec.compiled import Function, Spec
 from medvla_safety.spec.model import ConstantModel, DefinitionModel
 from medvla_safety.spec.report import CATEGORY_SYMBOLS
@@ -130,7 +131,7 @@ def spec_view(spec: Spec) -> dict[str, Any]:
         "sha256": spec.sha256,
         "title": spec.title or "",
         "description": (spec.description or "").strip(),
-        "file": spec.file or "",
+        "file": project_path(spec.file) if spec.file else "",  # never a path of the machine
         "hazards": [{"id": k, "text": v} for k, v in spec.hazards.items()],
         "functions": [_action(a) for a in spec.functions.values()],
         "symbols": {n: CATEGORY_SYMBOLS.get(a.category, "") for n, a in spec.functions.items()},

@@ -83,3 +83,23 @@ def test_the_traceability_section_prints_no_absolute_path(evidence: Path, tests_
     assert not Path(content["identification"]["inputs_dir"]).is_absolute()
     default = report_content(evidence)["traceability"]["tests_dir"]
     assert default == "tests"
+
+
+def test_the_html_report_prints_no_absolute_path_of_the_machine(
+    evidence: Path, tests_dir: Path, tmp_path: Path
+) -> None:
+    """Issue 12: where the matrix searched for tests (in the checkout or in a folder outside
+    it) and where the evidence lay are printed relative to the project, never absolute."""
+    from tests.conftest import ROOT
+
+    for where in (tests_dir, None):  # a folder outside the project, then the checkout's tests/
+        files = build_report(evidence, tmp_path / "out", formats=["html"], tests_dir=where)
+        assert files.html is not None
+        html = files.html.read_text(encoding="utf-8")
+        section = html[html.index('id="traceability"') :]
+        assert "tests" in section
+        for machine in (str(ROOT), str(tmp_path), str(evidence), str(Path.home())):
+            assert machine not in html, machine
+    given = report_content(evidence, spec=str(ROOT / "specs" / "electrode_implantation.yaml"))
+    assert given["identification"]["spec_source"] == "given: specs/electrode_implantation.yaml"
+    assert given["spec"]["file"] == "specs/electrode_implantation.yaml"
