@@ -15,9 +15,17 @@ $(STAMP): pyproject.toml constraints.txt
 
 setup: $(STAMP)
 
-## The main job on built-in defaults.
+## The main job on built-in defaults. First the tests that name a property of the spec (the
+## traceability matrix lists them: assurance --list-tests) run into $(OUT)/junit.xml, the
+## assurance case's test evidence; a failing one shows red in the case, it does not stop the demo.
+DEMO_SPEC ?= electrode-implantation-v1
 demo: setup
-	MUJOCO_GL=egl $(BIN)/medvla-safety demo --out $(OUT)
+	mkdir -p $(OUT) && rm -f $(OUT)/junit.xml
+	tests="$$($(BIN)/medvla-safety assurance $(DEMO_SPEC) --list-tests)" && test -n "$$tests" \
+	  && MUJOCO_GL=egl $(BIN)/python -m pytest -q -p no:randomly -p no:cacheprovider -n 0 \
+	    --junitxml=$(OUT)/junit.xml $$tests \
+	  || echo "demo: a test that names a property failed or did not run; the case shows it red"
+	MUJOCO_GL=egl $(BIN)/medvla-safety demo --spec $(DEMO_SPEC) --out $(OUT)
 
 lint: setup
 	$(BIN)/ruff check .

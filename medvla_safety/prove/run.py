@@ -111,11 +111,12 @@ def prove(
         return first_refutation and any_refuted()
 
     deferred = []
+    kinds = {p.id: p.kind for p in props}
+    shallow_k = min(options.k_max, 1)
     if two_pass:
         # a shallow pass first (no Spacer, no search beyond k_max): PROVED and REFUTED
         # there are final, so a mutant with a shallow counterexample is killed without the
         # deep searches a property before it may need; the undecided rest follow in full
-        shallow_k = min(options.k_max, 1)
         pv.options = replace(
             options, spacer=False, k_max=shallow_k, bmc_depth=min(options.bmc_depth, shallow_k)
         )
@@ -123,8 +124,12 @@ def prove(
         if refuted():
             break
         if until_refuted and any_refuted():
-            # killed already: the rest only looks for more shallow killers, cheaply
-            pv.options = replace(options, spacer=False, k_max=0, bmc_depth=1)
+            # killed already: the rest only looks for more shallow killers, cheaply (k = 0,
+            # depth 1). A reachable or live check keeps the shallow pass's k: refuting it is
+            # an induction (the goal's, or a guard's, negation is invariant), which k = 0 never
+            # proves, so it would never be counted as a killer (issue 12: goal-reachable)
+            k = shallow_k if kinds.get(key) in ("reachable", "live") else 0
+            pv.options = replace(options, spacer=False, k_max=k, bmc_depth=1)
         r = run(label, check)
         if two_pass and r.verdict.value == "UNKNOWN":
             deferred.append((bucket, key, label, check))

@@ -133,6 +133,20 @@ def test_an_unreachable_goal_is_refuted(mutate: Any) -> None:
     assert "unreachable" in r.message
 
 
+def test_mutation_analysis_counts_goal_reachable_among_the_killers(mutate: Any) -> None:
+    """Issue 12: INSERT no longer placing the electrode makes the goal unreachable. The
+    complete mode of mutation analysis (``until_refuted``) must list goal-reachable among
+    the killers, though phase-tracks-insertion refutes the mutant first (a reachable check
+    after the first refutation keeps the shallow k = 1: refuting it is an induction)."""
+    broken = mutate(lambda d: d["functions"]["INSERT"]["effect"].pop("inserted"))
+    report = prove(broken, SolverOptions(bmc_depth=16), until_refuted=True)
+    killers = [r.id for r in report.results if r.verdict is Verdict.REFUTED]
+    assert killers[0] == "phase-tracks-insertion" and "goal-reachable" in killers
+    assert "unreachable" in refuted(report, "goal-reachable").message
+    first = prove(broken, SolverOptions(bmc_depth=16), first_refutation=True)
+    assert [r.id for r in first.results if r.verdict is Verdict.REFUTED] == [killers[0]]
+
+
 def test_a_function_that_does_not_count_rounds_breaks_termination(mutate: Any) -> None:
     broken = mutate(lambda d: d["functions"]["ADJUST_FOCUS"]["effect"].pop("rounds_used"))
     r = refuted(prove(broken), "bounded-termination")
