@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from medvla_safety.assurance.gsn2x import check_gsn2x
 from medvla_safety.cli import app
+from medvla_safety.spec import Spec
 from tests.assurance import conftest
 
 # the complete evidence folder of tests/assurance (fixtures shared, not copied)
@@ -75,3 +76,32 @@ def test_bad_input_is_refused_with_a_reason(tmp_path: Path) -> None:
     )  # fmt: skip
     assert result.exit_code != 0 and result.exception is not None
     assert "not a junit report" in str(result.exception)
+
+
+def test_list_tests_prints_the_pytest_arguments_of_the_tests_naming_a_property(
+    tests_dir: Path, tmp_path: Path, spec: Spec
+) -> None:
+    """What make demo hands to pytest: one argument a line, each test once, nothing else."""
+    code, text = run("electrode-implantation-v1", "--list-tests", "--tests", str(tests_dir))
+    assert code == 0, text
+    lines = text.splitlines()
+    assert lines == [
+        f"tests/test_props.py::test_{i}" for i in sorted(range(len(spec.properties)), key=str)
+    ]
+    (tests_dir / "test_more.py").write_text(
+        f"X = {spec.properties[0].id!r}\n\n\ndef test_a() -> None:\n    pass\n"
+    )
+    code, text = run("electrode-implantation-v1", "--list-tests", "--tests", str(tests_dir))
+    assert "tests/test_more.py" in text.splitlines()  # a module-level mention runs the file
+    (tests_dir / "test_more.py").unlink()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    code, text = run("electrode-implantation-v1", "--list-tests", "--tests", str(empty))
+    assert code == 1 and "no test" in text
+    code, text = run("electrode-implantation-v1", "--list-tests", "--tests", str(tmp_path / "no"))
+    assert code == 64 and "no tests folder" in text
+    # the checkout's own tests: every line is a pytest argument that exists
+    code, text = run("electrode-implantation-v1", "--list-tests")
+    assert code == 0
+    for arg in text.splitlines():
+        assert Path(arg.split("::", 1)[0]).is_file(), arg
