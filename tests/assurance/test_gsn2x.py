@@ -111,19 +111,25 @@ def good() -> dict[str, Any]:
     }
 
 
+# planted errors gsn2x 4.3.2 itself reports, with its code
+PLANTED: list[tuple[Any, str]] = [
+    (lambda d: d["G2"].update(supportedBy=["G1"]), "C04"),
+    (lambda d: d["G2"].update(supportedBy=["Sn9"]), "C03"),
+    (lambda d: d.update(X1={"text": "x"}), "V01"),
+    (lambda d: d["G3"].pop("undeveloped"), "V02"),
+    (lambda d: d["G3"].update(supportedBy=["Sn1"]), "V03"),
+    (lambda d: d["G2"].update(supportedBy=["C1"]), "V04"),
+    (lambda d: d["Sn1"].update(inContextOf=["C1"]), "V04"),
+    (lambda d: d["S1"].update(supportedBy=["G2", "G2", "G3"]), "V05"),
+    (lambda d: d["G2"].update(supportedBy=["G2"]), "V06"),
+    (lambda d: d.update(G9={"text": "another top", "undeveloped": True}), "C01"),
+]
+
+
 @pytest.mark.parametrize(
     ("change", "code"),
     [
-        (lambda d: d["G2"].update(supportedBy=["G1"]), "C04"),
-        (lambda d: d["G2"].update(supportedBy=["Sn9"]), "C03"),
-        (lambda d: d.update(X1={"text": "x"}), "V01"),
-        (lambda d: d["G3"].pop("undeveloped"), "V02"),
-        (lambda d: d["G3"].update(supportedBy=["Sn1"]), "V03"),
-        (lambda d: d["G2"].update(supportedBy=["C1"]), "V04"),
-        (lambda d: d["Sn1"].update(inContextOf=["C1"]), "V04"),
-        (lambda d: d["S1"].update(supportedBy=["G2", "G2", "G3"]), "V05"),
-        (lambda d: d["G2"].update(supportedBy=["G2"]), "V06"),
-        (lambda d: d.update(G9={"text": "another top", "undeveloped": True}), "C01"),
+        *PLANTED,
         (lambda d: d["G2"].update(supportedBy="Sn1,Sn2"), "C11"),
         (lambda d: d["G2"].update(supportedBy=[1]), "Failed to parse"),
         (lambda d: d["G3"].update(undeveloped="yes"), "Failed to parse"),
@@ -228,20 +234,7 @@ def test_the_real_gsn2x_accepts_the_case(
 
 
 @needs_gsn2x
-@pytest.mark.parametrize(
-    ("change", "code"),
-    [
-        (lambda d: d["G2"].update(supportedBy=["G1"]), "C04"),
-        (lambda d: d["G2"].update(supportedBy=["Sn9"]), "C03"),
-        (lambda d: d.update(X1={"text": "x"}), "V01"),
-        (lambda d: d["G3"].pop("undeveloped"), "V02"),
-        (lambda d: d["G3"].update(supportedBy=["Sn1"]), "V03"),
-        (lambda d: d["G2"].update(supportedBy=["C1"]), "V04"),
-        (lambda d: d["S1"].update(supportedBy=["G2", "G2", "G3"]), "V05"),
-        (lambda d: d["G2"].update(supportedBy=["G2"]), "V06"),
-        (lambda d: d.update(G9={"text": "another top", "undeveloped": True}), "C01"),
-    ],
-)
+@pytest.mark.parametrize(("change", "code"), PLANTED)
 def test_the_real_gsn2x_reports_what_the_checker_reports(
     tmp_path: Path, change: Any, code: str
 ) -> None:
