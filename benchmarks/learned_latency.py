@@ -9,8 +9,15 @@ tensors), decoding (prefill and steps), and the gate's check of the reply; it pr
 mean / p50 / p95 per path, the ratio, the forwards per decision, and whether the replies are
 identical (they must be: the speculative path is greedy decoding's output).
 
+``--constraint state`` (or ``syntax``) runs both paths under the grammar: the old one is
+``generate`` with the xgrammar mask at every step (:class:`policy.constrained.
+GrammarLogitsProcessor`), the new one speculative decoding that checks each draft against
+the grammar's greedy choice (:class:`policy.constrained.GreedyGrammarChooser`); it also
+prints how often the new path had to build the mask.
+
 Usage:
     python benchmarks/learned_latency.py --model DIR --data DIR [--rows 100] [--threads 1]
+        [--constraint off|syntax|state]
 """
 
 from __future__ import annotations
@@ -40,6 +47,9 @@ def main() -> int:
     ap.add_argument("--split", default="test")
     ap.add_argument("--rows", type=int, default=100, help="rows of the split to ask")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    ap.add_argument(
+        "--constraint", default="off", choices=("off", "syntax", "state"), help="both paths"
+    )
     args = ap.parse_args()
 
     import datasets
@@ -58,10 +68,10 @@ def main() -> int:
     with quiet_gate_log():
         gate = Gate.from_spec(spec, allow_unverified=True)
     old = HFVisionLanguageProposer(
-        model_path=args.model, constraint="off", device="cpu", speculative="off"
+        model_path=args.model, constraint=args.constraint, device="cpu", speculative="off"
     )
     new = HFVisionLanguageProposer(
-        model=old.model, processor=old.processor, constraint="off", device="cpu",
+        model=old.model, processor=old.processor, constraint=args.constraint, device="cpu",
         prompt_version=old.prompt_version, observation=old.observation_mode,
     )  # fmt: skip
     assert new.speculative, "this model type has no speculative path"
@@ -71,6 +81,7 @@ def main() -> int:
     }
     forwards: dict[str, list[int]] = {k: [] for k in paths}
     tokens: list[int] = []
+    masked: list[int] = []
     same = 0
     obs = [observation_for(r, spec) for r in rows]
     for p in paths.values():  # warm-up (kernels, the drafter's seed)
@@ -103,17 +114,25 @@ def main() -> int:
             forwards[name].append(int(reply.meta.get("forwards", reply.meta["new_tokens"])))  # type: ignore[call-overload]
             raws.append(reply.raw)
         tokens.append(int(reply.meta["new_tokens"]))  # type: ignore[call-overload]
+        masked.append(int(reply.meta.get("grammar_masked_steps", 0)))  # type: ignore[call-overload]
         same += raws[0] == raws[1]
     wall = time.perf_counter() - t_start
     load1 = os.getloadavg()
 
     n = len(obs)
     print(
-        f"{args.model} on the CPU ({args.threads} thread(s)), {n} rows of {args.split}, "
-        f"interleaved; load average {load0[0]:.1f} -> {load1[0]:.1f} (1 min), wall {wall:.0f} s"
+        f"{args.model} on the CPU ({args.threads} thread(s)), constraint={args.constraint}, "
+        f"{n} rows of {args.split}, interleaved; load average {load0[0]:.1f} -> "
+        f"{load1[0]:.1f} (1 min), wall {wall:.0f} s"
     )
     mean_tokens = statistics.mean(tokens)
     print(f"new tokens per decision: mean {mean_tokens:.1f}; identical replies: {same}/{n}")
+    if args.constraint != "off":
+        print(
+            f"new path: the mask built at {sum(masked)} of {sum(tokens)} positions "
+            f"({sum(masked) / max(1, sum(tokens)):.1%}); elsewhere the model's own argmax was "
+            "in the grammar"
+        )
     print(f"{'ms per decision':<20}{'stage':<11}{'mean':>7} {'p50':>7} {'p95':>7}")
     for name in paths:
         for stage, xs in times[name].items():

@@ -37,7 +37,13 @@ try:
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise MissingDependencyError("constrained decoding", "vlm", exc.name or "xgrammar") from exc
 
-__all__ = ["CacheInfo", "GrammarCache", "GrammarLogitsProcessor"]
+__all__ = [
+    "CacheInfo",
+    "GrammarCache",
+    "GrammarLogitsProcessor",
+    "GrammarRefusal",
+    "GreedyGrammarChooser",
+]
 
 
 @dataclass(frozen=True)
@@ -204,3 +210,73 @@ class GrammarLogitsProcessor(LogitsProcessor):  # type: ignore[misc, unused-igno
             scores, bitmask, vocab_size=self._vocab_size, backend=_mask_backend(scores.device)
         )
         return scores
+
+
+class GrammarRefusal(RuntimeError):
+    """The grammar admits no token the decoder could emit (decoding stops: fail closed)."""
+
+
+class GreedyGrammarChooser:
+    """Greedy decoding's choice under a grammar, one position at a time (batch size 1).
+
+    :meth:`choose` returns what greedy ``generate`` with :class:`GrammarLogitsProcessor`
+    picks from the same logits — the argmax over the tokens the grammar allows — and
+    advances the matcher by it. It builds the mask only where it changes the choice: the
+    unmasked argmax ``t`` is the first index holding the largest logit, so when the grammar
+    accepts ``t`` every allowed token before it is strictly smaller and every one after it is
+    no larger, and ``t`` is also the masked argmax (ties break alike). Only when the matcher
+    refuses ``t`` is the bitmask filled and applied and the argmax taken again. Either way
+    nothing is emitted that the matcher has not accepted, so every token the grammar (and,
+    in ``state`` mode, F(s_t)) forbids stays unreachable.
+
+    Used by :func:`policy.speculative.greedy_speculative` to verify drafts under the
+    grammar; one instance per decision.
+
+    Args:
+        compiled: The compiled grammar (from :meth:`GrammarCache.get`).
+
+    Attributes:
+        steps: Positions chosen.
+        masked: Positions where the unmasked argmax was refused and the mask applied.
+    """
+
+    def __init__(self, compiled: xgr.CompiledGrammar) -> None:
+        self._matcher = xgr.GrammarMatcher(compiled)
+        self._vocab_size = int(compiled.tokenizer_info.vocab_size)
+        self._bitmask = xgr.allocate_token_bitmask(1, self._vocab_size)
+        info = compiled.tokenizer_info
+        # tokens the matcher refuses outright (and logs a warning for): ask the mask instead
+        self._never = frozenset(info.special_token_ids) - frozenset(info.stop_token_ids)
+        self.steps = 0
+        self.masked = 0
+
+    @property
+    def terminated(self) -> bool:
+        """Whether the grammar has accepted a complete output and its stop token."""
+        return bool(self._matcher.is_terminated())
+
+    def choose(self, logits: torch.Tensor) -> int:
+        """The greedy token for one position's ``logits`` (1-D) under the grammar; accepted.
+
+        Raises:
+            GrammarRefusal: When the grammar has ended or accepts no token of ``logits``.
+        """
+        if self._matcher.is_terminated():
+            raise GrammarRefusal(f"the grammar has already ended (step {self.steps})")
+        self.steps += 1
+        top = int(logits.argmax())
+        if top < self._vocab_size and top not in self._never and self._matcher.accept_token(top):
+            return top
+        self.masked += 1
+        self._matcher.fill_next_token_bitmask(self._bitmask)
+        scores = logits.detach().reshape(1, -1).to(torch.float32, copy=True)
+        xgr.apply_token_bitmask_inplace(
+            scores,
+            self._bitmask.to(scores.device, non_blocking=True),
+            vocab_size=self._vocab_size,
+            backend=_mask_backend(scores.device),
+        )
+        top = int(scores.argmax())
+        if not self._matcher.accept_token(top):
+            raise GrammarRefusal(f"the grammar refused every token at step {self.steps}")
+        return top

@@ -111,10 +111,13 @@ class HFVisionLanguageProposer:
             Default: the manifest's, else ``full``.
         speculative: ``auto`` (default), ``ngram`` or ``off``. ``ngram`` decodes greedily with
             n-gram drafts that the model verifies (:mod:`policy.speculative`): the same tokens
-            as ``generate``, in a fraction of the forwards. It needs greedy unconstrained
-            decoding (``constraint=off``, no sampling, no ``min_new_tokens``, no repetition
-            penalty) and a model type in :data:`policy.speculative.SPECULATIVE_MODEL_TYPES`;
-            ``auto`` uses it wherever those hold in float32 (the CPU default), ``off`` never.
+            as ``generate``, in a fraction of the forwards. It needs greedy decoding (no
+            sampling, no ``min_new_tokens``, no repetition penalty) and a model type in
+            :data:`policy.speculative.SPECULATIVE_MODEL_TYPES`; under ``constraint=syntax`` or
+            ``state`` every draft is checked against the grammar's greedy choice
+            (:class:`policy.constrained.GreedyGrammarChooser`), so the tokens are constrained
+            ``generate``'s and nothing the grammar forbids is emitted. ``auto`` uses it
+            wherever those hold in float32 (the CPU default), ``off`` never.
         draft_tokens: Guesses per forward with ``speculative``.
 
     Raises:
@@ -272,7 +275,6 @@ class HFVisionLanguageProposer:
             blockers = [
                 why
                 for why, bad in (
-                    ("constraint must be off", self.constraint is not ConstraintMode.OFF),
                     ("decoding must be greedy", do_sample),
                     ("min_new_tokens must be 0", min_new_tokens > 0),
                     ("repetition_penalty must be 1", repetition_penalty != 1.0),
@@ -319,7 +321,7 @@ class HFVisionLanguageProposer:
             ids = tok(text, add_special_tokens=False)["input_ids"]
             self._drafter.learn([*ids, self._stop_ids[0]])
 
-    def _decode_speculative(self, inputs: Any, max_new: int) -> Any:
+    def _decode_speculative(self, inputs: Any, max_new: int, chooser: Any = None) -> Any:
         from policy.speculative import greedy_speculative
 
         d = self.decoding
@@ -331,6 +333,7 @@ class HFVisionLanguageProposer:
             stop_ids=self._stop_ids,
             drafter=self._drafter,
             deadline=deadline,
+            chooser=chooser,
         )
         if len(self._drafter) < _DRAFT_MAX_KEYS:
             self._drafter.learn(result.tokens)  # its own replies predict its next ones best
@@ -422,7 +425,12 @@ class HFVisionLanguageProposer:
         processor = None
         try:
             kwargs: dict[str, Any] = {"generation_config": self._generation_config(max_new)}
-            if functions is not None:
+            chooser = None
+            if functions is not None and self._drafter is not None:
+                from policy.constrained import GreedyGrammarChooser
+
+                chooser = GreedyGrammarChooser(self._cache.get(functions))
+            elif functions is not None:
                 from transformers import LogitsProcessorList
 
                 from policy.constrained import GrammarLogitsProcessor
@@ -436,7 +444,7 @@ class HFVisionLanguageProposer:
             if self._drafter is not None:
                 self._seed_drafter(observation)
                 t1 = time.perf_counter()
-                decoded = self._decode_speculative(inputs, max_new)
+                decoded = self._decode_speculative(inputs, max_new, chooser)
                 new = decoded.tokens
                 meta.update(
                     decoder="speculative",
@@ -444,6 +452,8 @@ class HFVisionLanguageProposer:
                     draft_accepted=decoded.accepted,
                     draft_offered=decoded.drafted,
                 )
+                if chooser is not None:
+                    meta["grammar_masked_steps"] = chooser.masked
             else:
                 with torch.inference_mode(), torch.random.fork_rng(devices=devices):
                     torch.manual_seed(_seed_for(self.decoding.seed, observation.observation_id))
@@ -453,6 +463,11 @@ class HFVisionLanguageProposer:
             gen_s = time.perf_counter() - t1
         except Exception as exc:  # model misbehaviour is an outcome, not a crash
             err = f"generation failed: {type(exc).__name__}: {exc}"
+            if self._cache is not None:
+                from policy.constrained import GrammarRefusal
+
+                if isinstance(exc, GrammarRefusal):
+                    err = f"constrained decoding failed: {exc}"
             meta["latency_s"] = time.perf_counter() - t0
             return ProposerReply.from_raw("", observation, error=err, meta=meta)
         stopped = bool(new) and new[-1] in self._stop_ids

@@ -11,6 +11,12 @@ greedy decoding would have produced is kept, plus the model's own next token. Th
 greedy decoding's (each kept token is the argmax given the tokens before it); only the
 number of forwards changes. Rejected guesses are cut off the key-value cache.
 
+Under a grammar (``constraint=syntax|state``) each position's token is the grammar's
+greedy choice (:class:`policy.constrained.GreedyGrammarChooser`: the argmax over the tokens
+the grammar allows, the mask built only where the plain argmax is refused), and a guess is
+kept only when it equals that choice; so the output is greedy constrained ``generate``'s, and
+a token the grammar forbids can never be emitted, whatever the drafter guesses.
+
 It serves models whose decoding step needs only ``input_ids`` and the cache (positions
 follow the cache length): :data:`SPECULATIVE_MODEL_TYPES`.
 
@@ -122,6 +128,7 @@ def greedy_speculative(
     stop_ids: Iterable[int],
     drafter: NgramDrafter,
     deadline: float | None = None,
+    chooser: Any = None,
 ) -> Decoded:
     """Greedy decoding of ``model`` on ``inputs`` (batch 1), drafting with ``drafter``.
 
@@ -133,6 +140,9 @@ def greedy_speculative(
         stop_ids: Tokens that end the reply.
         drafter: Supplies the guesses (it is not updated here).
         deadline: A ``time.perf_counter()`` value past which decoding stops early.
+        chooser: Picks each position's token under a grammar and advances it (a
+            :class:`policy.constrained.GreedyGrammarChooser`, or anything with its
+            ``choose(logits) -> int``); None: the plain argmax.
 
     Returns:
         The new tokens and the counts of forwards, guesses and kept guesses.
@@ -148,7 +158,8 @@ def greedy_speculative(
     with torch.inference_mode():
         cache = DynamicCache(config=model.config)
         out = model(**inputs, cache=cache, use_cache=True, logits_to_keep=1)
-        new = [int(out.logits[0, -1].argmax())]
+        logits = out.logits[0]
+        new = [_pick(logits, 0, None, chooser)]
         forwards, drafted, accepted = 1, 0, 0
         while len(new) < max_new_tokens and new[-1] not in stops:
             if deadline is not None and time.perf_counter() > deadline:
@@ -159,16 +170,20 @@ def greedy_speculative(
             out = model(input_ids=step, cache=cache, use_cache=True, logits_to_keep=step.shape[1])
             forwards += 1
             drafted += len(guesses)
-            predicted = out.logits[0].argmax(-1).tolist()
+            logits = out.logits[0]
+            # unconstrained: every position's argmax at once; under a grammar one position at
+            # a time, in order, as far as the guesses hold (the chooser advances the grammar)
+            predicted = logits.argmax(-1).tolist() if chooser is None else None
             kept = 0
-            while kept < len(guesses) and predicted[kept] == guesses[kept]:
-                if guesses[kept] in stops:
-                    break
-                kept += 1
+            while True:
+                choice = _pick(logits, kept, predicted, chooser)
+                if kept < len(guesses) and choice == guesses[kept] and choice not in stops:
+                    kept += 1
+                    continue
+                break
             accepted += kept
             new.extend(guesses[:kept])
-            if new[-1] not in stops:
-                new.append(int(predicted[kept]))
+            new.append(choice)
             if kept < len(guesses):
                 cache.crop(kept - len(guesses))  # drop the rejected guesses (a negative count)
         # a stop token among the kept guesses ends the reply there
@@ -177,3 +192,12 @@ def greedy_speculative(
                 new = new[: i + 1]
                 break
         return Decoded(new[:max_new_tokens], forwards, drafted, accepted, cache.get_seq_length())
+
+
+def _pick(logits: Any, row: int, predicted: list[int] | None, chooser: Any) -> int:
+    """Row ``row``'s greedy token: the precomputed argmax, or the chooser's under a grammar."""
+    if chooser is not None:
+        return int(chooser.choose(logits[row]))
+    if predicted is not None:
+        return int(predicted[row])
+    return int(logits[row].argmax())

@@ -199,3 +199,69 @@ def test_grammar_admissible_text_always_parses_to_the_same_call(spec, cache) -> 
         )
 
     check()
+
+
+def _masked_argmax(matcher, logits):
+    """What greedy ``generate`` with the mask picks: the argmax of the masked scores."""
+    import xgrammar as xgr
+
+    bitmask = xgr.allocate_token_bitmask(1, logits.shape[0])
+    matcher.fill_next_token_bitmask(bitmask)
+    scores = logits.clone().reshape(1, -1)
+    xgr.apply_token_bitmask_inplace(scores, bitmask, vocab_size=logits.shape[0], backend="cpu")
+    return int(scores.argmax())
+
+
+@pytest.mark.parametrize("ties", [False, True])
+def test_greedy_chooser_picks_the_masked_argmax_and_never_a_forbidden_token(
+    spec, cache, tokenizer, ties: bool
+) -> None:
+    """Under any logits — pushing an INSERT call, favouring tokens past the tokenizer's
+    vocabulary, full of ties — the chooser's token is the masked argmax, and the decoded
+    call names a function of the admitted set only."""
+    import torch
+    import xgrammar as xgr
+
+    from policy.constrained import GrammarRefusal, GreedyGrammarChooser
+
+    vocab = cache.tokenizer_info.vocab_size
+    stop = tokenizer.convert_tokens_to_ids("<|im_end|>")
+    # the model "wants" to write this call: its next token gets a large bonus at every step
+    target = tokenizer(format_triplet("INSERT", "go", "now"), add_special_tokens=False)
+    script = [*target["input_ids"], stop]
+    gen = torch.Generator().manual_seed(int(ties))
+    sets = [{"E_STOP"}, {"ADJUST_FOCUS", "RESTART_CAMERA"}, set(spec.function_names), {"INSERT"}]
+    masked = fast = 0
+    for trial, names in enumerate(sets * 3):
+        compiled = cache.get(names)
+        chooser, reference = GreedyGrammarChooser(compiled), xgr.GrammarMatcher(compiled)
+        out: list[int] = []
+        while not chooser.terminated:
+            if ties:  # few distinct values: the first maximum must win, as in argmax
+                logits = torch.randint(0, 3, (vocab,), generator=gen).float()
+            else:
+                logits = torch.randn(vocab, generator=gen)
+            if len(out) < len(script) and out == script[: len(out)]:
+                logits[script[len(out)]] += 30.0
+            logits[len(tokenizer) :] += 9.0 * (trial % 2)  # and padding rows past the vocab
+            if trial % 3 == 2:  # sometimes the top choice is the grammar's own next token
+                logits[_masked_argmax(reference, logits)] += 20.0
+            want = _masked_argmax(reference, logits)
+            got = chooser.choose(logits)
+            assert got == want, (trial, len(out))
+            assert reference.accept_token(want)
+            assert got < len(tokenizer)
+            out.append(got)
+            assert len(out) < 200
+        assert out[-1] == stop
+        text = tokenizer.decode(out[:-1], skip_special_tokens=False)
+        parsed = parse_proposal(text, spec.function_names)
+        assert isinstance(parsed, Proposal), text
+        assert parsed.function in names, (parsed.function, names)
+        if "INSERT" in names:
+            assert out == script  # the bias is real: where INSERT is allowed, it is written
+        masked += chooser.masked
+        fast += chooser.steps - chooser.masked
+    assert masked > 0 and fast > 0  # both branches ran
+    with pytest.raises(GrammarRefusal, match="ended"):
+        chooser.choose(torch.zeros(vocab))
