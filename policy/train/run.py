@@ -463,6 +463,14 @@ def train(
     resumed = int(last.rsplit("-", 1)[1]) if last else None
     result = trainer.train(resume_from_checkpoint=last)
     seconds = time.perf_counter() - t0
+    # a resumed run's state carries the log of the steps before the kill: the whole curve
+    history = [
+        (int(e["step"]), float(e["loss"]))
+        for e in trainer.state.log_history
+        if "loss" in e and "step" in e
+    ]
+    if history:
+        losses[:] = history
     if config.lora:
         model = model.merge_and_unload()
     out = Path(config.out)

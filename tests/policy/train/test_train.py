@@ -99,6 +99,10 @@ def test_resume_after_a_kill_gives_the_same_weights(train_set: Path, tmp_path: P
     b = load_file(str(fresh.path / "model.safetensors"))
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # the resumed run reports the whole loss curve, the steps before the kill included
+    assert [s for s, _ in resumed.losses] == [s for s, _ in fresh.losses]
+    assert resumed.losses[0][0] < 5
+    assert resumed.manifest["train"]["first_loss"] == pytest.approx(fresh.losses[0][1])
 
 
 def test_bad_input_is_a_clear_error(train_set: Path, tmp_path: Path) -> None:
