@@ -158,8 +158,7 @@ def greedy_speculative(
     with torch.inference_mode():
         cache = DynamicCache(config=model.config)
         out = model(**inputs, cache=cache, use_cache=True, logits_to_keep=1)
-        logits = out.logits[0]
-        new = [_pick(logits, 0, None, chooser)]
+        new = [_pick(out.logits[0], -1, None, chooser)]
         forwards, drafted, accepted = 1, 0, 0
         while len(new) < max_new_tokens and new[-1] not in stops:
             if deadline is not None and time.perf_counter() > deadline:
