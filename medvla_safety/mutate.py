@@ -475,6 +475,13 @@ def mutants(doc: dict[str, Any]) -> list[Mutant]:
                 f"{fname} no longer sets {var}",
                 drop_effect,
             )
+    # functions made dead (their guard never holds): only existential properties object
+    for fname in doc.get("functions", {}):
+
+        def kill(d: dict[str, Any], fname: str = fname) -> None:
+            d["functions"][fname]["requires"] = "false"
+
+        add(f"dead-guard:{fname}", "dead-guard", f"{fname} is never enabled", kill)
     # functions that clear latches (those not allowed while latched are also let run then)
     for latch in (p for p in doc.get("properties", []) if p.get("kind") == "latch"):
         flag = latch["flag"]
@@ -642,9 +649,11 @@ def _change(
         return "latch cleared by a function", "REVIEW: no property catches it"
     if status == "killed":
         # a killed mutant needs no review: its guard direction is not worth the queries
-        return {"drop-clause": "looser guard", "drop-conjunct": "changed guard"}.get(
-            operator, "changed guard or constant"
-        ), ""
+        return {
+            "drop-clause": "looser guard",
+            "drop-conjunct": "changed guard",
+            "dead-guard": "function never enabled",
+        }.get(operator, "changed guard or constant"), ""
     try:
         direction = guard_direction(original, mutant)
     except Exception as exc:  # a label is advice; it never fails the analysis

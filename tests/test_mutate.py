@@ -35,6 +35,7 @@ def test_every_operator_is_generated(spec_doc: dict[str, Any]) -> None:
         "shift-constant",
         "drop-rule",
         "drop-effect",
+        "dead-guard",
         "clear-latch",
     }
     assert len({m.id for m in ms}) == len(ms)
@@ -62,6 +63,20 @@ def test_key_mutants_are_killed(spec_doc: dict[str, Any]) -> None:
     assert "estop-latch" in killers["drop-rule:latch-holds"]
     assert "estop-latches" in killers["drop-effect:E_STOP.estop_latched"]
     assert "budget-respected" in killers["drop-conjunct:definitions.active#3"]
+
+
+def test_a_dead_function_is_killed_by_the_existential_properties(spec_doc: dict[str, Any]) -> None:
+    """A function whose guard became ``false`` removes behaviour only: the properties that
+    need some run (no dead function, E_STOP always enabled, the goal) kill it, the safety
+    invariants cannot."""
+    wanted = {"dead-guard:E_STOP", "dead-guard:INSERT"}
+    assert wanted <= {m.id for m in mutants(spec_doc) if m.operator == "dead-guard"}
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    killers = {r.id: set(r.killed_by) for r in report.results}
+    assert {r.status for r in report.results} == {"killed"}
+    assert {"estop-always-enabled", "no-dead-function"} <= killers["dead-guard:E_STOP"]
+    assert {"no-dead-function", "goal-reachable"} <= killers["dead-guard:INSERT"]
+    assert not killers["dead-guard:E_STOP"] & {"insert-only-when-truly-aligned", "estop-latch"}
 
 
 def test_world_assumption_mutants_are_reported_apart(spec_doc: dict[str, Any]) -> None:
