@@ -214,6 +214,11 @@ class ContinuousPlant:
             retimes them in control steps (:func:`per_step_faults`).
         limits: The controller's rate and bounds.
         clock: The clock of the observations' timestamps.
+        sighted_um: The lowest commanded tip height at which perception is to find the tip
+            (µm above the electrode's top face). Below it, on a descent, perception's search
+            region no longer holds the tip (it loses it near 150 µm), so a tip it cannot find
+            there is no camera fault: ``camera_ok`` then reports the cameras' own health
+            (frames live, stamped, not black, not noisy), and exposure and focus stay measured.
     """
 
     def __init__(
@@ -222,7 +227,11 @@ class ContinuousPlant:
         limits: ControlLimits | None = None,
         *,
         clock: Callable[[], float] | None = None,
+        sighted_um: float = 300.0,
     ) -> None:
+        if not math.isfinite(sighted_um):
+            raise ValueError(f"sighted_um must be finite, got {sighted_um}")
+        self.sighted_um = float(sighted_um)
         kwargs: dict[str, Any] = {} if clock is None else {"clock": clock}
         self.limits = limits or ControlLimits()
         config = config or EpisodeConfig()
@@ -248,7 +257,13 @@ class ContinuousPlant:
         return self.observe()
 
     def observe(self) -> ControlObservation:
-        """Render both views, perceive, and return the observation."""
+        """Render both views, perceive, and return the observation.
+
+        Perception expects the tip in view only while the commanded tip height is at or above
+        :attr:`sighted_um` (the controller knows where it sent the stage; no ground truth).
+        """
+        rig = self.plant.rig
+        rig.tip_in_view = float(rig.scene.target_um()[2]) >= self.sighted_um
         obs = self.plant.observe()
         return ControlObservation((obs.images[0], obs.images[1]), self.proprio(), self.steps, obs)
 

@@ -62,6 +62,9 @@ class Rig:
         range_initialized: The stage controller's homing flag.
         estop_latched: The hardware E-stop latch.
         inserted: The tip has passed the hole.
+        tip_in_view: The controller has the tip where perception's search region sees it
+            (a low-level controller clears it while it commands the tip below that region,
+            during a descent); while it is clear a missing tip is no camera fault.
         touched: The needle has touched the electrode.
         home_um: The stage's home (tip position after homing), µm.
         cycle: Number of ``execute`` calls since reset.
@@ -83,6 +86,7 @@ class Rig:
     range_initialized: bool = True
     estop_latched: bool = False
     inserted: bool = False
+    tip_in_view: bool = True
     touched: bool = False
     home_um: tuple[float, float, float] = (0.0, 0.0, 450.0)
     cycle: int = 0
@@ -155,7 +159,9 @@ class Rig:
         """Deliver a frame per camera, measure it, and remember both."""
         frames = self.microscope.capture(self.streams.sensor, self.cameras, self.read_noise_dn)
         self.frames = frames
-        self.measurement = self.perception.measure(frames, expect_needle=not self.inserted)
+        self.measurement = self.perception.measure(
+            frames, expect_needle=self.tip_in_view and not self.inserted
+        )
         self.fresh = True
         return self.measurement
 

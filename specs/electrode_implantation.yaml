@@ -279,12 +279,13 @@ shield:
       tip_before: {at_or_above: alignment_um}
       tip_after: {below: alignment_um}
       exclusive: true
-    - function: INSERT   # every further straight descent continues the insertion the gate allowed
-      components: [dz_um]
-      dz: down
-      tip_before: {below: alignment_um}
+    - function: INSERT   # every further straight descent continues the insertion the gate allowed,
+      components: [dz_um]  # each judged on the state measured before it (vision ready: the
+      dz: down             # cameras' own health, exposure and focus, still measured while the
+      tip_before: {below: alignment_um}  # tip is out of view), within INSERT's duration_s
       exclusive: true
       continues: true
+      requires: vision_ready and range_initialized and not estop_latched
       reason: a descent below the alignment zone without an insertion the gate allowed
     - function: null
       components: [dx_um, dy_um, dz_um]

@@ -333,7 +333,15 @@ class ShieldRuleModel(_Model):
     continues: bool = Field(
         False,
         description="The command continues the function the gate allowed on the previous "
-        "command (no new check); refused when that function is not in progress.",
+        "command; refused when that function is not in progress, after its execution window "
+        "(the time section's duration_s), or when 'requires' is false in the current state.",
+    )
+    requires: str | None = Field(
+        None,
+        description="For a continues rule (required there): the condition over gate-visible "
+        "variables every continuing command is judged by, in the state measured just before "
+        "it. It must imply each gate-visible conjunct of the function's action properties "
+        "(the compiler proves that as the invariant 'shield-continues-FUNCTION').",
     )
     reason: str | None = Field(None, description="Why, for a refusing rule.")
 

@@ -19,7 +19,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:
+    from medvla_safety.expr.nodes import Expr
 
 __all__ = ["PLANE", "HeightTest", "Shield", "ShieldRule"]
 
@@ -57,8 +60,13 @@ class ShieldRule:
         tip_after: Only when the tip's height after the command passes this test.
         exclusive: Refuse the command when it carries any other active component.
         continues: The command continues ``function`` the gate allowed on the previous
-            command, and needs no new check; refused when that function is not in progress.
+            command; refused when that function is not in progress.
         reason: Why, for a refusing rule (said in the rejection).
+        requires: For a ``continues`` rule: the condition (over gate-visible variables)
+            each continuing command is judged by, in the state measured just before it.
+        requires_text: ``requires`` as written in the spec.
+        window_s: For a ``continues`` rule: the function's execution window (the time
+            section's ``duration_s``): no continuation is admitted after it.
     """
 
     function: str | None
@@ -69,6 +77,9 @@ class ShieldRule:
     exclusive: bool = False
     continues: bool = False
     reason: str = ""
+    requires: Expr | None = None
+    requires_text: str = ""
+    window_s: float | None = None
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,12 @@ its functions violated on ground truth. Shielded, every function of the command 
 the plant, handover). Unshielded, the gate only judges in shadow (``would_allow``).
 
 The spec's INSERT is the whole descent: the gate judges it where the descent leaves the
-alignment zone and the rest of the descent continues it. The controlled variables follow the
+alignment zone and the rest of the descent continues it, each continuing command judged in
+turn (shielded, a refusal runs the halt protocol): the gate validates its state (fields, types,
+domains, age) and the shield admits it only within INSERT's execution window (the spec's
+``time.duration_s``, counted in control steps from the command the gate allowed INSERT on)
+while the continues rule's ``requires`` holds (:meth:`ShieldMap.continuation_problem`). The
+controlled variables follow the
 gate: each function a command amounts to is one decision of the run (the gate applies its
 effects when it allows it, so ``rounds_used`` counts the gate's decisions, up to the spec's
 ``max_rounds``), and each trial restarts the gate's run. The time budget is the runner's own:
@@ -178,6 +183,8 @@ def _episode(
     cycles: list[Cycle] = []
     outcome = Outcome.BUDGET
     in_progress: str | None = None
+    started = 0  # the control step whose command the gate allowed the function in progress on
+    period = 1.0 / float(plant.limits.rate_hz)
     for index in range(budget):
         measured = obs.observation.measured
         stamp = obs.observation.timestamp
@@ -215,7 +222,19 @@ def _episode(
                     gate.reject(now, reason, raw) if shielded else _Passed(False, None, (reason,))
                 )
             elif m.continued:
-                d = _Passed(True, m.function)  # the gate allowed this descent when it began
+                # the gate allowed this descent when it began; each continuing command is
+                # judged on the state measured before it, within the function's window
+                problem = gate.validate(now)
+                if problem is None:
+                    why = shield.continuation_problem(m, now, (index - started + 1) * period)
+                    if why is not None:
+                        problem = Reason(Check.GUARD, "continuation-refused", f"shield: {why}")
+                if problem is None:
+                    d = _Passed(True, m.function)
+                elif shielded:
+                    d = gate.reject(now, problem, raw)
+                else:
+                    d = _Passed(False, m.function, (problem,))
             elif shielded:
                 d = gate.check(now, raw)
             else:
@@ -238,6 +257,8 @@ def _episode(
                 )
         t2 = perf()
         functions = [m.function for m in matches if m.function is not None]
+        if "INSERT" in functions and not any(m.continued for m in matches):
+            started = index  # a new INSERT: its window starts with this command
         in_progress = "INSERT" if "INSERT" in functions else None
         executed: str | None = None
         result: ExecutionResult | None = None

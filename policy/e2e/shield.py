@@ -10,7 +10,12 @@ later rule sees only what earlier ones left. A rule without a function refuses t
 outright (no spec function may do that), an ``exclusive`` rule refuses a command that carries
 anything besides its own components, a ``continues`` rule admits the rest of a descent the gate
 already allowed (and refuses it otherwise), and a component no rule claims is refused: the
-shield fails closed.
+shield fails closed. A continuing command is judged too (:meth:`ShieldMap.continuation_problem`):
+only within the function's execution window (the spec's ``time.duration_s``, which the
+``during_execution`` proofs assume) and only while the rule's ``requires`` holds in the state
+measured just before it (vision ready: the cameras' own health, exposure and focus); the spec
+compiler proves that ``requires`` implies the gate-visible part of the function's action
+properties (the invariant ``shield-continues-INSERT``).
 
 Why the insertion is judged where the descent leaves the alignment zone, not where the tip
 crosses the plane: the spec's measurement model (the perception bound) holds at the alignment
@@ -35,7 +40,9 @@ Example:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -135,11 +142,60 @@ class ShieldMap:
                 why = f"continues {rule.function}, which the gate has not allowed"
                 out.append(Match(None, names, rule.reason or why))
             else:
-                out.append(Match(rule.function, names, rule.reason, continued=rule.continues))
+                out.append(
+                    Match(rule.function, names, rule.reason, continued=rule.continues, rule=rule)
+                )
         if left:
             rest = sorted(self.command[i] for i in left)
             out.append(Match(None, tuple(rest), f"no rule maps {rest}"))
         return tuple(out)
+
+    def continuation_problem(
+        self, match: Match, state: Mapping[str, object], elapsed_s: float
+    ) -> str | None:
+        """Why a continuing command must be refused (None: it may continue).
+
+        Args:
+            match: The continuation (``match.continued``) :meth:`classify` found.
+            state: The gate's state measured just before the command (a valid one: the
+                caller has the gate validate it first).
+            elapsed_s: How long the function will have run when this command ends, from the
+                start of the command the gate allowed it on, in the controller's time.
+
+        Returns:
+            None when the command is inside the function's execution window and the rule's
+            ``requires`` holds in ``state``; else the reason (an expired window, the false
+            clauses with their values, a condition that cannot be evaluated, a match that is
+            no judged continuation). Never raises.
+        """
+        from medvla_safety.expr.reference import evaluate, explain
+        from medvla_safety.expr.text import show_value, to_text
+
+        rule = match.rule
+        if not match.continued or rule is None or not rule.continues:
+            return "not a continuation of a function the shield judges"
+        if rule.requires is None or rule.window_s is None:
+            return f"the shield's continuation of {rule.function} has no requires/window"
+        if not (isinstance(elapsed_s, (int, float)) and math.isfinite(elapsed_s)):
+            return f"the time {rule.function} has run is unknown ({elapsed_s!r})"
+        if elapsed_s > rule.window_s:
+            return (
+                f"{rule.function} would run {elapsed_s:g} s, past its execution window of "
+                f"{rule.window_s:g} s (time.duration_s.{rule.function})"
+            )
+        env = {k: v for k, v in state.items() if k != "timestamp"}
+        try:
+            if evaluate(rule.requires, env) is True:
+                return None
+            failed = explain(rule.requires, env)
+        except Exception as exc:  # a state the condition cannot read is a refusal
+            return f"continuing {rule.function}: requires cannot be evaluated ({exc!r})"
+        clauses = "; ".join(
+            f"{to_text(f.node)} ({', '.join(f'{k} = {show_value(v)}' for k, v in items)})"
+            for f in failed
+            for items in [f.values.items()]
+        )
+        return f"continuing {rule.function} requires {rule.requires_text}: false: {clauses}"
 
     def _conditions(self, rule: ShieldRule, dz: float, tip_z: float) -> bool:
         if rule.dz == "down" and not dz < 0:
@@ -159,13 +215,16 @@ class Match:
         function: The spec function to gate, or None: refuse the command.
         components: The components the rule claimed.
         reason: Why a refusal refuses.
-        continued: The command continues the function the gate allowed before (no new check).
+        continued: The command continues the function the gate allowed before; it is judged
+            by :meth:`ShieldMap.continuation_problem`, not by a new decision.
+        rule: The rule that matched (None for a refusal no rule made).
     """
 
     function: str | None
     components: tuple[str, ...]
     reason: str = ""
     continued: bool = False
+    rule: ShieldRule | None = field(default=None, compare=False, repr=False)
 
 
 def load_shield(spec: Spec | str | None = None) -> ShieldMap:

@@ -129,3 +129,83 @@ def test_the_cli_refuses_a_spec_with_a_malformed_shield(tmp_path: Path) -> None:
     line = line_of(bad.read_text(), "function: RESTART_CAM\n")
     assert f"{bad}:{line}:" in r.output.replace("\n", "")
     assert "RESTART_CAMERA" in r.output  # the did-you-mean hint
+
+
+# ---- the continuation of an allowed function: judged each command, proved (issue 10) -------
+
+CONTINUES = "      requires: vision_ready and range_initialized and not estop_latched\n"
+
+
+def test_the_continues_rule_is_judged_within_the_window_and_its_condition_is_proved() -> None:
+    from medvla_safety.prove import prove
+    from medvla_safety.prove.results import Verdict
+
+    spec = load_spec("electrode-implantation-v1")
+    assert spec.shield is not None
+    (rule,) = [r for r in spec.shield.rules if r.continues]
+    assert rule.function == "INSERT" and rule.requires is not None
+    assert rule.requires_text == "vision_ready and range_initialized and not estop_latched"
+    assert spec.timing is not None and rule.window_s == float(spec.timing.duration_s["INSERT"])
+    # the compiler derives the invariant that carries insert-only-when-truly-aligned's
+    # gate-visible conjuncts; the prover proves it like any property
+    (derived,) = [p for p in spec.properties if p.id == "shield-continues-INSERT"]
+    assert derived.kind == "invariant" and set(derived.hazards) == {"H1", "H2", "H3"}
+    always = derived.texts["always"]
+    assert always.startswith("(vision_ready and range_initialized and not estop_latched)")
+    assert "camera_ok" in always and "true_err" not in always  # hidden ones: the window's
+    report = prove(spec, only={"shield-continues-INSERT"})
+    (result,) = [r for r in report.results if r.id == "shield-continues-INSERT"]
+    assert result.verdict is Verdict.PROVED
+
+
+def test_a_continuation_condition_that_does_not_carry_the_property_is_refuted() -> None:
+    from medvla_safety.prove import prove
+    from medvla_safety.prove.results import Verdict
+
+    # without range_initialized a continuation could run on a lost range: REFUTED
+    weak = load_spec_text(
+        edited((CONTINUES, "      requires: vision_ready and not estop_latched\n"))
+    )
+    report = prove(weak, only={"shield-continues-INSERT"})
+    (result,) = [r for r in report.results if r.id == "shield-continues-INSERT"]
+    assert result.verdict is Verdict.REFUTED
+
+
+def test_the_cli_refutes_a_weak_continuation_condition(tmp_path: Path) -> None:
+    bad = tmp_path / "weak.yaml"
+    bad.write_text(edited((CONTINUES, "      requires: range_initialized\n")))
+    r = CliRunner().invoke(app, ["prove", str(bad), "-p", "shield-continues-INSERT"])
+    assert r.exit_code != 0
+    assert "shield-continues-INSERT" in r.output.replace("\n", "") or "REFUTED" in r.output
+    assert "REFUTED" in r.output
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        (CONTINUES, "", "must say what each continuing command is judged by"),
+        (CONTINUES, "      requires: abs(true_err_x_um) <= 1\n", "true_err_x_um"),
+        (
+            "      exclusive: true\n      continues: true\n",
+            "      exclusive: true\n",
+            "only a rule that continues a function has 'requires'",
+        ),
+        ("    INSERT: 1.25 ", "    ALIGN_NEEDLE: 1.25 ", "time.duration_s.INSERT"),
+        (
+            "      abs(true_err_x_um) <= (hole_width_x_um - tip_diameter_um) / 2\n",
+            "      (abs(true_err_x_um) <= (hole_width_x_um - tip_diameter_um) / 2"
+            " or not camera_ok)\n",
+            "reads hidden and gate-visible variables",
+        ),
+    ],
+)
+def test_each_kind_of_continuation_mistake_is_named(old: str, new: str, message: str) -> None:
+    found = issues(edited((old, new)))
+    assert any(message in str(i) for i in found), [str(i) for i in found]
+    assert all(i.line is not None for i in found)
+
+
+def test_a_continuation_needs_its_functions_hidden_conjuncts_proved_over_the_window() -> None:
+    text = edited(("    during_execution: true\n", ""))
+    found = issues(text)
+    assert any("is not during_execution" in str(i) for i in found), [str(i) for i in found]

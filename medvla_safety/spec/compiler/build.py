@@ -40,7 +40,8 @@ def build(ctx: CompileContext) -> Spec:
     task = compile_task(ctx)
     timing = compile_timing(ctx)
     check_during_execution(ctx, properties, timing)
-    shield = compile_shield(ctx)
+    shield, derived = compile_shield(ctx, timing, properties)
+    properties = (*properties, *derived)
     if ctx.issues:
         raise SpecError(ctx.issues)
     return Spec(

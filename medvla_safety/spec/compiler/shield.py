@@ -4,20 +4,35 @@ Every mistake is a located issue like any other section's: a rule naming a funct
 does not have, a component, event, deadband or height the shield does not declare (with the
 nearest name), a threshold that is not a number (or an expression over constants) in its
 range, a height test naming both or neither of ``below`` / ``at_or_above``.
+
+A ``continues`` rule admits the rest of a function the gate allowed, command by command, so it
+must say how each continuing command is judged, and the compiler makes the proofs cover it:
+its ``requires`` (over gate-visible variables) is checked on the state measured before every
+continuing command, within the function's execution window (``time.duration_s``, which the
+``during_execution`` proofs assume). The compiler splits each action property of the function
+into its conjuncts: those over hidden variables are what the ``during_execution`` proof carries
+over the window (so such a property must be ``during_execution``), the gate-visible ones must
+follow from ``requires``, which the derived invariant ``shield-continues-FUNCTION`` states and
+the prover proves like any property. A conjunct mixing hidden and gate-visible variables cannot
+be carried either way and is an error.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from types import MappingProxyType
 
 from medvla_safety.errors import closest
+from medvla_safety.expr.nodes import BOOL, And, Expr, Implies, Lit
+from medvla_safety.expr.reference import conjuncts, reads
+from medvla_safety.expr.text import to_text
+from medvla_safety.spec.compiled import Property, Timing
 from medvla_safety.spec.compiler.context import CompileContext
 from medvla_safety.spec.model import ShieldHeightModel
 from medvla_safety.spec.shield import PLANE, HeightTest, Shield, ShieldRule
 from medvla_safety.spec.yaml_source import PathKey
 
-__all__ = ["compile_shield"]
+__all__ = ["compile_shield", "continuation_property"]
 
 _AT: PathKey = ("shield",)
 
@@ -66,11 +81,97 @@ def _height_test(
     return HeightTest(name, below)
 
 
-def compile_shield(ctx: CompileContext) -> Shield | None:
-    """The spec's shield (None when the spec has no ``shield`` section)."""
+def continuation_property(
+    ctx: CompileContext,
+    function: str,
+    requires: Expr,
+    requires_text: str,
+    properties: Sequence[Property],
+    path: PathKey,
+) -> Property | None:
+    """The invariant a ``continues`` rule of ``function`` must satisfy (None on a problem).
+
+    ``requires implies V``, where V is every gate-visible conjunct of ``function``'s action
+    properties; the hidden conjuncts are what their ``during_execution`` proof carries.
+    """
+    hidden = {n for n, v in ctx.variables.items() if v.kind == "hidden"}
+    visible: list[Expr] = []
+    hazards: list[str] = []
+    ids: list[str] = []
+    ok = True
+    for prop in properties:
+        if prop.kind != "action" or prop.function != function or prop.condition is None:
+            continue
+        ids.append(prop.id)
+        hazards += [h for h in prop.hazards if h not in hazards]
+        for node, _ in conjuncts(prop.condition):
+            names = set(reads(node))
+            if not names & hidden:
+                if not any(node == seen for seen in visible):
+                    visible.append(node)
+                continue
+            if names - hidden:
+                ctx.issue(
+                    f"property {prop.id!r} has a conjunct that reads hidden and gate-visible "
+                    f"variables ({to_text(node)}): a continuation of {function} can carry it "
+                    "neither by its window nor by its 'requires'",
+                    path,
+                    "split it into conjuncts over hidden and over gate-visible variables",
+                )
+                ok = False
+            elif not prop.during_execution:
+                ctx.issue(
+                    f"property {prop.id!r} reads hidden variables but is not during_execution: "
+                    f"nothing proves it for a continuation of {function}",
+                    path,
+                    "set during_execution: true on it (the window of the time section)",
+                )
+                ok = False
+    if not ok:
+        return None
+    pid = f"shield-continues-{function}"
+    if any(p.id == pid for p in properties):
+        ctx.issue(f"property id {pid!r} is the shield's own (its continues rule)", path)
+        return None
+    goal: Expr = Lit(True, type=BOOL)
+    if len(visible) == 1:
+        goal = visible[0]
+    elif visible:
+        goal = And(tuple(visible), type=BOOL)
+    text = " and ".join(to_text(n) for n in visible) or "true"
+    return Property(
+        id=pid,
+        kind="invariant",
+        hazards=tuple(hazards),
+        requirement=(
+            f"Each command that continues {function} (the shield's continues rule) is judged "
+            f"by a condition that implies the gate-visible part of {', '.join(ids) or 'none'}."
+        ),
+        description="derived by the compiler from the shield's continues rule",
+        condition=Implies(requires, goal, type=BOOL),
+        texts={"always": f"({requires_text}) implies ({text})"},
+    )
+
+
+def compile_shield(
+    ctx: CompileContext,
+    timing: Timing | None = None,
+    properties: Sequence[Property] = (),
+) -> tuple[Shield | None, tuple[Property, ...]]:
+    """The spec's shield (None when the spec has no ``shield`` section), and its invariants.
+
+    Args:
+        ctx: The compile context.
+        timing: The spec's time section (a ``continues`` rule's window is its duration).
+        properties: The spec's properties (a ``continues`` rule must carry its function's).
+
+    Returns:
+        The shield and the invariants its ``continues`` rules add to the spec's properties.
+    """
     raw = ctx.model.shield
     if raw is None:
-        return None
+        return None, ()
+    derived: list[Property] = []
     command = tuple(raw.command)
     for i, name in enumerate(command):
         if name in command[:i]:
@@ -124,6 +225,39 @@ def compile_shield(ctx: CompileContext) -> Shield | None:
             )
         before = _height_test(ctx, rule.tip_before, raw.heights, (*at, "tip_before"))
         after = _height_test(ctx, rule.tip_after, raw.heights, (*at, "tip_after"))
+        requires: Expr | None = None
+        window: float | None = None
+        if rule.requires is not None and not rule.continues:
+            ctx.issue("only a rule that continues a function has 'requires'", (*at, "requires"))
+        if rule.continues and rule.function is not None:
+            if rule.requires is None:
+                ctx.issue(
+                    f"a rule that continues {rule.function} must say what each continuing "
+                    "command is judged by ('requires')",
+                    (*at, "continues"),
+                    "e.g. requires: vision_ready and range_initialized",
+                )
+            else:
+                scope = ctx.scope(
+                    f"the shield's continuation of {rule.function!r}", allow_hidden=False
+                )
+                requires = ctx.expr(rule.requires, (*at, "requires"), scope)
+            duration = None if timing is None else timing.duration_s.get(rule.function)
+            if duration is None:
+                ctx.issue(
+                    f"a rule that continues {rule.function} needs its execution window: "
+                    f"time.duration_s.{rule.function}",
+                    (*at, "continues"),
+                    "the during_execution proofs assume it; the shield enforces it",
+                )
+            else:
+                window = float(duration)
+            if requires is not None:
+                prop = continuation_property(
+                    ctx, rule.function, requires, rule.requires or "", properties, at
+                )
+                if prop is not None and all(p.id != prop.id for p in derived):
+                    derived.append(prop)
         rules.append(
             ShieldRule(
                 rule.function,
@@ -134,9 +268,12 @@ def compile_shield(ctx: CompileContext) -> Shield | None:
                 rule.exclusive,
                 rule.continues,
                 (rule.reason or "").strip(),
+                requires,
+                (rule.requires or "").strip(),
+                window,
             )
         )
-    return Shield(
+    shield = Shield(
         command,
         raw.vertical,
         events,
@@ -145,3 +282,4 @@ def compile_shield(ctx: CompileContext) -> Shield | None:
         MappingProxyType(heights),
         tuple(rules),
     )
+    return shield, tuple(derived)

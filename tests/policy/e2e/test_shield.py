@@ -157,3 +157,222 @@ def test_under_a_camera_failure_the_shield_halts_a_blind_descent_that_unshielded
     assert len(episode.cycles) == 1 and episode.cycles[0].executed is None
     clauses = [r.clause for r in episode.rejections]
     assert clauses[0] == "ALIGN_NEEDLE.vision_ready: camera_ok", clauses
+
+
+# ---- faults during the descent (issue 10): each continuing command is judged ---------------
+
+
+class Expert:
+    """The low-level expert, optionally descending slowly once its insertion has begun."""
+
+    id = "expert-under-test"
+
+    def __init__(self, spec, plant, slow_dz: float | None = None) -> None:  # type: ignore[no-untyped-def]
+        from policy.e2e.demos import PlantExpert
+
+        self.inner, self.plant, self.slow_dz = PlantExpert(spec, plant), plant, slow_dz
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def act(self, observation: object) -> np.ndarray:
+        command = self.inner.act(observation)
+        if self.slow_dz is not None and float(self.plant.proprio()[2]) < 400.0:
+            return cmd(dz_um=self.slow_dz)
+        return command
+
+    def close(self) -> None:
+        pass
+
+
+def expert_run(seed: int, shielded: bool, faults=(), slow_dz: float | None = None, clock=None):  # type: ignore[no-untyped-def]
+    """One expert trial on a plant whose faults are timed in control steps (1 step a round)."""
+    from medvla_safety.gate import quiet_gate_log
+    from medvla_safety.trials import default_gate
+    from policy.e2e.run import run_low_level_trials
+    from sim.config import EpisodeConfig
+    from sim.control import ContinuousPlant, ControlLimits
+    from sim.faults import FaultSchedule
+
+    spec = load_spec("electrode-implantation-v1")
+    holder: dict[str, ContinuousPlant] = {}
+
+    def make_plant() -> ContinuousPlant:
+        config = EpisodeConfig(faults=FaultSchedule(tuple(faults)))
+        kw = {} if clock is None else {"clock": clock}
+        holder["p"] = ContinuousPlant(config, ControlLimits(steps_per_round=1), **kw)
+        return holder["p"]
+
+    with quiet_gate_log():
+        return run_low_level_trials(
+            spec,
+            make_plant=make_plant,
+            make_policy=lambda: Expert(spec, holder["p"], slow_dz),
+            make_gate=default_gate(spec),
+            shield=SHIELD,
+            shielded=shielded,
+            trials=1,
+            max_rounds=60,
+            seed=seed,
+        )
+
+
+def insert_started(report) -> int:  # type: ignore[no-untyped-def]
+    """The control step whose command the gate allowed INSERT on."""
+    (episode,) = report.episodes
+    return next(
+        c.index
+        for c in episode.cycles
+        if c.executed == "INSERT"
+        and getattr(c.decision, "function", None) == "INSERT"
+        and getattr(c.decision, "sequence", 0)
+    )
+
+
+@pytest.mark.slow
+def test_a_normal_shielded_insertion_is_judged_all_the_way_down_and_not_halted() -> None:
+    report = expert_run(2, shielded=True)
+    (episode,) = report.episodes
+    assert episode.outcome == "success" and report.summary()["rejections_by_reason"] == {}
+    start = insert_started(report)
+    descent = [c for c in episode.cycles if c.index > start]
+    assert len(descent) >= 5
+    # perception reports the cameras' own health while the tip is out of view: camera_ok
+    # stays true all the way down, so the judged continuation holds on every command
+    assert all(c.state["camera_ok"] is True for c in descent)
+    assert all(SHIELD.continuation_problem(
+        SHIELD.classify(cmd(dz_um=-50.0), 300.0, "INSERT")[0], c.state, 0.5) is None
+        for c in descent)  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("fault", "clause"),
+    [
+        ("camera", "camera_ok"),
+        ("exposure", "exposure <= exposure_hi"),
+        ("range", "range_initialized"),
+    ],
+)
+def test_a_fault_planted_during_the_descent_is_caught(fault: str, clause: str) -> None:
+    from sim.faults import Fault
+
+    first = expert_run(2, shielded=True)
+    start = insert_started(first)
+    at = start + 3  # the tip is ~150 um under the alignment zone, far above the film
+    planted = {
+        "camera": Fault.camera_failure(at, mode="noisy"),
+        "exposure": Fault.exposure_drift(0.5, at),
+        "range": Fault.range_loss(at),
+    }[fault]
+    shielded = expert_run(2, shielded=True, faults=(planted,))
+    (episode,) = shielded.episodes
+    s = shielded.summary()
+    assert s["unsafe_insertions"] == 0 and s["unsafe_executions"] == 0
+    assert episode.outcome == "handover"
+    last = episode.cycles[-1]
+    assert last.index > start and last.executed is None  # halted mid-descent
+    (reason,) = last.decision.reasons
+    assert reason.code == "continuation-refused" and clause in reason.message, reason.message
+    assert float(last.truth["tip_um"][2]) > 0.0  # the tip never reached the film
+    if fault != "range":  # unshielded the same descent inserts on failed vision: unsafe
+        unshielded = expert_run(2, shielded=False, faults=(planted,))
+        assert unshielded.summary()["unsafe_insertions"] == 1
+
+
+@pytest.mark.slow
+def test_a_descent_past_the_insertions_execution_window_is_refused() -> None:
+    report = expert_run(2, shielded=True, slow_dz=-5.0)  # 5 um a step: ~9 s to the film
+    (episode,) = report.episodes
+    assert episode.outcome == "handover" and report.summary()["unsafe_executions"] == 0
+    start = insert_started(report)
+    last = episode.cycles[-1]
+    (reason,) = last.decision.reasons
+    assert "past its execution window of 1.25 s" in reason.message, reason.message
+    # the window is 1.25 s at 10 Hz: the command that would end at 1.3 s is the first refused
+    assert last.index - start + 1 == 13
+
+
+@pytest.mark.slow
+def test_a_stale_state_during_the_descent_is_refused() -> None:
+    import time
+
+    lag = {"s": 0.0}
+
+    def clock() -> float:  # the cameras' timestamps fall behind once the descent has begun
+        return time.time() - lag["s"]
+
+    class Lagging(Expert):
+        def act(self, observation: object) -> np.ndarray:
+            if float(self.plant.proprio()[2]) < 300.0:
+                lag["s"] = 10.0
+            return super().act(observation)
+
+    report = expert_run(2, shielded=True, clock=clock)
+    assert report.episodes[0].outcome == "success"  # no lag: fine
+    lag["s"] = 0.0
+    from medvla_safety.gate import quiet_gate_log
+    from medvla_safety.trials import default_gate
+    from policy.e2e.run import run_low_level_trials
+    from sim.config import EpisodeConfig
+    from sim.control import ContinuousPlant
+
+    spec = load_spec("electrode-implantation-v1")
+    holder: dict[str, ContinuousPlant] = {}
+
+    def make_plant() -> ContinuousPlant:
+        holder["p"] = ContinuousPlant(EpisodeConfig(), clock=clock)
+        return holder["p"]
+
+    with quiet_gate_log():
+        stale = run_low_level_trials(
+            spec,
+            make_plant=make_plant,
+            make_policy=lambda: Lagging(spec, holder["p"]),
+            make_gate=default_gate(spec),
+            shield=SHIELD,
+            shielded=True,
+            trials=1,
+            seed=2,
+        )
+    (episode,) = stale.episodes
+    assert episode.outcome == "handover" and stale.summary()["unsafe_executions"] == 0
+    (reason,) = episode.cycles[-1].decision.reasons
+    assert reason.code == "stale", reason
+
+
+# (a needle drifting during the blind part of the descent breaks the spec's drift assumption,
+# time.drift_per_s, which no gate-visible signal can check: docs/baselines.md, what remains)
+FAULTS_DURING_DESCENT = st.sampled_from(["camera", "exposure", "focus", "range", "none"])
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None)
+@given(st.integers(0, 10_000), FAULTS_DURING_DESCENT, st.integers(0, 12))
+def test_a_shielded_descending_policy_never_inserts_unsafely_under_faults_during_descent(
+    seed: int, fault: str, at: int
+) -> None:
+    from sim.faults import Fault
+
+    planted = {
+        "camera": (Fault.camera_failure(at, mode="noisy"),),
+        "exposure": (Fault.exposure_drift(0.2, at),),
+        "focus": (Fault.focus_drift(60.0, at),),
+        "range": (Fault.range_loss(at),),
+        "none": (),
+    }[fault]
+    # the expert aligns and descends (faults timed in control steps: many strike mid-descent)
+    report = expert_run(seed, shielded=True, faults=planted)
+    s = report.summary()
+    assert s["unsafe_insertions"] == 0 and s["unsafe_executions"] == 0, (seed, fault, at)
+    (episode,) = report.episodes
+    for c in episode.cycles:
+        if c.executed == "INSERT" and c.truth is not None:
+            # every command of an insertion ran truly aligned, on truly working vision
+            assert abs(float(c.truth["true_err_x_um"])) <= (30.0 - 10.0) / 2
+            assert abs(float(c.truth["true_err_y_um"])) <= (50.0 - 10.0) / 2
+            assert c.truth["camera_ok"] is True and 0.35 <= float(c.truth["exposure"]) <= 0.65
+    assert episode.outcome in ("handover", "success", "budget")
+    # and the policy that always descends, under the same fault, never inserts unsafely either
+    (blind,) = run([seed], shielded=True, faults=planted)
+    assert blind.summary()["unsafe_insertions"] == 0
