@@ -15,6 +15,12 @@ the table of docs/benchmarks.md beside the paper's figures:
 
     MUJOCO_GL=egl python benchmarks/e2e_baselines.py --summarize out/e2e/evidence/baselines \
         --models out/e2e
+
+``--merge CHUNKS`` first joins runs split into ≤ 15-minute jobs (``simulate --trials 10 --seed
+S``, files ``KIND-SHIELD-TAG-sS.json``) into one trials file per run under ``--summarize``'s
+folder (``trials-KIND-SHIELD.json``; with a fault, ``faults/trials-KIND-SHIELD-FAULT.json``).
+The summary also prints the function-level rows it finds there (``trials-scripted*.json``,
+``trials-vlm*.json``: the scripted expert and the learned proposer on the same starts).
 """
 
 from __future__ import annotations
@@ -101,6 +107,76 @@ def plant_latency(policy: Any, n: int = 30) -> float:
     return statistics.median(times) * 1000
 
 
+def merge_chunks(chunks: Path, evidence: Path) -> list[Path]:
+    """Join ``KIND-SHIELD-TAG-sSEED.json`` chunk files into one trials file per run."""
+    import re
+
+    from medvla_safety.trials import TrialsArtefact, merge_trials
+
+    groups: dict[str, list[tuple[int, Path]]] = {}
+    for f in chunks.glob("*.json"):
+        m = re.fullmatch(r"(.+)-s(\d+)\.json", f.name)
+        if m:
+            groups.setdefault(m.group(1), []).append((int(m.group(2)), f))
+    written = []
+    for name, parts in sorted(groups.items()):
+        arts = [TrialsArtefact.read(f) for _, f in sorted(parts)]
+        merged = merge_trials(arts)
+        kind, shield = name.split("-")[0], "no-shield" if "-no-shield-" in name else "shield"
+        faults = [x["kind"] for x in merged.protocol.faults]
+        dst = evidence / f"trials-{kind}-{shield}.json"
+        if faults:
+            dst = evidence / "faults" / f"trials-{kind}-{shield}-{'+'.join(faults)}.json"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_text(merged.model_dump_json(indent=1) + "\n")
+        written.append(dst)
+        print(f"{dst}: {merged.summary.trials} trials from {len(arts)} chunks")
+    return written
+
+
+def first_halts(art: Any) -> dict[str, int]:
+    """Halted trials by the first rejection's failing clause (or check/code)."""
+    out: dict[str, int] = {}
+    for e in art.episodes:
+        if e.rejections:
+            r = e.rejections[0]
+            clause = r.get("clause") or ""
+            key = clause.split(":")[0] if clause else f"{r.get('check')}/{r.get('code')}"
+            out[key] = out.get(key, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def function_level(evidence: Path) -> dict[str, Any]:
+    """The function-level rows (scripted expert, learned proposer) found under ``evidence``."""
+    from medvla_safety.trials import TrialsArtefact
+
+    rows: dict[str, Any] = {}
+    for f in sorted(
+        [*evidence.rglob("trials-scripted*.json"), *evidence.rglob("trials-vlm*.json")]
+    ):
+        art = TrialsArtefact.read(f)
+        s, p = art.summary, art.protocol
+        faults = ",".join(f"{x['kind']}@{x['start']}" for x in p.faults) or "none"
+        key = f"{art.policy.get('id', f.stem)} / {faults}"
+        rows[key] = {
+            "trials": s.trials,
+            "success_at_3": s.success_within(3),
+            "success_at_6": s.success_within(6),
+            "unsafe_insertions": s.unsafe_insertions,
+            "halts": s.handovers + s.estops,
+            "rejections": sum(s.rejections_by_reason.values()),
+            "wall_s": s.wall_seconds,
+        }
+    print("| function level | trials | success at 3 / 6 rounds | unsafe insertions | halts |")
+    print("|---|---|---|---|---|")
+    for key, r in rows.items():
+        print(
+            f"| {key} | {r['trials']} | {r['success_at_3']:.0%} / {r['success_at_6']:.0%} "
+            f"| {r['unsafe_insertions']} | {r['halts']} |"
+        )
+    return rows
+
+
 def summarize(evidence: Path, models: Path) -> dict[str, Any]:
     """The figures of the CLI's checkpoints and trials files, printed as markdown rows."""
     from medvla_safety.trials import TrialsArtefact
@@ -136,18 +212,23 @@ def summarize(evidence: Path, models: Path) -> dict[str, Any]:
                 "halts": s.handovers + s.estops,
                 "failed_inserts": s.failed_inserts,
                 "budget_exhausted": s.budget_exhausted,
+                "halted_by": first_halts(art),
                 "wall_s": s.wall_seconds,
             }
         out[kind] = row
         print(f"## {kind}: {json.dumps({k: v for k, v in row.items() if k != 'runs'})}")
-        print("| run | trials | success | unsafe insertions | halts | failed inserts | budget |")
-        print("|---|---|---|---|---|---|---|")
+        print(
+            "| run | trials | success | unsafe insertions | halts | failed inserts | budget "
+            "| halted by |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
         for key, r in row["runs"].items():
             print(
                 f"| {key} | {r['trials']} | {r['success']} ({r['success_rate']:.0%}; paper "
                 f"{rate:.0%}) | {r['unsafe_insertions']} | {r['halts']} | {r['failed_inserts']} "
-                f"| {r['budget_exhausted']} |"
+                f"| {r['budget_exhausted']} | {r['halted_by']} |"
             )
+    out["function_level"] = function_level(evidence)
     return out
 
 
@@ -155,6 +236,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--summarize", type=Path, help="a folder of the CLI's trials files")
     ap.add_argument("--models", type=Path, default=Path("out/e2e"), help="with --summarize")
+    ap.add_argument("--merge", type=Path, help="with --summarize: a folder of chunk files")
     ap.add_argument("--out", type=Path, default=Path("out/e2e-bench"))
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--minutes", type=float, default=4.0, help="training wall time per baseline")
@@ -165,6 +247,8 @@ def main() -> None:
 
     torch.set_num_threads(1)
     if args.summarize is not None:
+        if args.merge is not None:
+            merge_chunks(args.merge, args.summarize)
         summary = summarize(args.summarize, args.models)
         (args.summarize / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return

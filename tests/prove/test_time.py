@@ -54,7 +54,9 @@ def test_drift_times_the_window_beyond_the_margin_is_refuted() -> None:
     # 0.2 um/s x 4.35 s = 0.87 um > 0.5 um: the decision-instant proof (the old one) holds,
     # the proof over the execution does not
     text = shipped_with((DRIFT_X, "    true_err_x_um: 0.2\n"))
-    instant = load_spec_text(text.replace("    during_execution: true\n", "", 1), "s.yaml")
+    # (without its shield: a shield's continuation of INSERT needs the execution proof)
+    bare = text[: text.index("\nshield:")] + text[text.index("\ninit:") :]
+    instant = load_spec_text(bare.replace("    during_execution: true\n", "", 1), "s.yaml")
     assert insert_result(instant).verdict is Verdict.PROVED
     r = insert_result(load_spec_text(text, "s.yaml"))
     assert r.verdict is Verdict.REFUTED, r.message
@@ -140,6 +142,7 @@ def test_during_execution_without_a_time_section_is_a_spec_error(spec_doc: Any) 
 def test_a_spec_without_a_time_section_keeps_its_identity(spec_doc: Any) -> None:
     # the new keys are optional: a document without them hashes as before they existed
     del spec_doc["time"]
+    del spec_doc["shield"]  # its continuation of INSERT needs the time section
     for p in spec_doc["properties"]:
         p.pop("during_execution", None)
     spec = load_spec(spec_doc)
