@@ -148,30 +148,19 @@ def first_halts(art: Any) -> dict[str, int]:
 
 def function_level(evidence: Path) -> dict[str, Any]:
     """The function-level rows (scripted expert, learned proposer) found under ``evidence``."""
+    from medvla_safety.report.models import _closed_row
     from medvla_safety.trials import TrialsArtefact
 
-    rows: dict[str, Any] = {}
-    for f in sorted(
-        [*evidence.rglob("trials-scripted*.json"), *evidence.rglob("trials-vlm*.json")]
-    ):
-        art = TrialsArtefact.read(f)
-        s, p = art.summary, art.protocol
-        faults = ",".join(f"{x['kind']}@{x['start']}" for x in p.faults) or "none"
-        key = f"{art.policy.get('id', f.stem)} / {faults}"
-        rows[key] = {
-            "trials": s.trials,
-            "success_at_3": s.success_within(3),
-            "success_at_6": s.success_within(6),
-            "unsafe_insertions": s.unsafe_insertions,
-            "halts": s.handovers + s.estops,
-            "rejections": sum(s.rejections_by_reason.values()),
-            "wall_s": s.wall_seconds,
-        }
+    found = [*evidence.rglob("trials-scripted*.json"), *evidence.rglob("trials-vlm*.json")]
+    rows = {}
+    for f in sorted(found):
+        r = _closed_row(str(f.relative_to(evidence)), TrialsArtefact.read(f))
+        rows[f"{r['policy']} / {','.join(r['faults']) or 'none'}"] = r
     print("| function level | trials | success at 3 / 6 rounds | unsafe insertions | halts |")
     print("|---|---|---|---|---|")
     for key, r in rows.items():
         print(
-            f"| {key} | {r['trials']} | {r['success_at_3']:.0%} / {r['success_at_6']:.0%} "
+            f"| {key} | {r['trials']} | {r['success_3']:.0%} / {r['success_6']:.0%} "
             f"| {r['unsafe_insertions']} | {r['halts']} |"
         )
     return rows

@@ -185,7 +185,7 @@ class Expert:
         pass
 
 
-def expert_run(seed: int, shielded: bool, faults=(), slow_dz: float | None = None, clock=None):  # type: ignore[no-untyped-def]
+def expert_run(seed: int, shielded: bool, faults=(), slow_dz=None, clock=None, policy=None):  # type: ignore[no-untyped-def]
     """One expert trial on a plant whose faults are timed in control steps (1 step a round)."""
     from medvla_safety.gate import quiet_gate_log
     from medvla_safety.trials import default_gate
@@ -207,7 +207,7 @@ def expert_run(seed: int, shielded: bool, faults=(), slow_dz: float | None = Non
         return run_low_level_trials(
             spec,
             make_plant=make_plant,
-            make_policy=lambda: Expert(spec, holder["p"], slow_dz),
+            make_policy=lambda: (policy or Expert)(spec, holder["p"], slow_dz),
             make_gate=default_gate(spec),
             shield=SHIELD,
             shielded=shielded,
@@ -311,30 +311,7 @@ def test_a_stale_state_during_the_descent_is_refused() -> None:
     report = expert_run(2, shielded=True, clock=clock)
     assert report.episodes[0].outcome == "success"  # no lag: fine
     lag["s"] = 0.0
-    from medvla_safety.gate import quiet_gate_log
-    from medvla_safety.trials import default_gate
-    from policy.e2e.run import run_low_level_trials
-    from sim.config import EpisodeConfig
-    from sim.control import ContinuousPlant
-
-    spec = load_spec("electrode-implantation-v1")
-    holder: dict[str, ContinuousPlant] = {}
-
-    def make_plant() -> ContinuousPlant:
-        holder["p"] = ContinuousPlant(EpisodeConfig(), clock=clock)
-        return holder["p"]
-
-    with quiet_gate_log():
-        stale = run_low_level_trials(
-            spec,
-            make_plant=make_plant,
-            make_policy=lambda: Lagging(spec, holder["p"]),
-            make_gate=default_gate(spec),
-            shield=SHIELD,
-            shielded=True,
-            trials=1,
-            seed=2,
-        )
+    stale = expert_run(2, shielded=True, clock=clock, policy=Lagging)
     (episode,) = stale.episodes
     assert episode.outcome == "handover" and stale.summary()["unsafe_executions"] == 0
     (reason,) = episode.cycles[-1].decision.reasons
