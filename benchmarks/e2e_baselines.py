@@ -166,7 +166,7 @@ def function_level(evidence: Path) -> dict[str, Any]:
     return rows
 
 
-def summarize(evidence: Path, models: Path) -> dict[str, Any]:
+def summarize(evidence: Path, models: Path, *, latency: bool = True) -> dict[str, Any]:
     """The figures of the CLI's checkpoints and trials files, printed as markdown rows."""
     from medvla_safety.trials import TrialsArtefact
 
@@ -181,7 +181,7 @@ def summarize(evidence: Path, models: Path) -> dict[str, Any]:
             "training": {k: t[k] for k in ("steps_done", "steps_planned", "epochs", "seconds")},
             "loss": (round(t["loss_first"], 4), round(t["loss_last_tenth_mean"], 4)),
             "chunks": t.get("chunks", 1),
-            "latency_ms": round(plant_latency(pol), 1),
+            "latency_ms": round(plant_latency(pol), 1) if latency else None,
             "paper": {"policy": paper, "success": rate},
             "runs": {},
         }
@@ -226,6 +226,9 @@ def main() -> None:
     ap.add_argument("--summarize", type=Path, help="a folder of the CLI's trials files")
     ap.add_argument("--models", type=Path, default=Path("out/e2e"), help="with --summarize")
     ap.add_argument("--merge", type=Path, help="with --summarize: a folder of chunk files")
+    ap.add_argument(
+        "--no-latency", action="store_true", help="with --summarize: do not time the policies"
+    )
     ap.add_argument("--out", type=Path, default=Path("out/e2e-bench"))
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--minutes", type=float, default=4.0, help="training wall time per baseline")
@@ -238,7 +241,7 @@ def main() -> None:
     if args.summarize is not None:
         if args.merge is not None:
             merge_chunks(args.merge, args.summarize)
-        summary = summarize(args.summarize, args.models)
+        summary = summarize(args.summarize, args.models, latency=not args.no_latency)
         (args.summarize / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return
     spec = load_spec("electrode-implantation-v1")
