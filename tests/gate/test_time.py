@@ -91,6 +91,7 @@ def test_the_limit_is_exact_where_the_float_age_rounds_to_it(spec: Spec) -> None
 
 def test_a_spec_without_a_time_section_keeps_the_defaults(spec_doc: Any) -> None:
     del spec_doc["time"]
+    spec_doc.pop("shield", None)  # its continues rule needs the execution window
     for p in spec_doc["properties"]:
         p.pop("during_execution", None)
     gate = _gate(load_spec(spec_doc), max_state_age_s=60.0)
