@@ -869,17 +869,6 @@ def _post_components(
     return [g for g in groups.values() if g[1]]
 
 
-def _eliminated(ctx: Any, exists: Any, timeout_ms: int, conj: Callable[[Any], Any]) -> Any:
-    """``exists`` without its quantifier where a bounded elimination succeeds, else as it is."""
-    for name in ("qe2", "qe"):
-        try:
-            goal = z3.TryFor(z3.Tactic(name, ctx), timeout_ms, ctx=ctx)(exists)
-        except z3.Z3Exception:
-            continue
-        return conj(f for g in goal for f in g)
-    return exists
-
-
 def wf_environment(pv: Prover) -> PropertyResult:
     """Every step can complete: for each enabled action, some next state satisfies the rules."""
     enc = pv.enc
@@ -903,10 +892,9 @@ def wf_environment(pv: Prover) -> PropertyResult:
             bound = [post[n] for n in names]
             exists = z3.Exists(bound, enc.conj(constraints))
             # eliminate the quantifier first (linear real arithmetic admits it), so the
-            # incremental solver sees a quantifier-free condition on the intermediate state.
-            # Model-based projection (qe2) first: z3's qe runs for minutes on some specs
-            # (the same formula, a different context); each try is bounded like a query
-            exists = _eliminated(enc.ctx, exists, pv.options.timeout_ms, enc.conj)
+            # incremental solver sees a quantifier-free condition on the intermediate state;
+            # every tactic bounded (z3's qe alone ran minutes on some specs), qe2 first
+            exists = eliminate(enc, exists, pv.options.timeout_ms)
             solver.add(z3.Not(exists))
             res = z3_terms.check(solver, list(enc.tracks.values()))
             if res == z3.sat:
