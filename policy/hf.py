@@ -6,7 +6,8 @@ decodes greedily or by sampling, optionally under a grammar (:mod:`policy.gramma
 
 * ``constraint="off"``: free text;
 * ``constraint="syntax"``: a triplet naming one of the spec's functions;
-* ``constraint="state"`` (default): a triplet naming a function in F(s_t).
+* ``constraint="state"`` (default): a triplet naming a function in F(s_t) as the model is
+  shown it (in ``vision`` mode the projection the prompt shows, never the measured F(s_t)).
 
 The reply's ``raw`` is exactly the decoded text (trailing stop tokens removed, special tokens
 kept), parsed by the kernel. Failures while generating are replies with ``error`` set, never
@@ -45,6 +46,7 @@ from policy.prompt import (
     hf_messages,
     present_frames,
     prompt_for,
+    shown_input,
 )
 from policy.stack import import_model_stack
 
@@ -403,7 +405,16 @@ class HFVisionLanguageProposer:
         if self._closed:
             return ProposerReply.from_raw("", observation, error="proposer is closed", meta=meta)
         t0 = time.perf_counter()
-        functions = constrained_functions(self.constraint, observation)
+        try:
+            shown = shown_input(
+                observation, observation_mode=self.observation_mode, spec=self._spec
+            )
+        except Exception as exc:  # a vision prompt that cannot be built is a refusal, not a crash
+            err = f"preprocessing failed: {type(exc).__name__}: {exc}"
+            return ProposerReply.from_raw("", observation, error=err, meta=meta)
+        # The grammar comes from what the model is shown: in vision mode the F(s_t) of the
+        # measured state would hand it the image variables it must read off the views.
+        functions = constrained_functions(self.constraint, shown)
         if functions is not None:
             meta["grammar_functions"] = list(functions)
             if not functions:

@@ -52,6 +52,7 @@ __all__ = [
     "present_frames",
     "projected_allowed",
     "prompt_for",
+    "shown_input",
     "spec_for",
 ]
 
@@ -409,6 +410,65 @@ def _compact_user(observation: ProposerInput, spec: Spec | None, n_images: int) 
     return "\n".join(lines)
 
 
+def shown_input(
+    observation: ProposerInput,
+    *,
+    observation_mode: str = "full",
+    spec: Spec | None = None,
+    image_variables: Sequence[str] | None = None,
+) -> ProposerInput:
+    """The cycle's input as the model is shown it in ``observation_mode``.
+
+    ``full`` returns ``observation`` itself. ``vision`` leaves the image-derived variables out
+    of the state and replaces F(s_t) by what the rest of the state decides
+    (:func:`projected_allowed`): the model must read those variables off the views, so nothing
+    computed from their measured values may reach it — neither in the prompt nor through a
+    decoding constraint built from F(s_t).
+
+    Args:
+        observation: The cycle's input, with the full measured state and F(s_t).
+        observation_mode: ``full`` or ``vision``.
+        spec: The spec (default: the registered spec of the observation).
+        image_variables: The image-derived variables; default: the task documents beside the
+            spec (``image_variables`` in ``SPEC.task/task.yaml``).
+
+    Raises:
+        ValueError: For an unknown mode, or ``vision`` without a spec.
+
+    Example:
+        >>> from medvla_safety.loop import ProposerInput
+        >>> from medvla_safety.spec import load_spec
+        >>> spec = load_spec("electrode-implantation-v1")
+        >>> state = dict(spec.example_state(), camera_ok=True, range_initialized=True)
+        >>> obs = ProposerInput(3, (), "Insert.", state, spec.allowed(state),
+        ...                     spec.function_names, spec.id)
+        >>> "INSERT" in obs.allowed, "INSERT" in shown_input(obs, observation_mode="vision").allowed
+        (False, True)
+    """
+    if observation_mode not in OBSERVATION_MODES:
+        raise ValueError(f"unknown observation mode {observation_mode!r}; use full or vision")
+    if observation_mode == "full":
+        return observation
+    spec = spec_for(observation, spec)
+    if spec is None:
+        raise ValueError(f"--observation vision needs the spec {observation.spec_id!r}")
+    if image_variables is None:
+        from policy.data.documents import load_task_documents
+
+        image_variables = load_task_documents(spec).image_variables
+    free = frozenset(image_variables)
+    full_state = {v.name: observation.state[v.name] for v in spec.gate_variables}
+    return ProposerInput(
+        observation.observation_id,
+        observation.images,
+        observation.instruction,
+        {k: v for k, v in observation.state.items() if k not in free},
+        projected_allowed(spec, full_state, free),
+        observation.functions,
+        observation.spec_id,
+    )
+
+
 def prompt_for(
     observation: ProposerInput,
     *,
@@ -447,27 +507,10 @@ def prompt_for(
     """
     if version not in PROMPT_VERSIONS:
         raise ValueError(f"unknown prompt version {version!r}; use one of {PROMPT_VERSIONS}")
-    if observation_mode not in OBSERVATION_MODES:
-        raise ValueError(f"unknown observation mode {observation_mode!r}; use full or vision")
     spec = spec_for(observation, spec)
-    if observation_mode == "vision":
-        if spec is None:
-            raise ValueError(f"--observation vision needs the spec {observation.spec_id!r}")
-        if image_variables is None:
-            from policy.data.documents import load_task_documents
-
-            image_variables = load_task_documents(spec).image_variables
-        free = frozenset(image_variables)
-        full_state = {v.name: observation.state[v.name] for v in spec.gate_variables}
-        observation = ProposerInput(
-            observation.observation_id,
-            observation.images,
-            observation.instruction,
-            {k: v for k, v in observation.state.items() if k not in free},
-            projected_allowed(spec, full_state, free),
-            observation.functions,
-            observation.spec_id,
-        )
+    observation = shown_input(
+        observation, observation_mode=observation_mode, spec=spec, image_variables=image_variables
+    )
     if version == PROMPT_VERSION:
         return build_prompt(observation, spec=spec, bounds=bounds)
     n_images = len(present_frames(observation))

@@ -139,6 +139,35 @@ def test_state_mode_gives_only_allowed_calls(vlm_state, spec, frames, make_obs) 
     assert info.size == len({frozenset(s) for s in seen_sets})
 
 
+def test_vision_mode_grammar_is_what_the_model_is_shown(vlm_state, spec, frames, make_obs, states):
+    """In vision mode the grammar is the projected F(s) the prompt shows: one built from the
+    measured F(s_t) would leave INSERT out exactly when the measured offset is too large, which
+    tells the model what it must read off the views. The gate still judges the measured state."""
+    from medvla_safety.gate import Gate
+    from policy.prompt import prompt_for, shown_input
+
+    p = _shared(
+        vlm_state, constraint="state", observation="vision", think_max_chars=8, answer_max_chars=8
+    )
+    gate = Gate.from_spec(spec, allow_unverified=True)
+    for i, key in enumerate(["misaligned", "aligned"]):
+        obs = make_obs(states[key], oid=i, images=frames)
+        shown = shown_input(obs, observation_mode="vision", spec=spec)
+        reply = p.propose(obs)
+        assert reply.error is None, reply.error
+        assert reply.meta["grammar_functions"] == [
+            f for f in spec.function_names if f in shown.allowed
+        ]
+        assert "INSERT" in reply.meta["grammar_functions"]  # the same grammar in both states
+        assert (
+            "F(s): " + ", ".join(reply.meta["grammar_functions"])
+            in prompt_for(obs, observation_mode="vision", spec=spec).user
+        )
+        decision = gate.evaluate({**obs.state, "timestamp": gate.clock()}, reply.raw)
+        assert decision.allowed == (reply.function in obs.allowed), (key, reply.raw)
+    assert "INSERT" not in make_obs(states["misaligned"]).allowed
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_state_mode_with_sampling(vlm_state, spec, frames, make_obs, states, seed) -> None:
     p = _shared(
