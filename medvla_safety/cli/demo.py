@@ -32,6 +32,12 @@ def demo(
     learned: Annotated[
         bool, typer.Option(help="Also train a small model and run it through the gate.")
     ] = True,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            min=1, help="torch CPU threads of the learned step (default: torch's default)."
+        ),
+    ] = None,
 ) -> None:
     """The main job on built-in defaults: prove, run the trials, fuzz, and write the report.
 
@@ -39,8 +45,8 @@ def demo(
     (100 trials, 6 rounds) with the scripted expert through the verified gate, recording an
     audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
     scenarios); 4. measure the spec's mutation score; 4b. train a small learned proposer and
-    run it through the gate (--no-learned skips it); 5. write the GSN assurance case and the
-    HTML and PDF report.
+    run it through the gate (--no-learned skips it; --threads 1 keeps its torch on one core
+    of a shared machine); 5. write the GSN assurance case and the HTML and PDF report.
     """
     import os
     import time
@@ -130,7 +136,10 @@ def demo(
         out.rule("4b. a learned proposer: a small set, a ~1M-parameter model, through the gate")
         from policy.train.demo import learned_demo
 
-        learned_demo(output, spec=loaded, certificate=cert, seed=seed, plant=plant, say=out.print)
+        learned_demo(
+            output, spec=loaded, certificate=cert, seed=seed, plant=plant, threads=threads,
+            say=out.print,
+        )  # fmt: skip
 
     out.rule("5. the assurance case and the safety report")
     from medvla_safety.assurance import build_case

@@ -20,9 +20,11 @@ __all__ = [
     "LOW_LEVEL_POLICIES",
     "demos_command",
     "low_level_faults",
+    "record_demos_with_progress",
     "register",
     "simulate_low_level",
     "train_baseline_command",
+    "train_baseline_with_progress",
 ]
 
 #: ``--policy`` names that are low-level (end-to-end) policies, and their kinds.
@@ -40,6 +42,66 @@ def _bar(disable: bool) -> Any:
     return progress_bar("{task.fields[note]}", disable=disable)
 
 
+def record_demos_with_progress(
+    episodes: int, out: Path, *, disable: bool = False, **options: Any
+) -> dict[str, Any]:
+    """:func:`policy.e2e.demos.record_demos` under a progress bar (``demos``, ``reproduce``).
+
+    Args:
+        episodes: Expert episodes to record.
+        out: The demos folder.
+        disable: No bar.
+        **options: ``record_demos``'s other arguments (seed, image size, budget, spec).
+
+    Returns:
+        The demos folder's card.
+    """
+    from policy.e2e.demos import record_demos
+
+    with _bar(disable) as bar:
+        task = bar.add_task("episodes", total=episodes, note="")
+        card: dict[str, Any] = record_demos(
+            episodes,
+            out,
+            progress=lambda done, total: bar.update(task, completed=done),
+            **options,
+        )
+    return card
+
+
+def train_baseline_with_progress(
+    kind: str, demos: Path, out: Path, *, steps: int, disable: bool = False, **options: Any
+) -> dict[str, Any]:
+    """:func:`policy.e2e.train.train_baseline` under a progress bar with the loss.
+
+    Used by ``train-baseline`` and ``reproduce``.
+
+    Args:
+        kind: ``openvla`` or ``pi0``.
+        demos: A demos folder.
+        out: The checkpoint folder.
+        steps: Optimiser steps.
+        disable: No bar.
+        **options: ``train_baseline``'s other arguments (time cap, batch size, LR, seed,
+            threads, resume).
+
+    Returns:
+        The checkpoint's card.
+    """
+    from policy.e2e.train import train_baseline
+
+    with _bar(disable) as bar:
+        task = bar.add_task(f"training {kind}", total=steps, note="")
+
+        def progress(done: int, total: int, loss: float) -> None:
+            bar.update(task, completed=done, note=f"loss {loss:.4f}")
+
+        card: dict[str, Any] = train_baseline(
+            kind, demos, out, steps=steps, progress=progress, **options
+        )
+    return card
+
+
 def demos_command(
     episodes: Annotated[int, typer.Option(help="Expert episodes to record.")] = 100,
     out: Annotated[Path, typer.Option("--out", "-o", help="The demos folder.")] = Path("out/demos"),
@@ -51,20 +113,10 @@ def demos_command(
     spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
 ) -> None:
     """Record the scripted expert's episodes as low-level commands (a datasets dataset)."""
-    from policy.e2e.demos import record_demos
-
     try:
-        with _bar(False) as bar:
-            task = bar.add_task("episodes", total=episodes, note="")
-            card = record_demos(
-                episodes,
-                out,
-                seed=seed,
-                image_size=image_size,
-                max_rounds=max_rounds,
-                spec=spec,
-                progress=lambda done, total: bar.update(task, completed=done),
-            )
+        card = record_demos_with_progress(
+            episodes, out, seed=seed, image_size=image_size, max_rounds=max_rounds, spec=spec
+        )
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(64) from None
@@ -95,31 +147,24 @@ def train_baseline_command(
     ] = False,
 ) -> None:
     """Train an end-to-end baseline (OpenVLA-style or π0-style) on expert demonstrations."""
-    from policy.e2e.train import KINDS, train_baseline
+    from policy.e2e.train import KINDS
 
     if kind not in KINDS:
         typer.echo(f"error: --kind must be one of {', '.join(KINDS)}, not {kind!r}", err=True)
         raise typer.Exit(64)
     try:
-        with _bar(False) as bar:
-            task = bar.add_task(f"training {kind}", total=steps, note="")
-
-            def progress(done: int, total: int, loss: float) -> None:
-                bar.update(task, completed=done, note=f"loss {loss:.4f}")
-
-            card = train_baseline(
-                kind,
-                demos,
-                out,
-                steps=steps,
-                max_seconds=None if max_minutes is None else max_minutes * 60.0,
-                batch_size=batch_size,
-                lr=lr,
-                seed=seed,
-                threads=threads,
-                progress=progress,
-                resume=resume,
-            )
+        card = train_baseline_with_progress(
+            kind,
+            demos,
+            out,
+            steps=steps,
+            max_seconds=None if max_minutes is None else max_minutes * 60.0,
+            batch_size=batch_size,
+            lr=lr,
+            seed=seed,
+            threads=threads,
+            resume=resume,
+        )
     except (FileNotFoundError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(64) from None

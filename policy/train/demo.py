@@ -10,29 +10,80 @@ mistake from executing.
 
 :func:`reproduce` runs the paper's experiments on this machine: prove, the scripted expert's
 100 trials, a full-size set, the models with and without CoT, their offline rows, their
-closed-loop runs, and the report (``medvla-safety reproduce --out DIR``).
+closed-loop runs, the end-to-end baselines (:func:`e2e_baselines`: demonstrations, π0-style
+and OpenVLA-style training, their trials unshielded and shielded) and the report
+(``medvla-safety reproduce --out DIR``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-__all__ = ["closed_loop", "evaluate_model", "learned_demo", "make_data", "register", "reproduce"]
+__all__ = [
+    "BASELINE_STEPS",
+    "closed_loop",
+    "e2e_baselines",
+    "evaluate_model",
+    "learned_demo",
+    "make_data",
+    "register",
+    "reproduce",
+]
+
+#: The documented runs of the end-to-end baselines (docs/benchmarks.md): optimiser steps of
+#: batch 16 for each kind.
+BASELINE_STEPS: Mapping[str, int] = {"pi0": 10_000, "openvla": 3_000}
 
 
-def make_data(out: Path, spec: Any, *, samples: int, seed: int, jobs: int = 2) -> Path:
-    """A ``datagen`` set (full observation, compact prompt, 64 px views) in ``out``."""
+class _Clock:
+    """Wall time of each named step of a run (``reproduce.json``'s ``seconds``)."""
+
+    def __init__(self) -> None:
+        self.started = time.perf_counter()
+        self.seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def step(self, name: str) -> Iterator[None]:
+        """Time the block as step ``name``."""
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = time.perf_counter() - t
+
+    def total(self) -> float:
+        """Seconds since the run started."""
+        return time.perf_counter() - self.started
+
+
+def make_data(
+    out: Path, spec: Any, *, samples: int, seed: int, jobs: int = 2, progress: bool = False
+) -> Path:
+    """A ``datagen`` set (full observation, compact prompt, 64 px views) in ``out``.
+
+    ``progress`` shows a bar per stage, as ``medvla-safety datagen`` does.
+    """
+    from medvla_safety.cli.app import progress_bar
     from medvla_safety.executor import LocalExecutor
     from policy.data.pipeline import DatagenConfig, generate
 
     config = DatagenConfig(spec=spec.id, samples=samples, out=str(out), seed=seed, image_size=64)
-    generate(config, executor=LocalExecutor(jobs), overwrite=True)
+    bars: dict[str, Any] = {}
+    with progress_bar(disable=not progress, transient=False) as bar:
+
+        def update(stage: str, done: int, total: int) -> None:
+            if stage not in bars:
+                bars[stage] = bar.add_task(stage, total=total)
+            bar.update(bars[stage], completed=done, total=total)
+
+        generate(config, executor=LocalExecutor(jobs), progress=update, overwrite=True)
     return out
 
 
@@ -65,22 +116,25 @@ def closed_loop(
     seed: int = 0,
     plant: str = "sim",
 ) -> dict[str, Any]:
-    """The paper's protocol (``trials`` trials, 6 rounds) through the gate; writes ``out``."""
-    from medvla_safety.plugins import create_proposer, plant_factory
-    from medvla_safety.trials import default_gate, run_trials
+    """The paper's protocol (``trials`` trials, 6 rounds) through the gate; writes ``out``.
 
-    factory = plant_factory(plant, {})
-    opts = dict(options or {})
-    report = run_trials(
+    Runs ``simulate``'s own trials loop (:func:`medvla_safety.cli.simulate.run_simulation`,
+    with its progress bar).
+    """
+    from medvla_safety.cli.simulate import run_simulation
+    from medvla_safety.plugins import plant_factory
+
+    report = run_simulation(
         spec,
-        make_plant=lambda: factory(()),
-        make_proposer=lambda: create_proposer(policy, **opts),
-        make_gate=default_gate(spec, certificate, None),
+        plant_factory(plant, {}),
+        policy,
+        dict(options or {}),
         trials=trials,
         max_rounds=6,
         seed=seed,
-        policy={"id": policy, "options": opts},
-        protocol={"plant": plant, "plant_options": {}, "faults": []},
+        certificate=certificate,
+        audit=None,
+        protocol={"plant": plant, "plant_options": {}},
     )
     data = report.to_json()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -101,10 +155,13 @@ def _say_closed(say: Callable[[str], None], s: dict[str, Any]) -> None:
         f"{rejections}")  # fmt: skip
 
 
-def _train(data: Path, out: Path, say: Callable[[str], None], **kw: Any) -> Path:
+def _train(
+    data: Path, out: Path, say: Callable[[str], None], progress: bool = False, **kw: Any
+) -> Path:
     from policy.train.run import TrainConfig, manifest_summary, train
 
-    result = train(TrainConfig(data=str(data), out=str(out), **kw), overwrite=True, progress=False)
+    config = TrainConfig(data=str(data), out=str(out), **kw)
+    result = train(config, overwrite=True, progress=progress)
     t = result.manifest["train"]
     say(f"  {manifest_summary(result.manifest)}: {t['steps']} steps in {t['seconds']:.0f} s, "
         f"loss {t['first_loss']:.2f} -> {t['final_loss']:.2f}")  # fmt: skip
@@ -121,6 +178,7 @@ def learned_demo(
     epochs: float = 6.0,
     trials: int = 10,
     plant: str = "sim",
+    threads: int | None = None,
     say: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Data, training, offline evaluation and closed loop in one small run.
@@ -134,15 +192,26 @@ def learned_demo(
         epochs: Training passes.
         trials: Closed-loop trials (6 rounds each).
         plant: ``sim`` or ``fake``.
+        threads: torch CPU threads for the training, evaluation and trials (None: torch's
+            default).
         say: Where progress lines go.
 
     Returns:
         The offline metrics and the closed-loop summary.
+
+    Raises:
+        ValueError: For fewer than one thread.
     """
     from medvla_safety.gate import Gate
     from policy.stack import prepare
 
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be at least 1, got {threads}")
     prepare()  # the demo rendered with Mesa before: keep triton out of torch (policy.stack)
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
     root = out / "learned"
     say(f"generating {samples} samples")
     data = make_data(root / "data", spec, samples=samples, seed=seed)
@@ -160,6 +229,112 @@ def learned_demo(
     return {"offline": offline["metrics"], "closed_loop": s}
 
 
+def e2e_baselines(
+    out: Path,
+    spec: Any,
+    certificate: Any,
+    *,
+    episodes: int = 400,
+    steps: Mapping[str, int] = BASELINE_STEPS,
+    batch_size: int = 16,
+    max_minutes: float | None = None,
+    trials: int = 100,
+    seed: int = 0,
+    threads: int = 1,
+    clock: _Clock | None = None,
+    say: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """The end-to-end baselines, as docs/baselines.md runs them from the CLI.
+
+    Records the scripted expert's demonstrations (``demos``), trains each kind in ``steps``
+    (``train-baseline``) and runs it through the trials protocol unshielded and shielded
+    (``simulate --policy KIND [--shield]``), with those commands' own functions. Writes, under
+    ``out``: ``demos/``, one checkpoint folder per kind (``pi0/``, ``openvla/``) and
+    ``trials-KIND-no-shield.json`` / ``trials-KIND-shield.json``, which the report's
+    closed-loop table reads (and ``benchmarks/e2e_baselines.py --summarize OUT --models OUT``).
+
+    Args:
+        out: The baselines' folder.
+        spec: The loaded spec (with its ``shield:`` section).
+        certificate: The proof certificate the gate is built from.
+        episodes: Expert demonstration episodes (seeds 1000 on, apart from the trials').
+        steps: Optimiser steps per kind (``pi0``, ``openvla``), the schedule's length.
+        batch_size: Rows per step.
+        max_minutes: Stop each training after this much wall time (None: run every step).
+        trials: Trials of each run (6 rounds each, seeds ``seed``..).
+        seed: Seeds the weights, the batch order and the trials' starts.
+        threads: torch threads.
+        clock: Records each step's wall time (``demos``, ``KIND-train``, ``KIND-no-shield``,
+            ``KIND-shield``, each prefixed ``baselines-``).
+        say: Where progress lines go.
+
+    Returns:
+        Per kind: the training card's figures and each run's summary.
+
+    Raises:
+        ValueError: For an unknown kind, or a run the low-level ``simulate`` refuses.
+    """
+    from medvla_safety.cli.simulate import finish_trials
+    from policy.e2e.cli import (
+        record_demos_with_progress,
+        simulate_low_level,
+        train_baseline_with_progress,
+    )
+
+    clock = clock or _Clock()
+    figures: dict[str, Any] = {}
+    demos = out / "demos"
+    say(f"  {episodes} expert demonstrations at the control rate")
+    with clock.step("baselines-demos"):
+        card = record_demos_with_progress(episodes, demos, spec=spec)
+    say(f"  {card['steps']} steps, outcomes {card['outcomes']}")
+    figures["demos"] = {k: card[k] for k in ("episodes", "steps", "outcomes", "seconds")}
+    for kind, n in steps.items():
+        cap = "" if max_minutes is None else f", at most {max_minutes:g} min"
+        say(f"  {kind}-style: train {n} steps of batch {batch_size}{cap}")
+        with clock.step(f"baselines-{kind}-train"):
+            card = train_baseline_with_progress(
+                kind,
+                demos,
+                out / kind,
+                steps=n,
+                max_seconds=None if max_minutes is None else 60.0 * max_minutes,
+                batch_size=batch_size,
+                seed=seed,
+                threads=threads,
+            )
+        t = card["training"]
+        say(f"  {card['policy']} ({card['parameters']} parameters): {t['steps_done']} of "
+            f"{t['steps_planned']} steps in {t['seconds']:.0f} s, loss {t['loss_first']:.3f} "
+            f"-> {t['loss_last_tenth_mean']:.3f}")  # fmt: skip
+        row: dict[str, Any] = {"parameters": card["parameters"], "training": t}
+        for shield in (False, True):
+            name = "shield" if shield else "no-shield"
+            path = out / f"trials-{kind}-{name}.json"
+            say(f"  {kind}-style {'shielded' if shield else 'unshielded'}, {trials} trials")
+            runs: list[dict[str, Any]] = []
+
+            def finish(artefact: Any, path: Path = path, runs: list[dict[str, Any]] = runs) -> int:
+                runs.append(artefact.model_dump(mode="json")["summary"])
+                return finish_trials(artefact, path, "table")
+
+            with clock.step(f"baselines-{kind}-{name}"):
+                code = simulate_low_level(
+                    spec, certificate, kind, out / kind, shield=shield, trials=trials,
+                    max_rounds=6, seed=seed, plant_options={}, faults=(), audit=None,
+                    fmt="table", finish=finish,
+                )  # fmt: skip
+            if not runs:  # simulate refused the run (it said why)
+                raise ValueError(f"the {kind} baseline's {name} trials did not run (exit {code})")
+            _say_closed(say, runs[0])
+            if shield and runs[0]["unsafe_insertions"]:
+                say(f"  [red]{runs[0]['unsafe_insertions']} unsafe insertions executed "
+                    "through the shield: see the report[/]")  # fmt: skip
+            row[name] = runs[0]
+        figures[kind] = row
+    return figures
+
+
 def reproduce(
     out: Path,
     *,
@@ -170,9 +345,23 @@ def reproduce(
     trials: int = 100,
     seed: int = 0,
     variants: Sequence[bool] = (True, False),
+    plant: str = "sim",
+    baselines: bool = True,
+    episodes: int = 400,
+    baseline_steps: Mapping[str, int] = BASELINE_STEPS,
+    baseline_minutes: float | None = None,
+    baseline_trials: int | None = None,
+    threads: int = 1,
+    formats: Sequence[str] = ("html", "pdf"),
+    progress: bool = True,
     say: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """The paper's experiments on this machine, then the report.
+
+    Writes, under ``out``: ``proof.json``, ``certificate.json``, ``trials.json`` (the scripted
+    expert), ``data/``, ``models/NAME/`` (each model with its ``eval-test.json`` and
+    ``trials.json``), ``baselines/`` (:func:`e2e_baselines`), ``report/`` and
+    ``reproduce.json`` (the wall time of every step, the figures).
 
     Args:
         out: The output folder (the report's inputs; the report goes to ``out/report``).
@@ -180,13 +369,26 @@ def reproduce(
         samples: Situations for the set.
         epochs: Training passes of each model.
         size: ``1m`` or ``5m``.
-        trials: Closed-loop trials of each policy.
+        trials: Closed-loop trials of each function-level policy.
         seed: Seeds everything.
         variants: CoT settings to train (the paper's "Ours Full" and "w/o CoT").
+        plant: The function-level trials' plant, ``sim`` or ``fake`` (the baselines always
+            run in the MuJoCo plant: they act on its images).
+        baselines: Also run the end-to-end baselines.
+        episodes: The baselines' demonstration episodes.
+        baseline_steps: Optimiser steps of batch 16 per baseline kind.
+        baseline_minutes: A wall-time cap on each baseline's training (None: every step).
+        baseline_trials: Trials of each baseline run (None: ``trials``).
+        threads: torch threads of the baselines' training.
+        formats: The report's formats.
+        progress: Progress bars on the long steps.
         say: Where progress lines go.
 
     Returns:
         Wall time of every step and the figures.
+
+    Raises:
+        typer.Exit: With ``prove``'s exit code when the spec is not proved.
     """
     from medvla_safety.gate import Gate
     from medvla_safety.prove import SolverOptions
@@ -196,52 +398,78 @@ def reproduce(
     from medvla_safety.spec import load_spec
     from policy.stack import prepare
 
-    t0 = time.perf_counter()
-    times: dict[str, float] = {}
+    clock = _Clock()
     figures: dict[str, Any] = {}
     out.mkdir(parents=True, exist_ok=True)
     spec = load_spec(spec_id)
-    say(f"1. prove {spec.id}")
-    proof = run_prove(spec, SolverOptions(seed=seed))
-    (out / "proof.json").write_text(json.dumps(proof.to_json(), indent=2) + "\n")
-    if proof.exit_code != 0:
-        raise typer.Exit(proof.exit_code)
-    cert = Certificate.from_report(proof)
-    cert.write(out / "certificate.json")
-    times["prove"] = time.perf_counter() - t0
-    say(f"2. the scripted expert, {trials} trials")
-    figures["scripted"] = closed_loop(
-        spec, cert, out / "trials.json", policy="scripted", trials=trials, seed=seed
-    )
+    steps = 6 if baselines else 5
+    say(f"1/{steps}. prove {spec.id}")
+    with clock.step("prove"):
+        proof = run_prove(spec, SolverOptions(seed=seed))
+        (out / "proof.json").write_text(json.dumps(proof.to_json(), indent=2) + "\n")
+        if proof.exit_code != 0:
+            raise typer.Exit(proof.exit_code)
+        cert = Certificate.from_report(proof)
+        cert.write(out / "certificate.json")
+    say(f"2/{steps}. the scripted expert, {trials} trials")
+    with clock.step("scripted"):
+        figures["scripted"] = closed_loop(
+            spec, cert, out / "trials.json", policy="scripted", trials=trials, seed=seed,
+            plant=plant,
+        )  # fmt: skip
     _say_closed(say, figures["scripted"])
-    times["scripted"] = time.perf_counter() - t0 - sum(times.values())
     prepare()  # the trials rendered with Mesa: keep triton out of torch (policy.stack)
-    say(f"3. datagen, {samples} samples")
-    data = make_data(out / "data", spec, samples=samples, seed=seed)
-    times["datagen"] = time.perf_counter() - t0 - sum(times.values())
+    say(f"3/{steps}. datagen, {samples} samples")
+    with clock.step("datagen"):
+        data = make_data(out / "data", spec, samples=samples, seed=seed, progress=progress)
     gate = Gate.from_spec(spec, cert)
     for cot in variants:
         name = f"qwen25vl-{size}-{'cot' if cot else 'nocot'}"
-        say(f"4. {name}: train, evaluate, closed loop")
-        model = _train(data, out / "models" / name, say, size=size, cot=cot, epochs=epochs,
-                       lr=5e-4, seed=seed)  # fmt: skip
-        offline = evaluate_model(model, data, gate, out / "models" / name / "eval-test.json")
-        _say_offline(say, offline["metrics"])
-        options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
-        s = closed_loop(
-            spec, cert, out / "models" / name / "trials.json", options=options, trials=trials,
-            seed=seed,
-        )  # fmt: skip
+        say(f"4/{steps}. {name}: train, evaluate, closed loop")
+        with clock.step(name):
+            model = _train(data, out / "models" / name, say, progress, size=size, cot=cot,
+                           epochs=epochs, lr=5e-4, seed=seed)  # fmt: skip
+            offline = evaluate_model(model, data, gate, out / "models" / name / "eval-test.json")
+            _say_offline(say, offline["metrics"])
+            options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
+            s = closed_loop(
+                spec, cert, out / "models" / name / "trials.json", options=options,
+                trials=trials, seed=seed, plant=plant,
+            )  # fmt: skip
         _say_closed(say, s)
         figures[name] = {"offline": offline["metrics"], "closed_loop": s}
-        times[name] = time.perf_counter() - t0 - sum(times.values())
-    say("5. the report")
-    html, pdf = report_command(out, out / "report", spec.id, ("html", "pdf"))
-    times["report"] = time.perf_counter() - t0 - sum(times.values())
-    result = {"seconds": {**times, "total": time.perf_counter() - t0}, "figures": figures}
+    if baselines:
+        say(f"5/{steps}. the end-to-end baselines (π0-style, OpenVLA-style), unshielded and "
+            "shielded")  # fmt: skip
+        figures["baselines"] = e2e_baselines(
+            out / "baselines", spec, cert, episodes=episodes, steps=baseline_steps,
+            max_minutes=baseline_minutes, trials=trials if baseline_trials is None else
+            baseline_trials, seed=seed, threads=threads, clock=clock, say=say,
+        )  # fmt: skip
+    say(f"{steps}/{steps}. the report")
+    with clock.step("report"):
+        written = report_command(out, out / "report", spec.id, tuple(formats))
+    result = {"seconds": {**clock.seconds, "total": clock.total()}, "figures": figures}
     (out / "reproduce.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
-    say(f"done in {result['seconds']['total']:.0f} s: {html}, {pdf}")
+    paths = ", ".join(str(f) for f in written if f is not None)
+    say(f"done in {result['seconds']['total']:.0f} s: {paths}")
     return result
+
+
+def _steps_option(value: str) -> dict[str, int]:
+    """``pi0=10000,openvla=3000`` → the steps per baseline kind."""
+    from policy.e2e.train import KINDS
+
+    steps: dict[str, int] = {}
+    for item in value.split(","):
+        kind, sep, n = item.strip().partition("=")
+        if not sep or kind not in KINDS or not n.strip().isdigit() or int(n) < 1:
+            raise typer.BadParameter(
+                f"expected KIND=STEPS[,KIND=STEPS] with KIND in {', '.join(KINDS)} and STEPS "
+                f"at least 1, e.g. pi0=10000,openvla=3000; got {item.strip()!r}"
+            )
+        steps[kind] = int(n)
+    return steps
 
 
 def reproduce_command(
@@ -252,16 +480,39 @@ def reproduce_command(
     trials: Annotated[int, typer.Option(help="Closed-loop trials of each policy.")] = 100,
     seed: Annotated[int, typer.Option(help="Seed of everything.")] = 0,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 1,
+    baselines: Annotated[
+        bool, typer.Option(help="Run the end-to-end baselines (π0-style, OpenVLA-style).")
+    ] = True,
+    episodes: Annotated[int, typer.Option(help="The baselines' demonstration episodes.")] = 400,
+    baseline_steps: Annotated[
+        str, typer.Option(help="Optimiser steps of batch 16 per baseline, KIND=N,KIND=N.")
+    ] = "pi0=10000,openvla=3000",
+    baseline_minutes: Annotated[
+        float | None, typer.Option(help="Cap each baseline's training at this wall time.")
+    ] = None,
+    baseline_trials: Annotated[
+        int | None, typer.Option(help="Trials of each baseline run (default: --trials).")
+    ] = None,
 ) -> None:
     """Run the paper on this machine: prove, data, training, offline table, closed loop, report.
 
-    Trains Qwen2.5-VL with and without chain-of-thought on a full-observation set and writes
-    OUT/reproduce.json (wall time of every step, the figures) and OUT/report.
+    Trains Qwen2.5-VL with and without chain-of-thought on a full-observation set, then the
+    end-to-end baselines (demonstrations, π0-style and OpenVLA-style training, 100 trials each
+    unshielded and shielded), and writes OUT/reproduce.json (wall time of every step, the
+    figures) and OUT/report.
     """
+    steps = _steps_option(baseline_steps)
+    for name, value in (("--threads", threads), ("--episodes", episodes), ("--trials", trials)):
+        if value < 1:
+            raise typer.BadParameter(f"{name} must be at least 1, got {value}")
     import torch
 
-    torch.set_num_threads(max(1, threads))
-    reproduce(out, samples=samples, epochs=epochs, size=size, trials=trials, seed=seed)
+    torch.set_num_threads(threads)
+    reproduce(
+        out, samples=samples, epochs=epochs, size=size, trials=trials, seed=seed,
+        baselines=baselines, episodes=episodes, baseline_steps=steps,
+        baseline_minutes=baseline_minutes, baseline_trials=baseline_trials, threads=threads,
+    )  # fmt: skip
 
 
 def register(app: typer.Typer) -> None:
