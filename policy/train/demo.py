@@ -43,11 +43,17 @@ BASELINE_STEPS: Mapping[str, int] = {"pi0": 10_000, "openvla": 3_000}
 
 
 class _Clock:
-    """Wall time of each named step of a run (``reproduce.json``'s ``seconds``)."""
+    """Wall time of each named step of a run (``reproduce.json``'s ``seconds``).
 
-    def __init__(self) -> None:
+    ``on_step`` is called after each step, finished or failed (``reproduce`` saves its
+    progress there, so a run stopped part way keeps the times of the steps it ran).
+    """
+
+    def __init__(self, on_step: Callable[[], object] | None = None) -> None:
         self.started = time.perf_counter()
         self.seconds: dict[str, float] = {}
+        self.failed: str | None = None
+        self.on_step = on_step
 
     @contextlib.contextmanager
     def step(self, name: str) -> Iterator[None]:
@@ -55,8 +61,13 @@ class _Clock:
         t = time.perf_counter()
         try:
             yield
+        except BaseException:
+            self.failed = name
+            raise
         finally:
             self.seconds[name] = time.perf_counter() - t
+            if self.on_step is not None:
+                self.on_step()
 
     def total(self) -> float:
         """Seconds since the run started."""
@@ -361,7 +372,8 @@ def reproduce(
     Writes, under ``out``: ``proof.json``, ``certificate.json``, ``trials.json`` (the scripted
     expert), ``data/``, ``models/NAME/`` (each model with its ``eval-test.json`` and
     ``trials.json``), ``baselines/`` (:func:`e2e_baselines`), ``report/`` and
-    ``reproduce.json`` (the wall time of every step, the figures).
+    ``reproduce.json`` (the wall time of every step, the figures; rewritten after each step,
+    with ``complete`` false and the ``failed`` step, if any, until the run has finished).
 
     Args:
         out: The output folder (the report's inputs; the report goes to ``out/report``).
@@ -398,8 +410,16 @@ def reproduce(
     from medvla_safety.spec import load_spec
     from policy.stack import prepare
 
-    clock = _Clock()
     figures: dict[str, Any] = {}
+
+    def save(complete: bool = False) -> dict[str, Any]:
+        seconds = {**clock.seconds, "total": clock.total()}
+        result = {"complete": complete, "failed": clock.failed, "seconds": seconds}
+        result["figures"] = figures
+        (out / "reproduce.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
+        return result
+
+    clock = _Clock(on_step=save)
     out.mkdir(parents=True, exist_ok=True)
     spec = load_spec(spec_id)
     steps = 6 if baselines else 5
@@ -449,8 +469,7 @@ def reproduce(
     say(f"{steps}/{steps}. the report")
     with clock.step("report"):
         written = report_command(out, out / "report", spec.id, tuple(formats))
-    result = {"seconds": {**clock.seconds, "total": clock.total()}, "figures": figures}
-    (out / "reproduce.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
+    result = save(complete=True)
     paths = ", ".join(str(f) for f in written if f is not None)
     say(f"done in {result['seconds']['total']:.0f} s: {paths}")
     return result

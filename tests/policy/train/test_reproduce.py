@@ -54,6 +54,7 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_baselines(tmp_path: 
         assert result["figures"]["baselines"][kind]["shield"]["unsafe_insertions"] == 0
     # reproduce.json: the wall time of every step, each baseline step too
     saved = json.loads((tmp_path / "reproduce.json").read_text())
+    assert saved["complete"] is True and saved["failed"] is None
     assert saved["seconds"].keys() == {
         "prove", "scripted", "datagen", "qwen25vl-1m-cot", "baselines-demos",
         "baselines-pi0-train", "baselines-pi0-no-shield", "baselines-pi0-shield",
@@ -91,3 +92,20 @@ def test_reproduce_refuses_bad_baseline_settings_before_running_anything(tmp_pat
         assert r.exit_code == 2, (args, r.output)
         assert message in r.output, (args, r.output)
         assert not out.exists()  # refused before any step ran
+
+
+def test_a_run_stopped_part_way_keeps_the_times_of_the_steps_it_ran(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import policy.train.demo as demo
+
+    def broken(*args: object, **kwargs: object) -> Path:
+        raise RuntimeError("datagen killed")
+
+    monkeypatch.setattr(demo, "make_data", broken)
+    with pytest.raises(RuntimeError, match="datagen killed"):
+        demo.reproduce(tmp_path, trials=1, plant="fake", progress=False, say=lambda _: None)
+    saved = json.loads((tmp_path / "reproduce.json").read_text())
+    assert saved["complete"] is False and saved["failed"] == "datagen"
+    assert saved["seconds"].keys() == {"prove", "scripted", "datagen", "total"}
+    assert saved["figures"]["scripted"]["trials"] == 1
