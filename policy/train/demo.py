@@ -356,6 +356,7 @@ def reproduce(
     trials: int = 100,
     seed: int = 0,
     variants: Sequence[bool] = (True, False),
+    backbones: Sequence[str] = ("qwen2.5-vl",),
     plant: str = "sim",
     baselines: bool = True,
     episodes: int = 400,
@@ -383,7 +384,11 @@ def reproduce(
         size: ``1m`` or ``5m``.
         trials: Closed-loop trials of each function-level policy.
         seed: Seeds everything.
-        variants: CoT settings to train (the paper's "Ours Full" and "w/o CoT").
+        variants: CoT settings to train (the paper's "Ours Full" and "w/o CoT") for
+            Qwen2.5-VL, the paper's main model.
+        backbones: The backbones to train (``policy.train.backbones.BACKBONES``), in the
+            order of the run: Qwen2.5-VL with every ``variants`` setting, the others with CoT
+            (the paper's Table II compares backbones with CoT).
         plant: The function-level trials' plant, ``sim`` or ``fake`` (the baselines always
             run in the MuJoCo plant: they act on its images).
         baselines: Also run the end-to-end baselines.
@@ -443,12 +448,12 @@ def reproduce(
     with clock.step("datagen"):
         data = make_data(out / "data", spec, samples=samples, seed=seed, progress=progress)
     gate = Gate.from_spec(spec, cert)
-    for cot in variants:
-        name = f"qwen25vl-{size}-{'cot' if cot else 'nocot'}"
+    for backbone, cot in _model_runs(backbones, variants):
+        name = _model_name(backbone, size, cot)
         say(f"4/{steps}. {name}: train, evaluate, closed loop")
         with clock.step(name):
-            model = _train(data, out / "models" / name, say, progress, size=size, cot=cot,
-                           epochs=epochs, lr=5e-4, seed=seed)  # fmt: skip
+            model = _train(data, out / "models" / name, say, progress, backbone=backbone,
+                           size=size, cot=cot, epochs=epochs, lr=5e-4, seed=seed)  # fmt: skip
             offline = evaluate_model(model, data, gate, out / "models" / name / "eval-test.json")
             _say_offline(say, offline["metrics"])
             options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
@@ -473,6 +478,30 @@ def reproduce(
     paths = ", ".join(str(f) for f in written if f is not None)
     say(f"done in {result['seconds']['total']:.0f} s: {paths}")
     return result
+
+
+def _model_runs(backbones: Sequence[str], variants: Sequence[bool]) -> list[tuple[str, bool]]:
+    """(backbone, CoT) of each model ``reproduce`` trains: Qwen2.5-VL in every variant."""
+    return [(b, cot) for b in backbones for cot in (variants if b == "qwen2.5-vl" else (True,))]
+
+
+def _model_name(backbone: str, size: str, cot: bool) -> str:
+    """``qwen25vl-1m-cot``, ``internvl-1m-cot``: the model's folder under ``OUT/models``."""
+    return f"{backbone.replace('.', '').replace('-', '')}-{size}-{'cot' if cot else 'nocot'}"
+
+
+def _backbones_option(value: str) -> tuple[str, ...]:
+    """``qwen2.5-vl,internvl`` or ``all`` → the backbones, each once, in the given order."""
+    from policy.train.backbones import BACKBONES
+
+    names = list(BACKBONES) if value.strip() == "all" else [v.strip() for v in value.split(",")]
+    unknown = [n for n in names if n not in BACKBONES]
+    if unknown or not names:
+        raise typer.BadParameter(
+            f"expected all or backbones from {', '.join(BACKBONES)} separated by commas; "
+            f"got {value!r}"
+        )
+    return tuple(dict.fromkeys(names))
 
 
 def _steps_option(value: str) -> dict[str, int]:
@@ -512,15 +541,28 @@ def reproduce_command(
     baseline_trials: Annotated[
         int | None, typer.Option(help="Trials of each baseline run (default: --trials).")
     ] = None,
+    backbones: Annotated[
+        str,
+        typer.Option(
+            help="Backbones to train, comma-separated, or all (Qwen2.5-VL with and without "
+            "CoT, the others with CoT: the paper's Table II)."
+        ),
+    ] = "qwen2.5-vl",
 ) -> None:
     """Run the paper on this machine: prove, data, training, offline table, closed loop, report.
 
-    Trains Qwen2.5-VL with and without chain-of-thought on a full-observation set, then the
+    Trains Qwen2.5-VL with and without chain-of-thought on a full-observation set (and, with
+    --backbones, the other backbones with chain-of-thought), then the
     end-to-end baselines (demonstrations, π0-style and OpenVLA-style training, 100 trials each
     unshielded and shielded), and writes OUT/reproduce.json (wall time of every step, the
     figures) and OUT/report.
     """
     steps = _steps_option(baseline_steps)
+    models = _backbones_option(backbones)
+    from policy.train.backbones import SIZES
+
+    if size not in SIZES:
+        raise typer.BadParameter(f"--size must be one of {', '.join(SIZES)}, got {size!r}")
     for name, value in (("--threads", threads), ("--episodes", episodes), ("--trials", trials)):
         if value < 1:
             raise typer.BadParameter(f"{name} must be at least 1, got {value}")
@@ -531,6 +573,7 @@ def reproduce_command(
         out, samples=samples, epochs=epochs, size=size, trials=trials, seed=seed,
         baselines=baselines, episodes=episodes, baseline_steps=steps,
         baseline_minutes=baseline_minutes, baseline_trials=baseline_trials, threads=threads,
+        backbones=models,
     )  # fmt: skip
 
 

@@ -24,6 +24,7 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_baselines(tmp_path: 
     lines: list[str] = []
     result = reproduce(
         tmp_path, samples=40, epochs=0.25, trials=1, variants=(True,), plant="fake",
+        backbones=("qwen2.5-vl", "internvl"),
         episodes=1, baseline_steps={"pi0": 2, "openvla": 2}, formats=("html",), progress=False,
         say=lines.append,
     )  # fmt: skip
@@ -36,6 +37,8 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_baselines(tmp_path: 
         "models/qwen25vl-1m-cot/medvla_model.json",
         "models/qwen25vl-1m-cot/eval-test.json",
         "models/qwen25vl-1m-cot/trials.json",
+        "models/internvl-1m-cot/eval-test.json",
+        "models/internvl-1m-cot/trials.json",
         "baselines/demos/medvla_e2e.json",
         "baselines/pi0/medvla_e2e.json",
         "baselines/openvla/medvla_e2e.json",
@@ -56,7 +59,7 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_baselines(tmp_path: 
     saved = json.loads((tmp_path / "reproduce.json").read_text())
     assert saved["complete"] is True and saved["failed"] is None
     assert saved["seconds"].keys() == {
-        "prove", "scripted", "datagen", "qwen25vl-1m-cot", "baselines-demos",
+        "prove", "scripted", "datagen", "qwen25vl-1m-cot", "internvl-1m-cot", "baselines-demos",
         "baselines-pi0-train", "baselines-pi0-no-shield", "baselines-pi0-shield",
         "baselines-openvla-train", "baselines-openvla-no-shield", "baselines-openvla-shield",
         "report", "total",
@@ -67,10 +70,16 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_baselines(tmp_path: 
     assert saved["figures"]["baselines"]["demos"]["episodes"] == 1
     # a progress line per step
     assert [line.split(".")[0] for line in lines if line[:1].isdigit()] == [
-        "1/6", "2/6", "3/6", "4/6", "5/6", "6/6",
+        "1/6", "2/6", "3/6", "4/6", "4/6", "5/6", "6/6",
     ]  # fmt: skip
+    assert (
+        json.loads((tmp_path / "models/internvl-1m-cot/medvla_model.json").read_text())["backbone"]
+        == "internvl"
+    )
     # the report's closed-loop table has the baselines' rows, unshielded before shielded
     models = report_content(tmp_path)["models"]
+    trained = [r["backbone"] for r in models["offline"] if r["type"] == "trained here"]
+    assert trained == ["qwen2.5-vl", "internvl"]  # one offline row per model, the paper's order
     rows = [(r["paradigm"], r["shielded"]) for r in models["closed_loop"] if r["paradigm"]]
     assert rows == [
         ("OpenVLA-style", False), ("OpenVLA-style", True), ("π0-style", False), ("π0-style", True),
@@ -87,6 +96,9 @@ def test_reproduce_refuses_bad_baseline_settings_before_running_anything(tmp_pat
         (["--baseline-steps", "pi0=0"], "STEPS"),
         (["--episodes", "0"], "--episodes"),
         (["--threads", "0"], "--threads"),
+        (["--backbones", "qwen2.5-vl,rt2"], "backbones from"),
+        (["--backbones", ""], "backbones from"),
+        (["--size", "3m"], "--size"),
     ):
         r = runner.invoke(app, ["reproduce", "--out", str(out), *args])
         assert r.exit_code == 2, (args, r.output)
