@@ -36,7 +36,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True)
     ap.add_argument("--image-px", type=int, default=112)
-    ap.add_argument("--stem", default="patch", choices=("patch", "conv"))
+    ap.add_argument("--stem", default="patch", choices=("patch", "conv", "highpass"))
     ap.add_argument("--patch-px", type=int, default=None)
     ap.add_argument("--size", default="1m")
     ap.add_argument("--epochs", type=float, default=4.0)

@@ -8,6 +8,13 @@ needle-hole error must be read from the two views). Two aids, both off by defaul
   convolutions (stride 1, 2, 2) beside the stock linear patch embedding, whose outputs are
   summed (:class:`ConvPatchEmbed`), so the tower starts from local edge and blur detectors
   instead of one linear map per patch;
+* **a fixed high-pass stem** (``vision_stem="highpass"``): beside the stock linear patch
+  embedding, each patch's grey level goes through fixed (not learned) filters, horizontal and
+  vertical differences and a Laplacian, whose magnitudes are divided by the patch's mean
+  brightness (:class:`HighpassPatchEmbed`); per-patch statistics of those maps (the maximum,
+  the mean of the top decile, the mean, in log scale) and the patch's brightness enter the
+  embedding through a small learned map, so edge sharpness (defocus blur) is a first-order
+  feature of every token;
 * **an auxiliary regression head** (``aux_weight > 0``): the vision tower's merged tokens of
   both views predict the image-derived variables the row's ``state`` holds (the values the
   views were rendered from), and ``aux_weight`` × their masked mean squared error is added to
@@ -51,6 +58,7 @@ __all__ = [
     "STEMS",
     "AuxHead",
     "ConvPatchEmbed",
+    "HighpassPatchEmbed",
     "MedvlaQwen2_5_VLConfig",
     "MedvlaQwen2_5_VLForConditionalGeneration",
     "aux_target_names",
@@ -61,7 +69,10 @@ __all__ = [
 #: ``model_type`` of a Qwen2.5-VL with the aids.
 MODEL_TYPE: Final = "medvla_qwen2_5_vl"
 #: The stems ``--vision-stem`` takes.
-STEMS: Final = ("patch", "conv")
+STEMS: Final = ("patch", "conv", "highpass")
+#: The processor's default pixel normalisation (Qwen2.5-VL's, the CLIP constants).
+PIXEL_MEAN: Final = (0.48145466, 0.4578275, 0.40821073)
+PIXEL_STD: Final = (0.26862954, 0.26130258, 0.27577711)
 #: Scale of the signed log map of micrometre variables (near the task's alignment windows).
 UM_SCALE: Final = 5.0
 
@@ -70,8 +81,12 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
     """Qwen2.5-VL's config plus the vision aids.
 
     Attributes (besides Qwen2.5-VL's):
-        vision_stem: ``patch`` (stock) or ``conv``.
-        stem_channels: Channels of the first stem convolution (then 2× and 4×).
+        vision_stem: ``patch`` (stock), ``conv`` or ``highpass``.
+        stem_channels: Channels of the first stem convolution (then 2× and 4×); the hidden
+            width of the high-pass stem's map is ``4 ×`` this.
+        pixel_mean: The processor's per-channel normalisation mean (the high-pass stem undoes
+            it to see brightness).
+        pixel_std: The processor's per-channel normalisation deviation.
         aux_names: The image variables the auxiliary head predicts (empty: no head).
         aux_mean: Their training mean (after the µm map), to standardise targets.
         aux_std: Their training deviation.
@@ -86,6 +101,8 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
         self,
         vision_stem: str = "patch",
         stem_channels: int = 16,
+        pixel_mean: Sequence[float] = PIXEL_MEAN,
+        pixel_std: Sequence[float] = PIXEL_STD,
         aux_names: Sequence[str] = (),
         aux_mean: Sequence[float] = (),
         aux_std: Sequence[float] = (),
@@ -99,6 +116,8 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
         super().__init__(**kwargs)
         self.vision_stem = vision_stem
         self.stem_channels = int(stem_channels)
+        self.pixel_mean = [float(v) for v in pixel_mean]
+        self.pixel_std = [float(v) for v in pixel_std]
         self.aux_names = list(aux_names)
         self.aux_mean = [float(v) for v in aux_mean]
         self.aux_std = [float(v) for v in aux_std]
@@ -158,6 +177,97 @@ class ConvPatchEmbed(nn.Module):
         return linear + self.out(conv)  # type: ignore[no-any-return]
 
 
+class HighpassPatchEmbed(nn.Module):
+    """Qwen2.5-VL's patch embedding plus fixed high-pass statistics of each patch.
+
+    Takes the processor's flattened patches (``N × 3·T·P·P``, normalised with ``mean`` and
+    ``std``) and returns ``N × embed_dim``: the stock linear embedding (``proj``) plus a small
+    learned map of :data:`HIGHPASS_FEATURES` fixed features per patch (:meth:`features`). The
+    filters are buffers, not parameters: nothing trains them and they are rebuilt from code on
+    load, so training and serving apply the same transform to what the processor gives.
+
+    Args:
+        patch_size: Patch side (pixels).
+        temporal_patch_size: Frames per patch (images are repeated).
+        in_channels: Image channels.
+        embed_dim: Output width.
+        hidden: Hidden width of the map of the features.
+        mean: The processor's normalisation mean, per channel.
+        std: The processor's normalisation deviation, per channel.
+    """
+
+    #: Brightness floor (of ``[0, 1]`` grey) under the division, so black views stay finite.
+    EPS: Final = 0.02
+    filters: torch.Tensor
+    mean: torch.Tensor
+    std: torch.Tensor
+
+    def __init__(
+        self,
+        patch_size: int,
+        temporal_patch_size: int,
+        in_channels: int,
+        embed_dim: int,
+        hidden: int = 64,
+        mean: Sequence[float] = PIXEL_MEAN,
+        std: Sequence[float] = PIXEL_STD,
+    ) -> None:
+        super().__init__()
+        if len(mean) != in_channels or len(std) != in_channels:
+            raise ValueError(f"mean and std need {in_channels} values each")
+        self.patch_size, self.temporal_patch_size = patch_size, temporal_patch_size
+        self.in_channels, self.embed_dim = in_channels, embed_dim
+        kernel = (temporal_patch_size, patch_size, patch_size)
+        self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
+        filters = torch.zeros(3, 1, 3, 3)
+        filters[0, 0, 1, 1:] = torch.tensor([-1.0, 1.0])  # horizontal difference
+        filters[1, 0, 1:, 1] = torch.tensor([-1.0, 1.0])  # vertical difference
+        filters[2, 0] = torch.tensor([[0.0, 1.0, 0.0], [1.0, -4.0, 1.0], [0.0, 1.0, 0.0]])
+        self.register_buffer("filters", filters, persistent=False)
+        self.register_buffer("mean", torch.tensor(list(mean)).view(1, -1, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(list(std)).view(1, -1, 1, 1), persistent=False)
+        self.map = nn.Sequential(
+            nn.Linear(HIGHPASS_FEATURES, hidden), nn.GELU(), nn.Linear(hidden, embed_dim)
+        )
+
+    def features(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        """The fixed ``N × HIGHPASS_FEATURES`` features of ``N`` flattened patches.
+
+        Per patch: of each high-pass map (``|dx|``, ``|dy|``, ``|Laplacian|`` of the grey
+        level, over the patch's mean brightness) the maximum, the mean of the top decile and the
+        mean, then the patch's mean brightness; all as ``log(v + 1e-3)``. Edges within a patch
+        only (each patch is filtered on its own, replicate-padded).
+        """
+        p = self.patch_size
+        x = hidden_states.to(self.mean.dtype).view(
+            -1, self.in_channels, self.temporal_patch_size, p, p
+        )
+        rgb = x.mean(dim=2) * self.std + self.mean
+        grey = rgb.mean(dim=1, keepdim=True).clamp(0.0, 1.0)
+        padded = nn.functional.pad(grey, (1, 1, 1, 1), mode="replicate")
+        light = grey.mean(dim=(2, 3), keepdim=True) + self.EPS
+        edges = nn.functional.conv2d(padded, self.filters).abs() / light
+        flat = edges.flatten(2)
+        top = flat.topk(max(1, flat.shape[-1] // 10), dim=-1).values
+        stats = torch.cat(
+            [flat.amax(dim=-1), top.mean(dim=-1), flat.mean(dim=-1), grey.flatten(1).mean(1, True)],
+            dim=1,
+        )
+        return torch.log(stats + 1e-3)
+
+    def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        """Embed ``N`` flattened patches."""
+        x = hidden_states.to(self.proj.weight.dtype)
+        linear = self.proj(
+            x.view(-1, self.in_channels, self.temporal_patch_size, self.patch_size, self.patch_size)
+        ).view(-1, self.embed_dim)
+        return linear + self.map(self.features(x).to(linear.dtype))  # type: ignore[no-any-return]
+
+
+#: Features per patch of :class:`HighpassPatchEmbed` (3 maps × 3 statistics + brightness).
+HIGHPASS_FEATURES: Final = 10
+
+
 class AuxHead(nn.Module):
     """Regresses ``k`` image variables from the merged vision tokens of each sample's views.
 
@@ -208,6 +318,16 @@ class MedvlaQwen2_5_VLForConditionalGeneration(Qwen2_5_VLForConditionalGeneratio
                 int(vision.in_channels),
                 int(vision.hidden_size),
                 config.stem_channels,
+            )
+        elif config.vision_stem == "highpass":
+            self.model.visual.patch_embed = HighpassPatchEmbed(
+                int(vision.patch_size),
+                int(vision.temporal_patch_size),
+                int(vision.in_channels),
+                int(vision.hidden_size),
+                4 * config.stem_channels,
+                config.pixel_mean,
+                config.pixel_std,
             )
         self.aux_head: nn.Module | None = None
         k = len(config.aux_names)

@@ -54,8 +54,8 @@ def train_command(
     vision_stem: Annotated[
         str,
         typer.Option(
-            help="patch (stock) or conv: a convolutional stem on each vision patch "
-            "(qwen2.5-vl from scratch)."
+            help="patch (stock), conv (a convolutional stem on each vision patch) or highpass "
+            "(fixed high-pass sharpness features of each patch); qwen2.5-vl from scratch."
         ),
     ] = "patch",
     patch_px: Annotated[

@@ -85,7 +85,8 @@ class TrainConfig:
         trainer: ``hf`` (the transformers ``Trainer`` with this project's collator) or ``trl``
             (``trl.SFTTrainer``, prompt–completion format); None: ``trl`` with ``lora``, else
             ``hf``.
-        vision_stem: ``patch`` (stock) or ``conv`` (a convolutional stem on each patch;
+        vision_stem: ``patch`` (stock), ``conv`` (a convolutional stem on each patch) or
+            ``highpass`` (fixed brightness-normalised high-pass statistics of each patch;
             :mod:`policy.vision_aid`; Qwen2.5-VL from scratch).
         patch_px: Vision patch side in pixels (Qwen2.5-VL from scratch; None: 14).
         aux_loss: Weight of the auxiliary regression loss on the image variables (exposure,
@@ -311,7 +312,14 @@ def _with_aids(config: TrainConfig, model: Any, processor: Any, rows: Any) -> An
     settings = model.config.to_dict()
     for key in ("model_type", "architectures", "transformers_version"):
         settings.pop(key, None)
-    aided = vision_aid.MedvlaQwen2_5_VLConfig(vision_stem=config.vision_stem, **aux, **settings)
+    image_processor = processor.image_processor
+    pixels: dict[str, Any] = {
+        "pixel_mean": list(getattr(image_processor, "image_mean", None) or vision_aid.PIXEL_MEAN),
+        "pixel_std": list(getattr(image_processor, "image_std", None) or vision_aid.PIXEL_STD),
+    }
+    aided = vision_aid.MedvlaQwen2_5_VLConfig(
+        vision_stem=config.vision_stem, **pixels, **aux, **settings
+    )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         new = vision_aid.MedvlaQwen2_5_VLForConditionalGeneration(aided)

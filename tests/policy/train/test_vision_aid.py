@@ -235,3 +235,116 @@ def test_the_aux_head_reads_each_view_in_order_and_pooled() -> None:
     louder = feats.clone()
     louder[:, 5] += 10.0
     assert not torch.allclose(head(feats), head(louder))
+
+
+def _views(blur: float) -> list[Any]:
+    """Two 56 px views of dark squares on a grey field, Gaussian-blurred by ``blur`` px."""
+    import numpy as np
+    from PIL import Image, ImageFilter
+
+    frame = np.full((56, 56, 3), 150, np.uint8)
+    frame[10:30, 12:40] = 40
+    frame[36:50, 20:30] = 60
+    image = Image.fromarray(frame)
+    if blur:
+        image = image.filter(ImageFilter.GaussianBlur(blur))
+    return [image, image]
+
+
+def test_the_highpass_stem_sees_blur_through_fixed_filters() -> None:
+    import torch
+
+    from policy.vision_aid import HIGHPASS_FEATURES, HighpassPatchEmbed
+
+    model, processor = _aided("highpass", aux=False)
+    embed = model.model.visual.patch_embed
+    assert isinstance(embed, HighpassPatchEmbed)
+    # the filters are fixed buffers, not parameters, and not saved (rebuilt from code on load)
+    names = {n for n, _ in embed.named_parameters()}
+    assert not {"filters", "mean", "std"} & names
+    assert "filters" not in embed.state_dict()
+    sharp, blurred = (
+        processor.image_processor(images=_views(b), return_tensors="pt")["pixel_values"]
+        for b in (0.0, 1.5)
+    )
+    f_sharp, f_blur = embed.features(sharp), embed.features(blurred)
+    assert f_sharp.shape == (sharp.shape[0], HIGHPASS_FEATURES)
+    # the sharpest patch's horizontal and vertical edges drop with blur, brightness does not
+    assert (f_sharp[:, :2].amax(0) > f_blur[:, :2].amax(0) + 0.5).all()
+    assert f_sharp[:, 9].mean() == pytest.approx(f_blur[:, 9].mean().item(), abs=0.05)
+    # black views (a camera down) stay finite
+    black = processor.image_processor(
+        images=[img.point(lambda _: 0) for img in _views(0.0)], return_tensors="pt"
+    )["pixel_values"]
+    assert torch.isfinite(embed.features(black)).all()
+    # training moves the learned map, never the filters: the features stay what they were
+    batch = _batch(processor)
+    before = embed.features(batch["pixel_values"]).clone()
+    opt = torch.optim.SGD(model.parameters(), lr=0.5)
+    model(**batch).loss.backward()
+    first: Any = embed.map[0]
+    grad = first.weight.grad
+    assert grad is not None and grad.abs().sum().item() > 0
+    opt.step()
+    assert torch.equal(embed.features(batch["pixel_values"]), before)
+    out = embed(batch["pixel_values"])
+    assert out.shape == (batch["pixel_values"].shape[0], model.config.vision_config.hidden_size)
+
+
+_SERVE = """
+import sys, json, hashlib, datasets, torch
+torch.set_num_threads(1)
+from medvla_safety.spec import load_spec
+from policy.evaluate import observation_for
+from policy.hf import HFVisionLanguageProposer
+row = datasets.load_from_disk(sys.argv[2] + "/dataset")["test"][0]
+p = HFVisionLanguageProposer(model_path=sys.argv[1], constraint="off", device="cpu",
+                             max_new_tokens=24)
+obs = observation_for(row, load_spec(row["spec_id"]))
+reply = p.propose(obs)
+_, inputs = p.prompt_inputs(obs)
+embed = p.model.model.visual.patch_embed
+pixels = inputs["pixel_values"].float().contiguous()
+print(json.dumps({"stem": type(embed).__name__, "error": reply.error,
+                  "pixels": hashlib.sha256(pixels.numpy().tobytes()).hexdigest(),
+                  "features": embed.features(pixels).tolist()}))
+"""
+
+
+@pytest.mark.slow
+def test_a_highpass_model_trains_saves_and_serves_the_same_transform(
+    train_set: Path, tmp_path: Path
+) -> None:
+    import hashlib
+
+    import datasets
+    import torch
+
+    from policy.train.backbones import build_backbone
+    from policy.train.encode import encode_row
+    from policy.vision_aid import HighpassPatchEmbed
+
+    cfg = _config(train_set, tmp_path / "hp", vision_stem="highpass", aux_loss=1.0)
+    result = train(cfg, progress=False)
+    losses = [loss for _, loss in result.losses]
+    assert len(losses) >= 3 and losses[-1] < losses[0]
+    config = json.loads((result.path / "config.json").read_text())
+    assert config["vision_stem"] == "highpass"
+    done = subprocess.run(
+        [sys.executable, "-c", _SERVE, str(result.path), str(train_set)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    served = json.loads(done.stdout.strip().splitlines()[-1])
+    assert served["stem"] == "HighpassPatchEmbed" and served["error"] is None
+    # what training fed the stem for this row (the processor the trainer built) is what the
+    # proposer feeds it at serving time, and the fixed features are the same numbers
+    row = datasets.load_from_disk(str(train_set / "dataset"))["test"][0]
+    built = build_backbone("qwen2.5-vl", "1m", ["a b"] * 4, image_px=cfg.image_px)
+    pixels = encode_row(built.processor, row, cot=False)["pixel_values"].float().contiguous()
+    assert hashlib.sha256(pixels.numpy().tobytes()).hexdigest() == served["pixels"]
+    embed = HighpassPatchEmbed(14, 2, 3, 8)
+    assert torch.allclose(embed.features(pixels), torch.tensor(served["features"]), atol=1e-5)
