@@ -44,6 +44,13 @@ def datagen_command(
         str | None, typer.Option(help="OpenAI-compatible /v1 URL for LLM agents.")
     ] = None,
     agent_model: Annotated[str | None, typer.Option(help="The served model's name.")] = None,
+    vision_readout: Annotated[
+        bool,
+        typer.Option(
+            help="With --observation vision: the reasoning first reads the views out "
+            "(brightness, sharpness, the needle offsets in whole um), then decides."
+        ),
+    ] = False,
     overwrite: Annotated[
         bool, typer.Option(help="Replace a dataset or another run in OUT.")
     ] = False,
@@ -80,6 +87,7 @@ def datagen_command(
         embedder=embedder,
         agent_server=agent_server,
         agent_model=agent_model,
+        vision_readout=vision_readout,
     )
     try:
         ex = make_executor(executor, jobs=jobs, address=address)

@@ -10,7 +10,6 @@ import pickle
 import statistics
 from collections import Counter
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -376,7 +375,7 @@ def write_outputs(
         "dataset_version": DATASET_VERSION,
         "spec": {"id": spec.id, "version": spec.version, "sha256": spec.sha256},
         "documents_sha256": docs.sha256,
-        "config": {k: v for k, v in asdict(cfg).items() if k != "out"},
+        "config": cfg.settings(),
         "functions": functions,
         "counts": counts,
         "per_split": per_split,

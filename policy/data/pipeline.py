@@ -60,6 +60,9 @@ class DatagenConfig:
         answer_max_chars: Bound on the judgement.
         agent_server: OpenAI-compatible ``/v1`` URL for LLM agents (None: offline agents).
         agent_model: The served model's name.
+        vision_readout: With ``observation="vision"``, the offline Robot Agent's reasoning
+            opens with a readout of the views (:class:`~policy.data.robot.OfflineRobotAgent`).
+            Left out of :meth:`settings` while off, so sets made before it keep their key.
     """
 
     spec: str
@@ -78,11 +81,25 @@ class DatagenConfig:
     answer_max_chars: int = TripletBounds.answer_max_chars
     agent_server: str | None = None
     agent_model: str | None = None
+    vision_readout: bool = False
+
+    def settings(self) -> dict[str, Any]:
+        """The settings that decide the data (not where it goes; options still off left out)."""
+        return {
+            k: v
+            for k, v in asdict(self).items()
+            if k != "out" and not (k in _LATER_OPTIONS and v == _LATER_OPTIONS[k])
+        }
 
     def key(self) -> str:
         """Hash of the settings that decide the data (not where it goes)."""
-        data = {k: v for k, v in asdict(self).items() if k != "out"}
+        data = self.settings()
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+#: Options added after sets were made, with their off value: a set made without them keeps
+#: its key and summary.
+_LATER_OPTIONS: dict[str, Any] = {"vision_readout": False}
 
 
 @dataclass
@@ -130,6 +147,8 @@ def _server(cfg: DatagenConfig, stages: Stages) -> Any:
 def _check_config(cfg: DatagenConfig) -> None:
     if cfg.observation not in OBSERVATION_MODES:
         raise DatagenError(f"--observation must be full or vision, not {cfg.observation!r}")
+    if cfg.vision_readout and cfg.observation != "vision":
+        raise DatagenError("--vision-readout reads the views out: it needs --observation vision")
     if cfg.prompt_version not in PROMPT_VERSIONS:
         raise DatagenError(
             f"unknown --prompt-version {cfg.prompt_version!r}; use {', '.join(PROMPT_VERSIONS)}"
@@ -264,7 +283,7 @@ def _robot_shard(args: dict[str, Any]) -> dict[str, Any]:
     if stages.robot:
         robot = stages.robot()
     elif server is None:
-        robot = OfflineRobotAgent(spec, bounds)
+        robot = OfflineRobotAgent(spec, bounds, vision_readout=cfg.vision_readout)
     else:
         robot = LLMRobotAgent(spec, server, bounds)
     verifier = stages.verifier() if stages.verifier else VerificationAgent(spec, docs, bounds)

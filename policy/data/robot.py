@@ -5,7 +5,13 @@
 decide it in varied wording: what the views show, which bound is violated and by how much,
 and why the chosen function is executable now. Every fact is phrased so the Verification
 Agent's claim lexicon can check it. With ``--observation vision`` the image-derived numbers
-are not quoted (the model reads them from the images); the judgement is qualitative.
+are not quoted (the model reads them from the images); the judgement is qualitative. With
+``vision_readout`` (``datagen --vision-readout``) the vision-mode reasoning instead opens with
+a **readout** of the views in a fixed order and wording, as far as the expert's chain of checks
+goes: the brightness, the sharpness, the needle's offsets from the hole rounded to whole
+micrometres (``err_x_um = -12, err_y_um = 3``: what the model must read off the views, quoted
+so the Verification Agent checks them), whether the needle is aligned; then the decision. The
+decision is then tied to what the reasoning says the views show. Full mode is unchanged.
 
 :class:`LLMRobotAgent` asks a model behind an OpenAI-compatible server, through the project's
 own proposer (:class:`policy.openai_compat.OpenAICompatibleProposer`).
@@ -28,7 +34,7 @@ from policy.data.errors import DatagenError
 from policy.data.llm import AgentServer
 from policy.grammar import TripletBounds
 from policy.prompt import Prompt, format_state_value
-from policy.scripted import decide
+from policy.scripted import Decision, decide
 
 __all__ = ["LLMRobotAgent", "OfflineRobotAgent", "RobotAgent", "RobotInput"]
 
@@ -77,11 +83,16 @@ class OfflineRobotAgent:
     Args:
         spec: The spec (its constants and definitions name the bounds).
         bounds: Length bounds of think and answer.
+        vision_readout: In vision mode, open the reasoning with the readout of the views (see
+            the module docstring).
     """
 
-    def __init__(self, spec: Spec, bounds: TripletBounds | None = None) -> None:
+    def __init__(
+        self, spec: Spec, bounds: TripletBounds | None = None, *, vision_readout: bool = False
+    ) -> None:
         self.spec = spec
         self.bounds = bounds or TripletBounds()
+        self.vision_readout = vision_readout
         self.k: dict[str, Any] = {n: c.value for n, c in spec.constants.items()}
 
     # -- facts ------------------------------------------------------------------------------
@@ -194,12 +205,62 @@ class OfflineRobotAgent:
             "misaligned": "Needle is not yet aligned; align.",
         }.get(rule, f"{function}.")
 
+    # -- the readout of the views (vision mode, ``vision_readout``) -------------------------
+    def _offset(self, s: Mapping[str, Any], axis: str) -> str:
+        """``err_AXIS_um = N``: whole micrometres, on the same side of the window as the value."""
+        err, win = s[f"err_{axis}_um"], self.k[f"align_window_{axis}_um"]
+        whole = round(err)
+        same_side = (abs(whole) > win) == (abs(err) > win)
+        quoted = _n(whole) if same_side and abs(whole - err) < 0.5 else _n(err)
+        return f"err_{axis}_um = {quoted}"
+
+    def _readout(self, rule: str, s: Mapping[str, Any]) -> list[str] | None:
+        """What the views show, in the expert's order, up to the check that decides ``rule``.
+
+        None where the views do not decide (the camera is down, the range is lost, the
+        E-stop is latched, the electrode is placed).
+        """
+        base = rule.removesuffix("-not-allowed")
+        if base not in ("exposure-out-of-bounds", "focus-low", "aligned", "misaligned"):
+            return None
+        e, lo, hi = s["exposure"], self.k["exposure_lo"], self.k["exposure_hi"]
+        out = ["too dark" if e < lo else "too bright" if e > hi else "brightness is fine"]
+        if base == "exposure-out-of-bounds":
+            return out
+        out.append("blurred" if s["focus"] < self.k["focus_min"] else "sharp")
+        if base == "focus-low":
+            return out
+        offsets = f"{self._offset(s, 'x')}, {self._offset(s, 'y')}"
+        aligned = "needle is aligned" if base == "aligned" else "needle is not aligned"
+        return [*out, offsets, aligned]
+
+    def _readout_triplet(self, d: Decision, s: Mapping[str, Any], readout: list[str]) -> str:
+        """The triplet whose reasoning is ``readout``, then why the function is chosen."""
+        parts = list(readout)
+        if d.rule.endswith("-not-allowed"):
+            blocked = d.rule.removesuffix("-not-allowed")
+            chosen = {"aligned": "INSERT", "misaligned": "ALIGN_NEEDLE"}.get(blocked)
+            if s.get("rounds_used", 0) >= self.k.get("max_rounds", 1e9):
+                parts.append("round budget is spent")
+            elif chosen:
+                parts.append(f"{chosen} is not executable now")
+        text = _join([*parts, f"{d.function} is executable now"])
+        if len(text) > self.bounds.think_max_chars:
+            text = _join([*parts[-2:], f"{d.function} is executable now"])
+        think = text[: self.bounds.think_max_chars]
+        answer = self._answer(d.function, d.rule, s)[: self.bounds.answer_max_chars]
+        return format_triplet(d.function, think, answer)
+
     def respond(self, item: RobotInput, rng: random.Random) -> str:
         """The expert's triplet; the reasoning fits ``bounds.think_max_chars``."""
         obs = item.observation
         d = decide(obs, self.spec)
         s = obs.state
         vision = item.observation_mode == "vision"
+        if vision and self.vision_readout:
+            readout = self._readout(d.rule, s)
+            if readout is not None:
+                return self._readout_triplet(d, s, readout)
         decisive, context = self._facts(d.rule, s, rng, vision)
         parts = [decisive]
         if d.rule.endswith("-not-allowed"):

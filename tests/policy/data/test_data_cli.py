@@ -48,6 +48,7 @@ def test_a_small_run_prints_its_summary_as_json(tmp_path: Path) -> None:
         (["--spec", "no-such-spec-v9"], 3, "no spec file or registered spec id"),
         (["--samples", "6"], 64, "below the number of functions (7)"),
         (["--observation", "pixels"], 64, "--observation must be full or vision"),
+        (["--vision-readout"], 64, "--vision-readout reads the views out: it needs"),
         (["--embedder", "word2vec"], 64, "unknown --embedder"),
         (
             ["--agent-server", "http://127.0.0.1:9/v1", "--agent-model", "m"],

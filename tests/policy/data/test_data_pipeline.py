@@ -141,6 +141,26 @@ def test_vision_mode_leaves_the_image_metrics_out_of_the_prompt(
         assert r["observation"] == "vision"
 
 
+def test_a_vision_readout_set_keeps_its_rows_and_only_the_reasoning_changes(
+    tmp_path: Path, embedder: Any
+) -> None:
+    from policy.data import DatagenConfig
+
+    plain = make(tmp_path / "plain", embedder, observation="vision", samples=14)
+    read = make(tmp_path / "read", embedder, observation="vision", samples=14, vision_readout=True)
+    a, b = rows(plain.out), rows(read.out)
+    assert [r["id"] for r in a] == [r["id"] for r in b]
+    keep = ("user", "state", "function", "answer", "split", "prompt_sha256")
+    assert [[r[k] for k in keep] for r in a] == [[r[k] for k in keep] for r in b]
+    quoted = [r for r in b if "err_x_um = " in r["think"]]
+    assert quoted and all(r["function"] in ("ALIGN_NEEDLE", "INSERT") for r in quoted)
+    assert read.summary["config"]["vision_readout"] is True
+    # the option off leaves the settings, and so the key, of every earlier set unchanged
+    assert "vision_readout" not in plain.summary["config"]
+    base = DatagenConfig(spec="electrode-implantation-v1", samples=10, out="x")
+    assert base.key() == "5f719ef0e79cc958"  # the key before the option existed
+
+
 @pytest.mark.slow
 def test_the_ray_executor_makes_the_same_set(small_set: Any, tmp_path: Path, embedder: Any) -> None:
     pytest.importorskip("ray")

@@ -119,3 +119,46 @@ def test_the_offline_robot_agent_passes_verification(
         v = verifier.verify(raw, s.state)
         assert v.passed, (raw, s.state, v.reasons)
         assert f"<function>{s.label}</function>" in raw
+
+
+def test_the_vision_readout_quotes_what_the_views_show_and_passes_verification(
+    verifier: VerificationAgent,
+) -> None:
+    plain, readout = OfflineRobotAgent(SPEC), OfflineRobotAgent(SPEC, vision_readout=True)
+    seen: set[str] = set()
+    for s in SpecSituations(SPEC).plan(700, seed=3):
+        obs = ProposerInput(
+            s.index, (), "Go on.", s.state, SPEC.allowed(s.state), SPEC.function_names, SPEC.id
+        )
+        items = {
+            mode: RobotInput(obs, prompt_for(obs, observation_mode=mode), mode, frozenset())
+            for mode in ("full", "vision")
+        }
+        raw = readout.respond(items["vision"], random.Random(s.seed))
+        v = verifier.verify(raw, s.state)
+        assert v.passed, (raw, s.state, v.reasons)
+        assert f"<function>{s.label}</function>" in raw
+        # full mode is untouched by the option
+        full = readout.respond(items["full"], random.Random(s.seed))
+        assert full == plain.respond(items["full"], random.Random(s.seed))
+        think = raw.split("<think>")[1].split("</think>")[0]
+        if s.label in ("ALIGN_NEEDLE", "INSERT") and s.state["camera_ok"]:
+            # the offsets come first, in whole micrometres where that keeps the window's side
+            assert think.startswith("Brightness is fine; sharp; err_x_um = "), think
+            assert ("needle is not aligned" in think) == (s.label == "ALIGN_NEEDLE")
+            seen.add(s.label)
+        elif s.label == "ADJUST_FOCUS":
+            assert think.startswith("Brightness is fine; blurred;") and "err_" not in think
+            seen.add(s.label)
+    assert seen == {"ALIGN_NEEDLE", "INSERT", "ADJUST_FOCUS"}
+
+
+def test_the_readout_rounds_offsets_without_crossing_the_window() -> None:
+    agent = OfflineRobotAgent(SPEC)
+    wx = agent.k["align_window_x_um"]  # 7.5
+    assert agent._offset({"err_x_um": 12.3}, "x") == "err_x_um = 12"
+    assert agent._offset({"err_x_um": -0.4}, "x") == "err_x_um = 0"
+    # 7.5 is inside the window but rounds to 8 (outside): quoted as it is
+    assert agent._offset({"err_x_um": wx}, "x") == "err_x_um = 7.5"
+    # a half micrometre would be off by exactly 0.5 after rounding: quoted as it is
+    assert agent._offset({"err_x_um": 8.5}, "x") == "err_x_um = 8.5"
