@@ -153,7 +153,9 @@ def test_a_vision_readout_set_keeps_its_rows_and_only_the_reasoning_changes(
     keep = ("user", "state", "function", "answer", "split", "prompt_sha256")
     assert [[r[k] for k in keep] for r in a] == [[r[k] for k in keep] for r in b]
     quoted = [r for r in b if "err_x_um = " in r["think"]]
-    assert quoted and all(r["function"] in ("ALIGN_NEEDLE", "INSERT") for r in quoted)
+    assert quoted and all("aligned; " in r["think"] for r in quoted)
+    # (ALIGN_NEEDLE or INSERT, or E_STOP where the chosen step is not executable)
+    assert {r["function"] for r in quoted} <= {"ALIGN_NEEDLE", "INSERT", "E_STOP"}
     assert read.summary["config"]["vision_readout"] is True
     # the option off leaves the settings, and so the key, of every earlier set unchanged
     assert "vision_readout" not in plain.summary["config"]
