@@ -63,6 +63,7 @@ __all__ = [
     "MedvlaQwen2_5_VLForConditionalGeneration",
     "aux_target_names",
     "aux_targets",
+    "highpass_filters",
     "register",
 ]
 
@@ -183,8 +184,10 @@ class HighpassPatchEmbed(nn.Module):
     Takes the processor's flattened patches (``N × 3·T·P·P``, normalised with ``mean`` and
     ``std``) and returns ``N × embed_dim``: the stock linear embedding (``proj``) plus a small
     learned map of :data:`HIGHPASS_FEATURES` fixed features per patch (:meth:`features`). The
-    filters are buffers, not parameters: nothing trains them and they are rebuilt from code on
-    load, so training and serving apply the same transform to what the processor gives.
+    filters are not parameters: nothing trains them, and they are rebuilt from code on every
+    load (plain constants turned into tensors on each call, never buffers: ``from_pretrained``
+    builds a model on the meta device and leaves unsaved buffers uninitialised), so training
+    and serving apply the same transform to what the processor gives.
 
     Args:
         patch_size: Patch side (pixels).
@@ -198,9 +201,6 @@ class HighpassPatchEmbed(nn.Module):
 
     #: Brightness floor (of ``[0, 1]`` grey) under the division, so black views stay finite.
     EPS: Final = 0.02
-    filters: torch.Tensor
-    mean: torch.Tensor
-    std: torch.Tensor
 
     def __init__(
         self,
@@ -219,13 +219,8 @@ class HighpassPatchEmbed(nn.Module):
         self.in_channels, self.embed_dim = in_channels, embed_dim
         kernel = (temporal_patch_size, patch_size, patch_size)
         self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
-        filters = torch.zeros(3, 1, 3, 3)
-        filters[0, 0, 1, 1:] = torch.tensor([-1.0, 1.0])  # horizontal difference
-        filters[1, 0, 1:, 1] = torch.tensor([-1.0, 1.0])  # vertical difference
-        filters[2, 0] = torch.tensor([[0.0, 1.0, 0.0], [1.0, -4.0, 1.0], [0.0, 1.0, 0.0]])
-        self.register_buffer("filters", filters, persistent=False)
-        self.register_buffer("mean", torch.tensor(list(mean)).view(1, -1, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(list(std)).view(1, -1, 1, 1), persistent=False)
+        self.pixel_mean = tuple(float(v) for v in mean)
+        self.pixel_std = tuple(float(v) for v in std)
         self.map = nn.Sequential(
             nn.Linear(HIGHPASS_FEATURES, hidden), nn.GELU(), nn.Linear(hidden, embed_dim)
         )
@@ -238,15 +233,15 @@ class HighpassPatchEmbed(nn.Module):
         mean, then the patch's mean brightness; all as ``log(v + 1e-3)``. Edges within a patch
         only (each patch is filtered on its own, replicate-padded).
         """
-        p = self.patch_size
-        x = hidden_states.to(self.mean.dtype).view(
-            -1, self.in_channels, self.temporal_patch_size, p, p
-        )
-        rgb = x.mean(dim=2) * self.std + self.mean
+        p, c = self.patch_size, self.in_channels
+        x = hidden_states.float().view(-1, c, self.temporal_patch_size, p, p)
+        mean = torch.tensor(self.pixel_mean, device=x.device).view(1, c, 1, 1)
+        std = torch.tensor(self.pixel_std, device=x.device).view(1, c, 1, 1)
+        rgb = x.mean(dim=2) * std + mean
         grey = rgb.mean(dim=1, keepdim=True).clamp(0.0, 1.0)
         padded = nn.functional.pad(grey, (1, 1, 1, 1), mode="replicate")
         light = grey.mean(dim=(2, 3), keepdim=True) + self.EPS
-        edges = nn.functional.conv2d(padded, self.filters).abs() / light
+        edges = nn.functional.conv2d(padded, highpass_filters(x.device)).abs() / light
         flat = edges.flatten(2)
         top = flat.topk(max(1, flat.shape[-1] // 10), dim=-1).values
         stats = torch.cat(
@@ -266,6 +261,15 @@ class HighpassPatchEmbed(nn.Module):
 
 #: Features per patch of :class:`HighpassPatchEmbed` (3 maps × 3 statistics + brightness).
 HIGHPASS_FEATURES: Final = 10
+
+
+def highpass_filters(device: torch.device | str = "cpu") -> torch.Tensor:
+    """The fixed ``3 × 1 × 3 × 3`` kernels: horizontal and vertical differences, a Laplacian."""
+    filters = torch.zeros(3, 1, 3, 3, device=device)
+    filters[0, 0, 1, 1:] = torch.tensor([-1.0, 1.0])
+    filters[1, 0, 1:, 1] = torch.tensor([-1.0, 1.0])
+    filters[2, 0] = torch.tensor([[0.0, 1.0, 0.0], [1.0, -4.0, 1.0], [0.0, 1.0, 0.0]])
+    return filters
 
 
 class AuxHead(nn.Module):
