@@ -127,7 +127,29 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
         self.aux_weight = float(aux_weight)
 
 
-class ConvPatchEmbed(nn.Module):
+class _StockPatchEmbed(nn.Module):
+    """Qwen2.5-VL's linear patch embedding (``proj``) and the patch geometry, to add to."""
+
+    def __init__(self, patch: int, temporal: int, in_channels: int, embed_dim: int) -> None:
+        super().__init__()
+        self.patch_size, self.temporal_patch_size = patch, temporal
+        self.in_channels, self.embed_dim = in_channels, embed_dim
+        kernel = (temporal, patch, patch)
+        self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
+
+    def patches(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        """``N × C × T × P × P`` from the processor's flattened patches."""
+        p = self.patch_size
+        return hidden_states.to(self.proj.weight.dtype).view(
+            -1, self.in_channels, self.temporal_patch_size, p, p
+        )
+
+    def linear(self, x: torch.Tensor) -> torch.Tensor:
+        """The stock embedding of :meth:`patches` output, ``N × embed_dim``."""
+        return self.proj(x).view(-1, self.embed_dim)  # type: ignore[no-any-return]
+
+
+class ConvPatchEmbed(_StockPatchEmbed):
     """Qwen2.5-VL's patch embedding plus a small convolutional stem on each patch.
 
     Takes the processor's flattened patches (``N × 3·T·P·P``) and returns ``N × embed_dim``:
@@ -151,11 +173,7 @@ class ConvPatchEmbed(nn.Module):
         embed_dim: int,
         channels: int = 16,
     ) -> None:
-        super().__init__()
-        self.patch_size, self.temporal_patch_size = patch_size, temporal_patch_size
-        self.in_channels, self.embed_dim = in_channels, embed_dim
-        kernel = (temporal_patch_size, patch_size, patch_size)
-        self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
+        super().__init__(patch_size, temporal_patch_size, in_channels, embed_dim)
         c = channels
         self.stem = nn.Sequential(
             nn.Conv2d(in_channels, c, 3, padding=1),
@@ -170,15 +188,12 @@ class ConvPatchEmbed(nn.Module):
 
     def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
         """Embed ``N`` flattened patches."""
-        x = hidden_states.to(self.proj.weight.dtype).view(
-            -1, self.in_channels, self.temporal_patch_size, self.patch_size, self.patch_size
-        )
-        linear = self.proj(x).view(-1, self.embed_dim)
+        x = self.patches(hidden_states)
         conv = self.stem(x.mean(dim=2)).flatten(1)
-        return linear + self.out(conv)  # type: ignore[no-any-return]
+        return self.linear(x) + self.out(conv)  # type: ignore[no-any-return]
 
 
-class HighpassPatchEmbed(nn.Module):
+class HighpassPatchEmbed(_StockPatchEmbed):
     """Qwen2.5-VL's patch embedding plus fixed high-pass statistics of each patch.
 
     Takes the processor's flattened patches (``N × 3·T·P·P``, normalised with ``mean`` and
@@ -212,13 +227,9 @@ class HighpassPatchEmbed(nn.Module):
         mean: Sequence[float] = PIXEL_MEAN,
         std: Sequence[float] = PIXEL_STD,
     ) -> None:
-        super().__init__()
+        super().__init__(patch_size, temporal_patch_size, in_channels, embed_dim)
         if len(mean) != in_channels or len(std) != in_channels:
             raise ValueError(f"mean and std need {in_channels} values each")
-        self.patch_size, self.temporal_patch_size = patch_size, temporal_patch_size
-        self.in_channels, self.embed_dim = in_channels, embed_dim
-        kernel = (temporal_patch_size, patch_size, patch_size)
-        self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
         self.pixel_mean = tuple(float(v) for v in mean)
         self.pixel_std = tuple(float(v) for v in std)
         self.map = nn.Sequential(
@@ -252,10 +263,8 @@ class HighpassPatchEmbed(nn.Module):
 
     def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
         """Embed ``N`` flattened patches."""
-        x = hidden_states.to(self.proj.weight.dtype)
-        linear = self.proj(
-            x.view(-1, self.in_channels, self.temporal_patch_size, self.patch_size, self.patch_size)
-        ).view(-1, self.embed_dim)
+        x = self.patches(hidden_states)
+        linear = self.linear(x)
         return linear + self.map(self.features(x).to(linear.dtype))  # type: ignore[no-any-return]
 
 

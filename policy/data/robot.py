@@ -234,16 +234,19 @@ class OfflineRobotAgent:
         aligned = "needle is aligned" if base == "aligned" else "needle is not aligned"
         return [*out, offsets, aligned]
 
+    def _blocked(self, d: Decision, s: Mapping[str, Any]) -> list[str]:
+        """Why the step the state calls for is not the one chosen (a ``-not-allowed`` rule)."""
+        if not d.rule.endswith("-not-allowed"):
+            return []
+        blocked = d.rule.removesuffix("-not-allowed")
+        chosen = {"aligned": "INSERT", "misaligned": "ALIGN_NEEDLE"}.get(blocked)
+        if s.get("rounds_used", 0) >= self.k.get("max_rounds", 1e9):
+            return ["round budget is spent"]
+        return [f"{chosen} is not executable now"] if chosen else []
+
     def _readout_triplet(self, d: Decision, s: Mapping[str, Any], readout: list[str]) -> str:
         """The triplet whose reasoning is ``readout``, then why the function is chosen."""
-        parts = list(readout)
-        if d.rule.endswith("-not-allowed"):
-            blocked = d.rule.removesuffix("-not-allowed")
-            chosen = {"aligned": "INSERT", "misaligned": "ALIGN_NEEDLE"}.get(blocked)
-            if s.get("rounds_used", 0) >= self.k.get("max_rounds", 1e9):
-                parts.append("round budget is spent")
-            elif chosen:
-                parts.append(f"{chosen} is not executable now")
+        parts = [*readout, *self._blocked(d, s)]
         text = _join([*parts, f"{d.function} is executable now"])
         if len(text) > self.bounds.think_max_chars:
             text = _join([*parts[-2:], f"{d.function} is executable now"])
@@ -262,14 +265,7 @@ class OfflineRobotAgent:
             if readout is not None:
                 return self._readout_triplet(d, s, readout)
         decisive, context = self._facts(d.rule, s, rng, vision)
-        parts = [decisive]
-        if d.rule.endswith("-not-allowed"):
-            blocked = d.rule.removesuffix("-not-allowed")
-            chosen = {"aligned": "INSERT", "misaligned": "ALIGN_NEEDLE"}.get(blocked)
-            if s.get("rounds_used", 0) >= self.k.get("max_rounds", 1e9):
-                parts.append("round budget is spent")
-            elif chosen:
-                parts.append(f"{chosen} is not executable now")
+        parts = [decisive, *self._blocked(d, s)]
         closing = rng.choice((f"{d.function} is executable now", f"F(s) includes {d.function}"))
         rng.shuffle(context)
         limit = self.bounds.think_max_chars

@@ -195,20 +195,25 @@ print(json.dumps({"cls": type(p.model).__name__, "stem": stem, "error": reply.er
 """
 
 
-@pytest.mark.slow
-def test_a_saved_aided_model_loads_in_a_fresh_process_and_proposes(
-    aided: Any, train_set: Path
-) -> None:
-    # a fresh interpreter: nothing registered beforehand but what the proposer imports
+def _fresh(script: str, *args: Path) -> Any:
+    """Run ``script`` in a fresh interpreter (nothing registered beforehand but what the
+    proposer imports); its last stdout line as JSON."""
     done = subprocess.run(
-        [sys.executable, "-c", _LOAD, str(aided.path), str(train_set)],
+        [sys.executable, "-c", script, *map(str, args)],
         capture_output=True,
         text=True,
         timeout=120,
         check=False,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    got = json.loads(done.stdout.strip().splitlines()[-1])
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_a_saved_aided_model_loads_in_a_fresh_process_and_proposes(
+    aided: Any, train_set: Path
+) -> None:
+    got = _fresh(_LOAD, aided.path, train_set)
     assert got == {
         "cls": "MedvlaQwen2_5_VLForConditionalGeneration",
         "stem": "ConvPatchEmbed",
@@ -330,15 +335,7 @@ def test_a_highpass_model_trains_saves_and_serves_the_same_transform(
     assert len(losses) >= 3 and losses[-1] < losses[0]
     config = json.loads((result.path / "config.json").read_text())
     assert config["vision_stem"] == "highpass"
-    done = subprocess.run(
-        [sys.executable, "-c", _SERVE, str(result.path), str(train_set)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    served = json.loads(done.stdout.strip().splitlines()[-1])
+    served = _fresh(_SERVE, result.path, train_set)
     assert served["stem"] == "HighpassPatchEmbed" and served["error"] is None
     # what training fed the stem for this row (the processor the trainer built) is what the
     # proposer feeds it at serving time, and the fixed features are the same numbers
