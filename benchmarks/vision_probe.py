@@ -10,7 +10,7 @@ whose language half reasons perfectly could reach with this vision readout).
     python benchmarks/vision_probe.py --data /tmp/vision/d128 --image-px 112 --stem conv \\
         --epochs 4 --threads 1
 
-Compare stems (``patch``, ``conv``), patch sides (``--patch-px 8``) and view sizes
+Compare stems (``patch``, ``conv``, ``highpass``), patch sides (``--patch-px 8``) and view sizes
 (``--image-px 56``, ``112``) on the same set; one run prints one row.
 """
 

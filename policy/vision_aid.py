@@ -1,8 +1,8 @@
-"""Help for a from-scratch vision tower: a convolutional stem and an auxiliary regression loss.
+"""Help for a from-scratch vision tower: two stems and an auxiliary regression loss.
 
 A Qwen2.5-VL trained from random weights reads global brightness quickly but not blur or a
 needle offset of a few pixels (``--observation vision``, where exposure, focus and the
-needle-hole error must be read from the two views). Two aids, both off by default:
+needle-hole error must be read from the two views). The aids, all off by default:
 
 * **a convolutional stem** (``vision_stem="conv"``): each patch goes through three 3 × 3
   convolutions (stride 1, 2, 2) beside the stock linear patch embedding, whose outputs are
