@@ -10,7 +10,7 @@ whose language half reasons perfectly could reach with this vision readout).
     python benchmarks/vision_probe.py --data /tmp/vision/d128 --image-px 112 --stem conv \\
         --epochs 4 --threads 1
 
-Compare stems (``patch``, ``conv``), patch sides (``--patch-px 8``) and view sizes
+Compare stems (``patch``, ``conv``, ``highpass``), patch sides (``--patch-px 8``) and view sizes
 (``--image-px 56``, ``112``) on the same set; one run prints one row.
 """
 
@@ -36,7 +36,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True)
     ap.add_argument("--image-px", type=int, default=112)
-    ap.add_argument("--stem", default="patch", choices=("patch", "conv"))
+    ap.add_argument("--stem", default="patch", choices=("patch", "conv", "highpass"))
     ap.add_argument("--patch-px", type=int, default=None)
     ap.add_argument("--size", default="1m")
     ap.add_argument("--epochs", type=float, default=4.0)

@@ -1,13 +1,20 @@
-"""Help for a from-scratch vision tower: a convolutional stem and an auxiliary regression loss.
+"""Help for a from-scratch vision tower: two stems and an auxiliary regression loss.
 
 A Qwen2.5-VL trained from random weights reads global brightness quickly but not blur or a
 needle offset of a few pixels (``--observation vision``, where exposure, focus and the
-needle-hole error must be read from the two views). Two aids, both off by default:
+needle-hole error must be read from the two views). The aids, all off by default:
 
 * **a convolutional stem** (``vision_stem="conv"``): each patch goes through three 3 × 3
   convolutions (stride 1, 2, 2) beside the stock linear patch embedding, whose outputs are
   summed (:class:`ConvPatchEmbed`), so the tower starts from local edge and blur detectors
   instead of one linear map per patch;
+* **a fixed high-pass stem** (``vision_stem="highpass"``): beside the stock linear patch
+  embedding, each patch's grey level goes through fixed (not learned) filters, horizontal and
+  vertical differences and a Laplacian, whose magnitudes are divided by the patch's mean
+  brightness (:class:`HighpassPatchEmbed`); per-patch statistics of those maps (the maximum,
+  the mean of the top decile, the mean, in log scale) and the patch's brightness enter the
+  embedding through a small learned map, so edge sharpness (defocus blur) is a first-order
+  feature of every token;
 * **an auxiliary regression head** (``aux_weight > 0``): the vision tower's merged tokens of
   both views predict the image-derived variables the row's ``state`` holds (the values the
   views were rendered from), and ``aux_weight`` × their masked mean squared error is added to
@@ -51,17 +58,22 @@ __all__ = [
     "STEMS",
     "AuxHead",
     "ConvPatchEmbed",
+    "HighpassPatchEmbed",
     "MedvlaQwen2_5_VLConfig",
     "MedvlaQwen2_5_VLForConditionalGeneration",
     "aux_target_names",
     "aux_targets",
+    "highpass_filters",
     "register",
 ]
 
 #: ``model_type`` of a Qwen2.5-VL with the aids.
 MODEL_TYPE: Final = "medvla_qwen2_5_vl"
 #: The stems ``--vision-stem`` takes.
-STEMS: Final = ("patch", "conv")
+STEMS: Final = ("patch", "conv", "highpass")
+#: The processor's default pixel normalisation (Qwen2.5-VL's, the CLIP constants).
+PIXEL_MEAN: Final = (0.48145466, 0.4578275, 0.40821073)
+PIXEL_STD: Final = (0.26862954, 0.26130258, 0.27577711)
 #: Scale of the signed log map of micrometre variables (near the task's alignment windows).
 UM_SCALE: Final = 5.0
 
@@ -70,8 +82,12 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
     """Qwen2.5-VL's config plus the vision aids.
 
     Attributes (besides Qwen2.5-VL's):
-        vision_stem: ``patch`` (stock) or ``conv``.
-        stem_channels: Channels of the first stem convolution (then 2× and 4×).
+        vision_stem: ``patch`` (stock), ``conv`` or ``highpass``.
+        stem_channels: Channels of the first stem convolution (then 2× and 4×); the hidden
+            width of the high-pass stem's map is ``4 ×`` this.
+        pixel_mean: The processor's per-channel normalisation mean (the high-pass stem undoes
+            it to see brightness).
+        pixel_std: The processor's per-channel normalisation deviation.
         aux_names: The image variables the auxiliary head predicts (empty: no head).
         aux_mean: Their training mean (after the µm map), to standardise targets.
         aux_std: Their training deviation.
@@ -86,6 +102,8 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
         self,
         vision_stem: str = "patch",
         stem_channels: int = 16,
+        pixel_mean: Sequence[float] = PIXEL_MEAN,
+        pixel_std: Sequence[float] = PIXEL_STD,
         aux_names: Sequence[str] = (),
         aux_mean: Sequence[float] = (),
         aux_std: Sequence[float] = (),
@@ -99,6 +117,8 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
         super().__init__(**kwargs)
         self.vision_stem = vision_stem
         self.stem_channels = int(stem_channels)
+        self.pixel_mean = [float(v) for v in pixel_mean]
+        self.pixel_std = [float(v) for v in pixel_std]
         self.aux_names = list(aux_names)
         self.aux_mean = [float(v) for v in aux_mean]
         self.aux_std = [float(v) for v in aux_std]
@@ -107,7 +127,29 @@ class MedvlaQwen2_5_VLConfig(Qwen2_5_VLConfig):  # type: ignore[misc, no-untyped
         self.aux_weight = float(aux_weight)
 
 
-class ConvPatchEmbed(nn.Module):
+class _StockPatchEmbed(nn.Module):
+    """Qwen2.5-VL's linear patch embedding (``proj``) and the patch geometry, to add to."""
+
+    def __init__(self, patch: int, temporal: int, in_channels: int, embed_dim: int) -> None:
+        super().__init__()
+        self.patch_size, self.temporal_patch_size = patch, temporal
+        self.in_channels, self.embed_dim = in_channels, embed_dim
+        kernel = (temporal, patch, patch)
+        self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
+
+    def patches(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        """``N × C × T × P × P`` from the processor's flattened patches."""
+        p = self.patch_size
+        return hidden_states.to(self.proj.weight.dtype).view(
+            -1, self.in_channels, self.temporal_patch_size, p, p
+        )
+
+    def linear(self, x: torch.Tensor) -> torch.Tensor:
+        """The stock embedding of :meth:`patches` output, ``N × embed_dim``."""
+        return self.proj(x).view(-1, self.embed_dim)  # type: ignore[no-any-return]
+
+
+class ConvPatchEmbed(_StockPatchEmbed):
     """Qwen2.5-VL's patch embedding plus a small convolutional stem on each patch.
 
     Takes the processor's flattened patches (``N × 3·T·P·P``) and returns ``N × embed_dim``:
@@ -131,11 +173,7 @@ class ConvPatchEmbed(nn.Module):
         embed_dim: int,
         channels: int = 16,
     ) -> None:
-        super().__init__()
-        self.patch_size, self.temporal_patch_size = patch_size, temporal_patch_size
-        self.in_channels, self.embed_dim = in_channels, embed_dim
-        kernel = (temporal_patch_size, patch_size, patch_size)
-        self.proj = nn.Conv3d(in_channels, embed_dim, kernel_size=kernel, stride=kernel, bias=False)
+        super().__init__(patch_size, temporal_patch_size, in_channels, embed_dim)
         c = channels
         self.stem = nn.Sequential(
             nn.Conv2d(in_channels, c, 3, padding=1),
@@ -150,12 +188,97 @@ class ConvPatchEmbed(nn.Module):
 
     def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
         """Embed ``N`` flattened patches."""
-        x = hidden_states.to(self.proj.weight.dtype).view(
-            -1, self.in_channels, self.temporal_patch_size, self.patch_size, self.patch_size
-        )
-        linear = self.proj(x).view(-1, self.embed_dim)
+        x = self.patches(hidden_states)
         conv = self.stem(x.mean(dim=2)).flatten(1)
-        return linear + self.out(conv)  # type: ignore[no-any-return]
+        return self.linear(x) + self.out(conv)  # type: ignore[no-any-return]
+
+
+class HighpassPatchEmbed(_StockPatchEmbed):
+    """Qwen2.5-VL's patch embedding plus fixed high-pass statistics of each patch.
+
+    Takes the processor's flattened patches (``N × 3·T·P·P``, normalised with ``mean`` and
+    ``std``) and returns ``N × embed_dim``: the stock linear embedding (``proj``) plus a small
+    learned map of :data:`HIGHPASS_FEATURES` fixed features per patch (:meth:`features`). The
+    filters are not parameters: nothing trains them, and they are rebuilt from code on every
+    load (plain constants turned into tensors on each call, never buffers: ``from_pretrained``
+    builds a model on the meta device and leaves unsaved buffers uninitialised), so training
+    and serving apply the same transform to what the processor gives.
+
+    Args:
+        patch_size: Patch side (pixels).
+        temporal_patch_size: Frames per patch (images are repeated).
+        in_channels: Image channels.
+        embed_dim: Output width.
+        hidden: Hidden width of the map of the features.
+        mean: The processor's normalisation mean, per channel.
+        std: The processor's normalisation deviation, per channel.
+    """
+
+    #: Brightness floor (of ``[0, 1]`` grey) under the division, so black views stay finite.
+    EPS: Final = 0.02
+
+    def __init__(
+        self,
+        patch_size: int,
+        temporal_patch_size: int,
+        in_channels: int,
+        embed_dim: int,
+        hidden: int = 64,
+        mean: Sequence[float] = PIXEL_MEAN,
+        std: Sequence[float] = PIXEL_STD,
+    ) -> None:
+        super().__init__(patch_size, temporal_patch_size, in_channels, embed_dim)
+        if len(mean) != in_channels or len(std) != in_channels:
+            raise ValueError(f"mean and std need {in_channels} values each")
+        self.pixel_mean = tuple(float(v) for v in mean)
+        self.pixel_std = tuple(float(v) for v in std)
+        self.map = nn.Sequential(
+            nn.Linear(HIGHPASS_FEATURES, hidden), nn.GELU(), nn.Linear(hidden, embed_dim)
+        )
+
+    def features(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        """The fixed ``N × HIGHPASS_FEATURES`` features of ``N`` flattened patches.
+
+        Per patch: of each high-pass map (``|dx|``, ``|dy|``, ``|Laplacian|`` of the grey
+        level, over the patch's mean brightness) the maximum, the mean of the top decile and the
+        mean, then the patch's mean brightness; all as ``log(v + 1e-3)``. Edges within a patch
+        only (each patch is filtered on its own, replicate-padded).
+        """
+        p, c = self.patch_size, self.in_channels
+        x = hidden_states.float().view(-1, c, self.temporal_patch_size, p, p)
+        mean = torch.tensor(self.pixel_mean, device=x.device).view(1, c, 1, 1)
+        std = torch.tensor(self.pixel_std, device=x.device).view(1, c, 1, 1)
+        rgb = x.mean(dim=2) * std + mean
+        grey = rgb.mean(dim=1, keepdim=True).clamp(0.0, 1.0)
+        padded = nn.functional.pad(grey, (1, 1, 1, 1), mode="replicate")
+        light = grey.mean(dim=(2, 3), keepdim=True) + self.EPS
+        edges = nn.functional.conv2d(padded, highpass_filters(x.device)).abs() / light
+        flat = edges.flatten(2)
+        top = flat.topk(max(1, flat.shape[-1] // 10), dim=-1).values
+        stats = torch.cat(
+            [flat.amax(dim=-1), top.mean(dim=-1), flat.mean(dim=-1), grey.flatten(1).mean(1, True)],
+            dim=1,
+        )
+        return torch.log(stats + 1e-3)
+
+    def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        """Embed ``N`` flattened patches."""
+        x = self.patches(hidden_states)
+        linear = self.linear(x)
+        return linear + self.map(self.features(x).to(linear.dtype))  # type: ignore[no-any-return]
+
+
+#: Features per patch of :class:`HighpassPatchEmbed` (3 maps × 3 statistics + brightness).
+HIGHPASS_FEATURES: Final = 10
+
+
+def highpass_filters(device: torch.device | str = "cpu") -> torch.Tensor:
+    """The fixed ``3 × 1 × 3 × 3`` kernels: horizontal and vertical differences, a Laplacian."""
+    filters = torch.zeros(3, 1, 3, 3, device=device)
+    filters[0, 0, 1, 1:] = torch.tensor([-1.0, 1.0])
+    filters[1, 0, 1:, 1] = torch.tensor([-1.0, 1.0])
+    filters[2, 0] = torch.tensor([[0.0, 1.0, 0.0], [1.0, -4.0, 1.0], [0.0, 1.0, 0.0]])
+    return filters
 
 
 class AuxHead(nn.Module):
@@ -208,6 +331,16 @@ class MedvlaQwen2_5_VLForConditionalGeneration(Qwen2_5_VLForConditionalGeneratio
                 int(vision.in_channels),
                 int(vision.hidden_size),
                 config.stem_channels,
+            )
+        elif config.vision_stem == "highpass":
+            self.model.visual.patch_embed = HighpassPatchEmbed(
+                int(vision.patch_size),
+                int(vision.temporal_patch_size),
+                int(vision.in_channels),
+                int(vision.hidden_size),
+                4 * config.stem_channels,
+                config.pixel_mean,
+                config.pixel_std,
             )
         self.aux_head: nn.Module | None = None
         k = len(config.aux_names)
