@@ -253,6 +253,7 @@ def e2e_baselines(
     seed: int = 0,
     threads: int = 1,
     clock: _Clock | None = None,
+    progress: bool = True,
     say: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """The end-to-end baselines, as docs/baselines.md runs them from the CLI.
@@ -277,6 +278,7 @@ def e2e_baselines(
         threads: torch threads.
         clock: Records each step's wall time (``demos``, ``KIND-train``, ``KIND-no-shield``,
             ``KIND-shield``, each prefixed ``baselines-``).
+        progress: Progress bars on the demonstrations and the training.
         say: Where progress lines go.
 
     Returns:
@@ -297,7 +299,7 @@ def e2e_baselines(
     demos = out / "demos"
     say(f"  {episodes} expert demonstrations at the control rate")
     with clock.step("baselines-demos"):
-        card = record_demos_with_progress(episodes, demos, spec=spec)
+        card = record_demos_with_progress(episodes, demos, spec=spec, disable=not progress)
     say(f"  {card['steps']} steps, outcomes {card['outcomes']}")
     figures["demos"] = {k: card[k] for k in ("episodes", "steps", "outcomes", "seconds")}
     for kind, n in steps.items():
@@ -313,6 +315,7 @@ def e2e_baselines(
                 batch_size=batch_size,
                 seed=seed,
                 threads=threads,
+                disable=not progress,
             )
         t = card["training"]
         say(f"  {card['policy']} ({card['parameters']} parameters): {t['steps_done']} of "
@@ -469,7 +472,7 @@ def reproduce(
         figures["baselines"] = e2e_baselines(
             out / "baselines", spec, cert, episodes=episodes, steps=baseline_steps,
             max_minutes=baseline_minutes, trials=trials if baseline_trials is None else
-            baseline_trials, seed=seed, threads=threads, clock=clock, say=say,
+            baseline_trials, seed=seed, threads=threads, clock=clock, progress=progress, say=say,
         )  # fmt: skip
     say(f"{steps}/{steps}. the report")
     with clock.step("report"):
