@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict
 from typing import Any
 
-__all__ = ["canonical_json", "canonical_sha256"]
+__all__ = ["canonical_json", "canonical_sha256", "stable_settings"]
 
 
 def canonical_json(value: Any) -> str:
@@ -35,3 +37,32 @@ def canonical_json(value: Any) -> str:
 def canonical_sha256(value: Any) -> str:
     """sha256 (hex) of :func:`canonical_json` of ``value``."""
     return hashlib.sha256(canonical_json(value).encode("ascii")).hexdigest()
+
+
+def stable_settings(
+    config: Any, *, exclude: Iterable[str] = (), later: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """A dataclass's fields as a dict, for a key that options added later do not change.
+
+    Fields in ``exclude`` are left out, and so is every field of ``later`` that still holds
+    the value ``later`` gives it (the option's default, what runs made before the option
+    existed had): a key built from the result stays what it was for those runs.
+
+    Example:
+        >>> from dataclasses import dataclass
+        >>> @dataclass
+        ... class C:
+        ...     data: str
+        ...     out: str = "o"
+        ...     readout: bool = False
+        >>> stable_settings(C("d"), exclude=("out",), later={"readout": False})
+        {'data': 'd'}
+        >>> stable_settings(C("d", readout=True), exclude=("out",), later={"readout": False})
+        {'data': 'd', 'readout': True}
+    """
+    skip, defaults = set(exclude), dict(later or {})
+    return {
+        k: v
+        for k, v in asdict(config).items()
+        if k not in skip and not (k in defaults and v == defaults[k])
+    }

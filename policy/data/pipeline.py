@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from medvla_safety.canonical import stable_settings
 from medvla_safety.loop import ProposerInput
 from medvla_safety.spec import Spec, load_spec
 from policy.data.dedup import DEFAULT_THRESHOLD
@@ -85,11 +86,7 @@ class DatagenConfig:
 
     def settings(self) -> dict[str, Any]:
         """The settings that decide the data (not where it goes; options still off left out)."""
-        return {
-            k: v
-            for k, v in asdict(self).items()
-            if k != "out" and not (k in _LATER_OPTIONS and v == _LATER_OPTIONS[k])
-        }
+        return stable_settings(self, exclude=("out",), later=_LATER_OPTIONS)
 
     def key(self) -> str:
         """Hash of the settings that decide the data (not where it goes)."""

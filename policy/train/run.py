@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from medvla_safety.canonical import stable_settings
 from policy.train.errors import TrainError
 
 __all__ = [
@@ -135,14 +136,10 @@ class TrainConfig:
         Options added later (``trainer``, the vision aids) are left out while they hold their
         defaults, so runs started before they existed still resume.
         """
-        key = {k: v for k, v in asdict(self).items() if k not in ("out", "save_steps")}
-        for name, default in _LATER_DEFAULTS.items():
-            if key[name] == default:
-                del key[name]
-        return key
+        return stable_settings(self, exclude=("out", "save_steps"), later=_LATER_DEFAULTS)
 
     def vision_aids(self) -> bool:
-        """Whether the model gets a vision aid (the conv stem or the auxiliary head)."""
+        """Whether the model gets a vision aid (a conv or high-pass stem, the auxiliary head)."""
         return self.vision_stem != "patch" or self.aux_loss > 0
 
 
