@@ -570,16 +570,21 @@ class Repair:
     """What :func:`repair_log` cut off a log's end, and the record that says so.
 
     Attributes:
-        at: The byte offset the torn record started at (the log's size after the cut).
-        cut_bytes: How many bytes were cut.
+        at: The byte offset the repair record starts at: where the torn bytes started (the
+            log's size after the cut), or, when the last record was whole but for its
+            newline, the offset just after that newline.
+        cut_bytes: How many bytes were cut (0 when the last record was kept).
         cut_sha256: The sha256 (hex) of the bytes cut.
         record: The ``repair`` record written in their place (chained and, with a key, signed).
+        kept_bytes: The length of a last record that verified but lacked its newline: it was
+            kept, its newline added, and nothing was cut (0 otherwise).
     """
 
     at: int
     cut_bytes: int
     cut_sha256: str
     record: dict[str, Any]
+    kept_bytes: int = 0
 
 
 def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Repair | None:
@@ -591,6 +596,11 @@ def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Rep
     signed with ``key``, so the log opens again and nothing is cut without a trace. The
     record is written over the torn bytes before the file is shortened: a crash during the
     repair leaves the record and a shorter torn tail, which a second repair cuts.
+
+    Only bytes that cannot be a valid record are cut. A last line that lacks only its
+    newline but whose chain (and MAC) verifies is a whole record: it is kept, its newline
+    written, and a ``repair`` record with ``cut_bytes`` 0 and ``kept_bytes`` its length says
+    so.
 
     Args:
         path: The log.
@@ -625,6 +635,10 @@ def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Rep
                 f"audit log {path} has a problem other than a torn last record ({what}): "
                 "nothing was cut; inspect it with 'medvla-safety audit verify'"
             )
+        kept = b""
+        whole_tail = verify_lines([*whole, torn + b"\n"], key=checked).problem
+        if whole_tail is None or whole_tail.kind == "truncated":
+            kept, whole, torn = torn, [*whole, torn + b"\n"], b""  # a whole record: keep it
         prev, last_seq = GENESIS, 0
         if whole:
             last = parse_record(whole[-1][:-1])
@@ -634,25 +648,24 @@ def repair_log(path: str | os.PathLike[str], *, key: bytes | None = None) -> Rep
             prev = str(last["hash"])
             seq = last.get("seq", last.get("last_seq", 0))
             last_seq = seq if type(seq) is int else 0
-        record = seal(
-            {
-                "v": RECORD_VERSION,
-                "kind": "repair",
-                "time": time.time(),
-                "at": at,
-                "cut_bytes": len(torn),
-                "cut_sha256": hashlib.sha256(torn).hexdigest(),
-                "last_seq": last_seq,
-            },
-            prev,
-            checked,
-        )
-        line = (canonical(record) + "\n").encode("ascii")
-        if os.pwrite(fd, line, at) != len(line):
+        body: dict[str, Any] = {
+            "v": RECORD_VERSION,
+            "kind": "repair",
+            "time": time.time(),
+            "at": at + len(kept) + (1 if kept else 0),
+            "cut_bytes": len(torn),
+            "cut_sha256": hashlib.sha256(torn).hexdigest(),
+            "last_seq": last_seq,
+        }
+        if kept:
+            body["kept_bytes"] = len(kept)
+        record = seal(body, prev, checked)
+        line = (b"\n" if kept else b"") + (canonical(record) + "\n").encode("ascii")
+        if os.pwrite(fd, line, at + len(kept)) != len(line):
             raise AuditError(f"cannot write the repair record to {path} (disk full?)")
-        os.ftruncate(fd, at + len(line))
+        os.ftruncate(fd, at + len(kept) + len(line))
         os.fsync(fd)
-        return Repair(at, len(torn), record["cut_sha256"], record)
+        return Repair(body["at"], len(torn), record["cut_sha256"], record, len(kept))
     except OSError as exc:
         raise AuditError(f"cannot repair audit log {path}: {exc}") from None
     finally:

@@ -66,7 +66,8 @@ def audit_repair(log: LogArg, fmt: FormatOpt = "table", key_file: KeyFileOpt = N
     """Cut a torn last record (a crash during a write) off a log, recording the cut.
 
     Everything before the torn record must verify; the torn bytes are replaced by a chained
-    (and, with a key, signed) ``repair`` record naming their offset, length and sha256. A log
+    (and, with a key, signed) ``repair`` record naming their offset, length and sha256. A last
+    record that verifies but lacks only its newline is kept, never cut. A log
     with any other problem is left as it is. Exit 0 when repaired or nothing was torn, 1
     otherwise.
     """
@@ -85,10 +86,20 @@ def audit_repair(log: LogArg, fmt: FormatOpt = "table", key_file: KeyFileOpt = N
     if fmt == "json":
         body: dict[str, object] = {"repaired": done is not None}
         if done is not None:
-            body |= {"at": done.at, "cut_bytes": done.cut_bytes, "cut_sha256": done.cut_sha256}
+            body |= {
+                "at": done.at,
+                "cut_bytes": done.cut_bytes,
+                "cut_sha256": done.cut_sha256,
+                "kept_bytes": done.kept_bytes,
+            }
         out.print_json(json.dumps(body))
     elif done is None:
         out.print(f"[green]OK[/] {log}: no torn record, nothing to repair")
+    elif done.kept_bytes:
+        out.print(
+            f"[yellow]REPAIRED[/] {log}: cut nothing; the last record ({done.kept_bytes} bytes) "
+            "verified and was kept, its missing newline added; a repair record says so"
+        )
     else:
         out.print(
             f"[yellow]REPAIRED[/] {log}: cut {done.cut_bytes} bytes at offset {done.at} "

@@ -280,3 +280,55 @@ def test_a_failed_checkpoint_keeps_the_record_and_heals_before_the_next(
         ("checkpoint", 3),
     ]
     assert verify_log(p, key=KEY).ok
+
+
+def test_repair_keeps_a_last_record_that_verifies_but_lacks_its_newline(tmp_path: Path) -> None:
+    # the last record is whole and correctly chained: only its newline is missing. Repair
+    # must not cut it (an allowed decision would vanish and verify would then pass)
+    p = tmp_path / "a.jsonl"
+    write_log(p)
+    before = records(p)
+    data = p.read_bytes()
+    p.write_bytes(data[:-1])
+    assert verify_log(p).problem is not None  # torn as it stands
+    done = repair_log(p)
+    assert done is not None
+    assert (done.cut_bytes, done.kept_bytes) == (0, len(data) - 1 - data[:-1].rfind(b"\n") - 1)
+    after = records(p)
+    assert after[:5] == before  # every record kept, the last one included
+    rep = after[5]
+    assert (rep["kind"], rep["cut_bytes"], rep["kept_bytes"]) == ("repair", 0, done.kept_bytes)
+    assert rep["prev"] == before[-1]["hash"] and rep["at"] == len(data) == done.at
+    result = verify_log(p)
+    assert result.ok and result.records == 6 and result.repairs == 1
+    r = CliRunner().invoke(app, ["audit", "repair", str(p)])
+    assert r.exit_code == 0 and "nothing to repair" in flat(r.output)
+
+
+def test_repair_keeps_a_signed_last_record_only_with_its_key(tmp_path: Path) -> None:
+    p = tmp_path / "s.jsonl"
+    signed_log(p)
+    data = p.read_bytes()
+    p.write_bytes(data[:-1])
+    with pytest.raises(AuditError):
+        repair_log(p)  # signed: needs its key
+    done = repair_log(p, key=KEY)
+    assert done is not None and done.cut_bytes == 0 and done.kept_bytes > 0
+    assert "mac" in done.record and p.read_bytes().startswith(data)
+    # signed up to the repair, every old record kept; the next writer closes it
+    r = verify_log(p, key=KEY)
+    assert r.problem is not None and r.problem.kind == "truncated"
+    with JsonlAuditLog(p, key=KEY) as log:
+        assert log.last_sequence == 4
+    r = verify_log(p, key=KEY)
+    assert r.ok and r.repairs == 1
+
+
+def test_the_cli_says_what_it_kept(tmp_path: Path) -> None:
+    p = tmp_path / "a.jsonl"
+    write_log(p)
+    p.write_bytes(p.read_bytes()[:-1])
+    r = CliRunner().invoke(app, ["audit", "repair", str(p)])
+    assert r.exit_code == 0 and "cut nothing" in flat(r.output) and "kept" in flat(r.output)
+    r = CliRunner().invoke(app, ["audit", "verify", str(p)])
+    assert r.exit_code == 0 and "6 records intact" in flat(r.output)
