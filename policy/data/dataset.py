@@ -6,7 +6,6 @@ Columns are documented in docs/data.md; :data:`COLUMNS` is the list, in order.
 from __future__ import annotations
 
 import json
-import pickle
 import statistics
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -16,6 +15,7 @@ from typing import Any
 from medvla_safety.gate.proposal import Proposal, parse_proposal
 from medvla_safety.spec import Spec
 from policy.data.documents import TaskDocuments
+from policy.data.shards import read_views, views_path
 
 __all__ = ["COLUMNS", "SPLITS", "features", "write_outputs"]
 
@@ -122,7 +122,7 @@ def _generate(
         k, pos = where[int(r["index"])]
         if k not in cache:
             cache.clear()
-            cache[k] = pickle.loads((Path(work) / "render" / f"shard-{k:05d}.pkl").read_bytes())
+            cache[k] = read_views(views_path(Path(work), k))
         yield _record(r, spec, docs, cfg, cache[k][pos])
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import pickle
 import random
 import shutil
 import time
@@ -28,6 +27,16 @@ from medvla_safety.spec import Spec, load_spec
 from policy.data.dedup import DEFAULT_THRESHOLD
 from policy.data.documents import TaskDocuments, load_task_documents
 from policy.data.errors import DatagenError
+from policy.data.shards import (
+    atomic_write,
+    read_json,
+    read_views,
+    remove,
+    shard_done,
+    views_path,
+    write_manifest,
+    write_views,
+)
 from policy.data.situations import Situation, SpecSituations
 from policy.grammar import TripletBounds
 from policy.prompt import COMPACT_PROMPT_VERSION, OBSERVATION_MODES, PROMPT_VERSIONS, prompt_for
@@ -172,12 +181,6 @@ def _check_config(cfg: DatagenConfig) -> None:
         raise DatagenError(f"unknown --embedder {cfg.embedder!r}; use minilm or model:PATH")
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _prepare_out(cfg: DatagenConfig, overwrite: bool) -> Path:
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
@@ -207,7 +210,7 @@ def _prepare_out(cfg: DatagenConfig, overwrite: bool) -> Path:
         (work / sub).mkdir(exist_ok=True)
     if not marker.exists():
         data = {"key": cfg.key(), "config": asdict(cfg)}
-        _atomic_write(marker, (json.dumps(data, indent=2) + "\n").encode())
+        atomic_write(marker, (json.dumps(data, indent=2) + "\n").encode())
     return out
 
 
@@ -242,8 +245,9 @@ def _render_shard(args: dict[str, Any]) -> dict[str, Any]:
     finally:
         renderer.close()
         human.close()
-    _atomic_write(img_path, pickle.dumps(images, protocol=pickle.HIGHEST_PROTOCOL))
-    _atomic_write(meta_path, json.dumps(rows).encode())
+    write_views(img_path, images)
+    atomic_write(meta_path, json.dumps(rows).encode())
+    write_manifest([meta_path, img_path])
     return {"shard": args["shard"], "n": len(rows)}
 
 
@@ -286,7 +290,7 @@ def _robot_shard(args: dict[str, Any]) -> dict[str, Any]:
     verifier = stages.verifier() if stages.verifier else VerificationAgent(spec, docs, bounds)
     images: list[list[bytes]] | None = None
     if server is not None or stages.robot is not None:
-        images = pickle.loads(Path(args["images"]).read_bytes())
+        images = read_views(Path(args["images"]))
     image_vars = frozenset(docs.image_variables)
     out = []
     try:
@@ -326,7 +330,8 @@ def _robot_shard(args: dict[str, Any]) -> dict[str, Any]:
             )
     finally:
         robot.close()
-    _atomic_write(Path(args["path"]), json.dumps(out).encode())
+    atomic_write(Path(args["path"]), json.dumps(out).encode())
+    write_manifest([Path(args["path"])])
     return {"shard": args["shard"], "n": len(out)}
 
 
@@ -370,6 +375,12 @@ def _map(
             progress(stage, done + k, total)
 
     executor.map(fn, jobs, tick)
+
+
+def _rows(data: Any) -> list[dict[str, Any]]:
+    if not isinstance(data, list) or not all(isinstance(r, dict) for r in data):
+        raise DatagenError("a resume shard does not hold a list of rows; rerun with --overwrite")
+    return data
 
 
 def _split(rows: Sequence[Mapping[str, Any]], shares: Sequence[float], seed: int) -> dict[int, str]:
@@ -464,10 +475,11 @@ def generate(
     shipped = replace(stages, embedder=None, situations=None)
     jobs, done = [], 0
     for k, shard in enumerate(shards):
-        meta, imgs = work / "render" / f"shard-{k:05d}.json", work / "render" / f"shard-{k:05d}.pkl"
-        if meta.exists() and imgs.exists():
+        meta, imgs = work / "render" / f"shard-{k:05d}.json", views_path(work, k)
+        if shard_done([meta, imgs]):
             done += 1
             continue
+        remove([meta, imgs])  # missing, half-written or not matching its manifest: made again
         jobs.append(
             {
                 "config": cfg_dict,
@@ -485,7 +497,7 @@ def generate(
     rows: list[dict[str, Any]] = []
     where: dict[int, tuple[int, int]] = {}
     for k in range(len(shards)):
-        for pos, r in enumerate(json.loads((work / "render" / f"shard-{k:05d}.json").read_bytes())):
+        for pos, r in enumerate(_rows(read_json(work / "render" / f"shard-{k:05d}.json"))):
             where[int(r["index"])] = (k, pos)
             rows.append(r)
     timings["situations"] = time.perf_counter() - t
@@ -517,9 +529,10 @@ def generate(
     jobs, done = [], 0
     for k in range(len(shards)):
         path = work / "robot" / f"shard-{k:05d}.json"
-        if path.exists():
+        if shard_done([path]):
             done += 1
             continue
+        remove([path])
         jobs.append(
             {
                 "config": cfg_dict,
@@ -528,14 +541,14 @@ def generate(
                 "shard": k,
                 "rows": kept_by_shard.get(k, []),
                 "path": str(path),
-                "images": str(work / "render" / f"shard-{k:05d}.pkl"),
+                "images": str(views_path(work, k)),
             }
         )
     resumed_robot = done
     _map(executor, _robot_shard, jobs, "robot+verify", done, len(shards), progress)
     targets: dict[int, dict[str, Any]] = {}
     for k in range(len(shards)):
-        for r in json.loads((work / "robot" / f"shard-{k:05d}.json").read_bytes()):
+        for r in _rows(read_json(work / "robot" / f"shard-{k:05d}.json")):
             targets[int(r["index"])] = r
     timings["robot+verify"] = time.perf_counter() - t
 
@@ -586,7 +599,7 @@ def generate(
     timings["write"] = time.perf_counter() - t
     summary["seconds"] = {k: round(v, 3) for k, v in timings.items()}
     summary["seconds"]["total"] = round(time.perf_counter() - t0, 3)
-    _atomic_write(stage_dir / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+    atomic_write(stage_dir / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     for item in sorted(stage_dir.iterdir(), key=lambda p: p.name == "summary.json"):
         target = out / item.name
         if target.exists():

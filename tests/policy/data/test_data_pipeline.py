@@ -120,7 +120,12 @@ def test_a_killed_run_resumes_and_writes_nothing_twice(
         make(out, embedder, stages=Stages(embedder=embedder, robot=lambda: DiesOnShardTwo(spec)))
     assert not (out / "summary.json").exists() and not (out / "dataset").exists()
     done = sorted(p.name for p in (out / ".datagen-work" / "robot").iterdir())
-    assert done == ["shard-00000.json", "shard-00001.json"]
+    assert done == [  # each finished shard with the manifest of its files' hashes
+        "shard-00000.json",
+        "shard-00000.manifest.json",
+        "shard-00001.json",
+        "shard-00001.manifest.json",
+    ]
     result = make(out, embedder)
     # the finished shards were kept, not made again
     assert result.summary["counts"]["resumed_shards"] == {"situations": 4, "robot+verify": 2}
