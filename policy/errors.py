@@ -16,7 +16,7 @@ from collections.abc import Iterable
 
 from medvla_safety.errors import MedVLAError
 
-__all__ = ["ProposerOptionError", "UnknownProposerError"]
+__all__ = ["ModelFolderError", "ProposerOptionError", "UnknownProposerError"]
 
 
 class UnknownProposerError(MedVLAError, LookupError):
@@ -54,3 +54,19 @@ class ProposerOptionError(MedVLAError, ValueError):
         self.option = option
         self.message = message
         super().__init__(f"{proposer}: option {option!r}: {message}")
+
+
+class ModelFolderError(MedVLAError, ValueError):
+    """A model folder cannot be loaded safely.
+
+    It asks to run its own code, or its weights are not the ones its manifest records.
+
+    Attributes:
+        path: The folder.
+        message: What is wrong and how to fix it.
+    """
+
+    def __init__(self, path: str, message: str) -> None:
+        self.path = path
+        self.message = message
+        super().__init__(f"model folder {path}: {message}")

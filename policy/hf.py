@@ -162,6 +162,10 @@ class HFVisionLanguageProposer:
             from policy.train.run import read_manifest
 
             trained = read_manifest(model_path) or {}
+            if trained:  # trained here: load only the weights it was saved with
+                from policy.model_folder import check_model_folder, verify_weights
+
+                verify_weights(check_model_folder(model_path), trained.get("weights"))
             prompt_version = prompt_version or trained.get("prompt_version")
             observation = observation or trained.get("observation")
         prompt_version = prompt_version or PROMPT_VERSION
@@ -213,7 +217,11 @@ class HFVisionLanguageProposer:
             from policy.hf_processor import load_processor
 
             processor = load_processor(model_path, image_only=image_only_processor)  # type: ignore[arg-type]
-            load_kwargs: dict[str, Any] = {"dtype": self.dtype, "local_files_only": True}
+            load_kwargs: dict[str, Any] = {
+                "dtype": self.dtype,
+                "local_files_only": True,
+                "trust_remote_code": False,
+            }
             if attn_implementation is not None:
                 load_kwargs["attn_implementation"] = attn_implementation
             model = transformers.AutoModelForImageTextToText.from_pretrained(

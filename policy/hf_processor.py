@@ -147,7 +147,9 @@ def load_processor(
     Raises:
         ValueError: When the folder has no multimodal processor.
     """
-    path = Path(model_path)
+    from policy.model_folder import check_model_folder
+
+    path = check_model_folder(model_path)
     auto: Any = AutoProcessor
     model_type = _read_json(path / "config.json").get("model_type")
     image_only_class: Any = _IMAGE_ONLY.get(str(model_type), Qwen2_5_VLImageOnlyProcessor)
@@ -155,14 +157,18 @@ def load_processor(
     if image_only is None and named in {c.__name__ for c in _IMAGE_ONLY.values()}:
         image_only = True
     if image_only:
-        proc = image_only_class.from_pretrained(str(path), local_files_only=True)
+        proc = image_only_class.from_pretrained(
+            str(path), local_files_only=True, trust_remote_code=False
+        )
     else:
         try:
-            proc = auto.from_pretrained(str(path), local_files_only=True)
+            proc = auto.from_pretrained(str(path), local_files_only=True, trust_remote_code=False)
         except ImportError:
             if image_only is False or model_type not in IMAGE_ONLY_MODEL_TYPES:
                 raise
-            proc = image_only_class.from_pretrained(str(path), local_files_only=True)
+            proc = image_only_class.from_pretrained(
+                str(path), local_files_only=True, trust_remote_code=False
+            )
     if not isinstance(proc, ProcessorMixin) or getattr(proc, "image_processor", None) is None:
         raise ValueError(
             f"{path} has no multimodal processor (got {type(proc).__name__}); a vision-language "

@@ -108,8 +108,12 @@ class HiddenStateEmbedder:
         torch, transformers = import_model_stack("the hidden-state embedder")
         self.name = f"model:{path}"
         self._torch = torch
-        self.tokenizer = transformers.AutoTokenizer.from_pretrained(path, local_files_only=True)
-        self.model = transformers.AutoModel.from_pretrained(path, local_files_only=True).eval()
+        self.tokenizer = transformers.AutoTokenizer.from_pretrained(
+            path, local_files_only=True, trust_remote_code=False
+        )
+        self.model = transformers.AutoModel.from_pretrained(
+            path, local_files_only=True, trust_remote_code=False
+        ).eval()
         self.batch_size = batch_size
 
     def embed(self, texts: Sequence[str]) -> Any:

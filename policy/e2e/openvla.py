@@ -102,7 +102,9 @@ class OpenVLAStyle:
         try:
             make_tiny_vlm(tmp, seed=seed, max_pixels=size * size)
             processor = load_processor(tmp)
-            model = transformers.Qwen2_5_VLForConditionalGeneration.from_pretrained(tmp)
+            model = transformers.Qwen2_5_VLForConditionalGeneration.from_pretrained(
+                tmp, trust_remote_code=False
+            )
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         bins = ActionBins.fit(data.actions)
@@ -148,7 +150,9 @@ class OpenVLAStyle:
 
     def restore(self, directory: Path) -> None:
         """Take the weights of a checkpoint written by :meth:`save` (to resume training)."""
-        saved = transformers.Qwen2_5_VLForConditionalGeneration.from_pretrained(directory)
+        saved = transformers.Qwen2_5_VLForConditionalGeneration.from_pretrained(
+            directory, trust_remote_code=False
+        )
         self.model.load_state_dict(saved.state_dict())
 
     @classmethod
@@ -158,7 +162,9 @@ class OpenVLAStyle:
 
         meta = json.loads((directory / "openvla.json").read_text(encoding="utf-8"))
         processor = load_processor(directory)
-        model = transformers.Qwen2_5_VLForConditionalGeneration.from_pretrained(directory)
+        model = transformers.Qwen2_5_VLForConditionalGeneration.from_pretrained(
+            directory, trust_remote_code=False
+        )
         model.eval()
         return cls(
             model, processor, ActionBins.from_json(meta["bins"]), image_size=meta["image_size"]

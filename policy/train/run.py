@@ -228,9 +228,9 @@ def _build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
         path = Path(config.pretrained)
         if not path.is_dir():
             raise TrainError(f"--pretrained {path} is not a folder")
-        processor = load_processor(path)
+        processor = load_processor(path)  # refuses a folder that would run its own code
         model = transformers.AutoModelForImageTextToText.from_pretrained(
-            str(path), local_files_only=True, dtype=torch.float32
+            str(path), local_files_only=True, dtype=torch.float32, trust_remote_code=False
         )
     else:
         from .backbones import build_backbone
@@ -535,7 +535,7 @@ def train(
                 parent._load_from_checkpoint(checkpoint, model)
                 return
             loaded = type(target).from_pretrained(
-                checkpoint, local_files_only=True, dtype=torch.float32
+                checkpoint, local_files_only=True, dtype=torch.float32, trust_remote_code=False
             )
             target.load_state_dict(loaded.state_dict(), strict=True)
 
@@ -638,6 +638,9 @@ def train(
         log = json.dumps({"losses": losses}) + "\n"
         (out / "train_log.json").write_text(log, encoding="utf-8")
         shutil.rmtree(work, ignore_errors=True)
+        from policy.model_folder import weight_hashes
+
+        manifest["weights"] = weight_hashes(out)  # loading verifies them
         (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     return TrainResult(out, manifest, losses, resumed)
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 
+from policy.model_folder import weight_hashes
 from policy.train.errors import TrainError
 from policy.train.run import MANIFEST, TrainConfig, read_manifest, train
 
@@ -44,6 +45,28 @@ def test_training_lowers_the_loss_and_writes_a_manifest(trained: Any) -> None:
     assert m["spec"]["id"] == "electrode-implantation-v1"
     assert m["train"]["steps"] == 12
     assert not (trained.path / ".train-work").exists()
+    assert m["weights"] == weight_hashes(trained.path) and "model.safetensors" in m["weights"]
+
+
+@pytest.mark.slow
+def test_the_proposer_refuses_weights_its_manifest_does_not_record(
+    trained: Any, tmp_path: Path
+) -> None:
+    import shutil
+
+    from policy.errors import ModelFolderError
+    from policy.hf import HFVisionLanguageProposer
+
+    folder = tmp_path / "copy"
+    shutil.copytree(trained.path, folder)
+    HFVisionLanguageProposer(model_path=folder)  # as saved: loads
+    with (folder / "model.safetensors").open("r+b") as fh:
+        fh.seek(-1, 2)
+        last = fh.read(1)
+        fh.seek(-1, 2)
+        fh.write(bytes([last[0] ^ 1]))
+    with pytest.raises(ModelFolderError, match="changed since training"):
+        HFVisionLanguageProposer(model_path=folder)
 
 
 @pytest.mark.slow
