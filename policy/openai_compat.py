@@ -62,6 +62,14 @@ from policy.prompt import (
     present_frames,
     spec_for,
 )
+from policy.transport import (
+    DEFAULT_MAX_RESPONSE_BYTES,
+    CappedTransport,
+    DeadlineExceeded,
+    ResponseTooLarge,
+    call_before,
+    cause,
+)
 
 __all__ = ["MODES", "REASONING_FIELDS", "TOOL_NAME", "OpenAICompatibleProposer"]
 
@@ -157,6 +165,9 @@ class OpenAICompatibleProposer:
             openai 3.x, ``httpx.Client`` before), e.g. for proxies.
         transport: A transport of that HTTP library (e.g. ``httpx2.MockTransport``) for a new
             client; how the tests serve recorded responses without a network.
+        max_response_bytes: The largest response body read (default 4 MiB); a larger or
+            endless one ends the attempt. It applies to the client this proposer makes (not
+            to a ``client`` or ``http_client`` passed in).
         sleep: Pauses between retries (injected in tests).
         clock: Monotonic seconds (injected in tests).
         wall_clock: Epoch seconds, for ``max_clock_skew_s`` (injected in tests).
@@ -187,6 +198,7 @@ class OpenAICompatibleProposer:
         client: Any = None,
         http_client: Any = None,
         transport: Any = None,
+        max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
         sleep: Callable[[float], None] = time.sleep,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
@@ -204,6 +216,8 @@ class OpenAICompatibleProposer:
             raise ProposerOptionError(self.id, "timeout_s", "must be positive")
         if max_retries < 0:
             raise ProposerOptionError(self.id, "max_retries", "must not be negative")
+        if max_response_bytes < 1:
+            raise ProposerOptionError(self.id, "max_response_bytes", "must be at least 1")
         if max_clock_skew_s is not None and not max_clock_skew_s >= 0:
             raise ProposerOptionError(self.id, "max_clock_skew_s", "must be 0 or more (seconds)")
         if sum(x is not None for x in (client, http_client, transport)) > 1:
@@ -227,9 +241,17 @@ class OpenAICompatibleProposer:
         self._spec = load_spec(spec) if spec is not None else None
         self._sleep, self._clock, self._wall = sleep, clock, wall_clock
         self._owns_client = client is None
+        self._capped: CappedTransport | None = None
+        if client is None and http_client is None:
+            http = _http_module(openai)
+            self._capped = CappedTransport(
+                transport if transport is not None else http.HTTPTransport(),
+                http,
+                max_response_bytes=max_response_bytes,
+                clock=clock,
+            )
+            http_client = http.Client(transport=self._capped)
         if client is None:
-            if transport is not None:
-                http_client = _http_module(openai).Client(transport=transport)
             client = openai.OpenAI(
                 api_key=api_key or "EMPTY",
                 base_url=base_url,
@@ -315,7 +337,10 @@ class OpenAICompatibleProposer:
             attempts += 1
             try:
                 client = self._client.with_options(timeout=remaining, max_retries=0)
-                return client.chat.completions.create(**req), attempts
+                return self._bounded(client, req, deadline, remaining), attempts
+            except DeadlineExceeded:
+                last = f"no complete answer within the decision's {self._timeout_s:.2f} s"
+                break
             except openai.APIStatusError as exc:
                 status = int(exc.status_code)
                 message = _status_message(exc)
@@ -327,6 +352,12 @@ class OpenAICompatibleProposer:
             except openai.APITimeoutError:
                 last = "request timed out"
             except openai.APIConnectionError as exc:
+                big = cause(exc, ResponseTooLarge)
+                if big is not None:
+                    raise _Failed(f"unusable response: {big}") from exc
+                if cause(exc, DeadlineExceeded) is not None:
+                    last = "the answer was still arriving at the decision's deadline"
+                    break
                 last = f"connection failed: {exc}"
             except openai.OpenAIError as exc:  # malformed bodies and other client errors
                 raise _Failed(f"unusable response: {type(exc).__name__}: {exc}") from exc
@@ -335,6 +366,18 @@ class OpenAICompatibleProposer:
                 if pause > 0:
                     self._sleep(pause)
         raise _Failed(f"no answer after {attempts} attempt(s); last error: {last}")
+
+    def _bounded(self, client: Any, req: dict[str, Any], deadline: float, remaining: float) -> Any:
+        """One request, ended at the decision's deadline whatever the server does."""
+        capped = self._capped
+
+        def create() -> Any:
+            if capped is None:
+                return client.chat.completions.create(**req)
+            with capped.deadline(deadline):
+                return client.chat.completions.create(**req)
+
+        return call_before(create, remaining, "the request")
 
     # ---- response ------------------------------------------------------------------
     def _raw(self, mode: str, response: Any) -> tuple[str, str | None, dict[str, object]]:

@@ -13,6 +13,13 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from policy.data.errors import DatagenError
+from policy.transport import (
+    CappedTransport,
+    DeadlineExceeded,
+    ResponseTooLarge,
+    call_before,
+    cause,
+)
 
 __all__ = ["AgentServer", "ChatClient"]
 
@@ -26,7 +33,7 @@ class AgentServer:
         base_url: The server's ``/v1`` URL.
         model: The served model name.
         api_key: The key (local servers accept any).
-        timeout_s: Deadline of one request.
+        timeout_s: Deadline of one request, whole (a dripping or endless answer is cut).
         max_retries: Retries after a connection failure, a timeout, 408/409/429 or 5xx.
         transport: An HTTP transport (tests serve recorded responses through one).
     """
@@ -63,9 +70,11 @@ class ChatClient:
         openai = _import_openai()
         self._openai = openai
         self.server = server
-        http_client = None
-        if server.transport is not None:
-            http_client = _http_module(openai).Client(transport=server.transport)
+        http = _http_module(openai)
+        self._capped = CappedTransport(
+            server.transport if server.transport is not None else http.HTTPTransport(), http
+        )
+        http_client = http.Client(transport=self._capped)
         self._client = openai.OpenAI(
             api_key=server.api_key or "EMPTY",
             base_url=server.base_url,
@@ -78,15 +87,25 @@ class ChatClient:
     def _call(self, what: str, fn: Callable[[], Any]) -> Any:
         openai = self._openai
         last = ""
+        seconds = self.server.timeout_s
         for attempt in range(self.server.max_retries + 1):
             try:
-                return fn()
+                with self._capped.deadline(time.monotonic() + seconds):
+                    return call_before(fn, seconds, f"the request to {self.server.base_url}")
+            except DeadlineExceeded as exc:
+                last = str(exc)
             except (openai.APIConnectionError, openai.APITimeoutError) as exc:
+                big = cause(exc, ResponseTooLarge)
+                if big is not None:
+                    raise self._unusable(what, big) from None
                 last = f"{type(exc).__name__}: {exc}"
             except openai.APIStatusError as exc:
                 last = f"HTTP {exc.status_code}: {exc.message}"
                 if exc.status_code not in _RETRY_STATUS:
                     break
+            except (openai.OpenAIError, ValueError, RecursionError) as exc:
+                # a body that is not the JSON it should be (deeply nested, not UTF-8, …)
+                raise self._unusable(what, exc) from None
             if attempt < self.server.max_retries:
                 self._sleep(min(0.5 * 2**attempt, 5.0))
         raise DatagenError(
@@ -95,14 +114,21 @@ class ChatClient:
             "or leave them out to use the offline agents"
         )
 
+    def _unusable(self, what: str, exc: BaseException) -> DatagenError:
+        reason = f"{type(exc).__name__}: {str(exc)[:200]}"
+        return DatagenError(
+            f"the agent server {self.server.base_url} ({self.server.model}) gave an unusable "
+            f"answer {what}: {reason}; check that --agent-server is an OpenAI-compatible /v1 URL"
+        )
+
     def check(self) -> None:
         """Make sure the server answers (lists its models) before any work starts.
 
         Raises:
             DatagenError: It does not answer after the retries, or does not serve the model.
         """
-        listed = self._call("to list its models", lambda: self._client.models.list())
-        names = [getattr(m, "id", None) for m in getattr(listed, "data", []) or []]
+        listed = self._call("to list its models", lambda: list(self._client.models.list()))
+        names = [getattr(m, "id", None) for m in listed]
         if names and self.server.model not in names:
             raise DatagenError(
                 f"the agent server {self.server.base_url} does not serve {self.server.model!r}; "

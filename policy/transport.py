@@ -1,0 +1,175 @@
+"""Bounded HTTP for every client of this package: a total deadline and a response-size cap.
+
+An HTTP library's timeout bounds each socket read, not a whole request: a server that sends
+one byte every 0.4 s never trips a 2 s read timeout, and one that streams without end fills
+memory. Two guards, shared by the OpenAI-compatible proposer and the data generator's agents:
+
+- :class:`CappedTransport` wraps the transport the ``openai`` client talks through, and ends a
+  response whose body grows past ``max_response_bytes`` (:class:`ResponseTooLarge`), or whose
+  body is still arriving at the request's deadline (set per thread with
+  :meth:`CappedTransport.deadline`).
+- :func:`call_before` runs a whole call (connect, headers, body, parsing) in a worker thread
+  and gives up at a wall-clock deadline (:class:`DeadlineExceeded`), whatever the call is
+  doing; the abandoned call ends by itself at the transport's cap or deadline.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+__all__ = [
+    "DEFAULT_MAX_RESPONSE_BYTES",
+    "CappedTransport",
+    "DeadlineExceeded",
+    "ResponseTooLarge",
+    "call_before",
+    "cause",
+]
+
+DEFAULT_MAX_RESPONSE_BYTES = 4 * 1024 * 1024
+"""A chat completion of this project is a few KiB; 4 MiB leaves room for any real answer."""
+
+T = TypeVar("T")
+
+
+class ResponseTooLarge(Exception):
+    """A response body grew past the cap (the read stops there)."""
+
+
+class DeadlineExceeded(Exception):
+    """A call did not finish before its deadline."""
+
+
+def cause(exc: BaseException, kind: type[BaseException]) -> BaseException | None:
+    """The first exception of ``kind`` in ``exc``'s chain of causes and contexts."""
+    seen: set[int] = set()
+    node: BaseException | None = exc
+    while node is not None and id(node) not in seen:
+        if isinstance(node, kind):
+            return node
+        seen.add(id(node))
+        node = node.__cause__ or node.__context__
+    return None
+
+
+def call_before(fn: Callable[[], T], seconds: float, what: str = "the call") -> T:
+    """``fn()``, or :class:`DeadlineExceeded` when it has not returned within ``seconds``.
+
+    The call runs in a daemon thread; past the deadline it is abandoned (its result, if one
+    comes, is dropped). Exceptions it raises are raised here.
+    """
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as exc:  # handed to the caller
+            box["error"] = exc
+
+    worker = threading.Thread(target=run, name="medvla-bounded-call", daemon=True)
+    worker.start()
+    worker.join(max(0.0, seconds))
+    if worker.is_alive():
+        raise DeadlineExceeded(f"{what} did not finish within {seconds:.2f} s")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]  # type: ignore[no-any-return]
+
+
+class CappedTransport:
+    """An ``httpx``-style transport that caps each response body and ends it at a deadline.
+
+    Args:
+        inner: The transport that does the I/O (``HTTPTransport()``, a ``MockTransport``).
+        http: The HTTP module (``httpx2`` or ``httpx``) whose types the client uses.
+        max_response_bytes: The largest body read; a larger one raises
+            :class:`ResponseTooLarge` (wrapped by the client as a connection error).
+        clock: Monotonic seconds.
+    """
+
+    def __init__(
+        self,
+        inner: Any,
+        http: Any,
+        *,
+        max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if max_response_bytes < 1:
+            raise ValueError("max_response_bytes must be at least 1")
+        self.inner, self.http = inner, http
+        self.max_response_bytes = int(max_response_bytes)
+        self._clock = clock
+        self._local = threading.local()
+
+    @contextlib.contextmanager
+    def deadline(self, at: float) -> Iterator[None]:
+        """Requests made by this thread inside the block end at monotonic time ``at``."""
+        old = getattr(self._local, "at", None)
+        self._local.at = at
+        try:
+            yield
+        finally:
+            self._local.at = old
+
+    def handle_request(self, request: Any) -> Any:
+        """Send ``request`` through the inner transport; guard the body it answers with."""
+        at = getattr(self._local, "at", None)
+        response = self.inner.handle_request(request)
+        length = response.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > self.max_response_bytes:
+            response.close()
+            raise ResponseTooLarge(
+                f"the response declares {int(length)} bytes, over the cap of "
+                f"{self.max_response_bytes}"
+            )
+        return self.http.Response(
+            response.status_code,
+            headers=response.headers,
+            stream=_capped_type(self.http)(self, response, at),
+            extensions=response.extensions,
+        )
+
+    def close(self) -> None:
+        """Close the inner transport."""
+        self.inner.close()
+
+
+_CAPPED: dict[int, type] = {}
+
+
+def _capped_type(http: Any) -> type:
+    """:class:`_Capped` as a ``SyncByteStream`` of ``http`` (its responses check the type)."""
+    key = id(http)
+    if key not in _CAPPED:
+        _CAPPED[key] = type("CappedStream", (_Capped, http.SyncByteStream), {})
+    return _CAPPED[key]
+
+
+class _Capped:
+    """The body of one response, read through the cap and the deadline."""
+
+    def __init__(self, owner: CappedTransport, response: Any, at: float | None) -> None:
+        self.owner, self.response, self.at = owner, response, at
+
+    def __iter__(self) -> Iterator[bytes]:
+        read = 0
+        cap = self.owner.max_response_bytes
+        for n, chunk in enumerate(self.response.stream):
+            read += len(chunk)
+            if read > cap:
+                self.response.close()
+                raise ResponseTooLarge(f"the response body grew past the cap of {cap} bytes")
+            # a body still arriving in pieces past the deadline is dropped (a whole body that
+            # came late is the caller's to judge: it is complete, and says how late it is)
+            if n and self.at is not None and self.owner._clock() > self.at:
+                self.response.close()
+                raise DeadlineExceeded("the response body was still arriving at the deadline")
+            yield chunk
+
+    def close(self) -> None:
+        self.response.close()
