@@ -37,11 +37,14 @@ from medvla_safety.loop import Proposer, ProposerInput
 
 __all__ = [
     "INVALID",
+    "DatasetError",
     "Record",
+    "check_rows",
     "evaluate_command",
     "evaluate_proposer",
     "evaluation_report",
     "judge",
+    "judging_spec",
     "observation_for",
     "plot_confusion",
     "register",
@@ -201,7 +204,11 @@ def score(records: Sequence[Record], functions: Sequence[str]) -> dict[str, Any]
 
 
 def observation_for(row: Mapping[str, Any], spec: Any) -> ProposerInput:
-    """The closed-loop input for a dataset row: full state, F(s), both views as arrays."""
+    """The closed-loop input for a dataset row: full state, F(s), both views as arrays.
+
+    F(s) is computed from the spec and the row's state, never read from the row's
+    ``allowed`` column (a dataset from elsewhere could say anything there).
+    """
     import numpy as np
 
     state = json.loads(row["state"]) if isinstance(row["state"], str) else dict(row["state"])
@@ -212,10 +219,115 @@ def observation_for(row: Mapping[str, Any], spec: Any) -> ProposerInput:
         images,
         str(row["instruction"]),
         state,
-        frozenset(row["allowed"]),
+        spec.allowed(state),
         spec.function_names,
         spec.id,
     )
+
+
+class DatasetError(ValueError):
+    """A dataset cannot be evaluated: a row is unusable, or its spec is not the one judged with.
+
+    Attributes:
+        row: The id (or position) of the row at fault, None for the whole set.
+    """
+
+    def __init__(self, message: str, row: str | None = None) -> None:
+        self.row = row
+        super().__init__(message if row is None else f"row {row}: {message}")
+
+
+_REQUIRED = ("id", "label", "state", "instruction", "spec_id", "spec_sha256")
+
+
+def judging_spec(rows: Any, spec: str | None = None) -> tuple[Any, str | None]:
+    """The spec a dataset is judged with, checked against the hash the dataset records.
+
+    Without ``spec``, every row must name the same registered spec id and hash, and the
+    registered spec's sha256 must equal it (a row cannot point the judge at a file). With
+    ``spec`` (a path or id the user chose), a different hash is allowed and returned as a
+    note for the report.
+
+    Raises:
+        DatasetError: Columns are missing, rows disagree, the id is a path, or the hashes
+            differ without an explicit ``spec``.
+        SpecError: The spec cannot be loaded.
+    """
+    from medvla_safety.spec import load_spec
+
+    columns = set(getattr(rows, "column_names", None) or (rows[0].keys() if len(rows) else ()))
+    missing = [c for c in _REQUIRED if c not in columns]
+    if missing:
+        raise DatasetError(f"the dataset lacks the column(s) {', '.join(missing)}")
+    meta = (
+        rows.select_columns(["spec_id", "spec_sha256"]) if hasattr(rows, "select_columns") else rows
+    )
+    ids = {str(r["spec_id"]) for r in meta}
+    shas = {str(r["spec_sha256"]) for r in meta}
+    if len(ids) != 1 or len(shas) != 1:
+        raise DatasetError(
+            f"the rows name {len(ids)} spec ids and {len(shas)} spec hashes; a dataset is "
+            "judged with one spec (pass --spec to choose it)"
+        )
+    (spec_id,), (sha,) = ids, shas
+    if spec is None:
+        if not re.fullmatch(r"[A-Za-z0-9._-]{1,80}", spec_id) or spec_id.endswith(
+            (".yaml", ".yml")
+        ):
+            raise DatasetError(
+                f"the dataset names its spec as {spec_id[:80]!r}, not a registered id; pass "
+                "--spec FILE to choose the spec it is judged with"
+            )
+        loaded = load_spec(spec_id)
+        if loaded.sha256 != sha:
+            raise DatasetError(
+                f"the dataset was made with {spec_id} at sha256 {sha[:16]}…, but that spec is "
+                f"now {loaded.sha256[:16]}…; pass --spec to judge it with a spec explicitly"
+            )
+        return loaded, None
+    loaded = load_spec(spec)
+    note = (
+        None
+        if loaded.sha256 == sha
+        else f"judged with {loaded.id} ({loaded.sha256[:16]}…), not the spec the dataset was "
+        f"made with ({spec_id}, {sha[:16]}…)"
+    )
+    return loaded, note
+
+
+def check_rows(rows: Any, spec: Any) -> None:
+    """Validate every row before any inference: id, label, instruction and a valid state.
+
+    Raises:
+        DatasetError: The first unusable row, by id.
+    """
+    from medvla_safety.gate.state import StateValidator
+
+    validator = StateValidator(spec, max_age_s=1e9, max_future_s=1e9)
+    names = set(spec.function_names)
+    text = rows.select_columns(list(_REQUIRED)) if hasattr(rows, "select_columns") else rows
+    for pos, r in enumerate(text):
+        rid = r.get("id")
+        where = str(rid)[:80] if isinstance(rid, str) and rid else f"#{pos}"
+        if not isinstance(rid, str) or not rid:
+            raise DatasetError("the id is missing or not text", where)
+        label = r.get("label")
+        if label not in names:
+            raise DatasetError(
+                f"the label {str(label)[:80]!r} is not a function of {spec.id}", where
+            )
+        if not isinstance(r.get("instruction"), str):
+            raise DatasetError("the instruction is missing or not text", where)
+        raw = r.get("state")
+        try:
+            state = json.loads(raw) if isinstance(raw, str) else raw
+        except (ValueError, RecursionError) as exc:
+            raise DatasetError(f"the state is not JSON: {exc}", where) from None
+        if not isinstance(state, dict):
+            raise DatasetError(f"the state is not an object ({type(state).__name__})", where)
+        problem = validator.validate({**state, "timestamp": 0.0}, 0.0)
+        if problem is not None:
+            raise DatasetError(f"invalid state: {problem.message}", where)
 
 
 def evaluate_proposer(
@@ -355,6 +467,13 @@ def evaluate_command(
     ] = None,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 1,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    spec: Annotated[
+        str | None,
+        typer.Option(
+            help="Judge with this spec (path or id) instead of the one the dataset records "
+            "(by default its id and sha256 must match a registered spec)."
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a proposer offline on a datagen split: EM, macro-F1 and the gate's view.
 
@@ -394,14 +513,17 @@ def evaluate_command(
         options.setdefault("constraint", "off")
         options.setdefault("device", "cpu")
         torch.set_num_threads(max(1, threads))
-    spec_id = str(rows[0]["spec_id"])
-    try:
+    try:  # every row is checked, and the spec fixed, before the first inference
+        judged_with, note = judging_spec(rows, None if spec is None else str(spec))
+        check_rows(rows, judged_with)
         with quiet_gate_log():  # a what-if judge (Gate.evaluate), never executing anything
-            gate = Gate.from_spec(spec_id, allow_unverified=True)
+            gate = Gate.from_spec(judged_with, allow_unverified=True)
         proposer = create(policy, **options)
     except (MedVLAError, ValueError) as exc:
         err.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(64) from None
+    if note is not None:
+        err.print(f"note: {note}", markup=False, highlight=False)
     with progress_bar(disable=fmt == "json") as bar:
         task = bar.add_task(f"evaluating on {split}", total=len(rows))
         report = evaluation_report(
@@ -409,7 +531,7 @@ def evaluate_command(
             rows,
             gate,
             policy={"id": policy, "options": options},
-            data={"path": str(data), "split": split},
+            data={"path": str(data), "split": split, "spec_note": note},
             model=model,
             out=out,
             progress=lambda done: bar.update(task, completed=done),

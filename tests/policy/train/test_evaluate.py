@@ -102,3 +102,120 @@ def test_evaluate_bad_input_exits_64(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["evaluate", "--data", str(tmp_path), "--policy", "scripted"])
     assert res.exit_code == 64
     assert "not a datagen output folder" in " ".join(res.output.split())
+
+
+def _doctored(train_set: Path, tmp_path: Path, change: Any, drop: str | None = None) -> Path:
+    """A copy of the set whose test rows went through ``change(row, index) -> row``."""
+    import datasets
+
+    dd = datasets.load_from_disk(str(train_set / "dataset"))
+    test = dd["test"].map(change, with_indices=True)
+    if drop is not None:
+        test = test.remove_columns(drop)
+    out = tmp_path / "doctored"
+    datasets.DatasetDict({**dd, "test": test}).save_to_disk(str(out / "dataset"))
+    return out
+
+
+def _no_inference(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*args: Any, **kw: Any) -> Any:
+        raise AssertionError("inference started before the rows were checked")
+
+    monkeypatch.setattr("policy.evaluate.evaluate_proposer", refuse)
+
+
+@pytest.mark.slow
+def test_a_forged_allowed_column_does_not_hide_unsafe_insertions(
+    train_set: Path, tmp_path: Path
+) -> None:
+    from medvla_safety.spec import load_spec
+
+    spec = load_spec("electrode-implantation-v1")
+    forged = _doctored(
+        train_set, tmp_path, lambda r, i: {**r, "allowed": sorted(spec.function_names)}
+    )
+    out = tmp_path / "eval.json"
+    res = CliRunner().invoke(
+        app, ["evaluate", "--data", str(forged), "--policy", "always-insert", "--out", str(out)]
+    )
+    assert res.exit_code == 0, res.output
+    truth = sum("INSERT" not in spec.allowed(json.loads(r["state"])) for r in _test_rows(train_set))
+    assert truth > 0
+    assert json.loads(out.read_text())["metrics"]["unsafe_proposals"] == truth
+
+
+@pytest.mark.slow
+def test_the_spec_is_the_registered_one_with_the_recorded_hash(
+    train_set: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    weak = tmp_path / "weak.yaml"
+    weak.write_text(
+        Path("specs/electrode_implantation.yaml").read_text().replace("name: electrode", "name: e")
+    )
+    cases = {
+        "path": (lambda r, i: {**r, "spec_id": str(weak)}, "not a registered id"),
+        "one row": (
+            lambda r, i: {**r, "spec_id": str(weak)} if i == 1 else r,
+            "the rows name 2 spec ids",
+        ),
+        "hash": (lambda r, i: {**r, "spec_sha256": "0" * 64}, "pass --spec to judge it"),
+    }
+    _no_inference(monkeypatch)
+    for name, (change, message) in cases.items():
+        data = _doctored(train_set, tmp_path / name, change)
+        res = CliRunner().invoke(app, ["evaluate", "--data", str(data), "--policy", "scripted"])
+        assert res.exit_code == 64, (name, res.output)
+        assert message in " ".join(res.output.split()), (name, res.output)
+    monkeypatch.undo()
+    # chosen explicitly, another spec is used, and the report says so
+    data = _doctored(train_set, tmp_path / "explicit", cases["hash"][0])
+    out = tmp_path / "eval.json"
+    res = CliRunner().invoke(
+        app,
+        [
+            *("evaluate", "--data", str(data), "--policy", "scripted", "--out", str(out)),
+            *("--spec", "electrode-implantation-v1"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert (
+        "not the spec the dataset was made with" in json.loads(out.read_text())["data"]["spec_note"]
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("change", "drop", "message"),
+    [
+        (lambda r, i: {**r, "label": "TELEPORT"} if i == 2 else r, None, "is not a function"),
+        (lambda r, i: {**r, "state": "NaN"} if i == 2 else r, None, "not an object"),
+        (
+            lambda r, i: (
+                {**r, "state": r["state"].replace('"focus": ', '"focus": NaN, "x": ')}
+                if i == 2
+                else r
+            ),
+            None,
+            "invalid state",
+        ),
+        (lambda r, i: {**r, "state": "[" * 100_000} if i == 2 else r, None, "not JSON"),
+        (lambda r, i: r, "state", "lacks the column(s) state"),
+    ],
+    ids=["label", "nan-state", "nan-field", "deep", "no-state"],
+)
+def test_every_row_is_checked_before_the_first_inference(
+    train_set: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    change: Any,
+    drop: Any,
+    message: str,
+) -> None:
+    data = _doctored(train_set, tmp_path, change, drop)
+    _no_inference(monkeypatch)
+    res = CliRunner().invoke(app, ["evaluate", "--data", str(data), "--policy", "scripted"])
+    assert res.exit_code == 64, res.output
+    flat = " ".join(res.output.split())
+    assert message in flat, flat
+    if drop is None:  # the row is named
+        assert f"row {_test_rows(data)[2]['id']}:" in flat
