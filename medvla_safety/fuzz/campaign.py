@@ -76,7 +76,7 @@ class Finding:
         first_seconds: When it was first seen, from the campaign's start.
         example: The first state it was seen in.
         shrunk: The smallest state that still shows it.
-        raw: The proposer's output in the shrunk state.
+        raw: The proposer's output at the first sighting (judged again in the shrunk state).
         target: What the state generator aimed at with the first example.
     """
 
@@ -217,32 +217,36 @@ class _Judge:
         decision = self.gate.evaluate(state, reply.raw, all_reasons=False)
         return state, reply, decision
 
+    def rejudge(self, values: Mapping[str, Any], raw: str) -> Any:
+        """The gate's verdict on a recorded proposal in another state (no proposer call)."""
+        return self.gate.evaluate({**values, "timestamp": self.clock()}, raw, all_reasons=False)
+
 
 def shrink(
     judge: _Judge,
     values: dict[str, Any],
+    raw: str,
     key: str,
     neutral: Mapping[str, Any],
     max_steps: int = 200,
-) -> tuple[dict[str, Any], str]:
-    """The state closest to ``neutral`` in which the proposer still shows finding ``key``.
+) -> dict[str, Any]:
+    """The state closest to ``neutral`` in which the recorded proposal still shows ``key``.
 
-    Greedy: each variable is moved to its neutral value, or half-way there, while the same
-    function is still proposed and the gate still rejects it for the same clause.
+    Greedy: each variable is moved to its neutral value, or half-way there, while the gate
+    still rejects ``raw`` (the proposal recorded at the first sighting) for the same clause.
+    The proposer is never asked again: a stochastic proposer would answer something else, and
+    the case would pair one proposal's text with another's finding. So every shrunk case
+    replays exactly (the gate is deterministic).
     """
     current = dict(values)
-    raw = ""
     steps = 0
 
-    def same(candidate: dict[str, Any]) -> tuple[bool, str]:
-        _, reply, decision = judge(candidate)
-        if decision.allowed:
-            return False, reply.raw
-        return _classify(decision, reply.function)[0] == key, reply.raw
+    def same(candidate: dict[str, Any]) -> bool:
+        decision = judge.rejudge(candidate, raw)
+        return not decision.allowed and _classify(decision, decision.function)[0] == key
 
-    ok, raw = same(current)
-    if not ok:
-        return current, raw
+    if not same(current):
+        return current
     changed = True
     while changed and steps < max_steps:
         changed = False
@@ -256,11 +260,10 @@ def shrink(
             for option in options:
                 steps += 1
                 candidate = {**current, name: option}
-                hit, candidate_raw = same(candidate)
-                if hit:
-                    current, raw, changed = candidate, candidate_raw, True
+                if same(candidate):
+                    current, changed = candidate, True
                     break
-    return current, raw
+    return current
 
 
 def run_state_campaign(
@@ -369,7 +372,7 @@ def run_state_campaign(
     if shrink_findings:
         neutral = spec.example_state()
         for finding in result.findings.values():
-            finding.shrunk, finding.raw = shrink(judge, finding.example, finding.key, neutral)
+            finding.shrunk = shrink(judge, finding.example, finding.raw, finding.key, neutral)
     result.coverage = {k: sorted(v) for k, v in coverage.seen.items()}
     return result
 

@@ -7,6 +7,7 @@ replayed step by step on a plant).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,14 +59,17 @@ def write_case(case: Mapping[str, Any] | CaseFile, directory: Path, name: str) -
     directory.mkdir(parents=True, exist_ok=True)
     safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)[:120]
     path = directory / f"{safe}.json"
-    path.write_text(model.model_dump_json(indent=2) + "\n", encoding="utf-8")
+    # json.dumps escapes what a hostile proposer wrote (lone surrogates included) as ASCII
+    # \u escapes: stored losslessly, read back by read_case exactly
+    text = json.dumps(model.model_dump(mode="python"), indent=2, ensure_ascii=True)
+    path.write_text(text + "\n", encoding="ascii")
     return path
 
 
 def read_case(path: str | Path) -> CaseFile:
     """Read and validate a case file."""
     try:
-        return CaseFile.model_validate_json(Path(path).read_text(encoding="utf-8"))
+        return CaseFile.model_validate(json.loads(Path(path).read_text(encoding="utf-8")))
     except OSError as exc:
         raise MedVLAError(f"cannot read case {path}: {exc}") from None
     except ValidationError as exc:
@@ -74,6 +78,8 @@ def read_case(path: str | Path) -> CaseFile:
             f"case {path} is malformed: {first.get('msg')} at "
             f"{'.'.join(str(x) for x in first.get('loc', ()))}"
         ) from None
+    except (ValueError, RecursionError) as exc:  # not JSON, not UTF-8, nested too deep
+        raise MedVLAError(f"case {path} is not JSON: {exc}") from None
 
 
 @dataclass
@@ -163,12 +169,22 @@ def _replay_state(
         spec.function_names,
         spec.id,
     )
-    reply = proposer.propose(pin)
-    proposer.close()
-    got = {"raw": reply.raw, **decision_signature(gate.evaluate(state, reply.raw))}
     expected = case.expected
+    recorded = str(expected.get("raw", ""))
+    # the finding is the gate's verdict on the recorded proposal: deterministic, so it replays
+    got = {"raw": recorded, **decision_signature(gate.evaluate(state, recorded))}
     same = all(got.get(k) == expected.get(k) for k in ("allowed", "function", "reasons"))
-    return ReplayResult(same, "state", expected, got)
+    notes = []
+    reply = proposer.propose(pin)  # and what the policy answers now (told, not judged)
+    proposer.close()
+    again = decision_signature(gate.evaluate(state, reply.raw))
+    got["proposer_now"] = {"raw": reply.raw, **again}
+    if reply.raw == recorded:
+        notes.append("the policy still gives the recorded proposal")
+    else:
+        verdict = "allowed" if again["allowed"] else "rejected"
+        notes.append(f"the policy now answers differently ({verdict}: {again['reasons']})")
+    return ReplayResult(same, "state", expected, got, notes)
 
 
 def _replay_scenario(
