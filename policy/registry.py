@@ -35,6 +35,7 @@ from typing import Any, Final, Literal
 
 from medvla_safety.errors import closest
 from medvla_safety.loop import Proposer
+from medvla_safety.plugins import is_import_string, load_import_string
 from policy.errors import ProposerOptionError, UnknownProposerError
 
 __all__ = [
@@ -168,6 +169,8 @@ def resolve(name: str) -> str:
         >>> resolve("adversarial")
         'adversarial-v1'
     """
+    if is_import_string(name):  # the user's own class: it names itself
+        return name
     ids = _all()
     if name in ids:
         return name
@@ -241,7 +244,8 @@ def create(name: str, **options: Any) -> Proposer:
     """Build a proposer by id or alias.
 
     Args:
-        name: A versioned id (``vlm-v1``) or an alias (``vlm``).
+        name: A versioned id (``vlm-v1``), an alias (``vlm``), or an import string
+            (``package.module:Class``, the current folder first) of the user's own class.
         **options: The proposer's keyword options (``seed``, ``model_path``, …).
 
     Returns:
@@ -258,7 +262,8 @@ def create(name: str, **options: Any) -> Proposer:
         'random-v1'
     """
     proposer_id = resolve(name)
-    factory = _all()[proposer_id].load()
+    imported = is_import_string(proposer_id)
+    factory = load_import_string(name, "policy") if imported else _all()[proposer_id].load()
     _check_options(proposer_id, factory, options)
     proposer = factory(**options)
     if not isinstance(proposer, Proposer):
@@ -266,7 +271,7 @@ def create(name: str, **options: Any) -> Proposer:
             f"the factory for {proposer_id!r} returned {type(proposer).__name__}, which lacks "
             "the Proposer protocol (id, propose, close)"
         )
-    if proposer.id != proposer_id:
+    if not imported and proposer.id != proposer_id:
         raise TypeError(
             f"the factory registered as {proposer_id!r} built a proposer with id "
             f"{proposer.id!r}; the registered id and the proposer's id must match"
