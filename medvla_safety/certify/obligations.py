@@ -9,9 +9,10 @@ obligations that together imply it:
   the property — and the *step* — k consecutive states (steps) that satisfy it, the lemmas
   named in the core and only the spec parts named in the core, cannot be followed by a
   violation. Lemmas must be PROVED properties whose own proofs do not depend on this one.
-- **invariant** I: *initiation* (initial states satisfy I), *consecution* (a step from a
-  state satisfying I and the core's lemmas ends in one satisfying I) and the *property*
-  obligation (I implies the property).
+- **invariant** I, in the spec's expression language (parsed and type-checked against the
+  spec, then written as SMT-LIB by the checker's own writer): *initiation* (initial states
+  satisfy I), *consecution* (a step from a state satisfying I and the core's lemmas ends in
+  one satisfying I) and the *property* obligation (I implies the property).
 - **witness** at depth d: a path of d steps from an initial state reaching the goal exists.
 - **sat**: a state exists (``wf:assumptions-consistent``, satisfiable guards).
 
@@ -29,7 +30,12 @@ from typing import Literal
 from medvla_safety.certify.smtlib import Script, Writer, conj, disj
 from medvla_safety.expr.check import state_vars
 from medvla_safety.expr.nodes import Kind
-from medvla_safety.prove.certificate import Certificate, CertifiedPart, CertifiedProperty
+from medvla_safety.prove.certificate import (
+    Certificate,
+    CertifiedPart,
+    CertifiedProperty,
+    invariant_expr,
+)
 from medvla_safety.spec.compiled import Property, Spec
 
 __all__ = ["Obligation", "Plan", "plan"]
@@ -327,28 +333,24 @@ class _Planner:
         if h.invariant is None:
             self.untrusted.append(f"{pid}/{h.name}: an invariant proof without an invariant")
             return
-        names = [(n, self.w.sort(v.type)) for n, v in self.spec.variables.items()]
-        params = " ".join(f"(|{n}| {s})" for n, s in names)
-        define = f"(define-fun |Inv| ({params}) Bool {h.invariant})"
+        # parsed with the language's closed grammar and typed against this spec; the SMT-LIB
+        # is written from the typed AST (never the certificate's text), or CertificateError
+        expr = invariant_expr(h.invariant, self.spec)
 
         def inv(sc: Script, i: int) -> str:
-            args = " ".join(self.w.var(sc.tag(i), n) for n, _ in names)
-            return f"(|Inv| {args})"
+            return self.w.term(expr, sc.tag(i))
 
         sc = Script(self.w)
-        sc.lines.append(define)
         sc.states(1, init=True)
         sc.add(f"(not {inv(sc, 0)})")
         self.add(pid, h.name, "initiation", "unsat", sc)
         sc = Script(self.w, keep=set(h.core))
-        sc.lines.append(define)
         sc.states(2, init=False)
         self.assert_lemmas(sc, h.core, 2)
         sc.add(inv(sc, 0))
         sc.add(f"(not {inv(sc, 1)})")
         self.add(pid, h.name, "consecution", "unsat", sc)
         sc = Script(self.w, keep=set(h.core))
-        sc.lines.append(define)
         sc.states(1 + m.span, init=False)  # a step property: I and one step imply it
         self.assert_lemmas(sc, h.core, 1 + m.span)
         sc.add(inv(sc, 0))
@@ -555,5 +557,9 @@ def plan(spec: Spec, cert: Certificate) -> Plan:
 
     Returns:
         The obligations, and the PROVED parts the checker could not write out (untrusted).
+
+    Raises:
+        CertificateError: When an invariant in the certificate does not parse or type-check
+            (the certificate is refused, not partly trusted).
     """
     return _Planner(spec, cert).run()

@@ -11,34 +11,60 @@ signed: an HMAC-SHA256 of that content under a key the user holds (the audit log
 format, at least 16 bytes; ``medvla-safety certify --sign`` signs only what cvc5 re-checked),
 so a forgery that edits a verdict and recomputes the hash is refused by whoever checks with
 the key.
+
+Nothing in a certificate reaches a solver as text. The one expression a certificate carries,
+an inductive invariant, is written in the spec's own expression language (the grammar of
+:mod:`medvla_safety.expr.parse`): the reader parses it with that closed grammar (length and
+nesting limits included) and the checker type-checks it against the spec's variables and
+constants (:func:`invariant_expr`) before writing any SMT-LIB from the typed AST itself.
 """
 
 from __future__ import annotations
 
 import hmac
+import json
 import re
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from medvla_safety.audit.log import MIN_KEY_BYTES
 from medvla_safety.canonical import canonical_sha256
-from medvla_safety.errors import CertificateError
+from medvla_safety.errors import CertificateError, SpecError
+from medvla_safety.expr.check import Scope, check
+from medvla_safety.expr.nodes import BOOL, Expr
+from medvla_safety.expr.parse import Source, parse
 from medvla_safety.prove.results import ProofReport, Verdict
 from medvla_safety.spec.ref import SpecRef
 
+if TYPE_CHECKING:
+    from medvla_safety.spec.compiled import Spec
+
 __all__ = [
     "CERTIFICATE_FORMAT",
+    "MAX_UNROLLING",
     "WELL_FORMEDNESS_CHECKS",
     "Certificate",
     "CertifiedPart",
     "CertifiedProperty",
     "check_certificate",
+    "invariant_expr",
+    "invariant_scope",
+    "parse_invariant",
 ]
 
-CERTIFICATE_FORMAT = "medvla-safety-certificate/2"
-"""Format 2 names the spec as one ``spec: {id, version, sha256}`` object."""
+CERTIFICATE_FORMAT = "medvla-safety-certificate/3"
+"""Format 3 writes invariants in the spec's expression language (format 2 wrote SMT-LIB text,
+which is no longer read: prove the spec again)."""
+_OLD_FORMATS = ("medvla-safety-certificate/1", "medvla-safety-certificate/2")
+
+MAX_UNROLLING = 1000
+"""The largest induction depth ``k`` or witness depth a certificate may name (the checker
+unrolls that many steps; a forged ``k`` of 10**9 would never finish)."""
+
+_NAME = r"[^\s|\\]{1,256}"
+"""A part or core name: no white space, no SMT-LIB quoting characters, at most 256 long."""
 _MAC_CONTEXT = b"medvla-safety-certificate signature\n"
 
 WELL_FORMEDNESS_CHECKS = (
@@ -55,13 +81,31 @@ class CertifiedPart(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: str
-    method: str
-    k: int | None = None
-    depth: int | None = None
+    name: str = Field(pattern=f"^{_NAME}$")
+    method: str = Field(pattern=f"^{_NAME}$")
+    k: int | None = Field(None, ge=0, le=MAX_UNROLLING)
+    depth: int | None = Field(None, ge=0, le=MAX_UNROLLING)
     core: list[str] = Field(default_factory=list)
     simple_path: bool = False
-    invariant: str | None = None
+    invariant: str | None = Field(
+        None,
+        description="an inductive invariant in the spec's expression language (not SMT-LIB)",
+    )
+
+    @field_validator("core")
+    @classmethod
+    def _core_names(cls, v: list[str]) -> list[str]:
+        for name in v:
+            if not re.fullmatch(_NAME, name):
+                raise ValueError(f"core name {name[:40]!r} is not a spec part's name")
+        return v
+
+    @field_validator("invariant")
+    @classmethod
+    def _invariant_parses(cls, v: str | None) -> str | None:
+        if v is not None:
+            parse_invariant(v)
+        return v
 
 
 class CertifiedProperty(BaseModel):
@@ -83,7 +127,7 @@ class Certificate(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    format: Literal["medvla-safety-certificate/2"] = "medvla-safety-certificate/2"
+    format: Literal["medvla-safety-certificate/3"] = "medvla-safety-certificate/3"
     spec: SpecRef
     verdict: Literal["PROVED", "REFUTED", "UNKNOWN"]
     properties: list[CertifiedProperty]
@@ -195,6 +239,7 @@ class Certificate(BaseModel):
             text = p.read_text(encoding="utf-8")
         except OSError as exc:
             raise CertificateError(f"cannot read certificate {p}: {exc}") from None
+        _refuse_old_format(text, p)
         try:
             cert = cls.model_validate_json(text)
         except ValidationError as exc:
@@ -211,6 +256,69 @@ class Certificate(BaseModel):
         if key is not None:
             cert.check_signature(key)
         return cert
+
+
+def _refuse_old_format(text: str, path: Path) -> None:
+    """A clear refusal of certificates in a format this version no longer reads."""
+    try:
+        doc: Any = json.loads(text)
+    except ValueError:
+        return  # the model's validation says what is wrong
+    fmt = doc.get("format") if isinstance(doc, dict) else None
+    if fmt in _OLD_FORMATS:
+        raise CertificateError(
+            f"certificate {path} is in format {fmt!r}, which wrote invariants as SMT-LIB text "
+            f"and is no longer read; run 'medvla-safety prove SPEC --certificate FILE' again "
+            f"to write {CERTIFICATE_FORMAT!r}"
+        )
+
+
+def _short(text: str) -> str:
+    return repr(text if len(text) <= 60 else text[:57] + "...")
+
+
+def parse_invariant(text: str) -> Expr:
+    """The surface AST of a certificate's invariant, parsed with the spec language's grammar.
+
+    Raises:
+        CertificateError: When it is not an expression of the language (a syntax error, an
+            SMT-LIB term, longer or more deeply nested than the language allows).
+    """
+    try:
+        return parse(Source(text, line=1, column=1))
+    except SpecError as exc:
+        raise CertificateError(
+            f"invariant {_short(text)} is not an expression of the spec language: {exc.issues[0]}"
+        ) from None
+
+
+def invariant_scope(spec: Spec) -> Scope:
+    """What an invariant may name: the spec's state variables (hidden ones too) and constants.
+
+    No ``next()``, no ``enabled()``, no definitions: an invariant is a predicate of one state.
+    """
+    return Scope(
+        variables={n: v.info for n, v in spec.variables.items()},
+        constants=dict(spec.constants),
+        context="an invariant",
+    )
+
+
+def invariant_expr(text: str, spec: Spec) -> Expr:
+    """A certificate's invariant as a typed Boolean expression over ``spec``'s state.
+
+    Raises:
+        CertificateError: When it does not parse, or does not type-check against the spec
+            (an unknown name, a type error, non-linear arithmetic, ``next``/``enabled``).
+    """
+    surface = parse_invariant(text)
+    try:
+        return check(surface, invariant_scope(spec), Source(text, line=1, column=1), BOOL)
+    except SpecError as exc:
+        raise CertificateError(
+            f"invariant {_short(text)} is not a Boolean expression over {spec.id}'s state: "
+            f"{exc.issues[0]}"
+        ) from None
 
 
 def check_certificate(cert: Certificate, spec: SpecRef, property_ids: list[str]) -> None:

@@ -9,88 +9,176 @@ strengthening instead. For a property Q of one state (span 0) or one step (span 
     false   <-  Inv(s) and lemmas(s) [and step(s, m, s')] and not Q
 
 When the query is unsatisfiable, the interpretation Spacer gives ``Inv`` is an inductive
-invariant that implies Q. It is written as SMT-LIB text over the state variables (``|x|``,
-enum members as ``|E.type.member|``, the certify checker's vocabulary) so that the certificate
-carries it and cvc5 re-checks initiation, consecution and the property obligation.
+invariant that implies Q. It is translated (:func:`to_expr`) into the spec's own expression
+language over a closed set of operators, type-checked against the spec and written as that
+language's text, so that the certificate carries it and cvc5 re-checks initiation, consecution
+and the property obligation from the checker's own SMT-LIB. An invariant that uses anything
+outside that set (``div``, ``mod``, ``to_int``, a quantifier, non-linear terms), or is longer
+than the language allows, is not written: the part is left without an invariant, which the
+checker reports as trusted (not re-checked), never as re-checked.
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable
 from fractions import Fraction
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from medvla_safety._z3 import z3
+from medvla_safety.errors import SpecError
+from medvla_safety.expr.check import check
+from medvla_safety.expr.nodes import (
+    And,
+    Arith,
+    Cmp,
+    EnumLit,
+    Expr,
+    Implies,
+    Ite,
+    Lit,
+    Name,
+    Neg,
+    Not,
+    Or,
+)
+from medvla_safety.expr.text import to_text
 from medvla_safety.prove.encoding import Encoding, Named
 
-__all__ = ["find_invariant", "to_smtlib"]
+if TYPE_CHECKING:
+    from medvla_safety.spec.compiled import Spec
 
-_OPS = {
-    z3.Z3_OP_AND: "and",
-    z3.Z3_OP_OR: "or",
-    z3.Z3_OP_NOT: "not",
-    z3.Z3_OP_IMPLIES: "=>",
-    z3.Z3_OP_XOR: "xor",
-    z3.Z3_OP_EQ: "=",
-    z3.Z3_OP_DISTINCT: "distinct",
-    z3.Z3_OP_ITE: "ite",
+__all__ = ["Untranslatable", "find_invariant", "invariant_text", "to_expr"]
+
+
+class Untranslatable(ValueError):
+    """The invariant uses an operator the spec's expression language does not have."""
+
+
+_CMP: dict[int, Literal["<", "<=", ">", ">="]] = {
     z3.Z3_OP_LE: "<=",
     z3.Z3_OP_GE: ">=",
     z3.Z3_OP_LT: "<",
     z3.Z3_OP_GT: ">",
+}
+_ARITH: dict[int, Literal["+", "-", "*", "/"]] = {
     z3.Z3_OP_ADD: "+",
     z3.Z3_OP_SUB: "-",
-    z3.Z3_OP_UMINUS: "-",
     z3.Z3_OP_MUL: "*",
     z3.Z3_OP_DIV: "/",
-    z3.Z3_OP_IDIV: "div",
-    z3.Z3_OP_MOD: "mod",
-    z3.Z3_OP_TO_REAL: "to_real",
-    z3.Z3_OP_TO_INT: "to_int",
 }
 
 
-class Unprintable(ValueError):
-    """The invariant uses an operator outside the checker's vocabulary."""
+def _fold(op: Literal["+", "-", "*", "/"], args: list[Expr]) -> Expr:
+    out = args[0]
+    for a in args[1:]:
+        out = Arith(op, out, a)
+    return out
 
 
-def _number(q: Fraction, is_int: bool) -> str:
-    from medvla_safety.certify.smtlib import real_literal
+def _member(e: Any) -> str:
+    """The enum member a nullary constructor or a recogniser names."""
+    decl, sort = e.decl(), e.sort() if e.num_args() == 0 else e.arg(0).sort()
+    for i in range(sort.num_constructors()):
+        if decl.kind() == z3.Z3_OP_DT_CONSTRUCTOR and sort.constructor(i).eq(decl):
+            return str(sort.constructor(i).name())
+        if decl.kind() == z3.Z3_OP_DT_IS and sort.recognizer(i).eq(decl):
+            return str(sort.constructor(i).name())
+    raise Untranslatable(f"cannot name the enum member of {e.sexpr()}")
 
-    if is_int:
-        return f"(- {-q.numerator})" if q < 0 else str(q.numerator)
-    return real_literal(q)
 
+def to_expr(e: Any, names: list[str]) -> Expr:
+    """Spacer's interpretation as a surface AST of the spec's expression language.
 
-def to_smtlib(e: Any, names: list[str]) -> str:
-    """Spacer's interpretation (over de Bruijn variables, one per state variable) as text."""
+    ``e`` is over de Bruijn variables, one per state variable, named by ``names``.
+
+    The closed set: variables, Boolean, integer and rational literals, enum members and
+    recognisers, ``and``/``or``/``not``/``=>``/``xor``, ``=``/``distinct``, ``ite``, the
+    orderings, ``+``/``-``/``*``/``/`` and ``to_real`` (the language promotes integers to
+    reals itself). Anything else raises :class:`Untranslatable`.
+    """
+    if z3.is_quantifier(e):
+        raise Untranslatable("cannot translate a quantifier")
     if z3.is_var(e):
-        return f"|{names[z3.get_var_index(e)]}|"
-    if z3.is_true(e):
-        return "true"
-    if z3.is_false(e):
-        return "false"
+        return Name(names[z3.get_var_index(e)])
+    if z3.is_true(e) or z3.is_false(e):
+        return Lit(z3.is_true(e))
     if z3.is_int_value(e):
-        return _number(Fraction(e.as_long()), True)
+        return Lit(int(e.as_long()))
     if z3.is_rational_value(e):
-        return _number(Fraction(e.as_fraction()), False)
+        q = Fraction(e.as_fraction())
+        return Lit(q.numerator if q.denominator == 1 else q)
     if not z3.is_app(e):
-        raise Unprintable(f"cannot write {e.sexpr()}")
-    kind = e.decl().kind()
-    if kind == z3.Z3_OP_DT_CONSTRUCTOR and e.num_args() == 0:
-        return f"|E.{e.sort().name()}.{e.decl().name()}|"
-    if kind == z3.Z3_OP_DT_IS and e.num_args() == 1:
-        found = re.fullmatch(r"\(_ is \|?([^|)]+)\|?\)", e.decl().sexpr())
-        if found is None:
-            raise Unprintable(f"cannot write tester {e.decl().sexpr()}")
-        arg = e.arg(0)
-        return f"(= {to_smtlib(arg, names)} |E.{arg.sort().name()}.{found.group(1)}|)"
-    op = _OPS.get(kind)
-    if op is None:
-        raise Unprintable(f"cannot write operator {e.decl().name()}")
-    args = " ".join(to_smtlib(e.arg(i), names) for i in range(e.num_args()))
-    return f"({op} {args})"
+        raise Untranslatable(f"cannot translate {e.sexpr()[:60]}")
+    kind, n = e.decl().kind(), e.num_args()
+    args = [e.arg(i) for i in range(n)]
+    if kind == z3.Z3_OP_DT_CONSTRUCTOR and n == 0:
+        return EnumLit(_member(e))
+    if kind == z3.Z3_OP_DT_IS and n == 1:
+        return Cmp("==", to_expr(args[0], names), EnumLit(_member(e)))
+    if kind in (z3.Z3_OP_AND, z3.Z3_OP_OR):
+        parts = tuple(to_expr(a, names) for a in args)
+        if len(parts) < 2:
+            return parts[0] if parts else Lit(kind == z3.Z3_OP_AND)
+        return And(parts) if kind == z3.Z3_OP_AND else Or(parts)
+    if kind == z3.Z3_OP_NOT and n == 1:
+        return Not(to_expr(args[0], names))
+    if kind == z3.Z3_OP_IMPLIES and n == 2:
+        return Implies(to_expr(args[0], names), to_expr(args[1], names))
+    if kind == z3.Z3_OP_XOR and n == 2:
+        return Cmp("!=", to_expr(args[0], names), to_expr(args[1], names))
+    if kind in (z3.Z3_OP_EQ, z3.Z3_OP_DISTINCT) and n >= 2:
+        return _equalities(kind == z3.Z3_OP_EQ, args, names)
+    if kind == z3.Z3_OP_ITE and n == 3:
+        return Ite(*(to_expr(a, names) for a in args))
+    if kind in _CMP and n == 2:
+        return Cmp(_CMP[kind], to_expr(args[0], names), to_expr(args[1], names))
+    if kind in _ARITH and n >= 2:
+        return _fold(_ARITH[kind], [to_expr(a, names) for a in args])
+    if kind == z3.Z3_OP_UMINUS and n == 1:
+        return Neg(to_expr(args[0], names))
+    if kind == z3.Z3_OP_TO_REAL and n == 1:
+        return to_expr(args[0], names)  # the language promotes an int to a real where needed
+    raise Untranslatable(f"the spec language has no operator {e.decl().name()!r}")
+
+
+def _equalities(eq: bool, args: list[Any], names: list[str]) -> Expr:
+    """``=`` (chained) or ``distinct`` (pairwise); an enum ``ite`` is pushed into its branches."""
+
+    def one(a: Any, b: Any) -> Expr:
+        for x, y in ((a, b), (b, a)):
+            if z3.is_app_of(x, z3.Z3_OP_ITE) and isinstance(x.sort(), z3.DatatypeSortRef):
+                c = to_expr(x.arg(0), names)
+                return Ite(c, one(x.arg(1), y), one(x.arg(2), y))
+        return Cmp("==" if eq else "!=", to_expr(a, names), to_expr(b, names))
+
+    if eq:
+        pairs = [(args[i], args[i + 1]) for i in range(len(args) - 1)]
+    else:
+        pairs = [(args[i], args[j]) for i in range(len(args)) for j in range(i + 1, len(args))]
+    parts = tuple(one(a, b) for a, b in pairs)
+    return parts[0] if len(parts) == 1 else And(parts)
+
+
+def invariant_text(e: Any, spec: Spec) -> str:
+    """Spacer's interpretation as spec-language text that the certificate reader accepts.
+
+    The text is the one :func:`~medvla_safety.prove.certificate.invariant_expr` will read:
+    translated, type-checked against ``spec``, printed and parsed back.
+
+    Raises:
+        Untranslatable: When it cannot be translated, does not type-check, or is longer or
+            more deeply nested than the language allows.
+    """
+    from medvla_safety.errors import CertificateError
+    from medvla_safety.prove.certificate import invariant_expr, invariant_scope
+
+    try:
+        typed = check(to_expr(e, list(spec.variables)), invariant_scope(spec))
+        text = to_text(typed)
+        invariant_expr(text, spec)
+    except (SpecError, CertificateError, RecursionError) as exc:
+        raise Untranslatable(str(exc)) from None
+    return text
 
 
 def find_invariant(
@@ -111,7 +199,8 @@ def find_invariant(
         timeout_ms: Spacer's time limit.
 
     Returns:
-        ``(invariant text or None if it cannot be written, core, note)``; None when unproved.
+        ``(invariant in the spec's expression language, or None if it cannot be written;
+        core; note saying why not)``; None when unproved.
     """
     spec, ctx = enc.spec, enc.ctx
     names = list(spec.variables)
@@ -142,6 +231,6 @@ def find_invariant(
         return None
     core = tuple(sorted(used))
     try:
-        return to_smtlib(fp.get_cover_delta(-1, inv), names), core, None
-    except Unprintable as exc:
+        return invariant_text(fp.get_cover_delta(-1, inv), spec), core, None
+    except Untranslatable as exc:
         return None, core, str(exc)

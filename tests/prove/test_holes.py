@@ -264,7 +264,7 @@ def test_a_forged_invariant_is_caught() -> None:
     spec = load_spec(twins(False))
     cert = Certificate.from_report(prove(spec))
     props = [
-        p.model_copy(update={"parts": [p.parts[0].model_copy(update={"invariant": "(<= |x| 10)"})]})
+        p.model_copy(update={"parts": [p.parts[0].model_copy(update={"invariant": "x <= 10"})]})
         if p.id == "at-5"
         else p
         for p in cert.properties
