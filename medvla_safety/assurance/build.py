@@ -17,6 +17,15 @@ The argument (GSN):
 
 What a piece of evidence says is decided here; whether it supports its claim (and so every
 status) is decided by :class:`~medvla_safety.assurance.model.AssuranceCase`.
+
+No file is taken at its word. ``certificate.json`` is read as the gate reads it (its content
+hash, its format, its invariants parsed with the spec language's grammar, its signature when a
+key is given) and must name this spec text; then it is **re-checked now** with cvc5
+(:func:`~medvla_safety.certify.certify`, a second or two for the shipped spec), and a proof or
+re-check leaf is supported only when that re-check discharges every obligation of the
+property with nothing trusted. ``proof.json`` and ``certify.json`` must agree with the
+verified certificate and with the re-check; the assumption nodes come from the verified
+certificate's cores, not from ``proof.json``.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -40,11 +49,16 @@ from medvla_safety.assurance.model import (
     EvidenceState,
     Node,
 )
-from medvla_safety.prove.results import Verdict
+from medvla_safety.errors import MedVLAError
+from medvla_safety.prove.certificate import Certificate
+from medvla_safety.prove.results import Verdict, assumptions_of
 from medvla_safety.report.evidence import certificate_section
 from medvla_safety.report.inputs import PARTS, ReportInputs, read_inputs
 from medvla_safety.report.traceability import default_tests_dir, traceability
 from medvla_safety.spec.compiled import Spec
+
+if TYPE_CHECKING:
+    from medvla_safety.certify import CertifyResult
 
 __all__ = ["CLAUSES", "JUNIT", "build_case"]
 
@@ -76,6 +90,83 @@ def _slug(text: str) -> str:
 
 
 @dataclass(frozen=True)
+class _Checked:
+    """``certificate.json`` as verified here, and its re-check by cvc5 now.
+
+    Attributes:
+        cert: The certificate, when it verifies (intact, readable, for this spec text, signed
+            with the key when one is given).
+        problem: Why it does not verify (the state and reason a leaf shows), else None.
+        recheck: cvc5's answers now (None when the certificate does not verify or cvc5
+            cannot run).
+        recheck_problem: Why there is no re-check.
+    """
+
+    cert: Certificate | None
+    problem: tuple[EvidenceState, str] | None
+    recheck: CertifyResult | None = None
+    recheck_problem: str = ""
+
+    def live_problem(self, pid: str) -> str | None:
+        """Why the re-check now does not vouch for ``pid`` (None when it does)."""
+        if self.recheck is None:
+            return f"certificate.json not re-checked now: {self.recheck_problem}"
+        trusted = [u for u in self.recheck.untrusted if u.startswith((f"{pid}/", f"{pid}: "))]
+        if trusted:
+            return "re-checked now, but trusted, not re-checked: " + "; ".join(trusted)
+        mine = [a for a in self.recheck.answers if a.obligation.property_id == pid]
+        if not mine:
+            return f"re-checked now: certificate.json has no obligation for {pid}"
+        bad = [a for a in mine if not a.ok]
+        if bad:
+            return "re-checked now, cvc5 does not confirm it: " + "; ".join(
+                f"{a.obligation.id}: expected {a.obligation.expect}, cvc5 said {a.answer}"
+                for a in bad
+            )
+        return None
+
+    def live_count(self, pid: str) -> int:
+        """How many obligations of ``pid`` the re-check now discharged."""
+        if self.recheck is None:
+            return 0
+        return sum(1 for a in self.recheck.answers if a.obligation.property_id == pid and a.ok)
+
+
+_RECHECKS: dict[tuple[str, str], CertifyResult] = {}
+"""Re-checks made in this process, by (spec sha256, certificate content): the same inputs give
+the same obligations, so a case built twice from one folder re-checks it once."""
+
+
+def _rechecked(cert: Certificate, spec: Spec) -> CertifyResult:
+    from medvla_safety.certify import certify
+
+    key = (spec.sha256, cert.computed_hash())
+    if key not in _RECHECKS:
+        if len(_RECHECKS) >= 16:
+            _RECHECKS.clear()
+        _RECHECKS[key] = certify(cert, spec)
+    return _RECHECKS[key]
+
+
+def _verify(spec: Spec, inputs: ReportInputs, key: bytes | None) -> _Checked:
+    """Read ``certificate.json`` as the gate would, and re-check it with cvc5 now."""
+    part = inputs.part("certificate")
+    if part.status == "missing":
+        return _Checked(None, ("missing", f"{part.path} not found: not run"))
+    try:
+        cert = Certificate.read(inputs.root / part.path, key=key)
+    except MedVLAError as exc:
+        return _Checked(None, ("failed", f"{part.path} does not verify: {exc}"))
+    got, want = cert.spec, spec.ref
+    if (got.id, got.version, got.sha256) != (want.id, want.version, want.sha256):
+        return _Checked(None, ("stale", f"{part.path} certifies another spec text"))
+    try:
+        return _Checked(cert, None, _rechecked(cert, spec))
+    except MedVLAError as exc:  # a malformed invariant, or no cvc5 here
+        return _Checked(cert, ("failed", f"{part.path} does not re-check: {exc}"), None, str(exc))
+
+
+@dataclass(frozen=True)
 class _Found:
     """The evidence folder as read once: parts, traceability rows, certificate, junit."""
 
@@ -86,6 +177,7 @@ class _Found:
     junit: JunitReport | None
     junit_problem: str
     junit_source: str
+    checked: _Checked
 
     def source(self, part: str) -> tuple[str, str]:
         """(path relative to the evidence folder, sha256 of the file) of one part."""
@@ -165,17 +257,21 @@ def _proof(found: _Found, pid: str, kind: EvidenceKind = "proof") -> Evidence:
     problem = _certificate_problem(cert, pid)
     if problem is not None:
         return make(*problem)
-    certified = {
-        str(c.get("id")): c.get("verdict")
-        for c in (found.inputs.data("certificate") or {}).get("properties") or []
-    }
+    checked = found.checked
+    if checked.problem is not None or checked.cert is None:
+        return make(*(checked.problem or ("failed", "certificate.json does not verify")))
+    certified = {c.id: c.verdict for c in checked.cert.properties}
     if certified.get(pid) != "PROVED":
         return make("failed", f"certificate.json does not certify {pid} as PROVED")
+    live = checked.live_problem(pid)
+    if live is not None:
+        return make("failed", live)
     return make(
         "ok",
-        f"Z3: {result.message or 'PROVED'}; certificate sha256 {cert['content_sha256'][:16]}…",
+        f"Z3: {result.message or 'PROVED'}; certificate sha256 "
+        f"{checked.cert.content_sha256[:16]}…, re-checked now by cvc5",
         source=f"{make.source}, {found.inputs.part('certificate').path}",
-        sha256=str(cert["content_sha256"]),
+        sha256=checked.cert.content_sha256,
         command=PARTS["certificate"][1],
     )
 
@@ -202,8 +298,22 @@ def _recheck(found: _Found, pid: str) -> Evidence:
         return make(
             "failed", "; ".join(f"{o.id}: expected {o.expect}, cvc5 said {o.answer}" for o in bad)
         )
-    n = len(obligations)
-    return make("ok", f"{n}/{n} obligations re-checked by {art.solver or 'cvc5'}")
+    checked = found.checked
+    if checked.problem is not None or checked.cert is None:
+        return make(*(checked.problem or ("failed", "certificate.json does not verify")))
+    if art.certificate_sha256 != checked.cert.content_sha256:
+        return make("stale", "certify.json re-checked another certificate than certificate.json")
+    live = checked.live_problem(pid)
+    if live is not None:
+        return make("failed", live)
+    n, now = len(obligations), checked.live_count(pid)
+    if now != n:
+        return make(
+            "failed", f"certify.json lists {n} obligations of {pid}; a re-check now writes {now}"
+        )
+    return make(
+        "ok", f"{n}/{n} obligations re-checked by {art.solver or 'cvc5'}, and again now: {now}/{n}"
+    )
 
 
 def _tests(found: _Found, pid: str) -> Evidence:
@@ -386,7 +496,13 @@ def _assumption_text(spec: Spec, core_id: str) -> str:
     return f"Taken on trust by the proof: {core_id}"
 
 
-def _read(spec: Spec, inputs: ReportInputs, tests_dir: Path | None, junit: Path | None) -> _Found:
+def _read(
+    spec: Spec,
+    inputs: ReportInputs,
+    tests_dir: Path | None,
+    junit: Path | None,
+    key: bytes | None = None,
+) -> _Found:
     trace = traceability(
         spec,
         inputs.data("proof"),
@@ -414,6 +530,7 @@ def _read(spec: Spec, inputs: ReportInputs, tests_dir: Path | None, junit: Path 
         report,
         problem,
         source,
+        _verify(spec, inputs, key),
     )
 
 
@@ -424,6 +541,7 @@ def build_case(
     tests_dir: Path | None = None,
     junit: Path | None = None,
     generated: datetime | None = None,
+    key: bytes | None = None,
 ) -> AssuranceCase:
     """The assurance case for ``spec`` from a folder of evidence.
 
@@ -438,6 +556,8 @@ def build_case(
         junit: A junit XML report of a test run (default: ``junit.xml`` in the evidence
             folder; without one every tests goal is undeveloped: not run).
         generated: The time to record (default: now).
+        key: The user's certificate key (audit key format): ``certificate.json`` must be
+            signed with it, or no proof leaf is supported.
 
     Raises:
         ReportError: When the evidence folder does not exist.
@@ -453,7 +573,7 @@ def build_case(
     start = time.perf_counter()
     inputs = evidence if isinstance(evidence, ReportInputs) else read_inputs(evidence)
     tests = tests_dir if tests_dir is not None else default_tests_dir()
-    found = _read(spec, inputs, tests, junit)
+    found = _read(spec, inputs, tests, junit, key)
     out = _Nodes()
     hazards = list(spec.hazards)
     span = f"{hazards[0]}–{hazards[-1]}" if len(hazards) > 1 else "".join(hazards) or "(none)"
@@ -495,8 +615,12 @@ def build_case(
             )
         return assumption_ids[core_id]
 
-    proof = inputs.proof()
-    cores = {r.id: r.assumptions for r in proof.results} if proof is not None else {}
+    # what each proof took on trust, from the verified certificate (never from proof.json)
+    cores: dict[str, tuple[str, ...]] = {}
+    if found.checked.cert is not None:
+        for cp in found.checked.cert.properties:
+            core = [*cp.core, *(c for h in cp.parts for c in h.core)]
+            cores[cp.id] = tuple(dict.fromkeys(assumptions_of(core)))
 
     def control(prop_id: str) -> str:
         gid = f"G-{_slug(prop_id)}"

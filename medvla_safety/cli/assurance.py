@@ -41,6 +41,13 @@ def assurance(
     svg: Annotated[
         Path | None, typer.Option(help="Also write the figures (SVG) into this folder.")
     ] = None,
+    key_file: Annotated[
+        Path | None,
+        typer.Option(
+            help="The user's certificate key (audit key format): certificate.json must be "
+            "signed with it, or no proof is taken as evidence."
+        ),
+    ] = None,
     fmt: FormatOpt = "table",
     list_tests: Annotated[
         bool,
@@ -58,7 +65,10 @@ def assurance(
     name it (pass/fail from --junit), fuzz coverage, the mutants it kills; then the spec's
     well-formedness and strength and the gate in operation (fuzzing, closed-loop trials).
     Evidence that is missing, failed, UNKNOWN or made for another spec text leaves its goal
-    undeveloped (red). Exit 0 only when the top goal is supported; 1 otherwise.
+    undeveloped (red). No file is taken at its word: certificate.json is verified (content
+    hash, spec text, signature with --key-file) and re-checked now with cvc5, and proof.json
+    and certify.json must agree with it. Exit 0 only when the top goal is supported; 1
+    otherwise.
     """
     import json
 
@@ -75,7 +85,12 @@ def assurance(
         err.print(f"--evidence {evidence} is not a folder", markup=False, highlight=False)
         raise typer.Exit(ExitCode.USAGE)
     loaded = load_or_exit(spec)
-    case = build_case(loaded, evidence, tests_dir=tests, junit=junit)
+    key = None
+    if key_file is not None:
+        from medvla_safety.audit import read_key
+
+        key = read_key(key_file)
+    case = build_case(loaded, evidence, tests_dir=tests, junit=junit, key=key)
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(dump_gsn2x(case), encoding="utf-8")
     written = [output]

@@ -104,7 +104,10 @@ class CertifiedPart(BaseModel):
     @classmethod
     def _invariant_parses(cls, v: str | None) -> str | None:
         if v is not None:
-            parse_invariant(v)
+            try:
+                parse_invariant(v)
+            except CertificateError as exc:  # pydantic reports ValueErrors as malformed input
+                raise ValueError(str(exc)) from None
         return v
 
 

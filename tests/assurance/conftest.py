@@ -1,6 +1,6 @@
 """A complete evidence folder for the shipped spec: the real proof, the rest made to fit.
 
-The proof and certificate are the prover's own; the cvc5 re-check, fuzz campaign, mutation
+The proof, certificate and cvc5 re-check are the tools' own; the fuzz campaign, mutation
 analysis, trials and junit report are written here so that every claim of the case has its
 evidence (the real mutation analysis has survivors, and the whole test run takes minutes).
 Tests then spoil one piece and look at what the case makes of it.
@@ -15,6 +15,8 @@ from typing import Any
 
 import pytest
 
+from medvla_safety.certify import certify
+from medvla_safety.certify.artefact import CertifyArtefact
 from medvla_safety.fuzz.atoms import guard_atoms
 from medvla_safety.prove import prove
 from medvla_safety.prove.certificate import Certificate
@@ -59,16 +61,11 @@ def _proved(spec: Spec, tmp_path_factory: pytest.TempPathFactory) -> Path:
     write(root / "proof.json", report.to_json())
     cert = Certificate.from_report(report)
     cert.write(root / "certificate.json")
-    obligations = [
-        {"id": f"{r.id}/main/step", "property_id": r.id, "part": "main", "role": "step",
-         "expect": "unsat", "answer": "unsat"}
-        for r in report.results
-    ]  # fmt: skip
+    # the real cvc5 re-check: the case re-checks the certificate itself and compares
     write(
         root / "certify.json",
-        {"spec": spec.ref.to_json(), "certificate_sha256": cert.content_sha256,
-         "solver": "cvc5 (test)", "obligations": obligations},
-    )  # fmt: skip
+        CertifyArtefact.from_result(certify(cert, spec), cert).model_dump(mode="json"),
+    )
     atoms = [a.text for a in guard_atoms(spec)]
     write(
         root / "fuzz" / "fuzz.json",
