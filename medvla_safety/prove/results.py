@@ -155,9 +155,10 @@ class ProofPart:
         depth: The witness depth (``witness``).
         core: The named parts of the spec the proof relied on (lemmas included).
         simple_path: The induction step assumed the k+1 states pairwise distinct.
-        invariant: For ``invariant``: an SMT-LIB 2 Boolean term over the state variables
-            (written ``|x|``) that holds initially, is preserved by every step and implies
-            the property.
+        invariant: For ``invariant``: a Boolean expression in the spec's own expression
+            language over the state variables (e.g. ``x <= 5 and not y <= -1``) that holds
+            initially, is preserved by every step and implies the property; None when the
+            invariant found could not be translated into that language.
     """
 
     name: str
