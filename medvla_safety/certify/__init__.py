@@ -22,6 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from medvla_safety.certify.check import Answer, cvc5_version, run_cvc5
 from medvla_safety.certify.obligations import Obligation, Plan, plan
 from medvla_safety.errors import CertificateError
@@ -70,6 +72,18 @@ class CertifyResult:
         )
 
 
+def _validated(cert: Certificate) -> Certificate:
+    """``cert`` with every field validated again (an object may have been built unvalidated)."""
+    try:
+        return Certificate.model_validate(cert.model_dump(mode="json"))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in first.get("loc", ()))
+        raise CertificateError(
+            f"certificate is malformed: {first.get('msg')} at {where or 'top level'}"
+        ) from None
+
+
 def certify(
     cert: Certificate | str | Path,
     spec: Spec,
@@ -86,11 +100,11 @@ def certify(
         progress: Called as ``progress(done, total)``.
 
     Raises:
-        CertificateError: When the certificate is malformed, altered or for another spec.
+        CertificateError: When the certificate is malformed (an invariant that does not parse
+            or type-check against ``spec`` included), altered or for another spec.
     """
     start = time.perf_counter()
-    if not isinstance(cert, Certificate):
-        cert = Certificate.read(cert)
+    cert = Certificate.read(cert) if not isinstance(cert, Certificate) else _validated(cert)
     got, want = cert.spec, spec.ref
     if (got.id, got.version, got.sha256) != (want.id, want.version, want.sha256):
         raise CertificateError(

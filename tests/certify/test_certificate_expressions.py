@@ -163,3 +163,15 @@ def test_every_field_that_shapes_an_obligation_is_bounded(
     with pytest.raises(CertificateError, match="malformed") as err:
         Certificate.read(path)
     assert why in str(err.value)
+
+
+def test_a_certificate_object_built_unvalidated_is_validated_by_certify(
+    widened: tuple[Path, Spec, Certificate],
+) -> None:
+    _, spec, honest = widened
+    prop = next(p for p in honest.properties if p.parts and p.parts[0].method == "k-induction")
+    parts = [prop.parts[0].model_copy(update={"k": 10**9})]  # model_copy runs no validator
+    props = [p.model_copy(update={"parts": parts}) if p is prop else p for p in honest.properties]
+    forged = honest.model_copy(update={"properties": props})
+    with pytest.raises(CertificateError, match=r"malformed: .* less than or equal to 1000"):
+        certify(forged, spec)
