@@ -79,8 +79,9 @@ def _validated(cert: Certificate) -> Certificate:
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(x) for x in first.get("loc", ()))
+        msg = str(first.get("msg")).removeprefix("Value error, ")
         raise CertificateError(
-            f"certificate is malformed: {first.get('msg')} at {where or 'top level'}"
+            f"certificate is malformed: {msg} at {where or 'top level'}"
         ) from None
 
 

@@ -248,8 +248,9 @@ class Certificate(BaseModel):
         except ValidationError as exc:
             first = exc.errors()[0]
             where = ".".join(str(x) for x in first.get("loc", ()))
+            msg = str(first.get("msg")).removeprefix("Value error, ")
             raise CertificateError(
-                f"certificate {p} is malformed: {first.get('msg')} at {where or 'top level'}"
+                f"certificate {p} is malformed: {msg} at {where or 'top level'}"
             ) from None
         if cert.content_sha256 != cert.computed_hash():
             raise CertificateError(
