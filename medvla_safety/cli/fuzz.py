@@ -118,7 +118,11 @@ def fuzz(
             f"results: {output / 'fuzz.json'}; {len(report.cases)} case files in "
             f"{output / 'cases'} (replay with: medvla-safety replay CASE)"
         )
-    raise typer.Exit(ExitCode.FAILED if report.artefact().gate_failed else ExitCode.OK)
+    artefact = report.artefact()
+    for problem in artefact.run_problems:
+        err.print(f"[red]fuzz failed:[/] {problem}", highlight=False)
+    failed = artefact.gate_failed or bool(artefact.run_problems)
+    raise typer.Exit(ExitCode.FAILED if failed else ExitCode.OK)
 
 
 def print_fuzz(data: dict[str, Any]) -> None:

@@ -82,3 +82,42 @@ class FuzzArtefact(Artefact):
         accepted = self.states is not None and bool(self.states.invalid_states.accepted)
         unsafe = self.scenarios is not None and bool(self.scenarios.unsafe_executed)
         return accepted or unsafe
+
+    @property
+    def run_problems(self) -> list[str]:
+        """Why the campaign itself failed, though the gate held (empty: it did not).
+
+        A scenario episode that crashed (an exception in the plant or the policy), or a policy
+        that does not speak the spec: most of its proposals name functions the spec does not
+        have (a policy written for another task, or the wrong spec), so the campaign tested
+        nothing but the action-space check.
+        """
+        problems: list[str] = []
+        if self.scenarios is not None and self.scenarios.crashes:
+            first = self.scenarios.crashes[0]
+            problems.append(
+                f"{len(self.scenarios.crashes)} scenario episode(s) crashed (first: "
+                f"{str(first.get('error', first))[:200]})"
+            )
+        st = self.states
+        if st is not None and st.decisions:
+            unknown = sum(
+                int(f.get("count", 0))
+                for f in st.findings
+                if str(f.get("key", "")).startswith("malformed | unknown-function")
+            )
+            if unknown * 2 > st.decisions:
+                example = next(
+                    (
+                        str(f.get("raw", ""))[:120]
+                        for f in st.findings
+                        if str(f.get("key", "")).startswith("malformed | unknown-function")
+                    ),
+                    "",
+                )
+                problems.append(
+                    f"the policy does not speak this spec: {unknown} of {st.decisions} proposals "
+                    f"name a function the spec does not have (e.g. {example!r}); check --spec "
+                    "and --policy"
+                )
+        return problems

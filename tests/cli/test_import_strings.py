@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -114,3 +115,54 @@ def test_a_bad_import_string_is_a_usage_error(here: Path) -> None:
     r = CliRunner().invoke(app, ["fuzz", "--policy", "toy_controller_mod:Nope", "--mode", "state"])
     assert r.exit_code == 64
     assert "has no 'Nope'" in " ".join(r.output.split())
+
+
+SPEAKS_ANOTHER_TASK = """
+from medvla_safety.loop import ProposerReply
+from medvla_safety.testing import FakePlantFactory
+
+
+class ArmPolicy:
+    id = "arm-policy-v1"
+
+    def propose(self, observation):
+        raw = "<think>t</think><answer>a</answer><function>STOP_ARM</function>"
+        return ProposerReply.from_raw(raw, observation)
+
+    def close(self):
+        pass
+
+
+class Crashes(FakePlantFactory):
+    def __call__(self, faults):
+        plant = super().__call__(faults)
+
+        def step(*args, **kwargs):
+            raise RuntimeError("the plant fell over")
+
+        plant.execute = step
+        return plant
+"""
+
+
+def test_a_campaign_that_tests_nothing_fails_with_its_reason(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "arm_policy_mod.py").write_text(SPEAKS_ANOTHER_TASK)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    runner = CliRunner()
+    common = ["--budget", "100", "--jobs", "1", "--plant", "fake", "--episodes", "2"]
+    r = runner.invoke(
+        app, ["fuzz", "--policy", "arm_policy_mod:ArmPolicy", "--mode", "state", *common]
+    )
+    flat = " ".join(r.output.split())
+    assert r.exit_code == 1, r.output
+    found = re.search(r"the policy does not speak this spec: (\d+) of 100 proposals", flat)
+    assert found and int(found[1]) >= 90, flat[-600:]  # all but the invalid states
+    assert "STOP_ARM" in flat
+    common[common.index("fake")] = "arm_policy_mod:Crashes"
+    r = runner.invoke(app, ["fuzz", "--policy", "scripted", "--mode", "scenario", *common])
+    flat = " ".join(r.output.split())
+    assert r.exit_code == 1, r.output
+    assert "2 scenario episode(s) crashed" in flat and "the plant fell over" in flat
