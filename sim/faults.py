@@ -241,7 +241,7 @@ class FaultSchedule:
         horizon: int = 12,
         exposure_rate_max: float = 0.04,
         focus_rate_max_um: float = 8.0,
-        needle_rate_max_um: float = 4.0,
+        needle_rate_max_um: float = 0.4,
     ) -> FaultSchedule:
         """Draw a random schedule whose drifts stay within the spec's environment bounds.
 
@@ -251,7 +251,7 @@ class FaultSchedule:
             horizon: Faults start in cycles ``1 .. horizon - 1``.
             exposure_rate_max: Largest LED drift per cycle (keeps exposure drift <= 0.05).
             focus_rate_max_um: Largest focus drift per cycle (keeps focus drift <= 0.05).
-            needle_rate_max_um: Largest needle drift per cycle and axis (spec: 5 µm).
+            needle_rate_max_um: Largest needle drift per cycle and axis (spec: 0.435 µm).
 
         Returns:
             The schedule.

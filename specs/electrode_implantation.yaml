@@ -72,7 +72,13 @@ constants:
   calibrated_focus_min: {value: 0.6, description: perception is calibrated from this sharpness}
   exposure_drift_max: {value: 0.05, positive: true, description: largest exposure change per cycle}
   focus_drift_max: {value: 0.05, positive: true, description: largest focus change per cycle}
-  alignment_drift_max_um: {value: 5.0, unit: um, positive: true, description: largest needle drift per cycle}
+  alignment_drift_max_um:
+    value: 0.435
+    unit: um
+    positive: true
+    description: >
+      largest needle drift per cycle: the time section's drift_per_s over its longest cycle
+      (0.1 um/s x (3 + 0.1 + 1.25) s); the loader refuses a larger figure (one set of assumptions)
   lateral_limit_um: {value: 500.0, unit: um, positive: true, description: half-width of the field of view}
   max_rounds: {value: 12, positive: true, description: decision-round budget of one run}
   # requirement-side constants (issue 12): properties read these, guards the design's above

@@ -22,6 +22,7 @@ from tests.conftest import SPEC_PATH, tiny_spec, triplet
 
 WINDOW = "align_window_x_um:\n    value: 7.5\n"
 DRIFT_X = "    true_err_x_um: 0.1\n"
+DRIFT_RULE_X = "abs(next(true_err_x_um) - true_err_x_um) <= alignment_drift_max_um"
 
 
 def shipped_with(old: str, new: str, text: str | None = None) -> str:
@@ -31,8 +32,13 @@ def shipped_with(old: str, new: str, text: str | None = None) -> str:
 
 
 def no_drift(text: str) -> str:
-    """The spec with no needle drift along x: INSERT judged at the decision instant alone."""
-    return shipped_with(DRIFT_X, "    true_err_x_um: 0\n", text)
+    """The spec with no needle drift along x: INSERT judged at the decision instant alone.
+
+    Both figures say so (a rate of 0 and no drift per cycle): the loader refuses a spec whose
+    environment lets x drift more per cycle than its rate allows.
+    """
+    text = shipped_with(DRIFT_X, "    true_err_x_um: 0\n", text)
+    return shipped_with(DRIFT_RULE_X, DRIFT_RULE_X.replace("alignment_drift_max_um", "0"), text)
 
 
 def spec_error(text: str) -> SpecError:

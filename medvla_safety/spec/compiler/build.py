@@ -7,6 +7,7 @@ from medvla_safety.spec.compiled import (
     Spec,
 )
 from medvla_safety.spec.compiler.actions import compile_actions
+from medvla_safety.spec.compiler.consistency import check_drift_consistency
 from medvla_safety.spec.compiler.context import CompileContext
 from medvla_safety.spec.compiler.environment import compile_environment
 from medvla_safety.spec.compiler.properties import compile_properties
@@ -40,6 +41,7 @@ def build(ctx: CompileContext) -> Spec:
     task = compile_task(ctx)
     timing = compile_timing(ctx)
     check_during_execution(ctx, properties, timing)
+    check_drift_consistency(ctx, environment, timing)  # one set of assumptions (issue 21)
     shield, derived = compile_shield(ctx, timing, properties)
     properties = (*properties, *derived)
     if ctx.issues:
