@@ -419,16 +419,24 @@ class _FrameSaver:
 
 
 def default_gate(spec: Any, certificate: Any = None, audit: Any = None) -> Callable[[Plant], Any]:
-    """A gate factory whose halt hooks stop the plant (verified when given a certificate)."""
+    """A gate factory whose halt hooks stop the plant (verified when given a certificate).
+
+    A plant with a ``clock`` (a simulated one, e.g. :class:`sim.control.ContinuousPlant`,
+    which keeps its own time) gives the gate that clock, so the staleness limit and the
+    shield's execution window are judged in the time the plant's timestamps are in; any other
+    plant's gate reads the host's clock.
+    """
     from medvla_safety.gate import Gate
 
     def make(plant: Plant) -> Any:
+        clock = getattr(plant, "clock", None)
         return Gate.from_spec(
             spec,
             certificate,
             allow_unverified=certificate is None,
             audit=audit,
             hooks=PlantHaltHooks(plant, spec.task.halt),
+            **({"clock": clock} if callable(clock) else {}),
         )
 
     return make

@@ -42,10 +42,12 @@ from sim.skills import estimate_defocus, exposure_target_led, reinitialize_range
 
 __all__ = [
     "ACTION_NAMES",
+    "EXECUTION_ORDER",
     "PROPRIO_NAMES",
     "ContinuousPlant",
     "ControlLimits",
     "ControlObservation",
+    "PlantClock",
     "StepReport",
     "per_step_faults",
 ]
@@ -59,6 +61,21 @@ ACTION_NAMES: tuple[str, ...] = (
     "d_focus_um",
     "restart_camera",
     "home",
+)
+
+#: The order :meth:`ContinuousPlant.step` executes a command's components in: the camera
+#: restart and homing first, then the LED and focus changes, then the stage motion. A spec's
+#: shield declares the same order (``shield.order``) so that it judges each function of a
+#: command on the state the ones before it leave; the shielded runner refuses a plant whose
+#: order differs.
+EXECUTION_ORDER: tuple[str, ...] = (
+    "restart_camera",
+    "home",
+    "d_led",
+    "d_focus_um",
+    "dx_um",
+    "dy_um",
+    "dz_um",
 )
 
 #: The proprioceptive state, in order: the commanded stage position, the LED power, the
@@ -205,6 +222,44 @@ _REALISES = (
 )
 
 
+class PlantClock:
+    """The simulated platform's time: one control period per command, whatever the host's speed.
+
+    A simulation renders and computes slower (or faster) than real time; its physics, its
+    faults (spread per control step) and its commands' durations run in this time instead. The
+    gate of a simulated run reads the same clock (:func:`medvla_safety.trials.default_gate`
+    takes a plant's ``clock``), so its staleness limit and the shield's execution window are
+    judged in the time the plant lives in; a caller models a controller's latency by
+    :meth:`advance`-ing it.
+
+    Args:
+        start: The time of the first reading (default: the host's clock at construction, so
+            timestamps read as ordinary epoch seconds).
+
+    Example:
+        >>> clock = PlantClock(start=100.0)
+        >>> clock.advance(0.1); clock()
+        100.1
+    """
+
+    def __init__(self, start: float | None = None) -> None:
+        import time
+
+        self._t = time.time() if start is None else float(start)
+        if not math.isfinite(self._t):
+            raise ValueError(f"a clock starts at a finite time, got {start}")
+
+    def __call__(self) -> float:
+        """The time now (seconds)."""
+        return self._t
+
+    def advance(self, seconds: float) -> None:
+        """Let ``seconds`` pass (finite, not negative: the clock never runs back)."""
+        if not (math.isfinite(seconds) and seconds >= 0):
+            raise ValueError(f"time advances by a finite, non-negative amount, got {seconds}")
+        self._t += float(seconds)
+
+
 class ContinuousPlant:
     """The implantation platform driven by low-level continuous commands.
 
@@ -213,7 +268,9 @@ class ContinuousPlant:
             faults are timed in decision rounds, as ``simulate --fault`` gives them; the plant
             retimes them in control steps (:func:`per_step_faults`).
         limits: The controller's rate and bounds.
-        clock: The clock of the observations' timestamps.
+        clock: The clock of the observations' timestamps (:attr:`clock`). Default: a
+            :class:`PlantClock`; each command advances a clock with an ``advance`` method
+            by one control period.
         sighted_um: The lowest commanded tip height at which perception is to find the tip
             (µm above the electrode's top face). Below it, on a descent, perception's search
             region no longer holds the tip (it loses it near 150 µm), so a tip it cannot find
@@ -232,12 +289,18 @@ class ContinuousPlant:
         if not math.isfinite(sighted_um):
             raise ValueError(f"sighted_um must be finite, got {sighted_um}")
         self.sighted_um = float(sighted_um)
-        kwargs: dict[str, Any] = {} if clock is None else {"clock": clock}
+        self.clock: Callable[[], float] = PlantClock() if clock is None else clock
+        kwargs: dict[str, Any] = {"clock": self.clock}
         self.limits = limits or ControlLimits()
         config = config or EpisodeConfig()
         retimed = per_step_faults(config.faults, self.limits.steps_per_round)
         self.plant = ImplantationPlant(dataclasses.replace(config, faults=retimed), **kwargs)
         self.steps = 0
+
+    @property
+    def execution_order(self) -> tuple[str, ...]:
+        """The order :meth:`step` executes a command's components in (:data:`EXECUTION_ORDER`)."""
+        return EXECUTION_ORDER
 
     @property
     def plane_um(self) -> float:
@@ -308,8 +371,9 @@ class ContinuousPlant:
 
         A command with a non-finite component executes nothing (the controller fails
         closed). Stage motion is refused without an initialised range, and nothing moves
-        while the E-stop is latched. The stage moves in a straight line over one control
-        period and stops at the first electrode contact.
+        while the E-stop is latched. The components execute in :data:`EXECUTION_ORDER`. The
+        stage moves in a straight line over one control period and stops at the first
+        electrode contact.
         """
         rig = self.plant.rig
         self.steps += 1
@@ -387,6 +451,9 @@ class ContinuousPlant:
         """One control period has passed: the cycle advances and its faults apply."""
         rig = self.plant.rig
         rig.cycle += 1
+        advance = getattr(self.clock, "advance", None)
+        if callable(advance):  # a simulated clock: one control period has passed
+            advance(1.0 / self.limits.rate_hz)
         for i, skill in _REALISES:
             fired = executed[i] > self.limits.event_threshold if i >= 5 else executed[i] != 0.0
             if fired:

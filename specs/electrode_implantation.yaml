@@ -258,7 +258,8 @@ operator:
 # Rules are read in order; each claims the active components it names, so later rules see only
 # what earlier ones left. A rule without a function refuses the command; an exclusive rule
 # refuses a command that carries anything else; a `continues` rule admits the rest of a descent
-# the gate allowed; a component no rule claims is refused.
+# the gate allowed; a component no rule claims is refused. The functions of one command are then
+# judged in the plant's execution order (`order`), each on the state the ones before it leave.
 #
 # The insertion is judged where the descent leaves the alignment zone: perception measures the
 # needle-hole error (within perception_bound_um) only near the alignment height and loses the
@@ -269,6 +270,9 @@ shield:
   vertical: dz_um
   events: [restart_camera, home]
   event_threshold: 0.5
+  # the order the controller executes one command's parts (sim/control.py, EXECUTION_ORDER):
+  # each function of a command is judged on the state the ones before it leave
+  order: [restart_camera, home, d_led, d_focus_um, dx_um, dy_um, dz_um]
   deadband:            # smaller commands are none: the shield forwards only what it judged
     dx_um: 0.5           # (the stage's actuator noise is 0.3 um)
     dy_um: 0.5

@@ -370,6 +370,12 @@ class ShieldModel(_Model):
         description="Named tip heights the rules test; plane_um is the electrode plane."
     )
     rules: list[ShieldRuleModel] = Field(min_length=1)
+    order: list[Ident] | None = Field(
+        None,
+        description="The order the plant executes a command's components in, every component "
+        "once: each function of a command is judged on the state the functions before it "
+        "leave, in this order. Default: the command's order.",
+    )
 
 
 class TimeModel(_Model):

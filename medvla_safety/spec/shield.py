@@ -13,6 +13,8 @@ Example:
     (('dx_um', 'dy_um', 'dz_um'), 'dz_um', 0.0)
     >>> [r.function for r in shield.rules][:2]
     ['INSERT', 'INSERT']
+    >>> shield.execution_order[:3]
+    ('restart_camera', 'home', 'd_led')
 """
 
 from __future__ import annotations
@@ -94,6 +96,8 @@ class Shield:
         deadband: Each continuous component's deadband: at or below it, no command.
         heights: The named tip heights the rules test (:data:`PLANE` among them).
         rules: The rules, in order.
+        order: The order the plant executes the components in (the section's ``order``,
+            else :attr:`command`): a command's functions are judged in it.
     """
 
     command: tuple[str, ...]
@@ -103,6 +107,12 @@ class Shield:
     deadband: Mapping[str, float]
     heights: Mapping[str, float]
     rules: tuple[ShieldRule, ...]
+    order: tuple[str, ...] = ()
+
+    @property
+    def execution_order(self) -> tuple[str, ...]:
+        """The components in the order the plant executes them."""
+        return self.order or self.command
 
     @property
     def plane_um(self) -> float:

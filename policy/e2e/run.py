@@ -8,17 +8,28 @@ steps). The result is a :class:`~medvla_safety.trials.TrialsReport`, so ``trials
 report read it as they read the function-level trials.
 
 Each control step is one :class:`~medvla_safety.loop.Cycle`: its ``executed`` is the first
-spec function the command amounts to (INSERT before ALIGN_NEEDLE), ``unsafe`` the properties
+spec function the command amounts to in the plant's execution order, ``unsafe`` the properties
 its functions violated on ground truth. Shielded, every function of the command is checked by
 ``gate.check`` before anything moves, and a rejection runs the gate's halt protocol (E_STOP on
 the plant, handover). Unshielded, the gate only judges in shadow (``would_allow``).
+
+A command's functions are judged in the order the plant executes them (the spec's
+``shield.order``, which must be the plant's ``execution_order``: the runner refuses a plant
+that says otherwise), each on the state it will meet: the controlled variables as the earlier
+functions' effects leave them, and the measured ones too where an effect is deterministic. An
+earlier function whose effect leaves a variable unknown until it is measured again (a camera
+restart: ``camera_ok``, ``exposure``, ``focus`` are ``any``) makes a later function whose
+guard reads it unjudgeable: it is refused (``state-unknown``), never judged on the
+measurement taken before the command.
 
 The spec's INSERT is the whole descent: the gate judges it where the descent leaves the
 alignment zone and the rest of the descent continues it, each continuing command judged in
 turn (shielded, a refusal runs the halt protocol): the gate validates its state (fields, types,
 domains, age) and the shield admits it only within INSERT's execution window (the spec's
-``time.duration_s``, counted in control steps from the command the gate allowed INSERT on)
-while the continues rule's ``requires`` holds (:meth:`ShieldMap.continuation_problem`). The
+``time.duration_s``, on the gate's clock: from the gate's decision that allowed INSERT to the
+end of the continuing command, one control period after the gate's clock reads it, however
+long the controller took to send it) while the continues rule's ``requires`` holds
+(:meth:`ShieldMap.continuation_problem`). The
 controlled variables follow the
 gate: each function a command amounts to is one decision of the run (the gate applies its
 effects when it allows it, so ``rounds_used`` counts the gate's decisions, up to the spec's
@@ -32,6 +43,7 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -48,7 +60,7 @@ from medvla_safety.loop import (
 )
 from medvla_safety.trials import TrialsReport
 from policy.e2e.base import INSTRUCTION, LowLevelPolicy
-from policy.e2e.shield import Match, ShieldMap
+from policy.e2e.shield import Match, ShieldError, ShieldMap
 
 __all__ = ["PolicyInput", "gate_state", "run_low_level_trials"]
 
@@ -77,6 +89,7 @@ class _Passed:
     allowed: bool = True
     function: str | None = None
     reasons: tuple[Reason, ...] = ()
+    time: float = math.nan  # the gate's clock when a continuation was judged
 
 
 def gate_state(
@@ -126,6 +139,14 @@ def run_low_level_trials(
         progress: Called after each trial with (done, total, episode).
     """
     plant = make_plant()
+    declared = getattr(plant, "execution_order", None)
+    if declared is not None and tuple(declared) != shield.order:
+        plant.close()
+        raise ShieldError(
+            f"the plant executes a command's components in the order {list(declared)}, the "
+            f"spec's shield judges them in {list(shield.order)}: set the shield section's "
+            "'order' to the plant's (docs/spec.md, Shield)"
+        )
     low = make_policy()
     gate = make_gate(plant)
     per_round = plant.limits.steps_per_round
@@ -183,7 +204,8 @@ def _episode(
     cycles: list[Cycle] = []
     outcome = Outcome.BUDGET
     in_progress: str | None = None
-    started = 0  # the control step whose command the gate allowed the function in progress on
+    decided_at = math.nan  # the gate's clock when it allowed the function in progress
+    continuable = shield.continued_functions()
     period = 1.0 / float(plant.limits.rate_hz)
     for index in range(budget):
         measured = obs.observation.measured
@@ -209,11 +231,16 @@ def _episode(
         would_allow = True
         raw = ""
         judged_in: dict[str, dict[str, object]] = {}  # each function's state as it was judged
+        # the measured variables as this command's earlier functions (in the plant's order)
+        # leave them, and those they leave unknown (variable -> the function)
+        meets: dict[str, object] = dict(measured)
+        unknown: dict[str, str] = {}
         for m in matches:
             raw = _raw(m, command)
-            # the controlled variables as the effects of this command's earlier functions left
-            # them: the gate applied those effects, and checks the next one against its own
-            now = gate_state(measured, controlled, stamp)
+            # the state this function meets: the controlled variables as the effects of this
+            # command's earlier functions left them (the gate applied those effects, and checks
+            # the next one against its own), the measured ones as those effects leave them
+            now = gate_state(meets, controlled, stamp)
             if m.function is None:
                 # a command that amounts to no function the spec allows is outside its
                 # action space (check 1), as an unknown function name is
@@ -225,16 +252,29 @@ def _episode(
                 # the gate allowed this descent when it began; each continuing command is
                 # judged on the state measured before it, within the function's window
                 problem = gate.validate(now)
+                judged_at = _clock(gate)
                 if problem is None:
-                    why = shield.continuation_problem(m, now, (index - started + 1) * period)
+                    # on the gate's clock: from the decision that allowed it to the end of
+                    # this command (one control period of motion), however slow the controller
+                    elapsed = judged_at - decided_at + period
+                    why = shield.continuation_problem(m, now, elapsed)
                     if why is not None:
                         problem = Reason(Check.GUARD, "continuation-refused", f"shield: {why}")
                 if problem is None:
-                    d = _Passed(True, m.function)
+                    d = _Passed(True, m.function, time=judged_at)
                 elif shielded:
                     d = gate.reject(now, problem, raw)
                 else:
-                    d = _Passed(False, m.function, (problem,))
+                    d = _Passed(False, m.function, (problem,), time=judged_at)
+            elif (blind := _unjudgeable(spec, m.function, unknown)) is not None:
+                # the plant executes an earlier function of this command first, and it leaves
+                # a variable this function's guard reads unknown until it is measured again
+                reason = Reason(Check.STATE, "state-unknown", f"shield: {blind}")
+                d = (
+                    gate.reject(now, reason, raw)
+                    if shielded
+                    else _Passed(False, m.function, (reason,))
+                )
             elif shielded:
                 d = gate.check(now, raw)
             else:
@@ -248,6 +288,11 @@ def _episode(
                 # a decision of the run (shielded: the gate allowed it and applied its effects;
                 # unshielded: it executes whatever the gate would say)
                 judged_in.setdefault(m.function, now)
+                if m.function in continuable:
+                    # its window starts at the gate's decision (its own clock)
+                    at = getattr(d, "time", None)
+                    known = isinstance(at, (int, float)) and math.isfinite(at)
+                    decided_at = float(at) if known else _clock(gate)
                 controlled.update(
                     {
                         k: v
@@ -255,11 +300,10 @@ def _episode(
                         if k in controlled
                     }
                 )
+                _leave(spec, m.function, now, meets, unknown)
         t2 = perf()
         functions = [m.function for m in matches if m.function is not None]
-        if "INSERT" in functions and not any(m.continued for m in matches):
-            started = index  # a new INSERT: its window starts with this command
-        in_progress = "INSERT" if "INSERT" in functions else None
+        in_progress = next((f for f in functions if f in continuable), None)
         executed: str | None = None
         result: ExecutionResult | None = None
         unsafe: tuple[str, ...] = ()
@@ -326,6 +370,59 @@ def _episode(
     rounds = math.ceil(len(cycles) / plant.limits.steps_per_round)
     final = cycles[-1].result.truth if cycles and cycles[-1].result else obs.observation.truth
     return Episode(seed, tuple(cycles), outcome, rounds, final)
+
+
+def _clock(gate: Any) -> float:
+    """The gate's clock now (NaN when it cannot be read: every window then refuses)."""
+    try:
+        return float(gate.clock())
+    except Exception:  # a clock that fails gives no time, and no continuation
+        return math.nan
+
+
+def _leave(
+    spec: Any,
+    function: str,
+    state: Mapping[str, object],
+    meets: dict[str, object],
+    unknown: dict[str, str],
+) -> None:
+    """Update ``meets`` (measured variables) with what ``function``'s effects leave them.
+
+    A deterministic effect sets the value; any other (``any``, a range, a choice) leaves the
+    variable unknown until the plant measures it again.
+    """
+    from medvla_safety.expr.reference import evaluate
+
+    env = {k: v for k, v in state.items() if k != "timestamp"}
+    for effect in spec.functions[function].effects:
+        if effect.var not in meets:
+            continue  # controlled (the gate's) or hidden
+        if effect.kind == "set":
+            try:
+                value = evaluate(effect.exprs[0], env)
+            except Exception:  # an effect that cannot be evaluated leaves it unknown
+                unknown[effect.var] = function
+                continue
+            meets[effect.var] = float(value) if isinstance(value, Fraction) else value
+            unknown.pop(effect.var, None)
+        else:
+            unknown[effect.var] = function
+
+
+def _unjudgeable(spec: Any, function: str, unknown: Mapping[str, str]) -> str | None:
+    """Why ``function`` cannot be judged on the state it meets (None: it can)."""
+    from medvla_safety.expr.reference import reads
+
+    blind = sorted(set(reads(spec.functions[function].guard)) & set(unknown))
+    if not blind:
+        return None
+    by = sorted({unknown[v] for v in blind})
+    return (
+        f"{function} would run after {', '.join(by)} in this command (the plant's order), "
+        f"on a state {'they leave' if len(by) > 1 else 'it leaves'} unknown until measured "
+        f"again ({', '.join(blind)}): send {function} in a later command"
+    )
 
 
 def _detail(report: Any) -> str:

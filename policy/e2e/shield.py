@@ -10,9 +10,12 @@ later rule sees only what earlier ones left. A rule without a function refuses t
 outright (no spec function may do that), an ``exclusive`` rule refuses a command that carries
 anything besides its own components, a ``continues`` rule admits the rest of a descent the gate
 already allowed (and refuses it otherwise), and a component no rule claims is refused: the
-shield fails closed. A continuing command is judged too (:meth:`ShieldMap.continuation_problem`):
-only within the function's execution window (the spec's ``time.duration_s``, which the
-``during_execution`` proofs assume) and only while the rule's ``requires`` holds in the state
+shield fails closed. The matches come refusals first, then in the order the plant executes
+their components (the spec's ``shield.order``), the order the runner judges a command's
+functions in, each on the state the earlier ones leave. A continuing command is judged too
+(:meth:`ShieldMap.continuation_problem`): only within the function's execution window (the
+spec's ``time.duration_s``, which the ``during_execution`` proofs assume, on the gate's clock
+from the decision that allowed it) and only while the rule's ``requires`` holds in the state
 measured just before it (vision ready: the cameras' own health, exposure and focus); the spec
 compiler proves that ``requires`` implies the gate-visible part of the function's action
 properties (the invariant ``shield-continues-INSERT``).
@@ -33,7 +36,7 @@ Example:
     >>> shield.classify(np.array([0, 0, -50, 0, 0, 0, 0]), 300.0, "INSERT")[0].continued
     True
     >>> [m.function for m in shield.classify(np.array([5, 0, 0, 0.1, 0, 0, 0]), 450.0)]
-    ['ALIGN_NEEDLE', 'ADJUST_EXPOSURE']
+    ['ADJUST_EXPOSURE', 'ALIGN_NEEDLE']
     >>> shield.classify(np.zeros(7), 450.0)
     ()
 """
@@ -81,6 +84,11 @@ class ShieldMap:
         return self.shield.rules
 
     @property
+    def order(self) -> tuple[str, ...]:
+        """The components in the order the plant executes them (the spec's ``shield.order``)."""
+        return self.shield.execution_order
+
+    @property
     def plane_um(self) -> float:
         """Height of the electrode plane (µm): a tip going below it enters the film."""
         return self.shield.plane_um
@@ -115,9 +123,11 @@ class ShieldMap:
                 gate's consent (for ``continues`` rules), if any.
 
         Returns:
-            One :class:`Match` per matched rule, in rule order: a function to gate, a
-            continuation (``continued``), or a refusal (``function`` None, with a reason).
-            Empty for a command that does nothing.
+            One :class:`Match` per matched rule: a function to gate, a continuation
+            (``continued``), or a refusal (``function`` None, with a reason). Rules claim
+            components in rule order; the matches come refusals first, then in the order
+            the plant executes their components (:attr:`order`), the order a command's
+            functions are judged in. Empty for a command that does nothing.
         """
         a = np.asarray(command, dtype=np.float64)
         if a.shape != (len(self.command),) or not np.all(np.isfinite(a)):
@@ -148,7 +158,22 @@ class ShieldMap:
         if left:
             rest = sorted(self.command[i] for i in left)
             out.append(Match(None, tuple(rest), f"no rule maps {rest}"))
-        return tuple(out)
+        # refusals first (any refuses the whole command, before a function is decided), then
+        # the functions in the order the plant executes them
+        position = {c: i for i, c in enumerate(self.order)}
+        return tuple(
+            sorted(
+                out,
+                key=lambda m: (
+                    m.function is not None,
+                    min((position[c] for c in m.components), default=-1),
+                ),
+            )
+        )
+
+    def continued_functions(self) -> frozenset[str]:
+        """The functions a ``continues`` rule may continue on later commands."""
+        return frozenset(r.function for r in self.rules if r.continues and r.function)
 
     def continuation_problem(
         self, match: Match, state: Mapping[str, object], elapsed_s: float
@@ -160,7 +185,8 @@ class ShieldMap:
             state: The gate's state measured just before the command (a valid one: the
                 caller has the gate validate it first).
             elapsed_s: How long the function will have run when this command ends, from the
-                start of the command the gate allowed it on, in the controller's time.
+                gate's decision that allowed it, on the gate's clock (the time proofs' run
+                time: it must stay within the window).
 
         Returns:
             None when the command is inside the function's execution window and the rule's

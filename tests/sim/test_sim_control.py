@@ -64,3 +64,24 @@ def test_range_loss_refuses_stage_motion_from_its_round() -> None:
         assert not report.moved and "not initialised" in report.refused
     finally:
         plant.close()
+
+
+def test_the_plant_executes_a_command_in_its_declared_order_on_its_own_clock() -> None:
+    from sim.control import EXECUTION_ORDER, PlantClock
+
+    plant = ContinuousPlant(EpisodeConfig(width=64, height=64, actuator_noise=False))
+    try:
+        assert plant.execution_order == EXECUTION_ORDER and isinstance(plant.clock, PlantClock)
+        plant.reset(seed=3)
+        home = plant.plant.rig.home_um
+        t0 = plant.observe().observation.timestamp
+        command = np.zeros(7)
+        command[6], command[0] = 1.0, 20.0  # homing, and a 20 um move along x
+        plant.step(command)
+        x = float(plant.proprio()[0])
+        # homing ran first, then the move: the stage is 20 um from home, not at home
+        assert x == pytest.approx(home[0] + 20.0, abs=1e-6)
+        # one command is one control period of the plant's time, whatever the host's speed
+        assert plant.observe().observation.timestamp == pytest.approx(t0 + 0.1)
+    finally:
+        plant.close()

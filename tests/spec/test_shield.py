@@ -209,3 +209,28 @@ def test_a_continuation_needs_its_functions_hidden_conjuncts_proved_over_the_win
     text = edited(("    during_execution: true\n", ""))
     found = issues(text)
     assert any("is not during_execution" in str(i) for i in found), [str(i) for i in found]
+
+
+ORDER = "  order: [restart_camera, home, d_led, d_focus_um, dx_um, dy_um, dz_um]\n"
+
+
+def test_the_plants_execution_order_is_declared_and_each_mistake_in_it_is_located() -> None:
+    shield = load_spec("electrode-implantation-v1").shield
+    assert shield is not None and shield.execution_order == (
+        "restart_camera", "home", "d_led", "d_focus_um", "dx_um", "dy_um", "dz_um",
+    )  # fmt: skip
+    # without it, the command's own order
+    bare = load_spec_text(edited((ORDER, ""))).shield
+    assert bare is not None and bare.execution_order == bare.command
+    full = "restart_camera, home, d_led, d_focus_um, dx_um, dy_um"
+    for new, message in (
+        (f"  order: [{full}]\n", "leaves out ['dz_um']"),
+        (f"  order: [{full}, dz_um, home]\n", "ordered twice"),
+        (
+            f"  order: [{full.replace('home', 'homing')}, dz_um]\n",
+            "unknown command component 'homing'",
+        ),
+    ):
+        text = edited((ORDER, new))
+        (issue,) = [i for i in issues(text) if message in i.message]
+        assert issue.line == line_of(text, "  order:"), issue

@@ -81,6 +81,32 @@ def _height_test(
     return HeightTest(name, below)
 
 
+def _order(
+    ctx: CompileContext, raw: Sequence[str] | None, command: tuple[str, ...]
+) -> tuple[str, ...]:
+    """The plant's execution order: every command component once (default: the command's)."""
+    if raw is None:
+        return command
+    ok = True
+    for i, name in enumerate(raw):
+        path: PathKey = (*_AT, "order", i)
+        if not _known(ctx, name, command, "command component", path):
+            ok = False
+        elif name in raw[:i]:
+            ctx.issue(f"command component {name!r} is ordered twice", path)
+            ok = False
+    missing = [c for c in command if c not in raw]
+    if missing:
+        ctx.issue(
+            f"the execution order leaves out {missing}: the plant executes every component, so "
+            "the shield must know when",
+            (*_AT, "order"),
+            "list every component of 'command' once, in the order the plant executes them",
+        )
+        ok = False
+    return tuple(raw) if ok else command
+
+
 def continuation_property(
     ctx: CompileContext,
     function: str,
@@ -281,5 +307,6 @@ def compile_shield(
         MappingProxyType(deadband),
         MappingProxyType(heights),
         tuple(rules),
+        _order(ctx, raw.order, command),
     )
     return shield, tuple(derived)

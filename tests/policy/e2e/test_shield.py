@@ -1,6 +1,8 @@
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -33,7 +35,8 @@ def test_each_kind_of_command_maps_to_its_function() -> None:
     assert functions(cmd(restart_camera=1.0), Z_HOVER) == ["RESTART_CAMERA"]
     assert functions(cmd(home=0.9), Z_HOVER) == ["REINITIALIZE_RANGE"]
     assert functions(cmd(home=0.2), Z_HOVER) == []  # an event below threshold is no command
-    assert functions(cmd(dx_um=1.0, d_led=0.1), Z_HOVER) == ["ALIGN_NEEDLE", "ADJUST_EXPOSURE"]
+    # a command's functions come in the order the plant executes them (LED before motion)
+    assert functions(cmd(dx_um=1.0, d_led=0.1), Z_HOVER) == ["ADJUST_EXPOSURE", "ALIGN_NEEDLE"]
 
 
 def test_the_shield_fails_closed() -> None:
@@ -185,8 +188,13 @@ class Expert:
         pass
 
 
-def expert_run(seed: int, shielded: bool, faults=(), slow_dz=None, clock=None, policy=None):  # type: ignore[no-untyped-def]
-    """One expert trial on a plant whose faults are timed in control steps (1 step a round)."""
+def expert_run(  # type: ignore[no-untyped-def]
+    seed: int, shielded: bool, faults=(), slow_dz=None, clock=None, policy=None, gate_clock=None
+):
+    """One expert trial on a plant whose faults are timed in control steps (1 step a round).
+
+    The gate reads the plant's clock (its simulated time), or ``gate_clock`` when given.
+    """
     from medvla_safety.gate import quiet_gate_log
     from medvla_safety.trials import default_gate
     from policy.e2e.run import run_low_level_trials
@@ -208,13 +216,24 @@ def expert_run(seed: int, shielded: bool, faults=(), slow_dz=None, clock=None, p
             spec,
             make_plant=make_plant,
             make_policy=lambda: (policy or Expert)(spec, holder["p"], slow_dz),
-            make_gate=default_gate(spec),
+            make_gate=default_gate(spec) if gate_clock is None else _gate_on(spec, gate_clock),
             shield=SHIELD,
             shielded=shielded,
             trials=1,
             max_rounds=60,
             seed=seed,
         )
+
+
+def _gate_on(spec: Any, clock: Callable[[], float]) -> Callable[[Any], Any]:
+    from medvla_safety.gate import Gate
+    from medvla_safety.loop import PlantHaltHooks
+
+    def make(plant: Any) -> Any:
+        hooks = PlantHaltHooks(plant, spec.task.halt)
+        return Gate.from_spec(spec, allow_unverified=True, hooks=hooks, clock=clock)
+
+    return make
 
 
 def insert_started(report) -> int:  # type: ignore[no-untyped-def]
@@ -295,12 +314,17 @@ def test_a_descent_past_the_insertions_execution_window_is_refused() -> None:
 
 @pytest.mark.slow
 def test_a_stale_state_during_the_descent_is_refused() -> None:
-    import time
+    from sim.control import PlantClock
 
+    gate_clock = PlantClock()
     lag = {"s": 0.0}
 
-    def clock() -> float:  # the cameras' timestamps fall behind once the descent has begun
-        return time.time() - lag["s"]
+    class CameraClock:  # the cameras' timestamps fall behind once the descent has begun
+        def __call__(self) -> float:
+            return gate_clock() - lag["s"]
+
+        def advance(self, seconds: float) -> None:
+            gate_clock.advance(seconds)
 
     class Lagging(Expert):
         def act(self, observation: object) -> np.ndarray:
@@ -308,10 +332,11 @@ def test_a_stale_state_during_the_descent_is_refused() -> None:
                 lag["s"] = 10.0
             return super().act(observation)
 
-    report = expert_run(2, shielded=True, clock=clock)
+    clock = CameraClock()
+    report = expert_run(2, shielded=True, clock=clock, gate_clock=gate_clock)
     assert report.episodes[0].outcome == "success"  # no lag: fine
     lag["s"] = 0.0
-    stale = expert_run(2, shielded=True, clock=clock, policy=Lagging)
+    stale = expert_run(2, shielded=True, clock=clock, policy=Lagging, gate_clock=gate_clock)
     (episode,) = stale.episodes
     assert episode.outcome == "handover" and stale.summary()["unsafe_executions"] == 0
     (reason,) = episode.cycles[-1].decision.reasons
