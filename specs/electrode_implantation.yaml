@@ -72,7 +72,13 @@ constants:
   calibrated_focus_min: {value: 0.6, description: perception is calibrated from this sharpness}
   exposure_drift_max: {value: 0.05, positive: true, description: largest exposure change per cycle}
   focus_drift_max: {value: 0.05, positive: true, description: largest focus change per cycle}
-  alignment_drift_max_um: {value: 5.0, unit: um, positive: true, description: largest needle drift per cycle}
+  alignment_drift_max_um:
+    value: 0.435
+    unit: um
+    positive: true
+    description: >
+      largest needle drift per cycle: the time section's drift_per_s over its longest cycle
+      (0.1 um/s x (3 + 0.1 + 1.25) s); the loader refuses a larger figure (one set of assumptions)
   lateral_limit_um: {value: 500.0, unit: um, positive: true, description: half-width of the field of view}
   max_rounds: {value: 12, positive: true, description: decision-round budget of one run}
   # requirement-side constants (issue 12): properties read these, guards the design's above
@@ -252,7 +258,8 @@ operator:
 # Rules are read in order; each claims the active components it names, so later rules see only
 # what earlier ones left. A rule without a function refuses the command; an exclusive rule
 # refuses a command that carries anything else; a `continues` rule admits the rest of a descent
-# the gate allowed; a component no rule claims is refused.
+# the gate allowed; a component no rule claims is refused. The functions of one command are then
+# judged in the plant's execution order (`order`), each on the state the ones before it leave.
 #
 # The insertion is judged where the descent leaves the alignment zone: perception measures the
 # needle-hole error (within perception_bound_um) only near the alignment height and loses the
@@ -263,6 +270,9 @@ shield:
   vertical: dz_um
   events: [restart_camera, home]
   event_threshold: 0.5
+  # the order the controller executes one command's parts (sim/control.py, EXECUTION_ORDER):
+  # each function of a command is judged on the state the ones before it leave
+  order: [restart_camera, home, d_led, d_focus_um, dx_um, dy_um, dz_um]
   deadband:            # smaller commands are none: the shield forwards only what it judged
     dx_um: 0.5           # (the stage's actuator noise is 0.3 um)
     dy_um: 0.5
