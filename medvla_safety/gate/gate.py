@@ -182,8 +182,9 @@ class Gate:
             halt_always=_always_true(spec.functions[spec.task.halt].guard),
         )
         self._runtime = Controlled(spec)
-        resets = [a.label for a in spec.operator.values() if a.name == "reset"]
-        self._reset_label: str | None = resets[0] if resets else None
+        # the operator action the spec declares for a reset (task.reset), applied by label
+        reset = spec.task.reset
+        self._reset_label: str | None = None if reset is None else spec.operator[reset].label
         self._fresh = True
         self._last_clock = -math.inf
         self._lock = threading.Lock()

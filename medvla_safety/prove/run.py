@@ -63,6 +63,7 @@ def prove(
     from medvla_safety import __version__
     from medvla_safety.prove.checks import check_property, well_formedness, well_formedness_after
     from medvla_safety.prove.engine import Prover
+    from medvla_safety.prove.reset import wf_reset
 
     options = options or SolverOptions()
     start = time.perf_counter()
@@ -85,7 +86,10 @@ def prove(
     }
     props.sort(key=lambda p: order.get(p.kind, 9))
     pre = well_formedness(pv)
-    post = well_formedness_after(pv)
+    post: list[Callable[[], PropertyResult]] = [
+        *well_formedness_after(pv),
+        functools.partial(wf_reset, pv),
+    ]
     total = len(pre) + len(props) + len(post)
     done = 0
 

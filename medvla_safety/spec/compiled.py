@@ -342,6 +342,10 @@ def _canonical_doc(
     # the time base is optional: a spec without it hashes as it did before it existed
     if doc.get("time") is None:
         doc.pop("time", None)
+    # task.reset is optional: a spec that leaves it out hashes as it did before it existed
+    task = doc.get("task")
+    if isinstance(task, dict) and task.get("reset") is None:
+        task.pop("reset", None)
     for prop in doc.get("properties", ()):
         if prop.get("kind") == "action" and not prop.get("during_execution"):
             prop.pop("during_execution", None)

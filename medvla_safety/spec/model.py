@@ -293,6 +293,13 @@ class TaskModel(_Model):
         description="The fault vocabulary: each kind of fault a plant may inject, and the "
         "observed state variables it changes (scenario fuzzing aims faults with it).",
     )
+    reset: Ident | None = Field(
+        None,
+        description="The operator action Gate.reset applies (its effects on the gate's "
+        "controlled variables). Absent: the operator action named 'reset', if there is one. "
+        "A latch cleared_by an operator action other than this one is a spec error (the gate "
+        "would never apply it).",
+    )
 
 
 # -- the shield: low-level commands of an end-to-end policy mapped to the functions -------------

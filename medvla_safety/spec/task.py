@@ -24,6 +24,8 @@ class Task:
         instructions: The task instructions a proposer may be given; the first is the default.
         faults: The fault vocabulary: each kind of fault a plant may inject, and the observed
             state variables it changes, in declaration order.
+        reset: The operator action :meth:`~medvla_safety.gate.Gate.reset` applies (None: a
+            reset clears the latch and applies no effect).
 
     Example:
         >>> from medvla_safety.spec import load_spec
@@ -32,6 +34,8 @@ class Task:
         ('E_STOP', 'INSERT')
         >>> sorted(task.faults["needle-drift"])
         ['err_x_um', 'err_y_um']
+        >>> task.reset
+        'reset'
     """
 
     halt: str
@@ -40,6 +44,7 @@ class Task:
     faults: Mapping[str, frozenset[str]] = field(
         default_factory=lambda: MappingProxyType({}), compare=False, hash=False
     )
+    reset: str | None = None
 
     @property
     def instruction(self) -> str:

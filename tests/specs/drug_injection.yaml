@@ -9,6 +9,7 @@ title: Single-dose injection (test task)
 task:
   halt: HALT_PUMP
   goal: INJECT
+  reset: release                # the operator action Gate.reset applies (clears the stop latch)
   instructions:
     - Inject one dose at the confirmed site.
   faults:

@@ -37,7 +37,7 @@ def build(ctx: CompileContext) -> Spec:
     init = compile_init(ctx)
     environment, assumptions = compile_environment(ctx)
     properties = compile_properties(ctx)
-    task = compile_task(ctx)
+    task = compile_task(ctx, properties)
     timing = compile_timing(ctx)
     check_during_execution(ctx, properties, timing)
     shield, derived = compile_shield(ctx, timing, properties)
