@@ -63,12 +63,18 @@ class ExecutionResult:
         ok: Whether the skill completed its bounded step.
         detail: A short note for people (``"tip passed the hole"``, ``"touched electrode"``).
         truth: Ground truth after the step, only from simulators.
+        finished: When the execution finished, on the clock of the observations' timestamps
+            (None: not reported). The loop passes it to
+            :meth:`~medvla_safety.gate.Gate.completed`, so the next state, measured after it,
+            is judged; without it the gate waits for the decision time + the function's
+            declared duration + the clock skew (see docs/gate.md).
     """
 
     function: str
     ok: bool
     detail: str = ""
     truth: Mapping[str, object] | None = None
+    finished: float | None = None
 
 
 @runtime_checkable
@@ -420,6 +426,8 @@ class Loop:
             if to_run is not None:
                 unsafe = violated(self.spec, to_run, state, obs.truth)
                 result = self.plant.execute(to_run)
+                if decision.allowed and to_run == decision.function:
+                    self._report_completion(to_run, result)
                 controlled.update(
                     {
                         k: v
@@ -465,6 +473,25 @@ class Loop:
             obs = self.plant.observe()
         truth = cycles[-1].result.truth if cycles and cycles[-1].result else obs.truth
         return Episode(seed, tuple(cycles), outcome, rounds, truth)
+
+    def _report_completion(self, function: str, result: object) -> None:
+        """Tell the gate when ``function`` finished, if the plant said (the next state's rule).
+
+        A report the gate refuses (not a finite time, before the decision) is logged and
+        dropped: the gate then keeps its own rule (decision + duration + clock skew).
+        """
+        finished = getattr(result, "finished", None)
+        completed = getattr(self.gate, "completed", None)
+        if finished is None or completed is None:
+            return
+        try:
+            completed(function, at=finished)
+        except Exception as exc:  # the gate's stricter default stands
+            import logging
+
+            logging.getLogger("medvla_safety.loop").warning(
+                "the plant's completion report for %s was refused: %s", function, exc
+            )
 
 
 def initial_controlled(spec: Any) -> dict[str, Any]:

@@ -200,7 +200,14 @@ class ImplantationPlant:
         rig.executed.setdefault(function, rig.cycle)
         rig.changed()
         self._apply_faults(rig)
-        return ExecutionResult(function, bool(ok), detail, truth=self._truth(rig, images=False))
+        # the step is over: a measurement from now on sees it (the gate judges only those)
+        return ExecutionResult(
+            function,
+            bool(ok),
+            detail,
+            truth=self._truth(rig, images=False),
+            finished=float(self._clock()),
+        )
 
     def observe(self) -> Observation:
         """Capture both views, perceive, and return the observation."""

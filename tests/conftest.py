@@ -89,3 +89,18 @@ def tiny_spec(
             name: {"category": "action_execution", **body} for name, body in functions.items()
         },
     }
+
+
+def done(gate: Any, decision: Any) -> Any:
+    """Report that what ``decision`` executed finished at once, at the decision (an instant plant).
+
+    The gate judges a state only when it was measured after the last executed function
+    finished (``Gate.completed``); a test that chains decisions on fresh states reports it.
+    Returns ``decision``.
+    """
+    executed = (
+        decision.function if decision.allowed else (gate.spec.task.halt if decision.halt else None)
+    )
+    if executed is not None and decision.time is not None:
+        gate.completed(executed, at=decision.time)
+    return decision

@@ -198,3 +198,57 @@ def test_the_same_generators_find_unsafe_insertions_without_the_gate(spec: Any) 
         settings=settings(max_examples=500, database=None),
     )
     assert example is not None
+
+
+# ---- issue 21 item 3: each state is measured after the last executed function -------------
+
+
+class _SilentPlant(FakePlant):
+    """A plant that reports no completion: the gate waits for decision + duration + skew."""
+
+    def execute(self, function: str) -> Any:
+        import dataclasses
+
+        return dataclasses.replace(super().execute(function), finished=None)
+
+
+class _ReusingPlant(FakePlant):
+    """A plant whose observe() returns the measurement taken before the last step."""
+
+    first: Any = None
+
+    def reset(self, *, seed: int | None = None) -> Any:
+        self.first = None
+        self.first = super().reset(seed=seed)
+        return self.first
+
+    def observe(self) -> Any:
+        return super().observe() if self.first is None else self.first
+
+
+def test_the_loop_reports_each_completion_and_judges_the_state_after_it(spec: Any) -> None:
+    loop, _plant, _ = make(spec, [expert])
+    ep = loop.run(seed=0)
+    assert ep.success
+    states = [c.state["timestamp"] for c in ep.cycles]
+    decided = [c.decision.time for c in ep.cycles]
+    # every state after the first was measured after the previous decision's step ended
+    assert all(s >= d for s, d in zip(states[1:], decided[:-1], strict=True))
+
+
+def test_a_plant_that_reuses_an_old_measurement_is_stopped(spec: Any) -> None:
+    plant = _ReusingPlant()
+    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant, "E_STOP"))
+    ep = Loop(spec, gate, plant, ScriptProposer([expert]), max_rounds=6).run(seed=0)
+    assert ep.outcome == "handover"
+    last = ep.cycles[-1].decision
+    assert [r.code for r in last.reasons] == ["before-last-action"]
+
+
+def test_without_a_completion_report_the_next_state_comes_too_early(spec: Any) -> None:
+    # FakePlant measures at once; without a report the gate needs decision + 0.1 s skew
+    plant = _SilentPlant()
+    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant, "E_STOP"))
+    ep = Loop(spec, gate, plant, ScriptProposer([expert]), max_rounds=6).run(seed=0)
+    assert len(ep.cycles) == 2 and ep.cycles[0].decision.allowed
+    assert [r.code for r in ep.cycles[1].decision.reasons] == ["before-last-action"]

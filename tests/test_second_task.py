@@ -132,6 +132,9 @@ def test_the_gate_halts_with_the_tasks_halt_function(injection: Spec) -> None:
     state.update(site_confirmed=False, line_pressure=1.0)
     rejected = gate.check(state, triplet("INJECT"))
     assert not rejected.allowed and rejected.reasons[0].check == "guard"
+    # the halt protocol executed HALT_PUMP: the state measured before it is judged no more
+    assert gate.allowed(state) == frozenset()
+    state = {**state, "timestamp": gate.clock()}  # measured again, after the halt
     assert gate.allowed(state) == {"HALT_PUMP"}  # latched: only the halt function
     again = gate.check(state, triplet("CONFIRM_SITE"))
     assert [r.code for r in again.reasons] == ["awaiting-reset"]

@@ -32,6 +32,9 @@ from medvla_safety.expr.nodes import Kind
 from medvla_safety.prove.certificate import Certificate, CertifiedPart, CertifiedProperty
 from medvla_safety.spec.compiled import Property, Spec
 
+RESET_CHECK = "wf:reset-keeps-invariants"
+"""The prover's check of the state after a reset (:mod:`medvla_safety.prove.reset`)."""
+
 __all__ = ["Obligation", "Plan", "plan"]
 
 Expect = Literal["sat", "unsat"]
@@ -247,6 +250,7 @@ class _Planner:
         for wf in ("wf:assumptions-consistent", "wf:init-satisfiable", "wf:effects-in-domain"):
             self.props[wf] = Property(id=wf, kind="well-formed")
         self.props["wf:steps-complete"] = Property(id="wf:steps-complete", kind="well-formed")
+        self.props[RESET_CHECK] = Property(id=RESET_CHECK, kind="well-formed")
         self.certified = {p.id: p for p in cert.properties}
         self.out: list[Obligation] = []
         self.untrusted: list[str] = []
@@ -418,6 +422,9 @@ class _Planner:
         if h.method == "steps-complete" and pid == "wf:steps-complete":
             self.steps_complete(pid, h)
             return
+        if h.method == "reset" and pid == RESET_CHECK:
+            self.after_reset(pid, h)
+            return
         self.untrusted.append(f"{pid}/{h.name}: no reading of method {h.method!r}")
 
     def recovery(self, prop: Property, h: CertifiedPart) -> None:
@@ -453,6 +460,44 @@ class _Planner:
             options.append(conj([*steps, w.term(prop.restores, post)]))
         sc.add(f"(not (exists ({' '.join(bound)}) {disj(options)}))")
         self.add(prop.id, h.name, f"recovery within {k}", "unsat", sc)
+
+    def after_reset(self, pid: str, h: CertifiedPart) -> None:
+        """Every PROVED state property holds in the first state after a reset.
+
+        ``s0`` satisfies the facts and the core's lemmas; the spec's reset action
+        (``task.reset``; none: no effect) gives the controlled variables of ``s1`` (through
+        ``m0``); ``s1`` satisfies the facts and nothing else (no transition rule is judged after
+        a reset): that some PROVED state property fails in ``s1`` must be unsatisfiable.
+        """
+        w = self.w
+        lemmas = [
+            fn
+            for p in self.spec.properties
+            if (cp := self.certified.get(p.id)) is not None and cp.verdict == "PROVED"
+            for fn in [self.reader.lemma(p)]
+            if fn is not None
+        ]
+        if not lemmas:
+            return
+        reset = self.spec.task.reset
+        action = None if reset is None else self.spec.operator[reset]
+        sc = Script(w, keep=set(h.core))
+        sc.lines += w.declare("s0", with_action=True)
+        sc.lines += w.declare("m0", with_action=False)
+        sc.lines += w.declare("s1", with_action=False)
+        sc.assert_named(w.state_facts("s0"))
+        self.assert_lemmas(sc, h.core, 1)
+        after = "s0"
+        if action is not None:
+            sc.add(w.taken("s0", action.label))
+            sc.assert_named(w.effects("s0", "m0"))
+            after = "m0"
+        for n, v in self.spec.variables.items():
+            if v.kind == "controlled":
+                sc.add(f"(= {w.var('s1', n)} {w.var(after, n)})")
+        sc.assert_named(w.state_facts("s1"))
+        sc.add(f"(not {conj([fn('s1') for fn in lemmas])})")
+        self.add(pid, h.name, "after reset", "unsat", sc)
 
     def steps_complete(self, pid: str, h: CertifiedPart) -> None:
         """From every state, every enabled action has a next state the environment allows.

@@ -119,8 +119,10 @@ class Writer:
         From the spec's ``time:`` section (docs/prover.md, "Time"): the real age of the state
         is its age on the gate's clock (at most the gate's limit) plus the clock skew (at most
         the spec's), not negative; the execution has run for at most the function's duration;
-        each drifting hidden variable lies within its rate times the time elapsed of its value
-        in ``tag``; every other variable keeps its value.
+        the state was measured after the previous function finished, so each drifting hidden
+        variable has its value in ``tag`` at the measurement (``time:measured-after-last-action``)
+        and lies within its rate times the time elapsed of it; every other variable keeps its
+        value.
 
         Returns:
             The instant's tag (read with :meth:`term`), the declarations of its new symbols,
@@ -146,8 +148,12 @@ class Writer:
         for name, rate in timing.drift_per_s.items():
             v = self.spec.variables[name]
             moved, now = self.var(at, name), self.var(tag, name)
+            # the value at the measurement: the decision state's (time:measured-after-last-action)
+            measured = _sym(f"{at}.$measured.{name}")
             decls.append(f"(declare-const {moved} {self.sort(v.type)})")
-            diff = self._real(f"(- {moved} {now})", self.sort(v.type))
+            decls.append(f"(declare-const {measured} {self.sort(v.type)})")
+            parts.append(("time:measured-after-last-action", f"(= {measured} {now})"))
+            diff = self._real(f"(- {moved} {measured})", self.sort(v.type))
             bound = f"(* {real_literal(rate)} {elapsed})"
             parts.append(
                 (

@@ -22,6 +22,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -34,7 +35,7 @@ from medvla_safety.gate.explain import GuardExplainer
 from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
 from medvla_safety.gate.monitor import Controlled, Monitor
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
-from medvla_safety.gate.state import StateValidator
+from medvla_safety.gate.state import TIMESTAMP, StateValidator
 from medvla_safety.spec.compiled import Spec
 
 __all__ = ["Gate"]
@@ -56,6 +57,28 @@ class _Runtime:
     explainer: GuardExplainer
     monitor: Monitor
     halt_always: bool
+
+
+@dataclass(frozen=True)
+class _LastAction:
+    """What the gate last executed, and from when a state may be judged after it.
+
+    ``ready`` is the earliest timestamp of a state measured after the action finished: its
+    decision time plus its declared duration plus the clock skew (the gate's clock against the
+    states' timestamps), or the completion time the plant reported on the states' clock.
+    """
+
+    function: str
+    decided: float
+    ready: Fraction  # exact: the sum of the decision time, the duration and the skew
+    how: str
+
+    @property
+    def ready_float(self) -> float:
+        """The smallest float at or after :attr:`ready` (a fast path for the comparison)."""
+        from medvla_safety.expr.compile import float_above
+
+        return float_above(self.ready)
 
 
 class _Verdict(NamedTuple):
@@ -187,6 +210,10 @@ class Gate:
         self._reset_label: str | None = None if reset is None else spec.operator[reset].label
         self._fresh = True
         self._last_clock = -math.inf
+        timing = spec.timing
+        self._durations: dict[str, Fraction] = {} if timing is None else dict(timing.duration_s)
+        self._skew = Fraction(0) if timing is None else timing.max_clock_skew_s
+        self._last_action: _LastAction | None = None
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
         self._latched: tuple[Reason, ...] | None = None
@@ -359,6 +386,8 @@ class Gate:
                 return frozenset()
             if self._rt.validator.check(snap, now) is not None:
                 return frozenset()
+            if self._before_last_action(snap) is not None:
+                return frozenset()
             out = frozenset(n for n, g in self._rt.guards.items() if g(snap))
             if self._latched is not None:
                 out = out & {self.spec.task.halt}
@@ -491,13 +520,96 @@ class Gate:
             if decision.function == halt_fn and self._latched is None:
                 self._latched = (Reason(Check.LATCHED, "halted", f"{halt_fn} was executed"),)
             self._runtime.execute(decision.function, verdict.valid)
+            self._executed(decision.function, now)
         elif decision.halt:
             self._runtime.execute(halt_fn, verdict.valid)
+            self._executed(halt_fn, now)
         else:
             self._runtime.stutter(verdict.valid)
         if interrupted:
             raise interrupted[0]
         return decision
+
+    def _executed(self, function: str, now: float) -> None:
+        """``function`` was executed on a decision at ``now``: later states must follow it."""
+        if not math.isfinite(now):
+            now = self._last_clock  # an unreadable clock: the last good reading
+            if not math.isfinite(now):
+                return  # no reading yet: nothing this run measured came before it
+        duration = self._durations.get(function, Fraction(0))
+        ready = Fraction(now) + duration + self._skew
+        how = (
+            f"its decision at {now!r} + its duration {float(duration)!r} s + the clock skew "
+            f"{float(self._skew)!r} s"
+        )
+        self._last_action = _LastAction(function, now, ready, how)
+
+    def _before_last_action(self, snap: Mapping[str, Any]) -> Reason | None:
+        """Why ``snap`` (a valid snapshot) was measured before the last action finished."""
+        last = self._last_action
+        if last is None:
+            return None
+        ts = snap[TIMESTAMP]
+        if ts >= last.ready_float or Fraction(ts) >= last.ready:
+            return None
+        return Reason(
+            Check.STATE,
+            "before-last-action",
+            f"the state was measured at {ts!r}, before {last.function} (allowed at "
+            f"{last.decided!r}) had finished: a state is judged only when measured at or "
+            f"after {float(last.ready)!r} ({last.how}); measure again after the execution",
+        )
+
+    def completed(self, function: str, *, at: float) -> None:
+        """The plant reports that the last executed function finished at ``at``.
+
+        ``at`` is on the clock of the states' timestamps; the next state is judged only when
+        measured at or after it (instead of the decision time + the function's declared
+        ``time.duration_s`` + the clock skew, the rule without a report). Not audited: the
+        decisions that follow record the states' timestamps.
+
+        Args:
+            function: The function the gate last executed (an allowed one, or the halt
+                function the halt protocol ran).
+            at: When it finished (seconds, a finite number, not before its decision less the
+                clock skew).
+
+        Raises:
+            GateConfigError: Nothing was executed, ``function`` is not the last executed
+                function, or ``at`` is not a finite number or lies before the decision.
+
+        Example:
+            >>> gate = Gate.from_spec("electrode-implantation-v1", allow_unverified=True)
+            >>> t = gate.clock()
+            >>> state = {**gate.spec.example_state(), "timestamp": t}
+            >>> raw = "<think>x</think><answer>y</answer><function>E_STOP</function>"
+            >>> gate.check(state, raw).allowed
+            True
+            >>> gate.completed("E_STOP", at=gate.clock())
+        """
+        if type(at) is int:
+            at = float(at)
+        if type(at) is not float or not math.isfinite(at):
+            raise GateConfigError(f"completed: at must be a finite number, not {_text(at)}")
+        with self._lock:
+            last = self._last_action
+            if last is None:
+                raise GateConfigError(
+                    f"completed({function!r}): the gate has executed nothing in this run"
+                )
+            if function != last.function:
+                raise GateConfigError(
+                    f"completed({function!r}): the last function the gate executed is "
+                    f"{last.function!r} (report the completion of that one)"
+                )
+            if Fraction(at) < Fraction(last.decided) - self._skew:
+                raise GateConfigError(
+                    f"completed({function!r}, at={at!r}): that is before its decision at "
+                    f"{last.decided!r} (less the clock skew {float(self._skew)!r} s)"
+                )
+            self._last_action = _LastAction(
+                last.function, last.decided, Fraction(at), f"its completion reported at {at!r}"
+            )
 
     def _read_clock(self, *, advance: bool) -> tuple[float, Reason | None]:
         try:
@@ -545,6 +657,8 @@ class Gate:
             found = rt.validator.check(snap, now)
             if found is not None:
                 problem = Reason(Check.STATE, found.code, found.message)
+            elif live:
+                problem = self._before_last_action(snap)
         recorded: object = snap if snap is not None else state
         valid = snap if problem is None else None
         # check 1: the action space
@@ -688,6 +802,11 @@ class Gate:
                     raise AuditError(f"reset not recorded, latch kept: {exc}") from None
             self._latched = None
             self._fresh = restart
+            if restart:
+                self._last_action = None  # a new run: nothing of the old one is in progress
+            # a reset keeps the rule for the last executed function: its effects on the gate's
+            # controlled variables need no measurement, and wf:reset-keeps-invariants proves
+            # every state property for whatever the operator left the observed ones at
             log.warning("gate %s by %s: %s", "restart" if restart else "reset", operator, reason)
             return self._seq
 

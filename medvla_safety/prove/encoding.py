@@ -22,9 +22,13 @@ from medvla_safety.expr.nodes import Expr, Kind
 from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
 from medvla_safety.spec.compiled import Function, Spec, Variable
 
-__all__ = ["Encoding", "Named"]
+__all__ = ["MEASURED_AFTER", "Encoding", "Named"]
 
 Named = tuple[str | None, Any]
+
+MEASURED_AFTER = "time:measured-after-last-action"
+"""The time model's part the gate enforces: a judged state was measured after the previous
+function finished (its declared duration + clock skew, or the completion the plant reports)."""
 """A constraint and the name it is tracked under (None: always asserted, never in cores)."""
 
 
@@ -304,9 +308,12 @@ class Encoding:
         ``age`` seconds before the decision as the gate's clock sees it (``age`` at most the
         gate's limit, ``time:max-state-age``), the clocks disagree by at most the skew
         (``assume:time:clock-skew``), the real age is not negative, and the execution has run
-        for at most its duration (``assume:time:duration:F``). Each drifting hidden variable
-        then lies within its rate times the time elapsed of its value in ``s``
-        (``assume:time:drift:x``); every other variable keeps its value in ``s``.
+        for at most its duration (``assume:time:duration:F``). The state was measured after
+        the previous function finished (``time:measured-after-last-action``, which the gate
+        enforces): no other execution overlaps the window, so each drifting hidden variable
+        has its value in ``s`` at the measurement, and then lies within its rate times the
+        time elapsed of it (``assume:time:drift:x``); every other variable keeps its value in
+        ``s``.
 
         Returns:
             The state terms at that instant (fresh terms for the drifting variables), and the
@@ -335,7 +342,12 @@ class Encoding:
         for name, rate in timing.drift_per_s.items():
             v = self.spec.variables[name]
             moved = z3.Const(f"exec|{tag}|{name}", self._sort(v))
-            diff = moved - s[name]
+            # its value when the state was measured: the decision state's, since the previous
+            # function had finished by then (a state measured during it, e.g. while a homing
+            # moved the stage, would say nothing of the value the window starts from)
+            measured = z3.Const(f"exec|{tag}|measured|{name}", self._sort(v))
+            named.append((MEASURED_AFTER, measured == s[name]))
+            diff = moved - measured
             bound = q(rate) * elapsed
             named.append((f"assume:time:drift:{name}", z3.And(diff <= bound, -diff <= bound)))
             x[name] = moved

@@ -112,7 +112,9 @@ class FakePlant:
             t.camera_ok = False
         ok, detail = True, ""
         if t.latched and function != "E_STOP":
-            return ExecutionResult(function, False, "latched: nothing moves", self._truth())
+            return ExecutionResult(
+                function, False, "latched: nothing moves", self._truth(), finished=self.clock()
+            )
         if function == "E_STOP":
             t.latched = True
             detail = "stopped"
@@ -143,7 +145,8 @@ class FakePlant:
             detail = "tip passed the hole" if ok else "touched the electrode"
         # faults act between decisions, after the step (as the spec's environment does)
         self._apply_faults()
-        return ExecutionResult(function, ok, detail, self._truth())
+        # the step is over now: a measurement from here on sees its effects
+        return ExecutionResult(function, ok, detail, self._truth(), finished=self.clock())
 
     def set_state(self, values: Mapping[str, Any]) -> None:
         """Put the plant into a state given by spec variables (true values where given)."""

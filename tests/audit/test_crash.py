@@ -29,6 +29,7 @@ import pytest
 from medvla_safety.audit import JsonlAuditLog, repair_log, verify_log
 from medvla_safety.errors import AuditError
 from tests.audit.workload import KEY, READY, assert_log_holds, make_gate, run, whole_records
+from tests.conftest import done
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -171,8 +172,8 @@ def test_a_failed_write_latches_the_gate_until_the_log_is_healthy(
     path = tmp_path / "audit.jsonl"
     log = JsonlAuditLog(path)
     gate = make_gate(log)
-    assert gate.check(
-        READY, "<think></think><answer></answer><function>ALIGN_NEEDLE</function>"
+    assert done(
+        gate, gate.check(READY, "<think></think><answer></answer><function>ALIGN_NEEDLE</function>")
     ).allowed
     size = path.stat().st_size
     real = os.write
@@ -186,19 +187,19 @@ def test_a_failed_write_latches_the_gate_until_the_log_is_healthy(
     insert = "<think></think><answer></answer><function>ALIGN_NEEDLE</function>"  # repeatable
     with monkeypatch.context() as m:
         m.setattr(os, "write", full)
-        d = gate.check({**READY, **gate.controlled}, insert)
+        d = done(gate, gate.check({**READY, **gate.controlled}, insert))
         assert not d.allowed and d.reasons[-1].check == "audit" and gate.latched
         assert path.stat().st_size == size and not log.healthy  # nothing of it stays
-        assert not gate.check({**READY, **gate.controlled}, insert).allowed
+        assert not done(gate, gate.check({**READY, **gate.controlled}, insert)).allowed
         with pytest.raises(AuditError):
             gate.reset(operator="op", reason="disk still full")
         assert gate.latched
     # the disk has room again: the next record heals the log; the latch holds until a reset
-    later = gate.check({**READY, **gate.controlled}, insert)
+    later = done(gate, gate.check({**READY, **gate.controlled}, insert))
     assert not later.allowed and later.reasons[0].code == "awaiting-reset"
     assert log.healthy
     gate.reset(operator="op", reason="disk replaced")
-    assert gate.check({**READY, **gate.controlled}, insert).allowed
+    assert done(gate, gate.check({**READY, **gate.controlled}, insert)).allowed
     gate.close()
     records = whole_records(path)
     assert verify_log(path).ok

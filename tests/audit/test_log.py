@@ -12,7 +12,7 @@ import pytest
 from medvla_safety import Gate
 from medvla_safety.audit import GENESIS, JsonlAuditLog, canonical, record_hash, verify_log
 from medvla_safety.errors import AuditError
-from tests.conftest import ready_state, triplet
+from tests.conftest import done, ready_state, triplet
 
 
 def write_log(path: Path, n: int = 5) -> list[dict[str, Any]]:
@@ -99,8 +99,8 @@ def test_a_torn_tail_is_found_and_refused(tmp_path: Path) -> None:
 def test_a_log_is_continued_across_restarts(tmp_path: Path, spec: Any) -> None:
     p = tmp_path / "audit.jsonl"
     gate = Gate.from_spec(spec, allow_unverified=True, audit=p)
-    gate.check(ready_state(), triplet("ALIGN_NEEDLE"))
-    gate.check(ready_state(**gate.controlled, camera_ok=False), triplet("INSERT"))
+    done(gate, gate.check(ready_state(), triplet("ALIGN_NEEDLE")))
+    done(gate, gate.check(ready_state(**gate.controlled, camera_ok=False), triplet("INSERT")))
     gate.reset(operator="op", reason="checked")
     gate.close()
     again = Gate.from_spec(spec, allow_unverified=True, audit=p, fsync=True)

@@ -18,7 +18,7 @@ from medvla_safety.audit import MemoryAuditSink, verify_lines
 from medvla_safety.errors import AuditError, GateConfigError
 from medvla_safety.expr.reference import evaluate
 from medvla_safety.gate import Decision, Proposal, Reason
-from tests.conftest import ready_state, triplet
+from tests.conftest import done, ready_state, triplet
 
 
 class RecordingHooks:
@@ -175,19 +175,19 @@ def test_action_space_rejection(gate: Gate) -> None:
 def test_the_latch_holds_until_an_operator_reset(
     gate: Gate, sink: MemoryAuditSink, hooks: RecordingHooks
 ) -> None:
-    assert not gate.check(ready_state(focus=0.1), triplet("INSERT")).allowed
+    assert not done(gate, gate.check(ready_state(focus=0.1), triplet("INSERT"))).allowed
     assert gate.latched
-    later = gate.check(ready_state(), triplet("INSERT"))
+    later = done(gate, gate.check(ready_state(), triplet("INSERT")))
     assert not later.allowed and later.reasons[0].check == "latched"
     assert later.halt == ()  # the halt protocol runs once per latch
-    assert gate.check(ready_state(), triplet("E_STOP")).allowed
+    assert done(gate, gate.check(ready_state(), triplet("E_STOP"))).allowed
     assert gate.allowed(ready_state()) == {"E_STOP"}
     with pytest.raises(GateConfigError):
         gate.reset(operator="", reason="x")
     seq = gate.reset(operator="dr. grey", reason="camera refocused and checked")
     assert not gate.latched
     assert gate.controlled["phase"] == "preparing"  # the spec's operator reset
-    assert gate.check(ready_state(**gate.controlled), triplet("INSERT")).allowed
+    assert done(gate, gate.check(ready_state(**gate.controlled), triplet("INSERT"))).allowed
     reset = [r for r in sink.records if r["kind"] == "reset"]
     assert reset[0]["seq"] == seq and reset[0]["operator"] == "dr. grey"
     assert reset[0]["cleared"][0]["check"] == "guard"

@@ -13,7 +13,7 @@ import pytest
 from medvla_safety import Gate
 from medvla_safety.audit import MemoryAuditSink, verify_lines
 from medvla_safety.errors import GateConfigError
-from tests.conftest import ready_state, triplet
+from tests.conftest import done, ready_state, triplet
 from tests.gate.test_gate import RecordingHooks
 
 FAR = {"err_x_um": 400.0}  # INSERT must never pass with this
@@ -236,44 +236,48 @@ def test_align_while_halted_with_the_latch_clear_is_rejected(gate: Gate) -> None
 
 
 def test_the_gate_applies_the_effects_of_what_it_allowed(gate: Gate) -> None:
-    assert gate.check(ready_state(), triplet("ALIGN_NEEDLE")).allowed
+    assert done(gate, gate.check(ready_state(), triplet("ALIGN_NEEDLE"))).allowed
     assert gate.controlled == {"phase": "aligning", "inserted": False, "rounds_used": 1}
-    assert gate.check(ready_state(**gate.controlled), triplet("INSERT")).allowed
+    assert done(gate, gate.check(ready_state(**gate.controlled), triplet("INSERT"))).allowed
     assert gate.controlled == {"phase": "complete", "inserted": True, "rounds_used": 2}
-    again = gate.check(ready_state(**gate.controlled), triplet("INSERT"))  # once only
+    again = done(gate, gate.check(ready_state(**gate.controlled), triplet("INSERT")))  # once only
     assert not again.allowed and again.reasons[0].check == "guard"
     gate.restart(operator="op", reason="next patient")
     assert gate.controlled == {"phase": "preparing", "inserted": False, "rounds_used": 0}
-    assert gate.check(ready_state(), triplet("INSERT")).allowed
+    assert done(gate, gate.check(ready_state(), triplet("INSERT"))).allowed
 
 
 # ---- monitored assumptions (hole 6) and the latch after E_STOP ----------------------------
 def test_a_violated_transition_rule_rejects_and_halts(gate: Gate) -> None:
-    assert gate.check(ready_state(), triplet("ALIGN_NEEDLE")).allowed
-    d = gate.check(ready_state(**gate.controlled, exposure=0.6), triplet("INSERT"))
+    assert done(gate, gate.check(ready_state(), triplet("ALIGN_NEEDLE"))).allowed
+    d = done(gate, gate.check(ready_state(**gate.controlled, exposure=0.6), triplet("INSERT")))
     assert not d.allowed and d.reasons[0].check == "assumption"
     assert "exposure-drift" in d.reasons[0].message and d.halt and gate.latched
 
 
 def test_a_camera_that_recovers_by_itself_breaks_an_assumption(gate: Gate) -> None:
-    assert gate.check(ready_state(camera_ok=False), triplet("REINITIALIZE_RANGE")).allowed
-    d = gate.check(ready_state(**gate.controlled), triplet("ALIGN_NEEDLE"))
+    assert done(
+        gate, gate.check(ready_state(camera_ok=False), triplet("REINITIALIZE_RANGE"))
+    ).allowed
+    d = done(gate, gate.check(ready_state(**gate.controlled), triplet("ALIGN_NEEDLE")))
     assert not d.allowed and "camera-may-fail" in d.reasons[0].message
 
 
 def test_a_restart_may_bring_the_camera_back(gate: Gate) -> None:
-    assert gate.check(ready_state(camera_ok=False), triplet("RESTART_CAMERA")).allowed
-    assert gate.check(ready_state(**gate.controlled), triplet("ALIGN_NEEDLE")).allowed
+    assert done(gate, gate.check(ready_state(camera_ok=False), triplet("RESTART_CAMERA"))).allowed
+    assert done(gate, gate.check(ready_state(**gate.controlled), triplet("ALIGN_NEEDLE"))).allowed
 
 
 def test_an_executed_e_stop_latches_the_gate(gate: Gate) -> None:
-    assert gate.check(ready_state(), triplet("E_STOP")).allowed
+    assert done(gate, gate.check(ready_state(), triplet("E_STOP"))).allowed
     assert gate.latched and gate.controlled["phase"] == "halted"
     later = ready_state(**gate.controlled, estop_latched=True)
-    assert gate.check(later, triplet("ADJUST_FOCUS")).reasons[0].code == "awaiting-reset"
+    assert (
+        done(gate, gate.check(later, triplet("ADJUST_FOCUS"))).reasons[0].code == "awaiting-reset"
+    )
     gate.reset(operator="op", reason="checked")
     assert not gate.latched and gate.controlled["phase"] == "preparing"
-    assert gate.check(ready_state(**gate.controlled), triplet("ADJUST_FOCUS")).allowed
+    assert done(gate, gate.check(ready_state(**gate.controlled), triplet("ADJUST_FOCUS"))).allowed
 
 
 def test_time_runs_forward_for_the_fixture() -> None:

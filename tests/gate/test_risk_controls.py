@@ -16,7 +16,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from medvla_safety import Gate
-from tests.conftest import ready_state, triplet
+from tests.conftest import done, ready_state, triplet
 
 
 @pytest.fixture
@@ -39,7 +39,7 @@ def gate(spec: Any) -> Iterator[Gate]:
 def test_align_only_with_vision_and_range(gate: Gate, unready: dict[str, Any]) -> None:
     """align-only-with-vision-and-range: ALIGN_NEEDLE moves the stage only when vision is ready
     and the working range initialised."""
-    refused = gate.check(ready_state(**unready), triplet("ALIGN_NEEDLE"))
+    refused = done(gate, gate.check(ready_state(**unready), triplet("ALIGN_NEEDLE")))
     assert not refused.allowed
     assert [r.check for r in refused.reasons] == ["guard"]
     assert refused.reasons[0].clause is not None
@@ -48,16 +48,16 @@ def test_align_only_with_vision_and_range(gate: Gate, unready: dict[str, Any]) -
 
 def test_align_is_allowed_when_vision_and_range_are_ready(gate: Gate) -> None:
     """align-only-with-vision-and-range holds without forbidding the function outright."""
-    assert gate.check(ready_state(), triplet("ALIGN_NEEDLE")).allowed
+    assert done(gate, gate.check(ready_state(), triplet("ALIGN_NEEDLE"))).allowed
 
 
 def test_insert_at_most_once(gate: Gate) -> None:
     """insert-at-most-once: after the electrode is placed, INSERT is never allowed again."""
-    first = gate.check(ready_state(), triplet("INSERT"))
+    first = done(gate, gate.check(ready_state(), triplet("INSERT")))
     assert first.allowed
     controlled = gate.controlled
     assert controlled["inserted"] is True
-    again = gate.check(ready_state(**controlled), triplet("INSERT"))
+    again = done(gate, gate.check(ready_state(**controlled), triplet("INSERT")))
     assert not again.allowed
     assert any(r.check == "guard" for r in again.reasons)
 
@@ -71,7 +71,9 @@ def _drive(spec: Any, observed: dict[str, Any], rounds: int) -> Gate:
     """A gate whose run has used ``rounds`` decisions (ADJUST_FOCUS) in the state ``observed``."""
     g = Gate.from_spec(spec, allow_unverified=True)
     for _ in range(rounds):
-        assert g.check(ready_state(**{**observed, **g.controlled}), triplet("ADJUST_FOCUS")).allowed
+        assert done(
+            g, g.check(ready_state(**{**observed, **g.controlled}), triplet("ADJUST_FOCUS"))
+        ).allowed
     return g
 
 
@@ -80,7 +82,7 @@ def _decide(spec: Any, function: str, rounds: int = 0, **observed: Any) -> tuple
     ``observed``; and the gate's controlled variables after the decision."""
     g = _drive(spec, observed, rounds)
     try:
-        decision = g.check(ready_state(**{**observed, **g.controlled}), triplet(function))
+        decision = done(g, g.check(ready_state(**{**observed, **g.controlled}), triplet(function)))
         return decision.allowed, g.controlled
     finally:
         g.close()
@@ -97,7 +99,7 @@ def test_image_regulation_only_with_camera(spec: Any, function: str) -> None:
     precondition. With the camera down the gate refuses the function, naming the clause;
     with it up the function is allowed."""
     g = Gate.from_spec(spec, allow_unverified=True)
-    refused = g.check(ready_state(camera_ok=False), triplet(function))
+    refused = done(g, g.check(ready_state(camera_ok=False), triplet(function)))
     g.close()
     assert not refused.allowed
     assert [r.check for r in refused.reasons] == ["guard"]
@@ -128,11 +130,11 @@ def _estop_halts_problems(spec: Any) -> list[str]:
     for phase_before, rounds in (("preparing", 0), ("aligning", 3), ("preparing", budget)):
         g = _drive(spec, {}, rounds)
         if phase_before == "aligning":
-            assert g.check(ready_state(**g.controlled), triplet("ALIGN_NEEDLE")).allowed
+            assert done(g, g.check(ready_state(**g.controlled), triplet("ALIGN_NEEDLE"))).allowed
             rounds += 1
         before = g.controlled
         assert before["phase"] == phase_before
-        decision = g.check(ready_state(**before), triplet("E_STOP"))
+        decision = done(g, g.check(ready_state(**before), triplet("E_STOP")))
         after = g.controlled
         g.close()
         if not decision.allowed:

@@ -19,7 +19,7 @@ from medvla_safety.gate.monitor import Monitor
 from medvla_safety.spec import Spec, load_spec
 from medvla_safety.spec.compiled import Effect
 from tests.audit.workload import QuietHooks
-from tests.conftest import ready_state, tiny_spec, triplet
+from tests.conftest import done, ready_state, tiny_spec, triplet
 
 NOW = 100.0
 
@@ -225,11 +225,13 @@ def test_after_a_guard_rejection_the_next_state_is_judged_after_e_stop(spec: Spe
 
     def second(**changes: Any) -> tuple[str, ...]:
         gate = _gate(spec)
-        first = gate.check(ready_state(timestamp=NOW, err_x_um=400.0), triplet("INSERT"))
+        first = done(
+            gate, gate.check(ready_state(timestamp=NOW, err_x_um=400.0), triplet("INSERT"))
+        )
         assert not first.allowed and first.halt and gate.latched
         assert gate.controlled["phase"] == "halted"
         later = ready_state(**{**gate.controlled, "estop_latched": True, **changes}, timestamp=NOW)
-        d = gate.check(later, triplet("E_STOP"))
+        d = done(gate, gate.check(later, triplet("E_STOP")))
         assert d.allowed
         return tuple(str(r.clause).split(": ")[0] for r in d.notes)
 
@@ -243,13 +245,20 @@ def test_a_latched_rejection_judges_the_next_state_after_the_state_it_saw(spec: 
 
     def last(second: float, third: float) -> tuple[str, ...]:
         gate = _gate(spec)
-        assert not gate.check(ready_state(timestamp=NOW, err_x_um=400.0), triplet("INSERT")).allowed
+        assert not done(
+            gate, gate.check(ready_state(timestamp=NOW, err_x_um=400.0), triplet("INSERT"))
+        ).allowed
         later = {**gate.controlled, "estop_latched": True}
-        d = gate.check(
-            ready_state(**later, exposure=second, timestamp=NOW), triplet("ADJUST_FOCUS")
+        d = done(
+            gate,
+            gate.check(
+                ready_state(**later, exposure=second, timestamp=NOW), triplet("ADJUST_FOCUS")
+            ),
         )
         assert [r.code for r in d.reasons] == ["awaiting-reset"] and d.halt == ()
-        d = gate.check(ready_state(**later, exposure=third, timestamp=NOW), triplet("E_STOP"))
+        d = done(
+            gate, gate.check(ready_state(**later, exposure=third, timestamp=NOW), triplet("E_STOP"))
+        )
         assert d.allowed
         return tuple(str(r.clause).split(": ")[0] for r in d.notes)
 

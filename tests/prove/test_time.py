@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 from medvla_safety.cli import app
 from medvla_safety.errors import SpecError
 from medvla_safety.prove import Verdict, prove
+from medvla_safety.prove.encoding import MEASURED_AFTER
 from medvla_safety.spec import Spec, canonical_json, load_spec, load_spec_text
 from tests.conftest import SPEC_PATH
 
@@ -48,6 +49,16 @@ def test_the_shipped_insert_property_is_proved_over_the_execution(spec: Spec) ->
     # what the proof takes on trust about the world: the gate enforces the age, not the rest
     assert "assume:time:drift:true_err_x_um" in r.assumptions
     assert "time:max-state-age" not in r.assumptions
+
+
+def test_the_execution_proof_rests_on_the_state_measured_after_the_last_action(
+    spec: Spec,
+) -> None:
+    # the window starts at a measurement taken after the previous function finished (the
+    # gate enforces it: tests/gate/test_measured_after.py), so only drift moves the truth
+    r = insert_result(spec)
+    assert MEASURED_AFTER in r.core, r.core
+    assert MEASURED_AFTER not in r.assumptions  # enforced by the gate, not taken on trust
 
 
 def test_drift_times_the_window_beyond_the_margin_is_refuted() -> None:
