@@ -15,6 +15,7 @@ the reasons for a false guard in :mod:`~medvla_safety.gate.explain`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import os
@@ -73,7 +74,7 @@ class _LastAction:
     ready: Fraction  # exact: the sum of the decision time, the duration and the skew
     how: str
 
-    @property
+    @functools.cached_property
     def ready_float(self) -> float:
         """The smallest float at or after :attr:`ready` (a fast path for the comparison)."""
         from medvla_safety.expr.compile import float_above
@@ -740,9 +741,12 @@ class Gate:
     def reset(self, *, operator: str, reason: str) -> int:
         """Clear the latch after a handover; recorded in the audit log.
 
-        The spec's operator ``reset`` action (when it has one) is applied to the gate's
-        controlled variables, and the next state is not judged against a transition rule (the
-        environment moved while the operator worked).
+        The operator action the spec declares for a reset (``task.reset``; by default the one
+        named ``reset``, when there is one) is applied to the gate's controlled variables, and
+        the next state is not judged against a transition rule (the environment moved while the
+        operator worked); ``prove`` checks that every such state satisfies the proved state
+        properties (``wf:reset-keeps-invariants``). The rule that a state is measured after the
+        last executed function finished still holds (see :meth:`completed`).
 
         Args:
             operator: Who resets (a non-empty name or id).

@@ -69,7 +69,12 @@ def test_a_forged_proof_of_a_spec_that_drifts_too_far_is_caught(
     result = certify(forged, broken)
     assert not result.ok
     failed = {a.obligation.id: a.answer for a in result.failed}
-    assert failed == {f"{PID}/main/base 0": "sat", f"{PID}/main/step k=0": "sat"}
+    # the forged lemma is also used by the state after a reset, whose core lacks what it needs
+    assert failed == {
+        f"{PID}/main/base 0": "sat",
+        f"{PID}/main/step k=0": "sat",
+        "wf:reset-keeps-invariants/main/after reset": "sat",
+    }
 
 
 def test_a_spacer_invariant_for_it_is_checked_against_the_whole_window(
