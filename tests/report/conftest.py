@@ -19,7 +19,7 @@ from medvla_safety.gate import Gate
 from medvla_safety.mutate import run_mutation
 from medvla_safety.report import ReportFiles, build_report
 from medvla_safety.spec import Spec, load_spec
-from tests.conftest import SPEC_PATH, ready_state, triplet
+from tests.conftest import SPEC_PATH, done, ready_state, triplet
 
 GENERATED = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC)
 
@@ -86,13 +86,24 @@ def write_audit_log(spec: Spec, certificate: Path, path: Path) -> None:
     with JsonlAuditLog(path) as log:
         gate = Gate.from_spec(spec, certificate, audit=log)
         # the gate owns the controlled variables: each state carries the gate's own
-        gate.check(ready_state(), triplet("ALIGN_NEEDLE"))
-        gate.check(ready_state(**gate.controlled), triplet("ADJUST_FOCUS"))
-        gate.check(ready_state(**gate.controlled, camera_ok=False), triplet("INSERT"))  # halt
-        gate.check(ready_state(**gate.controlled, estop_latched=True), triplet("E_STOP"))
+        done(gate, gate.check(ready_state(), triplet("ALIGN_NEEDLE")))
+        done(gate, gate.check(ready_state(**gate.controlled), triplet("ADJUST_FOCUS")))
+        done(
+            gate, gate.check(ready_state(**gate.controlled, camera_ok=False), triplet("INSERT"))
+        )  # halt
+        done(
+            gate, gate.check(ready_state(**gate.controlled, estop_latched=True), triplet("E_STOP"))
+        )
         gate.reset(operator="dr. grey", reason="camera restarted and checked")
-        gate.check(ready_state(**gate.controlled, err_x_um=1.0, err_y_um=1.0), triplet("INSERT"))
-        gate.check(ready_state(**gate.controlled), "<function>NOT_A_FUNCTION</function>")
+        done(
+            gate,
+            gate.check(
+                ready_state(**gate.controlled, err_x_um=1.0, err_y_um=1.0), triplet("INSERT")
+            ),
+        )
+        done(
+            gate, gate.check(ready_state(**gate.controlled), "<function>NOT_A_FUNCTION</function>")
+        )
 
 
 def make_inputs(root: Path) -> Path:
