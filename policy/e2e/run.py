@@ -235,6 +235,7 @@ def _episode(
         # leave them, and those they leave unknown (variable -> the function)
         meets: dict[str, object] = dict(measured)
         unknown: dict[str, str] = {}
+        gated: str | None = None  # the function of this command the gate last allowed
         for m in matches:
             raw = _raw(m, command)
             # the state this function meets: the controlled variables as the effects of this
@@ -276,7 +277,15 @@ def _episode(
                     else _Passed(False, m.function, (reason,))
                 )
             elif shielded:
+                if gated is not None:
+                    # the plant runs a command's functions in order within one control period,
+                    # and the state this one meets is not measured but predicted from the
+                    # earlier ones' effects (a variable they leave unknown is refused above):
+                    # the earlier function is done with, as far as this judgement goes
+                    gate.completed(gated, at=stamp)
                 d = gate.check(now, raw)
+                if d.allowed:
+                    gated = m.function
             else:
                 d = gate.evaluate(now, raw)
             would_allow = would_allow and bool(d.allowed)
@@ -367,6 +376,10 @@ def _episode(
             outcome = Outcome.GOAL_FAILED
             break
         obs = plant.observe()
+        if shielded and gated is not None:
+            # the command is over when the plant is measured again: the next state is judged
+            # against that, not against the high-level skill's declared duration
+            gate.completed(gated, at=float(obs.observation.timestamp))
     rounds = math.ceil(len(cycles) / plant.limits.steps_per_round)
     final = cycles[-1].result.truth if cycles and cycles[-1].result else obs.observation.truth
     return Episode(seed, tuple(cycles), outcome, rounds, final)
