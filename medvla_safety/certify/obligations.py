@@ -292,11 +292,17 @@ class _Planner:
     def add(self, pid: str, part: str, role: str, expect: Expect, sc: Script) -> None:
         self.out.append(Obligation(pid, part, role, expect, sc.text()))
 
-    def distinct(self, sc: Script, n: int) -> None:
-        """Simple-path constraints: the n states are pairwise different."""
+    def distinct(self, sc: Script, k: int) -> None:
+        """Simple-path constraints of a step at depth k: states s_0 … s_k pairwise different.
+
+        The checker's own rule, not the prover's: a shortest path to a violation repeats no
+        state up to the one where the property fails (a state property) or from which the
+        violating step leaves (a step property); the state after that step, s_(k+1), is left
+        free, since the step may return to a state seen before or leave the state unchanged.
+        """
         names = list(self.spec.variables)
-        for i in range(n):
-            for j in range(i + 1, n):
+        for i in range(k + 1):
+            for j in range(i + 1, k + 1):
                 same = conj(
                     [f"(= {self.w.var(sc.tag(i), x)} {self.w.var(sc.tag(j), x)})" for x in names]
                 )
@@ -317,7 +323,7 @@ class _Planner:
         sc.states(n, init=False)
         self.assert_lemmas(sc, h.core, n)
         if h.simple_path:
-            self.distinct(sc, n)
+            self.distinct(sc, k)
         for i in range(k):
             sc.add(m.q(sc, i))
         sc.add(m.neg(sc, k, h.core))

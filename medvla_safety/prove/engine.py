@@ -273,10 +273,12 @@ class Prover:
                 return Verdict.REFUTED, k, self._counterexample(base, n, explain_fail), (), None
             if base.result != z3.sat and base.result != z3.unsat:
                 reason = base.reason or "unknown"
-            # simple paths: the k+1 states of the induction step are pairwise distinct (a
-            # shortest violating path never repeats a state), which makes k-induction
-            # complete for finite-state specs
-            distinct = [self.ind.distinct(i, j) for j in range(n) for i in range(j)]
+            # simple paths: the k+1 states s_0..s_k up to the violation are pairwise
+            # distinct (a shortest path to a state where the property fails, or from which
+            # a violating step leaves, repeats no state), which makes k-induction complete
+            # for finite-state specs. The state after a violating step (span 1) is left
+            # free: the step may lead back to a state seen before, or stay put (a stutter).
+            distinct = [self.ind.distinct(i, j) for j in range(k + 1) for i in range(j)]
             step = self.ind.check(
                 n, [q(self.ind, i) for i in range(k)] + [neg(self.ind, k), *distinct]
             )

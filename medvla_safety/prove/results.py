@@ -154,7 +154,8 @@ class ProofPart:
         k: The induction depth (``k-induction``).
         depth: The witness depth (``witness``).
         core: The named parts of the spec the proof relied on (lemmas included).
-        simple_path: The induction step assumed the k+1 states pairwise distinct.
+        simple_path: The induction step assumed states s_0 … s_k (those up to the violation)
+            pairwise distinct.
         invariant: For ``invariant``: an SMT-LIB 2 Boolean term over the state variables
             (written ``|x|``) that holds initially, is preserved by every step and implies
             the property.
