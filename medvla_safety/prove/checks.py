@@ -543,12 +543,15 @@ def eliminate(
     timeout_ms: int,
     order: tuple[str, ...] = ("qe2", "qe", "qe_rec"),
 ) -> Any:
-    """``formula`` with its quantifiers eliminated (Z3's ``qe2``, ``qe``, ``qe_rec``, in ``order``).
+    """``formula`` with its quantifiers eliminated, or ``formula`` itself.
 
-    Each procedure is fast on some formulas and stalls on others, so each is tried briefly
-    (250 ms), then with a third of ``timeout_ms``. When none finishes the quantified formula
-    is returned: a solver given it may answer unknown, which is reported as UNKNOWN, never as
-    a verdict.
+    Z3's ``qe2``, ``qe`` and ``qe_rec`` are tried in ``order``; each is fast on some formulas
+    and stalls on others, so each is tried briefly (250 ms), then with a third of
+    ``timeout_ms``. No tactic's answer is trusted: a quantifier-free result is used only
+    when the solver shows it equivalent to ``formula`` (:func:`_equivalent`); ``qe2`` and
+    ``qe_rec`` of Z3 5.4 turn ``exists p: p == m and p <= 1`` into ``true``, which this
+    rejects. When no result is verified the quantified formula is returned: a solver given
+    it may answer unknown, which is reported as UNKNOWN, never as a verdict.
     """
     for budget in sorted({min(250, timeout_ms), max(1, timeout_ms // 3)}):
         for tactic in order:
@@ -557,8 +560,31 @@ def eliminate(
                 goal = z3.TryFor(pipeline, budget)(formula)
             except z3.Z3Exception:
                 continue
-            return enc.conj(f for g in goal for f in g)
+            # the subgoals are alternatives: their disjunction, each the conjunction of its own
+            result = enc.disj(enc.conj(f for f in g) for g in goal)
+            # checking may take longer than eliminating: a first-pass result that is right
+            # gets a second's check instead of being eliminated again with a longer budget
+            if _equivalent(enc, formula, result, max(budget, min(1000, timeout_ms // 3))):
+                return result
     return formula
+
+
+def _equivalent(enc: Any, formula: Any, result: Any, timeout_ms: int) -> bool:
+    """The solver shows ``formula`` and the quantifier-free ``result`` equivalent.
+
+    Two queries, each unsat when the direction holds: ``formula and not result`` (quantifier
+    free for an outer ``exists``: its variables become fresh constants) and ``result and not
+    formula`` (a universally quantified one: the direction a PROVED verdict needs, that
+    ``result`` implies the quantified formula). Anything but two unsat answers, a timeout
+    included, rejects ``result``.
+    """
+    for query in (z3.And(formula, z3.Not(result)), z3.And(result, z3.Not(formula))):
+        solver = z3.Solver(ctx=enc.ctx)
+        solver.set("timeout", max(1, timeout_ms))
+        solver.add(query)
+        if solver.check() != z3.unsat:
+            return False
+    return True
 
 
 def check_recovery(pv: Prover, prop: Property) -> PropertyResult:
