@@ -47,11 +47,18 @@ def prove(
         typer.Option(help="Write each counterexample as a case file here (replay it in a plant)."),
     ] = None,
     plant: Annotated[str, typer.Option(help="Plant for --cases replays: sim or fake.")] = "sim",
+    recheck: Annotated[
+        bool,
+        typer.Option(
+            help="Have cvc5 re-check every PROVED verdict (when installed); one it does not "
+            "confirm is UNKNOWN, and prove fails."
+        ),
+    ] = True,
 ) -> None:
     """Prove every property of SPEC: PROVED, REFUTED (with a counterexample) or UNKNOWN.
 
-    Exit code 0 when all are proved, 1 when any is refuted, 2 when any is unknown, 3 for a
-    spec error.
+    Exit code 0 when all are proved, 1 when any is refuted, 2 when any is unknown (a PROVED
+    verdict the cvc5 re-check does not confirm among them), 3 for a spec error.
     """
     check_format(fmt)
     from medvla_safety.prove import SolverOptions
@@ -78,7 +85,19 @@ def prove(
         def progress(label: str, done: int, total: int) -> None:
             bar.update(task, description=f"proving {label}", completed=done, total=total)
 
-        report = run_prove(loaded, options, only=set(prop) if prop else None, progress=progress)
+        report = run_prove(
+            loaded,
+            options,
+            only=set(prop) if prop else None,
+            progress=progress,
+            recheck=None if recheck else False,
+        )
+    if report.recheck is not None and report.recheck.disagreements:
+        err.print(
+            "[red]the cvc5 re-check disagrees with Z3: these verdicts are not PROVED[/]",
+        )
+        for line in report.recheck.disagreements:
+            err.print(f"  {line}", markup=False, highlight=False)
     if certificate is not None:
         from medvla_safety.prove.certificate import Certificate
 
@@ -138,6 +157,8 @@ def print_proof(report: Any, traces: bool) -> None:
         f"\n[{c}]{report.verdict.value}[/] — {len(report.results)} checks in "
         f"{report.seconds:.2f} s with {report.solver}, seed {report.seed}"
     )
+    if report.recheck is not None:
+        out.print(report.recheck.summary(), markup=False, highlight=False)
 
 
 def certificate_for(

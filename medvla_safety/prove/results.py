@@ -13,6 +13,7 @@ from medvla_safety.spec.ref import SpecRef
 
 if TYPE_CHECKING:
     from medvla_safety.prove.artefact import ProofArtefact
+    from medvla_safety.prove.recheck import Recheck
 
 __all__ = [
     "ProofPart",
@@ -249,6 +250,8 @@ class ProofReport:
     seconds: float
     created: str
     tool_version: str
+    recheck: Recheck | None = None
+    """What the cvc5 re-check of this run found (None: the run was not re-checked)."""
 
     @property
     def verdict(self) -> Verdict:

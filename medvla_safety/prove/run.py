@@ -33,6 +33,7 @@ def prove(
     lemmas: Sequence[tuple[str, Expr]] = (),
     until_refuted: bool = False,
     float_models: bool = True,
+    recheck: bool | None = None,
 ) -> ProofReport:
     """Prove every property of ``spec`` (and the built-in well-formedness checks).
 
@@ -55,6 +56,12 @@ def prove(
             analysis, which reads the verdicts only) keeps the solver's first model: the
             same verdicts, but traces whose values may be no floats, and ``rational_only``
             left False.
+        recheck: Have cvc5 re-check every PROVED verdict of the run (the ``certify`` step,
+            :mod:`medvla_safety.prove.recheck`): a verdict it does not confirm, and any that
+            relies on it as a lemma, becomes UNKNOWN, so the run fails. None (the default):
+            when cvc5 is installed, except in mutation analysis' modes (``first_refutation``,
+            ``until_refuted``), which read refutations only; ``report.recheck`` says what was
+            done. True: always (MedVLAError without cvc5). False: never.
 
     Returns:
         A :class:`ProofReport`; its ``exit_code`` is 0 (all proved), 1 (any refuted) or
@@ -158,7 +165,7 @@ def prove(
         done_checks["last", str(i)] for i in range(len(post)) if ("last", str(i)) in done_checks
     ]
     results = first + declared + last
-    return ProofReport(
+    report = ProofReport(
         spec=spec.ref,
         results=tuple(results),
         solver=solver_name(),
@@ -170,3 +177,24 @@ def prove(
         created=created,
         tool_version=__version__,
     )
+    return _rechecked(report, spec, options, recheck, two_pass)
+
+
+def _rechecked(
+    report: ProofReport, spec: Spec, options: SolverOptions, recheck: bool | None, two_pass: bool
+) -> ProofReport:
+    """``report`` after the cvc5 re-check ``recheck`` asks for (see :func:`prove`)."""
+    from medvla_safety.prove.recheck import Recheck, cvc5_available
+    from medvla_safety.prove.recheck import recheck as run_recheck
+
+    if recheck is False:
+        return report
+    if recheck is None:
+        if two_pass:
+            return report
+        if not cvc5_available():
+            why = "cvc5 is not installed (pip install 'medvla-safety[certify]')"
+            return replace(report, recheck=Recheck(skipped=why))
+    start = time.perf_counter()
+    checked = run_recheck(report, spec, options.timeout_ms)
+    return replace(checked, seconds=report.seconds + (time.perf_counter() - start))

@@ -1,0 +1,90 @@
+"""``prove`` has cvc5 re-check its PROVED verdicts: a disagreement fails the run itself."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from medvla_safety._z3 import z3
+from medvla_safety.certify.check import Answer
+from medvla_safety.cli import app
+from medvla_safety.prove import Verdict, prove
+from medvla_safety.spec import load_spec
+from tests.prove.test_holes import twins
+from tests.prove.test_steps_complete import BLOCKED
+
+
+def trusting_eliminate(enc: Any, formula: Any, timeout_ms: int, order: Any = ()) -> Any:
+    """The old elimination: qe2's answer taken unchecked (``exists p: p == m and p <= 1``
+    becomes true), so Z3 reports a blocked step complete."""
+    pipeline = z3.Then(z3.Tactic("simplify", enc.ctx), z3.Tactic("qe2", enc.ctx))
+    return enc.conj(f for g in pipeline(formula) for f in g)
+
+
+@pytest.fixture
+def wrong_z3(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("medvla_safety.prove.checks.eliminate", trusting_eliminate)
+
+
+def test_the_shipped_spec_is_rechecked_by_prove(spec: Any) -> None:
+    report = prove(spec)
+    rc = report.recheck
+    assert rc is not None and rc.skipped is None and rc.agrees
+    assert rc.obligations > 20 and rc.confirmed == rc.obligations and not rc.trusted
+    assert report.verdict is Verdict.PROVED
+    assert prove(spec, only=set(), recheck=False).recheck is None
+
+
+@pytest.mark.usefixtures("wrong_z3")
+def test_a_verdict_cvc5_refutes_is_not_proved() -> None:
+    doc = BLOCKED["rule"][0]
+    spec = load_spec(doc)
+    # what the faulty Z3 says alone
+    assert prove(spec, recheck=False).result("wf:steps-complete").verdict is Verdict.PROVED
+    report = prove(spec)
+    r = report.result("wf:steps-complete")
+    assert r.verdict is Verdict.UNKNOWN and not r.parts
+    assert "wf:steps-complete/main/no blocked step: a, b answered sat" in r.message
+    assert report.exit_code == 2
+    assert report.recheck is not None and len(report.recheck.disagreements) == 1
+
+
+@pytest.mark.usefixtures("wrong_z3")
+def test_prove_exits_non_zero_when_cvc5_disagrees(tmp_path: Path) -> None:
+    path = tmp_path / "blocked.yaml"
+    path.write_text(yaml.safe_dump(BLOCKED["rule"][0]))
+    r = CliRunner().invoke(app, ["prove", str(path), "--format", "json"])
+    assert r.exit_code == 2, r.output
+    assert "the cvc5 re-check disagrees with Z3" in r.output
+    body = r.output[r.output.index("{") :]
+    verdicts = {x["id"]: x["verdict"] for x in json.loads(body)["results"]}
+    assert verdicts["wf:steps-complete"] == "UNKNOWN"
+    # without the re-check the faulty verdict would have passed
+    r = CliRunner().invoke(app, ["prove", str(path), "--no-recheck"])
+    assert r.exit_code == 0, r.output
+
+
+def test_a_verdict_resting_on_an_unconfirmed_lemma_is_unconfirmed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from medvla_safety.certify import check
+
+    real = check.run_cvc5
+
+    def cvc5_rejects_same(ob: Any, timeout_ms: int = 10_000) -> Answer:
+        if ob.property_id == "same":
+            return Answer(ob, "sat", 0.0)
+        return real(ob, timeout_ms)
+
+    monkeypatch.setattr("medvla_safety.certify.run_cvc5", cvc5_rejects_same)
+    report = prove(load_spec(twins(True)))
+    assert "lemma:same" in prove(load_spec(twins(True)), recheck=False).result("at-5").core
+    assert report.result("same").verdict is Verdict.UNKNOWN
+    at5 = report.result("at-5")
+    assert at5.verdict is Verdict.UNKNOWN
+    assert "relies on lemma same" in at5.message
