@@ -88,3 +88,18 @@ def test_a_verdict_resting_on_an_unconfirmed_lemma_is_unconfirmed(
     at5 = report.result("at-5")
     assert at5.verdict is Verdict.UNKNOWN
     assert "relies on lemma same" in at5.message
+
+
+def test_without_cvc5_the_run_says_it_was_not_rechecked(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from medvla_safety.errors import MedVLAError
+
+    monkeypatch.setitem(sys.modules, "cvc5", None)  # import cvc5 now raises ImportError
+    spec = load_spec(twins(True))
+    report = prove(spec)
+    assert report.verdict is Verdict.PROVED
+    assert report.recheck is not None and report.recheck.skipped is not None
+    assert "cvc5 is not installed" in report.recheck.summary()
+    with pytest.raises(MedVLAError, match="needs cvc5"):
+        prove(spec, recheck=True)
