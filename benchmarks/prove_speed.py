@@ -31,16 +31,21 @@ def main() -> None:
         p.pop("during_execution", None)
     instant = load_spec(doc)
     prove(spec)  # warm-up: Z3's import and first context
-    times: dict[str, list[float]] = {"time": [], "instant": []}
+    times: dict[str, list[float]] = {"time": [], "instant": [], "recheck": []}
     verdicts = set()
     for _ in range(5):
         for name, s in (("time", spec), ("instant", instant)):
             t0 = time.perf_counter()
-            verdicts.add((name, prove(s).verdict.value))
+            report = prove(s)
+            verdicts.add((name, report.verdict.value))
             times[name].append(time.perf_counter() - t0)
+            if name == "time" and report.recheck is not None:
+                times["recheck"].append(report.recheck.seconds)
     t, tb = statistics.median(times["time"]), statistics.median(times["instant"])
+    rc = statistics.median(times["recheck"]) if times["recheck"] else 0.0
     print(
-        f"electrode-implantation-v1: {sorted(verdicts)}, prove {t:.2f} s median of 5 "
+        f"electrode-implantation-v1: {sorted(verdicts)}, prove {t:.2f} s median of 5, of "
+        f"which the cvc5 re-check {rc:.2f} s "
         f"(max {max(times['time']):.2f} s; load {load * 1000:.0f} ms; target <= 1 s); "
         f"baseline without during_execution {tb:.2f} s (the time window costs x{t / tb:.2f})"
     )
@@ -54,7 +59,8 @@ def main() -> None:
         print(
             f"synthetic n={n:3d}: {len(s.functions)} functions, {len(s.variables)} variables, "
             f"{len(r.results)} checks, {r.verdict.value}, prove {t:.2f} s "
-            f"(slowest: {slowest.id} {slowest.seconds:.2f} s)"
+            f"(slowest: {slowest.id} {slowest.seconds:.2f} s; "
+            f"{r.recheck.summary() if r.recheck else 'not re-checked'})"
         )
 
 
