@@ -15,8 +15,27 @@ from medvla_safety.certify.check import Answer
 from medvla_safety.cli import app
 from medvla_safety.prove import Verdict, prove
 from medvla_safety.spec import load_spec
-from tests.prove.test_holes import twins
 from tests.prove.test_steps_complete import BLOCKED
+
+
+def twins(with_lemma: bool) -> dict[str, Any]:
+    """x and y count up together; 'at-5' is proved with the lemma 'same' (x == y)."""
+    counter = {"type": "int", "kind": "controlled", "range": [0, 10], "initial": 0}
+    props: list[dict[str, Any]] = [
+        {"id": "at-5", "kind": "invariant", "always": "x == 5 implies y == 5"}
+    ]
+    if with_lemma:
+        props.insert(0, {"id": "same", "kind": "invariant", "always": "x == y"})
+    step = {"category": "action_execution", "requires": ["x < 10", "y < 10"]}
+    return {
+        "id": "twins-v1",
+        "schema_version": 2,
+        "version": "1.0.0",
+        "task": {"halt": "STEP", "goal": "STEP", "instructions": ["Go."]},
+        "state": {"x": counter, "y": counter},
+        "functions": {"STEP": {**step, "effect": {"x": "x + 1", "y": "y + 1"}}},
+        "properties": props,
+    }
 
 
 def trusting_eliminate(enc: Any, formula: Any, timeout_ms: int, order: Any = ()) -> Any:
