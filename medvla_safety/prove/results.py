@@ -13,6 +13,7 @@ from medvla_safety.spec.ref import SpecRef
 
 if TYPE_CHECKING:
     from medvla_safety.prove.artefact import ProofArtefact
+    from medvla_safety.prove.recheck import Recheck
 
 __all__ = [
     "ProofPart",
@@ -154,7 +155,8 @@ class ProofPart:
         k: The induction depth (``k-induction``).
         depth: The witness depth (``witness``).
         core: The named parts of the spec the proof relied on (lemmas included).
-        simple_path: The induction step assumed the k+1 states pairwise distinct.
+        simple_path: The induction step assumed states s_0 … s_k (those up to the violation)
+            pairwise distinct.
         invariant: For ``invariant``: a Boolean expression in the spec's own expression
             language over the state variables (e.g. ``x <= 5 and not y <= -1``) that holds
             initially, is preserved by every step and implies the property; None when the
@@ -249,6 +251,8 @@ class ProofReport:
     seconds: float
     created: str
     tool_version: str
+    recheck: Recheck | None = None
+    """What the cvc5 re-check of this run found (None: the run was not re-checked)."""
 
     @property
     def verdict(self) -> Verdict:
