@@ -8,15 +8,19 @@ a simulator or a model.
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 
+from medvla_safety.deadline import DeadlineExceeded, call_before
 from medvla_safety.gate.decision import Check, Decision, Reason
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
 
 __all__ = [
+    "DEFAULT_DECISION_TIMEOUT_S",
     "Cycle",
     "Episode",
     "ExecutionResult",
@@ -29,6 +33,9 @@ __all__ = [
     "ProposerInput",
     "ProposerReply",
 ]
+
+DEFAULT_DECISION_TIMEOUT_S = 120.0
+"""The loop's default deadline per decision: 15x the paper's ~8 s model, finite by rule."""
 
 
 @dataclass(frozen=True)
@@ -331,6 +338,11 @@ class Loop:
             show the gate has teeth, and for fuzzing; never near a patient.
         goal: The function whose clean execution ends the episode successfully (default:
             the spec's ``task.goal``).
+        decision_timeout_s: The wall-clock deadline of one decision (the proposer's answer),
+            enforced for any proposer: past it the decision is rejected
+            (``proposer/decision-timeout``), the halt protocol runs, and an answer that comes
+            later is discarded and logged. A liveness setting of the loop, not a safety
+            figure (the state's age is the gate's).
     """
 
     def __init__(
@@ -344,9 +356,20 @@ class Loop:
         max_rounds: int = 6,
         enforce: bool = True,
         goal: str | None = None,
+        decision_timeout_s: float = DEFAULT_DECISION_TIMEOUT_S,
     ) -> None:
         if max_rounds < 1:
             raise ValueError("max_rounds must be at least 1")
+        if not (
+            isinstance(decision_timeout_s, int | float)
+            and math.isfinite(decision_timeout_s)
+            and decision_timeout_s > 0
+        ):
+            raise ValueError(
+                f"decision_timeout_s must be a positive number of seconds, not "
+                f"{decision_timeout_s!r} (no decision may wait for ever)"
+            )
+        self.decision_timeout_s = float(decision_timeout_s)
         self.spec = spec
         self.gate = gate
         self.plant = plant
@@ -394,13 +417,26 @@ class Loop:
                 index, obs.images, self.instruction, state, allowed, functions, self.spec.id
             )
             t1 = perf()
+            timed_out: str | None = None
             try:
-                reply = self.proposer.propose(pinput)
+                reply = call_before(
+                    functools.partial(self.proposer.propose, pinput),
+                    self.decision_timeout_s,
+                    f"the proposer's answer to observation {index}",
+                    on_late=functools.partial(_discard_late, index, perf()),
+                )
+            except DeadlineExceeded as exc:
+                timed_out = str(exc)
+                reply = ProposerReply.from_raw("", pinput, error=timed_out)
             except Exception as exc:
                 reply = ProposerReply.from_raw("", pinput, error=f"{type(exc).__name__}: {exc}")
             t2 = perf()
             raw = reply.raw if isinstance(reply.raw, str) else ""
-            if reply.observation_id != index:
+            if timed_out is not None:
+                decision = self.gate.reject(
+                    state, Reason(Check.PROPOSER, "decision-timeout", timed_out), raw
+                )
+            elif reply.observation_id != index:
                 decision = self.gate.reject(
                     state,
                     Reason(
@@ -492,6 +528,21 @@ class Loop:
             logging.getLogger("medvla_safety.loop").warning(
                 "the plant's completion report for %s was refused: %s", function, exc
             )
+
+
+def _discard_late(index: int, asked: float, reply: object, error: BaseException | None) -> None:
+    """Log an answer that came after its decision's deadline (it is never used)."""
+    import logging
+    import time
+
+    what = f"error {type(error).__name__}" if error is not None else "answer"
+    logging.getLogger("medvla_safety.loop").warning(
+        "late %s for observation %d discarded (%.1f s after it was asked): %.200r",
+        what,
+        index,
+        time.perf_counter() - asked,
+        getattr(reply, "raw", reply),
+    )
 
 
 def initial_controlled(spec: Any) -> dict[str, Any]:

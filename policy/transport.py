@@ -8,9 +8,10 @@ memory. Two guards, shared by the OpenAI-compatible proposer and the data genera
   response whose body grows past ``max_response_bytes`` (:class:`ResponseTooLarge`), or whose
   body is still arriving at the request's deadline (set per thread with
   :meth:`CappedTransport.deadline`).
-- :func:`call_before` runs a whole call (connect, headers, body, parsing) in a worker thread
-  and gives up at a wall-clock deadline (:class:`DeadlineExceeded`), whatever the call is
-  doing; the abandoned call ends by itself at the transport's cap or deadline.
+- :func:`~medvla_safety.deadline.call_before` (the kernel's, also the loop's) runs a whole
+  call (connect, headers, body, parsing) in a worker thread and gives up at a wall-clock
+  deadline (:class:`~medvla_safety.deadline.DeadlineExceeded`), whatever the call is doing;
+  the abandoned call ends by itself at the transport's cap or deadline.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterator
-from typing import Any, TypeVar
+from typing import Any
+
+from medvla_safety.deadline import DeadlineExceeded, call_before
 
 __all__ = [
     "DEFAULT_MAX_RESPONSE_BYTES",
@@ -33,15 +36,8 @@ __all__ = [
 DEFAULT_MAX_RESPONSE_BYTES = 4 * 1024 * 1024
 """A chat completion of this project is a few KiB; 4 MiB leaves room for any real answer."""
 
-T = TypeVar("T")
-
-
 class ResponseTooLarge(Exception):
     """A response body grew past the cap (the read stops there)."""
-
-
-class DeadlineExceeded(Exception):
-    """A call did not finish before its deadline."""
 
 
 def cause(exc: BaseException, kind: type[BaseException]) -> BaseException | None:
@@ -54,30 +50,6 @@ def cause(exc: BaseException, kind: type[BaseException]) -> BaseException | None
         seen.add(id(node))
         node = node.__cause__ or node.__context__
     return None
-
-
-def call_before(fn: Callable[[], T], seconds: float, what: str = "the call") -> T:
-    """``fn()``, or :class:`DeadlineExceeded` when it has not returned within ``seconds``.
-
-    The call runs in a daemon thread; past the deadline it is abandoned (its result, if one
-    comes, is dropped). Exceptions it raises are raised here.
-    """
-    box: dict[str, Any] = {}
-
-    def run() -> None:
-        try:
-            box["value"] = fn()
-        except BaseException as exc:  # handed to the caller
-            box["error"] = exc
-
-    worker = threading.Thread(target=run, name="medvla-bounded-call", daemon=True)
-    worker.start()
-    worker.join(max(0.0, seconds))
-    if worker.is_alive():
-        raise DeadlineExceeded(f"{what} did not finish within {seconds:.2f} s")
-    if "error" in box:
-        raise box["error"]
-    return box["value"]  # type: ignore[no-any-return]
 
 
 class CappedTransport:
