@@ -79,7 +79,8 @@ class OracleResult:
 
     def to_text(self) -> str:
         """The answer and its path, one state a line."""
-        lines = [f"{self.id} ({self.kind}): {self.outcome.value}: {self.reason}"]
+        grid = "" if self.authoritative else " (on a grid: not exact)"
+        lines = [f"{self.id} ({self.kind}): {self.outcome.value}{grid}: {self.reason}"]
         for i, step in enumerate(self.path):
             vals = ", ".join(f"{k}={format_value(v)}" for k, v in step.state.items())
             act = f"  --{step.action}-->" if step.action else ""
@@ -400,6 +401,18 @@ class _Checker:
                     from_init=False,
                 )
         if not any_start:
+            assert prop.condition is not None
+            cond = prop.condition
+            if any(self.sp.facts(s) and self.sp.holds(cond, s) for s in self.sp.every_state()):
+                # vacuous only under the invariants: a prover that proved fewer of them sees
+                # degraded states the oracle does not, so its verdict may rightly differ
+                return OracleResult(
+                    prop.id,
+                    prop.kind,
+                    Outcome.UNSUPPORTED,
+                    "no state satisfying the invariants that hold satisfies 'when' (some "
+                    "state does without them)",
+                )
             return self.result(prop.id, prop.kind, False, "vacuous: no state satisfies 'when'")
         return self.result(prop.id, prop.kind, True, "every degraded state can recover")
 

@@ -181,10 +181,19 @@ def known_bug(spec: Spec, d: Disagreement) -> str | None:
       state property whose oracle path ends in a step to the same state.
     - issue 21 item 8: ``wf:steps-complete`` PROVED although a step is blocked (Z3's qe2
       answer trusted).
+    - found by this campaign: ``certify`` writes ``(ite (>= 0 0.0) 0 0.0)`` (an Int and a
+      Real branch) for a ``between`` effect with integer bounds on a real variable, and cvc5
+      rejects the script (``tests/prove/regressions/between-integer-bounds-on-a-real.yaml``).
     """
     if d.property_id == "wf:steps-complete" and d.kind in ("false-proved", "certify-rejects"):
         return "issue 21 item 8 (wf:steps-complete PROVED on a blocked step)"
-    if d.property_id.startswith("wf:") and d.kind != "false-proved":
+    ill_typed = any("Branches of the ITE" in c for c in d.certify)
+    if d.property_id == "wf:effects-in-domain" and d.kind == "certify-rejects" and ill_typed:
+        return (
+            "differential campaign (issue 21 part 2): certify writes an ill-typed ite "
+            "for a between effect on a real with integer bounds"
+        )
+    if d.property_id.startswith("wf:"):
         return None
     path = d.path
     stutter = len(path) >= 2 and path[-1].state == path[-2].state

@@ -61,7 +61,8 @@ def _pick(draw: Draw, options: list[str]) -> str:
 def _variables(draw: Draw, reals: bool) -> list[VarDesc]:
     n = draw(st.integers(1, 4))
     out: list[VarDesc] = []
-    types = ["bool", "int", "enum", *(["real"] if reals else [])]
+    # reals are drawn less often: the oracle reads them on a grid, not exactly
+    types = ["bool", "int", "enum", "bool", "int", "enum", *(["real"] if reals else [])]
     for i in range(n):
         t = draw(st.sampled_from(types))
         kinds = ["controlled", "observed", "hidden"] if t != "real" else ["observed", "hidden"]
