@@ -3,6 +3,10 @@
 - :func:`check_proposer` — run it on your proposer before registering it.
 - :class:`FakePlant`, :class:`ScriptProposer` — a kinematic plant and a replaying proposer.
 - :func:`synthetic_spec` — specs of any size, for scaling tests.
+- :func:`medvla_safety.testing.specs.specs` — Hypothesis strategies for random small specs of
+  every feature, and :func:`medvla_safety.testing.differential.compare`, which checks that
+  the prover, the cvc5 re-check and the explicit-state oracle agree on one (both import
+  Hypothesis or the solvers, so import them by module).
 - :class:`~medvla_safety.audit.MemoryAuditSink` — an in-memory audit sink.
 """
 

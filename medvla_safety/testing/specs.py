@@ -2,7 +2,7 @@
 
 :func:`specs` draws spec documents (dicts that :func:`medvla_safety.spec.load_spec` accepts)
 with every feature of the language: bool, int, real and enum variables; controlled,
-observed and hidden ones (with perception bounds); guards, effects (``set``, ``any``,
+observed and hidden ones (with perception bounds); definitions; guards, effects (``set``, ``any``,
 ``between``, ``one_of``), operator actions, environment rules (transition and state-only),
 initial conditions, a ``time:`` section with a ``during_execution`` property, and every
 property kind. Domains are small, so the explicit-state oracle
@@ -160,7 +160,8 @@ def _effect(draw: Draw, v: VarDesc, vs: list[VarDesc]) -> Any:
 def _action(draw: Draw, vs: list[VarDesc], operator: bool) -> dict[str, Any]:
     gate = [v for v in vs if v.kind != "hidden"]
     n = draw(st.integers(0, 2))
-    requires: Any = [_cond(draw, gate, 1) for _ in range(n)] or "true"
+    # a clause that is a bare name is reported by that name, so no clause appears twice
+    requires: Any = list(dict.fromkeys(_cond(draw, gate, 1) for _ in range(n))) or "true"
     targets = draw(st.lists(st.sampled_from(vs), max_size=2, unique_by=lambda v: v.name))
     effect = {v.name: _effect(draw, v, vs) for v in targets}
     out: dict[str, Any] = {"requires": requires, "effect": effect}
@@ -293,6 +294,13 @@ def specs(draw: Draw, *, reals: bool = True, time: bool = True) -> dict[str, Any
     n_fns = draw(st.integers(1, 3))
     fns = [f"F{i}" for i in range(n_fns)]
     functions = {f: _action(draw, vs, operator=False) for f in fns}
+    definitions: dict[str, str] = {}
+    if draw(st.booleans()):
+        # a named condition over gate-visible variables, used as a guard clause by name
+        definitions["ready"] = _cond(draw, [v for v in vs if v.kind != "hidden"], 1)
+        user = functions[draw(st.sampled_from(fns))]
+        req = user["requires"]
+        user["requires"] = [*(req if isinstance(req, list) else []), "ready"]
     operators = ["reset"] if draw(st.booleans()) else []
     state: dict[str, Any] = {}
     for v in vs:
@@ -322,6 +330,8 @@ def specs(draw: Draw, *, reals: bool = True, time: bool = True) -> dict[str, Any
         "state": state,
         "functions": functions,
     }
+    if definitions:
+        doc["definitions"] = definitions
     if operators:
         doc["operator"] = {o: _action(draw, vs, operator=True) for o in operators}
     init = draw(st.lists(st.just(0), max_size=1))

@@ -25,6 +25,11 @@ OPEN = {
         "found by the campaign: certify writes an ill-typed ite for a real variable's "
         "between bounds written as integers (cvc5 rejects the script)"
     ),
+    "no-initial-state-spacer-invariant.yaml": (
+        "found by the campaign: with no initial state the prover records Spacer's level -1 "
+        "cover (true) as the inductive invariant, and cvc5 answers sat on its property "
+        "obligation"
+    ),
 }
 
 
