@@ -60,13 +60,16 @@ def _pick(draw: Draw, options: list[str]) -> str:
 
 def _variables(draw: Draw, reals: bool) -> list[VarDesc]:
     n = draw(st.integers(1, 4))
+    # a closed system (every variable controlled) half the time: its steps are exactly what
+    # the effects say, so a step can leave the whole state unchanged (a stutter)
+    closed = draw(st.booleans())
     out: list[VarDesc] = []
     # reals are drawn less often: the oracle reads them on a grid, not exactly
     types = ["bool", "int", "enum", "bool", "int", "enum", *(["real"] if reals else [])]
     for i in range(n):
         t = draw(st.sampled_from(types))
         kinds = ["controlled", "observed", "hidden"] if t != "real" else ["observed", "hidden"]
-        k = draw(st.sampled_from(kinds))
+        k = "controlled" if closed and t != "real" else draw(st.sampled_from(kinds))
         name = f"{t[0]}{i}"
         if t == "int":
             out.append(VarDesc(name, t, k, 0, draw(st.integers(1, 3))))
@@ -129,12 +132,13 @@ def _set_value(draw: Draw, v: VarDesc, vs: list[VarDesc]) -> Any:
         return f"'{draw(st.sampled_from(v.members))}'"
     options = [
         f"{v.name} + 1",
+        f"min({v.name} + 1, {v.hi})",
         f"{v.name} - 1",
         str(draw(st.integers(v.lo, v.hi))),
-        f"min({v.name} + 1, {v.hi})",
         f"max({v.name} - 1, {v.lo})",
     ]
-    return draw(st.sampled_from(options))
+    # counters (budgets, rounds) only count up half the time
+    return draw(st.sampled_from(options[:2] if draw(st.booleans()) else options))
 
 
 def _effect(draw: Draw, v: VarDesc, vs: list[VarDesc]) -> Any:
@@ -241,7 +245,7 @@ def _property(
         out: dict[str, Any] = {
             "id": pid,
             "kind": kind,
-            "terminal": _cond(draw, vs, 1),
+            "terminal": _pick(draw, [f"{v.name} >= {v.hi}", _cond(draw, vs, 1)]),
             "measure": measure,
         }
         within = draw(st.none() | st.integers(0, 4))
