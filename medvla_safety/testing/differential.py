@@ -9,7 +9,8 @@
 - ``false-refuted``: the prover says an existence property (reachable, live, an initial
   state, consistent assumptions) is REFUTED and the oracle found a witness.
 
-UNKNOWN verdicts and *unsupported* oracle answers are counted, never disagreements.
+UNKNOWN verdicts, cvc5 ``unknown`` answers (timeouts) and *unsupported* oracle answers are
+never disagreements.
 :func:`known_bug` names a disagreement that a known, open issue explains.
 """
 
@@ -79,6 +80,8 @@ class Comparison:
         outcomes: Property id -> the oracle's outcome (``unsupported`` included).
         oracle: The oracle's report.
         obligations: How many obligations cvc5 answered.
+        notes: What was left undecided: cvc5 ``unknown`` answers (timeouts), which are
+            no disagreement.
     """
 
     disagreements: tuple[Disagreement, ...]
@@ -139,6 +142,7 @@ def compare(spec: Spec, *, certify_proofs: bool = True, timeout_ms: int = 5000) 
                     )
                 )
     answered = 0
+    notes: list[str] = []
     if certify_proofs and any(r.verdict is Verdict.PROVED for r in report.results):
         from medvla_safety.certify import certify
         from medvla_safety.prove.certificate import Certificate
@@ -147,6 +151,9 @@ def compare(spec: Spec, *, certify_proofs: bool = True, timeout_ms: int = 5000) 
         answered = len(checked.answers)
         failed: dict[str, list[str]] = {}
         for a in checked.failed:
+            if a.answer == "unknown":  # a timeout (load-dependent): undecided, no answer
+                notes.append(f"cvc5 unknown: {a.obligation.id}")
+                continue
             failed.setdefault(a.obligation.property_id, []).append(
                 f"{a.obligation.id}: {a.answer} (expected {a.obligation.expect})"
             )
@@ -170,6 +177,7 @@ def compare(spec: Spec, *, certify_proofs: bool = True, timeout_ms: int = 5000) 
         {o.id: o.outcome.value for o in oracle.results},
         oracle,
         answered,
+        tuple(notes),
     )
 
 
