@@ -481,14 +481,26 @@ class _Checker:
                 Outcome.UNSUPPORTED,
                 "steps-complete over reals: a grid may miss the next state",
             )
+        # every outcome of the effects must have a next state (the prover's and cvc5's
+        # reading: a nondeterministic effect the environment cannot follow is a dead end)
         for s in self.sp.reachable:
             for a in self.spec.actions:
-                if self.sp.enabled(a, s) and not self.sp.successors(a, s):
+                if not self.sp.enabled(a, s):
+                    continue
+                for mid in self.sp.mids(a, s):
+                    if self.sp.posts(mid):
+                        continue
+                    after = ", ".join(
+                        f"{n}={format_value(x)}"
+                        for n, x, y in zip(self.sp.names, mid, s, strict=True)
+                        if x != y
+                    )
                     return self.result(
                         WF_CHECKS[3],
                         "well-formed",
                         False,
-                        f"{a.label} is enabled here and has no next state",
+                        f"{a.label} is enabled here and its effects"
+                        f"{' (' + after + ')' if after else ''} have no next state",
                         self.to(s),
                     )
         return self.result(WF_CHECKS[3], "well-formed", True, "every enabled step can be taken")

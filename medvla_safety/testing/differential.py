@@ -209,7 +209,7 @@ def known_bug(spec: Spec, d: Disagreement) -> str | None:
     if d.property_id.startswith("wf:") and d.kind != "certify-rejects":
         return None
     invariant_only = bool(d.certify) and all(
-        c.split(":")[0].endswith("/property") for c in d.certify
+        c.split(": ")[0].endswith("/property") for c in d.certify
     )
     no_init = check_spec(spec).result("wf:init-satisfiable").outcome is Outcome.VIOLATED
     if d.kind == "certify-rejects" and invariant_only and no_init:

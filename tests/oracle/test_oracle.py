@@ -265,3 +265,20 @@ def test_the_oracle_shares_no_code_with_the_solvers(path: Path) -> None:
             else:
                 assert name.split(".")[0] not in ("z3", "cvc5"), f"{path.name} imports {name}"
     assert "to_z3" not in path.read_text() and "_z3" not in path.read_text()
+
+
+def test_every_outcome_of_a_nondeterministic_effect_must_have_a_next_state() -> None:
+    # found by the campaign: GO may set h to 3, after which the perception bound (|m - h| <= 1,
+    # m at most 1) and next(h) >= h leave no next state; other outcomes (h = 1) are fine
+    state = {
+        "m": {"type": "int", "range": [0, 1], "measures": "h", "error_bound": 1},
+        "h": {"type": "int", "kind": "hidden", "range": [0, 3]},
+    }
+    go = {"GO": {"requires": "true", "effect": {"h": {"between": [1, 3]}}}}
+    env = [{"id": "h-grows", "rule": "next(h) >= h"}]
+    spec = load_spec(doc(state, go, [{"id": "p", "kind": "live"}], environment=env))
+    blocked = check_spec(spec).result("wf:steps-complete")
+    assert blocked.outcome is Outcome.VIOLATED and "(h=3)" in blocked.reason
+    go["GO"]["effect"]["h"]["between"] = [1, 2]
+    fine = load_spec(doc(state, go, [{"id": "p", "kind": "live"}], environment=env))
+    assert check_spec(fine).result("wf:steps-complete").outcome is Outcome.HOLDS
