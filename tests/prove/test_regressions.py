@@ -20,6 +20,7 @@ HERE = Path(__file__).parent / "regressions"
 
 OPEN = {
     "stuttering-step.yaml": "issue 21 item 1: k-induction misses stuttering violations",
+    "stutter-after-a-reset.yaml": "issue 21 item 1: k-induction misses stuttering violations",
     "blocked-budget.yaml": "issue 21 item 8: qe2 makes wf:steps-complete PROVED on a blocked step",
     "between-integer-bounds-on-a-real.yaml": (
         "found by the campaign: certify writes an ill-typed ite for a real variable's "
