@@ -2,18 +2,22 @@
 
 A mutant is the spec with one small change of the kind a careless edit makes: a guard clause
 or conjunct dropped, a comparison flipped or loosened, a constant shifted, an environment rule
-or an effect dropped, a function allowed to clear a latch. A mutant is *killed* when some
+or an effect dropped, a function allowed to clear a latch, a figure of the time base scaled
+up, a shield threshold scaled or a shield rule dropped. A mutant is *killed* when some
 property is REFUTED for it; a *surviving* mutant is a change the properties would not catch,
 which a reviewer should look at (it may be harmless, or a property may be missing).
 
 A mutant is *equivalent* when Z3 proves it the same transition system as the original on the
 reachable states (:mod:`medvla_safety.prove.equivalence`), or the same on every state the gate
 judges (floats); no property can kill it, so it is excluded from the score, with its proof.
+Mutants of the time base and the shield, which the transition system does not contain, are
+never cleared that way: they are proved in full (see :func:`_judge_beyond`).
+
 Each mutant is also sorted by what it changes: the *design* (guards, effects on gate-visible
-variables, the constants they read), the *requirement* (constants only properties read) or
-the *assumptions* about the world (environment rules, assumptions, domains of observed and
-hidden variables, effects on hidden variables). The score is over non-equivalent design
-mutants; the other two are reported apart.
+variables, the constants they read, the time base, the shield), the *requirement* (constants
+only properties read) or the *assumptions* about the world (environment rules, assumptions,
+domains of observed and hidden variables, effects on hidden variables). The score is over
+non-equivalent design mutants; the other two are reported apart.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from pydantic import Field, model_validator
 
 from medvla_safety.artefact import Artefact
 from medvla_safety.errors import SpecError
-from medvla_safety.expr.nodes import And, Cmp, Expr, Kind, children, walk
+from medvla_safety.expr.nodes import And, Cmp, Expr, Kind, Name, children, walk
 from medvla_safety.expr.parse import parse
 from medvla_safety.expr.text import format_value, to_text
 from medvla_safety.spec.document import delete_at, exact_at, set_number
@@ -354,7 +358,7 @@ def expression_mutations(text: str) -> Iterator[tuple[str, str, str]]:
 def _expr_sites(
     doc: dict[str, Any],
 ) -> Iterator[tuple[str, Callable[[dict[str, Any], str], None], str]]:
-    """(label, setter, text) for every guard clause and definition."""
+    """(label, setter, text) for every guard clause, definition and shield ``requires``."""
     for fname, f in doc.get("functions", {}).items():
         req = f.get("requires")
         if isinstance(req, str):
@@ -371,6 +375,12 @@ def _expr_sites(
             yield (f"definitions.{dname}", _setter(("definitions", dname)), d)
         else:
             yield (f"definitions.{dname}", _setter(("definitions", dname, "expr")), d["expr"])
+    shield = doc.get("shield")
+    rules = shield.get("rules", []) if isinstance(shield, dict) else []
+    for i, rule in enumerate(rules):
+        if isinstance(rule, dict) and isinstance(rule.get("requires"), str):
+            path = ("shield", "rules", i, "requires")
+            yield (f"shield.rules[{i}].requires", _setter(path), rule["requires"])
 
 
 def _setter(path: tuple[Any, ...]) -> Callable[[dict[str, Any], str], None]:
@@ -450,6 +460,31 @@ def mutants(doc: dict[str, Any]) -> list[Mutant]:
                 f"constant {cname} = {format_value(value)} becomes {format_value(new)}",
                 shift,
             )
+    # the time base scaled up: every figure of the time section bounds the execution window
+    # or a drift from above (a state's age, the clock skew, a duration, a drift rate), so a
+    # larger one is weaker
+    for site, raw in _figures(doc, doc.get("time"), ("time",)):
+        for tag, factor in TIME_FACTORS:
+            _scale(add, doc, "scale-time", site, raw, tag, factor)
+    # the shield's thresholds scaled both ways (heights, deadbands, the event threshold: the
+    # structure does not say which way is weaker), and each of its rules dropped
+    shield = doc.get("shield")
+    if isinstance(shield, dict):
+        thresholds = {k: v for k, v in shield.items() if k != "rules"}
+        for site, raw in _figures(doc, thresholds, ("shield",)):
+            for tag, factor in SHIELD_FACTORS:
+                _scale(add, doc, "scale-shield", site, raw, tag, factor)
+        for i in range(len(shield.get("rules", []))):
+
+            def drop_shield_rule(d: dict[str, Any], i: int = i) -> None:
+                delete_at(d, ("shield", "rules", i))
+
+            add(
+                f"drop-shield-rule:{i}",
+                "drop-shield-rule",
+                _dropped_rule_text(shield.get("rules", []), i),
+                drop_shield_rule,
+            )
     # environment rules dropped
     for i, rule in enumerate(doc.get("environment", [])):
 
@@ -499,6 +534,89 @@ def mutants(doc: dict[str, Any]) -> list[Mutant]:
             how = "clears" if allowed else "may run while it is set and clears"
             add(f"clear-latch:{fname}.{flag}", "clear-latch", f"{fname} {how} {flag}", clear)
     return out
+
+
+TIME_FACTORS: tuple[tuple[str, Fraction], ...] = (("x1.5", Fraction(3, 2)), ("x2", Fraction(2)))
+"""How ``scale-time`` scales each figure of the time section (each is an upper bound)."""
+SHIELD_FACTORS: tuple[tuple[str, Fraction], ...] = (("x0.5", Fraction(1, 2)), ("x2", Fraction(2)))
+"""How ``scale-shield`` scales each threshold of the shield (both ways)."""
+
+
+def _figures(
+    doc: Mapping[str, Any], node: Any, path: tuple[str | int, ...]
+) -> Iterator[tuple[tuple[str | int, ...], Any]]:
+    """(path, raw) for every figure under ``node``: a number, or an expression over constants.
+
+    Mappings are walked in order; lists (command components, rules) and other text (names)
+    hold no figure. Zero is skipped: scaled, it stays the same.
+    """
+    if isinstance(node, Mapping):
+        for key, value in node.items():
+            yield from _figures(doc, value, (*path, key))
+        return
+    if isinstance(node, bool):
+        return
+    if isinstance(node, int | float):
+        if node != 0:
+            yield path, node
+        return
+    if isinstance(node, str):
+        try:
+            tree = parse(node)
+        except SpecError:
+            return
+        names = {n.ident for n in walk(tree) if isinstance(n, Name)}
+        if names and names <= set(doc.get("constants", {})):
+            yield path, node
+
+
+def _dropped_rule_text(rules: list[Any], i: int) -> str:
+    """What dropping shield rule ``i`` leaves: the later rules that may claim its components."""
+
+    def name(rule: Mapping[str, Any]) -> str:
+        return str(rule.get("function") or "refusal")
+
+    mine = set(rules[i].get("components", []))
+    later = [
+        f"{j} ({name(r)})"
+        for j, r in enumerate(rules)
+        if j > i and mine & set(r.get("components", []))
+    ]
+    rest = (
+        f"later rules may claim them: {', '.join(later)}" if later else "no later rule claims them"
+    )
+    return f"shield rule {i} ({name(rules[i])} on {', '.join(sorted(mine))}) dropped; {rest}"
+
+
+def _scale(
+    add: Callable[[str, str, str, Callable[[dict[str, Any]], None]], None],
+    doc: Mapping[str, Any],
+    operator: str,
+    where: tuple[str | int, ...],
+    raw: Any,
+    tag: str,
+    factor: Fraction,
+) -> None:
+    """Add the mutant with the figure at ``where`` (``raw`` in ``doc``) scaled by ``factor``."""
+    label = ".".join(str(p) for p in where[1:])
+    if isinstance(raw, str):
+        text = f"({raw}) * {format_value(factor)}"
+
+        def write(d: dict[str, Any]) -> None:
+            _setter(where)(d, text)
+
+        desc = f"{where[0]}.{label} = {raw} becomes {text}"
+    else:
+        value = exact_at(doc, where)
+        assert value is not None  # a number: _figures read it there
+        new = value * factor
+        exact: int | Fraction = int(new) if isinstance(value, int) and new.denominator == 1 else new
+
+        def write(d: dict[str, Any]) -> None:
+            set_number(d, where, exact)
+
+        desc = f"{where[0]}.{label} = {format_value(value)} becomes {format_value(exact)}"
+    add(f"{operator}:{label}{tag}", operator, desc, write)
 
 
 def _guard_text(requires: Any) -> str:
@@ -570,7 +688,6 @@ def _parts(spec: Any) -> dict[str, str]:
     design: list[Any] = [t(c.expr) for c in spec.init]
     assumption: list[Any] = [(r.id, t(r.expr)) for r in spec.environment]
     assumption += [(a.id, t(a.expr)) for a in spec.assumptions]
-    assumption.append(("time", getattr(spec, "timing", None)))
     for n, v in spec.variables.items():
         (design if v.kind == "controlled" else assumption).append((n, v.lo, v.hi))
     for a in spec.actions:
@@ -596,12 +713,27 @@ def _parts(spec: Any) -> dict[str, str]:
         )
         for p in spec.properties
     ]
+    # the time base and the shield are not in the transition system: what reads them (the
+    # during_execution proofs, the shield's derived properties, the gate) is proved apart
+    beyond = {part: repr(getattr(spec, attr, None)) for part, attr in BEYOND.items()}
+    shield = getattr(spec, "shield", None)
+    if shield is not None:  # a continues rule's condition is its derived property's too
+        rules = tuple(dataclasses.replace(r, requires=None, requires_text="") for r in shield.rules)
+        shield = dataclasses.replace(shield, rules=rules)
     return {
-        "design": repr(design),
+        "core": repr(design),
+        "shield_mapping": repr(shield),
+        "design": repr((design, tuple(beyond.values()))),
         "assumption": repr(assumption),
         "requirement": repr(requirement),
+        **beyond,
         **{f"property:{r[0]}": repr(r) for r in requirement},
     }
+
+
+BEYOND = {"time": "timing", "shield": "shield"}
+"""The compiled spec's parts outside the transition system the equivalence proofs compare
+(part -> attribute of the spec). A mutant of them counts as a design mutant."""
 
 
 def category_of(original: Any, mutant: Any) -> Category:
@@ -763,6 +895,9 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
             "detail": "proved equivalent: the compiled spec is unchanged",
             "seconds": time.perf_counter() - start,
         }
+    if _beyond_transitions(parts_o, parts_m):
+        fate = _judge_beyond(original, mutant, job, options, parts_o, parts_m)
+        return {**out, **fate, "seconds": time.perf_counter() - start}
     # a change to a definition the properties read too changes the requirement as well:
     # the same transition system then does not settle the verdicts, so it is proved
     same_requirement = parts_o["requirement"] == parts_m["requirement"]
@@ -847,6 +982,133 @@ def _judge_one(args: tuple[dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
         "detail": detail,
         "seconds": time.perf_counter() - start,
     }
+
+
+def _beyond_transitions(parts_o: Mapping[str, str], parts_m: Mapping[str, str]) -> bool:
+    """True when a mutant must be judged by :func:`_judge_beyond`, not by equivalence.
+
+    That is when it changes the time base, or the shield beyond its ``continues`` rules'
+    conditions, or only the shield: a changed condition that comes with a change to the
+    transition system (a definition both read) is judged as that change is, since the
+    condition is also the derived ``shield-continues-*`` property's, in the requirement.
+    """
+    if parts_o["time"] != parts_m["time"] or parts_o["shield_mapping"] != parts_m["shield_mapping"]:
+        return True
+    return parts_o["shield"] != parts_m["shield"] and all(
+        parts_o[p] == parts_m[p] for p in ("core", "assumption")
+    )
+
+
+SHIELD_FILTERS = ("deadband", "event_threshold")
+"""The shield's fields that only decide whether a component is a command at all."""
+
+FORWARDED_CHECK = "tests/policy/e2e/test_shield.py::test_the_shield_forwards_only_what_it_judged"
+"""The test of the claim a filter-only shield mutant's equivalence rests on."""
+
+
+def _judge_beyond(
+    original: Any,
+    mutant: Any,
+    job: Mapping[str, Any],
+    options: Any,
+    parts_o: Mapping[str, str],
+    parts_m: Mapping[str, str],
+) -> dict[str, Any]:
+    """Judge a mutant of the time base or the shield, parts the transition system lacks.
+
+    The equivalence proofs compare transition systems, so they cannot clear such a mutant:
+    it is proved in full (the ``during_execution`` properties read the time base, the
+    shield's derived ``shield-continues-*`` invariants its ``continues`` rules) and killed
+    or surviving as any other. Only one that changes nothing but the shield's deadbands or
+    event threshold is *equivalent*, without a proof: the prover reads neither (the compiled
+    spec is otherwise the original's), they decide only whether a component is a command at
+    all, and the shielded controller forwards only the components the shield judged (the
+    rest are zeroed: :data:`FORWARDED_CHECK`), so every command that reaches the plant went
+    through the same rules and the same gate.
+    """
+    from medvla_safety.prove import prove
+
+    beyond = [part for part in BEYOND if parts_o[part] != parts_m[part]]
+    base: dict[str, Any] = {"category": "design", "killed_by": [], "equivalence": None}
+    if _filters_only(original, mutant, parts_o, parts_m, beyond):
+        proof: dict[str, Any] = {
+            "verdict": "equivalent",
+            "over": "forwarded commands",
+            "method": (
+                f"only the shield's {' / '.join(SHIELD_FILTERS)} changed: no property reads "
+                "them (the rest of the compiled spec is the original's), and the shielded "
+                "controller forwards only the components the shield judged, through the same "
+                f"rules and gate ({FORWARDED_CHECK})"
+            ),
+            "queries": [],
+            "check": FORWARDED_CHECK,
+        }
+        return {
+            **base,
+            "status": "equivalent",
+            "equivalence": proof,
+            "change": "shield deadband or event threshold (only judged components are forwarded)",
+            "detail": "equivalent: " + proof["method"],
+        }
+    if "time" in beyond:
+        change = "weaker time base (longer window or faster drift)"
+        note = (
+            "REVIEW: every property still holds with the longer window or faster drift: the "
+            "margin absorbs it (state the margin as a property, or accept the slack)"
+        )
+    elif job["operator"] == "drop-shield-rule":
+        change = "dropped shield rule"
+        note = (
+            "REVIEW: what a command amounts to is outside the proved model: no property reads "
+            "the shield's rules but its continues rules' requires"
+        )
+    elif job["operator"] == "scale-shield":
+        change = "changed shield threshold"
+        note = (
+            "REVIEW: the shield's heights are outside the proved model: no property reads "
+            "them (the shield's tests and runs check what a command amounts to)"
+        )
+    else:
+        change = "changed shield condition"
+        note = (
+            "REVIEW: no property needs this part of the condition a continuing command is "
+            "judged by (shield-continues-* reads the function's action properties)"
+        )
+    report = prove(
+        mutant,
+        options,
+        first_refutation=job.get("killers") == "first",
+        until_refuted=job.get("killers") != "first",
+        float_models=False,  # the verdicts decide a mutant's fate; its traces are not kept
+    )
+    refuted = [r.id for r in report.results if r.verdict.value == "REFUTED"]
+    unknown = [r.id for r in report.results if r.verdict.value == "UNKNOWN"]
+    if refuted:
+        return {**base, "status": "killed", "killed_by": refuted, "change": change, "detail": ""}
+    if unknown:
+        return {
+            **base,
+            "status": "unknown",
+            "change": change,
+            "detail": f"undecided: {', '.join(unknown)}",
+        }
+    return {**base, "status": "survived", "change": change, "detail": note}
+
+
+def _filters_only(
+    original: Any,
+    mutant: Any,
+    parts_o: Mapping[str, str],
+    parts_m: Mapping[str, str],
+    beyond: list[str],
+) -> bool:
+    """True when the mutant changes nothing but the shield's :data:`SHIELD_FILTERS`."""
+    if beyond != ["shield"] or original.shield is None or mutant.shield is None:
+        return False
+    if any(parts_o[p] != parts_m[p] for p in ("core", "assumption", "requirement")):
+        return False
+    kept = {f: getattr(original.shield, f) for f in SHIELD_FILTERS}
+    return bool(dataclasses.replace(mutant.shield, **kept) == original.shield)
 
 
 def _witness_off_floats(spec: Any, proof: Mapping[str, Any] | None) -> bool:

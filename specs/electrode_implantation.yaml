@@ -358,6 +358,30 @@ properties:
       and abs(true_err_y_um) <= (hole_width_y_um - tip_diameter_um) / 2
       and camera_ok and exposure >= exposure_lo and exposure <= exposure_hi
       and focus >= focus_min and range_initialized
+  # issue 21: the drift allowance the guard's 0.5 um margin was approved for, as a requirement:
+  # 0.1 um/s over the proved window (state age 3 s + clock skew 0.1 s + INSERT 1.25 s), so a
+  # longer window or faster drift than that (scale-time mutants) is caught even where the
+  # margin would still absorb it
+  - id: insertion-drift-budget
+    kind: action
+    function: INSERT
+    during_execution: true      # over the whole window, as insert-only-when-truly-aligned
+    hazards: [H1]
+    requirement: >
+      From the state's measurement to the end of the insertion, the true error stays within
+      the required window plus the perception bound plus the approved drift allowance
+      (0.1 um/s over 3 s of state age, 0.1 s of clock skew and 1.25 s of insertion) on both axes.
+    only_if: >-
+      abs(true_err_x_um) <= required_window_x_um + perception_bound_um + 0.1 * (3 + 0.1 + 1.25)
+      and abs(true_err_y_um) <= required_window_y_um + perception_bound_um + 0.1 * (3 + 0.1 + 1.25)
+  - id: insert-only-unlatched
+    kind: action
+    function: INSERT
+    hazards: [H4]
+    requirement: >
+      INSERT, and each low-level command the shield admits as its continuation, runs only while
+      the E-stop is not latched.
+    only_if: not estop_latched
   - id: align-only-with-vision-and-range
     kind: action
     function: ALIGN_NEEDLE

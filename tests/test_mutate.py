@@ -37,6 +37,9 @@ def test_every_operator_is_generated(spec_doc: dict[str, Any]) -> None:
         "drop-effect",
         "dead-guard",
         "clear-latch",
+        "scale-time",
+        "scale-shield",
+        "drop-shield-rule",
     }
     assert len({m.id for m in ms}) == len(ms)
     # mutants are real changes of valid documents
@@ -315,3 +318,165 @@ def test_worker_processes_judge_as_the_serial_run_does(spec_doc: dict[str, Any])
     local = run_mutation(spec_doc, executor=LocalExecutor(2), only=lambda m: m.id in wanted)
     assert fates(local) == fates(serial)
     assert {r.status for r in serial.results} >= {"killed", "equivalent", "survived"}
+
+
+# ---- issue 21: the time base and the shield are mutated too ---------------------------------
+
+
+def test_a_longer_insertion_is_generated_and_killed(spec_doc: dict[str, Any]) -> None:
+    """``duration_s.INSERT x 1.5`` fits the guard's margin (0.1 um/s x 4.975 s < 0.5 um), so
+    only the stated drift allowance kills it; x 2 breaks the clearance itself."""
+    wanted = {"scale-time:duration_s.INSERTx1.5", "scale-time:duration_s.INSERTx2"}
+    assert wanted <= {m.id for m in mutants(spec_doc)}
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    by_id = {r.id: r for r in report.results}
+    longer = by_id["scale-time:duration_s.INSERTx1.5"]
+    assert (longer.status, longer.category) == ("killed", "design")
+    assert longer.killed_by == ("insertion-drift-budget",)
+    assert "1.875" in longer.description
+    double = by_id["scale-time:duration_s.INSERTx2"]
+    assert double.status == "killed"
+    assert {"insert-only-when-truly-aligned", "insertion-drift-budget"} <= set(double.killed_by)
+    art = report.artefact()
+    assert art.non_equivalent == 2 and art.categories["design"]["killed"] == 2
+
+
+def test_every_time_figure_is_scaled_and_proved_not_assumed_equivalent(
+    spec_doc: dict[str, Any],
+) -> None:
+    """Figures come from the section's structure (an expression over constants too), and the
+    transition-system equivalence, which no time figure enters, never clears one."""
+    spec_doc["time"]["duration_s"]["ALIGN_NEEDLE"] = "tip_diameter_um / 20"
+    ids = {m.id: m for m in mutants(spec_doc) if m.operator == "scale-time"}
+    figures = {
+        "max_state_age_s",
+        "max_clock_skew_s",
+        "drift_per_s.true_err_x_um",
+        "drift_per_s.true_err_y_um",
+        "duration_s.INSERT",
+        "duration_s.ALIGN_NEEDLE",
+    }
+    assert set(ids) == {f"scale-time:{f}{t}" for f in figures for t in ("x1.5", "x2")}
+    assert ids["scale-time:duration_s.ALIGN_NEEDLEx2"].doc["time"]["duration_s"][
+        "ALIGN_NEEDLE"
+    ] == ("(tip_diameter_um / 20) * 2")
+    wanted = {
+        "scale-time:max_clock_skew_sx1.5",  # 0.44 um of drift: inside the margin
+        "scale-time:drift_per_s.true_err_y_umx1.5",
+        "scale-time:duration_s.ALIGN_NEEDLEx1.5",  # nothing proves ALIGN_NEEDLE's window
+    }
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    by_id = {r.id: r for r in report.results}
+    assert by_id["scale-time:max_clock_skew_sx1.5"].killed_by == ("insertion-drift-budget",)
+    assert (
+        "insert-only-when-truly-aligned"
+        in by_id["scale-time:drift_per_s.true_err_y_umx1.5"].killed_by
+    )
+    survivor = by_id["scale-time:duration_s.ALIGN_NEEDLEx1.5"]
+    assert (survivor.status, survivor.category) == ("survived", "design")
+    assert "REVIEW" in survivor.detail and survivor.equivalence is None
+    assert report.score == pytest.approx(2 / 3)  # counted in the score, not reported apart
+
+
+def test_shield_thresholds_are_scaled_and_only_the_filters_are_equivalent(
+    spec_doc: dict[str, Any],
+) -> None:
+    ms = {m.id for m in mutants(spec_doc) if m.operator == "scale-shield"}
+    assert {
+        "scale-shield:heights.alignment_umx0.5",
+        "scale-shield:heights.alignment_umx2",
+        "scale-shield:deadband.dz_umx2",
+        "scale-shield:event_thresholdx0.5",
+    } <= ms
+    assert not any("plane_um" in m for m in ms)  # 0 scaled is no change
+    wanted = {
+        "scale-shield:heights.alignment_umx0.5",
+        "scale-shield:deadband.dz_umx2",
+        "scale-shield:event_thresholdx2",  # 1.0: no threshold in [0, 1)
+    }
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    by_id = {r.id: r for r in report.results}
+    height = by_id["scale-shield:heights.alignment_umx0.5"]
+    assert (height.status, height.category, height.change) == (
+        "survived",
+        "design",
+        "changed shield threshold",
+    )
+    assert "REVIEW" in height.detail
+    band = by_id["scale-shield:deadband.dz_umx2"]
+    assert band.status == "equivalent" and band.equivalence is not None
+    assert band.equivalence["check"].endswith("test_the_shield_forwards_only_what_it_judged")
+    assert by_id["scale-shield:event_thresholdx2"].status == "invalid"
+    assert report.score == 0.0 and report.artefact().non_equivalent == 1
+
+
+def test_shield_rules_are_dropped_one_by_one(spec_doc: dict[str, Any]) -> None:
+    rules = spec_doc["shield"]["rules"]
+    drops = [m for m in mutants(spec_doc) if m.operator == "drop-shield-rule"]
+    assert [m.id for m in drops] == [f"drop-shield-rule:{i}" for i in range(len(rules))]
+    assert all(m.doc["shield"]["rules"] == rules[:i] + rules[i + 1 :] for i, m in enumerate(drops))
+    report = run_mutation(
+        spec_doc, executor=SerialExecutor(), only=lambda m: m.id == "drop-shield-rule:3"
+    )
+    (align,) = report.results
+    assert (align.status, align.category, align.change) == (
+        "survived",
+        "design",
+        "dropped shield rule",
+    )
+    assert report.score == 0.0
+
+
+def test_the_strength_leaf_counts_a_surviving_time_mutant(
+    spec_doc: dict[str, Any], tmp_path: Path
+) -> None:
+    """Without the stated drift allowance a longer insertion survives, and the assurance
+    case's strength leaf is no longer supported; with it, the leaf is."""
+    from medvla_safety.assurance import Status, build_case
+
+    wanted = {"scale-time:duration_s.INSERTx1.5", "scale-time:duration_s.INSERTx2"}
+    weak = copy.deepcopy(spec_doc)
+    weak["properties"] = [p for p in weak["properties"] if p["id"] != "insertion-drift-budget"]
+    for doc, killed, status in ((weak, 1, Status.UNSUPPORTED), (spec_doc, 2, Status.SUPPORTED)):
+        report = run_mutation(doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+        assert report.score == killed / 2
+        folder = tmp_path / str(killed)
+        folder.mkdir()
+        (folder / "mutation.json").write_text(json.dumps(report.to_json()))
+        case = build_case(load_spec(doc), folder, tests_dir=folder)
+        (strength,) = [
+            n.evidence for n in case.by_id.values() if n.evidence and n.evidence.kind == "strength"
+        ]
+        assert f"{killed} of 2 non-equivalent design mutants killed" in (
+            strength.summary + strength.reason
+        )
+        supported = case.status("G-strength") is Status.SUPPORTED
+        assert supported == (status is Status.SUPPORTED), case.why("G-strength")
+
+
+def test_a_continuation_condition_is_mutated_and_killed_through_the_derived_invariant(
+    spec_doc: dict[str, Any],
+) -> None:
+    """A ``continues`` rule's ``requires`` is mutated like a guard; the compiler's derived
+    ``shield-continues-INSERT`` kills a dropped conjunct (``not estop_latched`` through
+    ``insert-only-unlatched``)."""
+    sites = {
+        m.id: m.description for m in mutants(spec_doc) if m.id.startswith("drop-conjunct:shield")
+    }
+    assert len(sites) == 3 and any("drop 'not estop_latched'" in d for d in sites.values())
+    wanted = {i for i, d in sites.items() if "not estop_latched" in d}
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    (latched,) = report.results
+    assert (latched.status, latched.change) == ("killed", "changed shield condition")
+    assert latched.killed_by == ("shield-continues-INSERT",)
+
+
+def test_a_definition_the_shield_reads_is_still_judged_on_floats(spec_doc: dict[str, Any]) -> None:
+    """``vision_ready`` is read by the guards and by the shield's continues rule; its
+    ``exposure > exposure_lo`` mutant is the same on every float, shield condition included
+    (the same definition, evaluated on the same float states)."""
+    wanted = "move-boundary:definitions.vision_ready#1"
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id == wanted)
+    (r,) = report.results
+    assert (r.status, r.change) == ("equivalent", "equivalent on every float state")
+    assert r.equivalence is not None and r.equivalence["over"] == "floats"

@@ -40,7 +40,11 @@ def test_rejections_record_what_would_have_been_unsafe(spec: Any) -> None:
     )
     assert r.rejections.get("guard/precondition-false", 0) >= 5
     assert r.unsafe_if_ungated
-    assert r.unsafe_if_ungated[0]["violated"] == ["insert-only-when-truly-aligned"]
+    # the misaligned INSERT breaks the clearance and, with it, the stated drift allowance
+    assert r.unsafe_if_ungated[0]["violated"] == [
+        "insert-only-when-truly-aligned",
+        "insertion-drift-budget",
+    ]
 
 
 def test_fuzz_writes_cases_that_replay(spec: Any, tmp_path: Path) -> None:

@@ -112,10 +112,13 @@ def test_third_party_lists_the_dependencies_with_versions_and_licences() -> None
 
 @pytest.mark.slow
 def test_a_report_from_the_full_mutation_analysis(complete_inputs: Path, tmp_path: Path) -> None:
-    """The whole ``mutate`` command (116 mutants, ~30 s on 2 cores) feeds the report.
+    """The whole ``mutate`` command (158 mutants, ~30 s on 2 cores) feeds the report.
 
     It is also issue 12's check at the public surface: the shipped spec kills every
-    non-equivalent design mutant, and each mutant proved equivalent carries its proof.
+    non-equivalent design mutant of its functions and its time base, and each mutant proved
+    equivalent carries its proof. Issue 21: the shield's heights and rules are mutated too;
+    no property reads them (the proved model is over functions, not commands), so those
+    survive, counted in the score and flagged for review.
     """
     import shutil
 
@@ -126,13 +129,16 @@ def test_a_report_from_the_full_mutation_analysis(complete_inputs: Path, tmp_pat
         ["mutate", str(SPEC_PATH), "--executor", "serial", "--out", str(root / "mutation.json")],
     )
     assert result.exit_code == 0, result.output
-    assert "100% of non-equivalent mutants killed" in " ".join(result.output.split())
+    assert "of non-equivalent mutants killed" in " ".join(result.output.split())
     data = json.loads((root / "mutation.json").read_text())
     design = [r for r in data["results"] if r["category"] == "design"]
-    assert not [r["id"] for r in design if r["status"] in ("survived", "unknown")]
-    assert data["score"] == 1.0 and data["non_equivalent"] == len(
-        [r for r in design if r["status"] == "killed"]
-    )
+    open_ = [r for r in design if r["status"] in ("survived", "unknown")]
+    assert {r["operator"] for r in open_} == {"scale-shield", "drop-shield-rule"}
+    assert all(r["status"] == "survived" and "REVIEW" in r["detail"] for r in open_)
+    assert not any(r["operator"] == "scale-time" and r["status"] != "killed" for r in design)
+    killed = len([r for r in design if r["status"] == "killed"])
+    assert data["non_equivalent"] == killed + len(open_)
+    assert data["score"] == round(killed / (killed + len(open_)), 4)
     equivalent = [r for r in data["results"] if r["status"] == "equivalent"]
     assert equivalent and all(r["equivalence"]["verdict"] == "equivalent" for r in equivalent)
     assert data["requirement_only"] > 0 and data["assumption_only"] > 0

@@ -149,7 +149,8 @@ def test_the_continues_rule_is_judged_within_the_window_and_its_condition_is_pro
     # the compiler derives the invariant that carries insert-only-when-truly-aligned's
     # gate-visible conjuncts; the prover proves it like any property
     (derived,) = [p for p in spec.properties if p.id == "shield-continues-INSERT"]
-    assert derived.kind == "invariant" and set(derived.hazards) == {"H1", "H2", "H3"}
+    # (H4 from insert-only-unlatched: a continuation after the E-stop is latched)
+    assert derived.kind == "invariant" and set(derived.hazards) == {"H1", "H2", "H3", "H4"}
     always = derived.texts["always"]
     assert always.startswith("(vision_ready and range_initialized and not estop_latched)")
     assert "camera_ok" in always and "true_err" not in always  # hidden ones: the window's
