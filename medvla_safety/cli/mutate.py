@@ -55,7 +55,9 @@ def mutate(
     A mutant is killed when a property is refuted for it; survivors are changes the
     properties would not catch, listed for review. Mutants Z3 proves equivalent to the
     original are excluded, with their proof; the score is over the non-equivalent design
-    mutants, and mutants of the requirement or of the world assumptions are counted apart.
+    mutants (the time base and the shield among them: they are proved, never assumed
+    equivalent), and mutants of the requirement or of the world assumptions are counted
+    apart.
     """
     check_format(fmt)
 
