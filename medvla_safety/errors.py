@@ -20,6 +20,7 @@ from dataclasses import dataclass
 __all__ = [
     "AuditError",
     "CertificateError",
+    "ConformError",
     "GateConfigError",
     "MedVLAError",
     "MissingDependencyError",
@@ -104,6 +105,14 @@ class CertificateError(MedVLAError):
 
 class AuditError(MedVLAError):
     """The audit log cannot be written or continued safely."""
+
+
+class ConformError(MedVLAError):
+    """An audit log cannot be checked against a spec: unreadable, broken, or another spec's.
+
+    (A log that can be read but is not a path of the proved system is an outcome, a
+    :class:`~medvla_safety.conform.ConformResult` with a divergence, not this error.)
+    """
 
 
 class GateConfigError(MedVLAError):

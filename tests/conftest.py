@@ -89,3 +89,119 @@ def tiny_spec(
             name: {"category": "action_execution", **body} for name, body in functions.items()
         },
     }
+
+
+# ---- every audit log a test writes must be a path of the proved system (issue 21) ---------
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers",
+        "conform_skip(reason): the audit logs this test writes under tmp_path are not checked "
+        "by medvla_safety.conform after it (a log the test doctors, or a known divergence: "
+        "name it)",
+    )
+
+
+def _audit_logs(folder: Path) -> list[tuple[Path, str, str]]:
+    """The audit logs under ``folder``: (path, spec id, spec sha256) from their first record."""
+    from medvla_safety.audit.log import parse_record
+
+    found = []
+    for path in sorted(folder.rglob("*.jsonl"))[:50]:
+        try:
+            with path.open("rb") as fh:
+                first = fh.readline(1 << 20).rstrip(b"\n")
+        except OSError:
+            continue
+        rec = parse_record(first)
+        named = rec.get("spec") if isinstance(rec, dict) else None
+        if isinstance(named, dict) and isinstance(named.get("sha256"), str):
+            found.append((path, str(named.get("id")), named["sha256"]))
+    return found
+
+
+def _trace(request: pytest.FixtureRequest, name: str, text: str) -> None:
+    """With ``MEDVLA_CONFORM_TRACE=FILE``, note each log checked there (for measuring)."""
+    out = os.environ.get("MEDVLA_CONFORM_TRACE")
+    if out:
+        with open(out, "a", encoding="utf-8") as fh:
+            fh.write(f"{request.node.nodeid} {name}: {text}\n")
+
+
+@pytest.fixture(autouse=True)
+def _audit_logs_conform(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> Any:
+    """After each test, run ``conform`` on every audit log it wrote.
+
+    The logs: every ``*.jsonl`` audit log under the test's ``tmp_path`` (when it used one),
+    and every ``MemoryAuditSink`` it made. The spec of a log is one a gate of the test was
+    built with, or the registered spec the log names; a log whose spec cannot be found, and one
+    that does not verify (a test of the audit log's own checks), is left to the test. A
+    divergence fails the test. Opt out with ``@pytest.mark.conform_skip("why")``.
+    """
+    if request.node.get_closest_marker("conform_skip"):
+        yield
+        return
+    tmp: Path | None = None
+    if "tmp_path" in request.fixturenames:
+        tmp = request.getfixturevalue("tmp_path")
+    from medvla_safety.audit import MemoryAuditSink
+    from medvla_safety.gate import Gate
+
+    specs: dict[str, Spec] = {}
+    sinks: list[MemoryAuditSink] = []
+    gate_init, sink_init = Gate.__init__, MemoryAuditSink.__init__
+
+    def gate_recording(self: Gate, spec: Spec, **kw: Any) -> None:
+        specs[spec.sha256] = spec
+        gate_init(self, spec, **kw)
+
+    def sink_recording(self: MemoryAuditSink) -> None:
+        sink_init(self)
+        sinks.append(self)
+
+    monkeypatch.setattr(Gate, "__init__", gate_recording)
+    monkeypatch.setattr(MemoryAuditSink, "__init__", sink_recording)
+    yield
+    monkeypatch.undo()
+    from medvla_safety.conform import conform, conform_records
+    from medvla_safety.errors import ConformError, MedVLAError
+
+    logs: list[tuple[Any, str, str]] = [] if tmp is None else list(_audit_logs(tmp))
+    for sink in sinks:
+        named = sink.records[0].get("spec") if sink.records else None
+        if isinstance(named, dict) and isinstance(named.get("sha256"), str):
+            logs.append((sink, str(named.get("id")), named["sha256"]))
+    for log, sid, sha in logs:
+        spec = specs.get(sha)
+        if spec is None:
+            try:
+                spec = load_spec(sid)
+            except MedVLAError:
+                continue
+            if spec.sha256 != sha:
+                continue
+        name = log.name if isinstance(log, Path) else f"MemoryAuditSink#{sinks.index(log)}"
+        started = time.perf_counter()
+        try:
+            if isinstance(log, Path):
+                result = conform(log, spec)
+            else:
+                result = conform_records(log.records, spec, source=name)
+        except ConformError as exc:
+            _trace(request, name, f"not checked: {exc}")
+            continue  # a log that does not verify: the test's own business
+        _trace(
+            request,
+            name,
+            f"{'ok' if result.ok else 'DIVERGES'} {result.records} records "
+            f"{time.perf_counter() - started:.3f}s {result.divergence or ''} "
+            f"{' '.join(result.unchecked)}",
+        )
+        if not result.ok:
+            shown = log if isinstance(log, Path) else "LOG"
+            pytest.fail(
+                f"the audit log {name} is not a path of {spec.id}: {result.divergence} "
+                f"(medvla-safety conform {shown} --spec {spec.file or spec.id})",
+                pytrace=False,
+            )

@@ -9,7 +9,7 @@ Example:
     >>> rec = reset_record(seq=3, time=0.0, spec=SpecRef("x-v1", "1.0.0", "0" * 64),
     ...                    operator="ana", reason="checked", cleared=[])
     >>> rec["v"], rec["kind"], rec["spec"]["id"]
-    (1, 'reset', 'x-v1')
+    (2, 'reset', 'x-v1')
 """
 
 from __future__ import annotations
@@ -27,22 +27,30 @@ __all__ = [
     "RECORD_KINDS",
     "RECORD_VERSION",
     "RecordKind",
+    "continuation_record",
     "decision_record",
     "render",
     "reset_record",
 ]
 
-RECORD_VERSION: Final = 1
-"""The version of the record schema; a change to the fields below bumps it."""
+RECORD_VERSION: Final = 2
+"""The version of the record schema; a change to the fields below bumps it.
 
-RecordKind = Literal["decision", "reset", "unrecorded", "checkpoint", "repair"]
-"""``decision`` and ``reset`` come from the gate; ``unrecorded`` (records lost to a failed
-write) and ``checkpoint`` (signed: on close, and periodic) from the log itself; ``repair`` (a
-torn last record cut off, naming its bytes' offset, length and sha256) from
+1: the first schema. 2: a reset record names the operator ``action`` it applied (a v1 reset
+does not say, so ``conform`` can check it only by the controlled values it left), and the
+``continuation`` kind exists (a shield's continuing command, judged inside the execution
+window of the function a decision allowed). Every v1 field is kept as it was."""
+
+RecordKind = Literal["decision", "reset", "continuation", "unrecorded", "checkpoint", "repair"]
+"""``decision`` and ``reset`` come from the gate; ``continuation`` from a shield admitting a
+command that continues an allowed function; ``unrecorded`` (records lost to a failed write)
+and ``checkpoint`` (signed: on close, and periodic) from the log itself; ``repair`` (a torn
+last record cut off, naming its bytes' offset, length and sha256) from
 :func:`~medvla_safety.audit.log.repair_log`."""
 RECORD_KINDS: Final[tuple[RecordKind, ...]] = (
     "decision",
     "reset",
+    "continuation",
     "unrecorded",
     "checkpoint",
     "repair",
@@ -130,6 +138,13 @@ def _key(key: object) -> str:
     return f"$key:{text if isinstance(text, str) else text['$truncated']}"
 
 
+class _Unset:
+    """The type of :data:`UNSET`: a field left out of a record."""
+
+
+UNSET: Final = _Unset()
+
+
 def _header(kind: RecordKind, seq: int, time: float, spec: SpecRef) -> dict[str, Any]:
     return {"v": RECORD_VERSION, "kind": kind, "seq": seq, "time": time, "spec": spec.to_json()}
 
@@ -180,11 +195,14 @@ def reset_record(
     cleared: Sequence[Mapping[str, Any]],
     restart: bool = False,
     controlled: Mapping[str, Any] | None = None,
+    action: str | _Unset | None = UNSET,
 ) -> dict[str, Any]:
     """The record of an operator reset: who cleared the latch, why, and which reasons.
 
     ``restart`` marks a new run (the controlled variables back at their initial values);
-    ``controlled`` holds the gate's controlled variables after the reset, when given.
+    ``controlled`` holds the gate's controlled variables after the reset, when given;
+    ``action`` (schema 2) the label of the operator action the reset applied
+    (``operator:reset``), or None when it applied none; left out, the record does not say.
     """
     out = {
         **_header("reset", seq, time, spec),
@@ -196,4 +214,39 @@ def reset_record(
         out["restart"] = True
     if controlled is not None:
         out["controlled"] = render(dict(controlled))
+    if not isinstance(action, _Unset):
+        out["action"] = action
+    return out
+
+
+def continuation_record(
+    *,
+    seq: int,
+    time: float,
+    spec: SpecRef,
+    function: str,
+    started: int,
+    state: object,
+    ends: float | None = None,
+) -> dict[str, Any]:
+    """The record of a command a shield admitted as continuing an allowed function.
+
+    Args:
+        seq: The record's sequence number (the gate's sequence).
+        time: When the command was admitted (gate clock).
+        spec: The spec enforced.
+        function: The function it continues (e.g. ``INSERT``).
+        started: The sequence number of the decision that allowed that function.
+        state: The state measured just before the command, which the shield judged.
+        ends: When the command ends (gate clock), when known; it must lie within the
+            function's ``time.duration_s`` of the decision that allowed it.
+    """
+    out = {
+        **_header("continuation", seq, time, spec),
+        "function": function,
+        "started": started,
+        "state": render(state),
+    }
+    if ends is not None:
+        out["ends"] = ends
     return out

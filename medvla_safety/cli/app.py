@@ -1,7 +1,7 @@
 """The ``medvla-safety`` Typer app, its exit codes and what every command group shares.
 
-Command groups live in sibling modules (``prove``, ``spec``, ``audit``, ``mutate``, ``fuzz``,
-``simulate``, ``report``, ``demo``) and register on :data:`app` when imported; third-party
+Command groups live in sibling modules (``prove``, ``spec``, ``audit``, ``conform``, ``mutate``,
+``fuzz``, ``simulate``, ``report``, ``demo``) and register on :data:`app` when imported; third-party
 command groups register through the ``medvla_safety.commands`` entry-point group
 (:mod:`medvla_safety.cli.plugins`).
 """

@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "certify",
     "spec",
     "audit",
+    "conform",
     "mutate",
     "fuzz",
     "simulate",

@@ -677,6 +677,7 @@ class Gate:
                 cleared=[r.to_json() for r in self._latched or ()],
                 restart=restart,
                 controlled=runtime.values,
+                action=None if restart else self._reset_label,
             )
             if self.audit is not None:
                 try:
