@@ -164,6 +164,25 @@ def _audit_logs_conform(request: pytest.FixtureRequest, monkeypatch: pytest.Monk
     monkeypatch.setattr(MemoryAuditSink, "__init__", sink_recording)
     yield
     monkeypatch.undo()
+    problem = divergent_logs(
+        tmp, sinks, specs, trace=lambda name, text: _trace(request, name, text)
+    )
+    if problem is not None:
+        pytest.fail(problem, pytrace=False)
+
+
+def divergent_logs(
+    tmp: Path | None,
+    sinks: list[Any],
+    specs: dict[str, Spec],
+    trace: Callable[[str, str], None] = lambda name, text: None,
+) -> str | None:
+    """Why the first audit log under ``tmp`` or in ``sinks`` is not a path of its spec, or None.
+
+    ``specs`` maps spec hashes to the specs the test built gates with; a log naming another
+    spec is checked against the registered spec of its id when the hashes agree, else skipped.
+    A log that does not verify is skipped (left to the test).
+    """
     from medvla_safety.conform import conform, conform_records
     from medvla_safety.errors import ConformError, MedVLAError
 
@@ -189,10 +208,9 @@ def _audit_logs_conform(request: pytest.FixtureRequest, monkeypatch: pytest.Monk
             else:
                 result = conform_records(log.records, spec, source=name)
         except ConformError as exc:
-            _trace(request, name, f"not checked: {exc}")
+            trace(name, f"not checked: {exc}")
             continue  # a log that does not verify: the test's own business
-        _trace(
-            request,
+        trace(
             name,
             f"{'ok' if result.ok else 'DIVERGES'} {result.records} records "
             f"{time.perf_counter() - started:.3f}s {result.divergence or ''} "
@@ -200,8 +218,8 @@ def _audit_logs_conform(request: pytest.FixtureRequest, monkeypatch: pytest.Monk
         )
         if not result.ok:
             shown = log if isinstance(log, Path) else "LOG"
-            pytest.fail(
+            return (
                 f"the audit log {name} is not a path of {spec.id}: {result.divergence} "
-                f"(medvla-safety conform {shown} --spec {spec.file or spec.id})",
-                pytrace=False,
+                f"(medvla-safety conform {shown} --spec {spec.file or spec.id})"
             )
+    return None

@@ -327,11 +327,22 @@ class _Checker:
         if state is None:
             run.mid = None
         else:
-            mid = dict(state)
-            mid.update(new)
-            run.mid = {k: v for k, v in mid.items() if v is not _Unknown}
-            # a controlled variable left to a nondeterministic effect is unknown in mid
-            run.mid = {k: v for k, v in run.mid.items() if not isinstance(v, _Allowed)}
+            mid = {n: state[n] for n in self.observed} | run.ctrl | new
+            # a variable left to a nondeterministic effect (or unknown) is unknown in mid
+            run.mid = {
+                k: v for k, v in mid.items() if v is not _Unknown and not isinstance(v, _Allowed)
+            }
+
+    def stutter(self, run: _Run, state: dict[str, object] | None) -> None:
+        """Nothing executed: ``mid`` is the state as it is (its controlled values the run's)."""
+        run.last = state
+        if state is None:
+            run.mid = None
+            return
+        mid = {n: state[n] for n in self.observed} | run.ctrl
+        run.mid = {
+            k: v for k, v in mid.items() if v is not _Unknown and not isinstance(v, _Allowed)
+        }
 
     @staticmethod
     def _allowed(var: Variable, kind: str, values: list[Any]) -> _Allowed | object:
@@ -585,8 +596,6 @@ class _Walk:
             c.compare(run, raw, adopt=True)
             usable = state
             run.last_ts = Fraction(raw["timestamp"])
-        if usable is not None:
-            usable = {**usable, **{n: run.ctrl[n] for n in c.controlled}}
         run.last = usable
         c.execute(run, c.spec.functions[fn], usable)
         run.last_exec = (fn, t, line)
@@ -599,17 +608,13 @@ class _Walk:
         reasons = dec.get("reasons") or []
         checks = {r.get("check") for r in reasons if isinstance(r, dict)}
         usable = state if state is not None and not checks & _UNUSABLE_CHECKS else None
-        if usable is not None:
+        if usable is not None and checks == {"guard"}:
+            # the gate compared this state's controlled values with its own before the guard
             assert isinstance(raw, dict)
-            if c.compare(run, raw, adopt=True) is not None:
-                usable = None
-            else:
-                usable = {**usable, **{n: run.ctrl[n] for n in c.controlled}}
+            c.compare(run, raw, adopt=True)
         run.in_progress = None
         if run.latched:
-            # nothing executes: the environment moved alone
-            run.last = usable
-            run.mid = None if usable is None else dict(usable)
+            c.stutter(run, usable)  # nothing executes: the environment moved alone
             return
         halt = dec.get("halt") or []
         first = halt[0].get("step") if halt and isinstance(halt[0], dict) else None
