@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -152,10 +153,12 @@ def _audit_logs_conform(request: pytest.FixtureRequest, monkeypatch: pytest.Monk
     sinks: list[MemoryAuditSink] = []
     gate_init, sink_init = Gate.__init__, MemoryAuditSink.__init__
 
+    @functools.wraps(gate_init)
     def gate_recording(self: Gate, spec: Spec, **kw: Any) -> None:
         specs[spec.sha256] = spec
         gate_init(self, spec, **kw)
 
+    @functools.wraps(sink_init)
     def sink_recording(self: MemoryAuditSink) -> None:
         sink_init(self)
         sinks.append(self)

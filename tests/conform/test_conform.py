@@ -248,3 +248,54 @@ def test_the_command_exits_0_1_or_64(spec: Spec, log: Any, tmp_path: Path) -> No
     assert r.exit_code == 64, r.output
     with pytest.raises(ConformError, match="not verify"):
         conform(path, spec)
+
+
+def clear_stop_spec(spec_doc: dict[str, Any]) -> Spec:
+    """The shipped spec with its latch cleared by an operator action named clear_stop."""
+    from medvla_safety.spec import load_spec
+
+    spec_doc["operator"] = {"clear_stop": spec_doc["operator"]["reset"]}
+    for p in spec_doc["properties"]:
+        if p["kind"] == "latch":
+            p["cleared_by"] = ["clear_stop"]
+    return load_spec(spec_doc)
+
+
+def test_the_declared_reset_action_is_the_one_that_clears_the_latch(
+    spec: Spec, spec_doc: dict[str, Any]
+) -> None:
+    from medvla_safety.conform import declared_reset
+
+    assert getattr(declared_reset(spec), "label", None) == "operator:reset"
+    assert getattr(declared_reset(clear_stop_spec(spec_doc)), "label", None) == (
+        "operator:clear_stop"
+    )
+
+
+def test_a_reset_that_ignores_an_action_not_named_reset(
+    spec_doc: dict[str, Any], tmp_path: Path
+) -> None:
+    # item 5: the latch is cleared by clear_stop; a reset that applied nothing left the phase
+    # 'halted' while the E-stop latch is clear, and the gate then allowed a function
+    spec = clear_stop_spec(spec_doc)
+    path = tmp_path / "audit.jsonl"
+    now = [1000.0]
+    gate = Gate.from_spec(spec, allow_unverified=True, audit=path, clock=lambda: now[0])
+    assert gate.check(_state(gate, 999.9), triplet("E_STOP")).allowed
+    now[0] = 1001.0
+    gate.reset(operator="ana", reason="checked")
+    gate.close()
+    records = [json.loads(line) for line in path.read_text().splitlines()]
+    records[1] = {**records[1], "action": None, "controlled": {**records[1]["controlled"]}}
+    records[1]["controlled"]["phase"] = "halted"
+    later = {**records[0], "time": 1002.0, "decision": {**records[0]["decision"]}}
+    later["state"] = {**records[0]["state"], "timestamp": 1001.5, "phase": "halted"}
+    later["state"]["rounds_used"] = 1
+    later["decision"]["function"] = "ALIGN_NEEDLE"
+    rechain([records[0], records[1], later], path)
+    expect(path, spec, 2, "reset", "operator:clear_stop", "None")
+    records[1].pop("action")
+    records[1].pop("controlled")
+    records[1]["v"] = 1
+    rechain([records[0], records[1], later], path)
+    expect(path, spec, 3, "effect", "phase = 'preparing'", "'halted'")
