@@ -16,7 +16,7 @@ import functools
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Final
@@ -192,7 +192,6 @@ class _Run:
     in_progress: tuple[str, Fraction, int] | None = None  # function, decision time, seq
     last_time: Fraction | None = None
     last_ts: Fraction | None = None
-    notes: list[str] = field(default_factory=list)
 
 
 class _Diverged(Exception):
@@ -776,8 +775,8 @@ def conform(log_path: str | os.PathLike[str], spec: Spec | str | os.PathLike[str
         and what the log does not let be checked.
 
     Raises:
-        ConformError: The log cannot be read, does not verify (``audit verify``), or names
-            a spec whose hash is not ``spec``'s.
+        ConformError: The log cannot be read, does not verify (``audit verify``), names
+            a spec whose hash is not ``spec``'s, or holds a record of an unexpected shape.
         SpecError: ``spec`` cannot be loaded.
 
     Example:
@@ -840,6 +839,11 @@ def _conform(records: list[dict[str, Any]], loaded: Spec, source: str) -> Confor
         read = i
         try:
             walk.record(i, rec)
+        except (KeyError, TypeError, ValueError, ZeroDivisionError, AttributeError) as exc:
+            raise ConformError(
+                f"line {i} of {source} cannot be checked (a record of an unexpected shape: "
+                f"{type(exc).__name__}: {exc})"
+            ) from None
         except _Diverged as d:
             seq = rec.get("seq")
             divergence = Divergence(

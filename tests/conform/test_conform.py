@@ -123,6 +123,12 @@ def test_an_honest_gate_run_conforms(spec: Spec, log: tuple[Path, list[dict[str,
     assert (result.records, result.decisions, result.allowed) == (len(records), 7, 6)
     assert (result.resets, result.continuations) == (2, 1)
     assert result.unchecked == ()
+    # schema 2: the gate's reset names the operator action it applied; a restart applies none
+    assert (records[4]["v"], records[4]["action"], records[-1]["action"]) == (
+        2,
+        "operator:reset",
+        None,
+    )
 
 
 def expect(path: Path, spec: Spec, line: int, rule: str, *words: str) -> None:
