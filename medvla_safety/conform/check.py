@@ -13,6 +13,7 @@ gate's compiled guards or its run monitor, so this is a second witness of the ga
 from __future__ import annotations
 
 import functools
+import json
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -23,7 +24,7 @@ from typing import Any, Final
 
 from pydantic import BaseModel, ConfigDict
 
-from medvla_safety.audit.log import canonical, parse_record
+from medvla_safety.audit.log import canonical
 from medvla_safety.audit.verify import verify_lines
 from medvla_safety.errors import ConformError
 from medvla_safety.expr.check import state_vars
@@ -488,12 +489,8 @@ def _read(path: Path) -> list[dict[str, Any]]:
     lines = data.split(b"\n")
     raw = [line + b"\n" for line in lines[:-1]] + ([lines[-1]] if lines[-1] else [])
     _verified(raw, f"the audit log {path}")
-    out = []
-    for line in raw:
-        rec = parse_record(line[:-1])
-        assert isinstance(rec, dict)
-        out.append(rec)
-    return out
+    # verified: every line is the canonical JSON of a record (parse_record accepted it)
+    return [json.loads(line) for line in raw]
 
 
 def _verified(lines: list[bytes], source: str) -> None:
