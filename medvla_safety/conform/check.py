@@ -102,13 +102,15 @@ class ConformResult(BaseModel):
 def declared_reset(spec: Spec) -> Function | None:
     """The operator action a reset applies, as the spec declares it.
 
-    The task's declared reset action when the spec has one (``task.reset``); else the one
-    operator action the latch properties say clears their latch (``cleared_by``), ``reset``
-    when it is among several; else an operator action named ``reset``; else None.
+    Where the spec's task declares it (``task.reset``, the operator action
+    :meth:`~medvla_safety.gate.Gate.reset` applies; None: none), that one. For a task without
+    the declaration: the one operator action the latch properties say clears their latch
+    (``cleared_by``), ``reset`` when it is among several; else an operator action named
+    ``reset``; else None.
     """
-    named = getattr(spec.task, "reset", None)
-    if isinstance(named, str) and named in spec.operator:
-        return spec.operator[named]
+    if hasattr(spec.task, "reset"):
+        named = spec.task.reset
+        return spec.operator.get(named) if isinstance(named, str) else None
     cleared: list[str] = []
     for p in spec.properties:
         if p.kind == "latch":
