@@ -260,7 +260,11 @@ def clear_stop_spec(spec_doc: dict[str, Any]) -> Spec:
     """The shipped spec with its latch cleared by an operator action named clear_stop."""
     from medvla_safety.spec import load_spec
 
+    from medvla_safety.spec.model import TaskModel
+
     spec_doc["operator"] = {"clear_stop": spec_doc["operator"]["reset"]}
+    if "reset" in TaskModel.model_fields:  # a spec that declares the action its reset applies
+        spec_doc["task"]["reset"] = "clear_stop"
     for p in spec_doc["properties"]:
         if p["kind"] == "latch":
             p["cleared_by"] = ["clear_stop"]
