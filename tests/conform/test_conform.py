@@ -259,7 +259,6 @@ def test_the_command_exits_0_1_or_64(spec: Spec, log: Any, tmp_path: Path) -> No
 def clear_stop_spec(spec_doc: dict[str, Any]) -> Spec:
     """The shipped spec with its latch cleared by an operator action named clear_stop."""
     from medvla_safety.spec import load_spec
-
     from medvla_safety.spec.model import TaskModel
 
     spec_doc["operator"] = {"clear_stop": spec_doc["operator"]["reset"]}
