@@ -77,11 +77,16 @@ def honest_run(spec: Spec, path: Path) -> list[dict[str, Any]]:
 
 def rechain(records: list[dict[str, Any]], path: Path) -> list[dict[str, Any]]:
     """Number and chain ``records`` again (a forger's re-hash) and write them to ``path``."""
-    prev, out = GENESIS, []
+    prev, out, renumbered = GENESIS, [], {}
     for seq, rec in enumerate(records, start=1):
         body = {k: v for k, v in rec.items() if k not in ("hash", "prev", "mac")}
         if "seq" in body:
+            renumbered[body["seq"]] = seq
             body["seq"] = seq
+        if "started" in body:  # a continuation names the decision it continues
+            body["started"] = renumbered.get(body["started"], body["started"])
+        if body.get("kind") == "unrecorded":
+            body["from"] = seq
         sealed = seal(body, prev)
         prev = sealed["hash"]
         out.append(sealed)
@@ -308,3 +313,18 @@ def test_a_reset_that_ignores_an_action_not_named_reset(
     records[1]["v"] = 1
     rechain([records[0], records[1], later], path)
     expect(path, spec, 3, "effect", "phase = 'preparing'", "'halted'")
+
+
+def test_records_lost_to_a_failed_write_latch_the_run_and_are_said_unchecked(
+    spec: Spec, log: Any
+) -> None:
+    path, records = log
+    lost = {"v": 2, "kind": "unrecorded", "seq": 0, "time": 1003.5, "error": "disk full"}
+    rechain([*records[:4], lost, *records[4:]], path)  # lost after E_STOP, before the reset
+    result = conform(path, spec)
+    assert result.ok, result.divergence
+    assert any("unrecorded" in note for note in result.unchecked)
+    # a failed write rejects and latches: a function allowed after it, with no reset, diverges
+    lost["time"] = 1005.5
+    rechain([*records[:6], lost, *records[6:]], path)
+    expect(path, spec, 8, "latch", "only E_STOP")
