@@ -39,7 +39,9 @@ RECORD_VERSION: Final = 2
 1: the first schema. 2: a reset record names the operator ``action`` it applied (a v1 reset
 does not say, so ``conform`` can check it only by the controlled values it left), and the
 ``continuation`` kind exists (a shield's continuing command, judged inside the execution
-window of the function a decision allowed). Every v1 field is kept as it was."""
+window of the function a decision allowed), and the gate's records carry ``opened``: the
+sequence number of the first record the writing gate made, so a new gate on a log (a new run,
+at the initial values, unlatched) shows in it. Every v1 field is kept as it was."""
 
 RecordKind = Literal["decision", "reset", "continuation", "unrecorded", "checkpoint", "repair"]
 """``decision`` and ``reset`` come from the gate; ``continuation`` from a shield admitting a
@@ -159,6 +161,7 @@ def decision_record(
     proposal: object,
     decision: Mapping[str, Any],
     max_text: int = MAX_TEXT,
+    opened: int | None = None,
 ) -> dict[str, Any]:
     """The record of one gate decision, written before the decision is returned.
 
@@ -175,14 +178,19 @@ def decision_record(
         proposal: The proposal's raw text (or what was passed instead).
         decision: The decision's JSON form (``Decision.to_json()``).
         max_text: The proposal's text is kept whole up to this many characters.
+        opened: (schema 2) The sequence number of the first record of the gate that writes
+            this one (a new gate on a log starts a new run); left out when None.
     """
-    return {
+    out = {
         **_header("decision", seq, time, spec),
         "certificate": certificate,
         "state": render(state),
         "proposal": render(proposal, max(max_text, MAX_TEXT)),
         "decision": dict(decision),
     }
+    if opened is not None:
+        out["opened"] = opened
+    return out
 
 
 def reset_record(
@@ -196,13 +204,15 @@ def reset_record(
     restart: bool = False,
     controlled: Mapping[str, Any] | None = None,
     action: str | _Unset | None = UNSET,
+    opened: int | None = None,
 ) -> dict[str, Any]:
     """The record of an operator reset: who cleared the latch, why, and which reasons.
 
     ``restart`` marks a new run (the controlled variables back at their initial values);
     ``controlled`` holds the gate's controlled variables after the reset, when given;
     ``action`` (schema 2) the label of the operator action the reset applied
-    (``operator:reset``), or None when it applied none; left out, the record does not say.
+    (``operator:reset``), or None when it applied none; left out, the record does not say;
+    ``opened`` as for :func:`decision_record`.
     """
     out = {
         **_header("reset", seq, time, spec),
@@ -216,6 +226,8 @@ def reset_record(
         out["controlled"] = render(dict(controlled))
     if not isinstance(action, _Unset):
         out["action"] = action
+    if opened is not None:
+        out["opened"] = opened
     return out
 
 

@@ -195,6 +195,7 @@ class _Run:
     in_progress: tuple[str, Fraction, int] | None = None  # function, decision time, seq
     last_time: Fraction | None = None
     last_ts: Fraction | None = None
+    opened: object = None  # the writing gate's first sequence number (schema 2)
 
 
 class _Diverged(Exception):
@@ -531,26 +532,49 @@ class _Walk:
             )
         run.last_time = t
 
+    def new_run(self) -> None:
+        """A new run: the initial values, no latch, nothing executed before it."""
+        c, run = self.c, self.run
+        run.ctrl = dict(c.initial)
+        for n in c.controlled:
+            run.ctrl.setdefault(n, _Unknown)
+        run.mid = run.last = None
+        run.latched = False
+        run.last_exec = run.in_progress = None
+        run.last_ts = None
+
     def record(self, line: int, rec: dict[str, Any]) -> None:
         kind = rec.get("kind")
+        opened = rec.get("opened")
+        if kind in ("decision", "reset") and opened is not None and opened != self.run.opened:
+            if self.run.opened is not None:
+                self.new_run()  # another gate opened the log: a new run, on its own clock
+                self.run.last_time = None
+            self.run.opened = opened
         if kind == "decision":
             self.decision(line, rec)
         elif kind == "reset":
             self.reset(rec)
         elif kind == "continuation":
             self.continuation(rec)
-        elif kind in ("unrecorded", "repair"):
-            # records were lost (a failed write latches the gate and runs the halt protocol)
-            # or cut: the controlled values are known again from the next accepted state
+        elif kind == "unrecorded":
+            # records were lost (a failed write rejects, latches the gate and runs the halt
+            # protocol): the controlled values are known again from the next accepted state
             self.note(
-                f"line {line}: {kind} record: the lost records' steps cannot be checked; the "
-                "controlled values are taken from the next state"
+                f"line {line}: unrecorded record: the lost records' steps cannot be checked; "
+                "the controlled values are taken from the next state"
             )
             run = self.run
             run.ctrl = dict.fromkeys(self.c.controlled, _Unknown)
             run.mid = run.last = None
-            run.latched = kind == "unrecorded" or run.latched
+            run.latched = True
             run.in_progress = None
+        elif kind == "repair":
+            # a torn record was cut: its writer crashed, so a new gate (a new run) writes next
+            self.note(f"line {line}: repair record: the torn record cut there is not checked")
+            self.new_run()
+            self.run.last_time = None
+            self.run.opened = None
         elif kind != "checkpoint":
             self.note(f"line {line}: a record of kind {kind!r} is not checked")
 
@@ -636,11 +660,7 @@ class _Walk:
             self.monotone(t, "reset")
         run.in_progress = None
         if rec.get("restart") is True:
-            run.ctrl = dict(c.initial)
-            for n in c.controlled:
-                run.ctrl.setdefault(n, _Unknown)
-            run.last_exec = None
-            run.last_ts = None
+            self.new_run()
             self.after_operator(rec, "restart")
             return
         declared = c.reset_action

@@ -188,6 +188,7 @@ class Gate:
         self._last_clock = -math.inf
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
+        self._opened = self._seq + 1  # this gate's first record: a new run in the log
         self._latched: tuple[Reason, ...] | None = None
 
     # ---- construction -------------------------------------------------------------------
@@ -609,6 +610,7 @@ class Gate:
                 proposal=raw,
                 decision=decision.to_json(),
                 max_text=4 * self._rt.max_chars,
+                opened=self._opened,
             )
             self.audit.append(record)
             return decision
@@ -678,6 +680,7 @@ class Gate:
                 restart=restart,
                 controlled=runtime.values,
                 action=None if restart else self._reset_label,
+                opened=self._opened,
             )
             if self.audit is not None:
                 try:

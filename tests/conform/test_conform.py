@@ -328,3 +328,22 @@ def test_records_lost_to_a_failed_write_latch_the_run_and_are_said_unchecked(
     lost["time"] = 1005.5
     rechain([*records[:6], lost, *records[6:]], path)
     expect(path, spec, 8, "latch", "only E_STOP")
+
+
+def test_a_new_gate_on_a_log_starts_a_new_run(spec: Spec, tmp_path: Path) -> None:
+    path = tmp_path / "audit.jsonl"
+    now = [1000.0]
+    first = Gate.from_spec(spec, allow_unverified=True, audit=path, clock=lambda: now[0])
+    assert first.check(_state(first, 999.9), triplet("E_STOP")).allowed  # latched
+    first.close()
+    now[0] = 1001.0
+    second = Gate.from_spec(spec, allow_unverified=True, audit=path, clock=lambda: now[0])
+    assert second.check(_state(second, 1000.9), triplet("REINITIALIZE_RANGE")).allowed
+    second.close()
+    records = [json.loads(line) for line in path.read_text().splitlines()]
+    assert [r["opened"] for r in records] == [1, 2]
+    assert conform(path, spec).ok
+    for r in records:
+        r.pop("opened")  # a log that does not show the second gate: its run looks latched
+    rechain(records, path)
+    expect(path, spec, 2, "latch", "only E_STOP")
