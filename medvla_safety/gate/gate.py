@@ -217,6 +217,7 @@ class Gate:
         self._last_action: _LastAction | None = None
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
+        self._opened = self._seq + 1  # this gate's first record: a new run in the log
         self._latched: tuple[Reason, ...] | None = None
 
     # ---- construction -------------------------------------------------------------------
@@ -725,6 +726,7 @@ class Gate:
                 proposal=raw,
                 decision=decision.to_json(),
                 max_text=4 * self._rt.max_chars,
+                opened=self._opened,
             )
             self.audit.append(record)
             return decision
@@ -796,6 +798,8 @@ class Gate:
                 cleared=[r.to_json() for r in self._latched or ()],
                 restart=restart,
                 controlled=runtime.values,
+                action=None if restart else self._reset_label,
+                opened=self._opened,
             )
             if self.audit is not None:
                 try:
