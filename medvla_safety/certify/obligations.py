@@ -231,7 +231,9 @@ class _Reader:
                 v = self.spec.variables[e.var]
                 if v.type.kind not in (Kind.INT, Kind.REAL) or v.lo is None or v.hi is None:
                     continue
-                values = [w.term(x, t) for x in e.exprs]
+                # as the variable's sort: `between: [0, 1]` on a real compares Reals (cvc5
+                # refused an ite whose branches mixed 0 and 0.0)
+                values = [w.term_as(x, v.type, t) for x in e.exprs]
                 if e.kind in ("set", "one_of"):
                     obligations += [w.in_domain(v, x) or "true" for x in values]
                 elif e.kind == "between":

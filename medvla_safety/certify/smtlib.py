@@ -192,6 +192,11 @@ class Writer:
         """``expr`` over the state tagged ``now`` (``next(x)`` reads the state ``nxt``)."""
         return self._t(expr, now, nxt)[0]
 
+    def term_as(self, expr: Expr, t: Type, now: str, nxt: str | None = None) -> str:
+        """``expr`` as a term of ``t``'s sort: an integer expression for a real is widened."""
+        text, sort = self._t(expr, now, nxt)
+        return self._real(text, sort) if t.kind is Kind.REAL else text
+
     def _t(self, e: Expr, now: str, nxt: str | None) -> tuple[str, str]:
         if isinstance(e, Lit | Const):
             assert e.type is not None

@@ -230,7 +230,34 @@ def find_invariant(
     if res != z3.unsat:
         return None
     core = tuple(sorted(used))
-    try:
-        return invariant_text(fp.get_cover_delta(-1, inv), spec), core, None
-    except Untranslatable as exc:
-        return None, core, str(exc)
+    why = ""
+    for pick in (lambda: _solution(fp, inv, len(names)), lambda: fp.get_cover_delta(-1, inv)):
+        try:  # the solution first; the level -1 cover where it cannot be written
+            return invariant_text(pick(), spec), core, None
+        except (Untranslatable, z3.Z3Exception) as exc:
+            why = why or str(exc)
+    return None, core, why
+
+
+def _solution(fp: Any, inv: Any, arity: int) -> Any:
+    """Spacer's interpretation of ``Inv`` in the solution of the rules (its answer).
+
+    The answer is ``ForAll(xs, Inv(xs) == body)``; the body is re-indexed so that variable
+    ``i`` is ``Inv``'s ``i``-th argument, as :func:`to_expr` reads it. The level -1 cover is
+    not the solution: with no initial state it is ``true``, which implies nothing, where the
+    answer is ``false`` (tests/prove/regressions/no-initial-state-spacer-invariant.yaml).
+    """
+    answer = fp.get_answer()
+    eq = answer.body() if z3.is_quantifier(answer) and answer.is_forall() else answer
+    if not (z3.is_eq(eq) and z3.is_app(eq.arg(0)) and eq.arg(0).decl().eq(inv)):
+        raise Untranslatable(f"Spacer's answer is not a definition of Inv: {str(answer)[:200]}")
+    app, body = eq.arg(0), eq.arg(1)
+    args = [app.arg(i) for i in range(arity)]
+    if not all(z3.is_var(a) for a in args):
+        raise Untranslatable("Spacer's answer applies Inv to terms, not variables")
+    # variable index in the body -> Inv's argument position
+    order = {z3.get_var_index(a): i for i, a in enumerate(args)}
+    if len(order) != arity:
+        raise Untranslatable("Spacer's answer repeats an argument of Inv")
+    targets = [z3.Var(order[j], args[j_pos].sort()) for j, j_pos in sorted(order.items())]
+    return z3.substitute_vars(body, *targets)

@@ -182,47 +182,13 @@ def compare(spec: Spec, *, certify_proofs: bool = True, timeout_ms: int = 5000) 
 
 
 def known_bug(spec: Spec, d: Disagreement) -> str | None:
-    """The open issue item that explains ``d``, or None for a new disagreement.
+    """The open issue that explains ``d``, or None for a new disagreement.
 
-    - issue 21 item 1: k-induction's simple-path constraint hides a violation whose step
-      leaves the state unchanged (a stutter) or returns to an earlier state: a false PROVED
-      of a step or terminates property whose oracle path ends in a step to a state already
-      on it.
-    - issue 21 item 8: ``wf:steps-complete`` PROVED although a step is blocked (Z3's qe2
-      answer trusted).
-    - found by this campaign: ``certify`` writes ``(ite (>= 0 0.0) 0 0.0)`` (an Int and a
-      Real branch) for a ``between`` effect with integer bounds on a real variable, and cvc5
-      rejects the script (``tests/prove/regressions/between-integer-bounds-on-a-real.yaml``).
-    - found by this campaign: when no state is initial, a PROVED verdict found by Spacer
-      records ``true`` as its invariant (``fp.get_cover_delta(-1, Inv)``), which does not
-      imply the property: cvc5 answers sat on its ``property`` obligation
-      (``tests/prove/regressions/no-initial-state-spacer-invariant.yaml``).
+    None today: every cause the campaign found is fixed, each pinned by a regression spec
+    under ``tests/prove/regressions/`` (issue 21 items 1 and 8, the ill-typed ``ite`` of a
+    real's ``between`` effect with integer bounds, and Spacer's level -1 cover recorded as
+    the invariant when no state is initial). A cause found later and not yet fixed is named
+    here, so the CI slice tolerates it only while it is open.
     """
-    if d.property_id == "wf:steps-complete" and d.kind in ("false-proved", "certify-rejects"):
-        return "issue 21 item 8 (wf:steps-complete PROVED on a blocked step)"
-    ill_typed = any("Branches of the ITE" in c for c in d.certify)
-    if d.property_id == "wf:effects-in-domain" and d.kind == "certify-rejects" and ill_typed:
-        return (
-            "differential campaign (issue 21 part 2): certify writes an ill-typed ite "
-            "for a between effect on a real with integer bounds"
-        )
-    if d.property_id.startswith("wf:") and d.kind != "certify-rejects":
-        return None
-    invariant_only = bool(d.certify) and all(
-        c.split(": ")[0].endswith("/property") for c in d.certify
-    )
-    no_init = check_spec(spec).result("wf:init-satisfiable").outcome is Outcome.VIOLATED
-    if d.kind == "certify-rejects" and invariant_only and no_init:
-        return (
-            "differential campaign (issue 21 part 2): with no initial state, the prover "
-            "records Spacer's level -1 cover (true) as the invariant"
-        )
-    if d.property_id.startswith("wf:"):
-        return None
-    path = d.path
-    # the violating step returns to a state already on the path (a stutter, at its simplest):
-    # the induction step's "all states distinct" excluded exactly such steps
-    revisit = len(path) >= 2 and any(step.state == path[-1].state for step in path[:-1])
-    if d.kind in ("false-proved", "certify-rejects") and revisit:
-        return "issue 21 item 1 (k-induction misses a stuttering violation)"
+    del spec, d
     return None

@@ -125,7 +125,12 @@ def test_a_typable_but_wrong_invariant_is_caught_by_cvc5(
     _, spec, honest = widened
     result = certify(forge(honest, "true"), spec)
     assert not result.ok
-    assert [a.obligation.id for a in result.failed] == [f"{PID}/main/property"]
+    # the invariant does not imply the property, and the reset check, which takes the forged
+    # verdict as a lemma, fails with it (the widened window is not safe after a reset either)
+    assert [a.obligation.id for a in result.failed] == [
+        f"{PID}/main/property",
+        "wf:reset-keeps-invariants/main/after reset",
+    ]
 
 
 def test_a_certificate_of_the_old_format_is_refused_with_what_to_do(

@@ -38,15 +38,6 @@ class HomeDimThenAlignAndDim:
         pass
 
 
-@pytest.mark.xfail(
-    strict=False,  # a gate that refuses a state measured before the last action passes it
-    raises=AssertionError,
-    reason="issue 21 item 4: the second function of a command is judged on the state measured "
-    "before the command, i.e. before the first function (allowed just before) finished; "
-    "conform: 'time: expected a state measured after ALIGN_NEEDLE ... finished'; remove this "
-    "marker once the gate refuses such a state (the timegate change) or the runner measures "
-    "again between the functions",
-)
 def test_a_shielded_run_of_two_function_commands_conforms(tmp_path: Path) -> None:
     from medvla_safety.gate import quiet_gate_log
     from medvla_safety.trials import default_gate

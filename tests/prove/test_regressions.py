@@ -18,20 +18,8 @@ from medvla_safety.testing.differential import compare
 
 HERE = Path(__file__).parent / "regressions"
 
-OPEN = {
-    "stuttering-step.yaml": "issue 21 item 1: k-induction misses stuttering violations",
-    "stutter-after-a-reset.yaml": "issue 21 item 1: k-induction misses stuttering violations",
-    "blocked-budget.yaml": "issue 21 item 8: qe2 makes wf:steps-complete PROVED on a blocked step",
-    "between-integer-bounds-on-a-real.yaml": (
-        "found by the campaign: certify writes an ill-typed ite for a real variable's "
-        "between bounds written as integers (cvc5 rejects the script)"
-    ),
-    "no-initial-state-spacer-invariant.yaml": (
-        "found by the campaign: with no initial state the prover records Spacer's level -1 "
-        "cover (true) as the inductive invariant, and cvc5 answers sat on its property "
-        "obligation"
-    ),
-}
+OPEN: dict[str, str] = {}
+"""Regression specs whose fix is not merged yet (file name -> the cause): none today."""
 
 
 def _cases() -> list[object]:
