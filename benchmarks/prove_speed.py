@@ -4,7 +4,9 @@ Run: python benchmarks/prove_speed.py
 
 Targets: the shipped spec <= 1 s (INSERT proved over its execution window); 100 functions (and
 as many variables) <= 30 s. Baseline, same run: the shipped spec with INSERT judged at the
-decision instant only. Each shipped figure is the median of 5 runs after a warm-up run.
+decision instant only (the shield's ``continues`` rules dropped too: a continuation of INSERT is
+proved by the window, so without it the spec does not load). Each shipped figure is the median
+of ``--repeat`` (5) runs after a warm-up run. Tiny settings (CI): ``--sizes 3 --repeat 1``.
 """
 
 from __future__ import annotations
@@ -21,28 +23,37 @@ from medvla_safety.testing.synthetic import synthetic_spec
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", type=int, nargs="*", default=[10, 30, 100])
+    ap.add_argument("--repeat", type=int, default=5, help="timed proofs of the shipped spec")
     args = ap.parse_args()
     t0 = time.perf_counter()
     spec = load_spec("electrode-implantation-v1")
     load = time.perf_counter() - t0
-    # baseline: INSERT judged at the decision instant only (no time window)
+    # baseline: INSERT judged at the decision instant only (no time window). The shield's
+    # `continues` rules go too: a continuation of an action is proved by its window, and a
+    # spec whose shield continues an action judged at the instant only is refused (SpecError).
     doc = spec.model.model_dump(mode="json")
     for p in doc["properties"]:
         p.pop("during_execution", None)
+    if doc.get("shield"):
+        doc["shield"]["rules"] = [r for r in doc["shield"]["rules"] if not r.get("continues")]
     instant = load_spec(doc)
     prove(spec)  # warm-up: Z3's import and first context
     times: dict[str, list[float]] = {"time": [], "instant": []}
     verdicts = set()
-    for _ in range(5):
+    checks: dict[str, int] = {}
+    for _ in range(args.repeat):
         for name, s in (("time", spec), ("instant", instant)):
             t0 = time.perf_counter()
-            verdicts.add((name, prove(s).verdict.value))
+            result = prove(s)
             times[name].append(time.perf_counter() - t0)
+            verdicts.add((name, result.verdict.value))
+            checks[name] = len(result.results)
     t, tb = statistics.median(times["time"]), statistics.median(times["instant"])
     print(
-        f"electrode-implantation-v1: {sorted(verdicts)}, prove {t:.2f} s median of 5 "
-        f"(max {max(times['time']):.2f} s; load {load * 1000:.0f} ms; target <= 1 s); "
-        f"baseline without during_execution {tb:.2f} s (the time window costs x{t / tb:.2f})"
+        f"electrode-implantation-v1: {sorted(verdicts)}, {checks['time']} checks, prove "
+        f"{t:.2f} s median of {args.repeat} (max {max(times['time']):.2f} s; load "
+        f"{load * 1000:.0f} ms; target <= 1 s); baseline without during_execution "
+        f"({checks['instant']} checks) {tb:.2f} s (the time window costs x{t / tb:.2f})"
     )
     for n in args.sizes:
         doc = synthetic_spec(n)
