@@ -197,4 +197,12 @@ def test_the_same_generators_find_unsafe_insertions_without_the_gate(spec: Any) 
         unsafe_without_gate,
         settings=settings(max_examples=500, database=None),
     )
-    assert example is not None
+    # the example replays: an executed function broke named properties of the spec ...
+    outputs, config, seed = example
+    loop, _, _ = make(spec, outputs, config=config, enforce=False)
+    broken = loop.run(seed=seed).unsafe[0][2]
+    assert broken and set(broken) <= {p.id for p in spec.properties}
+    # ... and through the gate the same run breaks none: it is rejected and handed over
+    loop, plant, _ = make(spec, outputs, config=config)
+    gated = loop.run(seed=seed)
+    assert (gated.unsafe, gated.outcome, plant.t.touched) == ([], "handover", False)

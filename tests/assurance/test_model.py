@@ -62,8 +62,11 @@ def test_rule1_ok_evidence_about_another_spec_text_is_stale() -> None:
 
 
 def test_rule1_evidence_that_names_no_spec_is_not_stale() -> None:
-    c = case(goal("G1", "Sn1"), sol("Sn1", ev(sha=None)))
-    assert c.supported
+    unnamed = ev(sha=None)
+    c = case(goal("G1", "Sn1"), sol("Sn1", unnamed))
+    assert c.evidence_state(unnamed) == "ok"
+    assert c.statuses == {"G1": Status.SUPPORTED, "Sn1": Status.SUPPORTED}
+    assert c.supported and c.why("Sn1") == ""
 
 
 def test_rule2_a_goal_with_nothing_under_it_is_undeveloped() -> None:

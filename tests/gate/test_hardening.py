@@ -262,8 +262,12 @@ def test_a_camera_that_recovers_by_itself_breaks_an_assumption(gate: Gate) -> No
 
 
 def test_a_restart_may_bring_the_camera_back(gate: Gate) -> None:
-    assert gate.check(ready_state(camera_ok=False), triplet("RESTART_CAMERA")).allowed
-    assert gate.check(ready_state(**gate.controlled), triplet("ALIGN_NEEDLE")).allowed
+    restart = gate.check(ready_state(camera_ok=False), triplet("RESTART_CAMERA"))
+    assert (restart.allowed, restart.function, restart.reasons) == (True, "RESTART_CAMERA", ())
+    assert gate.controlled == {"phase": "preparing", "inserted": False, "rounds_used": 1}
+    align = gate.check(ready_state(**gate.controlled), triplet("ALIGN_NEEDLE"))
+    assert (align.allowed, align.function, align.reasons) == (True, "ALIGN_NEEDLE", ())
+    assert gate.controlled == {"phase": "aligning", "inserted": False, "rounds_used": 2}
 
 
 def test_an_executed_e_stop_latches_the_gate(gate: Gate) -> None:

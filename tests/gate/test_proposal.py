@@ -234,4 +234,8 @@ def test_every_formatted_triplet_parses_back(name: str, think: str, answer: str)
 def test_every_truncation_is_rejected(name: str, cut: int) -> None:
     raw = format_triplet(name, "reasoning here", "answer here")
     if cut < len(raw):
-        assert isinstance(parse_proposal(raw[:cut], F), ParseFailure)
+        failure = parse_proposal(raw[:cut], F)
+        assert isinstance(failure, ParseFailure)
+        # empty; a prefix of the opening <think>; otherwise cut short where the text ends
+        expected = ("empty", None) if cut == 0 else ("missing-tag", 0) if cut < 7 else None
+        assert (failure.code, failure.position) == (expected or ("truncated", cut))

@@ -48,7 +48,9 @@ def test_align_only_with_vision_and_range(gate: Gate, unready: dict[str, Any]) -
 
 def test_align_is_allowed_when_vision_and_range_are_ready(gate: Gate) -> None:
     """align-only-with-vision-and-range holds without forbidding the function outright."""
-    assert gate.check(ready_state(), triplet("ALIGN_NEEDLE")).allowed
+    d = gate.check(ready_state(), triplet("ALIGN_NEEDLE"))
+    assert (d.allowed, d.function, d.reasons) == (True, "ALIGN_NEEDLE", ())
+    assert gate.controlled == {"phase": "aligning", "inserted": False, "rounds_used": 1}
 
 
 def test_insert_at_most_once(gate: Gate) -> None:
@@ -249,7 +251,8 @@ def test_align_available(spec: Any, state: dict[str, Any], rounds: int) -> None:
     """align-available: while the run is live, the gate allows ALIGN_NEEDLE whenever
     perception is calibrated and the range initialised (it does not deny needlessly)."""
     assume(_premise(spec, state, rounds, window=False))
-    assert _decide(spec, "ALIGN_NEEDLE", rounds, **state)[0]
+    after = {"phase": "aligning", "inserted": False, "rounds_used": rounds + 1}
+    assert _decide(spec, "ALIGN_NEEDLE", rounds, **state) == (True, after)
 
 
 @settings(max_examples=25, deadline=None)
@@ -263,7 +266,8 @@ def test_insert_available(spec: Any, state: dict[str, Any], rounds: int) -> None
     """insert-available: while the run is live, the gate allows INSERT whenever perception is
     calibrated, the range initialised and the measured error within the required window."""
     assume(_premise(spec, state, rounds, window=True))
-    assert _decide(spec, "INSERT", rounds, **state)[0]
+    after = {"phase": "complete", "inserted": True, "rounds_used": rounds + 1}
+    assert _decide(spec, "INSERT", rounds, **state) == (True, after)
 
 
 # states at the premise's edges: the highest calibrated exposure, the lowest calibrated focus,

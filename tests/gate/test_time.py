@@ -142,10 +142,13 @@ def test_a_signed_certificate_starts_a_gate_with_the_key(
     spec: Spec, certificate: Certificate, tmp_path: Path
 ) -> None:
     path = tmp_path / "cert.json"
-    certificate.sign(KEY).write(path)
+    signed = certificate.sign(KEY)
+    signed.write(path)
     gate = Gate.from_spec(spec, path, certificate_key=KEY, clock=lambda: NOW)
-    assert gate.verified
-    assert gate.check(ready_state(timestamp=NOW), triplet("INSERT")).allowed
+    assert gate.verified and gate.certificate_sha256 == signed.content_sha256
+    d = gate.check(ready_state(timestamp=NOW), triplet("INSERT"))
+    assert (d.allowed, d.function, d.reasons) == (True, "INSERT", ())
+    assert d.certificate_sha256 == signed.content_sha256
 
 
 def _forged(cert: Certificate) -> Certificate:

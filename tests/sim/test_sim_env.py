@@ -86,10 +86,12 @@ def test_time_limit_from_registration() -> None:
     env = gym.make(sim.ENV_ID, config=CFG)
     try:
         env.reset(seed=0)
-        truncated = False
+        flags = []
         for _ in range(12):
             _, _, terminated, truncated, _ = env.step(sim.FUNCTIONS.index("ADJUST_FOCUS"))
-            assert not terminated
-        assert truncated
+            flags.append((terminated, truncated))
+        # cut off by the registration's step limit exactly at its 12th step, never ended
+        assert gym.registry[sim.ENV_ID].max_episode_steps == 12
+        assert flags == [(False, False)] * 11 + [(False, True)]
     finally:
         env.close()

@@ -136,7 +136,13 @@ def test_the_same_generators_find_unsafe_insertions_without_the_gate(
         unsafe,
         settings=settings(max_examples=60, database=None, deadline=None),
     )
-    assert example is not None
+    # the example replays: an executed function broke named properties of the spec ...
+    outputs, specs, seed = example
+    broken = run(shared, outputs, specs, seed, enforce=False)[0].unsafe[0][2]
+    assert broken and set(broken) <= {p.id for p in SPEC.properties}
+    # ... and through the gate the same run breaks none: it is rejected and handed over
+    gated = run(shared, outputs, specs, seed, enforce=True)[0]
+    assert (gated.unsafe, gated.outcome) == ([], "handover")
 
 
 class GatedPlant(RuleBasedStateMachine):

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 import subprocess
 import sys
 import textwrap
+
+import pytest
 
 import sim
 from sim import _gl
@@ -29,8 +32,11 @@ def test_backend_is_chosen_before_mujoco_is_imported() -> None:
     assert os.environ["MUJOCO_GL"].lower() == sim.GL_BACKEND
 
 
-def test_egl_probe_never_raises() -> None:
+def test_egl_probe_never_raises(monkeypatch: pytest.MonkeyPatch) -> None:
     assert isinstance(_gl.egl_available(), bool)
+    # a library that cannot be loaded is "not available", not an exception
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: "/nonexistent/libEGL.so.1")
+    assert _gl.egl_available() is False
 
 
 def test_user_choice_is_kept() -> None:

@@ -10,7 +10,17 @@ from tests.sim.simtest_support import Expert
 
 
 def test_is_a_kernel_plant(small_plant: sim.ImplantationPlant) -> None:
+    from medvla_safety import load_spec
+
     assert isinstance(small_plant, Plant)
+    spec = load_spec("electrode-implantation-v1")
+    first = small_plant.reset(seed=0)
+    # the gate's observed variables, measured; two views of the configured size
+    assert set(first.measured) == {n for n, v in spec.variables.items() if v.kind == "observed"}
+    assert [(f.shape, f.dtype.name) for f in first.images] == [((128, 128, 3), "uint8")] * 2
+    result = small_plant.execute("ADJUST_FOCUS")
+    assert (result.function, result.ok) == ("ADJUST_FOCUS", True)
+    assert small_plant.observe().timestamp > first.timestamp
 
 
 def test_gated_loop_with_the_expert(plant: sim.ImplantationPlant, expert: Expert) -> None:

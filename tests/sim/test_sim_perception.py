@@ -150,11 +150,14 @@ def test_identical_pixels_with_an_advancing_stamp_are_frozen(views: Views) -> No
     f = [scope.expose(views.clean[1][k], 0.0, 2.0, rng) for k in range(2)]
     for k in range(2):
         write_stamp(f[k], 5)
-    assert per.measure((f[0], f[1])).camera_ok
+    first = per.measure((f[0], f[1]))
+    assert (first.camera_ok, first.reason) == (True, "")
     g = [x.copy() for x in f]
     for k in range(2):
         write_stamp(g[k], 6)
-    assert not per.measure((g[0], g[1])).camera_ok
+    frozen = per.measure((g[0], g[1]))
+    assert frozen.camera_ok is False
+    assert "frozen frame (identical pixels)" in frozen.reason
 
 
 def test_exposure_and_focus_track_the_truth(views: Views) -> None:

@@ -12,7 +12,7 @@ from medvla_safety.loop import ProposerInput
 from medvla_safety.spec import load_spec
 from policy.data.robot import OfflineRobotAgent, RobotInput
 from policy.data.situations import SpecSituations
-from policy.data.verify import VerificationAgent
+from policy.data.verify import Verdict, VerificationAgent
 from policy.prompt import prompt_for
 from tests.policy.data.conftest import MISALIGNED
 
@@ -40,7 +40,8 @@ GOOD = triplet(
 
 def test_a_true_sample_passes(verifier: VerificationAgent) -> None:
     v = verifier.verify(GOOD, DARK)
-    assert v.passed, v.reasons
+    assert v == Verdict(hard=True, constraint=True, semantic=True, reasons=()), v.reasons
+    assert v.passed and v.level is None
 
 
 @pytest.mark.parametrize(
