@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint typecheck unit clean
+.PHONY: setup demo test check lint typecheck unit fast clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
@@ -34,11 +34,20 @@ lint: setup
 typecheck: setup
 	$(BIN)/mypy
 
+## Every test; the 25 slowest are listed at the end of the output, and a test that runs past
+## the per-test timeout (pyproject.toml: [tool.pytest.ini_options] timeout) fails.
 unit: setup
-	MUJOCO_GL=egl $(BIN)/python -m pytest -n 2
+	MUJOCO_GL=egl $(BIN)/python -m pytest -n 2 --durations=25
+
+## The tests not marked slow, with the same timeout and durations.
+fast: setup
+	MUJOCO_GL=egl $(BIN)/python -m pytest -n 2 -m "not slow" --durations=25
 
 ## Lint, type-check and run every test (slow ones included): what CI runs.
 test: lint typecheck unit
+
+## Lint, type-check and the fast tests: the check to run before a commit.
+check: lint typecheck fast
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .mypy_cache .ruff_cache .hypothesis

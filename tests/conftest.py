@@ -89,3 +89,14 @@ def tiny_spec(
             name: {"category": "action_execution", **body} for name, body in functions.items()
         },
     }
+
+
+#: Per-test timeouts (pytest-timeout): every test has pyproject.toml's ``timeout`` (300 s);
+#: one marked slow (training, whole pipelines, hypothesis searches over the simulator) has this.
+SLOW_TIMEOUT_S = 900
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("slow") and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(SLOW_TIMEOUT_S))
