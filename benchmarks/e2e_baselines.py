@@ -79,7 +79,7 @@ def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str
 
 def latency(policy: Any, demos: Any, n: int = 40) -> float:
     times = []
-    for i in range(n):
+    for i in range(min(n, len(demos))):  # a tiny run may record fewer steps than n
         pin = PolicyInput((demos.images[i, 0], demos.images[i, 1]), demos.states[i], i)
         policy.reset()
         t = time.perf_counter()

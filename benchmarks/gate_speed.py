@@ -1,6 +1,6 @@
 """Gate speed: the compiled guard against a hand-written if chain, and the whole gate.check.
 
-Run: python benchmarks/gate_speed.py [--n 200000]
+Run: python benchmarks/gate_speed.py [--n 200000] [--checks N] [--fsync-checks 2000]
 
 Prints medians in microseconds and the ratio compiled/hand-written, all measured in this run.
 Targets: ratio <= 3; gate.check without the audit write, median <= 10 us.
@@ -87,6 +87,10 @@ def z3_guard(spec: Any) -> Callable[[Mapping[str, Any]], bool]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--n", type=int, default=200_000, help="calls per timing")
+    ap.add_argument(
+        "--checks", type=int, default=None, help="timed gate.check calls (default max(20000, n/10))"
+    )
+    ap.add_argument("--fsync-checks", type=int, default=2_000, help="timed checks with fsync")
     args = ap.parse_args()
     logging.disable(logging.CRITICAL)  # the unverified-gate warnings would flood the output
     spec = load_spec("electrode-implantation-v1")
@@ -121,7 +125,7 @@ def main() -> None:
     timed = {**state, "timestamp": now}
     align = TRIPLET.replace("INSERT", "ALIGN_NEEDLE")
     gate = Gate.from_spec(spec, allow_unverified=True, clock=fixed_clock)
-    m = max(20_000, n // 10)
+    m = args.checks if args.checks is not None else max(20_000, n // 10)
 
     def steady(g: Gate, count: int) -> float:
         """Median of INSERT checks, each after an untimed ALIGN_NEEDLE in a fresh run.
@@ -150,7 +154,7 @@ def main() -> None:
         for fsync in (False, True):
             log = JsonlAuditLog(Path(tmp) / f"audit-{fsync}.jsonl", fsync=fsync)
             g = Gate.from_spec(spec, allow_unverified=True, clock=fixed_clock, audit=log)
-            count = m if not fsync else 2_000
+            count = m if not fsync else args.fsync_checks
             t = steady(g, count)
             label = "with audit, fsync     " if fsync else "with audit, flushed   "
             print(f"  {label}  {t:8.2f} us")

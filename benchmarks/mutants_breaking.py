@@ -7,7 +7,8 @@ killers; a property it credits with none either breaks on no mutant or is refute
 deeper search. This settles which: every mutant that loads is proved for the named properties
 alone with the default options (k-induction, Spacer, depth 16) and the REFUTED and UNKNOWN
 ones are printed. Figures: the mutants that break each property, and the seconds it took
-(baseline in the same run: the original spec's proof of the same properties).
+(baseline in the same run: the original spec's proof of the same properties). ``--mutants N``
+proves only the first N mutants (tiny, for CI: ``--mutants 3``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("properties", nargs="+", help="property ids")
     parser.add_argument("--spec", default="electrode-implantation-v1")
+    parser.add_argument("--mutants", type=int, default=None, help="only the first N mutants")
     args = parser.parse_args()
     wanted = set(args.properties)
     spec = load_spec(args.spec)
@@ -41,7 +43,7 @@ def main() -> None:
     breaking: dict[str, list[str]] = {p: [] for p in sorted(wanted)}
     loaded = 0
     t0 = time.perf_counter()
-    for m in mutants(spec_document(spec)):
+    for m in mutants(spec_document(spec))[: args.mutants]:
         try:
             mutant = load_spec(m.doc)
         except SpecError:

@@ -15,6 +15,9 @@ requirement / assumption) must be the same in both trees, and in the default mod
 of killing properties too (the first-killer mode names one killer, whichever is refuted
 first). The machine is shared: wall times grow with its load, so the CPU time the workers
 spent and the load average are printed with each figure. Exits 1 when results differ.
+
+``--spec`` measures another spec and ``--mutants N`` only its first N mutants. Tiny (CI):
+``--spec tests/specs/drug_injection.yaml --mutants 3 --rounds 1 --jobs 1 --before HEAD``.
 """
 
 from __future__ import annotations
@@ -33,21 +36,27 @@ from typing import Any
 from mutation_kernel import ROOT, git_export  # the benchmarks' own folder is on sys.path
 
 
-def measure(mode: str, jobs: int, out: str) -> None:
-    """Time one mutation run of the shipped spec here; write the figures and results."""
+def measure(mode: str, jobs: int, out: str, spec: str, limit: int | None) -> None:
+    """Time one mutation run of ``spec`` here; write the figures and results."""
     import logging
 
     from medvla_safety.executor import LocalExecutor, SerialExecutor
-    from medvla_safety.mutate import run_mutation
+    from medvla_safety.mutate import mutants, run_mutation
     from medvla_safety.spec import load_spec
     from medvla_safety.spec.document import spec_document
 
     logging.disable(logging.CRITICAL)
-    doc = spec_document(load_spec("electrode-implantation-v1"))
+    doc = spec_document(load_spec(spec))
+    keep = None if limit is None else {m.id for m in mutants(doc)[:limit]}
     executor = SerialExecutor() if jobs == 1 else LocalExecutor(jobs)
     load = os.getloadavg()[0]
     cpu0, start = time.process_time(), time.perf_counter()
-    report = run_mutation(doc, executor=executor, killers=mode)  # type: ignore[arg-type]
+    report = run_mutation(
+        doc,
+        executor=executor,
+        killers=mode,  # type: ignore[arg-type]
+        only=None if keep is None else (lambda m: m.id in keep),
+    )
     wall = time.perf_counter() - start
     parent_cpu = time.process_time() - cpu0
     art = report.artefact()
@@ -77,11 +86,14 @@ def measure(mode: str, jobs: int, out: str) -> None:
     )
 
 
-def run_in(tree: Path, mode: str, jobs: int, scratch: Path) -> dict[str, Any]:
+def run_in(
+    tree: Path, mode: str, jobs: int, scratch: Path, spec: str, limit: int | None
+) -> dict[str, Any]:
     """One measurement in a fresh interpreter that imports the package from ``tree``."""
     out = scratch / f"{tree.name}-{mode}-{jobs}.json"
     env = {**os.environ, "PYTHONPATH": str(tree)}
     cmd = [sys.executable, __file__, "--measure", mode, "--jobs", str(jobs), "--out", str(out)]
+    cmd += ["--spec", spec] + ([] if limit is None else ["--mutants", str(limit)])
     subprocess.run(cmd, cwd=tree, env=env, check=True)
     data: dict[str, Any] = json.loads(out.read_text("utf-8"))
     return data
@@ -106,11 +118,13 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3, help="alternate old/new this many times")
     ap.add_argument("--before", default="main", help="git ref of the old code (default main)")
     ap.add_argument("--serial", action="store_true", help="also the default mode serially")
+    ap.add_argument("--spec", default="electrode-implantation-v1", help="spec id or file")
+    ap.add_argument("--mutants", type=int, default=None, help="only the first N mutants")
     ap.add_argument("--measure", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.measure:
-        measure(args.measure, args.jobs, args.out)
+        measure(args.measure, args.jobs, args.out, args.spec, args.mutants)
         return
     modes = [("first", args.jobs), ("all", args.jobs)] + ([("all", 1)] if args.serial else [])
     print(f"machine: {os.cpu_count()} cores; old = {args.before}, new = this tree")
@@ -118,14 +132,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         scratch = Path(tmp)
         old_tree = git_export(args.before, ["medvla_safety", "specs"], scratch / "before")
+        spec = args.spec if not Path(args.spec).exists() else str(Path(args.spec).resolve())
         walls: dict[tuple[str, int, str], list[float]] = {}
         for rnd in range(1, args.rounds + 1):
             for mode, jobs in modes:
                 label = f"{'first killer' if mode == 'first' else 'all killers'}, " + (
                     f"{jobs} workers" if jobs > 1 else "serial"
                 )
-                old = run_in(old_tree, mode, jobs, scratch)
-                new = run_in(ROOT, mode, jobs, scratch)
+                old = run_in(old_tree, mode, jobs, scratch, spec, args.mutants)
+                new = run_in(ROOT, mode, jobs, scratch, spec, args.mutants)
                 for tag, r in (("old", old), ("new", new)):
                     walls.setdefault((mode, jobs, tag), []).append(r["wall"])
                 diff = differences(old, new, killers=mode == "all")

@@ -1,10 +1,12 @@
 """How long the safety report takes: gathering the content, the HTML, and the PDF.
 
-    python benchmarks/report_speed.py [INPUTS_DIR]
+    python benchmarks/report_speed.py [INPUTS_DIR] [--repeat 3] [--no-pdf]
 
 Without INPUTS_DIR it makes one in a temporary folder with the real commands (prove, the
 certificate, fuzz and simulate on the kinematic fake plant, and a small audit log; no mutation
-analysis, which takes ~45 s: pass a folder that has mutation.json to include it).
+analysis, which takes ~45 s: pass a folder that has mutation.json to include it). Each figure
+is the median of ``--repeat`` runs; ``--no-pdf`` leaves out the PDF (about 4x the HTML's
+time). Tiny (CI): ``--repeat 1 --no-pdf``.
 """
 
 from __future__ import annotations
@@ -74,6 +76,8 @@ def main() -> None:
     parser.add_argument(
         "inputs", nargs="?", type=Path, help="a report inputs folder (default: made here)"
     )
+    parser.add_argument("--repeat", type=int, default=3, help="runs per figure (median)")
+    parser.add_argument("--no-pdf", action="store_true", help="time the content and HTML only")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         inputs = args.inputs if args.inputs is not None else Path(tmp) / "inputs"
@@ -82,18 +86,19 @@ def main() -> None:
             start = time.perf_counter()
             make_inputs(inputs)
             print(f"inputs made in {time.perf_counter() - start:.1f} s: {inputs}")
-        t_content, _ = timed(lambda: report_content(inputs))
-        t_html, html = timed(lambda: render_html(report_content(inputs)))
-        pdf = Path(tmp) / "report.pdf"
-        t_pdf, pages = timed(lambda: write_pdf(html, pdf))
-        figures = {
+        t_content, _ = timed(lambda: report_content(inputs), args.repeat)
+        t_html, html = timed(lambda: render_html(report_content(inputs)), args.repeat)
+        figures: dict[str, object] = {
             "content (read, hash, verify, summarise)": f"{t_content:.2f} s",
             "HTML (content + plots + templates)": f"{t_html:.2f} s",
-            "PDF (WeasyPrint, from the HTML)": f"{t_pdf:.2f} s",
-            "pages": pages,
             "HTML size": f"{len(html) / 1024:.0f} KiB",
-            "PDF size": f"{pdf.stat().st_size / 1024:.0f} KiB",
         }
+        if not args.no_pdf:
+            pdf = Path(tmp) / "report.pdf"
+            t_pdf, pages = timed(lambda: write_pdf(html, pdf), args.repeat)
+            figures["PDF (WeasyPrint, from the HTML)"] = f"{t_pdf:.2f} s"
+            figures["pages"] = pages
+            figures["PDF size"] = f"{pdf.stat().st_size / 1024:.0f} KiB"
         print(json.dumps(figures, indent=2))
 
 
