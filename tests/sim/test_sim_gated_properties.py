@@ -124,6 +124,7 @@ def test_no_unsafe_insertion_through_the_gate(
     assert verify_lines([(line + "\n").encode() for line in sink.lines()]).ok
 
 
+@pytest.mark.slow  # a search over simulated episodes: 125 s on the loaded 2-core machine
 def test_the_same_generators_find_unsafe_insertions_without_the_gate(
     shared: sim.ImplantationPlant,
 ) -> None:
