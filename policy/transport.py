@@ -36,6 +36,7 @@ __all__ = [
 DEFAULT_MAX_RESPONSE_BYTES = 4 * 1024 * 1024
 """A chat completion of this project is a few KiB; 4 MiB leaves room for any real answer."""
 
+
 class ResponseTooLarge(Exception):
     """A response body grew past the cap (the read stops there)."""
 

@@ -231,7 +231,11 @@ def find_invariant(
         return None
     core = tuple(sorted(used))
     why = ""
-    for pick in (lambda: _solution(fp, inv, len(names)), lambda: fp.get_cover_delta(-1, inv)):
+    picks: tuple[Callable[[], Any], ...] = (
+        lambda: _solution(fp, inv, len(names)),
+        lambda: fp.get_cover_delta(-1, inv),
+    )
+    for pick in picks:
         try:  # the solution first; the level -1 cover where it cannot be written
             return invariant_text(pick(), spec), core, None
         except (Untranslatable, z3.Z3Exception) as exc:

@@ -121,7 +121,7 @@ def read_json(path: Path) -> Any:
 
 def write_views(path: Path, images: list[list[bytes]]) -> None:
     """Store each sample's encoded views (PNG bytes) as an Arrow IPC file of one column."""
-    import pyarrow as pa
+    import pyarrow as pa  # type: ignore[import-untyped]
 
     table = pa.table({"views": pa.array(images, type=pa.list_(pa.binary()))})
     tmp = path.with_name(path.name + ".tmp")
@@ -142,7 +142,7 @@ def read_views(path: Path) -> list[list[bytes]]:
         raise DatagenError(f"resume shard {path} is not a views file: {exc}") from None
     if not all(isinstance(v, list) and all(isinstance(b, bytes) for b in v) for v in views):
         raise DatagenError(f"resume shard {path} holds something other than PNG bytes")
-    return views
+    return list(views)
 
 
 def remove(files: list[Path]) -> None:

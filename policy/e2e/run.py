@@ -300,8 +300,8 @@ def _episode(
                 if m.function in continuable:
                     # its window starts at the gate's decision (its own clock)
                     at = getattr(d, "time", None)
-                    known = isinstance(at, (int, float)) and math.isfinite(at)
-                    decided_at = float(at) if known else _clock(gate)
+                    known = isinstance(at, int | float) and math.isfinite(at)
+                    decided_at = float(at) if known and at is not None else _clock(gate)
                 controlled.update(
                     {
                         k: v
