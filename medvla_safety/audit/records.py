@@ -27,6 +27,7 @@ __all__ = [
     "RECORD_KINDS",
     "RECORD_VERSION",
     "RecordKind",
+    "completion_record",
     "continuation_record",
     "decision_record",
     "render",
@@ -43,7 +44,9 @@ window of the function a decision allowed), and the gate's records carry ``opene
 sequence number of the first record the writing gate made, so a new gate on a log (a new run,
 at the initial values, unlatched) shows in it. Every v1 field is kept as it was."""
 
-RecordKind = Literal["decision", "reset", "continuation", "unrecorded", "checkpoint", "repair"]
+RecordKind = Literal[
+    "decision", "reset", "continuation", "completion", "unrecorded", "checkpoint", "repair"
+]
 """``decision`` and ``reset`` come from the gate; ``continuation`` from a shield admitting a
 command that continues an allowed function; ``unrecorded`` (records lost to a failed write)
 and ``checkpoint`` (signed: on close, and periodic) from the log itself; ``repair`` (a torn
@@ -53,6 +56,7 @@ RECORD_KINDS: Final[tuple[RecordKind, ...]] = (
     "decision",
     "reset",
     "continuation",
+    "completion",
     "unrecorded",
     "checkpoint",
     "repair",
@@ -261,4 +265,33 @@ def continuation_record(
     }
     if ends is not None:
         out["ends"] = ends
+    return out
+
+
+def completion_record(
+    *, time: float, spec: SpecRef, function: str, at: float, opened: int | None = None
+) -> dict[str, Any]:
+    """The record of a plant's report that the last executed function finished at ``at``.
+
+    It has no sequence number (it is not a decision; like a checkpoint it keeps the count
+    going), and it moves the bound the next judged state must be measured after: ``at``
+    instead of the decision time + the function's ``time.duration_s``.
+
+    Args:
+        time: When the gate took the report (gate clock).
+        spec: The spec enforced.
+        function: The function reported finished (the last one the gate executed).
+        at: When it finished, on the clock of the states' timestamps.
+        opened: The writing gate's first sequence number.
+    """
+    out: dict[str, Any] = {
+        "v": RECORD_VERSION,
+        "kind": "completion",
+        "time": time,
+        "spec": spec.to_json(),
+        "function": function,
+        "at": at,
+    }
+    if opened is not None:
+        out["opened"] = opened
     return out

@@ -192,6 +192,7 @@ class _Run:
     last: dict[str, object] | None = None  # the last usable decision state (for resets)
     latched: bool = False
     last_exec: tuple[str, Fraction, int] | None = None  # function, decision time, line
+    finished: Fraction | None = None  # when the plant reported last_exec done (a completion)
     in_progress: tuple[str, Fraction, int] | None = None  # function, decision time, seq
     last_time: Fraction | None = None
     last_ts: Fraction | None = None
@@ -389,13 +390,18 @@ class _Checker:
             )
         if run.last_exec is not None:
             prev, at, line = run.last_exec
-            done = at + self.duration.get(prev, Fraction(0))
+            declared = self.duration.get(prev, Fraction(0))
+            done = run.finished if run.finished is not None else at + declared
             if ts < done:
+                how = (
+                    "the completion the plant reported"
+                    if run.finished is not None
+                    else f"decision time + time.duration_s.{prev} = {_show(declared)} s"
+                )
                 raise _Diverged(
                     "time",
                     f"a state measured after {prev} (allowed at {float(at)!r}, line {line}) "
-                    f"finished: timestamp >= {float(done)!r} (decision time + "
-                    f"time.duration_s.{prev} = {_show(self.duration.get(prev, Fraction(0)))} s)",
+                    f"finished: timestamp >= {float(done)!r} ({how})",
                     f"{fn} judged on a state measured at {raw['timestamp']!r}",
                 )
         mismatch = self.compare(run, raw, adopt=False)
@@ -540,7 +546,7 @@ class _Walk:
             run.ctrl.setdefault(n, _Unknown)
         run.mid = run.last = None
         run.latched = False
-        run.last_exec = run.in_progress = None
+        run.last_exec = run.in_progress = run.finished = None
         run.last_ts = None
 
     def record(self, line: int, rec: dict[str, Any]) -> None:
@@ -557,6 +563,8 @@ class _Walk:
             self.reset(rec)
         elif kind == "continuation":
             self.continuation(rec)
+        elif kind == "completion":
+            self.completion(line, rec)
         elif kind == "unrecorded":
             # records were lost (a failed write rejects, latches the gate and runs the halt
             # protocol): the controlled values are known again from the next accepted state
@@ -620,7 +628,7 @@ class _Walk:
             run.last_ts = Fraction(raw["timestamp"])
         run.last = usable
         c.execute(run, c.spec.functions[fn], usable)
-        run.last_exec = (fn, t, line)
+        run.last_exec, run.finished = (fn, t, line), None
         run.in_progress = (fn, t, rec["seq"]) if isinstance(rec.get("seq"), int) else None
         if fn == c.halt:
             run.latched = True
@@ -708,6 +716,30 @@ class _Walk:
                     run.ctrl[n] = exact(got)
         run.mid = None  # the environment moved while the operator worked
         run.latched = False
+
+    def completion(self, line: int, rec: dict[str, Any]) -> None:
+        """A plant's report that the last executed function finished (``Gate.completed``)."""
+        run = self.run
+        fn, at = rec.get("function"), _time(rec.get("at"))
+        if at is None or not isinstance(fn, str):
+            raise _Diverged("record", "a completion record with a function and a time", "neither")
+        if fn == self.c.halt and (run.last_exec is None or run.last_exec[0] != fn):
+            return  # the halt the halt protocol ran: the measured-after rule counts allowed ones
+        if run.last_exec is None or run.last_exec[0] != fn:
+            last = "nothing" if run.last_exec is None else run.last_exec[0]
+            raise _Diverged(
+                "completion",
+                f"a completion of the function executed last ({last})",
+                f"a completion of {fn} at {rec.get('at')!r}",
+            )
+        if at < run.last_exec[1] - self.c.skew:
+            raise _Diverged(
+                "completion",
+                f"a completion at or after {fn}'s decision at {float(run.last_exec[1])!r} "
+                f"(less the clock skew {_show(self.c.skew)} s)",
+                f"a completion at {rec.get('at')!r}",
+            )
+        run.finished = at
 
     def continuation(self, rec: dict[str, Any]) -> None:
         c, run = self.c, self.run

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from medvla_safety.audit.log import AuditSink, JsonlAuditLog
-from medvla_safety.audit.records import decision_record, reset_record
+from medvla_safety.audit.records import completion_record, decision_record, reset_record
 from medvla_safety.errors import AuditError, GateConfigError
 from medvla_safety.expr.nodes import Expr, Lit
 from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason
@@ -567,8 +567,10 @@ class Gate:
 
         ``at`` is on the clock of the states' timestamps; the next state is judged only when
         measured at or after it (instead of the decision time + the function's declared
-        ``time.duration_s`` + the clock skew, the rule without a report). Not audited: the
-        decisions that follow record the states' timestamps.
+        ``time.duration_s`` + the clock skew, the rule without a report). Audited: a
+        ``completion`` record is written before the report counts, so ``conform`` checks the
+        run against it; a report that cannot be recorded raises and the gate's own rule
+        stands.
 
         Args:
             function: The function the gate last executed (an allowed one, or the halt
@@ -579,6 +581,7 @@ class Gate:
         Raises:
             GateConfigError: Nothing was executed, ``function`` is not the last executed
                 function, or ``at`` is not a finite number or lies before the decision.
+            AuditError: The completion record could not be written (the report is dropped).
 
         Example:
             >>> gate = Gate.from_spec("electrode-implantation-v1", allow_unverified=True)
@@ -609,6 +612,22 @@ class Gate:
                     f"completed({function!r}, at={at!r}): that is before its decision at "
                     f"{last.decided!r} (less the clock skew {float(self._skew)!r} s)"
                 )
+            if self.audit is not None:
+                # recorded before it counts: conform then checks the run against the report
+                record = completion_record(
+                    time=self.clock(),
+                    spec=self.spec.ref,
+                    function=function,
+                    at=at,
+                    opened=self._opened,
+                )
+                try:
+                    self.audit.append(record)
+                except Exception as exc:
+                    raise AuditError(
+                        f"completion of {function} not recorded ({_text(exc)}); the gate keeps "
+                        "its own rule (decision + duration + clock skew)"
+                    ) from None
             self._last_action = _LastAction(
                 last.function, last.decided, Fraction(at), f"its completion reported at {at!r}"
             )

@@ -78,8 +78,11 @@ def honest_run(spec: Spec, path: Path) -> list[dict[str, Any]]:
 def rechain(records: list[dict[str, Any]], path: Path) -> list[dict[str, Any]]:
     """Number and chain ``records`` again (a forger's re-hash) and write them to ``path``."""
     prev, out, renumbered = GENESIS, [], {}
-    for seq, rec in enumerate(records, start=1):
+    seq = 0
+    for rec in records:
         body = {k: v for k, v in rec.items() if k not in ("hash", "prev", "mac")}
+        if "seq" in body or body.get("kind") != "completion":  # a completion has no number
+            seq += 1
         if "seq" in body:
             renumbered[body["seq"]] = seq
             body["seq"] = seq
@@ -347,3 +350,86 @@ def test_a_new_gate_on_a_log_starts_a_new_run(spec: Spec, tmp_path: Path) -> Non
         r.pop("opened")  # a log that does not show the second gate: its run looks latched
     rechain(records, path)
     expect(path, spec, 2, "latch", "only E_STOP")
+
+
+def _aligning_takes_a_second(spec: Spec) -> Spec:
+    from medvla_safety.spec import load_spec
+
+    doc = spec.model.model_dump(mode="json")
+    doc["time"]["duration_s"]["ALIGN_NEEDLE"] = 1.0
+    return load_spec(doc)
+
+
+def _completed_run(spec: Spec, path: Path) -> list[dict[str, Any]]:
+    """ALIGN_NEEDLE (declared 1 s) reported finished 0.3 s after its decision."""
+    now = [1000.0]
+    gate = Gate.from_spec(
+        spec, allow_unverified=True, audit=JsonlAuditLog(path), clock=lambda: now[0]
+    )
+
+    def at(t: float, ts: float, fn: str) -> bool:
+        now[0] = t
+        return gate.check(_state(gate, ts), triplet(fn)).allowed
+
+    assert at(1000.0, 999.9, "REINITIALIZE_RANGE")  # line 1
+    assert at(1001.0, 1000.5, "ALIGN_NEEDLE")  # line 2
+    now[0] = 1001.35
+    gate.completed("ALIGN_NEEDLE", at=1001.3)  # line 3: the plant's report
+    assert at(1001.5, 1001.4, "INSERT")  # line 4: after the report, before 1002.0
+    gate.close()
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_a_reported_completion_is_recorded_and_conform_follows_it(
+    spec: Spec, tmp_path: Path
+) -> None:
+    spec = _aligning_takes_a_second(spec)
+    path = tmp_path / "audit.jsonl"
+    records = _completed_run(spec, path)
+    assert records[2]["kind"] == "completion" and "seq" not in records[2]
+    assert (records[2]["function"], records[2]["at"]) == ("ALIGN_NEEDLE", 1001.3)
+    assert verify_log(path).ok
+    result = conform(path, spec)
+    assert result.ok, result.divergence
+    # without the report the same states break the declared duration ...
+    without = rechain([r for r in records if r.get("kind") != "completion"], path)
+    assert len(without) == len(records) - 1
+    expect(path, spec, 3, "time", "ALIGN_NEEDLE", "duration_s.ALIGN_NEEDLE")
+    # ... a report later than the next state's measurement does too ...
+    doctor((path, records), 3, at=1001.45)
+    expect(path, spec, 4, "time", "the completion the plant reported")
+    # ... and a report of a function that was not the last executed is no completion
+    doctor((path, records), 3, function="REINITIALIZE_RANGE")
+    expect(path, spec, 3, "completion", "executed last (ALIGN_NEEDLE)")
+    doctor((path, records), 3, at=900.0)
+    expect(path, spec, 3, "completion", "at or after ALIGN_NEEDLE's decision")
+
+
+def test_a_completion_that_cannot_be_recorded_is_refused(spec: Spec) -> None:
+    from medvla_safety.errors import AuditError
+
+    class Broken:
+        last_sequence = 0
+
+        def __init__(self) -> None:
+            self.fail = False
+
+        def append(self, record: dict[str, Any]) -> None:
+            if self.fail:
+                raise OSError("disk full")
+
+        def close(self) -> None:
+            pass
+
+    sink = Broken()
+    now = [1000.0]
+    gate = Gate.from_spec(spec, allow_unverified=True, audit=sink, clock=lambda: now[0])
+    assert gate.check(_state(gate, 999.9), triplet("REINITIALIZE_RANGE")).allowed
+    sink.fail = True
+    with pytest.raises(AuditError, match="completion of REINITIALIZE_RANGE not recorded"):
+        gate.completed("REINITIALIZE_RANGE", at=1000.05)
+    # the gate's own rule stands: a state measured before decision + skew is refused
+    sink.fail = False
+    now[0] = 1000.2
+    d = gate.check(_state(gate, 1000.06), triplet("ALIGN_NEEDLE"))
+    assert [r.code for r in d.reasons] == ["before-last-action"]
