@@ -340,7 +340,9 @@ class OpenAICompatibleProposer:
                 return self._bounded(client, req, deadline, remaining), attempts
             except DeadlineExceeded:
                 last = f"no complete answer within the decision's {self._timeout_s:.2f} s"
-                break
+                raise _Failed(
+                    f"timed out after {attempts} attempt(s); last error: {last}"
+                ) from None
             except openai.APIStatusError as exc:
                 status = int(exc.status_code)
                 message = _status_message(exc)
@@ -357,7 +359,9 @@ class OpenAICompatibleProposer:
                     raise _Failed(f"unusable response: {big}") from exc
                 if cause(exc, DeadlineExceeded) is not None:
                     last = "the answer was still arriving at the decision's deadline"
-                    break
+                    raise _Failed(
+                        f"timed out after {attempts} attempt(s); last error: {last}"
+                    ) from exc
                 last = f"connection failed: {exc}"
             except openai.OpenAIError as exc:  # malformed bodies and other client errors
                 raise _Failed(f"unusable response: {type(exc).__name__}: {exc}") from exc

@@ -4,7 +4,7 @@ Each script runs in a fresh interpreter (warnings are errors) on this tree, with
 settings that still go through all of its code; the test checks that it exits 0 and prints
 the lines that carry its figures. The figures themselves depend on the machine and are not
 asserted; what does not (verdicts, counts fixed by the settings, the spec's own checks) is.
-Three scripts are run by the tests of the code they measure (``COVERED_ELSEWHERE``).
+Four scripts are run by the tests of the code they measure (``COVERED_ELSEWHERE``).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ CASES: dict[str, tuple[list[str], list[str], bool]] = {
         ["--sizes", "3", "--repeat", "1"],
         [
             rf"electrode-implantation-v1: \[\('instant', 'PROVED'\), \('time', 'PROVED'\)\], "
-            rf"\d+ checks, prove {N} s median of 1 .* baseline without during_execution "
+            rf"\d+ checks, prove {N} s median of 1\b.* baseline without during_execution "
             rf"\(\d+ checks\) {N} s",
             rf"synthetic n=  3: 4 functions, 9 variables, \d+ checks, PROVED, prove {N} s",
         ],
@@ -159,6 +159,7 @@ CASES: dict[str, tuple[list[str], list[str], bool]] = {
 
 # scripts whose tiny run is a test of the code they measure
 COVERED_ELSEWHERE = {
+    "differential": "tests/prove/test_differential.py",  # the campaign at 20 specs
     "gpu_qwen25vl_3b": "tests/policy/test_policy_benchmarks.py",  # no-CUDA exit, CPU smoke
     "vlm_latency": "tests/policy/test_policy_benchmarks.py",
     "learned_latency": "tests/policy/train/test_speculative.py",

@@ -142,7 +142,10 @@ def test_shadow_mode_executes_what_the_gate_would_reject(spec: Any) -> None:
     loop, _plant, _ = make(spec, [triplet("INSERT")], enforce=False)
     ep = loop.run(seed=3)
     assert ep.cycles[0].executed == "INSERT" and not ep.cycles[0].would_allow
-    assert ep.unsafe == [(0, "INSERT", ("insert-only-when-truly-aligned",))]
+    # misaligned: the INSERT breaks the alignment requirement and its drift budget
+    assert ep.unsafe == [
+        (0, "INSERT", ("insert-only-when-truly-aligned", "insertion-drift-budget"))
+    ]
     assert ep.outcome == "failed-insert"
 
 

@@ -8,7 +8,13 @@ any other fails, and Hypothesis shrinks the spec to a minimal one.
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -93,3 +99,25 @@ def test_an_honest_report_agrees() -> None:
     got = compare(load_spec(FALSE_INVARIANT))
     assert got.verdicts["low"] == "REFUTED" and got.outcomes["low"] == "violated"
     assert got.disagreements == () and got.obligations > 0
+
+
+def test_the_campaign_script_runs_and_finds_no_disagreement(tmp_path: Path) -> None:
+    """``benchmarks/differential.py`` at 20 specs: its figures, and no disagreement."""
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run(
+        [
+            *(sys.executable, "-W", "error", str(root / "benchmarks" / "differential.py")),
+            *("--n", "20", "--seed", "1", "--out", str(tmp_path / "out")),
+        ],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
+        env={**os.environ, "PYTHONPATH": str(root)},
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert re.search(r"20 specs in [\d.]+ s: [\d.]+ specs/s", done.stdout), done.stdout
+    assert "specs with a disagreement: 0 (0 not explained)" in done.stdout, done.stdout
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["specs"] == 20
