@@ -415,16 +415,24 @@ def test_shield_rules_are_dropped_one_by_one(spec_doc: dict[str, Any]) -> None:
     drops = [m for m in mutants(spec_doc) if m.operator == "drop-shield-rule"]
     assert [m.id for m in drops] == [f"drop-shield-rule:{i}" for i in range(len(rules))]
     assert all(m.doc["shield"]["rules"] == rules[:i] + rules[i + 1 :] for i, m in enumerate(drops))
-    report = run_mutation(
-        spec_doc, executor=SerialExecutor(), only=lambda m: m.id == "drop-shield-rule:3"
-    )
-    (align,) = report.results
-    assert (align.status, align.category, align.change) == (
+    wanted = {"drop-shield-rule:0", "drop-shield-rule:2", "drop-shield-rule:3"}
+    report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
+    by_id = {r.id: r for r in report.results}
+    # a shield that can no longer issue a function, or continues one no rule starts, does not
+    # load (docs/spec.md, Shield): the mutant is invalid, for that reason
+    start, align = by_id["drop-shield-rule:0"], by_id["drop-shield-rule:3"]
+    assert start.status == "invalid" and "continues INSERT, but no rule starts it" in start.detail
+    assert align.status == "invalid" and "no shield rule starts ALIGN_NEEDLE" in align.detail
+    # without the refusal below the alignment zone a move there is ALIGN_NEEDLE: what a command
+    # amounts to is outside the proved model, so it survives, for review (docs/mutate.md)
+    below = by_id["drop-shield-rule:2"]
+    assert (below.status, below.category, below.change) == (
         "survived",
         "design",
         "dropped shield rule",
     )
-    assert report.score == 0.0
+    assert "REVIEW" in below.detail
+    assert report.score == 0.0 and report.artefact().non_equivalent == 1
 
 
 def test_the_strength_leaf_counts_a_surviving_time_mutant(

@@ -235,3 +235,54 @@ def test_the_plants_execution_order_is_declared_and_each_mistake_in_it_is_locate
         text = edited((ORDER, new))
         (issue,) = [i for i in issues(text) if message in i.message]
         assert issue.line == line_of(text, "  order:"), issue
+
+
+# ---- coverage: every function a command can issue, every continuation a start (issue 21) -----
+
+RULES = TEXT[TEXT.index("  rules:\n", TEXT.index("\nshield:")) : TEXT.index("\ninit:")]
+
+
+def without_rule(function: str, *, continues: bool = False) -> str:
+    """The shipped spec with the (starting or continuing) shield rule of ``function`` removed."""
+    blocks = RULES.split("\n    - ")
+    keep = [
+        b
+        for b in blocks
+        if not (b.startswith(f"function: {function}") and ("continues: true" in b) == continues)
+    ]
+    assert len(keep) == len(blocks) - 1, function
+    return TEXT.replace(RULES, "\n    - ".join(keep))
+
+
+@pytest.mark.parametrize(
+    "function",
+    ["ALIGN_NEEDLE", "ADJUST_EXPOSURE", "ADJUST_FOCUS", "RESTART_CAMERA", "REINITIALIZE_RANGE"],
+)
+def test_a_function_no_shield_rule_starts_is_a_located_error(function: str) -> None:
+    """A command can reach the gate only as a function a rule maps it to: a function no rule
+    starts can never be issued under the shield, and the properties that need it (recovery,
+    availability) would not hold for the shielded policy."""
+    found = issues(without_rule(function))
+    (issue,) = found
+    assert f"no shield rule starts {function}:" in issue.message
+    assert issue.path == "shield.rules" and issue.line is not None
+    assert "task.halt" in (issue.hint or "")
+
+
+def test_the_halt_function_needs_no_shield_rule() -> None:
+    """E_STOP is the halt protocol's, issued by no command: the shipped shield has no rule for
+    it and loads; a spec halting with another function must map E_STOP to a command."""
+    spec = load_spec_text(TEXT)
+    assert spec.shield is not None and "E_STOP" not in {r.function for r in spec.shield.rules}
+    other = edited(("  halt: E_STOP ", "  halt: REINITIALIZE_RANGE "))
+    messages = [i.message for i in issues(other)]
+    assert any("no shield rule starts E_STOP:" in m for m in messages), messages
+
+
+def test_a_continuation_without_a_rule_that_starts_its_function_is_an_error() -> None:
+    found = issues(without_rule("INSERT"))
+    by_path = {i.path: i for i in found}
+    cont = by_path["shield.rules[0].continues"]  # the continues rule is now the first
+    assert "continues INSERT, but no rule starts it" in cont.message
+    assert cont.line is not None
+    assert "no shield rule starts INSERT:" in by_path["shield.rules"].message

@@ -28,7 +28,7 @@ from medvla_safety.expr.reference import conjuncts, reads
 from medvla_safety.expr.text import to_text
 from medvla_safety.spec.compiled import Property, Timing
 from medvla_safety.spec.compiler.context import CompileContext
-from medvla_safety.spec.model import ShieldHeightModel
+from medvla_safety.spec.model import ShieldHeightModel, ShieldRuleModel
 from medvla_safety.spec.shield import PLANE, HeightTest, Shield, ShieldRule
 from medvla_safety.spec.yaml_source import PathKey
 
@@ -179,6 +179,42 @@ def continuation_property(
     )
 
 
+def _coverage(ctx: CompileContext, rules: Sequence[ShieldRuleModel]) -> None:
+    """Every function the policy may need is one some rule starts; a continuation has a start.
+
+    A low-level command reaches the gate only as a function some rule maps it to, so a function
+    no rule starts can never be issued under the shield: its recovery and availability
+    properties (``camera-recovers``, ``insert-available``...), proved over functions, would not
+    hold for the shielded policy. Only the halt function (``task.halt``) is exempt: the halt
+    protocol issues it, not a command. A ``continues`` rule admits only the rest of a function
+    the gate allowed on an earlier command, so without a rule that starts that function it
+    admits nothing, and the function's later commands are refused.
+    """
+    started = {r.function for r in rules if r.function is not None and not r.continues}
+    for i, rule in enumerate(rules):
+        if rule.continues and rule.function is not None and rule.function not in started:
+            ctx.issue(
+                f"the rule continues {rule.function}, but no rule starts it: a continuation "
+                "admits only the rest of a function the gate allowed on an earlier command",
+                (*_AT, "rules", i, "continues"),
+                f"add a rule (without 'continues') that maps a command to {rule.function}",
+            )
+    if any(f not in ctx.functions for f in started):
+        return  # a misspelt function is its own located issue; the coverage follows its fix
+    halt = ctx.model.task.halt
+    missing = [f for f in ctx.functions if f != halt and f not in started]
+    if missing:
+        ctx.issue(
+            f"no shield rule starts {', '.join(missing)}: under the shield no command can issue "
+            f"{'it' if len(missing) == 1 else 'them'}, so the proofs that need "
+            f"{'it' if len(missing) == 1 else 'them'} (recovery, availability) do not hold "
+            "for the shielded policy",
+            (*_AT, "rules"),
+            "add a rule (without 'continues') mapping the command components that do it to "
+            "each; only the halt function (task.halt) needs none",
+        )
+
+
 def compile_shield(
     ctx: CompileContext,
     timing: Timing | None = None,
@@ -299,6 +335,7 @@ def compile_shield(
                 window,
             )
         )
+    _coverage(ctx, raw.rules)
     shield = Shield(
         command,
         raw.vertical,
