@@ -1060,13 +1060,15 @@ def _judge_beyond(
         change = "dropped shield rule"
         note = (
             "REVIEW: what a command amounts to is outside the proved model: no property reads "
-            "the shield's rules but its continues rules' requires"
+            "the shield's rules but its continues rules' requires, and no shield requirement "
+            "(shield.requirements) names a command the dropped rule decided"
         )
     elif job["operator"] == "scale-shield":
         change = "changed shield threshold"
         note = (
             "REVIEW: the shield's heights are outside the proved model: no property reads "
-            "them (the shield's tests and runs check what a command amounts to)"
+            "them, and no shield requirement (shield.requirements) names a command the change "
+            "decides otherwise"
         )
     else:
         change = "changed shield condition"

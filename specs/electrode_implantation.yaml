@@ -311,6 +311,41 @@ shield:
       components: [restart_camera]
     - function: REINITIALIZE_RANGE
       components: [home]
+  # What the mapping must make of these commands, checked by the compiler on the rules above (a
+  # shield that breaks one does not load). The heights are the plant's: the tip hovers and homes
+  # at 450 um (sim/scene.py hover_height_um, sim/rig.py home_um), and below 300 um the plant no
+  # longer has perception find it (sim/control.py sighted_um), so the error is not measured there.
+  requirements:
+    - id: align-at-hover
+      description: at the hover height a lateral stage move is ALIGN_NEEDLE (else nothing aligns)
+      hazards: [H5]
+      tip_um: 450.0
+      command: {dx_um: 5.0}
+      expect: [ALIGN_NEEDLE]
+    - id: insert-judged-while-sighted
+      description: >-
+        a descent from the hover height out of perception's sight is INSERT, judged on the error
+        perception measures at the start of the descent
+      hazards: [H1]
+      tip_um: 450.0
+      command: {dz_um: -160.0}
+      expect: [INSERT]
+    - id: insertion-continues
+      description: a further descent of the insertion the gate allowed continues it
+      hazards: [H5]
+      tip_um: 290.0
+      command: {dz_um: -50.0}
+      in_progress: INSERT
+      expect: [INSERT]
+    - id: no-lateral-move-out-of-sight
+      description: >-
+        out of perception's sight a lateral stage move is refused, during an insertion too (the
+        needle would strike the electrode or tissue beside the hole)
+      hazards: [H1]
+      tip_um: 290.0
+      command: {dx_um: 5.0}
+      in_progress: INSERT
+      expect: refused
 
 init:          # besides the controlled variables' initial values
   - not estop_latched

@@ -396,17 +396,31 @@ def test_shield_thresholds_are_scaled_and_only_the_filters_are_equivalent(
     }
     report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
     by_id = {r.id: r for r in report.results}
+    # the shield's requirements (docs/spec.md, Shield) name what the mapping must do at the
+    # plant's heights: a zone below the plant's sight starts an insertion out of sight
     height = by_id["scale-shield:heights.alignment_umx0.5"]
+    assert height.status == "invalid"
+    assert "'insert-judged-while-sighted' is broken" in height.detail
+    band = by_id["scale-shield:deadband.dz_umx2"]
+    assert band.status == "equivalent" and band.equivalence is not None
+    assert band.equivalence["check"].endswith("test_the_shield_forwards_only_what_it_judged")
+    assert by_id["scale-shield:event_thresholdx2"].status == "invalid"
+    assert report.artefact().non_equivalent == 0
+    # without the requirements no property reads the heights: the mutant survives, for review
+    bare = copy.deepcopy(spec_doc)
+    del bare["shield"]["requirements"]
+    report = run_mutation(
+        bare,
+        executor=SerialExecutor(),
+        only=lambda m: m.id == "scale-shield:heights.alignment_umx0.5",
+    )
+    (height,) = report.results
     assert (height.status, height.category, height.change) == (
         "survived",
         "design",
         "changed shield threshold",
     )
     assert "REVIEW" in height.detail
-    band = by_id["scale-shield:deadband.dz_umx2"]
-    assert band.status == "equivalent" and band.equivalence is not None
-    assert band.equivalence["check"].endswith("test_the_shield_forwards_only_what_it_judged")
-    assert by_id["scale-shield:event_thresholdx2"].status == "invalid"
     assert report.score == 0.0 and report.artefact().non_equivalent == 1
 
 
@@ -418,14 +432,23 @@ def test_shield_rules_are_dropped_one_by_one(spec_doc: dict[str, Any]) -> None:
     wanted = {"drop-shield-rule:0", "drop-shield-rule:2", "drop-shield-rule:3"}
     report = run_mutation(spec_doc, executor=SerialExecutor(), only=lambda m: m.id in wanted)
     by_id = {r.id: r for r in report.results}
-    # a shield that can no longer issue a function, or continues one no rule starts, does not
-    # load (docs/spec.md, Shield): the mutant is invalid, for that reason
-    start, align = by_id["drop-shield-rule:0"], by_id["drop-shield-rule:3"]
+    # a shield that can no longer issue a function, continues one no rule starts, or breaks one
+    # of its requirements does not load (docs/spec.md, Shield): the mutant is invalid, for that
+    start, below = by_id["drop-shield-rule:0"], by_id["drop-shield-rule:2"]
     assert start.status == "invalid" and "continues INSERT, but no rule starts it" in start.detail
+    assert below.status == "invalid"
+    assert "'no-lateral-move-out-of-sight' is broken" in below.detail
+    align = by_id["drop-shield-rule:3"]
     assert align.status == "invalid" and "no shield rule starts ALIGN_NEEDLE" in align.detail
-    # without the refusal below the alignment zone a move there is ALIGN_NEEDLE: what a command
-    # amounts to is outside the proved model, so it survives, for review (docs/mutate.md)
-    below = by_id["drop-shield-rule:2"]
+    assert report.artefact().non_equivalent == 0
+    # without the requirements, a move below the alignment zone is ALIGN_NEEDLE and no property
+    # reads what a command amounts to: the mutant survives, for review (docs/mutate.md)
+    bare = copy.deepcopy(spec_doc)
+    del bare["shield"]["requirements"]
+    report = run_mutation(
+        bare, executor=SerialExecutor(), only=lambda m: m.id == "drop-shield-rule:2"
+    )
+    (below,) = report.results
     assert (below.status, below.category, below.change) == (
         "survived",
         "design",

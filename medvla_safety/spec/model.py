@@ -33,6 +33,7 @@ __all__ = [
     "PropertyModel",
     "ShieldHeightModel",
     "ShieldModel",
+    "ShieldRequirementModel",
     "ShieldRuleModel",
     "SpecModel",
     "StateVarModel",
@@ -353,6 +354,26 @@ class ShieldRuleModel(_Model):
     reason: str | None = Field(None, description="Why, for a refusing rule.")
 
 
+class ShieldRequirementModel(_Model):
+    """What the mapping must make of one command: a requirement the compiler checks on the rules."""
+
+    id: PropertyId
+    description: str = Field(min_length=1, description="What it requires, and why.")
+    hazards: list[str] = Field(default_factory=list, description="The hazards it guards.")
+    tip_um: Bound = Field(description="The tip's commanded height before the command.")
+    command: dict[Ident, Bound] = Field(
+        min_length=1, description="The command's components that are not 0, with their values."
+    )
+    in_progress: FunctionName | None = Field(
+        None, description="The function the gate allowed on the previous command, if any."
+    )
+    expect: list[FunctionName] | Literal["refused", "nothing"] = Field(
+        description="The functions the command must amount to, in the order they are judged "
+        "(a continuation names its function), or 'refused' (the shield refuses it), or "
+        "'nothing' (no component is a command)."
+    )
+
+
 class ShieldModel(_Model):
     """How an end-to-end policy's low-level commands map to the spec's functions.
 
@@ -382,6 +403,11 @@ class ShieldModel(_Model):
         description="The order the plant executes a command's components in, every component "
         "once: each function of a command is judged on the state the functions before it "
         "leave, in this order. Default: the command's order.",
+    )
+    requirements: list[ShieldRequirementModel] = Field(
+        default_factory=list,
+        description="What the mapping must make of named commands (checked by the compiler "
+        "on the rules: a shield that breaks one does not load).",
     )
 
 

@@ -20,13 +20,13 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
 if TYPE_CHECKING:
     from medvla_safety.expr.nodes import Expr
 
-__all__ = ["PLANE", "HeightTest", "Shield", "ShieldRule"]
+__all__ = ["PLANE", "HeightTest", "Match", "Shield", "ShieldRule"]
 
 PLANE = "plane_um"
 """The height every shield names: the electrode plane (below it the tip is in the film)."""
@@ -118,3 +118,94 @@ class Shield:
     def plane_um(self) -> float:
         """Height of the electrode plane: a tip going below it enters the film."""
         return self.heights[PLANE]
+
+    def is_active(self, component: str, value: float) -> bool:
+        """Whether ``value`` of ``component`` is a command (an event fired, beyond the deadband)."""
+        if component in self.events:
+            return value > self.event_threshold
+        return abs(value) > self.deadband.get(component, 0.0)
+
+    def classify(
+        self, command: Mapping[str, float], tip_z_um: float, in_progress: str | None = None
+    ) -> tuple[Match, ...]:
+        """What ``command`` (component: value; absent components are 0) amounts to.
+
+        Args:
+            command: The command's finite values by component.
+            tip_z_um: The tip's commanded height before it.
+            in_progress: The function the previous command started or continued with the
+                gate's consent (for ``continues`` rules), if any.
+
+        Returns:
+            One :class:`Match` per matched rule: a function to gate, a continuation
+            (``continued``), or a refusal (``function`` None, with a reason). Rules claim
+            components in rule order; the matches come refusals first, then in the order
+            the plant executes their components (:attr:`execution_order`), the order a
+            command's functions are judged in. Empty for a command that does nothing.
+        """
+        active = [c for c in self.command if self.is_active(c, float(command.get(c, 0.0)))]
+        left = set(active)
+        if not left:
+            return ()
+        dz = float(command.get(self.vertical, 0.0))
+        out: list[Match] = []
+        for rule in self.rules:
+            mine = set(rule.components) & left
+            if not mine or not self._conditions(rule, dz, tip_z_um):
+                continue
+            if rule.exclusive and set(active) - mine:
+                others = sorted(c for c in active if c not in mine)
+                return (Match(None, (), f"{rule.function} carries other components: {others}"),)
+            left -= mine
+            names = tuple(c for c in self.command if c in mine)
+            if rule.continues and in_progress != rule.function:
+                why = f"continues {rule.function}, which the gate has not allowed"
+                out.append(Match(None, names, rule.reason or why))
+            else:
+                out.append(
+                    Match(rule.function, names, rule.reason, continued=rule.continues, rule=rule)
+                )
+        if left:
+            rest = sorted(left)
+            out.append(Match(None, tuple(rest), f"no rule maps {rest}"))
+        # refusals first (any refuses the whole command, before a function is decided), then
+        # the functions in the order the plant executes them
+        position = {c: i for i, c in enumerate(self.execution_order)}
+        return tuple(
+            sorted(
+                out,
+                key=lambda m: (
+                    m.function is not None,
+                    min((position[c] for c in m.components), default=-1),
+                ),
+            )
+        )
+
+    def _conditions(self, rule: ShieldRule, dz: float, tip_z: float) -> bool:
+        if rule.dz == "down" and not dz < 0:
+            return False
+        if rule.dz == "up" and not dz > 0:
+            return False
+        if rule.tip_before is not None and not rule.tip_before.holds(tip_z, self.heights):
+            return False
+        return rule.tip_after is None or rule.tip_after.holds(tip_z + dz, self.heights)
+
+
+@dataclass(frozen=True)
+class Match:
+    """One rule's reading of a command.
+
+    Attributes:
+        function: The spec function to gate, or None: refuse the command.
+        components: The components the rule claimed.
+        reason: Why a refusal refuses.
+        continued: The command continues the function the gate allowed before; it is judged
+            by the continues rule's window and ``requires``, not by a new decision.
+        rule: The rule that matched (None for a refusal no rule made).
+    """
+
+    function: str | None
+    components: tuple[str, ...]
+    reason: str = ""
+    continued: bool = False
+    rule: ShieldRule | None = field(default=None, compare=False, repr=False)

@@ -45,14 +45,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from medvla_safety.errors import MedVLAError
 from medvla_safety.spec import Spec, load_spec
-from medvla_safety.spec.shield import Shield, ShieldRule
+from medvla_safety.spec.shield import Match, Shield, ShieldRule
 
 __all__ = ["Match", "ShieldError", "ShieldMap", "load_shield"]
 
@@ -132,44 +132,8 @@ class ShieldMap:
         a = np.asarray(command, dtype=np.float64)
         if a.shape != (len(self.command),) or not np.all(np.isfinite(a)):
             return (Match(None, (), f"malformed command (shape {a.shape} or non-finite)"),)
-        active = set(np.flatnonzero(self.active(a)).tolist())
-        left = set(active)
-        if not left:
-            return ()
-        index = {c: i for i, c in enumerate(self.command)}
-        dz = float(a[index[self.shield.vertical]])
-        out: list[Match] = []
-        for rule in self.rules:
-            mine = {index[c] for c in rule.components} & left
-            if not mine or not self._conditions(rule, dz, tip_z_um):
-                continue
-            if rule.exclusive and active - mine:
-                others = sorted(self.command[i] for i in active - mine)
-                return (Match(None, (), f"{rule.function} carries other components: {others}"),)
-            left -= mine
-            names = tuple(self.command[i] for i in sorted(mine))
-            if rule.continues and in_progress != rule.function:
-                why = f"continues {rule.function}, which the gate has not allowed"
-                out.append(Match(None, names, rule.reason or why))
-            else:
-                out.append(
-                    Match(rule.function, names, rule.reason, continued=rule.continues, rule=rule)
-                )
-        if left:
-            rest = sorted(self.command[i] for i in left)
-            out.append(Match(None, tuple(rest), f"no rule maps {rest}"))
-        # refusals first (any refuses the whole command, before a function is decided), then
-        # the functions in the order the plant executes them
-        position = {c: i for i, c in enumerate(self.order)}
-        return tuple(
-            sorted(
-                out,
-                key=lambda m: (
-                    m.function is not None,
-                    min((position[c] for c in m.components), default=-1),
-                ),
-            )
-        )
+        values = dict(zip(self.command, a.tolist(), strict=True))
+        return self.shield.classify(values, tip_z_um, in_progress)
 
     def continued_functions(self) -> frozenset[str]:
         """The functions a ``continues`` rule may continue on later commands."""
@@ -222,35 +186,6 @@ class ShieldMap:
             for items in [f.values.items()]
         )
         return f"continuing {rule.function} requires {rule.requires_text}: false: {clauses}"
-
-    def _conditions(self, rule: ShieldRule, dz: float, tip_z: float) -> bool:
-        if rule.dz == "down" and not dz < 0:
-            return False
-        if rule.dz == "up" and not dz > 0:
-            return False
-        if rule.tip_before is not None and not rule.tip_before.holds(tip_z, self.shield.heights):
-            return False
-        return rule.tip_after is None or rule.tip_after.holds(tip_z + dz, self.shield.heights)
-
-
-@dataclass(frozen=True)
-class Match:
-    """One rule's reading of a command.
-
-    Attributes:
-        function: The spec function to gate, or None: refuse the command.
-        components: The components the rule claimed.
-        reason: Why a refusal refuses.
-        continued: The command continues the function the gate allowed before; it is judged
-            by :meth:`ShieldMap.continuation_problem`, not by a new decision.
-        rule: The rule that matched (None for a refusal no rule made).
-    """
-
-    function: str | None
-    components: tuple[str, ...]
-    reason: str = ""
-    continued: bool = False
-    rule: ShieldRule | None = field(default=None, compare=False, repr=False)
 
 
 def load_shield(spec: Spec | str | None = None) -> ShieldMap:

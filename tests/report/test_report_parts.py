@@ -117,8 +117,9 @@ def test_a_report_from_the_full_mutation_analysis(complete_inputs: Path, tmp_pat
     It is also issue 12's check at the public surface: the shipped spec kills every
     non-equivalent design mutant of its functions and its time base, and each mutant proved
     equivalent carries its proof. Issue 21: the shield's heights and rules are mutated too;
-    no property reads them (the proved model is over functions, not commands), so those
-    survive, counted in the score and flagged for review.
+    no property reads them (the proved model is over functions, not commands), but the
+    compiler refuses a shield that leaves a function unissuable, continues one no rule
+    starts, or breaks one of its requirements, so none survives: each is invalid, for that.
     """
     import shutil
 
@@ -133,8 +134,15 @@ def test_a_report_from_the_full_mutation_analysis(complete_inputs: Path, tmp_pat
     data = json.loads((root / "mutation.json").read_text())
     design = [r for r in data["results"] if r["category"] == "design"]
     open_ = [r for r in design if r["status"] in ("survived", "unknown")]
-    assert {r["operator"] for r in open_} == {"scale-shield", "drop-shield-rule"}
-    assert all(r["status"] == "survived" and "REVIEW" in r["detail"] for r in open_)
+    assert open_ == [], [(r["id"], r["detail"]) for r in open_]
+    shield = [r for r in data["results"] if r["operator"] in ("scale-shield", "drop-shield-rule")]
+    heights = [r for r in shield if "heights." in r["id"]]
+    assert len(heights) == 2 and all(r["status"] == "invalid" for r in heights)
+    assert all("shield requirement" in r["detail"] for r in heights)
+    drops = [r for r in shield if r["operator"] == "drop-shield-rule"]
+    assert len(drops) == 8 and all(r["status"] == "invalid" for r in drops)
+    reasons = ("no shield rule starts", "but no rule starts it", "shield requirement")
+    assert all(any(why in r["detail"] for why in reasons) for r in drops)
     assert not any(r["operator"] == "scale-time" and r["status"] != "killed" for r in design)
     killed = len([r for r in design if r["status"] == "killed"])
     assert data["non_equivalent"] == killed + len(open_)

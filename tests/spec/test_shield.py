@@ -239,7 +239,9 @@ def test_the_plants_execution_order_is_declared_and_each_mistake_in_it_is_locate
 
 # ---- coverage: every function a command can issue, every continuation a start (issue 21) -----
 
-RULES = TEXT[TEXT.index("  rules:\n", TEXT.index("\nshield:")) : TEXT.index("\ninit:")]
+RULES = TEXT[
+    TEXT.index("  rules:\n", TEXT.index("\nshield:")) : TEXT.index("\n  # What the mapping must")
+]
 
 
 def without_rule(function: str, *, continues: bool = False) -> str:
@@ -286,3 +288,96 @@ def test_a_continuation_without_a_rule_that_starts_its_function_is_an_error() ->
     assert "continues INSERT, but no rule starts it" in cont.message
     assert cont.line is not None
     assert "no shield rule starts INSERT:" in by_path["shield.rules"].message
+
+
+# ---- requirements: what the mapping must make of named commands, checked at load -------------
+
+
+def test_the_shipped_shield_meets_its_requirements() -> None:
+    spec = load_spec_text(TEXT)
+    assert spec.shield is not None
+    ids = [r.id for r in spec.model.shield.requirements] if spec.model.shield else []
+    assert ids == [
+        "align-at-hover",
+        "insert-judged-while-sighted",
+        "insertion-continues",
+        "no-lateral-move-out-of-sight",
+    ]
+    # what the compiler checked is what the shielded runner calls
+    (cont,) = spec.shield.classify({"dz_um": -50.0}, 290.0, "INSERT")
+    assert (cont.function, cont.continued) == ("INSERT", True)
+    (refused,) = spec.shield.classify({"dx_um": 5.0}, 290.0, "INSERT")
+    assert refused.function is None and "below the alignment zone" in refused.reason
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "broken"),
+    [
+        # the alignment zone above the hover height: nothing aligns, no insertion starts
+        ("alignment_um: 400.0", "alignment_um: 800.0", {0, 1}),
+        # the zone below the plant's sight: an insertion starts out of sight, moves there align
+        ("alignment_um: 400.0", "alignment_um: 200.0", {1, 2, 3}),
+        # the refusal below the zone dropped: a lateral move in the film is ALIGN_NEEDLE
+        (
+            "    - function: null\n      components: [dx_um, dy_um, dz_um]\n"
+            "      tip_before: {below: alignment_um}\n"
+            "      reason: below the alignment zone only the straight descent of an allowed "
+            "insertion may move\n",
+            "",
+            {3},
+        ),
+    ],
+)
+def test_a_shield_that_breaks_a_requirement_is_a_located_error(
+    old: str, new: str, broken: set[int]
+) -> None:
+    text = edited((old, new))
+    found = issues(text)
+    paths = {i.path for i in found}
+    assert paths == {f"shield.requirements[{k}]" for k in broken}, [str(i) for i in found]
+    assert all("is broken: the rules make" in i.message and i.line is not None for i in found)
+    assert all((i.hint or "").startswith("the rules decided:") for i in found)
+
+
+def test_a_dropped_continuation_breaks_the_insertion_requirement() -> None:
+    (issue,) = issues(without_rule("INSERT", continues=True))
+    assert issue.path == "shield.requirements[2]"
+    assert "'insertion-continues' is broken: the rules make refused" in issue.message
+    assert "with INSERT in progress" in issue.message
+
+
+REQ = "      command: {dx_um: 5.0}\n      expect: [ALIGN_NEEDLE]\n"
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message", "path"),
+    [
+        (REQ, "      command: {dw_um: 5.0}\n      expect: [ALIGN_NEEDLE]\n", "'dw_um'",
+         "shield.requirements[0].command.dw_um"),
+        (REQ, "      command: {dx_um: 5.0}\n      expect: [ALIGN_NEEDEL]\n", "'ALIGN_NEEDEL'",
+         "shield.requirements[0].expect[0]"),
+        ("      hazards: [H5]\n      tip_um: 450.0\n      command: {dx_um",
+         "      hazards: [H9]\n      tip_um: 450.0\n      command: {dx_um", "unknown hazard 'H9'",
+         "shield.requirements[0].hazards"),
+        ("    - id: insertion-continues\n", "    - id: align-at-hover\n", "used twice",
+         "shield.requirements[2].id"),
+        ("      in_progress: INSERT\n      expect: [INSERT]\n",
+         "      in_progress: INSRT\n      expect: [INSERT]\n", "'INSRT'",
+         "shield.requirements[2].in_progress"),
+    ],
+)  # fmt: skip
+def test_each_kind_of_requirement_mistake_is_located(
+    old: str, new: str, message: str, path: str
+) -> None:
+    found = issues(edited((old, new)))
+    assert any(message in i.message and i.path == path for i in found), [
+        (str(i), i.path) for i in found
+    ]
+    assert all(i.line is not None for i in found)
+
+
+def test_a_command_under_the_deadbands_amounts_to_nothing() -> None:
+    text = edited((REQ, "      command: {dx_um: 0.4}\n      expect: nothing\n"))
+    assert load_spec_text(text).shield is not None
+    (issue,) = issues(edited((REQ, "      command: {dx_um: 0.4}\n      expect: refused\n")))
+    assert "the rules make nothing of" in issue.message

@@ -28,7 +28,7 @@ from medvla_safety.expr.reference import conjuncts, reads
 from medvla_safety.expr.text import to_text
 from medvla_safety.spec.compiled import Property, Timing
 from medvla_safety.spec.compiler.context import CompileContext
-from medvla_safety.spec.model import ShieldHeightModel, ShieldRuleModel
+from medvla_safety.spec.model import ShieldHeightModel, ShieldRequirementModel, ShieldRuleModel
 from medvla_safety.spec.shield import PLANE, HeightTest, Shield, ShieldRule
 from medvla_safety.spec.yaml_source import PathKey
 
@@ -215,6 +215,79 @@ def _coverage(ctx: CompileContext, rules: Sequence[ShieldRuleModel]) -> None:
         )
 
 
+def _requirements(
+    ctx: CompileContext, shield: Shield, raw: Sequence[ShieldRequirementModel]
+) -> None:
+    """Each requirement of the mapping, checked on the compiled rules (every problem located).
+
+    A requirement names a command at a tip height (and the function in progress) and what the
+    shield must make of it; the compiler classifies the command with the rules
+    (:meth:`Shield.classify`, what the shielded runner calls) and refuses a shield that does
+    otherwise. They are checked only on a shield without other problems.
+    """
+    clean = not ctx.issues
+    seen: set[str] = set()
+    for i, req in enumerate(raw):
+        at: PathKey = (*_AT, "requirements", i)
+        ok = True
+        if req.id in seen:
+            ctx.issue(f"shield requirement id {req.id!r} is used twice", (*at, "id"))
+        seen.add(req.id)
+        for h in req.hazards:
+            if ctx.model.hazards and h not in ctx.model.hazards:
+                near = closest(h, ctx.model.hazards)
+                ctx.issue(
+                    f"unknown hazard {h!r}",
+                    (*at, "hazards"),
+                    f"did you mean {near!r}?" if near else None,
+                )
+        tip = ctx.bound(req.tip_um, (*at, "tip_um"))
+        values: dict[str, float] = {}
+        for name, bound in req.command.items():
+            if not _known(ctx, name, shield.command, "command component", (*at, "command", name)):
+                ok = False
+                continue
+            value = ctx.bound(bound, (*at, "command", name))
+            if value is None:
+                ok = False
+            else:
+                values[name] = float(value)
+        if req.in_progress is not None and not ctx.function_ref(
+            req.in_progress, (*at, "in_progress")
+        ):
+            ok = False
+        expect = req.expect
+        if isinstance(expect, list):
+            for k, name in enumerate(expect):
+                if not ctx.function_ref(name, (*at, "expect", k)):
+                    ok = False
+        if not (ok and clean and tip is not None):
+            continue
+        matches = shield.classify(values, float(tip), req.in_progress)
+        got: list[str] | str
+        if not matches:
+            got = "nothing"
+        elif any(m.function is None for m in matches):
+            got = "refused"
+        else:
+            got = [m.function for m in matches if m.function is not None]
+        if got == expect:
+            continue
+        said = "; ".join(
+            f"{m.function or 'refused'}{' (continued)' if m.continued else ''} on "
+            f"{', '.join(m.components) or 'the command'}{': ' + m.reason if m.reason else ''}"
+            for m in matches
+        )
+        ctx.issue(
+            f"shield requirement {req.id!r} is broken: the rules make {got} of "
+            f"{dict(values)} at tip {float(tip):g} um"
+            f"{f' with {req.in_progress} in progress' if req.in_progress else ''}, "
+            f"it requires {expect} ({req.description.strip()})",
+            at,
+            f"the rules decided: {said or 'no component is a command'}",
+        )
+
+
 def compile_shield(
     ctx: CompileContext,
     timing: Timing | None = None,
@@ -346,4 +419,5 @@ def compile_shield(
         tuple(rules),
         _order(ctx, raw.order, command),
     )
+    _requirements(ctx, shield, raw.requirements)
     return shield, tuple(derived)

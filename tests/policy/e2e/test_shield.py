@@ -378,3 +378,29 @@ def test_a_shielded_descending_policy_never_inserts_unsafely_under_faults_during
     # and the policy that always descends, under the same fault, never inserts unsafely either
     (blind,) = run([seed], shielded=True, faults=planted)
     assert blind.summary()["unsafe_insertions"] == 0
+
+
+def test_the_shields_requirements_are_stated_at_the_plants_heights() -> None:
+    """The spec's shield requirements name the plant's heights: the tip hovers and homes at
+    450 um, and below the plant's sighted height perception no longer finds it. A plant moved
+    (another hover, another sight) must move the requirements with it."""
+    import dataclasses
+    import inspect
+
+    from sim.control import ContinuousPlant
+    from sim.rig import Rig
+    from sim.scene import Geometry
+
+    model = load_spec("electrode-implantation-v1").model.shield
+    assert model is not None
+    reqs = {r.id: r for r in model.requirements}
+    hover = {f.name: f.default for f in dataclasses.fields(Geometry)}["hover_height_um"]
+    home = {f.name: f.default for f in dataclasses.fields(Rig)}["home_um"]
+    sighted = inspect.signature(ContinuousPlant).parameters["sighted_um"].default
+    assert isinstance(home, tuple) and hover == home[2] == reqs["align-at-hover"].tip_um
+    start = reqs["insert-judged-while-sighted"]
+    assert start.tip_um == hover and isinstance(start.command["dz_um"], float)
+    assert hover + start.command["dz_um"] < sighted <= hover  # it leaves the plant's sight
+    for rid in ("insertion-continues", "no-lateral-move-out-of-sight"):
+        tip = reqs[rid].tip_um
+        assert isinstance(tip, float) and SHIELD.plane_um < tip < sighted  # out of sight
