@@ -342,7 +342,7 @@ shield:
         out of perception's sight a lateral stage move is refused, during an insertion too (the
         needle would strike the electrode or tissue beside the hole)
       hazards: [H1]
-      tip_um: 290.0
+      tip_um: 299.0
       command: {dx_um: 5.0}
       in_progress: INSERT
       expect: refused
