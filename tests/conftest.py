@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import os
@@ -103,7 +104,11 @@ def done(gate: Any, decision: Any) -> Any:
         decision.function if decision.allowed else (gate.spec.task.halt if decision.halt else None)
     )
     if executed is not None and decision.time is not None:
-        gate.completed(executed, at=decision.time)
+        from medvla_safety.errors import AuditError
+
+        # a broken log records no report: the gate keeps its own rule, as it should
+        with contextlib.suppress(AuditError):
+            gate.completed(executed, at=decision.time)
     return decision
 
 

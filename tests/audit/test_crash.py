@@ -194,7 +194,10 @@ def test_a_failed_write_latches_the_gate_until_the_log_is_healthy(
         with pytest.raises(AuditError):
             gate.reset(operator="op", reason="disk still full")
         assert gate.latched
-    # the disk has room again: the next record heals the log; the latch holds until a reset
+    # the disk has room again: the next record heals the log; the latch holds until a reset.
+    # The plant's report of the halt could not be recorded while the disk was full (the gate
+    # then keeps its own rule): it is made again now, and recorded
+    gate.completed(gate.spec.task.halt, at=d.time)
     later = done(gate, gate.check({**READY, **gate.controlled}, insert))
     assert not later.allowed and later.reasons[0].code == "awaiting-reset"
     assert log.healthy

@@ -108,10 +108,14 @@ def test_a_log_is_continued_across_restarts(tmp_path: Path, spec: Any) -> None:
     again.close()
     assert d.sequence == 4
     r = verify_log(p)
-    assert r.ok and r.records == 4 and r.resets == 1 and r.rejected == 1 and r.allowed == 2
+    # 4 numbered records (3 decisions, 1 reset) and the 2 completions the plant reported
+    assert r.ok and r.records == 6 and r.resets == 1 and r.rejected == 1 and r.allowed == 2
+    assert r.kinds == {"decision": 3, "completion": 2, "reset": 1}
     records = [json.loads(x) for x in p.read_text().splitlines()]
-    assert records[1]["decision"]["reasons"][0]["clause"].startswith("INSERT.vision_ready")
-    assert records[1]["state"]["camera_ok"] is False
+    assert [r.get("seq") for r in records] == [1, None, 2, None, 3, 4]
+    assert (records[1]["kind"], records[1]["function"]) == ("completion", "ALIGN_NEEDLE")
+    assert records[2]["decision"]["reasons"][0]["clause"].startswith("INSERT.vision_ready")
+    assert records[2]["state"]["camera_ok"] is False
     assert records[0]["spec"]["sha256"] == spec.sha256
 
 

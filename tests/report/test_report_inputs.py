@@ -124,17 +124,23 @@ def test_a_tampered_audit_log_is_reported_with_its_first_problem(
 ) -> None:
     root = copy_inputs(complete_inputs, tmp_path / "in")
     lines = (root / "audit.jsonl").read_text().splitlines(keepends=True)
-    record = json.loads(lines[2])
+    records = [json.loads(x) for x in lines]
+    at = next(  # the first rejection (completion records of the plant lie between decisions)
+        i for i, r in enumerate(records) if r["kind"] == "decision" and not r["decision"]["allowed"]
+    )
+    allowed_before = sum(r["kind"] == "decision" and r["decision"]["allowed"] for r in records[:at])
+    record = records[at]
     record["decision"]["allowed"] = True  # a rejection rewritten as allowed
-    lines[2] = json.dumps(record, sort_keys=True, separators=(",", ":")) + "\n"
+    lines[at] = json.dumps(record, sort_keys=True, separators=(",", ":")) + "\n"
     (root / "audit.jsonl").write_text("".join(lines))
     content = report_content(root)
     audit = content["audit"]
-    assert audit["ok"] is False and audit["records"] == 2
-    assert audit["problem"]["kind"] == "altered" and audit["problem"]["line"] == 3
-    assert sum(audit["allowed_by_function"].values()) == 2 and not audit["rejected_by_reason"]
+    assert audit["ok"] is False and audit["records"] == at
+    assert audit["problem"]["kind"] == "altered" and audit["problem"]["line"] == at + 1
+    assert sum(audit["allowed_by_function"].values()) == allowed_before == 2
+    assert not audit["rejected_by_reason"]
     html = render_html(content)
-    assert "Verification FAILED</strong> at line 3" in html
+    assert f"Verification FAILED</strong> at line {at + 1}" in html
     assert {r["what"]: r["state"] for r in content["summary"]}["audit log"] == "bad"
 
 
