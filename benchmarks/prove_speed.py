@@ -29,13 +29,17 @@ def main() -> None:
     spec = load_spec("electrode-implantation-v1")
     load = time.perf_counter() - t0
     # baseline: INSERT judged at the decision instant only (no time window). The shield's
-    # `continues` rules go too: a continuation of an action is proved by its window, and a
-    # spec whose shield continues an action judged at the instant only is refused (SpecError).
+    # `continues` rules go too (with the shield requirements about a function in progress): a
+    # continuation of an action is proved by its window, and a spec whose shield continues an
+    # action judged at the instant only is refused (SpecError).
     doc = spec.model.model_dump(mode="json")
     for p in doc["properties"]:
         p.pop("during_execution", None)
-    if doc.get("shield"):
+    if doc.get("shield"):  # and the requirements that a continuation meets
         doc["shield"]["rules"] = [r for r in doc["shield"]["rules"] if not r.get("continues")]
+        doc["shield"]["requirements"] = [
+            q for q in doc["shield"].get("requirements") or [] if not q.get("in_progress")
+        ]
     instant = load_spec(doc)
     prove(spec)  # warm-up: Z3's import and first context
     times: dict[str, list[float]] = {"time": [], "instant": [], "recheck": []}

@@ -101,9 +101,8 @@ class Boom(Exception):
     pass
 
 
-def test_a_killed_run_resumes_and_writes_nothing_twice(
-    small_set: Any, tmp_path: Path, embedder: Any
-) -> None:
+def kill_on_shard_two(out: Path, embedder: Any) -> None:
+    """A datagen run into ``out`` killed in the robot stage of its third shard."""
     from policy.data import Stages
     from policy.data.robot import OfflineRobotAgent
 
@@ -115,9 +114,15 @@ def test_a_killed_run_resumes_and_writes_nothing_twice(
                 raise Boom("killed")
             return super().respond(item, rng)
 
-    out = tmp_path / "resumed"
     with pytest.raises(Boom):
         make(out, embedder, stages=Stages(embedder=embedder, robot=lambda: DiesOnShardTwo(spec)))
+
+
+def test_a_killed_run_resumes_and_writes_nothing_twice(
+    small_set: Any, tmp_path: Path, embedder: Any
+) -> None:
+    out = tmp_path / "resumed"
+    kill_on_shard_two(out, embedder)
     assert not (out / "summary.json").exists() and not (out / "dataset").exists()
     done = sorted(p.name for p in (out / ".datagen-work" / "robot").iterdir())
     assert done == [  # each finished shard with the manifest of its files' hashes

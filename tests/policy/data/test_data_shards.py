@@ -8,11 +8,10 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.spec import load_spec
 from policy.data.errors import DatagenError
 from policy.data.shards import read_json, read_views, write_manifest, write_views
 from tests.policy.data.conftest import make
-from tests.policy.data.test_data_pipeline import Boom, rows
+from tests.policy.data.test_data_pipeline import kill_on_shard_two, rows
 
 
 class _Planted:
@@ -64,20 +63,8 @@ def test_hostile_json_shards_get_a_clear_error(tmp_path: Path) -> None:
 def test_a_planted_shard_is_made_again_and_runs_no_code(
     small_set: Any, tmp_path: Path, embedder: Any
 ) -> None:
-    from policy.data import Stages
-    from policy.data.robot import OfflineRobotAgent
-
-    spec = load_spec("electrode-implantation-v1")
-
-    class DiesOnShardTwo(OfflineRobotAgent):
-        def respond(self, item: Any, rng: Any) -> str:
-            if item.observation.observation_id >= 16:
-                raise Boom("killed")
-            return super().respond(item, rng)
-
     out = tmp_path / "planted"
-    with pytest.raises(Boom):
-        make(out, embedder, stages=Stages(embedder=embedder, robot=lambda: DiesOnShardTwo(spec)))
+    kill_on_shard_two(out, embedder)
     work = out / ".datagen-work"
     marker = tmp_path / "ran.txt"
     bomb = pickle.dumps(_Planted(marker))
