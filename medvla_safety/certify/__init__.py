@@ -27,7 +27,7 @@ from pydantic import ValidationError
 from medvla_safety.certify.check import Answer, cvc5_version, run_cvc5
 from medvla_safety.certify.obligations import Obligation, Plan, plan
 from medvla_safety.errors import CertificateError
-from medvla_safety.prove.certificate import Certificate
+from medvla_safety.prove.certificate import Certificate, malformed
 from medvla_safety.spec.compiled import Spec
 
 __all__ = ["Answer", "CertifyResult", "Obligation", "Plan", "certify", "plan"]
@@ -77,12 +77,7 @@ def _validated(cert: Certificate) -> Certificate:
     try:
         return Certificate.model_validate(cert.model_dump(mode="json"))
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(x) for x in first.get("loc", ()))
-        msg = str(first.get("msg")).removeprefix("Value error, ")
-        raise CertificateError(
-            f"certificate is malformed: {msg} at {where or 'top level'}"
-        ) from None
+        raise malformed(exc) from None
 
 
 def certify(

@@ -246,12 +246,7 @@ class Certificate(BaseModel):
         try:
             cert = cls.model_validate_json(text)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            where = ".".join(str(x) for x in first.get("loc", ()))
-            msg = str(first.get("msg")).removeprefix("Value error, ")
-            raise CertificateError(
-                f"certificate {p} is malformed: {msg} at {where or 'top level'}"
-            ) from None
+            raise malformed(exc, f"certificate {p}") from None
         if cert.content_sha256 != cert.computed_hash():
             raise CertificateError(
                 f"certificate {p} was altered: its content hash does not match "
@@ -353,3 +348,11 @@ def check_certificate(cert: Certificate, spec: SpecRef, property_ids: list[str])
     if failed or cert.verdict != Verdict.PROVED.value:
         listing = ", ".join(f"{k}: {v}" for k, v in failed.items())
         raise CertificateError(f"certificate does not prove every property ({listing})")
+
+
+def malformed(exc: ValidationError, what: str = "certificate") -> CertificateError:
+    """The error for a certificate that fails validation: its first problem and where."""
+    first = exc.errors()[0]
+    where = ".".join(str(x) for x in first.get("loc", ()))
+    msg = str(first.get("msg")).removeprefix("Value error, ")
+    return CertificateError(f"{what} is malformed: {msg} at {where or 'top level'}")

@@ -21,25 +21,13 @@ from medvla_safety.conform import conform
 from medvla_safety.errors import ConformError
 from medvla_safety.gate import Gate
 from medvla_safety.spec import Spec
-from tests.conftest import triplet
+from tests.conftest import ready_state, triplet
 
 pytestmark = pytest.mark.conform_skip("these logs are checked, and doctored, by the tests")
 
 
 def _state(gate: Gate, ts: float, **changes: Any) -> dict[str, Any]:
-    state: dict[str, Any] = {
-        "camera_ok": True,
-        "exposure": 0.5,
-        "focus": 0.8,
-        "range_initialized": True,
-        "err_x_um": 1.0,
-        "err_y_um": -2.0,
-        "estop_latched": False,
-        **gate.controlled,
-        "timestamp": ts,
-    }
-    state.update(changes)
-    return state
+    return ready_state(**{**gate.controlled, "timestamp": ts, **changes})
 
 
 def honest_run(spec: Spec, path: Path) -> list[dict[str, Any]]:
