@@ -318,7 +318,7 @@ def _successors(
     enc: Encoding, action: Function, pre: dict[str, Any], post: dict[str, Any], timeout_ms: int
 ) -> Any:
     """``exists m: effects(pre, m) and environment(m, post) and facts(post)`` for ``action``."""
-    from medvla_safety.prove.checks import eliminate
+    from medvla_safety.prove.recovery import eliminate
 
     free, body = enc.successor(action, pre, enc.vars(f"qm|{id(enc)}"), post)
     if not free:

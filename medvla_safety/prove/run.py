@@ -68,9 +68,10 @@ def prove(
         2 (any unknown).
     """
     from medvla_safety import __version__
-    from medvla_safety.prove.checks import check_property, well_formedness, well_formedness_after
+    from medvla_safety.prove.checks import check_property
     from medvla_safety.prove.engine import Prover
     from medvla_safety.prove.reset import wf_reset
+    from medvla_safety.prove.wellformed import well_formedness, well_formedness_after
 
     options = options or SolverOptions()
     start = time.perf_counter()

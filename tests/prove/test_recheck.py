@@ -47,7 +47,7 @@ def trusting_eliminate(enc: Any, formula: Any, timeout_ms: int, order: Any = ())
 
 @pytest.fixture
 def wrong_z3(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("medvla_safety.prove.checks.eliminate", trusting_eliminate)
+    monkeypatch.setattr("medvla_safety.prove.recovery.eliminate", trusting_eliminate)
 
 
 def test_the_shipped_spec_is_rechecked_by_prove(spec: Any) -> None:

@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 from medvla_safety._z3 import z3
 from medvla_safety.cli import app
 from medvla_safety.prove import Verdict, prove
-from medvla_safety.prove.checks import eliminate
 from medvla_safety.prove.encoding import Encoding
+from medvla_safety.prove.recovery import eliminate
 from medvla_safety.spec import load_spec
 
 STOP = {"category": "action_execution", "requires": "true"}
