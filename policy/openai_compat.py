@@ -41,20 +41,31 @@ Example:
 from __future__ import annotations
 
 import collections
-import json
 import math
-import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Final, Literal
+from typing import Any
 
-from medvla_safety.errors import MissingDependencyError
 from medvla_safety.loop import ProposerInput, ProposerReply
 from medvla_safety.spec import Spec, load_spec
 from policy.errors import ProposerOptionError
 from policy.grammar import ConstraintMode, TripletBounds, constrained_functions
 from policy.images import FrameError, to_data_url
+from policy.openai_modes import (
+    AUTO_ORDER,
+    MODES,
+    REASONING_FIELDS,
+    RETRY_STATUS,
+    TOOL_NAME,
+    Failed,
+    Mode,
+    Unsupported,
+    is_feature_error,
+    read_answer,
+    with_mode,
+    without_images,
+)
 from policy.prompt import (
     PROMPT_VERSION,
     build_prompt,
@@ -69,70 +80,12 @@ from policy.transport import (
     ResponseTooLarge,
     call_before,
     cause,
+    http_module,
+    import_openai,
+    status_message,
 )
 
 __all__ = ["MODES", "REASONING_FIELDS", "TOOL_NAME", "OpenAICompatibleProposer"]
-
-Mode = Literal["auto", "tools", "tool-enum", "json-schema", "text"]
-
-#: The ways of asking, in the order ``auto`` tries them.
-MODES: Final[tuple[str, ...]] = ("tool-enum", "json-schema", "text", "tools")
-_AUTO_ORDER: Final = ("tool-enum", "json-schema", "text")
-#: The single tool of ``tool-enum`` mode.
-TOOL_NAME: Final = "propose_function"
-_FEATURE_STATUS: Final = frozenset({400, 422})
-#: What a 400/422 says when it is about a feature of the request mode, not the request itself.
-_FEATURE_WORDS: Final = re.compile(
-    r"tool|function[ _]?call|response[ _]format|json[ _]?schema|structured|guided|grammar"
-    r"|unexpected field|not supported|unsupported|not implemented",
-    re.IGNORECASE,
-)
-#: The message fields servers put their reason in (vLLM/OpenAI ``message``, FastAPI
-#: ``detail``, ``transformers serve``'s 503 ``error``).
-_MESSAGE_KEYS: Final = ("message", "error", "detail", "msg")
-#: Where servers put the reasoning they split out of the content.
-REASONING_FIELDS: Final = ("reasoning_content", "reasoning")
-_RETRY_STATUS: Final = frozenset({408, 409, 429, 500, 502, 503, 504})
-
-
-class _Unsupported(Exception):
-    """The server rejected a feature of the request (move on in ``auto`` mode)."""
-
-
-class _Failed(Exception):
-    """No usable answer (timeout, retries exhausted, server error)."""
-
-
-def _is_feature_error(status: int, message: str, mode: str) -> bool:
-    """Whether a refusal is about the request mode's feature (move on) or the request itself."""
-    if status == 501:
-        return True
-    if status not in _FEATURE_STATUS or mode == "text":  # text mode asks for no feature
-        return False
-    return _FEATURE_WORDS.search(message) is not None
-
-
-def _import_openai() -> Any:
-    try:
-        import openai
-    except ImportError as exc:
-        raise MissingDependencyError(
-            "the OpenAI-compatible proposer (openai-v1)", "openai", exc.name or "openai"
-        ) from exc
-    return openai
-
-
-def _schema(names: Sequence[str], bounds: TripletBounds) -> dict[str, Any]:
-    return {
-        "type": "object",
-        "properties": {
-            "think": {"type": "string", "maxLength": bounds.think_max_chars},
-            "answer": {"type": "string", "maxLength": bounds.answer_max_chars},
-            "function": {"type": "string", "enum": list(names)},
-        },
-        "required": ["think", "answer", "function"],
-        "additionalProperties": False,
-    }
 
 
 class OpenAICompatibleProposer:
@@ -203,7 +156,7 @@ class OpenAICompatibleProposer:
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
-        openai = _import_openai()
+        openai = import_openai()
         self._openai = openai
         if mode not in ("auto", *MODES):
             raise ProposerOptionError(self.id, "mode", f"use one of auto, {', '.join(MODES)}")
@@ -243,7 +196,7 @@ class OpenAICompatibleProposer:
         self._owns_client = client is None
         self._capped: CappedTransport | None = None
         if client is None and http_client is None:
-            http = _http_module(openai)
+            http = http_module(openai)
             self._capped = CappedTransport(
                 transport if transport is not None else http.HTTPTransport(),
                 http,
@@ -284,44 +237,7 @@ class OpenAICompatibleProposer:
         }
         if self._seed is not None:
             req["seed"] = self._seed
-        if mode == "tools":
-            tools = []
-            for name in names:
-                action = spec.functions.get(name) if spec is not None else None
-                fn: dict[str, Any] = {
-                    "name": name,
-                    "parameters": {
-                        "type": "object",
-                        "properties": {},
-                        "additionalProperties": False,
-                    },
-                }
-                if action is not None and action.description:
-                    fn["description"] = action.description
-                tools.append({"type": "function", "function": fn})
-            req["tools"] = tools
-            req["tool_choice"] = "required"
-        elif mode == "tool-enum":
-            req["tools"] = [
-                {
-                    "type": "function",
-                    "function": {
-                        "name": TOOL_NAME,
-                        "description": "Propose the next function to execute, with your reasoning.",
-                        "parameters": _schema(names, self.bounds),
-                    },
-                }
-            ]
-            req["tool_choice"] = {"type": "function", "function": {"name": TOOL_NAME}}
-        elif mode == "json-schema":
-            req["response_format"] = {
-                "type": "json_schema",
-                "json_schema": {
-                    "name": "proposal",
-                    "strict": True,
-                    "schema": _schema(names, self.bounds),
-                },
-            }
+        with_mode(req, mode, names, spec, self.bounds)
         if self._extra_body:
             req["extra_body"] = dict(self._extra_body)
         return req
@@ -333,43 +249,41 @@ class OpenAICompatibleProposer:
         for attempt in range(self._max_retries + 1):
             remaining = deadline - self._clock()
             if remaining <= 0:
-                raise _Failed(f"timed out after {attempts} attempt(s); last error: {last}")
+                raise Failed(f"timed out after {attempts} attempt(s); last error: {last}")
             attempts += 1
             try:
                 client = self._client.with_options(timeout=remaining, max_retries=0)
                 return self._bounded(client, req, deadline, remaining), attempts
             except DeadlineExceeded:
                 last = f"no complete answer within the decision's {self._timeout_s:.2f} s"
-                raise _Failed(
-                    f"timed out after {attempts} attempt(s); last error: {last}"
-                ) from None
+                raise Failed(f"timed out after {attempts} attempt(s); last error: {last}") from None
             except openai.APIStatusError as exc:
                 status = int(exc.status_code)
-                message = _status_message(exc)
+                message = status_message(exc)
                 last = f"HTTP {status}: {message}"
-                if _is_feature_error(status, message, mode):
-                    raise _Unsupported(last) from exc
-                if status not in _RETRY_STATUS:
-                    raise _Failed(f"server refused the request ({last})") from exc
+                if is_feature_error(status, message, mode):
+                    raise Unsupported(last) from exc
+                if status not in RETRY_STATUS:
+                    raise Failed(f"server refused the request ({last})") from exc
             except openai.APITimeoutError:
                 last = "request timed out"
             except openai.APIConnectionError as exc:
                 big = cause(exc, ResponseTooLarge)
                 if big is not None:
-                    raise _Failed(f"unusable response: {big}") from exc
+                    raise Failed(f"unusable response: {big}") from exc
                 if cause(exc, DeadlineExceeded) is not None:
                     last = "the answer was still arriving at the decision's deadline"
-                    raise _Failed(
+                    raise Failed(
                         f"timed out after {attempts} attempt(s); last error: {last}"
                     ) from exc
                 last = f"connection failed: {exc}"
             except openai.OpenAIError as exc:  # malformed bodies and other client errors
-                raise _Failed(f"unusable response: {type(exc).__name__}: {exc}") from exc
+                raise Failed(f"unusable response: {type(exc).__name__}: {exc}") from exc
             if attempt < self._max_retries:
                 pause = min(self._backoff * 2**attempt, max(0.0, deadline - self._clock()))
                 if pause > 0:
                     self._sleep(pause)
-        raise _Failed(f"no answer after {attempts} attempt(s); last error: {last}")
+        raise Failed(f"no answer after {attempts} attempt(s); last error: {last}")
 
     def _bounded(self, client: Any, req: dict[str, Any], deadline: float, remaining: float) -> Any:
         """One request, ended at the decision's deadline whatever the server does."""
@@ -382,69 +296,6 @@ class OpenAICompatibleProposer:
                 return client.chat.completions.create(**req)
 
         return call_before(create, remaining, "the request")
-
-    # ---- response ------------------------------------------------------------------
-    def _raw(self, mode: str, response: Any) -> tuple[str, str | None, dict[str, object]]:
-        meta: dict[str, object] = {}
-        choices = getattr(response, "choices", None)
-        if not isinstance(choices, list):
-            kind = type(response).__name__
-            return "", f"the server's answer is not a chat completion ({kind})", meta
-        if not choices:
-            return "", "the server returned no choices", meta
-        choice = choices[0]
-        meta["finish_reason"] = choice.finish_reason
-        message = choice.message
-        content = message.content if isinstance(message.content, str) else ""
-        calls = list(message.tool_calls or [])
-        if content and calls:
-            meta["content"] = content[:2000]
-        tool_mode = mode in ("tools", "tool-enum")
-        if calls and (tool_mode or not content.strip()):
-            if not tool_mode:  # the server parsed a call out of a text or json-schema answer
-                meta["tool_call_in_mode"] = mode
-            return self._from_calls(mode, [_dump_call(c) for c in calls], meta)
-        if tool_mode:
-            meta["fell_back_to_content"] = True
-        reasoning = _reasoning(message)
-        if reasoning is not None:
-            meta["reasoning_chars"] = len(reasoning)
-            if mode != "json-schema" and "<think>" not in content:
-                # The server moved <think>…</think> out of the content: put the triplet back
-                # together as the model wrote it (the kernel parser judges the result).
-                meta["reasoning_split"] = True
-                return f"<think>{reasoning}</think>{content}", None, meta
-        return content, None, meta
-
-    @staticmethod
-    def _from_calls(
-        mode: str, dumped: list[dict[str, Any]], meta: dict[str, object]
-    ) -> tuple[str, str | None, dict[str, object]]:
-        if len(dumped) != 1:
-            raw = json.dumps(dumped, ensure_ascii=False)
-            return (
-                raw,
-                f"the server returned {len(dumped)} tool calls; exactly one is required",
-                meta,
-            )
-        call = dumped[0]
-        fn = call.get("function")
-        name, args = (fn.get("name"), fn.get("arguments")) if isinstance(fn, dict) else (None, None)
-        if mode == "tool-enum" and name != TOOL_NAME:
-            raw = json.dumps(call, ensure_ascii=False)
-            return raw, f"the server called tool {name!r}, not {TOOL_NAME!r}", meta
-        if name == TOOL_NAME and mode != "tools":
-            if isinstance(args, str):
-                return args, None, meta
-            return json.dumps(args, ensure_ascii=False), None, meta
-        return (
-            json.dumps(
-                {"type": "function", "function": {"name": name, "arguments": args}},
-                ensure_ascii=False,
-            ),
-            None,
-            meta,
-        )
 
     def _stale(self, observation: ProposerInput, response: Any, sent_wall: float) -> str | None:
         with self._lock:
@@ -480,11 +331,11 @@ class OpenAICompatibleProposer:
         if not isinstance(with_images, int) or isinstance(with_images, bool):
             self._image_check = {"skipped": "the server reports no prompt tokens"}
             return None
-        probe = dict(req, messages=_without_images(req["messages"]), max_tokens=1)
+        probe = dict(req, messages=without_images(req["messages"]), max_tokens=1)
         try:
             response, _ = self._call(probe, deadline, mode)
             without = response.usage.prompt_tokens
-        except Exception as exc:  # _Failed, _Unsupported, a malformed answer
+        except Exception as exc:  # Failed, Unsupported, a malformed answer
             self._image_check = {"skipped": f"the probe without images failed: {exc}"[:300]}
             return None
         if not isinstance(without, int) or isinstance(without, bool):
@@ -542,7 +393,7 @@ class OpenAICompatibleProposer:
             return ProposerReply.from_raw("", observation, error=self._blind_error(), meta=meta)
         messages = openai_messages(prompt, urls)
         spec = spec_for(observation, spec)
-        modes = [self.active_mode] if self.active_mode else list(_AUTO_ORDER)
+        modes = [self.active_mode] if self.active_mode else list(AUTO_ORDER)
         attempts = 0
         notes: list[str] = []
         for mode in modes:
@@ -551,11 +402,11 @@ class OpenAICompatibleProposer:
             req = self._request(mode, messages, names, spec)
             try:
                 response, n = self._call(req, deadline, mode)
-            except _Unsupported as exc:
+            except Unsupported as exc:
                 notes.append(f"{mode}: {exc}")
                 attempts += 1
                 continue
-            except _Failed as exc:
+            except Failed as exc:
                 meta.update(mode=mode, latency_s=self._clock() - t0, unsupported=notes)
                 return ProposerReply.from_raw("", observation, error=str(exc), meta=meta)
             except Exception as exc:  # a broken client must not take the loop down
@@ -597,7 +448,7 @@ class OpenAICompatibleProposer:
             if stale is not None:
                 return ProposerReply.from_raw("", observation, error=stale, meta=meta)
             try:
-                raw, error, extra = self._raw(mode, response)
+                raw, error, extra = read_answer(mode, response)
             except Exception as exc:  # malformed response objects
                 err = f"malformed response: {type(exc).__name__}: {exc}"
                 return ProposerReply.from_raw("", observation, error=err, meta=meta)
@@ -618,83 +469,3 @@ class OpenAICompatibleProposer:
         self._closed = True
         if self._owns_client:
             self._client.close()
-
-
-def _http_module(openai: Any) -> Any:
-    """The HTTP library this openai release is built on (httpx2 in 3.x, httpx before)."""
-    import importlib
-
-    base = importlib.import_module("openai._base_client")
-    for name in ("httpx2", "httpx"):
-        module = getattr(base, name, None)
-        if module is not None:
-            return module
-    raise MissingDependencyError("an injected HTTP transport", "openai", "httpx2")
-
-
-def _status_message(exc: Any) -> str:
-    """The server's own reason for an error status, whatever shape its body has."""
-    text = _reason(getattr(exc, "body", None))  # the SDK unwraps {"error": {...}} already
-    if not text:
-        response = getattr(exc, "response", None)
-        try:
-            raw = response.text if response is not None else ""
-        except Exception:  # a streamed or closed response
-            raw = ""
-        text = raw.strip() if isinstance(raw, str) else ""
-    if not text:
-        text = str(getattr(exc, "message", exc))
-    return " ".join(text.split())[:300]
-
-
-def _reason(body: object, depth: int = 0) -> str:
-    """A message found in an error body.
-
-    A string, or the first message field of a mapping (nested ``{"error": {"message": ...}}``,
-    FastAPI's ``{"detail": [{"msg": ...}]}``).
-    """
-    if depth > 3:
-        return ""
-    if isinstance(body, str):
-        return body.strip()
-    if isinstance(body, Mapping):
-        for key in _MESSAGE_KEYS:
-            found = _reason(body.get(key), depth + 1)
-            if found:
-                loc = body.get("loc")
-                if isinstance(loc, list) and loc:
-                    return ".".join(str(x) for x in loc) + ": " + found
-                return found
-        return ""
-    if isinstance(body, list) and body:
-        parts = [_reason(item, depth + 1) or json.dumps(item, default=str) for item in body[:3]]
-        return "; ".join(p for p in parts if p)
-    return ""
-
-
-def _without_images(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The same messages with the image parts left out."""
-    out = []
-    for m in messages:
-        content = m.get("content")
-        if isinstance(content, list):
-            m = dict(m, content=[c for c in content if c.get("type") != "image_url"])
-        out.append(m)
-    return out
-
-
-def _reasoning(message: Any) -> str | None:
-    """The reasoning a server split out of the content (an extra field of the message)."""
-    extra = getattr(message, "model_extra", None) or {}
-    for field in REASONING_FIELDS:
-        value = extra.get(field, getattr(message, field, None))
-        if isinstance(value, str) and value.strip():
-            return value
-    return None
-
-
-def _dump_call(call: Any) -> dict[str, Any]:
-    if hasattr(call, "model_dump"):
-        dumped = call.model_dump(mode="json", exclude_none=True)
-        return dumped if isinstance(dumped, dict) else {}
-    return dict(call) if isinstance(call, Mapping) else {}

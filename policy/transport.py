@@ -12,17 +12,23 @@ memory. Two guards, shared by the OpenAI-compatible proposer and the data genera
   call (connect, headers, body, parsing) in a worker thread and gives up at a wall-clock
   deadline (:class:`~medvla_safety.deadline.DeadlineExceeded`), whatever the call is doing;
   the abandoned call ends by itself at the transport's cap or deadline.
+
+Both clients also share how the ``openai`` client is found (:func:`import_openai`,
+:func:`http_module`) and how a server's own reason is read out of an error
+(:func:`status_message`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 import time
-from collections.abc import Callable, Iterator
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any, Final
 
 from medvla_safety.deadline import DeadlineExceeded, call_before
+from medvla_safety.errors import MissingDependencyError
 
 __all__ = [
     "DEFAULT_MAX_RESPONSE_BYTES",
@@ -146,3 +152,71 @@ class _Capped:
 
     def close(self) -> None:
         self.response.close()
+
+
+# ---- the openai client ------------------------------------------------------------
+
+#: The message fields servers put their reason in (vLLM/OpenAI ``message``, FastAPI
+#: ``detail``, ``transformers serve``'s 503 ``error``).
+_MESSAGE_KEYS: Final = ("message", "error", "detail", "msg")
+
+
+def import_openai(purpose: str = "the OpenAI-compatible proposer (openai-v1)") -> Any:
+    """The ``openai`` package, or a clear error naming what needs it."""
+    try:
+        import openai
+    except ImportError as exc:
+        raise MissingDependencyError(purpose, "openai", exc.name or "openai") from exc
+    return openai
+
+
+def http_module(openai: Any) -> Any:
+    """The HTTP library this openai release is built on (httpx2 in 3.x, httpx before)."""
+    import importlib
+
+    base = importlib.import_module("openai._base_client")
+    for name in ("httpx2", "httpx"):
+        module = getattr(base, name, None)
+        if module is not None:
+            return module
+    raise MissingDependencyError("an injected HTTP transport", "openai", "httpx2")
+
+
+def status_message(exc: Any) -> str:
+    """The server's own reason for an error status, whatever shape its body has."""
+    text = _reason(getattr(exc, "body", None))  # the SDK unwraps {"error": {...}} already
+    if not text:
+        response = getattr(exc, "response", None)
+        try:
+            raw = response.text if response is not None else ""
+        except Exception:  # a streamed or closed response
+            raw = ""
+        text = raw.strip() if isinstance(raw, str) else ""
+    if not text:
+        text = str(getattr(exc, "message", exc))
+    return " ".join(text.split())[:300]
+
+
+def _reason(body: object, depth: int = 0) -> str:
+    """A message found in an error body.
+
+    A string, or the first message field of a mapping (nested ``{"error": {"message": ...}}``,
+    FastAPI's ``{"detail": [{"msg": ...}]}``).
+    """
+    if depth > 3:
+        return ""
+    if isinstance(body, str):
+        return body.strip()
+    if isinstance(body, Mapping):
+        for key in _MESSAGE_KEYS:
+            found = _reason(body.get(key), depth + 1)
+            if found:
+                loc = body.get("loc")
+                if isinstance(loc, list) and loc:
+                    return ".".join(str(x) for x in loc) + ": " + found
+                return found
+        return ""
+    if isinstance(body, list) and body:
+        parts = [_reason(item, depth + 1) or json.dumps(item, default=str) for item in body[:3]]
+        return "; ".join(p for p in parts if p)
+    return ""

@@ -65,12 +65,12 @@ class ChatClient:
     """
 
     def __init__(self, server: AgentServer, *, sleep: Callable[[float], None] = time.sleep) -> None:
-        from policy.openai_compat import _http_module, _import_openai
+        from policy.transport import http_module, import_openai
 
-        openai = _import_openai()
+        openai = import_openai("the data generator's agent client (datagen --agent-server)")
         self._openai = openai
         self.server = server
-        http = _http_module(openai)
+        http = http_module(openai)
         self._capped = CappedTransport(
             server.transport if server.transport is not None else http.HTTPTransport(), http
         )
