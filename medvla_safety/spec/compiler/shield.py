@@ -28,7 +28,12 @@ from medvla_safety.expr.reference import conjuncts, reads
 from medvla_safety.expr.text import to_text
 from medvla_safety.spec.compiled import Property, Timing
 from medvla_safety.spec.compiler.context import CompileContext
-from medvla_safety.spec.model import ShieldHeightModel, ShieldRequirementModel, ShieldRuleModel
+from medvla_safety.spec.model import (
+    ShieldHeightModel,
+    ShieldModel,
+    ShieldRequirementModel,
+    ShieldRuleModel,
+)
 from medvla_safety.spec.shield import PLANE, HeightTest, Shield, ShieldRule
 from medvla_safety.spec.yaml_source import PathKey
 
@@ -288,6 +293,99 @@ def _requirements(
         )
 
 
+def _deadbands(
+    ctx: CompileContext, raw: ShieldModel, continuous: Sequence[str], events: Sequence[str]
+) -> dict[str, float]:
+    """The deadband of each continuous command component (one figure, or one per component)."""
+    deadband: dict[str, float] = {}
+    if isinstance(raw.deadband, dict):
+        for name, bound in raw.deadband.items():
+            path: PathKey = (*_AT, "deadband", name)
+            if name in events:
+                ctx.issue(f"{name!r} is an event: it has a threshold, not a deadband", path)
+            elif _known(ctx, name, continuous, "command component", path):
+                value = _threshold(ctx, bound, path)
+                if value is not None:
+                    deadband[name] = value
+        deadband = {c: deadband.get(c, 0.0) for c in continuous}
+    else:
+        value = _threshold(ctx, raw.deadband, (*_AT, "deadband"))
+        deadband = {c: value or 0.0 for c in continuous}
+    return deadband
+
+
+def _rule(
+    ctx: CompileContext,
+    raw: ShieldModel,
+    rule: ShieldRuleModel,
+    at: PathKey,
+    timing: Timing | None,
+    properties: Sequence[Property],
+    derived: list[Property],
+) -> ShieldRule:
+    """One shield rule, checked; a ``continues`` rule adds its invariant to ``derived``."""
+    if rule.function is not None:
+        ctx.function_ref(rule.function, (*at, "function"))
+    elif rule.continues:
+        ctx.issue("a rule that continues a function must name it", (*at, "continues"))
+    for k, name in enumerate(rule.components):
+        _known(ctx, name, tuple(raw.command), "command component", (*at, "components", k))
+    if (rule.dz is not None or rule.tip_after is not None) and (
+        raw.vertical not in rule.components
+    ):
+        ctx.issue(
+            f"'dz' and 'tip_after' read the vertical component {raw.vertical!r}: "
+            "the rule must claim it",
+            at,
+        )
+    before = _height_test(ctx, rule.tip_before, raw.heights, (*at, "tip_before"))
+    after = _height_test(ctx, rule.tip_after, raw.heights, (*at, "tip_after"))
+    requires: Expr | None = None
+    window: float | None = None
+    if rule.requires is not None and not rule.continues:
+        ctx.issue("only a rule that continues a function has 'requires'", (*at, "requires"))
+    if rule.continues and rule.function is not None:
+        if rule.requires is None:
+            ctx.issue(
+                f"a rule that continues {rule.function} must say what each continuing "
+                "command is judged by ('requires')",
+                (*at, "continues"),
+                "e.g. requires: vision_ready and range_initialized",
+            )
+        else:
+            scope = ctx.scope(f"the shield's continuation of {rule.function!r}", allow_hidden=False)
+            requires = ctx.expr(rule.requires, (*at, "requires"), scope)
+        duration = None if timing is None else timing.duration_s.get(rule.function)
+        if duration is None:
+            ctx.issue(
+                f"a rule that continues {rule.function} needs its execution window: "
+                f"time.duration_s.{rule.function}",
+                (*at, "continues"),
+                "the during_execution proofs assume it; the shield enforces it",
+            )
+        else:
+            window = float(duration)
+        if requires is not None:
+            prop = continuation_property(
+                ctx, rule.function, requires, rule.requires or "", properties, at
+            )
+            if prop is not None and all(p.id != prop.id for p in derived):
+                derived.append(prop)
+    return ShieldRule(
+        rule.function,
+        tuple(rule.components),
+        rule.dz,
+        before,
+        after,
+        rule.exclusive,
+        rule.continues,
+        (rule.reason or "").strip(),
+        requires,
+        (rule.requires or "").strip(),
+        window,
+    )
+
+
 def compile_shield(
     ctx: CompileContext,
     timing: Timing | None = None,
@@ -317,20 +415,7 @@ def compile_shield(
     events = tuple(raw.events)
     threshold = _threshold(ctx, raw.event_threshold, (*_AT, "event_threshold"), upper=1.0)
     continuous = [c for c in command if c not in events]
-    deadband: dict[str, float] = {}
-    if isinstance(raw.deadband, dict):
-        for name, bound in raw.deadband.items():
-            path: PathKey = (*_AT, "deadband", name)
-            if name in events:
-                ctx.issue(f"{name!r} is an event: it has a threshold, not a deadband", path)
-            elif _known(ctx, name, continuous, "command component", path):
-                value = _threshold(ctx, bound, path)
-                if value is not None:
-                    deadband[name] = value
-        deadband = {c: deadband.get(c, 0.0) for c in continuous}
-    else:
-        value = _threshold(ctx, raw.deadband, (*_AT, "deadband"))
-        deadband = {c: value or 0.0 for c in continuous}
+    deadband = _deadbands(ctx, raw, continuous, events)
     heights: dict[str, float] = {}
     for name, bound in raw.heights.items():
         level = ctx.bound(bound, (*_AT, "heights", name))
@@ -343,71 +428,7 @@ def compile_shield(
         )
     rules: list[ShieldRule] = []
     for i, rule in enumerate(raw.rules):
-        at: PathKey = (*_AT, "rules", i)
-        if rule.function is not None:
-            ctx.function_ref(rule.function, (*at, "function"))
-        elif rule.continues:
-            ctx.issue("a rule that continues a function must name it", (*at, "continues"))
-        for k, name in enumerate(rule.components):
-            _known(ctx, name, command, "command component", (*at, "components", k))
-        if (rule.dz is not None or rule.tip_after is not None) and (
-            raw.vertical not in rule.components
-        ):
-            ctx.issue(
-                f"'dz' and 'tip_after' read the vertical component {raw.vertical!r}: "
-                "the rule must claim it",
-                at,
-            )
-        before = _height_test(ctx, rule.tip_before, raw.heights, (*at, "tip_before"))
-        after = _height_test(ctx, rule.tip_after, raw.heights, (*at, "tip_after"))
-        requires: Expr | None = None
-        window: float | None = None
-        if rule.requires is not None and not rule.continues:
-            ctx.issue("only a rule that continues a function has 'requires'", (*at, "requires"))
-        if rule.continues and rule.function is not None:
-            if rule.requires is None:
-                ctx.issue(
-                    f"a rule that continues {rule.function} must say what each continuing "
-                    "command is judged by ('requires')",
-                    (*at, "continues"),
-                    "e.g. requires: vision_ready and range_initialized",
-                )
-            else:
-                scope = ctx.scope(
-                    f"the shield's continuation of {rule.function!r}", allow_hidden=False
-                )
-                requires = ctx.expr(rule.requires, (*at, "requires"), scope)
-            duration = None if timing is None else timing.duration_s.get(rule.function)
-            if duration is None:
-                ctx.issue(
-                    f"a rule that continues {rule.function} needs its execution window: "
-                    f"time.duration_s.{rule.function}",
-                    (*at, "continues"),
-                    "the during_execution proofs assume it; the shield enforces it",
-                )
-            else:
-                window = float(duration)
-            if requires is not None:
-                prop = continuation_property(
-                    ctx, rule.function, requires, rule.requires or "", properties, at
-                )
-                if prop is not None and all(p.id != prop.id for p in derived):
-                    derived.append(prop)
-        rules.append(
-            ShieldRule(
-                rule.function,
-                tuple(rule.components),
-                rule.dz,
-                before,
-                after,
-                rule.exclusive,
-                rule.continues,
-                (rule.reason or "").strip(),
-                requires,
-                (rule.requires or "").strip(),
-                window,
-            )
-        )
+        rules.append(_rule(ctx, raw, rule, (*_AT, "rules", i), timing, properties, derived))
     _coverage(ctx, raw.rules)
     shield = Shield(
         command,
