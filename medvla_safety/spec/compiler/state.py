@@ -165,6 +165,11 @@ def compile_variables(ctx: CompileContext) -> None:
         )
         pending.append((name, raw))
     # measurement links, once every variable is known
+    _link_measurements(ctx, pending)
+
+
+def _link_measurements(ctx: CompileContext, pending: list[tuple[str, Any]]) -> None:
+    """Each measurement's hidden variable, error bound and ``valid_when``, checked."""
     for name, raw in pending:
         path = ("state", name)
         var = ctx.variables[name]
