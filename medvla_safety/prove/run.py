@@ -14,11 +14,15 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
+from typing import TYPE_CHECKING
 
 from medvla_safety.expr.nodes import Expr
 from medvla_safety.prove.results import ProofReport, PropertyResult
 from medvla_safety.prove.solver import SolverOptions, solver_name
 from medvla_safety.spec.compiled import Spec
+
+if TYPE_CHECKING:
+    from medvla_safety.prove.engine import Prover
 
 __all__ = ["prove"]
 
@@ -81,18 +85,7 @@ def prove(
         pv.lemma(name, expr)
     props = [p for p in spec.properties if only is None or p.id in only]
     # state properties first, so they serve as lemmas for the rest
-    order = {
-        "invariant": 0,
-        "always_enabled": 0,
-        "action": 0,
-        "latch": 1,
-        "step": 2,
-        "terminates": 2,
-        "live": 3,
-        "reachable": 3,
-        "recovery": 3,
-    }
-    props.sort(key=lambda p: order.get(p.kind, 9))
+    props.sort(key=lambda p: _ORDER.get(p.kind, 9))
     pre = well_formedness(pv)
     post: list[Callable[[], PropertyResult]] = [
         *well_formedness_after(pv),
@@ -120,6 +113,69 @@ def prove(
         # wf:effects-in-domain (an induction of its own) after the properties: a mutant is
         # usually killed by a property first; the report lists results in the usual order
         checks = [*checks[:2], *checks[len(pre) :], *checks[2 : len(pre)]]
+    done_checks = _run_checks(
+        pv,
+        options,
+        checks,
+        post,
+        run,
+        kinds={p.id: p.kind for p in props},
+        first_refutation=first_refutation,
+        until_refuted=until_refuted,
+    )
+    first = [
+        done_checks["first", str(i)] for i in range(len(pre)) if ("first", str(i)) in done_checks
+    ]
+    declared = [done_checks["prop", p.id] for p in spec.properties if ("prop", p.id) in done_checks]
+    last = [
+        done_checks["last", str(i)] for i in range(len(post)) if ("last", str(i)) in done_checks
+    ]
+    results = first + declared + last
+    report = ProofReport(
+        spec=spec.ref,
+        results=tuple(results),
+        solver=solver_name(),
+        seed=options.seed,
+        timeout_ms=options.timeout_ms,
+        k_max=options.k_max,
+        bmc_depth=options.bmc_depth,
+        seconds=time.perf_counter() - start,
+        created=created,
+        tool_version=__version__,
+    )
+    return _rechecked(report, spec, options, recheck, two_pass)
+
+
+_ORDER = {
+    "invariant": 0,
+    "always_enabled": 0,
+    "action": 0,
+    "latch": 1,
+    "step": 2,
+    "terminates": 2,
+    "live": 3,
+    "reachable": 3,
+    "recovery": 3,
+}
+"""The order property kinds are proved in: state properties first, so they serve as lemmas."""
+
+
+def _run_checks(
+    pv: Prover,
+    options: SolverOptions,
+    checks: list[tuple[str, str, str, Callable[[], PropertyResult]]],
+    post: list[Callable[[], PropertyResult]],
+    run: Callable[[str, Callable[[], PropertyResult]], PropertyResult],
+    *,
+    kinds: dict[str, str],
+    first_refutation: bool,
+    until_refuted: bool,
+) -> dict[tuple[str, str], PropertyResult]:
+    """Run the checks in proof order, by (bucket, key): in one pass, or two for mutation analysis.
+
+    See :func:`prove` for ``first_refutation`` and ``until_refuted``.
+    """
+    two_pass = first_refutation or until_refuted
     done_checks: dict[tuple[str, str], PropertyResult] = {}
 
     def any_refuted() -> bool:
@@ -129,7 +185,6 @@ def prove(
         return first_refutation and any_refuted()
 
     deferred = []
-    kinds = {p.id: p.kind for p in props}
     shallow_k = min(options.k_max, 1)
     if two_pass:
         # a shallow pass first (no Spacer, no search beyond k_max): PROVED and REFUTED
@@ -162,27 +217,7 @@ def prove(
     for i, c in enumerate(post):
         if not refuted() and not (until_refuted and any_refuted()):
             done_checks["last", str(i)] = run("well-formedness", c)
-    first = [
-        done_checks["first", str(i)] for i in range(len(pre)) if ("first", str(i)) in done_checks
-    ]
-    declared = [done_checks["prop", p.id] for p in spec.properties if ("prop", p.id) in done_checks]
-    last = [
-        done_checks["last", str(i)] for i in range(len(post)) if ("last", str(i)) in done_checks
-    ]
-    results = first + declared + last
-    report = ProofReport(
-        spec=spec.ref,
-        results=tuple(results),
-        solver=solver_name(),
-        seed=options.seed,
-        timeout_ms=options.timeout_ms,
-        k_max=options.k_max,
-        bmc_depth=options.bmc_depth,
-        seconds=time.perf_counter() - start,
-        created=created,
-        tool_version=__version__,
-    )
-    return _rechecked(report, spec, options, recheck, two_pass)
+    return done_checks
 
 
 def _rechecked(
