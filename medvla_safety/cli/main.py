@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "demo",
     "report",
     "assurance",
+    "serve",
 )
 """The kernel's command groups, in the order ``--help`` lists them (each module registers its
 commands on ``app`` when imported)."""
