@@ -122,4 +122,11 @@ def serve(
         markup=False,
         highlight=False,
     )
-    uvicorn.run(service, host=host, port=port, log_level="warning", timeout_keep_alive=5)
+    uvicorn.run(
+        service,
+        host=host,
+        port=port,
+        log_level="warning",
+        timeout_keep_alive=5,
+        limit_concurrency=64,  # beyond it uvicorn answers 503
+    )

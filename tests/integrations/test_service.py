@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -28,6 +29,7 @@ from medvla_safety.spec import load_spec
 from tests.integrations.conftest import mountaincar_doc
 
 ROOT = Path(__file__).resolve().parents[2]
+EMBEDDING_DOC = ROOT / "docs" / "embedding.md"
 TOKEN = "s3cret-token-for-the-gate-service"
 MAX_BODY = 4096
 DEADLINE_S = 1.0
@@ -169,6 +171,8 @@ def test_status_and_an_openapi_schema_for_every_message(server: Server) -> None:
     ok = check_op["responses"]["200"]["content"]["application/json"]["schema"]["$ref"]
     assert ok.endswith("/DecisionResponse") and "413" in check_op["responses"]
     assert schema["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
+    documented = re.findall(r"^\| `(?:GET|POST) (/v1/\w+)`", EMBEDDING_DOC.read_text(), re.M)
+    assert sorted(documented) == sorted(paths)  # docs/embedding.md lists every endpoint
 
 
 def test_decide_then_check_through_the_service(server: Server) -> None:
