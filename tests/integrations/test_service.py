@@ -293,3 +293,25 @@ def test_a_malformed_message_is_422_and_decides_nothing(server: Server, body: An
         r = c.post("/v1/check", json=body)
     assert r.status_code == 422
     assert len(server.records()) == before
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"[" * 2000 + b"]" * 2000,
+        b'{"state": {"position": ' + b"9" * 3000 + b'}, "proposal": "x"}',
+        b'{"state": {"position": NaN, "timestamp": 1.0}, "proposal": "x"}',
+        b'{"state": {}, "proposal": "\xff\xfe"}',
+        b"not json at all",
+    ],
+    ids=["deep-nesting", "huge-integer", "nan", "invalid-utf8", "not-json"],
+)
+def test_a_hostile_body_is_a_refusal_or_a_rejection_never_a_crash(
+    server: Server, content: bytes
+) -> None:
+    with server.client() as c:
+        r = c.post("/v1/check", content=content, headers={"Content-Type": "application/json"})
+        assert r.status_code in (200, 400, 422), r.text
+        if r.status_code == 200:  # it parsed: the gate judged it, and said no
+            assert not r.json()["allowed"]
+        assert c.get("/v1/status").status_code == 200
