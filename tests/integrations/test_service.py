@@ -315,3 +315,19 @@ def test_a_hostile_body_is_a_refusal_or_a_rejection_never_a_crash(
         if r.status_code == 200:  # it parsed: the gate judged it, and said no
             assert not r.json()["allowed"]
         assert c.get("/v1/status").status_code == 200
+
+
+@pytest.mark.parametrize(
+    ("sent", "status"),
+    [(headers(100, token="not-the-token-at-all"), b"401"), (headers(MAX_BODY + 1), b"413")],
+    ids=["wrong-token", "declared-oversize"],
+)
+def test_a_refusal_on_the_headers_does_not_wait_for_the_body(
+    server: Server, sent: bytes, status: bytes
+) -> None:
+    with raw(server, sent) as s:  # the body never comes
+        started = time.monotonic()
+        answer = s.recv(4096)
+        waited = time.monotonic() - started
+    assert answer.startswith(b"HTTP/1.1 " + status), answer
+    assert waited < DEADLINE_S / 2  # answered at once, not after the body's deadline
