@@ -233,6 +233,17 @@ def test_a_body_that_does_not_arrive_in_time_gets_408(server: Server) -> None:
     assert DEADLINE_S * 0.8 < waited < DEADLINE_S + 5
 
 
+KILLED_CLIENT = """
+import socket, sys, time
+s = socket.create_connection(("127.0.0.1", int(sys.argv[1])))
+s.sendall(("POST /v1/check HTTP/1.1\\r\\nHost: x\\r\\nAuthorization: Bearer " + sys.argv[2]
+           + "\\r\\nContent-Type: application/json\\r\\nContent-Length: 900\\r\\n\\r\\n"
+           + '{"state": {"position": -0.5, ').encode())
+print("sent", flush=True)
+time.sleep(60)
+"""
+
+
 def test_a_killed_client_leaves_the_server_serving_and_the_log_verifiable(
     server: Server,
 ) -> None:
@@ -243,6 +254,16 @@ def test_a_killed_client_leaves_the_server_serving_and_the_log_verifiable(
         raw(server, headers(chunked=True) + b'40\r\n{"state"').close()
         body = json.dumps({"state": state(), "proposal": format_triplet("COAST")}).encode()
         raw(server, headers(len(body)) + body).close()
+        # and a client process killed (SIGKILL) in the middle of its upload
+        child = subprocess.Popen(
+            [sys.executable, "-c", KILLED_CLIENT, str(server.port), TOKEN],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert child.stdout is not None and child.stdout.readline().strip() == "sent"
+        child.kill()
+        child.wait(timeout=10)
+        child.stdout.close()
         time.sleep(0.3)
         after = check(c, "COAST")
         assert after.status_code == 200 and after.json()["reasons"] == [], after.text
