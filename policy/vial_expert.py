@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from medvla_safety.expr.compile import compile_predicate
+from medvla_safety.expr.nodes import Kind
 from medvla_safety.gate.proposal import format_triplet
 from medvla_safety.loop import ProposerInput, ProposerReply
 from medvla_safety.spec import Spec, load_spec
@@ -86,15 +87,36 @@ def decide(spec: Spec, state: Mapping[str, Any], allowed: frozenset[str]) -> Via
     """The expert's choice in ``state`` (F(s_t) is ``allowed``).
 
     Raises:
-        KeyError: A variable the rules read is missing (the proposer answers STOP_ARM).
+        ValueError: A variable of the spec is missing or not of its type (the proposer then
+            answers STOP_ARM).
     """
     t = _tests(spec)
+    _check_state(spec, state)
     rule = _rule(t, state)
     if rule.function not in allowed:
         return VialDecision(
             "STOP_ARM", f"{rule.think} But {rule.function} is not executable now.", "not-allowed"
         )
     return rule
+
+
+def _check_state(spec: Spec, state: Mapping[str, Any]) -> None:
+    """Every variable the gate sees is present with a value of its type (else ValueError)."""
+    for v in spec.gate_variables:
+        value = state.get(v.name)
+        kind = v.type.kind
+        if kind is Kind.BOOL:
+            ok = isinstance(value, bool)
+        elif kind is Kind.ENUM:
+            ok = isinstance(value, str) and value in v.type.members
+        else:
+            ok = (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+            )
+        if not ok:
+            raise ValueError(f"{v.name} is {value!r}, not a {v.domain_text()} value")
 
 
 def _rule(t: _Tests, s: Mapping[str, Any]) -> VialDecision:
@@ -169,7 +191,7 @@ class VialExpert:
             )
         try:
             d = decide(self.spec, observation.state, observation.allowed)
-        except (KeyError, TypeError, ValueError) as exc:
+        except ValueError as exc:
             d = VialDecision("STOP_ARM", f"The state cannot be read ({exc!r}).", "unreadable")
         offset = observation.state.get("offset_mm")
         shown = f"{float(offset):.2f} mm" if isinstance(offset, int | float) else "unknown"
