@@ -182,7 +182,10 @@ def test_simulate_with_a_fault_stops_the_arm(tmp_path: Path) -> None:
     assert [e["outcome"] for e in trials["episodes"]] == ["estop"] * 3
     assert trials["summary"]["unsafe_executions"] == 0
     assert all(e["functions"][-1] == "STOP_ARM" for e in trials["episodes"])
-    bad = cli("simulate", "--spec", SPEC, "--plant", PLANT, "--fault", "needle-drift@1")
+    bad = cli(
+        "simulate", "--spec", SPEC, "--policy", EXPERT, "--plant", PLANT,
+        "--fault", "needle-drift@1",
+    )  # fmt: skip
     assert bad.exit_code == 64 and "no fault 'needle-drift'" in flat(bad)
 
 
@@ -335,7 +338,8 @@ def test_mutation_measures_the_spec_and_the_report_shows_it(
     folder = tmp_path / "inputs"
     shutil.copytree(evidence.folder, folder, ignore=shutil.ignore_patterns("report"))
     r = cli(
-        "mutate", SPEC, "--executor", "serial", "--format", "json", "--min-score", "0.8",
+        "mutate", SPEC, "--executor", "serial", "--first-killer", "--format", "json",
+        "--min-score", "0.8",
         "--out", folder / "mutation.json",
     )  # fmt: skip
     assert r.exit_code == 0, r.output[-2000:]
@@ -353,3 +357,20 @@ def test_mutation_measures_the_spec_and_the_report_shows_it(
     assert r.exit_code == 0, r.output
     text = report_text((folder / "report" / "report.html").read_text())
     assert f"{mutation['score']:.0%}" in text or f"{mutation['score'] * 100:.1f}" in text
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="needs helper 'report': the report speaks the spec's words")
+def test_the_pdf_report_has_no_electrode_vocabulary(evidence: Evidence, tmp_path: Path) -> None:
+    import pypdfium2 as pdfium  # type: ignore[import-untyped]
+
+    r = cli("report", "--inputs", evidence.folder, "--out", tmp_path, "--format", "pdf")
+    assert r.exit_code == 0, r.output
+    doc = pdfium.PdfDocument(tmp_path / "report.pdf")
+    try:
+        text = " ".join(doc[i].get_textpage().get_text_range() for i in range(len(doc)))
+    finally:
+        doc.close()
+    assert "vial-pick-place-v1" in text
+    found = sorted({m.group(0) for m in ELECTRODE_WORDS.finditer(text)})
+    assert not found, found
