@@ -205,6 +205,12 @@ def test_the_audit_log_verifies_and_a_tampered_copy_does_not(
     assert cli("audit", "verify", tampered).exit_code == 1
 
 
+def test_the_audit_log_is_a_path_of_the_proved_system(evidence: Evidence) -> None:
+    r = cli("conform", evidence.folder / "audit.jsonl", "--spec", SPEC)
+    assert r.exit_code == 0 and "CONFORMS" in r.output, r.output
+    assert re.search(r"(\d+) allowed decisions of \1\b", flat(r)), flat(r)
+
+
 def report_text(html: str) -> str:
     """What a reader of the report sees: text, attributes and the text of embedded SVGs."""
 
