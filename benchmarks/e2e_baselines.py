@@ -35,11 +35,12 @@ from typing import Any
 from medvla_safety.gate import quiet_gate_log
 from medvla_safety.spec import load_spec
 from medvla_safety.trials import default_gate
+from policy.e2e.base import INSTRUCTION
 from policy.e2e.demos import PlantExpert, record_demos
-from policy.e2e.run import PolicyInput, run_low_level_trials
+from policy.e2e.run import run_low_level_trials
 from policy.e2e.shield import load_shield
 from policy.e2e.train import demo_arrays, load_policy, train_baseline
-from sim.control import ContinuousPlant
+from sim.control import ContinuousPlant, ControlObservation
 
 
 def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str, Any]) -> dict:
@@ -80,7 +81,7 @@ def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str
 def latency(policy: Any, demos: Any, n: int = 40) -> float:
     times = []
     for i in range(min(n, len(demos))):  # a tiny run may record fewer steps than n
-        pin = PolicyInput((demos.images[i, 0], demos.images[i, 1]), demos.states[i], i)
+        pin = ControlObservation((demos.images[i, 0], demos.images[i, 1]), demos.states[i], i)
         policy.reset()
         t = time.perf_counter()
         policy.act(pin)
@@ -100,7 +101,7 @@ def plant_latency(policy: Any, n: int = 30) -> float:
             obs = plant.reset(seed=i)
             policy.reset()
             t = time.perf_counter()
-            policy.act(PolicyInput(obs.images, obs.proprio, 0))
+            policy.act(obs.for_policy(INSTRUCTION))
             times.append(time.perf_counter() - t)
     finally:
         plant.close()

@@ -9,15 +9,21 @@ a simulator or a model.
 from __future__ import annotations
 
 import functools
+import logging
 import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from medvla_safety.deadline import DeadlineExceeded, call_before
-from medvla_safety.gate.decision import Check, Decision, Reason
-from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
+from medvla_safety.gate.decision import WORLD_MOVED, Check, Decision, Reason
+from medvla_safety.gate.monitor import Controlled
+from medvla_safety.proposer import Proposer, ProposerInput, ProposerReply
+
+if TYPE_CHECKING:
+    from medvla_safety.gate.gate import Gate
 
 __all__ = [
     "DEFAULT_DECISION_TIMEOUT_S",
@@ -32,6 +38,7 @@ __all__ = [
     "Proposer",
     "ProposerInput",
     "ProposerReply",
+    "moved",
 ]
 
 DEFAULT_DECISION_TIMEOUT_S = 120.0
@@ -105,99 +112,6 @@ class Plant(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class ProposerInput:
-    """Everything a proposer sees in one cycle.
-
-    Attributes:
-        observation_id: Increases every cycle; a reply for an older id is never used.
-        images: The camera frames.
-        instruction: The user's task instruction.
-        state: The state the gate will check (observed and controlled variables).
-        allowed: F(s_t): the functions the spec allows in ``state``.
-        functions: Every function of the spec, in the spec's order.
-        spec_id: The spec's versioned id.
-    """
-
-    observation_id: int
-    images: tuple[Any, ...]
-    instruction: str
-    state: Mapping[str, object]
-    allowed: frozenset[str]
-    functions: tuple[str, ...]
-    spec_id: str
-
-
-@dataclass(frozen=True)
-class ProposerReply:
-    """A proposer's answer: the raw text and the kernel parser's reading of it.
-
-    Build replies with :meth:`from_raw` so parsing always goes through the kernel's strict
-    parser; the gate parses ``raw`` again and never trusts ``parsed``.
-
-    Attributes:
-        raw: Exactly what the proposer produced ("" when it produced nothing).
-        parsed: The strict parse of ``raw``.
-        observation_id: The observation this reply answers.
-        error: A proposer-side failure (timeout, server error), if any.
-        meta: Free-form figures (latency, tokens) for reports.
-    """
-
-    raw: str
-    parsed: Proposal | ParseFailure
-    observation_id: int
-    error: str | None = None
-    meta: Mapping[str, object] = field(default_factory=dict)
-
-    @classmethod
-    def from_raw(
-        cls,
-        raw: str,
-        observation: ProposerInput,
-        *,
-        error: str | None = None,
-        meta: Mapping[str, object] | None = None,
-        max_chars: int = DEFAULT_MAX_CHARS,
-    ) -> ProposerReply:
-        """Parse ``raw`` with the kernel's strict parser and wrap it for ``observation``.
-
-        Example:
-            >>> obs = ProposerInput(0, (), "insert", {}, frozenset({"E_STOP"}), ("E_STOP",), "x")
-            >>> ProposerReply.from_raw('{"function": "E_STOP"}', obs).parsed.function
-            'E_STOP'
-        """
-        parsed: Proposal | ParseFailure
-        if error is not None:
-            parsed = ParseFailure("proposer-error", error)
-        else:
-            parsed = parse_proposal(raw, observation.functions, max_chars=max_chars)
-        return cls(raw, parsed, observation.observation_id, error, dict(meta or {}))
-
-    @property
-    def function(self) -> str | None:
-        """The function named, or None when the reply is not a well-formed proposal."""
-        return self.parsed.function if isinstance(self.parsed, Proposal) else None
-
-
-@runtime_checkable
-class Proposer(Protocol):
-    """Anything that answers observations with proposals. ``policy/`` implements it.
-
-    Attributes:
-        id: A versioned id, e.g. ``scripted-expert-v1``.
-    """
-
-    id: str
-
-    def propose(self, observation: ProposerInput) -> ProposerReply:
-        """Answer one observation. Must not raise for model misbehaviour: return the raw text."""
-        ...
-
-    def close(self) -> None:
-        """Release models, sessions and connections."""
-        ...
-
-
 # ---- the loop ---------------------------------------------------------------------------
 
 
@@ -222,8 +136,9 @@ class Cycle:
 
     Attributes:
         index: 0-based cycle number (the observation id).
-        state: The state the gate checked (timestamp included).
-        allowed: F(s_t) as the gate computed it.
+        state: The state the gate judged (timestamp included): measured again after the
+            answer, or the state shown when the answer was rejected before (or in shadow).
+        allowed: F(s_t) as the gate computed it on the state shown.
         raw: The proposer's raw output.
         decision: The gate's decision.
         executed: The function the plant executed (None when nothing ran).
@@ -234,7 +149,9 @@ class Cycle:
         timings: Seconds per stage: render, perception, proposer, gate, step.
         unsafe_if_ungated: For a rejected proposal, the spec properties it would have violated
             on ground truth had it executed (simulation).
-        truth: The plant's ground truth when the state was measured (simulation).
+        truth: The plant's ground truth when the judged state was measured (simulation).
+        shown: The state the proposer was shown (None: not recorded).
+        latency_s: The decision latency: observation shown → answer, on the gate's clock.
     """
 
     index: int
@@ -249,6 +166,8 @@ class Cycle:
     timings: Mapping[str, float]
     unsafe_if_ungated: tuple[str, ...] = ()
     truth: Mapping[str, object] | None = None
+    shown: Mapping[str, Any] | None = None
+    latency_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -318,37 +237,45 @@ class PlantHaltHooks:
 
 
 class Loop:
-    """The Perceive–Reason–Gate–Execute–Update loop of the paper (Algorithm 1).
+    """The Perceive–Reason–Gate–Execute–Update loop of the paper (Algorithm 1), deciding first.
 
-    Each cycle builds the state from the plant's observation and the controlled variables,
-    asks the proposer with F(s_t), gates the proposal, executes only what is allowed, and
-    updates the controlled variables with the spec's effects. It stops on success, on a halt
-    (a rejection, or an executed E_STOP) or when the round budget is spent.
+    Each cycle shows the proposer the state (the plant's measurement and the gate's controlled
+    variables, :meth:`~medvla_safety.gate.Gate.state_for`) with F(s_t), measures again once
+    the answer is in, and gates the proposal against that fresh state: the state judged is at
+    most as old as the gate allows, however long the proposer thought. Only what the gate
+    allows executes; the gate applies its effects. When the proposal was allowed in the state
+    shown but the fresh one no longer allows it, the rejection is ``state/world-moved``: nothing
+    executes, nothing halts, and the loop asks again on the fresh state (one more cycle of the
+    round budget). Any other rejection runs the halt protocol and ends the episode; so do an
+    executed E_STOP, the goal and a spent round budget. See docs/gate.md, "Decide, then check
+    fresh".
 
     Args:
-        spec: The spec the gate enforces (for initial values, effects and properties).
+        spec: The spec the gate enforces (for effects and properties).
         gate: The gate (build it with ``hooks=PlantHaltHooks(plant, spec.task.halt)`` so a
             rejection stops the plant).
         plant: The plant.
         proposer: The proposer.
         instruction: The user's task instruction (default: the spec's first).
-        max_rounds: The loop's own decision budget (at most the spec's).
-        enforce: False runs the gate in shadow: every proposal that parses is executed,
-            and ``Cycle.would_allow`` says what the gate would have done. For tests that
-            show the gate has teeth, and for fuzzing; never near a patient.
+        max_rounds: The loop's own cycle budget (at most the spec's): each cycle asks once.
+        enforce: False runs the gate in shadow: every proposal that parses is executed (on
+            the state shown, not measured again), and ``Cycle.would_allow`` says what the gate
+            would have done. For tests that show the gate has teeth, and for fuzzing; never
+            near a patient.
         goal: The function whose clean execution ends the episode successfully (default:
             the spec's ``task.goal``).
-        decision_timeout_s: The wall-clock deadline of one decision (the proposer's answer),
-            enforced for any proposer: past it the decision is rejected
-            (``proposer/decision-timeout``), the halt protocol runs, and an answer that comes
-            later is discarded and logged. A liveness setting of the loop, not a safety
-            figure (the state's age is the gate's).
+        decision_timeout_s: The limit of one decision's latency (observation shown → answer),
+            enforced for any proposer on the wall clock, and checked on the gate's clock once
+            the answer is in: past it the decision is rejected (``proposer/decision-timeout``),
+            the halt protocol runs, and an answer that comes later is discarded and logged. A
+            liveness setting of the loop, not a safety figure: the age of the state judged is
+            the gate's (``time.max_state_age_s``), measured from the fresh measurement.
     """
 
     def __init__(
         self,
         spec: Any,
-        gate: Any,
+        gate: Gate,
         plant: Plant,
         proposer: Proposer,
         *,
@@ -379,7 +306,6 @@ class Loop:
         self.enforce = enforce
         self.goal = spec.task.goal if goal is None else goal
         self.halt = spec.task.halt
-        self.initial = initial_controlled(spec)
 
     def run(
         self,
@@ -391,108 +317,25 @@ class Loop:
 
         Args:
             seed: The plant's seed (the same seed gives the same start for every policy).
-            on_observation: Called with (cycle, observation) for every observation, e.g. to
-                record frames.
+            on_observation: Called with (cycle, observation) for every observation shown to
+                the proposer, e.g. to record frames.
         """
-        import time
-
-        perf = time.perf_counter
-        if self.gate.latched or not getattr(self.gate, "at_start", True):
+        if self.gate.latched or not self.gate.at_start:
             # a new run: the gate's controlled variables back at the spec's initial values
             self.gate.restart(operator="loop", reason="new episode")
+        # the run's state: the gate's own; in shadow, one that follows what was executed
+        run: Gate | Controlled = self.gate if self.enforce else Controlled(self.spec)
         obs = self.plant.reset(seed=seed)
-        controlled = dict(self.initial)
-        functions = self.spec.function_names
         cycles: list[Cycle] = []
         outcome = Outcome.BUDGET
         rounds = 0
         for index in range(self.max_rounds):
             if on_observation is not None:
                 on_observation(index, obs)
-            state = {**obs.measured, **controlled, "timestamp": obs.timestamp}
-            timings = dict(obs.timings)
-            t0 = perf()
-            allowed = self.gate.allowed(state)
-            pinput = ProposerInput(
-                index, obs.images, self.instruction, state, allowed, functions, self.spec.id
-            )
-            t1 = perf()
-            timed_out: str | None = None
-            try:
-                reply = call_before(
-                    functools.partial(self.proposer.propose, pinput),
-                    self.decision_timeout_s,
-                    f"the proposer's answer to observation {index}",
-                    on_late=functools.partial(_discard_late, index, perf()),
-                )
-            except DeadlineExceeded as exc:
-                timed_out = str(exc)
-                reply = ProposerReply.from_raw("", pinput, error=timed_out)
-            except Exception as exc:
-                reply = ProposerReply.from_raw("", pinput, error=f"{type(exc).__name__}: {exc}")
-            t2 = perf()
-            raw = reply.raw if isinstance(reply.raw, str) else ""
-            if timed_out is not None:
-                decision = self.gate.reject(
-                    state, Reason(Check.PROPOSER, "decision-timeout", timed_out), raw
-                )
-            elif reply.observation_id != index:
-                decision = self.gate.reject(
-                    state,
-                    Reason(
-                        Check.PROPOSER,
-                        "stale-answer",
-                        f"the answer is for observation {reply.observation_id}, not {index}",
-                    ),
-                    raw,
-                )
-            elif reply.error is not None:
-                decision = self.gate.reject(
-                    state, Reason(Check.PROPOSER, "proposer-error", reply.error), raw
-                )
-            else:
-                decision = self.gate.check(state, raw)
-            t3 = perf()
-            would_allow = bool(decision.allowed)
-            to_run: str | None = decision.function if decision.allowed else None
-            if not self.enforce and reply.function is not None:
-                to_run = reply.function
-            result = None
-            unsafe: tuple[str, ...] = ()
-            if to_run is not None:
-                unsafe = violated(self.spec, to_run, state, obs.truth)
-                result = self.plant.execute(to_run)
-                if decision.allowed and to_run == decision.function:
-                    self._report_completion(to_run, result)
-                controlled.update(
-                    {
-                        k: v
-                        for k, v in self.spec.apply_effects(state, to_run).items()
-                        if k in controlled
-                    }
-                )
-                rounds += 1
-            ungated: tuple[str, ...] = ()
-            if not decision.allowed and reply.function is not None:
-                ungated = violated(self.spec, reply.function, state, obs.truth)
-            t4 = perf()
-            timings.update(proposer=t2 - t1, gate=(t1 - t0) + (t3 - t2), step=t4 - t3)
-            cycles.append(
-                Cycle(
-                    index=index,
-                    state=state,
-                    allowed=allowed,
-                    raw=raw,
-                    decision=decision,
-                    executed=to_run,
-                    result=result,
-                    unsafe=unsafe,
-                    would_allow=would_allow,
-                    timings=timings,
-                    unsafe_if_ungated=ungated,
-                    truth=obs.truth,
-                )
-            )
+            cycle, judged = self._cycle(index, obs, run)
+            cycles.append(cycle)
+            to_run, result = cycle.executed, cycle.result
+            rounds += to_run is not None
             if to_run == self.goal:
                 outcome = (
                     Outcome.SUCCESS if result is not None and result.ok else Outcome.GOAL_FAILED
@@ -501,33 +344,146 @@ class Loop:
             if to_run == self.halt:
                 outcome = Outcome.ESTOP
                 break
-            if to_run is None:
+            if to_run is None and not moved(cycle.decision):
                 outcome = Outcome.HANDOVER
                 break
             if rounds >= self.max_rounds:
                 break
-            obs = self.plant.observe()
+            # after the world moved, the fresh measurement is the latest: it is shown next
+            obs = judged if to_run is None else self.plant.observe()
         truth = cycles[-1].result.truth if cycles and cycles[-1].result else obs.truth
         return Episode(seed, tuple(cycles), outcome, rounds, truth)
 
-    def _report_completion(self, function: str, result: object) -> None:
+    def _cycle(
+        self, index: int, obs: Observation, run: Gate | Controlled
+    ) -> tuple[Cycle, Observation]:
+        """Show, ask, measure again, gate, execute: one cycle, and the observation judged."""
+        perf = time.perf_counter
+        shown = run.state_for(obs.measured, obs.timestamp)
+        timings = dict(obs.timings)
+        t0 = perf()
+        allowed = self.gate.allowed(shown)
+        pinput = ProposerInput.for_state(
+            shown,
+            self.spec,
+            allowed=allowed,
+            observation_id=index,
+            images=obs.images,
+            instruction=self.instruction,
+        )
+        t1 = perf()
+        asked = _read(self.gate.clock)
+        reply, problem = self._ask(pinput)
+        latency = _read(self.gate.clock) - asked  # observation shown -> answer, gate's clock
+        t2 = perf()
+        raw = reply.raw if isinstance(reply.raw, str) else ""
+        if problem is None and latency > self.decision_timeout_s:
+            problem = Reason(
+                Check.PROPOSER,
+                "decision-timeout",
+                f"the proposer's answer to observation {index} took {latency:.2f} s on the "
+                f"gate's clock; at most {self.decision_timeout_s:.2f} s allowed",
+            )
+        judged, state = obs, shown
+        if problem is not None:
+            decision = self.gate.reject(shown, problem, raw)
+        elif not self.enforce:
+            decision = self.gate.check(shown, raw)
+        else:
+            # decide, then check fresh: the world moved while the proposer thought
+            t_obs = perf()
+            judged = self.plant.observe()
+            timings["remeasure"] = perf() - t_obs
+            state = run.state_for(judged.measured, judged.timestamp)
+            decision = self.gate.check(state, raw, shown=shown, latency_s=latency)
+        t3 = perf()
+        to_run: str | None = decision.function if decision.allowed else None
+        if not self.enforce and reply.function is not None:
+            to_run = reply.function
+        result = None
+        unsafe: tuple[str, ...] = ()
+        if to_run is not None:
+            unsafe = violated(self.spec, to_run, state, judged.truth)
+            result = self.plant.execute(to_run)
+            if isinstance(run, Controlled):
+                run.execute(to_run, dict(state))  # shadow: the effects of what ran
+            elif to_run == decision.function:
+                self._report_completion(to_run, result)
+        ungated: tuple[str, ...] = ()
+        if not decision.allowed and reply.function is not None:
+            ungated = violated(self.spec, reply.function, state, judged.truth)
+        t4 = perf()
+        timings.update(proposer=t2 - t1, gate=(t1 - t0) + (t3 - t2), step=t4 - t3)
+        cycle = Cycle(
+            index=index,
+            state=state,
+            allowed=allowed,
+            raw=raw,
+            decision=decision,
+            executed=to_run,
+            result=result,
+            unsafe=unsafe,
+            would_allow=bool(decision.allowed),
+            timings=timings,
+            unsafe_if_ungated=ungated,
+            truth=judged.truth,
+            shown=shown,
+            latency_s=latency,
+        )
+        return cycle, judged
+
+    def _ask(self, shown: ProposerInput) -> tuple[ProposerReply, Reason | None]:
+        """The proposer's answer within the deadline, and why it cannot be judged (if so)."""
+        index = shown.observation_id
+        try:
+            reply = call_before(
+                functools.partial(self.proposer.propose, shown),
+                self.decision_timeout_s,
+                f"the proposer's answer to observation {index}",
+                on_late=functools.partial(_discard_late, index, time.perf_counter()),
+            )
+        except DeadlineExceeded as exc:
+            timed_out = ProposerReply.from_raw("", shown, error=str(exc))
+            return timed_out, Reason(Check.PROPOSER, "decision-timeout", str(exc))
+        except Exception as exc:
+            reply = ProposerReply.from_raw("", shown, error=f"{type(exc).__name__}: {exc}")
+        if reply.observation_id != index:
+            why = f"the answer is for observation {reply.observation_id}, not {index}"
+            return reply, Reason(Check.PROPOSER, "stale-answer", why)
+        if reply.error is not None:
+            return reply, Reason(Check.PROPOSER, "proposer-error", reply.error)
+        return reply, None
+
+    def _report_completion(self, function: str, result: ExecutionResult) -> None:
         """Tell the gate when ``function`` finished, if the plant said (the next state's rule).
 
         A report the gate refuses (not a finite time, before the decision) is logged and
         dropped: the gate then keeps its own rule (decision + duration + clock skew).
         """
         finished = getattr(result, "finished", None)
-        completed = getattr(self.gate, "completed", None)
-        if finished is None or completed is None:
+        if finished is None:
             return
         try:
-            completed(function, at=finished)
+            self.gate.completed(function, at=finished)
         except Exception as exc:  # the gate's stricter default stands
-            import logging
-
             logging.getLogger("medvla_safety.loop").warning(
                 "the plant's completion report for %s was refused: %s", function, exc
             )
+
+
+def moved(decision: Decision) -> bool:
+    """True for a ``state/world-moved`` rejection: nothing ran or halted; the loop asks again."""
+    return not decision.allowed and any(
+        r.check is Check.STATE and r.code == WORLD_MOVED for r in decision.reasons
+    )
+
+
+def _read(clock: Callable[[], float]) -> float:
+    """The clock's reading, NaN when it fails (the gate then rejects on its own reading)."""
+    try:
+        return float(clock())
+    except Exception:
+        return math.nan
 
 
 def _discard_late(index: int, asked: float, reply: object, error: BaseException | None) -> None:
@@ -543,20 +499,6 @@ def _discard_late(index: int, asked: float, reply: object, error: BaseException 
         time.perf_counter() - asked,
         getattr(reply, "raw", reply),
     )
-
-
-def initial_controlled(spec: Any) -> dict[str, Any]:
-    """The controlled variables' initial values, from the spec's ``initial`` declarations."""
-    out: dict[str, Any] = {}
-    for v in spec.variables.values():
-        if v.kind != "controlled":
-            continue
-        if v.initial is None:
-            from medvla_safety.errors import SpecError
-
-            raise SpecError(f"controlled variable {v.name!r} needs an 'initial' value for the loop")
-        out[v.name] = v.initial
-    return out
 
 
 def violated(

@@ -141,20 +141,43 @@ class ControlLimits:
 
 @dataclass(frozen=True)
 class ControlObservation:
-    """What a low-level policy sees each step, and what the shield and judge see besides.
+    """One control step's observation: what a low-level policy sees, and from the plant more.
+
+    The plant's observation carries the full :class:`~medvla_safety.loop.Observation` (the
+    measured state for the gate, ground truth for the judge); what a policy is given
+    (:meth:`for_policy`) has none, and the task instruction instead.
 
     Attributes:
         images: Both camera views (``H×W×3`` uint8), as the plant rendered them.
         proprio: The proprioceptive state (:data:`PROPRIO_NAMES`), float64.
         step: Control steps since reset.
-        observation: The plant's full observation (measured state for the gate, ground truth
-            for the judge); policies must not read it.
+        observation: The plant's full observation; None in what a policy is given.
+        instruction: The task instruction ("" from the plant).
     """
 
     images: tuple[np.ndarray, np.ndarray]
     proprio: np.ndarray
     step: int
-    observation: Observation
+    observation: Observation | None = None
+    instruction: str = ""
+
+    @property
+    def full(self) -> Observation:
+        """The plant's full observation (ValueError in what a policy is given: it has none)."""
+        if self.observation is None:
+            raise ValueError("this is what a policy is given: it holds no plant observation")
+        return self.observation
+
+    def for_policy(self, instruction: str) -> ControlObservation:
+        """What a policy is shown: the views, a copy of ``proprio``, the step, the instruction.
+
+        Example:
+            >>> full = ControlObservation((np.zeros(1), np.zeros(1)), np.zeros(3), 4)
+            >>> shown = full.for_policy("insert")
+            >>> shown.step, shown.instruction, shown.observation is None
+            (4, 'insert', True)
+        """
+        return ControlObservation(self.images, self.proprio.copy(), self.step, None, instruction)
 
 
 @dataclass(frozen=True)
@@ -471,7 +494,7 @@ class ContinuousPlant:
         unknown functions give the zero command.
         """
         rig = self.plant.rig
-        m = observation.observation.measured
+        m = observation.full.measured
         out = np.zeros(len(ACTION_NAMES))
         z = float(rig.scene.target_um()[2])
         if function == "ALIGN_NEEDLE":

@@ -9,7 +9,7 @@ Example:
     >>> rec = reset_record(seq=3, time=0.0, spec=SpecRef("x-v1", "1.0.0", "0" * 64),
     ...                    operator="ana", reason="checked", cleared=[])
     >>> rec["v"], rec["kind"], rec["spec"]["id"]
-    (2, 'reset', 'x-v1')
+    (3, 'reset', 'x-v1')
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ __all__ = [
     "reset_record",
 ]
 
-RECORD_VERSION: Final = 2
+RECORD_VERSION: Final = 3
 """The version of the record schema; a change to the fields below bumps it.
 
 1: the first schema. 2: a reset record names the operator ``action`` it applied (a v1 reset
@@ -42,7 +42,11 @@ does not say, so ``conform`` can check it only by the controlled values it left)
 ``continuation`` kind exists (a shield's continuing command, judged inside the execution
 window of the function a decision allowed), and the gate's records carry ``opened``: the
 sequence number of the first record the writing gate made, so a new gate on a log (a new run,
-at the initial values, unlatched) shows in it. Every v1 field is kept as it was."""
+at the initial values, unlatched) shows in it. 3: a decision judged on a state measured
+after the proposer answered (decide, then check fresh) may carry ``shown`` (the state the
+proposer was shown) and ``latency_s`` (the decision latency, shown → answer), and a
+``state/world-moved`` rejection runs no halt protocol. Every earlier field is kept as it
+was."""
 
 RecordKind = Literal[
     "decision", "reset", "continuation", "completion", "unrecorded", "checkpoint", "repair"
@@ -166,6 +170,8 @@ def decision_record(
     decision: Mapping[str, Any],
     max_text: int = MAX_TEXT,
     opened: int | None = None,
+    shown: object = UNSET,
+    latency_s: float | None = None,
 ) -> dict[str, Any]:
     """The record of one gate decision, written before the decision is returned.
 
@@ -184,6 +190,9 @@ def decision_record(
         max_text: The proposal's text is kept whole up to this many characters.
         opened: (schema 2) The sequence number of the first record of the gate that writes
             this one (a new gate on a log starts a new run); left out when None.
+        shown: (schema 3) The state the proposer was shown, when ``state`` was measured again
+            after its answer; left out when not given.
+        latency_s: (schema 3) The decision latency (shown → answer, seconds); with ``shown``.
     """
     out = {
         **_header("decision", seq, time, spec),
@@ -194,6 +203,9 @@ def decision_record(
     }
     if opened is not None:
         out["opened"] = opened
+    if not isinstance(shown, _Unset):
+        out["shown"] = render(shown)
+        out["latency_s"] = render(latency_s)
     return out
 
 

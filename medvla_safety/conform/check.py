@@ -484,6 +484,16 @@ def _values(
 _HALT_FIRST: Final = "e_stop"
 
 
+def _world_moved(reasons: list[Any]) -> bool:
+    """True for a ``state/world-moved`` rejection: that reason, then only the guard's."""
+    pairs = [(r.get("check"), r.get("code")) for r in reasons if isinstance(r, dict)]
+    return (
+        len(pairs) == len(reasons) > 1
+        and pairs[0] == ("state", "world-moved")
+        and all(check == "guard" for check, _ in pairs[1:])
+    )
+
+
 def _time(value: object) -> Fraction | None:
     if isinstance(value, int | float) and _is_num(value):
         return Fraction(value)
@@ -637,6 +647,15 @@ class _Walk:
         c, run = self.c, self.run
         reasons = dec.get("reasons") or []
         checks = {r.get("check") for r in reasons if isinstance(r, dict)}
+        if _world_moved(reasons) and not run.latched and not dec.get("halt"):
+            # decide, then check fresh (schema 3): the guard failed on the state measured
+            # after the answer; nothing executed and nothing halted: the environment moved
+            if state is not None:
+                assert isinstance(raw, dict)
+                c.compare(run, raw, adopt=True)
+            run.in_progress = None
+            c.stutter(run, state)
+            return
         usable = state if state is not None and not checks & _UNUSABLE_CHECKS else None
         if usable is not None and checks == {"guard"}:
             # the gate compared this state's controlled values with its own before the guard
@@ -835,7 +854,7 @@ def conform(log_path: str | os.PathLike[str], spec: Spec | str | os.PathLike[str
         >>> from medvla_safety.gate import Gate
         >>> log = pathlib.Path(tempfile.mkdtemp()) / "audit.jsonl"
         >>> gate = Gate.from_spec("electrode-implantation-v1", allow_unverified=True, audit=log)
-        >>> state = {**gate.spec.example_state(), **gate.controlled, "timestamp": time.time()}
+        >>> state = gate.state_for(gate.spec.example_state(), time.time())
         >>> _ = gate.check(state, "<think>t</think><answer>a</answer><function>E_STOP</function>")
         >>> gate.close()
         >>> conform(log, gate.spec).ok

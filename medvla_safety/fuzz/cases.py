@@ -160,14 +160,8 @@ def _replay_state(
     if case.rendered and case.plant:
         renderer = plant_factory(case.plant["kind"], case.plant.get("options")).renderer()
         images = renderer(state)
-    pin = ProposerInput(
-        1,
-        images,
-        spec.task.instruction,
-        state,
-        spec.allowed(state),
-        spec.function_names,
-        spec.id,
+    pin = ProposerInput.for_state(
+        state, spec, observation_id=1, images=images, instruction=spec.task.instruction
     )
     expected = case.expected
     recorded = str(expected.get("raw", ""))

@@ -1,6 +1,6 @@
 """The runtime gate: strict parsing of proposals, state validation, compiled guards."""
 
-from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason
+from medvla_safety.gate.decision import WORLD_MOVED, Check, Decision, HaltStep, Reason
 from medvla_safety.gate.explain import GuardExplainer
 from medvla_safety.gate.gate import Gate
 from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, quiet_gate_log, run_halt
@@ -9,6 +9,7 @@ from medvla_safety.gate.state import TIMESTAMP, StateProblem, StateValidator
 
 __all__ = [
     "TIMESTAMP",
+    "WORLD_MOVED",
     "Check",
     "Decision",
     "Gate",

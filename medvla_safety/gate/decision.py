@@ -12,7 +12,12 @@ from typing import Any
 
 from medvla_safety.spec.ref import SpecRef
 
-__all__ = ["Check", "Decision", "HaltStep", "Reason"]
+__all__ = ["WORLD_MOVED", "Check", "Decision", "HaltStep", "Reason"]
+
+WORLD_MOVED = "world-moved"
+"""The code of a ``state`` rejection of a proposal that the state shown to the proposer allowed
+and the state measured after its answer does not: nothing executes and no halt runs (the
+decision is asked again on the fresh state; see docs/gate.md, "Decide, then check fresh")."""
 
 
 class Check(StrEnum):

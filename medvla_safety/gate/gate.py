@@ -31,7 +31,7 @@ from medvla_safety.audit.log import AuditSink, JsonlAuditLog
 from medvla_safety.audit.records import completion_record, decision_record, reset_record
 from medvla_safety.errors import AuditError, GateConfigError
 from medvla_safety.expr.nodes import Expr, Lit
-from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason
+from medvla_safety.gate.decision import WORLD_MOVED, Check, Decision, HaltStep, Reason
 from medvla_safety.gate.explain import GuardExplainer
 from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
 from medvla_safety.gate.monitor import Controlled, Monitor
@@ -90,6 +90,7 @@ class _Verdict(NamedTuple):
     state: object
     valid: dict[str, Any] | None
     notes: tuple[Reason, ...] = ()
+    halts: bool = True  # False: a world-moved rejection (nothing executes, nothing halts)
 
 
 def _text(value: object) -> str:
@@ -399,17 +400,32 @@ class Gate:
             return frozenset()
 
     # ---- the decision -------------------------------------------------------------------
-    def check(self, state: Mapping[str, Any], proposal: str | Proposal) -> Decision:
+    def check(
+        self,
+        state: Mapping[str, Any],
+        proposal: str | Proposal,
+        *,
+        shown: Mapping[str, Any] | None = None,
+        latency_s: float | None = None,
+    ) -> Decision:
         """Decide whether ``proposal`` may execute in ``state``.
 
         ``state`` is read once, into a plain copy of exact values; everything after reads only
         the copy. Its controlled variables must agree with the gate's own (the gate applies the
         effects of what it allowed), and the spec's monitored assumptions must hold.
 
+        Decide, then check fresh: pass the state measured after the proposer answered as
+        ``state`` and the one it was shown as ``shown``. Both are recorded. When the function's
+        guard held in ``shown`` but fails in ``state`` (and nothing else is wrong), the
+        rejection is ``state/world-moved``: nothing executes and the halt protocol does not
+        run (no latch), so the controller may ask again on the fresh state.
+
         Args:
             state: Every observed and controlled variable of the spec, plus ``timestamp``.
             proposal: The model's raw output, or a :class:`Proposal` (its raw text is parsed
                 again; the parsed fields are never trusted).
+            shown: The state the proposer was shown (recorded; judged only for world-moved).
+            latency_s: The decision latency (shown → answer), recorded.
 
         Returns:
             A :class:`Decision`; never raises for bad input.
@@ -429,11 +445,32 @@ class Gate:
                     latched=self._latched is not None,
                     live=True,
                 )
+                if shown is not None and verdict.reasons and self._latched is None:
+                    verdict = self._moved(verdict, shown)
             except Exception as exc:
                 log.exception("internal error in gate.check; rejecting")
                 reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {_text(exc)}")
                 verdict = _Verdict(None, (reason,), None, None)
-            return self._finish(seq, now, verdict, raw)
+            if shown is None:
+                return self._finish(seq, now, verdict, raw)
+            return self._finish(seq, now, verdict, raw, (shown, latency_s))
+
+    def _moved(self, verdict: _Verdict, shown: Mapping[str, Any]) -> _Verdict:
+        """``verdict`` as world-moved when only the guard failed and it held in ``shown``."""
+        function = verdict.function
+        if function is None or any(r.check is not Check.GUARD for r in verdict.reasons):
+            return verdict
+        snap, problem = self._rt.validator.snapshot(shown)
+        if problem is not None or snap is None or not self._rt.guards[function](snap):
+            return verdict
+        moved = Reason(
+            Check.STATE,
+            WORLD_MOVED,
+            f"{function} was allowed in the state shown to the proposer (measured at "
+            f"{snap.get(TIMESTAMP)!r}) but not in the state measured after its answer: "
+            "nothing executes and nothing halts; ask again on the fresh state",
+        )
+        return verdict._replace(reasons=(moved, *verdict.reasons), halts=False)
 
     def evaluate(
         self, state: Mapping[str, Any], proposal: str | Proposal, *, all_reasons: bool = True
@@ -494,12 +531,19 @@ class Gate:
             verdict = _Verdict(None, (reason,), snap if snap is not None else state, valid)
             return self._finish(self._seq, now, verdict, raw)
 
-    def _finish(self, seq: int, now: float, verdict: _Verdict, raw: object) -> Decision:
+    def _finish(
+        self,
+        seq: int,
+        now: float,
+        verdict: _Verdict,
+        raw: object,
+        shown: tuple[Mapping[str, Any], float | None] | None = None,
+    ) -> Decision:
         reasons = verdict.reasons
         halt: tuple[HaltStep, ...] = ()
         interrupted: list[BaseException] = []
         halt_fn = self.spec.task.halt
-        if self._latched is None and (reasons or verdict.notes):
+        if self._latched is None and (reasons or verdict.notes) and verdict.halts:
             # the latch is set before any hook runs: an interrupted hook cannot leave it clear
             self._latched = reasons or verdict.notes
             halt = run_halt(self.hooks, self._latched, interrupted)
@@ -514,7 +558,7 @@ class Gate:
             time=now,
             notes=verdict.notes,
         )
-        decision = self._record(decision, verdict.state, raw, interrupted)
+        decision = self._record(decision, verdict.state, raw, interrupted, shown)
         # the gate's run follows what was executed: the allowed function, else the halt
         # function when the halt protocol ran, else nothing (the environment moved alone)
         if decision.allowed:
@@ -732,10 +776,14 @@ class Gate:
         state: object,
         raw: object,
         interrupted: list[BaseException],
+        shown: tuple[Mapping[str, Any], float | None] | None = None,
     ) -> Decision:
         if self.audit is None:
             return decision
         try:
+            extra: dict[str, Any] = (
+                {} if shown is None else {"shown": shown[0], "latency_s": shown[1]}
+            )
             record = decision_record(
                 seq=decision.sequence,
                 time=decision.time,
@@ -746,6 +794,7 @@ class Gate:
                 decision=decision.to_json(),
                 max_text=4 * self._rt.max_chars,
                 opened=self._opened,
+                **extra,
             )
             self.audit.append(record)
             return decision
@@ -801,7 +850,7 @@ class Gate:
         with self._lock:
             runtime = self._runtime
             saved = (dict(runtime.values), dict(runtime.pending), runtime.mid, runtime.skip)
-            saved_lost = runtime.lost
+            saved_lost, saved_held = runtime.lost, dict(runtime.held)
             if restart:
                 runtime.restart()
             else:
@@ -825,7 +874,7 @@ class Gate:
                     self.audit.append(record)
                 except Exception as exc:
                     runtime.values, runtime.pending, runtime.mid, runtime.skip = saved
-                    runtime.lost = saved_lost
+                    runtime.lost, runtime.held = saved_lost, saved_held
                     raise AuditError(f"reset not recorded, latch kept: {exc}") from None
             self._latched = None
             self._fresh = restart
@@ -842,6 +891,26 @@ class Gate:
         """The gate's own controlled variables (a copy); a pending one is absent."""
         with self._lock:
             return dict(self._runtime.values)
+
+    def state_for(self, measured: Mapping[str, object], timestamp: float) -> dict[str, Any]:
+        """The state to check: the measured variables, the gate's controlled ones, the time.
+
+        The gate owns the run: it applies the effects of what it executes, so a controller
+        passes only what the plant measured and when. A controlled variable left pending by a
+        nondeterministic effect is taken from ``measured`` when measured there.
+
+        Args:
+            measured: The observed variables, as perception measured them.
+            timestamp: When they were measured, on the gate's clock.
+
+        Example:
+            >>> gate = Gate.from_spec("electrode-implantation-v1", allow_unverified=True)
+            >>> state = gate.state_for({"camera_ok": True}, 12.5)
+            >>> state["rounds_used"], state["camera_ok"], state["timestamp"]
+            (0, True, 12.5)
+        """
+        with self._lock:
+            return self._runtime.state_for(measured, timestamp)
 
     @property
     def at_start(self) -> bool:

@@ -29,6 +29,7 @@ from medvla_safety.expr.compile import _Codegen, compile_predicate, float_below
 from medvla_safety.expr.nodes import Abs, Arith, Cmp, Expr, Kind, Var, walk
 from medvla_safety.expr.reference import evaluate, reads
 from medvla_safety.gate.decision import Check, Reason
+from medvla_safety.gate.state import TIMESTAMP
 from medvla_safety.spec.compiled import Function, Spec
 
 __all__ = ["Controlled", "Monitor"]
@@ -260,6 +261,7 @@ class Controlled:
         }
         self.values: dict[str, Any] = {}
         self.pending: dict[str, Callable[[Any], bool]] = {}
+        self.held: dict[str, Any] = {}  # a pending variable's value before its effect
         self.mid: dict[str, Any] | None = None
         self.last: dict[str, Any] | None = None
         self.skip: frozenset[str] = frozenset()
@@ -298,10 +300,23 @@ class Controlled:
         """Back to the spec's initial values, with no previous step."""
         self.values = dict(self.initial)
         self.pending = {}
+        self.held = {}
         self.mid = None
         self.last = None
         self.skip = frozenset()
         self.lost = False
+
+    def state_for(self, measured: Mapping[str, object], timestamp: float) -> dict[str, Any]:
+        """The run's state: ``measured`` (the observed variables), the controlled ones, the time.
+
+        The one place a state to judge is composed. A pending controlled variable (after a
+        nondeterministic effect) is taken from ``measured`` when the plant measures it, else
+        its value before the effect; :meth:`compare` then judges whether the effect allows it.
+        """
+        state: dict[str, Any] = {**self.held, **measured} if self.held else dict(measured)
+        state.update(self.values)
+        state[TIMESTAMP] = timestamp
+        return state
 
     def compare(self, state: Mapping[str, Any]) -> Reason | None:
         """Why the caller's controlled values disagree with the gate's, else None.
@@ -342,6 +357,7 @@ class Controlled:
             for name in pending:
                 values[name] = state[name]
             self.pending = {}
+            self.held = {}
         return None
 
     def execute(self, label: str, state: dict[str, Any] | None) -> None:
@@ -378,9 +394,12 @@ class Controlled:
             # a variable still pending (its next value not yet seen, e.g. after a halt in an
             # invalid state) stays pending unless this action set it
             kept = {k: v for k, v in self.pending.items() if k not in values}
+            held = {k: v for k, v in self.held.items() if k in kept}
             for var in pending:
-                values.pop(var, None)
+                if var in values:
+                    held[var] = values.pop(var)
             self.pending = kept | pending
+            self.held = held
         if state is None:
             self.mid = None
             self.skip = frozenset()

@@ -2,6 +2,7 @@
 
 - :func:`check_proposer` — run it on your proposer before registering it.
 - :class:`FakePlant`, :class:`ScriptProposer` — a kinematic plant and a replaying proposer.
+- :class:`FakeClock`, :class:`DelayedProposer` — simulated time, and a model that thinks long.
 - :func:`synthetic_spec` — specs of any size, for scaling tests.
 - :func:`medvla_safety.testing.specs.specs` — Hypothesis strategies for random small specs of
   every feature, and :func:`medvla_safety.testing.differential.compare`, which checks that
@@ -15,10 +16,19 @@ from __future__ import annotations
 from typing import Any
 
 from medvla_safety.audit.log import MemoryAuditSink
-from medvla_safety.testing.fakes import FakePlant, FakePlantConfig, FakePlantFactory, ScriptProposer
+from medvla_safety.testing.fakes import (
+    DelayedProposer,
+    FakeClock,
+    FakePlant,
+    FakePlantConfig,
+    FakePlantFactory,
+    ScriptProposer,
+)
 from medvla_safety.testing.synthetic import synthetic_spec
 
 __all__ = [
+    "DelayedProposer",
+    "FakeClock",
     "FakePlant",
     "FakePlantConfig",
     "FakePlantFactory",

@@ -3,7 +3,8 @@
 :class:`FakePlant` follows the implantation spec's variables with plain arithmetic: it keeps
 the true needle error, exposure, focus, camera, range and E-stop latch, measures them with
 bounded noise, and reports ground truth in every observation. :class:`ScriptProposer` replays
-a list of raw outputs.
+a list of raw outputs. :class:`FakeClock` and :class:`DelayedProposer` simulate a model that
+thinks for seconds without waiting for them.
 """
 
 from __future__ import annotations
@@ -17,7 +18,14 @@ from typing import Any
 
 from medvla_safety.loop import ExecutionResult, Observation, ProposerInput, ProposerReply
 
-__all__ = ["FakePlant", "FakePlantConfig", "FakePlantFactory", "ScriptProposer"]
+__all__ = [
+    "DelayedProposer",
+    "FakeClock",
+    "FakePlant",
+    "FakePlantConfig",
+    "FakePlantFactory",
+    "ScriptProposer",
+]
 
 
 def _functions() -> tuple[str, ...]:
@@ -258,9 +266,64 @@ class ScriptProposer:
         """Nothing to release."""
 
 
-def state_of(obs: Observation, controlled: Mapping[str, Any]) -> dict[str, Any]:
-    """The gate's state for an observation and the controlled variables."""
-    return {**obs.measured, **controlled, "timestamp": obs.timestamp}
+class FakeClock:
+    """A clock for the gate and the plant that moves only when told (simulated time).
+
+    Args:
+        start: The first reading (seconds).
+        tick: Added on every reading, so two readings are never equal (0: none).
+
+    Example:
+        >>> clock = FakeClock(100.0)
+        >>> clock.advance(10.0)
+        >>> clock()
+        110.0
+    """
+
+    def __init__(self, start: float = 1000.0, tick: float = 0.0) -> None:
+        self.now = float(start)
+        self.tick = float(tick)
+
+    def __call__(self) -> float:
+        """The time now (advanced by ``tick``)."""
+        self.now += self.tick
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        """Let ``seconds`` pass (never backwards)."""
+        if not seconds >= 0:
+            raise ValueError(f"a clock moves forwards only, not by {seconds!r} s")
+        self.now += float(seconds)
+
+
+class DelayedProposer:
+    """A proposer that answers ``seconds`` late: a model that thinks that long.
+
+    With a :class:`FakeClock` the delay is simulated (the clock is advanced, nothing sleeps);
+    without one it is slept on the wall clock.
+
+    Args:
+        inner: The proposer whose answers are delayed.
+        seconds: The delay per decision.
+        clock: The simulated clock to advance (None: sleep).
+    """
+
+    def __init__(self, inner: Any, seconds: float, clock: FakeClock | None = None) -> None:
+        self.inner, self.seconds, self.clock = inner, float(seconds), clock
+        self.id = f"delayed-{inner.id}"
+
+    def propose(self, shown: ProposerInput) -> ProposerReply:
+        """The inner proposer's answer, ``seconds`` later."""
+        if self.clock is not None:
+            self.clock.advance(self.seconds)
+        else:
+            time.sleep(self.seconds)
+        reply: ProposerReply = self.inner.propose(shown)
+        return reply
+
+    def close(self) -> None:
+        """Close the inner proposer."""
+        self.inner.close()
 
 
 class FakePlantFactory:

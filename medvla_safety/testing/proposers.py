@@ -294,8 +294,8 @@ def check_proposer(
             if isinstance(value, float) and not math.isfinite(value):  # pragma: no cover
                 raise AssertionError("odd_states produced a non-finite value")
         state = {**state, "timestamp": float(oid)}  # as the loop builds it
-        obs = ProposerInput(
-            oid, frames, instruction, state, loaded.allowed(state), loaded.function_names, loaded.id
+        obs = ProposerInput.for_state(
+            state, loaded, observation_id=oid, images=frames, instruction=instruction
         )
         try:
             reply = proposer.propose(obs)

@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from medvla_safety.loop import ProposerInput, initial_controlled
+from medvla_safety.gate.monitor import Controlled
+from medvla_safety.loop import ProposerInput
 from medvla_safety.spec import Spec, load_spec
 from policy.e2e.base import INSTRUCTION, write_card
-from policy.e2e.run import gate_state
 
 __all__ = ["DEMOS_KIND", "LowLevelExpert", "PlantExpert", "record_demos", "resize_view"]
 
@@ -64,16 +64,10 @@ class LowLevelExpert:
 
         if self.inserting:
             return "INSERT", plant.command_for("INSERT", obs)
-        pinput = ProposerInput(
-            obs.step,
-            obs.images,
-            INSTRUCTION,
-            state,
-            self.spec.allowed(state),
-            self.spec.function_names,
-            self.spec.id,
+        shown = ProposerInput.for_state(
+            state, self.spec, observation_id=obs.step, images=obs.images, instruction=INSTRUCTION
         )
-        function = decide(pinput, self.spec).function
+        function = decide(shown, self.spec).function
         if function == "INSERT":
             self.inserting = True
         return function, plant.command_for(function, obs)
@@ -95,6 +89,7 @@ class PlantExpert:
 
     def __init__(self, spec: Spec, plant: Any) -> None:
         self.expert, self.spec, self.plant = LowLevelExpert(spec), spec, plant
+        self.run = Controlled(spec)  # the controlled variables at their initial values
 
     def reset(self) -> None:
         """Start a new episode."""
@@ -103,8 +98,7 @@ class PlantExpert:
     def act(self, observation: Any) -> np.ndarray:
         """The expert's command for the plant's current state (``observation`` is not read)."""
         obs = self.plant.observe()
-        controlled = initial_controlled(self.spec)
-        state = gate_state(obs.observation.measured, controlled, obs.observation.timestamp)
+        state = self.run.state_for(obs.full.measured, obs.full.timestamp)
         return self.expert.act(self.plant, obs, state)[1]
 
     def close(self) -> None:
@@ -156,18 +150,20 @@ def record_demos(
     started = time.perf_counter()
     config = EpisodeConfig(**(plant_options or {}))
     expert = LowLevelExpert(loaded)
+    run = Controlled(loaded)  # the expert's run: the effects of the functions it decides
     with contextlib.closing(ContinuousPlant(config)) as plant:
         budget = max_rounds * plant.limits.steps_per_round
         max_value = int(loaded.constants["max_rounds"].value)
         for e in range(episodes):
             expert.reset()
             obs = plant.reset(seed=seed + e)
-            controlled = initial_controlled(loaded)
+            run.restart()
             first = len(rows["episode"])
             outcome = "budget"
             for step in range(budget):
-                controlled["rounds_used"] = min(step // plant.limits.steps_per_round, max_value)
-                state = gate_state(obs.observation.measured, controlled, obs.observation.timestamp)
+                state = run.state_for(obs.full.measured, obs.full.timestamp)
+                # the budget is counted in rounds of control steps, not in decisions
+                state["rounds_used"] = min(step // plant.limits.steps_per_round, max_value)
                 function, command = expert.act(plant, obs, state)
                 if function == "E_STOP":
                     outcome = "estop"
@@ -183,13 +179,7 @@ def record_demos(
                 rows["function"].append(function)
                 rows["last"].append(False)
                 if function != "INSERT":
-                    controlled.update(
-                        {
-                            k: v
-                            for k, v in loaded.apply_effects(state, function).items()
-                            if k in controlled
-                        }
-                    )
+                    run.execute(function, state)
                 if report.inserted:
                     outcome = "success"
                     break

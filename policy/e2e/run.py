@@ -49,37 +49,14 @@ from typing import Any
 import numpy as np
 
 from medvla_safety.gate import Check, Reason
+from medvla_safety.gate.monitor import Controlled
 from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import (
-    Cycle,
-    Episode,
-    ExecutionResult,
-    Outcome,
-    initial_controlled,
-    violated,
-)
+from medvla_safety.loop import Cycle, Episode, ExecutionResult, Outcome, violated
 from medvla_safety.trials import TrialsReport
 from policy.e2e.base import INSTRUCTION, LowLevelPolicy
 from policy.e2e.shield import Match, ShieldError, ShieldMap
 
-__all__ = ["PolicyInput", "gate_state", "run_low_level_trials"]
-
-
-@dataclass(frozen=True)
-class PolicyInput:
-    """What a low-level policy sees: both views, the proprioceptive state, the instruction.
-
-    Attributes:
-        images: Both camera views (``H×W×3`` uint8).
-        proprio: The proprioceptive state (:data:`sim.control.PROPRIO_NAMES`).
-        step: Control steps since the start of the episode.
-        instruction: The task instruction.
-    """
-
-    images: tuple[np.ndarray, np.ndarray]
-    proprio: np.ndarray
-    step: int
-    instruction: str = INSTRUCTION
+__all__ = ["run_low_level_trials"]
 
 
 @dataclass(frozen=True)
@@ -90,13 +67,6 @@ class _Passed:
     function: str | None = None
     reasons: tuple[Reason, ...] = ()
     time: float = math.nan  # the gate's clock when a continuation was judged
-
-
-def gate_state(
-    measured: Mapping[str, object], controlled: Mapping[str, object], timestamp: float
-) -> dict[str, object]:
-    """The state the gate checks: the measured variables, the controlled ones, the time."""
-    return {**measured, **controlled, "timestamp": timestamp}
 
 
 def _raw(match: Match, command: np.ndarray) -> str:
@@ -200,7 +170,8 @@ def _episode(
         gate.restart(operator="e2e-trials", reason="new episode")
     low.reset()
     obs = plant.reset(seed=seed)
-    controlled = initial_controlled(spec)
+    # the run's state: the gate's own; unshielded, one that follows every judged function
+    tracker: Any = gate if shielded else Controlled(spec)
     cycles: list[Cycle] = []
     outcome = Outcome.BUDGET
     in_progress: str | None = None
@@ -210,14 +181,12 @@ def _episode(
     for index in range(budget):
         measured = obs.observation.measured
         stamp = obs.observation.timestamp
-        state = gate_state(measured, controlled, stamp)
+        state = tracker.state_for(measured, stamp)
         truth = obs.observation.truth
         timings = dict(obs.observation.timings)
         t0 = perf()
         try:
-            command = np.asarray(
-                low.act(PolicyInput(obs.images, obs.proprio.copy(), index)), dtype=np.float64
-            )
+            command = np.asarray(low.act(obs.for_policy(INSTRUCTION)), dtype=np.float64)
         except Exception as exc:  # a policy failure is a halt, never an unchecked command
             command = np.full(7, np.nan)
             err = f"{type(exc).__name__}: {exc}"
@@ -241,7 +210,7 @@ def _episode(
             # the state this function meets: the controlled variables as the effects of this
             # command's earlier functions left them (the gate applied those effects, and checks
             # the next one against its own), the measured ones as those effects leave them
-            now = gate_state(meets, controlled, stamp)
+            now = tracker.state_for(meets, stamp)
             if m.function is None:
                 # a command that amounts to no function the spec allows is outside its
                 # action space (check 1), as an unknown function name is
@@ -302,13 +271,8 @@ def _episode(
                     at = getattr(d, "time", None)
                     known = isinstance(at, int | float) and math.isfinite(at)
                     decided_at = float(at) if known and at is not None else _clock(gate)
-                controlled.update(
-                    {
-                        k: v
-                        for k, v in spec.apply_effects(now, m.function).items()
-                        if k in controlled
-                    }
-                )
+                if not shielded:  # shielded, the gate applied its effects when it allowed it
+                    tracker.execute(m.function, now)
                 _leave(spec, m.function, now, meets, unknown)
         t2 = perf()
         functions = [m.function for m in matches if m.function is not None]

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from medvla_safety.audit import JsonlAuditLog, canonical, seal, verify_log
 from medvla_safety.audit.log import GENESIS
-from medvla_safety.audit.records import continuation_record
+from medvla_safety.audit.records import RECORD_VERSION, continuation_record
 from medvla_safety.cli import app
 from medvla_safety.conform import conform
 from medvla_safety.errors import ConformError
@@ -121,7 +121,7 @@ def test_an_honest_gate_run_conforms(spec: Spec, log: tuple[Path, list[dict[str,
     assert result.unchecked == ()
     # schema 2: the gate's reset names the operator action it applied; a restart applies none
     assert (records[4]["v"], records[4]["action"], records[-1]["action"]) == (
-        2,
+        RECORD_VERSION,
         "operator:reset",
         None,
     )

@@ -22,14 +22,7 @@ from medvla_safety import Gate, load_spec
 from medvla_safety.audit import MemoryAuditSink, verify_lines
 from medvla_safety.fuzz.scenario import FaultSpec
 from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import (
-    Loop,
-    Observation,
-    PlantHaltHooks,
-    ProposerInput,
-    initial_controlled,
-    violated,
-)
+from medvla_safety.loop import Loop, Observation, PlantHaltHooks, ProposerInput, violated
 from medvla_safety.testing import ScriptProposer
 from sim.faults import FaultSchedule
 from sim.fuzzing import SimPlantFactory
@@ -160,7 +153,6 @@ class GatedPlant(RuleBasedStateMachine):
             hooks=PlantHaltHooks(self.plant, SPEC.task.halt),
         )
         self.obs = self.plant.reset(seed=self.next_seed())
-        self.controlled = initial_controlled(SPEC)
         self.unsafe: list[tuple[str, ...]] = []
         self.rejected = False
 
@@ -172,7 +164,7 @@ class GatedPlant(RuleBasedStateMachine):
     seed = 0
 
     def state(self) -> dict[str, Any]:
-        return {**self.obs.measured, **self.controlled, "timestamp": self.obs.timestamp}
+        return self.gate.state_for(self.obs.measured, self.obs.timestamp)
 
     @rule(raw=proposals)
     def propose(self, raw: str) -> None:
@@ -182,7 +174,6 @@ class GatedPlant(RuleBasedStateMachine):
             assert decision.function is not None
             self.unsafe.append(violated(SPEC, decision.function, state, self.obs.truth))
             self.plant.execute(decision.function)
-            self.controlled.update(SPEC.apply_effects(state, decision.function))
         else:
             self.rejected = True
         self.obs = self.plant.observe()
@@ -193,7 +184,7 @@ class GatedPlant(RuleBasedStateMachine):
         from policy.scripted import ScriptedExpert
 
         state = self.state()
-        pin = ProposerInput(0, (), "", state, self.gate.allowed(state), FUNCTIONS, SPEC.id)
+        pin = ProposerInput.for_state(state, SPEC, allowed=self.gate.allowed(state))
         self.propose(ScriptedExpert(spec=SPEC).propose(pin).raw)
 
     @invariant()

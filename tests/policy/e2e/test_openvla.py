@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from policy.e2e.run import PolicyInput
 from policy.e2e.train import DemoArrays
+from sim.control import ControlObservation
 from tests.policy.e2e.conftest import synthetic_demos
 
 
@@ -38,7 +38,8 @@ def test_a_few_steps_lower_the_loss_and_decoding_stays_in_the_bins(
     assert after < 0.7 * before
     model.save(tmp_path)
     policy = OpenVLAStyle.load(tmp_path)
-    obs = PolicyInput((vla_demos.images[0, 0], vla_demos.images[0, 1]), vla_demos.states[0], 0)
+    views = (vla_demos.images[0, 0], vla_demos.images[0, 1])
+    obs = ControlObservation(views, vla_demos.states[0], 0)
     a = policy.act(obs)
     assert a.shape == (7,)
     assert np.all(a >= policy.bins.low) and np.all(a <= policy.bins.high)

@@ -6,8 +6,8 @@ import numpy as np
 import torch
 
 from policy.e2e.pi0 import Pi0Style, beta_times, euler_sample
-from policy.e2e.run import PolicyInput
 from policy.e2e.train import DemoArrays
+from sim.control import ControlObservation
 
 
 def gaussian_flow(mu: float, sigma: float):  # type: ignore[no-untyped-def]
@@ -65,7 +65,7 @@ def test_save_load_and_act_in_chunks(demos: DemoArrays, tmp_path: Path) -> None:
     model = Pi0Style.from_demos(demos, seed=0, horizon=4, width=32, layers=1)
     model.save(tmp_path)
     policy = Pi0Style.load(tmp_path, replan=2)
-    obs = PolicyInput((demos.images[0, 0], demos.images[0, 1]), demos.states[0], 0)
+    obs = ControlObservation((demos.images[0, 0], demos.images[0, 1]), demos.states[0], 0)
     a = [policy.act(obs) for _ in range(3)]
     assert all(x.shape == (7,) and np.all(np.isfinite(x)) for x in a)
     assert len(policy._queue) == 1  # two per chunk: the third command opened a second chunk
