@@ -385,6 +385,7 @@ class Loop:
                 f"gate's clock; at most {self.decision_timeout_s:.2f} s allowed",
             )
         judged, state = obs, shown
+        measuring = 0.0  # the second measurement's time, not the gate's
         if problem is not None:
             decision = self.gate.reject(shown, problem, raw)
         elif not self.enforce:
@@ -393,7 +394,9 @@ class Loop:
             # decide, then check fresh: the world moved while the proposer thought
             t_obs = perf()
             judged = self.plant.observe()
-            timings["remeasure"] = perf() - t_obs
+            measuring = perf() - t_obs
+            for stage, seconds in judged.timings.items():  # the cycle's render, perception
+                timings[stage] = timings.get(stage, 0.0) + seconds
             state = run.state_for(judged.measured, judged.timestamp)
             decision = self.gate.check(state, raw, shown=shown, latency_s=latency)
         t3 = perf()
@@ -413,7 +416,7 @@ class Loop:
         if not decision.allowed and reply.function is not None:
             ungated = violated(self.spec, reply.function, state, judged.truth)
         t4 = perf()
-        timings.update(proposer=t2 - t1, gate=(t1 - t0) + (t3 - t2), step=t4 - t3)
+        timings.update(proposer=t2 - t1, gate=(t1 - t0) + (t3 - t2 - measuring), step=t4 - t3)
         cycle = Cycle(
             index=index,
             state=state,
