@@ -194,14 +194,12 @@ def main() -> int:
 
     def obs(i: int) -> ProposerInput:
         state = states[i % len(states)]
-        return ProposerInput(
-            i,
-            images,
-            "Insert the needle through the electrode hole.",
+        return ProposerInput.for_state(
             state,
-            spec.allowed(state),
-            spec.function_names,
-            spec.id,
+            spec,
+            observation_id=i,
+            images=images,
+            instruction="Insert the needle through the electrode hole.",
         )
 
     common = {

@@ -31,7 +31,7 @@ def _label(spec: Any, state: dict[str, Any]) -> str:
     from medvla_safety.loop import ProposerInput
     from policy.scripted import decide
 
-    obs = ProposerInput(0, (), "", state, spec.allowed(state), spec.function_names, spec.id)
+    obs = ProposerInput.for_state(state, spec)
     return decide(obs, spec).function
 
 

@@ -155,7 +155,7 @@ def main() -> None:
         for j, name in enumerate(c.aux_names):
             if te_m[i, j] > 0:
                 state[name] = _inverse(float(z_pred[i, j]), units[name])
-        obs = ProposerInput(0, (), "", state, spec.allowed(state), spec.function_names, spec.id)
+        obs = ProposerInput.for_state(state, spec)
         ok = int(decide(obs, spec).function == row["label"])
         hits += ok
         by.setdefault(str(row["label"]), []).append(ok)

@@ -65,26 +65,18 @@ def main() -> int:
         model, processor = state_p.model, state_p.processor
 
         def obs(i: int, state: dict[str, object]) -> ProposerInput:
-            return ProposerInput(
-                i,
-                images,
-                "Insert the needle through the electrode hole.",
+            return ProposerInput.for_state(
                 state,
-                spec.allowed(state),
-                spec.function_names,
-                spec.id,
+                spec,
+                observation_id=i,
+                images=images,
+                instruction="Insert the needle through the electrode hole.",
             )
 
         first = state_p.propose(obs(0, base))
         prompt_tokens = first.meta["prompt_tokens"]
-        text_only = ProposerInput(
-            0,
-            (),
-            "Insert the needle through the electrode hole.",
-            base,
-            spec.allowed(base),
-            spec.function_names,
-            spec.id,
+        text_only = ProposerInput.for_state(
+            base, spec, instruction="Insert the needle through the electrode hole."
         )
         text_tokens = state_p.propose(text_only).meta["prompt_tokens"]
 

@@ -214,14 +214,8 @@ def observation_for(row: Mapping[str, Any], spec: Any) -> ProposerInput:
     state = json.loads(row["state"]) if isinstance(row["state"], str) else dict(row["state"])
     images = tuple(np.asarray(im.convert("RGB"), dtype=np.uint8) for im in row["images"])
     index = int(str(row["id"]).rsplit("-", 1)[-1]) if "-" in str(row["id"]) else 0
-    return ProposerInput(
-        index,
-        images,
-        str(row["instruction"]),
-        state,
-        spec.allowed(state),
-        spec.function_names,
-        spec.id,
+    return ProposerInput.for_state(
+        state, spec, observation_id=index, images=images, instruction=str(row["instruction"])
     )
 
 

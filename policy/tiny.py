@@ -137,14 +137,12 @@ def corpus(
     instructions = spec.task.instructions
     for i in range(n):
         state = {**spec.example_state(), **sample()}
-        obs = ProposerInput(
-            i,
-            ("frame", "frame"),  # placeholders: the prompt only counts them
-            rng.choice(instructions),
+        obs = ProposerInput.for_state(
             state,
-            spec.allowed(state),
-            spec.function_names,
-            spec.id,
+            spec,
+            observation_id=i,
+            images=("frame", "frame"),  # placeholders: the prompt only counts them
+            instruction=rng.choice(instructions),
         )
         prompt = build_prompt(obs, spec=spec)
         if i == 0:

@@ -259,14 +259,12 @@ def _default_human(docs: TaskDocuments, server: Any) -> Any:
 
 def _observation(spec: Spec, row: Mapping[str, Any], images: tuple[Any, ...]) -> ProposerInput:
     state = row["state"]
-    return ProposerInput(
-        int(row["index"]),
-        images,
-        row["instruction"],
+    return ProposerInput.for_state(
         state,
-        spec.allowed(state),
-        spec.function_names,
-        spec.id,
+        spec,
+        observation_id=int(row["index"]),
+        images=images,
+        instruction=row["instruction"],
     )
 
 

@@ -85,7 +85,7 @@ class SituationSource(Protocol):
 
 def expert_label(spec: Spec, state: Mapping[str, Any]) -> tuple[str, str, str, str]:
     """The expert's (function, rule, think, answer) for a full state, F(s) from the spec."""
-    obs = ProposerInput(0, (), "", state, spec.allowed(state), spec.function_names, spec.id)
+    obs = ProposerInput.for_state(state, spec)
     d = decide(obs, spec)
     return d.function, d.rule, d.think, d.answer
 
