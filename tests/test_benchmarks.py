@@ -76,6 +76,17 @@ CASES: dict[str, tuple[list[str], list[str], bool]] = {
         ],
         True,
     ),
+    "decision_delay": (
+        ["--fake-trials", "2", "--sim-trials", "1", "--delay", "10"],
+        [
+            rf"fake plant, delay 0 s: success \d/2 .*rejections .*, mean decision latency {N} s",
+            r"fake plant, delay 10 s: success \d/2 .*mean decision latency 10\.0 s \(simulated\)",
+            r"MuJoCo plant, delay 10 s: success \d/1 .*mean decision latency 10\.0 s",
+            r"fake: the same outcome with and without the delay in \d/2 trials",
+            r"sim: the same outcome with and without the delay in \d/1 trials",
+        ],
+        True,
+    ),
     "closed_loop": (
         ["--trials", "2", "--random-episodes", "2", "--plant", "fake"],
         [
