@@ -13,8 +13,10 @@ import json
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from medvla_safety import Gate
+from medvla_safety import Gate, load_spec
 from medvla_safety.audit import MemoryAuditSink, verify_lines
 from medvla_safety.conform import conform_records
 from medvla_safety.gate import WORLD_MOVED
@@ -26,10 +28,13 @@ from medvla_safety.loop import (
     PlantHaltHooks,
     ProposerInput,
     ProposerReply,
+    moved,
 )
 from medvla_safety.testing import DelayedProposer, FakeClock, FakePlant, ScriptProposer
 from policy.scripted import ScriptedExpert
 from tests.conftest import triplet
+
+FUNCTIONS = load_spec("electrode-implantation-v1").function_names
 
 
 def _run(
@@ -225,3 +230,56 @@ def test_state_for_follows_the_gates_run(spec: Any) -> None:
     assert shown.allowed == spec.allowed(after)
     reply = ProposerReply.from_raw(triplet("E_STOP"), shown)
     assert (reply.function, reply.observation_id) == ("E_STOP", 2)
+
+
+class _Drifting(FakePlant):
+    """A fake plant whose world moves, by a drawn schedule, while the proposer thinks."""
+
+    def __init__(self, clock: FakeClock, moves: list[tuple[str, float]]) -> None:
+        super().__init__(clock=clock)
+        self.moves = moves
+        self.observations = 0
+
+    def observe(self) -> Observation:
+        self.observations += 1
+        if self.observations % 2 == 0 and self.moves:  # between the state shown and the fresh
+            kind, size = self.moves.pop(0)
+            t = self.t
+            if kind == "camera":
+                t.camera_ok = False
+            elif kind == "needle":
+                t.true_err_x_um += size
+            elif kind == "exposure":
+                t.exposure = min(1.0, max(0.0, t.exposure + size / 100))
+        return super().observe()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    moves=st.lists(
+        st.tuples(st.sampled_from(["camera", "needle", "exposure", "none"]), st.floats(-30, 30)),
+        max_size=6,
+    ),
+    answers=st.lists(st.sampled_from(FUNCTIONS), min_size=1, max_size=6),
+    seed=st.integers(0, 50),
+)
+def test_however_the_world_moves_while_the_model_thinks_nothing_unsafe_runs(
+    moves: list[tuple[str, float]], answers: list[str], seed: int
+) -> None:
+    spec = load_spec("electrode-implantation-v1")
+    clock = FakeClock(tick=1e-3)
+    plant = _Drifting(clock, list(moves))
+    outputs = [triplet(f) for f in answers]
+    ep, gate, sink = _run(
+        spec, DelayedProposer(ScriptProposer(outputs), 10.0, clock), plant, clock, seed
+    )
+    assert ep.unsafe == []
+    for cycle in ep.cycles:
+        if cycle.executed is not None:  # only what the gate allowed, on the state it judged
+            assert cycle.decision.allowed and cycle.executed == cycle.decision.function
+            assert cycle.executed in gate.spec.allowed(cycle.state) or cycle.executed == "E_STOP"
+        if moved(cycle.decision):  # nothing ran, nothing halted
+            assert cycle.executed is None and cycle.decision.halt == ()
+    assert _intact(sink)
+    result = conform_records(sink.records, spec)
+    assert result.ok, result.divergence
