@@ -283,3 +283,18 @@ def test_however_the_world_moves_while_the_model_thinks_nothing_unsafe_runs(
     assert _intact(sink)
     result = conform_records(sink.records, spec)
     assert result.ok, result.divergence
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"camera_ok": "yes"}, {"exposure": float("nan")}, {"timestamp": "now"}, {"extra": 1}],
+)
+def test_a_state_shown_that_is_not_a_valid_state_makes_no_world_moved_rejection(
+    spec: Any, bad: dict[str, Any]
+) -> None:
+    clock = FakeClock()
+    gate = Gate.from_spec(spec, allow_unverified=True, clock=clock)
+    good = gate.state_for({**spec.example_state(), **_ready(spec)}, clock())
+    fresh = {**good, "camera_ok": False, "timestamp": clock()}
+    d = gate.check(fresh, triplet("ALIGN_NEEDLE"), shown={**good, **bad})
+    assert [r.check.value for r in d.reasons] == ["guard"] and d.halt and gate.latched

@@ -460,8 +460,15 @@ class Gate:
         function = verdict.function
         if function is None or any(r.check is not Check.GUARD for r in verdict.reasons):
             return verdict
-        snap, problem = self._rt.validator.snapshot(shown)
-        if problem is not None or snap is None or not self._rt.guards[function](snap):
+        try:  # the state shown must be a valid state of the spec (its age aside)
+            snap, problem = self._rt.validator.snapshot(shown)
+            if problem is not None or snap is None:
+                return verdict
+            if self._rt.validator.check(snap, float(snap[TIMESTAMP])) is not None:
+                return verdict
+            if not self._rt.guards[function](snap):
+                return verdict
+        except Exception:  # a state shown that cannot be judged: the rejection stands as it is
             return verdict
         moved = Reason(
             Check.STATE,
