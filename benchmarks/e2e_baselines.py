@@ -43,10 +43,13 @@ from policy.e2e.train import demo_arrays, load_policy, train_baseline
 from sim.control import ContinuousPlant, ControlObservation
 
 
-def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str, Any]) -> dict:
+def trials(
+    spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str, Any]
+) -> dict[str, Any]:
     def make_plant() -> ContinuousPlant:
-        holder["plant"] = ContinuousPlant()
-        return holder["plant"]
+        plant = ContinuousPlant()
+        holder["plant"] = plant
+        return plant
 
     with quiet_gate_log():
         report = run_low_level_trials(
