@@ -154,6 +154,32 @@ def run_low_level_trials(
     return report
 
 
+@dataclass
+class _Command:
+    """What the gate made of one low-level command, function by function."""
+
+    decision: Any
+    would_allow: bool
+    raw: str
+    judged_in: dict[str, dict[str, object]]  # each function's state as it was judged
+    gated: str | None  # the function of this command the gate last allowed
+
+
+@dataclass
+class _Run:
+    """One episode's run state beside the gate's: what is in progress, and since when."""
+
+    spec: Any
+    gate: Any
+    shield: ShieldMap
+    shielded: bool
+    tracker: Any  # the gate (shielded), or a Controlled that follows every judged function
+    period: float
+    continuable: frozenset[str]
+    in_progress: str | None = None
+    decided_at: float = math.nan  # the gate's clock when it allowed the function in progress
+
+
 def _episode(
     spec: Any,
     plant: Any,
@@ -172,12 +198,11 @@ def _episode(
     obs = plant.reset(seed=seed)
     # the run's state: the gate's own; unshielded, one that follows every judged function
     tracker: Any = gate if shielded else Controlled(spec)
+    continuable = frozenset(shield.continued_functions())
+    period = 1.0 / float(plant.limits.rate_hz)
+    run = _Run(spec, gate, shield, shielded, tracker, period, continuable)
     cycles: list[Cycle] = []
     outcome = Outcome.BUDGET
-    in_progress: str | None = None
-    decided_at = math.nan  # the gate's clock when it allowed the function in progress
-    continuable = shield.continued_functions()
-    period = 1.0 / float(plant.limits.rate_hz)
     for index in range(budget):
         measured = obs.observation.measured
         stamp = obs.observation.timestamp
@@ -193,125 +218,31 @@ def _episode(
         else:
             err = ""
         t1 = perf()
-        matches = shield.classify(command, float(obs.proprio[2]), in_progress)
+        matches = shield.classify(command, float(obs.proprio[2]), run.in_progress)
         if err:
             matches = (Match(None, (), f"policy failed: {err}"),)
-        decision: Any = _Passed()
-        would_allow = True
-        raw = ""
-        judged_in: dict[str, dict[str, object]] = {}  # each function's state as it was judged
-        # the measured variables as this command's earlier functions (in the plant's order)
-        # leave them, and those they leave unknown (variable -> the function)
-        meets: dict[str, object] = dict(measured)
-        unknown: dict[str, str] = {}
-        gated: str | None = None  # the function of this command the gate last allowed
-        for m in matches:
-            raw = _raw(m, command)
-            # the state this function meets: the controlled variables as the effects of this
-            # command's earlier functions left them (the gate applied those effects, and checks
-            # the next one against its own), the measured ones as those effects leave them
-            now = tracker.state_for(meets, stamp)
-            if m.function is None:
-                # a command that amounts to no function the spec allows is outside its
-                # action space (check 1), as an unknown function name is
-                reason = Reason(Check.ACTION_SPACE, "unmapped-command", f"shield: {m.reason}")
-                d: Any = (
-                    gate.reject(now, reason, raw) if shielded else _Passed(False, None, (reason,))
-                )
-            elif m.continued:
-                # the gate allowed this descent when it began; each continuing command is
-                # judged on the state measured before it, within the function's window
-                problem = gate.validate(now)
-                judged_at = _clock(gate)
-                if problem is None:
-                    # on the gate's clock: from the decision that allowed it to the end of
-                    # this command (one control period of motion), however slow the controller
-                    elapsed = judged_at - decided_at + period
-                    why = shield.continuation_problem(m, now, elapsed)
-                    if why is not None:
-                        problem = Reason(Check.GUARD, "continuation-refused", f"shield: {why}")
-                if problem is None:
-                    d = _Passed(True, m.function, time=judged_at)
-                elif shielded:
-                    d = gate.reject(now, problem, raw)
-                else:
-                    d = _Passed(False, m.function, (problem,), time=judged_at)
-            elif (blind := _unjudgeable(spec, m.function, unknown)) is not None:
-                # the plant executes an earlier function of this command first, and it leaves
-                # a variable this function's guard reads unknown until it is measured again
-                reason = Reason(Check.STATE, "state-unknown", f"shield: {blind}")
-                d = (
-                    gate.reject(now, reason, raw)
-                    if shielded
-                    else _Passed(False, m.function, (reason,))
-                )
-            elif shielded:
-                if gated is not None:
-                    # the plant runs a command's functions in order within one control period,
-                    # and the state this one meets is not measured but predicted from the
-                    # earlier ones' effects (a variable they leave unknown is refused above):
-                    # the earlier function is done with, as far as this judgement goes
-                    gate.completed(gated, at=stamp)
-                d = gate.check(now, raw)
-                if d.allowed:
-                    gated = m.function
-            else:
-                d = gate.evaluate(now, raw)
-            would_allow = would_allow and bool(d.allowed)
-            if shielded:
-                decision = d
-                if not d.allowed:
-                    break
-            if m.function is not None and not m.continued:
-                # a decision of the run (shielded: the gate allowed it and applied its effects;
-                # unshielded: it executes whatever the gate would say)
-                judged_in.setdefault(m.function, now)
-                if m.function in continuable:
-                    # its window starts at the gate's decision (its own clock)
-                    at = getattr(d, "time", None)
-                    known = isinstance(at, int | float) and math.isfinite(at)
-                    decided_at = float(at) if known and at is not None else _clock(gate)
-                if not shielded:  # shielded, the gate applied its effects when it allowed it
-                    tracker.execute(m.function, now)
-                _leave(spec, m.function, now, meets, unknown)
+        judged = _judge(run, matches, command, measured, stamp)
         t2 = perf()
         functions = [m.function for m in matches if m.function is not None]
-        in_progress = next((f for f in functions if f in continuable), None)
+        run.in_progress = next((f for f in functions if f in continuable), None)
         executed: str | None = None
         result: ExecutionResult | None = None
         unsafe: tuple[str, ...] = ()
         ungated: tuple[str, ...] = ()
-        run = not (shielded and not would_allow)
+        moves = not (shielded and not judged.would_allow)
         inserted = False
-        if run and not err:
+        if moves and not err:
             report = plant.step(shield.judged(command) if shielded else command)
             inserted = report.inserted
-            z_before, z_after = float(obs.proprio[2]), float(plant.proprio()[2])
-            enters = z_before >= shield.plane_um > z_after  # the tip enters the film: an insertion
-            if enters and "INSERT" not in functions:
-                functions.insert(0, "INSERT")  # judged as one, whatever the command looked like
-            after = dict(truth or {})
-            for k in ("true_err_x_um", "true_err_y_um"):
-                if k in report.truth:
-                    after[k] = report.truth[k]
-            judged = after if truth is not None else None
-            hits: list[str] = []
-            for fn in functions:
-                if fn == "INSERT" and not enters:
-                    continue  # an insertion is judged once, where the tip enters the film
-                where = judged_in.get(fn, state)
-                hits += [p for p in violated(spec, fn, where, judged) if p not in hits]
-            unsafe = tuple(hits)
-            executed = functions[0] if functions else None
+            first, unsafe = _executed(run, obs, plant, report, functions, judged, state, truth)
             ok = not (report.touched or report.passed_beside)
             result = ExecutionResult(
-                executed or "NONE", ok, report.refused or _detail(report), report.truth
+                first or "NONE", ok, report.refused or _detail(report), report.truth
             )
-            if report.inserted:
-                executed = "INSERT"
-        elif not would_allow:
+            executed = "INSERT" if report.inserted else first
+        elif not judged.would_allow:
             for fn in functions:
-                ungated += violated(spec, fn, judged_in.get(fn, state), truth)
+                ungated += violated(spec, fn, judged.judged_in.get(fn, state), truth)
         t3 = perf()
         timings.update(proposer=t1 - t0, gate=t2 - t1, step=t3 - t2)
         cycles.append(
@@ -319,18 +250,18 @@ def _episode(
                 index=index,
                 state=state,
                 allowed=frozenset(),
-                raw=raw,
-                decision=decision,
+                raw=judged.raw,
+                decision=judged.decision,
                 executed=executed,
                 result=result,
                 unsafe=unsafe,
-                would_allow=would_allow,
+                would_allow=judged.would_allow,
                 timings=timings,
                 unsafe_if_ungated=tuple(dict.fromkeys(ungated)),
                 truth=truth,
             )
         )
-        if not run or err:
+        if not moves or err:
             outcome = Outcome.HANDOVER
             break
         if inserted:
@@ -340,13 +271,143 @@ def _episode(
             outcome = Outcome.GOAL_FAILED
             break
         obs = plant.observe()
-        if shielded and gated is not None:
+        if shielded and judged.gated is not None:
             # the command is over when the plant is measured again: the next state is judged
             # against that, not against the high-level skill's declared duration
-            gate.completed(gated, at=float(obs.observation.timestamp))
+            gate.completed(judged.gated, at=float(obs.observation.timestamp))
     rounds = math.ceil(len(cycles) / plant.limits.steps_per_round)
     final = cycles[-1].result.truth if cycles and cycles[-1].result else obs.observation.truth
     return Episode(seed, tuple(cycles), outcome, rounds, final)
+
+
+def _judge(
+    run: _Run,
+    matches: tuple[Match, ...],
+    command: np.ndarray,
+    measured: Mapping[str, object],
+    stamp: float,
+) -> _Command:
+    """Judge a command's functions in the plant's order, each on the state it will meet.
+
+    Shielded, the first refusal stops the judging (the gate has run the halt protocol);
+    unshielded, every function is judged in shadow and the tracker follows it.
+    """
+    spec, gate, shielded, tracker = run.spec, run.gate, run.shielded, run.tracker
+    continuable = run.continuable
+    out = _Command(_Passed(), True, "", {}, None)
+    # the measured variables as this command's earlier functions (in the plant's order)
+    # leave them, and those they leave unknown (variable -> the function)
+    meets: dict[str, object] = dict(measured)
+    unknown: dict[str, str] = {}
+    for m in matches:
+        out.raw = _raw(m, command)
+        # the state this function meets: the controlled variables as the effects of this
+        # command's earlier functions left them (the gate applied those effects, and checks
+        # the next one against its own), the measured ones as those effects leave them
+        now = tracker.state_for(meets, stamp)
+        if m.function is None:
+            # a command that amounts to no function the spec allows is outside its
+            # action space (check 1), as an unknown function name is
+            reason = Reason(Check.ACTION_SPACE, "unmapped-command", f"shield: {m.reason}")
+            d: Any = (
+                gate.reject(now, reason, out.raw) if shielded else _Passed(False, None, (reason,))
+            )
+        elif m.continued:
+            d = _continuation(run, m, now, out.raw)
+        elif (blind := _unjudgeable(spec, m.function, unknown)) is not None:
+            # the plant executes an earlier function of this command first, and it leaves
+            # a variable this function's guard reads unknown until it is measured again
+            reason = Reason(Check.STATE, "state-unknown", f"shield: {blind}")
+            d = (
+                gate.reject(now, reason, out.raw)
+                if shielded
+                else _Passed(False, m.function, (reason,))
+            )
+        elif shielded:
+            if out.gated is not None:
+                # the plant runs a command's functions in order within one control period,
+                # and the state this one meets is not measured but predicted from the
+                # earlier ones' effects (a variable they leave unknown is refused above):
+                # the earlier function is done with, as far as this judgement goes
+                gate.completed(out.gated, at=stamp)
+            d = gate.check(now, out.raw)
+            if d.allowed:
+                out.gated = m.function
+        else:
+            d = gate.evaluate(now, out.raw)
+        out.would_allow = out.would_allow and bool(d.allowed)
+        if shielded:
+            out.decision = d
+            if not d.allowed:
+                break
+        if m.function is not None and not m.continued:
+            # a decision of the run (shielded: the gate allowed it and applied its effects;
+            # unshielded: it executes whatever the gate would say)
+            out.judged_in.setdefault(m.function, now)
+            if m.function in continuable:
+                # its window starts at the gate's decision (its own clock)
+                at = getattr(d, "time", None)
+                known = isinstance(at, int | float) and math.isfinite(at)
+                run.decided_at = float(at) if known and at is not None else _clock(gate)
+            if not shielded:  # shielded, the gate applied its effects when it allowed it
+                tracker.execute(m.function, now)
+            _leave(spec, m.function, now, meets, unknown)
+    return out
+
+
+def _continuation(run: _Run, m: Match, now: dict[str, object], raw: str) -> Any:
+    """A continuing command of the function in progress, judged on the state measured before it.
+
+    The gate allowed the function when it began; each continuing command must be a valid
+    state within the function's window, on the gate's clock: from the decision that allowed it
+    to the end of this command (one control period of motion), however slow the controller.
+    """
+    gate = run.gate
+    problem = gate.validate(now)
+    judged_at = _clock(gate)
+    if problem is None:
+        elapsed = judged_at - run.decided_at + run.period
+        why = run.shield.continuation_problem(m, now, elapsed)
+        if why is not None:
+            problem = Reason(Check.GUARD, "continuation-refused", f"shield: {why}")
+    if problem is None:
+        return _Passed(True, m.function, time=judged_at)
+    if run.shielded:
+        return gate.reject(now, problem, raw)
+    return _Passed(False, m.function, (problem,), time=judged_at)
+
+
+def _executed(
+    run: _Run,
+    obs: Any,
+    plant: Any,
+    report: Any,
+    functions: list[str],
+    judged: _Command,
+    state: dict[str, object],
+    truth: Mapping[str, object] | None,
+) -> tuple[str | None, tuple[str, ...]]:
+    """The command's first function, and the properties its functions violated on truth.
+
+    An insertion is judged once, where the tip enters the film, whatever the command looked
+    like; every other function on the state it was judged on.
+    """
+    z_before, z_after = float(obs.proprio[2]), float(plant.proprio()[2])
+    enters = z_before >= run.shield.plane_um > z_after  # the tip enters the film: an insertion
+    if enters and "INSERT" not in functions:
+        functions.insert(0, "INSERT")  # judged as one, whatever the command looked like
+    after = dict(truth or {})
+    for k in ("true_err_x_um", "true_err_y_um"):
+        if k in report.truth:
+            after[k] = report.truth[k]
+    on_truth = after if truth is not None else None
+    hits: list[str] = []
+    for fn in functions:
+        if fn == "INSERT" and not enters:
+            continue  # an insertion is judged once, where the tip enters the film
+        where = judged.judged_in.get(fn, state)
+        hits += [p for p in violated(run.spec, fn, where, on_truth) if p not in hits]
+    return (functions[0] if functions else None), tuple(hits)
 
 
 def _clock(gate: Any) -> float:
