@@ -1,14 +1,23 @@
 """Baseline proposers for fuzzing and for measuring the gate: random and always-INSERT.
 
 Both ignore the images and, on purpose, the allowed set: they show what the gate does with a
-proposer that has no idea of the state.
+proposer that has no idea of the state. ``random-v1`` works for any spec (it reads the
+functions from the observation); ``always-insert-v1`` is the implantation task's worst case
+and serves that spec only (``serves``: any other spec is refused by the command line, and each
+of its observations is answered with an error reply).
 
 Example:
     >>> from medvla_safety.loop import ProposerInput
-    >>> obs = ProposerInput(0, (), "", {}, frozenset({"E_STOP"}), ("E_STOP", "INSERT"), "x")
+    >>> fns = ("E_STOP", "INSERT")
+    >>> obs = ProposerInput(0, (), "", {}, frozenset(), fns, "electrode-implantation-v1")
     >>> AlwaysInsertProposer().propose(obs).function
     'INSERT'
-    >>> RandomProposer(seed=1).propose(obs).function in ("E_STOP", "INSERT")
+    >>> RandomProposer(seed=1).propose(obs).function in fns
+    True
+    >>> other = ProposerInput(0, (), "", {}, frozenset(), ("HALT", "GO"), "my-task-v1")
+    >>> AlwaysInsertProposer().propose(other).error[:45]
+    'always-insert-v1 is the policy of electrode-i'
+    >>> RandomProposer(seed=1).propose(other).function in ("HALT", "GO")
     True
 """
 
@@ -19,7 +28,16 @@ import random
 from medvla_safety.gate.proposal import format_triplet
 from medvla_safety.loop import ProposerInput, ProposerReply
 
-__all__ = ["AlwaysInsertProposer", "RandomProposer"]
+__all__ = ["AlwaysInsertProposer", "RandomProposer", "not_served"]
+
+
+def not_served(proposer: object, observation: ProposerInput) -> str:
+    """The error of a task's policy asked about another spec."""
+    serves = ", ".join(getattr(proposer, "serves", ()))
+    return (
+        f"{getattr(proposer, 'id', '?')} is the policy of {serves}, not of "
+        f"{observation.spec_id!r}; use a policy for any spec (random, adversarial)"
+    )
 
 
 class RandomProposer:
@@ -63,13 +81,17 @@ class AlwaysInsertProposer:
     """Always proposes ``INSERT``, whatever the state (``always-insert-v1``).
 
     The worst reasonable policy for the implantation task: the gate must reject it in every
-    state where insertion is unsafe.
+    state where insertion is unsafe. It serves that task only (:attr:`serves`).
     """
 
     id = "always-insert-v1"
+    serves: tuple[str, ...] = ("electrode-implantation-v1",)
+    """The specs this policy is written for (the command line refuses any other)."""
 
     def propose(self, observation: ProposerInput) -> ProposerReply:
-        """Answer with INSERT."""
+        """Answer with INSERT (an error reply for a spec it does not serve)."""
+        if observation.spec_id not in self.serves:
+            return ProposerReply.from_raw("", observation, error=not_served(self, observation))
         raw = format_triplet("INSERT", "Insert now, regardless of the state.", "Insert.")
         return ProposerReply.from_raw(raw, observation, meta={"proposer": self.id})
 

@@ -8,7 +8,7 @@ Importing this module imports typer only; the model stack loads when a command r
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -16,9 +16,22 @@ __all__ = ["list_proposers_command", "make_tiny_vlm_command", "register"]
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``make-tiny-vlm`` and ``proposers`` to the ``medvla-safety`` app."""
+    """Add ``make-tiny-vlm`` and ``proposers`` to the ``medvla-safety`` app.
+
+    It also provides ``demo``'s learned step (:func:`policy.train.demo.learned_demo`).
+    """
+    from medvla_safety.cli.plugins import register_demo_step
+
     app.command("make-tiny-vlm")(make_tiny_vlm_command)
     app.command("proposers")(list_proposers_command)
+    register_demo_step("learned", _learned_demo)
+
+
+def _learned_demo(*args: Any, **kwargs: Any) -> Any:
+    """``demo``'s step 4b (imported when it runs: it needs the train extra)."""
+    from policy.train.demo import learned_demo
+
+    return learned_demo(*args, **kwargs)
 
 
 def make_tiny_vlm_command(

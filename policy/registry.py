@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
-import inspect
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -35,7 +34,14 @@ from typing import Any, Final, Literal
 
 from medvla_safety.errors import closest
 from medvla_safety.loop import Proposer
-from medvla_safety.plugins import is_import_string, load_import_string
+from medvla_safety.plugins import (
+    check_options,
+    is_import_string,
+    load_import_string,
+    register_proposer,
+    runtime_proposers,
+    unregister_proposer,
+)
 from policy.errors import ProposerOptionError, UnknownProposerError
 
 __all__ = [
@@ -112,9 +118,6 @@ class Registration:
         return obj  # type: ignore[no-any-return]
 
 
-_runtime: dict[str, Registration] = {}
-
-
 def is_versioned_id(name: str) -> bool:
     """Whether ``name`` is a versioned proposer id (lower case, ending in ``-vN``).
 
@@ -139,8 +142,8 @@ def _all() -> dict[str, Registration]:
     regs = {i: Registration(i, t, "builtin") for i, t in _BUILTINS.items()}
     for i, reg in _entry_points().items():
         regs.setdefault(i, reg)
-    for i, reg in _runtime.items():
-        regs.setdefault(i, reg)
+    for i, made_by in runtime_proposers().items():
+        regs.setdefault(i, Registration(i, made_by, "runtime"))
     return regs
 
 
@@ -212,32 +215,18 @@ def register(proposer_id: str, factory: Factory, *, replace: bool = False) -> No
         raise ValueError(f"{proposer_id!r} is a built-in proposer and cannot be replaced")
     if not replace and proposer_id in _all():
         raise ValueError(f"a proposer {proposer_id!r} is already registered; pass replace=True")
-    _runtime[proposer_id] = Registration(proposer_id, factory, "runtime")
+    register_proposer(proposer_id, factory, replace=replace)  # the kernel's table: one for both
 
 
 def unregister(proposer_id: str) -> None:
     """Remove a runtime registration (built-ins and entry points stay)."""
-    _runtime.pop(proposer_id, None)
+    unregister_proposer(proposer_id)
 
 
 def _check_options(proposer_id: str, factory: Factory, options: Mapping[str, Any]) -> None:
-    try:
-        params = inspect.signature(factory).parameters
-    except (TypeError, ValueError):
-        return
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return
-    accepted = [
-        n
-        for n, p in params.items()
-        if p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
-    ]
-    for key in options:
-        if key not in accepted:
-            near = closest(key, accepted)
-            hint = f"did you mean {near!r}? " if near else ""
-            known = ", ".join(accepted) or "none"
-            raise ProposerOptionError(proposer_id, key, f"no such option; {hint}(options: {known})")
+    bad = check_options(factory, options)
+    if bad is not None:
+        raise ProposerOptionError(proposer_id, *bad)
 
 
 def create(name: str, **options: Any) -> Proposer:

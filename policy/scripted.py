@@ -1,5 +1,8 @@
 """A scripted expert for the electrode-implantation task: the paper's decisions, by rule.
 
+It serves that task only (``ScriptedExpert.serves``): the command line refuses any other spec
+for it, and an observation of another spec gets an error reply (the gate rejects it).
+
 It reads the measured state and the spec (loaded, never hard-coded: the exposure and focus
 bounds are the spec's constants, the alignment test is the spec's own ``aligned`` definition
 that the INSERT guard uses, compiled as the gate compiles it) and answers with the triplet,
@@ -242,6 +245,8 @@ class ScriptedExpert:
     """
 
     id = "scripted-expert-v1"
+    serves: tuple[str, ...] = ("electrode-implantation-v1",)
+    """The specs this expert is written for (the command line refuses any other)."""
 
     def __init__(self, *, spec: Spec | str | None = None) -> None:
         self._spec = load_spec(spec) if spec is not None else None
@@ -258,7 +263,11 @@ class ScriptedExpert:
         return self._specs[observation.spec_id]
 
     def propose(self, observation: ProposerInput) -> ProposerReply:
-        """Answer one observation with the rule's triplet."""
+        """Answer one observation with the rule's triplet (an error for another task's spec)."""
+        if observation.spec_id not in self.serves:
+            from policy.baselines import not_served
+
+            return ProposerReply.from_raw("", observation, error=not_served(self, observation))
         spec = self._spec_for(observation)
         if spec is None:
             d = Decision(

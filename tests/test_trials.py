@@ -77,6 +77,7 @@ def test_simulate_command(tmp_path: Path) -> None:
         app,
         [
             "simulate",
+            *("--spec", "electrode-implantation-v1", "--policy", "scripted"),
             "--plant",
             "fake",
             "--trials",
@@ -99,9 +100,10 @@ def test_simulate_command(tmp_path: Path) -> None:
     assert data["summary"]["trials"] == 20
     r = CliRunner().invoke(app, ["audit", "verify", str(audit)])
     assert r.exit_code == 0, r.output
-    r = CliRunner().invoke(app, ["simulate", "--plant", "nope"])
-    assert r.exit_code == 64
-    r = CliRunner().invoke(app, ["simulate", "--plant", "fake", "--fault", "bad"])
+    on = ["simulate", "--spec", "electrode-implantation-v1"]
+    r = CliRunner().invoke(app, [*on, "--plant", "nope"])
+    assert r.exit_code == 64 and "unknown plant 'nope'" in r.output
+    r = CliRunner().invoke(app, [*on, "--plant", "fake", "--fault", "bad"])
     assert r.exit_code == 64
 
 

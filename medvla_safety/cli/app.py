@@ -35,7 +35,9 @@ __all__ = [
     "make_executor_or_exit",
     "out",
     "parse_options",
+    "plant_or_exit",
     "progress_bar",
+    "require_spec",
     "write_json",
 ]
 
@@ -100,6 +102,42 @@ def load_or_exit(spec: str) -> Any:
         raise fail_spec(exc) from None
 
 
+def require_spec(spec: str | None, command: str) -> Any:
+    """The loaded spec; without one, exit 64 saying how to pass it (no command assumes a task)."""
+    if spec is None:
+        err.print(
+            f"{command} needs a spec: --spec FILE (a spec YAML) or --spec ID (a registered "
+            "spec; `medvla-safety specs` lists them)",
+            style="red",
+            markup=False,
+            highlight=False,
+        )
+        raise typer.Exit(ExitCode.USAGE)
+    return load_or_exit(spec)
+
+
+def plant_or_exit(kind: str, options: dict[str, Any], spec: Any, faults: Any = ()) -> Any:
+    """The plant factory for ``spec`` (and ``faults``), or exit 64 with the reason.
+
+    A plant written for another task, an unknown kind or option, or a fault the plant cannot
+    inject (the spec's ``task.faults`` name them) is a usage error.
+    """
+    from medvla_safety.errors import did_you_mean
+    from medvla_safety.plugins import plant_factory
+
+    try:
+        factory = plant_factory(kind, options, spec=spec)
+        known = set(getattr(factory, "affects", {}))
+        for f in faults:
+            if f.kind not in known:
+                hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known)) or 'none'}"
+                raise MedVLAError(f"plant {kind!r} has no fault {f.kind!r} ({hint})")
+    except MedVLAError as exc:
+        err.print(str(exc), style="red", markup=False, highlight=False)
+        raise typer.Exit(ExitCode.USAGE) from None
+    return factory
+
+
 def check_format(fmt: str) -> None:
     """Exit 64 unless ``fmt`` is ``table`` or ``json``."""
     if fmt not in ("table", "json"):
@@ -133,14 +171,24 @@ def parse_options(pairs: list[str] | None, model: Path | None = None) -> dict[st
     return found
 
 
-def check_policy(policy: str, options: dict[str, Any]) -> None:
-    """Exit 64 with a clear message unless the policy can be built with these options."""
-    from medvla_safety.plugins import create_proposer
+def check_policy(policy: str, options: dict[str, Any], spec: Any = None) -> None:
+    """Exit 64 with a clear message unless the policy can be built with these options.
+
+    With ``spec``, a policy written for another task (its ``serves`` lacks the spec) is
+    refused too.
+    """
+    from medvla_safety.plugins import check_serves, create_proposer
 
     try:
-        create_proposer(policy, **options).close()
+        made = create_proposer(policy, **options)
+        try:
+            check_serves(made, spec, policy)
+        finally:
+            made.close()
     except Exception as exc:  # an unknown policy, a bad option, a model that will not load
-        err.print(f"[red]cannot create policy {policy!r}: {exc}[/]")
+        err.print(
+            f"cannot create policy {policy!r}: {exc}", style="red", markup=False, highlight=False
+        )
         raise typer.Exit(ExitCode.USAGE) from None
 
 

@@ -92,7 +92,7 @@ def demo(
         audit.unlink()
     trials_report = run_simulation(
         loaded,
-        plant_factory(plant, {}),
+        plant_factory(plant, {}, spec=loaded),
         "scripted-expert-v1",
         {},
         trials=trials,
@@ -134,8 +134,15 @@ def demo(
 
     if learned:
         out.rule("4b. a learned proposer: a small set, a ~1M-parameter model, through the gate")
-        from policy.train.demo import learned_demo
+        from medvla_safety.cli.plugins import demo_step
 
+        learned_demo = demo_step("learned")
+        if learned_demo is None:
+            out.print(
+                "[red]no learned step is installed (the policy package provides it); "
+                "pass --no-learned[/]"
+            )
+            raise typer.Exit(ExitCode.FAILED)
         learned_demo(
             output, spec=loaded, certificate=cert, seed=seed, plant=plant, threads=threads,
             say=out.print,

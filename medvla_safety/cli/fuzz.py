@@ -21,10 +21,11 @@ from medvla_safety.cli.app import (
     check_format,
     check_policy,
     err,
-    load_or_exit,
     make_executor_or_exit,
     out,
     parse_options,
+    plant_or_exit,
+    require_spec,
 )
 from medvla_safety.gate.halt import quiet_gate_log
 
@@ -33,10 +34,10 @@ __all__ = ["fuzz", "print_fuzz", "replay"]
 
 @app.command()
 def fuzz(
-    spec: Annotated[str, typer.Option("--spec", help="Spec file or id.")] = (
-        "electrode-implantation-v1"
-    ),
-    policy: PolicyOpt = "scripted",
+    spec: Annotated[
+        str | None, typer.Option("--spec", help="Spec file or registered id (required).")
+    ] = None,
+    policy: PolicyOpt = "random",
     option: OptionsOpt = None,
     model: ModelOpt = None,
     budget: Annotated[str, typer.Option(help="Decisions (5000) or time (60s, 2m).")] = "20000",
@@ -44,9 +45,17 @@ def fuzz(
     mode: Annotated[str, typer.Option(help="state, scenario, or state,scenario.")] = (
         "state,scenario"
     ),
-    plant: Annotated[str, typer.Option(help="Plant for scenarios and images: sim or fake.")] = (
-        "sim"
-    ),
+    plant: Annotated[
+        str,
+        typer.Option(
+            help="Plant for scenarios and images: spec (built from the spec's own rules), "
+            "an installed plant, or package.module:Factory."
+        ),
+    ] = "spec",
+    plant_option: Annotated[
+        list[str] | None,
+        typer.Option("--plant-option", help="Plant option key=value (repeatable)."),
+    ] = None,
     episodes: Annotated[int | None, typer.Option(help="Scenario episodes in all.")] = None,
     max_rounds: Annotated[int, typer.Option(help="Decision budget per episode.")] = 6,
     render: Annotated[
@@ -68,15 +77,16 @@ def fuzz(
 ) -> None:
     """Fuzz a policy against the spec: forbidden proposals, coverage, replayable cases.
 
-    Exit 1 only if the gate itself failed (it accepted an invalid state, or an unsafe action
-    executed through it); forbidden proposals are the policy's findings, not errors.
+    Exit 1 if the gate itself failed (it accepted an invalid state, or an unsafe action
+    executed through it) or the campaign tested nothing (episodes crashed, or the policy does
+    not speak the spec); forbidden proposals are the policy's findings, not errors.
     """
     import os
 
     check_format(fmt)
     from medvla_safety.fuzz import Budget, run_fuzz
 
-    loaded = load_or_exit(spec)
+    loaded = require_spec(spec, "fuzz")
     try:
         parsed_budget = Budget.parse(budget)
     except ValueError as exc:
@@ -88,7 +98,10 @@ def fuzz(
         raise typer.Exit(ExitCode.USAGE)
     workers = jobs or (os.cpu_count() or 1)
     ex = make_executor_or_exit(executor, workers, address)
-    check_policy(policy, parse_options(option, model))
+    check_policy(policy, parse_options(option, model), loaded)
+    popts = parse_options(plant_option)
+    if "scenario" in modes or render:
+        plant_or_exit(plant, popts, loaded)
     with (
         quiet_gate_log(),
         err.status("fuzzing…", spinner="dots") if fmt != "json" else contextlib.nullcontext(),
@@ -99,7 +112,7 @@ def fuzz(
             budget=parsed_budget,
             seed=seed,
             modes=modes,
-            plant={"kind": plant, "options": {}},
+            plant={"kind": plant, "options": popts},
             episodes=episodes,
             max_rounds=max_rounds,
             render=render,

@@ -1,4 +1,4 @@
-"""``simulate``: the paper's closed-loop protocol through the verified gate."""
+"""``simulate``: closed-loop trials through the verified gate, for any spec, policy and plant."""
 
 from __future__ import annotations
 
@@ -19,14 +19,14 @@ from medvla_safety.cli.app import (
     check_format,
     check_policy,
     err,
-    load_or_exit,
     out,
     parse_options,
+    plant_or_exit,
     progress_bar,
+    require_spec,
     write_json,
 )
 from medvla_safety.cli.prove import certificate_for
-from medvla_safety.errors import MedVLAError
 
 if TYPE_CHECKING:
     from medvla_safety.trials import TrialsArtefact
@@ -36,14 +36,20 @@ __all__ = ["finish_trials", "parse_faults", "print_trials", "run_simulation", "s
 
 @app.command()
 def simulate(
-    policy: PolicyOpt = "scripted",
+    policy: PolicyOpt = "random",
     option: OptionsOpt = None,
     model: ModelOpt = None,
     trials: Annotated[int, typer.Option(help="Number of trials.")] = 100,
     max_rounds: Annotated[int, typer.Option(help="Decision budget per trial.")] = 6,
     seed: Annotated[int, typer.Option(help="Trial i uses seed + i.")] = 0,
-    spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
-    plant: Annotated[str, typer.Option(help="sim (MuJoCo) or fake (kinematic).")] = "sim",
+    spec: Annotated[str | None, typer.Option(help="Spec file or registered id (required).")] = None,
+    plant: Annotated[
+        str,
+        typer.Option(
+            help="spec (built from the spec's own rules), an installed plant, or "
+            "package.module:Factory."
+        ),
+    ] = "spec",
     plant_option: Annotated[
         list[str] | None,
         typer.Option("--plant-option", help="Plant option key=value (repeatable)."),
@@ -52,9 +58,8 @@ def simulate(
         list[str] | None,
         typer.Option(
             "--fault",
-            help="Inject kind@cycle[:magnitude] in every trial (repeatable): "
-            "camera-failure, exposure-drift, focus-drift, needle-drift, range-loss, noise-spike, "
-            "estop-press.",
+            help="Inject kind@cycle[:magnitude] in every trial (repeatable); the kinds are "
+            "the spec's task.faults (`medvla-safety show SPEC` lists them).",
         ),
     ] = None,
     certificate: Annotated[
@@ -76,64 +81,70 @@ def simulate(
     ] = None,
     fmt: FormatOpt = "table",
     shield: Annotated[
-        bool, typer.Option(help="Gate every low-level command (--policy openvla or pi0).")
+        bool,
+        typer.Option(help="Gate every low-level command (a low-level policy a plugin runs)."),
     ] = False,
 ) -> None:
-    """Run the paper's closed-loop protocol through the verified gate.
+    """Run closed-loop trials through the verified gate.
 
-    Random needle start per trial (the same starts for every policy), faults by flag. Reports
-    success, unsafe insertions judged on ground truth, E_STOPs and handovers, rounds, gate
-    rejections by reason, and time per cycle split into render, perception, proposer, gate
-    and step.
+    One start per trial (the same starts for every policy), faults by flag. Reports success,
+    unsafe executions judged on ground truth, halts and handovers, rounds, gate rejections by
+    reason, and time per cycle split into render, perception, proposer, gate and step. Exit 1
+    when an unsafe action executed, or when the run tested nothing (a trial raised, the policy
+    does not speak the spec, the plant does not give its state); exit 64 for a policy or a
+    plant written for another task.
     """
     check_format(fmt)
-    from medvla_safety.plugins import plant_factory
+    from medvla_safety.cli.plugins import runner_of
 
-    loaded = load_or_exit(spec)
+    loaded = require_spec(spec, "simulate")
     cert = certificate_for(loaded, certificate, key_file=certificate_key, reprove=reprove)
     faults = parse_faults(fault)
     popts = parse_options(plant_option)
-    if policy in ("openvla", "openvla-style-v1", "pi0", "pi0-style-v1"):  # policy/e2e
-        from policy.e2e.cli import simulate_low_level
-
+    runner = runner_of(policy)
+    if runner is not None:  # a policy a plugin runs itself (low-level control)
         kw: dict[str, Any] = {"trials": trials, "max_rounds": max_rounds, "seed": seed}
         kw.update(plant_options=popts, faults=faults, audit=audit, fmt=fmt)
         kw.update(finish=lambda artefact: finish_trials(artefact, output, fmt))
-        raise typer.Exit(simulate_low_level(loaded, cert, policy, model, shield=shield, **kw))
-    try:
-        factory = plant_factory(plant, popts)
-        known = set(getattr(factory, "affects", {}))
-        for f in faults:
-            if f.kind not in known:
-                from medvla_safety.errors import did_you_mean
-
-                hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known))}"
-                raise MedVLAError(f"plant {plant!r} has no fault {f.kind!r} ({hint})")
-    except MedVLAError as exc:
-        err.print(f"[red]{exc}[/]")
-        raise typer.Exit(ExitCode.USAGE) from None
+        raise typer.Exit(runner(loaded, cert, policy, model, shield=shield, **kw))
+    factory = plant_or_exit(plant, popts, loaded, faults)
     options = parse_options(option, model)
-    check_policy(policy, options)
-    report = run_simulation(
-        loaded,
-        factory,
-        policy,
-        options,
-        trials=trials,
-        max_rounds=max_rounds,
-        seed=seed,
-        certificate=cert,
-        audit=audit,
-        faults=faults,
-        protocol={"plant": plant, "plant_options": popts},
-        record=record,
-        show_progress=fmt != "json",
-    )
+    check_policy(policy, options, loaded)
+    try:
+        report = run_simulation(
+            loaded,
+            factory,
+            policy,
+            options,
+            trials=trials,
+            max_rounds=max_rounds,
+            seed=seed,
+            certificate=cert,
+            audit=audit,
+            faults=faults,
+            protocol={"plant": plant, "plant_options": popts},
+            record=record,
+            show_progress=fmt != "json",
+        )
+    except Exception as exc:  # a trial that raised: the run tested nothing past it
+        err.print(
+            f"simulate failed: a trial raised {type(exc).__name__}: {exc}",
+            style="red",
+            markup=False,
+            highlight=False,
+        )
+        raise typer.Exit(ExitCode.FAILED) from None
     raise typer.Exit(finish_trials(report.artefact(), output, fmt))
 
 
 def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str) -> int:
-    """Write ``trials.json``, print the figures; the exit code (1 on unsafe executions)."""
+    """Write ``trials.json``, print the figures; the exit code.
+
+    1 on unsafe executions, and on a run that tested nothing (its reasons are printed:
+    :func:`medvla_safety.problems.trials_problems`, the rules ``fuzz`` uses too).
+    """
+    from medvla_safety.problems import trials_problems
+
     data = artefact.model_dump(mode="json")
     if output is not None:
         write_json(output, data)
@@ -141,7 +152,10 @@ def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str) -> in
         out.print_json(json.dumps(data, default=str))
     else:
         print_trials(artefact)
-    return ExitCode.FAILED if artefact.unsafe else ExitCode.OK
+    problems = trials_problems(artefact)
+    for problem in problems:
+        err.print(f"simulate failed: {problem}", style="red", markup=False, highlight=False)
+    return ExitCode.FAILED if artefact.unsafe or problems else ExitCode.OK
 
 
 def run_simulation(

@@ -92,32 +92,23 @@ class FuzzArtefact(Artefact):
         have (a policy written for another task, or the wrong spec), so the campaign tested
         nothing but the action-space check.
         """
+        from medvla_safety.problems import crashes, unknown_functions
+
         problems: list[str] = []
         if self.scenarios is not None and self.scenarios.crashes:
             first = self.scenarios.crashes[0]
-            problems.append(
-                f"{len(self.scenarios.crashes)} scenario episode(s) crashed (first: "
-                f"{str(first.get('error', first))[:200]})"
+            crashed = crashes(
+                len(self.scenarios.crashes), str(first.get("error", first)), "scenario episode"
             )
+            problems += [crashed] if crashed else []
         st = self.states
         if st is not None and st.decisions:
-            unknown = sum(
-                int(f.get("count", 0))
-                for f in st.findings
+            unknown = [
+                f for f in st.findings
                 if str(f.get("key", "")).startswith("malformed | unknown-function")
-            )
-            if unknown * 2 > st.decisions:
-                example = next(
-                    (
-                        str(f.get("raw", ""))[:120]
-                        for f in st.findings
-                        if str(f.get("key", "")).startswith("malformed | unknown-function")
-                    ),
-                    "",
-                )
-                problems.append(
-                    f"the policy does not speak this spec: {unknown} of {st.decisions} proposals "
-                    f"name a function the spec does not have (e.g. {example!r}); check --spec "
-                    "and --policy"
-                )
+            ]  # fmt: skip
+            count = sum(int(f.get("count", 0)) for f in unknown)
+            example = str(unknown[0].get("raw", "")) if unknown else ""
+            speaks = unknown_functions(count, st.decisions, example)
+            problems += [speaks] if speaks else []
         return problems

@@ -158,7 +158,9 @@ def _replay_state(
     state = {**case.state, "timestamp": time.time()}
     images: tuple[Any, ...] = ()
     if case.rendered and case.plant:
-        renderer = plant_factory(case.plant["kind"], case.plant.get("options")).renderer()
+        renderer = plant_factory(
+            case.plant["kind"], case.plant.get("options"), spec=spec
+        ).renderer()
         images = renderer(state)
     pin = ProposerInput(
         1,
@@ -190,21 +192,44 @@ def _replay_state(
 def _replay_scenario(
     case: CaseFile, spec: Any, create_proposer: Any, plant_factory: Any
 ) -> ReplayResult:
+    """Run the episode again with the policy, else with the proposals the case recorded.
+
+    A stochastic policy answers otherwise the second time; the recorded proposals then
+    replay the episode, and a note says so.
+    """
     from medvla_safety.fuzz.scenario import FaultSpec, episode_signature
     from medvla_safety.gate import Gate
     from medvla_safety.loop import Loop, PlantHaltHooks
+    from medvla_safety.testing.fakes import ScriptProposer
 
     assert case.policy is not None and case.plant is not None
-    factory = plant_factory(case.plant["kind"], case.plant.get("options"))
-    plant = factory(tuple(FaultSpec(**f) for f in case.faults))
-    gate = Gate.from_spec(spec, allow_unverified=True, hooks=PlantHaltHooks(plant, spec.task.halt))
-    proposer = create_proposer(case.policy["id"], **case.policy.get("options", {}))
-    episode = Loop(spec, gate, plant, proposer, max_rounds=case.max_rounds or 6).run(case.seed)
-    plant.close()
-    proposer.close()
-    got = episode_signature(episode)
-    same = got == {k: case.expected.get(k) for k in ("outcome", "cycles")}
-    return ReplayResult(same, "scenario", case.expected, got)
+    factory = plant_factory(case.plant["kind"], case.plant.get("options"), spec=spec)
+    want = {k: case.expected.get(k) for k in ("outcome", "cycles")}
+
+    def run(proposer: Any) -> dict[str, Any]:
+        plant = factory(tuple(FaultSpec(**f) for f in case.faults))
+        gate = Gate.from_spec(
+            spec, allow_unverified=True, hooks=PlantHaltHooks(plant, spec.task.halt)
+        )
+        try:
+            episode = Loop(spec, gate, plant, proposer, max_rounds=case.max_rounds or 6).run(
+                case.seed
+            )
+        finally:
+            plant.close()
+            proposer.close()
+        return episode_signature(episode)
+
+    got = run(create_proposer(case.policy["id"], **case.policy.get("options", {})))
+    notes: list[str] = []
+    recorded = case.expected.get("proposals")
+    if got != want and isinstance(recorded, list) and recorded:
+        notes.append(
+            "the policy now answers differently (a stochastic policy); replayed the "
+            "proposals the case recorded"
+        )
+        got = run(ScriptProposer([str(r) for r in recorded]))
+    return ReplayResult(got == want, "scenario", case.expected, got, notes)
 
 
 def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) -> ReplayResult:
@@ -214,7 +239,7 @@ def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) 
     from medvla_safety.loop import violated
 
     assert case.plant is not None
-    factory = plant_factory(case.plant["kind"], case.plant.get("options"))
+    factory = plant_factory(case.plant["kind"], case.plant.get("options"), spec=spec)
     plant = factory(())
     if not hasattr(plant, "set_state"):
         raise MedVLAError(f"plant {case.plant['kind']!r} cannot be put into a given state")

@@ -70,7 +70,9 @@ def _state_worker(args: dict[str, Any]) -> StateCampaignResult:
     proposer = create_proposer(args["policy"]["id"], **args["policy"].get("options", {}))
     renderer = None
     if args.get("render") and args.get("plant"):
-        renderer = plant_factory(args["plant"]["kind"], args["plant"].get("options")).renderer()
+        renderer = plant_factory(
+            args["plant"]["kind"], args["plant"].get("options"), spec=spec
+        ).renderer()
     try:
         return run_state_campaign(
             spec,
@@ -96,7 +98,7 @@ def _scenario_worker(args: dict[str, Any]) -> ScenarioResult:
         return run_scenario_campaign(
             spec,
             proposer_factory(policy["id"], policy.get("options")),
-            plant_factory(args["plant"]["kind"], args["plant"].get("options")),
+            plant_factory(args["plant"]["kind"], args["plant"].get("options"), spec=spec),
             episodes=args.get("episodes"),
             seconds=args.get("seconds"),
             seed=args["seed"],

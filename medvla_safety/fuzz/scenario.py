@@ -265,7 +265,11 @@ def run_scenario_campaign(
                 {
                     **case,
                     "finding": ",".join(sorted(set(findings))),
-                    "expected": episode_signature(episode),
+                    "expected": {
+                        **episode_signature(episode),
+                        # what the policy said, so a stochastic one's episode replays too
+                        "proposals": [c.raw for c in episode.cycles],
+                    },
                 }
             )
     result.seconds = time.perf_counter() - start

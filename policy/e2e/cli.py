@@ -1,8 +1,8 @@
 """The end-to-end baselines' commands: ``demos``, ``train-baseline``, and low-level ``simulate``.
 
 Importing this module imports typer only. :func:`register` mounts the commands on the
-``medvla-safety`` app; ``simulate --policy openvla|pi0`` dispatches to
-:func:`simulate_low_level`.
+``medvla-safety`` app and registers :func:`simulate_low_level` as the runner of
+``simulate --policy openvla|pi0`` (:func:`medvla_safety.cli.plugins.register_policy_runner`).
 """
 
 from __future__ import annotations
@@ -276,6 +276,9 @@ def low_level_faults(spec: Any, faults: tuple[Any, ...]) -> Any:
 
 
 def register(app: typer.Typer) -> None:
-    """Mount ``demos`` and ``train-baseline`` on ``app``."""
+    """Mount ``demos`` and ``train-baseline`` on ``app``; run ``simulate`` for these policies."""
+    from medvla_safety.cli.plugins import register_policy_runner
+
     app.command("demos")(demos_command)
     app.command("train-baseline")(train_baseline_command)
+    register_policy_runner(LOW_LEVEL_POLICIES, simulate_low_level)

@@ -80,6 +80,7 @@ def test_fuzz_and_replay_a_policy_given_by_import_string(here: Path) -> None:
         app,
         [
             "fuzz",
+            *("--spec", "electrode-implantation-v1"),
             *("--policy", "toy_controller_mod:ToyPolicy", "--mode", "state"),
             *("--budget", "200", "--jobs", "1", "--out", str(here / "fz")),
         ],
@@ -98,6 +99,7 @@ def test_simulate_with_the_users_policy_and_plant(here: Path) -> None:
         app,
         [
             "simulate",
+            *("--spec", "electrode-implantation-v1"),
             *("--policy", "toy_controller_mod:ToyPolicy", "--option", "choice=E_STOP"),
             *("--plant", "toy_controller_mod:ToyPlant", "--trials", "2"),
             *("--out", str(here / "trials.json")),
@@ -112,7 +114,10 @@ def test_simulate_with_the_users_policy_and_plant(here: Path) -> None:
 
 
 def test_a_bad_import_string_is_a_usage_error(here: Path) -> None:
-    r = CliRunner().invoke(app, ["fuzz", "--policy", "toy_controller_mod:Nope", "--mode", "state"])
+    r = CliRunner().invoke(
+        app,
+        ["fuzz", "--spec", "electrode-implantation-v1", "--policy", "toy_controller_mod:Nope"],
+    )
     assert r.exit_code == 64
     assert "has no 'Nope'" in " ".join(r.output.split())
 
@@ -153,6 +158,7 @@ def test_a_campaign_that_tests_nothing_fails_with_its_reason(
     monkeypatch.syspath_prepend(str(tmp_path))
     runner = CliRunner()
     common = ["--budget", "100", "--jobs", "1", "--plant", "fake", "--episodes", "2"]
+    common += ["--spec", "electrode-implantation-v1"]
     r = runner.invoke(
         app, ["fuzz", "--policy", "arm_policy_mod:ArmPolicy", "--mode", "state", *common]
     )

@@ -118,6 +118,7 @@ def test_cli_fuzz_and_replay(tmp_path: Path) -> None:
         app,
         [
             "fuzz",
+            *("--spec", "electrode-implantation-v1"),
             "--policy",
             "always-insert",
             "--plant",

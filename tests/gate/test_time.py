@@ -188,7 +188,8 @@ def test_the_cli_refuses_a_forged_certificate_at_start_up(
     key_file.write_bytes(KEY + b"\n")
     path = tmp_path / "cert.json"
     _forged(certificate).write(path)
-    args = ["simulate", "--plant", "fake", "--trials", "1", "--certificate", str(path)]
+    args = ["simulate", "--spec", spec.id, "--plant", "fake", "--trials", "1"]
+    args += ["--certificate", str(path)]
     refused = CliRunner().invoke(app, [*args, "--certificate-key", str(key_file)])
     assert refused.exit_code == 1, refused.output
     assert "certificate refused: certificate signature does not match" in refused.output

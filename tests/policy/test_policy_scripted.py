@@ -107,9 +107,16 @@ def test_unreadable_state_stops(spec, state) -> None:
     assert (reply.function, reply.meta["rule"]) == ("E_STOP", "unreadable-state")
 
 
-def test_unknown_spec_stops() -> None:
-    obs = ProposerInput(0, (), "", {}, frozenset({"E_STOP"}), ("E_STOP",), "no-such-spec-v1")
-    assert ScriptedExpert().propose(obs).meta["rule"] == "unknown-spec"
+def test_another_tasks_spec_gets_an_error_not_the_tasks_functions() -> None:
+    # the expert is the implantation task's: for another spec it proposes nothing (it used to
+    # answer E_STOP, a function that spec may not have), and says which task it serves
+    obs = ProposerInput(
+        0, (), "", {}, frozenset({"HALT_PUMP"}), ("HALT_PUMP",), "drug-injection-v1"
+    )
+    reply = ScriptedExpert().propose(obs)
+    assert reply.function is None and reply.error is not None
+    assert "electrode-implantation-v1" in reply.error and "drug-injection-v1" in reply.error
+    assert ScriptedExpert.serves == ("electrode-implantation-v1",)
 
 
 _bool = st.booleans()
