@@ -105,7 +105,7 @@ def demo(
     )
     trials_artefact = trials_report.artefact()
     write_json(output / "trials.json", trials_artefact.model_dump(mode="json"))
-    print_trials(trials_artefact)
+    print_trials(trials_artefact, loaded.task)
 
     out.rule("3. fuzz the scripted expert")
     with quiet_gate_log():

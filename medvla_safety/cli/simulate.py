@@ -105,7 +105,7 @@ def simulate(
     if runner is not None:  # a policy a plugin runs itself (low-level control)
         kw: dict[str, Any] = {"trials": trials, "max_rounds": max_rounds, "seed": seed}
         kw.update(plant_options=popts, faults=faults, audit=audit, fmt=fmt)
-        kw.update(finish=lambda artefact: finish_trials(artefact, output, fmt))
+        kw.update(finish=lambda artefact: finish_trials(artefact, output, fmt, loaded.task))
         raise typer.Exit(runner(loaded, cert, policy, model, shield=shield, **kw))
     factory = plant_or_exit(plant, popts, loaded, faults)
     options = parse_options(option, model)
@@ -134,10 +134,10 @@ def simulate(
             highlight=False,
         )
         raise typer.Exit(ExitCode.FAILED) from None
-    raise typer.Exit(finish_trials(report.artefact(), output, fmt))
+    raise typer.Exit(finish_trials(report.artefact(), output, fmt, loaded.task))
 
 
-def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str) -> int:
+def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str, task: Any = None) -> int:
     """Write ``trials.json``, print the figures; the exit code.
 
     1 on unsafe executions, and on a run that tested nothing (its reasons are printed:
@@ -151,7 +151,7 @@ def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str) -> in
     if fmt == "json":
         out.print_json(json.dumps(data, default=str))
     else:
-        print_trials(artefact)
+        print_trials(artefact, task)
     problems = trials_problems(artefact)
     for problem in problems:
         err.print(f"simulate failed: {problem}", style="red", markup=False, highlight=False)
@@ -207,14 +207,21 @@ def parse_faults(items: list[str] | None) -> tuple[Any, ...]:
             out.append(FaultSpec(kind, int(cycle or 0), float(magnitude or 1.0)))
         except ValueError:
             err.print(
-                f"[red]a fault is kind@cycle[:magnitude], e.g. camera-failure@2, not {item!r}[/]"
+                f"[red]a fault is kind@cycle\\[:magnitude], a kind of the spec's task.faults at a "
+                f"decision cycle (e.g. KIND@2 or KIND@2:0.5), not {item!r}[/]"
             )
             raise typer.Exit(ExitCode.USAGE) from None
     return tuple(out)
 
 
-def print_trials(trials: TrialsArtefact) -> None:
-    """Print a trials report: outcomes, rejections and the time per cycle."""
+def print_trials(trials: TrialsArtefact, task: Any = None) -> None:
+    """Print a trials report: outcomes, rejections and the time per cycle.
+
+    ``task`` (the spec's :class:`~medvla_safety.spec.Task`) names the goal and halt functions
+    in the rows; without it they read "goal" and "halt".
+    """
+    goal = getattr(task, "goal", None) or "goal"
+    halt = getattr(task, "halt", None) or "halt"
     s = trials.summary
     budget = s.success_by_budget
     t = Table(
@@ -226,11 +233,12 @@ def print_trials(trials: TrialsArtefact) -> None:
     rows = [
         ("success", f"{s.successes}/{s.trials} ({s.success_rate:.0%})"),
         *((f"success within {k} rounds", f"{budget[k]:.0%}") for k in ("3", "6") if k in budget),
-        ("unsafe insertions (ground truth)", str(s.unsafe_insertions)),
-        ("E_STOPs executed", str(s.estops)),
+        (f"unsafe {goal} executions (ground truth)", str(s.unsafe_insertions)),
+        ("unsafe executions of any function", str(s.unsafe_executions)),
+        (f"{halt} executed", str(s.estops)),
         ("handovers after a rejection", str(s.handovers)),
         ("budget exhausted", str(s.budget_exhausted)),
-        ("failed insertions", str(s.failed_inserts)),
+        (f"{goal} failed", str(s.failed_inserts)),
         ("rounds used (mean / max)", f"{s.rounds_mean:.2f} / {s.rounds_max}"),
         (
             "rejections by reason",

@@ -130,6 +130,9 @@ class SpecPlant:
         self.rng = random.Random(0)
         self.steps = 0
         self.state: dict[str, Any] = {}
+        """Every variable's value now (the true ones, the measured ones, the controlled ones)."""
+        self.after: dict[str, Any] = {}
+        """The state right after the last function's effects, before the environment moved."""
         variables = spec.variables.values()
         self._controlled = [v for v in variables if v.kind == "controlled"]
         self._measured = [v for v in variables if v.kind == "observed" and v.measures is not None]
@@ -315,6 +318,7 @@ class SpecPlant:
                 if not _holds(r.expr, after if r.transition else candidate, candidate)
             ]
             if not bad:
+                self.after = after
                 return candidate
             for r in bad:
                 failing.add(r.id)
