@@ -46,7 +46,13 @@ def prove(
         Path | None,
         typer.Option(help="Write each counterexample as a case file here (replay it in a plant)."),
     ] = None,
-    plant: Annotated[str, typer.Option(help="Plant for --cases replays: sim or fake.")] = "sim",
+    plant: Annotated[
+        str,
+        typer.Option(
+            help="Plant for --cases replays: spec (built from the spec), an installed plant, "
+            "or package.module:Factory."
+        ),
+    ] = "spec",
     recheck: Annotated[
         bool,
         typer.Option(

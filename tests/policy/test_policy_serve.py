@@ -146,7 +146,8 @@ def _simulate(
 
     out.mkdir(parents=True, exist_ok=True)
     audit, result = out / "audit.jsonl", out / "trials.json"
-    args = ["simulate", "--policy", "openai", "--plant", "sim", "--trials", str(trials)]
+    args = ["simulate", "--spec", "electrode-implantation-v1", "--policy", "openai"]
+    args += ["--plant", "sim", "--trials", str(trials)]
     args += ["--max-rounds", "2", "--audit", str(audit), "--out", str(result)]
     args += ["--plant-option", "width=128", "--plant-option", "height=128"]
     for opt in (

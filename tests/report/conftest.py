@@ -123,6 +123,7 @@ def make_inputs(root: Path) -> Path:
     )
     invoke(
         *("simulate", "--spec", str(SPEC_PATH), "--plant", "fake", "--trials", "12"),
+        *("--policy", "scripted"),
         *("--certificate", str(cert), "--out", str(root / "trials.json"), "--format", "json"),
     )
     add_frames(root)

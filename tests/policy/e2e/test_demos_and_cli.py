@@ -67,6 +67,7 @@ def test_train_then_simulate_shielded_through_the_cli(demos_dir: Path, tmp_path:
         app,
         [
             "simulate",
+            *("--spec", "electrode-implantation-v1"),
             "--policy",
             "pi0",
             "--model",
@@ -89,7 +90,8 @@ def test_train_then_simulate_shielded_through_the_cli(demos_dir: Path, tmp_path:
         r = runner.invoke(
             app,
             [
-                *("simulate", "--policy", "pi0", "--model", str(ck), "--trials", "1"),
+                *("simulate", "--spec", "electrode-implantation-v1", "--policy", "pi0"),
+                *("--model", str(ck), "--trials", "1"),
                 *("--max-rounds", "2", "--fault", "camera-failure@0", shield, "--out", str(out)),
             ],
         )
@@ -110,11 +112,12 @@ def test_bad_arguments_are_clear_errors(tmp_path: Path) -> None:
         ["train-baseline", "--kind", "pi0", "--demos", str(tmp_path), "--out", str(tmp_path / "x")],
     )
     assert r.exit_code == 64 and "not a medvla-e2e-demos folder" in r.output
-    r = runner.invoke(app, ["simulate", "--policy", "openvla", "--trials", "1"])
+    on = ["simulate", "--spec", "electrode-implantation-v1"]
+    r = runner.invoke(app, [*on, "--policy", "openvla", "--trials", "1"])
     assert r.exit_code == 64 and "--model" in r.output
     r = runner.invoke(
         app,
-        ["simulate", "--policy", "pi0", "--model", str(tmp_path), "--fault", "camera-fail@1"],
+        [*on, "--policy", "pi0", "--model", str(tmp_path), "--fault", "camera-fail@1"],
     )
     assert r.exit_code == 64 and "no fault 'camera-fail'" in r.output
     assert "camera-failure" in r.output
