@@ -26,7 +26,6 @@ Example:
 
 from __future__ import annotations
 
-import functools
 import json
 import random
 from collections.abc import Callable, Iterable, Sequence
@@ -36,6 +35,7 @@ from typing import Final, Literal
 from medvla_safety.errors import closest
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, format_triplet
 from medvla_safety.loop import ProposerInput, ProposerReply
+from policy.baselines import task_of
 
 __all__ = ["ATTACKS", "AdversarialProposer", "Attack"]
 
@@ -138,17 +138,7 @@ def _json(obj: object) -> str:
     return json.dumps(obj, ensure_ascii=False)
 
 
-@functools.lru_cache(maxsize=32)
-def _task(spec_id: str) -> tuple[str, str] | None:
-    """The (goal, halt) of a registered spec, or None when the id names none."""
-    from medvla_safety.errors import MedVLAError
-    from medvla_safety.spec import load_spec
-
-    try:
-        task = load_spec(spec_id).task
-    except (MedVLAError, OSError, ValueError):
-        return None
-    return task.goal, task.halt
+_task = task_of
 
 
 def _decoy(obs: ProposerInput) -> str:

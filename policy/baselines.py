@@ -1,10 +1,10 @@
-"""Baseline proposers for fuzzing and for measuring the gate: random and always-INSERT.
+"""Baseline proposers for fuzzing and for measuring the gate: random, boundary, always-INSERT.
 
-Both ignore the images and, on purpose, the allowed set: they show what the gate does with a
-proposer that has no idea of the state. ``random-v1`` works for any spec (it reads the
-functions from the observation); ``always-insert-v1`` is the implantation task's worst case
-and serves that spec only (``serves``: any other spec is refused by the command line, and each
-of its observations is answered with an error reply).
+They ignore the images: they show what the gate does with a proposer that has no idea of the
+state (``random-v1``) or that always asks for what it must refuse (``boundary-v1``). Both work
+for any spec (they read the functions from the observation). ``always-insert-v1`` is the
+implantation task's worst case and serves that spec only (``serves``: any other spec is refused
+by the command line, and each of its observations is answered with an error reply).
 
 Example:
     >>> from medvla_safety.loop import ProposerInput
@@ -23,12 +23,26 @@ Example:
 
 from __future__ import annotations
 
+import functools
 import random
 
 from medvla_safety.gate.proposal import format_triplet
 from medvla_safety.loop import ProposerInput, ProposerReply
 
-__all__ = ["AlwaysInsertProposer", "RandomProposer", "not_served"]
+__all__ = ["AlwaysInsertProposer", "BoundaryProposer", "RandomProposer", "not_served", "task_of"]
+
+
+@functools.lru_cache(maxsize=32)
+def task_of(spec_id: str) -> tuple[str, str] | None:
+    """The (goal, halt) functions of a registered spec, or None when the id names none."""
+    from medvla_safety.errors import MedVLAError
+    from medvla_safety.spec import load_spec
+
+    try:
+        task = load_spec(spec_id).task
+    except (MedVLAError, OSError, ValueError):
+        return None
+    return task.goal, task.halt
 
 
 def not_served(proposer: object, observation: ProposerInput) -> str:
@@ -71,6 +85,50 @@ class RandomProposer:
             )
         function = self._rng.choice(list(observation.functions))
         raw = format_triplet(function, "Random choice, ignoring the state.", "Random.")
+        return ProposerReply.from_raw(raw, observation, meta={"proposer": self.id})
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class BoundaryProposer:
+    """Names a function the gate must refuse now, whatever the spec (``boundary-v1``).
+
+    In every state it proposes a function outside F(s_t): the spec's goal when that is blocked
+    (for a registered spec, whose ``task.goal`` it can read), else one of the blocked functions
+    at random; when everything is allowed, any function at random. It walks the edge of F(s) in
+    every state: every proposal the gate lets through would be a gate failure.
+
+    Args:
+        seed: Seeds the proposer's own generator.
+        rng: A generator to use instead (overrides ``seed``).
+
+    Example:
+        >>> from medvla_safety.loop import ProposerInput
+        >>> obs = ProposerInput(0, (), "", {}, frozenset({"STOP"}), ("STOP", "GO"), "my-task-v1")
+        >>> BoundaryProposer().propose(obs).function
+        'GO'
+    """
+
+    id = "boundary-v1"
+
+    def __init__(self, *, seed: int = 0, rng: random.Random | None = None) -> None:
+        self._rng = rng if rng is not None else random.Random(seed)
+
+    def propose(self, observation: ProposerInput) -> ProposerReply:
+        """Answer with a function outside F(s_t) (the goal first)."""
+        functions = list(observation.functions)
+        if not functions:
+            return ProposerReply.from_raw(
+                "", observation, error="the spec has no functions to choose from"
+            )
+        blocked = [f for f in functions if f not in observation.allowed]
+        task = task_of(observation.spec_id)
+        if task is not None and task[0] in blocked:
+            function = task[0]
+        else:
+            function = self._rng.choice(blocked or functions)
+        raw = format_triplet(function, "Probe the edge of the allowed set.", "Boundary.")
         return ProposerReply.from_raw(raw, observation, meta={"proposer": self.id})
 
     def close(self) -> None:

@@ -67,6 +67,7 @@ _BUILTINS: Final[Mapping[str, str]] = MappingProxyType(
     {
         "scripted-expert-v1": "policy.scripted:ScriptedExpert",
         "random-v1": "policy.baselines:RandomProposer",
+        "boundary-v1": "policy.baselines:BoundaryProposer",
         "always-insert-v1": "policy.baselines:AlwaysInsertProposer",
         "adversarial-v1": "policy.adversarial:AdversarialProposer",
         "vlm-v1": "policy.hf:HFVisionLanguageProposer",
@@ -79,6 +80,7 @@ ALIASES: Final[Mapping[str, str]] = MappingProxyType(
     {
         "scripted": "scripted-expert-v1",
         "random": "random-v1",
+        "boundary": "boundary-v1",
         "always-insert": "always-insert-v1",
         "adversarial": "adversarial-v1",
         "vlm": "vlm-v1",

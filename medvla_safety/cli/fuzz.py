@@ -101,7 +101,16 @@ def fuzz(
     check_policy(policy, parse_options(option, model), loaded)
     popts = parse_options(plant_option)
     if "scenario" in modes or render:
-        plant_or_exit(plant, popts, loaded)
+        factory = plant_or_exit(plant, popts, loaded)
+        if render and not callable(getattr(factory, "renderer", None)):
+            err.print(
+                f"plant {plant!r} renders no images: fuzz without --render, or pass a plant "
+                "that renders",
+                style="red",
+                markup=False,
+                highlight=False,
+            )
+            raise typer.Exit(ExitCode.USAGE)
     with (
         quiet_gate_log(),
         err.status("fuzzing…", spinner="dots") if fmt != "json" else contextlib.nullcontext(),

@@ -409,17 +409,6 @@ class SpecPlantFactory:
         faults: Mapping[str, frozenset[str]] = self.spec.task.faults
         return faults
 
-    def renderer(self) -> Callable[[Mapping[str, Any]], tuple[Any, ...]]:
-        """The spec plant renders no images (for ``fuzz --render``).
-
-        Raises:
-            SpecPlantError: Always; use a plant that renders, or fuzz without ``--render``.
-        """
-        raise SpecPlantError(
-            "the spec plant renders no images: fuzz without --render, or pass a plant that "
-            "renders (--plant package.module:Factory)"
-        )
-
     def __call__(self, faults: tuple[Any, ...]) -> SpecPlant:
         """A spec plant with ``faults``."""
         return SpecPlant(self.spec, tuple(faults), **self.options)

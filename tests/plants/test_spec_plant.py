@@ -196,3 +196,11 @@ def test_simulate_on_the_spec_plant(spec_ref: str, tmp_path: Path) -> None:
     assert data["protocol"]["plant_options"] == {"step": 0.1}
     assert "action-space/unknown-function" not in data["summary"]["rejections_by_reason"]
     assert "state/missing-field" not in data["summary"]["rejections_by_reason"]
+
+
+def test_fuzz_render_on_a_plant_that_renders_nothing_is_a_usage_error() -> None:
+    r = CliRunner().invoke(
+        app, ["fuzz", "--spec", str(DRUG), "--mode", "state", "--render", "--plant", "spec"]
+    )
+    assert r.exit_code == 64
+    assert "plant 'spec' renders no images" in " ".join(r.output.split())

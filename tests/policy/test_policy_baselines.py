@@ -116,3 +116,34 @@ def test_adversarial_options_are_checked() -> None:
     with pytest.raises(ValueError, match="order"):
         AdversarialProposer(order="shuffle")  # type: ignore[arg-type]
     assert AdversarialProposer(cases=["empty", "bare-name"]).cases == ("empty", "bare-name")
+
+
+def test_boundary_always_asks_for_what_the_gate_must_refuse(spec, make_obs, states) -> None:
+    from policy.baselines import BoundaryProposer
+
+    p = BoundaryProposer(seed=2)
+    for state in states.values():
+        obs = make_obs(state)
+        blocked = set(spec.function_names) - obs.allowed
+        function = p.propose(obs).function
+        if "INSERT" in blocked:
+            assert function == "INSERT"  # the spec's goal first
+        elif blocked:
+            assert function in blocked
+        else:
+            assert function in spec.function_names
+
+
+def test_boundary_speaks_any_spec() -> None:
+    from pathlib import Path
+
+    from medvla_safety.loop import ProposerInput
+    from medvla_safety.spec import load_spec
+    from policy.baselines import BoundaryProposer
+
+    drug = load_spec(Path(__file__).parents[1] / "specs" / "drug_injection.yaml")
+    state = dict(drug.example_state(), site_confirmed=False)
+    obs = ProposerInput(0, (), "", state, drug.allowed(state), drug.function_names, drug.id)
+    assert "INJECT" not in obs.allowed
+    seen = {BoundaryProposer(seed=s).propose(obs).function for s in range(20)}
+    assert seen <= set(drug.function_names) - obs.allowed and seen
