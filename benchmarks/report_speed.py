@@ -50,7 +50,7 @@ def make_inputs(root: Path) -> None:
         *("--format", "json"),
     )
     invoke(
-        *("simulate", "--spec", SPEC, "--plant", "fake", "--trials", "100"),
+        *("simulate", "--spec", SPEC, "--plant", "fake", "--policy", "scripted", "--trials", "100"),
         *("--certificate", str(cert), "--out", str(root / "trials.json"), "--format", "json"),
     )
     gate = Gate.from_spec(SPEC, cert, audit=root / "audit.jsonl")
