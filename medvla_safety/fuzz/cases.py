@@ -300,7 +300,7 @@ def case_spec(spec: Any) -> dict[str, Any]:
 
 
 def trace_case(
-    spec: Any, result: Any, *, plant: str = "fake", plant_options: Mapping[str, Any] | None = None
+    spec: Any, result: Any, *, plant: str = "spec", plant_options: Mapping[str, Any] | None = None
 ) -> dict[str, Any]:
     """A ``trace`` case from a REFUTED property's counterexample."""
     from medvla_safety.prove.results import plain_value

@@ -132,7 +132,7 @@ def run_fuzz(
         budget: Decisions or seconds for state fuzzing (seconds also bound scenarios).
         seed: The campaign's seed (worker k uses ``seed + k``).
         modes: ``state`` and/or ``scenario``.
-        plant: ``{"kind": "sim"|"fake", "options": {...}}`` for scenarios and rendering.
+        plant: ``{"kind": "spec", "options": {...}}`` (any plant kind) for scenarios and rendering.
         episodes: Scenario episodes in all (default: 4 per worker, or until the time budget).
         max_rounds: The loop's decision budget in scenarios.
         render: Render camera images consistent with each fuzzed state.
