@@ -332,7 +332,9 @@ def plant_factory(kind: str, options: Mapping[str, Any] | None = None, *, spec: 
         raise MedVLAError(
             f"unknown plant {kind!r}"
             + (f"; did you mean {near!r}?" if near else "")
-            + f" (known: {', '.join(kinds)}, or package.module:Factory for your own)"
+            + f" (known: {', '.join(kinds)}, or package.module:Factory for your own; a "
+            f"package's plants, {PLANT_GROUP} entry points, appear once it is installed: "
+            "pip install -e . after adding one)"
         )
     try:
         cls = _load_target(target, "plant")
