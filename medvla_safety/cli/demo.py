@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -58,7 +58,6 @@ def demo(
     from medvla_safety.prove import SolverOptions
     from medvla_safety.prove import prove as run_prove
     from medvla_safety.prove.certificate import Certificate
-    from medvla_safety.report.cli import report_command
 
     started = time.perf_counter()
     output.mkdir(parents=True, exist_ok=True)
@@ -134,24 +133,38 @@ def demo(
 
     if learned:
         out.rule("4b. a learned proposer: a small set, a ~1M-parameter model, through the gate")
-        from medvla_safety.cli.plugins import demo_step
+        _learned_step(output, loaded, cert, seed=seed, plant=plant, threads=threads)
 
-        learned_demo = demo_step("learned")
-        if learned_demo is None:
-            out.print(
-                "[red]no learned step is installed (the policy package provides it); "
-                "pass --no-learned[/]"
-            )
-            raise typer.Exit(ExitCode.FAILED)
-        learned_demo(
-            output, spec=loaded, certificate=cert, seed=seed, plant=plant, threads=threads,
-            say=out.print,
-        )  # fmt: skip
+    _report_step(output, loaded, spec)
+    out.print(f"[green]done[/] in {time.perf_counter() - started:.0f} s: results in {output}/")
 
-    out.rule("5. the assurance case and the safety report")
+
+def _learned_step(
+    output: Path, loaded: Any, cert: Any, *, seed: int, plant: str, threads: int | None
+) -> None:
+    """Step 4b, which a command plugin provides (the policy package's ``learned``)."""
+    from medvla_safety.cli.plugins import demo_step
+
+    learned_demo = demo_step("learned")
+    if learned_demo is None:
+        out.print(
+            "[red]no learned step is installed (the policy package provides it); "
+            "pass --no-learned[/]"
+        )
+        raise typer.Exit(ExitCode.FAILED)
+    learned_demo(
+        output, spec=loaded, certificate=cert, seed=seed, plant=plant, threads=threads,
+        say=out.print,
+    )  # fmt: skip
+
+
+def _report_step(output: Path, loaded: Any, spec: str) -> None:
+    """Step 5: the assurance case and the HTML and PDF report."""
     from medvla_safety.assurance import build_case
     from medvla_safety.assurance.gsn2x import dump_gsn2x
+    from medvla_safety.report.cli import report_command
 
+    out.rule("5. the assurance case and the safety report")
     case = build_case(loaded, output)
     (output / "assurance.gsn.yaml").write_text(dump_gsn2x(case), encoding="utf-8")
     out.print(
@@ -163,4 +176,3 @@ def demo(
     except MedVLAError as exc:
         out.print(f"[red]report not written: {exc}[/]")
         raise typer.Exit(ExitCode.FAILED) from None
-    out.print(f"[green]done[/] in {time.perf_counter() - started:.0f} s: results in {output}/")
