@@ -208,7 +208,16 @@ def test_the_audit_log_verifies_and_a_tampered_copy_does_not(
 def test_the_audit_log_is_a_path_of_the_proved_system(evidence: Evidence) -> None:
     r = cli("conform", evidence.folder / "audit.jsonl", "--spec", SPEC)
     assert r.exit_code == 0 and "CONFORMS" in r.output, r.output
-    assert re.search(r"(\d+) allowed decisions of \1\b", flat(r)), flat(r)
+    m = re.search(r"(\d+) allowed decisions of (\d+)\b", flat(r))
+    assert m is not None, flat(r)
+    # the expert's only rejections: the plant's noise moved the offset out of the window
+    # between the state it was shown and the fresh one (decide, then check: it asks again)
+    records = [
+        json.loads(line) for line in (evidence.folder / "audit.jsonl").read_text().splitlines()
+    ]
+    rejected = [r["decision"] for r in records if r.get("decision", {}).get("allowed") is False]
+    assert len(rejected) == int(m.group(2)) - int(m.group(1))
+    assert all(d["reasons"][0]["code"] == "world-moved" and not d["halt"] for d in rejected)
 
 
 def report_text(html: str) -> str:
@@ -280,15 +289,11 @@ def test_the_trials_artefact_has_no_electrode_vocabulary(evidence: Evidence) -> 
     assert not found, found
 
 
-@pytest.mark.xfail(
-    strict=True, reason="needs helper 'report': simulate's table speaks the spec's words"
-)
 def test_simulates_summary_has_no_electrode_vocabulary(evidence: Evidence) -> None:
     found = sorted({m.group(0) for m in ELECTRODE_WORDS.finditer(evidence.runs["simulate"].output)})
     assert not found, found
 
 
-@pytest.mark.xfail(strict=True, reason="needs helper 'generic': --plant spec")
 def test_simulate_and_fuzz_on_the_specs_own_plant(tmp_path: Path) -> None:
     r = cli(
         "simulate", "--spec", SPEC, "--policy", EXPERT, "--plant", "spec",
@@ -312,10 +317,7 @@ def test_simulate_and_fuzz_on_the_specs_own_plant(tmp_path: Path) -> None:
     [
         "random",
         "adversarial",
-        pytest.param(
-            "boundary",
-            marks=pytest.mark.xfail(strict=True, reason="needs helper 'generic': boundary policy"),
-        ),
+        "boundary",
     ],
 )
 def test_a_generic_builtin_policy_fuzzes_the_vial_spec(tmp_path: Path, policy: str) -> None:
@@ -330,11 +332,12 @@ def test_a_generic_builtin_policy_fuzzes_the_vial_spec(tmp_path: Path, policy: s
     assert states["findings"]  # a policy that is not the expert proposes forbidden things
 
 
-@pytest.mark.xfail(strict=True, reason="needs helper 'generic': simulate fails on erroring trials")
-def test_simulate_on_a_plant_of_another_task_fails_with_its_reason(tmp_path: Path) -> None:
+def test_simulate_refuses_a_plant_of_another_task_with_its_reason(tmp_path: Path) -> None:
+    # the electrode's fake plant cannot give the vial's state: refused before any trial runs
+    # (a trial that errors out mid-run exits 1: tests/cli/test_any_spec.py)
     r = cli("simulate", "--spec", SPEC, "--policy", EXPERT, "--plant", "fake", "--trials", "2")
-    assert r.exit_code not in (0, 64), r.output
-    assert "STOP_ARM" in flat(r) or "stop_latched" in flat(r)
+    assert r.exit_code == 64, r.output
+    assert "electrode-implantation-v1" in flat(r) and "--plant spec" in flat(r)
 
 
 @pytest.mark.slow
