@@ -139,7 +139,7 @@ def main() -> None:
         for _ in range(count):
             g._runtime.restart()  # what restart() does, without its audit record and log line
             g._latched = None
-            g._last_action = None
+            g._ready.last = None
             assert g.check(timed, align).allowed
             g.completed("ALIGN_NEEDLE", at=now)  # the plant's report: the state may follow it
             second = {**timed, **g._runtime.values}

@@ -38,6 +38,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MUTATE = [
     "medvla_safety/gate/gate.py",
+    "medvla_safety/gate/ready.py",
+    "medvla_safety/gate/operator.py",
     "medvla_safety/gate/state.py",
     "medvla_safety/gate/proposal.py",
     "medvla_safety/gate/monitor.py",

@@ -1,21 +1,18 @@
 """The hash-chained audit log: sinks, records and verification."""
 
-from medvla_safety.audit.log import (
+from medvla_safety.audit.chain import (
     GENESIS,
-    AuditSink,
-    JsonlAuditLog,
-    MemoryAuditSink,
-    Repair,
     canonical,
     json_safe,
     parse_record,
     read_key,
     record_hash,
     record_mac,
-    repair_log,
     seal,
 )
 from medvla_safety.audit.records import RECORD_VERSION, decision_record, reset_record
+from medvla_safety.audit.repair import Repair, repair_log
+from medvla_safety.audit.sinks import AuditSink, JsonlAuditLog, MemoryAuditSink
 from medvla_safety.audit.verify import Problem, VerifyResult, verify_lines, verify_log
 
 __all__ = [

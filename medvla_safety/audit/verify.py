@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from medvla_safety.audit.log import GENESIS, parse_record, record_hash, record_mac
+from medvla_safety.audit.chain import GENESIS, parse_record, record_hash, record_mac
 
 __all__ = ["Problem", "VerifyResult", "verify_lines", "verify_log"]
 
@@ -248,7 +248,7 @@ def verify_log(
 
     Example:
         >>> import tempfile, pathlib
-        >>> from medvla_safety.audit.log import JsonlAuditLog
+        >>> from medvla_safety.audit.sinks import JsonlAuditLog
         >>> p = pathlib.Path(tempfile.mkdtemp()) / "a.jsonl"
         >>> with JsonlAuditLog(p) as log:
         ...     _ = log.append({"seq": 1, "kind": "note"})

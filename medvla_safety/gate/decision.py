@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 from medvla_safety.spec.ref import SpecRef
 
@@ -122,3 +122,21 @@ class Decision:
         if self.notes:
             out["notes"] = [r.to_json() for r in self.notes]
         return out
+
+
+class Verdict(NamedTuple):
+    """What the checks found: the function, the reasons, the state to record, the valid copy."""
+
+    function: str | None
+    reasons: tuple[Reason, ...]
+    state: object
+    valid: dict[str, Any] | None
+    notes: tuple[Reason, ...] = ()
+
+
+def safe_text(value: object) -> str:
+    """``str(value)``, or a note that it cannot be printed; never raises."""
+    try:
+        return str(value)[:2000]
+    except Exception:
+        return f"<unprintable {type(value).__name__}>"

@@ -9,157 +9,39 @@ until an operator resets it. Every decision is written to the audit log before i
 
 The gate evaluates compiled guards and needs no solver at run time. Its answers are in
 :mod:`~medvla_safety.gate.decision`, the halt protocol in :mod:`~medvla_safety.gate.halt` and
-the reasons for a false guard in :mod:`~medvla_safety.gate.explain`.
+the reasons for a false guard in :mod:`~medvla_safety.gate.explain`. Its construction
+(:meth:`Gate.from_spec`) is :mod:`~medvla_safety.gate.build`, the rule that a state follows
+the last executed function :mod:`~medvla_safety.gate.ready`, and the operator's reset and
+restart :mod:`~medvla_safety.gate.operator`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import math
 import os
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from fractions import Fraction
-from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
-from medvla_safety.audit.log import AuditSink, JsonlAuditLog
-from medvla_safety.audit.records import completion_record, decision_record, reset_record
+from medvla_safety.audit.records import completion_record, decision_record
+from medvla_safety.audit.sinks import AuditSink
 from medvla_safety.errors import AuditError, GateConfigError
-from medvla_safety.expr.nodes import Expr, Lit
-from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason
-from medvla_safety.gate.explain import GuardExplainer
+from medvla_safety.gate.build import build_gate, make_runtime, time_limits
+from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason, Verdict, safe_text
 from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
-from medvla_safety.gate.monitor import Controlled, Monitor
+from medvla_safety.gate.monitor import Controlled
+from medvla_safety.gate.operator import operate
 from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
-from medvla_safety.gate.state import TIMESTAMP, StateValidator
+from medvla_safety.gate.ready import ReadyRule
+from medvla_safety.gate.state import TIMESTAMP
 from medvla_safety.spec.compiled import Spec
 
 __all__ = ["Gate"]
 
 log = logging.getLogger("medvla_safety.gate")
-
-DEFAULT_MAX_STATE_AGE_S = 5.0
-DEFAULT_MAX_FUTURE_S = 0.5
-
-
-@dataclass
-class _Runtime:
-    guards: dict[str, Callable[[Mapping[str, Any]], bool]]
-    functions: frozenset[str]
-    function_list: tuple[str, ...]
-    validator: StateValidator
-    clock: Callable[[], float]
-    max_chars: int
-    explainer: GuardExplainer
-    monitor: Monitor
-    halt_always: bool
-
-
-@dataclass(frozen=True)
-class _LastAction:
-    """What the gate last executed, and from when a state may be judged after it.
-
-    ``ready`` is the earliest timestamp of a state measured after the action finished: its
-    decision time plus its declared duration plus the clock skew (the gate's clock against the
-    states' timestamps), or the completion time the plant reported on the states' clock.
-    """
-
-    function: str
-    decided: float
-    ready: Fraction  # exact: the sum of the decision time, the duration and the skew
-    how: str
-
-    @functools.cached_property
-    def ready_float(self) -> float:
-        """The smallest float at or after :attr:`ready` (a fast path for the comparison)."""
-        from medvla_safety.expr.compile import float_above
-
-        return float_above(self.ready)
-
-
-class _Verdict(NamedTuple):
-    """What the checks found: the function, the reasons, the state to record, the valid copy."""
-
-    function: str | None
-    reasons: tuple[Reason, ...]
-    state: object
-    valid: dict[str, Any] | None
-    notes: tuple[Reason, ...] = ()
-
-
-def _text(value: object) -> str:
-    """``str(value)``, or a note that it cannot be printed; never raises."""
-    try:
-        return str(value)[:2000]
-    except Exception:
-        return f"<unprintable {type(value).__name__}>"
-
-
-def _time_limits(spec: Spec, max_age: object, max_future: object) -> tuple[float, float]:
-    """The gate's staleness and future limits: the spec's (its time base), or stricter.
-
-    A state older than the spec's ``max_state_age_s`` is outside what the proof covers, and a
-    timestamp further ahead than its ``max_clock_skew_s`` shows clocks disagreeing by more than
-    it assumes; so a laxer limit is refused. The spec's exact values are rounded down to the
-    float the gate compares with.
-    """
-    from fractions import Fraction
-
-    from medvla_safety.expr.compile import float_below
-
-    timing = spec.timing
-    out: list[float] = []
-    for name, value, key, fallback in (
-        ("max_state_age_s", max_age, "max_state_age_s", DEFAULT_MAX_STATE_AGE_S),
-        ("max_future_s", max_future, "max_clock_skew_s", DEFAULT_MAX_FUTURE_S),
-    ):
-        bound: Fraction | None = None if timing is None else getattr(timing, key)
-        if value is None:
-            out.append(fallback if bound is None else float_below(bound))
-            continue
-        if type(value) not in (int, float):
-            raise GateConfigError(f"{name} must be a finite, non-negative number")
-        assert isinstance(value, int | float)
-        if not math.isfinite(value) or value < 0:
-            raise GateConfigError(f"{name} must be a finite, non-negative number")
-        if name == "max_state_age_s" and value == 0:
-            raise GateConfigError("max_state_age_s must be greater than 0")
-        if bound is not None and Fraction(value) > bound:
-            raise GateConfigError(
-                f"{name} = {value!r} is laxer than the spec's time.{key} = {float(bound)!r}: "
-                f"the proof covers only that (a gate may be stricter, never laxer)"
-            )
-        out.append(float(value))
-    return out[0], out[1]
-
-
-def _reprove(spec: Spec) -> str:
-    """Prove ``spec`` now; the content hash of the certificate made, or CertificateError."""
-    from medvla_safety.errors import CertificateError
-    from medvla_safety.prove import prove
-    from medvla_safety.prove.certificate import Certificate, check_certificate
-
-    report = prove(spec)
-    bad = [r for r in report.results if r.verdict.value != "PROVED"]
-    if bad:
-        listing = "; ".join(f"{r.id}: {r.verdict.value} ({r.message})" for r in bad)
-        raise CertificateError(
-            f"re-proving {spec.id} {spec.version} at start-up: not every property is PROVED, "
-            f"so the gate refuses to start: {listing}"
-        )
-    cert = Certificate.from_report(report)
-    check_certificate(cert, spec.ref, [p.id for p in spec.properties])
-    return cert.content_sha256
-
-
-def _always_true(guard: Expr) -> bool:
-    """True when ``guard`` is the literal ``true`` (it holds in every state, read or not)."""
-    return isinstance(guard, Lit) and guard.value is True
 
 
 class Gate:
@@ -188,22 +70,18 @@ class Gate:
         if max_proposal_chars <= 0:
             raise GateConfigError("max_proposal_chars must be positive")
         # a gate built directly is held to the spec's time base too
-        max_state_age_s, max_future_s = _time_limits(spec, max_state_age_s, max_future_s)
+        max_state_age_s, max_future_s = time_limits(spec, max_state_age_s, max_future_s)
         self.spec = spec
         self.certificate_sha256 = certificate_sha256
         self.audit = audit
         self.hooks: HaltHooks = hooks if hooks is not None else LoggingHaltHooks()
         self.clock = clock
-        self._rt = _Runtime(
-            guards=dict(spec.compiled_guards),
-            functions=frozenset(spec.function_names),
-            function_list=spec.function_names,
-            validator=StateValidator(spec, max_age_s=max_state_age_s, max_future_s=max_future_s),
+        self._rt = make_runtime(
+            spec,
             clock=clock,
-            max_chars=max_proposal_chars,
-            explainer=GuardExplainer(spec),  # the reasons compiled now, not on a rejection
-            monitor=Monitor(spec),
-            halt_always=_always_true(spec.functions[spec.task.halt].guard),
+            max_state_age_s=max_state_age_s,
+            max_future_s=max_future_s,
+            max_proposal_chars=max_proposal_chars,
         )
         self._runtime = Controlled(spec)
         # the operator action the spec declares for a reset (task.reset), applied by label
@@ -211,10 +89,7 @@ class Gate:
         self._reset_label: str | None = None if reset is None else spec.operator[reset].label
         self._fresh = True
         self._last_clock = -math.inf
-        timing = spec.timing
-        self._durations: dict[str, Fraction] = {} if timing is None else dict(timing.duration_s)
-        self._skew = Fraction(0) if timing is None else timing.max_clock_skew_s
-        self._last_action: _LastAction | None = None
+        self._ready = ReadyRule(spec)  # the last executed function and when it ends
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
         self._opened = self._seq + 1  # this gate's first record: a new run in the log
@@ -278,64 +153,21 @@ class Gate:
             GateConfigError: No certificate and no opt-out, or bad settings (a staleness or
                 future limit laxer than the spec's time section).
         """
-        from medvla_safety.spec.load import load_spec
-
-        loaded = load_spec(spec)
-        max_state_age_s, max_future_s = _time_limits(loaded, max_state_age_s, max_future_s)
-        if certificate_key is not None and certificate is None:
-            raise GateConfigError(
-                "certificate_key needs a certificate to verify (pass certificate=FILE)"
-            )
-        cert_hash: str | None = None
-        if reprove:
-            cert_hash = _reprove(loaded)
-        if certificate is None:
-            if cert_hash is None and not allow_unverified:
-                raise GateConfigError(
-                    f"no proof certificate for {loaded.id}: run 'medvla-safety prove SPEC "
-                    "--certificate FILE' and pass certificate=FILE, or pass "
-                    "allow_unverified=True for development only"
-                )
-            if cert_hash is None:
-                log.critical(
-                    "UNVERIFIED GATE: %s %s (sha256 %s) is enforced without a proof "
-                    "certificate; do not use this near a patient",
-                    loaded.id,
-                    loaded.version,
-                    loaded.sha256[:12],
-                )
-        else:
-            from medvla_safety.prove.certificate import Certificate, check_certificate
-
-            if isinstance(certificate, Certificate):
-                cert = certificate
-                if certificate_key is not None:
-                    cert.check_signature(certificate_key)
-            else:
-                cert = Certificate.read(Path(certificate), key=certificate_key)
-            check_certificate(cert, loaded.ref, [p.id for p in loaded.properties])
-            cert_hash = cert.content_sha256
-        if type(max_proposal_chars) is not int or max_proposal_chars <= 0:
-            raise GateConfigError("max_proposal_chars must be a positive int")
-        sink: AuditSink | None
-        if audit is None:
-            log.warning("gate for %s has no audit log: decisions are not recorded", loaded.id)
-            sink = None
-        elif isinstance(audit, str | os.PathLike):
-            sink = JsonlAuditLog(audit, fsync=fsync, key=audit_key)
-        elif audit_key is not None:
-            raise GateConfigError("audit_key needs a path for audit (a sink holds its own key)")
-        else:
-            sink = audit
-        return cls(
-            loaded,
-            certificate_sha256=cert_hash,
-            audit=sink,
+        return build_gate(
+            cls,
+            spec,
+            certificate,
+            allow_unverified=allow_unverified,
+            audit=audit,
+            fsync=fsync,
+            audit_key=audit_key,
             hooks=hooks,
             clock=clock,
             max_state_age_s=max_state_age_s,
             max_future_s=max_future_s,
             max_proposal_chars=max_proposal_chars,
+            reprove=reprove,
+            certificate_key=certificate_key,
         )
 
     # ---- queries ------------------------------------------------------------------------
@@ -388,7 +220,7 @@ class Gate:
                 return frozenset()
             if self._rt.validator.check(snap, now) is not None:
                 return frozenset()
-            if self._before_last_action(snap) is not None:
+            if self._ready.before(snap[TIMESTAMP]) is not None:
                 return frozenset()
             out = frozenset(n for n, g in self._rt.guards.items() if g(snap))
             if self._latched is not None:
@@ -431,8 +263,10 @@ class Gate:
                 )
             except Exception as exc:
                 log.exception("internal error in gate.check; rejecting")
-                reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {_text(exc)}")
-                verdict = _Verdict(None, (reason,), None, None)
+                reason = Reason(
+                    Check.INTERNAL, "exception", f"{type(exc).__name__}: {safe_text(exc)}"
+                )
+                verdict = Verdict(None, (reason,), None, None)
             return self._finish(seq, now, verdict, raw)
 
     def evaluate(
@@ -457,8 +291,8 @@ class Gate:
                 all_reasons=all_reasons,
             )
         except Exception as exc:  # an internal failure is a rejection
-            reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {_text(exc)}")
-            verdict = _Verdict(None, (reason,), None, None)
+            reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {safe_text(exc)}")
+            verdict = Verdict(None, (reason,), None, None)
         return Decision(
             allowed=not verdict.reasons,
             function=verdict.function,
@@ -491,10 +325,10 @@ class Gate:
                     valid = snap
             except Exception:  # the rejection stands; the state is recorded as unreadable
                 snap = None
-            verdict = _Verdict(None, (reason,), snap if snap is not None else state, valid)
+            verdict = Verdict(None, (reason,), snap if snap is not None else state, valid)
             return self._finish(self._seq, now, verdict, raw)
 
-    def _finish(self, seq: int, now: float, verdict: _Verdict, raw: object) -> Decision:
+    def _finish(self, seq: int, now: float, verdict: Verdict, raw: object) -> Decision:
         reasons = verdict.reasons
         halt: tuple[HaltStep, ...] = ()
         interrupted: list[BaseException] = []
@@ -522,45 +356,15 @@ class Gate:
             if decision.function == halt_fn and self._latched is None:
                 self._latched = (Reason(Check.LATCHED, "halted", f"{halt_fn} was executed"),)
             self._runtime.execute(decision.function, verdict.valid)
-            self._executed(decision.function, now)
+            self._ready.executed(decision.function, now, self._last_clock)
         elif decision.halt:
             self._runtime.execute(halt_fn, verdict.valid)
-            self._executed(halt_fn, now)
+            self._ready.executed(halt_fn, now, self._last_clock)
         else:
             self._runtime.stutter(verdict.valid)
         if interrupted:
             raise interrupted[0]
         return decision
-
-    def _executed(self, function: str, now: float) -> None:
-        """``function`` was executed on a decision at ``now``: later states must follow it."""
-        if not math.isfinite(now):
-            now = self._last_clock  # an unreadable clock: the last good reading
-            if not math.isfinite(now):
-                return  # no reading yet: nothing this run measured came before it
-        duration = self._durations.get(function, Fraction(0))
-        ready = Fraction(now) + duration + self._skew
-        how = (
-            f"its decision at {now!r} + its duration {float(duration)!r} s + the clock skew "
-            f"{float(self._skew)!r} s"
-        )
-        self._last_action = _LastAction(function, now, ready, how)
-
-    def _before_last_action(self, snap: Mapping[str, Any]) -> Reason | None:
-        """Why ``snap`` (a valid snapshot) was measured before the last action finished."""
-        last = self._last_action
-        if last is None:
-            return None
-        ts = snap[TIMESTAMP]
-        if ts >= last.ready_float or Fraction(ts) >= last.ready:
-            return None
-        return Reason(
-            Check.STATE,
-            "before-last-action",
-            f"the state was measured at {ts!r}, before {last.function} (allowed at "
-            f"{last.decided!r}) had finished: a state is judged only when measured at or "
-            f"after {float(last.ready)!r} ({last.how}); measure again after the execution",
-        )
 
     def completed(self, function: str, *, at: float) -> None:
         """The plant reports that the last executed function finished at ``at``.
@@ -595,23 +399,9 @@ class Gate:
         if type(at) is int:
             at = float(at)
         if type(at) is not float or not math.isfinite(at):
-            raise GateConfigError(f"completed: at must be a finite number, not {_text(at)}")
+            raise GateConfigError(f"completed: at must be a finite number, not {safe_text(at)}")
         with self._lock:
-            last = self._last_action
-            if last is None:
-                raise GateConfigError(
-                    f"completed({function!r}): the gate has executed nothing in this run"
-                )
-            if function != last.function:
-                raise GateConfigError(
-                    f"completed({function!r}): the last function the gate executed is "
-                    f"{last.function!r} (report the completion of that one)"
-                )
-            if Fraction(at) < Fraction(last.decided) - self._skew:
-                raise GateConfigError(
-                    f"completed({function!r}, at={at!r}): that is before its decision at "
-                    f"{last.decided!r} (less the clock skew {float(self._skew)!r} s)"
-                )
+            last = self._ready.check_completion(function, at)
             if self.audit is not None:
                 # recorded before it counts: conform then checks the run against the report
                 record = completion_record(
@@ -625,12 +415,10 @@ class Gate:
                     self.audit.append(record)
                 except Exception as exc:
                     raise AuditError(
-                        f"completion of {function} not recorded ({_text(exc)}); the gate keeps "
+                        f"completion of {function} not recorded ({safe_text(exc)}); the gate keeps "
                         "its own rule (decision + duration + clock skew)"
                     ) from None
-            self._last_action = _LastAction(
-                last.function, last.decided, Fraction(at), f"its completion reported at {at!r}"
-            )
+            self._ready.completed(last, at)
 
     def _read_clock(self, *, advance: bool) -> tuple[float, Reason | None]:
         try:
@@ -638,9 +426,9 @@ class Gate:
             if type(t) is int:
                 t = float(t)
         except Exception as exc:
-            return math.nan, Reason(Check.STATE, "bad-clock", f"the clock failed: {_text(exc)}")
+            return math.nan, Reason(Check.STATE, "bad-clock", f"the clock failed: {safe_text(exc)}")
         if type(t) is not float or not math.isfinite(t):
-            shown = _text(t) if type(t) is float else type(t).__name__
+            shown = safe_text(t) if type(t) is float else type(t).__name__
             return math.nan, Reason(
                 Check.STATE, "bad-clock", f"the clock read {shown}, not a finite float"
             )
@@ -664,7 +452,7 @@ class Gate:
         latched: bool,
         live: bool,
         all_reasons: bool = True,
-    ) -> _Verdict:
+    ) -> Verdict:
         rt = self._rt
         # the state, read once: everything below reads only the copy
         snap, shape = rt.validator.snapshot(state)
@@ -679,7 +467,7 @@ class Gate:
             if found is not None:
                 problem = Reason(Check.STATE, found.code, found.message)
             elif live:
-                problem = self._before_last_action(snap)
+                problem = self._ready.before(snap[TIMESTAMP])
         recorded: object = snap if snap is not None else state
         valid = snap if problem is None else None
         # check 1: the action space
@@ -692,12 +480,12 @@ class Gate:
                     f"the proposal says {proposal.function!r} but its raw text "
                     f"names {parsed.function!r}",
                 )
-                return _Verdict(None, (reason,), recorded, valid)
+                return Verdict(None, (reason,), recorded, valid)
         else:
             parsed = parse_proposal(proposal, rt.functions, max_chars=rt.max_chars)
         if isinstance(parsed, ParseFailure):
             reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
-            return _Verdict(None, (reason,), recorded, valid)
+            return Verdict(None, (reason,), recorded, valid)
         function = parsed.function
         halt = self.spec.task.halt
         if live and problem is None and not (latched and function != halt):
@@ -709,8 +497,8 @@ class Gate:
         # check 2a: the state (the halt function, when its guard is `true`, always passes)
         if problem is not None:
             if function == halt and rt.halt_always:
-                return _Verdict(function, (), recorded, None, (problem,))
-            return _Verdict(function, (problem,), recorded, None)
+                return Verdict(function, (), recorded, None, (problem,))
+            return Verdict(function, (problem,), recorded, None)
         assert snap is not None
         # the latch: after a rejection only the halt function passes, until an operator reset
         if latched and function != halt:
@@ -720,11 +508,11 @@ class Gate:
                 f"the gate is halted after a rejection; only {halt} is "
                 "allowed until an operator reset",
             )
-            return _Verdict(function, (reason,), snap, snap)
+            return Verdict(function, (reason,), snap, snap)
         # check 2b: the compiled guard
         if rt.guards[function](snap):
-            return _Verdict(function, (), snap, snap)
-        return _Verdict(function, rt.explainer.reasons(function, snap, all_reasons), snap, snap)
+            return Verdict(function, (), snap, snap)
+        return Verdict(function, rt.explainer.reasons(function, snap, all_reasons), snap, snap)
 
     def _record(
         self,
@@ -751,7 +539,7 @@ class Gate:
             return decision
         except Exception as exc:
             log.critical("audit write failed (%s); rejecting", exc)
-            reasons = (*decision.reasons, Reason(Check.AUDIT, "write-failed", _text(exc)))
+            reasons = (*decision.reasons, Reason(Check.AUDIT, "write-failed", safe_text(exc)))
             halt = decision.halt
             if self._latched is None or decision.allowed:
                 self._latched = reasons
@@ -780,7 +568,7 @@ class Gate:
             GateConfigError: For an empty operator or reason.
             AuditError: When the reset cannot be recorded (the latch then stays set).
         """
-        return self._operator(operator, reason, restart=False)
+        return operate(self, operator, reason, restart=False)
 
     def restart(self, *, operator: str, reason: str) -> int:
         """Start a new run: the latch cleared, the controlled variables at their initial values.
@@ -792,50 +580,7 @@ class Gate:
             GateConfigError: For an empty operator or reason.
             AuditError: When the restart cannot be recorded (the gate is then unchanged).
         """
-        return self._operator(operator, reason, restart=True)
-
-    def _operator(self, operator: str, reason: str, *, restart: bool) -> int:
-        for label, value in (("operator", operator), ("reason", reason)):
-            if type(value) is not str or not value.strip() or len(value) > 500:
-                raise GateConfigError(f"reset needs a non-empty {label} (at most 500 characters)")
-        with self._lock:
-            runtime = self._runtime
-            saved = (dict(runtime.values), dict(runtime.pending), runtime.mid, runtime.skip)
-            saved_lost = runtime.lost
-            if restart:
-                runtime.restart()
-            else:
-                runtime.reset(self._reset_label)
-            self._seq += 1
-            now, _ = self._read_clock(advance=True)
-            record = reset_record(
-                seq=self._seq,
-                time=now,
-                spec=self.spec.ref,
-                operator=operator,
-                reason=reason,
-                cleared=[r.to_json() for r in self._latched or ()],
-                restart=restart,
-                controlled=runtime.values,
-                action=None if restart else self._reset_label,
-                opened=self._opened,
-            )
-            if self.audit is not None:
-                try:
-                    self.audit.append(record)
-                except Exception as exc:
-                    runtime.values, runtime.pending, runtime.mid, runtime.skip = saved
-                    runtime.lost = saved_lost
-                    raise AuditError(f"reset not recorded, latch kept: {exc}") from None
-            self._latched = None
-            self._fresh = restart
-            if restart:
-                self._last_action = None  # a new run: nothing of the old one is in progress
-            # a reset keeps the rule for the last executed function: its effects on the gate's
-            # controlled variables need no measurement, and wf:reset-keeps-invariants proves
-            # every state property for whatever the operator left the observed ones at
-            log.warning("gate %s by %s: %s", "restart" if restart else "reset", operator, reason)
-            return self._seq
+        return operate(self, operator, reason, restart=True)
 
     @property
     def controlled(self) -> dict[str, Any]:

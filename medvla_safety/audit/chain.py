@@ -1,0 +1,159 @@
+"""The hash chain: each audit record in its canonical JSON form, hashed, chained and signed.
+
+Each record is one JSON line, in exactly its canonical form, holding the hash of the record
+before it (``prev``) and its own hash (``hash``, sha256 of the canonical JSON of the record
+without ``hash`` and ``mac``). With a key, each record also carries ``mac``, an HMAC-SHA256 of
+its hash. :func:`seal` chains a record; :func:`parse_record` reads one line back, refusing
+anything that is not exactly a record's canonical form.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Final
+
+from medvla_safety.canonical import canonical_json, canonical_sha256
+from medvla_safety.errors import AuditError
+
+__all__ = [
+    "GENESIS",
+    "MIN_KEY_BYTES",
+    "canonical",
+    "check_key",
+    "json_safe",
+    "parse_record",
+    "read_key",
+    "record_hash",
+    "record_mac",
+    "seal",
+]
+
+GENESIS = "0" * 64
+"""The ``prev`` of the first record."""
+
+
+def json_safe(value: Any, depth: int = 0) -> Any:
+    """A JSON-ready copy of ``value``: non-finite floats and foreign objects become tagged text.
+
+    Example:
+        >>> json_safe({"x": float("nan"), "y": (1, 2)})
+        {'x': {'$float': 'nan'}, 'y': [1, 2]}
+    """
+    if depth > 20:
+        return {"$repr": "…"}
+    if value is None or isinstance(value, bool | int | str):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else {"$float": repr(value)}
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v, depth + 1) for v in value]
+    return {"$repr": repr(value)[:200], "$type": type(value).__name__}
+
+
+def canonical(record: Mapping[str, Any]) -> str:
+    """The canonical JSON text of a record (:mod:`medvla_safety.canonical`)."""
+    return canonical_json(record)
+
+
+def record_hash(record: Mapping[str, Any]) -> str:
+    """sha256 of the canonical record without its ``hash`` and ``mac`` fields."""
+    return canonical_sha256({k: v for k, v in record.items() if k not in ("hash", "mac")})
+
+
+_MAC_CONTEXT: Final = b"medvla-safety audit record v1\0"
+MIN_KEY_BYTES: Final = 16
+
+
+def record_mac(key: bytes, record_hash_hex: str) -> str:
+    """The HMAC-SHA256 (hex) under ``key`` of a record's hash.
+
+    The hash covers the record and, through ``prev``, every record before it, so the MAC of
+    the last record signs the whole log up to it.
+    """
+    return hmac.new(key, _MAC_CONTEXT + record_hash_hex.encode("ascii"), "sha256").hexdigest()
+
+
+def seal(record: Mapping[str, Any], prev: str, key: bytes | None = None) -> dict[str, Any]:
+    """``record`` chained after ``prev``: ``prev`` and ``hash`` set, and ``mac`` with a key."""
+    out = dict(json_safe(record))
+    out.pop("mac", None)
+    out["prev"] = prev
+    out["hash"] = record_hash(out)
+    if key is not None:
+        out["mac"] = record_mac(key, out["hash"])
+    return out
+
+
+def check_key(key: object) -> bytes | None:
+    """``key`` when it is a usable audit key (bytes, at least 16), None for None, else raise."""
+    if key is None:
+        return None
+    if not isinstance(key, bytes) or len(key) < MIN_KEY_BYTES:
+        raise AuditError(f"an audit key must be bytes, at least {MIN_KEY_BYTES} of them")
+    return key
+
+
+def read_key(path: str | os.PathLike[str]) -> bytes:
+    """Read an audit key from a file: its bytes, less one trailing newline.
+
+    Raises:
+        AuditError: The file cannot be read or holds fewer than 16 bytes.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise AuditError(f"cannot read the audit key {path}: {exc}") from None
+    key = data[:-1] if data.endswith(b"\n") else data
+    checked = check_key(key)
+    assert checked is not None
+    return checked
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate key {k!r}")
+        out[k] = v
+    return out
+
+
+def _no_constant(token: str) -> Any:
+    raise ValueError(f"{token} is not JSON")
+
+
+def parse_record(line: bytes) -> dict[str, Any] | str:
+    """The record a log line (without its newline) holds, or why it is not one.
+
+    A line is a record only when it is exactly the canonical form of a JSON object holding
+    ``prev`` and ``hash``: duplicate keys, other escapes or spacing, NaN are refused.
+
+    Example:
+        >>> parse_record(b'{"hash":"h","prev":"p"}')
+        {'hash': 'h', 'prev': 'p'}
+        >>> parse_record(b'{"prev":"p", "hash":"h"}')
+        'not in canonical form (sorted keys, no spaces, ASCII escapes)'
+    """
+    try:
+        rec = json.loads(line, object_pairs_hook=_unique_keys, parse_constant=_no_constant)
+    except RecursionError:
+        return "not valid JSON (nested too deeply)"
+    except ValueError as exc:
+        msg = str(exc)
+        return msg if msg.startswith("duplicate key") else "not valid JSON"
+    if not isinstance(rec, dict) or "hash" not in rec or "prev" not in rec:
+        return "not an audit record (no hash/prev)"
+    try:
+        again = canonical(rec).encode("ascii")
+    except ValueError:
+        again = b""
+    if again != line:
+        return "not in canonical form (sorted keys, no spaces, ASCII escapes)"
+    return rec

@@ -1,0 +1,72 @@
+"""The operator's side of a run: a reset after a handover, or a restart, always recorded.
+
+:meth:`Gate.reset <medvla_safety.gate.gate.Gate.reset>` and
+:meth:`Gate.restart <medvla_safety.gate.gate.Gate.restart>` run :func:`operate`.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING
+
+from medvla_safety.audit.records import reset_record
+from medvla_safety.errors import AuditError, GateConfigError
+
+if TYPE_CHECKING:
+    from medvla_safety.gate.gate import Gate
+
+__all__ = ["operate"]
+
+log = logging.getLogger("medvla_safety.gate")
+
+
+def operate(gate: Gate, operator: str, reason: str, *, restart: bool) -> int:
+    """Reset (``restart=False``) or restart ``gate`` for ``operator``; the record's sequence.
+
+    The gate's controlled variables are restored when the record cannot be written.
+
+    Raises:
+        GateConfigError: For an empty operator or reason.
+        AuditError: When the record cannot be written (the gate is then unchanged).
+    """
+    for label, value in (("operator", operator), ("reason", reason)):
+        if type(value) is not str or not value.strip() or len(value) > 500:
+            raise GateConfigError(f"reset needs a non-empty {label} (at most 500 characters)")
+    with gate._lock:
+        runtime = gate._runtime
+        saved = (dict(runtime.values), dict(runtime.pending), runtime.mid, runtime.skip)
+        saved_lost = runtime.lost
+        if restart:
+            runtime.restart()
+        else:
+            runtime.reset(gate._reset_label)
+        gate._seq += 1
+        now, _ = gate._read_clock(advance=True)
+        record = reset_record(
+            seq=gate._seq,
+            time=now,
+            spec=gate.spec.ref,
+            operator=operator,
+            reason=reason,
+            cleared=[r.to_json() for r in gate._latched or ()],
+            restart=restart,
+            controlled=runtime.values,
+            action=None if restart else gate._reset_label,
+            opened=gate._opened,
+        )
+        if gate.audit is not None:
+            try:
+                gate.audit.append(record)
+            except Exception as exc:
+                runtime.values, runtime.pending, runtime.mid, runtime.skip = saved
+                runtime.lost = saved_lost
+                raise AuditError(f"reset not recorded, latch kept: {exc}") from None
+        gate._latched = None
+        gate._fresh = restart
+        if restart:
+            gate._ready.last = None  # a new run: nothing of the old one is in progress
+        # a reset keeps the rule for the last executed function: its effects on the gate's
+        # controlled variables need no measurement, and wf:reset-keeps-invariants proves
+        # every state property for whatever the operator left the observed ones at
+        log.warning("gate %s by %s: %s", "restart" if restart else "reset", operator, reason)
+        return gate._seq
