@@ -20,6 +20,7 @@ from medvla_safety.audit.sinks import AuditSink, JsonlAuditLog
 from medvla_safety.errors import GateConfigError
 from medvla_safety.expr.nodes import Expr, Lit
 from medvla_safety.gate.explain import GuardExplainer
+from medvla_safety.gate.fast import FastSnapshot, fast_snapshot
 from medvla_safety.gate.halt import HaltHooks
 from medvla_safety.gate.monitor import Monitor
 from medvla_safety.gate.state import StateValidator
@@ -53,6 +54,7 @@ class Runtime:
     functions: frozenset[str]
     function_list: tuple[str, ...]
     validator: StateValidator
+    fast_snapshot: FastSnapshot
     clock: Callable[[], float]
     max_chars: int
     explainer: GuardExplainer
@@ -69,11 +71,13 @@ def make_runtime(
     max_proposal_chars: int,
 ) -> Runtime:
     """The compiled guards, validator, explainer and monitor of ``spec``, built once."""
+    validator = StateValidator(spec, max_age_s=max_state_age_s, max_future_s=max_future_s)
     return Runtime(
         guards=dict(spec.compiled_guards),
         functions=frozenset(spec.function_names),
         function_list=spec.function_names,
-        validator=StateValidator(spec, max_age_s=max_state_age_s, max_future_s=max_future_s),
+        validator=validator,
+        fast_snapshot=fast_snapshot(validator),
         clock=clock,
         max_chars=max_proposal_chars,
         explainer=GuardExplainer(spec),  # the reasons compiled now, not on a rejection

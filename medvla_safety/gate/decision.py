@@ -124,6 +124,59 @@ class Decision:
         return out
 
 
+_new = object.__new__
+# the slots' own setters: a frozen dataclass's __init__ goes through object.__setattr__ once
+# per field, which costs the gate about a microsecond a decision
+_SET = tuple(
+    getattr(Decision, name).__set__
+    for name in (
+        "allowed",
+        "function",
+        "reasons",
+        "sequence",
+        "spec",
+        "certificate_sha256",
+        "halt",
+        "time",
+        "notes",
+    )
+)
+
+
+def make_decision(
+    allowed: bool,
+    function: str | None,
+    reasons: tuple[Reason, ...],
+    sequence: int,
+    spec: SpecRef,
+    certificate_sha256: str | None,
+    halt: tuple[HaltStep, ...],
+    time: float,
+    notes: tuple[Reason, ...],
+) -> Decision:
+    """``Decision(...)`` with every field given, in order: the same value, made faster.
+
+    Example:
+        >>> ref = SpecRef("x-v1", "1.0.0", "0" * 64)
+        >>> make_decision(True, "E_STOP", (), 1, ref, None, (), 0.0, ()) == Decision(
+        ...     allowed=True, function="E_STOP", reasons=(), sequence=1, spec=ref,
+        ...     certificate_sha256=None)
+        True
+    """
+    d = _new(Decision)
+    s_allowed, s_function, s_reasons, s_sequence, s_spec, s_cert, s_halt, s_time, s_notes = _SET
+    s_allowed(d, allowed)
+    s_function(d, function)
+    s_reasons(d, reasons)
+    s_sequence(d, sequence)
+    s_spec(d, spec)
+    s_cert(d, certificate_sha256)
+    s_halt(d, halt)
+    s_time(d, time)
+    s_notes(d, notes)
+    return d
+
+
 class Verdict(NamedTuple):
     """What the checks found: the function, the reasons, the state to record, the valid copy."""
 

@@ -21,6 +21,7 @@ import dataclasses
 import logging
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -30,7 +31,15 @@ from medvla_safety.audit.records import completion_record, decision_record
 from medvla_safety.audit.sinks import AuditSink
 from medvla_safety.errors import AuditError, GateConfigError
 from medvla_safety.gate.build import build_gate, make_runtime, time_limits
-from medvla_safety.gate.decision import Check, Decision, HaltStep, Reason, Verdict, safe_text
+from medvla_safety.gate.decision import (
+    Check,
+    Decision,
+    HaltStep,
+    Reason,
+    Verdict,
+    make_decision,
+    safe_text,
+)
 from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
 from medvla_safety.gate.monitor import Controlled
 from medvla_safety.gate.operator import operate
@@ -42,6 +51,10 @@ from medvla_safety.spec.compiled import Spec
 __all__ = ["Gate"]
 
 log = logging.getLogger("medvla_safety.gate")
+
+_MAX_FLOAT = sys.float_info.max
+_MEMO_SIZE = 1024  # proposals parsed, per gate
+_MEMO_CHARS = 2048  # longer proposals are parsed every time
 
 
 class Gate:
@@ -89,6 +102,9 @@ class Gate:
         self._reset_label: str | None = None if reset is None else spec.operator[reset].label
         self._fresh = True
         self._last_clock = -math.inf
+        self._halt = spec.task.halt
+        self._ref = spec.ref
+        self._parsed: dict[str, Proposal | ParseFailure] = {}
         self._ready = ReadyRule(spec)  # the last executed function and when it ends
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
@@ -253,14 +269,8 @@ class Gate:
             now, clock_problem = self._read_clock(advance=True)
             raw: object = proposal.raw if isinstance(proposal, Proposal) else proposal
             try:
-                verdict = self._decide(
-                    state,
-                    proposal,
-                    now,
-                    clock_problem,
-                    latched=self._latched is not None,
-                    live=True,
-                )
+                latched = self._latched is not None
+                verdict = self._decide(state, proposal, now, clock_problem, latched)
             except Exception as exc:
                 log.exception("internal error in gate.check; rejecting")
                 reason = Reason(
@@ -281,15 +291,7 @@ class Gate:
         """
         now, clock_problem = self._read_clock(advance=False)
         try:
-            verdict = self._decide(
-                state,
-                proposal,
-                now,
-                clock_problem,
-                latched=False,
-                live=False,
-                all_reasons=all_reasons,
-            )
+            verdict = self._decide(state, proposal, now, clock_problem, False, False, all_reasons)
         except Exception as exc:  # an internal failure is a rejection
             reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {safe_text(exc)}")
             verdict = Verdict(None, (reason,), None, None)
@@ -332,23 +334,24 @@ class Gate:
         reasons = verdict.reasons
         halt: tuple[HaltStep, ...] = ()
         interrupted: list[BaseException] = []
-        halt_fn = self.spec.task.halt
+        halt_fn = self._halt
         if self._latched is None and (reasons or verdict.notes):
             # the latch is set before any hook runs: an interrupted hook cannot leave it clear
             self._latched = reasons or verdict.notes
             halt = run_halt(self.hooks, self._latched, interrupted)
-        decision = Decision(
-            allowed=not reasons,
-            function=verdict.function,
-            reasons=reasons,
-            sequence=seq,
-            spec=self.spec.ref,
-            certificate_sha256=self.certificate_sha256,
-            halt=halt,
-            time=now,
-            notes=verdict.notes,
+        decision = make_decision(
+            not reasons,
+            verdict.function,
+            reasons,
+            seq,
+            self._ref,
+            self.certificate_sha256,
+            halt,
+            now,
+            verdict.notes,
         )
-        decision = self._record(decision, verdict.state, raw, interrupted)
+        if self.audit is not None:
+            decision = self._record(decision, verdict.state, raw, interrupted)
         # the gate's run follows what was executed: the allowed function, else the halt
         # function when the halt protocol ran, else nothing (the environment moved alone)
         if decision.allowed:
@@ -423,6 +426,10 @@ class Gate:
     def _read_clock(self, *, advance: bool) -> tuple[float, Reason | None]:
         try:
             t = self._rt.clock()
+            if type(t) is float and self._last_clock <= t <= _MAX_FLOAT and t >= -_MAX_FLOAT:
+                if advance:  # a finite reading, not before the last one: the common case
+                    self._last_clock = t
+                return t, None
             if type(t) is int:
                 t = float(t)
         except Exception as exc:
@@ -448,31 +455,35 @@ class Gate:
         proposal: str | Proposal,
         now: float,
         clock_problem: Reason | None,
-        *,
         latched: bool,
-        live: bool,
+        live: bool = True,
         all_reasons: bool = True,
     ) -> Verdict:
         rt = self._rt
         # the state, read once: everything below reads only the copy
-        snap, shape = rt.validator.snapshot(state)
         problem: Reason | None = None
-        if shape is not None:
-            problem = Reason(Check.STATE, shape.code, shape.message)
-        elif clock_problem is not None:
-            problem = clock_problem
-        else:
-            assert snap is not None
-            found = rt.validator.check(snap, now)
-            if found is not None:
-                problem = Reason(Check.STATE, found.code, found.message)
-            elif live:
+        snap = rt.fast_snapshot(state, now) if clock_problem is None else None
+        if snap is not None:  # a plain, valid, fresh state (the full validation would agree)
+            if live:
                 problem = self._ready.before(snap[TIMESTAMP])
+        else:
+            snap, shape = rt.validator.snapshot(state)
+            if shape is not None:
+                problem = Reason(Check.STATE, shape.code, shape.message)
+            elif clock_problem is not None:
+                problem = clock_problem
+            else:
+                assert snap is not None
+                found = rt.validator.check(snap, now)
+                if found is not None:
+                    problem = Reason(Check.STATE, found.code, found.message)
+                elif live:
+                    problem = self._ready.before(snap[TIMESTAMP])
         recorded: object = snap if snap is not None else state
         valid = snap if problem is None else None
         # check 1: the action space
         if isinstance(proposal, Proposal):
-            parsed = parse_proposal(proposal.raw, rt.functions, max_chars=rt.max_chars)
+            parsed = self._parse(proposal.raw)
             if isinstance(parsed, Proposal) and parsed.function != proposal.function:
                 reason = Reason(
                     Check.ACTION_SPACE,
@@ -482,12 +493,12 @@ class Gate:
                 )
                 return Verdict(None, (reason,), recorded, valid)
         else:
-            parsed = parse_proposal(proposal, rt.functions, max_chars=rt.max_chars)
+            parsed = self._parse(proposal)
         if isinstance(parsed, ParseFailure):
             reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
             return Verdict(None, (reason,), recorded, valid)
         function = parsed.function
-        halt = self.spec.task.halt
+        halt = self._halt
         if live and problem is None and not (latched and function != halt):
             # the run: the gate's own controlled variables, and the monitored assumptions
             assert snap is not None
@@ -514,6 +525,20 @@ class Gate:
             return Verdict(function, (), snap, snap)
         return Verdict(function, rt.explainer.reasons(function, snap, all_reasons), snap, snap)
 
+    def _parse(self, raw: object) -> Proposal | ParseFailure:
+        """:func:`parse_proposal` for this gate's functions, remembered for short texts."""
+        if type(raw) is not str:  # a str subclass could lie in __eq__/__hash__: never cached
+            return parse_proposal(raw, self._rt.functions, max_chars=self._rt.max_chars)
+        memo = self._parsed
+        hit = memo.get(raw)
+        if hit is None:
+            hit = parse_proposal(raw, self._rt.functions, max_chars=self._rt.max_chars)
+            if len(raw) <= _MEMO_CHARS:  # parsing is pure, and proposers repeat themselves
+                if len(memo) >= _MEMO_SIZE:
+                    memo.clear()
+                memo[raw] = hit
+        return hit
+
     def _record(
         self,
         decision: Decision,
@@ -521,8 +546,7 @@ class Gate:
         raw: object,
         interrupted: list[BaseException],
     ) -> Decision:
-        if self.audit is None:
-            return decision
+        assert self.audit is not None
         try:
             record = decision_record(
                 seq=decision.sequence,

@@ -8,38 +8,67 @@ or after the completion time the plant reports (:meth:`~medvla_safety.gate.gate.
 
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass
 from fractions import Fraction
 
 from medvla_safety.errors import GateConfigError
+from medvla_safety.expr.compile import float_above, float_below
 from medvla_safety.gate.decision import Check, Reason
 from medvla_safety.spec.compiled import Spec
 
 __all__ = ["LastAction", "ReadyRule"]
 
 
-@dataclass(frozen=True)
 class LastAction:
     """What the gate last executed, and from when a state may be judged after it.
 
-    ``ready`` is the earliest timestamp of a state measured after the action finished: its
-    decision time plus its declared duration plus the clock skew (the gate's clock against the
-    states' timestamps), or the completion time the plant reported on the states' clock.
+    :attr:`ready` is the earliest timestamp of a state measured after the action finished:
+    its decision time plus its declared duration plus the clock skew (the gate's clock against
+    the states' timestamps), or the completion time the plant reported on the states' clock.
+    ``lower <= ready <= upper`` are floats bracketing it, computed with two float additions:
+    a timestamp at or above ``upper`` follows the action and one below ``lower`` does not, with
+    no exact arithmetic; only a timestamp between them is compared with :attr:`ready` exactly.
     """
 
-    function: str
-    decided: float
-    ready: Fraction  # exact: the sum of the decision time, the duration and the skew
-    how: str
+    __slots__ = ("_duration", "_skew", "decided", "function", "lower", "reported", "upper")
 
-    @functools.cached_property
-    def ready_float(self) -> float:
-        """The smallest float at or after :attr:`ready` (a fast path for the comparison)."""
-        from medvla_safety.expr.compile import float_above
+    def __init__(
+        self,
+        function: str,
+        decided: float,
+        lower: float,
+        upper: float,
+        *,
+        duration: Fraction | None = None,
+        skew: Fraction | None = None,
+        reported: float | None = None,
+    ) -> None:
+        self.function = function
+        self.decided = decided
+        self.lower = lower
+        self.upper = upper
+        self._duration = duration
+        self._skew = skew
+        self.reported = reported  # the completion time the plant reported, if it did
 
-        return float_above(self.ready)
+    @property
+    def ready(self) -> Fraction:
+        """Exact: the decision time + the duration + the skew, or the reported completion."""
+        if self.reported is not None:
+            return Fraction(self.reported)
+        assert self._duration is not None and self._skew is not None
+        return Fraction(self.decided) + self._duration + self._skew
+
+    @property
+    def how(self) -> str:
+        """How :attr:`ready` was found, for the rejection's message."""
+        if self.reported is not None:
+            return f"its completion reported at {self.reported!r}"
+        assert self._duration is not None and self._skew is not None
+        return (
+            f"its decision at {self.decided!r} + its duration {float(self._duration)!r} s + "
+            f"the clock skew {float(self._skew)!r} s"
+        )
 
 
 class ReadyRule:
@@ -55,6 +84,12 @@ class ReadyRule:
         self.durations: dict[str, Fraction] = {} if timing is None else dict(timing.duration_s)
         self.skew = Fraction(0) if timing is None else timing.max_clock_skew_s
         self.last: LastAction | None = None
+        # per function: its duration, and the floats just below and above duration + skew
+        self._extra: dict[str, tuple[Fraction, float, float]] = {}
+        for name in spec.function_names:
+            duration = self.durations.get(name, Fraction(0))
+            extra = duration + self.skew
+            self._extra[name] = (duration, float_below(extra), float_above(extra))
 
     def executed(self, function: str, now: float, last_clock: float) -> None:
         """``function`` was executed on a decision at ``now``: later states must follow it.
@@ -65,20 +100,23 @@ class ReadyRule:
             now = last_clock  # an unreadable clock: the last good reading
             if not math.isfinite(now):
                 return  # no reading yet: nothing this run measured came before it
-        duration = self.durations.get(function, Fraction(0))
-        ready = Fraction(now) + duration + self.skew
-        how = (
-            f"its decision at {now!r} + its duration {float(duration)!r} s + the clock skew "
-            f"{float(self.skew)!r} s"
+        duration, below, above = self._extra[function]
+        # a rounded sum lies within one float of the exact one: one step out brackets it
+        self.last = LastAction(
+            function,
+            now,
+            math.nextafter(now + below, -math.inf),
+            math.nextafter(now + above, math.inf),
+            duration=duration,
+            skew=self.skew,
         )
-        self.last = LastAction(function, now, ready, how)
 
     def before(self, ts: float) -> Reason | None:
         """Why a valid state timestamped ``ts`` was measured before the last action finished."""
         last = self.last
-        if last is None:
+        if last is None or ts >= last.upper:
             return None
-        if ts >= last.ready_float or Fraction(ts) >= last.ready:
+        if ts >= last.lower and Fraction(ts) >= last.ready:
             return None
         return Reason(
             Check.STATE,
@@ -114,6 +152,4 @@ class ReadyRule:
 
     def completed(self, last: LastAction, at: float) -> None:
         """The plant's report (checked by :meth:`check_completion`) now sets the rule."""
-        self.last = LastAction(
-            last.function, last.decided, Fraction(at), f"its completion reported at {at!r}"
-        )
+        self.last = LastAction(last.function, last.decided, at, at, reported=at)

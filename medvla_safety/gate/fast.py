@@ -1,0 +1,53 @@
+"""The gate's fast path for the common state: a plain, valid, fresh ``dict``, read in one pass.
+
+:func:`fast_snapshot` builds, once per gate, a function that copies a state and accepts the
+copy only when the full validation (:class:`~medvla_safety.gate.state.StateValidator`'s
+``snapshot`` then ``check``) would accept it with nothing to convert: a plain ``dict`` with
+exactly the spec's fields and ``timestamp``, every key exactly ``str``, every value of its
+exact type and in its domain (the validator's own generated check), a float timestamp that
+is neither stale nor ahead of the gate's clock. For anything else it answers None, and the
+gate runs the full validation, which names the problem; so no reason changes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from medvla_safety.gate.state import TIMESTAMP, StateValidator
+
+__all__ = ["FastSnapshot", "fast_snapshot"]
+
+FastSnapshot = Callable[[object, float], dict[str, Any] | None]
+"""``(state, now) -> copy``: the validated copy, or None to take the full validation."""
+
+_STR = frozenset({str})
+
+
+def fast_snapshot(validator: StateValidator) -> FastSnapshot:
+    """The one-pass copy and check of a plain state for ``validator``'s spec and limits.
+
+    ``now`` must be the gate's clock reading, a finite float.
+    """
+    fields = validator.fields
+    count = len(fields)
+    valid = validator._valid
+    max_age = validator.max_age_s
+    ahead = -validator.max_future_s
+
+    def snapshot(state: object, now: float) -> dict[str, Any] | None:
+        if type(state) is not dict or len(state) != count:
+            return None
+        s: dict[str, Any] = state.copy()
+        # the same set of keys, each exactly str (a subclass could lie in __eq__/__hash__)
+        if s.keys() != fields or not _STR.issuperset(map(type, s)) or not valid(s):
+            return None
+        ts = s[TIMESTAMP]
+        if type(ts) is not float:
+            return None
+        age = now - ts  # the full check is exact only at the limits: never accept them here
+        if age < max_age and age > ahead:
+            return s
+        return None
+
+    return snapshot
