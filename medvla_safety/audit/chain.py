@@ -9,11 +9,12 @@ anything that is not exactly a record's canonical form.
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Final
 
@@ -31,10 +32,14 @@ __all__ = [
     "record_hash",
     "record_mac",
     "seal",
+    "seal_line",
 ]
 
 GENESIS = "0" * 64
 """The ``prev`` of the first record."""
+
+
+_PLAIN: Final = frozenset({str, int, bool, type(None)})
 
 
 def json_safe(value: Any, depth: int = 0) -> Any:
@@ -46,6 +51,34 @@ def json_safe(value: Any, depth: int = 0) -> Any:
     """
     if depth > 20:
         return {"$repr": "…"}
+    t = type(value)
+    if t in _PLAIN:
+        return value
+    if t is float:
+        return value if math.isfinite(value) else {"$float": repr(value)}
+    if depth < 20:  # exact containers: their plain items are kept without a call each
+        if t is dict:
+            out = {}
+            for k, v in value.items():
+                name = k if type(k) is str else str(k)
+                tv = type(v)
+                if tv in _PLAIN or (tv is float and math.isfinite(v)):
+                    out[name] = v
+                else:
+                    out[name] = json_safe(v, depth + 1)
+            return out
+        if t is list or t is tuple:
+            return [
+                v
+                if type(v) in _PLAIN or (type(v) is float and math.isfinite(v))
+                else json_safe(v, depth + 1)
+                for v in value
+            ]
+    return _json_safe_any(value, depth)
+
+
+def _json_safe_any(value: Any, depth: int) -> Any:
+    """:func:`json_safe` for any value (subclasses, other mappings and sequences)."""
     if value is None or isinstance(value, bool | int | str):
         return value
     if isinstance(value, float):
@@ -89,6 +122,69 @@ def seal(record: Mapping[str, Any], prev: str, key: bytes | None = None) -> dict
     if key is not None:
         out["mac"] = record_mac(key, out["hash"])
     return out
+
+
+def _encoder() -> Callable[[dict[str, Any]], str]:
+    """canonical_json's encoding of an acyclic dict, its C encoder built once."""
+    enc = json.JSONEncoder(
+        sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False
+    )
+    c_make = getattr(json.encoder, "c_make_encoder", None)
+    if c_make is None:  # pragma: no cover - CPython has the C encoder
+        return enc.encode
+    # what JSONEncoder.iterencode builds on every call (less the cycle check: a json_safe
+    # copy is a fresh tree), so the same text
+    one = c_make(
+        None, enc.default, json.encoder.encode_basestring_ascii, None, ":", ",", True, False, False
+    )
+    join = "".join
+
+    def encode(value: dict[str, Any]) -> str:
+        return join(one(value, 0))
+
+    return encode
+
+
+_ENCODE = _encoder()
+
+
+def seal_line(
+    record: Mapping[str, Any], prev: str, key: bytes | None = None
+) -> tuple[dict[str, Any], bytes]:
+    r"""``seal(record, prev, key)`` and its log line (canonical JSON + newline), encoded once.
+
+    The record's fields are encoded in three groups: those sorting before ``hash``, those
+    between ``hash`` and ``mac``, and those after; the hash is of the groups joined, and the
+    line is the same groups with ``hash`` and ``mac`` in their sorted places, so it is exactly
+    ``canonical(seal(record, prev, key))``.
+
+    Example:
+        >>> sealed, line = seal_line({"seq": 1, "kind": "note"}, GENESIS)
+        >>> line == (canonical(seal({"seq": 1, "kind": "note"}, GENESIS)) + "\n").encode()
+        True
+    """
+    out = dict(json_safe(record))
+    out.pop("mac", None)
+    out.pop("hash", None)
+    out["prev"] = prev
+    if not all(type(k) is str for k in out):  # a key from a str subclass's __str__
+        sealed = seal(record, prev, key)
+        return sealed, (canonical(sealed) + "\n").encode("ascii")
+    low: dict[str, Any] = {}
+    mid: dict[str, Any] = {}
+    high: dict[str, Any] = {}
+    for k, v in out.items():
+        (low if k < "hash" else mid if k < "mac" else high)[k] = v
+    before, between, after = _ENCODE(low)[1:-1], _ENCODE(mid)[1:-1], _ENCODE(high)[1:-1]
+    body = "{" + ",".join(p for p in (before, between, after) if p) + "}"
+    digest = hashlib.sha256(body.encode("ascii")).hexdigest()
+    out["hash"] = digest
+    parts = [before, f'"hash":"{digest}"', between]
+    if key is not None:
+        out["mac"] = mac = record_mac(key, digest)
+        parts.append(f'"mac":"{mac}"')
+    parts.append(after)
+    return out, ("{" + ",".join(p for p in parts if p) + "}\n").encode("ascii")
 
 
 def check_key(key: object) -> bytes | None:

@@ -30,6 +30,7 @@ from medvla_safety.audit.chain import (
     record_hash,
     record_mac,
     seal,
+    seal_line,
 )
 from medvla_safety.audit.records import RECORD_VERSION
 from medvla_safety.errors import AuditError
@@ -297,8 +298,7 @@ class JsonlAuditLog:
 
     def _write(self, record: Mapping[str, Any]) -> None:
         """Write one sealed record whole, or leave the file as it was and raise."""
-        sealed = seal(record, self._prev, self._key)
-        data = (canonical(sealed) + "\n").encode("ascii")
+        sealed, data = seal_line(record, self._prev, self._key)
         try:
             n = os.write(self._fd, data)
             if n != len(data):

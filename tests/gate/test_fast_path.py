@@ -1,0 +1,196 @@
+"""The gate's fast paths decide exactly as the full checks do.
+
+The rule that a state follows the last executed function is judged on two floats bracketing
+the exact ready time (exact arithmetic only between them); a plain, valid, fresh ``dict`` is
+copied and checked in one pass (anything else takes the full validation). These tests hold
+both to the exact rule and to the full validation, and compare whole runs of decisions made
+on plain dicts (fast path) with the same states behind a read-only mapping (full path).
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from medvla_safety.expr.compile import float_above, float_below
+from medvla_safety.gate import Gate
+from medvla_safety.gate.decision import Decision, make_decision
+from medvla_safety.gate.fast import fast_snapshot
+from medvla_safety.gate.ready import ReadyRule
+from medvla_safety.spec import Spec
+from tests.conftest import ready_state, triplet
+
+FINITE = st.floats(allow_nan=False, allow_infinity=False)
+
+
+def _around(q: Fraction) -> list[float]:
+    """Floats on and next to the exact value ``q``."""
+    lo, hi = float_below(q), float_above(q)
+    out = {lo, hi, math.nextafter(lo, -math.inf), math.nextafter(hi, math.inf)}
+    return sorted(x for x in out if math.isfinite(x))
+
+
+@settings(max_examples=300, deadline=None)
+@given(now=FINITE, function=st.sampled_from(["INSERT", "ALIGN_NEEDLE", "E_STOP"]))
+def test_the_ready_rule_is_exact_at_every_magnitude(spec: Spec, now: float, function: str) -> None:
+    rule = ReadyRule(spec)
+    rule.executed(function, now, -math.inf)
+    assert spec.timing is not None
+    ready = Fraction(now) + spec.timing.duration_s.get(function, 0) + spec.timing.max_clock_skew_s
+    for ts in [*_around(ready), now, math.nextafter(now, math.inf)]:
+        if not math.isfinite(ts):
+            continue  # a state's timestamp is finite (the validator rejects any other)
+        follows = Fraction(ts) >= ready
+        found = rule.before(ts)
+        assert (found is None) == follows, (now, ts)
+        if found is not None:
+            assert found.code == "before-last-action"
+            assert f"after {float(ready)!r}" in found.message
+
+
+@settings(max_examples=100, deadline=None)
+@given(at=FINITE)
+def test_a_reported_completion_is_exact_too(spec: Spec, at: float) -> None:
+    rule = ReadyRule(spec)
+    rule.executed("ALIGN_NEEDLE", -1e300, -math.inf)
+    assert rule.last is not None
+    rule.completed(rule.last, at)
+    for ts in (math.nextafter(at, -math.inf), at, math.nextafter(at, math.inf)):
+        assert (rule.before(ts) is None) == (ts >= at)
+
+
+class _Key(str):
+    """A str subclass key: equal to the field's name, but not exactly str."""
+
+
+def _broken(state: dict[str, Any], how: int, name: str, now: float) -> Any:
+    s = dict(state)
+    if name not in s or any(type(k) is not str for k in s):
+        return s  # broken already in its keys: leave it so
+    value = s[name]
+    if how == 0:
+        s[name] = math.nan
+    elif how == 1:
+        s[name] = math.inf
+    elif how == 2:
+        s[name] = np.float64(0.5) if isinstance(value, float) else np.bool_(True)
+    elif how == 3:
+        s[_Key(name)] = s.pop(name)
+    elif how == 4:
+        s.pop(name)
+    elif how == 5:
+        s["unexpected"] = 1
+    elif how == 6:
+        s[name] = str(value)
+    elif how == 7:
+        s[name] = True if not isinstance(value, bool) else 1
+    elif how == 8:
+        s["timestamp"] = now - 3.0  # exactly the age limit (not stale yet)
+    elif how == 9:
+        s["timestamp"] = math.nextafter(now + 0.1, math.inf)  # just past the clock skew
+    elif how == 10 and type(s["timestamp"]) is float and math.isfinite(s["timestamp"]):
+        s["timestamp"] = int(s["timestamp"])
+    elif how == 11:
+        s[name] = 10**400 if isinstance(value, int | float) else value
+    return s
+
+
+STATE_FIELDS = sorted(ready_state())
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    how=st.lists(st.integers(0, 12), max_size=2),
+    names=st.lists(st.sampled_from(STATE_FIELDS), min_size=2, max_size=2),
+)
+def test_the_fast_snapshot_accepts_only_what_the_full_validation_accepts(
+    spec: Spec, how: list[int], names: list[str]
+) -> None:
+    gate = Gate.from_spec(spec, allow_unverified=True, clock=lambda: 1000.0)
+    validator = gate._rt.validator
+    fast = fast_snapshot(validator)
+    state: Any = ready_state(timestamp=999.5)
+    assert fast(state, 1000.0) == state  # the plain valid state takes the fast path
+    for h, name in zip(how, names, strict=False):
+        state = _broken(state, h, name, 1000.0)
+    got = fast(state, 1000.0)
+    copy, shape = validator.snapshot(state)
+    try:
+        full = shape or (validator.check(copy, 1000.0) if copy is not None else None)
+    except OverflowError:  # a 10**400 timestamp: the gate rejects it as an internal error
+        full = "raised"
+    if got is not None:
+        assert full is None and copy == got
+        assert [type(v) for v in got.values()] == [type(v) for v in copy.values()]
+        assert all(type(k) is str for k in got)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    steps=st.lists(
+        st.tuples(
+            st.integers(0, 12),
+            st.sampled_from(STATE_FIELDS),
+            st.sampled_from(["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "E_STOP"]),
+            st.sampled_from([-0.2, 0.0, 0.05, 0.1, 0.2, 2.9]),
+        ),
+        min_size=1,
+        max_size=8,
+    )
+)
+def test_plain_dicts_and_mapping_views_get_the_same_decisions(
+    spec: Spec, steps: list[tuple[int, str, str, float]]
+) -> None:
+    clocks = [1000.0, 1000.0]
+
+    def clock_of(i: int) -> Any:
+        return lambda: clocks[i]
+
+    fast_gate = Gate.from_spec(spec, allow_unverified=True, clock=clock_of(0))
+    full_gate = Gate.from_spec(spec, allow_unverified=True, clock=clock_of(1))
+    t = 1000.0
+    for how, name, function, lag in steps:
+        t += 0.25
+        clocks[0] = clocks[1] = t
+        states = []
+        for gate in (fast_gate, full_gate):
+            base = ready_state(**gate.controlled, timestamp=t - lag)
+            states.append(_broken(base, how, name, t))
+        assert states[0].keys() == states[1].keys() or how == 3
+        a = fast_gate.check(states[0], triplet(function))
+        b = full_gate.check(types.MappingProxyType(states[1]), triplet(function))
+        assert (a.allowed, a.function, a.reasons, a.notes) == (
+            b.allowed,
+            b.function,
+            b.reasons,
+            b.notes,
+        )
+        assert [h.step for h in a.halt] == [h.step for h in b.halt]
+        assert fast_gate.controlled == full_gate.controlled
+        if fast_gate.latched:
+            assert full_gate.latched
+            fast_gate.reset(operator="op", reason="test")
+            full_gate.reset(operator="op", reason="test")
+
+
+def test_make_decision_is_the_constructor(spec: Spec) -> None:
+    fields = (False, "INSERT", (), 7, spec.ref, "c" * 64, (), 12.5, ())
+    made = make_decision(*fields)
+    built = Decision(
+        allowed=False,
+        function="INSERT",
+        reasons=(),
+        sequence=7,
+        spec=spec.ref,
+        certificate_sha256="c" * 64,
+        halt=(),
+        time=12.5,
+        notes=(),
+    )
+    assert made == built and hash(made) == hash(built) and repr(made) == repr(built)
