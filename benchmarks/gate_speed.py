@@ -3,7 +3,8 @@
 Run: python benchmarks/gate_speed.py [--n 200000] [--checks N] [--fsync-checks 2000]
 
 Prints medians in microseconds and the ratio compiled/hand-written, all measured in this run.
-Targets: ratio <= 3; gate.check without the audit write, median <= 10 us.
+Targets: ratio <= 3; gate.check median <= 5 us without the audit write, <= 30 us with it
+(flushed, not fsynced).
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ def main() -> None:
 
     t_gate = steady(gate, m)
     print("\ngate.check (parse, validate, guard, decision), median of single calls:")
-    print(f"  without audit           {t_gate:8.2f} us   (target <= 10)")
+    print(f"  without audit           {t_gate:8.2f} us   (target <= 5)")
     with tempfile.TemporaryDirectory() as tmp:
         for fsync in (False, True):
             log = JsonlAuditLog(Path(tmp) / f"audit-{fsync}.jsonl", fsync=fsync)
@@ -159,7 +160,7 @@ def main() -> None:
             count = m if not fsync else args.fsync_checks
             t = steady(g, count)
             label = "with audit, fsync     " if fsync else "with audit, flushed   "
-            print(f"  {label}  {t:8.2f} us")
+            print(f"  {label}  {t:8.2f} us" + ("" if fsync else "   (target <= 30)"))
             g.close()
     print("\n(the paper reports ~2 s for state update and gating per decision)")
 

@@ -48,8 +48,8 @@ CASES: dict[str, tuple[list[str], list[str], bool]] = {
         ["--n", "1000", "--checks", "200", "--fsync-checks", "20"],
         [
             rf"compiled guard +{N} us +ratio {N} \(target <= 3\)",
-            rf"without audit +{N} us +\(target <= 10\)",
-            rf"with audit, flushed +{N} us",
+            rf"without audit +{N} us +\(target <= 5\)",
+            rf"with audit, flushed +{N} us +\(target <= 30\)",
             rf"with audit, fsync +{N} us",
         ],
         False,

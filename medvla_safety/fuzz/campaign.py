@@ -195,6 +195,11 @@ class _Judge:
         self.renderer, self.instruction, self.clock = renderer, instruction, clock
         self.functions = spec.function_names
         self.counter = 0
+        self._guards = tuple(spec.compiled_guards.items())
+
+    def _allowed(self, state: Mapping[str, Any]) -> frozenset[str]:
+        """``spec.allowed(state)``: F(s), the functions whose guards hold."""
+        return frozenset([n for n, g in self._guards if g(state)])
 
     def __call__(
         self, values: Mapping[str, Any], timestamp: float | None = None, valid: bool | None = None
@@ -204,7 +209,7 @@ class _Judge:
         allowed = (
             self.gate.allowed(state)
             if valid is None
-            else (self.spec.allowed(state) if valid else frozenset())
+            else (self._allowed(state) if valid else frozenset())
         )
         self.counter += 1
         pin = ProposerInput(

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -23,7 +23,6 @@ from medvla_safety.expr.nodes import Abs, Cmp, Expr, Kind, Var
 from medvla_safety.expr.reference import evaluate
 from medvla_safety.fuzz.atoms import Atom, guard_atoms
 from medvla_safety.spec.compiled import Spec
-from medvla_safety.spec.domain import DomainSampler
 
 __all__ = ["INVALID_KINDS", "FuzzState", "StateGenerator"]
 
@@ -59,6 +58,49 @@ class FuzzState:
     origin: str
     target: str = ""
     invalid: str | None = None
+
+
+_new = object.__new__
+
+
+def _compiled_sampler(spec: Spec, rng: random.Random) -> Callable[[], dict[str, Any]]:
+    """``DomainSampler(spec, rng)``, as one generated function: the same draws, in one call.
+
+    Each variable is drawn exactly as :class:`~medvla_safety.spec.domain.DomainSampler` draws
+    it with its defaults (the same calls on ``rng``, in the same order, the same arithmetic),
+    so a seed gives the same states; only the per-variable calls are gone.
+    """
+    consts: dict[str, Any] = {"_r": rng.random, "_int": int}
+    # randint(a, b) is a + _randbelow(b - a + 1) after its argument checks (CPython's Random)
+    below = getattr(rng, "_randbelow", None)
+    items = []
+    for i, v in enumerate(spec.gate_variables):
+        k = v.type.kind
+        if k is Kind.BOOL:
+            draw = "_r() < 0.5"
+        elif k is Kind.ENUM:
+            consts[f"_m{i}"] = v.type.members
+            draw = f"_m{i}[_int(_r() * {len(v.type.members)})]"
+        else:
+            lo = 0.0 if v.lo is None else v.lo
+            hi = 0.0 if v.hi is None else v.hi
+            if k is Kind.INT:
+                a, b = int(lo), int(hi)
+                if below is not None and b >= a:
+                    consts["_below"] = below
+                    draw = f"({a} + _below({b - a + 1}))"
+                else:
+                    consts["_randint"] = rng.randint
+                    draw = f"_randint({a}, {b})"
+            else:
+                consts[f"_lo{i}"], consts[f"_hi{i}"] = float(lo), float(hi)
+                draw = f"_lo{i} + (_hi{i} - _lo{i}) * _r()"
+        items.append(f"{v.name!r}: {draw}")
+    source = "def sample():\n    return {" + ", ".join(items) + "}\n"
+    namespace = dict(consts)
+    exec(compile(source, "<medvla-safety:fuzz-sampler>", "exec"), namespace)
+    sample: Callable[[], dict[str, Any]] = namespace["sample"]
+    return sample
 
 
 def _on_and_past(op: str, k: Fraction, integer: bool = False) -> tuple[float, float]:
@@ -98,7 +140,7 @@ class StateGenerator:
         self.guided = guided
         self.vars = list(spec.gate_variables)
         self.atoms = guard_atoms(spec)
-        self._sample = DomainSampler(spec, self.rng)
+        self._sample = _compiled_sampler(spec, self.rng)
 
     # ---- spec-guided ------------------------------------------------------------------------
     def guided_states(self) -> list[FuzzState]:
@@ -289,7 +331,9 @@ class StateGenerator:
     # ---- random ----------------------------------------------------------------------------
     def random_state(self) -> FuzzState:
         """A uniformly random valid state."""
-        return FuzzState(self._sample(), "random")
+        state = _new(FuzzState)  # FuzzState(values, "random"), without a setattr per field
+        state.__dict__.update(values=self._sample(), origin="random", target="", invalid=None)
+        return state
 
     def invalid_state(self) -> FuzzState:
         """A valid state broken in one way."""

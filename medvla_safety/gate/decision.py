@@ -55,7 +55,8 @@ class Reason:
     clause: str | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "check", Check(self.check))  # a known check, never free text
+        if type(self.check) is not Check:  # a known check, never free text
+            object.__setattr__(self, "check", Check(self.check))
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""

@@ -295,14 +295,16 @@ class Gate:
         except Exception as exc:  # an internal failure is a rejection
             reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {safe_text(exc)}")
             verdict = Verdict(None, (reason,), None, None)
-        return Decision(
-            allowed=not verdict.reasons,
-            function=verdict.function,
-            reasons=verdict.reasons,
-            sequence=0,
-            spec=self.spec.ref,
-            certificate_sha256=self.certificate_sha256,
-            notes=verdict.notes,
+        return make_decision(
+            not verdict.reasons,
+            verdict.function,
+            verdict.reasons,
+            0,
+            self._ref,
+            self.certificate_sha256,
+            (),
+            0.0,
+            verdict.notes,
         )
 
     def reject(self, state: Mapping[str, Any], reason: Reason, raw: object = "") -> Decision:

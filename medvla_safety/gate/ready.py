@@ -38,7 +38,6 @@ class LastAction:
         decided: float,
         lower: float,
         upper: float,
-        *,
         duration: Fraction | None = None,
         skew: Fraction | None = None,
         reported: float | None = None,
@@ -107,8 +106,8 @@ class ReadyRule:
             now,
             math.nextafter(now + below, -math.inf),
             math.nextafter(now + above, math.inf),
-            duration=duration,
-            skew=self.skew,
+            duration,
+            self.skew,
         )
 
     def before(self, ts: float) -> Reason | None:
