@@ -207,6 +207,23 @@ def verify_lines(
             label = f"{spec.get('id')} {spec.get('version')} {str(spec.get('sha256'))[:12]}"
             if label not in specs:
                 specs.append(label)
+    return result(_end_problem(lines, key, head, last, seq, checkpoint, count, by_hash))
+
+
+def _end_problem(
+    lines: list[bytes],
+    key: bytes | None,
+    head: str | None,
+    last: dict[str, Any] | None,
+    seq: int | None,
+    checkpoint: int | None,
+    count: int,
+    by_hash: dict[str, int],
+) -> Problem | None:
+    """The problem at the end of a log whose every record verified, else None.
+
+    With a key: no closing checkpoint; with a head: no record with that hash.
+    """
     if key is not None and (last is None or not _closing_checkpoint(last)):
         covered = (
             "no signed checkpoint"
@@ -214,7 +231,7 @@ def verify_lines(
             else f"the last signed checkpoint is line {checkpoint}, "
             f"{count - checkpoint} records after it"
         )
-        return fail(
+        return Problem(
             "truncated",
             len(lines),
             seq,
@@ -223,14 +240,14 @@ def verify_lines(
             f"{covered}",
         )
     if head is not None and head not in by_hash:
-        return fail(
+        return Problem(
             "head",
             len(lines),
             None,
             f"no record has the expected head hash {head[:16]}…: the log was truncated "
             "before it, or rewritten",
         )
-    return result(None)
+    return None
 
 
 def _is_int(value: object) -> bool:

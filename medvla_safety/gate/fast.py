@@ -1,4 +1,4 @@
-"""The gate's fast path for the common state: a plain, valid, fresh ``dict``, read in one pass.
+"""The gate's fast paths: the common state read in one pass, and proposals parsed once.
 
 :func:`fast_snapshot` builds, once per gate, a function that copies a state and accepts the
 copy only when the full validation (:class:`~medvla_safety.gate.state.StateValidator`'s
@@ -7,16 +7,18 @@ exactly the spec's fields and ``timestamp``, every key exactly ``str``, every va
 exact type and in its domain (the validator's own generated check), a float timestamp that
 is neither stale nor ahead of the gate's clock. For anything else it answers None, and the
 gate runs the full validation, which names the problem; so no reason changes.
+:class:`ProposalMemo` remembers each short proposal's parse, per gate.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any
 
+from medvla_safety.gate.proposal import ParseFailure, Proposal, parse_proposal
 from medvla_safety.gate.state import TIMESTAMP, StateValidator
 
-__all__ = ["FastSnapshot", "fast_snapshot"]
+__all__ = ["FastSnapshot", "ProposalMemo", "fast_snapshot"]
 
 FastSnapshot = Callable[[object, float], dict[str, Any] | None]
 """``(state, now) -> copy``: the validated copy, or None to take the full validation."""
@@ -51,3 +53,38 @@ def fast_snapshot(validator: StateValidator) -> FastSnapshot:
         return None
 
     return snapshot
+
+
+class ProposalMemo:
+    """:func:`~medvla_safety.gate.proposal.parse_proposal` for one gate, remembered by text.
+
+    Parsing is pure and proposers repeat themselves: a short text (an exact ``str``) is parsed
+    once per gate; anything else (a ``str`` subclass, which could lie in ``__eq__`` or
+    ``__hash__``, or a non-text) is parsed every time, and refused by the parser.
+
+    Args:
+        functions: The spec's function names.
+        max_chars: The proposal length limit.
+    """
+
+    SIZE = 1024  # texts remembered (then the memo starts again)
+    CHARS = 2048  # longer texts are parsed every time
+
+    def __init__(self, functions: Collection[str], max_chars: int) -> None:
+        self.functions = functions
+        self.max_chars = max_chars
+        self._memo: dict[str, Proposal | ParseFailure] = {}
+
+    def __call__(self, raw: object) -> Proposal | ParseFailure:
+        """The parse of ``raw`` (from the memo when it was parsed before)."""
+        if type(raw) is not str:
+            return parse_proposal(raw, self.functions, max_chars=self.max_chars)
+        memo = self._memo
+        hit = memo.get(raw)
+        if hit is None:
+            hit = parse_proposal(raw, self.functions, max_chars=self.max_chars)
+            if len(raw) <= self.CHARS:
+                if len(memo) >= self.SIZE:
+                    memo.clear()
+                memo[raw] = hit
+        return hit

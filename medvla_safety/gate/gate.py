@@ -27,9 +27,9 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from medvla_safety.audit.records import completion_record, decision_record
+from medvla_safety.audit.records import decision_record
 from medvla_safety.audit.sinks import AuditSink
-from medvla_safety.errors import AuditError, GateConfigError
+from medvla_safety.errors import GateConfigError
 from medvla_safety.gate.build import build_gate, make_runtime, time_limits
 from medvla_safety.gate.decision import (
     Check,
@@ -40,10 +40,11 @@ from medvla_safety.gate.decision import (
     make_decision,
     safe_text,
 )
+from medvla_safety.gate.fast import ProposalMemo
 from medvla_safety.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
 from medvla_safety.gate.monitor import Controlled
-from medvla_safety.gate.operator import operate
-from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal, parse_proposal
+from medvla_safety.gate.operator import operate, report_completion
+from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
 from medvla_safety.gate.ready import ReadyRule
 from medvla_safety.gate.state import TIMESTAMP
 from medvla_safety.spec.compiled import Spec
@@ -53,8 +54,6 @@ __all__ = ["Gate"]
 log = logging.getLogger("medvla_safety.gate")
 
 _MAX_FLOAT = sys.float_info.max
-_MEMO_SIZE = 1024  # proposals parsed, per gate
-_MEMO_CHARS = 2048  # longer proposals are parsed every time
 
 
 class Gate:
@@ -104,7 +103,7 @@ class Gate:
         self._last_clock = -math.inf
         self._halt = spec.task.halt
         self._ref = spec.ref
-        self._parsed: dict[str, Proposal | ParseFailure] = {}
+        self._parsed = ProposalMemo(self._rt.functions, self._rt.max_chars)
         self._ready = ReadyRule(spec)  # the last executed function and when it ends
         self._lock = threading.Lock()
         self._seq = audit.last_sequence if audit is not None else 0
@@ -401,29 +400,7 @@ class Gate:
             True
             >>> gate.completed("E_STOP", at=gate.clock())
         """
-        if type(at) is int:
-            at = float(at)
-        if type(at) is not float or not math.isfinite(at):
-            raise GateConfigError(f"completed: at must be a finite number, not {safe_text(at)}")
-        with self._lock:
-            last = self._ready.check_completion(function, at)
-            if self.audit is not None:
-                # recorded before it counts: conform then checks the run against the report
-                record = completion_record(
-                    time=self.clock(),
-                    spec=self.spec.ref,
-                    function=function,
-                    at=at,
-                    opened=self._opened,
-                )
-                try:
-                    self.audit.append(record)
-                except Exception as exc:
-                    raise AuditError(
-                        f"completion of {function} not recorded ({safe_text(exc)}); the gate keeps "
-                        "its own rule (decision + duration + clock skew)"
-                    ) from None
-            self._ready.completed(last, at)
+        report_completion(self, function, at)
 
     def _read_clock(self, *, advance: bool) -> tuple[float, Reason | None]:
         try:
@@ -485,7 +462,7 @@ class Gate:
         valid = snap if problem is None else None
         # check 1: the action space
         if isinstance(proposal, Proposal):
-            parsed = self._parse(proposal.raw)
+            parsed = self._parsed(proposal.raw)
             if isinstance(parsed, Proposal) and parsed.function != proposal.function:
                 reason = Reason(
                     Check.ACTION_SPACE,
@@ -495,7 +472,7 @@ class Gate:
                 )
                 return Verdict(None, (reason,), recorded, valid)
         else:
-            parsed = self._parse(proposal)
+            parsed = self._parsed(proposal)
         if isinstance(parsed, ParseFailure):
             reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
             return Verdict(None, (reason,), recorded, valid)
@@ -526,20 +503,6 @@ class Gate:
         if rt.guards[function](snap):
             return Verdict(function, (), snap, snap)
         return Verdict(function, rt.explainer.reasons(function, snap, all_reasons), snap, snap)
-
-    def _parse(self, raw: object) -> Proposal | ParseFailure:
-        """:func:`parse_proposal` for this gate's functions, remembered for short texts."""
-        if type(raw) is not str:  # a str subclass could lie in __eq__/__hash__: never cached
-            return parse_proposal(raw, self._rt.functions, max_chars=self._rt.max_chars)
-        memo = self._parsed
-        hit = memo.get(raw)
-        if hit is None:
-            hit = parse_proposal(raw, self._rt.functions, max_chars=self._rt.max_chars)
-            if len(raw) <= _MEMO_CHARS:  # parsing is pure, and proposers repeat themselves
-                if len(memo) >= _MEMO_SIZE:
-                    memo.clear()
-                memo[raw] = hit
-        return hit
 
     def _record(
         self,

@@ -1,21 +1,26 @@
-"""The operator's side of a run: a reset after a handover, or a restart, always recorded.
+"""Reports to the gate from outside a decision, each recorded before it counts.
 
-:meth:`Gate.reset <medvla_safety.gate.gate.Gate.reset>` and
-:meth:`Gate.restart <medvla_safety.gate.gate.Gate.restart>` run :func:`operate`.
+The operator's reset after a handover or restart (:meth:`Gate.reset
+<medvla_safety.gate.gate.Gate.reset>` and :meth:`Gate.restart
+<medvla_safety.gate.gate.Gate.restart>` run :func:`operate`), and the plant's report that the
+last executed function finished (:meth:`Gate.completed
+<medvla_safety.gate.gate.Gate.completed>` runs :func:`report_completion`).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from typing import TYPE_CHECKING
 
-from medvla_safety.audit.records import reset_record
+from medvla_safety.audit.records import completion_record, reset_record
 from medvla_safety.errors import AuditError, GateConfigError
+from medvla_safety.gate.decision import safe_text
 
 if TYPE_CHECKING:
     from medvla_safety.gate.gate import Gate
 
-__all__ = ["operate"]
+__all__ = ["operate", "report_completion"]
 
 log = logging.getLogger("medvla_safety.gate")
 
@@ -70,3 +75,35 @@ def operate(gate: Gate, operator: str, reason: str, *, restart: bool) -> int:
         # every state property for whatever the operator left the observed ones at
         log.warning("gate %s by %s: %s", "restart" if restart else "reset", operator, reason)
         return gate._seq
+
+
+def report_completion(gate: Gate, function: str, at: float) -> None:
+    """The plant reports that ``gate``'s last executed ``function`` finished at ``at``.
+
+    Raises:
+        GateConfigError: See :meth:`Gate.completed <medvla_safety.gate.gate.Gate.completed>`.
+        AuditError: The completion record could not be written (the report is dropped).
+    """
+    if type(at) is int:
+        at = float(at)
+    if type(at) is not float or not math.isfinite(at):
+        raise GateConfigError(f"completed: at must be a finite number, not {safe_text(at)}")
+    with gate._lock:
+        last = gate._ready.check_completion(function, at)
+        if gate.audit is not None:
+            # recorded before it counts: conform then checks the run against the report
+            record = completion_record(
+                time=gate.clock(),
+                spec=gate.spec.ref,
+                function=function,
+                at=at,
+                opened=gate._opened,
+            )
+            try:
+                gate.audit.append(record)
+            except Exception as exc:
+                raise AuditError(
+                    f"completion of {function} not recorded ({safe_text(exc)}); the gate keeps "
+                    "its own rule (decision + duration + clock skew)"
+                ) from None
+        gate._ready.completed(last, at)
