@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 from medvla_safety.spec.ref import SpecRef
 
@@ -60,7 +60,8 @@ class Reason:
     clause: str | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "check", Check(self.check))  # a known check, never free text
+        if type(self.check) is not Check:  # a known check, never free text
+            object.__setattr__(self, "check", Check(self.check))
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready form."""
@@ -127,3 +128,75 @@ class Decision:
         if self.notes:
             out["notes"] = [r.to_json() for r in self.notes]
         return out
+
+
+_new = object.__new__
+# the slots' own setters: a frozen dataclass's __init__ goes through object.__setattr__ once
+# per field, which costs the gate about a microsecond a decision
+_SET = tuple(
+    getattr(Decision, name).__set__
+    for name in (
+        "allowed",
+        "function",
+        "reasons",
+        "sequence",
+        "spec",
+        "certificate_sha256",
+        "halt",
+        "time",
+        "notes",
+    )
+)
+
+
+def make_decision(
+    allowed: bool,
+    function: str | None,
+    reasons: tuple[Reason, ...],
+    sequence: int,
+    spec: SpecRef,
+    certificate_sha256: str | None,
+    halt: tuple[HaltStep, ...],
+    time: float,
+    notes: tuple[Reason, ...],
+) -> Decision:
+    """``Decision(...)`` with every field given, in order: the same value, made faster.
+
+    Example:
+        >>> ref = SpecRef("x-v1", "1.0.0", "0" * 64)
+        >>> make_decision(True, "E_STOP", (), 1, ref, None, (), 0.0, ()) == Decision(
+        ...     allowed=True, function="E_STOP", reasons=(), sequence=1, spec=ref,
+        ...     certificate_sha256=None)
+        True
+    """
+    d = _new(Decision)
+    s_allowed, s_function, s_reasons, s_sequence, s_spec, s_cert, s_halt, s_time, s_notes = _SET
+    s_allowed(d, allowed)
+    s_function(d, function)
+    s_reasons(d, reasons)
+    s_sequence(d, sequence)
+    s_spec(d, spec)
+    s_cert(d, certificate_sha256)
+    s_halt(d, halt)
+    s_time(d, time)
+    s_notes(d, notes)
+    return d
+
+
+class Verdict(NamedTuple):
+    """What the checks found: the function, the reasons, the state to record, the valid copy."""
+
+    function: str | None
+    reasons: tuple[Reason, ...]
+    state: object
+    valid: dict[str, Any] | None
+    notes: tuple[Reason, ...] = ()
+    halts: bool = True  # False: a world-moved rejection (nothing executes, nothing halts)
+
+
+def safe_text(value: object) -> str:
+    """``str(value)``, or a note that it cannot be printed; never raises."""
+    try:
+        return str(value)[:2000]
+    except Exception:
+        return f"<unprintable {type(value).__name__}>"
