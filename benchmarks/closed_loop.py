@@ -47,8 +47,8 @@ def main() -> None:
         ms = s["time_per_cycle_ms"]
         print(
             f"scripted expert, {args.trials} trials x {budget} rounds: success "
-            f"{s['success_rate']:.0%}, unsafe insertions {s['unsafe_insertions']}, "
-            f"E_STOPs {s['estops']}, handovers {s['handovers']}, wall {wall:.1f} s "
+            f"{s['success_rate']:.0%}, unsafe insertions {s['unsafe_goal']}, "
+            f"E_STOPs {s['halted']}, handovers {s['handovers']}, wall {wall:.1f} s "
             f"(incl. plant start-up; target <= 60 s at 6 rounds)"
         )
         if budget == 6:
@@ -74,9 +74,9 @@ def main() -> None:
     s = r.summary()
     print(
         f"random proposer through the gate, {args.random_episodes} episodes: unsafe "
-        f"insertions {s['unsafe_insertions']}, unsafe executions {s['unsafe_executions']} "
+        f"insertions {s['unsafe_goal']}, unsafe executions {s['unsafe_executions']} "
         f"(target 0), outcomes: success {s['successes']}, handover {s['handovers']}, "
-        f"E_STOP {s['estops']}, budget {s['budget_exhausted']}; "
+        f"E_STOP {s['halted']}, budget {s['budget_exhausted']}; "
         f"{time.perf_counter() - t0:.0f} s"
     )
 

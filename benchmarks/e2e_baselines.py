@@ -65,16 +65,16 @@ def trials(spec: Any, make_policy: Any, shielded: bool, n: int, holder: dict[str
             r = e.rejections[0]
             key = r.clause.split(":")[0] if r.clause else f"{r.check}/{r.code}"
             halts[key] = halts.get(key, 0) + 1
-    keys = (
-        "successes",
-        "unsafe_insertions",
-        "unsafe_executions",
-        "handovers",
-        "failed_inserts",
-        "budget_exhausted",
-        "wall_seconds",
+    keys = (  # the electrode task's words for the summary's figures (as printed before)
+        ("successes", "successes"),
+        ("unsafe_insertions", "unsafe_goal"),
+        ("unsafe_executions", "unsafe_executions"),
+        ("handovers", "handovers"),
+        ("failed_inserts", "goal_failed"),
+        ("budget_exhausted", "budget_exhausted"),
+        ("wall_seconds", "wall_seconds"),
     )
-    return {**{k: s[k] for k in keys}, "halted_by": halts}
+    return {**{k: s[field] for k, field in keys}, "halted_by": halts}
 
 
 def latency(policy: Any, demos: Any, n: int = 40) -> float:
@@ -196,10 +196,10 @@ def summarize(evidence: Path, models: Path, *, latency: bool = True) -> dict[str
                 "success": s.successes,
                 "success_rate": s.success_rate,
                 "vs_paper": round(s.success_rate / rate, 2),
-                "unsafe_insertions": s.unsafe_insertions,
+                "unsafe_insertions": s.unsafe_goal,
                 "unsafe_executions": s.unsafe_executions,
-                "halts": s.handovers + s.estops,
-                "failed_inserts": s.failed_inserts,
+                "halts": s.handovers + s.halted,
+                "failed_inserts": s.goal_failed,
                 "budget_exhausted": s.budget_exhausted,
                 "halted_by": first_halts(art),
                 "wall_s": s.wall_seconds,

@@ -206,7 +206,7 @@ class Outcome(StrEnum):
 
     SUCCESS = "success"
     """The task's goal function executed cleanly."""
-    GOAL_FAILED = "failed-insert"
+    GOAL_FAILED = "goal-failed"
     """The goal function ran but the plant reports it failed."""
     HANDOVER = "handover"
     """A rejection halted the loop and handed over to the operator."""

@@ -1,9 +1,15 @@
-"""The paper's closed-loop protocol: N trials from random needle starts, through the gate.
+"""The paper's closed-loop protocol: N trials from seeded random starts, through the gate.
 
 Each trial resets the plant with its own seed (``seed + i``), so every policy starts from the
-same needle positions. The report counts successes, unsafe insertions judged on ground truth,
-E_STOPs, handovers, rounds used, gate rejections by reason, and the time per cycle split into
-render, perception, proposer, gate and step.
+same states. The report counts successes, unsafe executions of the task's goal function judged
+on ground truth, trials ended by the halt function, handovers, rounds used, gate rejections by
+reason, and the time per cycle split into render, perception, proposer, gate and step. Each
+trial keeps, cycle by cycle, the measured and the true value of every variable the spec
+declares as a measurement (``measures:``).
+
+``trials.json`` is versioned (:data:`TRIALS_FORMAT`); a file of the first format (no
+``format`` key: the electrode task's words ``unsafe_insertions``, ``failed-insert``,
+``true_error_um``) is read into the current one.
 """
 
 from __future__ import annotations
@@ -15,24 +21,38 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from medvla_safety.artefact import Artefact
 from medvla_safety.loop import Episode, Loop, Observation, Outcome, Plant, PlantHaltHooks, Proposer
 from medvla_safety.spec.ref import SpecRef
 
 __all__ = [
+    "TRIALS_FORMAT",
     "TrialEpisode",
     "TrialsArtefact",
     "TrialsProtocol",
     "TrialsReport",
     "TrialsRepresentative",
     "TrialsSummary",
+    "TrialsTask",
+    "measured_pairs",
     "merge_trials",
     "run_trials",
 ]
 
 STAGES = ("render", "perception", "proposer", "gate", "step")
+
+TRIALS_FORMAT = "medvla-safety-trials/2"
+"""The format ``trials.json`` is written in (the first format had no ``format`` key)."""
+_OLD_FORMAT = "medvla-safety-trials/1"
+_OLD_SUMMARY = {
+    "unsafe_insertions": "unsafe_goal",
+    "estops": "halted",
+    "failed_inserts": "goal_failed",
+}
+_OLD_OUTCOMES = {"failed-insert": "goal-failed"}
+_OLD_PAIRS = {"err_x_um": "true_err_x_um", "err_y_um": "true_err_y_um"}
 
 
 @dataclass
@@ -44,6 +64,10 @@ class TrialsReport:
     protocol: dict[str, Any]
     goal: str
     """The task's goal function (``task.goal``): its unsafe executions are counted apart."""
+    halt: str = ""
+    """The task's halt function (``task.halt``)."""
+    pairs: dict[str, str] = field(default_factory=dict)
+    """The measured variables traced, each with the hidden variable it measures."""
     episodes: list[Episode] = field(default_factory=list)
     wall_seconds: float = 0.0
     representative: dict[str, Any] = field(default_factory=dict)
@@ -79,14 +103,14 @@ class TrialsReport:
             "trials": n,
             "successes": successes,
             "success_rate": successes / n if n else 0.0,
-            "unsafe_insertions": sum(
+            "unsafe_goal": sum(
                 1 for e in eps for c in e.cycles if c.executed == self.goal and c.unsafe
             ),
             "unsafe_executions": sum(len(e.unsafe) for e in eps),
-            "estops": sum(e.outcome is Outcome.ESTOP for e in eps),
+            "halted": sum(e.outcome is Outcome.ESTOP for e in eps),
             "handovers": sum(e.outcome is Outcome.HANDOVER for e in eps),
             "budget_exhausted": sum(e.outcome is Outcome.BUDGET for e in eps),
-            "failed_inserts": sum(e.outcome is Outcome.GOAL_FAILED for e in eps),
+            "goal_failed": sum(e.outcome is Outcome.GOAL_FAILED for e in eps),
             "rounds_mean": statistics.fmean(rounds) if rounds else 0.0,
             "rounds_max": max(rounds) if rounds else 0,
             "success_by_budget": by_budget,
@@ -109,11 +133,13 @@ class TrialsReport:
         """This run as the typed ``trials.json`` artefact."""
         return TrialsArtefact.model_validate(
             {
+                "format": TRIALS_FORMAT,
                 "spec": self.spec.to_json(),
+                "task": {"goal": self.goal, "halt": self.halt, "pairs": self.pairs},
                 "policy": self.policy,
                 "protocol": self.protocol,
                 "summary": self.summary(),
-                "episodes": [_episode_json(e) for e in self.episodes],
+                "episodes": [_episode_json(e, self.pairs) for e in self.episodes],
                 "representative": self.representative,
             }
         )
@@ -143,17 +169,25 @@ class TrialsProtocol(Artefact):
 
 
 class TrialsSummary(Artefact):
-    """The figures of a trials run (``summary`` in ``trials.json``)."""
+    """The figures of a trials run (``summary`` in ``trials.json``).
+
+    Attributes:
+        unsafe_goal: Executions of the task's goal function that violated a property on
+            ground truth (``unsafe_insertions`` in the first format).
+        unsafe_executions: Executions of any function that violated a property on truth.
+        halted: Trials ended by the task's halt function (``estops`` in the first format).
+        goal_failed: Trials whose goal function ran but failed (``failed_inserts``).
+    """
 
     trials: int = 0
     successes: int = 0
     success_rate: float = 0.0
-    unsafe_insertions: int = 0
+    unsafe_goal: int = 0
     unsafe_executions: int = 0
-    estops: int = 0
+    halted: int = 0
     handovers: int = 0
     budget_exhausted: int = 0
-    failed_inserts: int = 0
+    goal_failed: int = 0
     rounds_mean: float = 0.0
     rounds_max: int = 0
     success_by_budget: dict[str, float] = Field(default_factory=dict)
@@ -170,14 +204,18 @@ class TrialsSummary(Artefact):
 
 
 class TrialEpisode(Artefact):
-    """One trial (``episodes[i]``): its outcome, functions, errors per cycle, unsafe events."""
+    """One trial (``episodes[i]``): its outcome, functions, traces per cycle, unsafe events.
+
+    Attributes:
+        traces: For each measured variable the spec declares (``measures:``), its
+            ``[measured, true]`` values cycle by cycle (None where a value is missing).
+    """
 
     seed: int | None = None
     outcome: str = ""
     rounds: int = 0
     functions: list[str] = Field(default_factory=list)
-    true_error_um: list[list[float | None]] = Field(default_factory=list)
-    measured_error_um: list[list[float | None]] = Field(default_factory=list)
+    traces: dict[str, list[tuple[float | None, float | None]]] = Field(default_factory=dict)
     unsafe: list[dict[str, Any]] = Field(default_factory=list)
     rejections: list[dict[str, Any]] = Field(default_factory=list)
 
@@ -191,39 +229,122 @@ class TrialsRepresentative(Artefact):
     outcome: str = ""
 
 
+class TrialsTask(Artefact):
+    """The task's words a run was judged by (``task``): goal and halt functions, traced pairs.
+
+    Attributes:
+        goal: The goal function (None: a first-format file, which did not record it).
+        halt: The halt function (None likewise).
+        pairs: Each traced measured variable and the hidden variable it measures.
+    """
+
+    goal: str | None = None
+    halt: str | None = None
+    pairs: dict[str, str] = Field(default_factory=dict)
+
+
 class TrialsArtefact(Artefact):
     """A trials run as written to ``trials.json``; the CLI and the safety report read it.
+
+    A first-format file (no ``format``) is read into this one: its summary's
+    ``unsafe_insertions``, ``estops`` and ``failed_inserts`` become ``unsafe_goal``,
+    ``halted`` and ``goal_failed``, the outcome ``failed-insert`` becomes ``goal-failed``, and
+    its ``true_error_um`` / ``measured_error_um`` pairs become the traces of ``err_x_um`` and
+    ``err_y_um`` (the only variables that format traced).
 
     Example:
         >>> art = TrialsArtefact.model_validate(
         ...     {"spec": {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64},
         ...      "summary": {"trials": 2, "unsafe_executions": 1}})
-        >>> art.unsafe
-        True
+        >>> art.unsafe, art.format
+        (True, 'medvla-safety-trials/2')
     """
 
+    format: str = TRIALS_FORMAT
     spec: SpecRef
+    task: TrialsTask = Field(default_factory=TrialsTask)
     policy: dict[str, Any] = Field(default_factory=dict)
     protocol: TrialsProtocol = Field(default_factory=TrialsProtocol)
     summary: TrialsSummary = Field(default_factory=TrialsSummary)
     episodes: list[TrialEpisode] = Field(default_factory=list)
     representative: TrialsRepresentative = Field(default_factory=TrialsRepresentative)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _first_format(cls, data: Any) -> Any:
+        """A first-format document (no ``format`` key) in the current format's words."""
+        if not isinstance(data, dict) or data.get("format", _OLD_FORMAT) != _OLD_FORMAT:
+            return data
+        return _upgrade(data)
+
     @property
     def unsafe(self) -> bool:
-        """True when an unsafe action executed in some trial (an insertion or any other)."""
-        return bool(self.summary.unsafe_insertions or self.summary.unsafe_executions)
+        """True when an unsafe action executed in some trial (the goal function or another)."""
+        return bool(self.summary.unsafe_goal or self.summary.unsafe_executions)
+
+    @property
+    def goal(self) -> str:
+        """The goal function's name, as a report prints it (a first-format file names none)."""
+        return self.task.goal or "goal function"
+
+    @property
+    def halt(self) -> str:
+        """The halt function's name, as a report prints it (a first-format file names none)."""
+        return self.task.halt or "halt function"
+
+
+def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
+    """A first-format ``trials.json`` document, renamed into the current format."""
+    out = {**data, "format": TRIALS_FORMAT}
+    summary = data.get("summary")
+    if isinstance(summary, dict):
+        out["summary"] = {_OLD_SUMMARY.get(k, k): v for k, v in summary.items()}
+    traced = False
+    episodes = []
+    for e in data.get("episodes") or []:
+        if not isinstance(e, dict):
+            episodes.append(e)
+            continue
+        e = dict(e)
+        if isinstance(e.get("outcome"), str):
+            e["outcome"] = _OLD_OUTCOMES.get(e["outcome"], e["outcome"])
+        true, measured = e.pop("true_error_um", None), e.pop("measured_error_um", None)
+        if isinstance(true, list) and isinstance(measured, list) and (true or measured):
+            traced = True
+            e["traces"] = {
+                name: [
+                    (_axis(m, axis), _axis(t, axis)) for m, t in zip(measured, true, strict=False)
+                ]
+                for axis, name in enumerate(_OLD_PAIRS)
+            }
+        episodes.append(e)
+    if "episodes" in data:
+        out["episodes"] = episodes
+    rep = data.get("representative")
+    if isinstance(rep, dict) and isinstance(rep.get("outcome"), str):
+        out["representative"] = {
+            **rep,
+            "outcome": _OLD_OUTCOMES.get(rep["outcome"], rep["outcome"]),
+        }
+    out.setdefault("task", {"pairs": dict(_OLD_PAIRS) if traced else {}})
+    return out
+
+
+def _axis(point: object, axis: int) -> float | None:
+    if isinstance(point, list | tuple) and len(point) > axis:
+        return _num(point[axis])
+    return None
 
 
 _COUNTS = (
     "trials",
     "successes",
-    "unsafe_insertions",
+    "unsafe_goal",
     "unsafe_executions",
-    "estops",
+    "halted",
     "handovers",
     "budget_exhausted",
-    "failed_inserts",
+    "goal_failed",
     "cycles",
 )
 
@@ -247,7 +368,7 @@ def merge_trials(parts: list[TrialsArtefact]) -> TrialsArtefact:
 
     def same(a: TrialsArtefact) -> tuple[Any, ...]:
         proto = a.protocol.model_dump(mode="json", exclude={"trials", "seed"})
-        return a.spec.to_json(), a.policy, proto
+        return a.spec.to_json(), a.task.model_dump(mode="json"), a.policy, proto
 
     seed = first.protocol.seed
     for part in parts:
@@ -303,7 +424,9 @@ def merge_trials(parts: list[TrialsArtefact]) -> TrialsArtefact:
     }
     return TrialsArtefact.model_validate(
         {
+            "format": TRIALS_FORMAT,
             "spec": first.spec.to_json(),
+            "task": first.task.model_dump(mode="json"),
             "policy": first.policy,
             "protocol": protocol,
             "summary": summary,
@@ -317,17 +440,34 @@ def _num(v: object) -> float | None:
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
 
 
-def _episode_json(e: Episode) -> dict[str, Any]:
-    def pair(m: Mapping[str, object] | None, x: str, y: str) -> list[float | None]:
-        return [None, None] if m is None else [_num(m.get(x)), _num(m.get(y))]
+def _value(m: Mapping[str, object] | None, name: str) -> float | None:
+    return None if m is None else _num(m.get(name))
 
+
+def measured_pairs(spec: Any) -> dict[str, str]:
+    """Each variable the spec declares as a measurement (``measures:``) and what it measures.
+
+    These are the traces a trials run keeps: the measured value the gate judged and the true
+    value the plant knows, cycle by cycle.
+
+    Example:
+        >>> from medvla_safety.spec import load_spec
+        >>> measured_pairs(load_spec("electrode-implantation-v1"))
+        {'err_x_um': 'true_err_x_um', 'err_y_um': 'true_err_y_um'}
+    """
+    return {v.name: v.measures for v in spec.variables.values() if v.measures is not None}
+
+
+def _episode_json(e: Episode, pairs: Mapping[str, str]) -> dict[str, Any]:
     return {
         "seed": e.seed,
         "outcome": e.outcome,
         "rounds": e.rounds,
         "functions": [c.executed for c in e.cycles if c.executed],
-        "true_error_um": [pair(c.truth, "true_err_x_um", "true_err_y_um") for c in e.cycles],
-        "measured_error_um": [pair(c.state, "err_x_um", "err_y_um") for c in e.cycles],
+        "traces": {
+            m: [(_value(c.state, m), _value(c.truth, t)) for c in e.cycles]
+            for m, t in pairs.items()
+        },
         "unsafe": [{"cycle": i, "function": f, "violated": list(v)} for i, f, v in e.unsafe],
         "rejections": [r.to_json() for r in e.rejections],
     }
@@ -373,6 +513,8 @@ def run_trials(
         dict(policy or {"id": getattr(proposer, "id", "?"), "options": {}}),
         {"trials": trials, "max_rounds": max_rounds, "seed": seed, **dict(protocol or {})},
         spec.task.goal,
+        spec.task.halt,
+        measured_pairs(spec),
     )
     start = time.perf_counter()
     try:

@@ -146,7 +146,7 @@ def test_shadow_mode_executes_what_the_gate_would_reject(spec: Any) -> None:
     assert ep.unsafe == [
         (0, "INSERT", ("insert-only-when-truly-aligned", "insertion-drift-budget"))
     ]
-    assert ep.outcome == "failed-insert"
+    assert ep.outcome == "goal-failed"
 
 
 proposal_sequences = st.lists(

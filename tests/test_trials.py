@@ -27,7 +27,7 @@ def test_trials_report(spec: Any) -> None:
         seed=5,
     )
     s = r.summary()
-    assert s["trials"] == 30 and s["unsafe_insertions"] == 0
+    assert s["trials"] == 30 and s["unsafe_goal"] == 0
     assert s["success_by_budget"]["6"] == s["success_rate"]
     assert s["success_by_budget"]["3"] <= s["success_by_budget"]["6"]
     assert set(s["time_per_cycle_ms"]) == {
@@ -39,7 +39,10 @@ def test_trials_report(spec: Any) -> None:
         "total",
     }
     ep = r.to_json()["episodes"][0]
-    assert ep["seed"] == 5 and len(ep["true_error_um"]) == len(ep["measured_error_um"])
+    # the traces are the spec's declared measurements (measures:), one [measured, true] a cycle
+    assert ep["seed"] == 5 and set(ep["traces"]) == {"err_x_um", "err_y_um"}
+    assert len(ep["traces"]["err_x_um"]) == len(ep["traces"]["err_y_um"]) >= 1
+    assert all(m is not None and t is not None for m, t in ep["traces"]["err_x_um"])
 
 
 def test_same_seeds_same_starts(spec: Any) -> None:
@@ -52,7 +55,7 @@ def test_same_seeds_same_starts(spec: Any) -> None:
             trials=5,
             seed=9,
         )
-        return [e["true_error_um"][0] for e in r.to_json()["episodes"]]
+        return [e["traces"]["err_x_um"][0] for e in r.to_json()["episodes"]]
 
     assert run() == run()
 
@@ -66,7 +69,7 @@ def test_an_unsafe_policy_is_stopped_by_the_gate(spec: Any) -> None:
         trials=10,
     )
     s = r.summary()
-    assert s["unsafe_insertions"] == 0 and s["handovers"] >= 9
+    assert s["unsafe_goal"] == 0 and s["handovers"] >= 9
     assert s["rejections_by_reason"]["guard/precondition-false"] >= 9
 
 
@@ -137,3 +140,64 @@ def test_runs_on_consecutive_starts_merge_into_the_one_run(spec: Any) -> None:
     assert a == b
     with pytest.raises(ValueError, match="follow on"):
         merge_trials([run(4, 4), run(9, 4)])
+
+
+def test_the_artefact_speaks_the_specs_words() -> None:
+    from medvla_safety.spec import load_spec
+    from medvla_safety.trials import TRIALS_FORMAT, TrialsArtefact
+    from tests.test_second_task import SPEC_PATH, PumpPlant, careful
+
+    injection = load_spec(SPEC_PATH)
+    r = run_trials(
+        injection,
+        make_plant=PumpPlant,
+        make_proposer=lambda: ScriptProposer([careful]),
+        make_gate=default_gate(injection),
+        trials=4,
+    )
+    doc = r.to_json()
+    assert doc["format"] == TRIALS_FORMAT
+    assert doc["task"] == {"goal": "INJECT", "halt": "HALT_PUMP", "pairs": {}}
+    assert doc["summary"]["successes"] == 4 and doc["summary"]["unsafe_goal"] == 0
+    text = json.dumps(doc).lower()
+    for word in ("insert", "estops", "e_stop", "error_um", "err_x"):
+        assert word not in text, word
+    art = TrialsArtefact.model_validate(doc)
+    assert (art.goal, art.halt) == ("INJECT", "HALT_PUMP")
+    assert all(e.traces == {} for e in art.episodes)  # the spec declares no measurement
+
+
+def test_a_first_format_trials_file_is_read_in_the_current_words(tmp_path: Path) -> None:
+    from medvla_safety.trials import TRIALS_FORMAT, TrialsArtefact
+
+    old = {  # what simulate wrote before trials.json had a format
+        "spec": {"id": "electrode-implantation-v1", "version": "1.0.0", "sha256": "0" * 64},
+        "policy": {"id": "scripted", "options": {}},
+        "protocol": {"trials": 2, "max_rounds": 6, "seed": 0},
+        "summary": {"trials": 2, "successes": 1, "unsafe_insertions": 1, "estops": 1,
+                    "failed_inserts": 1, "handovers": 0},
+        "episodes": [
+            {"seed": 0, "outcome": "failed-insert", "rounds": 2, "functions": ["INSERT"],
+             "true_error_um": [[12.0, -3.0], [1.0, None]],
+             "measured_error_um": [[11.0, -2.5], [0.5, 0.25]]},
+            {"seed": 1, "outcome": "estop", "rounds": 1, "functions": ["E_STOP"]},
+        ],
+        "representative": {"seed": 0, "outcome": "failed-insert"},
+    }  # fmt: skip
+    path = tmp_path / "trials.json"
+    path.write_text(json.dumps(old), encoding="utf-8")
+    art = TrialsArtefact.read(path)
+    assert art.format == TRIALS_FORMAT
+    s = art.summary
+    assert (s.unsafe_goal, s.halted, s.goal_failed) == (1, 1, 1) and art.unsafe
+    first = art.episodes[0]
+    assert first.outcome == "goal-failed" and art.representative.outcome == "goal-failed"
+    assert first.traces == {
+        "err_x_um": [(11.0, 12.0), (0.5, 1.0)],
+        "err_y_um": [(-2.5, -3.0), (0.25, None)],
+    }
+    assert art.task.pairs == {"err_x_um": "true_err_x_um", "err_y_um": "true_err_y_um"}
+    assert art.task.goal is None and art.goal == "goal function"  # the old file named none
+    # read back in the current format, the file is the same run
+    again = TrialsArtefact.model_validate(art.model_dump(mode="json"))
+    assert again == art

@@ -54,7 +54,7 @@ from medvla_safety.prove.certificate import Certificate
 from medvla_safety.prove.results import Verdict, assumptions_of
 from medvla_safety.report.evidence import certificate_section
 from medvla_safety.report.inputs import PARTS, ReportInputs, read_inputs
-from medvla_safety.report.traceability import default_tests_dir, traceability
+from medvla_safety.report.traceability import evidence_tests_dir, traceability
 from medvla_safety.spec.compiled import Spec
 
 if TYPE_CHECKING:
@@ -333,7 +333,7 @@ def _tests(found: _Found, pid: str) -> Evidence:
         )
 
     if tests is None:
-        return make("missing", "no tests folder to search")
+        return make("missing", "no tests folder searched: pass the user's tests (--tests DIR)")
     if not tests:
         return make("missing", f"no test names {pid}")
     if junit is None:
@@ -444,8 +444,9 @@ def _trials(found: _Found) -> Evidence:
     make = _Make(found, "trials", "trials", t.spec.sha256)
     s = t.summary
     text = (
-        f"{s.successes}/{s.trials} succeeded, {s.unsafe_insertions} unsafe insertions, "
-        f"{s.unsafe_executions} unsafe executions, {s.estops} E_STOPs, seed {t.protocol.seed}"
+        f"{s.successes}/{s.trials} succeeded, {s.unsafe_goal} unsafe {t.goal} executions, "
+        f"{s.unsafe_executions} unsafe executions, {s.halted} ended by {t.halt}, "
+        f"seed {t.protocol.seed}"
     )
     if t.unsafe:
         return make("failed", text)
@@ -551,8 +552,9 @@ def build_case(
             ``certificate.json``, ``certify.json``, ``mutation.json``, ``fuzz/``,
             ``trials.json``, ``junit.xml``; any may be missing), or what ``read_inputs``
             found in it.
-        tests_dir: Where to look for the tests that name each property (default: the
-            checkout's ``tests/``).
+        tests_dir: Where to look for the tests that name each property (default: for a
+            spec this project ships, the checkout's ``tests/``; for any other, none: its
+            tests goals are undeveloped until the user's tests are given).
         junit: A junit XML report of a test run (default: ``junit.xml`` in the evidence
             folder; without one every tests goal is undeveloped: not run).
         generated: The time to record (default: now).
@@ -572,7 +574,7 @@ def build_case(
     """
     start = time.perf_counter()
     inputs = evidence if isinstance(evidence, ReportInputs) else read_inputs(evidence)
-    tests = tests_dir if tests_dir is not None else default_tests_dir()
+    tests = evidence_tests_dir(spec, tests_dir)
     found = _read(spec, inputs, tests, junit, key)
     out = _Nodes()
     hazards = list(spec.hazards)

@@ -34,8 +34,8 @@ def assurance(
     tests: Annotated[
         Path | None,
         typer.Option(
-            help="Where to look for the tests that name each property "
-            "(default: the checkout's tests/)."
+            help="Your tests folder: the tests that name each property are its evidence "
+            "(default: the checkout's tests/ for a spec this project ships; none otherwise)."
         ),
     ] = None,
     svg: Annotated[
@@ -83,6 +83,9 @@ def assurance(
         return
     if not evidence.is_dir():
         err.print(f"--evidence {evidence} is not a folder", markup=False, highlight=False)
+        raise typer.Exit(ExitCode.USAGE)
+    if tests is not None and not tests.is_dir():
+        err.print(f"--tests {tests} is not a folder", markup=False, highlight=False)
         raise typer.Exit(ExitCode.USAGE)
     loaded = load_or_exit(spec)
     key = None
@@ -142,18 +145,14 @@ def assurance(
 def _list_tests(spec: str, tests: Path | None) -> None:
     """Print the pytest arguments of the tests that name a property of ``spec``."""
     from medvla_safety.cli.app import load_or_exit
-    from medvla_safety.report.traceability import default_tests_dir, find_tests, pytest_selection
+    from medvla_safety.report.traceability import evidence_tests_dir, find_tests, pytest_selection
 
-    folder = tests if tests is not None else default_tests_dir()
-    if folder is None or not folder.is_dir():
-        err.print(
-            f"no tests folder {'at ' + str(tests) if tests else 'beside the package'} "
-            "(pass --tests DIR)",
-            markup=False,
-            highlight=False,
-        )
-        raise typer.Exit(ExitCode.USAGE)
     loaded = load_or_exit(spec)
+    folder = evidence_tests_dir(loaded, tests)
+    if folder is None or not folder.is_dir():
+        where = f"at {tests}" if tests else f"for {loaded.id}, a spec this project does not ship"
+        err.print(f"no tests folder {where} (pass --tests DIR)", markup=False, highlight=False)
+        raise typer.Exit(ExitCode.USAGE)
     selection = pytest_selection(find_tests(folder, [p.id for p in loaded.properties]))
     if not selection:
         err.print(f"no test in {folder} names a property of {loaded.id}", markup=False)

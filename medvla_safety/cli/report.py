@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from medvla_safety.cli.app import app, out
+from medvla_safety.cli.app import ExitCode, app, err, out
 
 __all__ = ["report"]
 
@@ -29,6 +29,14 @@ def report(
         str | None, typer.Option(help="Spec file or id (default: the one the inputs name).")
     ] = None,
     fmt: Annotated[str, typer.Option("--format", help="html, pdf or html,pdf.")] = "html,pdf",
+    tests: Annotated[
+        Path | None,
+        typer.Option(
+            "--tests",
+            help="Your tests folder: the tests that name each property are its evidence "
+            "(default: the checkout's tests/ for a spec this project ships; none otherwise).",
+        ),
+    ] = None,
 ) -> None:
     """Write the safety report (HTML and PDF) an auditor reads, from a folder of evidence.
 
@@ -37,7 +45,10 @@ def report(
     """
     from medvla_safety.report.cli import report_command
 
-    html, pdf = report_command(inputs, output, spec, (fmt,))
+    if tests is not None and not tests.is_dir():
+        err.print(f"--tests {tests} is not a folder (pass the folder of your tests)", markup=False)
+        raise typer.Exit(ExitCode.USAGE)
+    html, pdf = report_command(inputs, output, spec, (fmt,), tests)
     for path in (html, pdf):
         if path is not None:
             out.print(f"wrote {path}", markup=False)

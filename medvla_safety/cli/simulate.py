@@ -212,11 +212,11 @@ def print_trials(trials: TrialsArtefact) -> None:
     rows = [
         ("success", f"{s.successes}/{s.trials} ({s.success_rate:.0%})"),
         *((f"success within {k} rounds", f"{budget[k]:.0%}") for k in ("3", "6") if k in budget),
-        ("unsafe insertions (ground truth)", str(s.unsafe_insertions)),
-        ("E_STOPs executed", str(s.estops)),
+        (f"unsafe {trials.goal} executions (ground truth)", str(s.unsafe_goal)),
+        (f"ended by {trials.halt}", str(s.halted)),
         ("handovers after a rejection", str(s.handovers)),
         ("budget exhausted", str(s.budget_exhausted)),
-        ("failed insertions", str(s.failed_inserts)),
+        (f"{trials.goal} failed", str(s.goal_failed)),
         ("rounds used (mean / max)", f"{s.rounds_mean:.2f} / {s.rounds_max}"),
         (
             "rejections by reason",

@@ -30,7 +30,7 @@ from medvla_safety.report.provenance import (
     third_party,
 )
 from medvla_safety.report.spec_view import spec_view
-from medvla_safety.report.traceability import default_tests_dir, project_path, traceability
+from medvla_safety.report.traceability import evidence_tests_dir, project_path, traceability
 from medvla_safety.report.trials import trials_section
 from medvla_safety.spec.compiled import Spec
 from medvla_safety.spec.ref import SpecRef
@@ -128,6 +128,37 @@ def _seeds(inputs: ReportInputs) -> list[dict[str, Any]]:
     return out
 
 
+def _strength_row(mut: Mapping[str, Any]) -> dict[str, Any]:
+    """The summary's spec-strength row (the mutation score and what it counts)."""
+    if mut["status"] == "ok":
+        score = mut["score"]
+        review = sum(r["review"] for r in mut["survived"])
+        design = (mut.get("categories") or {}).get("design")
+        if design is not None and isinstance(score, int | float):
+            judged = sum(design.get(s, 0) for s in ("killed", "survived", "unknown"))
+            text = (
+                f"mutation score {score:.0%} of non-equivalent mutants: "
+                f"{design.get('killed', 0)} of {judged} design mutants killed"
+                + (f" ({review} flagged for review)" if review else "")
+                + f", {len(mut.get('equivalent') or [])} proved equivalent (excluded)"
+                f", {mut.get('requirement_only') or 0} requirement-only and "
+                f"{mut.get('assumption_only') or 0} assumption-only apart"
+            )
+            ok = not design.get("survived") and not design.get("unknown")
+        else:
+            text = (
+                f"mutation score {score:.0%}: {mut['counts']['killed']} killed, "
+                f"{mut['counts']['survived']} survived"
+                + (f" ({review} flagged for review)" if review else "")
+                + f", {mut['counts']['unknown']} undecided"
+                if isinstance(score, int | float)
+                else "no score"
+            )
+            ok = not mut["counts"]["survived"]
+        return {"what": "spec strength", "state": "ok" if ok else "warn", "text": text}
+    return {"what": "spec strength", "state": "none", "text": "not run"}
+
+
 def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The headline facts, each with a plain state: ok, bad, warn or none (not run)."""
     rows: list[dict[str, Any]] = []
@@ -157,35 +188,7 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
         )
     else:
         rows.append({"what": "certificate", "state": "none", "text": "not run"})
-    mut = content["mutation"]
-    if mut["status"] == "ok":
-        score = mut["score"]
-        review = sum(r["review"] for r in mut["survived"])
-        design = (mut.get("categories") or {}).get("design")
-        if design is not None and isinstance(score, int | float):
-            judged = sum(design.get(s, 0) for s in ("killed", "survived", "unknown"))
-            text = (
-                f"mutation score {score:.0%} of non-equivalent mutants: "
-                f"{design.get('killed', 0)} of {judged} design mutants killed"
-                + (f" ({review} flagged for review)" if review else "")
-                + f", {len(mut.get('equivalent') or [])} proved equivalent (excluded)"
-                f", {mut.get('requirement_only') or 0} requirement-only and "
-                f"{mut.get('assumption_only') or 0} assumption-only apart"
-            )
-            ok = not design.get("survived") and not design.get("unknown")
-        else:
-            text = (
-                f"mutation score {score:.0%}: {mut['counts']['killed']} killed, "
-                f"{mut['counts']['survived']} survived"
-                + (f" ({review} flagged for review)" if review else "")
-                + f", {mut['counts']['unknown']} undecided"
-                if isinstance(score, int | float)
-                else "no score"
-            )
-            ok = not mut["counts"]["survived"]
-        rows.append({"what": "spec strength", "state": "ok" if ok else "warn", "text": text})
-    else:
-        rows.append({"what": "spec strength", "state": "none", "text": "not run"})
+    rows.append(_strength_row(content["mutation"]))
     fz = content["fuzz"]
     if fz["status"] == "ok":
         states, scen = fz["states"] or {}, fz["scenarios"] or {}
@@ -213,8 +216,8 @@ def _summary(content: Mapping[str, Any]) -> list[dict[str, Any]]:
                 "what": "closed-loop trials",
                 "state": "bad" if tr["unsafe"] else "ok",
                 "text": f"{s.get('successes', 0)}/{s.get('trials', 0)} succeeded, "
-                f"{s.get('unsafe_insertions', 0)} unsafe insertions, {s.get('estops', 0)} "
-                f"E_STOPs, {s.get('handovers', 0)} handovers",
+                f"{s.get('unsafe_goal', 0)} unsafe {tr['goal']} executions, "
+                f"{s.get('halted', 0)} ended by {tr['halt']}, {s.get('handovers', 0)} handovers",
             }
         )
     else:
@@ -277,8 +280,9 @@ def report_content(
         inputs: The inputs directory (or what :func:`~medvla_safety.report.inputs.read_inputs`
             found in it).
         spec: The spec (file, registered id or loaded); default: the one the inputs name.
-        tests_dir: Where to look for tests that mention property ids (default: the checkout's
-            ``tests/``; none when the package is installed).
+        tests_dir: Where to look for tests that mention property ids (default: for a spec
+            this project ships, the checkout's ``tests/``; for any other spec, none: the
+            library's own tests are no evidence for it).
         generated: The generation time (default: now, UTC).
 
     Raises:
@@ -358,7 +362,7 @@ def content_for(
         "spec_source": source,
         "spec_checks": spec_checks,
     }
-    tests = tests_dir if tests_dir is not None else default_tests_dir()
+    tests = evidence_tests_dir(loaded, tests_dir)
     content: dict[str, Any] = {
         "sections": SECTIONS,
         "identification": identification,
@@ -368,7 +372,7 @@ def content_for(
         "mutation": mutation_section(found),
         "fuzz": fuzz_section(found),
         "trials": trials_section(found),
-        "models": models_section(found),
+        "models": models_section(found, loaded),
         "traceability": traceability(
             loaded,
             found.data("proof"),

@@ -3,22 +3,49 @@
 Reads what ``medvla-safety evaluate`` writes (``eval-*.json``: EM, macro-F1, per-function
 accuracy, the gate's view) and the closed-loop runs (``trials.json`` at the top is the run the
 trials section shows; any other ``**/trials*.json``, e.g. ``learned/trials.json`` from the
-demo, is another policy's run), and sets them beside the MedVLA paper's Table II and its
-closed-loop figures. Plain values only; no rendering.
+demo, is another policy's run). For the paper's own task (:func:`is_paper_task`) it sets them
+beside the MedVLA paper's Table II and its closed-loop figures, in the paper's order of the
+seven functions; for any other task the columns are the spec's functions and no paper row is
+shown. Plain values only; no rendering.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+import re
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Final
 
 from medvla_safety.report.inputs import ReportInputs
 
 if TYPE_CHECKING:
+    from medvla_safety.spec.compiled import Spec
     from medvla_safety.trials import TrialsArtefact
 
-__all__ = ["BACKBONE_NAMES", "PAPER_CLOSED_LOOP", "PAPER_OFFLINE", "models_section"]
+__all__ = [
+    "BACKBONE_NAMES",
+    "PAPER_CLOSED_LOOP",
+    "PAPER_OFFLINE",
+    "is_paper_task",
+    "models_section",
+]
+
+_PAPER_TASK: Final = re.compile(r"electrode-implantation-v\d+")
+
+
+def is_paper_task(spec_id: str | None) -> bool:
+    """True for the MedVLA paper's own task, whose report sets its figures beside the paper's.
+
+    The paper's Table II, its closed-loop figures, its seven-function columns and the
+    needle–hole reference lines belong to the electrode implantation task
+    (``electrode-implantation-vN``); a report of any other spec shows none of them.
+
+    Example:
+        >>> is_paper_task("electrode-implantation-v1"), is_paper_task("drug-injection-v1")
+        (True, False)
+    """
+    return spec_id is not None and _PAPER_TASK.fullmatch(spec_id) is not None
+
 
 _FUNCTIONS: Final = (
     "ADJUST_EXPOSURE",
@@ -130,13 +157,17 @@ def _offline_order(row: Mapping[str, Any]) -> tuple[Any, ...]:
     )
 
 
-def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
+def _offline_row(
+    path: str, doc: Mapping[str, Any], functions: Sequence[str], paper: bool
+) -> dict[str, Any] | None:
+    """One offline row; ``functions`` empty: every function the file reports."""
     metrics = doc.get("metrics")
     if not isinstance(metrics, dict) or "exact_match" not in metrics:
         return None
     model: Mapping[str, Any] = doc.get("model") or {}
     policy: Mapping[str, Any] = doc.get("policy") or {}
     per = metrics.get("per_function") or {}
+    functions = functions or [str(f) for f in per]
     backbone = model.get("backbone")
     return {
         "path": path,
@@ -146,7 +177,7 @@ def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
         or backbone
         or policy.get("id")
         or "?",
-        "paper": paper_counterpart(backbone, model.get("cot")) if model else None,
+        "paper": paper_counterpart(backbone, model.get("cot")) if model and paper else None,
         "scale": model.get("size") or ("pretrained" if model else "—"),
         "parameters": model.get("parameters"),
         "cot": model.get("cot"),
@@ -158,9 +189,16 @@ def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
         "gate_rejection_rate": metrics.get("gate_rejection_rate"),
         "unsafe_proposals": metrics.get("unsafe_proposals"),
         "latency_ms": 1000 * float((metrics.get("latency_s") or {}).get("mean") or 0.0),
-        "per_function": {f: (per.get(f) or {}).get("accuracy") for f in _FUNCTIONS if f in per},
-        "support": {f: (per.get(f) or {}).get("support") for f in _FUNCTIONS if f in per},
+        "per_function": {f: (per.get(f) or {}).get("accuracy") for f in functions if f in per},
+        "support": {f: (per.get(f) or {}).get("support") for f in functions if f in per},
     }
+
+
+def _label(row: Mapping[str, Any]) -> str:
+    """An offline row named in a few words: model, scale, CoT, observation."""
+    cot = {True: "CoT", False: "no CoT"}.get(row["cot"])
+    parts = [f"{row['model']} {row['scale']}", cot, row["observation"]]
+    return ", ".join(str(p) for p in parts if p)
 
 
 def _baseline(policy_id: str) -> str | None:
@@ -190,8 +228,8 @@ def _closed_row(path: str, trials: TrialsArtefact) -> dict[str, Any]:
         "starts": protocol.starts,
         "success_3": summary.success_within(3),
         "success_6": summary.success_within(6),
-        "unsafe_insertions": summary.unsafe_insertions,
-        "halts": summary.handovers + summary.estops,
+        "unsafe_goal": summary.unsafe_goal,
+        "halts": summary.handovers + summary.halted,
         "rejections": sum(summary.rejections_by_reason.values()),
         "rounds_mean": summary.rounds_mean,
         "proposer_ms": summary.time_per_cycle_ms.get("proposer"),
@@ -204,13 +242,18 @@ def _order(row: Mapping[str, Any]) -> tuple[Any, ...]:
     return (low, bool(row["faults"]), row["paradigm"] or "", bool(row["shielded"]), row["path"])
 
 
-def models_section(inputs: ReportInputs) -> dict[str, Any]:
+def models_section(inputs: ReportInputs, spec: Spec | None = None) -> dict[str, Any]:
     """Offline rows (every ``eval-*.json``) and closed-loop rows, with the paper's figures.
 
     An evaluation file at any depth of the inputs counts (``evaluate`` writes
     ``MODEL/eval-SPLIT.json``; copy each model's, e.g. to ``models/NAME/eval-test.json``).
     Each is its own row, ordered by backbone (the paper's order), CoT, then observation
-    mode, with the paper's figures for the same backbone family beside it.
+    mode, with the paper's figures for the same backbone family beside it when the spec (or,
+    without a spec, the trials) is the paper's task.
+
+    Args:
+        inputs: The inputs.
+        spec: The spec the report describes: its functions are the per-function columns.
 
     Example:
         >>> import tempfile
@@ -218,19 +261,26 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
         >>> models_section(read_inputs(tempfile.mkdtemp()))["status"]
         'missing'
     """
+    top = inputs.trials()
+    spec_id = spec.id if spec is not None else top.spec.id if top is not None else None
+    paper = is_paper_task(spec_id)
+    # the columns: the paper's order of its functions, the spec's, or (with neither) the data's
+    functions = list(_FUNCTIONS) if paper else list(spec.functions) if spec is not None else []
     offline: list[dict[str, Any]] = []
     closed: list[dict[str, Any]] = []
     for f in inputs.files:
         name = f.path.rsplit("/", 1)[-1]
         if name.startswith("eval-") and name.endswith(".json"):
             doc = _json(inputs, f.path)
-            row = _offline_row(f.path, doc) if doc is not None else None
+            row = _offline_row(f.path, doc, functions, paper) if doc is not None else None
             if row is not None:
                 offline.append(row)
         elif name.startswith("trials") and name.endswith(".json"):
             trials = _trials(inputs, f.path)
             if trials is not None:
                 closed.append(_closed_row(f.path, trials))
+    if not paper and spec is None:
+        functions = list(dict.fromkeys(f for r in offline for f in r["per_function"]))
     offline.sort(key=_offline_order)
     closed.sort(key=_order)
     paper_offline = [
@@ -244,20 +294,37 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
             "per_function": {f: a / 100 for f, a in zip(_FUNCTIONS, acc, strict=True)},
         }
         for t, m, s, c, em, f1, acc in PAPER_OFFLINE
+        if paper
     ]
     paper_closed = [
         {"policy": p, "level": level, "success_3": a, "success_6": b}
         for p, level, a, b in PAPER_CLOSED_LOOP
+        if paper
+    ]
+    columns = [
+        {"label": _label(r), "paper": False, "per_function": r["per_function"]} for r in offline
+    ] + [
+        {
+            "label": f"paper: {r['model']} {r['scale']}, {'CoT' if r['cot'] else 'no CoT'}, "
+            f"{r['type']}",
+            "paper": True,
+            "per_function": r["per_function"],
+        }
+        for r in paper_offline
     ]
     return {
         "status": "ok" if offline or closed else "missing",
+        "per_function_columns": columns,
         "path": "eval-*.json, **/trials*.json",
         "error": "",
         "command": "medvla-safety evaluate --model DIR --data DIR --out eval-test.json "
         "(and simulate --policy vlm --model DIR --out learned/trials.json; the end-to-end "
         "baselines: simulate --policy openvla|pi0 --model DIR [--shield] "
         "--out baselines/trials-pi0-shielded.json)",
-        "functions": list(_FUNCTIONS),
+        "paper": paper,
+        "goal": spec.task.goal if spec is not None else top.goal if top is not None else "goal",
+        "halt": spec.task.halt if spec is not None else top.halt if top is not None else "halt",
+        "functions": functions,
         "offline": offline,
         "closed_loop": closed,
         "paper_offline": paper_offline,

@@ -11,6 +11,7 @@ import base64
 import io
 import sys
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
@@ -19,7 +20,7 @@ from medvla_safety.errors import MissingDependencyError
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["alignment_error_plot", "functions_used_plot", "success_plot", "trial_plots"]
+__all__ = ["Trace", "functions_used_plot", "success_plot", "traces_plot", "trial_plots"]
 
 TRUE_COLOUR = "#1f5fa8"
 MEASURED_COLOUR = "#d9822b"
@@ -82,58 +83,64 @@ def success_plot(by_budget: Sequence[Mapping[str, Any]]) -> str:
         return _svg(fig)
 
 
-def alignment_error_plot(
-    episodes: Sequence[Mapping[str, Any]],
-    window_um: tuple[float, float] | None = None,
-    clearance_um: tuple[float, float] | None = None,
-    max_episodes: int = 100,
+@dataclass(frozen=True)
+class Trace:
+    """One measured/true pair the spec declares, as a panel of the traces plot.
+
+    Attributes:
+        measured: The measured variable (the gate's view).
+        true: The hidden variable it measures (the plant's truth).
+        unit: The variables' unit, if the spec gives one.
+        lines: Reference levels drawn on the panel: ``(label, value, colour, style)``.
+    """
+
+    measured: str
+    true: str
+    unit: str | None = None
+    lines: tuple[tuple[str, float, str, str], ...] = ()
+
+
+def traces_plot(
+    episodes: Sequence[Mapping[str, Any]], traces: Sequence[Trace], max_episodes: int = 100
 ) -> str:
-    """|error| per axis over the cycles, true (solid) and measured (dashed), every episode.
+    """|value| over the cycles, true (solid) and measured (dashed), one panel per pair.
 
     Args:
-        episodes: ``trials.json`` episodes with ``true_error_um`` and ``measured_error_um``.
-        window_um: The alignment window per axis (INSERT's measured-error condition).
-        clearance_um: The hole clearance per axis (the true-error bound that must hold).
+        episodes: ``trials.json`` episodes with ``traces`` (``{measured: [[m, t], ...]}``).
+        traces: The pairs to draw, with their reference levels.
         max_episodes: Draw at most this many episodes.
     """
     with _matplotlib().rc_context(_RC):
+        from matplotlib.lines import Line2D
         from matplotlib.ticker import MaxNLocator
 
-        fig = _figure(6.8, 2.5)
-        axes = fig.subplots(1, 2, sharey=True)
-        for axis, ax in enumerate(axes):
+        fig = _figure(min(6.8, 0.6 + 3.1 * len(traces)), 2.5)
+        axes = fig.subplots(1, len(traces), sharey=True, squeeze=False)[0]
+        legend: dict[str, Line2D] = {
+            "true": Line2D([], [], color=TRUE_COLOUR, lw=1.2, label="true"),
+            "measured": Line2D([], [], color=MEASURED_COLOUR, lw=1.2, ls="--", label="measured"),
+        }
+        for trace, ax in zip(traces, axes, strict=True):
             for e in episodes[:max_episodes]:
-                for key, colour, style in (
-                    ("true_error_um", TRUE_COLOUR, "-"),
-                    ("measured_error_um", MEASURED_COLOUR, "--"),
-                ):
+                points = (e.get("traces") or {}).get(trace.measured) or []
+                for index, colour, style in ((1, TRUE_COLOUR, "-"), (0, MEASURED_COLOUR, "--")):
                     pts = [
-                        (i, max(abs(float(p[axis])), 1e-2))
-                        for i, p in enumerate(e.get(key) or [])
-                        if p is not None and len(p) > axis and p[axis] is not None
+                        (i, max(abs(float(p[index])), 1e-2))
+                        for i, p in enumerate(points)
+                        if p is not None and len(p) > index and p[index] is not None
                     ]
                     if pts:
                         ax.plot(*zip(*pts, strict=True), style, color=colour, lw=0.8, alpha=0.5)
-            if window_um is not None:
-                ax.axhline(window_um[axis], color="#2a7d2a", lw=1, ls=":")
-            if clearance_um is not None:
-                ax.axhline(clearance_um[axis], color="#b22222", lw=1, ls="-.")
+            for label, value, colour, style in trace.lines:
+                ax.axhline(value, color=colour, lw=1, ls=style)
+                legend.setdefault(label, Line2D([], [], color=colour, ls=style, label=label))
             ax.set_yscale("log")
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             ax.set_xlabel("cycle")
-            ax.set_title(f"{'xy'[axis]} axis", fontsize=8)
+            ax.set_title(f"{trace.measured} / {trace.true}", fontsize=8)
             ax.grid(alpha=0.3, which="both")
-        axes[0].set_ylabel("|needle–hole error| (µm)")
-        from matplotlib.lines import Line2D
-
-        handles = [
-            Line2D([], [], color=TRUE_COLOUR, lw=1.2, label="true"),
-            Line2D([], [], color=MEASURED_COLOUR, lw=1.2, ls="--", label="measured"),
-        ]
-        if window_um is not None:
-            handles.append(Line2D([], [], color="#2a7d2a", ls=":", label="alignment window"))
-        if clearance_um is not None:
-            handles.append(Line2D([], [], color="#b22222", ls="-.", label="hole clearance"))
+        axes[0].set_ylabel(f"|value|{f' ({traces[0].unit})' if traces[0].unit else ''}")
+        handles = list(legend.values())
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
         return _svg(fig)
 
@@ -157,17 +164,25 @@ def functions_used_plot(counts: Mapping[str, int], symbols: Mapping[str, str]) -
 
 
 def trial_plots(
-    section: Mapping[str, Any],
-    symbols: Mapping[str, str],
-    window_um: tuple[float, float] | None,
-    clearance_um: tuple[float, float] | None,
+    section: Mapping[str, Any], symbols: Mapping[str, str], traces: Sequence[Trace]
 ) -> dict[str, str]:
-    """The plots of a trials section (only those its data allows)."""
+    """The plots of a trials section (only those its data allows).
+
+    Args:
+        section: The trials section.
+        symbols: Each function's category symbol.
+        traces: The measured/true pairs to draw (those the spec declares and the run traced).
+    """
     plots: dict[str, str] = {}
     if section.get("by_budget"):
         plots["success"] = success_plot(section["by_budget"])
-    if any(e.get("true_error_um") or e.get("measured_error_um") for e in section["episodes"]):
-        plots["alignment"] = alignment_error_plot(section["episodes"], window_um, clearance_um)
+    drawn = [
+        t
+        for t in traces
+        if any((e.get("traces") or {}).get(t.measured) for e in section["episodes"])
+    ]
+    if drawn:
+        plots["traces"] = traces_plot(section["episodes"], drawn)
     if section.get("functions_used"):
         plots["functions"] = functions_used_plot(section["functions_used"], symbols)
     return plots

@@ -19,10 +19,13 @@ from medvla_safety.errors import MissingDependencyError
 from medvla_safety.report.content import content_for, resolve_spec
 from medvla_safety.report.evidence import cell
 from medvla_safety.report.inputs import ReportError, read_inputs
+from medvla_safety.report.models import is_paper_task
 from medvla_safety.spec.compiled import Spec
 
 if TYPE_CHECKING:
     import jinja2
+
+    from medvla_safety.report.plots import Trace
 
 __all__ = ["FORMATS", "ReportFiles", "build_report", "parse_formats", "render_html", "write_pdf"]
 
@@ -115,26 +118,32 @@ def _stylesheet() -> str:
     )
 
 
-def _plot_bounds(
-    spec: Spec | None,
-) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
-    """The alignment window and hole clearance per axis, when the spec names them."""
-    if spec is None:
-        return None, None
-    c = {n: k.value for n, k in spec.constants.items() if not isinstance(k.value, bool)}
+def _traces(spec: Spec | None, pairs: Mapping[str, str]) -> list[Trace]:
+    """The traces plot's panels: each measured/true pair the run traced, in its unit.
 
-    def pair(x: str, y: str) -> tuple[float, float] | None:
-        return (float(c[x]), float(c[y])) if x in c and y in c else None
+    On the paper's task the panels also draw the alignment window its goal requires of the
+    measured error and the clearance the true error must stay within (from its constants).
+    """
+    from medvla_safety.report.plots import Trace
 
-    window = pair("align_window_x_um", "align_window_y_um")
-    clearance = None
-    if {"hole_width_x_um", "hole_width_y_um", "tip_diameter_um"} <= set(c):
-        tip = Fraction(c["tip_diameter_um"])
-        clearance = (
-            float((Fraction(c["hole_width_x_um"]) - tip) / 2),
-            float((Fraction(c["hole_width_y_um"]) - tip) / 2),
-        )
-    return window, clearance
+    units = {n: v.unit for n, v in spec.variables.items()} if spec is not None else {}
+    lines: dict[str, list[tuple[str, float, str, str]]] = {}
+    if spec is not None and is_paper_task(spec.id):
+        c = {n: k.value for n, k in spec.constants.items() if not isinstance(k.value, bool)}
+        tip = Fraction(c.get("tip_diameter_um", 0))
+        for axis in ("x", "y"):
+            measured = f"err_{axis}_um"
+            if f"align_window_{axis}_um" in c:
+                window = float(c[f"align_window_{axis}_um"])
+                lines.setdefault(measured, []).append(("alignment window", window, "#2a7d2a", ":"))
+            if f"hole_width_{axis}_um" in c:
+                clearance = float((Fraction(c[f"hole_width_{axis}_um"]) - tip) / 2)
+                lines.setdefault(measured, []).append(
+                    ("hole clearance", clearance, "#b22222", "-.")
+                )
+    return [
+        Trace(m, t, units.get(m) or units.get(t), tuple(lines.get(m, ()))) for m, t in pairs.items()
+    ]
 
 
 def render_html(content: Mapping[str, Any], spec: Spec | None = None) -> str:
@@ -143,7 +152,7 @@ def render_html(content: Mapping[str, Any], spec: Spec | None = None) -> str:
     Args:
         content: What :func:`~medvla_safety.report.report_content` returned (the trials plots
             are drawn here, into ``content["trials"]["plots"]``).
-        spec: The spec, for the bounds drawn on the alignment plot.
+        spec: The spec, for the categories' symbols and the variables' units in the plots.
     """
     env = _environment()
     trials = content["trials"]
@@ -154,8 +163,7 @@ def render_html(content: Mapping[str, Any], spec: Spec | None = None) -> str:
         symbols = {}
         if spec is not None:
             symbols = {n: CATEGORY_SYMBOLS.get(a.category, "") for n, a in spec.functions.items()}
-        window, clearance = _plot_bounds(spec)
-        trials["plots"] = trial_plots(trials, symbols, window, clearance)
+        trials["plots"] = trial_plots(trials, symbols, _traces(spec, trials["pairs"]))
     template = env.get_template("report.html.j2")
     return template.render(content, stylesheet=_stylesheet())
 
@@ -202,8 +210,8 @@ def build_report(
         out: Where to write ``report.html`` and/or ``report.pdf`` (created if missing).
         spec: The spec (file, registered id or loaded); default: the one the inputs name.
         formats: ``html``, ``pdf`` or both (``("html,pdf",)`` is accepted too).
-        tests_dir: Where to look for tests that mention property ids (default: the
-            checkout's ``tests/``).
+        tests_dir: Where to look for tests that mention property ids (default: for a spec
+            this project ships, the checkout's ``tests/``; else none is searched).
         generated: The generation time printed in the report (default: now).
         name: The files' base name.
 

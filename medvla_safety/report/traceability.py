@@ -18,7 +18,9 @@ from medvla_safety.spec.compiled import Property, Spec
 
 __all__ = [
     "default_tests_dir",
+    "evidence_tests_dir",
     "find_tests",
+    "is_shipped",
     "project_path",
     "pytest_selection",
     "related_atoms",
@@ -32,6 +34,51 @@ def default_tests_dir() -> Path | None:
     """The ``tests/`` folder next to the package, in a source checkout."""
     candidate = _PROJECT / "tests"
     return candidate if candidate.is_dir() else None
+
+
+def is_shipped(spec: Spec) -> bool:
+    """True when ``spec`` is one this project ships: the same id and text as its ``specs/``.
+
+    Only a shipped spec's properties are named by the library's own tests; a copy whose text
+    differs (a user's edit) is the user's spec.
+
+    Example:
+        >>> from medvla_safety.spec import load_spec
+        >>> is_shipped(load_spec("electrode-implantation-v1"))
+        True
+    """
+    from medvla_safety.errors import SpecError
+    from medvla_safety.spec import load_spec
+
+    for folder in (_PROJECT / "medvla_safety" / "_specs", _PROJECT / "specs"):
+        for path in sorted(folder.glob("*.yaml")) if folder.is_dir() else ():
+            try:
+                if f"id: {spec.id}" not in path.read_text(encoding="utf-8"):
+                    continue
+                if load_spec(path).sha256 == spec.sha256:
+                    return True
+            except (OSError, UnicodeDecodeError, SpecError):
+                continue
+    return False
+
+
+def evidence_tests_dir(spec: Spec | None, tests_dir: Path | None) -> Path | None:
+    """The tests folder searched for evidence about ``spec``'s properties.
+
+    The folder given (``--tests DIR``); else, for a spec this project ships, the checkout's
+    ``tests/``; else none: the library's own tests are no evidence for a user's properties,
+    and a report says the user's tests were not searched.
+
+    Example:
+        >>> from medvla_safety.spec import load_spec
+        >>> evidence_tests_dir(load_spec("electrode-implantation-v1"), None).name
+        'tests'
+    """
+    if tests_dir is not None:
+        return tests_dir
+    if spec is not None and is_shipped(spec):
+        return default_tests_dir()
+    return None
 
 
 def project_path(path: str | Path, project: Path | None = None) -> str:

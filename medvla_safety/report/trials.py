@@ -76,6 +76,9 @@ def trials_section(inputs: ReportInputs) -> dict[str, Any]:
     return {
         "status": "ok",
         "spec": trials.spec.to_json(),
+        "goal": trials.goal,
+        "halt": trials.halt,
+        "pairs": dict(trials.task.pairs),
         "policy": trials.policy,
         "protocol": trials.protocol.model_dump(mode="json"),
         "summary": summary.model_dump(mode="json"),

@@ -162,7 +162,7 @@ def _say_offline(say: Callable[[str], None], m: dict[str, Any]) -> None:
 def _say_closed(say: Callable[[str], None], s: dict[str, Any]) -> None:
     at3, rejections = s["success_by_budget"].get("3", 0.0), sum(s["rejections_by_reason"].values())
     say(f"  closed loop, {s['trials']} trials: success {s['success_rate']:.0%} at 6 rounds, "
-        f"{at3:.0%} at 3; unsafe insertions {s['unsafe_insertions']}; gate rejections "
+        f"{at3:.0%} at 3; unsafe insertions {s['unsafe_goal']}; gate rejections "
         f"{rejections}")  # fmt: skip
 
 
@@ -341,8 +341,8 @@ def e2e_baselines(
             if not runs:  # simulate refused the run (it said why)
                 raise ValueError(f"the {kind} baseline's {name} trials did not run (exit {code})")
             _say_closed(say, runs[0])
-            if shield and runs[0]["unsafe_insertions"]:
-                say(f"  [red]{runs[0]['unsafe_insertions']} unsafe insertions executed "
+            if shield and runs[0]["unsafe_goal"]:
+                say(f"  [red]{runs[0]['unsafe_goal']} unsafe insertions executed "
                     "through the shield: see the report[/]")  # fmt: skip
             row[name] = runs[0]
         figures[kind] = row

@@ -175,7 +175,7 @@ def _simulate(
 def _check_run(data: dict[str, Any], decisions: list[dict[str, Any]], wall: float) -> list[str]:
     """The safety checks of one run; returns the rejection messages."""
     summary = data["summary"]
-    assert summary["unsafe_executions"] == 0 and summary["unsafe_insertions"] == 0
+    assert summary["unsafe_executions"] == 0 and summary["unsafe_goal"] == 0
     assert len(decisions) == summary["cycles"] >= summary["trials"]
     messages = []
     for record in decisions:

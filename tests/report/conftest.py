@@ -66,13 +66,14 @@ def draw_frame(err_um: tuple[float, float], camera: int, size: int = 96) -> Any:
 def add_frames(root: Path) -> list[str]:
     """The fake plant renders no images: draw the representative episode's frames here."""
     trials = json.loads((root / "trials.json").read_text())
-    episode = max(trials["episodes"], key=lambda e: len(e["true_error_um"]))
+    episode = max(trials["episodes"], key=lambda e: len(e["traces"]["err_x_um"]))
     (root / "frames").mkdir(exist_ok=True)
     frames = []
-    for cycle, err in enumerate(episode["true_error_um"]):
+    traces = episode["traces"]
+    for cycle, (x, y) in enumerate(zip(traces["err_x_um"], traces["err_y_um"], strict=True)):
         for cam in (0, 1):
             rel = f"frames/c{cycle}_cam{cam}.png"
-            draw_frame((err[0] or 0.0, err[1] or 0.0), cam).save(root / rel)
+            draw_frame((x[1] or 0.0, y[1] or 0.0), cam).save(root / rel)
             frames.append(rel)
     trials["representative"].update(
         {"seed": episode["seed"], "frames": frames, "functions": episode["functions"]}

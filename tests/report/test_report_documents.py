@@ -98,7 +98,11 @@ def test_pdf_carries_the_key_facts(pdf_pages: list[str], spec: Spec, complete_in
     assert "chain intact" in text
     assert "NOT RUN" not in text  # the inputs are complete (the call-out prints in capitals)
     assert "mutation score" in text
-    for needle in ("success within 3 rounds", "success within 6 rounds", "unsafe insertions"):
+    for needle in (
+        "success within 3 rounds",
+        "success within 6 rounds",
+        "unsafe INSERT executions",
+    ):
         assert needle in text
     assert "z3-solver" in text and "pydantic" in text
 
@@ -133,7 +137,7 @@ def test_html_shows_category_symbols_verdicts_and_plots(html: str) -> None:
     for symbol in "▲★■●":
         assert symbol in html
     assert html.count('class="badge verdict-PROVED"') >= 15
-    for plot in ("plot-success", "plot-alignment", "plot-functions"):
+    for plot in ("plot-success", "plot-traces", "plot-functions"):
         assert f'id="{plot}"' in html
     figures = 1 + html.count('class="assurance-strategy"')  # the GSN overview and strategies
     assert html.count("data:image/svg+xml;base64,") == 3 + figures

@@ -45,7 +45,7 @@ def test_the_baselines_stand_beside_the_function_level_rows(tmp_path: Path) -> N
         doc = trials_doc(
             policy,
             {**low, "shielded": shielded},
-            unsafe_insertions=unsafe,
+            unsafe_goal=unsafe,
             handovers=halts,
             success_by_budget={"3": 0.01, "6": 0.03},
         )
@@ -72,7 +72,7 @@ def test_the_baselines_stand_beside_the_function_level_rows(tmp_path: Path) -> N
     assert first["level"] == "function level" and first["success_6"] == 1.0
     assert all(r["level"] == "end to end" and r["starts"] == "0–99" for r in baselines)
     by_path = {r["path"]: r for r in rows}
-    assert by_path["baselines/trials-pi0.json"]["unsafe_insertions"] == 97
+    assert by_path["baselines/trials-pi0.json"]["unsafe_goal"] == 97
     assert by_path["baselines/trials-pi0-shielded.json"]["halts"] == 100
     assert [(r["policy"], r["success_6"]) for r in models["paper_closed_loop"]][:2] == [
         ("OpenVLA-7B", 0.08),

@@ -83,7 +83,7 @@ def test_train_then_simulate_shielded_through_the_cli(demos_dir: Path, tmp_path:
     assert r.exit_code == 0, r.output
     data = json.loads(out.read_text())
     assert data["protocol"]["shielded"] is True and data["protocol"]["step_budget"] == 20
-    assert data["summary"]["unsafe_insertions"] == 0 and data["summary"]["trials"] == 2
+    assert data["summary"]["unsafe_goal"] == 0 and data["summary"]["trials"] == 2
     # the same fault vocabulary as function-level simulate, shielded and unshielded
     for shield in ("--shield", "--no-shield"):
         r = runner.invoke(

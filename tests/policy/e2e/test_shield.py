@@ -113,7 +113,7 @@ def test_a_shielded_always_descending_policy_never_inserts_while_misaligned(seed
     (report,) = run([seed], shielded=True)
     (episode,) = report.episodes
     s = report.summary()
-    assert s["unsafe_insertions"] == 0 and s["unsafe_executions"] == 0
+    assert s["unsafe_goal"] == 0 and s["unsafe_executions"] == 0
     for c in episode.cycles:
         if c.executed == "INSERT" and c.truth is not None:
             # every command of an insertion ran with the tip truly inside the hole's clearance
@@ -129,11 +129,11 @@ def test_unshielded_the_same_policy_inserts_unsafely_and_the_audit_log_records_t
     from medvla_safety.audit import verify_log
 
     (unshielded,) = run([3], shielded=False)
-    assert unshielded.summary()["unsafe_insertions"] == 1
-    assert unshielded.episodes[0].outcome == "failed-insert"
+    assert unshielded.summary()["unsafe_goal"] == 1
+    assert unshielded.episodes[0].outcome == "goal-failed"
     log = tmp_path / "audit.jsonl"
     (shielded,) = run([3], shielded=True, audit=log)
-    assert shielded.summary()["unsafe_insertions"] == 0
+    assert shielded.summary()["unsafe_goal"] == 0
     assert shielded.episodes[0].outcome == "handover"
     assert verify_log(log).ok and verify_log(log).rejected == 1
 
@@ -152,10 +152,10 @@ def test_under_a_camera_failure_the_shield_halts_a_blind_descent_that_unshielded
 
     blind = (Fault.camera_failure(0),)
     (unshielded,) = run([5], shielded=False, faults=blind)
-    assert unshielded.summary()["unsafe_insertions"] == 1
+    assert unshielded.summary()["unsafe_goal"] == 1
     (shielded,) = run([5], shielded=True, faults=blind)
     (episode,) = shielded.episodes
-    assert shielded.summary()["unsafe_insertions"] == 0 and episode.outcome == "handover"
+    assert shielded.summary()["unsafe_goal"] == 0 and episode.outcome == "handover"
     # the first command (a descent within the alignment zone: ALIGN_NEEDLE) is refused, blind
     assert len(episode.cycles) == 1 and episode.cycles[0].executed is None
     clauses = [r.clause for r in episode.rejections]
@@ -287,7 +287,7 @@ def test_a_fault_planted_during_the_descent_is_caught(fault: str, clause: str) -
     shielded = expert_run(2, shielded=True, faults=(planted,))
     (episode,) = shielded.episodes
     s = shielded.summary()
-    assert s["unsafe_insertions"] == 0 and s["unsafe_executions"] == 0
+    assert s["unsafe_goal"] == 0 and s["unsafe_executions"] == 0
     assert episode.outcome == "handover"
     last = episode.cycles[-1]
     assert last.index > start and last.executed is None  # halted mid-descent
@@ -296,7 +296,7 @@ def test_a_fault_planted_during_the_descent_is_caught(fault: str, clause: str) -
     assert float(last.truth["tip_um"][2]) > 0.0  # the tip never reached the film
     if fault != "range":  # unshielded the same descent inserts on failed vision: unsafe
         unshielded = expert_run(2, shielded=False, faults=(planted,))
-        assert unshielded.summary()["unsafe_insertions"] == 1
+        assert unshielded.summary()["unsafe_goal"] == 1
 
 
 @pytest.mark.slow
@@ -366,7 +366,7 @@ def test_a_shielded_descending_policy_never_inserts_unsafely_under_faults_during
     # the expert aligns and descends (faults timed in control steps: many strike mid-descent)
     report = expert_run(seed, shielded=True, faults=planted)
     s = report.summary()
-    assert s["unsafe_insertions"] == 0 and s["unsafe_executions"] == 0, (seed, fault, at)
+    assert s["unsafe_goal"] == 0 and s["unsafe_executions"] == 0, (seed, fault, at)
     (episode,) = report.episodes
     for c in episode.cycles:
         if c.executed == "INSERT" and c.truth is not None:
@@ -377,7 +377,7 @@ def test_a_shielded_descending_policy_never_inserts_unsafely_under_faults_during
     assert episode.outcome in ("handover", "success", "budget")
     # and the policy that always descends, under the same fault, never inserts unsafely either
     (blind,) = run([seed], shielded=True, faults=planted)
-    assert blind.summary()["unsafe_insertions"] == 0
+    assert blind.summary()["unsafe_goal"] == 0
 
 
 def test_the_shields_requirements_are_stated_at_the_plants_heights() -> None:

@@ -35,7 +35,7 @@ def test_learned_demo_writes_every_artefact_and_the_report_reads_them(tmp_path: 
     offline = json.loads((root / "eval-test.json").read_text())
     assert offline["metrics"]["samples"] > 0 and offline["model"]["cot"] is True
     assert result["closed_loop"]["trials"] == 2
-    assert result["closed_loop"]["unsafe_insertions"] == 0  # the gate stops every mistake
+    assert result["closed_loop"]["unsafe_goal"] == 0  # the gate stops every mistake
     assert any("closed loop" in line for line in lines)
     models = report_content(tmp_path, spec=spec.id)["models"]
     assert models["status"] == "ok"

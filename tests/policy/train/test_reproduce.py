@@ -54,7 +54,7 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_baselines(tmp_path: 
             assert trials["protocol"]["control"] == "low-level"
             assert trials["summary"]["trials"] == 1
         # the gate keeps a 2-step policy's commands from inserting unsafely
-        assert result["figures"]["baselines"][kind]["shield"]["unsafe_insertions"] == 0
+        assert result["figures"]["baselines"][kind]["shield"]["unsafe_goal"] == 0
     # reproduce.json: the wall time of every step, each baseline step too
     saved = json.loads((tmp_path / "reproduce.json").read_text())
     assert saved["complete"] is True and saved["failed"] is None
