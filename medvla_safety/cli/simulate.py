@@ -82,9 +82,9 @@ def simulate(
     """Run the paper's closed-loop protocol through the verified gate.
 
     Random needle start per trial (the same starts for every policy), faults by flag. Reports
-    success, unsafe insertions judged on ground truth, E_STOPs and handovers, rounds, gate
-    rejections by reason, and time per cycle split into render, perception, proposer, gate
-    and step.
+    success, unsafe executions of the spec's goal function judged on ground truth, runs ended
+    by its halt function and handovers, rounds, gate rejections by reason, and time per cycle
+    split into render, perception, proposer, gate and step.
     """
     check_format(fmt)
     from medvla_safety.plugins import plant_factory
