@@ -72,6 +72,10 @@ def test_the_report_of_another_task_has_no_electrode_word(tmp_path: Path) -> Non
     per_function = html.split('id="models-per-function"')[1].split("</table>")[0]
     assert all(f in per_function for f in ("CONFIRM_SITE", "VENT_LINE", "INJECT", "HALT_PUMP"))
     assert 'id="plot-success"' in html  # the plots the data allows are still drawn
+    pytest.importorskip("weasyprint")
+    from tests.report.test_report_pdf_tables import header_problems
+
+    assert header_problems(html) == []  # its tables are as readable as the shipped task's
 
 
 def test_no_test_of_the_library_is_evidence_for_a_users_properties(tmp_path: Path) -> None:

@@ -8,7 +8,6 @@ and each line break must fall between words (or after a hyphen), never inside a 
 from __future__ import annotations
 
 import itertools
-import json
 import logging
 from collections.abc import Iterator
 from pathlib import Path
@@ -138,9 +137,3 @@ def test_the_check_finds_a_header_wider_than_its_cell() -> None:
 
 def test_the_whole_reports_headers_fit_their_cells(html: str) -> None:
     assert header_problems(html) == []
-
-
-def test_a_report_file_records_what_the_check_reads(tmp_path: Path) -> None:
-    # the helper reads the report as printed: the same HTML the PDF is made from
-    (tmp_path / "x.json").write_text(json.dumps({}))
-    assert header_problems("<table><thead><tr><th>a b</th></tr></thead></table>") == []
