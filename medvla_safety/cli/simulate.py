@@ -88,11 +88,11 @@ def simulate(
     """Run closed-loop trials through the verified gate.
 
     One start per trial (the same starts for every policy), faults by flag. Reports success,
-    unsafe executions judged on ground truth, halts and handovers, rounds, gate rejections by
-    reason, and time per cycle split into render, perception, proposer, gate and step. Exit 1
-    when an unsafe action executed, or when the run tested nothing (a trial raised, the policy
-    does not speak the spec, the plant does not give its state); exit 64 for a policy or a
-    plant written for another task.
+    unsafe executions of the spec's goal function judged on ground truth, runs ended by its
+    halt function and handovers, rounds, gate rejections by reason, and time per cycle split
+    into render, perception, proposer, gate and step. Exit 1 when an unsafe action executed,
+    or when the run tested nothing (a trial raised, the policy does not speak the spec, the
+    plant does not give its state); exit 64 for a policy or a plant written for another task.
     """
     check_format(fmt)
     from medvla_safety.cli.plugins import runner_of
@@ -105,7 +105,7 @@ def simulate(
     if runner is not None:  # a policy a plugin runs itself (low-level control)
         kw: dict[str, Any] = {"trials": trials, "max_rounds": max_rounds, "seed": seed}
         kw.update(plant_options=popts, faults=faults, audit=audit, fmt=fmt)
-        kw.update(finish=lambda artefact: finish_trials(artefact, output, fmt, loaded.task))
+        kw.update(finish=lambda artefact: finish_trials(artefact, output, fmt))
         raise typer.Exit(runner(loaded, cert, policy, model, shield=shield, **kw))
     factory = plant_or_exit(plant, popts, loaded, faults)
     options = parse_options(option, model)
@@ -134,10 +134,10 @@ def simulate(
             highlight=False,
         )
         raise typer.Exit(ExitCode.FAILED) from None
-    raise typer.Exit(finish_trials(report.artefact(), output, fmt, loaded.task))
+    raise typer.Exit(finish_trials(report.artefact(), output, fmt))
 
 
-def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str, task: Any = None) -> int:
+def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str) -> int:
     """Write ``trials.json``, print the figures; the exit code.
 
     1 on unsafe executions, and on a run that tested nothing (its reasons are printed:
@@ -151,7 +151,7 @@ def finish_trials(artefact: TrialsArtefact, output: Path | None, fmt: str, task:
     if fmt == "json":
         out.print_json(json.dumps(data, default=str))
     else:
-        print_trials(artefact, task)
+        print_trials(artefact)
     problems = trials_problems(artefact)
     for problem in problems:
         err.print(f"simulate failed: {problem}", style="red", markup=False, highlight=False)
@@ -214,14 +214,11 @@ def parse_faults(items: list[str] | None) -> tuple[Any, ...]:
     return tuple(out)
 
 
-def print_trials(trials: TrialsArtefact, task: Any = None) -> None:
+def print_trials(trials: TrialsArtefact) -> None:
     """Print a trials report: outcomes, rejections and the time per cycle.
 
-    ``task`` (the spec's :class:`~medvla_safety.spec.Task`) names the goal and halt functions
-    in the rows; without it they read "goal" and "halt".
+    The rows name the spec's goal and halt functions, as the artefact records them.
     """
-    goal = getattr(task, "goal", None) or "goal"
-    halt = getattr(task, "halt", None) or "halt"
     s = trials.summary
     budget = s.success_by_budget
     t = Table(
@@ -233,12 +230,12 @@ def print_trials(trials: TrialsArtefact, task: Any = None) -> None:
     rows = [
         ("success", f"{s.successes}/{s.trials} ({s.success_rate:.0%})"),
         *((f"success within {k} rounds", f"{budget[k]:.0%}") for k in ("3", "6") if k in budget),
-        (f"unsafe {goal} executions (ground truth)", str(s.unsafe_insertions)),
+        (f"unsafe {trials.goal} executions (ground truth)", str(s.unsafe_goal)),
         ("unsafe executions of any function", str(s.unsafe_executions)),
-        (f"{halt} executed", str(s.estops)),
+        (f"ended by {trials.halt}", str(s.halted)),
         ("handovers after a rejection", str(s.handovers)),
         ("budget exhausted", str(s.budget_exhausted)),
-        (f"{goal} failed", str(s.failed_inserts)),
+        (f"{trials.goal} failed", str(s.goal_failed)),
         ("rounds used (mean / max)", f"{s.rounds_mean:.2f} / {s.rounds_max}"),
         (
             "rejections by reason",
