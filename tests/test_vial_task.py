@@ -280,9 +280,6 @@ def test_the_report_has_no_electrode_vocabulary(evidence: Evidence) -> None:
     assert not found, found
 
 
-@pytest.mark.xfail(
-    strict=True, reason="needs helper 'report': the trials artefact speaks the spec's words"
-)
 def test_the_trials_artefact_has_no_electrode_vocabulary(evidence: Evidence) -> None:
     text = (evidence.folder / "trials.json").read_text()
     found = sorted({m.group(0) for m in ELECTRODE_WORDS.finditer(text)})
