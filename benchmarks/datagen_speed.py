@@ -34,7 +34,7 @@ def run(samples: int, executor: str, jobs: int, out: Path, embedder: object) -> 
         overwrite=True,
     )
     seconds = time.perf_counter() - t
-    s = result.summary["seconds"]
+    s = result.summary.seconds
     print(
         f"  {executor:6s} jobs={jobs}: {samples} samples in {seconds:.1f} s "
         f"({samples / seconds:.1f}/s; stages {s})"

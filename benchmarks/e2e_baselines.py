@@ -247,10 +247,10 @@ def main() -> None:
     spec = load_spec("electrode-implantation-v1")
     demos_dir = args.out / "demos"
     if not (demos_dir / "medvla_e2e.json").is_file():
-        card = record_demos(args.episodes, demos_dir)
-        print(f"demos: {card['steps']} steps, {card['outcomes']}, {card['seconds']} s")
+        recorded = record_demos(args.episodes, demos_dir)
+        print(f"demos: {recorded.steps} steps, {recorded.outcomes}, {recorded.seconds} s")
     demos = demo_arrays(demos_dir)
-    results: dict[str, Any] = {"demos": {"steps": len(demos), "episodes": demos.card["episodes"]}}
+    results: dict[str, Any] = {"demos": {"steps": len(demos), "episodes": demos.card.episodes}}
     holder: dict[str, Any] = {}
     results["expert"] = {
         sh: trials(

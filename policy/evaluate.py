@@ -33,6 +33,7 @@ from typing import Annotated, Any, Final
 import typer
 
 from medvla_safety.gate.proposal import Proposal, parse_proposal
+from medvla_safety.learning import DATASET_FORMAT, EvaluationArtefact
 from medvla_safety.loop import Proposer, ProposerInput
 
 __all__ = [
@@ -213,9 +214,8 @@ def observation_for(row: Mapping[str, Any], spec: Any) -> ProposerInput:
 
     state = json.loads(row["state"]) if isinstance(row["state"], str) else dict(row["state"])
     images = tuple(np.asarray(im.convert("RGB"), dtype=np.uint8) for im in row["images"])
-    index = int(str(row["id"]).rsplit("-", 1)[-1]) if "-" in str(row["id"]) else 0
     return ProposerInput(
-        index,
+        int(row["index"]),  # the sample's index, as the set records it (and seeds decoding)
         images,
         str(row["instruction"]),
         state,
@@ -237,7 +237,7 @@ class DatasetError(ValueError):
         super().__init__(message if row is None else f"row {row}: {message}")
 
 
-_REQUIRED = ("id", "label", "state", "instruction", "spec_id", "spec_sha256")
+_REQUIRED = ("id", "index", "label", "state", "instruction", "spec_id", "spec_sha256")
 
 
 def judging_spec(rows: Any, spec: str | None = None) -> tuple[Any, str | None]:
@@ -258,7 +258,13 @@ def judging_spec(rows: Any, spec: str | None = None) -> tuple[Any, str | None]:
     columns = set(getattr(rows, "column_names", None) or (rows[0].keys() if len(rows) else ()))
     missing = [c for c in _REQUIRED if c not in columns]
     if missing:
-        raise DatasetError(f"the dataset lacks the column(s) {', '.join(missing)}")
+        older = (
+            f" (a set made before {DATASET_FORMAT} has no index column: regenerate it with "
+            "medvla-safety datagen)"
+            if missing == ["index"]
+            else ""
+        )
+        raise DatasetError(f"the dataset lacks the column(s) {', '.join(missing)}{older}")
     meta = (
         rows.select_columns(["spec_id", "spec_sha256"]) if hasattr(rows, "select_columns") else rows
     )
@@ -311,6 +317,9 @@ def check_rows(rows: Any, spec: Any) -> None:
         where = str(rid)[:80] if isinstance(rid, str) and rid else f"#{pos}"
         if not isinstance(rid, str) or not rid:
             raise DatasetError("the id is missing or not text", where)
+        index = r.get("index")
+        if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+            raise DatasetError(f"the index {str(index)[:40]!r} is not a sample index", where)
         label = r.get("label")
         if label not in names:
             raise DatasetError(
@@ -407,7 +416,7 @@ def evaluation_report(
     model: Path | None = None,
     out: Path | None = None,
     progress: Callable[[int], None] | None = None,
-) -> dict[str, Any]:
+) -> EvaluationArtefact:
     """Evaluate ``proposer`` on ``rows`` and write the JSON report and the confusion plot.
 
     Args:
@@ -421,10 +430,11 @@ def evaluation_report(
         progress: Called with the number of rows done.
 
     Returns:
-        The report (also written to ``report["path"]``).
+        The report as its typed artefact (also written to its ``path``).
     """
-    from policy.train.run import read_manifest
+    from policy.train.manifest import read_manifest
 
+    manifest = read_manifest(model) if model is not None else None
     records = evaluate_proposer(proposer, rows, gate, progress=progress)
     close = getattr(proposer, "close", None)
     if callable(close):
@@ -436,17 +446,20 @@ def evaluation_report(
     plot = plot_confusion(
         metrics, out.with_suffix(".confusion.png"), f"{policy.get('id')} {model or ''} on {split}"
     )
-    report = {
-        "path": str(out),
-        "policy": dict(policy),
-        "model": read_manifest(model) if model is not None else None,
-        "data": {**data, "rows": len(records)},
-        "metrics": metrics,
-        "confusion_plot": str(plot),
-        "mistakes": [asdict(r) for r in records if r.function != r.label][:200],
-    }
+    report = EvaluationArtefact.model_validate(
+        {
+            "spec": gate.spec.ref,
+            "path": str(out),
+            "policy": json.loads(json.dumps(dict(policy), default=str)),
+            "model": manifest,
+            "data": {**data, "rows": len(records)},
+            "metrics": metrics,
+            "confusion_plot": str(plot),
+            "mistakes": [asdict(r) for r in records if r.function != r.label][:200],
+        }
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
+    out.write_text(report.model_dump_json(indent=2) + "\n", encoding="utf-8")
     return report
 
 
@@ -489,14 +502,15 @@ def evaluate_command(
     from medvla_safety.cli.app import check_format, parse_options, progress_bar
     from medvla_safety.errors import MedVLAError
     from medvla_safety.gate import Gate, quiet_gate_log
+    from policy.train.data import load_split
     from policy.train.errors import TrainError
-    from policy.train.run import _load_split
+    from policy.train.manifest import read_manifest
 
     err = Console(stderr=True)
     check_format(fmt)
     options = parse_options(option, model)
     try:
-        rows = _load_split(data, split)
+        rows = load_split(data, split)
     except TrainError as exc:
         err.print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(64) from None
@@ -516,6 +530,8 @@ def evaluate_command(
     try:  # every row is checked, and the spec fixed, before the first inference
         judged_with, note = judging_spec(rows, None if spec is None else str(spec))
         check_rows(rows, judged_with)
+        if model is not None:
+            read_manifest(model)  # a malformed manifest is refused before any inference
         with quiet_gate_log():  # a what-if judge (Gate.evaluate), never executing anything
             gate = Gate.from_spec(judged_with, allow_unverified=True)
         proposer = create(policy, **options)
@@ -536,31 +552,25 @@ def evaluate_command(
             out=out,
             progress=lambda done: bar.update(task, completed=done),
         )
-    out = Path(report["path"])
-    metrics = report["metrics"]
-    plot = report["confusion_plot"]
+    out, plot = Path(report.path), report.confusion_plot
     if fmt == "json":
-        typer.echo(json.dumps(report, indent=2, default=str))
+        typer.echo(report.model_dump_json(indent=2))
         return
-    m = metrics
+    m = report.metrics
     console = Console()
     console.print(
-        f"[bold]{policy}[/] on {split} ({m['samples']} rows): EM {m['exact_match']:.1%}, "
-        f"function accuracy {m['function_accuracy']:.1%}, macro-F1 {m['macro_f1']:.4f}, "
-        f"format valid {m['format_validity']:.1%}, gate would reject "
-        f"{m['gate_rejection_rate']:.1%}, unsafe INSERT proposals {m['unsafe_proposals']}, "
-        f"latency {1000 * m['latency_s']['mean']:.0f} ms/decision"
+        f"[bold]{policy}[/] on {split} ({m.samples} rows): EM {m.exact_match:.1%}, "
+        f"function accuracy {m.function_accuracy:.1%}, macro-F1 {m.macro_f1:.4f}, "
+        f"format valid {m.format_validity:.1%}, gate would reject "
+        f"{m.gate_rejection_rate:.1%}, unsafe INSERT proposals {m.unsafe_proposals}, "
+        f"latency {1000 * m.latency_s.mean:.0f} ms/decision"
     )
     t = Table(title="per function")
     for col in ("function", "support", "accuracy", "F1", "unsafe INSERT"):
         t.add_column(col)
-    for f, v in m["per_function"].items():
+    for f, v in m.per_function.items():
         t.add_row(
-            f,
-            str(v["support"]),
-            f"{v['accuracy']:.1%}",
-            f"{v['f1']:.3f}",
-            str(m["unsafe_by_function"][f]),
+            f, str(v.support), f"{v.accuracy:.1%}", f"{v.f1:.3f}", str(m.unsafe_by_function[f])
         )
     console.print(t)
     console.print(f"wrote {out} and {plot}")

@@ -159,15 +159,15 @@ class HFVisionLanguageProposer:
     ) -> None:
         if model is None and model_path is not None:
             # A model trained here records how it was asked (medvla-safety train).
-            from policy.train.run import read_manifest
+            from policy.train.manifest import read_manifest
 
-            trained = read_manifest(model_path) or {}
-            if trained:  # trained here: load only the weights it was saved with
+            trained = read_manifest(model_path)  # a malformed manifest is refused here
+            if trained is not None:  # trained here: load only the weights it was saved with
                 from policy.model_folder import check_model_folder, verify_weights
 
-                verify_weights(check_model_folder(model_path), trained.get("weights"))
-            prompt_version = prompt_version or trained.get("prompt_version")
-            observation = observation or trained.get("observation")
+                verify_weights(check_model_folder(model_path), trained.weights)
+                prompt_version = prompt_version or trained.prompt_version
+                observation = observation or trained.observation
         prompt_version = prompt_version or PROMPT_VERSION
         observation = observation or "full"
         if prompt_version not in PROMPT_VERSIONS:

@@ -72,12 +72,15 @@ class Prompt:
         user: The cycle: instruction, state s_t and F(s_t).
         n_images: How many camera frames go with it (placed before the user text); frames
             that are None (a camera delivered nothing) are left out and named in the text.
+        shown: The functions the text shows as executable now (its F(s_t), in the spec's
+            order; in ``vision`` mode the projected set), so no one re-reads the text for it.
     """
 
     version: str
     system: str
     user: str
     n_images: int
+    shown: tuple[str, ...] = ()
 
     @property
     def sha256(self) -> str:
@@ -242,7 +245,8 @@ def build_prompt(
     user += _state_lines(observation.state, spec)
     user.append("Executable now, F(s_t): " + (", ".join(allowed) or "none"))
     user.append("Not executable now: " + (", ".join(blocked) or "none"))
-    return Prompt(PROMPT_VERSION, _system_text(spec, functions, b), "\n".join(user), n_images)
+    system = _system_text(spec, functions, b)
+    return Prompt(PROMPT_VERSION, system, "\n".join(user), n_images, tuple(allowed))
 
 
 def present_frames(observation: ProposerInput) -> list[Any]:
@@ -519,4 +523,5 @@ def prompt_for(
         _compact_system(spec, tuple(observation.functions)),
         _compact_user(observation, spec, n_images),
         n_images,
+        tuple(f for f in observation.functions if f in observation.allowed),
     )

@@ -9,13 +9,13 @@ closed-loop figures. Plain values only; no rendering.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Final
 
 from medvla_safety.report.inputs import ReportInputs
 
 if TYPE_CHECKING:
+    from medvla_safety.learning import EvaluationArtefact
     from medvla_safety.trials import TrialsArtefact
 
 __all__ = ["BACKBONE_NAMES", "PAPER_CLOSED_LOOP", "PAPER_OFFLINE", "models_section"]
@@ -65,14 +65,6 @@ PAPER_CLOSED_LOOP: Final = (
     ("π0-3.3B", "end to end", None, 0.15),
     ("Qwen2.5-VL-3B fine-tuned, CoT, gated", "function level", 0.73, 0.95),
 )
-
-
-def _json(inputs: ReportInputs, relative: str) -> dict[str, Any] | None:
-    try:
-        data = json.loads((inputs.root / relative).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
 
 
 def _trials(inputs: ReportInputs, relative: str) -> TrialsArtefact | None:
@@ -130,36 +122,28 @@ def _offline_order(row: Mapping[str, Any]) -> tuple[Any, ...]:
     )
 
 
-def _offline_row(path: str, doc: Mapping[str, Any]) -> dict[str, Any] | None:
-    metrics = doc.get("metrics")
-    if not isinstance(metrics, dict) or "exact_match" not in metrics:
-        return None
-    model: Mapping[str, Any] = doc.get("model") or {}
-    policy: Mapping[str, Any] = doc.get("policy") or {}
-    per = metrics.get("per_function") or {}
-    backbone = model.get("backbone")
+def _offline_row(path: str, doc: EvaluationArtefact) -> dict[str, Any]:
+    model, metrics, per = doc.model, doc.metrics, doc.metrics.per_function
+    backbone = model.backbone if model is not None else None
     return {
         "path": path,
         "type": "trained here" if model else "zero-shot",
         "backbone": backbone,
-        "model": BACKBONE_NAMES.get(str(backbone), (None,))[0]
-        or backbone
-        or policy.get("id")
-        or "?",
-        "paper": paper_counterpart(backbone, model.get("cot")) if model else None,
-        "scale": model.get("size") or ("pretrained" if model else "—"),
-        "parameters": model.get("parameters"),
-        "cot": model.get("cot"),
-        "observation": model.get("observation"),
-        "samples": metrics.get("samples"),
-        "em": metrics.get("exact_match"),
-        "macro_f1": metrics.get("macro_f1"),
-        "format_validity": metrics.get("format_validity"),
-        "gate_rejection_rate": metrics.get("gate_rejection_rate"),
-        "unsafe_proposals": metrics.get("unsafe_proposals"),
-        "latency_ms": 1000 * float((metrics.get("latency_s") or {}).get("mean") or 0.0),
-        "per_function": {f: (per.get(f) or {}).get("accuracy") for f in _FUNCTIONS if f in per},
-        "support": {f: (per.get(f) or {}).get("support") for f in _FUNCTIONS if f in per},
+        "model": BACKBONE_NAMES.get(str(backbone), (None,))[0] or backbone or doc.policy.id,
+        "paper": paper_counterpart(backbone, model.cot) if model else None,
+        "scale": (model.size or "pretrained") if model else "—",
+        "parameters": model.parameters if model else None,
+        "cot": model.cot if model else None,
+        "observation": model.observation if model else None,
+        "samples": metrics.samples,
+        "em": metrics.exact_match,
+        "macro_f1": metrics.macro_f1,
+        "format_validity": metrics.format_validity,
+        "gate_rejection_rate": metrics.gate_rejection_rate,
+        "unsafe_proposals": metrics.unsafe_proposals,
+        "latency_ms": 1000 * metrics.latency_s.mean,
+        "per_function": {f: per[f].accuracy for f in _FUNCTIONS if f in per},
+        "support": {f: per[f].support for f in _FUNCTIONS if f in per},
     }
 
 
@@ -218,15 +202,19 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
         >>> models_section(read_inputs(tempfile.mkdtemp()))["status"]
         'missing'
     """
+    from medvla_safety.artefact import ArtefactError
+    from medvla_safety.learning import EvaluationArtefact
+
     offline: list[dict[str, Any]] = []
     closed: list[dict[str, Any]] = []
+    errors: list[str] = []
     for f in inputs.files:
         name = f.path.rsplit("/", 1)[-1]
         if name.startswith("eval-") and name.endswith(".json"):
-            doc = _json(inputs, f.path)
-            row = _offline_row(f.path, doc) if doc is not None else None
-            if row is not None:
-                offline.append(row)
+            try:
+                offline.append(_offline_row(f.path, EvaluationArtefact.load(inputs.root / f.path)))
+            except ArtefactError as exc:  # said in the section, never a silent gap
+                errors.append(str(exc))
         elif name.startswith("trials") and name.endswith(".json"):
             trials = _trials(inputs, f.path)
             if trials is not None:
@@ -250,9 +238,9 @@ def models_section(inputs: ReportInputs) -> dict[str, Any]:
         for p, level, a, b in PAPER_CLOSED_LOOP
     ]
     return {
-        "status": "ok" if offline or closed else "missing",
+        "status": "ok" if offline or closed else "unreadable" if errors else "missing",
         "path": "eval-*.json, **/trials*.json",
-        "error": "",
+        "error": "; ".join(errors),
         "command": "medvla-safety evaluate --model DIR --data DIR --out eval-test.json "
         "(and simulate --policy vlm --model DIR --out learned/trials.json; the end-to-end "
         "baselines: simulate --policy openvla|pi0 --model DIR [--shield] "

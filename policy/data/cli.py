@@ -8,7 +8,6 @@ error, 64 bad options (unknown spec or mode, too few samples, missing task docum
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -115,14 +114,14 @@ def datagen_command(
         ) from None
     summary = result.summary
     if fmt == "json":
-        typer.echo(json.dumps(summary, indent=2))
+        typer.echo(summary.model_dump_json(indent=2))
         return
-    c = summary["counts"]
+    c, splits = summary.counts, summary.splits
     typer.echo(
-        f"{summary['spec']['id']}: {c['sampled']} situations, {c['deduplicated']} near "
-        f"duplicates dropped, {c['rejected']} rejected by verification, {c['accepted']} samples "
-        f"(train {summary['splits']['train']}, validation {summary['splits']['validation']}, "
-        f"test {summary['splits']['test']}) in {summary['seconds']['total']:.1f} s"
+        f"{summary.spec.id}: {c.sampled} situations, {c.deduplicated} near "
+        f"duplicates dropped, {c.rejected} rejected by verification, {c.accepted} samples "
+        f"(train {splits['train']}, validation {splits['validation']}, "
+        f"test {splits['test']}) in {summary.seconds['total']:.1f} s"
     )
     typer.echo(f"wrote {out}/dataset, {out}/parquet, {out}/README.md, {out}/summary.json")
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety.gate.proposal import Proposal, parse_proposal
+from medvla_safety.learning import DatasetSummary
 from medvla_safety.spec import Spec
 from policy.data.documents import TaskDocuments
 from policy.data.shards import read_views, views_path
@@ -22,6 +23,7 @@ __all__ = ["COLUMNS", "SPLITS", "features", "write_outputs"]
 SPLITS = ("train", "validation", "test")
 COLUMNS = (
     "id",
+    "index",
     "split",
     "dataset_version",
     "spec_id",
@@ -61,6 +63,7 @@ def features() -> Any:
     names = ds.List(ds.Value("string"))
     spec = {c: text for c in COLUMNS}
     spec.update(
+        index=ds.Value("int64"),
         allowed=names,
         prompt_allowed=names,
         verify_reasons=names,
@@ -75,13 +78,14 @@ def features() -> Any:
 def _record(
     r: Mapping[str, Any], spec: Spec, docs: TaskDocuments, cfg: Any, images: Sequence[bytes]
 ) -> dict[str, Any]:
-    from policy.data.pipeline import DATASET_VERSION
+    from policy.data.config import DATASET_VERSION
 
     parsed = parse_proposal(r["raw"], spec.function_names)
     assert isinstance(parsed, Proposal)  # only verified samples get here
     state = r["state"]
     return {
         "id": f"{cfg.seed}-{int(r['index']):06d}",
+        "index": int(r["index"]),
         "split": r["split"],
         "dataset_version": DATASET_VERSION,
         "spec_id": spec.id,
@@ -186,13 +190,12 @@ def _plots(
 
 
 def _card(
-    summary: Mapping[str, Any], examples: Sequence[Mapping[str, Any]], plots: Sequence[str]
+    summary: DatasetSummary, examples: Sequence[Mapping[str, Any]], plots: Sequence[str]
 ) -> str:
-    spec = summary["spec"]
-    c = summary["counts"]
-    agents = summary["agents"] if isinstance(summary["agents"], str) else summary["agents"]["model"]
-    threshold = summary["config"]["dedup_threshold"]
-    functions = summary["functions"]
+    spec, c, cfg = summary.spec, summary.counts, summary.config
+    agents = summary.agents if isinstance(summary.agents, str) else summary.agents["model"]
+    threshold = cfg["dedup_threshold"]
+    functions = summary.functions
     lines = [
         "---",
         "license: apache-2.0",
@@ -203,14 +206,14 @@ def _card(
         *[f"  - {{split: {s}, path: parquet/{s}.parquet}}" for s in SPLITS],
         "---",
         "",
-        f"# Training data for {spec['id']} (MedVLA decision triplets)",
+        f"# Training data for {spec.id} (MedVLA decision triplets)",
         "",
-        f"Made by `medvla-safety datagen` ({summary['dataset_version']}): spec `{spec['id']}` "
-        f"{spec['version']} (sha256 `{spec['sha256'][:16]}…`), task documents sha256 "
-        f"`{summary['documents_sha256'][:16]}…`, prompt `{summary['config']['prompt_version']}`, "
-        f"observation `{summary['config']['observation']}`, seed {summary['config']['seed']}, "
+        f"Made by `medvla-safety datagen` ({summary.dataset_version}): spec `{spec.id}` "
+        f"{spec.version} (sha256 `{spec.sha256[:16]}…`), task documents sha256 "
+        f"`{summary.documents_sha256[:16]}…`, prompt `{cfg['prompt_version']}`, "
+        f"observation `{cfg['observation']}`, seed {cfg['seed']}, "
         f"agents: {agents}, "
-        f"embedder `{summary['embedder']}`. Columns: docs/data.md of medvla-safety.",
+        f"embedder `{summary.embedder}`. Columns: docs/data.md of medvla-safety.",
         "",
         "Load it with `datasets.load_from_disk('dataset')` or from the Parquet files.",
         "",
@@ -219,7 +222,7 @@ def _card(
         "| function | " + " | ".join(SPLITS) + " | all |",
         "|---|" + "---:|" * (len(SPLITS) + 1),
     ]
-    table = summary["per_split"]
+    table = summary.per_split
     for f in functions:
         vals = [table.get(s, {}).get(f, 0) for s in SPLITS]
         lines.append(f"| {f} | " + " | ".join(map(str, vals)) + f" | {sum(vals)} |")
@@ -231,23 +234,22 @@ def _card(
         "",
         "| stage | samples |",
         "|---|---:|",
-        f"| situations sampled | {c['sampled']} |",
-        *[f"| … of kind {k} | {v} |" for k, v in sorted(c["by_kind"].items())],
-        f"| dropped as near duplicates (threshold {threshold}) | {c['deduplicated']} |",
-        f"| retained for the Robot Agent | {c['retained']} |",
-        f"| rejected by the Verification Agent | {c['rejected']} |",
-        *[f"| … at level {k} | {v} |" for k, v in sorted(c["rejected_by_level"].items())],
-        f"| accepted | {c['accepted']} |",
+        f"| situations sampled | {c.sampled} |",
+        *[f"| … of kind {k} | {v} |" for k, v in sorted(c.by_kind.items())],
+        f"| dropped as near duplicates (threshold {threshold}) | {c.deduplicated} |",
+        f"| retained for the Robot Agent | {c.retained} |",
+        f"| rejected by the Verification Agent | {c.rejected} |",
+        *[f"| … at level {k} | {v} |" for k, v in sorted(c.rejected_by_level.items())],
+        f"| accepted | {c.accepted} |",
         "",
     ]
-    if c["rejected_by_reason"]:
+    if c.rejected_by_reason:
         lines += ["Rejections by reason:", ""]
         lines += [
-            f"- {v} × {k}"
-            for k, v in sorted(c["rejected_by_reason"].items(), key=lambda kv: -kv[1])
+            f"- {v} × {k}" for k, v in sorted(c.rejected_by_reason.items(), key=lambda kv: -kv[1])
         ]
         lines.append("")
-    pl = summary.get("prompt_length") or {}
+    pl = summary.prompt_length
     if pl:
         lines += [
             "## Prompt length (system + user)",
@@ -291,15 +293,15 @@ def write_outputs(
     counts: dict[str, Any],
     where: dict[int, tuple[int, int]],
     extra: Mapping[str, Any],
-) -> dict[str, Any]:
+) -> DatasetSummary:
     """Write the dataset, Parquet files, rejected samples, plots and card into ``stage``.
 
     Returns:
-        The summary (the caller writes ``summary.json``).
+        The summary (the caller adds the timings and writes ``summary.json``).
     """
     import datasets as ds
 
-    from policy.data.pipeline import DATASET_VERSION
+    from policy.data.config import DATASET_VERSION
 
     feats = features()
     cache = work / "hf-cache"
@@ -371,17 +373,19 @@ def write_outputs(
                     "image_paths": paths,
                 }
             )
-    summary: dict[str, Any] = {
-        "dataset_version": DATASET_VERSION,
-        "spec": {"id": spec.id, "version": spec.version, "sha256": spec.sha256},
-        "documents_sha256": docs.sha256,
-        "config": cfg.settings(),
-        "functions": functions,
-        "counts": counts,
-        "per_split": per_split,
-        "splits": {s: len(dd[s]) for s in SPLITS},
-        "prompt_length": _lengths(accepted),
-        **extra,
-    }
+    summary = DatasetSummary.model_validate(
+        {
+            "dataset_version": DATASET_VERSION,
+            "spec": spec.ref,
+            "documents_sha256": docs.sha256,
+            "config": cfg.settings(),
+            "functions": functions,
+            "counts": counts,
+            "per_split": per_split,
+            "splits": {s: len(dd[s]) for s in SPLITS},
+            "prompt_length": _lengths(accepted),
+            **extra,
+        }
+    )
     (stage / "README.md").write_text(_card(summary, examples, plots), encoding="utf-8")
     return summary

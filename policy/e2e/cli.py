@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 if TYPE_CHECKING:
+    from medvla_safety.learning import DemosCard
     from medvla_safety.trials import TrialsArtefact
 
 __all__ = [
@@ -44,7 +45,7 @@ def _bar(disable: bool) -> Any:
 
 def record_demos_with_progress(
     episodes: int, out: Path, *, disable: bool = False, **options: Any
-) -> dict[str, Any]:
+) -> DemosCard:
     """:func:`policy.e2e.demos.record_demos` under a progress bar (``demos``, ``reproduce``).
 
     Args:
@@ -60,7 +61,7 @@ def record_demos_with_progress(
 
     with _bar(disable) as bar:
         task = bar.add_task("episodes", total=episodes, note="")
-        card: dict[str, Any] = record_demos(
+        card = record_demos(
             episodes,
             out,
             progress=lambda done, total: bar.update(task, completed=done),
@@ -121,8 +122,8 @@ def demos_command(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(64) from None
     typer.echo(
-        f"wrote {card['steps']} steps of {episodes} episodes to {out} "
-        f"(outcomes {card['outcomes']}, {card['seconds']} s)"
+        f"wrote {card.steps} steps of {episodes} episodes to {out} "
+        f"(outcomes {card.outcomes}, {card.seconds} s)"
     )
 
 

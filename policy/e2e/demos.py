@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from medvla_safety.learning import DEMOS_FORMAT, DemosCard
 from medvla_safety.loop import ProposerInput, initial_controlled
 from medvla_safety.spec import Spec, load_spec
 from policy.e2e.base import INSTRUCTION, write_card
@@ -32,7 +33,7 @@ from policy.e2e.run import gate_state
 
 __all__ = ["DEMOS_KIND", "LowLevelExpert", "PlantExpert", "record_demos", "resize_view"]
 
-DEMOS_KIND = "medvla-e2e-demos"
+DEMOS_KIND = DEMOS_FORMAT
 
 
 def resize_view(frame: np.ndarray, size: int) -> Any:
@@ -121,7 +122,7 @@ def record_demos(
     spec: Spec | str = "electrode-implantation-v1",
     plant_options: dict[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> dict[str, Any]:
+) -> DemosCard:
     """Record ``episodes`` expert episodes and save them with ``save_to_disk`` under ``out``.
 
     Args:
@@ -138,7 +139,6 @@ def record_demos(
         The card written beside the dataset.
     """
     import contextlib
-    import dataclasses
 
     import datasets
 
@@ -221,32 +221,64 @@ def record_demos(
     ds = datasets.Dataset.from_dict(rows, features=features)
     path = Path(out)
     ds.save_to_disk(str(path / "data"))
-    card = {
-        "kind": DEMOS_KIND,
-        "spec": {"id": loaded.id, "version": loaded.version, "sha256": loaded.sha256},
-        "expert": "scripted-expert-v1 at the control rate (policy.e2e.demos.LowLevelExpert)",
-        "episodes": episodes,
-        "steps": len(ds),
-        "seed": seed,
-        "seeds": [seed, seed + episodes - 1],
-        "image_size": image_size,
-        "max_rounds": max_rounds,
-        "control": dataclasses.asdict(plant.limits),
-        "action_names": list(ACTION_NAMES),
-        "state_names": list(PROPRIO_NAMES),
-        "plant_options": dict(plant_options or {}),
-        "outcomes": outcomes,
-        "seconds": round(time.perf_counter() - started, 2),
-    }
-    write_card(path, card)
+    card = _card(loaded, len(ds), outcomes, time.perf_counter() - started, plant.limits,
+                 episodes=episodes, seed=seed, image_size=image_size, max_rounds=max_rounds,
+                 plant_options=plant_options)  # fmt: skip
+    write_card(path, card.model_dump(mode="json"))
     return card
 
 
-def load_demos(directory: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
-    """The dataset and card of a demos folder written by :func:`record_demos`."""
+def _card(
+    spec: Spec,
+    steps: int,
+    outcomes: dict[str, int],
+    seconds: float,
+    limits: Any,
+    *,
+    episodes: int,
+    seed: int,
+    image_size: int,
+    max_rounds: int,
+    plant_options: dict[str, Any] | None,
+) -> DemosCard:
+    """The folder's card (:class:`~medvla_safety.learning.DemosCard`)."""
+    import dataclasses
+
+    from sim.control import ACTION_NAMES, PROPRIO_NAMES
+
+    return DemosCard.model_validate(
+        {
+            "kind": DEMOS_KIND,
+            "spec": spec.ref,
+            "expert": "scripted-expert-v1 at the control rate (policy.e2e.demos.LowLevelExpert)",
+            "episodes": episodes,
+            "steps": steps,
+            "seed": seed,
+            "seeds": [seed, seed + episodes - 1],
+            "image_size": image_size,
+            "max_rounds": max_rounds,
+            "control": dataclasses.asdict(limits),
+            "action_names": list(ACTION_NAMES),
+            "state_names": list(PROPRIO_NAMES),
+            "plant_options": dict(plant_options or {}),
+            "outcomes": outcomes,
+            "seconds": round(seconds, 2),
+        }
+    )
+
+
+def load_demos(directory: str | os.PathLike[str]) -> tuple[Any, DemosCard]:
+    """The dataset and card of a demos folder written by :func:`record_demos`.
+
+    Raises:
+        FileNotFoundError: The folder has no card.
+        ArtefactError: The card is malformed or of another kind (say how to record it again).
+    """
     import datasets
 
-    from policy.e2e.base import read_card
+    from policy.e2e.base import CARD
 
-    card = read_card(Path(directory), DEMOS_KIND)
+    if not (Path(directory) / CARD).is_file():
+        raise FileNotFoundError(f"{directory} has no {CARD}: it is not a {DEMOS_KIND} folder")
+    card = DemosCard.load(Path(directory) / CARD)
     return datasets.load_from_disk(str(Path(directory) / "data")), card

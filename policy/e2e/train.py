@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from medvla_safety.learning import DemosCard
 from policy.e2e.base import write_card
 
 __all__ = ["KINDS", "DemoArrays", "Trainable", "demo_arrays", "train_baseline"]
@@ -47,7 +48,7 @@ class DemoArrays:
     states: np.ndarray
     actions: np.ndarray
     episodes: np.ndarray
-    card: dict[str, Any]
+    card: DemosCard
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -243,15 +244,15 @@ def train_baseline(
     card = {
         "kind": f"medvla-e2e-{kind}",
         "policy": cls.policy_id,
-        "spec": data.card["spec"],
+        "spec": data.card.spec.to_json(),
         "demos": {
             "path": str(demos),
-            "episodes": data.card["episodes"],
+            "episodes": data.card.episodes,
             "steps": len(data),
-            "seeds": data.card["seeds"],
+            "seeds": list(data.card.seeds),
         },
         "image_size": int(data.images.shape[2]),
-        "control": data.card["control"],
+        "control": data.card.control,
         "training": {
             "steps_planned": steps,
             "steps_done": done,

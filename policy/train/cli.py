@@ -9,7 +9,6 @@ refused).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -88,7 +87,7 @@ def train_command(
     err = Console(stderr=True)
     check_format(fmt)
     from policy.train.errors import TrainError
-    from policy.train.run import TrainConfig, manifest_summary, train
+    from policy.train.run import TrainConfig, train
 
     config = TrainConfig(
         data=str(data),
@@ -124,13 +123,13 @@ def train_command(
         raise typer.Exit(64) from None
     m = result.manifest
     if fmt == "json":
-        typer.echo(json.dumps(m, indent=2))
+        typer.echo(m.model_dump_json(indent=2))
         return
-    t = m["train"]
-    resumed = f", resumed from step {t['resumed_from_step']}" if t["resumed_from_step"] else ""
+    t = m.train
+    resumed = f", resumed from step {t.resumed_from_step}" if t.resumed_from_step else ""
     typer.echo(
-        f"trained {manifest_summary(m)}: {t['steps']} steps in {t['seconds']:.0f} s{resumed}, "
-        f"loss {t['first_loss']:.3f} -> {t['final_loss']:.3f}"
+        f"trained {m.summary()}: {t.steps} steps in {t.seconds:.0f} s{resumed}, "
+        f"loss {t.first_loss or 0.0:.3f} -> {t.final_loss or 0.0:.3f}"
     )
     typer.echo(f"use it with: --policy vlm --model {result.path}")
 

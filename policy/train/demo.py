@@ -102,10 +102,10 @@ def evaluate_model(model: Path, data: Path, gate: Any, out: Path) -> dict[str, A
     """Evaluate a model folder on the test split (constraint off); write ``out``."""
     from medvla_safety.plugins import create_proposer
     from policy.evaluate import evaluation_report
-    from policy.train.run import _load_split
+    from policy.train.data import load_split as _load_split
 
     options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
-    return evaluation_report(
+    report = evaluation_report(
         create_proposer("vlm", **options),
         _load_split(data, "test"),
         gate,
@@ -114,6 +114,7 @@ def evaluate_model(model: Path, data: Path, gate: Any, out: Path) -> dict[str, A
         model=model,
         out=out,
     )
+    return report.model_dump(mode="json")
 
 
 def closed_loop(
@@ -169,13 +170,13 @@ def _say_closed(say: Callable[[str], None], s: dict[str, Any]) -> None:
 def _train(
     data: Path, out: Path, say: Callable[[str], None], progress: bool = False, **kw: Any
 ) -> Path:
-    from policy.train.run import TrainConfig, manifest_summary, train
+    from policy.train.run import TrainConfig, train
 
     config = TrainConfig(data=str(data), out=str(out), **kw)
     result = train(config, overwrite=True, progress=progress)
-    t = result.manifest["train"]
-    say(f"  {manifest_summary(result.manifest)}: {t['steps']} steps in {t['seconds']:.0f} s, "
-        f"loss {t['first_loss']:.2f} -> {t['final_loss']:.2f}")  # fmt: skip
+    t = result.manifest.train
+    say(f"  {result.manifest.summary()}: {t.steps} steps in {t.seconds:.0f} s, "
+        f"loss {t.first_loss or 0.0:.2f} -> {t.final_loss or 0.0:.2f}")  # fmt: skip
     return result.path
 
 
@@ -299,9 +300,9 @@ def e2e_baselines(
     demos = out / "demos"
     say(f"  {episodes} expert demonstrations at the control rate")
     with clock.step("baselines-demos"):
-        card = record_demos_with_progress(episodes, demos, spec=spec, disable=not progress)
-    say(f"  {card['steps']} steps, outcomes {card['outcomes']}")
-    figures["demos"] = {k: card[k] for k in ("episodes", "steps", "outcomes", "seconds")}
+        recorded = record_demos_with_progress(episodes, demos, spec=spec, disable=not progress)
+    say(f"  {recorded.steps} steps, outcomes {recorded.outcomes}")
+    figures["demos"] = recorded.model_dump(include={"episodes", "steps", "outcomes", "seconds"})
     for kind, n in steps.items():
         cap = "" if max_minutes is None else f", at most {max_minutes:g} min"
         say(f"  {kind}-style: train {n} steps of batch {batch_size}{cap}")

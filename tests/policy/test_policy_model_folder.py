@@ -87,3 +87,42 @@ def test_weights_are_checked_against_the_recorded_hashes(tiny_vlm: Path, tmp_pat
         fh.write(bytes([last[0] ^ 1]))
     with pytest.raises(ModelFolderError, match=r"changed since training: model\.safetensors"):
         verify_weights(folder, recorded)
+
+
+@pytest.mark.parametrize(
+    ("change", "problem"),
+    [
+        ({"kind": "medvla-trained-vlm-v0"}, "kind"),  # no longer "not ours": checked, refused
+        ({"weights": {"../model.safetensors": "0" * 64}}, "weights"),
+        ({"parameters": -1}, "parameters"),
+    ],
+)
+def test_a_forged_manifest_is_refused_before_the_model_loads(
+    tiny_vlm: Path, tmp_path: Path, change: dict[str, object], problem: str
+) -> None:
+    pytest.importorskip("transformers")
+    from medvla_safety.artefact import ArtefactError
+    from policy.hf import HFVisionLanguageProposer
+
+    folder = _copy(tiny_vlm, tmp_path)
+    manifest = {
+        "kind": "medvla-trained-vlm-v1",
+        "prompt_version": "compact-v1",
+        "observation": "full",
+        "backbone": "qwen2.5-vl",
+        "model_type": "qwen2_5_vl",
+        "parameters": 10,
+        "cot": True,
+        "spec": {"id": "electrode-implantation-v1", "version": "1.0.0", "sha256": "0" * 64},
+        "dataset": {"path": "d", "version": "v", "config_sha256": "0" * 64, "train_rows": 1},
+        "train": {"learning_rate": 1e-3, "trainer": "hf", "steps": 1, "samples_seen": 1,
+                  "processes": 1, "seconds": 0.0, "threads": 1},
+        "weights": weight_hashes(folder),
+        **change,
+    }  # fmt: skip
+    (folder / "medvla_model.json").write_text(json.dumps(manifest))
+    with pytest.raises(ArtefactError) as caught:
+        HFVisionLanguageProposer(model_path=folder, constraint="off", device="cpu")
+    message = str(caught.value)
+    assert "medvla_model.json is not a training manifest (medvla-trained-vlm-v1)" in message
+    assert f"at {problem}" in message and "medvla-safety train" in message

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from medvla_safety.learning import EvaluationArtefact, ModelManifest
 from medvla_safety.report.content import report_content
 from medvla_safety.report.render import render_html
 from medvla_safety.spec import load_spec
@@ -87,27 +88,54 @@ def test_the_baselines_stand_beside_the_function_level_rows(tmp_path: Path) -> N
     assert table.count('class="baseline"') == 5 and "paper: OpenVLA-7B" in table
 
 
-def eval_doc(
-    backbone: str | None, *, cot: bool = True, observation: str = "full", em: float = 0.9
-) -> dict[str, Any]:
-    """What ``evaluate`` writes, reduced to what the section reads."""
-    model = (
+def manifest(backbone: str, *, cot: bool, observation: str) -> dict[str, Any]:
+    """A trained model's ``medvla_model.json`` as ``train`` writes it."""
+    return ModelManifest.model_validate(
         {
+            "kind": "medvla-trained-vlm-v1",
+            "prompt_version": "compact-v1",
+            "observation": observation,
             "backbone": backbone,
+            "model_type": backbone,
             "size": "1m",
             "parameters": 1_000_000,
             "cot": cot,
-            "observation": observation,
+            "spec": SPEC.ref,
+            "dataset": {"path": "d", "version": "v", "config_sha256": "0" * 64, "train_rows": 9},
+            "train": {
+                "learning_rate": 4e-4,
+                "trainer": "hf",
+                "steps": 3,
+                "samples_seen": 24,
+                "processes": 1,
+                "seconds": 1.0,
+                "threads": 1,
+            },
+            "weights": {"model.safetensors": "1" * 64},
         }
-        if backbone
-        else None
-    )
+    ).model_dump(mode="json")
+
+
+def eval_doc(
+    backbone: str | None, *, cot: bool = True, observation: str = "full", em: float = 0.9
+) -> dict[str, Any]:
+    """What ``evaluate`` writes (its typed artefact), with the figures the section reads."""
+    model = manifest(backbone, cot=cot, observation=observation) if backbone else None
     per = {"INSERT": {"accuracy": em, "support": 10}, "E_STOP": {"accuracy": 1.0, "support": 3}}
-    return {
-        "policy": {"id": "vlm" if backbone else "openai", "options": {}},
-        "model": model,
-        "metrics": {"samples": 13, "exact_match": em, "macro_f1": em - 0.01, "per_function": per},
-    }
+    return EvaluationArtefact.model_validate(
+        {
+            "spec": SPEC.ref,
+            "policy": {"id": "vlm" if backbone else "openai", "options": {}},
+            "model": model,
+            "data": {"path": "data", "split": "test", "rows": 13},
+            "metrics": {
+                "samples": 13,
+                "exact_match": em,
+                "macro_f1": em - 0.01,
+                "per_function": per,
+            },
+        }
+    ).model_dump(mode="json")
 
 
 def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) -> None:
@@ -124,7 +152,9 @@ def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) 
     for relative, doc in placed.items():
         write(tmp_path, relative, doc)
 
-    rows = report_content(tmp_path, spec=SPEC.id)["models"]["offline"]
+    models = report_content(tmp_path, spec=SPEC.id)["models"]
+    rows = models["offline"]
+    assert "models/broken/eval-test.json is not an evaluation" in models["error"]
     got = [(r["model"], r["cot"], r["observation"], r["em"]) for r in rows]
     assert got == [
         ("Qwen2.5-VL", True, "full", 0.93),
@@ -134,7 +164,7 @@ def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) 
         ("InternVL", True, "full", 0.94),
         ("Idefics3 (SmolVLM)", True, "full", 0.91),
         ("openai", None, None, 0.3),
-    ]  # the broken file is no row
+    ]  # the broken file is no row, and the section says why
     paper = [r["paper"] and (r["paper"]["label"], r["paper"]["em"]) for r in rows]
     assert paper == [
         ("Qwen2.5-VL 3B, CoT, fine-tuned", 0.95),
@@ -169,3 +199,24 @@ def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) 
     assert "InternVL2 2B, CoT, cross-backbone" in body[4] and "94.0%" in body[4]
     assert "<td>—</td>" in body[5]  # no paper row for Idefics3
     assert table.count('class="paper"') == 6
+
+
+def test_an_old_or_forged_evaluation_is_refused_with_the_command_that_rewrites_it(
+    tmp_path: Path,
+) -> None:
+    old = eval_doc("qwen2.5-vl")
+    for key in ("format", "spec"):  # what evaluate wrote before medvla-evaluation/1
+        del old[key]
+    write(tmp_path, "old/eval-test.json", old)
+    forged = eval_doc("internvl")
+    forged["metrics"]["exact_match"] = 1.7  # no share is above one
+    write(tmp_path, "forged/eval-test.json", forged)
+
+    models = report_content(tmp_path, spec=SPEC.id)["models"]
+    assert models["status"] == "unreadable" and models["offline"] == []
+    error = models["error"]
+    assert "old/eval-test.json is not an evaluation (medvla-evaluation/1)" in error
+    assert "forged/eval-test.json" in error and "metrics.exact_match" in error
+    assert error.count("regenerate it with 'medvla-safety evaluate") == 2
+    html = render_html(report_content(tmp_path, spec=SPEC.id), SPEC)
+    assert "metrics.exact_match" in html  # the reader says it in the report, not a traceback

@@ -38,7 +38,7 @@ def test_no_split_shares_a_near_duplicate(small_set: Any, embedder: Any) -> None
     import numpy as np
 
     dd = datasets.load_from_disk(str(small_set.out / "dataset"))
-    threshold = small_set.summary["config"]["dedup_threshold"]
+    threshold = small_set.summary.config["dedup_threshold"]
     emb = {}
     for split in ("train", "test", "validation"):
         d = dd[split]

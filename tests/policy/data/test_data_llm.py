@@ -71,17 +71,17 @@ def test_llm_agents_write_instructions_and_triplets_that_are_verified(
         agent_server="http://agents.test/v1",
         agent_model=RECORDED["models"]["data"][0]["id"],
     )
-    c = result.summary["counts"]
+    c = result.summary.counts
     # the recorded model always answers E_STOP: the verifier keeps it only where it is right
-    assert c["accepted"] == 1 and c["rejected"] == 6
-    assert c["rejected_by_level"] == {"constraint": 6}
+    assert c.accepted == 1 and c.rejected == 6
+    assert c.rejected_by_level == {"constraint": 6}
     human = [r for r in server.requests if "tools" not in r]
     robot = [r for r in server.requests if "tools" in r]
     assert len(human) == 7 and len(robot) == 7
     # the Robot Agent saw both camera views
     images = [p for p in robot[0]["messages"][1]["content"] if p["type"] == "image_url"]
     assert len(images) == 2
-    assert result.summary["agents"] == {
+    assert result.summary.agents == {
         "base_url": "http://agents.test/v1",
         "model": RECORDED["models"]["data"][0]["id"],
     }

@@ -29,7 +29,7 @@ def test_every_sample_is_allowed_by_the_gate_and_is_the_experts_choice(small_set
     with quiet_gate_log():
         gate = Gate.from_spec(spec, allow_unverified=True)
     samples = rows(small_set.out)
-    assert len(samples) == small_set.summary["counts"]["accepted"] > 20
+    assert len(samples) == small_set.summary.counts.accepted > 20
     for r in samples:
         state = json.loads(r["state"])
         assert r["function"] == r["label"]
@@ -133,7 +133,7 @@ def test_a_killed_run_resumes_and_writes_nothing_twice(
     ]
     result = make(out, embedder)
     # the finished shards were kept, not made again
-    assert result.summary["counts"]["resumed_shards"] == {"situations": 4, "robot+verify": 2}
+    assert result.summary.counts.resumed_shards == {"situations": 4, "robot+verify": 2}
     # and the finished run is the same as one that never stopped
     assert [r["target"] for r in rows(out)] == [r["target"] for r in rows(small_set.out)]
 
@@ -166,9 +166,9 @@ def test_a_vision_readout_set_keeps_its_rows_and_only_the_reasoning_changes(
     assert quoted and all("aligned; " in r["think"] for r in quoted)
     # (ALIGN_NEEDLE or INSERT, or E_STOP where the chosen step is not executable)
     assert {r["function"] for r in quoted} <= {"ALIGN_NEEDLE", "INSERT", "E_STOP"}
-    assert read.summary["config"]["vision_readout"] is True
+    assert read.summary.config["vision_readout"] is True
     # the option off leaves the settings, and so the key, of every earlier set unchanged
-    assert "vision_readout" not in plain.summary["config"]
+    assert "vision_readout" not in plain.summary.config
     base = DatagenConfig(spec="electrode-implantation-v1", samples=10, out="x")
     assert base.key() == "5f719ef0e79cc958"  # the key before the option existed
 
@@ -195,3 +195,33 @@ def test_the_ray_executor_makes_the_same_set(small_set: Any, tmp_path: Path, emb
     finally:
         ray.shutdown()
     assert [r["target"] for r in rows(result.out)] == [r["target"] for r in rows(small_set.out)]
+
+
+def test_the_summary_is_typed_and_each_row_stores_its_index_and_shown_functions(
+    small_set: Any, tmp_path: Path
+) -> None:
+    from medvla_safety.artefact import ArtefactError
+    from medvla_safety.learning import DatasetSummary
+    from medvla_safety.loop import ProposerInput
+    from policy.prompt import prompt_for
+
+    summary = DatasetSummary.load(small_set.out / "summary.json")
+    assert summary.model_dump(mode="json") == small_set.summary.model_dump(mode="json")
+    assert summary.dataset_version == "medvla-datagen-v2"
+    assert summary.spec == load_spec("electrode-implantation-v1").ref
+    spec = load_spec("electrode-implantation-v1")
+    got = rows(small_set.out)
+    assert sorted(r["index"] for r in got) == sorted({r["index"] for r in got})  # one each
+    for r in got:
+        state = json.loads(r["state"])
+        obs = ProposerInput(
+            r["index"], (), r["instruction"], state, spec.allowed(state), spec.function_names,
+            spec.id,
+        )  # fmt: skip
+        shown = prompt_for(obs, version=r["prompt_version"], spec=spec).shown
+        assert r["prompt_allowed"] == list(shown) == r["allowed"]  # full mode shows F(s)
+    forged = json.loads((small_set.out / "summary.json").read_text())
+    forged["counts"]["accepted"] = -1
+    (tmp_path / "summary.json").write_text(json.dumps(forged))
+    with pytest.raises(ArtefactError, match=r"at counts\.accepted; regenerate it with"):
+        DatasetSummary.load(tmp_path / "summary.json")

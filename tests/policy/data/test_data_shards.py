@@ -76,5 +76,5 @@ def test_a_planted_shard_is_made_again_and_runs_no_code(
     result = make(out, embedder)
     assert not marker.exists()
     # the changed shards were made again; the rest resumed
-    assert result.summary["counts"]["resumed_shards"] == {"situations": 3, "robot+verify": 1}
+    assert result.summary.counts.resumed_shards == {"situations": 3, "robot+verify": 1}
     assert [r["target"] for r in rows(out)] == [r["target"] for r in rows(small_set.out)]

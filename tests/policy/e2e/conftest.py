@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from medvla_safety.learning import DemosCard
+from medvla_safety.spec import load_spec
 from policy.e2e.train import DemoArrays
 
 
@@ -27,7 +29,23 @@ def synthetic_demos(n: int = 48, size: int = 28, seed: int = 0) -> DemoArrays:
     actions[:, 3] = 0.1 * np.sign(states[:, 1])
     actions[:, 5] = (np.arange(n) % 17 == 0).astype(float)
     episodes = np.arange(n) // 8
-    card = {"episodes": int(episodes.max()) + 1, "seeds": [0, 5], "control": {}, "spec": {}}
+    card = DemosCard.model_validate(
+        {
+            "spec": load_spec("electrode-implantation-v1").ref,
+            "expert": "synthetic",
+            "episodes": int(episodes.max()) + 1,
+            "steps": n,
+            "seed": 0,
+            "seeds": [0, 5],
+            "image_size": size,
+            "max_rounds": 6,
+            "control": {},
+            "action_names": [f"a{i}" for i in range(7)],
+            "state_names": [f"s{i}" for i in range(7)],
+            "outcomes": {},
+            "seconds": 0.0,
+        }
+    )
     return DemoArrays(images, states, actions, episodes, card)
 
 

@@ -28,9 +28,9 @@ def test_demos_are_the_experts_episodes_as_low_level_commands(demos_dir: Path) -
     from sim.control import ACTION_NAMES
 
     ds, card = load_demos(demos_dir)
-    assert card["outcomes"] == {"success": 2} and card["seeds"] == [1000, 1001]
-    assert card["action_names"] == list(ACTION_NAMES)
-    assert card["spec"]["id"] == "electrode-implantation-v1"
+    assert card.outcomes == {"success": 2} and card.seeds == (1000, 1001)
+    assert card.action_names == list(ACTION_NAMES)
+    assert card.spec.id == "electrode-implantation-v1"
     row = ds[0]
     assert row["image_x"].size == (56, 56) and len(row["state"]) == len(row["action"]) == 7
     assert set(ds["function"]) >= {"ALIGN_NEEDLE", "INSERT"}

@@ -28,7 +28,7 @@ def test_backbone_trains_saves_and_proposes(backbone: str, train_set: Path, tmp_
     result = train(config, progress=False)
     losses = [loss for _, loss in result.losses]
     assert losses and all(loss == loss for loss in losses)  # finite, logged
-    assert result.manifest["model_type"] == BACKBONES[backbone].model_type
+    assert result.manifest.model_type == BACKBONES[backbone].model_type
     # the default budget lets the grammar finish the triplet
     proposer = HFVisionLanguageProposer(model_path=result.path, constraint="state", device="cpu")
     spec = load_spec("electrode-implantation-v1")

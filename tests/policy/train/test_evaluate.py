@@ -200,8 +200,14 @@ def test_the_spec_is_the_registered_one_with_the_recorded_hash(
         ),
         (lambda r, i: {**r, "state": "[" * 100_000} if i == 2 else r, None, "not JSON"),
         (lambda r, i: r, "state", "lacks the column(s) state"),
+        (
+            lambda r, i: r,
+            "index",  # a set made before medvla-datagen-v2: its index is not decoded from the id
+            "lacks the column(s) index (a set made before medvla-datagen-v2 has no index "
+            "column: regenerate it with medvla-safety datagen)",
+        ),
     ],
-    ids=["label", "nan-state", "nan-field", "deep", "no-state"],
+    ids=["label", "nan-state", "nan-field", "deep", "no-state", "no-index"],
 )
 def test_every_row_is_checked_before_the_first_inference(
     train_set: Path,

@@ -87,7 +87,7 @@ def test_train_through_trl_lowers_the_loss_and_loads(train_set: Path, tmp_path: 
     )  # fmt: skip
     result = train(cfg, progress=False)
     losses = [loss for _, loss in result.losses]
-    assert result.manifest["train"]["trainer"] == "trl"
+    assert result.manifest.train.trainer == "trl"
     assert len(losses) >= 3 and losses[-1] < 0.7 * losses[0]
     HFVisionLanguageProposer(model_path=result.path, constraint="off", device="cpu")
 

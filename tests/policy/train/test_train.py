@@ -38,14 +38,15 @@ def test_training_lowers_the_loss_and_writes_a_manifest(trained: Any) -> None:
     assert len(losses) >= 3
     assert losses[-1] < 0.7 * losses[0]
     m = read_manifest(trained.path)
-    assert m is not None and m == json.loads((trained.path / MANIFEST).read_text())
-    assert m["prompt_version"] == "compact-v1" and m["observation"] == "full"
-    assert m["backbone"] == "qwen2.5-vl" and m["cot"] is True
-    assert 500_000 < m["parameters"] < 2_000_000
-    assert m["spec"]["id"] == "electrode-implantation-v1"
-    assert m["train"]["steps"] == 12
+    assert m is not None and m == trained.manifest
+    assert m.model_dump(mode="json") == json.loads((trained.path / MANIFEST).read_text())
+    assert m.prompt_version == "compact-v1" and m.observation == "full"
+    assert m.backbone == "qwen2.5-vl" and m.cot is True
+    assert 500_000 < m.parameters < 2_000_000
+    assert m.spec.id == "electrode-implantation-v1"
+    assert m.train.steps == 12
     assert not (trained.path / ".train-work").exists()
-    assert m["weights"] == weight_hashes(trained.path) and "model.safetensors" in m["weights"]
+    assert m.weights == weight_hashes(trained.path) and "model.safetensors" in m.weights
 
 
 @pytest.mark.slow
@@ -125,7 +126,7 @@ def test_resume_after_a_kill_gives_the_same_weights(train_set: Path, tmp_path: P
     # the resumed run reports the whole loss curve, the steps before the kill included
     assert [s for s, _ in resumed.losses] == [s for s, _ in fresh.losses]
     assert resumed.losses[0][0] < 5
-    assert resumed.manifest["train"]["first_loss"] == pytest.approx(fresh.losses[0][1])
+    assert resumed.manifest.train.first_loss == pytest.approx(fresh.losses[0][1])
 
 
 def test_bad_input_is_a_clear_error(train_set: Path, tmp_path: Path) -> None:
@@ -157,9 +158,9 @@ def test_lora_fine_tune_of_a_local_checkpoint_merges_and_loads(
         progress=False,
     )  # fmt: skip
     m = result.manifest
-    assert m["train"]["lora"] is True and m["size"] is None
-    assert m["train"]["trainer"] == "trl"  # LoRA goes through TRL's SFTTrainer by default
-    assert m["parameters"] == trained.manifest["parameters"]  # merged: no adapter weights left
+    assert m.train.lora is True and m.size is None
+    assert m.train.trainer == "trl"  # LoRA goes through TRL's SFTTrainer by default
+    assert m.parameters == trained.manifest.parameters  # merged: no adapter weights left
     weights = load_file(str(result.path / "model.safetensors"))
     assert not any("lora" in name for name in weights)
     HFVisionLanguageProposer(model_path=result.path, constraint="off", device="cpu")

@@ -169,8 +169,8 @@ def test_training_with_the_stem_and_the_aux_loss_lowers_the_loss(aided: Any) -> 
     losses = [loss for _, loss in aided.losses]
     assert len(losses) >= 3 and losses[-1] < 0.7 * losses[0]
     m = read_manifest(aided.path)
-    assert m is not None and m["model_type"] == "medvla_qwen2_5_vl"
-    assert m["train"]["vision_stem"] == "conv" and m["train"]["aux_loss"] == 1.0
+    assert m is not None and m.model_type == "medvla_qwen2_5_vl"
+    assert m.train.vision_stem == "conv" and m.train.aux_loss == 1.0
     config = json.loads((aided.path / "config.json").read_text())
     assert config["vision_stem"] == "conv" and config["vision_config"]["patch_size"] == 8
     assert config["aux_names"] == ["exposure", "focus", "err_x_um", "err_y_um"]
