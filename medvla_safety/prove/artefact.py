@@ -6,7 +6,9 @@ results are well-formedness checks are said once, as properties.
 
 Example:
     >>> art = ProofArtefact.model_validate(
-    ...     {"spec": {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64},
+    ...     {"spec": {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64}, "solver": "z3",
+    ...      "seed": 0, "timeout_ms": 1, "k_max": 1, "bmc_depth": 1, "seconds": 0.1,
+    ...      "created": "2026-01-01T00:00:00+00:00", "tool_version": "0",
     ...      "verdict": "PROVED", "results": [{"id": "wf:x", "verdict": "PROVED"}]})
     >>> art.counts, art.results[0].wf
     ({'PROVED': 1, 'REFUTED': 0, 'UNKNOWN': 0}, True)
@@ -18,11 +20,10 @@ from collections import Counter
 from collections.abc import Iterable
 from typing import Any
 
-from pydantic import Field
+from pydantic import ConfigDict, Field
 
 from medvla_safety.artefact import Artefact
-from medvla_safety.prove.results import Verdict, assumptions_of
-from medvla_safety.spec.ref import SpecRef
+from medvla_safety.prove.results import ProofRun, Verdict, assumptions_of
 
 __all__ = ["ProofArtefact", "ProofResultEntry", "verdict_counts"]
 
@@ -62,20 +63,13 @@ class ProofResultEntry(Artefact):
         return assumptions_of(self.core)
 
 
-class ProofArtefact(Artefact):
-    """A whole proof run as written to ``proof.json``."""
+class ProofArtefact(Artefact, ProofRun):
+    """A whole proof run as written to ``proof.json``: the run's record, then its verdicts."""
 
-    spec: SpecRef
+    model_config = ConfigDict(extra="allow", frozen=True)
+
     verdict: Verdict = Verdict.UNKNOWN
     exit_code: int | None = None
-    solver: str = ""
-    seed: int | None = None
-    timeout_ms: int | None = None
-    k_max: int | None = None
-    bmc_depth: int | None = None
-    seconds: float = 0.0
-    created: str = ""
-    tool_version: str = ""
     results: list[ProofResultEntry] = Field(default_factory=list)
 
     @property

@@ -35,7 +35,7 @@ from medvla_safety.errors import CertificateError, SpecError
 from medvla_safety.expr.check import Scope, check
 from medvla_safety.expr.nodes import BOOL, Expr
 from medvla_safety.expr.parse import Source, parse
-from medvla_safety.prove.results import ProofReport, Verdict
+from medvla_safety.prove.results import ProofReport, ProofRun, Verdict
 from medvla_safety.spec.ref import SpecRef
 
 if TYPE_CHECKING:
@@ -125,23 +125,14 @@ class CertifiedProperty(BaseModel):
     parts: list[CertifiedPart] = Field(default_factory=list)
 
 
-class Certificate(BaseModel):
-    """A proof certificate (JSON)."""
+class Certificate(ProofRun):
+    """A proof certificate (JSON): the run's record (:class:`ProofRun`), its verdicts, its hash."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     format: Literal["medvla-safety-certificate/3"] = "medvla-safety-certificate/3"
-    spec: SpecRef
     verdict: Literal["PROVED", "REFUTED", "UNKNOWN"]
     properties: list[CertifiedProperty]
-    solver: str
-    seed: int
-    timeout_ms: int
-    k_max: int
-    bmc_depth: int
-    seconds: float
-    created: str
-    tool_version: str
     content_sha256: str = Field("", description="sha256 of this certificate without this field")
     signature: str = Field(
         "", description="HMAC-SHA256 of the content under the user's key (empty: unsigned)"
@@ -158,7 +149,7 @@ class Certificate(BaseModel):
     def from_report(cls, report: ProofReport) -> Certificate:
         """The certificate of a proof run."""
         cert = cls(
-            spec=report.spec,
+            **{**dict(report.run), "seconds": round(report.seconds, 6)},
             verdict=report.verdict.value,
             properties=[
                 CertifiedProperty(
@@ -183,14 +174,6 @@ class Certificate(BaseModel):
                 )
                 for r in report.results
             ],
-            solver=report.solver,
-            seed=report.seed,
-            timeout_ms=report.timeout_ms,
-            k_max=report.k_max,
-            bmc_depth=report.bmc_depth,
-            seconds=round(report.seconds, 6),
-            created=report.created,
-            tool_version=report.tool_version,
         )
         return cert.model_copy(update={"content_sha256": cert.computed_hash()})
 

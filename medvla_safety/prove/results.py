@@ -1,4 +1,11 @@
-"""Proof results: honest verdicts, readable traces, and the report of a whole run."""
+"""Proof results: honest verdicts, readable traces, and the report of a whole run.
+
+:class:`ProofRun` is the one record of how a run was made (spec, solver, seed, options, time,
+tool version): the :class:`ProofReport` holds it, and the two files written from a report
+derive from it rather than restating it: ``proof.json``
+(:class:`~medvla_safety.prove.artefact.ProofArtefact`) and the certificate
+(:class:`~medvla_safety.prove.certificate.Certificate`) are both :class:`ProofRun` subclasses.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +14,8 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ConfigDict
 
 from medvla_safety.expr.text import format_value
 from medvla_safety.spec.ref import SpecRef
@@ -18,6 +27,7 @@ if TYPE_CHECKING:
 __all__ = [
     "ProofPart",
     "ProofReport",
+    "ProofRun",
     "PropertyResult",
     "Trace",
     "TraceStep",
@@ -237,12 +247,24 @@ class PropertyResult:
         }
 
 
-@dataclass(frozen=True, kw_only=True)
-class ProofReport:
-    """Every verdict of one proof run, and how it was obtained."""
+class ProofRun(BaseModel):
+    """How one proof run was made: the record its report, JSON artefact and certificate share.
+
+    Attributes:
+        spec: The exact spec proved.
+        solver: The solver and its version.
+        seed: The solver's seed.
+        timeout_ms: The per-query timeout.
+        k_max: The largest induction depth tried.
+        bmc_depth: The deepest unrolling searched for counterexamples.
+        seconds: Wall time of the run.
+        created: When it ran (ISO 8601, UTC).
+        tool_version: This package's version.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
     spec: SpecRef
-    results: tuple[PropertyResult, ...]
     solver: str
     seed: int
     timeout_ms: int
@@ -251,8 +273,45 @@ class ProofReport:
     seconds: float
     created: str
     tool_version: str
+
+    def run(self) -> ProofRun:
+        """Just the run's record (of a subclass: the artefact's or certificate's header)."""
+        return ProofRun.model_validate(self.model_dump(include=set(ProofRun.model_fields)))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProofReport:
+    """Every verdict of one proof run, and how it was obtained (:attr:`run`)."""
+
+    run: ProofRun
+    results: tuple[PropertyResult, ...]
     recheck: Recheck | None = None
     """What the cvc5 re-check of this run found (None: the run was not re-checked)."""
+
+    @property
+    def spec(self) -> SpecRef:
+        """The exact spec proved (``run.spec``)."""
+        return self.run.spec
+
+    @property
+    def solver(self) -> str:
+        """The solver and its version (``run.solver``)."""
+        return self.run.solver
+
+    @property
+    def seed(self) -> int:
+        """The solver's seed (``run.seed``)."""
+        return self.run.seed
+
+    @property
+    def seconds(self) -> float:
+        """Wall time of the run (``run.seconds``)."""
+        return self.run.seconds
+
+    @property
+    def created(self) -> str:
+        """When it ran (``run.created``)."""
+        return self.run.created
 
     @property
     def verdict(self) -> Verdict:
@@ -288,16 +347,9 @@ class ProofReport:
 
     def _json(self) -> dict[str, Any]:
         return {
-            "spec": self.spec.to_json(),
+            **self.run.model_dump(mode="json"),
+            "seconds": round(self.seconds, 6),
             "verdict": self.verdict.value,
             "exit_code": self.exit_code,
-            "solver": self.solver,
-            "seed": self.seed,
-            "timeout_ms": self.timeout_ms,
-            "k_max": self.k_max,
-            "bmc_depth": self.bmc_depth,
-            "seconds": round(self.seconds, 6),
-            "created": self.created,
-            "tool_version": self.tool_version,
             "results": [r.to_json() for r in self.results],
         }

@@ -16,7 +16,7 @@ from dataclasses import replace
 from datetime import UTC, datetime
 
 from medvla_safety.expr.nodes import Expr
-from medvla_safety.prove.results import ProofReport, PropertyResult
+from medvla_safety.prove.results import ProofReport, ProofRun, PropertyResult
 from medvla_safety.prove.solver import SolverOptions, solver_name
 from medvla_safety.spec.compiled import Spec
 
@@ -169,9 +169,8 @@ def prove(
         done_checks["last", str(i)] for i in range(len(post)) if ("last", str(i)) in done_checks
     ]
     results = first + declared + last
-    report = ProofReport(
+    run_record = ProofRun(
         spec=spec.ref,
-        results=tuple(results),
         solver=solver_name(),
         seed=options.seed,
         timeout_ms=options.timeout_ms,
@@ -181,6 +180,7 @@ def prove(
         created=created,
         tool_version=__version__,
     )
+    report = ProofReport(run=run_record, results=tuple(results))
     return _rechecked(report, spec, options, recheck, two_pass)
 
 
@@ -201,4 +201,5 @@ def _rechecked(
             return replace(report, recheck=Recheck(skipped=why))
     start = time.perf_counter()
     checked = run_recheck(report, spec, options.timeout_ms)
-    return replace(checked, seconds=report.seconds + (time.perf_counter() - start))
+    seconds = report.seconds + (time.perf_counter() - start)
+    return replace(checked, run=checked.run.model_copy(update={"seconds": seconds}))

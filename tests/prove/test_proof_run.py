@@ -1,0 +1,47 @@
+"""One proof run, one record: the report, ``proof.json`` and the certificate share its ProofRun."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from medvla_safety.errors import CertificateError
+from medvla_safety.prove import prove
+from medvla_safety.prove.artefact import ProofArtefact
+from medvla_safety.prove.certificate import Certificate, check_certificate
+from medvla_safety.prove.results import ProofRun
+from medvla_safety.spec import load_spec
+
+SPECS = Path(__file__).parent.parent / "specs"
+#: A certificate written by the code before ProofRun (ca84fed), kept byte for byte.
+OLD = Path(__file__).parent / "fixtures" / "drug-injection-certificate-3.json"
+
+
+def test_the_artefact_and_the_certificate_derive_the_reports_run() -> None:
+    report = prove(load_spec(SPECS / "drug_injection.yaml"), recheck=False)
+    run = report.run.model_copy(update={"seconds": round(report.seconds, 6)})
+    art = ProofArtefact.model_validate(report.to_json())
+    cert = Certificate.from_report(report)
+    assert type(art.run()) is type(cert.run()) is ProofRun
+    assert art.run() == cert.run() == run
+    assert (cert.spec, cert.solver, cert.seed) == (report.spec, report.solver, report.seed)
+
+
+def test_a_certificate_written_before_the_one_record_still_reads_the_same(tmp_path: Path) -> None:
+    spec = load_spec(SPECS / "drug_injection.yaml")
+    old = Certificate.read(OLD)  # format /3, its content hash unchanged
+    check_certificate(old, spec.ref, [p.id for p in spec.properties])
+    again = tmp_path / "again.json"
+    old.write(again)
+    assert json.loads(again.read_text()) == json.loads(OLD.read_text())  # the same document
+    assert Certificate.read(again).computed_hash() == old.content_sha256
+
+
+def test_a_certificate_missing_a_run_field_is_refused(tmp_path: Path) -> None:
+    doc = json.loads(OLD.read_text())
+    del doc["seed"]
+    (tmp_path / "c.json").write_text(json.dumps(doc))
+    with pytest.raises(CertificateError, match="is malformed: Field required at seed"):
+        Certificate.read(tmp_path / "c.json")
