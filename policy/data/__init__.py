@@ -11,6 +11,10 @@ user can swap it (:class:`Stages`):
 5. the Verification Agent (:mod:`policy.data.verify`);
 6. the dataset, its card and summary (:mod:`policy.data.dataset`).
 
+The run itself: the settings (:mod:`policy.data.config`), the stage workers that run in worker
+processes (:mod:`policy.data.workers`) and the shards, resume and publishing
+(:mod:`policy.data.pipeline`).
+
 The task documents the agents read sit beside the spec (:mod:`policy.data.documents`). The
 dataset's columns are documented in docs/data.md. Importing this package imports none of
 datasets, faiss, torch or mujoco.
