@@ -23,7 +23,7 @@ from typing import Any
 from pydantic import ConfigDict, Field
 
 from medvla_safety.artefact import Artefact
-from medvla_safety.prove.results import ProofRun, Verdict, assumptions_of
+from medvla_safety.prove.results import ProofRun, PropertyVerdict, Verdict, assumptions_of
 
 __all__ = ["ProofArtefact", "ProofResultEntry", "verdict_counts"]
 
@@ -34,19 +34,20 @@ def verdict_counts(verdicts: Iterable[str]) -> dict[str, int]:
     return {v.value: counts.get(v.value, 0) for v in Verdict}
 
 
-class ProofResultEntry(Artefact):
-    """One property's or well-formedness check's verdict (``results[i]`` in ``proof.json``)."""
+class ProofResultEntry(Artefact, PropertyVerdict):
+    """One property's or well-formedness check's verdict (``results[i]`` in ``proof.json``).
 
-    id: str = "?"
+    The :class:`PropertyVerdict` the certificate shares, with the evidence for people.
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
     kind: str = ""
     verdict: Verdict = Verdict.UNKNOWN
     message: str = ""
     trace: dict[str, Any] | None = None
     witnesses: dict[str, Any] = Field(default_factory=dict)
-    core: list[str] = Field(default_factory=list)
-    k: int | None = None
     depth: int | None = None
-    seconds: float = 0.0
     reason_unknown: str | None = None
     hazards: list[str] = Field(default_factory=list)
     requirement: str | None = None

@@ -35,7 +35,7 @@ from medvla_safety.errors import CertificateError, SpecError
 from medvla_safety.expr.check import Scope, check
 from medvla_safety.expr.nodes import BOOL, Expr
 from medvla_safety.expr.parse import Source, parse
-from medvla_safety.prove.results import ProofReport, ProofRun, Verdict
+from medvla_safety.prove.results import ProofReport, ProofRun, PropertyVerdict, Verdict
 from medvla_safety.spec.ref import SpecRef
 
 if TYPE_CHECKING:
@@ -111,17 +111,11 @@ class CertifiedPart(BaseModel):
         return v
 
 
-class CertifiedProperty(BaseModel):
-    """One verdict in a certificate."""
+class CertifiedProperty(PropertyVerdict):
+    """One verdict in a certificate (:class:`PropertyVerdict`) and how each part was proved."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    id: str
-    kind: str
-    verdict: Literal["PROVED", "REFUTED", "UNKNOWN"]
-    k: int | None = None
-    seconds: float = 0.0
-    core: list[str] = Field(default_factory=list)
     parts: list[CertifiedPart] = Field(default_factory=list)
 
 

@@ -15,7 +15,7 @@ from enum import StrEnum
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field, field_serializer
 
 from medvla_safety.expr.text import format_value
 from medvla_safety.spec.ref import SpecRef
@@ -29,6 +29,7 @@ __all__ = [
     "ProofReport",
     "ProofRun",
     "PropertyResult",
+    "PropertyVerdict",
     "Trace",
     "TraceStep",
     "Verdict",
@@ -277,6 +278,33 @@ class ProofRun(BaseModel):
     def run(self) -> ProofRun:
         """Just the run's record (of a subclass: the artefact's or certificate's header)."""
         return ProofRun.model_validate(self.model_dump(include=set(ProofRun.model_fields)))
+
+
+class PropertyVerdict(BaseModel):
+    """One verdict as the files of a run write it: what ``proof.json`` and the certificate share.
+
+    Attributes:
+        id: The property id (``wf:…`` for a built-in well-formedness check).
+        kind: The property kind.
+        verdict: PROVED, REFUTED or UNKNOWN.
+        k: The induction depth that proved it.
+        seconds: Wall time spent on it.
+        core: The named parts of the spec the proof relied on.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    id: str
+    kind: str
+    verdict: Verdict
+    k: int | None = None
+    seconds: float = 0.0
+    core: list[str] = Field(default_factory=list)
+
+    @field_serializer("verdict")
+    def _verdict_text(self, verdict: Verdict | str) -> str:
+        """The verdict's text (also of a copy whose verdict was set as text)."""
+        return str(verdict)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -11,7 +11,7 @@ from medvla_safety.errors import CertificateError
 from medvla_safety.prove import prove
 from medvla_safety.prove.artefact import ProofArtefact
 from medvla_safety.prove.certificate import Certificate, check_certificate
-from medvla_safety.prove.results import ProofRun
+from medvla_safety.prove.results import ProofRun, PropertyVerdict
 from medvla_safety.spec import load_spec
 
 SPECS = Path(__file__).parent.parent / "specs"
@@ -27,6 +27,12 @@ def test_the_artefact_and_the_certificate_derive_the_reports_run() -> None:
     assert type(art.run()) is type(cert.run()) is ProofRun
     assert art.run() == cert.run() == run
     assert (cert.spec, cert.solver, cert.seed) == (report.spec, report.solver, report.seed)
+    fields = set(PropertyVerdict.model_fields)  # each verdict: one record in both files
+    assert isinstance(cert.properties[0], PropertyVerdict)
+    assert isinstance(art.results[0], PropertyVerdict)
+    assert [c.model_dump(include=fields) for c in cert.properties] == [
+        r.model_dump(include=fields) for r in art.results
+    ]
 
 
 def test_a_certificate_written_before_the_one_record_still_reads_the_same(tmp_path: Path) -> None:
