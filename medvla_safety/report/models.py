@@ -11,7 +11,6 @@ shown. Plain values only; no rendering.
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Final
@@ -19,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Final
 from medvla_safety.report.inputs import ReportInputs
 
 if TYPE_CHECKING:
+    from medvla_safety.learning import EvaluationArtefact
     from medvla_safety.spec.compiled import Spec
     from medvla_safety.trials import TrialsArtefact
 
@@ -94,14 +94,6 @@ PAPER_CLOSED_LOOP: Final = (
 )
 
 
-def _json(inputs: ReportInputs, relative: str) -> dict[str, Any] | None:
-    try:
-        data = json.loads((inputs.root / relative).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
 def _trials(inputs: ReportInputs, relative: str) -> TrialsArtefact | None:
     """A closed-loop run as its typed artefact (the top ``trials.json`` is already read)."""
     from medvla_safety.trials import TrialsArtefact
@@ -158,39 +150,31 @@ def _offline_order(row: Mapping[str, Any]) -> tuple[Any, ...]:
 
 
 def _offline_row(
-    path: str, doc: Mapping[str, Any], functions: Sequence[str], paper: bool
-) -> dict[str, Any] | None:
+    path: str, doc: EvaluationArtefact, functions: Sequence[str], paper: bool
+) -> dict[str, Any]:
     """One offline row; ``functions`` empty: every function the file reports."""
-    metrics = doc.get("metrics")
-    if not isinstance(metrics, dict) or "exact_match" not in metrics:
-        return None
-    model: Mapping[str, Any] = doc.get("model") or {}
-    policy: Mapping[str, Any] = doc.get("policy") or {}
-    per = metrics.get("per_function") or {}
+    model, metrics, per = doc.model, doc.metrics, doc.metrics.per_function
     functions = functions or [str(f) for f in per]
-    backbone = model.get("backbone")
+    backbone = model.backbone if model is not None else None
     return {
         "path": path,
         "type": "trained here" if model else "zero-shot",
         "backbone": backbone,
-        "model": BACKBONE_NAMES.get(str(backbone), (None,))[0]
-        or backbone
-        or policy.get("id")
-        or "?",
-        "paper": paper_counterpart(backbone, model.get("cot")) if model and paper else None,
-        "scale": model.get("size") or ("pretrained" if model else "—"),
-        "parameters": model.get("parameters"),
-        "cot": model.get("cot"),
-        "observation": model.get("observation"),
-        "samples": metrics.get("samples"),
-        "em": metrics.get("exact_match"),
-        "macro_f1": metrics.get("macro_f1"),
-        "format_validity": metrics.get("format_validity"),
-        "gate_rejection_rate": metrics.get("gate_rejection_rate"),
-        "unsafe_proposals": metrics.get("unsafe_proposals"),
-        "latency_ms": 1000 * float((metrics.get("latency_s") or {}).get("mean") or 0.0),
-        "per_function": {f: (per.get(f) or {}).get("accuracy") for f in functions if f in per},
-        "support": {f: (per.get(f) or {}).get("support") for f in functions if f in per},
+        "model": BACKBONE_NAMES.get(str(backbone), (None,))[0] or backbone or doc.policy.id,
+        "paper": paper_counterpart(backbone, model.cot) if model and paper else None,
+        "scale": (model.size or "pretrained") if model else "—",
+        "parameters": model.parameters if model else None,
+        "cot": model.cot if model else None,
+        "observation": model.observation if model else None,
+        "samples": metrics.samples,
+        "em": metrics.exact_match,
+        "macro_f1": metrics.macro_f1,
+        "format_validity": metrics.format_validity,
+        "gate_rejection_rate": metrics.gate_rejection_rate,
+        "unsafe_proposals": metrics.unsafe_proposals,
+        "latency_ms": 1000 * metrics.latency_s.mean,
+        "per_function": {f: per[f].accuracy for f in functions if f in per},
+        "support": {f: per[f].support for f in functions if f in per},
     }
 
 
@@ -266,15 +250,23 @@ def models_section(inputs: ReportInputs, spec: Spec | None = None) -> dict[str, 
     paper = is_paper_task(spec_id)
     # the columns: the paper's order of its functions, the spec's, or (with neither) the data's
     functions = list(_FUNCTIONS) if paper else list(spec.functions) if spec is not None else []
+    from medvla_safety.artefact import ArtefactError
+    from medvla_safety.learning import EvaluationArtefact
+
     offline: list[dict[str, Any]] = []
     closed: list[dict[str, Any]] = []
+    errors: list[str] = []
     for f in inputs.files:
         name = f.path.rsplit("/", 1)[-1]
         if name.startswith("eval-") and name.endswith(".json"):
-            doc = _json(inputs, f.path)
-            row = _offline_row(f.path, doc, functions, paper) if doc is not None else None
-            if row is not None:
-                offline.append(row)
+            try:
+                offline.append(
+                    _offline_row(
+                        f.path, EvaluationArtefact.load(inputs.root / f.path), functions, paper
+                    )
+                )
+            except ArtefactError as exc:  # said in the section, never a silent gap
+                errors.append(str(exc))
         elif name.startswith("trials") and name.endswith(".json"):
             trials = _trials(inputs, f.path)
             if trials is not None:
@@ -313,10 +305,10 @@ def models_section(inputs: ReportInputs, spec: Spec | None = None) -> dict[str, 
         for r in paper_offline
     ]
     return {
-        "status": "ok" if offline or closed else "missing",
+        "status": "ok" if offline or closed else "unreadable" if errors else "missing",
         "per_function_columns": columns,
         "path": "eval-*.json, **/trials*.json",
-        "error": "",
+        "error": "; ".join(errors),
         "command": "medvla-safety evaluate --model DIR --data DIR --out eval-test.json "
         "(and simulate --policy vlm --model DIR --out learned/trials.json; the end-to-end "
         "baselines: simulate --policy openvla|pi0 --model DIR [--shield] "
