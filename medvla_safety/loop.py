@@ -124,7 +124,7 @@ class Outcome(StrEnum):
     """The goal function ran but the plant reports it failed."""
     HANDOVER = "handover"
     """A rejection halted the loop and handed over to the operator."""
-    ESTOP = "estop"
+    HALTED = "halted"
     """The task's halt function was executed."""
     BUDGET = "budget"
     """The round budget ran out."""
@@ -342,7 +342,7 @@ class Loop:
                 )
                 break
             if to_run == self.halt:
-                outcome = Outcome.ESTOP
+                outcome = Outcome.HALTED
                 break
             if to_run is None and not moved(cycle.decision):
                 outcome = Outcome.HANDOVER

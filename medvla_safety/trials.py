@@ -51,7 +51,7 @@ _OLD_SUMMARY = {
     "estops": "halted",
     "failed_inserts": "goal_failed",
 }
-_OLD_OUTCOMES = {"failed-insert": "goal-failed"}
+_OLD_OUTCOMES = {"failed-insert": "goal-failed", "estop": "halted"}
 _OLD_PAIRS = {"err_x_um": "true_err_x_um", "err_y_um": "true_err_y_um"}
 
 
@@ -107,7 +107,7 @@ class TrialsReport:
                 1 for e in eps for c in e.cycles if c.executed == self.goal and c.unsafe
             ),
             "unsafe_executions": sum(len(e.unsafe) for e in eps),
-            "halted": sum(e.outcome is Outcome.ESTOP for e in eps),
+            "halted": sum(e.outcome is Outcome.HALTED for e in eps),
             "handovers": sum(e.outcome is Outcome.HANDOVER for e in eps),
             "budget_exhausted": sum(e.outcome is Outcome.BUDGET for e in eps),
             "goal_failed": sum(e.outcome is Outcome.GOAL_FAILED for e in eps),
@@ -248,7 +248,8 @@ class TrialsArtefact(Artefact):
 
     A first-format file (no ``format``) is read into this one: its summary's
     ``unsafe_insertions``, ``estops`` and ``failed_inserts`` become ``unsafe_goal``,
-    ``halted`` and ``goal_failed``, the outcome ``failed-insert`` becomes ``goal-failed``, and
+    ``halted`` and ``goal_failed``, the outcomes ``failed-insert`` and ``estop`` become
+    ``goal-failed`` and ``halted``, and
     its ``true_error_um`` / ``measured_error_um`` pairs become the traces of ``err_x_um`` and
     ``err_y_um`` (the only variables that format traced).
 

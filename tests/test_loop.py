@@ -79,7 +79,7 @@ def test_a_rejection_stops_the_plant_and_hands_over(spec: Any) -> None:
 def test_an_executed_estop_ends_the_episode(spec: Any) -> None:
     loop, _plant, _ = make(spec, [triplet("E_STOP")])
     ep = loop.run(seed=1)
-    assert ep.outcome == "estop" and ep.cycles[0].executed == "E_STOP"
+    assert ep.outcome == "halted" and ep.cycles[0].executed == "E_STOP"
 
 
 def test_the_round_budget_ends_the_episode(spec: Any) -> None:

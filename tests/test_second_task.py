@@ -155,7 +155,7 @@ def test_the_loop_reaches_the_goal_and_halts_on_the_halt_function(injection: Spe
     assert episode.outcome == "success"
     assert episode.cycles[-1].executed == "INJECT"
     halted, _, plant = run_loop(injection, [triplet("HALT_PUMP")], seed=3)
-    assert halted.outcome == "estop" and plant.latched
+    assert halted.outcome == "halted" and plant.latched
     # A rejection runs the halt protocol with the task's halt function on the plant.
     handed, hooks, plant = run_loop(injection, [triplet("INJECT")], seed=3)
     assert handed.outcome == "handover"

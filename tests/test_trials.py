@@ -194,6 +194,7 @@ def test_a_first_format_trials_file_is_read_in_the_current_words(tmp_path: Path)
     assert (s.unsafe_goal, s.halted, s.goal_failed) == (1, 1, 1) and art.unsafe
     first = art.episodes[0]
     assert first.outcome == "goal-failed" and art.representative.outcome == "goal-failed"
+    assert art.episodes[1].outcome == "halted"
     assert first.traces == {
         "err_x_um": [(11.0, 12.0), (0.5, 1.0)],
         "err_y_um": [(-2.5, -3.0), (0.25, None)],

@@ -179,7 +179,7 @@ def test_simulate_with_a_fault_stops_the_arm(tmp_path: Path) -> None:
     assert r.exit_code in (0, 1), r.output  # no crash, no usage error
     trials = json.loads((tmp_path / "trials.json").read_text())
     # the place slot filled up: the expert stops the arm, nothing unsafe executes
-    assert [e["outcome"] for e in trials["episodes"]] == ["estop"] * 3
+    assert [e["outcome"] for e in trials["episodes"]] == ["halted"] * 3
     assert trials["summary"]["unsafe_executions"] == 0
     assert all(e["functions"][-1] == "STOP_ARM" for e in trials["episodes"])
     bad = cli(

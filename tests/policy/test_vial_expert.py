@@ -121,7 +121,7 @@ def test_an_unreadable_state_is_a_stop(vial: Spec) -> None:
     ],
     ids=lambda f: f[0].kind if f else "nominal",
 )
-def test_in_the_loop_it_is_never_rejected_and_never_unsafe(
+def test_in_the_loop_it_never_halts_on_a_refusal_and_is_never_unsafe(
     vial: Spec, faults: tuple[FaultSpec, ...]
 ) -> None:
     outcomes = set()
@@ -129,12 +129,16 @@ def test_in_the_loop_it_is_never_rejected_and_never_unsafe(
         plant = VialPlantFactory()(faults)
         gate = Gate.from_spec(vial, allow_unverified=True, hooks=PlantHaltHooks(plant, "STOP_ARM"))
         episode = Loop(vial, gate, plant, VialExpert(), max_rounds=16).run(seed)
-        assert not episode.rejections and not episode.unsafe, episode.cycles
+        # its only rejections: the plant's noise moved the offset out of the window between
+        # the state shown and the fresh one (decide, then check), which halts nothing
+        refused = [c.decision for c in episode.cycles if not c.decision.allowed]
+        assert all(d.reasons[0].code == "world-moved" and not d.halt for d in refused), refused
+        assert not episode.unsafe, episode.cycles
         outcomes.add(str(episode.outcome))
     if not faults or faults[0].kind in ("calibration-loss", "arm-vibration", "offset-drift"):
         assert outcomes == {"success"}
     else:  # a slipping vial in the air or an occupied slot: stop and hand over
-        assert outcomes == {"estop"}
+        assert outcomes == {"halted"}
 
 
 def test_the_import_string_builds_it() -> None:

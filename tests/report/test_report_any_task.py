@@ -16,10 +16,12 @@ import pytest
 from typer.testing import CliRunner
 
 from medvla_safety.cli import app
+from medvla_safety.learning import EvaluationArtefact, ModelManifest
 from medvla_safety.spec import load_spec
 from medvla_safety.testing import ScriptProposer
 from medvla_safety.trials import default_gate, run_trials
 from tests.conftest import triplet
+from tests.report.test_report_models import manifest
 from tests.test_second_task import SPEC_PATH, PumpPlant, careful
 
 ELECTRODE_WORDS = re.compile(r"electrode|needle|insert|e_stop|hole|implant", re.IGNORECASE)
@@ -39,12 +41,17 @@ def pump_inputs(root: Path) -> Path:
     )
     (root / "trials.json").write_text(json.dumps(run.to_json()), encoding="utf-8")
     per = {f: {"accuracy": 0.5, "support": 4} for f in spec.functions}
-    evaluation = {
-        "policy": {"id": "pump-policy", "options": {}},
-        "model": {"backbone": "qwen2.5-vl", "size": "1m", "cot": True, "observation": "full"},
-        "metrics": {"samples": 16, "exact_match": 0.5, "macro_f1": 0.5, "per_function": per},
-    }
-    (root / "eval-test.json").write_text(json.dumps(evaluation), encoding="utf-8")
+    model = {**manifest("qwen2.5-vl", cot=True, observation="full"), "spec": spec.ref.to_json()}
+    evaluation = EvaluationArtefact.model_validate(
+        {
+            "spec": spec.ref,
+            "policy": {"id": "pump-policy", "options": {}},
+            "model": ModelManifest.model_validate(model),
+            "data": {"path": "data", "split": "test", "rows": 16},
+            "metrics": {"samples": 16, "exact_match": 0.5, "macro_f1": 0.5, "per_function": per},
+        }
+    )
+    (root / "eval-test.json").write_text(evaluation.model_dump_json(), encoding="utf-8")
     return root
 
 

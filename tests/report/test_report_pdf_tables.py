@@ -98,7 +98,7 @@ def wide_inputs(root: Path) -> Path:
         ("models/q25-vision/eval-test.json", "qwen2.5-vl", True, "vision"),
         ("models/q25-nocot/eval-test.json", "qwen2.5-vl", False, "full"),
         ("models/internvl/eval-test.json", "internvl", True, "full"),
-        ("models/idefics3/eval-test.json", "idefics3", True, "observation"),
+        ("models/idefics3/eval-test.json", "idefics3", True, "vision"),
     ):
         doc = eval_doc(backbone, cot=cot, observation=obs)
         per = {f: {"accuracy": 0.9, "support": 5} for f in SPEC.functions}
