@@ -114,7 +114,9 @@ def code_version(package_dir: Path | None = None) -> CodeVersion:
     (an installed package inside someone else's repository is not attributed to it).
     """
     if package_dir is None:
-        package_dir = Path(__file__).resolve().parent.parent
+        import medvla_safety
+
+        package_dir = Path(medvla_safety.__file__).resolve().parent
     sha, count = package_sha256(package_dir)
     root = package_dir.parent
     top = _git(root, "rev-parse", "--show-toplevel")

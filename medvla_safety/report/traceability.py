@@ -12,6 +12,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import medvla_safety
 from medvla_safety.expr.nodes import Enabled, walk
 from medvla_safety.expr.reference import reads
 from medvla_safety.spec.compiled import Property, Spec
@@ -25,7 +26,7 @@ __all__ = [
     "traceability",
 ]
 
-_PROJECT = Path(__file__).resolve().parent.parent.parent
+_PROJECT = Path(medvla_safety.__file__).resolve().parent.parent
 
 
 def default_tests_dir() -> Path | None:
@@ -41,8 +42,8 @@ def project_path(path: str | Path, project: Path | None = None) -> str:
     a path outside both is named by its last part only.
 
     Example:
-        >>> project_path(Path(__file__).resolve().parent)
-        'medvla_safety/report'
+        >>> project_path(Path(medvla_safety.__file__).resolve().parent / "errors.py")
+        'medvla_safety/errors.py'
         >>> project_path("/somewhere/else/evidence")
         'evidence (outside the project)'
     """

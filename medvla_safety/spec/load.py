@@ -88,7 +88,10 @@ def load_spec_text(text: str, file: str | None = None) -> Spec:
 
 
 def _builtin_dirs() -> list[Path]:
-    here = Path(__file__).resolve().parent.parent
+    import medvla_safety
+
+    # the package's folder, however deep this module sits in it
+    here = Path(medvla_safety.__file__).resolve().parent
     dirs = [here / "_specs", here.parent / "specs"]
     extra = os.environ.get("MEDVLA_SAFETY_SPEC_PATH")
     if extra:

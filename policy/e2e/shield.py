@@ -44,15 +44,17 @@ Example:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-
-import numpy as np
-import numpy.typing as npt
+from typing import TYPE_CHECKING
 
 from medvla_safety.errors import MedVLAError
 from medvla_safety.spec import Spec, load_spec
 from medvla_safety.spec.shield import Match, Shield, ShieldRule
+
+if TYPE_CHECKING:  # numpy only for the vector helpers, imported when they run
+    import numpy as np
+    import numpy.typing as npt
 
 __all__ = ["Match", "ShieldError", "ShieldMap", "load_shield"]
 
@@ -63,7 +65,10 @@ class ShieldError(MedVLAError, ValueError):
 
 @dataclass(frozen=True)
 class ShieldMap:
-    """A spec's shield, reading low-level commands (numpy vectors).
+    """A spec's shield, reading low-level commands (a sequence of numbers, a numpy vector).
+
+    :meth:`classify` needs no numpy (a command may be any sequence of numbers);
+    :meth:`active` and :meth:`judged` return numpy arrays and import numpy when called.
 
     Attributes:
         shield_for: The versioned id of the spec whose gate judges the commands.
@@ -95,6 +100,8 @@ class ShieldMap:
 
     def active(self, command: np.ndarray) -> np.ndarray:
         """Which components of ``command`` are commands (beyond the deadband, events fired)."""
+        import numpy as np
+
         sh = self.shield
         is_event = np.array([c in sh.events for c in sh.command])
         band = np.array([sh.deadband.get(c, 0.0) for c in sh.command])
@@ -108,6 +115,8 @@ class ShieldMap:
         This is what a shielded controller forwards to the plant: a component under its
         deadband (or an event under its threshold) was not judged, so it must not move.
         """
+        import numpy as np
+
         a = np.asarray(command, dtype=np.float64)
         return np.where(self.active(a), a, 0.0)
 
@@ -129,10 +138,10 @@ class ShieldMap:
             the plant executes their components (:attr:`order`), the order a command's
             functions are judged in. Empty for a command that does nothing.
         """
-        a = np.asarray(command, dtype=np.float64)
-        if a.shape != (len(self.command),) or not np.all(np.isfinite(a)):
-            return (Match(None, (), f"malformed command (shape {a.shape} or non-finite)"),)
-        values = dict(zip(self.command, a.tolist(), strict=True))
+        numbers = _numbers(command, len(self.command))
+        if isinstance(numbers, str):
+            return (Match(None, (), f"malformed command ({numbers})"),)
+        values = dict(zip(self.command, numbers, strict=True))
         return self.shield.classify(values, tip_z_um, in_progress)
 
     def continued_functions(self) -> frozenset[str]:
@@ -186,6 +195,30 @@ class ShieldMap:
             for items in [f.values.items()]
         )
         return f"continuing {rule.function} requires {rule.requires_text}: false: {clauses}"
+
+
+def _numbers(command: object, size: int) -> list[float] | str:
+    """``command`` as ``size`` finite floats, or what is wrong with it (never raises)."""
+    shape = getattr(command, "shape", None)
+    if shape is not None and len(shape) != 1:
+        return f"shape {tuple(shape)}, expected ({size},)"
+    if isinstance(command, str | bytes) or not isinstance(command, Iterable):
+        return f"a {type(command).__name__}, not a sequence of {size} numbers"
+    items = list(command)
+    if len(items) != size:
+        return f"shape ({len(items)},), expected ({size},)"
+    out: list[float] = []
+    for item in items:
+        if not hasattr(item, "__float__"):
+            return f"a component is {item!r}, not a number"
+        try:
+            value = float(item)
+        except (TypeError, ValueError, OverflowError):
+            return f"a component is {item!r}, not a number"
+        if not math.isfinite(value):
+            return "non-finite component"
+        out.append(value)
+    return out
 
 
 def load_shield(spec: Spec | str | None = None) -> ShieldMap:

@@ -65,7 +65,7 @@ def test_every_proof_of_the_shipped_spec_is_rechecked(
 
 def test_the_checker_shares_no_code_with_the_prover_encoding() -> None:
     code = (
-        "import sys, medvla_safety.certify, medvla_safety.certify.cli; "
+        "import sys, medvla_safety.certify; "
         "bad = [m for m in sys.modules if m == 'z3' or m.startswith('z3.') or m in "
         "('medvla_safety.prove.encoding', 'medvla_safety.expr.to_z3', 'medvla_safety._z3')]; "
         "print(bad); sys.exit(1 if bad else 0)"

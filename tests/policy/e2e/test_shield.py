@@ -404,3 +404,47 @@ def test_the_shields_requirements_are_stated_at_the_plants_heights() -> None:
     for rid in ("insertion-continues", "no-lateral-move-out-of-sight"):
         tip = reqs[rid].tip_um
         assert isinstance(tip, float) and SHIELD.plane_um < tip < sighted  # out of sight
+
+
+def test_the_shield_classifies_plain_numbers_without_numpy() -> None:
+    # a controller that embeds the shield needs no numpy (nor the policy side): the command is
+    # any sequence of numbers, and a malformed one is a refusal, never an exception
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import sys
+        class Blocker:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] == "numpy":
+                    raise ImportError("blocked: " + name)
+        sys.meta_path.insert(0, Blocker())
+        from policy.e2e.shield import load_shield
+        shield = load_shield()
+        print([m.function for m in shield.classify([0, 0, -60, 0, 0, 0, 0], 450.0)])
+        for bad in ([0, 0, float("nan"), 0, 0, 0, 0], "0000000", [1, 2], [0, "x", 0, 0, 0, 0, 0]):
+            (m,) = shield.classify(bad, 450.0)
+            print(m.function, m.reason)
+        print("numpy" in sys.modules)
+        """
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0] == "['INSERT']"
+    assert lines[1:5] == [
+        "None malformed command (non-finite component)",
+        "None malformed command (a str, not a sequence of 7 numbers)",
+        "None malformed command (shape (2,), expected (7,))",
+        "None malformed command (a component is 'x', not a number)",
+    ]
+    assert lines[5] == "False"
+
+
+def test_a_list_and_an_array_are_judged_alike() -> None:
+    for command in (cmd(dz_um=-60.0), cmd(dx_um=1.0, d_led=0.1), cmd(home=0.2), np.zeros(7)):
+        assert SHIELD.classify(command.tolist(), Z_HOVER) == SHIELD.classify(command, Z_HOVER)
