@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from medvla_safety import _moved
+
 __version__ = "0.1.0"
 
 __all__ = ["Decision", "Gate", "Spec", "__version__", "load_spec"]
@@ -30,6 +32,9 @@ _LAZY = {
     "Spec": ("medvla_safety.spec", "Spec"),
     "load_spec": ("medvla_safety.spec", "load_spec"),
 }
+
+
+_moved.install()  # old deep paths (medvla_safety.gate, ...) still import, with a warning
 
 
 def __getattr__(name: str) -> Any:
