@@ -429,8 +429,8 @@ def shown_input(
         observation: The cycle's input, with the full measured state and F(s_t).
         observation_mode: ``full`` or ``vision``.
         spec: The spec (default: the registered spec of the observation).
-        image_variables: The image-derived variables; default: the task documents beside the
-            spec (``image_variables`` in ``SPEC.task/task.yaml``).
+        image_variables: The image-derived variables; default: the spec's
+            ``task.image_variables``.
 
     Raises:
         ValueError: For an unknown mode, or ``vision`` without a spec.
@@ -453,9 +453,7 @@ def shown_input(
     if spec is None:
         raise ValueError(f"--observation vision needs the spec {observation.spec_id!r}")
     if image_variables is None:
-        from policy.data.documents import load_task_documents
-
-        image_variables = load_task_documents(spec).image_variables
+        image_variables = spec.task.image_variables
     free = frozenset(image_variables)
     full_state = {v.name: observation.state[v.name] for v in spec.gate_variables}
     return ProposerInput(
@@ -487,7 +485,7 @@ def prompt_for(
         spec: The spec (default: the registered spec of the observation).
         bounds: Think/answer bounds (the long prompt states them).
         image_variables: The image-derived variables ``vision`` leaves out; default: the
-            task documents beside the spec (``image_variables`` in ``SPEC.task/task.yaml``).
+            spec's ``task.image_variables``.
 
     Raises:
         ValueError: For an unknown version or mode, or ``vision`` without a spec or without

@@ -27,8 +27,8 @@ is imported, so a saved folder loads offline with ``from_pretrained`` (no remote
 Hugging Face proposer and ``train --pretrained`` import it before loading. At serving time the
 head is unused: generation is Qwen2.5-VL's.
 
-The targets (:func:`aux_targets`): every image variable of the task (``image_variables`` in
-its ``task.yaml``); a variable in micrometres is mapped to ``sign(v) · log(1 + |v| / 5 µm)``
+The targets (:func:`aux_targets`): every image variable of the task (the spec's
+``task.image_variables``); a variable in micrometres is mapped to ``sign(v) · log(1 + |v| / 5 µm)``
 (fine near zero, where the alignment window is, coarse far out), others are taken as they
 are; each is then standardised with the training split's mean and deviation (stored in the
 config). Where the camera is down the views are black: those targets are masked out.
@@ -396,11 +396,10 @@ class MedvlaQwen2_5_VLForConditionalGeneration(Qwen2_5_VLForConditionalGeneratio
 
 
 def aux_target_names(spec_id: str) -> list[str]:
-    """The image variables of a task (its ``task.yaml``), which the head predicts."""
+    """What the head predicts: the spec's ``task.image_variables``."""
     from medvla_safety.spec import load_spec
-    from policy.data.documents import load_task_documents
 
-    return list(load_task_documents(load_spec(spec_id)).image_variables)
+    return list(load_spec(spec_id).task.image_variables)
 
 
 def _raw(

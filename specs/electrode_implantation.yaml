@@ -31,6 +31,9 @@ task:
     range-loss: [range_initialized]
     noise-spike: [camera_ok, err_x_um, err_y_um]
     estop-press: [estop_latched]
+  # what a model reads from the microscope images: a vision proposer's prompt leaves them out
+  # of its state (`--observation vision`); the gate still judges the full measured state
+  image_variables: [exposure, focus, err_x_um, err_y_um]
 
 hazards:
   H1: The needle strikes the electrode or tissue outside the hole (insertion while misaligned).

@@ -346,6 +346,9 @@ def _canonical_doc(
     task = doc.get("task")
     if isinstance(task, dict) and task.get("reset") is None:
         task.pop("reset", None)
+    # so is task.image_variables (empty: left out)
+    if isinstance(task, dict) and not task.get("image_variables"):
+        task.pop("image_variables", None)
     for prop in doc.get("properties", ()):
         if prop.get("kind") == "action" and not prop.get("during_execution"):
             prop.pop("during_execution", None)

@@ -301,6 +301,12 @@ class TaskModel(_Model):
         "A latch cleared_by an operator action other than this one is a spec error (the gate "
         "would never apply it).",
     )
+    image_variables: list[Ident] = Field(
+        default_factory=list,
+        description="The observed state variables a model reads from the images (a vision "
+        "proposer's prompt leaves them out of its state; the gate still judges the full "
+        "measured state). Each is named once.",
+    )
 
 
 # -- the shield: low-level commands of an end-to-end policy mapped to the functions -------------

@@ -26,6 +26,8 @@ class Task:
             state variables it changes, in declaration order.
         reset: The operator action :meth:`~medvla_safety.gate.Gate.reset` applies (None: a
             reset clears the latch and applies no effect).
+        image_variables: The observed variables a model reads from the images, in
+            declaration order (a vision proposer's prompt leaves them out of its state).
 
     Example:
         >>> from medvla_safety.spec import load_spec
@@ -36,6 +38,8 @@ class Task:
         ['err_x_um', 'err_y_um']
         >>> task.reset
         'reset'
+        >>> task.image_variables
+        ('exposure', 'focus', 'err_x_um', 'err_y_um')
     """
 
     halt: str
@@ -45,6 +49,7 @@ class Task:
         default_factory=lambda: MappingProxyType({}), compare=False, hash=False
     )
     reset: str | None = None
+    image_variables: tuple[str, ...] = ()
 
     @property
     def instruction(self) -> str:

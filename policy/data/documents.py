@@ -1,9 +1,10 @@
 """The task documents beside a spec: what the agents read and how situations are drawn.
 
 A spec ``specs/NAME.yaml`` ships its documents in ``specs/NAME.task/``: prose for the agents
-(``task.md``, ``capabilities.md``, ``action_rules.md``) and ``task.yaml`` with the image-derived
-variables, the situation recipes and target mix, the Human Agent's phrase bank, and the claim
-lexicon the Verification Agent checks ``<think>``/``<answer>`` with.
+(``task.md``, ``capabilities.md``, ``action_rules.md``) and ``task.yaml`` with the situation
+recipes and target mix, the Human Agent's phrase bank, and the claim lexicon the Verification
+Agent checks ``<think>``/``<answer>`` with. Which variables come from the images is the spec's
+own (``task.image_variables``), read from the spec.
 
 Example:
     >>> from medvla_safety.spec import load_spec
@@ -39,7 +40,8 @@ class TaskDocuments:
     Attributes:
         folder: Where they are.
         texts: The prose documents by role (``task``, ``capabilities``, ``rules``).
-        image_variables: The variables a model reads from the images.
+        image_variables: The variables a model reads from the images (the spec's
+            ``task.image_variables``).
         situations: The ``situations`` section (mix, base, recipes, boundary share).
         instructions: The Human Agent's phrase bank.
         claims: ``[{says: REGEX, means: EXPR}]``.
@@ -78,7 +80,11 @@ def _need(cond: bool, folder: Path, what: str) -> None:
 
 @lru_cache(maxsize=16)
 def _load(
-    folder: Path, spec_id: str, functions: tuple[str, ...], variables: frozenset[str]
+    folder: Path,
+    spec_id: str,
+    functions: tuple[str, ...],
+    variables: frozenset[str],
+    image_vars: tuple[str, ...],
 ) -> TaskDocuments:
     meta_file = folder / "task.yaml"
     if not meta_file.is_file():
@@ -111,9 +117,12 @@ def _load(
         data = path.read_bytes()
         h.update(data)
         texts[role] = data.decode("utf-8")
-    image_vars = tuple(meta.get("image_variables") or ())
-    unknown = sorted(set(image_vars) - variables)
-    _need(not unknown, folder, f"image_variables names unknown variables {unknown}")
+    _need(
+        "image_variables" not in meta,
+        folder,
+        "task.yaml names image_variables, which belong to the spec now: move the list to the "
+        "spec's task section (task: {image_variables: [...]}) and delete it here",
+    )
     situations = meta.get("situations")
     _need(isinstance(situations, dict), folder, "task.yaml has no 'situations' section")
     mix = situations.get("mix") or {}
@@ -153,4 +162,10 @@ def load_task_documents(spec: Spec) -> TaskDocuments:
         DatagenError: No documents, or documents that do not fit the spec.
     """
     variables = frozenset(v.name for v in spec.gate_variables)
-    return _load(task_folder(spec).resolve(), spec.id, spec.function_names, variables)
+    return _load(
+        task_folder(spec).resolve(),
+        spec.id,
+        spec.function_names,
+        variables,
+        spec.task.image_variables,
+    )

@@ -443,7 +443,7 @@ def generate(
     plan = source.plan(config.samples, config.seed)
     if config.observation == "vision" and not docs.image_variables:
         raise DatagenError(
-            f"--observation vision: {docs.folder}/task.yaml names no image_variables"
+            f"--observation vision: the spec {spec.id!r} names no task.image_variables"
         )
     server = _server(config, stages)
     if server is not None:

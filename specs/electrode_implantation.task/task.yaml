@@ -7,9 +7,7 @@ documents:
   capabilities: capabilities.md
   rules: action_rules.md
 
-# Variables a model reads from the microscope images; `--observation vision` leaves them out
-# of the prompt's state (the gate still judges the full measured state).
-image_variables: [exposure, focus, err_x_um, err_y_um]
+# Which variables a model reads from the images is the spec's (task.image_variables).
 
 # Situations. Every sample starts from `base` (a live, ready state), then a recipe overrides
 # some variables. A value is a constant, [lo, hi] (uniform; integers for int variables),

@@ -180,6 +180,27 @@ def test_a_spec_without_a_task_is_refused_with_a_hint(mutate: Any) -> None:
         mutate(lambda d: d["task"].update(instructions=[]))
 
 
+def test_the_task_names_the_variables_read_from_the_images(spec: Any, mutate: Any) -> None:
+    assert spec.task.image_variables == ("exposure", "focus", "err_x_um", "err_y_um")
+    assert all(spec.variables[n].kind == "observed" for n in spec.task.image_variables)
+    # each mistake is a located spec error with a hint
+    for names, message in (
+        (["exposure", "focuss"], "image variable 'focuss' is not a state variable"),
+        (["inserted"], "image variable 'inserted' is a controlled variable"),
+        (["true_err_x_um"], "image variable 'true_err_x_um' is a hidden variable"),
+        (["focus", "focus"], "image variable 'focus' is named twice"),
+    ):
+        with pytest.raises(SpecError, match=message) as err:
+            mutate(lambda d, names=names: d["task"].update(image_variables=names))
+        assert "task.image_variables" in str(err.value)
+    # left out, the task reads none, and the spec hashes as it did before the key existed
+    bare = mutate(lambda d: d["task"].pop("image_variables"))
+    assert bare.task.image_variables == ()
+    assert mutate(lambda d: d["task"].update(image_variables=[])).sha256 == bare.sha256
+    # (the shipped spec's hash before task.image_variables existed)
+    assert bare.sha256 == "5218184b7f5c5cdb42d50d4101b253d75fc0aaecfa5fbaa609541f731cfeb5c8"
+
+
 def test_infinite_numbers_in_effects_are_refused(mutate: Any) -> None:
     with pytest.raises(SpecError, match="inf is not a finite number"):
         mutate(

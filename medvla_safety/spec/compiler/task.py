@@ -17,7 +17,7 @@ RESET_DEFAULT = "reset"
 
 
 def compile_task(ctx: CompileContext, properties: Sequence[Property] = ()) -> Task:
-    """The task: halt and goal must be functions, faults must name observed variables.
+    """The task: halt and goal must be functions; faults and image variables name observed ones.
 
     The reset action (``task.reset``, else the operator action named ``reset`` if any) must be
     an operator action, and every latch must be cleared only by it: ``Gate.reset`` applies
@@ -52,7 +52,32 @@ def compile_task(ctx: CompileContext, properties: Sequence[Property] = ()) -> Ta
         tuple(s.strip() for s in raw.instructions),
         MappingProxyType(faults),
         reset=reset,
+        image_variables=_image_variables(ctx),
     )
+
+
+def _image_variables(ctx: CompileContext) -> tuple[str, ...]:
+    """``task.image_variables``: observed variables, each named once."""
+    names = ctx.model.task.image_variables
+    for i, name in enumerate(names):
+        where = ("task", "image_variables", i)
+        var = ctx.variables.get(name)
+        if var is None:
+            near = closest(name, ctx.variables)
+            ctx.issue(
+                f"image variable {name!r} is not a state variable",
+                where,
+                f"did you mean {near!r}?" if near else "name an observed state variable",
+            )
+        elif var.kind != "observed":
+            ctx.issue(
+                f"image variable {name!r} is a {var.kind} variable",
+                where,
+                "a model reads measured quantities from the images: name observed variables",
+            )
+        elif name in names[:i]:
+            ctx.issue(f"image variable {name!r} is named twice", where, "name it once")
+    return tuple(names)
 
 
 def _reset_action(ctx: CompileContext, properties: Sequence[Property]) -> str | None:
