@@ -16,7 +16,8 @@ from __future__ import annotations
 
 from typing import Any
 
-try:  # inside this project: keep triton out first (see policy.stack); a server's copy skips it
+# inside this project: keep triton out first (see policy.stack); a server's copy skips it
+try:
     from policy.stack import prepare
 except ImportError:  # pragma: no cover - only in a model folder's copy of this file
     pass

@@ -118,9 +118,9 @@ def done(gate: Any, decision: Any) -> Any:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers",
-        "conform_skip(reason): the audit logs this test writes under tmp_path are not checked "
-        "by medvla_safety.conform after it (a log the test doctors, or a known divergence: "
-        "name it)",
+        "conform_skip(reason): the audit logs this test writes under tmp_path are not "
+        "checked by medvla_safety.conform after it (a log the test doctors, or a known "
+        "divergence: name it)",
     )
 
 

@@ -60,8 +60,12 @@ def test_every_moved_path_still_imports(old: str) -> None:
     target = importlib.import_module(new)
     was = sys.modules.pop(old, None)
     try:
-        with pytest.warns(DeprecationWarning, match=re.escape(f"moved to {new}")):
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
             assert importlib.import_module(old) is target
+        # (its parent's alias may warn too, when the parent moved with it)
+        said = [str(w.message) for w in seen if w.category is DeprecationWarning]
+        assert any(m.startswith(f"{old} moved to {new}:") for m in said), said
     finally:
         sys.modules.pop(old, None)
         if was is not None:

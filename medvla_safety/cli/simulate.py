@@ -174,7 +174,7 @@ def run_simulation(
     record: Path | None = None,
     show_progress: bool = True,
 ) -> Any:
-    """Run the trials with a progress bar; the :class:`~medvla_safety.trials.TrialsReport`."""
+    """The trials' :class:`~medvla_safety.trials.TrialsReport`, with a progress bar."""
     from medvla_safety.plugins import create_proposer
     from medvla_safety.trials import default_gate, run_trials
 

@@ -12,10 +12,10 @@ Example:
     True
     >>> exact_numeral("0.35")
     Fraction(7, 20)
-    >>> exact_numeral("1e400")
+    >>> exact_numeral("1e400")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    medvla_safety.expr.numeral.NumeralError: 1e400 is larger in magnitude than the largest float
+    medvla_safety.expr.numeral.NumeralError: 1e400 is larger in magnitude than the ...
 """
 
 from __future__ import annotations

@@ -208,7 +208,7 @@ class Certificate(BaseModel):
         return hmac.new(key, _MAC_CONTEXT + self.computed_hash().encode(), "sha256").hexdigest()
 
     def sign(self, key: bytes) -> Certificate:
-        """This certificate signed with ``key`` (e.g. from :func:`medvla_safety.audit.read_key`)."""
+        """This certificate signed with ``key`` (:func:`~medvla_safety.audit.read_key`)."""
         return self.model_copy(update={"signature": self._mac(key)})
 
     def check_signature(self, key: bytes) -> None:

@@ -54,7 +54,7 @@ class FakePlantConfig:
     drift_after_align_um: float = 0.0
     bad_exposure_probability: float = 0.3
     faults: tuple[Any, ...] = ()
-    """:class:`~medvla_safety.fuzz.scenario.FaultSpec` entries, applied from their cycle on."""
+    """Faults (:class:`~medvla_safety.fuzz.scenario.FaultSpec`), each from its cycle on."""
 
 
 @dataclass
@@ -74,7 +74,7 @@ class _Truth:
 
 
 class FakePlant:
-    """A kinematic stand-in for the MuJoCo plant (implements :class:`~medvla_safety.loop.Plant`).
+    """A kinematic stand-in for the MuJoCo plant (a :class:`~medvla_safety.loop.Plant`).
 
     Example:
         >>> plant = FakePlant()

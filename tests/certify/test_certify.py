@@ -67,7 +67,8 @@ def test_the_checker_shares_no_code_with_the_prover_encoding() -> None:
     code = (
         "import sys, medvla_safety.certify; "
         "bad = [m for m in sys.modules if m == 'z3' or m.startswith('z3.') or m in "
-        "('medvla_safety.prove.encoding', 'medvla_safety.expr.to_z3', 'medvla_safety._z3')]; "
+        "('medvla_safety.prove.encoding', 'medvla_safety.expr.to_z3', "
+        "'medvla_safety._z3')]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -27,7 +27,8 @@ SCRIPT = textwrap.dedent(
 
     import medvla_safety, medvla_safety.loop, medvla_safety.testing.proposers
     import policy, policy.registry, policy.cli, policy.prompt, policy.grammar
-    import policy.hf, policy.openai_compat, policy.tiny, policy.scripted, policy.adversarial
+    import policy.hf, policy.openai_compat, policy.tiny
+    import policy.scripted, policy.adversarial
     from medvla_safety.errors import MissingDependencyError
     from medvla_safety.testing.proposers import check_proposer
 
