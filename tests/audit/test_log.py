@@ -170,7 +170,8 @@ def test_another_process_is_refused(tmp_path: Path) -> None:
     import sys
 
     p = tmp_path / "a.jsonl"
-    code = "import sys; from medvla_safety.audit import JsonlAuditLog; JsonlAuditLog(sys.argv[1])"
+    imports = "import sys; from medvla_safety.audit import JsonlAuditLog"
+    code = f"{imports}; JsonlAuditLog(sys.argv[1])"
     with JsonlAuditLog(p):
         r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True)
         assert r.returncode != 0 and "already open for writing" in r.stderr
