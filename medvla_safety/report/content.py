@@ -7,6 +7,7 @@ rendering.
 
 from __future__ import annotations
 
+import importlib.metadata
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
@@ -22,7 +23,6 @@ from medvla_safety.report.evidence import (
     proof_section,
 )
 from medvla_safety.report.inputs import ReportInputs, read_inputs
-from medvla_safety.report.models import models_section
 from medvla_safety.report.provenance import (
     code_version,
     distribution_version,
@@ -35,7 +35,19 @@ from medvla_safety.report.trials import trials_section
 from medvla_safety.spec.compiled import Spec
 from medvla_safety.spec.ref import SpecRef
 
-__all__ = ["SECTIONS", "content_for", "report_content", "resolve_spec"]
+__all__ = [
+    "SECTIONS",
+    "SECTION_GROUP",
+    "content_for",
+    "plugin_section",
+    "report_content",
+    "resolve_spec",
+]
+
+SECTION_GROUP = "medvla_safety.report_sections"
+"""The entry-point group of the sections other packages provide (``models``: the policy side's
+model evaluation): each names a callable ``(ReportInputs) -> dict`` whose dict has at least
+``status`` (``ok``, ``missing`` or ``unreadable``), ``path``, ``error`` and ``command``."""
 
 SECTIONS = (
     ("identification", "Identification"),
@@ -51,6 +63,34 @@ SECTIONS = (
     ("audit", "Audit log"),
 )
 """(id, title) of every section, in order; each is in the report, run or not."""
+
+
+def plugin_section(name: str, inputs: ReportInputs) -> dict[str, Any]:
+    """The section ``name`` as its registered provider builds it (never raises).
+
+    No provider, or one that fails, gives a section that says so (status ``unreadable``),
+    so the report still renders.
+    """
+    found = [ep for ep in importlib.metadata.entry_points(group=SECTION_GROUP) if ep.name == name]
+    if not found:
+        return {
+            "status": "unreadable",
+            "path": f"(entry point {SECTION_GROUP}:{name})",
+            "error": f"no package registers the {name!r} section (is the policy side installed?)",
+            "command": f"pip install the package that provides {name!r}",
+        }
+    try:
+        made = found[0].load()(inputs)
+        if not isinstance(made, Mapping) or "status" not in made:
+            raise TypeError(f"returned {type(made).__name__}, not a section dict with a status")
+        return dict(made)
+    except Exception as exc:  # a broken provider must not take the report down
+        return {
+            "status": "unreadable",
+            "path": f"(entry point {SECTION_GROUP}:{name} = {found[0].value})",
+            "error": f"{type(exc).__name__}: {exc}",
+            "command": "fix or reinstall the package that provides it",
+        }
 
 
 def _recorded_specs(inputs: ReportInputs) -> list[tuple[str, dict[str, str]]]:
@@ -368,7 +408,7 @@ def content_for(
         "mutation": mutation_section(found),
         "fuzz": fuzz_section(found),
         "trials": trials_section(found),
-        "models": models_section(found),
+        "models": plugin_section("models", found),
         "traceability": traceability(
             loaded,
             found.data("proof"),
