@@ -44,7 +44,18 @@ ROOMS: dict[str, tuple[str, str]] = {
     "_moved": ("foundation", "_moved"),
     **{
         unit: ("runtime", f"runtime.{unit}")
-        for unit in ("spec", "expr", "gate", "audit", "shield", "loop", "deadline", "trials")
+        for unit in (
+            "spec",
+            "expr",
+            "gate",
+            "audit",
+            "shield",
+            "proposer",
+            "loop",
+            "deadline",
+            "trials",
+            "integrations",
+        )
     },
     **{
         unit: ("analysis", f"analysis.{unit}")
@@ -58,6 +69,8 @@ ROOMS: dict[str, tuple[str, str]] = {
             "testing",
             "executor",
             "plugins",
+            "plants",
+            "problems",
         )
     },
     "report.inputs": ("evidence", "outputs.evidence.inputs"),
@@ -88,12 +101,9 @@ RELAID = (PACKAGE / "runtime").is_dir()
 # The coordinator empties this after merging their branches; an entry that no longer occurs
 # fails the test (remove it), and so does any violation not listed here.
 PENDING: dict[tuple[str, str], str] = {
-    # helper "generic": policy commands register through entry points, the CLI names no policy
-    ("cli.simulate", "policy"): "generic",
-    ("cli.demo", "policy"): "generic",
-    ("plugins", "policy"): "generic",
-    # helper "generic" (plugins): the MuJoCo plant by entry point, not by the kernel's table
-    ("plugins", "sim"): "generic",
+    # empty: helper "generic"'s entries (cli.simulate, cli.demo and plugins importing policy,
+    # plugins naming sim's plant) went when the policy commands and the sim plant became
+    # entry points
 }
 
 # by design, with the reason in docs/architecture.md
