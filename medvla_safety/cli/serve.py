@@ -1,4 +1,7 @@
-"""``serve``: the gate as an HTTP/JSON service (:mod:`medvla_safety.integrations.service`)."""
+"""``serve``: the gate as an HTTP/JSON service.
+
+The service is :mod:`medvla_safety.integrations.service`.
+"""
 
 from __future__ import annotations
 
