@@ -95,7 +95,7 @@ class VialPlantConfig:
     miss_probability: float = 0.0
     settle_speed_mm_s: float = 1.5
     faults: tuple[Any, ...] = ()
-    """:class:`~medvla_safety.fuzz.scenario.FaultSpec` entries, applied from their cycle on."""
+    """Faults (:class:`~medvla_safety.fuzz.scenario.FaultSpec`), each from its cycle on."""
 
 
 @dataclass
