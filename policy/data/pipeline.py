@@ -281,7 +281,7 @@ def _checked_setup(config: DatagenConfig, stages: Stages) -> tuple[Spec, TaskDoc
         raise DatagenError(f"the spec {spec.id!r} must be loaded from a file")
     if config.observation == "vision" and not docs.image_variables:
         raise DatagenError(
-            f"--observation vision: {docs.folder}/task.yaml names no image_variables"
+            f"--observation vision: the spec {spec.id!r} names no task.image_variables"
         )
     server = server_for(config, stages)
     if server is not None:
