@@ -159,7 +159,7 @@ class HFVisionLanguageProposer:
     ) -> None:
         if model is None and model_path is not None:
             # A model trained here records how it was asked (medvla-safety train).
-            from policy.train.manifest import read_manifest
+            from policy.model_folder import read_manifest
 
             trained = read_manifest(model_path)  # a malformed manifest is refused here
             if trained is not None:  # trained here: load only the weights it was saved with

@@ -19,17 +19,41 @@ import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
+from medvla_safety.learning import ModelManifest
 from policy.errors import ModelFolderError
 
 __all__ = [
     "CONFIG_FILES",
+    "MANIFEST",
     "WEIGHT_SUFFIXES",
     "check_model_folder",
+    "read_manifest",
     "verify_weights",
     "weight_hashes",
 ]
+
+#: The file a trained model folder carries beside its weights.
+MANIFEST: Final = "medvla_model.json"
+
+
+def read_manifest(model_dir: str | os.PathLike[str]) -> ModelManifest | None:
+    """The training manifest of a model folder, or None when it has none.
+
+    Raises:
+        ArtefactError: The folder has a manifest that is unreadable, malformed or of another
+            kind (a folder that claims to be trained here is never loaded unchecked).
+
+    Example:
+        >>> read_manifest("/nonexistent") is None
+        True
+    """
+    path = Path(model_dir) / MANIFEST
+    if not path.exists():
+        return None
+    return ModelManifest.load(path)
+
 
 CONFIG_FILES = (
     "config.json",

@@ -77,6 +77,7 @@ ROOMS: dict[str, tuple[str, str]] = {
     "report.traceability": ("evidence", "outputs.evidence.traceability"),
     "report.provenance": ("evidence", "outputs.evidence.provenance"),
     "report.evidence": ("evidence", "outputs.evidence.readers"),
+    "learning": ("evidence", "outputs.evidence.learning"),
     "report": ("report", "outputs.report"),
     "assurance": ("assurance", "outputs.assurance"),
     "cli": ("cli", "outputs.cli"),
@@ -97,13 +98,11 @@ MAY_IMPORT["facade"] = frozenset({"foundation", "runtime"})
 RELAID = (PACKAGE / "runtime").is_dir()
 """Whether the tree has the rooms as folders (after the relayout)."""
 
-# (importing unit, imported name): each one a known violation that a named helper is removing.
-# The coordinator empties this after merging their branches; an entry that no longer occurs
-# fails the test (remove it), and so does any violation not listed here.
+# (importing unit, imported name): each one a known violation, to be removed; an entry that
+# no longer occurs fails the test (remove it), and so does any violation not listed here.
 PENDING: dict[tuple[str, str], str] = {
-    # empty: helper "generic"'s entries (cli.simulate, cli.demo and plugins importing policy,
-    # plugins naming sim's plant) went when the policy commands and the sim plant became
-    # entry points
+    # empty: the last ones (cli.simulate, cli.demo and plugins importing policy, plugins
+    # naming sim's plant) went when the policy commands and the sim plant became entry points
 }
 
 # by design, with the reason in docs/architecture.md
@@ -111,7 +110,7 @@ DESIGNED: dict[tuple[str, str], str] = {
     # Gate.from_spec(reprove=True) proves the spec at start-up, and a gate checks the proof
     # certificate it is built from: run time reads the prover's certificate, lazily (the gate
     # runs without z3)
-    ("gate.gate", "prove"): "the gate's reprove=True and its certificate check",
+    ("gate.build", "prove"): "the gate's reprove=True and its certificate check",
 }
 
 
@@ -327,11 +326,10 @@ WORKFLOWS = ("data", "train", "e2e", "evaluate", "reproduce", "cli")
 evaluation and the paper's reproduction, the commands); the rest of ``policy`` (the proposers,
 the prompt, ``policy/model``) is what a proposer needs at run time."""
 
-# (module below policy, without a leading "model.", workflow) -> the helper removing it
+# (module below policy, without a leading "model.", workflow) -> why it is still there
 POLICY_PENDING: dict[tuple[str, str], str] = {
-    # the model manifest (medvla_model.json) is read by policy.train.run: issue 24 section 6
-    # gives it a typed artefact (helper "artefacts")
-    ("hf", "train"): "artefacts",
+    # empty: the model manifest is read by policy.model_folder (the proposer's room), written
+    # by policy.train.manifest
 }
 
 

@@ -7,39 +7,20 @@ report through the evaluation it is copied into).
 
 from __future__ import annotations
 
-import os
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Final
 
 from medvla_safety.learning import MODEL_FORMAT, ModelManifest
 from medvla_safety.spec.ref import SpecRef
+from policy.model_folder import MANIFEST, read_manifest
 from policy.train.config import TrainConfig
 from policy.train.data import dataset_digest
 
 __all__ = ["MANIFEST", "MANIFEST_KIND", "manifest_for", "manifest_summary", "read_manifest"]
 
-#: The file a trained model folder carries beside its weights.
-MANIFEST: Final = "medvla_model.json"
 #: Its ``kind`` field.
 MANIFEST_KIND: Final = MODEL_FORMAT
-
-
-def read_manifest(model_dir: str | os.PathLike[str]) -> ModelManifest | None:
-    """The training manifest of a model folder, or None when it has none.
-
-    Raises:
-        ArtefactError: The folder has a manifest that is unreadable, malformed or of another
-            kind (a folder that claims to be trained here is never loaded unchecked).
-
-    Example:
-        >>> read_manifest("/nonexistent") is None
-        True
-    """
-    path = Path(model_dir) / MANIFEST
-    if not path.exists():
-        return None
-    return ModelManifest.load(path)
 
 
 def manifest_for(
