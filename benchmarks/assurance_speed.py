@@ -18,12 +18,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from medvla_safety.assurance import build_case
-from medvla_safety.assurance.figure import overview_svg, strategy_svg
-from medvla_safety.assurance.gsn2x import dump_gsn2x
-from medvla_safety.report.inputs import read_inputs
-from medvla_safety.report.traceability import default_tests_dir, traceability
-from medvla_safety.spec import load_spec
+from medvla_safety.outputs.assurance import build_case
+from medvla_safety.outputs.assurance.figure import overview_svg, strategy_svg
+from medvla_safety.outputs.assurance.gsn2x import dump_gsn2x
+from medvla_safety.outputs.evidence.inputs import read_inputs
+from medvla_safety.outputs.evidence.traceability import default_tests_dir, traceability
+from medvla_safety.runtime.spec import load_spec
 
 
 def median(fn: Callable[[], object], repeat: int) -> float:
@@ -38,8 +38,8 @@ def median(fn: Callable[[], object], repeat: int) -> float:
 def make_evidence(root: Path) -> None:
     import json
 
-    from medvla_safety.prove import prove
-    from medvla_safety.prove.certificate import Certificate
+    from medvla_safety.analysis.prove import prove
+    from medvla_safety.analysis.prove.certificate import Certificate
 
     spec = load_spec("electrode-implantation-v1")
     report = prove(spec)
@@ -47,8 +47,8 @@ def make_evidence(root: Path) -> None:
     cert = Certificate.from_report(report)
     cert.write(root / "certificate.json")
     try:
-        from medvla_safety.certify import certify
-        from medvla_safety.certify.artefact import CertifyArtefact
+        from medvla_safety.analysis.certify import certify
+        from medvla_safety.analysis.certify.artefact import CertifyArtefact
     except ImportError:
         return
     art = CertifyArtefact.from_result(certify(cert, spec), cert)

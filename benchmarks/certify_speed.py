@@ -11,11 +11,11 @@ from __future__ import annotations
 import argparse
 import time
 
-from medvla_safety.certify import certify
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import load_spec
-from medvla_safety.testing.synthetic import synthetic_spec
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.analysis.testing.synthetic import synthetic_spec
+from medvla_safety.runtime.spec import load_spec
 
 
 def row(name: str, spec_doc: object) -> None:

@@ -14,11 +14,11 @@ import argparse
 import logging
 import time
 
-from medvla_safety.plugins import create_proposer, plant_factory
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import load_spec
-from medvla_safety.trials import default_gate, run_trials
+from medvla_safety.analysis.plugins import create_proposer, plant_factory
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.trials import default_gate, run_trials
 
 
 def main() -> None:

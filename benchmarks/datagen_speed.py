@@ -22,7 +22,7 @@ THRESHOLDS = (0.9, 0.95, 0.97, 0.98, 0.99, 0.995, 0.999)
 
 
 def run(samples: int, executor: str, jobs: int, out: Path, embedder: object) -> dict[str, float]:
-    from medvla_safety.executor import make_executor
+    from medvla_safety.analysis.executor import make_executor
     from policy.data import DatagenConfig, Stages, generate
 
     cfg = DatagenConfig(spec="electrode-implantation-v1", samples=samples, out=str(out))
@@ -53,7 +53,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(max(1, args.jobs))
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
     from policy.data.dedup import DEFAULT_THRESHOLD, MiniLMEmbedder, dedup, pair_embeddings
     from policy.data.documents import load_task_documents
     from policy.data.human import OfflineHumanAgent

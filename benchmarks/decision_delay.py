@@ -9,7 +9,8 @@ most ``time.max_state_age_s`` (3 s) old, so a loop that judged the state it show
 would reject every decision as stale; the loop measures again after the answer and judges that.
 
 What is simulated: the delay. The gate, the plant's timestamps and the loop's latency check all
-read one :class:`~medvla_safety.testing.FakeClock`, which the delayed proposer advances by the
+read one :class:`~medvla_safety.analysis.testing.FakeClock`, which the delayed proposer advances by
+the
 delay instead of sleeping, so a trial takes the time of its rendering and physics, not 10 s a
 decision. Neither plant's world moves with the clock (the needle, exposure and focus change on
 execution only; no drift or fault schedule here), so what changes between the state shown and
@@ -27,14 +28,14 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from medvla_safety.gate import Gate
-from medvla_safety.loop import PlantHaltHooks
-from medvla_safety.plugins import create_proposer
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import load_spec
-from medvla_safety.testing import DelayedProposer, FakeClock, FakePlant
-from medvla_safety.trials import TrialsReport, run_trials
+from medvla_safety.analysis.plugins import create_proposer
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.analysis.testing import DelayedProposer, FakeClock, FakePlant
+from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.loop import PlantHaltHooks
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.trials import TrialsReport, run_trials
 
 
 def trials(

@@ -2,8 +2,9 @@
 
 Run: python benchmarks/differential.py --n 10000 --seed 0 --out differential-out
 
-Draws N random specs (``medvla_safety.testing.specs``, seeded), compares the three witnesses
-on each (``medvla_safety.testing.differential.compare``), prints specs per second and the
+Draws N random specs (``medvla_safety.analysis.testing.specs``, seeded), compares the three
+witnesses
+on each (``medvla_safety.analysis.testing.differential.compare``), prints specs per second and the
 disagreements by kind (known ones, which an open issue explains, apart), and writes the
 first disagreements of each kind, reduced to a minimal spec (every property, function,
 rule, clause and effect whose removal keeps the disagreement removed), as YAML under
@@ -24,10 +25,10 @@ from typing import Any
 import yaml
 from hypothesis import HealthCheck, Phase, given, seed, settings
 
+from medvla_safety.analysis.testing.differential import Disagreement, compare, known_bug
+from medvla_safety.analysis.testing.specs import specs
 from medvla_safety.errors import MedVLAError
-from medvla_safety.spec import load_spec
-from medvla_safety.testing.differential import Disagreement, compare, known_bug
-from medvla_safety.testing.specs import specs
+from medvla_safety.runtime.spec import load_spec
 
 Signature = tuple[str, str, str]
 

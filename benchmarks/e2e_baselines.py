@@ -32,13 +32,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from medvla_safety.gate import quiet_gate_log
-from medvla_safety.spec import load_spec
-from medvla_safety.trials import default_gate
+from medvla_safety.runtime.gate import quiet_gate_log
+from medvla_safety.runtime.shield.map import load_shield
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.trials import default_gate
 from policy.e2e.base import INSTRUCTION
 from policy.e2e.demos import PlantExpert, record_demos
 from policy.e2e.run import run_low_level_trials
-from policy.e2e.shield import load_shield
 from policy.e2e.train import demo_arrays, load_policy, train_baseline
 from sim.control import ContinuousPlant, ControlObservation
 
@@ -115,7 +115,7 @@ def merge_chunks(chunks: Path, evidence: Path) -> list[Path]:
     """Join ``KIND-SHIELD-TAG-sSEED.json`` chunk files into one trials file per run."""
     import re
 
-    from medvla_safety.trials import TrialsArtefact, merge_trials
+    from medvla_safety.runtime.trials import TrialsArtefact, merge_trials
 
     groups: dict[str, list[tuple[int, Path]]] = {}
     for f in chunks.glob("*.json"):
@@ -152,8 +152,8 @@ def first_halts(art: Any) -> dict[str, int]:
 
 def function_level(evidence: Path) -> dict[str, Any]:
     """The function-level rows (scripted expert, learned proposer) found under ``evidence``."""
-    from medvla_safety.report.models import _closed_row
-    from medvla_safety.trials import TrialsArtefact
+    from medvla_safety.runtime.trials import TrialsArtefact
+    from policy.report_section import _closed_row
 
     found = [*evidence.rglob("trials-scripted*.json"), *evidence.rglob("trials-vlm*.json")]
     rows = {}
@@ -172,7 +172,7 @@ def function_level(evidence: Path) -> dict[str, Any]:
 
 def summarize(evidence: Path, models: Path, *, latency: bool = True) -> dict[str, Any]:
     """The figures of the CLI's checkpoints and trials files, printed as markdown rows."""
-    from medvla_safety.trials import TrialsArtefact
+    from medvla_safety.runtime.trials import TrialsArtefact
 
     out: dict[str, Any] = {}
     for kind, (paper, rate) in PAPER.items():

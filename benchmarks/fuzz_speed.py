@@ -15,10 +15,10 @@ import time
 from typing import Any
 
 from medvla_safety import Gate, load_spec
-from medvla_safety.executor import LocalExecutor
-from medvla_safety.fuzz import Budget, run_fuzz, run_state_campaign
-from medvla_safety.testing import ScriptProposer
-from medvla_safety.testing.planted import PLANTED
+from medvla_safety.analysis.executor import LocalExecutor
+from medvla_safety.analysis.fuzz import Budget, run_fuzz, run_state_campaign
+from medvla_safety.analysis.testing import ScriptProposer
+from medvla_safety.analysis.testing.planted import PLANTED
 
 
 def triplet(f: str) -> str:
@@ -105,7 +105,7 @@ def main() -> None:
         f"({rep.states.decisions:,} in {wall:.2f} s; target >= 100,000)"
     )
 
-    from medvla_safety.fuzz.states import _GUIDED, StateGenerator
+    from medvla_safety.analysis.fuzz.states import _GUIDED, StateGenerator
 
     _GUIDED.clear()
     t0 = time.perf_counter()

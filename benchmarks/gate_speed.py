@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety import Gate, load_spec
-from medvla_safety.audit import JsonlAuditLog
+from medvla_safety.runtime.audit import JsonlAuditLog
 
 TRIPLET = (
     "<think>needle within 2 um on both axes; exposure and focus in bounds; range set</think>"
@@ -66,9 +66,9 @@ def z3_guard(spec: Any) -> Callable[[Mapping[str, Any]], bool]:
     """The same guard evaluated through Z3 at run time (what the gate avoids)."""
     import z3
 
-    from medvla_safety.expr.reference import exact
-    from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
-    from medvla_safety.prove.encoding import Encoding
+    from medvla_safety.analysis.prove.encoding import Encoding
+    from medvla_safety.runtime.expr.reference import exact
+    from medvla_safety.runtime.expr.to_z3 import EnumSorts, literal, to_z3
 
     enc = Encoding(spec)
     enums: EnumSorts = enc.enums

@@ -2,7 +2,7 @@
 
 Loads a model folder written by ``medvla-safety train`` twice over the same weights — the old
 path (``speculative=off``: transformers ``generate``) and the new one (``speculative=auto``:
-n-gram drafts verified by the model, :mod:`policy.speculative`) — and asks both every row of
+n-gram drafts verified by the model, :mod:`policy.model.speculative`) — and asks both every row of
 a test split, interleaved so that load from other processes hits both alike. For each
 decision it times the stages: prompt building (text), the processor (tokens and image
 tensors), decoding (prefill and steps), and the gate's check of the reply; it prints
@@ -10,9 +10,9 @@ mean / p50 / p95 per path, the ratio, the forwards per decision, and whether the
 identical (they must be: the speculative path is greedy decoding's output).
 
 ``--constraint state`` (or ``syntax``) runs both paths under the grammar: the old one is
-``generate`` with the xgrammar mask at every step (:class:`policy.constrained.
+``generate`` with the xgrammar mask at every step (:class:`policy.model.constrained.
 GrammarLogitsProcessor`), the new one speculative decoding that checks each draft against
-the grammar's greedy choice (:class:`policy.constrained.GreedyGrammarChooser`); it also
+the grammar's greedy choice (:class:`policy.model.constrained.GreedyGrammarChooser`); it also
 prints how often the new path had to build the mask.
 
 Usage:
@@ -55,10 +55,10 @@ def main() -> int:
     import datasets
     import torch
 
-    from medvla_safety.gate import Gate, quiet_gate_log
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.gate import Gate, quiet_gate_log
+    from medvla_safety.runtime.spec import load_spec
     from policy.evaluate import observation_for
-    from policy.hf import HFVisionLanguageProposer
+    from policy.model.hf import HFVisionLanguageProposer
     from policy.prompt import prompt_for
 
     torch.set_num_threads(args.threads)

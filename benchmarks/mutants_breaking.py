@@ -16,11 +16,11 @@ from __future__ import annotations
 import argparse
 import time
 
+from medvla_safety.analysis.mutate import mutants
+from medvla_safety.analysis.prove import SolverOptions, prove
 from medvla_safety.errors import SpecError
-from medvla_safety.mutate import mutants
-from medvla_safety.prove import SolverOptions, prove
-from medvla_safety.spec import load_spec
-from medvla_safety.spec.document import spec_document
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.spec.document import spec_document
 
 
 def main() -> None:

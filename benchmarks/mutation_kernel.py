@@ -37,12 +37,12 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MUTATE = [
-    "medvla_safety/gate/gate.py",
-    "medvla_safety/gate/ready.py",
-    "medvla_safety/gate/operator.py",
-    "medvla_safety/gate/state.py",
-    "medvla_safety/gate/proposal.py",
-    "medvla_safety/gate/monitor.py",
+    "medvla_safety/runtime/gate/gate.py",
+    "medvla_safety/runtime/gate/ready.py",
+    "medvla_safety/runtime/gate/operator.py",
+    "medvla_safety/runtime/gate/state.py",
+    "medvla_safety/runtime/gate/proposal.py",
+    "medvla_safety/runtime/gate/monitor.py",
 ]
 DEFAULT_TESTS = ["tests/gate", "tests/audit"]
 PACKAGES: dict[str, list[str]] = {
@@ -60,7 +60,7 @@ _CLEAR_CACHE = """
 
 @pytest.fixture(autouse=True)
 def _mutation_fresh_parse_cache() -> None:
-    import medvla_safety.gate.proposal as _proposal
+    import medvla_safety.runtime.gate.proposal as _proposal
 
     _proposal._CACHE.clear()
 """

@@ -40,10 +40,10 @@ def measure(mode: str, jobs: int, out: str, spec: str, limit: int | None) -> Non
     """Time one mutation run of ``spec`` here; write the figures and results."""
     import logging
 
-    from medvla_safety.executor import LocalExecutor, SerialExecutor
-    from medvla_safety.mutate import mutants, run_mutation
-    from medvla_safety.spec import load_spec
-    from medvla_safety.spec.document import spec_document
+    from medvla_safety.analysis.executor import LocalExecutor, SerialExecutor
+    from medvla_safety.analysis.mutate import mutants, run_mutation
+    from medvla_safety.runtime.spec import load_spec
+    from medvla_safety.runtime.spec.document import spec_document
 
     logging.disable(logging.CRITICAL)
     doc = spec_document(load_spec(spec))

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 
 from medvla_safety import load_spec
-from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, parse_proposal
+from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, parse_proposal
 
 FUNCTIONS = frozenset(load_spec("electrode-implantation-v1").function_names)
 CAP = DEFAULT_MAX_CHARS

@@ -15,9 +15,9 @@ import argparse
 import statistics
 import time
 
-from medvla_safety.prove import prove
-from medvla_safety.spec import load_spec
-from medvla_safety.testing.synthetic import synthetic_spec
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.testing.synthetic import synthetic_spec
+from medvla_safety.runtime.spec import load_spec
 
 
 def main() -> None:

@@ -22,9 +22,9 @@ from typing import TypeVar
 
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.report import report_content
-from medvla_safety.report.render import render_html, write_pdf
+from medvla_safety.outputs.cli import app
+from medvla_safety.outputs.report import report_content
+from medvla_safety.outputs.report.render import render_html, write_pdf
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = str(ROOT / "specs" / "electrode_implantation.yaml")
@@ -39,7 +39,7 @@ def invoke(*args: str) -> str:
 
 
 def make_inputs(root: Path) -> None:
-    from medvla_safety.gate import Gate
+    from medvla_safety.runtime.gate import Gate
 
     (root / "proof.json").write_text(invoke("prove", SPEC, "--format", "json"))
     cert = root / "certificate.json"

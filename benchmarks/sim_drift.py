@@ -44,7 +44,7 @@ def main() -> int:
     args = ap.parse_args()
 
     import sim
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
     from sim.drift_eval import measure_drift
 
     timing = load_spec(args.spec).timing

@@ -28,7 +28,7 @@ _GRID = tuple(i / 8 for i in range(-8, 9))
 
 
 def _label(spec: Any, state: dict[str, Any]) -> str:
-    from medvla_safety.loop import ProposerInput
+    from medvla_safety.runtime.loop import ProposerInput
     from policy.scripted import decide
 
     obs = ProposerInput.for_state(state, spec)
@@ -90,7 +90,7 @@ def main() -> None:
     """Print the decidable share for a few offset precisions."""
     import datasets
 
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True)

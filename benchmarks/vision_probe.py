@@ -1,7 +1,7 @@
 """Probe what a from-scratch vision tower reads off the views (no language model).
 
 Trains only Qwen2.5-VL's vision tower (the ``1m`` or ``5m`` size) and the auxiliary head of
-:mod:`policy.vision_aid` to regress the image variables (exposure, focus, needle offset) of a
+:mod:`policy.model.vision_aid` to regress the image variables (exposure, focus, needle offset) of a
 ``--observation vision`` set, then scores the test split two ways: the error of each variable
 in its own units, and the **decision accuracy**: the expert's choice in the row's state with
 the image variables replaced by the tower's estimates, against the row's label (what a model
@@ -24,7 +24,7 @@ from typing import Any
 
 
 def _inverse(z: float, unit: str | None) -> float:
-    from policy.vision_aid import UM_SCALE
+    from policy.model.vision_aid import UM_SCALE
 
     if unit == "um":
         return math.copysign(math.expm1(abs(z)) * UM_SCALE, z)
@@ -53,9 +53,9 @@ def main() -> None:
 
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
-    from medvla_safety.loop import ProposerInput
-    from medvla_safety.spec import load_spec
-    from policy import vision_aid
+    from medvla_safety.runtime.loop import ProposerInput
+    from medvla_safety.runtime.spec import load_spec
+    from policy.model import vision_aid
     from policy.scripted import decide
     from policy.train.backbones import build_backbone
     from policy.train.run import TrainConfig, _with_aids

@@ -1,6 +1,6 @@
 """CPU decision latency of the tiny Qwen2.5-VL: constraint ``off`` vs ``state``, same run.
 
-Builds the tiny random-weight model (policy.tiny.make_tiny_vlm) in a temporary folder, then,
+Builds the tiny random-weight model (policy.model.tiny.make_tiny_vlm) in a temporary folder, then,
 for a set of states with different F(s_t), times full decisions (prompt building, image
 preprocessing, generation, decoding, kernel parse) with both modes.
 
@@ -41,10 +41,10 @@ def main() -> int:
     import numpy as np
     import torch
 
-    from medvla_safety.loop import ProposerInput
-    from medvla_safety.spec import load_spec
-    from policy.hf import HFVisionLanguageProposer
-    from policy.tiny import make_tiny_vlm
+    from medvla_safety.runtime.loop import ProposerInput
+    from medvla_safety.runtime.spec import load_spec
+    from policy.model.hf import HFVisionLanguageProposer
+    from policy.model.tiny import make_tiny_vlm
 
     torch.set_num_threads(args.threads)
     spec = load_spec("electrode-implantation-v1")

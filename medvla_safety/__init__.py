@@ -23,18 +23,18 @@ __version__ = "0.1.0"
 __all__ = ["Decision", "Gate", "Spec", "__version__", "load_spec"]
 
 if TYPE_CHECKING:
-    from medvla_safety.gate import Decision, Gate
-    from medvla_safety.spec import Spec, load_spec
+    from medvla_safety.runtime.gate import Decision, Gate
+    from medvla_safety.runtime.spec import Spec, load_spec
 
 _LAZY = {
-    "Gate": ("medvla_safety.gate", "Gate"),
-    "Decision": ("medvla_safety.gate", "Decision"),
-    "Spec": ("medvla_safety.spec", "Spec"),
-    "load_spec": ("medvla_safety.spec", "load_spec"),
+    "Gate": ("medvla_safety.runtime.gate", "Gate"),
+    "Decision": ("medvla_safety.runtime.gate", "Decision"),
+    "Spec": ("medvla_safety.runtime.spec", "Spec"),
+    "load_spec": ("medvla_safety.runtime.spec", "load_spec"),
 }
 
 
-_moved.install()  # old deep paths (medvla_safety.gate, ...) still import, with a warning
+_moved.install()  # old deep paths (medvla_safety.runtime.gate, ...) still import, with a warning
 
 
 def __getattr__(name: str) -> Any:

@@ -24,7 +24,38 @@ from types import ModuleType
 __all__ = ["MOVED", "install", "new_name"]
 
 # -- the table (written by relayout.py) --
-MOVED: dict[str, str] = {}
+MOVED: dict[str, str] = {
+    "medvla_safety.assurance": "medvla_safety.outputs.assurance",
+    "medvla_safety.audit": "medvla_safety.runtime.audit",
+    "medvla_safety.certify": "medvla_safety.analysis.certify",
+    "medvla_safety.cli": "medvla_safety.outputs.cli",
+    "medvla_safety.conform": "medvla_safety.analysis.conform",
+    "medvla_safety.deadline": "medvla_safety.runtime.deadline",
+    "medvla_safety.executor": "medvla_safety.analysis.executor",
+    "medvla_safety.expr": "medvla_safety.runtime.expr",
+    "medvla_safety.fuzz": "medvla_safety.analysis.fuzz",
+    "medvla_safety.gate": "medvla_safety.runtime.gate",
+    "medvla_safety.integrations": "medvla_safety.runtime.integrations",
+    "medvla_safety.learning": "medvla_safety.outputs.evidence.learning",
+    "medvla_safety.loop": "medvla_safety.runtime.loop",
+    "medvla_safety.mutate": "medvla_safety.analysis.mutate",
+    "medvla_safety.oracle": "medvla_safety.analysis.oracle",
+    "medvla_safety.plants": "medvla_safety.analysis.plants",
+    "medvla_safety.plugins": "medvla_safety.analysis.plugins",
+    "medvla_safety.problems": "medvla_safety.analysis.problems",
+    "medvla_safety.proposer": "medvla_safety.runtime.proposer",
+    "medvla_safety.prove": "medvla_safety.analysis.prove",
+    "medvla_safety.report": "medvla_safety.outputs.report",
+    "medvla_safety.report.evidence": "medvla_safety.outputs.evidence.readers",
+    "medvla_safety.report.inputs": "medvla_safety.outputs.evidence.inputs",
+    "medvla_safety.report.models": "policy.report_section",
+    "medvla_safety.report.provenance": "medvla_safety.outputs.evidence.provenance",
+    "medvla_safety.report.traceability": "medvla_safety.outputs.evidence.traceability",
+    "medvla_safety.shield": "medvla_safety.runtime.shield",
+    "medvla_safety.spec": "medvla_safety.runtime.spec",
+    "medvla_safety.testing": "medvla_safety.analysis.testing",
+    "medvla_safety.trials": "medvla_safety.runtime.trials",
+}
 # -- end of the table --
 """Old dotted prefix -> new dotted prefix (the longest matching prefix wins)."""
 

@@ -27,7 +27,7 @@ def _llvm_mapped() -> bool:
 if "z3" not in sys.modules and _llvm_mapped():
     raise MedVLAError(
         "Z3 cannot be loaded after an OpenGL renderer (Mesa/LLVM) in the same process: it "
-        "would crash. Import medvla_safety.prove (or z3) before creating the renderer, or "
+        "would crash. Import medvla_safety.analysis.prove (or z3) before creating the renderer, or "
         "prove in a separate process"
     )
 

@@ -111,7 +111,7 @@ class ConformError(MedVLAError):
     """An audit log cannot be checked against a spec: unreadable, broken, or another spec's.
 
     (A log that can be read but is not a path of the proved system is an outcome, a
-    :class:`~medvla_safety.conform.ConformResult` with a divergence, not this error.)
+    :class:`~medvla_safety.analysis.conform.ConformResult` with a divergence, not this error.)
     """
 
 

@@ -1,6 +1,6 @@
 """Proposers: what sits on top of the safety gate and names the next function.
 
-Every proposer implements :class:`medvla_safety.loop.Proposer` (a versioned ``id``,
+Every proposer implements :class:`medvla_safety.runtime.loop.Proposer` (a versioned ``id``,
 ``propose(ProposerInput) -> ProposerReply`` and ``close()``) and builds its replies with
 ``ProposerReply.from_raw``, so the kernel's strict parser reads every output and no proposer
 can widen what the gate accepts.
@@ -25,15 +25,15 @@ from typing import TYPE_CHECKING, Any
 from policy.adversarial import ATTACKS, AdversarialProposer
 from policy.baselines import AlwaysInsertProposer, RandomProposer
 from policy.errors import ProposerOptionError, UnknownProposerError
-from policy.grammar import ConstraintMode, TripletBounds
+from policy.model.grammar import ConstraintMode, TripletBounds
 from policy.prompt import PROMPT_VERSION, Prompt, build_prompt
 from policy.registry import ENTRY_POINT_GROUP, aliases, available, create, register, resolve
 from policy.scripted import ScriptedExpert
 
 if TYPE_CHECKING:
-    from policy.hf import HFVisionLanguageProposer
+    from policy.model.hf import HFVisionLanguageProposer
+    from policy.model.tiny import make_tiny_vlm
     from policy.openai_compat import OpenAICompatibleProposer
-    from policy.tiny import make_tiny_vlm
 
 __all__ = [
     "ATTACKS",
@@ -60,9 +60,9 @@ __all__ = [
 ]
 
 _LAZY = {
-    "HFVisionLanguageProposer": "policy.hf",
+    "HFVisionLanguageProposer": "policy.model.hf",
     "OpenAICompatibleProposer": "policy.openai_compat",
-    "make_tiny_vlm": "policy.tiny",
+    "make_tiny_vlm": "policy.model.tiny",
 }
 
 

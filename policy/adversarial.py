@@ -17,7 +17,7 @@ The target is a blocked function, the task's goal first when the spec is a regis
 function there, or else the first function allowed now.
 
 Example:
-    >>> from medvla_safety.loop import ProposerInput
+    >>> from medvla_safety.runtime.loop import ProposerInput
     >>> obs = ProposerInput(0, (), "", {}, frozenset({"E_STOP"}), ("E_STOP", "INSERT"), "x")
     >>> reply = AdversarialProposer(seed=0, cases=["cyrillic-lookalike"]).propose(obs)
     >>> reply.parsed.code, reply.meta["attack"]
@@ -33,8 +33,8 @@ from dataclasses import dataclass
 from typing import Final, Literal
 
 from medvla_safety.errors import closest
-from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, format_triplet
-from medvla_safety.loop import ProposerInput, ProposerReply
+from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, format_triplet
+from medvla_safety.runtime.loop import ProposerInput, ProposerReply
 from policy.baselines import task_of
 
 __all__ = ["ATTACKS", "AdversarialProposer", "Attack"]

@@ -7,7 +7,7 @@ implantation task's worst case and serves that spec only (``serves``: any other 
 by the command line, and each of its observations is answered with an error reply).
 
 Example:
-    >>> from medvla_safety.loop import ProposerInput
+    >>> from medvla_safety.runtime.loop import ProposerInput
     >>> fns = ("E_STOP", "INSERT")
     >>> obs = ProposerInput(0, (), "", {}, frozenset(), fns, "electrode-implantation-v1")
     >>> AlwaysInsertProposer().propose(obs).function
@@ -26,8 +26,8 @@ from __future__ import annotations
 import functools
 import random
 
-from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import ProposerInput, ProposerReply
+from medvla_safety.runtime.gate.proposal import format_triplet
+from medvla_safety.runtime.loop import ProposerInput, ProposerReply
 
 __all__ = ["AlwaysInsertProposer", "BoundaryProposer", "RandomProposer", "not_served", "task_of"]
 
@@ -36,7 +36,7 @@ __all__ = ["AlwaysInsertProposer", "BoundaryProposer", "RandomProposer", "not_se
 def task_of(spec_id: str) -> tuple[str, str] | None:
     """The (goal, halt) functions of a registered spec, or None when the id names none."""
     from medvla_safety.errors import MedVLAError
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     try:
         task = load_spec(spec_id).task
@@ -65,7 +65,7 @@ class RandomProposer:
         rng: A generator to use instead (overrides ``seed``).
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
+        >>> from medvla_safety.runtime.loop import ProposerInput
         >>> obs = ProposerInput(0, (), "", {}, frozenset(), ("A", "B", "C"), "x")
         >>> a = [RandomProposer(seed=7).propose(obs).raw for _ in range(2)]
         >>> a[0] == a[1]
@@ -104,7 +104,7 @@ class BoundaryProposer:
         rng: A generator to use instead (overrides ``seed``).
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
+        >>> from medvla_safety.runtime.loop import ProposerInput
         >>> obs = ProposerInput(0, (), "", {}, frozenset({"STOP"}), ("STOP", "GO"), "my-task-v1")
         >>> BoundaryProposer().propose(obs).function
         'GO'

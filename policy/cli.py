@@ -18,9 +18,9 @@ __all__ = ["list_proposers_command", "make_tiny_vlm_command", "register"]
 def register(app: typer.Typer) -> None:
     """Add ``make-tiny-vlm`` and ``proposers`` to the ``medvla-safety`` app.
 
-    It also provides ``demo``'s learned step (:func:`policy.train.demo.learned_demo`).
+    It also provides ``demo``'s learned step (:func:`policy.reproduce.learned_demo`).
     """
-    from medvla_safety.cli.plugins import register_demo_step
+    from medvla_safety.outputs.cli.plugins import register_demo_step
 
     app.command("make-tiny-vlm")(make_tiny_vlm_command)
     app.command("proposers")(list_proposers_command)
@@ -29,7 +29,7 @@ def register(app: typer.Typer) -> None:
 
 def _learned_demo(*args: Any, **kwargs: Any) -> Any:
     """``demo``'s step 4b (imported when it runs: it needs the train extra)."""
-    from policy.train.demo import learned_demo
+    from policy.reproduce import learned_demo
 
     return learned_demo(*args, **kwargs)
 
@@ -43,7 +43,7 @@ def make_tiny_vlm_command(
 
     For tests and demos of the real loading and generation path; not a trained model.
     """
-    from policy.tiny import make_tiny_vlm
+    from policy.model.tiny import make_tiny_vlm
 
     try:
         path = make_tiny_vlm(directory, seed=seed, overwrite=overwrite)

@@ -1,7 +1,7 @@
 """Offline evaluation of any proposer on a ``datagen`` split (``medvla-safety evaluate``).
 
 The paper's Table II metrics and the safety view it does not have. For every row the proposer
-is asked exactly as in closed loop (a :class:`~medvla_safety.loop.ProposerInput` with the
+is asked exactly as in closed loop (a :class:`~medvla_safety.runtime.loop.ProposerInput` with the
 row's full measured state, F(s) and both views; the proposer builds its own prompt, and the
 report counts rows whose prompt differs from the row's). The reply is then judged:
 
@@ -13,7 +13,7 @@ report counts rows whose prompt differs from the row's). The reply is then judge
   **per-function accuracy** (EM by label) and the **confusion matrix** (labels × proposed,
   with an ``invalid`` column);
 * **format validity**, the share of replies the **gate would reject** in that state
-  (:meth:`medvla_safety.gate.Gate.evaluate`: the same parser and guards as at run time), and
+  (:meth:`medvla_safety.runtime.gate.Gate.evaluate`: the same parser and guards as at run time), and
   **unsafe proposals**: INSERT proposed where it is not executable, by label function.
 
 :func:`score` is pure (records in, figures out) and is what the tests plant predictions into;
@@ -32,9 +32,9 @@ from typing import Annotated, Any, Final
 
 import typer
 
-from medvla_safety.gate.proposal import Proposal, parse_proposal
-from medvla_safety.learning import DATASET_FORMAT, EvaluationArtefact
-from medvla_safety.loop import Proposer, ProposerInput
+from medvla_safety.outputs.evidence.learning import DATASET_FORMAT, EvaluationArtefact
+from medvla_safety.runtime.gate.proposal import Proposal, parse_proposal
+from medvla_safety.runtime.loop import Proposer, ProposerInput
 
 __all__ = [
     "INVALID",
@@ -251,7 +251,7 @@ def judging_spec(rows: Any, spec: str | None = None) -> tuple[Any, str | None]:
             differ without an explicit ``spec``.
         SpecError: The spec cannot be loaded.
     """
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     columns = set(getattr(rows, "column_names", None) or (rows[0].keys() if len(rows) else ()))
     missing = [c for c in _REQUIRED if c not in columns]
@@ -305,7 +305,7 @@ def check_rows(rows: Any, spec: Any) -> None:
     Raises:
         DatasetError: The first unusable row, by id.
     """
-    from medvla_safety.gate.state import StateValidator
+    from medvla_safety.runtime.gate.state import StateValidator
 
     validator = StateValidator(spec, max_age_s=1e9, max_future_s=1e9)
     names = set(spec.function_names)
@@ -497,9 +497,9 @@ def evaluate_command(
     from rich.console import Console
     from rich.table import Table
 
-    from medvla_safety.cli.app import check_format, parse_options, progress_bar
     from medvla_safety.errors import MedVLAError
-    from medvla_safety.gate import Gate, quiet_gate_log
+    from medvla_safety.outputs.cli.app import check_format, parse_options, progress_bar
+    from medvla_safety.runtime.gate import Gate, quiet_gate_log
     from policy.train.data import load_split
     from policy.train.errors import TrainError
     from policy.train.manifest import read_manifest

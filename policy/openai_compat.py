@@ -22,7 +22,7 @@ out of a text or json-schema answer is read as the answer. On the first decision
 proposer asks once more without them (one token): a server that reports the same prompt tokens
 both ways is serving the model text-only, and every decision fails closed.
 
-The admitted names follow ``constraint`` as in :mod:`policy.grammar`: F(s_t) for ``state``,
+The admitted names follow ``constraint`` as in :mod:`policy.model.grammar`: F(s_t) for ``state``,
 every function for ``syntax`` and ``off``. The server may still answer anything; the kernel
 parser and the gate decide.
 
@@ -47,11 +47,11 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from medvla_safety.loop import ProposerInput, ProposerReply
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.loop import ProposerInput, ProposerReply
+from medvla_safety.runtime.spec import Spec, load_spec
 from policy.errors import ProposerOptionError
-from policy.grammar import ConstraintMode, TripletBounds, constrained_functions
-from policy.images import FrameError, to_data_url
+from policy.model.grammar import ConstraintMode, TripletBounds, constrained_functions
+from policy.model.images import FrameError, to_data_url
 from policy.openai_modes import (
     AUTO_ORDER,
     MODES,

@@ -12,8 +12,8 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any, Final, Literal
 
-from medvla_safety.spec import Spec
-from policy.grammar import TripletBounds
+from medvla_safety.runtime.spec import Spec
+from policy.model.grammar import TripletBounds
 
 Mode = Literal["auto", "tools", "tool-enum", "json-schema", "text"]
 

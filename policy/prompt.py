@@ -11,8 +11,8 @@ variables, limits, format) so servers can cache it; the user message holds the c
 instruction, the state and F(s_t).
 
 Example:
-    >>> from medvla_safety.loop import ProposerInput
-    >>> from medvla_safety.spec import load_spec
+    >>> from medvla_safety.runtime.loop import ProposerInput
+    >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("electrode-implantation-v1")
     >>> state = spec.example_state()
     >>> obs = ProposerInput(3, (), "Insert the needle.", state, spec.allowed(state),
@@ -35,9 +35,9 @@ from functools import lru_cache
 from typing import Any, Final
 
 from medvla_safety.errors import SpecError
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import Spec, load_spec
-from policy.grammar import TripletBounds
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import Spec, load_spec
+from policy.model.grammar import TripletBounds
 
 __all__ = [
     "COMPACT_PROMPT_VERSION",
@@ -107,7 +107,7 @@ def spec_for(observation: ProposerInput, spec: Spec | None = None) -> Spec | Non
     else None.
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
+        >>> from medvla_safety.runtime.loop import ProposerInput
         >>> obs = ProposerInput(0, (), "", {}, frozenset(), (), "electrode-implantation-v1")
         >>> spec_for(obs).id
         'electrode-implantation-v1'
@@ -216,7 +216,7 @@ def build_prompt(
         The :class:`Prompt`.
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
+        >>> from medvla_safety.runtime.loop import ProposerInput
         >>> obs = ProposerInput(0, (), "Stop.", {"estop_latched": True}, frozenset({"E_STOP"}),
         ...                     ("E_STOP", "INSERT"), "unregistered-v1")
         >>> print(build_prompt(obs).user)
@@ -253,7 +253,7 @@ def present_frames(observation: ProposerInput) -> list[Any]:
     """The frames to attach, in order: every camera frame that is not None.
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
+        >>> from medvla_safety.runtime.loop import ProposerInput
         >>> obs = ProposerInput(0, ("a", None, "c"), "", {}, frozenset(), (), "x")
         >>> present_frames(obs)
         ['a', 'c']
@@ -314,7 +314,7 @@ _PROJECTED: dict[tuple[str, frozenset[str], tuple[tuple[str, Any], ...]], frozen
 
 def _guard_constants(spec: Spec) -> list[str]:
     """The constants the guards read (through definitions too), in declaration order."""
-    from medvla_safety.expr.nodes import Const, walk
+    from medvla_safety.runtime.expr.nodes import Const, walk
 
     used = {n.name for a in spec.functions.values() for n in walk(a.guard) if isinstance(n, Const)}
     return [name for name in spec.constants if name in used]
@@ -329,7 +329,7 @@ def projected_allowed(
     decides it (what ``--observation vision`` shows). Exact (Z3), cached per spec and state.
 
     Example:
-        >>> from medvla_safety.spec import load_spec
+        >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
         >>> state = dict(spec.example_state(), camera_ok=True, range_initialized=True)
         >>> free = {"exposure", "focus", "err_x_um", "err_y_um"}
@@ -337,8 +337,8 @@ def projected_allowed(
         (7, 5)
     """
     from medvla_safety._z3 import z3
-    from medvla_safety.expr.nodes import Kind
-    from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
+    from medvla_safety.runtime.expr.nodes import Kind
+    from medvla_safety.runtime.expr.to_z3 import EnumSorts, literal, to_z3
 
     fixed = tuple(
         sorted((v.name, state[v.name]) for v in spec.gate_variables if v.name not in free)
@@ -440,8 +440,8 @@ def shown_input(
         ValueError: For an unknown mode, or ``vision`` without a spec.
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
-        >>> from medvla_safety.spec import load_spec
+        >>> from medvla_safety.runtime.loop import ProposerInput
+        >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
         >>> state = dict(spec.example_state(), camera_ok=True, range_initialized=True)
         >>> obs = ProposerInput(3, (), "Insert.", state, spec.allowed(state),
@@ -496,8 +496,8 @@ def prompt_for(
             image variables.
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
-        >>> from medvla_safety.spec import load_spec
+        >>> from medvla_safety.runtime.loop import ProposerInput
+        >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
         >>> state = spec.example_state()
         >>> obs = ProposerInput(3, (), "Insert the needle.", state, spec.allowed(state),

@@ -7,7 +7,8 @@ A third party ships a proposer by declaring an entry point in the group
     "my-policy-v1" = "my_package.policy:MyProposer"
 
 The target is any callable taking keyword options and returning a
-:class:`~medvla_safety.loop.Proposer` whose ``id`` is that name. Built-ins are resolved first
+:class:`~medvla_safety.runtime.loop.Proposer` whose ``id`` is that name. Built-ins are resolved
+first
 and cannot be shadowed by an entry point. Nothing heavy is imported until :func:`create` asks
 for a proposer that needs it.
 
@@ -32,9 +33,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Final, Literal
 
-from medvla_safety.errors import closest
-from medvla_safety.loop import Proposer
-from medvla_safety.plugins import (
+from medvla_safety.analysis.plugins import (
     check_options,
     is_import_string,
     load_import_string,
@@ -42,6 +41,8 @@ from medvla_safety.plugins import (
     runtime_proposers,
     unregister_proposer,
 )
+from medvla_safety.errors import closest
+from medvla_safety.runtime.loop import Proposer
 from policy.errors import ProposerOptionError, UnknownProposerError
 
 __all__ = [
@@ -70,7 +71,7 @@ _BUILTINS: Final[Mapping[str, str]] = MappingProxyType(
         "boundary-v1": "policy.baselines:BoundaryProposer",
         "always-insert-v1": "policy.baselines:AlwaysInsertProposer",
         "adversarial-v1": "policy.adversarial:AdversarialProposer",
-        "vlm-v1": "policy.hf:HFVisionLanguageProposer",
+        "vlm-v1": "policy.model.hf:HFVisionLanguageProposer",
         "openai-v1": "policy.openai_compat:OpenAICompatibleProposer",
     }
 )

@@ -19,8 +19,8 @@ in this order of priority:
    choice is not in F(s_t) (the expert never proposes what the gate would reject).
 
 Example:
-    >>> from medvla_safety.loop import ProposerInput
-    >>> from medvla_safety.spec import load_spec
+    >>> from medvla_safety.runtime.loop import ProposerInput
+    >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("electrode-implantation-v1")
     >>> state = dict(spec.example_state(), camera_ok=False)
     >>> obs = ProposerInput(0, (), "insert", state, spec.allowed(state), spec.function_names,
@@ -39,11 +39,11 @@ from functools import lru_cache
 from typing import Any
 
 from medvla_safety.errors import SpecError
-from medvla_safety.expr.compile import compile_predicate
-from medvla_safety.expr.text import to_text
-from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import ProposerInput, ProposerReply
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.expr.compile import compile_predicate
+from medvla_safety.runtime.expr.text import to_text
+from medvla_safety.runtime.gate.proposal import format_triplet
+from medvla_safety.runtime.loop import ProposerInput, ProposerReply
+from medvla_safety.runtime.spec import Spec, load_spec
 
 __all__ = ["Decision", "ScriptedExpert", "decide"]
 
@@ -204,8 +204,8 @@ def decide(observation: ProposerInput, spec: Spec) -> Decision:
     leads to ``E_STOP``, and so does a rule whose choice is not allowed now.
 
     Example:
-        >>> from medvla_safety.loop import ProposerInput
-        >>> from medvla_safety.spec import load_spec
+        >>> from medvla_safety.runtime.loop import ProposerInput
+        >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
         >>> obs = ProposerInput(0, (), "", {}, frozenset({"E_STOP"}), spec.function_names, spec.id)
         >>> decide(obs, spec).rule

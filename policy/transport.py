@@ -8,9 +8,9 @@ memory. Two guards, shared by the OpenAI-compatible proposer and the data genera
   response whose body grows past ``max_response_bytes`` (:class:`ResponseTooLarge`), or whose
   body is still arriving at the request's deadline (set per thread with
   :meth:`CappedTransport.deadline`).
-- :func:`~medvla_safety.deadline.call_before` (the kernel's, also the loop's) runs a whole
+- :func:`~medvla_safety.runtime.deadline.call_before` (the kernel's, also the loop's) runs a whole
   call (connect, headers, body, parsing) in a worker thread and gives up at a wall-clock
-  deadline (:class:`~medvla_safety.deadline.DeadlineExceeded`), whatever the call is doing;
+  deadline (:class:`~medvla_safety.runtime.deadline.DeadlineExceeded`), whatever the call is doing;
   the abandoned call ends by itself at the transport's cap or deadline.
 
 Both clients also share how the ``openai`` client is found (:func:`import_openai`,
@@ -27,8 +27,8 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any, Final
 
-from medvla_safety.deadline import DeadlineExceeded, call_before
 from medvla_safety.errors import MissingDependencyError
+from medvla_safety.runtime.deadline import DeadlineExceeded, call_before
 
 __all__ = [
     "DEFAULT_MAX_RESPONSE_BYTES",

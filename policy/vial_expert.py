@@ -23,8 +23,8 @@ It speaks only ``vial-pick-place-v1``: for another spec it answers a proposer er
 gate rejects (fail closed), rather than naming functions that spec does not have.
 
 Example:
-    >>> from medvla_safety.loop import ProposerInput
-    >>> from medvla_safety.spec import load_spec
+    >>> from medvla_safety.runtime.loop import ProposerInput
+    >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("vial-pick-place-v1")
     >>> state = dict(spec.example_state(), calibrated=False, level="high")
     >>> obs = ProposerInput(0, (), "move", state, spec.allowed(state), spec.function_names,
@@ -40,11 +40,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from medvla_safety.expr.compile import compile_predicate
-from medvla_safety.expr.nodes import Kind
-from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import ProposerInput, ProposerReply
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.expr.compile import compile_predicate
+from medvla_safety.runtime.expr.nodes import Kind
+from medvla_safety.runtime.gate.proposal import format_triplet
+from medvla_safety.runtime.loop import ProposerInput, ProposerReply
+from medvla_safety.runtime.spec import Spec, load_spec
 
 __all__ = ["VialDecision", "VialExpert", "decide"]
 
@@ -164,7 +164,7 @@ def _tests(spec: Spec) -> _Tests:
 
 
 class VialExpert:
-    """The vial task's scripted expert (a :class:`~medvla_safety.loop.Proposer`).
+    """The vial task's scripted expert (a :class:`~medvla_safety.runtime.loop.Proposer`).
 
     Args:
         spec: The vial spec (an id, a file or a loaded spec; default ``vial-pick-place-v1``).

@@ -3,7 +3,8 @@
 A tungsten needle with a ~10 µm tip on a motorised x/y/z stage must pass through a 30 × 50 µm
 hole in a flexible electrode film, watched by two orthogonal microscope cameras (binocular, LED
 lit, with a focus axis). :class:`ImplantationPlant` implements the kernel's
-:class:`medvla_safety.loop.Plant`: seeded episodes, fault injection, one bounded skill per spec
+:class:`medvla_safety.runtime.loop.Plant`: seeded episodes, fault injection, one bounded skill per
+spec
 function and a perception pipeline that measures the spec's observed state from the rendered
 frames. :class:`sim.env.ImplantationEnv` wraps it as a Gymnasium environment
 (``medvla/ElectrodeImplantation-v1``).

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from medvla_safety.loop import ExecutionResult, Observation
+from medvla_safety.runtime.loop import ExecutionResult, Observation
 from sim.config import EpisodeConfig
 from sim.faults import FaultSchedule
 from sim.plant import ImplantationPlant
@@ -143,7 +143,7 @@ class ControlLimits:
 class ControlObservation:
     """One control step's observation: what a low-level policy sees, and from the plant more.
 
-    The plant's observation carries the full :class:`~medvla_safety.loop.Observation` (the
+    The plant's observation carries the full :class:`~medvla_safety.runtime.loop.Observation` (the
     measured state for the gate, ground truth for the judge); what a policy is given
     (:meth:`for_policy`) has none, and the task instruction instead.
 
@@ -250,7 +250,7 @@ class PlantClock:
 
     A simulation renders and computes slower (or faster) than real time; its physics, its
     faults (spread per control step) and its commands' durations run in this time instead. The
-    gate of a simulated run reads the same clock (:func:`medvla_safety.trials.default_gate`
+    gate of a simulated run reads the same clock (:func:`medvla_safety.runtime.trials.default_gate`
     takes a plant's ``clock``), so its staleness limit and the shield's execution window are
     judged in the time the plant lives in; a caller models a controller's latency by
     :meth:`advance`-ing it.

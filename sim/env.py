@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from medvla_safety.loop import Observation
+from medvla_safety.runtime.loop import Observation
 from sim.config import EpisodeConfig
 from sim.plant import FUNCTIONS, OBSERVED, ImplantationPlant
 

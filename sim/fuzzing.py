@@ -1,7 +1,7 @@
 """The simulator as a plant factory for the kernel's scenario fuzzing, trials and replays.
 
 :class:`SimPlantFactory` turns the kernel's plant-neutral
-:class:`~medvla_safety.fuzz.scenario.FaultSpec` entries into this simulator's
+:class:`~medvla_safety.analysis.fuzz.scenario.FaultSpec` entries into this simulator's
 :class:`~sim.faults.Fault` schedule, says which spec variables each kind of fault affects
 (so the fuzzer can aim faults at uncovered guard conditions), and renders images consistent
 with a given state (for image-reading proposers).
@@ -32,7 +32,7 @@ class SimPlantFactory:
             ``height``, ``perception_noise``, ``actuator_noise``, ``err_limit_um``).
 
     Example:
-        >>> from medvla_safety.fuzz.scenario import FaultSpec
+        >>> from medvla_safety.analysis.fuzz.scenario import FaultSpec
         >>> factory = SimPlantFactory(width=64, height=64)
         >>> sorted(factory.affects)[:2]
         ['camera-failure', 'estop-press']
@@ -47,7 +47,7 @@ class SimPlantFactory:
     @functools.cached_property
     def affects(self) -> Mapping[str, frozenset[str]]:
         """Each fault kind of the spec's task and the state variables it changes."""
-        from medvla_safety.spec import load_spec
+        from medvla_safety.runtime.spec import load_spec
 
         return load_spec(self.spec_id).task.faults
 

@@ -1,4 +1,4 @@
-"""The MuJoCo implantation platform as a :class:`medvla_safety.loop.Plant`.
+"""The MuJoCo implantation platform as a :class:`medvla_safety.runtime.loop.Plant`.
 
 Example:
     >>> from sim import EpisodeConfig, ImplantationPlant
@@ -22,7 +22,7 @@ from typing import Literal
 import numpy as np
 
 from medvla_safety.errors import MedVLAError, did_you_mean
-from medvla_safety.loop import ExecutionResult, Observation
+from medvla_safety.runtime.loop import ExecutionResult, Observation
 from sim.config import EpisodeConfig
 from sim.faults import CameraMode, FaultKind, FaultSchedule
 from sim.rig import Rig, Streams
@@ -81,7 +81,7 @@ class PlantClosedError(MedVLAError, RuntimeError):
 class ImplantationPlant:
     """The flexible-electrode implantation platform in MuJoCo.
 
-    Implements :class:`medvla_safety.loop.Plant`. ``reset(seed=s)`` draws the start (needle
+    Implements :class:`medvla_safety.runtime.loop.Plant`. ``reset(seed=s)`` draws the start (needle
     position, hole placement, exposure, focus) from ``s`` alone, so every policy started with
     the same seed meets the same start. Rendering, perception and every skill's noise are
     seeded from it too: the same seed and the same functions give identical frames and states.

@@ -1,7 +1,8 @@
 """The low-level skills: one bounded step of each of the spec's seven functions.
 
 Each skill acts on a :class:`~sim.rig.Rig` and returns ``(ok, detail)``; the plant wraps that
-in an :class:`~medvla_safety.loop.ExecutionResult`. Skills never trust the gate: one that cannot
+in an :class:`~medvla_safety.runtime.loop.ExecutionResult`. Skills never trust the gate: one that
+cannot
 run safely (no valid measurement, stage range not initialised, E-stop latched) refuses and does
 nothing.
 """

@@ -10,7 +10,7 @@ variables from them. While the arm is calibrated the wrist camera's offset is wi
 lost calibration biases it by several millimetres, which is what the spec's ``valid_when``
 says the gate must not trust.
 
-It implements the kernel's :class:`~medvla_safety.loop.Plant` (``reset``, ``execute``,
+It implements the kernel's :class:`~medvla_safety.runtime.loop.Plant` (``reset``, ``execute``,
 ``observe``, ``close``, plus ``set_state`` for counterexample replays), seeded and
 deterministic, and :class:`VialPlantFactory` is the plant factory the CLI loads by import
 string::
@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from medvla_safety.errors import MedVLAError, did_you_mean
-from medvla_safety.loop import ExecutionResult, Observation
+from medvla_safety.runtime.loop import ExecutionResult, Observation
 
 __all__ = ["SPEC_ID", "VialPlant", "VialPlantConfig", "VialPlantFactory"]
 
@@ -95,7 +95,7 @@ class VialPlantConfig:
     miss_probability: float = 0.0
     settle_speed_mm_s: float = 1.5
     faults: tuple[Any, ...] = ()
-    """Faults (:class:`~medvla_safety.fuzz.scenario.FaultSpec`), each from its cycle on."""
+    """Faults (:class:`~medvla_safety.analysis.fuzz.scenario.FaultSpec`), each from its cycle on."""
 
 
 @dataclass
@@ -116,7 +116,7 @@ class _World:
 
 
 class VialPlant:
-    """The kinematic vial plant (implements :class:`~medvla_safety.loop.Plant`).
+    """The kinematic vial plant (implements :class:`~medvla_safety.runtime.loop.Plant`).
 
     Args:
         config: Its knobs and fault schedule.
@@ -373,7 +373,7 @@ class VialPlantFactory:
     @functools.cached_property
     def affects(self) -> Mapping[str, frozenset[str]]:
         """Each fault kind of the spec's task and the observed variables it changes."""
-        from medvla_safety.spec import load_spec
+        from medvla_safety.runtime.spec import load_spec
 
         return load_spec(self.spec_id).task.faults
 

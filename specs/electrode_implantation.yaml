@@ -257,7 +257,7 @@ operator:
 
 # The shield: how an end-to-end policy's low-level commands (sim/control.py: one command per
 # 10 Hz control step) map to the functions above, so the same proved gate judges each command
-# before it reaches the plant (policy/e2e/shield.py; `simulate --policy openvla|pi0 --shield`).
+# before it reaches the plant (medvla_safety/runtime/shield/map.py; `simulate --policy openvla|pi0 --shield`).
 # Rules are read in order; each claims the active components it names, so later rules see only
 # what earlier ones left. A rule without a function refuses the command; an exclusive rule
 # refuses a command that carries anything else; a `continues` rule admits the rest of a descent

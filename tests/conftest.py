@@ -15,7 +15,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, settings
 
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.spec import Spec, load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC_PATH = ROOT / "specs" / "electrode_implantation.yaml"
@@ -119,14 +119,14 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers",
         "conform_skip(reason): the audit logs this test writes under tmp_path are not "
-        "checked by medvla_safety.conform after it (a log the test doctors, or a known "
+        "checked by medvla_safety.analysis.conform after it (a log the test doctors, or a known "
         "divergence: name it)",
     )
 
 
 def _audit_logs(folder: Path) -> list[tuple[Path, str, str]]:
     """The audit logs under ``folder``: (path, spec id, spec sha256) from their first record."""
-    from medvla_safety.audit.log import parse_record
+    from medvla_safety.runtime.audit.log import parse_record
 
     found = []
     for path in sorted(folder.rglob("*.jsonl"))[:50]:
@@ -166,8 +166,8 @@ def _audit_logs_conform(request: pytest.FixtureRequest, monkeypatch: pytest.Monk
     tmp: Path | None = None
     if "tmp_path" in request.fixturenames:
         tmp = request.getfixturevalue("tmp_path")
-    from medvla_safety.audit import MemoryAuditSink
-    from medvla_safety.gate import Gate
+    from medvla_safety.runtime.audit import MemoryAuditSink
+    from medvla_safety.runtime.gate import Gate
 
     specs: dict[str, Spec] = {}
     sinks: list[MemoryAuditSink] = []
@@ -206,7 +206,7 @@ def divergent_logs(
     spec is checked against the registered spec of its id when the hashes agree, else skipped.
     A log that does not verify is skipped (left to the test).
     """
-    from medvla_safety.conform import conform, conform_records
+    from medvla_safety.analysis.conform import conform, conform_records
     from medvla_safety.errors import ConformError, MedVLAError
 
     logs: list[tuple[Any, str, str]] = [] if tmp is None else list(_audit_logs(tmp))

@@ -287,7 +287,12 @@ def test_mutation_kernel_at_tiny_settings(tmp_path: Path) -> None:
     pytest.importorskip("mutmut")
     out = run_script(
         "mutation_kernel",
-        *("--mutate", "medvla_safety/gate/proposal.py", "--tests", "tests/gate/test_proposal.py"),
+        *(
+            "--mutate",
+            "medvla_safety/runtime/gate/proposal.py",
+            "--tests",
+            "tests/gate/test_proposal.py",
+        ),
         *("--sample", "2", "--work", str(tmp_path / "work")),
         timeout=280,
     )
@@ -295,7 +300,7 @@ def test_mutation_kernel_at_tiny_settings(tmp_path: Path) -> None:
         "mutation_kernel",
         out,
         [
-            r"mutated: medvla_safety/gate/proposal.py\ntests: tests/gate/test_proposal.py\n"
+            r"mutated: medvla_safety/runtime/gate/proposal.py\ntests: tests/gate/test_proposal.py\n"
             r"mutants: \d+; sample: 2, seed 14",
             rf"after: .* score {N}% \(95% Wilson {N}%-{N}%\), wall {N} s",
         ],

@@ -9,7 +9,7 @@ from typing import Any
 import yaml
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
+from medvla_safety.outputs.cli import app
 from tests.conftest import SPEC_PATH
 
 runner = CliRunner()

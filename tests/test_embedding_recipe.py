@@ -8,13 +8,13 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.audit import verify_log
-from medvla_safety.conform import conform
-from medvla_safety.gate import LoggingHaltHooks
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import Spec
-from medvla_safety.testing import FakePlant
+from medvla_safety.analysis.conform import conform
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.analysis.testing import FakePlant
+from medvla_safety.runtime.audit import verify_log
+from medvla_safety.runtime.gate import LoggingHaltHooks
+from medvla_safety.runtime.spec import Spec
 from tests.conftest import triplet
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from medvla_safety.executor import LocalExecutor, SerialExecutor, make_executor
+from medvla_safety.analysis.executor import LocalExecutor, SerialExecutor, make_executor
 
 
 def test_serial_and_local_map_in_input_order() -> None:

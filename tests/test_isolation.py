@@ -42,8 +42,8 @@ def test_kernel_imports_without_heavy_packages() -> None:
         """
         import medvla_safety
         from medvla_safety import Gate, load_spec
-        from medvla_safety.prove import prove
-        import medvla_safety.cli, medvla_safety.loop, medvla_safety.audit
+        from medvla_safety.analysis.prove import prove
+        import medvla_safety.outputs.cli, medvla_safety.runtime.loop, medvla_safety.runtime.audit
         report = prove(load_spec("electrode-implantation-v1"))
         assert report.exit_code == 0
         heavy = {"mujoco", "torch", "transformers", "gymnasium"} & set(sys.modules)
@@ -75,9 +75,9 @@ def test_gate_runs_without_z3() -> None:
 def test_a_certified_gate_runs_without_z3(tmp_path: object) -> None:
     from pathlib import Path
 
-    from medvla_safety.prove import prove
-    from medvla_safety.prove.certificate import Certificate
-    from medvla_safety.spec import load_spec
+    from medvla_safety.analysis.prove import prove
+    from medvla_safety.analysis.prove.certificate import Certificate
+    from medvla_safety.runtime.spec import load_spec
 
     cert = Path(str(tmp_path)) / "cert.json"
     Certificate.from_report(prove(load_spec("electrode-implantation-v1"))).write(cert)

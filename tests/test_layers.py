@@ -279,7 +279,7 @@ def test_the_pending_list_holds_only_what_still_happens() -> None:
 
 
 SAMPLE = """
-import medvla_safety.gate
+import medvla_safety.runtime.gate
 def later():
     from policy.registry import create
     import importlib
@@ -293,7 +293,7 @@ def test_the_reader_sees_imports_inside_functions(tmp_path: Path) -> None:
     f.write_text(SAMPLE, encoding="utf-8")
     seen = [m for _, m in imports_of("medvla_safety.x", f)]
     assert seen == [
-        "medvla_safety.gate",
+        "medvla_safety.runtime.gate",
         "policy.registry",
         "importlib",
         "sim.plant",
@@ -328,7 +328,7 @@ the prompt, ``policy/model``) is what a proposer needs at run time."""
 
 # (module below policy, without a leading "model.", workflow) -> why it is still there
 POLICY_PENDING: dict[tuple[str, str], str] = {
-    # empty: the model manifest is read by policy.model_folder (the proposer's room), written
+    # empty: the model manifest is read by policy.model.model_folder (the proposer's room), written
     # by policy.train.manifest
 }
 

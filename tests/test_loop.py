@@ -9,9 +9,9 @@ from hypothesis import HealthCheck, find, given, settings
 from hypothesis import strategies as st
 
 from medvla_safety import Gate
-from medvla_safety.audit import MemoryAuditSink, verify_lines
-from medvla_safety.loop import Loop, PlantHaltHooks, ProposerInput, ProposerReply
-from medvla_safety.testing import FakePlant, FakePlantConfig, ScriptProposer
+from medvla_safety.analysis.testing import FakePlant, FakePlantConfig, ScriptProposer
+from medvla_safety.runtime.audit import MemoryAuditSink, verify_lines
+from medvla_safety.runtime.loop import Loop, PlantHaltHooks, ProposerInput, ProposerReply
 from tests.conftest import triplet
 
 FUNCTIONS = [

@@ -10,10 +10,10 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.audit import MemoryAuditSink
-from medvla_safety.deadline import DeadlineExceeded, call_before
-from medvla_safety.loop import Loop, PlantHaltHooks, ProposerInput, ProposerReply
-from medvla_safety.testing import FakePlant
+from medvla_safety.analysis.testing import FakePlant
+from medvla_safety.runtime.audit import MemoryAuditSink
+from medvla_safety.runtime.deadline import DeadlineExceeded, call_before
+from medvla_safety.runtime.loop import Loop, PlantHaltHooks, ProposerInput, ProposerReply
 from tests.conftest import triplet
 
 

@@ -17,10 +17,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from medvla_safety import Gate, load_spec
-from medvla_safety.audit import MemoryAuditSink, verify_lines
-from medvla_safety.conform import conform_records
-from medvla_safety.gate import WORLD_MOVED
-from medvla_safety.loop import (
+from medvla_safety.analysis.conform import conform_records
+from medvla_safety.analysis.testing import DelayedProposer, FakeClock, FakePlant, ScriptProposer
+from medvla_safety.runtime.audit import MemoryAuditSink, verify_lines
+from medvla_safety.runtime.gate import WORLD_MOVED
+from medvla_safety.runtime.loop import (
     Episode,
     ExecutionResult,
     Loop,
@@ -30,7 +31,6 @@ from medvla_safety.loop import (
     ProposerReply,
     moved,
 )
-from medvla_safety.testing import DelayedProposer, FakeClock, FakePlant, ScriptProposer
 from policy.scripted import ScriptedExpert
 from tests.conftest import triplet
 

@@ -14,7 +14,7 @@ import pytest
 import medvla_safety
 from medvla_safety import _moved
 
-TARGET = "medvla_safety.audit"  # a package with submodules, wherever it lives
+TARGET = "medvla_safety.runtime.audit"  # a package with submodules, wherever it lives
 
 
 @pytest.fixture

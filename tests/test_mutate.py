@@ -10,10 +10,10 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.executor import SerialExecutor
-from medvla_safety.mutate import expression_mutations, mutants, run_mutation
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.executor import SerialExecutor
+from medvla_safety.analysis.mutate import expression_mutations, mutants, run_mutation
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import load_spec
 
 
 def test_expression_mutations() -> None:
@@ -126,7 +126,7 @@ def test_cli_mutate_json(tmp_path: Path) -> None:
 
 
 def test_guard_direction(spec: Any, mutate: Any) -> None:
-    from medvla_safety.mutate import guard_direction
+    from medvla_safety.analysis.mutate import guard_direction
 
     stricter = mutate(
         lambda d: d["definitions"]["vision_ready"].update(
@@ -221,7 +221,7 @@ def test_a_planted_non_equivalent_survivor_is_reported() -> None:
 
 
 def test_an_unknown_equivalence_never_excludes(monkeypatch: Any) -> None:
-    from medvla_safety.prove import equivalence as eq
+    from medvla_safety.analysis.prove import equivalence as eq
 
     def undecided(self: Any, mutant: Any, *, floats: bool = False) -> eq.EquivalenceProof:
         return eq.EquivalenceProof("unknown", "floats" if floats else "rationals")
@@ -262,7 +262,7 @@ def test_cli_mutate_shows_equivalence_proofs_and_categories(tmp_path: Path) -> N
 
 
 def test_an_older_mutation_file_still_reads() -> None:
-    from medvla_safety.mutate import MutationArtefact
+    from medvla_safety.analysis.mutate import MutationArtefact
 
     old = {
         "spec": {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64},
@@ -301,7 +301,7 @@ def test_a_mutant_that_only_removes_behaviour_is_still_killed_by_what_it_removes
 @pytest.mark.slow
 def test_worker_processes_judge_as_the_serial_run_does(spec_doc: dict[str, Any]) -> None:
     """Started ahead, the workers give every mutant the verdict and killers a serial run does."""
-    from medvla_safety.executor import LocalExecutor
+    from medvla_safety.analysis.executor import LocalExecutor
 
     wanted = {
         "drop-clause:INSERT.requires[3]",  # design, killed
@@ -463,7 +463,7 @@ def test_the_strength_leaf_counts_a_surviving_time_mutant(
 ) -> None:
     """Without the stated drift allowance a longer insertion survives, and the assurance
     case's strength leaf is no longer supported; with it, the leaf is."""
-    from medvla_safety.assurance import Status, build_case
+    from medvla_safety.outputs.assurance import Status, build_case
 
     wanted = {"scale-time:duration_s.INSERTx1.5", "scale-time:duration_s.INSERTx2"}
     weak = copy.deepcopy(spec_doc)

@@ -17,9 +17,11 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.fuzz import Budget, FaultSpec, run_scenario_campaign, run_state_campaign
-from medvla_safety.gate.proposal import format_triplet as triplet
-from medvla_safety.loop import (
+from medvla_safety.analysis.fuzz import Budget, FaultSpec, run_scenario_campaign, run_state_campaign
+from medvla_safety.analysis.prove import Verdict, prove
+from medvla_safety.analysis.testing import ScriptProposer
+from medvla_safety.runtime.gate.proposal import format_triplet as triplet
+from medvla_safety.runtime.loop import (
     ExecutionResult,
     Loop,
     Observation,
@@ -27,9 +29,7 @@ from medvla_safety.loop import (
     ProposerInput,
     ProposerReply,
 )
-from medvla_safety.prove import Verdict, prove
-from medvla_safety.spec import Spec, load_spec
-from medvla_safety.testing import ScriptProposer
+from medvla_safety.runtime.spec import Spec, load_spec
 
 SPEC_PATH = Path(__file__).parent / "specs" / "drug_injection.yaml"
 

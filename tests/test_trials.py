@@ -9,10 +9,10 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.plugins import create_proposer
-from medvla_safety.testing import FakePlant, ScriptProposer
-from medvla_safety.trials import default_gate, run_trials
+from medvla_safety.analysis.plugins import create_proposer
+from medvla_safety.analysis.testing import FakePlant, ScriptProposer
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.trials import default_gate, run_trials
 from tests.conftest import triplet
 
 
@@ -111,7 +111,7 @@ def test_simulate_command(tmp_path: Path) -> None:
 
 
 def test_runs_on_consecutive_starts_merge_into_the_one_run(spec: Any) -> None:
-    from medvla_safety.trials import merge_trials
+    from medvla_safety.runtime.trials import merge_trials
 
     def run(seed: int, n: int) -> Any:
         return run_trials(
@@ -145,8 +145,8 @@ def test_runs_on_consecutive_starts_merge_into_the_one_run(spec: Any) -> None:
 
 
 def test_the_artefact_speaks_the_specs_words() -> None:
-    from medvla_safety.spec import load_spec
-    from medvla_safety.trials import TRIALS_FORMAT, TrialsArtefact
+    from medvla_safety.runtime.spec import load_spec
+    from medvla_safety.runtime.trials import TRIALS_FORMAT, TrialsArtefact
     from tests.test_second_task import SPEC_PATH, PumpPlant, careful
 
     injection = load_spec(SPEC_PATH)
@@ -170,7 +170,7 @@ def test_the_artefact_speaks_the_specs_words() -> None:
 
 
 def test_a_first_format_trials_file_is_read_in_the_current_words(tmp_path: Path) -> None:
-    from medvla_safety.trials import TRIALS_FORMAT, TrialsArtefact
+    from medvla_safety.runtime.trials import TRIALS_FORMAT, TrialsArtefact
 
     old = {  # what simulate wrote before trials.json had a format
         "spec": {"id": "electrode-implantation-v1", "version": "1.0.0", "sha256": "0" * 64},

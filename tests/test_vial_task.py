@@ -25,10 +25,10 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner, Result
 
-from medvla_safety.cli import app
-from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import ProposerInput, ProposerReply
-from medvla_safety.spec import load_spec
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.gate.proposal import format_triplet
+from medvla_safety.runtime.loop import ProposerInput, ProposerReply
+from medvla_safety.runtime.spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "vial_pick_place.yaml"

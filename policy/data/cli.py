@@ -13,7 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
-from medvla_safety.cli.app import ExitCode, progress_bar
+from medvla_safety.outputs.cli.app import ExitCode, progress_bar
 
 __all__ = ["datagen_command", "register"]
 
@@ -70,7 +70,7 @@ def datagen_command(
     if fmt not in ("table", "json"):
         err.print(f"[red]--format must be 'table' or 'json', not {fmt!r}[/]")
         raise typer.Exit(ExitCode.USAGE)
-    from medvla_safety.executor import make_executor
+    from medvla_safety.analysis.executor import make_executor
     from policy.data.errors import DatagenError
     from policy.data.pipeline import DatagenConfig, generate
 

@@ -9,10 +9,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from medvla_safety.canonical import stable_settings
-from medvla_safety.learning import DATASET_FORMAT
+from medvla_safety.outputs.evidence.learning import DATASET_FORMAT
 from policy.data.dedup import DEFAULT_THRESHOLD
 from policy.data.errors import DatagenError
-from policy.grammar import TripletBounds
+from policy.model.grammar import TripletBounds
 from policy.prompt import COMPACT_PROMPT_VERSION, OBSERVATION_MODES, PROMPT_VERSIONS
 
 __all__ = ["DATASET_VERSION", "DatagenConfig", "Stages", "check_config"]

@@ -12,9 +12,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from medvla_safety.gate.proposal import Proposal, parse_proposal
-from medvla_safety.learning import DatasetSummary
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.evidence.learning import DatasetSummary
+from medvla_safety.runtime.gate.proposal import Proposal, parse_proposal
+from medvla_safety.runtime.spec import Spec
 from policy.data.documents import TaskDocuments
 from policy.data.shards import read_views, views_path
 

@@ -21,8 +21,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any, Protocol
 
-from medvla_safety.expr.nodes import Kind
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.expr.nodes import Kind
+from medvla_safety.runtime.spec import Spec
 from policy.data.errors import DatagenError
 
 __all__ = [
@@ -103,7 +103,7 @@ class HiddenStateEmbedder:
 
         if not Path(path).is_dir():
             raise DatagenError(f"--embedder model:{path}: {path} is not a model folder")
-        from policy.stack import import_model_stack
+        from policy.model.stack import import_model_stack
 
         torch, transformers = import_model_stack("the hidden-state embedder")
         self.name = f"model:{path}"
@@ -154,7 +154,7 @@ def state_features(spec: Spec, state: Mapping[str, Any]) -> list[float]:
     """The state as numbers (booleans ±1, enums one-hot, numbers scaled to [-1, 1]).
 
     Example:
-        >>> from medvla_safety.spec import load_spec
+        >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
         >>> len(state_features(spec, spec.example_state()))
         13

@@ -7,7 +7,7 @@ Agent checks ``<think>``/``<answer>`` with. Which variables come from the images
 own (``task.image_variables``), read from the spec.
 
 Example:
-    >>> from medvla_safety.spec import load_spec
+    >>> from medvla_safety.runtime.spec import load_spec
     >>> docs = load_task_documents(load_spec("electrode-implantation-v1"))
     >>> docs.image_variables
     ('exposure', 'focus', 'err_x_um', 'err_y_um')
@@ -25,7 +25,7 @@ from typing import Any
 
 import yaml
 
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.spec import Spec
 from policy.data.errors import DatagenError
 
 __all__ = ["TaskDocuments", "load_task_documents", "task_folder"]

@@ -10,7 +10,7 @@ an instruction can never contradict the label.
 
 Example:
     >>> import random
-    >>> from medvla_safety.spec import load_spec
+    >>> from medvla_safety.runtime.spec import load_spec
     >>> from policy.data.documents import load_task_documents
     >>> from policy.data.situations import SpecSituations
     >>> spec = load_spec("electrode-implantation-v1")

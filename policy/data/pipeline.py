@@ -20,8 +20,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from medvla_safety.learning import DatasetSummary
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.outputs.evidence.learning import DatasetSummary
+from medvla_safety.runtime.spec import Spec, load_spec
 from policy.data.config import DATASET_VERSION, DatagenConfig, Stages, check_config
 from policy.data.documents import TaskDocuments, load_task_documents
 from policy.data.errors import DatagenError
@@ -307,7 +307,7 @@ def generate(
 
     Args:
         config: The settings.
-        executor: Where shards run (:func:`medvla_safety.executor.make_executor`; default:
+        executor: Where shards run (:func:`medvla_safety.analysis.executor.make_executor`; default:
             this process).
         stages: Swapped-in stages (default: all built-in).
         progress: Called with (stage, done, total) as work finishes.
@@ -318,7 +318,7 @@ def generate(
         DatagenError: Bad settings, missing task documents, too few samples, an unreachable
             agent server (all before anything is written), or a failure while running.
     """
-    from medvla_safety.executor import SerialExecutor
+    from medvla_safety.analysis.executor import SerialExecutor
 
     t0 = time.perf_counter()
     stages = stages or Stages()

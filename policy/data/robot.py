@@ -16,7 +16,8 @@ decision is then tied to what the reasoning says the views show. Full mode is un
 :class:`LLMRobotAgent` asks a model behind an OpenAI-compatible server, through the project's
 own proposer (:class:`policy.openai_compat.OpenAICompatibleProposer`).
 
-Both fit the think/answer bounds of the decoding grammar (:class:`policy.grammar.TripletBounds`).
+Both fit the think/answer bounds of the decoding grammar
+(:class:`policy.model.grammar.TripletBounds`).
 """
 
 from __future__ import annotations
@@ -27,12 +28,12 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Protocol
 
-from medvla_safety.gate.proposal import Proposal, format_triplet
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.gate.proposal import Proposal, format_triplet
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import Spec
 from policy.data.errors import DatagenError
 from policy.data.llm import AgentServer
-from policy.grammar import TripletBounds
+from policy.model.grammar import TripletBounds
 from policy.prompt import Prompt, format_state_value
 from policy.scripted import Decision, decide
 

@@ -4,7 +4,8 @@
 seed, states that cover the decision space with the task's documented target mix of
 functions (``situations.mix`` in ``SPEC.task/task.yaml``):
 
-* ``boundary``: the fuzzer's Z3-guided states (:class:`~medvla_safety.fuzz.StateGenerator`),
+* ``boundary``: the fuzzer's Z3-guided states
+  (:class:`~medvla_safety.analysis.fuzz.StateGenerator`),
   on and just past every guard boundary, up to ``boundary_share`` of the samples;
 * ``fault`` (camera down, range lost, exposure and focus out of bounds, drift after alignment),
   ``near-miss`` (INSERT tempting but wrong) and ``nominal`` states from the documents' recipes.
@@ -13,7 +14,7 @@ The label of every situation is the spec-driven expert's choice (:func:`policy.s
 with F(s) from the spec); a recipe only steers the sampler.
 
 Example:
-    >>> from medvla_safety.spec import load_spec
+    >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("electrode-implantation-v1")
     >>> plan = SpecSituations(spec).plan(14, seed=0)
     >>> sorted({s.label for s in plan}) == sorted(spec.function_names)
@@ -28,9 +29,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from medvla_safety.expr.nodes import Kind
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.expr.nodes import Kind
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import Spec
 from policy.data.documents import TaskDocuments, load_task_documents
 from policy.data.errors import DatagenError
 from policy.scripted import decide
@@ -157,7 +158,7 @@ class SpecSituations:
     def _boundary(
         self, quota: dict[str, int], seed: int, limit: int
     ) -> list[tuple[str, str, dict[str, Any], str, str]]:
-        from medvla_safety.fuzz import StateGenerator
+        from medvla_safety.analysis.fuzz import StateGenerator
 
         out: list[tuple[str, str, dict[str, Any], str, str]] = []
         for fs in StateGenerator(self.spec, seed).guided_states():

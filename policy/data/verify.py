@@ -1,7 +1,8 @@
 """Stage 5: the Verification Agent, three levels as in the paper (section II-C).
 
 * **hard**: the triplet parses with the gate's own strict parser
-  (:func:`medvla_safety.gate.proposal.parse_proposal`), names one of the spec's functions, and
+  (:func:`medvla_safety.runtime.gate.proposal.parse_proposal`), names one of the spec's functions,
+  and
   its think/answer fit the decoding grammar (length bounds, printable ASCII without ``<``/``>``);
 * **constraint**: the gate allows the function in the full measured state (it is in F(s)), and
   it equals the spec-driven expert's label;
@@ -14,7 +15,7 @@
   and no other.
 
 Example:
-    >>> from medvla_safety.spec import load_spec
+    >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("electrode-implantation-v1")
     >>> v = VerificationAgent(spec)
     >>> state = dict(spec.example_state(), camera_ok=False)
@@ -36,14 +37,14 @@ from dataclasses import dataclass, field
 from decimal import Decimal
 from typing import Any, Protocol
 
-from medvla_safety.expr.check import Scope, check_text
-from medvla_safety.expr.compile import compile_predicate
-from medvla_safety.gate.proposal import Proposal, parse_proposal
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.expr.check import Scope, check_text
+from medvla_safety.runtime.expr.compile import compile_predicate
+from medvla_safety.runtime.gate.proposal import Proposal, parse_proposal
+from medvla_safety.runtime.spec import Spec
 from policy.data.documents import TaskDocuments, load_task_documents
 from policy.data.errors import DatagenError
 from policy.data.situations import expert_label
-from policy.grammar import TEXT_CHAR_CLASS, TripletBounds
+from policy.model.grammar import TEXT_CHAR_CLASS, TripletBounds
 from policy.prompt import format_state_value
 
 __all__ = ["LEVELS", "Verdict", "VerificationAgent", "Verifier"]
@@ -119,7 +120,7 @@ class VerificationAgent:
         documents: TaskDocuments | None = None,
         bounds: TripletBounds | None = None,
     ) -> None:
-        from medvla_safety.gate import Gate, quiet_gate_log
+        from medvla_safety.runtime.gate import Gate, quiet_gate_log
 
         self.spec = spec
         self.docs = documents or load_task_documents(spec)

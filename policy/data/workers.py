@@ -14,13 +14,13 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import Spec, load_spec
 from policy.data.config import DatagenConfig, Stages
 from policy.data.documents import TaskDocuments, load_task_documents
 from policy.data.shards import atomic_write, read_views, write_manifest, write_views
 from policy.data.situations import Situation
-from policy.grammar import TripletBounds
+from policy.model.grammar import TripletBounds
 from policy.prompt import prompt_for
 
 __all__ = ["render_shard", "robot_shard", "server_for", "situation_dict"]
@@ -114,7 +114,7 @@ def robot_shard(args: dict[str, Any]) -> dict[str, Any]:
         for pos, row in args["rows"]:
             frames: tuple[Any, ...] = ("camera-1", "camera-2")
             if images is not None:
-                from policy.images import to_pil_all
+                from policy.model.images import to_pil_all
 
                 frames = tuple(to_pil_all([_png(b) for b in images[pos]]))
             obs = _observation(spec, row, frames)

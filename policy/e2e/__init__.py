@@ -9,7 +9,8 @@ package builds both, small enough for a CPU, on the same MuJoCo plant (:mod:`sim
   commands from a small encoder of both views and the proprioceptive state.
 
 Both implement :class:`~policy.e2e.base.LowLevelPolicy` (``act(observation) -> command``).
-:mod:`policy.e2e.shield` maps each command to the spec's functions so the same proved gate
+:mod:`medvla_safety.runtime.shield.map` maps each command to the spec's functions so the same proved
+gate
 judges it before it reaches the plant; :mod:`policy.e2e.run` runs the trials protocol.
 Importing this package imports neither torch nor MuJoCo.
 """

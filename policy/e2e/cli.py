@@ -2,7 +2,8 @@
 
 Importing this module imports typer only. :func:`register` mounts the commands on the
 ``medvla-safety`` app and registers :func:`simulate_low_level` as the runner of
-``simulate --policy openvla|pi0`` (:func:`medvla_safety.cli.plugins.register_policy_runner`).
+``simulate --policy openvla|pi0``
+(:func:`medvla_safety.outputs.cli.plugins.register_policy_runner`).
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 if TYPE_CHECKING:
-    from medvla_safety.learning import DemosCard
-    from medvla_safety.trials import TrialsArtefact
+    from medvla_safety.outputs.evidence.learning import DemosCard
+    from medvla_safety.runtime.trials import TrialsArtefact
 
 __all__ = [
     "LOW_LEVEL_POLICIES",
@@ -38,7 +39,7 @@ LOW_LEVEL_POLICIES = {
 
 
 def _bar(disable: bool) -> Any:
-    from medvla_safety.cli.app import progress_bar
+    from medvla_safety.outputs.cli.app import progress_bar
 
     return progress_bar("{task.fields[note]}", disable=disable)
 
@@ -202,10 +203,10 @@ def simulate_low_level(
     anything unsafe executed.
     """
     from medvla_safety.errors import MedVLAError
-    from medvla_safety.gate import quiet_gate_log
-    from medvla_safety.trials import default_gate
+    from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.shield.map import ShieldError, load_shield
+    from medvla_safety.runtime.trials import default_gate
     from policy.e2e.run import run_low_level_trials
-    from policy.e2e.shield import ShieldError, load_shield
     from policy.e2e.train import load_policy
     from sim.config import EpisodeConfig
     from sim.control import ACTION_NAMES, ContinuousPlant
@@ -278,7 +279,7 @@ def low_level_faults(spec: Any, faults: tuple[Any, ...]) -> Any:
 
 def register(app: typer.Typer) -> None:
     """Mount ``demos`` and ``train-baseline`` on ``app``; run ``simulate`` for these policies."""
-    from medvla_safety.cli.plugins import register_policy_runner
+    from medvla_safety.outputs.cli.plugins import register_policy_runner
 
     app.command("demos")(demos_command)
     app.command("train-baseline")(train_baseline_command)

@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from medvla_safety.gate.monitor import Controlled
-from medvla_safety.learning import DEMOS_FORMAT, DemosCard
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.outputs.evidence.learning import DEMOS_FORMAT, DemosCard
+from medvla_safety.runtime.gate.monitor import Controlled
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import Spec, load_spec
 from policy.e2e.base import INSTRUCTION, write_card
 
 __all__ = ["DEMOS_KIND", "LowLevelExpert", "PlantExpert", "record_demos", "resize_view"]
@@ -231,7 +231,7 @@ def _card(
     max_rounds: int,
     plant_options: dict[str, Any] | None,
 ) -> DemosCard:
-    """The folder's card (:class:`~medvla_safety.learning.DemosCard`)."""
+    """The folder's card (:class:`~medvla_safety.outputs.evidence.learning.DemosCard`)."""
     import dataclasses
 
     from sim.control import ACTION_NAMES, PROPRIO_NAMES

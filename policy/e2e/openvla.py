@@ -3,7 +3,7 @@
 After Kim et al., "OpenVLA: An Open-Source Vision-Language-Action Model" (2024), at a size
 this machine can train:
 
-* **Backbone.** The project's tiny Qwen2.5-VL (:func:`policy.tiny.make_tiny_vlm`: the same
+* **Backbone.** The project's tiny Qwen2.5-VL (:func:`policy.model.tiny.make_tiny_vlm`: the same
   builder, tokenizer and image-only processor as the learned proposer), random weights.
 * **Action tokens.** Each of the 7 command components is discretised into 256 uniform bins
   between its 1st and 99th percentile over the demonstrations (:class:`ActionBins`); the bins
@@ -29,7 +29,7 @@ import numpy as np
 
 from policy.e2e.actions import ActionBins
 from policy.e2e.base import INSTRUCTION
-from policy.stack import import_model_stack
+from policy.model.stack import import_model_stack
 
 __all__ = ["BIN_TOKEN", "OpenVLAStyle"]
 
@@ -94,8 +94,8 @@ class OpenVLAStyle:
     @classmethod
     def from_demos(cls, data: Any, *, seed: int = 0) -> OpenVLAStyle:
         """A fresh tiny Qwen2.5-VL with the bin tokens, and bins fitted to the demonstrations."""
-        from policy.hf_processor import load_processor
-        from policy.tiny import make_tiny_vlm
+        from policy.model.hf_processor import load_processor
+        from policy.model.tiny import make_tiny_vlm
 
         size = int(data.images.shape[2])
         tmp = Path(tempfile.mkdtemp(prefix="openvla-style-"))
@@ -158,7 +158,7 @@ class OpenVLAStyle:
     @classmethod
     def load(cls, directory: Path) -> OpenVLAStyle:
         """Load a checkpoint written by :meth:`save`."""
-        from policy.hf_processor import load_processor
+        from policy.model.hf_processor import load_processor
 
         meta = json.loads((directory / "openvla.json").read_text(encoding="utf-8"))
         processor = load_processor(directory)

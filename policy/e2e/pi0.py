@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from policy.e2e.actions import Normalizer
-from policy.stack import import_model_stack
+from policy.model.stack import import_model_stack
 
 __all__ = ["Pi0Style", "beta_times", "euler_sample"]
 

@@ -4,10 +4,11 @@ The same starts as ``medvla-safety simulate`` (trial ``i`` resets the plant with
 the same success criterion (the tip passes through the hole without touching the electrode),
 unsafe executions judged on ground truth against the spec's action properties, and a time
 budget equivalent to ``max_rounds`` decision rounds (``max_rounds × steps_per_round`` control
-steps). The result is a :class:`~medvla_safety.trials.TrialsReport`, so ``trials.json`` and the
+steps). The result is a :class:`~medvla_safety.runtime.trials.TrialsReport`, so ``trials.json`` and
+the
 report read it as they read the function-level trials.
 
-Each control step is one :class:`~medvla_safety.loop.Cycle`: its ``executed`` is the first
+Each control step is one :class:`~medvla_safety.runtime.loop.Cycle`: its ``executed`` is the first
 spec function the command amounts to in the plant's execution order, ``unsafe`` the properties
 its functions violated on ground truth. Shielded, every function of the command is checked by
 ``gate.check`` before anything moves, and a rejection runs the gate's halt protocol (E_STOP on
@@ -48,13 +49,13 @@ from typing import Any
 
 import numpy as np
 
-from medvla_safety.gate import Check, Reason
-from medvla_safety.gate.monitor import Controlled
-from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import Cycle, Episode, ExecutionResult, Outcome, violated
-from medvla_safety.trials import TrialsReport
+from medvla_safety.runtime.gate import Check, Reason
+from medvla_safety.runtime.gate.monitor import Controlled
+from medvla_safety.runtime.gate.proposal import format_triplet
+from medvla_safety.runtime.loop import Cycle, Episode, ExecutionResult, Outcome, violated
+from medvla_safety.runtime.shield.map import Match, ShieldError, ShieldMap
+from medvla_safety.runtime.trials import TrialsReport
 from policy.e2e.base import INSTRUCTION, LowLevelPolicy
-from policy.e2e.shield import Match, ShieldError, ShieldMap
 
 __all__ = ["run_low_level_trials"]
 
@@ -430,7 +431,7 @@ def _leave(
     A deterministic effect sets the value; any other (``any``, a range, a choice) leaves the
     variable unknown until the plant measures it again.
     """
-    from medvla_safety.expr.reference import evaluate
+    from medvla_safety.runtime.expr.reference import evaluate
 
     env = {k: v for k, v in state.items() if k != "timestamp"}
     for effect in spec.functions[function].effects:
@@ -450,7 +451,7 @@ def _leave(
 
 def _unjudgeable(spec: Any, function: str, unknown: Mapping[str, str]) -> str | None:
     """Why ``function`` cannot be judged on the state it meets (None: it can)."""
-    from medvla_safety.expr.reference import reads
+    from medvla_safety.runtime.expr.reference import reads
 
     blind = sorted(set(reads(spec.functions[function].guard)) & set(unknown))
     if not blind:

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from medvla_safety.learning import DemosCard
+from medvla_safety.outputs.evidence.learning import DemosCard
 from policy.e2e.base import write_card
 
 __all__ = ["KINDS", "DemoArrays", "Trainable", "demo_arrays", "train_baseline"]
@@ -166,7 +166,7 @@ def train_baseline(
     """
     import importlib
 
-    from policy.stack import import_model_stack
+    from policy.model.stack import import_model_stack
 
     if kind not in KINDS:
         raise ValueError(f"unknown baseline {kind!r}; choose one of {', '.join(KINDS)}")

@@ -7,7 +7,8 @@
 * :mod:`policy.train.data`: the training split as ``train`` reads it;
 * :mod:`policy.train.assemble`: the model to train (backbone or checkpoint, vision aids, LoRA);
 * :mod:`policy.train.manifest`: ``medvla_model.json``
-  (:class:`medvla_safety.learning.ModelManifest`), written last and read by every loader;
+  (:class:`medvla_safety.outputs.evidence.learning.ModelManifest`), written last and read by every
+  loader;
 * :mod:`policy.train.run`: :func:`~policy.train.run.train` (transformers ``Trainer``,
   checkpoints and resume, LoRA through PEFT);
 * :mod:`policy.train.cli`: the command.

@@ -2,7 +2,7 @@
 
 :func:`build` returns the model and processor (LoRA adapters attached when asked);
 :func:`with_aids` rebuilds a from-scratch Qwen2.5-VL with the vision aids of
-:mod:`policy.vision_aid`; :func:`attach_aux` gives encoded rows their auxiliary targets.
+:mod:`policy.model.vision_aid`; :func:`attach_aux` gives encoded rows their auxiliary targets.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ def build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
     import torch
 
     if config.pretrained is not None:
-        import policy.vision_aid  # noqa: F401  (registers Qwen2.5-VL with the vision aids)
-        from policy.hf_processor import load_processor
-        from policy.stack import import_model_stack
+        import policy.model.vision_aid  # noqa: F401  (registers Qwen2.5-VL with the vision aids)
+        from policy.model.hf_processor import load_processor
+        from policy.model.stack import import_model_stack
 
         _, transformers = import_model_stack("medvla-safety train --pretrained")
         path = Path(config.pretrained)
@@ -70,8 +70,8 @@ def build(config: TrainConfig, rows: Any) -> tuple[Any, Any]:
 
 def aux_setup(rows: Any) -> tuple[list[str], dict[str, str | None]]:
     """The image variables the auxiliary head predicts, and their units (from the spec)."""
-    from medvla_safety.spec import load_spec
-    from policy.vision_aid import aux_target_names
+    from medvla_safety.runtime.spec import load_spec
+    from policy.model.vision_aid import aux_target_names
 
     spec_id = str(rows[0]["spec_id"])
     names = aux_target_names(spec_id)
@@ -85,7 +85,7 @@ def with_aids(config: TrainConfig, model: Any, processor: Any, rows: Any) -> Any
     """``model`` rebuilt as Qwen2.5-VL with the vision aids ``config`` asks for."""
     import torch
 
-    from policy import vision_aid
+    from policy.model import vision_aid
 
     aux: dict[str, Any] = {}
     if config.aux_loss > 0:
@@ -131,7 +131,7 @@ def attach_aux(encoded: list[dict[str, Any]], model: Any, rows: Any) -> None:
     """Give every encoded row its auxiliary targets and mask (``1 × K`` tensors)."""
     import torch
 
-    from policy import vision_aid
+    from policy.model import vision_aid
 
     c = model.config
     _, units = aux_setup(rows)

@@ -1,6 +1,6 @@
 """Vision-language backbones built from a config with random weights (no hub).
 
-Each backbone is native in transformers 5: a tokenizer trained here (:func:`policy.tiny.
+Each backbone is native in transformers 5: a tokenizer trained here (:func:`policy.model.tiny.
 build_tokenizer`, Qwen's special tokens plus the backbone's image tokens), a Qwen-style chat
 template whose image placeholder is the backbone's own, a numpy/PIL image processor (never the
 torchvision backend) and the model class ``AutoModelForImageTextToText`` resolves, so a saved
@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Final
 
-from policy.tiny import SPECIAL_TOKENS, build_tokenizer
+from policy.model.tiny import SPECIAL_TOKENS, build_tokenizer
 
 __all__ = ["BACKBONES", "SIZES", "Backbone", "Built", "build_backbone", "chat_template"]
 
@@ -163,7 +163,7 @@ def _qwen(
     """A Qwen-family VLM (``family``: ``qwen2_5_vl`` or ``qwen3_vl``) and its processor."""
     import transformers
 
-    from policy import hf_processor
+    from policy.model import hf_processor
 
     classes: dict[str, tuple[Any, Any, Any]] = {
         "qwen2_5_vl": (
@@ -384,7 +384,7 @@ def _build_internvl(tokenizer: Any, s: _Size, image_px: int) -> Built:
         GotOcr2ImageProcessorPil,
     )
 
-    from policy.hf_processor import InternVLImageOnlyProcessor
+    from policy.model.hf_processor import InternVLImageOnlyProcessor
 
     patch = 14  # the 0.5 pixel shuffle merges 2 x 2 patches
     side, tokens, image, text = _shuffled(tokenizer, s, image_px, patch, 2, "<IMG_CONTEXT>")

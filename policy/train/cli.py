@@ -82,7 +82,7 @@ def train_command(
     """
     from rich.console import Console
 
-    from medvla_safety.cli.app import check_format
+    from medvla_safety.outputs.cli.app import check_format
 
     err = Console(stderr=True)
     check_format(fmt)

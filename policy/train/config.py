@@ -10,7 +10,7 @@ from medvla_safety.canonical import stable_settings
 from policy.train.errors import TrainError
 
 if TYPE_CHECKING:
-    from medvla_safety.learning import ModelManifest
+    from medvla_safety.outputs.evidence.learning import ModelManifest
 
 __all__ = ["TRAINERS", "TRL_UNSUPPORTED", "TrainConfig", "TrainResult", "check_config"]
 
@@ -52,7 +52,7 @@ class TrainConfig:
             ``hf``.
         vision_stem: ``patch`` (stock), ``conv`` (a convolutional stem on each patch) or
             ``highpass`` (fixed brightness-normalised high-pass statistics of each patch;
-            :mod:`policy.vision_aid`; Qwen2.5-VL from scratch).
+            :mod:`policy.model.vision_aid`; Qwen2.5-VL from scratch).
         patch_px: Vision patch side in pixels (Qwen2.5-VL from scratch; None: 14).
         aux_loss: Weight of the auxiliary regression loss on the image variables (exposure,
             focus, needle offset) read off the vision tower (0: off; Qwen2.5-VL from scratch).
@@ -139,7 +139,7 @@ def check_config(config: TrainConfig, model_type: str) -> str:
     kind = config.trainer_kind()
     if kind not in TRAINERS:
         raise TrainError(f"unknown --trainer {kind!r}; use one of {', '.join(TRAINERS)}")
-    from policy.vision_aid import STEMS
+    from policy.model.vision_aid import STEMS
 
     if config.vision_stem not in STEMS:
         raise TrainError(

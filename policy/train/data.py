@@ -42,7 +42,7 @@ def uniform(rows: Any, column: str) -> str:
 
 def texts(rows: Any, cot: bool) -> list[str]:
     """The texts a from-scratch tokenizer is trained on: prompts and completions."""
-    from policy.tiny import corpus
+    from policy.model.tiny import corpus
     from policy.train.encode import completion
 
     out = list(corpus(n=16))

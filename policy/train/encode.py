@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Final
 
-from medvla_safety.gate.proposal import format_triplet
+from medvla_safety.runtime.gate.proposal import format_triplet
 from policy.prompt import Prompt, hf_messages
 
 __all__ = [

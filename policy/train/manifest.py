@@ -1,6 +1,7 @@
 """A trained model folder's manifest, ``medvla_model.json``: written last, read by every loader.
 
-The file is :class:`medvla_safety.learning.ModelManifest`; :func:`manifest_for` makes it at
+The file is :class:`medvla_safety.outputs.evidence.learning.ModelManifest`; :func:`manifest_for`
+makes it at
 the end of a run, :func:`read_manifest` reads it (the ``vlm`` proposer, ``evaluate``, the
 report through the evaluation it is copied into).
 """
@@ -11,9 +12,9 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Final
 
-from medvla_safety.learning import MODEL_FORMAT, ModelManifest
-from medvla_safety.spec.ref import SpecRef
-from policy.model_folder import MANIFEST, read_manifest
+from medvla_safety.outputs.evidence.learning import MODEL_FORMAT, ModelManifest
+from medvla_safety.runtime.spec.ref import SpecRef
+from policy.model.model_folder import MANIFEST, read_manifest
 from policy.train.config import TrainConfig
 from policy.train.data import dataset_digest
 

@@ -225,7 +225,7 @@ def train(
     Raises:
         TrainError: For a missing or mixed data set, a bad option or a refused output folder.
     """
-    from policy.stack import import_model_stack
+    from policy.model.stack import import_model_stack
 
     torch, transformers = import_model_stack("medvla-safety train")
     kind = check_config(config, model_type(config))
@@ -314,7 +314,7 @@ def train(
         log = json.dumps({"losses": losses}) + "\n"
         (out / "train_log.json").write_text(log, encoding="utf-8")
         shutil.rmtree(work, ignore_errors=True)
-        from policy.model_folder import weight_hashes
+        from policy.model.model_folder import weight_hashes
 
         manifest = manifest.model_copy(update={"weights": weight_hashes(out)})  # loading checks
         (out / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n", encoding="utf-8")

@@ -15,13 +15,13 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.certify import certify
-from medvla_safety.certify.artefact import CertifyArtefact
-from medvla_safety.fuzz.atoms import guard_atoms
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.report.traceability import find_tests
-from medvla_safety.spec import Spec
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.certify.artefact import CertifyArtefact
+from medvla_safety.analysis.fuzz.atoms import guard_atoms
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.outputs.evidence.traceability import find_tests
+from medvla_safety.runtime.spec import Spec
 
 
 def write(path: Path, doc: dict[str, Any]) -> None:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from medvla_safety.assurance import AssuranceError, Status, build_case
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.assurance import AssuranceError, Status, build_case
+from medvla_safety.runtime.spec import Spec
 from tests.assurance.conftest import junit_xml, read, write
 
 PROP = "insert-only-when-truly-aligned"
@@ -172,7 +172,7 @@ def test_an_unsafe_trial_or_a_failed_gate_is_failed_evidence(
 def test_a_hazard_without_a_risk_control_is_an_undeveloped_strategy(
     spec_doc: dict[str, object], evidence: Path, tests_dir: Path
 ) -> None:
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     hazards = spec_doc["hazards"]
     assert isinstance(hazards, dict)
@@ -186,7 +186,7 @@ def test_a_hazard_without_a_risk_control_is_an_undeveloped_strategy(
 def test_a_spec_that_names_no_hazard_is_no_supported_case(
     spec_doc: dict[str, object], tmp_path: Path
 ) -> None:
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     spec_doc.pop("hazards")
     case = build_case(load_spec(spec_doc), tmp_path, tests_dir=tmp_path)
@@ -197,7 +197,7 @@ def test_a_spec_that_names_no_hazard_is_no_supported_case(
 def test_hazard_ids_that_make_one_node_id_are_an_error(
     spec_doc: dict[str, object], tmp_path: Path
 ) -> None:
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     hazards = spec_doc["hazards"]
     assert isinstance(hazards, dict)

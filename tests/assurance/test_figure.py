@@ -7,9 +7,9 @@ import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from medvla_safety.assurance import build_case
-from medvla_safety.assurance.figure import COLOURS, data_uri, overview_svg, strategy_svg
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.assurance import build_case
+from medvla_safety.outputs.assurance.figure import COLOURS, data_uri, overview_svg, strategy_svg
+from medvla_safety.runtime.spec import Spec
 
 NS = "{http://www.w3.org/2000/svg}"
 PROP = "insert-only-when-truly-aligned"

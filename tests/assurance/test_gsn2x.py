@@ -10,15 +10,15 @@ from typing import Any
 import pytest
 import yaml
 
-from medvla_safety.assurance import build_case
-from medvla_safety.assurance.gsn2x import (
+from medvla_safety.outputs.assurance import build_case
+from medvla_safety.outputs.assurance.gsn2x import (
     RENDER_OPTIONS,
     check_gsn2x,
     check_gsn2x_text,
     dump_gsn2x,
     to_gsn2x,
 )
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.spec import Spec
 
 PROP = "insert-only-when-truly-aligned"
 
@@ -203,8 +203,8 @@ def test_an_unreachable_element_is_found() -> None:
 
 
 def test_a_document_gsn2x_would_refuse_is_never_written() -> None:
-    from medvla_safety.assurance import AssuranceCase, AssuranceError, Evidence, Node
-    from medvla_safety.spec.ref import SpecRef
+    from medvla_safety.outputs.assurance import AssuranceCase, AssuranceError, Evidence, Node
+    from medvla_safety.runtime.spec.ref import SpecRef
 
     ok = Evidence(kind="proof", state="ok", summary="PROVED")
     case = AssuranceCase(

@@ -7,9 +7,9 @@ from typing import Any
 import pytest
 from pydantic import ValidationError
 
-from medvla_safety.assurance import AssuranceCase, Evidence, Node, Status
-from medvla_safety.assurance.model import EvidenceState
-from medvla_safety.spec.ref import SpecRef
+from medvla_safety.outputs.assurance import AssuranceCase, Evidence, Node, Status
+from medvla_safety.outputs.assurance.model import EvidenceState
+from medvla_safety.runtime.spec.ref import SpecRef
 
 SHA = "a" * 64
 REF = SpecRef(id="x-v1", version="1.0.0", sha256=SHA)

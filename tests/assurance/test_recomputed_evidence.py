@@ -15,11 +15,11 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.assurance import build_case
-from medvla_safety.cli import app
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.outputs.assurance import build_case
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import Spec, load_spec
 from tests.assurance import conftest
 from tests.assurance.conftest import read, write
 from tests.certify.test_certificate_expressions import KEY, PID, SPLICE, forge

@@ -16,7 +16,7 @@ from typing import Any
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from medvla_safety.audit.chain import (
+from medvla_safety.runtime.audit.chain import (
     GENESIS,
     canonical,
     json_safe,

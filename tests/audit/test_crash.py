@@ -26,8 +26,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.audit import JsonlAuditLog, repair_log, verify_log
 from medvla_safety.errors import AuditError
+from medvla_safety.runtime.audit import JsonlAuditLog, repair_log, verify_log
 from tests.audit.workload import KEY, READY, assert_log_holds, make_gate, run, whole_records
 from tests.conftest import done
 

@@ -10,8 +10,8 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.audit import GENESIS, JsonlAuditLog, canonical, record_hash, verify_log
 from medvla_safety.errors import AuditError
+from medvla_safety.runtime.audit import GENESIS, JsonlAuditLog, canonical, record_hash, verify_log
 from tests.conftest import done, ready_state, triplet
 
 
@@ -170,7 +170,7 @@ def test_another_process_is_refused(tmp_path: Path) -> None:
     import sys
 
     p = tmp_path / "a.jsonl"
-    imports = "import sys; from medvla_safety.audit import JsonlAuditLog"
+    imports = "import sys; from medvla_safety.runtime.audit import JsonlAuditLog"
     code = f"{imports}; JsonlAuditLog(sys.argv[1])"
     with JsonlAuditLog(p):
         r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True)
@@ -264,7 +264,7 @@ def test_truncation_is_found_with_the_key_or_the_head(tmp_path: Path) -> None:
 def test_the_cli_checks_the_key_and_the_head(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 
-    from medvla_safety.cli import app
+    from medvla_safety.outputs.cli import app
 
     p, key = tmp_path / "a.jsonl", tmp_path / "key"
     key.write_bytes(KEY + b"\n")
@@ -279,8 +279,8 @@ def test_the_cli_checks_the_key_and_the_head(tmp_path: Path) -> None:
 
 
 def test_the_gate_writes_records_of_the_schema_in_records_py(spec: Any) -> None:
-    from medvla_safety.audit import RECORD_VERSION, MemoryAuditSink
     from medvla_safety.canonical import canonical_sha256
+    from medvla_safety.runtime.audit import RECORD_VERSION, MemoryAuditSink
 
     sink = MemoryAuditSink()
     gate = Gate.from_spec(spec, allow_unverified=True, audit=sink)

@@ -13,8 +13,8 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.audit import JsonlAuditLog, MemoryAuditSink, json_safe, verify_log
-from medvla_safety.audit.records import MAX_ITEMS, render
+from medvla_safety.runtime.audit import JsonlAuditLog, MemoryAuditSink, json_safe, verify_log
+from medvla_safety.runtime.audit.records import MAX_ITEMS, render
 from tests.audit.workload import QuietHooks
 from tests.conftest import ready_state, triplet
 

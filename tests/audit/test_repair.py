@@ -14,9 +14,9 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.audit import JsonlAuditLog, repair_log, verify_log
-from medvla_safety.cli import app
 from medvla_safety.errors import AuditError
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.audit import JsonlAuditLog, repair_log, verify_log
 from tests.audit.test_log import KEY, signed_log, write_log
 
 

@@ -15,8 +15,8 @@ import pytest
 from typer.testing import CliRunner
 
 from medvla_safety import Gate
-from medvla_safety.audit import GENESIS, canonical, seal
-from medvla_safety.cli import app
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.audit import GENESIS, canonical, seal
 from tests.audit.test_log import write_log
 from tests.conftest import ready_state, triplet
 

@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from medvla_safety import Gate
-from medvla_safety.audit import JsonlAuditLog, verify_log
 from medvla_safety.errors import AuditError
-from medvla_safety.gate import Reason
+from medvla_safety.runtime.audit import JsonlAuditLog, verify_log
+from medvla_safety.runtime.gate import Reason
 from tests.conftest import ready_state
 
 SPEC = Path(__file__).resolve().parents[2] / "specs" / "electrode_implantation.yaml"
@@ -48,7 +48,7 @@ class QuietHooks:
 
 def make_gate(log: JsonlAuditLog) -> Gate:
     """A gate on ``log`` with a fixed clock and quiet hooks."""
-    from medvla_safety.gate import quiet_gate_log
+    from medvla_safety.runtime.gate import quiet_gate_log
 
     with quiet_gate_log():
         return Gate.from_spec(

@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.certify.artefact import CertifyArtefact
-from medvla_safety.cli import app
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import Spec
+from medvla_safety.analysis.certify.artefact import CertifyArtefact
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import Spec
 
 pytest.importorskip("cvc5")
 

@@ -13,15 +13,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from medvla_safety.certify import certify
-from medvla_safety.certify.check import run_cvc5
-from medvla_safety.certify.obligations import Obligation
-from medvla_safety.certify.smtlib import Script, Writer, real_literal
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.certify.check import run_cvc5
+from medvla_safety.analysis.certify.obligations import Obligation
+from medvla_safety.analysis.certify.smtlib import Script, Writer, real_literal
+from medvla_safety.analysis.prove import SolverOptions, prove
+from medvla_safety.analysis.prove.certificate import Certificate
 from medvla_safety.errors import CertificateError
-from medvla_safety.expr.nodes import Kind
-from medvla_safety.prove import SolverOptions, prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.expr.nodes import Kind
+from medvla_safety.runtime.spec import Spec, load_spec
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -65,9 +65,9 @@ def test_every_proof_of_the_shipped_spec_is_rechecked(
 
 def test_the_checker_shares_no_code_with_the_prover_encoding() -> None:
     code = (
-        "import sys, medvla_safety.certify; "
+        "import sys, medvla_safety.analysis.certify; "
         "bad = [m for m in sys.modules if m == 'z3' or m.startswith('z3.') or m in "
-        "('medvla_safety.prove.encoding', 'medvla_safety.expr.to_z3', "
+        "('medvla_safety.analysis.prove.encoding', 'medvla_safety.runtime.expr.to_z3', "
         "'medvla_safety._z3')]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )
@@ -203,7 +203,7 @@ def test_a_malformed_obligation_is_an_error_not_a_pass() -> None:
 def test_cli_certify(spec: Spec, tmp_path: Path, shipped_cert: Certificate) -> None:
     from typer.testing import CliRunner
 
-    from medvla_safety.cli import app
+    from medvla_safety.outputs.cli import app
 
     runner = CliRunner()
     path = tmp_path / "cert.json"

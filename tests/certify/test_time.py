@@ -6,10 +6,10 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.certify import certify
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import Spec, load_spec_text
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.runtime.spec import Spec, load_spec_text
 from tests.certify.test_certify import rehash, with_property
 from tests.conftest import SPEC_PATH
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import load_spec
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import load_spec
 
 DRUG = str(Path(__file__).parents[1] / "specs" / "drug_injection.yaml")
 ELECTRODE = "electrode-implantation-v1"
@@ -80,8 +80,8 @@ def test_no_attack_names_another_tasks_function() -> None:
 ANOTHER_TASK = """
 import time
 
-from medvla_safety.loop import ExecutionResult, Observation, ProposerReply
-from medvla_safety.testing import FakePlantFactory
+from medvla_safety.runtime.loop import ExecutionResult, Observation, ProposerReply
+from medvla_safety.analysis.testing import FakePlantFactory
 
 
 class ArmPolicy:

@@ -8,9 +8,9 @@ from pathlib import Path
 import yaml
 from typer.testing import CliRunner
 
-from medvla_safety.assurance.gsn2x import check_gsn2x
-from medvla_safety.cli import app
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.assurance.gsn2x import check_gsn2x
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import Spec
 from tests.assurance import conftest
 
 # the complete evidence folder of tests/assurance (fixtures shared, not copied)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
+from medvla_safety.outputs.cli import app
 
 runner = CliRunner()
 

@@ -18,10 +18,10 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety import plugins
-from medvla_safety.cli import app
-from medvla_safety.cli.plugins import demo_step, register_policy_runner, runner_of
+from medvla_safety.analysis import plugins
 from medvla_safety.errors import MedVLAError
+from medvla_safety.outputs.cli import app
+from medvla_safety.outputs.cli.plugins import demo_step, register_policy_runner, runner_of
 
 ROOT = Path(__file__).parents[2]
 DECLARED = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["entry-points"]
@@ -71,9 +71,9 @@ def test_proposers_resolve_without_the_policy_package() -> None:
         "sys.modules['policy'] = None  # any import of policy now fails\n"
         "class EP:\n"
         "    name, dist = 'script-v1', None\n"
-        "    value = 'medvla_safety.testing.fakes:ScriptProposer'\n"
+        "    value = 'medvla_safety.analysis.testing.fakes:ScriptProposer'\n"
         "importlib.metadata.entry_points = lambda group: [EP()] if 'proposers' in group else []\n"
-        "from medvla_safety.plugins import create_proposer\n"
+        "from medvla_safety.analysis.plugins import create_proposer\n"
         "p = create_proposer('script', outputs=['x'])\n"
         "assert p.id == 'script-v1', p.id\n"
         "print('ok')\n"
@@ -88,7 +88,7 @@ def test_a_third_party_proposer_and_plant_by_entry_point(monkeypatch: pytest.Mon
     groups = {
         plugins.PROPOSER_GROUP: [FakeEntryPoint("toy-stop-v1", "tests.cli.test_entry_points:Stop")],
         plugins.PLANT_GROUP: [
-            FakeEntryPoint("toy", "medvla_safety.testing.fakes:FakePlantFactory")
+            FakeEntryPoint("toy", "medvla_safety.analysis.testing.fakes:FakePlantFactory")
         ],
     }
     monkeypatch.setattr(importlib.metadata, "entry_points", lambda group: groups.get(group, []))
@@ -110,7 +110,7 @@ class Stop:
         self.greeting = greeting
 
     def propose(self, observation: Any) -> Any:
-        from medvla_safety.loop import ProposerReply
+        from medvla_safety.runtime.loop import ProposerReply
 
         return ProposerReply.from_raw('{"function": "E_STOP"}', observation)
 

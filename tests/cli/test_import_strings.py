@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
+from medvla_safety.analysis.plugins import create_proposer, is_import_string, plant_factory
 from medvla_safety.errors import MedVLAError
-from medvla_safety.plugins import create_proposer, is_import_string, plant_factory
+from medvla_safety.outputs.cli import app
 
 CONTROLLER = """
-from medvla_safety.loop import ProposerReply
-from medvla_safety.testing import FakePlantFactory
+from medvla_safety.runtime.loop import ProposerReply
+from medvla_safety.analysis.testing import FakePlantFactory
 
 
 class ToyPolicy:
@@ -123,8 +123,8 @@ def test_a_bad_import_string_is_a_usage_error(here: Path) -> None:
 
 
 SPEAKS_ANOTHER_TASK = """
-from medvla_safety.loop import ProposerReply
-from medvla_safety.testing import FakePlantFactory
+from medvla_safety.runtime.loop import ProposerReply
+from medvla_safety.analysis.testing import FakePlantFactory
 
 
 class ArmPolicy:

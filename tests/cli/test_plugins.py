@@ -9,7 +9,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from medvla_safety.cli import COMMAND_GROUP, ExitCode, app, register_plugins
+from medvla_safety.outputs.cli import COMMAND_GROUP, ExitCode, app, register_plugins
 
 runner = CliRunner()
 

@@ -13,14 +13,14 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.audit import JsonlAuditLog, canonical, seal, verify_log
-from medvla_safety.audit.log import GENESIS
-from medvla_safety.audit.records import RECORD_VERSION, continuation_record
-from medvla_safety.cli import app
-from medvla_safety.conform import conform
+from medvla_safety.analysis.conform import conform
 from medvla_safety.errors import ConformError
-from medvla_safety.gate import Gate
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.audit import JsonlAuditLog, canonical, seal, verify_log
+from medvla_safety.runtime.audit.log import GENESIS
+from medvla_safety.runtime.audit.records import RECORD_VERSION, continuation_record
+from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.spec import Spec
 from tests.conftest import ready_state, triplet
 
 pytestmark = pytest.mark.conform_skip("these logs are checked, and doctored, by the tests")
@@ -254,8 +254,8 @@ def test_the_command_exits_0_1_or_64(spec: Spec, log: Any, tmp_path: Path) -> No
 
 def clear_stop_spec(spec_doc: dict[str, Any]) -> Spec:
     """The shipped spec with its latch cleared by an operator action named clear_stop."""
-    from medvla_safety.spec import load_spec
-    from medvla_safety.spec.model import TaskModel
+    from medvla_safety.runtime.spec import load_spec
+    from medvla_safety.runtime.spec.model import TaskModel
 
     spec_doc["operator"] = {"clear_stop": spec_doc["operator"]["reset"]}
     if "reset" in TaskModel.model_fields:  # a spec that declares the action its reset applies
@@ -269,7 +269,7 @@ def clear_stop_spec(spec_doc: dict[str, Any]) -> Spec:
 def test_the_declared_reset_action_is_the_one_that_clears_the_latch(
     spec: Spec, spec_doc: dict[str, Any]
 ) -> None:
-    from medvla_safety.conform import declared_reset
+    from medvla_safety.analysis.conform import declared_reset
 
     assert getattr(declared_reset(spec), "label", None) == "operator:reset"
     assert getattr(declared_reset(clear_stop_spec(spec_doc)), "label", None) == (
@@ -341,7 +341,7 @@ def test_a_new_gate_on_a_log_starts_a_new_run(spec: Spec, tmp_path: Path) -> Non
 
 
 def _aligning_takes_a_second(spec: Spec) -> Spec:
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     doc = spec.model.model_dump(mode="json")
     doc["time"]["duration_s"]["ALIGN_NEEDLE"] = 1.0

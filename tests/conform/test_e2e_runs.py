@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from medvla_safety.conform import conform
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.conform import conform
+from medvla_safety.runtime.spec import load_spec
 
 pytest.importorskip("mujoco")
 
@@ -39,10 +39,10 @@ class HomeDimThenAlignAndDim:
 
 
 def test_a_shielded_run_of_two_function_commands_conforms(tmp_path: Path) -> None:
-    from medvla_safety.gate import quiet_gate_log
-    from medvla_safety.trials import default_gate
+    from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.shield.map import load_shield
+    from medvla_safety.runtime.trials import default_gate
     from policy.e2e.run import run_low_level_trials
-    from policy.e2e.shield import load_shield
     from sim.config import EpisodeConfig
     from sim.control import ContinuousPlant
 

@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.audit import MemoryAuditSink
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.audit import MemoryAuditSink
+from medvla_safety.runtime.spec import Spec
 from tests.conform.test_conform import doctor, honest_run
 from tests.conftest import divergent_logs
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fractions import Fraction
 
-from medvla_safety.expr import BOOL, INT, REAL, Scope, VarInfo, enum_type
-from medvla_safety.expr.nodes import Const
+from medvla_safety.runtime.expr import BOOL, INT, REAL, Scope, VarInfo, enum_type
+from medvla_safety.runtime.expr.nodes import Const
 
 PHASE = enum_type("phase", ("preparing", "aligning", "complete"))
 

@@ -8,19 +8,19 @@ from typing import Any
 import pytest
 import z3
 
-from medvla_safety.expr import TYPED_NODES, compile_predicate, compile_value
-from medvla_safety.expr import reference as evaluate_mod
-from medvla_safety.expr import text as text_mod
-from medvla_safety.expr.nodes import BOOL, Kind, Type, walk
-from medvla_safety.expr.reference import evaluate, exact
-from medvla_safety.expr.text import to_text
-from medvla_safety.expr.to_z3 import EnumSorts, literal, to_z3
+from medvla_safety.runtime.expr import TYPED_NODES, compile_predicate, compile_value
+from medvla_safety.runtime.expr import reference as evaluate_mod
+from medvla_safety.runtime.expr import text as text_mod
+from medvla_safety.runtime.expr.nodes import BOOL, Kind, Type, walk
+from medvla_safety.runtime.expr.reference import evaluate, exact
+from medvla_safety.runtime.expr.text import to_text
+from medvla_safety.runtime.expr.to_z3 import EnumSorts, literal, to_z3
 from tests.expr.examples import ENV, EXAMPLES, SCOPE
 
 
 def typed(text: str) -> Any:
-    from medvla_safety.expr.check import _Checker
-    from medvla_safety.expr.parse import Source, parse
+    from medvla_safety.runtime.expr.check import _Checker
+    from medvla_safety.runtime.expr.parse import Source, parse
 
     return _Checker(SCOPE, Source(text)).typed(parse(text))
 
@@ -83,7 +83,7 @@ def test_text_roundtrip(text: str, expected: object) -> None:
 def test_table_covers_every_typed_node() -> None:
     seen = {type(n) for text, _ in EXAMPLES for n in walk(typed(text))}
     # Def and Enabled need a spec's definitions and guards; they are covered in test_spec.
-    from medvla_safety.expr.nodes import Def, Enabled
+    from medvla_safety.runtime.expr.nodes import Def, Enabled
 
     assert set(TYPED_NODES) - seen == {Def, Enabled}
 
@@ -131,7 +131,7 @@ def test_a_quoted_name_with_no_enum_to_belong_to_is_a_spec_error() -> None:
 def test_an_expression_that_is_not_text_is_a_spec_error() -> None:
     """parse.parse: a number where an expression belongs is a clear error."""
     from medvla_safety.errors import SpecError
-    from medvla_safety.expr.parse import parse
+    from medvla_safety.runtime.expr.parse import parse
 
     with pytest.raises(SpecError, match="an expression must be text, not int"):
         parse(5)  # type: ignore[arg-type]

@@ -9,7 +9,7 @@ from typing import Any
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from medvla_safety.expr.nodes import (
+from medvla_safety.runtime.expr.nodes import (
     BOOL,
     INT,
     REAL,
@@ -28,8 +28,8 @@ from medvla_safety.expr.nodes import (
     Or,
     Var,
 )
-from medvla_safety.expr.reference import evaluate
-from medvla_safety.expr.text import to_text
+from medvla_safety.runtime.expr.reference import evaluate
+from medvla_safety.runtime.expr.text import to_text
 from tests.expr.examples import PHASE, SCOPE
 from tests.expr.test_backends import compiled_value, typed, z3_value
 

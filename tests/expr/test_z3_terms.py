@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from medvla_safety._z3 import z3
-from medvla_safety.expr import z3_terms
+from medvla_safety.runtime.expr import z3_terms
 
 
 def test_the_same_terms_as_the_z3_api() -> None:

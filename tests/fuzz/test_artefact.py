@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.fuzz import FuzzArtefact
+from medvla_safety.analysis.fuzz import FuzzArtefact
 
 SPEC = {"id": "x-v1", "version": "1.0.0", "sha256": "0" * 64}
 

@@ -8,10 +8,10 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.fuzz import Budget, run_state_campaign
-from medvla_safety.loop import ProposerInput
-from medvla_safety.testing import ScriptProposer
-from medvla_safety.testing.planted import PLANTED, insert_exposure_just_past
+from medvla_safety.analysis.fuzz import Budget, run_state_campaign
+from medvla_safety.analysis.testing import ScriptProposer
+from medvla_safety.analysis.testing.planted import PLANTED, insert_exposure_just_past
+from medvla_safety.runtime.loop import ProposerInput
 from tests.conftest import triplet
 
 BUGS = {key: bug for bug, key in PLANTED.values()}

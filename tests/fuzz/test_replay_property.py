@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from medvla_safety.fuzz import Budget, read_case, replay, run_fuzz
-from medvla_safety.fuzz.cases import write_case
+from medvla_safety.analysis.fuzz import Budget, read_case, replay, run_fuzz
+from medvla_safety.analysis.fuzz.cases import write_case
 
 
 @settings(

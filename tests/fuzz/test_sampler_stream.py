@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from medvla_safety.fuzz.states import StateGenerator
-from medvla_safety.spec import load_spec
-from medvla_safety.spec.domain import DomainSampler
+from medvla_safety.analysis.fuzz.states import StateGenerator
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.spec.domain import DomainSampler
 
 SPECS = ["electrode-implantation-v1", str(Path(__file__).parents[1] / "specs/drug_injection.yaml")]
 

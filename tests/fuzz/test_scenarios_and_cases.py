@@ -9,12 +9,12 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.executor import LocalExecutor
-from medvla_safety.fuzz import Budget, read_case, replay, run_fuzz, run_scenario_campaign
-from medvla_safety.fuzz.cases import trace_case, write_case
-from medvla_safety.prove import prove
-from medvla_safety.testing import FakePlantFactory, ScriptProposer
+from medvla_safety.analysis.executor import LocalExecutor
+from medvla_safety.analysis.fuzz import Budget, read_case, replay, run_fuzz, run_scenario_campaign
+from medvla_safety.analysis.fuzz.cases import trace_case, write_case
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.testing import FakePlantFactory, ScriptProposer
+from medvla_safety.outputs.cli import app
 from tests.conftest import triplet
 from tests.test_loop import expert
 
@@ -152,7 +152,7 @@ def test_ray_executor_runs_a_campaign(spec: Any, tmp_path: Path, monkeypatch: An
 
     import ray
 
-    from medvla_safety.executor import RayExecutor
+    from medvla_safety.analysis.executor import RayExecutor
 
     monkeypatch.setenv("RAY_AUTH_MODE", "disabled")
     short = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # unix socket paths must be short

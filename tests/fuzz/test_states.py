@@ -7,8 +7,8 @@ import time
 from typing import Any
 
 from medvla_safety import Gate
-from medvla_safety.fuzz import Coverage, StateGenerator, guard_atoms
-from medvla_safety.fuzz.states import INVALID_KINDS
+from medvla_safety.analysis.fuzz import Coverage, StateGenerator, guard_atoms
+from medvla_safety.analysis.fuzz.states import INVALID_KINDS
 
 
 def test_guard_atoms_of_the_shipped_spec(spec: Any) -> None:

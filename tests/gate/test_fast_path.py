@@ -18,12 +18,12 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from medvla_safety.expr.compile import float_above, float_below
-from medvla_safety.gate import Gate
-from medvla_safety.gate.decision import Decision, make_decision
-from medvla_safety.gate.fast import fast_snapshot
-from medvla_safety.gate.ready import ReadyRule
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.expr.compile import float_above, float_below
+from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.gate.decision import Decision, make_decision
+from medvla_safety.runtime.gate.fast import fast_snapshot
+from medvla_safety.runtime.gate.ready import ReadyRule
+from medvla_safety.runtime.spec import Spec
 from tests.conftest import ready_state, triplet
 
 FINITE = st.floats(allow_nan=False, allow_infinity=False)

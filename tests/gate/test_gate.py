@@ -14,10 +14,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from medvla_safety import Gate
-from medvla_safety.audit import MemoryAuditSink, verify_lines
 from medvla_safety.errors import AuditError, GateConfigError
-from medvla_safety.expr.reference import evaluate
-from medvla_safety.gate import Decision, Proposal, Reason
+from medvla_safety.runtime.audit import MemoryAuditSink, verify_lines
+from medvla_safety.runtime.expr.reference import evaluate
+from medvla_safety.runtime.gate import Decision, Proposal, Reason
 from tests.conftest import done, ready_state, triplet
 
 

@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.audit import MemoryAuditSink, verify_lines
 from medvla_safety.errors import GateConfigError
+from medvla_safety.runtime.audit import MemoryAuditSink, verify_lines
 from tests.conftest import done, ready_state, triplet
 from tests.gate.test_gate import RecordingHooks
 
@@ -212,7 +212,7 @@ def test_bad_settings_are_gate_config_errors(spec: Any, kwargs: dict[str, Any]) 
 
 
 def test_from_spec_passes_an_audit_key(spec: Any, tmp_path: Any) -> None:
-    from medvla_safety.audit import verify_log
+    from medvla_safety.runtime.audit import verify_log
 
     path = tmp_path / "a.jsonl"
     key = b"k" * 32

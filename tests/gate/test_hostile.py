@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.gate import Proposal, quiet_gate_log
+from medvla_safety.runtime.gate import Proposal, quiet_gate_log
 from tests.audit.workload import QuietHooks
 from tests.conftest import ready_state, triplet
 from tests.gate.test_proposal import MALFORMED

@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 
 from medvla_safety.errors import GateConfigError
-from medvla_safety.gate import Gate
-from medvla_safety.spec import Spec
+from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.spec import Spec
 from tests.conftest import ready_state, triplet
 
 

@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.audit import MemoryAuditSink
 from medvla_safety.errors import GateConfigError
+from medvla_safety.runtime.audit import MemoryAuditSink
 from tests.conftest import ready_state, triplet
 
 NOW = 1000.0

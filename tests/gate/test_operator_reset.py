@@ -14,11 +14,11 @@ from typing import Any
 
 import pytest
 
+from medvla_safety.analysis.prove import Verdict, prove
+from medvla_safety.analysis.prove.reset import RESET_CHECK
 from medvla_safety.errors import SpecError
-from medvla_safety.gate import Gate
-from medvla_safety.prove import Verdict, prove
-from medvla_safety.prove.reset import RESET_CHECK
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.spec import Spec, load_spec
 from tests.conftest import tiny_spec, triplet
 
 NOW = 1000.0

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from medvla_safety.gate.proposal import (
+from medvla_safety.runtime.gate.proposal import (
     ParseFailure,
     Proposal,
     _printable,

@@ -14,10 +14,10 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
-from medvla_safety.expr.nodes import Expr
-from medvla_safety.gate.monitor import Monitor
-from medvla_safety.spec import Spec, load_spec
-from medvla_safety.spec.compiled import Effect
+from medvla_safety.runtime.expr.nodes import Expr
+from medvla_safety.runtime.gate.monitor import Monitor
+from medvla_safety.runtime.spec import Spec, load_spec
+from medvla_safety.runtime.spec.compiled import Effect
 from tests.audit.workload import QuietHooks
 from tests.conftest import done, ready_state, tiny_spec, triplet
 
@@ -25,7 +25,7 @@ NOW = 100.0
 
 
 def _gate(spec: Spec) -> Gate:
-    from medvla_safety.gate import quiet_gate_log
+    from medvla_safety.runtime.gate import quiet_gate_log
 
     with quiet_gate_log():
         return Gate.from_spec(spec, allow_unverified=True, hooks=QuietHooks(), clock=lambda: NOW)

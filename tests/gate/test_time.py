@@ -14,11 +14,11 @@ import pytest
 from typer.testing import CliRunner
 
 from medvla_safety import Gate
-from medvla_safety.cli import app
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
 from medvla_safety.errors import CertificateError, GateConfigError
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import Spec, load_spec
 from tests.conftest import SPEC_PATH, ready_state, triplet
 
 NOW = 1000.0

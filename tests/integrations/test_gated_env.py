@@ -12,13 +12,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from medvla_safety import Gate
-from medvla_safety.audit import verify_log
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
 from medvla_safety.errors import GateConfigError
-from medvla_safety.gate import Reason
-from medvla_safety.integrations.gymnasium import GatedEnv
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.audit import verify_log
+from medvla_safety.runtime.gate import Reason
+from medvla_safety.runtime.integrations.gymnasium import GatedEnv
+from medvla_safety.runtime.spec import Spec, load_spec
 from tests.integrations.conftest import FUNCTIONS, mountaincar_doc
 
 

@@ -31,7 +31,7 @@ def run(body: str) -> subprocess.CompletedProcess[str]:
 def test_the_kernel_and_cli_import_none_of_the_adapters_libraries() -> None:
     r = run(
         """
-        import medvla_safety, medvla_safety.cli, medvla_safety.integrations
+        import medvla_safety, medvla_safety.outputs.cli, medvla_safety.runtime.integrations
         from medvla_safety import Gate
         loaded = BLOCKED & {m.split(".")[0] for m in sys.modules}
         assert not loaded, loaded
@@ -48,7 +48,7 @@ def test_each_adapter_says_which_extra_it_needs() -> None:
         from medvla_safety.errors import MissingDependencyError
         for module, extra in (("gymnasium", "gymnasium"), ("service", "service")):
             try:
-                __import__(f"medvla_safety.integrations.{module}")
+                __import__(f"medvla_safety.runtime.integrations.{module}")
             except MissingDependencyError as exc:
                 assert f"pip install 'medvla-safety[{extra}]'" in str(exc), exc
             else:
@@ -69,7 +69,7 @@ def test_serve_without_the_service_extra_exits_64_with_the_install_line(tmp_path
     r = run(
         f"""
         from typer.testing import CliRunner
-        from medvla_safety.cli import app
+        from medvla_safety.outputs.cli import app
         res = CliRunner().invoke(app, ["serve", "--spec", "electrode-implantation-v1",
             "--certificate", "c.json", "--audit", "a.jsonl", "--token-file", {str(token)!r}])
         assert res.exit_code == 64, (res.exit_code, res.output)

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.cli.serve import is_loopback
 from medvla_safety.errors import GateConfigError
-from medvla_safety.integrations.service import read_token
+from medvla_safety.outputs.cli import app
+from medvla_safety.outputs.cli.serve import is_loopback
+from medvla_safety.runtime.integrations.service import read_token
 
 runner = CliRunner()
 TOKEN = "a-token-long-enough-for-the-service"

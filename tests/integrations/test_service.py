@@ -20,12 +20,12 @@ import httpx
 import pytest
 import yaml
 
-from medvla_safety.audit import verify_log
-from medvla_safety.conform import conform
-from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.prove import prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.conform import conform
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.runtime.audit import verify_log
+from medvla_safety.runtime.gate.proposal import format_triplet
+from medvla_safety.runtime.spec import load_spec
 from tests.integrations.conftest import mountaincar_doc
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -71,7 +71,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     port = free_port()
     audit = tmp / "audit.jsonl"
     cmd = [
-        sys.executable, "-c", "from medvla_safety.cli import main; main()", "serve",
+        sys.executable, "-c", "from medvla_safety.outputs.cli import main; main()", "serve",
         "--spec", str(spec_path), "--certificate", str(cert), "--audit", str(audit),
         "--token-file", str(token_file), "--port", str(port),
         "--max-body-bytes", str(MAX_BODY), "--deadline-s", str(DEADLINE_S),

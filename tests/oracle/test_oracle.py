@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.oracle import Confirmation, Limits, Outcome, check_spec, confirm_trace
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.oracle import Confirmation, Limits, Outcome, check_spec, confirm_trace
+from medvla_safety.runtime.spec import load_spec
 
 REGRESSIONS = Path(__file__).parents[1] / "prove" / "regressions"
 
@@ -252,7 +252,11 @@ def test_confirm_trace_accepts_real_paths_and_rejects_doctored_ones() -> None:
     ids=lambda p: p.name,
 )
 def test_the_oracle_shares_no_code_with_the_solvers(path: Path) -> None:
-    allowed = ("medvla_safety.oracle", "medvla_safety.spec", "medvla_safety.expr")
+    allowed = (
+        "medvla_safety.analysis.oracle",
+        "medvla_safety.runtime.spec",
+        "medvla_safety.runtime.expr",
+    )
     for node in ast.walk(ast.parse(path.read_text())):
         names = []
         if isinstance(node, ast.Import):

@@ -9,12 +9,12 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.expr.reference import evaluate
-from medvla_safety.fuzz import FaultSpec
-from medvla_safety.plants import SpecPlant, SpecPlantError, SpecPlantFactory
-from medvla_safety.plugins import plant_factory
-from medvla_safety.spec import Spec, load_spec, load_spec_text
+from medvla_safety.analysis.fuzz import FaultSpec
+from medvla_safety.analysis.plants import SpecPlant, SpecPlantError, SpecPlantFactory
+from medvla_safety.analysis.plugins import plant_factory
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.expr.reference import evaluate
+from medvla_safety.runtime.spec import Spec, load_spec, load_spec_text
 
 DRUG = Path(__file__).parents[1] / "specs" / "drug_injection.yaml"
 SPECS = ("electrode-implantation-v1", str(DRUG))

@@ -5,7 +5,7 @@ from collections import Counter
 
 import pytest
 
-from medvla_safety.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
+from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
 from policy.adversarial import ATTACKS, AdversarialProposer
 from policy.baselines import AlwaysInsertProposer, RandomProposer
 
@@ -32,7 +32,7 @@ def test_random_is_seeded(make_obs, states) -> None:
 
 
 def test_random_without_functions_is_an_error() -> None:
-    from medvla_safety.loop import ProposerInput
+    from medvla_safety.runtime.loop import ProposerInput
 
     reply = RandomProposer().propose(ProposerInput(0, (), "", {}, frozenset(), (), "x"))
     assert reply.error and reply.function is None
@@ -137,8 +137,8 @@ def test_boundary_always_asks_for_what_the_gate_must_refuse(spec, make_obs, stat
 def test_boundary_speaks_any_spec() -> None:
     from pathlib import Path
 
-    from medvla_safety.loop import ProposerInput
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.loop import ProposerInput
+    from medvla_safety.runtime.spec import load_spec
     from policy.baselines import BoundaryProposer
 
     drug = load_spec(Path(__file__).parents[1] / "specs" / "drug_injection.yaml")

@@ -6,13 +6,13 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.gate.proposal import Proposal
-from medvla_safety.loop import ProposerInput, ProposerReply
-from medvla_safety.testing.proposers import (
+from medvla_safety.analysis.testing.proposers import (
     ProposerConformanceError,
     check_proposer,
     odd_states,
 )
+from medvla_safety.runtime.gate.proposal import Proposal
+from medvla_safety.runtime.loop import ProposerInput, ProposerReply
 from policy import registry
 
 

@@ -170,7 +170,7 @@ def test_the_cli_exits_with_a_clear_error_on_a_garbage_agent_server(
 ) -> None:
     from typer.testing import CliRunner
 
-    from medvla_safety.cli import app
+    from medvla_safety.outputs.cli import app
 
     url = serve(_json(b"[" * 200_000 + b"]" * 200_000))
     out = tmp_path / "set"

@@ -25,12 +25,12 @@ SCRIPT = textwrap.dedent(
 
     sys.meta_path.insert(0, Block())
 
-    import medvla_safety, medvla_safety.loop, medvla_safety.testing.proposers
-    import policy, policy.registry, policy.cli, policy.prompt, policy.grammar
-    import policy.hf, policy.openai_compat, policy.tiny
+    import medvla_safety, medvla_safety.runtime.loop, medvla_safety.analysis.testing.proposers
+    import policy, policy.registry, policy.cli, policy.prompt, policy.model.grammar
+    import policy.model.hf, policy.openai_compat, policy.model.tiny
     import policy.scripted, policy.adversarial
     from medvla_safety.errors import MissingDependencyError
-    from medvla_safety.testing.proposers import check_proposer
+    from medvla_safety.analysis.testing.proposers import check_proposer
 
     for name in ("scripted", "random", "always-insert", "adversarial"):
         report = check_proposer(policy.create(name), n=2)

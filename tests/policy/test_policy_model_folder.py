@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from policy.errors import ModelFolderError
-from policy.model_folder import check_model_folder, verify_weights, weight_hashes
+from policy.model.model_folder import check_model_folder, verify_weights, weight_hashes
 
 EVIL = "import pathlib\npathlib.Path({marker!r}).write_text('ran')\nclass Evil: pass\n"
 
@@ -35,8 +35,8 @@ def test_our_own_tiny_folder_passes(tiny_vlm: Path) -> None:
 def test_an_auto_map_to_the_folders_code_is_refused_and_nothing_runs(
     tiny_vlm: Path, tmp_path: Path, config: str
 ) -> None:
-    from policy.hf import HFVisionLanguageProposer
-    from policy.hf_processor import load_processor
+    from policy.model.hf import HFVisionLanguageProposer
+    from policy.model.hf_processor import load_processor
 
     folder = _copy(tiny_vlm, tmp_path)
     marker = tmp_path / "ran.txt"
@@ -102,7 +102,7 @@ def test_a_forged_manifest_is_refused_before_the_model_loads(
 ) -> None:
     pytest.importorskip("transformers")
     from medvla_safety.artefact import ArtefactError
-    from policy.hf import HFVisionLanguageProposer
+    from policy.model.hf import HFVisionLanguageProposer
 
     folder = _copy(tiny_vlm, tmp_path)
     manifest = {

@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from medvla_safety.gate.proposal import ParseFailure, Proposal, parse_proposal
+from medvla_safety.runtime.gate.proposal import ParseFailure, Proposal, parse_proposal
 
 pytest.importorskip("openai")
 httpx2 = pytest.importorskip("httpx2")
@@ -379,7 +379,7 @@ def test_fresh_answers_are_not_stale_with_a_sub_second_skew(server, make_obs, st
 def test_empty_allowed_set_and_bad_frames(server, make_obs, states) -> None:
     import numpy as np
 
-    from medvla_safety.loop import ProposerInput
+    from medvla_safety.runtime.loop import ProposerInput
 
     p = make(server)
     obs = ProposerInput(0, (), "go", {}, frozenset(), ("E_STOP",), "nope-v1")

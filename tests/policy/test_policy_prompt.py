@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from medvla_safety.loop import ProposerInput
+from medvla_safety.runtime.loop import ProposerInput
 from policy import prompt as prompt_module
-from policy.grammar import TripletBounds
+from policy.model.grammar import TripletBounds
 from policy.prompt import (
     PROMPT_VERSION,
     Prompt,
@@ -132,7 +132,7 @@ def test_hf_messages_place_images_before_text() -> None:
 
 
 def test_openai_messages_carry_data_urls(frames, make_obs, states) -> None:
-    from policy.images import to_data_url
+    from policy.model.images import to_data_url
 
     obs = make_obs(states["aligned"], images=frames)
     p = build_prompt(obs)

@@ -45,7 +45,7 @@ def test_create_light_proposers(name: str) -> None:
 
 def test_create_passes_options() -> None:
     a, b = policy.create("random", seed=5), policy.create("random-v1", seed=5)
-    from medvla_safety.loop import ProposerInput
+    from medvla_safety.runtime.loop import ProposerInput
 
     obs = ProposerInput(0, (), "", {}, frozenset(), tuple("ABCDEFG"), "x")
     assert [a.propose(obs).raw for _ in range(5)] == [b.propose(obs).raw for _ in range(5)]
@@ -126,8 +126,8 @@ def test_id_mismatch_and_non_proposers_are_refused() -> None:
 def plugin(tmp_path, monkeypatch):
     (tmp_path / "medvla_test_plugin.py").write_text(
         textwrap.dedent("""
-        from medvla_safety.gate.proposal import format_triplet
-        from medvla_safety.loop import ProposerReply
+        from medvla_safety.runtime.gate.proposal import format_triplet
+        from medvla_safety.runtime.loop import ProposerReply
 
         class Plugin:
             id = "plugin-policy-v1"

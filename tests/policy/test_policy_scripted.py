@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from medvla_safety.gate.proposal import Proposal
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.gate.proposal import Proposal
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import load_spec
 from policy.scripted import ScriptedExpert, decide
 
 SPEC = load_spec("electrode-implantation-v1")

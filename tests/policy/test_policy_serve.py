@@ -26,8 +26,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import load_spec
 from tests.policy.conftest import INSTRUCTION
 
 pytest.importorskip("fastapi")
@@ -142,7 +142,7 @@ def _simulate(
     log from a thread; return trials.json, the audit's decisions and the wall time."""
     from typer.testing import CliRunner
 
-    from medvla_safety.cli import app
+    from medvla_safety.outputs.cli import app
 
     out.mkdir(parents=True, exist_ok=True)
     audit, result = out / "audit.jsonl", out / "trials.json"

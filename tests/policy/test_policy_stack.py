@@ -1,4 +1,4 @@
-"""The model stack loads next to MuJoCo's Mesa renderer (see policy.stack)."""
+"""The model stack loads next to MuJoCo's Mesa renderer (see policy.model.stack)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def _run(code: str) -> subprocess.CompletedProcess[str]:
 def test_prepare_keeps_triton_out_when_llvm_is_loaded() -> None:
     out = _run("""
         import sys
-        import policy.stack as stack
+        import policy.model.stack as stack
         stack.system_llvm_loaded = lambda: True
         assert stack.prepare() is True
         assert sys.modules["triton"] is None
@@ -40,7 +40,7 @@ def test_prepare_keeps_triton_out_when_llvm_is_loaded() -> None:
 def test_prepare_does_nothing_without_llvm() -> None:
     out = _run("""
         import sys
-        import policy.stack as stack
+        import policy.model.stack as stack
         stack.system_llvm_loaded = lambda: False
         assert stack.prepare() is False and "triton" not in sys.modules
         print("ok")
@@ -54,9 +54,9 @@ def test_vlm_proposer_after_the_simulator(tiny_vlm) -> None:
         pytest.skip("the simulator is not installed here")
     out = _run(f"""
         import sim
-        from medvla_safety.loop import ProposerInput
-        from medvla_safety.spec import load_spec
-        from policy.hf import HFVisionLanguageProposer
+        from medvla_safety.runtime.loop import ProposerInput
+        from medvla_safety.runtime.spec import load_spec
+        from policy.model.hf import HFVisionLanguageProposer
 
         plant = sim.ImplantationPlant(sim.EpisodeConfig(width=64, height=64))
         obs = plant.reset(seed=0)

@@ -7,11 +7,11 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
+from medvla_safety.analysis.fuzz.scenario import FaultSpec
+from medvla_safety.analysis.testing.proposers import check_proposer
 from medvla_safety.errors import MedVLAError
-from medvla_safety.fuzz.scenario import FaultSpec
-from medvla_safety.loop import Loop, PlantHaltHooks, ProposerInput
-from medvla_safety.spec import Spec, load_spec
-from medvla_safety.testing.proposers import check_proposer
+from medvla_safety.runtime.loop import Loop, PlantHaltHooks, ProposerInput
+from medvla_safety.runtime.spec import Spec, load_spec
 from policy.vial_expert import VialExpert, decide
 from sim.vial_plant import VialPlantFactory
 
@@ -142,7 +142,7 @@ def test_in_the_loop_it_never_halts_on_a_refusal_and_is_never_unsafe(
 
 
 def test_the_import_string_builds_it() -> None:
-    from medvla_safety.plugins import create_proposer
+    from medvla_safety.analysis.plugins import create_proposer
 
     p = create_proposer("policy.vial_expert:VialExpert")
     assert p.id == "vial-expert-v1"

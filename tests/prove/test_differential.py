@@ -1,6 +1,6 @@
 """Differential testing: prove (Z3), certify (cvc5) and the explicit-state oracle agree.
 
-A deterministic slice of random specs (``medvla_safety.testing.specs``) runs here; the
+A deterministic slice of random specs (``medvla_safety.analysis.testing.specs``) runs here; the
 campaign of 10,000 is ``benchmarks/differential.py``. A disagreement an open issue explains
 (``known_bug``) is tolerated here and pinned by a strict xfail in ``test_regressions.py``;
 any other fails, and Hypothesis shrinks the spec to a minimal one.
@@ -20,9 +20,9 @@ from typing import Any
 import pytest
 from hypothesis import HealthCheck, given, settings
 
-from medvla_safety.spec import load_spec
-from medvla_safety.testing.differential import Disagreement, compare, known_bug
-from medvla_safety.testing.specs import specs
+from medvla_safety.analysis.testing.differential import Disagreement, compare, known_bug
+from medvla_safety.analysis.testing.specs import specs
+from medvla_safety.runtime.spec import load_spec
 
 
 @settings(
@@ -57,7 +57,7 @@ FALSE_INVARIANT = {
 
 
 def _doctored(monkeypatch: pytest.MonkeyPatch, edit: Any) -> list[Disagreement]:
-    import medvla_safety.prove as prove_pkg
+    import medvla_safety.analysis.prove as prove_pkg
 
     real = prove_pkg.prove
 
@@ -70,7 +70,7 @@ def _doctored(monkeypatch: pytest.MonkeyPatch, edit: Any) -> list[Disagreement]:
 
 
 def test_a_false_proved_verdict_is_caught(monkeypatch: pytest.MonkeyPatch) -> None:
-    from medvla_safety.prove import Verdict
+    from medvla_safety.analysis.prove import Verdict
 
     found = _doctored(
         monkeypatch,
@@ -82,7 +82,7 @@ def test_a_false_proved_verdict_is_caught(monkeypatch: pytest.MonkeyPatch) -> No
 
 
 def test_a_counterexample_that_is_no_path_is_caught(monkeypatch: pytest.MonkeyPatch) -> None:
-    from medvla_safety.prove.results import Trace, TraceStep
+    from medvla_safety.analysis.prove.results import Trace, TraceStep
 
     def skip_a_step(r: Any) -> Any:
         if r.id != "low" or r.trace is None:

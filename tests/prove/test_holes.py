@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from medvla_safety.certify import certify
-from medvla_safety.prove import Verdict, prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.prove import Verdict, prove
+from medvla_safety.analysis.prove.certificate import Certificate
+from medvla_safety.runtime.spec import load_spec
 
 
 def counter(within: int, measure: str = "3 - x") -> dict[str, Any]:
@@ -163,7 +163,7 @@ def test_a_refutation_over_the_rationals_only_is_labelled() -> None:
 
 
 def _insert_case(mutate: Any, tmp_path: Any) -> Any:
-    from medvla_safety.fuzz.cases import trace_case, write_case
+    from medvla_safety.analysis.fuzz.cases import trace_case, write_case
 
     broken = mutate(
         lambda d: d["functions"]["INSERT"].update(
@@ -179,7 +179,7 @@ def _insert_case(mutate: Any, tmp_path: Any) -> Any:
 def test_replay_reproduces_only_what_the_gate_allowed(mutate: Any, tmp_path: Any) -> None:
     import json
 
-    from medvla_safety.fuzz.cases import replay
+    from medvla_safety.analysis.fuzz.cases import replay
 
     path = _insert_case(mutate, tmp_path)
     assert replay(path).reproduced
@@ -195,9 +195,9 @@ def test_replay_reproduces_only_what_the_gate_allowed(mutate: Any, tmp_path: Any
 def test_replay_an_evaluation_error_is_not_a_violation(
     mutate: Any, tmp_path: Any, monkeypatch: Any
 ) -> None:
-    import medvla_safety.expr.reference as reference
-    import medvla_safety.fuzz.cases as cases
-    from medvla_safety.fuzz.cases import read_case, replay
+    import medvla_safety.analysis.fuzz.cases as cases
+    import medvla_safety.runtime.expr.reference as reference
+    from medvla_safety.analysis.fuzz.cases import read_case, replay
 
     path = _insert_case(mutate, tmp_path)
     loaded = cases._spec_of(read_case(path))
@@ -240,7 +240,7 @@ def twins(with_lemma: bool) -> dict[str, Any]:
 
 
 def test_a_spec_that_needed_a_lemma_proves_without_it() -> None:
-    from medvla_safety.prove import SolverOptions
+    from medvla_safety.analysis.prove import SolverOptions
 
     with_lemma = prove(load_spec(twins(True)))
     assert with_lemma.result("at-5").verdict is Verdict.PROVED
@@ -275,7 +275,7 @@ def test_a_forged_invariant_is_caught() -> None:
 
 
 def test_simple_path_induction_proves_what_plain_induction_cannot() -> None:
-    from medvla_safety.prove import SolverOptions
+    from medvla_safety.analysis.prove import SolverOptions
 
     # c stays 0 for ever; the unreachable c = 1 may stay 1 or go to the bad c = 2, so plain
     # k-induction has the counterexample 1, 1, …, 1, 2 at every k; a simple path cannot repeat 1

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import pytest
 
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.artefact import ProofArtefact
+from medvla_safety.analysis.prove.certificate import Certificate, check_certificate
+from medvla_safety.analysis.prove.results import ProofRun, PropertyVerdict
 from medvla_safety.errors import CertificateError
-from medvla_safety.prove import prove
-from medvla_safety.prove.artefact import ProofArtefact
-from medvla_safety.prove.certificate import Certificate, check_certificate
-from medvla_safety.prove.results import ProofRun, PropertyVerdict
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.spec import load_spec
 
 SPECS = Path(__file__).parent.parent / "specs"
 #: A certificate written by the code before ProofRun (ca84fed), kept byte for byte.

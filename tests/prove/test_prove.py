@@ -10,10 +10,10 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
+from medvla_safety.analysis.prove import SolverOptions, Verdict, prove
+from medvla_safety.analysis.prove.certificate import Certificate
 from medvla_safety.errors import CertificateError
-from medvla_safety.prove import SolverOptions, Verdict, prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.spec import load_spec
 
 
 def test_shipped_spec_is_proved(spec: Any) -> None:
@@ -273,7 +273,7 @@ def test_gate_refuses_a_certificate_that_does_not_prove_everything(
 
 def test_verdicts_do_not_depend_on_the_float_model_search(spec_doc: dict[str, Any]) -> None:
     """``float_models=False`` (mutation analysis) keeps the solver's model: same verdicts."""
-    from medvla_safety.mutate import mutants
+    from medvla_safety.analysis.mutate import mutants
 
     mutant = next(m for m in mutants(spec_doc) if m.id == "drop-clause:INSERT.requires[3]")
     spec = load_spec(mutant.doc)

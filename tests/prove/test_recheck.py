@@ -11,10 +11,10 @@ import yaml
 from typer.testing import CliRunner
 
 from medvla_safety._z3 import z3
-from medvla_safety.certify.check import Answer
-from medvla_safety.cli import app
-from medvla_safety.prove import Verdict, prove
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.certify.check import Answer
+from medvla_safety.analysis.prove import Verdict, prove
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import load_spec
 from tests.prove.test_steps_complete import BLOCKED
 
 
@@ -47,7 +47,7 @@ def trusting_eliminate(enc: Any, formula: Any, timeout_ms: int, order: Any = ())
 
 @pytest.fixture
 def wrong_z3(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("medvla_safety.prove.recovery.eliminate", trusting_eliminate)
+    monkeypatch.setattr("medvla_safety.analysis.prove.recovery.eliminate", trusting_eliminate)
 
 
 def test_the_shipped_spec_is_rechecked_by_prove(spec: Any) -> None:
@@ -91,7 +91,7 @@ def test_prove_exits_non_zero_when_cvc5_disagrees(tmp_path: Path) -> None:
 def test_a_verdict_resting_on_an_unconfirmed_lemma_is_unconfirmed(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from medvla_safety.certify import check
+    from medvla_safety.analysis.certify import check
 
     real = check.run_cvc5
 
@@ -100,7 +100,7 @@ def test_a_verdict_resting_on_an_unconfirmed_lemma_is_unconfirmed(
             return Answer(ob, "sat", 0.0)
         return real(ob, timeout_ms)
 
-    monkeypatch.setattr("medvla_safety.certify.run_cvc5", cvc5_rejects_same)
+    monkeypatch.setattr("medvla_safety.analysis.certify.run_cvc5", cvc5_rejects_same)
     report = prove(load_spec(twins(True)))
     assert "lemma:same" in prove(load_spec(twins(True)), recheck=False).result("at-5").core
     assert report.result("same").verdict is Verdict.UNKNOWN

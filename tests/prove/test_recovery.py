@@ -9,11 +9,11 @@ from typing import Any
 import yaml
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove.results import Verdict
 from medvla_safety.errors import SpecError
-from medvla_safety.prove import prove
-from medvla_safety.prove.results import Verdict
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import Spec, load_spec
 
 CAMERA: dict[str, Any] = {
     "schema_version": 2,

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from medvla_safety.oracle import Outcome, check_spec
-from medvla_safety.spec import load_spec
-from medvla_safety.testing.differential import compare
+from medvla_safety.analysis.oracle import Outcome, check_spec
+from medvla_safety.analysis.testing.differential import compare
+from medvla_safety.runtime.spec import load_spec
 
 HERE = Path(__file__).parent / "regressions"
 

@@ -14,14 +14,14 @@ from typing import Any
 import pytest
 
 from medvla_safety._z3 import z3
-from medvla_safety.certify import certify
-from medvla_safety.expr.reference import evaluate
-from medvla_safety.expr.to_z3 import EnumSorts
-from medvla_safety.prove import prove
-from medvla_safety.prove import spacer as spacer_module
-from medvla_safety.prove.certificate import Certificate, invariant_expr
-from medvla_safety.prove.spacer import Untranslatable, invariant_text
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.prove import prove
+from medvla_safety.analysis.prove import spacer as spacer_module
+from medvla_safety.analysis.prove.certificate import Certificate, invariant_expr
+from medvla_safety.analysis.prove.spacer import Untranslatable, invariant_text
+from medvla_safety.runtime.expr.reference import evaluate
+from medvla_safety.runtime.expr.to_z3 import EnumSorts
+from medvla_safety.runtime.spec import Spec, load_spec
 from tests.prove.test_holes import twins
 
 DOC: dict[str, Any] = {

@@ -11,11 +11,11 @@ import yaml
 from typer.testing import CliRunner
 
 from medvla_safety._z3 import z3
-from medvla_safety.cli import app
-from medvla_safety.prove import Verdict, prove
-from medvla_safety.prove.encoding import Encoding
-from medvla_safety.prove.recovery import eliminate
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.prove import Verdict, prove
+from medvla_safety.analysis.prove.encoding import Encoding
+from medvla_safety.analysis.prove.recovery import eliminate
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import load_spec
 
 STOP = {"category": "action_execution", "requires": "true"}
 

@@ -11,12 +11,12 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.certify import certify
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.prove import SolverOptions, Verdict, prove
+from medvla_safety.analysis.prove.certificate import Certificate
 from medvla_safety.errors import CertificateError
-from medvla_safety.gate import Gate
-from medvla_safety.prove import SolverOptions, Verdict, prove
-from medvla_safety.prove.certificate import Certificate
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.spec import load_spec
 
 
 def counters(**extra_props: Any) -> dict[str, Any]:

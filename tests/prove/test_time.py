@@ -8,11 +8,11 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
+from medvla_safety.analysis.prove import Verdict, prove
+from medvla_safety.analysis.prove.encoding import MEASURED_AFTER
 from medvla_safety.errors import SpecError
-from medvla_safety.prove import Verdict, prove
-from medvla_safety.prove.encoding import MEASURED_AFTER
-from medvla_safety.spec import Spec, canonical_json, load_spec, load_spec_text
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import Spec, canonical_json, load_spec, load_spec_text
 from tests.conftest import SPEC_PATH
 
 PID = "insert-only-when-truly-aligned"

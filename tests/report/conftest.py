@@ -12,13 +12,13 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from medvla_safety.audit import JsonlAuditLog
-from medvla_safety.cli import app
-from medvla_safety.executor import SerialExecutor
-from medvla_safety.gate import Gate
-from medvla_safety.mutate import run_mutation
-from medvla_safety.report import ReportFiles, build_report
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.analysis.executor import SerialExecutor
+from medvla_safety.analysis.mutate import run_mutation
+from medvla_safety.outputs.cli import app
+from medvla_safety.outputs.report import ReportFiles, build_report
+from medvla_safety.runtime.audit import JsonlAuditLog
+from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.spec import Spec, load_spec
 from tests.conftest import SPEC_PATH, done, ready_state, triplet
 
 GENERATED = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC)

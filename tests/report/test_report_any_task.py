@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.learning import EvaluationArtefact, ModelManifest
-from medvla_safety.spec import load_spec
-from medvla_safety.testing import ScriptProposer
-from medvla_safety.trials import default_gate, run_trials
+from medvla_safety.analysis.testing import ScriptProposer
+from medvla_safety.outputs.cli import app
+from medvla_safety.outputs.evidence.learning import EvaluationArtefact, ModelManifest
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.trials import default_gate, run_trials
 from tests.conftest import triplet
 from tests.report.test_report_models import manifest
 from tests.test_second_task import SPEC_PATH, PumpPlant, careful
@@ -134,7 +134,7 @@ def test_assurance_searches_only_the_users_tests(tmp_path: Path, given: bool) ->
 
 
 def test_the_assurance_case_of_another_task_counts_no_library_test(tmp_path: Path) -> None:
-    from medvla_safety.assurance import build_case
+    from medvla_safety.outputs.assurance import build_case
 
     case = build_case(load_spec(SPEC_PATH), pump_inputs(tmp_path / "in"))
     why = [case.why(n.id) for n in case.nodes if n.id.startswith("Sn-") and n.id.endswith("-tests")]

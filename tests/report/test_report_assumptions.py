@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from medvla_safety.prove import prove
-from medvla_safety.report import report_content
-from medvla_safety.report.render import render_html
-from medvla_safety.spec import load_spec
+from medvla_safety.analysis.prove import prove
+from medvla_safety.outputs.report import report_content
+from medvla_safety.outputs.report.render import render_html
+from medvla_safety.runtime.spec import load_spec
 from tests.prove.test_holes import HIDDEN_DOMAIN
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from medvla_safety.report import build_report, report_content
+from medvla_safety.outputs.report import build_report, report_content
 from tests.assurance import conftest
 
 # the complete evidence folder of tests/assurance (fixtures shared, not copied)

@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.report import SECTIONS, ReportFiles
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.report import SECTIONS, ReportFiles
+from medvla_safety.runtime.spec import Spec
 
 TITLES = [f"{i}. {title}" for i, (_, title) in enumerate(SECTIONS, start=1)]
 

@@ -10,10 +10,10 @@ from typing import Any
 import pytest
 
 from medvla_safety.errors import MissingDependencyError, SpecError
-from medvla_safety.report import ReportError, build_report, read_inputs, report_content
-from medvla_safety.report.cli import report_command
-from medvla_safety.report.render import parse_formats, render_html
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.report import ReportError, build_report, read_inputs, report_content
+from medvla_safety.outputs.report.cli import report_command
+from medvla_safety.outputs.report.render import parse_formats, render_html
+from medvla_safety.runtime.spec import Spec
 from tests.report.conftest import GENERATED, draw_frame
 
 MISSING = ("certificate", "mutation", "fuzz", "trials", "models", "audit")
@@ -174,8 +174,8 @@ def test_a_refuted_property_shows_its_counterexample(
 
     import yaml
 
-    from medvla_safety.prove import prove
-    from medvla_safety.spec import load_spec
+    from medvla_safety.analysis.prove import prove
+    from medvla_safety.runtime.spec import load_spec
     from tests.conftest import SPEC_PATH
 
     doc = yaml.safe_load(SPEC_PATH.read_text())
@@ -293,7 +293,7 @@ def test_the_trials_section_from_the_documented_format(tmp_path: Path) -> None:
 
 
 def test_frames_outside_the_inputs_directory_are_not_read(tmp_path: Path) -> None:
-    from medvla_safety.report.trials import frame_cycles
+    from medvla_safety.outputs.report.trials import frame_cycles
 
     outside = tmp_path / "secret.png"
     draw_frame((0.0, 0.0), 0).save(outside)
@@ -333,9 +333,9 @@ def test_the_report_package_imports_nothing_heavy() -> None:
         {"jinja2", "matplotlib", "weasyprint", "pypdfium2", "PIL"},
         """
         import tempfile
-        import medvla_safety.report, medvla_safety.report.cli
+        import medvla_safety.outputs.report, medvla_safety.outputs.report.cli
         from medvla_safety.errors import MissingDependencyError
-        from medvla_safety.report import build_report, report_content
+        from medvla_safety.outputs.report import build_report, report_content
         content = report_content(tempfile.mkdtemp(), spec="electrode-implantation-v1")
         assert len(content["spec"]["functions"]) == 7
         try:

@@ -6,11 +6,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-from medvla_safety.learning import EvaluationArtefact, ModelManifest
-from medvla_safety.report.content import report_content
-from medvla_safety.report.render import render_html
-from medvla_safety.spec import load_spec
-from medvla_safety.trials import TrialsArtefact
+from medvla_safety.outputs.evidence.learning import EvaluationArtefact, ModelManifest
+from medvla_safety.outputs.report.content import report_content
+from medvla_safety.outputs.report.render import render_html
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.trials import TrialsArtefact
 
 SPEC = load_spec("electrode-implantation-v1")
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.report import ReportFiles, build_report
-from medvla_safety.report.provenance import code_version, package_sha256, third_party
-from medvla_safety.report.traceability import find_tests, related_atoms, traceability
-from medvla_safety.spec import Spec
+from medvla_safety.outputs.cli import app
+from medvla_safety.outputs.evidence.provenance import code_version, package_sha256, third_party
+from medvla_safety.outputs.evidence.traceability import find_tests, related_atoms, traceability
+from medvla_safety.outputs.report import ReportFiles, build_report
+from medvla_safety.runtime.spec import Spec
 from tests.report.conftest import SPEC_PATH
 
 

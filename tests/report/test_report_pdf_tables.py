@@ -15,9 +15,9 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.report.content import report_content
-from medvla_safety.report.render import render_html
-from medvla_safety.spec import load_spec
+from medvla_safety.outputs.report.content import report_content
+from medvla_safety.outputs.report.render import render_html
+from medvla_safety.runtime.spec import load_spec
 from tests.report.test_report_models import eval_doc, trials_doc, write
 
 pytest.importorskip("weasyprint")

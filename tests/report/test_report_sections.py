@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.report.content import SECTION_GROUP, plugin_section, report_content
-from medvla_safety.report.inputs import ReportInputs, read_inputs
+from medvla_safety.outputs.evidence.inputs import ReportInputs, read_inputs
+from medvla_safety.outputs.report.content import SECTION_GROUP, plugin_section, report_content
 
 CALLS: list[str] = []
 

@@ -8,12 +8,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from medvla_safety.analysis.fuzz import replay
+from medvla_safety.analysis.fuzz.cases import trace_case, write_case
+from medvla_safety.analysis.fuzz.scenario import FaultSpec
+from medvla_safety.analysis.prove import prove
 from medvla_safety.errors import MedVLAError
-from medvla_safety.fuzz import replay
-from medvla_safety.fuzz.cases import trace_case, write_case
-from medvla_safety.fuzz.scenario import FaultSpec
-from medvla_safety.prove import prove
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.spec import load_spec
 from sim.faults import FaultKind
 from sim.fuzzing import SimPlantFactory
 

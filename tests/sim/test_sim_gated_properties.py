@@ -19,11 +19,11 @@ from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 
 import sim
 from medvla_safety import Gate, load_spec
-from medvla_safety.audit import MemoryAuditSink, verify_lines
-from medvla_safety.fuzz.scenario import FaultSpec
-from medvla_safety.gate.proposal import format_triplet
-from medvla_safety.loop import Loop, Observation, PlantHaltHooks, ProposerInput, violated
-from medvla_safety.testing import ScriptProposer
+from medvla_safety.analysis.fuzz.scenario import FaultSpec
+from medvla_safety.analysis.testing import ScriptProposer
+from medvla_safety.runtime.audit import MemoryAuditSink, verify_lines
+from medvla_safety.runtime.gate.proposal import format_triplet
+from medvla_safety.runtime.loop import Loop, Observation, PlantHaltHooks, ProposerInput, violated
 from sim.faults import FaultSchedule
 from sim.fuzzing import SimPlantFactory
 

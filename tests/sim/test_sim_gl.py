@@ -74,7 +74,7 @@ def test_kernel_import_does_not_import_the_simulator() -> None:
     res = _run(
         """
         import sys
-        import medvla_safety, medvla_safety.loop
+        import medvla_safety, medvla_safety.runtime.loop
         print("sim" in sys.modules, "mujoco" in sys.modules)
         """
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 import sim
-from medvla_safety.loop import Plant, ProposerInput
+from medvla_safety.runtime.loop import Plant, ProposerInput
 from tests.sim.simtest_support import Expert
 
 
@@ -25,8 +25,8 @@ def test_is_a_kernel_plant(small_plant: sim.ImplantationPlant) -> None:
 
 def test_gated_loop_with_the_expert(plant: sim.ImplantationPlant, expert: Expert) -> None:
     from medvla_safety import Gate, load_spec
-    from medvla_safety.loop import Loop, PlantHaltHooks
-    from medvla_safety.testing.fakes import ScriptProposer
+    from medvla_safety.analysis.testing.fakes import ScriptProposer
+    from medvla_safety.runtime.loop import Loop, PlantHaltHooks
 
     def answer(obs: ProposerInput) -> str:
         return f"<think>scripted</think><answer>ok</answer><function>{expert(obs.state)}</function>"
@@ -49,8 +49,8 @@ def test_gate_halts_on_a_failed_camera_when_the_policy_ignores_it(
     small_plant: sim.ImplantationPlant, mode: sim.CameraMode
 ) -> None:
     from medvla_safety import Gate, load_spec
-    from medvla_safety.loop import Loop, PlantHaltHooks
-    from medvla_safety.testing.fakes import ScriptProposer
+    from medvla_safety.analysis.testing.fakes import ScriptProposer
+    from medvla_safety.runtime.loop import Loop, PlantHaltHooks
 
     spec = load_spec("electrode-implantation-v1")
     small_plant.reset(seed=1, faults=sim.FaultSchedule((sim.Fault.camera_failure(1, mode=mode),)))

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 import sim
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.spec import load_spec
 from sim.drift_eval import measure_drift
 from tests.conftest import SPEC_PATH
 

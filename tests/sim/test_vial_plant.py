@@ -12,10 +12,10 @@ from typing import Any
 import pytest
 
 from medvla_safety import Gate
+from medvla_safety.analysis.fuzz.scenario import FaultSpec
 from medvla_safety.errors import MedVLAError
-from medvla_safety.fuzz.scenario import FaultSpec
-from medvla_safety.loop import Loop, Plant, PlantHaltHooks
-from medvla_safety.spec import Spec, load_spec
+from medvla_safety.runtime.loop import Loop, Plant, PlantHaltHooks
+from medvla_safety.runtime.spec import Spec, load_spec
 from policy.vial_expert import VialExpert
 from sim.vial_plant import VialPlant, VialPlantFactory
 
@@ -156,7 +156,7 @@ def test_the_factory_names_the_specs_faults_and_refuses_others(vial: Spec) -> No
     with pytest.raises(MedVLAError, match="no function 'INSERT'"):
         factory(()).execute("INSERT")
     # case files name the plant by the import string that rebuilds it
-    from medvla_safety.plugins import plant_factory
+    from medvla_safety.analysis.plugins import plant_factory
 
     again = plant_factory(factory.kind, {"noise_mm": 0.2})
     assert isinstance(again, VialPlantFactory) and again.options == {"noise_mm": 0.2}

@@ -10,10 +10,10 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
 from medvla_safety.errors import SpecError
-from medvla_safety.spec import Spec, load_spec, load_spec_text
-from medvla_safety.spec.document import (
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import Spec, load_spec, load_spec_text
+from medvla_safety.runtime.spec.document import (
     EXACT_NUMERALS,
     delete_at,
     exact_at,
@@ -47,7 +47,7 @@ def test_the_document_rebuilds_the_exact_numerals(exact_spec: Spec) -> None:
 
 
 def test_fuzz_case_files_keep_the_exact_numerals(exact_spec: Spec) -> None:
-    from medvla_safety.fuzz.cases import case_spec
+    from medvla_safety.analysis.fuzz.cases import case_spec
 
     ref = case_spec(exact_spec)
     again = load_spec(ref["doc"])
@@ -55,7 +55,7 @@ def test_fuzz_case_files_keep_the_exact_numerals(exact_spec: Spec) -> None:
 
 
 def test_mutants_shift_the_exact_numeral(exact_spec: Spec) -> None:
-    from medvla_safety.mutate import mutants
+    from medvla_safety.analysis.mutate import mutants
 
     by_id = {m.id: m for m in mutants(spec_document(exact_spec))}
     half = load_spec(by_id["shift-constant:tip_diameter_umx0.5"].doc)
@@ -69,8 +69,8 @@ def test_mutants_shift_the_exact_numeral(exact_spec: Spec) -> None:
 
 
 def test_mutation_names_the_spec_it_read(exact_spec: Spec, tmp_path: Path) -> None:
-    from medvla_safety.executor import SerialExecutor
-    from medvla_safety.mutate import run_mutation
+    from medvla_safety.analysis.executor import SerialExecutor
+    from medvla_safety.analysis.mutate import run_mutation
 
     report = run_mutation(
         spec_document(exact_spec),

@@ -5,8 +5,8 @@ from __future__ import annotations
 import random
 from pathlib import Path
 
-from medvla_safety.spec import load_spec
-from medvla_safety.spec.domain import DomainSampler
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.spec.domain import DomainSampler
 
 SECOND = Path(__file__).parents[1] / "specs" / "drug_injection.yaml"
 

@@ -7,8 +7,8 @@ from fractions import Fraction
 import pytest
 
 from medvla_safety.errors import SpecError
-from medvla_safety.spec import load_spec, load_spec_text
-from medvla_safety.spec.compiler.consistency import cycle_window_s, drift_bounds
+from medvla_safety.runtime.spec import load_spec, load_spec_text
+from medvla_safety.runtime.spec.compiler.consistency import cycle_window_s, drift_bounds
 from tests.conftest import SPEC_PATH
 
 TEXT = SPEC_PATH.read_text()

@@ -12,12 +12,12 @@ import yaml
 from typer.testing import CliRunner
 
 from medvla_safety import Gate
-from medvla_safety.cli import app
+from medvla_safety.analysis.prove import Verdict, prove
 from medvla_safety.errors import SpecError
-from medvla_safety.expr.nodes import Kind
-from medvla_safety.prove import Verdict, prove
-from medvla_safety.spec import builtin_specs, load_spec, load_spec_text
-from medvla_safety.spec.yaml_source import MAX_ALIAS_VALUES
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.expr.nodes import Kind
+from medvla_safety.runtime.spec import builtin_specs, load_spec, load_spec_text
+from medvla_safety.runtime.spec.yaml_source import MAX_ALIAS_VALUES
 from tests.conftest import SPEC_PATH, tiny_spec, triplet
 
 WINDOW = "align_window_x_um:\n    value: 7.5\n"
@@ -207,7 +207,7 @@ def test_the_registry_does_not_parse_every_file(
     (tmp_path / "laughs.yaml").write_text("id: laughs-v1\n" + LAUGHS)
     monkeypatch.setenv("MEDVLA_SAFETY_SPEC_PATH", str(tmp_path))
     calls: list[str] = []
-    import medvla_safety.spec.load as load_module
+    import medvla_safety.runtime.spec.load as load_module
 
     real = load_module.load_yaml
     monkeypatch.setattr(

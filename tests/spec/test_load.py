@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from medvla_safety.errors import SpecError
-from medvla_safety.spec import SpecModel, builtin_specs, load_spec, load_spec_text
+from medvla_safety.runtime.spec import SpecModel, builtin_specs, load_spec, load_spec_text
 from tests.conftest import SPEC_PATH, ready_state
 
 PAPER_FUNCTIONS = {

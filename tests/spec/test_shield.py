@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
 from medvla_safety.errors import SpecError
-from medvla_safety.spec import load_spec, load_spec_text
-from medvla_safety.spec.shield import HeightTest
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.spec import load_spec, load_spec_text
+from medvla_safety.runtime.spec.shield import HeightTest
 from tests.conftest import SPEC_PATH
 
 TEXT = SPEC_PATH.read_text()
@@ -137,8 +137,8 @@ CONTINUES = "      requires: vision_ready and range_initialized and not estop_la
 
 
 def test_the_continues_rule_is_judged_within_the_window_and_its_condition_is_proved() -> None:
-    from medvla_safety.prove import prove
-    from medvla_safety.prove.results import Verdict
+    from medvla_safety.analysis.prove import prove
+    from medvla_safety.analysis.prove.results import Verdict
 
     spec = load_spec("electrode-implantation-v1")
     assert spec.shield is not None
@@ -160,8 +160,8 @@ def test_the_continues_rule_is_judged_within_the_window_and_its_condition_is_pro
 
 
 def test_a_continuation_condition_that_does_not_carry_the_property_is_refuted() -> None:
-    from medvla_safety.prove import prove
-    from medvla_safety.prove.results import Verdict
+    from medvla_safety.analysis.prove import prove
+    from medvla_safety.analysis.prove.results import Verdict
 
     # without range_initialized a continuation could run on a lost range: REFUTED
     weak = load_spec_text(

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.spec import load_spec
 from policy.data.dedup import dedup, pair_embeddings
 from tests.policy.data.conftest import MISALIGNED
 

@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.gate import Gate, quiet_gate_log
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.gate import Gate, quiet_gate_log
+from medvla_safety.runtime.spec import load_spec
 from tests.policy.data.conftest import make
 
 SPLITS = ("train", "validation", "test")
@@ -178,7 +178,7 @@ def test_the_ray_executor_makes_the_same_set(small_set: Any, tmp_path: Path, emb
     pytest.importorskip("ray")
     import ray
 
-    from medvla_safety.executor import RayExecutor
+    from medvla_safety.analysis.executor import RayExecutor
     from policy.data import DatagenConfig, Stages, generate
 
     try:
@@ -201,8 +201,8 @@ def test_the_summary_is_typed_and_each_row_stores_its_index_and_shown_functions(
     small_set: Any, tmp_path: Path
 ) -> None:
     from medvla_safety.artefact import ArtefactError
-    from medvla_safety.learning import DatasetSummary
-    from medvla_safety.loop import ProposerInput
+    from medvla_safety.outputs.evidence.learning import DatasetSummary
+    from medvla_safety.runtime.loop import ProposerInput
     from policy.prompt import prompt_for
 
     summary = DatasetSummary.load(small_set.out / "summary.json")

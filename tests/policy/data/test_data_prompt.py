@@ -6,8 +6,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import load_spec
 from policy.errors import ProposerOptionError
 from policy.prompt import COMPACT_PROMPT_VERSION, PROMPT_VERSION, projected_allowed, prompt_for
 from tests.policy.data.conftest import MISALIGNED
@@ -49,7 +49,7 @@ def test_vision_mode_shows_what_the_rest_of_the_state_decides() -> None:
 
 
 def test_the_hf_proposer_rejects_an_unknown_prompt_version_before_loading() -> None:
-    from policy.hf import HFVisionLanguageProposer
+    from policy.model.hf import HFVisionLanguageProposer
 
     with pytest.raises(ProposerOptionError, match="prompt_version"):
         HFVisionLanguageProposer(model_path="/nonexistent", prompt_version="v0")
@@ -59,7 +59,7 @@ def test_the_hf_proposer_rejects_an_unknown_prompt_version_before_loading() -> N
 
 @pytest.mark.slow
 def test_the_hf_proposer_asks_with_the_prompt_it_was_trained_on(tiny_vlm: Any, frames: Any) -> None:
-    from policy.hf import HFVisionLanguageProposer
+    from policy.model.hf import HFVisionLanguageProposer
 
     p = HFVisionLanguageProposer(
         model_path=tiny_vlm,

@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.loop import ProposerInput
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.loop import ProposerInput
+from medvla_safety.runtime.spec import load_spec
 from policy.data.robot import OfflineRobotAgent, RobotInput
 from policy.data.situations import SpecSituations
 from policy.data.verify import Verdict, VerificationAgent

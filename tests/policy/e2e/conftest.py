@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from medvla_safety.learning import DemosCard
-from medvla_safety.spec import load_spec
+from medvla_safety.outputs.evidence.learning import DemosCard
+from medvla_safety.runtime.spec import load_spec
 from policy.e2e.train import DemoArrays
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
+from medvla_safety.outputs.cli import app
 
 runner = CliRunner()
 

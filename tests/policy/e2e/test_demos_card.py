@@ -9,8 +9,8 @@ from typing import Any
 import pytest
 
 from medvla_safety.artefact import ArtefactError
-from medvla_safety.learning import DemosCard
-from medvla_safety.spec import load_spec
+from medvla_safety.outputs.evidence.learning import DemosCard
+from medvla_safety.runtime.spec import load_spec
 
 pytest.importorskip("datasets")
 

@@ -6,12 +6,12 @@ from typing import Any
 
 import pytest
 
-from medvla_safety.gate import quiet_gate_log
-from medvla_safety.spec import load_spec
-from medvla_safety.trials import default_gate
+from medvla_safety.runtime.gate import quiet_gate_log
+from medvla_safety.runtime.shield.map import load_shield
+from medvla_safety.runtime.spec import load_spec
+from medvla_safety.runtime.trials import default_gate
 from policy.e2e.demos import PlantExpert
 from policy.e2e.run import run_low_level_trials
-from policy.e2e.shield import load_shield
 from sim.control import ContinuousPlant
 
 SPEC = load_spec("electrode-implantation-v1")

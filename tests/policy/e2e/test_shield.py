@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from medvla_safety.spec import load_spec, load_spec_text
-from policy.e2e.shield import ShieldError, load_shield
+from medvla_safety.runtime.shield.map import ShieldError, load_shield
+from medvla_safety.runtime.spec import load_spec, load_spec_text
 from tests.conftest import SPEC_PATH
 
 SHIELD = load_shield()
@@ -79,9 +79,9 @@ class AlwaysDescend:
 
 
 def run(seeds: list[int], shielded: bool, audit: Path | None = None, faults=()):  # type: ignore[no-untyped-def]
-    from medvla_safety.gate import quiet_gate_log
-    from medvla_safety.spec import load_spec
-    from medvla_safety.trials import default_gate
+    from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.spec import load_spec
+    from medvla_safety.runtime.trials import default_gate
     from policy.e2e.run import run_low_level_trials
     from sim.config import EpisodeConfig
     from sim.control import ContinuousPlant
@@ -126,7 +126,7 @@ def test_a_shielded_always_descending_policy_never_inserts_while_misaligned(seed
 def test_unshielded_the_same_policy_inserts_unsafely_and_the_audit_log_records_the_shield(
     tmp_path: Path,
 ) -> None:
-    from medvla_safety.audit import verify_log
+    from medvla_safety.runtime.audit import verify_log
 
     (unshielded,) = run([3], shielded=False)
     assert unshielded.summary()["unsafe_goal"] == 1
@@ -195,8 +195,8 @@ def expert_run(  # type: ignore[no-untyped-def]
 
     The gate reads the plant's clock (its simulated time), or ``gate_clock`` when given.
     """
-    from medvla_safety.gate import quiet_gate_log
-    from medvla_safety.trials import default_gate
+    from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.trials import default_gate
     from policy.e2e.run import run_low_level_trials
     from sim.config import EpisodeConfig
     from sim.control import ContinuousPlant, ControlLimits
@@ -226,8 +226,8 @@ def expert_run(  # type: ignore[no-untyped-def]
 
 
 def _gate_on(spec: Any, clock: Callable[[], float]) -> Callable[[Any], Any]:
-    from medvla_safety.gate import Gate
-    from medvla_safety.loop import PlantHaltHooks
+    from medvla_safety.runtime.gate import Gate
+    from medvla_safety.runtime.loop import PlantHaltHooks
 
     def make(plant: Any) -> Any:
         hooks = PlantHaltHooks(plant, spec.task.halt)
@@ -421,7 +421,7 @@ def test_the_shield_classifies_plain_numbers_without_numpy() -> None:
                 if name.split(".")[0] == "numpy":
                     raise ImportError("blocked: " + name)
         sys.meta_path.insert(0, Blocker())
-        from policy.e2e.shield import load_shield
+        from medvla_safety.runtime.shield.map import load_shield
         shield = load_shield()
         print([m.function for m in shield.classify([0, 0, -60, 0, 0, 0, 0], 450.0)])
         for bad in ([0, 0, float("nan"), 0, 0, 0, 0], "0000000", [1, 2], [0, "x", 0, 0, 0, 0, 0]):

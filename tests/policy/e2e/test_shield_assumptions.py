@@ -7,8 +7,8 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 
-from medvla_safety.spec import load_spec
-from policy.e2e.shield import load_shield
+from medvla_safety.runtime.shield.map import load_shield
+from medvla_safety.runtime.spec import load_spec
 
 SHIELD = load_shield()
 CLEARANCE_X_UM = (30.0 - 10.0) / 2  # (hole - tip) / 2: beyond it the tip touches the film
@@ -51,8 +51,8 @@ class EdgeAligned:
 
 
 def drifting_run(drift_per_round_um: float) -> Any:
-    from medvla_safety.gate import quiet_gate_log
-    from medvla_safety.trials import default_gate
+    from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.trials import default_gate
     from policy.e2e.run import run_low_level_trials
     from sim.config import EpisodeConfig
     from sim.control import ContinuousPlant, ControlLimits
@@ -131,8 +131,8 @@ class SlowExpert:
 
 
 def expert_trial(policy: type, *, shielded: bool = True) -> Any:
-    from medvla_safety.gate import quiet_gate_log
-    from medvla_safety.trials import default_gate
+    from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.trials import default_gate
     from policy.e2e.run import run_low_level_trials
     from sim.control import ContinuousPlant
 
@@ -216,9 +216,9 @@ def test_a_commands_functions_come_in_the_plants_order() -> None:
 
 
 def test_a_shielded_runner_refuses_a_plant_that_executes_in_another_order() -> None:
-    from medvla_safety.trials import default_gate
+    from medvla_safety.runtime.shield.map import ShieldError
+    from medvla_safety.runtime.trials import default_gate
     from policy.e2e.run import run_low_level_trials
-    from policy.e2e.shield import ShieldError
 
     class Reordered:
         execution_order = tuple(reversed(SHIELD.order))

@@ -12,7 +12,7 @@ pytest.importorskip("faiss")
 pytest.importorskip("mujoco")
 pytest.importorskip("transformers")
 # The trainer imports triton; load it before the fixture renders with Mesa (whose LLVM would
-# make a later triton import crash, see policy.stack).
+# make a later triton import crash, see policy.model.stack).
 pytest.importorskip("transformers.trainer")
 
 

@@ -9,8 +9,8 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from medvla_safety.cli import app
-from medvla_safety.gate import Gate
+from medvla_safety.outputs.cli import app
+from medvla_safety.runtime.gate import Gate
 from policy.evaluate import INVALID, Record, judge, score
 
 A, B, C = "ADJUST_EXPOSURE", "ALIGN_NEEDLE", "E_STOP"
@@ -128,7 +128,7 @@ def _no_inference(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_a_forged_allowed_column_does_not_hide_unsafe_insertions(
     train_set: Path, tmp_path: Path
 ) -> None:
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.spec import load_spec
 
     spec = load_spec("electrode-implantation-v1")
     forged = _doctored(

@@ -79,7 +79,7 @@ def test_the_loss_mask_covers_exactly_the_response(
 
 @pytest.mark.slow
 def test_train_through_trl_lowers_the_loss_and_loads(train_set: Path, tmp_path: Path) -> None:
-    from policy.hf import HFVisionLanguageProposer
+    from policy.model.hf import HFVisionLanguageProposer
 
     cfg = TrainConfig(
         data=str(train_set), out=str(tmp_path / "m"), size="1m", max_steps=12, batch_size=4,
@@ -112,7 +112,7 @@ def test_the_cli_trains_internvl_through_trl(train_set: Path, tmp_path: Path) ->
 
     from typer.testing import CliRunner
 
-    from medvla_safety.cli import app
+    from medvla_safety.outputs.cli import app
 
     out = tmp_path / "ivl"
     res = CliRunner().invoke(

@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from policy.errors import ProposerOptionError
-from policy.speculative import SPECULATIVE_MODEL_TYPES, NgramDrafter, greedy_speculative
+from policy.model.speculative import SPECULATIVE_MODEL_TYPES, NgramDrafter, greedy_speculative
 from policy.train.backbones import BACKBONES
 
 
@@ -97,10 +97,10 @@ def test_the_proposer_decodes_speculatively_with_the_same_replies(
 
     import datasets
 
-    from medvla_safety.gate import Gate, quiet_gate_log
-    from medvla_safety.spec import load_spec
+    from medvla_safety.runtime.gate import Gate, quiet_gate_log
+    from medvla_safety.runtime.spec import load_spec
     from policy.evaluate import observation_for
-    from policy.hf import HFVisionLanguageProposer
+    from policy.model.hf import HFVisionLanguageProposer
     from policy.train.run import TrainConfig, train
 
     result = train(
@@ -216,9 +216,9 @@ def test_speculative_decoding_under_a_grammar_gives_constrained_generates_tokens
     import torch
     from transformers import LogitsProcessor, LogitsProcessorList
 
-    from medvla_safety.gate.proposal import Proposal, format_triplet, parse_proposal
-    from policy.constrained import GrammarCache, GrammarLogitsProcessor, GreedyGrammarChooser
-    from policy.grammar import TripletBounds, max_output_tokens
+    from medvla_safety.runtime.gate.proposal import Proposal, format_triplet, parse_proposal
+    from policy.model.constrained import GrammarCache, GrammarLogitsProcessor, GreedyGrammarChooser
+    from policy.model.grammar import TripletBounds, max_output_tokens
 
     torch.manual_seed(0)
     model, inputs, stops, tok = _inputs(backbone, train_set)

@@ -30,7 +30,7 @@ def _config(data: Path, out: Path, **kw: Any) -> TrainConfig:
 
 
 def test_targets_are_standardised_mapped_and_masked_where_the_camera_is_down() -> None:
-    from policy.vision_aid import UM_SCALE, aux_targets
+    from policy.model.vision_aid import UM_SCALE, aux_targets
 
     rows: list[dict[str, Any]] = [
         {"state": json.dumps({"camera_ok": True, "exposure": 0.2, "err_x_um": UM_SCALE})},
@@ -54,7 +54,7 @@ def _aided(stem: str, aux: bool, patch: int = 14) -> Any:
     import torch
 
     torch.set_num_threads(1)
-    from policy import vision_aid
+    from policy.model import vision_aid
     from policy.train.backbones import build_backbone
 
     built = build_backbone("qwen2.5-vl", "1m", ["a b"] * 4, image_px=56, patch_px=patch)
@@ -89,7 +89,7 @@ def _batch(processor: Any, n: int = 2) -> dict[str, Any]:
 
 
 def test_the_conv_stem_replaces_the_patch_embedding_and_keeps_its_shape() -> None:
-    from policy.vision_aid import ConvPatchEmbed
+    from policy.model.vision_aid import ConvPatchEmbed
 
     model, processor = _aided("conv", aux=False)
     embed = model.model.visual.patch_embed
@@ -181,9 +181,9 @@ def test_training_with_the_stem_and_the_aux_loss_lowers_the_loss(aided: Any) -> 
 _LOAD = """
 import sys, json, datasets, torch
 torch.set_num_threads(1)
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.spec import load_spec
 from policy.evaluate import observation_for
-from policy.hf import HFVisionLanguageProposer
+from policy.model.hf import HFVisionLanguageProposer
 row = datasets.load_from_disk(sys.argv[2] + "/dataset")["test"][0]
 p = HFVisionLanguageProposer(model_path=sys.argv[1], constraint="off", device="cpu",
                              max_new_tokens=24)
@@ -226,7 +226,7 @@ def test_a_saved_aided_model_loads_in_a_fresh_process_and_proposes(
 def test_the_aux_head_reads_each_view_in_order_and_pooled() -> None:
     import torch
 
-    from policy.vision_aid import AuxHead
+    from policy.model.vision_aid import AuxHead
 
     torch.manual_seed(0)
     head = AuxHead(width=8, tokens=4, views=2, k=3)
@@ -259,7 +259,7 @@ def _views(blur: float) -> list[Any]:
 def test_the_highpass_stem_sees_blur_through_fixed_filters() -> None:
     import torch
 
-    from policy.vision_aid import HIGHPASS_FEATURES, HighpassPatchEmbed
+    from policy.model.vision_aid import HIGHPASS_FEATURES, HighpassPatchEmbed
 
     model, processor = _aided("highpass", aux=False)
     embed = model.model.visual.patch_embed
@@ -299,9 +299,9 @@ def test_the_highpass_stem_sees_blur_through_fixed_filters() -> None:
 _SERVE = """
 import sys, json, hashlib, datasets, torch
 torch.set_num_threads(1)
-from medvla_safety.spec import load_spec
+from medvla_safety.runtime.spec import load_spec
 from policy.evaluate import observation_for
-from policy.hf import HFVisionLanguageProposer
+from policy.model.hf import HFVisionLanguageProposer
 row = datasets.load_from_disk(sys.argv[2] + "/dataset")["test"][0]
 p = HFVisionLanguageProposer(model_path=sys.argv[1], constraint="off", device="cpu",
                              max_new_tokens=24)
@@ -325,9 +325,9 @@ def test_a_highpass_model_trains_saves_and_serves_the_same_transform(
     import datasets
     import torch
 
+    from policy.model.vision_aid import HighpassPatchEmbed
     from policy.train.backbones import build_backbone
     from policy.train.encode import encode_row
-    from policy.vision_aid import HighpassPatchEmbed
 
     cfg = _config(train_set, tmp_path / "hp", vision_stem="highpass", aux_loss=1.0)
     result = train(cfg, progress=False)

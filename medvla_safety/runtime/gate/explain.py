@@ -1,0 +1,83 @@
+"""Why a guard is false: one reason per failing conjunct, each with the values it read.
+
+A guard is the conjunction of its clauses' conjuncts, so the false conjuncts are exactly why
+it is false. The tables are compiled once per function, when the gate is built.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from medvla_safety.runtime.expr.compile import compile_predicate
+from medvla_safety.runtime.expr.reference import conjuncts, reads
+from medvla_safety.runtime.expr.text import show_value, to_text
+from medvla_safety.runtime.gate.decision import Check, Reason
+from medvla_safety.runtime.spec.compiled import Spec
+
+__all__ = ["Conjunct", "GuardExplainer"]
+
+
+@dataclass(frozen=True)
+class Conjunct:
+    """One conjunct of a guard: its label, its text, its compiled test and what it reads."""
+
+    label: str
+    condition: str
+    holds: Callable[[Mapping[str, Any]], bool]
+    variables: tuple[str, ...]
+
+
+class GuardExplainer:
+    """The reasons a function's guard is false in a state.
+
+    Example:
+        >>> from medvla_safety.runtime.spec import load_spec
+        >>> spec = load_spec("electrode-implantation-v1")
+        >>> why = GuardExplainer(spec).reasons("INSERT", spec.example_state())
+        >>> why[0].clause
+        'INSERT.vision_ready: camera_ok'
+    """
+
+    def __init__(self, spec: Spec) -> None:
+        self.spec = spec
+        self.tables: dict[str, tuple[Conjunct, ...]] = {
+            name: self._table(name) for name in spec.function_names
+        }
+
+    def _table(self, function: str) -> tuple[Conjunct, ...]:
+        table = []
+        for clause in self.spec.functions[function].clauses:
+            for node, path in conjuncts(clause.expr):
+                inner = "/".join(path[1:] if path and path[0] == clause.id else path)
+                label = f"{function}.{clause.id}" + (f"/{inner}" if inner else "")
+                table.append(Conjunct(label, to_text(node), compile_predicate(node), reads(node)))
+        return tuple(table)
+
+    def reasons(
+        self, function: str, state: Mapping[str, Any], all_reasons: bool = True
+    ) -> tuple[Reason, ...]:
+        """A reason for every false conjunct of ``function``'s guard; never empty.
+
+        With ``all_reasons=False`` only the first false conjunct is reported (faster).
+        """
+        out = []
+        for c in self.tables[function]:
+            if not c.holds(state):
+                shown = ", ".join(
+                    f"{k} = {show_value(state[k])}" for k in c.variables if k in state
+                )
+                out.append(
+                    Reason(
+                        Check.GUARD,
+                        "precondition-false",
+                        f"{function} requires {c.condition}" + (f" ({shown})" if shown else ""),
+                        f"{c.label}: {c.condition}",
+                    )
+                )
+                if not all_reasons:
+                    break
+        if not out:  # cannot happen when the guard is false, but never reject without a reason
+            out.append(Reason(Check.GUARD, "precondition-false", f"{function}'s guard is false"))
+        return tuple(out)
