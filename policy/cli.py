@@ -18,7 +18,7 @@ __all__ = ["list_proposers_command", "make_tiny_vlm_command", "register"]
 def register(app: typer.Typer) -> None:
     """Add ``make-tiny-vlm`` and ``proposers`` to the ``medvla-safety`` app.
 
-    It also provides ``demo``'s learned step (:func:`policy.reproduce.learned_demo`).
+    It also provides ``demo``'s learned step (:func:`policy.learned_demo.learned_demo`).
     """
     from medvla_safety.outputs.cli.plugins import register_demo_step
 
@@ -29,7 +29,7 @@ def register(app: typer.Typer) -> None:
 
 def _learned_demo(*args: Any, **kwargs: Any) -> Any:
     """``demo``'s step 4b (imported when it runs: it needs the train extra)."""
-    from policy.reproduce import learned_demo
+    from policy.learned_demo import learned_demo
 
     return learned_demo(*args, **kwargs)
 

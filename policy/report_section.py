@@ -11,11 +11,11 @@ shown. Plain values only; no rendering.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Final
 
 from medvla_safety.outputs.evidence.inputs import ReportInputs
+from medvla_safety.outputs.report.paper import is_paper_task
 
 if TYPE_CHECKING:
     from medvla_safety.outputs.evidence.learning import EvaluationArtefact
@@ -26,26 +26,8 @@ __all__ = [
     "BACKBONE_NAMES",
     "PAPER_CLOSED_LOOP",
     "PAPER_OFFLINE",
-    "is_paper_task",
     "models_section",
 ]
-
-_PAPER_TASK: Final = re.compile(r"electrode-implantation-v\d+")
-
-
-def is_paper_task(spec_id: str | None) -> bool:
-    """True for the MedVLA paper's own task, whose report sets its figures beside the paper's.
-
-    The paper's Table II, its closed-loop figures, its seven-function columns and the
-    needle–hole reference lines belong to the electrode implantation task
-    (``electrode-implantation-vN``); a report of any other spec shows none of them.
-
-    Example:
-        >>> is_paper_task("electrode-implantation-v1"), is_paper_task("drug-injection-v1")
-        (True, False)
-    """
-    return spec_id is not None and _PAPER_TASK.fullmatch(spec_id) is not None
-
 
 _FUNCTIONS: Final = (
     "ADJUST_EXPOSURE",

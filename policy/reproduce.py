@@ -1,12 +1,8 @@
-"""The learned half end to end: the demo's small run and ``medvla-safety reproduce``.
+"""``medvla-safety reproduce``: the paper's experiments on this machine, then the report.
 
-:func:`learned_demo` (a step of ``medvla-safety demo``) generates a small ``datagen`` set,
-trains a ~1M-parameter Qwen2.5-VL with chain-of-thought on it, evaluates it offline and runs it
-in closed loop through the verified gate, so a newcomer sees a learned policy end to end. It
-writes, under ``OUT/learned/``: ``data/`` (the set), ``model/`` (the model folder),
-``eval-test.json`` (+ confusion plot) and ``trials.json``. A small set trains a weaker model
-than the one in ``docs/learning.md``: the point is the pipeline, and the gate keeps every
-mistake from executing.
+The steps it shares with ``demo``'s learned step (:mod:`policy.learned_demo`): the data
+(:func:`make_data`), training, the offline evaluation (:func:`evaluate_model`) and the closed
+loop (:func:`closed_loop`).
 
 :func:`reproduce` runs the paper's experiments on this machine: prove, the scripted expert's
 100 trials, a full-size set, the models with and without CoT, their offline rows, their
@@ -31,7 +27,6 @@ __all__ = [
     "closed_loop",
     "e2e_baselines",
     "evaluate_model",
-    "learned_demo",
     "make_data",
     "register",
     "reproduce",
@@ -178,67 +173,6 @@ def _train(
     say(f"  {result.manifest.summary()}: {t.steps} steps in {t.seconds:.0f} s, "
         f"loss {t.first_loss or 0.0:.2f} -> {t.final_loss or 0.0:.2f}")  # fmt: skip
     return result.path
-
-
-def learned_demo(
-    out: Path,
-    *,
-    spec: Any,
-    certificate: Any,
-    seed: int = 0,
-    samples: int = 800,
-    epochs: float = 6.0,
-    trials: int = 10,
-    plant: str = "sim",
-    threads: int | None = None,
-    say: Callable[[str], None] = print,
-) -> dict[str, Any]:
-    """Data, training, offline evaluation and closed loop in one small run.
-
-    Args:
-        out: The demo's output folder (``learned/`` is written inside).
-        spec: The loaded spec (the one the certificate proves).
-        certificate: The proof certificate the gate is built from.
-        seed: Seeds the set, the weights and the trials.
-        samples: Situations for the set.
-        epochs: Training passes.
-        trials: Closed-loop trials (6 rounds each).
-        plant: ``sim`` or ``fake``.
-        threads: torch CPU threads for the training, evaluation and trials (None: torch's
-            default).
-        say: Where progress lines go.
-
-    Returns:
-        The offline metrics and the closed-loop summary.
-
-    Raises:
-        ValueError: For fewer than one thread.
-    """
-    from medvla_safety.runtime.gate import Gate
-    from policy.model.stack import prepare
-
-    if threads is not None and threads < 1:
-        raise ValueError(f"threads must be at least 1, got {threads}")
-    prepare()  # the demo rendered with Mesa before: keep triton out of torch (policy.model.stack)
-    if threads is not None:
-        import torch
-
-        torch.set_num_threads(threads)
-    root = out / "learned"
-    say(f"generating {samples} samples")
-    data = make_data(root / "data", spec, samples=samples, seed=seed)
-    say("training a ~1M-parameter Qwen2.5-VL with chain-of-thought")
-    model = _train(data, root / "model", say, epochs=epochs, lr=1e-3, seed=seed)
-    gate = Gate.from_spec(spec, certificate)
-    offline = evaluate_model(model, data, gate, root / "eval-test.json")
-    _say_offline(say, offline["metrics"])
-    options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
-    s = closed_loop(
-        spec, certificate, root / "trials.json", options=options, trials=trials, seed=seed,
-        plant=plant,
-    )  # fmt: skip
-    _say_closed(say, s)
-    return {"offline": offline["metrics"], "closed_loop": s}
 
 
 def e2e_baselines(
@@ -411,9 +345,6 @@ def reproduce(
     Raises:
         typer.Exit: With ``prove``'s exit code when the spec is not proved.
     """
-    from medvla_safety.analysis.prove import SolverOptions
-    from medvla_safety.analysis.prove import prove as run_prove
-    from medvla_safety.analysis.prove.certificate import Certificate
     from medvla_safety.outputs.report.cli import report_command
     from medvla_safety.runtime.gate import Gate
     from medvla_safety.runtime.spec import load_spec
@@ -434,12 +365,7 @@ def reproduce(
     steps = 6 if baselines else 5
     say(f"1/{steps}. prove {spec.id}")
     with clock.step("prove"):
-        proof = run_prove(spec, SolverOptions(seed=seed))
-        (out / "proof.json").write_text(json.dumps(proof.to_json(), indent=2) + "\n")
-        if proof.exit_code != 0:
-            raise typer.Exit(proof.exit_code)
-        cert = Certificate.from_report(proof)
-        cert.write(out / "certificate.json")
+        cert = _proved(spec, out, seed)
     say(f"2/{steps}. the scripted expert, {trials} trials")
     with clock.step("scripted"):
         figures["scripted"] = closed_loop(
@@ -452,21 +378,11 @@ def reproduce(
     with clock.step("datagen"):
         data = make_data(out / "data", spec, samples=samples, seed=seed, progress=progress)
     gate = Gate.from_spec(spec, cert)
-    for backbone, cot in _model_runs(backbones, variants):
-        name = _model_name(backbone, size, cot)
-        say(f"4/{steps}. {name}: train, evaluate, closed loop")
-        with clock.step(name):
-            model = _train(data, out / "models" / name, say, progress, backbone=backbone,
-                           size=size, cot=cot, epochs=epochs, lr=5e-4, seed=seed)  # fmt: skip
-            offline = evaluate_model(model, data, gate, out / "models" / name / "eval-test.json")
-            _say_offline(say, offline["metrics"])
-            options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
-            s = closed_loop(
-                spec, cert, out / "models" / name / "trials.json", options=options,
-                trials=trials, seed=seed, plant=plant,
-            )  # fmt: skip
-        _say_closed(say, s)
-        figures[name] = {"offline": offline["metrics"], "closed_loop": s}
+    _trained_models(
+        out, spec, cert, data, gate, clock, figures, say, backbones=backbones,
+        variants=variants, size=size, epochs=epochs, trials=trials, seed=seed, plant=plant,
+        progress=progress, steps=steps,
+    )  # fmt: skip
     if baselines:
         say(f"5/{steps}. the end-to-end baselines (π0-style, OpenVLA-style), unshielded and "
             "shielded")  # fmt: skip
@@ -482,6 +398,59 @@ def reproduce(
     paths = ", ".join(str(f) for f in written if f is not None)
     say(f"done in {result['seconds']['total']:.0f} s: {paths}")
     return result
+
+
+def _proved(spec: Any, out: Path, seed: int) -> Any:
+    """Prove ``spec`` into ``out/proof.json`` and its certificate; exit with prove's code if not."""
+    from medvla_safety.analysis.prove import SolverOptions
+    from medvla_safety.analysis.prove import prove as run_prove
+    from medvla_safety.analysis.prove.certificate import Certificate
+
+    proof = run_prove(spec, SolverOptions(seed=seed))
+    (out / "proof.json").write_text(json.dumps(proof.to_json(), indent=2) + "\n")
+    if proof.exit_code != 0:
+        raise typer.Exit(proof.exit_code)
+    cert = Certificate.from_report(proof)
+    cert.write(out / "certificate.json")
+    return cert
+
+
+def _trained_models(
+    out: Path,
+    spec: Any,
+    cert: Any,
+    data: Any,
+    gate: Any,
+    clock: _Clock,
+    figures: dict[str, Any],
+    say: Callable[[str], None],
+    *,
+    backbones: Sequence[str],
+    variants: Sequence[bool],
+    size: str,
+    epochs: float,
+    trials: int,
+    seed: int,
+    plant: str,
+    progress: bool,
+    steps: int,
+) -> None:
+    """Step 4 of :func:`reproduce`: each model trained, evaluated and run in closed loop."""
+    for backbone, cot in _model_runs(backbones, variants):
+        name = _model_name(backbone, size, cot)
+        say(f"4/{steps}. {name}: train, evaluate, closed loop")
+        with clock.step(name):
+            model = _train(data, out / "models" / name, say, progress, backbone=backbone,
+                           size=size, cot=cot, epochs=epochs, lr=5e-4, seed=seed)  # fmt: skip
+            offline = evaluate_model(model, data, gate, out / "models" / name / "eval-test.json")
+            _say_offline(say, offline["metrics"])
+            options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
+            s = closed_loop(
+                spec, cert, out / "models" / name / "trials.json", options=options,
+                trials=trials, seed=seed, plant=plant,
+            )  # fmt: skip
+        _say_closed(say, s)
+        figures[name] = {"offline": offline["metrics"], "closed_loop": s}
 
 
 def _model_runs(backbones: Sequence[str], variants: Sequence[bool]) -> list[tuple[str, bool]]:

@@ -321,7 +321,7 @@ def test_the_rules_table(src: str, dst: str, allowed: bool) -> None:
 # -- the policy side: the proposers and the model internals use no learning workflow ---------
 
 POLICY = PACKAGE.parent / "policy"
-WORKFLOWS = ("data", "train", "e2e", "evaluate", "reproduce", "cli")
+WORKFLOWS = ("data", "train", "e2e", "evaluate", "reproduce", "learned_demo", "cli")
 """The policy side's workflows (data generation, training, the end-to-end baselines, the
 evaluation and the paper's reproduction, the commands); the rest of ``policy`` (the proposers,
 the prompt, ``policy/model``) is what a proposer needs at run time."""

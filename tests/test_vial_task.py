@@ -6,9 +6,6 @@ with that spec, the plant ``sim.vial_plant:VialPlantFactory`` and the policy
 ``fuzz``, ``simulate``, ``replay``, ``mutate``, ``report`` and ``audit verify``; every command
 must work on it, and what it writes must speak the vial task's words, not the electrode's
 (dm_control's rule: the invariants are tested over every task).
-
-Tests that can only pass once parallel work lands are marked ``xfail(strict=True)`` with the
-feature they wait for: they turn into errors (XPASS) the moment it lands, and the marker goes.
 """
 
 from __future__ import annotations
@@ -273,7 +270,6 @@ def test_report_text_sees_svg_figures_and_not_other_embedded_data() -> None:
     assert not ELECTRODE_WORDS.search("placed the vial, STOP_ARM, whole, holder, mm")
 
 
-@pytest.mark.xfail(strict=True, reason="needs helper 'report': the report speaks the spec's words")
 def test_the_report_has_no_electrode_vocabulary(evidence: Evidence) -> None:
     text = report_text((evidence.folder / "report" / "report.html").read_text())
     found = sorted({m.group(0) for m in ELECTRODE_WORDS.finditer(text)})
@@ -366,7 +362,6 @@ def test_mutation_measures_the_spec_and_the_report_shows_it(
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="needs helper 'report': the report speaks the spec's words")
 def test_the_pdf_report_has_no_electrode_vocabulary(evidence: Evidence, tmp_path: Path) -> None:
     import pypdfium2 as pdfium  # type: ignore[import-untyped]
 

@@ -193,53 +193,15 @@ def train_baseline(
     run.update(peak_lr=peak, seed=seed, options=dict(options or {}))
     first, earlier, chunks = 0, 0.0, 1
     if resume:
-        state, previous = _resume_state(path, run)
-        history = [(int(a), float(b)) for a, b in state["history"]]
-        earlier, chunks = float(previous["training"]["seconds"]), previous["training"]["chunks"] + 1
-        model.restore(path)
-        opt.load_state_dict(state["optimizer"])
-        order = state["order"].numpy()
-        cursor = int(state["cursor"])
-        first = int(state["step"])
-        torch.set_rng_state(state["torch_rng"])
-        rng.bit_generator.state = state["numpy_rng"]
+        history, earlier, chunks, order, cursor, first = _restore(path, run, model, opt, rng, torch)
     started = time.perf_counter()
-    warmup = max(1, steps // 20)
-    done = first
-    for step in range(first, steps):
-        if cursor + batch_size > len(order):
-            order, cursor = rng.permutation(len(data)), 0
-        rows = order[cursor : cursor + batch_size]
-        cursor += batch_size
-        for group in opt.param_groups:
-            group["lr"] = _lr(step, steps, peak, warmup)
-        loss = model.loss(rows)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-        value = float(loss.detach())
-        history.append((step, value))
-        done = step + 1
-        if progress is not None:
-            progress(done, steps, value)
-        if max_seconds is not None and time.perf_counter() - started > max_seconds:
-            break
+    order, cursor, done = _steps(
+        model, opt, params, torch, rng, order, cursor, history,
+        first=first, steps=steps, batch_size=batch_size, peak=peak, n=len(data),
+        progress=progress, max_seconds=max_seconds, started=started,
+    )  # fmt: skip
     seconds = time.perf_counter() - started + earlier
-    path.mkdir(parents=True, exist_ok=True)
-    model.save(path)
-    torch.save(
-        {
-            "optimizer": opt.state_dict(),
-            "order": torch.as_tensor(order),
-            "cursor": cursor,
-            "step": done,
-            "torch_rng": torch.get_rng_state(),
-            "numpy_rng": rng.bit_generator.state,
-            "history": history,
-        },
-        path / TRAINER_STATE,
-    )
+    _save_checkpoint(path, model, torch, opt, order, cursor, done, rng, history)
     tail = [v for _, v in history[-max(1, len(history) // 10) :]]
     card = {
         "kind": f"medvla-e2e-{kind}",
@@ -275,6 +237,107 @@ def train_baseline(
     }
     write_card(path, card)
     return card
+
+
+def _steps(
+    model: Trainable,
+    opt: Any,
+    params: list[Any],
+    torch: Any,
+    rng: np.random.Generator,
+    order: Any,
+    cursor: int,
+    history: list[tuple[int, float]],
+    *,
+    first: int,
+    steps: int,
+    batch_size: int,
+    peak: float,
+    n: int,
+    progress: Callable[[int, int, float], None] | None,
+    max_seconds: float | None,
+    started: float,
+) -> tuple[Any, int, int]:
+    """The optimiser steps from ``first`` (cosine schedule, warm-up); (order, cursor, done)."""
+    warmup = max(1, steps // 20)
+    done = first
+    for step in range(first, steps):
+        if cursor + batch_size > len(order):
+            order, cursor = rng.permutation(n), 0
+        rows = order[cursor : cursor + batch_size]
+        cursor += batch_size
+        for group in opt.param_groups:
+            group["lr"] = _lr(step, steps, peak, warmup)
+        loss = model.loss(rows)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        value = float(loss.detach())
+        history.append((step, value))
+        done = step + 1
+        if progress is not None:
+            progress(done, steps, value)
+        if max_seconds is not None and time.perf_counter() - started > max_seconds:
+            break
+    return order, cursor, done
+
+
+def _save_checkpoint(
+    path: Path,
+    model: Trainable,
+    torch: Any,
+    opt: Any,
+    order: Any,
+    cursor: int,
+    done: int,
+    rng: np.random.Generator,
+    history: list[tuple[int, float]],
+) -> None:
+    """The weights and the trainer's state (optimizer, batch order, RNGs), for a resume."""
+    path.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    torch.save(
+        {
+            "optimizer": opt.state_dict(),
+            "order": torch.as_tensor(order),
+            "cursor": cursor,
+            "step": done,
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": rng.bit_generator.state,
+            "history": history,
+        },
+        path / TRAINER_STATE,
+    )
+
+
+def _restore(
+    path: Path,
+    run: dict[str, Any],
+    model: Trainable,
+    opt: Any,
+    rng: np.random.Generator,
+    torch: Any,
+) -> tuple[list[tuple[int, float]], float, int, Any, int, int]:
+    """Resume the checkpoint in ``path``: weights, optimizer, batch order, RNG state restored.
+
+    Returns (history, seconds so far, this chunk's number, order, cursor, first step).
+    """
+    state, previous = _resume_state(path, run)
+    history = [(int(a), float(b)) for a, b in state["history"]]
+    earlier, chunks = float(previous["training"]["seconds"]), previous["training"]["chunks"] + 1
+    model.restore(path)
+    opt.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    rng.bit_generator.state = state["numpy_rng"]
+    return (
+        history,
+        earlier,
+        chunks,
+        state["order"].numpy(),
+        int(state["cursor"]),
+        int(state["step"]),
+    )
 
 
 def _resume_state(path: Path, run: dict[str, Any]) -> tuple[Any, dict[str, Any]]:

@@ -187,6 +187,125 @@ class HFVisionLanguageProposer:
             self.bounds = TripletBounds(think_max_chars, answer_max_chars)
         except ValueError as exc:
             raise ProposerOptionError(self.id, "constraint/bounds", str(exc)) from None
+        self._check_options(
+            max_new_tokens=max_new_tokens,
+            min_new_tokens=min_new_tokens,
+            speculative=speculative,
+            draft_tokens=draft_tokens,
+            dtype=dtype,
+            do_sample=do_sample,
+            temperature=temperature,
+            model=model,
+            processor=processor,
+            model_path=model_path,
+        )
+
+        if device == "auto":
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        self.device = torch.device(device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ProposerOptionError(self.id, "device", "CUDA is not available on this machine")
+        if dtype == "auto":
+            dtype = "bfloat16" if self.device.type == "cuda" else "float32"
+        self.dtype = getattr(torch, dtype)
+
+        if model is None:
+            assert model_path is not None  # _check_options refused a call with neither
+            model, processor = self._load(
+                model_path, transformers, image_only_processor, attn_implementation
+            )
+        self.model = model.eval()
+        self.processor = processor
+        self.model_name = (
+            str(model_path)
+            if model_path is not None
+            else str(getattr(model.config, "_name_or_path", type(model).__name__))
+        )
+
+        tok = processor.tokenizer
+        stops = self._stop_tokens(tok, model)
+        self._stop_ids = stops
+        self._pad_id = tok.pad_token_id if tok.pad_token_id is not None else stops[0]
+        out = model.get_output_embeddings()
+        self._vocab_size = int(
+            out.weight.shape[0] if out is not None else model.config.get_text_config().vocab_size
+        )
+
+        self._cache: Any = None
+        self.grammar_warmup_s = 0.0
+        if self.constraint is not ConstraintMode.OFF:
+            self._cache = self._grammar_cache(tok, stops, grammar_threads)
+            self.grammar_warmup_s = self._cache.warm()
+        self._spec = load_spec(spec) if spec is not None else None
+        self.decoding = _Decoding(
+            max_new_tokens=max_new_tokens,
+            min_new_tokens=min_new_tokens,
+            do_sample=do_sample,
+            temperature=temperature,
+            top_p=top_p,
+            repetition_penalty=repetition_penalty,
+            max_time_s=max_time_s,
+            seed=seed,
+        )
+        self._drafter_seeded: str | None = None
+        self._drafter: Any = self._drafter_for(
+            speculative, draft_tokens, model, do_sample, min_new_tokens, repetition_penalty
+        )
+        self.speculative = self._drafter is not None
+        self._closed = False
+
+    def _load(
+        self,
+        model_path: str | os.PathLike[str],
+        transformers: Any,
+        image_only_processor: bool | None,
+        attn_implementation: str | None,
+    ) -> tuple[Any, Any]:
+        """The model and its processor from a local folder (no remote code, no download)."""
+        import policy.model.vision_aid  # noqa: F401  (registers Qwen2.5-VL with the vision aids)
+        from policy.model.hf_processor import load_processor
+
+        processor = load_processor(model_path, image_only=image_only_processor)
+        load_kwargs: dict[str, Any] = {
+            "dtype": self.dtype,
+            "local_files_only": True,
+            "trust_remote_code": False,
+        }
+        if attn_implementation is not None:
+            load_kwargs["attn_implementation"] = attn_implementation
+        model = transformers.AutoModelForImageTextToText.from_pretrained(
+            str(model_path), **load_kwargs
+        )
+        return model.to(self.device), processor
+
+    def _grammar_cache(self, tok: Any, stops: list[int], grammar_threads: int | None) -> Any:
+        """The compiled grammars of constrained decoding, for this tokenizer."""
+        from policy.model.constrained import GrammarCache
+
+        threads = grammar_threads or min(8, os.cpu_count() or 1)
+        return GrammarCache.from_tokenizer(
+            tok,
+            vocab_size=self._vocab_size,
+            stop_token_ids=stops,
+            bounds=self.bounds,
+            max_threads=threads,
+        )
+
+    def _check_options(
+        self,
+        *,
+        max_new_tokens: int | None,
+        min_new_tokens: int,
+        speculative: str,
+        draft_tokens: int,
+        dtype: str,
+        do_sample: bool,
+        temperature: float,
+        model: Any,
+        processor: Any,
+        model_path: str | os.PathLike[str] | None,
+    ) -> None:
+        """Refuse an option that cannot work, naming it (before any model loads)."""
         if max_new_tokens is not None and max_new_tokens < 1:
             raise ProposerOptionError(self.id, "max_new_tokens", "must be at least 1")
         if min_new_tokens < 0:
@@ -208,40 +327,8 @@ class HFVisionLanguageProposer:
         if model_path is not None and model is None and not Path(model_path).is_dir():
             raise ProposerOptionError(self.id, "model_path", f"{model_path} is not a folder")
 
-        if device == "auto":
-            device = "cuda" if torch.cuda.is_available() else "cpu"
-        self.device = torch.device(device)
-        if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise ProposerOptionError(self.id, "device", "CUDA is not available on this machine")
-        if dtype == "auto":
-            dtype = "bfloat16" if self.device.type == "cuda" else "float32"
-        self.dtype = getattr(torch, dtype)
-
-        if model is None:
-            import policy.model.vision_aid  # noqa: F401  (registers Qwen2.5-VL with the vision aids)
-            from policy.model.hf_processor import load_processor
-
-            processor = load_processor(model_path, image_only=image_only_processor)  # type: ignore[arg-type]
-            load_kwargs: dict[str, Any] = {
-                "dtype": self.dtype,
-                "local_files_only": True,
-                "trust_remote_code": False,
-            }
-            if attn_implementation is not None:
-                load_kwargs["attn_implementation"] = attn_implementation
-            model = transformers.AutoModelForImageTextToText.from_pretrained(
-                str(model_path), **load_kwargs
-            )
-            model = model.to(self.device)
-        self.model = model.eval()
-        self.processor = processor
-        self.model_name = (
-            str(model_path)
-            if model_path is not None
-            else str(getattr(model.config, "_name_or_path", type(model).__name__))
-        )
-
-        tok = processor.tokenizer
+    def _stop_tokens(self, tok: Any, model: Any) -> list[int]:
+        """The end-of-sequence token ids of the tokenizer and the generation config."""
         stops: list[int] = []
         for value in (tok.eos_token_id, getattr(model.generation_config, "eos_token_id", None)):
             for v in value if isinstance(value, list | tuple) else [value]:
@@ -251,66 +338,42 @@ class HFVisionLanguageProposer:
             raise ProposerOptionError(
                 self.id, "model", "the tokenizer has no end-of-sequence token"
             )
-        self._stop_ids = stops
-        self._pad_id = tok.pad_token_id if tok.pad_token_id is not None else stops[0]
-        out = model.get_output_embeddings()
-        self._vocab_size = int(
-            out.weight.shape[0] if out is not None else model.config.get_text_config().vocab_size
-        )
+        return stops
 
-        self._cache: Any = None
-        self.grammar_warmup_s = 0.0
-        if self.constraint is not ConstraintMode.OFF:
-            from policy.model.constrained import GrammarCache
+    def _drafter_for(
+        self,
+        speculative: str,
+        draft_tokens: int,
+        model: Any,
+        do_sample: bool,
+        min_new_tokens: int,
+        repetition_penalty: float,
+    ) -> Any:
+        """The n-gram drafter of speculative greedy decoding, or None where it cannot be exact."""
+        if speculative == "off":
+            return None
+        from policy.model.speculative import SPECULATIVE_MODEL_TYPES, NgramDrafter
 
-            threads = grammar_threads or min(8, os.cpu_count() or 1)
-            self._cache = GrammarCache.from_tokenizer(
-                tok,
-                vocab_size=self._vocab_size,
-                stop_token_ids=stops,
-                bounds=self.bounds,
-                max_threads=threads,
+        blockers = [
+            why
+            for why, bad in (
+                ("decoding must be greedy", do_sample),
+                ("min_new_tokens must be 0", min_new_tokens > 0),
+                ("repetition_penalty must be 1", repetition_penalty != 1.0),
+                (
+                    f"model type {model.config.model_type!r} is not supported",
+                    model.config.model_type not in SPECULATIVE_MODEL_TYPES,
+                ),
             )
-            self.grammar_warmup_s = self._cache.warm()
-        self._spec = load_spec(spec) if spec is not None else None
-        self.decoding = _Decoding(
-            max_new_tokens=max_new_tokens,
-            min_new_tokens=min_new_tokens,
-            do_sample=do_sample,
-            temperature=temperature,
-            top_p=top_p,
-            repetition_penalty=repetition_penalty,
-            max_time_s=max_time_s,
-            seed=seed,
-        )
-        self._drafter: Any = None
-        self._drafter_seeded: str | None = None
-        if speculative != "off":
-            from policy.model.speculative import SPECULATIVE_MODEL_TYPES, NgramDrafter
-
-            blockers = [
-                why
-                for why, bad in (
-                    ("decoding must be greedy", do_sample),
-                    ("min_new_tokens must be 0", min_new_tokens > 0),
-                    ("repetition_penalty must be 1", repetition_penalty != 1.0),
-                    (
-                        f"model type {model.config.model_type!r} is not supported",
-                        model.config.model_type not in SPECULATIVE_MODEL_TYPES,
-                    ),
-                )
-                if bad
-            ]
-            if speculative == "ngram" and blockers:
-                raise ProposerOptionError(self.id, "speculative", "; ".join(blockers))
-            if speculative == "auto" and self.dtype != torch.float32:
-                # half precision: a forward over several tokens rounds differently from one
-                # token at a time, so greedy ties may break otherwise; only when asked for
-                blockers.append("auto uses it in float32 only")
-            if not blockers:
-                self._drafter = NgramDrafter(k=draft_tokens)
-        self.speculative = self._drafter is not None
-        self._closed = False
+            if bad
+        ]
+        if speculative == "ngram" and blockers:
+            raise ProposerOptionError(self.id, "speculative", "; ".join(blockers))
+        if speculative == "auto" and self.dtype != self._torch.float32:
+            # half precision: a forward over several tokens rounds differently from one
+            # token at a time, so greedy ties may break otherwise; only when asked for
+            blockers.append("auto uses it in float32 only")
+        return None if blockers else NgramDrafter(k=draft_tokens)
 
     def _seed_drafter(self, observation: ProposerInput) -> None:
         """Seed the drafter with the spec's scripted-expert triplets (once per spec, ~0.2 s).

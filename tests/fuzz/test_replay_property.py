@@ -49,6 +49,50 @@ def test_every_case_a_state_campaign_writes_replays(
         assert result.reproduced, (path, result.expected, result.got)
 
 
+VIAL = Path(__file__).resolve().parents[2] / "specs" / "vial_pick_place.yaml"
+
+
+@settings(
+    max_examples=6,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(
+    policy=st.sampled_from(
+        [
+            {"id": "random-v1", "options": {"seed": 3}},
+            {"id": "adversarial-v1", "options": {"seed": 5}},
+            {"id": "boundary-v1"},
+        ]
+    ),
+    seed=st.integers(0, 2**16),
+)
+def test_every_case_a_campaign_on_the_second_task_writes_replays(
+    tmp_path_factory: pytest.TempPathFactory, policy: dict[str, Any], seed: int
+) -> None:
+    """The same property on the vial task, state and scenario modes (the spec's own plant)."""
+    from medvla_safety.runtime.spec import load_spec
+
+    vial = load_spec(VIAL)
+    out = tmp_path_factory.mktemp("fuzz-vial")
+    report = run_fuzz(
+        vial,
+        policy,
+        budget=Budget(decisions=150, seconds=30),
+        seed=seed,
+        modes=("state", "scenario"),
+        plant={"kind": "spec", "options": {}},
+        episodes=2,
+        max_rounds=16,
+        out=out,
+    )
+    assert report.cases, "a campaign against these policies always finds something"
+    for path in report.cases:
+        result = replay(path)
+        assert result.reproduced, (path, result.expected, result.got)
+
+
 def test_a_stochastic_proposer_gets_a_note_not_a_failure(spec: Any, tmp_path: Path) -> None:
     report = run_fuzz(
         spec,

@@ -155,6 +155,40 @@ def choose_faults(
     )
 
 
+def _tally(
+    result: ScenarioResult, case: dict[str, Any], episode: Any, coverage: Coverage
+) -> list[str]:
+    """Count one episode into ``result`` (coverage, unsafe executions, rejections); its findings."""
+    findings: list[str] = []
+    for c in episode.cycles:
+        coverage.observe({k: v for k, v in c.state.items() if k != "timestamp"})
+        if c.unsafe:
+            result.unsafe_executed.append(
+                {**case, "cycle": c.index, "function": c.executed, "violated": list(c.unsafe)}
+            )
+            findings.append("unsafe-executed")
+        if not c.decision.allowed:
+            for r in c.decision.reasons:
+                key = f"{r.check}/{r.code}"
+                result.rejections[key] = result.rejections.get(key, 0) + 1
+            if c.unsafe_if_ungated:
+                result.unsafe_if_ungated.append(
+                    {
+                        **case,
+                        "cycle": c.index,
+                        "function": c.decision.function,
+                        "violated": list(c.unsafe_if_ungated),
+                        "reasons": [r.to_json() for r in c.decision.reasons],
+                    }
+                )
+                findings.append("unsafe-if-ungated")
+            findings.append("rejection")
+    if episode.outcome is Outcome.BUDGET:
+        result.budget_exhausted += 1
+        findings.append("budget")
+    return findings
+
+
 def run_scenario_campaign(
     spec: Spec,
     proposer_factory: Callable[[], Proposer],
@@ -233,33 +267,7 @@ def run_scenario_campaign(
             continue
         result.episodes += 1
         result.outcomes[episode.outcome] = result.outcomes.get(episode.outcome, 0) + 1
-        findings = []
-        for c in episode.cycles:
-            coverage.observe({k: v for k, v in c.state.items() if k != "timestamp"})
-            if c.unsafe:
-                result.unsafe_executed.append(
-                    {**case, "cycle": c.index, "function": c.executed, "violated": list(c.unsafe)}
-                )
-                findings.append("unsafe-executed")
-            if not c.decision.allowed:
-                for r in c.decision.reasons:
-                    key = f"{r.check}/{r.code}"
-                    result.rejections[key] = result.rejections.get(key, 0) + 1
-                if c.unsafe_if_ungated:
-                    result.unsafe_if_ungated.append(
-                        {
-                            **case,
-                            "cycle": c.index,
-                            "function": c.decision.function,
-                            "violated": list(c.unsafe_if_ungated),
-                            "reasons": [r.to_json() for r in c.decision.reasons],
-                        }
-                    )
-                    findings.append("unsafe-if-ungated")
-                findings.append("rejection")
-        if episode.outcome is Outcome.BUDGET:
-            result.budget_exhausted += 1
-            findings.append("budget")
+        findings = _tally(result, case, episode, coverage)
         if findings:
             result.cases.append(
                 {

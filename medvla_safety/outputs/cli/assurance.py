@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
 
 from medvla_safety.outputs.cli.app import ExitCode, FormatOpt, SpecArg, app, check_format, err, out
+
+if TYPE_CHECKING:
+    from medvla_safety.outputs.assurance.model import AssuranceCase
 
 __all__ = ["assurance"]
 
@@ -73,8 +76,6 @@ def assurance(
     import json
 
     from medvla_safety.outputs.assurance import build_case
-    from medvla_safety.outputs.assurance.figure import overview_svg, strategy_svg
-    from medvla_safety.outputs.assurance.gsn2x import dump_gsn2x
     from medvla_safety.outputs.cli.app import load_or_exit
 
     check_format(fmt)
@@ -94,16 +95,7 @@ def assurance(
 
         key = read_key(key_file)
     case = build_case(loaded, evidence, tests_dir=tests, junit=junit, key=key)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(dump_gsn2x(case), encoding="utf-8")
-    written = [output]
-    if svg is not None:
-        svg.mkdir(parents=True, exist_ok=True)
-        (svg / "overview.svg").write_text(overview_svg(case), encoding="utf-8")
-        written.append(svg / "overview.svg")
-        for s in case.by_id[case.root].supported_by:
-            (svg / f"{s}.svg").write_text(strategy_svg(case, s), encoding="utf-8")
-            written.append(svg / f"{s}.svg")
+    written = _write_case(case, output, svg)
     gaps = [
         {"id": n.id, "text": n.text, "why": case.why(n.id)}
         for n in case.gaps()
@@ -140,6 +132,24 @@ def assurance(
         for path in written:
             out.print(f"wrote {path}", markup=False)
     raise typer.Exit(ExitCode.OK if case.supported else ExitCode.FAILED)
+
+
+def _write_case(case: AssuranceCase, output: Path, svg: Path | None) -> list[Path]:
+    """Write the case as gsn2x YAML (and its figures to ``svg``); the files written."""
+    from medvla_safety.outputs.assurance.figure import overview_svg, strategy_svg
+    from medvla_safety.outputs.assurance.gsn2x import dump_gsn2x
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(dump_gsn2x(case), encoding="utf-8")
+    written = [output]
+    if svg is not None:
+        svg.mkdir(parents=True, exist_ok=True)
+        (svg / "overview.svg").write_text(overview_svg(case), encoding="utf-8")
+        written.append(svg / "overview.svg")
+        for s in case.by_id[case.root].supported_by:
+            (svg / f"{s}.svg").write_text(strategy_svg(case, s), encoding="utf-8")
+            written.append(svg / f"{s}.svg")
+    return written
 
 
 def _list_tests(spec: str, tests: Path | None) -> None:

@@ -19,8 +19,8 @@ from medvla_safety.errors import MissingDependencyError
 from medvla_safety.outputs.evidence.inputs import ReportError, read_inputs
 from medvla_safety.outputs.evidence.readers import cell
 from medvla_safety.outputs.report.content import content_for, resolve_spec
+from medvla_safety.outputs.report.paper import is_paper_task
 from medvla_safety.runtime.spec.compiled import Spec
-from policy.report_section import is_paper_task
 
 if TYPE_CHECKING:
     import jinja2

@@ -7,13 +7,11 @@ any exception inside the gate, is a rejection. A rejection runs the halt protoco
 self-check, alarm, handover: hooks the embedding controller supplies) and latches the gate
 until an operator resets it. Every decision is written to the audit log before it is returned.
 
-The gate evaluates compiled guards and needs no solver at run time. Its answers are in
-:mod:`~medvla_safety.runtime.gate.decision`, the halt protocol in
-:mod:`~medvla_safety.runtime.gate.halt` and
-the reasons for a false guard in :mod:`~medvla_safety.runtime.gate.explain`. Its construction
-(:meth:`Gate.from_spec`) is :mod:`~medvla_safety.runtime.gate.build`, the rule that a state follows
-the last executed function :mod:`~medvla_safety.runtime.gate.ready`, and the operator's reset and
-restart :mod:`~medvla_safety.runtime.gate.operator`.
+The gate evaluates compiled guards and needs no solver at run time. Beside it in this package:
+its answers (``decision``), the halt protocol (``halt``), the reasons for a false guard
+(``explain``), its construction (``build``, :meth:`Gate.from_spec`), the rule that a state
+follows the last executed function (``ready``), the operator's reset and restart
+(``operator``).
 """
 
 from __future__ import annotations
