@@ -226,7 +226,14 @@ def test_the_benchmark_runs_at_tiny_settings_and_prints_its_figures(name: str) -
 
 
 # ---- the scripts that need torch, a dataset or mutmut (slow) ---------------------------------
-HEAVY = {"datagen_speed", "e2e_baselines", "mutation_kernel", "vision_ceiling", "vision_probe"}
+HEAVY = {
+    "datagen_speed",
+    "e2e_baselines",
+    "mutation_kernel",
+    "vision_ceiling",
+    "vision_probe",
+    "vision_roi_probe",
+}
 
 
 @pytest.mark.slow
@@ -380,3 +387,26 @@ def test_vision_probe_at_tiny_settings(vision_set: Path) -> None:
     from medvla_safety import load_spec
 
     assert set(figures["by_label"]) <= set(load_spec("electrode-implantation-v1").function_names)
+
+
+@pytest.mark.slow
+def test_vision_roi_probe_at_tiny_settings() -> None:
+    pytest.importorskip("torch")
+    out = run_script("vision_roi_probe", "--states", "20", "--epochs", "1", timeout=280)
+    assert_prints(
+        "vision_roi_probe",
+        out,
+        [
+            r"20 states \(16 train, 4 held out\), true error uniform in \+-40 um per axis",
+            rf"cost per cycle: ROI pair \(512 px readout \+ crop\) {N} ms",
+            rf"ROI 1\.95 um/px \(144x176 px, 1\.95 um/px\) centroid: r -?{N}, spread {N}%",
+            rf"ROI 1\.95 um/px .* cnn: r -?{N}, spread {N}%, MAE {N} um "
+            rf"\({N} um where \|error\| <= 10 um\); 1 steps",
+            rf"112 px view \(32x39 px, 8\.93 um/px\) centroid: r -?{N}",
+            rf"112 px view .* cnn: r -?{N}",
+        ],
+    )
+    figures = json.loads(out.strip().splitlines()[-1])
+    assert (figures["states"], figures["train"], figures["test"]) == (20, 16, 4)
+    # the centroid on the ROI reads the offset even from 16 training states
+    assert figures["roi_centroid"]["mae_um"] < 1.5

@@ -23,10 +23,11 @@ from sim.scene import Geometry, Scene
 
 WINDOW = RoiLayout().readout_window(512, 512)
 HEALTHY = (CameraState(), CameraState())
+ScopePair = tuple[Scene, Microscope, RoiReadout]
 
 
 @pytest.fixture(scope="module")
-def rig() -> Iterator[tuple[Scene, Microscope, RoiReadout]]:
+def rig() -> Iterator[ScopePair]:
     scene = Scene(Geometry(), 128, 128)
     scope = Microscope(scene, 128, 128, OpticsConfig())
     readout = RoiReadout(scope, 512)
@@ -35,7 +36,9 @@ def rig() -> Iterator[tuple[Scene, Microscope, RoiReadout]]:
     scope.close()
 
 
-def place(scene: Scene, scope: Microscope, hole: tuple[float, float], err: tuple[float, float]):  # type: ignore[no-untyped-def]
+def place(
+    scene: Scene, scope: Microscope, hole: tuple[float, float], err: tuple[float, float]
+) -> None:
     scene.set_hole_offset(*hole)
     scene.teleport((hole[0] + err[0], hole[1] + err[1], scene.geometry.hover_height_um))
     scope.set_led(0.5)
@@ -65,7 +68,7 @@ def test_layout_defaults_match_the_plant_geometry() -> None:
     assert layout.hover_height_um == g.hover_height_um
 
 
-def test_the_readout_delivers_stamped_windows_and_a_healthy_roi(rig) -> None:  # type: ignore[no-untyped-def]
+def test_the_readout_delivers_stamped_windows_and_a_healthy_roi(rig: ScopePair) -> None:
     scene, scope, readout = rig
     place(scene, scope, (5.0, -5.0), (12.0, -8.0))
     readout.forget_frames(reset_counters=True)
@@ -97,7 +100,7 @@ def test_the_readout_leaves_the_plant_frames_unchanged() -> None:
         np.testing.assert_array_equal(x, y)
 
 
-def test_the_crop_is_placed_by_the_calibration_not_on_the_needle(rig) -> None:  # type: ignore[no-untyped-def]
+def test_the_crop_is_placed_by_the_calibration_not_on_the_needle(rig: ScopePair) -> None:
     scene, scope, readout = rig
     cols = {}
     for dx in (0.0, 20.0):
@@ -111,7 +114,7 @@ def test_the_crop_is_placed_by_the_calibration_not_on_the_needle(rig) -> None:  
     assert cols[0.0][0] == pytest.approx(87.5, abs=0.3)
 
 
-def test_states_with_the_same_frames_give_the_same_crop(rig) -> None:  # type: ignore[no-untyped-def]
+def test_states_with_the_same_frames_give_the_same_crop(rig: ScopePair) -> None:
     scene, scope, readout = rig
     place(scene, scope, (4.0, 2.0), (10.0, 10.0))
     first = build_roi(readout.render_clean(WINDOW))
@@ -120,7 +123,7 @@ def test_states_with_the_same_frames_give_the_same_crop(rig) -> None:  # type: i
     assert first.sha256 == second.sha256
 
 
-def test_full_render_and_readout_window_crop_the_same_pixels(rig) -> None:  # type: ignore[no-untyped-def]
+def test_full_render_and_readout_window_crop_the_same_pixels(rig: ScopePair) -> None:
     scene, scope, readout = rig
     place(scene, scope, (-6.0, 9.0), (-15.0, 25.0))
     full = build_roi(readout.render_clean((0, 512, 0, 512)))
@@ -128,7 +131,7 @@ def test_full_render_and_readout_window_crop_the_same_pixels(rig) -> None:  # ty
     assert full.sha256 == window.sha256
 
 
-def test_the_readout_follows_the_led_and_the_focus(rig) -> None:  # type: ignore[no-untyped-def]
+def test_the_readout_follows_the_led_and_the_focus(rig: ScopePair) -> None:
     scene, scope, readout = rig
     place(scene, scope, (0.0, 0.0), (0.0, 0.0))
     sharp = readout.capture(np.random.default_rng(0), HEALTHY, 0.0, WINDOW)[0]
@@ -146,7 +149,7 @@ def test_the_readout_follows_the_led_and_the_focus(rig) -> None:  # type: ignore
     ("mode", "status"),
     [(CameraMode.BLACK, "black"), (CameraMode.NOISY, "noisy"), (CameraMode.FROZEN, "frozen")],
 )
-def test_a_failed_camera_gives_a_flagged_roi(rig, mode: CameraMode, status: str) -> None:  # type: ignore[no-untyped-def]
+def test_a_failed_camera_gives_a_flagged_roi(rig: ScopePair, mode: CameraMode, status: str) -> None:
     scene, scope, readout = rig
     place(scene, scope, (0.0, 0.0), (5.0, 5.0))
     readout.forget_frames(reset_counters=True)
@@ -158,7 +161,7 @@ def test_a_failed_camera_gives_a_flagged_roi(rig, mode: CameraMode, status: str)
     assert after.images[0].shape == (144, 176, 3)
 
 
-def test_noise_estimate_matches_the_simulator(rig) -> None:  # type: ignore[no-untyped-def]
+def test_noise_estimate_matches_the_simulator(rig: ScopePair) -> None:
     _scene, _scope, readout = rig
     frame = readout.capture(np.random.default_rng(4), (CameraState(), CameraState()), 6.0, WINDOW)[
         0
@@ -167,7 +170,7 @@ def test_noise_estimate_matches_the_simulator(rig) -> None:  # type: ignore[no-u
     assert frame_noise_dn(channel) == pytest.approx(noise_sigma(channel), abs=1e-9)
 
 
-def test_a_window_outside_the_sensor_is_refused(rig) -> None:  # type: ignore[no-untyped-def]
+def test_a_window_outside_the_sensor_is_refused(rig: ScopePair) -> None:
     _scene, _scope, readout = rig
     with pytest.raises(ValueError, match="is not inside the 512x512 sensor"):
         readout.capture(np.random.default_rng(0), HEALTHY, 2.0, (0, 600, 0, 10))
