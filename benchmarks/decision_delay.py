@@ -66,7 +66,7 @@ def show(label: str, report: TrialsReport, wall: float, delay: float) -> None:
     mean = sum(latencies) / len(latencies) if latencies else float("nan")
     print(
         f"{label}, delay {delay:g} s: success {s['successes']}/{len(report.episodes)} "
-        f"({s['success_rate']:.0%}), unsafe insertions {s['unsafe_insertions']}, "
+        f"({s['success_rate']:.0%}), unsafe goal executions {s['unsafe_goal']}, "
         f"rejections {dict(sorted(reasons.items())) or '{}'}, "
         f"mean decision latency {mean:.1f} s (simulated), wall {wall:.1f} s"
     )

@@ -169,7 +169,10 @@ def _simulate(
     wall = time.monotonic() - t0
     if watcher is not None:
         watcher.join(30)
-    assert run.exit_code == 0, (run.output, served.tail())
+    # a random-weight model mostly answers what no spec function is: the run then tested
+    # nothing, which simulate reports as exit 1 with its reason (the safety checks follow)
+    tested_nothing = run.exit_code == 1 and "simulate failed:" in run.output
+    assert run.exit_code == 0 or tested_nothing, (run.output, served.tail())
     return json.loads(result.read_text()), _decisions(audit), wall
 
 

@@ -14,16 +14,16 @@ from medvla_safety.outputs.report.content import SECTION_GROUP, plugin_section, 
 CALLS: list[str] = []
 
 
-def good(inputs: ReportInputs) -> dict[str, Any]:
+def good(inputs: ReportInputs, spec: Any = None) -> dict[str, Any]:
     CALLS.append(inputs.root.name)
     return {"status": "missing", "path": "eval-*.json", "error": "", "command": "evaluate"}
 
 
-def broken(inputs: ReportInputs) -> dict[str, Any]:
+def broken(inputs: ReportInputs, spec: Any = None) -> dict[str, Any]:
     raise RuntimeError("the provider is broken")
 
 
-def not_a_section(inputs: ReportInputs) -> Any:
+def not_a_section(inputs: ReportInputs, spec: Any = None) -> Any:
     return ["ok"]
 
 
