@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from medvla_safety.analysis.plugins import create_proposer, is_import_string, plant_factory
 from medvla_safety.errors import MedVLAError
 from medvla_safety.outputs.cli import app
+from tests.cli.test_any_spec import ANOTHER_TASK
 
 CONTROLLER = """
 from medvla_safety.runtime.loop import ProposerReply
@@ -122,38 +123,10 @@ def test_a_bad_import_string_is_a_usage_error(here: Path) -> None:
     assert "has no 'Nope'" in " ".join(r.output.split())
 
 
-SPEAKS_ANOTHER_TASK = """
-from medvla_safety.runtime.loop import ProposerReply
-from medvla_safety.analysis.testing import FakePlantFactory
-
-
-class ArmPolicy:
-    id = "arm-policy-v1"
-
-    def propose(self, observation):
-        raw = "<think>t</think><answer>a</answer><function>STOP_ARM</function>"
-        return ProposerReply.from_raw(raw, observation)
-
-    def close(self):
-        pass
-
-
-class Crashes(FakePlantFactory):
-    def __call__(self, faults):
-        plant = super().__call__(faults)
-
-        def step(*args, **kwargs):
-            raise RuntimeError("the plant fell over")
-
-        plant.execute = step
-        return plant
-"""
-
-
 def test_a_campaign_that_tests_nothing_fails_with_its_reason(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    (tmp_path / "arm_policy_mod.py").write_text(SPEAKS_ANOTHER_TASK)
+    (tmp_path / "arm_policy_mod.py").write_text(ANOTHER_TASK)
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
     runner = CliRunner()
@@ -167,7 +140,7 @@ def test_a_campaign_that_tests_nothing_fails_with_its_reason(
     found = re.search(r"the policy does not speak this spec: (\d+) of 100 proposals", flat)
     assert found and int(found[1]) >= 90, flat[-600:]  # all but the invalid states
     assert "STOP_ARM" in flat
-    common[common.index("fake")] = "arm_policy_mod:Crashes"
+    common[common.index("fake")] = "arm_policy_mod:Falls"
     r = runner.invoke(app, ["fuzz", "--policy", "scripted", "--mode", "scenario", *common])
     flat = " ".join(r.output.split())
     assert r.exit_code == 1, r.output

@@ -13,13 +13,16 @@ from hypothesis import strategies as st
 from medvla_safety.analysis.fuzz import Budget, read_case, replay, run_fuzz
 from medvla_safety.analysis.fuzz.cases import write_case
 
-
-@settings(
+FEW_EXAMPLES = settings(
     max_examples=6,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
+"""Six campaigns per property, the same ones every run (each campaign writes its own cases)."""
+
+
+@FEW_EXAMPLES
 @given(
     policy=st.sampled_from(
         [
@@ -52,12 +55,7 @@ def test_every_case_a_state_campaign_writes_replays(
 VIAL = Path(__file__).resolve().parents[2] / "specs" / "vial_pick_place.yaml"
 
 
-@settings(
-    max_examples=6,
-    deadline=None,
-    derandomize=True,
-    suppress_health_check=[HealthCheck.function_scoped_fixture],
-)
+@FEW_EXAMPLES
 @given(
     policy=st.sampled_from(
         [
