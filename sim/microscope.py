@@ -15,6 +15,7 @@ from __future__ import annotations
 import atexit
 import math
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -26,7 +27,7 @@ from sim.faults import CameraMode
 from sim.imaging import gaussian_blur, luminance, write_stamp
 from sim.scene import VIEW_NAMES, Scene
 
-__all__ = ["CameraState", "Microscope", "roi_slices"]
+__all__ = ["CameraBuffers", "CameraState", "Microscope", "roi_slices"]
 
 Frame = npt.NDArray[np.uint8]
 
@@ -68,6 +69,54 @@ class CameraState:
     extra_noise_dn: float = 0.0
 
 
+class CameraBuffers:
+    """What each of the two cameras delivered last, and its frame counter.
+
+    A camera's failure modes act here, whatever renders its frames: a frozen camera repeats
+    its last frame (black before it ever delivered one), a black one delivers zeros, a noisy
+    one more sensor noise; a frame actually exposed advances the camera's counter, stamped in
+    the frame (perception tells a frozen camera by a counter that does not advance).
+    """
+
+    def __init__(self) -> None:
+        self.last: list[Frame | None] = [None, None]
+        self.counter = [0, 0]
+
+    def deliver(
+        self,
+        cameras: tuple[CameraState, CameraState],
+        shape: tuple[int, int],
+        read_noise_dn: float,
+        expose: Callable[[int, float], Frame],
+    ) -> tuple[Frame, Frame]:
+        """One ``shape`` frame per camera; ``expose(k, noise_dn)`` exposes camera ``k``."""
+        out: list[Frame] = []
+        for k in range(2):
+            cam = cameras[k]
+            last = self.last[k]
+            if cam.mode is CameraMode.FROZEN and last is not None:
+                frame = last.copy()
+            elif cam.mode is CameraMode.BLACK or cam.mode is CameraMode.FROZEN:
+                # black, or frozen before it ever delivered a frame (an empty buffer)
+                frame = np.zeros((*shape, 3), dtype=np.uint8)
+            else:
+                var = read_noise_dn**2 + cam.extra_noise_dn**2
+                if cam.mode is CameraMode.NOISY:
+                    var += cam.noisy_sigma_dn**2
+                frame = expose(k, math.sqrt(var))
+                self.counter[k] += 1
+                write_stamp(frame, self.counter[k])
+            self.last[k] = frame
+            out.append(frame)
+        return out[0], out[1]
+
+    def forget(self, *, reset_counters: bool = False) -> None:
+        """Drop the last frames (a restarted camera), optionally restarting the counters."""
+        self.last = [None, None]
+        if reset_counters:
+            self.counter = [0, 0]
+
+
 class Microscope:
     """Two orthogonal microscope views of a :class:`~sim.scene.Scene`.
 
@@ -102,8 +151,7 @@ class Microscope:
         _OPEN.add(self)
         _register_atexit()
         self._clean: tuple[Frame, Frame] | None = None
-        self._last: list[Frame | None] = [None, None]
-        self._counter = [0, 0]
+        self._buffers = CameraBuffers()
 
     # -- optics -------------------------------------------------------------------------------
 
@@ -198,25 +246,12 @@ class Microscope:
             Two ``H×W×3`` uint8 frames.
         """
         clean = self.render_clean()
-        out: list[Frame] = []
-        for k in range(2):
-            cam = cameras[k]
-            last = self._last[k]
-            if cam.mode is CameraMode.FROZEN and last is not None:
-                frame = last.copy()
-            elif cam.mode is CameraMode.BLACK or cam.mode is CameraMode.FROZEN:
-                # black, or frozen before it ever delivered a frame (an empty buffer)
-                frame = np.zeros((self.height, self.width, 3), dtype=np.uint8)
-            else:
-                sigma = read_noise_dn**2 + cam.extra_noise_dn**2
-                if cam.mode is CameraMode.NOISY:
-                    sigma += cam.noisy_sigma_dn**2
-                frame = self.expose(clean[k], self.defocus_um, math.sqrt(sigma), rng)
-                self._counter[k] += 1
-                write_stamp(frame, self._counter[k])
-            self._last[k] = frame
-            out.append(frame)
-        return out[0], out[1]
+        return self._buffers.deliver(
+            cameras,
+            (self.height, self.width),
+            read_noise_dn,
+            lambda k, noise_dn: self.expose(clean[k], self.defocus_um, noise_dn, rng),
+        )
 
     def forget_frames(self, *, reset_counters: bool = False) -> None:
         """Drop the cameras' last frames (a restarted camera has nothing to repeat).
@@ -225,9 +260,7 @@ class Microscope:
             reset_counters: Also restart the frame counters at zero (a new episode, so the
                 same seed gives the same frames).
         """
-        self._last = [None, None]
-        if reset_counters:
-            self._counter = [0, 0]
+        self._buffers.forget(reset_counters=reset_counters)
 
     def _require_renderer(self) -> mujoco.Renderer:
         if self._renderer is None:

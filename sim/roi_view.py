@@ -27,14 +27,12 @@ Example:
 
 from __future__ import annotations
 
-import math
 from types import TracebackType
 
 import numpy as np
 
-from sim.faults import CameraMode
-from sim.imaging import gaussian_kernel, write_stamp
-from sim.microscope import CameraState, Frame, Microscope
+from sim.imaging import gaussian_kernel
+from sim.microscope import CameraBuffers, CameraState, Frame, Microscope
 
 __all__ = ["RoiReadout"]
 
@@ -61,8 +59,7 @@ class RoiReadout:
         vis.offwidth = max(int(vis.offwidth), width * ss)
         vis.offheight = max(int(vis.offheight), self.height * ss)
         self._scope = Microscope(scene, width, self.height, microscope.optics)
-        self._last: list[Frame | None] = [None, None]
-        self._counter = [0, 0]
+        self._buffers = CameraBuffers()
 
     @property
     def pixel_um(self) -> float:
@@ -118,31 +115,16 @@ class RoiReadout:
         m = (len(gaussian_kernel(sigma_px)) - 1) // 2 + 1
         a0, a1 = max(0, r0 - m), min(self.height, r1 + m)
         b0, b1 = max(0, c0 - m), min(self.width, c1 + m)
-        out: list[Frame] = []
-        for k in range(2):
-            cam = cameras[k]
-            last = self._last[k]
-            if cam.mode is CameraMode.FROZEN and last is not None:
-                frame = last.copy()
-            elif cam.mode is CameraMode.BLACK or cam.mode is CameraMode.FROZEN:
-                frame = np.zeros((r1 - r0, c1 - c0, 3), dtype=np.uint8)
-            else:
-                var = read_noise_dn**2 + cam.extra_noise_dn**2
-                if cam.mode is CameraMode.NOISY:
-                    var += cam.noisy_sigma_dn**2
-                region = scope.expose(clean[k][a0:a1, b0:b1], defocus, math.sqrt(var), rng)
-                frame = np.ascontiguousarray(region[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0])
-                self._counter[k] += 1
-                write_stamp(frame, self._counter[k])
-            self._last[k] = frame
-            out.append(frame)
-        return out[0], out[1]
+
+        def expose(k: int, noise_dn: float) -> Frame:
+            region = scope.expose(clean[k][a0:a1, b0:b1], defocus, noise_dn, rng)
+            return np.ascontiguousarray(region[r0 - a0 : r1 - a0, c0 - b0 : c1 - b0])
+
+        return self._buffers.deliver(cameras, (r1 - r0, c1 - c0), read_noise_dn, expose)
 
     def forget_frames(self, *, reset_counters: bool = False) -> None:
         """Drop the last frames (a restarted camera), optionally restarting the counters."""
-        self._last = [None, None]
-        if reset_counters:
-            self._counter = [0, 0]
+        self._buffers.forget(reset_counters=reset_counters)
 
     def close(self) -> None:
         """Free the readout's renderer (idempotent)."""
