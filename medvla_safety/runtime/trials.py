@@ -44,6 +44,7 @@ __all__ = [
     "TrialsRepresentative",
     "TrialsSummary",
     "TrialsTask",
+    "end_run",
     "measured_pairs",
     "merge_trials",
     "run_trials",
@@ -542,12 +543,17 @@ def run_trials(
             if progress is not None:
                 progress(i + 1, trials, episode)
     finally:
-        report.wall_seconds = time.perf_counter() - start
-        proposer.close()
-        plant.close()
-        if hasattr(gate, "close"):
-            gate.close()
+        end_run(report, start, proposer, plant, gate)
     return report
+
+
+def end_run(report: TrialsReport, start: float, proposer: Any, plant: Any, gate: Any) -> None:
+    """End a trials run (this one, or the low-level runner's): wall time, then close all three."""
+    report.wall_seconds = time.perf_counter() - start
+    proposer.close()
+    plant.close()
+    if hasattr(gate, "close"):
+        gate.close()
 
 
 class _FrameSaver:

@@ -54,7 +54,7 @@ from medvla_safety.runtime.gate.monitor import Controlled
 from medvla_safety.runtime.gate.proposal import format_triplet
 from medvla_safety.runtime.loop import Cycle, Episode, ExecutionResult, Outcome, violated
 from medvla_safety.runtime.shield.map import Match, ShieldError, ShieldMap
-from medvla_safety.runtime.trials import TrialsReport
+from medvla_safety.runtime.trials import TrialsReport, end_run
 from policy.e2e.base import INSTRUCTION, LowLevelPolicy
 
 __all__ = ["run_low_level_trials"]
@@ -147,11 +147,7 @@ def run_low_level_trials(
             if progress is not None:
                 progress(i + 1, trials, episode)
     finally:
-        report.wall_seconds = time.perf_counter() - start
-        low.close()
-        plant.close()
-        if hasattr(gate, "close"):
-            gate.close()
+        end_run(report, start, low, plant, gate)
     return report
 
 
