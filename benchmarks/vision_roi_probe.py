@@ -20,7 +20,7 @@ issue's targets (r ≥ 0.95, spread ≥ 80%, MAE ≤ 1.5 µm); the cost of an RO
 crop) per cycle; and a JSON line with every figure. ``--cache`` keeps the renders (~5 min for
 2,000 states on one core) for reruns.
 
-    python benchmarks/vision_roi_probe.py --states 2000 --epochs 20 --cache /tmp/roi2000.npz
+    python benchmarks/vision_roi_probe.py --states 2000 --epochs 20 --cache out/roi/s2000.npz
 """
 
 from __future__ import annotations
@@ -119,6 +119,7 @@ def load_or_render(cache: str | None, n: int, err_range: float, seed: int) -> di
                 }
     data = render(n, err_range, seed)
     if cache:
+        os.makedirs(os.path.dirname(cache) or ".", exist_ok=True)
         arrays = {"key": np.asarray(key), **{k: np.asarray(v) for k, v in data.items()}}
         np.savez(cache, **arrays)  # type: ignore[arg-type]
     return data
