@@ -22,8 +22,8 @@ THRESHOLDS = (0.9, 0.95, 0.97, 0.98, 0.99, 0.995, 0.999)
 
 
 def run(samples: int, executor: str, jobs: int, out: Path, embedder: object) -> dict[str, float]:
+    from medvla_policy.data import DatagenConfig, Stages, generate
     from medvla_safety.analysis.executor import make_executor
-    from policy.data import DatagenConfig, Stages, generate
 
     cfg = DatagenConfig(spec="electrode-implantation-v1", samples=samples, out=str(out))
     t = time.perf_counter()
@@ -53,11 +53,11 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(max(1, args.jobs))
+    from medvla_policy.data.dedup import DEFAULT_THRESHOLD, MiniLMEmbedder, dedup, pair_embeddings
+    from medvla_policy.data.documents import load_task_documents
+    from medvla_policy.data.human import OfflineHumanAgent
+    from medvla_policy.data.situations import SpecSituations
     from medvla_safety.runtime.spec import load_spec
-    from policy.data.dedup import DEFAULT_THRESHOLD, MiniLMEmbedder, dedup, pair_embeddings
-    from policy.data.documents import load_task_documents
-    from policy.data.human import OfflineHumanAgent
-    from policy.data.situations import SpecSituations
 
     print(f"machine: {os.cpu_count()} cores, torch threads {torch.get_num_threads()}")
     embedder = MiniLMEmbedder()

@@ -92,7 +92,7 @@ def main() -> None:
         show("fake plant", report, wall, delay)
         outcomes.setdefault("fake", []).append([e.outcome.value for e in report.episodes])
     if args.sim_trials > 0:
-        from sim.plant import ImplantationPlant
+        from medvla_sim.plant import ImplantationPlant
 
         for delay in (0.0, args.delay):
             report, wall = trials(

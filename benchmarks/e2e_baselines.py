@@ -32,15 +32,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from medvla_policy.e2e.base import INSTRUCTION
+from medvla_policy.e2e.demos import PlantExpert, record_demos
+from medvla_policy.e2e.run import run_low_level_trials
+from medvla_policy.e2e.train import demo_arrays, load_policy, train_baseline
 from medvla_safety.runtime.gate import quiet_gate_log
 from medvla_safety.runtime.shield.map import load_shield
 from medvla_safety.runtime.spec import load_spec
 from medvla_safety.runtime.trials import default_gate
-from policy.e2e.base import INSTRUCTION
-from policy.e2e.demos import PlantExpert, record_demos
-from policy.e2e.run import run_low_level_trials
-from policy.e2e.train import demo_arrays, load_policy, train_baseline
-from sim.control import ContinuousPlant, ControlObservation
+from medvla_sim.control import ContinuousPlant, ControlObservation
 
 
 def trials(
@@ -152,8 +152,8 @@ def first_halts(art: Any) -> dict[str, int]:
 
 def function_level(evidence: Path) -> dict[str, Any]:
     """The function-level rows (scripted expert, learned proposer) found under ``evidence``."""
+    from medvla_policy.report_section import _closed_row
     from medvla_safety.runtime.trials import TrialsArtefact
-    from policy.report_section import _closed_row
 
     found = [*evidence.rglob("trials-scripted*.json"), *evidence.rglob("trials-vlm*.json")]
     rows = {}

@@ -4,7 +4,7 @@ No download: the model is built from the public config of Qwen/Qwen2.5-VL-3B-Ins
 out below) with random bf16 weights directly on the GPU, and the tokenizer is trained here
 on the project's prompts, padded with filler pieces to Qwen's vocabulary size (151,643 regular
 tokens, special tokens at Qwen's ids) so the grammar mask has a realistic size. Each decision
-is the real proposer path (policy.model.hf.HFVisionLanguageProposer): state-aware prompt, two
+is the real proposer path (medvla_policy.model.hf.HFVisionLanguageProposer): state-aware prompt, two
 480x640 camera views, Qwen image preprocessing, generation under the ``state`` grammar,
 decoding and the kernel parse.
 
@@ -117,11 +117,11 @@ def main() -> int:
         Qwen2VLImageProcessorPil,
     )
 
+    from medvla_policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf_processor import Qwen2_5_VLImageOnlyProcessor
+    from medvla_policy.model.tiny import CHAT_TEMPLATE, build_tokenizer, corpus
     from medvla_safety.runtime.loop import ProposerInput
     from medvla_safety.runtime.spec import load_spec
-    from policy.model.hf import HFVisionLanguageProposer
-    from policy.model.hf_processor import Qwen2_5_VLImageOnlyProcessor
-    from policy.model.tiny import CHAT_TEMPLATE, build_tokenizer, corpus
 
     t_start = time.perf_counter()
     device = "cpu" if args.smoke else "cuda"

@@ -2,17 +2,17 @@
 
 Loads a model folder written by ``medvla-safety train`` twice over the same weights — the old
 path (``speculative=off``: transformers ``generate``) and the new one (``speculative=auto``:
-n-gram drafts verified by the model, :mod:`policy.model.speculative`) — and asks both every row of
-a test split, interleaved so that load from other processes hits both alike. For each
+n-gram drafts verified by the model, :mod:`medvla_policy.model.speculative`) — and asks both every
+row of a test split, interleaved so that load from other processes hits both alike. For each
 decision it times the stages: prompt building (text), the processor (tokens and image
 tensors), decoding (prefill and steps), and the gate's check of the reply; it prints
 mean / p50 / p95 per path, the ratio, the forwards per decision, and whether the replies are
 identical (they must be: the speculative path is greedy decoding's output).
 
 ``--constraint state`` (or ``syntax``) runs both paths under the grammar: the old one is
-``generate`` with the xgrammar mask at every step (:class:`policy.model.constrained.
+``generate`` with the xgrammar mask at every step (:class:`medvla_policy.model.constrained.
 GrammarLogitsProcessor`), the new one speculative decoding that checks each draft against
-the grammar's greedy choice (:class:`policy.model.constrained.GreedyGrammarChooser`); it also
+the grammar's greedy choice (:class:`medvla_policy.model.constrained.GreedyGrammarChooser`); it also
 prints how often the new path had to build the mask.
 
 Usage:
@@ -55,11 +55,11 @@ def main() -> int:
     import datasets
     import torch
 
+    from medvla_policy.evaluate import observation_for
+    from medvla_policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.prompt import prompt_for
     from medvla_safety.runtime.gate import Gate, quiet_gate_log
     from medvla_safety.runtime.spec import load_spec
-    from policy.evaluate import observation_for
-    from policy.model.hf import HFVisionLanguageProposer
-    from policy.prompt import prompt_for
 
     torch.set_num_threads(args.threads)
     rows = datasets.load_from_disk(str(Path(args.data) / "dataset"))[args.split]

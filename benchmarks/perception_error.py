@@ -46,8 +46,8 @@ def main() -> int:
     import numpy as np
     import yaml
 
-    import sim
-    from sim.perception_eval import evaluate
+    import medvla_sim as sim
+    from medvla_sim.perception_eval import evaluate
 
     constants = yaml.safe_load(args.spec.read_text())["constants"]
     ready = _validity(constants)

@@ -5,7 +5,7 @@ moment the gate's state is measured until INSERT has finished, the true needle-h
 moves by at most ``drift_per_s`` times the time elapsed, and that INSERT takes at most its
 ``duration_s`` (the spec's ``time:`` section). This measures both on the simulator.
 
-For each of N random episodes (actuator noise on; ``sim.drift_eval``): good vision is set,
+For each of N random episodes (actuator noise on; ``medvla_sim.drift_eval``): good vision is set,
 ALIGN_NEEDLE runs a few times, the state is observed (the instant the gate's state is measured,
 physics time t0), then the stage holds for ``--hold`` seconds (the state ageing while a
 proposer thinks; default: the spec's max age + clock skew) and INSERT executes. The true
@@ -43,9 +43,9 @@ def main() -> int:
     ap.add_argument("--spec", type=Path, default=ROOT / "specs" / "electrode_implantation.yaml")
     args = ap.parse_args()
 
-    import sim
+    import medvla_sim as sim
     from medvla_safety.runtime.spec import load_spec
-    from sim.drift_eval import measure_drift
+    from medvla_sim.drift_eval import measure_drift
 
     timing = load_spec(args.spec).timing
     hold = args.hold

@@ -32,7 +32,7 @@ def main() -> int:
 
     import yaml
 
-    import sim
+    import medvla_sim as sim
 
     c = {
         k: float(v["value"])

@@ -21,15 +21,15 @@ import itertools
 import json
 from typing import Any
 
-FIELD_UM = 1000.0  # the microscope's field of view (sim/__init__.py)
+FIELD_UM = 1000.0  # the microscope's field of view (sim/medvla_sim/__init__.py)
 #: Points of the box checked along each offset axis (finer than the window, so no threshold
 #: crossing between two of them is missed at the precisions below).
 _GRID = tuple(i / 8 for i in range(-8, 9))
 
 
 def _label(spec: Any, state: dict[str, Any]) -> str:
+    from medvla_policy.scripted import decide
     from medvla_safety.runtime.loop import ProposerInput
-    from policy.scripted import decide
 
     obs = ProposerInput.for_state(state, spec)
     return decide(obs, spec).function

@@ -1,10 +1,10 @@
 """Probe what a from-scratch vision tower reads off the views (no language model).
 
 Trains only Qwen2.5-VL's vision tower (the ``1m`` or ``5m`` size) and the auxiliary head of
-:mod:`policy.model.vision_aid` to regress the image variables (exposure, focus, needle offset) of a
-``--observation vision`` set, then scores the test split two ways: the error of each variable
-in its own units, and the **decision accuracy**: the expert's choice in the row's state with
-the image variables replaced by the tower's estimates, against the row's label (what a model
+:mod:`medvla_policy.model.vision_aid` to regress the image variables (exposure, focus, needle
+offset) of a ``--observation vision`` set, then scores the test split two ways: the error of each
+variable in its own units, and the **decision accuracy**: the expert's choice in the row's state
+with the image variables replaced by the tower's estimates, against the row's label (what a model
 whose language half reasons perfectly could reach with this vision readout).
 
     python benchmarks/vision_probe.py --data /tmp/vision/d128 --image-px 112 --stem conv \\
@@ -24,7 +24,7 @@ from typing import Any
 
 
 def _inverse(z: float, unit: str | None) -> float:
-    from policy.model.vision_aid import UM_SCALE
+    from medvla_policy.model.vision_aid import UM_SCALE
 
     if unit == "um":
         return math.copysign(math.expm1(abs(z)) * UM_SCALE, z)
@@ -53,12 +53,12 @@ def main() -> None:
 
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
+    from medvla_policy.model import vision_aid
+    from medvla_policy.scripted import decide
+    from medvla_policy.train.backbones import build_backbone
+    from medvla_policy.train.run import TrainConfig, _with_aids
     from medvla_safety.runtime.loop import ProposerInput
     from medvla_safety.runtime.spec import load_spec
-    from policy.model import vision_aid
-    from policy.scripted import decide
-    from policy.train.backbones import build_backbone
-    from policy.train.run import TrainConfig, _with_aids
 
     dsd = datasets.load_from_disk(f"{a.data}/dataset")
     train_rows, test_rows = dsd["train"], dsd["test"]

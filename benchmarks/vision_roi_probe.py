@@ -1,10 +1,11 @@
-"""Does the region of interest (``policy.roi``) carry the needle's offset? (issue 25 §2)
+"""Does the region of interest (``medvla_policy.roi``) carry the needle's offset? (issue 25 §2)
 
-Renders ``--states`` scenes of the plant (hole placed ±25 µm from nominal, needle at a true
-error uniform in ``±--err-range-um`` per axis, brightness within the exposure bounds, defocus
-within ±50 µm, sensor noise), each twice: the 128 px frames the plant delivers today, resized
-to the 112 px views the model is shown, and the ROI readout at 512 px (1.95 µm per pixel) cut
-by :func:`policy.roi.build_roi`. Then, from the pixels only, on a held-out share of the states:
+Renders ``--states`` scenes of the plant (hole placed ±25 µm from nominal, needle at a true error
+uniform in ``±--err-range-um`` per axis, brightness within the exposure bounds, defocus within ±50
+µm, sensor noise), each twice: the 128 px frames the plant delivers today, resized to the 112 px
+views the model is shown, and the ROI readout at 512 px (1.95 µm per pixel) cut by
+:func:`medvla_policy.roi.build_roi`. Then, from the pixels only, on a held-out share of the
+states:
 
 * **centroid**: an intensity centroid of the needle (dark) in the tip window minus that of the
   hole (bright) in the hole window, mapped to µm by two calibration constants per axis (a gain
@@ -43,11 +44,11 @@ def render(n: int, err_range: float, seed: int) -> dict[str, Any]:
     """Render ``n`` states: luminance windows of the ROI and of the 112 px views, truths, costs."""
     from PIL import Image
 
-    from policy.roi import RoiLayout, build_roi
-    from sim.config import OpticsConfig
-    from sim.microscope import CameraState, Microscope
-    from sim.roi_view import RoiReadout
-    from sim.scene import Geometry, Scene
+    from medvla_policy.roi import RoiLayout, build_roi
+    from medvla_sim.config import OpticsConfig
+    from medvla_sim.microscope import CameraState, Microscope
+    from medvla_sim.roi_view import RoiReadout
+    from medvla_sim.scene import Geometry, Scene
 
     g, optics, layout = Geometry(), OpticsConfig(), RoiLayout()
     scene = Scene(g, PLANT_PX, PLANT_PX)

@@ -1,7 +1,7 @@
 """CPU decision latency of the tiny Qwen2.5-VL: constraint ``off`` vs ``state``, same run.
 
-Builds the tiny random-weight model (policy.model.tiny.make_tiny_vlm) in a temporary folder, then,
-for a set of states with different F(s_t), times full decisions (prompt building, image
+Builds the tiny random-weight model (medvla_policy.model.tiny.make_tiny_vlm) in a temporary folder,
+then, for a set of states with different F(s_t), times full decisions (prompt building, image
 preprocessing, generation, decoding, kernel parse) with both modes.
 
 A random model under the grammar stops when the grammar ends, while unconstrained it runs to
@@ -41,10 +41,10 @@ def main() -> int:
     import numpy as np
     import torch
 
+    from medvla_policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.tiny import make_tiny_vlm
     from medvla_safety.runtime.loop import ProposerInput
     from medvla_safety.runtime.spec import load_spec
-    from policy.model.hf import HFVisionLanguageProposer
-    from policy.model.tiny import make_tiny_vlm
 
     torch.set_num_threads(args.threads)
     spec = load_spec("electrode-implantation-v1")

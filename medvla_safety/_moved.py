@@ -48,7 +48,7 @@ MOVED: dict[str, str] = {
     "medvla_safety.report": "medvla_safety.outputs.report",
     "medvla_safety.report.evidence": "medvla_safety.outputs.evidence.readers",
     "medvla_safety.report.inputs": "medvla_safety.outputs.evidence.inputs",
-    "medvla_safety.report.models": "policy.report_section",
+    "medvla_safety.report.models": "medvla_policy.report_section",
     "medvla_safety.report.provenance": "medvla_safety.outputs.evidence.provenance",
     "medvla_safety.report.traceability": "medvla_safety.outputs.evidence.traceability",
     "medvla_safety.shield": "medvla_safety.runtime.shield",

@@ -255,7 +255,7 @@ operator:
       estop_latched: false
       phase: "if inserted then 'complete' else 'preparing'"
 
-# The shield: how an end-to-end policy's low-level commands (sim/control.py: one command per
+# The shield: how an end-to-end policy's low-level commands (sim/medvla_sim/control.py: one command per
 # 10 Hz control step) map to the functions above, so the same proved gate judges each command
 # before it reaches the plant (medvla_safety/runtime/shield/map.py; `simulate --policy openvla|pi0 --shield`).
 # Rules are read in order; each claims the active components it names, so later rules see only
@@ -273,7 +273,7 @@ shield:
   vertical: dz_um
   events: [restart_camera, home]
   event_threshold: 0.5
-  # the order the controller executes one command's parts (sim/control.py, EXECUTION_ORDER):
+  # the order the controller executes one command's parts (sim/medvla_sim/control.py, EXECUTION_ORDER):
   # each function of a command is judged on the state the ones before it leave
   order: [restart_camera, home, d_led, d_focus_um, dx_um, dy_um, dz_um]
   deadband:            # smaller commands are none: the shield forwards only what it judged
@@ -316,8 +316,8 @@ shield:
       components: [home]
   # What the mapping must make of these commands, checked by the compiler on the rules above (a
   # shield that breaks one does not load). The heights are the plant's: the tip hovers and homes
-  # at 450 um (sim/scene.py hover_height_um, sim/rig.py home_um), and below 300 um the plant no
-  # longer has perception find it (sim/control.py sighted_um), so the error is not measured there.
+  # at 450 um (sim/medvla_sim/scene.py hover_height_um, sim/medvla_sim/rig.py home_um), and below 300 um the plant no
+  # longer has perception find it (sim/medvla_sim/control.py sighted_um), so the error is not measured there.
   requirements:
     - id: align-at-hover
       description: at the hover height a lateral stage move is ALIGN_NEEDLE (else nothing aligns)

@@ -4,11 +4,11 @@
 # its slot in a pick rack and puts it into a free 15 mm slot of a place rack (an analyser's
 # holder). A wrist camera measures the gripper's lateral offset from the slot below it; the
 # gripper reports its finger force and whether a vial sits between the fingers. Each cycle a
-# controller (a vision-language model, or the scripted expert in policy/vial_expert.py) names
+# controller (a vision-language model, or the scripted expert in policy/medvla_policy/vial_expert.py) names
 # one of eight functions; the gate allows it only if its guard below holds.
 #
 # Units: millimetres (mm) for offsets, newtons (N) for the grip force, mm/s for the tool speed.
-# The task documents are in vial_pick_place.task/; the plant is sim/vial_plant.py.
+# The task documents are in vial_pick_place.task/; the plant is sim/medvla_sim/vial_plant.py.
 schema_version: 2
 id: vial-pick-place-v1
 version: 1.0.0

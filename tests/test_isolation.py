@@ -36,6 +36,8 @@ def test_kernel_imports_without_heavy_packages() -> None:
             "gymnasium",
             "sim",
             "policy",
+            "medvla_sim",
+            "medvla_policy",
             "matplotlib",
             "weasyprint",
         },

@@ -31,8 +31,8 @@ import medvla_safety
 
 PACKAGE = Path(medvla_safety.__file__).resolve().parent
 NAME = "medvla_safety"
-OUTSIDE = ("policy", "sim")
-"""Top-level packages of this repository that the kernel must never import."""
+OUTSIDE = ("medvla_policy", "medvla_sim", "policy", "sim")
+"""Top-level packages of this repository that the kernel must never import (and their old names)."""
 
 # unit (dotted, below medvla_safety, as before the relayout) -> (room, its place after it)
 ROOMS: dict[str, tuple[str, str]] = {
@@ -281,10 +281,10 @@ def test_the_pending_list_holds_only_what_still_happens() -> None:
 SAMPLE = """
 import medvla_safety.runtime.gate
 def later():
-    from policy.registry import create
+    from medvla_policy.registry import create
     import importlib
-    importlib.import_module("sim.plant")
-    return "policy.scripted:ScriptedExpert", "the policy decides"
+    importlib.import_module("medvla_sim.plant")
+    return "medvla_policy.scripted:ScriptedExpert", "the policy decides"
 """
 
 
@@ -294,10 +294,10 @@ def test_the_reader_sees_imports_inside_functions(tmp_path: Path) -> None:
     seen = [m for _, m in imports_of("medvla_safety.x", f)]
     assert seen == [
         "medvla_safety.runtime.gate",
-        "policy.registry",
+        "medvla_policy.registry",
         "importlib",
-        "sim.plant",
-        "policy.scripted",
+        "medvla_sim.plant",
+        "medvla_policy.scripted",
     ]
 
 
@@ -320,16 +320,16 @@ def test_the_rules_table(src: str, dst: str, allowed: bool) -> None:
 
 # -- the policy side: the proposers and the model internals use no learning workflow ---------
 
-POLICY = PACKAGE.parent / "policy"
+POLICY = PACKAGE.parent / "policy" / "medvla_policy"
 WORKFLOWS = ("data", "train", "e2e", "evaluate", "reproduce", "learned_demo", "cli")
 """The policy side's workflows (data generation, training, the end-to-end baselines, the
 evaluation and the paper's reproduction, the commands); the rest of ``policy`` (the proposers,
-the prompt, ``policy/model``) is what a proposer needs at run time."""
+the prompt, ``policy/medvla_policy/model``) is what a proposer needs at run time."""
 
 # (module below policy, without a leading "model.", workflow) -> why it is still there
 POLICY_PENDING: dict[tuple[str, str], str] = {
-    # empty: the model manifest is read by policy.model.model_folder (the proposer's room), written
-    # by policy.train.manifest
+    # empty: the model manifest is read by medvla_policy.model.model_folder (the proposer's
+    # room), written by medvla_policy.train.manifest
 }
 
 
@@ -348,10 +348,10 @@ def policy_violations() -> dict[tuple[str, str], list[str]]:
         key = _policy_key(path)
         if not key or key.split(".")[0] in WORKFLOWS:
             continue
-        module = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+        module = ".".join(path.relative_to(POLICY.parent).with_suffix("").parts)
         for line, target in imports_of(module.removesuffix(".__init__"), path):
             parts = target.split(".")
-            if parts[0] == "policy" and len(parts) > 1 and parts[1] in WORKFLOWS:
+            if parts[0] == "medvla_policy" and len(parts) > 1 and parts[1] in WORKFLOWS:
                 where = f"{path.relative_to(PACKAGE.parent)}:{line} imports {target}"
                 found.setdefault((key, parts[1]), []).append(where)
     return found

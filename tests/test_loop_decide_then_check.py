@@ -16,6 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from medvla_policy.scripted import ScriptedExpert
 from medvla_safety import Gate, load_spec
 from medvla_safety.analysis.conform import conform_records
 from medvla_safety.analysis.testing import DelayedProposer, FakeClock, FakePlant, ScriptProposer
@@ -31,7 +32,6 @@ from medvla_safety.runtime.loop import (
     ProposerReply,
     moved,
 )
-from policy.scripted import ScriptedExpert
 from tests.conftest import triplet
 
 FUNCTIONS = load_spec("electrode-implantation-v1").function_names

@@ -1,8 +1,8 @@
 """The second shipped task, vial pick-and-place, through the command line as a user runs it.
 
 ``specs/vial_pick_place.yaml`` shares no function or variable with the electrode task. A user
-with that spec, the plant ``sim.vial_plant:VialPlantFactory`` and the policy
-``policy.vial_expert:VialExpert`` (both by import string) runs ``prove``, ``certify``,
+with that spec, the plant ``medvla_sim.vial_plant:VialPlantFactory`` and the policy
+``medvla_policy.vial_expert:VialExpert`` (both by import string) runs ``prove``, ``certify``,
 ``fuzz``, ``simulate``, ``replay``, ``mutate``, ``report`` and ``audit verify``; every command
 must work on it, and what it writes must speak the vial task's words, not the electrode's
 (dm_control's rule: the invariants are tested over every task).
@@ -29,8 +29,8 @@ from medvla_safety.runtime.spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "vial_pick_place.yaml"
-PLANT = "sim.vial_plant:VialPlantFactory"
-EXPERT = "policy.vial_expert:VialExpert"
+PLANT = "medvla_sim.vial_plant:VialPlantFactory"
+EXPERT = "medvla_policy.vial_expert:VialExpert"
 
 ELECTRODE_WORDS = re.compile(
     r"electrode|needle|\binsert(?:s|ed|ing|ion|ions)?\b|failed-insert|unsafe_insertions"

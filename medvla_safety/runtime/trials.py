@@ -159,7 +159,7 @@ class TrialsProtocol(Artefact):
 
     Attributes:
         control: ``function-level`` (one spec function per decision) or ``low-level`` (an
-            end-to-end policy's continuous commands, ``policy.e2e``).
+            end-to-end policy's continuous commands, ``medvla_policy.e2e``).
         shielded: For low-level control: whether every command was gated (None otherwise).
         faults: The faults injected in every trial (``{kind, start, magnitude}``).
     """
@@ -578,7 +578,7 @@ class _FrameSaver:
 def default_gate(spec: Any, certificate: Any = None, audit: Any = None) -> Callable[[Plant], Any]:
     """A gate factory whose halt hooks stop the plant (verified when given a certificate).
 
-    A plant with a ``clock`` (a simulated one, e.g. :class:`sim.control.ContinuousPlant`,
+    A plant with a ``clock`` (a simulated one, e.g. :class:`medvla_sim.control.ContinuousPlant`,
     which keeps its own time) gives the gate that clock, so the staleness limit and the
     shield's execution window are judged in the time the plant's timestamps are in; any other
     plant's gate reads the host's clock.

@@ -1,5 +1,5 @@
 # Machine-readable part of the task documents of electrode-implantation-v1, read by
-# `medvla-safety datagen` (policy/data). The prose documents beside it (task.md,
+# `medvla-safety datagen` (policy/medvla_policy/data). The prose documents beside it (task.md,
 # capabilities.md, action_rules.md) are what the Human and Robot agents read.
 spec: electrode-implantation-v1
 documents:

@@ -65,7 +65,7 @@ def test_the_generic_policies_speak_any_spec(policy: str, tmp_path: Path) -> Non
 
 
 def test_no_attack_names_another_tasks_function() -> None:
-    from policy.adversarial import ATTACKS, AdversarialProposer
+    from medvla_policy.adversarial import ATTACKS, AdversarialProposer
 
     spec = load_spec(DRUG)
     state = spec.example_state()

@@ -57,7 +57,7 @@ def test_the_kernel_groups_are_the_declared_ones() -> None:
 
 
 def test_short_names_are_the_policy_registrys_aliases() -> None:
-    from policy.registry import ALIASES
+    from medvla_policy.registry import ALIASES
 
     declared = tuple(DECLARED[plugins.PROPOSER_GROUP])
     short = plugins.short_names(declared)
@@ -143,7 +143,7 @@ def test_simulate_runs_a_policy_a_plugin_registered_a_runner_for(tmp_path: Path)
 
 
 def test_the_policy_plugins_provide_low_level_simulate_and_the_learned_demo() -> None:
-    from policy.e2e.cli import LOW_LEVEL_POLICIES, simulate_low_level
+    from medvla_policy.e2e.cli import LOW_LEVEL_POLICIES, simulate_low_level
 
     assert all(runner_of(name) is simulate_low_level for name in LOW_LEVEL_POLICIES)
     assert demo_step("learned") is not None

@@ -26,7 +26,7 @@ class FakeEntryPoint:
 
 def test_the_policy_commands_come_from_the_plugin_group() -> None:
     names = {ep.name: ep.value for ep in importlib.metadata.entry_points(group=COMMAND_GROUP)}
-    assert names.get("policy") == "policy.cli:register"
+    assert names.get("policy") == "medvla_policy.cli:register"
     r = runner.invoke(app, ["--help"])
     assert "make-tiny-vlm" in r.output and "proposers" in r.output
 

@@ -39,12 +39,12 @@ class HomeDimThenAlignAndDim:
 
 
 def test_a_shielded_run_of_two_function_commands_conforms(tmp_path: Path) -> None:
+    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
     from medvla_safety.runtime.shield.map import load_shield
     from medvla_safety.runtime.trials import default_gate
-    from policy.e2e.run import run_low_level_trials
-    from sim.config import EpisodeConfig
-    from sim.control import ContinuousPlant
+    from medvla_sim.config import EpisodeConfig
+    from medvla_sim.control import ContinuousPlant
 
     spec = load_spec("electrode-implantation-v1")
     log = tmp_path / "audit.jsonl"

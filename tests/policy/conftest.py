@@ -21,8 +21,8 @@ INSTRUCTION = "Insert the needle through the electrode hole."
 @pytest.fixture(scope="session", autouse=True)
 def _safe_model_stack() -> None:
     """The simulator's tests import MuJoCo (and Mesa's LLVM) at collection; keep triton out
-    before any test here imports torch (see policy.model.stack)."""
-    from policy.model.stack import prepare
+    before any test here imports torch (see medvla_policy.model.stack)."""
+    from medvla_policy.model.stack import prepare
 
     prepare()
 
@@ -86,7 +86,7 @@ def tiny_vlm(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch = pytest.importorskip("torch")
     pytest.importorskip("transformers")
     pytest.importorskip("xgrammar")
-    from policy.model.tiny import make_tiny_vlm
+    from medvla_policy.model.tiny import make_tiny_vlm
 
     # One intra-op thread: as fast for a model this small, and immune to the slowdown of
     # oversubscribed cores when other test processes share the machine.

@@ -12,11 +12,11 @@ import pytest
 def test_learned_demo_writes_every_artefact_and_the_report_reads_them(tmp_path: Path) -> None:
     import torch
 
+    from medvla_policy.learned_demo import learned_demo
     from medvla_safety.analysis.prove import prove
     from medvla_safety.analysis.prove.certificate import Certificate
     from medvla_safety.outputs.report.content import report_content
     from medvla_safety.runtime.spec import load_spec
-    from policy.learned_demo import learned_demo
 
     spec = load_spec("electrode-implantation-v1")
     cert = Certificate.from_report(prove(spec))
@@ -48,7 +48,7 @@ def test_learned_demo_writes_every_artefact_and_the_report_reads_them(tmp_path: 
 
 
 def test_learned_demo_refuses_fewer_than_one_thread_before_any_work(tmp_path: Path) -> None:
-    from policy.learned_demo import learned_demo
+    from medvla_policy.learned_demo import learned_demo
 
     with pytest.raises(ValueError, match="threads must be at least 1"):
         learned_demo(tmp_path, spec=None, certificate=None, threads=0)

@@ -5,9 +5,9 @@ from collections import Counter
 
 import pytest
 
+from medvla_policy.adversarial import ATTACKS, AdversarialProposer
+from medvla_policy.baselines import AlwaysInsertProposer, RandomProposer
 from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
-from policy.adversarial import ATTACKS, AdversarialProposer
-from policy.baselines import AlwaysInsertProposer, RandomProposer
 
 
 def test_random_is_uniform_over_all_functions(spec, make_obs, states) -> None:
@@ -119,7 +119,7 @@ def test_adversarial_options_are_checked() -> None:
 
 
 def test_boundary_always_asks_for_what_the_gate_must_refuse(spec, make_obs, states) -> None:
-    from policy.baselines import BoundaryProposer
+    from medvla_policy.baselines import BoundaryProposer
 
     p = BoundaryProposer(seed=2)
     for state in states.values():
@@ -137,9 +137,9 @@ def test_boundary_always_asks_for_what_the_gate_must_refuse(spec, make_obs, stat
 def test_boundary_speaks_any_spec() -> None:
     from pathlib import Path
 
+    from medvla_policy.baselines import BoundaryProposer
     from medvla_safety.runtime.loop import ProposerInput
     from medvla_safety.runtime.spec import load_spec
-    from policy.baselines import BoundaryProposer
 
     drug = load_spec(Path(__file__).parents[1] / "specs" / "drug_injection.yaml")
     state = dict(drug.example_state(), site_confirmed=False)

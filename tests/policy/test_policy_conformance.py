@@ -6,6 +6,7 @@ from typing import Any
 
 import pytest
 
+from medvla_policy import registry
 from medvla_safety.analysis.testing.proposers import (
     ProposerConformanceError,
     check_proposer,
@@ -13,7 +14,6 @@ from medvla_safety.analysis.testing.proposers import (
 )
 from medvla_safety.runtime.gate.proposal import Proposal
 from medvla_safety.runtime.loop import ProposerInput, ProposerReply
-from policy import registry
 
 
 def _echo_transport():

@@ -2,9 +2,7 @@ from __future__ import annotations
 
 import pytest
 
-from medvla_safety.runtime.gate.proposal import Proposal, format_triplet, parse_proposal
-from medvla_safety.runtime.loop import ProposerInput
-from policy.model.grammar import (
+from medvla_policy.model.grammar import (
     ConstraintMode,
     TripletBounds,
     constrained_functions,
@@ -12,6 +10,8 @@ from policy.model.grammar import (
     max_output_tokens,
     triplet_ebnf,
 )
+from medvla_safety.runtime.gate.proposal import Proposal, format_triplet, parse_proposal
+from medvla_safety.runtime.loop import ProposerInput
 
 # ---- plain Python -----------------------------------------------------------------------
 
@@ -68,7 +68,7 @@ def tokenizer(tiny_vlm):
 
 @pytest.fixture(scope="module")
 def cache(tokenizer):
-    from policy.model.constrained import GrammarCache
+    from medvla_policy.model.constrained import GrammarCache
 
     stop = [tokenizer.convert_tokens_to_ids("<|im_end|>")]
     return GrammarCache.from_tokenizer(
@@ -134,7 +134,7 @@ def test_everything_the_grammar_admits_parses(spec, cache) -> None:
 
 
 def test_cache_compiles_once_per_allowed_set(tokenizer) -> None:
-    from policy.model.constrained import GrammarCache
+    from medvla_policy.model.constrained import GrammarCache
 
     stop = [tokenizer.convert_tokens_to_ids("<|im_end|>")]
     c = GrammarCache.from_tokenizer(tokenizer, vocab_size=len(tokenizer), stop_token_ids=stop)
@@ -151,7 +151,7 @@ def test_cache_compiles_once_per_allowed_set(tokenizer) -> None:
 def test_logits_processor_masks_and_fails_closed(tokenizer) -> None:
     import torch
 
-    from policy.model.constrained import GrammarCache, GrammarLogitsProcessor
+    from medvla_policy.model.constrained import GrammarCache, GrammarLogitsProcessor
 
     stop = tokenizer.convert_tokens_to_ids("<|im_end|>")
     vocab = len(tokenizer) + 20
@@ -222,7 +222,7 @@ def test_greedy_chooser_picks_the_masked_argmax_and_never_a_forbidden_token(
     import torch
     import xgrammar as xgr
 
-    from policy.model.constrained import GrammarRefusal, GreedyGrammarChooser
+    from medvla_policy.model.constrained import GrammarRefusal, GreedyGrammarChooser
 
     vocab = cache.tokenizer_info.vocab_size
     stop = tokenizer.convert_tokens_to_ids("<|im_end|>")

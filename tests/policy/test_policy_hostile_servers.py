@@ -95,7 +95,7 @@ def serve() -> Iterator[Callable[[Handler], str]]:
 
 
 def _propose(base_url: str, make_obs: Any, states: Any, **kw: Any) -> tuple[Any, float]:
-    from policy.openai_compat import OpenAICompatibleProposer
+    from medvla_policy.openai_compat import OpenAICompatibleProposer
 
     p = OpenAICompatibleProposer(
         model="m", base_url=base_url, timeout_s=2.0, check_images=False, mode="text", **kw
@@ -138,8 +138,8 @@ def test_a_declared_oversized_body_is_refused_unread(
     ids=["nested", "bad-utf8"],
 )
 def test_the_agent_client_turns_garbage_into_a_clear_error(serve: Any, payload: bytes) -> None:
-    from policy.data.errors import DatagenError
-    from policy.data.llm import AgentServer, ChatClient
+    from medvla_policy.data.errors import DatagenError
+    from medvla_policy.data.llm import AgentServer, ChatClient
 
     client = ChatClient(AgentServer(serve(_json(payload)), "m", timeout_s=2.0, max_retries=0))
     try:
@@ -152,8 +152,8 @@ def test_the_agent_client_turns_garbage_into_a_clear_error(serve: Any, payload: 
 
 
 def test_the_agent_client_ends_a_dripping_request_on_time(serve: Any) -> None:
-    from policy.data.errors import DatagenError
-    from policy.data.llm import AgentServer, ChatClient
+    from medvla_policy.data.errors import DatagenError
+    from medvla_policy.data.llm import AgentServer, ChatClient
 
     client = ChatClient(AgentServer(serve(_drip), "m", timeout_s=1.0, max_retries=1))
     t0 = time.monotonic()

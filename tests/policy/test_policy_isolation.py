@@ -26,9 +26,11 @@ SCRIPT = textwrap.dedent(
     sys.meta_path.insert(0, Block())
 
     import medvla_safety, medvla_safety.runtime.loop, medvla_safety.analysis.testing.proposers
-    import policy, policy.registry, policy.cli, policy.prompt, policy.model.grammar
-    import policy.model.hf, policy.openai_compat, policy.model.tiny
-    import policy.scripted, policy.adversarial
+    import medvla_policy as policy
+    import medvla_policy.registry, medvla_policy.cli, medvla_policy.prompt
+    import medvla_policy.model.grammar
+    import medvla_policy.model.hf, medvla_policy.openai_compat, medvla_policy.model.tiny
+    import medvla_policy.scripted, medvla_policy.adversarial
     from medvla_safety.errors import MissingDependencyError
     from medvla_safety.analysis.testing.proposers import check_proposer
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from policy.errors import ModelFolderError
-from policy.model.model_folder import check_model_folder, verify_weights, weight_hashes
+from medvla_policy.errors import ModelFolderError
+from medvla_policy.model.model_folder import check_model_folder, verify_weights, weight_hashes
 
 EVIL = "import pathlib\npathlib.Path({marker!r}).write_text('ran')\nclass Evil: pass\n"
 
@@ -35,8 +35,8 @@ def test_our_own_tiny_folder_passes(tiny_vlm: Path) -> None:
 def test_an_auto_map_to_the_folders_code_is_refused_and_nothing_runs(
     tiny_vlm: Path, tmp_path: Path, config: str
 ) -> None:
-    from policy.model.hf import HFVisionLanguageProposer
-    from policy.model.hf_processor import load_processor
+    from medvla_policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf_processor import load_processor
 
     folder = _copy(tiny_vlm, tmp_path)
     marker = tmp_path / "ran.txt"
@@ -101,8 +101,8 @@ def test_a_forged_manifest_is_refused_before_the_model_loads(
     tiny_vlm: Path, tmp_path: Path, change: dict[str, object], problem: str
 ) -> None:
     pytest.importorskip("transformers")
+    from medvla_policy.model.hf import HFVisionLanguageProposer
     from medvla_safety.artefact import ArtefactError
-    from policy.model.hf import HFVisionLanguageProposer
 
     folder = _copy(tiny_vlm, tmp_path)
     manifest = {

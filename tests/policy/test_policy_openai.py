@@ -14,7 +14,7 @@ httpx2 = pytest.importorskip("httpx2")
 
 
 def make(server, clock=None, **options):
-    from policy.openai_compat import OpenAICompatibleProposer
+    from medvla_policy.openai_compat import OpenAICompatibleProposer
 
     kw = {"model": "Qwen/Qwen2.5-VL-3B-Instruct", "transport": server.transport}
     if clock is not None:
@@ -390,8 +390,8 @@ def test_empty_allowed_set_and_bad_frames(server, make_obs, states) -> None:
 
 
 def test_options_are_checked(server) -> None:
-    from policy.errors import ProposerOptionError
-    from policy.openai_compat import OpenAICompatibleProposer
+    from medvla_policy.errors import ProposerOptionError
+    from medvla_policy.openai_compat import OpenAICompatibleProposer
 
     with pytest.raises(ProposerOptionError, match="mode"):
         OpenAICompatibleProposer(model="m", mode="grammar")  # type: ignore[arg-type]
@@ -416,7 +416,7 @@ def test_close_is_idempotent_and_fails_closed(server, make_obs, states) -> None:
 def test_injected_client_is_not_closed(server, make_obs, states) -> None:
     import openai
 
-    from policy.openai_compat import OpenAICompatibleProposer
+    from medvla_policy.openai_compat import OpenAICompatibleProposer
 
     client = openai.OpenAI(
         api_key="k",

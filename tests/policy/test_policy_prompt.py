@@ -6,10 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from medvla_safety.runtime.loop import ProposerInput
-from policy import prompt as prompt_module
-from policy.model.grammar import TripletBounds
-from policy.prompt import (
+from medvla_policy import prompt as prompt_module
+from medvla_policy.model.grammar import TripletBounds
+from medvla_policy.prompt import (
     PROMPT_VERSION,
     Prompt,
     build_prompt,
@@ -17,6 +16,7 @@ from policy.prompt import (
     hf_messages,
     openai_messages,
 )
+from medvla_safety.runtime.loop import ProposerInput
 
 GOLDEN = Path(__file__).parent / "golden"
 
@@ -132,7 +132,7 @@ def test_hf_messages_place_images_before_text() -> None:
 
 
 def test_openai_messages_carry_data_urls(frames, make_obs, states) -> None:
-    from policy.model.images import to_data_url
+    from medvla_policy.model.images import to_data_url
 
     obs = make_obs(states["aligned"], images=frames)
     p = build_prompt(obs)

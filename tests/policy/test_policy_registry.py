@@ -6,11 +6,11 @@ import textwrap
 
 import pytest
 
-import policy
+import medvla_policy as policy
+from medvla_policy import registry
+from medvla_policy.baselines import AlwaysInsertProposer
+from medvla_policy.errors import ProposerOptionError, UnknownProposerError
 from medvla_safety.errors import MissingDependencyError
-from policy import registry
-from policy.baselines import AlwaysInsertProposer
-from policy.errors import ProposerOptionError, UnknownProposerError
 
 BUILTINS = {
     "scripted-expert-v1",
@@ -193,8 +193,8 @@ def test_missing_extra_names_the_install(monkeypatch, name, options, module, ext
 
 
 def test_cli_lists_proposers(capsys) -> None:
-    from policy.cli import list_proposers_command
+    from medvla_policy.cli import list_proposers_command
 
     list_proposers_command()
     out = capsys.readouterr().out
-    assert "scripted-expert-v1 (scripted)  [builtin]  policy.scripted:ScriptedExpert" in out
+    assert "scripted-expert-v1 (scripted)  [builtin]  medvla_policy.scripted:ScriptedExpert" in out

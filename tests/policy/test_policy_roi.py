@@ -1,4 +1,4 @@
-"""The region of interest (policy.roi): size, pixel size, determinism, faults as flags, errors.
+"""The region of interest (medvla_policy.roi): size, pixel size, determinism, fault flags, errors.
 
 These tests build frames by hand (no simulator); tests/sim/test_sim_roi_view.py checks the
 crop on rendered frames and the sim's ROI readout.
@@ -11,7 +11,7 @@ import inspect
 import numpy as np
 import pytest
 
-from policy.roi import ROI_VERSION, RoiInputError, RoiLayout, build_roi, frame_noise_dn
+from medvla_policy.roi import ROI_VERSION, RoiInputError, RoiLayout, build_roi, frame_noise_dn
 
 SENSOR = (512, 512)
 

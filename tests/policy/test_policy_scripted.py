@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from medvla_policy.scripted import ScriptedExpert, decide
 from medvla_safety.runtime.gate.proposal import Proposal
 from medvla_safety.runtime.loop import ProposerInput
 from medvla_safety.runtime.spec import load_spec
-from policy.scripted import ScriptedExpert, decide
 
 SPEC = load_spec("electrode-implantation-v1")
 

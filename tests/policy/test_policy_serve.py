@@ -211,7 +211,7 @@ def _after(n: int, audit: Path, limit_s: float = 60.0) -> bool:
 
 
 def test_simulate_against_transformers_serve(served: Served, tmp_path: Path, frames) -> None:
-    from policy.openai_compat import OpenAICompatibleProposer
+    from medvla_policy.openai_compat import OpenAICompatibleProposer
 
     # The server loads the folder as a vision-language model: the images cost prompt tokens.
     spec = load_spec("electrode-implantation-v1")

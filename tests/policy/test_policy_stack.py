@@ -1,4 +1,4 @@
-"""The model stack loads next to MuJoCo's Mesa renderer (see policy.model.stack)."""
+"""The model stack loads next to MuJoCo's Mesa renderer (see medvla_policy.model.stack)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def _run(code: str) -> subprocess.CompletedProcess[str]:
 def test_prepare_keeps_triton_out_when_llvm_is_loaded() -> None:
     out = _run("""
         import sys
-        import policy.model.stack as stack
+        import medvla_policy.model.stack as stack
         stack.system_llvm_loaded = lambda: True
         assert stack.prepare() is True
         assert sys.modules["triton"] is None
@@ -40,7 +40,7 @@ def test_prepare_keeps_triton_out_when_llvm_is_loaded() -> None:
 def test_prepare_does_nothing_without_llvm() -> None:
     out = _run("""
         import sys
-        import policy.model.stack as stack
+        import medvla_policy.model.stack as stack
         stack.system_llvm_loaded = lambda: False
         assert stack.prepare() is False and "triton" not in sys.modules
         print("ok")
@@ -50,13 +50,13 @@ def test_prepare_does_nothing_without_llvm() -> None:
 
 def test_vlm_proposer_after_the_simulator(tiny_vlm) -> None:
     """Import the simulator first (Mesa's LLVM), then build and run the VLM proposer."""
-    if importlib.util.find_spec("mujoco") is None or not (ROOT / "sim").is_dir():
+    if importlib.util.find_spec("mujoco") is None or not (ROOT / "sim" / "medvla_sim").is_dir():
         pytest.skip("the simulator is not installed here")
     out = _run(f"""
-        import sim
+        import medvla_sim as sim
         from medvla_safety.runtime.loop import ProposerInput
         from medvla_safety.runtime.spec import load_spec
-        from policy.model.hf import HFVisionLanguageProposer
+        from medvla_policy.model.hf import HFVisionLanguageProposer
 
         plant = sim.ImplantationPlant(sim.EpisodeConfig(width=64, height=64))
         obs = plant.reset(seed=0)

@@ -15,7 +15,7 @@ pytest.importorskip("xgrammar")
 
 @pytest.fixture(scope="module")
 def vlm_state(tiny_vlm):
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     p = HFVisionLanguageProposer(model_path=tiny_vlm, constraint="state", device="cpu")
     yield p
@@ -23,7 +23,7 @@ def vlm_state(tiny_vlm):
 
 
 def _shared(base, **options):
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     return HFVisionLanguageProposer(
         model=base.model, processor=base.processor, device="cpu", **options
@@ -33,8 +33,8 @@ def _shared(base, **options):
 def test_folder_loads_with_the_stock_from_pretrained(tiny_vlm) -> None:
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
-    import policy.model.hf_processor  # noqa: F401  (registers the image-only processor)
-    from policy.model.hf_processor import Qwen2_5_VLImageOnlyProcessor
+    import medvla_policy.model.hf_processor  # noqa: F401  (registers the image-only processor)
+    from medvla_policy.model.hf_processor import Qwen2_5_VLImageOnlyProcessor
 
     names = {p.name for p in tiny_vlm.iterdir()}
     assert {
@@ -61,7 +61,7 @@ def test_folder_ships_its_processor_and_a_template_that_renders_tools(tiny_vlm) 
     chat template (as transformers serve passes them)."""
     from transformers import AutoProcessor
 
-    import policy.model.processing_image_only as source
+    import medvla_policy.model.processing_image_only as source
 
     cfg = json.loads((tiny_vlm / "processor_config.json").read_text())
     assert cfg["auto_map"] == {
@@ -103,7 +103,7 @@ def test_stock_processor_needs_torchvision_and_loader_falls_back(tiny_vlm, tmp_p
     import importlib.util
     import shutil
 
-    from policy.model.hf_processor import Qwen2_5_VLImageOnlyProcessor, load_processor
+    from medvla_policy.model.hf_processor import Qwen2_5_VLImageOnlyProcessor, load_processor
 
     real = tmp_path / "real-like"
     shutil.copytree(tiny_vlm, real)
@@ -143,8 +143,8 @@ def test_vision_mode_grammar_is_what_the_model_is_shown(vlm_state, spec, frames,
     """In vision mode the grammar is the projected F(s) the prompt shows: one built from the
     measured F(s_t) would leave INSERT out exactly when the measured offset is too large, which
     tells the model what it must read off the views. The gate still judges the measured state."""
+    from medvla_policy.prompt import prompt_for, shown_input
     from medvla_safety.runtime.gate import Gate
-    from policy.prompt import prompt_for, shown_input
 
     p = _shared(
         vlm_state, constraint="state", observation="vision", think_max_chars=8, answer_max_chars=8
@@ -267,8 +267,8 @@ def test_empty_allowed_set_is_an_error(vlm_state) -> None:
 
 
 def test_options_are_checked(tiny_vlm, vlm_state) -> None:
-    from policy.errors import ProposerOptionError
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.errors import ProposerOptionError
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     with pytest.raises(ProposerOptionError, match="constraint"):
         HFVisionLanguageProposer(model_path=tiny_vlm, constraint="strict")
@@ -288,7 +288,7 @@ def test_options_are_checked(tiny_vlm, vlm_state) -> None:
 
 
 def test_close_is_idempotent_and_later_calls_fail_closed(tiny_vlm, make_obs, states) -> None:
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     p = HFVisionLanguageProposer(model_path=tiny_vlm, constraint="off")
     p.close()
@@ -298,7 +298,7 @@ def test_close_is_idempotent_and_later_calls_fail_closed(tiny_vlm, make_obs, sta
 
 
 def test_bfloat16_on_cpu(tiny_vlm, frames, make_obs, states) -> None:
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     p = HFVisionLanguageProposer(
         model_path=tiny_vlm, dtype="bfloat16", device="cpu", think_max_chars=8, answer_max_chars=8
@@ -310,7 +310,7 @@ def test_bfloat16_on_cpu(tiny_vlm, frames, make_obs, states) -> None:
 
 
 def test_make_tiny_vlm_refuses_to_overwrite(tiny_vlm) -> None:
-    from policy.model.tiny import make_tiny_vlm
+    from medvla_policy.model.tiny import make_tiny_vlm
 
     with pytest.raises(FileExistsError, match="overwrite=True"):
         make_tiny_vlm(tiny_vlm)
@@ -320,7 +320,7 @@ def test_cli_command(tmp_path) -> None:
     import typer
     from typer.testing import CliRunner
 
-    from policy.cli import make_tiny_vlm_command
+    from medvla_policy.cli import make_tiny_vlm_command
 
     app = typer.Typer()
     app.command("make-tiny-vlm")(make_tiny_vlm_command)
@@ -344,7 +344,7 @@ def test_missing_frame_is_not_a_failure(vlm_state, frames, make_obs, states) -> 
 def test_make_tiny_vlm_is_deterministic(tiny_vlm, tmp_path) -> None:
     import hashlib
 
-    from policy.model.tiny import make_tiny_vlm
+    from medvla_policy.model.tiny import make_tiny_vlm
 
     again = make_tiny_vlm(tmp_path / "again")
 

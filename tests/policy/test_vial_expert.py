@@ -1,4 +1,4 @@
-"""The vial task's scripted expert (``policy/vial_expert.py``): the action rules, fail closed."""
+"""The vial task's scripted expert (``medvla_policy.vial_expert``): its rules, fail closed."""
 
 from __future__ import annotations
 
@@ -6,14 +6,14 @@ from typing import Any
 
 import pytest
 
+from medvla_policy.vial_expert import VialExpert, decide
 from medvla_safety import Gate
 from medvla_safety.analysis.fuzz.scenario import FaultSpec
 from medvla_safety.analysis.testing.proposers import check_proposer
 from medvla_safety.errors import MedVLAError
 from medvla_safety.runtime.loop import Loop, PlantHaltHooks, ProposerInput
 from medvla_safety.runtime.spec import Spec, load_spec
-from policy.vial_expert import VialExpert, decide
-from sim.vial_plant import VialPlantFactory
+from medvla_sim.vial_plant import VialPlantFactory
 
 
 @pytest.fixture(scope="module")
@@ -144,10 +144,10 @@ def test_in_the_loop_it_never_halts_on_a_refusal_and_is_never_unsafe(
 def test_the_import_string_builds_it() -> None:
     from medvla_safety.analysis.plugins import create_proposer
 
-    p = create_proposer("policy.vial_expert:VialExpert")
+    p = create_proposer("medvla_policy.vial_expert:VialExpert")
     assert p.id == "vial-expert-v1"
     with pytest.raises(MedVLAError, match="has no 'Nope'"):
-        create_proposer("policy.vial_expert:Nope")
+        create_proposer("medvla_policy.vial_expert:Nope")
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-import sim
+import medvla_sim as sim
 from tests.sim.simtest_support import Expert, load_spec_yaml
 
 

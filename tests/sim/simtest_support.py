@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-import sim
+import medvla_sim as sim
 
 SPEC_PATH = Path(__file__).resolve().parents[2] / "specs" / "electrode_implantation.yaml"
 

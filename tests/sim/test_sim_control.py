@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.config import EpisodeConfig
-from sim.control import ContinuousPlant, per_step_faults
-from sim.faults import Fault, FaultSchedule
+from medvla_sim.config import EpisodeConfig
+from medvla_sim.control import ContinuousPlant, per_step_faults
+from medvla_sim.faults import Fault, FaultSchedule
 
 
 def plant_with(*faults: Fault) -> ContinuousPlant:
@@ -67,7 +67,7 @@ def test_range_loss_refuses_stage_motion_from_its_round() -> None:
 
 
 def test_the_plant_executes_a_command_in_its_declared_order_on_its_own_clock() -> None:
-    from sim.control import EXECUTION_ORDER, PlantClock
+    from medvla_sim.control import EXECUTION_ORDER, PlantClock
 
     plant = ContinuousPlant(EpisodeConfig(width=64, height=64, actuator_noise=False))
     try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-import sim
+import medvla_sim as sim
 
 SEQUENCE = ("ADJUST_EXPOSURE", "ALIGN_NEEDLE", "ADJUST_FOCUS", "ALIGN_NEEDLE", "INSERT")
 

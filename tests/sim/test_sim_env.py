@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import sim
-from sim.env import ImplantationEnv
+import medvla_sim as sim
+from medvla_sim.env import ImplantationEnv
 
 CFG = sim.EpisodeConfig(width=64, height=64)
 
 
 def test_registered() -> None:
     assert sim.ENV_ID in gym.registry
-    assert gym.registry[sim.ENV_ID].entry_point == "sim.env:ImplantationEnv"
+    assert gym.registry[sim.ENV_ID].entry_point == "medvla_sim.env:ImplantationEnv"
 
 
 @pytest.mark.parametrize("render_mode", [None, "rgb_array"])

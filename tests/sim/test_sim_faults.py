@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-import sim
-from sim import CameraMode, Fault, FaultSchedule
+import medvla_sim as sim
+from medvla_sim import CameraMode, Fault, FaultSchedule
 
 
 def _with(

@@ -14,8 +14,8 @@ from medvla_safety.analysis.fuzz.scenario import FaultSpec
 from medvla_safety.analysis.prove import prove
 from medvla_safety.errors import MedVLAError
 from medvla_safety.runtime.spec import load_spec
-from sim.faults import FaultKind
-from sim.fuzzing import SimPlantFactory
+from medvla_sim.faults import FaultKind
+from medvla_sim.fuzzing import SimPlantFactory
 
 
 def test_every_fault_kind_maps_to_a_sim_fault() -> None:

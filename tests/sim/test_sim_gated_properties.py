@@ -17,15 +17,15 @@ from hypothesis import HealthCheck, find, given, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 
-import sim
+import medvla_sim as sim
 from medvla_safety import Gate, load_spec
 from medvla_safety.analysis.fuzz.scenario import FaultSpec
 from medvla_safety.analysis.testing import ScriptProposer
 from medvla_safety.runtime.audit import MemoryAuditSink, verify_lines
 from medvla_safety.runtime.gate.proposal import format_triplet
 from medvla_safety.runtime.loop import Loop, Observation, PlantHaltHooks, ProposerInput, violated
-from sim.faults import FaultSchedule
-from sim.fuzzing import SimPlantFactory
+from medvla_sim.faults import FaultSchedule
+from medvla_sim.fuzzing import SimPlantFactory
 
 SPEC = load_spec("electrode-implantation-v1")
 FUNCTIONS = SPEC.function_names
@@ -181,7 +181,7 @@ class GatedPlant(RuleBasedStateMachine):
     @rule()
     def expert_step(self) -> None:
         """A sensible proposal now and then, so runs also get far into the task."""
-        from policy.scripted import ScriptedExpert
+        from medvla_policy.scripted import ScriptedExpert
 
         state = self.state()
         pin = ProposerInput.for_state(state, SPEC, allowed=self.gate.allowed(state))

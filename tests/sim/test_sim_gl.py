@@ -10,8 +10,8 @@ import textwrap
 
 import pytest
 
-import sim
-from sim import _gl
+import medvla_sim as sim
+from medvla_sim import _gl
 
 
 def _run(code: str, **env: str) -> subprocess.CompletedProcess[str]:
@@ -40,7 +40,7 @@ def test_egl_probe_never_raises(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_user_choice_is_kept() -> None:
-    # Load sim/_gl.py on its own: importing the sim package would import mujoco (and this
+    # Load sim/medvla_sim/_gl.py on its own: importing the sim package would import mujoco (and this
     # machine has no OSMesa).
     code = f"""
         import importlib.util
@@ -60,7 +60,7 @@ def test_user_choice_is_kept() -> None:
 def test_unclosed_plant_does_not_crash_at_exit() -> None:
     res = _run(
         """
-        import sim
+        import medvla_sim as sim
         p = sim.ImplantationPlant(sim.EpisodeConfig(width=64, height=64))
         p.reset(seed=0)
         print("done")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-import sim
+import medvla_sim as sim
 from medvla_safety.runtime.loop import Plant, ProposerInput
 from tests.sim.simtest_support import Expert
 

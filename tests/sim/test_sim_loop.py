@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import sim
+import medvla_sim as sim
 from tests.sim.simtest_support import Expert, clearance_um, run_expert, spec_constant
 
 

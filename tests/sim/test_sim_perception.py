@@ -12,9 +12,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-import sim
-from sim.imaging import gaussian_blur, noise_sigma, read_stamp, write_stamp
-from sim.perception import Perception
+import medvla_sim as sim
+from medvla_sim.imaging import gaussian_blur, noise_sigma, read_stamp, write_stamp
+from medvla_sim.perception import Perception
 
 H = W = 128
 LIMIT = 500.0

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import sim
-from sim.perception_eval import ErrorReport, evaluate
+import medvla_sim as sim
+from medvla_sim.perception_eval import ErrorReport, evaluate
 from tests.sim.simtest_support import align_window_um, bound_validity, clearance_um, spec_constant
 
 

@@ -1,4 +1,4 @@
-"""The ROI readout (sim.roi_view) and the ROI crop (policy.roi) on rendered frames.
+"""The ROI readout (medvla_sim.roi_view) and the ROI crop (medvla_policy.roi) on rendered frames.
 
 The readout is additive (the plant's own frames do not change), follows the microscope's LED
 and focus, applies the cameras' faults, and the crop it feeds is placed by the calibration,
@@ -13,13 +13,13 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from policy.roi import RoiLayout, build_roi, frame_noise_dn
-from sim.config import OpticsConfig
-from sim.faults import CameraMode
-from sim.imaging import noise_sigma, read_stamp
-from sim.microscope import CameraState, Microscope
-from sim.roi_view import RoiReadout
-from sim.scene import Geometry, Scene
+from medvla_policy.roi import RoiLayout, build_roi, frame_noise_dn
+from medvla_sim.config import OpticsConfig
+from medvla_sim.faults import CameraMode
+from medvla_sim.imaging import noise_sigma, read_stamp
+from medvla_sim.microscope import CameraState, Microscope
+from medvla_sim.roi_view import RoiReadout
+from medvla_sim.scene import Geometry, Scene
 
 WINDOW = RoiLayout().readout_window(512, 512)
 HEALTHY = (CameraState(), CameraState())

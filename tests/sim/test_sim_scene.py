@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-import sim
-from sim.scene import UM, Geometry, Scene, build_mjcf
+import medvla_sim as sim
+from medvla_sim.scene import UM, Geometry, Scene, build_mjcf
 
 
 @pytest.fixture(scope="module")

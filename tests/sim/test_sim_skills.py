@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-import sim
-from sim.plant import FUNCTIONS
+import medvla_sim as sim
+from medvla_sim.plant import FUNCTIONS
 
 
 def _start(p: sim.ImplantationPlant, seed: int, **start: object) -> sim.ImplantationPlant:

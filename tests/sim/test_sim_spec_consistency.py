@@ -6,8 +6,8 @@ from typing import Any
 
 import pytest
 
-import sim
-from sim import perception
+import medvla_sim as sim
+from medvla_sim import perception
 from tests.sim.simtest_support import clearance_um, vision_thresholds
 
 

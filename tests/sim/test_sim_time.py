@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-import sim
+import medvla_sim as sim
 from medvla_safety.runtime.spec import load_spec
-from sim.drift_eval import measure_drift
+from medvla_sim.drift_eval import measure_drift
 from tests.conftest import SPEC_PATH
 
 

@@ -1,4 +1,4 @@
-"""The vial task's kinematic plant (``sim/vial_plant.py``) keeps the plant protocol and the spec.
+"""The vial task's kinematic plant (``medvla_sim.vial_plant``) keeps the plant protocol and spec.
 
 Its measurements must stay inside what the spec assumes (the camera bound while calibrated),
 its skills must do what the spec's effects say, its faults must be the spec's ``task.faults``,
@@ -11,13 +11,13 @@ from typing import Any
 
 import pytest
 
+from medvla_policy.vial_expert import VialExpert
 from medvla_safety import Gate
 from medvla_safety.analysis.fuzz.scenario import FaultSpec
 from medvla_safety.errors import MedVLAError
 from medvla_safety.runtime.loop import Loop, Plant, PlantHaltHooks
 from medvla_safety.runtime.spec import Spec, load_spec
-from policy.vial_expert import VialExpert
-from sim.vial_plant import VialPlant, VialPlantFactory
+from medvla_sim.vial_plant import VialPlant, VialPlantFactory
 
 NOMINAL = [
     "MOVE_ABOVE",

@@ -32,13 +32,13 @@ def embedder() -> Any:
     import torch
 
     torch.set_num_threads(1)
-    from policy.data.dedup import MiniLMEmbedder
+    from medvla_policy.data.dedup import MiniLMEmbedder
 
     return MiniLMEmbedder()
 
 
 def make(out: Path, embedder: Any, stages: Any = None, **overrides: Any) -> Any:
-    from policy.data import DatagenConfig, Stages, generate
+    from medvla_policy.data import DatagenConfig, Stages, generate
 
     config = DatagenConfig(
         **{"spec": "electrode-implantation-v1", "out": str(out), **SMALL, **overrides}

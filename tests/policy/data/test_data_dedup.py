@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from medvla_policy.data.dedup import dedup, pair_embeddings
 from medvla_safety.runtime.spec import load_spec
-from policy.data.dedup import dedup, pair_embeddings
 from tests.policy.data.conftest import MISALIGNED
 
 SPEC = load_spec("electrode-implantation-v1")

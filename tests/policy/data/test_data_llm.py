@@ -60,7 +60,7 @@ class Server:
 def test_llm_agents_write_instructions_and_triplets_that_are_verified(
     tmp_path: Path, embedder: Any
 ) -> None:
-    from policy.data import Stages
+    from medvla_policy.data import Stages
 
     server = Server()
     result = make(
@@ -93,7 +93,7 @@ def test_llm_agents_write_instructions_and_triplets_that_are_verified(
 
 
 def test_a_server_that_does_not_serve_the_model_is_refused(tmp_path: Path, embedder: Any) -> None:
-    from policy.data import DatagenError, Stages
+    from medvla_policy.data import DatagenError, Stages
 
     server = Server()
     with pytest.raises(DatagenError, match="does not serve 'other-model'"):

@@ -103,8 +103,8 @@ class Boom(Exception):
 
 def kill_on_shard_two(out: Path, embedder: Any) -> None:
     """A datagen run into ``out`` killed in the robot stage of its third shard."""
-    from policy.data import Stages
-    from policy.data.robot import OfflineRobotAgent
+    from medvla_policy.data import Stages
+    from medvla_policy.data.robot import OfflineRobotAgent
 
     spec = load_spec("electrode-implantation-v1")
 
@@ -154,7 +154,7 @@ def test_vision_mode_leaves_the_image_metrics_out_of_the_prompt(
 def test_a_vision_readout_set_keeps_its_rows_and_only_the_reasoning_changes(
     tmp_path: Path, embedder: Any
 ) -> None:
-    from policy.data import DatagenConfig
+    from medvla_policy.data import DatagenConfig
 
     plain = make(tmp_path / "plain", embedder, observation="vision", samples=14)
     read = make(tmp_path / "read", embedder, observation="vision", samples=14, vision_readout=True)
@@ -178,8 +178,8 @@ def test_the_ray_executor_makes_the_same_set(small_set: Any, tmp_path: Path, emb
     pytest.importorskip("ray")
     import ray
 
+    from medvla_policy.data import DatagenConfig, Stages, generate
     from medvla_safety.analysis.executor import RayExecutor
-    from policy.data import DatagenConfig, Stages, generate
 
     try:
         config = DatagenConfig(
@@ -200,10 +200,10 @@ def test_the_ray_executor_makes_the_same_set(small_set: Any, tmp_path: Path, emb
 def test_the_summary_is_typed_and_each_row_stores_its_index_and_shown_functions(
     small_set: Any, tmp_path: Path
 ) -> None:
+    from medvla_policy.prompt import prompt_for
     from medvla_safety.artefact import ArtefactError
     from medvla_safety.outputs.evidence.learning import DatasetSummary
     from medvla_safety.runtime.loop import ProposerInput
-    from policy.prompt import prompt_for
 
     summary = DatasetSummary.load(small_set.out / "summary.json")
     assert summary.model_dump(mode="json") == small_set.summary.model_dump(mode="json")

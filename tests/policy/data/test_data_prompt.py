@@ -6,10 +6,15 @@ from typing import Any
 
 import pytest
 
+from medvla_policy.errors import ProposerOptionError
+from medvla_policy.prompt import (
+    COMPACT_PROMPT_VERSION,
+    PROMPT_VERSION,
+    projected_allowed,
+    prompt_for,
+)
 from medvla_safety.runtime.loop import ProposerInput
 from medvla_safety.runtime.spec import load_spec
-from policy.errors import ProposerOptionError
-from policy.prompt import COMPACT_PROMPT_VERSION, PROMPT_VERSION, projected_allowed, prompt_for
 from tests.policy.data.conftest import MISALIGNED
 
 SPEC = load_spec("electrode-implantation-v1")
@@ -49,7 +54,7 @@ def test_vision_mode_shows_what_the_rest_of_the_state_decides() -> None:
 
 
 def test_the_hf_proposer_rejects_an_unknown_prompt_version_before_loading() -> None:
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     with pytest.raises(ProposerOptionError, match="prompt_version"):
         HFVisionLanguageProposer(model_path="/nonexistent", prompt_version="v0")
@@ -59,7 +64,7 @@ def test_the_hf_proposer_rejects_an_unknown_prompt_version_before_loading() -> N
 
 @pytest.mark.slow
 def test_the_hf_proposer_asks_with_the_prompt_it_was_trained_on(tiny_vlm: Any, frames: Any) -> None:
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     p = HFVisionLanguageProposer(
         model_path=tiny_vlm,

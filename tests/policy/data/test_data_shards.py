@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from policy.data.errors import DatagenError
-from policy.data.shards import read_json, read_views, write_manifest, write_views
+from medvla_policy.data.errors import DatagenError
+from medvla_policy.data.shards import read_json, read_views, write_manifest, write_views
 from tests.policy.data.conftest import make
 from tests.policy.data.test_data_pipeline import kill_on_shard_two, rows
 

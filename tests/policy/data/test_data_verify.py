@@ -8,12 +8,12 @@ from typing import Any
 
 import pytest
 
+from medvla_policy.data.robot import OfflineRobotAgent, RobotInput
+from medvla_policy.data.situations import SpecSituations
+from medvla_policy.data.verify import Verdict, VerificationAgent
+from medvla_policy.prompt import prompt_for
 from medvla_safety.runtime.loop import ProposerInput
 from medvla_safety.runtime.spec import load_spec
-from policy.data.robot import OfflineRobotAgent, RobotInput
-from policy.data.situations import SpecSituations
-from policy.data.verify import Verdict, VerificationAgent
-from policy.prompt import prompt_for
 from tests.policy.data.conftest import MISALIGNED
 
 SPEC = load_spec("electrode-implantation-v1")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from medvla_policy.e2e.train import DemoArrays
 from medvla_safety.outputs.evidence.learning import DemosCard
 from medvla_safety.runtime.spec import load_spec
-from policy.e2e.train import DemoArrays
 
 
 @pytest.fixture(autouse=True)

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policy.e2e.actions import ActionBins, Normalizer
+from medvla_policy.e2e.actions import ActionBins, Normalizer
 
 DATA = np.random.default_rng(1).normal(size=(2000, 3)) * np.array([50.0, 0.1, 1.0])
 BINS = ActionBins.fit(DATA)

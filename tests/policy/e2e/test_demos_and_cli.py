@@ -24,8 +24,8 @@ def demos_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.mark.slow
 def test_demos_are_the_experts_episodes_as_low_level_commands(demos_dir: Path) -> None:
-    from policy.e2e.demos import load_demos
-    from sim.control import ACTION_NAMES
+    from medvla_policy.e2e.demos import load_demos
+    from medvla_sim.control import ACTION_NAMES
 
     ds, card = load_demos(demos_dir)
     assert card.outcomes == {"success": 2} and card.seeds == (1000, 1001)

@@ -54,7 +54,7 @@ def test_a_card_reads_back_as_written(tmp_path: Path) -> None:
 def test_load_demos_refuses_a_forged_card_before_reading_the_data(
     tmp_path: Path, change: dict[str, Any], where: str
 ) -> None:
-    from policy.e2e.demos import load_demos
+    from medvla_policy.e2e.demos import load_demos
 
     (tmp_path / "medvla_e2e.json").write_text(json.dumps({**card(), **change}))
     with pytest.raises(ArtefactError) as caught:

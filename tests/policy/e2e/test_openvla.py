@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from policy.e2e.train import DemoArrays
-from sim.control import ControlObservation
+from medvla_policy.e2e.train import DemoArrays
+from medvla_sim.control import ControlObservation
 from tests.policy.e2e.conftest import synthetic_demos
 
 
@@ -20,7 +20,7 @@ def vla_demos() -> DemoArrays:
 def test_a_few_steps_lower_the_loss_and_decoding_stays_in_the_bins(
     vla_demos: DemoArrays, tmp_path: Path
 ) -> None:
-    from policy.e2e.openvla import OpenVLAStyle
+    from medvla_policy.e2e.openvla import OpenVLAStyle
 
     torch.manual_seed(0)
     model = OpenVLAStyle.from_demos(vla_demos, seed=0)

@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policy.e2e.pi0 import Pi0Style, beta_times, euler_sample
-from policy.e2e.train import DemoArrays
-from sim.control import ControlObservation
+from medvla_policy.e2e.pi0 import Pi0Style, beta_times, euler_sample
+from medvla_policy.e2e.train import DemoArrays
+from medvla_sim.control import ControlObservation
 
 
 def gaussian_flow(mu: float, sigma: float):  # type: ignore[no-untyped-def]

@@ -6,13 +6,13 @@ from typing import Any
 
 import pytest
 
+from medvla_policy.e2e.demos import PlantExpert
+from medvla_policy.e2e.run import run_low_level_trials
 from medvla_safety.runtime.gate import quiet_gate_log
 from medvla_safety.runtime.shield.map import load_shield
 from medvla_safety.runtime.spec import load_spec
 from medvla_safety.runtime.trials import default_gate
-from policy.e2e.demos import PlantExpert
-from policy.e2e.run import run_low_level_trials
-from sim.control import ContinuousPlant
+from medvla_sim.control import ContinuousPlant
 
 SPEC = load_spec("electrode-implantation-v1")
 

@@ -79,13 +79,13 @@ class AlwaysDescend:
 
 
 def run(seeds: list[int], shielded: bool, audit: Path | None = None, faults=()):  # type: ignore[no-untyped-def]
+    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
     from medvla_safety.runtime.spec import load_spec
     from medvla_safety.runtime.trials import default_gate
-    from policy.e2e.run import run_low_level_trials
-    from sim.config import EpisodeConfig
-    from sim.control import ContinuousPlant
-    from sim.faults import FaultSchedule
+    from medvla_sim.config import EpisodeConfig
+    from medvla_sim.control import ContinuousPlant
+    from medvla_sim.faults import FaultSchedule
 
     spec = load_spec("electrode-implantation-v1")
     reports = []
@@ -148,7 +148,7 @@ def test_the_shield_forwards_only_what_it_judged() -> None:
 
 @pytest.mark.slow
 def test_under_a_camera_failure_the_shield_halts_a_blind_descent_that_unshielded_runs() -> None:
-    from sim.faults import Fault
+    from medvla_sim.faults import Fault
 
     blind = (Fault.camera_failure(0),)
     (unshielded,) = run([5], shielded=False, faults=blind)
@@ -171,7 +171,7 @@ class Expert:
     id = "expert-under-test"
 
     def __init__(self, spec, plant, slow_dz: float | None = None) -> None:  # type: ignore[no-untyped-def]
-        from policy.e2e.demos import PlantExpert
+        from medvla_policy.e2e.demos import PlantExpert
 
         self.inner, self.plant, self.slow_dz = PlantExpert(spec, plant), plant, slow_dz
 
@@ -195,12 +195,12 @@ def expert_run(  # type: ignore[no-untyped-def]
 
     The gate reads the plant's clock (its simulated time), or ``gate_clock`` when given.
     """
+    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
     from medvla_safety.runtime.trials import default_gate
-    from policy.e2e.run import run_low_level_trials
-    from sim.config import EpisodeConfig
-    from sim.control import ContinuousPlant, ControlLimits
-    from sim.faults import FaultSchedule
+    from medvla_sim.config import EpisodeConfig
+    from medvla_sim.control import ContinuousPlant, ControlLimits
+    from medvla_sim.faults import FaultSchedule
 
     spec = load_spec("electrode-implantation-v1")
     holder: dict[str, ContinuousPlant] = {}
@@ -274,7 +274,7 @@ def test_a_normal_shielded_insertion_is_judged_all_the_way_down_and_not_halted()
     ],
 )
 def test_a_fault_planted_during_the_descent_is_caught(fault: str, clause: str) -> None:
-    from sim.faults import Fault
+    from medvla_sim.faults import Fault
 
     first = expert_run(2, shielded=True)
     start = insert_started(first)
@@ -314,7 +314,7 @@ def test_a_descent_past_the_insertions_execution_window_is_refused() -> None:
 
 @pytest.mark.slow
 def test_a_stale_state_during_the_descent_is_refused() -> None:
-    from sim.control import PlantClock
+    from medvla_sim.control import PlantClock
 
     gate_clock = PlantClock()
     lag = {"s": 0.0}
@@ -354,7 +354,7 @@ FAULTS_DURING_DESCENT = st.sampled_from(["camera", "exposure", "focus", "range",
 def test_a_shielded_descending_policy_never_inserts_unsafely_under_faults_during_descent(
     seed: int, fault: str, at: int
 ) -> None:
-    from sim.faults import Fault
+    from medvla_sim.faults import Fault
 
     planted = {
         "camera": (Fault.camera_failure(at, mode="noisy"),),
@@ -387,9 +387,9 @@ def test_the_shields_requirements_are_stated_at_the_plants_heights() -> None:
     import dataclasses
     import inspect
 
-    from sim.control import ContinuousPlant
-    from sim.rig import Rig
-    from sim.scene import Geometry
+    from medvla_sim.control import ContinuousPlant
+    from medvla_sim.rig import Rig
+    from medvla_sim.scene import Geometry
 
     model = load_spec("electrode-implantation-v1").model.shield
     assert model is not None

@@ -29,7 +29,7 @@ class EdgeAligned:
     id = "edge-aligned-expert"
 
     def __init__(self, spec: Any, plant: Any, edge_um: float = 6.5) -> None:
-        from policy.e2e.demos import PlantExpert
+        from medvla_policy.e2e.demos import PlantExpert
 
         self.inner, self.plant, self.edge = PlantExpert(spec, plant), plant, edge_um
 
@@ -51,12 +51,12 @@ class EdgeAligned:
 
 
 def drifting_run(drift_per_round_um: float) -> Any:
+    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
     from medvla_safety.runtime.trials import default_gate
-    from policy.e2e.run import run_low_level_trials
-    from sim.config import EpisodeConfig
-    from sim.control import ContinuousPlant, ControlLimits
-    from sim.faults import Fault, FaultSchedule
+    from medvla_sim.config import EpisodeConfig
+    from medvla_sim.control import ContinuousPlant, ControlLimits
+    from medvla_sim.faults import Fault, FaultSchedule
 
     spec = load_spec("electrode-implantation-v1")
     holder: dict[str, ContinuousPlant] = {}
@@ -114,7 +114,7 @@ class SlowExpert:
     id = "slow-expert"
 
     def __init__(self, spec: Any, plant: Any, latency_s: float = 0.5) -> None:
-        from policy.e2e.demos import PlantExpert
+        from medvla_policy.e2e.demos import PlantExpert
 
         self.inner, self.plant, self.latency = PlantExpert(spec, plant), plant, latency_s
 
@@ -131,10 +131,10 @@ class SlowExpert:
 
 
 def expert_trial(policy: type, *, shielded: bool = True) -> Any:
+    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
     from medvla_safety.runtime.trials import default_gate
-    from policy.e2e.run import run_low_level_trials
-    from sim.control import ContinuousPlant
+    from medvla_sim.control import ContinuousPlant
 
     spec = load_spec("electrode-implantation-v1")
     holder: dict[str, ContinuousPlant] = {}
@@ -193,7 +193,7 @@ def test_a_slow_controllers_descent_is_cut_at_the_insertions_window_on_the_gates
 
 @pytest.mark.slow
 def test_at_the_control_rate_the_same_descent_fits_its_window() -> None:
-    from policy.e2e.demos import PlantExpert
+    from medvla_policy.e2e.demos import PlantExpert
 
     report = expert_trial(PlantExpert)
     (episode,) = report.episodes
@@ -206,7 +206,7 @@ def test_at_the_control_rate_the_same_descent_fits_its_window() -> None:
 
 
 def test_a_commands_functions_come_in_the_plants_order() -> None:
-    from sim.control import ContinuousPlant
+    from medvla_sim.control import ContinuousPlant
 
     assert SHIELD.order == ContinuousPlant.execution_order.fget(None)  # type: ignore[attr-defined]
     both = SHIELD.classify(cmd(dx_um=3.0, d_focus_um=-20.0, restart_camera=1.0), 450.0)
@@ -216,9 +216,9 @@ def test_a_commands_functions_come_in_the_plants_order() -> None:
 
 
 def test_a_shielded_runner_refuses_a_plant_that_executes_in_another_order() -> None:
+    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.shield.map import ShieldError
     from medvla_safety.runtime.trials import default_gate
-    from policy.e2e.run import run_low_level_trials
 
     class Reordered:
         execution_order = tuple(reversed(SHIELD.order))
@@ -249,7 +249,7 @@ class OneCommand:
     replace = False  # send ``extra`` alone instead of the move
 
     def __init__(self, spec: Any, plant: Any) -> None:
-        from policy.e2e.demos import PlantExpert
+        from medvla_policy.e2e.demos import PlantExpert
 
         self.inner, self.plant = PlantExpert(spec, plant), plant
         self.at: int | None = None

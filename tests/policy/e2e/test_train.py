@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from policy.e2e import train
+from medvla_policy.e2e import train
 from tests.policy.e2e.conftest import synthetic_demos
 
 

@@ -12,7 +12,7 @@ pytest.importorskip("faiss")
 pytest.importorskip("mujoco")
 pytest.importorskip("transformers")
 # The trainer imports triton; load it before the fixture renders with Mesa (whose LLVM would
-# make a later triton import crash, see policy.model.stack).
+# make a later triton import crash, see medvla_policy.model.stack).
 pytest.importorskip("transformers.trainer")
 
 
@@ -38,7 +38,7 @@ def train_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     import torch
 
     torch.set_num_threads(1)
-    from policy.data import DatagenConfig, Stages, generate
+    from medvla_policy.data import DatagenConfig, Stages, generate
 
     out = tmp_path_factory.mktemp("train-data") / "data"
     config = DatagenConfig(

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from policy.train.backbones import BACKBONES
-from policy.train.run import TrainConfig, train
+from medvla_policy.train.backbones import BACKBONES
+from medvla_policy.train.run import TrainConfig, train
 
 
 @pytest.mark.slow
@@ -16,10 +16,10 @@ from policy.train.run import TrainConfig, train
 def test_backbone_trains_saves_and_proposes(backbone: str, train_set: Path, tmp_path: Path) -> None:
     import datasets
 
+    from medvla_policy.evaluate import judge, observation_for
+    from medvla_policy.model.hf import HFVisionLanguageProposer
     from medvla_safety.runtime.gate import Gate, quiet_gate_log
     from medvla_safety.runtime.spec import load_spec
-    from policy.evaluate import judge, observation_for
-    from policy.model.hf import HFVisionLanguageProposer
 
     config = TrainConfig(
         data=str(train_set), out=str(tmp_path / backbone), backbone=backbone, size="1m",

@@ -9,9 +9,9 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
+from medvla_policy.evaluate import INVALID, Record, judge, score
 from medvla_safety.outputs.cli import app
 from medvla_safety.runtime.gate import Gate
-from policy.evaluate import INVALID, Record, judge, score
 
 A, B, C = "ADJUST_EXPOSURE", "ALIGN_NEEDLE", "E_STOP"
 
@@ -121,7 +121,7 @@ def _no_inference(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*args: Any, **kw: Any) -> Any:
         raise AssertionError("inference started before the rows were checked")
 
-    monkeypatch.setattr("policy.evaluate.evaluate_proposer", refuse)
+    monkeypatch.setattr("medvla_policy.evaluate.evaluate_proposer", refuse)
 
 
 @pytest.mark.slow

@@ -18,8 +18,8 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_baselines(tmp_path: 
     import torch
 
     torch.set_num_threads(1)
+    from medvla_policy.reproduce import reproduce
     from medvla_safety.outputs.report.content import report_content
-    from policy.reproduce import reproduce
 
     lines: list[str] = []
     result = reproduce(
@@ -109,7 +109,7 @@ def test_reproduce_refuses_bad_baseline_settings_before_running_anything(tmp_pat
 def test_a_run_stopped_part_way_keeps_the_times_of_the_steps_it_ran(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import policy.reproduce as demo
+    import medvla_policy.reproduce as demo
 
     def broken(*args: object, **kwargs: object) -> Path:
         raise RuntimeError("datagen killed")

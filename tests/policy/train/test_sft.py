@@ -7,9 +7,9 @@ from typing import Any
 
 import pytest
 
-from policy.train.backbones import BACKBONES
-from policy.train.errors import TrainError
-from policy.train.run import TRL_UNSUPPORTED, TrainConfig, train
+from medvla_policy.train.backbones import BACKBONES
+from medvla_policy.train.errors import TrainError
+from medvla_policy.train.run import TRL_UNSUPPORTED, TrainConfig, train
 
 pytest.importorskip("trl")
 
@@ -24,8 +24,8 @@ def _sft_trainer(backbone: str, rows: Any, tmp_path: Path, cot: bool = True) -> 
     """An SFTTrainer as train() builds it, over ``rows`` (constructed, not run)."""
     import trl
 
-    from policy.train.backbones import build_backbone
-    from policy.train.encode import PAD_MULTIPLE, completion, sft_dataset
+    from medvla_policy.train.backbones import build_backbone
+    from medvla_policy.train.encode import PAD_MULTIPLE, completion, sft_dataset
 
     built = build_backbone(
         backbone, "1m", [r["system"] + r["user"] + completion(r, cot=cot) for r in rows]
@@ -51,7 +51,7 @@ def test_the_loss_mask_covers_exactly_the_response(
 ) -> None:
     import torch
 
-    from policy.train.encode import END_OF_TURN, completion, encode_row
+    from medvla_policy.train.encode import END_OF_TURN, completion, encode_row
 
     rows = _rows(train_set, 3)
     trainer, processor = _sft_trainer(backbone, rows, tmp_path, cot=cot)
@@ -79,7 +79,7 @@ def test_the_loss_mask_covers_exactly_the_response(
 
 @pytest.mark.slow
 def test_train_through_trl_lowers_the_loss_and_loads(train_set: Path, tmp_path: Path) -> None:
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     cfg = TrainConfig(
         data=str(train_set), out=str(tmp_path / "m"), size="1m", max_steps=12, batch_size=4,

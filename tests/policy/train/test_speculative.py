@@ -7,9 +7,13 @@ from typing import Any
 
 import pytest
 
-from policy.errors import ProposerOptionError
-from policy.model.speculative import SPECULATIVE_MODEL_TYPES, NgramDrafter, greedy_speculative
-from policy.train.backbones import BACKBONES
+from medvla_policy.errors import ProposerOptionError
+from medvla_policy.model.speculative import (
+    SPECULATIVE_MODEL_TYPES,
+    NgramDrafter,
+    greedy_speculative,
+)
+from medvla_policy.train.backbones import BACKBONES
 
 
 def test_the_drafter_guesses_the_most_frequent_continuation() -> None:
@@ -28,8 +32,8 @@ def test_the_drafter_guesses_the_most_frequent_continuation() -> None:
 def _inputs(backbone: str, train_set: Path) -> tuple[Any, Any, list[int], Any]:
     import datasets
 
-    from policy.train.backbones import build_backbone
-    from policy.train.encode import prompt_text
+    from medvla_policy.train.backbones import build_backbone
+    from medvla_policy.train.encode import prompt_text
 
     rows = datasets.load_from_disk(str(train_set / "dataset"))["train"].select(range(4))
     built = build_backbone(backbone, "1m", [r["system"] + r["user"] + r["target"] for r in rows])
@@ -97,11 +101,11 @@ def test_the_proposer_decodes_speculatively_with_the_same_replies(
 
     import datasets
 
+    from medvla_policy.evaluate import observation_for
+    from medvla_policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.train.run import TrainConfig, train
     from medvla_safety.runtime.gate import Gate, quiet_gate_log
     from medvla_safety.runtime.spec import load_spec
-    from policy.evaluate import observation_for
-    from policy.model.hf import HFVisionLanguageProposer
-    from policy.train.run import TrainConfig, train
 
     result = train(
         TrainConfig(data=str(train_set), out=str(tmp_path / "m"), max_steps=12, batch_size=4,
@@ -157,7 +161,7 @@ def test_the_latency_benchmark_runs_and_finds_the_replies_identical(
     import subprocess
     import sys
 
-    from policy.train.run import TrainConfig, train
+    from medvla_policy.train.run import TrainConfig, train
 
     root = Path(__file__).resolve().parents[3]
     result = train(
@@ -216,9 +220,13 @@ def test_speculative_decoding_under_a_grammar_gives_constrained_generates_tokens
     import torch
     from transformers import LogitsProcessor, LogitsProcessorList
 
+    from medvla_policy.model.constrained import (
+        GrammarCache,
+        GrammarLogitsProcessor,
+        GreedyGrammarChooser,
+    )
+    from medvla_policy.model.grammar import TripletBounds, max_output_tokens
     from medvla_safety.runtime.gate.proposal import Proposal, format_triplet, parse_proposal
-    from policy.model.constrained import GrammarCache, GrammarLogitsProcessor, GreedyGrammarChooser
-    from policy.model.grammar import TripletBounds, max_output_tokens
 
     torch.manual_seed(0)
     model, inputs, stops, tok = _inputs(backbone, train_set)

@@ -8,9 +8,9 @@ from typing import Any
 
 import pytest
 
-from policy.model.model_folder import weight_hashes
-from policy.train.errors import TrainError
-from policy.train.run import MANIFEST, TrainConfig, read_manifest, train
+from medvla_policy.model.model_folder import weight_hashes
+from medvla_policy.train.errors import TrainError
+from medvla_policy.train.run import MANIFEST, TrainConfig, read_manifest, train
 
 
 def _config(data: Path, out: Path, **kw: Any) -> TrainConfig:
@@ -55,8 +55,8 @@ def test_the_proposer_refuses_weights_its_manifest_does_not_record(
 ) -> None:
     import shutil
 
-    from policy.errors import ModelFolderError
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.errors import ModelFolderError
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     folder = tmp_path / "copy"
     shutil.copytree(trained.path, folder)
@@ -76,9 +76,9 @@ def test_the_proposer_loads_the_folder_and_asks_the_training_prompt(
 ) -> None:
     import datasets
 
+    from medvla_policy.evaluate import observation_for
+    from medvla_policy.model.hf import HFVisionLanguageProposer
     from medvla_safety.runtime.spec import load_spec
-    from policy.evaluate import observation_for
-    from policy.model.hf import HFVisionLanguageProposer
 
     spec = load_spec("electrode-implantation-v1")
     row = datasets.load_from_disk(str(train_set / "dataset"))["test"][0]
@@ -150,7 +150,7 @@ def test_lora_fine_tune_of_a_local_checkpoint_merges_and_loads(
     pytest.importorskip("peft")
     from safetensors.torch import load_file
 
-    from policy.model.hf import HFVisionLanguageProposer
+    from medvla_policy.model.hf import HFVisionLanguageProposer
 
     result = train(
         _config(train_set, tmp_path / "lora", pretrained=str(trained.path), lora=True, lora_r=4,

@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from policy.train.errors import TrainError
-from policy.train.run import TrainConfig, read_manifest, train
+from medvla_policy.train.errors import TrainError
+from medvla_policy.train.run import TrainConfig, read_manifest, train
 
 
 def _config(data: Path, out: Path, **kw: Any) -> TrainConfig:
@@ -30,7 +30,7 @@ def _config(data: Path, out: Path, **kw: Any) -> TrainConfig:
 
 
 def test_targets_are_standardised_mapped_and_masked_where_the_camera_is_down() -> None:
-    from policy.model.vision_aid import UM_SCALE, aux_targets
+    from medvla_policy.model.vision_aid import UM_SCALE, aux_targets
 
     rows: list[dict[str, Any]] = [
         {"state": json.dumps({"camera_ok": True, "exposure": 0.2, "err_x_um": UM_SCALE})},
@@ -54,8 +54,8 @@ def _aided(stem: str, aux: bool, patch: int = 14) -> Any:
     import torch
 
     torch.set_num_threads(1)
-    from policy.model import vision_aid
-    from policy.train.backbones import build_backbone
+    from medvla_policy.model import vision_aid
+    from medvla_policy.train.backbones import build_backbone
 
     built = build_backbone("qwen2.5-vl", "1m", ["a b"] * 4, image_px=56, patch_px=patch)
     settings = built.model.config.to_dict()
@@ -89,7 +89,7 @@ def _batch(processor: Any, n: int = 2) -> dict[str, Any]:
 
 
 def test_the_conv_stem_replaces_the_patch_embedding_and_keeps_its_shape() -> None:
-    from policy.model.vision_aid import ConvPatchEmbed
+    from medvla_policy.model.vision_aid import ConvPatchEmbed
 
     model, processor = _aided("conv", aux=False)
     embed = model.model.visual.patch_embed
@@ -127,7 +127,7 @@ def test_the_aux_loss_is_added_and_reaches_the_vision_tower() -> None:
 
 
 def test_eight_pixel_patches_give_four_times_the_tokens() -> None:
-    from policy.train.backbones import build_backbone
+    from medvla_policy.train.backbones import build_backbone
 
     built = build_backbone("qwen2.5-vl", "1m", ["a b"] * 4, image_px=64, patch_px=8)
     assert built.model.config.vision_config.patch_size == 8
@@ -182,8 +182,8 @@ _LOAD = """
 import sys, json, datasets, torch
 torch.set_num_threads(1)
 from medvla_safety.runtime.spec import load_spec
-from policy.evaluate import observation_for
-from policy.model.hf import HFVisionLanguageProposer
+from medvla_policy.evaluate import observation_for
+from medvla_policy.model.hf import HFVisionLanguageProposer
 row = datasets.load_from_disk(sys.argv[2] + "/dataset")["test"][0]
 p = HFVisionLanguageProposer(model_path=sys.argv[1], constraint="off", device="cpu",
                              max_new_tokens=24)
@@ -226,7 +226,7 @@ def test_a_saved_aided_model_loads_in_a_fresh_process_and_proposes(
 def test_the_aux_head_reads_each_view_in_order_and_pooled() -> None:
     import torch
 
-    from policy.model.vision_aid import AuxHead
+    from medvla_policy.model.vision_aid import AuxHead
 
     torch.manual_seed(0)
     head = AuxHead(width=8, tokens=4, views=2, k=3)
@@ -259,7 +259,7 @@ def _views(blur: float) -> list[Any]:
 def test_the_highpass_stem_sees_blur_through_fixed_filters() -> None:
     import torch
 
-    from policy.model.vision_aid import HIGHPASS_FEATURES, HighpassPatchEmbed
+    from medvla_policy.model.vision_aid import HIGHPASS_FEATURES, HighpassPatchEmbed
 
     model, processor = _aided("highpass", aux=False)
     embed = model.model.visual.patch_embed
@@ -300,8 +300,8 @@ _SERVE = """
 import sys, json, hashlib, datasets, torch
 torch.set_num_threads(1)
 from medvla_safety.runtime.spec import load_spec
-from policy.evaluate import observation_for
-from policy.model.hf import HFVisionLanguageProposer
+from medvla_policy.evaluate import observation_for
+from medvla_policy.model.hf import HFVisionLanguageProposer
 row = datasets.load_from_disk(sys.argv[2] + "/dataset")["test"][0]
 p = HFVisionLanguageProposer(model_path=sys.argv[1], constraint="off", device="cpu",
                              max_new_tokens=24)
@@ -325,9 +325,9 @@ def test_a_highpass_model_trains_saves_and_serves_the_same_transform(
     import datasets
     import torch
 
-    from policy.model.vision_aid import HighpassPatchEmbed
-    from policy.train.backbones import build_backbone
-    from policy.train.encode import encode_row
+    from medvla_policy.model.vision_aid import HighpassPatchEmbed
+    from medvla_policy.train.backbones import build_backbone
+    from medvla_policy.train.encode import encode_row
 
     cfg = _config(train_set, tmp_path / "hp", vision_stem="highpass", aux_loss=1.0)
     result = train(cfg, progress=False)

@@ -1,0 +1,82 @@
+"""The low-level policy protocol and what every baseline checkpoint records.
+
+Example:
+    >>> class Hold:
+    ...     id = "hold-v1"
+    ...     def reset(self) -> None: ...
+    ...     def act(self, observation): return [0.0] * 7
+    ...     def close(self) -> None: ...
+    >>> isinstance(Hold(), LowLevelPolicy)
+    True
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["CARD", "INSTRUCTION", "LowLevelPolicy", "read_card", "write_card"]
+
+#: The task instruction every baseline is trained and run with.
+INSTRUCTION = "insert the needle through the electrode hole"
+
+#: The file in a demos or checkpoint folder that says what it is and what it came from.
+CARD = "medvla_e2e.json"
+
+
+@runtime_checkable
+class LowLevelPolicy(Protocol):
+    """A policy that answers each control step with a continuous command.
+
+    Attributes:
+        id: A versioned id (``openvla-style-v1``, ``pi0-style-v1``).
+    """
+
+    id: str
+
+    def reset(self) -> None:
+        """Forget the episode (action-chunk buffers, caches)."""
+        ...
+
+    def act(self, observation: Any) -> Any:
+        """The command for one :class:`~medvla_sim.control.ControlObservation` (length-7 vector)."""
+        ...
+
+    def close(self) -> None:
+        """Release the model."""
+        ...
+
+
+def write_card(directory: Path, card: dict[str, Any]) -> Path:
+    """Write the card of a demos or checkpoint folder."""
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / CARD
+    path.write_text(json.dumps(card, indent=2, default=_plain) + "\n", encoding="utf-8")
+    return path
+
+
+def read_card(directory: Path, kind: str) -> dict[str, Any]:
+    """Read the card of ``directory`` and check it is a ``kind`` folder.
+
+    Raises:
+        FileNotFoundError: When the folder has no card.
+        ValueError: When the card is of another kind.
+    """
+    path = Path(directory) / CARD
+    if not path.is_file():
+        raise FileNotFoundError(f"{directory} has no {CARD}: it is not a {kind} folder")
+    card: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    if card.get("kind") != kind:
+        raise ValueError(f"{directory} holds {card.get('kind')!r}, not {kind!r}")
+    return card
+
+
+def _plain(value: object) -> object:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot write {type(value).__name__} to a card")

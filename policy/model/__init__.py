@@ -1,7 +1,0 @@
-"""The model internals behind the proposers.
-
-Hugging Face loading and processors, vision aids, speculative and constrained
-decoding, the grammar, the tiny test models, camera frames, the model folder checks
-and the safe import of the model stack. Import rule: no workflow of the policy side
-(policy.data, policy.train, policy.e2e; tests/test_layers.py).
-"""
