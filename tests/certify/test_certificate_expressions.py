@@ -125,11 +125,13 @@ def test_a_typable_but_wrong_invariant_is_caught_by_cvc5(
     _, spec, honest = widened
     result = certify(forge(honest, "true"), spec)
     assert not result.ok
-    # the invariant does not imply the property, and the reset check, which takes the forged
-    # verdict as a lemma, fails with it (the widened window is not safe after a reset either)
+    # the invariant does not imply the property, and the reset and world-moved checks, which
+    # take the forged verdict as a lemma, fail with it (the widened window is not safe after a
+    # reset, nor after a step in which nothing executed)
     assert [a.obligation.id for a in result.failed] == [
         f"{PID}/main/property",
         "wf:reset-keeps-invariants/main/after reset",
+        "wf:world-moved-keeps-invariants/main/nothing executed",
     ]
 
 

@@ -38,7 +38,10 @@ def test_the_artefact_and_the_certificate_derive_the_reports_run() -> None:
 def test_a_certificate_written_before_the_one_record_still_reads_the_same(tmp_path: Path) -> None:
     spec = load_spec(SPECS / "drug_injection.yaml")
     old = Certificate.read(OLD)  # format /3, its content hash unchanged
-    check_certificate(old, spec.ref, [p.id for p in spec.properties])
+    # it reads, but it predates the world-moved check (issue 22), so it no longer proves the
+    # spec for a gate: a step in which nothing executes was not covered
+    with pytest.raises(CertificateError, match=r"does not cover .*wf:world-moved-keeps-inv"):
+        check_certificate(old, spec.ref, [p.id for p in spec.properties])
     again = tmp_path / "again.json"
     old.write(again)
     assert json.loads(again.read_text()) == json.loads(OLD.read_text())  # the same document

@@ -40,6 +40,9 @@ from medvla_safety.runtime.spec.compiled import Property, Spec
 
 RESET_CHECK = "wf:reset-keeps-invariants"
 """The prover's check of the state after a reset (:mod:`medvla_safety.analysis.prove.reset`)."""
+WORLD_MOVED_CHECK = "wf:world-moved-keeps-invariants"
+"""The prover's check of a step in which nothing executes
+(:mod:`medvla_safety.analysis.prove.world_moved`)."""
 
 __all__ = ["Obligation", "Plan", "plan"]
 
@@ -80,7 +83,8 @@ class _Planner:
         for wf in ("wf:assumptions-consistent", "wf:init-satisfiable", "wf:effects-in-domain"):
             self.props[wf] = Property(id=wf, kind="well-formed")
         self.props["wf:steps-complete"] = Property(id="wf:steps-complete", kind="well-formed")
-        self.props[RESET_CHECK] = Property(id=RESET_CHECK, kind="well-formed")
+        for wf in (RESET_CHECK, WORLD_MOVED_CHECK):
+            self.props[wf] = Property(id=wf, kind="well-formed")
         self.certified = {p.id: p for p in cert.properties}
         self.out: list[Obligation] = []
         self.untrusted: list[str] = []
@@ -257,6 +261,9 @@ class _Planner:
         if h.method == "reset" and pid == RESET_CHECK:
             self.after_reset(pid, h)
             return
+        if h.method == "world-moved" and pid == WORLD_MOVED_CHECK:
+            self.nothing_executed(pid, h)
+            return
         self.untrusted.append(f"{pid}/{h.name}: no reading of method {h.method!r}")
 
     def recovery(self, prop: Property, h: CertifiedPart) -> None:
@@ -293,6 +300,47 @@ class _Planner:
         sc.add(f"(not (exists ({' '.join(bound)}) {disj(options)}))")
         self.add(prop.id, h.name, f"recovery within {k}", "unsat", sc)
 
+    def proved_state_lemmas(self) -> list[Callable[[str], str]]:
+        """The state property of every PROVED property of the certificate (its lemma)."""
+        return [
+            fn
+            for p in self.spec.properties
+            if (cp := self.certified.get(p.id)) is not None and cp.verdict == "PROVED"
+            for fn in [self.reader.lemma(p)]
+            if fn is not None
+        ]
+
+    def nothing_executed(self, pid: str, h: CertifiedPart) -> None:
+        """Every PROVED safety property survives a step in which no function executes.
+
+        ``s0`` satisfies the facts and the core's lemmas; ``s1`` keeps ``s0``'s controlled
+        values and follows the transition rules from ``s0`` itself (no effect: ``mid`` is
+        ``s0``), within the facts. That some PROVED state property fails in ``s1``, or a
+        PROVED latch's flag is cleared, or a PROVED ``step`` relation without a ``function``
+        fails across the step, must be unsatisfiable.
+        """
+        w = self.w
+        holds = [fn("s1") for fn in self.proved_state_lemmas()]
+        for p in self.spec.properties:
+            cp = self.certified.get(p.id)
+            if cp is None or cp.verdict != "PROVED":
+                continue
+            if p.kind == "latch" and p.flag:
+                holds.append(f"(=> {w.var('s0', p.flag)} {w.var('s1', p.flag)})")
+            elif p.kind == "step" and p.function is None and p.condition is not None:
+                holds.append(w.term(p.condition, "s0", "s1"))
+        if not holds:
+            return
+        sc = Script(w, keep=set(h.core))
+        sc.lines += w.declare("s0", with_action=False)
+        sc.lines += w.declare("s1", with_action=False)
+        sc.assert_named(w.state_facts("s0"))
+        self.assert_lemmas(sc, h.core, 1)
+        sc.assert_named(w.environment("s0", "s1"))
+        sc.assert_named(w.state_facts("s1"))
+        sc.add(f"(not {conj(holds)})")
+        self.add(pid, h.name, "nothing executed", "unsat", sc)
+
     def after_reset(self, pid: str, h: CertifiedPart) -> None:
         """Every PROVED state property holds in the first state after a reset.
 
@@ -302,13 +350,7 @@ class _Planner:
         a reset): that some PROVED state property fails in ``s1`` must be unsatisfiable.
         """
         w = self.w
-        lemmas = [
-            fn
-            for p in self.spec.properties
-            if (cp := self.certified.get(p.id)) is not None and cp.verdict == "PROVED"
-            for fn in [self.reader.lemma(p)]
-            if fn is not None
-        ]
+        lemmas = self.proved_state_lemmas()
         if not lemmas:
             return
         reset = self.spec.task.reset

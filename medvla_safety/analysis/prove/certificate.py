@@ -72,8 +72,11 @@ WELL_FORMEDNESS_CHECKS = (
     "wf:init-satisfiable",
     "wf:effects-in-domain",
     "wf:steps-complete",
+    "wf:reset-keeps-invariants",
+    "wf:world-moved-keeps-invariants",
 )
-"""The built-in checks every certificate must prove: without them a property may be vacuous."""
+"""The built-in checks every certificate must prove: without them a property may be vacuous,
+or hold on the model's steps but not after a reset or a step in which nothing executed."""
 
 
 class CertifiedPart(BaseModel):

@@ -489,4 +489,7 @@ _CHECKS: dict[str, Callable[[Prover, Property], PropertyResult]] = {
 
 def check_property(pv: Prover, prop: Property) -> PropertyResult:
     """Check one property of the spec."""
-    return pv.timed(prop, lambda: _CHECKS[prop.kind](pv, prop))
+    r = pv.timed(prop, lambda: _CHECKS[prop.kind](pv, prop))
+    if r.verdict is Verdict.PROVED:
+        pv.proved.add(prop.id)
+    return r

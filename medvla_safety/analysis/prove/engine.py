@@ -242,6 +242,8 @@ class Prover:
         self.base.float_models = self.ind.float_models = float_models
         # the recovery checks' solver (facts and lemmas) and how many lemmas it holds
         self.recovery_solver: tuple[Any, int] | None = None
+        # the ids of the properties PROVED so far (the world-moved check keeps their steps)
+        self.proved: set[str] = set()
         # (SMT-LIB text or None, core) of the invariant Spacer found for the last property
         self.last_invariant: tuple[str | None, tuple[str, ...]] | None = None
 

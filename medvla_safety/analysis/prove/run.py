@@ -77,6 +77,7 @@ def prove(
     from medvla_safety.analysis.prove.engine import Prover
     from medvla_safety.analysis.prove.reset import wf_reset
     from medvla_safety.analysis.prove.wellformed import well_formedness, well_formedness_after
+    from medvla_safety.analysis.prove.world_moved import wf_world_moved
 
     options = options or SolverOptions()
     start = time.perf_counter()
@@ -91,6 +92,7 @@ def prove(
     post: list[Callable[[], PropertyResult]] = [
         *well_formedness_after(pv),
         functools.partial(wf_reset, pv),
+        functools.partial(wf_world_moved, pv),
     ]
     total = len(pre) + len(props) + len(post)
     done = 0

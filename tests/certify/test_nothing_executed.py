@@ -1,0 +1,49 @@
+"""cvc5 re-checks ``wf:world-moved-keeps-invariants``: a step in which nothing executes."""
+
+from __future__ import annotations
+
+from medvla_safety.analysis.certify import certify
+from medvla_safety.analysis.prove import Verdict, prove
+from medvla_safety.analysis.prove.certificate import Certificate, CertifiedPart
+from medvla_safety.analysis.prove.world_moved import WORLD_MOVED_CHECK
+from medvla_safety.runtime.spec import load_spec
+from tests.prove.test_world_moved import vent_spec
+
+OBLIGATION = f"{WORLD_MOVED_CHECK}/main/nothing executed"
+
+
+def forged(cert: Certificate, core: list[str]) -> Certificate:
+    """``cert`` with the world-moved check PROVED by ``core`` (the content hash recomputed)."""
+    part = CertifiedPart(name="main", method="world-moved", core=core)
+    props = [
+        p.model_copy(update={"verdict": "PROVED", "parts": [part]})
+        if p.id == WORLD_MOVED_CHECK
+        else p
+        for p in cert.properties
+    ]
+    out = cert.model_copy(update={"properties": props, "verdict": "PROVED"})
+    return out.model_copy(update={"content_sha256": out.computed_hash()})
+
+
+def test_the_proved_check_is_rechecked_by_cvc5() -> None:
+    spec = load_spec(vent_spec(relief_valve=True))
+    result = certify(Certificate.from_report(prove(spec, recheck=False)), spec)
+    assert result.ok, result.failed
+    answers = {a.obligation.id: a.answer for a in result.answers}
+    assert answers[OBLIGATION] == "unsat"
+
+
+def test_a_forged_proof_of_a_refuted_re_ask_is_caught() -> None:
+    spec = load_spec(vent_spec())
+    report = prove(spec, recheck=False)
+    assert report.result(WORLD_MOVED_CHECK).verdict is Verdict.REFUTED
+    result = certify(forged(Certificate.from_report(report), ["lemma:vented-means-low"]), spec)
+    assert [(a.obligation.id, a.answer) for a in result.failed] == [(OBLIGATION, "sat")]
+
+
+def test_a_core_without_the_rule_the_proof_needs_is_caught() -> None:
+    spec = load_spec(vent_spec(relief_valve=True))
+    honest = Certificate.from_report(prove(spec, recheck=False))
+    assert certify(forged(honest, ["env:relief-valve"]), spec).ok
+    result = certify(forged(honest, []), spec)  # the relief valve left out of the core
+    assert [(a.obligation.id, a.answer) for a in result.failed] == [(OBLIGATION, "sat")]
