@@ -66,6 +66,28 @@ def test_a_proposer_that_blocks_is_a_timeout_the_halt_runs_and_the_late_answer_i
     assert '"decision-timeout"' in "".join(sink.lines())
 
 
+def test_the_audit_record_of_a_timed_out_decision_carries_its_latency(spec: Any) -> None:
+    from medvla_safety.analysis.conform import conform_records
+
+    plant = FakePlant()
+    sink = MemoryAuditSink()
+    gate = Gate.from_spec(
+        spec, allow_unverified=True, audit=sink, hooks=PlantHaltHooks(plant, spec.task.halt)
+    )
+    proposer = Blocks()
+    try:
+        ep = Loop(spec, gate, plant, proposer, decision_timeout_s=0.3).run(seed=0)
+    finally:
+        proposer.release.set()
+    (record,) = [r for r in sink.records if r["kind"] == "decision"]
+    assert record["decision"]["reasons"][0]["code"] == "decision-timeout"
+    # the latency to the deadline, as the cycle reports it; no second state was measured
+    assert record["latency_s"] == ep.cycles[0].latency_s
+    assert 0.3 <= record["latency_s"] < 5
+    assert "shown" not in record
+    assert conform_records(sink.records, spec).ok
+
+
 @pytest.mark.parametrize("bad", [0, -1.0, float("nan"), float("inf"), None])
 def test_the_deadline_must_be_finite_and_positive(spec: Any, bad: Any) -> None:
     plant = FakePlant()

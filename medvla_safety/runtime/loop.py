@@ -388,7 +388,7 @@ class Loop:
         judged, state = obs, shown
         measuring = 0.0  # the second measurement's time, not the gate's
         if problem is not None:
-            decision = self.gate.reject(shown, problem, raw)
+            decision = self.gate.reject(shown, problem, raw, latency_s=latency)
         elif not self.enforce:
             decision = self.gate.check(shown, raw)
         else:

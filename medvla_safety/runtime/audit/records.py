@@ -45,8 +45,9 @@ sequence number of the first record the writing gate made, so a new gate on a lo
 at the initial values, unlatched) shows in it. 3: a decision judged on a state measured
 after the proposer answered (decide, then check fresh) may carry ``shown`` (the state the
 proposer was shown) and ``latency_s`` (the decision latency, shown → answer), and a
-``state/world-moved`` rejection runs no halt protocol. Every earlier field is kept as it
-was."""
+``state/world-moved`` rejection runs no halt protocol; a rejection recorded without judging an
+answer (``Gate.reject``: a timeout, a late or failed answer) may carry ``latency_s`` alone.
+Every earlier field is kept as it was."""
 
 RecordKind = Literal[
     "decision", "reset", "continuation", "completion", "unrecorded", "checkpoint", "repair"
@@ -192,7 +193,8 @@ def decision_record(
             this one (a new gate on a log starts a new run); left out when None.
         shown: (schema 3) The state the proposer was shown, when ``state`` was measured again
             after its answer; left out when not given.
-        latency_s: (schema 3) The decision latency (shown → answer, seconds); with ``shown``.
+        latency_s: (schema 3) The decision latency (shown → answer, seconds): written with
+            ``shown`` (null when unknown), and without it when given (``Gate.reject``).
     """
     out = {
         **_header("decision", seq, time, spec),
@@ -205,6 +207,7 @@ def decision_record(
         out["opened"] = opened
     if not isinstance(shown, _Unset):
         out["shown"] = render(shown)
+    if not isinstance(shown, _Unset) or latency_s is not None:
         out["latency_s"] = render(latency_s)
     return out
 

@@ -322,10 +322,23 @@ class Gate:
             verdict.notes,
         )
 
-    def reject(self, state: Mapping[str, Any], reason: Reason, raw: object = "") -> Decision:
+    def reject(
+        self,
+        state: Mapping[str, Any],
+        reason: Reason,
+        raw: object = "",
+        *,
+        latency_s: float | None = None,
+    ) -> Decision:
         """Record a rejection decided outside the gate (a proposer timeout, a stale answer).
 
         Runs the halt protocol and latches exactly as a failed check would.
+
+        Args:
+            state: The state the proposer was shown (recorded as the decision's state).
+            reason: Why the answer cannot be judged.
+            raw: What the proposer answered, if anything.
+            latency_s: The decision latency (shown → answer, or → the deadline), recorded.
         """
         with self._lock:
             self._seq += 1
@@ -345,7 +358,8 @@ class Gate:
             except Exception:  # the rejection stands; the state is recorded as unreadable
                 snap = None
             verdict = Verdict(None, (reason,), snap if snap is not None else state, valid)
-            return self._finish(self._seq, now, verdict, raw)
+            latency = None if latency_s is None else (None, latency_s)
+            return self._finish(self._seq, now, verdict, raw, latency)
 
     def _finish(
         self,
@@ -353,7 +367,7 @@ class Gate:
         now: float,
         verdict: Verdict,
         raw: object,
-        shown: tuple[Mapping[str, Any], float | None] | None = None,
+        shown: tuple[Mapping[str, Any] | None, float | None] | None = None,
     ) -> Decision:
         reasons = verdict.reasons
         halt: tuple[HaltStep, ...] = ()

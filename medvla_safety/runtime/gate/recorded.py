@@ -73,7 +73,7 @@ def record_decision(
     state: object,
     raw: object,
     interrupted: list[BaseException],
-    shown: tuple[Mapping[str, Any], float | None] | None = None,
+    shown: tuple[Mapping[str, Any] | None, float | None] | None = None,
 ) -> Decision:
     """Write ``decision`` to the gate's audit log before it is returned.
 
@@ -82,7 +82,13 @@ def record_decision(
     """
     assert gate.audit is not None
     try:
-        extra: dict[str, Any] = {} if shown is None else {"shown": shown[0], "latency_s": shown[1]}
+        # (state shown or None, decision latency): a rejection through Gate.reject has no
+        # second state, only its latency
+        extra: dict[str, Any] = {}
+        if shown is not None:
+            extra = {"latency_s": shown[1]}
+            if shown[0] is not None:
+                extra["shown"] = shown[0]
         record = decision_record(
             seq=decision.sequence,
             time=decision.time,
