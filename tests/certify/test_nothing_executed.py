@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import yaml
+from typer.testing import CliRunner
+
 from medvla_safety.analysis.certify import certify
 from medvla_safety.analysis.prove import Verdict, prove
 from medvla_safety.analysis.prove.certificate import Certificate, CertifiedPart
 from medvla_safety.analysis.prove.world_moved import WORLD_MOVED_CHECK
+from medvla_safety.outputs.cli import app
 from medvla_safety.runtime.spec import load_spec
 from tests.prove.test_world_moved import vent_spec
 
@@ -47,3 +53,22 @@ def test_a_core_without_the_rule_the_proof_needs_is_caught() -> None:
     assert certify(forged(honest, ["env:relief-valve"]), spec).ok
     result = certify(forged(honest, []), spec)  # the relief valve left out of the core
     assert [(a.obligation.id, a.answer) for a in result.failed] == [(OBLIGATION, "sat")]
+
+
+def test_a_certificate_without_the_check_fails_to_certify(tmp_path: Path) -> None:
+    doc = vent_spec(relief_valve=True)
+    spec = load_spec(doc)
+    honest = Certificate.from_report(prove(spec, recheck=False))
+    kept = [p for p in honest.properties if p.id != WORLD_MOVED_CHECK]
+    cut = honest.model_copy(update={"properties": kept})
+    cut = cut.model_copy(update={"content_sha256": cut.computed_hash()})
+    result = certify(cut, spec)
+    assert not result.failed  # every obligation it has holds; what it lacks is not proved
+    assert not result.ok
+    assert [v.rsplit(": ", 1)[0] for v in result.not_proved] == [WORLD_MOVED_CHECK]
+    spec_path = tmp_path / "spec.yaml"
+    spec_path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    cut.write(tmp_path / "cert.json")
+    r = CliRunner().invoke(app, ["certify", str(tmp_path / "cert.json"), "--spec", str(spec_path)])
+    assert r.exit_code == 1, r.output
+    assert f"NOT PROVED {WORLD_MOVED_CHECK}: not in the certificate" in r.output

@@ -26,7 +26,7 @@ from pydantic import ValidationError
 
 from medvla_safety.analysis.certify.check import Answer, cvc5_version, run_cvc5
 from medvla_safety.analysis.certify.obligations import Obligation, Plan, plan
-from medvla_safety.analysis.prove.certificate import Certificate, malformed
+from medvla_safety.analysis.prove.certificate import WELL_FORMEDNESS_CHECKS, Certificate, malformed
 from medvla_safety.errors import CertificateError
 from medvla_safety.runtime.spec.compiled import Spec
 
@@ -43,8 +43,9 @@ class CertifyResult:
             reason): they would have to be trusted, so the certificate is not re-checked.
         solver: The second solver and its version.
         seconds: Wall time.
-        not_proved: Verdicts of the certificate that are not PROVED (nothing to re-check, but
-            the certificate does not prove the spec, and the gate refuses it).
+        not_proved: Verdicts of the certificate that are not PROVED, and the spec's properties
+            and built-in ``wf:`` checks it does not cover (nothing to re-check, but the
+            certificate does not prove the spec, and the gate refuses it).
     """
 
     answers: tuple[Answer, ...]
@@ -114,6 +115,13 @@ def certify(
             progress(i, len(p.obligations))
         answers.append(run_cvc5(ob, timeout_ms))
     not_proved = tuple(f"{c.id}: {c.verdict}" for c in cert.properties if c.verdict != "PROVED")
+    covered = {c.id for c in cert.properties}
+    required = [p.id for p in spec.properties] + list(WELL_FORMEDNESS_CHECKS)
+    not_proved += tuple(
+        f"{pid}: not in the certificate (prove the spec again)"
+        for pid in dict.fromkeys(required)
+        if pid not in covered
+    )
     return CertifyResult(
         tuple(answers), p.untrusted, cvc5_version(), time.perf_counter() - start, not_proved
     )
