@@ -43,7 +43,7 @@ from medvla_safety.runtime.gate.monitor import Controlled
 from medvla_safety.runtime.gate.operator import operate, report_completion
 from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
 from medvla_safety.runtime.gate.ready import ReadyRule
-from medvla_safety.runtime.gate.recorded import record_decision, world_moved
+from medvla_safety.runtime.gate.recorded import outside, record_decision, world_moved
 from medvla_safety.runtime.gate.state import TIMESTAMP
 from medvla_safety.runtime.spec.compiled import Spec
 
@@ -332,32 +332,14 @@ class Gate:
     ) -> Decision:
         """Record a rejection decided outside the gate (a proposer timeout, a stale answer).
 
-        Runs the halt protocol and latches exactly as a failed check would.
-
-        Args:
-            state: The state the proposer was shown (recorded as the decision's state).
-            reason: Why the answer cannot be judged.
-            raw: What the proposer answered, if anything.
-            latency_s: The decision latency (shown → answer, or → the deadline), recorded.
+        Runs the halt protocol and latches exactly as a failed check would. ``state`` is the
+        state the proposer was shown; ``latency_s``, the decision latency, is recorded.
         """
         with self._lock:
             self._seq += 1
             self._fresh = False
             now, clock_problem = self._read_clock(advance=True)
-            snap: dict[str, Any] | None = None
-            valid: dict[str, Any] | None = None
-            try:
-                snap, problem = self._rt.validator.snapshot(state)
-                if (
-                    snap is not None
-                    and problem is None
-                    and clock_problem is None
-                    and self._rt.validator.check(snap, now) is None
-                ):
-                    valid = snap
-            except Exception:  # the rejection stands; the state is recorded as unreadable
-                snap = None
-            verdict = Verdict(None, (reason,), snap if snap is not None else state, valid)
+            verdict = outside(self._rt, state, reason, now, clock_problem)
             latency = None if latency_s is None else (None, latency_s)
             return self._finish(self._seq, now, verdict, raw, latency)
 

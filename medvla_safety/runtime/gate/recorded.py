@@ -1,7 +1,8 @@
 """What the gate records of a decision: the audit write, and a world that moved meanwhile.
 
 :func:`record_decision` writes a decision before it is returned (a failed write is a
-rejection). :func:`world_moved` is the decide-then-check rule:
+rejection); :func:`outside` is the verdict of a rejection decided outside the gate
+(``Gate.reject``). :func:`world_moved` is the decide-then-check rule:
 
 When the proposer answered on one state (``shown``) and the gate judges its proposal on the
 state measured after the answer, a guard that held in ``shown`` and fails now means the world
@@ -33,9 +34,33 @@ if TYPE_CHECKING:
     from medvla_safety.runtime.gate.build import Runtime
     from medvla_safety.runtime.gate.gate import Gate
 
-__all__ = ["record_decision", "world_moved"]
+__all__ = ["outside", "record_decision", "world_moved"]
 
 log = logging.getLogger("medvla_safety.gate")
+
+
+def outside(
+    rt: Runtime, state: Mapping[str, Any], reason: Reason, now: float, clock_problem: Reason | None
+) -> Verdict:
+    """The verdict of a rejection decided outside the gate (``Gate.reject``), for ``state``.
+
+    The state is recorded as read (as given when it cannot be read); the gate's run follows it
+    only when it is a valid state of the spec at ``now``.
+    """
+    snap: dict[str, Any] | None = None
+    valid: dict[str, Any] | None = None
+    try:
+        snap, problem = rt.validator.snapshot(state)
+        if (
+            snap is not None
+            and problem is None
+            and clock_problem is None
+            and rt.validator.check(snap, now) is None
+        ):
+            valid = snap
+    except Exception:  # the rejection stands; the state is recorded as unreadable
+        snap = None
+    return Verdict(None, (reason,), snap if snap is not None else state, valid)
 
 
 def world_moved(rt: Runtime, verdict: Verdict, shown: Mapping[str, Any]) -> Verdict:
