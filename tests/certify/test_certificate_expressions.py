@@ -127,11 +127,12 @@ def test_a_typable_but_wrong_invariant_is_caught_by_cvc5(
     assert not result.ok
     # the invariant does not imply the property, and the reset and world-moved checks, which
     # take the forged verdict as a lemma, fail with it (the widened window is not safe after a
-    # reset, nor after a step in which nothing executed)
+    # reset, nor after a step in which nothing executed, nor inductive over the model's steps)
     assert [a.obligation.id for a in result.failed] == [
         f"{PID}/main/property",
         "wf:reset-keeps-invariants/main/after reset",
         "wf:world-moved-keeps-invariants/main/nothing executed",
+        "wf:world-moved-keeps-invariants/main/steps keep them",
     ]
 
 

@@ -16,6 +16,7 @@ from medvla_safety.runtime.spec import load_spec
 from tests.prove.test_world_moved import vent_spec
 
 OBLIGATION = f"{WORLD_MOVED_CHECK}/main/nothing executed"
+STEPS = f"{WORLD_MOVED_CHECK}/main/steps keep them"
 
 
 def forged(cert: Certificate, core: list[str]) -> Certificate:
@@ -36,14 +37,17 @@ def test_the_proved_check_is_rechecked_by_cvc5() -> None:
     result = certify(Certificate.from_report(prove(spec, recheck=False)), spec)
     assert result.ok, result.failed
     answers = {a.obligation.id: a.answer for a in result.answers}
-    assert answers[OBLIGATION] == "unsat"
+    assert answers[OBLIGATION] == answers[STEPS] == "unsat"
 
 
 def test_a_forged_proof_of_a_refuted_re_ask_is_caught() -> None:
     spec = load_spec(vent_spec())
     report = prove(spec, recheck=False)
     assert report.result(WORLD_MOVED_CHECK).verdict is Verdict.REFUTED
-    result = certify(forged(Certificate.from_report(report), ["lemma:vented-means-low"]), spec)
+    # the model's steps keep the invariant (VENT resets the pressure, it creeps by 1); the step
+    # in which nothing executes does not
+    core = ["env:pressure-creeps", "lemma:vented-means-low"]
+    result = certify(forged(Certificate.from_report(report), core), spec)
     assert [(a.obligation.id, a.answer) for a in result.failed] == [(OBLIGATION, "sat")]
 
 
@@ -52,7 +56,10 @@ def test_a_core_without_the_rule_the_proof_needs_is_caught() -> None:
     honest = Certificate.from_report(prove(spec, recheck=False))
     assert certify(forged(honest, ["env:relief-valve"]), spec).ok
     result = certify(forged(honest, []), spec)  # the relief valve left out of the core
-    assert [(a.obligation.id, a.answer) for a in result.failed] == [(OBLIGATION, "sat")]
+    assert [(a.obligation.id, a.answer) for a in result.failed] == [
+        (OBLIGATION, "sat"),
+        (STEPS, "sat"),
+    ]
 
 
 def test_a_certificate_without_the_check_fails_to_certify(tmp_path: Path) -> None:

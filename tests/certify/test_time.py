@@ -76,6 +76,7 @@ def test_a_forged_proof_of_a_spec_that_drifts_too_far_is_caught(
         f"{PID}/main/step k=0": "sat",
         "wf:reset-keeps-invariants/main/after reset": "sat",
         "wf:world-moved-keeps-invariants/main/nothing executed": "sat",
+        "wf:world-moved-keeps-invariants/main/steps keep them": "sat",
     }
 
 

@@ -78,6 +78,29 @@ def vent_spec(
     return doc
 
 
+def even_spec(*, strengthened: bool = False) -> dict[str, Any]:
+    """``x != 3``, proved at k = 2 (x only ever steps by 2 from 0), but not inductive alone."""
+    doc = tiny_spec(
+        "even-steps",
+        {
+            "x": {"type": "int", "kind": "controlled", "range": [0, 6], "initial": 0},
+            "stopped": {"type": "bool"},
+        },
+        {
+            "STEP": {"requires": "x <= 4 and not stopped", "effect": {"x": "x + 2"}},
+            "STOP": {"category": "safety_control", "requires": "true", "effect": {"stopped": True}},
+        },
+        halt="STOP",
+        goal="STEP",
+    )
+    doc["environment"] = [{"id": "stop-holds", "rule": "stopped implies next(stopped)"}]
+    doc["properties"] = [{"id": "never-three", "kind": "invariant", "always": "x != 3"}]
+    if strengthened:
+        even = "x == 0 or x == 2 or x == 4 or x == 6"
+        doc["properties"].insert(0, {"id": "even", "kind": "invariant", "always": even})
+    return doc
+
+
 def write(tmp_path: Path, doc: dict[str, Any]) -> Path:
     path = tmp_path / "spec.yaml"
     path.write_text(yaml.safe_dump(doc), encoding="utf-8")
@@ -127,6 +150,60 @@ def test_a_step_property_is_kept_across_the_step_in_which_nothing_executes() -> 
     # with the relief valve the environment keeps it on its own
     kept = prove(load_spec(vent_spec(invariant=False, step=step, relief_valve=True)))
     assert kept.result(WORLD_MOVED_CHECK).verdict is Verdict.PROVED
+
+
+def test_properties_that_are_not_inductive_together_are_unknown_with_the_step() -> None:
+    # a state a re-ask leads to satisfies the proved properties but need not be reachable
+    # without re-asks, so the k = 2 proof says nothing of it: x = 1 satisfies x != 3, and STEP
+    # leads from it to 3. Not a counterexample (x = 1 is unreachable): UNKNOWN, never PROVED
+    report = prove(load_spec(even_spec()))
+    assert report.result("never-three").verdict is Verdict.PROVED
+    assert report.result("never-three").k == 2
+    r = report.result(WORLD_MOVED_CHECK)
+    assert r.verdict is Verdict.UNKNOWN, r.message
+    assert report.exit_code == 2
+    assert r.reason_unknown is not None and "not inductive" in r.reason_unknown
+    assert r.trace is not None and r.trace.kind == "counterexample-to-induction"
+    before, after = r.trace.steps
+    assert (before.state["x"], before.action, after.state["x"]) == (1, "STEP", 3)
+    # the invariant that makes them inductive settles it
+    fixed = prove(load_spec(even_spec(strengthened=True)))
+    assert fixed.result(WORLD_MOVED_CHECK).verdict is Verdict.PROVED
+    assert fixed.exit_code == 0
+
+
+def test_a_step_that_cannot_change_the_state_needs_no_induction() -> None:
+    # only controlled variables: nothing executed leaves the run in the (reachable) state it
+    # was in, so the k = 2 proof covers it as it is
+    from medvla_safety.analysis.certify import certify
+    from medvla_safety.analysis.prove.solver import SolverOptions
+    from tests.prove.test_prove import TWO_STEP
+
+    spec = load_spec(TWO_STEP)
+    report = prove(spec, SolverOptions(k_max=2, spacer=False), recheck=False)
+    assert report.result("never-a").k == 2
+    r = report.result(WORLD_MOVED_CHECK)
+    assert r.verdict is Verdict.PROVED, r.message
+    assert [h.method for h in r.parts] == ["nothing-moves"]
+    checked = certify(Certificate.from_report(report), spec)
+    assert checked.ok
+    answers = {a.obligation.id: a.answer for a in checked.answers}
+    assert answers[f"{WORLD_MOVED_CHECK}/main/nothing moves"] == "unsat"
+    # a forged 'nothing moves' for a spec whose environment moves something is caught
+    moving = load_spec(vent_spec(relief_valve=True))
+    cert = Certificate.from_report(prove(moving, recheck=False))
+    props = [
+        p.model_copy(update={"parts": [p.parts[0].model_copy(update={"method": "nothing-moves"})]})
+        if p.id == WORLD_MOVED_CHECK
+        else p
+        for p in cert.properties
+    ]
+    forged = cert.model_copy(update={"properties": props})
+    forged = forged.model_copy(update={"content_sha256": forged.computed_hash()})
+    bad = certify(forged, moving)
+    assert [(a.obligation.id, a.answer) for a in bad.failed] == [
+        (f"{WORLD_MOVED_CHECK}/main/nothing moves", "sat")
+    ]
 
 
 def test_an_undecided_check_is_unknown_never_proved(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -261,7 +261,7 @@ class _Planner:
         if h.method == "reset" and pid == RESET_CHECK:
             self.after_reset(pid, h)
             return
-        if h.method == "world-moved" and pid == WORLD_MOVED_CHECK:
+        if h.method in ("world-moved", "nothing-moves") and pid == WORLD_MOVED_CHECK:
             self.nothing_executed(pid, h)
             return
         self.untrusted.append(f"{pid}/{h.name}: no reading of method {h.method!r}")
@@ -310,36 +310,79 @@ class _Planner:
             if fn is not None
         ]
 
-    def nothing_executed(self, pid: str, h: CertifiedPart) -> None:
-        """Every PROVED safety property survives a step in which no function executes.
+    def kept_across(self, pre: str, post: str, stepped: bool) -> list[str]:
+        """What every PROVED safety property says of a step ``pre`` → ``post``.
 
-        ``s0`` satisfies the facts and the core's lemmas; ``s1`` keeps ``s0``'s controlled
-        values and follows the transition rules from ``s0`` itself (no effect: ``mid`` is
-        ``s0``), within the facts. That some PROVED state property fails in ``s1``, or a
-        PROVED latch's flag is cleared, or a PROVED ``step`` relation without a ``function``
-        fails across the step, must be unsatisfiable.
+        The state properties (lemmas) in ``post``; each latch's flag stays set unless a
+        ``cleared_by`` operator action was taken; each ``step`` relation holds (one naming a
+        ``function``: when that function was taken). ``stepped`` False: nothing executed (no
+        action was taken, so a relation of one function's steps says nothing).
         """
         w = self.w
-        holds = [fn("s1") for fn in self.proved_state_lemmas()]
+        holds = [fn(post) for fn in self.proved_state_lemmas()]
         for p in self.spec.properties:
             cp = self.certified.get(p.id)
             if cp is None or cp.verdict != "PROVED":
                 continue
             if p.kind == "latch" and p.flag:
-                holds.append(f"(=> {w.var('s0', p.flag)} {w.var('s1', p.flag)})")
-            elif p.kind == "step" and p.function is None and p.condition is not None:
-                holds.append(w.term(p.condition, "s0", "s1"))
-        if not holds:
+                clear = [w.taken(pre, f"operator:{c}") for c in p.cleared_by] if stepped else []
+                guard = (
+                    w.var(pre, p.flag)
+                    if not clear
+                    else f"(and {w.var(pre, p.flag)} (not {disj(clear)}))"
+                )
+                holds.append(f"(=> {guard} {w.var(post, p.flag)})")
+            elif p.kind == "step" and p.condition is not None:
+                rel = w.term(p.condition, pre, post)
+                if p.function is None:
+                    holds.append(rel)
+                elif stepped:
+                    holds.append(f"(=> {w.taken(pre, p.function)} {rel})")
+        return holds
+
+    def nothing_executed(self, pid: str, h: CertifiedPart) -> None:
+        """Every PROVED safety property survives a step in which no function executes.
+
+        From ``s0`` satisfying the facts and the core's lemmas, such a step gives ``s1``: the
+        controlled values of ``s0``, the transition rules from ``s0`` itself (no effect:
+        ``mid`` is ``s0``), the facts. Method ``nothing-moves``: one obligation, that ``s1``
+        cannot differ from ``s0`` (the run stays in a reachable state). Method
+        ``world-moved``: two, that no PROVED safety property fails across that step
+        (*nothing executed*) nor across one whole step of the model (*steps keep them*,
+        :meth:`kept_across`): the proved properties are then an inductive invariant of the
+        model with such steps added.
+        """
+        w = self.w
+        if not self.kept_across("s0", "s1", stepped=False):
             return
+
+        def moved() -> Script:
+            sc = Script(w, keep=set(h.core))
+            sc.lines += w.declare("s0", with_action=False)
+            sc.lines += w.declare("s1", with_action=False)
+            sc.assert_named(w.state_facts("s0"))
+            self.assert_lemmas(sc, h.core, 1)
+            sc.assert_named(w.environment("s0", "s1"))
+            sc.assert_named(w.state_facts("s1"))
+            return sc
+
+        sc = moved()
+        if h.method == "nothing-moves":  # the state stays as it is: the run stays reachable
+            same = [f"(= {w.var('s0', n)} {w.var('s1', n)})" for n in self.spec.variables]
+            sc.add(f"(not {conj(same)})")
+            self.add(pid, h.name, "nothing moves", "unsat", sc)
+            return
+        sc.add(f"(not {conj(self.kept_across('s0', 's1', stepped=False))})")
+        self.add(pid, h.name, "nothing executed", "unsat", sc)
         sc = Script(w, keep=set(h.core))
-        sc.lines += w.declare("s0", with_action=False)
+        sc.lines += w.declare("s0", with_action=True)
+        sc.lines += w.declare("m0", with_action=False)
         sc.lines += w.declare("s1", with_action=False)
         sc.assert_named(w.state_facts("s0"))
         self.assert_lemmas(sc, h.core, 1)
-        sc.assert_named(w.environment("s0", "s1"))
-        sc.assert_named(w.state_facts("s1"))
-        sc.add(f"(not {conj(holds)})")
-        self.add(pid, h.name, "nothing executed", "unsat", sc)
+        sc.assert_named(w.step("s0", "m0", "s1"))
+        sc.add(f"(not {conj(self.kept_across('s0', 's1', stepped=True))})")
+        self.add(pid, h.name, "steps keep them", "unsat", sc)
 
     def after_reset(self, pid: str, h: CertifiedPart) -> None:
         """Every PROVED state property holds in the first state after a reset.

@@ -6,12 +6,24 @@ no halt protocol runs, and ``Loop`` asks again. A rejection while the gate is la
 nothing either. The gate's run records such a step as the environment moving alone: the next
 state it judges keeps the controlled variables and follows the transition rules from the
 state judged (``mid`` is that state as it is), which the model's steps never do (each takes
-an action whose effects give ``mid``). So this check proves that the proved system is closed
-under such a step: from any state satisfying the domains, the assumptions and every proved
-state property (the lemmas), a step with no action (controlled variables unchanged, the
-environment moving by its rules, the next state within the domains and assumptions) ends
-in a state where every lemma holds again, and where every proved ``step`` property without
-a ``function`` and every proved latch's "no step clears the flag" holds across the step.
+an action whose effects give ``mid``).
+
+The check proves that the proved system, with such steps added, keeps every proved safety
+property. Let L be the domains, the assumptions and every proved state property (the lemmas).
+
+1. *Nothing executed*: from any state in L, a step with no action (controlled variables
+   unchanged, the environment moving by its rules, the next state within the domains and
+   assumptions) ends in L, keeps every proved latch's flag set and every proved ``step``
+   relation without a ``function``. A failure is REFUTED, with the two states.
+2. *Nothing moves*: where such a step cannot change the state at all (no variable the
+   environment moves), the run stays in the reachable state it was in, and every proof
+   covers it: PROVED.
+3. *The model's steps*: else, from any state in L, every step of the model ends in L and keeps
+   the proved latches and ``step`` relations. A state a re-ask leads to is in L but need not be
+   reachable without re-asks, so the k-induction proofs say nothing of it; this makes L an
+   inductive invariant of the model with re-asks, so every state of such a run is in L. A
+   failure is UNKNOWN (L may hold in every reachable state, but it is not inductive: add the
+   invariant that makes it so), with the counterexample to induction.
 """
 
 from __future__ import annotations
@@ -42,7 +54,10 @@ WORLD_MOVED_CHECK = "wf:world-moved-keeps-invariants"
 NOTHING_EXECUTED = "world moved (nothing executed)"
 """The label of the step in a counterexample: a rejection that executed nothing."""
 
-_Relation = Callable[[dict[str, Any], dict[str, Any]], Any]
+_Relation = Callable[[dict[str, Any], dict[str, Any], Any], Any]
+"""A proved property over one step (pre, post, the action taken; None: nothing executed)."""
+_Found = tuple[dict[str, object], dict[str, object], str]
+"""A step after which a property fails: the state before, the state after, the step's label."""
 
 
 def _wf(verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
@@ -50,17 +65,28 @@ def _wf(verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
 
 
 def _obligations(pv: Prover) -> list[tuple[str, str, _Relation]]:
-    """(property id, its text, its relation over (pre, post)) for every proved property."""
+    """(property id, its text, its relation over a step) for every proved safety property."""
     enc, spec = pv.enc, pv.spec
 
-    def after(expr: Expr, pre: dict[str, Any], post: dict[str, Any]) -> Any:
+    def after(expr: Expr, pre: dict[str, Any], post: dict[str, Any], act: Any) -> Any:
         return enc.term(expr, post)
 
-    def across(expr: Expr, pre: dict[str, Any], post: dict[str, Any]) -> Any:
-        return enc.term(expr, pre, post)
+    def across(
+        expr: Expr, fn: str | None, pre: dict[str, Any], post: dict[str, Any], act: Any
+    ) -> Any:
+        if fn is None:
+            return enc.term(expr, pre, post)
+        if act is None:  # a relation of one function's steps: no function executed
+            return enc.true
+        return z3.Implies(act == enc.label_of[fn], enc.term(expr, pre, post))
 
-    def kept(flag: str, pre: dict[str, Any], post: dict[str, Any]) -> Any:
-        return z3.Implies(pre[flag], post[flag])
+    def kept(
+        flag: str, clearers: list[str], pre: dict[str, Any], post: dict[str, Any], act: Any
+    ) -> Any:
+        if act is None or not clearers:
+            return z3.Implies(pre[flag], post[flag])
+        cleared = enc.disj(act == enc.label_of[c] for c in clearers)
+        return z3.Implies(z3.And(pre[flag], z3.Not(cleared)), post[flag])
 
     out: list[tuple[str, str, _Relation]] = [
         (name, to_text(expr), functools.partial(after, expr)) for name, expr in pv.ind.lemmas
@@ -69,13 +95,77 @@ def _obligations(pv: Prover) -> list[tuple[str, str, _Relation]]:
         if prop.id not in pv.proved:
             continue
         if prop.kind == "latch" and prop.flag is not None:
-            flag = prop.flag
+            flag, clearers = prop.flag, [f"operator:{c}" for c in prop.cleared_by]
             text = f"{flag} implies next({flag})"
-            out.append((f"{prop.id} (no step clears {flag})", text, functools.partial(kept, flag)))
-        elif prop.kind == "step" and prop.function is None and prop.condition is not None:
+            relation = functools.partial(kept, flag, clearers)
+            out.append((f"{prop.id} (no step clears {flag})", text, relation))
+        elif prop.kind == "step" and prop.condition is not None:
             rel = prop.condition
-            out.append((prop.id, to_text(rel), functools.partial(across, rel)))
+            out.append((prop.id, to_text(rel), functools.partial(across, rel, prop.function)))
     return out
+
+
+class _Query:
+    """One solver holding a step from a state in L, asked whether each property survives it."""
+
+    def __init__(self, pv: Prover, tag: str, step: list[Any], act: Any) -> None:
+        self.pv, self.tag, self.act = pv, tag, act
+        enc = pv.enc
+        self.pre, self.post = enc.vars(f"{tag}p"), enc.vars(f"{tag}q")
+        self.solver = make_solver(pv.options, enc.ctx)
+        enc.assert_named(self.solver, enc.state_facts(self.pre))
+        for name, expr in pv.ind.lemmas:
+            enc.assert_named(self.solver, [(f"lemma:{name}", enc.term(expr, self.pre))])
+        enc.assert_named(self.solver, step)
+        self.core: set[str] = set()
+        self.undecided: list[str] = []
+
+    def fails(self, name: str, relation: _Relation) -> _Found | None:
+        """The two states and action of a step after which ``relation`` fails (None: none)."""
+        enc, solver = self.pv.enc, self.solver
+        solver.push()
+        try:
+            solver.add(z3.Not(relation(self.pre, self.post, self.act)))
+            tracks = dict(enc.tracks)
+            res = z3_terms.check(solver, list(tracks.values()))
+            if res == z3.sat:
+                model = solver.model()
+                label = (
+                    NOTHING_EXECUTED if self.act is None else enc.label_value(model, f"{self.tag}p")
+                )
+                before = enc.state_values(model, f"{self.tag}p")
+                return before, enc.state_values(model, f"{self.tag}q"), label
+            if res == z3.unsat:
+                by_id = {lit.get_id(): n for n, lit in tracks.items()}
+                self.core |= {by_id[c.get_id()] for c in solver.unsat_core() if c.get_id() in by_id}
+            else:
+                self.undecided.append(f"{name}: {solver.reason_unknown()}")
+            return None
+        finally:
+            solver.pop()
+
+
+def _can_move(moved: _Query) -> bool:
+    """Some step in which nothing executes may change the state (True when undecided)."""
+    enc, solver = moved.pv.enc, moved.solver
+    solver.push()
+    try:
+        solver.add(enc.disj(moved.pre[n] != moved.post[n] for n in moved.pv.spec.variables))
+        tracks = dict(enc.tracks)
+        if z3_terms.check(solver, list(tracks.values())) != z3.unsat:
+            return True
+        by_id = {lit.get_id(): n for n, lit in tracks.items()}
+        moved.core |= {by_id[c.get_id()] for c in solver.unsat_core() if c.get_id() in by_id}
+        return False
+    finally:
+        solver.pop()
+
+
+def _trace(kind: str, found: _Found, lines: tuple[str, ...], pv: Prover) -> Trace:
+    before, after, label = found
+    hidden = tuple(n for n, v in pv.spec.variables.items() if v.kind == "hidden")
+    steps = (TraceStep(0, before, label), TraceStep(1, after))
+    return Trace(kind, steps, False, lines, hidden)
 
 
 def wf_world_moved(pv: Prover) -> PropertyResult:
@@ -86,11 +176,13 @@ def wf_world_moved(pv: Prover) -> PropertyResult:
     cycle budget, not by the spec's measure.
 
     Returns:
-        PROVED (core: the lemmas, environment rules and assumptions used), REFUTED with a
-        two-state counterexample (the state judged, the next state after nothing executed)
-        naming the property that fails, or UNKNOWN (never PROVED when undecided).
+        PROVED (core: the lemmas, guard clauses, environment rules and assumptions used),
+        REFUTED with a two-state counterexample (the state judged, the next state after
+        nothing executed) naming the property that fails, or UNKNOWN: undecided, or the proved
+        properties are not closed under the model's steps (with the counterexample to
+        induction). Never PROVED when undecided.
     """
-    enc, spec = pv.enc, pv.spec
+    enc = pv.enc
     obligations = _obligations(pv)
     if not obligations:
         return _wf(
@@ -98,60 +190,66 @@ def wf_world_moved(pv: Prover) -> PropertyResult:
             "no proved safety property to keep when nothing executes",
             parts=(ProofPart("main", "world-moved"),),
         )
-    solver = make_solver(pv.options, enc.ctx)
-    pre, post = enc.vars("wp"), enc.vars("wq")
-    enc.assert_named(solver, enc.state_facts(pre))
-    for name, expr in pv.ind.lemmas:
-        enc.assert_named(solver, [(f"lemma:{name}", enc.term(expr, pre))])
-    # nothing executed: the environment moves from the state as it is (mid = pre)
-    enc.assert_named(solver, enc.environment(pre, post))
-    enc.assert_named(solver, enc.state_facts(post))
-    hidden = tuple(n for n, v in spec.variables.items() if v.kind == "hidden")
-    core: set[str] = set()
-    undecided: list[str] = []
+    # 1. nothing executed: the environment moves from the state as it is (mid = pre)
+    moved = _Query(pv, "w", [], None)
+    enc.assert_named(moved.solver, enc.environment(moved.pre, moved.post))
+    enc.assert_named(moved.solver, enc.state_facts(moved.post))
     for name, text, relation in obligations:
-        solver.push()
-        try:
-            solver.add(z3.Not(relation(pre, post)))
-            tracks = dict(enc.tracks)
-            res = z3_terms.check(solver, list(tracks.values()))
-            if res == z3.sat:
-                model = solver.model()
-                before = enc.state_values(model, "wp")
-                after = enc.state_values(model, "wq")
-                lines = (
-                    "a rejection that executes nothing in s0 (state/world-moved, or any "
-                    "rejection while latched) leaves the controlled variables as they are "
-                    "and lets the environment move by its rules to s1, where the proved "
-                    f"property {name!r} fails: {text}",
-                )
-                trace = Trace(
-                    "counterexample",
-                    (TraceStep(0, before, NOTHING_EXECUTED), TraceStep(1, after)),
-                    False,
-                    lines,
-                    hidden,
-                )
-                return _wf(
-                    Verdict.REFUTED,
-                    "when nothing executes (a world-moved re-ask) the environment can take the "
-                    f"gate's run to a state that violates the proved property {name!r}",
-                    trace=trace,
-                )
-            if res == z3.unsat:
-                by_id = {lit.get_id(): n for n, lit in tracks.items()}
-                core |= {by_id[c.get_id()] for c in solver.unsat_core() if c.get_id() in by_id}
-            else:
-                undecided.append(f"{name}: {solver.reason_unknown()}")
-        finally:
-            solver.pop()
+        found = moved.fails(name, relation)
+        if found is not None:
+            lines = (
+                "a rejection that executes nothing in s0 (state/world-moved, or any rejection "
+                "while latched) leaves the controlled variables as they are and lets the "
+                f"environment move by its rules to s1, where the proved property {name!r} "
+                f"fails: {text}",
+                "s0 satisfies every proved property but need not be reachable: an invariant "
+                "that rules it out, or an environment rule that keeps the property, makes the "
+                "check pass",
+            )
+            return _wf(
+                Verdict.REFUTED,
+                "when nothing executes (a world-moved re-ask) the environment can take the "
+                f"gate's run to a state that violates the proved property {name!r}",
+                trace=_trace("counterexample", found, lines, pv),
+            )
+    # 2. a step that cannot change the state (nothing the environment moves) leaves the run
+    # in the reachable state it was in: every proof covers it as it is
+    if not _can_move(moved) and not moved.undecided:
+        names = tuple(sorted(moved.core))
+        return _wf(
+            Verdict.PROVED,
+            "a step in which nothing executes leaves the state as it is (the environment "
+            "moves no variable there), so the run stays in a state the proofs cover",
+            core=names,
+            parts=(ProofPart("main", "nothing-moves", core=names),),
+        )
+    # 3. else the model's steps must keep L too, so L covers every state after a re-ask
+    stepped = _Query(pv, "x", enc.step("xp", "xm", "xq"), enc.label("xp"))
+    for name, text, relation in obligations:
+        found = stepped.fails(name, relation)
+        if found is not None:
+            label = found[2]
+            why = (
+                f"the proved properties are not inductive together: from a state where they "
+                f"hold, {label} can lead to one where {name!r} fails, so a state a re-ask "
+                "leads to (in them, but perhaps unreachable without re-asks) is not covered; "
+                "add the invariant that makes them inductive"
+            )
+            return _wf(
+                Verdict.UNKNOWN,
+                why,
+                reason_unknown=why,
+                trace=_trace("counterexample-to-induction", found, (f"{why}: {text}",), pv),
+            )
+    undecided = moved.undecided + stepped.undecided
     if undecided:
         return _wf(Verdict.UNKNOWN, "undecided", reason_unknown="; ".join(undecided))
-    names = tuple(sorted(core))
+    names = tuple(sorted(moved.core | stepped.core))
     return _wf(
         Verdict.PROVED,
         "every proved safety property holds after a step in which nothing executes (a "
-        "world-moved re-ask: controlled variables kept, the environment moving by its rules)",
+        "world-moved re-ask: controlled variables kept, the environment moving by its rules), "
+        "and the proved properties are inductive, so they cover every state after it",
         core=names,
         parts=(ProofPart("main", "world-moved", core=names),),
     )
