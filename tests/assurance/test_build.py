@@ -43,6 +43,20 @@ def test_full_evidence_supports_the_top_goal(spec: Spec, evidence: Path, tests_d
     assert case.by_id["C-spec"].text.endswith(spec.sha256)
 
 
+def test_every_check_a_certificate_must_prove_is_a_supported_goal(
+    spec: Spec, evidence: Path, tests_dir: Path
+) -> None:
+    from medvla_safety.analysis.prove.certificate import WELL_FORMEDNESS_CHECKS
+
+    case = build_case(spec, evidence, tests_dir=tests_dir)
+    for wf in WELL_FORMEDNESS_CHECKS:
+        gid = "G-" + wf.replace(":", "-")
+        assert gid in case.by_id, f"the case argues nothing for {wf}"
+        kinds = [c.id.removeprefix(f"{gid}-") for c in case.children(gid)]
+        assert kinds == ["proof", "recheck"], (wf, kinds)
+        assert case.by_id[f"Sn-{gid.removeprefix('G-')}-proof"].evidence is not None, wf
+
+
 def test_no_evidence_at_all_leaves_everything_undeveloped(spec: Spec, tmp_path: Path) -> None:
     case = build_case(spec, tmp_path, tests_dir=tmp_path)
     assert not case.supported

@@ -40,6 +40,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from medvla_safety.analysis.prove.certificate import WELL_FORMEDNESS_CHECKS
 from medvla_safety.analysis.prove.results import assumptions_of
 from medvla_safety.outputs.assurance.found import JUNIT, Found, read_evidence
 from medvla_safety.outputs.assurance.leaves import (
@@ -71,12 +72,11 @@ CLAUSES: Mapping[str, str] = {
 """The clauses each layer of the argument answers to (a guide for the auditor, not a claim of
 conformity): hazard → risk control → verification."""
 
-_WF = (
-    "wf:assumptions-consistent",
-    "wf:init-satisfiable",
-    "wf:effects-in-domain",
-    "wf:steps-complete",
-)
+_WF = WELL_FORMEDNESS_CHECKS  # every built-in check a certificate must prove
+_WF_MEANS = {
+    "wf:reset-keeps-invariants": "the proved properties hold after an operator reset",
+    "wf:world-moved-keeps-invariants": "the properties hold after a step in which nothing ran",
+}
 
 
 def _slug(text: str) -> str:
@@ -306,7 +306,8 @@ def _spec_strategy(out: _Nodes, found: Found) -> str:
                     id=gid,
                     type="Goal",
                     supported_by=children,
-                    text=f"The spec is well-formed: {wf} (no property holds vacuously)",
+                    text=f"The spec is well-formed: {wf} "
+                    f"({_WF_MEANS.get(wf, 'no property holds vacuously')})",
                 )
             )
         )
