@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from medvla_safety import Gate
 from medvla_safety.analysis.certify import certify
 from medvla_safety.analysis.prove import prove
-from medvla_safety.analysis.prove.certificate import Certificate, CertifiedPart
+from medvla_safety.analysis.prove.certificate import Certificate, ProofPart
 from medvla_safety.errors import CertificateError
 from medvla_safety.outputs.cli import app
 from medvla_safety.runtime.spec import Spec, load_spec
@@ -44,9 +44,7 @@ def widened(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Spec, Certi
 def forge(cert: Certificate, invariant: str, pid: str = PID) -> Certificate:
     """A forger's certificate: ``pid`` PROVED by ``invariant``, the content hash recomputed."""
     # model_construct: a forger writes whatever JSON they like, no validator runs here
-    part = CertifiedPart.model_construct(
-        name="main", method="invariant", invariant=invariant, core=[]
-    )
+    part = ProofPart.model_construct(name="main", method="invariant", invariant=invariant, core=[])
     props = [
         p.model_copy(update={"verdict": "PROVED", "k": None, "parts": [part]}) if p.id == pid else p
         for p in cert.properties

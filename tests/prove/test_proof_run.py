@@ -6,10 +6,12 @@ import json
 from pathlib import Path
 
 import pytest
+from pydantic import ValidationError
 
 from medvla_safety.analysis.prove import prove
 from medvla_safety.analysis.prove.artefact import ProofArtefact
 from medvla_safety.analysis.prove.certificate import Certificate, check_certificate
+from medvla_safety.analysis.prove.part import MAX_UNROLLING, ProofPart
 from medvla_safety.analysis.prove.results import ProofRun, PropertyVerdict
 from medvla_safety.errors import CertificateError
 from medvla_safety.runtime.spec import load_spec
@@ -51,3 +53,33 @@ def test_a_certificate_missing_a_run_field_is_refused(tmp_path: Path) -> None:
     (tmp_path / "c.json").write_text(json.dumps(doc))
     with pytest.raises(CertificateError, match="is malformed: Field required at seed"):
         Certificate.read(tmp_path / "c.json")
+
+
+def test_a_part_is_one_record_in_the_report_proof_json_and_the_certificate() -> None:
+    report = prove(load_spec(SPECS / "drug_injection.yaml"), recheck=False)
+    art = ProofArtefact.model_validate_json(json.dumps(report.to_json()))
+    cert = Certificate.model_validate_json(Certificate.from_report(report).model_dump_json())
+    proved = [r for r in report.results if r.parts]
+    assert proved, "the drug-injection proof has parts"
+    for r in proved:
+        read = next(a.parts for a in art.results if a.id == r.id)
+        certified = next(p.parts for p in cert.properties if p.id == r.id)
+        assert all(type(p) is ProofPart for p in (*r.parts, *read, *certified))
+        assert list(r.parts) == read == certified, r.id
+
+
+def test_a_proof_json_written_before_it_carried_parts_still_reads() -> None:
+    doc = prove(load_spec(SPECS / "drug_injection.yaml"), recheck=False).to_json()
+    for entry in doc["results"]:
+        del entry["parts"]
+    art = ProofArtefact.model_validate(doc)
+    assert art.counts["PROVED"] == len(doc["results"])
+    assert all(r.parts == [] for r in art.results)
+
+
+def test_proof_json_refuses_a_part_the_certificate_would_refuse() -> None:
+    doc = prove(load_spec(SPECS / "drug_injection.yaml"), recheck=False).to_json()
+    entry = next(e for e in doc["results"] if e["parts"])
+    entry["parts"][0]["k"] = MAX_UNROLLING + 1
+    with pytest.raises(ValidationError, match="less than or equal to 1000"):
+        ProofArtefact.model_validate(doc)

@@ -31,8 +31,8 @@ from medvla_safety.analysis.certify.meaning import Meaning, Reader
 from medvla_safety.analysis.certify.smtlib import Script, conj, disj
 from medvla_safety.analysis.prove.certificate import (
     Certificate,
-    CertifiedPart,
     CertifiedProperty,
+    ProofPart,
     invariant_expr,
 )
 from medvla_safety.runtime.expr.check import state_vars
@@ -142,7 +142,7 @@ class _Planner:
                 )
                 sc.add(f"(not {same})")
 
-    def k_induction(self, pid: str, h: CertifiedPart, m: Meaning) -> None:
+    def k_induction(self, pid: str, h: ProofPart, m: Meaning) -> None:
         k = h.k if h.k is not None else -1
         if k < 0:
             self.untrusted.append(f"{pid}/{h.name}: k-induction without k")
@@ -163,7 +163,7 @@ class _Planner:
         sc.add(m.neg(sc, k, h.core))
         self.add(pid, h.name, f"step k={k}", "unsat", sc)
 
-    def invariant(self, pid: str, h: CertifiedPart, m: Meaning) -> None:
+    def invariant(self, pid: str, h: ProofPart, m: Meaning) -> None:
         if h.invariant is None:
             self.untrusted.append(f"{pid}/{h.name}: an invariant proof without an invariant")
             return
@@ -191,7 +191,7 @@ class _Planner:
         sc.add(m.neg(sc, 0, h.core))
         self.add(pid, h.name, "property", "unsat", sc)
 
-    def witness(self, pid: str, h: CertifiedPart, goal: Callable[[str], str]) -> None:
+    def witness(self, pid: str, h: ProofPart, goal: Callable[[str], str]) -> None:
         if h.depth is None:
             self.untrusted.append(f"{pid}/{h.name}: a witness without a depth")
             return
@@ -200,7 +200,7 @@ class _Planner:
         sc.add(goal(sc.tag(h.depth)))
         self.add(pid, h.name, f"witness depth {h.depth}", "sat", sc)
 
-    def part(self, prop: Property, h: CertifiedPart) -> None:
+    def part(self, prop: Property, h: ProofPart) -> None:
         pid = prop.id
         problem = self.lemma_problem(pid, h.core)
         if problem is not None:
@@ -259,7 +259,7 @@ class _Planner:
             return
         self.untrusted.append(f"{pid}/{h.name}: no reading of method {h.method!r}")
 
-    def recovery(self, prop: Property, h: CertifiedPart) -> None:
+    def recovery(self, prop: Property, h: ProofPart) -> None:
         """No state satisfying ``when`` (and the core's lemmas) lacks a run restoring readiness.
 
         The run is k steps of the function (``within``), each a whole step of the model with
@@ -293,7 +293,7 @@ class _Planner:
         sc.add(f"(not (exists ({' '.join(bound)}) {disj(options)}))")
         self.add(prop.id, h.name, f"recovery within {k}", "unsat", sc)
 
-    def after_reset(self, pid: str, h: CertifiedPart) -> None:
+    def after_reset(self, pid: str, h: ProofPart) -> None:
         """Every PROVED state property holds in the first state after a reset.
 
         ``s0`` satisfies the facts and the core's lemmas; the spec's reset action
@@ -331,7 +331,7 @@ class _Planner:
         sc.add(f"(not {conj([fn('s1') for fn in lemmas])})")
         self.add(pid, h.name, "after reset", "unsat", sc)
 
-    def steps_complete(self, pid: str, h: CertifiedPart) -> None:
+    def steps_complete(self, pid: str, h: ProofPart) -> None:
         """From every state, every enabled action has a next state the environment allows.
 
         ``exists s1: C1 and C2`` is ``(exists p1: C1) and (exists p2: C2)`` when C1 and C2

@@ -27,15 +27,16 @@ import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import ConfigDict, Field, ValidationError, field_validator
 
+from medvla_safety.analysis.prove.part import MAX_UNROLLING, ProofPart, parse_invariant
 from medvla_safety.analysis.prove.results import ProofReport, ProofRun, PropertyVerdict, Verdict
 from medvla_safety.canonical import canonical_sha256
 from medvla_safety.errors import CertificateError, SpecError
 from medvla_safety.runtime.audit.log import MIN_KEY_BYTES
 from medvla_safety.runtime.expr.check import Scope, check
 from medvla_safety.runtime.expr.nodes import BOOL, Expr
-from medvla_safety.runtime.expr.parse import Source, parse
+from medvla_safety.runtime.expr.parse import Source
 from medvla_safety.runtime.spec.ref import SpecRef
 
 if TYPE_CHECKING:
@@ -46,8 +47,8 @@ __all__ = [
     "MAX_UNROLLING",
     "WELL_FORMEDNESS_CHECKS",
     "Certificate",
-    "CertifiedPart",
     "CertifiedProperty",
+    "ProofPart",
     "check_certificate",
     "invariant_expr",
     "invariant_scope",
@@ -59,12 +60,6 @@ CERTIFICATE_FORMAT = "medvla-safety-certificate/3"
 which is no longer read: prove the spec again)."""
 _OLD_FORMATS = ("medvla-safety-certificate/1", "medvla-safety-certificate/2")
 
-MAX_UNROLLING = 1000
-"""The largest induction depth ``k`` or witness depth a certificate may name (the checker
-unrolls that many steps; a forged ``k`` of 10**9 would never finish)."""
-
-_NAME = r"[^\s|\\]{1,256}"
-"""A part or core name: no white space, no SMT-LIB quoting characters, at most 256 long."""
 _MAC_CONTEXT = b"medvla-safety-certificate signature\n"
 
 WELL_FORMEDNESS_CHECKS = (
@@ -76,47 +71,14 @@ WELL_FORMEDNESS_CHECKS = (
 """The built-in checks every certificate must prove: without them a property may be vacuous."""
 
 
-class CertifiedPart(BaseModel):
-    """How one part of a verdict was proved: what ``medvla-safety certify`` re-checks."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    name: str = Field(pattern=f"^{_NAME}$")
-    method: str = Field(pattern=f"^{_NAME}$")
-    k: int | None = Field(None, ge=0, le=MAX_UNROLLING)
-    depth: int | None = Field(None, ge=0, le=MAX_UNROLLING)
-    core: list[str] = Field(default_factory=list)
-    simple_path: bool = False
-    invariant: str | None = Field(
-        None,
-        description="an inductive invariant in the spec's expression language (not SMT-LIB)",
-    )
-
-    @field_validator("core")
-    @classmethod
-    def _core_names(cls, v: list[str]) -> list[str]:
-        for name in v:
-            if not re.fullmatch(_NAME, name):
-                raise ValueError(f"core name {name[:40]!r} is not a spec part's name")
-        return v
-
-    @field_validator("invariant")
-    @classmethod
-    def _invariant_parses(cls, v: str | None) -> str | None:
-        if v is not None:
-            try:
-                parse_invariant(v)
-            except CertificateError as exc:  # pydantic reports ValueErrors as malformed input
-                raise ValueError(str(exc)) from None
-        return v
-
-
 class CertifiedProperty(PropertyVerdict):
-    """One verdict in a certificate (:class:`PropertyVerdict`) and how each part was proved."""
+    """One verdict in a certificate: the :class:`PropertyVerdict` ``proof.json`` writes too.
+
+    Its ``parts`` are the prover's own :class:`~medvla_safety.analysis.prove.part.ProofPart`
+    records, which ``medvla-safety certify`` re-checks.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-    parts: list[CertifiedPart] = Field(default_factory=list)
 
 
 class Certificate(ProofRun):
@@ -153,18 +115,7 @@ class Certificate(ProofRun):
                     k=r.k,
                     seconds=round(r.seconds, 6),
                     core=list(r.core),
-                    parts=[
-                        CertifiedPart(
-                            name=h.name,
-                            method=h.method,
-                            k=h.k,
-                            depth=h.depth,
-                            core=list(h.core),
-                            simple_path=h.simple_path,
-                            invariant=h.invariant,
-                        )
-                        for h in r.parts
-                    ],
+                    parts=list(r.parts),
                 )
                 for r in report.results
             ],
@@ -251,21 +202,6 @@ def _refuse_old_format(text: str, path: Path) -> None:
 
 def _short(text: str) -> str:
     return repr(text if len(text) <= 60 else text[:57] + "...")
-
-
-def parse_invariant(text: str) -> Expr:
-    """The surface AST of a certificate's invariant, parsed with the spec language's grammar.
-
-    Raises:
-        CertificateError: When it is not an expression of the language (a syntax error, an
-            SMT-LIB term, longer or more deeply nested than the language allows).
-    """
-    try:
-        return parse(Source(text, line=1, column=1))
-    except SpecError as exc:
-        raise CertificateError(
-            f"invariant {_short(text)} is not an expression of the spec language: {exc.issues[0]}"
-        ) from None
 
 
 def invariant_scope(spec: Spec) -> Scope:

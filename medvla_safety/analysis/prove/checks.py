@@ -306,7 +306,7 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
         if res != z3.sat:
             unknown.append(f"{name}: {why_not}")
             continue
-        hints.append(ProofPart(f"satisfiable:{name}", "sat"))
+        hints.append(ProofPart(name=f"satisfiable:{name}", method="sat"))
 
         # 2. enabled in some reachable state
         def enabled(p: _Path, i: int, a: Any = action) -> Any:
@@ -315,7 +315,7 @@ def check_live(pv: Prover, prop: Property) -> PropertyResult:
         verdict, trace, found, why = pv.find(enabled, depth)
         if trace is not None:
             witnesses[name] = trace
-            hints.append(ProofPart(f"witness:{name}", "witness", depth=found))
+            hints.append(ProofPart(name=f"witness:{name}", method="witness", depth=found))
             continue
         if verdict is Verdict.PROVED:
             problems.append(f"{name}: dead (never enabled in any reachable state; proved)")
@@ -362,7 +362,7 @@ def check_reachable(pv: Prover, prop: Property) -> PropertyResult:
             f"reachable in {found} step(s): {' → '.join(trace.actions) or 'initially'}",
             trace=trace,
             depth=found,
-            parts=(ProofPart("witness", "witness", depth=found),),
+            parts=(ProofPart(name="witness", method="witness", depth=found),),
         )
     if verdict is Verdict.PROVED:
         return result_of(
@@ -441,7 +441,10 @@ def check_terminates(pv: Prover, prop: Property) -> PropertyResult:
             bound_note = f" within {prop.within} decisions"
             parts.append(
                 result_of(
-                    prop, Verdict.PROVED, "", parts=(ProofPart("bound", "init", core=bound.core),)
+                    prop,
+                    Verdict.PROVED,
+                    "",
+                    parts=(ProofPart(name="bound", method="init", core=bound.core),),
                 )
             )
     for part in parts:

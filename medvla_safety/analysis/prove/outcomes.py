@@ -35,12 +35,12 @@ def from_k(
     verdict, k, trace, core, reason = pv.k_induction(q, span, explain, negated, spacer=spacer)
     if verdict is Verdict.PROVED and pv.last_invariant is not None:
         text, core = pv.last_invariant
-        hint = ProofPart(part, "invariant", core=core, invariant=text)
+        hint = ProofPart(name=part, method="invariant", core=core, invariant=text)
         return result_of(
             prop, verdict, f"{ok} (inductive invariant found by Spacer)", core=core, parts=(hint,)
         )
     if verdict is Verdict.PROVED:
-        hint = ProofPart(part, "k-induction", k=k, core=core, simple_path=True)
+        hint = ProofPart(name=part, method="k-induction", k=k, core=core, simple_path=True)
         return result_of(prop, verdict, f"{ok} (k-induction, k={k})", k=k, core=core, parts=(hint,))
     if verdict is Verdict.REFUTED:
         assert trace is not None

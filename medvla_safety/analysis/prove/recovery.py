@@ -166,7 +166,7 @@ def _recovery_verdict(
             f"from every state where '{prop.texts.get('when', '')}', {what} within {k} step(s)",
             core=core,
             depth=k,
-            parts=(ProofPart("main", "recovery", depth=k, core=core),),
+            parts=(ProofPart(name="main", method="recovery", depth=k, core=core),),
         )
     if res != z3.sat:
         why = solver.reason_unknown()

@@ -55,7 +55,7 @@ def wf_reset(pv: Prover) -> PropertyResult:
         return _wf(
             Verdict.PROVED,
             "no proved state property to keep after a reset",
-            parts=(ProofPart("main", "reset"),),
+            parts=(ProofPart(name="main", method="reset"),),
         )
     solver = make_solver(pv.options, enc.ctx)
     pre, mid, post = enc.vars("rp"), enc.vars("rm"), enc.vars("rq")
@@ -119,5 +119,5 @@ def wf_reset(pv: Prover) -> PropertyResult:
         f"every proved state property holds in every state a reset ({label}) can leave the "
         "gate's run in",
         core=names,
-        parts=(ProofPart("main", "reset", core=names),),
+        parts=(ProofPart(name="main", method="reset", core=names),),
     )

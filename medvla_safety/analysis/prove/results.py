@@ -5,7 +5,9 @@ tool version): the :class:`ProofReport` holds it, and the two files written from
 derive from it rather than restating it: ``proof.json``
 (:class:`~medvla_safety.analysis.prove.artefact.ProofArtefact`) and the certificate
 (:class:`~medvla_safety.analysis.prove.certificate.Certificate`) are both :class:`ProofRun`
-subclasses.
+subclasses. Likewise each verdict is one :class:`PropertyVerdict` in both files, and each part
+of a proof one :class:`~medvla_safety.analysis.prove.part.ProofPart`, built by the prover and
+written and read as is.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_serializer
 
+from medvla_safety.analysis.prove.part import ProofPart
 from medvla_safety.runtime.expr.text import format_value
 from medvla_safety.runtime.spec.ref import SpecRef
 
@@ -155,36 +158,6 @@ class Trace:
 
 
 @dataclass(frozen=True)
-class ProofPart:
-    """How one part of a PROVED verdict was obtained: the hint an independent checker needs.
-
-    Attributes:
-        name: The part (``main``; ``blocked``/``holds`` of a latch; ``positive``/``decreases``/
-            ``bound`` of a termination proof; ``satisfiable:F``/``witness:F`` of ``live``).
-        method: ``k-induction``, ``invariant`` (an inductive invariant found by the
-            prover, in ``invariant``), ``witness`` (a path of ``depth`` steps from an initial
-            state), ``sat`` (a state exists) or ``steps-complete``.
-        k: The induction depth (``k-induction``).
-        depth: The witness depth (``witness``).
-        core: The named parts of the spec the proof relied on (lemmas included).
-        simple_path: The induction step assumed states s_0 … s_k (those up to the violation)
-            pairwise distinct.
-        invariant: For ``invariant``: a Boolean expression in the spec's own expression
-            language over the state variables (e.g. ``x <= 5 and not y <= -1``) that holds
-            initially, is preserved by every step and implies the property; None when the
-            invariant found could not be translated into that language.
-    """
-
-    name: str
-    method: str
-    k: int | None = None
-    depth: int | None = None
-    core: tuple[str, ...] = ()
-    simple_path: bool = False
-    invariant: str | None = None
-
-
-@dataclass(frozen=True)
 class PropertyResult:
     """The verdict on one property, with the evidence.
 
@@ -246,6 +219,7 @@ class PropertyResult:
             "hazards": list(self.hazards),
             "requirement": self.requirement,
             "rational_only": self.rational_only,
+            "parts": [p.model_dump(mode="json") for p in self.parts],
         }
 
 
@@ -291,6 +265,8 @@ class PropertyVerdict(BaseModel):
         k: The induction depth that proved it.
         seconds: Wall time spent on it.
         core: The named parts of the spec the proof relied on.
+        parts: For PROVED verdicts, how each part was proved (:class:`ProofPart`, the record
+            the prover built; empty in files written before ``proof.json`` carried them).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -301,6 +277,7 @@ class PropertyVerdict(BaseModel):
     k: int | None = None
     seconds: float = 0.0
     core: list[str] = Field(default_factory=list)
+    parts: list[ProofPart] = Field(default_factory=list)
 
     @field_serializer("verdict")
     def _verdict_text(self, verdict: Verdict | str) -> str:

@@ -30,7 +30,7 @@ def wf_assumptions(pv: Prover) -> PropertyResult:
             "wf:assumptions-consistent",
             Verdict.PROVED,
             "the domains and assumptions admit at least one state",
-            parts=(ProofPart("main", "sat"),),
+            parts=(ProofPart(name="main", method="sat"),),
         )
     if res == z3.unsat:
         core = tuple(sorted(track_name(pv, c) for c in solver.unsat_core()))
@@ -58,7 +58,7 @@ def wf_init(pv: Prover) -> PropertyResult:
             Verdict.PROVED,
             "an initial state exists",
             trace=pv.base.trace(r.model, 1, "witness"),
-            parts=(ProofPart("main", "witness", depth=0),),
+            parts=(ProofPart(name="main", method="witness", depth=0),),
         )
     if r.result == z3.unsat:
         return _wf(
@@ -231,7 +231,7 @@ def wf_environment(pv: Prover) -> PropertyResult:
         Verdict.PROVED,
         "from every state, every enabled action has a next state the environment "
         "allows (no step is blocked, so no property holds vacuously)",
-        parts=(ProofPart("main", "steps-complete", core=lemmas),),
+        parts=(ProofPart(name="main", method="steps-complete", core=lemmas),),
     )
 
 
