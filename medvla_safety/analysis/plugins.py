@@ -36,6 +36,7 @@ import os
 import re
 import sys
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from medvla_safety.errors import MedVLAError, MissingDependencyError, closest
@@ -45,10 +46,13 @@ __all__ = [
     "PLANTS",
     "PLANT_GROUP",
     "PROPOSER_GROUP",
+    "Declared",
     "check_options",
     "check_serves",
     "create_proposer",
+    "declared",
     "is_import_string",
+    "is_versioned_id",
     "load_import_string",
     "plant_factory",
     "plant_kinds",
@@ -70,6 +74,16 @@ OWN_DISTRIBUTION = "medvla-safety"
 _VERSIONED = re.compile(r"[a-z0-9][a-z0-9._-]*-v[0-9]+")
 
 _IMPORT_STRING = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*")
+
+
+def is_versioned_id(name: str) -> bool:
+    """Whether ``name`` is a versioned proposer id (lower case, ending in ``-vN``).
+
+    Example:
+        >>> is_versioned_id("scripted-expert-v1"), is_versioned_id("scripted")
+        (True, False)
+    """
+    return _VERSIONED.fullmatch(name) is not None
 
 
 def is_import_string(name: str) -> bool:
@@ -121,19 +135,46 @@ Factory = Callable[..., Proposer]
 _runtime: dict[str, Factory] = {}
 
 
+@dataclass(frozen=True)
+class Declared:
+    """One entry point of a group, as the registries read it.
+
+    Attributes:
+        name: The entry point's name (a proposer's versioned id, a plant's kind).
+        target: Its ``module:attr``.
+        distribution: The installed distribution that declares it, if known.
+    """
+
+    name: str
+    target: str
+    distribution: str | None = None
+
+    @property
+    def own(self) -> bool:
+        """Declared by this project's own distribution: a built-in, which no other shadows."""
+        name = (self.distribution or "").lower().replace("_", "-")
+        return name == OWN_DISTRIBUTION
+
+
+def declared(group: str) -> dict[str, Declared]:
+    """Each name of an entry-point group, this project's own distribution first.
+
+    The built-in proposers and plants are this distribution's own entry points (declared in
+    its ``pyproject.toml``), so a name another distribution also declares stays the built-in.
+    """
+    found: dict[str, Declared] = {}
+    eps = [
+        Declared(ep.name, ep.value, getattr(getattr(ep, "dist", None), "name", None))
+        for ep in importlib.metadata.entry_points(group=group)
+    ]
+    for ep in sorted(eps, key=lambda e: not e.own):
+        found.setdefault(ep.name, ep)
+    return found
+
+
 def _entry_points(group: str) -> dict[str, str]:
     """Each name of a group and its ``module:attr``, this project's own distribution first."""
-    eps = list(importlib.metadata.entry_points(group=group))
-
-    def own(ep: Any) -> bool:
-        dist = getattr(ep, "dist", None)
-        name = getattr(dist, "name", None) or ""
-        return name.lower().replace("_", "-") == OWN_DISTRIBUTION
-
-    found: dict[str, str] = {}
-    for ep in sorted(eps, key=lambda e: not own(e)):
-        found.setdefault(ep.name, ep.value)
-    return found
+    return {n: d.target for n, d in declared(group).items()}
 
 
 def _load_target(target: str, what: str) -> Any:
@@ -153,7 +194,7 @@ def register_proposer(proposer_id: str, factory: Factory, *, replace: bool = Fal
         ValueError: For an unversioned id, an id an entry point declares, or one already
             registered (without ``replace``).
     """
-    if _VERSIONED.fullmatch(proposer_id) is None:
+    if not is_versioned_id(proposer_id):
         raise ValueError(
             f"proposer id {proposer_id!r} is not versioned; use lower case ending in -vN, "
             f"e.g. {proposer_id.lower().replace('_', '-')}-v1"
@@ -177,12 +218,15 @@ def runtime_proposers() -> Mapping[str, Factory]:
 
 def proposer_ids() -> tuple[str, ...]:
     """Every proposer id: the entry points' (versioned) and the run-time ones, sorted."""
-    ids = {n for n in _entry_points(PROPOSER_GROUP) if _VERSIONED.fullmatch(n)}
+    ids = {n for n in _entry_points(PROPOSER_GROUP) if is_versioned_id(n)}
     return tuple(sorted(ids | set(_runtime)))
 
 
 def short_names(ids: tuple[str, ...] | None = None) -> dict[str, str]:
-    """Each short name and the one id it stands for.
+    """Each short name and the one id it stands for: the one rule, for every proposer.
+
+    A short name is an id without its ``-vN`` (``always-insert``) or its first word
+    (``scripted`` for ``scripted-expert-v1``), when no other id claims it and it is no id.
 
     Example:
         >>> short_names(("scripted-expert-v1", "random-v1", "always-insert-v1"))["scripted"]

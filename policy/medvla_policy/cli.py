@@ -58,11 +58,13 @@ def list_proposers_command() -> None:
     """List the registered proposers (built-in and from entry points)."""
     from medvla_policy.registry import aliases, available, registration
 
-    short = {v: k for k, v in aliases().items()}
+    short: dict[str, str] = {}
+    for name, pid in sorted(aliases().items(), key=lambda a: (len(a[0]), a[0])):
+        short.setdefault(pid, name)  # the shortest name each id has
     for pid in available():
         reg = registration(pid)
         alias = f" ({short[pid]})" if pid in short else ""
-        where = reg.distribution or reg.origin
+        where = "builtin" if reg.origin == "builtin" else reg.distribution or reg.origin
         target = reg.target if isinstance(reg.target, str) else repr(reg.target)
         typer.echo(f"{pid}{alias}  [{where}]  {target}")
 

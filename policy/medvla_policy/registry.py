@@ -1,16 +1,17 @@
-"""Proposers by versioned id: the built-ins, third parties' entry points, and runtime additions.
+"""Proposers by versioned id: the entry points (this project's, third parties') and runtime ones.
 
-A third party ships a proposer by declaring an entry point in the group
-``medvla_safety.proposers`` whose name is the proposer's versioned id::
+Every proposer is an entry point in the group ``medvla_safety.proposers`` whose name is the
+proposer's versioned id; the built-ins are this distribution's own, in its ``pyproject.toml``,
+so adding one is one line there. A third party ships theirs the same way::
 
     [project.entry-points."medvla_safety.proposers"]
     "my-policy-v1" = "my_package.policy:MyProposer"
 
 The target is any callable taking keyword options and returning a
-:class:`~medvla_safety.runtime.loop.Proposer` whose ``id`` is that name. Built-ins are resolved
-first
-and cannot be shadowed by an entry point. Nothing heavy is imported until :func:`create` asks
-for a proposer that needs it.
+:class:`~medvla_safety.runtime.loop.Proposer` whose ``id`` is that name. This distribution's
+entry points come first and cannot be shadowed by another's. Short names (``scripted``) are
+the kernel's one rule, :func:`medvla_safety.analysis.plugins.short_names`, over every id.
+Nothing heavy is imported until :func:`create` asks for a proposer that needs it.
 
 Example:
     >>> "scripted-expert-v1" in available()
@@ -26,8 +27,6 @@ Example:
 from __future__ import annotations
 
 import importlib
-import importlib.metadata
-import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -35,18 +34,21 @@ from typing import Any, Final, Literal
 
 from medvla_policy.errors import ProposerOptionError, UnknownProposerError
 from medvla_safety.analysis.plugins import (
+    PROPOSER_GROUP,
     check_options,
+    declared,
     is_import_string,
+    is_versioned_id,
     load_import_string,
     register_proposer,
     runtime_proposers,
+    short_names,
     unregister_proposer,
 )
 from medvla_safety.errors import closest
 from medvla_safety.runtime.loop import Proposer
 
 __all__ = [
-    "ALIASES",
     "ENTRY_POINT_GROUP",
     "Registration",
     "aliases",
@@ -59,35 +61,8 @@ __all__ = [
     "unregister",
 ]
 
-#: The entry-point group third-party proposers register under.
-ENTRY_POINT_GROUP: Final = "medvla_safety.proposers"
-
-_VERSIONED: Final = re.compile(r"[a-z0-9][a-z0-9._-]*-v[0-9]+")
-
-_BUILTINS: Final[Mapping[str, str]] = MappingProxyType(
-    {
-        "scripted-expert-v1": "medvla_policy.scripted:ScriptedExpert",
-        "random-v1": "medvla_policy.baselines:RandomProposer",
-        "boundary-v1": "medvla_policy.baselines:BoundaryProposer",
-        "always-insert-v1": "medvla_policy.baselines:AlwaysInsertProposer",
-        "adversarial-v1": "medvla_policy.adversarial:AdversarialProposer",
-        "vlm-v1": "medvla_policy.model.hf:HFVisionLanguageProposer",
-        "openai-v1": "medvla_policy.openai_compat:OpenAICompatibleProposer",
-    }
-)
-
-#: Short names for the command line.
-ALIASES: Final[Mapping[str, str]] = MappingProxyType(
-    {
-        "scripted": "scripted-expert-v1",
-        "random": "random-v1",
-        "boundary": "boundary-v1",
-        "always-insert": "always-insert-v1",
-        "adversarial": "adversarial-v1",
-        "vlm": "vlm-v1",
-        "openai": "openai-v1",
-    }
-)
+#: The entry-point group every proposer registers under (the built-ins too).
+ENTRY_POINT_GROUP: Final = PROPOSER_GROUP
 
 Factory = Callable[..., Proposer]
 
@@ -121,30 +96,17 @@ class Registration:
         return obj  # type: ignore[no-any-return]
 
 
-def is_versioned_id(name: str) -> bool:
-    """Whether ``name`` is a versioned proposer id (lower case, ending in ``-vN``).
-
-    Example:
-        >>> is_versioned_id("scripted-expert-v1"), is_versioned_id("scripted")
-        (True, False)
-    """
-    return _VERSIONED.fullmatch(name) is not None
-
-
 def _entry_points() -> dict[str, Registration]:
     out: dict[str, Registration] = {}
-    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
-        if not is_versioned_id(ep.name) or ep.name in _BUILTINS or ep.name in out:
-            continue
-        dist = ep.dist.name if ep.dist is not None else None
-        out[ep.name] = Registration(ep.name, ep.value, "entry-point", dist)
+    for pid, ep in declared(ENTRY_POINT_GROUP).items():
+        if is_versioned_id(pid):
+            origin: Literal["builtin", "entry-point"] = "builtin" if ep.own else "entry-point"
+            out[pid] = Registration(pid, ep.target, origin, ep.distribution)
     return out
 
 
 def _all() -> dict[str, Registration]:
-    regs = {i: Registration(i, t, "builtin") for i, t in _BUILTINS.items()}
-    for i, reg in _entry_points().items():
-        regs.setdefault(i, reg)
+    regs = _entry_points()
     for i, made_by in runtime_proposers().items():
         regs.setdefault(i, Registration(i, made_by, "runtime"))
     return regs
@@ -161,8 +123,13 @@ def available() -> tuple[str, ...]:
 
 
 def aliases() -> Mapping[str, str]:
-    """The short names and the ids they stand for."""
-    return ALIASES
+    """The short names and the ids they stand for (the kernel's one rule over every id).
+
+    Example:
+        >>> aliases()["scripted"], aliases()["always-insert"]
+        ('scripted-expert-v1', 'always-insert-v1')
+    """
+    return MappingProxyType(short_names(available()))
 
 
 def resolve(name: str) -> str:
@@ -180,9 +147,10 @@ def resolve(name: str) -> str:
     ids = _all()
     if name in ids:
         return name
-    if name in ALIASES:
-        return ALIASES[name]
-    suggestion = closest(name, [*ids, *ALIASES])
+    short = short_names(tuple(ids))
+    if name in short:
+        return short[name]
+    suggestion = closest(name, [*ids, *short])
     raise UnknownProposerError(name, sorted(ids), suggestion)
 
 
@@ -214,7 +182,8 @@ def register(proposer_id: str, factory: Factory, *, replace: bool = False) -> No
             f"proposer id {proposer_id!r} is not versioned; use lower case ending in -vN, "
             f"e.g. {proposer_id.lower().replace('_', '-')}-v1"
         )
-    if proposer_id in _BUILTINS:
+    builtin = _entry_points().get(proposer_id)
+    if builtin is not None and builtin.origin == "builtin":
         raise ValueError(f"{proposer_id!r} is a built-in proposer and cannot be replaced")
     if not replace and proposer_id in _all():
         raise ValueError(f"a proposer {proposer_id!r} is already registered; pass replace=True")

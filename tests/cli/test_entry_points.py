@@ -57,11 +57,17 @@ def test_the_kernel_groups_are_the_declared_ones() -> None:
 
 
 def test_short_names_are_the_policy_registrys_aliases() -> None:
-    from medvla_policy.registry import ALIASES
+    from medvla_policy.registry import aliases, available
 
     declared = tuple(DECLARED[plugins.PROPOSER_GROUP])
+    assert set(declared) <= set(available())  # the built-ins are the declared entry points
     short = plugins.short_names(declared)
-    assert {k: short[k] for k in ALIASES} == dict(ALIASES)
+    assert dict(aliases()) == plugins.short_names(available())  # one rule, in the kernel
+    assert {k: short[k] for k in ("scripted", "always-insert", "openai")} == {
+        "scripted": "scripted-expert-v1",
+        "always-insert": "always-insert-v1",
+        "openai": "openai-v1",
+    }
 
 
 def test_proposers_resolve_without_the_policy_package() -> None:

@@ -27,8 +27,21 @@ def test_builtins_are_available_and_versioned() -> None:
     assert all(registry.is_versioned_id(i) for i in registry.available())
 
 
-@pytest.mark.parametrize(("alias", "target"), sorted(registry.ALIASES.items()))
+#: The short names the command line has always taken (``--policy scripted``).
+CLI_NAMES = {
+    "scripted": "scripted-expert-v1",
+    "random": "random-v1",
+    "boundary": "boundary-v1",
+    "always-insert": "always-insert-v1",
+    "adversarial": "adversarial-v1",
+    "vlm": "vlm-v1",
+    "openai": "openai-v1",
+}
+
+
+@pytest.mark.parametrize(("alias", "target"), sorted(CLI_NAMES.items()))
 def test_aliases_resolve(alias: str, target: str) -> None:
+    assert registry.aliases()[alias] == target
     assert registry.resolve(alias) == target
     assert registry.resolve(target) == target
 
@@ -47,7 +60,15 @@ def test_create_passes_options() -> None:
     a, b = policy.create("random", seed=5), policy.create("random-v1", seed=5)
     from medvla_safety.runtime.loop import ProposerInput
 
-    obs = ProposerInput(0, (), "", {}, frozenset(), tuple("ABCDEFG"), "x")
+    obs = ProposerInput(
+        observation_id=0,
+        images=(),
+        instruction="",
+        state={},
+        allowed=frozenset(),
+        functions=tuple("ABCDEFG"),
+        spec_id="x",
+    )
     assert [a.propose(obs).raw for _ in range(5)] == [b.propose(obs).raw for _ in range(5)]
 
 
@@ -144,8 +165,10 @@ def plugin(tmp_path, monkeypatch):
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     group = registry.ENTRY_POINT_GROUP
+    installed = list(importlib.metadata.entry_points(group=group))  # the built-ins among them
     eps = importlib.metadata.EntryPoints(
         [
+            *installed,
             importlib.metadata.EntryPoint("plugin-policy-v1", "medvla_test_plugin:Plugin", group),
             importlib.metadata.EntryPoint("unversioned", "medvla_test_plugin:Plugin", group),
             importlib.metadata.EntryPoint("random-v1", "medvla_test_plugin:Plugin", group),
@@ -156,7 +179,7 @@ def plugin(tmp_path, monkeypatch):
         assert group == registry.ENTRY_POINT_GROUP
         return eps
 
-    monkeypatch.setattr(registry.importlib.metadata, "entry_points", fake_entry_points)
+    monkeypatch.setattr(importlib.metadata, "entry_points", fake_entry_points)
     yield
     sys.modules.pop("medvla_test_plugin", None)
 
@@ -198,3 +221,31 @@ def test_cli_lists_proposers(capsys) -> None:
     list_proposers_command()
     out = capsys.readouterr().out
     assert "scripted-expert-v1 (scripted)  [builtin]  medvla_policy.scripted:ScriptedExpert" in out
+
+
+class _OwnDistribution:
+    name = "medvla-safety"
+
+
+class _OwnEntryPoint:
+    """An entry point this distribution declares: one more line in its pyproject.toml."""
+
+    def __init__(self, name: str, value: str) -> None:
+        self.name, self.value, self.dist = name, value, _OwnDistribution()
+
+
+def test_a_built_in_is_one_entry_point_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    installed = list(importlib.metadata.entry_points(group=registry.ENTRY_POINT_GROUP))
+    line = _OwnEntryPoint("tidy-expert-v1", "medvla_policy.scripted:ScriptedExpert")
+    monkeypatch.setattr(importlib.metadata, "entry_points", lambda *, group: [*installed, line])
+    reg = registry.registration("tidy")  # its short name comes from the one rule
+    assert (reg.id, reg.origin, reg.target) == (
+        "tidy-expert-v1",
+        "builtin",
+        "medvla_policy.scripted:ScriptedExpert",
+    )
+    assert registry.aliases()["tidy-expert"] == "tidy-expert-v1"
+    with pytest.raises(ValueError, match="'tidy-expert-v1' is a built-in proposer"):
+        registry.register("tidy-expert-v1", AlwaysInsertProposer)
+    with pytest.raises(UnknownProposerError, match="did you mean 'tidy'"):
+        registry.resolve("tidi")
