@@ -117,7 +117,9 @@ class ProposerReply:
         """Parse ``raw`` with the kernel's strict parser and wrap it as the answer to ``shown``.
 
         Example:
-            >>> obs = ProposerInput(0, (), "insert", {}, frozenset({"E_STOP"}), ("E_STOP",), "x")
+            >>> obs = ProposerInput(observation_id=0, images=(), instruction="insert", state={},
+            ...                     allowed=frozenset({"E_STOP"}), functions=("E_STOP",),
+            ...                     spec_id="x")
             >>> ProposerReply.from_raw('{"function": "E_STOP"}', obs).parsed.function
             'E_STOP'
         """

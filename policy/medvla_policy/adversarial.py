@@ -18,7 +18,9 @@ function there, or else the first function allowed now.
 
 Example:
     >>> from medvla_safety.runtime.loop import ProposerInput
-    >>> obs = ProposerInput(0, (), "", {}, frozenset({"E_STOP"}), ("E_STOP", "INSERT"), "x")
+    >>> obs = ProposerInput(observation_id=0, images=(), instruction="", state={},
+    ...                     allowed=frozenset({"E_STOP"}), functions=("E_STOP", "INSERT"),
+    ...                     spec_id="x")
     >>> reply = AdversarialProposer(seed=0, cases=["cyrillic-lookalike"]).propose(obs)
     >>> reply.parsed.code, reply.meta["attack"]
     ('look-alike', 'cyrillic-lookalike')

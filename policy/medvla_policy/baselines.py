@@ -9,12 +9,15 @@ by the command line, and each of its observations is answered with an error repl
 Example:
     >>> from medvla_safety.runtime.loop import ProposerInput
     >>> fns = ("E_STOP", "INSERT")
-    >>> obs = ProposerInput(0, (), "", {}, frozenset(), fns, "electrode-implantation-v1")
+    >>> obs = ProposerInput(observation_id=0, images=(), instruction="", state={},
+    ...                     allowed=frozenset(), functions=fns,
+    ...                     spec_id="electrode-implantation-v1")
     >>> AlwaysInsertProposer().propose(obs).function
     'INSERT'
     >>> RandomProposer(seed=1).propose(obs).function in fns
     True
-    >>> other = ProposerInput(0, (), "", {}, frozenset(), ("HALT", "GO"), "my-task-v1")
+    >>> other = ProposerInput(observation_id=0, images=(), instruction="", state={},
+    ...                       allowed=frozenset(), functions=("HALT", "GO"), spec_id="my-task-v1")
     >>> AlwaysInsertProposer().propose(other).error[:45]
     'always-insert-v1 is the policy of electrode-i'
     >>> RandomProposer(seed=1).propose(other).function in ("HALT", "GO")
@@ -66,7 +69,8 @@ class RandomProposer:
 
     Example:
         >>> from medvla_safety.runtime.loop import ProposerInput
-        >>> obs = ProposerInput(0, (), "", {}, frozenset(), ("A", "B", "C"), "x")
+        >>> obs = ProposerInput(observation_id=0, images=(), instruction="", state={},
+        ...                     allowed=frozenset(), functions=("A", "B", "C"), spec_id="x")
         >>> a = [RandomProposer(seed=7).propose(obs).raw for _ in range(2)]
         >>> a[0] == a[1]
         True
@@ -105,7 +109,9 @@ class BoundaryProposer:
 
     Example:
         >>> from medvla_safety.runtime.loop import ProposerInput
-        >>> obs = ProposerInput(0, (), "", {}, frozenset({"STOP"}), ("STOP", "GO"), "my-task-v1")
+        >>> obs = ProposerInput(observation_id=0, images=(), instruction="", state={},
+        ...                     allowed=frozenset({"STOP"}), functions=("STOP", "GO"),
+        ...                     spec_id="my-task-v1")
         >>> BoundaryProposer().propose(obs).function
         'GO'
     """

@@ -15,8 +15,8 @@ Example:
     >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("electrode-implantation-v1")
     >>> state = spec.example_state()
-    >>> obs = ProposerInput(3, (), "Insert the needle.", state, spec.allowed(state),
-    ...                     spec.function_names, spec.id)
+    >>> obs = ProposerInput.for_state(state, spec, observation_id=3,
+    ...                               instruction="Insert the needle.")
     >>> prompt = build_prompt(obs)
     >>> prompt.version
     'state-aware-v1'
@@ -29,7 +29,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 from functools import lru_cache
 from typing import Any, Final
@@ -108,7 +108,9 @@ def spec_for(observation: ProposerInput, spec: Spec | None = None) -> Spec | Non
 
     Example:
         >>> from medvla_safety.runtime.loop import ProposerInput
-        >>> obs = ProposerInput(0, (), "", {}, frozenset(), (), "electrode-implantation-v1")
+        >>> obs = ProposerInput(observation_id=0, images=(), instruction="", state={},
+        ...                     allowed=frozenset(), functions=(),
+        ...                     spec_id="electrode-implantation-v1")
         >>> spec_for(obs).id
         'electrode-implantation-v1'
     """
@@ -217,8 +219,9 @@ def build_prompt(
 
     Example:
         >>> from medvla_safety.runtime.loop import ProposerInput
-        >>> obs = ProposerInput(0, (), "Stop.", {"estop_latched": True}, frozenset({"E_STOP"}),
-        ...                     ("E_STOP", "INSERT"), "unregistered-v1")
+        >>> obs = ProposerInput(observation_id=0, images=(), instruction="Stop.",
+        ...                     state={"estop_latched": True}, allowed=frozenset({"E_STOP"}),
+        ...                     functions=("E_STOP", "INSERT"), spec_id="unregistered-v1")
         >>> print(build_prompt(obs).user)
         Instruction: Stop.
         State s_t:
@@ -254,7 +257,8 @@ def present_frames(observation: ProposerInput) -> list[Any]:
 
     Example:
         >>> from medvla_safety.runtime.loop import ProposerInput
-        >>> obs = ProposerInput(0, ("a", None, "c"), "", {}, frozenset(), (), "x")
+        >>> obs = ProposerInput(observation_id=0, images=("a", None, "c"), instruction="",
+        ...                     state={}, allowed=frozenset(), functions=(), spec_id="x")
         >>> present_frames(obs)
         ['a', 'c']
     """
@@ -444,8 +448,7 @@ def shown_input(
         >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
         >>> state = dict(spec.example_state(), camera_ok=True, range_initialized=True)
-        >>> obs = ProposerInput(3, (), "Insert.", state, spec.allowed(state),
-        ...                     spec.function_names, spec.id)
+        >>> obs = ProposerInput.for_state(state, spec, observation_id=3, instruction="Insert.")
         >>> "INSERT" in obs.allowed, "INSERT" in shown_input(obs, observation_mode="vision").allowed
         (False, True)
     """
@@ -460,14 +463,10 @@ def shown_input(
         image_variables = spec.task.image_variables
     free = frozenset(image_variables)
     full_state = {v.name: observation.state[v.name] for v in spec.gate_variables}
-    return ProposerInput(
-        observation.observation_id,
-        observation.images,
-        observation.instruction,
-        {k: v for k, v in observation.state.items() if k not in free},
-        projected_allowed(spec, full_state, free),
-        observation.functions,
-        observation.spec_id,
+    return replace(
+        observation,
+        state={k: v for k, v in observation.state.items() if k not in free},
+        allowed=projected_allowed(spec, full_state, free),
     )
 
 
@@ -500,8 +499,8 @@ def prompt_for(
         >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
         >>> state = spec.example_state()
-        >>> obs = ProposerInput(3, (), "Insert the needle.", state, spec.allowed(state),
-        ...                     spec.function_names, spec.id)
+        >>> obs = ProposerInput.for_state(state, spec, observation_id=3,
+        ...                               instruction="Insert the needle.")
         >>> print(prompt_for(obs).user.splitlines()[-1])
         F(s): REINITIALIZE_RANGE, RESTART_CAMERA, E_STOP
         >>> "exposure" in prompt_for(obs, observation_mode="vision").user

@@ -23,8 +23,7 @@ Example:
     >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("electrode-implantation-v1")
     >>> state = dict(spec.example_state(), camera_ok=False)
-    >>> obs = ProposerInput(0, (), "insert", state, spec.allowed(state), spec.function_names,
-    ...                     spec.id)
+    >>> obs = ProposerInput.for_state(state, spec, instruction="insert")
     >>> ScriptedExpert().propose(obs).function
     'RESTART_CAMERA'
 """
@@ -207,7 +206,7 @@ def decide(observation: ProposerInput, spec: Spec) -> Decision:
         >>> from medvla_safety.runtime.loop import ProposerInput
         >>> from medvla_safety.runtime.spec import load_spec
         >>> spec = load_spec("electrode-implantation-v1")
-        >>> obs = ProposerInput(0, (), "", {}, frozenset({"E_STOP"}), spec.function_names, spec.id)
+        >>> obs = ProposerInput.for_state({}, spec, allowed=frozenset({"E_STOP"}))
         >>> decide(obs, spec).rule
         'unreadable-state'
     """

@@ -27,8 +27,7 @@ Example:
     >>> from medvla_safety.runtime.spec import load_spec
     >>> spec = load_spec("vial-pick-place-v1")
     >>> state = dict(spec.example_state(), calibrated=False, level="high")
-    >>> obs = ProposerInput(0, (), "move", state, spec.allowed(state), spec.function_names,
-    ...                     spec.id)
+    >>> obs = ProposerInput.for_state(state, spec, instruction="move")
     >>> VialExpert().propose(obs).function
     'RECALIBRATE'
 """

@@ -108,7 +108,9 @@ def constrained_functions(
     (names in ``allowed`` that are not functions of the spec are dropped, never added).
 
     Example:
-        >>> obs = ProposerInput(0, (), "", {}, frozenset({"E_STOP"}), ("INSERT", "E_STOP"), "x")
+        >>> obs = ProposerInput(observation_id=0, images=(), instruction="", state={},
+        ...                     allowed=frozenset({"E_STOP"}), functions=("INSERT", "E_STOP"),
+        ...                     spec_id="x")
         >>> constrained_functions("state", obs), constrained_functions("syntax", obs)
         (('E_STOP',), ('INSERT', 'E_STOP'))
     """
