@@ -222,11 +222,9 @@ def e2e_baselines(
     Raises:
         ValueError: For an unknown kind, or a run the low-level ``simulate`` refuses.
     """
-    from medvla_policy.e2e.cli import (
-        record_demos_with_progress,
-        simulate_low_level,
-        train_baseline_with_progress,
-    )
+    from medvla_policy.e2e.cli import simulate_low_level
+    from medvla_policy.e2e.demos import record_demos_with_progress
+    from medvla_policy.e2e.train import train_baseline_with_progress
     from medvla_safety.outputs.cli.simulate import finish_trials
 
     clock = clock or _Clock()

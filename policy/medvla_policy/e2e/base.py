@@ -18,7 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["CARD", "INSTRUCTION", "LowLevelPolicy", "read_card", "write_card"]
+__all__ = ["CARD", "INSTRUCTION", "LowLevelPolicy", "progress_bar", "read_card", "write_card"]
 
 #: The task instruction every baseline is trained and run with.
 INSTRUCTION = "insert the needle through the electrode hole"
@@ -80,3 +80,14 @@ def _plain(value: object) -> object:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"cannot write {type(value).__name__} to a card")
+
+
+def progress_bar(disable: bool) -> Any:
+    """The command line's progress bar with a note column (the loss, shielded or not).
+
+    Args:
+        disable: No bar (JSON output, tests).
+    """
+    from medvla_safety.outputs.cli.app import progress_bar as cli_bar
+
+    return cli_bar("{task.fields[note]}", disable=disable)

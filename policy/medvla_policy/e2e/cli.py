@@ -1,6 +1,9 @@
 """The end-to-end baselines' commands: ``demos``, ``train-baseline``, and low-level ``simulate``.
 
-Importing this module imports typer only. :func:`register` mounts the commands on the
+Only the commands live here; what they call is where its name says (the progress-bar runs in
+:mod:`~medvla_policy.e2e.demos` and :mod:`~medvla_policy.e2e.train`, the fault schedule in
+:mod:`~medvla_policy.e2e.faults`, the trials in :mod:`~medvla_policy.e2e.run`). Importing this
+module imports typer only. :func:`register` mounts the commands on the
 ``medvla-safety`` app and registers :func:`simulate_low_level` as the runner of
 ``simulate --policy openvla|pi0``
 (:func:`medvla_safety.outputs.cli.plugins.register_policy_runner`).
@@ -15,18 +18,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 if TYPE_CHECKING:
-    from medvla_safety.outputs.evidence.learning import DemosCard
     from medvla_safety.runtime.trials import TrialsArtefact
 
 __all__ = [
     "LOW_LEVEL_POLICIES",
     "demos_command",
-    "low_level_faults",
-    "record_demos_with_progress",
     "register",
     "simulate_low_level",
     "train_baseline_command",
-    "train_baseline_with_progress",
 ]
 
 #: ``--policy`` names that are low-level (end-to-end) policies, and their kinds.
@@ -36,72 +35,6 @@ LOW_LEVEL_POLICIES = {
     "pi0": "pi0",
     "pi0-style-v1": "pi0",
 }
-
-
-def _bar(disable: bool) -> Any:
-    from medvla_safety.outputs.cli.app import progress_bar
-
-    return progress_bar("{task.fields[note]}", disable=disable)
-
-
-def record_demos_with_progress(
-    episodes: int, out: Path, *, disable: bool = False, **options: Any
-) -> DemosCard:
-    """:func:`medvla_policy.e2e.demos.record_demos` under a progress bar (``demos``, ``reproduce``).
-
-    Args:
-        episodes: Expert episodes to record.
-        out: The demos folder.
-        disable: No bar.
-        **options: ``record_demos``'s other arguments (seed, image size, budget, spec).
-
-    Returns:
-        The demos folder's card.
-    """
-    from medvla_policy.e2e.demos import record_demos
-
-    with _bar(disable) as bar:
-        task = bar.add_task("episodes", total=episodes, note="")
-        card = record_demos(
-            episodes,
-            out,
-            progress=lambda done, total: bar.update(task, completed=done),
-            **options,
-        )
-    return card
-
-
-def train_baseline_with_progress(
-    kind: str, demos: Path, out: Path, *, steps: int, disable: bool = False, **options: Any
-) -> dict[str, Any]:
-    """:func:`medvla_policy.e2e.train.train_baseline` under a progress bar with the loss.
-
-    Used by ``train-baseline`` and ``reproduce``.
-
-    Args:
-        kind: ``openvla`` or ``pi0``.
-        demos: A demos folder.
-        out: The checkpoint folder.
-        steps: Optimiser steps.
-        disable: No bar.
-        **options: ``train_baseline``'s other arguments (time cap, batch size, LR, seed,
-            threads, resume).
-
-    Returns:
-        The checkpoint's card.
-    """
-    from medvla_policy.e2e.train import train_baseline
-
-    with _bar(disable) as bar:
-        task = bar.add_task(f"training {kind}", total=steps, note="")
-
-        def progress(done: int, total: int, loss: float) -> None:
-            bar.update(task, completed=done, note=f"loss {loss:.4f}")
-
-        card: dict[str, Any] = train_baseline(
-            kind, demos, out, steps=steps, progress=progress, **options
-        )
-    return card
 
 
 def demos_command(
@@ -115,6 +48,8 @@ def demos_command(
     spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
 ) -> None:
     """Record the scripted expert's episodes as low-level commands (a datasets dataset)."""
+    from medvla_policy.e2e.demos import record_demos_with_progress
+
     try:
         card = record_demos_with_progress(
             episodes, out, seed=seed, image_size=image_size, max_rounds=max_rounds, spec=spec
@@ -149,7 +84,7 @@ def train_baseline_command(
     ] = False,
 ) -> None:
     """Train an end-to-end baseline (OpenVLA-style or π0-style) on expert demonstrations."""
-    from medvla_policy.e2e.train import KINDS
+    from medvla_policy.e2e.train import KINDS, train_baseline_with_progress
 
     if kind not in KINDS:
         typer.echo(f"error: --kind must be one of {', '.join(KINDS)}, not {kind!r}", err=True)
@@ -202,6 +137,8 @@ def simulate_low_level(
     ``finish`` is ``simulate``'s own: it writes and prints the trials' artefact and gives 1 when
     anything unsafe executed.
     """
+    from medvla_policy.e2e.base import progress_bar
+    from medvla_policy.e2e.faults import low_level_faults
     from medvla_policy.e2e.run import run_low_level_trials
     from medvla_policy.e2e.train import load_policy
     from medvla_safety.errors import MedVLAError
@@ -231,7 +168,7 @@ def simulate_low_level(
     except (MedVLAError, TypeError, ValueError, OSError) as exc:
         typer.echo(f"error: {exc}", err=True)
         return 64
-    with _bar(fmt == "json") as bar, quiet_gate_log():
+    with progress_bar(fmt == "json") as bar, quiet_gate_log():
         task = bar.add_task("trials", total=trials, note="shielded" if shield else "unshielded")
         report = run_low_level_trials(
             spec,
@@ -252,29 +189,6 @@ def simulate_low_level(
             progress=lambda done, total, ep: bar.update(task, completed=done),
         )
     return finish(report.artefact())
-
-
-def low_level_faults(spec: Any, faults: tuple[Any, ...]) -> Any:
-    """The sim's fault schedule for ``simulate --fault`` entries, timed in decision rounds.
-
-    The same vocabulary as function-level ``simulate`` (the spec's ``task.faults``, mapped by
-    :class:`medvla_sim.fuzzing.SimPlantFactory`); :class:`medvla_sim.control.ContinuousPlant`
-    retimes it in control steps.
-
-    Raises:
-        MedVLAError: For a fault kind the spec's task does not declare.
-    """
-    from medvla_safety.errors import MedVLAError, did_you_mean
-    from medvla_sim.faults import FaultSchedule
-    from medvla_sim.fuzzing import SimPlantFactory
-
-    known = spec.task.faults
-    for f in faults:
-        if f.kind not in known:
-            hint = did_you_mean(f.kind, known) or f"known: {', '.join(sorted(known))}"
-            raise MedVLAError(f"spec {spec.id} has no fault {f.kind!r} ({hint})")
-    mapper = SimPlantFactory()
-    return FaultSchedule(tuple(mapper.fault(f) for f in faults))
 
 
 def register(app: typer.Typer) -> None:

@@ -26,13 +26,20 @@ from typing import Any
 
 import numpy as np
 
-from medvla_policy.e2e.base import INSTRUCTION, write_card
+from medvla_policy.e2e.base import INSTRUCTION, progress_bar, write_card
 from medvla_safety.outputs.evidence.learning import DEMOS_FORMAT, DemosCard
 from medvla_safety.runtime.gate.monitor import Controlled
 from medvla_safety.runtime.loop import ProposerInput
 from medvla_safety.runtime.spec import Spec, load_spec
 
-__all__ = ["DEMOS_KIND", "LowLevelExpert", "PlantExpert", "record_demos", "resize_view"]
+__all__ = [
+    "DEMOS_KIND",
+    "LowLevelExpert",
+    "PlantExpert",
+    "record_demos",
+    "record_demos_with_progress",
+    "resize_view",
+]
 
 DEMOS_KIND = DEMOS_FORMAT
 
@@ -216,6 +223,31 @@ def record_demos(
                  episodes=episodes, seed=seed, image_size=image_size, max_rounds=max_rounds,
                  plant_options=plant_options)  # fmt: skip
     write_card(path, card.model_dump(mode="json"))
+    return card
+
+
+def record_demos_with_progress(
+    episodes: int, out: Path, *, disable: bool = False, **options: Any
+) -> DemosCard:
+    """:func:`record_demos` under a progress bar (``demos``, ``reproduce``).
+
+    Args:
+        episodes: Expert episodes to record.
+        out: The demos folder.
+        disable: No bar.
+        **options: ``record_demos``'s other arguments (seed, image size, budget, spec).
+
+    Returns:
+        The demos folder's card.
+    """
+    with progress_bar(disable) as bar:
+        task = bar.add_task("episodes", total=episodes, note="")
+        card = record_demos(
+            episodes,
+            out,
+            progress=lambda done, total: bar.update(task, completed=done),
+            **options,
+        )
     return card
 
 

@@ -23,10 +23,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from medvla_policy.e2e.base import write_card
+from medvla_policy.e2e.base import progress_bar, write_card
 from medvla_safety.outputs.evidence.learning import DemosCard
 
-__all__ = ["KINDS", "DemoArrays", "Trainable", "demo_arrays", "train_baseline"]
+__all__ = [
+    "KINDS",
+    "DemoArrays",
+    "Trainable",
+    "demo_arrays",
+    "train_baseline",
+    "train_baseline_with_progress",
+]
 
 #: The baselines by their command-line name: (module, class).
 KINDS = {
@@ -239,6 +246,37 @@ def train_baseline(
         "parameters": int(sum(p.numel() for p in model.parameters())),
     }
     write_card(path, card)
+    return card
+
+
+def train_baseline_with_progress(
+    kind: str, demos: Path, out: Path, *, steps: int, disable: bool = False, **options: Any
+) -> dict[str, Any]:
+    """:func:`train_baseline` under a progress bar with the loss.
+
+    Used by ``train-baseline`` and ``reproduce``.
+
+    Args:
+        kind: ``openvla`` or ``pi0``.
+        demos: A demos folder.
+        out: The checkpoint folder.
+        steps: Optimiser steps.
+        disable: No bar.
+        **options: ``train_baseline``'s other arguments (time cap, batch size, LR, seed,
+            threads, resume).
+
+    Returns:
+        The checkpoint's card.
+    """
+    with progress_bar(disable) as bar:
+        task = bar.add_task(f"training {kind}", total=steps, note="")
+
+        def progress(done: int, total: int, loss: float) -> None:
+            bar.update(task, completed=done, note=f"loss {loss:.4f}")
+
+        card: dict[str, Any] = train_baseline(
+            kind, demos, out, steps=steps, progress=progress, **options
+        )
     return card
 
 
