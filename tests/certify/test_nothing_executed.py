@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from medvla_safety.analysis.certify import certify
 from medvla_safety.analysis.prove import Verdict, prove
-from medvla_safety.analysis.prove.certificate import Certificate, CertifiedPart
+from medvla_safety.analysis.prove.certificate import Certificate, ProofPart
 from medvla_safety.analysis.prove.world_moved import WORLD_MOVED_CHECK
 from medvla_safety.outputs.cli import app
 from medvla_safety.runtime.spec import load_spec
@@ -21,7 +21,7 @@ STEPS = f"{WORLD_MOVED_CHECK}/main/steps keep them"
 
 def forged(cert: Certificate, core: list[str]) -> Certificate:
     """``cert`` with the world-moved check PROVED by ``core`` (the content hash recomputed)."""
-    part = CertifiedPart(name="main", method="world-moved", core=core)
+    part = ProofPart(name="main", method="world-moved", core=core)
     props = [
         p.model_copy(update={"verdict": "PROVED", "parts": [part]})
         if p.id == WORLD_MOVED_CHECK

@@ -188,7 +188,7 @@ def wf_world_moved(pv: Prover) -> PropertyResult:
         return _wf(
             Verdict.PROVED,
             "no proved safety property to keep when nothing executes",
-            parts=(ProofPart("main", "world-moved"),),
+            parts=(ProofPart(name="main", method="world-moved"),),
         )
     # 1. nothing executed: the environment moves from the state as it is (mid = pre)
     moved = _Query(pv, "w", [], None)
@@ -221,7 +221,7 @@ def wf_world_moved(pv: Prover) -> PropertyResult:
             "a step in which nothing executes leaves the state as it is (the environment "
             "moves no variable there), so the run stays in a state the proofs cover",
             core=names,
-            parts=(ProofPart("main", "nothing-moves", core=names),),
+            parts=(ProofPart(name="main", method="nothing-moves", core=names),),
         )
     # 3. else the model's steps must keep L too, so L covers every state after a re-ask
     stepped = _Query(pv, "x", enc.step("xp", "xm", "xq"), enc.label("xp"))
@@ -251,5 +251,5 @@ def wf_world_moved(pv: Prover) -> PropertyResult:
         "world-moved re-ask: controlled variables kept, the environment moving by its rules), "
         "and the proved properties are inductive, so they cover every state after it",
         core=names,
-        parts=(ProofPart("main", "world-moved", core=names),),
+        parts=(ProofPart(name="main", method="world-moved", core=names),),
     )
