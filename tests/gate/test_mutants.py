@@ -168,7 +168,7 @@ def test_restart_marks_the_start_of_a_run_and_reset_does_not(spec: Any) -> None:
 def test_an_interrupt_in_a_hook_after_a_failed_write_still_halts_the_run(spec: Any) -> None:
     """Gate._record: the interrupted hooks are collected, so E_STOP's effects are applied
     (and the gate latched) before the interrupt propagates."""
-    from tests.gate.test_hardening import Quiet
+    from tests.gate.test_hostile_states_and_settings import Quiet
 
     gate = _gate(spec, audit=_FailingSink(), hooks=Quiet(raise_in="alarm"))
     with pytest.raises(KeyboardInterrupt):

@@ -210,7 +210,7 @@ TWO_STEP = {
 
 def test_unknown_is_reported_honestly_when_induction_is_too_shallow() -> None:
     spec = load_spec(TWO_STEP)
-    # k-induction alone (Spacer, which finds the invariant itself, is tested in test_holes)
+    # k-induction alone (Spacer, which finds the invariant itself: test_proof_soundness.py)
     shallow = prove(spec, SolverOptions(k_max=1, spacer=False))
     r = shallow.result("never-a")
     assert r.verdict is Verdict.UNKNOWN

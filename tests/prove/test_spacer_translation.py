@@ -22,7 +22,7 @@ from medvla_safety.analysis.prove.spacer import Untranslatable, invariant_text
 from medvla_safety.runtime.expr.reference import evaluate
 from medvla_safety.runtime.expr.to_z3 import EnumSorts
 from medvla_safety.runtime.spec import Spec, load_spec
-from tests.prove.test_holes import twins
+from tests.prove.test_proof_soundness import twins
 
 DOC: dict[str, Any] = {
     "id": "mixed-v1",

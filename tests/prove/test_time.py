@@ -1,4 +1,4 @@
-"""Issue 11 hole 8: INSERT is proved for its whole execution, not only the decision instant."""
+"""INSERT is proved for its whole execution, not only the decision instant."""
 
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ from medvla_safety.analysis.prove import prove
 from medvla_safety.outputs.report import report_content
 from medvla_safety.outputs.report.render import render_html
 from medvla_safety.runtime.spec import load_spec
-from tests.prove.test_holes import HIDDEN_DOMAIN
+from tests.prove.test_proof_soundness import HIDDEN_DOMAIN
 
 
 def test_each_proof_lists_its_assumptions(tmp_path: Path) -> None:

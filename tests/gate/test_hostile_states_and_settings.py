@@ -1,6 +1,8 @@
-"""Issue 14 and 11 at the public surface: one snapshot, exact types, the clock, safe records,
-halt hooks, configuration errors, and the gate's own run (controlled variables, monitored
-assumptions, the latch after an executed E_STOP)."""
+"""Hostile states, clocks, values, hooks and settings at the public surface.
+
+One snapshot, exact types, the clock, safe records, halt hooks, configuration errors, and the
+gate's own run (controlled variables, monitored assumptions, the latch after an executed
+E_STOP)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Issue 11's prover-side holes: each test fails on the old prover and passes by design."""
+"""What a PROVED verdict claims is true: termination bounds count decisions, proofs name the
+hidden domains they rely on, counterexamples are floats, replay, lemmas, forged invariants."""
 
 from __future__ import annotations
 

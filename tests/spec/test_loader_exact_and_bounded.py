@@ -1,4 +1,4 @@
-"""Issue 11's spec-side holes: each test fails on the old loader and passes by design."""
+"""The loader reads numbers exactly and refuses hostile documents with located errors."""
 
 from __future__ import annotations
 
