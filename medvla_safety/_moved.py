@@ -21,7 +21,7 @@ import warnings
 from collections.abc import Sequence
 from types import ModuleType
 
-__all__ = ["MOVED", "install", "new_name"]
+__all__ = ["GONE", "MOVED", "install", "new_name"]
 
 # -- the table (written by relayout.py) --
 MOVED: dict[str, str] = {
@@ -48,7 +48,6 @@ MOVED: dict[str, str] = {
     "medvla_safety.report": "medvla_safety.outputs.report",
     "medvla_safety.report.evidence": "medvla_safety.outputs.evidence.readers",
     "medvla_safety.report.inputs": "medvla_safety.outputs.evidence.inputs",
-    "medvla_safety.report.models": "medvla_policy.report_section",
     "medvla_safety.report.provenance": "medvla_safety.outputs.evidence.provenance",
     "medvla_safety.report.traceability": "medvla_safety.outputs.evidence.traceability",
     "medvla_safety.shield": "medvla_safety.runtime.shield",
@@ -58,6 +57,12 @@ MOVED: dict[str, str] = {
 }
 # -- end of the table --
 """Old dotted prefix -> new dotted prefix (the longest matching prefix wins)."""
+
+GONE: dict[str, str] = {
+    "medvla_safety.report.models": "the policy side's report section, medvla_policy.report_section",
+}
+"""Old paths whose module left the kernel: importing one fails with where it went (the kernel
+imports no policy, not even through an alias)."""
 
 
 def new_name(old: str) -> str | None:
@@ -107,6 +112,10 @@ class _Finder(importlib.abc.MetaPathFinder):
         path: Sequence[str] | None = None,
         target: ModuleType | None = None,
     ) -> importlib.machinery.ModuleSpec | None:
+        if fullname in GONE:
+            raise ModuleNotFoundError(
+                f"{fullname} left the kernel: it is now {GONE[fullname]}", name=fullname
+            )
         new = new_name(fullname) if fullname.startswith("medvla_safety.") else None
         if new is None:
             return None

@@ -70,3 +70,14 @@ def test_every_moved_path_still_imports(old: str) -> None:
         sys.modules.pop(old, None)
         if was is not None:
             sys.modules[old] = was
+
+
+@pytest.mark.parametrize("old", sorted(_moved.GONE))
+def test_a_path_that_left_the_kernel_fails_naming_where_it_went(old: str) -> None:
+    sys.modules.pop(old, None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # its parent's alias may warn
+        with pytest.raises(ModuleNotFoundError, match="left the kernel: it is now") as info:
+            importlib.import_module(old)
+    assert info.value.name == old
+    assert old not in sys.modules
