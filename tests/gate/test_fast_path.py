@@ -15,6 +15,7 @@ from fractions import Fraction
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -22,6 +23,7 @@ from medvla_safety.runtime.expr.compile import float_above, float_below
 from medvla_safety.runtime.gate import Gate
 from medvla_safety.runtime.gate.decision import Decision, make_decision
 from medvla_safety.runtime.gate.fast import fast_snapshot
+from medvla_safety.runtime.gate.monitor import Controlled
 from medvla_safety.runtime.gate.ready import ReadyRule
 from medvla_safety.runtime.spec import Spec
 from tests.conftest import ready_state, triplet
@@ -194,3 +196,79 @@ def test_make_decision_is_the_constructor(spec: Spec) -> None:
         notes=(),
     )
     assert made == built and hash(made) == hash(built) and repr(made) == repr(built)
+
+
+CONTROLLED_VALUES = st.one_of(
+    st.booleans(),
+    st.integers(-2, 14),
+    st.floats(-2.0, 14.0),
+    st.just(math.nan),
+    st.sampled_from(["preparing", "aligning", "complete", "halted"]),
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    label=st.sampled_from(
+        ["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "E_STOP", "RESTART_CAMERA", "operator:reset"]
+    ),
+    controlled=st.fixed_dictionaries(
+        {
+            "phase": CONTROLLED_VALUES,
+            "inserted": CONTROLLED_VALUES,
+            "rounds_used": CONTROLLED_VALUES,
+        }
+    ),
+)
+def test_an_action_applied_in_one_step_is_its_effects_applied_one_by_one(
+    spec: Spec, label: str, controlled: dict[str, Any]
+) -> None:
+    run = Controlled(spec)
+    fx = run.effects[label]
+    state = ready_state(timestamp=5.0)
+    values = {**run.values, **controlled}
+    try:
+        new = fx.values(state, values)
+    except Exception:
+        with pytest.raises(Exception):  # noqa: B017 - the same failure, nothing written
+            fx.apply(state, dict(values))
+        return
+    expected = dict(values)
+    for i, name in fx.controlled:
+        expected[name] = new[i]
+    mid = state.copy()
+    mid.update(zip(fx.names, new, strict=True))
+    got_values = dict(values)
+    got = fx.apply(state, got_values)
+    assert got == mid and [type(v) for v in got.values()] == [type(v) for v in mid.values()]
+    assert got_values == expected
+    assert [type(v) for v in got_values.values()] == [type(v) for v in expected.values()]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    gate_values=st.fixed_dictionaries(
+        {
+            "phase": CONTROLLED_VALUES,
+            "inserted": CONTROLLED_VALUES,
+            "rounds_used": CONTROLLED_VALUES,
+        }
+    ),
+    claimed=st.fixed_dictionaries(
+        {
+            "phase": CONTROLLED_VALUES,
+            "inserted": CONTROLLED_VALUES,
+            "rounds_used": CONTROLLED_VALUES,
+        }
+    ),
+    copy_some=st.lists(st.sampled_from(["phase", "inserted", "rounds_used"])),
+)
+def test_the_one_pass_comparison_of_controlled_values_agrees_with_the_loop(
+    spec: Spec, gate_values: dict[str, Any], claimed: dict[str, Any], copy_some: list[str]
+) -> None:
+    fast, slow = Controlled(spec), Controlled(spec)
+    slow._same = lambda s, v: False  # every comparison name by name
+    for run in (fast, slow):
+        run.values = dict(gate_values)
+    state = ready_state(**{**claimed, **{n: gate_values[n] for n in copy_some}})
+    assert fast.compare(state) == slow.compare(state)

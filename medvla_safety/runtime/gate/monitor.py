@@ -204,7 +204,7 @@ class Monitor:
             if not r.holds(state):
                 return self._reason(r)
         if mid is not None:
-            rules, all_hold = self.judged(skip)
+            rules, all_hold = self._judged.get(skip) or self.judged(skip)
             if not all_hold(state, mid):  # then find the first rule it violates
                 for t in rules:
                     if not t.holds(state, mid):
@@ -226,11 +226,15 @@ class _Effects:
     """One action's effects on the gate-visible variables, compiled once.
 
     ``values(state, controlled)`` computes every deterministic effect at once (a tuple in the
-    order of ``names``), reading the controlled variables from the gate's values.
+    order of ``names``), reading the controlled variables from the gate's values. ``apply``
+    is the common step in one call, for an action without nondeterministic effects on a
+    valid state: it computes the same values, then (nothing written unless all were
+    computed) writes the controlled ones into the gate's values and returns ``mid``.
     """
 
     names: tuple[str, ...]
     values: Pair
+    apply: Pair
     controlled: tuple[tuple[int, str], ...]
     nondet: tuple[tuple[str, str, tuple[Pair, ...]], ...]
     unknown: frozenset[str]
@@ -259,6 +263,7 @@ class Controlled:
         self.effects: dict[str, _Effects] = {
             a.label: self._compile(a, visible) for a in spec.actions
         }
+        self._same = _same_values(self.names)
         self.values: dict[str, Any] = {}
         self.pending: dict[str, Callable[[Any], bool]] = {}
         self.held: dict[str, Any] = {}  # a pending variable's value before its effect
@@ -291,6 +296,7 @@ class Controlled:
         return _Effects(
             tuple(names),
             cg.build(body, f"effects_{label}"),
+            _apply(cg, names, bodies, controlled, f"apply_{label}"),
             tuple((i, n) for i, n in enumerate(names) if n in controlled),
             tuple(nondet),
             frozenset(unknown),
@@ -333,6 +339,8 @@ class Controlled:
             )
         pending = self.pending
         values = self.values
+        if not pending and self._same(state, values):  # equal, of the same types: agreed
+            return None
         for name in self.names:
             value = state[name]
             if pending and name in pending:
@@ -370,6 +378,16 @@ class Controlled:
         fx = self.effects[label]
         self.last = state
         values = self.values
+        if state is not None and not fx.nondet and not self.pending:  # the common step
+            try:
+                mid = fx.apply(state, values)
+            except Exception:
+                self.lost = True
+                self.mid = None
+                return
+            self.mid = mid
+            self.skip = fx.unknown
+            return
         # controlled variables are read from the gate's values only: a pending one is not
         # there, so an effect that reads it cannot be computed (the run is lost), as is one
         # that reads an observed variable of an invalid state
@@ -445,6 +463,37 @@ class Controlled:
             return any(x == o and type(x) is type(o) for o in options)
 
         return one_of
+
+
+def _apply(
+    cg: _TwoMappings, names: list[str], bodies: list[str], controlled: frozenset[str], name: str
+) -> Pair:
+    """``_Effects.apply``: the values computed first, then written (``m``: the gate's values)."""
+    lines = [f"    _v{i} = {b}" for i, b in enumerate(bodies)]
+    lines += [f"    m[{n!r}] = _v{i}" for i, n in enumerate(names) if n in controlled]
+    lines.append("    mid = s.copy()")
+    lines += [f"    mid[{n!r}] = _v{i}" for i, n in enumerate(names)]
+    source = f"def {name}(s, m):\n" + "\n".join(lines) + "\n    return mid\n"
+    namespace: dict[str, object] = dict(cg.consts)
+    exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)
+    fn = namespace[name]
+    fn.source = source  # type: ignore[attr-defined]
+    return fn  # type: ignore[return-value]
+
+
+def _same_values(names: tuple[str, ...]) -> Pair:
+    """``same(s, v)``: every name's value in ``s`` equals its value in ``v``, of the same type.
+
+    Where it holds, :meth:`Controlled.compare` finds no mismatch; where it does not, the
+    comparison runs name by name (which also accepts an int for an equal float).
+    """
+    terms = [f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in names]
+    source = "def same(s, v):\n    return " + (" and ".join(terms) or "True") + "\n"
+    namespace: dict[str, object] = {}
+    exec(compile(source, "<medvla-safety:controlled-same>", "exec"), namespace)
+    fn = namespace["same"]
+    fn.source = source  # type: ignore[attr-defined]
+    return fn  # type: ignore[return-value]
 
 
 def _anything(value: Any) -> bool:
