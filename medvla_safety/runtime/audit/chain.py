@@ -24,6 +24,7 @@ from medvla_safety.errors import AuditError
 __all__ = [
     "GENESIS",
     "MIN_KEY_BYTES",
+    "EncodedRecord",
     "canonical",
     "check_key",
     "json_safe",
@@ -33,6 +34,7 @@ __all__ = [
     "record_mac",
     "seal",
     "seal_line",
+    "value_json",
 ]
 
 GENESIS = "0" * 64
@@ -146,6 +148,86 @@ def _encoder() -> Callable[[dict[str, Any]], str]:
 
 
 _ENCODE = _encoder()
+_ESC: Final = json.encoder.encode_basestring_ascii
+_FLOAT_REPR: Final = float.__repr__
+_INT_REPR: Final = int.__repr__
+
+
+def value_json(value: Any) -> str:
+    r"""The canonical JSON text of one JSON-safe value (a :func:`json_safe` result).
+
+    Example:
+        >>> value_json({"b": [1.5, None], "a": "é"})
+        '{"a":"\\u00e9","b":[1.5,null]}'
+    """
+    t = type(value)
+    if t is str:
+        return str(_ESC(value))
+    if t is int:
+        return _INT_REPR(value)
+    if t is float and math.isfinite(value):
+        return _FLOAT_REPR(value)
+    if value is None:
+        return "null"
+    if t is bool:
+        return "true" if value else "false"
+    return _ENCODE(value)  # a container (or anything else, refused as the encoder refuses it)
+
+
+class EncodedRecord(dict[str, Any]):
+    """A JSON-safe record with its canonical encoding attached, for the seal to reuse.
+
+    ``groups`` are the record's ``"key":value`` pairs (canonical JSON, comma-joined) in the
+    four groups the seal puts its own fields between: keys sorting before ``hash``, between
+    ``hash`` and ``mac``, between ``mac`` and ``prev``, after ``prev``. The record holds none
+    of those three keys. Any change to the record drops ``groups`` (the seal then encodes the
+    record whole); its values are fresh objects no one else holds (see
+    :func:`~medvla_safety.runtime.audit.records.decision_entry`).
+    """
+
+    __slots__ = ("groups",)
+
+    def __init__(self, fields: Mapping[str, Any], groups: tuple[str, str, str, str]) -> None:
+        super().__init__(fields)
+        self.groups: tuple[str, str, str, str] | None = groups
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        self.groups = None
+        super().__setitem__(key, value)
+
+    def __delitem__(self, key: str) -> None:
+        self.groups = None
+        super().__delitem__(key)
+
+    def __ior__(self, other: Any) -> EncodedRecord:  # type: ignore[override,misc]
+        self.groups = None
+        super().update(other)
+        return self
+
+    def pop(self, *args: Any) -> Any:
+        """``dict.pop`` (the encoding is dropped)."""
+        self.groups = None
+        return super().pop(*args)
+
+    def popitem(self) -> tuple[str, Any]:
+        """``dict.popitem`` (the encoding is dropped)."""
+        self.groups = None
+        return super().popitem()
+
+    def clear(self) -> None:
+        """``dict.clear`` (the encoding is dropped)."""
+        self.groups = None
+        super().clear()
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        """``dict.update`` (the encoding is dropped)."""
+        self.groups = None
+        super().update(*args, **kwargs)
+
+    def setdefault(self, key: str, default: Any = None) -> Any:
+        """``dict.setdefault`` (the encoding is dropped)."""
+        self.groups = None
+        return super().setdefault(key, default)
 
 
 def seal_line(
@@ -163,6 +245,13 @@ def seal_line(
         >>> line == (canonical(seal({"seq": 1, "kind": "note"}, GENESIS)) + "\n").encode()
         True
     """
+    if type(record) is EncodedRecord and record.groups is not None and type(prev) is str:
+        # encoded already (JSON-safe, no hash/mac/prev): only prev is new
+        out = dict(record)
+        out["prev"] = prev
+        before, between, high1, high2 = record.groups
+        after = ",".join(p for p in (high1, '"prev":' + _ESC(prev), high2) if p)
+        return _sealed(out, before, between, after, key)
     out = dict(json_safe(record))
     out.pop("mac", None)
     out.pop("hash", None)
@@ -176,6 +265,13 @@ def seal_line(
     for k, v in out.items():
         (low if k < "hash" else mid if k < "mac" else high)[k] = v
     before, between, after = _ENCODE(low)[1:-1], _ENCODE(mid)[1:-1], _ENCODE(high)[1:-1]
+    return _sealed(out, before, between, after, key)
+
+
+def _sealed(
+    out: dict[str, Any], before: str, between: str, after: str, key: bytes | None
+) -> tuple[dict[str, Any], bytes]:
+    """The seal of ``out`` (prev set) from its groups' encodings: ``hash``, ``mac``, the line."""
     body = "{" + ",".join(p for p in (before, between, after) if p) + "}"
     digest = hashlib.sha256(body.encode("ascii")).hexdigest()
     out["hash"] = digest

@@ -19,6 +19,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any, Final, Literal
 
+from medvla_safety.runtime.audit.chain import EncodedRecord, json_safe, value_json
 from medvla_safety.runtime.spec.ref import SpecRef
 
 __all__ = [
@@ -29,6 +30,7 @@ __all__ = [
     "RecordKind",
     "completion_record",
     "continuation_record",
+    "decision_entry",
     "decision_record",
     "render",
     "reset_record",
@@ -72,6 +74,8 @@ MAX_TEXT: Final = 4096
 MAX_ITEMS: Final = 64
 """A recorded container keeps at most this many items (the rest are counted, not stored)."""
 _MAX_DEPTH: Final = 6
+_BIG: Final = 10**60  # a larger int is stored as its repr
+_INF: Final = math.inf
 
 
 def _digest(text: str) -> str:
@@ -115,7 +119,7 @@ def render(value: object, limit: int = MAX_TEXT, depth: int = 0) -> Any:
     """
     t = type(value)
     if value is None or t is bool or t is int:
-        if t is int and abs(value) > 10**60:  # type: ignore[arg-type]
+        if t is int and abs(value) > _BIG:  # type: ignore[arg-type]
             return _safe_repr(value, limit)
         return value
     if t is float:
@@ -129,7 +133,17 @@ def render(value: object, limit: int = MAX_TEXT, depth: int = 0) -> Any:
         out: dict[str, Any] = {}
         for k, v in items[:MAX_ITEMS]:
             key = k if type(k) is str and len(k) <= 200 else _key(k)
-            out[key] = render(v, limit, depth + 1)
+            tv = type(v)  # the values render keeps as they are, without a call each
+            if (
+                tv is bool
+                or (tv is float and -_INF < v < _INF)
+                or (tv is str and len(v) <= limit)
+                or v is None
+                or (tv is int and -_BIG <= v <= _BIG)
+            ):
+                out[key] = v
+            else:
+                out[key] = render(v, limit, depth + 1)
         if len(items) > MAX_ITEMS:
             out["$more"] = len(items) - MAX_ITEMS
         return out
@@ -207,6 +221,175 @@ def decision_record(
         out["shown"] = render(shown)
         out["latency_s"] = render(latency_s)
     return out
+
+
+_DECISION_KEYS: Final = frozenset(
+    {"v", "kind", "seq", "time", "spec", "certificate", "state", "proposal", "decision"}
+)
+_OPTIONAL: Final = frozenset({"opened", "shown", "latency_s"})
+_SPEC_TEXT: dict[SpecRef, str] = {}  # a spec's JSON text, by the (frozen) SpecRef itself
+
+
+def _spec_text(spec: SpecRef) -> str | None:
+    """The canonical JSON of ``spec.to_json()``, when it is plain text (None: encode it)."""
+    text = _SPEC_TEXT.get(spec)
+    if text is None:
+        data = spec.to_json()
+        if not all(type(v) is str for v in data.values()):
+            return None
+        if len(_SPEC_TEXT) >= 64:
+            _SPEC_TEXT.clear()
+        text = _SPEC_TEXT[spec] = value_json(data)
+    return text
+
+
+_STR: Final = frozenset({str})
+_PLAIN_JSON: dict[tuple[str, ...], Any] = {}  # the generated encoders, by key sequence
+
+
+def _plain_value(x: object) -> str:
+    """The JSON text of a value :func:`render` keeps as it is; TypeError for any other."""
+    t = type(x)
+    if x is True or x is False or x is None:
+        return value_json(x)
+    if (
+        (t is float and -_INF < x < _INF)  # type: ignore[operator]
+        or (t is int and -_BIG <= x <= _BIG)  # type: ignore[operator]
+        or (t is str and len(x) <= MAX_TEXT)  # type: ignore[arg-type]
+    ):
+        return value_json(x)
+    raise TypeError("not a plain value")
+
+
+def _plain_encoder(sample: dict[str, Any]) -> Any:
+    """``enc(d)``: the canonical JSON of a dict ``d`` iterating exactly ``sample``'s keys.
+
+    None when a value is not one :func:`render` keeps as it is. Each value is tested first
+    for the type it has in ``sample``; any other takes :func:`_plain_value`, which raises
+    for a value render would change.
+    """
+    if any(len(k) > 200 for k in sample):
+        return lambda d: None
+    items = []
+    namespace: dict[str, Any] = {
+        "_inf": math.inf,
+        "_big": _BIG,
+        "_limit": MAX_TEXT,
+        "_fr": float.__repr__,
+        "_ir": int.__repr__,
+        "_esc": value_json,
+        "_plain": _plain_value,
+        "_true": "true",
+        "_false": "false",
+        "_null": "null",
+    }
+    for i, k in enumerate(sorted(sample)):
+        x, t, name = f"_x{i}", type(sample[k]), f"_k{i}"
+        namespace[name] = k  # names, not literals: no quoting inside the generated f-string
+        namespace[f"_j{i}"] = value_json(k) + ":"
+        if t is bool:
+            test = f"_true if ({x} := d[{name}]) is True else _false if {x} is False"
+        elif t is float:
+            test = f"_fr({x}) if type({x} := d[{name}]) is float and -_inf < {x} < _inf"
+        elif t is int:
+            test = f"_ir({x}) if type({x} := d[{name}]) is int and -_big <= {x} <= _big"
+        elif t is str:
+            test = f"_esc({x}) if type({x} := d[{name}]) is str and len({x}) <= _limit"
+        else:
+            test = f"_null if ({x} := d[{name}]) is None"
+        items.append(f"{{_j{i}}}{{{test} else _plain({x})}}")
+    source = "def enc(d):\n    try:\n        return f'{{" + ",".join(items) + "}}'\n"
+    source += "    except TypeError:  # a value render does not keep as it is\n"
+    source += "        return None\n"
+    exec(compile(source, "<medvla-safety:plain-json>", "exec"), namespace)
+    return namespace["enc"]
+
+
+def _plain_json(value: object) -> str | None:
+    """The canonical JSON of ``value`` when :func:`render` returns a plain copy of it.
+
+    That is a dict with exact ``str`` keys, at most :data:`MAX_ITEMS`, plain values; for
+    anything else None.
+    """
+    if type(value) is not dict or len(value) > MAX_ITEMS:
+        return None
+    keys = tuple(value)
+    if not _STR.issuperset(map(type, keys)):
+        return None
+    enc = _PLAIN_JSON.get(keys)
+    if enc is None:
+        if len(_PLAIN_JSON) >= 64:
+            _PLAIN_JSON.clear()
+        enc = _PLAIN_JSON[keys] = _plain_encoder(value)
+    text: str | None = enc(value)
+    return text
+
+
+def _passed_json(decision: dict[str, Any]) -> str | None:
+    """The canonical JSON of a decision that passed without notes (else None)."""
+    if len(decision) != 4 or decision.get("reasons") != [] or decision.get("halt") != []:
+        return None
+    allowed, function = decision.get("allowed"), decision.get("function")
+    if type(decision["reasons"]) is not list or type(decision["halt"]) is not list:
+        return None
+    if type(allowed) is not bool or (function is not None and type(function) is not str):
+        return None
+    return (
+        f'{{"allowed":{"true" if allowed else "false"},"function":{value_json(function)},'
+        '"halt":[],"reasons":[]}'
+    )
+
+
+def decision_entry(**fields: Any) -> dict[str, Any]:
+    """:func:`decision_record`'s record (same arguments), encoded once for the seal.
+
+    The record holds the same fields, made JSON-safe (as the seal makes them anyway: the
+    state and the proposal are rendered already), as an
+    :class:`~medvla_safety.runtime.audit.chain.EncodedRecord` carrying its canonical
+    encoding: a :class:`~medvla_safety.runtime.audit.sinks.JsonlAuditLog` writes exactly the
+    line it writes for :func:`decision_record`'s dict, without encoding the record again. A
+    record with a field that is not plain (a non-finite time, a non-text certificate, ...)
+    is returned as :func:`decision_record` makes it.
+    """
+    state = fields.get("state")
+    state_text = _plain_json(state)
+    if state_text is None:
+        rec = decision_record(**fields)
+    else:  # a plain state: render would return a copy of it
+        assert isinstance(state, dict)
+        rec = decision_record(**{**fields, "state": None})
+        rec["state"] = state.copy()
+    seq, time, cert = rec["seq"], rec["time"], rec["certificate"]
+    opened = rec.get("opened")
+    spec_text = _spec_text(fields["spec"])
+    if (
+        type(seq) is not int
+        or type(time) is not float
+        or not math.isfinite(time)
+        or (cert is not None and type(cert) is not str)
+        or (opened is not None and type(opened) is not int)
+        or spec_text is None
+        or rec.keys() - _OPTIONAL != _DECISION_KEYS
+    ):
+        return rec
+    decision = rec["decision"]
+    decision_text = _passed_json(decision)
+    if decision_text is None:
+        decision = rec["decision"] = json_safe(decision)
+        decision_text = value_json(decision)
+    low = f'"certificate":{value_json(cert)},"decision":{decision_text}'
+    mid = '"kind":"decision"'
+    shown = ""
+    if "shown" in rec:
+        mid += f',"latency_s":{value_json(rec["latency_s"])}'
+        shown = f',"shown":{value_json(rec["shown"])}'
+    high1 = "" if opened is None else f'"opened":{int.__repr__(opened)}'
+    high2 = (
+        f'"proposal":{value_json(rec["proposal"])},"seq":{int.__repr__(seq)}{shown},'
+        f'"spec":{spec_text},"state":{state_text or value_json(rec["state"])},'
+        f'"time":{float.__repr__(time)},"v":{RECORD_VERSION}'
+    )
+    return EncodedRecord(rec, (low, mid, high1, high2))
 
 
 def reset_record(

@@ -17,7 +17,7 @@ import logging
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from medvla_safety.runtime.audit.records import decision_record
+from medvla_safety.runtime.audit.records import decision_entry
 from medvla_safety.runtime.gate.decision import (
     WORLD_MOVED,
     Check,
@@ -83,7 +83,7 @@ def record_decision(
     assert gate.audit is not None
     try:
         extra: dict[str, Any] = {} if shown is None else {"shown": shown[0], "latency_s": shown[1]}
-        record = decision_record(
+        record = decision_entry(
             seq=decision.sequence,
             time=decision.time,
             spec=decision.spec,
