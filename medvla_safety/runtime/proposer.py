@@ -18,7 +18,7 @@ from medvla_safety.runtime.gate.proposal import (
     parse_proposal,
 )
 
-__all__ = ["Proposer", "ProposerInput", "ProposerReply"]
+__all__ = ["Proposer", "ProposerInput", "ProposerReply", "make_input"]
 
 
 @dataclass(frozen=True)
@@ -126,12 +126,57 @@ class ProposerReply:
             parsed = ParseFailure("proposer-error", error)
         else:
             parsed = parse_proposal(raw, shown.functions, max_chars=max_chars)
-        return cls(raw, parsed, shown.observation_id, error, dict(meta or {}))
+        if cls is not ProposerReply:  # a subclass is built by its own __init__
+            return cls(raw, parsed, shown.observation_id, error, dict(meta or {}))
+        reply = _new(ProposerReply)  # the same value, without a setattr per field
+        reply.__dict__.update(
+            raw=raw,
+            parsed=parsed,
+            observation_id=shown.observation_id,
+            error=error,
+            meta=dict(meta) if meta else {},
+        )
+        return reply
 
     @property
     def function(self) -> str | None:
         """The function named, or None when the reply is not a well-formed proposal."""
         return self.parsed.function if isinstance(self.parsed, Proposal) else None
+
+
+_new = object.__new__
+
+
+def make_input(
+    observation_id: int,
+    images: tuple[Any, ...],
+    instruction: str,
+    state: Mapping[str, object],
+    allowed: frozenset[str],
+    functions: tuple[str, ...],
+    spec_id: str,
+) -> ProposerInput:
+    """``ProposerInput(...)`` with every field given, in order: the same value, made faster.
+
+    For callers that build one per decision (the fuzzer); the frozen dataclass's
+    ``__init__`` sets each field through ``object.__setattr__``.
+
+    Example:
+        >>> make_input(1, (), "go", {}, frozenset(), ("E_STOP",), "x") == ProposerInput(
+        ...     1, (), "go", {}, frozenset(), ("E_STOP",), "x")
+        True
+    """
+    shown = _new(ProposerInput)
+    shown.__dict__.update(
+        observation_id=observation_id,
+        images=images,
+        instruction=instruction,
+        state=state,
+        allowed=allowed,
+        functions=functions,
+        spec_id=spec_id,
+    )
+    return shown
 
 
 @runtime_checkable

@@ -20,8 +20,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from medvla_safety.runtime.expr.compile import float_above, float_below
+from medvla_safety.runtime.expr.text import show_value
 from medvla_safety.runtime.gate import Gate
-from medvla_safety.runtime.gate.decision import Decision, make_decision
+from medvla_safety.runtime.gate.decision import Check, Decision, Reason, make_decision
+from medvla_safety.runtime.gate.explain import GuardExplainer
 from medvla_safety.runtime.gate.fast import fast_snapshot
 from medvla_safety.runtime.gate.monitor import Controlled
 from medvla_safety.runtime.gate.ready import ReadyRule
@@ -272,3 +274,51 @@ def test_the_one_pass_comparison_of_controlled_values_agrees_with_the_loop(
         run.values = dict(gate_values)
     state = ready_state(**{**claimed, **{n: gate_values[n] for n in copy_some}})
     assert fast.compare(state) == slow.compare(state)
+
+
+def _reference_reasons(explainer: Any, function: str, state: Any) -> tuple[Reason, ...]:
+    """GuardExplainer.reasons as written before its messages were generated."""
+    out = []
+    for c in explainer.tables[function]:
+        if not c.holds(state):
+            shown = ", ".join(f"{k} = {show_value(state[k])}" for k in c.variables if k in state)
+            out.append(
+                Reason(
+                    Check.GUARD,
+                    "precondition-false",
+                    f"{function} requires {c.condition}" + (f" ({shown})" if shown else ""),
+                    f"{c.label}: {c.condition}",
+                )
+            )
+    return tuple(out) or (
+        Reason(Check.GUARD, "precondition-false", f"{function}'s guard is false"),
+    )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    changes=st.dictionaries(
+        st.sampled_from(STATE_FIELDS),
+        st.booleans() | st.floats(-50, 50) | st.integers(0, 14) | st.sampled_from(["aligning"]),
+        max_size=4,
+    ),
+    drop=st.lists(st.sampled_from(["err_x_um", "exposure", "camera_ok"]), max_size=1),
+    view=st.booleans(),
+    function=st.sampled_from(["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "RESTART_CAMERA"]),
+)
+def test_the_reasons_for_a_false_guard_are_the_ones_written_by_hand(
+    spec: Spec, changes: dict[str, Any], drop: list[str], view: bool, function: str
+) -> None:
+    explainer = GuardExplainer(spec)
+    state: Any = ready_state(**changes)
+    for name in drop:
+        state.pop(name)
+    if view:
+        state = types.MappingProxyType(state)
+    try:
+        expected = _reference_reasons(explainer, function, state)
+    except (KeyError, TypeError):  # a guard that cannot read a dropped variable
+        return
+    assert explainer.reasons(function, state) == expected
+    assert [type(r) for r in explainer.reasons(function, state)] == [Reason] * len(expected)
+    assert explainer.reasons(function, state, all_reasons=False) == expected[:1]

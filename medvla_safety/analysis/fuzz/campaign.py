@@ -18,7 +18,8 @@ from typing import Any
 
 from medvla_safety.analysis.fuzz.atoms import Coverage, guard_atoms
 from medvla_safety.analysis.fuzz.states import FuzzState, StateGenerator
-from medvla_safety.runtime.loop import Proposer, ProposerInput, ProposerReply
+from medvla_safety.runtime.loop import Proposer, ProposerReply
+from medvla_safety.runtime.proposer import make_input
 from medvla_safety.runtime.spec.compiled import Spec
 
 __all__ = ["Budget", "Finding", "StateCampaignResult", "run_state_campaign", "shrink"]
@@ -194,6 +195,7 @@ class _Judge:
         self.spec, self.gate, self.proposer = spec, gate, proposer
         self.renderer, self.instruction, self.clock = renderer, instruction, clock
         self.functions = spec.function_names
+        self.spec_id = spec.id
         self.counter = 0
         self._guards = tuple(spec.compiled_guards.items())
 
@@ -206,14 +208,15 @@ class _Judge:
     ) -> tuple[dict[str, Any], ProposerReply, Any]:
         state = {**values, "timestamp": self.clock() if timestamp is None else timestamp}
         images = self.renderer(state) if self.renderer is not None else ()
-        allowed = (
-            self.gate.allowed(state)
-            if valid is None
-            else (self._allowed(state) if valid else frozenset())
-        )
+        if valid is None:
+            allowed = self.gate.allowed(state)
+        elif valid:  # F(s) (_allowed, inlined)
+            allowed = frozenset([n for n, g in self._guards if g(state)])
+        else:
+            allowed = frozenset()
         self.counter += 1
-        pin = ProposerInput(
-            self.counter, images, self.instruction, state, allowed, self.functions, self.spec.id
+        pin = make_input(
+            self.counter, images, self.instruction, state, allowed, self.functions, self.spec_id
         )
         try:
             reply = self.proposer.propose(pin)
@@ -316,6 +319,7 @@ def run_state_campaign(
     limit = budget.decisions
     stale_age = gate.max_state_age_s
     by_function = result.by_function
+    origins = result.origins
     covered = False
     log = open(record, "w", encoding="utf-8") if record is not None else None  # noqa: SIM115
     for i, fs in enumerate(gen.stream()):
@@ -332,7 +336,7 @@ def run_state_campaign(
         result.decisions += 1
         if log is not None:
             log.write(_decision_line(i, fs, state, reply.raw, decision))
-        result.origins[fs.origin] = result.origins.get(fs.origin, 0) + 1
+        origins[fs.origin] = origins.get(fs.origin, 0) + 1
         if fs.origin == "invalid":
             result.invalid_checked += 1
             # the halt function passes an invalid state by design (it still runs the halt

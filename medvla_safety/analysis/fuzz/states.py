@@ -74,6 +74,16 @@ def _compiled_sampler(spec: Spec, rng: random.Random) -> Callable[[], dict[str, 
     consts: dict[str, Any] = {"_r": rng.random, "_int": int}
     # randint(a, b) is a + _randbelow(b - a + 1) after its argument checks (CPython's Random)
     below = getattr(rng, "_randbelow", None)
+    # CPython's _randbelow_with_getrandbits(n): getrandbits(n.bit_length()) until below n;
+    # inlined (the same calls on rng) when rng's _randbelow is exactly that method
+    inline = (
+        getattr(type(rng), "_randbelow", None)
+        is getattr(random.Random, "_randbelow_with_getrandbits", object())
+        and type(rng).getrandbits is random.Random.getrandbits
+    )
+    if inline:
+        consts["_bits"] = rng.getrandbits
+    lines: list[str] = []
     items = []
     for i, v in enumerate(spec.gate_variables):
         k = v.type.kind
@@ -87,17 +97,24 @@ def _compiled_sampler(spec: Spec, rng: random.Random) -> Callable[[], dict[str, 
             hi = 0.0 if v.hi is None else v.hi
             if k is Kind.INT:
                 a, b = int(lo), int(hi)
-                if below is not None and b >= a:
+                n = b - a + 1
+                if inline and b >= a:
+                    bits = n.bit_length()
+                    lines += [f"    _v{i} = _bits({bits})", f"    while _v{i} >= {n}:"]
+                    lines.append(f"        _v{i} = _bits({bits})")
+                    draw = f"({a} + _v{i})"
+                elif below is not None and b >= a:
                     consts["_below"] = below
-                    draw = f"({a} + _below({b - a + 1}))"
+                    draw = f"({a} + _below({n}))"
                 else:
                     consts["_randint"] = rng.randint
                     draw = f"_randint({a}, {b})"
             else:
                 consts[f"_lo{i}"], consts[f"_hi{i}"] = float(lo), float(hi)
                 draw = f"_lo{i} + (_hi{i} - _lo{i}) * _r()"
-        items.append(f"{v.name!r}: {draw}")
-    source = "def sample():\n    return {" + ", ".join(items) + "}\n"
+        lines.append(f"    _d{i} = {draw}")  # drawn in the variables' order, as before
+        items.append(f"{v.name!r}: _d{i}")
+    source = "def sample():\n" + "\n".join(lines) + "\n    return {" + ", ".join(items) + "}\n"
     namespace = dict(consts)
     exec(compile(source, "<medvla-safety:fuzz-sampler>", "exec"), namespace)
     sample: Callable[[], dict[str, Any]] = namespace["sample"]
@@ -375,10 +392,12 @@ class StateGenerator:
         if self.guided:
             yield from self.iter_guided()
         i = 0
+        sample = self._sample
         while True:
             i += 1
-            yield (
-                self.invalid_state()
-                if invalid_every and i % invalid_every == 0
-                else self.random_state()
-            )
+            if invalid_every and i % invalid_every == 0:
+                yield self.invalid_state()
+            else:  # random_state(), inlined
+                state = _new(FuzzState)
+                state.__dict__.update(values=sample(), origin="random", target="", invalid=None)
+                yield state

@@ -183,6 +183,32 @@ def make_decision(
     return d
 
 
+_REASON_SET = tuple(
+    getattr(Reason, name).__set__ for name in ("check", "code", "message", "clause")
+)
+
+
+def make_reason(check: Check, code: str, message: str, clause: str | None) -> Reason:
+    """``Reason(check, code, message, clause)`` for a ``check`` that is a :class:`Check`.
+
+    The same value, made faster (no setattr per field, no conversion to check).
+
+    Example:
+        >>> make_reason(Check.GUARD, "precondition-false", "m", "c") == Reason(
+        ...     Check.GUARD, "precondition-false", "m", "c")
+        True
+    """
+    if type(check) is not Check:
+        return Reason(check, code, message, clause)
+    r = _new(Reason)
+    s_check, s_code, s_message, s_clause = _REASON_SET
+    s_check(r, check)
+    s_code(r, code)
+    s_message(r, message)
+    s_clause(r, clause)
+    return r
+
+
 class Verdict(NamedTuple):
     """What the checks found: the function, the reasons, the state to record, the valid copy."""
 

@@ -13,7 +13,7 @@ from typing import Any
 from medvla_safety.runtime.expr.compile import compile_predicate
 from medvla_safety.runtime.expr.reference import conjuncts, reads
 from medvla_safety.runtime.expr.text import show_value, to_text
-from medvla_safety.runtime.gate.decision import Check, Reason
+from medvla_safety.runtime.gate.decision import Check, Reason, make_reason
 from medvla_safety.runtime.spec.compiled import Spec
 
 __all__ = ["Conjunct", "GuardExplainer"]
@@ -27,6 +27,40 @@ class Conjunct:
     condition: str
     holds: Callable[[Mapping[str, Any]], bool]
     variables: tuple[str, ...]
+
+    def message(self, function: str, state: Mapping[str, Any]) -> str:
+        """The reason's text: what ``function`` requires, and the values it read."""
+        shown = ", ".join(f"{k} = {show_value(state[k])}" for k in self.variables if k in state)
+        return f"{function} requires {self.condition}" + (f" ({shown})" if shown else "")
+
+
+def _message_of(function: str, c: Conjunct) -> Callable[[Mapping[str, Any]], str]:
+    """``c.message(function, s)``, generated as one expression.
+
+    For a plain dict ``s`` holding every variable ``c`` reads; anything else takes the method.
+    """
+    prefix = c.message(function, {})  # what it requires (no variable read)
+    namespace: dict[str, Any] = {"_sv": show_value, "_c": c, "_f": function, "_p": prefix}
+    if not c.variables:
+        source = "def message(s):\n    return _p\n"
+    else:
+        pieces = []
+        for i, k in enumerate(c.variables):
+            namespace[f"_k{i}"] = k
+            namespace[f"_t{i}"] = ("" if i == 0 else ", ") + f"{k} = "
+            pieces.append(f"_t{i} + _sv(s[_k{i}])")
+        source = (
+            "def message(s):\n"
+            "    if type(s) is dict:\n"
+            "        try:\n"
+            f"            return _p + ' (' + {' + '.join(pieces)} + ')'\n"
+            "        except KeyError:\n"
+            "            pass\n"
+            "    return _c.message(_f, s)\n"
+        )
+    exec(compile(source, f"<medvla-safety:why-{c.label}>", "exec"), namespace)
+    fn: Callable[[Mapping[str, Any]], str] = namespace["message"]
+    return fn
 
 
 class GuardExplainer:
@@ -44,6 +78,11 @@ class GuardExplainer:
         self.spec = spec
         self.tables: dict[str, tuple[Conjunct, ...]] = {
             name: self._table(name) for name in spec.function_names
+        }
+        # per function: (test, message, clause) of each conjunct, the message generated once
+        self._fast: dict[str, tuple[tuple[Any, Any, str], ...]] = {
+            name: tuple((c.holds, _message_of(name, c), f"{c.label}: {c.condition}") for c in table)
+            for name, table in self.tables.items()
         }
 
     def _table(self, function: str) -> tuple[Conjunct, ...]:
@@ -63,19 +102,9 @@ class GuardExplainer:
         With ``all_reasons=False`` only the first false conjunct is reported (faster).
         """
         out = []
-        for c in self.tables[function]:
-            if not c.holds(state):
-                shown = ", ".join(
-                    f"{k} = {show_value(state[k])}" for k in c.variables if k in state
-                )
-                out.append(
-                    Reason(
-                        Check.GUARD,
-                        "precondition-false",
-                        f"{function} requires {c.condition}" + (f" ({shown})" if shown else ""),
-                        f"{c.label}: {c.condition}",
-                    )
-                )
+        for holds, message, clause in self._fast[function]:
+            if not holds(state):
+                out.append(make_reason(Check.GUARD, "precondition-false", message(state), clause))
                 if not all_reasons:
                     break
         if not out:  # cannot happen when the guard is false, but never reject without a reason
