@@ -322,3 +322,46 @@ def test_the_reasons_for_a_false_guard_are_the_ones_written_by_hand(
     assert explainer.reasons(function, state) == expected
     assert [type(r) for r in explainer.reasons(function, state)] == [Reason] * len(expected)
     assert explainer.reasons(function, state, all_reasons=False) == expected[:1]
+
+
+NEAR = st.floats(-4.0, 4.0) | st.sampled_from([0.0, 0.1, 0.25, 1e-300, 5e-324, 2.0, 0.35])
+
+
+@settings(max_examples=400, deadline=None)
+@given(x=NEAR, y=NEAR, bound=st.sampled_from([Fraction(1, 10), Fraction(1, 4), Fraction(2), 0]))
+def test_the_drift_fast_path_accepts_only_drifts_within_the_exact_bound(
+    x: float, y: float, bound: Fraction
+) -> None:
+    k = math.nextafter(float_below(Fraction(bound)), -math.inf)
+    for a, b in ((x, y), (x, math.nextafter(x, math.inf) if math.isfinite(x) else x)):
+        if abs(a - b) <= k:
+            assert abs(Fraction(a) - Fraction(b)) <= bound, (a, b, bound)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    before=st.floats(0.0, 1.0),
+    drift=st.sampled_from([0.0, 0.05, 0.1, 0.2, 0.25, 0.3, 1.0]),
+    sign=st.sampled_from([1, -1]),
+    ulps=st.integers(-3, 3),
+)
+def test_the_monitored_drift_rules_decide_as_their_exact_code(
+    spec: Spec, before: float, drift: float, sign: int, ulps: int
+) -> None:
+    """Each transition rule against its exact code alone, at and around the drift bounds."""
+    from medvla_safety.runtime.gate.monitor import Monitor
+
+    monitor = Monitor(spec)
+    nxt = before + sign * drift
+    for _ in range(abs(ulps)):
+        nxt = math.nextafter(nxt, math.inf if ulps > 0 else -math.inf)
+    for rule in monitor.transition_rules:
+        exact = monitor._cg.build(monitor._cg.pred(spec_rule(spec, rule.id).expr), "exact")
+        for var in ("exposure", "focus"):
+            s = ready_state(**{var: nxt})
+            m = ready_state(**{var: before})
+            assert rule.holds(s, m) == exact(s, m), (rule.id, var, nxt, before)
+
+
+def spec_rule(spec: Spec, rule_id: str) -> Any:
+    return next(r for r in spec.environment if f"env:{r.id}" == rule_id)

@@ -213,10 +213,10 @@ def test_the_shipped_drift_rules_compile_to_the_fast_path(spec: Spec) -> None:
     """monitor._drift's recognition (its ``and`` chain): the fast path is what keeps the
     monitor within the gate's time budget; every other rule is compiled exactly."""
     rules = {r.id: r.code for r in Monitor(spec).transition_rules}
-    fast = {rid for rid, code in rules.items() if "_ulp(" in code}
+    fast = {rid for rid, code in rules.items() if "abs(_x - _y) <=" in code}
     assert fast == {"env:exposure-drift", "env:focus-drift"}
     for rule in ("abs(next(x) - x) >= 0.1", "abs(next(x) - x) <= y", "abs(next(x) + x) <= 0.1"):
-        assert "_ulp(" not in Monitor(drift_spec(rule)).transition_rules[0].code, rule
+        assert "abs(_x - _y) <=" not in Monitor(drift_spec(rule)).transition_rules[0].code, rule
 
 
 # ---- the halt protocol executes E_STOP in the state it was decided in ---------------------

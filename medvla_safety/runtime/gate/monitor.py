@@ -113,17 +113,19 @@ def _drift(expr: Expr) -> tuple[Var, Var, float] | None:
 def _fast(cg: _TwoMappings, expr: Expr, exact: str) -> str:
     """``exact``'s code, with a float fast path for a drift bound ``abs(a - b) <= K``.
 
-    For floats the computed ``d = abs(a - b)`` is within half an ulp of the exact difference,
-    so ``d + ulp(d) <= K`` (K rounded down) proves the rule; anything else is decided exactly.
+    For floats the computed ``d = abs(a - b)`` is within half an ulp of the exact difference
+    ``e`` (rounding to nearest), so ``d <= K'`` with ``K'`` the float below ``K`` (K: the
+    bound rounded down) proves the rule: ``e <= d + ulp(d)/2 <= K' + ulp(K')/2 < K' + ulp(K')
+    = K``. Anything else (a larger ``d``, a non-float, an overflow) is decided exactly.
     """
     drift = _drift(expr)
     if drift is None:
         return exact
     a, b, k = drift
-    bound = cg.bind(k)
+    bound = cg.bind(math.nextafter(k, -math.inf))
     return (
         f"((type(_x := {cg.pred(a)}) is float and type(_y := {cg.pred(b)}) is float "
-        f"and (_d := abs(_x - _y)) + _ulp(_d) <= {bound}) or {exact})"
+        f"and abs(_x - _y) <= {bound}) or {exact})"
     )
 
 
@@ -154,7 +156,6 @@ class Monitor:
             if {n for n, _ in state_vars(a.expr)} <= visible
         )
         self._cg = cg = _TwoMappings(_is_now)
-        cg.consts["_ulp"] = math.ulp
         rules = []
         for i, r in enumerate(spec.environment):
             used = state_vars(r.expr)
