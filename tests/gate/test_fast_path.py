@@ -269,7 +269,7 @@ def test_the_one_pass_comparison_of_controlled_values_agrees_with_the_loop(
     spec: Spec, gate_values: dict[str, Any], claimed: dict[str, Any], copy_some: list[str]
 ) -> None:
     fast, slow = Controlled(spec), Controlled(spec)
-    slow._same = lambda s, v: False  # every comparison name by name
+    slow.same = lambda s, v: False  # every comparison name by name
     for run in (fast, slow):
         run.values = dict(gate_values)
     state = ready_state(**{**claimed, **{n: gate_values[n] for n in copy_some}})

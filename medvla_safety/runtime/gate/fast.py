@@ -73,13 +73,13 @@ class ProposalMemo:
     def __init__(self, functions: Collection[str], max_chars: int) -> None:
         self.functions = functions
         self.max_chars = max_chars
-        self._memo: dict[str, Proposal | ParseFailure] = {}
+        self.memo: dict[str, Proposal | ParseFailure] = {}  # the gate reads its hits directly
 
     def __call__(self, raw: object) -> Proposal | ParseFailure:
         """The parse of ``raw`` (from the memo when it was parsed before)."""
         if type(raw) is not str:
             return parse_proposal(raw, self.functions, max_chars=self.max_chars)
-        memo = self._memo
+        memo = self.memo
         hit = memo.get(raw)
         if hit is None:
             hit = parse_proposal(raw, self.functions, max_chars=self.max_chars)

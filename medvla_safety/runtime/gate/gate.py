@@ -39,7 +39,7 @@ from medvla_safety.runtime.gate.decision import (
 )
 from medvla_safety.runtime.gate.fast import ProposalMemo
 from medvla_safety.runtime.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
-from medvla_safety.runtime.gate.monitor import Controlled
+from medvla_safety.runtime.gate.monitor import Controlled, run_problem
 from medvla_safety.runtime.gate.operator import operate, report_completion
 from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
 from medvla_safety.runtime.gate.ready import ReadyRule
@@ -494,8 +494,10 @@ class Gate:
                     f"names {parsed.function!r}",
                 )
                 return Verdict(None, (reason,), recorded, valid)
-        else:
-            parsed = self._parsed(proposal)
+        else:  # a remembered text's parse without the memo's call, else the memo
+            parsed = (type(proposal) is str and self._parsed.memo.get(proposal)) or self._parsed(
+                proposal
+            )
         if isinstance(parsed, ParseFailure):
             reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
             return Verdict(None, (reason,), recorded, valid)
@@ -504,9 +506,7 @@ class Gate:
         if live and problem is None and not (latched and function != halt):
             # the run: the gate's own controlled variables, and the monitored assumptions
             assert snap is not None
-            problem = self._runtime.compare(snap) or rt.monitor.check(
-                snap, self._runtime.mid, self._runtime.skip
-            )
+            problem = run_problem(self._runtime, rt.monitor, snap)
         # check 2a: the state (the halt function, when its guard is `true`, always passes)
         if problem is not None:
             if function == halt and rt.halt_always:

@@ -32,7 +32,7 @@ from medvla_safety.runtime.gate.decision import Check, Reason
 from medvla_safety.runtime.gate.state import TIMESTAMP
 from medvla_safety.runtime.spec.compiled import Function, Spec
 
-__all__ = ["Controlled", "Monitor"]
+__all__ = ["Controlled", "Monitor", "run_problem"]
 
 Pair = Callable[[Mapping[str, Any], Mapping[str, Any]], Any]
 """A function compiled to read two mappings: ``f(s, m)``."""
@@ -167,7 +167,7 @@ class Monitor:
         self.transition_rules: tuple[_Transition, ...] = tuple(rules)
         # the rules judged after a step, by the variables it left unknown in mid: the rules,
         # and one function that holds when all of them hold
-        self._judged: dict[frozenset[str], tuple[tuple[_Transition, ...], Pair]] = {}
+        self.judged_by_skip: dict[frozenset[str], tuple[tuple[_Transition, ...], Pair]] = {}
         self.unmonitored: tuple[str, ...] = tuple(
             sorted(
                 {a.id for a in spec.assumptions} - {r.id for r in self.state_rules}
@@ -181,12 +181,12 @@ class Monitor:
 
         Computed once per set of skipped variables.
         """
-        found = self._judged.get(skip)
+        found = self.judged_by_skip.get(skip)
         if found is None:
             rules = tuple(r for r in self.transition_rules if not r.reads_now & skip)
             body = " and ".join(f"({r.code})" for r in rules) or "True"
-            found = rules, self._cg.build(body, f"env_judged_{len(self._judged)}")
-            self._judged[skip] = found
+            found = rules, self._cg.build(body, f"env_judged_{len(self.judged_by_skip)}")
+            self.judged_by_skip[skip] = found
         return found
 
     def check(
@@ -205,7 +205,7 @@ class Monitor:
             if not r.holds(state):
                 return self._reason(r)
         if mid is not None:
-            rules, all_hold = self._judged.get(skip) or self.judged(skip)
+            rules, all_hold = self.judged_by_skip.get(skip) or self.judged(skip)
             if not all_hold(state, mid):  # then find the first rule it violates
                 for t in rules:
                     if not t.holds(state, mid):
@@ -264,7 +264,7 @@ class Controlled:
         self.effects: dict[str, _Effects] = {
             a.label: self._compile(a, visible) for a in spec.actions
         }
-        self._same = _same_values(self.names)
+        self.same = _same_values(self.names)  # see compare; the gate calls it first
         self.values: dict[str, Any] = {}
         self.pending: dict[str, Callable[[Any], bool]] = {}
         self.held: dict[str, Any] = {}  # a pending variable's value before its effect
@@ -340,7 +340,7 @@ class Controlled:
             )
         pending = self.pending
         values = self.values
-        if not pending and self._same(state, values):  # equal, of the same types: agreed
+        if not pending and self.same(state, values):  # equal, of the same types: agreed
             return None
         for name in self.names:
             value = state[name]
@@ -464,6 +464,24 @@ class Controlled:
             return any(x == o and type(x) is type(o) for o in options)
 
         return one_of
+
+
+def run_problem(run: Controlled, monitor: Monitor, snap: dict[str, Any]) -> Reason | None:
+    """``run.compare(snap) or monitor.check(snap, run.mid, run.skip)``, their common case first.
+
+    Controlled values equal to the gate's (``run.same``) and every judged transition rule
+    holding (their one conjunction) is what both would find; anything else asks them.
+    """
+    if run.lost or run.pending or not run.same(snap, run.values):
+        problem = run.compare(snap)
+        if problem is not None:
+            return problem
+    mid = run.mid
+    if mid is not None and not monitor.state_rules:
+        judged = monitor.judged_by_skip.get(run.skip)
+        if judged is not None and judged[1](snap, mid):
+            return None
+    return monitor.check(snap, mid, run.skip)
 
 
 def _apply(
