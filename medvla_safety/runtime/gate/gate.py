@@ -51,7 +51,7 @@ __all__ = ["Gate"]
 
 log = logging.getLogger("medvla_safety.gate")
 
-_MAX_FLOAT = sys.float_info.max
+_MAX_FLOAT, _tuple = sys.float_info.max, tuple.__new__
 
 
 class Gate:
@@ -495,9 +495,8 @@ class Gate:
                 )
                 return Verdict(None, (reason,), recorded, valid)
         else:  # a remembered text's parse without the memo's call, else the memo
-            parsed = (type(proposal) is str and self._parsed.memo.get(proposal)) or self._parsed(
-                proposal
-            )
+            hit = self._parsed.memo.get(proposal) if type(proposal) is str else None
+            parsed = hit or self._parsed(proposal)
         if isinstance(parsed, ParseFailure):
             reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
             return Verdict(None, (reason,), recorded, valid)
@@ -523,9 +522,10 @@ class Gate:
             )
             return Verdict(function, (reason,), snap, snap)
         # check 2b: the compiled guard
-        if rt.guards[function](snap):
-            return Verdict(function, (), snap, snap)
-        return Verdict(function, rt.explainer.reasons(function, snap, all_reasons), snap, snap)
+        if rt.guards[function](snap):  # Verdict(function, (), snap, snap), one C call
+            return _tuple(Verdict, (function, (), snap, snap, (), True))
+        why = rt.explainer.reasons(function, snap, all_reasons)
+        return _tuple(Verdict, (function, why, snap, snap, (), True))
 
     # ---- the operator -------------------------------------------------------------------
     def reset(self, *, operator: str, reason: str) -> int:
