@@ -204,3 +204,29 @@ def test_every_odd_value_after_every_kind_of_plain_one_is_encoded_as_render_make
             entry = decision_entry(**fields, state=state)
             plain = decision_record(**fields, state=state)
             assert seal_line(entry, GENESIS) == seal_line(plain, GENESIS), (first, value)
+
+
+def test_a_latency_without_a_state_shown_is_encoded_too(monkeypatch: Any) -> None:
+    """Each optional field is encoded on its own (a record may carry latency_s alone)."""
+    import medvla_safety.runtime.audit.records as records
+
+    made = records.decision_record
+
+    def latency_only(**fields: Any) -> dict[str, Any]:
+        rec = made(**fields)
+        rec["latency_s"] = 0.5
+        return rec
+
+    monkeypatch.setattr(records, "decision_record", latency_only)
+    fields: dict[str, Any] = {
+        "seq": 2,
+        "time": 3.0,
+        "spec": REF,
+        "certificate": None,
+        "state": {"x": 1.0},
+        "proposal": "p",
+        "decision": {"allowed": False, "function": None, "reasons": [], "halt": []},
+    }
+    entry = records.decision_entry(**fields)
+    assert isinstance(entry, EncodedRecord) and entry["latency_s"] == 0.5
+    assert seal_line(entry, GENESIS) == seal_line(dict(entry), GENESIS)

@@ -380,8 +380,9 @@ def decision_entry(**fields: Any) -> dict[str, Any]:
     low = f'"certificate":{value_json(cert)},"decision":{decision_text}'
     mid = '"kind":"decision"'
     shown = ""
-    if "shown" in rec:
+    if "latency_s" in rec:  # each on its own: a record may hold one without the other
         mid += f',"latency_s":{value_json(rec["latency_s"])}'
+    if "shown" in rec:
         shown = f',"shown":{value_json(rec["shown"])}'
     high1 = "" if opened is None else f'"opened":{int.__repr__(opened)}'
     high2 = (
