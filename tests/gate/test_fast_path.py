@@ -15,13 +15,17 @@ from fractions import Fraction
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from medvla_safety.runtime.expr.compile import float_above, float_below
+from medvla_safety.runtime.expr.text import show_value
 from medvla_safety.runtime.gate import Gate
-from medvla_safety.runtime.gate.decision import Decision, make_decision
+from medvla_safety.runtime.gate.decision import Check, Decision, Reason, make_decision
+from medvla_safety.runtime.gate.explain import GuardExplainer
 from medvla_safety.runtime.gate.fast import fast_snapshot
+from medvla_safety.runtime.gate.monitor import Controlled
 from medvla_safety.runtime.gate.ready import ReadyRule
 from medvla_safety.runtime.spec import Spec
 from tests.conftest import ready_state, triplet
@@ -194,3 +198,170 @@ def test_make_decision_is_the_constructor(spec: Spec) -> None:
         notes=(),
     )
     assert made == built and hash(made) == hash(built) and repr(made) == repr(built)
+
+
+CONTROLLED_VALUES = st.one_of(
+    st.booleans(),
+    st.integers(-2, 14),
+    st.floats(-2.0, 14.0),
+    st.just(math.nan),
+    st.sampled_from(["preparing", "aligning", "complete", "halted"]),
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    label=st.sampled_from(
+        ["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "E_STOP", "RESTART_CAMERA", "operator:reset"]
+    ),
+    controlled=st.fixed_dictionaries(
+        {
+            "phase": CONTROLLED_VALUES,
+            "inserted": CONTROLLED_VALUES,
+            "rounds_used": CONTROLLED_VALUES,
+        }
+    ),
+)
+def test_an_action_applied_in_one_step_is_its_effects_applied_one_by_one(
+    spec: Spec, label: str, controlled: dict[str, Any]
+) -> None:
+    run = Controlled(spec)
+    fx = run.effects[label]
+    state = ready_state(timestamp=5.0)
+    values = {**run.values, **controlled}
+    try:
+        new = fx.values(state, values)
+    except Exception:
+        with pytest.raises(Exception):  # noqa: B017 - the same failure, nothing written
+            fx.apply(state, dict(values))
+        return
+    expected = dict(values)
+    for i, name in fx.controlled:
+        expected[name] = new[i]
+    mid = state.copy()
+    mid.update(zip(fx.names, new, strict=True))
+    got_values = dict(values)
+    got = fx.apply(state, got_values)
+    assert got == mid and [type(v) for v in got.values()] == [type(v) for v in mid.values()]
+    assert got_values == expected
+    assert [type(v) for v in got_values.values()] == [type(v) for v in expected.values()]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    gate_values=st.fixed_dictionaries(
+        {
+            "phase": CONTROLLED_VALUES,
+            "inserted": CONTROLLED_VALUES,
+            "rounds_used": CONTROLLED_VALUES,
+        }
+    ),
+    claimed=st.fixed_dictionaries(
+        {
+            "phase": CONTROLLED_VALUES,
+            "inserted": CONTROLLED_VALUES,
+            "rounds_used": CONTROLLED_VALUES,
+        }
+    ),
+    copy_some=st.lists(st.sampled_from(["phase", "inserted", "rounds_used"])),
+)
+def test_the_one_pass_comparison_of_controlled_values_agrees_with_the_loop(
+    spec: Spec, gate_values: dict[str, Any], claimed: dict[str, Any], copy_some: list[str]
+) -> None:
+    fast, slow = Controlled(spec), Controlled(spec)
+    slow.same = lambda s, v: False  # every comparison name by name
+    for run in (fast, slow):
+        run.values = dict(gate_values)
+    state = ready_state(**{**claimed, **{n: gate_values[n] for n in copy_some}})
+    assert fast.compare(state) == slow.compare(state)
+
+
+def _reference_reasons(explainer: Any, function: str, state: Any) -> tuple[Reason, ...]:
+    """GuardExplainer.reasons as written before its messages were generated."""
+    out = []
+    for c in explainer.tables[function]:
+        if not c.holds(state):
+            shown = ", ".join(f"{k} = {show_value(state[k])}" for k in c.variables if k in state)
+            out.append(
+                Reason(
+                    Check.GUARD,
+                    "precondition-false",
+                    f"{function} requires {c.condition}" + (f" ({shown})" if shown else ""),
+                    f"{c.label}: {c.condition}",
+                )
+            )
+    return tuple(out) or (
+        Reason(Check.GUARD, "precondition-false", f"{function}'s guard is false"),
+    )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    changes=st.dictionaries(
+        st.sampled_from(STATE_FIELDS),
+        st.booleans() | st.floats(-50, 50) | st.integers(0, 14) | st.sampled_from(["aligning"]),
+        max_size=4,
+    ),
+    drop=st.lists(st.sampled_from(["err_x_um", "exposure", "camera_ok"]), max_size=1),
+    view=st.booleans(),
+    function=st.sampled_from(["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "RESTART_CAMERA"]),
+)
+def test_the_reasons_for_a_false_guard_are_the_ones_written_by_hand(
+    spec: Spec, changes: dict[str, Any], drop: list[str], view: bool, function: str
+) -> None:
+    explainer = GuardExplainer(spec)
+    state: Any = ready_state(**changes)
+    for name in drop:
+        state.pop(name)
+    if view:
+        state = types.MappingProxyType(state)
+    try:
+        expected = _reference_reasons(explainer, function, state)
+    except (KeyError, TypeError):  # a guard that cannot read a dropped variable
+        return
+    assert explainer.reasons(function, state) == expected
+    assert [type(r) for r in explainer.reasons(function, state)] == [Reason] * len(expected)
+    assert explainer.reasons(function, state, all_reasons=False) == expected[:1]
+
+
+NEAR = st.floats(-4.0, 4.0) | st.sampled_from([0.0, 0.1, 0.25, 1e-300, 5e-324, 2.0, 0.35])
+
+
+@settings(max_examples=400, deadline=None)
+@given(x=NEAR, y=NEAR, bound=st.sampled_from([Fraction(1, 10), Fraction(1, 4), Fraction(2), 0]))
+def test_the_drift_fast_path_accepts_only_drifts_within_the_exact_bound(
+    x: float, y: float, bound: Fraction
+) -> None:
+    k = math.nextafter(float_below(Fraction(bound)), -math.inf)
+    for a, b in ((x, y), (x, math.nextafter(x, math.inf) if math.isfinite(x) else x)):
+        if abs(a - b) <= k:
+            assert abs(Fraction(a) - Fraction(b)) <= bound, (a, b, bound)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    before=st.floats(0.0, 1.0),
+    drift=st.sampled_from([0.0, 0.05, 0.1, 0.2, 0.25, 0.3, 1.0]),
+    sign=st.sampled_from([1, -1]),
+    ulps=st.integers(-3, 3),
+)
+def test_the_monitored_drift_rules_decide_as_their_exact_code(
+    spec: Spec, before: float, drift: float, sign: int, ulps: int
+) -> None:
+    """Each transition rule against its exact code alone, at and around the drift bounds."""
+    from medvla_safety.runtime.gate.monitor import Monitor
+
+    monitor = Monitor(spec)
+    nxt = before + sign * drift
+    for _ in range(abs(ulps)):
+        nxt = math.nextafter(nxt, math.inf if ulps > 0 else -math.inf)
+    for rule in monitor.transition_rules:
+        exact = monitor._cg.build(monitor._cg.pred(spec_rule(spec, rule.id).expr), "exact")
+        for var in ("exposure", "focus"):
+            s = ready_state(**{var: nxt})
+            m = ready_state(**{var: before})
+            assert rule.holds(s, m) == exact(s, m), (rule.id, var, nxt, before)
+
+
+def spec_rule(spec: Spec, rule_id: str) -> Any:
+    return next(r for r in spec.environment if f"env:{r.id}" == rule_id)

@@ -39,7 +39,7 @@ from medvla_safety.runtime.gate.decision import (
 )
 from medvla_safety.runtime.gate.fast import ProposalMemo
 from medvla_safety.runtime.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
-from medvla_safety.runtime.gate.monitor import Controlled
+from medvla_safety.runtime.gate.monitor import Controlled, run_problem
 from medvla_safety.runtime.gate.operator import operate, report_completion
 from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
 from medvla_safety.runtime.gate.ready import ReadyRule
@@ -51,7 +51,7 @@ __all__ = ["Gate"]
 
 log = logging.getLogger("medvla_safety.gate")
 
-_MAX_FLOAT = sys.float_info.max
+_MAX_FLOAT, _tuple = sys.float_info.max, tuple.__new__
 
 
 class Gate:
@@ -490,8 +490,9 @@ class Gate:
                     f"names {parsed.function!r}",
                 )
                 return Verdict(None, (reason,), recorded, valid)
-        else:
-            parsed = self._parsed(proposal)
+        else:  # a remembered text's parse without the memo's call, else the memo
+            hit = self._parsed.memo.get(proposal) if type(proposal) is str else None
+            parsed = hit or self._parsed(proposal)
         if isinstance(parsed, ParseFailure):
             reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
             return Verdict(None, (reason,), recorded, valid)
@@ -500,9 +501,7 @@ class Gate:
         if live and problem is None and not (latched and function != halt):
             # the run: the gate's own controlled variables, and the monitored assumptions
             assert snap is not None
-            problem = self._runtime.compare(snap) or rt.monitor.check(
-                snap, self._runtime.mid, self._runtime.skip
-            )
+            problem = run_problem(self._runtime, rt.monitor, snap)
         # check 2a: the state (the halt function, when its guard is `true`, always passes)
         if problem is not None:
             if function == halt and rt.halt_always:
@@ -519,9 +518,10 @@ class Gate:
             )
             return Verdict(function, (reason,), snap, snap)
         # check 2b: the compiled guard
-        if rt.guards[function](snap):
-            return Verdict(function, (), snap, snap)
-        return Verdict(function, rt.explainer.reasons(function, snap, all_reasons), snap, snap)
+        if rt.guards[function](snap):  # Verdict(function, (), snap, snap), one C call
+            return _tuple(Verdict, (function, (), snap, snap, (), True))
+        why = rt.explainer.reasons(function, snap, all_reasons)
+        return _tuple(Verdict, (function, why, snap, snap, (), True))
 
     # ---- the operator -------------------------------------------------------------------
     def reset(self, *, operator: str, reason: str) -> int:

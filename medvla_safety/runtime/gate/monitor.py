@@ -32,7 +32,7 @@ from medvla_safety.runtime.gate.decision import Check, Reason
 from medvla_safety.runtime.gate.state import TIMESTAMP
 from medvla_safety.runtime.spec.compiled import Function, Spec
 
-__all__ = ["Controlled", "Monitor"]
+__all__ = ["Controlled", "Monitor", "run_problem"]
 
 Pair = Callable[[Mapping[str, Any], Mapping[str, Any]], Any]
 """A function compiled to read two mappings: ``f(s, m)``."""
@@ -113,17 +113,19 @@ def _drift(expr: Expr) -> tuple[Var, Var, float] | None:
 def _fast(cg: _TwoMappings, expr: Expr, exact: str) -> str:
     """``exact``'s code, with a float fast path for a drift bound ``abs(a - b) <= K``.
 
-    For floats the computed ``d = abs(a - b)`` is within half an ulp of the exact difference,
-    so ``d + ulp(d) <= K`` (K rounded down) proves the rule; anything else is decided exactly.
+    For floats the computed ``d = abs(a - b)`` is within half an ulp of the exact difference
+    ``e`` (rounding to nearest), so ``d <= K'`` with ``K'`` the float below ``K`` (K: the
+    bound rounded down) proves the rule: ``e <= d + ulp(d)/2 <= K' + ulp(K')/2 < K' + ulp(K')
+    = K``. Anything else (a larger ``d``, a non-float, an overflow) is decided exactly.
     """
     drift = _drift(expr)
     if drift is None:
         return exact
     a, b, k = drift
-    bound = cg.bind(k)
+    bound = cg.bind(math.nextafter(k, -math.inf))
     return (
         f"((type(_x := {cg.pred(a)}) is float and type(_y := {cg.pred(b)}) is float "
-        f"and (_d := abs(_x - _y)) + _ulp(_d) <= {bound}) or {exact})"
+        f"and abs(_x - _y) <= {bound}) or {exact})"
     )
 
 
@@ -154,7 +156,6 @@ class Monitor:
             if {n for n, _ in state_vars(a.expr)} <= visible
         )
         self._cg = cg = _TwoMappings(_is_now)
-        cg.consts["_ulp"] = math.ulp
         rules = []
         for i, r in enumerate(spec.environment):
             used = state_vars(r.expr)
@@ -166,7 +167,7 @@ class Monitor:
         self.transition_rules: tuple[_Transition, ...] = tuple(rules)
         # the rules judged after a step, by the variables it left unknown in mid: the rules,
         # and one function that holds when all of them hold
-        self._judged: dict[frozenset[str], tuple[tuple[_Transition, ...], Pair]] = {}
+        self.judged_by_skip: dict[frozenset[str], tuple[tuple[_Transition, ...], Pair]] = {}
         self.unmonitored: tuple[str, ...] = tuple(
             sorted(
                 {a.id for a in spec.assumptions} - {r.id for r in self.state_rules}
@@ -180,12 +181,12 @@ class Monitor:
 
         Computed once per set of skipped variables.
         """
-        found = self._judged.get(skip)
+        found = self.judged_by_skip.get(skip)
         if found is None:
             rules = tuple(r for r in self.transition_rules if not r.reads_now & skip)
             body = " and ".join(f"({r.code})" for r in rules) or "True"
-            found = rules, self._cg.build(body, f"env_judged_{len(self._judged)}")
-            self._judged[skip] = found
+            found = rules, self._cg.build(body, f"env_judged_{len(self.judged_by_skip)}")
+            self.judged_by_skip[skip] = found
         return found
 
     def check(
@@ -204,7 +205,7 @@ class Monitor:
             if not r.holds(state):
                 return self._reason(r)
         if mid is not None:
-            rules, all_hold = self.judged(skip)
+            rules, all_hold = self.judged_by_skip.get(skip) or self.judged(skip)
             if not all_hold(state, mid):  # then find the first rule it violates
                 for t in rules:
                     if not t.holds(state, mid):
@@ -226,11 +227,15 @@ class _Effects:
     """One action's effects on the gate-visible variables, compiled once.
 
     ``values(state, controlled)`` computes every deterministic effect at once (a tuple in the
-    order of ``names``), reading the controlled variables from the gate's values.
+    order of ``names``), reading the controlled variables from the gate's values. ``apply``
+    is the common step in one call, for an action without nondeterministic effects on a
+    valid state: it computes the same values, then (nothing written unless all were
+    computed) writes the controlled ones into the gate's values and returns ``mid``.
     """
 
     names: tuple[str, ...]
     values: Pair
+    apply: Pair
     controlled: tuple[tuple[int, str], ...]
     nondet: tuple[tuple[str, str, tuple[Pair, ...]], ...]
     unknown: frozenset[str]
@@ -259,6 +264,7 @@ class Controlled:
         self.effects: dict[str, _Effects] = {
             a.label: self._compile(a, visible) for a in spec.actions
         }
+        self.same = _same_values(self.names)  # see compare; the gate calls it first
         self.values: dict[str, Any] = {}
         self.pending: dict[str, Callable[[Any], bool]] = {}
         self.held: dict[str, Any] = {}  # a pending variable's value before its effect
@@ -291,6 +297,7 @@ class Controlled:
         return _Effects(
             tuple(names),
             cg.build(body, f"effects_{label}"),
+            _apply(cg, names, bodies, controlled, f"apply_{label}"),
             tuple((i, n) for i, n in enumerate(names) if n in controlled),
             tuple(nondet),
             frozenset(unknown),
@@ -333,6 +340,8 @@ class Controlled:
             )
         pending = self.pending
         values = self.values
+        if not pending and self.same(state, values):  # equal, of the same types: agreed
+            return None
         for name in self.names:
             value = state[name]
             if pending and name in pending:
@@ -370,6 +379,16 @@ class Controlled:
         fx = self.effects[label]
         self.last = state
         values = self.values
+        if state is not None and not fx.nondet and not self.pending:  # the common step
+            try:
+                mid = fx.apply(state, values)
+            except Exception:
+                self.lost = True
+                self.mid = None
+                return
+            self.mid = mid
+            self.skip = fx.unknown
+            return
         # controlled variables are read from the gate's values only: a pending one is not
         # there, so an effect that reads it cannot be computed (the run is lost), as is one
         # that reads an observed variable of an invalid state
@@ -445,6 +464,55 @@ class Controlled:
             return any(x == o and type(x) is type(o) for o in options)
 
         return one_of
+
+
+def run_problem(run: Controlled, monitor: Monitor, snap: dict[str, Any]) -> Reason | None:
+    """``run.compare(snap) or monitor.check(snap, run.mid, run.skip)``, their common case first.
+
+    Controlled values equal to the gate's (``run.same``) and every judged transition rule
+    holding (their one conjunction) is what both would find; anything else asks them.
+    """
+    if run.lost or run.pending or not run.same(snap, run.values):
+        problem = run.compare(snap)
+        if problem is not None:
+            return problem
+    mid = run.mid
+    if mid is not None and not monitor.state_rules:
+        judged = monitor.judged_by_skip.get(run.skip)
+        if judged is not None and judged[1](snap, mid):
+            return None
+    return monitor.check(snap, mid, run.skip)
+
+
+def _apply(
+    cg: _TwoMappings, names: list[str], bodies: list[str], controlled: frozenset[str], name: str
+) -> Pair:
+    """``_Effects.apply``: the values computed first, then written (``m``: the gate's values)."""
+    lines = [f"    _v{i} = {b}" for i, b in enumerate(bodies)]
+    lines += [f"    m[{n!r}] = _v{i}" for i, n in enumerate(names) if n in controlled]
+    lines.append("    mid = s.copy()")
+    lines += [f"    mid[{n!r}] = _v{i}" for i, n in enumerate(names)]
+    source = f"def {name}(s, m):\n" + "\n".join(lines) + "\n    return mid\n"
+    namespace: dict[str, object] = dict(cg.consts)
+    exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)
+    fn = namespace[name]
+    fn.source = source  # type: ignore[attr-defined]
+    return fn  # type: ignore[return-value]
+
+
+def _same_values(names: tuple[str, ...]) -> Pair:
+    """``same(s, v)``: every name's value in ``s`` equals its value in ``v``, of the same type.
+
+    Where it holds, :meth:`Controlled.compare` finds no mismatch; where it does not, the
+    comparison runs name by name (which also accepts an int for an equal float).
+    """
+    terms = [f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in names]
+    source = "def same(s, v):\n    return " + (" and ".join(terms) or "True") + "\n"
+    namespace: dict[str, object] = {}
+    exec(compile(source, "<medvla-safety:controlled-same>", "exec"), namespace)
+    fn = namespace["same"]
+    fn.source = source  # type: ignore[attr-defined]
+    return fn  # type: ignore[return-value]
 
 
 def _anything(value: Any) -> bool:

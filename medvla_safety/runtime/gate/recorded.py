@@ -18,7 +18,7 @@ import logging
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from medvla_safety.runtime.audit.records import decision_record
+from medvla_safety.runtime.audit.records import decision_entry
 from medvla_safety.runtime.gate.decision import (
     WORLD_MOVED,
     Check,
@@ -114,7 +114,7 @@ def record_decision(
             extra = {"latency_s": shown[1]}
             if shown[0] is not None:
                 extra["shown"] = shown[0]
-        record = decision_record(
+        record = decision_entry(
             seq=decision.sequence,
             time=decision.time,
             spec=decision.spec,
