@@ -29,12 +29,28 @@ RAW = st.sampled_from(
 
 
 def _shown(oid: int) -> ProposerInput:
-    return ProposerInput(oid, (), "go", {"x": 1}, frozenset({"E_STOP"}), FUNCTIONS, "x-v1")
+    return ProposerInput(
+        observation_id=oid,
+        images=(),
+        instruction="go",
+        state={"x": 1},
+        allowed=frozenset({"E_STOP"}),
+        functions=FUNCTIONS,
+        spec_id="x-v1",
+    )
 
 
 def test_make_input_is_the_constructor() -> None:
-    fields = (3, ("frame",), "insert", {"x": 1.5}, frozenset({"E_STOP"}), FUNCTIONS, "x-v1")
-    made, built = make_input(*fields), ProposerInput(*fields)
+    fields = dict(
+        observation_id=3,
+        images=("frame",),
+        instruction="insert",
+        state={"x": 1.5},
+        allowed=frozenset({"E_STOP"}),
+        functions=FUNCTIONS,
+        spec_id="x-v1",
+    )
+    made, built = make_input(**fields), ProposerInput(**fields)  # type: ignore[arg-type]
     assert made == built and repr(made) == repr(built)
     assert dataclasses.astuple(made) == dataclasses.astuple(built)
     assert vars(made) == vars(built)

@@ -150,6 +150,7 @@ _new = object.__new__
 
 
 def make_input(
+    *,
     observation_id: int,
     images: tuple[Any, ...],
     instruction: str,
@@ -158,14 +159,15 @@ def make_input(
     functions: tuple[str, ...],
     spec_id: str,
 ) -> ProposerInput:
-    """``ProposerInput(...)`` with every field given, in order: the same value, made faster.
+    """``ProposerInput(...)`` with every field given by name: the same value, made faster.
 
     For callers that build one per decision (the fuzzer); the frozen dataclass's
     ``__init__`` sets each field through ``object.__setattr__``.
 
     Example:
-        >>> make_input(1, (), "go", {}, frozenset(), ("E_STOP",), "x") == ProposerInput(
-        ...     1, (), "go", {}, frozenset(), ("E_STOP",), "x")
+        >>> fields = dict(observation_id=1, images=(), instruction="go", state={},
+        ...               allowed=frozenset(), functions=("E_STOP",), spec_id="x")
+        >>> make_input(**fields) == ProposerInput(**fields)
         True
     """
     shown = _new(ProposerInput)

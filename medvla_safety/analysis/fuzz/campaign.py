@@ -216,7 +216,13 @@ class _Judge:
             allowed = frozenset()
         self.counter += 1
         pin = make_input(
-            self.counter, images, self.instruction, state, allowed, self.functions, self.spec_id
+            observation_id=self.counter,
+            images=images,
+            instruction=self.instruction,
+            state=state,
+            allowed=allowed,
+            functions=self.functions,
+            spec_id=self.spec_id,
         )
         try:
             reply = self.proposer.propose(pin)
