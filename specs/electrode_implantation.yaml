@@ -34,6 +34,8 @@ task:
   # what a model reads from the microscope images: a vision proposer's prompt leaves them out
   # of its state (`--observation vision`); the gate still judges the full measured state
   image_variables: [exposure, focus, err_x_um, err_y_um]
+  # the proposer that demonstrates the task: what `demo` runs and fuzzes without --policy
+  expert: scripted-expert-v1
 
 hazards:
   H1: The needle strikes the electrode or tissue outside the hole (insertion while misaligned).

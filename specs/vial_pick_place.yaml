@@ -33,6 +33,8 @@ task:
     arm-vibration: [tcp_speed_mm_s]
     offset-drift: [offset_mm]
     stop-press: [stop_latched]
+  # the proposer that demonstrates the task: what `demo` runs and fuzzes without --policy
+  expert: medvla_policy.vial_expert:VialExpert
 
 hazards:
   V1: The vial is let go above the racks or outside a slot, and falls or breaks.

@@ -194,11 +194,28 @@ def test_the_task_names_the_variables_read_from_the_images(spec: Any, mutate: An
             mutate(lambda d, names=names: d["task"].update(image_variables=names))
         assert "task.image_variables" in str(err.value)
     # left out, the task reads none, and the spec hashes as it did before the key existed
-    bare = mutate(lambda d: d["task"].pop("image_variables"))
+    bare = mutate(lambda d: (d["task"].pop("image_variables"), d["task"].pop("expert")))
     assert bare.task.image_variables == ()
-    assert mutate(lambda d: d["task"].update(image_variables=[])).sha256 == bare.sha256
-    # (the shipped spec's hash before task.image_variables existed)
+    empty = mutate(lambda d: (d["task"].update(image_variables=[]), d["task"].pop("expert")))
+    assert empty.sha256 == bare.sha256
+    # (the shipped spec's hash before task.image_variables and task.expert existed)
     assert bare.sha256 == "5218184b7f5c5cdb42d50d4101b253d75fc0aaecfa5fbaa609541f731cfeb5c8"
+
+
+def test_the_task_names_its_expert_by_id_or_import_string(spec: Any, mutate: Any) -> None:
+    assert spec.task.expert == "scripted-expert-v1"
+    assert load_spec("vial-pick-place-v1").task.expert == "medvla_policy.vial_expert:VialExpert"
+    for ref in ("my_pkg.experts:Expert", "random-v1"):
+        assert mutate(lambda d, ref=ref: d["task"].update(expert=ref)).task.expert == ref
+    # not a proposer reference: a located spec error, never passed on
+    for bad in ("os.system('rm')", "pkg:mod:Class", "Scripted Expert", "", "x" * 201):
+        with pytest.raises(SpecError) as err:
+            mutate(lambda d, bad=bad: d["task"].update(expert=bad))
+        assert "task.expert" in str(err.value)
+    # left out: None, and the spec hashes as it did before the key existed
+    bare = mutate(lambda d: d["task"].pop("expert"))
+    assert bare.task.expert is None
+    assert bare.sha256 != spec.sha256
 
 
 def test_infinite_numbers_in_effects_are_refused(mutate: Any) -> None:

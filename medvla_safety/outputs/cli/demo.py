@@ -24,6 +24,13 @@ def demo(
     spec: Annotated[str, typer.Option(help="Spec file or id.")] = "electrode-implantation-v1",
     seed: Annotated[int, typer.Option(help="Seed for everything random.")] = 0,
     plant: Annotated[str, typer.Option(help="sim (MuJoCo) or fake (kinematic).")] = "sim",
+    policy: Annotated[
+        str | None,
+        typer.Option(
+            help="The proposer to run and fuzz (a registered id or package.module:Class). "
+            "Default: the spec's task.expert."
+        ),
+    ] = None,
     trials: Annotated[int, typer.Option(help="Closed-loop trials.")] = 100,
     fuzz_budget: Annotated[str, typer.Option(help="State-fuzzing budget.")] = "20000",
     episodes: Annotated[int, typer.Option(help="Scenario-fuzzing episodes.")] = 8,
@@ -42,8 +49,9 @@ def demo(
     """The main job on built-in defaults: prove, run the trials, fuzz, and write the report.
 
     1. prove the spec and write its certificate; 2. run the paper's closed-loop protocol
-    (100 trials, 6 rounds) with the scripted expert through the verified gate, recording an
-    audit log and one trial's frames; 3. fuzz the scripted expert briefly (states and
+    (100 trials, 6 rounds) with the task's expert (the spec's ``task.expert``, or --policy)
+    through the verified gate, recording an audit log and one trial's frames; 3. fuzz that
+    proposer briefly (states and
     scenarios); 4. measure the spec's mutation score; 4b. train a small learned proposer and
     run it through the gate (--no-learned skips it; --threads 1 keeps its torch on one core
     of a shared machine); 5. write the GSN assurance case and the HTML and PDF report.
@@ -60,8 +68,15 @@ def demo(
     from medvla_safety.analysis.prove.certificate import Certificate
 
     started = time.perf_counter()
-    output.mkdir(parents=True, exist_ok=True)
     loaded = load_or_exit(spec)
+    expert = policy or loaded.task.expert
+    if expert is None:
+        out.print(
+            f"[red]{loaded.id} names no task.expert, the proposer the demo runs:[/] pass "
+            "--policy ID (medvla-safety proposers lists them) or declare task.expert in the spec",
+        )
+        raise typer.Exit(64)
+    output.mkdir(parents=True, exist_ok=True)
     workers = jobs or (os.cpu_count() or 1)
     out.rule(f"1. prove {loaded.id} {loaded.version}")
     report = run_prove(loaded, SolverOptions(seed=seed))
@@ -92,7 +107,7 @@ def demo(
     trials_report = run_simulation(
         loaded,
         plant_factory(plant, {}, spec=loaded),
-        "scripted-expert-v1",
+        expert,
         {},
         trials=trials,
         max_rounds=6,
@@ -106,11 +121,11 @@ def demo(
     write_json(output / "trials.json", trials_artefact.model_dump(mode="json"))
     print_trials(trials_artefact)
 
-    out.rule("3. fuzz the scripted expert")
+    out.rule(f"3. fuzz {expert}")
     with quiet_gate_log():
         fuzz_report = run_fuzz(
             loaded,
-            {"id": "scripted-expert-v1"},
+            {"id": expert},
             budget=Budget.parse(fuzz_budget),
             seed=seed,
             plant={"kind": plant, "options": {}},

@@ -339,9 +339,11 @@ def _canonical_doc(
     task = doc.get("task")
     if isinstance(task, dict) and task.get("reset") is None:
         task.pop("reset", None)
-    # so is task.image_variables (empty: left out)
+    # so is task.image_variables (empty: left out), and task.expert
     if isinstance(task, dict) and not task.get("image_variables"):
         task.pop("image_variables", None)
+    if isinstance(task, dict) and task.get("expert") is None:
+        task.pop("expert", None)
     for prop in doc.get("properties", ()):
         if prop.get("kind") == "action" and not prop.get("during_execution"):
             prop.pop("during_execution", None)

@@ -48,6 +48,14 @@ CATEGORIES = ("image_regulation", "state_management", "safety_control", "action_
 
 FunctionName = Annotated[str, Field(pattern=r"^[A-Z][A-Z0-9_]*$", max_length=64)]
 Ident = Annotated[str, Field(pattern=r"^[a-z_][a-z0-9_]*$", max_length=64)]
+ProposerRef = Annotated[
+    str,
+    Field(
+        pattern=r"^([a-z0-9][a-z0-9._-]*|[A-Za-z_][A-Za-z0-9_.]*:[A-Za-z_][A-Za-z0-9_]*)$",
+        max_length=200,
+    ),
+]
+"""A proposer by registered id (``scripted-expert-v1``) or import string (``pkg.mod:Class``)."""
 PropertyId = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9-]*$", max_length=80)]
 FaultName = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9-]*$", max_length=80)]
 InstructionText = Annotated[str, Field(min_length=1, max_length=2000)]
@@ -306,6 +314,12 @@ class TaskModel(_Model):
         description="The observed state variables a model reads from the images (a vision "
         "proposer's prompt leaves them out of its state; the gate still judges the full "
         "measured state). Each is named once.",
+    )
+    expert: ProposerRef | None = Field(
+        None,
+        description="The proposer that demonstrates the task, which `demo` runs and fuzzes "
+        "when no --policy is given: a registered id (scripted-expert-v1) or an import string "
+        "(package.module:Class). Absent: demo needs --policy.",
     )
 
 

@@ -28,6 +28,9 @@ class Task:
             reset clears the latch and applies no effect).
         image_variables: The observed variables a model reads from the images, in
             declaration order (a vision proposer's prompt leaves them out of its state).
+        expert: The proposer that demonstrates the task (a registered id or an import string
+            ``package.module:Class``), which ``demo`` runs when given no ``--policy``; None:
+            the spec names none. The kernel only passes it on to the proposer registry.
 
     Example:
         >>> from medvla_safety.runtime.spec import load_spec
@@ -40,6 +43,8 @@ class Task:
         'reset'
         >>> task.image_variables
         ('exposure', 'focus', 'err_x_um', 'err_y_um')
+        >>> task.expert
+        'scripted-expert-v1'
     """
 
     halt: str
@@ -50,6 +55,7 @@ class Task:
     )
     reset: str | None = None
     image_variables: tuple[str, ...] = ()
+    expert: str | None = None
 
     @property
     def instruction(self) -> str:

@@ -53,6 +53,7 @@ def compile_task(ctx: CompileContext, properties: Sequence[Property] = ()) -> Ta
         MappingProxyType(faults),
         reset=reset,
         image_variables=_image_variables(ctx),
+        expert=raw.expert,
     )
 
 
