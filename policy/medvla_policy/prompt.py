@@ -35,6 +35,7 @@ from functools import lru_cache
 from typing import Any, Final
 
 from medvla_policy.model.grammar import TripletBounds
+from medvla_policy.roi import ROI_IMAGES, ROI_SENSOR_SIZE, RoiLayout
 from medvla_safety.errors import SpecError
 from medvla_safety.runtime.loop import ProposerInput
 from medvla_safety.runtime.spec import Spec, load_spec
@@ -399,7 +400,13 @@ def _compact_system(spec: Spec | None, functions: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
-def _compact_user(observation: ProposerInput, spec: Spec | None, n_images: int) -> str:
+#: The ROI's pixel as the prompt states it.
+ROI_PIXEL_UM: Final = f"{RoiLayout().pixel_um(ROI_SENSOR_SIZE[0]):.2f}"
+
+
+def _compact_user(
+    observation: ProposerInput, spec: Spec | None, n_images: int, roi: bool = False
+) -> str:
     if spec is not None:
         order = [v.name for v in spec.gate_variables if v.name in observation.state]
     else:
@@ -408,7 +415,15 @@ def _compact_user(observation: ProposerInput, spec: Spec | None, n_images: int) 
     functions = tuple(observation.functions)
     allowed = [f for f in functions if f in observation.allowed]
     lines = [f"Instruction: {observation.instruction.strip()}"]
-    if observation.images:
+    if observation.images and roi:
+        # the ROI images follow the views (medvla_policy.roi: tip window above hole window)
+        views = observation.images[:-ROI_IMAGES]
+        shown = sum(f is not None for f in views)
+        lines.append(
+            f"Images: {shown} of {len(views)} camera views, then each camera's ROI "
+            f"(tip above hole, {ROI_PIXEL_UM} um/px)."
+        )
+    elif observation.images:
         lines.append(f"Images: {n_images} of {len(observation.images)} camera views.")
     lines += [f"State: {state}", "F(s): " + (", ".join(allowed) or "none")]
     return "\n".join(lines)
@@ -479,6 +494,7 @@ def prompt_for(
     spec: Spec | None = None,
     bounds: TripletBounds | None = None,
     image_variables: Sequence[str] | None = None,
+    roi: bool = False,
 ) -> Prompt:
     """The prompt of a given version and observation mode (what training and serving share).
 
@@ -490,10 +506,13 @@ def prompt_for(
         bounds: Think/answer bounds (the long prompt states them).
         image_variables: The image-derived variables ``vision`` leaves out; default: the
             spec's ``task.image_variables``.
+        roi: The observation's last two images are the cameras' ROI images
+            (:mod:`medvla_policy.roi`), attached after the views (``vision`` and
+            ``compact-v1`` only).
 
     Raises:
         ValueError: For an unknown version or mode, or ``vision`` without a spec or without
-            image variables.
+            image variables, or ``roi`` without ``vision``, ``compact-v1`` and two ROI images.
 
     Example:
         >>> from medvla_safety.runtime.loop import ProposerInput
@@ -513,13 +532,23 @@ def prompt_for(
     observation = shown_input(
         observation, observation_mode=observation_mode, spec=spec, image_variables=image_variables
     )
+    if roi and (
+        observation_mode != "vision"
+        or version != COMPACT_PROMPT_VERSION
+        or len(observation.images) < 2 + ROI_IMAGES
+        or any(f is None for f in observation.images[-ROI_IMAGES:])
+    ):
+        raise ValueError(
+            f"the ROI prompt needs observation_mode='vision', version {COMPACT_PROMPT_VERSION!r} "
+            f"and the {ROI_IMAGES} ROI images after the views"
+        )
     if version == PROMPT_VERSION:
         return build_prompt(observation, spec=spec, bounds=bounds)
     n_images = len(present_frames(observation))
     return Prompt(
         COMPACT_PROMPT_VERSION,
         _compact_system(spec, tuple(observation.functions)),
-        _compact_user(observation, spec, n_images),
+        _compact_user(observation, spec, n_images, roi),
         n_images,
         tuple(f for f in observation.functions if f in observation.allowed),
     )

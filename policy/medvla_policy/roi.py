@@ -46,8 +46,9 @@ from __future__ import annotations
 
 import hashlib
 import math
+import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -58,10 +59,29 @@ from medvla_safety.errors import MedVLAError
 if TYPE_CHECKING:
     from PIL.Image import Image
 
-__all__ = ["ROI_VERSION", "Roi", "RoiInputError", "RoiLayout", "build_roi", "frame_noise_dn"]
+    from medvla_safety.runtime.loop import ProposerInput
+
+__all__ = [
+    "ROI_IMAGES",
+    "ROI_SENSOR_SIZE",
+    "ROI_VERSION",
+    "Roi",
+    "RoiInputError",
+    "RoiLayout",
+    "RoiReader",
+    "build_roi",
+    "frame_noise_dn",
+    "roi_digest",
+]
 
 #: Bumped whenever the crop's placement or size changes (a dataset names the version it used).
 ROI_VERSION = "roi-v1"
+
+#: How many ROI images a prompt carries after the camera views (one per camera).
+ROI_IMAGES = 2
+
+#: ``(width, height)`` of the high-resolution sensor the ROI is read from (1.953 µm per pixel).
+ROI_SENSOR_SIZE = (512, 512)
 
 Frame = npt.NDArray[np.uint8]
 
@@ -307,15 +327,102 @@ def build_roi(
         images.append(crop)
         counters.append(counter)
         status.append(_status(window, crop, counter, prev[k], black_max_dn, noise_flag_dn))
-    digest = hashlib.sha256(ROI_VERSION.encode())
-    for img in images:
-        digest.update(repr(img.shape).encode())
-        digest.update(img.tobytes())
     return Roi(
         images=(images[0], images[1]),
         pixel_um=p,
         tip_rows=tip_rows.stop - tip_rows.start,
         status=(status[0], status[1]),
         counters=(counters[0], counters[1]),
-        sha256=digest.hexdigest(),
+        sha256=roi_digest(images),
     )
+
+
+def roi_digest(images: Sequence[Any]) -> str:
+    """The :attr:`Roi.sha256` of two ROI images (the version, each shape, each image's bytes).
+
+    What training stored and what serving built can be compared with it: the same pixels give
+    the same digest, whichever side cut them.
+
+    Raises:
+        RoiInputError: Not two ``H×W×3`` uint8 images.
+    """
+    if len(images) != ROI_IMAGES:
+        raise RoiInputError(f"expected {ROI_IMAGES} ROI images, got {len(images)}")
+    digest = hashlib.sha256(ROI_VERSION.encode())
+    for k, raw in enumerate(images):
+        img = _check(raw, k)
+        digest.update(repr(img.shape).encode())
+        digest.update(img.tobytes())
+    return digest.hexdigest()
+
+
+class RoiReader:
+    """Cuts each cycle's ROI from the plant's frames, remembering the counters (frozen cameras).
+
+    What the proposer runs at serving time. A cycle's input is either the two views followed by
+    the cameras' ROI readout (or full high-resolution) frames, which are cut here, or the two
+    views followed by ROI images already cut (a dataset row replayed), which pass as they are.
+
+    Args:
+        layout: The window placement (default :class:`RoiLayout`).
+        sensor_size: ``(width, height)`` of the high-resolution sensor.
+    """
+
+    def __init__(
+        self, layout: RoiLayout | None = None, sensor_size: tuple[int, int] = ROI_SENSOR_SIZE
+    ) -> None:
+        self.layout = layout or RoiLayout()
+        self.sensor_size = sensor_size
+        self._counters: tuple[int | None, int | None] | None = None
+
+    def crop_shape(self) -> tuple[int, int, int]:
+        """Shape of one ROI image (tip rows + hole rows, width, 3)."""
+        (tip, cols), (hole, _) = self.layout.windows(*self.sensor_size)
+        return (tip.stop - tip.start + hole.stop - hole.start, cols.stop - cols.start, 3)
+
+    def read(self, frames: Sequence[Any]) -> tuple[Frame, Frame, str]:
+        """The two ROI images of ``frames`` (the images after the views) and their digest.
+
+        Raises:
+            RoiInputError: Not two frames of the sensor, readout or ROI-image shape.
+        """
+        if len(frames) != ROI_IMAGES:
+            raise RoiInputError(
+                f"expected {ROI_IMAGES} ROI frames after the camera views, got {len(frames)}; "
+                "a model trained on the ROI needs the plant's ROI readout (enable_roi)"
+            )
+        arrays = [_check(f, k) for k, f in enumerate(frames)]
+        if all(a.shape == self.crop_shape() for a in arrays):
+            return arrays[0], arrays[1], roi_digest(arrays)
+        roi = build_roi(
+            arrays, self.layout, sensor_size=self.sensor_size, previous_counters=self._counters
+        )
+        self._counters = roi.counters
+        return roi.images[0], roi.images[1], roi.sha256
+
+    def attach(
+        self, observation: ProposerInput, meta: dict[str, object]
+    ) -> tuple[ProposerInput, str | None]:
+        """``observation`` with the ROI images in place of its ROI frames, or an error.
+
+        What the ``vlm`` proposer does each cycle with a model trained on the ROI: the input
+        must be the two views then :data:`ROI_IMAGES` ROI frames. ``meta`` gets ``roi_sha256``
+        (the digest of the images the model is shown) and ``roi_s`` (the seconds spent).
+
+        Returns:
+            The new input and None, or ``observation`` and the refusal's text.
+        """
+        t = time.perf_counter()
+        views, raw = observation.images[:-ROI_IMAGES], observation.images[-ROI_IMAGES:]
+        try:
+            if len(views) != 2:
+                raise RoiInputError(
+                    f"expected the 2 camera views then {ROI_IMAGES} ROI frames, got "
+                    f"{len(observation.images)} images; serve with the plant's ROI readout "
+                    "(ImplantationPlant.enable_roi)"
+                )
+            a, b, digest = self.read(raw)
+        except RoiInputError as exc:
+            return observation, f"ROI failed: {exc}"
+        meta.update(roi_sha256=digest, roi_s=time.perf_counter() - t)
+        return replace(observation, images=(*views, a, b)), None

@@ -26,6 +26,7 @@ from medvla_safety.runtime.loop import ExecutionResult, Observation
 from medvla_sim.config import EpisodeConfig
 from medvla_sim.faults import CameraMode, FaultKind, FaultSchedule
 from medvla_sim.rig import Rig, Streams
+from medvla_sim.roi_view import RoiReadout
 from medvla_sim.skills import FUNCTIONS, SKILLS
 
 __all__ = ["FUNCTIONS", "OBSERVED", "ImplantationPlant", "PlantClosedError", "UnknownFunctionError"]
@@ -45,6 +46,17 @@ OBSERVED: Mapping[str, Literal["bool", "unit", "error_um"]] = MappingProxyType(
         "estop_latched": "bool",
     }
 )
+
+
+def _camera_fault(name: object) -> CameraMode:
+    """The camera mode a ``camera_fault`` value names (a clear error for any other value)."""
+    names = [m.value for m in CameraMode]
+    if not isinstance(name, str) or name not in names:
+        hint = did_you_mean(str(name), names)
+        raise ValueError(
+            f"camera_fault must be one of {names}, not {name!r}" + (f"; {hint}" if hint else "")
+        )
+    return CameraMode(name)
 
 
 def _hardware(config: EpisodeConfig) -> tuple[object, ...]:
@@ -109,6 +121,9 @@ class ImplantationPlant:
         self._closed = False
         self._triggered: set[int] = set()
         self.seed: int | None = None
+        self._roi: RoiReadout | None = None
+        self._roi_window: tuple[int, int, int, int] | None = None
+        self._roi_rng = np.random.default_rng(0)
 
     # -- context manager ---------------------------------------------------------------------
 
@@ -177,6 +192,9 @@ class ImplantationPlant:
             seed = int(np.random.SeedSequence().generate_state(1)[0])
         self.seed = int(seed)
         self._reset_rig(rig, self.seed)
+        self._roi_rng = np.random.default_rng([self.seed, 0x501])
+        if self._roi is not None:
+            self._roi.forget_frames(reset_counters=True)
         self._started = True
         self._apply_faults(rig)
         return self.observe()
@@ -225,19 +243,52 @@ class ImplantationPlant:
             "estop_latched": bool(rig.estop_latched),
         }
         measured: dict[str, object] = {name: values[name] for name in OBSERVED}
+        timings = {"render": t1 - t0, "perception": t2 - t1}
+        images: tuple[object, ...] = (frames[0], frames[1])
+        if self._roi is not None:
+            images = (*images, *self.capture_roi())
+            timings["roi_render"] = time.perf_counter() - t2
         return Observation(
-            images=(frames[0], frames[1]),
+            images=images,
             measured=measured,
             timestamp=float(self._clock()),
             truth=self._truth(rig),
-            timings={"render": t1 - t0, "perception": t2 - t1},
+            timings=timings,
         )
 
     def close(self) -> None:
         """Release the renderer (idempotent)."""
+        if self._roi is not None:
+            self._roi.close()
+            self._roi = None
         if self._rig is not None:
             self._rig.microscope.close()
         self._closed = True
+
+    # -- the region-of-interest readout (issue 25) ---------------------------------------------
+
+    def enable_roi(self, width: int, window: tuple[int, int, int, int]) -> None:
+        """Deliver, after the two views, each camera's ROI readout at ``width`` px across.
+
+        A second magnification of the same cameras (:class:`medvla_sim.roi_view.RoiReadout`):
+        every observation then carries four images, the views and the two readout windows
+        (``window`` = ``(row0, row1, col0, col1)``, from ``medvla_policy.roi.RoiLayout``), with
+        the cameras' faults applied, and its cost as ``timings["roi_render"]``. Its sensor noise
+        comes from a stream of its own, so the views and the measurements stay as they were.
+        """
+        if self._roi is not None:
+            self._roi.close()
+        self._roi = RoiReadout(self.rig.microscope, width)
+        self._roi._check_window(window)  # a window off the sensor fails here, not mid-episode
+        self._roi_window = window
+
+    def capture_roi(self) -> tuple[np.ndarray, np.ndarray]:
+        """The two cameras' ROI readout frames now (needs :meth:`enable_roi`)."""
+        if self._roi is None or self._roi_window is None:
+            raise RuntimeError("capture_roi needs enable_roi(width, window) first")
+        rig = self._live()
+        a, b = self._roi.capture(self._roi_rng, rig.cameras, rig.read_noise_dn, self._roi_window)
+        return a, b
 
     # -- putting the platform into a given state ----------------------------------------------
 
@@ -247,9 +298,10 @@ class ImplantationPlant:
         For replaying a proof's counterexample and for rendering fuzzed states: the needle is
         moved so the true error is ``true_err_*_um`` (or, without them, the measured
         ``err_*_um``), the LED is set for the requested ``exposure``, the focus axis for the
-        requested ``focus`` (inverting the focus score), both cameras fail (black) when
-        ``camera_ok`` is false, and ``range_initialized``, ``estop_latched`` and ``inserted``
-        are set as given. Variables not given keep their value.
+        requested ``focus`` (inverting the focus score), both cameras fail when ``camera_ok``
+        is false (black, or as ``camera_fault`` says: ``"black"``, ``"frozen"`` or
+        ``"noisy"``, a rendering choice that is no spec variable), and ``range_initialized``,
+        ``estop_latched`` and ``inserted`` are set as given. Variables not given keep their value.
         """
         rig = self._live()
         scene, scope, g = rig.scene, rig.microscope, rig.config.geometry
@@ -290,8 +342,9 @@ class ImplantationPlant:
             scope.set_defocus(blur / scope.optics.blur_um_per_um)
         if "camera_ok" in values:
             failed = not bool(values["camera_ok"])
+            mode = _camera_fault(values.get("camera_fault", "black")) if failed else None
             for cam in rig.cameras:
-                cam.mode = CameraMode.BLACK if failed else None
+                cam.mode = mode
         for key in ("range_initialized", "estop_latched", "inserted"):
             if key in values:
                 setattr(rig, key, bool(values[key]))

@@ -50,6 +50,19 @@ def datagen_command(
             "(brightness, sharpness, the needle offsets in whole um), then decides."
         ),
     ] = False,
+    roi: Annotated[
+        bool,
+        typer.Option(
+            help="With --observation vision: each row also carries both cameras' region of "
+            "interest (tip and hole at 1.95 um/px, from a second magnification) after the views."
+        ),
+    ] = False,
+    camera_faults: Annotated[
+        bool,
+        typer.Option(
+            help="Camera-down rows fail black, frozen or noisy (by the situation), not only black."
+        ),
+    ] = False,
     overwrite: Annotated[
         bool, typer.Option(help="Replace a dataset or another run in OUT.")
     ] = False,
@@ -87,6 +100,8 @@ def datagen_command(
         agent_server=agent_server,
         agent_model=agent_model,
         vision_readout=vision_readout,
+        roi=roi,
+        camera_faults=camera_faults,
     )
     try:
         ex = make_executor(executor, jobs=jobs, address=address)

@@ -46,6 +46,10 @@ class DatagenConfig:
             opens with a readout of the views
             (:class:`~medvla_policy.data.robot.OfflineRobotAgent`). Left out of :meth:`settings`
             while off, so sets made before it keep their key.
+        roi: With ``observation="vision"``, each row also carries the two cameras' ROI images
+            (:mod:`medvla_policy.roi`, after the views) and their ``roi_sha256``.
+        camera_faults: Camera-down rows fail black, frozen or noisy (by the situation's seed)
+            instead of always black.
     """
 
     spec: str
@@ -65,6 +69,8 @@ class DatagenConfig:
     agent_server: str | None = None
     agent_model: str | None = None
     vision_readout: bool = False
+    roi: bool = False
+    camera_faults: bool = False
 
     def settings(self) -> dict[str, Any]:
         """The settings that decide the data (not where it goes; options still off left out)."""
@@ -78,7 +84,7 @@ class DatagenConfig:
 
 #: Options added after sets were made, with their off value: a set made without them keeps
 #: its key and summary.
-_LATER_OPTIONS: dict[str, Any] = {"vision_readout": False}
+_LATER_OPTIONS: dict[str, Any] = {"vision_readout": False, "roi": False, "camera_faults": False}
 
 
 @dataclass
@@ -114,6 +120,10 @@ def check_config(cfg: DatagenConfig) -> None:
         raise DatagenError(f"--observation must be full or vision, not {cfg.observation!r}")
     if cfg.vision_readout and cfg.observation != "vision":
         raise DatagenError("--vision-readout reads the views out: it needs --observation vision")
+    if cfg.roi and cfg.observation != "vision":
+        raise DatagenError(
+            "--roi adds image crops for the model to read: it needs --observation vision"
+        )
     if cfg.prompt_version not in PROMPT_VERSIONS:
         raise DatagenError(
             f"unknown --prompt-version {cfg.prompt_version!r}; use {', '.join(PROMPT_VERSIONS)}"

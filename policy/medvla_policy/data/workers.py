@@ -16,10 +16,12 @@ from typing import Any
 
 from medvla_policy.data.config import DatagenConfig, Stages
 from medvla_policy.data.documents import TaskDocuments, load_task_documents
+from medvla_policy.data.render import CAMERA_FAULTS
 from medvla_policy.data.shards import atomic_write, read_views, write_manifest, write_views
 from medvla_policy.data.situations import Situation
 from medvla_policy.model.grammar import TripletBounds
 from medvla_policy.prompt import prompt_for
+from medvla_policy.roi import ROI_VERSION, roi_digest
 from medvla_safety.runtime.loop import ProposerInput
 from medvla_safety.runtime.spec import Spec, load_spec
 
@@ -49,7 +51,11 @@ def render_shard(args: dict[str, Any]) -> dict[str, Any]:
     meta_path, img_path = Path(args["meta"]), Path(args["images"])
     spec = load_spec(args["spec_file"])
     docs = load_task_documents(spec)
-    renderer = stages.renderer() if stages.renderer else SimRenderer(cfg.image_size, cfg.image_size)
+    renderer = (
+        stages.renderer()
+        if stages.renderer
+        else SimRenderer(cfg.image_size, cfg.image_size, roi=cfg.roi)
+    )
     human = stages.human() if stages.human else _default_human(docs, server_for(cfg, stages))
     rows, images = [], []
     try:
@@ -58,9 +64,15 @@ def render_shard(args: dict[str, Any]) -> dict[str, Any]:
             sit = Situation(**s)
             rng = random.Random(f"human/{sit.seed}")
             instruction = human.instruct(sit, rng)
-            frames = renderer.render(sit.state)
+            extra: dict[str, Any] = {}
+            state = dict(sit.state)
+            if cfg.camera_faults and not state.get("camera_ok", True):
+                extra["camera_fault"] = CAMERA_FAULTS[sit.seed % len(CAMERA_FAULTS)]
+            frames = renderer.render({**state, **extra})
+            if cfg.roi:
+                extra.update(roi_version=ROI_VERSION, roi_sha256=roi_digest(frames[2:]))
             images.append([encode_png(f) for f in frames])
-            rows.append({**s, "instruction": instruction})
+            rows.append({**s, "instruction": instruction, **extra})
     finally:
         renderer.close()
         human.close()
@@ -113,6 +125,8 @@ def robot_shard(args: dict[str, Any]) -> dict[str, Any]:
     try:
         for pos, row in args["rows"]:
             frames: tuple[Any, ...] = ("camera-1", "camera-2")
+            if cfg.roi:
+                frames += ("roi-1", "roi-2")
             if images is not None:
                 from medvla_policy.model.images import to_pil_all
 
@@ -125,6 +139,7 @@ def robot_shard(args: dict[str, Any]) -> dict[str, Any]:
                 spec=spec,
                 bounds=bounds,
                 image_variables=docs.image_variables,
+                roi=cfg.roi,
             )
             raw = robot.respond(
                 RobotInput(obs, prompt, cfg.observation, image_vars),

@@ -41,6 +41,7 @@ from medvla_policy.model.grammar import (
     max_output_tokens,
 )
 from medvla_policy.model.images import FrameError, to_pil_all
+from medvla_policy.model.model_folder import trained_asking
 from medvla_policy.model.stack import import_model_stack
 from medvla_policy.prompt import (
     OBSERVATION_MODES,
@@ -52,6 +53,7 @@ from medvla_policy.prompt import (
     prompt_for,
     shown_input,
 )
+from medvla_policy.roi import RoiReader
 from medvla_safety.runtime.loop import ProposerInput, ProposerReply
 from medvla_safety.runtime.spec import Spec, load_spec
 
@@ -116,6 +118,7 @@ class HFVisionLanguageProposer:
             ``state-aware-v1``.
         observation: ``full`` or ``vision``, as the training set's ``observation`` column.
             Default: the manifest's, else ``full``.
+        roi: Read the ROI images after the views (``datagen --roi``); default: the manifest's.
         speculative: ``auto`` (default), ``ngram`` or ``off``. ``ngram`` decodes greedily with
             n-gram drafts that the model verifies (:mod:`medvla_policy.model.speculative`): the
             same tokens as ``generate``, in a fraction of the forwards. It needs greedy decoding (no
@@ -160,20 +163,14 @@ class HFVisionLanguageProposer:
         processor: Any = None,
         prompt_version: str | None = None,
         observation: str | None = None,
+        roi: bool | None = None,
         speculative: str = "auto",
         draft_tokens: int = 12,
     ) -> None:
-        if model is None and model_path is not None:
-            # A model trained here records how it was asked (medvla-safety train).
-            from medvla_policy.model.model_folder import read_manifest
-
-            trained = read_manifest(model_path)  # a malformed manifest is refused here
-            if trained is not None:  # trained here: load only the weights it was saved with
-                from medvla_policy.model.model_folder import check_model_folder, verify_weights
-
-                verify_weights(check_model_folder(model_path), trained.weights)
-                prompt_version = prompt_version or trained.prompt_version
-                observation = observation or trained.observation
+        asked = trained_asking(model_path) if model is None and model_path is not None else None
+        if asked is not None:  # trained here: asked as trained (manifest and weights checked)
+            prompt_version, observation = prompt_version or asked[0], observation or asked[1]
+            roi = asked[2] if roi is None else roi
         prompt_version = prompt_version or PROMPT_VERSION
         observation = observation or "full"
         if prompt_version not in PROMPT_VERSIONS:
@@ -181,6 +178,7 @@ class HFVisionLanguageProposer:
         if observation not in OBSERVATION_MODES:
             raise ProposerOptionError(self.id, "observation", "use full or vision")
         self.prompt_version, self.observation_mode = prompt_version, observation
+        self.roi, self._roi_reader = bool(roi), RoiReader() if roi else None
         torch, transformers = _import_stack()
         self._torch = torch
         try:
@@ -458,6 +456,7 @@ class HFVisionLanguageProposer:
             observation_mode=self.observation_mode,
             spec=self._spec,
             bounds=self.bounds,
+            roi=self.roi,
         )
         images = to_pil_all(present_frames(observation))
         text = self.processor.apply_chat_template(
@@ -482,6 +481,10 @@ class HFVisionLanguageProposer:
         if self._closed:
             return ProposerReply.from_raw("", observation, error="proposer is closed", meta=meta)
         t0 = time.perf_counter()
+        if self._roi_reader is not None:  # the ROI images, cut from the readout frames
+            observation, roi_error = self._roi_reader.attach(observation, meta)
+            if roi_error is not None:
+                return ProposerReply.from_raw("", observation, error=roi_error, meta=meta)
         try:
             shown = shown_input(
                 observation, observation_mode=self.observation_mode, spec=self._spec

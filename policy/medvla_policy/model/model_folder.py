@@ -31,6 +31,7 @@ __all__ = [
     "WEIGHT_SUFFIXES",
     "check_model_folder",
     "read_manifest",
+    "trained_asking",
     "verify_weights",
     "weight_hashes",
 ]
@@ -220,3 +221,21 @@ def verify_weights(path: str | os.PathLike[str], recorded: Any) -> None:
         raise ModelFolderError(
             str(path), f"weight files changed since training: {', '.join(changed)}"
         )
+
+
+def trained_asking(model_dir: str | os.PathLike[str]) -> tuple[str, str, bool] | None:
+    """How a model trained here is asked: ``(prompt_version, observation, roi)``, or None.
+
+    Reads the manifest (a malformed one is refused) and checks the weights it records, so a
+    folder trained here loads only the weights it was saved with. ``roi`` is whether the set
+    carried the ROI images (``train.roi_version``).
+
+    Raises:
+        ModelFolderError: A malformed manifest or weights that do not match it.
+    """
+    trained = read_manifest(model_dir)
+    if trained is None:
+        return None
+    verify_weights(check_model_folder(model_dir), trained.weights)
+    roi = bool(getattr(trained.train, "roi_version", None))
+    return trained.prompt_version, trained.observation, roi

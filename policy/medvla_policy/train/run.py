@@ -243,6 +243,8 @@ def train(
         raise TrainError(f"{data} has no training rows")
     prompt_version = uniform(rows, "prompt_version")
     observation = uniform(rows, "observation")
+    roi_version = uniform(rows, "roi_version") if "roi_version" in rows.column_names else ""
+    _check_roi(config, roi_version)
     if _rank() == 0:
         work = _prepare_out(config, overwrite)
     else:  # another process of `accelerate launch`: rank 0 checks and prepares OUT
@@ -313,6 +315,7 @@ def train(
             "resumed_from_step": resumed,
             "first_loss": losses[0][1] if losses else None,
             "final_loss": losses[-1][1] if losses else None,
+            **({"roi_version": roi_version} if roi_version else {}),
         },
         versions={"torch": torch.__version__, "transformers": transformers.__version__},
     )
@@ -325,3 +328,23 @@ def train(
         manifest = manifest.model_copy(update={"weights": weight_hashes(out)})  # loading checks
         (out / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n", encoding="utf-8")
     return TrainResult(out, manifest, losses, resumed)
+
+
+#: Backbones whose processors are known here to take the two views and the two ROI images.
+ROI_BACKBONES = ("qwen2.5-vl",)
+
+
+def _check_roi(config: TrainConfig, roi_version: str) -> None:
+    """Refuse a set with the ROI images (``datagen --roi``) where they cannot be read."""
+    if not roi_version:
+        return
+    if config.backbone not in ROI_BACKBONES:
+        raise TrainError(
+            f"the set carries the ROI images ({roi_version}): four images per prompt, which "
+            f"only {', '.join(ROI_BACKBONES)} is set up for here; use --backbone qwen2.5-vl"
+        )
+    if config.vision_aids():
+        raise TrainError(
+            "--vision-stem/--aux-loss do not yet handle the ROI images; train the ROI set "
+            "without them"
+        )
