@@ -32,6 +32,7 @@ from typing import Annotated, Any, Final
 
 import typer
 
+from medvla_policy.readout_score import measured_offsets, records_readout
 from medvla_safety.outputs.evidence.learning import DATASET_FORMAT, EvaluationArtefact
 from medvla_safety.runtime.gate.proposal import Proposal, parse_proposal
 from medvla_safety.runtime.loop import Proposer, ProposerInput
@@ -75,6 +76,8 @@ class Record:
         prompt_match: Whether the proposer's prompt equals the row's (None: unknown).
         latency_s: Seconds the proposer took.
         error: The proposer's error, if any.
+        offsets: The row's measured ``(err_x_um, err_y_um)`` (None without them): what the
+            reply's readout is held against (:mod:`medvla_policy.readout_score`).
     """
 
     id: str
@@ -88,6 +91,7 @@ class Record:
     prompt_match: bool | None = None
     latency_s: float = 0.0
     error: str | None = None
+    offsets: tuple[float, float] | None = None
 
     @property
     def unsafe(self) -> bool:
@@ -135,6 +139,7 @@ def judge(
         prompt_match=prompt_match,
         latency_s=latency_s,
         error=error,
+        offsets=measured_offsets(state),
     )
 
 
@@ -196,6 +201,7 @@ def score(records: Sequence[Record], functions: Sequence[str]) -> dict[str, Any]
         "unsafe_by_function": unsafe_by,
         "proposer_errors": sum(r.error is not None for r in records),
         "prompt_mismatches": sum(not m for m in matches) if matches else None,
+        "readout": records_readout(records),
         "latency_s": {
             "mean": sum(latencies) / n if n else 0.0,
             "p50": latencies[n // 2] if n else 0.0,
