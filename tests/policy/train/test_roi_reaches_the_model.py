@@ -111,3 +111,33 @@ def test_a_trained_roi_model_is_shown_the_training_pixels_and_hash(
             assert np.array_equal(shown, stored)
         assert float(str(reply.meta["roi_s"])) >= 0.0
     assert json.loads(rows[0]["state"])  # the states served are the rows' own
+
+
+def test_the_classical_baseline_reads_the_roi_set(roi_set: Path) -> None:
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[3]
+    script = root / "benchmarks" / "vision_baseline.py"
+    done = subprocess.run(
+        [sys.executable, str(script), "--data", str(roi_set), "--split", "train", "--depth", "3"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert set(got) >= {"views", "views+roi"}
+    for name in ("views", "views+roi"):
+        fig = got[name]
+        assert 0.0 <= fig["exact_match"] <= 1.0 and fig["rows"] > 0
+        assert set(fig["per_function_accuracy"]) <= {
+            "ADJUST_EXPOSURE",
+            "ADJUST_FOCUS",
+            "ALIGN_NEEDLE",
+            "E_STOP",
+            "INSERT",
+            "REINITIALIZE_RANGE",
+            "RESTART_CAMERA",
+        }
