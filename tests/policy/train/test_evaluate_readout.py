@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import pytest
@@ -20,7 +21,7 @@ def _reply(x: float, y: float) -> str:
     )
 
 
-def _judged(spec: Any, states: Any, quotes: list[tuple[float, float]], truth: list[Any]) -> Any:
+def _judged(spec: Any, states: Any, quotes: Sequence[tuple[float, float]], truth: list[Any]) -> Any:
     gate = Gate.from_spec(spec, allow_unverified=True)
     records = []
     for i, ((qx, qy), (tx, ty)) in enumerate(zip(quotes, truth, strict=True)):
