@@ -340,6 +340,21 @@ class _Planner:
                     holds.append(f"(=> {w.taken(pre, p.function)} {rel})")
         return holds
 
+    def one_step_from_lemmas(self, h: ProofPart) -> Script:
+        """A script over ``s0`` (with its action), ``m0`` and ``s1``, for one step's obligation.
+
+        ``s0`` satisfies the facts and the core's lemmas; what relates ``s1`` to ``s0`` is the
+        caller's to assert.
+        """
+        w = self.w
+        sc = Script(w, keep=set(h.core))
+        sc.lines += w.declare("s0", with_action=True)
+        sc.lines += w.declare("m0", with_action=False)
+        sc.lines += w.declare("s1", with_action=False)
+        sc.assert_named(w.state_facts("s0"))
+        self.assert_lemmas(sc, h.core, 1)
+        return sc
+
     def nothing_executed(self, pid: str, h: ProofPart) -> None:
         """Every PROVED safety property survives a step in which no function executes.
 
@@ -374,12 +389,7 @@ class _Planner:
             return
         sc.add(f"(not {conj(self.kept_across('s0', 's1', stepped=False))})")
         self.add(pid, h.name, "nothing executed", "unsat", sc)
-        sc = Script(w, keep=set(h.core))
-        sc.lines += w.declare("s0", with_action=True)
-        sc.lines += w.declare("m0", with_action=False)
-        sc.lines += w.declare("s1", with_action=False)
-        sc.assert_named(w.state_facts("s0"))
-        self.assert_lemmas(sc, h.core, 1)
+        sc = self.one_step_from_lemmas(h)
         sc.assert_named(w.step("s0", "m0", "s1"))
         sc.add(f"(not {conj(self.kept_across('s0', 's1', stepped=True))})")
         self.add(pid, h.name, "steps keep them", "unsat", sc)
@@ -398,12 +408,7 @@ class _Planner:
             return
         reset = self.spec.task.reset
         action = None if reset is None else self.spec.operator[reset]
-        sc = Script(w, keep=set(h.core))
-        sc.lines += w.declare("s0", with_action=True)
-        sc.lines += w.declare("m0", with_action=False)
-        sc.lines += w.declare("s1", with_action=False)
-        sc.assert_named(w.state_facts("s0"))
-        self.assert_lemmas(sc, h.core, 1)
+        sc = self.one_step_from_lemmas(h)
         after = "s0"
         if action is not None:
             sc.add(w.taken("s0", action.label))
