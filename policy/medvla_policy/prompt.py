@@ -35,7 +35,7 @@ from functools import lru_cache
 from typing import Any, Final
 
 from medvla_policy.model.grammar import TripletBounds
-from medvla_policy.roi import ROI_IMAGES, ROI_SENSOR_SIZE, RoiLayout
+from medvla_policy.roi_layout import ROI_IMAGES, ROI_SENSOR_SIZE, RoiLayout
 from medvla_safety.errors import SpecError
 from medvla_safety.runtime.loop import ProposerInput
 from medvla_safety.runtime.spec import Spec, load_spec

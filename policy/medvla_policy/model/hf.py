@@ -1,8 +1,8 @@
 """A vision-language model through Hugging Face transformers (``vlm-v1``).
 
-Loads Qwen2.5-VL, or any ``AutoModelForImageTextToText`` model, from a local folder (never
-from a hub), asks the state-aware prompt (:mod:`medvla_policy.prompt`) with both camera views, and
-decodes greedily or by sampling, optionally under a grammar (:mod:`medvla_policy.model.grammar`):
+Loads Qwen2.5-VL, or any ``AutoModelForImageTextToText`` model, from a local folder (never a
+hub), asks the state-aware prompt (:mod:`medvla_policy.prompt`) with both camera views, and decodes
+greedily or by sampling, optionally under a grammar (:mod:`medvla_policy.model.grammar`):
 
 * ``constraint="off"``: free text;
 * ``constraint="syntax"``: a triplet naming one of the spec's functions;
@@ -13,8 +13,7 @@ The reply's ``raw`` is exactly the decoded text (trailing stop tokens removed, s
 kept), parsed by the kernel. Failures while generating are replies with ``error`` set, never
 exceptions; configuration mistakes raise when the proposer is built.
 
-torch, transformers and xgrammar are imported when the proposer is built, not when this module
-is imported (``pip install 'medvla-safety[vlm]'``).
+torch, transformers, xgrammar (and numpy, for the ROI) load when the proposer is built.
 
 Example:
     >>> from medvla_policy.model.tiny import make_tiny_vlm  # doctest: +SKIP
@@ -53,7 +52,6 @@ from medvla_policy.prompt import (
     prompt_for,
     shown_input,
 )
-from medvla_policy.roi import RoiReader
 from medvla_safety.runtime.loop import ProposerInput, ProposerReply
 from medvla_safety.runtime.spec import Spec, load_spec
 
@@ -171,14 +169,17 @@ class HFVisionLanguageProposer:
         if asked is not None:  # trained here: asked as trained (manifest and weights checked)
             prompt_version, observation = prompt_version or asked[0], observation or asked[1]
             roi = asked[2] if roi is None else roi
-        prompt_version = prompt_version or PROMPT_VERSION
-        observation = observation or "full"
+        prompt_version, observation = prompt_version or PROMPT_VERSION, observation or "full"
         if prompt_version not in PROMPT_VERSIONS:
             raise ProposerOptionError(self.id, "prompt_version", f"use one of {PROMPT_VERSIONS}")
         if observation not in OBSERVATION_MODES:
             raise ProposerOptionError(self.id, "observation", "use full or vision")
         self.prompt_version, self.observation_mode = prompt_version, observation
-        self.roi, self._roi_reader = bool(roi), RoiReader() if roi else None
+        self.roi, self._roi_reader = bool(roi), None
+        if roi:  # numpy's crop code, only for a model that reads the ROI
+            from medvla_policy.roi import RoiReader
+
+            self._roi_reader = RoiReader()
         torch, transformers = _import_stack()
         self._torch = torch
         try:
