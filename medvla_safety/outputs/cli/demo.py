@@ -63,9 +63,6 @@ def demo(
     from medvla_safety.analysis.fuzz import Budget, run_fuzz
     from medvla_safety.analysis.mutate import run_mutation
     from medvla_safety.analysis.plugins import plant_factory
-    from medvla_safety.analysis.prove import SolverOptions
-    from medvla_safety.analysis.prove import prove as run_prove
-    from medvla_safety.analysis.prove.certificate import Certificate
 
     started = time.perf_counter()
     loaded = load_or_exit(spec)
@@ -78,27 +75,7 @@ def demo(
         raise typer.Exit(64)
     output.mkdir(parents=True, exist_ok=True)
     workers = jobs or (os.cpu_count() or 1)
-    out.rule(f"1. prove {loaded.id} {loaded.version}")
-    report = run_prove(loaded, SolverOptions(seed=seed))
-    print_proof(report, traces=False)
-    cert = Certificate.from_report(report)
-    cert.write(output / "certificate.json")
-    write_json(output / "proof.json", report.to_json())
-    if report.exit_code != 0:
-        out.print("[red]the spec is not proved; the gate refuses it, so nothing more runs[/]")
-        raise typer.Exit(report.exit_code)
-    try:  # the second solver's re-check, for the assurance case (needs the certify extra)
-        from medvla_safety.analysis.certify import certify
-        from medvla_safety.analysis.certify.artefact import CertifyArtefact
-
-        recheck = certify(cert, loaded)
-        write_json(
-            output / "certify.json",
-            CertifyArtefact.from_result(recheck, cert).model_dump(mode="json"),
-        )
-        out.print(recheck.summary(), markup=False)
-    except MedVLAError as exc:
-        out.print(f"no cvc5 re-check: {exc}", markup=False)
+    cert = _prove_step(output, loaded, seed)
 
     out.rule(f"2. {trials} closed-loop trials through the verified gate ({plant} plant)")
     audit = output / "audit.jsonl"
@@ -152,6 +129,36 @@ def demo(
 
     _report_step(output, loaded, spec)
     out.print(f"[green]done[/] in {time.perf_counter() - started:.0f} s: results in {output}/")
+
+
+def _prove_step(output: Path, loaded: Any, seed: int) -> Any:
+    """Step 1: prove the spec, write its certificate and proof, and re-check it with cvc5."""
+    from medvla_safety.analysis.prove import SolverOptions
+    from medvla_safety.analysis.prove import prove as run_prove
+    from medvla_safety.analysis.prove.certificate import Certificate
+
+    out.rule(f"1. prove {loaded.id} {loaded.version}")
+    report = run_prove(loaded, SolverOptions(seed=seed))
+    print_proof(report, traces=False)
+    cert = Certificate.from_report(report)
+    cert.write(output / "certificate.json")
+    write_json(output / "proof.json", report.to_json())
+    if report.exit_code != 0:
+        out.print("[red]the spec is not proved; the gate refuses it, so nothing more runs[/]")
+        raise typer.Exit(report.exit_code)
+    try:  # the second solver's re-check, for the assurance case (needs the certify extra)
+        from medvla_safety.analysis.certify import certify
+        from medvla_safety.analysis.certify.artefact import CertifyArtefact
+
+        recheck = certify(cert, loaded)
+        write_json(
+            output / "certify.json",
+            CertifyArtefact.from_result(recheck, cert).model_dump(mode="json"),
+        )
+        out.print(recheck.summary(), markup=False)
+    except MedVLAError as exc:
+        out.print(f"no cvc5 re-check: {exc}", markup=False)
+    return cert
 
 
 def _learned_step(

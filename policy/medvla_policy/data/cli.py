@@ -127,7 +127,11 @@ def datagen_command(
         raise typer.Exit(
             ExitCode.FAILED if "agent server" in str(exc) else ExitCode.USAGE
         ) from None
-    summary = result.summary
+    _print_summary(result.summary, out, fmt)
+
+
+def _print_summary(summary: Any, out: Path, fmt: str) -> None:
+    """What ``datagen`` made, as JSON or a line of counts and where it wrote them."""
     if fmt == "json":
         typer.echo(summary.model_dump_json(indent=2))
         return
