@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from medvla_safety.runtime.expr.compile import float_above, float_below
@@ -98,7 +98,7 @@ def _broken(state: dict[str, Any], how: int, name: str, now: float) -> Any:
         s["timestamp"] = now - 3.0  # exactly the age limit (not stale yet)
     elif how == 9:
         s["timestamp"] = math.nextafter(now + 0.1, math.inf)  # just past the clock skew
-    elif how == 10 and type(s["timestamp"]) is float and math.isfinite(s["timestamp"]):
+    elif how == 10 and type(s.get("timestamp")) is float and math.isfinite(s["timestamp"]):
         s["timestamp"] = int(s["timestamp"])
     elif how == 11:
         s[name] = 10**400 if isinstance(value, int | float) else value
@@ -113,6 +113,7 @@ STATE_FIELDS = sorted(ready_state())
     how=st.lists(st.integers(0, 12), max_size=2),
     names=st.lists(st.sampled_from(STATE_FIELDS), min_size=2, max_size=2),
 )
+@example(how=[4, 10], names=["timestamp", "camera_ok"])  # the timestamp gone, then retyped
 def test_the_fast_snapshot_accepts_only_what_the_full_validation_accepts(
     spec: Spec, how: list[int], names: list[str]
 ) -> None:
