@@ -20,6 +20,7 @@ from typing import Any
 
 from medvla_safety.analysis.fuzz.atoms import Atom, guard_atoms
 from medvla_safety.runtime.expr.check import is_constant
+from medvla_safety.runtime.expr.compile import define_function
 from medvla_safety.runtime.expr.nodes import Abs, Cmp, Expr, Kind, Var
 from medvla_safety.runtime.expr.reference import evaluate
 from medvla_safety.runtime.spec.compiled import Spec
@@ -115,9 +116,9 @@ def _compiled_sampler(spec: Spec, rng: random.Random) -> Callable[[], dict[str, 
         lines.append(f"    _d{i} = {draw}")  # drawn in the variables' order, as before
         items.append(f"{v.name!r}: _d{i}")
     source = "def sample():\n" + "\n".join(lines) + "\n    return {" + ", ".join(items) + "}\n"
-    namespace = dict(consts)
-    exec(compile(source, "<medvla-safety:fuzz-sampler>", "exec"), namespace)
-    sample: Callable[[], dict[str, Any]] = namespace["sample"]
+    sample: Callable[[], dict[str, Any]] = define_function(
+        "sample", source, consts, label="fuzz-sampler"
+    )
     return sample
 
 

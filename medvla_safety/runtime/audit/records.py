@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Final, Literal
 
 from medvla_safety.runtime.audit.chain import EncodedRecord, json_safe, value_json
+from medvla_safety.runtime.expr.compile import define_function
 from medvla_safety.runtime.spec.ref import SpecRef
 
 __all__ = [
@@ -304,8 +305,7 @@ def _plain_encoder(sample: dict[str, Any]) -> Any:
     source = "def enc(d):\n    try:\n        return f'{{" + ",".join(items) + "}}'\n"
     source += "    except TypeError:  # a value render does not keep as it is\n"
     source += "        return None\n"
-    exec(compile(source, "<medvla-safety:plain-json>", "exec"), namespace)
-    return namespace["enc"]
+    return define_function("enc", source, namespace, label="plain-json")
 
 
 def _plain_json(value: object) -> str | None:

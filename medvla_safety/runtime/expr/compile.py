@@ -22,7 +22,7 @@ import math
 import sys
 from collections.abc import Callable, Mapping
 from fractions import Fraction
-from typing import Any, Final
+from typing import Any, Final, cast
 
 from medvla_safety.runtime.expr.check import is_constant
 from medvla_safety.runtime.expr.nodes import (
@@ -53,6 +53,7 @@ __all__ = [
     "CompiledValue",
     "compile_predicate",
     "compile_value",
+    "define_function",
     "float_above",
     "float_below",
 ]
@@ -261,13 +262,31 @@ class _Codegen:
         return self.frac(n)
 
 
+def define_function(
+    name: str, source: str, namespace: Mapping[str, object], *, label: str | None = None
+) -> Any:
+    r"""The function ``name`` that the generated ``source`` defines, run in a copy of ``namespace``.
+
+    The one place the kernel turns generated Python into a function (compiled guards, the
+    gate's fast paths, the audit encoder, the fuzz sampler). Every name a generator puts in
+    ``source`` is its own identifier or a ``repr`` literal; values travel in ``namespace``.
+    The function keeps its text as ``fn.source``; tracebacks name ``<medvla-safety:LABEL>``.
+
+    Example:
+        >>> twice = define_function("twice", "def twice(x):\n    return _k * x\n", {"_k": 2})
+        >>> twice(3), twice.source.splitlines()[0]
+        (6, 'def twice(x):')
+    """
+    scope = dict(namespace)
+    exec(compile(source, f"<medvla-safety:{label or name}>", "exec"), scope)
+    fn: Any = scope[name]
+    fn.source = source
+    return fn
+
+
 def _build(body: str, cg: _Codegen, name: str) -> Callable[[Mapping[str, Any]], Any]:
     source = f"def {name}(s):\n    return {body}\n"
-    namespace: dict[str, object] = dict(cg.consts)
-    exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)
-    fn = namespace[name]
-    fn.source = source  # type: ignore[attr-defined]
-    return fn  # type: ignore[return-value]
+    return cast(Callable[[Mapping[str, Any]], Any], define_function(name, source, cg.consts))
 
 
 def compile_predicate(expr: Expr, name: str = "guard") -> CompiledPredicate:

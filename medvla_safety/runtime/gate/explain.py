@@ -10,7 +10,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from medvla_safety.runtime.expr.compile import compile_predicate
+from medvla_safety.runtime.expr.compile import compile_predicate, define_function
 from medvla_safety.runtime.expr.reference import conjuncts, reads
 from medvla_safety.runtime.expr.text import show_value, to_text
 from medvla_safety.runtime.gate.decision import Check, Reason, make_reason
@@ -58,8 +58,9 @@ def _message_of(function: str, c: Conjunct) -> Callable[[Mapping[str, Any]], str
             "            pass\n"
             "    return _c.message(_f, s)\n"
         )
-    exec(compile(source, f"<medvla-safety:why-{c.label}>", "exec"), namespace)
-    fn: Callable[[Mapping[str, Any]], str] = namespace["message"]
+    fn: Callable[[Mapping[str, Any]], str] = define_function(
+        "message", source, namespace, label=f"why-{c.label}"
+    )
     return fn
 
 

@@ -21,11 +21,16 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any
+from typing import Any, cast
 
 from medvla_safety.errors import GateConfigError
 from medvla_safety.runtime.expr.check import state_vars
-from medvla_safety.runtime.expr.compile import _Codegen, compile_predicate, float_below
+from medvla_safety.runtime.expr.compile import (
+    _Codegen,
+    compile_predicate,
+    define_function,
+    float_below,
+)
 from medvla_safety.runtime.expr.nodes import Abs, Arith, Cmp, Expr, Kind, Var, walk
 from medvla_safety.runtime.expr.reference import evaluate, reads
 from medvla_safety.runtime.gate.decision import Check, Reason
@@ -81,11 +86,7 @@ class _TwoMappings(_Codegen):
 
     def build(self, body: str, name: str) -> Pair:
         source = f"def {name}(s, m):\n    return {body}\n"
-        namespace: dict[str, object] = dict(self.consts)
-        exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)
-        fn = namespace[name]
-        fn.source = source  # type: ignore[attr-defined]
-        return fn  # type: ignore[return-value]
+        return cast(Pair, define_function(name, source, self.consts))
 
 
 def _is_now(n: Var) -> bool:
@@ -493,11 +494,7 @@ def _apply(
     lines.append("    mid = s.copy()")
     lines += [f"    mid[{n!r}] = _v{i}" for i, n in enumerate(names)]
     source = f"def {name}(s, m):\n" + "\n".join(lines) + "\n    return mid\n"
-    namespace: dict[str, object] = dict(cg.consts)
-    exec(compile(source, f"<medvla-safety:{name}>", "exec"), namespace)
-    fn = namespace[name]
-    fn.source = source  # type: ignore[attr-defined]
-    return fn  # type: ignore[return-value]
+    return cast(Pair, define_function(name, source, cg.consts))
 
 
 def _same_values(names: tuple[str, ...]) -> Pair:
@@ -508,11 +505,7 @@ def _same_values(names: tuple[str, ...]) -> Pair:
     """
     terms = [f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in names]
     source = "def same(s, v):\n    return " + (" and ".join(terms) or "True") + "\n"
-    namespace: dict[str, object] = {}
-    exec(compile(source, "<medvla-safety:controlled-same>", "exec"), namespace)
-    fn = namespace["same"]
-    fn.source = source  # type: ignore[attr-defined]
-    return fn  # type: ignore[return-value]
+    return cast(Pair, define_function("same", source, {}, label="controlled-same"))
 
 
 def _anything(value: Any) -> bool:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Final, cast
 
-from medvla_safety.runtime.expr.compile import float_above, float_below
+from medvla_safety.runtime.expr.compile import define_function, float_above, float_below
 from medvla_safety.runtime.expr.nodes import Kind
 from medvla_safety.runtime.spec.compiled import Spec
 
@@ -336,6 +336,5 @@ def _compile_checks(
         test = "type(v) is int" if kind == "int" else "(type(v) is float or type(v) is int)"
         lines.append(f"    if not ({test} and _a{i} <= v <= _b{i}): return False")
     lines.append("    return True")
-    namespace: dict[str, object] = dict(consts)
-    exec(compile("\n".join(lines) + "\n", "<medvla-safety:state-check>", "exec"), namespace)
-    return cast(Callable[[Mapping[str, Any]], bool], namespace["valid"])
+    valid = define_function("valid", "\n".join(lines) + "\n", consts, label="state-check")
+    return cast(Callable[[Mapping[str, Any]], bool], valid)
