@@ -21,43 +21,27 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from typing import Any
-
 from medvla_policy.roi_layout import ROI_SENSOR_SIZE, RoiLayout
+from medvla_sim.config import EpisodeConfig
 from medvla_sim.fuzzing import SimPlantFactory
 from medvla_sim.plant import ImplantationPlant
 
 __all__ = ["RoiSimPlantFactory"]
 
 
-def _with_roi(plant: ImplantationPlant) -> ImplantationPlant:
-    width, height = ROI_SENSOR_SIZE
-    plant.enable_roi(width, RoiLayout().readout_window(width, height))
-    return plant
-
-
 class RoiSimPlantFactory(SimPlantFactory):
     """:class:`~medvla_sim.fuzzing.SimPlantFactory` whose plants add the ROI readout.
 
     Every observation carries four images: the two views, then camera 1's and camera 2's
-    readout window (faults applied, its cost in ``timings["roi_render"]``). The options are the
-    sim plant's.
+    readout window (faults applied, its cost in ``timings["roi_render"]``), in trials and in
+    the renderer of fuzzed states alike. The options are the sim plant's.
     """
 
     kind = "sim-roi"
 
-    def __call__(self, faults: tuple[Any, ...] = ()) -> ImplantationPlant:
-        """A plant whose episodes suffer ``faults``, with its ROI readout on."""
-        return _with_roi(super().__call__(faults))
-
-    def renderer(self) -> Callable[[Mapping[str, Any]], tuple[Any, ...]]:
-        """A function that renders a state's four images (views, then the ROI readout)."""
-        plant = _with_roi(ImplantationPlant(self._config))
-        plant.reset(seed=0)
-
-        def render(state: Mapping[str, Any]) -> tuple[Any, ...]:
-            plant.set_state(state)
-            return plant.observe().images
-
-        return render
+    def build(self, config: EpisodeConfig) -> ImplantationPlant:
+        """A sim plant for ``config`` with its ROI readout on."""
+        plant = ImplantationPlant(config)
+        width, height = ROI_SENSOR_SIZE
+        plant.enable_roi(width, RoiLayout().readout_window(width, height))
+        return plant

@@ -88,11 +88,15 @@ class SimPlantFactory:
     def __call__(self, faults: tuple[Any, ...] = ()) -> ImplantationPlant:
         """A plant whose episodes suffer ``faults``."""
         schedule = FaultSchedule(tuple(self.fault(f) for f in faults))
-        return ImplantationPlant(dataclasses.replace(self._config, faults=schedule))
+        return self.build(dataclasses.replace(self._config, faults=schedule))
+
+    def build(self, config: EpisodeConfig) -> ImplantationPlant:
+        """The plant for ``config``: what every plant of this factory is made by."""
+        return ImplantationPlant(config)
 
     def renderer(self) -> Callable[[Mapping[str, Any]], tuple[Any, ...]]:
-        """A function that renders both camera views for a state (one plant, reused)."""
-        plant = ImplantationPlant(self._config)
+        """A function that renders a state's camera images (one plant, reused)."""
+        plant = self.build(self._config)
         plant.reset(seed=0)
 
         def render(state: Mapping[str, Any]) -> tuple[Any, ...]:
