@@ -10,9 +10,12 @@ earlier alignment is void) and then INSERT at t = 1001 on a state measured at t 
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from medvla_safety.errors import GateConfigError
 from medvla_safety.runtime.gate import Gate
@@ -143,3 +146,38 @@ def test_a_restart_starts_a_run_with_no_action_in_progress(spec: Spec) -> None:
     assert gate.check(ready_state(timestamp=1000.0), triplet("ALIGN_NEEDLE")).allowed
     gate.restart(operator="op", reason="next patient")
     assert gate.check(ready_state(timestamp=1000.0), triplet("ALIGN_NEEDLE")).allowed
+
+
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    decided=st.one_of(
+        st.floats(-1e6, 1e6, allow_nan=False), st.floats(1e9, 2e9), st.floats(1e-300, 1e-3)
+    ),
+    steps=st.integers(-3, 3),
+    spread=st.floats(-0.3, 0.3),
+    exact_boundary=st.booleans(),
+)
+def test_the_rule_holds_exactly_at_every_decision_time(
+    spec: Spec, decided: float, steps: int, spread: float, exact_boundary: bool
+) -> None:
+    """Gate.check lets a state through exactly when ts >= decision + skew, in exact arithmetic.
+
+    Around the float nearest decision + 0.1 (the skew), a few floats either way, and anywhere
+    in a window: the fast difference test and the exact one must agree with Fraction.
+    """
+    gate, clock = gate_at(spec, decided)
+    assert gate.check(ready_state(timestamp=decided), triplet("REINITIALIZE_RANGE")).allowed
+    if exact_boundary:
+        ts = decided + 0.1
+        for _ in range(abs(steps)):
+            ts = math.nextafter(ts, math.inf if steps > 0 else -math.inf)
+    else:
+        ts = decided + 0.1 + spread
+    clock.t = max(ts, decided) + 0.5  # fresh: half a second old at most
+    d = gate.check(ready_state(**gate.controlled, timestamp=ts), triplet("INSERT"))
+    after = Fraction(ts) >= Fraction(decided) + Fraction(1, 10)
+    assert d.allowed == after, (decided, ts, d.reasons)
+    if not after:
+        assert d.reasons[0].code == "before-last-action"

@@ -83,13 +83,41 @@ class ReadyRule:
         timing = spec.timing
         self.durations: dict[str, Fraction] = {} if timing is None else dict(timing.duration_s)
         self.skew = Fraction(0) if timing is None else timing.max_clock_skew_s
-        self.last: LastAction | None = None
+        self._last: LastAction | None = None
+        # the last execution, (function, decision time), until its LastAction is needed
+        self._done: tuple[str, float] | None = None
         # per function: its duration, and the floats just below and above duration + skew
         self._extra: dict[str, tuple[Fraction, float, float]] = {}
+        self._above: dict[str, float] = {}
         for name in spec.function_names:
             duration = self.durations.get(name, Fraction(0))
             extra = duration + self.skew
             self._extra[name] = (duration, float_below(extra), float_above(extra))
+            self._above[name] = float_above(extra)
+
+    @property
+    def last(self) -> LastAction | None:
+        """What the gate last executed in this run, and from when a state may follow it."""
+        done = self._done
+        if done is not None:  # built on first use: most executions are reported complete
+            self._done = None
+            function, now = done
+            duration, below, above = self._extra[function]
+            # a rounded sum lies within one float of the exact one: one step out brackets it
+            self._last = LastAction(
+                function,
+                now,
+                math.nextafter(now + below, -math.inf),
+                math.nextafter(now + above, math.inf),
+                duration,
+                self.skew,
+            )
+        return self._last
+
+    @last.setter
+    def last(self, value: LastAction | None) -> None:
+        self._done = None
+        self._last = value
 
     def executed(self, function: str, now: float, last_clock: float) -> None:
         """``function`` was executed on a decision at ``now``: later states must follow it.
@@ -100,19 +128,21 @@ class ReadyRule:
             now = last_clock  # an unreadable clock: the last good reading
             if not math.isfinite(now):
                 return  # no reading yet: nothing this run measured came before it
-        duration, below, above = self._extra[function]
-        # a rounded sum lies within one float of the exact one: one step out brackets it
-        self.last = LastAction(
-            function,
-            now,
-            math.nextafter(now + below, -math.inf),
-            math.nextafter(now + above, math.inf),
-            duration,
-            self.skew,
-        )
+        self._done = (function, now)
 
     def before(self, ts: float) -> Reason | None:
         """Why a valid state timestamped ``ts`` was measured before the last action finished."""
+        done = self._done
+        if done is not None:
+            now = done[1]
+            # Sterbenz: with 0 < now <= ts <= 2 now, ts - now is exact, so a difference at or
+            # above the float above duration + skew is a state measured after it, exactly
+            if (
+                type(ts) is float
+                and 0.0 < now <= ts <= now + now
+                and ts - now >= self._above[done[0]]
+            ):
+                return None
         last = self.last
         if last is None or ts >= last.upper:
             return None
