@@ -249,6 +249,21 @@ def test_the_gate_applies_the_effects_of_what_it_allowed(gate: Gate) -> None:
     assert done(gate, gate.check(ready_state(), triplet("INSERT"))).allowed
 
 
+@pytest.mark.parametrize(
+    "stale",
+    [{"rounds_used": 0}, {"phase": "preparing"}, {"inserted": True}, {"rounds_used": 2}],
+    ids=["rounds-before-the-step", "phase-before-the-step", "inserted-too-early", "rounds-ahead"],
+)
+def test_after_a_step_a_state_with_other_controlled_values_is_rejected(
+    gate: Gate, stale: dict[str, object]
+) -> None:
+    """Mid-run (a step executed, its transition rules judged) the values must be the gate's."""
+    assert done(gate, gate.check(ready_state(), triplet("ALIGN_NEEDLE"))).allowed
+    d = gate.check(ready_state(**{**gate.controlled, **stale}), triplet("INSERT"))
+    assert not d.allowed and [r.code for r in d.reasons] == ["controlled-mismatch"]
+    assert d.halt and gate.latched
+
+
 # ---- monitored assumptions (hole 6) and the latch after E_STOP ----------------------------
 def test_a_violated_transition_rule_rejects_and_halts(gate: Gate) -> None:
     assert done(gate, gate.check(ready_state(), triplet("ALIGN_NEEDLE"))).allowed

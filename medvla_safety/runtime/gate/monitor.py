@@ -42,6 +42,9 @@ __all__ = ["Controlled", "Monitor", "run_problem"]
 Pair = Callable[[Mapping[str, Any], Mapping[str, Any]], Any]
 """A function compiled to read two mappings: ``f(s, m)``."""
 
+Triple = Callable[[Mapping[str, Any], Mapping[str, Any], Mapping[str, Any]], bool]
+"""A function compiled to read three mappings: ``f(s, v, m)``."""
+
 
 class _TwoMappings(_Codegen):
     """The runtime backend's code, with each variable read from ``s`` or from ``m``.
@@ -169,6 +172,7 @@ class Monitor:
         # the rules judged after a step, by the variables it left unknown in mid: the rules,
         # and one function that holds when all of them hold
         self.judged_by_skip: dict[frozenset[str], tuple[tuple[_Transition, ...], Pair]] = {}
+        self.agreed_by_skip: dict[frozenset[str], Triple] = {}  # see agreed
         self.unmonitored: tuple[str, ...] = tuple(
             sorted(
                 {a.id for a in spec.assumptions} - {r.id for r in self.state_rules}
@@ -188,6 +192,26 @@ class Monitor:
             body = " and ".join(f"({r.code})" for r in rules) or "True"
             found = rules, self._cg.build(body, f"env_judged_{len(self.judged_by_skip)}")
             self.judged_by_skip[skip] = found
+        return found
+
+    def agreed(self, controlled: tuple[str, ...], skip: frozenset[str]) -> Triple:
+        """``agreed(s, v, mid)``: the common case of :func:`run_problem`, in one call.
+
+        True when every ``controlled`` value in ``s`` equals its value in ``v`` (of the same
+        type, as ``Controlled.same``) and every transition rule judged after ``skip`` holds
+        between ``mid`` and ``s`` (as :meth:`judged`'s conjunction). Built once per ``skip``.
+        """
+        found = self.agreed_by_skip.get(skip)
+        if found is None:
+            rules = self.judged(skip)[0]
+            same = [
+                f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in controlled
+            ]
+            body = " and ".join(same + [f"({r.code})" for r in rules]) or "True"
+            name = f"agreed_{len(self.agreed_by_skip)}"
+            source = f"def {name}(s, v, m):\n    return {body}\n"
+            found = cast(Triple, define_function(name, source, self._cg.consts))
+            self.agreed_by_skip[skip] = found
         return found
 
     def check(
@@ -470,14 +494,19 @@ class Controlled:
 def run_problem(run: Controlled, monitor: Monitor, snap: dict[str, Any]) -> Reason | None:
     """``run.compare(snap) or monitor.check(snap, run.mid, run.skip)``, their common case first.
 
-    Controlled values equal to the gate's (``run.same``) and every judged transition rule
-    holding (their one conjunction) is what both would find; anything else asks them.
+    Controlled values equal to the gate's and every judged transition rule holding is what
+    both would find: one generated call (:meth:`Monitor.agreed`) answers that; anything else
+    asks them.
     """
+    mid = run.mid
+    if mid is not None and not run.lost and not run.pending and not monitor.state_rules:
+        agreed = monitor.agreed_by_skip.get(run.skip) or monitor.agreed(run.names, run.skip)
+        if agreed(snap, run.values, mid):
+            return None
     if run.lost or run.pending or not run.same(snap, run.values):
         problem = run.compare(snap)
         if problem is not None:
             return problem
-    mid = run.mid
     if mid is not None and not monitor.state_rules:
         judged = monitor.judged_by_skip.get(run.skip)
         if judged is not None and judged[1](snap, mid):
