@@ -13,10 +13,11 @@ gate runs the full validation, which names the problem; so no reason changes.
 from __future__ import annotations
 
 from collections.abc import Callable, Collection
-from typing import Any
+from typing import Any, cast
 
+from medvla_safety.runtime.expr.compile import define_function
 from medvla_safety.runtime.gate.proposal import ParseFailure, Proposal, parse_proposal
-from medvla_safety.runtime.gate.state import TIMESTAMP, StateValidator
+from medvla_safety.runtime.gate.state import TIMESTAMP, StateValidator, check_lines
 
 __all__ = ["FastSnapshot", "ProposalMemo", "fast_snapshot"]
 
@@ -29,30 +30,36 @@ _STR = frozenset({str})
 def fast_snapshot(validator: StateValidator) -> FastSnapshot:
     """The one-pass copy and check of a plain state for ``validator``'s spec and limits.
 
+    One generated function: the copy, the keys, the validator's own field checks
+    (:func:`~medvla_safety.runtime.gate.state.check_lines`) and the timestamp's age.
     ``now`` must be the gate's clock reading, a finite float.
     """
-    fields = validator.fields
-    count = len(fields)
-    valid = validator._valid
-    max_age = validator.max_age_s
-    ahead = -validator.max_future_s
-
-    def snapshot(state: object, now: float) -> dict[str, Any] | None:
-        if type(state) is not dict or len(state) != count:
-            return None
-        s: dict[str, Any] = state.copy()
-        # the same set of keys, each exactly str (a subclass could lie in __eq__/__hash__)
-        if s.keys() != fields or not _STR.issuperset(map(type, s)) or not valid(s):
-            return None
-        ts = s[TIMESTAMP]
-        if type(ts) is not float:
-            return None
-        age = now - ts  # the full check is exact only at the limits: never accept them here
-        if age < max_age and age > ahead:
-            return s
-        return None
-
-    return snapshot
+    checks, consts = check_lines(validator.checks, "None")
+    source = "\n".join(
+        [
+            "def snapshot(state, now):",
+            "    if type(state) is not dict or len(state) != _count: return None",
+            "    s = state.copy()",
+            "    # the same keys, each exactly str (a subclass could lie in __eq__/__hash__)",
+            "    if s.keys() != _fields or not _STR.issuperset(map(type, s)): return None",
+            *checks,
+            "    ts = s[_TS]",
+            "    if type(ts) is not float: return None",
+            "    age = now - ts  # the full check is exact only at the limits: never accept them",
+            "    if age < _max_age and age > _ahead: return s",
+            "    return None",
+        ]
+    )
+    namespace = {
+        **consts,
+        "_count": len(validator.fields),
+        "_fields": validator.fields,
+        "_STR": _STR,
+        "_TS": TIMESTAMP,
+        "_max_age": validator.max_age_s,
+        "_ahead": -validator.max_future_s,
+    }
+    return cast(FastSnapshot, define_function("snapshot", source + "\n", namespace))
 
 
 class ProposalMemo:

@@ -312,6 +312,32 @@ class StateValidator:
         return None
 
 
+def check_lines(
+    checks: tuple[tuple[str, str, Any, Any], ...], fail: str
+) -> tuple[list[str], dict[str, object]]:
+    """The field checks as generated statements on ``s``, each failing with ``return <fail>``.
+
+    The same conditions as :meth:`StateValidator.check`'s loop: every field of its exact type
+    and in its domain. Returns the lines (indented for a function body) and their constants.
+    """
+    lines: list[str] = []
+    consts: dict[str, object] = {}
+    for i, (name, kind, a, b) in enumerate(checks):
+        key = repr(name)
+        if kind == "bool":
+            lines.append(f"    if type(s[{key}]) is not bool: return {fail}")
+            continue
+        lines.append(f"    v = s[{key}]")
+        if kind == "enum":
+            consts[f"_m{i}"] = a
+            lines.append(f"    if type(v) is not str or v not in _m{i}: return {fail}")
+            continue
+        consts[f"_a{i}"], consts[f"_b{i}"] = a, b
+        test = "type(v) is int" if kind == "int" else "(type(v) is float or type(v) is int)"
+        lines.append(f"    if not ({test} and _a{i} <= v <= _b{i}): return {fail}")
+    return lines, consts
+
+
 def _compile_checks(
     checks: tuple[tuple[str, str, Any, Any], ...],
 ) -> Callable[[Mapping[str, Any]], bool]:
@@ -320,21 +346,7 @@ def _compile_checks(
     The same conditions as :meth:`StateValidator.check`'s loop, in one pass with no loop or
     dispatch (the loop runs only to name a problem this finds).
     """
-    lines = ["def valid(s):"]
-    consts: dict[str, object] = {}
-    for i, (name, kind, a, b) in enumerate(checks):
-        key = repr(name)
-        if kind == "bool":
-            lines.append(f"    if type(s[{key}]) is not bool: return False")
-            continue
-        lines.append(f"    v = s[{key}]")
-        if kind == "enum":
-            consts[f"_m{i}"] = a
-            lines.append(f"    if type(v) is not str or v not in _m{i}: return False")
-            continue
-        consts[f"_a{i}"], consts[f"_b{i}"] = a, b
-        test = "type(v) is int" if kind == "int" else "(type(v) is float or type(v) is int)"
-        lines.append(f"    if not ({test} and _a{i} <= v <= _b{i}): return False")
-    lines.append("    return True")
-    valid = define_function("valid", "\n".join(lines) + "\n", consts, label="state-check")
+    lines, consts = check_lines(checks, "False")
+    source = "\n".join(["def valid(s):", *lines, "    return True"]) + "\n"
+    valid = define_function("valid", source, consts, label="state-check")
     return cast(Callable[[Mapping[str, Any]], bool], valid)
