@@ -9,6 +9,7 @@ from typing import Any
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from medvla_safety.runtime.expr.compile import compile_allowed
 from medvla_safety.runtime.expr.nodes import (
     BOOL,
     INT,
@@ -164,3 +165,14 @@ def test_int_backends_agree(expr: Any, env: dict[str, object]) -> None:
     assert compiled_value(expr, env) == ref
     assert z3_value(expr, env) == ref
     assert evaluate(typed(to_text(expr)), env) == ref
+
+
+@settings(max_examples=150)
+@given(exprs=st.lists(bools(2), min_size=1, max_size=5), env=states)
+def test_the_allowed_set_is_the_set_of_predicates_that_hold(
+    exprs: list[Any], env: dict[str, object]
+) -> None:
+    """``compile_allowed`` (F(s) in one call) names exactly the predicates the reference holds."""
+    named = {f"F{i}": e for i, e in enumerate(exprs)}
+    expected = frozenset(n for n, e in named.items() if evaluate(e, env))
+    assert compile_allowed(named)(env) == expected

@@ -51,6 +51,7 @@ from medvla_safety.runtime.expr.reference import evaluate
 __all__ = [
     "CompiledPredicate",
     "CompiledValue",
+    "compile_allowed",
     "compile_predicate",
     "compile_value",
     "define_function",
@@ -305,6 +306,31 @@ def compile_predicate(expr: Expr, name: str = "guard") -> CompiledPredicate:
     """
     cg = _Codegen()
     return _build(cg.pred(expr), cg, _identifier(name))
+
+
+def compile_allowed(guards: Mapping[str, Expr]) -> Callable[[Mapping[str, Any]], frozenset[str]]:
+    """Compile named predicates into one ``f(state) -> frozenset`` of the names that hold.
+
+    Each predicate is the code :func:`compile_predicate` generates for it, so the set is
+    ``frozenset(n for n, e in guards.items() if compile_predicate(e)(state))``, in one call.
+
+    Example:
+        >>> from medvla_safety.runtime.expr.check import Scope, VarInfo, check_text
+        >>> from medvla_safety.runtime.expr.nodes import REAL
+        >>> scope = Scope(variables={"x": VarInfo("x", REAL)})
+        >>> f = compile_allowed({"LOW": check_text("x <= 0.35", scope),
+        ...                      "HIGH": check_text("x > 0.35", scope)})
+        >>> sorted(f({"x": 0.35})), sorted(f({"x": 0.36}))
+        (['LOW'], ['HIGH'])
+    """
+    cg = _Codegen()
+    lines = ["def allowed(s):", "    out = []"]
+    for name, expr in guards.items():
+        lines.append(f"    if {cg.pred(expr)}: out.append({cg.bind(name)})")
+    cg.consts["_frozenset"] = frozenset
+    lines.append("    return _frozenset(out)")
+    fn = define_function("allowed", "\n".join(lines) + "\n", cg.consts, label="allowed")
+    return cast(Callable[[Mapping[str, Any]], frozenset[str]], fn)
 
 
 def compile_value(expr: Expr, name: str = "value") -> CompiledValue:

@@ -19,7 +19,12 @@ from typing import Any, Literal
 
 from medvla_safety import canonical
 from medvla_safety.runtime.expr.check import VarInfo
-from medvla_safety.runtime.expr.compile import CompiledPredicate, compile_predicate, compile_value
+from medvla_safety.runtime.expr.compile import (
+    CompiledPredicate,
+    compile_allowed,
+    compile_predicate,
+    compile_value,
+)
 from medvla_safety.runtime.expr.nodes import Const, Def, Expr, Kind, Type
 from medvla_safety.runtime.expr.text import format_value
 from medvla_safety.runtime.spec.model import SpecModel
@@ -296,7 +301,12 @@ class Spec:
             >>> "E_STOP" in spec.allowed(spec.example_state())
             True
         """
-        return frozenset(n for n, g in self.compiled_guards.items() if g(state))
+        return self.compiled_allowed(state)
+
+    @cached_property
+    def compiled_allowed(self) -> Callable[[Mapping[str, Any]], frozenset[str]]:
+        """:meth:`allowed` as one generated function (every guard's code, in one call)."""
+        return compile_allowed({n: a.guard for n, a in self.functions.items()})
 
     def apply_effects(self, state: Mapping[str, Any], action: str) -> dict[str, Any]:
         """The controlled variables after ``action`` runs in ``state`` (deterministic effects).
