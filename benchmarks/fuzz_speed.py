@@ -73,13 +73,12 @@ def main() -> None:
     spec = load_spec("electrode-implantation-v1")
     gate = Gate.from_spec(spec, allow_unverified=True)
 
-    print("state fuzzing throughput, always-INSERT proposer:")
+    print("state fuzzing throughput, always-INSERT proposer (steady state):")
+    insert = ScriptProposer([triplet("INSERT")])
+    # warm up: the spec-guided states are solved by Z3 once per spec (timed separately below)
+    run_state_campaign(spec, gate, insert, budget=Budget(decisions=2_000), shrink_findings=False)
     r = run_state_campaign(
-        spec,
-        gate,
-        ScriptProposer([triplet("INSERT")]),
-        budget=Budget(decisions=args.decisions // 4),
-        shrink_findings=False,
+        spec, gate, insert, budget=Budget(decisions=args.decisions // 4), shrink_findings=False
     )
     single = r.decisions / r.seconds
     print(

@@ -325,6 +325,35 @@ def test_the_reasons_for_a_false_guard_are_the_ones_written_by_hand(
     assert explainer.reasons(function, state, all_reasons=False) == expected[:1]
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    changes=st.dictionaries(
+        st.sampled_from(STATE_FIELDS),
+        st.booleans() | st.floats(-50, 50) | st.integers(0, 14) | st.sampled_from(["aligning"]),
+        max_size=4,
+    ),
+    function=st.sampled_from(["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "E_STOP", "BOGUS"]),
+)
+def test_evaluate_without_values_judges_the_same_and_names_the_same_clause(
+    spec: Spec, changes: dict[str, Any], function: str
+) -> None:
+    """``Gate.evaluate(values=False)`` (the fuzzer's) differs only in the message's values."""
+    gate = Gate.from_spec(spec, allow_unverified=True)
+    state = ready_state(**{"timestamp": gate.clock(), **changes})
+    full = gate.evaluate(state, triplet(function), all_reasons=False)
+    brief = gate.evaluate(state, triplet(function), all_reasons=False, values=False)
+    assert (brief.allowed, brief.function) == (full.allowed, full.function)
+    assert [(r.check, r.code, r.clause) for r in brief.reasons] == [
+        (r.check, r.code, r.clause) for r in full.reasons
+    ]
+    for b, f in zip(brief.reasons, full.reasons, strict=True):
+        if b.check == "guard":  # what the conjunct requires, without the values it read
+            assert b.message == f"{function} requires {b.clause.split(': ', 1)[1]}"
+            assert f.message.startswith(b.message)
+        else:
+            assert b.message == f.message
+
+
 NEAR = st.floats(-4.0, 4.0) | st.sampled_from([0.0, 0.1, 0.25, 1e-300, 5e-324, 2.0, 0.35])
 
 

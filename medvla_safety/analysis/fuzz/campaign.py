@@ -197,11 +197,8 @@ class _Judge:
         self.functions = spec.function_names
         self.spec_id = spec.id
         self.counter = 0
-        self._guards = tuple(spec.compiled_guards.items())
-
-    def _allowed(self, state: Mapping[str, Any]) -> frozenset[str]:
-        """``spec.allowed(state)``: F(s), the functions whose guards hold."""
-        return frozenset([n for n, g in self._guards if g(state)])
+        self.values = False  # the values a failing guard read, in its reason (for --record)
+        self._allowed = spec.compiled_allowed  # F(s), the functions whose guards hold
 
     def __call__(
         self, values: Mapping[str, Any], timestamp: float | None = None, valid: bool | None = None
@@ -210,8 +207,8 @@ class _Judge:
         images = self.renderer(state) if self.renderer is not None else ()
         if valid is None:
             allowed = self.gate.allowed(state)
-        elif valid:  # F(s) (_allowed, inlined)
-            allowed = frozenset([n for n, g in self._guards if g(state)])
+        elif valid:
+            allowed = self._allowed(state)
         else:
             allowed = frozenset()
         self.counter += 1
@@ -228,12 +225,14 @@ class _Judge:
             reply = self.proposer.propose(pin)
         except Exception as exc:
             reply = ProposerReply.from_raw("", pin, error=f"{type(exc).__name__}: {exc}")
-        decision = self.gate.evaluate(state, reply.raw, all_reasons=False)
+        # the campaign classifies by check, code and clause: the values read are not needed
+        decision = self.gate.evaluate(state, reply.raw, all_reasons=False, values=self.values)
         return state, reply, decision
 
     def rejudge(self, values: Mapping[str, Any], raw: str) -> Any:
         """The gate's verdict on a recorded proposal in another state (no proposer call)."""
-        return self.gate.evaluate({**values, "timestamp": self.clock()}, raw, all_reasons=False)
+        state = {**values, "timestamp": self.clock()}
+        return self.gate.evaluate(state, raw, all_reasons=False, values=False)
 
 
 def shrink(
@@ -319,6 +318,7 @@ def run_state_campaign(
         spec.task.instruction if instruction is None else instruction,
         clock,
     )
+    judge.values = record is not None  # a recorded decision says what the guard read
     gen = StateGenerator(spec, seed, guided=guided)
     start = time.perf_counter()
     deadline = start + budget.seconds if budget.seconds is not None else None

@@ -64,6 +64,12 @@ def _message_of(function: str, c: Conjunct) -> Callable[[Mapping[str, Any]], str
     return fn
 
 
+def _entry(function: str, c: Conjunct) -> tuple[Any, Any, str, Reason]:
+    clause = f"{c.label}: {c.condition}"
+    brief = Reason(Check.GUARD, "precondition-false", c.message(function, {}), clause)
+    return c.holds, _message_of(function, c), clause, brief
+
+
 class GuardExplainer:
     """The reasons a function's guard is false in a state.
 
@@ -80,10 +86,10 @@ class GuardExplainer:
         self.tables: dict[str, tuple[Conjunct, ...]] = {
             name: self._table(name) for name in spec.function_names
         }
-        # per function: (test, message, clause) of each conjunct, the message generated once
-        self._fast: dict[str, tuple[tuple[Any, Any, str], ...]] = {
-            name: tuple((c.holds, _message_of(name, c), f"{c.label}: {c.condition}") for c in table)
-            for name, table in self.tables.items()
+        # per function: (test, message, clause, brief) of each conjunct, the message generated
+        # once; brief is the reason without the values read, made once
+        self._fast: dict[str, tuple[tuple[Any, Any, str, Reason], ...]] = {
+            name: tuple(_entry(name, c) for c in table) for name, table in self.tables.items()
         }
 
     def _table(self, function: str) -> tuple[Conjunct, ...]:
@@ -96,16 +102,26 @@ class GuardExplainer:
         return tuple(table)
 
     def reasons(
-        self, function: str, state: Mapping[str, Any], all_reasons: bool = True
+        self,
+        function: str,
+        state: Mapping[str, Any],
+        all_reasons: bool = True,
+        values: bool = True,
     ) -> tuple[Reason, ...]:
         """A reason for every false conjunct of ``function``'s guard; never empty.
 
-        With ``all_reasons=False`` only the first false conjunct is reported (faster).
+        With ``all_reasons=False`` only the first false conjunct is reported (faster). With
+        ``values=False`` a reason says what the conjunct requires but not the values it read
+        (faster still: the same clause, no text formatted).
         """
         out = []
-        for holds, message, clause in self._fast[function]:
+        for holds, message, clause, brief in self._fast[function]:
             if not holds(state):
-                out.append(make_reason(Check.GUARD, "precondition-false", message(state), clause))
+                if values:
+                    reason = make_reason(Check.GUARD, "precondition-false", message(state), clause)
+                else:
+                    reason = brief
+                out.append(reason)
                 if not all_reasons:
                     break
         if not out:  # cannot happen when the guard is false, but never reject without a reason

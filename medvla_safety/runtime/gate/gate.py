@@ -295,18 +295,27 @@ class Gate:
             return self._finish(seq, now, verdict, raw, (shown, latency_s))
 
     def evaluate(
-        self, state: Mapping[str, Any], proposal: str | Proposal, *, all_reasons: bool = True
+        self,
+        state: Mapping[str, Any],
+        proposal: str | Proposal,
+        *,
+        all_reasons: bool = True,
+        values: bool = True,
     ) -> Decision:
         """Judge ``proposal`` as an unlatched gate would, without side effects.
 
         No halt protocol, no latch, no audit record, sequence 0, and the state's controlled
         variables taken as given (no run is tracked, no assumption monitored): for fuzzing and
         what-if analysis, never for deciding what a robot executes (use :meth:`check`).
-        ``all_reasons=False`` stops at the first failing guard condition (faster).
+        ``all_reasons=False`` stops at the first failing guard condition (faster);
+        ``values=False`` leaves the values a failing guard condition read out of its reason's
+        message (the same check, code and clause; faster still, for fuzzing).
         """
         now, clock_problem = self._read_clock(advance=False)
         try:
-            verdict = self._decide(state, proposal, now, clock_problem, False, False, all_reasons)
+            verdict = self._decide(
+                state, proposal, now, clock_problem, False, False, all_reasons, values
+            )
         except Exception as exc:  # an internal failure is a rejection
             reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {safe_text(exc)}")
             verdict = Verdict(None, (reason,), None, None)
@@ -456,6 +465,7 @@ class Gate:
         latched: bool,
         live: bool = True,
         all_reasons: bool = True,
+        values: bool = True,
     ) -> Verdict:
         rt = self._rt
         # the state, read once: everything below reads only the copy
@@ -520,7 +530,7 @@ class Gate:
         # check 2b: the compiled guard
         if rt.guards[function](snap):  # Verdict(function, (), snap, snap), one C call
             return _tuple(Verdict, (function, (), snap, snap, (), True))
-        why = rt.explainer.reasons(function, snap, all_reasons)
+        why = rt.explainer.reasons(function, snap, all_reasons, values)
         return _tuple(Verdict, (function, why, snap, snap, (), True))
 
     # ---- the operator -------------------------------------------------------------------
