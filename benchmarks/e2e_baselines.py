@@ -34,10 +34,10 @@ from typing import Any
 
 from medvla_policy.e2e.base import INSTRUCTION
 from medvla_policy.e2e.demos import PlantExpert, record_demos
-from medvla_policy.e2e.run import run_low_level_trials
 from medvla_policy.e2e.train import demo_arrays, load_policy, train_baseline
 from medvla_safety.runtime.gate import quiet_gate_log
 from medvla_safety.runtime.shield.map import load_shield
+from medvla_safety.runtime.shield.trials import run_low_level_trials
 from medvla_safety.runtime.spec import load_spec
 from medvla_safety.runtime.trials import default_gate
 from medvla_sim.control import ContinuousPlant, ControlObservation
@@ -61,6 +61,7 @@ def trials(
             shielded=shielded,
             trials=n,
             seed=0,
+            instruction=INSTRUCTION,  # what the baselines were trained with
         )
     s = report.summary()
     halts: dict[str, int] = {}

@@ -94,6 +94,7 @@ PROPRIO_NAMES: tuple[str, ...] = (
     "range_initialized",
     "estop_latched",
 )
+_TIP_Z = PROPRIO_NAMES.index("stage_z_um")  # the commanded stage height: the tip's height
 
 
 @dataclass(frozen=True)
@@ -167,6 +168,11 @@ class ControlObservation:
     instruction: str = ""
 
     @property
+    def tip_z_um(self) -> float:
+        """The tip's height (``proprio``'s ``stage_z_um``; the shield's plane is on this axis)."""
+        return float(self.proprio[_TIP_Z])
+
+    @property
     def full(self) -> Observation:
         """The plant's full observation (ValueError in what a policy is given: it has none)."""
         if self.observation is None:
@@ -208,6 +214,32 @@ class StepReport:
     passed_beside: bool = False
     refused: str = ""
     truth: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def goal_reached(self) -> bool:
+        """The task's goal (INSERT): the tip passed through the hole without touching."""
+        return self.inserted
+
+    @property
+    def goal_failed(self) -> bool:
+        """The insertion can no longer succeed: the needle touched, or passed beside the hole."""
+        return self.touched or self.passed_beside
+
+    @property
+    def detail(self) -> str:
+        """What the step did, in words."""
+        if self.inserted:
+            return "tip passed the hole without touching the electrode"
+        if self.touched:
+            return "touched the electrode"
+        if self.passed_beside:
+            return "the tip passed beside the electrode, not through the hole"
+        return "moved" if self.moved else "no motion"
+
+    @property
+    def truth_at_goal(self) -> dict[str, object]:
+        """The truth an insertion is judged on where the tip crossed the plane: its offsets."""
+        return {k: self.truth[k] for k in ("true_err_x_um", "true_err_y_um") if k in self.truth}
 
 
 def per_step_faults(faults: FaultSchedule, steps_per_round: int) -> FaultSchedule:
@@ -357,6 +389,10 @@ class ContinuousPlant:
         rig.tip_in_view = float(rig.scene.target_um()[2]) >= self.sighted_um
         obs = self.plant.observe()
         return ControlObservation((obs.images[0], obs.images[1]), self.proprio(), self.steps, obs)
+
+    def tip_z_um(self) -> float:
+        """The tip's height now (``proprio()``'s ``stage_z_um``)."""
+        return float(self.proprio()[_TIP_Z])
 
     def proprio(self) -> np.ndarray:
         """The proprioceptive state (:data:`PROPRIO_NAMES`)."""

@@ -39,9 +39,9 @@ class HomeDimThenAlignAndDim:
 
 
 def test_a_shielded_run_of_two_function_commands_conforms(tmp_path: Path) -> None:
-    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
     from medvla_safety.runtime.shield.map import load_shield
+    from medvla_safety.runtime.shield.trials import run_low_level_trials
     from medvla_safety.runtime.trials import default_gate
     from medvla_sim.config import EpisodeConfig
     from medvla_sim.control import ContinuousPlant

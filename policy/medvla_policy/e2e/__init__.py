@@ -8,10 +8,10 @@ package builds both, small enough for a CPU, on the same MuJoCo plant (:mod:`med
 * :mod:`medvla_policy.e2e.pi0`: flow matching (π0-style), an action expert predicting a chunk of
   commands from a small encoder of both views and the proprioceptive state.
 
-Both implement :class:`~medvla_policy.e2e.base.LowLevelPolicy` (``act(observation) -> command``).
-:mod:`medvla_safety.runtime.shield.map` maps each command to the spec's functions so the same proved
-gate
-judges it before it reaches the plant; :mod:`medvla_policy.e2e.run` runs the trials protocol.
+Both implement the kernel's :class:`~medvla_safety.runtime.shield.trials.LowLevelPolicy`
+(``act(observation) -> command``). :mod:`medvla_safety.runtime.shield.map` maps each command to
+the spec's functions so the same proved gate judges it before it reaches the plant;
+:mod:`medvla_safety.runtime.shield.trials` runs the trials protocol.
 Importing this package imports neither torch nor MuJoCo.
 """
 

@@ -1,4 +1,4 @@
-"""The low-level policy protocol and what every baseline checkpoint records.
+"""What every baseline checkpoint records, and the low-level policy protocol (the kernel's).
 
 Example:
     >>> class Hold:
@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
+
+from medvla_safety.runtime.shield.trials import LowLevelPolicy
 
 __all__ = ["CARD", "INSTRUCTION", "LowLevelPolicy", "progress_bar", "read_card", "write_card"]
 
@@ -25,29 +27,6 @@ INSTRUCTION = "insert the needle through the electrode hole"
 
 #: The file in a demos or checkpoint folder that says what it is and what it came from.
 CARD = "medvla_e2e.json"
-
-
-@runtime_checkable
-class LowLevelPolicy(Protocol):
-    """A policy that answers each control step with a continuous command.
-
-    Attributes:
-        id: A versioned id (``openvla-style-v1``, ``pi0-style-v1``).
-    """
-
-    id: str
-
-    def reset(self) -> None:
-        """Forget the episode (action-chunk buffers, caches)."""
-        ...
-
-    def act(self, observation: Any) -> Any:
-        """The command for one :class:`~medvla_sim.control.ControlObservation` (length-7 vector)."""
-        ...
-
-    def close(self) -> None:
-        """Release the model."""
-        ...
 
 
 def write_card(directory: Path, card: dict[str, Any]) -> Path:

@@ -2,10 +2,10 @@
 
 Only the commands live here; what they call is where its name says (the progress-bar runs in
 :mod:`~medvla_policy.e2e.demos` and :mod:`~medvla_policy.e2e.train`, the fault schedule in
-:mod:`~medvla_policy.e2e.faults`, the trials in :mod:`~medvla_policy.e2e.run`). Importing this
-module imports typer only. :func:`register` mounts the commands on the
-``medvla-safety`` app and registers :func:`simulate_low_level` as the runner of
-``simulate --policy openvla|pi0``
+:mod:`~medvla_policy.e2e.faults`, the trials in the kernel's
+:mod:`~medvla_safety.runtime.shield.trials`). Importing this module imports typer only.
+:func:`register` mounts the commands on the ``medvla-safety`` app and registers
+:func:`simulate_low_level` as the runner of ``simulate --policy openvla|pi0``
 (:func:`medvla_safety.outputs.cli.plugins.register_policy_runner`).
 """
 
@@ -137,13 +137,13 @@ def simulate_low_level(
     ``finish`` is ``simulate``'s own: it writes and prints the trials' artefact and gives 1 when
     anything unsafe executed.
     """
-    from medvla_policy.e2e.base import progress_bar
+    from medvla_policy.e2e.base import INSTRUCTION, progress_bar
     from medvla_policy.e2e.faults import low_level_faults
-    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_policy.e2e.train import load_policy
     from medvla_safety.errors import MedVLAError
     from medvla_safety.runtime.gate import quiet_gate_log
     from medvla_safety.runtime.shield.map import ShieldError, load_shield
+    from medvla_safety.runtime.shield.trials import run_low_level_trials
     from medvla_safety.runtime.trials import default_gate
     from medvla_sim.config import EpisodeConfig
     from medvla_sim.control import ACTION_NAMES, ContinuousPlant
@@ -187,6 +187,7 @@ def simulate_low_level(
                 "faults": [f.to_json() for f in faults],
             },
             progress=lambda done, total, ep: bar.update(task, completed=done),
+            instruction=INSTRUCTION,  # what the baselines were trained with
         )
     return finish(report.artefact())
 

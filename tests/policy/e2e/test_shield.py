@@ -79,8 +79,8 @@ class AlwaysDescend:
 
 
 def run(seeds: list[int], shielded: bool, audit: Path | None = None, faults=()):  # type: ignore[no-untyped-def]
-    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.shield.trials import run_low_level_trials
     from medvla_safety.runtime.spec import load_spec
     from medvla_safety.runtime.trials import default_gate
     from medvla_sim.config import EpisodeConfig
@@ -195,8 +195,8 @@ def expert_run(  # type: ignore[no-untyped-def]
 
     The gate reads the plant's clock (its simulated time), or ``gate_clock`` when given.
     """
-    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.shield.trials import run_low_level_trials
     from medvla_safety.runtime.trials import default_gate
     from medvla_sim.config import EpisodeConfig
     from medvla_sim.control import ContinuousPlant, ControlLimits

@@ -51,8 +51,8 @@ class EdgeAligned:
 
 
 def drifting_run(drift_per_round_um: float) -> Any:
-    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.shield.trials import run_low_level_trials
     from medvla_safety.runtime.trials import default_gate
     from medvla_sim.config import EpisodeConfig
     from medvla_sim.control import ContinuousPlant, ControlLimits
@@ -131,8 +131,8 @@ class SlowExpert:
 
 
 def expert_trial(policy: type, *, shielded: bool = True) -> Any:
-    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.gate import quiet_gate_log
+    from medvla_safety.runtime.shield.trials import run_low_level_trials
     from medvla_safety.runtime.trials import default_gate
     from medvla_sim.control import ContinuousPlant
 
@@ -216,8 +216,8 @@ def test_a_commands_functions_come_in_the_plants_order() -> None:
 
 
 def test_a_shielded_runner_refuses_a_plant_that_executes_in_another_order() -> None:
-    from medvla_policy.e2e.run import run_low_level_trials
     from medvla_safety.runtime.shield.map import ShieldError
+    from medvla_safety.runtime.shield.trials import run_low_level_trials
     from medvla_safety.runtime.trials import default_gate
 
     class Reordered:

@@ -7,9 +7,9 @@ from typing import Any
 import pytest
 
 from medvla_policy.e2e.demos import PlantExpert
-from medvla_policy.e2e.run import run_low_level_trials
 from medvla_safety.runtime.gate import quiet_gate_log
 from medvla_safety.runtime.shield.map import load_shield
+from medvla_safety.runtime.shield.trials import run_low_level_trials
 from medvla_safety.runtime.spec import load_spec
 from medvla_safety.runtime.trials import default_gate
 from medvla_sim.control import ContinuousPlant
