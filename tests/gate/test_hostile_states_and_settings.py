@@ -145,6 +145,15 @@ def test_a_non_finite_clock_rejects(spec: Any, reading: Any) -> None:
     assert not d.allowed and d.reasons[0].code == "bad-clock"
 
 
+def test_an_int_clock_is_read_as_a_float_and_an_unrepresentable_one_rejects(spec: Any) -> None:
+    gate = Gate.from_spec(spec, allow_unverified=True, hooks=Quiet(), clock=lambda: 100)
+    d = gate.check(ready_state(timestamp=100.0), triplet("ADJUST_FOCUS"))
+    assert d.allowed and d.time == 100.0 and type(d.time) is float
+    huge = Gate.from_spec(spec, allow_unverified=True, hooks=Quiet(), clock=lambda: 10**400)
+    d = huge.check(ready_state(timestamp=100.0), triplet("ADJUST_FOCUS"))
+    assert not d.allowed and d.reasons[0].code == "bad-clock"
+
+
 def test_a_backwards_clock_rejects(spec: Any) -> None:
     readings = iter([100.0, 50.0])
     gate = Gate.from_spec(spec, allow_unverified=True, hooks=Quiet(), clock=lambda: next(readings))

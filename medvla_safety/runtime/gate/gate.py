@@ -42,7 +42,7 @@ from medvla_safety.runtime.gate.halt import HaltHooks, LoggingHaltHooks, run_hal
 from medvla_safety.runtime.gate.monitor import Controlled, run_problem
 from medvla_safety.runtime.gate.operator import operate, report_completion
 from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
-from medvla_safety.runtime.gate.ready import ReadyRule
+from medvla_safety.runtime.gate.ready import ReadyRule, clock_reading
 from medvla_safety.runtime.gate.recorded import outside, record_decision, world_moved
 from medvla_safety.runtime.gate.state import TIMESTAMP
 from medvla_safety.runtime.spec.compiled import Spec
@@ -141,9 +141,9 @@ class Gate:
                 who trust no file. Without a certificate, the gate records the hash of the
                 certificate this proof makes; with one, both must prove the spec.
             certificate_key: The user's signing key (at least 16 bytes, e.g. from
-                :func:`~medvla_safety.runtime.audit.read_key`): the certificate must be signed with
-                it
-                (``medvla-safety certify CERT --sign``); an unsigned or forged one is refused.
+                :func:`~medvla_safety.runtime.audit.read_key`): the certificate must be signed
+                with it (``medvla-safety certify CERT --sign``); an unsigned or forged one is
+                refused.
             audit: An :class:`~medvla_safety.runtime.audit.AuditSink` or a path for a JSONL log.
                 None means decisions are not audited (logged as a warning).
             fsync: With a path for ``audit``: fsync after every record.
@@ -210,15 +210,18 @@ class Gate:
 
         The controlled variables are not compared with the gate's run here (see :meth:`check`).
         """
+        return self._valid_now(state)[1]
+
+    def _valid_now(self, state: object) -> tuple[dict[str, Any] | None, Reason | None]:
         now, clock_problem = self._read_clock(advance=False)
         snap, problem = self._rt.validator.snapshot(state)
         if problem is None and snap is not None:
             if clock_problem is not None:
-                return clock_problem
+                return None, clock_problem
             problem = self._rt.validator.check(snap, now)
         if problem is None:
-            return None
-        return Reason(Check.STATE, problem.code, problem.message)
+            return snap, None
+        return None, Reason(Check.STATE, problem.code, problem.message)
 
     def allowed(self, state: Mapping[str, Any]) -> frozenset[str]:
         """F(s): the functions whose guards hold in ``state``.
@@ -228,15 +231,10 @@ class Gate:
         latch permits (E_STOP) for a latched gate.
         """
         try:
-            now, clock_problem = self._read_clock(advance=False)
-            snap, problem = self._rt.validator.snapshot(state)
-            if problem is not None or snap is None or clock_problem is not None:
+            snap = self._valid_now(state)[0]
+            if snap is None or self._ready.before(snap[TIMESTAMP]) is not None:
                 return frozenset()
-            if self._rt.validator.check(snap, now) is not None:
-                return frozenset()
-            if self._ready.before(snap[TIMESTAMP]) is not None:
-                return frozenset()
-            out = frozenset(n for n, g in self._rt.guards.items() if g(snap))
+            out = self.spec.compiled_allowed(snap)
             if self._latched is not None:
                 out = out & {self.spec.task.halt}
             return out
@@ -433,28 +431,16 @@ class Gate:
     def _read_clock(self, *, advance: bool) -> tuple[float, Reason | None]:
         try:
             t = self._rt.clock()
-            if type(t) is float and self._last_clock <= t <= _MAX_FLOAT and t >= -_MAX_FLOAT:
-                if advance:  # a finite reading, not before the last one: the common case
-                    self._last_clock = t
-                return t, None
-            if type(t) is int:
-                t = float(t)
         except Exception as exc:
             return math.nan, Reason(Check.STATE, "bad-clock", f"the clock failed: {safe_text(exc)}")
-        if type(t) is not float or not math.isfinite(t):
-            shown = safe_text(t) if type(t) is float else type(t).__name__
-            return math.nan, Reason(
-                Check.STATE, "bad-clock", f"the clock read {shown}, not a finite float"
-            )
-        if t < self._last_clock:
-            return t, Reason(
-                Check.STATE,
-                "clock-backwards",
-                f"the clock went backwards ({t!r} after {self._last_clock!r})",
-            )
-        if advance:
+        if type(t) is float and self._last_clock <= t <= _MAX_FLOAT and t >= -_MAX_FLOAT:
+            if advance:  # a finite reading, not before the last one: the common case
+                self._last_clock = t
+            return t, None
+        t, problem = clock_reading(t, self._last_clock)
+        if advance and problem is None:
             self._last_clock = t
-        return t, None
+        return t, problem
 
     def _decide(
         self,

@@ -14,10 +14,10 @@ from fractions import Fraction
 
 from medvla_safety.errors import GateConfigError
 from medvla_safety.runtime.expr.compile import float_above, float_below
-from medvla_safety.runtime.gate.decision import Check, Reason
+from medvla_safety.runtime.gate.decision import Check, Reason, safe_text
 from medvla_safety.runtime.spec.compiled import Spec
 
-__all__ = ["LastAction", "ReadyRule"]
+__all__ = ["LastAction", "ReadyRule", "clock_reading"]
 
 
 class LastAction:
@@ -183,3 +183,26 @@ class ReadyRule:
     def completed(self, last: LastAction, at: float) -> None:
         """The plant's report (checked by :meth:`check_completion`) now sets the rule."""
         self.last = LastAction(last.function, last.decided, at, at, reported=at)
+
+
+def clock_reading(t: object, last: float) -> tuple[float, Reason | None]:
+    """A clock reading the gate's fast path did not accept: (time, why it is not usable).
+
+    An int is taken as a float; anything else that is not a finite float is ``bad-clock``
+    (time NaN), and a reading before ``last`` (the last good one) is ``clock-backwards``.
+    """
+    if type(t) is int:
+        try:
+            t = float(t)
+        except OverflowError as exc:
+            return math.nan, Reason(Check.STATE, "bad-clock", f"the clock failed: {safe_text(exc)}")
+    if type(t) is not float or not math.isfinite(t):
+        shown = safe_text(t) if type(t) is float else type(t).__name__
+        return math.nan, Reason(
+            Check.STATE, "bad-clock", f"the clock read {shown}, not a finite float"
+        )
+    if t < last:
+        return t, Reason(
+            Check.STATE, "clock-backwards", f"the clock went backwards ({t!r} after {last!r})"
+        )
+    return t, None
