@@ -24,7 +24,7 @@ import argparse
 import statistics
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -94,44 +94,14 @@ def _num(meta: Mapping[str, object], key: str) -> float:
     return float(value)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--decisions", type=int, default=8, help="timed decisions per mode")
-    ap.add_argument("--think", type=int, default=64, help="think bound in characters")
-    ap.add_argument("--answer", type=int, default=32, help="answer bound in characters")
-    ap.add_argument("--smoke", action="store_true", help="2 layers on CPU, to test the script")
-    args = ap.parse_args()
-
-    try:
-        import torch
-    except ImportError:
-        print("torch is not installed: pip install 'medvla-safety[vlm]'")
-        return 0
-    if not args.smoke and not torch.cuda.is_available():
-        print("no CUDA device: this benchmark needs a GPU (use --smoke to test it on CPU)")
-        return 0
-
-    import numpy as np
-    import transformers
+def build_processor() -> tuple[Any, Any]:
+    """The tokenizer (Qwen's vocabulary size, its special tokens at Qwen's ids) and processor."""
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import (
         Qwen2VLImageProcessorPil,
     )
 
-    from medvla_policy.model.hf import HFVisionLanguageProposer
     from medvla_policy.model.hf_processor import Qwen2_5_VLImageOnlyProcessor
     from medvla_policy.model.tiny import CHAT_TEMPLATE, build_tokenizer, corpus
-    from medvla_safety.runtime.loop import ProposerInput
-    from medvla_safety.runtime.spec import load_spec
-
-    t_start = time.perf_counter()
-    device = "cpu" if args.smoke else "cuda"
-    dtype = torch.float32 if args.smoke else torch.bfloat16
-    if device == "cuda":
-        torch.backends.cuda.matmul.allow_tf32 = True
-        print(
-            f"device: {torch.cuda.get_device_name(0)}, torch {torch.__version__}, "
-            f"transformers {transformers.__version__}"
-        )
 
     tokenizer = build_tokenizer(
         list(corpus(n=256)), vocab_size=8192, special_tokens=QWEN_SPECIALS, regular_size=151643
@@ -142,10 +112,16 @@ def main() -> int:
     processor = Qwen2_5_VLImageOnlyProcessor(
         image_processor=Qwen2VLImageProcessorPil(), tokenizer=tokenizer, chat_template=CHAT_TEMPLATE
     )
-    t_tok = time.perf_counter()
+    return tokenizer, processor
+
+
+def build_model(smoke: bool, device: str, dtype: Any) -> Any:
+    """The Qwen2.5-VL-3B architecture with random weights (2 small layers with ``smoke``)."""
+    import torch
+    import transformers
 
     cfg = dict(QWEN25_VL_3B)
-    if args.smoke:
+    if smoke:
         cfg.update(
             num_hidden_layers=2,
             hidden_size=256,
@@ -172,13 +148,15 @@ def main() -> int:
     model.generation_config = generation_config(
         eos_token_id=[151645, 151643], pad_token_id=151643, do_sample=False
     )
-    n_params = sum(p.numel() for p in model.parameters())
-    t_model = time.perf_counter()
-    print(
-        f"model: Qwen2.5-VL-3B architecture{' (smoke: 2 layers)' if args.smoke else ''}, "
-        f"{n_params / 1e9:.2f} B parameters, {dtype}, random weights, built in "
-        f"{t_model - t_tok:.1f} s; tokenizer {len(tokenizer)} tokens in {t_tok - t_start:.1f} s"
-    )
+    return model
+
+
+def observations() -> Callable[[int], Any]:
+    """Decision ``i``'s input: four states in turn, two random 480x640 views."""
+    import numpy as np
+
+    from medvla_safety.runtime.loop import ProposerInput
+    from medvla_safety.runtime.spec import load_spec
 
     spec = load_spec("electrode-implantation-v1")
     base = spec.example_state()
@@ -193,37 +171,36 @@ def main() -> int:
     images = tuple(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8) for _ in range(2))
 
     def obs(i: int) -> ProposerInput:
-        state = states[i % len(states)]
         return ProposerInput.for_state(
-            state,
+            states[i % len(states)],
             spec,
             observation_id=i,
             images=images,
             instruction="Insert the needle through the electrode hole.",
         )
 
-    common = {
-        "model": model,
-        "processor": processor,
-        "device": device,
-        "dtype": "float32" if args.smoke else "bfloat16",
-        "think_max_chars": args.think,
-        "answer_max_chars": args.answer,
-    }
+    return obs
+
+
+def time_decisions(
+    common: dict[str, Any], obs: Callable[[int], Any], decisions: int, warmups: int
+) -> dict[str, Any]:
+    """Median latencies under the state grammar and unconstrained at the same token count."""
+    from medvla_policy.model.hf import HFVisionLanguageProposer
+
     constrained = HFVisionLanguageProposer(constraint="state", **common)
     print(
-        f"grammar: think <= {args.think}, answer <= {args.answer} chars; rules compiled in "
+        f"grammar: think <= {common['think_max_chars']}, answer <= "
+        f"{common['answer_max_chars']} chars; rules compiled in "
         f"{constrained.grammar_warmup_s:.1f} s (once per tokenizer)"
     )
-
     oid = 0
-    for _ in range(1 if args.smoke else 2):  # warm-up: kernels, caches, grammars
-        for _ in states:
-            constrained.propose(obs(oid))
-            oid += 1
+    for _ in range(warmups * 4):  # warm-up: kernels, caches, grammars (every state)
+        constrained.propose(obs(oid))
+        oid += 1
     lat, gen, toks, ok = [], [], [], 0
     first = None
-    for _ in range(args.decisions):
+    for _ in range(decisions):
         o = obs(oid)
         r = constrained.propose(o)
         oid += 1
@@ -240,19 +217,78 @@ def main() -> int:
     free.propose(obs(oid))
     oid += 1
     lat_off = []
-    for _ in range(args.decisions):
+    for _ in range(decisions):
         r = free.propose(obs(oid))
         oid += 1
         lat_off.append(_num(r.meta, "latency_s"))
+    constrained.close()
+    free.close()
+    return {
+        "lat": lat,
+        "gen": gen,
+        "n_tok": n_tok,
+        "ok": ok,
+        "lat_off": lat_off,
+        "prompt_tokens": int(_num(first.meta, "prompt_tokens")),
+    }
 
-    med, med_off = statistics.median(lat), statistics.median(lat_off)
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--decisions", type=int, default=8, help="timed decisions per mode")
+    ap.add_argument("--think", type=int, default=64, help="think bound in characters")
+    ap.add_argument("--answer", type=int, default=32, help="answer bound in characters")
+    ap.add_argument("--smoke", action="store_true", help="2 layers on CPU, to test the script")
+    args = ap.parse_args()
+
+    try:
+        import torch
+    except ImportError:
+        print("torch is not installed: pip install 'medvla-safety[vlm]'")
+        return 0
+    if not args.smoke and not torch.cuda.is_available():
+        print("no CUDA device: this benchmark needs a GPU (use --smoke to test it on CPU)")
+        return 0
+
+    import transformers
+
+    t_start = time.perf_counter()
+    device = "cpu" if args.smoke else "cuda"
+    dtype = torch.float32 if args.smoke else torch.bfloat16
+    if device == "cuda":
+        torch.backends.cuda.matmul.allow_tf32 = True
+        print(
+            f"device: {torch.cuda.get_device_name(0)}, torch {torch.__version__}, "
+            f"transformers {transformers.__version__}"
+        )
+    tokenizer, processor = build_processor()
+    t_tok = time.perf_counter()
+    model = build_model(args.smoke, device, dtype)
+    n_params = sum(p.numel() for p in model.parameters())
+    t_model = time.perf_counter()
+    print(
+        f"model: Qwen2.5-VL-3B architecture{' (smoke: 2 layers)' if args.smoke else ''}, "
+        f"{n_params / 1e9:.2f} B parameters, {dtype}, random weights, built in "
+        f"{t_model - t_tok:.1f} s; tokenizer {len(tokenizer)} tokens in {t_tok - t_start:.1f} s"
+    )
+    common = {
+        "model": model,
+        "processor": processor,
+        "device": device,
+        "dtype": "float32" if args.smoke else "bfloat16",
+        "think_max_chars": args.think,
+        "answer_max_chars": args.answer,
+    }
+    m = time_decisions(common, observations(), args.decisions, 1 if args.smoke else 2)
+    lat, n_tok = m["lat"], m["n_tok"]
+    med, med_off = statistics.median(lat), statistics.median(m["lat_off"])
     p90 = sorted(lat)[max(0, int(0.9 * len(lat)) - 1)]
-    print(f"prompt: {int(_num(first.meta, 'prompt_tokens'))} tokens (two 480x640 views)")
-    print(f"decisions (state grammar): {len(lat)}, allowed & well-formed: {ok}/{len(lat)}")
+    print(f"prompt: {m['prompt_tokens']} tokens (two 480x640 views)")
+    print(f"decisions (state grammar): {len(lat)}, allowed & well-formed: {m['ok']}/{len(lat)}")
     print(
         f"  latency median {med:.3f} s, p90 {p90:.3f} s, generate median "
-        f"{statistics.median(gen):.3f} s, new tokens median {n_tok}, "
-        f"{1e3 * statistics.median(gen) / max(1, n_tok):.1f} ms/token"
+        f"{statistics.median(m['gen']):.3f} s, new tokens median {n_tok}, "
+        f"{1e3 * statistics.median(m['gen']) / max(1, n_tok):.1f} ms/token"
     )
     print(
         f"  unconstrained at the same token count: median {med_off:.3f} s -> grammar overhead "
@@ -265,8 +301,6 @@ def main() -> int:
     )
     if device == "cuda":
         print(f"peak GPU memory: {torch.cuda.max_memory_allocated() / 2**30:.1f} GiB")
-    constrained.close()
-    free.close()
     return 0
 
 
