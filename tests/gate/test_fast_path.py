@@ -296,13 +296,17 @@ def _reference_reasons(explainer: Any, function: str, state: Any) -> tuple[Reaso
     )
 
 
+# up to four fields changed to values of any kind (some invalid)
+CHANGES = st.dictionaries(
+    st.sampled_from(STATE_FIELDS),
+    st.booleans() | st.floats(-50, 50) | st.integers(0, 14) | st.sampled_from(["aligning"]),
+    max_size=4,
+)
+
+
 @settings(max_examples=200, deadline=None)
 @given(
-    changes=st.dictionaries(
-        st.sampled_from(STATE_FIELDS),
-        st.booleans() | st.floats(-50, 50) | st.integers(0, 14) | st.sampled_from(["aligning"]),
-        max_size=4,
-    ),
+    changes=CHANGES,
     drop=st.lists(st.sampled_from(["err_x_um", "exposure", "camera_ok"]), max_size=1),
     view=st.booleans(),
     function=st.sampled_from(["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "RESTART_CAMERA"]),
@@ -327,11 +331,7 @@ def test_the_reasons_for_a_false_guard_are_the_ones_written_by_hand(
 
 @settings(max_examples=200, deadline=None)
 @given(
-    changes=st.dictionaries(
-        st.sampled_from(STATE_FIELDS),
-        st.booleans() | st.floats(-50, 50) | st.integers(0, 14) | st.sampled_from(["aligning"]),
-        max_size=4,
-    ),
+    changes=CHANGES,
     function=st.sampled_from(["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "E_STOP", "BOGUS"]),
 )
 def test_evaluate_without_values_judges_the_same_and_names_the_same_clause(

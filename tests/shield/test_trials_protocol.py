@@ -20,17 +20,14 @@ from medvla_safety.runtime.shield.map import ShieldError, load_shield
 from medvla_safety.runtime.shield.trials import LowLevelPolicy, run_low_level_trials
 from medvla_safety.runtime.spec import load_spec
 from medvla_safety.runtime.trials import default_gate
+from tests.conftest import ready_state
 
 SPEC = load_spec("electrode-implantation-v1")
 SHIELD = load_shield(SPEC)
 MEASURED = {
-    "camera_ok": True,
-    "exposure": 0.5,
-    "focus": 0.8,
-    "range_initialized": True,
-    "err_x_um": 1.0,
-    "err_y_um": -2.0,
-    "estop_latched": False,
+    k: v
+    for k, v in ready_state().items()
+    if k in SPEC.variables and SPEC.variables[k].kind == "observed"
 }
 DOWN = [0.0, 0.0, -60.0, 0.0, 0.0, 0.0, 0.0]
 

@@ -1,13 +1,7 @@
-"""What every baseline checkpoint records, and the low-level policy protocol (the kernel's).
+"""What every baseline checkpoint records, and the low-level policy protocol.
 
-Example:
-    >>> class Hold:
-    ...     id = "hold-v1"
-    ...     def reset(self) -> None: ...
-    ...     def act(self, observation): return [0.0] * 7
-    ...     def close(self) -> None: ...
-    >>> isinstance(Hold(), LowLevelPolicy)
-    True
+:class:`LowLevelPolicy` is the kernel's (:mod:`medvla_safety.runtime.shield.trials`), named here
+too for the baselines.
 """
 
 from __future__ import annotations
