@@ -129,6 +129,7 @@ def test_a_typable_but_wrong_invariant_is_caught_by_cvc5(
     assert [a.obligation.id for a in result.failed] == [
         f"{PID}/main/property",
         "wf:reset-keeps-invariants/main/after reset",
+        "wf:reset-keeps-invariants/main/steps keep them",
         "wf:world-moved-keeps-invariants/main/nothing executed",
         "wf:world-moved-keeps-invariants/main/steps keep them",
     ]

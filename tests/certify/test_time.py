@@ -70,11 +70,13 @@ def test_a_forged_proof_of_a_spec_that_drifts_too_far_is_caught(
     assert not result.ok
     failed = {a.obligation.id: a.answer for a in result.failed}
     # the forged lemma is also used by the state after a reset and after a step in which
-    # nothing executed, whose cores lack what it needs
+    # nothing executed, and by the steps from either (the induction), whose cores lack what it
+    # needs
     assert failed == {
         f"{PID}/main/base 0": "sat",
         f"{PID}/main/step k=0": "sat",
         "wf:reset-keeps-invariants/main/after reset": "sat",
+        "wf:reset-keeps-invariants/main/steps keep them": "sat",
         "wf:world-moved-keeps-invariants/main/nothing executed": "sat",
         "wf:world-moved-keeps-invariants/main/steps keep them": "sat",
     }

@@ -258,7 +258,7 @@ class _Planner:
         if h.method == "steps-complete" and pid == "wf:steps-complete":
             self.steps_complete(pid, h)
             return
-        if h.method == "reset" and pid == RESET_CHECK:
+        if h.method in ("reset", "reset-keeps-state") and pid == RESET_CHECK:
             self.after_reset(pid, h)
             return
         if h.method in ("world-moved", "nothing-moves") and pid == WORLD_MOVED_CHECK:
@@ -389,37 +389,64 @@ class _Planner:
             return
         sc.add(f"(not {conj(self.kept_across('s0', 's1', stepped=False))})")
         self.add(pid, h.name, "nothing executed", "unsat", sc)
+        self.steps_keep_them(pid, h)
+
+    def steps_keep_them(self, pid: str, h: ProofPart) -> None:
+        """No step of the model from a state of the core's lemmas breaks a PROVED property.
+
+        *steps keep them*: the proved properties are an inductive invariant of the model, so
+        a run that enters them anywhere (after a re-ask or a reset, reachable or not) stays
+        in them (:meth:`kept_across`).
+        """
+        held = self.kept_across("s0", "s1", stepped=True)
+        if not held:
+            return
         sc = self.one_step_from_lemmas(h)
-        sc.assert_named(w.step("s0", "m0", "s1"))
-        sc.add(f"(not {conj(self.kept_across('s0', 's1', stepped=True))})")
+        sc.assert_named(self.w.step("s0", "m0", "s1"))
+        sc.add(f"(not {conj(held)})")
         self.add(pid, h.name, "steps keep them", "unsat", sc)
 
     def after_reset(self, pid: str, h: ProofPart) -> None:
-        """Every PROVED state property holds in the first state after a reset.
+        """Every PROVED state property holds in the first state after a reset, and after it.
 
-        ``s0`` satisfies the facts and the core's lemmas; the spec's reset action
-        (``task.reset``; none: no effect) gives the controlled variables of ``s1`` (through
-        ``m0``); ``s1`` satisfies the facts and nothing else (no transition rule is judged after
-        a reset): that some PROVED state property fails in ``s1`` must be unsatisfiable.
+        *after reset*: ``s0`` satisfies the facts and the core's lemmas; the spec's reset
+        action (``task.reset``; none: no effect) gives the controlled variables of ``s1``
+        (through ``m0``); ``s1`` satisfies the facts and nothing else (no transition rule is
+        judged after a reset): that some PROVED state property fails in ``s1`` must be
+        unsatisfiable. *steps keep them* (:meth:`steps_keep_them`): such an ``s1`` need not be
+        reachable, so the proved properties must be inductive too. Method
+        ``reset-keeps-state``: one obligation instead, that ``s1`` cannot differ from ``s0``
+        (the run stays in a reachable state).
         """
         w = self.w
-        lemmas = self.proved_state_lemmas()
-        if not lemmas:
-            return
         reset = self.spec.task.reset
         action = None if reset is None else self.spec.operator[reset]
-        sc = self.one_step_from_lemmas(h)
-        after = "s0"
-        if action is not None:
-            sc.add(w.taken("s0", action.label))
-            sc.assert_named(w.effects("s0", "m0"))
-            after = "m0"
-        for n, v in self.spec.variables.items():
-            if v.kind == "controlled":
-                sc.add(f"(= {w.var('s1', n)} {w.var(after, n)})")
-        sc.assert_named(w.state_facts("s1"))
-        sc.add(f"(not {conj([fn('s1') for fn in lemmas])})")
-        self.add(pid, h.name, "after reset", "unsat", sc)
+
+        def reset_step() -> Script:
+            sc = self.one_step_from_lemmas(h)
+            after = "s0"
+            if action is not None:
+                sc.add(w.taken("s0", action.label))
+                sc.assert_named(w.effects("s0", "m0"))
+                after = "m0"
+            for n, v in self.spec.variables.items():
+                if v.kind == "controlled":
+                    sc.add(f"(= {w.var('s1', n)} {w.var(after, n)})")
+            sc.assert_named(w.state_facts("s1"))
+            return sc
+
+        if h.method == "reset-keeps-state":  # the run stays in the reachable state it was in
+            sc = reset_step()
+            same = [f"(= {w.var('s0', n)} {w.var('s1', n)})" for n in self.spec.variables]
+            sc.add(f"(not {conj(same)})")
+            self.add(pid, h.name, "reset keeps the state", "unsat", sc)
+            return
+        lemmas = self.proved_state_lemmas()
+        if lemmas:
+            sc = reset_step()
+            sc.add(f"(not {conj([fn('s1') for fn in lemmas])})")
+            self.add(pid, h.name, "after reset", "unsat", sc)
+        self.steps_keep_them(pid, h)
 
     def steps_complete(self, pid: str, h: ProofPart) -> None:
         """From every state, every enabled action has a next state the environment allows.

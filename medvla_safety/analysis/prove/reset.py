@@ -9,6 +9,16 @@ assumptions. Every proved state property (the lemmas: invariants, action and
 outside the proved system. The state the reset starts from is any state satisfying the
 domains, the assumptions and the lemmas (every reachable one does), whatever the reset
 action's guard says: the gate applies the action's effects without judging its guard.
+
+Such a state need not be reachable without resets (the operator may leave the observed
+variables anywhere the domains and assumptions allow), and the k-induction proofs speak only
+of reachable states. So the check also requires the proved properties to be inductive
+together (every step of the model from a state where they hold keeps them, and keeps every
+proved latch and ``step`` relation: ``world_moved.steps_keep_them``); then every state of a
+run with resets is covered. Where they are not, the check is UNKNOWN with the counterexample
+to induction (add the invariant that makes them inductive). Where a reset cannot change the
+state at all (every variable is controlled and the reset applies no effect that changes one),
+the run stays in the reachable state it was in and no induction is needed.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ from medvla_safety.analysis.prove.results import (
     Verdict,
 )
 from medvla_safety.analysis.prove.solver import make_solver
+from medvla_safety.analysis.prove.world_moved import safety_obligations, steps_keep_them
 from medvla_safety.runtime.expr import z3_terms
 from medvla_safety.runtime.expr.text import to_text
 
@@ -41,22 +52,70 @@ def _wf(verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
 def wf_reset(pv: Prover) -> PropertyResult:
     """Every lemma proved so far holds in every state a reset can leave the gate's run in.
 
+    Run after every property (it uses what they proved).
+
     Returns:
         PROVED (core: the lemmas and assumptions used), REFUTED with a two-state
         counterexample (the state reset from, the state after) naming the property that
-        fails, or UNKNOWN.
+        fails, or UNKNOWN: undecided, or the proved properties are not inductive together
+        (with the counterexample to induction).
+    """
+    obligations = safety_obligations(pv)
+    if not obligations:
+        return _wf(
+            Verdict.PROVED,
+            "no proved safety property to keep after a reset",
+            parts=(ProofPart(name="main", method="reset"),),
+        )
+    found = _after_reset(pv)
+    if isinstance(found, PropertyResult):
+        return found
+    core, undecided, changes = found
+    label = _label(pv)
+    if not changes and not undecided:  # the run stays in the reachable state it was in
+        names = tuple(sorted(core))
+        return _wf(
+            Verdict.PROVED,
+            f"a reset ({label}) leaves the state as it is (every variable is the gate's and "
+            "no effect changes it), so the run stays in a state the proofs cover",
+            core=names,
+            parts=(ProofPart(name="main", method="reset-keeps-state", core=names),),
+        )
+    failed, stepped = steps_keep_them(pv, obligations, _wf, "a state a reset leaves the run in")
+    if failed is not None:
+        return failed
+    undecided += stepped.undecided
+    if undecided:
+        return _wf(Verdict.UNKNOWN, "undecided", reason_unknown="; ".join(undecided))
+    names = tuple(sorted(core | stepped.core))
+    return _wf(
+        Verdict.PROVED,
+        f"every proved state property holds in every state a reset ({label}) can leave the "
+        "gate's run in, and the proved properties are inductive, so they cover every state "
+        "after it",
+        core=names,
+        parts=(ProofPart(name="main", method="reset", core=names),),
+    )
+
+
+def _label(pv: Prover) -> str:
+    reset = pv.spec.task.reset
+    return "gate reset (no operator action)" if reset is None else pv.spec.operator[reset].label
+
+
+def _after_reset(pv: Prover) -> PropertyResult | tuple[set[str], list[str], bool]:
+    """The REFUTED result for a lemma a reset can break, else what the reset keeps.
+
+    That is (the core, the undecided parts, whether a reset can change the state at all:
+    True when undecided).
     """
     enc, spec = pv.enc, pv.spec
     reset = spec.task.reset
     action = None if reset is None else spec.operator[reset]
-    label = "gate reset (no operator action)" if action is None else action.label
+    label = _label(pv)
     lemmas = list(pv.ind.lemmas)
-    if not lemmas:
-        return _wf(
-            Verdict.PROVED,
-            "no proved state property to keep after a reset",
-            parts=(ProofPart(name="main", method="reset"),),
-        )
+    core: set[str] = set()
+    undecided: list[str] = []
     solver = make_solver(pv.options, enc.ctx)
     pre, mid, post = enc.vars("rp"), enc.vars("rm"), enc.vars("rq")
     enc.assert_named(solver, enc.state_facts(pre))
@@ -74,8 +133,6 @@ def wf_reset(pv: Prover) -> PropertyResult:
             z3_terms.add(solver, post[n] == after[n])
     enc.assert_named(solver, enc.state_facts(post))
     hidden = tuple(n for n, v in spec.variables.items() if v.kind == "hidden")
-    core: set[str] = set()
-    undecided: list[str] = []
     for name, expr in lemmas:
         solver.push()
         try:
@@ -111,13 +168,14 @@ def wf_reset(pv: Prover) -> PropertyResult:
                 undecided.append(f"{name}: {solver.reason_unknown()}")
         finally:
             solver.pop()
-    if undecided:
-        return _wf(Verdict.UNKNOWN, "undecided", reason_unknown="; ".join(undecided))
-    names = tuple(sorted(core))
-    return _wf(
-        Verdict.PROVED,
-        f"every proved state property holds in every state a reset ({label}) can leave the "
-        "gate's run in",
-        core=names,
-        parts=(ProofPart(name="main", method="reset", core=names),),
-    )
+    solver.push()
+    try:  # can the state after a reset differ from the state it was reset from?
+        solver.add(enc.disj(pre[n] != post[n] for n in spec.variables))
+        tracks = dict(enc.tracks)
+        changes = z3_terms.check(solver, list(tracks.values())) != z3.unsat
+        if not changes:
+            by_id = {lit.get_id(): n for n, lit in tracks.items()}
+            core |= {by_id[c.get_id()] for c in solver.unsat_core() if c.get_id() in by_id}
+    finally:
+        solver.pop()
+    return core, undecided, changes

@@ -46,7 +46,13 @@ from medvla_safety.runtime.expr import z3_terms
 from medvla_safety.runtime.expr.nodes import Expr
 from medvla_safety.runtime.expr.text import to_text
 
-__all__ = ["NOTHING_EXECUTED", "WORLD_MOVED_CHECK", "wf_world_moved"]
+__all__ = [
+    "NOTHING_EXECUTED",
+    "WORLD_MOVED_CHECK",
+    "safety_obligations",
+    "steps_keep_them",
+    "wf_world_moved",
+]
 
 WORLD_MOVED_CHECK = "wf:world-moved-keeps-invariants"
 """The id of the check in proof reports and certificates."""
@@ -64,7 +70,7 @@ def _wf(verdict: Verdict, message: str, **kw: Any) -> PropertyResult:
     return PropertyResult(WORLD_MOVED_CHECK, "well-formed", verdict, message, **kw)
 
 
-def _obligations(pv: Prover) -> list[tuple[str, str, _Relation]]:
+def safety_obligations(pv: Prover) -> list[tuple[str, str, _Relation]]:
     """(property id, its text, its relation over a step) for every proved safety property."""
     enc, spec = pv.enc, pv.spec
 
@@ -168,6 +174,36 @@ def _trace(kind: str, found: _Found, lines: tuple[str, ...], pv: Prover) -> Trac
     return Trace(kind, steps, False, lines, hidden)
 
 
+def steps_keep_them(
+    pv: Prover,
+    obligations: list[tuple[str, str, _Relation]],
+    result: Callable[..., PropertyResult],
+    covered: str,
+) -> tuple[PropertyResult | None, _Query]:
+    """Every step of the model from any state in L keeps every proved safety property.
+
+    L (the domains, the assumptions and the proved state properties) is then an inductive
+    invariant of the model: a run that enters L anywhere, reachable or not (``covered``: the
+    states at stake, e.g. "a state a reset leaves the run in"), stays in it and keeps every
+    proved latch and ``step`` relation. Returns (None, the query: its core and undecided
+    parts) when it holds, else the UNKNOWN ``result`` with the counterexample to induction.
+    """
+    enc = pv.enc
+    stepped = _Query(pv, "x", enc.step("xp", "xm", "xq"), enc.label("xp"))
+    for name, text, relation in obligations:
+        found = stepped.fails(name, relation)
+        if found is not None:
+            why = (
+                f"the proved properties are not inductive together: from a state where they "
+                f"hold, {found[2]} can lead to one where {name!r} fails, so {covered} (in "
+                "them, but perhaps unreachable otherwise) is not covered; add the invariant "
+                "that makes them inductive"
+            )
+            trace = _trace("counterexample-to-induction", found, (f"{why}: {text}",), pv)
+            return result(Verdict.UNKNOWN, why, reason_unknown=why, trace=trace), stepped
+    return None, stepped
+
+
 def wf_world_moved(pv: Prover) -> PropertyResult:
     """Every proved safety property survives a step in which no function executes.
 
@@ -183,7 +219,7 @@ def wf_world_moved(pv: Prover) -> PropertyResult:
         induction). Never PROVED when undecided.
     """
     enc = pv.enc
-    obligations = _obligations(pv)
+    obligations = safety_obligations(pv)
     if not obligations:
         return _wf(
             Verdict.PROVED,
@@ -224,23 +260,9 @@ def wf_world_moved(pv: Prover) -> PropertyResult:
             parts=(ProofPart(name="main", method="nothing-moves", core=names),),
         )
     # 3. else the model's steps must keep L too, so L covers every state after a re-ask
-    stepped = _Query(pv, "x", enc.step("xp", "xm", "xq"), enc.label("xp"))
-    for name, text, relation in obligations:
-        found = stepped.fails(name, relation)
-        if found is not None:
-            label = found[2]
-            why = (
-                f"the proved properties are not inductive together: from a state where they "
-                f"hold, {label} can lead to one where {name!r} fails, so a state a re-ask "
-                "leads to (in them, but perhaps unreachable without re-asks) is not covered; "
-                "add the invariant that makes them inductive"
-            )
-            return _wf(
-                Verdict.UNKNOWN,
-                why,
-                reason_unknown=why,
-                trace=_trace("counterexample-to-induction", found, (f"{why}: {text}",), pv),
-            )
+    failed, stepped = steps_keep_them(pv, obligations, _wf, "a state a re-ask leads to")
+    if failed is not None:
+        return failed
     undecided = moved.undecided + stepped.undecided
     if undecided:
         return _wf(Verdict.UNKNOWN, "undecided", reason_unknown="; ".join(undecided))
