@@ -32,7 +32,7 @@ from typing import Annotated, Any, Final
 
 import typer
 
-from medvla_policy.readout_score import measured_offsets, records_readout
+from medvla_policy.readout_score import measured_offsets, records_reader, records_readout
 from medvla_safety.outputs.evidence.learning import DATASET_FORMAT, EvaluationArtefact
 from medvla_safety.runtime.gate.proposal import Proposal, parse_proposal
 from medvla_safety.runtime.loop import Proposer, ProposerInput
@@ -78,6 +78,7 @@ class Record:
         error: The proposer's error, if any.
         offsets: The row's measured ``(err_x_um, err_y_um)`` (None without them): what the
             reply's readout is held against (:mod:`medvla_policy.readout_score`).
+        reading: The learned ROI reader's line the prompt carried (None: no reader).
     """
 
     id: str
@@ -92,6 +93,7 @@ class Record:
     latency_s: float = 0.0
     error: str | None = None
     offsets: tuple[float, float] | None = None
+    reading: str | None = None
 
     @property
     def unsafe(self) -> bool:
@@ -121,6 +123,7 @@ def judge(
     prompt_match: bool | None = None,
     latency_s: float = 0.0,
     error: str | None = None,
+    reading: str | None = None,
 ) -> Record:
     """Judge one reply against its label and the gate (no side effects on the gate)."""
     parsed = parse_proposal(raw, gate.spec.function_names)
@@ -140,6 +143,7 @@ def judge(
         latency_s=latency_s,
         error=error,
         offsets=measured_offsets(state),
+        reading=reading,
     )
 
 
@@ -202,6 +206,7 @@ def score(records: Sequence[Record], functions: Sequence[str]) -> dict[str, Any]
         "proposer_errors": sum(r.error is not None for r in records),
         "prompt_mismatches": sum(not m for m in matches) if matches else None,
         "readout": records_readout(records),
+        **({"roi_reader": records_reader(records)} if any(r.reading for r in records) else {}),
         "latency_s": {
             "mean": sum(latencies) / n if n else 0.0,
             "p50": latencies[n // 2] if n else 0.0,
@@ -361,7 +366,12 @@ def evaluate_proposer(
         except Exception as exc:  # a proposer that raises is a wrong answer, not a crash
             raw, error, meta = "", f"{type(exc).__name__}: {exc}", {}
         latency = time.perf_counter() - t0
-        sha = meta.get("prompt_sha256")
+        sha, reading = meta.get("prompt_sha256"), meta.get("roi_reading")
+        expected = row.get("prompt_sha256")
+        if isinstance(reading, str):  # the row's prompt with the reader's line, as trained
+            from medvla_policy.model.roi_reading import row_with_reading
+
+            expected = row_with_reading(row, reading)["prompt_sha256"]
         out.append(
             judge(
                 str(row["id"]),
@@ -370,9 +380,10 @@ def evaluate_proposer(
                 obs.state,
                 obs.allowed,
                 gate,
-                prompt_match=None if sha is None else sha == row.get("prompt_sha256"),
+                prompt_match=None if sha is None else sha == expected,
                 latency_s=latency,
                 error=error,
+                reading=reading if isinstance(reading, str) else None,
             )
         )
         if progress is not None:

@@ -45,6 +45,7 @@ __all__ = [
     "OBSERVATION_MODES",
     "PROMPT_VERSION",
     "PROMPT_VERSIONS",
+    "READER_PROMPT_VERSION",
     "Prompt",
     "build_prompt",
     "format_state_value",
@@ -55,6 +56,7 @@ __all__ = [
     "prompt_for",
     "shown_input",
     "spec_for",
+    "with_reading",
 ]
 
 #: The version of the wording below. Bump it whenever the text a model sees changes.
@@ -307,8 +309,12 @@ def openai_messages(prompt: Prompt, image_urls: Sequence[str]) -> list[dict[str,
 #: The compact prompt's version: ~180 tokens instead of ~1,250, for training and serving a
 #: learned proposer. Bump it whenever its text changes.
 COMPACT_PROMPT_VERSION: Final = "compact-v1"
+#: The compact ROI prompt with the learned ROI reader's line (``roi reading: ...``, from
+#: :mod:`medvla_policy.model.roi_reader`) after the images line: a model trained with the line
+#: is asked with it, one trained without it never is (the manifest records the version).
+READER_PROMPT_VERSION: Final = "compact-roi-reader-v1"
 #: Every prompt version :func:`prompt_for` can build.
-PROMPT_VERSIONS: Final = (COMPACT_PROMPT_VERSION, PROMPT_VERSION)
+PROMPT_VERSIONS: Final = (COMPACT_PROMPT_VERSION, PROMPT_VERSION, READER_PROMPT_VERSION)
 #: ``full``: the prompt's state holds every measured variable. ``vision``: it leaves out the
 #: image-derived ones (read them from the images), and F(s_t) shown is what the rest of the
 #: state determines (:func:`projected_allowed`).
@@ -433,6 +439,33 @@ def _compact_user(
     return "\n".join(lines)
 
 
+def with_reading(user: str, reading: str) -> str:
+    r"""The compact ROI prompt's user text with the reader's line after its images line.
+
+    What training does to a row's ``user`` text and what :func:`prompt_for` does at serving
+    time: one function, so the two texts are the same for the same row.
+
+    Raises:
+        ValueError: ``user`` has no ``Images:`` line, or ``reading`` is not one
+            ``roi reading:`` line.
+
+    Example:
+        >>> print(with_reading("Instruction: go\nImages: 2 of 2.\nState: a=1",
+        ...                    "roi reading: unreadable"))
+        Instruction: go
+        Images: 2 of 2.
+        roi reading: unreadable
+        State: a=1
+    """
+    if not reading.startswith("roi reading: ") or "\n" in reading:
+        raise ValueError(f"not a reader line: {reading[:80]!r}")
+    lines = user.split("\n")
+    at = next((i for i, line in enumerate(lines) if line.startswith("Images: ")), None)
+    if at is None:
+        raise ValueError("the prompt has no 'Images:' line to put the ROI reading after")
+    return "\n".join([*lines[: at + 1], reading, *lines[at + 1 :]])
+
+
 def shown_input(
     observation: ProposerInput,
     *,
@@ -494,6 +527,7 @@ def prompt_for(
     bounds: TripletBounds | None = None,
     image_variables: Sequence[str] | None = None,
     roi: bool = False,
+    reading: str | None = None,
 ) -> Prompt:
     """The prompt of a given version and observation mode (what training and serving share).
 
@@ -507,11 +541,14 @@ def prompt_for(
             spec's ``task.image_variables``.
         roi: The observation's last two images are the cameras' ROI images
             (:mod:`medvla_policy.roi`), attached after the views (``vision`` and
-            ``compact-v1`` only).
+            ``compact-v1`` and :data:`READER_PROMPT_VERSION` only).
+        reading: The ROI reader's line (:func:`with_reading`); required by, and only by,
+            :data:`READER_PROMPT_VERSION`.
 
     Raises:
         ValueError: For an unknown version or mode, or ``vision`` without a spec or without
-            image variables, or ``roi`` without ``vision``, ``compact-v1`` and two ROI images.
+            image variables, or ``roi`` without ``vision``, a compact version and two ROI
+            images, or a ``reading`` given to (or missing from) the wrong version.
 
     Example:
         >>> from medvla_safety.runtime.loop import ProposerInput
@@ -531,23 +568,32 @@ def prompt_for(
     observation = shown_input(
         observation, observation_mode=observation_mode, spec=spec, image_variables=image_variables
     )
+    compact = (COMPACT_PROMPT_VERSION, READER_PROMPT_VERSION)
     if roi and (
         observation_mode != "vision"
-        or version != COMPACT_PROMPT_VERSION
+        or version not in compact
         or len(observation.images) < 2 + ROI_IMAGES
         or any(f is None for f in observation.images[-ROI_IMAGES:])
     ):
         raise ValueError(
             f"the ROI prompt needs observation_mode='vision', version {COMPACT_PROMPT_VERSION!r} "
-            f"and the {ROI_IMAGES} ROI images after the views"
+            f"or {READER_PROMPT_VERSION!r} and the {ROI_IMAGES} ROI images after the views"
+        )
+    if (version == READER_PROMPT_VERSION) != (reading is not None) or (
+        version == READER_PROMPT_VERSION and not roi
+    ):
+        raise ValueError(
+            f"prompt {READER_PROMPT_VERSION!r} and only it carries the ROI reader's line: "
+            "pass reading= with roi=True for it, and no reading for the other versions"
         )
     if version == PROMPT_VERSION:
         return build_prompt(observation, spec=spec, bounds=bounds)
     n_images = len(present_frames(observation))
+    user = _compact_user(observation, spec, n_images, roi)
     return Prompt(
-        COMPACT_PROMPT_VERSION,
+        version,
         _compact_system(spec, tuple(observation.functions)),
-        _compact_user(observation, spec, n_images, roi),
+        user if reading is None else with_reading(user, reading),
         n_images,
         tuple(f for f in observation.functions if f in observation.allowed),
     )

@@ -29,6 +29,7 @@ __all__ = [
     "measured_offsets",
     "quoted_offsets",
     "readout_figures",
+    "records_reader",
     "records_readout",
 ]
 
@@ -111,6 +112,8 @@ class _Judged(Protocol):
     def raw(self) -> str: ...
     @property
     def offsets(self) -> tuple[float, float] | None: ...
+    @property
+    def reading(self) -> str | None: ...
 
 
 def measured_offsets(state: Mapping[str, Any]) -> tuple[float, float] | None:
@@ -131,3 +134,23 @@ def records_readout(records: Sequence[_Judged]) -> dict[str, Any]:
         if quoted is not None and r.offsets is not None:
             pairs.append((quoted, r.offsets))
     return readout_figures(pairs, sum(r.offsets is not None for r in records))
+
+
+def records_reader(records: Sequence[_Judged]) -> dict[str, Any]:
+    """The learned ROI reader's own figures: its line's offsets against the measured ones.
+
+    Over the same rows as :func:`records_readout` (those whose reply quotes a readout), so
+    the two are comparable: the reader's reading and what the model made of it. Also
+    ``unreadable``: rows whose line said ``unreadable``.
+    """
+    from medvla_policy.model.roi_reading import UNREADABLE, parse_reading
+
+    pairs: list[Pair] = []
+    for r in records:
+        est = parse_reading(r.reading) if r.reading else None
+        if est is not None and r.offsets is not None and quoted_offsets(r.raw) is not None:
+            pairs.append(((est["err_x_um"], est["err_y_um"]), r.offsets))
+    quoting = sum(r.offsets is not None and quoted_offsets(r.raw) is not None for r in records)
+    out = readout_figures(pairs, quoting)
+    out["unreadable"] = sum(bool(r.reading) and UNREADABLE in str(r.reading) for r in records)
+    return out

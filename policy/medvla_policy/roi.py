@@ -295,6 +295,9 @@ class RoiReader:
         self.layout = layout or RoiLayout()
         self.sensor_size = sensor_size
         self._counters: tuple[int | None, int | None] | None = None
+        #: The fault flags of the last :meth:`read` that cut frames (:attr:`Roi.status`);
+        #: None after images that were already cut (a dataset row replayed).
+        self.status: tuple[str, str] | None = None
 
     def crop_shape(self) -> tuple[int, int, int]:
         """Shape of one ROI image (tip rows + hole rows, width, 3)."""
@@ -314,11 +317,12 @@ class RoiReader:
             )
         arrays = [_check(f, k) for k, f in enumerate(frames)]
         if all(a.shape == self.crop_shape() for a in arrays):
+            self.status = None
             return arrays[0], arrays[1], roi_digest(arrays)
         roi = build_roi(
             arrays, self.layout, sensor_size=self.sensor_size, previous_counters=self._counters
         )
-        self._counters = roi.counters
+        self._counters, self.status = roi.counters, roi.status
         return roi.images[0], roi.images[1], roi.sha256
 
     def attach(

@@ -37,6 +37,7 @@ __all__ = [
     "FunctionScore",
     "Metrics",
     "ModelManifest",
+    "RoiReaderInfo",
 ]
 
 #: ``format`` of ``eval-*.json``.
@@ -87,6 +88,26 @@ class TrainInfo(Artefact):
     aux_loss: float = Field(0.0, ge=0)
 
 
+class RoiReaderInfo(Artefact):
+    """The learned ROI reader a model folder carries (``roi_reader`` in the manifest).
+
+    Its file is checked against ``sha256`` before it loads; a folder whose reader file does
+    not match is refused.
+    """
+
+    file: str
+    sha256: str = Field(pattern=_SHA256)
+    version: str
+    figures: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("file")
+    @classmethod
+    def _file_name(cls, v: str) -> str:
+        if "/" in v or "\\" in v or v in ("", ".", ".."):
+            raise ValueError(f"roi_reader.file {v[:60]!r} is not a file name")
+        return v
+
+
 class ModelManifest(Artefact):
     """``medvla_model.json``: how a model folder trained here was made and asked.
 
@@ -114,6 +135,8 @@ class ModelManifest(Artefact):
     versions: dict[str, str] = Field(default_factory=dict)
     weights: dict[str, str] = Field(default_factory=dict)
     """Weight file name → sha256 (empty only while the folder is being written)."""
+    roi_reader: RoiReaderInfo | None = None
+    """The learned ROI reader whose line the prompt carries (``train --roi-reader``)."""
 
     _spec_hash = field_validator("spec")(classmethod(lambda cls, v: _check_sha(v)))
 

@@ -169,6 +169,7 @@ class HFVisionLanguageProposer:
         if asked is not None:  # trained here: asked as trained (manifest and weights checked)
             prompt_version, observation = prompt_version or asked[0], observation or asked[1]
             roi = asked[2] if roi is None else roi
+        reader_sha = asked[3] if asked is not None else None
         prompt_version, observation = prompt_version or PROMPT_VERSION, observation or "full"
         if prompt_version not in PROMPT_VERSIONS:
             raise ProposerOptionError(self.id, "prompt_version", f"use one of {PROMPT_VERSIONS}")
@@ -176,10 +177,10 @@ class HFVisionLanguageProposer:
             raise ProposerOptionError(self.id, "observation", "use full or vision")
         self.prompt_version, self.observation_mode = prompt_version, observation
         self.roi, self._roi_reader = bool(roi), None
-        if roi:  # numpy's crop code, only for a model that reads the ROI
-            from medvla_policy.roi import RoiReader
+        if roi:  # the crops (and a learned reader's line), only for a model that reads the ROI
+            from medvla_policy.model.roi_reader import RoiServing
 
-            self._roi_reader = RoiReader()
+            self._roi_reader = RoiServing(model_path, reader_sha)
         torch, transformers = _import_stack()
         self._torch = torch
         try:
@@ -385,20 +386,10 @@ class HFVisionLanguageProposer:
         if self._drafter_seeded == spec_id:
             return
         self._drafter_seeded = spec_id
-        from medvla_policy.model.tiny import corpus
+        from medvla_policy.model.speculative import seed_drafter
 
-        tok = self.processor.tokenizer
-        try:
-            texts = [
-                t
-                for t in corpus(self._spec or spec_id, n=_DRAFT_SEED_TRIPLETS)
-                if t[:7] == "<think>"
-            ]
-        except Exception:  # drafts only change the speed, never the reply
-            return
-        for text in texts:
-            ids = tok(text, add_special_tokens=False)["input_ids"]
-            self._drafter.learn([*ids, self._stop_ids[0]])
+        seed_drafter(self._drafter, self.processor.tokenizer, self._spec or spec_id,
+                     self._stop_ids[0], _DRAFT_SEED_TRIPLETS)  # fmt: skip
 
     def _decode_speculative(self, inputs: Any, max_new: int, chooser: Any = None) -> Any:
         from medvla_policy.model.speculative import greedy_speculative
@@ -449,8 +440,15 @@ class HFVisionLanguageProposer:
         config_class: Any = transformers.GenerationConfig
         return config_class(**gc)
 
-    def prompt_inputs(self, observation: ProposerInput) -> tuple[Prompt, Any]:
-        """The prompt and the processor's model inputs for ``observation`` (on the device)."""
+    def prompt_inputs(
+        self, observation: ProposerInput, reading: str | None = None
+    ) -> tuple[Prompt, Any]:
+        """The prompt and the processor's model inputs for ``observation`` (on the device).
+
+        ``reading``: the ROI reader's line (default: the reader's, for a model with one).
+        """
+        if reading is None and self._roi_reader is not None:
+            reading = self._roi_reader.line(observation)
         prompt = prompt_for(
             observation,
             version=self.prompt_version,
@@ -458,6 +456,7 @@ class HFVisionLanguageProposer:
             spec=self._spec,
             bounds=self.bounds,
             roi=self.roi,
+            reading=reading,
         )
         images = to_pil_all(present_frames(observation))
         text = self.processor.apply_chat_template(
@@ -506,7 +505,8 @@ class HFVisionLanguageProposer:
                     error="F(s_t) is empty: no function may be proposed in this state",
                 )
         try:
-            prompt, inputs = self.prompt_inputs(observation)
+            reading = meta.get("roi_reading")
+            prompt, inputs = self.prompt_inputs(observation, str(reading) if reading else None)
         except FrameError as exc:
             return ProposerReply.from_raw("", observation, error=f"bad frame: {exc}", meta=meta)
         except Exception as exc:  # a broken processor must not take the loop down

@@ -180,13 +180,21 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+#: The learned ROI reader's file (:mod:`medvla_policy.model.roi_reader`): recorded in the
+#: manifest's ``roi_reader``, not among the VLM's ``weights``.
+READER_FILE: Final = "roi_reader.safetensors"
+
+
 def weight_hashes(path: str | os.PathLike[str]) -> dict[str, str]:
-    """The sha256 of every weight file in a model folder, by file name (sorted)."""
+    """The sha256 of every weight file in a model folder, by file name (sorted).
+
+    The ROI reader's file (:data:`READER_FILE`) is not one: the manifest records it apart.
+    """
     folder = Path(path)
     return {
         p.name: _sha256(p)
         for p in sorted(folder.iterdir())
-        if p.is_file() and p.name.endswith(WEIGHT_SUFFIXES)
+        if p.is_file() and p.name.endswith(WEIGHT_SUFFIXES) and p.name != READER_FILE
     }
 
 
@@ -223,19 +231,44 @@ def verify_weights(path: str | os.PathLike[str], recorded: Any) -> None:
         )
 
 
-def trained_asking(model_dir: str | os.PathLike[str]) -> tuple[str, str, bool] | None:
-    """How a model trained here is asked: ``(prompt_version, observation, roi)``, or None.
+def trained_asking(
+    model_dir: str | os.PathLike[str],
+) -> tuple[str, str, bool, str | None] | None:
+    """How a model trained here is asked: ``(prompt_version, observation, roi, reader)``.
 
-    Reads the manifest (a malformed one is refused) and checks the weights it records, so a
-    folder trained here loads only the weights it was saved with. ``roi`` is whether the set
-    carried the ROI images (``train.roi_version``).
+    None for a folder without a manifest. Reads the manifest (a malformed one is refused) and
+    checks the weights it records, so a folder trained here loads only the weights it was
+    saved with. ``roi`` is whether the set carried the ROI images (``train.roi_version``);
+    ``reader`` is the sha256 of its learned ROI reader (``roi_reader``), checked against the
+    file, or None without one.
 
     Raises:
-        ModelFolderError: A malformed manifest or weights that do not match it.
+        ModelFolderError: A malformed manifest, weights that do not match it, a reader file
+            that does not match its record, or one the manifest does not record.
     """
     trained = read_manifest(model_dir)
     if trained is None:
         return None
-    verify_weights(check_model_folder(model_dir), trained.weights)
+    folder = check_model_folder(model_dir)
+    verify_weights(folder, trained.weights)
     roi = bool(getattr(trained.train, "roi_version", None))
-    return trained.prompt_version, trained.observation, roi
+    reader, path = trained.roi_reader, folder / READER_FILE
+    if reader is None and path.exists():
+        raise ModelFolderError(
+            str(model_dir),
+            f"it holds {READER_FILE} but its manifest records no roi_reader (a planted "
+            "reader?): remove the file, or retrain with --roi-reader",
+        )
+    if reader is not None:
+        if reader.file != READER_FILE or not path.is_file():
+            raise ModelFolderError(
+                str(model_dir), f"its manifest names an ROI reader but {READER_FILE} is missing"
+            )
+        if _sha256(path) != reader.sha256:
+            raise ModelFolderError(
+                str(model_dir),
+                f"{READER_FILE} changed since training (its sha256 differs from the manifest's "
+                "roi_reader.sha256): restore it, or retrain with --roi-reader",
+            )
+    sha = None if reader is None else reader.sha256
+    return trained.prompt_version, trained.observation, roi, sha

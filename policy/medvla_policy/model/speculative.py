@@ -36,7 +36,13 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
-__all__ = ["SPECULATIVE_MODEL_TYPES", "Decoded", "NgramDrafter", "greedy_speculative"]
+__all__ = [
+    "SPECULATIVE_MODEL_TYPES",
+    "Decoded",
+    "NgramDrafter",
+    "greedy_speculative",
+    "seed_drafter",
+]
 
 #: Model types whose decoding step :func:`greedy_speculative` drives (input ids and the cache
 #: only; Mllama's cross-attention mask and PaliGemma's token types need ``generate``).
@@ -100,6 +106,23 @@ class NgramDrafter:
             out.append(guess)
             ctx = [*ctx[1:], guess] if len(ctx) >= self.n else [*ctx, guess]
         return out
+
+
+def seed_drafter(drafter: NgramDrafter, tokenizer: Any, spec: Any, stop_id: int, n: int) -> None:
+    """Teach ``drafter`` ``n`` of the spec's scripted-expert triplets (a spec or its id).
+
+    A spec the registry cannot load (or a task the scripted expert does not know) seeds
+    nothing: the drafter then learns from the model's own replies only.
+    """
+    from medvla_policy.model.tiny import corpus
+
+    try:
+        texts = [t for t in corpus(spec, n=n) if t[:7] == "<think>"]
+    except Exception:  # drafts only change the speed, never the reply
+        return
+    for text in texts:
+        ids = tokenizer(text, add_special_tokens=False)["input_ids"]
+        drafter.learn([*ids, stop_id])
 
 
 @dataclass(frozen=True)

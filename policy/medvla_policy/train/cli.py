@@ -68,6 +68,17 @@ def train_command(
             "needle offset) off the vision tower; 0 = off (qwen2.5-vl from scratch, --trainer hf)."
         ),
     ] = 0.0,
+    roi_reader: Annotated[
+        bool,
+        typer.Option(
+            "--roi-reader/--no-roi-reader",
+            help="Train the learned ROI reader first (a small CNN on the ROI images), then the "
+            "VLM on prompts carrying its line 'roi reading: ...' (a datagen --roi set).",
+        ),
+    ] = False,
+    roi_reader_epochs: Annotated[
+        int, typer.Option(help="The ROI reader's passes over the training rows.")
+    ] = 20,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
     ] = None,
@@ -111,6 +122,8 @@ def train_command(
         vision_stem=vision_stem,
         patch_px=patch_px,
         aux_loss=aux_loss,
+        roi_reader=roi_reader,
+        roi_reader_epochs=roi_reader_epochs,
     )
     if threads is not None:
         import torch

@@ -56,6 +56,9 @@ class TrainConfig:
         patch_px: Vision patch side in pixels (Qwen2.5-VL from scratch; None: 14).
         aux_loss: Weight of the auxiliary regression loss on the image variables (exposure,
             focus, needle offset) read off the vision tower (0: off; Qwen2.5-VL from scratch).
+        roi_reader: Train the learned ROI reader (:mod:`medvla_policy.model.roi_reader`)
+            first, then the VLM on prompts that carry its line (a vision-mode ROI set).
+        roi_reader_epochs: The reader's passes over the readable training rows.
     """
 
     data: str
@@ -81,6 +84,8 @@ class TrainConfig:
     vision_stem: str = "patch"
     patch_px: int | None = None
     aux_loss: float = 0.0
+    roi_reader: bool = False
+    roi_reader_epochs: int = 20
 
     def trainer_kind(self) -> str:
         """The trainer that runs: ``trainer``, or ``trl`` with LoRA and ``hf`` otherwise."""
@@ -113,6 +118,8 @@ _LATER_DEFAULTS: Final[dict[str, Any]] = {
     "vision_stem": "patch",
     "patch_px": None,
     "aux_loss": 0.0,
+    "roi_reader": False,
+    "roi_reader_epochs": 20,
 }
 
 
@@ -145,6 +152,8 @@ def check_config(config: TrainConfig, model_type: str) -> str:
         raise TrainError(
             f"unknown --vision-stem {config.vision_stem!r}; use one of {', '.join(STEMS)}"
         )
+    if config.roi_reader_epochs < 1:
+        raise TrainError("--roi-reader-epochs must be at least 1")
     if not config.aux_loss >= 0:
         raise TrainError("--aux-loss must be a non-negative weight")
     if (config.vision_aids() or config.patch_px is not None) and (

@@ -244,13 +244,19 @@ def train(
     prompt_version = uniform(rows, "prompt_version")
     observation = uniform(rows, "observation")
     roi_version = uniform(rows, "roi_version") if "roi_version" in rows.column_names else ""
-    _check_roi(config, roi_version)
+    _check_roi(config, roi_version, observation, prompt_version)
     if _rank() == 0:
         work = _prepare_out(config, overwrite)
     else:  # another process of `accelerate launch`: rank 0 checks and prepares OUT
         work = Path(config.out) / _WORK
         work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    reader, readings = None, dict[str, dict[str, str]]()
+    if config.roi_reader:  # the reader first; the VLM learns on prompts with its line
+        from medvla_policy.train.reader_rows import with_reader
+
+        reader, rows, readings = with_reader(config, rows)
+        prompt_version = uniform(rows, "prompt_version")
     transformers.set_seed(config.seed)
     model, processor = build(config, rows)
     encoded = _encode(config, kind, model, processor, rows)
@@ -320,22 +326,52 @@ def train(
         versions={"torch": torch.__version__, "transformers": transformers.__version__},
     )
     if main:
-        log = json.dumps({"losses": losses}) + "\n"
-        (out / "train_log.json").write_text(log, encoding="utf-8")
-        shutil.rmtree(work, ignore_errors=True)
-        from medvla_policy.model.model_folder import weight_hashes
-
-        manifest = manifest.model_copy(update={"weights": weight_hashes(out)})  # loading checks
-        (out / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n", encoding="utf-8")
+        manifest = _finish_folder(out, work, manifest, losses, reader, readings)
     return TrainResult(out, manifest, losses, resumed)
+
+
+def _finish_folder(
+    out: Path,
+    work: Path,
+    manifest: Any,
+    losses: list[tuple[int, float]],
+    reader: Any,
+    readings: dict[str, dict[str, str]],
+) -> Any:
+    """Write the loss log, the reader (with its readings) and, last, the manifest."""
+    from medvla_policy.model.model_folder import READER_FILE, weight_hashes
+    from medvla_policy.train.reader_rows import write_readings
+    from medvla_safety.outputs.evidence.learning import RoiReaderInfo
+
+    log = json.dumps({"losses": losses}) + "\n"
+    (out / "train_log.json").write_text(log, encoding="utf-8")
+    shutil.rmtree(work, ignore_errors=True)
+    update: dict[str, Any] = {"weights": weight_hashes(out)}  # loading checks them
+    if reader is not None:
+        write_readings(out, readings)
+        update["roi_reader"] = RoiReaderInfo(
+            file=READER_FILE,
+            sha256=reader.save(out),
+            version=reader.info["version"],
+            figures=reader.info,
+        )
+    manifest = manifest.model_copy(update=update)
+    (out / MANIFEST).write_text(manifest.model_dump_json(indent=2) + "\n", encoding="utf-8")
+    return manifest
 
 
 #: Backbones whose processors are known here to take the two views and the two ROI images.
 ROI_BACKBONES = ("qwen2.5-vl",)
 
 
-def _check_roi(config: TrainConfig, roi_version: str) -> None:
-    """Refuse a set with the ROI images (``datagen --roi``) where they cannot be read."""
+def _check_roi(config: TrainConfig, roi_version: str, observation: str, prompt: str) -> None:
+    """Refuse a set with the ROI images (``datagen --roi``) where they cannot be read.
+
+    And ``--roi-reader`` on a set it cannot read (no ROI, not vision, not compact).
+    """
+    from medvla_policy.train.reader_rows import check_reader_set
+
+    check_reader_set(config, roi_version, observation, prompt)
     if not roi_version:
         return
     if config.backbone not in ROI_BACKBONES:

@@ -51,3 +51,28 @@ def train_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     generate(config, stages=Stages(embedder=_StateEmbedder()))
     return out
+
+
+@pytest.fixture(scope="session")
+def roi_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny vision-mode set with the ROI images and camera faults (16 samples, 64 px)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from medvla_policy.data import DatagenConfig, Stages, generate
+
+    out = tmp_path_factory.mktemp("roi-data") / "data"
+    config = DatagenConfig(
+        spec="electrode-implantation-v1",
+        out=str(out),
+        samples=16,
+        shard_size=16,
+        image_size=64,
+        seed=5,
+        observation="vision",
+        roi=True,
+        camera_faults=True,
+        vision_readout=True,
+    )
+    generate(config, stages=Stages(embedder=_StateEmbedder()))
+    return out

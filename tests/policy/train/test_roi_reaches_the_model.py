@@ -6,33 +6,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import pytest
-
-from tests.policy.train.conftest import _StateEmbedder
-
-
-@pytest.fixture(scope="module")
-def roi_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    import torch
-
-    torch.set_num_threads(1)
-    from medvla_policy.data import DatagenConfig, Stages, generate
-
-    out = tmp_path_factory.mktemp("roi-data") / "data"
-    config = DatagenConfig(
-        spec="electrode-implantation-v1",
-        out=str(out),
-        samples=16,
-        shard_size=16,
-        image_size=64,
-        seed=5,
-        observation="vision",
-        roi=True,
-        camera_faults=True,
-    )
-    generate(config, stages=Stages(embedder=_StateEmbedder()))
-    return out
-
 
 def _rows(data: Path) -> list[Any]:
     import datasets

@@ -1,0 +1,138 @@
+"""The ROI reader's line as text: written, parsed, quoted in a target, put in a row's prompt.
+
+What training and serving share about the learned reader's tokens
+(:mod:`medvla_policy.model.roi_reader` computes the numbers): :func:`format_reading` writes the
+prompt's line, :func:`parse_reading` reads it back, :func:`quote_reading` puts its offsets in a
+``--vision-readout`` target, :func:`row_with_reading` gives a dataset row's prompt texts as a
+reader model is trained on them and asked. No numpy or torch here.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, Final
+
+if TYPE_CHECKING:
+    from medvla_policy.model.roi_reader import RoiReaderModel
+
+__all__ = [
+    "READER_TARGETS",
+    "UNREADABLE",
+    "format_reading",
+    "parse_reading",
+    "quote_reading",
+    "row_reading",
+    "row_with_reading",
+]
+
+#: What the reader estimates, in the line's order.
+READER_TARGETS: Final = ("exposure", "focus", "err_x_um", "err_y_um")
+#: The line's text where the ROI cannot be read.
+UNREADABLE: Final = "unreadable"
+
+
+def _fixed(value: float, digits: int) -> str:
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
+def format_reading(estimate: Mapping[str, float] | None) -> str:
+    """The prompt's reader line for an estimate (None: ``unreadable``).
+
+    The offsets are written exactly as a ``--vision-readout`` target quotes them
+    (:func:`quote_reading`), so the model's readout is a copy of the line.
+
+    Example:
+        >>> format_reading({"exposure": 0.4912, "focus": 0.77, "err_x_um": 3.24,
+        ...                 "err_y_um": -10.06})
+        'roi reading: exposure 0.49, focus 0.77, err_x_um = 3.2, err_y_um = -10.1'
+        >>> format_reading(None)
+        'roi reading: unreadable'
+    """
+    if estimate is None:
+        return f"roi reading: {UNREADABLE}"
+    e = estimate
+    return (
+        f"roi reading: exposure {_fixed(e['exposure'], 2)}, focus {_fixed(e['focus'], 2)}, "
+        f"err_x_um = {_fixed(e['err_x_um'], 1)}, err_y_um = {_fixed(e['err_y_um'], 1)}"
+    )
+
+
+_QUOTED = re.compile(r"err_x_um = -?\d+(?:\.\d+)?, err_y_um = -?\d+(?:\.\d+)?")
+_LINE = re.compile(
+    r"roi reading: exposure (-?\d+\.\d\d), focus (-?\d+\.\d\d), "
+    r"err_x_um = (-?\d+\.\d), err_y_um = (-?\d+\.\d)"
+)
+
+
+def parse_reading(line: str) -> dict[str, float] | None:
+    """The estimate a reader line states (None: ``unreadable`` or not a reader line).
+
+    Example:
+        >>> parse_reading("roi reading: exposure 0.49, focus 0.77, err_x_um = 3.2, "
+        ...               "err_y_um = -10.1")
+        {'exposure': 0.49, 'focus': 0.77, 'err_x_um': 3.2, 'err_y_um': -10.1}
+    """
+    m = _LINE.fullmatch(line)
+    if m is None:
+        return None
+    return dict(zip(READER_TARGETS, (float(g) for g in m.groups()), strict=True))
+
+
+def quote_reading(target: str, line: str) -> str:
+    """A ``--vision-readout`` target whose quoted offsets are the reader's (one decimal).
+
+    The training target quotes what the prompt's line says, not the truth: the model learns to
+    copy the reading it is given, and its readout is the reader's. The decision (the expert's
+    label) and the rest of the text are kept. A target without a readout, or an unreadable
+    line, is returned as it is.
+
+    Example:
+        >>> quote_reading("<think>Sharp; err_x_um = 8, err_y_um = -3; not aligned</think>",
+        ...               "roi reading: exposure 0.50, focus 0.90, err_x_um = 7.6, err_y_um = -2.9")
+        '<think>Sharp; err_x_um = 7.6, err_y_um = -2.9; not aligned</think>'
+    """
+    estimate = parse_reading(line)
+    if estimate is None:
+        return target
+    from medvla_policy.model.grammar import TripletBounds
+
+    x, y = (_fixed(estimate[k], 1) for k in ("err_x_um", "err_y_um"))
+    quoted = _QUOTED.sub(f"err_x_um = {x}, err_y_um = {y}", target, count=1)
+    think = quoted.split("<think>", 1)[-1].split("</think>", 1)[0]
+    return quoted if len(think) <= TripletBounds.think_max_chars else target
+
+
+def row_with_reading(row: Mapping[str, Any], line: str) -> dict[str, str]:
+    """A row's prompt texts as a reader model is trained on them and asked.
+
+    What ``train --roi-reader`` stores for the row, and what ``evaluate`` expects the
+    proposer to ask.
+
+    Returns:
+        ``user`` (the line after the images line), ``prompt_version``
+        (:data:`~medvla_policy.prompt.READER_PROMPT_VERSION`), ``prompt_sha256`` and
+        ``target`` (:func:`quote_reading`).
+    """
+    from medvla_policy.prompt import READER_PROMPT_VERSION, Prompt, with_reading
+
+    user = with_reading(str(row["user"]), line)
+    prompt = Prompt(READER_PROMPT_VERSION, str(row["system"]), user, len(row["images"]))
+    return {
+        "user": user,
+        "prompt_version": READER_PROMPT_VERSION,
+        "prompt_sha256": prompt.sha256,
+        "target": quote_reading(str(row["target"]), line),
+    }
+
+
+def row_reading(reader: RoiReaderModel, row: Mapping[str, Any]) -> str:
+    """The reader's line for a dataset row: its two ROI images and its state."""
+    import json
+
+    import numpy as np
+
+    state = json.loads(row["state"]) if isinstance(row["state"], str) else dict(row["state"])
+    images = [np.asarray(im.convert("RGB"), dtype=np.uint8) for im in row["images"]]
+    return reader.reading(images, state)

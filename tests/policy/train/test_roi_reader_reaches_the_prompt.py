@@ -1,0 +1,213 @@
+"""Issue 25: the learned ROI reader's estimate reaches the language half as one prompt line.
+
+``train --roi-reader`` trains the reader, then the VLM on prompts carrying its line; the
+``vlm`` proposer computes the same line from the same images at serving time; the reader's
+file is verified like the weights; a camera fault reads ``unreadable``, never a number.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from medvla_safety.outputs.cli import app
+
+UNREADABLE_LINE = "roi reading: unreadable"
+
+
+def _rows(data: Path, split: str = "train") -> list[Any]:
+    import datasets
+
+    return list(datasets.load_from_disk(str(data / "dataset"))[split])
+
+
+@pytest.fixture(scope="module")
+def reader_model(roi_set: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("reader") / "m"
+    res = CliRunner().invoke(
+        app,
+        ["train", "--data", str(roi_set), "--out", str(out), "--size", "1m", "--no-cot",
+         "--max-steps", "2", "--batch-size", "4", "--lr", "3e-3", "--image-px", "64",
+         "--roi-reader", "--roi-reader-epochs", "1", "--threads", "1", "--format", "json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _proposer(path: Path, **options: Any) -> Any:
+    from medvla_policy.model.hf import HFVisionLanguageProposer
+
+    return HFVisionLanguageProposer(
+        model_path=path, constraint="off", device="cpu", max_new_tokens=4, **options
+    )
+
+
+def test_the_manifest_records_the_reader_apart_from_the_weights(reader_model: Path) -> None:
+    import hashlib
+
+    from medvla_policy.model.model_folder import read_manifest
+    from medvla_policy.prompt import READER_PROMPT_VERSION
+
+    m = read_manifest(reader_model)
+    assert m is not None and m.roi_reader is not None
+    assert m.prompt_version == READER_PROMPT_VERSION
+    data = (reader_model / m.roi_reader.file).read_bytes()
+    assert m.roi_reader.sha256 == hashlib.sha256(data).hexdigest()
+    assert m.roi_reader.file not in m.weights and "model.safetensors" in m.weights
+    assert m.roi_reader.figures["rows"] > 0
+
+
+def test_serving_asks_each_row_with_the_line_and_prompt_it_was_trained_on(
+    roi_set: Path, reader_model: Path, tmp_path: Path
+) -> None:
+    from medvla_policy.evaluate import observation_for
+    from medvla_safety.runtime.spec import load_spec
+
+    trained = json.loads((reader_model / "roi_readings.json").read_text())["rows"]
+    rows = _rows(roi_set)
+    assert set(trained) == {str(r["id"]) for r in rows}
+    proposer = _proposer(reader_model)
+    spec = load_spec("electrode-implantation-v1")
+    lines = set()
+    for row in rows:
+        reply = proposer.propose(observation_for(row, spec))
+        assert reply.error is None, reply.error
+        line = reply.meta["roi_reading"]
+        assert line == trained[row["id"]]["reading"]
+        assert reply.meta["prompt_sha256"] == trained[row["id"]]["prompt_sha256"]
+        lines.add(line)
+    assert any(line != UNREADABLE_LINE for line in lines)  # numbers, where the ROI is readable
+    # evaluate (the CLI) checks every served prompt against the row's with that line
+    out = tmp_path / "eval.json"
+    res = CliRunner().invoke(
+        app,
+        ["evaluate", "--data", str(roi_set), "--model", str(reader_model), "--split", "train",
+         "--option", "constraint=off", "--option", "max_new_tokens=4", "--out", str(out)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    metrics = json.loads(out.read_text())["metrics"]
+    assert metrics["prompt_mismatches"] == 0 and metrics["proposer_errors"] == 0
+    assert metrics["roi_reader"]["unreadable"] == sum(
+        t["reading"] == UNREADABLE_LINE for t in trained.values()
+    )
+
+
+def test_a_camera_fault_reads_unreadable_never_a_number(roi_set: Path, reader_model: Path) -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from medvla_policy.evaluate import observation_for
+    from medvla_safety.runtime.spec import load_spec
+
+    spec = load_spec("electrode-implantation-v1")
+    proposer = _proposer(reader_model)
+    rows = _rows(roi_set)
+    down = [r for r in rows if not json.loads(r["state"])["camera_ok"]]
+    up = next(r for r in rows if json.loads(r["state"])["camera_ok"])
+    assert down, "the fixture set has camera faults"
+    for row in down:
+        reply = proposer.propose(observation_for(row, spec))
+        assert reply.meta["roi_reading"] == UNREADABLE_LINE
+    obs = observation_for(up, spec)
+    assert proposer.propose(obs).meta["roi_reading"] != UNREADABLE_LINE
+    views, roi = obs.images[:2], obs.images[2:]
+    rng = np.random.default_rng(0)
+    noisy = [np.clip(a + rng.normal(0, 40, a.shape), 0, 255).astype(np.uint8) for a in roi]
+    for faulty in ([np.zeros_like(a) for a in roi], noisy):  # black, noisy; camera_ok true
+        shown = dataclasses.replace(obs, images=(*views, *faulty))
+        reply = proposer.propose(shown)
+        assert reply.meta["roi_reading"] == UNREADABLE_LINE
+        prompt, _ = proposer.prompt_inputs(shown)
+        assert UNREADABLE_LINE in prompt.user.splitlines()
+
+
+def test_a_tampered_missing_or_planted_reader_is_refused(
+    roi_set: Path, reader_model: Path, tmp_path: Path
+) -> None:
+    from medvla_policy.errors import ModelFolderError
+    from medvla_policy.model.model_folder import READER_FILE
+
+    tampered = tmp_path / "tampered"
+    shutil.copytree(reader_model, tampered)
+    data = bytearray((tampered / READER_FILE).read_bytes())
+    data[-1] ^= 0x01
+    (tampered / READER_FILE).write_bytes(bytes(data))
+    with pytest.raises(ModelFolderError, match=r"roi_reader\.sha256"):
+        _proposer(tampered)
+    res = CliRunner().invoke(app, ["evaluate", "--data", str(roi_set), "--model", str(tampered)])
+    assert res.exit_code != 0 and "roi_reader.sha256" in res.output
+    missing = tmp_path / "missing"
+    shutil.copytree(reader_model, missing)
+    (missing / READER_FILE).unlink()
+    with pytest.raises(ModelFolderError, match="missing"):
+        _proposer(missing)
+    planted = tmp_path / "planted"
+    shutil.copytree(reader_model, planted)
+    manifest = json.loads((planted / "medvla_model.json").read_text())
+    manifest.pop("roi_reader")
+    (planted / "medvla_model.json").write_text(json.dumps(manifest))
+    with pytest.raises(ModelFolderError, match="records no roi_reader"):
+        _proposer(planted)
+
+
+def test_the_prompt_version_keeps_reader_and_plain_models_apart(
+    roi_set: Path, reader_model: Path, tmp_path: Path
+) -> None:
+    from medvla_policy.evaluate import observation_for
+    from medvla_policy.model.model_folder import READER_FILE
+    from medvla_policy.prompt import COMPACT_PROMPT_VERSION, READER_PROMPT_VERSION
+    from medvla_safety.runtime.spec import load_spec
+
+    obs = observation_for(_rows(roi_set)[0], load_spec("electrode-implantation-v1"))
+    # a reader model asked without its line, with the plain compact prompt: refused
+    reply = _proposer(reader_model, prompt_version=COMPACT_PROMPT_VERSION).propose(obs)
+    assert reply.error is not None and "reader" in reply.error
+    # a model trained without the line (no reader, compact-v1) asked with it: refused
+    plain = tmp_path / "plain"
+    shutil.copytree(reader_model, plain)
+    (plain / READER_FILE).unlink()
+    manifest = json.loads((plain / "medvla_model.json").read_text())
+    manifest.pop("roi_reader")
+    manifest["prompt_version"] = COMPACT_PROMPT_VERSION
+    (plain / "medvla_model.json").write_text(json.dumps(manifest))
+    assert _proposer(plain).propose(obs).error is None
+    assert "roi_reading" not in _proposer(plain).propose(obs).meta
+    reply = _proposer(plain, prompt_version=READER_PROMPT_VERSION).propose(obs)
+    assert reply.error is not None and "reader" in reply.error
+
+
+def test_the_reader_trains_deterministically_and_reloads_exactly(
+    roi_set: Path, tmp_path: Path
+) -> None:
+    import numpy as np
+
+    from medvla_policy.model.roi_reader import load_reader, train_reader
+
+    rows = _rows(roi_set)
+    a = train_reader(rows, seed=3, epochs=1)
+    b = train_reader(rows, seed=3, epochs=1)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    sha = a.save(tmp_path / "a")
+    assert sha == b.save(tmp_path / "b")  # same seed, same bytes
+    again = load_reader(tmp_path / "a", sha)
+    row = next(r for r in rows if json.loads(r["state"])["camera_ok"])
+    images = [np.asarray(im.convert("RGB")) for im in row["images"]]
+    assert again.estimate(images) == a.estimate(images)
+
+
+def test_the_reader_is_refused_on_a_set_without_the_roi(train_set: Path, tmp_path: Path) -> None:
+    res = CliRunner().invoke(
+        app,
+        ["train", "--data", str(train_set), "--out", str(tmp_path / "m"), "--max-steps", "1",
+         "--roi-reader"],
+    )  # fmt: skip
+    assert res.exit_code == 64
+    assert "--roi-reader reads the ROI images" in res.output
+    assert not (tmp_path / "m").exists()
