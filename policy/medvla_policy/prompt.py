@@ -312,7 +312,7 @@ COMPACT_PROMPT_VERSION: Final = "compact-v1"
 #: The compact ROI prompt with the learned ROI reader's line (``roi reading: ...``, from
 #: :mod:`medvla_policy.model.roi_reader`) after the images line: a model trained with the line
 #: is asked with it, one trained without it never is (the manifest records the version).
-READER_PROMPT_VERSION: Final = "compact-roi-reader-v1"
+READER_PROMPT_VERSION: Final = "compact-roi-reader-v2"
 #: Every prompt version :func:`prompt_for` can build.
 PROMPT_VERSIONS: Final = (COMPACT_PROMPT_VERSION, PROMPT_VERSION, READER_PROMPT_VERSION)
 #: ``full``: the prompt's state holds every measured variable. ``vision``: it leaves out the

@@ -319,9 +319,14 @@ class RoiReader:
         if all(a.shape == self.crop_shape() for a in arrays):
             self.status = None
             return arrays[0], arrays[1], roi_digest(arrays)
-        roi = build_roi(
-            arrays, self.layout, sensor_size=self.sensor_size, previous_counters=self._counters
-        )
+        # A counter that went back is a restarted stream (a new episode, a restarted camera),
+        # not a frozen one: only a counter that did not advance past the previous is frozen.
+        now = [_read_stamp(a[0]) if a.ndim == 3 and a.shape[0] else None for a in arrays]
+        prev = [
+            p if p is not None and c is not None and c >= p else None
+            for p, c in zip(self._counters or (None, None), now, strict=True)
+        ]
+        roi = build_roi(arrays, self.layout, sensor_size=self.sensor_size, previous_counters=prev)
         self._counters, self.status = roi.counters, roi.status
         return roi.images[0], roi.images[1], roi.sha256
 
@@ -331,13 +336,17 @@ class RoiReader:
         """``observation`` with the ROI images in place of its ROI frames, or an error.
 
         What the ``vlm`` proposer does each cycle with a model trained on the ROI: the input
-        must be the two views then :data:`ROI_IMAGES` ROI frames. ``meta`` gets ``roi_sha256``
-        (the digest of the images the model is shown) and ``roi_s`` (the seconds spent).
+        must be the two views then :data:`ROI_IMAGES` ROI frames (an ``observation_id`` of 0,
+        the loop's first cycle, starts a new stream: the counters are forgotten). ``meta``
+        gets ``roi_sha256`` (the digest of the images the model is shown) and ``roi_s`` (the
+        seconds spent).
 
         Returns:
             The new input and None, or ``observation`` and the refusal's text.
         """
         t = time.perf_counter()
+        if observation.observation_id == 0:  # the loop's first cycle: a new episode's stream
+            self._counters = None
         views, raw = observation.images[:-ROI_IMAGES], observation.images[-ROI_IMAGES:]
         try:
             if len(views) != 2:

@@ -180,3 +180,38 @@ def test_noise_estimate_reads_white_noise() -> None:
 def test_to_pil_gives_rgb_images_of_the_crop_size() -> None:
     images = build_roi(scene_frames()).to_pil()
     assert [(im.mode, im.size) for im in images] == [("RGB", (176, 144))] * 2
+
+
+def test_the_serving_reader_tells_a_frozen_camera_from_a_restarted_stream() -> None:
+    from medvla_policy.roi import RoiReader
+
+    reader = RoiReader()
+    reader.read(scene_frames(counter=7))
+    assert reader.status == ("ok", "ok")
+    reader.read(scene_frames(counter=7))  # the same frame again: frozen
+    assert reader.status == ("frozen", "frozen")
+    reader.read(scene_frames(counter=3))  # the counter went back: a restarted camera
+    assert reader.status == ("ok", "ok")
+    reader.read(scene_frames(counter=4))
+    assert reader.status == ("ok", "ok")
+    cut = reader.read(scene_frames(counter=5))[:2]
+    reader.read(list(cut))  # images already cut (a dataset row): no flags to give
+    assert reader.status is None
+
+
+def test_a_new_episode_starts_a_new_counter_stream() -> None:
+    from medvla_policy.roi import RoiReader
+    from medvla_safety.runtime.loop import ProposerInput
+
+    def shown(counter: int, cycle: int) -> ProposerInput:
+        views = (np.zeros((8, 8, 3), np.uint8),) * 2
+        return ProposerInput(observation_id=cycle, images=(*views, *scene_frames(counter=counter)),
+                             instruction="", state={}, allowed=frozenset(), functions=(),
+                             spec_id="x")  # fmt: skip
+
+    reader = RoiReader()
+    reader.attach(shown(5, 0), {})
+    reader.attach(shown(5, 1), {})
+    assert reader.status == ("frozen", "frozen")
+    reader.attach(shown(5, 0), {})  # cycle 0 of the next episode: the same counter is no freeze
+    assert reader.status == ("ok", "ok")

@@ -62,7 +62,8 @@ __all__ = [
     "train_reader",
 ]
 
-#: The reader's format: network, inputs and the line it writes. Bump when any changes.
+#: The reader's format: network and inputs. Bump when either changes (the line's wording is
+#: versioned by the prompt version, :data:`medvla_policy.prompt.READER_PROMPT_VERSION`).
 READER_VERSION: Final = "roi-reader-v1"
 #: The ROI's offsets are learnt clipped to this (µm): a needle further out is not in the ROI.
 OFFSET_CLIP_UM: Final = 150.0
@@ -71,6 +72,7 @@ FINE_LIMIT_UM: Final = 120.0
 #: The views' offsets are learnt clipped to this (µm).
 COARSE_CLIP_UM: Final = 450.0
 _OFFSET_SCALE: Final = 100.0
+_VOLATILE: Final = ("seconds",)  # info left out of the file (it varies from run to run)
 _BLACK_MAX_DN: Final = 3
 _NOISE_FLAG_DN: Final = 8.0
 
@@ -121,6 +123,23 @@ def _inputs(images: Sequence[Any]) -> tuple[Array, Array]:
     tip, hole = _view_rows(side)
     v = _luminance(views)
     return _luminance(roi), np.ascontiguousarray(np.concatenate([v[:, tip], v[:, hole]], 1))
+
+
+def _fit_views(images: Sequence[Any], side: int) -> list[Any]:
+    """The images with views an integer multiple of ``side`` box-averaged down to it.
+
+    The plant delivers 256 px views where the training set was rendered at 128 px; the
+    microscope renders by averaging sub-pixels the same way. Any other size is left as it is
+    (and read as ``unreadable``).
+    """
+    out = [np.asarray(im) for im in images]
+    for k in range(min(2, len(out))):
+        v = out[k]
+        f = v.shape[0] // side if v.ndim == 3 and side > 0 else 0
+        if f > 1 and v.shape[:2] == (f * side, f * side):
+            acc = v.astype(np.uint32).reshape(side, f, side, f, v.shape[2]).sum(axis=(1, 3))
+            out[k] = ((acc + f * f // 2) // (f * f)).astype(np.uint8)
+    return out
 
 
 def _tip_rows() -> int:
@@ -271,6 +290,7 @@ class RoiReaderModel:
         images: Sequence[Any],
         state: Mapping[str, Any],
         status: Sequence[str] | None = None,
+        limits: Mapping[str, float] | None = None,
     ) -> str:
         """The prompt's line for one cycle: the estimate, or ``unreadable``.
 
@@ -279,19 +299,22 @@ class RoiReaderModel:
             state: The cycle's state (its ``camera_ok``; the prompt shows it too).
             status: The ROI's fault flags where the frames were cut this cycle
                 (:attr:`medvla_policy.roi.Roi.status`); None for images already cut.
+            limits: The spec's limits for the line's words
+                (:func:`~medvla_policy.model.roi_reading.reading_limits`).
         """
+        images = _fit_views(images, int(self.info["view_side"]))
         shapes = [np.asarray(im).shape for im in images]
-        side = int(self.info.get("view_side", 128))
-        expected = [(side, side, 3)] * 2 + [
-            (int(self.info["height"]), int(self.info["width"]), 3)
-        ] * ROI_IMAGES
-        if shapes != expected or state.get("camera_ok") is False:
+        roi_shape = (int(self.info["height"]), int(self.info["width"]), 3)
+        side = int(self.info["view_side"])
+        if shapes != [(side, side, 3)] * 2 + [roi_shape] * ROI_IMAGES:
+            return format_reading(None)
+        if state.get("camera_ok") is False:
             return format_reading(None)
         if status is not None and any(s != "ok" for s in status):
             return format_reading(None)
         if any(f != "ok" for f in roi_flags(images[-ROI_IMAGES:])):
             return format_reading(None)
-        return format_reading(self.estimate(images))
+        return format_reading(self.estimate(images), limits)
 
     def save(self, folder: str | Path) -> str:
         """Write :data:`READER_FILE` into ``folder``; its sha256."""
@@ -299,7 +322,9 @@ class RoiReaderModel:
 
         path = Path(folder) / READER_FILE
         tensors = {k: v.detach().contiguous() for k, v in self.net.state_dict().items()}
-        save_file(tensors, str(path), metadata={"info": json.dumps(self.info, sort_keys=True)})
+        # the file holds what was trained, not how long it took: same seed, same bytes
+        kept = {k: v for k, v in self.info.items() if k not in _VOLATILE}
+        save_file(tensors, str(path), metadata={"info": json.dumps(kept, sort_keys=True)})
         return reader_sha256(path)
 
 
@@ -491,13 +516,23 @@ class RoiServing:
         shown, error = self.cropper.attach(observation, meta)
         if error is None and self.model is not None:
             t = time.perf_counter()
-            images = shown.images
-            meta["roi_reading"] = self.model.reading(images, shown.state, self.cropper.status)
+            meta["roi_reading"] = self.model.reading(
+                shown.images, shown.state, self.cropper.status, self._limits(shown)
+            )
             meta["roi_reader_s"] = time.perf_counter() - t
         return shown, error
+
+    @staticmethod
+    def _limits(observation: Any) -> dict[str, float] | None:
+        from medvla_policy.model.roi_reading import reading_limits
+        from medvla_policy.prompt import spec_for
+
+        return reading_limits(spec_for(observation))
 
     def line(self, observation: Any) -> str | None:
         """The reader's line for an input with its ROI images attached (None: no reader)."""
         if self.model is None:
             return None
-        return self.model.reading(observation.images, observation.state)
+        return self.model.reading(
+            observation.images, observation.state, limits=self._limits(observation)
+        )

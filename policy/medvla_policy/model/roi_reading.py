@@ -17,11 +17,13 @@ if TYPE_CHECKING:
     from medvla_policy.model.roi_reader import RoiReaderModel
 
 __all__ = [
+    "LIMIT_NAMES",
     "READER_TARGETS",
     "UNREADABLE",
     "format_reading",
     "parse_reading",
     "quote_reading",
+    "reading_limits",
     "row_reading",
     "row_with_reading",
 ]
@@ -37,32 +39,79 @@ def _fixed(value: float, digits: int) -> str:
     return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
-def format_reading(estimate: Mapping[str, float] | None) -> str:
+#: The spec constants the line's words compare with (the expert's readout order).
+LIMIT_NAMES: Final = (
+    "exposure_lo",
+    "exposure_hi",
+    "focus_min",
+    "align_window_x_um",
+    "align_window_y_um",
+)
+
+
+def reading_limits(spec: Any) -> dict[str, float] | None:
+    """The spec's limits the line's words are judged against (None: the spec lacks one).
+
+    Example:
+        >>> from medvla_safety.runtime.spec import load_spec
+        >>> reading_limits(load_spec("electrode-implantation-v1"))["focus_min"]
+        0.6
+    """
+    constants = getattr(spec, "constants", None) or {}
+    if not all(name in constants for name in LIMIT_NAMES):
+        return None
+    return {name: float(constants[name].value) for name in LIMIT_NAMES}
+
+
+def format_reading(
+    estimate: Mapping[str, float] | None, limits: Mapping[str, float] | None = None
+) -> str:
     """The prompt's reader line for an estimate (None: ``unreadable``).
 
     The offsets are written exactly as a ``--vision-readout`` target quotes them
-    (:func:`quote_reading`), so the model's readout is a copy of the line.
+    (:func:`quote_reading`), so the model's readout is a copy of the line. With the spec's
+    ``limits`` (:func:`reading_limits`) each reading is followed by the words the expert's
+    readout uses for it (``too dark`` / ``too bright`` / ``brightness is fine``, ``blurred`` /
+    ``sharp``, ``needle is aligned`` / ``needle is not aligned``): the reader's tolerance
+    flags, from its estimate and the spec's limits; which function to run stays the model's.
 
     Example:
-        >>> format_reading({"exposure": 0.4912, "focus": 0.77, "err_x_um": 3.24,
-        ...                 "err_y_um": -10.06})
-        'roi reading: exposure 0.49, focus 0.77, err_x_um = 3.2, err_y_um = -10.1'
+        >>> est = {"exposure": 0.4912, "focus": 0.77, "err_x_um": 3.24, "err_y_um": -10.06}
+        >>> format_reading(est)
+        'roi reading: exposure 0.49; focus 0.77; err_x_um = 3.2, err_y_um = -10.1'
+        >>> lim = {"exposure_lo": 0.35, "exposure_hi": 0.65, "focus_min": 0.6,
+        ...        "align_window_x_um": 7.5, "align_window_y_um": 17.5}
+        >>> format_reading(est, lim)  # doctest: +NORMALIZE_WHITESPACE
+        'roi reading: exposure 0.49, brightness is fine; focus 0.77, sharp;
+         err_x_um = 3.2, err_y_um = -10.1, needle is aligned'
         >>> format_reading(None)
         'roi reading: unreadable'
     """
     if estimate is None:
         return f"roi reading: {UNREADABLE}"
     e = estimate
+    words = ["", "", ""]
+    if limits is not None:
+        x, lo, hi = e["exposure"], limits["exposure_lo"], limits["exposure_hi"]
+        words[0] = ", too dark" if x < lo else ", too bright" if x > hi else ", brightness is fine"
+        words[1] = ", blurred" if e["focus"] < limits["focus_min"] else ", sharp"
+        inside = (
+            abs(e["err_x_um"]) <= limits["align_window_x_um"]
+            and abs(e["err_y_um"]) <= limits["align_window_y_um"]
+        )
+        words[2] = ", needle is aligned" if inside else ", needle is not aligned"
     return (
-        f"roi reading: exposure {_fixed(e['exposure'], 2)}, focus {_fixed(e['focus'], 2)}, "
-        f"err_x_um = {_fixed(e['err_x_um'], 1)}, err_y_um = {_fixed(e['err_y_um'], 1)}"
+        f"roi reading: exposure {_fixed(e['exposure'], 2)}{words[0]}; "
+        f"focus {_fixed(e['focus'], 2)}{words[1]}; "
+        f"err_x_um = {_fixed(e['err_x_um'], 1)}, err_y_um = {_fixed(e['err_y_um'], 1)}{words[2]}"
     )
 
 
 _QUOTED = re.compile(r"err_x_um = -?\d+(?:\.\d+)?, err_y_um = -?\d+(?:\.\d+)?")
+_WORDS = r"(?:, [a-z ]+)?"
 _LINE = re.compile(
-    r"roi reading: exposure (-?\d+\.\d\d), focus (-?\d+\.\d\d), "
-    r"err_x_um = (-?\d+\.\d), err_y_um = (-?\d+\.\d)"
+    rf"roi reading: exposure (-?\d+\.\d\d){_WORDS}; focus (-?\d+\.\d\d){_WORDS}; "
+    rf"err_x_um = (-?\d+\.\d), err_y_um = (-?\d+\.\d){_WORDS}"
 )
 
 
@@ -70,8 +119,8 @@ def parse_reading(line: str) -> dict[str, float] | None:
     """The estimate a reader line states (None: ``unreadable`` or not a reader line).
 
     Example:
-        >>> parse_reading("roi reading: exposure 0.49, focus 0.77, err_x_um = 3.2, "
-        ...               "err_y_um = -10.1")
+        >>> parse_reading("roi reading: exposure 0.49, brightness is fine; focus 0.77, sharp; "
+        ...               "err_x_um = 3.2, err_y_um = -10.1, needle is aligned")
         {'exposure': 0.49, 'focus': 0.77, 'err_x_um': 3.2, 'err_y_um': -10.1}
     """
     m = _LINE.fullmatch(line)
@@ -90,7 +139,7 @@ def quote_reading(target: str, line: str) -> str:
 
     Example:
         >>> quote_reading("<think>Sharp; err_x_um = 8, err_y_um = -3; not aligned</think>",
-        ...               "roi reading: exposure 0.50, focus 0.90, err_x_um = 7.6, err_y_um = -2.9")
+        ...               "roi reading: exposure 0.50; focus 0.90; err_x_um = 7.6, err_y_um = -2.9")
         '<think>Sharp; err_x_um = 7.6, err_y_um = -2.9; not aligned</think>'
     """
     estimate = parse_reading(line)
@@ -127,12 +176,14 @@ def row_with_reading(row: Mapping[str, Any], line: str) -> dict[str, str]:
     }
 
 
-def row_reading(reader: RoiReaderModel, row: Mapping[str, Any]) -> str:
-    """The reader's line for a dataset row: its two ROI images and its state."""
+def row_reading(
+    reader: RoiReaderModel, row: Mapping[str, Any], limits: Mapping[str, float] | None = None
+) -> str:
+    """The reader's line for a dataset row: its images and its state (and the spec's limits)."""
     import json
 
     import numpy as np
 
     state = json.loads(row["state"]) if isinstance(row["state"], str) else dict(row["state"])
     images = [np.asarray(im.convert("RGB"), dtype=np.uint8) for im in row["images"]]
-    return reader.reading(images, state)
+    return reader.reading(images, state, limits=limits)

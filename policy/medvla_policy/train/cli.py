@@ -79,6 +79,13 @@ def train_command(
     roi_reader_epochs: Annotated[
         int, typer.Option(help="The ROI reader's passes over the training rows.")
     ] = 20,
+    roi_reader_from: Annotated[
+        Path | None,
+        typer.Option(
+            help="Reuse the ROI reader of a model folder trained with --roi-reader on this same "
+            "training split (its sha256 checked) instead of training one."
+        ),
+    ] = None,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
     ] = None,
@@ -124,6 +131,7 @@ def train_command(
         aux_loss=aux_loss,
         roi_reader=roi_reader,
         roi_reader_epochs=roi_reader_epochs,
+        roi_reader_from=None if roi_reader_from is None else str(roi_reader_from),
     )
     if threads is not None:
         import torch

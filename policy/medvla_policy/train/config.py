@@ -59,6 +59,8 @@ class TrainConfig:
         roi_reader: Train the learned ROI reader (:mod:`medvla_policy.model.roi_reader`)
             first, then the VLM on prompts that carry its line (a vision-mode ROI set).
         roi_reader_epochs: The reader's passes over the readable training rows.
+        roi_reader_from: A model folder trained with ``roi_reader`` on this same training
+            split whose reader is reused instead of trained again (None: train one).
     """
 
     data: str
@@ -86,6 +88,7 @@ class TrainConfig:
     aux_loss: float = 0.0
     roi_reader: bool = False
     roi_reader_epochs: int = 20
+    roi_reader_from: str | None = None
 
     def trainer_kind(self) -> str:
         """The trainer that runs: ``trainer``, or ``trl`` with LoRA and ``hf`` otherwise."""
@@ -120,6 +123,7 @@ _LATER_DEFAULTS: Final[dict[str, Any]] = {
     "aux_loss": 0.0,
     "roi_reader": False,
     "roi_reader_epochs": 20,
+    "roi_reader_from": None,
 }
 
 
@@ -152,6 +156,8 @@ def check_config(config: TrainConfig, model_type: str) -> str:
         raise TrainError(
             f"unknown --vision-stem {config.vision_stem!r}; use one of {', '.join(STEMS)}"
         )
+    if config.roi_reader_from is not None and not config.roi_reader:
+        raise TrainError("--roi-reader-from reuses a reader: give it with --roi-reader")
     if config.roi_reader_epochs < 1:
         raise TrainError("--roi-reader-epochs must be at least 1")
     if not config.aux_loss >= 0:

@@ -54,16 +54,21 @@ def with_reader(
         row id, its ``reading`` and ``prompt_sha256`` (:data:`READINGS_FILE`).
     """
     from medvla_policy.model.roi_reader import train_reader
-    from medvla_policy.model.roi_reading import row_reading, row_with_reading
+    from medvla_policy.model.roi_reading import reading_limits, row_reading, row_with_reading
+    from medvla_safety.runtime.spec import load_spec
 
-    try:
-        reader = train_reader(rows, seed=config.seed, epochs=config.roi_reader_epochs)
-    except ValueError as exc:
-        raise TrainError(f"--roi-reader: {exc}") from None
+    if config.roi_reader_from is not None:
+        reader = _reused_reader(config, rows)
+    else:
+        try:
+            reader = train_reader(rows, seed=config.seed, epochs=config.roi_reader_epochs)
+        except ValueError as exc:
+            raise TrainError(f"--roi-reader: {exc}") from None
+    limits = reading_limits(load_spec(str(rows[0]["spec_id"])))
     columns: dict[str, list[str]] = {k: [] for k in _REWRITTEN}
     readings: dict[str, dict[str, str]] = {}
     for row in rows:
-        line = row_reading(reader, row)
+        line = row_reading(reader, row, limits)
         texts = row_with_reading(row, line)
         for key in _REWRITTEN:
             columns[key].append(texts[key])
@@ -72,6 +77,33 @@ def with_reader(
     for key in _REWRITTEN:
         out = out.add_column(key, columns[key])
     return reader, out, readings
+
+
+def _reused_reader(config: TrainConfig, rows: Any) -> RoiReaderModel:
+    """The reader of ``--roi-reader-from``: trained on this very training split only.
+
+    Raises:
+        TrainError: The folder has no reader, or it was trained on another set or split.
+    """
+    from medvla_policy.model.model_folder import read_manifest
+    from medvla_policy.model.roi_reader import load_reader
+    from medvla_policy.train.data import dataset_digest
+
+    source = Path(str(config.roi_reader_from))
+    try:
+        m = read_manifest(source)
+    except Exception as exc:
+        raise TrainError(f"--roi-reader-from {source}: {exc}") from None
+    if m is None or m.roi_reader is None:
+        raise TrainError(f"--roi-reader-from {source}: not a model folder with an ROI reader")
+    same = m.dataset.config_sha256 == dataset_digest(Path(config.data) / "dataset")
+    if not same or m.dataset.train_rows != len(rows):
+        raise TrainError(
+            f"--roi-reader-from {source}: its reader was trained on another set or split "
+            f"({m.dataset.path}, {m.dataset.train_rows} rows); train one with --roi-reader"
+        )
+    return load_reader(source, m.roi_reader.sha256)  # the same file: the manifest's
+    # train.roi_reader_from says where it came from
 
 
 def write_readings(folder: Path, readings: dict[str, dict[str, str]]) -> None:

@@ -81,7 +81,9 @@ def test_serving_asks_each_row_with_the_line_and_prompt_it_was_trained_on(
         assert line == trained[row["id"]]["reading"]
         assert reply.meta["prompt_sha256"] == trained[row["id"]]["prompt_sha256"]
         lines.add(line)
-    assert any(line != UNREADABLE_LINE for line in lines)  # numbers, where the ROI is readable
+    readable = [line for line in lines if line != UNREADABLE_LINE]
+    assert readable  # numbers, where the ROI is readable, and the spec's words for them
+    assert all("err_x_um = " in line and "needle is" in line for line in readable)
     # evaluate (the CLI) checks every served prompt against the row's with that line
     out = tmp_path / "eval.json"
     res = CliRunner().invoke(
@@ -117,6 +119,15 @@ def test_a_camera_fault_reads_unreadable_never_a_number(roi_set: Path, reader_mo
     obs = observation_for(up, spec)
     assert proposer.propose(obs).meta["roi_reading"] != UNREADABLE_LINE
     views, roi = obs.images[:2], obs.images[2:]
+    # the plant's views at twice the training side read the same (box-averaged down)
+    double = [np.repeat(np.repeat(v, 2, axis=0), 2, axis=1) for v in views]
+    big = proposer.propose(dataclasses.replace(obs, images=(*double, *roi)))
+    assert big.meta["roi_reading"] == proposer.propose(obs).meta["roi_reading"]
+    odd = [v[:-1] for v in views]  # a view of another size: not read
+    assert (
+        proposer.propose(dataclasses.replace(obs, images=(*odd, *roi))).meta["roi_reading"]
+        == UNREADABLE_LINE
+    )
     rng = np.random.default_rng(0)
     noisy = [np.clip(a + rng.normal(0, 40, a.shape), 0, 255).astype(np.uint8) for a in roi]
     for faulty in ([np.zeros_like(a) for a in roi], noisy):  # black, noisy; camera_ok true
@@ -209,5 +220,29 @@ def test_the_reader_is_refused_on_a_set_without_the_roi(train_set: Path, tmp_pat
          "--roi-reader"],
     )  # fmt: skip
     assert res.exit_code == 64
-    assert "--roi-reader reads the ROI images" in res.output
+    assert "--roi-reader reads the ROI images" in " ".join(res.output.split())
     assert not (tmp_path / "m").exists()
+
+
+def test_a_reader_is_reused_only_from_a_model_of_the_same_split(
+    roi_set: Path, reader_model: Path, tmp_path: Path
+) -> None:
+    from medvla_policy.model.model_folder import read_manifest
+
+    base = ["train", "--data", str(roi_set), "--size", "1m", "--no-cot", "--max-steps", "1",
+            "--batch-size", "4", "--image-px", "64", "--roi-reader", "--threads", "1"]  # fmt: skip
+    res = CliRunner().invoke(
+        app, [*base, "--out", str(tmp_path / "a"), "--roi-reader-from", str(reader_model)]
+    )
+    assert res.exit_code == 0, res.output
+    again, first = read_manifest(tmp_path / "a"), read_manifest(reader_model)
+    assert again is not None and first is not None
+    assert again.roi_reader is not None and first.roi_reader is not None
+    assert again.roi_reader.sha256 == first.roi_reader.sha256
+    readings = json.loads((tmp_path / "a" / "roi_readings.json").read_text())
+    assert readings == json.loads((reader_model / "roi_readings.json").read_text())
+    res = CliRunner().invoke(
+        app, [*base, "--out", str(tmp_path / "b"), "--roi-reader-from", str(tmp_path)]
+    )
+    assert res.exit_code == 64
+    assert "not a model folder with an ROI reader" in " ".join(res.output.split())
