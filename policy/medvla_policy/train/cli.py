@@ -68,6 +68,24 @@ def train_command(
             "needle offset) off the vision tower; 0 = off (qwen2.5-vl from scratch, --trainer hf)."
         ),
     ] = 0.0,
+    roi_reader: Annotated[
+        bool,
+        typer.Option(
+            "--roi-reader/--no-roi-reader",
+            help="Train the learned ROI reader first (a small CNN on the ROI images), then the "
+            "VLM on prompts carrying its line 'roi reading: ...' (a datagen --roi set).",
+        ),
+    ] = False,
+    roi_reader_epochs: Annotated[
+        int, typer.Option(help="The ROI reader's passes over the training rows.")
+    ] = 20,
+    roi_reader_from: Annotated[
+        Path | None,
+        typer.Option(
+            help="Reuse the ROI reader of a model folder trained with --roi-reader on this same "
+            "training split (its sha256 checked) instead of training one."
+        ),
+    ] = None,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
     ] = None,
@@ -111,6 +129,9 @@ def train_command(
         vision_stem=vision_stem,
         patch_px=patch_px,
         aux_loss=aux_loss,
+        roi_reader=roi_reader,
+        roi_reader_epochs=roi_reader_epochs,
+        roi_reader_from=None if roi_reader_from is None else str(roi_reader_from),
     )
     if threads is not None:
         import torch
