@@ -31,6 +31,59 @@ def _inverse(z: float, unit: str | None) -> float:
     return z
 
 
+def _evaluate(
+    model: Any,
+    predict: Any,
+    test: tuple[Any, Any, Any, Any],
+    test_rows: Any,
+    spec: Any,
+    units: dict[str, Any],
+) -> tuple[dict[str, float], int, dict[str, list[int]]]:
+    """The head's errors per variable; the scripted decision on its readings (hits, by label)."""
+    import torch
+
+    from medvla_policy.scripted import decide
+    from medvla_safety.runtime.loop import ProposerInput
+
+    te_pix, te_grid, te_t, te_m = test
+    c = model.config
+    model.eval()
+    preds = []
+    with torch.no_grad():
+        for i in range(0, len(te_pix), 32):
+            preds.append(predict(te_pix[i : i + 32], te_grid[i : i + 32]))
+    pred = torch.cat(preds)
+    mean, std = torch.tensor(c.aux_mean), torch.tensor(c.aux_std)
+    z_pred, z_true = pred * std + mean, te_t * std + mean
+    errors: dict[str, float] = {}
+    for j, name in enumerate(c.aux_names):
+        live = te_m[:, j] > 0
+        e = [
+            abs(_inverse(float(p), units[name]) - _inverse(float(t), units[name]))
+            for p, t in zip(z_pred[live, j], z_true[live, j], strict=True)
+        ]
+        near = [
+            x
+            for x, t in zip(e, z_true[live, j], strict=True)
+            if abs(_inverse(float(t), units[name])) <= 30
+        ]
+        errors[f"{name} MAE"] = sum(e) / max(1, len(e))
+        if units[name] == "um":
+            errors[f"{name} MAE within 30 um"] = sum(near) / max(1, len(near))
+    hits = 0
+    by: dict[str, list[int]] = {}
+    for i, row in enumerate(test_rows.remove_columns("images")):
+        state = json.loads(row["state"])
+        for j, name in enumerate(c.aux_names):
+            if te_m[i, j] > 0:
+                state[name] = _inverse(float(z_pred[i, j]), units[name])
+        obs = ProposerInput.for_state(state, spec)
+        ok = int(decide(obs, spec).function == row["label"])
+        hits += ok
+        by.setdefault(str(row["label"]), []).append(ok)
+    return errors, hits, by
+
+
 def main() -> None:
     """Train the tower and the head, print one row of figures (and JSON with ``--json``)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -54,10 +107,8 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     from medvla_policy.model import vision_aid
-    from medvla_policy.scripted import decide
     from medvla_policy.train.backbones import build_backbone
     from medvla_policy.train.run import TrainConfig, _with_aids
-    from medvla_safety.runtime.loop import ProposerInput
     from medvla_safety.runtime.spec import load_spec
 
     dsd = datasets.load_from_disk(f"{a.data}/dataset")
@@ -125,40 +176,9 @@ def main() -> None:
         last = float(loss.detach())
     train_s = time.perf_counter() - t0
 
-    model.eval()
-    preds = []
-    with torch.no_grad():
-        for i in range(0, len(te_pix), 32):
-            preds.append(predict(te_pix[i : i + 32], te_grid[i : i + 32]))
-    pred = torch.cat(preds)
-    mean, std = torch.tensor(c.aux_mean), torch.tensor(c.aux_std)
-    z_pred, z_true = pred * std + mean, te_t * std + mean
-    errors: dict[str, float] = {}
-    for j, name in enumerate(c.aux_names):
-        live = te_m[:, j] > 0
-        e = [
-            abs(_inverse(float(p), units[name]) - _inverse(float(t), units[name]))
-            for p, t in zip(z_pred[live, j], z_true[live, j], strict=True)
-        ]
-        near = [
-            x
-            for x, t in zip(e, z_true[live, j], strict=True)
-            if abs(_inverse(float(t), units[name])) <= 30
-        ]
-        errors[f"{name} MAE"] = sum(e) / max(1, len(e))
-        if units[name] == "um":
-            errors[f"{name} MAE within 30 um"] = sum(near) / max(1, len(near))
-    hits = 0
-    by: dict[str, list[int]] = {}
-    for i, row in enumerate(test_rows.remove_columns("images")):
-        state = json.loads(row["state"])
-        for j, name in enumerate(c.aux_names):
-            if te_m[i, j] > 0:
-                state[name] = _inverse(float(z_pred[i, j]), units[name])
-        obs = ProposerInput.for_state(state, spec)
-        ok = int(decide(obs, spec).function == row["label"])
-        hits += ok
-        by.setdefault(str(row["label"]), []).append(ok)
+    errors, hits, by = _evaluate(
+        model, predict, (te_pix, te_grid, te_t, te_m), test_rows, spec, units
+    )
     figures = {
         "stem": a.stem,
         "patch_px": a.patch_px or 14,

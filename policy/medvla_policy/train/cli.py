@@ -10,9 +10,12 @@ refused).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+if TYPE_CHECKING:
+    from medvla_policy.train.run import TrainConfig
 
 __all__ = ["register", "train_command"]
 
@@ -98,14 +101,10 @@ def train_command(
     --pretrained PATH [--lora], fine-tune a local checkpoint. Checkpoints in OUT/.train-work;
     rerunning after a kill resumes. OUT loads with --policy vlm --model OUT.
     """
-    from rich.console import Console
-
+    from medvla_policy.train.run import TrainConfig
     from medvla_safety.outputs.cli.app import check_format
 
-    err = Console(stderr=True)
     check_format(fmt)
-    from medvla_policy.train.errors import TrainError
-    from medvla_policy.train.run import TrainConfig, train
 
     config = TrainConfig(
         data=str(data),
@@ -133,6 +132,16 @@ def train_command(
         roi_reader_epochs=roi_reader_epochs,
         roi_reader_from=None if roi_reader_from is None else str(roi_reader_from),
     )
+    _run(config, threads, overwrite, fmt)
+
+
+def _run(config: TrainConfig, threads: int | None, overwrite: bool, fmt: str) -> None:
+    """Train ``config`` and print what was made (exit 64 on a training error)."""
+    from rich.console import Console
+
+    from medvla_policy.train.errors import TrainError
+    from medvla_policy.train.run import train
+
     if threads is not None:
         import torch
 
@@ -140,7 +149,7 @@ def train_command(
     try:
         result = train(config, overwrite=overwrite, progress=fmt != "json")
     except (TrainError, ValueError) as exc:
-        err.print(f"error: {exc}", markup=False, highlight=False)
+        Console(stderr=True).print(f"error: {exc}", markup=False, highlight=False)
         raise typer.Exit(64) from None
     m = result.manifest
     if fmt == "json":
