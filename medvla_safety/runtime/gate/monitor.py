@@ -204,10 +204,8 @@ class Monitor:
         found = self.agreed_by_skip.get(skip)
         if found is None:
             rules = self.judged(skip)[0]
-            same = [
-                f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in controlled
-            ]
-            body = " and ".join(same + [f"({r.code})" for r in rules]) or "True"
+            terms = _same_terms(controlled) + [f"({r.code})" for r in rules]
+            body = " and ".join(terms) or "True"
             name = f"agreed_{len(self.agreed_by_skip)}"
             source = f"def {name}(s, v, m):\n    return {body}\n"
             found = cast(Triple, define_function(name, source, self._cg.consts))
@@ -526,14 +524,18 @@ def _apply(
     return cast(Pair, define_function(name, source, cg.consts))
 
 
+def _same_terms(names: tuple[str, ...]) -> list[str]:
+    """One term per name: its value in ``s`` equals its value in ``v``, of the same type."""
+    return [f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in names]
+
+
 def _same_values(names: tuple[str, ...]) -> Pair:
     """``same(s, v)``: every name's value in ``s`` equals its value in ``v``, of the same type.
 
     Where it holds, :meth:`Controlled.compare` finds no mismatch; where it does not, the
     comparison runs name by name (which also accepts an int for an equal float).
     """
-    terms = [f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in names]
-    source = "def same(s, v):\n    return " + (" and ".join(terms) or "True") + "\n"
+    source = "def same(s, v):\n    return " + (" and ".join(_same_terms(names)) or "True") + "\n"
     return cast(Pair, define_function("same", source, {}, label="controlled-same"))
 
 
