@@ -88,12 +88,10 @@ class ReadyRule:
         self._done: tuple[str, float] | None = None
         # per function: its duration, and the floats just below and above duration + skew
         self._extra: dict[str, tuple[Fraction, float, float]] = {}
-        self._above: dict[str, float] = {}
         for name in spec.function_names:
             duration = self.durations.get(name, Fraction(0))
             extra = duration + self.skew
             self._extra[name] = (duration, float_below(extra), float_above(extra))
-            self._above[name] = float_above(extra)
 
     @property
     def last(self) -> LastAction | None:
@@ -140,7 +138,7 @@ class ReadyRule:
             if (
                 type(ts) is float
                 and 0.0 < now <= ts <= now + now
-                and ts - now >= self._above[done[0]]
+                and ts - now >= self._extra[done[0]][2]
             ):
                 return None
         last = self.last
