@@ -191,13 +191,14 @@ class _Judge:
         renderer: Renderer | None,
         instruction: str,
         clock: Callable[[], float],
+        values: bool = False,
     ) -> None:
         self.spec, self.gate, self.proposer = spec, gate, proposer
         self.renderer, self.instruction, self.clock = renderer, instruction, clock
         self.functions = spec.function_names
         self.spec_id = spec.id
         self.counter = 0
-        self.values = False  # the values a failing guard read, in its reason (for --record)
+        self.values = values  # the values a failing guard read, in its reason (for --record)
         self._allowed = spec.compiled_allowed  # F(s), the functions whose guards hold
 
     def __call__(
@@ -317,8 +318,8 @@ def run_state_campaign(
         renderer,
         spec.task.instruction if instruction is None else instruction,
         clock,
+        values=record is not None,  # a recorded decision says what the guard read
     )
-    judge.values = record is not None  # a recorded decision says what the guard read
     gen = StateGenerator(spec, seed, guided=guided)
     start = time.perf_counter()
     deadline = start + budget.seconds if budget.seconds is not None else None
