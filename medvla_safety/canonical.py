@@ -17,9 +17,10 @@ import hashlib
 import json
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
-__all__ = ["canonical_json", "canonical_sha256", "stable_settings"]
+__all__ = ["canonical_json", "canonical_sha256", "sha256_file", "stable_settings"]
 
 
 def canonical_json(value: Any) -> str:
@@ -66,3 +67,12 @@ def stable_settings(
         for k, v in asdict(config).items()
         if k not in skip and not (k in defaults and v == defaults[k])
     }
+
+
+def sha256_file(path: str | Path) -> str:
+    """The sha256 of a file's bytes (read in chunks): model weights, shards, evidence files."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()

@@ -17,7 +17,6 @@ silently.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from typing import TYPE_CHECKING, Any, Literal, TypeVar
 from pydantic import ValidationError
 
 from medvla_safety.artefact import Artefact
+from medvla_safety.canonical import sha256_file
 from medvla_safety.errors import MedVLAError
 
 if TYPE_CHECKING:
@@ -192,15 +192,6 @@ class ReportInputs:
             if f.path == relative:
                 return f
         return None
-
-
-def sha256_file(path: Path) -> str:
-    """The sha256 of a file's bytes (read in chunks)."""
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def _read_json(root: Path, name: str) -> Part:

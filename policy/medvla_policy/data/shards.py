@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_policy.data.errors import DatagenError
+from medvla_safety.canonical import sha256_file
 
 __all__ = [
     "MANIFEST_MAX_BYTES",
@@ -46,14 +47,6 @@ def views_path(work: Path, k: int) -> Path:
     return work / "render" / f"shard-{k:05d}.views.arrow"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def manifest_path(first: Path) -> Path:
     """The manifest of the shard whose first file is ``first`` (``shard-K.manifest.json``)."""
     return first.with_name(first.name.split(".", 1)[0] + ".manifest.json")
@@ -61,7 +54,7 @@ def manifest_path(first: Path) -> Path:
 
 def write_manifest(files: list[Path]) -> None:
     """Record the sha256 of a finished shard's ``files`` (all in one folder), written last."""
-    body = {"files": {p.name: _sha256(p) for p in files}}
+    body = {"files": {p.name: sha256_file(p) for p in files}}
     atomic_write(manifest_path(files[0]), (json.dumps(body, sort_keys=True) + "\n").encode())
 
 
@@ -91,7 +84,7 @@ def shard_done(files: list[Path]) -> bool:
     if recorded is None or set(recorded) != {p.name for p in files}:
         return False
     try:
-        return all(_sha256(p) == recorded[p.name] for p in files)
+        return all(sha256_file(p) == recorded[p.name] for p in files)
     except OSError:
         return False
 

@@ -15,7 +15,6 @@ every weight file; :func:`verify_weights` checks them before the weights load.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Mapping
@@ -23,6 +22,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from medvla_policy.errors import ModelFolderError
+from medvla_safety.canonical import sha256_file
 from medvla_safety.outputs.evidence.learning import ModelManifest
 
 __all__ = [
@@ -80,7 +80,7 @@ def _own_code() -> tuple[str, str, frozenset[str]]:
 
     source = Path(own.__file__)
     classes = frozenset(n for n in dir(own) if isinstance(getattr(own, n), type))
-    return source.stem, _sha256(source), classes
+    return source.stem, sha256_file(source), classes
 
 
 def _auto_maps(node: Any, depth: int = 0) -> list[Any] | None:
@@ -143,7 +143,7 @@ def check_model_folder(path: str | os.PathLike[str]) -> Path:
     code = sorted(
         p.name
         for p in folder.iterdir()
-        if p.suffix == ".py" and not (p.stem == module and _sha256(p) == own_sha)
+        if p.suffix == ".py" and not (p.stem == module and sha256_file(p) == own_sha)
     )
     if code:
         raise ModelFolderError(
@@ -172,14 +172,6 @@ def check_model_folder(path: str | os.PathLike[str]) -> Path:
     return folder
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 #: The learned ROI reader's file (:mod:`medvla_policy.model.roi_reader`): recorded in the
 #: manifest's ``roi_reader``, not among the VLM's ``weights``.
 READER_FILE: Final = "roi_reader.safetensors"
@@ -192,7 +184,7 @@ def weight_hashes(path: str | os.PathLike[str]) -> dict[str, str]:
     """
     folder = Path(path)
     return {
-        p.name: _sha256(p)
+        p.name: sha256_file(p)
         for p in sorted(folder.iterdir())
         if p.is_file() and p.name.endswith(WEIGHT_SUFFIXES) and p.name != READER_FILE
     }
@@ -264,7 +256,7 @@ def trained_asking(
             raise ModelFolderError(
                 str(model_dir), f"its manifest names an ROI reader but {READER_FILE} is missing"
             )
-        if _sha256(path) != reader.sha256:
+        if sha256_file(path) != reader.sha256:
             raise ModelFolderError(
                 str(model_dir),
                 f"{READER_FILE} changed since training (its sha256 differs from the manifest's "

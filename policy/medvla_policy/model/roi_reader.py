@@ -31,7 +31,6 @@ torch and safetensors load when a reader is built or loaded; numpy only otherwis
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -47,6 +46,7 @@ import numpy.typing as npt
 from medvla_policy.model.model_folder import READER_FILE
 from medvla_policy.model.roi_reading import READER_TARGETS, UNREADABLE, format_reading
 from medvla_policy.roi_layout import ROI_IMAGES, ROI_SENSOR_SIZE, RoiLayout
+from medvla_safety.canonical import sha256_file
 
 __all__ = [
     "READER_FILE",
@@ -57,7 +57,6 @@ __all__ = [
     "RoiServing",
     "format_reading",
     "load_reader",
-    "reader_sha256",
     "roi_flags",
     "train_reader",
 ]
@@ -325,12 +324,7 @@ class RoiReaderModel:
         # the file holds what was trained, not how long it took: same seed, same bytes
         kept = {k: v for k, v in self.info.items() if k not in _VOLATILE}
         save_file(tensors, str(path), metadata={"info": json.dumps(kept, sort_keys=True)})
-        return reader_sha256(path)
-
-
-def reader_sha256(path: str | Path) -> str:
-    """The sha256 of a reader file."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return sha256_file(path)
 
 
 def load_reader(folder: str | os.PathLike[str], sha256: str) -> RoiReaderModel:
@@ -346,7 +340,7 @@ def load_reader(folder: str | os.PathLike[str], sha256: str) -> RoiReaderModel:
     if not path.is_file():
         raise ModelFolderError(str(folder), f"its manifest names an ROI reader but {path.name} "
                                "is missing; retrain with --roi-reader")  # fmt: skip
-    if reader_sha256(path) != sha256:
+    if sha256_file(path) != sha256:
         raise ModelFolderError(
             str(folder), f"{READER_FILE} changed since training (sha256 differs from the "
             "manifest's roi_reader.sha256); retrain, or restore the file"
