@@ -246,6 +246,9 @@ class Prover:
         self.proved: set[str] = set()
         # (SMT-LIB text or None, core) of the invariant Spacer found for the last property
         self.last_invariant: tuple[str | None, tuple[str, ...]] | None = None
+        # world_moved.steps_keep_them's answer for a set of proved properties (the reset and
+        # world-moved checks both ask it)
+        self.steps_kept: dict[tuple[Any, ...], Any] = {}
 
     # ---- the core loop --------------------------------------------------------------------
     def k_induction(

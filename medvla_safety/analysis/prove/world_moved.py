@@ -187,20 +187,35 @@ def steps_keep_them(
     states at stake, e.g. "a state a reset leaves the run in"), stays in it and keeps every
     proved latch and ``step`` relation. Returns (None, the query: its core and undecided
     parts) when it holds, else the UNKNOWN ``result`` with the counterexample to induction.
+    The solver is asked once per set of proved properties (both checks that need it share it).
     """
+    key = (tuple(name for name, _, _ in obligations), len(pv.ind.lemmas))
+    if key not in pv.steps_kept:
+        pv.steps_kept[key] = _first_not_kept(pv, obligations)
+    failure, stepped = pv.steps_kept[key]
+    if failure is not None:
+        name, text, found = failure
+        why = (
+            f"the proved properties are not inductive together: from a state where they "
+            f"hold, {found[2]} can lead to one where {name!r} fails, so {covered} (in "
+            "them, but perhaps unreachable otherwise) is not covered; add the invariant "
+            "that makes them inductive"
+        )
+        trace = _trace("counterexample-to-induction", found, (f"{why}: {text}",), pv)
+        return result(Verdict.UNKNOWN, why, reason_unknown=why, trace=trace), stepped
+    return None, stepped
+
+
+def _first_not_kept(
+    pv: Prover, obligations: list[tuple[str, str, _Relation]]
+) -> tuple[tuple[str, str, _Found] | None, _Query]:
+    """The first obligation a model step from L breaks (name, text, the step), and the query."""
     enc = pv.enc
     stepped = _Query(pv, "x", enc.step("xp", "xm", "xq"), enc.label("xp"))
     for name, text, relation in obligations:
         found = stepped.fails(name, relation)
         if found is not None:
-            why = (
-                f"the proved properties are not inductive together: from a state where they "
-                f"hold, {found[2]} can lead to one where {name!r} fails, so {covered} (in "
-                "them, but perhaps unreachable otherwise) is not covered; add the invariant "
-                "that makes them inductive"
-            )
-            trace = _trace("counterexample-to-induction", found, (f"{why}: {text}",), pv)
-            return result(Verdict.UNKNOWN, why, reason_unknown=why, trace=trace), stepped
+            return (name, text, found), stepped
     return None, stepped
 
 
