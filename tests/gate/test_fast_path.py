@@ -10,6 +10,7 @@ on plain dicts (fast path) with the same states behind a read-only mapping (full
 from __future__ import annotations
 
 import math
+import time
 import types
 from fractions import Fraction
 from typing import Any
@@ -338,8 +339,9 @@ def test_evaluate_without_values_judges_the_same_and_names_the_same_clause(
     spec: Spec, changes: dict[str, Any], function: str
 ) -> None:
     """``Gate.evaluate(values=False)`` (the fuzzer's) differs only in the message's values."""
-    gate = Gate.from_spec(spec, allow_unverified=True)
-    state = ready_state(**{"timestamp": gate.clock(), **changes})
+    now = time.time()  # one reading: a stale state's message names its age
+    gate = Gate.from_spec(spec, allow_unverified=True, clock=lambda: now)
+    state = ready_state(**{"timestamp": now, **changes})
     full = gate.evaluate(state, triplet(function), all_reasons=False)
     brief = gate.evaluate(state, triplet(function), all_reasons=False, values=False)
     assert (brief.allowed, brief.function) == (full.allowed, full.function)
