@@ -85,9 +85,12 @@ class HaltStep:
     detail: str = ""
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class Decision:
+class Decision(NamedTuple):
     """The gate's answer. Execute ``function`` only when ``allowed`` is True.
+
+    An immutable named tuple (made in one C call on the gate's hot path; a frozen dataclass
+    costs a setter call per field). Build one by keyword; ``decision._replace(...)`` copies it
+    with fields changed.
 
     Attributes:
         allowed: True only when both checks passed.
@@ -130,23 +133,7 @@ class Decision:
         return out
 
 
-_new = object.__new__
-# the slots' own setters: a frozen dataclass's __init__ goes through object.__setattr__ once
-# per field, which costs the gate about a microsecond a decision
-_SET = tuple(
-    getattr(Decision, name).__set__
-    for name in (
-        "allowed",
-        "function",
-        "reasons",
-        "sequence",
-        "spec",
-        "certificate_sha256",
-        "halt",
-        "time",
-        "notes",
-    )
-)
+_new, _tuple = object.__new__, tuple.__new__
 
 
 def make_decision(
@@ -169,18 +156,10 @@ def make_decision(
         ...     certificate_sha256=None)
         True
     """
-    d = _new(Decision)
-    s_allowed, s_function, s_reasons, s_sequence, s_spec, s_cert, s_halt, s_time, s_notes = _SET
-    s_allowed(d, allowed)
-    s_function(d, function)
-    s_reasons(d, reasons)
-    s_sequence(d, sequence)
-    s_spec(d, spec)
-    s_cert(d, certificate_sha256)
-    s_halt(d, halt)
-    s_time(d, time)
-    s_notes(d, notes)
-    return d
+    return _tuple(
+        Decision,
+        (allowed, function, reasons, sequence, spec, certificate_sha256, halt, time, notes),
+    )
 
 
 _REASON_SET = tuple(

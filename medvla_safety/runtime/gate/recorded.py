@@ -13,7 +13,6 @@ does not halt: nothing executes, so the controller may ask again on the fresh st
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -135,4 +134,4 @@ def record_decision(
         if gate._latched is None or decision.allowed:
             gate._latched = reasons
             halt = run_halt(gate.hooks, reasons, interrupted)
-        return dataclasses.replace(decision, allowed=False, reasons=reasons, halt=halt)
+        return decision._replace(allowed=False, reasons=reasons, halt=halt)
