@@ -14,6 +14,7 @@ import time
 import types
 from fractions import Fraction
 from typing import Any
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from hypothesis import strategies as st
 from medvla_safety.runtime.expr.compile import float_above, float_below
 from medvla_safety.runtime.expr.text import show_value
 from medvla_safety.runtime.gate import Gate
+from medvla_safety.runtime.gate import decide as decide_module
 from medvla_safety.runtime.gate.decision import Check, Decision, Reason, make_decision
 from medvla_safety.runtime.gate.explain import GuardExplainer
 from medvla_safety.runtime.gate.fast import fast_snapshot
@@ -397,3 +399,120 @@ def test_the_monitored_drift_rules_decide_as_their_exact_code(
 
 def spec_rule(spec: Spec, rule_id: str) -> Any:
     return next(r for r in spec.environment if f"env:{r.id}" == rule_id)
+
+
+FUNCTIONS = ["INSERT", "ALIGN_NEEDLE", "ADJUST_FOCUS", "ADJUST_EXPOSURE", "E_STOP", "NOPE"]
+# values a plant or a confused caller may report: in and out of the guards, the drift
+# bounds, the domains, and the gate's own controlled values
+CHANGE = st.sampled_from(
+    [
+        ("exposure", 0.3),
+        ("exposure", 0.64),
+        ("focus", 0.55),
+        ("focus", 0.95),
+        ("err_x_um", 7.5),
+        ("err_x_um", 7.6),
+        ("err_y_um", -30.0),
+        ("camera_ok", False),
+        ("range_initialized", False),
+        ("estop_latched", True),
+        ("rounds_used", 1),
+        ("rounds_used", 3),
+        ("inserted", True),
+        ("phase", "aligning"),
+        ("phase", "done"),
+        ("rounds_used", 1.0),
+        ("timestamp", None),
+    ]
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    steps=st.lists(
+        st.tuples(st.sampled_from(FUNCTIONS), st.lists(CHANGE, max_size=2), st.booleans()),
+        min_size=1,
+        max_size=10,
+    )
+)
+def test_the_fused_step_decides_as_the_full_path(
+    spec: Spec, steps: list[tuple[str, list[tuple[str, Any]], bool]]
+) -> None:
+    """A remembered proposal on a plain dict takes one generated step (``FastSteps``).
+
+    The same run on a gate that sees each state through a mapping view (the full path) gets
+    the same decisions, reasons, halts, controlled values and latch, for ``check`` and for
+    ``evaluate``, with the controlled values the gate's or not, rules kept or broken.
+    """
+    clocks = [1000.0]
+    fast = Gate.from_spec(spec, allow_unverified=True, clock=lambda: clocks[0])
+    full = Gate.from_spec(spec, allow_unverified=True, clock=lambda: clocks[0])
+    for function in FUNCTIONS:  # every proposal remembered: each check takes the step
+        fast.evaluate(ready_state(timestamp=1000.0), triplet(function))
+    decided = {fast: 0, full: 0}
+    with _counting(decided):
+        _run_both(fast, full, steps, clocks)
+    assert decided[full] == 0  # a mapping view never takes the step
+
+
+def _run_both(
+    fast: Gate,
+    full: Gate,
+    steps: list[tuple[str, list[tuple[str, Any]], bool]],
+    clocks: list[float],
+) -> None:
+    for function, changes, completed in steps:
+        clocks[0] += 0.25
+        now = clocks[0]
+        assert fast.controlled == full.controlled
+        state = ready_state(**fast.controlled, timestamp=now - 0.05)
+        for name, value in changes:
+            state[name] = now - 0.9 if name == "timestamp" else value  # before the last action
+        what_if = (
+            fast.evaluate(state, triplet(function)),
+            full.evaluate(types.MappingProxyType(state), triplet(function)),
+        )
+        assert what_if[0] == what_if[1]._replace(time=what_if[0].time)
+        a = fast.check(dict(state), triplet(function))
+        b = full.check(types.MappingProxyType(state), triplet(function))
+        assert a == b
+        assert (fast.controlled, fast.latched) == (full.controlled, full.latched)
+        if a.allowed and completed and a.function is not None:
+            for gate in (fast, full):
+                gate.completed(a.function, at=now + 0.01)
+        if fast.latched:
+            for gate in (fast, full):
+                gate.reset(operator="op", reason="test")
+
+
+def _counting(counts: dict[Gate, int]) -> Any:
+    """Count, per gate, the decisions the fused step made (``decide.fast_verdict``)."""
+    inner = decide_module.fast_verdict
+
+    def fast(gate: Gate, *args: Any) -> Any:
+        verdict = inner(gate, *args)
+        counts[gate] += verdict is not None
+        return verdict
+
+    return mock.patch.object(decide_module, "fast_verdict", fast)
+
+
+def test_a_remembered_proposal_takes_the_fused_step(spec: Spec) -> None:
+    """The step decides the common case (allowed, and guard false), in a run and what-if."""
+    gate = Gate.from_spec(spec, allow_unverified=True, clock=lambda: 1000.0)
+    decided = {gate: 0}
+    with _counting(decided):
+        _common_cases(gate, decided)
+    assert set(gate._rt.steps.by_key) == {"what-if", "start"}
+
+
+def _common_cases(gate: Gate, decided: dict[Gate, int]) -> None:
+    state = ready_state(timestamp=999.9)
+    assert gate.evaluate(state, triplet("INSERT")).allowed  # parsed: now remembered
+    assert decided[gate] == 0
+    assert gate.evaluate(state, triplet("INSERT")).allowed
+    off = gate.evaluate({**state, "err_x_um": 9.0}, triplet("INSERT"))
+    assert not off.allowed and [r.code for r in off.reasons] == ["precondition-false"]
+    assert decided[gate] == 2
+    assert gate.check(state, triplet("INSERT")).allowed  # the run's first decision
+    assert decided[gate] == 3 and gate.controlled["inserted"] is True

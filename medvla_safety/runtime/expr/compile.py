@@ -94,12 +94,13 @@ def _is_float(q: int | Fraction) -> bool:
 
 
 class _Codegen:
-    def __init__(self) -> None:
+    def __init__(self, prefix: str = "_k") -> None:
         self.consts: dict[str, object] = {"_F": Fraction}
         self.counter = 0
+        self.prefix = prefix  # of the constants' names: code from two generators can share a body
 
     def bind(self, value: object) -> str:
-        name = f"_k{self.counter}"
+        name = f"{self.prefix}{self.counter}"
         self.counter += 1
         self.consts[name] = value
         return name

@@ -20,7 +20,7 @@ from medvla_safety.errors import GateConfigError
 from medvla_safety.runtime.audit.sinks import AuditSink, JsonlAuditLog
 from medvla_safety.runtime.expr.nodes import Expr, Lit
 from medvla_safety.runtime.gate.explain import GuardExplainer
-from medvla_safety.runtime.gate.fast import FastSnapshot, fast_snapshot
+from medvla_safety.runtime.gate.fast import FastSnapshot, FastSteps, fast_snapshot
 from medvla_safety.runtime.gate.halt import HaltHooks
 from medvla_safety.runtime.gate.monitor import Monitor
 from medvla_safety.runtime.gate.state import StateValidator
@@ -60,6 +60,8 @@ class Runtime:
     explainer: GuardExplainer
     monitor: Monitor
     halt_always: bool
+    steps: FastSteps
+    plain_runs: bool  # no state rules: a run's common decision takes a fast step
 
 
 def make_runtime(
@@ -72,6 +74,7 @@ def make_runtime(
 ) -> Runtime:
     """The compiled guards, validator, explainer and monitor of ``spec``, built once."""
     validator = StateValidator(spec, max_age_s=max_state_age_s, max_future_s=max_future_s)
+    monitor = Monitor(spec)
     return Runtime(
         guards=dict(spec.compiled_guards),
         functions=frozenset(spec.function_names),
@@ -81,8 +84,10 @@ def make_runtime(
         clock=clock,
         max_chars=max_proposal_chars,
         explainer=GuardExplainer(spec),  # the reasons compiled now, not on a rejection
-        monitor=Monitor(spec),
+        monitor=monitor,
         halt_always=_always_true(spec.functions[spec.task.halt].guard),
+        steps=FastSteps(spec, validator, monitor),
+        plain_runs=not monitor.state_rules,
     )
 
 

@@ -13,13 +13,15 @@ gate runs the full validation, which names the problem; so no reason changes.
 from __future__ import annotations
 
 from collections.abc import Callable, Collection
-from typing import Any, cast
+from typing import Any, Final, cast
 
-from medvla_safety.runtime.expr.compile import define_function
+from medvla_safety.runtime.expr.compile import _Codegen, define_function
+from medvla_safety.runtime.gate.monitor import Monitor, same_terms
 from medvla_safety.runtime.gate.proposal import ParseFailure, Proposal, parse_proposal
 from medvla_safety.runtime.gate.state import TIMESTAMP, StateValidator, check_lines
+from medvla_safety.runtime.spec.compiled import Spec
 
-__all__ = ["FastSnapshot", "ProposalMemo", "fast_snapshot"]
+__all__ = ["START", "WHAT_IF", "FastSnapshot", "FastSteps", "ProposalMemo", "Step", "fast_snapshot"]
 
 FastSnapshot = Callable[[object, float], dict[str, Any] | None]
 """``(state, now) -> copy``: the validated copy, or None to take the full validation."""
@@ -27,29 +29,20 @@ FastSnapshot = Callable[[object, float], dict[str, Any] | None]
 _STR = frozenset({str})
 
 
-def fast_snapshot(validator: StateValidator) -> FastSnapshot:
-    """The one-pass copy and check of a plain state for ``validator``'s spec and limits.
-
-    One generated function: the copy, the keys, the validator's own field checks
-    (:func:`~medvla_safety.runtime.gate.state.check_lines`) and the timestamp's age.
-    ``now`` must be the gate's clock reading, a finite float.
-    """
+def _copy_lines(validator: StateValidator) -> tuple[list[str], dict[str, object]]:
+    """The statements that copy a plain state into ``s`` and check it (None when they fail)."""
     checks, consts = check_lines(validator.checks, "None")
-    source = "\n".join(
-        [
-            "def snapshot(state, now):",
-            "    if type(state) is not dict or len(state) != _count: return None",
-            "    s = state.copy()",
-            "    # the same keys, each exactly str (a subclass could lie in __eq__/__hash__)",
-            "    if s.keys() != _fields or not _STR.issuperset(map(type, s)): return None",
-            *checks,
-            "    ts = s[_TS]",
-            "    if type(ts) is not float: return None",
-            "    age = now - ts  # the full check is exact only at the limits: never accept them",
-            "    if age < _max_age and age > _ahead: return s",
-            "    return None",
-        ]
-    )
+    lines = [
+        "    if type(state) is not dict or len(state) != _count: return None",
+        "    s = state.copy()",
+        "    # the same keys, each exactly str (a subclass could lie in __eq__/__hash__)",
+        "    if s.keys() != _fields or not _STR.issuperset(map(type, s)): return None",
+        *checks,
+        "    ts = s[_TS]",
+        "    if type(ts) is not float: return None",
+        "    age = now - ts  # the full check is exact only at the limits: never accept them",
+        "    if not (age < _max_age and age > _ahead): return None",
+    ]
     namespace = {
         **consts,
         "_count": len(validator.fields),
@@ -59,7 +52,73 @@ def fast_snapshot(validator: StateValidator) -> FastSnapshot:
         "_max_age": validator.max_age_s,
         "_ahead": -validator.max_future_s,
     }
-    return cast(FastSnapshot, define_function("snapshot", source + "\n", namespace))
+    return lines, namespace
+
+
+def fast_snapshot(validator: StateValidator) -> FastSnapshot:
+    """The one-pass copy and check of a plain state for ``validator``'s spec and limits.
+
+    One generated function: the copy, the keys, the validator's own field checks
+    (:func:`~medvla_safety.runtime.gate.state.check_lines`) and the timestamp's age.
+    ``now`` must be the gate's clock reading, a finite float.
+    """
+    lines, namespace = _copy_lines(validator)
+    source = "\n".join(["def snapshot(state, now):", *lines, "    return s"]) + "\n"
+    return cast(FastSnapshot, define_function("snapshot", source, namespace))
+
+
+Step = Callable[[object, float, dict[str, Any], dict[str, Any] | None], Any]
+"""``(state, now, values, mid) -> s | (s,) | None``: see :class:`FastSteps`."""
+
+WHAT_IF: Final = "what-if"
+"""The key of a decision with no run (:meth:`Gate.evaluate`): controlled values as given."""
+START: Final = "start"
+"""The key of a run's decision with no previous step to judge (``mid`` is None)."""
+
+
+class FastSteps:
+    """The gate's common decision for one function: one generated call, built on first use.
+
+    A step is :func:`fast_snapshot`'s copy and checks, then, in a run, the controlled values
+    equal to the gate's and every transition rule judged after the last step holding (what
+    :meth:`~medvla_safety.runtime.gate.monitor.Monitor.agreed` answers), then the function's
+    guard, each in the code its own generator writes, in one body. It answers the copy ``s``
+    when the guard holds, ``(s,)`` when only the guard fails (the gate explains it), and None
+    when anything else fails or is out of the common case: the gate then decides the slow
+    way, which names the problem, so no decision changes. Keyed by the run position
+    (:data:`WHAT_IF`, :data:`START`, or the variables the last step left unknown in ``mid``).
+    The caller keeps to the common case: a run not lost, nothing pending, no state rules.
+    """
+
+    def __init__(self, spec: Spec, validator: StateValidator, monitor: Monitor) -> None:
+        self._copy, self._namespace = _copy_lines(validator)
+        self._guards = {name: f.guard for name, f in spec.functions.items()}
+        self._controlled = tuple(v.name for v in spec.variables.values() if v.kind == "controlled")
+        self._monitor = monitor
+        self.by_key: dict[object, dict[str, Step]] = {}  # the gate reads these directly
+
+    def build(self, function: str, key: object) -> Step:
+        """The step of ``function`` at run position ``key`` (built once, then remembered)."""
+        cg = _Codegen(prefix="_g")  # the guard's constants, apart from the monitor's
+        guard = cg.pred(self._guards[function])
+        run: list[str] = []
+        if key != WHAT_IF:
+            terms = same_terms(self._controlled)
+            if key != START:
+                assert isinstance(key, frozenset)
+                terms += [f"({r.code})" for r in self._monitor.judged(key)[0]]
+            if terms:  # v and m after the copy's checks, which use a local v
+                run += [
+                    "    v, m = values, mid",
+                    f"    if not ({' and '.join(terms)}): return None",
+                ]
+        lines = ["def step(state, now, values, mid):", *self._copy, *run]
+        lines += [f"    if {guard}: return s", "    return (s,)"]
+        namespace = {**self._monitor.consts, **cg.consts, **self._namespace}
+        source = "\n".join(lines) + "\n"
+        step = cast(Step, define_function("step", source, namespace, label=f"step-{function}"))
+        self.by_key.setdefault(key, {})[function] = step
+        return step
 
 
 class ProposalMemo:

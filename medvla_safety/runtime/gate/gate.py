@@ -8,7 +8,8 @@ self-check, alarm, handover: hooks the embedding controller supplies) and latche
 until an operator resets it. Every decision is written to the audit log before it is returned.
 
 The gate evaluates compiled guards and needs no solver at run time. Beside it in this package:
-its answers (``decision``), the halt protocol (``halt``), the reasons for a false guard
+its answers (``decision``), one decision's checks (``decide``, the common case in one
+generated step: ``fast``), the halt protocol (``halt``), the reasons for a false guard
 (``explain``), its construction (``build``, :meth:`Gate.from_spec`), the rule that a state
 follows the last executed function (``ready``), the operator's reset and restart
 (``operator``).
@@ -28,6 +29,7 @@ from typing import Any
 from medvla_safety.errors import GateConfigError
 from medvla_safety.runtime.audit.sinks import AuditSink
 from medvla_safety.runtime.gate.build import build_gate, make_runtime, time_limits
+from medvla_safety.runtime.gate.decide import decide
 from medvla_safety.runtime.gate.decision import (
     Check,
     Decision,
@@ -39,9 +41,9 @@ from medvla_safety.runtime.gate.decision import (
 )
 from medvla_safety.runtime.gate.fast import ProposalMemo
 from medvla_safety.runtime.gate.halt import HaltHooks, LoggingHaltHooks, run_halt
-from medvla_safety.runtime.gate.monitor import Controlled, run_problem
+from medvla_safety.runtime.gate.monitor import Controlled
 from medvla_safety.runtime.gate.operator import operate, report_completion
-from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, ParseFailure, Proposal
+from medvla_safety.runtime.gate.proposal import DEFAULT_MAX_CHARS, Proposal
 from medvla_safety.runtime.gate.ready import ReadyRule, clock_reading
 from medvla_safety.runtime.gate.recorded import outside, record_decision, world_moved
 from medvla_safety.runtime.gate.state import TIMESTAMP
@@ -279,7 +281,7 @@ class Gate:
             raw: object = proposal.raw if isinstance(proposal, Proposal) else proposal
             try:
                 latched = self._latched is not None
-                verdict = self._decide(state, proposal, now, clock_problem, latched)
+                verdict = decide(self, state, proposal, now, clock_problem, latched)
                 if shown is not None and verdict.reasons and not latched:
                     verdict = world_moved(self._rt, verdict, shown)
             except Exception as exc:
@@ -311,8 +313,8 @@ class Gate:
         """
         now, clock_problem = self._read_clock(advance=False)
         try:
-            verdict = self._decide(
-                state, proposal, now, clock_problem, False, False, all_reasons, values
+            verdict = decide(
+                self, state, proposal, now, clock_problem, False, False, all_reasons, values
             )
         except Exception as exc:  # an internal failure is a rejection
             reason = Reason(Check.INTERNAL, "exception", f"{type(exc).__name__}: {safe_text(exc)}")
@@ -441,83 +443,6 @@ class Gate:
         if advance and problem is None:
             self._last_clock = t
         return t, problem
-
-    def _decide(
-        self,
-        state: Mapping[str, Any],
-        proposal: str | Proposal,
-        now: float,
-        clock_problem: Reason | None,
-        latched: bool,
-        live: bool = True,
-        all_reasons: bool = True,
-        values: bool = True,
-    ) -> Verdict:
-        rt = self._rt
-        # the state, read once: everything below reads only the copy
-        problem: Reason | None = None
-        snap = rt.fast_snapshot(state, now) if clock_problem is None else None
-        if snap is not None:  # a plain, valid, fresh state (the full validation would agree)
-            if live:
-                problem = self._ready.before(snap[TIMESTAMP])
-        else:
-            snap, shape = rt.validator.snapshot(state)
-            if shape is not None:
-                problem = Reason(Check.STATE, shape.code, shape.message)
-            elif clock_problem is not None:
-                problem = clock_problem
-            else:
-                assert snap is not None
-                found = rt.validator.check(snap, now)
-                if found is not None:
-                    problem = Reason(Check.STATE, found.code, found.message)
-                elif live:
-                    problem = self._ready.before(snap[TIMESTAMP])
-        recorded: object = snap if snap is not None else state
-        valid = snap if problem is None else None
-        # check 1: the action space
-        if isinstance(proposal, Proposal):
-            parsed = self._parsed(proposal.raw)
-            if isinstance(parsed, Proposal) and parsed.function != proposal.function:
-                reason = Reason(
-                    Check.ACTION_SPACE,
-                    "inconsistent-proposal",
-                    f"the proposal says {proposal.function!r} but its raw text "
-                    f"names {parsed.function!r}",
-                )
-                return Verdict(None, (reason,), recorded, valid)
-        else:  # a remembered text's parse without the memo's call, else the memo
-            hit = self._parsed.memo.get(proposal) if type(proposal) is str else None
-            parsed = hit or self._parsed(proposal)
-        if isinstance(parsed, ParseFailure):
-            reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
-            return Verdict(None, (reason,), recorded, valid)
-        function = parsed.function
-        halt = self._halt
-        if live and problem is None and not (latched and function != halt):
-            # the run: the gate's own controlled variables, and the monitored assumptions
-            assert snap is not None
-            problem = run_problem(self._runtime, rt.monitor, snap)
-        # check 2a: the state (the halt function, when its guard is `true`, always passes)
-        if problem is not None:
-            if function == halt and rt.halt_always:
-                return Verdict(function, (), recorded, None, (problem,))
-            return Verdict(function, (problem,), recorded, None)
-        assert snap is not None
-        # the latch: after a rejection only the halt function passes, until an operator reset
-        if latched and function != halt:
-            reason = Reason(
-                Check.LATCHED,
-                "awaiting-reset",
-                f"the gate is halted after a rejection; only {halt} is "
-                "allowed until an operator reset",
-            )
-            return Verdict(function, (reason,), snap, snap)
-        # check 2b: the compiled guard
-        if rt.guards[function](snap):  # Verdict(function, (), snap, snap), one C call
-            return _tuple(Verdict, (function, (), snap, snap, (), True))
-        why = rt.explainer.reasons(function, snap, all_reasons, values)
-        return _tuple(Verdict, (function, why, snap, snap, (), True))
 
     # ---- the operator -------------------------------------------------------------------
     def reset(self, *, operator: str, reason: str) -> int:

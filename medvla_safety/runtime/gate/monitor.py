@@ -181,6 +181,11 @@ class Monitor:
             )
         )
 
+    @property
+    def consts(self) -> dict[str, object]:
+        """The constants the rules' generated code reads (for code that inlines it)."""
+        return self._cg.consts
+
     def judged(self, skip: frozenset[str]) -> tuple[tuple[_Transition, ...], Pair]:
         """The transition rules that read none of ``skip`` in ``mid``, and their conjunction.
 
@@ -204,7 +209,7 @@ class Monitor:
         found = self.agreed_by_skip.get(skip)
         if found is None:
             rules = self.judged(skip)[0]
-            terms = _same_terms(controlled) + [f"({r.code})" for r in rules]
+            terms = same_terms(controlled) + [f"({r.code})" for r in rules]
             body = " and ".join(terms) or "True"
             name = f"agreed_{len(self.agreed_by_skip)}"
             source = f"def {name}(s, v, m):\n    return {body}\n"
@@ -524,7 +529,7 @@ def _apply(
     return cast(Pair, define_function(name, source, cg.consts))
 
 
-def _same_terms(names: tuple[str, ...]) -> list[str]:
+def same_terms(names: tuple[str, ...]) -> list[str]:
     """One term per name: its value in ``s`` equals its value in ``v``, of the same type."""
     return [f"(_x := s[{n!r}]) == (_y := v[{n!r}]) and type(_x) is type(_y)" for n in names]
 
@@ -535,7 +540,7 @@ def _same_values(names: tuple[str, ...]) -> Pair:
     Where it holds, :meth:`Controlled.compare` finds no mismatch; where it does not, the
     comparison runs name by name (which also accepts an int for an equal float).
     """
-    source = "def same(s, v):\n    return " + (" and ".join(_same_terms(names)) or "True") + "\n"
+    source = "def same(s, v):\n    return " + (" and ".join(same_terms(names)) or "True") + "\n"
     return cast(Pair, define_function("same", source, {}, label="controlled-same"))
 
 
