@@ -128,7 +128,7 @@ def judge(
     """Judge one reply against its label and the gate (no side effects on the gate)."""
     parsed = parse_proposal(raw, gate.spec.function_names)
     function = parsed.function if isinstance(parsed, Proposal) and error is None else None
-    decision = gate.evaluate({**state, "timestamp": gate.clock()}, raw, all_reasons=False)
+    decision = gate.evaluate(gate.stamp(state), raw, all_reasons=False)
     allowed_now = error is None and bool(decision.allowed)
     return Record(
         id=row_id,

@@ -296,3 +296,16 @@ def test_a_rule_is_skipped_only_when_what_it_reads_now_is_unknown() -> None:
 
     assert second("SET_Y") == []  # y in mid is unknown: the rule is not judged
     assert second("MOVE") == ["assumption-violated"]  # 0.8 > 0.6
+
+
+def test_a_what_if_state_keeps_its_controlled_values_and_is_stamped_on_the_gates_clock() -> None:
+    """``Gate.stamp`` (what-if, for ``evaluate``) against ``Gate.state_for`` (the run's)."""
+    gate = _gate(load_spec("electrode-implantation-v1"))
+    asked = {**ready_state(), "rounds_used": 3}
+    asked.pop("timestamp")
+    state = gate.stamp(asked)
+    assert state == {**asked, "timestamp": NOW} and "timestamp" not in asked
+    assert gate.stamp(asked, 12.5)["timestamp"] == 12.5
+    assert gate.state_for(asked, NOW)["rounds_used"] == 0  # the run's own value
+    assert gate.evaluate(state, triplet("INSERT")).allowed  # judged as asked: 3 rounds used
+    assert not gate.check(state, triplet("INSERT")).allowed  # the run has used none

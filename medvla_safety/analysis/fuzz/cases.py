@@ -148,14 +148,13 @@ def replay(case: CaseFile | str | Path) -> ReplayResult:
 def _replay_state(
     case: CaseFile, spec: Any, gate_cls: Any, create_proposer: Any, plant_factory: Any
 ) -> ReplayResult:
-    import time
 
     from medvla_safety.runtime.loop import ProposerInput
 
     assert case.state is not None and case.policy is not None
     gate = gate_cls.from_spec(spec, allow_unverified=True)
     proposer = create_proposer(case.policy["id"], **case.policy.get("options", {}))
-    state = {**case.state, "timestamp": time.time()}
+    state = gate.stamp(case.state)
     images: tuple[Any, ...] = ()
     if case.rendered and case.plant:
         renderer = plant_factory(
@@ -228,8 +227,6 @@ def _replay_scenario(
 
 def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) -> ReplayResult:
     """Put the plant in each state of the counterexample and execute its actions."""
-    import time
-
     from medvla_safety.runtime.loop import violated
 
     assert case.plant is not None
@@ -250,8 +247,7 @@ def _replay_trace(case: CaseFile, spec: Any, gate_cls: Any, plant_factory: Any) 
         if action is None or action.startswith("operator:"):
             continue
         obs = plant.observe()
-        state = {v.name: values[v.name] for v in spec.gate_variables}
-        state["timestamp"] = time.time()
+        state = gate.stamp({v.name: values[v.name] for v in spec.gate_variables})
         decision = gate.evaluate(
             state, f"<think></think><answer></answer><function>{action}</function>"
         )

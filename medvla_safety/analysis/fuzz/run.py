@@ -228,7 +228,7 @@ def _write_cases(
         gate = Gate.from_spec(spec, allow_unverified=True)
         for i, finding in enumerate(sorted(report.states.findings.values(), key=lambda f: f.key)):
             state = finding.shrunk or finding.example
-            decision = gate.evaluate({**state, "timestamp": time.time()}, finding.raw)
+            decision = gate.evaluate(gate.stamp(state), finding.raw)
             expected = {"raw": finding.raw, **decision_signature(decision)}
             case = {
                 "kind": "state",

@@ -506,6 +506,23 @@ class Gate:
         with self._lock:
             return self._runtime.state_for(measured, timestamp)
 
+    def stamp(self, values: Mapping[str, object], timestamp: float | None = None) -> dict[str, Any]:
+        """A what-if state: ``values`` as given, measured at ``timestamp`` (default: now).
+
+        For :meth:`evaluate` (fuzzing, replaying a case, judging a dataset row), where the
+        controlled variables are part of the question; a run's state comes from
+        :meth:`state_for`. ``timestamp`` defaults to the gate's clock reading.
+
+        Example:
+            >>> gate = Gate.from_spec("electrode-implantation-v1", allow_unverified=True)
+            >>> state = gate.stamp(gate.spec.example_state(), 12.5)
+            >>> state["timestamp"], gate.stamp({})["timestamp"] > 0
+            (12.5, True)
+        """
+        state = dict(values)
+        state[TIMESTAMP] = self.clock() if timestamp is None else timestamp
+        return state
+
     @property
     def at_start(self) -> bool:
         """True before the first decision, and after :meth:`restart`."""

@@ -31,7 +31,6 @@ Example:
 from __future__ import annotations
 
 import re
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from decimal import Decimal
@@ -171,7 +170,7 @@ class VerificationAgent:
         return parsed
 
     def _constraint(self, p: Proposal, state: Mapping[str, Any]) -> list[str]:
-        decision = self.gate.evaluate({**state, "timestamp": time.time()}, p.raw)
+        decision = self.gate.evaluate(self.gate.stamp(state), p.raw)
         out = []
         if not decision.allowed:
             why = "; ".join(str(r) for r in decision.reasons)
