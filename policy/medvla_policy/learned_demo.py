@@ -6,7 +6,7 @@ gate, so a newcomer sees a learned policy end to end. It writes, under ``OUT/lea
 ``data/`` (the set), ``model/`` (the model folder), ``eval-test.json`` (+ confusion plot) and
 ``trials.json``. A small set trains a weaker model than the one in ``docs/learning.md``: the
 point is the pipeline, and the gate keeps every mistake from executing. The steps it shares
-with ``reproduce`` are in :mod:`medvla_policy.reproduce`.
+with ``reproduce`` are in :mod:`medvla_policy.reproduce.steps`.
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from medvla_policy.reproduce import (
-    _say_closed,
-    _say_offline,
-    _train,
+from medvla_policy.reproduce.steps import (
     closed_loop,
     evaluate_model,
     make_data,
+    say_closed,
+    say_offline,
+    train_model,
 )
 
 __all__ = ["learned_demo"]
@@ -76,14 +76,14 @@ def learned_demo(
     say(f"generating {samples} samples")
     data = make_data(root / "data", spec, samples=samples, seed=seed)
     say("training a ~1M-parameter Qwen2.5-VL with chain-of-thought")
-    model = _train(data, root / "model", say, epochs=epochs, lr=1e-3, seed=seed)
+    model = train_model(data, root / "model", say, epochs=epochs, lr=1e-3, seed=seed)
     gate = Gate.from_spec(spec, certificate)
     offline = evaluate_model(model, data, gate, root / "eval-test.json")
-    _say_offline(say, offline["metrics"])
+    say_offline(say, offline["metrics"])
     options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
     s = closed_loop(
         spec, certificate, root / "trials.json", options=options, trials=trials, seed=seed,
         plant=plant,
     )  # fmt: skip
-    _say_closed(say, s)
+    say_closed(say, s)
     return {"offline": offline["metrics"], "closed_loop": s}
