@@ -66,7 +66,9 @@ BACKBONE_NAMES: Final = {
     "paligemma": ("PaliGemma", None),
 }
 
-_OBSERVATIONS: Final = ("full", "vision")
+#: The observation modes in the offline table's order: the views first (the headline), then
+#: ``full``, whose prompt holds the measured state (a state oracle).
+_OBSERVATIONS: Final = ("vision", "full")
 
 #: The paper's closed loop on the real robot (100 trials): (policy, level, success at 3, at 6).
 PAPER_CLOSED_LOOP: Final = (
@@ -117,7 +119,7 @@ def paper_counterpart(backbone: str | None, cot: bool | None) -> dict[str, Any] 
 
 
 def _offline_order(row: Mapping[str, Any]) -> tuple[Any, ...]:
-    """Backbones in the paper's order, CoT before without, ``full`` before ``vision``."""
+    """Backbones in the paper's order, CoT before without, ``vision`` before ``full``."""
     names = list(BACKBONE_NAMES)
     backbone, observation = row["backbone"], row["observation"]
     return (

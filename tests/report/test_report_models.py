@@ -157,8 +157,8 @@ def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) 
     assert "models/broken/eval-test.json is not an evaluation" in models["error"]
     got = [(r["model"], r["cot"], r["observation"], r["em"]) for r in rows]
     assert got == [
+        ("Qwen2.5-VL", True, "vision", 0.8),  # the views before the state oracle
         ("Qwen2.5-VL", True, "full", 0.93),
-        ("Qwen2.5-VL", True, "vision", 0.8),
         ("Qwen2.5-VL", False, "full", 0.92),
         ("Qwen3-VL", True, "full", 0.95),
         ("InternVL", True, "full", 0.94),
@@ -175,7 +175,7 @@ def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) 
         None,
         None,
     ]
-    assert rows[0]["per_function"] == {"E_STOP": 1.0, "INSERT": 0.93}
+    assert rows[1]["per_function"] == {"E_STOP": 1.0, "INSERT": 0.93}  # the top eval-test.json
 
     html = render_html(report_content(tmp_path, spec=SPEC.id), SPEC)
     table = html[html.index('id="models-offline"') :]

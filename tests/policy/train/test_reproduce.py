@@ -214,8 +214,8 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_oracle_and_baselines
     trained = [
         (r["backbone"], r["observation"]) for r in models["offline"] if r["type"] == "trained here"
     ]
-    assert trained == [  # one offline row per model, the paper's order
-        ("qwen2.5-vl", "full"), ("qwen2.5-vl", "vision"), ("internvl", "full"),
+    assert trained == [  # one row per model, the paper's order, the views before the oracle
+        ("qwen2.5-vl", "vision"), ("qwen2.5-vl", "full"), ("internvl", "full"),
     ]  # fmt: skip
     rows = [(r["paradigm"], r["shielded"]) for r in models["closed_loop"] if r["paradigm"]]
     assert rows == [
