@@ -197,10 +197,10 @@ def _learned_steps(
             observation="vision", image_size=image_size,
         )  # fmt: skip
     gate = Gate.from_spec(spec, cert)
-    figures["vision"] = vision_models(
+    vision_models(
         out, spec, cert, data, gate, seeds=range(seed, seed + seeds), variants=variants,
         recipe=recipe, trials=trials, trial_seed=seed, clock=clock, progress=progress, say=say,
-        label=f"4/{n}",
+        label=f"4/{n}", into=figures.setdefault("vision", {}),
     )  # fmt: skip
     if not oracle:
         return

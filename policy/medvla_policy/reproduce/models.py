@@ -178,6 +178,7 @@ def vision_models(
     progress: bool = True,
     say: Callable[[str], None] = print,
     label: str = "4",
+    into: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The headline rows: per training seed, Qwen2.5-VL with the ROI reader, CoT and not.
 
@@ -204,13 +205,18 @@ def vision_models(
         progress: Progress bars on training and trials.
         say: Where progress lines go.
         label: The step's number in the run's progress lines.
+        into: Filled as the models finish (each model's entry as soon as it has run), so a
+            run stopped part way keeps the seeds it ran; None: a new dict.
 
     Returns:
-        ``seeds``, ``models`` (per ``seedS/NAME``: ``seed``, ``cot``, ``path``, ``offline``,
-        ``closed_loop``) and ``summary`` (:func:`seed_summary`).
+        ``into``: ``seeds``, ``models`` (per ``seedS/NAME``: ``seed``, ``cot``, ``path``,
+        ``offline``, ``closed_loop``) and, once every model has run, ``summary``
+        (:func:`seed_summary`).
     """
     clock = clock or Clock()
+    result = {} if into is None else into
     models: dict[str, Any] = {}
+    result.update(seeds=list(seeds), models=models)
     for seed in seeds:
         reader_from: str | None = None
         for cot in variants:
@@ -227,12 +233,12 @@ def vision_models(
                     image_px=recipe.image_px, seed=seed, roi_reader=True,
                     roi_reader_epochs=recipe.reader_epochs, roi_reader_from=reader_from,
                 )  # fmt: skip
+                path = folder.relative_to(out).as_posix()  # in the step: saved at its end
+                models[f"seed{seed}/{name}"] = {"seed": seed, "cot": cot, "path": path, **figures}
             reader_from = reader_from or str(folder)
-            path = folder.relative_to(out).as_posix()
-            models[f"seed{seed}/{name}"] = {"seed": seed, "cot": cot, "path": path, **figures}
-    summary = seed_summary(models)
-    _say_summary(say, summary)
-    return {"seeds": list(seeds), "models": models, "summary": summary}
+    result["summary"] = seed_summary(models)
+    _say_summary(say, result["summary"])
+    return result
 
 
 def oracle_models(

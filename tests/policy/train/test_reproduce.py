@@ -261,3 +261,52 @@ def test_a_run_stopped_part_way_keeps_the_times_of_the_steps_it_ran(
     assert saved["complete"] is False and saved["failed"] == "datagen"
     assert saved["seconds"].keys() == {"prove", "scripted", "datagen", "total"}
     assert saved["figures"]["scripted"]["trials"] == 1
+
+
+def test_a_run_stopped_at_a_later_seed_keeps_the_seeds_it_ran_and_the_recipe(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import medvla_policy.reproduce as run
+    import medvla_policy.reproduce.models as models
+
+    trained: list[dict[str, Any]] = []
+    looped: list[dict[str, Any]] = []
+
+    def train(data: Path, out: Path, say: Any, progress: bool = False, **kw: Any) -> Path:
+        trained.append(kw)
+        return out
+
+    def evaluate(model: Path, data: Path, gate: Any, out: Path) -> dict[str, Any]:
+        per = {"A": {"support": 2, "accuracy": 0.25 * len(trained)}}
+        return {"metrics": {"exact_match": 0.1 * len(trained), "macro_f1": 0.5, "per_function": per,
+                            "gate_rejection_rate": 0.0, "unsafe_proposals": 0}}  # fmt: skip
+
+    def loop(spec: Any, cert: Any, out: Path, **kw: Any) -> dict[str, Any]:
+        looped.append(kw)
+        if len(looped) == 3:
+            raise RuntimeError("trials killed")
+        return {"trials": 1, "success_rate": 1.0, "success_by_budget": {"3": 1.0},
+                "rejections_by_reason": {}, "unsafe_goal": 0}  # fmt: skip
+
+    monkeypatch.setattr(run, "make_data", lambda out, *a, **k: out)
+    monkeypatch.setattr(models, "train_model", train)
+    monkeypatch.setattr(models, "evaluate_model", evaluate)
+    monkeypatch.setattr(models, "closed_loop", loop)
+    with pytest.raises(RuntimeError, match="trials killed"):
+        run.reproduce(tmp_path, trials=1, seed=4, seeds=2, plant="fake", progress=False,
+                      say=lambda _: None)  # fmt: skip
+    saved = _read(tmp_path / "reproduce.json")
+    assert saved["complete"] is False and saved["failed"] == "vision-seed5-qwen25vl-1m-cot"
+    vision = saved["figures"]["vision"]
+    assert vision["seeds"] == [4, 5] and "summary" not in vision  # not every seed ran
+    assert list(vision["models"]) == ["seed4/qwen25vl-1m-cot", "seed4/qwen25vl-1m-nocot"]
+    assert [m["offline"]["exact_match"] for m in vision["models"].values()] == [0.1, 0.2]
+    # the best row's recipe, each seed its own reader, the no-CoT model on the seed's reader
+    seed4 = str(tmp_path / "models" / "vision" / "seed4" / "qwen25vl-1m-cot")
+    assert [(kw["seed"], kw["cot"], kw["roi_reader_from"]) for kw in trained] == [
+        (4, True, None), (4, False, seed4), (5, True, None),
+    ]  # fmt: skip
+    for kw in trained:
+        assert (kw["roi_reader"], kw["roi_reader_epochs"], kw["image_px"]) == (True, 15, 112)
+        assert (kw["epochs"], kw["batch_size"], kw["lr"], kw["size"]) == (4.0, 8, 1e-3, "1m")
+    assert {(kw["plant"], kw["seed"], kw["trials"]) for kw in looped} == {("sim-roi", 4, 1)}
