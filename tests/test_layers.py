@@ -81,6 +81,7 @@ ROOMS: dict[str, tuple[str, str]] = {
     "report": ("report", "outputs.report"),
     "assurance": ("assurance", "outputs.assurance"),
     "cli": ("cli", "outputs.cli"),
+    "__main__": ("cli", "__main__"),  # python -m medvla_safety: the CLI
     # the layer packages themselves (after the relayout): their __init__ holds a docstring
     "<runtime>": ("runtime", "runtime"),
     "<analysis>": ("analysis", "analysis"),

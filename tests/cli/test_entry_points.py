@@ -154,3 +154,24 @@ def test_the_policy_plugins_provide_low_level_simulate_and_the_learned_demo() ->
     assert all(runner_of(name) is simulate_low_level for name in LOW_LEVEL_POLICIES)
     assert demo_step("learned") is not None
     assert runner_of("random") is None  # function-level policies run the kernel's trials
+
+
+def test_python_dash_m_runs_the_same_cli() -> None:
+    """``python -m medvla_safety`` is the ``medvla-safety`` command (no script needed)."""
+    done = subprocess.run(
+        [sys.executable, "-m", "medvla_safety", "show", "electrode-implantation-v1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "INSERT" in done.stdout and "electrode-implantation-v1" in done.stdout
+    bad = subprocess.run(
+        [sys.executable, "-m", "medvla_safety", "prove", "no-such-spec-v9"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert bad.returncode == 3 and "Traceback" not in bad.stderr
