@@ -148,7 +148,6 @@ def replay(case: CaseFile | str | Path) -> ReplayResult:
 def _replay_state(
     case: CaseFile, spec: Any, gate_cls: Any, create_proposer: Any, plant_factory: Any
 ) -> ReplayResult:
-
     from medvla_safety.runtime.loop import ProposerInput
 
     assert case.state is not None and case.policy is not None
