@@ -309,10 +309,11 @@ def openai_messages(prompt: Prompt, image_urls: Sequence[str]) -> list[dict[str,
 #: The compact prompt's version: ~180 tokens instead of ~1,250, for training and serving a
 #: learned proposer. Bump it whenever its text changes.
 COMPACT_PROMPT_VERSION: Final = "compact-v1"
-#: The compact ROI prompt with the learned ROI reader's line (``roi reading: ...``, from
-#: :mod:`medvla_policy.model.roi_reader`) after the images line: a model trained with the line
-#: is asked with it, one trained without it never is (the manifest records the version).
-READER_PROMPT_VERSION: Final = "compact-roi-reader-v2"
+#: The compact ROI prompt with the learned ROI reader's line (``roi reading: ...``) after the
+#: images line: a model trained with the line is asked with it, one trained without it never
+#: is (the manifest records the version). v3: a CoT reply opens with the reader's offsets
+#: (:func:`medvla_policy.model.roi_reading.readout_prefix`), forced at serving time.
+READER_PROMPT_VERSION: Final = "compact-roi-reader-v3"
 #: Every prompt version :func:`prompt_for` can build.
 PROMPT_VERSIONS: Final = (COMPACT_PROMPT_VERSION, PROMPT_VERSION, READER_PROMPT_VERSION)
 #: ``full``: the prompt's state holds every measured variable. ``vision``: it leaves out the

@@ -174,10 +174,21 @@ class GrammarLogitsProcessor(LogitsProcessor):  # type: ignore[misc, unused-igno
     Args:
         compiled: The compiled grammar.
         stop_token_ids: Tokens that end generation; forced after a failure.
+        opening: Tokens of a forced reply opening already appended to the prompt (the ROI
+            reader's readout): the grammar accepts them first.
+
+    Raises:
+        GrammarRefusal: The grammar refuses the opening.
     """
 
-    def __init__(self, compiled: xgr.CompiledGrammar, *, stop_token_ids: Sequence[int]) -> None:
-        self._matcher = xgr.GrammarMatcher(compiled)
+    def __init__(
+        self,
+        compiled: xgr.CompiledGrammar,
+        *,
+        stop_token_ids: Sequence[int],
+        opening: Sequence[int] = (),
+    ) -> None:
+        self._matcher = _opened(xgr.GrammarMatcher(compiled), opening)
         self._vocab_size = int(compiled.tokenizer_info.vocab_size)
         self._bitmask = xgr.allocate_token_bitmask(1, self._vocab_size)
         self._stop = list(stop_token_ids)
@@ -216,6 +227,14 @@ class GrammarRefusal(RuntimeError):
     """The grammar admits no token the decoder could emit (decoding stops: fail closed)."""
 
 
+def _opened(matcher: xgr.GrammarMatcher, opening: Sequence[int]) -> xgr.GrammarMatcher:
+    """``matcher`` after accepting a forced opening's tokens (:class:`GrammarRefusal` if not)."""
+    for i, token in enumerate(opening):
+        if not matcher.accept_token(int(token)):
+            raise GrammarRefusal(f"the grammar refused the forced opening's token {i} ({token})")
+    return matcher
+
+
 class GreedyGrammarChooser:
     """Greedy decoding's choice under a grammar, one position at a time (batch size 1).
 
@@ -234,14 +253,16 @@ class GreedyGrammarChooser:
 
     Args:
         compiled: The compiled grammar (from :meth:`GrammarCache.get`).
+        opening: Tokens of a forced reply opening already appended to the prompt: the grammar
+            accepts them first (:class:`GrammarRefusal` if it does not).
 
     Attributes:
         steps: Positions chosen.
         masked: Positions where the unmasked argmax was refused and the mask applied.
     """
 
-    def __init__(self, compiled: xgr.CompiledGrammar) -> None:
-        self._matcher = xgr.GrammarMatcher(compiled)
+    def __init__(self, compiled: xgr.CompiledGrammar, opening: Sequence[int] = ()) -> None:
+        self._matcher = _opened(xgr.GrammarMatcher(compiled), opening)
         self._vocab_size = int(compiled.tokenizer_info.vocab_size)
         self._bitmask = xgr.allocate_token_bitmask(1, self._vocab_size)
         info = compiled.tokenizer_info

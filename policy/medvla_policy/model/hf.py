@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from medvla_policy.errors import ProposerOptionError
+from medvla_policy.model.appended import opening_inputs
 from medvla_policy.model.grammar import (
     ConstraintMode,
     TripletBounds,
@@ -172,7 +173,8 @@ class HFVisionLanguageProposer:
         reader_sha = asked[3] if asked is not None else None
         prompt_version, observation = prompt_version or PROMPT_VERSION, observation or "full"
         if prompt_version not in PROMPT_VERSIONS:
-            raise ProposerOptionError(self.id, "prompt_version", f"use one of {PROMPT_VERSIONS}")
+            why = f"{prompt_version!r} is not served here (a model trained with it: retrain)"
+            raise ProposerOptionError(self.id, "prompt_version", f"{why}; use {PROMPT_VERSIONS}")
         if observation not in OBSERVATION_MODES:
             raise ProposerOptionError(self.id, "observation", "use full or vision")
         self.prompt_version, self.observation_mode = prompt_version, observation
@@ -284,13 +286,8 @@ class HFVisionLanguageProposer:
         from medvla_policy.model.constrained import GrammarCache
 
         threads = grammar_threads or min(8, os.cpu_count() or 1)
-        return GrammarCache.from_tokenizer(
-            tok,
-            vocab_size=self._vocab_size,
-            stop_token_ids=stops,
-            bounds=self.bounds,
-            max_threads=threads,
-        )
+        return GrammarCache.from_tokenizer(tok, vocab_size=self._vocab_size, stop_token_ids=stops,
+                                           bounds=self.bounds, max_threads=threads)  # fmt: skip
 
     def _check_options(
         self,
@@ -514,6 +511,9 @@ class HFVisionLanguageProposer:
             return ProposerReply.from_raw("", observation, error=err, meta=meta)
         n_prompt = int(inputs["input_ids"].shape[1])
         meta.update(prompt_sha256=prompt.sha256, prompt_tokens=n_prompt)
+        opening = self._roi_reader.prefix(meta) if self._roi_reader is not None else None
+        inputs, forced = opening_inputs(inputs, self.processor.tokenizer, opening)  # the reader's
+        meta.update({"forced_opening": opening} if opening else {})  # offsets open the reply
         max_new = self._budget(observation, functions)
         processor = None
         try:
@@ -522,14 +522,14 @@ class HFVisionLanguageProposer:
             if functions is not None and self._drafter is not None:
                 from medvla_policy.model.constrained import GreedyGrammarChooser
 
-                chooser = GreedyGrammarChooser(self._cache.get(functions))
+                chooser = GreedyGrammarChooser(self._cache.get(functions), opening=forced)
             elif functions is not None:
                 from transformers import LogitsProcessorList
 
                 from medvla_policy.model.constrained import GrammarLogitsProcessor
 
                 processor = GrammarLogitsProcessor(
-                    self._cache.get(functions), stop_token_ids=self._stop_ids
+                    self._cache.get(functions), stop_token_ids=self._stop_ids, opening=forced
                 )
                 kwargs["logits_processor"] = LogitsProcessorList([processor])
             devices = [self.device] if self.device.type == "cuda" else []
@@ -551,7 +551,7 @@ class HFVisionLanguageProposer:
                 with torch.inference_mode(), torch.random.fork_rng(devices=devices):
                     torch.manual_seed(_seed_for(self.decoding.seed, observation.observation_id))
                     out = self.model.generate(**inputs, **kwargs)
-                new = [int(t) for t in out[0, n_prompt:].tolist()]
+                new = [int(t) for t in out[0, n_prompt + len(forced) :].tolist()]
                 meta["decoder"] = "generate"
             gen_s = time.perf_counter() - t1
         except Exception as exc:  # model misbehaviour is an outcome, not a crash
@@ -567,7 +567,7 @@ class HFVisionLanguageProposer:
         while new and new[-1] in (*self._stop_ids, self._pad_id):
             new.pop()
         raw = self.processor.tokenizer.decode(
-            new, skip_special_tokens=False, clean_up_tokenization_spaces=False
+            [*forced, *new], skip_special_tokens=False, clean_up_tokenization_spaces=False
         )
         meta.update(
             new_tokens=len(new) + (1 if stopped else 0),

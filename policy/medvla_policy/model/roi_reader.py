@@ -63,11 +63,15 @@ __all__ = [
 
 #: The reader's format: network and inputs. Bump when either changes (the line's wording is
 #: versioned by the prompt version, :data:`medvla_policy.prompt.READER_PROMPT_VERSION`).
-READER_VERSION: Final = "roi-reader-v1"
+READER_VERSION: Final = "roi-reader-v2"
 #: The ROI's offsets are learnt clipped to this (µm): a needle further out is not in the ROI.
 OFFSET_CLIP_UM: Final = 150.0
 #: Beyond this (µm) the ROI's reading gives way to the views' (coarse) one.
 FINE_LIMIT_UM: Final = 120.0
+#: Beyond this offset on the *other* axis (µm) the tip leaves the ROI's tip window vertically
+#: (the microscopes look down at 30°: a needle 190 µm nearer or further moves 95 µm up or
+#: down in the image), so the views' reading is used on both axes.
+DEPTH_LIMIT_UM: Final = 150.0
 #: The views' offsets are learnt clipped to this (µm).
 COARSE_CLIP_UM: Final = 450.0
 _OFFSET_SCALE: Final = 100.0
@@ -105,23 +109,23 @@ def _luminance(images: Sequence[Any]) -> Array:
     return np.ascontiguousarray(lum)
 
 
-def _view_rows(side: int) -> tuple[slice, slice]:
-    """The tip and hole rows of a ``side`` px view (the ROI's rows, the view's full width)."""
-    (tip, _), (hole, _) = RoiLayout().windows(side, side)
-    return tip, hole
+def _hole_rows(side: int) -> slice:
+    """The hole window's rows in a ``side`` px view."""
+    _, (hole, _) = RoiLayout().windows(side, side)
+    return hole
 
 
 def _inputs(images: Sequence[Any]) -> tuple[Array, Array]:
     """The network's inputs from the two views and the two ROI images.
 
-    The ROI images whole, and the views' tip and hole rows over their full width (for a
-    needle beyond the ROI), as luminance, camera 2 mirrored.
+    The ROI images whole, and the views from their top row down to the hole window's last,
+    over their full width (for a needle beyond the ROI: the needle anywhere above the film,
+    whatever its offset on the other axis does to its row), as luminance, camera 2 mirrored.
     """
     views, roi = images[:2], images[-ROI_IMAGES:]
     side = int(np.asarray(views[0]).shape[0])
-    tip, hole = _view_rows(side)
     v = _luminance(views)
-    return _luminance(roi), np.ascontiguousarray(np.concatenate([v[:, tip], v[:, hole]], 1))
+    return _luminance(roi), np.ascontiguousarray(v[:, : _hole_rows(side).stop])
 
 
 def _fit_views(images: Sequence[Any], side: int) -> list[Any]:
@@ -156,10 +160,9 @@ def _network(tip_rows: int, width: int, view_side: int = 128) -> Any:
 
     stride = 2
     split = -(-tip_rows // stride)
-    tip, _ = _view_rows(view_side)
-    view_split = tip.stop - tip.start
+    view_split = -(-_hole_rows(view_side).start // stride)  # needle above, hole below
 
-    def body(s: int) -> Any:
+    def body(s: int | tuple[int, int]) -> Any:
         return nn.Sequential(
             nn.Conv2d(1, 16, 5, stride=s, padding=2),
             nn.ReLU(),
@@ -186,7 +189,7 @@ def _network(tip_rows: int, width: int, view_side: int = 128) -> Any:
     class Reader(nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.body, self.coarse = body(stride), body(1)
+            self.body, self.coarse = body(stride), body((2, 1))
             self.log_temp = nn.Parameter(torch.tensor(1.5))
             self.log_temp_coarse = nn.Parameter(torch.tensor(1.5))
             p = RoiLayout().pixel_um(ROI_SENSOR_SIZE[0])
@@ -267,8 +270,10 @@ class RoiReaderModel:
         """The four estimates from the two views and the two ROI images (no fault check).
 
         The offsets are the ROI's (fine) reading; where the views' (coarse) reading puts the
-        needle beyond :data:`FINE_LIMIT_UM` (near the ROI's edge or past it: the fine reading
-        of a needle it does not hold means nothing), the coarse one.
+        needle beyond :data:`FINE_LIMIT_UM` on that axis (near the ROI's edge or past it: the
+        fine reading of a needle it does not hold means nothing), or beyond
+        :data:`DEPTH_LIMIT_UM` on the other (the tip above or below the tip window), the
+        coarse one.
         """
         import torch
 
@@ -277,11 +282,16 @@ class RoiReaderModel:
             out = self.net(torch.from_numpy(roi)[None], torch.from_numpy(view)[None])[0]
         o = [float(v) for v in out.tolist()]
         fine_x, fine_y, coarse_x, coarse_y = (v * _OFFSET_SCALE for v in o[2:])
+
+        def pick(fine: float, coarse: float, other: float) -> float:
+            inside = abs(coarse) <= FINE_LIMIT_UM and abs(other) <= DEPTH_LIMIT_UM
+            return fine if inside else coarse
+
         return {
             "exposure": o[0],
             "focus": o[1],
-            "err_x_um": fine_x if abs(coarse_x) <= FINE_LIMIT_UM else coarse_x,
-            "err_y_um": fine_y if abs(coarse_y) <= FINE_LIMIT_UM else coarse_y,
+            "err_x_um": pick(fine_x, coarse_x, coarse_y),
+            "err_y_um": pick(fine_y, coarse_y, coarse_x),
         }
 
     def reading(
@@ -378,6 +388,18 @@ def _targets(state: Mapping[str, Any]) -> list[float]:
     ]
 
 
+def _in_roi(y: Any) -> Any:
+    """Per row and axis, 1 where the ROI holds the needle (the fine reading is learnt there).
+
+    Its offset within the ROI (the clipped target below :data:`OFFSET_CLIP_UM`) and the
+    other axis's within :data:`DEPTH_LIMIT_UM` plus a margin (the tip inside the window).
+    """
+    coarse = y[:, 4:].abs() * _OFFSET_SCALE
+    own = coarse < OFFSET_CLIP_UM
+    other = coarse.flip(1) <= DEPTH_LIMIT_UM + 20.0
+    return (own & other).float()
+
+
 def _readable_rows(rows: Any) -> tuple[list[Array], list[Array], list[list[float]]]:
     rois, views, ys = [], [], []
     for row in rows:
@@ -426,6 +448,7 @@ def train_reader(
         xr: Any = torch.from_numpy(np.stack(rois))
         xv: Any = torch.from_numpy(np.stack(views))
         y = torch.tensor(ys, dtype=torch.float32)
+        held = _in_roi(y)
         side = int(np.asarray(rows[0]["images"][0]).shape[1])
         net = _network(_tip_rows(), int(xr.shape[-1]), side)
         with torch.no_grad():
@@ -444,11 +467,14 @@ def train_reader(
                 if step >= steps:
                     break
                 out, want = net(xr[idx], xv[idx]), y[idx]
-                loss = nn.functional.smooth_l1_loss(out[:, 2:4], want[:, 2:4], beta=0.02)
+                fine = nn.functional.smooth_l1_loss(
+                    out[:, 2:4], want[:, 2:4], beta=0.02, reduction="none"
+                )
+                loss = (fine * held[idx]).sum() / held[idx].sum().clamp(min=1.0)
                 loss = loss + nn.functional.smooth_l1_loss(out[:, 4:], want[:, 4:], beta=0.05)
                 loss = loss + 4.0 * nn.functional.mse_loss(out[:, :2], want[:, :2])
                 opt.zero_grad()
-                loss.backward()  # type: ignore[no-untyped-call]
+                loss.backward()
                 opt.step()
                 sched.step()
                 step, last = step + 1, float(loss.detach())
@@ -458,7 +484,9 @@ def train_reader(
     net.eval()
     with torch.inference_mode():
         fit = torch.cat([net(a, b) for a, b in zip(xr.split(256), xv.split(256), strict=True)])
-    mae = (fit - y).abs().mean(dim=0).tolist()
+    err = (fit - y).abs()
+    mae = err.mean(dim=0).tolist()
+    mae[2:4] = ((err[:, 2:4] * held).sum(dim=0) / held.sum(dim=0).clamp(min=1.0)).tolist()
     info = {
         "version": READER_VERSION,
         "targets": list(READER_TARGETS),
@@ -469,6 +497,7 @@ def train_reader(
         "offset_clip_um": OFFSET_CLIP_UM,
         "coarse_clip_um": COARSE_CLIP_UM,
         "fine_limit_um": FINE_LIMIT_UM,
+        "depth_limit_um": DEPTH_LIMIT_UM,
         "seed": seed,
         "epochs": epochs,
         "steps": steps,
@@ -497,10 +526,14 @@ class RoiServing:
     def __init__(
         self, folder: str | os.PathLike[str] | None = None, sha256: str | None = None
     ) -> None:
+        from medvla_policy.model.model_folder import read_manifest
         from medvla_policy.roi import RoiReader
 
         self.cropper = RoiReader()
         self.model = load_reader(folder, sha256) if folder is not None and sha256 else None
+        trained = read_manifest(folder) if self.model is not None and folder is not None else None
+        #: Whether replies open with the reader's offsets (:meth:`prefix`): a CoT reader model.
+        self.forces_readout = bool(trained is not None and trained.cot)
 
     def attach(self, observation: Any, meta: dict[str, object]) -> tuple[Any, str | None]:
         """Cut the ROI (:meth:`medvla_policy.roi.RoiReader.attach`); then the reader's line.
@@ -522,6 +555,20 @@ class RoiServing:
         from medvla_policy.prompt import spec_for
 
         return reading_limits(spec_for(observation))
+
+    def prefix(self, meta: Mapping[str, object]) -> str | None:
+        """The reply's forced opening for this cycle's line (``meta["roi_reading"]``), or None.
+
+        :func:`~medvla_policy.model.roi_reading.readout_prefix` of the line, for a CoT reader
+        model (its training targets open with it); None without a reader, for a model trained
+        without reasoning, and where the line says ``unreadable``.
+        """
+        from medvla_policy.model.roi_reading import readout_prefix
+
+        line = meta.get("roi_reading")
+        if not self.forces_readout or not isinstance(line, str):
+            return None
+        return readout_prefix(line)
 
     def line(self, observation: Any) -> str | None:
         """The reader's line for an input with its ROI images attached (None: no reader)."""

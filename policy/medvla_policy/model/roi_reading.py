@@ -2,9 +2,11 @@
 
 What training and serving share about the learned reader's tokens
 (:mod:`medvla_policy.model.roi_reader` computes the numbers): :func:`format_reading` writes the
-prompt's line, :func:`parse_reading` reads it back, :func:`quote_reading` puts its offsets in a
-``--vision-readout`` target, :func:`row_with_reading` gives a dataset row's prompt texts as a
-reader model is trained on them and asked. No numpy or torch here.
+prompt's line, :func:`parse_reading` reads it back, :func:`readout_prefix` is the reasoning's
+opening that quotes its offsets (the training target's, and what the proposer forces at
+serving time), :func:`quote_reading` opens a ``--vision-readout`` target with it,
+:func:`row_with_reading` gives a dataset row's prompt texts as a reader model is trained on
+them and asked. No numpy or torch here.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ __all__ = [
     "parse_reading",
     "quote_reading",
     "reading_limits",
+    "readout_prefix",
     "row_reading",
     "row_with_reading",
 ]
@@ -107,7 +110,7 @@ def format_reading(
     )
 
 
-_QUOTED = re.compile(r"err_x_um = -?\d+(?:\.\d+)?, err_y_um = -?\d+(?:\.\d+)?")
+_QUOTED_CLAUSE = re.compile(r"err_x_um = -?\d+(?:\.\d+)?, err_y_um = -?\d+(?:\.\d+)?; ?")
 _WORDS = r"(?:, [a-z ]+)?"
 _LINE = re.compile(
     rf"roi reading: exposure (-?\d+\.\d\d){_WORDS}; focus (-?\d+\.\d\d){_WORDS}; "
@@ -129,28 +132,48 @@ def parse_reading(line: str) -> dict[str, float] | None:
     return dict(zip(READER_TARGETS, (float(g) for g in m.groups()), strict=True))
 
 
-def quote_reading(target: str, line: str) -> str:
-    """A ``--vision-readout`` target whose quoted offsets are the reader's (one decimal).
+def readout_prefix(line: str) -> str | None:
+    """The reasoning's forced opening for a reader line: its offsets, as the readout quotes them.
 
-    The training target quotes what the prompt's line says, not the truth: the model learns to
-    copy the reading it is given, and its readout is the reader's. The decision (the expert's
-    label) and the rest of the text are kept. A target without a readout, or an unreadable
-    line, is returned as it is.
+    One function for both sides (prompt :data:`~medvla_policy.prompt.READER_PROMPT_VERSION`):
+    every CoT training target of a readable row opens with it (:func:`quote_reading`), and the
+    ``vlm`` proposer feeds it after the prompt and lets the model write the rest, so the
+    offsets a reply quotes are the reader's by construction; the words and the decision that
+    follow are the model's. None for ``unreadable`` (or a line that is not the reader's): the
+    model writes its whole reply.
+
+    Example:
+        >>> readout_prefix("roi reading: exposure 0.50; focus 0.90; "
+        ...                "err_x_um = 7.6, err_y_um = -2.9")
+        '<think>ROI: err_x_um = 7.6, err_y_um = -2.9;'
+        >>> readout_prefix("roi reading: unreadable") is None
+        True
+    """
+    estimate = parse_reading(line)
+    if estimate is None:
+        return None
+    x, y = (_fixed(estimate[k], 1) for k in ("err_x_um", "err_y_um"))
+    return f"<think>ROI: err_x_um = {x}, err_y_um = {y};"
+
+
+def quote_reading(target: str, line: str) -> str:
+    """A CoT training target that opens with the reader's :func:`readout_prefix`.
+
+    The training target quotes what the prompt's line says, not the truth, and it quotes it
+    first, in the text the proposer forces at serving time; the expert's own readout of the
+    offsets (the truth's) is dropped from the rest, which is kept (the decision is the expert's
+    label). A target without reasoning, or an unreadable line, is returned as it is.
 
     Example:
         >>> quote_reading("<think>Sharp; err_x_um = 8, err_y_um = -3; not aligned</think>",
         ...               "roi reading: exposure 0.50; focus 0.90; err_x_um = 7.6, err_y_um = -2.9")
-        '<think>Sharp; err_x_um = 7.6, err_y_um = -2.9; not aligned</think>'
+        '<think>ROI: err_x_um = 7.6, err_y_um = -2.9; Sharp; not aligned</think>'
     """
-    estimate = parse_reading(line)
-    if estimate is None:
+    prefix = readout_prefix(line)
+    if prefix is None or not target.startswith("<think>"):
         return target
-    from medvla_policy.model.grammar import TripletBounds
-
-    x, y = (_fixed(estimate[k], 1) for k in ("err_x_um", "err_y_um"))
-    quoted = _QUOTED.sub(f"err_x_um = {x}, err_y_um = {y}", target, count=1)
-    think = quoted.split("<think>", 1)[-1].split("</think>", 1)[0]
-    return quoted if len(think) <= TripletBounds.think_max_chars else target
+    rest = _QUOTED_CLAUSE.sub("", target[len("<think>") :], count=1)
+    return f"{prefix} {rest}"
 
 
 def row_with_reading(row: Mapping[str, Any], line: str) -> dict[str, str]:

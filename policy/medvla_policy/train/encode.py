@@ -18,6 +18,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Final
 
+from medvla_policy.model.appended import PER_TOKEN as _PER_TOKEN
+from medvla_policy.model.appended import append_tokens, text_tokens
 from medvla_policy.prompt import Prompt, hf_messages
 from medvla_safety.runtime.gate.proposal import format_triplet
 
@@ -37,14 +39,6 @@ PAD_MULTIPLE: Final = 64
 #: The token that ends the assistant turn (the proposer stops on it).
 END_OF_TURN: Final = "<|im_end|>"
 _IGNORE: Final = -100
-# Per-token inputs some processors return beside input_ids, and their value on completion
-# tokens (None: repeat the last prompt position, e.g. Mllama's cross-attention mask).
-_PER_TOKEN: Final[dict[str, int | None]] = {
-    "attention_mask": 1,
-    "token_type_ids": 1,  # PaliGemma: 0 on the prefix, 1 on the suffix
-    "mm_token_type_ids": 0,  # Qwen3-VL: 0 for text tokens
-    "cross_attention_mask": None,
-}
 
 
 def completion(row: Mapping[str, Any], *, cot: bool = True) -> str:
@@ -75,25 +69,11 @@ def encode_row(processor: Any, row: Mapping[str, Any], *, cot: bool = True) -> d
         text=[prompt_text(processor, row)], images=images or None, return_tensors="pt"
     )
     n_prompt = int(inputs["input_ids"].shape[1])
-    ids = tok(completion(row, cot=cot), add_special_tokens=False)["input_ids"]
+    ids = text_tokens(tok, completion(row, cot=cot))
     ids = [*ids, int(tok.convert_tokens_to_ids(END_OF_TURN))]
-    new = torch.tensor([ids], dtype=inputs["input_ids"].dtype)
-    out: dict[str, Any] = {}
-    for key, value in inputs.items():
-        if key == "input_ids":
-            out[key] = torch.cat([value, new], dim=1)
-        elif key in _PER_TOKEN and isinstance(value, torch.Tensor):
-            fill = _PER_TOKEN[key]
-            shape = (value.shape[0], len(ids), *value.shape[2:])
-            if fill is None:
-                extra = value[:, -1:].expand(shape)
-            else:
-                extra = torch.full(shape, fill, dtype=value.dtype)
-            out[key] = torch.cat([value, extra], dim=1)
-        else:
-            out[key] = value
+    out = append_tokens(inputs, ids)
     labels = torch.full_like(out["input_ids"], _IGNORE)
-    labels[0, n_prompt:] = new[0]
+    labels[0, n_prompt:] = torch.tensor(ids, dtype=labels.dtype)
     out["labels"] = labels
     return out
 

@@ -3,8 +3,9 @@
 The reader (:mod:`medvla_policy.model.roi_reader`) is trained on the training rows' ROI images
 and states; then every training row's prompt gets the reader's line for that row
 (:func:`~medvla_policy.model.roi_reading.row_with_reading`: the prompt version
-``compact-roi-reader-v1``, the user text, its hash, and a target that quotes the reading), so
-the VLM learns on exactly the prompts the proposer asks at serving time.
+:data:`~medvla_policy.prompt.READER_PROMPT_VERSION`, the user text, its hash, and a target that
+opens with the reading), so the VLM learns on exactly the prompts the proposer asks at serving
+time.
 """
 
 from __future__ import annotations

@@ -39,12 +39,28 @@ def reader_model(roi_set: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
     return out
 
 
+@pytest.fixture(scope="module")
+def cot_reader_model(
+    roi_set: Path, reader_model: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Path:
+    """The same reader (reused), a VLM trained with reasoning: its replies open with the reading."""
+    out = tmp_path_factory.mktemp("reader-cot") / "m"
+    res = CliRunner().invoke(
+        app,
+        ["train", "--data", str(roi_set), "--out", str(out), "--size", "1m", "--cot",
+         "--max-steps", "2", "--batch-size", "4", "--lr", "3e-3", "--image-px", "64",
+         "--roi-reader", "--roi-reader-from", str(reader_model), "--threads", "1",
+         "--format", "json"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    return out
+
+
 def _proposer(path: Path, **options: Any) -> Any:
     from medvla_policy.model.hf import HFVisionLanguageProposer
 
-    return HFVisionLanguageProposer(
-        model_path=path, constraint="off", device="cpu", max_new_tokens=4, **options
-    )
+    options = {"constraint": "off", "max_new_tokens": 4, **options}
+    return HFVisionLanguageProposer(model_path=path, device="cpu", **options)
 
 
 def test_the_manifest_records_the_reader_apart_from_the_weights(reader_model: Path) -> None:
@@ -246,3 +262,125 @@ def test_a_reader_is_reused_only_from_a_model_of_the_same_split(
     )
     assert res.exit_code == 64
     assert "not a model folder with an ROI reader" in " ".join(res.output.split())
+
+
+def test_a_cot_reply_quotes_exactly_the_readers_digits(
+    roi_set: Path, cot_reader_model: Path, tmp_path: Path
+) -> None:
+    from medvla_policy.evaluate import observation_for
+    from medvla_policy.model.roi_reading import parse_reading, readout_prefix
+    from medvla_policy.readout_score import quoted_offsets
+    from medvla_safety.runtime.spec import load_spec
+
+    spec = load_spec("electrode-implantation-v1")
+    proposer = _proposer(cot_reader_model)
+    readable = 0
+    for row in _rows(roi_set):
+        reply = proposer.propose(observation_for(row, spec))
+        assert reply.error is None, reply.error
+        line = reply.meta["roi_reading"]
+        estimate = parse_reading(line)
+        if estimate is None:  # unreadable: nothing forced, the model writes its whole reply
+            assert "forced_opening" not in reply.meta
+            continue
+        readable += 1
+        opening = readout_prefix(line)
+        assert opening is not None and reply.meta["forced_opening"] == opening
+        assert reply.raw.startswith(opening) and len(reply.raw) > len(opening)
+        assert quoted_offsets(reply.raw) == (estimate["err_x_um"], estimate["err_y_um"])
+    assert readable > 0
+    # evaluate's readout is then the reader's reading, on every readable row
+    out = tmp_path / "eval.json"
+    res = CliRunner().invoke(
+        app,
+        ["evaluate", "--data", str(roi_set), "--model", str(cot_reader_model), "--split",
+         "train", "--option", "constraint=off", "--option", "max_new_tokens=4", "--out", str(out)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    metrics = json.loads(out.read_text())["metrics"]
+    assert metrics["prompt_mismatches"] == 0
+    assert metrics["readout"]["pooled"]["n"] == 2 * readable
+    assert metrics["readout"]["pooled"] == metrics["roi_reader"]["pooled"]
+
+
+def test_the_forced_opening_is_the_trained_completions_first_tokens(
+    roi_set: Path, cot_reader_model: Path
+) -> None:
+    from transformers import AutoTokenizer
+
+    from medvla_policy.model.appended import text_tokens
+    from medvla_policy.model.roi_reading import quote_reading, readout_prefix
+
+    tok = AutoTokenizer.from_pretrained(str(cot_reader_model))
+    trained = json.loads((cot_reader_model / "roi_readings.json").read_text())["rows"]
+    opened = 0
+    for row in _rows(roi_set):
+        line = trained[row["id"]]["reading"]
+        opening = readout_prefix(line)
+        if opening is None:
+            continue
+        ids = text_tokens(tok, opening)
+        assert text_tokens(tok, quote_reading(row["target"], line))[: len(ids)] == ids
+        opened += 1
+    assert opened > 0
+
+
+def test_the_grammar_accepts_the_forced_opening(roi_set: Path, cot_reader_model: Path) -> None:
+    from medvla_policy.evaluate import observation_for
+    from medvla_safety.runtime.gate.proposal import Proposal
+    from medvla_safety.runtime.spec import load_spec
+
+    spec = load_spec("electrode-implantation-v1")
+    row = next(r for r in _rows(roi_set) if json.loads(r["state"])["camera_ok"])
+    for speculative in ("auto", "off"):
+        proposer = _proposer(
+            cot_reader_model, constraint="state", max_new_tokens=None, speculative=speculative
+        )
+        reply = proposer.propose(observation_for(row, spec))
+        assert "forced_opening" in reply.meta, reply.meta
+        assert reply.raw.startswith(reply.meta["forced_opening"])
+        assert reply.error is None and isinstance(reply.parsed, Proposal), (reply.error, reply.raw)
+
+
+def test_a_reader_model_without_reasoning_is_not_forced(roi_set: Path, reader_model: Path) -> None:
+    from medvla_policy.evaluate import observation_for
+    from medvla_safety.runtime.spec import load_spec
+
+    spec = load_spec("electrode-implantation-v1")
+    proposer = _proposer(reader_model)
+    replies = [proposer.propose(observation_for(row, spec)) for row in _rows(roi_set)]
+    assert any(r.meta["roi_reading"] != UNREADABLE_LINE for r in replies)
+    assert all("forced_opening" not in r.meta for r in replies)
+
+
+def test_a_model_with_an_older_reader_or_prompt_is_refused_clearly(
+    cot_reader_model: Path, tmp_path: Path
+) -> None:
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    from medvla_policy.errors import ModelFolderError, ProposerOptionError
+    from medvla_policy.model.model_folder import READER_FILE
+    from medvla_safety.canonical import sha256_file
+
+    old = tmp_path / "old-reader"
+    shutil.copytree(cot_reader_model, old)
+    path = old / READER_FILE
+    with safe_open(str(path), framework="pt") as fh:
+        info = json.loads((fh.metadata() or {})["info"])
+    info["version"] = "roi-reader-v1"  # the reader before it read needles beyond the ROI
+    save_file(load_file(str(path)), str(path), metadata={"info": json.dumps(info)})
+    manifest = json.loads((old / "medvla_model.json").read_text())
+    manifest["roi_reader"]["sha256"] = sha256_file(path)
+    (old / "medvla_model.json").write_text(json.dumps(manifest))
+    with pytest.raises(ModelFolderError, match=r"'roi-reader-v1'.*retrain"):
+        _proposer(old)
+    older = tmp_path / "old-prompt"
+    shutil.copytree(cot_reader_model, older)
+    manifest = json.loads((older / "medvla_model.json").read_text())
+    manifest["prompt_version"] = "compact-roi-reader-v2"  # replies not opened by the reading
+    (older / "medvla_model.json").write_text(json.dumps(manifest))
+    with pytest.raises(
+        ProposerOptionError, match=r"'compact-roi-reader-v2' is not served.*retrain"
+    ):
+        _proposer(older)
