@@ -156,22 +156,20 @@ def test_the_policy_plugins_provide_low_level_simulate_and_the_learned_demo() ->
     assert runner_of("random") is None  # function-level policies run the kernel's trials
 
 
+def _dash_m(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "medvla_safety", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
 def test_python_dash_m_runs_the_same_cli() -> None:
     """``python -m medvla_safety`` is the ``medvla-safety`` command (no script needed)."""
-    done = subprocess.run(
-        [sys.executable, "-m", "medvla_safety", "show", "electrode-implantation-v1"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = _dash_m("show", "electrode-implantation-v1")
     assert done.returncode == 0, done.stderr
     assert "INSERT" in done.stdout and "electrode-implantation-v1" in done.stdout
-    bad = subprocess.run(
-        [sys.executable, "-m", "medvla_safety", "prove", "no-such-spec-v9"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    bad = _dash_m("prove", "no-such-spec-v9")
     assert bad.returncode == 3 and "Traceback" not in bad.stderr

@@ -43,6 +43,7 @@ __all__ = [
     "GrammarLogitsProcessor",
     "GrammarRefusal",
     "GreedyGrammarChooser",
+    "grammar_decoding",
 ]
 
 
@@ -301,3 +302,25 @@ class GreedyGrammarChooser:
         if not self._matcher.accept_token(top):
             raise GrammarRefusal(f"the grammar refused every token at step {self.steps}")
         return top
+
+
+def grammar_decoding(
+    compiled: xgr.CompiledGrammar,
+    *,
+    speculative: bool,
+    stop_token_ids: Sequence[int],
+    opening: Sequence[int],
+    kwargs: dict[str, Any],
+) -> tuple[GreedyGrammarChooser | None, GrammarLogitsProcessor | None]:
+    """The grammar's hold on one decision: a chooser for speculative decoding, else a processor.
+
+    The processor goes into ``kwargs`` (``generate``'s ``logits_processor``); either accepts
+    the forced ``opening`` first.
+    """
+    if speculative:
+        return GreedyGrammarChooser(compiled, opening=opening), None
+    from transformers import LogitsProcessorList
+
+    processor = GrammarLogitsProcessor(compiled, stop_token_ids=stop_token_ids, opening=opening)
+    kwargs["logits_processor"] = LogitsProcessorList([processor])
+    return None, processor

@@ -519,19 +519,16 @@ class HFVisionLanguageProposer:
         try:
             kwargs: dict[str, Any] = {"generation_config": self._generation_config(max_new)}
             chooser = None
-            if functions is not None and self._drafter is not None:
-                from medvla_policy.model.constrained import GreedyGrammarChooser
+            if functions is not None:
+                from medvla_policy.model.constrained import grammar_decoding
 
-                chooser = GreedyGrammarChooser(self._cache.get(functions), opening=forced)
-            elif functions is not None:
-                from transformers import LogitsProcessorList
-
-                from medvla_policy.model.constrained import GrammarLogitsProcessor
-
-                processor = GrammarLogitsProcessor(
-                    self._cache.get(functions), stop_token_ids=self._stop_ids, opening=forced
+                chooser, processor = grammar_decoding(
+                    self._cache.get(functions),
+                    speculative=self._drafter is not None,
+                    stop_token_ids=self._stop_ids,
+                    opening=forced,
+                    kwargs=kwargs,
                 )
-                kwargs["logits_processor"] = LogitsProcessorList([processor])
             devices = [self.device] if self.device.type == "cuda" else []
             t1 = time.perf_counter()
             if self._drafter is not None:
