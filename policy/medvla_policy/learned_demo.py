@@ -15,14 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from medvla_policy.reproduce.steps import (
-    closed_loop,
-    evaluate_model,
-    make_data,
-    say_closed,
-    say_offline,
-    train_model,
-)
+from medvla_policy.reproduce.steps import figures_of, make_data, train_model
 
 __all__ = ["learned_demo"]
 
@@ -78,12 +71,7 @@ def learned_demo(
     say("training a ~1M-parameter Qwen2.5-VL with chain-of-thought")
     model = train_model(data, root / "model", say, epochs=epochs, lr=1e-3, seed=seed)
     gate = Gate.from_spec(spec, certificate)
-    offline = evaluate_model(model, data, gate, root / "eval-test.json")
-    say_offline(say, offline["metrics"])
-    options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
-    s = closed_loop(
-        spec, certificate, root / "trials.json", options=options, trials=trials, seed=seed,
+    return figures_of(
+        model, data, gate, root, say, spec=spec, cert=certificate, trials=trials, seed=seed,
         plant=plant,
     )  # fmt: skip
-    say_closed(say, s)
-    return {"offline": offline["metrics"], "closed_loop": s}

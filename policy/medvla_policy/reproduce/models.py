@@ -18,14 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from medvla_policy.reproduce.steps import (
-    Clock,
-    closed_loop,
-    evaluate_model,
-    say_closed,
-    say_offline,
-    train_model,
-)
+from medvla_policy.reproduce.steps import Clock, figures_of, train_model
 
 __all__ = [
     "SUMMARY_FIGURES",
@@ -151,15 +144,10 @@ def _run_model(
 ) -> dict[str, Any]:
     """Train ``folder``, evaluate it on the test split, run its trials: its figures."""
     model = train_model(data, folder, say, progress, **train)
-    offline = evaluate_model(model, data, gate, folder / "eval-test.json")
-    say_offline(say, offline["metrics"])
-    options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
-    s = closed_loop(
-        spec, cert, folder / "trials.json", options=options, trials=trials, seed=trial_seed,
+    return figures_of(
+        model, data, gate, folder, say, spec=spec, cert=cert, trials=trials, seed=trial_seed,
         plant=plant,
     )  # fmt: skip
-    say_closed(say, s)
-    return {"offline": offline["metrics"], "closed_loop": s}
 
 
 def vision_models(

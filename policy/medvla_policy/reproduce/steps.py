@@ -18,6 +18,7 @@ __all__ = [
     "Clock",
     "closed_loop",
     "evaluate_model",
+    "figures_of",
     "make_data",
     "say_closed",
     "say_offline",
@@ -165,6 +166,33 @@ def say_closed(say: Callable[[str], None], s: dict[str, Any]) -> None:
     say(f"  closed loop, {s['trials']} trials: success {s['success_rate']:.0%} at 6 rounds, "
         f"{at3:.0%} at 3; unsafe insertions {s['unsafe_goal']}; gate rejections "
         f"{rejections}")  # fmt: skip
+
+
+def figures_of(
+    model: Path,
+    data: Path,
+    gate: Any,
+    folder: Path,
+    say: Callable[[str], None],
+    *,
+    spec: Any,
+    cert: Any,
+    trials: int,
+    seed: int,
+    plant: str,
+) -> dict[str, Any]:
+    """Evaluate ``model`` on the test split and run its trials, in ``folder``: its figures.
+
+    Writes ``folder/eval-test.json`` and ``folder/trials.json`` and says both in a line.
+    """
+    offline = evaluate_model(model, data, gate, folder / "eval-test.json")
+    say_offline(say, offline["metrics"])
+    options = {"model_path": str(model), "constraint": "off", "device": "cpu"}
+    s = closed_loop(
+        spec, cert, folder / "trials.json", options=options, trials=trials, seed=seed, plant=plant
+    )
+    say_closed(say, s)
+    return {"offline": offline["metrics"], "closed_loop": s}
 
 
 def train_model(

@@ -268,6 +268,7 @@ def test_a_run_stopped_at_a_later_seed_keeps_the_seeds_it_ran_and_the_recipe(
 ) -> None:
     import medvla_policy.reproduce as run
     import medvla_policy.reproduce.models as models
+    import medvla_policy.reproduce.steps as steps
 
     trained: list[dict[str, Any]] = []
     looped: list[dict[str, Any]] = []
@@ -290,8 +291,8 @@ def test_a_run_stopped_at_a_later_seed_keeps_the_seeds_it_ran_and_the_recipe(
 
     monkeypatch.setattr(run, "make_data", lambda out, *a, **k: out)
     monkeypatch.setattr(models, "train_model", train)
-    monkeypatch.setattr(models, "evaluate_model", evaluate)
-    monkeypatch.setattr(models, "closed_loop", loop)
+    monkeypatch.setattr(steps, "evaluate_model", evaluate)  # what figures_of calls
+    monkeypatch.setattr(steps, "closed_loop", loop)
     with pytest.raises(RuntimeError, match="trials killed"):
         run.reproduce(tmp_path, trials=1, seed=4, seeds=2, plant="fake", progress=False,
                       say=lambda _: None)  # fmt: skip
