@@ -39,12 +39,12 @@ def decide(
 ) -> Verdict:
     """The checks of one decision (``Gate.check`` with ``live``; ``Gate.evaluate`` without)."""
     rt = gate._rt
-    if clock_problem is None and not latched and type(proposal) is str:
-        hit = gate._parsed.memo.get(proposal)  # a remembered text: its function is known
-        if type(hit) is Proposal:
-            fast = fast_verdict(gate, hit.function, state, now, live, all_reasons, values)
-            if fast is not None:
-                return fast
+    # a remembered text's parse (its function known), read once for both paths
+    hit = gate._parsed.memo.get(proposal) if type(proposal) is str else None
+    if clock_problem is None and not latched and type(hit) is Proposal:
+        fast = fast_verdict(gate, hit.function, state, now, live, all_reasons, values)
+        if fast is not None:
+            return fast
     # the state, read once: everything below reads only the copy
     problem: Reason | None = None
     snap = rt.fast_snapshot(state, now) if clock_problem is None else None
@@ -77,8 +77,7 @@ def decide(
                 f"names {parsed.function!r}",
             )
             return Verdict(None, (reason,), recorded, valid)
-    else:  # a remembered text's parse without the memo's call, else the memo
-        hit = gate._parsed.memo.get(proposal) if type(proposal) is str else None
+    else:  # the remembered parse, else the memo's call
         parsed = hit or gate._parsed(proposal)
     if isinstance(parsed, ParseFailure):
         reason = Reason(Check.ACTION_SPACE, parsed.code, parsed.message)
@@ -128,7 +127,7 @@ def fast_verdict(
     else:
         key = START if run.mid is None else run.skip
     steps = gate._rt.steps
-    step = steps.by_key.get(key, {}).get(function) or steps.build(function, key)
+    step = steps.by_key.get(key, {}).get(function) or steps.build(function, key, run.names)
     got = step(state, now, run.values, run.mid)
     if got is None:
         return None

@@ -93,17 +93,20 @@ class FastSteps:
     def __init__(self, spec: Spec, validator: StateValidator, monitor: Monitor) -> None:
         self._copy, self._namespace = _copy_lines(validator)
         self._guards = {name: f.guard for name, f in spec.functions.items()}
-        self._controlled = tuple(v.name for v in spec.variables.values() if v.kind == "controlled")
         self._monitor = monitor
         self.by_key: dict[object, dict[str, Step]] = {}  # the gate reads these directly
 
-    def build(self, function: str, key: object) -> Step:
-        """The step of ``function`` at run position ``key`` (built once, then remembered)."""
+    def build(self, function: str, key: object, controlled: tuple[str, ...]) -> Step:
+        """The step of ``function`` at run position ``key`` (built once, then remembered).
+
+        ``controlled`` names the run's controlled variables (``Controlled.names``), the ones
+        the full path compares.
+        """
         cg = _Codegen(prefix="_g")  # the guard's constants, apart from the monitor's
         guard = cg.pred(self._guards[function])
         run: list[str] = []
         if key != WHAT_IF:
-            terms = same_terms(self._controlled)
+            terms = same_terms(controlled)
             if key != START:
                 assert isinstance(key, frozenset)
                 terms += [f"({r.code})" for r in self._monitor.judged(key)[0]]
