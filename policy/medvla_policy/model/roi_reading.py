@@ -22,6 +22,7 @@ __all__ = [
     "LIMIT_NAMES",
     "READER_TARGETS",
     "UNREADABLE",
+    "VIEW_WORDS",
     "format_reading",
     "parse_reading",
     "quote_reading",
@@ -110,12 +111,43 @@ def format_reading(
     )
 
 
-_QUOTED_CLAUSE = re.compile(r"err_x_um = -?\d+(?:\.\d+)?, err_y_um = -?\d+(?:\.\d+)?; ?")
-_WORDS = r"(?:, [a-z ]+)?"
+_NUMBER = r"-?\d+(?:\.\d+)?"
+_OFFSETS = re.compile(rf"err_x_um = {_NUMBER}, err_y_um = {_NUMBER}")
+_WORDS = r"(?:, ([a-z ]+))?"
 _LINE = re.compile(
     rf"roi reading: exposure (-?\d+\.\d\d){_WORDS}; focus (-?\d+\.\d\d){_WORDS}; "
     rf"err_x_um = (-?\d+\.\d), err_y_um = (-?\d+\.\d){_WORDS}"
 )
+#: The words the line and the expert's readout use for what the views show
+#: (:func:`format_reading`'s, the Robot Agent's): a training target's reasoning drops them
+#: where the forced opening states them.
+VIEW_WORDS: Final = frozenset(
+    {
+        "too dark",
+        "too bright",
+        "brightness is fine",
+        "blurred",
+        "sharp",
+        "needle is aligned",
+        "needle is not aligned",
+    }
+)
+
+
+_Words = tuple[str | None, str | None, str | None]
+
+
+def _parts(line: str) -> tuple[dict[str, float], _Words] | None:
+    """The line's estimate and its three tolerance words (None where it has none)."""
+    m = _LINE.fullmatch(line)
+    if m is None:
+        return None
+    g = m.groups()
+    words = (g[1], g[3], g[6])
+    if any(w is not None and w not in VIEW_WORDS for w in words):
+        return None
+    values = (g[0], g[2], g[4], g[5])
+    return dict(zip(READER_TARGETS, (float(v) for v in values), strict=True)), words
 
 
 def parse_reading(line: str) -> dict[str, float] | None:
@@ -126,54 +158,88 @@ def parse_reading(line: str) -> dict[str, float] | None:
         ...               "err_x_um = 3.2, err_y_um = -10.1, needle is aligned")
         {'exposure': 0.49, 'focus': 0.77, 'err_x_um': 3.2, 'err_y_um': -10.1}
     """
-    m = _LINE.fullmatch(line)
-    if m is None:
-        return None
-    return dict(zip(READER_TARGETS, (float(g) for g in m.groups()), strict=True))
+    parts = _parts(line)
+    return None if parts is None else parts[0]
 
 
 def readout_prefix(line: str) -> str | None:
-    """The reasoning's forced opening for a reader line: its offsets, as the readout quotes them.
+    """The reasoning's forced opening for a reader line: what it says the views show.
 
     One function for both sides (prompt :data:`~medvla_policy.prompt.READER_PROMPT_VERSION`):
     every CoT training target of a readable row opens with it (:func:`quote_reading`), and the
-    ``vlm`` proposer feeds it after the prompt and lets the model write the rest, so the
-    offsets a reply quotes are the reader's by construction; the words and the decision that
-    follow are the model's. None for ``unreadable`` (or a line that is not the reader's): the
-    model writes its whole reply.
+    ``vlm`` proposer feeds it after the prompt and lets the model write the rest. The opening
+    states the line's tolerance words (its judgement of the brightness, the focus and the
+    alignment against the spec's limits) and its offsets, in the expert's order, so what a
+    reply says of the views is the reader's by construction; which function that calls for,
+    given the state's other fields, is the model's. A line without words (a spec without
+    the limits) opens with its offsets only. None for ``unreadable`` (or a line that is not
+    the reader's): the model writes its whole reply.
 
     Example:
+        >>> readout_prefix("roi reading: exposure 0.50, brightness is fine; focus 0.50, "
+        ...                "blurred; err_x_um = 7.6, err_y_um = -2.9, needle is not aligned")
+        ...   # doctest: +NORMALIZE_WHITESPACE
+        '<think>ROI: brightness is fine; blurred; err_x_um = 7.6, err_y_um = -2.9;
+         needle is not aligned;'
         >>> readout_prefix("roi reading: exposure 0.50; focus 0.90; "
         ...                "err_x_um = 7.6, err_y_um = -2.9")
         '<think>ROI: err_x_um = 7.6, err_y_um = -2.9;'
         >>> readout_prefix("roi reading: unreadable") is None
         True
     """
-    estimate = parse_reading(line)
-    if estimate is None:
+    parts = _parts(line)
+    if parts is None:
         return None
+    estimate, (exposure, focus, aligned) = parts
     x, y = (_fixed(estimate[k], 1) for k in ("err_x_um", "err_y_um"))
-    return f"<think>ROI: err_x_um = {x}, err_y_um = {y};"
+    stated = [exposure, focus, f"err_x_um = {x}, err_y_um = {y}", aligned]
+    return "<think>ROI: " + "".join(f"{part}; " for part in stated if part is not None)[:-1]
+
+
+def _unstated(think: str, words: bool) -> list[str]:
+    """The reasoning's clauses, less those the forced opening states (offsets, words)."""
+    return [
+        c
+        for c in think.removesuffix(".").split("; ")
+        if not _OFFSETS.fullmatch(c) and not (words and c.lower() in VIEW_WORDS)
+    ]
 
 
 def quote_reading(target: str, line: str) -> str:
     """A CoT training target that opens with the reader's :func:`readout_prefix`.
 
-    The training target quotes what the prompt's line says, not the truth, and it quotes it
-    first, in the text the proposer forces at serving time; the expert's own readout of the
-    offsets (the truth's) is dropped from the rest, which is kept (the decision is the expert's
-    label). A target without reasoning, or an unreadable line, is returned as it is.
+    The training target states what the prompt's line says, not the truth, and it states it
+    first, in the text the proposer forces at serving time; the clauses of the expert's own
+    reasoning that the opening states (the truth's offsets and tolerance words) are dropped,
+    the rest is kept (why the function is chosen; the decision is the expert's label), less
+    its leading context clauses where the reasoning would pass the grammar's bound
+    (:attr:`~medvla_policy.model.grammar.TripletBounds.think_max_chars`). A target without
+    reasoning, or an unreadable line, is returned as it is.
 
     Example:
-        >>> quote_reading("<think>Sharp; err_x_um = 8, err_y_um = -3; not aligned</think>",
-        ...               "roi reading: exposure 0.50; focus 0.90; err_x_um = 7.6, err_y_um = -2.9")
-        '<think>ROI: err_x_um = 7.6, err_y_um = -2.9; Sharp; not aligned</think>'
+        >>> quote_reading("<think>Brightness is fine; sharp; err_x_um = 8, err_y_um = -3; "
+        ...               "needle is not aligned; ALIGN_NEEDLE is executable now.</think>",
+        ...               "roi reading: exposure 0.50, brightness is fine; focus 0.90, sharp; "
+        ...               "err_x_um = 7.6, err_y_um = -2.9, needle is not aligned")
+        ...   # doctest: +NORMALIZE_WHITESPACE
+        '<think>ROI: brightness is fine; sharp; err_x_um = 7.6, err_y_um = -2.9;
+         needle is not aligned; ALIGN_NEEDLE is executable now.</think>'
     """
-    prefix = readout_prefix(line)
-    if prefix is None or not target.startswith("<think>"):
+    from medvla_policy.model.grammar import TripletBounds
+
+    prefix, parts = readout_prefix(line), _parts(line)
+    if prefix is None or parts is None or not target.startswith("<think>"):
         return target
-    rest = _QUOTED_CLAUSE.sub("", target[len("<think>") :], count=1)
-    return f"{prefix} {rest}"
+    think, closing, tail = target[len("<think>") :].partition("</think>")
+    if not closing:
+        return target
+    rest = _unstated(think, words=any(w is not None for w in parts[1]))
+    limit = len("<think>") + TripletBounds.think_max_chars
+    while True:  # the context the expert adds first goes first; its closing clause stays
+        text = " ".join([prefix, "; ".join(rest) + "."]) if rest else prefix
+        if len(text) <= limit or len(rest) <= 1:
+            return f"{text}</think>{tail}"
+        rest = rest[1:]
 
 
 def row_with_reading(row: Mapping[str, Any], line: str) -> dict[str, str]:
