@@ -129,6 +129,7 @@ def _offline_order(row: Mapping[str, Any]) -> tuple[Any, ...]:
         row["cot"] is not True,
         _OBSERVATIONS.index(observation) if observation in _OBSERVATIONS else 2,
         str(row["scale"]),
+        -1 if row.get("seed") is None else row["seed"],
         row["path"],
     )
 
@@ -150,6 +151,7 @@ def _offline_row(
         "parameters": model.parameters if model else None,
         "cot": model.cot if model else None,
         "observation": model.observation if model else None,
+        "seed": _training_seed(model),
         "samples": metrics.samples,
         "em": metrics.exact_match,
         "macro_f1": metrics.macro_f1,
@@ -162,10 +164,18 @@ def _offline_row(
     }
 
 
+def _training_seed(model: Any) -> int | None:
+    """The training seed a model's manifest records (``train.seed``; None: it records none)."""
+    extras = getattr(getattr(model, "train", None), "model_extra", None) or {}
+    seed = extras.get("seed")
+    return seed if isinstance(seed, int) and not isinstance(seed, bool) else None
+
+
 def _label(row: Mapping[str, Any]) -> str:
-    """An offline row named in a few words: model, scale, CoT, observation."""
+    """An offline row named in a few words: model, scale, CoT, observation, training seed."""
     cot = {True: "CoT", False: "no CoT"}.get(row["cot"])
-    parts = [f"{row['model']} {row['scale']}", cot, row["observation"]]
+    seed = None if row.get("seed") is None else f"seed {row['seed']}"
+    parts = [f"{row['model']} {row['scale']}", cot, row["observation"], seed]
     return ", ".join(str(p) for p in parts if p)
 
 

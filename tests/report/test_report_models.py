@@ -88,7 +88,9 @@ def test_the_baselines_stand_beside_the_function_level_rows(tmp_path: Path) -> N
     assert table.count('class="baseline"') == 5 and "paper: OpenVLA-7B" in table
 
 
-def manifest(backbone: str, *, cot: bool, observation: str) -> dict[str, Any]:
+def manifest(
+    backbone: str, *, cot: bool, observation: str, seed: int | None = None
+) -> dict[str, Any]:
     """A trained model's ``medvla_model.json`` as ``train`` writes it."""
     return ModelManifest.model_validate(
         {
@@ -110,6 +112,7 @@ def manifest(backbone: str, *, cot: bool, observation: str) -> dict[str, Any]:
                 "processes": 1,
                 "seconds": 1.0,
                 "threads": 1,
+                **({} if seed is None else {"seed": seed}),
             },
             "weights": {"model.safetensors": "1" * 64},
         }
@@ -117,10 +120,15 @@ def manifest(backbone: str, *, cot: bool, observation: str) -> dict[str, Any]:
 
 
 def eval_doc(
-    backbone: str | None, *, cot: bool = True, observation: str = "full", em: float = 0.9
+    backbone: str | None,
+    *,
+    cot: bool = True,
+    observation: str = "full",
+    em: float = 0.9,
+    seed: int | None = None,
 ) -> dict[str, Any]:
     """What ``evaluate`` writes (its typed artefact), with the figures the section reads."""
-    model = manifest(backbone, cot=cot, observation=observation) if backbone else None
+    model = manifest(backbone, cot=cot, observation=observation, seed=seed) if backbone else None
     per = {"INSERT": {"accuracy": em, "support": 10}, "E_STOP": {"accuracy": 1.0, "support": 3}}
     return EvaluationArtefact.model_validate(
         {
@@ -199,6 +207,30 @@ def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) 
     assert "InternVL2 2B, CoT, cross-backbone" in body[4] and "94.0%" in body[4]
     assert "<td>—</td>" in body[5]  # no paper row for Idefics3
     assert table.count('class="paper"') == 6
+
+
+def test_each_training_seed_is_its_own_row_named_by_its_seed(tmp_path: Path) -> None:
+    for seed, em in ((2, 0.85), (0, 0.97), (1, 0.98)):  # reproduce --seeds 3's folders
+        doc = eval_doc("qwen2.5-vl", observation="vision", em=em, seed=seed)
+        write(tmp_path, f"models/vision/seed{seed}/cot/eval-test.json", doc)
+    write(tmp_path, "models/q25/eval-test.json", eval_doc("qwen2.5-vl", observation="vision"))
+
+    content = report_content(tmp_path, spec=SPEC.id)
+    rows = content["models"]["offline"]
+    assert [(r["seed"], r["em"]) for r in rows] == [(None, 0.9), (0, 0.97), (1, 0.98), (2, 0.85)]
+    labels = [c["label"] for c in content["models"]["per_function_columns"] if not c["paper"]]
+    assert labels == [
+        "Qwen2.5-VL 1m, CoT, vision",  # a manifest without a seed says none
+        "Qwen2.5-VL 1m, CoT, vision, seed 0",
+        "Qwen2.5-VL 1m, CoT, vision, seed 1",
+        "Qwen2.5-VL 1m, CoT, vision, seed 2",
+    ]
+    html = render_html(content, SPEC)
+    table = html[html.index('id="models-offline"') :]
+    table = table[: table.index("</table>")]
+    for seed, em in ((0, "97.0%"), (1, "98.0%"), (2, "85.0%")):
+        row = next(r for r in table.split("<tr")[2:] if f"seed {seed}<" in r)
+        assert f"<td>1m, seed {seed}</td>" in row and em in row
 
 
 def test_an_old_or_forged_evaluation_is_refused_with_the_command_that_rewrites_it(
