@@ -228,9 +228,9 @@ def test_each_training_seed_is_its_own_row_named_by_its_seed(tmp_path: Path) -> 
     html = render_html(content, SPEC)
     table = html[html.index('id="models-offline"') :]
     table = table[: table.index("</table>")]
-    for seed, em in ((0, "97.0%"), (1, "98.0%"), (2, "85.0%")):
+    for seed, shown in ((0, "97.0%"), (1, "98.0%"), (2, "85.0%")):
         row = next(r for r in table.split("<tr")[2:] if f"seed {seed}<" in r)
-        assert f"<td>1m, seed {seed}</td>" in row and em in row
+        assert f"<td>1m, seed {seed}</td>" in row and shown in row
 
 
 def test_an_old_or_forged_evaluation_is_refused_with_the_command_that_rewrites_it(
