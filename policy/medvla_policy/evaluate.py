@@ -371,7 +371,8 @@ def evaluate_proposer(
         if isinstance(reading, str):  # the row's prompt with the reader's line, as trained
             from medvla_policy.model.roi_reading import row_with_reading
 
-            expected = row_with_reading(row, reading)["prompt_sha256"]
+            shows = meta.get("prompt_shows_allowed") is not False
+            expected = row_with_reading(row, reading, shows_allowed=shows)["prompt_sha256"]
         out.append(
             judge(
                 str(row["id"]),

@@ -128,6 +128,7 @@ def _offline_order(row: Mapping[str, Any]) -> tuple[Any, ...]:
         str(row["model"]),
         row["cot"] is not True,
         _OBSERVATIONS.index(observation) if observation in _OBSERVATIONS else 2,
+        row.get("shows_allowed") is False,
         str(row["scale"]),
         -1 if row.get("seed") is None else row["seed"],
         row["path"],
@@ -152,6 +153,7 @@ def _offline_row(
         "cot": model.cot if model else None,
         "observation": model.observation if model else None,
         "seed": _training_seed(model),
+        "shows_allowed": model.prompt_shows_allowed if model else None,
         "samples": metrics.samples,
         "em": metrics.exact_match,
         "macro_f1": metrics.macro_f1,
@@ -175,7 +177,8 @@ def _label(row: Mapping[str, Any]) -> str:
     """An offline row named in a few words: model, scale, CoT, observation, training seed."""
     cot = {True: "CoT", False: "no CoT"}.get(row["cot"])
     seed = None if row.get("seed") is None else f"seed {row['seed']}"
-    parts = [f"{row['model']} {row['scale']}", cot, row["observation"], seed]
+    fs = "no F(s)" if row.get("shows_allowed") is False else None
+    parts = [f"{row['model']} {row['scale']}", cot, row["observation"], fs, seed]
     return ", ".join(str(p) for p in parts if p)
 
 

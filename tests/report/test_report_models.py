@@ -89,7 +89,7 @@ def test_the_baselines_stand_beside_the_function_level_rows(tmp_path: Path) -> N
 
 
 def manifest(
-    backbone: str, *, cot: bool, observation: str, seed: int | None = None
+    backbone: str, *, cot: bool, observation: str, seed: int | None = None, fs: bool = True
 ) -> dict[str, Any]:
     """A trained model's ``medvla_model.json`` as ``train`` writes it."""
     return ModelManifest.model_validate(
@@ -102,6 +102,7 @@ def manifest(
             "size": "1m",
             "parameters": 1_000_000,
             "cot": cot,
+            "prompt_shows_allowed": fs,
             "spec": SPEC.ref,
             "dataset": {"path": "d", "version": "v", "config_sha256": "0" * 64, "train_rows": 9},
             "train": {
@@ -126,9 +127,12 @@ def eval_doc(
     observation: str = "full",
     em: float = 0.9,
     seed: int | None = None,
+    fs: bool = True,
 ) -> dict[str, Any]:
     """What ``evaluate`` writes (its typed artefact), with the figures the section reads."""
-    model = manifest(backbone, cot=cot, observation=observation, seed=seed) if backbone else None
+    model = (
+        manifest(backbone, cot=cot, observation=observation, seed=seed, fs=fs) if backbone else None
+    )
     per = {"INSERT": {"accuracy": em, "support": 10}, "E_STOP": {"accuracy": 1.0, "support": 3}}
     return EvaluationArtefact.model_validate(
         {
@@ -209,21 +213,31 @@ def test_each_backbone_is_its_own_offline_row_beside_the_papers(tmp_path: Path) 
     assert table.count('class="paper"') == 6
 
 
-def test_each_training_seed_is_its_own_row_named_by_its_seed(tmp_path: Path) -> None:
+def test_each_training_seed_and_the_fs_ablation_is_its_own_named_row(tmp_path: Path) -> None:
     for seed, em in ((2, 0.85), (0, 0.97), (1, 0.98)):  # reproduce --seeds 3's folders
         doc = eval_doc("qwen2.5-vl", observation="vision", em=em, seed=seed)
         write(tmp_path, f"models/vision/seed{seed}/cot/eval-test.json", doc)
     write(tmp_path, "models/q25/eval-test.json", eval_doc("qwen2.5-vl", observation="vision"))
+    ablation = eval_doc("qwen2.5-vl", observation="vision", em=0.9, seed=0, fs=False)
+    write(tmp_path, "models/vision/seed0/no-fs/eval-test.json", ablation)
 
     content = report_content(tmp_path, spec=SPEC.id)
     rows = content["models"]["offline"]
-    assert [(r["seed"], r["em"]) for r in rows] == [(None, 0.9), (0, 0.97), (1, 0.98), (2, 0.85)]
+    got = [(r["seed"], r["shows_allowed"], r["em"]) for r in rows]
+    assert got == [
+        (None, True, 0.9),
+        (0, True, 0.97),
+        (1, True, 0.98),
+        (2, True, 0.85),
+        (0, False, 0.9),  # the F(s)-removed ablation after the rows it ablates
+    ]
     labels = [c["label"] for c in content["models"]["per_function_columns"] if not c["paper"]]
     assert labels == [
         "Qwen2.5-VL 1m, CoT, vision",  # a manifest without a seed says none
         "Qwen2.5-VL 1m, CoT, vision, seed 0",
         "Qwen2.5-VL 1m, CoT, vision, seed 1",
         "Qwen2.5-VL 1m, CoT, vision, seed 2",
+        "Qwen2.5-VL 1m, CoT, vision, no F(s), seed 0",
     ]
     html = render_html(content, SPEC)
     table = html[html.index('id="models-offline"') :]
@@ -231,6 +245,7 @@ def test_each_training_seed_is_its_own_row_named_by_its_seed(tmp_path: Path) -> 
     for seed, shown in ((0, "97.0%"), (1, "98.0%"), (2, "85.0%")):
         row = next(r for r in table.split("<tr")[2:] if f"seed {seed}<" in r)
         assert f"<td>1m, seed {seed}</td>" in row and shown in row
+    assert table.count("<td>vision, no F(s)</td>") == 1
 
 
 def test_an_old_or_forged_evaluation_is_refused_with_the_command_that_rewrites_it(

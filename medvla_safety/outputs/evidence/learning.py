@@ -137,6 +137,8 @@ class ModelManifest(Artefact):
     """Weight file name → sha256 (empty only while the folder is being written)."""
     roi_reader: RoiReaderInfo | None = None
     """The learned ROI reader whose line the prompt carries (``train --roi-reader``)."""
+    prompt_shows_allowed: bool = True
+    """Whether the prompt shows F(s); False: the ablation without it (``train --no-fs``)."""
 
     _spec_hash = field_validator("spec")(classmethod(lambda cls, v: _check_sha(v)))
 
@@ -162,9 +164,10 @@ class ModelManifest(Artefact):
             'qwen2.5-vl 1m (10 parameters), CoT, observation full, prompt compact-v1'
         """
         cot = "CoT" if self.cot else "no CoT"
+        hidden = "" if self.prompt_shows_allowed else " without F(s)"
         return (
             f"{self.backbone} {self.size or 'pretrained'} ({self.parameters:,} parameters), "
-            f"{cot}, observation {self.observation}, prompt {self.prompt_version}"
+            f"{cot}, observation {self.observation}, prompt {self.prompt_version}{hidden}"
         )
 
 

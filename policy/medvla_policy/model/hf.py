@@ -455,6 +455,8 @@ class HFVisionLanguageProposer:
             roi=self.roi,
             reading=reading,
         )
+        if self._roi_reader is not None:
+            prompt = self._roi_reader.asked(prompt)
         images = to_pil_all(present_frames(observation))
         text = self.processor.apply_chat_template(
             hf_messages(prompt), tokenize=False, add_generation_prompt=True

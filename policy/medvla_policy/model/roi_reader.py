@@ -534,6 +534,22 @@ class RoiServing:
         trained = read_manifest(folder) if self.model is not None and folder is not None else None
         #: Whether replies open with the reader's offsets (:meth:`prefix`): a CoT reader model.
         self.forces_readout = bool(trained is not None and trained.cot)
+        #: Whether the prompt shows F(s) (False: a ``train --no-fs`` model, :meth:`asked`).
+        self.shows_allowed = trained is None or trained.prompt_shows_allowed
+
+    def asked(self, prompt: Any) -> Any:
+        """The :class:`~medvla_policy.prompt.Prompt` as the model was trained to be asked.
+
+        Itself, or without its F(s) line for a ``train --no-fs`` model
+        (:func:`~medvla_policy.model.roi_reading.without_allowed`).
+        """
+        from dataclasses import replace
+
+        from medvla_policy.model.roi_reading import without_allowed
+
+        if self.shows_allowed:
+            return prompt
+        return replace(prompt, user=without_allowed(prompt.user), shown=())
 
     def attach(self, observation: Any, meta: dict[str, object]) -> tuple[Any, str | None]:
         """Cut the ROI (:meth:`medvla_policy.roi.RoiReader.attach`); then the reader's line.
@@ -547,6 +563,7 @@ class RoiServing:
                 shown.images, shown.state, self.cropper.status, self._limits(shown)
             )
             meta["roi_reader_s"] = time.perf_counter() - t
+            meta["prompt_shows_allowed"] = self.shows_allowed
         return shown, error
 
     @staticmethod

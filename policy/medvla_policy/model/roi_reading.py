@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from medvla_policy.model.roi_reader import RoiReaderModel
 
 __all__ = [
+    "ALLOWED_LINE",
     "LIMIT_NAMES",
     "READER_TARGETS",
     "UNREADABLE",
@@ -30,6 +31,7 @@ __all__ = [
     "readout_prefix",
     "row_reading",
     "row_with_reading",
+    "without_allowed",
 ]
 
 #: What the reader estimates, in the line's order.
@@ -242,11 +244,35 @@ def quote_reading(target: str, line: str) -> str:
         rest = rest[1:]
 
 
-def row_with_reading(row: Mapping[str, Any], line: str) -> dict[str, str]:
+#: The compact prompt's F(s) line starts so (:func:`without_allowed` drops it).
+ALLOWED_LINE: Final = "F(s): "
+
+
+def without_allowed(user: str) -> str:
+    r"""A prompt's user text without its F(s) line: the ablation ``train --no-fs`` trains on.
+
+    Raises:
+        ValueError: The text has no F(s) line.
+
+    Example:
+        >>> without_allowed("Instruction: go\nState: a=1\nF(s): E_STOP")
+        'Instruction: go\nState: a=1'
+    """
+    lines = user.split("\n")
+    kept = [line for line in lines if not line.startswith(ALLOWED_LINE)]
+    if len(kept) == len(lines):
+        raise ValueError("the prompt has no 'F(s):' line to leave out")
+    return "\n".join(kept)
+
+
+def row_with_reading(
+    row: Mapping[str, Any], line: str, *, shows_allowed: bool = True
+) -> dict[str, str]:
     """A row's prompt texts as a reader model is trained on them and asked.
 
     What ``train --roi-reader`` stores for the row, and what ``evaluate`` expects the
-    proposer to ask.
+    proposer to ask. ``shows_allowed`` False: the prompt without its F(s) line
+    (:func:`without_allowed`; ``train --no-fs``).
 
     Returns:
         ``user`` (the line after the images line), ``prompt_version``
@@ -256,6 +282,8 @@ def row_with_reading(row: Mapping[str, Any], line: str) -> dict[str, str]:
     from medvla_policy.prompt import READER_PROMPT_VERSION, Prompt, with_reading
 
     user = with_reading(str(row["user"]), line)
+    if not shows_allowed:
+        user = without_allowed(user)
     prompt = Prompt(READER_PROMPT_VERSION, str(row["system"]), user, len(row["images"]))
     return {
         "user": user,

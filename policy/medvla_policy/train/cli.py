@@ -89,6 +89,14 @@ def train_command(
             "training split (its sha256 checked) instead of training one."
         ),
     ] = None,
+    show_allowed: Annotated[
+        bool,
+        typer.Option(
+            "--fs/--no-fs",
+            help="Show F(s) in the prompts (--no-fs: the ablation with F(s) removed; needs "
+            "--roi-reader).",
+        ),
+    ] = True,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
     ] = None,
@@ -131,6 +139,7 @@ def train_command(
         roi_reader=roi_reader,
         roi_reader_epochs=roi_reader_epochs,
         roi_reader_from=None if roi_reader_from is None else str(roi_reader_from),
+        show_allowed=show_allowed,
     )
     _run(config, threads, overwrite, fmt)
 

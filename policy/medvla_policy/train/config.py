@@ -61,6 +61,9 @@ class TrainConfig:
         roi_reader_epochs: The reader's passes over the readable training rows.
         roi_reader_from: A model folder trained with ``roi_reader`` on this same training
             split whose reader is reused instead of trained again (None: train one).
+        show_allowed: The prompts show F(s); False: the ablation without it (``--no-fs``,
+            with ``roi_reader``; the model folder's manifest says so and the proposer asks
+            the same way).
     """
 
     data: str
@@ -89,6 +92,7 @@ class TrainConfig:
     roi_reader: bool = False
     roi_reader_epochs: int = 20
     roi_reader_from: str | None = None
+    show_allowed: bool = True
 
     def trainer_kind(self) -> str:
         """The trainer that runs: ``trainer``, or ``trl`` with LoRA and ``hf`` otherwise."""
@@ -124,6 +128,7 @@ _LATER_DEFAULTS: Final[dict[str, Any]] = {
     "roi_reader": False,
     "roi_reader_epochs": 20,
     "roi_reader_from": None,
+    "show_allowed": True,
 }
 
 
@@ -158,6 +163,8 @@ def check_config(config: TrainConfig, model_type: str) -> str:
         )
     if config.roi_reader_from is not None and not config.roi_reader:
         raise TrainError("--roi-reader-from reuses a reader: give it with --roi-reader")
+    if not config.show_allowed and not config.roi_reader:
+        raise TrainError("--no-fs is the ablation of the ROI reader's prompt: give --roi-reader")
     if config.roi_reader_epochs < 1:
         raise TrainError("--roi-reader-epochs must be at least 1")
     if not config.aux_loss >= 0:

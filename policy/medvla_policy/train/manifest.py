@@ -57,6 +57,7 @@ def manifest_for(
             "size": None if config.pretrained else config.size,
             "parameters": sum(p.numel() for p in model.parameters()),
             "cot": config.cot,
+            "prompt_shows_allowed": config.show_allowed,
             "spec": SpecRef(first["spec_id"], first["spec_version"], first["spec_sha256"]),
             "dataset": {
                 "path": str(data),

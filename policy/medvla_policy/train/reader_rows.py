@@ -70,7 +70,7 @@ def with_reader(
     readings: dict[str, dict[str, str]] = {}
     for row in rows:
         line = row_reading(reader, row, limits)
-        texts = row_with_reading(row, line)
+        texts = row_with_reading(row, line, shows_allowed=config.show_allowed)
         for key in _REWRITTEN:
             columns[key].append(texts[key])
         readings[str(row["id"])] = {"reading": line, "prompt_sha256": texts["prompt_sha256"]}
