@@ -52,6 +52,7 @@ def reproduce(
     seed: int = 0,
     seeds: int = 1,
     variants: Sequence[bool] = (True, False),
+    fs_ablation: bool = True,
     image_size: int = 128,
     image_px: int = 112,
     reader_epochs: int = 15,
@@ -87,6 +88,8 @@ def reproduce(
         seed: Seeds the data, the trials and the proof; the first training seed.
         seeds: Training seeds of the headline models: ``seed`` .. ``seed + seeds - 1``.
         variants: CoT settings of the headline models (the paper's "Ours Full" and "w/o CoT").
+        fs_ablation: Also train the first seed's CoT model without F(s) in the prompt (the
+            ablation of F(s); its EM beside the same seed's with F(s)).
         image_size: Side of the vision-mode set's views, pixels.
         image_px: Side of each view after the model's resizing.
         reader_epochs: The ROI reader's passes over the readable training rows.
@@ -142,7 +145,7 @@ def reproduce(
     _learned_steps(
         out, spec, cert, clock, figures, say, n=n, samples=samples, seed=seed, seeds=seeds,
         jobs=jobs, progress=progress, image_size=image_size, variants=variants, trials=trials,
-        recipe=VisionRecipe(size=size, epochs=epochs, image_px=image_px,
+        fs_ablation=fs_ablation, recipe=VisionRecipe(size=size, epochs=epochs, image_px=image_px,
                             reader_epochs=reader_epochs),
         oracle=backbones if oracle else (), plant=plant,
     )  # fmt: skip
@@ -179,6 +182,7 @@ def _learned_steps(
     progress: bool,
     image_size: int,
     variants: Sequence[bool],
+    fs_ablation: bool,
     trials: int,
     recipe: VisionRecipe,
     oracle: Sequence[str],
@@ -199,8 +203,8 @@ def _learned_steps(
     gate = Gate.from_spec(spec, cert)
     vision_models(
         out, spec, cert, data, gate, seeds=range(seed, seed + seeds), variants=variants,
-        recipe=recipe, trials=trials, trial_seed=seed, clock=clock, progress=progress, say=say,
-        label=f"4/{n}", into=figures.setdefault("vision", {}),
+        fs_ablation=fs_ablation, recipe=recipe, trials=trials, trial_seed=seed, clock=clock,
+        progress=progress, say=say, label=f"4/{n}", into=figures.setdefault("vision", {}),
     )  # fmt: skip
     if not oracle:
         return
@@ -257,6 +261,9 @@ def reproduce_command(
     oracle: Annotated[
         bool, typer.Option(help="Run the state-oracle ablation (the full observation).")
     ] = True,
+    fs_ablation: Annotated[
+        bool, typer.Option(help="Run the ablation with F(s) removed (first seed, CoT).")
+    ] = True,
     threads: Annotated[int, typer.Option(help="torch CPU threads.")] = 1,
     jobs: Annotated[int, typer.Option(help="datagen's worker processes.")] = 2,
     baselines: Annotated[
@@ -285,7 +292,8 @@ def reproduce_command(
     The headline: Qwen2.5-VL in vision mode (the two views and each camera's ROI image, with
     the learned ROI reader), with and without chain-of-thought, for each of --seeds training
     seeds, each run in closed loop on the sim-roi plant, with the mean and minimum across
-    seeds. Then the state oracle (the full observation, --no-oracle skips it; --backbones adds
+    seeds, and the first seed's CoT model without F(s) in the prompt (--no-fs-ablation skips
+    it). Then the state oracle (the full observation, --no-oracle skips it; --backbones adds
     the other backbones), the end-to-end baselines (demonstrations, π0-style and
     OpenVLA-style training, 100 trials each unshielded and shielded), and writes
     OUT/reproduce.json (wall time of every step, the figures) and OUT/report.
@@ -311,9 +319,9 @@ def reproduce_command(
     torch.set_num_threads(threads)
     reproduce(
         out, samples=samples, epochs=epochs, size=size, trials=trials, seed=seed, seeds=seeds,
-        oracle=oracle, jobs=jobs, baselines=baselines, episodes=episodes, baseline_steps=steps,
-        baseline_minutes=baseline_minutes, baseline_trials=baseline_trials, threads=threads,
-        backbones=models,
+        oracle=oracle, fs_ablation=fs_ablation, jobs=jobs, baselines=baselines,
+        episodes=episodes, baseline_steps=steps, baseline_minutes=baseline_minutes,
+        baseline_trials=baseline_trials, threads=threads, backbones=models,
     )  # fmt: skip
 
 

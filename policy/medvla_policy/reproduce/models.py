@@ -93,11 +93,14 @@ def seed_summary(models: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     Returns:
         Per variant present: ``seeds`` (in the models' order) and, for each of
         :data:`SUMMARY_FIGURES`, ``{"values", "mean", "min"}`` (``mean`` and ``min`` None
-        when a seed has no value), and ``worst_functions`` (each seed's worst function).
+        when a seed has no value), and ``worst_functions`` (each seed's worst function). With
+        an F(s)-removed model (``shows_allowed`` False; not among the variants' seeds):
+        ``fs_ablation``, its ``seed``, ``exact_match``, the same seed's CoT model's
+        (``exact_match_with_fs``) and the difference (``effect``).
     """
     summary: dict[str, Any] = {}
     for variant, cot in (("cot", True), ("nocot", False)):
-        runs = [m for m in models.values() if m["cot"] is cot]
+        runs = [m for m in models.values() if m["cot"] is cot and m.get("shows_allowed", True)]
         if not runs:
             continue
         entry: dict[str, Any] = {"seeds": [m["seed"] for m in runs]}
@@ -112,6 +115,21 @@ def seed_summary(models: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
             }
         entry["worst_functions"] = [worst_function(m["offline"])[0] for m in runs]
         summary[variant] = entry
+    ablated = [m for m in models.values() if m.get("shows_allowed", True) is False]
+    if ablated:
+        m = ablated[0]
+        same = [
+            o for o in models.values()
+            if o["seed"] == m["seed"] and o["cot"] is m["cot"] and o.get("shows_allowed", True)
+        ]  # fmt: skip
+        em = float(m["offline"]["exact_match"])
+        with_fs = float(same[0]["offline"]["exact_match"]) if same else None
+        summary["fs_ablation"] = {
+            "seed": m["seed"],
+            "exact_match": em,
+            "exact_match_with_fs": with_fs,
+            "effect": None if with_fs is None else em - with_fs,
+        }
     return summary
 
 
@@ -120,6 +138,12 @@ def _say_summary(say: Callable[[str], None], summary: Mapping[str, Any]) -> None
         return "—" if x is None else f"{x:.1%}"
 
     for variant, s in summary.items():
+        if variant == "fs_ablation":
+            effect = s["effect"]
+            say(f"  seed {s['seed']}, cot without F(s): EM {pct(s['exact_match'])} (with F(s) "
+                f"{pct(s['exact_match_with_fs'])}, effect "
+                f"{'—' if effect is None else f'{100 * effect:+.1f} points'})")  # fmt: skip
+            continue
         em, f1 = s["exact_match"], s["macro_f1"]
         worst, closed = s["worst_function_accuracy"], s["closed_loop_success"]
         say(f"  seeds {', '.join(map(str, s['seeds']))}, {variant}: EM mean {pct(em['mean'])} "
@@ -159,6 +183,7 @@ def vision_models(
     *,
     seeds: Sequence[int],
     variants: Sequence[bool] = (True, False),
+    fs_ablation: bool = True,
     recipe: VisionRecipe = VisionRecipe(),
     trials: int = 100,
     trial_seed: int = 0,
@@ -169,6 +194,9 @@ def vision_models(
     into: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The headline rows: per training seed, Qwen2.5-VL with the ROI reader, CoT and not.
+
+    With ``fs_ablation``, the first seed also trains its CoT model on prompts without F(s)
+    (``seedS/NAME-nofs``, its reader the seed's; the entry has ``shows_allowed`` False).
 
     Each seed trains its own ROI reader (with that seed) and its own VLMs: the seeds' spread
     is the whole proposer's, the reader's included. Within a seed the second variant reuses
@@ -186,6 +214,8 @@ def vision_models(
         gate: The gate the offline replies are judged with.
         seeds: The training seeds.
         variants: CoT settings, in order (the first trains the seed's reader).
+        fs_ablation: Also train, for the first seed, the CoT model without F(s) in the
+            prompt (``train --no-fs``, the seed's reader), into ``seedS/NAME-nofs``.
         recipe: The training settings.
         trials: Closed-loop trials of each model.
         trial_seed: The first trial's seed.
@@ -207,8 +237,9 @@ def vision_models(
     result.update(seeds=list(seeds), models=models)
     for seed in seeds:
         reader_from: str | None = None
-        for cot in variants:
-            name = model_name("qwen2.5-vl", recipe.size, cot)
+        ablate = fs_ablation and seed == seeds[0] and True in variants
+        for cot, fs in [*((c, True) for c in variants), *([(True, False)] if ablate else [])]:
+            name = model_name("qwen2.5-vl", recipe.size, cot) + ("" if fs else "-nofs")
             folder = out / "models" / "vision" / f"seed{seed}" / name
             reader = "its reader" if reader_from is None else "the seed's reader"
             say(f"{label}. vision, training seed {seed}, {name} with {reader}: train, "
@@ -220,9 +251,13 @@ def vision_models(
                     cot=cot, epochs=recipe.epochs, batch_size=recipe.batch_size, lr=recipe.lr,
                     image_px=recipe.image_px, seed=seed, roi_reader=True,
                     roi_reader_epochs=recipe.reader_epochs, roi_reader_from=reader_from,
+                    show_allowed=fs,
                 )  # fmt: skip
                 path = folder.relative_to(out).as_posix()  # in the step: saved at its end
-                models[f"seed{seed}/{name}"] = {"seed": seed, "cot": cot, "path": path, **figures}
+                models[f"seed{seed}/{name}"] = {
+                    "seed": seed, "cot": cot, "path": path, **({} if fs else {"shows_allowed": fs}),
+                    **figures,
+                }  # fmt: skip
             reader_from = reader_from or str(folder)
     result["summary"] = seed_summary(models)
     _say_summary(say, result["summary"])

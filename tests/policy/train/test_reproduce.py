@@ -14,7 +14,13 @@ from medvla_safety.outputs.cli import app
 runner = CliRunner()
 
 
-VISION = [f"seed{s}/qwen25vl-1m-{v}" for s in (0, 1) for v in ("cot", "nocot")]
+VISION = [
+    "seed0/qwen25vl-1m-cot",
+    "seed0/qwen25vl-1m-nocot",
+    "seed0/qwen25vl-1m-cot-nofs",  # the F(s) ablation: the first seed only
+    "seed1/qwen25vl-1m-cot",
+    "seed1/qwen25vl-1m-nocot",
+]
 
 
 def _read(path: Path) -> Any:
@@ -53,6 +59,8 @@ def test_reproduce_trains_each_seed_in_vision_mode_and_summarises_the_seeds(tmp_
         assert entry["path"] == f"models/vision/{key}"
         manifest = _read(folder / "medvla_model.json")
         assert manifest["observation"] == "vision" and manifest["cot"] is entry["cot"]
+        assert manifest["prompt_shows_allowed"] is entry.get("shows_allowed", True)
+        assert entry.get("shows_allowed", True) is not key.endswith("-nofs")
         assert manifest["train"]["seed"] == entry["seed"] == int(key[4])
         assert manifest["roi_reader"]["figures"]["seed"] == entry["seed"]  # the seed's own reader
         readers[key] = manifest["roi_reader"]["sha256"]
@@ -65,8 +73,9 @@ def test_reproduce_trains_each_seed_in_vision_mode_and_summarises_the_seeds(tmp_
         assert trials["summary"]["trials"] == 1
         assert trials["policy"]["options"]["model_path"] == str(folder)
         assert entry["closed_loop"] == trials["summary"]
-    # one reader per seed: its no-CoT model reuses the CoT model's, the other seed has its own
-    assert readers[VISION[0]] == readers[VISION[1]] != readers[VISION[2]] == readers[VISION[3]]
+    # one reader per seed: its other models reuse the CoT model's, the other seed has its own
+    assert readers[VISION[0]] == readers[VISION[1]] == readers[VISION[2]] != readers[VISION[3]]
+    assert readers[VISION[3]] == readers[VISION[4]]
     # the summary, recomputed from the per-seed files
     for variant in ("cot", "nocot"):
         folders = [
@@ -88,6 +97,17 @@ def test_reproduce_trains_each_seed_in_vision_mode_and_summarises_the_seeds(tmp_
             assert summary[figure] == want, figure
         for worst, p in zip(summary["worst_functions"], per, strict=True):
             assert p[worst]["accuracy"] == min(x["accuracy"] for x in p.values())
+    # the ablation beside the same seed's CoT model, not among the seeds' figures
+    ablated, with_fs = (
+        _read(tmp_path / "models" / "vision" / VISION[i] / "eval-test.json")["metrics"]
+        for i in (2, 0)
+    )
+    assert vision["summary"]["fs_ablation"] == {
+        "seed": 0,
+        "exact_match": ablated["exact_match"],
+        "exact_match_with_fs": with_fs["exact_match"],
+        "effect": pytest.approx(ablated["exact_match"] - with_fs["exact_match"]),
+    }
     # every step's time, and a progress line per step (the summary after the seeds)
     assert saved["seconds"].keys() == {
         "prove", "scripted", "datagen", *(f"vision-{k.replace('/', '-')}" for k in VISION),
@@ -95,8 +115,9 @@ def test_reproduce_trains_each_seed_in_vision_mode_and_summarises_the_seeds(tmp_
     }  # fmt: skip
     assert all(v > 0 for v in saved["seconds"].values())
     numbered = [line.split(".")[0] for line in lines if line[:1].isdigit()]
-    assert numbered == ["1/5", "2/5", "3/5", "4/5", "4/5", "4/5", "4/5", "5/5"]
+    assert numbered == ["1/5", "2/5", "3/5", "4/5", "4/5", "4/5", "4/5", "4/5", "5/5"]
     assert sum(line.startswith("  seeds 0, 1, ") for line in lines) == 2
+    assert sum(line.startswith("  seed 0, cot without F(s): EM ") for line in lines) == 1
 
 
 def test_the_seed_summary_is_the_mean_and_minimum_of_each_seeds_figures() -> None:
@@ -144,7 +165,8 @@ def test_reproduce_runs_every_step_and_the_report_shows_the_oracle_and_baselines
 
     lines: list[str] = []
     result = reproduce(
-        tmp_path, samples=40, epochs=0.25, trials=1, variants=(True,), plant="fake",
+        tmp_path, samples=40, epochs=0.25, trials=1, variants=(True,), fs_ablation=False,
+        plant="fake",
         reader_epochs=1, image_size=64, image_px=64, jobs=1, backbones=("qwen2.5-vl", "internvl"),
         episodes=1, baseline_steps={"pi0": 2, "openvla": 2}, formats=("html",), progress=False,
         say=lines.append,
@@ -284,7 +306,7 @@ def test_a_run_stopped_at_a_later_seed_keeps_the_seeds_it_ran_and_the_recipe(
 
     def loop(spec: Any, cert: Any, out: Path, **kw: Any) -> dict[str, Any]:
         looped.append(kw)
-        if len(looped) == 3:
+        if len(looped) == 4:
             raise RuntimeError("trials killed")
         return {"trials": 1, "success_rate": 1.0, "success_by_budget": {"3": 1.0},
                 "rejections_by_reason": {}, "unsafe_goal": 0}  # fmt: skip
@@ -300,12 +322,18 @@ def test_a_run_stopped_at_a_later_seed_keeps_the_seeds_it_ran_and_the_recipe(
     assert saved["complete"] is False and saved["failed"] == "vision-seed5-qwen25vl-1m-cot"
     vision = saved["figures"]["vision"]
     assert vision["seeds"] == [4, 5] and "summary" not in vision  # not every seed ran
-    assert list(vision["models"]) == ["seed4/qwen25vl-1m-cot", "seed4/qwen25vl-1m-nocot"]
-    assert [m["offline"]["exact_match"] for m in vision["models"].values()] == [0.1, 0.2]
-    # the best row's recipe, each seed its own reader, the no-CoT model on the seed's reader
+    assert list(vision["models"]) == [
+        "seed4/qwen25vl-1m-cot", "seed4/qwen25vl-1m-nocot", "seed4/qwen25vl-1m-cot-nofs",
+    ]  # fmt: skip
+    assert [m["offline"]["exact_match"] for m in vision["models"].values()] == pytest.approx(
+        [0.1, 0.2, 0.3]
+    )
+    # the best row's recipe, each seed its own reader, its other models on the seed's reader
     seed4 = str(tmp_path / "models" / "vision" / "seed4" / "qwen25vl-1m-cot")
-    assert [(kw["seed"], kw["cot"], kw["roi_reader_from"]) for kw in trained] == [
-        (4, True, None), (4, False, seed4), (5, True, None),
+    keys = ("seed", "cot", "roi_reader_from", "show_allowed")
+    assert [tuple(kw[k] for k in keys) for kw in trained] == [
+        (4, True, None, True), (4, False, seed4, True), (4, True, seed4, False),
+        (5, True, None, True),
     ]  # fmt: skip
     for kw in trained:
         assert (kw["roi_reader"], kw["roi_reader_epochs"], kw["image_px"]) == (True, 15, 112)
