@@ -311,10 +311,8 @@ def openai_messages(prompt: Prompt, image_urls: Sequence[str]) -> list[dict[str,
 COMPACT_PROMPT_VERSION: Final = "compact-v1"
 #: The compact ROI prompt with the learned ROI reader's line (``roi reading: ...``) after the
 #: images line: a model trained with the line is asked with it, one trained without it never
-#: is (the manifest records the version). v3: a CoT reply opens with the reader's offsets,
-#: forced at serving time. v4: the forced opening
-#: (:func:`medvla_policy.model.roi_reading.readout_prefix`) also states the line's tolerance
-#: words (brightness, focus, alignment), so what a reply says of the views is the reader's.
+#: is (the manifest records the version). v4: a CoT reply opens with the line's tolerance
+#: words and offsets (:func:`medvla_policy.model.roi_reading.readout_prefix`), forced.
 READER_PROMPT_VERSION: Final = "compact-roi-reader-v4"
 #: Every prompt version :func:`prompt_for` can build.
 PROMPT_VERSIONS: Final = (COMPACT_PROMPT_VERSION, PROMPT_VERSION, READER_PROMPT_VERSION)

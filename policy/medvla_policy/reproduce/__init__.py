@@ -88,16 +88,13 @@ def reproduce(
         seed: Seeds the data, the trials and the proof; the first training seed.
         seeds: Training seeds of the headline models: ``seed`` .. ``seed + seeds - 1``.
         variants: CoT settings of the headline models (the paper's "Ours Full" and "w/o CoT").
-        fs_ablation: Also train the first seed's CoT model without F(s) in the prompt (the
-            ablation of F(s); its EM beside the same seed's with F(s)).
+        fs_ablation: Also train the first seed's CoT model without F(s) in the prompt.
         image_size: Side of the vision-mode set's views, pixels.
         image_px: Side of each view after the model's resizing.
         reader_epochs: The ROI reader's passes over the readable training rows.
         oracle: Also run the state-oracle ablation (the ``full`` observation).
-        backbones: The oracle's backbones (``medvla_policy.train.backbones.BACKBONES``), each
-            with CoT, in the paper's Table II order (the ROI set takes Qwen2.5-VL only).
-        plant: The scripted expert's and the oracle's plant, ``sim`` or ``fake`` (the
-            vision models run on ``sim-roi``, the baselines on ``sim``).
+        backbones: The oracle's backbones (``BACKBONES``), each with CoT, Table II's order.
+        plant: The expert's and the oracle's plant, ``sim`` or ``fake`` (vision: ``sim-roi``).
         jobs: ``datagen``'s worker processes.
         baselines: Also run the end-to-end baselines.
         episodes: The baselines' demonstration episodes.

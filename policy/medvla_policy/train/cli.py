@@ -90,12 +90,7 @@ def train_command(
         ),
     ] = None,
     show_allowed: Annotated[
-        bool,
-        typer.Option(
-            "--fs/--no-fs",
-            help="Show F(s) in the prompts (--no-fs: the ablation with F(s) removed; needs "
-            "--roi-reader).",
-        ),
+        bool, typer.Option("--fs/--no-fs", help="Show F(s) in the prompts (--no-fs: ablated).")
     ] = True,
     threads: Annotated[
         int | None, typer.Option(help="torch CPU threads (default: torch's choice).")
