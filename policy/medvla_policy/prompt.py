@@ -311,9 +311,9 @@ def openai_messages(prompt: Prompt, image_urls: Sequence[str]) -> list[dict[str,
 COMPACT_PROMPT_VERSION: Final = "compact-v1"
 #: The compact ROI prompt with the learned ROI reader's line (``roi reading: ...``) after the
 #: images line: a model trained with the line is asked with it, one trained without it never
-#: is (the manifest records the version). v4: a CoT reply opens with the line's tolerance
-#: words and offsets (:func:`medvla_policy.model.roi_reading.readout_prefix`), forced.
-READER_PROMPT_VERSION: Final = "compact-roi-reader-v4"
+#: is (the manifest records the version). v5: a CoT reply opens with the line's offsets and
+#: its words up to the deciding one (:func:`~medvla_policy.model.roi_reading.readout_prefix`).
+READER_PROMPT_VERSION: Final = "compact-roi-reader-v5"
 #: Every prompt version :func:`prompt_for` can build.
 PROMPT_VERSIONS: Final = (COMPACT_PROMPT_VERSION, PROMPT_VERSION, READER_PROMPT_VERSION)
 #: ``full``: the prompt's state holds every measured variable. ``vision``: it leaves out the

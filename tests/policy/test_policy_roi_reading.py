@@ -42,20 +42,29 @@ def _think(target: str) -> str:
 
 
 @given(estimates)
-def test_the_opening_states_every_word_and_offset_the_line_does(est: dict[str, float]) -> None:
+def test_the_opening_states_the_offsets_then_the_words_up_to_the_deciding_one(
+    est: dict[str, float],
+) -> None:
     line = format_reading(est, LIMITS)
     opening = readout_prefix(line)
     assert opening is not None and opening.startswith("<think>ROI: ")
     clauses = opening.removeprefix("<think>ROI: ").removesuffix(";").split("; ")
-    words = [c for c in clauses if c in VIEW_WORDS]
-    assert len(words) == 3 and all(w in line for w in words)  # the line's own words, in order
-    assert [line.index(w) for w in words] == sorted(line.index(w) for w in words)
-    # the words judge the estimate against the spec's limits
-    assert ("blurred" in words) == (est["focus"] < LIMITS["focus_min"])
-    inside = abs(est["err_x_um"]) <= 7.5 and abs(est["err_y_um"]) <= 17.5
-    assert ("needle is aligned" in words) == inside
     offsets = line[line.index("err_x_um") :].split(", needle")[0]
-    assert offsets in clauses  # the line's digits, as it writes them
+    assert clauses[0] == offsets  # the line's digits, as it writes them
+    words = clauses[1:]
+    assert all(w in VIEW_WORDS and f", {w}" in line for w in words)  # the line's own words
+    # the words judge the estimate against the spec's limits, in the expert's order, and stop
+    # at the check that decides: the last clause is the views' verdict
+    exposure_ok = LIMITS["exposure_lo"] <= est["exposure"] <= LIMITS["exposure_hi"]
+    sharp = est["focus"] >= LIMITS["focus_min"]
+    inside = abs(est["err_x_um"]) <= 7.5 and abs(est["err_y_um"]) <= 17.5
+    if not exposure_ok:
+        assert words == ["too dark" if est["exposure"] < 0.35 else "too bright"]
+    elif not sharp:
+        assert words == ["brightness is fine", "blurred"]
+    else:
+        aligned = "needle is aligned" if inside else "needle is not aligned"
+        assert words == ["brightness is fine", "sharp", aligned]
 
 
 def test_a_line_without_words_opens_with_its_offsets_only() -> None:

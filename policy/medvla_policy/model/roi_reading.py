@@ -170,19 +170,21 @@ def readout_prefix(line: str) -> str | None:
     One function for both sides (prompt :data:`~medvla_policy.prompt.READER_PROMPT_VERSION`):
     every CoT training target of a readable row opens with it (:func:`quote_reading`), and the
     ``vlm`` proposer feeds it after the prompt and lets the model write the rest. The opening
-    states the line's tolerance words (its judgement of the brightness, the focus and the
-    alignment against the spec's limits) and its offsets, in the expert's order, so what a
-    reply says of the views is the reader's by construction; which function that calls for,
-    given the state's other fields, is the model's. A line without words (a spec without
-    the limits) opens with its offsets only. None for ``unreadable`` (or a line that is not
-    the reader's): the model writes its whole reply.
+    states the line's offsets, then its tolerance words in the expert's order up to the
+    check that decides (brightness; if fine, the focus; if sharp, the alignment), the
+    expert's own readout, so what a reply says of the views is the reader's by construction
+    and its last clause is the view's verdict; which function that calls for, given the
+    state's other fields, is the model's. A line without words (a spec without the limits)
+    opens with its offsets only. None for ``unreadable`` (or a line that is not the
+    reader's): the model writes its whole reply.
 
     Example:
         >>> readout_prefix("roi reading: exposure 0.50, brightness is fine; focus 0.50, "
         ...                "blurred; err_x_um = 7.6, err_y_um = -2.9, needle is not aligned")
-        ...   # doctest: +NORMALIZE_WHITESPACE
-        '<think>ROI: brightness is fine; blurred; err_x_um = 7.6, err_y_um = -2.9;
-         needle is not aligned;'
+        '<think>ROI: err_x_um = 7.6, err_y_um = -2.9; brightness is fine; blurred;'
+        >>> readout_prefix("roi reading: exposure 0.50, brightness is fine; focus 0.90, "
+        ...                "sharp; err_x_um = 1.6, err_y_um = -2.9, needle is aligned")
+        '<think>ROI: err_x_um = 1.6, err_y_um = -2.9; brightness is fine; sharp; needle is aligned;'
         >>> readout_prefix("roi reading: exposure 0.50; focus 0.90; "
         ...                "err_x_um = 7.6, err_y_um = -2.9")
         '<think>ROI: err_x_um = 7.6, err_y_um = -2.9;'
@@ -192,10 +194,16 @@ def readout_prefix(line: str) -> str | None:
     parts = _parts(line)
     if parts is None:
         return None
-    estimate, (exposure, focus, aligned) = parts
+    estimate, words = parts
     x, y = (_fixed(estimate[k], 1) for k in ("err_x_um", "err_y_um"))
-    stated = [exposure, focus, f"err_x_um = {x}, err_y_um = {y}", aligned]
-    return "<think>ROI: " + "".join(f"{part}; " for part in stated if part is not None)[:-1]
+    stated = [f"err_x_um = {x}, err_y_um = {y}"]
+    for word, fine in zip(words, ("brightness is fine", "sharp", None), strict=True):
+        if word is None:
+            break
+        stated.append(word)
+        if word != fine:  # the check that decides: the expert's readout stops there
+            break
+    return "<think>ROI: " + "".join(f"{part}; " for part in stated)[:-1]
 
 
 def _unstated(think: str, words: bool) -> list[str]:
@@ -224,7 +232,7 @@ def quote_reading(target: str, line: str) -> str:
         ...               "roi reading: exposure 0.50, brightness is fine; focus 0.90, sharp; "
         ...               "err_x_um = 7.6, err_y_um = -2.9, needle is not aligned")
         ...   # doctest: +NORMALIZE_WHITESPACE
-        '<think>ROI: brightness is fine; sharp; err_x_um = 7.6, err_y_um = -2.9;
+        '<think>ROI: err_x_um = 7.6, err_y_um = -2.9; brightness is fine; sharp;
          needle is not aligned; ALIGN_NEEDLE is executable now.</think>'
     """
     from medvla_policy.model.grammar import TripletBounds

@@ -286,7 +286,8 @@ def test_a_cot_reply_quotes_exactly_the_readers_digits(
         readable += 1
         opening = readout_prefix(line)
         assert opening is not None and reply.meta["forced_opening"] == opening
-        assert all(w in opening for w in VIEW_WORDS if f", {w}" in line)  # v4: its words too
+        verdict = opening.removesuffix(";").rsplit("; ", 1)[-1]
+        assert verdict in VIEW_WORDS and f", {verdict}" in line  # the line's deciding word
         assert reply.raw.startswith(opening) and len(reply.raw) > len(opening)
         assert quoted_offsets(reply.raw) == (estimate["err_x_um"], estimate["err_y_um"])
     assert readable > 0
@@ -379,9 +380,9 @@ def test_a_model_with_an_older_reader_or_prompt_is_refused_clearly(
     older = tmp_path / "old-prompt"
     shutil.copytree(cot_reader_model, older)
     manifest = json.loads((older / "medvla_model.json").read_text())
-    manifest["prompt_version"] = "compact-roi-reader-v3"  # replies opened by the offsets only
+    manifest["prompt_version"] = "compact-roi-reader-v4"  # every word forced, offsets after
     (older / "medvla_model.json").write_text(json.dumps(manifest))
     with pytest.raises(
-        ProposerOptionError, match=r"'compact-roi-reader-v3' is not served.*retrain"
+        ProposerOptionError, match=r"'compact-roi-reader-v4' is not served.*retrain"
     ):
         _proposer(older)
