@@ -207,7 +207,7 @@ def readout_prefix(line: str) -> str | None:
 
 
 def _unstated(think: str, words: bool) -> list[str]:
-    """The reasoning's clauses, less those the forced opening states (offsets, words)."""
+    """The reasoning's clauses, less its view clauses (its offsets; with ``words``, its words)."""
     return [
         c
         for c in think.removesuffix(".").split("; ")
@@ -219,9 +219,9 @@ def quote_reading(target: str, line: str) -> str:
     """A CoT training target that opens with the reader's :func:`readout_prefix`.
 
     The training target states what the prompt's line says, not the truth, and it states it
-    first, in the text the proposer forces at serving time; the clauses of the expert's own
-    reasoning that the opening states (the truth's offsets and tolerance words) are dropped,
-    the rest is kept (why the function is chosen; the decision is the expert's label), less
+    first, in the text the proposer forces at serving time; the expert's own view clauses
+    (the truth's offsets and tolerance words, all of them where the line has words) are
+    dropped, the rest is kept (why the function is chosen; the decision is the expert's label), less
     its leading context clauses where the reasoning would pass the grammar's bound
     (:attr:`~medvla_policy.model.grammar.TripletBounds.think_max_chars`). A target without
     reasoning, or an unreadable line, is returned as it is.
