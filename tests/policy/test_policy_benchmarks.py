@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -66,3 +67,24 @@ def test_vlm_latency_benchmark() -> None:
     pytest.importorskip("xgrammar")
     out = _run(str(BENCH / "vlm_latency.py"), "--repeats", "1")
     assert "prompt length:" in out and "constraint overhead" in out
+
+
+def test_reader_verdicts_tells_a_misreading_from_a_wrong_decision() -> None:
+    bench = _load("reader_verdicts")
+    state = {
+        "camera_ok": True, "exposure": 0.5, "focus": 0.9, "range_initialized": True,
+        "err_x_um": 7.9, "err_y_um": 1.0, "estop_latched": False, "phase": "aligning",
+        "inserted": False, "rounds_used": 1,
+    }  # fmt: skip
+    # the truth: 7.9 µm is outside the 7.5 µm window, so the expert aligns
+    aligned = ("roi reading: exposure 0.50, brightness is fine; focus 0.90, sharp; "
+               "err_x_um = 7.4, err_y_um = 1.0, needle is aligned")  # fmt: skip
+    mistakes = [
+        {"id": "a", "function": "INSERT", "reading": aligned},  # the reader's wrong verdict
+        {"id": "b", "function": "ADJUST_FOCUS", "reading": aligned},  # the model's own
+        {"id": "c", "function": "INSERT", "reading": "roi reading: unreadable"},
+    ]
+    evaluation = {"spec": {"id": "electrode-implantation-v1"}, "mistakes": mistakes}
+    rows = {k: {"state": json.dumps(state)} for k in "abc"}
+    counts = bench.classify(evaluation, rows)
+    assert counts == {"follows the reader": 1, "the model's own": 1, "unreadable": 1}
