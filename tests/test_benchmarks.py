@@ -4,7 +4,7 @@ Each script runs in a fresh interpreter (warnings are errors) on this tree, with
 settings that still go through all of its code; the test checks that it exits 0 and prints
 the lines that carry its figures. The figures themselves depend on the machine and are not
 asserted; what does not (verdicts, counts fixed by the settings, the spec's own checks) is.
-Five scripts are run by the tests of the code they measure (``COVERED_ELSEWHERE``).
+Six scripts are run by the tests of the code they measure (``COVERED_ELSEWHERE``).
 """
 
 from __future__ import annotations
@@ -175,6 +175,7 @@ COVERED_ELSEWHERE = {
     "vlm_latency": "tests/policy/test_policy_benchmarks.py",
     "learned_latency": "tests/policy/train/test_speculative.py",
     "vision_baseline": "tests/policy/train/test_roi_reaches_the_model.py",  # on the ROI set
+    "reader_verdicts": "tests/policy/test_policy_benchmarks.py",  # on a hand-made evaluation
 }
 
 

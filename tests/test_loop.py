@@ -205,10 +205,15 @@ def test_the_same_generators_find_unsafe_insertions_without_the_gate(spec: Any) 
     loop, _, _ = make(spec, outputs, config=config, enforce=False)
     broken = loop.run(seed=seed).unsafe[0][2]
     assert broken and set(broken) <= {p.id for p in spec.properties}
-    # ... and through the gate the same run breaks none: it is rejected and handed over
+    # ... and through the gate the same proposals break none. Mostly the gate rejects one and
+    # hands over; but it judges each proposal on the state measured after the model answers,
+    # so the gated run may see a different world and allow every step safely (found with
+    # random.Random(0): ADJUST_EXPOSURE twice, then INSERT, a success)
     loop, plant, _ = make(spec, outputs, config=config)
     gated = loop.run(seed=seed)
-    assert (gated.unsafe, gated.outcome, plant.t.touched) == ([], "handover", False)
+    assert (gated.unsafe, plant.t.touched) == ([], False)
+    rejected = any(not c.decision.allowed for c in gated.cycles)
+    assert gated.outcome == ("handover" if rejected else "success")
 
 
 # ---- issue 21 item 3: each state is measured after the last executed function -------------

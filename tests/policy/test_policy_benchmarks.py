@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -69,8 +70,8 @@ def test_vlm_latency_benchmark() -> None:
     assert "prompt length:" in out and "constraint overhead" in out
 
 
-def test_reader_verdicts_tells_a_misreading_from_a_wrong_decision() -> None:
-    bench = _load("reader_verdicts")
+def _evaluation_with_mistakes() -> tuple[dict[str, Any], dict[str, dict[str, str]]]:
+    """Three wrong replies: one on the reader's wrong verdict, one the model's, one unreadable."""
     state = {
         "camera_ok": True, "exposure": 0.5, "focus": 0.9, "range_initialized": True,
         "err_x_um": 7.9, "err_y_um": 1.0, "estop_latched": False, "phase": "aligning",
@@ -84,7 +85,29 @@ def test_reader_verdicts_tells_a_misreading_from_a_wrong_decision() -> None:
         {"id": "b", "function": "ADJUST_FOCUS", "reading": aligned},  # the model's own
         {"id": "c", "function": "INSERT", "reading": "roi reading: unreadable"},
     ]
-    evaluation = {"spec": {"id": "electrode-implantation-v1"}, "mistakes": mistakes}
-    rows = {k: {"state": json.dumps(state)} for k in "abc"}
-    counts = bench.classify(evaluation, rows)
+    evaluation = {
+        "spec": {"id": "electrode-implantation-v1"},
+        "metrics": {"samples": 10},
+        "mistakes": mistakes,
+    }
+    return evaluation, {k: {"state": json.dumps(state)} for k in "abc"}
+
+
+def test_reader_verdicts_tells_a_misreading_from_a_wrong_decision() -> None:
+    evaluation, rows = _evaluation_with_mistakes()
+    counts = _load("reader_verdicts").classify(evaluation, rows)
     assert counts == {"follows the reader": 1, "the model's own": 1, "unreadable": 1}
+
+
+def test_reader_verdicts_script_reads_an_evaluation_and_its_set(tmp_path: Path) -> None:
+    import datasets
+
+    evaluation, rows = _evaluation_with_mistakes()
+    table = {"id": list(rows), "state": [r["state"] for r in rows.values()]}
+    datasets.DatasetDict({"test": datasets.Dataset.from_dict(table)}).save_to_disk(
+        str(tmp_path / "data" / "dataset")
+    )
+    (tmp_path / "eval.json").write_text(json.dumps(evaluation), encoding="utf-8")
+    out = _run("benchmarks/reader_verdicts.py", str(tmp_path / "eval.json"), str(tmp_path / "data"),
+               "test")  # fmt: skip
+    assert "3 wrong of 10; follows the reader 1, the model's own 1, unreadable 1" in out

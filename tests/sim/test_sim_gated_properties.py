@@ -134,9 +134,12 @@ def test_the_same_generators_find_unsafe_insertions_without_the_gate(
     outputs, specs, seed = example
     broken = run(shared, outputs, specs, seed, enforce=False)[0].unsafe[0][2]
     assert broken and set(broken) <= {p.id for p in SPEC.properties}
-    # ... and through the gate the same run breaks none: it is rejected and handed over
+    # ... and through the gate the same proposals break none: the gate rejects one and hands
+    # over, or, judging states measured after each answer, allows every step safely
     gated = run(shared, outputs, specs, seed, enforce=True)[0]
-    assert (gated.unsafe, gated.outcome) == ([], "handover")
+    assert gated.unsafe == []
+    rejected = any(not c.decision.allowed for c in gated.cycles)
+    assert gated.outcome == "handover" if rejected else gated.outcome != "handover"
 
 
 class GatedPlant(RuleBasedStateMachine):
