@@ -25,6 +25,7 @@ from typing import Any
 import yaml
 from hypothesis import HealthCheck, Phase, given, seed, settings
 
+from medvla_safety.analysis.oracle import EXTENDED_CHECKS
 from medvla_safety.analysis.testing.differential import Disagreement, compare, known_bug
 from medvla_safety.analysis.testing.specs import specs
 from medvla_safety.errors import MedVLAError
@@ -149,6 +150,8 @@ def main() -> None:
             stats[f"verdict:{v}"] += 1
         for o in got.outcomes.values():
             stats[f"oracle:{o}"] += 1
+        for check in EXTENDED_CHECKS:  # what the runs with re-asks and resets were judged
+            stats[f"{check}:{got.verdicts.get(check)}/{got.outcomes.get(check)}"] += 1
         seen = set()
         for d in got.disagreements:
             sig = (d.kind, d.property_kind, known_bug(spec, d) or "NEW")
@@ -172,7 +175,10 @@ def main() -> None:
         f"{stats['exact']} decided exactly by the oracle (finite domains), "
         f"{stats['load-errors']} failed to load; {stats['obligations']} cvc5 obligations"
     )
-    print("verdicts:", {k: v for k, v in sorted(stats.items()) if ":" in k})
+    print("verdicts:", {k: v for k, v in sorted(stats.items()) if k.count(":") == 1})
+    for check in EXTENDED_CHECKS:
+        pairs = {k.split(":", 2)[2]: v for k, v in sorted(stats.items()) if k.startswith(check)}
+        print(f"{check} (prover/oracle):", pairs)
     total_new = sum(c for (_, _, known), c in counts.items() if known == "NEW")
     print(f"specs with a disagreement: {sum(counts.values())} ({total_new} not explained)")
     for (kind, pkind, known), c in counts.most_common():

@@ -26,9 +26,11 @@ from medvla_safety.analysis.oracle.check import (
     check_spec,
 )
 from medvla_safety.analysis.oracle.confirm import Confirmation, confirm_trace
+from medvla_safety.analysis.oracle.extended import EXTENDED_CHECKS
 from medvla_safety.analysis.oracle.space import Limits, Space, TooLarge, real_grid
 
 __all__ = [
+    "EXTENDED_CHECKS",
     "WF_CHECKS",
     "Confirmation",
     "Limits",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from fractions import Fraction
 
 from medvla_safety.analysis.oracle.results import OracleReport, OracleResult, OracleStep, Outcome
@@ -32,6 +32,8 @@ WF_CHECKS = (
 """The built-in checks the oracle decides, by the prover's ids."""
 
 SAFETY = ("invariant", "action", "always_enabled", "latch", "terminates", "step")
+KEPT = ("invariant", "action", "always_enabled", "latch", "step")
+"""The kinds a re-ask or a reset must keep: a state lemma, a latch's flag, a step relation."""
 EXISTS = ("reachable", "live")
 
 
@@ -443,16 +445,27 @@ def _num(value: Value) -> int | Fraction:
 
 
 def _unsupported(spec: Spec, reason: str) -> tuple[OracleResult, ...]:
-    ids = [(p.id, p.kind) for p in spec.properties] + [(w, "well-formed") for w in WF_CHECKS]
+    from medvla_safety.analysis.oracle.extended import EXTENDED_CHECKS
+
+    checks = (*WF_CHECKS, *EXTENDED_CHECKS)
+    ids = [(p.id, p.kind) for p in spec.properties] + [(w, "well-formed") for w in checks]
     return tuple(OracleResult(i, k, Outcome.UNSUPPORTED, reason) for i, k in ids)
 
 
-def check_spec(spec: Spec, limits: Limits | None = None) -> OracleReport:
+def check_spec(
+    spec: Spec, limits: Limits | None = None, *, kept: Collection[str] | None = None
+) -> OracleReport:
     """Decide every property of ``spec`` and the built-in checks by explicit-state search.
+
+    The checks are the model's (:data:`WF_CHECKS`) and the two over runs with re-asks and
+    resets (``medvla_safety.analysis.oracle.extended``), which judge the safety properties
+    that hold on the model's own runs.
 
     Args:
         spec: A loaded spec.
         limits: How large a space to enumerate.
+        kept: The properties the re-ask and reset checks judge, by id (the prover's PROVED
+            ones, to decide its claim); None: every safety property not violated here.
 
     Returns:
         An :class:`OracleReport`: per property holds / violated (with a path) / unsupported
@@ -515,5 +528,9 @@ def check_spec(spec: Spec, limits: Limits | None = None) -> OracleReport:
             wf.append(fn())
         except TooLarge as e:
             wf.append(OracleResult(wf_id, "well-formed", Outcome.UNSUPPORTED, str(e)))
+    from medvla_safety.analysis.oracle.extended import judge_extended  # it builds on _Checker
+
+    safe = [p for p in spec.properties if p.kind in KEPT and out[p.id].outcome is Outcome.HOLDS]
+    wf.extend(judge_extended(space, safe, kept))
     results = tuple(out[p.id] for p in spec.properties) + tuple(wf)
     return OracleReport(results, exact=space.exact, states=len(space.reachable), grid=grid)

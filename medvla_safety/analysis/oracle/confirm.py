@@ -6,7 +6,8 @@ from collections.abc import Mapping, Sequence
 from enum import StrEnum
 
 from medvla_safety.analysis.oracle.check import Outcome, _Checker
-from medvla_safety.analysis.oracle.space import Limits, Space, TooLarge
+from medvla_safety.analysis.oracle.extended import EXTENDED_CHECKS, broken_by_step, is_extended_step
+from medvla_safety.analysis.oracle.space import Limits, Space, State, TooLarge
 from medvla_safety.runtime.spec.compiled import Property, Spec
 
 __all__ = ["Confirmation", "confirm_trace"]
@@ -67,6 +68,8 @@ def confirm_trace(
             return Confirmation.INVALID, f"state {i} breaks a domain or an assumption"
     if from_init and not sp.is_initial(states[0]):
         return Confirmation.INVALID, "the first state is not an initial state"
+    if prop_id in EXTENDED_CHECKS:
+        return _confirm_extended(sp, prop_id, states, [label for _, label in steps])
     sp.reachable[states[0]] = None
     sp.initial = [states[0]] if from_init else []
     for i in range(len(states) - 1):
@@ -116,3 +119,26 @@ def confirm_trace(
     if not r.authoritative:
         return Confirmation.UNDECIDED, "the property holds at the grid points replayed"
     return Confirmation.INVALID, "the property holds along the trace"
+
+
+def _confirm_extended(
+    sp: Space, check_id: str, states: list[State], labels: list[str | None]
+) -> tuple[Confirmation, str]:
+    """A re-ask's or a reset's counterexample: two decision states, one such step between.
+
+    The prover's first state satisfies the properties it proved but need not be reachable, so
+    the path is not replayed from an initial state: the step must be a re-ask (the controlled
+    values kept, the environment's transition rules) or a reset (the reset action's effects on
+    the controlled values), and a safety property true before it must fail after it (for a
+    re-ask, also across it: a latch's flag, a ``step`` relation).
+    """
+    how = "re-ask" if check_id == EXTENDED_CHECKS[0] else "reset"
+    if len(states) != 2 or labels[0] is None:
+        return Confirmation.INVALID, f"expected two states and the {how} between them"
+    if not is_extended_step(sp, check_id, states[0], states[1]):
+        off_grid = Confirmation.UNDECIDED if sp.gridded else Confirmation.INVALID
+        return off_grid, f"state 1 does not follow state 0 by a {how}"
+    broken = broken_by_step(sp, check_id, states[0], labels[0], states[1])
+    if broken:
+        return Confirmation.CONFIRMED, f"the {how} breaks {', '.join(map(repr, broken))}"
+    return Confirmation.INVALID, f"no safety property true before the {how} fails after it"

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import itertools
 from collections import deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -55,6 +55,9 @@ class Limits:
         max_env: The most candidate values of the observed and hidden variables together
             (what the environment may choose after one step).
         grid_points: The most grid points per real variable.
+        max_steps: The most steps (edges) explored: a reset may lead to every decision state
+            with the controlled values it leaves, so a run with resets can fan out far
+            beyond the model's own.
     """
 
     max_int_values: int = 64
@@ -62,6 +65,7 @@ class Limits:
     max_space: int = 50_000
     max_env: int = 4096
     grid_points: int = 12
+    max_steps: int = 200_000
 
 
 def _numbers(spec: Spec) -> set[Fraction]:
@@ -386,8 +390,12 @@ class Space:
 
     # -- reachability ------------------------------------------------------------------------
 
-    def explore(self) -> None:
+    def explore(self, extra: Callable[[State], Iterable[tuple[str, State]]] | None = None) -> None:
         """Breadth-first search of the reachable states from every initial state.
+
+        Args:
+            extra: Steps a run may take beside the model's actions: for a state, (label, next
+                state) pairs (a re-ask in which nothing executes, an operator reset).
 
         Raises:
             TooLarge: More reachable states, or more candidate initial states, than allowed.
@@ -397,18 +405,20 @@ class Space:
         for s in self.initial:
             self.reachable[s] = None
             queue.append(s)
-        actions = self.spec.actions
+        actions, steps = self.spec.actions, 0
         while queue:
             s = queue.popleft()
-            out: list[tuple[str, State]] = []
-            for action in actions:
-                for post in self.successors(action, s):
-                    out.append((action.label, post))
-                    if post not in self.reachable:
-                        if len(self.reachable) >= self.limits.max_states:
-                            raise TooLarge(f"more than {self.limits.max_states} reachable states")
-                        self.reachable[post] = (s, action.label)
-                        queue.append(post)
+            out = [(a.label, post) for a in actions for post in self.successors(a, s)]
+            out += extra(s) if extra is not None else ()
+            steps += len(out)
+            if steps > self.limits.max_steps:
+                raise TooLarge(f"more than {self.limits.max_steps} steps between reachable states")
+            for label, post in out:
+                if post not in self.reachable:
+                    if len(self.reachable) >= self.limits.max_states:
+                        raise TooLarge(f"more than {self.limits.max_states} reachable states")
+                    self.reachable[post] = (s, label)
+                    queue.append(post)
             self.edges[s] = out
 
     def path_to(self, state: State) -> list[tuple[State, str | None]]:

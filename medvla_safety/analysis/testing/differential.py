@@ -2,7 +2,9 @@
 
 :func:`compare` runs all three on one spec and returns every disagreement:
 
-- ``false-proved``: the prover says PROVED and the oracle found a real violating path;
+- ``false-proved``: the prover says PROVED and the oracle found a real violating path (for
+  ``wf:world-moved-keeps-invariants`` and ``wf:reset-keeps-invariants``: a run with re-asks
+  or resets that breaks a property the prover proved);
 - ``certify-rejects``: the prover says PROVED and cvc5 does not re-check an obligation of it;
 - ``bad-counterexample``: the prover says REFUTED with a trace the oracle finds is not a real
   path of the model, or along which the property holds;
@@ -107,7 +109,8 @@ def compare(spec: Spec, *, certify_proofs: bool = True, timeout_ms: int = 5000) 
     from medvla_safety.analysis.prove.solver import SolverOptions
 
     report = prove(spec, SolverOptions(timeout_ms=timeout_ms))
-    oracle = check_spec(spec)
+    # the re-ask and reset checks claim the properties the prover proved survive those steps
+    oracle = check_spec(spec, kept={r.id for r in report.results if r.verdict is Verdict.PROVED})
     by_id = {r.id: r for r in oracle.results}
     out: list[Disagreement] = []
     for r in report.results:

@@ -3,7 +3,8 @@
 :func:`specs` draws spec documents (dicts that :func:`medvla_safety.runtime.spec.load_spec` accepts)
 with every feature of the language: bool, int, real and enum variables; controlled,
 observed and hidden ones (with perception bounds); definitions; guards, effects (``set``, ``any``,
-``between``, ``one_of``), operator actions, environment rules (transition and state-only),
+``between``, ``one_of``), operator actions (one of them, at times, the reset ``Gate.reset``
+applies), environment rules (transition and state-only),
 initial conditions, a ``time:`` section with a ``during_execution`` property, and every
 property kind. Domains are small, so the explicit-state oracle
 (:mod:`medvla_safety.analysis.oracle`) decides most of them exactly. Every choice is a Hypothesis
@@ -339,6 +340,8 @@ def specs(draw: Draw, *, reals: bool = True, time: bool = True) -> dict[str, Any
         doc["definitions"] = definitions
     if operators:
         doc["operator"] = {o: _action(draw, vs, operator=True) for o in operators}
+        if draw(st.booleans()):  # Gate.reset applies it (wf:reset-keeps-invariants)
+            doc["task"]["reset"] = operators[0]
     init = draw(st.lists(st.just(0), max_size=1))
     if init:
         doc["init"] = [_cond(draw, vs, 1)]
