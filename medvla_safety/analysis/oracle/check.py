@@ -77,6 +77,20 @@ class _Checker:
             exact,
         )
 
+    def breaks_step(self, prop: Property, s: State, label: str, post: State) -> bool:
+        """The step ``s --label--> post`` breaks ``prop`` (a latch or a ``step`` relation).
+
+        A latch: the flag is cleared by a step other than its clearers. A relation: it fails
+        across a step it speaks of (every step, or its function's). Other kinds: False.
+        """
+        if prop.kind == "latch" and prop.flag is not None:
+            i = self.sp.names.index(prop.flag)
+            clearers = {f"operator:{c}" for c in prop.cleared_by}
+            return s[i] is True and label not in clearers and post[i] is not True
+        if prop.kind == "step" and prop.condition is not None and prop.function in (None, label):
+            return not self.sp.holds(prop.condition, s, post)
+        return False
+
     def reachable_edges(self) -> Iterable[tuple[State, str, State]]:
         for s, out in self.sp.edges.items():
             for label, post in out:
@@ -175,9 +189,8 @@ class _Checker:
                             f"{prop.flag} is set and {a.name} is enabled",
                             self.to(s),
                         )
-        clearers = {f"operator:{c}" for c in prop.cleared_by}
         for s, label, post in self.reachable_edges():
-            if s[i] is True and label not in clearers and post[i] is not True:
+            if self.breaks_step(prop, s, label, post):
                 return self.result(
                     prop.id,
                     prop.kind,
@@ -233,9 +246,7 @@ class _Checker:
     def step(self, prop: Property) -> OracleResult:
         assert prop.condition is not None
         for s, label, post in self.reachable_edges():
-            if prop.function is not None and label != prop.function:
-                continue
-            if not self.sp.holds(prop.condition, s, post):
+            if self.breaks_step(prop, s, label, post):
                 return self.result(
                     prop.id,
                     prop.kind,

@@ -90,17 +90,6 @@ def _breaks_state(ck: _Checker, prop: Property, s: State) -> bool:
     return lemma is not None and not ck.sp.holds(lemma, s)
 
 
-def _breaks_step(ck: _Checker, prop: Property, s: State, label: str, post: State) -> bool:
-    """The step ``s --label--> post`` clears ``prop``'s latch flag or breaks its relation."""
-    if prop.kind == "latch" and prop.flag is not None:
-        i = ck.sp.names.index(prop.flag)
-        clearers = {f"operator:{c}" for c in prop.cleared_by}
-        return s[i] is True and label not in clearers and post[i] is not True
-    if prop.kind == "step" and prop.condition is not None and prop.function in (None, label):
-        return not ck.sp.holds(prop.condition, s, post)
-    return False
-
-
 def _first_broken(
     ck: _Checker, props: list[Property], unjudged: str | None
 ) -> tuple[str, tuple[OracleStep, ...]] | None:
@@ -114,7 +103,7 @@ def _first_broken(
             if _breaks_state(ck, prop, s):
                 return f"{prop.id!r} ({prop.kind}) fails in a state", ck.to(s)
         for s, label, post in ck.reachable_edges():
-            if label != unjudged and _breaks_step(ck, prop, s, label, post):
+            if label != unjudged and ck.breaks_step(prop, s, label, post):
                 why = f"the step {label} breaks {prop.id!r} ({prop.kind})"
                 return why, ck.to(s, (label, post))
     return None
@@ -145,7 +134,7 @@ def broken_by_step(sp: Space, check_id: str, s: State, label: str, post: State) 
     return [
         p.id
         for p in props
-        if _breaks_state(ck, p, post) or (judged and _breaks_step(ck, p, s, label, post))
+        if _breaks_state(ck, p, post) or (judged and ck.breaks_step(p, s, label, post))
     ]
 
 
