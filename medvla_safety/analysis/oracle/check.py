@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Collection, Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable, Sequence
 from fractions import Fraction
 
 from medvla_safety.analysis.oracle.results import OracleReport, OracleResult, OracleStep, Outcome
@@ -77,19 +77,22 @@ class _Checker:
             exact,
         )
 
-    def breaks_step(self, prop: Property, s: State, label: str, post: State) -> bool:
-        """The step ``s --label--> post`` breaks ``prop`` (a latch or a ``step`` relation).
+    def step_breaker(self, prop: Property) -> Callable[[State, str, State], bool] | None:
+        """Whether a step ``(s, label, post)`` breaks ``prop``; None: no step can.
 
-        A latch: the flag is cleared by a step other than its clearers. A relation: it fails
-        across a step it speaks of (every step, or its function's). Other kinds: False.
+        A latch: its flag is cleared by a step other than its clearers. A ``step`` relation:
+        it fails across a step it speaks of (every step, or its function's).
         """
         if prop.kind == "latch" and prop.flag is not None:
             i = self.sp.names.index(prop.flag)
             clearers = {f"operator:{c}" for c in prop.cleared_by}
-            return s[i] is True and label not in clearers and post[i] is not True
-        if prop.kind == "step" and prop.condition is not None and prop.function in (None, label):
-            return not self.sp.holds(prop.condition, s, post)
-        return False
+            return lambda s, label, post: (
+                s[i] is True and label not in clearers and post[i] is not True
+            )
+        if prop.kind == "step" and prop.condition is not None:
+            fn, rel, holds = prop.function, prop.condition, self.sp.holds
+            return lambda s, label, post: fn in (None, label) and not holds(rel, s, post)
+        return None
 
     def reachable_edges(self) -> Iterable[tuple[State, str, State]]:
         for s, out in self.sp.edges.items():
@@ -189,8 +192,10 @@ class _Checker:
                             f"{prop.flag} is set and {a.name} is enabled",
                             self.to(s),
                         )
+        breaks = self.step_breaker(prop)
+        assert breaks is not None
         for s, label, post in self.reachable_edges():
-            if self.breaks_step(prop, s, label, post):
+            if breaks(s, label, post):
                 return self.result(
                     prop.id,
                     prop.kind,
@@ -245,8 +250,10 @@ class _Checker:
 
     def step(self, prop: Property) -> OracleResult:
         assert prop.condition is not None
+        breaks = self.step_breaker(prop)
+        assert breaks is not None
         for s, label, post in self.reachable_edges():
-            if self.breaks_step(prop, s, label, post):
+            if breaks(s, label, post):
                 return self.result(
                     prop.id,
                     prop.kind,

@@ -28,10 +28,9 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Iterable
 from dataclasses import replace
 
-from medvla_safety.analysis.oracle.check import KEPT, _Checker
+from medvla_safety.analysis.oracle.check import _Checker
 from medvla_safety.analysis.oracle.results import OracleResult, OracleStep, Outcome
 from medvla_safety.analysis.oracle.space import Space, State, TooLarge
-from medvla_safety.runtime.expr.reference import evaluate
 from medvla_safety.runtime.spec.compiled import Property
 
 __all__ = [
@@ -84,12 +83,6 @@ def _reset(sp: Space) -> tuple[str, _Extra]:
     return label, after
 
 
-def _breaks_state(ck: _Checker, prop: Property, s: State) -> bool:
-    """``prop``'s state lemma fails in ``s`` (False for a property without one)."""
-    lemma = ck.lemma_of(prop)
-    return lemma is not None and not ck.sp.holds(lemma, s)
-
-
 def _first_broken(
     ck: _Checker, props: list[Property], unjudged: str | None
 ) -> tuple[str, tuple[OracleStep, ...]] | None:
@@ -98,14 +91,18 @@ def _first_broken(
     Returns (why, the path), or None when every property holds. Steps labelled ``unjudged``
     are not judged (their end states are).
     """
+    sp = ck.sp
     for prop in props:
-        for s in ck.sp.reachable:
-            if _breaks_state(ck, prop, s):
-                return f"{prop.id!r} ({prop.kind}) fails in a state", ck.to(s)
-        for s, label, post in ck.reachable_edges():
-            if label != unjudged and ck.breaks_step(prop, s, label, post):
-                why = f"the step {label} breaks {prop.id!r} ({prop.kind})"
-                return why, ck.to(s, (label, post))
+        lemma, breaks = ck.lemma_of(prop), ck.step_breaker(prop)
+        if lemma is not None:
+            for s in sp.reachable:
+                if not sp.holds(lemma, s):
+                    return f"{prop.id!r} ({prop.kind}) fails in a state", ck.to(s)
+        if breaks is not None:
+            for s, label, post in ck.reachable_edges():
+                if label != unjudged and breaks(s, label, post):
+                    why = f"the step {label} breaks {prop.id!r} ({prop.kind})"
+                    return why, ck.to(s, (label, post))
     return None
 
 
@@ -114,13 +111,9 @@ def is_extended_step(sp: Space, check_id: str, s: State, post: State) -> bool:
 
     Both are decision states already (the caller checks the domains and assumptions).
     """
-    spec, ctrl = sp.spec, _controlled(sp)
     if check_id == EXTENDED_CHECKS[0]:
-        rules = [r.expr for r in spec.environment if r.transition]
-        pre_env, post_env = sp.env(s), sp.env(post)
-        return all(s[i] == post[i] for i in ctrl) and all(
-            bool(evaluate(r, pre_env, post_env)) for r in rules
-        )
+        return sp.moves_to(s, post)  # nothing executed: the state as it is is the mid-state
+    spec, ctrl = sp.spec, _controlled(sp)
     action = None if spec.task.reset is None else spec.operator[spec.task.reset]
     mids = [s] if action is None else sp.mids(action, s, sp.env(post))
     return any(all(m[i] == post[i] for i in ctrl) for m in mids)
@@ -129,13 +122,17 @@ def is_extended_step(sp: Space, check_id: str, s: State, post: State) -> bool:
 def broken_by_step(sp: Space, check_id: str, s: State, label: str, post: State) -> list[str]:
     """The safety properties true in ``s`` that the re-ask or reset to ``post`` breaks."""
     ck = _Checker(sp)
-    props = [p for p in sp.spec.properties if p.kind in KEPT and not _breaks_state(ck, p, s)]
-    judged = check_id == EXTENDED_CHECKS[0]  # a re-ask is a step; a reset is not judged as one
-    return [
-        p.id
-        for p in props
-        if _breaks_state(ck, p, post) or (judged and ck.breaks_step(p, s, label, post))
-    ]
+    as_step = check_id == EXTENDED_CHECKS[0]  # a re-ask is a step; a reset is not judged as one
+    out: list[str] = []
+    for p in sp.spec.properties:
+        lemma, breaks = ck.lemma_of(p), ck.step_breaker(p)  # None, None: not a safety kind
+        if lemma is not None and not sp.holds(lemma, s):
+            continue  # false before the step: not what the step broke
+        if (lemma is not None and not sp.holds(lemma, post)) or (
+            as_step and breaks is not None and breaks(s, label, post)
+        ):
+            out.append(p.id)
+    return out
 
 
 def judge_extended(
@@ -156,6 +153,9 @@ def judge_extended(
     """
     judged = [p for p in props if kept is None or p.id in kept]
     out: list[OracleResult] = []
+    if not judged:  # nothing to keep: no run needs exploring (the prover: PROVED, vacuously)
+        why = "0 kept properties hold: there is none to judge, so no run is explored"
+        return tuple(OracleResult(c, "well-formed", Outcome.HOLDS, why) for c in EXTENDED_CHECKS)
     for check_id, steps, judged_as_step, what in (
         (EXTENDED_CHECKS[0], _reask, True, "re-asks"),
         (EXTENDED_CHECKS[1], _reset, False, "resets"),

@@ -364,16 +364,20 @@ class Space:
         """``post`` is a next decision state of ``action`` from ``state`` (exactly)."""
         if not self.enabled(action, state) or not self.facts(post):
             return False
-        rules = [r.expr for r in self.spec.environment if r.transition]
-        post_env = self.env(post)
-        ctrl = [i for i, n in enumerate(self.names) if self.spec.variables[n].kind == "controlled"]
-        for mid in self.mids(action, state, post_env):
-            if any(mid[i] != post[i] for i in ctrl):
-                continue
-            mid_env = self.env(mid)
-            if all(bool(evaluate(r, mid_env, post_env)) for r in rules):
-                return True
-        return False
+        return any(self.moves_to(mid, post) for mid in self.mids(action, state, self.env(post)))
+
+    def moves_to(self, mid: State, post: State) -> bool:
+        """The environment may move ``mid`` to ``post``: controlled values kept, transition rules.
+
+        ``post``'s domains and assumptions are not checked here (:meth:`facts`).
+        """
+        spec = self.spec
+        if any(x != y for n, x, y in zip(self.names, mid, post, strict=True)
+               if spec.variables[n].kind == "controlled"):  # fmt: skip
+            return False
+        mid_env, post_env = self.env(mid), self.env(post)
+        return all(bool(evaluate(r.expr, mid_env, post_env)) for r in spec.environment
+                   if r.transition)  # fmt: skip
 
     def successors(self, action: Function, state: State) -> list[State]:
         """The next decision states of ``action`` from ``state`` (empty when not enabled)."""
